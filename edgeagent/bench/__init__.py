@@ -1,0 +1,1 @@
+"""bench stage (see DESIGN.md §2)."""

@@ -1,0 +1,1 @@
+"""capture stage (see DESIGN.md §2)."""

@@ -1,0 +1,405 @@
+"""Typed, frozen configuration loaded from TOML.
+
+Every section is a frozen dataclass; :func:`load_config` walks the TOML tree against those dataclasses,
+rejects unknown keys and collects *every* problem with its key path (``cameras[1].mount``), the value
+found and what was expected. Camera URLs keep their password, but ``repr``/``str`` and every message show
+it masked.
+
+Units: metres and seconds unless a key's name says otherwise; coordinates are in the site frame
+(metres, z up) of the reference bundle.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import os
+import stat
+import tomllib
+import types
+import typing
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal
+
+from edgeagent.errors import ConfigError
+from edgeagent.redact import mask_url, redact
+
+__all__ = [
+    "Config",
+    "SiteConfig",
+    "LoggingConfig",
+    "PointmapConfig",
+    "RetrievalConfig",
+    "RegistrationConfig",
+    "CaptureConfig",
+    "StorageConfig",
+    "AlarmsConfig",
+    "CameraConfig",
+    "load_config",
+    "parse_config",
+    "config_problems",
+]
+
+log = logging.getLogger(__name__)
+
+Mount = Literal["fixed", "ptz", "crane"]
+
+
+@dataclass(frozen=True)
+class SiteConfig:
+    """[site]: where the site's reference and state live."""
+
+    name: str = "site"
+    #: Folder for the database, caches and exports (systemd's StateDirectory).
+    state_dir: str = "/var/lib/edgeagent"
+    #: Path of the reference bundle made by ``edgeagent survey build`` (empty: none yet).
+    reference: str = ""
+    #: Area of interest in the site frame, ``[xmin, ymin, xmax, ymax]`` in metres; empty = no crop.
+    aoi: tuple[float, ...] = ()
+
+
+@dataclass(frozen=True)
+class LoggingConfig:
+    """[logging]"""
+
+    level: Literal["DEBUG", "INFO", "WARNING", "ERROR"] = "INFO"
+
+
+@dataclass(frozen=True)
+class PointmapConfig:
+    """[pointmap]: the pointmap network used by 2dfm-ransac."""
+
+    #: Path of a ``pointmap/1`` ONNX file, ``simulated`` (synthetic site only) or ``none``.
+    model: str = "none"
+    #: Simulator output folder; required when ``model = "simulated"``.
+    sim_dir: str = ""
+    #: ONNX Runtime execution providers in order of preference; unavailable ones are skipped.
+    providers: tuple[str, ...] = ("TensorrtExecutionProvider", "CUDAExecutionProvider", "CPUExecutionProvider")
+    #: ONNX Runtime intra-op threads (0 = ONNX Runtime's default).
+    intra_op_threads: int = 0
+    #: Run both orders (frame, survey) and (survey, frame) and keep the more confident, as upstream does.
+    symmetric: bool = False
+
+
+@dataclass(frozen=True)
+class RetrievalConfig:
+    """[retrieval]: choosing the survey image for a frame."""
+
+    #: Global descriptor: ``vlad`` (weights-free, trained on the survey) or an ONNX descriptor path.
+    method: str = "vlad"
+    #: Candidates kept by cosine similarity before geometric re-ranking.
+    top_k: int = 3
+    #: Re-rank the top-k by the number of matches with each survey image's tie points.
+    rerank: bool = True
+    #: Re-retrieve when the frame's similarity to the cached survey image falls below this fraction of
+    #: the similarity it had when chosen.
+    reretrieve_below: float = 0.85
+
+
+@dataclass(frozen=True)
+class RegistrationConfig:
+    """[registration]: frame -> site frame."""
+
+    method: Literal["2dfm-ransac", "pnp"] = "pnp"
+    #: Pointmap confidence threshold (paper §2.4.1 uses 10 for DUSt3R's 1 + exp(x) confidence).
+    conf_threshold: float = 3.0
+    #: Survey pixel -> tie-point keypoint lookup radius, in original survey-image pixels.
+    tie_radius_px: float = 4.0
+    #: RANSAC inlier distance in the site frame, metres.
+    ransac_threshold_m: float = 0.3
+    ransac_max_iters: int = 2000
+    ransac_confidence: float = 0.999
+    seed: int = 0
+    #: Acceptance thresholds: a result outside them is stored as ``rejected`` with the reason.
+    min_inliers: int = 30
+    min_inlier_ratio: float = 0.15
+    max_inlier_rmse_m: float = 0.5
+    max_scale_spread: float = 0.5
+    #: Output cloud: voxel size (m) and a bound on its point count.
+    voxel_m: float = 0.05
+    max_points: int = 200_000
+    #: Also run pnp and record how far the two poses disagree (2dfm-ransac only).
+    cross_check: bool = False
+
+
+@dataclass(frozen=True)
+class CaptureConfig:
+    """[capture]: RTSP readers."""
+
+    transport: Literal["tcp", "udp"] = "tcp"
+    open_timeout_s: float = 10.0
+    read_timeout_s: float = 10.0
+    #: Reconnect backoff: first wait, cap, both seconds (jitter is added).
+    backoff_initial_s: float = 1.0
+    backoff_max_s: float = 60.0
+
+
+@dataclass(frozen=True)
+class StorageConfig:
+    """[storage]: the SQLite database."""
+
+    #: Database path; empty = ``<state_dir>/edgeagent.db``.
+    database: str = ""
+    #: Newest clouds kept per camera.
+    keep_clouds: int = 20
+    #: Days of registration metrics kept.
+    keep_days: float = 30.0
+    #: Retention job period, seconds.
+    retention_interval_s: float = 300.0
+
+
+@dataclass(frozen=True)
+class AlarmsConfig:
+    """[alarms]: drift and health alarms, with hysteresis."""
+
+    #: Raise after this many consecutive bad observations, clear after as many good ones.
+    raise_after: int = 3
+    clear_after: int = 3
+    #: Seconds without a frame before ``stream_down``.
+    stream_down_s: float = 30.0
+    #: Consecutive identical frames before ``stream_frozen``.
+    frozen_frames: int = 5
+    max_inlier_rmse_m: float = 0.5
+    min_inlier_ratio: float = 0.15
+    max_scale_spread: float = 0.3
+    #: Camera-centre and orientation change from the camera's baseline that counts as drift.
+    drift_m: float = 0.5
+    drift_deg: float = 2.0
+
+
+@dataclass(frozen=True)
+class CameraConfig:
+    """[[cameras]]: one camera."""
+
+    name: str
+    #: Stream URL (``rtsp://user:password@host/path``), or a video file for tests and replays.
+    url: str = field(repr=False)
+    mount: Mount = "fixed"
+    interval_s: float = 10.0
+    enabled: bool = True
+    #: Crane mounts: the mast axis position ``[x, y]`` in the site frame (m) and the camera's radius
+    #: from it (m); only deviation from that slewing circle counts as drift.
+    mast_xy: tuple[float, ...] = ()
+    jib_radius_m: float = 0.0
+
+    @property
+    def masked_url(self) -> str:
+        """The URL with its password replaced by ``***``."""
+        return mask_url(self.url)
+
+    def __repr__(self) -> str:
+        return (
+            f"CameraConfig(name={self.name!r}, url={self.masked_url!r}, mount={self.mount!r}, "
+            f"interval_s={self.interval_s!r}, enabled={self.enabled!r})"
+        )
+
+    __str__ = __repr__
+
+
+@dataclass(frozen=True)
+class Config:
+    """The whole configuration file."""
+
+    site: SiteConfig = field(default_factory=SiteConfig)
+    logging: LoggingConfig = field(default_factory=LoggingConfig)
+    pointmap: PointmapConfig = field(default_factory=PointmapConfig)
+    retrieval: RetrievalConfig = field(default_factory=RetrievalConfig)
+    registration: RegistrationConfig = field(default_factory=RegistrationConfig)
+    capture: CaptureConfig = field(default_factory=CaptureConfig)
+    storage: StorageConfig = field(default_factory=StorageConfig)
+    alarms: AlarmsConfig = field(default_factory=AlarmsConfig)
+    cameras: tuple[CameraConfig, ...] = ()
+    #: The file this was read from (not a TOML key).
+    source: str = field(default="", compare=False)
+
+    @property
+    def state_path(self) -> Path:
+        return Path(self.site.state_dir)
+
+    @property
+    def database_path(self) -> Path:
+        return Path(self.storage.database) if self.storage.database else self.state_path / "edgeagent.db"
+
+
+# --------------------------------------------------------------------------------------------- parsing
+
+
+def _describe(tp: Any) -> str:
+    origin = typing.get_origin(tp)
+    if origin is Literal:
+        return "one of " + ", ".join(repr(a) for a in typing.get_args(tp))
+    if origin is tuple:
+        return f"a list of {_describe(typing.get_args(tp)[0])}"
+    if tp is bool:
+        return "true or false"
+    if tp is int:
+        return "an integer"
+    if tp is float:
+        return "a number"
+    if tp is str:
+        return "a string"
+    if dataclasses.is_dataclass(tp):
+        return "a table"
+    return str(tp)
+
+
+def _show(value: Any) -> str:
+    return redact(repr(value)) if isinstance(value, str) else redact(repr(value))
+
+
+def _convert(tp: Any, value: Any, path: str, problems: list[str]) -> Any:
+    origin = typing.get_origin(tp)
+    if origin is Literal:
+        if value in typing.get_args(tp):
+            return value
+    elif origin is tuple:
+        item_tp = typing.get_args(tp)[0]
+        if isinstance(value, list):
+            return tuple(_convert(item_tp, v, f"{path}[{i}]", problems) for i, v in enumerate(value))
+    elif origin in (typing.Union, types.UnionType):
+        raise TypeError(f"unsupported config type {tp}")
+    elif dataclasses.is_dataclass(tp):
+        if isinstance(value, dict):
+            return _build(tp, value, path, problems)
+    elif tp is bool:
+        if isinstance(value, bool):
+            return value
+    elif tp is int:
+        if isinstance(value, int) and not isinstance(value, bool):
+            return value
+    elif tp is float:
+        if isinstance(value, int | float) and not isinstance(value, bool):
+            return float(value)
+    elif tp is str:
+        if isinstance(value, str):
+            return value
+    problems.append(f"{path}: expected {_describe(tp)}, got {_show(value)}")
+    return None
+
+
+def _build(cls: type, table: dict[str, Any], prefix: str, problems: list[str]) -> Any:
+    hints = typing.get_type_hints(cls)
+    fields = {f.name: f for f in dataclasses.fields(cls) if f.name != "source"}
+    kwargs: dict[str, Any] = {}
+    for key, value in table.items():
+        path = f"{prefix}.{key}" if prefix else key
+        if key not in fields:
+            known = ", ".join(sorted(fields))
+            problems.append(f"{path}: unknown key (known keys here: {known})")
+            continue
+        converted = _convert(hints[key], value, path, problems)
+        if converted is not None:
+            kwargs[key] = converted
+    for name, f in fields.items():
+        if name not in table and f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING:
+            path = f"{prefix}.{name}" if prefix else name
+            problems.append(f"{path}: required key is missing")
+    try:
+        return cls(**kwargs)
+    except TypeError:
+        return None  # a required key was missing: already reported
+
+
+def _check_values(cfg: Config, problems: list[str]) -> None:
+    def positive(path: str, value: float) -> None:
+        if not value > 0:
+            problems.append(f"{path}: expected a positive number, got {value!r}")
+
+    if cfg.site.aoi and (
+        len(cfg.site.aoi) != 4 or cfg.site.aoi[0] >= cfg.site.aoi[2] or cfg.site.aoi[1] >= cfg.site.aoi[3]
+    ):
+        problems.append(f"site.aoi: expected [xmin, ymin, xmax, ymax] with xmin < xmax and ymin < ymax, got {list(cfg.site.aoi)!r}")
+    if not cfg.site.state_dir:
+        problems.append("site.state_dir: expected a folder path, got ''")
+    pm = cfg.pointmap.model
+    if pm == "simulated" and not cfg.pointmap.sim_dir:
+        problems.append("pointmap.sim_dir: required when pointmap.model = 'simulated'")
+    if pm not in ("none", "simulated") and not pm.endswith(".onnx"):
+        problems.append(f"pointmap.model: expected 'none', 'simulated' or a path to a .onnx file, got {pm!r}")
+    if cfg.registration.method == "2dfm-ransac" and pm == "none":
+        problems.append("registration.method: '2dfm-ransac' needs a pointmap model (pointmap.model is 'none'); use 'pnp' or set pointmap.model")
+    r = cfg.registration
+    for name in ("ransac_threshold_m", "voxel_m", "tie_radius_px", "max_inlier_rmse_m"):
+        positive(f"registration.{name}", getattr(r, name))
+    if not 0 < r.ransac_confidence < 1:
+        problems.append(f"registration.ransac_confidence: expected a number in (0, 1), got {r.ransac_confidence!r}")
+    for name in ("ransac_max_iters", "max_points", "min_inliers"):
+        positive(f"registration.{name}", getattr(r, name))
+    if not 1 <= cfg.retrieval.top_k <= 100:
+        problems.append(f"retrieval.top_k: expected an integer in [1, 100], got {cfg.retrieval.top_k!r}")
+    c = cfg.capture
+    for name in ("open_timeout_s", "read_timeout_s", "backoff_initial_s", "backoff_max_s"):
+        positive(f"capture.{name}", getattr(c, name))
+    positive("storage.keep_clouds", cfg.storage.keep_clouds)
+    positive("storage.keep_days", cfg.storage.keep_days)
+    a = cfg.alarms
+    positive("alarms.raise_after", a.raise_after)
+    positive("alarms.clear_after", a.clear_after)
+    names: set[str] = set()
+    for i, cam in enumerate(cfg.cameras):
+        path = f"cameras[{i}]"
+        if not cam.name or not all(ch.isalnum() or ch in "-_." for ch in cam.name):
+            problems.append(f"{path}.name: expected letters, digits, '-', '_' or '.', got {cam.name!r}")
+        if cam.name in names:
+            problems.append(f"{path}.name: duplicate camera name {cam.name!r}")
+        names.add(cam.name)
+        if not cam.url:
+            problems.append(f"{path}.url: expected a stream URL, got ''")
+        positive(f"{path}.interval_s", cam.interval_s)
+        if cam.mount == "crane":
+            if len(cam.mast_xy) != 2:
+                problems.append(f"{path}.mast_xy: crane mounts need the mast position [x, y], got {list(cam.mast_xy)!r}")
+            if not cam.jib_radius_m > 0:
+                problems.append(f"{path}.jib_radius_m: crane mounts need the camera's radius from the mast (> 0), got {cam.jib_radius_m!r}")
+
+
+def config_problems(table: dict[str, Any], source: str = "") -> tuple[Config | None, list[str]]:
+    """Validate a parsed TOML table; return the config (None if unusable) and every problem found."""
+    problems: list[str] = []
+    cams = table.get("cameras", [])
+    if "cameras" in table and not (isinstance(cams, list) and all(isinstance(c, dict) for c in cams)):
+        problems.append("cameras: expected an array of tables ([[cameras]]), got " + _show(cams))
+        table = {k: v for k, v in table.items() if k != "cameras"}
+    cfg = _build(Config, table, "", problems)
+    if cfg is not None:
+        cfg = dataclasses.replace(cfg, source=source)
+        _check_values(cfg, problems)
+    return cfg, problems
+
+
+def parse_config(text: str, source: str = "<string>") -> Config:
+    """Parse TOML text into a :class:`Config`; raise :class:`ConfigError` listing every problem."""
+    try:
+        table = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{source}: not valid TOML: {exc}", [f"{source}: {exc}"]) from None
+    cfg, problems = config_problems(table, source)
+    if problems or cfg is None:
+        lines = "\n".join(f"  {p}" for p in problems)
+        raise ConfigError(f"{source}: {len(problems)} problem(s):\n{lines}", problems)
+    return cfg
+
+
+def load_config(path: str | os.PathLike[str]) -> Config:
+    """Read and validate a TOML config file.
+
+    Raises :class:`ConfigError` naming the file and every problem (key path, value, expectation).
+    Warns when the file holds a camera password and is readable by other users.
+    """
+    p = Path(path)
+    try:
+        text = p.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise ConfigError(f"{p}: config file not found") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ConfigError(f"{p}: cannot read config file: {exc}") from None
+    cfg = parse_config(text, str(p))
+    if any(mask_url(c.url) != c.url for c in cfg.cameras):
+        try:
+            mode = p.stat().st_mode
+        except OSError:
+            mode = 0
+        if mode & (stat.S_IROTH | stat.S_IWOTH):
+            log.warning("%s holds camera passwords and is readable by other users; run: chmod 600 %s", p, p)
+    return cfg

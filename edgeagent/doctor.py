@@ -1,0 +1,130 @@
+"""Environment checks for ``edgeagent doctor``: packages, system libraries, providers, config paths."""
+
+from __future__ import annotations
+
+import ctypes.util
+import importlib
+import importlib.metadata as md
+import os
+import shutil
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+
+from edgeagent.config import Config
+
+__all__ = ["Check", "run_checks", "format_table"]
+
+#: (distribution, import name, required?, what it is for)
+PACKAGES = (
+    ("numpy", "numpy", True, "arrays"),
+    ("scipy", "scipy", True, "KD-trees, rotations"),
+    ("opencv-python-headless", "cv2", True, "RTSP capture, SIFT"),
+    ("onnxruntime", "onnxruntime", True, "pointmap and descriptor models"),
+    ("open3d", "open3d", True, "point clouds, simulator, baselines"),
+    ("pycolmap", "pycolmap", True, "survey SfM, absolute pose"),
+    ("apscheduler", "apscheduler", True, "daemon jobs"),
+    ("textual", "textual", True, "dashboard"),
+    ("sqlite-utils", "sqlite_utils", True, "database"),
+    ("laspy", "laspy", False, "LAS export (pip install 'edgeagent[las]')"),
+    ("onnx", "onnx", False, "building ONNX graphs (pip install 'edgeagent[onnx]')"),
+)
+
+#: (library soname stem, Debian package, required?)
+LIBRARIES = (
+    ("usb-1.0", "libusb-1.0-0", True),
+    ("gomp", "libgomp1", True),
+)
+
+#: (program, Debian package, required?, what for)
+PROGRAMS = (("ffmpeg", "ffmpeg", False, "demo and RTSP tests"),)
+
+
+@dataclass(frozen=True)
+class Check:
+    """One line of the doctor's table."""
+
+    what: str
+    ok: bool
+    detail: str
+    required: bool = True
+
+
+def _package_checks() -> list[Check]:
+    checks = []
+    for dist, module, required, purpose in PACKAGES:
+        try:
+            version = md.version(dist)
+        except md.PackageNotFoundError:
+            checks.append(Check(f"python: {dist}", False, f"missing ({purpose}); pip install {dist}", required))
+            continue
+        try:
+            importlib.import_module(module)
+        except Exception as exc:  # e.g. open3d without libusb
+            checks.append(Check(f"python: {dist}", False, f"{version} installed but import fails: {exc}", required))
+            continue
+        checks.append(Check(f"python: {dist}", True, version, required))
+    return checks
+
+
+def _system_checks() -> list[Check]:
+    checks = []
+    for stem, deb, required in LIBRARIES:
+        found = ctypes.util.find_library(stem)
+        checks.append(Check(f"library: lib{stem}", bool(found), found or f"missing; apt-get install {deb}", required))
+    for prog, deb, required, purpose in PROGRAMS:
+        path = shutil.which(prog)
+        checks.append(Check(f"program: {prog}", bool(path), path or f"missing ({purpose}); apt-get install {deb}", required))
+    return checks
+
+
+def _provider_checks() -> list[Check]:
+    try:
+        import onnxruntime as ort
+
+        providers = ort.get_available_providers()
+    except Exception as exc:
+        return [Check("onnxruntime providers", False, str(exc))]
+    return [Check("onnxruntime providers", "CPUExecutionProvider" in providers, ", ".join(providers))]
+
+
+def _config_checks(cfg: Config) -> list[Check]:
+    checks = []
+    ref = cfg.site.reference
+    if not ref:
+        checks.append(Check("reference bundle", False, "site.reference is empty; run edgeagent survey build", True))
+    else:
+        manifest = Path(ref) / "reference.json"
+        checks.append(Check("reference bundle", manifest.is_file(), str(manifest) if manifest.is_file() else f"{manifest} not found"))
+    model = cfg.pointmap.model
+    if model not in ("none", "simulated"):
+        checks.append(Check("pointmap model", Path(model).is_file(), model if Path(model).is_file() else f"{model} not found"))
+    elif model == "simulated":
+        sim = Path(cfg.pointmap.sim_dir) / "sim.json"
+        checks.append(Check("pointmap model", sim.is_file(), f"simulated ({sim})" if sim.is_file() else f"{sim} not found"))
+    state = cfg.state_path
+    try:
+        state.mkdir(parents=True, exist_ok=True)
+        with tempfile.NamedTemporaryFile(dir=state):
+            pass
+        checks.append(Check("state dir writable", True, str(state)))
+    except OSError as exc:
+        checks.append(Check("state dir writable", False, f"{state}: {exc.strerror or exc}"))
+    return checks
+
+
+def run_checks(cfg: Config | None = None) -> list[Check]:
+    """Run every check; config checks only when a config is given."""
+    checks = _package_checks() + _system_checks() + _provider_checks()
+    if cfg is not None:
+        checks += _config_checks(cfg)
+    return checks
+
+
+def format_table(checks: list[Check]) -> str:
+    width = max(len(c.what) for c in checks)
+    lines = []
+    for c in checks:
+        mark = "ok  " if c.ok else ("FAIL" if c.required else "warn")
+        lines.append(f"{mark}  {c.what.ljust(width)}  {c.detail}")
+    return os.linesep.join(lines)

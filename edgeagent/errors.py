@@ -1,0 +1,90 @@
+"""One error class per area, each with a message a user can act on.
+
+Every message passes through :func:`edgeagent.redact.redact` so that a camera password can never reach a
+log line, a terminal or a traceback through an exception.
+"""
+
+from __future__ import annotations
+
+from edgeagent.redact import redact
+
+__all__ = [
+    "EdgeAgentError",
+    "BadInputError",
+    "ConfigError",
+    "SurveyError",
+    "ModelError",
+    "StreamError",
+    "RetrievalError",
+    "RegistrationError",
+    "StoreError",
+    "ExportError",
+    "SimError",
+    "NotImplementedYet",
+]
+
+
+class EdgeAgentError(Exception):
+    """Base class of every error edgeagent raises on purpose; the CLI prints it as one line."""
+
+    #: CLI exit code: 1 runtime failure, 2 bad input.
+    exit_code = 1
+
+    def __init__(self, message: str):
+        super().__init__(redact(str(message)))
+
+    def __str__(self) -> str:
+        return redact(super().__str__())
+
+
+class BadInputError(EdgeAgentError):
+    """Bad arguments, files or values given by the user (exit 2)."""
+
+    exit_code = 2
+
+
+class ConfigError(BadInputError):
+    """The configuration file is missing, malformed or holds bad values."""
+
+    def __init__(self, message: str, problems: list[str] | None = None):
+        self.problems = [redact(p) for p in (problems or [])]
+        super().__init__(message)
+
+
+class SurveyError(EdgeAgentError):
+    """Building, importing or loading a reference bundle failed."""
+
+
+class ModelError(BadInputError):
+    """A pointmap or descriptor model is missing, corrupt or off-contract."""
+
+
+class StreamError(EdgeAgentError):
+    """A camera stream cannot be opened or read."""
+
+
+class RetrievalError(EdgeAgentError):
+    """Global descriptors could not be computed or queried."""
+
+
+class RegistrationError(EdgeAgentError):
+    """A frame could not be registered (bad input to a registration function)."""
+
+
+class StoreError(EdgeAgentError):
+    """The SQLite database could not be opened, migrated or written."""
+
+
+class ExportError(EdgeAgentError):
+    """A site cloud could not be exported."""
+
+
+class SimError(EdgeAgentError):
+    """The synthetic site could not be generated or read."""
+
+
+class NotImplementedYet(EdgeAgentError):
+    """A command that a later release implements."""
+
+    def __init__(self, what: str):
+        super().__init__(f"{what}: not implemented yet")

@@ -1,0 +1,1 @@
+"""monitor stage (see DESIGN.md §2)."""

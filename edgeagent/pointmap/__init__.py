@@ -1,0 +1,1 @@
+"""pointmap stage (see DESIGN.md §2)."""

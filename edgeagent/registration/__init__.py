@@ -1,0 +1,1 @@
+"""registration stage (see DESIGN.md §2)."""

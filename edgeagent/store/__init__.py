@@ -1,0 +1,1 @@
+"""SQLite store: schema, migrations, cloud blobs, retention (DESIGN.md §6)."""

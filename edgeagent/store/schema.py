@@ -1,0 +1,96 @@
+"""The database schema as versioned migrations (DESIGN.md §6).
+
+This is the contract between the daemon (the one writer) and the dashboard, ``status`` and ``export``
+(readers). Times are UNIX seconds (float, UTC). Coordinates are in the site frame (metres, z up).
+Matrices are JSON arrays (row-major 4x4 / 3x3). A cloud BLOB is ``N*3`` little-endian float32 xyz
+followed by ``N*3`` uint8 rgb (see :mod:`edgeagent.store.blobs`).
+
+Add a migration by appending to :data:`MIGRATIONS`; never edit one that has shipped.
+"""
+
+from __future__ import annotations
+
+__all__ = ["MIGRATIONS", "SCHEMA_VERSION"]
+
+MIGRATIONS: tuple[str, ...] = (
+    # 1: initial schema
+    """
+    CREATE TABLE cameras (
+        name TEXT PRIMARY KEY,
+        url_masked TEXT NOT NULL,          -- password replaced by ***
+        mount TEXT NOT NULL CHECK (mount IN ('fixed', 'ptz', 'crane')),
+        enabled INTEGER NOT NULL DEFAULT 1
+    );
+    CREATE TABLE camera_state (
+        camera TEXT PRIMARY KEY REFERENCES cameras(name),
+        state TEXT NOT NULL CHECK (state IN ('live', 'reconnecting', 'down', 'disabled')),
+        last_frame_time REAL,
+        fps REAL,
+        frames INTEGER NOT NULL DEFAULT 0,
+        rejected_frames INTEGER NOT NULL DEFAULT 0,   -- black, frozen, undecodable
+        reconnects INTEGER NOT NULL DEFAULT 0,        -- total since start
+        reconnects_1h INTEGER NOT NULL DEFAULT 0,
+        stalls_1h INTEGER NOT NULL DEFAULT 0,
+        quality TEXT,                                 -- connection-quality label: good, fair, poor
+        last_error TEXT,                              -- masked
+        updated REAL NOT NULL
+    );
+    CREATE TABLE registrations (
+        id INTEGER PRIMARY KEY AUTOINCREMENT,
+        time REAL NOT NULL,
+        camera TEXT NOT NULL REFERENCES cameras(name),
+        survey_image TEXT,
+        method TEXT NOT NULL,                         -- 2dfm-ransac | pnp
+        simulated INTEGER NOT NULL DEFAULT 0,         -- 1 when made with the simulated pointmap model
+        status TEXT NOT NULL CHECK (status IN ('ok', 'rejected', 'failed')),
+        reason TEXT,
+        n_matches INTEGER,
+        n_pairs INTEGER,                              -- 3D-3D pairs (2dfm) or 2D-3D pairs (pnp)
+        n_inliers INTEGER,
+        inlier_ratio REAL,
+        inlier_rmse_m REAL,
+        scale REAL,
+        scale_spread REAL,                            -- IQR / median of the pairwise ratios
+        world_from_camera TEXT,                       -- JSON 4x4 (Sim3 or rigid), frame camera -> site
+        centre_x REAL, centre_y REAL, centre_z REAL,  -- camera centre, site frame (m)
+        yaw_deg REAL, pitch_deg REAL, roll_deg REAL,  -- camera orientation, site frame
+        timings_ms TEXT,                              -- JSON {stage: ms}
+        extras TEXT                                   -- JSON: focal_px, reproj_rmse_px, cross-check, ...
+    );
+    CREATE INDEX registrations_camera_time ON registrations(camera, time);
+    CREATE TABLE clouds (
+        registration_id INTEGER PRIMARY KEY REFERENCES registrations(id) ON DELETE CASCADE,
+        camera TEXT NOT NULL,
+        time REAL NOT NULL,
+        point_count INTEGER NOT NULL,
+        min_x REAL, min_y REAL, min_z REAL,
+        max_x REAL, max_y REAL, max_z REAL,
+        data BLOB NOT NULL
+    );
+    CREATE INDEX clouds_camera_time ON clouds(camera, time);
+    CREATE TABLE alarms (
+        id INTEGER PRIMARY KEY AUTOINCREMENT,
+        camera TEXT,                                  -- NULL for agent-wide alarms (e.g. store_failing)
+        kind TEXT NOT NULL,                           -- stream_down, stream_frozen, registration_failing,
+                                                      -- quality_degraded, scale_unstable, pose_drift, store_failing
+        severity TEXT NOT NULL CHECK (severity IN ('info', 'warning', 'critical')),
+        raised REAL NOT NULL,
+        cleared REAL,                                 -- NULL while active
+        message TEXT NOT NULL,
+        acknowledged REAL                             -- time acknowledged, NULL if not
+    );
+    CREATE INDEX alarms_active ON alarms(cleared, camera, kind);
+    CREATE TABLE agent (
+        id INTEGER PRIMARY KEY CHECK (id = 1),
+        pid INTEGER NOT NULL,
+        version TEXT NOT NULL,
+        started REAL NOT NULL,
+        last_beat REAL NOT NULL,
+        config_hash TEXT,
+        site_name TEXT,
+        status TEXT                                   -- one-line summary (as sent to systemd STATUS=)
+    );
+    """,
+)
+
+SCHEMA_VERSION = len(MIGRATIONS)

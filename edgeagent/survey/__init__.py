@@ -1,0 +1,1 @@
+"""survey stage (see DESIGN.md §2)."""

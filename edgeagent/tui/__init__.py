@@ -1,0 +1,1 @@
+"""tui stage (see DESIGN.md §2)."""

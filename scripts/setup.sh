@@ -1,0 +1,37 @@
+#!/usr/bin/env bash
+# Idempotent set-up on a Debian machine: system packages, .venv, the package and its test extras.
+# Sourced by scripts/test.sh and scripts/demo.sh. Quick on a second run.
+set -euo pipefail
+cd "$(dirname "${BASH_SOURCE[0]}")/.."
+
+SUDO=""
+if [ "$(id -u)" != 0 ]; then SUDO="sudo"; fi
+
+# libusb-1.0-0 and libgomp1 for open3d; ffmpeg and rtsp-server-perl for the RTSP tests and the demo.
+DEB_PACKAGES="libusb-1.0-0 libgomp1 ffmpeg rtsp-server-perl python3-venv"
+missing=""
+for pkg in $DEB_PACKAGES; do
+  dpkg-query -W -f='${Status}' "$pkg" 2>/dev/null | grep -q "install ok installed" || missing="$missing $pkg"
+done
+if [ -n "$missing" ]; then
+  echo "setup: installing Debian packages:$missing" >&2
+  export DEBIAN_FRONTEND=noninteractive
+  $SUDO apt-get update -q >/dev/null
+  $SUDO apt-get install -y -q $missing >/dev/null
+fi
+
+PYTHON="${PYTHON:-python3}"
+if [ ! -x .venv/bin/python ]; then
+  echo "setup: creating .venv" >&2
+  "$PYTHON" -m venv .venv
+fi
+
+# Reinstall only when the dependency list changed.
+stamp=.venv/.edgeagent-installed
+want="$(sha256sum pyproject.toml | cut -d' ' -f1)-${EDGEAGENT_EXTRAS:-test}"
+if [ ! -f "$stamp" ] || [ "$(cat "$stamp")" != "$want" ]; then
+  echo "setup: installing edgeagent[${EDGEAGENT_EXTRAS:-test}] into .venv" >&2
+  .venv/bin/python -m pip install -q --upgrade pip >/dev/null
+  .venv/bin/python -m pip install -q -e ".[${EDGEAGENT_EXTRAS:-test}]"
+  echo "$want" > "$stamp"
+fi
