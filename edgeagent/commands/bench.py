@@ -1,18 +1,28 @@
-"""edgeagent bench: reproducible benchmarks that print figures."""
+"""edgeagent bench: reproducible benchmarks that print figures.
+
+Each benchmark is a module ``edgeagent/bench/<name>.py`` with ``HELP``, ``configure(parser)`` and
+``run(args) -> int`` (heavy imports inside ``run``).
+"""
 
 from __future__ import annotations
 
 import argparse
+import importlib
 
-from edgeagent.errors import NotImplementedYet
+HELP = "benchmarks that print figures: registration (the paper's Table 1), retrieval, pointmap, sim, survey, pipeline, soak"
 
-HELP = "benchmarks: registration (the paper's Table 1), pipeline, soak"
+#: Benchmark names, each a module in edgeagent/bench/.
+BENCHES = ("registration", "retrieval", "pointmap", "sim", "survey", "pipeline", "soak")
 
 
 def configure(p: argparse.ArgumentParser) -> None:
-    p.add_argument("which", choices=["registration", "pipeline", "soak"])
-    p.add_argument("--json", metavar="FILE", help="also write the figures as JSON")
+    sub = p.add_subparsers(dest="bench", metavar="BENCH", required=True)
+    for name in BENCHES:
+        module = importlib.import_module(f"edgeagent.bench.{name}")
+        b = sub.add_parser(name, help=module.HELP, description=module.HELP)
+        module.configure(b)
+        b.set_defaults(_bench=module)
 
 
 def main(args: argparse.Namespace) -> int:
-    raise NotImplementedYet(f"edgeagent bench {args.which}")
+    return int(args._bench.run(args) or 0)
