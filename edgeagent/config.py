@@ -256,7 +256,8 @@ def _convert(tp: Any, value: Any, path: str, problems: list[str]) -> Any:
     elif origin is tuple:
         item_tp = typing.get_args(tp)[0]
         if isinstance(value, list):
-            return tuple(_convert(item_tp, v, f"{path}[{i}]", problems) for i, v in enumerate(value))
+            items = (_convert(item_tp, v, f"{path}[{i}]", problems) for i, v in enumerate(value))
+            return tuple(item for item in items if item is not None)  # bad items are already reported
     elif origin in (typing.Union, types.UnionType):
         raise TypeError(f"unsupported config type {tp}")
     elif dataclasses.is_dataclass(tp):

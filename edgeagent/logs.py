@@ -10,13 +10,25 @@ from edgeagent.redact import RedactingFilter
 __all__ = ["setup_logging"]
 
 
+class _StderrHandler(logging.StreamHandler):
+    """Writes to whatever ``sys.stderr`` is now (tests and the TUI replace it)."""
+
+    @property  # type: ignore[override]
+    def stream(self):
+        return sys.stderr
+
+    @stream.setter
+    def stream(self, _value) -> None:
+        pass
+
+
 def setup_logging(level: str = "INFO") -> None:
     """Send ``edgeagent`` logs to stderr; no colour codes (journald reads plain text)."""
     root = logging.getLogger("edgeagent")
     for handler in list(root.handlers):
         if getattr(handler, "_edgeagent", False):
             root.removeHandler(handler)
-    handler = logging.StreamHandler(sys.stderr)
+    handler = _StderrHandler()
     handler._edgeagent = True  # type: ignore[attr-defined]
     # journald adds its own timestamps; a TTY user wants them.
     fmt = "%(asctime)s %(levelname)s %(name)s: %(message)s" if sys.stderr.isatty() else "%(levelname)s %(name)s: %(message)s"

@@ -165,6 +165,7 @@ def test_world_readable_config_with_password_warns(tmp_path, caplog):
     path = tmp_path / "site.toml"
     path.write_text(CAMERA)
     os.chmod(path, 0o644)
+    logging.getLogger("edgeagent").addHandler(caplog.handler)  # the edgeagent tree does not propagate
     with caplog.at_level(logging.WARNING, logger="edgeagent"):
         load_config(path)
     assert any("readable by other users" in r.getMessage() for r in caplog.records)
@@ -174,6 +175,7 @@ def test_world_readable_config_with_password_warns(tmp_path, caplog):
         load_config(path)
     assert not caplog.records
     assert all(SECRET not in r.getMessage() for r in caplog.records)
+    logging.getLogger("edgeagent").removeHandler(caplog.handler)
 
 
 def test_database_path_default_and_override():
