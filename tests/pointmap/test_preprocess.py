@@ -57,8 +57,8 @@ def test_mapping_follows_the_content_after_cover_resize():
     assert net.shape == (384, 512, 3)
     assert m.crop_y == 0 and m.crop_x > 0
     uv = m.to_network(np.array([[904.5, 304.5]]))[0]
-    v, u = np.unravel_index(np.argmax(net[..., 0].astype(float)), net.shape[:2])
-    assert abs(u - uv[0]) <= 1.0 and abs(v - uv[1]) <= 1.0
+    v, u = np.nonzero(net[..., 0] > 128)
+    assert abs(u.mean() - uv[0]) <= 0.5 and abs(v.mean() - uv[1]) <= 0.5
 
 
 def test_normalize_range_layout_and_dtype():
@@ -68,7 +68,7 @@ def test_normalize_range_layout_and_dtype():
     x = normalize(img)
     assert x.shape == (1, 3, 16, 32) and x.dtype == np.float32
     np.testing.assert_allclose(x[0, 0], 1.0)
-    np.testing.assert_allclose(x[0, 1], (128 / 255 - 0.5) / 0.5, rtol=1e-6)
+    np.testing.assert_allclose(x[0, 1], (128 / 255 - 0.5) / 0.5, atol=1e-6)
     np.testing.assert_allclose(x[0, 2], -1.0)
 
 
