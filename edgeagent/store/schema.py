@@ -91,6 +91,17 @@ MIGRATIONS: tuple[str, ...] = (
         status TEXT                                   -- one-line summary (as sent to systemd STATUS=)
     );
     """,
+    # 2: per-camera pose baseline for pose_drift; index for retention by age
+    """
+    CREATE TABLE baselines (
+        camera TEXT PRIMARY KEY REFERENCES cameras(name) ON DELETE CASCADE,
+        time REAL NOT NULL,                           -- when the baseline was set
+        centre_x REAL NOT NULL, centre_y REAL NOT NULL, centre_z REAL NOT NULL,  -- site frame (m)
+        camera_rotation TEXT NOT NULL,                -- JSON 3x3, camera -> site
+        n_registrations INTEGER NOT NULL              -- ok registrations it was averaged from
+    );
+    CREATE INDEX registrations_time ON registrations(time);
+    """,
 )
 
 SCHEMA_VERSION = len(MIGRATIONS)

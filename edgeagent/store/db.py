@@ -1,0 +1,839 @@
+"""The one store module: every database write of edgeagent goes through :class:`Store` (DESIGN.md §6).
+
+One writer (the daemon) and any number of readers (dashboard, ``status``, ``export``) share one SQLite
+file in WAL mode: readers see a consistent snapshot and never block the writer. Each write is one
+transaction (``BEGIN IMMEDIATE`` … ``COMMIT``), so a crash (even ``kill -9``) leaves either all of it or
+none of it: in particular a cloud BLOB is written in the same transaction as its registration row.
+
+Times are UNIX seconds (UTC, float); coordinates in the site frame (metres, z up).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import math
+import os
+import sqlite3
+import threading
+import time as _time
+from collections.abc import Iterator, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+from urllib.parse import quote
+
+import numpy as np
+
+from edgeagent.errors import StoreError
+from edgeagent.redact import mask_url, redact
+from edgeagent.store import retention as _retention
+from edgeagent.store.blobs import decode_cloud, encode_cloud
+from edgeagent.store.schema import MIGRATIONS, SCHEMA_VERSION
+
+__all__ = [
+    "Store",
+    "Alarm",
+    "Baseline",
+    "CameraRow",
+    "CameraState",
+    "Cloud",
+    "RegistrationRow",
+    "RetentionReport",
+    "SEVERITIES",
+]
+
+SEVERITIES = ("info", "warning", "critical")
+CAMERA_STATES = ("live", "reconnecting", "down", "disabled")
+
+#: camera_state columns that ``set_camera_state`` accepts as keyword fields.
+_STATE_FIELDS = (
+    "last_frame_time",
+    "fps",
+    "frames",
+    "rejected_frames",
+    "reconnects",
+    "reconnects_1h",
+    "stalls_1h",
+    "quality",
+    "last_error",
+)
+
+_BUSY_TIMEOUT_MS = 10_000
+
+
+# --------------------------------------------------------------------------------------------- records
+
+
+@dataclass(frozen=True)
+class CameraRow:
+    """A row of ``cameras``: the URL is stored with its password masked."""
+
+    name: str
+    url_masked: str
+    mount: str
+    enabled: bool
+
+
+@dataclass(frozen=True)
+class CameraState:
+    """A row of ``camera_state`` (the capture heartbeat); times UNIX seconds."""
+
+    camera: str
+    state: str
+    last_frame_time: float | None
+    fps: float | None
+    frames: int
+    rejected_frames: int
+    reconnects: int
+    reconnects_1h: int
+    stalls_1h: int
+    quality: str | None
+    last_error: str | None
+    updated: float
+
+
+@dataclass(frozen=True)
+class RegistrationRow:
+    """A row of ``registrations`` with its JSON columns decoded.
+
+    ``world_from_camera`` is the 4x4 camera -> site transform (None unless ok); ``centre`` the camera
+    centre in the site frame (m); ``yaw/pitch/roll_deg`` as :func:`edgeagent.geometry.yaw_pitch_roll_deg`.
+    ``has_cloud`` says whether its cloud is still stored (retention keeps the newest N per camera).
+    """
+
+    id: int
+    time: float
+    camera: str
+    survey_image: str | None
+    method: str
+    simulated: bool
+    status: str
+    reason: str | None
+    n_matches: int | None
+    n_pairs: int | None
+    n_inliers: int | None
+    inlier_ratio: float | None
+    inlier_rmse_m: float | None
+    scale: float | None
+    scale_spread: float | None
+    world_from_camera: np.ndarray | None
+    centre: np.ndarray | None
+    yaw_deg: float | None
+    pitch_deg: float | None
+    roll_deg: float | None
+    timings_ms: dict[str, float]
+    extras: dict[str, Any]
+    has_cloud: bool
+
+    @property
+    def ok(self) -> bool:
+        return self.status == "ok"
+
+
+@dataclass(frozen=True)
+class Cloud:
+    """A stored cloud: site-frame xyz float32 (N,3) metres, rgb uint8 (N,3)."""
+
+    registration_id: int
+    camera: str
+    time: float
+    xyz: np.ndarray
+    rgb: np.ndarray
+
+    @property
+    def point_count(self) -> int:
+        return len(self.xyz)
+
+
+@dataclass(frozen=True)
+class Alarm:
+    """A row of ``alarms``; ``camera`` is None for agent-wide alarms (``store_failing``)."""
+
+    id: int
+    camera: str | None
+    kind: str
+    severity: str
+    raised: float
+    cleared: float | None
+    message: str
+    acknowledged: float | None
+
+    @property
+    def active(self) -> bool:
+        return self.cleared is None
+
+
+@dataclass(frozen=True)
+class Baseline:
+    """A camera's reference pose for ``pose_drift``: centre (3,) site frame (m), rotation camera -> site."""
+
+    camera: str
+    time: float
+    centre: np.ndarray
+    rotation: np.ndarray
+    n_registrations: int
+
+
+@dataclass(frozen=True)
+class RetentionReport:
+    """What :meth:`Store.apply_retention` deleted (ids), and the cut-off time it used."""
+
+    cutoff: float
+    cloud_ids: tuple[int, ...]
+    registration_ids: tuple[int, ...]
+    alarm_ids: tuple[int, ...]
+
+    def as_dict(self) -> dict[str, Any]:
+        return {
+            "cutoff": self.cutoff,
+            "clouds": len(self.cloud_ids),
+            "registrations": len(self.registration_ids),
+            "alarms": len(self.alarm_ids),
+        }
+
+
+# --------------------------------------------------------------------------------------------- helpers
+
+
+def _json_default(value: Any) -> Any:
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, Path):
+        return str(value)
+    raise TypeError(f"cannot store {type(value).__name__} as JSON")
+
+
+def _finite(value: Any) -> Any:
+    """Replace NaN/inf (not valid JSON) by None, recursively."""
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, dict):
+        return {str(k): _finite(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_finite(v) for v in value]
+    return value
+
+
+def _dumps(value: Any) -> str:
+    # Round-trip through the default hook first so numpy values become floats we can sanitise.
+    return json.dumps(_finite(json.loads(json.dumps(value, default=_json_default))), allow_nan=False)
+
+
+def _opt_float(value: Any) -> float | None:
+    if value is None:
+        return None
+    v = float(value)
+    return v if math.isfinite(v) else None
+
+
+def _opt_int(value: Any) -> int | None:
+    return None if value is None else int(value)
+
+
+def _explain(exc: sqlite3.Error, path: Path, doing: str) -> StoreError:
+    """Turn a sqlite3 error into a StoreError a user can act on (names the file and the remedy)."""
+    name = getattr(exc, "sqlite_errorname", "") or ""
+    text = str(exc)
+    if name.startswith("SQLITE_FULL") or "disk is full" in text:
+        hint = "the disk (or the database's page limit) is full: free space or lower storage.keep_clouds / keep_days"
+    elif name.startswith(("SQLITE_BUSY", "SQLITE_LOCKED")) or "locked" in text:
+        hint = (
+            f"the database is locked by another writer for more than {_BUSY_TIMEOUT_MS // 1000} s: "
+            "is a second edgeagent daemon running on this file?"
+        )
+    elif name.startswith(("SQLITE_CORRUPT", "SQLITE_NOTADB")) or "malformed" in text or "not a database" in text:
+        hint = f"the file is corrupt or not an edgeagent database: move it aside (mv {path} {path}.corrupt) and restart"
+    elif name.startswith("SQLITE_READONLY") or "readonly" in text:
+        hint = "the database is read-only here: check the file's owner and permissions (or open it with readonly=False)"
+    elif name.startswith("SQLITE_CANTOPEN") or "unable to open" in text:
+        hint = "cannot open the file: check that its folder exists and is writable by this user"
+    elif name.startswith("SQLITE_IOERR") or "I/O error" in text:
+        hint = "disk I/O error: check the disk (dmesg) and free space"
+    elif name.startswith("SQLITE_CONSTRAINT") or isinstance(exc, sqlite3.IntegrityError):
+        hint = "a constraint failed (unknown camera? call upsert_camera first)"
+    else:
+        hint = "unexpected SQLite error"
+    return StoreError(redact(f"{path}: {doing} failed: {text} ({hint})"))
+
+
+def _split_sql(script: str) -> list[str]:
+    """Split a migration script into statements (so that they can run inside one transaction)."""
+    statements: list[str] = []
+    buf = ""
+    for line in script.splitlines(keepends=True):
+        buf += line
+        if sqlite3.complete_statement(buf):
+            if buf.strip():
+                statements.append(buf.strip())
+            buf = ""
+    if buf.strip().strip(";").strip():
+        statements.append(buf.strip())
+    return statements
+
+
+def _camera_pose(result: Any) -> tuple[np.ndarray | None, np.ndarray | None]:
+    """Camera centre (3,) and rotation camera -> site (3,3) of a result, from its fields or its matrix."""
+    centre = result.camera_centre
+    rotation = result.camera_rotation
+    m = result.world_from_camera
+    if m is not None and (centre is None or rotation is None):
+        from edgeagent.geometry import sim3_parts
+
+        _, r, t = sim3_parts(np.asarray(m, dtype=np.float64))
+        centre = t if centre is None else centre
+        rotation = r if rotation is None else rotation
+    centre = None if centre is None else np.asarray(centre, dtype=np.float64).reshape(3)
+    rotation = None if rotation is None else np.asarray(rotation, dtype=np.float64).reshape(3, 3)
+    return centre, rotation
+
+
+# --------------------------------------------------------------------------------------------- store
+
+
+class Store:
+    """The edgeagent database: open with :meth:`Store.open`, close with :meth:`close` (or ``with``).
+
+    Thread-safe: one connection guarded by a lock, so the agent's jobs can share one writer.
+    Every write raises :class:`~edgeagent.errors.StoreError` naming the file and what to do.
+    """
+
+    def __init__(self, conn: sqlite3.Connection, path: Path, readonly: bool):
+        self._conn = conn
+        self.path = path
+        self.readonly = readonly
+        self._lock = threading.RLock()
+
+    # ------------------------------------------------------------------ open / close
+
+    @classmethod
+    def open(
+        cls,
+        path: str | os.PathLike[str],
+        readonly: bool = False,
+        *,
+        integrity_check: bool | None = None,
+        busy_timeout_ms: int = _BUSY_TIMEOUT_MS,
+    ) -> Store:
+        """Open (and for a writer create and migrate) the database at ``path``.
+
+        Writers: WAL, ``synchronous=NORMAL`` (crash-safe for process crashes; a power cut may lose the
+        last transactions but never corrupts), foreign keys on, migrations applied, and ``PRAGMA
+        integrity_check`` run unless ``integrity_check=False`` (a short-lived writer such as the
+        dashboard acknowledging an alarm skips it). Readers (``readonly=True``) need an existing database
+        at the current schema version and never write.
+        """
+        p = Path(path)
+        if integrity_check is None:
+            integrity_check = not readonly
+        if readonly:
+            if not p.exists():
+                raise StoreError(f"{p}: no database here (has `edgeagent run` started on this site yet?)")
+            uri = f"file:{quote(str(p.resolve()))}?mode=ro"
+            try:
+                conn = sqlite3.connect(uri, uri=True, isolation_level=None, check_same_thread=False, timeout=busy_timeout_ms / 1000)
+            except sqlite3.Error as exc:
+                raise _explain(exc, p, "opening the database read-only") from None
+        else:
+            if not p.parent.exists():
+                raise StoreError(f"{p}: folder {p.parent} does not exist (create it, or set storage.database)")
+            try:
+                conn = sqlite3.connect(str(p), isolation_level=None, check_same_thread=False, timeout=busy_timeout_ms / 1000)
+            except sqlite3.Error as exc:
+                raise _explain(exc, p, "opening the database") from None
+        store = cls(conn, p, readonly)
+        try:
+            store._setup(busy_timeout_ms, integrity_check)
+        except StoreError:
+            conn.close()
+            raise
+        except sqlite3.Error as exc:
+            conn.close()
+            raise _explain(exc, p, "opening the database") from None
+        return store
+
+    def _setup(self, busy_timeout_ms: int, integrity_check: bool) -> None:
+        c = self._conn
+        c.execute(f"PRAGMA busy_timeout = {int(busy_timeout_ms)}")
+        c.execute("PRAGMA foreign_keys = ON")
+        if self.readonly:
+            c.execute("PRAGMA query_only = ON")
+        else:
+            fresh = c.execute("SELECT count(*) FROM sqlite_master").fetchone()[0] == 0
+            if fresh:
+                # Must precede the first table; lets retention hand freed pages back to the disk.
+                c.execute("PRAGMA auto_vacuum = INCREMENTAL")
+            mode = c.execute("PRAGMA journal_mode = WAL").fetchone()[0]
+            if str(mode).lower() != "wal":
+                raise StoreError(f"{self.path}: cannot switch the database to WAL mode (got {mode!r}); is the folder on a network file system?")
+            c.execute("PRAGMA synchronous = NORMAL")
+            c.execute("PRAGMA journal_size_limit = 67108864")
+        if integrity_check:
+            rows = [r[0] for r in c.execute("PRAGMA integrity_check").fetchall()]
+            if rows != ["ok"]:
+                shown = "; ".join(rows[:3])
+                raise StoreError(
+                    f"{self.path}: integrity check failed ({shown}): move the file aside "
+                    f"(mv {self.path} {self.path}.corrupt) and restart; the daemon creates a new database"
+                )
+        if self.readonly:
+            version = self.schema_version()
+            if version != SCHEMA_VERSION:
+                newer = version > SCHEMA_VERSION
+                raise StoreError(
+                    f"{self.path}: database schema version {version}, this edgeagent reads {SCHEMA_VERSION}: "
+                    + ("upgrade edgeagent" if newer else "start the daemon (`edgeagent run`) once to migrate it")
+                )
+        else:
+            self._migrate()
+
+    def close(self) -> None:
+        """Close the connection (a writer checkpoints the WAL first)."""
+        with self._lock:
+            if not self.readonly:
+                with contextlib.suppress(sqlite3.Error):
+                    self._conn.execute("PRAGMA wal_checkpoint(TRUNCATE)")
+            self._conn.close()
+
+    def __enter__(self) -> Store:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    # ------------------------------------------------------------------ transactions and migrations
+
+    @contextlib.contextmanager
+    def _write(self, doing: str) -> Iterator[sqlite3.Connection]:
+        """One write transaction; any SQLite error rolls it back and becomes a StoreError."""
+        if self.readonly:
+            raise StoreError(f"{self.path}: {doing}: this store was opened read-only")
+        with self._lock:
+            c = self._conn
+            try:
+                c.execute("BEGIN IMMEDIATE")
+            except sqlite3.Error as exc:
+                raise _explain(exc, self.path, doing) from None
+            try:
+                yield c
+                c.execute("COMMIT")
+            except BaseException as exc:
+                with contextlib.suppress(sqlite3.Error):
+                    c.execute("ROLLBACK")
+                if isinstance(exc, sqlite3.Error):
+                    raise _explain(exc, self.path, doing) from None
+                raise
+
+    def _read(self, sql: str, params: Sequence[Any] = ()) -> list[dict[str, Any]]:
+        with self._lock:
+            try:
+                cur = self._conn.execute(sql, params)
+                cols = [d[0] for d in cur.description]
+                return [dict(zip(cols, row, strict=True)) for row in cur.fetchall()]
+            except sqlite3.Error as exc:
+                raise _explain(exc, self.path, "reading") from None
+
+    def schema_version(self) -> int:
+        """The highest migration applied (0 for an empty database)."""
+        with self._lock:
+            exists = self._conn.execute(
+                "SELECT 1 FROM sqlite_master WHERE type = 'table' AND name = 'schema_version'"
+            ).fetchone()
+            if not exists:
+                return 0
+            row = self._conn.execute("SELECT max(version) FROM schema_version").fetchone()
+            return int(row[0] or 0)
+
+    def _migrate(self) -> None:
+        version = self.schema_version()
+        if version > SCHEMA_VERSION:
+            raise StoreError(f"{self.path}: database schema version {version} is newer than this edgeagent ({SCHEMA_VERSION}): upgrade edgeagent")
+        for number in range(version + 1, SCHEMA_VERSION + 1):
+            with self._write(f"applying schema migration {number}") as c:
+                c.execute("CREATE TABLE IF NOT EXISTS schema_version (version INTEGER PRIMARY KEY, applied REAL NOT NULL)")
+                for statement in _split_sql(MIGRATIONS[number - 1]):
+                    c.execute(statement)
+                c.execute("INSERT INTO schema_version (version, applied) VALUES (?, ?)", (number, _time.time()))
+
+    # ------------------------------------------------------------------ cameras
+
+    def upsert_camera(self, cam: Any) -> None:
+        """Insert or update a camera from its :class:`~edgeagent.config.CameraConfig` (URL stored masked)."""
+        with self._write(f"saving camera {cam.name!r}") as c:
+            c.execute(
+                "INSERT INTO cameras (name, url_masked, mount, enabled) VALUES (?, ?, ?, ?) "
+                "ON CONFLICT(name) DO UPDATE SET url_masked = excluded.url_masked, mount = excluded.mount, "
+                "enabled = excluded.enabled",
+                (cam.name, mask_url(cam.url), cam.mount, int(bool(cam.enabled))),
+            )
+
+    def set_camera_state(self, name: str, state: str, *, updated: float | None = None, **fields: Any) -> None:
+        """Upsert the camera's stream state (``live``, ``reconnecting``, ``down``, ``disabled``).
+
+        ``fields`` are ``camera_state`` columns: last_frame_time, fps, frames, rejected_frames, reconnects,
+        reconnects_1h, stalls_1h, quality, last_error (masked before it is stored). Columns not given keep
+        their stored value.
+        """
+        if state not in CAMERA_STATES:
+            raise StoreError(f"{self.path}: camera {name!r}: state {state!r} is not one of {', '.join(CAMERA_STATES)}")
+        unknown = sorted(set(fields) - set(_STATE_FIELDS))
+        if unknown:
+            raise StoreError(f"{self.path}: camera_state has no column(s) {', '.join(unknown)} (known: {', '.join(_STATE_FIELDS)})")
+        if fields.get("last_error") is not None:
+            fields["last_error"] = redact(str(fields["last_error"]))
+        cols = ["camera", "state", "updated", *fields]
+        values = [name, state, _time.time() if updated is None else float(updated), *fields.values()]
+        sets = ", ".join(f"{k} = excluded.{k}" for k in cols[1:])
+        with self._write(f"saving the state of camera {name!r}") as c:
+            c.execute(
+                f"INSERT INTO camera_state ({', '.join(cols)}) VALUES ({', '.join('?' * len(cols))}) "
+                f"ON CONFLICT(camera) DO UPDATE SET {sets}",
+                values,
+            )
+
+    def cameras(self) -> list[CameraRow]:
+        """Every camera, by name."""
+        rows = self._read("SELECT name, url_masked, mount, enabled FROM cameras ORDER BY name")
+        return [CameraRow(r["name"], r["url_masked"], r["mount"], bool(r["enabled"])) for r in rows]
+
+    def camera_states(self) -> dict[str, CameraState]:
+        """The stream state of every camera that has reported one, by camera name."""
+        rows = self._read("SELECT * FROM camera_state ORDER BY camera")
+        return {r["camera"]: CameraState(**r) for r in rows}
+
+    # ------------------------------------------------------------------ registrations and clouds
+
+    def add_registration(self, camera: str, result: Any, time: float | None = None) -> int:
+        """Store one :class:`~edgeagent.registration.result.RegistrationResult`; return its id.
+
+        The row and (when the result is ok and has points) its cloud BLOB go in one transaction, so a
+        crash leaves both or neither. ``time`` (UNIX s) defaults to now.
+        """
+        t = _time.time() if time is None else float(time)
+        centre, rotation = _camera_pose(result)
+        ypr: tuple[float | None, ...] = (None, None, None)
+        if rotation is not None:
+            from edgeagent.geometry import yaw_pitch_roll_deg
+
+            ypr = yaw_pitch_roll_deg(rotation)
+        m = result.world_from_camera
+        row = (
+            t,
+            camera,
+            result.survey_image,
+            result.method,
+            int(bool(result.simulated)),
+            result.status,
+            result.reason or None,
+            _opt_int(result.n_matches),
+            _opt_int(result.n_pairs),
+            _opt_int(result.n_inliers),
+            _opt_float(result.inlier_ratio),
+            _opt_float(result.inlier_rmse_m),
+            _opt_float(result.scale),
+            _opt_float(result.scale_spread),
+            None if m is None else _dumps(np.asarray(m, dtype=np.float64)),
+            *((None, None, None) if centre is None else (float(v) for v in centre)),
+            *(None if v is None else float(v) for v in ypr),
+            _dumps(result.timings_ms or {}),
+            _dumps(result.extras or {}),
+        )
+        xyz = np.asarray(result.cloud_xyz).reshape(-1, 3)
+        with_cloud = result.ok and len(xyz) > 0
+        if with_cloud:
+            blob = encode_cloud(xyz, result.cloud_rgb)
+            lo = xyz.min(axis=0).astype(float)
+            hi = xyz.max(axis=0).astype(float)
+        with self._write(f"saving a registration of camera {camera!r}") as c:
+            cur = c.execute(
+                "INSERT INTO registrations (time, camera, survey_image, method, simulated, status, reason, "
+                "n_matches, n_pairs, n_inliers, inlier_ratio, inlier_rmse_m, scale, scale_spread, "
+                "world_from_camera, centre_x, centre_y, centre_z, yaw_deg, pitch_deg, roll_deg, timings_ms, extras) "
+                "VALUES (" + ", ".join("?" * 23) + ")",
+                row,
+            )
+            rid = int(cur.lastrowid)
+            if with_cloud:
+                c.execute(
+                    "INSERT INTO clouds (registration_id, camera, time, point_count, min_x, min_y, min_z, "
+                    "max_x, max_y, max_z, data) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
+                    (rid, camera, t, len(xyz), *lo, *hi, blob),
+                )
+        return rid
+
+    _REG_SELECT = (
+        "SELECT r.*, EXISTS (SELECT 1 FROM clouds c WHERE c.registration_id = r.id) AS has_cloud "
+        "FROM registrations r"
+    )
+
+    @staticmethod
+    def _registration(r: dict[str, Any]) -> RegistrationRow:
+        m = r["world_from_camera"]
+        centre = None if r["centre_x"] is None else np.array([r["centre_x"], r["centre_y"], r["centre_z"]])
+        return RegistrationRow(
+            id=r["id"],
+            time=r["time"],
+            camera=r["camera"],
+            survey_image=r["survey_image"],
+            method=r["method"],
+            simulated=bool(r["simulated"]),
+            status=r["status"],
+            reason=r["reason"],
+            n_matches=r["n_matches"],
+            n_pairs=r["n_pairs"],
+            n_inliers=r["n_inliers"],
+            inlier_ratio=r["inlier_ratio"],
+            inlier_rmse_m=r["inlier_rmse_m"],
+            scale=r["scale"],
+            scale_spread=r["scale_spread"],
+            world_from_camera=None if m is None else np.array(json.loads(m), dtype=np.float64),
+            centre=centre,
+            yaw_deg=r["yaw_deg"],
+            pitch_deg=r["pitch_deg"],
+            roll_deg=r["roll_deg"],
+            timings_ms=json.loads(r["timings_ms"] or "{}"),
+            extras=json.loads(r["extras"] or "{}"),
+            has_cloud=bool(r["has_cloud"]),
+        )
+
+    def recent_registrations(self, camera: str | None = None, n: int = 50, *, since: float | None = None) -> list[RegistrationRow]:
+        """The newest ``n`` registrations (of ``camera``, or of all cameras), newest first."""
+        where, params = [], []
+        if camera is not None:
+            where.append("r.camera = ?")
+            params.append(camera)
+        if since is not None:
+            where.append("r.time >= ?")
+            params.append(float(since))
+        sql = self._REG_SELECT + (" WHERE " + " AND ".join(where) if where else "") + " ORDER BY r.time DESC, r.id DESC LIMIT ?"
+        return [self._registration(r) for r in self._read(sql, [*params, int(n)])]
+
+    def registration(self, registration_id: int) -> RegistrationRow | None:
+        """One registration by id, or None."""
+        rows = self._read(self._REG_SELECT + " WHERE r.id = ?", [int(registration_id)])
+        return self._registration(rows[0]) if rows else None
+
+    def cloud(self, registration_id: int) -> Cloud | None:
+        """The cloud of a registration, or None if it has none (not ok, or removed by retention)."""
+        rows = self._read("SELECT registration_id, camera, time, point_count, data FROM clouds WHERE registration_id = ?", [int(registration_id)])
+        if not rows:
+            return None
+        return self._cloud(rows[0])
+
+    def _cloud(self, r: dict[str, Any]) -> Cloud:
+        try:
+            xyz, rgb = decode_cloud(r["data"], r["point_count"])
+        except ValueError as exc:
+            raise StoreError(f"{self.path}: cloud of registration {r['registration_id']}: {exc}") from None
+        return Cloud(r["registration_id"], r["camera"], r["time"], xyz, rgb)
+
+    def latest_cloud(self, camera: str) -> Cloud | None:
+        """The newest stored cloud of ``camera``, or None."""
+        rows = self._read(
+            "SELECT registration_id, camera, time, point_count, data FROM clouds WHERE camera = ? "
+            "ORDER BY time DESC, registration_id DESC LIMIT 1",
+            [camera],
+        )
+        return self._cloud(rows[0]) if rows else None
+
+    def clouds(self, camera: str | None = None, since: float | None = None, until: float | None = None) -> list[Cloud]:
+        """Stored clouds (optionally of one camera, within ``[since, until]`` UNIX s), oldest first."""
+        where, params = [], []
+        if camera is not None:
+            where.append("camera = ?")
+            params.append(camera)
+        if since is not None:
+            where.append("time >= ?")
+            params.append(float(since))
+        if until is not None:
+            where.append("time <= ?")
+            params.append(float(until))
+        sql = "SELECT registration_id, camera, time, point_count, data FROM clouds"
+        sql += (" WHERE " + " AND ".join(where) if where else "") + " ORDER BY time, registration_id"
+        return [self._cloud(r) for r in self._read(sql, params)]
+
+    # ------------------------------------------------------------------ agent heartbeat
+
+    def beat(self, pid: int, version: str, config_hash: str | None, site_name: str | None, status: str, *, time: float | None = None) -> None:
+        """Record the daemon's heartbeat; ``started`` is reset whenever the pid changes (a new daemon)."""
+        t = _time.time() if time is None else float(time)
+        with self._write("saving the agent heartbeat") as c:
+            c.execute(
+                "INSERT INTO agent (id, pid, version, started, last_beat, config_hash, site_name, status) "
+                "VALUES (1, ?, ?, ?, ?, ?, ?, ?) ON CONFLICT(id) DO UPDATE SET "
+                "started = CASE WHEN agent.pid = excluded.pid THEN agent.started ELSE excluded.started END, "
+                "pid = excluded.pid, version = excluded.version, last_beat = excluded.last_beat, "
+                "config_hash = excluded.config_hash, site_name = excluded.site_name, status = excluded.status",
+                (int(pid), version, t, t, config_hash, site_name, redact(status)),
+            )
+
+    def agent(self) -> dict[str, Any] | None:
+        """The heartbeat row (pid, version, started, last_beat, config_hash, site_name, status) or None."""
+        rows = self._read("SELECT pid, version, started, last_beat, config_hash, site_name, status FROM agent WHERE id = 1")
+        return rows[0] if rows else None
+
+    # ------------------------------------------------------------------ alarms
+
+    def raise_alarm(
+        self,
+        kind: str,
+        message: str,
+        *,
+        camera: str | None = None,
+        severity: str = "warning",
+        time: float | None = None,
+    ) -> int:
+        """Raise an alarm; if one of this kind is already active for this camera, update its message.
+
+        Returns the alarm id. ``camera`` None means agent-wide (``store_failing``).
+        """
+        if severity not in SEVERITIES:
+            raise StoreError(f"{self.path}: alarm severity {severity!r} is not one of {', '.join(SEVERITIES)}")
+        t = _time.time() if time is None else float(time)
+        with self._write(f"raising alarm {kind}") as c:
+            row = c.execute(
+                "SELECT id FROM alarms WHERE cleared IS NULL AND kind = ? AND camera IS ?", (kind, camera)
+            ).fetchone()
+            if row:
+                c.execute("UPDATE alarms SET message = ?, severity = ? WHERE id = ?", (redact(message), severity, row[0]))
+                return int(row[0])
+            cur = c.execute(
+                "INSERT INTO alarms (camera, kind, severity, raised, message) VALUES (?, ?, ?, ?, ?)",
+                (camera, kind, severity, t, redact(message)),
+            )
+            return int(cur.lastrowid)
+
+    def clear_alarm(self, kind: str, *, camera: str | None = None, time: float | None = None) -> int | None:
+        """Clear the active alarm of ``kind`` for ``camera``; return its id, or None if none was active."""
+        t = _time.time() if time is None else float(time)
+        with self._write(f"clearing alarm {kind}") as c:
+            row = c.execute(
+                "SELECT id FROM alarms WHERE cleared IS NULL AND kind = ? AND camera IS ?", (kind, camera)
+            ).fetchone()
+            if not row:
+                return None
+            c.execute("UPDATE alarms SET cleared = ? WHERE id = ?", (t, row[0]))
+            return int(row[0])
+
+    def acknowledge_alarm(self, alarm_id: int, *, time: float | None = None) -> bool:
+        """Mark an alarm acknowledged (it stays active until its condition clears); False if no such alarm."""
+        t = _time.time() if time is None else float(time)
+        with self._write(f"acknowledging alarm {alarm_id}") as c:
+            cur = c.execute("UPDATE alarms SET acknowledged = ? WHERE id = ? AND acknowledged IS NULL", (t, int(alarm_id)))
+            if cur.rowcount:
+                return True
+            return c.execute("SELECT 1 FROM alarms WHERE id = ?", (int(alarm_id),)).fetchone() is not None
+
+    def active_alarms(self, camera: str | None = None) -> list[Alarm]:
+        """Alarms not cleared yet (of one camera, or all, agent-wide included), newest first."""
+        if camera is None:
+            rows = self._read("SELECT * FROM alarms WHERE cleared IS NULL ORDER BY raised DESC, id DESC")
+        else:
+            rows = self._read("SELECT * FROM alarms WHERE cleared IS NULL AND camera = ? ORDER BY raised DESC, id DESC", [camera])
+        return [Alarm(**r) for r in rows]
+
+    def alarms(self, n: int = 100, *, since: float | None = None) -> list[Alarm]:
+        """The newest ``n`` alarms, active or not, newest first."""
+        if since is None:
+            rows = self._read("SELECT * FROM alarms ORDER BY raised DESC, id DESC LIMIT ?", [int(n)])
+        else:
+            rows = self._read("SELECT * FROM alarms WHERE raised >= ? ORDER BY raised DESC, id DESC LIMIT ?", [float(since), int(n)])
+        return [Alarm(**r) for r in rows]
+
+    # ------------------------------------------------------------------ baselines (pose_drift)
+
+    def set_baseline(self, camera: str, centre: np.ndarray, rotation: np.ndarray, *, n_registrations: int = 1, time: float | None = None) -> None:
+        """Set the camera's reference pose: centre (3,) site frame (m), rotation camera -> site (3,3)."""
+        t = _time.time() if time is None else float(time)
+        c3 = np.asarray(centre, dtype=np.float64).reshape(3)
+        r = np.asarray(rotation, dtype=np.float64).reshape(3, 3)
+        with self._write(f"saving the baseline of camera {camera!r}") as c:
+            c.execute(
+                "INSERT INTO baselines (camera, time, centre_x, centre_y, centre_z, camera_rotation, n_registrations) "
+                "VALUES (?, ?, ?, ?, ?, ?, ?) ON CONFLICT(camera) DO UPDATE SET time = excluded.time, "
+                "centre_x = excluded.centre_x, centre_y = excluded.centre_y, centre_z = excluded.centre_z, "
+                "camera_rotation = excluded.camera_rotation, n_registrations = excluded.n_registrations",
+                (camera, t, *map(float, c3), _dumps(r), int(n_registrations)),
+            )
+
+    def reset_baseline(self, camera: str) -> bool:
+        """Forget the camera's baseline (after it was moved on purpose); the next ok registrations set a new one."""
+        with self._write(f"resetting the baseline of camera {camera!r}") as c:
+            return c.execute("DELETE FROM baselines WHERE camera = ?", (camera,)).rowcount > 0
+
+    def baselines(self) -> dict[str, Baseline]:
+        """Every stored baseline, by camera name."""
+        out = {}
+        for r in self._read("SELECT * FROM baselines"):
+            out[r["camera"]] = Baseline(
+                r["camera"],
+                r["time"],
+                np.array([r["centre_x"], r["centre_y"], r["centre_z"]]),
+                np.array(json.loads(r["camera_rotation"]), dtype=np.float64),
+                r["n_registrations"],
+            )
+        return out
+
+    # ------------------------------------------------------------------ retention and maintenance
+
+    def apply_retention(self, keep_clouds: int, keep_days: float, now: float | None = None) -> RetentionReport:
+        """Delete what :func:`edgeagent.store.retention.plan_retention` selects, in one transaction.
+
+        Keeps the newest ``keep_clouds`` clouds per camera, registration metrics and cleared alarms for
+        ``keep_days`` days (a registration whose cloud is kept stays too). Freed pages go back to the disk
+        (incremental vacuum).
+        """
+        t = _time.time() if now is None else float(now)
+        cutoff = _retention.cutoff_time(t, keep_days)
+        with self._write("applying retention") as c:
+            clouds = c.execute("SELECT registration_id, camera, time FROM clouds").fetchall()
+            old_regs = c.execute("SELECT id, time FROM registrations WHERE time < ?", (cutoff,)).fetchall()
+            old_alarms = c.execute("SELECT id, cleared FROM alarms WHERE cleared IS NOT NULL AND cleared < ?", (cutoff,)).fetchall()
+            plan = _retention.plan_retention(clouds, old_regs, old_alarms, keep_clouds=keep_clouds, keep_days=keep_days, now=t)
+            for table, column, ids in (
+                ("clouds", "registration_id", plan.cloud_ids),
+                ("registrations", "id", plan.registration_ids),
+                ("alarms", "id", plan.alarm_ids),
+            ):
+                for start in range(0, len(ids), 500):
+                    chunk = ids[start : start + 500]
+                    c.execute(f"DELETE FROM {table} WHERE {column} IN ({', '.join('?' * len(chunk))})", chunk)
+        with self._lock, contextlib.suppress(sqlite3.Error):
+            self._conn.execute("PRAGMA incremental_vacuum")
+        return RetentionReport(cutoff, plan.cloud_ids, plan.registration_ids, plan.alarm_ids)
+
+    def checkpoint(self, mode: str = "TRUNCATE") -> tuple[int, int, int]:
+        """Copy the WAL into the database file (``PASSIVE``, ``FULL``, ``RESTART`` or ``TRUNCATE``).
+
+        Returns SQLite's ``(busy, wal_frames, checkpointed_frames)``; busy = 1 when a reader kept it from
+        finishing (it is retried at the next call).
+        """
+        if mode.upper() not in ("PASSIVE", "FULL", "RESTART", "TRUNCATE"):
+            raise StoreError(f"{self.path}: checkpoint mode {mode!r} is not PASSIVE, FULL, RESTART or TRUNCATE")
+        if self.readonly:
+            raise StoreError(f"{self.path}: checkpoint: this store was opened read-only")
+        with self._lock:
+            try:
+                row = self._conn.execute(f"PRAGMA wal_checkpoint({mode.upper()})").fetchone()
+            except sqlite3.Error as exc:
+                raise _explain(exc, self.path, "checkpointing the WAL") from None
+        return int(row[0]), int(row[1]), int(row[2])
+
+    def integrity_check(self) -> list[str]:
+        """``PRAGMA integrity_check`` rows: ``["ok"]`` when the file is sound."""
+        return [r["integrity_check"] for r in self._read("PRAGMA integrity_check")]
+
+    def query(self, sql: str, params: Sequence[Any] = ()) -> list[dict[str, Any]]:
+        """Run a read-only SQL query and return its rows as dicts (for status, export, tests)."""
+        if not sql.lstrip().upper().startswith(("SELECT", "WITH", "PRAGMA")):
+            raise StoreError(f"{self.path}: query() runs SELECT statements only; writes go through Store methods")
+        return self._read(sql, params)
+
+    def counts(self) -> dict[str, int]:
+        """Row counts of the main tables."""
+        return {
+            t: int(self._read(f"SELECT count(*) AS n FROM {t}")[0]["n"])
+            for t in ("cameras", "registrations", "clouds", "alarms")
+        }
