@@ -441,10 +441,12 @@ class Store:
             exists = self._conn.execute(
                 "SELECT 1 FROM sqlite_master WHERE type = 'table' AND name = 'schema_version'"
             ).fetchone()
+            # PRAGMA user_version mirrors it, for databases built straight from MIGRATIONS (test samples).
+            user_version = int(self._conn.execute("PRAGMA user_version").fetchone()[0])
             if not exists:
-                return 0
+                return user_version
             row = self._conn.execute("SELECT max(version) FROM schema_version").fetchone()
-            return int(row[0] or 0)
+            return max(int(row[0] or 0), user_version)
 
     def _migrate(self) -> None:
         version = self.schema_version()
@@ -456,6 +458,7 @@ class Store:
                 for statement in _split_sql(MIGRATIONS[number - 1]):
                     c.execute(statement)
                 c.execute("INSERT INTO schema_version (version, applied) VALUES (?, ?)", (number, _time.time()))
+                c.execute(f"PRAGMA user_version = {number}")
 
     # ------------------------------------------------------------------ cameras
 

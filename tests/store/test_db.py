@@ -173,3 +173,17 @@ def test_filled_fixture(filled_store):
     assert filled_store.agent()["last_beat"] == FILLED_NOW
     assert FILLED_PASSWORD not in filled_store.camera_states()["gate"].last_error
     assert filled_store.latest_cloud("gate").point_count == 40
+
+
+def test_database_built_from_migrations_is_recognised(tmp_path):
+    """A file made straight from MIGRATIONS with PRAGMA user_version (the dashboard's samples) opens as is."""
+    from edgeagent.store.schema import MIGRATIONS
+
+    path = tmp_path / "sample.db"
+    con = sqlite3.connect(path)
+    con.executescript(MIGRATIONS[0])
+    con.execute("PRAGMA user_version = 1")
+    con.close()
+    with Store.open(path) as s:
+        assert s.schema_version() == SCHEMA_VERSION
+        assert s.baselines() == {}
