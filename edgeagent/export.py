@@ -216,12 +216,17 @@ def _geokeys_vlr(laspy: Any, epsg: int) -> Any:
     # EPSG 4000-4999 are geographic 2D CRSs; everything else we expect on a site is projected (UTM, ...).
     geographic = 4000 <= epsg <= 4999
     vlr = GeoKeyDirectoryVlr()
-    vlr.geo_keys_header = GeoKeysHeaderStructs(1, 1, 0, 3)
-    vlr.geo_keys = [
-        GeoKeyEntryStruct(1024, 0, 1, 2 if geographic else 1),  # GTModelTypeGeoKey
-        GeoKeyEntryStruct(1025, 0, 1, 1),  # GTRasterTypeGeoKey: PixelIsArea
-        GeoKeyEntryStruct(2048 if geographic else 3072, 0, 1, epsg),  # Geographic/ProjectedCSTypeGeoKey
-    ]
+    vlr.geo_keys_header = GeoKeysHeaderStructs()
+    vlr.geo_keys = []
+    for key_id, value in (
+        (1024, 2 if geographic else 1),  # GTModelTypeGeoKey: geographic or projected
+        (1025, 1),  # GTRasterTypeGeoKey: PixelIsArea
+        (2048 if geographic else 3072, epsg),  # GeographicTypeGeoKey / ProjectedCSTypeGeoKey
+    ):
+        key = GeoKeyEntryStruct()
+        key.id, key.tiff_tag_location, key.count, key.value_offset = key_id, 0, 1, value
+        vlr.geo_keys.append(key)
+    vlr.geo_keys_header.number_of_keys = len(vlr.geo_keys)
     return vlr
 
 

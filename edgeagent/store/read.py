@@ -76,7 +76,8 @@ class CameraRow:
     """One camera as the dashboard shows it. ``None`` means "not known yet".
 
     Drift is the distance (m) and rotation angle (degrees) of the last ok registration's camera pose
-    from the camera's first ok registration still in the database (site frame).
+    from the camera's baseline (the monitor's ``baselines`` row; without one, the camera's first ok
+    registration still in the database), site frame.
     """
 
     name: str
@@ -269,6 +270,7 @@ class StoreReader:
         self.clock = clock
         self._con = _connect_ro(self.path)
         tables = {r[0] for r in self._con.execute("SELECT name FROM sqlite_master WHERE type = 'table'")}
+        self._has_baselines = "baselines" in tables
         missing = {"cameras", "camera_state", "registrations", "clouds", "alarms", "agent"} - tables
         if missing:
             self._con.close()
@@ -365,14 +367,14 @@ class StoreReader:
                 r[0]
                 for r in con.execute("SELECT severity FROM alarms WHERE camera = ? AND cleared IS NULL", (name,))
             ]
+            base_c, base_r = self._baseline(con, name, first_ok)
             drift_m = drift_deg = None
-            if last_ok is not None and first_ok is not None:
-                c1, c0 = _centre(last_ok), _centre(first_ok)
-                if c1 is not None and c0 is not None:
-                    drift_m = float(np.linalg.norm(np.subtract(c1, c0)))
-                r1, r0 = _rotation(last_ok["world_from_camera"]), _rotation(first_ok["world_from_camera"])
-                if r1 is not None and r0 is not None:
-                    drift_deg = _angle_deg(r0, r1)
+            if last_ok is not None:
+                c1, r1 = _centre(last_ok), _rotation(last_ok["world_from_camera"])
+                if c1 is not None and base_c is not None:
+                    drift_m = float(np.linalg.norm(np.subtract(c1, base_c)))
+                if r1 is not None and base_r is not None:
+                    drift_deg = _angle_deg(base_r, r1)
             kw: dict[str, object] = {}
             if last is not None:
                 ypr = None if last["yaw_deg"] is None else (last["yaw_deg"], last["pitch_deg"], last["roll_deg"])
@@ -419,6 +421,22 @@ class StoreReader:
                 )
             )
         return tuple(out)
+
+    def _baseline(
+        self, con: sqlite3.Connection, camera: str, first_ok: sqlite3.Row | None
+    ) -> tuple[tuple[float, float, float] | None, np.ndarray | None]:
+        # The monitor's baseline (schema 2) when there is one, else the first ok registration kept.
+        if self._has_baselines:
+            row = con.execute("SELECT * FROM baselines WHERE camera = ?", (camera,)).fetchone()
+            if row is not None:
+                try:
+                    rot = np.asarray(json.loads(row["camera_rotation"]), dtype=np.float64).reshape(3, 3)
+                except (ValueError, TypeError):
+                    rot = None
+                return (row["centre_x"], row["centre_y"], row["centre_z"]), rot
+        if first_ok is None:
+            return None, None
+        return _centre(first_ok), _rotation(first_ok["world_from_camera"])
 
     def _recent(self, con: sqlite3.Connection, camera: str, limit: int) -> tuple[RegistrationPoint, ...]:
         rows = con.execute(
@@ -493,25 +511,16 @@ def open_reader(path: str | Path, **kwargs: object) -> StoreReader:
 
 
 def acknowledge_alarm(path: str | Path, alarm_id: int, when: float | None = None) -> bool:
-    """Mark one alarm acknowledged (the one write a reader may make).
+    """Mark one alarm acknowledged: the one write a reader may make.
 
-    Opens a separate, short-lived read-write connection for this single ``UPDATE alarms SET acknowledged``
-    and closes it at once; a busy writer is waited for up to 5 s. Returns False when the alarm was already
-    acknowledged or does not exist.
+    Opens a separate, short-lived writer :class:`edgeagent.store.Store` (no integrity check) for this
+    single ``UPDATE alarms SET acknowledged`` and closes it at once; a busy daemon is waited for (the
+    store's busy timeout). Returns False when there is no such alarm.
     """
+    from edgeagent.store.db import Store
+
     p = Path(path)
     if not p.is_file():
         raise StoreError(_missing_message(p))
-    when = time.time() if when is None else when
-    try:
-        con = sqlite3.connect(f"{p.resolve().as_uri()}?mode=rw", uri=True, timeout=5.0)
-        try:
-            with con:
-                cur = con.execute(
-                    "UPDATE alarms SET acknowledged = ? WHERE id = ? AND acknowledged IS NULL", (when, alarm_id)
-                )
-            return cur.rowcount > 0
-        finally:
-            con.close()
-    except sqlite3.Error as exc:
-        raise StoreError(f"{p}: cannot acknowledge alarm {alarm_id}: {exc}") from None
+    with Store.open(p, integrity_check=False) as store:
+        return store.acknowledge_alarm(int(alarm_id), time=time.time() if when is None else float(when))

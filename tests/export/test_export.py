@@ -1,0 +1,215 @@
+"""Site-cloud export against a real SQLite file: round trip, LAS precision, crop, voxel, errors, CLI."""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from edgeagent.cli import main
+from edgeagent.config import load_config
+from edgeagent.errors import BadInputError, ExportError, StoreError
+from edgeagent.export import (
+    SiteOrigin,
+    crop_aoi,
+    export_site_cloud,
+    read_ply,
+    voxel_downsample,
+    write_las,
+)
+from tests.tui.sample_db import NOW, make_sample_db, make_schema_db, write_config
+
+
+def clock() -> float:
+    return NOW
+
+
+@pytest.fixture
+def site(tmp_path):
+    sample = make_sample_db(tmp_path / "edgeagent.db")
+    return sample, load_config(write_config(tmp_path, sample.path))
+
+
+def _stored(sample, names=("crane-north", "gate-ptz", "tower-east")):
+    xyz = np.concatenate([sample.newest[n][0] for n in names])
+    rgb = np.concatenate([sample.newest[n][1] for n in names])
+    return xyz, rgb
+
+
+def test_ply_round_trip_equals_the_stored_clouds(site, tmp_path):
+    sample, cfg = site
+    out = tmp_path / "out" / "site.ply"
+    result = export_site_cloud(cfg, out, clock=clock)
+    xyz, rgb = read_ply(out)
+    want_xyz, want_rgb = _stored(sample)
+    assert result.point_count == len(want_xyz) == len(xyz)
+    assert result.cameras == ("crane-north", "gate-ptz", "tower-east")
+    assert xyz.dtype == np.float32
+    np.testing.assert_array_equal(xyz, want_xyz)
+    np.testing.assert_array_equal(rgb, want_rgb)
+    # Atomic write: nothing but the result is left in the folder.
+    assert sorted(p.name for p in out.parent.iterdir()) == ["site.ply"]
+    assert out.read_bytes().startswith(b"ply\nformat binary_little_endian 1.0\n")
+
+
+def test_camera_and_max_age_select_clouds(site, tmp_path):
+    sample, cfg = site
+    r = export_site_cloud(cfg, tmp_path / "a.ply", cameras=["tower-east"], clock=clock)
+    assert r.cameras == ("tower-east",) and r.point_count == len(sample.newest["tower-east"][0])
+    # gate-ptz's only cloud is 3000 s old.
+    r = export_site_cloud(cfg, tmp_path / "b.ply", max_age_s=600, clock=clock)
+    assert r.cameras == ("crane-north", "tower-east")
+    with pytest.raises(StoreError, match="unknown camera.*'nope'.*known: crane-north, gate-ptz, tower-east"):
+        export_site_cloud(cfg, tmp_path / "c.ply", cameras=["nope"], clock=clock)
+    with pytest.raises(ExportError, match="newer than 1 s"):
+        export_site_cloud(cfg, tmp_path / "d.ply", max_age_s=1, clock=clock)
+
+
+def test_las_keeps_a_utm_origin_to_the_millimetre(tmp_path):
+    laspy = pytest.importorskip("laspy")
+    sample = make_sample_db(tmp_path / "edgeagent.db")
+    ref = tmp_path / "REF"
+    ref.mkdir()
+    origin = [500000.1234, 6200000.5678, 50.25]
+    (ref / "reference.json").write_text(json.dumps({"origin": origin, "crs": "EPSG:32632"}))
+    cfg = load_config(write_config(tmp_path, sample.path, reference=str(ref)))
+    out = tmp_path / "site.las"
+    result = export_site_cloud(cfg, out, clock=clock)
+    las = laspy.read(out)
+    assert str(las.header.version) == "1.4"
+    assert las.header.point_format.id in (2, 7)
+    np.testing.assert_allclose(las.header.offsets, origin, rtol=0, atol=0)
+    np.testing.assert_allclose(las.header.scales, 0.001)
+    local, rgb = _stored(sample)
+    want = local.astype(np.float64) + np.asarray(origin)
+    got = np.stack([np.asarray(las.x), np.asarray(las.y), np.asarray(las.z)], axis=1)
+    assert result.point_count == len(got) == len(want)
+    # 0.5 mm rounding to the 1 mm grid, plus float64 noise: millimetre precision at 6.2e6 m.
+    assert np.abs(got - want).max() <= 0.0005 + 1e-6
+    # float32 could not have done it: its spacing at 6.2e6 m is 0.5 m.
+    assert np.spacing(np.float32(6.2e6)) == 0.5
+    np.testing.assert_array_equal(np.asarray(las.red) // 257, rgb[:, 0])
+    # The CRS travels with the file (GeoTIFF keys without pyproj, WKT with it).
+    geokeys = [v for v in las.header.vlrs if v.record_id == 34735]
+    wkt = [v for v in las.header.vlrs if v.record_id == 2112]
+    assert geokeys or wkt
+    if geokeys:
+        assert 32632 in [k.value_offset for k in geokeys[0].geo_keys if k.id == 3072]
+
+
+def test_missing_laspy_is_a_clear_error(site, tmp_path, monkeypatch):
+    _, cfg = site
+    monkeypatch.setitem(sys.modules, "laspy", None)  # makes `import laspy` raise ImportError
+    out = tmp_path / "site.las"
+    with pytest.raises(ExportError, match=r"LAS export needs the optional dependency laspy.*edgeagent\[las\]"):
+        export_site_cloud(cfg, out, clock=clock)
+    assert not out.exists()
+    with pytest.raises(ExportError, match="laspy"):
+        write_las(out, np.zeros((1, 3), np.float32), np.zeros((1, 3), np.uint8), SiteOrigin())
+
+
+def test_empty_and_missing_database(tmp_path):
+    db = tmp_path / "edgeagent.db"
+    cfg = load_config(write_config(tmp_path, db))
+    with pytest.raises(StoreError, match=rf"{db}: database not found: the daemon has not run yet"):
+        export_site_cloud(cfg, tmp_path / "x.ply")
+    make_schema_db(db).close()
+    out = tmp_path / "x.ply"
+    out.write_bytes(b"previous export")
+    with pytest.raises(ExportError, match="no cloud of an ok registration in the database; nothing to export"):
+        export_site_cloud(cfg, out)
+    assert out.read_bytes() == b"previous export"  # a failed export leaves an earlier file alone
+
+
+def test_aoi_crop_from_the_config(tmp_path):
+    sample = make_sample_db(tmp_path / "edgeagent.db")
+    cfg = load_config(write_config(tmp_path, sample.path, aoi=(-15.0, -15.0, 15.0, 15.0)))
+    r = export_site_cloud(cfg, tmp_path / "x.ply", clock=clock)
+    xyz, _ = read_ply(tmp_path / "x.ply")
+    assert np.all(np.abs(xyz[:, :2]) <= 15.0)
+    # crane-north's cloud spans [-10, 10] around the origin; the other two lie outside the AOI.
+    assert r.point_count == len(sample.newest["crane-north"][0])
+    assert r.cropped_to == (-15.0, -15.0, 15.0, 15.0)
+
+
+def test_crop_aoi_is_inclusive():
+    xyz = np.array([[0, 0, 0], [1, 1, 9], [1.01, 0, 0], [0, -0.01, 0]], np.float32)
+    rgb = np.arange(12, dtype=np.uint8).reshape(4, 3)
+    kx, kr = crop_aoi(xyz, rgb, (0, 0, 1, 1))
+    np.testing.assert_array_equal(kx, xyz[:2])
+    np.testing.assert_array_equal(kr, rgb[:2])
+    assert crop_aoi(xyz, rgb, ())[0] is xyz
+
+
+def test_voxel_downsample_averages_per_voxel():
+    xyz = np.array([[0.1, 0.1, 0.1], [0.3, 0.3, 0.3], [1.5, 0.2, 0.2], [-0.1, 0.0, 0.0]], np.float32)
+    rgb = np.array([[0, 0, 0], [10, 20, 30], [255, 255, 255], [1, 1, 1]], np.uint8)
+    vx, vr = voxel_downsample(xyz, rgb, 0.5)
+    # voxels (-1,0,0), (0,0,0) holding two points, (3,0,0), sorted by index.
+    np.testing.assert_allclose(vx, [[-0.1, 0, 0], [0.2, 0.2, 0.2], [1.5, 0.2, 0.2]], atol=1e-6)
+    np.testing.assert_array_equal(vr, [[1, 1, 1], [5, 10, 15], [255, 255, 255]])
+    with pytest.raises(BadInputError, match="positive"):
+        voxel_downsample(xyz, rgb, 0.0)
+
+
+def test_voxel_export_reduces_points(site, tmp_path):
+    _, cfg = site
+    full = export_site_cloud(cfg, tmp_path / "a.ply", clock=clock).point_count
+    r = export_site_cloud(cfg, tmp_path / "b.ply", voxel=4.0, clock=clock)
+    assert 0 < r.point_count < full and r.voxel_m == 4.0
+
+
+def test_format_from_the_file_name(site, tmp_path):
+    _, cfg = site
+    with pytest.raises(BadInputError, match=r"x\.xyz: cannot tell the format"):
+        export_site_cloud(cfg, tmp_path / "x.xyz")
+    r = export_site_cloud(cfg, tmp_path / "x.xyz", fmt="ply", clock=clock)
+    assert r.format == "ply" and read_ply(r.path)[0].shape == (r.point_count, 3)
+
+
+def test_cli_json(site, tmp_path, capsys):
+    sample, cfg = site
+    out = tmp_path / "cli.ply"
+    code = main(["export", "--config", cfg.source, "--out", str(out), "--camera", "crane-north",
+                 "--camera", "tower-east", "--json"])
+    captured = capsys.readouterr()
+    assert code == 0, captured.err
+    doc = json.loads(captured.out)
+    assert doc["path"] == str(out)
+    assert doc["point_count"] == len(_stored(sample, ("crane-north", "tower-east"))[0])
+    assert doc["cameras"] == ["crane-north", "tower-east"]
+    assert read_ply(out)[0].shape == (doc["point_count"], 3)
+
+
+def test_cli_errors_exit_codes(tmp_path, capsys):
+    cfg = write_config(tmp_path, tmp_path / "none.db")
+    assert main(["export", "--config", str(cfg), "--out", str(tmp_path / "x.ply")]) == 1
+    assert "the daemon has not run yet" in capsys.readouterr().err
+    assert main(["export", "--config", str(cfg), "--out", str(tmp_path / "x.xyz")]) == 2
+    assert "cannot tell the format" in capsys.readouterr().err
+
+
+def test_reference_manifest_errors_name_the_file(site, tmp_path):
+    sample, _ = site
+    ref = tmp_path / "REF"
+    ref.mkdir()
+    cfg = load_config(write_config(tmp_path, sample.path, reference=str(ref)))
+    with pytest.raises(ExportError, match=rf"{ref / 'reference.json'}: reference manifest not found"):
+        export_site_cloud(cfg, tmp_path / "x.ply", clock=clock)
+    (ref / "reference.json").write_text(json.dumps({"origin": [1, 2], "crs": "local"}))
+    with pytest.raises(ExportError, match="'origin' must be three numbers"):
+        export_site_cloud(cfg, tmp_path / "x.ply", clock=clock)
+
+
+def test_ply_header_names_origin_and_crs(tmp_path):
+    sample = make_sample_db(tmp_path / "edgeagent.db")
+    ref = tmp_path / "REF"
+    ref.mkdir()
+    (ref / "reference.json").write_text(json.dumps({"origin": [500000.0, 6200000.0, 50.0], "crs": 32632}))
+    cfg = load_config(write_config(tmp_path, sample.path, reference=str(ref)))
+    r = export_site_cloud(cfg, tmp_path / "x.ply", clock=clock)
+    head = Path(r.path).read_bytes()[:400].decode("ascii", "replace")
+    assert "comment site_origin 500000.0 6200000.0 50.0" in head and "comment crs EPSG:32632" in head
