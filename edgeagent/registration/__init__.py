@@ -1,1 +1,133 @@
-"""registration stage (see DESIGN.md §2)."""
+"""Registration stage (DESIGN.md §2): a camera frame -> site frame pose, metrics and cloud.
+
+:func:`register_frame` is the one entry point for the daemon and ``edgeagent register``; the method comes
+from ``[registration] method``: ``2dfm-ransac`` (the paper's, needs a pointmap source) or ``pnp``
+(weights-free). Both return a :class:`RegistrationResult`; bad data gives ``status="rejected"`` with the
+reason (never a fallback pose), a failing pointmap source ``status="failed"``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+import weakref
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+
+from edgeagent.registration.result import RegistrationResult, Status
+
+__all__ = ["RegistrationResult", "Status", "register_frame", "survey_view"]
+
+_VIEW_CACHE: weakref.WeakKeyDictionary[Any, dict[str, Any]] = weakref.WeakKeyDictionary()
+
+
+def survey_view(bundle: Any, name: str):
+    """The cached :class:`~edgeagent.registration.pnp.SurveyView` of survey image ``name``."""
+    from edgeagent.registration.pnp import SurveyView
+
+    try:
+        per = _VIEW_CACHE.setdefault(bundle, {})
+    except TypeError:
+        per = {}
+    if name not in per:
+        per[name] = SurveyView.from_bundle(bundle, name)
+    return per[name]
+
+
+def register_frame(
+    frame_rgb: np.ndarray,
+    bundle: Any,
+    survey_name: str | Sequence[str],
+    cfg: Any,
+    source: Any | None = None,
+    *,
+    method: str | None = None,
+) -> RegistrationResult:
+    """Register one frame (h,w,3 uint8 RGB, original size) against survey image(s) of a reference bundle.
+
+    ``survey_name`` is one name or the retrieval's top-k list (best first): ``2dfm-ransac`` uses the first,
+    ``pnp`` pools the 2D-3D pairs of all. ``cfg`` is a :class:`~edgeagent.config.Config` (``registration``
+    and ``site.aoi`` are read); ``source`` a :class:`~edgeagent.pointmap.base.PointmapSource` (needed by
+    ``2dfm-ransac``); ``method`` overrides ``cfg.registration.method``. With
+    ``registration.cross_check`` and a 2dfm-ransac run, pnp runs too and ``extras["cross_check"]`` holds
+    ``{"centre_m", "angle_deg"}`` between the two poses (or pnp's rejection reason).
+    """
+    names = [survey_name] if isinstance(survey_name, str) else list(survey_name)
+    method = method or cfg.registration.method
+    if method == "pnp":
+        return _run_pnp(frame_rgb, bundle, names, cfg)
+    if method != "2dfm-ransac":
+        return RegistrationResult(status="failed", method=str(method), reason=f"unknown registration.method {method!r}")
+    res = _run_dfm(frame_rgb, bundle, names, cfg, source)
+    if cfg.registration.cross_check:
+        res = _cross_check(res, _run_pnp(frame_rgb, bundle, names, cfg))
+    return res
+
+
+def _run_pnp(frame_rgb, bundle, names, cfg) -> RegistrationResult:
+    from edgeagent.registration.pnp import METHOD, register_pnp
+
+    try:
+        views = [survey_view(bundle, n) for n in names]
+    except Exception as exc:  # noqa: BLE001 - a bundle problem is this frame's failure, not the daemon's
+        return RegistrationResult(status="failed", method=METHOD, reason=f"survey image unusable: {exc}",
+                                  survey_image=names[0] if names else None)
+    return register_pnp(frame_rgb, views, cfg.registration, aoi=cfg.site.aoi)
+
+
+def _run_dfm(frame_rgb, bundle, names, cfg, source) -> RegistrationResult:
+    from edgeagent.pointmap.matching import mutual_nn_matches
+    from edgeagent.registration.dfm_ransac import METHOD, register_matches, tie_point_index
+
+    reg = cfg.registration
+    name = names[0] if names else None
+    if source is None:
+        return RegistrationResult(status="failed", method=METHOD, survey_image=name,
+                                  reason="2dfm-ransac needs a pointmap source (pointmap.model is 'none')")
+    if name is None:
+        return RegistrationResult(status="rejected", method=METHOD, reason="no survey image to match against")
+    timings: dict[str, float] = {}
+    t0 = time.perf_counter()
+    try:
+        index = tie_point_index(bundle, name)
+        survey_rgb = bundle.network_image(name)
+        net_map = bundle.network_mapping(name)
+    except Exception as exc:  # noqa: BLE001
+        return RegistrationResult(status="failed", method=METHOD, survey_image=name, reason=f"survey image unusable: {exc}")
+    timings["survey_load"] = 1e3 * (time.perf_counter() - t0)
+    t0 = time.perf_counter()
+    try:
+        pair = source.infer(frame_rgb, survey_rgb, survey_name=name)
+    except Exception as exc:  # noqa: BLE001 - a model failure is recorded as this frame's failure
+        return RegistrationResult(status="failed", method=METHOD, survey_image=name,
+                                  reason=f"pointmap source {getattr(source, 'name', '?')} failed: {exc}")
+    timings["inference"] = 1e3 * (time.perf_counter() - t0)
+    if not pair.finite():
+        return RegistrationResult(status="rejected", method=METHOD, survey_image=name, simulated=pair.simulated,
+                                  reason="pointmap holds NaN/inf values", timings_ms=timings)
+    t0 = time.perf_counter()
+    try:
+        uv_f, uv_s = mutual_nn_matches(pair, reg.conf_threshold, max_points=30000, seed=reg.seed)
+    except Exception as exc:  # noqa: BLE001
+        return RegistrationResult(status="rejected", method=METHOD, survey_image=name, simulated=pair.simulated,
+                                  reason=f"matching failed: {exc}", timings_ms=timings)
+    timings["matching"] = 1e3 * (time.perf_counter() - t0)
+    return register_matches(
+        pair, uv_f, uv_s, index, reg,
+        survey_mappings=(pair.survey_map, net_map),
+        frame_rgb=frame_rgb, aoi=cfg.site.aoi, survey_name=name, timings_ms=timings,
+    )
+
+
+def _cross_check(res: RegistrationResult, pnp: RegistrationResult) -> RegistrationResult:
+    from edgeagent.registration.pnp import pose_disagreement
+
+    extras = dict(res.extras)
+    if res.ok and pnp.ok:
+        extras["cross_check"] = pose_disagreement(res.world_from_camera, pnp.world_from_camera)
+        extras["cross_check"]["pnp_focal_px"] = pnp.extras.get("focal_px")
+    else:
+        extras["cross_check"] = {"pnp_status": pnp.status, "pnp_reason": pnp.reason}
+    return dataclasses.replace(res, extras=extras)

@@ -1,0 +1,593 @@
+"""2DFM-RANSAC (paper §2.4): pointmap pixel matches + survey tie points -> Sim3 -> site-frame cloud.
+
+Pure numpy/scipy. The steps:
+
+1. pixel matches (frame network px, survey network px) from mutual nearest neighbours in 3D
+   (``edgeagent.pointmap.matching``);
+2. survey network px -> original survey px (:class:`~edgeagent.pointmap.base.ImageMapping`) -> nearest
+   tie-point keypoint within ``r`` px -> site XYZ ``P``; frame network px -> frame pointmap -> local XYZ ``Q``;
+3. scale ``s`` = median of ``|P_i - P_j| / |Q_i - Q_j|`` over random pairs;
+4. RANSAC over a rigid motion on ``(s Q, P)`` with an adaptive iteration count, local optimisation (Sim3,
+   Umeyama) whenever the best hypothesis improves, and a final Sim3 refinement on the inliers;
+5. the frame's whole confident pointmap into the site frame, coloured from the frame, cropped to the
+   area of interest and voxel-downsampled.
+
+Frames: ``Q`` and the pointmaps are in the frame camera's coordinates (x right, y down, z forward) at the
+network's unknown scale; ``P`` and every output are in the site frame (metres, z up).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+import weakref
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from edgeagent.geometry import sim3_parts, umeyama
+from edgeagent.pointmap.base import ImageMapping, PairPointmaps
+from edgeagent.registration.result import RegistrationResult
+
+__all__ = [
+    "METHOD",
+    "Reject",
+    "TiePointIndex",
+    "RansacFit",
+    "tie_point_index",
+    "survey_net_to_original",
+    "lookup_tie_points",
+    "frame_points_at",
+    "estimate_scale",
+    "ransac_sim3",
+    "refine_sim3",
+    "voxel_downsample",
+    "crop_aoi",
+    "pointmap_cloud",
+    "check_thresholds",
+    "register_matches",
+]
+
+METHOD = "2dfm-ransac"
+
+#: Random point pairs drawn for the scale median (paper §2.4.3, Fig. 7).
+SCALE_PAIRS = 20_000
+#: RANSAC hypotheses drawn and scored together (numpy batch).
+BATCH = 128
+#: Points used to score hypotheses; the best is then re-scored on all pairs.
+SCORE_POINTS = 3000
+#: Local-optimisation rounds (Sim3 refit on the inliers, re-score) each time the best improves.
+LO_ROUNDS = 4
+
+
+class Reject(Exception):
+    """A frame cannot be registered for a reason that belongs in the record (never escapes the module)."""
+
+
+# ------------------------------------------------------------------------------------------ tie points
+
+
+@dataclass(frozen=True)
+class TiePointIndex:
+    """The tie points of one survey image with a KD-tree over their keypoint pixels.
+
+    ``xy`` are original survey-image pixels, ``xyz`` site-frame metres, row for row.
+    """
+
+    name: str
+    xy: np.ndarray
+    xyz: np.ndarray
+    point3d_ids: np.ndarray
+    tree: cKDTree | None = field(repr=False, default=None)
+
+    @classmethod
+    def build(cls, name: str, xy: np.ndarray, xyz: np.ndarray, point3d_ids: np.ndarray | None = None) -> TiePointIndex:
+        xy = np.asarray(xy, dtype=np.float64).reshape(-1, 2)
+        xyz = np.asarray(xyz, dtype=np.float64).reshape(-1, 3)
+        if len(xy) != len(xyz):
+            raise ValueError(f"tie points of {name!r}: {len(xy)} keypoints but {len(xyz)} 3D points")
+        ids = np.arange(len(xy), dtype=np.int64) if point3d_ids is None else np.asarray(point3d_ids, np.int64)
+        tree = cKDTree(xy) if len(xy) else None
+        return cls(name=name, xy=xy, xyz=xyz, point3d_ids=ids, tree=tree)
+
+    def __len__(self) -> int:
+        return len(self.xy)
+
+    def lookup(self, xy_orig: np.ndarray, radius_px: float) -> tuple[np.ndarray, np.ndarray]:
+        """Nearest tie point within ``radius_px`` of each original-image pixel: (row, -1 if none; distance px)."""
+        xy_orig = np.asarray(xy_orig, dtype=np.float64).reshape(-1, 2)
+        if self.tree is None or len(xy_orig) == 0:
+            return np.full(len(xy_orig), -1, dtype=np.int64), np.full(len(xy_orig), np.inf)
+        dist, idx = self.tree.query(xy_orig, k=1, distance_upper_bound=radius_px)
+        idx = np.asarray(idx, dtype=np.int64)
+        idx[~np.isfinite(dist)] = -1
+        return idx, dist
+
+
+# One KD-tree per (bundle, survey image), built on first use. Keyed weakly by the bundle so that a
+# reloaded bundle never sees a stale tree.
+_INDEX_CACHE: weakref.WeakKeyDictionary[Any, dict[str, TiePointIndex]] = weakref.WeakKeyDictionary()
+
+
+def tie_point_index(bundle: Any, name: str) -> TiePointIndex:
+    """The cached :class:`TiePointIndex` of survey image ``name`` of a ``ReferenceBundle``."""
+    try:
+        per_bundle = _INDEX_CACHE.setdefault(bundle, {})
+    except TypeError:  # not weak-referenceable: no cache
+        per_bundle = {}
+    index = per_bundle.get(name)
+    if index is None:
+        tp = bundle.tie_points(name)
+        index = TiePointIndex.build(name, tp.xy, tp.xyz, tp.point3d_ids)
+        per_bundle[name] = index
+    return index
+
+
+def survey_net_to_original(uv_net: np.ndarray, mappings: Sequence[ImageMapping]) -> np.ndarray:
+    """Network pixels -> original survey pixels through a chain of mappings, innermost (network) first.
+
+    E.g. ``(pair.survey_map, bundle.network_mapping(name))`` when the survey image handed to the pointmap
+    source was the bundle's stored, already resized copy.
+    """
+    xy = np.asarray(uv_net, dtype=np.float64)
+    for m in mappings:
+        xy = m.to_original(xy)
+    return xy
+
+
+def lookup_tie_points(
+    uv_survey_net: np.ndarray, mappings: Sequence[ImageMapping], index: TiePointIndex, radius_px: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """Survey network pixels (N,2) -> (tie-point row (N,) int64, -1 = none within ``radius_px``; site XYZ (N,3)).
+
+    ``radius_px`` is in original survey-image pixels. Rows without a tie point get NaN XYZ.
+    """
+    idx, xyz, _ = _lookup(uv_survey_net, mappings, index, radius_px)
+    return idx, xyz
+
+
+def _lookup(uv_survey_net, mappings, index, radius_px):
+    xy = survey_net_to_original(uv_survey_net, mappings)
+    idx, dist = index.lookup(xy, radius_px)
+    xyz = np.full((len(idx), 3), np.nan)
+    ok = idx >= 0
+    xyz[ok] = index.xyz[idx[ok]]
+    return idx, xyz, dist
+
+
+def frame_points_at(pts_frame: np.ndarray, uv_frame: np.ndarray) -> np.ndarray:
+    """Frame pointmap (H,W,3) sampled at network pixels (N,2) ``(u = column, v = row)``, nearest pixel."""
+    h, w = pts_frame.shape[:2]
+    uv = np.rint(np.asarray(uv_frame, dtype=np.float64)).astype(np.int64)
+    u = np.clip(uv[:, 0], 0, w - 1)
+    v = np.clip(uv[:, 1], 0, h - 1)
+    return pts_frame[v, u].astype(np.float64)
+
+
+# --------------------------------------------------------------------------------------------- scale
+
+
+def estimate_scale(
+    p_site: np.ndarray, q_local: np.ndarray, n_pairs: int = SCALE_PAIRS, seed: int = 0
+) -> tuple[float, float, np.ndarray]:
+    """Scale from local (pointmap) units to metres: median of distance ratios over random pairs.
+
+    The paper's eq. 10 writes ``||p_i - p_j||^2 / ||q_i - q_j||^2``; squaring both norms would estimate s^2,
+    not s, so that is a typo: plain (unsquared) distances are used here.
+
+    Returns ``(scale, spread, ratios)`` where ``spread`` = IQR / median of the ratios (dimensionless) and
+    ``ratios`` are the ratios used. Raises :class:`Reject` with too few usable pairs.
+    """
+    p = np.asarray(p_site, dtype=np.float64)
+    q = np.asarray(q_local, dtype=np.float64)
+    n = len(p)
+    if n < 3:
+        raise Reject(f"too few 3D-3D pairs for the scale ({n} < 3)")
+    rng = np.random.default_rng(seed)
+    m = min(n_pairs, n * (n - 1) // 2)
+    i = rng.integers(0, n, size=m)
+    j = rng.integers(0, n - 1, size=m)
+    j = j + (j >= i)  # j != i
+    dp = np.linalg.norm(p[i] - p[j], axis=1)
+    dq = np.linalg.norm(q[i] - q[j], axis=1)
+    # Pairs closer than a small fraction of the cloud's extent carry mostly noise in the ratio.
+    extent_q = float(np.linalg.norm(q.max(0) - q.min(0)))
+    keep = (dq > 1e-3 * extent_q) & (dp > 0) & np.isfinite(dp) & np.isfinite(dq)
+    if keep.sum() < 10 or extent_q <= 0:
+        raise Reject(f"too few usable point pairs for the scale ({int(keep.sum())} < 10)")
+    ratios = dp[keep] / dq[keep]
+    q25, med, q75 = np.percentile(ratios, [25, 50, 75])
+    if not med > 0:
+        raise Reject("scale median is not positive")
+    return float(med), float((q75 - q25) / med), ratios
+
+
+# -------------------------------------------------------------------------------------------- RANSAC
+
+
+@dataclass(frozen=True)
+class RansacFit:
+    """A Sim3 ``transform`` (4x4) mapping local ``Q`` onto site ``P``, its inlier mask and figures."""
+
+    transform: np.ndarray
+    inliers: np.ndarray
+    iterations: int
+    rmse_m: float
+
+    @property
+    def n_inliers(self) -> int:
+        return int(self.inliers.sum())
+
+
+def _batch_kabsch(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Rigid fits mapping a[k] (B,n,3) onto b[k]: rotations (B,3,3), translations (B,3)."""
+    ca = a.mean(axis=1)
+    cb = b.mean(axis=1)
+    h = np.einsum("bni,bnj->bij", b - cb[:, None], a - ca[:, None])  # cov(dst, src)
+    u, _, vt = np.linalg.svd(h)
+    d = np.sign(np.linalg.det(u @ vt))
+    d[d == 0] = 1.0
+    u[:, :, 2] *= d[:, None]
+    r = u @ vt
+    t = cb - np.einsum("bij,bj->bi", r, ca)
+    return r, t
+
+
+def _msac(res2: np.ndarray, thr2: float) -> np.ndarray:
+    """MSAC cost (lower is better) of squared residuals (..., N)."""
+    return np.minimum(res2, thr2).sum(axis=-1)
+
+
+def _residuals2(m: np.ndarray, q: np.ndarray, p: np.ndarray) -> np.ndarray:
+    d = q @ m[:3, :3].T + m[:3, 3] - p
+    return np.einsum("ni,ni->n", d, d)
+
+
+def refine_sim3(
+    q_local: np.ndarray, p_site: np.ndarray, transform: np.ndarray, threshold_m: float, rounds: int = LO_ROUNDS
+) -> tuple[np.ndarray, np.ndarray]:
+    """Iterated Sim3 (Umeyama) refit on the inliers of ``transform``; returns (transform, inlier mask).
+
+    Stops when the inlier set no longer changes; keeps the input when a refit would lose inliers.
+    """
+    thr2 = threshold_m**2
+    best = transform
+    inl = _residuals2(best, q_local, p_site) <= thr2
+    for _ in range(rounds):
+        if inl.sum() < 3:
+            break
+        try:
+            cand = umeyama(q_local[inl], p_site[inl], with_scale=True)
+        except ValueError:
+            break
+        cinl = _residuals2(cand, q_local, p_site) <= thr2
+        if cinl.sum() < inl.sum():
+            break
+        same = np.array_equal(cinl, inl)
+        best, inl = cand, cinl
+        if same:
+            break
+    return best, inl
+
+
+def _degenerate(p: np.ndarray, min_side: float) -> np.ndarray:
+    """(B,3,3) samples -> True where the triangle is too small or too thin to fix a rotation."""
+    e1 = p[:, 1] - p[:, 0]
+    e2 = p[:, 2] - p[:, 0]
+    e3 = p[:, 2] - p[:, 1]
+    area2 = np.linalg.norm(np.cross(e1, e2), axis=1)  # twice the area
+    longest = np.max(np.stack([np.linalg.norm(e, axis=1) for e in (e1, e2, e3)], 1), axis=1)
+    # area / longest^2 is a shape measure: 0 for collinear, ~0.43 for equilateral.
+    return (longest < min_side) | (area2 < 0.02 * longest**2)
+
+
+def ransac_sim3(
+    q_local: np.ndarray,
+    p_site: np.ndarray,
+    scale: float,
+    *,
+    threshold_m: float,
+    max_iters: int,
+    confidence: float,
+    seed: int = 0,
+) -> RansacFit:
+    """RANSAC over a rigid motion on ``(scale * Q, P)``, then Sim3 local optimisation and refinement.
+
+    ``q_local`` (N,3) pointmap units, ``p_site`` (N,3) metres, ``threshold_m`` the inlier distance in the site
+    frame. The iteration count adapts to the best inlier ratio (``log(1 - confidence) / log(1 - w^3)``),
+    capped at ``max_iters``. Minimal samples whose site triangle is collinear or tiny, or whose side lengths
+    disagree between ``s Q`` and ``P`` (a rigid motion keeps them), are skipped without fitting.
+    Deterministic for a seed. Raises :class:`Reject` when no hypothesis can be formed.
+    """
+    q = np.asarray(q_local, dtype=np.float64)
+    p = np.asarray(p_site, dtype=np.float64)
+    n = len(q)
+    if n < 3:
+        raise Reject(f"too few 3D-3D pairs for RANSAC ({n} < 3)")
+    rng = np.random.default_rng(seed)
+    thr2 = threshold_m**2
+    sq = scale * q
+    # Score on a fixed subset for speed; the winner is re-scored on everything.
+    score_idx = rng.choice(n, size=SCORE_POINTS, replace=False) if n > SCORE_POINTS else np.arange(n)
+    sq_s, p_s = sq[score_idx], p[score_idx]
+    # Side lengths of a rigid sample agree up to the noise and the scale's uncertainty.
+    side_tol_abs = 2.0 * threshold_m
+    side_tol_rel = 0.15
+
+    # A minimal sample must span more than the noise, but a coarse threshold must not outgrow the site.
+    min_side = min(4.0 * threshold_m, 0.05 * float(np.linalg.norm(np.ptp(p, axis=0))))
+    best_cost = np.inf
+    best_m: np.ndarray | None = None
+    best_w = 0.0
+    needed = max_iters
+    it = 0
+    tries = 0
+    while it < min(needed, max_iters) and tries < 20 * max_iters:
+        idx = rng.integers(0, n, size=(BATCH, 3))
+        tries += BATCH
+        distinct = (idx[:, 0] != idx[:, 1]) & (idx[:, 0] != idx[:, 2]) & (idx[:, 1] != idx[:, 2])
+        ps, qs = p[idx], sq[idx]
+        ok = distinct & ~_degenerate(ps, min_side=min_side)
+        for a, b in ((0, 1), (0, 2), (1, 2)):
+            dp = np.linalg.norm(ps[:, a] - ps[:, b], axis=1)
+            dq = np.linalg.norm(qs[:, a] - qs[:, b], axis=1)
+            ok &= np.abs(dp - dq) <= side_tol_abs + side_tol_rel * dp
+        if not ok.any():
+            continue
+        take = np.flatnonzero(ok)[: max(1, min(BATCH, min(needed, max_iters) - it))]
+        it += len(take)
+        r, t = _batch_kabsch(qs[take], ps[take])
+        pred = np.einsum("bij,nj->bni", r, sq_s) + t[:, None, :]
+        res2 = ((pred - p_s[None]) ** 2).sum(-1)
+        cost = _msac(res2, thr2)
+        k = int(np.argmin(cost))
+        if cost[k] < best_cost:
+            m = np.eye(4)
+            m[:3, :3] = r[k] * scale
+            m[:3, 3] = t[k]
+            # Local optimisation: a Sim3 refit on the inliers also corrects the median's scale error.
+            m_lo, _ = refine_sim3(q[score_idx], p_s, m, threshold_m)
+            c = float(_msac(_residuals2(m_lo, q[score_idx], p_s), thr2))
+            if c <= cost[k]:
+                m = m_lo
+            else:
+                c = float(cost[k])
+            if c < best_cost:
+                best_cost = c
+                best_m = m
+                w = float((_residuals2(m, q[score_idx], p_s) <= thr2).mean())
+                if w > best_w:
+                    best_w = w
+                    needed = _needed_iterations(w, confidence, max_iters)
+    if best_m is None:
+        raise Reject("degenerate samples only (collinear, tiny or inconsistent triangles): no RANSAC hypothesis")
+    final, inl = refine_sim3(q, p, best_m, threshold_m, rounds=10)
+    if inl.sum() == 0:
+        return RansacFit(final, inl, it, float("inf"))
+    rmse = float(np.sqrt(_residuals2(final, q[inl], p[inl]).mean()))
+    return RansacFit(final, inl, it, rmse)
+
+
+def _needed_iterations(w: float, confidence: float, cap: int) -> int:
+    if w <= 0:
+        return cap
+    if w >= 1:
+        return 1
+    denom = math.log(max(1e-300, 1.0 - w**3))
+    if denom == 0:
+        return cap
+    return int(min(cap, math.ceil(math.log(1.0 - confidence) / denom)))
+
+
+# --------------------------------------------------------------------------------------------- cloud
+
+
+def voxel_downsample(xyz: np.ndarray, rgb: np.ndarray, voxel_m: float) -> tuple[np.ndarray, np.ndarray]:
+    """Mean position and colour per occupied voxel of edge ``voxel_m`` (metres); float32 / uint8 out."""
+    xyz = np.asarray(xyz)
+    if len(xyz) == 0:
+        return np.zeros((0, 3), np.float32), np.zeros((0, 3), np.uint8)
+    cell = np.floor((xyz - xyz.min(axis=0)) / voxel_m).astype(np.int64)
+    dims = cell.max(axis=0) + 1
+    key = (cell[:, 0] * dims[1] + cell[:, 1]) * dims[2] + cell[:, 2]
+    _, inv, counts = np.unique(key, return_inverse=True, return_counts=True)
+    inv = inv.ravel()
+    out = np.empty((len(counts), 3), np.float64)
+    col = np.empty((len(counts), 3), np.float64)
+    for a in range(3):
+        out[:, a] = np.bincount(inv, weights=xyz[:, a], minlength=len(counts)) / counts
+        col[:, a] = np.bincount(inv, weights=rgb[:, a], minlength=len(counts)) / counts
+    return out.astype(np.float32), np.clip(np.rint(col), 0, 255).astype(np.uint8)
+
+
+def crop_aoi(xyz: np.ndarray, aoi: Sequence[float]) -> np.ndarray:
+    """Mask of points whose x, y lie in ``aoi = [xmin, ymin, xmax, ymax]`` (site frame, m); all if empty."""
+    if not aoi:
+        return np.ones(len(xyz), dtype=bool)
+    xmin, ymin, xmax, ymax = (float(v) for v in aoi)
+    x, y = xyz[:, 0], xyz[:, 1]
+    return (x >= xmin) & (x <= xmax) & (y >= ymin) & (y <= ymax)
+
+
+def pointmap_cloud(
+    pts_frame: np.ndarray,
+    conf_frame: np.ndarray,
+    conf_threshold: float,
+    frame_rgb: np.ndarray | None,
+    frame_map: ImageMapping,
+    transform: np.ndarray,
+    *,
+    aoi: Sequence[float] = (),
+    voxel_m: float = 0.05,
+    max_points: int = 200_000,
+    seed: int = 0,
+) -> tuple[np.ndarray, np.ndarray]:
+    """The frame's confident pointmap (H,W,3) mapped by ``transform`` into the site frame.
+
+    Colours come from the original ``frame_rgb`` (h,w,3 uint8) at each network pixel's original position
+    (grey when no frame is given). Cropped to ``aoi``, voxel-downsampled to ``voxel_m`` metres, then at most
+    ``max_points`` kept (a seeded random subset). Returns float32 (N,3) metres and uint8 (N,3).
+    """
+    mask = (conf_frame > conf_threshold) & np.isfinite(pts_frame).all(axis=-1)
+    vv, uu = np.nonzero(mask)
+    pts = pts_frame[vv, uu].astype(np.float32)
+    xyz = pts @ transform[:3, :3].T.astype(np.float32) + transform[:3, 3].astype(np.float32)
+    keep = crop_aoi(xyz, aoi)
+    xyz, uu, vv = xyz[keep], uu[keep], vv[keep]
+    if frame_rgb is not None and len(xyz):
+        xy = frame_map.to_original(np.stack([uu, vv], axis=1))
+        h, w = frame_rgb.shape[:2]
+        x = np.clip(np.rint(xy[:, 0]).astype(np.int64), 0, w - 1)
+        y = np.clip(np.rint(xy[:, 1]).astype(np.int64), 0, h - 1)
+        rgb = frame_rgb[y, x, :3]
+    else:
+        rgb = np.full((len(xyz), 3), 128, np.uint8)
+    xyz, rgb = voxel_downsample(xyz, rgb, voxel_m)
+    if len(xyz) > max_points:
+        sel = np.sort(np.random.default_rng(seed).choice(len(xyz), size=max_points, replace=False))
+        xyz, rgb = xyz[sel], rgb[sel]
+    return xyz, rgb
+
+
+# ------------------------------------------------------------------------------------------ the whole
+
+
+def check_thresholds(
+    n_inliers: int, inlier_ratio: float, rmse_m: float, scale_spread: float, reg: Any
+) -> str:
+    """The first acceptance threshold of ``[registration]`` that a fit fails, as a reason; '' when none."""
+    if n_inliers < reg.min_inliers:
+        return f"too few inliers: {n_inliers} < registration.min_inliers = {reg.min_inliers}"
+    if inlier_ratio < reg.min_inlier_ratio:
+        return f"inlier ratio {inlier_ratio:.3f} < registration.min_inlier_ratio = {reg.min_inlier_ratio}"
+    if not rmse_m <= reg.max_inlier_rmse_m:
+        return f"inlier RMSE {rmse_m:.3f} m > registration.max_inlier_rmse_m = {reg.max_inlier_rmse_m}"
+    if not scale_spread <= reg.max_scale_spread:
+        return f"scale spread {scale_spread:.3f} > registration.max_scale_spread = {reg.max_scale_spread}"
+    return ""
+
+
+def register_matches(
+    pair: PairPointmaps,
+    uv_frame: np.ndarray,
+    uv_survey: np.ndarray,
+    index: TiePointIndex,
+    reg: Any,
+    *,
+    survey_mappings: Sequence[ImageMapping] | None = None,
+    frame_rgb: np.ndarray | None = None,
+    aoi: Sequence[float] = (),
+    survey_name: str | None = None,
+    timings_ms: dict[str, float] | None = None,
+) -> RegistrationResult:
+    """Register one pointmap pair from its pixel matches (network pixels, ``(u, v)``) and tie points.
+
+    ``reg`` is a :class:`~edgeagent.config.RegistrationConfig`. ``survey_mappings`` map survey network
+    pixels back to the original survey image (default: ``(pair.survey_map,)``). Never raises for bad data:
+    NaN/inf pointmaps, no matches, no tie points, too few pairs, degenerate samples and failed thresholds
+    give ``status="rejected"`` with the reason and no cloud.
+    """
+    timings = dict(timings_ms or {})
+    counts: dict[str, Any] = {"survey_image": survey_name, "simulated": pair.simulated}
+    try:
+        return _register(pair, uv_frame, uv_survey, index, reg, survey_mappings, frame_rgb, aoi, timings, counts)
+    except Reject as exc:
+        return RegistrationResult(status="rejected", method=METHOD, reason=str(exc), timings_ms=timings, **_clean(counts))
+    except (ValueError, np.linalg.LinAlgError, FloatingPointError) as exc:
+        return RegistrationResult(
+            status="rejected", method=METHOD, reason=f"numerical failure: {exc}", timings_ms=timings, **_clean(counts)
+        )
+
+
+def _clean(counts: dict[str, Any]) -> dict[str, Any]:
+    keys = {"survey_image", "simulated", "n_matches", "n_pairs", "n_inliers", "inlier_ratio", "inlier_rmse_m",
+            "scale", "scale_spread", "extras"}
+    return {k: v for k, v in counts.items() if k in keys}
+
+
+def _register(pair, uv_frame, uv_survey, index, reg, survey_mappings, frame_rgb, aoi, timings, counts):
+    t0 = time.perf_counter()
+
+    def lap(name: str) -> None:
+        nonlocal t0
+        t1 = time.perf_counter()
+        timings[name] = timings.get(name, 0.0) + 1e3 * (t1 - t0)
+        t0 = t1
+
+    if not pair.finite():
+        raise Reject("pointmap holds NaN/inf values")
+    uv_frame = np.asarray(uv_frame, dtype=np.float64).reshape(-1, 2)
+    uv_survey = np.asarray(uv_survey, dtype=np.float64).reshape(-1, 2)
+    counts["n_matches"] = len(uv_frame)
+    if len(uv_frame) == 0:
+        raise Reject("no pixel matches (empty confidence masks or no mutual nearest neighbours)")
+    if len(index) == 0:
+        raise Reject(f"survey image {index.name!r} has no tie points")
+    mappings = tuple(survey_mappings) if survey_mappings is not None else (pair.survey_map,)
+    tie_idx, p_site, dist = _lookup(uv_survey, mappings, index, reg.tie_radius_px)
+    # One tie point may be the nearest to several matches: keep only the match closest to it, so that no
+    # 3D point is counted twice by RANSAC and each gets its best pixel.
+    rows = np.flatnonzero(tie_idx >= 0)
+    rows = rows[np.lexsort((dist[rows], tie_idx[rows]))]
+    _, first = np.unique(tie_idx[rows], return_index=True)
+    rows = np.sort(rows[first])
+    q_local = frame_points_at(pair.pts_frame, uv_frame[rows])
+    p_site = p_site[rows]
+    counts["n_pairs"] = len(rows)
+    lap("tie_lookup")
+    if len(rows) < max(3, reg.min_inliers):
+        raise Reject(
+            f"too few 3D-3D pairs: {len(rows)} of {len(uv_frame)} matches have a tie point within "
+            f"{reg.tie_radius_px} px (registration.min_inliers = {reg.min_inliers})"
+        )
+    scale0, spread, _ = estimate_scale(p_site, q_local, seed=reg.seed)
+    counts["scale_spread"] = spread
+    lap("scale")
+    fit = ransac_sim3(
+        q_local,
+        p_site,
+        scale0,
+        threshold_m=reg.ransac_threshold_m,
+        max_iters=reg.ransac_max_iters,
+        confidence=reg.ransac_confidence,
+        seed=reg.seed,
+    )
+    lap("ransac")
+    s, r, t = sim3_parts(fit.transform)
+    ratio = fit.n_inliers / len(rows)
+    counts.update(
+        n_inliers=fit.n_inliers, inlier_ratio=ratio, inlier_rmse_m=fit.rmse_m, scale=s,
+        extras={"scale_median": scale0, "ransac_iterations": fit.iterations},
+    )
+    reason = check_thresholds(fit.n_inliers, ratio, fit.rmse_m, spread, reg)
+    if reason:
+        raise Reject(reason)
+    xyz, rgb = pointmap_cloud(
+        pair.pts_frame,
+        pair.conf_frame,
+        reg.conf_threshold,
+        frame_rgb,
+        pair.frame_map,
+        fit.transform,
+        aoi=aoi,
+        voxel_m=reg.voxel_m,
+        max_points=reg.max_points,
+        seed=reg.seed,
+    )
+    lap("cloud")
+    if len(xyz) == 0:
+        raise Reject("no confident frame point falls inside the area of interest (site.aoi)")
+    return RegistrationResult(
+        status="ok",
+        method=METHOD,
+        world_from_camera=fit.transform,
+        camera_centre=t.copy(),
+        camera_rotation=r.copy(),
+        timings_ms=timings,
+        cloud_xyz=xyz,
+        cloud_rgb=rgb,
+        **_clean(counts),
+    )

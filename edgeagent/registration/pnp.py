@@ -1,0 +1,365 @@
+"""Weights-free ``pnp`` registration: SIFT matches to survey keypoints -> absolute pose with unknown focal.
+
+The frame's SIFT features (OpenCV) are matched to the stored SIFT descriptors of one or more survey images
+(Lowe ratio test + mutual check). Matches to keypoints that have a 3D point give 2D-3D pairs for
+pycolmap's LO-RANSAC absolute pose with focal-length estimation (P4Pf) and a non-linear refinement of
+pose and focal length; the camera is uncalibrated (simple pinhole, principal point at the image centre).
+The other matches, to survey keypoints without a 3D point, are triangulated with both poses known into a
+sparse cloud of the current scene (cheirality and reprojection filtered).
+
+Frames: image pixels with (0, 0) at the centre of the top-left pixel (OpenCV and COLMAP agree up to the
+0.5 px convention handled in :func:`_colmap_px`); poses and clouds in the site frame (metres, z up);
+``world_from_camera`` maps the frame camera's coordinates (x right, y down, z forward, metres) into the
+site frame, i.e. the inverse of ``cam_from_world``.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from edgeagent.geometry import rotation_angle_deg
+from edgeagent.registration.dfm_ransac import Reject, check_thresholds, crop_aoi
+from edgeagent.registration.result import RegistrationResult
+
+__all__ = [
+    "METHOD",
+    "Features",
+    "SurveyView",
+    "sift_features",
+    "match_descriptors",
+    "triangulate_pairs",
+    "register_pnp",
+    "pose_disagreement",
+]
+
+METHOD = "pnp"
+
+#: SIFT runs on the frame resized so that its long side is at most this many pixels (speed; SIFT is
+#: scale invariant and survey images are matched across scales anyway).
+SIFT_MAX_SIDE = 1280
+SIFT_FEATURES = 6000
+RATIO = 0.8
+#: RANSAC reprojection threshold (frame pixels at full resolution) for the absolute pose.
+PNP_MAX_ERROR_PX = 6.0
+#: Triangulated points: reprojection bound (px, both views) and minimum triangulation angle (degrees).
+TRI_MAX_ERROR_PX = 4.0
+TRI_MIN_ANGLE_DEG = 1.5
+
+
+@dataclass(frozen=True)
+class Features:
+    """Keypoints ``xy`` (M,2) float64, original-image pixels, and SIFT descriptors (M,128) float32."""
+
+    xy: np.ndarray
+    descriptors: np.ndarray
+
+
+@dataclass(frozen=True)
+class SurveyView:
+    """What pnp needs of one survey image: all its keypoints, their 3D points, and its camera.
+
+    ``xy`` (M,2) original survey px ((0,0) = centre of the top-left pixel); ``point3d_ids`` (M,) (-1 = none);
+    ``xyz`` (M,3) site metres (NaN where no 3D point); ``descriptors`` (M,128) RootSIFT float32; ``K`` (3,3),
+    ``dist`` OpenCV-order distortion (k1, k2, p1, p2[, k3]), ``cam_from_world`` (3,4).
+    """
+
+    name: str
+    xy: np.ndarray
+    point3d_ids: np.ndarray
+    xyz: np.ndarray
+    descriptors: np.ndarray
+    K: np.ndarray
+    dist: np.ndarray
+    cam_from_world: np.ndarray
+
+    @classmethod
+    def from_bundle(cls, bundle: Any, name: str) -> SurveyView:
+        kp = bundle.keypoints(name)
+        cam = bundle.camera(name)
+        ids = np.asarray(kp.point3d_ids, np.int64)
+        rows = bundle.point_rows(ids)
+        xyz = np.full((len(ids), 3), np.nan)
+        ok = rows >= 0
+        xyz[ok] = np.asarray(bundle.points_xyz, np.float64)[rows[ok]]
+        return cls(
+            name=name,
+            xy=np.asarray(kp.xy, np.float64),
+            point3d_ids=np.where(np.isfinite(xyz).all(1), ids, -1),
+            xyz=xyz,
+            descriptors=_root_sift(np.asarray(kp.descriptors)),
+            K=np.asarray(cam.K, np.float64),
+            dist=np.asarray(cam.dist, np.float64).ravel(),
+            cam_from_world=np.asarray(cam.cam_from_world, np.float64),
+        )
+
+
+def _root_sift(desc: np.ndarray) -> np.ndarray:
+    """RootSIFT (L1 normalise, square root): unit L2 rows, float32; OpenCV and COLMAP SIFT then compare."""
+    d = np.asarray(desc, dtype=np.float32)
+    d = d / np.maximum(d.sum(axis=1, keepdims=True), 1e-12)
+    return np.sqrt(d, dtype=np.float32)
+
+
+_SIFT: dict[int, Any] = {}
+
+
+def sift_features(image_rgb: np.ndarray, max_side: int = SIFT_MAX_SIDE, n_features: int = SIFT_FEATURES) -> Features:
+    """SIFT keypoints (original-image pixels) and RootSIFT descriptors of an RGB uint8 image."""
+    import cv2
+
+    gray = cv2.cvtColor(np.ascontiguousarray(image_rgb[..., :3]), cv2.COLOR_RGB2GRAY)
+    h, w = gray.shape
+    f = min(1.0, max_side / max(h, w))
+    if f < 1.0:
+        gray = cv2.resize(gray, (round(w * f), round(h * f)), interpolation=cv2.INTER_AREA)
+    sift = _SIFT.get(n_features)
+    if sift is None:
+        sift = _SIFT[n_features] = cv2.SIFT_create(nfeatures=n_features)
+    kps, desc = sift.detectAndCompute(gray, None)
+    if desc is None or not kps:
+        return Features(np.zeros((0, 2)), np.zeros((0, 128), np.float32))
+    xy = np.array([k.pt for k in kps], dtype=np.float64)
+    xy = (xy + 0.5) / f - 0.5
+    return Features(xy, _root_sift(desc))
+
+
+def match_descriptors(a: np.ndarray, b: np.ndarray, ratio: float = RATIO) -> np.ndarray:
+    """Ratio-test + mutual nearest-neighbour matches between descriptor rows; (K,2) index pairs (a, b)."""
+    import cv2
+
+    if len(a) < 2 or len(b) < 2:
+        return np.zeros((0, 2), np.int64)
+    bf = cv2.BFMatcher(cv2.NORM_L2)
+    fwd = bf.knnMatch(a, b, k=2)
+    back = bf.match(b, a)
+    best_back = np.full(len(b), -1, np.int64)
+    for m in back:
+        best_back[m.queryIdx] = m.trainIdx
+    out = [(m[0].queryIdx, m[0].trainIdx) for m in fwd
+           if len(m) == 2 and m[0].distance < ratio * m[1].distance and best_back[m[0].trainIdx] == m[0].queryIdx]
+    return np.array(out, dtype=np.int64).reshape(-1, 2)
+
+
+def _colmap_px(xy: np.ndarray) -> np.ndarray:
+    # COLMAP puts (0, 0) at the top-left *corner* of the image; we use pixel centres.
+    return np.asarray(xy, np.float64) + 0.5
+
+
+def _project(K: np.ndarray, cam_from_world: np.ndarray, xyz: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Pinhole projection (no distortion): pixels (N,2) and depths (N,)."""
+    xc = xyz @ cam_from_world[:3, :3].T + cam_from_world[:3, 3]
+    z = xc[:, 2]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        uv = xc[:, :2] / z[:, None]
+    return uv * [K[0, 0], K[1, 1]] + [K[0, 2], K[1, 2]], z
+
+
+def _undistort(xy: np.ndarray, K: np.ndarray, dist: np.ndarray) -> np.ndarray:
+    """Original pixels -> normalised camera coordinates (N,2), distortion (OpenCV order) removed."""
+    import cv2
+
+    if len(xy) == 0:
+        return np.zeros((0, 2))
+    coeffs = np.zeros(5)
+    d = np.asarray(dist, np.float64).ravel()[:5]
+    coeffs[: len(d)] = d
+    return cv2.undistortPoints(xy.reshape(-1, 1, 2).astype(np.float64), K, coeffs).reshape(-1, 2)
+
+
+def triangulate_pairs(
+    n1: np.ndarray, cfw1: np.ndarray, n2: np.ndarray, cfw2: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Linear (DLT) triangulation of normalised image points seen by two posed cameras.
+
+    ``n1``, ``n2`` (N,2) normalised coordinates; ``cfw*`` (3,4) cam_from_world. Returns site XYZ (N,3), the
+    depths in both cameras (N,2) and the triangulation angle (N,) in degrees.
+    """
+    a = np.empty((len(n1), 4, 4))
+    a[:, 0] = n1[:, :1] * cfw1[2] - cfw1[0]
+    a[:, 1] = n1[:, 1:] * cfw1[2] - cfw1[1]
+    a[:, 2] = n2[:, :1] * cfw2[2] - cfw2[0]
+    a[:, 3] = n2[:, 1:] * cfw2[2] - cfw2[1]
+    _, _, vt = np.linalg.svd(a)
+    x = vt[:, -1]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        xyz = x[:, :3] / x[:, 3:]
+    d1 = xyz @ cfw1[2, :3] + cfw1[2, 3]
+    d2 = xyz @ cfw2[2, :3] + cfw2[2, 3]
+    c1 = -cfw1[:3, :3].T @ cfw1[:3, 3]
+    c2 = -cfw2[:3, :3].T @ cfw2[:3, 3]
+    r1 = xyz - c1
+    r2 = xyz - c2
+    cosang = np.einsum("ni,ni->n", r1, r2) / np.maximum(np.linalg.norm(r1, axis=1) * np.linalg.norm(r2, axis=1), 1e-12)
+    ang = np.degrees(np.arccos(np.clip(cosang, -1, 1)))
+    return xyz, np.stack([d1, d2], 1), ang
+
+
+def pose_disagreement(wfc_a: np.ndarray, wfc_b: np.ndarray) -> dict[str, float]:
+    """Centre distance (m) and rotation angle (degrees) between two world_from_camera maps (4x4, Sim3 ok)."""
+    from edgeagent.geometry import sim3_parts
+
+    _, ra, ta = sim3_parts(wfc_a)
+    _, rb, tb = sim3_parts(wfc_b)
+    return {"centre_m": float(np.linalg.norm(ta - tb)), "angle_deg": rotation_angle_deg(ra, rb)}
+
+
+def register_pnp(
+    frame_rgb: np.ndarray,
+    views: Sequence[SurveyView],
+    reg: Any,
+    *,
+    aoi: Sequence[float] = (),
+    frame_features: Features | None = None,
+) -> RegistrationResult:
+    """Register one frame (h,w,3 uint8 RGB) against survey views by PnP with an unknown focal length.
+
+    ``reg`` is a :class:`~edgeagent.config.RegistrationConfig` (acceptance thresholds, seed). Records
+    ``focal_px`` and ``reproj_rmse_px`` in ``extras``; ``inlier_rmse_m`` is the inliers' object-space
+    residual (distance of each 3D point from its pixel's viewing ray, metres). The cloud is the sparse,
+    freshly triangulated scene, cropped to ``aoi``. Never raises for bad data (status ``rejected``).
+    """
+    timings: dict[str, float] = {}
+    counts: dict[str, Any] = {"survey_image": views[0].name if views else None}
+    try:
+        return _register(frame_rgb, views, reg, aoi, frame_features, timings, counts)
+    except Reject as exc:
+        return RegistrationResult(status="rejected", method=METHOD, reason=str(exc), timings_ms=timings, **counts)
+    except (ValueError, np.linalg.LinAlgError) as exc:
+        return RegistrationResult(
+            status="rejected", method=METHOD, reason=f"numerical failure: {exc}", timings_ms=timings, **counts
+        )
+
+
+def _register(frame_rgb, views, reg, aoi, frame_features, timings, counts):
+    import pycolmap
+
+    t0 = time.perf_counter()
+
+    def lap(name: str) -> None:
+        nonlocal t0
+        t1 = time.perf_counter()
+        timings[name] = timings.get(name, 0.0) + 1e3 * (t1 - t0)
+        t0 = t1
+
+    if not views:
+        raise Reject("no survey image to match against")
+    h, w = frame_rgb.shape[:2]
+    feats = frame_features if frame_features is not None else sift_features(frame_rgb)
+    lap("features")
+    if len(feats.xy) < 4:
+        raise Reject(f"too few SIFT keypoints in the frame ({len(feats.xy)})")
+
+    pairs_2d, pairs_3d, pair_pid = [], [], []
+    tri: list[tuple[np.ndarray, np.ndarray, SurveyView]] = []  # (frame rows, survey rows, view)
+    n_matches = 0
+    for view in views:
+        if not (view.point3d_ids >= 0).any():
+            continue
+        m = match_descriptors(feats.descriptors, view.descriptors)
+        n_matches += len(m)
+        has3d = view.point3d_ids[m[:, 1]] >= 0
+        pairs_2d.append(feats.xy[m[has3d, 0]])
+        pairs_3d.append(view.xyz[m[has3d, 1]])
+        pair_pid.append(view.point3d_ids[m[has3d, 1]])
+        tri.append((m[~has3d, 0], m[~has3d, 1], view))
+    counts["n_matches"] = n_matches
+    lap("matching")
+    if not pairs_2d:
+        raise Reject(f"survey image(s) {', '.join(v.name for v in views)} have no tie points")
+    x2 = np.concatenate(pairs_2d)
+    x3 = np.concatenate(pairs_3d)
+    pid = np.concatenate(pair_pid)
+    # A frame keypoint or a 3D point used twice (through several survey images) would double its vote.
+    _, first = np.unique(pid, return_index=True)
+    keep = np.sort(first)
+    x2, x3 = x2[keep], x3[keep]
+    _, first = np.unique(np.round(x2, 2), axis=0, return_index=True)
+    keep = np.sort(first)
+    x2, x3 = x2[keep], x3[keep]
+    counts["n_pairs"] = len(x2)
+    if len(x2) < max(6, reg.min_inliers):
+        raise Reject(f"too few 2D-3D pairs: {len(x2)} (registration.min_inliers = {reg.min_inliers})")
+
+    f0 = 1.2 * max(w, h)
+    cam = pycolmap.Camera(model="SIMPLE_PINHOLE", width=w, height=h, params=[f0, w / 2.0, h / 2.0])
+    eo = pycolmap.AbsolutePoseEstimationOptions()
+    eo.estimate_focal_length = True
+    eo.ransac.max_error = PNP_MAX_ERROR_PX
+    eo.ransac.confidence = reg.ransac_confidence
+    eo.ransac.max_num_trials = max(1000, reg.ransac_max_iters * 5)
+    eo.ransac.random_seed = reg.seed
+    ro = pycolmap.AbsolutePoseRefinementOptions()
+    ro.refine_focal_length = True
+    ro.refine_extra_params = False
+    out = pycolmap.estimate_and_refine_absolute_pose(_colmap_px(x2), x3, cam, eo, ro)
+    lap("pose")
+    if out is None:
+        raise Reject(f"absolute pose failed on {len(x2)} 2D-3D pairs (no consistent pose)")
+    cfw = np.asarray(out["cam_from_world"].matrix(), np.float64)
+    inl = np.asarray(out["inlier_mask"], bool).ravel()
+    focal = float(cam.params[0])
+    K = np.array([[focal, 0, cam.params[1] - 0.5], [0, focal, cam.params[2] - 0.5], [0, 0, 1.0]])
+    uv, z = _project(K, cfw, x3[inl])
+    err = np.linalg.norm(uv - x2[inl], axis=1)
+    reproj = float(np.sqrt(np.mean(err**2))) if inl.any() else float("inf")
+    obj_err = err * np.abs(z) / focal  # pixel error at the point's depth, metres
+    rmse_m = float(np.sqrt(np.mean(obj_err**2))) if inl.any() else float("inf")
+    n_inl = int(inl.sum())
+    ratio = n_inl / len(x2)
+    r_wc = cfw[:3, :3].T
+    centre = -r_wc @ cfw[:3, 3]
+    wfc = np.eye(4)
+    wfc[:3, :3] = r_wc
+    wfc[:3, 3] = centre
+    counts.update(n_inliers=n_inl, inlier_ratio=ratio, inlier_rmse_m=rmse_m, scale=1.0, scale_spread=0.0)
+    extras: dict[str, Any] = {
+        "focal_px": focal,
+        "reproj_rmse_px": reproj,
+        "survey_images": [v.name for v in views],
+    }
+    counts["extras"] = extras
+    if not (np.isfinite(cfw).all() and focal > 0):
+        raise Reject("absolute pose is not finite")
+    reason = check_thresholds(n_inl, ratio, rmse_m, 0.0, reg)
+    if reason:
+        raise Reject(reason)
+
+    xyz_all, rgb_all = [], []
+    for frows, srows, view in tri:
+        if len(frows) == 0:
+            continue
+        nf = (feats.xy[frows] - [K[0, 2], K[1, 2]]) / focal
+        ns = _undistort(view.xy[srows], view.K, view.dist)
+        xyz, depth, ang = triangulate_pairs(nf, cfw[:3], ns, view.cam_from_world)
+        ok = np.isfinite(xyz).all(1) & (depth > 0).all(1) & (ang >= TRI_MIN_ANGLE_DEG)
+        uvf, _ = _project(K, cfw, xyz)
+        ok &= np.linalg.norm(uvf - feats.xy[frows], axis=1) <= TRI_MAX_ERROR_PX
+        ns_back = xyz @ view.cam_from_world[:3, :3].T + view.cam_from_world[:3, 3]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            ns_back = ns_back[:, :2] / ns_back[:, 2:]
+        ok &= np.linalg.norm((ns_back - ns) * view.K[0, 0], axis=1) <= TRI_MAX_ERROR_PX
+        xyz_all.append(xyz[ok])
+        px = np.clip(np.rint(feats.xy[frows[ok]]).astype(np.int64), 0, [w - 1, h - 1])
+        rgb_all.append(frame_rgb[px[:, 1], px[:, 0], :3])
+    xyz = np.concatenate(xyz_all) if xyz_all else np.zeros((0, 3))
+    rgb = np.concatenate(rgb_all) if rgb_all else np.zeros((0, 3), np.uint8)
+    inside = crop_aoi(xyz, aoi)
+    xyz, rgb = xyz[inside].astype(np.float32), rgb[inside].astype(np.uint8)
+    extras["n_triangulated"] = len(xyz)
+    lap("triangulation")
+    return RegistrationResult(
+        status="ok",
+        method=METHOD,
+        world_from_camera=wfc,
+        camera_centre=centre,
+        camera_rotation=r_wc,
+        timings_ms=timings,
+        cloud_xyz=xyz,
+        cloud_rgb=rgb,
+        **counts,
+    )
