@@ -163,9 +163,14 @@ class AlarmsConfig:
     max_inlier_rmse_m: float = 0.5
     min_inlier_ratio: float = 0.15
     max_scale_spread: float = 0.3
+    #: scale_unstable also when a frame's scale differs from the median of the camera's recent ok scales
+    #: by more than this fraction (2dfm-ransac only; pnp has no scale).
+    max_scale_change: float = 0.2
     #: Camera-centre and orientation change from the camera's baseline that counts as drift.
     drift_m: float = 0.5
     drift_deg: float = 2.0
+    #: The baseline pose is the mean of a camera's first this many ok registrations (kept in the database).
+    baseline_registrations: int = 3
 
 
 @dataclass(frozen=True)
@@ -337,6 +342,7 @@ def _check_values(cfg: Config, problems: list[str]) -> None:
     a = cfg.alarms
     positive("alarms.raise_after", a.raise_after)
     positive("alarms.clear_after", a.clear_after)
+    positive("alarms.baseline_registrations", a.baseline_registrations)
     names: set[str] = set()
     for i, cam in enumerate(cfg.cameras):
         path = f"cameras[{i}]"
