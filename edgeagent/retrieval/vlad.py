@@ -155,37 +155,35 @@ class VladDescriptor:
         p = self.params
         return sift_features(check_image(image_rgb, "image"), p.long_side, p.max_keypoints)
 
-    def train(self, images: Sequence[np.ndarray], names: Sequence[str] | None = None) -> None:
+    def train(self, images: Sequence[np.ndarray]) -> None:
         """Fit the codebook (and PCA if ``pca_dim``) on the survey's RGB images."""
+        if len(images) == 0:
+            raise RetrievalError("vlad: cannot train on an empty survey (no images)")
+        self.train_features([self.features(img)[1] for img in images])
+
+    def train_features(self, feats: Sequence[np.ndarray]) -> None:
+        """Fit on per-image RootSIFT arrays (M_i, 128), as :meth:`features` returns them."""
         import cv2
 
-        if len(images) == 0:
+        if len(feats) == 0:
             raise RetrievalError("vlad: cannot train on an empty survey (no images)")
         p = self.params
         rng = np.random.default_rng(p.seed)
-        per_image = max(1, p.train_samples // len(images))
-        pools = []
-        feats = []
-        for img in images:
-            _, d = self.features(img)
-            feats.append(d)
-            if len(d) > per_image:
-                d = d[rng.choice(len(d), per_image, replace=False)]
-            pools.append(d)
-        data = np.concatenate(pools, axis=0) if pools else np.zeros((0, 128), np.float32)
+        per_image = max(1, p.train_samples // len(feats))
+        pools = [d[rng.choice(len(d), per_image, replace=False)] if len(d) > per_image else d for d in feats]
+        data = np.ascontiguousarray(np.concatenate(pools, axis=0), dtype=np.float32)
         if len(data) < p.k:
             raise RetrievalError(
-                f"vlad: only {len(data)} SIFT features in {len(images)} survey images, need at least k={p.k}"
+                f"vlad: only {len(data)} SIFT features in {len(feats)} survey images, need at least k={p.k}"
             )
         cv2.setRNGSeed(p.seed)
         crit = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 25, 1e-4)
         _, _, centres = cv2.kmeans(data, p.k, None, crit, 1, cv2.KMEANS_PP_CENTERS)
         self.centres = centres.astype(np.float32)
         self.pca_mean = self.pca_proj = None
-        self.trained_on = len(images)
+        self.trained_on = len(feats)
         if p.pca_dim > 0:
-            raw = np.stack([self._raw(d) for d in feats])
-            self._fit_pca(raw)
+            self._fit_pca(np.stack([self._raw(d) for d in feats]))
 
     def _fit_pca(self, raw: np.ndarray) -> None:
         # Whitening from n survey images can estimate at most n-1 directions; the small-eigenvalue
