@@ -1,0 +1,219 @@
+"""ONNX Runtime implementation of the pointmap-source protocol, and the factory the daemon calls.
+
+One ``InferenceSession`` per process, opened and validated against ``pointmap/1`` at start-up so that a
+model that does not fit fails before any camera is read. External-data models load from beside the
+``.onnx`` file (ONNX Runtime resolves the location); fp16 models need nothing special here because their
+inputs and heads are float32 by contract.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Sequence
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from edgeagent.errors import ModelError
+from edgeagent.geometry import apply_transform, umeyama
+from edgeagent.pointmap.base import PairPointmaps, PointmapSource
+from edgeagent.pointmap.contract import ModelInfo, validate_session
+from edgeagent.pointmap.preprocess import preprocess_pair
+
+if TYPE_CHECKING:
+    from edgeagent.config import PointmapConfig
+
+__all__ = ["DEFAULT_PROVIDERS", "OnnxPointmap", "open_session", "load_pointmap_source"]
+
+log = logging.getLogger("edgeagent.pointmap")
+
+DEFAULT_PROVIDERS = ("TensorrtExecutionProvider", "CUDAExecutionProvider", "CPUExecutionProvider")
+
+
+def _provider_options(name: str, model_path: Path) -> dict[str, Any]:
+    if name == "TensorrtExecutionProvider":
+        # Building a TensorRT engine takes minutes; cache it beside the model for the next start.
+        return {
+            "trt_engine_cache_enable": True,
+            "trt_engine_cache_path": str(model_path.parent / "trt_cache"),
+        }
+    return {}
+
+
+def open_session(
+    path: str | Path, providers: Sequence[str] = DEFAULT_PROVIDERS, intra_op_threads: int = 0
+) -> Any:
+    """Open ``path`` in ONNX Runtime with the first available of ``providers`` (in order of preference).
+
+    Raises :class:`ModelError` naming the file when it is missing, unreadable, truncated or not ONNX, or
+    when none of the providers is available.
+    """
+    import onnxruntime as ort
+
+    path = Path(path)
+    if not path.is_file():
+        raise ModelError(f"{path}: model file not found")
+    if path.stat().st_size == 0:
+        raise ModelError(f"{path}: model file is empty")
+    available = set(ort.get_available_providers())
+    chosen = [p for p in providers if p in available]
+    if not chosen:
+        raise ModelError(
+            f"{path}: none of the configured providers {list(providers)} is available "
+            f"(this ONNX Runtime has {sorted(available)}); set pointmap.providers"
+        )
+    opts = ort.SessionOptions()
+    # ORT's own warnings (unused initialisers, ...) are noise in journald; errors still surface.
+    opts.log_severity_level = 3
+    if intra_op_threads > 0:
+        opts.intra_op_num_threads = int(intra_op_threads)
+    try:
+        session = ort.InferenceSession(
+            str(path), sess_options=opts, providers=[(p, _provider_options(p, path)) for p in chosen]
+        )
+    except Exception as exc:  # ORT raises its own exception types (InvalidProtobuf, Fail, ...)
+        first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        raise ModelError(
+            f"{path}: cannot load as an ONNX model (missing, truncated or not ONNX?): {first}"
+        ) from None
+    return session
+
+
+class OnnxPointmap:
+    """A ``pointmap/1`` ONNX model behind the :class:`~edgeagent.pointmap.base.PointmapSource` protocol."""
+
+    def __init__(
+        self,
+        path: str | Path,
+        providers: Sequence[str] = DEFAULT_PROVIDERS,
+        intra_op_threads: int = 0,
+        symmetric: bool = False,
+    ):
+        self.path = Path(path)
+        self.session = open_session(self.path, providers, intra_op_threads)
+        self.info: ModelInfo = validate_session(self.path, self.session)
+        self.providers: list[str] = list(self.session.get_providers())
+        self.symmetric = bool(symmetric)
+        self.name = f"onnx:{self.path.name}"
+        self._outputs = list(self.info.outputs)
+        log.info(
+            "pointmap model %s: %s %dx%d, provider %s, outputs %s",
+            self.path.name,
+            self.info.family,
+            self.info.width,
+            self.info.height,
+            self.providers[0],
+            ",".join(self._outputs),
+        )
+
+    @property
+    def resize_size(self) -> int:
+        """Upstream's size argument: 224 models crop a centre square, the others resize the long side."""
+        h, w = self.info.height, self.info.width
+        return 224 if h == w == 224 else max(h, w)
+
+    def run_tensors(self, x1: np.ndarray, x2: np.ndarray) -> dict[str, np.ndarray]:
+        """One forward pass on two ``(1, 3, H, W)`` float32 tensors in [-1, 1]: output name -> array."""
+        values = self.session.run(self._outputs, {"img1": x1, "img2": x2})
+        return dict(zip(self._outputs, values, strict=True))
+
+    def infer(
+        self, frame_rgb: np.ndarray, survey_rgb: np.ndarray, *, survey_name: str | None = None
+    ) -> PairPointmaps:
+        """Pointmaps of (frame, survey image), both in the frame camera's coordinates (arbitrary scale).
+
+        Images are ``(h, w, 3)`` uint8 RGB at their original sizes; ``survey_name`` is ignored.
+        """
+        x1, x2, m1, m2 = preprocess_pair(
+            frame_rgb, survey_rgb, self.resize_size, net_hw=(self.info.height, self.info.width)
+        )
+        out = self.run_tensors(x1, x2)
+        if self.symmetric:
+            out = _keep_more_confident(out, self.run_tensors(x2, x1))
+
+        def first(name: str) -> np.ndarray | None:
+            return out[name][0] if name in out else None
+
+        return PairPointmaps(
+            pts_frame=out["pts3d_1"][0],
+            pts_survey=out["pts3d_2"][0],
+            conf_frame=out["conf_1"][0],
+            conf_survey=out["conf_2"][0],
+            frame_map=m1,
+            survey_map=m2,
+            source=self.name,
+            desc_frame=first("desc_1"),
+            desc_survey=first("desc_2"),
+            enc_frame=first("enc_feat_1"),
+            enc_survey=first("enc_feat_2"),
+        )
+
+
+def _swap(out: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+    """Rename a (survey, frame) run's outputs so that ``_1`` is the frame again."""
+    swapped = {}
+    for name, value in out.items():
+        if name.endswith("_1"):
+            swapped[name[:-2] + "_2"] = value
+        elif name.endswith("_2"):
+            swapped[name[:-2] + "_1"] = value
+    return swapped
+
+
+def _keep_more_confident(
+    fwd: dict[str, np.ndarray], bwd: dict[str, np.ndarray], max_points: int = 5000
+) -> dict[str, np.ndarray]:
+    """Symmetric run: keep the order whose confidences score higher, as upstream's PairViewer does.
+
+    The score is mean(conf view 1) * mean(conf view 2) per order. When the reversed (survey, frame) run
+    wins, its pointmaps are in the survey camera's coordinates; they are brought into the frame camera's
+    coordinates by the similarity that maps its frame pointmap onto the forward run's (the same pixels,
+    confident ones only). Upstream uses PnP for this step; a pixel-aligned Umeyama fit is equivalent for
+    our use (registration needs the frame camera's coordinates only up to scale).
+    """
+    score_f = float(fwd["conf_1"].mean() * fwd["conf_2"].mean())
+    score_b = float(bwd["conf_1"].mean() * bwd["conf_2"].mean())
+    if not (score_b > score_f):
+        return fwd
+    b = _swap(bwd)
+    src = b["pts3d_1"][0].reshape(-1, 3)
+    dst = fwd["pts3d_1"][0].reshape(-1, 3)
+    conf = np.minimum(b["conf_1"][0], fwd["conf_1"][0]).reshape(-1)
+    ok = np.isfinite(src).all(axis=1) & np.isfinite(dst).all(axis=1) & np.isfinite(conf)
+    if not ok.any():
+        return fwd
+    idx = np.flatnonzero(ok & (conf >= np.median(conf[ok])))
+    if idx.size > max_points:
+        idx = idx[np.linspace(0, idx.size - 1, max_points).astype(np.int64)]
+    try:
+        t = umeyama(src[idx], dst[idx], with_scale=True)
+    except ValueError:
+        return fwd
+    merged = dict(b)
+    for name in ("pts3d_1", "pts3d_2"):
+        pts = b[name][0]
+        merged[name] = (
+            apply_transform(t, pts.reshape(-1, 3).astype(np.float64))
+            .astype(np.float32)
+            .reshape(pts.shape)[None]
+        )
+    return merged
+
+
+def load_pointmap_source(cfg: PointmapConfig) -> PointmapSource | None:
+    """The pointmap source named by ``[pointmap] model``: None for ``none``, the simulated model for
+    ``simulated`` (synthetic site only), else an :class:`OnnxPointmap` (validated; ModelError if not)."""
+    model = cfg.model.strip()
+    if model == "none" or not model:
+        return None
+    if model == "simulated":
+        from edgeagent.sim.pointmap_model import SimulatedPointmap
+
+        return SimulatedPointmap(cfg.sim_dir)
+    return OnnxPointmap(
+        Path(model).expanduser(),
+        providers=tuple(cfg.providers) or DEFAULT_PROVIDERS,
+        intra_op_threads=cfg.intra_op_threads,
+        symmetric=cfg.symmetric,
+    )
