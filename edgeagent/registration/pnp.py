@@ -91,7 +91,7 @@ class SurveyView:
             xy=np.asarray(kp.xy, np.float64),
             point3d_ids=np.where(np.isfinite(xyz).all(1), ids, -1),
             xyz=xyz,
-            descriptors=_root_sift(np.asarray(kp.descriptors)),
+            descriptors=_survey_descriptors(np.asarray(kp.descriptors), _sift_normalization(bundle)),
             K=np.asarray(cam.K, np.float64),
             dist=np.asarray(cam.dist, np.float64).ravel(),
             cam_from_world=np.asarray(cam.cam_from_world, np.float64),
@@ -103,6 +103,20 @@ def _root_sift(desc: np.ndarray) -> np.ndarray:
     d = np.asarray(desc, dtype=np.float32)
     d = d / np.maximum(d.sum(axis=1, keepdims=True), 1e-12)
     return np.sqrt(d, dtype=np.float32)
+
+
+def _sift_normalization(bundle: Any) -> str:
+    # pycolmap's SIFT (L1_ROOT) unless the manifest says otherwise, as the retrieval stage reads it.
+    feats = getattr(bundle, "manifest", {}).get("features")
+    return str(feats.get("normalization", "L1_ROOT")) if isinstance(feats, dict) else "L1_ROOT"
+
+
+def _survey_descriptors(desc: np.ndarray, normalization: str) -> np.ndarray:
+    """Stored survey SIFT -> RootSIFT unit rows: COLMAP's L1_ROOT descriptors are RootSIFT already."""
+    if normalization.upper() == "L1_ROOT":
+        d = np.asarray(desc, np.float32)
+        return d / np.maximum(np.linalg.norm(d, axis=1, keepdims=True), 1e-12)
+    return _root_sift(desc)
 
 
 _SIFT: dict[int, Any] = {}

@@ -1,0 +1,152 @@
+"""Register one image file end to end (the library behind ``edgeagent register``)."""
+
+from __future__ import annotations
+
+import math
+import os
+from dataclasses import dataclass, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from edgeagent.errors import BadInputError
+from edgeagent.registration.result import RegistrationResult
+
+__all__ = ["OneShot", "register_image", "result_to_dict", "read_rgb"]
+
+
+@dataclass(frozen=True)
+class OneShot:
+    """What ``register_image`` did: the result, the survey images tried and where the cloud went."""
+
+    result: RegistrationResult
+    candidates: list[str]
+    out: Path | None
+
+
+def _num(v: Any) -> Any:
+    if v is None:
+        return None
+    v = float(v)
+    return v if math.isfinite(v) else None
+
+
+def result_to_dict(res: RegistrationResult) -> dict[str, Any]:
+    """A JSON-ready view of a :class:`RegistrationResult` (no cloud arrays; metres, site frame)."""
+    return {
+        "status": res.status,
+        "reason": res.reason,
+        "method": res.method,
+        "survey_image": res.survey_image,
+        "simulated": res.simulated,
+        "camera_centre": None if res.camera_centre is None else [float(v) for v in res.camera_centre],
+        "camera_rotation": None if res.camera_rotation is None else np.asarray(res.camera_rotation).tolist(),
+        "world_from_camera": None if res.world_from_camera is None else np.asarray(res.world_from_camera).tolist(),
+        "metrics": {
+            "n_matches": res.n_matches,
+            "n_pairs": res.n_pairs,
+            "n_inliers": res.n_inliers,
+            "inlier_ratio": _num(res.inlier_ratio),
+            "inlier_rmse_m": _num(res.inlier_rmse_m),
+            "scale": _num(res.scale),
+            "scale_spread": _num(res.scale_spread),
+            "cloud_points": len(res.cloud_xyz),
+        },
+        "timings_ms": {k: round(float(v), 3) for k, v in res.timings_ms.items()},
+        "extras": res.extras,
+    }
+
+
+def read_rgb(path: str | os.PathLike) -> np.ndarray:
+    """An image file as (h, w, 3) uint8 RGB; :class:`BadInputError` naming the path if unreadable."""
+    import cv2
+
+    p = Path(path)
+    if not p.is_file():
+        raise BadInputError(f"{p}: image not found")
+    bgr = cv2.imread(str(p), cv2.IMREAD_COLOR)
+    if bgr is None:
+        raise BadInputError(f"{p}: not a readable image")
+    return np.ascontiguousarray(bgr[:, :, ::-1])
+
+
+def _source(method: str, model: str | None, sim: str | None, cfg: Any) -> Any:
+    if method != "2dfm-ransac" and not cfg.registration.cross_check:
+        return None
+    if model and sim:
+        raise BadInputError("give either --model or --sim, not both")
+    if model:
+        from edgeagent.pointmap.onnx_model import OnnxPointmap
+
+        p = cfg.pointmap
+        return OnnxPointmap(model, providers=p.providers, intra_op_threads=p.intra_op_threads, symmetric=p.symmetric)
+    if sim:
+        from edgeagent.sim.pointmap_model import SimulatedPointmap
+
+        return SimulatedPointmap(sim)
+    if method == "2dfm-ransac":
+        raise BadInputError("--method 2dfm-ransac needs a pointmap source: --model M.onnx or --sim DIR")
+    return None
+
+
+def register_image(
+    reference: str | os.PathLike,
+    image: str | os.PathLike,
+    *,
+    method: str | None = None,
+    model: str | None = None,
+    sim: str | None = None,
+    survey_image: str | None = None,
+    out: str | os.PathLike | None = None,
+    config: str | os.PathLike | None = None,
+) -> OneShot:
+    """Register ``image`` against the bundle at ``reference``; write the cloud to ``out`` (PLY) when ok.
+
+    Without ``survey_image`` the retrieval stage picks the survey images (``[retrieval] top_k``). Settings
+    come from ``config`` (a site TOML) or the defaults; ``method`` overrides ``registration.method``; the
+    area of interest is ``site.aoi`` or else the bundle's. Raises :class:`BadInputError` for bad
+    arguments or files; a frame that cannot be registered is a result with ``status != "ok"``.
+    """
+    from edgeagent.config import Config, load_config
+    from edgeagent.registration import register_frame
+    from edgeagent.survey.bundle import ReferenceBundle
+
+    cfg = load_config(config) if config else Config()
+    method = method or cfg.registration.method
+    cfg = replace(cfg, registration=replace(cfg.registration, method=method))
+    bundle = ReferenceBundle.load(reference)
+    if not cfg.site.aoi and getattr(bundle, "aoi", ()):
+        cfg = replace(cfg, site=replace(cfg.site, aoi=tuple(float(v) for v in bundle.aoi)))
+    frame = read_rgb(image)
+    source = _source(method, model, sim, cfg)
+    if survey_image:
+        if survey_image not in bundle.image_names:
+            raise BadInputError(f"--survey-image {survey_image!r}: not an image of {bundle.root}")
+        names = [survey_image]
+    else:
+        names = _retrieve(bundle, frame, cfg)
+    res = register_frame(frame, bundle, names, cfg, source)
+    written = None
+    if out and res.ok:
+        from edgeagent.export import SiteOrigin, write_ply
+
+        origin = SiteOrigin(origin=tuple(float(v) for v in bundle.origin), crs=str(bundle.crs))
+        write_ply(out, res.cloud_xyz, res.cloud_rgb, origin)
+        written = Path(out)
+    return OneShot(res, names, written)
+
+
+def _retrieve(bundle: Any, frame: np.ndarray, cfg: Any) -> list[str]:
+    from edgeagent.errors import RetrievalError
+
+    try:
+        from edgeagent.retrieval.retriever import Retriever
+
+        retriever = Retriever(bundle, top_k=cfg.retrieval.top_k, rerank=cfg.retrieval.rerank)
+        cands = retriever.query(frame)
+    except RetrievalError as exc:
+        raise BadInputError(f"{exc} (or name the survey image with --survey-image)") from None
+    if not cands:
+        raise BadInputError(f"{bundle.root}: retrieval found no survey image (name one with --survey-image)")
+    return [c.name for c in cands]
