@@ -1,21 +1,99 @@
-"""edgeagent model: check pointmap models against the pointmap/1 contract."""
+"""edgeagent model: check pointmap models against pointmap/1, export DUSt3R checkpoints to it."""
 
 from __future__ import annotations
 
 import argparse
 
-from edgeagent.commands._common import add_json
-from edgeagent.errors import NotImplementedYet
+from edgeagent.commands._common import add_json, print_json, say
 
-HELP = "check an ONNX pointmap model against the pointmap/1 contract"
+HELP = "check an ONNX pointmap model against the pointmap/1 contract; export a DUSt3R checkpoint"
 
 
 def configure(p: argparse.ArgumentParser) -> None:
     sub = p.add_subparsers(dest="model_command", metavar="SUBCOMMAND", required=True)
     c = sub.add_parser("check", help="validate a model and time one inference")
     c.add_argument("model", metavar="MODEL.onnx")
+    c.add_argument(
+        "--providers",
+        default=None,
+        help="comma-separated ONNX Runtime providers in order of preference (default: TensorRT, CUDA, CPU)",
+    )
+    c.add_argument("--threads", type=int, default=0, help="intra-op threads (0 = ONNX Runtime's default)")
+    c.add_argument("--runs", type=int, default=1, help="inferences to time (the fastest is reported)")
     add_json(c)
+    e = sub.add_parser(
+        "export-dust3r",
+        help="DUSt3R checkpoint (.pth or Hugging Face folder) -> pointmap/1 ONNX (needs torch + mini-dust3r)",
+    )
+    e.add_argument(
+        "checkpoint",
+        metavar="CHECKPOINT",
+        help="a .pth file holding args.model, or a folder with config.json + model.safetensors",
+    )
+    e.add_argument("-o", "--output", required=True, metavar="OUT.onnx")
+    e.add_argument(
+        "--height",
+        type=int,
+        default=None,
+        help="network input height in px (default 384; 224 for 224 models)",
+    )
+    e.add_argument(
+        "--width", type=int, default=None, help="network input width in px (default 512; 224 for 224 models)"
+    )
+    e.add_argument(
+        "--fp16", action="store_true", help="encoder and decoder in fp16, heads and post-processing fp32"
+    )
+    e.add_argument("--opset", type=int, default=17, help="ONNX opset (>= 17)")
+    e.add_argument("--no-enc-feat", action="store_true", help="leave out the enc_feat_1/enc_feat_2 outputs")
+    e.add_argument(
+        "--license", default=None, help="licence string stored in the metadata (default: CC BY-NC-SA 4.0)"
+    )
+    add_json(e)
 
 
 def main(args: argparse.Namespace) -> int:
-    raise NotImplementedYet(f"edgeagent model {args.model_command}")
+    if args.model_command == "check":
+        from edgeagent.pointmap.check import check_model
+        from edgeagent.pointmap.onnx_model import DEFAULT_PROVIDERS
+
+        providers = (
+            tuple(p.strip() for p in args.providers.split(",") if p.strip())
+            if args.providers
+            else DEFAULT_PROVIDERS
+        )
+        report = check_model(args.model, providers=providers, intra_op_threads=args.threads, runs=args.runs)
+        if args.json:
+            print_json(report)
+        else:
+            say(f"{report['file']}: {report['contract']} ok")
+            say(
+                f"  family {report['family']}, {report['width']}x{report['height']} px, patch {report['patch_size']}, {report['bytes'] / 1e6:.1f} MB"
+            )
+            say(f"  checkpoint {report['checkpoint']}, licence {report['license']}")
+            say(f"  providers {', '.join(report['providers'])}")
+            say(f"  outputs {', '.join(report['outputs'])}")
+            say(
+                f"  load {report['load_s']:.2f} s, {report['time_per_pair_s']:.3f} s per pair (synthetic pair, {report['runs']} run(s))"
+            )
+        return 0
+    if args.model_command == "export-dust3r":
+        from edgeagent.pointmap.export import export_checkpoint
+
+        report = export_checkpoint(
+            args.checkpoint,
+            args.output,
+            height=args.height,
+            width=args.width,
+            fp16=args.fp16,
+            opset=args.opset,
+            enc_feat=not args.no_enc_feat,
+            license=args.license,
+        )
+        if args.json:
+            print_json(report)
+        else:
+            say(
+                f"wrote {report['onnx']} ({report['bytes'] / 1e6:.1f} MB{', external data ' + report['external_data'] if report['external_data'] else ''})"
+            )
+        return 0
+    raise AssertionError(args.model_command)
