@@ -1,0 +1,179 @@
+"""Alarm rules as pure functions (DESIGN.md §7): one observation in, "bad" / "good" / no opinion out.
+
+Each ``*_bad`` function returns True (bad), False (good) or None (this observation says nothing about
+the rule, e.g. a pnp result has no scale); :mod:`edgeagent.monitor.hysteresis` turns runs of them into
+raise/clear decisions. Poses are in the site frame (metres, z up); rotations map camera -> site.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from edgeagent.geometry import rotation_angle_deg, rotation_from_axis_angle
+
+__all__ = [
+    "StreamObservation",
+    "PoseDeviation",
+    "stream_down_bad",
+    "stream_frozen_bad",
+    "registration_failing_bad",
+    "quality_bad",
+    "scale_bad",
+    "crane_azimuth",
+    "to_crane_reference",
+    "mean_pose",
+    "pose_deviation",
+    "drift_bad",
+]
+
+_Z = np.array([0.0, 0.0, 1.0])
+
+
+@dataclass(frozen=True)
+class StreamObservation:
+    """What the capture side reports about one camera's stream at one moment.
+
+    ``state``: ``live``, ``reconnecting``, ``down`` or ``disabled``; ``last_frame_time`` UNIX s of the
+    newest good frame (None: none yet); ``identical_frames``: current run of identical consecutive frames.
+    """
+
+    state: str
+    last_frame_time: float | None = None
+    identical_frames: int = 0
+    last_error: str = ""
+
+
+def stream_down_bad(obs: StreamObservation, now: float, since: float, stream_down_s: float) -> bool | None:
+    """Bad when the stream is ``down`` or no frame came for more than ``stream_down_s`` seconds.
+
+    ``since`` is when the camera was first watched (the age of a camera that never sent a frame counts
+    from then). A disabled camera has no opinion.
+    """
+    if obs.state == "disabled":
+        return None
+    if obs.state == "down":
+        return True
+    last = since if obs.last_frame_time is None else obs.last_frame_time
+    return (now - last) > stream_down_s
+
+
+def stream_frozen_bad(obs: StreamObservation, frozen_frames: int) -> bool | None:
+    """Bad when ``frozen_frames`` or more consecutive identical frames arrived; no opinion unless live."""
+    if obs.state != "live":
+        return None
+    return obs.identical_frames >= frozen_frames
+
+
+def registration_failing_bad(status: str) -> bool:
+    """Bad when a frame gave no usable registration (``failed`` or ``rejected``)."""
+    return status != "ok"
+
+
+def quality_bad(inlier_rmse_m: float | None, inlier_ratio: float | None, max_rmse_m: float, min_ratio: float) -> bool | None:
+    """Bad when the inlier RMSE (m) exceeds ``max_rmse_m`` or the inlier ratio is below ``min_ratio``.
+
+    No opinion when the result carries neither figure (a frame that failed before fitting).
+    """
+    if inlier_rmse_m is None and inlier_ratio is None:
+        return None
+    if inlier_rmse_m is not None and inlier_rmse_m > max_rmse_m:
+        return True
+    return inlier_ratio is not None and inlier_ratio < min_ratio
+
+
+def scale_bad(
+    scale: float | None,
+    scale_spread: float | None,
+    recent_scales: Sequence[float],
+    max_spread: float,
+    max_change: float,
+) -> bool | None:
+    """Bad when a frame's scale spread exceeds ``max_spread`` or its scale is off by more than
+    ``max_change`` (fraction) from the median of the recent ok scales of this camera.
+
+    No opinion for results without a scale (pnp).
+    """
+    if scale is None:
+        return None
+    if scale_spread is not None and scale_spread > max_spread:
+        return True
+    if len(recent_scales) and scale > 0:
+        ref = float(np.median(np.asarray(recent_scales, dtype=np.float64)))
+        if ref > 0 and abs(scale / ref - 1.0) > max_change:
+            return True
+    return False
+
+
+def crane_azimuth(centre: np.ndarray, mast_xy: Sequence[float]) -> float:
+    """Slew angle (radians, counter-clockwise from +x) of a camera centre around the mast axis."""
+    d = np.asarray(centre, dtype=np.float64)[:2] - np.asarray(mast_xy, dtype=np.float64)
+    return float(np.arctan2(d[1], d[0]))
+
+
+def to_crane_reference(centre: np.ndarray, rotation: np.ndarray, mast_xy: Sequence[float]) -> tuple[np.ndarray, np.ndarray]:
+    """Undo the slew: rotate a crane camera's pose about the mast axis back to azimuth 0.
+
+    Two poses that differ only by slewing the jib map to the same reference pose.
+    """
+    mast = np.array([mast_xy[0], mast_xy[1], 0.0])
+    unslew = rotation_from_axis_angle(_Z, -crane_azimuth(centre, mast_xy))
+    c = unslew @ (np.asarray(centre, dtype=np.float64) - mast) + mast
+    return c, unslew @ np.asarray(rotation, dtype=np.float64)
+
+
+def mean_pose(centres: Sequence[np.ndarray], rotations: Sequence[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+    """Robust mean pose: per-axis median centre and the chordal mean rotation (SVD projection of the sum)."""
+    c = np.median(np.asarray(centres, dtype=np.float64).reshape(-1, 3), axis=0)
+    u, _, vt = np.linalg.svd(np.sum(np.asarray(rotations, dtype=np.float64).reshape(-1, 3, 3), axis=0))
+    r = u @ np.diag([1.0, 1.0, np.linalg.det(u @ vt)]) @ vt
+    return c, r
+
+
+@dataclass(frozen=True)
+class PoseDeviation:
+    """How far a pose is from the camera's baseline: ``distance_m`` (site frame) and ``angle_deg``
+    (None when rotation does not count, i.e. ptz). For cranes, ``distance_m`` is the distance from the
+    slewing circle (``radial_m`` off the radius, ``height_m`` off the baseline height)."""
+
+    distance_m: float
+    angle_deg: float | None
+    radial_m: float | None = None
+    height_m: float | None = None
+
+
+def pose_deviation(
+    mount: str,
+    centre: np.ndarray,
+    rotation: np.ndarray,
+    base_centre: np.ndarray,
+    base_rotation: np.ndarray,
+    mast_xy: Sequence[float] = (),
+    jib_radius_m: float = 0.0,
+) -> PoseDeviation:
+    """Deviation of a camera pose from its baseline, by mount kind.
+
+    - ``fixed``: centre distance and rotation angle between the two poses;
+    - ``ptz``: centre distance only (pan/tilt is a view change, not drift);
+    - ``crane``: only leaving the slewing circle counts: the distance from the circle of radius
+      ``jib_radius_m`` around ``mast_xy`` at the baseline height, and the rotation angle left after
+      undoing the slew (the baseline for a crane is stored at azimuth 0, see :func:`to_crane_reference`).
+    """
+    c = np.asarray(centre, dtype=np.float64)
+    if mount == "crane":
+        radius = float(np.linalg.norm(c[:2] - np.asarray(mast_xy, dtype=np.float64)))
+        radial = radius - float(jib_radius_m)
+        height = float(c[2] - base_centre[2])
+        _, r_ref = to_crane_reference(c, rotation, mast_xy)
+        return PoseDeviation(float(np.hypot(radial, height)), rotation_angle_deg(base_rotation, r_ref), radial, height)
+    distance = float(np.linalg.norm(c - np.asarray(base_centre, dtype=np.float64)))
+    if mount == "ptz":
+        return PoseDeviation(distance, None)
+    return PoseDeviation(distance, rotation_angle_deg(base_rotation, rotation))
+
+
+def drift_bad(dev: PoseDeviation, drift_m: float, drift_deg: float) -> bool:
+    """Bad when the deviation exceeds ``drift_m`` metres or ``drift_deg`` degrees."""
+    return dev.distance_m > drift_m or (dev.angle_deg is not None and dev.angle_deg > drift_deg)
