@@ -3,20 +3,31 @@
 from __future__ import annotations
 
 import argparse
+from pathlib import Path
 
-from edgeagent.commands._common import say
+from edgeagent.commands._common import add_json, print_json
 
 HELP = "run the whole system on the synthetic site (RTSP, agent, dashboard)"
 
 
 def configure(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--headless", action="store_true", help="print status lines instead of the dashboard")
-    p.add_argument("--minutes", type=float, default=3.0)
+    p.add_argument("--headless", action="store_true", help="print a status line every few seconds instead of the dashboard")
+    p.add_argument("--minutes", type=float, default=3.0, help="how long the daemon runs (default 3)")
+    p.add_argument("--pointmap", choices=["none", "simulated"], default="none", help="none: pnp (default); simulated: 2dfm-ransac on the simulated pointmap model")
+    p.add_argument("--preset", choices=["tiny", "small"], default="small", help="synthetic site size (default small)")
+    p.add_argument("--state-dir", default="state/demo", metavar="DIR", help="caches, database and exports (default state/demo)")
+    add_json(p)
 
 
 def main(args: argparse.Namespace) -> int:
-    from edgeagent.doctor import format_table, run_checks
+    import sys
+    from dataclasses import asdict
 
-    print(format_table(run_checks()))
-    say("edgeagent demo: the demo is not built yet; the checks above show what this machine has.")
-    return 1
+    from edgeagent.demo import DemoOptions, format_summary, run_demo
+
+    opts = DemoOptions(state_dir=Path(args.state_dir), minutes=args.minutes, headless=args.headless, pointmap=args.pointmap, preset=args.preset)
+    summary = run_demo(opts)
+    print(format_summary(summary), file=sys.stderr if args.json else sys.stdout)
+    if args.json:
+        print_json(asdict(summary))
+    return 0 if any(c["ok"] for c in summary.registrations.values()) else 1
