@@ -1,0 +1,8 @@
+"""Widgets of the dashboard; :mod:`edgeagent.tui.app` composes them."""
+
+from edgeagent.tui.components.alarms import AlarmTable
+from edgeagent.tui.components.cameras import CameraTable
+from edgeagent.tui.components.detail import CameraDetail
+from edgeagent.tui.components.header import StatusHeader
+
+__all__ = ["AlarmTable", "CameraTable", "CameraDetail", "StatusHeader"]

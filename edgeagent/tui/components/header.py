@@ -1,0 +1,56 @@
+"""The dashboard's top bar: site, whether the agent runs (from its heartbeat), version, uptime."""
+
+from __future__ import annotations
+
+from rich.text import Text
+from textual.widgets import Static
+
+from edgeagent import __version__
+from edgeagent.store.read import Snapshot
+from edgeagent.tui.format import age, clock_utc, duration
+
+
+class StatusHeader(Static):
+    """Two lines: the site and the agent's state; the database figures and the time of the poll.
+
+    CSS classes ``-running`` / ``-stopped`` / ``-error`` colour it (``dashboard.tcss``).
+    """
+
+    def __init__(self, site_name: str, **kwargs):
+        super().__init__("", **kwargs)
+        self.site_name = site_name
+
+    def on_mount(self) -> None:
+        self.show_message("reading the database …")
+
+    def _set_state(self, state: str) -> None:
+        for cls in ("-running", "-stopped", "-error"):
+            self.set_class(cls == f"-{state}", cls)
+
+    def show_message(self, message: str, *, error: bool = False) -> None:
+        """A line of text instead of the agent's state (no database yet, read failure)."""
+        self._set_state("error" if error else "stopped")
+        self.update(Text.assemble((f" {self.site_name} ", "bold"), f" · {message}", f"\n edgeagent {__version__}"))
+
+    def show(self, snap: Snapshot) -> None:
+        a = snap.agent
+        site = a.site_name or self.site_name
+        if a.running:
+            self._set_state("running")
+            state = Text.assemble(
+                ("● agent running", "bold"),
+                f" · pid {a.pid} · heartbeat {age(a.beat_age_s)} ago · up {duration(a.uptime_s)}",
+            )
+        else:
+            self._set_state("stopped")
+            state = Text.assemble(("○ agent NOT RUNNING", "bold"), f" · {a.summary.removeprefix('not running: ')}")
+        version = a.version or __version__
+        n_active = len(snap.active_alarms)
+        second = (
+            f" edgeagent {version} · {len(snap.cameras)} cameras · {snap.registrations_total} registrations · "
+            f"{snap.clouds_total} clouds · {n_active} active alarm{'s' if n_active != 1 else ''} · "
+            f"read {clock_utc(snap.now)}"
+        )
+        if a.running and a.status:
+            second += f" · {a.status}"
+        self.update(Text.assemble((f" {site} ", "bold"), " · ", state, "\n", second))
