@@ -1,0 +1,51 @@
+"""Open3D baselines (benchmark only): the paper's ICP start and a converging ICP on a box scene."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from edgeagent.geometry import (
+    apply_transform,
+    invert_transform,
+    rotation_angle_deg,
+    rotation_from_axis_angle,
+    sim3_matrix,
+)
+from edgeagent.registration.baselines import perturbed_init, run_baseline
+
+
+def _scene(n: int, rng: np.random.Generator) -> np.ndarray:
+    """Ground plus four boxes (metres): enough structure for ICP to lock on."""
+    g = rng.uniform([0, 0], [30, 20], (n, 2))
+    pts = [np.c_[g, 0.05 * np.sin(g[:, 0])]]
+    for cx, cy, h in [(5, 5, 3), (15, 8, 6), (22, 14, 4), (10, 15, 2)]:
+        u = rng.uniform(0, 1, (n // 4, 3))
+        box = np.c_[cx + 4 * u[:, 0], cy + 3 * u[:, 1], h * u[:, 2]]
+        face = rng.integers(0, 5, len(box))
+        box[face == 0, 0], box[face == 1, 0] = cx, cx + 4
+        box[face == 2, 1], box[face == 3, 1] = cy, cy + 3
+        box[face == 4, 2] = h
+        pts.append(box)
+    return np.concatenate(pts)
+
+
+def test_perturbed_init_is_the_papers_offset():
+    rng = np.random.default_rng(0)
+    src = rng.normal(size=(100, 3))
+    gt = sim3_matrix(1.0, rotation_from_axis_angle([1, 0, 0], 0.4), [100.0, 200.0, 30.0])
+    init = perturbed_init(gt, src)
+    delta = init @ invert_transform(gt)
+    assert abs(rotation_angle_deg(delta[:3, :3]) - 5.0) < 1e-9
+    centroid = apply_transform(gt, src).mean(0)
+    assert np.allclose(apply_transform(delta, centroid[None])[0] - centroid, [1.0, 1.0, 1.0])
+
+
+def test_icp_point_to_plane_converges_from_the_offset():
+    rng = np.random.default_rng(0)
+    tgt = _scene(6000, rng)
+    gt = sim3_matrix(1.0, rotation_from_axis_angle([0.3, 1, 0.2], 1.0), [3.0, -4.0, 20.0])
+    src = apply_transform(invert_transform(gt), _scene(6000, rng))
+    m, seconds = run_baseline("icp-p2l-0.25", src, tgt, gt)
+    d = m @ invert_transform(gt)
+    assert np.linalg.norm(d[:3, 3]) < 0.1 and rotation_angle_deg(d[:3, :3]) < 0.5
+    assert seconds > 0
