@@ -5,14 +5,22 @@ from __future__ import annotations
 import argparse
 
 from edgeagent.commands._common import add_config
-from edgeagent.errors import NotImplementedYet
 
 HELP = "terminal dashboard: per-camera status, registrations and alarms"
 
 
 def configure(p: argparse.ArgumentParser) -> None:
     add_config(p)
+    p.add_argument("--refresh", type=float, default=1.0, metavar="S", help="seconds between database polls (default 1)")
 
 
 def main(args: argparse.Namespace) -> int:
-    raise NotImplementedYet("edgeagent dashboard")
+    from edgeagent.config import load_config
+    from edgeagent.errors import BadInputError
+    from edgeagent.tui.app import DashboardApp
+
+    if not args.refresh > 0:
+        raise BadInputError(f"--refresh must be a positive number of seconds, got {args.refresh!r}")
+    cfg = load_config(args.config)
+    DashboardApp(cfg, refresh_s=args.refresh).run()
+    return 0

@@ -6,45 +6,8 @@ from rich.text import Text
 from textual.widgets import DataTable
 
 from edgeagent.store.read import CameraRow
-from edgeagent.tui.format import age, dash, degrees, num
-
-#: (key, label) of each column, in order.
-COLUMNS = (
-    ("name", "Camera"),
-    ("mount", "Mount"),
-    ("state", "Stream"),
-    ("fps", "FPS"),
-    ("frame", "Last frame"),
-    ("reg_age", "Last reg."),
-    ("status", "Status"),
-    ("method", "Method"),
-    ("inliers", "Inliers"),
-    ("rmse", "RMSE m"),
-    ("scale", "Scale"),
-    ("drift_m", "Drift m"),
-    ("drift_deg", "Drift °"),
-    ("alarms", "Alarms"),
-)
-
-
-def cells(c: CameraRow) -> tuple[str, ...]:
-    """The text of each column for one camera."""
-    return (
-        c.name,
-        c.mount,
-        c.state or dash,
-        num(c.fps, "{:.1f}"),
-        age(c.last_frame_age_s),
-        age(c.reg_age_s),
-        c.reg_status or dash,
-        c.reg_method or dash,
-        num(c.n_inliers, "{:d}"),
-        num(c.inlier_rmse_m, "{:.3f}"),
-        num(c.scale, "{:.3f}"),
-        num(c.drift_m, "{:.2f}"),
-        degrees(c.drift_deg),
-        str(c.active_alarms) if c.active_alarms else "0",
-    )
+from edgeagent.tui.format import CAMERA_COLUMNS as COLUMNS
+from edgeagent.tui.format import camera_cells as cells
 
 
 class CameraTable(DataTable):

@@ -8,35 +8,7 @@ from textual.containers import Horizontal, Vertical
 from textual.widgets import Label, Sparkline, Static
 
 from edgeagent.store.read import CameraRow, RegistrationPoint
-from edgeagent.tui.format import age, dash, degrees, metres, num
-
-
-def detail_lines(c: CameraRow) -> list[str]:
-    """The metric lines of the pane (also printed by ``edgeagent status`` for one camera)."""
-    lines = [f"{c.name} ({c.mount}) · stream {c.state or dash} · {num(c.fps, '{:.1f}')} fps · "
-             f"last frame {age(c.last_frame_age_s)} ago · {c.reconnects} reconnects"]
-    if c.last_error:
-        lines.append(f"last stream error: {c.last_error}")
-    if c.reg_status is None:
-        lines.append("no registration yet")
-        return lines
-    lines.append(f"last registration {age(c.reg_age_s)} ago: {c.reg_status} by {c.reg_method}"
-                 + (f" ({c.reg_reason})" if c.reg_reason else ""))
-    if c.simulated:
-        lines.append("simulated pointmap (synthetic site, not a network)")
-    lines.append(f"survey image {c.survey_image or dash}")
-    lines.append(f"matches {num(c.n_matches, '{:d}')} · pairs {num(c.n_pairs, '{:d}')} · inliers "
-                 f"{num(c.n_inliers, '{:d}')} ({num(c.inlier_ratio, '{:.0%}')}) · RMSE {metres(c.inlier_rmse_m)}")
-    lines.append(f"scale {num(c.scale, '{:.4f}')} ± {num(c.scale_spread, '{:.3f}')} · drift "
-                 f"{metres(c.drift_m)} / {degrees(c.drift_deg)}")
-    if c.centre is not None:
-        x, y, z = c.centre
-        ypr = c.yaw_pitch_roll_deg
-        lines.append(f"centre ({x:.2f}, {y:.2f}, {z:.2f}) m" + (
-            f" · yaw {ypr[0]:.1f}° pitch {ypr[1]:.1f}° roll {ypr[2]:.1f}°" if ypr and None not in ypr else ""))
-    if c.timings_ms:
-        lines.append("timings " + " · ".join(f"{k} {v:.0f} ms" for k, v in c.timings_ms.items()))
-    return lines
+from edgeagent.tui.format import dash, detail_lines
 
 
 class CameraDetail(Horizontal):

@@ -1,0 +1,71 @@
+"""The dashboard's information as plain text and JSON, for ``edgeagent status`` (no Textual import).
+
+Exit status convention (what scripts and monitoring want): 0 when the agent is running (heartbeat fresh),
+1 when it is not or when the database cannot be read, 2 for a bad config.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import asdict
+from typing import Any
+
+from edgeagent.store.read import Snapshot, StoreReader
+from edgeagent.tui.format import CAMERA_COLUMNS, age, camera_cells, clock_utc, duration
+
+__all__ = ["read_status", "status_dict", "status_text"]
+
+
+def read_status(cfg: Any, *, clock: Callable[[], float] = time.time) -> Snapshot:
+    """One snapshot of ``cfg``'s database (read-only); :class:`StoreError` names the path if it is missing."""
+    with StoreReader(cfg.database_path, clock=clock) as reader:
+        return reader.snapshot(recent=0)
+
+
+def status_dict(snap: Snapshot) -> dict[str, Any]:
+    """JSON-ready: ``running``, ``agent``, ``cameras`` (one object per camera), ``alarms`` (active ones,
+    newest first) and totals. Times are UNIX seconds, ages seconds, distances metres."""
+    return {
+        "database": snap.path,
+        "now": snap.now,
+        "running": snap.agent.running,
+        "agent": asdict(snap.agent),
+        "cameras": [asdict(c) for c in snap.cameras],
+        "active_alarms": [asdict(a) for a in snap.active_alarms],
+        "registrations_total": snap.registrations_total,
+        "clouds_total": snap.clouds_total,
+    }
+
+
+def _table(headings: list[str], rows: list[tuple[str, ...]]) -> list[str]:
+    widths = [max(len(h), *(len(r[i]) for r in rows)) if rows else len(h) for i, h in enumerate(headings)]
+    fmt = "  ".join(f"{{:<{w}}}" for w in widths)
+    return [fmt.format(*headings).rstrip()] + [fmt.format(*r).rstrip() for r in rows]
+
+
+def status_text(snap: Snapshot, site_name: str = "") -> str:
+    """The header, the camera table and the active alarms as lines of text."""
+    a = snap.agent
+    lines = [f"site {a.site_name or site_name or '?'} · database {snap.path} · read {clock_utc(snap.now)}"]
+    if a.running:
+        lines.append(f"agent running: pid {a.pid}, edgeagent {a.version}, up {duration(a.uptime_s)}, "
+                     f"heartbeat {age(a.beat_age_s)} ago" + (f" · {a.status}" if a.status else ""))
+    else:
+        lines.append(f"agent NOT RUNNING: {a.summary.removeprefix('not running: ')}")
+    lines.append(f"{len(snap.cameras)} cameras · {snap.registrations_total} registrations · "
+                 f"{snap.clouds_total} clouds · {len(snap.active_alarms)} active alarms")
+    lines.append("")
+    if snap.cameras:
+        heads = [label for _, label in CAMERA_COLUMNS] + ["Health"]
+        lines += _table(heads, [(*camera_cells(c), c.health) for c in snap.cameras])
+    else:
+        lines.append("no cameras in the database yet")
+    active = snap.active_alarms
+    lines.append("")
+    lines.append(f"active alarms: {len(active)}" if active else "active alarms: none")
+    for al in active:
+        ack = " (acknowledged)" if al.acknowledged is not None else ""
+        lines.append(f"  [{al.severity}] {al.camera or '(agent)'} {al.kind}, {age(snap.now - al.raised)} ago: "
+                     f"{al.message}{ack}")
+    return "\n".join(lines)
