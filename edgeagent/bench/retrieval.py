@@ -34,6 +34,7 @@ __all__ = [
     "run",
     "recall_at_k",
     "overlap_fractions",
+    "backproject_depth",
     "lund_reconstruction",
     "shared_tie_points",
     "bench_lund",
@@ -49,6 +50,7 @@ def configure(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--work", metavar="DIR", default="/tmp/edgeagent-bench-retrieval", help="cache for the SfM model of --lund"
     )
+    p.add_argument("--ref", metavar="REF", help="bundle built from --sim's survey: use its descriptors and re-rank")
     p.add_argument("--k", type=int, default=64, help="VLAD codebook size (default 64)")
     p.add_argument("--pca", type=int, default=0, help="VLAD PCA-whitened dimension (0 = off)")
     p.add_argument("--no-visual-index", action="store_true", help="skip the pycolmap VisualIndex comparison")
@@ -238,9 +240,110 @@ def bench_lund(images: Path, work: Path, k: int = 64, pca: int = 0, visual_index
 # -- synthetic site ----------------------------------------------------------------------------------
 
 
-def bench_sim(sim_dir: Path, k: int = 64, pca: int = 0) -> dict:
-    """recall@1/@3 of crane frames against the survey on a simulator output (see the module docstring)."""
-    raise NotImplementedError
+def backproject_depth(depth: np.ndarray, K: np.ndarray, cam_from_world: np.ndarray, stride: int = 8) -> np.ndarray:
+    """Site-frame points (P, 3) of every ``stride``-th pixel of a z-depth map (metres; 0/inf = no hit)."""
+    h, w = depth.shape
+    v, u = np.mgrid[stride // 2 : h : stride, stride // 2 : w : stride]
+    z = depth[v, u].astype(np.float64)
+    ok = np.isfinite(z) & (z > 0)
+    u, v, z = u[ok], v[ok], z[ok]
+    xc = np.stack([(u - K[0, 2]) / K[0, 0] * z, (v - K[1, 2]) / K[1, 1] * z, z], axis=1)
+    R, t = cam_from_world[:, :3], cam_from_world[:, 3]
+    return (xc - t) @ R
+
+
+def _sim_cameras(gt: Path) -> tuple[list[str], list[tuple[np.ndarray, np.ndarray, int, int]]]:
+    from edgeagent.sim.colmap_text import read_model
+
+    intr, images = read_model(gt)
+    names, cams = [], []
+    for im in images:
+        k = intr[im.camera_id]
+        K = np.array([[k.fx, 0, k.cx], [0, k.fy, k.cy], [0, 0, 1.0]])
+        names.append(im.name)
+        cams.append((K, im.pose.matrix, k.width, k.height))
+    return names, cams
+
+
+def _load_depth(path: Path, stride: int = 1) -> np.ndarray | None:
+    if not path.is_file():
+        return None
+    d = np.load(path)
+    return d[::stride, ::stride] if stride > 1 else d
+
+
+def bench_sim(sim_dir: Path, k: int = 64, pca: int = 0, ref: Path | None = None) -> dict:
+    """recall@1/@3 of crane frames against the survey on a simulator output (see the module docstring).
+
+    Without ``ref`` the VLAD codebook is trained on the survey images downscaled as a bundle stores them
+    (long side 512); with ``ref`` (a bundle built from this sim's survey) its stored descriptors are used
+    and the geometric re-ranking is measured as well.
+    """
+    from edgeagent.retrieval.base import load_image_rgb, resize_long_side
+    from edgeagent.retrieval.retriever import Retriever
+    from edgeagent.retrieval.vlad import VladDescriptor
+
+    survey_gt = sim_dir / "survey" / "gt"
+    s_names, s_cams = _sim_cameras(survey_gt)
+    s_depth = [_load_depth(survey_gt / "depth" / f"{Path(n).stem}.npy", 4) for n in s_names]
+    retriever = None
+    if ref is not None:
+        retriever = Retriever(ref, top_k=3, rerank=True)
+        db_names = retriever.names
+        desc = retriever.descriptor
+        db = retriever.matrix
+    else:
+        imgs = [resize_long_side(load_image_rgb(sim_dir / "survey" / "images" / n), 512)[0] for n in s_names]
+        desc = VladDescriptor(k=k, pca_dim=pca)
+        t = time.perf_counter()
+        desc.train(imgs)
+        _say(f"sim: codebook on {len(imgs)} survey images in {time.perf_counter() - t:.1f} s")
+        db = np.stack([desc.describe(i) for i in imgs])
+        db_names = s_names
+    col = {n: i for i, n in enumerate(db_names)}
+    order = [col[n] for n in s_names]  # GT survey order -> database rows
+    ranked, reranked, best, top3, times = [], [], [], [], []
+    frames = sorted((sim_dir / "cameras").glob("*/frames/*.png"))
+    if not frames:
+        raise RuntimeError(f"{sim_dir / 'cameras'}: no crane-camera frames (*/frames/*.png)")
+    gt_cache: dict[Path, dict] = {}
+    for fi, fpath in enumerate(frames):
+        cam_dir = fpath.parent.parent
+        if cam_dir not in gt_cache:
+            names, cams = _sim_cameras(cam_dir / "gt")
+            gt_cache[cam_dir] = dict(zip(names, cams, strict=True))
+        K, cfw, _, _ = gt_cache[cam_dir][fpath.name]
+        depth = np.load(cam_dir / "gt" / "depth" / f"{fpath.stem}.npy")
+        pts = backproject_depth(depth, K, cfw, stride=12)
+        ov = overlap_fractions(pts, s_cams, s_depth)
+        gt_rows = [order[j] for j in np.argsort(-ov)]
+        best.append({gt_rows[0]} if ov.max() > 0 else set())
+        top3.append(set(gt_rows[:3]) if ov.max() > 0 else set())
+        frame = load_image_rgb(fpath)
+        t = time.perf_counter()
+        q = desc.describe(frame)
+        times.append(time.perf_counter() - t)
+        ranked.append(np.argsort(-(db @ q), kind="stable")[:10])
+        if retriever is not None:
+            c = retriever.query(frame, q)
+            reranked.append(np.array([x.index for x in c]))
+        sys.stderr.write(f"\rsim: {fi + 1}/{len(frames)} frames")
+    sys.stderr.write("\n")
+    ranked = np.stack(ranked)
+    out = {
+        "frames": len(frames),
+        "survey_images": len(s_names),
+        "recall_at_1": recall_at_k(ranked, best, 1),
+        "recall_at_3": recall_at_k(ranked, best, 3),
+        "recall_at_1_top3": recall_at_k(ranked, top3, 1),
+        "recall_at_3_top3": recall_at_k(ranked, top3, 3),
+        "frame_describe_s": float(np.median(times)),
+    }
+    if reranked:
+        rr = np.stack(reranked)
+        out["reranked_recall_at_1"] = recall_at_k(rr, best, 1)
+        out["reranked_recall_at_1_top3"] = recall_at_k(rr, top3, 1)
+    return out
 
 
 def bench_timing(dim: int, n_db: int = 1000, repeats: int = 200) -> dict:
@@ -277,7 +380,7 @@ def run(args: argparse.Namespace) -> int:
     timing = bench_timing(dim=args.k * 128 if not args.pca else args.pca)
     out.update(timing)
     if args.sim:
-        sim = bench_sim(Path(args.sim), args.k, args.pca)
+        sim = bench_sim(Path(args.sim), args.k, args.pca, Path(args.ref) if args.ref else None)
         out["sim"] = sim
         out["recall_at_1"], out["recall_at_3"] = sim["recall_at_1"], sim["recall_at_3"]
     if args.lund:
