@@ -233,7 +233,7 @@ def _opt_int(value: Any) -> int | None:
     return None if value is None else int(value)
 
 
-def _explain(exc: sqlite3.Error, path: Path, doing: str) -> StoreError:
+def _explain(exc: sqlite3.Error, path: Path, doing: str, busy_timeout_ms: int = _BUSY_TIMEOUT_MS) -> StoreError:
     """Turn a sqlite3 error into a StoreError a user can act on (names the file and the remedy)."""
     name = getattr(exc, "sqlite_errorname", "") or ""
     text = str(exc)
@@ -241,7 +241,7 @@ def _explain(exc: sqlite3.Error, path: Path, doing: str) -> StoreError:
         hint = "the disk (or the database's page limit) is full: free space or lower storage.keep_clouds / keep_days"
     elif name.startswith(("SQLITE_BUSY", "SQLITE_LOCKED")) or "locked" in text:
         hint = (
-            f"the database is locked by another writer for more than {_BUSY_TIMEOUT_MS // 1000} s: "
+            f"the database is locked by another writer for more than {busy_timeout_ms / 1000:g} s: "
             "is a second edgeagent daemon running on this file?"
         )
     elif name.startswith(("SQLITE_CORRUPT", "SQLITE_NOTADB")) or "malformed" in text or "not a database" in text:
@@ -305,6 +305,7 @@ class Store:
         self.path = path
         self.readonly = readonly
         self._lock = threading.RLock()
+        self._busy_timeout_ms = _BUSY_TIMEOUT_MS
 
     # ------------------------------------------------------------------ open / close
 
@@ -344,6 +345,7 @@ class Store:
             except sqlite3.Error as exc:
                 raise _explain(exc, p, "opening the database") from None
         store = cls(conn, p, readonly)
+        store._busy_timeout_ms = int(busy_timeout_ms)
         try:
             store._setup(busy_timeout_ms, integrity_check)
         except StoreError:
@@ -415,7 +417,7 @@ class Store:
             try:
                 c.execute("BEGIN IMMEDIATE")
             except sqlite3.Error as exc:
-                raise _explain(exc, self.path, doing) from None
+                raise _explain(exc, self.path, doing, self._busy_timeout_ms) from None
             try:
                 yield c
                 c.execute("COMMIT")
@@ -423,8 +425,23 @@ class Store:
                 with contextlib.suppress(sqlite3.Error):
                     c.execute("ROLLBACK")
                 if isinstance(exc, sqlite3.Error):
-                    raise _explain(exc, self.path, doing) from None
+                    raise _explain(exc, self.path, doing, self._busy_timeout_ms) from None
                 raise
+
+    @contextlib.contextmanager
+    def snapshot(self) -> Iterator[Store]:
+        """Group reads in one read transaction: every read inside the block sees the same committed state,
+        however many transactions the writer commits meanwhile (WAL). Reads only: no writes inside."""
+        with self._lock:
+            try:
+                self._conn.execute("BEGIN DEFERRED")
+            except sqlite3.Error as exc:
+                raise _explain(exc, self.path, "starting a read snapshot") from None
+            try:
+                yield self
+            finally:
+                with contextlib.suppress(sqlite3.Error):
+                    self._conn.execute("COMMIT")
 
     def _read(self, sql: str, params: Sequence[Any] = ()) -> list[dict[str, Any]]:
         with self._lock:
@@ -529,7 +546,7 @@ class Store:
             result.method,
             int(bool(result.simulated)),
             result.status,
-            result.reason or None,
+            redact(result.reason) if result.reason else None,
             _opt_int(result.n_matches),
             _opt_int(result.n_pairs),
             _opt_int(result.n_inliers),
@@ -541,7 +558,7 @@ class Store:
             *((None, None, None) if centre is None else (float(v) for v in centre)),
             *(None if v is None else float(v) for v in ypr),
             _dumps(result.timings_ms or {}),
-            _dumps(result.extras or {}),
+            redact(_dumps(result.extras or {})),
         )
         xyz = np.asarray(result.cloud_xyz).reshape(-1, 3)
         with_cloud = result.ok and len(xyz) > 0
