@@ -1,0 +1,211 @@
+"""The dashboard driven by the Pilot against real SQLite files (sample and store-fixture databases)."""
+
+from __future__ import annotations
+
+import sqlite3
+import threading
+
+import numpy as np
+import pytest
+
+from edgeagent.config import load_config
+from edgeagent.export import read_ply
+from edgeagent.tui.app import DashboardApp
+from edgeagent.tui.components import AlarmTable, CameraTable, StatusHeader
+from tests.tui.sample_db import NOW, insert_registration, make_sample_db, make_schema_db, write_config
+
+SIZE = (140, 40)
+
+# Async tests run on anyio's pytest plugin (installed with Textual's dependencies), asyncio backend.
+pytestmark = pytest.mark.anyio
+
+
+@pytest.fixture
+def anyio_backend() -> str:
+    return "asyncio"
+
+
+def text_of(widget) -> str:
+    return str(widget.content)
+
+
+def make_app(tmp_path, **sample_kw) -> DashboardApp:
+    db = tmp_path / "edgeagent.db"
+    if sample_kw.pop("empty", False):
+        make_schema_db(db).close()
+    elif not sample_kw.pop("missing", False):
+        make_sample_db(db, **sample_kw)
+    return DashboardApp(load_config(write_config(tmp_path, db)), clock=lambda: NOW, refresh_s=None)
+
+
+async def settle(app, pilot) -> None:
+    await app.workers.wait_for_complete()
+    await pilot.pause()
+
+
+async def test_running_agent_cameras_and_detail(tmp_path):
+    app = make_app(tmp_path)
+    async with app.run_test(size=SIZE) as pilot:
+        await settle(app, pilot)
+        header = app.query_one(StatusHeader)
+        assert header.has_class("-running")
+        assert "agent running · pid 4242 · heartbeat 2.0 s ago · up 3 h 02 min" in text_of(header)
+        table = app.query_one(CameraTable)
+        assert table.row_count == 3
+        assert [str(c) for c in table.get_row("crane-north")][:7] == ["crane-north", "crane", "live", "5.0", "0.4 s", "10 s", "ok"]
+        assert app.selected == "crane-north"
+        detail = text_of(app.query_one("#detail-text"))
+        assert "simulated pointmap" in detail and "survey image DJI_0042.JPG" in detail
+        assert "drift 0.29 m / 1.4°" in detail
+        spark = app.query_one("#rmse-spark")
+        assert len(spark.data) == 30
+        assert spark.data[-1] == pytest.approx(0.12 + 0.03 * np.cos(29 / 4))
+        # Selection follows the cursor: the detail pane shows the next camera.
+        await pilot.press("down")
+        await pilot.pause()
+        assert app.selected == "gate-ptz"
+        detail = text_of(app.query_one("#detail-text"))
+        assert detail.startswith("gate-ptz (ptz) · stream down") and "simulated pointmap" not in detail
+        assert len(app.query_one("#inliers-spark").data) == 1
+        await pilot.press("down")
+        await pilot.pause()
+        assert "last registration 20 s ago: rejected by pnp (too few inliers (12 < 30))" in text_of(app.query_one("#detail-text"))
+        # A refresh keeps the selection.
+        await pilot.press("r")
+        await settle(app, pilot)
+        assert app.selected == "tower-east" and table.cursor_row == 2
+
+
+async def test_not_running_is_said_plainly(tmp_path):
+    app = make_app(tmp_path, agent="stopped")
+    async with app.run_test(size=SIZE) as pilot:
+        await settle(app, pilot)
+        header = app.query_one(StatusHeader)
+        assert header.has_class("-stopped") and not header.has_class("-running")
+        assert "agent NOT RUNNING · last heartbeat 60 min ago (pid 4242)" in text_of(header)
+
+
+async def test_empty_database(tmp_path):
+    app = make_app(tmp_path, empty=True)
+    async with app.run_test(size=SIZE) as pilot:
+        await settle(app, pilot)
+        assert "agent NOT RUNNING · no heartbeat recorded (the daemon has not run yet)" in text_of(app.query_one(StatusHeader))
+        assert app.query_one(CameraTable).row_count == 0
+        assert app.query_one(AlarmTable).row_count == 0
+        assert text_of(app.query_one("#detail-text")) == "no cameras in the database yet"
+        await pilot.press("a")
+        assert text_of(app.query_one("#status-line")) == "no alarm to acknowledge"
+        await pilot.press("e")
+        await settle(app, pilot)
+        line = app.query_one("#status-line")
+        assert line.has_class("-error") and "export failed" in text_of(line) and "nothing to export" in text_of(line)
+
+
+async def test_missing_database_then_the_daemon_starts(tmp_path):
+    app = make_app(tmp_path, missing=True)
+    async with app.run_test(size=SIZE) as pilot:
+        await settle(app, pilot)
+        header = app.query_one(StatusHeader)
+        assert header.has_class("-error")
+        assert "database not found: the daemon has not run yet" in text_of(header)
+        make_sample_db(app.db_path)
+        await pilot.press("r")
+        await settle(app, pilot)
+        assert header.has_class("-running") and app.query_one(CameraTable).row_count == 3
+
+
+async def test_alarms_newest_first_and_acknowledge(tmp_path):
+    app = make_app(tmp_path)
+    async with app.run_test(size=SIZE) as pilot:
+        await settle(app, pilot)
+        alarms = app.query_one(AlarmTable)
+        assert [a.kind for a in alarms.alarms] == ["registration_failing", "stream_down", "quality_degraded", "store_failing"]
+        alarms.focus()
+        await pilot.press("down")  # stream_down on gate-ptz
+        await pilot.press("a")
+        await settle(app, pilot)
+        assert "acknowledged alarm" in text_of(app.query_one("#status-line"))
+        with sqlite3.connect(app.db_path) as con:
+            acked = dict(con.execute("SELECT kind, acknowledged FROM alarms").fetchall())
+        assert acked["stream_down"] == NOW and acked["registration_failing"] is None
+        # The list shows it after the poll that follows, and a second `a` says so.
+        assert str(alarms.get_row_at(1)[5]) == "active, ack"
+        await pilot.press("a")
+        assert "already acknowledged" in text_of(app.query_one("#status-line"))
+
+
+async def test_export_key_writes_the_site_cloud(tmp_path):
+    app = make_app(tmp_path)
+    async with app.run_test(size=SIZE) as pilot:
+        await settle(app, pilot)
+        await pilot.press("e")
+        await settle(app, pilot)
+        out = tmp_path / "exports" / "site-20270115-080000.ply"
+        assert out.is_file()
+        assert app.last_export.path == out
+        assert text_of(app.query_one("#status-line")) == f"exported 800 points from 3 camera(s) to {out}"
+        assert read_ply(out)[0].shape == (800, 3)
+
+
+async def test_quit_key(tmp_path):
+    app = make_app(tmp_path)
+    async with app.run_test(size=SIZE) as pilot:
+        await settle(app, pilot)
+        assert app.is_running
+        await pilot.press("q")
+        await pilot.pause()
+        assert not app.is_running
+    assert app.return_code == 0
+
+
+async def test_polls_while_a_writer_commits(tmp_path):
+    """The daemon keeps writing while the dashboard polls: every poll reads a whole snapshot."""
+    app = make_app(tmp_path)
+    stop = threading.Event()
+
+    def write() -> None:
+        con = sqlite3.connect(app.db_path, isolation_level=None, timeout=10)
+        i = 0
+        while not stop.is_set() and i < 400:
+            i += 1
+            con.execute("BEGIN IMMEDIATE")
+            insert_registration(con, "crane-north", NOW + i, inliers=1000 + i)
+            con.execute("COMMIT")
+        con.close()
+
+    async with app.run_test(size=SIZE) as pilot:
+        await settle(app, pilot)
+        before = app.snapshot.registrations_total
+        writer = threading.Thread(target=write, daemon=True)
+        writer.start()
+        try:
+            for _ in range(10):
+                await pilot.press("r")
+                await settle(app, pilot)
+                snap = app.snapshot
+                cam = snap.camera("crane-north")
+                # The row and the sparkline come from the same transaction.
+                assert snap.recent["crane-north"][-1].n_inliers == cam.n_inliers
+        finally:
+            stop.set()
+            writer.join(10)
+        await pilot.press("r")
+        await settle(app, pilot)
+        assert app.snapshot.registrations_total > before
+
+
+async def test_dashboard_on_the_store_fixture(filled_db, tmp_path):
+    from tests.fixtures.store import FILLED_NOW, FILLED_PASSWORD
+
+    app = DashboardApp(load_config(write_config(tmp_path, filled_db)), clock=lambda: FILLED_NOW, refresh_s=None)
+    async with app.run_test(size=SIZE) as pilot:
+        await settle(app, pilot)
+        table = app.query_one(CameraTable)
+        assert table.row_count == 3 and app.query_one(StatusHeader).has_class("-running")
+        await pilot.press("down")
+        await pilot.pause()
+        detail = text_of(app.query_one("#detail-text"))
+        assert detail.startswith("gate (fixed) · stream reconnecting")
+        assert "rtsp://viewer:***@10.0.0.6:554/gate" in detail and FILLED_PASSWORD not in detail
+        kinds = [a.kind for a in app.query_one(AlarmTable).alarms]
+        assert kinds[0] == "pose_drift" and "stream_down" in kinds
