@@ -1,0 +1,51 @@
+"""SVG snapshots of the dashboard (pytest-textual-snapshot). Update with ``--snapshot-update`` after
+checking the pictures in the HTML report. Times come from a fixed clock and polling is manual, so the
+pictures only change when the layout, the styles or Textual change."""
+
+from __future__ import annotations
+
+import pytest
+import textual
+
+from edgeagent.config import load_config
+from edgeagent.tui.app import DashboardApp
+from tests.tui.sample_db import NOW, make_sample_db, make_schema_db, write_config
+
+#: The Textual the snapshots were made with; other versions render differently, so those skip.
+SNAPSHOT_TEXTUAL = "8.2.8"
+SIZE = (140, 40)
+
+pytestmark = pytest.mark.skipif(
+    textual.__version__ != SNAPSHOT_TEXTUAL,
+    reason=f"snapshots made with Textual {SNAPSHOT_TEXTUAL}, this is {textual.__version__}",
+)
+
+
+def _app(tmp_path, *, empty: bool = False, **kw) -> DashboardApp:
+    db = tmp_path / "edgeagent.db"
+    if empty:
+        make_schema_db(db).close()
+    else:
+        make_sample_db(db, **kw)
+    return DashboardApp(load_config(write_config(tmp_path, db)), clock=lambda: NOW, refresh_s=None)
+
+
+async def _loaded(pilot) -> None:
+    await pilot.app.workers.wait_for_complete()
+    await pilot.pause()
+
+
+def test_snapshot_running(snap_compare, tmp_path):
+    assert snap_compare(_app(tmp_path), terminal_size=SIZE, run_before=_loaded)
+
+
+def test_snapshot_second_camera_selected(snap_compare, tmp_path):
+    assert snap_compare(_app(tmp_path), press=["down", "down"], terminal_size=SIZE, run_before=_loaded)
+
+
+def test_snapshot_agent_not_running(snap_compare, tmp_path):
+    assert snap_compare(_app(tmp_path, agent="stopped"), terminal_size=SIZE, run_before=_loaded)
+
+
+def test_snapshot_empty_database(snap_compare, tmp_path):
+    assert snap_compare(_app(tmp_path, empty=True), terminal_size=SIZE, run_before=_loaded)
