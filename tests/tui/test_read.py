@@ -1,0 +1,116 @@
+"""edgeagent.store.read: the read-only queries behind the dashboard, status and export."""
+
+from __future__ import annotations
+
+import json
+import sqlite3
+
+import numpy as np
+import pytest
+
+from edgeagent.errors import StoreError
+from edgeagent.store.read import HEARTBEAT_INTERVAL_S, STALE_AFTER_BEATS, StoreReader, acknowledge_alarm
+from tests.tui.sample_db import NOW, make_sample_db, make_schema_db
+
+
+@pytest.fixture
+def sample(tmp_path):
+    return make_sample_db(tmp_path / "edgeagent.db")
+
+
+def test_missing_and_foreign_databases_name_the_path(tmp_path):
+    db = tmp_path / "nope.db"
+    with pytest.raises(StoreError, match=rf"{db}: database not found: the daemon has not run yet"):
+        StoreReader(db)
+    other = tmp_path / "other.db"
+    sqlite3.connect(other).execute("CREATE TABLE t (x)").connection.close()
+    with pytest.raises(StoreError, match=rf"{other}: not an edgeagent database \(missing tables: agent, alarms"):
+        StoreReader(other)
+
+
+def test_reader_is_read_only(sample):
+    with StoreReader(sample.path) as reader, pytest.raises(sqlite3.OperationalError, match="readonly|read-only"):
+        reader._con.execute("DELETE FROM alarms")
+    with sqlite3.connect(sample.path) as con:
+        assert con.execute("SELECT count(*) FROM alarms").fetchone()[0] == 4
+
+
+def test_snapshot_rows(sample):
+    with StoreReader(sample.path, clock=lambda: NOW) as reader:
+        snap = reader.snapshot()
+    crane = snap.camera("crane-north")
+    assert crane.health == "ok" and crane.state == "live" and crane.simulated
+    assert crane.reg_age_s == pytest.approx(10.0) and crane.last_frame_age_s == pytest.approx(0.4, abs=1e-3)
+    # Drift from the first ok registration: the centre moved 29 * 0.01 m, the heading 29 * 0.05 degrees.
+    assert crane.drift_m == pytest.approx(0.29) and crane.drift_deg == pytest.approx(1.45)
+    assert snap.camera("tower-east").health == "warning" and snap.camera("tower-east").reg_status == "rejected"
+    assert snap.camera("gate-ptz").health == "critical" and snap.camera("gate-ptz").active_alarms == 1
+    assert [a.raised for a in snap.alarms] == sorted((a.raised for a in snap.alarms), reverse=True)
+    assert len(snap.recent["crane-north"]) == 30
+    assert [p.time for p in snap.recent["crane-north"]] == sorted(p.time for p in snap.recent["crane-north"])
+    assert snap.registrations_total == 43 and snap.clouds_total == 6
+
+
+def test_recent_is_capped(sample):
+    with StoreReader(sample.path, clock=lambda: NOW) as reader:
+        rec = reader.snapshot(recent=5).recent["crane-north"]
+    assert len(rec) == 5 and rec[-1].time == NOW - 10
+
+
+def test_heartbeat_staleness(sample):
+    stale = STALE_AFTER_BEATS * HEARTBEAT_INTERVAL_S
+    beat = NOW - 2.0
+    with StoreReader(sample.path, clock=lambda: beat + stale - 0.1) as reader:
+        assert reader.snapshot().agent.running
+    with StoreReader(sample.path, clock=lambda: beat + stale + 0.1) as reader:
+        agent = reader.snapshot().agent
+    assert not agent.running and agent.uptime_s is None
+    assert agent.summary == "not running: last heartbeat 30 s ago (pid 4242)"
+
+
+def test_baselines_table_wins_over_the_first_registration(tmp_path):
+    db = tmp_path / "edgeagent.db"
+    make_sample_db(db)
+    con = sqlite3.connect(db)
+    tables = {r[0] for r in con.execute("SELECT name FROM sqlite_master")}
+    if "baselines" not in tables:  # schema 1 databases have none: the store adds it in migration 2
+        con.execute("CREATE TABLE baselines (camera TEXT PRIMARY KEY, time REAL, centre_x REAL, centre_y REAL, "
+                    "centre_z REAL, camera_rotation TEXT, n_registrations INTEGER)")
+    last = con.execute("SELECT world_from_camera FROM registrations WHERE camera = 'crane-north' "
+                       "ORDER BY time DESC LIMIT 1").fetchone()[0]
+    rot = np.asarray(json.loads(last))[:3, :3]
+    con.execute("INSERT INTO baselines VALUES ('crane-north', 0, 10.29, 8.29, 30.2, ?, 3)", (json.dumps(rot.tolist()),))
+    con.commit()
+    con.close()
+    with StoreReader(db, clock=lambda: NOW) as reader:
+        crane = reader.snapshot().camera("crane-north")
+    assert crane.drift_m == pytest.approx(3.29) and crane.drift_deg == pytest.approx(0.0, abs=1e-4)
+
+
+def test_newest_clouds(sample):
+    with StoreReader(sample.path, clock=lambda: NOW) as reader:
+        clouds = reader.newest_clouds()
+        assert [c.camera for c in clouds] == ["crane-north", "gate-ptz", "tower-east"]
+        for c in clouds:
+            np.testing.assert_array_equal(c.xyz, sample.newest[c.camera][0])
+        assert [c.camera for c in reader.newest_clouds(max_age_s=100)] == ["crane-north", "tower-east"]
+
+
+def test_empty_database(tmp_path):
+    db = tmp_path / "edgeagent.db"
+    make_schema_db(db).close()
+    with StoreReader(db) as reader:
+        snap = reader.snapshot()
+        assert snap.cameras == () and snap.alarms == () and not snap.agent.running
+        assert "has not run yet" in snap.agent.summary
+        assert reader.newest_clouds() == []
+
+
+def test_acknowledge_alarm(sample):
+    first = sample.alarm_ids[1]  # stream_down
+    assert acknowledge_alarm(sample.path, first, when=NOW)
+    with sqlite3.connect(sample.path) as con:
+        assert con.execute("SELECT acknowledged FROM alarms WHERE id = ?", (first,)).fetchone()[0] == NOW
+    assert not acknowledge_alarm(sample.path, 999, when=NOW)
+    with pytest.raises(StoreError, match="has not run yet"):
+        acknowledge_alarm(sample.path.with_name("missing.db"), first)
