@@ -213,3 +213,29 @@ def test_ply_header_names_origin_and_crs(tmp_path):
     r = export_site_cloud(cfg, tmp_path / "x.ply", clock=clock)
     head = Path(r.path).read_bytes()[:400].decode("ascii", "replace")
     assert "comment site_origin 500000.0 6200000.0 50.0" in head and "comment crs EPSG:32632" in head
+
+
+def test_with_reference_adds_the_survey_cloud(tmp_path):
+    fabricate = pytest.importorskip("edgeagent.survey.fabricate")
+    from edgeagent.survey.bundle import ReferenceBundle, update_manifest
+
+    ref = fabricate.fabricate_bundle(tmp_path / "REF", n_images=4, keypoints_per_image=120, n_points=300,
+                                     width=320, height=240, focal=300.0, altitude=20.0)
+    update_manifest(ref, origin=[500000.0, 6200000.0, 50.0], crs="EPSG:32632")
+    bundle = ReferenceBundle.load(ref)
+    sample = make_sample_db(tmp_path / "edgeagent.db")
+    cfg = load_config(write_config(tmp_path, sample.path, reference=str(ref)))
+    r = export_site_cloud(cfg, tmp_path / "x.ply", with_reference=True, clock=clock)
+    stored, _ = _stored(sample)
+    assert r.reference_points == len(bundle.points_xyz) > 0
+    assert r.point_count == len(stored) + r.reference_points
+    assert r.origin == SiteOrigin((500000.0, 6200000.0, 50.0), "EPSG:32632")
+    xyz, rgb = read_ply(r.path)
+    np.testing.assert_allclose(xyz[len(stored):], bundle.points_xyz.astype(np.float32), atol=1e-5)
+    np.testing.assert_array_equal(rgb[len(stored):], bundle.points_rgb)
+
+
+def test_with_reference_needs_a_reference(site, tmp_path):
+    _, cfg = site
+    with pytest.raises(ExportError, match="site.reference is empty"):
+        export_site_cloud(cfg, tmp_path / "x.ply", with_reference=True, clock=clock)
