@@ -1,0 +1,155 @@
+"""The per-camera grabber, run in a child process (one connection per child).
+
+The child opens the stream with OpenCV's FFMPEG backend, grabs (decodes) every frame so that no
+buffer builds up, and every ``sample_period_s`` converts the newest frame to RGB, checks it
+(:func:`edgeagent.capture.health.frame_problem`) and sends it to the parent through a pipe. It exits on
+the first error; the parent decides when to reconnect. A native call that never returns (OpenCV issue
+22677) or OpenCV's global open lock can only hang this child: the parent's watchdog kills it.
+
+Messages to the parent (tuples): ``("opened", width, height, nominal_fps)``, ``("beat", grabbed)``,
+``("frame", captured_at, rgb)``, ``("reject", reason)``, ``("error", message)``.
+
+Everything the native libraries print on stderr passes through :func:`edgeagent.redact.redact` first,
+so a password in a URL cannot reach the journal from FFmpeg's or OpenCV's own messages.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import sys
+import threading
+import time
+from multiprocessing.connection import Connection
+from pathlib import Path
+
+__all__ = ["grab_main", "is_file_source"]
+
+#: Seconds between heartbeats while frames arrive.
+BEAT_PERIOD_S = 0.5
+
+
+def is_file_source(url: str) -> bool:
+    """True when ``url`` is a local video file (replays, tests) rather than a network stream."""
+    return "://" not in url or url.startswith("file://")
+
+
+def _redact_native_stderr(camera: str, last_line: list[str]) -> None:
+    """Route fd 2 through a pipe whose lines are masked, prefixed and kept (the last one) for errors."""
+    from edgeagent.redact import redact
+
+    real = os.dup(2)
+    r, w = os.pipe()
+    os.dup2(w, 2)
+    os.close(w)
+    sys.stderr = os.fdopen(os.dup(2), "w", buffering=1)
+
+    def pump() -> None:
+        with os.fdopen(r, "rb") as pipe:
+            for raw in pipe:
+                line = redact(raw.decode("utf-8", "replace").rstrip())
+                if not line:
+                    continue
+                last_line[0] = line
+                os.write(real, f"capture[{camera}]: {line}\n".encode())
+
+    threading.Thread(target=pump, daemon=True).start()
+
+
+def grab_main(
+    camera: str,
+    url: str,
+    transport: str,
+    open_timeout_s: float,
+    read_timeout_s: float,
+    sample_period_s: float,
+    conn: Connection,
+) -> None:
+    """Child-process entry: stream ``url`` until an error, sending sampled frames on ``conn``."""
+    last_native = [""]
+    _redact_native_stderr(camera, last_native)
+    # Setting this variable replaces OpenCV's own default (which prefers TCP), so say the transport.
+    os.environ["OPENCV_FFMPEG_CAPTURE_OPTIONS"] = f"rtsp_transport;{transport}"
+    os.environ.setdefault("OPENCV_LOG_LEVEL", "ERROR")
+
+    import cv2
+    import numpy as np
+
+    from edgeagent.capture.health import frame_problem
+    from edgeagent.redact import redact
+
+    def send(*msg: object) -> None:
+        conn.send(msg)
+
+    def fail(message: str) -> None:
+        time.sleep(0.1)  # let the stderr pump catch FFmpeg's own reason, usually the useful part
+        detail = f" ({last_native[0]})" if last_native[0] else ""
+        with contextlib.suppress(BrokenPipeError, OSError):
+            send("error", redact(message + detail))
+
+    source = url[len("file://") :] if url.startswith("file://") else url
+    is_file = is_file_source(url)
+    if is_file and not Path(source).is_file():
+        fail(f"video file not found: {source}")
+        return
+    cv2.setNumThreads(1)
+    params = [
+        cv2.CAP_PROP_OPEN_TIMEOUT_MSEC, int(open_timeout_s * 1000),
+        cv2.CAP_PROP_READ_TIMEOUT_MSEC, int(read_timeout_s * 1000),
+    ]  # fmt: skip
+    cap = cv2.VideoCapture(source, cv2.CAP_FFMPEG, params)
+    if not cap.isOpened():
+        fail(f"cannot open the stream (open timeout {open_timeout_s:g} s)")
+        return
+    width = int(cap.get(cv2.CAP_PROP_FRAME_WIDTH))
+    height = int(cap.get(cv2.CAP_PROP_FRAME_HEIGHT))
+    nominal = float(cap.get(cv2.CAP_PROP_FPS) or 0.0)
+    if not 0 < nominal < 1000:
+        nominal = 0.0
+    send("opened", width, height, nominal)
+
+    grabbed = 0
+    previous: bytes | None = None
+    next_sample = time.monotonic()
+    next_beat = time.monotonic()
+    t0 = time.monotonic()
+    try:
+        while True:
+            if not cap.grab():
+                if is_file and grabbed > 0:
+                    # Replays loop, paced below, like a camera that never ends.
+                    cap.set(cv2.CAP_PROP_POS_FRAMES, 0)
+                    if not cap.grab():
+                        fail("video file ended and cannot be rewound")
+                        return
+                else:
+                    fail(f"no frame within the read timeout ({read_timeout_s:g} s) or the stream ended")
+                    return
+            grabbed += 1
+            now = time.monotonic()
+            if is_file:
+                # A file decodes faster than real time; pace it at its own frame rate.
+                wait = t0 + grabbed / (nominal or 25.0) - now
+                if wait > 0:
+                    time.sleep(wait)
+                    now = time.monotonic()
+            if now >= next_beat:
+                send("beat", grabbed)
+                next_beat = now + BEAT_PERIOD_S
+            if now < next_sample:
+                continue
+            next_sample = now + sample_period_s
+            ok, bgr = cap.retrieve()
+            image = bgr if ok else None
+            reason, digest = frame_problem(image, previous)
+            if digest is not None:
+                previous = digest
+            if reason is not None:
+                send("reject", reason)
+                continue
+            rgb = np.ascontiguousarray(bgr[:, :, ::-1])
+            send("frame", time.time(), rgb)
+    except (BrokenPipeError, EOFError, OSError):
+        return  # the parent went away or closed the pipe
+    finally:
+        cap.release()
