@@ -4,10 +4,23 @@ from __future__ import annotations
 
 import argparse
 
-from edgeagent.commands._common import add_json
-from edgeagent.errors import NotImplementedYet
+from edgeagent.commands._common import add_json, print_json, say
 
-HELP = "build, import or inspect the reference bundle (the UAV survey)"
+HELP = "build, import, describe or inspect the reference bundle (the UAV survey)"
+
+
+def _georef_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--georef", metavar="FILE",
+        help="CSV of camera centres (image,x,y,z, site metres) or, with --gcp-observations, of ground control points (name,x,y,z)",
+    )
+    p.add_argument("--gcp-observations", metavar="FILE", help="CSV image,gcp,u,v of GCP pixel observations")
+    p.add_argument("--ransac-threshold", type=float, metavar="M", help="georeference inlier distance (site metres)")
+    p.add_argument("--max-residual", type=float, metavar="M", help="largest accepted median georeference residual (m)")
+    p.add_argument("--overwrite", action="store_true", help="replace an existing REF")
+    p.add_argument("--network-size", type=int, default=512, metavar="PX", help="long side of the saved network images (512)")
+    p.add_argument("--describe", default="vlad", metavar="METHOD", help="global descriptor method, or 'none' (vlad)")
+    add_json(p)
 
 
 def configure(p: argparse.ArgumentParser) -> None:
@@ -15,17 +28,87 @@ def configure(p: argparse.ArgumentParser) -> None:
     b = sub.add_parser("build", help="UAV images -> reference bundle (pycolmap SfM)")
     b.add_argument("--images", required=True, metavar="DIR")
     b.add_argument("--out", required=True, metavar="REF")
-    b.add_argument("--georef", metavar="FILE", help="CSV of camera centres (image,x,y,z) or ground control points")
     b.add_argument("--gps", action="store_true", help="georeference from EXIF GPS (local ENU frame)")
-    i = sub.add_parser("import", help="import a COLMAP model made elsewhere")
+    b.add_argument("--utm", action="store_true", help="with --gps: site frame = UTM (zone from the GPS) minus an origin")
+    b.add_argument("--matcher", choices=("exhaustive", "sequential", "spatial"),
+                   help="image pairs to match (default: exhaustive up to 300 images)")
+    b.add_argument("--max-features", type=int, default=8192, metavar="N", help="SIFT features per image (8192)")
+    b.add_argument("--max-image-size", type=int, default=3200, metavar="PX", help="SIFT on images downscaled to this long side (3200)")
+    b.add_argument("--threads", type=int, default=2, metavar="N", help="pycolmap threads (2)")
+    b.add_argument("--min-registered", type=float, default=0.5, metavar="FRACTION",
+                   help="fail unless the largest model registers this fraction of the images (0.5)")
+    b.add_argument("--fresh", action="store_true", help="discard the work folder REF.work/ instead of resuming")
+    b.add_argument("--work", metavar="DIR", help="work folder for the pycolmap database (default REF.work/ beside REF)")
+    _georef_args(b)
+    i = sub.add_parser("import", help="import a COLMAP model made elsewhere (COLMAP, Metashape, ODM)")
     i.add_argument("--colmap", required=True, metavar="SPARSE_DIR")
     i.add_argument("--images", required=True, metavar="DIR")
     i.add_argument("--out", required=True, metavar="REF")
-    i.add_argument("--georef", metavar="FILE")
+    _georef_args(i)
+    d = sub.add_parser("describe", help="(re)compute the bundle's global descriptors")
+    d.add_argument("ref", metavar="REF")
+    d.add_argument("--method", default="vlad", help="descriptor method (vlad) or an ONNX descriptor model")
     n = sub.add_parser("info", help="summary of a reference bundle")
     n.add_argument("ref", metavar="REF")
     add_json(n)
 
 
 def main(args: argparse.Namespace) -> int:
-    raise NotImplementedYet(f"edgeagent survey {args.survey_command}")
+    from pathlib import Path
+
+    cmd = args.survey_command
+    if cmd == "info":
+        from edgeagent.survey.info import bundle_info, format_info
+
+        info = bundle_info(args.ref)
+        if args.json:
+            print_json(info)
+        else:
+            say(format_info(info))
+        return 0
+    if cmd == "describe":
+        from edgeagent.errors import SurveyError
+        from edgeagent.survey.build import describe_bundle
+
+        if not (Path(args.ref) / "reference.json").is_file():
+            raise SurveyError(f"{args.ref}: not a reference bundle (no reference.json)")
+        result = describe_bundle(Path(args.ref), args.method)
+        if result != args.method:
+            raise SurveyError(f"{args.ref}: global descriptors not written ({result})")
+        say(f"survey: {args.ref}: descriptors ({args.method}) written")
+        return 0
+    from edgeagent.survey.build import BuildOptions
+
+    common = dict(
+        georef=args.georef,
+        gcp_observations=args.gcp_observations,
+        overwrite=args.overwrite,
+        network_size=args.network_size,
+        ransac_threshold_m=args.ransac_threshold,
+        max_median_residual_m=args.max_residual,
+        describe=None if args.describe == "none" else args.describe,
+    )
+    if cmd == "build":
+        from edgeagent.survey.build import build_survey
+
+        opts = BuildOptions(
+            gps=args.gps, utm=args.utm, matcher=args.matcher, fresh=args.fresh, num_threads=args.threads,
+            max_features=args.max_features, max_image_size=args.max_image_size,
+            min_registered_fraction=args.min_registered, work=args.work, **common,
+        )
+        report = build_survey(args.images, args.out, opts)
+    else:
+        from edgeagent.survey.importer import import_colmap
+
+        report = import_colmap(args.colmap, args.images, args.out, BuildOptions(**common))
+    g = report["georeference"]
+    res = g.get("residuals") or {}
+    say(
+        f"survey: {report['bundle']}: {report['images_registered']}/{report['images_usable']} images registered, "
+        f"{report['points']} points, georeference {g.get('method')}"
+        + (f" (median {res.get('median_m')} m, max {res.get('max_m')} m)" if res else "")
+        + f", {report['timings'].get('total_s')} s"
+    )
+    if args.json:
+        print_json(report)
+    return 0

@@ -504,7 +504,6 @@ def write_bundle(
             "origin": [0.0, 0.0, 0.0],
             "aoi": [],
             "network_size": int(network_size),
-            "descriptor_method": None,
             **dict(manifest),
             "images": entries,
         }

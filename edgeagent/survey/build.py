@@ -1,0 +1,548 @@
+"""``edgeagent survey build``: UAV photos -> georeferenced reference bundle (pycolmap SfM).
+
+Phases, each resumable from ``<REF>.work/`` (the pycolmap database and the mapper's models):
+scan -> extract (SIFT) -> match -> map (incremental) -> georeference -> write bundle -> describe.
+The bundle is written to a temporary sibling folder and renamed at the end, so a failure never
+leaves a half-written ``REF``.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import shutil
+import sys
+import time
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from edgeagent.errors import BadInputError, SurveyError
+from edgeagent.survey.bundle import NETWORK_SIZE, write_bundle
+from edgeagent.survey.exif import read_exif
+from edgeagent.survey.georef_apply import georeference_model
+
+__all__ = ["IMAGE_SUFFIXES", "BuildOptions", "scan_images", "build_survey", "work_dir_for", "describe_bundle"]
+
+log = logging.getLogger(__name__)
+
+IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png", ".tif", ".tiff", ".bmp")
+MATCHERS = ("exhaustive", "sequential", "spatial")
+#: Exhaustive matching up to this many images by default; beyond it sequential (or spatial with GPS).
+EXHAUSTIVE_MAX = 300
+
+
+@dataclass(frozen=True)
+class BuildOptions:
+    """Options of a survey build (defaults are the CLI's)."""
+
+    georef: str | None = None
+    gcp_observations: str | None = None
+    gps: bool = False
+    utm: bool = False
+    matcher: str | None = None
+    overwrite: bool = False
+    fresh: bool = False
+    num_threads: int = 2
+    max_features: int = 8192
+    max_image_size: int = 3200
+    min_registered_fraction: float = 0.5
+    network_size: int = NETWORK_SIZE
+    ransac_threshold_m: float | None = None
+    max_median_residual_m: float | None = None
+    describe: str | None = "vlad"
+    seed: int = 0
+    #: Work folder (pycolmap database, models); default ``<out>.work`` beside the bundle.
+    work: str | None = None
+
+
+class Progress:
+    """One stderr line per phase, redrawn in place on a terminal."""
+
+    def __init__(self, stream=None, quiet: bool = False):
+        self.stream = stream or sys.stderr
+        self.quiet = quiet
+        self.tty = hasattr(self.stream, "isatty") and self.stream.isatty()
+        self._t0 = time.perf_counter()
+        self.phase_s: dict[str, float] = {}
+
+    def phase(self, name: str, done: int | None = None, total: int | None = None, note: str = "") -> None:
+        if self.quiet:
+            return
+        bar = ""
+        if total:
+            k = int(20 * (done or 0) / total)
+            bar = f" [{'#' * k}{'.' * (20 - k)}] {done}/{total}"
+        line = f"survey {name:<10}{bar} {note}".rstrip()
+        end = "\r" if self.tty and total and done != total else "\n"
+        if not self.tty and total and done not in (total, 0) and done % max(1, total // 10):
+            return
+        print(line, end=end, file=self.stream, flush=True)
+
+    def info(self, text: str) -> None:
+        if not self.quiet:
+            print(text, file=self.stream, flush=True)
+
+
+def work_dir_for(out: Path) -> Path:
+    """The resumable work folder of bundle ``out``: ``<out>.work`` beside it."""
+    return out.with_name(out.name + ".work")
+
+
+def _check_jpeg_end(path: Path) -> str | None:
+    try:
+        size = path.stat().st_size
+        with open(path, "rb") as fh:
+            head = fh.read(3)
+            fh.seek(max(0, size - 4096))
+            tail = fh.read()
+    except OSError as exc:
+        return f"unreadable ({exc.strerror or exc})"
+    if head[:2] != b"\xff\xd8":
+        return "not a JPEG (no start-of-image marker)"
+    if b"\xff\xd9" not in tail:
+        return "truncated JPEG (no end-of-image marker)"
+    return None
+
+
+def scan_images(folder: str | os.PathLike) -> tuple[list[str], list[dict[str, str]]]:
+    """List the usable survey images of ``folder`` (recursively, names relative to it, sorted).
+
+    Returns ``(usable, skipped)``; ``skipped`` rows are ``{"name", "reason"}`` for non-image files and
+    unreadable or corrupt images. Raises :class:`BadInputError` when the folder does not exist.
+    """
+    import cv2
+
+    folder = Path(folder)
+    if not folder.is_dir():
+        raise BadInputError(f"{folder}: survey image folder does not exist")
+    usable, skipped = [], []
+    for p in sorted(q for q in folder.rglob("*") if q.is_file()):
+        name = p.relative_to(folder).as_posix()
+        if any(part.startswith(".") for part in Path(name).parts):
+            continue
+        if p.suffix.lower() not in IMAGE_SUFFIXES:
+            skipped.append({"name": name, "reason": f"not an image (suffix {p.suffix or 'none'!r})"})
+            continue
+        reason = _check_jpeg_end(p) if p.suffix.lower() in (".jpg", ".jpeg") else None
+        if reason is None:
+            img = cv2.imread(str(p), cv2.IMREAD_REDUCED_GRAYSCALE_8 | cv2.IMREAD_IGNORE_ORIENTATION)
+            if img is None or img.size == 0:
+                reason = "unreadable or corrupt image"
+        if reason:
+            skipped.append({"name": name, "reason": reason})
+        else:
+            usable.append(name)
+    return usable, skipped
+
+
+def _camera_mode(folder: Path, names: Sequence[str]) -> tuple[Any, list[str]]:
+    """One shared camera when every image has the same size and EXIF focal, else one per image.
+
+    Returns ``(mode, names without EXIF focal)``.
+    """
+    import cv2
+    import pycolmap
+
+    keys, no_focal = set(), []
+    for n in names:
+        info = read_exif(folder / n)
+        if not info.has_focal:
+            no_focal.append(n)
+        img = cv2.imread(str(folder / n), cv2.IMREAD_REDUCED_GRAYSCALE_8 | cv2.IMREAD_IGNORE_ORIENTATION)
+        keys.add((img.shape[:2], info.focal_mm, info.focal_35mm, info.make, info.model))
+    mode = pycolmap.CameraMode.SINGLE if len(keys) == 1 else pycolmap.CameraMode.AUTO
+    return mode, no_focal
+
+
+def _load_state(work: Path) -> dict:
+    try:
+        return json.loads((work / "state.json").read_text())
+    except (OSError, ValueError):
+        return {}
+
+
+def _save_state(work: Path, state: dict) -> None:
+    tmp = work / ".state.json.tmp"
+    tmp.write_text(json.dumps(state, indent=2))
+    tmp.replace(work / "state.json")
+
+
+def _clear_work(work: Path) -> None:
+    """Remove only what a build puts in its work folder (the folder may be user-given)."""
+    for name in ("database.db", "database.db-wal", "database.db-shm", "state.json"):
+        (work / name).unlink(missing_ok=True)
+    shutil.rmtree(work / "sparse", ignore_errors=True)
+
+
+def _pick_matcher(opts: BuildOptions, n: int) -> str:
+    if opts.matcher:
+        if opts.matcher not in MATCHERS:
+            raise BadInputError(f"--matcher {opts.matcher!r}: choose one of {', '.join(MATCHERS)}")
+        return opts.matcher
+    if n <= EXHAUSTIVE_MAX:
+        return "exhaustive"
+    return "spatial" if opts.gps else "sequential"
+
+
+def _match_stats(db: Any) -> dict[int, tuple[int, int]]:
+    """Per image id: (verified pairs, best pair's inlier count)."""
+    import pycolmap
+
+    pair_ids, counts = db.read_two_view_geometry_num_inliers()
+    stats: dict[int, list[int]] = {}
+    for pid, k in zip(pair_ids, counts, strict=True):
+        a, b = pycolmap.pair_id_to_image_pair(pid)
+        for i in (a, b):
+            s = stats.setdefault(i, [0, 0])
+            if k > 0:
+                s[0] += 1
+            s[1] = max(s[1], int(k))
+    return {i: (v[0], v[1]) for i, v in stats.items()}
+
+
+def _read_models(sparse: Path) -> list[Any]:
+    import pycolmap
+
+    models = []
+    for d in sorted(p for p in sparse.iterdir() if p.is_dir()) if sparse.is_dir() else []:
+        if (d / "images.bin").is_file():
+            r = pycolmap.Reconstruction()
+            r.read_binary(str(d))
+            models.append(r)
+    return models
+
+
+#: Incremental mapping is retried with another seed while the largest model registers fewer images
+#: than this fraction (the initial pair is chosen at random and a poor one can stall the mapper).
+RETRY_BELOW_FRACTION = 0.9
+MAP_ATTEMPTS = 3
+
+
+def _map_with_retries(db_path: Path, images: Path, sparse: Path, usable: Sequence[str], opts: BuildOptions,
+                      prog: Progress) -> None:
+    """Incremental mapping into ``sparse/<k>``, keeping the attempt whose largest model is biggest."""
+    import pycolmap
+
+    if sparse.exists():
+        shutil.rmtree(sparse)
+    sparse.mkdir()
+    best_n, best_dir = -1, None
+    for attempt in range(MAP_ATTEMPTS):
+        trial = sparse / f".attempt{attempt}"
+        trial.mkdir()
+        mo = pycolmap.IncrementalPipelineOptions()
+        mo.num_threads = opts.num_threads
+        mo.random_seed = opts.seed + attempt
+        mo.mapper.random_seed = opts.seed + attempt
+        counter = [0]
+
+        def _next(counter: list[int] = counter, attempt: int = attempt) -> None:
+            counter[0] += 1
+            prog.phase("map", min(counter[0], len(usable)), len(usable), note=f"attempt {attempt + 1}")
+
+        try:
+            recs = pycolmap.incremental_mapping(db_path, images, trial, options=mo, next_image_callback=_next)
+        except Exception as exc:
+            raise SurveyError(f"{db_path}: incremental mapping failed ({exc})") from exc
+        n = max((r.num_reg_images() for r in recs.values()), default=0)
+        if n > best_n:
+            if best_dir is not None:
+                shutil.rmtree(best_dir)
+            best_n, best_dir = n, trial
+        else:
+            shutil.rmtree(trial)
+        if best_n >= RETRY_BELOW_FRACTION * len(usable):
+            break
+        prog.info(f"survey: mapping attempt {attempt + 1} registered {n} of {len(usable)} images, retrying")
+    for d in best_dir.iterdir():
+        d.rename(sparse / d.name)
+    best_dir.rmdir()
+
+
+def build_survey(
+    images: str | os.PathLike,
+    out: str | os.PathLike,
+    options: BuildOptions | None = None,
+    *,
+    progress: Progress | None = None,
+) -> dict[str, Any]:
+    """Build the reference bundle ``out`` from the survey photos in ``images``; returns the report.
+
+    The report (also the CLI's ``--json``) holds: images found / usable / registered, skipped files and
+    images left out with reasons, images without EXIF focal, the georeference (method, residuals in
+    site metres), phase timings (s) and the bundle path. Raises :class:`BadInputError` for bad inputs
+    (exit 2) and :class:`SurveyError` when the survey does not reconstruct (exit 1); ``out`` is untouched
+    in both cases.
+    """
+    import pycolmap
+
+    opts = options or BuildOptions()
+    prog = progress or Progress()
+    images = Path(images)
+    out = Path(out)
+    t_start = time.perf_counter()
+    timings: dict[str, float] = {}
+    if out.exists() and not opts.overwrite:
+        raise BadInputError(f"{out}: already exists (use --overwrite to replace it)")
+    if opts.georef and opts.gps:
+        raise BadInputError("--georef and --gps: choose one georeference")
+    if opts.georef and not Path(opts.georef).is_file():
+        raise BadInputError(f"{opts.georef}: georeference CSV does not exist")
+
+    # -- scan -----------------------------------------------------------------------------------------
+    t = time.perf_counter()
+    usable, skipped = scan_images(images)
+    for s in skipped:
+        prog.info(f"survey: skipped {images / s['name']}: {s['reason']}")
+    if len(usable) < 2:
+        listed = f"; skipped: {', '.join(s['name'] for s in skipped[:5])}" if skipped else ""
+        raise BadInputError(f"{images}: {len(usable)} usable survey image(s), at least 2 are needed{listed}")
+    mode, no_focal = _camera_mode(images, usable)
+    if no_focal:
+        prog.info(
+            f"survey: warning: {len(no_focal)} image(s) without EXIF focal length get a prior of 1.2 x the "
+            f"long side: {', '.join(no_focal[:5])}{' ...' if len(no_focal) > 5 else ''}"
+        )
+    timings["scan_s"] = time.perf_counter() - t
+    prog.phase("scan", note=f"{len(usable)} image(s), {len(skipped)} skipped, camera mode {mode.name}")
+
+    # -- work folder ----------------------------------------------------------------------------------
+    work = Path(opts.work) if opts.work else work_dir_for(out)
+    resumed: list[str] = []
+    db_path = work / "database.db"
+    if opts.fresh:
+        _clear_work(work)
+    work.mkdir(parents=True, exist_ok=True)
+    state = _load_state(work)
+    fingerprint = {
+        "images": usable,
+        "camera_mode": mode.name,
+        "max_features": opts.max_features,
+        "max_image_size": opts.max_image_size,
+    }
+    if state.get("fingerprint") != fingerprint:
+        # Different photos or extraction options: the old database would mix two surveys.
+        if db_path.exists() or state:
+            prog.info(f"survey: {work}: inputs changed since the last run, starting over")
+        _clear_work(work)
+        state = {"fingerprint": fingerprint}
+        _save_state(work, state)
+
+    verbose = log.isEnabledFor(logging.DEBUG)
+    pycolmap.logging.minloglevel = 0 if verbose else 2
+    device = pycolmap.Device.cpu
+
+    # -- extract --------------------------------------------------------------------------------------
+    t = time.perf_counter()
+    reader = pycolmap.ImageReaderOptions()
+    reader.camera_model = "SIMPLE_RADIAL"
+    ext = pycolmap.FeatureExtractionOptions()
+    ext.num_threads = opts.num_threads
+    ext.max_image_size = opts.max_image_size
+    ext.sift.max_num_features = opts.max_features
+    if not state.get("imported"):
+        # All images enter the database first, so that a shared camera is created once, not per chunk.
+        pycolmap.Database.open(db_path).close()
+        try:
+            pycolmap.import_images(db_path, images, camera_mode=mode, image_names=usable, options=reader)
+        except Exception as exc:
+            raise SurveyError(f"{images}: cannot import the images into {db_path} ({exc})") from exc
+        state["imported"] = True
+        _save_state(work, state)
+    done = set(state.get("extracted", []))
+    todo = [n for n in usable if n not in done]
+    if not todo:
+        resumed.append("extract")
+    chunk = max(1, 2 * opts.num_threads)
+    prog.phase("extract", len(done), len(usable))
+    for k in range(0, len(todo), chunk):
+        part = todo[k : k + chunk]
+        try:
+            pycolmap.extract_features(
+                db_path, images, image_names=part, camera_mode=mode, reader_options=reader,
+                extraction_options=ext, device=device,
+            )
+        except Exception as exc:
+            raise SurveyError(f"{images}: SIFT extraction failed on {part} ({exc})") from exc
+        done.update(part)
+        state["extracted"] = sorted(done)
+        _save_state(work, state)
+        prog.phase("extract", len(done), len(usable))
+    timings["extract_s"] = time.perf_counter() - t
+
+    # -- match ----------------------------------------------------------------------------------------
+    t = time.perf_counter()
+    matcher = _pick_matcher(opts, len(usable))
+    if state.get("matched") != matcher:
+        prog.phase("match", 0, 1, note=f"{matcher} ...")
+        mo = pycolmap.FeatureMatchingOptions()
+        mo.num_threads = opts.num_threads
+        verify = pycolmap.TwoViewGeometryOptions()
+        verify.ransac.random_seed = opts.seed
+        try:
+            if matcher == "exhaustive":
+                pycolmap.match_exhaustive(db_path, matching_options=mo, verification_options=verify, device=device)
+            elif matcher == "sequential":
+                pycolmap.match_sequential(db_path, matching_options=mo, verification_options=verify, device=device)
+            else:
+                pycolmap.match_spatial(db_path, matching_options=mo, verification_options=verify, device=device)
+        except Exception as exc:
+            raise SurveyError(f"{db_path}: {matcher} matching failed ({exc})") from exc
+        state["matched"] = matcher
+        state.pop("mapped", None)
+        _save_state(work, state)
+    else:
+        resumed.append("match")
+    timings["match_s"] = time.perf_counter() - t
+    db = pycolmap.Database.open(db_path)
+    try:
+        id_of = {im.name: im.image_id for im in db.read_all_images()}
+        stats = _match_stats(db)
+        n_pairs = db.num_verified_image_pairs()
+    finally:
+        db.close()
+    prog.phase("match", 1, 1, note=f"{matcher}: {n_pairs} verified image pair(s)")
+
+    # -- map ------------------------------------------------------------------------------------------
+    t = time.perf_counter()
+    sparse = work / "sparse"
+    if not state.get("mapped"):
+        _map_with_retries(db_path, images, sparse, usable, opts, prog)
+        state["mapped"] = True
+        _save_state(work, state)
+    else:
+        resumed.append("map")
+    models = sorted(_read_models(sparse), key=lambda r: r.num_reg_images(), reverse=True)
+    timings["map_s"] = time.perf_counter() - t
+    if not models:
+        best = max((s[1] for s in stats.values()), default=0)
+        raise SurveyError(
+            f"{images}: the survey does not reconstruct: too few matches ({n_pairs} verified image pair(s), "
+            f"best pair {best} inlier match(es); photos need ~60 % overlap and texture)"
+        )
+    rec = models[0]
+    registered = {rec.image(i).name for i in rec.reg_image_ids()}
+    other_model = {rec2.image(i).name: k + 2 for k, rec2 in enumerate(models[1:]) for i in rec2.reg_image_ids()}
+    left_out = []
+    for n in usable:
+        if n in registered:
+            continue
+        pairs, best = stats.get(id_of.get(n, -1), (0, 0))
+        if n in other_model:
+            reason = f"in a separate model (disconnected part #{other_model[n]})"
+        elif pairs == 0:
+            reason = "too few matches (no verified image pair)"
+        else:
+            reason = f"could not be registered ({pairs} verified pair(s), best {best} inlier matches)"
+        left_out.append({"name": n, "reason": reason})
+    prog.phase("map", len(registered), len(usable), note=f"largest of {len(models)} model(s): {len(registered)} registered")
+    for lo in left_out:
+        prog.info(f"survey: left out {lo['name']}: {lo['reason']}")
+    need = max(2, int(np.ceil(opts.min_registered_fraction * len(usable))))
+    if len(registered) < need:
+        sizes = [m.num_reg_images() for m in models]
+        raise SurveyError(
+            f"{images}: the survey does not reconstruct as one model: disconnected parts of sizes {sizes}; the "
+            f"largest registers {len(registered)} of {len(usable)} images (need {need}); add photos linking the parts"
+        )
+
+    # -- georeference ---------------------------------------------------------------------------------
+    t = time.perf_counter()
+    georef, frame = georeference_model(rec, images, opts, progress=prog)
+    timings["georef_s"] = time.perf_counter() - t
+
+    # -- features + write -----------------------------------------------------------------------------
+    t = time.perf_counter()
+    features = read_features(db_path, registered)
+    manifest = {
+        "source": {
+            "kind": "build",
+            "images_dir": str(images.resolve()),
+            "images": usable,
+            "skipped": skipped,
+            "left_out": left_out,
+            "no_exif_focal": no_focal,
+            "matcher": matcher,
+            "camera_mode": mode.name,
+            "pycolmap": pycolmap.__version__,
+        },
+        "georeference": georef,
+        **frame,
+    }
+    write_bundle(
+        out, rec, features, images, manifest, network_size=opts.network_size, overwrite=opts.overwrite,
+        progress=lambda d, n: prog.phase("write", d, n),
+    )
+    timings["write_s"] = time.perf_counter() - t
+
+    # -- describe -------------------------------------------------------------------------------------
+    t = time.perf_counter()
+    descriptors = describe_bundle(out, opts.describe, prog) if opts.describe else "skipped"
+    timings["describe_s"] = time.perf_counter() - t
+    timings["total_s"] = time.perf_counter() - t_start
+    return {
+        "bundle": str(out),
+        "work_dir": str(work),
+        "images_found": len(usable) + len(skipped),
+        "images_usable": len(usable),
+        "images_registered": len(registered),
+        "registered_fraction": round(len(registered) / len(usable), 4),
+        "points": rec.num_points3D(),
+        "skipped": skipped,
+        "left_out": left_out,
+        "no_exif_focal": no_focal,
+        "matcher": matcher,
+        "resumed": resumed,
+        "georeference": _short_georef(georef),
+        "descriptors": descriptors,
+        "timings": {k: round(v, 2) for k, v in timings.items()},
+        "options": {k: v for k, v in asdict(opts).items() if v is not None},
+    }
+
+
+def _short_georef(g: dict) -> dict:
+    return {k: v for k, v in g.items() if k != "items"} | {"items": len(g.get("items", {}))}
+
+
+def read_features(db_path: Path, names: set[str] | Sequence[str]) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """SIFT keypoints (pixel-centre convention, original px) and uint8 descriptors per image name."""
+    import pycolmap
+
+    db = pycolmap.Database.open(db_path)
+    try:
+        out = {}
+        for im in db.read_all_images():
+            if im.name not in names:
+                continue
+            kp = np.asarray(db.read_keypoints(im.image_id), dtype=np.float32)
+            desc = db.read_descriptors(im.image_id)
+            d = np.asarray(desc.data if hasattr(desc, "data") else desc)
+            if d.dtype != np.uint8:
+                d = np.clip(np.round(d), 0, 255).astype(np.uint8)
+            # COLMAP keypoints put (0,0) at the top-left pixel's corner; the bundle uses pixel centres.
+            out[im.name] = (kp[:, :2] - 0.5, d.reshape(-1, 128))
+        return out
+    finally:
+        db.close()
+
+
+def describe_bundle(ref: Path, method: str, prog: Progress | None = None) -> str:
+    """Compute the bundle's global descriptors with the retrieval stage; a warning (not a failure) when
+    the retrieval stage is missing or fails, since ``edgeagent survey describe`` can add them later."""
+    prog = prog or Progress()
+    try:
+        from edgeagent.retrieval.index import build_bundle_descriptors
+    except ImportError as exc:
+        prog.info(f"survey: warning: no global descriptors ({exc}); run 'edgeagent survey describe {ref}' later")
+        return f"missing: {exc}"
+    try:
+        build_bundle_descriptors(Path(ref), method)
+    except Exception as exc:  # retrieval's own errors and anything unexpected: the bundle stays usable
+        prog.info(f"survey: warning: global descriptors ({method}) failed: {exc}; rerun 'edgeagent survey describe {ref}'")
+        return f"failed: {exc}"
+    return method

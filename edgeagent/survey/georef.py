@@ -1,0 +1,337 @@
+"""Georeferencing: geodetic conversions and the robust similarity fit model -> site frame.
+
+Pure functions (numpy in, numpy out) plus two CSV readers whose errors name the file and line.
+The site frame is metres, z up: either local ENU about an origin (lat, lon, h), or UTM easting/northing
+minus an origin (so that float32 clouds keep millimetres).
+"""
+
+from __future__ import annotations
+
+import csv
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from edgeagent.errors import BadInputError, SurveyError
+from edgeagent.geometry import apply_transform, sim3_matrix, umeyama
+
+__all__ = [
+    "WGS84_A",
+    "WGS84_F",
+    "lla_to_ecef",
+    "lla_to_enu",
+    "utm_epsg",
+    "lla_to_utm",
+    "SimilarityFit",
+    "robust_similarity",
+    "upright_similarity",
+    "read_centres_csv",
+    "read_gcp_csv",
+    "read_gcp_observations_csv",
+    "triangulate_rays",
+]
+
+WGS84_A = 6378137.0
+WGS84_F = 1.0 / 298.257223563
+
+
+def lla_to_ecef(lla: np.ndarray) -> np.ndarray:
+    """(N,3) latitude, longitude (degrees), ellipsoidal height (m) -> ECEF (N,3) metres (WGS84)."""
+    lla = np.atleast_2d(np.asarray(lla, dtype=np.float64))
+    lat, lon, h = np.radians(lla[:, 0]), np.radians(lla[:, 1]), lla[:, 2]
+    e2 = WGS84_F * (2 - WGS84_F)
+    n = WGS84_A / np.sqrt(1 - e2 * np.sin(lat) ** 2)
+    return np.column_stack(
+        [(n + h) * np.cos(lat) * np.cos(lon), (n + h) * np.cos(lat) * np.sin(lon), (n * (1 - e2) + h) * np.sin(lat)]
+    )
+
+
+def lla_to_enu(lla: np.ndarray, origin_lla: np.ndarray) -> np.ndarray:
+    """(N,3) geodetic points -> local East-North-Up metres about ``origin_lla`` (lat, lon deg, h m)."""
+    o = np.asarray(origin_lla, dtype=np.float64).reshape(3)
+    d = lla_to_ecef(lla) - lla_to_ecef(o)
+    lat, lon = np.radians(o[0]), np.radians(o[1])
+    r = np.array(
+        [
+            [-np.sin(lon), np.cos(lon), 0.0],
+            [-np.sin(lat) * np.cos(lon), -np.sin(lat) * np.sin(lon), np.cos(lat)],
+            [np.cos(lat) * np.cos(lon), np.cos(lat) * np.sin(lon), np.sin(lat)],
+        ]
+    )
+    return d @ r.T
+
+
+def utm_epsg(lat: float, lon: float) -> int:
+    """EPSG code of the WGS84 UTM zone holding (lat, lon): 326ZZ north, 327ZZ south (Norway/Svalbard
+    exceptions ignored)."""
+    zone = int(np.floor((lon + 180.0) / 6.0)) % 60 + 1
+    return (32600 if lat >= 0 else 32700) + zone
+
+
+def lla_to_utm(lla: np.ndarray, epsg: int) -> np.ndarray:
+    """(N,3) geodetic -> (N,3) UTM easting, northing (m) and the unchanged height, for a 326ZZ/327ZZ EPSG.
+
+    Transverse Mercator by Krüger's series to third order in n (sub-millimetre within a zone).
+    """
+    if not (32601 <= epsg <= 32660 or 32701 <= epsg <= 32760):
+        raise BadInputError(f"EPSG:{epsg} is not a WGS84 UTM zone (326ZZ or 327ZZ)")
+    zone = epsg % 100
+    south = epsg >= 32700
+    lla = np.atleast_2d(np.asarray(lla, dtype=np.float64))
+    lat = np.radians(lla[:, 0])
+    dlon = np.radians(lla[:, 1] - (zone * 6.0 - 183.0))
+    n = WGS84_F / (2 - WGS84_F)
+    a_rect = WGS84_A / (1 + n) * (1 + n**2 / 4 + n**4 / 64)
+    alpha = (n / 2 - 2 * n**2 / 3 + 5 * n**3 / 16, 13 * n**2 / 48 - 3 * n**3 / 5, 61 * n**3 / 240)
+    e = 2 * np.sqrt(n) / (1 + n)
+    t = np.sinh(np.arctanh(np.sin(lat)) - e * np.arctanh(e * np.sin(lat)))
+    xi = np.arctan2(t, np.cos(dlon))
+    eta = np.arctanh(np.sin(dlon) / np.sqrt(1 + t**2))
+    east = eta + sum(a * np.cos(2 * j * xi) * np.sinh(2 * j * eta) for j, a in enumerate(alpha, 1))
+    north = xi + sum(a * np.sin(2 * j * xi) * np.cosh(2 * j * eta) for j, a in enumerate(alpha, 1))
+    k0 = 0.9996
+    return np.column_stack([500000.0 + k0 * a_rect * east, (10_000_000.0 if south else 0.0) + k0 * a_rect * north, lla[:, 2]])
+
+
+@dataclass(frozen=True)
+class SimilarityFit:
+    """A model -> site similarity and how well it fits.
+
+    ``matrix`` 4x4 (site = s R model + t); ``inliers`` (N,) bool; ``residuals`` (N,) metres in the site
+    frame for every item (inlier or not); ``kind`` ``sim3`` (RANSAC + Umeyama) or ``upright`` (4-DOF fit
+    for nearly collinear items, gravity from the cameras).
+    """
+
+    matrix: np.ndarray
+    inliers: np.ndarray
+    residuals: np.ndarray
+    kind: str = "sim3"
+    notes: list[str] = field(default_factory=list)
+
+    @property
+    def median(self) -> float:
+        return float(np.median(self.residuals[self.inliers])) if self.inliers.any() else float("inf")
+
+    @property
+    def max(self) -> float:
+        return float(np.max(self.residuals[self.inliers])) if self.inliers.any() else float("inf")
+
+
+def _residuals(m: np.ndarray, src: np.ndarray, dst: np.ndarray) -> np.ndarray:
+    return np.linalg.norm(apply_transform(m, src) - dst, axis=1)
+
+
+def robust_similarity(
+    src: np.ndarray, dst: np.ndarray, threshold: float, *, iterations: int = 2000, seed: int = 0
+) -> SimilarityFit:
+    """RANSAC over 3-point samples, then :func:`edgeagent.geometry.umeyama` on the inliers (twice).
+
+    ``src`` (N,3) model coordinates, ``dst`` (N,3) site metres; ``threshold`` inlier distance in site
+    metres. Raises :class:`SurveyError` when fewer than 3 items are given or no sample is usable.
+    """
+    src = np.asarray(src, dtype=np.float64)
+    dst = np.asarray(dst, dtype=np.float64)
+    n = len(src)
+    if n < 3:
+        raise SurveyError(f"georeference: {n} usable item(s), at least 3 are needed")
+    rng = np.random.default_rng(seed)
+    best: tuple[int, float, np.ndarray] | None = None
+    if n <= 22:
+        from itertools import combinations
+
+        samples = [np.array(c) for c in combinations(range(n), 3)]
+    else:
+        samples = [rng.choice(n, 3, replace=False) for _ in range(iterations)]
+    for idx in samples:
+        try:
+            m = umeyama(src[idx], dst[idx])
+        except ValueError:
+            continue
+        res = _residuals(m, src, dst)
+        inl = res < threshold
+        score = (int(inl.sum()), -float(np.minimum(res, threshold).sum()))
+        if best is None or score > best[:2]:
+            best = (score[0], score[1], inl)
+    if best is None or best[0] < 3:
+        raise SurveyError(
+            f"georeference: no similarity fits 3 of {n} items within {threshold} m (points collinear or wrong CSV?)"
+        )
+    inl = best[2]
+    m = np.eye(4)
+    for _ in range(2):
+        try:
+            m = umeyama(src[inl], dst[inl])
+        except ValueError as exc:
+            raise SurveyError(f"georeference: degenerate inlier set ({exc})") from exc
+        res = _residuals(m, src, dst)
+        new = res < threshold
+        if new.sum() < 3:
+            break
+        inl = new
+    return SimilarityFit(matrix=m, inliers=inl, residuals=_residuals(m, src, dst), kind="sim3")
+
+
+def upright_similarity(
+    src: np.ndarray, dst: np.ndarray, up_src: np.ndarray, threshold: float, *, seed: int = 0
+) -> SimilarityFit:
+    """4-DOF similarity for nearly collinear items (a street walk, a single flight line).
+
+    ``up_src`` (3,) is the site's +z expressed in model coordinates (e.g. minus the mean image-down
+    direction of upright photos). The model is first rotated so that ``up_src`` becomes +z; then a
+    robust 2D similarity (rotation about z, scale, xy shift) is fitted on the horizontal coordinates
+    and the z shift is the median of the remaining differences. Residuals are 3D, in site metres.
+    """
+    src = np.asarray(src, dtype=np.float64)
+    dst = np.asarray(dst, dtype=np.float64)
+    n = len(src)
+    if n < 3:
+        raise SurveyError(f"georeference: {n} usable item(s), at least 3 are needed")
+    up = np.asarray(up_src, dtype=np.float64)
+    up = up / np.linalg.norm(up)
+    # Rotation taking `up` to +z (Rodrigues about up x z).
+    axis = np.cross(up, [0.0, 0.0, 1.0])
+    s, c = np.linalg.norm(axis), float(up[2])
+    if s < 1e-12:
+        r0 = np.eye(3) if c > 0 else np.diag([1.0, -1.0, -1.0])
+    else:
+        k = axis / s
+        kx = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
+        r0 = np.eye(3) + s * kx + (1 - c) * kx @ kx
+    a = src @ r0.T
+
+    def fit2d(idx: np.ndarray) -> np.ndarray | None:
+        p, q = a[idx, :2], dst[idx, :2]
+        mp, mq = p.mean(0), q.mean(0)
+        pc, qc = p - mp, q - mq
+        var = (pc**2).sum()
+        if var < 1e-18:
+            return None
+        # Complex-number least squares: q = z p + w, z = s e^{i theta}.
+        pz, qz = pc[:, 0] + 1j * pc[:, 1], qc[:, 0] + 1j * qc[:, 1]
+        z = (np.conj(pz) * qz).sum() / var
+        scale, theta = abs(z), np.angle(z)
+        rz = np.array([[np.cos(theta), -np.sin(theta), 0], [np.sin(theta), np.cos(theta), 0], [0, 0, 1]])
+        t_xy = mq - scale * rz[:2, :2] @ mp
+        tz = float(np.median(dst[idx, 2] - scale * a[idx, 2]))
+        return sim3_matrix(scale, rz @ r0, np.array([t_xy[0], t_xy[1], tz]))
+
+    rng = np.random.default_rng(seed)
+    best = None
+    pairs = [(i, j) for i in range(n) for j in range(i + 1, n)] if n <= 60 else [
+        tuple(rng.choice(n, 2, replace=False)) for _ in range(2000)
+    ]
+    for i, j in pairs:
+        m = fit2d(np.array([i, j]))
+        if m is None:
+            continue
+        res = _residuals(m, src, dst)
+        inl = res < threshold
+        score = (int(inl.sum()), -float(np.minimum(res, threshold).sum()))
+        if best is None or score > best[:2]:
+            best = (score[0], score[1], inl)
+    if best is None or best[0] < 3:
+        raise SurveyError(f"georeference: no upright similarity fits 3 of {n} items within {threshold} m")
+    inl = best[2]
+    m = fit2d(np.flatnonzero(inl))
+    for _ in range(2):
+        res = _residuals(m, src, dst)
+        new = res < threshold
+        if new.sum() < 3:
+            break
+        inl = new
+        m = fit2d(np.flatnonzero(inl))
+    return SimilarityFit(matrix=m, inliers=inl, residuals=_residuals(m, src, dst), kind="upright")
+
+
+def collinearity(points: np.ndarray) -> float:
+    """Second over first singular value of the centred points (0 = on a line, 1 = isotropic)."""
+    p = np.asarray(points, dtype=np.float64)
+    if len(p) < 2:
+        return 0.0
+    sv = np.linalg.svd(p - p.mean(0), compute_uv=False)
+    return float(sv[1] / sv[0]) if sv[0] > 0 else 0.0
+
+
+# -- CSV readers -----------------------------------------------------------------------------------------
+
+
+def _rows(path: Path) -> list[tuple[int, list[str]]]:
+    try:
+        text = path.read_text(encoding="utf-8-sig")
+    except OSError as exc:
+        raise BadInputError(f"{path}: cannot read ({exc.strerror or exc})") from exc
+    out = []
+    for lineno, row in enumerate(csv.reader(text.splitlines()), 1):
+        cells = [c.strip() for c in row]
+        if not cells or not any(cells) or cells[0].startswith("#"):
+            continue
+        out.append((lineno, cells))
+    return out
+
+
+def _floats(path: Path, lineno: int, cells: list[str], names: tuple[str, ...]) -> list[float]:
+    try:
+        return [float(c) for c in cells]
+    except ValueError:
+        raise BadInputError(f"{path}:{lineno}: {', '.join(names)} must be numbers, got {cells}") from None
+
+
+def _is_header(cells: list[str], first: str) -> bool:
+    return cells[0].lower() == first
+
+
+def read_centres_csv(path: str | os.PathLike) -> dict[str, np.ndarray]:
+    """Camera centres CSV ``image,x,y,z`` (site metres; header optional) -> {image name: (3,)}."""
+    path = Path(path)
+    out: dict[str, np.ndarray] = {}
+    for lineno, cells in _rows(path):
+        if _is_header(cells, "image") or _is_header(cells, "name"):
+            continue
+        if len(cells) < 4:
+            raise BadInputError(f"{path}:{lineno}: expected image,x,y,z, got {len(cells)} field(s)")
+        out[cells[0]] = np.array(_floats(path, lineno, cells[1:4], ("x", "y", "z")))
+    if not out:
+        raise BadInputError(f"{path}: no camera centres (expected rows image,x,y,z)")
+    return out
+
+
+def read_gcp_csv(path: str | os.PathLike) -> dict[str, np.ndarray]:
+    """Ground control points CSV ``name,x,y,z`` (site metres; header optional) -> {name: (3,)}."""
+    return read_centres_csv(path)
+
+
+def read_gcp_observations_csv(path: str | os.PathLike) -> list[tuple[str, str, float, float]]:
+    """GCP pixel observations CSV ``image,gcp,u,v`` (original-image pixels, (0,0) = centre of the
+    top-left pixel; header optional) -> [(image, gcp, u, v)]."""
+    path = Path(path)
+    out = []
+    for lineno, cells in _rows(path):
+        if _is_header(cells, "image"):
+            continue
+        if len(cells) < 4:
+            raise BadInputError(f"{path}:{lineno}: expected image,gcp,u,v, got {len(cells)} field(s)")
+        u, v = _floats(path, lineno, cells[2:4], ("u", "v"))
+        out.append((cells[0], cells[1], u, v))
+    if not out:
+        raise BadInputError(f"{path}: no observations (expected rows image,gcp,u,v)")
+    return out
+
+
+def triangulate_rays(cam_from_world: list[np.ndarray], rays: list[np.ndarray]) -> np.ndarray:
+    """Least-squares 3D point from >= 2 viewing rays.
+
+    ``cam_from_world`` 3x4 poses, ``rays`` (3,) directions in each camera frame; returns (3,) in the
+    model's world frame (the point closest to all rays).
+    """
+    a = np.zeros((3, 3))
+    b = np.zeros(3)
+    for pose, ray in zip(cam_from_world, rays, strict=True):
+        r, t = pose[:, :3], pose[:, 3]
+        c = -r.T @ t
+        d = r.T @ (ray / np.linalg.norm(ray))
+        p = np.eye(3) - np.outer(d, d)
+        a += p
+        b += p @ c
+    return np.linalg.solve(a, b)

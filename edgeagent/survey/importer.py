@@ -1,0 +1,163 @@
+"""``edgeagent survey import``: a COLMAP model made elsewhere -> reference bundle.
+
+COLMAP models carry keypoints (``points2D``) but not their descriptors, which live in COLMAP's database.
+We compute SIFT descriptors at the stored keypoint locations with OpenCV: every stored keypoint takes
+the descriptor of the OpenCV SIFT detection within ``SNAP_PX`` pixels (so scale and orientation are
+SIFT's own); keypoints with no detection nearby get a descriptor at a fixed size, upright. Descriptors
+are then normalised as COLMAP does (L1, square root, x512, uint8) so that they match pycolmap SIFT.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from dataclasses import replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from edgeagent.errors import BadInputError, SurveyError
+from edgeagent.survey.build import BuildOptions, Progress, describe_bundle
+from edgeagent.survey.bundle import read_image_bgr, write_bundle
+from edgeagent.survey.georef_apply import georeference_model
+
+__all__ = ["import_colmap", "sift_descriptors_at", "colmap_normalise"]
+
+#: A stored keypoint takes the descriptor of an OpenCV SIFT detection this close (pixels).
+SNAP_PX = 1.5
+#: Keypoint diameter (pixels) for stored keypoints without a nearby detection.
+FALLBACK_SIZE_PX = 12.0
+
+
+def colmap_normalise(desc: np.ndarray) -> np.ndarray:
+    """Float SIFT (N,128) -> COLMAP's uint8 RootSIFT form (L1 normalise, sqrt, x512, clip)."""
+    d = np.asarray(desc, dtype=np.float64)
+    d = d / np.maximum(np.abs(d).sum(axis=1, keepdims=True), 1e-12)
+    d = np.sqrt(d)
+    return np.clip(np.round(512.0 * d), 0, 255).astype(np.uint8)
+
+
+def sift_descriptors_at(gray: np.ndarray, xy: np.ndarray) -> tuple[np.ndarray, int]:
+    """SIFT descriptors (N,128) uint8 for keypoints ``xy`` (N,2) in pixel-centre convention.
+
+    Returns ``(descriptors, number snapped to a detection)``.
+    """
+    import cv2
+    from scipy.spatial import cKDTree
+
+    xy = np.asarray(xy, dtype=np.float64).reshape(-1, 2)
+    out = np.zeros((len(xy), 128), dtype=np.uint8)
+    if not len(xy):
+        return out, 0
+    sift = cv2.SIFT_create(nfeatures=0)
+    det, det_desc = sift.detectAndCompute(gray, None)
+    snapped = np.zeros(len(xy), dtype=bool)
+    if det:
+        pos = np.array([k.pt for k in det])
+        dist, idx = cKDTree(pos).query(xy, distance_upper_bound=SNAP_PX)
+        snapped = np.isfinite(dist)
+        out[snapped] = colmap_normalise(det_desc[idx[snapped]])
+    rest = np.flatnonzero(~snapped)
+    if len(rest):
+        kps = [cv2.KeyPoint(float(x), float(y), FALLBACK_SIZE_PX, 0.0) for x, y in xy[rest]]
+        kps2, d = sift.compute(gray, kps)
+        if d is None or len(kps2) != len(rest):
+            # OpenCV drops keypoints too close to the border; compute them one by one to keep order.
+            for j in rest:
+                k2, dj = sift.compute(gray, [cv2.KeyPoint(float(xy[j, 0]), float(xy[j, 1]), FALLBACK_SIZE_PX, 0.0)])
+                if dj is not None and len(k2):
+                    out[j] = colmap_normalise(dj)[0]
+        else:
+            out[rest] = colmap_normalise(d)
+    return out, int(snapped.sum())
+
+
+def import_colmap(
+    sparse_dir: str | os.PathLike,
+    images: str | os.PathLike,
+    out: str | os.PathLike,
+    options: BuildOptions | None = None,
+    *,
+    progress: Progress | None = None,
+) -> dict[str, Any]:
+    """Turn the COLMAP model in ``sparse_dir`` (binary or text) plus its ``images`` into bundle ``out``.
+
+    Georeferences like ``build`` (``--georef`` centres or GCPs); returns the same report shape.
+    """
+    import cv2
+    import pycolmap
+
+    opts = replace(options or BuildOptions(), gps=False)
+    prog = progress or Progress()
+    sparse_dir, images, out = Path(sparse_dir), Path(images), Path(out)
+    t0 = time.perf_counter()
+    if out.exists() and not opts.overwrite:
+        raise BadInputError(f"{out}: already exists (use --overwrite to replace it)")
+    if not sparse_dir.is_dir():
+        raise BadInputError(f"{sparse_dir}: COLMAP model folder does not exist")
+    if not images.is_dir():
+        raise BadInputError(f"{images}: image folder does not exist")
+    if not any((sparse_dir / f).is_file() for f in ("images.bin", "images.txt")):
+        raise BadInputError(f"{sparse_dir}: no COLMAP model here (need cameras, images and points3D .bin or .txt)")
+    try:
+        rec = pycolmap.Reconstruction(str(sparse_dir))
+    except Exception as exc:
+        raise BadInputError(f"{sparse_dir}: cannot read the COLMAP model ({exc})") from exc
+    if rec.num_reg_images() < 2 or rec.num_points3D() == 0:
+        raise SurveyError(
+            f"{sparse_dir}: the model has {rec.num_reg_images()} registered image(s) and "
+            f"{rec.num_points3D()} point(s); a reference needs >= 2 images and 3D points"
+        )
+    names = sorted(rec.image(i).name for i in rec.reg_image_ids())
+    missing = [n for n in names if not (images / n).is_file()]
+    if missing:
+        raise BadInputError(f"{images}: {len(missing)} image(s) of the model are missing, e.g. {missing[:3]}")
+    georef, frame = georeference_model(rec, images, opts, progress=prog)
+    features: dict[str, tuple[np.ndarray, np.ndarray]] = {}
+    snapped_total = kp_total = 0
+    by_name = {rec.image(i).name: rec.image(i) for i in rec.reg_image_ids()}
+    for k, n in enumerate(names):
+        im = by_name[n]
+        xy = np.array([p.xy for p in im.points2D], dtype=np.float64).reshape(-1, 2) - 0.5
+        gray = cv2.cvtColor(read_image_bgr(images / n), cv2.COLOR_BGR2GRAY)
+        desc, snapped = sift_descriptors_at(gray, xy)
+        features[n] = (xy.astype(np.float32), desc)
+        snapped_total += snapped
+        kp_total += len(xy)
+        prog.phase("describe-kp", k + 1, len(names))
+    manifest = {
+        "source": {
+            "kind": "import",
+            "colmap": str(sparse_dir.resolve()),
+            "images_dir": str(images.resolve()),
+            "images": names,
+            "skipped": [],
+            "left_out": [],
+            "sift_descriptors": "opencv at stored keypoints",
+            "snapped_keypoints": snapped_total,
+            "keypoints": kp_total,
+            "pycolmap": pycolmap.__version__,
+        },
+        "georeference": georef,
+        **frame,
+    }
+    write_bundle(out, rec, features, images, manifest, network_size=opts.network_size, overwrite=opts.overwrite,
+                 progress=lambda d, n: prog.phase("write", d, n))
+    descriptors = describe_bundle(out, opts.describe, prog) if opts.describe else "skipped"
+    georef_short = {k: v for k, v in georef.items() if k != "items"} | {"items": len(georef.get("items", {}))}
+    return {
+        "bundle": str(out),
+        "images_found": len(names),
+        "images_usable": len(names),
+        "images_registered": len(names),
+        "registered_fraction": 1.0,
+        "points": rec.num_points3D(),
+        "keypoints": kp_total,
+        "snapped_keypoints": snapped_total,
+        "skipped": [],
+        "left_out": [],
+        "georeference": georef_short,
+        "descriptors": descriptors,
+        "timings": {"total_s": round(time.perf_counter() - t0, 2)},
+    }
