@@ -9,6 +9,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -44,6 +45,12 @@ class StreamObservation:
     last_frame_time: float | None = None
     identical_frames: int = 0
     last_error: str = ""
+
+    @classmethod
+    def from_stats(cls, stats: Any) -> StreamObservation:
+        """From a capture :class:`~edgeagent.capture.health.CameraStats` (state, last_frame_at,
+        frozen_run, last_error)."""
+        return cls(stats.state, stats.last_frame_at, int(stats.frozen_run), stats.last_error or "")
 
 
 def stream_down_bad(obs: StreamObservation, now: float, since: float, stream_down_s: float) -> bool | None:

@@ -513,6 +513,23 @@ class Store:
                 values,
             )
 
+    def save_camera_stats(self, stats: Any) -> None:
+        """Store a capture :class:`~edgeagent.capture.health.CameraStats` as the camera's state row."""
+        self.set_camera_state(
+            stats.camera,
+            stats.state,
+            updated=stats.updated,
+            last_frame_time=stats.last_frame_at,
+            fps=float(stats.fps),
+            frames=int(stats.frames),
+            rejected_frames=int(sum(stats.rejected.values())),
+            reconnects=int(stats.reconnects),
+            reconnects_1h=int(stats.reconnects_1h),
+            stalls_1h=int(stats.stalls_1h),
+            quality=stats.quality,
+            last_error=stats.last_error or None,
+        )
+
     def cameras(self) -> list[CameraRow]:
         """Every camera, by name."""
         rows = self._read("SELECT name, url_masked, mount, enabled FROM cameras ORDER BY name")

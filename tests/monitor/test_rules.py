@@ -116,3 +116,14 @@ def test_mean_pose():
     np.testing.assert_allclose(c, [1.0, 0.0, 0.0])  # the median ignores the outlier
     np.testing.assert_allclose(r, R0, atol=1e-9)
     assert np.linalg.det(r) == pytest.approx(1.0)
+
+
+def test_stream_observation_from_capture_stats():
+    from edgeagent.capture.health import CameraStats
+
+    stats = CameraStats(camera="c", url="rtsp://h/1", state="live", fps=5.0, nominal_fps=5.0, frames=10, accepted=3,
+                        rejected={"frozen": 6}, frozen_run=6, stalls_1h=0, reconnects_1h=0, reconnects=0,
+                        last_frame_at=12.0, last_error="", quality="good", width=64, height=48, updated=13.0)
+    obs = StreamObservation.from_stats(stats)
+    assert obs == StreamObservation("live", 12.0, 6, "")
+    assert stream_frozen_bad(obs, 5) is True

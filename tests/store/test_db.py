@@ -187,3 +187,16 @@ def test_database_built_from_migrations_is_recognised(tmp_path):
     with Store.open(path) as s:
         assert s.schema_version() == SCHEMA_VERSION
         assert s.baselines() == {}
+
+
+def test_save_camera_stats_from_a_capture_record(store):
+    from edgeagent.capture.health import CameraStats
+
+    stats = CameraStats(camera="cam", url="rtsp://user:***@192.0.2.1/s", state="live", fps=9.5, nominal_fps=10.0,
+                        frames=120, accepted=11, rejected={"black": 2, "frozen": 1}, frozen_run=0, stalls_1h=1,
+                        reconnects_1h=2, reconnects=3, last_frame_at=99.5, last_error="timeout", quality="fair",
+                        width=640, height=480, updated=100.0)
+    store.save_camera_stats(stats)
+    state = store.camera_states()["cam"]
+    assert (state.state, state.fps, state.frames, state.rejected_frames, state.reconnects_1h) == ("live", 9.5, 120, 3, 2)
+    assert (state.last_frame_time, state.quality, state.last_error, state.updated) == (99.5, "fair", "timeout", 100.0)
