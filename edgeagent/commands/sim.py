@@ -4,18 +4,46 @@ from __future__ import annotations
 
 import argparse
 
-from edgeagent.errors import NotImplementedYet
+from edgeagent.commands._common import add_json, print_json, say
 
 HELP = "generate the synthetic construction site (survey images, camera videos, ground truth)"
 
 
 def configure(p: argparse.ArgumentParser) -> None:
     sub = p.add_subparsers(dest="sim_command", metavar="SUBCOMMAND", required=True)
-    g = sub.add_parser("generate", help="render a synthetic site")
-    g.add_argument("--out", required=True, metavar="DIR")
+    g = sub.add_parser("generate", help="render a synthetic site (layout: docs/sim.md)")
+    g.add_argument("--out", required=True, metavar="DIR", help="output folder (created; a previous site is replaced)")
     g.add_argument("--preset", choices=["tiny", "small", "paper"], default="small")
     g.add_argument("--seed", type=int, default=0)
+    g.add_argument("--workers", type=int, default=None, metavar="N", help="render threads (default: up to 2)")
+    g.add_argument("--quiet", action="store_true", help="no progress bar")
+    add_json(g)
 
 
 def main(args: argparse.Namespace) -> int:
-    raise NotImplementedYet(f"edgeagent sim {args.sim_command}")
+    import json
+    import time
+    from pathlib import Path
+
+    from edgeagent.sim import generate
+
+    t0 = time.monotonic()
+    out = generate(Path(args.out), args.preset, args.seed, progress=not args.quiet, workers=args.workers)
+    seconds = time.monotonic() - t0
+    meta = json.loads((out / "sim.json").read_text())
+    summary = {
+        "out": str(out),
+        "preset": args.preset,
+        "seed": args.seed,
+        "seconds": round(seconds, 2),
+        "survey_images": len(meta["survey"]["images"]),
+        "cameras": {c["name"]: c["n_frames"] for c in meta["cameras"]},
+        "stages": [s["index"] for s in meta["stages"]],
+    }
+    if args.json:
+        print_json(summary)
+    else:
+        cams = ", ".join(f"{k} ({v} frames)" for k, v in summary["cameras"].items())
+        say(f"sim: {args.preset} site (seed {args.seed}) in {out}: {summary['survey_images']} survey images, "
+            f"cameras {cams}; {seconds:.1f} s")
+    return 0

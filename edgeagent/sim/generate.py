@@ -1,0 +1,346 @@
+"""``generate(out, preset, seed)``: render a synthetic site with its ground truth (layout in docs/sim.md).
+
+Output (``out/``)::
+
+    survey/images/*.jpg                 UAV survey: oblique orbits at ~30 m and ~50 m, nadir grid
+    survey/gt/{cameras,images,points3D}.txt   COLMAP text model (site frame, metres, z up), no points
+    survey/gt/centres.csv               name,x,y,z (camera centres, site frame metres)
+    survey/gt/depth/<stem>.npy          z-depth float32 metres, 0 = nothing hit
+    cameras/<name>/video.mp4            H.264 yuv420p, one video frame per PNG
+    cameras/<name>/frames/NNNNNN.png    the frames (before video compression)
+    cameras/<name>/gt/{cameras,images,points3D}.txt, gt/depth/NNNNNN.npy
+    gt/cloud_<stage>.ply                dense coloured cloud sampled from the mesh, with normals
+    sim.json                            everything else (written last: its presence marks a complete site)
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+import time
+from concurrent.futures import ThreadPoolExecutor, as_completed
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+
+from edgeagent.errors import SimError
+from edgeagent.sim.cloud import sample_surfaces, write_ply
+from edgeagent.sim.colmap_text import GTImage, write_model
+from edgeagent.sim.poses import building_centre, camera_schedule, mount_point, survey_plan
+from edgeagent.sim.presets import CAMERAS, PRESETS
+from edgeagent.sim.render import Intrinsics, Renderer
+from edgeagent.sim.scene import BUILDING, GROUND_HALF, MAST_HEIGHT, MAST_XY, SITE_HALF, build_site
+from edgeagent.sim.textures import TextureBank
+
+__all__ = ["generate", "FORMAT", "GEO_ORIGIN"]
+
+FORMAT = "edgeagent-sim/1"
+#: Geographic position of the site origin (WGS84), informative only: the site frame is local.
+GEO_ORIGIN = {"crs": "EPSG:4326", "lat": 31.2304, "lon": 121.4737, "alt_m": 4.0}
+
+
+class _Progress:
+    """A one-line progress bar on stderr (rewritten in place on a terminal, a line per 10 % otherwise)."""
+
+    def __init__(self, total: int, enabled: bool):
+        self.total, self.done, self.enabled = max(total, 1), 0, enabled
+        self.t0 = time.monotonic()
+        self.tty = sys.stderr.isatty()
+        self._last_decile = -1
+
+    def step(self, label: str) -> None:
+        self.done += 1
+        if not self.enabled:
+            return
+        frac = self.done / self.total
+        bar = "#" * int(30 * frac)
+        line = f"sim [{bar:<30}] {self.done}/{self.total} {time.monotonic() - self.t0:6.1f}s {label}"
+        if self.tty:
+            sys.stderr.write("\r" + line[:110].ljust(110) + ("\n" if self.done >= self.total else ""))
+            sys.stderr.flush()
+        elif int(frac * 10) != self._last_decile or self.done == self.total:
+            self._last_decile = int(frac * 10)
+            print(line, file=sys.stderr, flush=True)
+
+
+def _finish(rgb: np.ndarray, rng: np.random.Generator, blur: float, noise: float, gain: float) -> np.ndarray:
+    """Sensor effects: optical blur (sigma px), exposure gain, Gaussian read noise (sigma grey levels)."""
+    img = cv2.GaussianBlur(rgb, (0, 0), blur) if blur > 0 else rgb
+    img = img * np.float32(255.0 * gain)
+    if noise > 0:
+        img = img + rng.standard_normal(img.shape, dtype=np.float32) * np.float32(noise)
+    return np.clip(img + 0.5, 0, 255).astype(np.uint8)
+
+
+def _write_video(path: Path, frames: list[Path], size: tuple[int, int], fps: float) -> None:
+    """Encode PNG frames (in order) to H.264 yuv420p MP4 with ffmpeg, one video frame per PNG."""
+    w, h = size
+    cmd = [
+        "ffmpeg", "-y", "-loglevel", "error", "-f", "rawvideo", "-pix_fmt", "rgb24", "-s", f"{w}x{h}",
+        "-r", f"{fps:g}", "-i", "-", "-c:v", "libx264", "-preset", "veryfast", "-crf", "18", "-threads", "2",
+        "-pix_fmt", "yuv420p", "-g", "10", "-movflags", "+faststart", str(path),
+    ]  # fmt: skip
+    try:
+        proc = subprocess.Popen(cmd, stdin=subprocess.PIPE, stderr=subprocess.PIPE)
+    except OSError as e:
+        raise SimError(f"{path}: cannot start ffmpeg to encode the video: {e}") from e
+    assert proc.stdin is not None
+    try:
+        for f in frames:
+            bgr = cv2.imread(str(f), cv2.IMREAD_COLOR)
+            proc.stdin.write(cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB).tobytes())
+        proc.stdin.close()
+    except BrokenPipeError:
+        pass
+    err = proc.stderr.read().decode(errors="replace") if proc.stderr else ""
+    if proc.wait() != 0:
+        raise SimError(f"{path}: ffmpeg failed to encode the video: {err.strip()[-400:]}")
+
+
+def _prepare_out(out: Path) -> None:
+    if out.exists():
+        if not out.is_dir():
+            raise SimError(f"{out}: exists and is not a directory")
+        entries = list(out.iterdir())
+        if entries and not (out / "sim.json").exists() and not (out / ".sim-incomplete").exists():
+            raise SimError(f"{out}: directory is not empty and holds no simulated site; refusing to overwrite it")
+        for name in ("survey", "cameras", "gt"):
+            if (out / name).exists():
+                shutil.rmtree(out / name)
+        (out / "sim.json").unlink(missing_ok=True)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / ".sim-incomplete").write_text("generation in progress or interrupted\n")
+
+
+def _r(v: Any, nd: int = 6) -> Any:
+    """Round floats (and arrays of them) for sim.json."""
+    if isinstance(v, np.ndarray):
+        return [round(float(x), nd) for x in v.ravel()]
+    return round(float(v), nd)
+
+
+def generate(
+    out: Path, preset: str = "small", seed: int = 0, progress: bool = True, workers: int | None = None
+) -> Path:
+    """Render the synthetic site for ``preset`` (tiny, small, paper) and ``seed`` into ``out``.
+
+    Deterministic for a given (preset, seed) except the MP4 bytes (the PNG frames are the reference).
+    ``workers``: render threads (default: up to 2, the cores of the target machine). Returns ``out``. Raises SimError on a bad preset, an unusable ``out`` or an ffmpeg failure.
+    """
+    from edgeagent.sim.pointmap_model import ERROR_MODEL
+
+    out = Path(out)
+    if preset not in PRESETS:
+        raise SimError(f"unknown preset {preset!r}; expected one of {', '.join(PRESETS)}")
+    cfg = PRESETS[preset]
+    _prepare_out(out)
+    rng = np.random.default_rng([seed, 1])
+    site = build_site(seed)
+    bank = TextureBank(seed)
+    sun_az, sun_el = float(rng.uniform(120.0, 240.0)), float(rng.uniform(40.0, 55.0))
+    sun = np.array(
+        [np.cos(np.radians(sun_el)) * np.cos(np.radians(sun_az)), np.cos(np.radians(sun_el)) * np.sin(np.radians(sun_az)),
+         np.sin(np.radians(sun_el))]
+    )  # fmt: skip
+    renderers: dict[int, Renderer] = {}
+
+    def renderer(stage: int) -> Renderer:
+        if stage not in renderers:
+            renderers[stage] = Renderer(site, stage, bank, sun)
+        return renderers[stage]
+
+    # Camera schedules first: the tiny survey's arcs are centred on the first camera's view.
+    cam_names = list(cfg["camera_names"])
+    cam_frames = {}
+    shifts = {}
+    for ci, name in enumerate(cam_names):
+        spec = CAMERAS[name]
+        srng = np.random.default_rng([seed, 2, ci])
+        radial = np.array([np.cos(np.radians(spec["slew0"])), np.sin(np.radians(spec["slew0"])), 0.0])
+        tangential = np.array([-radial[1], radial[0], 0.0])
+        trans = radial * srng.uniform(0.5, 0.8) + tangential * srng.uniform(-0.3, 0.3) + np.array([0, 0, -srng.uniform(0.2, 0.4)])
+        shifts[name] = {
+            "translation": trans,
+            "yaw": float(srng.uniform(2.0, 4.0) * srng.choice([-1, 1])),
+            "pitch": float(-srng.uniform(1.0, 2.0)),
+            "roll": float(srng.uniform(-1.5, 1.5)),
+        }
+        cam_frames[name] = camera_schedule(spec, cfg["schedule"], cfg["stages"], shifts[name])
+    first_centre = cam_frames[cam_names[0]][0].pose.centre
+    bc = building_centre()
+    arc_centre = float(np.degrees(np.arctan2(first_centre[1] - bc[1], first_centre[0] - bc[0])))
+    shots = survey_plan(cfg, arc_centre)
+
+
+    # Survey (stage 0: flown before the crane cameras' period).
+    sw, sh = cfg["survey_size"]
+    K_s = Intrinsics.from_hfov(sw, sh, cfg["survey_hfov"])
+    img_dir = out / "survey" / "images"
+    gt_dir = out / "survey" / "gt"
+    (gt_dir / "depth").mkdir(parents=True, exist_ok=True)
+    img_dir.mkdir(parents=True, exist_ok=True)
+    rend0 = renderer(0)
+
+    def survey_task(k: int) -> str:
+        shot = shots[k]
+        res = rend0.render(K_s, shot.pose)
+        irng = np.random.default_rng([seed, 3, k])
+        img = _finish(res.rgb, irng, 0.5, 1.5, float(irng.uniform(0.96, 1.04)))
+        ok = cv2.imwrite(str(img_dir / shot.name), cv2.cvtColor(img, cv2.COLOR_RGB2BGR),
+                         [cv2.IMWRITE_JPEG_QUALITY, int(cfg["jpeg_quality"])])  # fmt: skip
+        if not ok:
+            raise SimError(f"{img_dir / shot.name}: cannot write survey image")
+        np.save(gt_dir / "depth" / f"{Path(shot.name).stem}.npy", res.depth)
+        return f"survey {shot.name}"
+
+    # Crane cameras: render each distinct (stage, pose) once; still frames differ only by sensor noise.
+    cw, ch = cfg["camera_size"]
+    K_c = Intrinsics.from_hfov(cw, ch, cfg["camera_hfov"])
+    groups: list[tuple[int, str, list]] = []
+    for ci, name in enumerate(cam_names):
+        cdir = out / "cameras" / name
+        (cdir / "frames").mkdir(parents=True, exist_ok=True)
+        (cdir / "gt" / "depth").mkdir(parents=True, exist_ok=True)
+        last_key = None
+        for f in cam_frames[name]:
+            key = (f.stage, tuple(np.round(f.pose.matrix.ravel(), 9)))
+            if key != last_key:
+                groups.append((ci, name, []))
+                last_key = key
+            groups[-1][2].append(f)
+    for st in {f.stage for fr in cam_frames.values() for f in fr}:
+        renderer(st)  # build the stage's scene before the workers start
+
+    def camera_task(g: int) -> str:
+        ci, name, fr = groups[g]
+        cdir = out / "cameras" / name
+        res = renderers[fr[0].stage].render(K_c, fr[0].pose)
+        first_depth = cdir / "gt" / "depth" / f"{fr[0].index:06d}.npy"
+        np.save(first_depth, res.depth)
+        for f in fr:
+            if f is not fr[0]:
+                # Same pose and stage: the same depth map; a hard link saves disk and time.
+                depth_path = cdir / "gt" / "depth" / f"{f.index:06d}.npy"
+                try:
+                    os.link(first_depth, depth_path)
+                except OSError:
+                    shutil.copyfile(first_depth, depth_path)
+            frng = np.random.default_rng([seed, 4, ci, f.index])
+            img = _finish(res.rgb, frng, 0.6, 2.0, 1.0)
+            path = cdir / "frames" / f"{f.index:06d}.png"
+            if not cv2.imwrite(str(path), cv2.cvtColor(img, cv2.COLOR_RGB2BGR)):
+                raise SimError(f"{path}: cannot write frame")
+        return f"{name} {fr[-1].index:06d}.png"
+
+    tasks = [(survey_task, k) for k in range(len(shots))] + [(camera_task, g) for g in range(len(groups))]
+    prog = _Progress(len(tasks) + len(cam_names) + len(cfg["stages"]), progress)
+    workers = max(1, min(int(workers or os.cpu_count() or 1), 2))
+    if workers == 1:
+        for fn, arg in tasks:
+            prog.step(fn(arg))
+    else:
+        with ThreadPoolExecutor(max_workers=workers) as pool:
+            futures = [pool.submit(fn, arg) for fn, arg in tasks]
+            for fut in as_completed(futures):
+                prog.step(fut.result())
+
+    gt_images = []
+    centres = ["name,x,y,z"]
+    survey_json = []
+    for k, shot in enumerate(shots):
+        gt_images.append(GTImage(k + 1, shot.name, 1, shot.pose))
+        c = shot.pose.centre
+        centres.append(f"{shot.name},{c[0]:.6f},{c[1]:.6f},{c[2]:.6f}")
+        survey_json.append({"name": shot.name, "kind": shot.kind, "altitude_m": shot.altitude, "centre": _r(c)})
+    write_model(gt_dir, {1: K_s}, gt_images)
+    (gt_dir / "centres.csv").write_text("\n".join(centres) + "\n")
+
+    cams_json = []
+    for name in cam_names:
+        spec = CAMERAS[name]
+        cdir = out / "cameras" / name
+        frames = cam_frames[name]
+        shift_frame = next((f.index for f in frames if f.shifted), None)
+        files = [cdir / "frames" / f"{f.index:06d}.png" for f in frames]
+        gt_imgs = [GTImage(f.index + 1, f"{f.index:06d}.png", 1, f.pose) for f in frames]
+        frames_json = [
+            {
+                "index": f.index, "file": f"frames/{f.index:06d}.png", "time_s": round(f.index / cfg["fps"], 6),
+                "stage": f.stage, "segment": f.segment, "kind": f.kind, "slew_deg": _r(f.slew_deg),
+                "pan_deg": _r(f.pan_deg), "pitch_deg": _r(f.pitch_deg), "shifted": f.shifted,
+                "centre": _r(f.pose.centre),
+            }
+            for f in frames
+        ]  # fmt: skip
+        write_model(cdir / "gt", {1: K_c}, gt_imgs)
+        _write_video(cdir / "video.mp4", files, (cw, ch), cfg["fps"])
+        prog.step(f"{name} video.mp4")
+        sched, first = [], 0
+        for kind, n, amount in cfg["schedule"]:
+            sched.append({"kind": kind, "first_frame": first, "frames": n, "amount_deg": amount})
+            first += n
+        circle_centre = np.array([MAST_XY[0], MAST_XY[1], spec["height"]])
+        sh_json = None
+        if shift_frame is not None:
+            c_after = frames[shift_frame].pose.centre
+            d = c_after - circle_centre
+            dev = float(np.hypot(np.hypot(d[0], d[1]) - spec["radius"], d[2]))
+            s = shifts[name]
+            sh_json = {"frame": shift_frame, "translation_m": _r(s["translation"]), "yaw_deg": _r(s["yaw"]),
+                       "pitch_deg": _r(s["pitch"]), "roll_deg": _r(s["roll"]), "deviation_from_circle_m": _r(dev)}  # fmt: skip
+        cams_json.append({
+            "name": name, "mount": spec["mount"], "height_m": spec["height"], "radius_m": spec["radius"],
+            "mast_xy": list(MAST_XY),
+            "slewing_circle": {"centre": _r(circle_centre), "radius_m": spec["radius"], "moves": spec["mount"] == "crane"},
+            "width": cw, "height": ch, "model": "PINHOLE", "params": [K_c.fx, K_c.fy, K_c.cx, K_c.cy],
+            "fps": cfg["fps"], "n_frames": len(frames), "video": f"cameras/{name}/video.mp4",
+            "frames_dir": f"cameras/{name}/frames", "gt_dir": f"cameras/{name}/gt",
+            "initial": {"slew_deg": spec["slew0"], "pan_deg": spec["pan0"], "pitch_deg": spec["pitch"],
+                        "centre": _r(mount_point(spec["radius"], spec["height"], spec["slew0"]))},
+            "schedule": sched, "unplanned_shift": sh_json, "frames": frames_json,
+        })  # fmt: skip
+
+    # Ground-truth clouds, one per stage used.
+    (out / "gt").mkdir(parents=True, exist_ok=True)
+    stages_json = []
+    for st in cfg["stages"]:
+        pts, nrm, own = sample_surfaces(site, st, cfg["cloud_spacing"])
+        col = renderer(st).shade(pts, nrm, own, np.full(len(pts), cfg["cloud_spacing"]))
+        rgb = np.clip(col * 255.0 + 0.5, 0, 255).astype(np.uint8)
+        write_ply(out / "gt" / f"cloud_{st}.ply", pts, nrm, rgb)
+        stages_json.append({"index": st, "name": site.stage_names[st], "cloud": f"gt/cloud_{st}.ply",
+                            "points": int(len(pts)), "spacing_m": cfg["cloud_spacing"]})  # fmt: skip
+        prog.step(f"cloud stage {st}")
+
+    from edgeagent import __version__
+
+    sx, sy = SITE_HALF
+    meta = {
+        "format": FORMAT,
+        "generator": f"edgeagent {__version__}",
+        "preset": preset,
+        "seed": seed,
+        "frame": "site frame: metres, z up, origin near the site centre; cameras x right, y down, z forward",
+        "pixel_convention": "COLMAP: (0.5, 0.5) is the centre of the top-left pixel; depth = z-depth, 0 = nothing hit",
+        "geo_origin": GEO_ORIGIN,
+        "site": {"aoi": [-sx, -sy, sx, sy], "building": list(BUILDING), "ground_half_m": GROUND_HALF},
+        "crane": {"mast_xy": list(MAST_XY), "mast_height_m": MAST_HEIGHT},
+        "sun": {"azimuth_deg": _r(sun_az), "elevation_deg": _r(sun_el), "direction": _r(sun)},
+        "stages": stages_json,
+        "survey": {
+            "images_dir": "survey/images", "gt_dir": "survey/gt", "stage": 0, "width": sw, "height": sh,
+            "model": "PINHOLE", "params": [K_s.fx, K_s.fy, K_s.cx, K_s.cy], "images": survey_json,
+        },
+        "cameras": cams_json,
+        "pointmap_model": ERROR_MODEL,
+    }  # fmt: skip
+    tmp = out / "sim.json.tmp"
+    tmp.write_text(json.dumps(meta, indent=1) + "\n")
+    tmp.replace(out / "sim.json")
+    (out / ".sim-incomplete").unlink(missing_ok=True)
+    return out
