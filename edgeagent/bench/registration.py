@@ -1,17 +1,410 @@
-"""edgeagent bench registration: 2DFM-RANSAC vs FPFH-RANSAC, FGR, ICP and pnp on the synthetic site (the paper's Table 1)."""
+"""edgeagent bench registration: 2DFM-RANSAC vs FPFH-RANSAC, FGR, ICP and pnp on the synthetic site (the paper's Table 1).
+
+For each crane-camera frame of a simulated site: the survey images are retrieved (or chosen by ground-truth
+overlap when the bundle has no global descriptors), the simulated pointmap model gives the (frame, survey
+image) pointmaps, and every method registers the frame. Each registered cloud is compared with the
+ground-truth cloud of the frame's construction stage inside the area of interest: mean, std, median and
+RMSE of the point-to-nearest-GT distance (paper eqs. 11-15, plain distances). Figures are medians over
+frames. The baselines get the pointmap at the correct (ground-truth) scale; 2DFM-RANSAC and pnp get none.
+"""
 
 from __future__ import annotations
 
 import argparse
+import json
+import os
+import sys
+import time
+from pathlib import Path
+from typing import Any
 
-from edgeagent.errors import NotImplementedYet
+import numpy as np
 
 HELP = "2DFM-RANSAC vs FPFH-RANSAC, FGR, ICP and pnp on the synthetic site (the paper's Table 1)"
 
+#: Table 1 rows in the paper's order, with (label, needs initial alignment).
+ROWS = [
+    ("fpfh-ransac", "FPFH-RANSAC", False),
+    ("fgr", "FPFH-FGR", False),
+    ("icp-p2l-0.05", "ICP-point to plane (0.05)", True),
+    ("icp-p2l-0.25", "ICP-point to plane (0.25)", True),
+    ("icp-p2p-0.05", "ICP-point to point (0.05)", True),
+    ("icp-p2p-0.25", "ICP-point to point (0.25)", True),
+    ("2dfm-ransac", "2DFM-RANSAC (ours)", False),
+    ("pnp", "pnp (weights-free, sparse)", False),
+]
+#: The paper's Table 1 (time s, mean, std, median, RMSE m), for side-by-side printing.
+PAPER = {
+    "fpfh-ransac": (25.929, 1.568, 1.037, 1.400, 1.915),
+    "fgr": (26.457, 3.052, 2.008, 2.863, 3.663),
+    "icp-p2l-0.05": (4.163, 0.837, 0.408, 0.849, 0.933),
+    "icp-p2l-0.25": (4.198, 0.313, 0.257, 0.251, 0.408),
+    "icp-p2p-0.05": (4.192, 0.844, 0.409, 0.857, 0.940),
+    "icp-p2p-0.25": (4.182, 0.361, 0.282, 0.298, 0.460),
+    "2dfm-ransac": (2.474, 0.268, 0.230, 0.220, 0.358),
+}
+STAT_KEYS = ("time_s", "mean_m", "std_m", "median_m", "rmse_m")
+NOTE_SCALE = ("baselines get the frame's pointmap at the ground-truth metric scale (an advantage the paper's "
+              "baselines did not have); 2DFM-RANSAC and pnp recover scale and pose themselves")
+
 
 def configure(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--preset", choices=["tiny", "small", "paper"], default="small",
+                   help="simulator preset generated (and cached) when --sim is not given")
+    p.add_argument("--sim", metavar="DIR", help="an existing simulated site (edgeagent sim generate)")
+    p.add_argument("--reference", metavar="REF", help="its reference bundle (default: built from the sim and cached)")
+    p.add_argument("--frames", type=int, default=12, metavar="N", help="crane-camera frames, spread over the cameras")
+    p.add_argument("--methods", default="all", help="comma list of methods (default: all Table 1 rows and pnp)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--cache", metavar="DIR", help="where generated sites and bundles are kept "
+                   "(default: $XDG_CACHE_HOME/edgeagent/bench or ~/.cache/edgeagent/bench)")
     p.add_argument("--json", metavar="FILE", help="also write the figures as JSON")
 
 
+def _cache_dir(arg: str | None) -> Path:
+    if arg:
+        return Path(arg)
+    base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
+    return Path(base) / "edgeagent" / "bench"
+
+
+def _progress(msg: str) -> None:
+    sys.stderr.write(f"\r\x1b[2K{msg}")
+    sys.stderr.flush()
+
+
+def ensure_sim(preset: str, seed: int, cache: Path) -> Path:
+    """The cached simulated site of ``preset``/``seed``, generated when missing (``sim.json`` marks done)."""
+    out = cache / f"sim-{preset}-{seed}"
+    if not (out / "sim.json").exists():
+        from edgeagent.sim.generate import generate
+
+        sys.stderr.write(f"generating the {preset} simulated site in {out} ...\n")
+        generate(out, preset=preset, seed=seed, progress=True)
+    return out
+
+
+def ensure_reference(sim_dir: Path, cache: Path | None = None) -> Path:
+    """A reference bundle of the sim's survey (georeferenced with the GT centres), built once and cached."""
+    out = (cache or sim_dir.parent) / f"{sim_dir.name}-ref"
+    if not (out / "reference.json").exists():
+        from edgeagent.survey import build as survey_build
+
+        sys.stderr.write(f"building the reference bundle {out} ...\n")
+        survey_build.build_reference(sim_dir / "survey" / "images", out,
+                                     georef=sim_dir / "survey" / "gt" / "centres.csv")
+    if not (out / "descriptors.npy").exists():
+        try:
+            from edgeagent.retrieval.index import build_bundle_descriptors
+
+            build_bundle_descriptors(out)
+        except Exception as exc:  # noqa: BLE001 - retrieval is optional here: GT overlap picks instead
+            sys.stderr.write(f"no global descriptors ({exc}); survey images chosen by ground-truth overlap\n")
+    return out
+
+
+def build_gt_reference(sim_dir: Path, out: Path, max_keypoints: int = 8000) -> Path:
+    """An *oracle* reference bundle of the sim's survey: GT poses, SIFT keypoints, tie points from GT depth.
+
+    Used only when the survey stage cannot build one (``--reference gt``): its tie points carry no SfM
+    error, so figures made with it are optimistic and the bench output says so.
+    """
+    import cv2
+    import pycolmap
+
+    from edgeagent.sim.colmap_text import read_model
+    from edgeagent.survey.bundle import write_bundle
+
+    gt_dir = sim_dir / "survey" / "gt"
+    img_dir = sim_dir / "survey" / "images"
+    cams, images = read_model(gt_dir)
+    rec = pycolmap.Reconstruction()
+    for cid, k in cams.items():
+        rec.add_camera_with_trivial_rig(pycolmap.Camera(model="PINHOLE", width=k.width, height=k.height,
+                                                        params=[k.fx, k.fy, k.cx, k.cy], camera_id=cid))
+    sift = cv2.SIFT_create(nfeatures=max_keypoints)
+    features: dict[str, tuple[np.ndarray, np.ndarray]] = {}
+    for im in images:
+        k = cams[im.camera_id]
+        bgr = cv2.imread(str(img_dir / im.name), cv2.IMREAD_GRAYSCALE)
+        kps, desc = sift.detectAndCompute(bgr, None)
+        xy = np.array([kp.pt for kp in kps], np.float64).reshape(-1, 2)
+        depth = np.load(gt_dir / "depth" / (Path(im.name).stem + ".npy"))
+        z = depth[np.clip(np.rint(xy[:, 1]).astype(int), 0, k.height - 1), np.clip(np.rint(xy[:, 0]).astype(int), 0, k.width - 1)]
+        image = pycolmap.Image(name=im.name, keypoints=xy + 0.5, camera_id=im.camera_id, image_id=im.image_id)
+        rec.add_image_with_trivial_frame(image, pycolmap.Rigid3d(im.pose.matrix))
+        pc = np.stack([(xy[:, 0] + 0.5 - k.cx) / k.fx * z, (xy[:, 1] + 0.5 - k.cy) / k.fy * z, z], 1)
+        pw = (pc - im.pose.t) @ im.pose.R
+        for idx in np.flatnonzero(np.isfinite(z) & (z > 0)):
+            rec.add_point3D(pw[idx], pycolmap.Track([pycolmap.TrackElement(im.image_id, int(idx))]),
+                            np.array([128, 128, 128], np.uint8))
+        features[im.name] = (xy.astype(np.float32), np.clip(np.rint(desc), 0, 255).astype(np.uint8))
+    manifest = {"source": {"kind": "sim-gt-oracle", "sim": str(sim_dir)},
+                "georeference": {"method": "ground truth (oracle)", "residuals": {"median_m": 0.0, "max_m": 0.0}},
+                "features": {"extractor": "opencv-sift", "normalization": "L2"}}  # fmt: skip
+    return write_bundle(out, rec, features, img_dir, manifest, overwrite=True)
+
+
+# ----------------------------------------------------------------------------------------- per frame
+
+
+class Site:
+    """Ground truth of a simulated site: frames, their GT poses and depths, GT clouds per stage."""
+
+    def __init__(self, sim_dir: Path):
+        from edgeagent.sim.colmap_text import read_model
+
+        self.dir = Path(sim_dir)
+        self.meta = json.loads((self.dir / "sim.json").read_text())
+        self.aoi = tuple(float(v) for v in self.meta["site"]["aoi"])
+        self.frames: list[dict[str, Any]] = []
+        for cam in self.meta["cameras"]:
+            _, images = read_model(self.dir / cam["gt_dir"])
+            poses = {im.name: im.pose.matrix for im in images}
+            for f in cam["frames"]:
+                name = Path(f["file"]).name
+                self.frames.append({
+                    "camera": cam["name"], "index": f["index"], "file": self.dir / cam["frames_dir"] / name,
+                    "depth": self.dir / cam["gt_dir"] / "depth" / (Path(name).stem + ".npy"),
+                    "stage": int(f["stage"]), "cam_from_world": poses[name], "params": cam["params"],
+                })  # fmt: skip
+        self._gt: dict[int, Any] = {}
+
+    def gt_cloud(self, stage: int):
+        from edgeagent.registration.metrics import GroundTruthCloud
+        from edgeagent.sim.cloud import read_ply
+
+        if stage not in self._gt:
+            pts, _, _ = read_ply(self.dir / "gt" / f"cloud_{stage}.ply")
+            self._gt[stage] = GroundTruthCloud(pts, self.aoi)
+        return self._gt[stage]
+
+    def pick(self, n: int) -> list[dict[str, Any]]:
+        """``n`` frames spread evenly over all cameras' frames."""
+        if n >= len(self.frames):
+            return list(self.frames)
+        idx = np.unique(np.linspace(0, len(self.frames) - 1, n).round().astype(int))
+        return [self.frames[i] for i in idx]
+
+
+def gt_overlap_survey(bundle: Any, frame: dict[str, Any], k: int = 3) -> list[str]:
+    """Survey images that see most of the frame's GT surface (fallback when there is no retrieval)."""
+    depth = np.load(frame["depth"])
+    cfw = frame["cam_from_world"]
+    h, w = depth.shape
+    ys, xs = np.mgrid[0:h:16, 0:w:16]
+    z = depth[ys, xs]
+    ok = np.isfinite(z) & (z > 0)
+    xs, ys, z = xs[ok], ys[ok], z[ok]
+    fx, fy, cx, cy = (float(v) for v in frame["params"])  # COLMAP PINHOLE: (0.5, 0.5) = top-left centre
+    pc = np.stack([(xs - cx + 0.5) / fx * z, (ys - cy + 0.5) / fy * z, z], 1)
+    pw = (pc - cfw[:, 3]) @ cfw[:, :3]
+    scores = []
+    for name in bundle.image_names:
+        cam = bundle.camera(name)
+        xc = pw @ cam.cam_from_world[:, :3].T + cam.cam_from_world[:, 3]
+        uv = xc[:, :2] / np.maximum(xc[:, 2:], 1e-9) @ np.diag([cam.K[0, 0], cam.K[1, 1]]) + cam.K[:2, 2]
+        vis = (xc[:, 2] > 0) & (uv[:, 0] >= 0) & (uv[:, 0] < cam.width) & (uv[:, 1] >= 0) & (uv[:, 1] < cam.height)
+        scores.append(vis.mean())
+    order = np.argsort(-np.asarray(scores), kind="stable")[:k]
+    return [bundle.image_names[i] for i in order]
+
+
+def gt_scale(pair: Any, depth: np.ndarray, conf_threshold: float) -> float:
+    """Metres per pointmap unit: median of GT depth / pointmap depth over the confident frame pixels."""
+    h, w = pair.pts_frame.shape[:2]
+    vv, uu = np.mgrid[0:h:2, 0:w:2]
+    uv = np.stack([uu.ravel(), vv.ravel()], 1).astype(np.float64)
+    xy = np.rint(pair.frame_map.to_original(uv)).astype(np.int64)
+    dh, dw = depth.shape
+    inside = (xy[:, 0] >= 0) & (xy[:, 0] < dw) & (xy[:, 1] >= 0) & (xy[:, 1] < dh)
+    uv, xy = uv[inside].astype(np.int64), xy[inside]
+    z_gt = depth[xy[:, 1], xy[:, 0]]
+    z_pm = pair.pts_frame[uv[:, 1], uv[:, 0], 2]
+    ok = (pair.conf_frame[uv[:, 1], uv[:, 0]] > conf_threshold) & np.isfinite(z_gt) & (z_gt > 0) & (z_pm > 0)
+    return float(np.median(z_gt[ok] / z_pm[ok]))
+
+
+def bench_frame(frame: dict[str, Any], ctx: dict[str, Any], methods: list[str]) -> dict[str, dict[str, Any]]:
+    """Every method on one frame -> method -> {time_s, mean_m, ..., status}."""
+    from edgeagent.geometry import apply_transform
+    from edgeagent.registration import register_frame, register_pair
+    from edgeagent.registration.baselines import BASELINES, run_baseline
+    from edgeagent.registration.dfm_ransac import crop_aoi, voxel_downsample
+    from edgeagent.registration.metrics import cloud_errors, pose_errors
+    from edgeagent.registration.oneshot import read_rgb
+
+    bundle, cfg, source, site = ctx["bundle"], ctx["cfg"], ctx["source"], ctx["site"]
+    reg = cfg.registration
+    rgb = read_rgb(frame["file"])
+    gt = site.gt_cloud(frame["stage"])
+    cfw = frame["cam_from_world"]
+    wfc_gt = np.eye(4)
+    wfc_gt[:3, :3] = cfw[:, :3].T
+    wfc_gt[:3, 3] = -cfw[:, :3].T @ cfw[:, 3]
+    names = ctx["pick"](rgb, frame)
+    out: dict[str, dict[str, Any]] = {}
+
+    def record(method: str, seconds: float, cloud: np.ndarray, status: str = "ok", reason: str = "", pose=None):
+        row: dict[str, Any] = {"time_s": seconds, "status": status, "reason": reason}
+        if status == "ok":
+            row.update(cloud_errors(gt.distances(cloud)))
+            if pose is not None:
+                row.update(pose_errors(pose[0], pose[1], cfw))
+        out[method] = row
+
+    need_pair = any(m in methods for m in ("2dfm-ransac", *BASELINES))
+    if need_pair:
+        pair = source.infer(rgb, bundle.network_image(names[0]), survey_name=names[0])
+    if "2dfm-ransac" in methods:
+        t0 = time.perf_counter()
+        res = register_pair(pair, rgb, bundle, names[0], cfg)
+        dt = time.perf_counter() - t0
+        record("2dfm-ransac", dt, res.cloud_xyz, res.status, res.reason,
+               (res.camera_centre, res.camera_rotation) if res.ok else None)
+        out["2dfm-ransac"].update(n_pairs=res.n_pairs, n_inliers=res.n_inliers, inlier_rmse_m=res.inlier_rmse_m,
+                                  scale_spread=res.scale_spread, timings_ms=res.timings_ms)
+    baselines = [m for m in methods if m in BASELINES]
+    if baselines:
+        # Source: the confident frame pointmap at the GT scale, camera coordinates, same voxel as 2dfm's cloud.
+        s = gt_scale(pair, np.load(frame["depth"]), reg.conf_threshold)
+        mask = (pair.conf_frame > reg.conf_threshold) & np.isfinite(pair.pts_frame).all(-1)
+        src, _ = voxel_downsample(pair.pts_frame[mask].astype(np.float64) * s,
+                                  np.zeros((int(mask.sum()), 3), np.uint8), reg.voxel_m)
+        src = src.astype(np.float64)
+        for m in baselines:
+            t, secs = run_baseline(m, src, ctx["target"], wfc_gt, seed=reg.seed)
+            cloud = apply_transform(t, src)
+            record(m, secs, cloud[crop_aoi(cloud, site.aoi)])
+        # The floor: the same source placed with the GT pose (pointmap noise and warp only).
+        record("gt-pose", 0.0, apply_transform(wfc_gt, src))
+    if "pnp" in methods:
+        t0 = time.perf_counter()
+        res = register_frame(rgb, bundle, names, cfg, method="pnp")
+        dt = time.perf_counter() - t0
+        record("pnp", dt, res.cloud_xyz, res.status, res.reason,
+               (res.camera_centre, res.camera_rotation) if res.ok else None)
+        out["pnp"].update(n_pairs=res.n_pairs, n_inliers=res.n_inliers, focal_px=res.extras.get("focal_px"),
+                          reproj_rmse_px=res.extras.get("reproj_rmse_px"))
+    for row in out.values():
+        row["survey_image"] = names[0]
+    return out
+
+
+# ------------------------------------------------------------------------------------------- the run
+
+
+def run_bench(
+    sim_dir: Path, reference: Path, n_frames: int, methods: list[str], seed: int = 0, progress: bool = True
+) -> dict[str, Any]:
+    """Run the benchmark; return the JSON document (``methods``: medians over frames)."""
+    from edgeagent.config import Config, RegistrationConfig, SiteConfig
+    from edgeagent.registration.dfm_ransac import crop_aoi
+    from edgeagent.registration.metrics import summarise
+    from edgeagent.sim.pointmap_model import SimulatedPointmap
+    from edgeagent.survey.bundle import ReferenceBundle
+
+    site = Site(sim_dir)
+    bundle = ReferenceBundle.load(reference)
+    cfg = Config(site=SiteConfig(aoi=site.aoi), registration=RegistrationConfig(method="2dfm-ransac", seed=seed))
+    retriever = None
+    if bundle.descriptors is not None:
+        try:
+            from edgeagent.retrieval.retriever import Retriever
+
+            retriever = Retriever(bundle, top_k=cfg.retrieval.top_k, rerank=cfg.retrieval.rerank)
+        except Exception as exc:  # noqa: BLE001
+            sys.stderr.write(f"retrieval unavailable ({exc}); survey images chosen by ground-truth overlap\n")
+
+    def pick(rgb: np.ndarray, frame: dict[str, Any]) -> list[str]:
+        if retriever is not None:
+            return [c.name for c in retriever.query(rgb)]
+        return gt_overlap_survey(bundle, frame)
+
+    target = bundle.points_xyz[crop_aoi(bundle.points_xyz, site.aoi)]
+    ctx = {"bundle": bundle, "cfg": cfg, "source": SimulatedPointmap(sim_dir), "site": site, "pick": pick,
+           "target": target}
+    frames = site.pick(n_frames)
+    per_frame = []
+    for i, f in enumerate(frames):
+        if progress:
+            _progress(f"bench registration: frame {i + 1}/{len(frames)} ({f['camera']} {f['index']})")
+        rows = bench_frame(f, ctx, methods)
+        per_frame.append({"camera": f["camera"], "frame": f["index"], "stage": f["stage"], "methods": rows})
+    if progress:
+        sys.stderr.write("\n")
+    summary: dict[str, Any] = {}
+    for m in [*methods, "gt-pose"]:
+        rows = [pf["methods"][m] for pf in per_frame if m in pf["methods"]]
+        if not rows:
+            continue
+        ok = [r for r in rows if r["status"] == "ok"]
+        keys = list(STAT_KEYS) + (["centre_err_m", "rotation_err_deg"] if m in ("pnp", "2dfm-ransac") else [])
+        s = summarise(ok, keys)
+        s["time_s"] = float(np.median([r["time_s"] for r in rows]))
+        s["frames"] = len(ok)
+        s["rejected"] = len(rows) - len(ok)
+        summary[m] = s
+    return {
+        "preset": site.meta.get("preset"),
+        "sim": str(sim_dir),
+        "reference": str(reference),
+        "frames": len(frames),
+        "survey_choice": "retrieval" if retriever is not None else "ground-truth overlap",
+        "simulated_pointmaps": True,
+        "notes": [NOTE_SCALE, "figures are medians over frames; time_s of 2dfm-ransac covers matching + "
+                  "registration + cloud (pointmap inference excluded), of pnp the whole method"],
+        "methods": summary,
+        "per_frame": per_frame,
+    }
+
+
+def format_table(doc: dict[str, Any]) -> str:
+    """The paper's Table 1 layout, ours beside the paper's figures."""
+    head = f"{'':28s} {'init':>4s} {'time/s':>8s} {'mean/m':>7s} {'std/m':>7s} {'median/m':>8s} {'RMSE/m':>7s}  {'frames':>6s}   paper: time  RMSE"
+    lines = [f"Table 1 on the synthetic site ({doc['preset']} preset, {doc['frames']} frames, simulated pointmaps)", head]
+    for key, label, init in [*ROWS, ("gt-pose", "(GT pose, pointmap error only)", True)]:
+        s = doc["methods"].get(key)
+        if s is None:
+            continue
+        vals = " ".join(f"{s.get(k, float('nan')):{w}.3f}" for k, w in zip(STAT_KEYS, (8, 7, 7, 8, 7), strict=True))
+        paper = PAPER.get(key)
+        ptxt = f"   {paper[0]:10.3f} {paper[4]:5.3f}" if paper else ""
+        lines.append(f"{label:28s} {'yes' if init else 'no':>4s} {vals}  {s['frames']:>3d}/{s['frames'] + s.get('rejected', 0):<3d}{ptxt}")
+    for key in ("pnp", "2dfm-ransac"):
+        s = doc["methods"].get(key)
+        if s and "centre_err_m" in s:
+            lines.append(f"{key}: camera-centre error median {s['centre_err_m']:.3f} m, rotation error median "
+                         f"{s['rotation_err_deg']:.3f} deg")
+    lines.extend(f"note: {n}" for n in doc["notes"])
+    return "\n".join(lines)
+
+
 def run(args: argparse.Namespace) -> int:
-    raise NotImplementedYet("edgeagent bench registration")
+    from edgeagent.errors import BadInputError
+    from edgeagent.registration.baselines import BASELINES
+
+    all_methods = [*BASELINES, "2dfm-ransac", "pnp"]
+    methods = all_methods if args.methods == "all" else [m.strip() for m in args.methods.split(",") if m.strip()]
+    unknown = [m for m in methods if m not in all_methods]
+    if unknown:
+        raise BadInputError(f"--methods: unknown {', '.join(unknown)} (known: {', '.join(all_methods)})")
+    cache = _cache_dir(args.cache)
+    sim_dir = Path(args.sim) if args.sim else ensure_sim(args.preset, args.seed, cache)
+    if not (sim_dir / "sim.json").exists():
+        raise BadInputError(f"{sim_dir}: not a simulated site (no sim.json)")
+    reference = Path(args.reference) if args.reference else ensure_reference(sim_dir, cache)
+    doc = run_bench(sim_dir, reference, args.frames, methods, seed=args.seed)
+    print(format_table(doc))
+    if args.json:
+        Path(args.json).write_text(json.dumps(doc, indent=1, default=_json_default) + "\n")
+        sys.stderr.write(f"wrote {args.json}\n")
+    return 0
+
+
+def _json_default(o: Any) -> Any:
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    if isinstance(o, np.generic):
+        return o.item()
+    return str(o)

@@ -18,7 +18,10 @@ import numpy as np
 
 from edgeagent.registration.result import RegistrationResult, Status
 
-__all__ = ["RegistrationResult", "Status", "register_frame", "survey_view"]
+__all__ = ["RegistrationResult", "Status", "register_frame", "register_pair", "survey_view"]
+
+#: Confident points per view that take part in the mutual nearest-neighbour matching (speed bound).
+MATCH_POINTS = 30_000
 
 _VIEW_CACHE: weakref.WeakKeyDictionary[Any, dict[str, Any]] = weakref.WeakKeyDictionary()
 
@@ -78,10 +81,8 @@ def _run_pnp(frame_rgb, bundle, names, cfg) -> RegistrationResult:
 
 
 def _run_dfm(frame_rgb, bundle, names, cfg, source) -> RegistrationResult:
-    from edgeagent.pointmap.matching import mutual_nn_matches
-    from edgeagent.registration.dfm_ransac import METHOD, register_matches, tie_point_index
+    from edgeagent.registration.dfm_ransac import METHOD, tie_point_index
 
-    reg = cfg.registration
     name = names[0] if names else None
     if source is None:
         return RegistrationResult(status="failed", method=METHOD, survey_image=name,
@@ -93,7 +94,6 @@ def _run_dfm(frame_rgb, bundle, names, cfg, source) -> RegistrationResult:
     try:
         index = tie_point_index(bundle, name)
         survey_rgb = bundle.network_image(name)
-        net_map = bundle.network_mapping(name)
     except Exception as exc:  # noqa: BLE001
         return RegistrationResult(status="failed", method=METHOD, survey_image=name, reason=f"survey image unusable: {exc}")
     timings["survey_load"] = 1e3 * (time.perf_counter() - t0)
@@ -104,20 +104,50 @@ def _run_dfm(frame_rgb, bundle, names, cfg, source) -> RegistrationResult:
         return RegistrationResult(status="failed", method=METHOD, survey_image=name,
                                   reason=f"pointmap source {getattr(source, 'name', '?')} failed: {exc}")
     timings["inference"] = 1e3 * (time.perf_counter() - t0)
+    return register_pair(pair, frame_rgb, bundle, name, cfg, timings_ms=timings, index=index)
+
+
+def register_pair(
+    pair: Any,
+    frame_rgb: np.ndarray | None,
+    bundle: Any,
+    survey_name: str,
+    cfg: Any,
+    *,
+    timings_ms: dict[str, float] | None = None,
+    index: Any | None = None,
+) -> RegistrationResult:
+    """2DFM-RANSAC from an already inferred pointmap pair: mutual-NN matching, tie points, Sim3, cloud.
+
+    ``pair`` is the :class:`~edgeagent.pointmap.base.PairPointmaps` of (frame, the bundle's network image
+    of ``survey_name``); ``frame_rgb`` the original frame (for colours; None = grey). This is the part the
+    0.10 s target covers (matching + registration + cloud transform).
+    """
+    from edgeagent.pointmap.matching import mutual_nn_matches
+    from edgeagent.registration.dfm_ransac import METHOD, register_matches, tie_point_index
+
+    reg = cfg.registration
+    timings = dict(timings_ms or {})
     if not pair.finite():
-        return RegistrationResult(status="rejected", method=METHOD, survey_image=name, simulated=pair.simulated,
+        return RegistrationResult(status="rejected", method=METHOD, survey_image=survey_name, simulated=pair.simulated,
                                   reason="pointmap holds NaN/inf values", timings_ms=timings)
     t0 = time.perf_counter()
     try:
-        uv_f, uv_s = mutual_nn_matches(pair, reg.conf_threshold, max_points=30000, seed=reg.seed)
+        index = index if index is not None else tie_point_index(bundle, survey_name)
+        net_map = bundle.network_mapping(survey_name)
     except Exception as exc:  # noqa: BLE001
-        return RegistrationResult(status="rejected", method=METHOD, survey_image=name, simulated=pair.simulated,
+        return RegistrationResult(status="failed", method=METHOD, survey_image=survey_name,
+                                  reason=f"survey image unusable: {exc}", timings_ms=timings)
+    try:
+        uv_f, uv_s = mutual_nn_matches(pair, reg.conf_threshold, max_points=MATCH_POINTS, seed=reg.seed)
+    except Exception as exc:  # noqa: BLE001
+        return RegistrationResult(status="rejected", method=METHOD, survey_image=survey_name, simulated=pair.simulated,
                                   reason=f"matching failed: {exc}", timings_ms=timings)
     timings["matching"] = 1e3 * (time.perf_counter() - t0)
     return register_matches(
         pair, uv_f, uv_s, index, reg,
         survey_mappings=(pair.survey_map, net_map),
-        frame_rgb=frame_rgb, aoi=cfg.site.aoi, survey_name=name, timings_ms=timings,
+        frame_rgb=frame_rgb, aoi=cfg.site.aoi, survey_name=survey_name, timings_ms=timings,
     )
 
 

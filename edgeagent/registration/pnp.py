@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -39,11 +39,14 @@ __all__ = [
 
 METHOD = "pnp"
 
-#: SIFT runs on the frame resized so that its long side is at most this many pixels (speed; SIFT is
-#: scale invariant and survey images are matched across scales anyway).
-SIFT_MAX_SIDE = 1280
-SIFT_FEATURES = 6000
+#: SIFT runs on the frame resized so that its long side is at most this many pixels: OpenCV's SIFT
+#: doubles its input for the first octave, so 960 px still samples a 1920 px frame at full resolution.
+SIFT_MAX_SIDE = 960
+SIFT_FEATURES = 5000
 RATIO = 0.8
+#: FLANN KD-forest for the forward search (OpenCV's usual SIFT settings).
+FLANN_TREES = 4
+FLANN_CHECKS = 32
 #: RANSAC reprojection threshold (frame pixels at full resolution) for the absolute pose.
 PNP_MAX_ERROR_PX = 6.0
 #: Triangulated points: reprojection bound (px, both views) and minimum triangulation angle (degrees).
@@ -76,6 +79,14 @@ class SurveyView:
     K: np.ndarray
     dist: np.ndarray
     cam_from_world: np.ndarray
+    #: Lazily built FLANN index over ``descriptors`` (reused across frames).
+    _cache: dict = field(default_factory=dict, repr=False, compare=False)
+
+    @property
+    def index(self) -> Any:
+        if "flann" not in self._cache:
+            self._cache["flann"] = flann_index(self.descriptors)
+        return self._cache["flann"]
 
     @classmethod
     def from_bundle(cls, bundle: Any, name: str) -> SurveyView:
@@ -142,21 +153,37 @@ def sift_features(image_rgb: np.ndarray, max_side: int = SIFT_MAX_SIDE, n_featur
     return Features(xy, _root_sift(desc))
 
 
-def match_descriptors(a: np.ndarray, b: np.ndarray, ratio: float = RATIO) -> np.ndarray:
-    """Ratio-test + mutual nearest-neighbour matches between descriptor rows; (K,2) index pairs (a, b)."""
-    import cv2
+def match_descriptors(
+    a: np.ndarray, b: np.ndarray, ratio: float = RATIO, index_b: Any = None, index_a: Any = None
+) -> np.ndarray:
+    """Ratio-test + mutual nearest-neighbour matches between unit descriptor rows; (K,2) index pairs (a, b).
 
+    Both searches run in FLANN KD-forests (``index_a`` / ``index_b``, reusable: build them with
+    :func:`flann_index`): forward two-nearest with Lowe's ratio test, then the matched ``b`` rows are
+    searched back in ``a`` and only pairs that pick each other are kept.
+    """
     if len(a) < 2 or len(b) < 2:
         return np.zeros((0, 2), np.int64)
-    bf = cv2.BFMatcher(cv2.NORM_L2)
-    fwd = bf.knnMatch(a, b, k=2)
-    back = bf.match(b, a)
-    best_back = np.full(len(b), -1, np.int64)
-    for m in back:
-        best_back[m.queryIdx] = m.trainIdx
-    out = [(m[0].queryIdx, m[0].trainIdx) for m in fwd
-           if len(m) == 2 and m[0].distance < ratio * m[1].distance and best_back[m[0].trainIdx] == m[0].queryIdx]
-    return np.array(out, dtype=np.int64).reshape(-1, 2)
+    index_b = index_b if index_b is not None else flann_index(b)
+    idx, dist2 = index_b.knnSearch(np.ascontiguousarray(a, np.float32), 2, params={"checks": FLANN_CHECKS})
+    idx = idx.astype(np.int64)
+    # FLANN returns squared L2 distances.
+    ok = (idx[:, 0] >= 0) & (np.sqrt(np.maximum(dist2[:, 0], 0)) < ratio * np.sqrt(np.maximum(dist2[:, 1], 0)))
+    qa = np.flatnonzero(ok)
+    qb = idx[qa, 0]
+    if len(qa) == 0:
+        return np.zeros((0, 2), np.int64)
+    index_a = index_a if index_a is not None else flann_index(a)
+    back, _ = index_a.knnSearch(np.ascontiguousarray(b[qb], np.float32), 1, params={"checks": FLANN_CHECKS})
+    mutual = back[:, 0].astype(np.int64) == qa
+    return np.stack([qa[mutual], qb[mutual]], 1)
+
+
+def flann_index(desc: np.ndarray) -> Any:
+    """A FLANN randomised KD-forest over descriptor rows (float32)."""
+    import cv2
+
+    return cv2.flann_Index(np.ascontiguousarray(desc, np.float32), {"algorithm": 1, "trees": FLANN_TREES})
 
 
 def _colmap_px(xy: np.ndarray) -> np.ndarray:
@@ -271,10 +298,11 @@ def _register(frame_rgb, views, reg, aoi, frame_features, timings, counts):
     pairs_2d, pairs_3d, pair_pid = [], [], []
     tri: list[tuple[np.ndarray, np.ndarray, SurveyView]] = []  # (frame rows, survey rows, view)
     n_matches = 0
+    frame_index = flann_index(feats.descriptors)
     for view in views:
         if not (view.point3d_ids >= 0).any():
             continue
-        m = match_descriptors(feats.descriptors, view.descriptors)
+        m = match_descriptors(feats.descriptors, view.descriptors, index_b=view.index, index_a=frame_index)
         n_matches += len(m)
         has3d = view.point3d_ids[m[:, 1]] >= 0
         pairs_2d.append(feats.xy[m[has3d, 0]])
