@@ -38,6 +38,8 @@ __all__ = [
     "Snapshot",
     "StoreReader",
     "open_reader",
+    "pose_drift",
+    "crane_geometry_from_config",
     "acknowledge_alarm",
 ]
 
@@ -77,7 +79,7 @@ class CameraRow:
 
     Drift is the distance (m) and rotation angle (degrees) of the last ok registration's camera pose
     from the camera's baseline (the monitor's ``baselines`` row; without one, the camera's first ok
-    registration still in the database), site frame.
+    registration still in the database), site frame, by the mount's rules (:func:`pose_drift`).
     """
 
     name: str
@@ -222,6 +224,52 @@ def _angle_deg(r_a: np.ndarray, r_b: np.ndarray) -> float:
     return float(np.degrees(np.arccos(np.clip(c, -1.0, 1.0))))
 
 
+def _yaw_rad(r: np.ndarray) -> float:
+    return float(np.arctan2(r[1, 2], r[0, 2]))  # azimuth of the optical axis (third column)
+
+
+def pose_drift(
+    mount: str,
+    centre: tuple[float, float, float] | None,
+    rotation: np.ndarray | None,
+    base_centre: tuple[float, float, float] | None,
+    base_rotation: np.ndarray | None,
+    crane: tuple[float, float, float] | None = None,
+) -> tuple[float | None, float | None]:
+    """How far a camera pose moved from its baseline: ``(metres, degrees)``, site frame.
+
+    ``fixed``: centre distance and full rotation angle. ``ptz``: centre distance only (rotation is a
+    view change, so degrees is None). ``crane`` with ``crane = (mast_x, mast_y, jib_radius_m)``: the
+    distance from the slewing circle (radial and vertical) and the rotation left after undoing the slew
+    (yaw about the site's z axis); without the geometry, as ``fixed``.
+    """
+    drift_m = drift_deg = None
+    if centre is not None and base_centre is not None:
+        c, c0 = np.asarray(centre, np.float64), np.asarray(base_centre, np.float64)
+        if mount == "crane" and crane is not None:
+            radial = float(np.hypot(c[0] - crane[0], c[1] - crane[1])) - crane[2]
+            drift_m = float(np.hypot(radial, c[2] - c0[2]))
+        else:
+            drift_m = float(np.linalg.norm(c - c0))
+    if rotation is not None and base_rotation is not None and mount != "ptz":
+        r0 = base_rotation
+        if mount == "crane" and crane is not None:
+            a = _yaw_rad(rotation) - _yaw_rad(base_rotation)
+            rz = np.array([[np.cos(a), -np.sin(a), 0.0], [np.sin(a), np.cos(a), 0.0], [0.0, 0.0, 1.0]])
+            r0 = rz @ base_rotation
+        drift_deg = _angle_deg(r0, rotation)
+    return drift_m, drift_deg
+
+
+def crane_geometry_from_config(cfg: object) -> dict[str, tuple[float, float, float]]:
+    """``{camera: (mast_x, mast_y, jib_radius_m)}`` of the config's crane cameras that give both."""
+    out = {}
+    for cam in getattr(cfg, "cameras", ()):
+        if cam.mount == "crane" and len(cam.mast_xy) == 2 and cam.jib_radius_m > 0:
+            out[cam.name] = (float(cam.mast_xy[0]), float(cam.mast_xy[1]), float(cam.jib_radius_m))
+    return out
+
+
 def _centre(row: sqlite3.Row) -> tuple[float, float, float] | None:
     if row["centre_x"] is None:
         return None
@@ -253,6 +301,10 @@ def _ago(seconds: float) -> str:
 class StoreReader:
     """A read-only connection to the daemon's database.
 
+    ``crane_geometry`` maps crane cameras to ``(mast_x, mast_y, jib_radius_m)`` (site frame, from the
+    config): their drift is then the deviation from the slewing circle, as the ``pose_drift`` alarm
+    counts it (:func:`crane_geometry_from_config` builds it).
+
     Each public method reads in its own read transaction (one consistent snapshot). Not thread-safe:
     use one reader per thread, or call it from one worker at a time (the dashboard's poll worker is
     ``exclusive``).
@@ -264,8 +316,10 @@ class StoreReader:
         *,
         heartbeat_interval_s: float = HEARTBEAT_INTERVAL_S,
         clock: Callable[[], float] = time.time,
+        crane_geometry: dict[str, tuple[float, float, float]] | None = None,
     ):
         self.path = Path(path)
+        self.crane_geometry = dict(crane_geometry or {})
         self.stale_after_s = STALE_AFTER_BEATS * heartbeat_interval_s
         self.clock = clock
         self._con = _connect_ro(self.path)
@@ -370,11 +424,10 @@ class StoreReader:
             base_c, base_r = self._baseline(con, name, first_ok)
             drift_m = drift_deg = None
             if last_ok is not None:
-                c1, r1 = _centre(last_ok), _rotation(last_ok["world_from_camera"])
-                if c1 is not None and base_c is not None:
-                    drift_m = float(np.linalg.norm(np.subtract(c1, base_c)))
-                if r1 is not None and base_r is not None:
-                    drift_deg = _angle_deg(base_r, r1)
+                drift_m, drift_deg = pose_drift(
+                    cam["mount"], _centre(last_ok), _rotation(last_ok["world_from_camera"]), base_c, base_r,
+                    self.crane_geometry.get(name),
+                )
             kw: dict[str, object] = {}
             if last is not None:
                 ypr = None if last["yaw_deg"] is None else (last["yaw_deg"], last["pitch_deg"], last["roll_deg"])

@@ -32,7 +32,7 @@ from textual.reactive import reactive
 from textual.widgets import DataTable, Footer, Label, Static
 
 from edgeagent.errors import EdgeAgentError
-from edgeagent.store.read import Snapshot, StoreReader, acknowledge_alarm
+from edgeagent.store.read import Snapshot, StoreReader, acknowledge_alarm, crane_geometry_from_config
 from edgeagent.tui.components import AlarmTable, CameraDetail, CameraTable, StatusHeader
 
 __all__ = ["DashboardApp", "run_dashboard"]
@@ -135,7 +135,7 @@ class DashboardApp(App[None]):
             return
         try:
             if self._reader is None:
-                self._reader = StoreReader(self.db_path, clock=self.clock)
+                self._reader = StoreReader(self.db_path, clock=self.clock, crane_geometry=crane_geometry_from_config(self.cfg))
             self.post_message(SnapshotReady(self._reader.snapshot()))
         except EdgeAgentError as exc:
             if self._reader is not None:

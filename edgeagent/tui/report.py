@@ -11,7 +11,7 @@ from collections.abc import Callable
 from dataclasses import asdict
 from typing import Any
 
-from edgeagent.store.read import Snapshot, StoreReader
+from edgeagent.store.read import Snapshot, StoreReader, crane_geometry_from_config
 from edgeagent.tui.format import CAMERA_COLUMNS, age, camera_cells, clock_utc, duration
 
 __all__ = ["read_status", "status_dict", "status_text"]
@@ -19,7 +19,7 @@ __all__ = ["read_status", "status_dict", "status_text"]
 
 def read_status(cfg: Any, *, clock: Callable[[], float] = time.time) -> Snapshot:
     """One snapshot of ``cfg``'s database (read-only); :class:`StoreError` names the path if it is missing."""
-    with StoreReader(cfg.database_path, clock=clock) as reader:
+    with StoreReader(cfg.database_path, clock=clock, crane_geometry=crane_geometry_from_config(cfg)) as reader:
         return reader.snapshot(recent=0)
 
 

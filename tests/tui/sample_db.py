@@ -17,7 +17,7 @@ import numpy as np
 from edgeagent.store.blobs import encode_cloud
 from edgeagent.store.schema import MIGRATIONS
 
-__all__ = ["NOW", "SampleDB", "make_schema_db", "make_sample_db", "write_config"]
+__all__ = ["NOW", "FILLED_CRANE_TOML", "SampleDB", "make_schema_db", "make_sample_db", "write_config"]
 
 #: A fixed "now" (2027-01-15 08:00 UTC) for every sample time.
 NOW = 1_800_000_000.0
@@ -178,12 +178,21 @@ def make_sample_db(
     return out
 
 
-def write_config(tmp: Path, db: Path, *, reference: str = "", aoi: tuple[float, ...] = (), name: str = "demo-site") -> Path:
-    """A minimal site config whose database is ``db``."""
+def write_config(
+    tmp: Path, db: Path, *, reference: str = "", aoi: tuple[float, ...] = (), name: str = "demo-site", cameras: str = ""
+) -> Path:
+    """A minimal site config whose database is ``db``; ``cameras`` is extra TOML (``[[cameras]]`` tables)."""
     path = tmp / "site.toml"
     aoi_s = "[" + ", ".join(str(v) for v in aoi) + "]"
     path.write_text(
         f'[site]\nname = "{name}"\nstate_dir = "{tmp}"\nreference = "{reference}"\naoi = {aoi_s}\n'
-        f'[storage]\ndatabase = "{db}"\n'
+        f'[storage]\ndatabase = "{db}"\n{cameras}'
     )
     return path
+
+
+#: The store fixture's crane camera as config (mast at the origin, 12 m jib).
+FILLED_CRANE_TOML = (
+    '[[cameras]]\nname = "crane-north"\nurl = "rtsp://10.0.0.5:554/crane"\nmount = "crane"\n'
+    "mast_xy = [0.0, 0.0]\njib_radius_m = 12.0\n"
+)

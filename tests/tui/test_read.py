@@ -9,7 +9,14 @@ import numpy as np
 import pytest
 
 from edgeagent.errors import StoreError
-from edgeagent.store.read import HEARTBEAT_INTERVAL_S, STALE_AFTER_BEATS, StoreReader, acknowledge_alarm
+from edgeagent.store.read import (
+    HEARTBEAT_INTERVAL_S,
+    STALE_AFTER_BEATS,
+    StoreReader,
+    acknowledge_alarm,
+    crane_geometry_from_config,
+    pose_drift,
+)
 from tests.tui.sample_db import NOW, make_sample_db, make_schema_db
 
 
@@ -114,3 +121,40 @@ def test_acknowledge_alarm(sample):
     assert not acknowledge_alarm(sample.path, 999, when=NOW)
     with pytest.raises(StoreError, match="has not run yet"):
         acknowledge_alarm(sample.path.with_name("missing.db"), first)
+
+
+def _yawed(deg: float) -> np.ndarray:
+    a = np.radians(deg)
+    return np.array([[np.cos(a), -np.sin(a), 0.0], [np.sin(a), np.cos(a), 0.0], [0.0, 0.0, 1.0]])
+
+
+def test_pose_drift_by_mount():
+    base_r = _yawed(0.0) @ np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
+    # The crane slews 90 degrees on its 12 m circle and sinks 0.3 m: only the 0.3 m counts.
+    r = _yawed(90.0) @ base_r
+    crane = (0.0, 0.0, 12.0)
+    m, d = pose_drift("crane", (0.0, 12.0, 29.7), r, (12.0, 0.0, 30.0), base_r, crane)
+    assert m == pytest.approx(0.3) and d == pytest.approx(0.0, abs=1e-9)
+    # Off the circle by 0.4 m radially (and 0.3 m down): hypot.
+    m, _ = pose_drift("crane", (0.0, 12.4, 29.7), r, (12.0, 0.0, 30.0), base_r, crane)
+    assert m == pytest.approx(0.5)
+    # The same poses on a fixed mount: the whole move and the whole rotation.
+    m, d = pose_drift("fixed", (0.0, 12.0, 29.7), r, (12.0, 0.0, 30.0), base_r)
+    assert m == pytest.approx(np.sqrt(12**2 + 12**2 + 0.09)) and d == pytest.approx(90.0)
+    # PTZ: rotation is a view change, never drift.
+    m, d = pose_drift("ptz", (12.0, 0.0, 30.0), r, (12.0, 0.0, 30.0), base_r)
+    assert m == 0.0 and d is None
+
+
+def test_crane_drift_on_the_store_fixture(filled_db, tmp_path):
+    from edgeagent.config import load_config
+    from tests.fixtures.store import FILLED_NOW
+    from tests.tui.sample_db import FILLED_CRANE_TOML, write_config
+
+    cfg = load_config(write_config(tmp_path, filled_db, cameras=FILLED_CRANE_TOML))
+    raw = StoreReader(filled_db, clock=lambda: FILLED_NOW).snapshot().camera("crane-north")
+    with StoreReader(filled_db, clock=lambda: FILLED_NOW, crane_geometry=crane_geometry_from_config(cfg)) as reader:
+        crane = reader.snapshot().camera("crane-north")
+    # The fixture's crane slews 2 degrees a frame on its circle: a raw pose change, but no drift.
+    assert raw.drift_m > 5 and raw.drift_deg > 30
+    assert crane.drift_m == pytest.approx(0.0, abs=1e-6) and crane.drift_deg == pytest.approx(0.0, abs=1e-6)

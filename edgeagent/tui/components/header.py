@@ -40,6 +40,7 @@ class StatusHeader(Static):
             state = Text.assemble(
                 ("● agent running", "bold"),
                 f" · pid {a.pid} · heartbeat {age(a.beat_age_s)} ago · up {duration(a.uptime_s)}",
+                f" · {a.status}" if a.status else "",
             )
         else:
             self._set_state("stopped")
@@ -51,6 +52,4 @@ class StatusHeader(Static):
             f"{snap.clouds_total} clouds · {n_active} active alarm{'s' if n_active != 1 else ''} · "
             f"read {clock_utc(snap.now)}"
         )
-        if a.running and a.status:
-            second += f" · {a.status}"
         self.update(Text.assemble((f" {site} ", "bold"), " · ", state, "\n", second))
