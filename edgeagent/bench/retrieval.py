@@ -1,11 +1,14 @@
 """edgeagent bench retrieval: recall@k of the global descriptor on the synthetic site and on real photos.
 
 Synthetic site (``--sim DIR``, output of ``edgeagent sim generate``): the survey images are the database,
-every crane-camera frame is a query. Ground truth is geometric: the frame's depth map is back-projected
-through its GT camera, the points are projected into every survey camera (occlusion checked against the
-survey depth map where the simulator wrote one) and the survey image seeing the largest fraction of
-them is the frame's best match. ``recall_at_k`` is the fraction of frames whose best match is among the
-top k retrieved; ``recall_at_k_top3`` is the laxer "any of the top k is among the 3 best".
+every crane-camera frame is a query. Ground truth is geometric, from the simulator's GT poses and depth
+maps: a survey image's *overlap score* with a frame is the smaller of (a) the fraction of the frame's
+back-projected depth points it sees unoccluded (checked against its own depth map) from a viewing
+direction within 30 degrees of the frame's, and (b) the fraction of its own back-projected points that
+the frame sees. (a) alone saturates (a 50 m survey view sees all of a crane frame); (b) penalises views
+that see the frame's area only as a small part of a much larger footprint. Positives are the survey
+images scoring at least 80 % of the frame's best; ``recall_at_k`` is the fraction of frames with a
+positive in the top k, ``recall_at_k_best`` the strict "the best-scoring image is in the top k".
 
 Real photos (``--lund DIR``, a folder of overlapping photos): a pycolmap reconstruction (cached under
 ``--work``) gives the tie points; each image in turn is the query against all others, the codebook
@@ -78,11 +81,16 @@ def overlap_fractions(
     cams: list[tuple[np.ndarray, np.ndarray, int, int]],
     depths: list[np.ndarray | None] | None = None,
     depth_tol: float = 0.05,
+    view_from: np.ndarray | None = None,
+    max_angle_deg: float = 180.0,
 ) -> np.ndarray:
     """Fraction of site-frame points (P, 3) visible in each camera.
 
     ``cams``: per camera (K (3, 3) px, cam_from_world (3, 4), width, height); ``depths``: optional z-depth
-    maps (metres) for an occlusion test with relative tolerance ``depth_tol``. Returns (n_cams,) in [0, 1].
+    maps (metres) for an occlusion test with relative tolerance ``depth_tol``. With ``view_from`` (3,)
+    (the querying camera's centre, site frame) a point counts only if the two viewing rays meet at it
+    within ``max_angle_deg``: beyond ~40 degrees of viewpoint change SIFT-class features stop matching,
+    so such overlap is of no use to registration. Returns (n_cams,) in [0, 1].
     """
     out = np.zeros(len(cams))
     if len(pts_world) == 0:
@@ -104,6 +112,12 @@ def overlap_fractions(
             dz = d[row, col]
             ok = np.isfinite(dz) & (dz > 0) & (z[fi] <= dz * (1 + depth_tol))
             vis[fi[~ok]] = False
+        if view_from is not None and max_angle_deg < 180.0:
+            c_j = -np.asarray(cfw)[:, :3].T @ np.asarray(cfw)[:, 3]
+            a = np.asarray(view_from, float) - pts_world
+            b = c_j - pts_world
+            cos = (a * b).sum(1) / np.maximum(np.linalg.norm(a, axis=1) * np.linalg.norm(b, axis=1), 1e-12)
+            vis &= cos >= np.cos(np.radians(max_angle_deg))
         out[j] = vis.mean()
     return out
 
@@ -124,6 +138,7 @@ def lund_reconstruction(images: Path, work: Path):
         db.unlink()
     _say(f"lund: SIFT + exhaustive matching + incremental mapping of {images} (cached in {work}) ...")
     t = time.perf_counter()
+    pycolmap.logging.minloglevel = 2  # glog INFO lines would drown the progress output
     opts = pycolmap.FeatureExtractionOptions()
     opts.sift.max_num_features = 4000
     opts.num_threads = 2
@@ -170,8 +185,21 @@ def _loo_rank_vlad(feats: list[np.ndarray], k: int, pca: int) -> np.ndarray:
 
 
 def _loo_rank_visual_index(feats: list[np.ndarray], words: int) -> np.ndarray:
-    """Same protocol with pycolmap's VisualIndex built on the others' (RootSIFT) descriptors."""
+    """Same protocol with pycolmap's VisualIndex built on the others' (RootSIFT) descriptors.
+
+    Raises RuntimeError when the bindings return no scores: in pycolmap 4.2.1 ``VisualIndex.query``
+    takes its result list by value, so the scores never reach Python (measured here).
+    """
     import pycolmap
+
+    pycolmap.logging.minloglevel = 2
+    sift = pycolmap.FeatureExtractorType.SIFT
+
+    def fd(a: np.ndarray):
+        return pycolmap.FeatureDescriptorsFloat(sift, np.ascontiguousarray(a, np.float32))
+
+    def fk(n: int):
+        return pycolmap.FeatureKeypoints([pycolmap.FeatureKeypoint(x=0.0, y=0.0) for _ in range(n)])
 
     n = len(feats)
     ranked = []
@@ -179,22 +207,20 @@ def _loo_rank_visual_index(feats: list[np.ndarray], words: int) -> np.ndarray:
         others = [i for i in range(n) if i != q]
         vi = pycolmap.VisualIndex.create(128, 64)
         bo = pycolmap.VisualIndex.BuildOptions()
-        bo.num_visual_words = words
-        bo.num_threads = 2
-        bo.num_iterations = 10
-        bo.num_rounds = 1
-        vi.build(bo, np.concatenate([feats[i] for i in others]).astype(np.float32))
+        bo.num_visual_words, bo.num_threads, bo.num_iterations, bo.num_rounds = words, 2, 10, 1
+        vi.build(bo, fd(np.concatenate([feats[i] for i in others])))
         io = pycolmap.VisualIndex.IndexOptions()
         io.num_threads = 2
         for i in others:
-            kp = np.zeros((len(feats[i]), 4), np.float32)
-            vi.add(io, i, kp, feats[i].astype(np.float32))
+            vi.add(io, i + 1, fk(len(feats[i])), fd(feats[i]))
         vi.prepare()
         qo = pycolmap.VisualIndex.QueryOptions()
         qo.num_threads = 2
         scores: list = []
-        vi.query(qo, np.zeros((len(feats[q]), 4), np.float32), feats[q].astype(np.float32), scores)
-        order = [s.image_id for s in sorted(scores, key=lambda s: -s.score)]
+        vi.query(qo, fd(feats[q]), scores)
+        if not scores:
+            raise RuntimeError("VisualIndex.query returned no scores (pycolmap binding fills a copy of the list)")
+        order = [s.image_id - 1 for s in sorted(scores, key=lambda s: -s.score)]
         rest = [i for i in others if i not in set(order)]
         ranked.append(np.array(order + rest))
     return np.stack(ranked)
@@ -272,6 +298,12 @@ def _load_depth(path: Path, stride: int = 1) -> np.ndarray | None:
     return d[::stride, ::stride] if stride > 1 else d
 
 
+#: A survey point counts as seen "like the frame" only within this viewing-angle change (degrees).
+MAX_VIEW_ANGLE_DEG = 30.0
+#: Positives: survey images whose overlap score is at least this fraction of the frame's best.
+POSITIVE_FRACTION = 0.8
+
+
 def bench_sim(sim_dir: Path, k: int = 64, pca: int = 0, ref: Path | None = None) -> dict:
     """recall@1/@3 of crane frames against the survey on a simulator output (see the module docstring).
 
@@ -286,6 +318,15 @@ def bench_sim(sim_dir: Path, k: int = 64, pca: int = 0, ref: Path | None = None)
     survey_gt = sim_dir / "survey" / "gt"
     s_names, s_cams = _sim_cameras(survey_gt)
     s_depth = [_load_depth(survey_gt / "depth" / f"{Path(n).stem}.npy", 4) for n in s_names]
+    if any(d is None for d in s_depth):
+        missing = s_names[[d is None for d in s_depth].index(True)]
+        raise RuntimeError(f"{survey_gt / 'depth'}: no depth map for {missing}; overlap needs survey depth")
+    # Survey points (every 4th depth pixel of the quarter-size map) for the reverse overlap.
+    s_pts = []
+    for (Ks, cfw_s, w_s, _), d in zip(s_cams, s_depth, strict=True):
+        Kq = Ks.copy()
+        Kq[:2] *= d.shape[1] / w_s
+        s_pts.append(backproject_depth(d, Kq, cfw_s, stride=4))
     retriever = None
     if ref is not None:
         retriever = Retriever(ref, top_k=3, rerank=True)
@@ -302,7 +343,7 @@ def bench_sim(sim_dir: Path, k: int = 64, pca: int = 0, ref: Path | None = None)
         db_names = s_names
     col = {n: i for i, n in enumerate(db_names)}
     order = [col[n] for n in s_names]  # GT survey order -> database rows
-    ranked, reranked, best, top3, times = [], [], [], [], []
+    ranked, reranked, best, good, times, overlaps = [], [], [], [], [], []
     frames = sorted((sim_dir / "cameras").glob("*/frames/*.png"))
     if not frames:
         raise RuntimeError(f"{sim_dir / 'cameras'}: no crane-camera frames (*/frames/*.png)")
@@ -314,11 +355,17 @@ def bench_sim(sim_dir: Path, k: int = 64, pca: int = 0, ref: Path | None = None)
             gt_cache[cam_dir] = dict(zip(names, cams, strict=True))
         K, cfw, _, _ = gt_cache[cam_dir][fpath.name]
         depth = np.load(cam_dir / "gt" / "depth" / f"{fpath.stem}.npy")
+        centre = -cfw[:, :3].T @ cfw[:, 3]
         pts = backproject_depth(depth, K, cfw, stride=12)
-        ov = overlap_fractions(pts, s_cams, s_depth)
+        fwd = overlap_fractions(pts, s_cams, s_depth, view_from=centre, max_angle_deg=MAX_VIEW_ANGLE_DEG)
+        frame_cam = [(K, cfw, depth.shape[1], depth.shape[0])]
+        small = depth[::4, ::4]
+        back = np.array([overlap_fractions(p, frame_cam, [small])[0] for p in s_pts])
+        ov = np.minimum(fwd, back)
+        overlaps.append(ov)
         gt_rows = [order[j] for j in np.argsort(-ov)]
         best.append({gt_rows[0]} if ov.max() > 0 else set())
-        top3.append(set(gt_rows[:3]) if ov.max() > 0 else set())
+        good.append({order[j] for j in np.where(ov >= POSITIVE_FRACTION * ov.max())[0]} if ov.max() > 0 else set())
         frame = load_image_rgb(fpath)
         t = time.perf_counter()
         q = desc.describe(frame)
@@ -333,16 +380,18 @@ def bench_sim(sim_dir: Path, k: int = 64, pca: int = 0, ref: Path | None = None)
     out = {
         "frames": len(frames),
         "survey_images": len(s_names),
-        "recall_at_1": recall_at_k(ranked, best, 1),
-        "recall_at_3": recall_at_k(ranked, best, 3),
-        "recall_at_1_top3": recall_at_k(ranked, top3, 1),
-        "recall_at_3_top3": recall_at_k(ranked, top3, 3),
+        "recall_at_1": recall_at_k(ranked, good, 1),
+        "recall_at_3": recall_at_k(ranked, good, 3),
+        "recall_at_1_best": recall_at_k(ranked, best, 1),
+        "recall_at_3_best": recall_at_k(ranked, best, 3),
+        "positives_per_frame": float(np.mean([len(g) for g in good])),
+        "best_overlap_median": float(np.median([o.max() for o in overlaps])),
         "frame_describe_s": float(np.median(times)),
     }
     if reranked:
         rr = np.stack(reranked)
-        out["reranked_recall_at_1"] = recall_at_k(rr, best, 1)
-        out["reranked_recall_at_1_top3"] = recall_at_k(rr, top3, 1)
+        out["reranked_recall_at_1"] = recall_at_k(rr, good, 1)
+        out["reranked_recall_at_1_best"] = recall_at_k(rr, best, 1)
     return out
 
 
