@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 import shutil
 import subprocess
 import sys
@@ -131,3 +132,16 @@ def test_template_is_in_the_source_tree():
 def test_render_with_python_m_edgeagent():
     lines = _lines(render_unit(UnitParams(edgeagent=("/usr/bin/python3", "-m", "edgeagent"), config=CFG)))
     assert f"ExecStart=/usr/bin/python3 -m edgeagent run --config {CFG}" in lines
+
+
+@pytest.mark.skipif(shutil.which("systemd-analyze") is None, reason="systemd-analyze is not installed")
+@pytest.mark.parametrize("gpu", [False, True])
+def test_security_exposure_stays_at_most_3(tmp_path, gpu):
+    unit = tmp_path / "edgeagent.service"
+    unit.write_text(render_unit(UnitParams(edgeagent="/bin/sh", config=CFG, gpu=gpu)))
+    done = subprocess.run(["systemd-analyze", "security", "--offline=yes", str(unit)], capture_output=True, text=True)
+    match = re.search(r"Overall exposure level for edgeagent\.service: ([0-9.]+)", done.stdout + done.stderr)
+    if match is None and "offline" in done.stderr:
+        pytest.skip("this systemd-analyze has no --offline (systemd < 250)")
+    assert match, done.stdout[-1000:] + done.stderr[-1000:]
+    assert float(match.group(1)) <= 3.0
