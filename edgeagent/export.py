@@ -109,14 +109,20 @@ def voxel_downsample(xyz: np.ndarray, rgb: np.ndarray, voxel_m: float) -> tuple[
         raise BadInputError(f"voxel size must be positive, got {voxel_m!r}")
     if len(xyz) == 0:
         return xyz, rgb
-    keys = np.floor(np.asarray(xyz, np.float64) / voxel_m).astype(np.int64)
-    _, inverse, counts = np.unique(keys, axis=0, return_inverse=True, return_counts=True)
+    pts = np.asarray(xyz, np.float64)
+    cells = np.floor(pts / voxel_m).astype(np.int64)
+    cells -= cells.min(axis=0)
+    span = cells.max(axis=0) + 1
+    if float(span[0]) * float(span[1]) * float(span[2]) < 2**62:
+        # One int64 per voxel (row-major over x, y, z): a 1-D unique is far faster than unique(axis=0).
+        keys = (cells[:, 0] * span[1] + cells[:, 1]) * span[2] + cells[:, 2]
+        _, inverse, counts = np.unique(keys, return_inverse=True, return_counts=True)
+    else:
+        _, inverse, counts = np.unique(cells, axis=0, return_inverse=True, return_counts=True)
     inverse = inverse.reshape(-1)
     n = len(counts)
-    sums = np.zeros((n, 3), np.float64)
-    np.add.at(sums, inverse, np.asarray(xyz, np.float64))
-    csum = np.zeros((n, 3), np.float64)
-    np.add.at(csum, inverse, rgb.astype(np.float64))
+    sums = np.stack([np.bincount(inverse, weights=pts[:, j], minlength=n) for j in range(3)], axis=1)
+    csum = np.stack([np.bincount(inverse, weights=rgb[:, j].astype(np.float64), minlength=n) for j in range(3)], axis=1)
     xyz_out = (sums / counts[:, None]).astype(np.float32)
     rgb_out = np.clip(np.rint(csum / counts[:, None]), 0, 255).astype(np.uint8)
     return xyz_out, rgb_out
