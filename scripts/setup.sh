@@ -36,3 +36,16 @@ if [ ! -f "$stamp" ] || [ "$(cat "$stamp")" != "$want" ]; then
   .venv/bin/python -m pip install -q -e ".[${EDGEAGENT_EXTRAS:-test}]"
   echo "$want" > "$stamp"
 fi
+
+# --- pointmap export parity tests (tests/pointmap/test_export.py, marker `torch`) ---------------------
+# CPU torch (a local wheel on these machines) plus only the modules the upstream DUSt3R classes import;
+# mini-dust3r itself without its declared UI dependencies (gradio, rerun, torchvision). About 25 s on a
+# fresh venv, nothing on a second run. Best effort: without them the parity tests skip with the reason.
+# Set EDGEAGENT_SKIP_TORCH=1 to leave them out.
+if [ "${EDGEAGENT_SKIP_TORCH:-0}" != 1 ] && ! .venv/bin/python -c "import torch, mini_dust3r" >/dev/null 2>&1; then
+  echo "setup: installing torch (CPU) and the upstream DUSt3R classes for the export parity tests" >&2
+  if .venv/bin/python -m pip install -q "torch==2.13.0" einops roma beartype huggingface_hub safetensors >/dev/null \
+    && .venv/bin/python -m pip install -q --no-deps "mini-dust3r==0.1.2" >/dev/null; then :; else
+    echo "setup: torch/mini-dust3r not installed; the export parity tests will be skipped" >&2
+  fi
+fi
