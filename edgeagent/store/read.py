@@ -43,8 +43,9 @@ __all__ = [
     "acknowledge_alarm",
 ]
 
-#: The daemon's heartbeat period (seconds) as the readers assume it.
-HEARTBEAT_INTERVAL_S = 10.0
+#: The daemon's heartbeat period (seconds): ``edgeagent.agent.HEARTBEAT_S``, repeated here because the
+#: readers must not import the daemon (a test checks that the two agree).
+HEARTBEAT_INTERVAL_S = 5.0
 #: The agent counts as running while its last beat is younger than this many heartbeat periods.
 STALE_AFTER_BEATS = 3.0
 

@@ -72,7 +72,12 @@ def test_heartbeat_staleness(sample):
     with StoreReader(sample.path, clock=lambda: beat + stale + 0.1) as reader:
         agent = reader.snapshot().agent
     assert not agent.running and agent.uptime_s is None
-    assert agent.summary == "not running: last heartbeat 30 s ago (pid 4242)"
+    assert agent.summary == f"not running: last heartbeat {stale + 0.1:.0f} s ago (pid 4242)"
+
+
+def test_heartbeat_interval_matches_the_agent():
+    agent = pytest.importorskip("edgeagent.agent")
+    assert agent.HEARTBEAT_S == HEARTBEAT_INTERVAL_S
 
 
 def test_baselines_table_wins_over_the_first_registration(tmp_path):
