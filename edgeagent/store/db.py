@@ -392,11 +392,11 @@ class Store:
             self._migrate()
 
     def close(self) -> None:
-        """Close the connection (a writer checkpoints the WAL first)."""
+        """Close the connection (a writer checkpoints the WAL first, without waiting for readers)."""
         with self._lock:
             if not self.readonly:
                 with contextlib.suppress(sqlite3.Error):
-                    self._conn.execute("PRAGMA wal_checkpoint(TRUNCATE)")
+                    self._conn.execute("PRAGMA wal_checkpoint(PASSIVE)")
             self._conn.close()
 
     def __enter__(self) -> Store:
@@ -838,12 +838,17 @@ class Store:
                     chunk = ids[start : start + 500]
                     c.execute(f"DELETE FROM {table} WHERE {column} IN ({', '.join('?' * len(chunk))})", chunk)
         with self._lock, contextlib.suppress(sqlite3.Error):
-            self._conn.execute("PRAGMA incremental_vacuum")
+            # Python's cursor steps this pragma once (one page); sqlite3_exec (executescript) runs it to
+            # the end. No transaction is open here, so executescript's implicit COMMIT is harmless.
+            self._conn.executescript("PRAGMA incremental_vacuum;")
         return RetentionReport(cutoff, plan.cloud_ids, plan.registration_ids, plan.alarm_ids)
 
-    def checkpoint(self, mode: str = "TRUNCATE") -> tuple[int, int, int]:
+    def checkpoint(self, mode: str = "PASSIVE") -> tuple[int, int, int]:
         """Copy the WAL into the database file (``PASSIVE``, ``FULL``, ``RESTART`` or ``TRUNCATE``).
 
+        ``PASSIVE`` (the default) never waits: the other modes wait up to the busy timeout for readers
+        (a dashboard poll) and would hold up the daemon's writes meanwhile. Once a checkpoint is complete
+        the next write restarts the WAL from its start and trims it to 64 MiB (``journal_size_limit``).
         Returns SQLite's ``(busy, wal_frames, checkpointed_frames)``; busy = 1 when a reader kept it from
         finishing (it is retried at the next call).
         """
