@@ -168,10 +168,10 @@ def bench_architecture(
     say(f"bench pointmap: {name}: {params / 1e6:.0f} M parameters, torch forward ...")
     with torch.no_grad():
         net(v1, v2)  # warm-up
-        out["torch_s_per_pair"] = round(_median_time(functools.partial(net, v1, v2), runs), 3)
-        out["torch_encoder_one_view_s"] = round(
-            _median_time(functools.partial(net._encode_image, x, shape), runs), 3
-        )
+        wall, cpu = _median_times(functools.partial(net, v1, v2), runs)
+        out.update(torch_s_per_pair=round(wall, 3), torch_cpu_s_per_pair=round(cpu, 3))
+        wall, cpu = _median_times(functools.partial(net._encode_image, x, shape), runs)
+        out.update(torch_encoder_one_view_s=round(wall, 3), torch_encoder_one_view_cpu_s=round(cpu, 3))
     say(f"bench pointmap: {name}: torch {out['torch_s_per_pair']} s per pair; exporting ...")
     path = workdir / f"dust3r_{name}{'_fp16' if fp16 else ''}_random.onnx"
     rep = export_model(
@@ -187,7 +187,8 @@ def bench_architecture(
     out["providers"] = model.providers
     frame, survey = synthetic_pair(h, w)
     model.infer(frame, survey)  # warm-up (allocations, first-run graph work)
-    out["onnx_s_per_pair"] = round(_median_time(functools.partial(model.infer, frame, survey), runs), 3)
+    wall, cpu = _median_times(functools.partial(model.infer, frame, survey), runs)
+    out.update(onnx_s_per_pair=round(wall, 3), onnx_cpu_s_per_pair=round(cpu, 3))
     out["onnx_finite"] = model.infer(frame, survey).finite()
     say(f"bench pointmap: {name}: ONNX Runtime {out['onnx_s_per_pair']} s per pair ({model.providers[0]})")
     del model
