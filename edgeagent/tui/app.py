@@ -198,8 +198,7 @@ class DashboardApp(App[None]):
         from edgeagent.export import default_export_path, export_site_cloud
 
         try:
-            out = default_export_path(self.export_dir.parent, "ply", now=self.clock())
-            out = self.export_dir / out.name
+            out = self.export_dir / default_export_path(".", "ply", now=self.clock()).name
             result = export_site_cloud(self.cfg, out, clock=self.clock)
         except EdgeAgentError as exc:
             self.post_message(ActionDone("export", f"export failed: {exc}", error=True))

@@ -209,3 +209,13 @@ async def test_dashboard_on_the_store_fixture(filled_db, tmp_path):
         assert "rtsp://viewer:***@10.0.0.6:554/gate" in detail and FILLED_PASSWORD not in detail
         kinds = [a.kind for a in app.query_one(AlarmTable).alarms]
         assert kinds[0] == "pose_drift" and "stream_down" in kinds
+
+
+def test_dashboard_command_rejects_bad_input(tmp_path, capsys):
+    from edgeagent.cli import main
+
+    cfg = write_config(tmp_path, tmp_path / "edgeagent.db")
+    assert main(["dashboard", "--config", str(cfg), "--refresh", "0"]) == 2
+    assert "--refresh must be a positive number of seconds, got 0.0" in capsys.readouterr().err
+    assert main(["dashboard", "--config", str(tmp_path / "missing.toml")]) == 2
+    assert "missing.toml: config file not found" in capsys.readouterr().err
