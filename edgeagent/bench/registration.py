@@ -88,11 +88,11 @@ def ensure_reference(sim_dir: Path, cache: Path | None = None) -> Path:
     """A reference bundle of the sim's survey (georeferenced with the GT centres), built once and cached."""
     out = (cache or sim_dir.parent) / f"{sim_dir.name}-ref"
     if not (out / "reference.json").exists():
-        from edgeagent.survey import build as survey_build
+        from edgeagent.survey.build import BuildOptions, build_survey
 
-        sys.stderr.write(f"building the reference bundle {out} ...\n")
-        survey_build.build_reference(sim_dir / "survey" / "images", out,
-                                     georef=sim_dir / "survey" / "gt" / "centres.csv")
+        sys.stderr.write(f"building the reference bundle {out} (pycolmap SfM, --georef GT centres) ...\n")
+        opts = BuildOptions(georef=str(sim_dir / "survey" / "gt" / "centres.csv"), overwrite=True)
+        build_survey(sim_dir / "survey" / "images", out, opts)
     if not (out / "descriptors.npy").exists():
         try:
             from edgeagent.retrieval.index import build_bundle_descriptors

@@ -46,6 +46,7 @@ __all__ = [
     "refine_sim3",
     "voxel_downsample",
     "crop_aoi",
+    "network_colours",
     "pointmap_cloud",
     "check_thresholds",
     "register_matches",
@@ -56,9 +57,9 @@ METHOD = "2dfm-ransac"
 #: Random point pairs drawn for the scale median (paper §2.4.3, Fig. 7).
 SCALE_PAIRS = 20_000
 #: RANSAC hypotheses drawn and scored together (numpy batch).
-BATCH = 128
+BATCH = 64
 #: Points used to score hypotheses; the best is then re-scored on all pairs.
-SCORE_POINTS = 3000
+SCORE_POINTS = 1000
 #: Local-optimisation rounds (Sim3 refit on the inliers, re-score) each time the best improves.
 LO_ROUNDS = 4
 
@@ -340,8 +341,10 @@ def ransac_sim3(
         take = np.flatnonzero(ok)[: max(1, min(BATCH, min(needed, max_iters) - it))]
         it += len(take)
         r, t = _batch_kabsch(qs[take], ps[take])
-        pred = np.einsum("bij,nj->bni", r, sq_s) + t[:, None, :]
-        res2 = ((pred - p_s[None]) ** 2).sum(-1)
+        d = np.matmul(sq_s, r.transpose(0, 2, 1))  # (B, n, 3)
+        d += (t - 0.0)[:, None, :]
+        d -= p_s
+        res2 = np.einsum("bni,bni->bn", d, d)
         cost = _msac(res2, thr2)
         k = int(np.argmin(cost))
         if cost[k] < best_cost:
@@ -390,17 +393,17 @@ def voxel_downsample(xyz: np.ndarray, rgb: np.ndarray, voxel_m: float) -> tuple[
     xyz = np.asarray(xyz)
     if len(xyz) == 0:
         return np.zeros((0, 3), np.float32), np.zeros((0, 3), np.uint8)
-    cell = np.floor((xyz - xyz.min(axis=0)) / voxel_m).astype(np.int64)
+    cell = ((xyz - xyz.min(axis=0)) * (1.0 / voxel_m)).astype(np.int64)
     dims = cell.max(axis=0) + 1
     key = (cell[:, 0] * dims[1] + cell[:, 1]) * dims[2] + cell[:, 2]
-    _, inv, counts = np.unique(key, return_inverse=True, return_counts=True)
-    inv = inv.ravel()
-    out = np.empty((len(counts), 3), np.float64)
-    col = np.empty((len(counts), 3), np.float64)
-    for a in range(3):
-        out[:, a] = np.bincount(inv, weights=xyz[:, a], minlength=len(counts)) / counts
-        col[:, a] = np.bincount(inv, weights=rgb[:, a], minlength=len(counts)) / counts
-    return out.astype(np.float32), np.clip(np.rint(col), 0, 255).astype(np.uint8)
+    # One sort, then sums over runs of equal keys (cheaper than np.unique with inverse and counts).
+    order = np.argsort(key, kind="stable")
+    ks = key[order]
+    starts = np.flatnonzero(np.r_[True, ks[1:] != ks[:-1]])
+    counts = np.diff(np.r_[starts, len(ks)]).astype(np.float64)[:, None]
+    both = np.concatenate([xyz, rgb], axis=1).astype(np.float64)[order]
+    sums = np.add.reduceat(both, starts, axis=0) / counts
+    return sums[:, :3].astype(np.float32), np.clip(np.rint(sums[:, 3:]), 0, 255).astype(np.uint8)
 
 
 def crop_aoi(xyz: np.ndarray, aoi: Sequence[float]) -> np.ndarray:
@@ -410,6 +413,20 @@ def crop_aoi(xyz: np.ndarray, aoi: Sequence[float]) -> np.ndarray:
     xmin, ymin, xmax, ymax = (float(v) for v in aoi)
     x, y = xyz[:, 0], xyz[:, 1]
     return (x >= xmin) & (x <= xmax) & (y >= ymin) & (y <= ymax)
+
+
+def network_colours(frame_rgb: np.ndarray, frame_map: ImageMapping) -> np.ndarray:
+    """The frame resized and cropped exactly as ``frame_map`` says: (net_h, net_w, 3) uint8 colours."""
+    import cv2
+
+    m = frame_map
+    rw, rh = round(m.orig_w * m.scale), round(m.orig_h * m.scale)
+    interp = cv2.INTER_AREA if m.scale < 1 else cv2.INTER_LINEAR
+    small = cv2.resize(np.ascontiguousarray(frame_rgb[..., :3]), (rw, rh), interpolation=interp)
+    out = np.full((m.net_h, m.net_w, 3), 128, np.uint8)
+    crop = small[m.crop_y : m.crop_y + m.net_h, m.crop_x : m.crop_x + m.net_w]
+    out[: crop.shape[0], : crop.shape[1]] = crop
+    return out
 
 
 def pointmap_cloud(
@@ -431,18 +448,18 @@ def pointmap_cloud(
     (grey when no frame is given). Cropped to ``aoi``, voxel-downsampled to ``voxel_m`` metres, then at most
     ``max_points`` kept (a seeded random subset). Returns float32 (N,3) metres and uint8 (N,3).
     """
-    mask = (conf_frame > conf_threshold) & np.isfinite(pts_frame).all(axis=-1)
-    vv, uu = np.nonzero(mask)
-    pts = pts_frame[vv, uu].astype(np.float32)
-    xyz = pts @ transform[:3, :3].T.astype(np.float32) + transform[:3, 3].astype(np.float32)
+    import cv2
+
+    mask = conf_frame > conf_threshold
+    if not np.isfinite(pts_frame.reshape(-1)).all():  # per-pixel test only when needed (it is slow)
+        mask &= np.isfinite(pts_frame).all(axis=-1)
+    pts = np.ascontiguousarray(pts_frame[mask], dtype=np.float32)
+    # cv2.transform is a SIMD 3x4 affine map, several times faster than numpy's (N,3) @ (3,3).
+    xyz = cv2.transform(pts.reshape(-1, 1, 3), np.asarray(transform[:3], np.float64)).reshape(-1, 3)
     keep = crop_aoi(xyz, aoi)
-    xyz, uu, vv = xyz[keep], uu[keep], vv[keep]
+    xyz = xyz[keep]
     if frame_rgb is not None and len(xyz):
-        xy = frame_map.to_original(np.stack([uu, vv], axis=1))
-        h, w = frame_rgb.shape[:2]
-        x = np.clip(np.rint(xy[:, 0]).astype(np.int64), 0, w - 1)
-        y = np.clip(np.rint(xy[:, 1]).astype(np.int64), 0, h - 1)
-        rgb = frame_rgb[y, x, :3]
+        rgb = network_colours(frame_rgb, frame_map)[mask][keep]
     else:
         rgb = np.full((len(xyz), 3), 128, np.uint8)
     xyz, rgb = voxel_downsample(xyz, rgb, voxel_m)
