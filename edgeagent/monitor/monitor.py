@@ -128,26 +128,32 @@ class AlarmMonitor:
         """The message of the newest bad observation of a rule (for re-raising after a store outage)."""
         if camera is None:
             return self._store_message
-        return self._cams[camera].messages.get(kind, kind.replace("_", " "))
+        return self._cam(camera).messages.get(kind, kind.replace("_", " "))
 
     def raised_time(self, camera: str | None, kind: str) -> float | None:
         """When the monitor raised ``kind`` for ``camera`` (UNIX s), or None if it is not active."""
-        st = self._store if camera is None else self._cams[camera].rules[kind]
+        st = self._store if camera is None else self._cam(camera).rules[kind]
         return st.raised
 
     def baseline(self, camera: str) -> tuple[np.ndarray, np.ndarray] | None:
         """The camera's baseline ``(centre, rotation)`` or None while it is still being collected."""
-        return self._cams[camera].baseline
+        return self._cam(camera).baseline
 
     def reset_baseline(self, camera: str) -> None:
         """Forget the baseline (the camera was moved on purpose); the next ok registrations set it again.
         Clears a held ``pose_drift`` state without an event: the caller clears the stored alarm."""
-        cam = self._cams[camera]
+        cam = self._cam(camera)
         cam.baseline = None
         cam.pending.clear()
         cam.rules["pose_drift"] = RuleState()
 
     # ------------------------------------------------------------------ observations
+
+    def _cam(self, name: str) -> _Camera:
+        try:
+            return self._cams[name]
+        except KeyError:
+            raise KeyError(f"camera {name!r} is not configured (known: {', '.join(self._cams) or 'none'})") from None
 
     def _apply(self, cam: _Camera, kind: str, bad: bool | None, now: float, message: str) -> list[Event]:
         if bad:
@@ -162,7 +168,7 @@ class AlarmMonitor:
 
     def observe_stream(self, camera: str, obs: StreamObservation, now: float) -> list[Event]:
         """Feed one stream report (``now`` UNIX s); returns stream_down / stream_frozen events."""
-        cam = self._cams[camera]
+        cam = self._cam(camera)
         a = self.config
         age = now - (cam.since if obs.last_frame_time is None else obs.last_frame_time)
         why = f" ({redact(obs.last_error)})" if obs.last_error else ""
@@ -174,7 +180,7 @@ class AlarmMonitor:
 
     def observe_registration(self, camera: str, result: Any, now: float) -> list[Event]:
         """Feed one :class:`~edgeagent.registration.result.RegistrationResult` (``now`` UNIX s)."""
-        cam = self._cams[camera]
+        cam = self._cam(camera)
         a = self.config
         events: list[Event] = []
         reason = f": {redact(result.reason)}" if result.reason else ""
@@ -225,8 +231,10 @@ class AlarmMonitor:
             return []
         centre, rotation = pose
         cfg = cam.cfg
+        # A crane without its mast position (rejected by config validation) is watched like a fixed mount.
+        mount = "fixed" if cfg.mount == "crane" and len(cfg.mast_xy) != 2 else cfg.mount
         if cam.baseline is None:
-            if cfg.mount == "crane" and len(cfg.mast_xy) == 2:
+            if mount == "crane":
                 centre, rotation = rules.to_crane_reference(centre, rotation, cfg.mast_xy)
             cam.pending.append((centre, rotation))
             if len(cam.pending) < self.config.baseline_registrations:
@@ -237,8 +245,8 @@ class AlarmMonitor:
             cam.pending.clear()
             return [BaselineEvent(cfg.name, c, r, n, now)]
         a = self.config
-        dev = rules.pose_deviation(cfg.mount, centre, rotation, cam.baseline[0], cam.baseline[1], cfg.mast_xy, cfg.jib_radius_m)
-        if cfg.mount == "crane":
+        dev = rules.pose_deviation(mount, centre, rotation, cam.baseline[0], cam.baseline[1], cfg.mast_xy, cfg.jib_radius_m)
+        if mount == "crane":
             where = f"{dev.distance_m:.2f} m off the slewing circle (radial {dev.radial_m:+.2f} m, height {dev.height_m:+.2f} m)"
         else:
             where = f"centre moved {dev.distance_m:.2f} m from its baseline"

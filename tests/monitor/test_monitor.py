@@ -131,3 +131,8 @@ def test_no_pose_from_results_that_are_not_ok(status):
     r = RegistrationResult(status=status, method="pnp", world_from_camera=None)
     feed(mon, "fix", [r] * 5)
     assert mon.baseline("fix") is None
+
+
+def test_unknown_camera_is_named():
+    with pytest.raises(KeyError, match="'nope' is not configured"):
+        AlarmMonitor(CFG, CAMS).observe_registration("nope", failed(), 0.0)
