@@ -1,0 +1,631 @@
+"""The daemon: one :class:`Agent` assembles the stages, runs them on a schedule and stops cleanly.
+
+Order of work (each step fails fast with the error class of its stage):
+
+``init_config`` → ``init_reference`` (:meth:`ReferenceBundle.load`) → ``init_models``
+(:func:`load_pointmap_source`: a bad model stops start-up) → ``init_retrieval`` (``Retriever`` +
+``ViewCache``) → ``init_database`` (:class:`Store`, integrity check, migrations, cameras) →
+``init_alarms`` (:class:`AlarmMonitor` resumed from the store) → ``READY=1`` → ``start_readers`` (one
+:class:`CameraReader` per enabled camera, each in its own process) → ``start_scheduler`` (APScheduler
+``BackgroundScheduler``: one job per camera every ``interval_s`` with ``coalesce``, ``max_instances=1``
+and a misfire grace; retention; heartbeat).
+
+One stop event ends everything: SIGTERM/SIGINT set it, :meth:`Agent.stop` shuts the scheduler down,
+kills the grabbers and closes the database within :data:`STOP_TIMEOUT_S`.
+
+Per camera tick: the reader's newest frame → retrieval (cached per camera in a ``ViewCache``,
+re-retrieved when the view changes or the last registration failed) → ``register_frame`` →
+``Store.add_registration`` → alarms. Pointmap inference is serialised on one lock (one ONNX Runtime
+session); everything else of one camera runs in that camera's job thread, so cameras never wait for
+each other except for the model. A database write failure raises ``store_failing`` (once writes work
+again the monitor and the store are reconciled) and never stops the daemon. A camera whose job keeps
+crashing is suspended with a growing cool-down (:class:`RestartLimit`) instead of spinning.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import hashlib
+import logging
+import os
+import signal
+import threading
+import time
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from edgeagent import __version__
+from edgeagent.config import CameraConfig, Config
+from edgeagent.errors import ConfigError, EdgeAgentError, StoreError
+from edgeagent.redact import redact
+
+__all__ = ["Agent", "AgentMetrics", "RestartLimit", "LockedSource", "STOP_TIMEOUT_S", "HEARTBEAT_S"]
+
+log = logging.getLogger(__name__)
+
+#: Seconds :meth:`Agent.stop` may take (systemd's TimeoutStopSec is larger).
+STOP_TIMEOUT_S = 10.0
+#: Seconds between heartbeats (camera_state rows, agent row, sd_notify STATUS/WATCHDOG).
+HEARTBEAT_S = 5.0
+#: Latency samples kept per stage for percentiles.
+LATENCY_SAMPLES = 2000
+
+
+class RestartLimit:
+    """At most ``max_restarts`` restarts per ``window_s`` seconds; past that, a cool-down that doubles
+    each time (``cooldown_s`` up to ``max_cooldown_s``), so a broken camera cannot spin. Pure: the caller
+    passes ``now`` (seconds, any monotonic clock)."""
+
+    def __init__(self, max_restarts: int = 5, window_s: float = 600.0, cooldown_s: float = 60.0, max_cooldown_s: float = 3600.0):
+        self.max_restarts = max_restarts
+        self.window_s = window_s
+        self.cooldown_s = cooldown_s
+        self.max_cooldown_s = max_cooldown_s
+        self._times: deque[float] = deque()
+        self._strikes = 0
+        self.suspended_until = 0.0
+
+    def failure(self, now: float) -> float:
+        """Record one failure; return how long (s) to stay suspended (0 = retry at the next tick)."""
+        self._times.append(now)
+        while self._times and self._times[0] < now - self.window_s:
+            self._times.popleft()
+        if len(self._times) <= self.max_restarts:
+            return 0.0
+        wait = min(self.max_cooldown_s, self.cooldown_s * 2.0**self._strikes)
+        self._strikes += 1
+        self._times.clear()
+        self.suspended_until = now + wait
+        return wait
+
+    def success(self) -> None:
+        """A clean run: the cool-down starts again from ``cooldown_s`` next time."""
+        self._strikes = 0
+
+    def suspended(self, now: float) -> bool:
+        return now < self.suspended_until
+
+
+class LockedSource:
+    """A pointmap source whose ``infer`` runs under one lock: one inference at a time, whichever camera."""
+
+    def __init__(self, source: Any, lock: threading.Lock | None = None):
+        self.source = source
+        self.lock = lock or threading.Lock()
+        self.name = getattr(source, "name", type(source).__name__)
+        self.wait_ms: deque[float] = deque(maxlen=LATENCY_SAMPLES)
+
+    def infer(self, frame_rgb: np.ndarray, survey_rgb: np.ndarray, *, survey_name: str | None = None) -> Any:
+        t0 = time.perf_counter()
+        with self.lock:
+            self.wait_ms.append(1e3 * (time.perf_counter() - t0))
+            return self.source.infer(frame_rgb, survey_rgb, survey_name=survey_name)
+
+    def __getattr__(self, item: str) -> Any:
+        return getattr(self.source, item)
+
+
+@dataclass
+class _CameraRun:
+    cfg: CameraConfig
+    reader: Any = None
+    last_index: int = -1
+    survey_names: list[str] = field(default_factory=list)
+    last_tick: float = 0.0  # monotonic, start of the last tick
+    ticks: int = 0
+    no_frame: int = 0  # ticks that found no new frame
+    missed: int = 0  # ticks APScheduler skipped (misfired or a previous tick still running)
+    crashes: int = 0
+    reader_restarts: int = 0
+    registrations: dict[str, int] = field(default_factory=lambda: {"ok": 0, "rejected": 0, "failed": 0})
+    limit: RestartLimit = field(default_factory=RestartLimit)
+    reader_limit: RestartLimit = field(default_factory=lambda: RestartLimit(max_restarts=3, window_s=3600.0))
+
+
+@dataclass
+class AgentMetrics:
+    """Counters and latency samples (ms, per stage) since start, for the soak bench and status."""
+
+    latencies_ms: dict[str, deque[float]] = field(default_factory=dict)
+    store_failures: int = 0
+    heartbeats: int = 0
+    watchdog_skipped: int = 0
+
+    def add(self, stage: str, ms: float) -> None:
+        self.latencies_ms.setdefault(stage, deque(maxlen=LATENCY_SAMPLES)).append(float(ms))
+
+    def percentiles(self) -> dict[str, dict[str, float]]:
+        """``{stage: {p50, p90, p99, max, n}}`` in milliseconds."""
+        out = {}
+        for stage, values in sorted(self.latencies_ms.items()):
+            a = np.asarray(values, dtype=np.float64)
+            if len(a):
+                p50, p90, p99 = np.percentile(a, [50, 90, 99])
+                out[stage] = {"p50": round(float(p50), 2), "p90": round(float(p90), 2), "p99": round(float(p99), 2),
+                              "max": round(float(a.max()), 2), "n": len(a)}
+        return out
+
+
+class Agent:
+    """The daemon. ``Agent(cfg).run()`` blocks until SIGTERM/SIGINT; tests use :meth:`initialise`,
+    :meth:`start` and :meth:`stop` directly.
+
+    ``notifier``: an :class:`edgeagent.sdnotify.Notifier` (default: from ``$NOTIFY_SOCKET``).
+    ``reader_factory(camera_cfg, capture_cfg)``: builds a camera reader (default :class:`CameraReader`).
+    """
+
+    def __init__(self, cfg: Config, *, notifier: Any = None, reader_factory: Callable[..., Any] | None = None):
+        self.cfg = cfg
+        self.stop_event = threading.Event()
+        self.metrics = AgentMetrics()
+        self.started_at = time.time()
+        self.bundle: Any = None
+        self.source: LockedSource | None = None
+        self.retriever: Any = None
+        self.view_cache: Any = None
+        self.store: Any = None
+        self.monitor: Any = None
+        self.scheduler: Any = None
+        self._notifier = notifier
+        self._reader_factory = reader_factory
+        self._cams: dict[str, _CameraRun] = {c.name: _CameraRun(c) for c in cfg.cameras}
+        self._monitor_lock = threading.Lock()
+        self._store_dirty = False
+        self._last_heartbeat = 0.0
+        self._watchdog_s: float | None = None
+        self._last_watchdog = 0.0
+        self._ready = False
+        self._stopped = False
+        self._in_tick: dict[str, bool] = {}
+        self._started_mono = time.monotonic()
+        self.config_hash = _config_hash(cfg)
+
+    # ------------------------------------------------------------------ init
+    def init_config(self) -> None:
+        """Check what the config alone cannot (the reference path is set, the state folder exists)."""
+        cfg = self.cfg
+        if not cfg.site.reference:
+            raise ConfigError(f"{cfg.source or 'config'}: site.reference: the daemon needs a reference bundle (make one with `edgeagent survey build`)")
+        if not cfg.cameras:
+            log.warning("no [[cameras]] configured: the daemon only keeps its heartbeat")
+        db = cfg.database_path
+        try:
+            db.parent.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise ConfigError(f"{cfg.source or 'config'}: storage: cannot create {db.parent}: {exc}") from None
+        if self._notifier is None:
+            from edgeagent.sdnotify import Notifier
+
+            self._notifier = Notifier()
+        from edgeagent.sdnotify import watchdog_interval_s
+
+        self._watchdog_s = watchdog_interval_s()
+
+    def init_reference(self) -> None:
+        """Load the reference bundle (SurveyError naming the path on any problem)."""
+        from edgeagent.survey.bundle import ReferenceBundle
+
+        t0 = time.perf_counter()
+        self.bundle = ReferenceBundle.load(Path(self.cfg.site.reference).expanduser())
+        log.info("reference bundle %s: %d survey images (%.1f s)", self.bundle.root, len(self.bundle.image_names), time.perf_counter() - t0)
+
+    def init_models(self) -> None:
+        """Load the pointmap source (``none`` -> None); a bad model fails start-up with ModelError."""
+        from edgeagent.pointmap.onnx_model import load_pointmap_source
+
+        source = load_pointmap_source(self.cfg.pointmap)
+        self.source = LockedSource(source) if source is not None else None
+        if self.source is not None:
+            log.info("pointmap source: %s", self.source.name)
+
+    def init_retrieval(self) -> None:
+        """Survey-image retrieval over the bundle, and the per-camera view cache."""
+        from edgeagent.retrieval.retriever import Retriever, ViewCache
+
+        r = self.cfg.retrieval
+        self.retriever = Retriever(self.bundle, top_k=r.top_k, rerank=r.rerank)
+        self.view_cache = ViewCache(self.retriever.matrix, self.retriever.names, r.reretrieve_below)
+
+    def init_database(self) -> None:
+        """Open (create, check, migrate) the database and record the cameras."""
+        from edgeagent.store.db import Store
+
+        self.store = Store.open(self.cfg.database_path)
+        for run in self._cams.values():
+            self.store.upsert_camera(run.cfg)
+            self.store.set_camera_state(run.cfg.name, "reconnecting" if run.cfg.enabled else "disabled", frames=0, rejected_frames=0)
+        log.info("database %s", self.cfg.database_path)
+
+    def init_alarms(self) -> None:
+        """The alarm monitor, resumed from the store's active alarms and baselines."""
+        from edgeagent.monitor import AlarmMonitor, reconcile
+
+        now = time.time()
+        self.monitor = AlarmMonitor.from_store(self.cfg.alarms, self.cfg.cameras, self.store, now)
+        reconcile(self.store, self.monitor, now)
+
+    def initialise(self) -> None:
+        """Every ``init_*`` in order, then ``READY=1`` (bundle, models and database are loaded)."""
+        self.init_config()
+        self.init_reference()
+        self.init_models()
+        self.init_retrieval()
+        self.init_database()
+        self.init_alarms()
+        self._ready = True
+        self._notifier.ready(self.status_line())
+
+    # ------------------------------------------------------------------ start
+    def start_readers(self) -> None:
+        """One reader per enabled camera (each streams in its own child process)."""
+        for run in self._cams.values():
+            if run.cfg.enabled:
+                run.reader = self._make_reader(run.cfg)
+                run.reader.start()
+
+    def _make_reader(self, cam: CameraConfig) -> Any:
+        if self._reader_factory is not None:
+            return self._reader_factory(cam, self.cfg.capture)
+        from edgeagent.capture.reader import CameraReader
+
+        return CameraReader(cam, self.cfg.capture)
+
+    def start_scheduler(self) -> None:
+        """APScheduler jobs: one per enabled camera, retention, heartbeat."""
+        from apscheduler.events import EVENT_JOB_MAX_INSTANCES, EVENT_JOB_MISSED
+        from apscheduler.executors.pool import ThreadPoolExecutor
+        from apscheduler.schedulers.background import BackgroundScheduler
+
+        cams = [r for r in self._cams.values() if r.cfg.enabled]
+        sched = BackgroundScheduler(executors={"default": ThreadPoolExecutor(max_workers=len(cams) + 3)}, timezone="UTC")
+        start = time.time()
+        for i, run in enumerate(cams):
+            interval = run.cfg.interval_s
+            sched.add_job(
+                self._camera_job,
+                "interval",
+                args=(run.cfg.name,),
+                id=f"camera:{run.cfg.name}",
+                seconds=interval,
+                coalesce=True,
+                max_instances=1,
+                misfire_grace_time=max(1, int(interval)),
+                # First tick soon (staggered), not one whole interval after start.
+                next_run_time=_utc(start + 2.0 + 0.5 * i),
+            )
+        sched.add_job(self._retention_job, "interval", id="retention", seconds=self.cfg.storage.retention_interval_s,
+                      coalesce=True, max_instances=1, misfire_grace_time=60, next_run_time=_utc(start + 30.0))
+        sched.add_job(self._heartbeat_job, "interval", id="heartbeat", seconds=HEARTBEAT_S,
+                      coalesce=True, max_instances=1, misfire_grace_time=int(HEARTBEAT_S), next_run_time=_utc(start + 0.5))
+        sched.add_listener(self._on_missed, EVENT_JOB_MISSED | EVENT_JOB_MAX_INSTANCES)
+        # A skipped tick is counted (camera_counters, soak bench), not logged each time.
+        logging.getLogger("apscheduler").setLevel(logging.ERROR)
+        sched.start()
+        self.scheduler = sched
+
+    def start(self) -> None:
+        """Readers, then the scheduler (call :meth:`initialise` first)."""
+        if not self._ready:
+            raise EdgeAgentError("Agent.start(): call initialise() first")
+        self._started_mono = time.monotonic()
+        self.start_readers()
+        self.start_scheduler()
+        log.info("started: %s", self.status_line())
+
+    def run(self) -> int:
+        """Initialise, start, and block until SIGTERM/SIGINT (or :attr:`stop_event`); then stop. Returns 0."""
+        previous = {}
+        if threading.current_thread() is threading.main_thread():
+            for sig in (signal.SIGTERM, signal.SIGINT):
+                previous[sig] = signal.signal(sig, self._on_signal)
+        try:
+            self.initialise()
+            self.start()
+            while not self.stop_event.wait(1.0):
+                pass
+        finally:
+            self.stop()
+            for sig, handler in previous.items():
+                signal.signal(sig, handler)
+        return 0
+
+    def _on_signal(self, signum: int, _frame: Any) -> None:
+        log.info("received %s: stopping", signal.Signals(signum).name)
+        self.stop_event.set()
+
+    # ------------------------------------------------------------------ stop
+    def stop(self, timeout: float = STOP_TIMEOUT_S) -> None:
+        """Stop everything within ``timeout`` seconds: scheduler, readers, database. Idempotent."""
+        if self._stopped:
+            return
+        self._stopped = True
+        deadline = time.monotonic() + timeout
+        self.stop_event.set()
+        if self._notifier is not None:
+            self._notifier.stopping("stopping")
+        if self.scheduler is not None:
+            with contextlib.suppress(Exception):
+                self.scheduler.shutdown(wait=False)
+        for run in self._cams.values():
+            if run.reader is not None:
+                run.reader.stop(timeout=max(0.5, min(3.0, deadline - time.monotonic())))
+        # A tick may be inside registration; it checks the stop event before writing. Give it a moment.
+        while time.monotonic() < deadline - 2.0 and self._jobs_running():
+            time.sleep(0.1)
+        if self.store is not None:
+            try:
+                self._beat_store(time.time(), "stopped")
+            except StoreError as exc:
+                log.warning("final heartbeat not saved: %s", exc)
+            with contextlib.suppress(Exception):
+                self.store.close()
+        log.info("stopped")
+
+    def _jobs_running(self) -> bool:
+        return any(self._in_tick.values())
+
+    # ------------------------------------------------------------------ jobs
+    def _on_missed(self, event: Any) -> None:
+        job_id = getattr(event, "job_id", "")
+        if job_id.startswith("camera:"):
+            run = self._cams.get(job_id.split(":", 1)[1])
+            if run is not None:
+                run.missed += 1
+
+    def _camera_job(self, name: str) -> None:
+        run = self._cams[name]
+        now = time.monotonic()
+        if self.stop_event.is_set() or run.limit.suspended(now):
+            return
+        run.last_tick = now
+        self._in_tick[name] = True
+        try:
+            self.process_tick(name)
+            run.limit.success()
+        except Exception as exc:  # noqa: BLE001 - one camera's bug must not stop the others
+            run.crashes += 1
+            wait = run.limit.failure(time.monotonic())
+            log.error("camera %s: tick failed: %s%s", name, redact(f"{type(exc).__name__}: {exc}"),
+                      f"; suspended for {wait:.0f} s (too many failures)" if wait else "", exc_info=True)
+        finally:
+            self._in_tick[name] = False
+
+    def process_tick(self, name: str) -> int | None:
+        """One registration of camera ``name`` from its newest frame; returns the registration id (or None).
+
+        Called by the camera's job; public so that tests and the pipeline bench can drive it directly.
+        """
+        from edgeagent.registration import register_frame
+
+        run = self._cams[name]
+        run.ticks += 1
+        frame = run.reader.latest() if run.reader is not None else None
+        if frame is None or frame.index == run.last_index:
+            run.no_frame += 1
+            return None
+        run.last_index = frame.index
+        timings: dict[str, float] = {}
+        t_all = time.perf_counter()
+        t0 = t_all
+        desc = self.retriever.describe(frame.rgb)
+        decision = self.view_cache.check(name, desc)
+        if decision.retrieve or not run.survey_names:
+            cands = self.retriever.query(frame.rgb, desc)
+            run.survey_names = [c.name for c in cands]
+            if run.survey_names:
+                self.view_cache.choose(name, run.survey_names[0], desc)
+            if decision.view_changed:
+                log.info("camera %s: view changed, now matched to %s", name, run.survey_names[:1])
+        timings["retrieval"] = 1e3 * (time.perf_counter() - t0)
+        if self.stop_event.is_set():
+            return None
+        t0 = time.perf_counter()
+        result = register_frame(frame.rgb, self.bundle, run.survey_names, self.cfg, self.source)
+        timings["registration"] = 1e3 * (time.perf_counter() - t0)
+        if not result.ok:
+            # A failure with the cached survey image may mean the view moved: choose again next time.
+            self.view_cache.forget(name)
+            run.survey_names = []
+        run.registrations[result.status] = run.registrations.get(result.status, 0) + 1
+        merged = {**result.timings_ms, **timings, "frame_age": 1e3 * max(0.0, time.time() - frame.captured_at)}
+        if self.stop_event.is_set():
+            return None
+        t0 = time.perf_counter()
+        rid = self._store_write(lambda: self.store.add_registration(name, dataclasses.replace(result, timings_ms=merged), time=frame.captured_at))
+        merged["store"] = 1e3 * (time.perf_counter() - t0)
+        merged["total"] = 1e3 * (time.perf_counter() - t_all)
+        for stage, ms in merged.items():
+            self.metrics.add(stage, ms)
+        with self._monitor_lock:
+            events = self.monitor.observe_registration(name, result, time.time())
+        self._write_events(events)
+        log.info("camera %s: registration %s%s (%d inliers, %.0f ms)", name, result.status,
+                 f" ({redact(result.reason)})" if result.reason else "", result.n_inliers or 0, merged["total"])
+        return rid
+
+    def _store_write(self, write: Callable[[], Any], *, data: bool = True) -> Any:
+        """Run one store write; a StoreError feeds ``store_failing`` and returns None instead of raising.
+
+        ``data``: a write of pipeline data (registration, alarm, retention) whose success also counts as
+        "the store works" for the alarm; heartbeat writes (in-place row updates that can succeed on a
+        full disk) only report failures.
+        """
+        from edgeagent.monitor import reconcile
+
+        try:
+            value = write()
+        except StoreError as exc:
+            self.metrics.store_failures += 1
+            self._store_dirty = True
+            log.error("%s", exc)
+            with self._monitor_lock:
+                events = self.monitor.observe_store(False, time.time(), str(exc))
+            self._write_events(events, quiet=True)
+            return None
+        if not data:
+            return value
+        with self._monitor_lock:
+            events = self.monitor.observe_store(True, time.time())
+        self._write_events(events, quiet=True)
+        if self._store_dirty:
+            try:
+                with self._monitor_lock:
+                    raised, cleared = reconcile(self.store, self.monitor, time.time())
+                self._store_dirty = False
+                log.info("database writes work again; alarms re-aligned (%d raised, %d cleared)", raised, cleared)
+            except StoreError as exc:
+                log.warning("re-aligning alarms after a database outage failed: %s", exc)
+        return value
+
+    def _write_events(self, events: list[Any], *, quiet: bool = False) -> None:
+        from edgeagent.monitor import AlarmEvent, write_events
+
+        if not events:
+            return
+        for ev in events:
+            if isinstance(ev, AlarmEvent):
+                level = logging.WARNING if ev.action == "raise" else logging.INFO
+                log.log(level, "alarm %s %s%s: %s", ev.action, ev.kind, f" [{ev.camera}]" if ev.camera else "", ev.message)
+        try:
+            write_events(self.store, events)
+        except StoreError as exc:
+            # The monitor holds the truth; reconcile() writes it once the database works again.
+            self._store_dirty = True
+            if not quiet:
+                self.metrics.store_failures += 1
+                with self._monitor_lock:
+                    more = self.monitor.observe_store(False, time.time(), str(exc))
+                with contextlib.suppress(StoreError):
+                    write_events(self.store, more)
+
+    def _retention_job(self) -> None:
+        if self.stop_event.is_set():
+            return
+        st = self.cfg.storage
+        t0 = time.perf_counter()
+        report = self._store_write(lambda: self.store.apply_retention(st.keep_clouds, st.keep_days))
+        if report is not None:
+            with contextlib.suppress(StoreError):
+                self.store.checkpoint("PASSIVE")
+            self.metrics.add("retention", 1e3 * (time.perf_counter() - t0))
+
+    def _heartbeat_job(self) -> None:
+        from edgeagent.monitor import StreamObservation
+
+        if self.stop_event.is_set():
+            return
+        now = time.time()
+        mono = time.monotonic()
+        events: list[Any] = []
+        for name, run in self._cams.items():
+            if not run.cfg.enabled or run.reader is None:
+                continue
+            self._supervise_reader(run, mono)
+            s = run.reader.stats()
+            self._store_write(lambda s=s: self.store.save_camera_stats(s), data=False)
+            obs = StreamObservation.from_stats(s)
+            with self._monitor_lock:
+                events += self.monitor.observe_stream(name, obs, now)
+        self._write_events(events)
+        status = self.status_line()
+        self._store_write(lambda: self._beat_store(now, status), data=False)
+        self.metrics.heartbeats += 1
+        self._last_heartbeat = mono
+        self._notifier.status(status)
+        problem = self.progress_problem(mono)
+        if problem is None:
+            self._notifier.watchdog()
+        else:
+            self.metrics.watchdog_skipped += 1
+            log.warning("not sending WATCHDOG=1: %s", problem)
+
+    def _beat_store(self, now: float, status: str) -> None:
+        self.store.beat(os.getpid(), __version__, self.config_hash, self.cfg.site.name, status, time=now)
+
+    def _supervise_reader(self, run: _CameraRun, mono: float) -> None:
+        """Restart a reader whose supervisor died, within its restart limit."""
+        if run.reader.alive or self.stop_event.is_set() or run.reader_limit.suspended(mono):
+            return
+        wait = run.reader_limit.failure(mono)
+        if wait:
+            log.error("camera %s: reader keeps dying; next restart in %.0f s", run.cfg.name, wait)
+            return
+        log.warning("camera %s: reader died; restarting it", run.cfg.name)
+        run.reader_restarts += 1
+        with contextlib.suppress(Exception):
+            run.reader.stop(timeout=1.0)
+        run.reader = self._make_reader(run.cfg)
+        run.reader.start()
+
+    # ------------------------------------------------------------------ health
+    def progress_problem(self, mono: float | None = None) -> str | None:
+        """Why the daemon is *not* making progress (None when it is): the watchdog rule.
+
+        Progress means: the scheduler runs (this is called from its heartbeat job), every enabled camera's
+        job started a tick recently (within ``max(5 * interval_s, 120 s)``) unless it is suspended, and
+        every reader showed a sign of life (a frame or a finished connection attempt) within the longest
+        a healthy reader can be silent (open timeout + read timeout + the backoff cap + 30 s).
+        """
+        mono = time.monotonic() if mono is None else mono
+        cap = self.cfg.capture
+        reader_bound = cap.open_timeout_s + cap.read_timeout_s + cap.backoff_max_s + 30.0
+        started = self._started_mono
+        for name, run in self._cams.items():
+            if not run.cfg.enabled:
+                continue
+            tick_bound = max(5 * run.cfg.interval_s, 120.0)
+            last = run.last_tick or started
+            if mono - last > tick_bound and not run.limit.suspended(mono):
+                return f"camera {name}: no tick for {mono - last:.0f} s (bound {tick_bound:.0f} s)"
+            if run.reader is not None and mono - max(run.reader.last_progress, started) > reader_bound:
+                return f"camera {name}: reader silent for {mono - run.reader.last_progress:.0f} s (bound {reader_bound:.0f} s)"
+        return None
+
+    def status_line(self) -> str:
+        """One-line summary (systemd STATUS=, the agent row): cameras by state, registrations, alarms."""
+        states: dict[str, int] = {}
+        for run in self._cams.values():
+            if not run.cfg.enabled:
+                st = "disabled"
+            elif run.reader is None:
+                st = "starting"
+            else:
+                st = run.reader.stats().state
+            states[st] = states.get(st, 0) + 1
+        regs = {k: sum(r.registrations.get(k, 0) for r in self._cams.values()) for k in ("ok", "rejected", "failed")}
+        active = len(self.monitor.active()) if self.monitor is not None else 0
+        cams = ", ".join(f"{n} {s}" for s, n in sorted(states.items())) or "no cameras"
+        return (f"{len(self._cams)} cameras ({cams}); registrations {regs['ok']} ok, {regs['rejected']} rejected, "
+                f"{regs['failed']} failed; {active} alarm(s) active")
+
+    def camera_counters(self) -> dict[str, dict[str, Any]]:
+        """Per camera: ticks, no-frame ticks, missed ticks, crashes, reader restarts, registrations."""
+        return {
+            name: {"ticks": r.ticks, "no_frame": r.no_frame, "missed": r.missed, "crashes": r.crashes,
+                   "reader_restarts": r.reader_restarts, "registrations": dict(r.registrations)}
+            for name, r in self._cams.items()
+        }
+
+    def reader(self, name: str) -> Any:
+        """The camera's current reader (None when disabled or not started)."""
+        return self._cams[name].reader
+
+
+def _utc(t: float) -> Any:
+    from datetime import UTC, datetime
+
+    return datetime.fromtimestamp(t, tz=UTC)
+
+
+def _config_hash(cfg: Config) -> str:
+    if cfg.source and Path(cfg.source).is_file():
+        data = Path(cfg.source).read_bytes()
+    else:
+        data = redact(repr(cfg)).encode()
+    return hashlib.sha256(data).hexdigest()[:16]
