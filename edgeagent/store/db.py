@@ -868,7 +868,10 @@ class Store:
         return [r["integrity_check"] for r in self._read("PRAGMA integrity_check")]
 
     def query(self, sql: str, params: Sequence[Any] = ()) -> list[dict[str, Any]]:
-        """Run a read-only SQL query and return its rows as dicts (for status, export, tests)."""
+        """Run a SELECT / WITH / PRAGMA statement and return its rows as dicts (status, export, tests).
+
+        Data changes go through the Store methods; the fault tests use ``PRAGMA max_page_count`` here to
+        simulate a full disk on this connection."""
         if not sql.lstrip().upper().startswith(("SELECT", "WITH", "PRAGMA")):
             raise StoreError(f"{self.path}: query() runs SELECT statements only; writes go through Store methods")
         return self._read(sql, params)
