@@ -37,7 +37,6 @@ __all__ = [
     "StoredCloud",
     "Snapshot",
     "StoreReader",
-    "open_reader",
     "pose_drift",
     "crane_geometry_from_config",
     "acknowledge_alarm",
@@ -557,11 +556,6 @@ class StoreReader:
                     raise StoreError(f"{self.path}: cloud of registration {row['registration_id']}: {exc}") from None
                 out.append(StoredCloud(row["registration_id"], row["camera"], row["time"], xyz, rgb))
         return out
-
-
-def open_reader(path: str | Path, **kwargs: object) -> StoreReader:
-    """Open ``path`` read-only; :class:`StoreError` names the path when it is missing or not a database."""
-    return StoreReader(path, **kwargs)  # type: ignore[arg-type]
 
 
 def acknowledge_alarm(path: str | Path, alarm_id: int, when: float | None = None) -> bool:

@@ -30,8 +30,10 @@ from textual.containers import Vertical
 from textual.message import Message
 from textual.reactive import reactive
 from textual.widgets import DataTable, Footer, Label, Static
+from textual.worker import Worker, WorkerState
 
 from edgeagent.errors import EdgeAgentError
+from edgeagent.redact import redact
 from edgeagent.store.read import Snapshot, StoreReader, acknowledge_alarm, crane_geometry_from_config
 from edgeagent.tui.components import AlarmTable, CameraDetail, CameraTable, StatusHeader
 
@@ -128,7 +130,7 @@ class DashboardApp(App[None]):
 
     # ------------------------------------------------------------------------------------------ polling
 
-    @work(thread=True, exclusive=True, group="poll")
+    @work(thread=True, exclusive=True, group="poll", exit_on_error=False)
     def poll(self) -> None:
         """Read one snapshot in a thread and post it; skip this tick if the last poll still runs."""
         if not self._poll_lock.acquire(blocking=False):
@@ -138,12 +140,18 @@ class DashboardApp(App[None]):
                 self._reader = StoreReader(self.db_path, clock=self.clock, crane_geometry=crane_geometry_from_config(self.cfg))
             self.post_message(SnapshotReady(self._reader.snapshot()))
         except EdgeAgentError as exc:
-            if self._reader is not None:
-                self._reader.close()
-                self._reader = None
+            self._drop_reader()
             self.post_message(PollFailed(str(exc)))
+        except BaseException:
+            self._drop_reader()  # reopen on the next tick; on_worker_state_changed reports the error
+            raise
         finally:
             self._poll_lock.release()
+
+    def _drop_reader(self) -> None:
+        if self._reader is not None:
+            self._reader.close()
+            self._reader = None
 
     def on_snapshot_ready(self, message: SnapshotReady) -> None:
         self.poll_error = None
@@ -193,7 +201,7 @@ class DashboardApp(App[None]):
         self._say("exporting the latest site cloud …")
         self._export()
 
-    @work(thread=True, exclusive=True, group="export")
+    @work(thread=True, exclusive=True, group="export", exit_on_error=False)
     def _export(self) -> None:
         from edgeagent.export import default_export_path, export_site_cloud
 
@@ -217,7 +225,7 @@ class DashboardApp(App[None]):
             return
         self._acknowledge(alarm.id, alarm.kind)
 
-    @work(thread=True, group="acknowledge")
+    @work(thread=True, group="acknowledge", exit_on_error=False)
     def _acknowledge(self, alarm_id: int, kind: str) -> None:
         try:
             ok = acknowledge_alarm(self.db_path, alarm_id, when=self.clock())
@@ -226,6 +234,18 @@ class DashboardApp(App[None]):
             return
         text = f"acknowledged alarm {alarm_id} ({kind})" if ok else f"alarm {alarm_id} no longer exists"
         self.post_message(ActionDone("acknowledge", text))
+
+    def on_worker_state_changed(self, event: Worker.StateChanged) -> None:
+        """The one handler for unexpected worker failures: say so and keep the dashboard running."""
+        if event.state != WorkerState.ERROR:
+            return
+        err = event.worker.error
+        text = redact(f"{event.worker.name} failed: {type(err).__name__}: {err}")
+        if event.worker.group == "poll":
+            self.poll_error = text
+            self.query_one(StatusHeader).show_message(text, error=True)
+        self._say(text, error=True)
+        self.notify(text, severity="error", timeout=8)
 
     def on_action_done(self, message: ActionDone) -> None:
         """The one handler for the results (and failures) of the action workers."""

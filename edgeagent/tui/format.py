@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import time
 
+from edgeagent.redact import redact
 from edgeagent.store.read import CameraRow
 
 __all__ = ["age", "duration", "num", "metres", "degrees", "clock_utc", "dash", "CAMERA_COLUMNS", "camera_cells", "detail_lines"]
@@ -99,7 +100,7 @@ def detail_lines(c: CameraRow) -> list[str]:
     lines = [f"{c.name} ({c.mount}) · stream {c.state or dash} · {num(c.fps, '{:.1f}')} fps · "
              f"last frame {age(c.last_frame_age_s)} ago · {c.reconnects} reconnects"]
     if c.last_error:
-        lines.append(f"last stream error: {c.last_error}")
+        lines.append(f"last stream error: {redact(c.last_error)}")
     if c.reg_status is None:
         lines.append("no registration yet")
         return lines

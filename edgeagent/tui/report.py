@@ -11,6 +11,7 @@ from collections.abc import Callable
 from dataclasses import asdict
 from typing import Any
 
+from edgeagent.redact import redact
 from edgeagent.store.read import Snapshot, StoreReader, crane_geometry_from_config
 from edgeagent.tui.format import CAMERA_COLUMNS, age, camera_cells, clock_utc, duration
 
@@ -68,4 +69,4 @@ def status_text(snap: Snapshot, site_name: str = "") -> str:
         ack = " (acknowledged)" if al.acknowledged is not None else ""
         lines.append(f"  [{al.severity}] {al.camera or '(agent)'} {al.kind}, {age(snap.now - al.raised)} ago: "
                      f"{al.message}{ack}")
-    return "\n".join(lines)
+    return redact("\n".join(lines))

@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
+import contextlib
 import sqlite3
 import threading
 
 import numpy as np
 import pytest
+from textual.worker import WorkerFailed
 
 from edgeagent.config import load_config
 from edgeagent.export import read_ply
@@ -39,7 +41,9 @@ def make_app(tmp_path, **sample_kw) -> DashboardApp:
 
 
 async def settle(app, pilot) -> None:
-    await app.workers.wait_for_complete()
+    # A failed worker is reported by the app (on_worker_state_changed); the test checks what it shows.
+    with contextlib.suppress(WorkerFailed):
+        await app.workers.wait_for_complete()
     await pilot.pause()
 
 
@@ -219,3 +223,19 @@ def test_dashboard_command_rejects_bad_input(tmp_path, capsys):
     assert "--refresh must be a positive number of seconds, got 0.0" in capsys.readouterr().err
     assert main(["dashboard", "--config", str(tmp_path / "missing.toml")]) == 2
     assert "missing.toml: config file not found" in capsys.readouterr().err
+
+
+async def test_an_unexpected_poll_failure_is_shown_not_fatal(tmp_path):
+    app = make_app(tmp_path)
+    with sqlite3.connect(app.db_path) as con:  # a corrupt value the reader cannot turn into a number
+        con.execute("UPDATE registrations SET centre_x = 'abc' WHERE camera = 'crane-north'")
+    async with app.run_test(size=SIZE) as pilot:
+        await settle(app, pilot)
+        assert app.is_running
+        header = app.query_one(StatusHeader)
+        assert header.has_class("-error") and "poll failed: ValueError" in text_of(header)
+        with sqlite3.connect(app.db_path) as con:
+            con.execute("UPDATE registrations SET centre_x = 10.0 WHERE camera = 'crane-north'")
+        await pilot.press("r")
+        await settle(app, pilot)
+        assert header.has_class("-running") and app.query_one(CameraTable).row_count == 3

@@ -7,6 +7,7 @@ import time
 from rich.text import Text
 from textual.widgets import DataTable
 
+from edgeagent.redact import redact
 from edgeagent.store.read import AlarmRow
 from edgeagent.tui.format import age
 
@@ -55,7 +56,7 @@ class AlarmTable(DataTable):
             cls = a.severity if (a.active and a.acknowledged is None) else "inactive"
             style = self.get_component_rich_style(f"alarm-table--{cls}", partial=True)
             values = (time.strftime("%Y-%m-%d %H:%M:%S", time.gmtime(a.raised)), age(now - a.raised), a.severity,
-                      a.camera or "(agent)", a.kind, alarm_state(a), a.message)
+                      a.camera or "(agent)", a.kind, alarm_state(a), redact(a.message))
             self.add_row(*(Text(v, style=style) for v in values), key=str(a.id))
         self._rows = alarms
         if keep is not None:

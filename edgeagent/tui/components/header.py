@@ -46,6 +46,8 @@ class StatusHeader(Static):
             self._set_state("stopped")
             state = Text.assemble(("○ agent NOT RUNNING", "bold"), f" · {a.summary.removeprefix('not running: ')}")
         version = a.version or __version__
+        if a.version and a.version != __version__:
+            version += f" (dashboard {__version__})"
         n_active = len(snap.active_alarms)
         second = (
             f" edgeagent {version} · {len(snap.cameras)} cameras · {snap.registrations_total} registrations · "
