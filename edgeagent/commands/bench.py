@@ -12,7 +12,7 @@ import importlib
 HELP = "benchmarks that print figures: registration (the paper's Table 1), retrieval, pointmap, sim, survey, pipeline, soak"
 
 #: Benchmark names, each a module in edgeagent/bench/.
-BENCHES = ("registration", "retrieval", "pointmap", "sim", "survey", "pipeline", "soak")
+BENCHES = ("registration", "retrieval", "pointmap", "sim", "survey", "store", "pipeline", "soak")
 
 
 def configure(p: argparse.ArgumentParser) -> None:
