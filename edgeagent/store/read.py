@@ -15,6 +15,7 @@ in the pipeline (checked by ``tests/tui/test_imports.py``).
 from __future__ import annotations
 
 import json
+import os
 import sqlite3
 import time
 from collections.abc import Callable, Iterator, Sequence
@@ -197,7 +198,12 @@ def _connect_ro(path: Path) -> sqlite3.Connection:
         con.execute("PRAGMA query_only = ON")
         con.execute("SELECT 1 FROM sqlite_master LIMIT 1").fetchall()
     except sqlite3.Error as exc:
-        raise StoreError(f"{path}: cannot open the database read-only: {exc}") from None
+        hint = ""
+        if "unable to open" in str(exc) and not os.access(path.parent, os.W_OK):
+            # A WAL reader needs the -shm file; it cannot create it in a folder it may not write.
+            hint = (f" (a reader needs {path.name}-shm, which it cannot create in {path.parent}: run as the "
+                    "service user, or while the daemon runs)")
+        raise StoreError(f"{path}: cannot open the database read-only: {exc}{hint}") from None
     return con
 
 
