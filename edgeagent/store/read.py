@@ -8,8 +8,9 @@ the writer and are never blocked by it).
 Times are UNIX seconds (UTC); ages are seconds before the ``now`` the caller passes (the dashboard injects
 its clock so that its tests are deterministic). Coordinates are in the site frame (metres, z up).
 
-This module imports only the standard library and numpy: the dashboard depends on it and must never pull
-in the pipeline (checked by ``tests/tui/test_imports.py``).
+This module imports only the standard library, numpy and the monitor's pure rules (for drift, so that the
+dashboard shows what the alarm counts): the dashboard depends on it and must never pull in the pipeline
+(checked by ``tests/tui/test_imports.py``).
 """
 
 from __future__ import annotations
@@ -26,6 +27,7 @@ from pathlib import Path
 import numpy as np
 
 from edgeagent.errors import StoreError
+from edgeagent.monitor.rules import pose_deviation, to_crane_reference
 from edgeagent.store.blobs import decode_cloud
 
 __all__ = [
@@ -230,10 +232,6 @@ def _angle_deg(r_a: np.ndarray, r_b: np.ndarray) -> float:
     return float(np.degrees(np.arccos(np.clip(c, -1.0, 1.0))))
 
 
-def _yaw_rad(r: np.ndarray) -> float:
-    return float(np.arctan2(r[1, 2], r[0, 2]))  # azimuth of the optical axis (third column)
-
-
 def pose_drift(
     mount: str,
     centre: tuple[float, float, float] | None,
@@ -242,29 +240,28 @@ def pose_drift(
     base_rotation: np.ndarray | None,
     crane: tuple[float, float, float] | None = None,
 ) -> tuple[float | None, float | None]:
-    """How far a camera pose moved from its baseline: ``(metres, degrees)``, site frame.
+    """How far a camera pose moved from its baseline: ``(metres, degrees)``, site frame, by the same
+    rule as the ``pose_drift`` alarm (:func:`edgeagent.monitor.rules.pose_deviation`).
 
-    ``fixed``: centre distance and full rotation angle. ``ptz``: centre distance only (rotation is a
-    view change, so degrees is None). ``crane`` with ``crane = (mast_x, mast_y, jib_radius_m)``: the
-    distance from the slewing circle (radial and vertical) and the rotation left after undoing the slew
-    (yaw about the site's z axis); without the geometry, as ``fixed``.
+    ``fixed``: centre distance and rotation angle. ``ptz``: centre distance only (degrees None: rotation
+    is a view change). ``crane`` with ``crane = (mast_x, mast_y, jib_radius_m)``: the distance from the
+    slewing circle and the rotation left after undoing the slew; without the geometry, as ``fixed``.
     """
-    drift_m = drift_deg = None
-    if centre is not None and base_centre is not None:
-        c, c0 = np.asarray(centre, np.float64), np.asarray(base_centre, np.float64)
-        if mount == "crane" and crane is not None:
-            radial = float(np.hypot(c[0] - crane[0], c[1] - crane[1])) - crane[2]
-            drift_m = float(np.hypot(radial, c[2] - c0[2]))
-        else:
-            drift_m = float(np.linalg.norm(c - c0))
-    if rotation is not None and base_rotation is not None and mount != "ptz":
-        r0 = base_rotation
-        if mount == "crane" and crane is not None:
-            a = _yaw_rad(rotation) - _yaw_rad(base_rotation)
-            rz = np.array([[np.cos(a), -np.sin(a), 0.0], [np.sin(a), np.cos(a), 0.0], [0.0, 0.0, 1.0]])
-            r0 = rz @ base_rotation
-        drift_deg = _angle_deg(r0, rotation)
-    return drift_m, drift_deg
+    if centre is None or base_centre is None:
+        return None, None
+    has_rotation = rotation is not None and base_rotation is not None
+    r = np.asarray(rotation if has_rotation else np.eye(3), np.float64)
+    r0 = np.asarray(base_rotation if has_rotation else np.eye(3), np.float64)
+    c, c0 = np.asarray(centre, np.float64), np.asarray(base_centre, np.float64)
+    if mount == "crane" and crane is not None:
+        mast = crane[:2]
+        # The monitor keeps crane baselines at azimuth 0 around the mast; a first-registration fallback
+        # is brought there too (idempotent for a stored baseline).
+        c0, r0 = to_crane_reference(c0, r0, mast)
+        dev = pose_deviation("crane", c, r, c0, r0, mast, crane[2])
+    else:
+        dev = pose_deviation("ptz" if mount == "ptz" else "fixed", c, r, c0, r0)
+    return dev.distance_m, (dev.angle_deg if has_rotation else None)
 
 
 def crane_geometry_from_config(cfg: object) -> dict[str, tuple[float, float, float]]:

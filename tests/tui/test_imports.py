@@ -10,7 +10,7 @@ import sys
 import pytest
 
 PIPELINE = ("edgeagent.registration", "edgeagent.pointmap", "edgeagent.capture", "edgeagent.agent",
-            "edgeagent.survey", "edgeagent.retrieval", "edgeagent.monitor")
+            "edgeagent.survey", "edgeagent.retrieval")
 HEAVY = ("open3d", "pycolmap", "onnxruntime", "cv2", "laspy")
 
 

@@ -143,6 +143,9 @@ def test_pose_drift_by_mount():
     # Off the circle by 0.4 m radially (and 0.3 m down): hypot.
     m, _ = pose_drift("crane", (0.0, 12.4, 29.7), r, (12.0, 0.0, 30.0), base_r, crane)
     assert m == pytest.approx(0.5)
+    # Twisted 10 degrees on the jib without slewing: that rotation counts.
+    m, d = pose_drift("crane", (12.0, 0.0, 30.0), _yawed(10.0) @ base_r, (12.0, 0.0, 30.0), base_r, crane)
+    assert m == pytest.approx(0.0, abs=1e-9) and d == pytest.approx(10.0)
     # The same poses on a fixed mount: the whole move and the whole rotation.
     m, d = pose_drift("fixed", (0.0, 12.0, 29.7), r, (12.0, 0.0, 30.0), base_r)
     assert m == pytest.approx(np.sqrt(12**2 + 12**2 + 0.09)) and d == pytest.approx(90.0)
