@@ -10,8 +10,8 @@ that see the frame's area only as a small part of a much larger footprint. Posit
 images scoring at least 80 % of the frame's best; ``recall_at_k`` is the fraction of frames with a
 positive in the top k, ``recall_at_k_best`` the strict "the best-scoring image is in the top k".
 
-Real photos (``--lund DIR``, a folder of overlapping photos): a pycolmap reconstruction (cached under
-``--work``) gives the tie points; each image in turn is the query against all others, the codebook
+Real photos (``--lund DIR``, a folder of overlapping photos): pycolmap SIFT matching with two-view
+verification (cached under ``--work``) gives the tie points each pair shares; each image in turn is the query against all others, the codebook
 trained on the others only (leave-one-out), and its best match is the image sharing the most tie points.
 The same protocol is run for pycolmap's ``VisualIndex`` (vocabulary tree) for comparison.
 
@@ -38,8 +38,7 @@ __all__ = [
     "recall_at_k",
     "overlap_fractions",
     "backproject_depth",
-    "lund_reconstruction",
-    "shared_tie_points",
+    "lund_matches",
     "bench_lund",
     "bench_sim",
     "bench_timing",
@@ -125,46 +124,44 @@ def overlap_fractions(
 # -- real photos (lund) -------------------------------------------------------------------------------
 
 
-def lund_reconstruction(images: Path, work: Path):
-    """pycolmap SfM of ``images`` cached in ``work`` (database.db, sparse/); returns the largest model."""
+def lund_matches(images: Path, work: Path) -> tuple[list[str], np.ndarray]:
+    """Names (sorted) and the (n, n) matrix of verified tie points shared by each pair of photos.
+
+    pycolmap SIFT (4000 per image) + exhaustive matching + two-view geometric verification, cached in
+    ``work/database.db``. A pair's count is its number of inlier matches: the tie points the pair
+    would contribute to an SfM model. (Incremental mapping of this set was tried and stalled for minutes
+    in pycolmap's structure-less fallback on the shared 2-core box; the verified matches are the same
+    evidence without the mapper.)
+    """
     import pycolmap
 
-    work.mkdir(parents=True, exist_ok=True)
-    sparse = work / "sparse"
-    if (sparse / "images.bin").is_file():
-        return pycolmap.Reconstruction(str(sparse))
-    db = work / "database.db"
-    if db.exists():
-        db.unlink()
-    _say(f"lund: SIFT + exhaustive matching + incremental mapping of {images} (cached in {work}) ...")
-    t = time.perf_counter()
     pycolmap.logging.minloglevel = 2  # glog INFO lines would drown the progress output
-    opts = pycolmap.FeatureExtractionOptions()
-    opts.sift.max_num_features = 4000
-    opts.num_threads = 2
-    pycolmap.extract_features(str(db), str(images), extraction_options=opts, device=pycolmap.Device.cpu)
-    pycolmap.match_exhaustive(str(db), device=pycolmap.Device.cpu)
-    tmp = work / "sparse_tmp"
-    tmp.mkdir(exist_ok=True)
-    recs = pycolmap.incremental_mapping(str(db), str(images), str(tmp))
-    if not recs:
-        raise RuntimeError(f"{images}: pycolmap reconstructed no model")
-    best = max(recs.values(), key=lambda r: r.num_reg_images())
-    sparse.mkdir(exist_ok=True)
-    best.write_binary(str(sparse))
-    _say(f"lund: {best.num_reg_images()} images, {best.num_points3D()} points in {time.perf_counter() - t:.0f} s")
-    return best
-
-
-def shared_tie_points(rec) -> tuple[list[str], np.ndarray]:
-    """Names (sorted) and the (n, n) matrix of 3D points each pair of registered images shares."""
-    ims = sorted((rec.image(i) for i in rec.reg_image_ids()), key=lambda im: im.name)
-    sets = [{p.point3D_id for p in im.points2D if p.has_point3D()} for im in ims]
-    n = len(ims)
-    s = np.zeros((n, n), np.int64)
-    for a in range(n):
-        for b in range(a + 1, n):
-            s[a, b] = s[b, a] = len(sets[a] & sets[b])
+    work.mkdir(parents=True, exist_ok=True)
+    db_path = work / "database.db"
+    done = work / "matched.ok"
+    if not done.is_file():
+        for f in work.glob("database.db*"):
+            f.unlink()
+        _say(f"lund: SIFT + exhaustive matching of {images} (cached in {work}) ...")
+        t = time.perf_counter()
+        opts = pycolmap.FeatureExtractionOptions()
+        opts.sift.max_num_features = 4000
+        opts.num_threads = 2
+        pycolmap.extract_features(str(db_path), str(images), extraction_options=opts, device=pycolmap.Device.cpu)
+        pycolmap.match_exhaustive(str(db_path), device=pycolmap.Device.cpu)
+        done.write_text("ok\n")
+        _say(f"lund: matched in {time.perf_counter() - t:.0f} s")
+    db = pycolmap.Database.open(str(db_path))
+    try:
+        ims = sorted(db.read_all_images(), key=lambda im: im.name)
+        row = {im.image_id: i for i, im in enumerate(ims)}
+        pair_ids, counts = db.read_two_view_geometry_num_inliers()
+    finally:
+        db.close()
+    s = np.zeros((len(ims), len(ims)), np.int64)
+    for pid, c in zip(pair_ids, counts, strict=True):
+        a, b = pycolmap.pair_id_to_image_pair(pid)
+        s[row[a], row[b]] = s[row[b], row[a]] = int(c)
     return [im.name for im in ims], s
 
 
@@ -231,8 +228,7 @@ def bench_lund(images: Path, work: Path, k: int = 64, pca: int = 0, visual_index
     from edgeagent.retrieval.base import load_image_rgb
     from edgeagent.retrieval.vlad import VladParams, sift_features
 
-    rec = lund_reconstruction(images, work)
-    names, shared = shared_tie_points(rec)
+    names, shared = lund_matches(images, work)
     p = VladParams()
     feats = [sift_features(load_image_rgb(images / n), p.long_side, p.max_keypoints)[1] for n in names]
     positives = [{int(np.argmax(shared[i]))} if shared[i].max() > 0 else set() for i in range(len(names))]
