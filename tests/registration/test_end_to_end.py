@@ -1,0 +1,134 @@
+"""End to end on the tiny simulated site: real SfM bundle (``reference_tiny``), real frames, GT poses.
+
+pnp: SIFT on the rendered frame -> the bundle's tie points -> pycolmap P4Pf. 2dfm-ransac: the simulated
+pointmap model (GT geometry through its documented error model) -> mutual NN -> tie points -> Sim3.
+Tolerances are honest for the tiny preset (960x540 frames, 800x600 survey photos, SfM tie points): the
+measured errors are a few centimetres; the bounds leave room for seeds and the SfM build.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from edgeagent.config import Config, RegistrationConfig, SiteConfig
+from edgeagent.registration import register_frame
+from edgeagent.registration.metrics import GroundTruthCloud, cloud_errors, pose_errors
+from edgeagent.registration.oneshot import read_rgb
+
+
+@pytest.fixture(scope="module")
+def site(sim_tiny):
+    from edgeagent.bench.registration import Site
+
+    return Site(Path(sim_tiny))
+
+
+@pytest.fixture(scope="module")
+def bundle(reference_tiny):
+    from edgeagent.survey.bundle import ReferenceBundle
+
+    return ReferenceBundle.load(reference_tiny)
+
+
+@pytest.fixture(scope="module")
+def candidates(site, bundle):
+    """Retrieved survey images (best first) for the first and the last frame."""
+    from edgeagent.retrieval.retriever import Retriever
+
+    retriever = Retriever(bundle, top_k=3)
+    frames = [site.frames[0], site.frames[-1]]
+    return [(f, [c.name for c in retriever.query(read_rgb(f["file"]))]) for f in frames]
+
+
+def test_pnp_pose_against_ground_truth(site, bundle, candidates):
+    cfg = Config(site=SiteConfig(aoi=site.aoi))
+    for frame, names in candidates:
+        res = register_frame(read_rgb(frame["file"]), bundle, names, cfg, method="pnp")
+        assert res.ok, res.reason
+        err = pose_errors(res.camera_centre, res.camera_rotation, frame["cam_from_world"])
+        assert err["centre_err_m"] < 0.15, err
+        assert err["rotation_err_deg"] < 0.3, err
+        assert res.extras["focal_px"] == pytest.approx(frame["params"][0], rel=0.02)
+        assert res.extras["reproj_rmse_px"] < 2.0
+        # The sparse cloud of the current scene lies on the GT surfaces (triangulated, filtered).
+        if len(res.cloud_xyz) >= 20:
+            gt = site.gt_cloud(frame["stage"])
+            assert np.median(gt.distances(res.cloud_xyz)) < 0.25
+
+
+def test_register_cli_pnp_json_and_ply(site, reference_tiny, candidates, tmp_path, capsys):
+    from edgeagent.cli import main
+
+    frame, names = candidates[0]
+    out = tmp_path / "cloud.ply"
+    rc = main(["register", "--reference", str(reference_tiny), "--image", str(frame["file"]),
+               "--method", "pnp", "--survey-image", names[0], "--out", str(out), "--json"])
+    doc = json.loads(capsys.readouterr().out)
+    assert rc == 0, doc["reason"]
+    assert {"status", "reason", "method", "survey_image", "camera_centre", "world_from_camera", "metrics"} <= set(doc)
+    assert doc["status"] == "ok" and doc["method"] == "pnp" and doc["survey_image"] == names[0]
+    err = pose_errors(np.array(doc["camera_centre"]), np.array(doc["world_from_camera"])[:3, :3], frame["cam_from_world"])
+    assert err["centre_err_m"] < 0.15
+    if doc["metrics"]["cloud_points"]:
+        from edgeagent.export import read_ply
+
+        xyz, _ = read_ply(out)
+        assert len(xyz) == doc["metrics"]["cloud_points"]
+
+
+def test_register_cli_bad_inputs(reference_tiny, tmp_path, capsys):
+    from edgeagent.cli import main
+
+    assert main(["register", "--reference", str(reference_tiny), "--image", str(tmp_path / "none.png")]) == 2
+    assert "none.png" in capsys.readouterr().err
+    img = tmp_path / "grey.png"
+    import cv2
+
+    cv2.imwrite(str(img), np.full((120, 160, 3), 90, np.uint8))
+    assert main(["register", "--reference", str(reference_tiny), "--image", str(img), "--survey-image", "nope.jpg"]) == 2
+    assert "nope.jpg" in capsys.readouterr().err
+    # A featureless frame is a rejection (exit 1), never a pose.
+    rc = main(["register", "--reference", str(reference_tiny), "--image", str(img), "--method", "pnp",
+               "--survey-image", "orbit30_000.jpg", "--json"])
+    doc = json.loads(capsys.readouterr().out)
+    assert rc == 1 and doc["status"] == "rejected" and doc["world_from_camera"] is None
+    assert main(["register", "--reference", str(reference_tiny), "--image", str(img), "--method", "2dfm-ransac",
+                 "--survey-image", "orbit30_000.jpg"]) == 2
+    assert "--model" in capsys.readouterr().err
+
+
+def _simulated(sim_tiny):
+    mod = pytest.importorskip("edgeagent.sim.pointmap_model")
+    if not hasattr(mod, "SimulatedPointmap"):
+        pytest.skip("the simulated pointmap model has not landed")
+    return mod.SimulatedPointmap(sim_tiny)
+
+
+def test_2dfm_ransac_against_ground_truth(sim_tiny, site, bundle, candidates):
+    source = _simulated(sim_tiny)
+    cfg = Config(site=SiteConfig(aoi=site.aoi),
+                 registration=RegistrationConfig(method="2dfm-ransac", cross_check=True))
+    for frame, names in candidates:
+        res = register_frame(read_rgb(frame["file"]), bundle, names, cfg, source)
+        assert res.ok, res.reason
+        assert res.simulated
+        err = pose_errors(res.camera_centre, res.camera_rotation, frame["cam_from_world"])
+        assert err["centre_err_m"] < 0.5, err
+        assert err["rotation_err_deg"] < 1.0, err
+        gt = GroundTruthCloud(*_gt(site, frame))
+        stats = cloud_errors(gt.distances(res.cloud_xyz))
+        assert stats["rmse_m"] < 0.35, stats
+        assert 0 < len(res.cloud_xyz) <= cfg.registration.max_points
+        cc = res.extras["cross_check"]
+        assert "centre_m" in cc and cc["centre_m"] < 0.6, cc
+
+
+def _gt(site, frame):
+    from edgeagent.sim.cloud import read_ply
+
+    pts, _, _ = read_ply(site.dir / "gt" / f"cloud_{frame['stage']}.ply")
+    return pts, site.aoi
