@@ -32,6 +32,8 @@ def configure(p: argparse.ArgumentParser) -> None:
     b.add_argument("--utm", action="store_true", help="with --gps: site frame = UTM (zone from the GPS) minus an origin")
     b.add_argument("--matcher", choices=("exhaustive", "sequential", "spatial"),
                    help="image pairs to match (default: exhaustive up to 300 images)")
+    b.add_argument("--mapper", choices=("auto", "incremental", "global"), default="auto",
+                   help="SfM: incremental, global, or auto = incremental then global SfM if it stalls (auto)")
     b.add_argument("--max-features", type=int, default=8192, metavar="N", help="SIFT features per image (8192)")
     b.add_argument("--max-image-size", type=int, default=3200, metavar="PX", help="SIFT on images downscaled to this long side (3200)")
     b.add_argument("--threads", type=int, default=2, metavar="N", help="pycolmap threads (2)")
@@ -92,7 +94,7 @@ def main(args: argparse.Namespace) -> int:
         from edgeagent.survey.build import build_survey
 
         opts = BuildOptions(
-            gps=args.gps, utm=args.utm, matcher=args.matcher, fresh=args.fresh, num_threads=args.threads,
+            gps=args.gps, utm=args.utm, matcher=args.matcher, mapper=args.mapper, fresh=args.fresh, num_threads=args.threads,
             max_features=args.max_features, max_image_size=args.max_image_size,
             min_registered_fraction=args.min_registered, work=args.work, **common,
         )

@@ -45,6 +45,8 @@ class BuildOptions:
     gps: bool = False
     utm: bool = False
     matcher: str | None = None
+    #: ``auto`` (incremental, then global SfM if it stalls), ``incremental`` or ``global``.
+    mapper: str = "auto"
     overwrite: bool = False
     fresh: bool = False
     num_threads: int = 2
@@ -217,28 +219,30 @@ def _read_models(sparse: Path) -> list[Any]:
     return models
 
 
-#: Incremental mapping is retried with another seed while the largest model registers fewer images
-#: than this fraction (the initial pair is chosen at random and a poor one can stall the mapper).
+#: ``auto`` mapping: incremental attempts (another seed each) while the largest model registers fewer
+#: images than this fraction, then global SfM. The incremental mapper picks its initial pair at random
+#: and a poor one (forward motion along a street, a planar facade) can stall it; global SfM has no
+#: initial pair.
 RETRY_BELOW_FRACTION = 0.9
-MAP_ATTEMPTS = 3
+MAPPERS = ("auto", "incremental", "global")
+_ATTEMPTS = {"auto": ("incremental", "incremental", "global"), "incremental": ("incremental",) * 3, "global": ("global",)}
 
 
 def _map_with_retries(db_path: Path, images: Path, sparse: Path, usable: Sequence[str], opts: BuildOptions,
-                      prog: Progress) -> None:
-    """Incremental mapping into ``sparse/<k>``, keeping the attempt whose largest model is biggest."""
+                      prog: Progress) -> str:
+    """Map into ``sparse/<k>``, keeping the attempt whose largest model is biggest; returns its kind."""
     import pycolmap
 
+    if opts.mapper not in MAPPERS:
+        raise BadInputError(f"--mapper {opts.mapper!r}: choose one of {', '.join(MAPPERS)}")
     if sparse.exists():
         shutil.rmtree(sparse)
     sparse.mkdir()
-    best_n, best_dir = -1, None
-    for attempt in range(MAP_ATTEMPTS):
+    best_n, best_dir, best_kind = -1, None, ""
+    attempts = _ATTEMPTS[opts.mapper]
+    for attempt, kind in enumerate(attempts):
         trial = sparse / f".attempt{attempt}"
         trial.mkdir()
-        mo = pycolmap.IncrementalPipelineOptions()
-        mo.num_threads = opts.num_threads
-        mo.random_seed = opts.seed + attempt
-        mo.mapper.random_seed = opts.seed + attempt
         counter = [0]
 
         def _next(counter: list[int] = counter, attempt: int = attempt) -> None:
@@ -246,22 +250,39 @@ def _map_with_retries(db_path: Path, images: Path, sparse: Path, usable: Sequenc
             prog.phase("map", min(counter[0], len(usable)), len(usable), note=f"attempt {attempt + 1}")
 
         try:
-            recs = pycolmap.incremental_mapping(db_path, images, trial, options=mo, next_image_callback=_next)
+            if kind == "incremental":
+                mo = pycolmap.IncrementalPipelineOptions()
+                mo.num_threads = opts.num_threads
+                mo.random_seed = opts.seed + attempt
+                mo.mapper.random_seed = opts.seed + attempt
+                recs = pycolmap.incremental_mapping(db_path, images, trial, options=mo, next_image_callback=_next)
+            else:
+                prog.phase("map", 0, len(usable), note=f"attempt {attempt + 1}: global SfM ...")
+                go = pycolmap.GlobalPipelineOptions()
+                go.num_threads = opts.num_threads
+                go.random_seed = opts.seed
+                recs = pycolmap.global_mapping(db_path, images, trial, options=go)
+                # global_mapping returns the models without always writing them: write what we keep.
+                for k, r in recs.items():
+                    (trial / str(k)).mkdir(exist_ok=True)
+                    r.write_binary(str(trial / str(k)))
         except Exception as exc:
-            raise SurveyError(f"{db_path}: incremental mapping failed ({exc})") from exc
+            raise SurveyError(f"{db_path}: {kind} mapping failed ({exc})") from exc
         n = max((r.num_reg_images() for r in recs.values()), default=0)
         if n > best_n:
             if best_dir is not None:
                 shutil.rmtree(best_dir)
-            best_n, best_dir = n, trial
+            best_n, best_dir, best_kind = n, trial, kind
         else:
             shutil.rmtree(trial)
-        if best_n >= RETRY_BELOW_FRACTION * len(usable):
+        if best_n >= RETRY_BELOW_FRACTION * len(usable) or attempt == len(attempts) - 1:
             break
-        prog.info(f"survey: mapping attempt {attempt + 1} registered {n} of {len(usable)} images, retrying")
+        prog.info(f"survey: {kind} mapping attempt {attempt + 1} registered {n} of {len(usable)} images, retrying"
+                  f"{' with global SfM' if attempts[attempt + 1] == 'global' else ''}")
     for d in best_dir.iterdir():
         d.rename(sparse / d.name)
     best_dir.rmdir()
+    return best_kind
 
 
 def build_survey(
@@ -411,9 +432,9 @@ def build_survey(
     # -- map ------------------------------------------------------------------------------------------
     t = time.perf_counter()
     sparse = work / "sparse"
-    if not state.get("mapped"):
-        _map_with_retries(db_path, images, sparse, usable, opts, prog)
-        state["mapped"] = True
+    if not state.get("mapped") or state.get("mapper_option") != opts.mapper:
+        state["mapped"] = _map_with_retries(db_path, images, sparse, usable, opts, prog)
+        state["mapper_option"] = opts.mapper
         _save_state(work, state)
     else:
         resumed.append("map")
@@ -468,6 +489,7 @@ def build_survey(
             "left_out": left_out,
             "no_exif_focal": no_focal,
             "matcher": matcher,
+            "mapper": state.get("mapped"),
             "camera_mode": mode.name,
             "pycolmap": pycolmap.__version__,
         },
@@ -497,6 +519,7 @@ def build_survey(
         "left_out": left_out,
         "no_exif_focal": no_focal,
         "matcher": matcher,
+        "mapper": state.get("mapped"),
         "resumed": resumed,
         "georeference": _short_georef(georef),
         "descriptors": descriptors,

@@ -1,0 +1,146 @@
+"""survey build on the simulator's tiny site against its ground truth (real pycolmap SfM)."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from edgeagent.errors import BadInputError, SurveyError
+from edgeagent.survey.bundle import ReferenceBundle
+from edgeagent.survey.georef import read_centres_csv
+
+
+def surface_distances(points: np.ndarray, cloud: np.ndarray, k: int = 8) -> np.ndarray:
+    """Distance (m) of each point to the GT surface: the plane through its k nearest GT cloud points."""
+    from scipy.spatial import cKDTree
+
+    _, idx = cKDTree(cloud).query(points, k=k)
+    nb = cloud[idx]  # (N, k, 3)
+    centred = nb - nb.mean(axis=1, keepdims=True)
+    _, vecs = np.linalg.eigh(np.einsum("nki,nkj->nij", centred, centred))
+    normal = vecs[:, :, 0]
+    return np.abs(np.einsum("ni,ni->n", points - nb.mean(axis=1), normal))
+
+
+def _gt_cloud(site: Path) -> np.ndarray:
+    import open3d as o3d
+
+    return np.asarray(o3d.io.read_point_cloud(str(site / "gt" / "cloud_0.ply")).points)
+
+
+def test_tiny_survey_registers_its_images(reference_tiny_report, reference_tiny):
+    r = reference_tiny_report
+    assert r["images_usable"] >= 10
+    assert r["registered_fraction"] >= 0.9, r["left_out"]
+    assert r["georeference"]["method"] == "centres" and r["georeference"]["fit"] == "sim3"
+    b = ReferenceBundle.load(reference_tiny)
+    assert len(b) == r["images_registered"]
+    assert all(len(b.tie_points(n).xy) > 100 for n in b.image_names)
+
+
+def test_camera_centres_match_ground_truth(reference_tiny, sim_tiny):
+    gt = read_centres_csv(Path(sim_tiny) / "survey" / "gt" / "centres.csv")
+    b = ReferenceBundle.load(reference_tiny)
+    err = np.array([np.linalg.norm(b.camera(n).centre - gt[n]) for n in b.image_names])
+    assert np.median(err) <= 0.10, err
+    # The manifest's residuals are the same quantity, measured at fit time.
+    assert b.manifest["georeference"]["residuals"]["median_m"] == pytest.approx(np.median(err), abs=1e-3)
+
+
+def test_tie_points_lie_on_the_ground_truth_surface(reference_tiny, sim_tiny):
+    b = ReferenceBundle.load(reference_tiny)
+    d = surface_distances(b.points_xyz, _gt_cloud(Path(sim_tiny)))
+    assert np.median(d) <= 0.05, np.percentile(d, [50, 90])
+    # Site frame is z up: the ground (most points) is near z = 0, not on a tilted plane.
+    assert abs(np.median(b.points_xyz[:, 2])) < 2.0
+
+
+def test_camera_frame_convention_matches_gt_projection(reference_tiny):
+    """Tie points reproject onto their keypoints through SurveyCamera (K, dist, cam_from_world)."""
+    import cv2
+
+    b = ReferenceBundle.load(reference_tiny)
+    name = b.image_names[0]
+    cam, tp = b.camera(name), b.tie_points(name)
+    rvec, _ = cv2.Rodrigues(cam.cam_from_world[:, :3])
+    uv, _ = cv2.projectPoints(tp.xyz, rvec, cam.cam_from_world[:, 3], cam.K, cam.dist)
+    err = np.linalg.norm(uv.reshape(-1, 2) - tp.xy, axis=1)
+    assert np.median(err) < 1.0
+
+
+def test_rebuild_resumes_from_the_work_folder(reference_tiny_report, sim_tiny, tmp_path):
+    from edgeagent.survey.build import BuildOptions, Progress, build_survey
+
+    site = Path(sim_tiny)
+    opts = BuildOptions(georef=str(site / "survey" / "gt" / "centres.csv"), work=reference_tiny_report["work_dir"],
+                        describe=None)
+    r = build_survey(site / "survey" / "images", tmp_path / "ref2", opts, progress=Progress(quiet=True))
+    assert r["resumed"] == ["extract", "match", "map"]
+    assert r["images_registered"] == reference_tiny_report["images_registered"]
+
+
+def test_too_few_georef_items_leave_no_bundle(reference_tiny_report, sim_tiny, tmp_path):
+    from edgeagent.survey.build import BuildOptions, Progress, build_survey
+
+    site = Path(sim_tiny)
+    lines = (site / "survey" / "gt" / "centres.csv").read_text().splitlines()
+    few = tmp_path / "two.csv"
+    few.write_text("\n".join(lines[:3]) + "\n")
+    work = reference_tiny_report["work_dir"]
+    out = tmp_path / "ref"
+    with pytest.raises(BadInputError, match=r"two\.csv: 2 usable camera centres .* at least 3"):
+        build_survey(site / "survey" / "images", out, BuildOptions(georef=str(few), work=work, describe=None),
+                     progress=Progress(quiet=True))
+    # Centres shuffled between images: no similarity explains them.
+    rows = [r.split(",") for r in lines[1:]]
+    xyz = [r[1:] for r in rows]
+    shuffled = tmp_path / "shuffled.csv"
+    shuffled.write_text("\n".join(",".join([r[0], *xyz[(i * 5 + 3) % len(xyz)]]) for i, r in enumerate(rows)) + "\n")
+    with pytest.raises(SurveyError, match=r"shuffled\.csv: .*(agree within|residuals too large)"):
+        build_survey(site / "survey" / "images", out, BuildOptions(georef=str(shuffled), work=work, describe=None),
+                     progress=Progress(quiet=True))
+    assert not out.exists() and sorted(p.name for p in tmp_path.iterdir()) == ["shuffled.csv", "two.csv"]
+
+
+def test_info_cli_reports_the_bundle(reference_tiny):
+    out = subprocess.run(
+        [sys.executable, "-m", "edgeagent", "survey", "info", str(reference_tiny), "--json"],
+        capture_output=True, text=True, check=True,
+    )
+    info = json.loads(out.stdout)
+    b = ReferenceBundle.load(reference_tiny)
+    assert info["registered_images"] == len(b) and info["points"] == len(b.point_ids)
+    assert info["mean_track_length"] > 2.0 and 0 < info["mean_reprojection_error_px"] < 2.0
+    assert info["georeference"]["method"] == "centres"
+    assert info["georeference"]["residuals"]["median_m"] <= 0.10
+    assert len(info["bounds_m"]["min"]) == 3
+    human = subprocess.run([sys.executable, "-m", "edgeagent", "survey", "info", str(reference_tiny)],
+                           capture_output=True, text=True, check=True)
+    assert "registered" in human.stderr and human.stdout == ""
+
+
+def test_import_of_the_colmap_model_reproduces_the_bundle(reference_tiny, sim_tiny, tmp_path):
+    from edgeagent.survey.build import BuildOptions, Progress
+    from edgeagent.survey.importer import import_colmap
+
+    site = Path(sim_tiny)
+    r = import_colmap(reference_tiny / "sparse", site / "survey" / "images", tmp_path / "imp",
+                      BuildOptions(georef=str(site / "survey" / "gt" / "centres.csv"), describe=None),
+                      progress=Progress(quiet=True))
+    a, b = ReferenceBundle.load(reference_tiny), ReferenceBundle.load(tmp_path / "imp")
+    assert a.image_names == b.image_names
+    # Already in the site frame: the fitted similarity is the identity.
+    assert np.allclose(np.asarray(b.manifest["georeference"]["model_to_site"]), np.eye(4), atol=1e-3)
+    assert r["snapped_keypoints"] > 0.5 * r["keypoints"]
+    name = a.image_names[0]
+    ka, kb = a.keypoints(name), b.keypoints(name)
+    assert np.allclose(ka.xy, kb.xy, atol=1e-3) and np.array_equal(ka.point3d_ids, kb.point3d_ids)
+    # OpenCV descriptors at the keypoints agree with pycolmap's for most keypoints.
+    da, db = ka.descriptors.astype(np.float32), kb.descriptors.astype(np.float32)
+    cos = (da * db).sum(1) / (np.linalg.norm(da, axis=1) * np.linalg.norm(db, axis=1) + 1e-9)
+    assert np.median(cos) > 0.8
