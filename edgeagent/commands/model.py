@@ -46,6 +46,12 @@ def configure(p: argparse.ArgumentParser) -> None:
     e.add_argument("--opset", type=int, default=17, help="ONNX opset (>= 17)")
     e.add_argument("--no-enc-feat", action="store_true", help="leave out the enc_feat_1/enc_feat_2 outputs")
     e.add_argument(
+        "--split",
+        action="store_true",
+        help="write OUT as a folder with encoder.onnx + decoder.onnx (survey encodings cached per camera); "
+        "point pointmap.model at OUT/decoder.onnx",
+    )
+    e.add_argument(
         "--license", default=None, help="licence string stored in the metadata (default: CC BY-NC-SA 4.0)"
     )
     add_json(e)
@@ -88,9 +94,12 @@ def main(args: argparse.Namespace) -> int:
             opset=args.opset,
             enc_feat=not args.no_enc_feat,
             license=args.license,
+            split=args.split,
         )
         if args.json:
             print_json(report)
+        elif args.split:
+            say(f"wrote {report['encoder']['onnx']} and {report['decoder']['onnx']}")
         else:
             say(
                 f"wrote {report['onnx']} ({report['bytes'] / 1e6:.1f} MB{', external data ' + report['external_data'] if report['external_data'] else ''})"

@@ -11,7 +11,7 @@ import numpy as np
 
 from edgeagent.errors import ModelError
 from edgeagent.pointmap.contract import OPTIONAL_OUTPUTS
-from edgeagent.pointmap.onnx_model import DEFAULT_PROVIDERS, OnnxPointmap
+from edgeagent.pointmap.onnx_model import DEFAULT_PROVIDERS, SplitOnnxPointmap, open_pointmap_model
 
 __all__ = ["synthetic_pair", "check_model"]
 
@@ -43,7 +43,7 @@ def check_model(
     """
     path = Path(path)
     t0 = time.perf_counter()
-    model = OnnxPointmap(path, providers=providers, intra_op_threads=intra_op_threads)
+    model = open_pointmap_model(path, providers=providers, intra_op_threads=intra_op_threads)
     load_s = time.perf_counter() - t0
     info = model.info
     frame, survey = synthetic_pair(info.height, info.width)
@@ -52,6 +52,13 @@ def check_model(
         t0 = time.perf_counter()
         pm = model.infer(frame, survey)
         times.append(time.perf_counter() - t0)
+    cached = None
+    if isinstance(model, SplitOnnxPointmap):
+        # Second and later frames paired with the same survey image reuse its encoding.
+        model.infer(frame, survey, survey_name="synthetic")
+        t0 = time.perf_counter()
+        model.infer(frame, survey, survey_name="synthetic")
+        cached = round(time.perf_counter() - t0, 4)
     if not pm.finite():
         raise ModelError(f"{path}: outputs on a synthetic pair are not finite (NaN or inf in pts3d/conf)")
     conf_min = float(min(pm.conf_frame.min(), pm.conf_survey.min()))
@@ -77,6 +84,8 @@ def check_model(
         "metadata": info.metadata,
         "load_s": round(load_s, 4),
         "time_per_pair_s": round(min(times), 4),
+        "split": isinstance(model, SplitOnnxPointmap),
+        "time_per_pair_cached_survey_s": cached,
         "runs": len(times),
         "conf_range": [conf_min, float(max(pm.conf_frame.max(), pm.conf_survey.max()))],
     }

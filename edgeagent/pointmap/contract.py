@@ -22,6 +22,7 @@ __all__ = [
     "OPTIONAL_OUTPUTS",
     "ModelInfo",
     "validate_session",
+    "validate_split",
 ]
 
 CONTRACT = "pointmap/1"
@@ -107,13 +108,8 @@ def _int_meta(path: Path, meta: dict[str, str], key: str) -> int:
     return value
 
 
-def validate_session(path: Path, session: Any) -> ModelInfo:
-    """Check an ``onnxruntime.InferenceSession`` of ``path`` against ``pointmap/1``.
-
-    Raises :class:`ModelError` naming the file and the first mismatch (metadata key, input or output
-    name, dtype, rank or dim).
-    """
-    meta = dict(session.get_modelmeta().custom_metadata_map)
+def _check_metadata(path: Path, meta: dict[str, str]) -> tuple[int, int, int]:
+    """Required ``metadata_props`` and their values; returns (height, width, patch_size)."""
     for key in REQUIRED_METADATA:
         if key not in meta:
             raise ModelError(
@@ -132,6 +128,17 @@ def validate_session(path: Path, session: Any) -> ModelInfo:
     h, w, p = (_int_meta(path, meta, k) for k in ("height", "width", "patch_size"))
     if h % p or w % p:
         raise ModelError(f"{path}: metadata height={h}, width={w} are not multiples of patch_size={p}")
+    return h, w, p
+
+
+def validate_session(path: Path, session: Any) -> ModelInfo:
+    """Check an ``onnxruntime.InferenceSession`` of ``path`` against ``pointmap/1``.
+
+    Raises :class:`ModelError` naming the file and the first mismatch (metadata key, input or output
+    name, dtype, rank or dim).
+    """
+    meta = dict(session.get_modelmeta().custom_metadata_map)
+    h, w, p = _check_metadata(path, meta)
     n_tokens = (h // p) * (w // p)
 
     inputs = {a.name: a for a in session.get_inputs()}
@@ -170,4 +177,71 @@ def validate_session(path: Path, session: Any) -> ModelInfo:
         metadata=meta,
         desc_dim=last_dim("desc_1"),
         enc_dim=last_dim("enc_feat_1"),
+    )
+
+
+def _check_part(
+    path: Path, session: Any, part: str, ins: dict[str, list[int | None]], outs: dict[str, list[int | None]]
+) -> dict[str, str]:
+    meta = dict(session.get_modelmeta().custom_metadata_map)
+    if meta.get("edgeagent.part") != part:
+        raise ModelError(f"{path}: metadata edgeagent.part={meta.get('edgeagent.part')!r}, expected {part!r}")
+    for kind, want, got in (("input", ins, session.get_inputs()), ("output", outs, session.get_outputs())):
+        have = {a.name: a for a in got}
+        for name, shape in want.items():
+            if name not in have:
+                raise ModelError(f"{path}: {kind} {name!r} is missing ({kind}s: {', '.join(have) or 'none'})")
+            arg = have[name]
+            if arg.type != _FLOAT:
+                raise ModelError(
+                    f"{path}: {kind} {name!r} has element type {arg.type}, {CONTRACT} needs float32"
+                )
+            if len(arg.shape) != len(shape):
+                raise ModelError(
+                    f"{path}: {kind} {name!r} has rank {len(arg.shape)}, {CONTRACT} needs rank {len(shape)}"
+                )
+            for axis, (g, e) in enumerate(zip(arg.shape, shape, strict=True)):
+                if isinstance(g, int) and e is not None and g != e:
+                    raise ModelError(
+                        f"{path}: {kind} {name!r} has dim {axis} = {g}, {CONTRACT} needs {e} (shape {shape})"
+                    )
+    return meta
+
+
+def validate_split(enc_path: Path, enc_session: Any, dec_path: Path, dec_session: Any) -> ModelInfo:
+    """Check an ``encoder.onnx`` + ``decoder.onnx`` pair (``export-dust3r --split``) against ``pointmap/1``.
+
+    Encoder: ``img`` [1,3,H,W] -> ``enc_feat`` [1,N,C]; decoder: ``enc_feat_1``, ``enc_feat_2`` [1,N,C] ->
+    ``pts3d_1``, ``pts3d_2`` [1,H,W,3], ``conf_1``, ``conf_2`` [1,H,W]; both with the ``pointmap/1``
+    metadata (same H, W) plus ``edgeagent.part``. Raises :class:`ModelError` at the first mismatch.
+    """
+    dec_meta = dict(dec_session.get_modelmeta().custom_metadata_map)
+    h, w, p = _check_metadata(dec_path, dec_meta)
+    n = (h // p) * (w // p)
+    enc_meta = _check_part(
+        enc_path, enc_session, "encoder", {"img": [1, 3, h, w]}, {"enc_feat": [1, n, None]}
+    )
+    eh, ew, ep = _check_metadata(enc_path, enc_meta)
+    if (eh, ew, ep) != (h, w, p):
+        raise ModelError(
+            f"{enc_path}: encoder is {ew}x{eh} (patch {ep}), its decoder {dec_path.name} is {w}x{h} (patch {p})"
+        )
+    c = enc_session.get_outputs()[0].shape[-1]
+    feat: list[int | None] = [1, n, c if isinstance(c, int) else None]
+    _check_part(
+        dec_path,
+        dec_session,
+        "decoder",
+        {"enc_feat_1": feat, "enc_feat_2": feat},
+        {"pts3d_1": [1, h, w, 3], "pts3d_2": [1, h, w, 3], "conf_1": [1, h, w], "conf_2": [1, h, w]},
+    )
+    return ModelInfo(
+        path=dec_path,
+        family=dec_meta["family"],
+        height=h,
+        width=w,
+        patch_size=p,
+        outputs=(*REQUIRED_OUTPUTS, "enc_feat_1", "enc_feat_2"),
+        metadata=dec_meta,
+        enc_dim=feat[2] or 0,
     )

@@ -44,6 +44,7 @@ __all__ = [
     "parse_model_args",
     "load_checkpoint",
     "export_model",
+    "export_split",
     "export_checkpoint",
 ]
 
@@ -279,6 +280,111 @@ def _conf_mode(net: Any) -> str:
     return ",".join(str(v) for v in mode)
 
 
+def _check_size(net: Any, height: int, width: int, opset: int) -> int:
+    if opset < 17:
+        raise ModelError(f"export: opset {opset} < 17 (pointmap/1 needs opset >= 17)")
+    p = int(net.patch_embed.patch_size[0])
+    if height % p or width % p or height <= 0 or width <= 0:
+        raise ModelError(f"export: {width}x{height} px is not a multiple of the patch size {p}")
+    if width < height:
+        raise ModelError(f"export: {width}x{height} px is portrait; export landscape (W >= H)")
+    return p
+
+
+def _to_fp16(net: Any) -> Any:
+    """Body in half precision, heads (and so post-processing) in float, as upstream runs them."""
+    net = net.half()
+    net.downstream_head1.float()
+    net.downstream_head2.float()
+    return net
+
+
+def _metadata(
+    net: Any, height: int, width: int, checkpoint: str, fp16: bool, license: str | None, upstream: Any
+) -> dict[str, str]:
+    import torch
+
+    return {
+        "edgeagent.contract": "pointmap/1",
+        "family": "dust3r",
+        "checkpoint": checkpoint,
+        "patch_size": str(int(net.patch_embed.patch_size[0])),
+        "height": str(height),
+        "width": str(width),
+        "normalization": "pm1",
+        "conf_mode": _conf_mode(net),
+        "depth_mode": ",".join(str(v) for v in getattr(net, "depth_mode", ("exp", -math.inf, math.inf))),
+        "head_type": str(getattr(net, "head_type", "")),
+        "precision": "fp16 (heads fp32)" if fp16 else "fp32",
+        "license": license or DEFAULT_LICENSE,
+        "exporter": f"edgeagent export-dust3r; torch {torch.__version__}; "
+        + (f"{upstream.package} {upstream.version}" if upstream else "upstream"),
+    }
+
+
+def _write_onnx(
+    module: Any,
+    args: tuple[Any, ...],
+    input_names: list[str],
+    output_names: list[str],
+    output: Path,
+    *,
+    net: Any,
+    height: int,
+    width: int,
+    opset: int,
+    meta: dict[str, str],
+    external_data: str | bool,
+) -> dict[str, Any]:
+    """Trace ``module`` under the export patches, add ``meta``, save (one external data file if big)."""
+    import onnx
+    import torch
+
+    output.parent.mkdir(parents=True, exist_ok=True)
+    weight_bytes = sum(t.numel() * t.element_size() for t in module.state_dict().values())
+    big = weight_bytes > _EXTERNAL_DATA_ABOVE if external_data == "auto" else bool(external_data)
+    t0 = time.perf_counter()
+    with tempfile.TemporaryDirectory(dir=output.parent, prefix=".export-") as tmp:
+        raw = Path(tmp) / "raw.onnx"
+        with _export_patches(net, height, width), torch.no_grad(), warnings_quiet():
+            torch.onnx.export(
+                module,
+                args,
+                str(raw),
+                input_names=input_names,
+                output_names=output_names,
+                opset_version=opset,
+                dynamo=False,
+                do_constant_folding=True,
+            )
+        export_s = time.perf_counter() - t0
+        model = onnx.load(str(raw))  # loads any per-tensor external files the exporter wrote
+        onnx.helper.set_model_props(model, meta)
+        data = output.with_name(output.name + ".data")
+        for stale in (output, data):
+            stale.unlink(missing_ok=True)
+        if big:
+            onnx.save_model(
+                model,
+                str(output),
+                save_as_external_data=True,
+                all_tensors_to_one_file=True,
+                location=data.name,
+                size_threshold=1024,
+            )
+        else:
+            onnx.save_model(model, str(output))
+        del model
+    return {
+        "onnx": str(output),
+        "external_data": str(data) if data.exists() else "",
+        "bytes": output.stat().st_size + (data.stat().st_size if data.exists() else 0),
+        "weight_bytes": weight_bytes,
+        "outputs": output_names,
+        "export_s": round(export_s, 2),
+    }
+
+
 def export_model(
     net: Any,
     output: str | Path,
@@ -300,94 +406,138 @@ def export_model(
     With ``verify`` the file is opened in ONNX Runtime and validated. ``fp16`` converts ``net`` in place
     (body half, heads float). Returns a report (paths, sizes, seconds).
     """
-    import onnx
     import torch
 
     output = Path(output)
-    if opset < 17:
-        raise ModelError(f"export: opset {opset} < 17 (pointmap/1 needs opset >= 17)")
-    p = int(net.patch_embed.patch_size[0])
-    if height % p or width % p or height <= 0 or width <= 0:
-        raise ModelError(f"export: {width}x{height} px is not a multiple of the patch size {p}")
-    if width < height:
-        raise ModelError(f"export: {width}x{height} px is portrait; export landscape (W >= H)")
-    output.parent.mkdir(parents=True, exist_ok=True)
+    _check_size(net, height, width, opset)
     if fp16:
-        net = net.half()
-        net.downstream_head1.float()
-        net.downstream_head2.float()
-    wrapper = _wrapper(net, height, width, fp16, enc_feat)
+        net = _to_fp16(net)
     names = ["pts3d_1", "pts3d_2", "conf_1", "conf_2"] + (["enc_feat_1", "enc_feat_2"] if enc_feat else [])
-    x1 = torch.zeros(1, 3, height, width)
-    x2 = torch.zeros(1, 3, height, width)
-    weight_bytes = sum(t.numel() * t.element_size() for t in net.state_dict().values())
-    big = weight_bytes > _EXTERNAL_DATA_ABOVE if external_data == "auto" else bool(external_data)
-    t0 = time.perf_counter()
-    with tempfile.TemporaryDirectory(dir=output.parent, prefix=".export-") as tmp:
-        raw = Path(tmp) / "raw.onnx"
-        with _export_patches(net, height, width), torch.no_grad(), warnings_quiet():
-            torch.onnx.export(
-                wrapper,
-                (x1, x2),
-                str(raw),
-                input_names=["img1", "img2"],
-                output_names=names,
-                opset_version=opset,
-                dynamo=False,
-                do_constant_folding=True,
-            )
-        export_s = time.perf_counter() - t0
-        model = onnx.load(str(raw))  # loads any per-tensor external files the exporter wrote
-        meta = {
-            "edgeagent.contract": "pointmap/1",
-            "family": "dust3r",
-            "checkpoint": checkpoint,
-            "patch_size": str(p),
-            "height": str(height),
-            "width": str(width),
-            "normalization": "pm1",
-            "conf_mode": _conf_mode(net),
-            "depth_mode": ",".join(str(v) for v in getattr(net, "depth_mode", ("exp", -math.inf, math.inf))),
-            "head_type": str(getattr(net, "head_type", "")),
-            "precision": "fp16 (heads fp32)" if fp16 else "fp32",
-            "license": license or DEFAULT_LICENSE,
-            "exporter": f"edgeagent export-dust3r; torch {torch.__version__}; "
-            + (f"{upstream.package} {upstream.version}" if upstream else "upstream"),
-        }
-        onnx.helper.set_model_props(model, meta)
-        for stale in (output, output.with_name(output.name + ".data")):
-            stale.unlink(missing_ok=True)
-        if big:
-            onnx.save_model(
-                model,
-                str(output),
-                save_as_external_data=True,
-                all_tensors_to_one_file=True,
-                location=output.name + ".data",
-                size_threshold=1024,
-            )
-        else:
-            onnx.save_model(model, str(output))
-        del model
-    data = output.with_name(output.name + ".data")
-    report = {
-        "onnx": str(output),
-        "external_data": str(data) if data.exists() else "",
-        "bytes": output.stat().st_size + (data.stat().st_size if data.exists() else 0),
-        "weight_bytes": weight_bytes,
-        "height": height,
-        "width": width,
-        "opset": opset,
-        "fp16": fp16,
-        "outputs": names,
-        "export_s": round(export_s, 2),
-        "metadata": meta,
-    }
+    meta = _metadata(net, height, width, checkpoint, fp16, license, upstream)
+    x = torch.zeros(1, 3, height, width)
+    report = _write_onnx(
+        _wrapper(net, height, width, fp16, enc_feat),
+        (x, x.clone()),
+        ["img1", "img2"],
+        names,
+        output,
+        net=net,
+        height=height,
+        width=width,
+        opset=opset,
+        meta=meta,
+        external_data=external_data,
+    )
+    report.update(height=height, width=width, opset=opset, fp16=fp16, metadata=meta)
     if verify:
         from edgeagent.pointmap.contract import validate_session
         from edgeagent.pointmap.onnx_model import open_session
 
         validate_session(output, open_session(output, ("CPUExecutionProvider",)))
+    return report
+
+
+def _split_wrappers(net: Any, h: int, w: int, fp16: bool) -> tuple[Any, Any]:
+    """``img -> enc_feat`` and ``(enc_feat_1, enc_feat_2) -> pts3d_1, pts3d_2, conf_1, conf_2`` modules."""
+    import torch
+
+    p = int(net.patch_embed.patch_size[0])
+
+    class Encoder(torch.nn.Module):
+        def __init__(self) -> None:
+            super().__init__()
+            self.net = net
+
+        def forward(self, img: Any) -> Any:
+            feat, _, _ = self.net._encode_image(img.half() if fp16 else img, None)
+            return feat.float()
+
+    class Decoder(torch.nn.Module):
+        def __init__(self) -> None:
+            super().__init__()
+            self.net = net
+
+        def forward(self, f1: Any, f2: Any) -> Any:
+            n = self.net
+            pos = n.patch_embed.position_getter(1, h // p, w // p, f1.device)
+            if fp16:
+                f1, f2 = f1.half(), f2.half()
+            dec1, dec2 = n._decoder(f1, pos, f2, pos)
+            res1 = n.downstream_head1([t.float() for t in dec1], (h, w))
+            res2 = n.downstream_head2([t.float() for t in dec2], (h, w))
+            return res1["pts3d"], res2["pts3d"], res1["conf"], res2["conf"]
+
+    return Encoder().eval(), Decoder().eval()
+
+
+def export_split(
+    net: Any,
+    folder: str | Path,
+    height: int,
+    width: int,
+    *,
+    checkpoint: str,
+    fp16: bool = False,
+    opset: int = 17,
+    license: str | None = None,
+    external_data: str | bool = "auto",
+    upstream: Upstream | None = None,
+    verify: bool = True,
+) -> dict[str, Any]:
+    """Export ``folder/encoder.onnx`` (``img`` -> ``enc_feat``) and ``folder/decoder.onnx``
+    (``enc_feat_1``, ``enc_feat_2`` -> the ``pointmap/1`` outputs), so a survey image's encoding can be
+    computed once and reused for every frame paired with it (:class:`~edgeagent.pointmap.onnx_model.SplitOnnxPointmap`).
+
+    Both carry the ``pointmap/1`` metadata plus ``edgeagent.part`` (``encoder`` / ``decoder``); the decoder
+    names its encoder in ``edgeagent.encoder``. Point ``[pointmap] model`` at ``decoder.onnx``.
+    """
+    import torch
+
+    folder = Path(folder)
+    p = _check_size(net, height, width, opset)
+    if fp16:
+        net = _to_fp16(net)
+    meta = _metadata(net, height, width, checkpoint, fp16, license, upstream)
+    enc, dec = _split_wrappers(net, height, width, fp16)
+    x = torch.zeros(1, 3, height, width)
+    common = dict(net=net, height=height, width=width, opset=opset, external_data=external_data)
+    r_enc = _write_onnx(
+        enc,
+        (x,),
+        ["img"],
+        ["enc_feat"],
+        folder / "encoder.onnx",
+        meta=dict(meta, **{"edgeagent.part": "encoder"}),
+        **common,
+    )
+    with torch.no_grad():
+        f = enc(x)
+    n_tok, c = (height // p) * (width // p), int(f.shape[-1])
+    feats = (torch.zeros(1, n_tok, c), torch.zeros(1, n_tok, c))
+    r_dec = _write_onnx(
+        dec,
+        feats,
+        ["enc_feat_1", "enc_feat_2"],
+        ["pts3d_1", "pts3d_2", "conf_1", "conf_2"],
+        folder / "decoder.onnx",
+        meta=dict(meta, **{"edgeagent.part": "decoder", "edgeagent.encoder": "encoder.onnx"}),
+        **common,
+    )
+    report = {
+        "folder": str(folder),
+        "encoder": r_enc,
+        "decoder": r_dec,
+        "height": height,
+        "width": width,
+        "opset": opset,
+        "fp16": fp16,
+        "metadata": meta,
+        "export_s": round(r_enc["export_s"] + r_dec["export_s"], 2),
+    }
+    if verify:
+        from edgeagent.pointmap.onnx_model import SplitOnnxPointmap
+
+        SplitOnnxPointmap(folder / "decoder.onnx", providers=("CPUExecutionProvider",))
     return report
 
 
@@ -419,11 +569,29 @@ def export_checkpoint(
     license: str | None = None,
     external_data: str | bool = "auto",
     verify: bool = True,
+    split: bool = False,
 ) -> dict[str, Any]:
-    """Checkpoint (``.pth`` or Hugging Face folder) -> ``pointmap/1`` ONNX file; see :func:`export_model`."""
+    """Checkpoint (``.pth`` or Hugging Face folder) -> ``pointmap/1`` ONNX file (:func:`export_model`), or
+    with ``split`` the folder ``output`` holding ``encoder.onnx`` + ``decoder.onnx`` (:func:`export_split`)."""
     upstream = import_upstream()
     net, kwargs = load_checkpoint(checkpoint, upstream)
     dh, dw = default_size(kwargs.get("img_size", 224))
+    if split:
+        report = export_split(
+            net,
+            output,
+            height or dh,
+            width or dw,
+            checkpoint=Path(checkpoint).name,
+            fp16=fp16,
+            opset=opset,
+            license=license,
+            external_data=external_data,
+            upstream=upstream,
+            verify=verify,
+        )
+        report["checkpoint"] = str(checkpoint)
+        return report
     report = export_model(
         net,
         output,

@@ -18,13 +18,20 @@ import numpy as np
 from edgeagent.errors import ModelError
 from edgeagent.geometry import apply_transform, umeyama
 from edgeagent.pointmap.base import PairPointmaps, PointmapSource
-from edgeagent.pointmap.contract import ModelInfo, validate_session
+from edgeagent.pointmap.contract import ModelInfo, validate_session, validate_split
 from edgeagent.pointmap.preprocess import preprocess_pair
 
 if TYPE_CHECKING:
     from edgeagent.config import PointmapConfig
 
-__all__ = ["DEFAULT_PROVIDERS", "OnnxPointmap", "open_session", "load_pointmap_source"]
+__all__ = [
+    "DEFAULT_PROVIDERS",
+    "OnnxPointmap",
+    "SplitOnnxPointmap",
+    "open_session",
+    "open_pointmap_model",
+    "load_pointmap_source",
+]
 
 log = logging.getLogger("edgeagent.pointmap")
 
@@ -89,9 +96,12 @@ class OnnxPointmap:
         providers: Sequence[str] = DEFAULT_PROVIDERS,
         intra_op_threads: int = 0,
         symmetric: bool = False,
+        session: Any = None,
     ):
         self.path = Path(path)
-        self.session = open_session(self.path, providers, intra_op_threads)
+        self.session = (
+            session if session is not None else open_session(self.path, providers, intra_op_threads)
+        )
         self.info: ModelInfo = validate_session(self.path, self.session)
         self.providers: list[str] = list(self.session.get_providers())
         self.symmetric = bool(symmetric)
@@ -118,19 +128,24 @@ class OnnxPointmap:
         values = self.session.run(self._outputs, {"img1": x1, "img2": x2})
         return dict(zip(self._outputs, values, strict=True))
 
+    def _forward(self, x1: np.ndarray, x2: np.ndarray, survey_name: str | None) -> dict[str, np.ndarray]:
+        out = self.run_tensors(x1, x2)
+        if self.symmetric:
+            out = _keep_more_confident(out, self.run_tensors(x2, x1))
+        return out
+
     def infer(
         self, frame_rgb: np.ndarray, survey_rgb: np.ndarray, *, survey_name: str | None = None
     ) -> PairPointmaps:
         """Pointmaps of (frame, survey image), both in the frame camera's coordinates (arbitrary scale).
 
-        Images are ``(h, w, 3)`` uint8 RGB at their original sizes; ``survey_name`` is ignored.
+        Images are ``(h, w, 3)`` uint8 RGB at their original sizes; ``survey_name`` is ignored here (the
+        split model caches survey encodings under it).
         """
         x1, x2, m1, m2 = preprocess_pair(
             frame_rgb, survey_rgb, self.resize_size, net_hw=(self.info.height, self.info.width)
         )
-        out = self.run_tensors(x1, x2)
-        if self.symmetric:
-            out = _keep_more_confident(out, self.run_tensors(x2, x1))
+        out = self._forward(x1, x2, survey_name)
 
         def first(name: str) -> np.ndarray | None:
             return out[name][0] if name in out else None
@@ -148,6 +163,100 @@ class OnnxPointmap:
             enc_frame=first("enc_feat_1"),
             enc_survey=first("enc_feat_2"),
         )
+
+
+class SplitOnnxPointmap(OnnxPointmap):
+    """``encoder.onnx`` + ``decoder.onnx`` (``export-dust3r --split``) with survey encodings cached.
+
+    ``path`` is the decoder; its metadata ``edgeagent.encoder`` names the encoder beside it. A survey
+    image's encoding is kept under its ``survey_name`` (the last ``cache_size`` names), so a camera that
+    stays on one survey image pays one encoder pass per frame instead of two. The symmetric run reuses
+    both encodings (only the decoder runs twice).
+    """
+
+    def __init__(
+        self,
+        path: str | Path,
+        providers: Sequence[str] = DEFAULT_PROVIDERS,
+        intra_op_threads: int = 0,
+        symmetric: bool = False,
+        session: Any = None,
+        cache_size: int = 32,
+    ):
+        self.path = Path(path)
+        self.session = (
+            session if session is not None else open_session(self.path, providers, intra_op_threads)
+        )
+        meta = dict(self.session.get_modelmeta().custom_metadata_map)
+        enc_path = self.path.parent / meta.get("edgeagent.encoder", "encoder.onnx")
+        self.encoder = open_session(enc_path, providers, intra_op_threads)
+        self.info = validate_split(enc_path, self.encoder, self.path, self.session)
+        self.providers = list(self.session.get_providers())
+        self.symmetric = bool(symmetric)
+        self.name = f"onnx:{self.path.parent.name}/{self.path.name}"
+        self._outputs = ["pts3d_1", "pts3d_2", "conf_1", "conf_2"]
+        self.cache_size = int(cache_size)
+        self._cache: dict[str, np.ndarray] = {}
+        #: Encoder passes so far (the cache's effect is visible in tests and the bench).
+        self.encoder_runs = 0
+        log.info(
+            "pointmap model %s (split, survey encodings cached): %s %dx%d, provider %s",
+            self.name,
+            self.info.family,
+            self.info.width,
+            self.info.height,
+            self.providers[0],
+        )
+
+    def encode(self, x: np.ndarray) -> np.ndarray:
+        """``(1, 3, H, W)`` float32 in [-1, 1] -> encoder tokens ``(1, N, C)`` float32."""
+        self.encoder_runs += 1
+        return self.encoder.run(["enc_feat"], {"img": x})[0]
+
+    def _survey_encoding(self, x2: np.ndarray, survey_name: str | None) -> np.ndarray:
+        if survey_name is None:
+            return self.encode(x2)
+        hit = self._cache.pop(survey_name, None)
+        if hit is None:
+            hit = self.encode(x2)
+        self._cache[survey_name] = hit  # most recently used last
+        while len(self._cache) > self.cache_size:
+            self._cache.pop(next(iter(self._cache)))
+        return hit
+
+    def decode(self, e1: np.ndarray, e2: np.ndarray) -> dict[str, np.ndarray]:
+        """Encoder tokens of the frame and the survey image -> the four ``pointmap/1`` outputs."""
+        values = self.session.run(self._outputs, {"enc_feat_1": e1, "enc_feat_2": e2})
+        return dict(zip(self._outputs, values, strict=True))
+
+    def run_tensors(self, x1: np.ndarray, x2: np.ndarray) -> dict[str, np.ndarray]:
+        e1, e2 = self.encode(x1), self.encode(x2)
+        return dict(self.decode(e1, e2), enc_feat_1=e1, enc_feat_2=e2)
+
+    def _forward(self, x1: np.ndarray, x2: np.ndarray, survey_name: str | None) -> dict[str, np.ndarray]:
+        e1 = self.encode(x1)
+        e2 = self._survey_encoding(x2, survey_name)
+        out = self.decode(e1, e2)
+        if self.symmetric:
+            out = _keep_more_confident(out, self.decode(e2, e1))
+        return dict(out, enc_feat_1=e1, enc_feat_2=e2)
+
+
+def open_pointmap_model(
+    path: str | Path,
+    providers: Sequence[str] = DEFAULT_PROVIDERS,
+    intra_op_threads: int = 0,
+    symmetric: bool = False,
+) -> OnnxPointmap:
+    """An :class:`OnnxPointmap`, or a :class:`SplitOnnxPointmap` when ``path`` is a split model's decoder."""
+    path = Path(path)
+    session = open_session(path, providers, intra_op_threads)
+    part = dict(session.get_modelmeta().custom_metadata_map).get("edgeagent.part")
+    if part == "decoder":
+        return SplitOnnxPointmap(path, providers, intra_op_threads, symmetric, session=session)
+    if part == "encoder":
+        raise ModelError(f"{path}: this is a split model's encoder; point pointmap.model at its decoder.onnx")
+    return OnnxPointmap(path, providers, intra_op_threads, symmetric, session=session)
 
 
 def _swap(out: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
@@ -203,7 +312,7 @@ def _keep_more_confident(
 
 def load_pointmap_source(cfg: PointmapConfig) -> PointmapSource | None:
     """The pointmap source named by ``[pointmap] model``: None for ``none``, the simulated model for
-    ``simulated`` (synthetic site only), else an :class:`OnnxPointmap` (validated; ModelError if not)."""
+    ``simulated`` (synthetic site only), else :func:`open_pointmap_model` (validated; ModelError if not)."""
     model = cfg.model.strip()
     if model == "none" or not model:
         return None
@@ -211,7 +320,7 @@ def load_pointmap_source(cfg: PointmapConfig) -> PointmapSource | None:
         from edgeagent.sim.pointmap_model import SimulatedPointmap
 
         return SimulatedPointmap(cfg.sim_dir)
-    return OnnxPointmap(
+    return open_pointmap_model(
         Path(model).expanduser(),
         providers=tuple(cfg.providers) or DEFAULT_PROVIDERS,
         intra_op_threads=cfg.intra_op_threads,

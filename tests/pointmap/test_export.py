@@ -189,3 +189,38 @@ def test_bad_checkpoints_are_model_errors(upstream, tmp_path):
     (tmp_path / "hf").mkdir()
     with pytest.raises(ModelError, match="needs config.json"):
         export_checkpoint(tmp_path / "hf", tmp_path / "x.onnx")
+
+
+def test_split_export_parity_and_survey_cache(upstream, tmp_path):
+    from edgeagent.pointmap.check import check_model
+    from edgeagent.pointmap.onnx_model import SplitOnnxPointmap, open_pointmap_model
+
+    net = _random_model(upstream, "linear")
+    ckpt = _save_pth(tmp_path / "tiny.pth", net, _kwargs("linear"))
+    report = export_checkpoint(ckpt, tmp_path / "split", height=32, width=48, split=True)
+    assert report["decoder"]["onnx"] == str(tmp_path / "split" / "decoder.onnx")
+    model = open_pointmap_model(tmp_path / "split" / "decoder.onnx", providers=("CPUExecutionProvider",))
+    assert isinstance(model, SplitOnnxPointmap)
+    gen = torch.Generator().manual_seed(3)
+    x1, x2 = (torch.rand(1, 3, 32, 48, generator=gen) * 2 - 1 for _ in range(2))
+    out = model.run_tensors(x1.numpy(), x2.numpy())
+    for name, r in zip(
+        ("pts3d_1", "pts3d_2", "conf_1", "conf_2"), _torch_reference(net, x1, x2), strict=True
+    ):
+        np.testing.assert_allclose(out[name], r.numpy(), rtol=1e-4, atol=1e-4, err_msg=name)
+    # Frames paired with the same survey image reuse its encoding: 2 encoder passes, then 1 per frame.
+    rng = np.random.default_rng(0)
+    frame, survey = (rng.integers(0, 256, (64, 96, 3), dtype=np.uint8) for _ in range(2))
+    model.encoder_runs = 0
+    a = model.infer(frame, survey, survey_name="s1.jpg")
+    b = model.infer(frame, survey, survey_name="s1.jpg")
+    assert model.encoder_runs == 3
+    np.testing.assert_array_equal(a.pts_survey, b.pts_survey)
+    assert a.enc_survey.shape == (6, 32)
+    r = check_model(tmp_path / "split" / "decoder.onnx", providers=("CPUExecutionProvider",))
+    assert r["split"] and r["time_per_pair_cached_survey_s"] > 0
+    with pytest.raises(ModelError, match="encoder.onnx: this is a split model's encoder"):
+        open_pointmap_model(tmp_path / "split" / "encoder.onnx")
+    (tmp_path / "split" / "encoder.onnx").unlink()
+    with pytest.raises(ModelError, match="encoder.onnx: model file not found"):
+        open_pointmap_model(tmp_path / "split" / "decoder.onnx")
