@@ -74,6 +74,8 @@ def configure(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument("--fp16", action="store_true", help="export the full-size models in fp16 (heads fp32)")
     p.add_argument("--workdir", default=None, help="where to write the exported models (default: a temp dir)")
+    p.add_argument("--no-torch", action="store_true", help="skip the torch timings of the full-size models")
+    p.add_argument("--no-split", action="store_true", help="skip the encoder/decoder split timings")
 
 
 def _median_time(fn, runs: int) -> float:
@@ -135,14 +137,22 @@ def bench_preprocess(runs: int = 5) -> dict[str, Any]:
 
 
 def bench_architecture(
-    name: str, workdir: Path, runs: int, threads: int, providers: tuple[str, ...], fp16: bool
+    name: str,
+    workdir: Path,
+    runs: int,
+    threads: int,
+    providers: tuple[str, ...],
+    fp16: bool,
+    with_torch: bool = True,
+    split: bool = True,
 ) -> dict[str, Any]:
-    """Torch and ONNX Runtime time per pair for one full-size architecture with random weights."""
+    """Torch and ONNX Runtime time per pair for one full-size architecture with random weights; with
+    ``split`` also the encoder/decoder split with and without the survey image's encoding cached."""
     import torch
 
     from edgeagent.pointmap.check import synthetic_pair
-    from edgeagent.pointmap.export import export_model, import_upstream
-    from edgeagent.pointmap.onnx_model import OnnxPointmap
+    from edgeagent.pointmap.export import export_model, export_split, import_upstream
+    from edgeagent.pointmap.onnx_model import OnnxPointmap, SplitOnnxPointmap
 
     spec = ARCHITECTURES[name]
     h, w = spec["size"]
@@ -165,19 +175,33 @@ def bench_architecture(
     v1 = {"img": x, "true_shape": shape, "instance": ["0"]}
     v2 = {"img": x.clone(), "true_shape": shape, "instance": ["1"]}
     out: dict[str, Any] = {"arch": name, "height": h, "width": w, "params": params}
-    say(f"bench pointmap: {name}: {params / 1e6:.0f} M parameters, torch forward ...")
-    with torch.no_grad():
-        net(v1, v2)  # warm-up
-        wall, cpu = _median_times(functools.partial(net, v1, v2), runs)
-        out.update(torch_s_per_pair=round(wall, 3), torch_cpu_s_per_pair=round(cpu, 3))
-        wall, cpu = _median_times(functools.partial(net._encode_image, x, shape), runs)
-        out.update(torch_encoder_one_view_s=round(wall, 3), torch_encoder_one_view_cpu_s=round(cpu, 3))
-    say(f"bench pointmap: {name}: torch {out['torch_s_per_pair']} s per pair; exporting ...")
+    say(f"bench pointmap: {name}: {params / 1e6:.0f} M parameters")
+    if with_torch:
+        with torch.no_grad():
+            net(v1, v2)  # warm-up
+            wall, cpu = _median_times(functools.partial(net, v1, v2), runs)
+            out.update(torch_s_per_pair=round(wall, 3), torch_cpu_s_per_pair=round(cpu, 3))
+            wall, cpu = _median_times(functools.partial(net._encode_image, x, shape), runs)
+            out.update(torch_encoder_one_view_s=round(wall, 3), torch_encoder_one_view_cpu_s=round(cpu, 3))
+        say(f"bench pointmap: {name}: torch {out['torch_s_per_pair']} s per pair")
+    say(f"bench pointmap: {name}: exporting ...")
     path = workdir / f"dust3r_{name}{'_fp16' if fp16 else ''}_random.onnx"
     rep = export_model(
         net, path, h, w, checkpoint=f"random-init {name}", fp16=fp16, upstream=up, verify=False
     )
     out.update(export_s=rep["export_s"], onnx_bytes=rep["bytes"], external_data=bool(rep["external_data"]))
+    if split:
+        srep = export_split(
+            net,
+            workdir / f"dust3r_{name}_split",
+            h,
+            w,
+            checkpoint=f"random-init {name}",
+            fp16=fp16,
+            upstream=up,
+            verify=False,
+        )
+        out["split_export_s"] = srep["export_s"]
     del net
     gc.collect()
     say(f"bench pointmap: {name}: exported in {rep['export_s']} s; ONNX Runtime ...")
@@ -193,6 +217,23 @@ def bench_architecture(
     say(f"bench pointmap: {name}: ONNX Runtime {out['onnx_s_per_pair']} s per pair ({model.providers[0]})")
     del model
     gc.collect()
+    if split:
+        sm = SplitOnnxPointmap(
+            workdir / f"dust3r_{name}_split" / "decoder.onnx", providers=providers, intra_op_threads=threads
+        )
+        sm.infer(frame, survey, survey_name="survey")  # warm-up, fills the cache
+        wall, cpu = _median_times(functools.partial(sm.infer, frame, survey), runs)
+        out.update(onnx_split_s_per_pair=round(wall, 3), onnx_split_cpu_s_per_pair=round(cpu, 3))
+        wall, cpu = _median_times(functools.partial(sm.infer, frame, survey, survey_name="survey"), runs)
+        out.update(
+            onnx_split_cached_s_per_pair=round(wall, 3), onnx_split_cached_cpu_s_per_pair=round(cpu, 3)
+        )
+        say(
+            f"bench pointmap: {name}: split {out['onnx_split_s_per_pair']} s per pair, "
+            f"{out['onnx_split_cached_s_per_pair']} s with the survey encoding cached"
+        )
+        del sm
+        gc.collect()
     return out
 
 
@@ -239,7 +280,16 @@ def run(args: argparse.Namespace) -> int:
         workdir.mkdir(parents=True, exist_ok=True)
         for name in archs:
             report["full_size"].append(
-                bench_architecture(name, workdir, args.runs, args.threads, providers, args.fp16)
+                bench_architecture(
+                    name,
+                    workdir,
+                    args.runs,
+                    args.threads,
+                    providers,
+                    args.fp16,
+                    with_torch=not args.no_torch,
+                    split=not args.no_split,
+                )
             )
     if args.json:
         Path(args.json).write_text(json.dumps(report, indent=2) + "\n")
