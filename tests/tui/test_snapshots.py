@@ -32,6 +32,10 @@ def _app(tmp_path, *, empty: bool = False, **kw) -> DashboardApp:
 
 async def _loaded(pilot) -> None:
     await pilot.app.workers.wait_for_complete()
+    for _ in range(100):  # the poll's SnapshotReady message may still be on its way
+        if pilot.app.snapshot is not None:
+            break
+        await pilot.pause(0.02)
     await pilot.pause()
 
 
@@ -39,8 +43,20 @@ def test_snapshot_running(snap_compare, tmp_path):
     assert snap_compare(_app(tmp_path), terminal_size=SIZE, run_before=_loaded)
 
 
-def test_snapshot_second_camera_selected(snap_compare, tmp_path):
-    assert snap_compare(_app(tmp_path), press=["down", "down"], terminal_size=SIZE, run_before=_loaded)
+async def _third_camera(pilot) -> None:
+    await _loaded(pilot)
+    await pilot.press("down", "down")
+    # The selection travels as a message (RowHighlighted -> selected -> detail pane): wait for it, so a
+    # busy machine cannot take the picture half-way.
+    for _ in range(100):
+        if pilot.app.selected == "tower-east":
+            break
+        await pilot.pause(0.02)
+    await pilot.pause()
+
+
+def test_snapshot_third_camera_selected(snap_compare, tmp_path):
+    assert snap_compare(_app(tmp_path), terminal_size=SIZE, run_before=_third_camera)
 
 
 def test_snapshot_agent_not_running(snap_compare, tmp_path):
