@@ -127,3 +127,15 @@ def test_factory_none_onnx_and_bad_path(tiny_pointmap_onnx, tmp_path):
 def test_no_available_provider_is_a_model_error(tiny_pointmap_onnx):
     with pytest.raises(ModelError, match="providers"):
         OnnxPointmap(tiny_pointmap_onnx, providers=("NoSuchExecutionProvider",))
+
+
+def test_224_model_takes_the_centre_square_of_the_short_side(tmp_path):
+    path = save_pointmap_model(tmp_path / "m224.onnx", h=224, w=224)
+    m = OnnxPointmap(path)
+    assert m.resize_size == 224
+    pm = m.infer(np.zeros((1080, 1920, 3), np.uint8), np.zeros((480, 640, 3), np.uint8))
+    fm = pm.frame_map
+    assert (fm.net_w, fm.net_h) == (224, 224)
+    assert round(1080 * fm.scale) == 224 and fm.crop_y == 0 and fm.crop_x == round(1920 * fm.scale) // 2 - 112
+    # The frame's centre pixel maps to the network image's centre.
+    np.testing.assert_allclose(fm.to_network(np.array([[959.5, 539.5]])), [[111.5, 111.5]], atol=0.6)
