@@ -40,6 +40,17 @@ def make_app(tmp_path, **sample_kw) -> DashboardApp:
     return DashboardApp(load_config(write_config(tmp_path, db)), clock=lambda: NOW, refresh_s=None)
 
 
+async def select(app, pilot, key: str, name: str) -> None:
+    """Press ``key`` and wait until the selection message has reached the app and the detail pane."""
+    await pilot.press(key)
+    for _ in range(100):
+        if app.selected == name:
+            break
+        await pilot.pause(0.02)
+    await pilot.pause()
+    assert app.selected == name
+
+
 async def settle(app, pilot) -> None:
     # A failed worker is reported by the app (on_worker_state_changed); the test checks what it shows.
     with contextlib.suppress(WorkerFailed):
@@ -65,14 +76,11 @@ async def test_running_agent_cameras_and_detail(tmp_path):
         assert len(spark.data) == 30
         assert spark.data[-1] == pytest.approx(0.12 + 0.03 * np.cos(29 / 4))
         # Selection follows the cursor: the detail pane shows the next camera.
-        await pilot.press("down")
-        await pilot.pause()
-        assert app.selected == "gate-ptz"
+        await select(app, pilot, "down", "gate-ptz")
         detail = text_of(app.query_one("#detail-text"))
         assert detail.startswith("gate-ptz (ptz) · stream down") and "simulated pointmap" not in detail
         assert len(app.query_one("#inliers-spark").data) == 1
-        await pilot.press("down")
-        await pilot.pause()
+        await select(app, pilot, "down", "tower-east")
         assert "last registration 20 s ago: rejected by pnp (too few inliers (12 < 30))" in text_of(app.query_one("#detail-text"))
         # A refresh keeps the selection.
         await pilot.press("r")
@@ -206,8 +214,7 @@ async def test_dashboard_on_the_store_fixture(filled_db, tmp_path):
         await settle(app, pilot)
         table = app.query_one(CameraTable)
         assert table.row_count == 3 and app.query_one(StatusHeader).has_class("-running")
-        await pilot.press("down")
-        await pilot.pause()
+        await select(app, pilot, "down", "gate")
         detail = text_of(app.query_one("#detail-text"))
         assert detail.startswith("gate (fixed) · stream reconnecting")
         assert "rtsp://viewer:***@10.0.0.6:554/gate" in detail and FILLED_PASSWORD not in detail
