@@ -209,6 +209,16 @@ def _connect_ro(path: Path) -> sqlite3.Connection:
     return con
 
 
+def _float(v: object) -> float | None:
+    # Numbers become Python numbers here, in the poll thread, so a corrupt value fails the poll (reported)
+    # instead of the formatting in the UI thread.
+    return None if v is None else float(v)  # type: ignore[arg-type]
+
+
+def _int(v: object) -> int | None:
+    return None if v is None else int(v)  # type: ignore[arg-type]
+
+
 def _age(now: float, t: float | None) -> float | None:
     return None if t is None else max(0.0, now - float(t))
 
@@ -433,7 +443,7 @@ class StoreReader:
                 )
             kw: dict[str, object] = {}
             if last is not None:
-                ypr = None if last["yaw_deg"] is None else (last["yaw_deg"], last["pitch_deg"], last["roll_deg"])
+                ypr = None if last["yaw_deg"] is None else tuple(_float(last[k]) for k in ("yaw_deg", "pitch_deg", "roll_deg"))
                 try:
                     timings = json.loads(last["timings_ms"]) if last["timings_ms"] else {}
                 except ValueError:
@@ -446,13 +456,13 @@ class StoreReader:
                     reg_reason=last["reason"] or None,
                     survey_image=last["survey_image"],
                     simulated=bool(last["simulated"]),
-                    n_matches=last["n_matches"],
-                    n_pairs=last["n_pairs"],
-                    n_inliers=last["n_inliers"],
-                    inlier_ratio=last["inlier_ratio"],
-                    inlier_rmse_m=last["inlier_rmse_m"],
-                    scale=last["scale"],
-                    scale_spread=last["scale_spread"],
+                    n_matches=_int(last["n_matches"]),
+                    n_pairs=_int(last["n_pairs"]),
+                    n_inliers=_int(last["n_inliers"]),
+                    inlier_ratio=_float(last["inlier_ratio"]),
+                    inlier_rmse_m=_float(last["inlier_rmse_m"]),
+                    scale=_float(last["scale"]),
+                    scale_spread=_float(last["scale_spread"]),
                     centre=_centre(last),
                     yaw_pitch_roll_deg=ypr,
                     timings_ms=timings if isinstance(timings, dict) else {},
@@ -463,7 +473,7 @@ class StoreReader:
                     mount=cam["mount"],
                     enabled=bool(cam["enabled"]),
                     state=cam["state"],
-                    fps=cam["fps"],
+                    fps=_float(cam["fps"]),
                     last_frame_age_s=_age(now, cam["last_frame_time"]),
                     frames=cam["frames"] or 0,
                     reconnects=cam["reconnects"] or 0,
