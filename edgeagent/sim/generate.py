@@ -132,7 +132,7 @@ def generate(
     Deterministic for a given (preset, seed) except the MP4 bytes (the PNG frames are the reference).
     ``workers``: render threads (default: up to 2, the cores of the target machine). Returns ``out``. Raises SimError on a bad preset, an unusable ``out`` or an ffmpeg failure.
     """
-    from edgeagent.sim.pointmap_model import ERROR_MODEL
+    from edgeagent.sim.pointmap_model import ERROR_MODEL, frame_thumbnail
 
     out = Path(out)
     if preset not in PRESETS:
@@ -216,6 +216,8 @@ def generate(
     for st in {f.stage for fr in cam_frames.values() for f in fr}:
         renderer(st)  # build the stage's scene before the workers start
 
+    thumbs: dict[str, np.ndarray] = {}
+
     def camera_task(g: int) -> str:
         ci, name, fr = groups[g]
         cdir = out / "cameras" / name
@@ -235,6 +237,7 @@ def generate(
             path = cdir / "frames" / f"{f.index:06d}.png"
             if not cv2.imwrite(str(path), cv2.cvtColor(img, cv2.COLOR_RGB2BGR)):
                 raise SimError(f"{path}: cannot write frame")
+            thumbs[f"{name}/{f.index:06d}.png"] = frame_thumbnail(img)
         return f"{name} {fr[-1].index:06d}.png"
 
     tasks = [(survey_task, k) for k in range(len(shots))] + [(camera_task, g) for g in range(len(groups))]
@@ -305,8 +308,10 @@ def generate(
             "schedule": sched, "unplanned_shift": sh_json, "frames": frames_json,
         })  # fmt: skip
 
-    # Ground-truth clouds, one per stage used.
+    # Ground-truth clouds, one per stage used; frame thumbnails for the simulated model's frame look-up.
     (out / "gt").mkdir(parents=True, exist_ok=True)
+    keys = sorted(thumbs)
+    np.savez(out / "gt" / "frame_thumbs.npz", keys=np.array(keys), thumbs=np.stack([thumbs[k] for k in keys]))
     stages_json = []
     for st in cfg["stages"]:
         pts, nrm, own = sample_surfaces(site, st, cfg["cloud_spacing"])

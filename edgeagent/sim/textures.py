@@ -243,7 +243,7 @@ def _concrete(bank, a, b, fp, tint, key):
     ci, cj = np.floor(a / 1.2), np.floor(b / 0.6)
     panel = _hash(ci, cj, 11) - 0.5
     joints = np.maximum(_line(a, 1.2, 0.012, fp), _line(b, 0.6, 0.012, fp))
-    shade = 1.0 + 0.12 * n1 + 0.10 * panel - 0.25 * stain - 0.3 * joints
+    shade = 1.0 + 0.12 * n1 + 0.10 * panel - 0.15 * stain - 0.3 * joints
     return tint * np.float32(0.64) * shade[:, None]
 
 

@@ -1,0 +1,121 @@
+"""The simulated pointmap model: contract, frame identification, and error statistics vs its parameters."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+from scipy.stats import spearmanr
+
+from edgeagent.errors import SimError
+from edgeagent.pointmap.base import PointmapSource
+from edgeagent.sim.pointmap_model import PROFILES, SimulatedPointmap
+
+
+def _rgb(path: Path) -> np.ndarray:
+    return cv2.cvtColor(cv2.imread(str(path)), cv2.COLOR_BGR2RGB)
+
+
+@pytest.fixture(scope="module")
+def model(sim_tiny: Path) -> SimulatedPointmap:
+    return SimulatedPointmap(sim_tiny, seed=0)
+
+
+@pytest.fixture(scope="module")
+def pair(sim_tiny: Path):
+    meta = json.loads((sim_tiny / "sim.json").read_text())
+    cam = meta["cameras"][0]
+    frame = _rgb(sim_tiny / "cameras" / cam["name"] / cam["frames"][3]["file"])
+    name = meta["survey"]["images"][2]["name"]
+    return frame, _rgb(sim_tiny / "survey" / "images" / name), name, cam
+
+
+def _expected_median_rel(p: dict) -> float:
+    """Median of |error| / depth implied by the warp and noise parameters (Monte Carlo of the same model)."""
+    rng = np.random.default_rng(1)
+    n = 200_000
+    along = rng.standard_normal(n) * np.hypot(p["warp_rel"], p["noise_rel"])
+    lat = rng.standard_normal((n, 2)) * np.hypot(p["warp_rel"], p["noise_rel"]) * 0.5
+    return float(np.median(np.sqrt(along**2 + (lat**2).sum(1))))
+
+
+def test_it_is_a_pointmap_source_with_the_onnx_shapes(model, pair):
+    frame, survey, name, _ = pair
+    assert isinstance(model, PointmapSource) and model.name == "simulated"
+    out = model.infer(frame, survey, survey_name=name)
+    assert out.source == "simulated" and out.simulated and out.finite()
+    H, W = out.pts_frame.shape[:2]
+    assert max(H, W) == 512 and H % 16 == 0 and W % 16 == 0
+    assert out.pts_survey.shape == (H, W, 3) and out.conf_frame.shape == out.conf_survey.shape == (H, W)
+    assert (out.frame_map.net_w, out.frame_map.net_h) == (out.survey_map.net_w, out.survey_map.net_h) == (W, H)
+    assert out.conf_frame.min() >= 1.0 and out.conf_survey.min() >= 1.0
+    # Network pixel (0, 0) maps back inside each original image.
+    for m, img in ((out.frame_map, frame), (out.survey_map, survey)):
+        x, y = m.to_original(np.array([[0.0, 0.0], [W - 1.0, H - 1.0]])).T
+        assert x.min() >= 0 and x.max() < img.shape[1] and y.min() >= 0 and y.max() < img.shape[0]
+
+
+def test_frames_are_identified_from_decoded_video(model, sim_tiny: Path, pair):
+    _, survey, _, cam = pair
+    cap = cv2.VideoCapture(str(sim_tiny / cam["video"]))
+    for fr in cam["frames"]:
+        ok, bgr = cap.read()
+        assert ok
+        name, idx, dist = model.identify(cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB))
+        assert name == cam["name"] and dist < 0.1
+        # Still frames share a pose: any of them is the right answer.
+        assert cam["frames"][idx]["centre"] == fr["centre"]
+    with pytest.raises(SimError, match="matches no ground-truth frame"):
+        model.identify(survey)
+    with pytest.raises(SimError, match="no survey image"):
+        model.infer(pair[0], survey, survey_name="nope.jpg")
+
+
+def test_error_statistics_match_the_parameters(model, pair):
+    frame, survey, name, _ = pair
+    p = PROFILES["site"]
+    out, truth = model.infer_with_truth(frame, survey, survey_name=name)
+    v = truth.valid_frame
+    depth = truth.gt_frame[..., 2][v]
+    rel = np.linalg.norm(out.pts_frame / truth.scale - truth.gt_frame, axis=-1)[v] / depth
+    inl = ~truth.outlier_frame[v]
+    assert np.median(rel[inl]) == pytest.approx(_expected_median_rel(p), rel=0.25)
+    # Gross outliers: the documented fraction, each off by at least outlier_min_rel.
+    assert truth.outlier_frame[v].mean() == pytest.approx(p["outlier_frac"], abs=0.01)
+    assert rel[~inl].min() >= p["outlier_min_rel"] * 0.9
+    # The scale is unknown (not metric) but one for both views; confidence tracks the error.
+    assert not 0.9 < truth.scale < 1.1
+    assert spearmanr(out.conf_frame[v], rel).correlation < -0.5
+    assert np.median(out.conf_frame[v][~inl]) < np.median(out.conf_frame[v][inl])
+    vs = truth.valid_survey
+    rel_s = np.linalg.norm(out.pts_survey / truth.scale - truth.gt_survey, axis=-1)[vs] / truth.gt_survey[..., 2][vs]
+    assert np.median(rel_s) < 0.05
+    assert spearmanr(out.conf_survey[vs], rel_s).correlation < -0.3
+
+
+def test_sky_is_missing_and_the_output_is_deterministic(sim_tiny: Path, model, pair):
+    frame, survey, name, _ = pair
+    a, ta = model.infer_with_truth(frame, survey, survey_name=name)
+    b = model.infer(frame, survey, survey_name=name)
+    np.testing.assert_array_equal(a.pts_frame, b.pts_frame)
+    np.testing.assert_array_equal(a.conf_survey, b.conf_survey)
+    other = SimulatedPointmap(sim_tiny, seed=1).infer(frame, survey, survey_name=name)
+    assert not np.array_equal(a.pts_frame, other.pts_frame)
+    # Pixels where nothing was hit carry confidence exactly 1; hit pixels more.
+    assert np.all(a.conf_frame[~ta.valid_frame] == 1.0)
+    assert np.all(a.conf_frame[ta.valid_frame] > 1.0)
+
+
+def test_zero_shot_profile_is_noisier(sim_tiny: Path, pair):
+    frame, survey, name, _ = pair
+    errs = []
+    for profile in ("site", "zero-shot"):
+        out, t = SimulatedPointmap(sim_tiny, profile=profile).infer_with_truth(frame, survey, survey_name=name)
+        v = t.valid_frame
+        errs.append(np.median(np.linalg.norm(out.pts_frame / t.scale - t.gt_frame, axis=-1)[v] / t.gt_frame[..., 2][v]))
+    assert errs[1] > 2 * errs[0]
+    with pytest.raises(SimError, match="unknown error-model parameter"):
+        SimulatedPointmap(sim_tiny, bogus=1.0)
