@@ -320,13 +320,25 @@ class Agent:
 
     def run(self) -> int:
         """Initialise, start, and block until SIGTERM/SIGINT (or :attr:`stop_event`); then stop. Returns 0."""
-        previous = {}
-        if threading.current_thread() is threading.main_thread():
+        previous: dict[int, Any] = {}
+        main = threading.current_thread() is threading.main_thread()
+
+        def install() -> None:
             for sig in (signal.SIGTERM, signal.SIGINT):
-                previous[sig] = signal.signal(sig, self._on_signal)
+                old = signal.signal(sig, self._on_signal)
+                previous.setdefault(sig, old)
+
+        # pycolmap's glog installs its own SIGTERM handler (print a stack trace, abort) when imported:
+        # import it first, then ours, and once more after start-up in case another library did the same.
+        with contextlib.suppress(ImportError):
+            import pycolmap  # noqa: F401
+        if main:
+            install()
         try:
             self.initialise()
             self.start()
+            if main:
+                install()
             while not self.stop_event.wait(1.0):
                 pass
         finally:

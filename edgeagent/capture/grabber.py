@@ -34,6 +34,20 @@ def is_file_source(url: str) -> bool:
     return "://" not in url or url.startswith("file://")
 
 
+def _die_with_parent() -> None:
+    """Ask Linux to SIGKILL this process when the thread that started it ends (even by ``kill -9``): a
+    grabber stuck in a native call must not outlive its daemon."""
+    try:
+        import ctypes
+        import signal
+
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGKILL, 0, 0, 0)  # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        pass
+    if os.getppid() == 1:  # the parent was already gone before prctl took effect
+        os._exit(0)
+
+
 def _redact_native_stderr(camera: str, last_line: list[str]) -> None:
     """Route fd 2 through a pipe whose lines are masked, prefixed and kept (the last one) for errors."""
     from edgeagent.redact import redact
@@ -66,6 +80,7 @@ def grab_main(
     conn: Connection,
 ) -> None:
     """Child-process entry: stream ``url`` until an error, sending sampled frames on ``conn``."""
+    _die_with_parent()
     last_native = [""]
     _redact_native_stderr(camera, last_native)
     # Setting this variable replaces OpenCV's own default (which prefers TCP), so say the transport.

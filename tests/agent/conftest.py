@@ -1,0 +1,107 @@
+"""Agent test helpers: a loopback RTSP server streaming the sim tiny camera, configs rendered for it."""
+
+from __future__ import annotations
+
+import os
+import shutil
+import socket
+import tempfile
+import time
+from collections.abc import Callable, Iterator
+from pathlib import Path
+
+import pytest
+
+PASSWORD = "agent-Pa55word"
+
+
+def wait_for(cond: Callable[[], bool], timeout: float, step: float = 0.25) -> bool:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if cond():
+            return True
+        time.sleep(step)
+    return bool(cond())
+
+
+def render_config(state: Path, reference: Path, cameras: dict[str, str], *, interval_s: float = 3.0) -> str:
+    """A daemon config for tests: pnp, short capture timeouts, quick alarms (raise/clear after 1)."""
+    cams = "".join(
+        f'\n[[cameras]]\nname = "{name}"\nurl = "{url}"\ninterval_s = {interval_s}\n' for name, url in cameras.items()
+    )
+    return f"""
+[site]
+state_dir = "{state}"
+reference = "{reference}"
+[retrieval]
+top_k = 2
+rerank = false
+[registration]
+method = "pnp"
+[capture]
+open_timeout_s = 4.0
+read_timeout_s = 4.0
+backoff_initial_s = 0.5
+backoff_max_s = 2.0
+[alarms]
+stream_down_s = 5.0
+raise_after = 1
+clear_after = 1
+{cams}"""
+
+
+@pytest.fixture
+def sim_rtsp(sim_tiny, tmp_path) -> Iterator:
+    """The sim tiny crane camera streamed twice (``jib``, ``jib2``) by a real RTSP server on loopback."""
+    from edgeagent.capture.loopback import LoopbackRTSP
+
+    video = Path(sim_tiny) / "cameras" / "jib" / "video.mp4"
+    with LoopbackRTSP({"jib": video, "jib2": video}, log_dir=tmp_path / "rtsp-logs") as server:
+        yield server
+
+
+class NotifySocket:
+    """A real sd_notify datagram socket (what systemd listens on for Type=notify services)."""
+
+    def __init__(self, path: Path):
+        self.path = path
+        self.sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+        self.sock.bind(str(path))
+        self.sock.settimeout(0.2)
+        self.messages: list[str] = []
+
+    def drain(self) -> list[str]:
+        while True:
+            try:
+                self.messages.append(self.sock.recv(65536).decode())
+            except (TimeoutError, BlockingIOError):
+                return self.messages
+
+    def seen(self, field: str) -> bool:
+        return any(field in m.split("\n") for m in self.drain())
+
+    def close(self) -> None:
+        self.sock.close()
+
+
+@pytest.fixture
+def notify_socket() -> Iterator[NotifySocket]:
+    # AF_UNIX paths are limited to ~107 bytes: pytest's tmp_path can be longer.
+    folder = Path(tempfile.mkdtemp(prefix="ea-notify-"))
+    ns = NotifySocket(folder / "n.sock")
+    yield ns
+    ns.close()
+    shutil.rmtree(folder, ignore_errors=True)
+
+
+# Developer speed-up: EDGEAGENT_DEV_SIM_TINY / EDGEAGENT_DEV_REFERENCE_TINY point these tests at a site
+# and bundle built earlier (same preset and seed) instead of regenerating them (~3 min on 2 cores).
+if os.environ.get("EDGEAGENT_DEV_SIM_TINY") and os.environ.get("EDGEAGENT_DEV_REFERENCE_TINY"):
+
+    @pytest.fixture(scope="session")
+    def sim_tiny() -> Path:
+        return Path(os.environ["EDGEAGENT_DEV_SIM_TINY"])
+
+    @pytest.fixture(scope="session")
+    def reference_tiny() -> Path:
+        return Path(os.environ["EDGEAGENT_DEV_REFERENCE_TINY"])

@@ -1,0 +1,160 @@
+"""The daemon end to end: real RTSP server on loopback streaming the sim camera, real pnp registration
+against the sim's reference bundle, real SQLite, a real sd_notify socket."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+from edgeagent.agent import Agent, RestartLimit
+from edgeagent.config import load_config
+from edgeagent.sdnotify import Notifier
+from edgeagent.store.db import Store
+from tests.agent.conftest import PASSWORD, render_config, wait_for
+
+
+def _ok_cameras(db: Path) -> set[str]:
+    if not db.exists():
+        return set()
+    with Store.open(db, readonly=True) as s:
+        return {r["camera"] for r in s.query("SELECT DISTINCT camera FROM registrations WHERE status = 'ok'")}
+
+
+def test_restart_limit_suspends_with_growing_cooldown():
+    lim = RestartLimit(max_restarts=2, window_s=100.0, cooldown_s=10.0)
+    assert lim.failure(0.0) == 0.0 and lim.failure(1.0) == 0.0
+    assert lim.failure(2.0) == 10.0 and lim.suspended(5.0) and not lim.suspended(12.5)
+    for t in (13.0, 14.0):
+        assert lim.failure(t) == 0.0
+    assert lim.failure(15.0) == 20.0  # the second cool-down doubles
+    lim.success()
+    for t in (40.0, 41.0):
+        lim.failure(t)
+    assert lim.failure(42.0) == 10.0
+    assert lim.failure(500.0) == 0.0  # old failures leave the window
+
+
+def test_daemon_registers_survives_a_dead_camera_and_a_full_database(reference_tiny, sim_tiny, sim_rtsp, tmp_path, notify_socket, caplog):
+    caplog.set_level("INFO", logger="edgeagent")
+    state = tmp_path / "state"
+    state.mkdir()
+    cams = {"jib": sim_rtsp.url("jib", user="viewer", password=PASSWORD), "jib2": sim_rtsp.url("jib2"), "dead": sim_rtsp.url("nothing-here")}
+    (tmp_path / "site.toml").write_text(render_config(state, reference_tiny, cams))
+    cfg = load_config(tmp_path / "site.toml")
+    agent = Agent(cfg, notifier=Notifier(str(notify_socket.path)))
+    try:
+        agent.initialise()
+        assert notify_socket.seen("READY=1")  # bundle, models and database are loaded
+        agent.start()
+        db = cfg.database_path
+        # Both live cameras register; the dead one neither blocks them nor stops the daemon.
+        assert wait_for(lambda: _ok_cameras(db) >= {"jib", "jib2"}, 150), agent.camera_counters()
+        assert wait_for(lambda: notify_socket.seen("WATCHDOG=1"), 15)
+        with Store.open(db, readonly=True) as s:
+            rows = s.recent_registrations(n=20)
+            alarms = {(a.camera, a.kind) for a in s.active_alarms()}
+            states = s.camera_states()
+        ok = [r for r in rows if r.status == "ok"]
+        assert ok and all(r.method == "pnp" and r.survey_image for r in ok)
+        assert ("dead", "stream_down") in alarms
+        assert states["dead"].state in ("reconnecting", "down") and states["jib"].state == "live"
+        assert "404" in (states["dead"].last_error or "")
+        assert any("STATUS=3 cameras" in m for m in notify_socket.drain())
+
+        # The camera that was down at start appears: picked up, registered, its alarm cleared.
+        sim_rtsp.start_stream("nothing-here", Path(sim_tiny) / "cameras" / "jib" / "video.mp4")
+        assert wait_for(lambda: "dead" in _ok_cameras(db), 90), agent.camera_counters()
+
+        def dead_cleared() -> bool:
+            with Store.open(db, readonly=True) as s:
+                return ("dead", "stream_down") not in {(a.camera, a.kind) for a in s.active_alarms()}
+
+        assert wait_for(dead_cleared, 20)
+
+        # A full disk: registration writes fail -> store_failing, the daemon keeps going.
+        pages = agent.store.query("PRAGMA page_count")[0]["page_count"]
+        agent.store.query(f"PRAGMA max_page_count = {pages + 1}")
+        failures = agent.metrics.store_failures
+        assert wait_for(lambda: (None, "store_failing") in agent.monitor.active(), 90), agent.camera_counters()
+        assert agent.metrics.store_failures > failures
+        agent.store.query("PRAGMA max_page_count = 1073741823")  # space is back
+        with Store.open(db, readonly=True) as s:
+            before = s.counts()["registrations"]
+
+        def recovered() -> bool:
+            with Store.open(db, readonly=True) as s:
+                kinds = [a.kind for a in s.alarms(50)]
+                return "store_failing" in kinds and s.counts()["registrations"] > before
+
+        assert wait_for(recovered, 90), agent.camera_counters()
+        assert all(c["crashes"] == 0 for c in agent.camera_counters().values())
+    finally:
+        t0 = time.monotonic()
+        agent.stop()
+        stop_s = time.monotonic() - t0
+    assert stop_s < 10.0
+    assert notify_socket.seen("STOPPING=1")
+    with Store.open(cfg.database_path, readonly=True) as s:
+        assert s.integrity_check() == ["ok"]
+        stored_text = repr(s.query("SELECT * FROM cameras")) + repr(s.query("SELECT * FROM camera_state")) + repr(s.alarms(100))
+    assert PASSWORD not in stored_text and PASSWORD not in caplog.text
+
+
+def _children(pid: int) -> set[int]:
+    out = set()
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        if int(fields[1]) == pid:
+            out.add(int(stat.parent.name))
+    return out
+
+
+def test_edgeagent_run_stops_on_sigterm_within_10s(reference_tiny, sim_rtsp, tmp_path, notify_socket):
+    state = tmp_path / "state"
+    state.mkdir()
+    config = tmp_path / "site.toml"
+    config.write_text(render_config(state, reference_tiny, {"jib": sim_rtsp.url("jib", user="viewer", password=PASSWORD)}))
+    env = {**os.environ, "NOTIFY_SOCKET": str(notify_socket.path), "WATCHDOG_USEC": "20000000", "OMP_NUM_THREADS": "1"}
+    proc = subprocess.Popen([sys.executable, "-m", "edgeagent", "run", "--config", str(config)], env=env,
+                            stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        assert wait_for(lambda: notify_socket.seen("READY=1") or proc.poll() is not None, 120)
+        assert proc.poll() is None, proc.communicate()[1][-3000:]
+        assert wait_for(lambda: notify_socket.seen("WATCHDOG=1"), 30)
+        assert wait_for(lambda: len(_children(proc.pid)) >= 1, 30)  # the camera's grabber process
+        children = _children(proc.pid)
+        proc.send_signal(signal.SIGTERM)
+        t0 = time.monotonic()
+        _, err = proc.communicate(timeout=30)
+        elapsed = time.monotonic() - t0
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert proc.returncode == 0, err[-3000:]
+    assert elapsed < 10.0
+    assert notify_socket.seen("STOPPING=1")
+    assert "received SIGTERM" in err and PASSWORD not in err
+    assert wait_for(lambda: not any(Path(f"/proc/{c}").exists() for c in children), 5)  # no orphaned grabber
+
+
+def test_bad_model_fails_fast_at_start(reference_tiny, tmp_path):
+    state = tmp_path / "state"
+    state.mkdir()
+    broken = tmp_path / "broken.onnx"
+    broken.write_bytes(b"not an onnx file")
+    text = render_config(state, reference_tiny, {}).replace("[retrieval]", f'[pointmap]\nmodel = "{broken}"\n[retrieval]')
+    config = tmp_path / "site.toml"
+    config.write_text(text)
+    proc = subprocess.run([sys.executable, "-m", "edgeagent", "run", "--config", str(config)],
+                          capture_output=True, text=True, timeout=120, stdin=subprocess.DEVNULL)
+    assert proc.returncode == 2, proc.stderr
+    assert str(broken) in proc.stderr
+    assert not (state / "edgeagent.db").exists()  # nothing started before the model was checked
