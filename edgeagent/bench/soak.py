@@ -1,17 +1,257 @@
-"""edgeagent bench soak: the daemon on several cameras: RSS, database size, missed ticks, latency percentiles."""
+"""edgeagent bench soak: the daemon on several cameras: RSS, database size, missed ticks, latency percentiles.
+
+The real daemon (:class:`edgeagent.agent.Agent`, in this process) runs for ``--minutes`` on ``--cameras``
+streams of the simulated site's crane-camera videos, served by the loopback RTSP server
+(:class:`edgeagent.capture.loopback.LoopbackRTSP`) exactly as a site PC would receive them. Every
+``--sample-s`` seconds it records the resident memory of the daemon and of its grabber processes (the
+loopback server and ffmpeg pushers, which stand in for the cameras, are not counted), the
+database size (file + WAL) and the registration count. Retention runs every ``--retention-s`` with
+``--keep-clouds``, so a flat database size means retention keeps up.
+
+Figures: RSS growth after warm-up (goal < 50 MB over 30 min), database size at the end vs its maximum,
+ticks missed by the scheduler (a tick still running or past its misfire grace), ticks that found no new
+frame, per-stage latency percentiles (ms), registrations per status.
+"""
 
 from __future__ import annotations
 
 import argparse
-
-from edgeagent.errors import NotImplementedYet
+import json
+import os
+import sys
+import time
+from pathlib import Path
+from typing import Any
 
 HELP = "the daemon on several cameras: RSS, database size, missed ticks, latency percentiles"
 
 
 def configure(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--minutes", type=float, default=10.0, help="how long the daemon runs (default 10)")
+    p.add_argument("--cameras", type=int, default=3, help="camera streams (the sim's videos, reused round-robin)")
+    p.add_argument("--interval", type=float, default=10.0, metavar="S", help="seconds between registrations of a camera")
+    p.add_argument("--preset", choices=["tiny", "small"], default="tiny", help="simulator preset (generated and cached)")
+    p.add_argument("--sim", metavar="DIR", help="an existing simulated site instead of the cached preset")
+    p.add_argument("--reference", metavar="REF", help="its reference bundle (default: built from the sim and cached)")
+    p.add_argument("--keep-clouds", type=int, default=5, help="storage.keep_clouds during the soak")
+    p.add_argument("--retention-s", type=float, default=60.0, help="storage.retention_interval_s during the soak")
+    p.add_argument("--sample-s", type=float, default=10.0, help="seconds between RSS/database samples")
+    p.add_argument("--warmup-s", type=float, default=60.0, help="RSS growth is measured from this point on")
+    p.add_argument("--state-dir", metavar="DIR", help="where the soak's database goes (default: a fresh temp folder)")
+    p.add_argument("--cache", metavar="DIR", help="cache of generated sites and bundles (as bench registration)")
     p.add_argument("--json", metavar="FILE", help="also write the figures as JSON")
 
 
+def rss_mb(pid: int) -> float:
+    """Resident memory of process ``pid`` (MB, from /proc); 0 when it is gone."""
+    try:
+        for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+            if line.startswith("VmRSS:"):
+                return int(line.split()[1]) / 1024.0
+    except OSError:
+        pass
+    return 0.0
+
+
+def child_pids(pid: int) -> list[int]:
+    """Direct children of ``pid`` (the grabber processes of the daemon)."""
+    out = []
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        if int(fields[1]) == pid:
+            out.append(int(stat.parent.name))
+    return out
+
+
+def db_size_mb(db: Path) -> float:
+    """Size of the database file plus its WAL (MB)."""
+    total = 0
+    for suffix in ("", "-wal"):
+        p = Path(str(db) + suffix)
+        if p.exists():
+            total += p.stat().st_size
+    return total / 1e6
+
+
+def summarise(samples: list[dict[str, float]], warmup_s: float) -> dict[str, Any]:
+    """RSS and database-size figures from the samples (pure: tested without a daemon).
+
+    ``samples``: dicts with ``t`` (s since start), ``rss_mb`` (daemon), ``children_rss_mb``, ``db_mb``.
+    RSS growth = last minus the first sample at or after ``warmup_s`` (the model, bundle and first
+    frames are loaded by then); slope in MB per hour by least squares over the same samples.
+    """
+    import numpy as np
+
+    if not samples:
+        return {}
+    after = [s for s in samples if s["t"] >= warmup_s] or samples[-1:]
+    t = np.array([s["t"] for s in after])
+    rss = np.array([s["rss_mb"] for s in after])
+    total = np.array([s["rss_mb"] + s["children_rss_mb"] for s in after])
+    slope = float(np.polyfit(t / 3600.0, total, 1)[0]) if len(after) >= 3 and np.ptp(t) > 0 else 0.0
+    dbs = [s["db_mb"] for s in samples]
+    half = dbs[len(dbs) // 2 :]
+    return {
+        "rss_start_mb": round(samples[0]["rss_mb"], 1),
+        "rss_after_warmup_mb": round(float(rss[0]), 1),
+        "rss_end_mb": round(float(rss[-1]), 1),
+        "rss_growth_mb": round(float(rss[-1] - rss[0]), 1),
+        "rss_with_grabbers_growth_mb": round(float(total[-1] - total[0]), 1),
+        "rss_with_grabbers_slope_mb_per_h": round(slope, 1),
+        "db_mb_max": round(max(dbs), 3),
+        "db_mb_end": round(dbs[-1], 3),
+        "db_mb_second_half_range": round(max(half) - min(half), 3) if half else 0.0,
+    }
+
+
+def run_soak(
+    minutes: float,
+    cameras: int,
+    sim_dir: Path,
+    reference: Path,
+    state_dir: Path,
+    *,
+    interval_s: float = 10.0,
+    keep_clouds: int = 5,
+    retention_s: float = 60.0,
+    sample_s: float = 10.0,
+    warmup_s: float = 60.0,
+    progress: bool = True,
+) -> dict[str, Any]:
+    """Run the daemon for ``minutes`` on ``cameras`` loopback streams; return the figures (see module doc)."""
+    from edgeagent.agent import Agent
+    from edgeagent.capture.loopback import LoopbackRTSP
+    from edgeagent.config import parse_config
+    from edgeagent.store.db import Store
+
+    meta = json.loads((sim_dir / "sim.json").read_text())
+    videos = [sim_dir / "cameras" / c["name"] / "video.mp4" for c in meta["cameras"]]
+    streams = {f"cam{i + 1}": videos[i % len(videos)] for i in range(cameras)}
+    state_dir.mkdir(parents=True, exist_ok=True)
+    db = state_dir / "edgeagent.db"
+    for suffix in ("", "-wal", "-shm"):
+        Path(str(db) + suffix).unlink(missing_ok=True)
+    samples: list[dict[str, float]] = []
+    with LoopbackRTSP(streams, log_dir=state_dir / "rtsp-logs") as rtsp:
+        cams = "".join(
+            f'\n[[cameras]]\nname = "{name}"\nurl = "{rtsp.url(name, user="soak", password="soak-password")}"\ninterval_s = {interval_s}\n'
+            for name in streams
+        )
+        text = (
+            f'[site]\nname = "soak"\nstate_dir = "{state_dir}"\nreference = "{reference}"\n'
+            f"[registration]\nmethod = \"pnp\"\nmin_inliers = 20\n"
+            f"[storage]\nkeep_clouds = {keep_clouds}\nretention_interval_s = {retention_s}\n{cams}"
+        )
+        cfg = parse_config(text, "<soak>")
+        agent = Agent(cfg)
+        t_start = time.monotonic()
+        agent.initialise()
+        agent.start()
+        pid = os.getpid()
+        try:
+            end = t_start + minutes * 60.0
+            next_sample = t_start
+            while time.monotonic() < end:
+                now = time.monotonic()
+                if now >= next_sample:
+                    # The daemon's own children are its grabbers; the loopback server and pushers stand in
+                    # for the cameras and are not counted.
+                    kids = [k for k in child_pids(pid) if k not in set(rtsp.pids)]
+                    regs = sum(sum(c["registrations"].values()) for c in agent.camera_counters().values())
+                    sample = {
+                        "t": round(now - t_start, 1),
+                        "rss_mb": round(rss_mb(pid), 1),
+                        "children_rss_mb": round(sum(rss_mb(k) for k in kids), 1),
+                        "grabbers": len(kids),
+                        "db_mb": round(db_size_mb(db), 3),
+                        "registrations": regs,
+                    }
+                    samples.append(sample)
+                    if progress:
+                        left = max(0, int(end - now))
+                        sys.stderr.write(
+                            f"\rsoak {left:5d}s left | rss {sample['rss_mb']:.0f} MB (+{sample['children_rss_mb']:.0f} MB in "
+                            f"{len(kids)} grabbers) | db {sample['db_mb']:.2f} MB | {regs} registrations   "
+                        )
+                        sys.stderr.flush()
+                    next_sample = now + sample_s
+                time.sleep(0.5)
+        finally:
+            if progress:
+                sys.stderr.write("\n")
+            t0 = time.monotonic()
+            agent.stop()
+            stop_s = time.monotonic() - t0
+    counters = agent.camera_counters()
+    with Store.open(db, readonly=True) as store:
+        counts = store.counts()
+    statuses: dict[str, int] = {}
+    for c in counters.values():
+        for k, v in c["registrations"].items():
+            statuses[k] = statuses.get(k, 0) + v
+    return {
+        "minutes": minutes,
+        "cameras": cameras,
+        "interval_s": interval_s,
+        "keep_clouds": keep_clouds,
+        "retention_interval_s": retention_s,
+        "sim": str(sim_dir),
+        "memory_and_db": summarise(samples, warmup_s),
+        "missed_ticks": sum(c["missed"] for c in counters.values()),
+        "no_frame_ticks": sum(c["no_frame"] for c in counters.values()),
+        "ticks": sum(c["ticks"] for c in counters.values()),
+        "registrations": statuses,
+        "rows_at_end": counts,
+        "store_failures": agent.metrics.store_failures,
+        "watchdog_skipped": agent.metrics.watchdog_skipped,
+        "latency_ms": agent.metrics.percentiles(),
+        "stop_s": round(stop_s, 2),
+        "per_camera": counters,
+        "samples": samples,
+    }
+
+
+def format_report(doc: dict[str, Any]) -> str:
+    """Human-readable summary of :func:`run_soak`'s figures."""
+    m = doc.get("memory_and_db", {})
+    lines = [
+        f"soak: {doc['minutes']:g} min, {doc['cameras']} cameras every {doc['interval_s']:g} s, keep_clouds {doc['keep_clouds']}",
+        f"  RSS daemon {m.get('rss_after_warmup_mb')} -> {m.get('rss_end_mb')} MB after warm-up (growth {m.get('rss_growth_mb')} MB; "
+        f"with grabbers {m.get('rss_with_grabbers_growth_mb')} MB, slope {m.get('rss_with_grabbers_slope_mb_per_h')} MB/h)",
+        f"  database max {m.get('db_mb_max')} MB, end {m.get('db_mb_end')} MB, range over the second half {m.get('db_mb_second_half_range')} MB",
+        f"  ticks {doc['ticks']}, missed {doc['missed_ticks']}, without a new frame {doc['no_frame_ticks']}; registrations {doc['registrations']}",
+        f"  store failures {doc['store_failures']}, watchdog skipped {doc['watchdog_skipped']}, stop took {doc['stop_s']} s",
+        "  latency ms (p50 / p90 / p99 / max, n):",
+    ]
+    for stage, p in doc.get("latency_ms", {}).items():
+        lines.append(f"    {stage:14s} {p['p50']:9.1f} {p['p90']:9.1f} {p['p99']:9.1f} {p['max']:9.1f}  {p['n']}")
+    return "\n".join(lines)
+
+
 def run(args: argparse.Namespace) -> int:
-    raise NotImplementedYet("edgeagent bench soak")
+    import tempfile
+
+    from edgeagent.bench.registration import _cache_dir, ensure_reference, ensure_sim
+    from edgeagent.errors import BadInputError
+    from edgeagent.logs import setup_logging
+
+    if args.minutes <= 0 or args.cameras < 1:
+        raise BadInputError("--minutes must be > 0 and --cameras >= 1")
+    cache = _cache_dir(args.cache)
+    sim_dir = Path(args.sim) if args.sim else ensure_sim(args.preset, 0, cache)
+    reference = Path(args.reference) if args.reference else ensure_reference(sim_dir, cache)
+    state = Path(args.state_dir) if args.state_dir else Path(tempfile.mkdtemp(prefix="edgeagent-soak-"))
+    # The daemon's per-frame INFO lines would bury the progress line.
+    setup_logging("WARNING")
+    doc = run_soak(args.minutes, args.cameras, sim_dir, reference, state, interval_s=args.interval,
+                   keep_clouds=args.keep_clouds, retention_s=args.retention_s, sample_s=args.sample_s,
+                   warmup_s=args.warmup_s)
+    doc["command"] = "edgeagent bench soak " + " ".join(sys.argv[3:]) if len(sys.argv) > 3 else "edgeagent bench soak"
+    print(format_report(doc), file=sys.stderr)
+    if args.json:
+        Path(args.json).write_text(json.dumps(doc, indent=2) + "\n")
+        print(f"soak: figures written to {args.json}", file=sys.stderr)
+    return 0
