@@ -422,7 +422,8 @@ class Agent:
             run.no_frame += 1
             return None
         run.last_index = frame.index
-        timings: dict[str, float] = {}
+        # How old the newest frame already is when the tick starts (capture latency + sampling).
+        timings: dict[str, float] = {"frame_age": 1e3 * max(0.0, time.time() - frame.captured_at)}
         t_all = time.perf_counter()
         t0 = t_all
         desc = self.retriever.describe(frame.rgb)
@@ -445,7 +446,7 @@ class Agent:
             self.view_cache.forget(name)
             run.survey_names = []
         run.registrations[result.status] = run.registrations.get(result.status, 0) + 1
-        merged = {**result.timings_ms, **timings, "frame_age": 1e3 * max(0.0, time.time() - frame.captured_at)}
+        merged = {**result.timings_ms, **timings}
         if self.stop_event.is_set():
             return None
         t0 = time.perf_counter()
