@@ -71,10 +71,14 @@ class _Progress:
 def _finish(rgb: np.ndarray, rng: np.random.Generator, blur: float, noise: float, gain: float) -> np.ndarray:
     """Sensor effects: optical blur (sigma px), exposure gain, Gaussian read noise (sigma grey levels)."""
     img = cv2.GaussianBlur(rgb, (0, 0), blur) if blur > 0 else rgb
-    img = img * np.float32(255.0 * gain)
     if noise > 0:
-        img = img + rng.standard_normal(img.shape, dtype=np.float32) * np.float32(noise)
-    return np.clip(img + 0.5, 0, 255).astype(np.uint8)
+        n = rng.standard_normal(img.shape, dtype=np.float32)
+        img = cv2.scaleAdd(n, float(noise / (255.0 * gain)), img)
+    if img is rgb:
+        img = rgb.copy()  # never touch the caller's render: still frames reuse it
+    np.maximum(img, 0.0, out=img)
+    # Scale to grey levels with a saturating, rounding conversion to 8 bits.
+    return cv2.convertScaleAbs(img, alpha=255.0 * gain)
 
 
 def _write_video(path: Path, frames: list[Path], size: tuple[int, int], fps: float) -> None:

@@ -64,7 +64,7 @@ PRESETS: dict[str, dict[str, Any]] = {
         "schedule": _SCHEDULE_30,
         "fps": 2.0,
         "stages": [0, 1],
-        "cloud_spacing": 0.03,
+        "cloud_spacing": 0.05,
         "jpeg_quality": 92,
     },
     "paper": {
