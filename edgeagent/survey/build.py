@@ -52,6 +52,9 @@ class BuildOptions:
     num_threads: int = 2
     max_features: int = 8192
     max_image_size: int = 3200
+    #: SIFT's first octave: -1 (COLMAP's default) doubles the image first, 0 is ~5x faster with fewer
+    #: small-scale features.
+    sift_first_octave: int = -1
     min_registered_fraction: float = 0.5
     network_size: int = NETWORK_SIZE
     ransac_threshold_m: float | None = None
@@ -345,6 +348,7 @@ def build_survey(
         "camera_mode": mode.name,
         "max_features": opts.max_features,
         "max_image_size": opts.max_image_size,
+        "sift_first_octave": opts.sift_first_octave,
     }
     if state.get("fingerprint") != fingerprint:
         # Different photos or extraction options: the old database would mix two surveys.
@@ -366,6 +370,7 @@ def build_survey(
     ext.num_threads = opts.num_threads
     ext.max_image_size = opts.max_image_size
     ext.sift.max_num_features = opts.max_features
+    ext.sift.first_octave = opts.sift_first_octave
     if not state.get("imported"):
         # All images enter the database first, so that a shared camera is created once, not per chunk.
         pycolmap.Database.open(db_path).close()

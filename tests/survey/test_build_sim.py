@@ -33,6 +33,14 @@ def _gt_cloud(site: Path) -> np.ndarray:
     return np.asarray(o3d.io.read_point_cloud(str(site / "gt" / "cloud_0.ply")).points)
 
 
+def _same_build(report: dict, **changes):
+    """Options of the fixture's build (so its work folder is reused) with ``changes``, no descriptors."""
+    from edgeagent.survey.build import BuildOptions
+
+    keep = {k: report["options"][k] for k in ("max_features", "max_image_size", "sift_first_octave", "mapper")}
+    return BuildOptions(**keep, work=report["work_dir"], describe=None, **changes)
+
+
 def test_tiny_survey_registers_its_images(reference_tiny_report, reference_tiny):
     r = reference_tiny_report
     assert r["images_usable"] >= 10
@@ -74,27 +82,25 @@ def test_camera_frame_convention_matches_gt_projection(reference_tiny):
 
 
 def test_rebuild_resumes_from_the_work_folder(reference_tiny_report, sim_tiny, tmp_path):
-    from edgeagent.survey.build import BuildOptions, Progress, build_survey
+    from edgeagent.survey.build import Progress, build_survey
 
     site = Path(sim_tiny)
-    opts = BuildOptions(georef=str(site / "survey" / "gt" / "centres.csv"), work=reference_tiny_report["work_dir"],
-                        describe=None)
+    opts = _same_build(reference_tiny_report, georef=str(site / "survey" / "gt" / "centres.csv"))
     r = build_survey(site / "survey" / "images", tmp_path / "ref2", opts, progress=Progress(quiet=True))
     assert r["resumed"] == ["extract", "match", "map"]
     assert r["images_registered"] == reference_tiny_report["images_registered"]
 
 
 def test_too_few_georef_items_leave_no_bundle(reference_tiny_report, sim_tiny, tmp_path):
-    from edgeagent.survey.build import BuildOptions, Progress, build_survey
+    from edgeagent.survey.build import Progress, build_survey
 
     site = Path(sim_tiny)
     lines = (site / "survey" / "gt" / "centres.csv").read_text().splitlines()
     few = tmp_path / "two.csv"
     few.write_text("\n".join(lines[:3]) + "\n")
-    work = reference_tiny_report["work_dir"]
     out = tmp_path / "ref"
     with pytest.raises(BadInputError, match=r"two\.csv: 2 usable camera centres .* at least 3"):
-        build_survey(site / "survey" / "images", out, BuildOptions(georef=str(few), work=work, describe=None),
+        build_survey(site / "survey" / "images", out, _same_build(reference_tiny_report, georef=str(few)),
                      progress=Progress(quiet=True))
     # Centres shuffled between images: no similarity explains them.
     rows = [r.split(",") for r in lines[1:]]
@@ -102,7 +108,7 @@ def test_too_few_georef_items_leave_no_bundle(reference_tiny_report, sim_tiny, t
     shuffled = tmp_path / "shuffled.csv"
     shuffled.write_text("\n".join(",".join([r[0], *xyz[(i * 5 + 3) % len(xyz)]]) for i, r in enumerate(rows)) + "\n")
     with pytest.raises(SurveyError, match=r"shuffled\.csv: .*(agree within|residuals too large)"):
-        build_survey(site / "survey" / "images", out, BuildOptions(georef=str(shuffled), work=work, describe=None),
+        build_survey(site / "survey" / "images", out, _same_build(reference_tiny_report, georef=str(shuffled)),
                      progress=Progress(quiet=True))
     assert not out.exists() and sorted(p.name for p in tmp_path.iterdir()) == ["shuffled.csv", "two.csv"]
 
