@@ -37,6 +37,8 @@ __all__ = ["georeference_model", "DEFAULT_THRESHOLDS", "apply_sim3"]
 DEFAULT_THRESHOLDS = {"centres": (1.0, 0.5), "gcp": (0.5, 0.25), "gps": (15.0, 10.0)}
 #: Below this ratio of singular values the items are treated as collinear (upright 4-DOF fit).
 COLLINEAR_RATIO = 0.12
+#: At least this fraction of the items must be inliers: a wrong CSV can still fit 3 items by chance.
+MIN_INLIER_FRACTION = 0.5
 
 
 def _lookup(table: dict[str, Any], name: str) -> Any:
@@ -204,8 +206,12 @@ def georeference_model(rec: Any, images: Path, opts: Any, *, progress: Any = Non
     )
     for n, it in items.items():
         say(f"    {n:<32} {it['residual_m']:8.3f} m{'' if it['inlier'] else '  (outlier)'}")
-    if n_in < 3:
-        raise SurveyError(f"{source}: only {n_in} {what} agree within {thr} m, at least 3 are needed")
+    need = max(3, int(np.ceil(MIN_INLIER_FRACTION * len(names))))
+    if n_in < need:
+        raise SurveyError(
+            f"{source}: only {n_in} of {len(names)} {what} agree within {thr} m with one similarity, {need} are "
+            f"needed (wrong CSV or image names?)"
+        )
     if fit.median > max_med:
         raise SurveyError(
             f"{source}: georeference residuals too large (median {fit.median:.3f} m > {max_med} m): wrong CSV, "

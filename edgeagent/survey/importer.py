@@ -60,16 +60,12 @@ def sift_descriptors_at(gray: np.ndarray, xy: np.ndarray) -> tuple[np.ndarray, i
         out[snapped] = colmap_normalise(det_desc[idx[snapped]])
     rest = np.flatnonzero(~snapped)
     if len(rest):
-        kps = [cv2.KeyPoint(float(x), float(y), FALLBACK_SIZE_PX, 0.0) for x, y in xy[rest]]
+        # class_id carries the row, since OpenCV drops keypoints too close to the border.
+        kps = [cv2.KeyPoint(float(xy[j, 0]), float(xy[j, 1]), FALLBACK_SIZE_PX, 0.0, 0.0, 0, int(j)) for j in rest]
         kps2, d = sift.compute(gray, kps)
-        if d is None or len(kps2) != len(rest):
-            # OpenCV drops keypoints too close to the border; compute them one by one to keep order.
-            for j in rest:
-                k2, dj = sift.compute(gray, [cv2.KeyPoint(float(xy[j, 0]), float(xy[j, 1]), FALLBACK_SIZE_PX, 0.0)])
-                if dj is not None and len(k2):
-                    out[j] = colmap_normalise(dj)[0]
-        else:
-            out[rest] = colmap_normalise(d)
+        if d is not None and len(kps2):
+            rows = np.array([k.class_id for k in kps2], dtype=np.int64)
+            out[rows] = colmap_normalise(d)
     return out, int(snapped.sum())
 
 
