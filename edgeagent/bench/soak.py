@@ -36,7 +36,7 @@ def configure(p: argparse.ArgumentParser) -> None:
     p.add_argument("--keep-clouds", type=int, default=5, help="storage.keep_clouds during the soak")
     p.add_argument("--retention-s", type=float, default=60.0, help="storage.retention_interval_s during the soak")
     p.add_argument("--sample-s", type=float, default=10.0, help="seconds between RSS/database samples")
-    p.add_argument("--warmup-s", type=float, default=60.0, help="RSS growth is measured from this point on")
+    p.add_argument("--warmup-s", type=float, default=120.0, help="RSS growth is measured from this point on")
     p.add_argument("--state-dir", metavar="DIR", help="where the soak's database goes (default: a fresh temp folder)")
     p.add_argument("--cache", metavar="DIR", help="cache of generated sites and bundles (as bench registration)")
     p.add_argument("--json", metavar="FILE", help="also write the figures as JSON")
@@ -80,8 +80,10 @@ def summarise(samples: list[dict[str, float]], warmup_s: float) -> dict[str, Any
     """RSS and database-size figures from the samples (pure: tested without a daemon).
 
     ``samples``: dicts with ``t`` (s since start), ``rss_mb`` (daemon), ``children_rss_mb``, ``db_mb``.
-    RSS growth = last minus the first sample at or after ``warmup_s`` (the model, bundle and first
-    frames are loaded by then); slope in MB per hour by least squares over the same samples.
+    After ``warmup_s`` (bundle, descriptors, libraries and every thread's allocator arenas are in by
+    then) RSS growth is the median of the last quarter of the samples minus the median of the first
+    quarter: a registration in flight adds ~100 MB for a few seconds, and a single sample would measure
+    that instead of a leak. The slope (MB per hour, least squares) covers the same samples.
     """
     import numpy as np
 
@@ -92,14 +94,16 @@ def summarise(samples: list[dict[str, float]], warmup_s: float) -> dict[str, Any
     rss = np.array([s["rss_mb"] for s in after])
     total = np.array([s["rss_mb"] + s["children_rss_mb"] for s in after])
     slope = float(np.polyfit(t / 3600.0, total, 1)[0]) if len(after) >= 3 and np.ptp(t) > 0 else 0.0
+    q = max(1, len(after) // 4)
     dbs = [s["db_mb"] for s in samples]
     half = dbs[len(dbs) // 2 :]
     return {
         "rss_start_mb": round(samples[0]["rss_mb"], 1),
         "rss_after_warmup_mb": round(float(rss[0]), 1),
         "rss_end_mb": round(float(rss[-1]), 1),
-        "rss_growth_mb": round(float(rss[-1] - rss[0]), 1),
-        "rss_with_grabbers_growth_mb": round(float(total[-1] - total[0]), 1),
+        "rss_max_mb": round(max(s["rss_mb"] for s in samples), 1),
+        "rss_growth_mb": round(float(np.median(rss[-q:]) - np.median(rss[:q])), 1),
+        "rss_with_grabbers_growth_mb": round(float(np.median(total[-q:]) - np.median(total[:q])), 1),
         "rss_with_grabbers_slope_mb_per_h": round(slope, 1),
         "db_mb_max": round(max(dbs), 3),
         "db_mb_end": round(dbs[-1], 3),
@@ -118,7 +122,7 @@ def run_soak(
     keep_clouds: int = 5,
     retention_s: float = 60.0,
     sample_s: float = 10.0,
-    warmup_s: float = 60.0,
+    warmup_s: float = 120.0,
     progress: bool = True,
 ) -> dict[str, Any]:
     """Run the daemon for ``minutes`` on ``cameras`` loopback streams; return the figures (see module doc)."""
@@ -219,8 +223,9 @@ def format_report(doc: dict[str, Any]) -> str:
     m = doc.get("memory_and_db", {})
     lines = [
         f"soak: {doc['minutes']:g} min, {doc['cameras']} cameras every {doc['interval_s']:g} s, keep_clouds {doc['keep_clouds']}",
-        f"  RSS daemon {m.get('rss_after_warmup_mb')} -> {m.get('rss_end_mb')} MB after warm-up (growth {m.get('rss_growth_mb')} MB; "
-        f"with grabbers {m.get('rss_with_grabbers_growth_mb')} MB, slope {m.get('rss_with_grabbers_slope_mb_per_h')} MB/h)",
+        f"  RSS daemon {m.get('rss_start_mb')} MB at start, {m.get('rss_after_warmup_mb')} -> {m.get('rss_end_mb')} MB after "
+        f"warm-up (max {m.get('rss_max_mb')}); growth {m.get('rss_growth_mb')} MB (median last vs first quarter), "
+        f"with grabbers {m.get('rss_with_grabbers_growth_mb')} MB, slope {m.get('rss_with_grabbers_slope_mb_per_h')} MB/h",
         f"  database max {m.get('db_mb_max')} MB, end {m.get('db_mb_end')} MB, range over the second half {m.get('db_mb_second_half_range')} MB",
         f"  ticks {doc['ticks']}, missed {doc['missed_ticks']}, without a new frame {doc['no_frame_ticks']}; registrations {doc['registrations']}",
         f"  store failures {doc['store_failures']}, watchdog skipped {doc['watchdog_skipped']}, stop took {doc['stop_s']} s",

@@ -15,7 +15,8 @@ def test_summary_measures_growth_after_warmup_and_database_flatness():
     s = summarise(samples, warmup_s=60.0)
     assert s["rss_start_mb"] == 300.0
     assert s["rss_after_warmup_mb"] == pytest.approx(401.0)
-    assert s["rss_growth_mb"] == pytest.approx((1790 - 60) / 60.0, abs=0.1)  # the warm-up jump is excluded
+    # The warm-up jump is excluded; medians of the first and last quarter are ~3/4 of the span apart.
+    assert s["rss_growth_mb"] == pytest.approx(0.75 * (1790 - 60) / 60.0, rel=0.05)
     assert s["rss_with_grabbers_slope_mb_per_h"] == pytest.approx(60.0, rel=0.01)
     assert s["db_mb_max"] == 2.0 and s["db_mb_second_half_range"] == 0.0  # flat under retention
 
