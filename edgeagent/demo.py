@@ -123,6 +123,10 @@ def render_config(template: dict, *, state_dir: Path, reference: Path, sim_dir: 
     table.setdefault("site", {})
     table["site"]["state_dir"] = str(state_dir.resolve())
     table["site"]["reference"] = str(reference.resolve())
+    # The synthetic site knows its own area of interest.
+    sim_meta = json.loads((sim_dir / "sim.json").read_text())
+    if sim_meta.get("site", {}).get("aoi"):
+        table["site"]["aoi"] = [float(v) for v in sim_meta["site"]["aoi"]]
     table.setdefault("pointmap", {})
     table.setdefault("registration", {})
     if pointmap == "simulated":
@@ -150,7 +154,7 @@ def _demo_cameras(sim_dir: Path, urls: dict[str, str], interval_s: float) -> lis
         entry = {"name": name, "url": urls[name], "mount": cam.get("mount", "fixed"), "interval_s": interval_s}
         if entry["mount"] == "crane":
             entry["mast_xy"] = list(cam["mast_xy"])
-            entry["jib_radius_m"] = float(cam["radius"])
+            entry["jib_radius_m"] = float(cam["radius_m"])
         cams.append(entry)
     return cams
 
