@@ -139,3 +139,11 @@ def test_224_model_takes_the_centre_square_of_the_short_side(tmp_path):
     assert round(1080 * fm.scale) == 224 and fm.crop_y == 0 and fm.crop_x == round(1920 * fm.scale) // 2 - 112
     # The frame's centre pixel maps to the network image's centre.
     np.testing.assert_allclose(fm.to_network(np.array([[959.5, 539.5]])), [[111.5, 111.5]], atol=0.6)
+
+
+def test_factory_simulated_goes_to_the_simulator(tmp_path):
+    # The simulated model itself is tested by the sim area; here only the dispatch and its error.
+    from edgeagent.errors import SimError
+
+    with pytest.raises(SimError, match="sim.json"):
+        load_pointmap_source(PointmapConfig(model="simulated", sim_dir=str(tmp_path / "nosite")))
