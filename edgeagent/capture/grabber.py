@@ -7,7 +7,9 @@ the first error; the parent decides when to reconnect. A native call that never 
 22677) or OpenCV's global open lock can only hang this child: the parent's watchdog kills it.
 
 Messages to the parent (tuples): ``("opened", width, height, nominal_fps)``, ``("beat", grabbed)``,
-``("frame", captured_at, rgb)``, ``("reject", reason)``, ``("error", message)``.
+``("frame", captured_at, rgb)``, ``("reject", reason)``, ``("error", message)``. One sender thread
+writes them (:class:`_Outbox`), so a slow parent never stalls the grab loop; an unsent frame is replaced
+by a newer one.
 
 Everything the native libraries print on stderr passes through :func:`edgeagent.redact.redact` first,
 so a password in a URL cannot reach the journal from FFmpeg's or OpenCV's own messages.
@@ -15,11 +17,11 @@ so a password in a URL cannot reach the journal from FFmpeg's or OpenCV's own me
 
 from __future__ import annotations
 
-import contextlib
 import os
 import sys
 import threading
 import time
+from collections import deque
 from multiprocessing.connection import Connection
 from pathlib import Path
 
@@ -70,6 +72,62 @@ def _redact_native_stderr(camera: str, last_line: list[str]) -> None:
     threading.Thread(target=pump, daemon=True).start()
 
 
+class _Outbox:
+    """Messages to the parent, written by one sender thread so that the grab loop never waits on the
+    pipe (a blocked grabber stops draining the socket and every later frame arrives late): control
+    messages queue up (they are tiny), a frame replaces the one not sent yet (only the newest matters)."""
+
+    def __init__(self, conn: Connection):
+        self._conn = conn
+        self._cv = threading.Condition()
+        self._control: deque[tuple] = deque()
+        self._frame: tuple | None = None
+        self._closed = False
+        self.broken = False
+        self.dropped = 0
+        self._thread = threading.Thread(target=self._run, name="outbox", daemon=True)
+        self._thread.start()
+
+    def put(self, *msg: object) -> None:
+        with self._cv:
+            self._control.append(msg)
+            self._cv.notify()
+
+    def put_frame(self, *msg: object) -> None:
+        with self._cv:
+            if self._frame is not None:
+                self.dropped += 1
+            self._frame = msg
+            self._cv.notify()
+
+    def close(self, timeout: float = 2.0) -> None:
+        """Flush what is queued (within ``timeout`` seconds) and stop the sender."""
+        with self._cv:
+            self._closed = True
+            self._cv.notify()
+        self._thread.join(timeout)
+
+    def _run(self) -> None:
+        while True:
+            with self._cv:
+                while not self._control and self._frame is None and not self._closed:
+                    self._cv.wait()
+                batch = list(self._control)
+                self._control.clear()
+                if self._frame is not None:
+                    batch.append(self._frame)
+                    self._frame = None
+                done = self._closed and not batch
+            if done:
+                return
+            try:
+                for msg in batch:
+                    self._conn.send(msg)
+            except (BrokenPipeError, EOFError, OSError):
+                self.broken = True
+                return
+
+
 def grab_main(
     camera: str,
     url: str,
@@ -93,14 +151,14 @@ def grab_main(
     from edgeagent.capture.health import frame_problem
     from edgeagent.redact import redact
 
-    def send(*msg: object) -> None:
-        conn.send(msg)
+    outbox = _Outbox(conn)
+    send = outbox.put
 
     def fail(message: str) -> None:
         time.sleep(0.1)  # let the stderr pump catch FFmpeg's own reason, usually the useful part
         detail = f" ({last_native[0]})" if last_native[0] else ""
-        with contextlib.suppress(BrokenPipeError, OSError):
-            send("error", redact(message + detail))
+        send("error", redact(message + detail))
+        outbox.close()
 
     source = url[len("file://") :] if url.startswith("file://") else url
     is_file = is_file_source(url)
@@ -141,6 +199,8 @@ def grab_main(
                     fail(f"no frame within the read timeout ({read_timeout_s:g} s) or the stream ended")
                     return
             grabbed += 1
+            if outbox.broken:
+                return  # the parent went away
             now = time.monotonic()
             if is_file:
                 # A file decodes faster than real time; pace it at its own frame rate.
@@ -163,8 +223,6 @@ def grab_main(
                 send("reject", reason)
                 continue
             rgb = np.ascontiguousarray(bgr[:, :, ::-1])
-            send("frame", time.time(), rgb)
-    except (BrokenPipeError, EOFError, OSError):
-        return  # the parent went away or closed the pipe
+            outbox.put_frame("frame", time.time(), rgb)
     finally:
         cap.release()
