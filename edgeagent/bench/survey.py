@@ -22,10 +22,46 @@ def configure(p: argparse.ArgumentParser) -> None:
     p.add_argument("--points", type=int, default=100_000, help="3D points (100000)")
     p.add_argument("--work", metavar="DIR", help="folder for the bundle (default: a temporary folder)")
     p.add_argument("--repeat", type=int, default=5, help="timed loads (5)")
+    p.add_argument("--site", metavar="SIM_DIR",
+                   help="instead: build a bundle from this simulator output (--georef GT centres) and score it")
+    p.add_argument("--max-features", type=int, default=8192, help="with --site: SIFT features per image (8192)")
+    p.add_argument("--sift-first-octave", type=int, default=-1, choices=(-1, 0), help="with --site (-1)")
+
+
+def _run_site(args: argparse.Namespace) -> int:
+    """Build from a simulator site with GT centres, then score it against the GT (Done-when figures)."""
+    import tempfile
+
+    from edgeagent.commands._common import print_json, say
+    from edgeagent.survey.build import BuildOptions, build_survey
+    from edgeagent.survey.evaluate import evaluate_against_sim
+
+    site = Path(args.site)
+    with tempfile.TemporaryDirectory(prefix="bench-survey-") as tmpd:
+        work = Path(args.work) if args.work else Path(tmpd)
+        ref = work / "ref"
+        opts = BuildOptions(georef=str(site / "survey" / "gt" / "centres.csv"), max_features=args.max_features,
+                            sift_first_octave=args.sift_first_octave, overwrite=True, describe=None)
+        report = build_survey(site / "survey" / "images", ref, opts)
+        figures = {"bench": "survey-site", "site": str(site), **evaluate_against_sim(ref, site),
+                   "build_timings_s": report["timings"], "mapper": report["mapper"],
+                   "max_features": args.max_features, "sift_first_octave": args.sift_first_octave}
+    say(
+        f"{figures['registered']}/{figures['survey_images']} registered, centre error median "
+        f"{figures['centre_error_median_m']} m, tie-point error median {figures['tie_point_error_median_m']} m, "
+        f"build {report['timings']['total_s']} s"
+    )
+    print_json(figures)
+    if args.json:
+        Path(args.json).write_text(json.dumps(figures, indent=2) + "\n")
+    return 0
 
 
 def run(args: argparse.Namespace) -> int:
     import tempfile
+
+    if args.site:
+        return _run_site(args)
 
     import numpy as np
 

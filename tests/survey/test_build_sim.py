@@ -12,19 +12,8 @@ import pytest
 
 from edgeagent.errors import BadInputError, SurveyError
 from edgeagent.survey.bundle import ReferenceBundle
+from edgeagent.survey.evaluate import evaluate_against_sim, surface_distances
 from edgeagent.survey.georef import read_centres_csv
-
-
-def surface_distances(points: np.ndarray, cloud: np.ndarray, k: int = 8) -> np.ndarray:
-    """Distance (m) of each point to the GT surface: the plane through its k nearest GT cloud points."""
-    from scipy.spatial import cKDTree
-
-    _, idx = cKDTree(cloud).query(points, k=k)
-    nb = cloud[idx]  # (N, k, 3)
-    centred = nb - nb.mean(axis=1, keepdims=True)
-    _, vecs = np.linalg.eigh(np.einsum("nki,nkj->nij", centred, centred))
-    normal = vecs[:, :, 0]
-    return np.abs(np.einsum("ni,ni->n", points - nb.mean(axis=1), normal))
 
 
 def _gt_cloud(site: Path) -> np.ndarray:
@@ -56,16 +45,24 @@ def test_camera_centres_match_ground_truth(reference_tiny, sim_tiny):
     b = ReferenceBundle.load(reference_tiny)
     err = np.array([np.linalg.norm(b.camera(n).centre - gt[n]) for n in b.image_names])
     assert np.median(err) <= 0.10, err
+    assert evaluate_against_sim(reference_tiny, sim_tiny)["centre_error_median_m"] == pytest.approx(np.median(err), abs=1e-4)
     # The manifest's residuals are the same quantity, measured at fit time.
     assert b.manifest["georeference"]["residuals"]["median_m"] == pytest.approx(np.median(err), abs=1e-3)
 
 
 def test_tie_points_lie_on_the_ground_truth_surface(reference_tiny, sim_tiny):
     b = ReferenceBundle.load(reference_tiny)
-    d = surface_distances(b.points_xyz, _gt_cloud(Path(sim_tiny)))
+    cloud = _gt_cloud(Path(sim_tiny))
+    lo, hi = cloud[:, :2].min(axis=0), cloud[:, :2].max(axis=0)
+    inside = np.all((b.points_xyz[:, :2] >= lo) & (b.points_xyz[:, :2] <= hi), axis=1)
+    assert inside.mean() > 0.5
+    d = surface_distances(b.points_xyz[inside], cloud)
     assert np.median(d) <= 0.05, np.percentile(d, [50, 90])
-    # Site frame is z up: the ground (most points) is near z = 0, not on a tilted plane.
-    assert abs(np.median(b.points_xyz[:, 2])) < 2.0
+    assert np.percentile(d, 90) <= 0.5
+    # Outside the cloud's footprint the points are on the rendered ground plane, z = 0.
+    assert np.median(np.abs(b.points_xyz[~inside, 2])) <= 0.05
+    figures = evaluate_against_sim(reference_tiny, sim_tiny)
+    assert figures["tie_point_error_median_m"] == pytest.approx(np.median(d), abs=1e-4)
 
 
 def test_camera_frame_convention_matches_gt_projection(reference_tiny):

@@ -67,3 +67,23 @@ def test_lund_gps_georeference_is_metric_and_level(lund_ref):
     assert np.median(np.abs(pitch)) < 25.0
     # Street-level scene: points lie around the cameras' height band, not kilometres away.
     assert np.percentile(np.abs(b.points_xyz[:, 2] - np.median(centres[:, 2])), 50) < 15.0
+
+
+def test_lund_utm_frame(lund_ref):
+    """--utm: the same model re-georeferenced into UTM zone 33N minus a rounded origin."""
+    import pycolmap
+
+    from edgeagent.survey.build import BuildOptions, Progress
+    from edgeagent.survey.georef_apply import georeference_model
+
+    out, _, _ = lund_ref
+    rec = pycolmap.Reconstruction(str(out / "sparse"))
+    georef, frame = georeference_model(rec, LUND, BuildOptions(gps=True, utm=True), progress=Progress(quiet=True))
+    assert frame["crs"] == "EPSG:32633"
+    east, north, _ = frame["origin"]
+    # Lund is ~1.8 deg west of zone 33's central meridian (15 E) at 55.7 N.
+    assert 380_000 < east < 395_000 and 6_160_000 < north < 6_190_000
+    assert east == round(east) and georef["residuals"]["median_m"] < 8.0
+    # Site coordinates stay small (float32-safe): the cameras are within a few hundred metres of the origin.
+    centres = np.array([rec.image(i).projection_center() for i in rec.reg_image_ids()])
+    assert np.abs(centres).max() < 500.0
