@@ -147,3 +147,41 @@ def test_import_of_the_colmap_model_reproduces_the_bundle(reference_tiny, sim_ti
     da, db = ka.descriptors.astype(np.float32), kb.descriptors.astype(np.float32)
     cos = (da * db).sum(1) / (np.linalg.norm(da, axis=1) * np.linalg.norm(db, axis=1) + 1e-9)
     assert np.median(cos) > 0.8
+
+
+def test_gcp_georeference_recovers_a_known_similarity(reference_tiny, tmp_path):
+    """GCPs (name,x,y,z + image,gcp,u,v) triangulated in a model moved by a known Sim3 bring it back."""
+    import pycolmap
+
+    from edgeagent.geometry import rotation_from_axis_angle, sim3_matrix
+    from edgeagent.survey.build import BuildOptions, Progress
+    from edgeagent.survey.georef_apply import apply_sim3, georeference_model
+
+    b = ReferenceBundle.load(reference_tiny)
+    rec = pycolmap.Reconstruction(str(reference_tiny / "sparse"))
+    rng = np.random.default_rng(5)
+    long_tracks = [pid for pid in b.point_ids if rec.point3D(int(pid)).track.length() >= 4]
+    chosen = rng.choice(long_tracks, 8, replace=False)
+    gcps, obs = ["name,x,y,z"], ["image,gcp,u,v"]
+    for k, pid in enumerate(chosen):
+        p = rec.point3D(int(pid))
+        gcps.append(f"G{k},{p.xyz[0]:.4f},{p.xyz[1]:.4f},{p.xyz[2]:.4f}")
+        for el in p.track.elements:
+            im = rec.image(el.image_id)
+            u, v = np.asarray(im.points2D[el.point2D_idx].xy) - 0.5
+            obs.append(f"{im.name},G{k},{u:.3f},{v:.3f}")
+    (tmp_path / "gcps.csv").write_text("\n".join(gcps) + "\n")
+    (tmp_path / "obs.csv").write_text("\n".join(obs) + "\n")
+    moved = sim3_matrix(0.3, rotation_from_axis_angle([0.2, 1.0, -0.4], 2.0), [4.0, -7.0, 11.0])
+    apply_sim3(rec, moved)
+    opts = BuildOptions(georef=str(tmp_path / "gcps.csv"), gcp_observations=str(tmp_path / "obs.csv"))
+    georef, frame = georeference_model(rec, Path("."), opts, progress=Progress(quiet=True))
+    assert georef["method"] == "gcp" and georef["inliers"] == 8 and frame["crs"] == "local"
+    assert georef["residuals"]["max_m"] < 0.05
+    # Rays through noisy keypoints: the triangulated GCPs are good to about a centimetre.
+    back_to_site = np.asarray(georef["model_to_site"]) @ moved
+    assert np.allclose(back_to_site[:3, :3], np.eye(3), atol=2e-3)
+    assert np.linalg.norm(back_to_site[:3, 3]) < 0.05
+    name = b.image_names[0]
+    back = rec.find_image_with_name(name).projection_center()
+    assert np.linalg.norm(back - b.camera(name).centre) < 0.05
