@@ -9,7 +9,7 @@ import numpy as np
 from edgeagent.errors import SimError
 from edgeagent.sim.scene import SITE_HALF, Site
 
-__all__ = ["sample_surfaces", "write_ply", "read_ply"]
+__all__ = ["sample_surfaces", "write_ply", "write_ply_chunked", "read_ply"]
 
 _EPS = 1e-3
 
@@ -65,29 +65,47 @@ def sample_surfaces(site: Site, stage: int, spacing: float) -> tuple[np.ndarray,
                 pts.append(p)
                 nrm.append(n)
                 own.append(np.full(iu.size, bi, np.int32))
-    return np.concatenate(pts), np.concatenate(nrm), np.concatenate(own)
+    return np.concatenate(pts).astype(np.float32), np.concatenate(nrm).astype(np.float32), np.concatenate(own)
 
 
-def write_ply(path: Path, points: np.ndarray, normals: np.ndarray, rgb: np.ndarray) -> None:
-    """Binary little-endian PLY: float32 x y z nx ny nz, uchar red green blue (site frame metres)."""
-    n = points.shape[0]
-    rec = np.empty(
-        n,
-        dtype=[("x", "<f4"), ("y", "<f4"), ("z", "<f4"), ("nx", "<f4"), ("ny", "<f4"), ("nz", "<f4"),
-               ("red", "u1"), ("green", "u1"), ("blue", "u1")],
-    )  # fmt: skip
-    rec["x"], rec["y"], rec["z"] = points[:, 0], points[:, 1], points[:, 2]
-    rec["nx"], rec["ny"], rec["nz"] = normals[:, 0], normals[:, 1], normals[:, 2]
-    rec["red"], rec["green"], rec["blue"] = rgb[:, 0], rgb[:, 1], rgb[:, 2]
-    header = (
+_PLY_DTYPE = np.dtype(
+    [("x", "<f4"), ("y", "<f4"), ("z", "<f4"), ("nx", "<f4"), ("ny", "<f4"), ("nz", "<f4"),
+     ("red", "u1"), ("green", "u1"), ("blue", "u1")]
+)  # fmt: skip
+
+
+def _ply_header(n: int) -> bytes:
+    return (
         "ply\nformat binary_little_endian 1.0\ncomment edgeagent sim ground truth, site frame, metres, z up\n"
         f"element vertex {n}\nproperty float x\nproperty float y\nproperty float z\n"
         "property float nx\nproperty float ny\nproperty float nz\n"
         "property uchar red\nproperty uchar green\nproperty uchar blue\nend_header\n"
-    )
+    ).encode("ascii")
+
+
+def _ply_records(points: np.ndarray, normals: np.ndarray, rgb: np.ndarray) -> bytes:
+    rec = np.empty(points.shape[0], dtype=_PLY_DTYPE)
+    rec["x"], rec["y"], rec["z"] = points[:, 0], points[:, 1], points[:, 2]
+    rec["nx"], rec["ny"], rec["nz"] = normals[:, 0], normals[:, 1], normals[:, 2]
+    rec["red"], rec["green"], rec["blue"] = rgb[:, 0], rgb[:, 1], rgb[:, 2]
+    return rec.tobytes()
+
+
+def write_ply(path: Path, points: np.ndarray, normals: np.ndarray, rgb: np.ndarray) -> None:
+    """Binary little-endian PLY: float32 x y z nx ny nz, uchar red green blue (site frame metres)."""
     with open(path, "wb") as f:
-        f.write(header.encode("ascii"))
-        f.write(rec.tobytes())
+        f.write(_ply_header(points.shape[0]))
+        f.write(_ply_records(points, normals, rgb))
+
+
+def write_ply_chunked(path: Path, points: np.ndarray, normals: np.ndarray, colour, chunk: int = 1_000_000) -> None:
+    """Like :func:`write_ply`, computing colours chunk by chunk with ``colour(start, stop) -> (n, 3) uint8``
+    so that a cloud of tens of millions of points never needs all its intermediates in memory."""
+    with open(path, "wb") as f:
+        f.write(_ply_header(points.shape[0]))
+        for a in range(0, points.shape[0], chunk):
+            b = min(a + chunk, points.shape[0])
+            f.write(_ply_records(points[a:b], normals[a:b], colour(a, b)))
 
 
 def read_ply(path: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -29,7 +29,7 @@ import cv2
 import numpy as np
 
 from edgeagent.errors import SimError
-from edgeagent.sim.cloud import sample_surfaces, write_ply
+from edgeagent.sim.cloud import sample_surfaces, write_ply_chunked
 from edgeagent.sim.colmap_text import GTImage, write_model
 from edgeagent.sim.poses import building_centre, camera_schedule, mount_point, survey_plan
 from edgeagent.sim.presets import CAMERAS, PRESETS
@@ -319,9 +319,13 @@ def generate(
     stages_json = []
     for st in cfg["stages"]:
         pts, nrm, own = sample_surfaces(site, st, cfg["cloud_spacing"])
-        col = renderer(st).shade(pts, nrm, own, np.full(len(pts), cfg["cloud_spacing"]))
-        rgb = np.clip(col * 255.0 + 0.5, 0, 255).astype(np.uint8)
-        write_ply(out / "gt" / f"cloud_{st}.ply", pts, nrm, rgb)
+        rend = renderer(st)
+
+        def colour(a: int, b: int, rend=rend, pts=pts, nrm=nrm, own=own) -> np.ndarray:
+            col = rend.shade(pts[a:b], nrm[a:b], own[a:b], np.full(b - a, cfg["cloud_spacing"], np.float32))
+            return np.clip(col * 255.0 + 0.5, 0, 255).astype(np.uint8)
+
+        write_ply_chunked(out / "gt" / f"cloud_{st}.ply", pts, nrm, colour)
         stages_json.append({"index": st, "name": site.stage_names[st], "cloud": f"gt/cloud_{st}.ply",
                             "points": int(len(pts)), "spacing_m": cfg["cloud_spacing"]})  # fmt: skip
         prog.step(f"cloud stage {st}")

@@ -117,7 +117,8 @@ class TextureBank:
         if n == 0:
             return np.zeros(0, np.float32)
         uv = cv2.transform(ab, m)
-        # remap converts coordinates to 16-bit fixed point internally: wrap them into the tile first.
+        # Wrap into the tile: in-tile coordinates take remap's fast path (out-of-tile ones go through
+        # per-pixel border handling, twice as slow here) and never hit a 16-bit fixed-point limit.
         size = np.float32(tile.shape[0])
         uv -= np.floor(uv * (np.float32(1.0) / size)) * size
         return cv2.remap(tile, uv, None, cv2.INTER_LINEAR, borderMode=cv2.BORDER_WRAP).reshape(-1)[:n]

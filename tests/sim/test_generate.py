@@ -110,3 +110,17 @@ def test_refuses_to_overwrite_a_folder_that_is_not_a_site(tmp_path: Path):
     assert (tmp_path / "precious.txt").read_text() == "keep me"
     with pytest.raises(SimError, match="unknown preset"):
         generate(tmp_path / "x", "huge", 0, progress=False)
+
+
+def test_progress_goes_to_stderr(capsys):
+    from edgeagent.sim.generate import _Progress
+
+    prog = _Progress(4, enabled=True)
+    for k in range(4):
+        prog.step(f"item {k}")
+    cap = capsys.readouterr()
+    assert cap.out == ""
+    assert "4/4" in cap.err and "item 3" in cap.err and "#" * 30 in cap.err
+    quiet = _Progress(2, enabled=False)
+    quiet.step("x")
+    assert capsys.readouterr().err == ""
