@@ -32,7 +32,7 @@ class GroundTruthCloud:
         pts = pts[crop_aoi(pts, self.aoi) & np.isfinite(pts).all(axis=1)]
         if len(pts) == 0 or len(self.xyz) == 0:
             return np.zeros(0)
-        d, _ = self.tree.query(pts, k=1, workers=-1)
+        d, _ = self.tree.query(pts, k=1)
         return d
 
 
