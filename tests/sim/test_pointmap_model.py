@@ -119,3 +119,20 @@ def test_zero_shot_profile_is_noisier(sim_tiny: Path, pair):
     assert errs[1] > 2 * errs[0]
     with pytest.raises(SimError, match="unknown error-model parameter"):
         SimulatedPointmap(sim_tiny, bogus=1.0)
+
+
+def test_resized_inputs_use_rescaled_ground_truth(model, pair):
+    # The daemon may pass the bundle's 512-px survey image and a smaller stream; the GT follows the size.
+    frame, survey, name, _ = pair
+    full, t_full = model.infer_with_truth(frame, survey, survey_name=name)
+    small_frame = cv2.resize(frame, (frame.shape[1] // 2, frame.shape[0] // 2), interpolation=cv2.INTER_AREA)
+    small_survey = cv2.resize(survey, (512, 384), interpolation=cv2.INTER_AREA)
+    out, t = model.infer_with_truth(small_frame, small_survey, survey_name=Path(name).stem)
+    assert out.pts_frame.shape == full.pts_frame.shape
+    assert out.frame_map.orig_w == small_frame.shape[1] and out.survey_map.orig_w == 512
+    assert (t.camera, t.frame_index) == (t_full.camera, t_full.frame_index)
+    np.testing.assert_allclose(t.frame_K[0, 0] * 2, t_full.frame_K[0, 0])
+    both = t.valid_frame & t_full.valid_frame
+    # Same network pixels, same rays: the GT points agree up to one GT pixel's footprint.
+    d = np.linalg.norm(t.gt_frame[both] - t_full.gt_frame[both], axis=-1) / t_full.gt_frame[both][:, 2]
+    assert np.median(d) < 1e-3
