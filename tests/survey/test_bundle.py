@@ -129,3 +129,20 @@ def test_fabricated_bundle_is_deterministic(tmp_path):
     n = ba.image_names[2]
     assert np.array_equal(ba.keypoints(n).descriptors, bc.keypoints(n).descriptors)
     assert np.array_equal(ba.points_xyz, bc.points_xyz)
+
+
+def test_describe_cli_fills_the_descriptor_slot(fabricated_reference, tmp_path):
+    import subprocess
+    import sys
+
+    ref = tmp_path / "ref"
+    shutil.copytree(fabricated_reference, ref)
+    r = subprocess.run([sys.executable, "-m", "edgeagent", "survey", "describe", str(ref), "--method", "vlad"],
+                       capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    b = ReferenceBundle.load(ref)
+    assert b.descriptors.shape[0] == 9 and np.allclose(np.linalg.norm(b.descriptors, axis=1), 1.0, atol=1e-4)
+    assert b.manifest["descriptor"]["method"] == "vlad"
+    r = subprocess.run([sys.executable, "-m", "edgeagent", "survey", "describe", str(tmp_path / "nope")],
+                       capture_output=True, text=True)
+    assert r.returncode == 1 and "nope: not a reference bundle" in r.stderr
