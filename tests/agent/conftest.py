@@ -6,6 +6,7 @@ import os
 import shutil
 import socket
 import tempfile
+import threading
 import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
@@ -61,7 +62,11 @@ def sim_rtsp(sim_tiny, tmp_path) -> Iterator:
 
 
 class NotifySocket:
-    """A real sd_notify datagram socket (what systemd listens on for Type=notify services)."""
+    """A real sd_notify datagram socket (what systemd listens on for Type=notify services).
+
+    Read continuously by a thread, as systemd does: an unread AF_UNIX datagram queue holds only
+    ``net.unix.max_dgram_qlen`` (10) messages, after which the daemon's non-blocking sends are dropped.
+    """
 
     def __init__(self, path: Path):
         self.path = path
@@ -69,18 +74,29 @@ class NotifySocket:
         self.sock.bind(str(path))
         self.sock.settimeout(0.2)
         self.messages: list[str] = []
+        self._closed = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+        self._thread.start()
 
-    def drain(self) -> list[str]:
-        while True:
+    def _run(self) -> None:
+        while not self._closed.is_set():
             try:
                 self.messages.append(self.sock.recv(65536).decode())
             except (TimeoutError, BlockingIOError):
-                return self.messages
+                continue
+            except OSError:
+                return
+
+    def drain(self) -> list[str]:
+        time.sleep(0.1)  # a datagram sent just now
+        return list(self.messages)
 
     def seen(self, field: str) -> bool:
         return any(field in m.split("\n") for m in self.drain())
 
     def close(self) -> None:
+        self._closed.set()
+        self._thread.join(2.0)
         self.sock.close()
 
 

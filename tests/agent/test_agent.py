@@ -10,11 +10,15 @@ import sys
 import time
 from pathlib import Path
 
+import pytest
+
 from edgeagent.agent import Agent, RestartLimit
 from edgeagent.config import load_config
 from edgeagent.sdnotify import Notifier
 from edgeagent.store.db import Store
 from tests.agent.conftest import PASSWORD, render_config, wait_for
+
+rtsp = pytest.mark.rtsp
 
 
 def _ok_cameras(db: Path) -> set[str]:
@@ -38,6 +42,7 @@ def test_restart_limit_suspends_with_growing_cooldown():
     assert lim.failure(500.0) == 0.0  # old failures leave the window
 
 
+@rtsp
 def test_daemon_registers_survives_a_dead_camera_and_a_full_database(reference_tiny, sim_tiny, sim_rtsp, tmp_path, notify_socket, caplog):
     caplog.set_level("INFO", logger="edgeagent")
     state = tmp_path / "state"
@@ -116,6 +121,7 @@ def _children(pid: int) -> set[int]:
     return out
 
 
+@rtsp
 def test_edgeagent_run_stops_on_sigterm_within_10s(reference_tiny, sim_rtsp, tmp_path, notify_socket):
     state = tmp_path / "state"
     state.mkdir()

@@ -21,6 +21,8 @@ from edgeagent.capture.loopback import LoopbackRTSP
 from edgeagent.config import CameraConfig, CaptureConfig
 from tests.fixtures.rtsp import make_test_video
 
+pytestmark = pytest.mark.rtsp
+
 #: Short timeouts so that faults show up quickly; same code path as the defaults.
 CAPTURE = CaptureConfig(transport="tcp", open_timeout_s=3.0, read_timeout_s=3.0, backoff_initial_s=0.5, backoff_max_s=2.0)
 PASSWORD = "s3cr3t-Pa55"
