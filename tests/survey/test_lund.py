@@ -18,6 +18,8 @@ LUND = Path("/work/shared/data/lund/images")
 
 pytestmark = [
     pytest.mark.slow,
+    # About 2 minutes on a quiet 2-core box; allow for a loaded one.
+    pytest.mark.timeout(1800),
     pytest.mark.skipif(not LUND.is_dir(), reason="lund photos not present"),
 ]
 
@@ -25,10 +27,11 @@ pytestmark = [
 @pytest.fixture(scope="module")
 def lund_ref(tmp_path_factory) -> tuple[Path, dict, dict]:
     out = tmp_path_factory.mktemp("lund") / "ref"
-    # 4096 SIFT features keep exhaustive matching of 406 pairs to about a minute on 2 cores.
+    # 4096 SIFT features without upsampling keep extraction and the exhaustive matching of 406 pairs
+    # short on 2 cores (the figures in docs/survey.md use the defaults).
     build = subprocess.run(
         [sys.executable, "-m", "edgeagent", "survey", "build", "--images", str(LUND), "--out", str(out), "--gps",
-         "--max-features", "4096", "--json"],
+         "--max-features", "4096", "--sift-first-octave", "0", "--json"],
         capture_output=True, text=True,
     )
     assert build.returncode == 0, build.stderr[-3000:]
