@@ -326,7 +326,8 @@ def albedo(
 ) -> np.ndarray:
     """Display RGB albedo ``(N, 3)`` float32 in [0, 1] at site-frame hit points (metres).
 
-    ``material`` (N,) material ids, ``tint`` (N, 3) per-object colour, ``key`` (N,) per-object noise key,
+    ``material`` (N,) material ids, ``tint`` (N, 3) per-object colour, ``key`` (N,) per-object noise key
+    (unused: noise is keyed per material so that it is the same in every view),
     ``normals`` (N, 3) face normals, ``footprint`` (N,) metres per pixel at each point.
     """
     out = np.zeros((points.shape[0], 3), np.float32)
@@ -339,7 +340,8 @@ def albedo(
             continue
         sel = np.nonzero(material == mid)[0]
         pa, pb, fp, tn = a[sel], b[sel], footprint[sel], tint[sel]
-        k = int(key[sel[0]])
+        # One noise key per material, never per view: the texture must not depend on what else is visible.
+        k = int(mid) * 5
         if mid == MATERIALS["ground"]:
             c = _ground(bank, points[sel], fp, site_half)
         elif mid == MATERIALS["concrete"]:
