@@ -52,9 +52,33 @@ def reader(readers: list[CameraReader], name: str, url: str, capture: CaptureCon
     return r
 
 
-def test_reads_frames_over_tcp(rtsp_server, readers):
-    cam = reader(readers, "cam1", rtsp_server.url("cam1"))
+def socket_kinds(pid: int) -> set[str]:
+    """Which IP socket kinds (``tcp``, ``udp``) process ``pid`` holds open, from /proc."""
+    inodes = set()
+    for fd in Path(f"/proc/{pid}/fd").iterdir():
+        try:
+            target = os.readlink(fd)
+        except OSError:
+            continue
+        if target.startswith("socket:["):
+            inodes.add(target[8:-1])
+    kinds = set()
+    for kind in ("tcp", "udp"):
+        for line in Path(f"/proc/{pid}/net/{kind}").read_text().splitlines()[1:]:
+            if line.split()[9] in inodes:
+                kinds.add(kind)
+    return kinds
+
+
+@pytest.mark.parametrize("transport", ["tcp", "udp"])
+def test_reads_frames_with_the_configured_transport(rtsp_server, readers, transport):
+    import dataclasses
+
+    capture = dataclasses.replace(CAPTURE, transport=transport)
+    cam = reader(readers, "cam1", rtsp_server.url("cam1"), capture)
     frame = cam.wait_frame(timeout=30)
+    # RTP over the RTSP TCP connection, or separate UDP ports for RTP/RTCP.
+    assert socket_kinds(cam.child_pid) == ({"tcp"} if transport == "tcp" else {"tcp", "udp"})
     assert frame is not None and frame.rgb.shape == (240, 320, 3) and frame.camera == "cam1"
     newer = cam.wait_frame(frame.index, timeout=10)
     assert newer is not None and newer.index > frame.index and newer.captured_at >= frame.captured_at
