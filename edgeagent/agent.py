@@ -42,7 +42,7 @@ import numpy as np
 
 from edgeagent import __version__
 from edgeagent.config import CameraConfig, Config
-from edgeagent.errors import ConfigError, EdgeAgentError, StoreError
+from edgeagent.errors import ConfigError, EdgeAgentError, RetrievalError, StoreError
 from edgeagent.redact import redact
 
 __all__ = ["Agent", "AgentMetrics", "RestartLimit", "LockedSource", "STOP_TIMEOUT_S", "HEARTBEAT_S"]
@@ -413,7 +413,7 @@ class Agent:
 
         Called by the camera's job; public so that tests and the pipeline bench can drive it directly.
         """
-        from edgeagent.registration import register_frame
+        from edgeagent.registration import RegistrationResult, register_frame
 
         run = self._cams[name]
         run.ticks += 1
@@ -426,20 +426,23 @@ class Agent:
         timings: dict[str, float] = {"frame_age": 1e3 * max(0.0, time.time() - frame.captured_at)}
         t_all = time.perf_counter()
         t0 = t_all
-        desc = self.retriever.describe(frame.rgb)
-        decision = self.view_cache.check(name, desc)
-        if decision.retrieve or not run.survey_names:
-            cands = self.retriever.query(frame.rgb, desc)
-            run.survey_names = [c.name for c in cands]
-            if run.survey_names:
-                self.view_cache.choose(name, run.survey_names[0], desc)
-            if decision.view_changed:
-                log.info("camera %s: view changed, now matched to %s", name, run.survey_names[:1])
+        try:
+            self._retrieve(name, run, frame.rgb)
+        except RetrievalError as exc:
+            run.survey_names = []
+            retrieval_error: str | None = str(exc)
+        else:
+            retrieval_error = None
         timings["retrieval"] = 1e3 * (time.perf_counter() - t0)
         if self.stop_event.is_set():
             return None
         t0 = time.perf_counter()
-        result = register_frame(frame.rgb, self.bundle, run.survey_names, self.cfg, self.source)
+        if retrieval_error is not None or not run.survey_names:
+            # Stored like any failed frame, so that the dashboard shows why and registration_failing can rise.
+            result = RegistrationResult(status="failed", method=self.cfg.registration.method,
+                                        reason=f"retrieval failed: {retrieval_error or 'no survey image'}")
+        else:
+            result = register_frame(frame.rgb, self.bundle, run.survey_names, self.cfg, self.source)
         timings["registration"] = 1e3 * (time.perf_counter() - t0)
         if not result.ok:
             # A failure with the cached survey image may mean the view moved: choose again next time.
@@ -461,6 +464,18 @@ class Agent:
         log.info("camera %s: registration %s%s (%d inliers, %.0f ms)", name, result.status,
                  f" ({redact(result.reason)})" if result.reason else "", result.n_inliers or 0, merged["total"])
         return rid
+
+    def _retrieve(self, name: str, run: _CameraRun, frame_rgb: np.ndarray) -> None:
+        """Keep ``run.survey_names`` (top-k, best first) for this frame: cached while the view holds."""
+        desc = self.retriever.describe(frame_rgb)
+        decision = self.view_cache.check(name, desc)
+        if decision.retrieve or not run.survey_names:
+            cands = self.retriever.query(frame_rgb, desc)
+            run.survey_names = [c.name for c in cands]
+            if run.survey_names:
+                self.view_cache.choose(name, run.survey_names[0], desc)
+            if decision.view_changed:
+                log.info("camera %s: view changed, now matched to %s", name, run.survey_names[:1])
 
     def _store_write(self, write: Callable[[], Any], *, data: bool = True) -> Any:
         """Run one store write; a StoreError feeds ``store_failing`` and returns None instead of raising.
