@@ -42,6 +42,7 @@ __all__ = [
     "bench_lund",
     "bench_sim",
     "bench_timing",
+    "view_cache_figures",
 ]
 
 
@@ -55,6 +56,7 @@ def configure(p: argparse.ArgumentParser) -> None:
     p.add_argument("--ref", metavar="REF", help="bundle built from --sim's survey: use its descriptors and re-rank")
     p.add_argument("--k", type=int, default=64, help="VLAD codebook size (default 64)")
     p.add_argument("--pca", type=int, default=0, help="VLAD PCA-whitened dimension (0 = off)")
+    p.add_argument("--no-rerank", action="store_true", help="skip the re-ranking figures on --sim")
     p.add_argument("--no-visual-index", action="store_true", help="skip the pycolmap VisualIndex comparison")
 
 
@@ -300,7 +302,41 @@ MAX_VIEW_ANGLE_DEG = 30.0
 POSITIVE_FRACTION = 0.8
 
 
-def bench_sim(sim_dir: Path, k: int = 64, pca: int = 0, ref: Path | None = None) -> dict:
+def _proxy_bundle(root: Path, sim_dir: Path, names: list[str], desc, db: np.ndarray) -> Path:
+    """A bundle folder without SfM for measuring re-ranking: every full-resolution survey SIFT keypoint
+    (OpenCV, 4000 per image) stands in for a tie point (a real bundle keeps only those with a 3D point,
+    so this proxy has more distractors, not fewer)."""
+    import cv2
+
+    from edgeagent.retrieval.methods import STATE_DIR
+
+    root.mkdir(parents=True, exist_ok=True)
+    sift = cv2.SIFT_create(nfeatures=4000)
+    kps, ds, offs = [], [], [0]
+    for n in names:
+        grey = cv2.imread(str(sim_dir / "survey" / "images" / n), cv2.IMREAD_GRAYSCALE)
+        k, d = sift.detectAndCompute(grey, None)
+        kps.append(np.array([p.pt for p in k], np.float32).reshape(-1, 2))
+        ds.append(np.clip(d, 0, 255).astype(np.uint8).reshape(-1, 128))
+        offs.append(offs[-1] + len(k))
+    np.savez(
+        root / "features.npz",
+        keypoints=np.concatenate(kps),
+        point3d_ids=np.arange(offs[-1], dtype=np.int64),
+        descriptors=np.concatenate(ds),
+        offsets=np.array(offs, np.int64),
+        names=np.array(names, dtype=str),
+    )
+    np.save(root / "descriptors.npy", db)
+    info = {"method": desc.method, **desc.save(root / STATE_DIR)}
+    manifest = {"images": [{"name": n} for n in names], "descriptor": info, "features": {"normalization": "L2"}}
+    (root / "reference.json").write_text(json.dumps(manifest))
+    return root
+
+
+def bench_sim(
+    sim_dir: Path, k: int = 64, pca: int = 0, ref: Path | None = None, rerank_proxy_dir: Path | None = None
+) -> dict:
     """recall@1/@3 of crane frames against the survey on a simulator output (see the module docstring).
 
     Without ``ref`` the VLAD codebook is trained on the survey images downscaled as a bundle stores them
@@ -337,9 +373,13 @@ def bench_sim(sim_dir: Path, k: int = 64, pca: int = 0, ref: Path | None = None)
         _say(f"sim: codebook on {len(imgs)} survey images in {time.perf_counter() - t:.1f} s")
         db = np.stack([desc.describe(i) for i in imgs])
         db_names = s_names
+        if rerank_proxy_dir is not None:
+            retriever = Retriever(
+                _proxy_bundle(rerank_proxy_dir, sim_dir, s_names, desc, db), top_k=3, rerank=True, descriptor=desc
+            )
     col = {n: i for i, n in enumerate(db_names)}
     order = [col[n] for n in s_names]  # GT survey order -> database rows
-    ranked, reranked, best, good, times, overlaps = [], [], [], [], [], []
+    ranked, reranked, best, good, times, overlaps, seq = [], [], [], [], [], [], []
     frames = sorted((sim_dir / "cameras").glob("*/frames/*.png"))
     if not frames:
         raise RuntimeError(f"{sim_dir / 'cameras'}: no crane-camera frames (*/frames/*.png)")
@@ -367,6 +407,7 @@ def bench_sim(sim_dir: Path, k: int = 64, pca: int = 0, ref: Path | None = None)
         q = desc.describe(frame)
         times.append(time.perf_counter() - t)
         ranked.append(np.argsort(-(db @ q), kind="stable")[:10])
+        seq.append((cam_dir.name, q, cfw))
         if retriever is not None:
             c = retriever.query(frame, q)
             reranked.append(np.array([x.index for x in c]))
@@ -388,7 +429,43 @@ def bench_sim(sim_dir: Path, k: int = 64, pca: int = 0, ref: Path | None = None)
         rr = np.stack(reranked)
         out["reranked_recall_at_1"] = recall_at_k(rr, good, 1)
         out["reranked_recall_at_1_best"] = recall_at_k(rr, best, 1)
+    out["view_cache"] = view_cache_figures(seq, db, [db_names[int(r[0])] for r in ranked], db_names)
     return out
+
+
+def view_cache_figures(seq, db: np.ndarray, top1: list[str], names: list[str], below: float = 0.85) -> dict:
+    """Replay each camera's frames through ViewCache and compare its triggers with GT view changes.
+
+    ``seq``: per frame (camera name, descriptor, GT cam_from_world) in frame order. A GT view change is
+    a rotation of more than 2 degrees or a move of more than 0.5 m since the frame of the cached choice.
+    """
+    from edgeagent.geometry import rotation_angle_deg
+    from edgeagent.retrieval.retriever import ViewCache
+
+    vc = ViewCache(db, names, below)
+    anchor: dict[str, np.ndarray] = {}
+    tp = fp = fn = retrieved = 0
+    for (cam, q, cfw), choice in zip(seq, top1, strict=True):
+        dec = vc.check(cam, q)
+        moved = False
+        if cam in anchor:
+            a = anchor[cam]
+            rot = rotation_angle_deg(cfw[:, :3] @ a[:, :3].T)
+            dc = np.linalg.norm(-cfw[:, :3].T @ cfw[:, 3] + a[:, :3].T @ a[:, 3])
+            moved = rot > 2.0 or dc > 0.5
+            tp += int(dec.view_changed and moved)
+            fp += int(dec.view_changed and not moved)
+            fn += int(moved and not dec.view_changed)
+        if dec.retrieve:
+            retrieved += 1
+            vc.choose(cam, choice, q)
+            anchor[cam] = cfw
+    return {
+        "reretrieve_below": below,
+        "retrieved_fraction": retrieved / max(1, len(seq)),
+        "view_change_precision": tp / (tp + fp) if tp + fp else float("nan"),
+        "view_change_recall": tp / (tp + fn) if tp + fn else float("nan"),
+    }
 
 
 def bench_timing(dim: int, n_db: int = 1000, repeats: int = 200) -> dict:
@@ -425,7 +502,9 @@ def run(args: argparse.Namespace) -> int:
     timing = bench_timing(dim=args.k * 128 if not args.pca else args.pca)
     out.update(timing)
     if args.sim:
-        sim = bench_sim(Path(args.sim), args.k, args.pca, Path(args.ref) if args.ref else None)
+        ref = Path(args.ref) if args.ref else None
+        proxy = None if ref or args.no_rerank else Path(args.work) / "sim_proxy_ref"
+        sim = bench_sim(Path(args.sim), args.k, args.pca, ref, proxy)
         out["sim"] = sim
         out["recall_at_1"], out["recall_at_3"] = sim["recall_at_1"], sim["recall_at_3"]
     if args.lund:
