@@ -317,6 +317,10 @@ def build_survey(
         raise BadInputError("--georef and --gps: choose one georeference")
     if opts.georef and not Path(opts.georef).is_file():
         raise BadInputError(f"{opts.georef}: georeference CSV does not exist")
+    if opts.gcp_observations and not opts.georef:
+        raise BadInputError("--gcp-observations needs --georef GCPS.csv (name,x,y,z)")
+    if opts.gcp_observations and not Path(opts.gcp_observations).is_file():
+        raise BadInputError(f"{opts.gcp_observations}: GCP observations CSV does not exist")
 
     # -- scan -----------------------------------------------------------------------------------------
     t = time.perf_counter()

@@ -90,6 +90,8 @@ def import_colmap(
     t0 = time.perf_counter()
     if out.exists() and not opts.overwrite:
         raise BadInputError(f"{out}: already exists (use --overwrite to replace it)")
+    if opts.gcp_observations and not opts.georef:
+        raise BadInputError("--gcp-observations needs --georef GCPS.csv (name,x,y,z)")
     if not sparse_dir.is_dir():
         raise BadInputError(f"{sparse_dir}: COLMAP model folder does not exist")
     if not images.is_dir():

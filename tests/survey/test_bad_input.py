@@ -78,6 +78,8 @@ def test_argument_conflicts(tmp_path):
         build_survey(LUND, tmp_path / "ref", BuildOptions(gps=True, georef="x.csv"), progress=Progress(quiet=True))
     with pytest.raises(BadInputError, match="nope.csv: georeference CSV does not exist"):
         build_survey(LUND, tmp_path / "ref", BuildOptions(georef=str(tmp_path / "nope.csv")), progress=Progress(quiet=True))
+    with pytest.raises(BadInputError, match="--gcp-observations needs --georef"):
+        build_survey(LUND, tmp_path / "ref", BuildOptions(gcp_observations="obs.csv"), progress=Progress(quiet=True))
     (tmp_path / "ref").mkdir()
     with pytest.raises(BadInputError, match="already exists"):
         build_survey(LUND, tmp_path / "ref", progress=Progress(quiet=True))
