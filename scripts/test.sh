@@ -3,5 +3,5 @@
 set -euo pipefail
 cd "$(dirname "${BASH_SOURCE[0]}")/.."
 source scripts/setup.sh
-.venv/bin/ruff check edgeagent tests models
+.venv/bin/ruff check edgeagent tests models scripts
 exec .venv/bin/python -m pytest "$@"
