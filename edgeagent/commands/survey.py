@@ -26,8 +26,8 @@ def _georef_args(p: argparse.ArgumentParser) -> None:
 def configure(p: argparse.ArgumentParser) -> None:
     sub = p.add_subparsers(dest="survey_command", metavar="SUBCOMMAND", required=True)
     b = sub.add_parser("build", help="UAV images -> reference bundle (pycolmap SfM)")
-    b.add_argument("--images", required=True, metavar="DIR")
-    b.add_argument("--out", required=True, metavar="REF")
+    b.add_argument("--images", required=True, metavar="DIR", help="folder of survey photos (searched recursively)")
+    b.add_argument("--out", required=True, metavar="REF", help="reference bundle folder to create")
     b.add_argument("--gps", action="store_true", help="georeference from EXIF GPS (local ENU frame)")
     b.add_argument("--utm", action="store_true", help="with --gps: site frame = UTM (zone from the GPS) minus an origin")
     b.add_argument("--matcher", choices=("exhaustive", "sequential", "spatial"),
@@ -45,9 +45,9 @@ def configure(p: argparse.ArgumentParser) -> None:
     b.add_argument("--work", metavar="DIR", help="work folder for the pycolmap database (default REF.work/ beside REF)")
     _georef_args(b)
     i = sub.add_parser("import", help="import a COLMAP model made elsewhere (COLMAP, Metashape, ODM)")
-    i.add_argument("--colmap", required=True, metavar="SPARSE_DIR")
-    i.add_argument("--images", required=True, metavar="DIR")
-    i.add_argument("--out", required=True, metavar="REF")
+    i.add_argument("--colmap", required=True, metavar="SPARSE_DIR", help="COLMAP model folder (.bin or .txt)")
+    i.add_argument("--images", required=True, metavar="DIR", help="the model's images (names as in the model)")
+    i.add_argument("--out", required=True, metavar="REF", help="reference bundle folder to create")
     _georef_args(i)
     d = sub.add_parser("describe", help="(re)compute the bundle's global descriptors")
     d.add_argument("ref", metavar="REF")
