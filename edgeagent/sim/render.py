@@ -110,6 +110,8 @@ class Renderer:
         self._o3c = o3d.core
         self.scene = o3d.t.geometry.RaycastingScene()
         self.scene.add_triangles(o3d.core.Tensor(verts), o3d.core.Tensor(tris))
+        # Per-intrinsics ray grids; a dict (not one slot) because survey and camera views render concurrently.
+        self._grids: dict[Intrinsics, tuple[np.ndarray, np.ndarray]] = {}
 
     def cast(self, origins: np.ndarray, dirs: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Cast rays (N, 3): ``t`` along each (unnormalised) direction (inf = miss), box index, face normal."""
@@ -143,7 +145,8 @@ class Renderer:
 
     def _grid(self, K: Intrinsics) -> tuple[np.ndarray, np.ndarray]:
         """Camera-frame ray directions (z = 1) through every pixel centre, and their lengths (cached)."""
-        if getattr(self, "_grid_key", None) != K:
+        grid = self._grids.get(K)
+        if grid is None:
             u = (np.arange(K.width, dtype=np.float32) + 0.5 - K.cx) / K.fx
             v = (np.arange(K.height, dtype=np.float32) + 0.5 - K.cy) / K.fy
             d = np.empty((K.height, K.width, 3), np.float32)
@@ -151,9 +154,9 @@ class Renderer:
             d[..., 1] = v[:, None]
             d[..., 2] = 1.0
             d = d.reshape(-1, 3)
-            self._grid_cache = (d, np.linalg.norm(d, axis=1))
-            self._grid_key = K
-        return self._grid_cache
+            grid = (d, np.linalg.norm(d, axis=1))
+            self._grids[K] = grid
+        return grid
 
     def render(self, K: Intrinsics, pose: Pose) -> RenderResult:
         """Render one pinhole view (see module docstring for conventions)."""
