@@ -54,7 +54,7 @@ def configure(p: argparse.ArgumentParser) -> None:
         "--work", metavar="DIR", default="/tmp/edgeagent-bench-retrieval", help="cache for the SfM model of --lund"
     )
     p.add_argument("--ref", metavar="REF", help="bundle built from --sim's survey: use its descriptors and re-rank")
-    p.add_argument("--k", type=int, default=64, help="VLAD codebook size (default 64)")
+    p.add_argument("--k", type=int, default=32, help="VLAD codebook size (default 32, as VladParams)")
     p.add_argument("--pca", type=int, default=0, help="VLAD PCA-whitened dimension (0 = off)")
     p.add_argument("--no-rerank", action="store_true", help="skip the re-ranking figures on --sim")
     p.add_argument("--no-visual-index", action="store_true", help="skip the pycolmap VisualIndex comparison")
@@ -225,7 +225,7 @@ def _loo_rank_visual_index(feats: list[np.ndarray], words: int) -> np.ndarray:
     return np.stack(ranked)
 
 
-def bench_lund(images: Path, work: Path, k: int = 64, pca: int = 0, visual_index: bool = True) -> dict:
+def bench_lund(images: Path, work: Path, k: int = 32, pca: int = 0, visual_index: bool = True) -> dict:
     """Leave-one-out recall@1/@3 on a folder of real photos (see the module docstring)."""
     from edgeagent.retrieval.base import load_image_rgb
     from edgeagent.retrieval.vlad import VladParams, sift_features
@@ -335,7 +335,7 @@ def _proxy_bundle(root: Path, sim_dir: Path, names: list[str], desc, db: np.ndar
 
 
 def bench_sim(
-    sim_dir: Path, k: int = 64, pca: int = 0, ref: Path | None = None, rerank_proxy_dir: Path | None = None
+    sim_dir: Path, k: int = 32, pca: int = 0, ref: Path | None = None, rerank_proxy_dir: Path | None = None
 ) -> dict:
     """recall@1/@3 of crane frames against the survey on a simulator output (see the module docstring).
 

@@ -33,7 +33,7 @@ class VladParams:
     """VLAD settings; stored with the codebook so that queries use exactly what the survey used."""
 
     #: Codebook size (descriptor dimension is k * 128 before PCA).
-    k: int = 64
+    k: int = 32
     #: Images are downscaled so the long side is at most this many pixels before SIFT.
     long_side: int = 512
     #: SIFT keypoints kept per image (strongest responses); bounds the describe time.

@@ -18,12 +18,12 @@ def test_writes_descriptors_state_and_manifest(tmp_path, lund_images):
     before = json.loads((ref / "reference.json").read_text())
     build_bundle_descriptors(ref, "vlad", progress=None)
     d = np.load(ref / "descriptors.npy")
-    assert d.dtype == np.float32 and d.shape == (len(lund_images), 64 * 128)
+    assert d.dtype == np.float32 and d.shape == (len(lund_images), 32 * 128)
     assert np.allclose(np.linalg.norm(d, axis=1), 1.0, atol=1e-5)
     assert (ref / "retrieval" / "codebook.npz").is_file()
     doc = json.loads((ref / "reference.json").read_text())
     assert doc["descriptor"]["method"] == "vlad"
-    assert doc["descriptor"]["dim"] == 64 * 128
+    assert doc["descriptor"]["dim"] == 32 * 128
     assert doc["descriptor"]["trained_on"] == len(lund_images)
     assert doc["images"] == before["images"]
     assert not list(ref.glob(".*tmp*"))
