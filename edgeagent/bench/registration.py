@@ -43,6 +43,8 @@ PAPER = {
     "icp-p2p-0.25": (4.182, 0.361, 0.282, 0.298, 0.460),
     "2dfm-ransac": (2.474, 0.268, 0.230, 0.220, 0.358),
 }
+#: Repetitions of the (cheap, deterministic) 2DFM-RANSAC run per frame for its timing.
+DFM_REPEATS = 3
 #: Registered points (per method and frame) whose distance to the GT cloud is measured.
 EVAL_POINTS = 20_000
 STAT_KEYS = ("time_s", "mean_m", "std_m", "median_m", "rmse_m")
@@ -269,13 +271,19 @@ def bench_frame(
     if need_pair:
         pair = source.infer(rgb, bundle.network_image(names[0]), survey_name=names[0])
     if "2dfm-ransac" in methods:
-        t0 = time.perf_counter()
-        res = register_pair(pair, rgb, bundle, names[0], cfg)
-        dt = time.perf_counter() - t0
-        record("2dfm-ransac", dt, res.cloud_xyz, res.status, res.reason,
+        # Three runs (deterministic, same result): median wall time and median CPU time of the process;
+        # on a shared, oversubscribed machine the CPU time is the fairer figure of the two.
+        walls, cpus = [], []
+        for _ in range(DFM_REPEATS):
+            t0, c0 = time.perf_counter(), time.process_time()
+            res = register_pair(pair, rgb, bundle, names[0], cfg)
+            walls.append(time.perf_counter() - t0)
+            cpus.append(time.process_time() - c0)
+        record("2dfm-ransac", float(np.median(walls)), res.cloud_xyz, res.status, res.reason,
                (res.camera_centre, res.camera_rotation) if res.ok else None)
         out["2dfm-ransac"].update(n_pairs=res.n_pairs, n_inliers=res.n_inliers, inlier_rmse_m=res.inlier_rmse_m,
-                                  scale_spread=res.scale_spread, timings_ms=res.timings_ms)
+                                  scale_spread=res.scale_spread, timings_ms=res.timings_ms,
+                                  cpu_s=float(np.median(cpus)), n_points=len(res.cloud_xyz))
     baselines = [m for m in methods if m in BASELINES]
     if baselines:
         # Source: the confident frame pointmap at the GT scale, camera coordinates, same voxel as 2dfm's cloud.
@@ -291,13 +299,14 @@ def bench_frame(
         # The floor: the same source placed with the GT pose (pointmap noise and warp only).
         record("gt-pose", 0.0, apply_transform(wfc_gt, src))
     if "pnp" in methods:
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         res = register_frame(rgb, bundle, names, cfg, method="pnp")
-        dt = time.perf_counter() - t0
+        dt, cpu = time.perf_counter() - t0, time.process_time() - c0
         record("pnp", dt, res.cloud_xyz, res.status, res.reason,
                (res.camera_centre, res.camera_rotation) if res.ok else None)
         out["pnp"].update(n_pairs=res.n_pairs, n_inliers=res.n_inliers, focal_px=res.extras.get("focal_px"),
-                          reproj_rmse_px=res.extras.get("reproj_rmse_px"))
+                          reproj_rmse_px=res.extras.get("reproj_rmse_px"), cpu_s=cpu, n_points=len(res.cloud_xyz),
+                          frame_size=[int(rgb.shape[1]), int(rgb.shape[0])], timings_ms=res.timings_ms)
     for row in out.values():
         row["survey_image"] = names[0]
     return out
@@ -337,6 +346,7 @@ def run_bench(
     ctx = {"bundle": bundle, "cfg": cfg, "source": SimulatedPointmap(sim_dir), "site": site, "pick": pick,
            "target": target}
     frames = site.pick(n_frames)
+    load0 = os.getloadavg()
     per_frame = []
     for i, f in enumerate(frames):
         label = f"bench registration: frame {i + 1}/{len(frames)} ({f['camera']} {f['index']})"
@@ -352,7 +362,8 @@ def run_bench(
         if not rows:
             continue
         ok = [r for r in rows if r["status"] == "ok"]
-        keys = list(STAT_KEYS) + (["centre_err_m", "rotation_err_deg"] if m in ("pnp", "2dfm-ransac") else [])
+        keys = list(STAT_KEYS) + (["centre_err_m", "rotation_err_deg", "cpu_s", "n_points"]
+                                  if m in ("pnp", "2dfm-ransac") else [])
         s = summarise(ok, keys)
         s["time_s"] = float(np.median([r["time_s"] for r in rows]))
         s["frames"] = len(ok)
@@ -368,6 +379,9 @@ def run_bench(
         "notes": [NOTE_SCALE, "figures are medians over frames; time_s of 2dfm-ransac covers matching + "
                   "registration + cloud (pointmap inference excluded), of pnp the whole method"],
         "methods": summary,
+        "cpus": os.cpu_count(),
+        "load_avg": list(load0),
+        "load_avg_end": list(os.getloadavg()),
         "per_frame": per_frame,
     }
 
@@ -388,7 +402,11 @@ def format_table(doc: dict[str, Any]) -> str:
         s = doc["methods"].get(key)
         if s and "centre_err_m" in s:
             lines.append(f"{key}: camera-centre error median {s['centre_err_m']:.3f} m, rotation error median "
-                         f"{s['rotation_err_deg']:.3f} deg")
+                         f"{s['rotation_err_deg']:.3f} deg; time median {s['time_s']:.3f} s wall, "
+                         f"{s['cpu_s']:.3f} s CPU; {s['n_points']:.0f} points per cloud")
+    if "load_avg" in doc:
+        lines.append(f"machine: {doc.get('cpus')} CPUs, load average {doc['load_avg'][0]:.1f} at the start and "
+                     f"{doc['load_avg_end'][0]:.1f} at the end (wall times on a shared machine)")
     lines.extend(f"note: {n}" for n in doc["notes"])
     return "\n".join(lines)
 

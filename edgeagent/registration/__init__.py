@@ -20,8 +20,10 @@ from edgeagent.registration.result import RegistrationResult, Status
 
 __all__ = ["RegistrationResult", "Status", "register_frame", "register_pair", "survey_view"]
 
-#: Confident points per view that take part in the mutual nearest-neighbour matching (speed bound).
-MATCH_POINTS = 30_000
+#: Confident points per view that take part in the mutual nearest-neighbour matching. 20 000 (not the
+#: matcher's 30 000 default) keeps ~90 % of the 3D-3D pairs on the sim at two thirds of the KD-tree work:
+#: only matches that land on a tie point count, and those are limited by the survey's tie points.
+MATCH_POINTS = 20_000
 
 _VIEW_CACHE: weakref.WeakKeyDictionary[Any, dict[str, Any]] = weakref.WeakKeyDictionary()
 

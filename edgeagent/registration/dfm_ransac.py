@@ -393,17 +393,20 @@ def voxel_downsample(xyz: np.ndarray, rgb: np.ndarray, voxel_m: float) -> tuple[
     xyz = np.asarray(xyz)
     if len(xyz) == 0:
         return np.zeros((0, 3), np.float32), np.zeros((0, 3), np.uint8)
-    cell = ((xyz - xyz.min(axis=0)) * (1.0 / voxel_m)).astype(np.int64)
+    # float32 throughout: site coordinates are local (tens to hundreds of metres), so voxel means keep
+    # sub-millimetre precision, at half the memory traffic of float64.
+    xyz = xyz.astype(np.float32, copy=False)
+    cell = ((xyz - xyz.min(axis=0)) * np.float32(1.0 / voxel_m)).astype(np.int64)
     dims = cell.max(axis=0) + 1
     key = (cell[:, 0] * dims[1] + cell[:, 1]) * dims[2] + cell[:, 2]
     # One sort, then sums over runs of equal keys (cheaper than np.unique with inverse and counts).
-    order = np.argsort(key, kind="stable")
+    order = np.argsort(key)
     ks = key[order]
     starts = np.flatnonzero(np.r_[True, ks[1:] != ks[:-1]])
-    counts = np.diff(np.r_[starts, len(ks)]).astype(np.float64)[:, None]
-    both = np.concatenate([xyz, rgb], axis=1).astype(np.float64)[order]
+    counts = np.diff(np.r_[starts, len(ks)]).astype(np.float32)[:, None]
+    both = np.concatenate([xyz, np.asarray(rgb, np.float32)], axis=1)[order]
     sums = np.add.reduceat(both, starts, axis=0) / counts
-    return sums[:, :3].astype(np.float32), np.clip(np.rint(sums[:, 3:]), 0, 255).astype(np.uint8)
+    return sums[:, :3], np.clip(np.rint(sums[:, 3:]), 0, 255).astype(np.uint8)
 
 
 def crop_aoi(xyz: np.ndarray, aoi: Sequence[float]) -> np.ndarray:
