@@ -128,13 +128,79 @@ def _r(v: Any, nd: int = 6) -> Any:
     return round(float(v), nd)
 
 
+def _unplanned_shift(seed: int, cam_index: int, spec: dict) -> dict:
+    """The camera's one sudden unplanned shift: mostly outward off the slewing circle, a little down,
+    with a few degrees of turn (site frame metres, degrees); seeded per camera."""
+    srng = np.random.default_rng([seed, 2, cam_index])
+    radial = np.array([np.cos(np.radians(spec["slew0"])), np.sin(np.radians(spec["slew0"])), 0.0])
+    tangential = np.array([-radial[1], radial[0], 0.0])
+    trans = (radial * srng.uniform(0.5, 0.8) + tangential * srng.uniform(-0.3, 0.3)
+             + np.array([0.0, 0.0, -srng.uniform(0.2, 0.4)]))  # fmt: skip
+    return {
+        "translation": trans,
+        "yaw": float(srng.uniform(2.0, 4.0) * srng.choice([-1, 1])),
+        "pitch": float(-srng.uniform(1.0, 2.0)),
+        "roll": float(srng.uniform(-1.5, 1.5)),
+    }
+
+
+def _write_survey_gt(gt_dir: Path, shots: list, K: Intrinsics) -> list[dict]:
+    """COLMAP text model and centres.csv of the survey; returns the sim.json image records."""
+    centres = ["name,x,y,z"]
+    records = []
+    for shot in shots:
+        c = shot.pose.centre
+        centres.append(f"{shot.name},{c[0]:.6f},{c[1]:.6f},{c[2]:.6f}")
+        records.append({"name": shot.name, "kind": shot.kind, "altitude_m": shot.altitude, "centre": _r(c)})
+    write_model(gt_dir, {1: K}, [GTImage(k + 1, shot.name, 1, shot.pose) for k, shot in enumerate(shots)])
+    (gt_dir / "centres.csv").write_text("\n".join(centres) + "\n")
+    return records
+
+
+def _camera_record(name: str, spec: dict, frames: list, cfg: dict, shift: dict, K: Intrinsics) -> dict:
+    """sim.json record of one crane camera: mount, slewing circle, schedule, the shift, every frame."""
+    sched, first = [], 0
+    for kind, n, amount in cfg["schedule"]:
+        sched.append({"kind": kind, "first_frame": first, "frames": n, "amount_deg": amount})
+        first += n
+    circle_centre = np.array([MAST_XY[0], MAST_XY[1], spec["height"]])
+    shift_frame = next((f.index for f in frames if f.shifted), None)
+    sh_json = None
+    if shift_frame is not None:
+        d = frames[shift_frame].pose.centre - circle_centre
+        dev = float(np.hypot(np.hypot(d[0], d[1]) - spec["radius"], d[2]))
+        sh_json = {"frame": shift_frame, "translation_m": _r(shift["translation"]), "yaw_deg": _r(shift["yaw"]),
+                   "pitch_deg": _r(shift["pitch"]), "roll_deg": _r(shift["roll"]), "deviation_from_circle_m": _r(dev)}  # fmt: skip
+    frames_json = [
+        {
+            "index": f.index, "file": f"frames/{f.index:06d}.png", "time_s": round(f.index / cfg["fps"], 6),
+            "stage": f.stage, "segment": f.segment, "kind": f.kind, "slew_deg": _r(f.slew_deg),
+            "pan_deg": _r(f.pan_deg), "pitch_deg": _r(f.pitch_deg), "shifted": f.shifted,
+            "centre": _r(f.pose.centre),
+        }
+        for f in frames
+    ]  # fmt: skip
+    return {
+        "name": name, "mount": spec["mount"], "height_m": spec["height"], "radius_m": spec["radius"],
+        "mast_xy": list(MAST_XY),
+        "slewing_circle": {"centre": _r(circle_centre), "radius_m": spec["radius"], "moves": spec["mount"] == "crane"},
+        "width": K.width, "height": K.height, "model": "PINHOLE", "params": [K.fx, K.fy, K.cx, K.cy],
+        "fps": cfg["fps"], "n_frames": len(frames), "video": f"cameras/{name}/video.mp4",
+        "frames_dir": f"cameras/{name}/frames", "gt_dir": f"cameras/{name}/gt",
+        "initial": {"slew_deg": spec["slew0"], "pan_deg": spec["pan0"], "pitch_deg": spec["pitch"],
+                    "centre": _r(mount_point(spec["radius"], spec["height"], spec["slew0"]))},
+        "schedule": sched, "unplanned_shift": sh_json, "frames": frames_json,
+    }  # fmt: skip
+
+
 def generate(
     out: Path, preset: str = "small", seed: int = 0, progress: bool = True, workers: int | None = None
 ) -> Path:
     """Render the synthetic site for ``preset`` (tiny, small, paper) and ``seed`` into ``out``.
 
     Deterministic for a given (preset, seed) except the MP4 bytes (the PNG frames are the reference).
-    ``workers``: render threads (default: up to 2, the cores of the target machine). Returns ``out``. Raises SimError on a bad preset, an unusable ``out`` or an ffmpeg failure.
+    ``workers``: render threads (default: up to 2, the cores of the target machine). Returns ``out``.
+    Raises SimError on a bad preset, an unusable ``out`` or an ffmpeg failure.
     """
     from edgeagent.sim.pointmap_model import ERROR_MODEL, frame_thumbnail
 
@@ -163,18 +229,8 @@ def generate(
     cam_frames = {}
     shifts = {}
     for ci, name in enumerate(cam_names):
-        spec = CAMERAS[name]
-        srng = np.random.default_rng([seed, 2, ci])
-        radial = np.array([np.cos(np.radians(spec["slew0"])), np.sin(np.radians(spec["slew0"])), 0.0])
-        tangential = np.array([-radial[1], radial[0], 0.0])
-        trans = radial * srng.uniform(0.5, 0.8) + tangential * srng.uniform(-0.3, 0.3) + np.array([0, 0, -srng.uniform(0.2, 0.4)])
-        shifts[name] = {
-            "translation": trans,
-            "yaw": float(srng.uniform(2.0, 4.0) * srng.choice([-1, 1])),
-            "pitch": float(-srng.uniform(1.0, 2.0)),
-            "roll": float(srng.uniform(-1.5, 1.5)),
-        }
-        cam_frames[name] = camera_schedule(spec, cfg["schedule"], cfg["stages"], shifts[name])
+        shifts[name] = _unplanned_shift(seed, ci, CAMERAS[name])
+        cam_frames[name] = camera_schedule(CAMERAS[name], cfg["schedule"], cfg["stages"], shifts[name])
     first_centre = cam_frames[cam_names[0]][0].pose.centre
     bc = building_centre()
     arc_centre = float(np.degrees(np.arctan2(first_centre[1] - bc[1], first_centre[0] - bc[0])))
@@ -256,61 +312,16 @@ def generate(
             for fut in as_completed(futures):
                 prog.step(fut.result())
 
-    gt_images = []
-    centres = ["name,x,y,z"]
-    survey_json = []
-    for k, shot in enumerate(shots):
-        gt_images.append(GTImage(k + 1, shot.name, 1, shot.pose))
-        c = shot.pose.centre
-        centres.append(f"{shot.name},{c[0]:.6f},{c[1]:.6f},{c[2]:.6f}")
-        survey_json.append({"name": shot.name, "kind": shot.kind, "altitude_m": shot.altitude, "centre": _r(c)})
-    write_model(gt_dir, {1: K_s}, gt_images)
-    (gt_dir / "centres.csv").write_text("\n".join(centres) + "\n")
+    survey_json = _write_survey_gt(gt_dir, shots, K_s)
 
     cams_json = []
     for name in cam_names:
-        spec = CAMERAS[name]
         cdir = out / "cameras" / name
         frames = cam_frames[name]
-        shift_frame = next((f.index for f in frames if f.shifted), None)
-        files = [cdir / "frames" / f"{f.index:06d}.png" for f in frames]
-        gt_imgs = [GTImage(f.index + 1, f"{f.index:06d}.png", 1, f.pose) for f in frames]
-        frames_json = [
-            {
-                "index": f.index, "file": f"frames/{f.index:06d}.png", "time_s": round(f.index / cfg["fps"], 6),
-                "stage": f.stage, "segment": f.segment, "kind": f.kind, "slew_deg": _r(f.slew_deg),
-                "pan_deg": _r(f.pan_deg), "pitch_deg": _r(f.pitch_deg), "shifted": f.shifted,
-                "centre": _r(f.pose.centre),
-            }
-            for f in frames
-        ]  # fmt: skip
-        write_model(cdir / "gt", {1: K_c}, gt_imgs)
-        _write_video(cdir / "video.mp4", files, (cw, ch), cfg["fps"])
+        write_model(cdir / "gt", {1: K_c}, [GTImage(f.index + 1, f"{f.index:06d}.png", 1, f.pose) for f in frames])
+        _write_video(cdir / "video.mp4", [cdir / "frames" / f"{f.index:06d}.png" for f in frames], (cw, ch), cfg["fps"])
         prog.step(f"{name} video.mp4")
-        sched, first = [], 0
-        for kind, n, amount in cfg["schedule"]:
-            sched.append({"kind": kind, "first_frame": first, "frames": n, "amount_deg": amount})
-            first += n
-        circle_centre = np.array([MAST_XY[0], MAST_XY[1], spec["height"]])
-        sh_json = None
-        if shift_frame is not None:
-            c_after = frames[shift_frame].pose.centre
-            d = c_after - circle_centre
-            dev = float(np.hypot(np.hypot(d[0], d[1]) - spec["radius"], d[2]))
-            s = shifts[name]
-            sh_json = {"frame": shift_frame, "translation_m": _r(s["translation"]), "yaw_deg": _r(s["yaw"]),
-                       "pitch_deg": _r(s["pitch"]), "roll_deg": _r(s["roll"]), "deviation_from_circle_m": _r(dev)}  # fmt: skip
-        cams_json.append({
-            "name": name, "mount": spec["mount"], "height_m": spec["height"], "radius_m": spec["radius"],
-            "mast_xy": list(MAST_XY),
-            "slewing_circle": {"centre": _r(circle_centre), "radius_m": spec["radius"], "moves": spec["mount"] == "crane"},
-            "width": cw, "height": ch, "model": "PINHOLE", "params": [K_c.fx, K_c.fy, K_c.cx, K_c.cy],
-            "fps": cfg["fps"], "n_frames": len(frames), "video": f"cameras/{name}/video.mp4",
-            "frames_dir": f"cameras/{name}/frames", "gt_dir": f"cameras/{name}/gt",
-            "initial": {"slew_deg": spec["slew0"], "pan_deg": spec["pan0"], "pitch_deg": spec["pitch"],
-                        "centre": _r(mount_point(spec["radius"], spec["height"], spec["slew0"]))},
-            "schedule": sched, "unplanned_shift": sh_json, "frames": frames_json,
-        })  # fmt: skip
+        cams_json.append(_camera_record(name, CAMERAS[name], frames, cfg, shifts[name], K_c))
 
     # Ground-truth clouds, one per stage used; frame thumbnails for the simulated model's frame look-up.
     (out / "gt").mkdir(parents=True, exist_ok=True)
