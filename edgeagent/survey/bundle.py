@@ -44,6 +44,8 @@ __all__ = [
     "write_bundle",
     "network_mapping_for",
     "camera_intrinsics",
+    "read_image_bgr",
+    "update_manifest",
 ]
 
 #: ``reference.json`` ``format`` value this code reads and writes.
