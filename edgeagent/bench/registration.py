@@ -316,12 +316,16 @@ def bench_frame(
 
 
 def run_bench(
-    sim_dir: Path, reference: Path, n_frames: int, methods: list[str], seed: int = 0, progress: bool = True
+    sim_dir: Path, reference: Path, n_frames: int, methods: list[str], seed: int = 0, progress: bool = True,
+    checkpoint: Any = None,
 ) -> dict[str, Any]:
-    """Run the benchmark; return the JSON document (``methods``: medians over frames)."""
+    """Run the benchmark; return the JSON document (``methods``: medians over frames).
+
+    ``checkpoint(doc)``, when given, receives the document over the frames done so far after each frame
+    (a long run on a slow machine then leaves usable figures however far it got).
+    """
     from edgeagent.config import Config, RegistrationConfig, SiteConfig
     from edgeagent.registration.dfm_ransac import crop_aoi
-    from edgeagent.registration.metrics import summarise
     from edgeagent.sim.pointmap_model import SimulatedPointmap
     from edgeagent.survey.bundle import ReferenceBundle
 
@@ -354,8 +358,16 @@ def run_bench(
             _progress(label)
         rows = bench_frame(f, ctx, methods, (lambda msg, label=label: _progress(f"{label}: {msg}")) if progress else None)
         per_frame.append({"camera": f["camera"], "frame": f["index"], "stage": f["stage"], "methods": rows})
+        if checkpoint is not None:
+            checkpoint(_document(site, sim_dir, reference, len(frames), methods, per_frame, retriever, load0))
     if progress:
         sys.stderr.write("\n")
+    return _document(site, sim_dir, reference, len(frames), methods, per_frame, retriever, load0)
+
+
+def _document(site, sim_dir, reference, n_frames, methods, per_frame, retriever, load0) -> dict[str, Any]:
+    from edgeagent.registration.metrics import summarise
+
     summary: dict[str, Any] = {}
     for m in [*methods, "gt-pose"]:
         rows = [pf["methods"][m] for pf in per_frame if m in pf["methods"]]
@@ -373,7 +385,8 @@ def run_bench(
         "preset": site.meta.get("preset"),
         "sim": str(sim_dir),
         "reference": str(reference),
-        "frames": len(frames),
+        "frames": len(per_frame),
+        "frames_planned": n_frames,
         "survey_choice": "retrieval" if retriever is not None else "ground-truth overlap",
         "simulated_pointmaps": True,
         "notes": [NOTE_SCALE, "figures are medians over frames; time_s of 2dfm-ransac covers matching + "
@@ -425,7 +438,11 @@ def run(args: argparse.Namespace) -> int:
     if not (sim_dir / "sim.json").exists():
         raise BadInputError(f"{sim_dir}: not a simulated site (no sim.json)")
     reference = Path(args.reference) if args.reference else ensure_reference(sim_dir, cache)
-    doc = run_bench(sim_dir, reference, args.frames, methods, seed=args.seed)
+    def checkpoint(doc: dict[str, Any]) -> None:
+        if args.json:
+            Path(args.json).write_text(json.dumps(doc, indent=1, default=_json_default) + "\n")
+
+    doc = run_bench(sim_dir, reference, args.frames, methods, seed=args.seed, checkpoint=checkpoint)
     print(format_table(doc))
     if args.json:
         Path(args.json).write_text(json.dumps(doc, indent=1, default=_json_default) + "\n")
