@@ -76,6 +76,16 @@ def db_size_mb(db: Path) -> float:
     return total / 1e6
 
 
+def _mount_toml(cam: dict[str, Any]) -> str:
+    """The sim camera's mount as [[cameras]] keys (crane cameras: mast position and radius)."""
+    mount = cam.get("mount", "fixed")
+    radius = cam.get("radius_m", cam.get("radius"))
+    if mount == "crane" and "mast_xy" in cam and radius:
+        x, y = (float(v) for v in cam["mast_xy"])
+        return f'mount = "crane"\nmast_xy = [{x}, {y}]\njib_radius_m = {float(radius)}\n'
+    return 'mount = "fixed"\n'
+
+
 def summarise(samples: list[dict[str, float]], warmup_s: float) -> dict[str, Any]:
     """RSS and database-size figures from the samples (pure: tested without a daemon).
 
@@ -132,8 +142,9 @@ def run_soak(
     from edgeagent.store.db import Store
 
     meta = json.loads((sim_dir / "sim.json").read_text())
-    videos = [sim_dir / "cameras" / c["name"] / "video.mp4" for c in meta["cameras"]]
-    streams = {f"cam{i + 1}": videos[i % len(videos)] for i in range(cameras)}
+    sim_cams = meta["cameras"]
+    streams = {f"cam{i + 1}": sim_dir / "cameras" / sim_cams[i % len(sim_cams)]["name"] / "video.mp4" for i in range(cameras)}
+    mounts = {f"cam{i + 1}": _mount_toml(sim_cams[i % len(sim_cams)]) for i in range(cameras)}
     state_dir.mkdir(parents=True, exist_ok=True)
     db = state_dir / "edgeagent.db"
     for suffix in ("", "-wal", "-shm"):
@@ -141,7 +152,7 @@ def run_soak(
     samples: list[dict[str, float]] = []
     with LoopbackRTSP(streams, log_dir=state_dir / "rtsp-logs") as rtsp:
         cams = "".join(
-            f'\n[[cameras]]\nname = "{name}"\nurl = "{rtsp.url(name, user="soak", password="soak-password")}"\ninterval_s = {interval_s}\n'
+            f'\n[[cameras]]\nname = "{name}"\nurl = "{rtsp.url(name, user="soak", password="soak-password")}"\ninterval_s = {interval_s}\n{mounts[name]}'
             for name in streams
         )
         text = (
