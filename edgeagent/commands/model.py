@@ -81,6 +81,10 @@ def main(args: argparse.Namespace) -> int:
             say(
                 f"  load {report['load_s']:.2f} s, {report['time_per_pair_s']:.3f} s per pair (synthetic pair, {report['runs']} run(s))"
             )
+            if report["split"]:
+                say(
+                    f"  split model: {report['time_per_pair_cached_survey_s']:.3f} s per pair with the survey encoding cached"
+                )
         return 0
     if args.model_command == "export-dust3r":
         from edgeagent.pointmap.export import export_checkpoint
