@@ -179,7 +179,6 @@ class Agent:
         self._store_dirty = False
         self._last_heartbeat = 0.0
         self._watchdog_s: float | None = None
-        self._last_watchdog = 0.0
         self._ready = False
         self._stopped = False
         self._in_tick: dict[str, bool] = {}
@@ -301,8 +300,10 @@ class Agent:
             )
         sched.add_job(self._retention_job, "interval", id="retention", seconds=self.cfg.storage.retention_interval_s,
                       coalesce=True, max_instances=1, misfire_grace_time=60, next_run_time=_utc(start + 30.0))
-        sched.add_job(self._heartbeat_job, "interval", id="heartbeat", seconds=HEARTBEAT_S,
-                      coalesce=True, max_instances=1, misfire_grace_time=int(HEARTBEAT_S), next_run_time=_utc(start + 0.5))
+        # The heartbeat carries WATCHDOG=1: at least as often as systemd's advised period (WATCHDOG_USEC / 2).
+        beat_s = min(HEARTBEAT_S, self._watchdog_s) if self._watchdog_s else HEARTBEAT_S
+        sched.add_job(self._heartbeat_job, "interval", id="heartbeat", seconds=beat_s,
+                      coalesce=True, max_instances=1, misfire_grace_time=max(1, int(beat_s)), next_run_time=_utc(start + 0.5))
         sched.add_listener(self._on_missed, EVENT_JOB_MISSED | EVENT_JOB_MAX_INSTANCES)
         # A skipped tick is counted (camera_counters, soak bench), not logged each time.
         logging.getLogger("apscheduler").setLevel(logging.ERROR)
