@@ -95,6 +95,9 @@ class RetrievalConfig:
     #: Re-retrieve when the frame's similarity to the cached survey image falls below this fraction of
     #: the similarity it had when chosen.
     reretrieve_below: float = 0.85
+    #: Also re-retrieve, and flag a view change (PTZ move, crane slew), when the frame's similarity to the
+    #: frame the choice was made on falls below this value (0 disables).
+    view_change_below: float = 0.85
 
 
 @dataclass(frozen=True)

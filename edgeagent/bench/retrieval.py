@@ -433,7 +433,9 @@ def bench_sim(
     return out
 
 
-def view_cache_figures(seq, db: np.ndarray, top1: list[str], names: list[str], below: float = 0.85) -> dict:
+def view_cache_figures(
+    seq, db: np.ndarray, top1: list[str], names: list[str], below: float = 0.85, view_below: float = 0.85
+) -> dict:
     """Replay each camera's frames through ViewCache and compare its triggers with GT view changes.
 
     ``seq``: per frame (camera name, descriptor, GT cam_from_world) in frame order. A GT view change is
@@ -442,7 +444,7 @@ def view_cache_figures(seq, db: np.ndarray, top1: list[str], names: list[str], b
     from edgeagent.geometry import rotation_angle_deg
     from edgeagent.retrieval.retriever import ViewCache
 
-    vc = ViewCache(db, names, below)
+    vc = ViewCache(db, names, below, view_below)
     anchor: dict[str, np.ndarray] = {}
     tp = fp = fn = retrieved = 0
     for (cam, q, cfw), choice in zip(seq, top1, strict=True):
@@ -462,23 +464,29 @@ def view_cache_figures(seq, db: np.ndarray, top1: list[str], names: list[str], b
             anchor[cam] = cfw
     return {
         "reretrieve_below": below,
+        "view_change_below": view_below,
         "retrieved_fraction": retrieved / max(1, len(seq)),
         "view_change_precision": tp / (tp + fp) if tp + fp else float("nan"),
         "view_change_recall": tp / (tp + fn) if tp + fn else float("nan"),
     }
 
 
-def bench_timing(dim: int, n_db: int = 1000, repeats: int = 200) -> dict:
-    """Median describe time of a 1920x1080 frame (s) and top-3 query time over ``n_db`` descriptors (ms)."""
+def bench_timing(dim: int, n_db: int = 1000, repeats: int = 200, frame: np.ndarray | None = None) -> dict:
+    """Median describe time of a 1920x1080 frame (s) and top-3 query time over ``n_db`` descriptors (ms).
+
+    ``frame``: a real camera frame (e.g. the simulator's); default a blurred-noise frame, on which SIFT
+    finds its whole keypoint budget (the worst case).
+    """
     import cv2
 
     from edgeagent.retrieval.retriever import top_k_cosine
     from edgeagent.retrieval.vlad import VladDescriptor
 
     rng = np.random.default_rng(0)
-    # A textured 1080p frame: tiled real-looking noise so SIFT finds its full keypoint budget.
-    base = rng.integers(0, 255, (135, 240, 3), dtype=np.uint8)
-    frame = cv2.GaussianBlur(cv2.resize(base, (1920, 1080), interpolation=cv2.INTER_CUBIC), (0, 0), 2)
+    if frame is None:
+        base = rng.integers(0, 255, (135, 240, 3), dtype=np.uint8)
+        frame = cv2.GaussianBlur(cv2.resize(base, (1920, 1080), interpolation=cv2.INTER_CUBIC), (0, 0), 2)
+    frame = cv2.resize(frame, (1920, 1080), interpolation=cv2.INTER_AREA) if frame.shape[:2] != (1080, 1920) else frame
     v = VladDescriptor()
     v.train([frame])
     times = []
@@ -499,7 +507,14 @@ def bench_timing(dim: int, n_db: int = 1000, repeats: int = 200) -> dict:
 
 def run(args: argparse.Namespace) -> int:
     out: dict = {}
-    timing = bench_timing(dim=args.k * 128 if not args.pca else args.pca)
+    frame = None
+    if args.sim:
+        from edgeagent.retrieval.base import load_image_rgb
+
+        first = sorted(Path(args.sim).glob("cameras/*/frames/*.png"))
+        frame = load_image_rgb(first[0]) if first else None
+    timing = bench_timing(dim=args.k * 128 if not args.pca else args.pca, frame=frame)
+    timing["timing_frame"] = "simulator frame" if frame is not None else "blurred noise"
     out.update(timing)
     if args.sim:
         ref = Path(args.ref) if args.ref else None

@@ -33,6 +33,7 @@ __all__ = [
     "ViewDecision",
     "top_k_cosine",
     "reretrieve_needed",
+    "view_change_needed",
     "ratio_matches",
     "ransac_inliers",
 ]
@@ -271,35 +272,58 @@ class ViewDecision:
     """What :meth:`ViewCache.check` decided for one frame of one camera.
 
     ``retrieve``: run retrieval for this frame; ``view_changed``: the view moved since the cached choice
-    (not set for a camera's first frame); ``similarity``: the frame's cosine similarity to the cached
-    survey image (None without a cached choice); ``cached``: the cached survey image's name.
+    (not set for a camera's first frame), usable as a PTZ-movement / crane-slew signal; ``similarity``:
+    the frame's cosine similarity to the cached survey image and ``frame_similarity`` to the frame the
+    choice was made on (None without a cached choice); ``cached``: the cached survey image's name.
     """
 
     retrieve: bool
     view_changed: bool
     similarity: float | None
     cached: str | None
+    frame_similarity: float | None = None
 
 
 @dataclass(frozen=True)
 class _Choice:
     name: str
     similarity: float
+    frame: np.ndarray
+
+
+def view_change_needed(frame_similarity: float, below: float) -> bool:
+    """True when the frame no longer looks like the frame the cached choice was made on.
+
+    Frame-to-frame similarity of an unchanged view stays near 1 (0.91-0.95 with the simulator's sensor
+    noise) and falls to 0.5-0.8 after a 3 degree pan, while the similarity to the survey image barely
+    moves (both measured by ``edgeagent bench retrieval --sim``); ``below`` <= 0 disables the test.
+    """
+    if below <= 0.0:
+        return False
+    return bool(not np.isfinite(frame_similarity) or frame_similarity < below)
 
 
 class ViewCache:
     """Per-camera cache of the chosen survey image (see the module docstring).
 
     ``descriptors``/``names``: the bundle's descriptor matrix and image names (``Retriever.matrix`` and
-    ``.names``). Not thread-safe: one camera worker per camera name.
+    ``.names``). Two tests ask for a new retrieval: the frame's similarity to the cached survey image
+    fell below ``reretrieve_below`` x its value at choice time (:func:`reretrieve_needed`), or its
+    similarity to the frame the choice was made on fell below ``view_change_below``
+    (:func:`view_change_needed`). Not thread-safe: one worker per camera name.
     """
 
-    def __init__(self, descriptors: np.ndarray, names: list[str], reretrieve_below: float = 0.85):
+    def __init__(
+        self, descriptors: np.ndarray, names: list[str], reretrieve_below: float = 0.85, view_change_below: float = 0.85
+    ):
         if not 0.0 < reretrieve_below <= 1.0:
             raise RetrievalError(f"retrieval.reretrieve_below: expected a fraction in (0, 1], got {reretrieve_below!r}")
+        if not 0.0 <= view_change_below <= 1.0:
+            raise RetrievalError(f"retrieval.view_change_below: expected a value in [0, 1], got {view_change_below!r}")
         self.matrix = np.asarray(descriptors, np.float32)
         self.index = {n: i for i, n in enumerate(names)}
         self.below = float(reretrieve_below)
+        self.view_below = float(view_change_below)
         self._choice: dict[str, _Choice] = {}
 
     def choice(self, camera: str) -> str | None:
@@ -308,6 +332,7 @@ class ViewCache:
         return c.name if c else None
 
     def similarity(self, camera: str, frame_desc: np.ndarray) -> float | None:
+        """Cosine similarity of a frame descriptor to ``camera``'s cached survey image (None if none)."""
         c = self._choice.get(camera)
         if c is None:
             return None
@@ -318,9 +343,11 @@ class ViewCache:
         c = self._choice.get(camera)
         if c is None:
             return ViewDecision(retrieve=True, view_changed=False, similarity=None, cached=None)
-        s = self.similarity(camera, frame_desc)
-        moved = reretrieve_needed(s, c.similarity, self.below)
-        return ViewDecision(retrieve=moved, view_changed=moved, similarity=s, cached=c.name)
+        q = np.asarray(frame_desc, np.float32)
+        s = float(self.matrix[self.index[c.name]] @ q)
+        fs = float(c.frame @ q)
+        moved = reretrieve_needed(s, c.similarity, self.below) or view_change_needed(fs, self.view_below)
+        return ViewDecision(retrieve=moved, view_changed=moved, similarity=s, cached=c.name, frame_similarity=fs)
 
     def needs_retrieval(self, camera: str, frame_desc: np.ndarray) -> bool:
         """Shorthand for ``check(camera, frame_desc).retrieve``."""
@@ -330,8 +357,9 @@ class ViewCache:
         """Cache ``name`` as ``camera``'s survey image; returns the similarity recorded as its baseline."""
         if name not in self.index:
             raise RetrievalError(f"survey image {name!r} is not in the bundle")
-        s = float(self.matrix[self.index[name]] @ np.asarray(frame_desc, np.float32))
-        self._choice[camera] = _Choice(name, s)
+        q = np.array(frame_desc, np.float32)
+        s = float(self.matrix[self.index[name]] @ q)
+        self._choice[camera] = _Choice(name, s, q)
         return s
 
     def forget(self, camera: str) -> None:

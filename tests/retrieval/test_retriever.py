@@ -7,7 +7,14 @@ import pytest
 
 from edgeagent.errors import RetrievalError
 from edgeagent.retrieval.index import build_bundle_descriptors
-from edgeagent.retrieval.retriever import Candidate, Retriever, ViewCache, reretrieve_needed, top_k_cosine
+from edgeagent.retrieval.retriever import (
+    Candidate,
+    Retriever,
+    ViewCache,
+    reretrieve_needed,
+    top_k_cosine,
+    view_change_needed,
+)
 from tests.retrieval.conftest import perturb, write_ref
 
 
@@ -78,6 +85,28 @@ def test_reretrieve_needed_thresholds():
     assert reretrieve_needed(0.3, 0.0, 0.85)
 
 
+def test_view_change_needed_thresholds():
+    assert not view_change_needed(0.93, 0.85)
+    assert view_change_needed(0.70, 0.85)
+    assert view_change_needed(float("nan"), 0.85)
+    assert not view_change_needed(0.1, 0.0)  # disabled
+
+
+def test_view_cache_frame_change_alone_triggers():
+    # The survey image is about equally similar before and after, but the frame itself changed: a pan
+    # that keeps the same survey image in view still counts as a view change.
+    db = np.stack([_unit(1, 0, 0, 0), _unit(0, 1, 0, 0)])
+    vc = ViewCache(db, ["a", "b"], reretrieve_below=0.85, view_change_below=0.85)
+    f0 = _unit(0.5, 0, 1, 0)
+    vc.choose("ptz", "a", f0)
+    d = vc.check("ptz", _unit(0.5, 0, 0, 1))
+    assert d.similarity == pytest.approx(vc.similarity("ptz", f0))
+    assert d.frame_similarity < 0.85 and d.retrieve and d.view_changed
+    off = ViewCache(db, ["a", "b"], reretrieve_below=0.85, view_change_below=0.0)
+    off.choose("ptz", "a", f0)
+    assert not off.check("ptz", _unit(0.5, 0, 0, 1)).retrieve
+
+
 def _unit(*v):
     a = np.asarray(v, np.float32)
     return a / np.linalg.norm(a)
@@ -107,5 +136,7 @@ def test_view_cache_rejects_bad_threshold_and_unknown_image():
     db = np.stack([_unit(1, 0)])
     with pytest.raises(RetrievalError, match="reretrieve_below"):
         ViewCache(db, ["a"], reretrieve_below=1.5)
+    with pytest.raises(RetrievalError, match="view_change_below"):
+        ViewCache(db, ["a"], view_change_below=-1)
     with pytest.raises(RetrievalError, match="'zz'"):
         ViewCache(db, ["a"]).choose("cam", "zz", _unit(1, 0))
