@@ -132,3 +132,30 @@ def _gt(site, frame):
 
     pts, _, _ = read_ply(site.dir / "gt" / f"cloud_{frame['stage']}.ply")
     return pts, site.aoi
+
+
+def test_register_cli_2dfm_with_simulated_model(sim_tiny, reference_tiny, candidates, tmp_path, capsys):
+    _simulated(sim_tiny)
+    from edgeagent.cli import main
+
+    frame, names = candidates[0]
+    out = tmp_path / "dense.ply"
+    rc = main(["register", "--reference", str(reference_tiny), "--image", str(frame["file"]), "--method",
+               "2dfm-ransac", "--sim", str(sim_tiny), "--survey-image", names[0], "--out", str(out), "--json"])
+    doc = json.loads(capsys.readouterr().out)
+    assert rc == 0, doc["reason"]
+    assert doc["simulated"] is True and doc["method"] == "2dfm-ransac"
+    assert doc["metrics"]["n_inliers"] >= 30 and doc["metrics"]["scale"] > 0
+    from edgeagent.export import read_ply
+
+    xyz, rgb = read_ply(out)
+    assert len(xyz) == doc["metrics"]["cloud_points"] > 1000 and rgb.std() > 0  # coloured from the frame
+
+
+def test_tie_point_index_built_once_per_bundle(bundle):
+    from edgeagent.registration.dfm_ransac import tie_point_index
+
+    name = bundle.image_names[0]
+    a = tie_point_index(bundle, name)
+    assert tie_point_index(bundle, name) is a
+    assert len(a) == len(bundle.tie_points(name).xy) > 0
