@@ -56,7 +56,8 @@ def configure(p: argparse.ArgumentParser) -> None:
     p.add_argument("--preset", choices=["tiny", "small", "paper"], default="small",
                    help="simulator preset generated (and cached) when --sim is not given")
     p.add_argument("--sim", metavar="DIR", help="an existing simulated site (edgeagent sim generate)")
-    p.add_argument("--reference", metavar="REF", help="its reference bundle (default: built from the sim and cached)")
+    p.add_argument("--reference", metavar="REF", help="its reference bundle (default: built from the sim by SfM and "
+                   "cached; 'gt': an oracle bundle with tie points from GT depth, fast but optimistic)")
     p.add_argument("--frames", type=int, default=12, metavar="N", help="crane-camera frames, spread over the cameras")
     p.add_argument("--methods", default="all", help="comma list of methods (default: all Table 1 rows and pnp)")
     p.add_argument("--seed", type=int, default=0)
@@ -388,6 +389,7 @@ def _document(site, sim_dir, reference, n_frames, methods, per_frame, retriever,
         "frames": len(per_frame),
         "frames_planned": n_frames,
         "survey_choice": "retrieval" if retriever is not None else "ground-truth overlap",
+        "reference_kind": _reference_kind(reference),
         "simulated_pointmaps": True,
         "notes": [NOTE_SCALE, "figures are medians over frames; time_s of 2dfm-ransac covers matching + "
                   "registration + cloud (pointmap inference excluded), of pnp the whole method"],
@@ -399,10 +401,19 @@ def _document(site, sim_dir, reference, n_frames, methods, per_frame, retriever,
     }
 
 
+def _reference_kind(reference: Path) -> str:
+    try:
+        src = json.loads((Path(reference) / "reference.json").read_text()).get("source") or {}
+    except (OSError, ValueError):
+        return "unknown"
+    return "GT oracle (optimistic)" if isinstance(src, dict) and src.get("kind") == "sim-gt-oracle" else "SfM"
+
+
 def format_table(doc: dict[str, Any]) -> str:
     """The paper's Table 1 layout, ours beside the paper's figures."""
     head = f"{'':28s} {'init':>4s} {'time/s':>8s} {'mean/m':>7s} {'std/m':>7s} {'median/m':>8s} {'RMSE/m':>7s}  {'frames':>6s}   paper: time  RMSE"
-    lines = [f"Table 1 on the synthetic site ({doc['preset']} preset, {doc['frames']} frames, simulated pointmaps)", head]
+    lines = [f"Table 1 on the synthetic site ({doc['preset']} preset, {doc['frames']} frames, simulated pointmaps, "
+             f"{doc.get('reference_kind', 'SfM')} reference, survey images by {doc['survey_choice']})", head]
     for key, label, init in [*ROWS, ("gt-pose", "(GT pose, pointmap error only)", True)]:
         s = doc["methods"].get(key)
         if s is None:
@@ -437,7 +448,12 @@ def run(args: argparse.Namespace) -> int:
     sim_dir = Path(args.sim) if args.sim else ensure_sim(args.preset, args.seed, cache)
     if not (sim_dir / "sim.json").exists():
         raise BadInputError(f"{sim_dir}: not a simulated site (no sim.json)")
-    reference = Path(args.reference) if args.reference else ensure_reference(sim_dir, cache)
+    if args.reference == "gt":
+        reference = cache / f"{sim_dir.name}-gtref"
+        if not (reference / "reference.json").exists():
+            build_gt_reference(sim_dir, reference)
+    else:
+        reference = Path(args.reference) if args.reference else ensure_reference(sim_dir, cache)
     def checkpoint(doc: dict[str, Any]) -> None:
         if args.json:
             Path(args.json).write_text(json.dumps(doc, indent=1, default=_json_default) + "\n")
