@@ -497,6 +497,9 @@ def bench_timing(dim: int, n_db: int = 1000, repeats: int = 200, frame: np.ndarr
     db = rng.standard_normal((n_db, dim)).astype(np.float32)
     db /= np.linalg.norm(db, axis=1, keepdims=True)
     q = db[0].copy()
+    # Steady state, as in the daemon: the first calls pay for BLAS thread start-up and page faults.
+    for _ in range(50):
+        top_k_cosine(db, q, 3)
     qt = []
     for _ in range(repeats):
         t = time.perf_counter()

@@ -60,7 +60,9 @@ def top_k_cosine(matrix: np.ndarray, query: np.ndarray, k: int) -> tuple[np.ndar
 
     Sorted by decreasing similarity; ``k`` is clipped to n.
     """
-    s = matrix @ np.asarray(query, dtype=matrix.dtype)
+    # einsum's single-threaded loop, not BLAS: on a busy 2-core box a multi-threaded sgemv waits for its
+    # worker threads to be scheduled (8 ms medians measured through the CLI vs 0.6 ms for einsum).
+    s = np.einsum("ij,j->i", matrix, np.asarray(query, dtype=matrix.dtype))
     k = max(1, min(int(k), len(s)))
     if k < len(s):
         idx = np.argpartition(-s, k - 1)[:k]
