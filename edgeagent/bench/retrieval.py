@@ -489,6 +489,7 @@ def bench_timing(dim: int, n_db: int = 1000, repeats: int = 200, frame: np.ndarr
     frame = cv2.resize(frame, (1920, 1080), interpolation=cv2.INTER_AREA) if frame.shape[:2] != (1080, 1920) else frame
     v = VladDescriptor()
     v.train([frame])
+    v.describe(frame)  # warm-up: first SIFT call allocates its pyramids
     times = []
     for _ in range(7):
         t = time.perf_counter()
