@@ -187,7 +187,7 @@ def _loo_rank_visual_index(feats: list[np.ndarray], words: int) -> np.ndarray:
     """Same protocol with pycolmap's VisualIndex built on the others' (RootSIFT) descriptors.
 
     Raises RuntimeError when the bindings return no scores: in pycolmap 4.2.1 ``VisualIndex.query``
-    takes its result list by value, so the scores never reach Python (measured here).
+    returns None and leaves the list passed for the scores empty (measured here).
     """
     import pycolmap
 
@@ -218,7 +218,7 @@ def _loo_rank_visual_index(feats: list[np.ndarray], words: int) -> np.ndarray:
         scores: list = []
         vi.query(qo, fd(feats[q]), scores)
         if not scores:
-            raise RuntimeError("VisualIndex.query returned no scores (pycolmap binding fills a copy of the list)")
+            raise RuntimeError("VisualIndex.query returned no scores (the list passed for them stays empty)")
         order = [s.image_id - 1 for s in sorted(scores, key=lambda s: -s.score)]
         rest = [i for i in others if i not in set(order)]
         ranked.append(np.array(order + rest))
