@@ -17,14 +17,29 @@ from edgeagent.registration.dfm_ransac import crop_aoi
 __all__ = ["GroundTruthCloud", "cloud_errors", "pose_errors", "summarise"]
 
 
+#: Distances up to this (m) are exact; beyond it they come from a coarse copy of the GT cloud.
+NEAR_M = 3.0
+#: Voxel (m) of the coarse copy: a far distance is off by at most its half diagonal (0.13 m, < 5 %).
+COARSE_VOXEL_M = 0.15
+
+
 class GroundTruthCloud:
-    """A ground-truth cloud (site frame, metres) cropped to the area of interest, with its KD-tree."""
+    """A ground-truth cloud (site frame, metres) cropped to the area of interest, with its KD-trees.
+
+    A nearest-neighbour query far from a dense cloud visits a huge number of KD-tree cells (a badly
+    registered cloud tens of metres off took minutes per frame), so distances are exact up to
+    :data:`NEAR_M` and, beyond, measured against one point per :data:`COARSE_VOXEL_M` voxel of the GT.
+    """
 
     def __init__(self, xyz: np.ndarray, aoi: Sequence[float] = ()):
         xyz = np.asarray(xyz, dtype=np.float64)
         self.aoi = tuple(aoi)
         self.xyz = xyz[crop_aoi(xyz, self.aoi)]
         self.tree = cKDTree(self.xyz)
+        if len(self.xyz):
+            cell = np.floor((self.xyz - self.xyz.min(0)) / COARSE_VOXEL_M).astype(np.int64)
+            _, first = np.unique(cell, axis=0, return_index=True)
+            self.coarse = cKDTree(self.xyz[first])
 
     def distances(self, cloud_xyz: np.ndarray) -> np.ndarray:
         """Distance (m) from each point of ``cloud_xyz`` inside the AOI to its nearest ground-truth point."""
@@ -32,7 +47,10 @@ class GroundTruthCloud:
         pts = pts[crop_aoi(pts, self.aoi) & np.isfinite(pts).all(axis=1)]
         if len(pts) == 0 or len(self.xyz) == 0:
             return np.zeros(0)
-        d, _ = self.tree.query(pts, k=1)
+        d, _ = self.tree.query(pts, k=1, distance_upper_bound=NEAR_M)
+        far = ~np.isfinite(d)
+        if far.any():
+            d[far], _ = self.coarse.query(pts[far], k=1)
         return d
 
 

@@ -33,3 +33,11 @@ def test_summarise_medians_skip_nan():
     rows = [{"rmse_m": 1.0}, {"rmse_m": float("nan")}, {"rmse_m": 3.0}, {"rmse_m": 2.0}]
     s = summarise(rows, ["rmse_m"])
     assert s["rmse_m"] == 2.0 and s["frames"] == 3
+
+
+def test_far_points_measured_on_the_coarse_copy_within_its_bound():
+    g = np.stack(np.meshgrid(np.arange(0, 10, 0.02), np.arange(0, 10, 0.02)), -1).reshape(-1, 2)
+    gt = GroundTruthCloud(np.c_[g, np.zeros(len(g))])
+    d = gt.distances(np.array([[5.01, 5.01, 0.5], [5.0, 5.0, 12.0]]))
+    assert d[0] == pytest.approx(np.hypot(0.5, np.hypot(0.01, 0.01)), abs=1e-9)  # exact when near
+    assert abs(d[1] - 12.0) < 0.13
