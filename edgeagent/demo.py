@@ -100,7 +100,10 @@ def ensure_reference(opts: DemoOptions, sim_dir: Path) -> Path:
     if not (ref / "reference.json").is_file():
         _run_step(
             "building the reference bundle from the UAV survey",
-            _cli("survey", "build", "--images", str(sim_dir / "survey" / "images"), "--out", str(ref), "--georef", str(sim_dir / "survey" / "gt" / "centres.csv"), "--overwrite"),
+            # 4096 features without upsampling: ~5x faster extraction than COLMAP's defaults, and the
+            # synthetic survey still registers every image (docs/survey.md).
+            _cli("survey", "build", "--images", str(sim_dir / "survey" / "images"), "--out", str(ref), "--georef", str(sim_dir / "survey" / "gt" / "centres.csv"),
+                 "--max-features", "4096", "--sift-first-octave", "0", "--overwrite"),
         )
     else:
         print(f"demo: reference bundle cached in {ref}", file=sys.stderr)
