@@ -142,7 +142,7 @@ def mean_pose(centres: Sequence[np.ndarray], rotations: Sequence[np.ndarray]) ->
 @dataclass(frozen=True)
 class PoseDeviation:
     """How far a pose is from the camera's baseline: ``distance_m`` (site frame) and ``angle_deg``
-    (None when rotation does not count, i.e. ptz). For cranes, ``distance_m`` is the distance from the
+    (None when rotation does not count: ptz and crane). For cranes, ``distance_m`` is the distance from the
     slewing circle (``radial_m`` off the radius, ``height_m`` off the baseline height)."""
 
     distance_m: float
@@ -164,17 +164,17 @@ def pose_deviation(
 
     - ``fixed``: centre distance and rotation angle between the two poses;
     - ``ptz``: centre distance only (pan/tilt is a view change, not drift);
-    - ``crane``: only leaving the slewing circle counts: the distance from the circle of radius
-      ``jib_radius_m`` around ``mast_xy`` at the baseline height, and the rotation angle left after
-      undoing the slew (the baseline for a crane is stored at azimuth 0, see :func:`to_crane_reference`).
+    - ``crane``: only leaving the slewing circle counts (DESIGN.md §7): the distance from the circle of
+      radius ``jib_radius_m`` around ``mast_xy`` at the baseline height. Orientation does not count:
+      the slew turns the camera, and crane cameras usually pan and tilt on their own heads as well
+      (the baseline for a crane is stored at azimuth 0, see :func:`to_crane_reference`).
     """
     c = np.asarray(centre, dtype=np.float64)
     if mount == "crane":
         radius = float(np.linalg.norm(c[:2] - np.asarray(mast_xy, dtype=np.float64)))
         radial = radius - float(jib_radius_m)
         height = float(c[2] - base_centre[2])
-        _, r_ref = to_crane_reference(c, rotation, mast_xy)
-        return PoseDeviation(float(np.hypot(radial, height)), rotation_angle_deg(base_rotation, r_ref), radial, height)
+        return PoseDeviation(float(np.hypot(radial, height)), None, radial, height)
     distance = float(np.linalg.norm(c - np.asarray(base_centre, dtype=np.float64)))
     if mount == "ptz":
         return PoseDeviation(distance, None)

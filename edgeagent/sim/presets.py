@@ -19,11 +19,12 @@ __all__ = ["PRESETS", "CAMERAS"]
 
 #: The three crane cameras of the paper (heights above ground, metres). ``radius`` is the distance of
 #: the camera from the mast axis; ``mount`` follows DESIGN.md §7 (crane: only deviation from the
-#: slewing circle counts as drift; fixed: a camera on the mast, which does not slew).
+#: slewing circle counts as drift; ptz: a pan/tilt camera on the mast, which does not slew, so its
+#: pans are view changes and only a moved centre is drift).
 CAMERAS: dict[str, dict[str, Any]] = {
     "jib": {"height": 30.2, "radius": 16.0, "mount": "crane", "slew0": 142.0, "pan0": 0.0, "pitch": -52.0},
     "cab": {"height": 28.2, "radius": 2.6, "mount": "crane", "slew0": 142.0, "pan0": 8.0, "pitch": -34.0},
-    "mast": {"height": 14.3, "radius": 1.6, "mount": "fixed", "slew0": 130.0, "pan0": 0.0, "pitch": -22.0},
+    "mast": {"height": 14.3, "radius": 1.6, "mount": "ptz", "slew0": 130.0, "pan0": 0.0, "pitch": -22.0},
 }
 
 # Mostly still, as crane cameras are: still frames cost no extra rendering.

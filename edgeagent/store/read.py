@@ -255,7 +255,7 @@ def pose_drift(
 
     ``fixed``: centre distance and rotation angle. ``ptz``: centre distance only (degrees None: rotation
     is a view change). ``crane`` with ``crane = (mast_x, mast_y, jib_radius_m)``: the distance from the
-    slewing circle and the rotation left after undoing the slew; without the geometry, as ``fixed``.
+    slewing circle (degrees None: rotation does not count); without the geometry, as ``fixed``.
     """
     if centre is None or base_centre is None:
         return None, None

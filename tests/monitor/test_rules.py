@@ -91,15 +91,15 @@ def test_crane_slew_is_not_drift():
     np.testing.assert_allclose(base_c, [12.0, 0.0, 30.0])
     # Slewed 90 degrees: on the circle, orientation turned with the jib.
     dev = pose_deviation("crane", np.array([0.0, 12.0, 30.0]), rz(90.0) @ R0, base_c, base_r, mast, 12.0)
-    assert dev.distance_m == pytest.approx(0.0, abs=1e-9) and dev.angle_deg == pytest.approx(0.0, abs=1e-6)
+    assert dev.distance_m == pytest.approx(0.0, abs=1e-9) and dev.angle_deg is None
     assert not drift_bad(dev, 0.5, 2.0)
     # 0.6 m outward and 0.4 m up: sqrt(0.36 + 0.16) = 0.7211 m off the circle.
     dev = pose_deviation("crane", np.array([0.0, 12.6, 30.4]), rz(90.0) @ R0, base_c, base_r, mast, 12.0)
     assert dev.radial_m == pytest.approx(0.6) and dev.height_m == pytest.approx(0.4)
     assert dev.distance_m == pytest.approx(0.72111, abs=1e-4) and drift_bad(dev, 0.5, 2.0)
-    # On the circle but the camera turned 3 degrees on its mount beyond the slew.
-    dev = pose_deviation("crane", np.array([0.0, 12.0, 30.0]), rz(93.0) @ R0, base_c, base_r, mast, 12.0)
-    assert dev.angle_deg == pytest.approx(3.0) and drift_bad(dev, 0.5, 2.0)
+    # On the circle but panned 30 degrees on its own head beyond the slew: a view change, not drift.
+    dev = pose_deviation("crane", np.array([0.0, 12.0, 30.0]), rz(120.0) @ R0, base_c, base_r, mast, 12.0)
+    assert dev.angle_deg is None and not drift_bad(dev, 0.5, 2.0)
 
 
 def test_crane_reference_of_a_slewed_pose():

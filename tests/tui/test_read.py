@@ -139,13 +139,14 @@ def test_pose_drift_by_mount():
     r = _yawed(90.0) @ base_r
     crane = (0.0, 0.0, 12.0)
     m, d = pose_drift("crane", (0.0, 12.0, 29.7), r, (12.0, 0.0, 30.0), base_r, crane)
-    assert m == pytest.approx(0.3) and d == pytest.approx(0.0, abs=1e-9)
+    assert m == pytest.approx(0.3) and d is None
     # Off the circle by 0.4 m radially (and 0.3 m down): hypot.
     m, _ = pose_drift("crane", (0.0, 12.4, 29.7), r, (12.0, 0.0, 30.0), base_r, crane)
     assert m == pytest.approx(0.5)
-    # Twisted 10 degrees on the jib without slewing: that rotation counts.
+    # Panned 10 degrees on its head without slewing: a view change (DESIGN.md §7: only leaving the
+    # slewing circle counts for cranes).
     m, d = pose_drift("crane", (12.0, 0.0, 30.0), _yawed(10.0) @ base_r, (12.0, 0.0, 30.0), base_r, crane)
-    assert m == pytest.approx(0.0, abs=1e-9) and d == pytest.approx(10.0)
+    assert m == pytest.approx(0.0, abs=1e-9) and d is None
     # The same poses on a fixed mount: the whole move and the whole rotation.
     m, d = pose_drift("fixed", (0.0, 12.0, 29.7), r, (12.0, 0.0, 30.0), base_r)
     assert m == pytest.approx(np.sqrt(12**2 + 12**2 + 0.09)) and d == pytest.approx(90.0)
@@ -165,4 +166,4 @@ def test_crane_drift_on_the_store_fixture(filled_db, tmp_path):
         crane = reader.snapshot().camera("crane-north")
     # The fixture's crane slews 2 degrees a frame on its circle: a raw pose change, but no drift.
     assert raw.drift_m > 5 and raw.drift_deg > 30
-    assert crane.drift_m == pytest.approx(0.0, abs=1e-6) and crane.drift_deg == pytest.approx(0.0, abs=1e-6)
+    assert crane.drift_m == pytest.approx(0.0, abs=1e-6) and crane.drift_deg is None
