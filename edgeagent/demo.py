@@ -45,7 +45,7 @@ class DemoOptions:
     """What ``edgeagent demo`` was asked to do."""
 
     state_dir: Path = Path("state/demo")
-    minutes: float = 3.0
+    minutes: float = 2.0
     headless: bool = False
     pointmap: str = "none"  # none -> pnp; simulated -> 2dfm-ransac on the simulated pointmap model
     preset: str = "small"

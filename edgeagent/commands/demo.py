@@ -12,7 +12,7 @@ HELP = "run the whole system on the synthetic site (RTSP, agent, dashboard)"
 
 def configure(p: argparse.ArgumentParser) -> None:
     p.add_argument("--headless", action="store_true", help="print a status line every few seconds instead of the dashboard")
-    p.add_argument("--minutes", type=float, default=3.0, help="how long the daemon runs (default 3)")
+    p.add_argument("--minutes", type=float, default=2.0, help="how long the daemon runs (default 2)")
     p.add_argument("--pointmap", choices=["none", "simulated"], default="none", help="none: pnp (default); simulated: 2dfm-ransac on the simulated pointmap model")
     p.add_argument("--preset", choices=["tiny", "small"], default="small", help="synthetic site size (default small)")
     p.add_argument("--state-dir", default="state/demo", metavar="DIR", help="caches, database and exports (default state/demo)")
