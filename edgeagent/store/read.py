@@ -29,6 +29,7 @@ import numpy as np
 from edgeagent.errors import StoreError
 from edgeagent.monitor.rules import pose_deviation, to_crane_reference
 from edgeagent.store.blobs import decode_cloud
+from edgeagent.store.db import Alarm as AlarmRow  # one record for an alarm row, writer and readers
 
 __all__ = [
     "HEARTBEAT_INTERVAL_S",
@@ -129,24 +130,6 @@ class RegistrationPoint:
     n_inliers: int | None
     inlier_rmse_m: float | None
     scale: float | None
-
-
-@dataclass(frozen=True)
-class AlarmRow:
-    """One alarm; ``active`` while not cleared."""
-
-    id: int
-    camera: str | None
-    kind: str
-    severity: str
-    raised: float
-    cleared: float | None
-    message: str
-    acknowledged: float | None
-
-    @property
-    def active(self) -> bool:
-        return self.cleared is None
 
 
 @dataclass(frozen=True)
