@@ -2,5 +2,6 @@
 # Set up (idempotent) and run the demo on the embedded synthetic site.
 set -euo pipefail
 cd "$(dirname "${BASH_SOURCE[0]}")/.."
-source scripts/setup.sh
+# torch is only for the export parity tests: the demo does not need it.
+EDGEAGENT_SKIP_TORCH="${EDGEAGENT_SKIP_TORCH:-1}" source scripts/setup.sh
 exec .venv/bin/edgeagent demo "$@"
