@@ -29,7 +29,10 @@ import numpy as np
 from edgeagent.errors import StoreError
 from edgeagent.monitor.rules import pose_deviation, to_crane_reference
 from edgeagent.store.blobs import decode_cloud
-from edgeagent.store.db import Alarm as AlarmRow  # one record for an alarm row, writer and readers
+
+# One record per row kind, shared by the writer and the readers.
+from edgeagent.store.db import Alarm as AlarmRow
+from edgeagent.store.db import Cloud as StoredCloud
 
 __all__ = [
     "HEARTBEAT_INTERVAL_S",
@@ -130,21 +133,6 @@ class RegistrationPoint:
     n_inliers: int | None
     inlier_rmse_m: float | None
     scale: float | None
-
-
-@dataclass(frozen=True)
-class StoredCloud:
-    """A stored cloud: float32 ``xyz`` (N,3) in the site frame (metres) and uint8 ``rgb`` (N,3)."""
-
-    registration_id: int
-    camera: str
-    time: float
-    xyz: np.ndarray
-    rgb: np.ndarray
-
-    @property
-    def point_count(self) -> int:
-        return len(self.xyz)
 
 
 @dataclass(frozen=True)
