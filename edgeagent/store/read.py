@@ -370,16 +370,7 @@ class StoreReader:
             "SELECT * FROM alarms ORDER BY raised DESC, id DESC LIMIT ?", (limit,)
         ).fetchall()
         return tuple(
-            AlarmRow(
-                id=r["id"],
-                camera=r["camera"],
-                kind=r["kind"],
-                severity=r["severity"],
-                raised=r["raised"],
-                cleared=r["cleared"],
-                message=r["message"],
-                acknowledged=r["acknowledged"],
-            )
+            AlarmRow(**dict(r))  # the alarms table's columns are the record's fields
             for r in rows
         )
 

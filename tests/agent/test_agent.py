@@ -110,15 +110,9 @@ def test_daemon_registers_survives_a_dead_camera_and_a_full_database(reference_t
 
 
 def _children(pid: int) -> set[int]:
-    out = set()
-    for stat in Path("/proc").glob("[0-9]*/stat"):
-        try:
-            fields = stat.read_text().rsplit(")", 1)[1].split()
-        except OSError:
-            continue
-        if int(fields[1]) == pid:
-            out.add(int(stat.parent.name))
-    return out
+    from edgeagent.bench.soak import child_pids
+
+    return set(child_pids(pid))
 
 
 @rtsp
