@@ -29,34 +29,13 @@ from edgeagent.commands._common import say
 
 HELP = "ONNX pointmap inference and mutual-NN matching time per pair"
 
+#: The ViT-Large encoder / ViT-Base decoder shared by the published DUSt3R checkpoints.
+_LARGE = dict(enc_embed_dim=1024, enc_depth=24, enc_num_heads=16, dec_embed_dim=768, dec_depth=12, dec_num_heads=12)
+
 #: Full-size upstream architectures (constructor kwargs as in the published checkpoints' args.model).
 ARCHITECTURES: dict[str, dict[str, Any]] = {
-    "512-dpt": {
-        "size": (384, 512),
-        "kwargs": dict(
-            img_size=(512, 512),
-            head_type="dpt",
-            enc_embed_dim=1024,
-            enc_depth=24,
-            enc_num_heads=16,
-            dec_embed_dim=768,
-            dec_depth=12,
-            dec_num_heads=12,
-        ),
-    },
-    "224-linear": {
-        "size": (224, 224),
-        "kwargs": dict(
-            img_size=(224, 224),
-            head_type="linear",
-            enc_embed_dim=1024,
-            enc_depth=24,
-            enc_num_heads=16,
-            dec_embed_dim=768,
-            dec_depth=12,
-            dec_num_heads=12,
-        ),
-    },
+    "512-dpt": {"size": (384, 512), "kwargs": dict(img_size=(512, 512), head_type="dpt", **_LARGE)},
+    "224-linear": {"size": (224, 224), "kwargs": dict(img_size=(224, 224), head_type="linear", **_LARGE)},
 }
 
 

@@ -576,35 +576,11 @@ def export_checkpoint(
     upstream = import_upstream()
     net, kwargs = load_checkpoint(checkpoint, upstream)
     dh, dw = default_size(kwargs.get("img_size", 224))
+    common = dict(checkpoint=Path(checkpoint).name, fp16=fp16, opset=opset, license=license,
+                  external_data=external_data, upstream=upstream, verify=verify)
     if split:
-        report = export_split(
-            net,
-            output,
-            height or dh,
-            width or dw,
-            checkpoint=Path(checkpoint).name,
-            fp16=fp16,
-            opset=opset,
-            license=license,
-            external_data=external_data,
-            upstream=upstream,
-            verify=verify,
-        )
-        report["checkpoint"] = str(checkpoint)
-        return report
-    report = export_model(
-        net,
-        output,
-        height or dh,
-        width or dw,
-        checkpoint=Path(checkpoint).name,
-        fp16=fp16,
-        opset=opset,
-        enc_feat=enc_feat,
-        license=license,
-        external_data=external_data,
-        upstream=upstream,
-        verify=verify,
-    )
+        report = export_split(net, output, height or dh, width or dw, **common)
+    else:
+        report = export_model(net, output, height or dh, width or dw, enc_feat=enc_feat, **common)
     report["checkpoint"] = str(checkpoint)
     return report
