@@ -1,7 +1,22 @@
-"""Dense ground-truth cloud: every visible box face sampled on a regular grid, coloured, written as PLY."""
+"""Dense ground-truth cloud: the box faces the crane cameras see, sampled on a regular grid, written as PLY.
+
+Every surface of the site is an axis-aligned box face, so the cloud is sampled exactly on the faces
+(no mesh sampling noise). A face is sampled where a crane-camera frame saw it: the renders mark
+:data:`TILE_M` tiles of each face they hit (:class:`Coverage`), one tile of margin is added, and only those
+tiles are sampled, at ``spacing`` metres (1.4 cm gives at least one point per 2 cm^2). Surfaces no crane
+camera ever sees (the far side of a wall, the ground behind the site office) never enter a registration
+metric, and leaving them out keeps the cloud a few times smaller. Parts of a face that another box of
+the same stage touches or crosses are left out too.
+"""
 
 from __future__ import annotations
 
+import threading
+from collections import deque
+from collections.abc import Callable, Iterable, Iterator
+from concurrent.futures import ThreadPoolExecutor
+from contextlib import ExitStack
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -9,75 +24,149 @@ import numpy as np
 from edgeagent.errors import SimError
 from edgeagent.sim.scene import SITE_HALF, Site
 
-__all__ = ["sample_surfaces", "write_ply", "write_ply_chunked", "read_ply"]
+__all__ = ["TILE_M", "Face", "box_faces", "Coverage", "write_stage_clouds", "read_ply"]
 
+#: Edge of a coverage tile on a face, metres.
+TILE_M = 0.25
 _EPS = 1e-3
 
 
-def _face_grid(lo_u, hi_u, lo_v, hi_v, spacing):
-    nu = max(1, int(np.ceil((hi_u - lo_u) / spacing)))
-    nv = max(1, int(np.ceil((hi_v - lo_v) / spacing)))
-    us = lo_u + (np.arange(nu) + 0.5) * (hi_u - lo_u) / nu
-    vs = lo_v + (np.arange(nv) + 0.5) * (hi_v - lo_v) / nv
-    return us, vs
+@dataclass(frozen=True)
+class Face:
+    """One face of box ``box``: the plane ``x[axis] = c`` with outward normal ``+axis`` (``side`` 1) or
+    ``-axis`` (0), spanning ``[u0, u1] x [v0, v1]`` along axes ``ua`` and ``va`` (site frame, metres)."""
+
+    box: int
+    axis: int
+    side: int
+    c: float
+    ua: int
+    va: int
+    u0: float
+    u1: float
+    v0: float
+    v1: float
+
+    @property
+    def normal(self) -> np.ndarray:
+        n = np.zeros(3, np.float32)
+        n[self.axis] = 1.0 if self.side else -1.0
+        return n
+
+    def grid(self, step: float) -> tuple[np.ndarray, np.ndarray]:
+        """Cell centres along u and v, at most ``step`` metres apart, covering the face."""
+        nu = max(1, int(np.ceil((self.u1 - self.u0) / step - 1e-9)))
+        nv = max(1, int(np.ceil((self.v1 - self.v0) / step - 1e-9)))
+        us = self.u0 + (np.arange(nu) + 0.5) * ((self.u1 - self.u0) / nu)
+        vs = self.v0 + (np.arange(nv) + 0.5) * ((self.v1 - self.v0) / nv)
+        return us, vs
 
 
-def sample_surfaces(site: Site, stage: int, spacing: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Grid samples of every box face at ``stage`` that is not inside or against another box.
-
-    The ground is sampled inside the site (hoarding) only. Returns ``points (N, 3)`` site frame metres,
-    outward ``normals (N, 3)`` and the owning box index ``(N,)``; ``spacing`` metres between samples.
-    """
-    idx = site.stage_boxes(stage)
-    lo = np.array([site.boxes[i].lo for i in idx])
-    hi = np.array([site.boxes[i].hi for i in idx])
-    pts, nrm, own = [], [], []
-    for k, bi in enumerate(idx):
-        blo, bhi = lo[k].copy(), hi[k].copy()
-        if site.boxes[bi].material == "ground":
-            blo[:2] = -np.array(SITE_HALF)
-            bhi[:2] = np.array(SITE_HALF)
+def box_faces(site: Site, stages: Iterable[int]) -> list[Face]:
+    """The faces of every box present at one of ``stages``; the ground contributes its top face inside
+    the site (hoarding) only."""
+    stages = list(stages)
+    faces = []
+    for bi, b in enumerate(site.boxes):
+        if not any(b.present(s) for s in stages):
+            continue
+        lo, hi = np.array(b.lo, float), np.array(b.hi, float)
+        ground = b.material == "ground"
+        if ground:
+            lo[:2], hi[:2] = -np.array(SITE_HALF), np.array(SITE_HALF)
         for axis in range(3):
             ua, va = [a for a in range(3) if a != axis]
             for side in (0, 1):
-                c = bhi[axis] if side else blo[axis]
-                if site.boxes[bi].material == "ground" and not (axis == 2 and side == 1):
+                if ground and not (axis == 2 and side == 1):
                     continue
-                us, vs = _face_grid(blo[ua], bhi[ua], blo[va], bhi[va], spacing)
-                hidden = np.zeros((us.size, vs.size), bool)
-                # Other boxes touching or crossing this face's plane hide a rectangle of it.
-                cand = (lo[:, axis] - _EPS <= c) & (hi[:, axis] + _EPS >= c)
-                cand &= (lo[:, ua] < bhi[ua]) & (hi[:, ua] > blo[ua]) & (lo[:, va] < bhi[va]) & (hi[:, va] > blo[va])
-                cand[k] = False
-                for j in np.nonzero(cand)[0]:
-                    i0, i1 = np.searchsorted(us, lo[j, ua] - _EPS), np.searchsorted(us, hi[j, ua] + _EPS)
-                    j0, j1 = np.searchsorted(vs, lo[j, va] - _EPS), np.searchsorted(vs, hi[j, va] + _EPS)
-                    hidden[i0:i1, j0:j1] = True
-                iu, iv = np.nonzero(~hidden)
-                if iu.size == 0:
-                    continue
-                p = np.empty((iu.size, 3))
-                p[:, axis] = c
-                p[:, ua] = us[iu]
-                p[:, va] = vs[iv]
-                n = np.zeros((iu.size, 3))
-                n[:, axis] = 1.0 if side else -1.0
-                pts.append(p)
-                nrm.append(n)
-                own.append(np.full(iu.size, bi, np.int32))
-    return np.concatenate(pts).astype(np.float32), np.concatenate(nrm).astype(np.float32), np.concatenate(own)
+                c = hi[axis] if side else lo[axis]
+                faces.append(Face(bi, axis, side, float(c), ua, va, lo[ua], hi[ua], lo[va], hi[va]))
+    return faces
+
+
+class Coverage:
+    """Which tiles of which faces some view saw. ``mark`` is thread-safe (renders run in threads)."""
+
+    def __init__(self, site: Site, faces: list[Face], tile: float = TILE_M):
+        self.faces, self.tile = faces, float(tile)
+        self._lookup = np.full((len(site.boxes), 3, 2), -1, np.int64)
+        shape, off = [], [0]
+        for fi, f in enumerate(faces):
+            self._lookup[f.box, f.axis, f.side] = fi
+            shape.append((len(f.grid(self.tile)[0]), len(f.grid(self.tile)[1])))
+            off.append(off[-1] + shape[-1][0] * shape[-1][1])
+        self._shape = np.array(shape, np.int64).reshape(-1, 2)
+        self._off = np.array(off[:-1], np.int64)
+        self._bounds = np.array([[f.u0, f.u1, f.v0, f.v1] for f in faces], float).reshape(-1, 4)
+        self._axes = np.array([[f.ua, f.va] for f in faces], np.int64).reshape(-1, 2)
+        self._seen = np.zeros(off[-1], bool)
+        self._lock = threading.Lock()
+
+    def mark(self, points: np.ndarray, normals: np.ndarray, box: np.ndarray) -> None:
+        """Mark the tiles hit by rays: site-frame ``points (N, 3)``, the hit face's ``normals (N, 3)`` facing
+        the viewer (so the outward normal of the visible face), the hit ``box (N,)`` indices."""
+        if len(points) == 0:
+            return
+        n = np.asarray(normals)
+        axis = np.argmax(np.abs(n), axis=1)
+        side = (n[np.arange(len(n)), axis] > 0).astype(np.int64)
+        f = self._lookup[np.asarray(box, np.int64), axis, side]
+        keep = np.nonzero(f >= 0)[0]
+        f = f[keep]
+        p = np.asarray(points, np.float64)[keep]
+        u = p[np.arange(len(f)), self._axes[f, 0]]
+        v = p[np.arange(len(f)), self._axes[f, 1]]
+        b = self._bounds[f]
+        # Hits beyond the sampled extent (the ground outside the hoarding) are not tiles of any face.
+        inside = (u >= b[:, 0] - _EPS) & (u <= b[:, 1] + _EPS) & (v >= b[:, 2] - _EPS) & (v <= b[:, 3] + _EPS)
+        f, u, v, b = f[inside], u[inside], v[inside], b[inside]
+        nu, nv = self._shape[f, 0], self._shape[f, 1]
+        iu = np.clip(((u - b[:, 0]) / (b[:, 1] - b[:, 0]) * nu).astype(np.int64), 0, nu - 1)
+        iv = np.clip(((v - b[:, 2]) / (b[:, 3] - b[:, 2]) * nv).astype(np.int64), 0, nv - 1)
+        idx = self._off[f] + iu * nv + iv
+        with self._lock:
+            self._seen[idx] = True
+
+    def tiles(self, fi: int, margin: int = 1) -> np.ndarray:
+        """Seen tiles of face ``fi`` as a ``(nu, nv)`` bool grid, grown by ``margin`` tiles."""
+        nu, nv = self._shape[fi]
+        seen = self._seen[self._off[fi] : self._off[fi] + nu * nv].reshape(nu, nv)
+        if margin and seen.any():
+            from scipy.ndimage import binary_dilation
+
+            seen = binary_dilation(seen, np.ones((3, 3), bool), iterations=margin)
+        return seen
+
+    def seen_fraction(self) -> float:
+        """Fraction of all face tiles seen (before the margin)."""
+        return float(self._seen.mean()) if self._seen.size else 0.0
+
+
+def _hidden_rects(site: Site, face: Face, stage: int) -> list[tuple[float, float, float, float]]:
+    """Rectangles (u0, u1, v0, v1) of ``face`` that other boxes present at ``stage`` touch or cross."""
+    rects = []
+    for j, b in enumerate(site.boxes):
+        if j == face.box or not b.present(stage):
+            continue
+        lo, hi = b.lo, b.hi
+        if not (lo[face.axis] - _EPS <= face.c <= hi[face.axis] + _EPS):
+            continue
+        if lo[face.ua] < face.u1 and hi[face.ua] > face.u0 and lo[face.va] < face.v1 and hi[face.va] > face.v0:
+            rects.append((lo[face.ua], hi[face.ua], lo[face.va], hi[face.va]))
+    return rects
 
 
 _PLY_DTYPE = np.dtype(
     [("x", "<f4"), ("y", "<f4"), ("z", "<f4"), ("nx", "<f4"), ("ny", "<f4"), ("nz", "<f4"),
      ("red", "u1"), ("green", "u1"), ("blue", "u1")]
 )  # fmt: skip
+_COUNT_WIDTH = 12  # the vertex count is written padded, then patched once the cloud is complete
 
 
-def _ply_header(n: int) -> bytes:
+def _ply_header(n: int, comment: str = "edgeagent sim ground truth, site frame, metres, z up") -> bytes:
     return (
-        "ply\nformat binary_little_endian 1.0\ncomment edgeagent sim ground truth, site frame, metres, z up\n"
-        f"element vertex {n}\nproperty float x\nproperty float y\nproperty float z\n"
+        f"ply\nformat binary_little_endian 1.0\ncomment {comment}\n"
+        f"element vertex {n:<{_COUNT_WIDTH}d}\nproperty float x\nproperty float y\nproperty float z\n"
         "property float nx\nproperty float ny\nproperty float nz\n"
         "property uchar red\nproperty uchar green\nproperty uchar blue\nend_header\n"
     ).encode("ascii")
@@ -91,25 +180,110 @@ def _ply_records(points: np.ndarray, normals: np.ndarray, rgb: np.ndarray) -> by
     return rec.tobytes()
 
 
-def write_ply(path: Path, points: np.ndarray, normals: np.ndarray, rgb: np.ndarray) -> None:
-    """Binary little-endian PLY: float32 x y z nx ny nz, uchar red green blue (site frame metres)."""
-    with open(path, "wb") as f:
-        f.write(_ply_header(points.shape[0]))
-        f.write(_ply_records(points, normals, rgb))
+#: ``colour(points (N, 3), normals (N, 3), box (N,), footprint_m) -> (N, 3) uint8``
+Colour = Callable[[np.ndarray, np.ndarray, np.ndarray, float], np.ndarray]
 
 
-def write_ply_chunked(path: Path, points: np.ndarray, normals: np.ndarray, colour, chunk: int = 1_000_000) -> None:
-    """Like :func:`write_ply`, computing colours chunk by chunk with ``colour(start, stop) -> (n, 3) uint8``
-    so that a cloud of tens of millions of points never needs all its intermediates in memory."""
-    with open(path, "wb") as f:
-        f.write(_ply_header(points.shape[0]))
-        for a in range(0, points.shape[0], chunk):
-            b = min(a + chunk, points.shape[0])
-            f.write(_ply_records(points[a:b], normals[a:b], colour(a, b)))
+def _face_blocks(site: Site, faces: list[Face], coverage: Coverage, stages: list[int], spacing: float, block: int):
+    """Work items ``(face, us, vs, tile rows/cols, per-stage hidden index rectangles, row range)``."""
+    for fi, face in enumerate(faces):
+        present = [s for s in stages if site.boxes[face.box].present(s)]
+        tiles = coverage.tiles(fi)
+        if not present or not tiles.any():
+            continue
+        us, vs = face.grid(spacing)
+        tu = np.minimum(((us - face.u0) / (face.u1 - face.u0) * tiles.shape[0]).astype(np.int64), tiles.shape[0] - 1)
+        tv = np.minimum(((vs - face.v0) / (face.v1 - face.v0) * tiles.shape[1]).astype(np.int64), tiles.shape[1] - 1)
+        rows = np.nonzero(tiles.any(axis=1)[tu])[0]
+        if rows.size == 0:
+            continue
+        hidden = {}
+        for s in present:
+            hidden[s] = [
+                (np.searchsorted(us, r[0] - _EPS), np.searchsorted(us, r[1] + _EPS),
+                 np.searchsorted(vs, r[2] - _EPS), np.searchsorted(vs, r[3] + _EPS))
+                for r in _hidden_rects(site, face, s)
+            ]  # fmt: skip
+        step = max(1, block // len(vs))
+        for a in range(int(rows[0]), int(rows[-1]) + 1, step):
+            yield face, us, vs, tiles, tu, tv, hidden, a, min(a + step, int(rows[-1]) + 1)
+
+
+def _sample_block(item, colour: Colour, spacing: float) -> dict[int, bytes]:
+    face, us, vs, tiles, tu, tv, hidden, a, b = item
+    seen = tiles[tu[a:b]][:, tv]
+    masks = {}
+    for s, rects in hidden.items():
+        m = seen.copy()
+        for i0, i1, j0, j1 in rects:
+            if i1 > a and i0 < b:
+                m[max(i0 - a, 0) : max(i1 - a, 0), j0:j1] = False
+        masks[s] = m
+    union = np.logical_or.reduce(list(masks.values()))
+    iu, iv = np.nonzero(union)
+    if iu.size == 0:
+        return {}
+    p = np.empty((iu.size, 3), np.float32)
+    p[:, face.axis] = face.c
+    p[:, face.ua] = us[a + iu]
+    p[:, face.va] = vs[iv]
+    n = np.broadcast_to(face.normal, p.shape)
+    rgb = colour(p, n, np.full(iu.size, face.box, np.int32), spacing)
+    out = {}
+    for s, m in masks.items():
+        sel = m[iu, iv]
+        if sel.any():
+            out[s] = _ply_records(p[sel], n[sel], rgb[sel])
+    return out
+
+
+def write_stage_clouds(
+    paths: dict[int, Path],
+    site: Site,
+    coverage: Coverage,
+    spacing: float,
+    colour: Colour,
+    workers: int = 2,
+    block: int = 1 << 20,
+) -> dict[int, int]:
+    """Sample every covered face at ``spacing`` metres and write one PLY per stage (``paths[stage]``).
+
+    Each point is coloured once and written to every stage where its face is present and not hidden, so
+    the stages share work. Blocks of about ``block`` grid cells are sampled by ``workers`` threads and
+    written in order (deterministic output, bounded memory). Returns the point count per stage.
+    """
+    stages = sorted(paths)
+    counts = dict.fromkeys(stages, 0)
+    try:
+        with ExitStack() as stack:
+            files = {s: stack.enter_context(open(paths[s], "wb")) for s in stages}
+            for s in stages:
+                files[s].write(_ply_header(0))
+
+            def drain(result: dict[int, bytes]) -> None:
+                for s, data in result.items():
+                    files[s].write(data)
+                    counts[s] += len(data) // _PLY_DTYPE.itemsize
+
+            items: Iterator = _face_blocks(site, coverage.faces, coverage, stages, spacing, block)
+            with ThreadPoolExecutor(max_workers=max(1, workers)) as pool:
+                pending: deque = deque()
+                for item in items:
+                    pending.append(pool.submit(_sample_block, item, colour, spacing))
+                    if len(pending) > 2 * workers:
+                        drain(pending.popleft().result())
+                while pending:
+                    drain(pending.popleft().result())
+            for s in stages:
+                files[s].seek(0)
+                files[s].write(_ply_header(counts[s]))
+    except OSError as e:
+        raise SimError(f"cannot write ground-truth cloud: {e}") from e
+    return counts
 
 
 def read_ply(path: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Read a PLY written by :func:`write_ply`: ``points (N,3) float32, normals (N,3) float32, rgb (N,3) uint8``."""
+    """Read a PLY written by :func:`write_stage_clouds`: ``points (N,3) float32, normals (N,3) float32, rgb (N,3) uint8``."""
     try:
         with open(path, "rb") as f:
             data = f.read()

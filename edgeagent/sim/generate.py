@@ -9,7 +9,7 @@ Output (``out/``)::
     cameras/<name>/video.mp4            H.264 yuv420p, one video frame per PNG
     cameras/<name>/frames/NNNNNN.png    the frames (before video compression)
     cameras/<name>/gt/{cameras,images,points3D}.txt, gt/depth/NNNNNN.npy
-    gt/cloud_<stage>.ply                dense coloured cloud sampled from the mesh, with normals
+    gt/cloud_<stage>.ply                dense coloured cloud of the faces the crane cameras see, with normals
     sim.json                            everything else (written last: its presence marks a complete site)
 """
 
@@ -29,7 +29,7 @@ import cv2
 import numpy as np
 
 from edgeagent.errors import SimError
-from edgeagent.sim.cloud import sample_surfaces, write_ply_chunked
+from edgeagent.sim.cloud import Coverage, box_faces, write_stage_clouds
 from edgeagent.sim.colmap_text import GTImage, write_model
 from edgeagent.sim.poses import building_centre, camera_schedule, mount_point, survey_plan
 from edgeagent.sim.presets import CAMERAS, PRESETS
@@ -277,11 +277,13 @@ def generate(
         renderer(st)  # build the stage's scene before the workers start
 
     thumbs: dict[str, np.ndarray] = {}
+    # What the crane cameras see is what the ground-truth cloud has to cover (edgeagent.sim.cloud).
+    coverage = Coverage(site, box_faces(site, cfg["stages"]))
 
     def camera_task(g: int) -> str:
         ci, name, fr = groups[g]
         cdir = out / "cameras" / name
-        res = renderers[fr[0].stage].render(K_c, fr[0].pose)
+        res = renderers[fr[0].stage].render(K_c, fr[0].pose, on_hits=coverage.mark)
         first_depth = cdir / "gt" / "depth" / f"{fr[0].index:06d}.npy"
         np.save(first_depth, res.depth)
         for f in fr:
@@ -327,18 +329,24 @@ def generate(
     (out / "gt").mkdir(parents=True, exist_ok=True)
     keys = sorted(thumbs)
     np.savez(out / "gt" / "frame_thumbs.npz", keys=np.array(keys), thumbs=np.stack([thumbs[k] for k in keys]))
-    stages_json = []
+    spacing = float(cfg["cloud_spacing"])
+    shade = renderer(cfg["stages"][0]).shade
+
+    def colour(p: np.ndarray, n: np.ndarray, box: np.ndarray, step: float) -> np.ndarray:
+        # Albedo and Lambert light without cast shadows: the same colour at every stage.
+        col = shade(p, n, box, np.full(len(p), step, np.float32), shadows=False)
+        return np.clip(col * 255.0 + 0.5, 0, 255).astype(np.uint8)
+
+    counts = write_stage_clouds(
+        {st: out / "gt" / f"cloud_{st}.ply" for st in cfg["stages"]}, site, coverage, spacing, colour, workers=workers
+    )
+    stages_json = [
+        {"index": st, "name": site.stage_names[st], "cloud": f"gt/cloud_{st}.ply", "points": counts[st],
+         "spacing_m": spacing, "coverage": "faces seen by a crane-camera frame, 1 tile margin",
+         "tile_m": coverage.tile}
+        for st in cfg["stages"]
+    ]  # fmt: skip
     for st in cfg["stages"]:
-        pts, nrm, own = sample_surfaces(site, st, cfg["cloud_spacing"])
-        rend = renderer(st)
-
-        def colour(a: int, b: int, rend=rend, pts=pts, nrm=nrm, own=own) -> np.ndarray:
-            col = rend.shade(pts[a:b], nrm[a:b], own[a:b], np.full(b - a, cfg["cloud_spacing"], np.float32))
-            return np.clip(col * 255.0 + 0.5, 0, 255).astype(np.uint8)
-
-        write_ply_chunked(out / "gt" / f"cloud_{st}.ply", pts, nrm, colour)
-        stages_json.append({"index": st, "name": site.stage_names[st], "cloud": f"gt/cloud_{st}.ply",
-                            "points": int(len(pts)), "spacing_m": cfg["cloud_spacing"]})  # fmt: skip
         prog.step(f"cloud stage {st}")
 
     from edgeagent import __version__

@@ -51,7 +51,7 @@ PRESETS: dict[str, dict[str, Any]] = {
         "schedule": [("still", 2, 0.0), ("pan", 1, 6.0), ("slew", 1, -8.0), ("still", 1, 0.0), ("shift", 1, 0.0)],
         "fps": 2.0,
         "stages": [0],
-        "cloud_spacing": 0.06,
+        "cloud_spacing": 0.014,  # 1 point per 1.96 cm^2
         "jpeg_quality": 92,
     },
     "small": {
@@ -65,7 +65,7 @@ PRESETS: dict[str, dict[str, Any]] = {
         "schedule": _SCHEDULE_30,
         "fps": 2.0,
         "stages": [0, 1],
-        "cloud_spacing": 0.05,
+        "cloud_spacing": 0.014,
         "jpeg_quality": 92,
     },
     "paper": {
@@ -79,7 +79,7 @@ PRESETS: dict[str, dict[str, Any]] = {
         "schedule": _SCHEDULE_30 + [("still", 4, 0.0), ("slew", 6, 25.0), ("still", 4, 0.0)],
         "fps": 2.0,
         "stages": [0, 1, 2],
-        "cloud_spacing": 0.0141,  # 1 point per 2 cm^2
+        "cloud_spacing": 0.014,
         "jpeg_quality": 92,
     },
 }

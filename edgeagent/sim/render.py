@@ -7,6 +7,7 @@ the z-depth (metres) of the ray through each pixel centre, 0 where nothing was h
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -124,8 +125,13 @@ class Renderer:
         box[hit] = self._owner[prim[hit]]
         return t, box, r["primitive_normals"].numpy()
 
-    def shade(self, points: np.ndarray, normals: np.ndarray, box: np.ndarray, footprint: np.ndarray) -> np.ndarray:
-        """Lambert-shaded display RGB (N, 3) of surface points (site frame) with face normals facing the viewer."""
+    def shade(
+        self, points: np.ndarray, normals: np.ndarray, box: np.ndarray, footprint: np.ndarray, shadows: bool | None = None
+    ) -> np.ndarray:
+        """Lambert-shaded display RGB (N, 3) of surface points (site frame) with face normals facing the viewer.
+
+        ``footprint`` (N,) metres per sample; ``shadows``: cast sun shadows (default: the renderer's setting).
+        """
         points = np.asarray(points, np.float32)
         normals = np.asarray(normals, np.float32)
         footprint = np.asarray(footprint, np.float32)
@@ -133,7 +139,7 @@ class Renderer:
             self.bank, self._mat[box], self._tint[box], self._key[box], points, normals, footprint, SITE_HALF
         )
         ndl = np.clip(normals @ self.sun.astype(np.float32), 0.0, None)
-        if self.shadows and points.shape[0]:
+        if (self.shadows if shadows is None else shadows) and points.shape[0]:
             lit = ndl > 0
             idx = np.nonzero(lit)[0]
             o = points[idx] + normals[idx] * 0.01
@@ -158,8 +164,12 @@ class Renderer:
             self._grids[K] = grid
         return grid
 
-    def render(self, K: Intrinsics, pose: Pose) -> RenderResult:
-        """Render one pinhole view (see module docstring for conventions)."""
+    def render(self, K: Intrinsics, pose: Pose, on_hits: Callable[..., None] | None = None) -> RenderResult:
+        """Render one pinhole view (see module docstring for conventions).
+
+        ``on_hits(points, normals, box)``, if given, receives the site-frame hit points (N, 3), the hit
+        faces' normals turned towards the camera (N, 3) and the hit box indices (N,).
+        """
         w, h = K.width, K.height
         d_cam, d_len = self._grid(K)
         dirs = d_cam @ pose.R.astype(np.float32)  # world directions; z-depth = t because d_cam.z = 1
@@ -179,6 +189,8 @@ class Renderer:
         fp = (th * lh) / np.float32(K.fx) / np.sqrt(np.maximum(cos, np.float32(0.15)))
         rgb = np.empty((w * h, 3), np.float32)
         rgb[idx] = self.shade(pts, n, box[idx], fp)
+        if on_hits is not None:
+            on_hits(pts, n, box[idx])
         miss = np.nonzero(~hit)[0]
         if miss.size:
             el = dirs[miss, 2] / d_len[miss]
