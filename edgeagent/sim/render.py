@@ -1,8 +1,12 @@
 """Ray-cast renderer for the synthetic site (open3d ``RaycastingScene``, CPU, headless).
 
-Cameras are pinhole in COLMAP's convention: ``u = fx * x / z + cx`` with (0.5, 0.5) the centre of the
-top-left pixel, camera axes x right, y down, z forward, pose ``x_cam = R @ x_world + t``. The depth map is
-the z-depth (metres) of the ray through each pixel centre, 0 where nothing was hit (sky).
+Cameras follow COLMAP's convention: ``u = fx * x_d + cx`` with (0.5, 0.5) the centre of the top-left
+pixel, camera axes x right, y down, z forward, pose ``x_cam = R @ x_world + t``. Optionally with radial
+distortion (COLMAP's): the normalised point ``(x, y) = (X / Z, Y / Z)`` is distorted to
+``(x_d, y_d) = (x, y) * (1 + k1 r^2 + k2 r^4)``, ``r^2 = x^2 + y^2``; with ``k1 = k2 = 0`` it is a pinhole.
+Each pixel's ray goes through the *undistorted* direction of its centre, so the image is distorted like a
+real lens's. The depth map is the z-depth (metres) of the ray through each pixel centre, 0 where nothing
+was hit (sky).
 """
 
 from __future__ import annotations
@@ -14,12 +18,75 @@ import numpy as np
 from edgeagent.sim.scene import SITE_HALF, Site
 from edgeagent.sim.textures import TextureBank, albedo
 
-__all__ = ["Intrinsics", "Pose", "RenderResult", "Renderer", "look_at", "yaw_pitch_rotation"]
+__all__ = [
+    "Intrinsics", "Pose", "RenderResult", "Renderer", "look_at", "yaw_pitch_rotation", "distort", "undistort",
+    "fold_radius",
+]
+
+
+def distort(xy: np.ndarray, k: tuple[float, float]) -> np.ndarray:
+    """Normalised undistorted camera coordinates (..., 2) -> distorted ones, COLMAP's radial model:
+    ``(x, y) * (1 + k1 r^2 + k2 r^4)`` with ``r^2 = x^2 + y^2`` and ``k = (k1, k2)`` (dimensionless)."""
+    xy = np.asarray(xy, np.float64)
+    r2 = np.sum(xy * xy, axis=-1, keepdims=True)
+    return xy * (1.0 + k[0] * r2 + k[1] * r2 * r2)
+
+
+def undistort(xy_d: np.ndarray, k: tuple[float, float]) -> np.ndarray:
+    """Inverse of :func:`distort`: normalised distorted coordinates (..., 2) -> undistorted ones.
+
+    Newton's method on the radius, ``r (1 + k1 r^2 + k2 r^4) = r_d``, from ``r = r_d``: with ``k2 = 0`` the
+    function is convex or concave on r > 0, so the iterates approach the root from one side and reach
+    machine precision in a handful of steps. Valid where the mapping is monotonic (inside
+    :func:`fold_radius`); raises ValueError if the iteration does not converge (points beyond the fold).
+    """
+    xy_d = np.asarray(xy_d, np.float64)
+    k1, k2 = float(k[0]), float(k[1])
+    if k1 == 0.0 and k2 == 0.0:
+        return xy_d.copy()
+    rd = np.sqrt(np.sum(xy_d * xy_d, axis=-1, keepdims=True))
+    r = rd.copy()
+    for _ in range(50):
+        s = r * r
+        step = (r * (1.0 + k1 * s + k2 * s * s) - rd) / (1.0 + 3.0 * k1 * s + 5.0 * k2 * s * s)
+        r = r - step
+        if not np.all(np.abs(step) <= 1e-14 * (1.0 + rd)):
+            continue
+        s = r * r
+        return xy_d / (1.0 + k1 * s + k2 * s * s)
+    raise ValueError(f"undistort: no convergence for k = ({k1:g}, {k2:g}): points beyond the mapping's fold")
+
+
+def fold_radius(k: tuple[float, float]) -> tuple[float, float]:
+    """Where the radial mapping ``r -> r (1 + k1 r^2 + k2 r^4)`` stops increasing: ``(r, r_d)``, the
+    undistorted and distorted normalised radii of the fold (``(inf, inf)`` when it never folds)."""
+    k1, k2 = float(k[0]), float(k[1])
+    # d r_d / d r = 1 + 3 k1 s + 5 k2 s^2 with s = r^2: its smallest positive root, if any.
+    if k2 == 0.0:
+        roots = [-1.0 / (3.0 * k1)] if k1 < 0.0 else []
+    else:
+        disc = 9.0 * k1 * k1 - 20.0 * k2
+        roots = [] if disc < 0 else [(-3.0 * k1 + sgn * np.sqrt(disc)) / (10.0 * k2) for sgn in (-1.0, 1.0)]
+    roots = [s for s in roots if s > 0]
+    if not roots:
+        return float("inf"), float("inf")
+    s = min(roots)
+    return float(np.sqrt(s)), float(np.sqrt(s) * (1.0 + k1 * s + k2 * s * s))
+
+
+#: The image corners must lie within this fraction of the fold's distorted radius (see ``Intrinsics``).
+FOLD_MARGIN = 0.9
 
 
 @dataclass(frozen=True)
 class Intrinsics:
-    """Pinhole intrinsics in pixels (COLMAP PINHOLE: fx, fy, cx, cy)."""
+    """Camera intrinsics in pixels: fx, fy, cx, cy (COLMAP pixel convention) and radial distortion k1, k2
+    (COLMAP's, on normalised coordinates; both 0 = pinhole). In COLMAP terms: PINHOLE, SIMPLE_RADIAL or
+    OPENCV with p1 = p2 = 0 (see ``edgeagent.sim.colmap_text.colmap_camera``).
+
+    Raises ValueError when the distortion is not monotonic out to the image corners: the corners' distorted
+    radius must stay below ``FOLD_MARGIN`` of the fold's (for a 68-degree lens at 16:9, k1 >= -0.2).
+    """
 
     width: int
     height: int
@@ -27,15 +94,83 @@ class Intrinsics:
     fy: float
     cx: float
     cy: float
+    k1: float = 0.0
+    k2: float = 0.0
+
+    def __post_init__(self) -> None:
+        if self.distorted:
+            _, rd_fold = fold_radius(self.dist)
+            if self.corner_radius > FOLD_MARGIN * rd_fold:
+                raise ValueError(
+                    f"radial distortion k1={self.k1:g}, k2={self.k2:g} folds back inside the image: the corners "
+                    f"are at normalised radius {self.corner_radius:.3f}, the mapping stops increasing at "
+                    f"{rd_fold:.3f} (allowed: up to {FOLD_MARGIN:g} of that)"
+                )
 
     @classmethod
-    def from_hfov(cls, width: int, height: int, hfov_deg: float) -> Intrinsics:
+    def from_hfov(cls, width: int, height: int, hfov_deg: float, k1: float = 0.0, k2: float = 0.0) -> Intrinsics:
+        """Square pixels, principal point at the image centre, horizontal field of view ``hfov_deg`` of the
+        pinhole part (degrees)."""
         f = (width / 2.0) / np.tan(np.radians(hfov_deg) / 2.0)
-        return cls(width, height, float(f), float(f), width / 2.0, height / 2.0)
+        return cls(width, height, float(f), float(f), width / 2.0, height / 2.0, float(k1), float(k2))
 
     @property
     def K(self) -> np.ndarray:
+        """``(3, 3)`` calibration matrix of the pinhole part (pixels)."""
         return np.array([[self.fx, 0, self.cx], [0, self.fy, self.cy], [0, 0, 1]], dtype=np.float64)
+
+    @property
+    def dist(self) -> tuple[float, float]:
+        """Radial coefficients ``(k1, k2)``."""
+        return (self.k1, self.k2)
+
+    @property
+    def distorted(self) -> bool:
+        return self.k1 != 0.0 or self.k2 != 0.0
+
+    @property
+    def corner_radius(self) -> float:
+        """Largest normalised distorted radius in the image (at a corner, pixel edges)."""
+        du = max(abs(self.cx), abs(self.width - self.cx)) / self.fx
+        dv = max(abs(self.cy), abs(self.height - self.cy)) / self.fy
+        return float(np.hypot(du, dv))
+
+    def scaled(self, width: int, height: int) -> Intrinsics:
+        """The same camera for the image resized to ``width`` x ``height`` pixels (distortion unchanged:
+        it acts on normalised coordinates)."""
+        sx, sy = width / self.width, height / self.height
+        return Intrinsics(
+            width, height, self.fx * sx, self.fy * sy, self.cx * sx, self.cy * sy, self.k1, self.k2
+        )
+
+    def backproject(self, u: np.ndarray, v: np.ndarray, z: np.ndarray | float) -> np.ndarray:
+        """Camera-frame points (..., 3), metres, of pixels ``(u, v)`` (COLMAP convention: (0.5, 0.5) is the
+        top-left pixel's centre) at z-depth ``z`` (metres, along the camera axis): the true (undistorted)
+        ray through the pixel, scaled to ``Z = z``. Arrays broadcast; a pinhole keeps the input dtype."""
+        if self.distorted:
+            u = np.asarray(u, np.float64)
+            v = np.asarray(v, np.float64)
+            xd = np.stack(np.broadcast_arrays((u - self.cx) / self.fx, (v - self.cy) / self.fy), axis=-1)
+            xy = undistort(xd, self.dist)
+            x, y = xy[..., 0], xy[..., 1]
+        else:
+            x = (np.asarray(u) - self.cx) / self.fx
+            y = (np.asarray(v) - self.cy) / self.fy
+        x, y, z = np.broadcast_arrays(x, y, z)
+        return np.stack([x * z, y * z, z], axis=-1)
+
+    def project(self, x_cam: np.ndarray) -> np.ndarray:
+        """Pixels (..., 2) (COLMAP convention) of camera-frame points (..., 3); NaN behind the camera and,
+        with distortion, beyond the fold (where the polynomial would map far points back into the image)."""
+        x_cam = np.asarray(x_cam, np.float64)
+        z = x_cam[..., 2:3]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            xy = np.where(z > 0, x_cam[..., :2] / z, np.nan)
+        if self.distorted:
+            r_fold, _ = fold_radius(self.dist)
+            xy = np.where(np.sum(xy * xy, axis=-1, keepdims=True) < r_fold * r_fold, xy, np.nan)
+            xy = distort(xy, self.dist)
+        return xy * [self.fx, self.fy] + [self.cx, self.cy]
 
 
 @dataclass(frozen=True)
@@ -144,16 +279,13 @@ class Renderer:
         return col * light[:, None]
 
     def _grid(self, K: Intrinsics) -> tuple[np.ndarray, np.ndarray]:
-        """Camera-frame ray directions (z = 1) through every pixel centre, and their lengths (cached)."""
+        """Camera-frame ray directions (z = 1) through every pixel centre, undistorted, and their lengths
+        (cached)."""
         grid = self._grids.get(K)
         if grid is None:
-            u = (np.arange(K.width, dtype=np.float32) + 0.5 - K.cx) / K.fx
-            v = (np.arange(K.height, dtype=np.float32) + 0.5 - K.cy) / K.fy
-            d = np.empty((K.height, K.width, 3), np.float32)
-            d[..., 0] = u[None, :]
-            d[..., 1] = v[:, None]
-            d[..., 2] = 1.0
-            d = d.reshape(-1, 3)
+            u = np.arange(K.width, dtype=np.float32) + np.float32(0.5)
+            v = np.arange(K.height, dtype=np.float32) + np.float32(0.5)
+            d = K.backproject(u[None, :], v[:, None], np.float32(1.0)).astype(np.float32).reshape(-1, 3)
             grid = (d, np.linalg.norm(d, axis=1))
             self._grids[K] = grid
         return grid
