@@ -117,7 +117,7 @@ def build_gt_reference(sim_dir: Path, out: Path, max_keypoints: int = 8000) -> P
     import cv2
     import pycolmap
 
-    from edgeagent.sim.colmap_text import read_model
+    from edgeagent.sim.colmap_text import colmap_camera, read_model
     from edgeagent.survey.bundle import write_bundle
 
     gt_dir = sim_dir / "survey" / "gt"
@@ -125,8 +125,9 @@ def build_gt_reference(sim_dir: Path, out: Path, max_keypoints: int = 8000) -> P
     cams, images = read_model(gt_dir)
     rec = pycolmap.Reconstruction()
     for cid, k in cams.items():
-        rec.add_camera_with_trivial_rig(pycolmap.Camera(model="PINHOLE", width=k.width, height=k.height,
-                                                        params=[k.fx, k.fy, k.cx, k.cy], camera_id=cid))
+        model, params = colmap_camera(k)
+        rec.add_camera_with_trivial_rig(pycolmap.Camera(model=model, width=k.width, height=k.height,
+                                                        params=params, camera_id=cid))
     sift = cv2.SIFT_create(nfeatures=max_keypoints)
     features: dict[str, tuple[np.ndarray, np.ndarray]] = {}
     for im in images:
@@ -138,7 +139,7 @@ def build_gt_reference(sim_dir: Path, out: Path, max_keypoints: int = 8000) -> P
         z = depth[np.clip(np.rint(xy[:, 1]).astype(int), 0, k.height - 1), np.clip(np.rint(xy[:, 0]).astype(int), 0, k.width - 1)]
         image = pycolmap.Image(name=im.name, keypoints=xy + 0.5, camera_id=im.camera_id, image_id=im.image_id)
         rec.add_image_with_trivial_frame(image, pycolmap.Rigid3d(im.pose.matrix))
-        pc = np.stack([(xy[:, 0] + 0.5 - k.cx) / k.fx * z, (xy[:, 1] + 0.5 - k.cy) / k.fy * z, z], 1)
+        pc = k.backproject(xy[:, 0] + 0.5, xy[:, 1] + 0.5, z)  # OpenCV keypoints: (0, 0) = top-left centre
         pw = (pc - im.pose.t) @ im.pose.R
         for idx in np.flatnonzero(np.isfinite(z) & (z > 0)):
             rec.add_point3D(pw[idx], pycolmap.Track([pycolmap.TrackElement(im.image_id, int(idx))]),
@@ -164,14 +165,16 @@ class Site:
         self.aoi = tuple(float(v) for v in self.meta["site"]["aoi"])
         self.frames: list[dict[str, Any]] = []
         for cam in self.meta["cameras"]:
-            _, images = read_model(self.dir / cam["gt_dir"])
+            cams, images = read_model(self.dir / cam["gt_dir"])
             poses = {im.name: im.pose.matrix for im in images}
+            intrinsics = {im.name: cams[im.camera_id] for im in images}
             for f in cam["frames"]:
                 name = Path(f["file"]).name
                 self.frames.append({
                     "camera": cam["name"], "index": f["index"], "file": self.dir / cam["frames_dir"] / name,
                     "depth": self.dir / cam["gt_dir"] / "depth" / (Path(name).stem + ".npy"),
                     "stage": int(f["stage"]), "cam_from_world": poses[name], "params": cam["params"],
+                    "intrinsics": intrinsics[name],
                 })  # fmt: skip
         self._gt: dict[int, Any] = {}
 
@@ -201,8 +204,7 @@ def gt_overlap_survey(bundle: Any, frame: dict[str, Any], k: int = 3) -> list[st
     z = depth[ys, xs]
     ok = np.isfinite(z) & (z > 0)
     xs, ys, z = xs[ok], ys[ok], z[ok]
-    fx, fy, cx, cy = (float(v) for v in frame["params"])  # COLMAP PINHOLE: (0.5, 0.5) = top-left centre
-    pc = np.stack([(xs - cx + 0.5) / fx * z, (ys - cy + 0.5) / fy * z, z], 1)
+    pc = frame["intrinsics"].backproject(xs + 0.5, ys + 0.5, z)  # COLMAP: (0.5, 0.5) = top-left pixel centre
     pw = (pc - cfw[:, 3]) @ cfw[:, :3]
     scores = []
     for name in bundle.image_names:

@@ -26,8 +26,12 @@ import json
 import sys
 import time
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from edgeagent.sim.render import Intrinsics
 
 HELP = "recall@k of the global descriptor on the synthetic site and on real photos"
 
@@ -79,7 +83,7 @@ def recall_at_k(ranked: np.ndarray, positives: list[set[int]], k: int) -> float:
 
 def overlap_fractions(
     pts_world: np.ndarray,
-    cams: list[tuple[np.ndarray, np.ndarray, int, int]],
+    cams: list[tuple[Intrinsics, np.ndarray]],
     depths: list[np.ndarray | None] | None = None,
     depth_tol: float = 0.05,
     view_from: np.ndarray | None = None,
@@ -87,21 +91,22 @@ def overlap_fractions(
 ) -> np.ndarray:
     """Fraction of site-frame points (P, 3) visible in each camera.
 
-    ``cams``: per camera (K (3, 3) px, cam_from_world (3, 4), width, height); ``depths``: optional z-depth
-    maps (metres) for an occlusion test with relative tolerance ``depth_tol``. With ``view_from`` (3,)
-    (the querying camera's centre, site frame) a point counts only if the two viewing rays meet at it
-    within ``max_angle_deg``: beyond ~40 degrees of viewpoint change SIFT-class features stop matching,
-    so such overlap is of no use to registration. Returns (n_cams,) in [0, 1].
+    ``cams``: per camera (intrinsics, with any lens distortion; cam_from_world (3, 4)); ``depths``: optional
+    z-depth maps (metres, any size) for an occlusion test with relative tolerance ``depth_tol``. With
+    ``view_from`` (3,) (the querying camera's centre, site frame) a point counts only if the two viewing
+    rays meet at it within ``max_angle_deg``: beyond ~40 degrees of viewpoint change SIFT-class features
+    stop matching, so such overlap is of no use to registration. Returns (n_cams,) in [0, 1].
     """
     out = np.zeros(len(cams))
     if len(pts_world) == 0:
         return out
     ph = np.c_[pts_world, np.ones(len(pts_world))]
-    for j, (K, cfw, w, h) in enumerate(cams):
+    for j, (cam, cfw) in enumerate(cams):
+        w, h = cam.width, cam.height
         pc = ph @ np.asarray(cfw).T
         z = pc[:, 2]
         front = z > 1e-6
-        uv = (pc[front] @ np.asarray(K).T)[:, :2] / z[front, None]
+        uv = cam.project(pc[front])
         inside = (uv[:, 0] >= 0) & (uv[:, 0] < w) & (uv[:, 1] >= 0) & (uv[:, 1] < h)
         vis = np.zeros(len(z), bool)
         fi = np.where(front)[0][inside]
@@ -264,29 +269,28 @@ def bench_lund(images: Path, work: Path, k: int = 32, pca: int = 0, visual_index
 # -- synthetic site ----------------------------------------------------------------------------------
 
 
-def backproject_depth(depth: np.ndarray, K: np.ndarray, cam_from_world: np.ndarray, stride: int = 8) -> np.ndarray:
-    """Site-frame points (P, 3) of every ``stride``-th pixel of a z-depth map (metres; 0/inf = no hit)."""
+def backproject_depth(
+    depth: np.ndarray, cam: Intrinsics, cam_from_world: np.ndarray, stride: int = 8
+) -> np.ndarray:
+    """Site-frame points (P, 3) of every ``stride``-th pixel of a z-depth map (metres; 0/inf = no hit) at
+    the camera's image size, through the camera (with its lens distortion). Pixel (row v, column u) is
+    taken at image coordinates (u, v), half a pixel from its centre: well below this overlap measure's
+    resolution."""
     h, w = depth.shape
     v, u = np.mgrid[stride // 2 : h : stride, stride // 2 : w : stride]
     z = depth[v, u].astype(np.float64)
     ok = np.isfinite(z) & (z > 0)
     u, v, z = u[ok], v[ok], z[ok]
-    xc = np.stack([(u - K[0, 2]) / K[0, 0] * z, (v - K[1, 2]) / K[1, 1] * z, z], axis=1)
+    xc = cam.backproject(u, v, z)
     R, t = cam_from_world[:, :3], cam_from_world[:, 3]
     return (xc - t) @ R
 
 
-def _sim_cameras(gt: Path) -> tuple[list[str], list[tuple[np.ndarray, np.ndarray, int, int]]]:
+def _sim_cameras(gt: Path) -> tuple[list[str], list[tuple[Intrinsics, np.ndarray]]]:
     from edgeagent.sim.colmap_text import read_model
 
     intr, images = read_model(gt)
-    names, cams = [], []
-    for im in images:
-        k = intr[im.camera_id]
-        K = np.array([[k.fx, 0, k.cx], [0, k.fy, k.cy], [0, 0, 1.0]])
-        names.append(im.name)
-        cams.append((K, im.pose.matrix, k.width, k.height))
-    return names, cams
+    return [im.name for im in images], [(intr[im.camera_id], im.pose.matrix) for im in images]
 
 
 def _load_depth(path: Path, stride: int = 1) -> np.ndarray | None:
@@ -354,11 +358,10 @@ def bench_sim(
         missing = s_names[[d is None for d in s_depth].index(True)]
         raise RuntimeError(f"{survey_gt / 'depth'}: no depth map for {missing}; overlap needs survey depth")
     # Survey points (every 4th depth pixel of the quarter-size map) for the reverse overlap.
-    s_pts = []
-    for (Ks, cfw_s, w_s, _), d in zip(s_cams, s_depth, strict=True):
-        Kq = Ks.copy()
-        Kq[:2] *= d.shape[1] / w_s
-        s_pts.append(backproject_depth(d, Kq, cfw_s, stride=4))
+    s_pts = [
+        backproject_depth(d, cam.scaled(d.shape[1], d.shape[0]), cfw, stride=4)
+        for (cam, cfw), d in zip(s_cams, s_depth, strict=True)
+    ]
     retriever = None
     if ref is not None:
         retriever = Retriever(ref, top_k=3, rerank=True)
@@ -389,12 +392,12 @@ def bench_sim(
         if cam_dir not in gt_cache:
             names, cams = _sim_cameras(cam_dir / "gt")
             gt_cache[cam_dir] = dict(zip(names, cams, strict=True))
-        K, cfw, _, _ = gt_cache[cam_dir][fpath.name]
+        cam, cfw = gt_cache[cam_dir][fpath.name]
         depth = np.load(cam_dir / "gt" / "depth" / f"{fpath.stem}.npy")
         centre = -cfw[:, :3].T @ cfw[:, 3]
-        pts = backproject_depth(depth, K, cfw, stride=12)
+        pts = backproject_depth(depth, cam, cfw, stride=12)
         fwd = overlap_fractions(pts, s_cams, s_depth, view_from=centre, max_angle_deg=MAX_VIEW_ANGLE_DEG)
-        frame_cam = [(K, cfw, depth.shape[1], depth.shape[0])]
+        frame_cam = [(cam, cfw)]
         small = depth[::4, ::4]
         back = np.array([overlap_fractions(p, frame_cam, [small])[0] for p in s_pts])
         ov = np.minimum(fwd, back)

@@ -34,6 +34,7 @@ import numpy as np
 
 from edgeagent.errors import SimError
 from edgeagent.pointmap.base import ImageMapping, PairPointmaps
+from edgeagent.sim.render import Intrinsics
 
 __all__ = ["SimulatedPointmap", "SimTruth", "ERROR_MODEL", "PROFILES", "frame_thumbnail"]
 
@@ -96,7 +97,8 @@ class SimTruth:
     ``scale``: output units per metre (``pts_frame ~ scale * gt_frame``). ``gt_*``: (H, W, 3) float32,
     NaN where nothing was hit; ``valid_*``: hit masks; ``outlier_*``: injected gross outliers.
     ``frame_cam_from_world`` / ``survey_cam_from_world``: (3, 4) site frame -> camera; ``frame_K`` /
-    ``survey_K``: ground-truth intrinsics at the sizes the images were given in.
+    ``survey_K``: ground-truth calibration matrices at the sizes the images were given in, and
+    ``frame_camera`` / ``survey_camera`` the full intrinsics there (with the radial distortion, if any).
     """
 
     camera: str
@@ -114,15 +116,15 @@ class SimTruth:
     survey_cam_from_world: np.ndarray
     frame_K: np.ndarray
     survey_K: np.ndarray
+    frame_camera: Intrinsics
+    survey_camera: Intrinsics
 
 
 @dataclass(frozen=True)
 class _View:
-    K: np.ndarray  # at the ground-truth image size
+    cam: Intrinsics  # at the ground-truth image size
     R: np.ndarray
     t: np.ndarray
-    width: int
-    height: int
     depth_path: Path
 
 
@@ -171,8 +173,8 @@ class SimulatedPointmap:
         self._survey_index: dict[str, int] = {}
         for k, im in enumerate(images):
             c = cams[im.camera_id]
-            view = _View(c.K, im.pose.R, im.pose.t, c.width, c.height,
-                         self.sim_dir / "survey" / "gt" / "depth" / f"{Path(im.name).stem}.npy")  # fmt: skip
+            depth = self.sim_dir / "survey" / "gt" / "depth" / f"{Path(im.name).stem}.npy"
+            view = _View(c, im.pose.R, im.pose.t, depth)
             self._survey[im.name] = view
             self._survey[Path(im.name).stem] = view
             self._survey_index[im.name] = self._survey_index[Path(im.name).stem] = k
@@ -189,11 +191,8 @@ class SimulatedPointmap:
                 im = by_name.get(fname)
                 if im is None:
                     raise SimError(f"{gt / 'images.txt'}: no ground truth for frame {fname}")
-                c = ccams[im.camera_id]
-                self._frames.append(
-                    (cam["name"], int(fr["index"]), _View(c.K, im.pose.R, im.pose.t, c.width, c.height,
-                                                          gt / "depth" / f"{Path(fname).stem}.npy"))
-                )  # fmt: skip
+                view = _View(ccams[im.camera_id], im.pose.R, im.pose.t, gt / "depth" / f"{Path(fname).stem}.npy")
+                self._frames.append((cam["name"], int(fr["index"]), view))
                 key = f"{cam['name']}/{fname}"
                 if key in cached:
                     thumbs.append(cached[key])
@@ -283,8 +282,8 @@ class SimulatedPointmap:
         # Sky: finite far points along each pixel's ray, confidence exactly 1.
         far = 3.0 * float(np.nanmax(np.concatenate([df[vf], np.linalg.norm(gt_s_in_f[vs], axis=-1)]))) if (
             np.any(vf) or np.any(vs)) else 1000.0  # fmt: skip
-        ef = np.where(vf[..., None], ef, _rays(fmap, Kf, frame_rgb.shape, far))
-        sky_s = _rays(smap, Ks, survey_rgb.shape, far) @ (dr @ r_fs).T + (dr @ t_fs + dt)
+        ef = np.where(vf[..., None], ef, _rays(fmap, Kf, far))
+        sky_s = _rays(smap, Ks, far) @ (dr @ r_fs).T + (dr @ t_fs + dt)
         pred_s_in_f = np.where(vs[..., None], pred_s_in_f, sky_s)
 
         # One unknown global scale, DUSt3R-style normalisation by the mean distance of valid points.
@@ -300,7 +299,7 @@ class SimulatedPointmap:
             valid_frame=vf, valid_survey=vs, outlier_frame=of, outlier_survey=os_,
             frame_cam_from_world=np.hstack([fview.R, fview.t[:, None]]),
             survey_cam_from_world=np.hstack([sview.R, sview.t[:, None]]),
-            frame_K=Kf, survey_K=Ks,
+            frame_K=Kf.K, survey_K=Ks.K, frame_camera=Kf, survey_camera=Ks,
         )  # fmt: skip
         out = PairPointmaps(
             pts_frame=(ef * scale).astype(np.float32),
@@ -325,50 +324,37 @@ def _load_thumbs(path: Path) -> dict[str, np.ndarray]:
         raise SimError(f"{path}: cannot read frame thumbnails: {e}") from e
 
 
-def _scaled_K(view: _View, shape: tuple[int, ...]) -> np.ndarray:
-    """Ground-truth intrinsics for the image size the view was given in (COLMAP pixel convention)."""
-    h, w = shape[:2]
-    sx, sy = w / view.width, h / view.height
-    K = view.K.copy()
-    K[0, 0] *= sx
-    K[0, 2] *= sx
-    K[1, 1] *= sy
-    K[1, 2] *= sy
-    return K
-
-
 def _net_pixels_original(m: ImageMapping) -> np.ndarray:
     """Original-image pixel coordinates (ImageMapping convention) of every network pixel, (H, W, 2)."""
     u, v = np.meshgrid(np.arange(m.net_w, dtype=np.float64), np.arange(m.net_h, dtype=np.float64))
     return m.to_original(np.stack([u.ravel(), v.ravel()], 1)).reshape(m.net_h, m.net_w, 2)
 
 
-def _backproject(view: _View, m: ImageMapping, shape: tuple[int, ...]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """GT points (H, W, 3) in the view's camera (metres), hit mask (H, W), and K at the given size."""
+def _backproject(
+    view: _View, m: ImageMapping, shape: tuple[int, ...]
+) -> tuple[np.ndarray, np.ndarray, Intrinsics]:
+    """GT points (H, W, 3) in the view's camera (metres), hit mask (H, W), and the intrinsics at the given
+    size: each network pixel's true (undistorted) ray at the GT z-depth."""
     try:
         depth = np.load(view.depth_path)
     except (OSError, ValueError) as e:
         raise SimError(f"{view.depth_path}: cannot read ground-truth depth: {e}") from e
-    K = _scaled_K(view, shape)
+    w0, h0 = view.cam.width, view.cam.height
+    cam = view.cam.scaled(shape[1], shape[0])
     xy = _net_pixels_original(m)
     # The given image may be smaller than the GT one: look the depth up at the GT resolution.
-    gx = (xy[..., 0] + 0.5) * (view.width / shape[1]) - 0.5
-    gy = (xy[..., 1] + 0.5) * (view.height / shape[0]) - 0.5
-    ix = np.clip(np.rint(gx).astype(np.int64), 0, view.width - 1)
-    iy = np.clip(np.rint(gy).astype(np.int64), 0, view.height - 1)
+    gx = (xy[..., 0] + 0.5) * (w0 / shape[1]) - 0.5
+    gy = (xy[..., 1] + 0.5) * (h0 / shape[0]) - 0.5
+    ix = np.clip(np.rint(gx).astype(np.int64), 0, w0 - 1)
+    iy = np.clip(np.rint(gy).astype(np.int64), 0, h0 - 1)
     d = depth[iy, ix].astype(np.float64)
-    valid = d > 0
-    x = ((xy[..., 0] + 0.5) - K[0, 2]) / K[0, 0]
-    y = ((xy[..., 1] + 0.5) - K[1, 2]) / K[1, 1]
-    pts = np.stack([x * d, y * d, d], axis=-1)
-    return pts, valid, K
+    return cam.backproject(xy[..., 0] + 0.5, xy[..., 1] + 0.5, d), d > 0, cam
 
 
-def _rays(m: ImageMapping, K: np.ndarray, shape: tuple[int, ...], depth: float) -> np.ndarray:
+def _rays(m: ImageMapping, cam: Intrinsics, depth: float) -> np.ndarray:
+    """Points (H, W, 3) at z-depth ``depth`` on every network pixel's ray (``cam`` at the given size)."""
     xy = _net_pixels_original(m)
-    x = ((xy[..., 0] + 0.5) - K[0, 2]) / K[0, 0]
-    y = ((xy[..., 1] + 0.5) - K[1, 2]) / K[1, 1]
-    return np.stack([x * depth, y * depth, np.full_like(x, depth)], axis=-1)
+    return cam.backproject(xy[..., 0] + 0.5, xy[..., 1] + 0.5, float(depth))
 
 
 def _smooth_field(rng: np.random.Generator, hw: tuple[int, int], cells: float) -> np.ndarray:

@@ -56,7 +56,7 @@ def test_back_projected_depth_lands_on_the_cloud(sim_tiny: Path, cloud, which):
     d = depth[iy, ix].astype(np.float64)
     keep = d > 0
     iy, ix, d = iy[keep], ix[keep], d[keep]
-    xc = np.stack([(ix + 0.5 - K.cx) / K.fx * d, (iy + 0.5 - K.cy) / K.fy * d, d], axis=1)
+    xc = K.backproject(ix + 0.5, iy + 0.5, d)
     xw = (xc - im.pose.t) @ im.pose.R  # R^T (x - t)
     # Inside the sampled area only (the cloud covers the site, not the fields beyond the hoarding).
     inside = (np.abs(xw[:, 0]) <= 40) & (np.abs(xw[:, 1]) <= 30)
@@ -76,8 +76,7 @@ def test_cloud_projected_into_a_frame_agrees_with_its_depth(sim_tiny: Path, clou
     xc = pts @ im.pose.R.T + im.pose.t
     z = xc[:, 2]
     front = z > 0.5
-    u = K.fx * xc[front, 0] / z[front] + K.cx
-    v = K.fy * xc[front, 1] / z[front] + K.cy
+    u, v = K.project(xc[front]).T
     zf = z[front]
     ix, iy = np.floor(u).astype(int), np.floor(v).astype(int)
     ok = (ix >= 1) & (iy >= 1) & (ix < K.width - 1) & (iy < K.height - 1)
