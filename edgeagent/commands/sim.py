@@ -16,6 +16,8 @@ def configure(p: argparse.ArgumentParser) -> None:
     g.add_argument("--preset", choices=["tiny", "small", "paper"], default="small")
     g.add_argument("--seed", type=int, default=0)
     g.add_argument("--workers", type=int, default=None, metavar="N", help="render threads (default: up to 2)")
+    g.add_argument("--distortion", type=float, default=0.0, metavar="K1",
+                   help="radial distortion k1 of the crane cameras (COLMAP SIMPLE_RADIAL; default 0: pinhole)")
     g.add_argument("--quiet", action="store_true", help="no progress bar")
     add_json(g)
 
@@ -28,13 +30,15 @@ def main(args: argparse.Namespace) -> int:
     from edgeagent.sim import generate
 
     t0 = time.monotonic()
-    out = generate(Path(args.out), args.preset, args.seed, progress=not args.quiet, workers=args.workers)
+    out = generate(Path(args.out), args.preset, args.seed, progress=not args.quiet, workers=args.workers,
+                   distortion=args.distortion)
     seconds = time.monotonic() - t0
     meta = json.loads((out / "sim.json").read_text())
     summary = {
         "out": str(out),
         "preset": args.preset,
         "seed": args.seed,
+        "distortion": args.distortion,
         "seconds": round(seconds, 2),
         "survey_images": len(meta["survey"]["images"]),
         "cameras": {c["name"]: c["n_frames"] for c in meta["cameras"]},

@@ -30,7 +30,7 @@ import numpy as np
 
 from edgeagent.errors import SimError
 from edgeagent.sim.cloud import sample_surfaces, write_ply_chunked
-from edgeagent.sim.colmap_text import GTImage, write_model
+from edgeagent.sim.colmap_text import GTImage, colmap_camera, write_model
 from edgeagent.sim.poses import building_centre, camera_schedule, mount_point, survey_plan
 from edgeagent.sim.presets import CAMERAS, PRESETS
 from edgeagent.sim.render import Intrinsics, Renderer
@@ -184,7 +184,8 @@ def _camera_record(name: str, spec: dict, frames: list, cfg: dict, shift: dict, 
         "name": name, "mount": spec["mount"], "height_m": spec["height"], "radius_m": spec["radius"],
         "mast_xy": list(MAST_XY),
         "slewing_circle": {"centre": _r(circle_centre), "radius_m": spec["radius"], "moves": spec["mount"] == "crane"},
-        "width": K.width, "height": K.height, "model": "PINHOLE", "params": [K.fx, K.fy, K.cx, K.cy],
+        "width": K.width, "height": K.height, "model": colmap_camera(K)[0], "params": colmap_camera(K)[1],
+        "distortion": {"k1": K.k1, "k2": K.k2},
         "fps": cfg["fps"], "n_frames": len(frames), "video": f"cameras/{name}/video.mp4",
         "frames_dir": f"cameras/{name}/frames", "gt_dir": f"cameras/{name}/gt",
         "initial": {"slew_deg": spec["slew0"], "pan_deg": spec["pan0"], "pitch_deg": spec["pitch"],
@@ -194,13 +195,20 @@ def _camera_record(name: str, spec: dict, frames: list, cfg: dict, shift: dict, 
 
 
 def generate(
-    out: Path, preset: str = "small", seed: int = 0, progress: bool = True, workers: int | None = None
+    out: Path,
+    preset: str = "small",
+    seed: int = 0,
+    progress: bool = True,
+    workers: int | None = None,
+    distortion: float = 0.0,
 ) -> Path:
     """Render the synthetic site for ``preset`` (tiny, small, paper) and ``seed`` into ``out``.
 
     Deterministic for a given (preset, seed) except the MP4 bytes (the PNG frames are the reference).
-    ``workers``: render threads (default: up to 2, the cores of the target machine). Returns ``out``.
-    Raises SimError on a bad preset, an unusable ``out`` or an ffmpeg failure.
+    ``workers``: render threads (default: up to 2, the cores of the target machine). ``distortion``: the
+    crane cameras' radial coefficient k1 (COLMAP SIMPLE_RADIAL; 0 = pinhole, the survey is always pinhole).
+    Returns ``out``. Raises SimError on a bad preset, a distortion that folds inside the image, an unusable
+    ``out`` or an ffmpeg failure.
     """
     from edgeagent.sim.pointmap_model import ERROR_MODEL, frame_thumbnail
 
@@ -208,6 +216,11 @@ def generate(
     if preset not in PRESETS:
         raise SimError(f"unknown preset {preset!r}; expected one of {', '.join(PRESETS)}")
     cfg = PRESETS[preset]
+    cw, ch = cfg["camera_size"]
+    try:
+        K_c = Intrinsics.from_hfov(cw, ch, cfg["camera_hfov"], k1=float(distortion))
+    except ValueError as e:
+        raise SimError(f"distortion {distortion:g}: {e}") from e
     _prepare_out(out)
     rng = np.random.default_rng([seed, 1])
     site = build_site(seed)
@@ -259,8 +272,6 @@ def generate(
         return f"survey {shot.name}"
 
     # Crane cameras: render each distinct (stage, pose) once; still frames differ only by sensor noise.
-    cw, ch = cfg["camera_size"]
-    K_c = Intrinsics.from_hfov(cw, ch, cfg["camera_hfov"])
     groups: list[tuple[int, str, list]] = []
     for ci, name in enumerate(cam_names):
         cdir = out / "cameras" / name
