@@ -21,7 +21,9 @@ __all__ = [
     "WGS84_A",
     "WGS84_F",
     "lla_to_ecef",
+    "ecef_to_lla",
     "lla_to_enu",
+    "enu_to_lla",
     "utm_epsg",
     "lla_to_utm",
     "SimilarityFit",
@@ -48,19 +50,52 @@ def lla_to_ecef(lla: np.ndarray) -> np.ndarray:
     )
 
 
-def lla_to_enu(lla: np.ndarray, origin_lla: np.ndarray) -> np.ndarray:
-    """(N,3) geodetic points -> local East-North-Up metres about ``origin_lla`` (lat, lon deg, h m)."""
-    o = np.asarray(origin_lla, dtype=np.float64).reshape(3)
-    d = lla_to_ecef(lla) - lla_to_ecef(o)
-    lat, lon = np.radians(o[0]), np.radians(o[1])
-    r = np.array(
+def ecef_to_lla(xyz: np.ndarray) -> np.ndarray:
+    """(N,3) ECEF metres -> (N,3) latitude, longitude (degrees), ellipsoidal height (m) (WGS84).
+
+    Bowring's parametric-latitude iteration, three rounds: below 1e-9 m from the inverse of
+    :func:`lla_to_ecef` for heights within a few hundred kilometres of the ellipsoid.
+    """
+    xyz = np.atleast_2d(np.asarray(xyz, dtype=np.float64))
+    x, y, z = xyz[:, 0], xyz[:, 1], xyz[:, 2]
+    e2 = WGS84_F * (2 - WGS84_F)
+    b = WGS84_A * (1 - WGS84_F)
+    ep2 = e2 / (1 - e2)
+    p = np.hypot(x, y)
+    beta = np.arctan2(z, (1 - WGS84_F) * p)
+    for _ in range(3):
+        lat = np.arctan2(z + ep2 * b * np.sin(beta) ** 3, p - e2 * WGS84_A * np.cos(beta) ** 3)
+        beta = np.arctan2((1 - WGS84_F) * np.sin(lat), np.cos(lat))
+    # Height along the normal; this form holds at the poles too (no division by cos(lat)).
+    h = p * np.cos(lat) + z * np.sin(lat) - WGS84_A * np.sqrt(1 - e2 * np.sin(lat) ** 2)
+    return np.column_stack([np.degrees(lat), np.degrees(np.arctan2(y, x)), h])
+
+
+def _ecef_from_enu(origin_lla: np.ndarray) -> np.ndarray:
+    """Rotation whose rows are the East, North and Up axes at ``origin_lla``, in ECEF."""
+    lat, lon = np.radians(origin_lla[0]), np.radians(origin_lla[1])
+    return np.array(
         [
             [-np.sin(lon), np.cos(lon), 0.0],
             [-np.sin(lat) * np.cos(lon), -np.sin(lat) * np.sin(lon), np.cos(lat)],
             [np.cos(lat) * np.cos(lon), np.cos(lat) * np.sin(lon), np.sin(lat)],
         ]
     )
-    return d @ r.T
+
+
+def lla_to_enu(lla: np.ndarray, origin_lla: np.ndarray) -> np.ndarray:
+    """(N,3) geodetic points -> local East-North-Up metres about ``origin_lla`` (lat, lon deg, h m)."""
+    o = np.asarray(origin_lla, dtype=np.float64).reshape(3)
+    d = lla_to_ecef(lla) - lla_to_ecef(o)
+    return d @ _ecef_from_enu(o).T
+
+
+def enu_to_lla(enu: np.ndarray, origin_lla: np.ndarray) -> np.ndarray:
+    """(N,3) local East-North-Up metres about ``origin_lla`` (lat, lon deg, h m) -> (N,3) latitude,
+    longitude (degrees), ellipsoidal height (m): the inverse of :func:`lla_to_enu`, through ECEF."""
+    o = np.asarray(origin_lla, dtype=np.float64).reshape(3)
+    enu = np.atleast_2d(np.asarray(enu, dtype=np.float64))
+    return ecef_to_lla(lla_to_ecef(o) + enu @ _ecef_from_enu(o))
 
 
 def utm_epsg(lat: float, lon: float) -> int:

@@ -9,7 +9,12 @@ from edgeagent.errors import BadInputError, SurveyError
 from edgeagent.geometry import apply_transform, rotation_from_axis_angle, sim3_matrix
 from edgeagent.survey.exif import read_exif
 from edgeagent.survey.georef import (
+    WGS84_A,
+    WGS84_F,
     collinearity,
+    ecef_to_lla,
+    enu_to_lla,
+    lla_to_ecef,
     lla_to_enu,
     lla_to_utm,
     read_centres_csv,
@@ -31,6 +36,34 @@ def test_enu_of_small_offsets_matches_the_local_radius():
     assert enu[0, 1] == pytest.approx(111.33, abs=0.2) and abs(enu[0, 0]) < 1e-6
     assert enu[1, 0] == pytest.approx(111.32 * np.cos(np.radians(55.7)), abs=0.2)
     assert enu[2] == pytest.approx([0.0, 0.0, 10.0], abs=1e-6)
+
+
+def test_enu_to_lla_inverts_lla_to_enu_over_ten_kilometres():
+    rng = np.random.default_rng(3)
+    enu = rng.uniform(-10_000, 10_000, (500, 3)) * np.array([1, 1, 0.1])
+    for origin in ([31.2304, 121.4737, 4.0], [-33.9, 151.2, -20.0], [69.6, -18.9, 300.0], [0.0, 180.0, 0.0]):
+        assert np.abs(lla_to_enu(enu_to_lla(enu, origin), origin) - enu).max() < 1e-6
+    lla = np.array([[-89.99999, 10.0, 5.0], [0.0, -179.5, 1e5], [45.0, 45.0, -100.0], [90.0, 0.0, 1.0]])
+    back = ecef_to_lla(lla_to_ecef(lla))
+    assert np.abs(back[:, [0, 2]] - lla[:, [0, 2]]).max() < 1e-8
+    assert np.abs(back[:3, 1] - lla[:3, 1]).max() < 1e-12  # the pole has no longitude
+
+
+def test_enu_to_lla_hand_cases():
+    origin = np.array([31.2304, 121.4737, 4.0])
+    same = enu_to_lla(np.zeros(3), origin)[0]
+    assert same[:2] == pytest.approx(origin[:2], abs=1e-12) and same[2] == pytest.approx(origin[2], abs=1e-8)
+    # 100 m east is perpendicular to the meridian plane, at (N + h) cos(lat) from the polar axis: the
+    # longitude turns by atan(100 / that). The tangent plane rises above the ellipsoid by ~100^2 / 2N.
+    lat = np.radians(origin[0])
+    n = WGS84_A / np.sqrt(1 - WGS84_F * (2 - WGS84_F) * np.sin(lat) ** 2)
+    east = enu_to_lla(np.array([100.0, 0.0, 0.0]), origin)[0]
+    dlon = np.degrees(np.arctan(100.0 / ((n + origin[2]) * np.cos(lat))))
+    assert east[1] - origin[1] == pytest.approx(dlon, abs=1e-12)
+    assert east[0] == pytest.approx(origin[0], abs=1e-8)
+    assert east[2] - origin[2] == pytest.approx(100.0**2 / (2 * n), abs=1e-5)  # 0.78 mm
+    up = enu_to_lla(np.array([0.0, 0.0, 50.0]), origin)[0]
+    assert up[:2] == pytest.approx(origin[:2], abs=1e-12) and up[2] == pytest.approx(54.0, abs=1e-8)
 
 
 def test_utm_on_the_central_meridian_is_the_scaled_meridian_arc():
