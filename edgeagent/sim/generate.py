@@ -2,7 +2,8 @@
 
 Output (``out/``)::
 
-    survey/images/*.jpg                 UAV survey: oblique orbits at ~30 m and ~50 m, nadir grid
+    survey/images/*.jpg                 UAV survey: oblique orbits at ~30 m and ~50 m, nadir grid; GPS and
+                                        focal-length EXIF (site frame = local ENU about GEO_ORIGIN)
     survey/gt/{cameras,images,points3D}.txt   COLMAP text model (site frame, metres, z up), no points
     survey/gt/centres.csv               name,x,y,z (camera centres, site frame metres)
     survey/gt/depth/<stem>.npy          z-depth float32 metres, 0 = nothing hit
@@ -22,6 +23,7 @@ import subprocess
 import sys
 import time
 from concurrent.futures import ThreadPoolExecutor, as_completed
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -36,12 +38,20 @@ from edgeagent.sim.presets import CAMERAS, PRESETS
 from edgeagent.sim.render import Intrinsics, Renderer
 from edgeagent.sim.scene import BUILDING, GROUND_HALF, MAST_HEIGHT, MAST_XY, SITE_HALF, build_site
 from edgeagent.sim.textures import TextureBank
+from edgeagent.survey.exif import ExifInfo, exif_app1, insert_exif
+from edgeagent.survey.georef import enu_to_lla
 
 __all__ = ["generate", "FORMAT", "GEO_ORIGIN"]
 
 FORMAT = "edgeagent-sim/1"
-#: Geographic position of the site origin (WGS84), informative only: the site frame is local.
+#: Geographic position of the site origin (WGS84 latitude, longitude, ellipsoidal height). The site frame
+#: is the local East-North-Up tangent frame about it (x east, y north, z up): the survey JPEGs' GPS EXIF
+#: is the GT camera centre converted with it.
 GEO_ORIGIN = {"crs": "EPSG:4326", "lat": 31.2304, "lon": 121.4737, "alt_m": 4.0}
+#: Sensor width assumed for the survey EXIF's FocalLength: a 1-inch type sensor (13.2 mm), square pixels.
+SURVEY_SENSOR_WIDTH_MM = 13.2
+#: Make and Model of the survey EXIF.
+SURVEY_MAKE, SURVEY_MODEL = "edgeagent", "edgeagent sim"
 
 
 class _Progress:
@@ -157,6 +167,23 @@ def _write_survey_gt(gt_dir: Path, shots: list, K: Intrinsics) -> list[dict]:
     return records
 
 
+def _survey_exif(K: Intrinsics) -> ExifInfo:
+    """Focal-length EXIF of the survey camera (no GPS): FocalLength in mm on a
+    :data:`SURVEY_SENSOR_WIDTH_MM` wide sensor, and the 35 mm equivalent by the diagonal (CIPA: the
+    diagonal angle of view of a 36 x 24 mm frame; COLMAP's prior is f35 / 43.27 x the image diagonal).
+    EXIF stores the 35 mm value as whole millimetres: the prior it gives is within 1 % for the presets."""
+    f35 = K.fx * float(np.hypot(36.0, 24.0)) / float(np.hypot(K.width, K.height))
+    return ExifInfo(focal_mm=round(K.fx * SURVEY_SENSOR_WIDTH_MM / K.width, 6), focal_35mm=float(round(f35)),
+                    make=SURVEY_MAKE, model=SURVEY_MODEL)  # fmt: skip
+
+
+def _with_gps(info: ExifInfo, centre: np.ndarray) -> ExifInfo:
+    """``info`` with the GPS position of site point ``centre`` (metres, local ENU about GEO_ORIGIN)."""
+    o = np.array([GEO_ORIGIN["lat"], GEO_ORIGIN["lon"], GEO_ORIGIN["alt_m"]])
+    lat, lon, h = enu_to_lla(centre, o)[0]
+    return replace(info, latitude=float(lat), longitude=float(lon), altitude=float(h))
+
+
 def _camera_record(name: str, spec: dict, frames: list, cfg: dict, shift: dict, K: Intrinsics) -> dict:
     """sim.json record of one crane camera: mount, slewing circle, schedule, the shift, every frame."""
     sched, first = [], 0
@@ -245,16 +272,23 @@ def generate(
     (gt_dir / "depth").mkdir(parents=True, exist_ok=True)
     img_dir.mkdir(parents=True, exist_ok=True)
     rend0 = renderer(0)
+    exif_s = _survey_exif(K_s)
 
     def survey_task(k: int) -> str:
         shot = shots[k]
         res = rend0.render(K_s, shot.pose)
         irng = np.random.default_rng([seed, 3, k])
         img = _finish(res.rgb, irng, 0.5, 1.5, float(irng.uniform(0.96, 1.04)))
-        ok = cv2.imwrite(str(img_dir / shot.name), cv2.cvtColor(img, cv2.COLOR_RGB2BGR),
-                         [cv2.IMWRITE_JPEG_QUALITY, int(cfg["jpeg_quality"])])  # fmt: skip
+        path = img_dir / shot.name
+        ok, buf = cv2.imencode(".jpg", cv2.cvtColor(img, cv2.COLOR_RGB2BGR),
+                               [cv2.IMWRITE_JPEG_QUALITY, int(cfg["jpeg_quality"])])  # fmt: skip
         if not ok:
-            raise SimError(f"{img_dir / shot.name}: cannot write survey image")
+            raise SimError(f"{path}: cannot encode survey image")
+        app1 = exif_app1(_with_gps(exif_s, shot.pose.centre), sw, sh, sensor_width_mm=SURVEY_SENSOR_WIDTH_MM)
+        try:
+            path.write_bytes(insert_exif(buf.tobytes(), app1))
+        except OSError as exc:
+            raise SimError(f"{path}: cannot write survey image ({exc.strerror or exc})") from exc
         np.save(gt_dir / "depth" / f"{Path(shot.name).stem}.npy", res.depth)
         return f"survey {shot.name}"
 
@@ -349,7 +383,8 @@ def generate(
         "generator": f"edgeagent {__version__}",
         "preset": preset,
         "seed": seed,
-        "frame": "site frame: metres, z up, origin near the site centre; cameras x right, y down, z forward",
+        "frame": "site frame: metres, local East-North-Up about geo_origin (x east, y north, z up), origin near "
+                 "the site centre; cameras x right, y down, z forward",
         "pixel_convention": "COLMAP: (0.5, 0.5) is the centre of the top-left pixel; depth = z-depth, 0 = nothing hit",
         "geo_origin": GEO_ORIGIN,
         "site": {"aoi": [-sx, -sy, sx, sy], "building": list(BUILDING), "ground_half_m": GROUND_HALF},
@@ -359,6 +394,8 @@ def generate(
         "survey": {
             "images_dir": "survey/images", "gt_dir": "survey/gt", "stage": 0, "width": sw, "height": sh,
             "model": "PINHOLE", "params": [K_s.fx, K_s.fy, K_s.cx, K_s.cy], "images": survey_json,
+            "exif": {"gps": True, "focal_mm": exif_s.focal_mm, "focal_35mm": exif_s.focal_35mm,
+                     "sensor_width_mm": SURVEY_SENSOR_WIDTH_MM, "make": SURVEY_MAKE, "model": SURVEY_MODEL},
         },
         "cameras": cams_json,
         "pointmap_model": ERROR_MODEL,
