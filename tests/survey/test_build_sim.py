@@ -89,6 +89,34 @@ def test_rebuild_resumes_from_the_work_folder(reference_tiny_report, sim_tiny, t
     assert r["images_registered"] == reference_tiny_report["images_registered"]
 
 
+def test_gps_build_puts_the_cameras_at_their_gt_centres(reference_tiny_report, sim_tiny, tmp_path):
+    """`survey build --gps` on the sim's EXIF GPS (resuming the fixture's SfM): the bundle's frame is ENU
+    about the mean GPS position, i.e. the GT site frame (ENU about geo_origin) moved to that origin."""
+    from edgeagent.survey.georef import enu_to_lla, lla_to_enu
+
+    site = Path(sim_tiny)
+    opts = reference_tiny_report["options"]
+    cmd = [sys.executable, "-m", "edgeagent", "survey", "build", "--images", str(site / "survey" / "images"),
+           "--out", str(tmp_path / "ref"), "--gps", "--work", reference_tiny_report["work_dir"], "--describe", "none",
+           "--max-features", str(opts["max_features"]), "--sift-first-octave", str(opts["sift_first_octave"]),
+           "--json"]  # fmt: skip
+    report = json.loads(subprocess.run(cmd, capture_output=True, text=True, check=True).stdout)
+    assert report["resumed"] == ["extract", "match", "map"] and report["no_exif_focal"] == []
+    assert report["images_registered"] == reference_tiny_report["images_registered"]
+    b = ReferenceBundle.load(tmp_path / "ref")
+    assert b.manifest["georeference"]["method"] == "gps" and b.crs == "local"
+    geo = json.loads((site / "sim.json").read_text())["geo_origin"]
+    gt = read_centres_csv(site / "survey" / "gt" / "centres.csv")
+    names = b.image_names
+    gt_lla = enu_to_lla(np.array([gt[n] for n in names]), [geo["lat"], geo["lon"], geo["alt_m"]])
+    expected = lla_to_enu(gt_lla, b.manifest["origin_lla"])
+    err = np.linalg.norm(np.array([b.camera(n).centre for n in names]) - expected, axis=1)
+    assert np.median(err) <= 0.05 and err.max() <= 0.10, err  # measured: 0.0095 m, 0.023 m
+    # The two tangent planes are 1e-5 rad apart: a shift by the origin's ENU position is the same to 1 mm.
+    shift = lla_to_enu(np.array([[geo["lat"], geo["lon"], geo["alt_m"]]]), b.manifest["origin_lla"])[0]
+    assert np.abs(np.array([gt[n] for n in names]) + shift - expected).max() < 1e-3
+
+
 def test_too_few_georef_items_leave_no_bundle(reference_tiny_report, sim_tiny, tmp_path):
     from edgeagent.survey.build import Progress, build_survey
 
