@@ -178,9 +178,9 @@ def _dms_rationals(deg: float) -> tuple[int, int, bytes]:
     return _rationals([(d, 1), (m, 1), (s, _SECONDS_DENOMINATOR)])
 
 
-def _ifd(entries: dict[int, tuple[int, int, bytes]], offset: int, next_ifd: int = 0) -> bytes:
-    """One little-endian IFD placed at TIFF ``offset``: entries (sorted by tag), next-IFD pointer, then
-    the values longer than 4 bytes (word aligned)."""
+def _ifd(entries: dict[int, tuple[int, int, bytes]], offset: int) -> bytes:
+    """One little-endian IFD placed at TIFF ``offset``: entries (sorted by tag), a zero next-IFD pointer,
+    then the values longer than 4 bytes (word aligned)."""
     n = len(entries)
     data_at = offset + 2 + 12 * n + 4
     table, data = [struct.pack("<H", n)], b""
@@ -191,7 +191,7 @@ def _ifd(entries: dict[int, tuple[int, int, bytes]], offset: int, next_ifd: int 
         else:
             table.append(struct.pack("<HHII", tag, typ, count, data_at + len(data)))
             data += raw + b"\x00" * (len(raw) % 2)
-    table.append(struct.pack("<I", next_ifd))
+    table.append(struct.pack("<I", 0))
     return b"".join(table) + data
 
 
@@ -202,8 +202,7 @@ def exif_app1(info: ExifInfo, width: int, height: int, *, sensor_width_mm: float
     FocalLength (mm, rational), FocalLengthIn35mmFilm (mm, a SHORT: rounded to whole millimetres),
     PixelXDimension/PixelYDimension (``width`` x ``height`` pixels), and with ``sensor_width_mm`` the focal
     plane resolution (pixels per centimetre, square pixels) from which a reader recovers the focal length
-    in pixels from FocalLength; GPS IFD (when ``info`` has latitude
-    and longitude): version 2.3, N/S and E/W references with degrees, minutes and seconds to 1e-6 arc
+    in pixels from FocalLength; GPS IFD (when ``info`` has latitude and longitude): version 2.3, N/S and E/W references with degrees, minutes and seconds to 1e-6 arc
     second, altitude (m, rational to 0.1 mm, below-reference flag when negative), map datum WGS-84.
     Fields that are ``None`` are left out. Raises ValueError for values EXIF cannot hold.
     """
