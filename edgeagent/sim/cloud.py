@@ -93,7 +93,8 @@ class Coverage:
         shape, off = [], [0]
         for fi, f in enumerate(faces):
             self._lookup[f.box, f.axis, f.side] = fi
-            shape.append((len(f.grid(self.tile)[0]), len(f.grid(self.tile)[1])))
+            us, vs = f.grid(self.tile)
+            shape.append((len(us), len(vs)))
             off.append(off[-1] + shape[-1][0] * shape[-1][1])
         self._shape = np.array(shape, np.int64).reshape(-1, 2)
         self._off = np.array(off[:-1], np.int64)
