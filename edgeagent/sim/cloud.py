@@ -24,7 +24,7 @@ import numpy as np
 from edgeagent.errors import SimError
 from edgeagent.sim.scene import SITE_HALF, Site
 
-__all__ = ["TILE_M", "Face", "box_faces", "Coverage", "write_stage_clouds", "read_ply"]
+__all__ = ["TILE_M", "Face", "box_faces", "Coverage", "write_stage_clouds", "read_ply", "write_mesh_ply"]
 
 #: Edge of a coverage tile on a face, metres.
 TILE_M = 0.25
@@ -298,3 +298,22 @@ def read_ply(path: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     dt = np.dtype([("p", "<f4", 3), ("n", "<f4", 3), ("c", "u1", 3)])
     rec = np.frombuffer(data, dtype=dt, count=n, offset=end + len(b"end_header\n"))
     return rec["p"].copy(), rec["n"].copy(), rec["c"].copy()
+
+
+def write_mesh_ply(path: Path, vertices: np.ndarray, triangles: np.ndarray) -> None:
+    """The exact ground-truth surface as a binary PLY triangle mesh (float32 x y z, int32 vertex indices,
+    triangles wound counter-clockwise seen from outside), site frame metres."""
+    v = np.ascontiguousarray(vertices, "<f4")
+    t = np.asarray(triangles, np.int64)
+    rec = np.empty(len(t), np.dtype([("n", "u1"), ("i", "<i4", 3)]))
+    rec["n"], rec["i"] = 3, t
+    header = (
+        "ply\nformat binary_little_endian 1.0\ncomment edgeagent sim ground-truth surface, site frame, metres, z up\n"
+        f"element vertex {len(v)}\nproperty float x\nproperty float y\nproperty float z\n"
+        f"element face {len(t)}\nproperty list uchar int vertex_indices\nend_header\n"
+    ).encode("ascii")
+    try:
+        with open(path, "wb") as f:
+            f.write(header + v.tobytes() + rec.tobytes())
+    except OSError as e:
+        raise SimError(f"{path}: cannot write ground-truth mesh: {e}") from e

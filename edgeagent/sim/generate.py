@@ -11,6 +11,7 @@ Output (``out/``)::
     cameras/<name>/frames/NNNNNN.png    the frames (before video compression)
     cameras/<name>/gt/{cameras,images,points3D}.txt, gt/depth/NNNNNN.npy
     gt/cloud_<stage>.ply                dense coloured cloud of the faces the crane cameras see, with normals
+    gt/mesh_<stage>.ply                 the exact surface: every box of the stage as a triangle mesh
     sim.json                            everything else (written last: its presence marks a complete site)
 """
 
@@ -31,7 +32,7 @@ import cv2
 import numpy as np
 
 from edgeagent.errors import SimError
-from edgeagent.sim.cloud import Coverage, box_faces, write_stage_clouds
+from edgeagent.sim.cloud import Coverage, box_faces, write_mesh_ply, write_stage_clouds
 from edgeagent.sim.colmap_text import GTImage, colmap_camera, write_model
 from edgeagent.sim.poses import building_centre, camera_schedule, mount_point, survey_plan
 from edgeagent.sim.presets import CAMERAS, PRESETS
@@ -392,6 +393,9 @@ def generate(
         for st in cfg["stages"]
     ]  # fmt: skip
     for st in cfg["stages"]:
+        verts, tris, _ = site.mesh(st)
+        write_mesh_ply(out / "gt" / f"mesh_{st}.ply", verts, tris)
+        stages_json[cfg["stages"].index(st)]["mesh"] = f"gt/mesh_{st}.ply"
         prog.step(f"cloud stage {st}")
 
     from edgeagent import __version__

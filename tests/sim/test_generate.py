@@ -54,6 +54,14 @@ def test_layout_matches_the_documented_one(sim_tiny: Path):
         assert cam["slewing_circle"]["radius_m"] == cam["radius_m"]
     for st in meta["stages"]:
         assert (sim_tiny / st["cloud"]).exists()
+        # The exact surface: every box of the stage, 12 triangles each, read back by open3d.
+        import open3d as o3d
+
+        from edgeagent.sim.scene import build_site
+
+        mesh = o3d.io.read_triangle_mesh(str(sim_tiny / st["mesh"]))
+        present = build_site(meta["seed"]).stage_boxes(st["index"])
+        assert len(mesh.triangles) == 12 * len(present) and len(mesh.vertices) == 8 * len(present)
     assert not (sim_tiny / ".sim-incomplete").exists()
 
 

@@ -9,10 +9,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from scipy.spatial import cKDTree
 
 from edgeagent.errors import BadInputError, SurveyError
 from edgeagent.survey.bundle import ReferenceBundle
-from edgeagent.survey.evaluate import evaluate_against_sim, surface_distances
+from edgeagent.survey.evaluate import evaluate_against_sim, mesh_distances, surface_distances
 from edgeagent.survey.georef import read_centres_csv
 
 
@@ -52,18 +53,33 @@ def test_camera_centres_match_ground_truth(reference_tiny, sim_tiny):
 
 def test_tie_points_lie_on_the_ground_truth_surface(reference_tiny, sim_tiny):
     b = ReferenceBundle.load(reference_tiny)
-    cloud = _gt_cloud(Path(sim_tiny))
-    lo, hi = cloud[:, :2].min(axis=0), cloud[:, :2].max(axis=0)
-    inside = np.all((b.points_xyz[:, :2] >= lo) & (b.points_xyz[:, :2] <= hi), axis=1)
-    assert inside.mean() > 0.5
-    d = surface_distances(b.points_xyz[inside], cloud)
+    d = mesh_distances(b.points_xyz, Path(sim_tiny) / "gt" / "mesh_0.ply")
     assert np.median(d) <= 0.05, np.percentile(d, [50, 90])
     assert np.percentile(d, 90) <= 0.5
-    # Outside the cloud's footprint the points are on the rendered ground plane, z = 0 (far from the
-    # cameras, so less precise).
-    assert np.median(np.abs(b.points_xyz[~inside, 2])) <= 0.25
     figures = evaluate_against_sim(reference_tiny, sim_tiny)
+    assert figures["scored_against"] == "gt/mesh_0.ply" and figures["points_scored"] == len(d)
     assert figures["tie_point_error_median_m"] == pytest.approx(np.median(d), abs=1e-4)
+    # The cloud-based measure (sites from before the mesh) agrees where the cloud covers the surface.
+    cloud = _gt_cloud(Path(sim_tiny))
+    near = cKDTree(cloud).query(b.points_xyz, distance_upper_bound=0.05)[0] < 0.05
+    assert near.mean() > 0.2
+    assert np.median(surface_distances(b.points_xyz[near], cloud)) == pytest.approx(np.median(d[near]), abs=0.01)
+
+
+def test_mesh_distance_hand_case(sim_tiny):
+    from edgeagent.sim.scene import build_site
+
+    site = build_site(json.loads((Path(sim_tiny) / "sim.json").read_text())["seed"])
+    boxes = [b for b in site.boxes[1:] if b.present(0)]
+    # A spot of open ground at least 4 m from every box: there the ground (z = 0) is the nearest surface.
+    spot = next(
+        (x, y)
+        for x in np.arange(-38.0, 38.0, 1.0)
+        for y in np.arange(-28.0, 28.0, 1.0)
+        if all(max(b.lo[0] - x, x - b.hi[0], b.lo[1] - y, y - b.hi[1]) > 4.0 for b in boxes)
+    )
+    pts = np.array([[*spot, 1.0], [*spot, 0.0], [*spot, 3.5]])
+    np.testing.assert_allclose(mesh_distances(pts, Path(sim_tiny) / "gt" / "mesh_0.ply"), [1.0, 0.0, 3.5], atol=1e-5)
 
 
 def test_camera_frame_convention_matches_gt_projection(reference_tiny):
