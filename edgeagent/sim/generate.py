@@ -386,17 +386,16 @@ def generate(
     counts = write_stage_clouds(
         {st: out / "gt" / f"cloud_{st}.ply" for st in cfg["stages"]}, site, coverage, spacing, colour, workers=workers
     )
-    stages_json = [
-        {"index": st, "name": site.stage_names[st], "cloud": f"gt/cloud_{st}.ply", "points": counts[st],
-         "spacing_m": spacing, "coverage": "faces seen by a crane-camera frame, 1 tile margin",
-         "tile_m": coverage.tile}
-        for st in cfg["stages"]
-    ]  # fmt: skip
     for st in cfg["stages"]:
         verts, tris, _ = site.mesh(st)
         write_mesh_ply(out / "gt" / f"mesh_{st}.ply", verts, tris)
-        stages_json[cfg["stages"].index(st)]["mesh"] = f"gt/mesh_{st}.ply"
         prog.step(f"cloud stage {st}")
+    stages_json = [
+        {"index": st, "name": site.stage_names[st], "cloud": f"gt/cloud_{st}.ply", "points": counts[st],
+         "spacing_m": spacing, "coverage": "faces seen by a crane-camera frame, 1 tile margin",
+         "tile_m": coverage.tile, "mesh": f"gt/mesh_{st}.ply"}
+        for st in cfg["stages"]
+    ]  # fmt: skip
 
     from edgeagent import __version__
 
