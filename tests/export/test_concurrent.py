@@ -6,7 +6,6 @@ import sqlite3
 import threading
 
 import numpy as np
-import pytest
 
 from edgeagent.config import load_config
 from edgeagent.export import export_site_cloud, read_ply
@@ -81,7 +80,7 @@ def test_export_sees_one_generation_while_a_writer_commits(tmp_path):
 
 def test_export_while_the_store_writes(filled_db, tmp_path):
     """The daemon's own writer (Store) adding registrations and applying retention meanwhile."""
-    store_mod = pytest.importorskip("edgeagent.store.db")
+    import edgeagent.store.db as store_mod
     from edgeagent.registration.result import RegistrationResult
     from tests.fixtures.store import FILLED_NOW
 

@@ -69,7 +69,8 @@ def test_camera_and_max_age_select_clouds(site, tmp_path):
 
 
 def test_las_keeps_a_utm_origin_to_the_millimetre(tmp_path):
-    laspy = pytest.importorskip("laspy")
+    import laspy
+
     sample = make_sample_db(tmp_path / "edgeagent.db")
     ref = tmp_path / "REF"
     ref.mkdir()
@@ -216,7 +217,7 @@ def test_ply_header_names_origin_and_crs(tmp_path):
 
 
 def test_with_reference_adds_the_survey_cloud(tmp_path):
-    fabricate = pytest.importorskip("edgeagent.survey.fabricate")
+    import edgeagent.survey.fabricate as fabricate
     from edgeagent.survey.bundle import ReferenceBundle, update_manifest
 
     ref = fabricate.fabricate_bundle(tmp_path / "REF", n_images=4, keypoints_per_image=120, n_points=300,

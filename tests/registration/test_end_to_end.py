@@ -102,10 +102,9 @@ def test_register_cli_bad_inputs(reference_tiny, tmp_path, capsys):
 
 
 def _simulated(sim_tiny):
-    mod = pytest.importorskip("edgeagent.sim.pointmap_model")
-    if not hasattr(mod, "SimulatedPointmap"):
-        pytest.skip("the simulated pointmap model has not landed")
-    return mod.SimulatedPointmap(sim_tiny)
+    from edgeagent.sim.pointmap_model import SimulatedPointmap
+
+    return SimulatedPointmap(sim_tiny)
 
 
 def test_2dfm_ransac_against_ground_truth(sim_tiny, site, bundle, candidates):

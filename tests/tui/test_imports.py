@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import subprocess
 import sys
@@ -41,8 +40,6 @@ CORE = ("edgeagent.store.db", "edgeagent.registration", "edgeagent.agent", "edge
 
 @pytest.mark.parametrize("module", CORE)
 def test_core_never_imports_textual(module):
-    if importlib.util.find_spec(module) is None:
-        pytest.skip(f"{module} does not exist yet")
     mods = _modules_after_import(module)
     assert module in mods
     assert not any(m == "textual" or m.startswith("textual.") for m in mods), f"{module} imports textual"

@@ -76,7 +76,8 @@ def test_heartbeat_staleness(sample):
 
 
 def test_heartbeat_interval_matches_the_agent():
-    agent = pytest.importorskip("edgeagent.agent")
+    import edgeagent.agent as agent
+
     assert agent.HEARTBEAT_S == HEARTBEAT_INTERVAL_S
 
 
