@@ -35,8 +35,9 @@ import time
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from datetime import datetime
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
 
@@ -45,7 +46,19 @@ from edgeagent.config import CameraConfig, Config
 from edgeagent.errors import ConfigError, EdgeAgentError, RetrievalError, StoreError
 from edgeagent.redact import redact
 
-__all__ = ["Agent", "AgentMetrics", "RestartLimit", "LockedSource", "STOP_TIMEOUT_S", "HEARTBEAT_S"]
+if TYPE_CHECKING:
+    from apscheduler.schedulers.background import BackgroundScheduler
+
+    from edgeagent.capture.health import CameraStats, Frame
+    from edgeagent.config import CaptureConfig
+    from edgeagent.monitor import AlarmMonitor, Event
+    from edgeagent.pointmap.base import PairPointmaps, PointmapSource
+    from edgeagent.retrieval.retriever import Retriever, ViewCache
+    from edgeagent.sdnotify import Notifier
+    from edgeagent.store import Store
+    from edgeagent.survey.bundle import ReferenceBundle
+
+__all__ = ["Agent", "AgentMetrics", "FrameReader", "RestartLimit", "LockedSource", "STOP_TIMEOUT_S", "HEARTBEAT_S"]
 
 log = logging.getLogger(__name__)
 
@@ -92,16 +105,34 @@ class RestartLimit:
         return now < self.suspended_until
 
 
+class FrameReader(Protocol):
+    """What the agent needs of a camera reader (:class:`edgeagent.capture.CameraReader`, or a test's)."""
+
+    alive: bool
+    last_progress: float
+
+    def start(self) -> None: ...
+
+    def stop(self, timeout: float = ...) -> None: ...
+
+    def latest(self) -> Frame | None: ...
+
+    def stats(self) -> CameraStats: ...
+
+
+ReaderFactory = Callable[["CameraConfig", "CaptureConfig"], FrameReader]
+
+
 class LockedSource:
     """A pointmap source whose ``infer`` runs under one lock: one inference at a time, whichever camera."""
 
-    def __init__(self, source: Any, lock: threading.Lock | None = None):
+    def __init__(self, source: PointmapSource, lock: threading.Lock | None = None):
         self.source = source
         self.lock = lock or threading.Lock()
         self.name = getattr(source, "name", type(source).__name__)
         self.wait_ms: deque[float] = deque(maxlen=LATENCY_SAMPLES)
 
-    def infer(self, frame_rgb: np.ndarray, survey_rgb: np.ndarray, *, survey_name: str | None = None) -> Any:
+    def infer(self, frame_rgb: np.ndarray, survey_rgb: np.ndarray, *, survey_name: str | None = None) -> PairPointmaps:
         t0 = time.perf_counter()
         with self.lock:
             self.wait_ms.append(1e3 * (time.perf_counter() - t0))
@@ -113,8 +144,12 @@ class LockedSource:
 
 @dataclass
 class _CameraRun:
+    """One camera's run state. ``reader`` is swapped by the heartbeat (restart) while the camera's job
+    reads it: both go through :attr:`lock`, and a tick works on the reader it took at its start."""
+
     cfg: CameraConfig
-    reader: Any = None
+    reader: FrameReader | None = None
+    lock: threading.Lock = field(default_factory=threading.Lock)
     last_index: int = -1
     survey_names: list[str] = field(default_factory=list)
     last_tick: float = 0.0  # monotonic, start of the last tick
@@ -158,30 +193,36 @@ class Agent:
 
     ``notifier``: an :class:`edgeagent.sdnotify.Notifier` (default: from ``$NOTIFY_SOCKET``).
     ``reader_factory(camera_cfg, capture_cfg)``: builds a camera reader (default :class:`CameraReader`).
+
+    Threads: one job thread per camera, the heartbeat, retention. Shared state has one owner lock each:
+    the monitor ``_monitor_lock``, a camera's reader its ``_CameraRun.lock``, the store's outage flag
+    ``_dirty_lock``; the bundle, retriever and config are read-only after :meth:`initialise`.
     """
 
-    def __init__(self, cfg: Config, *, notifier: Any = None, reader_factory: Callable[..., Any] | None = None):
+    def __init__(self, cfg: Config, *, notifier: Notifier | None = None, reader_factory: ReaderFactory | None = None):
         self.cfg = cfg
         self.stop_event = threading.Event()
         self.metrics = AgentMetrics()
         self.started_at = time.time()
-        self.bundle: Any = None
+        self.bundle: ReferenceBundle | None = None
         self.source: LockedSource | None = None
-        self.retriever: Any = None
-        self.view_cache: Any = None
-        self.store: Any = None
-        self.monitor: Any = None
-        self.scheduler: Any = None
+        self.retriever: Retriever | None = None
+        self.view_cache: ViewCache | None = None
+        self.store: Store | None = None
+        self.monitor: AlarmMonitor | None = None
+        self.scheduler: BackgroundScheduler | None = None
         self._notifier = notifier
         self._reader_factory = reader_factory
         self._cams: dict[str, _CameraRun] = {c.name: _CameraRun(c) for c in cfg.cameras}
         self._monitor_lock = threading.Lock()
+        self._dirty_lock = threading.Lock()
         self._store_dirty = False
         self._last_heartbeat = 0.0
         self._watchdog_s: float | None = None
         self._ready = False
         self._stopped = False
-        self._in_tick: dict[str, bool] = {}
+        # Every key exists from the start: job threads only assign, stop() iterates.
+        self._in_tick: dict[str, bool] = dict.fromkeys(self._cams, False)
         self._started_mono = time.monotonic()
         self.config_hash = _config_hash(cfg)
 
@@ -246,7 +287,8 @@ class Agent:
         from edgeagent.monitor import AlarmMonitor, reconcile
 
         now = time.time()
-        self.monitor = AlarmMonitor.from_store(self.cfg.alarms, self.cfg.cameras, self.store, now)
+        self.monitor = AlarmMonitor.from_store(self.cfg.alarms, self.cfg.cameras, self.store, now,
+                                              registration=self.cfg.registration)
         reconcile(self.store, self.monitor, now)
 
     def initialise(self) -> None:
@@ -265,10 +307,12 @@ class Agent:
         """One reader per enabled camera (each streams in its own child process)."""
         for run in self._cams.values():
             if run.cfg.enabled:
-                run.reader = self._make_reader(run.cfg)
-                run.reader.start()
+                reader = self._make_reader(run.cfg)
+                reader.start()
+                with run.lock:
+                    run.reader = reader
 
-    def _make_reader(self, cam: CameraConfig) -> Any:
+    def _make_reader(self, cam: CameraConfig) -> FrameReader:
         if self._reader_factory is not None:
             return self._reader_factory(cam, self.cfg.capture)
         from edgeagent.capture.reader import CameraReader
@@ -321,7 +365,7 @@ class Agent:
 
     def run(self) -> int:
         """Initialise, start, and block until SIGTERM/SIGINT (or :attr:`stop_event`); then stop. Returns 0."""
-        previous: dict[int, Any] = {}
+        previous: dict[int, Any] = {}  # signal handlers as signal.signal returns them
         main = threading.current_thread() is threading.main_thread()
 
         def install() -> None:
@@ -348,7 +392,7 @@ class Agent:
                 signal.signal(sig, handler)
         return 0
 
-    def _on_signal(self, signum: int, _frame: Any) -> None:
+    def _on_signal(self, signum: int, _frame: object) -> None:
         log.info("received %s: stopping", signal.Signals(signum).name)
         self.stop_event.set()
 
@@ -366,8 +410,10 @@ class Agent:
             with contextlib.suppress(Exception):
                 self.scheduler.shutdown(wait=False)
         for run in self._cams.values():
-            if run.reader is not None:
-                run.reader.stop(timeout=max(0.5, min(3.0, deadline - time.monotonic())))
+            with run.lock:
+                reader = run.reader
+            if reader is not None:
+                reader.stop(timeout=max(0.5, min(3.0, deadline - time.monotonic())))
         # A tick may be inside registration; it checks the stop event before writing. Give it a moment.
         while time.monotonic() < deadline - 2.0 and self._jobs_running():
             time.sleep(0.1)
@@ -384,7 +430,7 @@ class Agent:
         return any(self._in_tick.values())
 
     # ------------------------------------------------------------------ jobs
-    def _on_missed(self, event: Any) -> None:
+    def _on_missed(self, event: object) -> None:
         job_id = getattr(event, "job_id", "")
         if job_id.startswith("camera:"):
             run = self._cams.get(job_id.split(":", 1)[1])
@@ -418,7 +464,9 @@ class Agent:
 
         run = self._cams[name]
         run.ticks += 1
-        frame = run.reader.latest() if run.reader is not None else None
+        with run.lock:
+            reader = run.reader
+        frame = reader.latest() if reader is not None else None
         if frame is None or frame.index == run.last_index:
             run.no_frame += 1
             return None
@@ -478,6 +526,16 @@ class Agent:
             if decision.view_changed:
                 log.info("camera %s: view changed, now matched to %s", name, run.survey_names[:1])
 
+    def _mark_dirty(self) -> None:
+        with self._dirty_lock:
+            self._store_dirty = True
+
+    def _take_dirty(self) -> bool:
+        """True once per outage: the caller that takes it re-aligns the alarms (and puts it back on failure)."""
+        with self._dirty_lock:
+            dirty, self._store_dirty = self._store_dirty, False
+        return dirty
+
     def _store_write(self, write: Callable[[], Any], *, data: bool = True) -> Any:
         """Run one store write; a StoreError feeds ``store_failing`` and returns None instead of raising.
 
@@ -491,7 +549,7 @@ class Agent:
             value = write()
         except StoreError as exc:
             self.metrics.store_failures += 1
-            self._store_dirty = True
+            self._mark_dirty()
             log.error("%s", exc)
             with self._monitor_lock:
                 events = self.monitor.observe_store(False, time.time(), str(exc))
@@ -502,17 +560,17 @@ class Agent:
         with self._monitor_lock:
             events = self.monitor.observe_store(True, time.time())
         self._write_events(events, quiet=True)
-        if self._store_dirty:
+        if self._take_dirty():
             try:
                 with self._monitor_lock:
                     raised, cleared = reconcile(self.store, self.monitor, time.time())
-                self._store_dirty = False
                 log.info("database writes work again; alarms re-aligned (%d raised, %d cleared)", raised, cleared)
             except StoreError as exc:
+                self._mark_dirty()
                 log.warning("re-aligning alarms after a database outage failed: %s", exc)
         return value
 
-    def _write_events(self, events: list[Any], *, quiet: bool = False) -> None:
+    def _write_events(self, events: list[Event], *, quiet: bool = False) -> None:
         from edgeagent.monitor import AlarmEvent, write_events
 
         if not events:
@@ -525,7 +583,7 @@ class Agent:
             write_events(self.store, events)
         except StoreError as exc:
             # The monitor holds the truth; reconcile() writes it once the database works again.
-            self._store_dirty = True
+            self._mark_dirty()
             if not quiet:
                 self.metrics.store_failures += 1
                 with self._monitor_lock:
@@ -551,12 +609,12 @@ class Agent:
             return
         now = time.time()
         mono = time.monotonic()
-        events: list[Any] = []
+        events: list[Event] = []
         for name, run in self._cams.items():
             if not run.cfg.enabled or run.reader is None:
                 continue
-            self._supervise_reader(run, mono)
-            s = run.reader.stats()
+            reader = self._supervise_reader(run, mono)
+            s = reader.stats()
             self._store_write(lambda s=s: self.store.save_camera_stats(s), data=False)
             obs = StreamObservation.from_stats(s)
             with self._monitor_lock:
@@ -577,20 +635,30 @@ class Agent:
     def _beat_store(self, now: float, status: str) -> None:
         self.store.beat(os.getpid(), __version__, self.config_hash, self.cfg.site.name, status, time=now)
 
-    def _supervise_reader(self, run: _CameraRun, mono: float) -> None:
-        """Restart a reader whose supervisor died, within its restart limit."""
-        if run.reader.alive or self.stop_event.is_set() or run.reader_limit.suspended(mono):
-            return
+    def _supervise_reader(self, run: _CameraRun, mono: float) -> FrameReader:
+        """Restart a reader whose supervisor died, within its restart limit; returns the current reader.
+
+        Only the heartbeat thread swaps readers; the swap is under ``run.lock`` so a tick never sees a
+        half-made one (it keeps using the reader it took, which simply has no new frame).
+        """
+        with run.lock:
+            old = run.reader
+        assert old is not None
+        if old.alive or self.stop_event.is_set() or run.reader_limit.suspended(mono):
+            return old
         wait = run.reader_limit.failure(mono)
         if wait:
             log.error("camera %s: reader keeps dying; next restart in %.0f s", run.cfg.name, wait)
-            return
+            return old
         log.warning("camera %s: reader died; restarting it", run.cfg.name)
         run.reader_restarts += 1
         with contextlib.suppress(Exception):
-            run.reader.stop(timeout=1.0)
-        run.reader = self._make_reader(run.cfg)
-        run.reader.start()
+            old.stop(timeout=1.0)
+        new = self._make_reader(run.cfg)
+        new.start()
+        with run.lock:
+            run.reader = new
+        return new
 
     # ------------------------------------------------------------------ health
     def progress_problem(self, mono: float | None = None) -> str | None:
@@ -612,28 +680,35 @@ class Agent:
             last = run.last_tick or started
             if mono - last > tick_bound and not run.limit.suspended(mono):
                 return f"camera {name}: no tick for {mono - last:.0f} s (bound {tick_bound:.0f} s)"
-            if run.reader is not None and mono - max(run.reader.last_progress, started) > reader_bound:
-                return f"camera {name}: reader silent for {mono - run.reader.last_progress:.0f} s (bound {reader_bound:.0f} s)"
+            with run.lock:
+                reader = run.reader
+            if reader is not None and mono - max(reader.last_progress, started) > reader_bound:
+                return f"camera {name}: reader silent for {mono - reader.last_progress:.0f} s (bound {reader_bound:.0f} s)"
         return None
 
     def status_line(self) -> str:
         """One-line summary (systemd STATUS=, the agent row): cameras by state, registrations, alarms."""
         states: dict[str, int] = {}
         for run in self._cams.values():
+            with run.lock:
+                reader = run.reader
             if not run.cfg.enabled:
                 st = "disabled"
-            elif run.reader is None:
+            elif reader is None:
                 st = "starting"
             else:
-                st = run.reader.stats().state
+                st = reader.stats().state
             states[st] = states.get(st, 0) + 1
         regs = {k: sum(r.registrations.get(k, 0) for r in self._cams.values()) for k in ("ok", "rejected", "failed")}
-        active = len(self.monitor.active()) if self.monitor is not None else 0
+        active = 0
+        if self.monitor is not None:
+            with self._monitor_lock:
+                active = len(self.monitor.active())
         cams = ", ".join(f"{n} {s}" for s, n in sorted(states.items())) or "no cameras"
         return (f"{len(self._cams)} cameras ({cams}); registrations {regs['ok']} ok, {regs['rejected']} rejected, "
                 f"{regs['failed']} failed; {active} alarm(s) active")
 
-    def camera_counters(self) -> dict[str, dict[str, Any]]:
+    def camera_counters(self) -> dict[str, dict[str, int | dict[str, int]]]:
         """Per camera: ticks, no-frame ticks, missed ticks, crashes, reader restarts, registrations."""
         return {
             name: {"ticks": r.ticks, "no_frame": r.no_frame, "missed": r.missed, "crashes": r.crashes,
@@ -641,12 +716,14 @@ class Agent:
             for name, r in self._cams.items()
         }
 
-    def reader(self, name: str) -> Any:
+    def reader(self, name: str) -> FrameReader | None:
         """The camera's current reader (None when disabled or not started)."""
-        return self._cams[name].reader
+        run = self._cams[name]
+        with run.lock:
+            return run.reader
 
 
-def _utc(t: float) -> Any:
+def _utc(t: float) -> datetime:
     from datetime import UTC, datetime
 
     return datetime.fromtimestamp(t, tz=UTC)

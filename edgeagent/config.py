@@ -163,9 +163,11 @@ class AlarmsConfig:
     stream_down_s: float = 30.0
     #: Consecutive identical frames before ``stream_frozen``.
     frozen_frames: int = 5
-    max_inlier_rmse_m: float = 0.5
-    min_inlier_ratio: float = 0.15
-    max_scale_spread: float = 0.3
+    #: ``quality_degraded`` / ``scale_unstable`` warn before registration rejects: a frame is degraded when
+    #: its inlier RMSE or scale spread passes this fraction of ``registration.max_inlier_rmse_m`` /
+    #: ``max_scale_spread``, or its inlier ratio falls below ``registration.min_inlier_ratio`` divided by
+    #: it. One threshold per quantity, in [registration]; this says how early to warn. In (0, 1].
+    quality_margin: float = 0.6
     #: scale_unstable also when a frame's scale differs from the median of the camera's recent ok scales
     #: by more than this fraction (2dfm-ransac only; pnp has no scale).
     max_scale_change: float = 0.2
@@ -253,7 +255,7 @@ def _describe(tp: Any) -> str:
 
 
 def _show(value: Any) -> str:
-    return redact(repr(value)) if isinstance(value, str) else redact(repr(value))
+    return redact(repr(value))
 
 
 def _convert(tp: Any, value: Any, path: str, problems: list[str]) -> Any:
@@ -346,6 +348,8 @@ def _check_values(cfg: Config, problems: list[str]) -> None:
     positive("alarms.raise_after", a.raise_after)
     positive("alarms.clear_after", a.clear_after)
     positive("alarms.baseline_registrations", a.baseline_registrations)
+    if not 0.0 < a.quality_margin <= 1.0:
+        problems.append(f"alarms.quality_margin: expected a number in (0, 1], got {a.quality_margin!r}")
     names: set[str] = set()
     for i, cam in enumerate(cfg.cameras):
         path = f"cameras[{i}]"

@@ -16,11 +16,9 @@ __all__ = [
     "ModelError",
     "StreamError",
     "RetrievalError",
-    "RegistrationError",
     "StoreError",
     "ExportError",
     "SimError",
-    "NotImplementedYet",
 ]
 
 
@@ -67,10 +65,6 @@ class RetrievalError(EdgeAgentError):
     """Global descriptors could not be computed or queried."""
 
 
-class RegistrationError(EdgeAgentError):
-    """A frame could not be registered (bad input to a registration function)."""
-
-
 class StoreError(EdgeAgentError):
     """The SQLite database could not be opened, migrated or written."""
 
@@ -82,9 +76,3 @@ class ExportError(EdgeAgentError):
 class SimError(EdgeAgentError):
     """The synthetic site could not be generated or read."""
 
-
-class NotImplementedYet(EdgeAgentError):
-    """A command that a later release implements."""
-
-    def __init__(self, what: str):
-        super().__init__(f"{what}: not implemented yet")

@@ -16,7 +16,7 @@ from typing import Any, Literal
 
 import numpy as np
 
-from edgeagent.config import AlarmsConfig, CameraConfig
+from edgeagent.config import AlarmsConfig, CameraConfig, RegistrationConfig
 from edgeagent.monitor import rules
 from edgeagent.monitor.hysteresis import RuleState, step
 from edgeagent.monitor.rules import StreamObservation
@@ -85,13 +85,21 @@ class AlarmMonitor:
         config: AlarmsConfig,
         cameras: Sequence[CameraConfig],
         *,
+        registration: RegistrationConfig | None = None,
         baselines: Mapping[str, Any] | None = None,
         active: Iterable[tuple[str | None, str]] = (),
         now: float = 0.0,
     ):
         """``baselines``: camera -> object with ``.centre`` and ``.rotation`` (e.g. the store's
-        :class:`~edgeagent.store.db.Baseline`); ``active``: ``(camera, kind)`` alarms already raised."""
+        :class:`~edgeagent.store.db.Baseline`); ``active``: ``(camera, kind)`` alarms already raised;
+        ``registration``: the acceptance thresholds the quality alarms warn ahead of (``alarms.quality_margin``)."""
         self.config = config
+        reg = registration or RegistrationConfig()
+        m = config.quality_margin
+        #: The warning levels: fractions of the one set of thresholds in [registration].
+        self.max_inlier_rmse_m = m * reg.max_inlier_rmse_m
+        self.min_inlier_ratio = reg.min_inlier_ratio / m
+        self.max_scale_spread = m * reg.max_scale_spread
         self._cams = {c.name: _Camera(c, now) for c in cameras}
         self._store = RuleState()
         self._store_message = "database writes fail"
@@ -105,10 +113,11 @@ class AlarmMonitor:
                 self._cams[camera].rules[kind] = RuleState(active=True, raised=now)
 
     @classmethod
-    def from_store(cls, config: AlarmsConfig, cameras: Sequence[CameraConfig], store: Any, now: float) -> AlarmMonitor:
+    def from_store(cls, config: AlarmsConfig, cameras: Sequence[CameraConfig], store: Any, now: float, *,
+                   registration: RegistrationConfig | None = None) -> AlarmMonitor:
         """A monitor that resumes from the store's active alarms and baselines."""
         active = [(a.camera, a.kind) for a in store.active_alarms()]
-        return cls(config, cameras, baselines=store.baselines(), active=active, now=now)
+        return cls(config, cameras, registration=registration, baselines=store.baselines(), active=active, now=now)
 
     # ------------------------------------------------------------------ state
 
@@ -197,17 +206,17 @@ class AlarmMonitor:
         shown = ", ".join(
             s
             for s in (
-                f"inlier RMSE {rmse:.2f} m (max {a.max_inlier_rmse_m:g})" if rmse is not None else "",
-                f"inlier ratio {ratio:.2f} (min {a.min_inlier_ratio:g})" if ratio is not None else "",
+                f"inlier RMSE {rmse:.2f} m (warn above {self.max_inlier_rmse_m:.3g})" if rmse is not None else "",
+                f"inlier ratio {ratio:.2f} (warn below {self.min_inlier_ratio:.3g})" if ratio is not None else "",
             )
             if s
         )
         events += self._apply(
-            cam, "quality_degraded", rules.quality_bad(rmse, ratio, a.max_inlier_rmse_m, a.min_inlier_ratio), now, f"{camera}: registration quality degraded: {shown}"
+            cam, "quality_degraded", rules.quality_bad(rmse, ratio, self.max_inlier_rmse_m, self.min_inlier_ratio), now, f"{camera}: registration quality degraded: {shown}"
         )
         scale = result.scale if result.ok and result.scale is not None and np.isfinite(result.scale) else None
         spread = result.scale_spread
-        scale_bad = rules.scale_bad(scale, spread, list(cam.scales), a.max_scale_spread, a.max_scale_change)
+        scale_bad = rules.scale_bad(scale, spread, list(cam.scales), self.max_scale_spread, a.max_scale_change)
         median = float(np.median(cam.scales)) if cam.scales else float("nan")
         events += self._apply(
             cam,
@@ -215,7 +224,7 @@ class AlarmMonitor:
             scale_bad,
             now,
             f"{camera}: scale unstable: scale {scale if scale is not None else float('nan'):.3f} vs recent median {median:.3f}, "
-            f"spread {spread if spread is not None else float('nan'):.2f} (alarms.max_scale_spread {a.max_scale_spread:g}, "
+            f"spread {spread if spread is not None else float('nan'):.2f} (warn above {self.max_scale_spread:.3g}, "
             f"max_scale_change {a.max_scale_change:g})",
         )
         if scale is not None:

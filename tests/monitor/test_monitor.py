@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from edgeagent.config import AlarmsConfig, CameraConfig
+from edgeagent.config import AlarmsConfig, CameraConfig, RegistrationConfig
 from edgeagent.geometry import rotation_from_axis_angle, sim3_matrix
 from edgeagent.monitor import AlarmEvent, AlarmMonitor, BaselineEvent, StreamObservation
 from edgeagent.registration.result import RegistrationResult
@@ -90,7 +90,7 @@ def test_quality_and_scale():
     events = feed(mon, "fix", [bad] * 3)
     assert set(kinds(events, "raise")) == {("fix", "quality_degraded"), ("fix", "registration_failing")}
     msg = next(e.message for e in events if e.kind == "quality_degraded")
-    assert "inlier RMSE 0.90 m (max 0.5)" in msg
+    assert "inlier RMSE 0.90 m (warn above 0.3)" in msg
     # 2dfm scales: steady at 1.0, then three frames 50 % off
     steady = [ok([0, 0, 0], scale=1.0, scale_spread=0.05)] * 4
     jump = [ok([0, 0, 0], scale=1.5, scale_spread=0.05)] * 3
@@ -136,3 +136,20 @@ def test_no_pose_from_results_that_are_not_ok(status):
 def test_unknown_camera_is_named():
     with pytest.raises(KeyError, match="'nope' is not configured"):
         AlarmMonitor(CFG, CAMS).observe_registration("nope", failed(), 0.0)
+
+
+def test_quality_warns_on_accepted_frames_ahead_of_the_registration_thresholds():
+    """One threshold per quantity lives in [registration]; the alarm warns at quality_margin of it, so an
+    accepted frame (RMSE under registration.max_inlier_rmse_m) can still raise quality_degraded."""
+    reg = RegistrationConfig(max_inlier_rmse_m=0.4, min_inlier_ratio=0.2, max_scale_spread=0.5)
+    mon = AlarmMonitor(AlarmsConfig(raise_after=2, clear_after=2, quality_margin=0.5), CAMS, registration=reg)
+    assert (mon.max_inlier_rmse_m, mon.min_inlier_ratio, mon.max_scale_spread) == pytest.approx((0.2, 0.4, 0.25))
+    fine = ok([0, 0, 0])  # RMSE 0.05, ratio 0.6
+    assert kinds(feed(mon, "fix", [fine, fine])) == []
+    worn = RegistrationResult(status="ok", method="pnp", world_from_camera=fine.world_from_camera,
+                              inlier_rmse_m=0.3, inlier_ratio=0.6)
+    assert kinds(feed(mon, "fix", [worn, worn], t0=5), "raise") == [("fix", "quality_degraded")]
+    thin = RegistrationResult(status="ok", method="pnp", world_from_camera=fine.world_from_camera,
+                              inlier_rmse_m=0.05, inlier_ratio=0.3)
+    mon2 = AlarmMonitor(AlarmsConfig(raise_after=2, clear_after=2, quality_margin=0.5), CAMS, registration=reg)
+    assert kinds(feed(mon2, "fix", [thin, thin]), "raise") == [("fix", "quality_degraded")]
