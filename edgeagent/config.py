@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import dataclasses
 import logging
+import math
 import os
 import stat
 import tomllib
@@ -23,7 +24,7 @@ from pathlib import Path
 from typing import Any, Literal
 
 from edgeagent.errors import ConfigError
-from edgeagent.redact import mask_url, redact
+from edgeagent.redact import has_secret, mask_url, redact
 
 __all__ = [
     "Config",
@@ -39,6 +40,8 @@ __all__ = [
     "load_config",
     "parse_config",
     "config_problems",
+    "RANGES",
+    "URL_SCHEMES",
 ]
 
 log = logging.getLogger(__name__)
@@ -303,19 +306,119 @@ def _build(cls: type, table: dict[str, Any], prefix: str, problems: list[str]) -
         if converted is not None:
             kwargs[key] = converted
     for name, f in fields.items():
-        if name not in table and f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING:
-            path = f"{prefix}.{name}" if prefix else name
-            problems.append(f"{path}: required key is missing")
+        if f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING and name not in kwargs:
+            if name not in table:
+                path = f"{prefix}.{name}" if prefix else name
+                problems.append(f"{path}: required key is missing")
+            if hints[name] is str:
+                kwargs[name] = _UNSET  # reported above; the table's other keys are still checked
     try:
         return cls(**kwargs)
     except TypeError:
         return None  # a required key was missing: already reported
 
 
+#: Every numeric key's allowed range: ``(low, high, low_inclusive)``, high always inclusive; a key
+#: missing here fails ``tests/foundation/test_config.py``. Ranges are what the code can run with (and a
+#: sane site would use), so a value that validates never fails later (``inf`` overflowing a timer, a
+#: negative count disabling an alarm). Units as in the key's name.
+RANGES: dict[str, tuple[float, float, bool]] = {
+    "pointmap.intra_op_threads": (0, 256, True),
+    "retrieval.top_k": (1, 100, True),
+    "retrieval.reretrieve_below": (0.0, 1.0, False),
+    "retrieval.view_change_below": (0.0, 1.0, True),
+    "registration.conf_threshold": (1.0, 1e6, True),
+    "registration.tie_radius_px": (0.0, 100.0, False),
+    "registration.ransac_threshold_m": (0.0, 100.0, False),
+    "registration.ransac_max_iters": (1, 10_000_000, True),
+    "registration.ransac_confidence": (0.0, 0.999999, False),
+    "registration.seed": (0, 2**32 - 1, True),
+    "registration.min_inliers": (3, 10_000_000, True),
+    "registration.min_inlier_ratio": (0.0, 1.0, True),
+    "registration.max_inlier_rmse_m": (0.0, 100.0, False),
+    "registration.max_scale_spread": (0.0, 10.0, False),
+    "registration.voxel_m": (0.0, 10.0, False),
+    "registration.max_points": (1, 100_000_000, True),
+    "capture.open_timeout_s": (0.0, 3600.0, False),
+    "capture.read_timeout_s": (0.0, 3600.0, False),
+    "capture.backoff_initial_s": (0.0, 3600.0, False),
+    "capture.backoff_max_s": (0.0, 86400.0, False),
+    "storage.keep_clouds": (1, 1_000_000, True),
+    "storage.keep_days": (0.0, 36500.0, False),
+    "storage.retention_interval_s": (1.0, 86400.0, True),
+    "alarms.raise_after": (1, 1000, True),
+    "alarms.clear_after": (1, 1000, True),
+    "alarms.stream_down_s": (0.0, 86400.0, False),
+    "alarms.frozen_frames": (1, 1_000_000, True),
+    "alarms.quality_margin": (0.0, 1.0, False),
+    "alarms.max_scale_change": (0.0, 10.0, False),
+    "alarms.drift_m": (0.0, 1000.0, False),
+    "alarms.drift_deg": (0.0, 180.0, False),
+    "alarms.baseline_registrations": (1, 1000, True),
+    "cameras.interval_s": (0.1, 86400.0, True),
+    "cameras.jib_radius_m": (0.0, 1000.0, True),
+}
+#: Coordinates: any finite number.
+_FINITE_LISTS = ("site.aoi", "cameras.mast_xy")
+
+#: Stream URL schemes a camera may use; a value without a scheme is a video file (tests, replays).
+URL_SCHEMES = ("rtsp", "rtsps", "rtmp", "http", "https", "file")
+
+#: Stands in for a required key that is missing or of the wrong type, so that the rest of its table
+#: is still checked (every problem of a table is reported together); never part of a usable config.
+_UNSET = "\x00unset\x00"
+
+
+def _in_range(path: str, key: str, value: float, problems: list[str]) -> None:
+    low, high, low_inclusive = RANGES[key]
+    if isinstance(value, float) and not math.isfinite(value):
+        problems.append(f"{path}: expected a finite number, got {value!r}")
+        return
+    ok = (low <= value if low_inclusive else low < value) and value <= high
+    if not ok:
+        lo = "[" if low_inclusive else "("
+        problems.append(f"{path}: expected a number in {lo}{low:g}, {high:g}], got {value!r}")
+
+
+def _url_problem(url: str) -> str | None:
+    """Why a camera URL cannot be streamed (scheme, host, port), or None. Passwords never shown."""
+    from urllib.parse import urlsplit
+
+    if "://" not in url:
+        return None  # a video file
+    try:
+        parts = urlsplit(url)
+        port = parts.port
+    except ValueError as exc:
+        return f"not a valid URL ({redact(str(exc))})"
+    scheme = parts.scheme.lower()
+    if scheme not in URL_SCHEMES:
+        return f"unsupported scheme {scheme!r} (expected one of {', '.join(URL_SCHEMES)})"
+    if scheme != "file" and not parts.hostname:
+        return "no host"
+    if port == 0:
+        return "port 0"
+    return None
+
+
 def _check_values(cfg: Config, problems: list[str]) -> None:
-    def positive(path: str, value: float) -> None:
-        if not value > 0:
-            problems.append(f"{path}: expected a positive number, got {value!r}")
+    for section in ("pointmap", "retrieval", "registration", "capture", "storage", "alarms"):
+        table = getattr(cfg, section)
+        for f in dataclasses.fields(table):
+            key = f"{section}.{f.name}"
+            if key in RANGES:
+                _in_range(key, key, getattr(table, f.name), problems)
+    for i, cam in enumerate(cfg.cameras):
+        for name in ("interval_s", "jib_radius_m"):
+            _in_range(f"cameras[{i}].{name}", f"cameras.{name}", getattr(cam, name), problems)
+        for j, v in enumerate(cam.mast_xy):
+            if not math.isfinite(v):
+                problems.append(f"cameras[{i}].mast_xy[{j}]: expected a finite number, got {v!r}")
+    for j, v in enumerate(cfg.site.aoi):
+        if not math.isfinite(v):
+            problems.append(f"site.aoi[{j}]: expected a finite number, got {v!r}")
+    if cfg.capture.backoff_max_s < cfg.capture.backoff_initial_s:
+        problems.append(f"capture.backoff_max_s: expected at least capture.backoff_initial_s ({cfg.capture.backoff_initial_s:g}), got {cfg.capture.backoff_max_s!r}")
 
     if cfg.site.aoi and (
         len(cfg.site.aoi) != 4 or cfg.site.aoi[0] >= cfg.site.aoi[2] or cfg.site.aoi[1] >= cfg.site.aoi[3]
@@ -330,37 +433,20 @@ def _check_values(cfg: Config, problems: list[str]) -> None:
         problems.append(f"pointmap.model: expected 'none', 'simulated' or a path to a .onnx file, got {pm!r}")
     if cfg.registration.method == "2dfm-ransac" and pm == "none":
         problems.append("registration.method: '2dfm-ransac' needs a pointmap model (pointmap.model is 'none'); use 'pnp' or set pointmap.model")
-    r = cfg.registration
-    for name in ("ransac_threshold_m", "voxel_m", "tie_radius_px", "max_inlier_rmse_m"):
-        positive(f"registration.{name}", getattr(r, name))
-    if not 0 < r.ransac_confidence < 1:
-        problems.append(f"registration.ransac_confidence: expected a number in (0, 1), got {r.ransac_confidence!r}")
-    for name in ("ransac_max_iters", "max_points", "min_inliers"):
-        positive(f"registration.{name}", getattr(r, name))
-    if not 1 <= cfg.retrieval.top_k <= 100:
-        problems.append(f"retrieval.top_k: expected an integer in [1, 100], got {cfg.retrieval.top_k!r}")
-    c = cfg.capture
-    for name in ("open_timeout_s", "read_timeout_s", "backoff_initial_s", "backoff_max_s"):
-        positive(f"capture.{name}", getattr(c, name))
-    positive("storage.keep_clouds", cfg.storage.keep_clouds)
-    positive("storage.keep_days", cfg.storage.keep_days)
-    a = cfg.alarms
-    positive("alarms.raise_after", a.raise_after)
-    positive("alarms.clear_after", a.clear_after)
-    positive("alarms.baseline_registrations", a.baseline_registrations)
-    if not 0.0 < a.quality_margin <= 1.0:
-        problems.append(f"alarms.quality_margin: expected a number in (0, 1], got {a.quality_margin!r}")
     names: set[str] = set()
     for i, cam in enumerate(cfg.cameras):
         path = f"cameras[{i}]"
-        if not cam.name or not all(ch.isalnum() or ch in "-_." for ch in cam.name):
-            problems.append(f"{path}.name: expected letters, digits, '-', '_' or '.', got {cam.name!r}")
-        if cam.name in names:
-            problems.append(f"{path}.name: duplicate camera name {cam.name!r}")
-        names.add(cam.name)
-        if not cam.url:
-            problems.append(f"{path}.url: expected a stream URL, got ''")
-        positive(f"{path}.interval_s", cam.interval_s)
+        if cam.name != _UNSET:
+            if not cam.name or not all(ch.isalnum() or ch in "-_." for ch in cam.name):
+                problems.append(f"{path}.name: expected letters, digits, '-', '_' or '.', got {cam.name!r}")
+            if cam.name in names:
+                problems.append(f"{path}.name: duplicate camera name {cam.name!r}")
+            names.add(cam.name)
+        if cam.url != _UNSET:
+            if not cam.url:
+                problems.append(f"{path}.url: expected a stream URL, got ''")
+            elif (why := _url_problem(cam.url)) is not None:
+                problems.append(f"{path}.url: {why}: {cam.masked_url}")
         if cam.mount == "crane":
             if len(cam.mast_xy) != 2:
                 problems.append(f"{path}.mast_xy: crane mounts need the mast position [x, y], got {list(cam.mast_xy)!r}")
@@ -379,6 +465,8 @@ def config_problems(table: dict[str, Any], source: str = "") -> tuple[Config | N
     if cfg is not None:
         cfg = dataclasses.replace(cfg, source=source)
         _check_values(cfg, problems)
+    if problems:
+        return None, problems
     return cfg, problems
 
 
@@ -409,7 +497,7 @@ def load_config(path: str | os.PathLike[str]) -> Config:
     except (OSError, UnicodeDecodeError) as exc:
         raise ConfigError(f"{p}: cannot read config file: {exc}") from None
     cfg = parse_config(text, str(p))
-    if any(mask_url(c.url) != c.url for c in cfg.cameras):
+    if any(has_secret(c.url) for c in cfg.cameras):
         try:
             mode = p.stat().st_mode
         except OSError:

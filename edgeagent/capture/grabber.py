@@ -148,7 +148,7 @@ def grab_main(
     import cv2
     import numpy as np
 
-    from edgeagent.capture.health import frame_problem
+    from edgeagent.capture.health import frame_problem, timeout_ms
     from edgeagent.redact import redact
 
     outbox = _Outbox(conn)
@@ -167,8 +167,8 @@ def grab_main(
         return
     cv2.setNumThreads(1)
     params = [
-        cv2.CAP_PROP_OPEN_TIMEOUT_MSEC, int(open_timeout_s * 1000),
-        cv2.CAP_PROP_READ_TIMEOUT_MSEC, int(read_timeout_s * 1000),
+        cv2.CAP_PROP_OPEN_TIMEOUT_MSEC, timeout_ms(open_timeout_s),
+        cv2.CAP_PROP_READ_TIMEOUT_MSEC, timeout_ms(read_timeout_s),
     ]  # fmt: skip
     cap = cv2.VideoCapture(source, cv2.CAP_FFMPEG, params)
     if not cap.isOpened():

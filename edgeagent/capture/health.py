@@ -56,6 +56,14 @@ def frame_problem(image: np.ndarray | None, previous_digest: bytes | None) -> tu
     return None, digest
 
 
+def timeout_ms(seconds: float) -> int:
+    """OpenCV's ``CAP_PROP_*_TIMEOUT_MSEC`` value for a timeout in seconds (a finite, positive number:
+    config validation guarantees it; anything else is a ValueError here, never an overflow in a child)."""
+    if not 0.0 < seconds < 2**31 / 1000.0:
+        raise ValueError(f"timeout {seconds!r} s out of range")
+    return max(1, int(seconds * 1000.0))
+
+
 def backoff_delay(attempt: int, initial_s: float, max_s: float, rng: random.Random | None = None) -> float:
     """Seconds to wait before reconnect attempt ``attempt`` (0 = first retry).
 

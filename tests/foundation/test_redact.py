@@ -46,3 +46,34 @@ def test_log_records_and_tracebacks_are_masked(capsys):
     assert "topsecret" not in err
     assert "rtsp://u:***@h/x" in err
     assert "RuntimeError" in err  # the traceback is kept, only the password is gone
+
+
+import pytest  # noqa: E402
+
+from edgeagent.redact import has_secret  # noqa: E402
+
+NASTY = ["Secr3t@Tail", "pa:ss", "p%40ss%3Aw", "two words", "pässwörd€", "a@b:c d%"]
+
+
+@pytest.mark.parametrize("pw", NASTY)
+def test_nasty_passwords_are_masked_whole_in_urls_and_text(pw):
+    url = f"rtsp://admin:{pw}@cam.local:554/live"
+    assert mask_url(url) == "rtsp://admin:***@cam.local:554/live"
+    text = redact(f"camera cab: cannot open {url}: 401 Unauthorized")
+    pieces = [p for p in pw.replace("@", " ").replace(":", " ").replace("%", " ").split() if len(p) > 1]
+    assert not any(p in text for p in pieces), text
+    assert "cam.local:554/live: 401 Unauthorized" in text
+
+
+@pytest.mark.parametrize("key", ["password", "PASS", "pwd", "token", "key", "api_key"])
+def test_secret_query_parameters_are_masked(key):
+    url = f"rtsp://cam.local/live?channel=1&{key}=hunter2&subtype=0"
+    assert mask_url(url) == f"rtsp://cam.local/live?channel=1&{key}=***&subtype=0"
+    assert has_secret(url)
+    assert "hunter2" not in redact(f"opening {url} failed")
+
+
+def test_urls_without_secrets_are_unchanged():
+    for url in ("rtsp://cam.local:8554/live?channel=1", "/videos/replay.mp4", "rtsp://[::1]:8554/x"):
+        assert mask_url(url) == url and not has_secret(url)
+    assert redact("timeout at 12:30 after 3 tries; see http://host:80/x") == "timeout at 12:30 after 3 tries; see http://host:80/x"
