@@ -56,6 +56,7 @@ if TYPE_CHECKING:
     from edgeagent.retrieval.retriever import Retriever, ViewCache
     from edgeagent.sdnotify import Notifier
     from edgeagent.store import Store
+    from edgeagent.store.lock import InstanceLock
     from edgeagent.survey.bundle import ReferenceBundle
 
 __all__ = ["Agent", "AgentMetrics", "FrameReader", "RestartLimit", "LockedSource", "STOP_TIMEOUT_S", "HEARTBEAT_S"]
@@ -223,6 +224,7 @@ class Agent:
         self._stopped = False
         # Every key exists from the start: job threads only assign, stop() iterates.
         self._in_tick: dict[str, bool] = dict.fromkeys(self._cams, False)
+        self._instance_lock: InstanceLock | None = None
         self._started_mono = time.monotonic()
         self.config_hash = _config_hash(cfg)
 
@@ -239,6 +241,10 @@ class Agent:
             db.parent.mkdir(parents=True, exist_ok=True)
         except OSError as exc:
             raise ConfigError(f"{cfg.source or 'config'}: storage: cannot create {db.parent}: {exc}") from None
+        # One daemon per database, checked before anything slow is loaded (StoreError naming the PID).
+        from edgeagent.store.lock import InstanceLock
+
+        self._instance_lock = InstanceLock(db).acquire()
         if self._notifier is None:
             from edgeagent.sdnotify import Notifier
 
@@ -424,6 +430,8 @@ class Agent:
                 log.warning("final heartbeat not saved: %s", exc)
             with contextlib.suppress(Exception):
                 self.store.close()
+        if self._instance_lock is not None:
+            self._instance_lock.release()
         log.info("stopped")
 
     def _jobs_running(self) -> bool:

@@ -1,0 +1,77 @@
+"""One daemon per database: an exclusive ``flock`` on ``<database>.lock``, held for the process's life.
+
+Two writers on one database (a manual ``edgeagent run`` beside the service) would stream the same
+cameras twice and interleave their heartbeats. The lock is advisory and tied to the open file: the
+kernel drops it when the process dies in any way (kill -9 included), so a stale lock file never blocks
+a restart. Readers (``status``, ``dashboard``, ``export``) never take it.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import fcntl
+import os
+from pathlib import Path
+
+from edgeagent.errors import StoreError
+
+__all__ = ["InstanceLock", "lock_path"]
+
+
+def lock_path(database: str | os.PathLike[str]) -> Path:
+    """The lock file beside ``database``."""
+    db = Path(database)
+    return db.with_name(db.name + ".lock")
+
+
+class InstanceLock:
+    """``InstanceLock(db).acquire()`` or raise :class:`StoreError` naming the PID that holds it."""
+
+    def __init__(self, database: str | os.PathLike[str]):
+        self.database = Path(database)
+        self.path = lock_path(database)
+        self._fd: int | None = None
+
+    def acquire(self) -> InstanceLock:
+        try:
+            fd = os.open(self.path, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC, 0o644)
+        except OSError as exc:
+            raise StoreError(f"{self.path}: cannot create the database lock file: {exc.strerror}") from None
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            holder = _read_pid(fd)
+            os.close(fd)
+            who = f"pid {holder}" if holder else "another process"
+            raise StoreError(
+                f"{self.database}: another edgeagent daemon ({who}) is running on this database "
+                f"(lock {self.path}); stop it first (systemctl stop edgeagent) or give this one its own storage.database"
+            ) from None
+        os.ftruncate(fd, 0)
+        os.write(fd, f"{os.getpid()}\n".encode())
+        self._fd = fd
+        return self
+
+    def release(self) -> None:
+        if self._fd is not None:
+            with contextlib.suppress(OSError):
+                os.close(self._fd)  # closing drops the flock; the file stays (removing it would race)
+            self._fd = None
+
+    @property
+    def held(self) -> bool:
+        return self._fd is not None
+
+    def __enter__(self) -> InstanceLock:
+        return self.acquire()
+
+    def __exit__(self, *exc: object) -> None:
+        self.release()
+
+
+def _read_pid(fd: int) -> int | None:
+    try:
+        text = os.pread(fd, 32, 0).decode("ascii", "replace").strip()
+        return int(text) if text.isdigit() else None
+    except OSError:
+        return None
