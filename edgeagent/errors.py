@@ -13,6 +13,7 @@ __all__ = [
     "BadInputError",
     "ConfigError",
     "SurveyError",
+    "BundleError",
     "ModelError",
     "StreamError",
     "RetrievalError",
@@ -51,6 +52,12 @@ class ConfigError(BadInputError):
 
 class SurveyError(EdgeAgentError):
     """Building, importing or loading a reference bundle failed."""
+
+
+class BundleError(SurveyError):
+    """A reference bundle is missing, corrupt or not one (bad input: exit 2), naming the file."""
+
+    exit_code = 2
 
 
 class ModelError(BadInputError):
