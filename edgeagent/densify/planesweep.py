@@ -1,0 +1,204 @@
+"""Plane-sweep multi-view stereo for one registered view (pure: numpy and OpenCV in, arrays out).
+
+For each of ``n_planes`` fronto-parallel planes of the reference camera, sampled uniformly in inverse
+depth over ``[depth_min, depth_max]``, every source image is warped onto the reference by the plane's
+homography ``H = K_s (R + t n^T / d) K_r^-1`` and compared with the reference by zero-mean normalised
+cross-correlation (NCC) over a square window. The score of a plane is the mean of the best ``best_k``
+source NCCs (COLMAP's and Gallup et al.'s occlusion-robust aggregation): a source that sees something
+else there (occluded, or a survey image from before the site changed) simply drops out instead of
+voting. The winning plane is refined to sub-plane precision by a parabola through its neighbours.
+
+A pixel keeps a depth only when it is
+
+- textured (the reference window's grey-level std above ``min_texture``),
+- photo-consistent in at least ``min_sources`` sources (NCC at the winning depth >= ``min_ncc``), and
+- geometrically consistent between them: each supporting source's own best plane lies within
+  ``consistency_planes`` planes of the winner (so two sources agree on the depth, not just on a score),
+- and supported by a live view wherever one sees the pixel: survey images show the site as it was, so
+  where a live view disagrees with them the site has changed and they are not evidence.
+
+Everything else is NaN. Units: metres (depth is the z-depth in the reference camera), pixels in the
+COLMAP convention (the centre of the top-left pixel is (0.5, 0.5)).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+__all__ = ["View", "SweepParams", "DepthMap", "plane_sweep", "to_grey"]
+
+
+@dataclass(frozen=True)
+class View:
+    """An image with its calibration and pose.
+
+    ``image``: (H, W) float32 grey in [0, 1] (see :func:`to_grey`); ``K``: 3x3 at this image's size,
+    COLMAP pixel convention; ``R``, ``t``: camera from site frame (``x_cam = R @ x + t``, metres);
+    ``live``: a frame from a camera now (True) or a survey image from the past (False); ``name``.
+    """
+
+    image: np.ndarray
+    K: np.ndarray
+    R: np.ndarray
+    t: np.ndarray
+    live: bool = True
+    name: str = ""
+
+    @property
+    def centre(self) -> np.ndarray:
+        """Camera centre in the site frame (m)."""
+        return -self.R.T @ self.t
+
+    @property
+    def size(self) -> tuple[int, int]:
+        """(width, height) in pixels."""
+        return int(self.image.shape[1]), int(self.image.shape[0])
+
+
+@dataclass(frozen=True)
+class SweepParams:
+    """Plane-sweep settings (see the module docstring)."""
+
+    n_planes: int = 96
+    window: int = 7
+    best_k: int = 2
+    min_sources: int = 2
+    min_ncc: float = 0.6
+    min_texture: float = 0.01
+    consistency_planes: float = 1.5
+
+
+@dataclass(frozen=True)
+class DepthMap:
+    """``depth`` (H, W) float32 metres, NaN where no depth was kept; ``score`` the aggregated NCC there;
+    ``support`` the number of sources that agree; ``planes`` the inverse-depth samples used."""
+
+    depth: np.ndarray
+    score: np.ndarray
+    support: np.ndarray
+    planes: np.ndarray
+
+    @property
+    def valid(self) -> np.ndarray:
+        return np.isfinite(self.depth)
+
+
+def to_grey(rgb: np.ndarray) -> np.ndarray:
+    """(H, W, 3) uint8 RGB or (H, W) uint8 -> (H, W) float32 grey in [0, 1]."""
+    if rgb.ndim == 3:
+        rgb = cv2.cvtColor(np.ascontiguousarray(rgb), cv2.COLOR_RGB2GRAY)
+    return rgb.astype(np.float32) / 255.0
+
+
+def _cv_K(K: np.ndarray) -> np.ndarray:
+    """COLMAP pixel convention (centre of the top-left pixel at 0.5) -> OpenCV's (at 0)."""
+    k = np.array(K, dtype=np.float64)
+    k[0, 2] -= 0.5
+    k[1, 2] -= 0.5
+    return k
+
+
+def _box(img: np.ndarray, w: int) -> np.ndarray:
+    return cv2.boxFilter(img, cv2.CV_32F, (w, w), normalize=True, borderType=cv2.BORDER_REFLECT)
+
+
+def plane_sweep(ref: View, sources: Sequence[View], depth_min: float, depth_max: float,
+                params: SweepParams = SweepParams()) -> DepthMap:
+    """Depth map of ``ref`` from ``sources`` between ``depth_min`` and ``depth_max`` metres."""
+    if not 0 < depth_min < depth_max or not np.isfinite(depth_max):
+        raise ValueError(f"depth range must satisfy 0 < min < max < inf, got [{depth_min}, {depth_max}]")
+    h, w = ref.image.shape
+    n = params.n_planes
+    nan = np.full((h, w), np.nan, np.float32)
+    inv = np.linspace(1.0 / depth_min, 1.0 / depth_max, n)  # near to far
+    if len(sources) < params.min_sources:
+        return DepthMap(nan, nan.copy(), np.zeros((h, w), np.int8), inv)
+
+    win = params.window
+    r_img = ref.image.astype(np.float32)
+    r_mean = _box(r_img, win)
+    r_var = np.maximum(_box(r_img * r_img, win) - r_mean * r_mean, 0.0)
+    textured = np.sqrt(r_var) >= params.min_texture
+    r_std = np.sqrt(r_var) + 1e-6
+
+    k_ref_inv = np.linalg.inv(_cv_K(ref.K))
+    n_vec = np.array([0.0, 0.0, 1.0])
+    rel = []
+    for s in sources:
+        r_rel = s.R @ ref.R.T
+        t_rel = s.t - r_rel @ ref.t
+        rel.append((_cv_K(s.K), r_rel, t_rel, s.image.astype(np.float32)))
+
+    ones_src = [np.ones(src.image.shape, np.float32) for src in sources]
+    n_src = len(sources)
+    k = min(params.best_k, n_src)
+    best = np.full((h, w), -np.inf, np.float32)
+    best_idx = np.full((h, w), -1, np.int32)
+    best_prev = np.full((h, w), np.nan, np.float32)  # aggregated score one plane nearer than the best
+    best_next = np.full((h, w), np.nan, np.float32)  # one plane farther
+    best_src = np.full((n_src, h, w), np.nan, np.float32)  # each source's NCC at the best plane
+    own_val = np.full((n_src, h, w), -np.inf, np.float32)  # each source's own best NCC ...
+    own_idx = np.full((n_src, h, w), -1, np.int32)  # ... and its plane
+    prev_score = np.full((h, w), np.nan, np.float32)
+    nccs = np.empty((n_src, h, w), np.float32)
+
+    for i, inv_d in enumerate(inv):
+        d = 1.0 / inv_d
+        for j, (k_s, r_rel, t_rel, s_img) in enumerate(rel):
+            H = k_s @ (r_rel + np.outer(t_rel, n_vec) / d) @ k_ref_inv
+            flags = cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP
+            warped = cv2.warpPerspective(s_img, H, (w, h), flags=flags, borderMode=cv2.BORDER_CONSTANT, borderValue=0.0)
+            # Where the window leaves the source image (box filters are running sums: no NaN tricks).
+            inside = cv2.warpPerspective(ones_src[j], H, (w, h), flags=cv2.INTER_NEAREST | cv2.WARP_INVERSE_MAP,
+                                         borderMode=cv2.BORDER_CONSTANT, borderValue=0.0)
+            s_mean = _box(warped, win)
+            s_var = _box(warped * warped, win) - s_mean * s_mean
+            cross = _box(warped * r_img, win) - s_mean * r_mean
+            ncc = cross / (r_std * (np.sqrt(np.maximum(s_var, 0.0)) + 1e-6))
+            ncc[_box(inside, win) < 0.999] = -1.0
+            nccs[j] = ncc
+            better = ncc > own_val[j]
+            own_val[j][better] = ncc[better]
+            own_idx[j][better] = i
+        if k == 1:
+            score = nccs.max(axis=0)
+        else:
+            top = np.partition(nccs, n_src - k, axis=0)[n_src - k:]
+            score = top.mean(axis=0)
+        # The plane just after the current best is the best's "next" neighbour.
+        just_after = best_idx == i - 1
+        best_next[just_after] = score[just_after]
+        improved = score > best
+        best[improved] = score[improved]
+        best_idx[improved] = i
+        best_prev[improved] = prev_score[improved]
+        best_next[improved] = np.nan
+        best_src[:, improved] = nccs[:, improved]
+        prev_score = score
+
+    # Sub-plane refinement: a parabola through (prev, best, next) in plane-index space.
+    denom = best_prev - 2.0 * best + best_next
+    with np.errstate(invalid="ignore", divide="ignore"):
+        offset = np.where(np.isfinite(denom) & (denom < 0), 0.5 * (best_prev - best_next) / denom, 0.0)
+    offset = np.clip(np.nan_to_num(offset), -0.5, 0.5)
+    index = best_idx + offset
+    step = inv[1] - inv[0] if n > 1 else 0.0
+    inv_depth = inv[0] + index * step
+
+    supporters = (best_src >= params.min_ncc) & (np.abs(own_idx - best_idx[None]) <= params.consistency_planes)
+    support = supporters.sum(axis=0).astype(np.int8)
+    keep = textured & (support >= params.min_sources) & (best_idx > 0) & (best_idx < n - 1)
+    # Live views win: where a view of the site as it is now covers the pixel, a depth that no live view
+    # supports rests on survey images alone, which may show what has since gone.
+    live = np.array([s.live for s in sources], bool)
+    if live.any():
+        live_covers = (best_src[live] > -1.0).any(axis=0)
+        live_supports = supporters[live].any(axis=0)
+        keep &= ~live_covers | live_supports
+    depth = np.where(keep, 1.0 / np.maximum(inv_depth, 1e-12), np.nan).astype(np.float32)
+    score = np.where(keep, best, np.nan).astype(np.float32)
+    return DepthMap(depth, score, np.where(keep, support, 0).astype(np.int8), inv)
