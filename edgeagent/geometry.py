@@ -1,10 +1,13 @@
-"""Pure geometry: similarity and rigid fits, transforms, angles.
+"""Pure geometry: similarity and rigid fits, transforms, angles, pose deviations.
 
 numpy in, numpy out, no I/O. A Sim3 is a 4x4 matrix ``[[s R, t], [0, 1]]`` mapping source points to
 target points (``y = s R x + t``). Rotations are 3x3, right-handed.
 """
 
 from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -18,7 +21,13 @@ __all__ = [
     "rotation_angle_deg",
     "rotation_from_axis_angle",
     "yaw_pitch_roll_deg",
+    "crane_azimuth",
+    "to_crane_reference",
+    "PoseDeviation",
+    "pose_deviation",
 ]
+
+_Z = np.array([0.0, 0.0, 1.0])
 
 
 def umeyama(src: np.ndarray, dst: np.ndarray, with_scale: bool = True) -> np.ndarray:
@@ -124,3 +133,62 @@ def yaw_pitch_roll_deg(world_from_camera_rot: np.ndarray) -> tuple[float, float,
     level /= norm
     roll = float(np.degrees(np.arctan2(np.dot(np.cross(level, right), fwd), np.dot(level, right))))
     return yaw, pitch, roll
+
+
+def crane_azimuth(centre: np.ndarray, mast_xy: Sequence[float]) -> float:
+    """Slew angle (radians, counter-clockwise from +x) of a camera centre around the mast axis."""
+    d = np.asarray(centre, dtype=np.float64)[:2] - np.asarray(mast_xy, dtype=np.float64)
+    return float(np.arctan2(d[1], d[0]))
+
+
+def to_crane_reference(centre: np.ndarray, rotation: np.ndarray, mast_xy: Sequence[float]) -> tuple[np.ndarray, np.ndarray]:
+    """Undo the slew: rotate a crane camera's pose about the mast axis back to azimuth 0.
+
+    Two poses that differ only by slewing the jib map to the same reference pose.
+    """
+    mast = np.array([mast_xy[0], mast_xy[1], 0.0])
+    unslew = rotation_from_axis_angle(_Z, -crane_azimuth(centre, mast_xy))
+    c = unslew @ (np.asarray(centre, dtype=np.float64) - mast) + mast
+    return c, unslew @ np.asarray(rotation, dtype=np.float64)
+
+
+@dataclass(frozen=True)
+class PoseDeviation:
+    """How far a pose is from the camera's baseline: ``distance_m`` (site frame) and ``angle_deg``
+    (None when rotation does not count: ptz and crane). For cranes, ``distance_m`` is the distance from the
+    slewing circle (``radial_m`` off the radius, ``height_m`` off the baseline height)."""
+
+    distance_m: float
+    angle_deg: float | None
+    radial_m: float | None = None
+    height_m: float | None = None
+
+
+def pose_deviation(
+    mount: str,
+    centre: np.ndarray,
+    rotation: np.ndarray,
+    base_centre: np.ndarray,
+    base_rotation: np.ndarray,
+    mast_xy: Sequence[float] = (),
+    jib_radius_m: float = 0.0,
+) -> PoseDeviation:
+    """Deviation of a camera pose from its baseline, by mount kind.
+
+    - ``fixed``: centre distance and rotation angle between the two poses;
+    - ``ptz``: centre distance only (pan/tilt is a view change, not drift);
+    - ``crane``: only leaving the slewing circle counts (DESIGN.md §7): the distance from the circle of
+      radius ``jib_radius_m`` around ``mast_xy`` at the baseline height. Orientation does not count:
+      the slew turns the camera, and crane cameras usually pan and tilt on their own heads as well
+      (the baseline for a crane is stored at azimuth 0, see :func:`to_crane_reference`).
+    """
+    c = np.asarray(centre, dtype=np.float64)
+    if mount == "crane":
+        radius = float(np.linalg.norm(c[:2] - np.asarray(mast_xy, dtype=np.float64)))
+        radial = radius - float(jib_radius_m)
+        height = float(c[2] - base_centre[2])
+        return PoseDeviation(float(np.hypot(radial, height)), None, radial, height)
+    distance = float(np.linalg.norm(c - np.asarray(base_centre, dtype=np.float64)))
+    if mount == "ptz":
+        return PoseDeviation(distance, None)
+    return PoseDeviation(distance, rotation_angle_deg(base_rotation, rotation))
