@@ -357,7 +357,7 @@ def export_site_cloud(
     survey's sparse cloud. Raises :class:`StoreError` when the database is missing, :class:`ExportError`
     when there is nothing to export or the file cannot be written.
     """
-    from edgeagent.store.read import StoreReader
+    from edgeagent.store.reader import StoreReader
 
     out = Path(out)
     fmt = _format_for(out, fmt)

@@ -1,17 +1,44 @@
-"""SQLite store: schema, migrations, cloud blobs, retention (DESIGN.md §6).
+"""SQLite store (DESIGN.md §6): store imports only the foundation (errors, redact, geometry, config, jsonio);
+used by monitor, export, tui, agent, bench.
 
-``from edgeagent.store import Store`` is the entry point; see :mod:`edgeagent.store.db`.
+- :mod:`~edgeagent.store.records`: the frozen dataclasses, one per kind of row;
+- :mod:`~edgeagent.store.db`: :class:`Store`, the one writer (the daemon), every write in a transaction;
+- :mod:`~edgeagent.store.reader`: the one read API (:class:`ReadAPI`, shared by the writer) and
+  :class:`StoreReader`, the read-only connection of the dashboard, ``status``, ``export`` and ``history``;
+- :mod:`~edgeagent.store.schema`: the versioned migrations; :mod:`~edgeagent.store.blobs`: the cloud BLOB
+  codec; :mod:`~edgeagent.store.retention`: what retention deletes, as pure functions.
 """
 
-from edgeagent.store.db import (
+from edgeagent.store.db import Store
+from edgeagent.store.reader import StoreReader, acknowledge_alarm, crane_geometry_from_config
+from edgeagent.store.records import (
+    AgentInfo,
     Alarm,
     Baseline,
+    Camera,
     CameraRow,
     CameraState,
     Cloud,
+    RegistrationPoint,
     RegistrationRow,
     RetentionReport,
-    Store,
+    Snapshot,
 )
 
-__all__ = ["Store", "Alarm", "Baseline", "CameraRow", "CameraState", "Cloud", "RegistrationRow", "RetentionReport"]
+__all__ = [
+    "Store",
+    "StoreReader",
+    "acknowledge_alarm",
+    "crane_geometry_from_config",
+    "AgentInfo",
+    "Alarm",
+    "Baseline",
+    "Camera",
+    "CameraRow",
+    "CameraState",
+    "Cloud",
+    "RegistrationPoint",
+    "RegistrationRow",
+    "RetentionReport",
+    "Snapshot",
+]

@@ -1,24 +1,24 @@
-"""The one store module: every database write of edgeagent goes through :class:`Store` (DESIGN.md §6).
+"""The writer: every database write of edgeagent goes through :class:`Store` (DESIGN.md §6).
 
 One writer (the daemon) and any number of readers (dashboard, ``status``, ``export``) share one SQLite
 file in WAL mode: readers see a consistent snapshot and never block the writer. Each write is one
 transaction (``BEGIN IMMEDIATE`` … ``COMMIT``), so a crash (even ``kill -9``) leaves either all of it or
 none of it: in particular a cloud BLOB is written in the same transaction as its registration row.
 
-Times are UNIX seconds (UTC, float); coordinates in the site frame (metres, z up).
+Its reads are the one read API (:class:`edgeagent.store.reader.ReadAPI`) on its own connection; its
+records are in :mod:`edgeagent.store.records`. Times are UNIX seconds (UTC, float); coordinates in the
+site frame (metres, z up).
 """
 
 from __future__ import annotations
 
 import contextlib
-import json
 import math
 import os
 import sqlite3
 import threading
 import time as _time
 from collections.abc import Iterator, Sequence
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 from urllib.parse import quote
@@ -26,22 +26,16 @@ from urllib.parse import quote
 import numpy as np
 
 from edgeagent.errors import StoreError
+from edgeagent.geometry import sim3_parts, yaw_pitch_roll_deg
+from edgeagent.jsonio import dumps
 from edgeagent.redact import mask_url, redact
 from edgeagent.store import retention as _retention
-from edgeagent.store.blobs import decode_cloud, encode_cloud
+from edgeagent.store.blobs import encode_cloud
+from edgeagent.store.reader import ReadAPI, connect_readonly
+from edgeagent.store.records import RetentionReport
 from edgeagent.store.schema import MIGRATIONS, SCHEMA_VERSION
 
-__all__ = [
-    "Store",
-    "Alarm",
-    "Baseline",
-    "CameraRow",
-    "CameraState",
-    "Cloud",
-    "RegistrationRow",
-    "RetentionReport",
-    "SEVERITIES",
-]
+__all__ = ["Store", "SEVERITIES"]
 
 SEVERITIES = ("info", "warning", "critical")
 CAMERA_STATES = ("live", "reconnecting", "down", "disabled")
@@ -60,166 +54,6 @@ _STATE_FIELDS = (
 )
 
 _BUSY_TIMEOUT_MS = 10_000
-
-
-# --------------------------------------------------------------------------------------------- records
-
-
-@dataclass(frozen=True)
-class CameraRow:
-    """A row of ``cameras``: the URL is stored with its password masked."""
-
-    name: str
-    url_masked: str
-    mount: str
-    enabled: bool
-
-
-@dataclass(frozen=True)
-class CameraState:
-    """A row of ``camera_state`` (the capture heartbeat); times UNIX seconds."""
-
-    camera: str
-    state: str
-    last_frame_time: float | None
-    fps: float | None
-    frames: int
-    rejected_frames: int
-    reconnects: int
-    reconnects_1h: int
-    stalls_1h: int
-    quality: str | None
-    last_error: str | None
-    updated: float
-
-
-@dataclass(frozen=True)
-class RegistrationRow:
-    """A row of ``registrations`` with its JSON columns decoded.
-
-    ``world_from_camera`` is the 4x4 camera -> site transform (None unless ok); ``centre`` the camera
-    centre in the site frame (m); ``yaw/pitch/roll_deg`` as :func:`edgeagent.geometry.yaw_pitch_roll_deg`.
-    ``has_cloud`` says whether its cloud is still stored (retention keeps the newest N per camera).
-    """
-
-    id: int
-    time: float
-    camera: str
-    survey_image: str | None
-    method: str
-    simulated: bool
-    status: str
-    reason: str | None
-    n_matches: int | None
-    n_pairs: int | None
-    n_inliers: int | None
-    inlier_ratio: float | None
-    inlier_rmse_m: float | None
-    scale: float | None
-    scale_spread: float | None
-    world_from_camera: np.ndarray | None
-    centre: np.ndarray | None
-    yaw_deg: float | None
-    pitch_deg: float | None
-    roll_deg: float | None
-    timings_ms: dict[str, float]
-    extras: dict[str, Any]
-    has_cloud: bool
-
-    @property
-    def ok(self) -> bool:
-        return self.status == "ok"
-
-
-@dataclass(frozen=True)
-class Cloud:
-    """A stored cloud: site-frame xyz float32 (N,3) metres, rgb uint8 (N,3)."""
-
-    registration_id: int
-    camera: str
-    time: float
-    xyz: np.ndarray
-    rgb: np.ndarray
-
-    @property
-    def point_count(self) -> int:
-        return len(self.xyz)
-
-
-@dataclass(frozen=True)
-class Alarm:
-    """A row of ``alarms``; ``camera`` is None for agent-wide alarms (``store_failing``)."""
-
-    id: int
-    camera: str | None
-    kind: str
-    severity: str
-    raised: float
-    cleared: float | None
-    message: str
-    acknowledged: float | None
-
-    @property
-    def active(self) -> bool:
-        return self.cleared is None
-
-
-@dataclass(frozen=True)
-class Baseline:
-    """A camera's reference pose for ``pose_drift``: centre (3,) site frame (m), rotation camera -> site."""
-
-    camera: str
-    time: float
-    centre: np.ndarray
-    rotation: np.ndarray
-    n_registrations: int
-
-
-@dataclass(frozen=True)
-class RetentionReport:
-    """What :meth:`Store.apply_retention` deleted (ids), and the cut-off time it used."""
-
-    cutoff: float
-    cloud_ids: tuple[int, ...]
-    registration_ids: tuple[int, ...]
-    alarm_ids: tuple[int, ...]
-
-    def as_dict(self) -> dict[str, Any]:
-        return {
-            "cutoff": self.cutoff,
-            "clouds": len(self.cloud_ids),
-            "registrations": len(self.registration_ids),
-            "alarms": len(self.alarm_ids),
-        }
-
-
-# --------------------------------------------------------------------------------------------- helpers
-
-
-def _json_default(value: Any) -> Any:
-    if isinstance(value, np.ndarray):
-        return value.tolist()
-    if isinstance(value, np.generic):
-        return value.item()
-    if isinstance(value, Path):
-        return str(value)
-    raise TypeError(f"cannot store {type(value).__name__} as JSON")
-
-
-def _finite(value: Any) -> Any:
-    """Replace NaN/inf (not valid JSON) by None, recursively."""
-    if isinstance(value, float):
-        return value if math.isfinite(value) else None
-    if isinstance(value, dict):
-        return {str(k): _finite(v) for k, v in value.items()}
-    if isinstance(value, list | tuple):
-        return [_finite(v) for v in value]
-    return value
-
-
-def _dumps(value: Any) -> str:
-    # Round-trip through the default hook first so numpy values become floats we can sanitise.
-    return json.dumps(_finite(json.loads(json.dumps(value, default=_json_default))), allow_nan=False)
 
 
 def _opt_float(value: Any) -> float | None:
@@ -280,8 +114,6 @@ def _camera_pose(result: Any) -> tuple[np.ndarray | None, np.ndarray | None]:
     rotation = result.camera_rotation
     m = result.world_from_camera
     if m is not None and (centre is None or rotation is None):
-        from edgeagent.geometry import sim3_parts
-
         _, r, t = sim3_parts(np.asarray(m, dtype=np.float64))
         centre = t if centre is None else centre
         rotation = r if rotation is None else rotation
@@ -293,11 +125,12 @@ def _camera_pose(result: Any) -> tuple[np.ndarray | None, np.ndarray | None]:
 # --------------------------------------------------------------------------------------------- store
 
 
-class Store:
+class Store(ReadAPI):
     """The edgeagent database: open with :meth:`Store.open`, close with :meth:`close` (or ``with``).
 
     Thread-safe: one connection guarded by a lock, so the agent's jobs can share one writer.
-    Every write raises :class:`~edgeagent.errors.StoreError` naming the file and what to do.
+    Every write raises :class:`~edgeagent.errors.StoreError` naming the file and what to do. The reads
+    (``cameras``, ``registrations``, ``alarms``, ``baselines``, ...) are :class:`ReadAPI`'s.
     """
 
     def __init__(self, conn: sqlite3.Connection, path: Path, readonly: bool):
@@ -306,6 +139,10 @@ class Store:
         self.readonly = readonly
         self._lock = threading.RLock()
         self._busy_timeout_ms = _BUSY_TIMEOUT_MS
+        self._query_conn: sqlite3.Connection | None = None
+
+    def _error(self, exc: sqlite3.Error, doing: str) -> StoreError:
+        return _explain(exc, self.path, doing, self._busy_timeout_ms)
 
     # ------------------------------------------------------------------ open / close
 
@@ -394,6 +231,9 @@ class Store:
     def close(self) -> None:
         """Close the connection (a writer checkpoints the WAL first, without waiting for readers)."""
         with self._lock:
+            if self._query_conn is not None:
+                self._query_conn.close()
+                self._query_conn = None
             if not self.readonly:
                 with contextlib.suppress(sqlite3.Error):
                     self._conn.execute("PRAGMA wal_checkpoint(PASSIVE)")
@@ -432,25 +272,8 @@ class Store:
     def snapshot(self) -> Iterator[Store]:
         """Group reads in one read transaction: every read inside the block sees the same committed state,
         however many transactions the writer commits meanwhile (WAL). Reads only: no writes inside."""
-        with self._lock:
-            try:
-                self._conn.execute("BEGIN DEFERRED")
-            except sqlite3.Error as exc:
-                raise _explain(exc, self.path, "starting a read snapshot") from None
-            try:
-                yield self
-            finally:
-                with contextlib.suppress(sqlite3.Error):
-                    self._conn.execute("COMMIT")
-
-    def _read(self, sql: str, params: Sequence[Any] = ()) -> list[dict[str, Any]]:
-        with self._lock:
-            try:
-                cur = self._conn.execute(sql, params)
-                cols = [d[0] for d in cur.description]
-                return [dict(zip(cols, row, strict=True)) for row in cur.fetchall()]
-            except sqlite3.Error as exc:
-                raise _explain(exc, self.path, "reading") from None
+        with self._read_transaction():
+            yield self
 
     def schema_version(self) -> int:
         """The highest migration applied (0 for an empty database)."""
@@ -530,16 +353,6 @@ class Store:
             last_error=stats.last_error or None,
         )
 
-    def cameras(self) -> list[CameraRow]:
-        """Every camera, by name."""
-        rows = self._read("SELECT name, url_masked, mount, enabled FROM cameras ORDER BY name")
-        return [CameraRow(r["name"], r["url_masked"], r["mount"], bool(r["enabled"])) for r in rows]
-
-    def camera_states(self) -> dict[str, CameraState]:
-        """The stream state of every camera that has reported one, by camera name."""
-        rows = self._read("SELECT * FROM camera_state ORDER BY camera")
-        return {r["camera"]: CameraState(**r) for r in rows}
-
     # ------------------------------------------------------------------ registrations and clouds
 
     def add_registration(self, camera: str, result: Any, time: float | None = None) -> int:
@@ -552,8 +365,6 @@ class Store:
         centre, rotation = _camera_pose(result)
         ypr: tuple[float | None, ...] = (None, None, None)
         if rotation is not None:
-            from edgeagent.geometry import yaw_pitch_roll_deg
-
             ypr = yaw_pitch_roll_deg(rotation)
         m = result.world_from_camera
         row = (
@@ -571,11 +382,11 @@ class Store:
             _opt_float(result.inlier_rmse_m),
             _opt_float(result.scale),
             _opt_float(result.scale_spread),
-            None if m is None else _dumps(np.asarray(m, dtype=np.float64)),
+            None if m is None else dumps(np.asarray(m, dtype=np.float64)),
             *((None, None, None) if centre is None else (float(v) for v in centre)),
             *(None if v is None else float(v) for v in ypr),
-            _dumps(result.timings_ms or {}),
-            redact(_dumps(result.extras or {})),
+            dumps(result.timings_ms or {}),
+            redact(dumps(result.extras or {})),
         )
         xyz = np.asarray(result.cloud_xyz).reshape(-1, 3)
         with_cloud = result.ok and len(xyz) > 0
@@ -600,97 +411,6 @@ class Store:
                 )
         return rid
 
-    _REG_SELECT = (
-        "SELECT r.*, EXISTS (SELECT 1 FROM clouds c WHERE c.registration_id = r.id) AS has_cloud "
-        "FROM registrations r"
-    )
-
-    @staticmethod
-    def _registration(r: dict[str, Any]) -> RegistrationRow:
-        m = r["world_from_camera"]
-        centre = None if r["centre_x"] is None else np.array([r["centre_x"], r["centre_y"], r["centre_z"]])
-        return RegistrationRow(
-            id=r["id"],
-            time=r["time"],
-            camera=r["camera"],
-            survey_image=r["survey_image"],
-            method=r["method"],
-            simulated=bool(r["simulated"]),
-            status=r["status"],
-            reason=r["reason"],
-            n_matches=r["n_matches"],
-            n_pairs=r["n_pairs"],
-            n_inliers=r["n_inliers"],
-            inlier_ratio=r["inlier_ratio"],
-            inlier_rmse_m=r["inlier_rmse_m"],
-            scale=r["scale"],
-            scale_spread=r["scale_spread"],
-            world_from_camera=None if m is None else np.array(json.loads(m), dtype=np.float64),
-            centre=centre,
-            yaw_deg=r["yaw_deg"],
-            pitch_deg=r["pitch_deg"],
-            roll_deg=r["roll_deg"],
-            timings_ms=json.loads(r["timings_ms"] or "{}"),
-            extras=json.loads(r["extras"] or "{}"),
-            has_cloud=bool(r["has_cloud"]),
-        )
-
-    def recent_registrations(self, camera: str | None = None, n: int = 50, *, since: float | None = None) -> list[RegistrationRow]:
-        """The newest ``n`` registrations (of ``camera``, or of all cameras), newest first."""
-        where, params = [], []
-        if camera is not None:
-            where.append("r.camera = ?")
-            params.append(camera)
-        if since is not None:
-            where.append("r.time >= ?")
-            params.append(float(since))
-        sql = self._REG_SELECT + (" WHERE " + " AND ".join(where) if where else "") + " ORDER BY r.time DESC, r.id DESC LIMIT ?"
-        return [self._registration(r) for r in self._read(sql, [*params, int(n)])]
-
-    def registration(self, registration_id: int) -> RegistrationRow | None:
-        """One registration by id, or None."""
-        rows = self._read(self._REG_SELECT + " WHERE r.id = ?", [int(registration_id)])
-        return self._registration(rows[0]) if rows else None
-
-    def cloud(self, registration_id: int) -> Cloud | None:
-        """The cloud of a registration, or None if it has none (not ok, or removed by retention)."""
-        rows = self._read("SELECT registration_id, camera, time, point_count, data FROM clouds WHERE registration_id = ?", [int(registration_id)])
-        if not rows:
-            return None
-        return self._cloud(rows[0])
-
-    def _cloud(self, r: dict[str, Any]) -> Cloud:
-        try:
-            xyz, rgb = decode_cloud(r["data"], r["point_count"])
-        except ValueError as exc:
-            raise StoreError(f"{self.path}: cloud of registration {r['registration_id']}: {exc}") from None
-        return Cloud(r["registration_id"], r["camera"], r["time"], xyz, rgb)
-
-    def latest_cloud(self, camera: str) -> Cloud | None:
-        """The newest stored cloud of ``camera``, or None."""
-        rows = self._read(
-            "SELECT registration_id, camera, time, point_count, data FROM clouds WHERE camera = ? "
-            "ORDER BY time DESC, registration_id DESC LIMIT 1",
-            [camera],
-        )
-        return self._cloud(rows[0]) if rows else None
-
-    def clouds(self, camera: str | None = None, since: float | None = None, until: float | None = None) -> list[Cloud]:
-        """Stored clouds (optionally of one camera, within ``[since, until]`` UNIX s), oldest first."""
-        where, params = [], []
-        if camera is not None:
-            where.append("camera = ?")
-            params.append(camera)
-        if since is not None:
-            where.append("time >= ?")
-            params.append(float(since))
-        if until is not None:
-            where.append("time <= ?")
-            params.append(float(until))
-        sql = "SELECT registration_id, camera, time, point_count, data FROM clouds"
-        sql += (" WHERE " + " AND ".join(where) if where else "") + " ORDER BY time, registration_id"
-        return [self._cloud(r) for r in self._read(sql, params)]
-
     # ------------------------------------------------------------------ agent heartbeat
 
     def beat(self, pid: int, version: str, config_hash: str | None, site_name: str | None, status: str, *, time: float | None = None) -> None:
@@ -705,11 +425,6 @@ class Store:
                 "config_hash = excluded.config_hash, site_name = excluded.site_name, status = excluded.status",
                 (int(pid), version, t, t, config_hash, site_name, redact(status)),
             )
-
-    def agent(self) -> dict[str, Any] | None:
-        """The heartbeat row (pid, version, started, last_beat, config_hash, site_name, status) or None."""
-        rows = self._read("SELECT pid, version, started, last_beat, config_hash, site_name, status FROM agent WHERE id = 1")
-        return rows[0] if rows else None
 
     # ------------------------------------------------------------------ alarms
 
@@ -763,22 +478,6 @@ class Store:
                 return True
             return c.execute("SELECT 1 FROM alarms WHERE id = ?", (int(alarm_id),)).fetchone() is not None
 
-    def active_alarms(self, camera: str | None = None) -> list[Alarm]:
-        """Alarms not cleared yet (of one camera, or all, agent-wide included), newest first."""
-        if camera is None:
-            rows = self._read("SELECT * FROM alarms WHERE cleared IS NULL ORDER BY raised DESC, id DESC")
-        else:
-            rows = self._read("SELECT * FROM alarms WHERE cleared IS NULL AND camera = ? ORDER BY raised DESC, id DESC", [camera])
-        return [Alarm(**r) for r in rows]
-
-    def alarms(self, n: int = 100, *, since: float | None = None) -> list[Alarm]:
-        """The newest ``n`` alarms, active or not, newest first."""
-        if since is None:
-            rows = self._read("SELECT * FROM alarms ORDER BY raised DESC, id DESC LIMIT ?", [int(n)])
-        else:
-            rows = self._read("SELECT * FROM alarms WHERE raised >= ? ORDER BY raised DESC, id DESC LIMIT ?", [float(since), int(n)])
-        return [Alarm(**r) for r in rows]
-
     # ------------------------------------------------------------------ baselines (pose_drift)
 
     def set_baseline(self, camera: str, centre: np.ndarray, rotation: np.ndarray, *, n_registrations: int = 1, time: float | None = None) -> None:
@@ -792,26 +491,13 @@ class Store:
                 "VALUES (?, ?, ?, ?, ?, ?, ?) ON CONFLICT(camera) DO UPDATE SET time = excluded.time, "
                 "centre_x = excluded.centre_x, centre_y = excluded.centre_y, centre_z = excluded.centre_z, "
                 "camera_rotation = excluded.camera_rotation, n_registrations = excluded.n_registrations",
-                (camera, t, *map(float, c3), _dumps(r), int(n_registrations)),
+                (camera, t, *map(float, c3), dumps(r), int(n_registrations)),
             )
 
     def reset_baseline(self, camera: str) -> bool:
         """Forget the camera's baseline (after it was moved on purpose); the next ok registrations set a new one."""
         with self._write(f"resetting the baseline of camera {camera!r}") as c:
             return c.execute("DELETE FROM baselines WHERE camera = ?", (camera,)).rowcount > 0
-
-    def baselines(self) -> dict[str, Baseline]:
-        """Every stored baseline, by camera name."""
-        out = {}
-        for r in self._read("SELECT * FROM baselines"):
-            out[r["camera"]] = Baseline(
-                r["camera"],
-                r["time"],
-                np.array([r["centre_x"], r["centre_y"], r["centre_z"]]),
-                np.array(json.loads(r["camera_rotation"]), dtype=np.float64),
-                r["n_registrations"],
-            )
-        return out
 
     # ------------------------------------------------------------------ retention and maintenance
 
@@ -863,22 +549,37 @@ class Store:
                 raise _explain(exc, self.path, "checkpointing the WAL") from None
         return int(row[0]), int(row[1]), int(row[2])
 
-    def integrity_check(self) -> list[str]:
-        """``PRAGMA integrity_check`` rows: ``["ok"]`` when the file is sound."""
-        return [r["integrity_check"] for r in self._read("PRAGMA integrity_check")]
+    def set_max_page_count(self, pages: int) -> int:
+        """Cap the file at ``pages`` pages on the writer connection; SQLite then fails writes with
+        SQLITE_FULL, as on a full disk (how the fault tests run out of space). Returns the cap in force."""
+        if self.readonly:
+            raise StoreError(f"{self.path}: set_max_page_count: this store was opened read-only")
+        with self._lock:
+            try:
+                return int(self._conn.execute(f"PRAGMA max_page_count = {int(pages)}").fetchone()[0])
+            except sqlite3.Error as exc:
+                raise self._error(exc, "setting max_page_count") from None
 
     def query(self, sql: str, params: Sequence[Any] = ()) -> list[dict[str, Any]]:
-        """Run a SELECT / WITH / PRAGMA statement and return its rows as dicts (status, export, tests).
+        """Rows of one statement as dicts (``status``, ``export``, tests), on a read-only connection.
 
-        Data changes go through the Store methods; the fault tests use ``PRAGMA max_page_count`` here to
-        simulate a full disk on this connection."""
-        if not sql.lstrip().upper().startswith(("SELECT", "WITH", "PRAGMA")):
-            raise StoreError(f"{self.path}: query() runs SELECT statements only; writes go through Store methods")
-        return self._read(sql, params)
+        A writer runs it on a second connection opened ``mode=ro`` with ``PRAGMA query_only``, so no
+        statement can change the file: ``DELETE``, ``WITH ... DELETE`` and ``PRAGMA user_version = 5`` all
+        fail with :class:`StoreError` and leave the data as they were. Data changes go through the Store
+        methods."""
+        with self._lock:
+            con = self._conn if self.readonly else self._query_connection()
+            try:
+                cur = con.execute(sql, params)
+                cols = [d[0] for d in cur.description or ()]
+                return [dict(zip(cols, row, strict=True)) for row in cur.fetchall()]
+            except sqlite3.Error as exc:
+                if "readonly" in str(exc) or "read-only" in str(exc):
+                    raise StoreError(f"{self.path}: query() is read-only ({exc}); writes go through the Store methods") from None
+                raise self._error(exc, "query") from None
 
-    def counts(self) -> dict[str, int]:
-        """Row counts of the main tables."""
-        return {
-            t: int(self._read(f"SELECT count(*) AS n FROM {t}")[0]["n"])
-            for t in ("cameras", "registrations", "clouds", "alarms")
-        }
+    def _query_connection(self) -> sqlite3.Connection:
+        if self._query_conn is None:
+            self._query_conn = connect_readonly(self.path, timeout_s=self._busy_timeout_ms / 1000)
+            self._query_conn.execute("PRAGMA foreign_keys = ON")
+        return self._query_conn

@@ -3,12 +3,12 @@
 Layout: :class:`StatusHeader` (site, agent running or not, version, uptime), :class:`CameraTable`,
 :class:`CameraDetail` for the highlighted camera and :class:`AlarmTable`, then a status line and the
 key help. A ``@work(thread=True, exclusive=True)`` worker polls the database about once a second through
-:class:`edgeagent.store.read.StoreReader` (one read transaction per poll) and posts a message; a lock
+:class:`edgeagent.store.reader.StoreReader` (one read transaction per poll) and posts a message; a lock
 makes a slow poll skip the next tick instead of overlapping it.
 
 The database is opened read-only, with one exception: ``a`` acknowledges the highlighted alarm through a
 separate, short-lived writer connection that sets ``alarms.acknowledged`` only
-(:func:`edgeagent.store.read.acknowledge_alarm`). ``e`` writes the site cloud with the same function as
+(:func:`edgeagent.store.reader.acknowledge_alarm`). ``e`` writes the site cloud with the same function as
 ``edgeagent export``; that import is deferred until the key is pressed.
 
 Styles live in ``dashboard.tcss``. Times come from an injectable ``clock`` so that tests and snapshots
@@ -34,7 +34,8 @@ from textual.worker import Worker, WorkerState
 
 from edgeagent.errors import EdgeAgentError
 from edgeagent.redact import redact
-from edgeagent.store.read import Snapshot, StoreReader, acknowledge_alarm, crane_geometry_from_config
+from edgeagent.store.reader import StoreReader, acknowledge_alarm, crane_geometry_from_config
+from edgeagent.store.records import Snapshot
 from edgeagent.tui.components import AlarmTable, CameraDetail, CameraTable, StatusHeader
 
 __all__ = ["DashboardApp", "run_dashboard"]

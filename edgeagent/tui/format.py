@@ -5,7 +5,7 @@ from __future__ import annotations
 import time
 
 from edgeagent.redact import redact
-from edgeagent.store.read import CameraRow
+from edgeagent.store.records import CameraRow
 
 __all__ = ["age", "duration", "num", "metres", "degrees", "clock_utc", "dash", "CAMERA_COLUMNS", "camera_cells", "detail_lines"]
 

@@ -12,7 +12,8 @@ from dataclasses import asdict
 from typing import Any
 
 from edgeagent.redact import redact
-from edgeagent.store.read import Snapshot, StoreReader, crane_geometry_from_config
+from edgeagent.store.reader import StoreReader, crane_geometry_from_config
+from edgeagent.store.records import Snapshot
 from edgeagent.tui.format import CAMERA_COLUMNS, age, camera_cells, clock_utc, duration
 
 __all__ = ["read_status", "status_dict", "status_text"]

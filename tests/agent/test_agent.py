@@ -82,11 +82,11 @@ def test_daemon_registers_survives_a_dead_camera_and_a_full_database(reference_t
 
         # A full disk: registration writes fail -> store_failing, the daemon keeps going.
         pages = agent.store.query("PRAGMA page_count")[0]["page_count"]
-        agent.store.query(f"PRAGMA max_page_count = {pages + 1}")
+        agent.store.set_max_page_count(pages + 1)
         failures = agent.metrics.store_failures
         assert wait_for(lambda: (None, "store_failing") in agent.monitor.active(), 90), agent.camera_counters()
         assert agent.metrics.store_failures > failures
-        agent.store.query("PRAGMA max_page_count = 1073741823")  # space is back
+        agent.store.set_max_page_count(1073741823)  # space is back
         with Store.open(db, readonly=True) as s:
             before = s.counts()["registrations"]
 

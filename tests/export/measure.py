@@ -16,7 +16,7 @@ import numpy as np
 
 from edgeagent.config import load_config
 from edgeagent.export import export_site_cloud
-from edgeagent.store.read import StoreReader
+from edgeagent.store.reader import StoreReader
 from tests.tui.sample_db import insert_registration, make_schema_db, write_config
 
 

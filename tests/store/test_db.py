@@ -138,7 +138,7 @@ def test_readonly_store_refuses_writes_and_missing_files(tmp_path, store):
     ro = Store.open(store.path, readonly=True)
     with pytest.raises(StoreError, match="read-only"):
         ro.raise_alarm("stream_down", "x", camera="cam")
-    with pytest.raises(StoreError, match="SELECT"):
+    with pytest.raises(StoreError, match="read-only"):
         ro.query("DELETE FROM alarms")
     ro.close()
 

@@ -98,7 +98,7 @@ def test_full_database_is_a_store_error_then_recovers(tmp_path):
     store.upsert_camera(CAM)
     store.add_registration("cam", _result(0, 100))
     pages = store.query("PRAGMA page_count")[0]["page_count"]
-    store.query(f"PRAGMA max_page_count = {pages + 2}")  # a tiny "disk"
+    store.set_max_page_count(pages + 2)  # a tiny "disk"
     big = _result(0, 20_000)  # ~300 kB cloud: needs ~70 more pages
     with pytest.raises(StoreError) as exc:
         store.add_registration("cam", big)
@@ -113,7 +113,7 @@ def test_full_database_is_a_store_error_then_recovers(tmp_path):
         except StoreError as err:
             monitor.observe_store(False, t, str(err))
     assert (None, "store_failing") in monitor.active()
-    store.query("PRAGMA max_page_count = 1073741823")  # space is back
+    store.set_max_page_count(1073741823)  # space is back
     rid = store.add_registration("cam", big, time=3.0)
     assert store.cloud(rid).point_count == 20_000
     monitor.observe_store(True, 3.0)

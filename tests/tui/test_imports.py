@@ -35,7 +35,8 @@ def test_status_and_export_commands_import_light():
 
 
 CORE = ("edgeagent.store.db", "edgeagent.registration", "edgeagent.agent", "edgeagent.capture",
-        "edgeagent.pointmap", "edgeagent.monitor", "edgeagent.survey.bundle", "edgeagent.store.read")
+        "edgeagent.pointmap", "edgeagent.monitor", "edgeagent.survey.bundle", "edgeagent.store.reader",
+        "edgeagent.store.records")
 
 
 @pytest.mark.parametrize("module", CORE)

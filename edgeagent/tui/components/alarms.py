@@ -8,14 +8,14 @@ from rich.text import Text
 from textual.widgets import DataTable
 
 from edgeagent.redact import redact
-from edgeagent.store.read import AlarmRow
+from edgeagent.store.records import Alarm
 from edgeagent.tui.format import age
 
 COLUMNS = (("raised", "Raised (UTC)"), ("age", "Age"), ("severity", "Severity"), ("camera", "Camera"),
            ("kind", "Kind"), ("state", "State"), ("message", "Message"))
 
 
-def alarm_state(a: AlarmRow) -> str:
+def alarm_state(a: Alarm) -> str:
     state = "active" if a.active else "cleared"
     return state + (", ack" if a.acknowledged is not None else "")
 
@@ -32,22 +32,22 @@ class AlarmTable(DataTable):
 
     def __init__(self, **kwargs):
         super().__init__(cursor_type="row", **kwargs)
-        self._rows: tuple[AlarmRow, ...] = ()
+        self._rows: tuple[Alarm, ...] = ()
 
     def on_mount(self) -> None:
         for key, label in COLUMNS:
             self.add_column(label, key=key)
 
     @property
-    def alarms(self) -> tuple[AlarmRow, ...]:
+    def alarms(self) -> tuple[Alarm, ...]:
         return self._rows
 
-    def highlighted_alarm(self) -> AlarmRow | None:
+    def highlighted_alarm(self) -> Alarm | None:
         if not self._rows or not 0 <= self.cursor_row < len(self._rows):
             return None
         return self._rows[self.cursor_row]
 
-    def show(self, alarms: tuple[AlarmRow, ...], now: float) -> None:
+    def show(self, alarms: tuple[Alarm, ...], now: float) -> None:
         if alarms == self._rows:
             return
         keep = self.highlighted_alarm()

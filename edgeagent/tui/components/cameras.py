@@ -5,7 +5,7 @@ from __future__ import annotations
 from rich.text import Text
 from textual.widgets import DataTable
 
-from edgeagent.store.read import CameraRow
+from edgeagent.store.records import CameraRow
 from edgeagent.tui.format import CAMERA_COLUMNS as COLUMNS
 from edgeagent.tui.format import camera_cells as cells
 

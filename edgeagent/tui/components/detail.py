@@ -7,7 +7,7 @@ from textual.app import ComposeResult
 from textual.containers import Horizontal, Vertical
 from textual.widgets import Label, Sparkline, Static
 
-from edgeagent.store.read import CameraRow, RegistrationPoint
+from edgeagent.store.records import CameraRow, RegistrationPoint
 from edgeagent.tui.format import dash, detail_lines
 
 

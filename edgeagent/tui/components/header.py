@@ -6,7 +6,7 @@ from rich.text import Text
 from textual.widgets import Static
 
 from edgeagent import __version__
-from edgeagent.store.read import Snapshot
+from edgeagent.store.records import Snapshot
 from edgeagent.tui.format import age, clock_utc, duration
 
 

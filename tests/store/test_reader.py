@@ -1,4 +1,4 @@
-"""edgeagent.store.read: the read-only queries behind the dashboard, status and export."""
+"""edgeagent.store.reader: the one read API behind the dashboard, status, export and history."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from edgeagent.errors import StoreError
-from edgeagent.store.read import (
+from edgeagent.store.reader import (
     HEARTBEAT_INTERVAL_S,
     STALE_AFTER_BEATS,
     StoreReader,

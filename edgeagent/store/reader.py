@@ -1,0 +1,725 @@
+"""The one read API of the database: every SELECT edgeagent runs is here, once.
+
+:class:`ReadAPI` holds the queries and turns their rows into the records of
+:mod:`edgeagent.store.records`. Two classes share it:
+
+- :class:`edgeagent.store.db.Store`, the daemon's writer, reads through it on its own connection (the
+  monitor's alarms and baselines at start, the tests);
+- :class:`StoreReader` opens the file with a ``file:...?mode=ro`` URI, so that it can never change it:
+  the dashboard, ``edgeagent status``, ``edgeagent export`` and ``edgeagent history`` use it. Its
+  :meth:`~StoreReader.snapshot` reads inside one read transaction, so that a poll sees one consistent
+  state even while the daemon commits (WAL readers never block the writer and are never blocked by it).
+
+Times are UNIX seconds (UTC); ages are seconds before the ``now`` the caller passes (the dashboard injects
+its clock so that its tests are deterministic). Coordinates are in the site frame (metres, z up).
+
+This module imports only the foundation (errors, geometry) and the store's own modules: the dashboard
+depends on it and must never pull in the pipeline (checked by ``tests/tui/test_imports.py``).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+import sqlite3
+import time
+from collections.abc import Callable, Iterator, Sequence
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from edgeagent.errors import BadInputError, StoreError
+from edgeagent.geometry import pose_deviation, sim3_parts, to_crane_reference
+from edgeagent.store.blobs import decode_cloud
+from edgeagent.store.records import (
+    AgentInfo,
+    Alarm,
+    Baseline,
+    Camera,
+    CameraRow,
+    CameraState,
+    Cloud,
+    RegistrationPoint,
+    RegistrationRow,
+    Snapshot,
+)
+
+__all__ = [
+    "HEARTBEAT_INTERVAL_S",
+    "STALE_AFTER_BEATS",
+    "HISTORY_COLUMNS",
+    "ReadAPI",
+    "StoreReader",
+    "connect_readonly",
+    "pose_drift",
+    "crane_geometry_from_config",
+    "acknowledge_alarm",
+    "history_record",
+]
+
+#: The daemon's heartbeat period (seconds): ``edgeagent.agent.HEARTBEAT_S``, repeated here because the
+#: readers must not import the daemon (a test checks that the two agree).
+HEARTBEAT_INTERVAL_S = 5.0
+#: The agent counts as running while its last beat is younger than this many heartbeat periods.
+STALE_AFTER_BEATS = 3.0
+
+#: Health labels of a camera row, worst last; the dashboard colours rows by them.
+HEALTH = ("ok", "unknown", "warning", "critical")
+
+#: The tables a database must have for the readers (``baselines`` came in migration 2 and may be missing).
+_TABLES = {"cameras", "camera_state", "registrations", "clouds", "alarms", "agent"}
+
+#: The columns of ``edgeagent history`` (one row per registration), in order.
+HISTORY_COLUMNS = (
+    "id",
+    "time_utc",
+    "time",
+    "camera",
+    "status",
+    "reason",
+    "method",
+    "simulated",
+    "survey_image",
+    "n_matches",
+    "n_pairs",
+    "n_inliers",
+    "inlier_ratio",
+    "inlier_rmse_m",
+    "scale",
+    "scale_spread",
+    "centre_x",
+    "centre_y",
+    "centre_z",
+    "yaw_deg",
+    "pitch_deg",
+    "roll_deg",
+    "timings_ms",
+)
+
+
+# --------------------------------------------------------------------------------------------- helpers
+
+
+def missing_message(path: Path) -> str:
+    return f"{path}: database not found: the daemon has not run yet (start it with 'edgeagent run --config ...')"
+
+
+def connect_readonly(path: Path, *, timeout_s: float = 5.0) -> sqlite3.Connection:
+    """A connection that cannot write: ``mode=ro`` URI plus ``PRAGMA query_only``; errors name the file."""
+    if not path.is_file():
+        raise StoreError(missing_message(path))
+    uri = f"{path.resolve().as_uri()}?mode=ro"
+    try:
+        con = sqlite3.connect(uri, uri=True, isolation_level=None, timeout=timeout_s, check_same_thread=False)
+        con.execute("PRAGMA query_only = ON")
+        con.execute("SELECT 1 FROM sqlite_master LIMIT 1").fetchall()
+    except sqlite3.Error as exc:
+        hint = ""
+        if "unable to open" in str(exc) and not os.access(path.parent, os.W_OK):
+            # A WAL reader needs the -shm file; it cannot create it in a folder it may not write.
+            hint = (f" (a reader needs {path.name}-shm, which it cannot create in {path.parent}: run as the "
+                    "service user, or while the daemon runs)")
+        raise StoreError(f"{path}: cannot open the database read-only: {exc}{hint}") from None
+    return con
+
+
+def where(*terms: tuple[str, Any]) -> tuple[str, list[Any]]:
+    """``" WHERE a AND b"`` and its parameters from ``(sql, value)`` terms, leaving out those whose value
+    is None. A list or tuple value fills a ``{}`` in its sql with one ``?`` per item (``camera IN ({})``)."""
+    parts: list[str] = []
+    params: list[Any] = []
+    for sql, value in terms:
+        if value is None:
+            continue
+        if isinstance(value, list | tuple):
+            parts.append(sql.format(", ".join("?" * len(value))))
+            params.extend(value)
+        else:
+            parts.append(sql)
+            params.append(value)
+    return (" WHERE " + " AND ".join(parts) if parts else ""), params
+
+
+def _float(v: object) -> float | None:
+    # Numbers become Python numbers here, in the reading thread, so a corrupt value fails the read
+    # (reported) instead of the formatting in the UI thread.
+    return None if v is None else float(v)  # type: ignore[arg-type]
+
+
+def _int(v: object) -> int | None:
+    return None if v is None else int(v)  # type: ignore[arg-type]
+
+
+def _json(text: str | None, default: Any) -> Any:
+    """A JSON column, or ``default`` when it is empty or unreadable."""
+    if not text:
+        return default
+    try:
+        return json.loads(text)
+    except ValueError:
+        return default
+
+
+def _age(now: float, t: float | None) -> float | None:
+    return None if t is None else max(0.0, now - float(t))
+
+
+def _ago(seconds: float) -> str:
+    if seconds < 120:
+        return f"{seconds:.0f} s ago"
+    if seconds < 7200:
+        return f"{seconds / 60:.0f} min ago"
+    if seconds < 172800:
+        return f"{seconds / 3600:.1f} h ago"
+    return f"{seconds / 86400:.1f} days ago"
+
+
+def _rotation(m: np.ndarray | None) -> np.ndarray | None:
+    """The rotation (camera -> site) of a stored 4x4 Sim3, or None without a proper one."""
+    if m is None or m.shape != (4, 4) or not np.linalg.det(m[:3, :3]) > 0:
+        return None
+    return sim3_parts(m)[1]
+
+
+def _centre(r: RegistrationRow) -> tuple[float, float, float] | None:
+    return None if r.centre is None else (float(r.centre[0]), float(r.centre[1]), float(r.centre[2]))
+
+
+def _health(state: str | None, reg_status: str | None, severities: Sequence[str], enabled: bool) -> str:
+    if not enabled:
+        return "unknown"
+    if "critical" in severities or state == "down":
+        return "critical"
+    if "warning" in severities or state == "reconnecting" or reg_status in ("rejected", "failed"):
+        return "warning"
+    if state == "live" and reg_status == "ok":
+        return "ok"
+    return "unknown"
+
+
+def pose_drift(
+    mount: str,
+    centre: tuple[float, float, float] | None,
+    rotation: np.ndarray | None,
+    base_centre: tuple[float, float, float] | None,
+    base_rotation: np.ndarray | None,
+    crane: tuple[float, float, float] | None = None,
+) -> tuple[float | None, float | None]:
+    """How far a camera pose moved from its baseline: ``(metres, degrees)``, site frame, by the same
+    rule as the ``pose_drift`` alarm (:func:`edgeagent.geometry.pose_deviation`).
+
+    ``fixed``: centre distance and rotation angle. ``ptz``: centre distance only (degrees None: rotation
+    is a view change). ``crane`` with ``crane = (mast_x, mast_y, jib_radius_m)``: the distance from the
+    slewing circle (degrees None: rotation does not count); without the geometry, as ``fixed``.
+    """
+    if centre is None or base_centre is None:
+        return None, None
+    has_rotation = rotation is not None and base_rotation is not None
+    r = np.asarray(rotation if has_rotation else np.eye(3), np.float64)
+    r0 = np.asarray(base_rotation if has_rotation else np.eye(3), np.float64)
+    c, c0 = np.asarray(centre, np.float64), np.asarray(base_centre, np.float64)
+    if mount == "crane" and crane is not None:
+        mast = crane[:2]
+        # The monitor keeps crane baselines at azimuth 0 around the mast; a first-registration fallback
+        # is brought there too (idempotent for a stored baseline).
+        c0, r0 = to_crane_reference(c0, r0, mast)
+        dev = pose_deviation("crane", c, r, c0, r0, mast, crane[2])
+    else:
+        dev = pose_deviation("ptz" if mount == "ptz" else "fixed", c, r, c0, r0)
+    return dev.distance_m, (dev.angle_deg if has_rotation else None)
+
+
+def crane_geometry_from_config(cfg: object) -> dict[str, tuple[float, float, float]]:
+    """``{camera: (mast_x, mast_y, jib_radius_m)}`` of the config's crane cameras that give both."""
+    out = {}
+    for cam in getattr(cfg, "cameras", ()):
+        if cam.mount == "crane" and len(cam.mast_xy) == 2 and cam.jib_radius_m > 0:
+            out[cam.name] = (float(cam.mast_xy[0]), float(cam.mast_xy[1]), float(cam.jib_radius_m))
+    return out
+
+
+def history_record(r: RegistrationRow) -> dict[str, Any]:
+    """One registration as a flat row of :data:`HISTORY_COLUMNS` (``time_utc`` ISO-8601 with ``Z``,
+    ``time`` UNIX s, distances metres, angles degrees, ``timings_ms`` a dict of stage -> ms)."""
+    centre = _centre(r) or (None, None, None)
+    return {
+        "id": r.id,
+        "time_utc": datetime.fromtimestamp(r.time, UTC).isoformat(timespec="milliseconds").replace("+00:00", "Z"),
+        "time": r.time,
+        "camera": r.camera,
+        "status": r.status,
+        "reason": r.reason,
+        "method": r.method,
+        "simulated": r.simulated,
+        "survey_image": r.survey_image,
+        "n_matches": r.n_matches,
+        "n_pairs": r.n_pairs,
+        "n_inliers": r.n_inliers,
+        "inlier_ratio": r.inlier_ratio,
+        "inlier_rmse_m": r.inlier_rmse_m,
+        "scale": r.scale,
+        "scale_spread": r.scale_spread,
+        "centre_x": centre[0],
+        "centre_y": centre[1],
+        "centre_z": centre[2],
+        "yaw_deg": r.yaw_deg,
+        "pitch_deg": r.pitch_deg,
+        "roll_deg": r.roll_deg,
+        "timings_ms": dict(r.timings_ms),
+    }
+
+
+# --------------------------------------------------------------------------------------------- the API
+
+
+class ReadAPI:
+    """The queries, shared by the writer (:class:`~edgeagent.store.db.Store`) and :class:`StoreReader`.
+
+    A subclass provides ``path``, ``_conn`` (the connection the rows come from), ``_lock`` (held around
+    each read) and :meth:`_error` (how a sqlite3 error becomes a :class:`StoreError`).
+    """
+
+    path: Path
+    _conn: sqlite3.Connection
+    _lock: Any
+
+    def _error(self, exc: sqlite3.Error, doing: str) -> StoreError:
+        return StoreError(f"{self.path}: {doing} failed: {exc}")
+
+    def _read(self, sql: str, params: Sequence[Any] = ()) -> list[dict[str, Any]]:
+        with self._lock:
+            try:
+                cur = self._conn.execute(sql, params)
+                cols = [d[0] for d in cur.description]
+                return [dict(zip(cols, row, strict=True)) for row in cur.fetchall()]
+            except sqlite3.Error as exc:
+                raise self._error(exc, "reading") from None
+
+    @contextlib.contextmanager
+    def _read_transaction(self) -> Iterator[None]:
+        """Every read inside sees the same committed state (a deferred BEGIN takes the WAL snapshot at the
+        first SELECT and keeps it until COMMIT), however many transactions the writer commits meanwhile."""
+        with self._lock:
+            try:
+                self._conn.execute("BEGIN DEFERRED")
+            except sqlite3.Error as exc:
+                raise self._error(exc, "starting a read snapshot") from None
+            try:
+                yield
+            finally:
+                with contextlib.suppress(sqlite3.Error):
+                    self._conn.execute("COMMIT")
+
+    def tables(self) -> set[str]:
+        """The names of the database's tables."""
+        return {r["name"] for r in self._read("SELECT name FROM sqlite_master WHERE type = 'table'")}
+
+    # ------------------------------------------------------------------ cameras
+
+    def cameras(self) -> list[Camera]:
+        """Every camera, by name."""
+        rows = self._read("SELECT name, url_masked, mount, enabled FROM cameras ORDER BY name")
+        return [Camera(r["name"], r["url_masked"], r["mount"], bool(r["enabled"])) for r in rows]
+
+    def camera_states(self) -> dict[str, CameraState]:
+        """The stream state of every camera that has reported one, by camera name."""
+        rows = self._read("SELECT * FROM camera_state ORDER BY camera")
+        return {r["camera"]: CameraState(**r) for r in rows}
+
+    # ------------------------------------------------------------------ registrations
+
+    _REG_SELECT = (
+        "SELECT r.*, EXISTS (SELECT 1 FROM clouds c WHERE c.registration_id = r.id) AS has_cloud "
+        "FROM registrations r"
+    )
+
+    @staticmethod
+    def _registration(r: dict[str, Any]) -> RegistrationRow:
+        m = _json(r["world_from_camera"], None)
+        centre = None if r["centre_x"] is None else np.array([_float(r[k]) for k in ("centre_x", "centre_y", "centre_z")])
+        timings = _json(r["timings_ms"], {})
+        extras = _json(r["extras"], {})
+        return RegistrationRow(
+            id=r["id"],
+            time=float(r["time"]),
+            camera=r["camera"],
+            survey_image=r["survey_image"],
+            method=r["method"],
+            simulated=bool(r["simulated"]),
+            status=r["status"],
+            reason=r["reason"],
+            n_matches=_int(r["n_matches"]),
+            n_pairs=_int(r["n_pairs"]),
+            n_inliers=_int(r["n_inliers"]),
+            inlier_ratio=_float(r["inlier_ratio"]),
+            inlier_rmse_m=_float(r["inlier_rmse_m"]),
+            scale=_float(r["scale"]),
+            scale_spread=_float(r["scale_spread"]),
+            world_from_camera=None if m is None else np.array(m, dtype=np.float64),
+            centre=centre,
+            yaw_deg=_float(r["yaw_deg"]),
+            pitch_deg=_float(r["pitch_deg"]),
+            roll_deg=_float(r["roll_deg"]),
+            timings_ms=timings if isinstance(timings, dict) else {},
+            extras=extras if isinstance(extras, dict) else {},
+            has_cloud=bool(r["has_cloud"]),
+        )
+
+    def registrations(
+        self,
+        camera: str | Sequence[str] | None = None,
+        *,
+        status: str | None = None,
+        since: float | None = None,
+        until: float | None = None,
+        n: int | None = None,
+        oldest_first: bool = False,
+    ) -> list[RegistrationRow]:
+        """Registrations of one camera (or of a list, or all), with ``status``, within ``[since, until]``
+        (UNIX s): the newest ``n`` (all when None), newest first unless ``oldest_first``."""
+        cams = None if camera is None else ([camera] if isinstance(camera, str) else list(camera))
+        sql_where, params = where(
+            ("r.camera IN ({})", cams),
+            ("r.status = ?", status),
+            ("r.time >= ?", None if since is None else float(since)),
+            ("r.time <= ?", None if until is None else float(until)),
+        )
+        order = " ORDER BY r.time, r.id" if oldest_first else " ORDER BY r.time DESC, r.id DESC"
+        limit = "" if n is None else " LIMIT ?"
+        rows = self._read(self._REG_SELECT + sql_where + order + limit, params if n is None else [*params, int(n)])
+        return [self._registration(r) for r in rows]
+
+    def recent_registrations(self, camera: str | None = None, n: int = 50, *, since: float | None = None) -> list[RegistrationRow]:
+        """The newest ``n`` registrations (of ``camera``, or of all cameras), newest first."""
+        return self.registrations(camera, since=since, n=n)
+
+    def registration(self, registration_id: int) -> RegistrationRow | None:
+        """One registration by id, or None."""
+        rows = self._read(self._REG_SELECT + " WHERE r.id = ?", [int(registration_id)])
+        return self._registration(rows[0]) if rows else None
+
+    def history(
+        self, cameras: Sequence[str] | None = None, since: float | None = None, until: float | None = None
+    ) -> list[dict[str, Any]]:
+        """The registration metrics for spreadsheets: one :func:`history_record` per registration, oldest
+        first, of ``cameras`` (all when None or empty; an unknown name is a :class:`BadInputError` naming
+        it and the known ones), within ``[since, until]`` (UNIX s)."""
+        if cameras:
+            self._check_cameras(cameras)
+        rows = self.registrations(list(cameras) if cameras else None, since=since, until=until, oldest_first=True)
+        return [history_record(r) for r in rows]
+
+    def _check_cameras(self, cameras: Sequence[str], error: type[StoreError] | type[BadInputError] = BadInputError) -> list[str]:
+        known = [c.name for c in self.cameras()]
+        unknown = [c for c in cameras if c not in known]
+        if unknown:
+            raise error(f"{self.path}: unknown camera(s) {', '.join(map(repr, unknown))}; known: {', '.join(known) or 'none'}")
+        return known
+
+    # ------------------------------------------------------------------ clouds
+
+    _CLOUD_SELECT = (
+        "SELECT c.registration_id, c.camera, c.time, c.point_count, c.data FROM clouds c "
+        "JOIN registrations r ON r.id = c.registration_id"
+    )
+
+    def _cloud(self, r: dict[str, Any]) -> Cloud:
+        try:
+            xyz, rgb = decode_cloud(r["data"], r["point_count"])
+        except ValueError as exc:
+            raise StoreError(f"{self.path}: cloud of registration {r['registration_id']}: {exc}") from None
+        return Cloud(r["registration_id"], r["camera"], r["time"], xyz, rgb)
+
+    def _clouds(
+        self,
+        *,
+        registration_id: int | None = None,
+        camera: str | None = None,
+        ok: bool = False,
+        since: float | None = None,
+        until: float | None = None,
+        newest: bool = False,
+    ) -> list[Cloud]:
+        sql_where, params = where(
+            ("c.registration_id = ?", registration_id),
+            ("c.camera = ?", camera),
+            ("r.status = ?", "ok" if ok else None),
+            ("c.time >= ?", None if since is None else float(since)),
+            ("c.time <= ?", None if until is None else float(until)),
+        )
+        order = " ORDER BY c.time DESC, c.registration_id DESC LIMIT 1" if newest else " ORDER BY c.time, c.registration_id"
+        return [self._cloud(r) for r in self._read(self._CLOUD_SELECT + sql_where + order, params)]
+
+    def cloud(self, registration_id: int) -> Cloud | None:
+        """The cloud of a registration, or None if it has none (not ok, or removed by retention)."""
+        found = self._clouds(registration_id=int(registration_id))
+        return found[0] if found else None
+
+    def latest_cloud(self, camera: str) -> Cloud | None:
+        """The newest stored cloud of ``camera``, or None."""
+        found = self._clouds(camera=camera, newest=True)
+        return found[0] if found else None
+
+    def clouds(self, camera: str | None = None, since: float | None = None, until: float | None = None) -> list[Cloud]:
+        """Stored clouds (optionally of one camera, within ``[since, until]`` UNIX s), oldest first."""
+        return self._clouds(camera=camera, since=since, until=until)
+
+    def newest_clouds(self, cameras: Sequence[str] | None = None, max_age_s: float | None = None, *, now: float | None = None) -> list[Cloud]:
+        """The newest cloud of an ok registration per camera, by camera name, in one read transaction.
+
+        ``cameras`` restricts to those names (an unknown name raises :class:`StoreError` naming it and the
+        known ones); ``max_age_s`` drops clouds older than that many seconds before ``now`` (default: the
+        clock).
+        """
+        t = time.time() if now is None else float(now)
+        with self._read_transaction():
+            known = self._check_cameras(cameras or (), StoreError)
+            out: list[Cloud] = []
+            for name in list(cameras) if cameras else known:
+                found = self._clouds(camera=name, ok=True, newest=True)
+                if found and (max_age_s is None or t - found[0].time <= max_age_s):
+                    out.append(found[0])
+        return out
+
+    # ------------------------------------------------------------------ agent, alarms, baselines
+
+    def agent(self) -> dict[str, Any] | None:
+        """The heartbeat row (pid, version, started, last_beat, config_hash, site_name, status) or None."""
+        rows = self._read("SELECT pid, version, started, last_beat, config_hash, site_name, status FROM agent WHERE id = 1")
+        return rows[0] if rows else None
+
+    def active_alarms(self, camera: str | None = None) -> list[Alarm]:
+        """Alarms not cleared yet (of one camera, or all, agent-wide included), newest first."""
+        sql_where, params = where(("camera = ?", camera))
+        sql = "SELECT * FROM alarms" + (sql_where + " AND" if sql_where else " WHERE") + " cleared IS NULL"
+        return [Alarm(**r) for r in self._read(sql + " ORDER BY raised DESC, id DESC", params)]
+
+    def alarms(self, n: int = 100, *, since: float | None = None) -> list[Alarm]:
+        """The newest ``n`` alarms, active or not, newest first."""
+        sql_where, params = where(("raised >= ?", None if since is None else float(since)))
+        rows = self._read("SELECT * FROM alarms" + sql_where + " ORDER BY raised DESC, id DESC LIMIT ?", [*params, int(n)])
+        return [Alarm(**r) for r in rows]
+
+    def baselines(self) -> dict[str, Baseline]:
+        """Every stored baseline, by camera name (none in a schema-1 database, which has no such table).
+
+        An unreadable rotation reads as None (the dashboard then shows distance drift only)."""
+        if "baselines" not in self.tables():
+            return {}
+        out = {}
+        for r in self._read("SELECT * FROM baselines"):
+            rot = _json(r["camera_rotation"], None)
+            try:
+                rotation = None if rot is None else np.asarray(rot, dtype=np.float64).reshape(3, 3)
+            except (ValueError, TypeError):
+                rotation = None
+            out[r["camera"]] = Baseline(
+                r["camera"],
+                r["time"],
+                np.array([_float(r["centre_x"]), _float(r["centre_y"]), _float(r["centre_z"])]),
+                rotation,  # type: ignore[arg-type]
+                r["n_registrations"],
+            )
+        return out
+
+    # ------------------------------------------------------------------ whole-file
+
+    def counts(self) -> dict[str, int]:
+        """Row counts of the main tables."""
+        return {
+            t: int(self._read(f"SELECT count(*) AS n FROM {t}")[0]["n"])
+            for t in ("cameras", "registrations", "clouds", "alarms")
+        }
+
+    def integrity_check(self) -> list[str]:
+        """``PRAGMA integrity_check`` rows: ``["ok"]`` when the file is sound."""
+        return [r["integrity_check"] for r in self._read("PRAGMA integrity_check")]
+
+
+class StoreReader(ReadAPI):
+    """A read-only connection to the daemon's database (the dashboard, ``status``, ``export``, ``history``).
+
+    ``crane_geometry`` maps crane cameras to ``(mast_x, mast_y, jib_radius_m)`` (site frame, from the
+    config): their drift is then the deviation from the slewing circle, as the ``pose_drift`` alarm
+    counts it (:func:`crane_geometry_from_config` builds it). ``clock`` gives ``now`` (UNIX s).
+
+    Not thread-safe: use one reader per thread, or call it from one worker at a time (the dashboard's poll
+    worker is ``exclusive``).
+    """
+
+    def __init__(
+        self,
+        path: str | Path,
+        *,
+        heartbeat_interval_s: float = HEARTBEAT_INTERVAL_S,
+        clock: Callable[[], float] = time.time,
+        crane_geometry: dict[str, tuple[float, float, float]] | None = None,
+    ):
+        self.path = Path(path)
+        self.crane_geometry = dict(crane_geometry or {})
+        self.stale_after_s = STALE_AFTER_BEATS * heartbeat_interval_s
+        self.clock = clock
+        self._lock = contextlib.nullcontext()
+        self._conn = connect_readonly(self.path)
+        self._con = self._conn  # the tests' name for the connection
+        tables = self.tables()
+        missing = _TABLES - tables
+        if missing:
+            self._conn.close()
+            raise StoreError(
+                f"{self.path}: not an edgeagent database (missing tables: {', '.join(sorted(missing))}); "
+                "the daemon creates it on its first start"
+            )
+
+    def _error(self, exc: sqlite3.Error, doing: str) -> StoreError:
+        return StoreError(f"{self.path}: read failed: {exc}")
+
+    def close(self) -> None:
+        self._conn.close()
+
+    def __enter__(self) -> StoreReader:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def query(self, sql: str, params: Sequence[Any] = ()) -> list[dict[str, Any]]:
+        """Rows of any statement as dicts; the connection is read-only, so a write fails with StoreError."""
+        return self._read(sql, params)
+
+    def newest_clouds(self, cameras: Sequence[str] | None = None, max_age_s: float | None = None, *, now: float | None = None) -> list[Cloud]:
+        """:meth:`ReadAPI.newest_clouds`, ages counted from this reader's clock."""
+        return super().newest_clouds(cameras, max_age_s, now=float(self.clock()) if now is None else now)
+
+    # ------------------------------------------------------------------ the snapshot
+
+    def _agent_info(self, now: float) -> AgentInfo:
+        row = self.agent()
+        if row is None:
+            return AgentInfo(running=False, summary="not running: no heartbeat recorded (the daemon has not run yet)")
+        age = _age(now, row["last_beat"])
+        running = age is not None and age < self.stale_after_s
+        if running:
+            summary = f"running (pid {row['pid']}, last heartbeat {_ago(age)})"
+        else:
+            summary = f"not running: last heartbeat {_ago(age)} (pid {row['pid']})"
+        return AgentInfo(
+            running=running,
+            summary=summary,
+            pid=row["pid"],
+            version=row["version"],
+            started=row["started"],
+            last_beat=row["last_beat"],
+            beat_age_s=age,
+            uptime_s=_age(now, row["started"]) if running else None,
+            site_name=row["site_name"],
+            status=row["status"],
+            config_hash=row["config_hash"],
+        )
+
+    def _camera_row(self, cam: Camera, state: CameraState | None, baseline: Baseline | None, now: float) -> CameraRow:
+        last = next(iter(self.registrations(cam.name, n=1)), None)
+        last_ok = next(iter(self.registrations(cam.name, status="ok", n=1)), None)
+        severities = [a.severity for a in self.active_alarms(cam.name)]
+        if baseline is not None:
+            base_c: tuple[float, float, float] | None = tuple(float(v) for v in baseline.centre)  # type: ignore[assignment]
+            base_r = baseline.rotation
+        else:  # without the monitor's baseline, the first ok registration still kept
+            first_ok = next(iter(self.registrations(cam.name, status="ok", n=1, oldest_first=True)), None)
+            base_c = None if first_ok is None else _centre(first_ok)
+            base_r = None if first_ok is None else _rotation(first_ok.world_from_camera)
+        drift_m = drift_deg = None
+        if last_ok is not None:
+            drift_m, drift_deg = pose_drift(
+                cam.mount, _centre(last_ok), _rotation(last_ok.world_from_camera), base_c, base_r,
+                self.crane_geometry.get(cam.name),
+            )
+        kw: dict[str, object] = {}
+        if last is not None:
+            ypr = None if last.yaw_deg is None else (last.yaw_deg, last.pitch_deg, last.roll_deg)
+            kw = dict(
+                reg_id=last.id,
+                reg_age_s=_age(now, last.time),
+                reg_status=last.status,
+                reg_method=last.method,
+                reg_reason=last.reason or None,
+                survey_image=last.survey_image,
+                simulated=last.simulated,
+                n_matches=last.n_matches,
+                n_pairs=last.n_pairs,
+                n_inliers=last.n_inliers,
+                inlier_ratio=last.inlier_ratio,
+                inlier_rmse_m=last.inlier_rmse_m,
+                scale=last.scale,
+                scale_spread=last.scale_spread,
+                centre=_centre(last),
+                yaw_pitch_roll_deg=ypr,
+                timings_ms=last.timings_ms,
+            )
+        return CameraRow(
+            name=cam.name,
+            mount=cam.mount,
+            enabled=cam.enabled,
+            state=None if state is None else state.state,
+            fps=None if state is None else _float(state.fps),
+            last_frame_age_s=None if state is None else _age(now, state.last_frame_time),
+            frames=0 if state is None else state.frames or 0,
+            reconnects=0 if state is None else state.reconnects or 0,
+            quality=None if state is None else state.quality,
+            last_error=None if state is None else state.last_error,
+            drift_m=drift_m,
+            drift_deg=drift_deg,
+            active_alarms=len(severities),
+            health=_health(None if state is None else state.state, None if last is None else last.status, severities, cam.enabled),
+            **kw,  # type: ignore[arg-type]
+        )
+
+    def snapshot(self, *, recent: int = 50, alarms: int = 200) -> Snapshot:
+        """The agent, every camera, the newest ``alarms`` alarms (newest first) and each camera's last
+        ``recent`` registrations (oldest first), all from one read transaction."""
+        now = float(self.clock())
+        with self._read_transaction():
+            agent = self._agent_info(now)
+            states = self.camera_states()
+            baselines = self.baselines()
+            cameras = tuple(
+                self._camera_row(c, states.get(c.name), baselines.get(c.name), now) for c in self.cameras()
+            )
+            rows = tuple(self.alarms(alarms))
+            rec = {
+                c.name: tuple(
+                    RegistrationPoint(r.id, r.time, r.status, r.method, r.n_inliers, r.inlier_rmse_m, r.scale)
+                    for r in reversed(self.registrations(c.name, n=recent))
+                )
+                for c in cameras
+            }
+            counts = self.counts()
+        return Snapshot(
+            path=str(self.path),
+            now=now,
+            agent=agent,
+            cameras=cameras,
+            alarms=rows,
+            recent=rec,
+            registrations_total=counts["registrations"],
+            clouds_total=counts["clouds"],
+        )
+
+
+def acknowledge_alarm(path: str | Path, alarm_id: int, when: float | None = None) -> bool:
+    """Mark one alarm acknowledged: the one write a reader may make.
+
+    Opens a separate, short-lived writer :class:`edgeagent.store.db.Store` (no integrity check) for this
+    single ``UPDATE alarms SET acknowledged`` and closes it at once; a busy daemon is waited for (the
+    store's busy timeout). Returns False when there is no such alarm.
+    """
+    from edgeagent.store.db import Store  # db imports this module
+
+    p = Path(path)
+    if not p.is_file():
+        raise StoreError(missing_message(p))
+    with Store.open(p, integrity_check=False) as store:
+        return store.acknowledge_alarm(int(alarm_id), time=time.time() if when is None else float(when))

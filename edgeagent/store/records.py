@@ -1,0 +1,255 @@
+"""The store's records: one frozen dataclass per kind of row, shared by the writer and the readers.
+
+Times are UNIX seconds (UTC, float); coordinates in the site frame (metres, z up); rotations map
+camera -> site. :class:`Camera`, :class:`CameraState`, :class:`RegistrationRow`, :class:`Cloud`,
+:class:`Alarm` and :class:`Baseline` are rows of their tables; :class:`AgentInfo`, :class:`CameraRow`,
+:class:`RegistrationPoint` and :class:`Snapshot` are what the dashboard and ``status`` show, read by
+:class:`edgeagent.store.reader.StoreReader`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+__all__ = [
+    "Camera",
+    "CameraState",
+    "RegistrationRow",
+    "Cloud",
+    "Alarm",
+    "Baseline",
+    "RetentionReport",
+    "AgentInfo",
+    "CameraRow",
+    "RegistrationPoint",
+    "Snapshot",
+]
+
+
+@dataclass(frozen=True)
+class Camera:
+    """A row of ``cameras``: the URL is stored with its password masked."""
+
+    name: str
+    url_masked: str
+    mount: str
+    enabled: bool
+
+
+@dataclass(frozen=True)
+class CameraState:
+    """A row of ``camera_state`` (the capture heartbeat); times UNIX seconds."""
+
+    camera: str
+    state: str
+    last_frame_time: float | None
+    fps: float | None
+    frames: int
+    rejected_frames: int
+    reconnects: int
+    reconnects_1h: int
+    stalls_1h: int
+    quality: str | None
+    last_error: str | None
+    updated: float
+
+
+@dataclass(frozen=True)
+class RegistrationRow:
+    """A row of ``registrations`` with its JSON columns decoded.
+
+    ``world_from_camera`` is the 4x4 camera -> site transform (None unless ok); ``centre`` the camera
+    centre in the site frame (m); ``yaw/pitch/roll_deg`` as :func:`edgeagent.geometry.yaw_pitch_roll_deg`.
+    ``has_cloud`` says whether its cloud is still stored (retention keeps the newest N per camera).
+    """
+
+    id: int
+    time: float
+    camera: str
+    survey_image: str | None
+    method: str
+    simulated: bool
+    status: str
+    reason: str | None
+    n_matches: int | None
+    n_pairs: int | None
+    n_inliers: int | None
+    inlier_ratio: float | None
+    inlier_rmse_m: float | None
+    scale: float | None
+    scale_spread: float | None
+    world_from_camera: np.ndarray | None
+    centre: np.ndarray | None
+    yaw_deg: float | None
+    pitch_deg: float | None
+    roll_deg: float | None
+    timings_ms: dict[str, float]
+    extras: dict[str, Any]
+    has_cloud: bool
+
+    @property
+    def ok(self) -> bool:
+        return self.status == "ok"
+
+
+@dataclass(frozen=True)
+class Cloud:
+    """A stored cloud: site-frame xyz float32 (N,3) metres, rgb uint8 (N,3)."""
+
+    registration_id: int
+    camera: str
+    time: float
+    xyz: np.ndarray
+    rgb: np.ndarray
+
+    @property
+    def point_count(self) -> int:
+        return len(self.xyz)
+
+
+@dataclass(frozen=True)
+class Alarm:
+    """A row of ``alarms``; ``camera`` is None for agent-wide alarms (``store_failing``)."""
+
+    id: int
+    camera: str | None
+    kind: str
+    severity: str
+    raised: float
+    cleared: float | None
+    message: str
+    acknowledged: float | None
+
+    @property
+    def active(self) -> bool:
+        return self.cleared is None
+
+
+@dataclass(frozen=True)
+class Baseline:
+    """A camera's reference pose for ``pose_drift``: centre (3,) site frame (m), rotation camera -> site."""
+
+    camera: str
+    time: float
+    centre: np.ndarray
+    rotation: np.ndarray
+    n_registrations: int
+
+
+@dataclass(frozen=True)
+class RetentionReport:
+    """What :meth:`Store.apply_retention` deleted (ids), and the cut-off time it used."""
+
+    cutoff: float
+    cloud_ids: tuple[int, ...]
+    registration_ids: tuple[int, ...]
+    alarm_ids: tuple[int, ...]
+
+    def as_dict(self) -> dict[str, Any]:
+        return {
+            "cutoff": self.cutoff,
+            "clouds": len(self.cloud_ids),
+            "registrations": len(self.registration_ids),
+            "alarms": len(self.alarm_ids),
+        }
+
+
+@dataclass(frozen=True)
+class AgentInfo:
+    """The daemon's heartbeat row and whether it is running.
+
+    ``running`` is True when the last beat is younger than ``stale_after_s``; ``summary`` says plainly why
+    not otherwise ("no heartbeat recorded: the daemon has not run yet", "last heartbeat 2 min ago").
+    """
+
+    running: bool
+    summary: str
+    pid: int | None = None
+    version: str | None = None
+    started: float | None = None
+    last_beat: float | None = None
+    beat_age_s: float | None = None
+    uptime_s: float | None = None
+    site_name: str | None = None
+    status: str | None = None
+    config_hash: str | None = None
+
+
+@dataclass(frozen=True)
+class CameraRow:
+    """One camera as the dashboard shows it. ``None`` means "not known yet".
+
+    Drift is the distance (m) and rotation angle (degrees) of the last ok registration's camera pose
+    from the camera's baseline (the monitor's ``baselines`` row; without one, the camera's first ok
+    registration still in the database), site frame, by the mount's rules (:func:`pose_drift`).
+    """
+
+    name: str
+    mount: str
+    enabled: bool
+    state: str | None = None
+    fps: float | None = None
+    last_frame_age_s: float | None = None
+    frames: int = 0
+    reconnects: int = 0
+    quality: str | None = None
+    last_error: str | None = None
+    reg_id: int | None = None
+    reg_age_s: float | None = None
+    reg_status: str | None = None
+    reg_method: str | None = None
+    reg_reason: str | None = None
+    survey_image: str | None = None
+    simulated: bool = False
+    n_matches: int | None = None
+    n_pairs: int | None = None
+    n_inliers: int | None = None
+    inlier_ratio: float | None = None
+    inlier_rmse_m: float | None = None
+    scale: float | None = None
+    scale_spread: float | None = None
+    centre: tuple[float, float, float] | None = None
+    yaw_pitch_roll_deg: tuple[float, float, float] | None = None
+    timings_ms: dict[str, float] = field(default_factory=dict)
+    drift_m: float | None = None
+    drift_deg: float | None = None
+    active_alarms: int = 0
+    health: str = "unknown"
+
+
+@dataclass(frozen=True)
+class RegistrationPoint:
+    """One registration, for sparklines (oldest first in :attr:`Snapshot.recent`)."""
+
+    id: int
+    time: float
+    status: str
+    method: str
+    n_inliers: int | None
+    inlier_rmse_m: float | None
+    scale: float | None
+
+
+@dataclass(frozen=True)
+class Snapshot:
+    """Everything the dashboard and ``status`` show, read in one transaction at ``now``."""
+
+    path: str
+    now: float
+    agent: AgentInfo
+    cameras: tuple[CameraRow, ...]
+    alarms: tuple[Alarm, ...]
+    #: camera name -> its last registrations, oldest first.
+    recent: dict[str, tuple[RegistrationPoint, ...]]
+    registrations_total: int = 0
+    clouds_total: int = 0
+
+    @property
+    def active_alarms(self) -> tuple[Alarm, ...]:
+        return tuple(a for a in self.alarms if a.active)
+
+    def camera(self, name: str) -> CameraRow | None:
+        return next((c for c in self.cameras if c.name == name), None)
