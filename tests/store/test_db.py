@@ -143,6 +143,38 @@ def test_readonly_store_refuses_writes_and_missing_files(tmp_path, store):
     ro.close()
 
 
+@pytest.mark.parametrize(
+    "statement",
+    [
+        "WITH x AS (SELECT 1) DELETE FROM registrations",
+        "WITH x AS (SELECT 1) UPDATE alarms SET message = 'gone'",
+        "DELETE FROM cameras",
+        "PRAGMA user_version = 99",
+    ],
+)
+def test_query_on_the_writer_cannot_write(store, statement):
+    rid = store.add_registration("cam", _ok_result())
+    store.raise_alarm("stream_down", "no frames", camera="cam", time=1.0)
+    with pytest.raises(StoreError, match=r"t\.db: query\(\) is read-only"):
+        store.query(statement)
+    assert store.registration(rid) is not None and store.cloud(rid) is not None
+    assert [a.message for a in store.active_alarms()] == ["no frames"]
+    assert [c.name for c in store.cameras()] == ["cam"]
+    assert store.schema_version() == SCHEMA_VERSION
+    # The writer still writes, and query() sees its commits.
+    store.add_registration("cam", _ok_result(), time=2.0)
+    assert store.query("SELECT count(*) AS n FROM registrations")[0]["n"] == 2
+
+
+def test_max_page_count_caps_the_writer_only(store):
+    pages = store.query("PRAGMA page_count")[0]["page_count"]
+    assert store.set_max_page_count(pages + 1) == pages + 1
+    with pytest.raises(StoreError, match="full"):
+        store.add_registration("cam", _ok_result(20_000))
+    store.set_max_page_count(1073741823)
+    assert store.add_registration("cam", _ok_result(20_000)) > 0
+
+
 def test_corrupt_file_is_reported_with_the_remedy(tmp_path):
     path = tmp_path / "bad.db"
     path.write_bytes(b"this is not a database" * 100)
