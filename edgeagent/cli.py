@@ -27,6 +27,7 @@ COMMANDS = (
     "dashboard",
     "status",
     "export",
+    "history",
     "survey",
     "register",
     "model",

@@ -20,6 +20,7 @@ depends on it and must never pull in the pipeline (checked by ``tests/tui/test_i
 from __future__ import annotations
 
 import contextlib
+import csv
 import json
 import os
 import sqlite3
@@ -27,7 +28,7 @@ import time
 from collections.abc import Callable, Iterator, Sequence
 from datetime import UTC, datetime
 from pathlib import Path
-from typing import Any
+from typing import IO, Any
 
 import numpy as np
 
@@ -58,6 +59,7 @@ __all__ = [
     "crane_geometry_from_config",
     "acknowledge_alarm",
     "history_record",
+    "write_history_csv",
 ]
 
 #: The daemon's heartbeat period (seconds): ``edgeagent.agent.HEARTBEAT_S``, repeated here because the
@@ -270,6 +272,20 @@ def history_record(r: RegistrationRow) -> dict[str, Any]:
         "roll_deg": r.roll_deg,
         "timings_ms": dict(r.timings_ms),
     }
+
+
+def write_history_csv(records: Sequence[dict[str, Any]], out: IO[str]) -> list[str]:
+    """Write :func:`history_record` rows as CSV (a header, then one line per registration); return the
+    columns. ``timings_ms`` becomes one ``timing_<stage>_ms`` column per stage found in any row, so that
+    a spreadsheet can plot each; empty cells are unknown values."""
+    stages = sorted({k for r in records for k in r["timings_ms"]})
+    columns = [c for c in HISTORY_COLUMNS if c != "timings_ms"] + [f"timing_{s}_ms" for s in stages]
+    w = csv.writer(out, lineterminator="\n")
+    w.writerow(columns)
+    for r in records:
+        flat = {**r, **{f"timing_{s}_ms": r["timings_ms"].get(s) for s in stages}}
+        w.writerow(["" if flat[c] is None else int(flat[c]) if isinstance(flat[c], bool) else flat[c] for c in columns])
+    return columns
 
 
 # --------------------------------------------------------------------------------------------- the API
