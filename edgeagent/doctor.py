@@ -25,7 +25,6 @@ PACKAGES = (
     ("pycolmap", "pycolmap", True, "survey SfM, absolute pose"),
     ("apscheduler", "apscheduler", True, "daemon jobs"),
     ("textual", "textual", True, "dashboard"),
-    ("sqlite-utils", "sqlite_utils", True, "database"),
     ("laspy", "laspy", False, "LAS export (pip install 'edgeagent[las]')"),
     ("onnx", "onnx", False, "building ONNX graphs (pip install 'edgeagent[onnx]')"),
 )
