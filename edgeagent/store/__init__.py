@@ -9,36 +9,9 @@ used by monitor, export, tui, agent, bench.
   codec; :mod:`~edgeagent.store.retention`: what retention deletes, as pure functions.
 """
 
+from edgeagent.store import records
 from edgeagent.store.db import Store
 from edgeagent.store.reader import StoreReader, acknowledge_alarm, crane_geometry_from_config
-from edgeagent.store.records import (
-    AgentInfo,
-    Alarm,
-    Baseline,
-    Camera,
-    CameraRow,
-    CameraState,
-    Cloud,
-    RegistrationPoint,
-    RegistrationRow,
-    RetentionReport,
-    Snapshot,
-)
+from edgeagent.store.records import *  # noqa: F403 -- every record is public (records.__all__)
 
-__all__ = [
-    "Store",
-    "StoreReader",
-    "acknowledge_alarm",
-    "crane_geometry_from_config",
-    "AgentInfo",
-    "Alarm",
-    "Baseline",
-    "Camera",
-    "CameraRow",
-    "CameraState",
-    "Cloud",
-    "RegistrationPoint",
-    "RegistrationRow",
-    "RetentionReport",
-    "Snapshot",
-]
+__all__ = ["Store", "StoreReader", "acknowledge_alarm", "crane_geometry_from_config", *records.__all__]
