@@ -3,14 +3,17 @@
 from __future__ import annotations
 
 from collections.abc import Iterable
-from typing import Any
+from typing import TYPE_CHECKING
 
 from edgeagent.monitor.monitor import SEVERITY, AlarmEvent, AlarmMonitor, BaselineEvent, Event
+
+if TYPE_CHECKING:
+    from edgeagent.store.db import Store
 
 __all__ = ["write_events", "reconcile"]
 
 
-def write_events(store: Any, events: Iterable[Event]) -> None:
+def write_events(store: Store, events: Iterable[Event]) -> None:
     """Apply events to a :class:`~edgeagent.store.db.Store` (raises its StoreError on failure).
 
     After a failure the caller keeps feeding the monitor and calls :func:`reconcile` once writes work
@@ -25,7 +28,7 @@ def write_events(store: Any, events: Iterable[Event]) -> None:
             store.clear_alarm(ev.kind, camera=ev.camera, time=ev.time)
 
 
-def reconcile(store: Any, monitor: AlarmMonitor, now: float) -> tuple[int, int]:
+def reconcile(store: Store, monitor: AlarmMonitor, now: float) -> tuple[int, int]:
     """Make the store's active alarms equal the monitor's; return ``(raised, cleared)`` counts.
 
     Alarms the monitor holds but the store lacks are raised with the monitor's raise time and message;
