@@ -90,7 +90,7 @@ class AlarmMonitor:
         now: float = 0.0,
     ):
         """``baselines``: camera -> object with ``.centre`` and ``.rotation`` (e.g. the store's
-        :class:`~edgeagent.store.db.Baseline`); ``active``: ``(camera, kind)`` alarms already raised."""
+        :class:`~edgeagent.store.records.Baseline`); ``active``: ``(camera, kind)`` alarms already raised."""
         self.config = config
         self._cams = {c.name: _Camera(c, now) for c in cameras}
         self._store = RuleState()

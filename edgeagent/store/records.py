@@ -141,7 +141,7 @@ class Baseline:
 
 @dataclass(frozen=True)
 class RetentionReport:
-    """What :meth:`Store.apply_retention` deleted (ids), and the cut-off time it used."""
+    """What :meth:`edgeagent.store.db.Store.apply_retention` deleted (ids), and the cut-off time it used."""
 
     cutoff: float
     cloud_ids: tuple[int, ...]

@@ -168,3 +168,34 @@ def test_crane_drift_on_the_store_fixture(filled_db, tmp_path):
     # The fixture's crane slews 2 degrees a frame on its circle: a raw pose change, but no drift.
     assert raw.drift_m > 5 and raw.drift_deg > 30
     assert crane.drift_m == pytest.approx(0.0, abs=1e-6) and crane.drift_deg is None
+
+
+def test_where_leaves_out_none_and_expands_lists():
+    from edgeagent.store.reader import where
+
+    assert where() == ("", [])
+    assert where(("camera = ?", None), ("time >= ?", 5.0)) == (" WHERE time >= ?", [5.0])
+    assert where(("camera IN ({})", ["a", "b"]), ("status = ?", "ok")) == (" WHERE camera IN (?, ?) AND status = ?", ["a", "b", "ok"])
+
+
+def test_writer_and_reader_share_one_read_api(filled_db):
+    from edgeagent.store import Store
+    from tests.fixtures.store import FILLED_NOW, N_PER_CAMERA
+
+    with Store.open(filled_db) as store, StoreReader(filled_db) as reader:
+        assert reader.cameras() == store.cameras() and [c.name for c in reader.cameras()] == ["crane-north", "gate", "ptz-east"]
+        assert reader.alarms() == store.alarms() and reader.active_alarms("gate") == store.active_alarms("gate") == []
+        assert reader.counts() == store.counts() == {"cameras": 3, "registrations": 60, "clouds": 45, "alarms": 5}
+        assert sorted(reader.baselines()) == sorted(store.baselines()) == ["crane-north", "gate"]
+        assert [r.id for r in reader.registrations()] == [r.id for r in store.registrations()]
+        ok_gate = reader.registrations("gate", status="ok", oldest_first=True)
+        assert len(ok_gate) == N_PER_CAMERA - 4 - 1 and all(r.ok and r.camera == "gate" for r in ok_gate)
+        assert [r.time for r in ok_gate] == sorted(r.time for r in ok_gate)
+        t0 = FILLED_NOW - 10.0 * N_PER_CAMERA
+        window = reader.registrations(["gate", "ptz-east"], since=t0 + 100.0, until=t0 + 150.0)
+        assert {r.camera for r in window} == {"gate", "ptz-east"} and len(window) == 10
+        assert all(t0 + 100.0 <= r.time <= t0 + 150.0 for r in window)
+        assert [r.time for r in window] == sorted((r.time for r in window), reverse=True)
+        assert [r.id for r in reader.recent_registrations("gate", n=3)] == [r.id for r in reader.registrations("gate")[:3]]
+        newest = reader.newest_clouds(now=FILLED_NOW)
+        assert [c.registration_id for c in newest] == [store.latest_cloud(c.camera).registration_id for c in newest]
