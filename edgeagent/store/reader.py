@@ -580,7 +580,6 @@ class StoreReader(ReadAPI):
         self.clock = clock
         self._lock = contextlib.nullcontext()
         self._conn = connect_readonly(self.path)
-        self._con = self._conn  # the tests' name for the connection
         tables = self.tables()
         missing = _TABLES - tables
         if missing:

@@ -37,7 +37,9 @@ def test_missing_and_foreign_databases_name_the_path(tmp_path):
 
 def test_reader_is_read_only(sample):
     with StoreReader(sample.path) as reader, pytest.raises(sqlite3.OperationalError, match="readonly|read-only"):
-        reader._con.execute("DELETE FROM alarms")
+        reader._conn.execute("DELETE FROM alarms")
+    with StoreReader(sample.path) as reader, pytest.raises(StoreError, match="read failed: attempt to write a readonly database"):
+        reader.query("WITH x AS (SELECT 1) DELETE FROM alarms")
     with sqlite3.connect(sample.path) as con:
         assert con.execute("SELECT count(*) FROM alarms").fetchone()[0] == 4
 
