@@ -105,14 +105,14 @@ HISTORY_COLUMNS = (
 # --------------------------------------------------------------------------------------------- helpers
 
 
-def missing_message(path: Path) -> str:
+def _missing_message(path: Path) -> str:
     return f"{path}: database not found: the daemon has not run yet (start it with 'edgeagent run --config ...')"
 
 
 def connect_readonly(path: Path, *, timeout_s: float = 5.0) -> sqlite3.Connection:
     """A connection that cannot write: ``mode=ro`` URI plus ``PRAGMA query_only``; errors name the file."""
     if not path.is_file():
-        raise StoreError(missing_message(path))
+        raise StoreError(_missing_message(path))
     uri = f"{path.resolve().as_uri()}?mode=ro"
     try:
         con = sqlite3.connect(uri, uri=True, isolation_level=None, timeout=timeout_s, check_same_thread=False)
@@ -735,6 +735,6 @@ def acknowledge_alarm(path: str | Path, alarm_id: int, when: float | None = None
 
     p = Path(path)
     if not p.is_file():
-        raise StoreError(missing_message(p))
+        raise StoreError(_missing_message(p))
     with Store.open(p, integrity_check=False) as store:
         return store.acknowledge_alarm(int(alarm_id), time=time.time() if when is None else float(when))
