@@ -91,7 +91,7 @@ class AlarmMonitor:
         now: float = 0.0,
     ):
         """``baselines``: camera -> object with ``.centre`` and ``.rotation`` (e.g. the store's
-        :class:`~edgeagent.store.db.Baseline`); ``active``: ``(camera, kind)`` alarms already raised;
+        :class:`~edgeagent.store.records.Baseline`); ``active``: ``(camera, kind)`` alarms already raised;
         ``registration``: the acceptance thresholds the quality alarms warn ahead of (``alarms.quality_margin``)."""
         self.config = config
         reg = registration or RegistrationConfig()
