@@ -127,6 +127,20 @@ class RegistrationConfig:
     max_points: int = 200_000
     #: Also run pnp and record how far the two poses disagree (2dfm-ransac only).
     cross_check: bool = False
+    #: Dense cloud for pnp registrations: ``mvs`` (plane-sweep stereo of the frame against other
+    #: cameras' recent frames, the camera's own frames at other poses and the survey images) or ``none``
+    #: (pnp's sparse cloud). 2dfm-ransac clouds are dense already. See docs/densify.md.
+    densify: Literal["none", "mvs"] = "mvs"
+    #: Stereo resolution (long side of the frame, px), depth planes, source views per frame.
+    densify_long_side: int = 960
+    densify_planes: int = 96
+    densify_sources: int = 4
+    #: NCC window (px, odd) and the NCC a source must reach to count as agreeing.
+    densify_window: int = 7
+    densify_min_ncc: float = 0.6
+    #: Frames kept per camera as sources for later frames, and how long they stay valid (s).
+    densify_keep_per_camera: int = 3
+    densify_max_age_s: float = 600.0
 
 
 @dataclass(frozen=True)
@@ -339,6 +353,13 @@ RANGES: dict[str, tuple[float, float, bool]] = {
     "registration.max_scale_spread": (0.0, 10.0, False),
     "registration.voxel_m": (0.0, 10.0, False),
     "registration.max_points": (1, 100_000_000, True),
+    "registration.densify_long_side": (64, 8192, True),
+    "registration.densify_planes": (8, 1024, True),
+    "registration.densify_sources": (2, 16, True),
+    "registration.densify_window": (3, 31, True),
+    "registration.densify_min_ncc": (-1.0, 1.0, False),
+    "registration.densify_keep_per_camera": (1, 100, True),
+    "registration.densify_max_age_s": (1.0, 86400.0 * 30, True),
     "capture.open_timeout_s": (0.0, 3600.0, False),
     "capture.read_timeout_s": (0.0, 3600.0, False),
     "capture.backoff_initial_s": (0.0, 3600.0, False),
@@ -417,6 +438,8 @@ def _check_values(cfg: Config, problems: list[str]) -> None:
     for j, v in enumerate(cfg.site.aoi):
         if not math.isfinite(v):
             problems.append(f"site.aoi[{j}]: expected a finite number, got {v!r}")
+    if cfg.registration.densify_window % 2 == 0:
+        problems.append(f"registration.densify_window: expected an odd number of pixels, got {cfg.registration.densify_window!r}")
     if cfg.capture.backoff_max_s < cfg.capture.backoff_initial_s:
         problems.append(f"capture.backoff_max_s: expected at least capture.backoff_initial_s ({cfg.capture.backoff_initial_s:g}), got {cfg.capture.backoff_max_s!r}")
 

@@ -17,8 +17,8 @@ A pixel keeps a depth only when it is
 - and supported by a live view wherever one sees the pixel: survey images show the site as it was, so
   where a live view disagrees with them the site has changed and they are not evidence.
 
-Everything else is NaN. Units: metres (depth is the z-depth in the reference camera), pixels in the
-COLMAP convention (the centre of the top-left pixel is (0.5, 0.5)).
+Everything else is NaN. Units: metres (depth is the z-depth in the reference camera), pixels in
+OpenCV's convention (the centre of the top-left pixel is (0, 0)), as the bundle's ``SurveyCamera.K``.
 """
 
 from __future__ import annotations
@@ -36,8 +36,8 @@ __all__ = ["View", "SweepParams", "DepthMap", "plane_sweep", "to_grey"]
 class View:
     """An image with its calibration and pose.
 
-    ``image``: (H, W) float32 grey in [0, 1] (see :func:`to_grey`); ``K``: 3x3 at this image's size,
-    COLMAP pixel convention; ``R``, ``t``: camera from site frame (``x_cam = R @ x + t``, metres);
+    ``image``: (H, W) grey, float32 in [0, 1] (see :func:`to_grey`) or uint8; ``K``: 3x3 pinhole at this image's
+    size, (0, 0) at the top-left pixel's centre (undistort first); ``R``, ``t``: camera from site frame (``x_cam = R @ x + t``, metres);
     ``live``: a frame from a camera now (True) or a survey image from the past (False); ``name``.
     """
 
@@ -94,12 +94,11 @@ def to_grey(rgb: np.ndarray) -> np.ndarray:
     return rgb.astype(np.float32) / 255.0
 
 
-def _cv_K(K: np.ndarray) -> np.ndarray:
-    """COLMAP pixel convention (centre of the top-left pixel at 0.5) -> OpenCV's (at 0)."""
-    k = np.array(K, dtype=np.float64)
-    k[0, 2] -= 0.5
-    k[1, 2] -= 0.5
-    return k
+def _as_float(img: np.ndarray) -> np.ndarray:
+    """A view's image as float32 in [0, 1] (views may keep uint8 grey to save memory)."""
+    if img.dtype == np.uint8:
+        return img.astype(np.float32) * np.float32(1.0 / 255.0)
+    return img.astype(np.float32, copy=False)
 
 
 def _box(img: np.ndarray, w: int) -> np.ndarray:
@@ -119,65 +118,92 @@ def plane_sweep(ref: View, sources: Sequence[View], depth_min: float, depth_max:
         return DepthMap(nan, nan.copy(), np.zeros((h, w), np.int8), inv)
 
     win = params.window
-    r_img = ref.image.astype(np.float32)
+    r_img = _as_float(ref.image)
     r_mean = _box(r_img, win)
     r_var = np.maximum(_box(r_img * r_img, win) - r_mean * r_mean, 0.0)
     textured = np.sqrt(r_var) >= params.min_texture
     r_std = np.sqrt(r_var) + 1e-6
 
-    k_ref_inv = np.linalg.inv(_cv_K(ref.K))
+    k_ref_inv = np.linalg.inv(np.asarray(ref.K, np.float64))
     n_vec = np.array([0.0, 0.0, 1.0])
     rel = []
     for s in sources:
         r_rel = s.R @ ref.R.T
         t_rel = s.t - r_rel @ ref.t
-        rel.append((_cv_K(s.K), r_rel, t_rel, s.image.astype(np.float32)))
+        rel.append((np.asarray(s.K, np.float64), r_rel, t_rel, _as_float(s.image)))
 
-    ones_src = [np.ones(src.image.shape, np.float32) for src in sources]
+    # Where a source window is inside the source image: its mask with a border of half a window removed
+    # (box filters are running sums, so out-of-image pixels are masked, never NaN).
+    half = win // 2
+    inside_src = []
+    for src in sources:
+        m = np.zeros(src.image.shape, np.uint8)
+        m[half:m.shape[0] - half, half:m.shape[1] - half] = 1
+        inside_src.append(m)
     n_src = len(sources)
     k = min(params.best_k, n_src)
+    # Masked updates go through cv2.copyTo with uint8 masks: an order of magnitude faster than numpy's
+    # boolean indexing at these sizes. Plane indices are kept as float32 for the same reason.
     best = np.full((h, w), -np.inf, np.float32)
-    best_idx = np.full((h, w), -1, np.int32)
+    best_idx = np.full((h, w), -1.0, np.float32)
     best_prev = np.full((h, w), np.nan, np.float32)  # aggregated score one plane nearer than the best
     best_next = np.full((h, w), np.nan, np.float32)  # one plane farther
-    best_src = np.full((n_src, h, w), np.nan, np.float32)  # each source's NCC at the best plane
+    best_src = np.full((n_src, h, w), -1.0, np.float32)  # each source's NCC at the best plane
     own_val = np.full((n_src, h, w), -np.inf, np.float32)  # each source's own best NCC ...
-    own_idx = np.full((n_src, h, w), -1, np.int32)  # ... and its plane
+    own_idx = np.full((n_src, h, w), -1.0, np.float32)  # ... and its plane
     prev_score = np.full((h, w), np.nan, np.float32)
     nccs = np.empty((n_src, h, w), np.float32)
+    const_i = np.empty((h, w), np.float32)
+    nan_img = np.full((h, w), np.nan, np.float32)
+    minus_one = np.full((h, w), -1.0, np.float32)
+    top1 = np.empty((h, w), np.float32)
+    top2 = np.empty((h, w), np.float32)
+    tmp = np.empty((h, w), np.float32)
+    flags_lin = cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP
+    flags_nn = cv2.INTER_NEAREST | cv2.WARP_INVERSE_MAP
 
     for i, inv_d in enumerate(inv):
         d = 1.0 / inv_d
+        const_i.fill(float(i))
+        top1.fill(-1.0)
+        top2.fill(-1.0)
         for j, (k_s, r_rel, t_rel, s_img) in enumerate(rel):
             H = k_s @ (r_rel + np.outer(t_rel, n_vec) / d) @ k_ref_inv
-            flags = cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP
-            warped = cv2.warpPerspective(s_img, H, (w, h), flags=flags, borderMode=cv2.BORDER_CONSTANT, borderValue=0.0)
-            # Where the window leaves the source image (box filters are running sums: no NaN tricks).
-            inside = cv2.warpPerspective(ones_src[j], H, (w, h), flags=cv2.INTER_NEAREST | cv2.WARP_INVERSE_MAP,
-                                         borderMode=cv2.BORDER_CONSTANT, borderValue=0.0)
+            warped = cv2.warpPerspective(s_img, H, (w, h), flags=flags_lin, borderMode=cv2.BORDER_CONSTANT, borderValue=0.0)
+            inside = cv2.warpPerspective(inside_src[j], H, (w, h), flags=flags_nn, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
             s_mean = _box(warped, win)
-            s_var = _box(warped * warped, win) - s_mean * s_mean
-            cross = _box(warped * r_img, win) - s_mean * r_mean
-            ncc = cross / (r_std * (np.sqrt(np.maximum(s_var, 0.0)) + 1e-6))
-            ncc[_box(inside, win) < 0.999] = -1.0
-            nccs[j] = ncc
-            better = ncc > own_val[j]
-            own_val[j][better] = ncc[better]
-            own_idx[j][better] = i
+            s_var = _box(warped * warped, win)
+            s_var -= s_mean * s_mean
+            np.maximum(s_var, 0.0, out=s_var)
+            np.sqrt(s_var, out=s_var)
+            s_var += 1e-6
+            s_var *= r_std
+            ncc = nccs[j]
+            np.subtract(_box(warped * r_img, win), s_mean * r_mean, out=ncc)
+            ncc /= s_var
+            cv2.copyTo(minus_one, (inside == 0).view(np.uint8), ncc)
+            better = (ncc > own_val[j]).view(np.uint8)
+            cv2.copyTo(ncc, better, own_val[j])
+            cv2.copyTo(const_i, better, own_idx[j])
+            # best-k aggregation, k <= 2 incrementally: top2 = max(top2, min(top1, x)); top1 = max(top1, x)
+            np.minimum(top1, ncc, out=tmp)
+            np.maximum(top2, tmp, out=top2)
+            np.maximum(top1, ncc, out=top1)
         if k == 1:
-            score = nccs.max(axis=0)
+            score = top1.copy()
+        elif k == 2:
+            score = (top1 + top2) * 0.5
         else:
-            top = np.partition(nccs, n_src - k, axis=0)[n_src - k:]
-            score = top.mean(axis=0)
+            score = np.partition(nccs, n_src - k, axis=0)[n_src - k:].mean(axis=0)
         # The plane just after the current best is the best's "next" neighbour.
-        just_after = best_idx == i - 1
-        best_next[just_after] = score[just_after]
-        improved = score > best
-        best[improved] = score[improved]
-        best_idx[improved] = i
-        best_prev[improved] = prev_score[improved]
-        best_next[improved] = np.nan
-        best_src[:, improved] = nccs[:, improved]
+        cv2.copyTo(score, (best_idx == i - 1).view(np.uint8), best_next)
+        improved = (score > best).view(np.uint8)
+        cv2.copyTo(score, improved, best)
+        cv2.copyTo(const_i, improved, best_idx)
+        cv2.copyTo(prev_score, improved, best_prev)
+        cv2.copyTo(nan_img, improved, best_next)
+        for j in range(n_src):
+            cv2.copyTo(nccs[j], improved, best_src[j])
         prev_score = score
 
     # Sub-plane refinement: a parabola through (prev, best, next) in plane-index space.

@@ -9,7 +9,8 @@ W, H, F = 480, 270, 420.0
 
 
 def K(w: int = W, h: int = H, f: float = F) -> np.ndarray:
-    return np.array([[f, 0.0, w / 2.0], [0.0, f, h / 2.0], [0.0, 0.0, 1.0]])
+    """Pinhole, OpenCV's pixel convention ((0, 0) at the top-left pixel's centre)."""
+    return np.array([[f, 0.0, (w - 1) / 2.0], [0.0, f, (h - 1) / 2.0], [0.0, 0.0, 1.0]])
 
 
 def look_at(centre, target) -> tuple[np.ndarray, np.ndarray]:
@@ -46,7 +47,7 @@ def texture(p: np.ndarray, seed: int = 0) -> np.ndarray:
 def render(K_: np.ndarray, R: np.ndarray, t: np.ndarray, boxes=(), size=(W, H), seed: int = 0):
     """(grey float32 in [0, 1], z-depth in metres, hit mask) of the world seen by camera (K, R, t)."""
     w, h = size
-    u, v = np.meshgrid(np.arange(w) + 0.5, np.arange(h) + 0.5)
+    u, v = np.meshgrid(np.arange(w, dtype=float), np.arange(h, dtype=float))
     rays_c = np.stack([(u - K_[0, 2]) / K_[0, 0], (v - K_[1, 2]) / K_[1, 1], np.ones_like(u)], -1)
     d = rays_c @ R  # world directions (R^T @ ray), z-depth parametrisation: point = C + s * d, s = depth
     c = -R.T @ t

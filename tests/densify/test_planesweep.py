@@ -26,7 +26,7 @@ def test_two_registered_views_of_a_textured_plane_recover_the_plane():
     assert np.median(rel) < 0.01 and np.mean(rel < 0.03) > 0.9
     # Back-projected, the points lie on z = 0.
     v, u = np.nonzero(ok)
-    rays = np.stack([(u + 0.5 - ref.K[0, 2]) / ref.K[0, 0], (v + 0.5 - ref.K[1, 2]) / ref.K[1, 1], np.ones(len(u))], 1)
+    rays = np.stack([(u - ref.K[0, 2]) / ref.K[0, 0], (v - ref.K[1, 2]) / ref.K[1, 1], np.ones(len(u))], 1)
     world = (rays * dm.depth[ok][:, None] - ref.t) @ ref.R
     assert np.median(np.abs(world[:, 2])) < 0.15  # 0.5 % of the 20-47 m ranges
 
@@ -50,7 +50,7 @@ def test_one_source_is_not_evidence():
 
 def _world(ref, dm):
     v, u = np.nonzero(dm.valid)
-    rays = np.stack([(u + 0.5 - ref.K[0, 2]) / ref.K[0, 0], (v + 0.5 - ref.K[1, 2]) / ref.K[1, 1], np.ones(len(u))], 1)
+    rays = np.stack([(u - ref.K[0, 2]) / ref.K[0, 0], (v - ref.K[1, 2]) / ref.K[1, 1], np.ones(len(u))], 1)
     return (rays * dm.depth[v, u][:, None] - ref.t) @ ref.R, v, u
 
 

@@ -1,0 +1,88 @@
+"""One registered frame -> a dense, coloured, scored cloud in the site frame (sources, range, sweep)."""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from edgeagent.config import RegistrationConfig
+from edgeagent.densify.planesweep import DepthMap, SweepParams, View, plane_sweep
+from edgeagent.densify.views import SourceChoice, depth_range, select_sources
+
+__all__ = ["DenseParams", "DenseCloud", "densify_view", "backproject"]
+
+
+@dataclass(frozen=True)
+class DenseParams:
+    """``[registration] densify_*`` settings: frame resolution (long side, px), sources, the sweep."""
+
+    long_side: int = 960
+    max_sources: int = 4
+    min_overlap: float = 0.25
+    min_angle_deg: float = 1.5
+    max_angle_deg: float = 40.0
+    sweep: SweepParams = field(default_factory=SweepParams)
+
+    @classmethod
+    def from_config(cls, reg: RegistrationConfig) -> DenseParams:
+        """The ``[registration] densify_*`` keys."""
+        return cls(long_side=reg.densify_long_side, max_sources=reg.densify_sources,
+                   sweep=SweepParams(n_planes=reg.densify_planes, window=reg.densify_window, min_ncc=reg.densify_min_ncc))
+
+
+@dataclass(frozen=True)
+class DenseCloud:
+    """``xyz`` (N, 3) float32 site frame, ``rgb`` (N, 3) uint8, ``score`` (N,) float32 (aggregated NCC);
+    empty with ``reason`` when the frame could not be densified; ``depth`` the depth map (or None)."""
+
+    xyz: np.ndarray
+    rgb: np.ndarray
+    score: np.ndarray
+    sources: tuple[SourceChoice, ...] = ()
+    depth: DepthMap | None = None
+    reason: str = ""
+    time_s: float = 0.0
+
+    @property
+    def n(self) -> int:
+        return len(self.xyz)
+
+
+def backproject(view: View, depth: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Site-frame points (N, 3) float64 of the finite pixels of ``depth`` (z-depth, m), and their (v, u)."""
+    v, u = np.nonzero(np.isfinite(depth))
+    d = depth[v, u].astype(np.float64)
+    k = view.K
+    cam = np.stack([(u - k[0, 2]) / k[0, 0] * d, (v - k[1, 2]) / k[1, 1] * d, d], axis=1)
+    return (cam - view.t) @ view.R, np.stack([v, u], axis=1)
+
+
+def _empty(reason: str, t0: float, sources=(), depth=None) -> DenseCloud:
+    return DenseCloud(np.zeros((0, 3), np.float32), np.zeros((0, 3), np.uint8), np.zeros(0, np.float32),
+                      tuple(sources), depth, reason, time.perf_counter() - t0)
+
+
+def densify_view(ref: View, ref_rgb: np.ndarray, candidates: Sequence[View], scene_pts: np.ndarray,
+                 params: DenseParams = DenseParams()) -> DenseCloud:
+    """Dense cloud of ``ref`` (a registered frame at stereo resolution, with ``ref_rgb`` its colours)
+    from the best ``candidates`` (other live frames, survey views); ``scene_pts`` (M, 3): the survey's
+    points, which give the depth range and the overlap of each candidate."""
+    t0 = time.perf_counter()
+    rng = depth_range(ref, scene_pts)
+    if rng is None:
+        return _empty("fewer than 20 survey points in the frame's view", t0)
+    sources = select_sources(ref, candidates, scene_pts, max_sources=params.max_sources,
+                             min_overlap=params.min_overlap, min_angle_deg=params.min_angle_deg,
+                             max_angle_deg=params.max_angle_deg)
+    if len(sources) < params.sweep.min_sources:
+        return _empty(f"{len(sources)} source view(s) with overlap and baseline (need {params.sweep.min_sources})", t0, sources)
+    dm = plane_sweep(ref, [s.view for s in sources], rng[0], rng[1], params.sweep)
+    xyz, vu = backproject(ref, dm.depth)
+    if not len(xyz):
+        return _empty("no photo-consistent depth", t0, sources, dm)
+    rgb = ref_rgb[vu[:, 0], vu[:, 1]]
+    return DenseCloud(xyz.astype(np.float32), np.ascontiguousarray(rgb, np.uint8), dm.score[vu[:, 0], vu[:, 1]],
+                      tuple(sources), dm, "", time.perf_counter() - t0)
