@@ -49,11 +49,11 @@ class _Recent:
 class Densifier:
     """Dense clouds for registered frames; one per daemon, shared by the camera jobs."""
 
-    def __init__(self, bundle: ReferenceBundle, params: DenseParams = DenseParams(), *, keep_per_camera: int = 3,
+    def __init__(self, bundle: ReferenceBundle, params: DenseParams | None = None, *, keep_per_camera: int = 3,
                  max_age_s: float = 600.0, voxel_m: float = 0.05, max_points: int = 200_000,
                  aoi: tuple[float, ...] = (), survey_sources: bool = True):
         self.bundle = bundle
-        self.params = params
+        self.params = params or DenseParams()
         self.keep = keep_per_camera
         self.max_age_s = max_age_s
         self.voxel_m = voxel_m
