@@ -3,7 +3,10 @@
 Pipeline (:func:`export_site_cloud`): read the newest cloud of an ok registration per camera from the
 database in **one read transaction** (so a daemon committing meanwhile cannot mix two generations),
 optionally add the reference bundle's sparse survey cloud, crop to ``site.aoi``, voxel-downsample, write
-atomically (a temporary file in the destination folder, then ``os.replace``).
+atomically (a temporary file in the destination folder, then a rename). The arguments are checked before
+any work: a finite positive voxel, an existing destination folder (or ``parents=True``), no existing
+file in the way (or ``force=True``), not a folder; each problem is a :class:`BadInputError` (exit 2).
+The file's mode follows the umask, like any file the user creates.
 
 Frames and precision: stored clouds are float32 in the local site frame (metres, z up). The site origin
 (float64, in the bundle's CRS, ``reference.json`` ``origin``/``crs``) is applied only here: LAS files
@@ -19,6 +22,7 @@ from __future__ import annotations
 
 import contextlib
 import json
+import math
 import os
 import re
 import tempfile
@@ -105,8 +109,8 @@ def voxel_downsample(xyz: np.ndarray, rgb: np.ndarray, voxel_m: float) -> tuple[
     """One point per occupied voxel of edge ``voxel_m`` metres: the mean position (float32) and mean
     colour (uint8) of the points in it. Voxels are aligned to the site frame's origin, output ordered
     by voxel index."""
-    if not voxel_m > 0:
-        raise BadInputError(f"voxel size must be positive, got {voxel_m!r}")
+    if not (math.isfinite(voxel_m) and voxel_m > 0):
+        raise BadInputError(f"voxel size must be a finite positive number of metres, got {voxel_m!r}")
     if len(xyz) == 0:
         return xyz, rgb
     pts = np.asarray(xyz, np.float64)
@@ -137,11 +141,26 @@ def default_export_path(state_dir: str | os.PathLike, fmt: str = "ply", now: flo
 # --------------------------------------------------------------------------------------------- writers
 
 
+def _umask() -> int:
+    """The process umask, read without changing it (``os.umask`` would race the dashboard's threads)."""
+    with contextlib.suppress(OSError, ValueError):
+        for line in Path("/proc/self/status").read_text().splitlines():
+            if line.startswith("Umask:"):
+                return int(line.split()[1], 8)
+    return 0o022
+
+
 @contextlib.contextmanager
-def _atomic(path: Path):
-    """Yield a binary file in ``path``'s folder; on success fsync it and rename it onto ``path``."""
+def _atomic(path: Path, *, overwrite: bool = True, parents: bool = True):
+    """Yield a binary file in ``path``'s folder; on success fsync it and rename it onto ``path``.
+
+    The file gets mode ``0o666 & ~umask`` (as ``open()`` would give it; ``mkstemp`` makes it 0600).
+    ``overwrite=False`` never replaces an existing file, even one created meanwhile (hard link, not
+    rename); ``parents=False`` never creates the folder.
+    """
     try:
-        path.parent.mkdir(parents=True, exist_ok=True)
+        if parents:
+            path.parent.mkdir(parents=True, exist_ok=True)
         fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     except OSError as exc:
         raise ExportError(f"{path}: cannot write in {path.parent}: {exc}") from None
@@ -149,9 +168,16 @@ def _atomic(path: Path):
         with os.fdopen(fd, "wb") as f:
             yield f
             f.flush()
+            os.fchmod(f.fileno(), 0o666 & ~_umask())
             os.fsync(f.fileno())
-        os.chmod(tmp, 0o644)
-        os.replace(tmp, path)
+        if overwrite:
+            os.replace(tmp, path)
+        else:
+            try:
+                os.link(tmp, path)
+            except FileExistsError:
+                raise BadInputError(f"{path}: file exists; use --force to overwrite it") from None
+            os.unlink(tmp)
     except BaseException as exc:
         with contextlib.suppress(OSError):
             os.unlink(tmp)
@@ -160,10 +186,12 @@ def _atomic(path: Path):
         raise
 
 
-def write_ply(path: str | os.PathLike, xyz: np.ndarray, rgb: np.ndarray, origin: SiteOrigin | None = None) -> None:
+def write_ply(path: str | os.PathLike, xyz: np.ndarray, rgb: np.ndarray, origin: SiteOrigin | None = None,
+              *, overwrite: bool = True, parents: bool = True) -> None:
     """Binary little-endian PLY: float32 x y z (local site frame, metres) and uchar red green blue.
 
-    The site origin and CRS go into ``comment`` lines; the file is written atomically.
+    The site origin and CRS go into ``comment`` lines; the file is written atomically (``overwrite`` and
+    ``parents`` as in :func:`_atomic`).
     """
     path = Path(path)
     n = len(xyz)
@@ -182,7 +210,7 @@ def write_ply(path: str | os.PathLike, xyz: np.ndarray, rgb: np.ndarray, origin:
     rec["x"], rec["y"], rec["z"] = xyz[:, 0], xyz[:, 1], xyz[:, 2]
     rgb = np.asarray(rgb, np.uint8)
     rec["r"], rec["g"], rec["b"] = rgb[:, 0], rgb[:, 1], rgb[:, 2]
-    with _atomic(path) as f:
+    with _atomic(path, overwrite=overwrite, parents=parents) as f:
         f.write(header.encode("ascii"))
         f.write(rec.tobytes())
 
@@ -236,7 +264,8 @@ def _geokeys_vlr(laspy: Any, epsg: int) -> Any:
     return vlr
 
 
-def write_las(path: str | os.PathLike, xyz: np.ndarray, rgb: np.ndarray, origin: SiteOrigin) -> int:
+def write_las(path: str | os.PathLike, xyz: np.ndarray, rgb: np.ndarray, origin: SiteOrigin,
+              *, overwrite: bool = True, parents: bool = True) -> int:
     """LAS 1.4 with RGB: coordinates ``origin + xyz`` (float64, in ``origin.crs``), 1 mm scale, the origin
     as the header offset. Returns the point format used: 7 with a WKT CRS when pyproj can describe the
     EPSG code, else 2 with GeoTIFF keys (legacy formats carry the CRS that way; no pyproj needed).
@@ -273,7 +302,7 @@ def write_las(path: str | os.PathLike, xyz: np.ndarray, rgb: np.ndarray, origin:
     # LAS colours are 16 bit: scale 0..255 to 0..65535 exactly (x * 257).
     rgb16 = np.asarray(rgb, np.uint16) * 257
     las.red, las.green, las.blue = rgb16[:, 0], rgb16[:, 1], rgb16[:, 2]
-    with _atomic(path) as f:
+    with _atomic(path, overwrite=overwrite, parents=parents) as f:
         las.write(f)
     return point_format
 
@@ -328,6 +357,20 @@ def _reference_points(reference: str) -> tuple[np.ndarray, np.ndarray]:
     return xyz, rgb
 
 
+def _check_destination(out: Path, *, force: bool, parents: bool) -> None:
+    """The checks on ``--out`` that need no data (BadInputError naming the path): checked again at the
+    rename, so a file created meanwhile is not replaced either."""
+    if out.is_dir():
+        raise BadInputError(f"{out}: is a folder; give a file name (e.g. {out / 'site.ply'})")
+    if out.exists() and not force:
+        raise BadInputError(f"{out}: file exists; use --force to overwrite it")
+    parent = out.parent
+    if not parent.exists() and not parents:
+        raise BadInputError(f"{parent}: folder does not exist; create it or use --parents")
+    if parent.exists() and not parent.is_dir():
+        raise BadInputError(f"{parent}: is not a folder")
+
+
 def _format_for(out: Path, fmt: str | None) -> str:
     if fmt is None:
         fmt = out.suffix.lower().lstrip(".")
@@ -347,6 +390,8 @@ def export_site_cloud(
     max_age_s: float | None = None,
     with_reference: bool = False,
     *,
+    force: bool = False,
+    parents: bool = False,
     clock: Callable[[], float] = time.time,
 ) -> ExportResult:
     """Write the latest site cloud to ``out`` and describe it.
@@ -354,20 +399,30 @@ def export_site_cloud(
     ``cfg`` is a :class:`edgeagent.config.Config` (the database, ``site.aoi`` and ``site.reference`` are
     read from it). ``voxel`` is a voxel edge in metres; ``cameras`` restricts to those names;
     ``max_age_s`` drops clouds older than that (seconds before ``clock()``); ``with_reference`` adds the
-    survey's sparse cloud. Raises :class:`StoreError` when the database is missing, :class:`ExportError`
-    when there is nothing to export or the file cannot be written.
+    survey's sparse cloud; ``force`` replaces an existing file; ``parents`` creates a missing folder.
+    Raises :class:`BadInputError` for a bad argument (voxel not finite and positive, unknown camera,
+    ``out`` a folder, its folder missing, the file existing without ``force``), :class:`StoreError` when
+    the database is missing, :class:`ExportError` when there is nothing to export or the file cannot be
+    written.
     """
     from edgeagent.store.reader import StoreReader
 
     out = Path(out)
+    _check_destination(out, force=force, parents=parents)
     fmt = _format_for(out, fmt)
-    if voxel is not None and not voxel > 0:
-        raise BadInputError(f"--voxel must be a positive size in metres, got {voxel!r}")
+    if voxel is not None and not (math.isfinite(voxel) and voxel > 0):
+        raise BadInputError(f"--voxel must be a finite positive size in metres, got {voxel!r}")
     if fmt == "las":
         _import_laspy()  # fail before any work
     origin = _reference_origin(cfg.site.reference)
     db = cfg.database_path
     with StoreReader(db, clock=clock) as reader:
+        if cameras:
+            known = {c.name for c in reader.cameras()}
+            unknown = [c for c in cameras if c not in known]
+            if unknown:
+                raise BadInputError(f"{db}: unknown camera(s) {', '.join(map(repr, unknown))}; "
+                                    f"known: {', '.join(sorted(known)) or 'none'}")
         clouds = reader.newest_clouds(cameras=cameras, max_age_s=max_age_s)
     parts_xyz = [c.xyz for c in clouds]
     parts_rgb = [c.rgb for c in clouds]
@@ -390,9 +445,9 @@ def export_site_cloud(
     if len(xyz) == 0:
         raise ExportError(f"no points left after cropping to site.aoi {list(aoi)!r}; nothing to export")
     if fmt == "ply":
-        write_ply(out, xyz, rgb, origin)
+        write_ply(out, xyz, rgb, origin, overwrite=force, parents=parents)
     else:
-        write_las(out, xyz, rgb, origin)
+        write_las(out, xyz, rgb, origin, overwrite=force, parents=parents)
     bounds = tuple(float(v) for v in np.concatenate([xyz.min(axis=0), xyz.max(axis=0)]))
     return ExportResult(
         path=out,

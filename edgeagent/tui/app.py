@@ -207,8 +207,12 @@ class DashboardApp(App[None]):
         from edgeagent.export import default_export_path, export_site_cloud
 
         try:
-            out = self.export_dir / default_export_path(".", "ply", now=self.clock()).name
-            result = export_site_cloud(self.cfg, out, clock=self.clock)
+            base = out = self.export_dir / default_export_path(".", "ply", now=self.clock()).name
+            n = 1
+            while out.exists():  # two exports in one second: a fresh name, never an overwrite
+                n += 1
+                out = base.with_name(f"{base.stem}-{n}{base.suffix}")
+            result = export_site_cloud(self.cfg, out, parents=True, clock=self.clock)
         except EdgeAgentError as exc:
             self.post_message(ActionDone("export", f"export failed: {exc}", error=True))
             return

@@ -50,8 +50,8 @@ def main() -> None:
         cfg = load_config(write_config(d, db))
         print(f"database {db.stat().st_size / 1e6:.0f} MB")
         for label, out, kw in [("PLY", "x.ply", {}), ("LAS", "x.las", {}), ("PLY, --voxel 0.5", "v.ply", {"voxel": 0.5})]:
-            t = _median(lambda out=out, kw=kw: export_site_cloud(cfg, d / out, **kw), 3)
-            n = export_site_cloud(cfg, d / out, **kw).point_count
+            t = _median(lambda out=out, kw=kw: export_site_cloud(cfg, d / out, force=True, **kw), 3)
+            n = export_site_cloud(cfg, d / out, force=True, **kw).point_count
             print(f"export {label}: {n} points, median {t:.2f} s")
         with StoreReader(db) as reader:
             t = _median(reader.snapshot, 21)

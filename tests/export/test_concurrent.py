@@ -64,7 +64,7 @@ def test_export_sees_one_generation_while_a_writer_commits(tmp_path):
         # Keep exporting until the writer has committed at least 30 more generations meanwhile.
         while (progress[-1] - start < 30 or exports < 10) and exports < 2000:
             out = tmp_path / "site.ply"
-            result = export_site_cloud(cfg, out, clock=lambda: 1e9)
+            result = export_site_cloud(cfg, out, force=True, clock=lambda: 1e9)
             xyz, _ = read_ply(out)
             gens = np.unique(xyz[:, 2])
             assert len(gens) == 1, f"export {exports} mixed generations {gens}"
@@ -108,7 +108,7 @@ def test_export_while_the_store_writes(filled_db, tmp_path):
             stop.wait(0.01)
         start, exports = done[-1], 0
         while (done[-1] - start < 20 or exports < 5) and exports < 1000:
-            result = export_site_cloud(cfg, tmp_path / "x.ply", cameras=["gate"], clock=lambda: FILLED_NOW)
+            result = export_site_cloud(cfg, tmp_path / "x.ply", cameras=["gate"], force=True, clock=lambda: FILLED_NOW)
             xyz, _ = read_ply(result.path)
             (cam, _rid, t, n), = result.clouds
             # A whole cloud, and the one its registration row says.

@@ -42,7 +42,7 @@ def _stored(sample, names=("crane-north", "gate-ptz", "tower-east")):
 def test_ply_round_trip_equals_the_stored_clouds(site, tmp_path):
     sample, cfg = site
     out = tmp_path / "out" / "site.ply"
-    result = export_site_cloud(cfg, out, clock=clock)
+    result = export_site_cloud(cfg, out, parents=True, clock=clock)
     xyz, rgb = read_ply(out)
     want_xyz, want_rgb = _stored(sample)
     assert result.point_count == len(want_xyz) == len(xyz)
@@ -62,7 +62,7 @@ def test_camera_and_max_age_select_clouds(site, tmp_path):
     # gate-ptz's only cloud is 3000 s old.
     r = export_site_cloud(cfg, tmp_path / "b.ply", max_age_s=600, clock=clock)
     assert r.cameras == ("crane-north", "tower-east")
-    with pytest.raises(StoreError, match="unknown camera.*'nope'.*known: crane-north, gate-ptz, tower-east"):
+    with pytest.raises(BadInputError, match="unknown camera.*'nope'.*known: crane-north, gate-ptz, tower-east"):
         export_site_cloud(cfg, tmp_path / "c.ply", cameras=["nope"], clock=clock)
     with pytest.raises(ExportError, match="newer than 1 s"):
         export_site_cloud(cfg, tmp_path / "d.ply", max_age_s=1, clock=clock)
@@ -121,7 +121,7 @@ def test_empty_and_missing_database(tmp_path):
     out = tmp_path / "x.ply"
     out.write_bytes(b"previous export")
     with pytest.raises(ExportError, match="no cloud of an ok registration in the database; nothing to export"):
-        export_site_cloud(cfg, out)
+        export_site_cloud(cfg, out, force=True)
     assert out.read_bytes() == b"previous export"  # a failed export leaves an earlier file alone
 
 
@@ -240,3 +240,80 @@ def test_with_reference_needs_a_reference(site, tmp_path):
     _, cfg = site
     with pytest.raises(ExportError, match="site.reference is empty"):
         export_site_cloud(cfg, tmp_path / "x.ply", with_reference=True, clock=clock)
+
+
+# ------------------------------------------------------------------ argument edges (issue 17)
+
+
+@pytest.mark.parametrize("value", ["inf", "-inf", "nan", "0", "-1"])
+def test_cli_voxel_must_be_finite_and_positive(site, tmp_path, capsys, value):
+    _, cfg = site
+    out = tmp_path / "v.ply"
+    assert main(["export", "--config", cfg.source, "--out", str(out), f"--voxel={value}"]) == 2
+    err = capsys.readouterr().err
+    assert "--voxel must be a finite positive size" in err and str(float(value)) in err
+    assert not out.exists()
+    with pytest.raises(BadInputError, match="finite positive"):
+        voxel_downsample(np.zeros((3, 3), np.float32), np.zeros((3, 3), np.uint8), float("inf"))
+
+
+def test_cli_existing_file_needs_force(site, tmp_path, capsys):
+    _, cfg = site
+    out = tmp_path / "site.ply"
+    out.write_bytes(b"an earlier export")
+    out.chmod(0o444)  # even a read-only one
+    assert main(["export", "--config", cfg.source, "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert f"{out}: file exists; use --force" in err
+    assert out.read_bytes() == b"an earlier export"
+    assert sorted(p.name for p in tmp_path.iterdir() if p.name.startswith(".")) == []  # no temp file left
+    assert main(["export", "--config", cfg.source, "--out", str(out), "--force"]) == 0, capsys.readouterr().err
+    assert read_ply(out)[0].shape == (800, 3)
+
+
+def test_a_file_made_while_exporting_is_not_replaced(tmp_path):
+    """The no-overwrite rule holds at the rename too (a hard link fails on an existing name)."""
+    from edgeagent.export import write_ply
+
+    (tmp_path / "race").mkdir()
+    out = tmp_path / "race" / "race.ply"
+    out.write_bytes(b"someone else's")
+    with pytest.raises(BadInputError, match="file exists"):
+        write_ply(out, np.zeros((2, 3), np.float32), np.zeros((2, 3), np.uint8), overwrite=False)
+    assert out.read_bytes() == b"someone else's"
+    assert [p.name for p in out.parent.iterdir()] == ["race.ply"]  # no temp file left
+
+
+def test_cli_missing_folder_is_an_error_unless_parents(site, tmp_path, capsys):
+    _, cfg = site
+    out = tmp_path / "no" / "such" / "site.ply"
+    assert main(["export", "--config", cfg.source, "--out", str(out)]) == 2
+    assert f"{out.parent}: folder does not exist; create it or use --parents" in capsys.readouterr().err
+    assert not (tmp_path / "no").exists()
+    assert main(["export", "--config", cfg.source, "--out", str(out), "--parents"]) == 0
+    assert read_ply(out)[0].shape == (800, 3)
+
+
+def test_cli_out_onto_a_folder_and_unknown_camera_exit_2(site, tmp_path, capsys):
+    _, cfg = site
+    folder = tmp_path / "exports.ply"
+    folder.mkdir()
+    assert main(["export", "--config", cfg.source, "--out", str(folder)]) == 2
+    assert f"{folder}: is a folder" in capsys.readouterr().err
+    assert main(["export", "--config", cfg.source, "--out", str(tmp_path / "c.ply"), "--camera", "nosuch"]) == 2
+    err = capsys.readouterr().err
+    assert "unknown camera(s) 'nosuch'" in err and "known: crane-north, gate-ptz, tower-east" in err
+
+
+@pytest.mark.parametrize("umask", [0o022, 0o077, 0o002])
+def test_export_mode_follows_the_umask(site, tmp_path, umask):
+    import os
+    import stat
+
+    _, cfg = site
+    old = os.umask(umask)
+    try:
+        r = export_site_cloud(cfg, tmp_path / f"m{umask:o}.ply", clock=clock)
+    finally:
+        os.umask(old)
+    assert stat.S_IMODE(r.path.stat().st_mode) == 0o666 & ~umask

@@ -157,6 +157,14 @@ async def test_export_key_writes_the_site_cloud(tmp_path):
         assert app.last_export.path == out
         assert text_of(app.query_one("#status-line")) == f"exported 800 points from 3 camera(s) to {out}"
         assert read_ply(out)[0].shape == (800, 3)
+        # A second export in the same second (the test clock stands still) gets a fresh name, and the
+        # folder it made the first time is reused; the first file is not touched.
+        first = out.read_bytes()
+        await pilot.press("e")
+        await settle(app, pilot)
+        again = tmp_path / "exports" / "site-20270115-080000-2.ply"
+        assert app.last_export.path == again and again.is_file()
+        assert out.read_bytes() == first
 
 
 async def test_quit_key(tmp_path):
