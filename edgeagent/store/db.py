@@ -93,6 +93,25 @@ def _explain(exc: sqlite3.Error, path: Path, doing: str, busy_timeout_ms: int = 
     return StoreError(redact(f"{path}: {doing} failed: {text} ({hint})"))
 
 
+def _is_new(path: Path) -> bool:
+    """No database yet: no file, or an empty one with no WAL beside it (an older edgeagent's failed start)."""
+    try:
+        size = path.stat().st_size
+    except FileNotFoundError:
+        return True
+    return size == 0 and not path.with_name(path.name + "-wal").exists()
+
+
+def _fsync_dir(folder: Path) -> None:
+    """Make a rename in ``folder`` durable (best effort: some file systems cannot fsync a folder)."""
+    with contextlib.suppress(OSError):
+        fd = os.open(folder, os.O_RDONLY | os.O_DIRECTORY)
+        try:
+            os.fsync(fd)
+        finally:
+            os.close(fd)
+
+
 def _split_sql(script: str) -> list[str]:
     """Split a migration script into statements (so that they can run inside one transaction)."""
     statements: list[str] = []
@@ -177,6 +196,8 @@ class Store(ReadAPI):
         else:
             if not p.parent.exists():
                 raise StoreError(f"{p}: folder {p.parent} does not exist (create it, or set storage.database)")
+            if _is_new(p):
+                cls._create(p, busy_timeout_ms)
             try:
                 conn = sqlite3.connect(str(p), isolation_level=None, check_same_thread=False, timeout=busy_timeout_ms / 1000)
             except sqlite3.Error as exc:
@@ -192,6 +213,51 @@ class Store(ReadAPI):
             conn.close()
             raise _explain(exc, p, "opening the database") from None
         return store
+
+    @classmethod
+    def _create(cls, path: Path, busy_timeout_ms: int) -> None:
+        """Build a new database beside ``path`` and move it into place only once it is complete.
+
+        A first start on a full disk (or one killed half-way) must not leave a 0-byte or half-migrated
+        file at ``path`` for the next start to pick up: the schema is written to ``.NAME.PID.new``, its
+        WAL checkpointed away, and the finished file renamed onto ``path`` (a database that another
+        writer finished first is kept). On any failure the temporary files are removed.
+        """
+        tmp = path.with_name(f".{path.name}.{os.getpid()}.new")
+        leftovers = [tmp, tmp.with_name(tmp.name + "-wal"), tmp.with_name(tmp.name + "-shm"), tmp.with_name(tmp.name + "-journal")]
+        for f in leftovers:
+            f.unlink(missing_ok=True)
+        try:
+            try:
+                conn = sqlite3.connect(str(tmp), isolation_level=None, check_same_thread=False, timeout=busy_timeout_ms / 1000)
+            except sqlite3.Error as exc:
+                raise _explain(exc, path, "creating the database") from None
+            store = cls(conn, path, readonly=False)  # errors name the real path, not the temporary one
+            try:
+                store._setup(busy_timeout_ms, integrity_check=False)
+                busy, _, _ = conn.execute("PRAGMA wal_checkpoint(TRUNCATE)").fetchone()
+                if busy:
+                    raise StoreError(f"{path}: creating the database failed: its WAL could not be checkpointed")
+            except sqlite3.Error as exc:
+                raise _explain(exc, path, "creating the database") from None
+            finally:
+                conn.close()
+            if tmp.with_name(tmp.name + "-wal").exists():
+                # A close that could not checkpoint leaves the WAL: the main file alone is not the database.
+                raise StoreError(f"{path}: creating the database failed: its WAL could not be written back (disk full?)")
+            try:
+                if path.exists():  # an empty leftover (checked by _is_new)
+                    os.replace(tmp, path)
+                else:
+                    with contextlib.suppress(FileExistsError):  # another writer created it meanwhile: keep theirs
+                        os.link(tmp, path)
+                _fsync_dir(path.parent)
+            except OSError as exc:
+                raise StoreError(f"{path}: creating the database failed: {exc.strerror} (check the folder's permissions and free space)") from None
+        finally:
+            for f in leftovers:
+                with contextlib.suppress(OSError):
+                    f.unlink(missing_ok=True)
 
     def _setup(self, busy_timeout_ms: int, integrity_check: bool) -> None:
         c = self._conn

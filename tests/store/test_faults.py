@@ -181,3 +181,50 @@ def test_wal_readers_see_consistent_snapshots_while_a_writer_writes(tmp_path):
         os.kill(child.pid, signal.SIGKILL)
         child.join()
     assert len(seen) > 3  # the reader saw the writer progress between snapshots
+
+
+_OPEN_UNDER_FSIZE_LIMIT = """
+import resource, signal, sys
+from edgeagent.errors import StoreError
+from edgeagent.store import Store
+signal.signal(signal.SIGXFSZ, signal.SIG_IGN)  # a write past the limit then fails with EFBIG, as on a full disk
+limit = int(sys.argv[2])
+resource.setrlimit(resource.RLIMIT_FSIZE, (limit, limit))
+try:
+    Store.open(sys.argv[1]).close()
+except StoreError as exc:
+    print(exc)
+    sys.exit(3)
+print("opened")
+"""
+
+
+@pytest.mark.parametrize("limit", [0, 8192, 40_000])
+def test_a_failed_first_open_leaves_no_database_behind(tmp_path, limit):
+    """A first start on a full disk (a real file-size limit, RLIMIT_FSIZE, in a child process): the open
+    fails naming the file, and nothing is left that the next start would take for a database."""
+    import subprocess
+    import sys
+
+    path = tmp_path / "state" / "edgeagent.db"
+    path.parent.mkdir()
+    proc = subprocess.run([sys.executable, "-c", _OPEN_UNDER_FSIZE_LIMIT, str(path), str(limit)],
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 3, proc.stdout + proc.stderr
+    assert str(path) in proc.stdout and "free space" in proc.stdout
+    assert sorted(p.name for p in path.parent.iterdir()) == []  # no 0-byte, half-made or temporary file
+    # Space is back: the next start creates a whole database.
+    with Store.open(path) as store:
+        assert store.schema_version() == 2 and store.integrity_check() == ["ok"]
+        store.upsert_camera(CAM)
+
+
+def test_an_empty_file_left_by_an_older_start_is_replaced_by_a_whole_database(tmp_path):
+    path = tmp_path / "edgeagent.db"
+    path.touch()
+    with Store.open(path) as store:
+        assert store.schema_version() == 2
+        store.upsert_camera(CAM)
+    with Store.open(path, readonly=True) as store:
+        assert [c.name for c in store.cameras()] == ["cam"]
+    assert [p.name for p in tmp_path.iterdir() if p.name.startswith(".")] == []  # no temporary file left
