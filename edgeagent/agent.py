@@ -56,6 +56,7 @@ if TYPE_CHECKING:
     from edgeagent.retrieval.retriever import Retriever, ViewCache
     from edgeagent.sdnotify import Notifier
     from edgeagent.store import Store
+    from edgeagent.store.beat import BeatFile
     from edgeagent.store.lock import InstanceLock
     from edgeagent.survey.bundle import ReferenceBundle
 
@@ -159,6 +160,7 @@ class _CameraRun:
     missed: int = 0  # ticks APScheduler skipped (misfired or a previous tick still running)
     crashes: int = 0
     reader_restarts: int = 0
+    lost: int = 0  # registrations made but not saved (store failure)
     registrations: dict[str, int] = field(default_factory=lambda: {"ok": 0, "rejected": 0, "failed": 0})
     limit: RestartLimit = field(default_factory=RestartLimit)
     reader_limit: RestartLimit = field(default_factory=lambda: RestartLimit(max_restarts=3, window_s=3600.0))
@@ -170,6 +172,8 @@ class AgentMetrics:
 
     latencies_ms: dict[str, deque[float]] = field(default_factory=dict)
     store_failures: int = 0
+    #: Registrations made but not saved (the store failed): logged at ERROR as LOST, never as ok.
+    registrations_lost: int = 0
     heartbeats: int = 0
     watchdog_skipped: int = 0
 
@@ -218,6 +222,8 @@ class Agent:
         self._monitor_lock = threading.Lock()
         self._dirty_lock = threading.Lock()
         self._store_dirty = False
+        self._store_failing_since: float | None = None
+        self._store_error: str | None = None
         self._last_heartbeat = 0.0
         self._watchdog_s: float | None = None
         self._ready = False
@@ -225,6 +231,8 @@ class Agent:
         # Every key exists from the start: job threads only assign, stop() iterates.
         self._in_tick: dict[str, bool] = dict.fromkeys(self._cams, False)
         self._instance_lock: InstanceLock | None = None
+        self._beat_file: BeatFile | None = None
+        self._beat_file_failed = False
         self._started_mono = time.monotonic()
         self.config_hash = _config_hash(cfg)
 
@@ -245,6 +253,14 @@ class Agent:
         from edgeagent.store.lock import InstanceLock
 
         self._instance_lock = InstanceLock(db).acquire()
+        # The heartbeat that survives a full disk (the database row may not): made now, while there is room.
+        from edgeagent.store.beat import BeatFile
+
+        try:
+            self._beat_file = BeatFile(db).open()
+        except OSError as exc:
+            log.warning("%s: cannot create the heartbeat file (%s); status relies on the database row alone",
+                        db.with_name(db.name + ".beat"), exc.strerror)
         if self._notifier is None:
             from edgeagent.sdnotify import Notifier
 
@@ -430,6 +446,8 @@ class Agent:
                 log.warning("final heartbeat not saved: %s", exc)
             with contextlib.suppress(Exception):
                 self.store.close()
+        if self._beat_file is not None:
+            self._beat_file.close(remove=True)  # before the lock goes: a stopped daemon has no heartbeat
         if self._instance_lock is not None:
             self._instance_lock.release()
         log.info("stopped")
@@ -510,7 +528,8 @@ class Agent:
         if self.stop_event.is_set():
             return None
         t0 = time.perf_counter()
-        rid = self._store_write(lambda: self.store.add_registration(name, dataclasses.replace(result, timings_ms=merged), time=frame.captured_at))
+        rid, store_error = self._store_attempt(
+            lambda: self.store.add_registration(name, dataclasses.replace(result, timings_ms=merged), time=frame.captured_at))
         merged["store"] = 1e3 * (time.perf_counter() - t0)
         merged["total"] = 1e3 * (time.perf_counter() - t_all)
         for stage, ms in merged.items():
@@ -518,6 +537,12 @@ class Agent:
         with self._monitor_lock:
             events = self.monitor.observe_registration(name, result, time.time())
         self._write_events(events)
+        if store_error is not None:
+            # Made but not stored: say so plainly (and count it), never as a registration that happened.
+            run.lost += 1
+            self.metrics.registrations_lost += 1
+            log.error("camera %s: registration %s LOST (not saved: %s)", name, result.status, store_error)
+            return None
         log.info("camera %s: registration %s%s (%d inliers, %.0f ms)", name, result.status,
                  f" ({redact(result.reason)})" if result.reason else "", result.n_inliers or 0, merged["total"])
         return rid
@@ -534,9 +559,27 @@ class Agent:
             if decision.view_changed:
                 log.info("camera %s: view changed, now matched to %s", name, run.survey_names[:1])
 
-    def _mark_dirty(self) -> None:
+    def _mark_dirty(self, exc: StoreError | None = None) -> None:
+        """A write failed: the alarms need re-aligning later, and the outage starts now (if it had not)."""
         with self._dirty_lock:
             self._store_dirty = True
+            if exc is not None:
+                if self._store_failing_since is None:
+                    self._store_failing_since = time.time()
+                self._store_error = str(exc)
+
+    def _store_works(self) -> None:
+        """A data write succeeded: the outage (if any) is over."""
+        with self._dirty_lock:
+            self._store_failing_since = None
+            self._store_error = None
+
+    def store_failing(self) -> tuple[float, str] | None:
+        """``(since, reason)`` while database writes fail (UNIX s, the last StoreError), else None."""
+        with self._dirty_lock:
+            if self._store_failing_since is None:
+                return None
+            return self._store_failing_since, self._store_error or ""
 
     def _take_dirty(self) -> bool:
         """True once per outage: the caller that takes it re-aligns the alarms (and puts it back on failure)."""
@@ -551,20 +594,25 @@ class Agent:
         "the store works" for the alarm; heartbeat writes (in-place row updates that can succeed on a
         full disk) only report failures.
         """
+        return self._store_attempt(write, data=data)[0]
+
+    def _store_attempt(self, write: Callable[[], Any], *, data: bool = True) -> tuple[Any, StoreError | None]:
+        """:meth:`_store_write`, returning ``(value, None)`` or ``(None, the StoreError)``."""
         from edgeagent.monitor import reconcile
 
         try:
             value = write()
         except StoreError as exc:
             self.metrics.store_failures += 1
-            self._mark_dirty()
+            self._mark_dirty(exc)
             log.error("%s", exc)
             with self._monitor_lock:
                 events = self.monitor.observe_store(False, time.time(), str(exc))
             self._write_events(events, quiet=True)
-            return None
+            return None, exc
         if not data:
-            return value
+            return value, None
+        self._store_works()
         with self._monitor_lock:
             events = self.monitor.observe_store(True, time.time())
         self._write_events(events, quiet=True)
@@ -574,9 +622,9 @@ class Agent:
                     raised, cleared = reconcile(self.store, self.monitor, time.time())
                 log.info("database writes work again; alarms re-aligned (%d raised, %d cleared)", raised, cleared)
             except StoreError as exc:
-                self._mark_dirty()
+                self._mark_dirty(exc)
                 log.warning("re-aligning alarms after a database outage failed: %s", exc)
-        return value
+        return value, None
 
     def _write_events(self, events: list[Event], *, quiet: bool = False) -> None:
         from edgeagent.monitor import AlarmEvent, write_events
@@ -591,7 +639,7 @@ class Agent:
             write_events(self.store, events)
         except StoreError as exc:
             # The monitor holds the truth; reconcile() writes it once the database works again.
-            self._mark_dirty()
+            self._mark_dirty(exc)
             if not quiet:
                 self.metrics.store_failures += 1
                 with self._monitor_lock:
@@ -630,6 +678,7 @@ class Agent:
         self._write_events(events)
         status = self.status_line()
         self._store_write(lambda: self._beat_store(now, status), data=False)
+        self._beat_to_file(now, status)
         self.metrics.heartbeats += 1
         self._last_heartbeat = mono
         self._notifier.status(status)
@@ -642,6 +691,24 @@ class Agent:
 
     def _beat_store(self, now: float, status: str) -> None:
         self.store.beat(os.getpid(), __version__, self.config_hash, self.cfg.site.name, status, time=now)
+
+    def _beat_to_file(self, now: float, status: str) -> None:
+        """The heartbeat and the store's state in ``<database>.beat``, which readers see even when the
+        database row cannot be written (:mod:`edgeagent.store.beat`)."""
+        if self._beat_file is None:
+            return
+        failing = self.store_failing()
+        info = {"pid": os.getpid(), "version": __version__, "started": self.started_at, "beat": now,
+                "site_name": self.cfg.site.name, "status": status,
+                "store_failing_since": failing[0] if failing else None, "store_error": failing[1] if failing else None}
+        try:
+            self._beat_file.write(info)
+        except OSError as exc:
+            if not self._beat_file_failed:  # once, not every 5 s
+                log.warning("%s: heartbeat not written: %s", self._beat_file.path, exc)
+            self._beat_file_failed = True
+        else:
+            self._beat_file_failed = False
 
     def _supervise_reader(self, run: _CameraRun, mono: float) -> FrameReader:
         """Restart a reader whose supervisor died, within its restart limit; returns the current reader.
@@ -713,14 +780,16 @@ class Agent:
             with self._monitor_lock:
                 active = len(self.monitor.active())
         cams = ", ".join(f"{n} {s}" for s, n in sorted(states.items())) or "no cameras"
+        lost = sum(r.lost for r in self._cams.values())
         return (f"{len(self._cams)} cameras ({cams}); registrations {regs['ok']} ok, {regs['rejected']} rejected, "
-                f"{regs['failed']} failed; {active} alarm(s) active")
+                f"{regs['failed']} failed" + (f", {lost} not saved" if lost else "") + f"; {active} alarm(s) active")
 
     def camera_counters(self) -> dict[str, dict[str, int | dict[str, int]]]:
-        """Per camera: ticks, no-frame ticks, missed ticks, crashes, reader restarts, registrations."""
+        """Per camera: ticks, no-frame ticks, missed ticks, crashes, reader restarts, registrations made
+        (by status) and lost (made but not saved)."""
         return {
             name: {"ticks": r.ticks, "no_frame": r.no_frame, "missed": r.missed, "crashes": r.crashes,
-                   "reader_restarts": r.reader_restarts, "registrations": dict(r.registrations)}
+                   "reader_restarts": r.reader_restarts, "registrations": dict(r.registrations), "lost": r.lost}
             for name, r in self._cams.items()
         }
 

@@ -11,11 +11,12 @@ from __future__ import annotations
 import contextlib
 import fcntl
 import os
+import time
 from pathlib import Path
 
 from edgeagent.errors import StoreError
 
-__all__ = ["InstanceLock", "lock_path"]
+__all__ = ["InstanceLock", "daemon_holds_lock", "lock_path"]
 
 
 def lock_path(database: str | os.PathLike[str]) -> Path:
@@ -38,7 +39,7 @@ class InstanceLock:
         except OSError as exc:
             raise StoreError(f"{self.path}: cannot create the database lock file: {exc.strerror}") from None
         try:
-            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            _flock_exclusive(fd)
         except BlockingIOError:
             holder = _read_pid(fd)
             os.close(fd)
@@ -67,6 +68,38 @@ class InstanceLock:
 
     def __exit__(self, *exc: object) -> None:
         self.release()
+
+
+def _flock_exclusive(fd: int, tries: int = 5, pause_s: float = 0.05) -> None:
+    """``LOCK_EX | LOCK_NB``, tried a few times: a reader's probe (:func:`daemon_holds_lock`) holds a
+    shared lock for microseconds and must not make a starting daemon think another one runs."""
+    for i in range(tries):
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            return
+        except BlockingIOError:
+            if i == tries - 1:
+                raise
+            time.sleep(pause_s)
+
+
+def daemon_holds_lock(database: str | os.PathLike[str]) -> bool | None:
+    """Whether a daemon holds ``database``'s instance lock now: True, False, or None when it cannot be
+    told (no lock file: the daemon never ran here, or an older one; unreadable). Takes and drops a shared
+    ``flock`` at once, which never disturbs the daemon (it holds an exclusive one, taken at its start)."""
+    try:
+        fd = os.open(lock_path(database), os.O_RDONLY | os.O_CLOEXEC)
+    except OSError:
+        return None
+    try:
+        fcntl.flock(fd, fcntl.LOCK_SH | fcntl.LOCK_NB)
+    except BlockingIOError:
+        return True
+    except OSError:
+        return None
+    finally:
+        os.close(fd)  # drops our shared lock, if we got it
+    return False
 
 
 def _read_pid(fd: int) -> int | None:

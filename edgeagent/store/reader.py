@@ -34,7 +34,9 @@ import numpy as np
 
 from edgeagent.errors import BadInputError, StoreError
 from edgeagent.geometry import pose_deviation, sim3_parts, to_crane_reference
+from edgeagent.store.beat import read_beat
 from edgeagent.store.blobs import decode_cloud
+from edgeagent.store.lock import daemon_holds_lock, lock_path
 from edgeagent.store.records import (
     AgentInfo,
     Alarm,
@@ -612,27 +614,49 @@ class StoreReader(ReadAPI):
     # ------------------------------------------------------------------ the snapshot
 
     def _agent_info(self, now: float) -> AgentInfo:
+        """The daemon from the ``agent`` row and ``<database>.beat`` (whichever beat is fresher: the file
+        keeps beating when the database cannot be written), checked against the instance lock."""
         row = self.agent()
-        if row is None:
+        beat = read_beat(self.path)
+        holds = daemon_holds_lock(self.path)  # None: cannot tell (no lock file)
+        if row is None and beat is None:
             return AgentInfo(running=False, summary="not running: no heartbeat recorded (the daemon has not run yet)")
-        age = _age(now, row["last_beat"])
-        running = age is not None and age < self.stale_after_s
-        if running:
-            summary = f"running (pid {row['pid']}, last heartbeat {_ago(age)})"
+        if beat is not None and (row is None or float(beat["beat"]) > float(row["last_beat"])):
+            src = {"pid": beat.get("pid"), "version": beat.get("version"), "started": beat.get("started"),
+                   "last_beat": float(beat["beat"]), "site_name": beat.get("site_name"), "status": beat.get("status"),
+                   "config_hash": None if row is None else row["config_hash"]}
         else:
-            summary = f"not running: last heartbeat {_ago(age)} (pid {row['pid']})"
+            src = dict(row)
+        age = _age(now, src["last_beat"])
+        fresh = age is not None and age < self.stale_after_s
+        running = fresh and holds is not False
+        failing_since = store_error = None
+        if running and beat is not None and _age(now, beat["beat"]) < self.stale_after_s:
+            failing_since = beat.get("store_failing_since")
+            store_error = beat.get("store_error")
+        if running and failing_since is not None:
+            when = time.strftime("%Y-%m-%d %H:%M:%SZ", time.gmtime(float(failing_since)))
+            summary = f"running, store failing since {when} ({store_error or 'unknown error'})"
+        elif running:
+            summary = f"running (pid {src['pid']}, last heartbeat {_ago(age)})"
+        elif fresh:  # a fresh beat but the lock is free: the daemon died (or stopped) moments ago
+            summary = f"not running: no daemon holds {lock_path(self.path)} (last heartbeat {_ago(age)}, pid {src['pid']})"
+        else:
+            summary = f"not running: last heartbeat {_ago(age)} (pid {src['pid']})"
         return AgentInfo(
             running=running,
             summary=summary,
-            pid=row["pid"],
-            version=row["version"],
-            started=row["started"],
-            last_beat=row["last_beat"],
+            pid=src["pid"],
+            version=src["version"],
+            started=src["started"],
+            last_beat=src["last_beat"],
             beat_age_s=age,
-            uptime_s=_age(now, row["started"]) if running else None,
-            site_name=row["site_name"],
-            status=row["status"],
-            config_hash=row["config_hash"],
+            uptime_s=_age(now, src["started"]) if running else None,
+            site_name=src["site_name"],
+            status=src["status"],
+            config_hash=src["config_hash"],
+            store_failing_since=failing_since,
+            store_error=store_error,
         )
 
     def _camera_row(self, cam: Camera, state: CameraState | None, baseline: Baseline | None, now: float) -> CameraRow:

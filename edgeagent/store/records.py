@@ -161,8 +161,11 @@ class RetentionReport:
 class AgentInfo:
     """The daemon's heartbeat row and whether it is running.
 
-    ``running`` is True when the last beat is younger than ``stale_after_s``; ``summary`` says plainly why
-    not otherwise ("no heartbeat recorded: the daemon has not run yet", "last heartbeat 2 min ago").
+    ``running`` is True when the last beat (the ``agent`` row's, or the fresher ``<database>.beat`` file's)
+    is younger than ``stale_after_s`` and the instance lock does not say that no daemon is alive;
+    ``summary`` says plainly why not otherwise ("no heartbeat recorded: the daemon has not run yet", "last
+    heartbeat 2 min ago"). While a running daemon's database writes fail, ``store_failing_since`` (UNIX s)
+    and ``store_error`` say since when and why, and ``summary`` starts "running, store failing since".
     """
 
     running: bool
@@ -176,6 +179,8 @@ class AgentInfo:
     site_name: str | None = None
     status: str | None = None
     config_hash: str | None = None
+    store_failing_since: float | None = None
+    store_error: str | None = None
 
 
 @dataclass(frozen=True)

@@ -1,7 +1,8 @@
 """The dashboard's information as plain text and JSON, for ``edgeagent status`` (no Textual import).
 
-Exit status convention (what scripts and monitoring want): 0 when the agent is running (heartbeat fresh),
-1 when it is not or when the database cannot be read, 2 for a bad config.
+Exit status convention (what scripts and monitoring want, :func:`exit_code`): 0 when the agent is running
+(heartbeat fresh), 3 when it is running but its database writes fail ("running, store failing since
+..."), 1 when it is not running or the database cannot be read, 2 for a bad config.
 """
 
 from __future__ import annotations
@@ -16,7 +17,19 @@ from edgeagent.store.reader import StoreReader, crane_geometry_from_config
 from edgeagent.store.records import Snapshot
 from edgeagent.tui.format import CAMERA_COLUMNS, age, camera_cells, clock_utc, duration
 
-__all__ = ["read_status", "status_dict", "status_text"]
+__all__ = ["EXIT_RUNNING", "EXIT_NOT_RUNNING", "EXIT_STORE_FAILING", "exit_code", "read_status", "status_dict", "status_text"]
+
+EXIT_RUNNING = 0
+EXIT_NOT_RUNNING = 1
+#: Running, with a critical problem: nothing it registers is being saved (not "not running": do not restart it).
+EXIT_STORE_FAILING = 3
+
+
+def exit_code(snap: Snapshot) -> int:
+    """0 running, 3 running but the store is failing, 1 not running."""
+    if not snap.agent.running:
+        return EXIT_NOT_RUNNING
+    return EXIT_STORE_FAILING if snap.agent.store_failing_since is not None else EXIT_RUNNING
 
 
 def read_status(cfg: Any, *, clock: Callable[[], float] = time.time) -> Snapshot:
@@ -32,6 +45,7 @@ def status_dict(snap: Snapshot) -> dict[str, Any]:
         "database": snap.path,
         "now": snap.now,
         "running": snap.agent.running,
+        "store_failing_since": snap.agent.store_failing_since,
         "agent": asdict(snap.agent),
         "cameras": [asdict(c) for c in snap.cameras],
         "active_alarms": [asdict(a) for a in snap.active_alarms],
@@ -50,7 +64,12 @@ def status_text(snap: Snapshot, site_name: str = "") -> str:
     """The header, the camera table and the active alarms as lines of text."""
     a = snap.agent
     lines = [f"site {a.site_name or site_name or '?'} · database {snap.path} · read {clock_utc(snap.now)}"]
-    if a.running:
+    if a.running and a.store_failing_since is not None:
+        lines.append(f"agent running, STORE FAILING since {clock_utc(a.store_failing_since)} "
+                     f"({age(snap.now - a.store_failing_since)} ago): {a.store_error or 'unknown error'}")
+        lines.append(f"  pid {a.pid}, edgeagent {a.version}, up {duration(a.uptime_s)}, heartbeat {age(a.beat_age_s)} ago"
+                     " (kept outside the database); registrations made meanwhile are not saved")
+    elif a.running:
         lines.append(f"agent running: pid {a.pid}, edgeagent {a.version}, up {duration(a.uptime_s)}, "
                      f"heartbeat {age(a.beat_age_s)} ago" + (f" · {a.status}" if a.status else ""))
     else:

@@ -201,3 +201,94 @@ def test_featureless_frame_is_stored_as_a_failed_registration_not_a_crash(refere
         assert agent.camera_counters()["cam"]["no_frame"] == 1
     finally:
         agent.stop()
+
+
+class _FreshFrames:
+    """A reader stand-in offering a new frame (next index) at every ``latest()``, always live: the
+    agent's tick and heartbeat are under test, not the capture."""
+
+    def __init__(self, cam, _capture, rgb):
+        self.cam, self.rgb, self.index = cam, rgb, 0
+        self.alive = True
+        self.last_progress = time.monotonic()
+
+    def start(self):
+        pass
+
+    def stop(self, timeout=0.0):
+        pass
+
+    def latest(self):
+        from edgeagent.capture.health import Frame
+
+        self.index += 1
+        self.last_progress = time.monotonic()
+        return Frame(self.cam.name, self.rgb, time.time(), self.index)
+
+    def stats(self):
+        from edgeagent.capture.health import CameraStats
+
+        now = time.time()
+        return CameraStats(self.cam.name, "rtsp://127.0.0.1:9/unused", "live", 1.0, 1.0, self.index, self.index, {},
+                           0, 0, 0, 0, now, "", "good", 960, 540, now)
+
+
+def test_a_store_outage_loses_registrations_loudly_and_status_still_sees_the_daemon(reference_tiny, tmp_path, caplog):
+    """A full database (SQLite's page limit on the daemon's own file): every registration made meanwhile
+    is logged as LOST with the reason and counted, never as a registration; ``status`` (reading the
+    files as another process would) says "running, store failing since ..." with exit 3, then 0 once space
+    is back, and 1 after the daemon stopped."""
+    import logging
+
+    import numpy as np
+
+    from edgeagent.tui.report import read_status
+
+    def status() -> tuple[int, str]:
+        """``edgeagent status`` in a process of its own, as an operator or a monitoring script runs it."""
+        proc = subprocess.run([sys.executable, "-m", "edgeagent", "status", "--config", str(config)],
+                              capture_output=True, text=True, timeout=120, stdin=subprocess.DEVNULL)
+        return proc.returncode, proc.stdout + proc.stderr
+
+    caplog.set_level("INFO", logger="edgeagent")
+    state = tmp_path / "state"
+    state.mkdir()
+    config = tmp_path / "site.toml"
+    config.write_text(render_config(state, reference_tiny, {"cam": "rtsp://127.0.0.1:9/unused"}, interval_s=1.0))
+    cfg = load_config(config)
+    grey = np.full((540, 960, 3), 128, np.uint8)  # nothing to match: a quick failed registration each tick
+    agent = Agent(cfg, reader_factory=lambda cam, cap: _FreshFrames(cam, cap, grey))
+    db = cfg.database_path
+    try:
+        agent.initialise()
+        agent.start()
+        assert wait_for(lambda: read_status(cfg).registrations_total >= 2, 60), agent.camera_counters()
+        assert status()[0] == 0
+
+        pages = agent.store.query("PRAGMA page_count")[0]["page_count"]
+        agent.store.set_max_page_count(pages)  # the disk is full from here on
+        assert wait_for(lambda: agent.metrics.registrations_lost >= 2, 120), agent.camera_counters()
+        assert wait_for(lambda: read_status(cfg).agent.store_failing_since is not None, 30)
+        snap = read_status(cfg)
+        assert snap.agent.running and snap.agent.summary.startswith("running, store failing since ")
+        assert str(db) in snap.agent.store_error and "full" in snap.agent.store_error
+        code, text = status()
+        assert code == 3 and "agent running, STORE FAILING since " in text and "database or disk is full" in text
+
+        agent.store.set_max_page_count(1073741823)  # space is back
+        assert wait_for(lambda: read_status(cfg).agent.store_failing_since is None, 60)
+        assert status()[0] == 0
+    finally:
+        agent.stop()
+    code, text = status()
+    assert code == 1 and "agent NOT RUNNING" in text  # stopped: no daemon holds the lock
+
+    lost = [r for r in caplog.records if " LOST (not saved: " in r.getMessage()]
+    made = [r for r in caplog.records if r.getMessage().startswith("camera cam: registration ")]
+    assert lost and all(r.levelno == logging.ERROR and str(db) in r.getMessage() for r in lost)
+    assert all(r.getMessage().startswith("camera cam: registration failed LOST (not saved: ") for r in lost)
+    assert len(lost) == agent.metrics.registrations_lost == agent.camera_counters()["cam"]["lost"]
+    with Store.open(db, readonly=True) as s:
+        stored = s.counts()["registrations"]
+    # Every registration logged as made is in the database; the others were logged as lost.
+    assert len(made) - len(lost) == stored

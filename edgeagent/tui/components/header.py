@@ -35,7 +35,14 @@ class StatusHeader(Static):
     def show(self, snap: Snapshot) -> None:
         a = snap.agent
         site = a.site_name or self.site_name
-        if a.running:
+        if a.running and a.store_failing_since is not None:
+            self._set_state("error")  # alive, but nothing it does is being saved
+            state = Text.assemble(
+                ("● agent running, STORE FAILING", "bold"),
+                f" since {clock_utc(a.store_failing_since)} ({age(snap.now - a.store_failing_since)} ago): "
+                f"{a.store_error or 'unknown error'} · pid {a.pid} · heartbeat {age(a.beat_age_s)} ago",
+            )
+        elif a.running:
             self._set_state("running")
             state = Text.assemble(
                 ("● agent running", "bold"),
