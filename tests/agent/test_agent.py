@@ -292,3 +292,66 @@ def test_a_store_outage_loses_registrations_loudly_and_status_still_sees_the_dae
         stored = s.counts()["registrations"]
     # Every registration logged as made is in the database; the others were logged as lost.
     assert len(made) - len(lost) == stored
+
+
+_RUN_WITH_A_DISK_THAT_FILLS = """
+import resource, signal, sys
+from edgeagent.cli import main
+# SIGUSR1 toggles a 4 KiB file-size limit on this daemon: every database and WAL write then fails (EFBIG,
+# as ENOSPC on a full disk would), while files of up to 4 KiB (the heartbeat file) can still be rewritten.
+signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
+hard = resource.getrlimit(resource.RLIMIT_FSIZE)[1]
+def toggle(*_):
+    full = resource.getrlimit(resource.RLIMIT_FSIZE)[0] != hard
+    resource.setrlimit(resource.RLIMIT_FSIZE, (hard if full else 4096, hard))
+signal.signal(signal.SIGUSR1, toggle)
+sys.exit(main(["run", "--config", sys.argv[1]]))
+"""
+
+
+def test_status_sees_a_live_daemon_whose_heartbeat_row_cannot_be_written(reference_tiny, tmp_path, notify_socket):
+    """``edgeagent run`` whose database writes all fail (a real file-size limit): the agent row goes stale,
+    yet ``status`` says "running, store failing since ..." (exit 3), not "NOT RUNNING"."""
+    from edgeagent.store.reader import STALE_AFTER_BEATS, HEARTBEAT_INTERVAL_S
+
+    state = tmp_path / "state"
+    state.mkdir()
+    config = tmp_path / "site.toml"
+    config.write_text(render_config(state, reference_tiny, {}))  # no cameras: the heartbeat alone
+    db = state / "edgeagent.db"
+    env = {**os.environ, "NOTIFY_SOCKET": str(notify_socket.path), "OMP_NUM_THREADS": "1"}
+    proc = subprocess.Popen([sys.executable, "-c", _RUN_WITH_A_DISK_THAT_FILLS, str(config)], env=env,
+                            stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+    def status() -> tuple[int, str]:
+        p = subprocess.run([sys.executable, "-m", "edgeagent", "status", "--config", str(config)],
+                           capture_output=True, text=True, timeout=120, stdin=subprocess.DEVNULL)
+        return p.returncode, p.stdout + p.stderr
+
+    def row_age() -> float:
+        with Store.open(db, readonly=True) as s:
+            return time.time() - s.agent()["last_beat"]
+
+    try:
+        assert wait_for(lambda: notify_socket.seen("READY=1") or proc.poll() is not None, 120)
+        assert proc.poll() is None, proc.communicate()[1][-3000:]
+        assert wait_for(lambda: db.exists() and status()[0] == 0, 30)
+        proc.send_signal(signal.SIGUSR1)  # the disk is full
+        stale = STALE_AFTER_BEATS * HEARTBEAT_INTERVAL_S
+        assert wait_for(lambda: row_age() > stale + 2, 90)  # the row says "dead" ...
+        code, text = status()
+        assert proc.poll() is None
+        assert code == 3, text  # ... status knows better
+        assert "agent running, STORE FAILING since " in text and str(db) in text and "NOT RUNNING" not in text
+        proc.send_signal(signal.SIGUSR1)  # space is back
+        proc.send_signal(signal.SIGTERM)
+        _, err = proc.communicate(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert proc.returncode == 0, err[-3000:]
+    assert "saving the agent heartbeat failed" in err
+    code, text = status()
+    assert code == 1 and "agent NOT RUNNING" in text
+    assert not (state / "edgeagent.db.beat").exists()  # a clean stop leaves no heartbeat behind
