@@ -312,7 +312,7 @@ sys.exit(main(["run", "--config", sys.argv[1]]))
 def test_status_sees_a_live_daemon_whose_heartbeat_row_cannot_be_written(reference_tiny, tmp_path, notify_socket):
     """``edgeagent run`` whose database writes all fail (a real file-size limit): the agent row goes stale,
     yet ``status`` says "running, store failing since ..." (exit 3), not "NOT RUNNING"."""
-    from edgeagent.store.reader import STALE_AFTER_BEATS, HEARTBEAT_INTERVAL_S
+    from edgeagent.store.reader import HEARTBEAT_INTERVAL_S, STALE_AFTER_BEATS
 
     state = tmp_path / "state"
     state.mkdir()
