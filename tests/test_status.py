@@ -75,3 +75,78 @@ def test_status_on_the_store_fixture(filled_db, tmp_path):
     assert snap.camera("ptz-east").health == "critical"
     assert FILLED_PASSWORD not in json.dumps(doc, default=str)
     assert FILLED_PASSWORD not in status_text(snap)
+
+
+# ------------------------------------------------------------------ the heartbeat file and the lock (issue 17)
+
+
+def _beat_file(db, **fields):
+    import os
+
+    from edgeagent.store.beat import BeatFile
+
+    beat = BeatFile(db).open()
+    beat.write({"pid": os.getpid(), "version": "0.1.0", "started": NOW - 600, "beat": NOW - 1.0,
+                "site_name": "demo-site", "status": "1 cameras", **fields})
+    return beat
+
+
+def test_a_fresh_heartbeat_file_outvotes_a_stale_row_and_names_the_store_failure(cfg_path):
+    from edgeagent.store.lock import InstanceLock
+    from edgeagent.tui.report import exit_code
+
+    path, db = cfg_path
+    make_sample_db(db, agent="stopped")  # the row's beat is 1 h old: the disk filled up an hour ago
+    with InstanceLock(db):  # the daemon is alive and holds its lock
+        beat = _beat_file(db, store_failing_since=NOW - 3600.0,
+                          store_error=f"{db}: saving the agent heartbeat failed: database or disk is full")
+        snap = read_status(load_config(path), clock=lambda: NOW)
+        beat.close()
+    a = snap.agent
+    assert a.running and a.beat_age_s == 1.0 and a.store_failing_since == NOW - 3600.0
+    assert a.summary == f"running, store failing since 2027-01-15 07:00:00Z ({db}: saving the agent heartbeat failed: database or disk is full)"
+    assert exit_code(snap) == 3
+    text = status_text(snap)
+    assert "agent running, STORE FAILING since 2027-01-15 07:00:00Z (1 h 00 min ago)" in text and "NOT RUNNING" not in text
+    assert status_dict(snap)["store_failing_since"] == NOW - 3600.0
+
+
+def test_a_fresh_beat_without_a_daemon_holding_the_lock_is_not_running(cfg_path):
+    from edgeagent.store.lock import InstanceLock
+
+    path, db = cfg_path
+    make_sample_db(db)  # the row's beat is 2 s old ...
+    InstanceLock(db).acquire().release()  # ... but the daemon that wrote it is gone (kill -9)
+    beat = _beat_file(db)
+    beat.close(remove=False)
+    snap = read_status(load_config(path), clock=lambda: NOW)
+    assert not snap.agent.running and snap.agent.summary.startswith(f"not running: no daemon holds {db}.lock")
+
+
+def test_status_exit_3_while_the_store_fails(cfg_path, capsys):
+    import time
+
+    from edgeagent.store.lock import InstanceLock
+
+    path, db = cfg_path
+    make_sample_db(db, agent="stopped", now=time.time())
+    with InstanceLock(db):
+        beat = _beat_file(db, beat=time.time(), store_failing_since=time.time() - 30, store_error="disk is full")
+        assert main(["status", "--config", str(path)]) == 3
+        assert "STORE FAILING" in capsys.readouterr().out
+        assert main(["status", "--config", str(path), "--json"]) == 3
+        doc = json.loads(capsys.readouterr().out)
+        beat.close()
+    assert doc["running"] is True and doc["agent"]["store_error"] == "disk is full"
+
+
+def test_a_heartbeat_record_stays_inside_its_preallocated_size(tmp_path):
+    from edgeagent.store.beat import BEAT_SIZE, read_beat
+
+    db = tmp_path / "x.db"
+    beat = _beat_file(db, status="s" * 5000, store_error="e" * 5000, store_failing_since=1.0)
+    assert (tmp_path / "x.db.beat").stat().st_size == BEAT_SIZE
+    info = read_beat(db)
+    assert info["beat"] == NOW - 1.0 and info["store_failing_since"] == 1.0 and info["store_error"].endswith("...")
+    beat.close()
+    assert read_beat(db) is None and not (tmp_path / "x.db.beat").exists()

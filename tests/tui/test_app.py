@@ -97,6 +97,27 @@ async def test_not_running_is_said_plainly(tmp_path):
         assert "agent NOT RUNNING · last heartbeat 60 min ago (pid 4242)" in text_of(header)
 
 
+async def test_a_failing_store_is_said_plainly(tmp_path):
+    """The daemon is alive (its lock held, its heartbeat file fresh) but cannot write the database."""
+    import os
+
+    from edgeagent.store.beat import BeatFile
+    from edgeagent.store.lock import InstanceLock
+
+    app = make_app(tmp_path, agent="stopped")  # the row's beat stopped an hour ago
+    db = tmp_path / "edgeagent.db"
+    with InstanceLock(db):
+        beat = BeatFile(db).open()
+        beat.write({"pid": os.getpid(), "version": "0.1.0", "started": NOW - 7200, "beat": NOW - 1.0,
+                    "store_failing_since": NOW - 3600.0, "store_error": "database or disk is full"})
+        async with app.run_test(size=SIZE) as pilot:
+            await settle(app, pilot)
+            header = app.query_one(StatusHeader)
+            assert header.has_class("-error") and not header.has_class("-stopped")
+            assert "agent running, STORE FAILING since 2027-01-15 07:00:00Z (1 h 00 min ago): database or disk is full" in text_of(header)
+        beat.close()
+
+
 async def test_empty_database(tmp_path):
     app = make_app(tmp_path, empty=True)
     async with app.run_test(size=SIZE) as pilot:
