@@ -86,7 +86,8 @@ def _flock_exclusive(fd: int, tries: int = 5, pause_s: float = 0.05) -> None:
 def daemon_holds_lock(database: str | os.PathLike[str]) -> bool | None:
     """Whether a daemon holds ``database``'s instance lock now: True, False, or None when it cannot be
     told (no lock file: the daemon never ran here, or an older one; unreadable). Takes and drops a shared
-    ``flock`` at once, which never disturbs the daemon (it holds an exclusive one, taken at its start)."""
+    ``flock`` at once: a running daemon (holding the exclusive one) is not disturbed, and a daemon starting
+    at that very moment retries its lock for a moment (:func:`_flock_exclusive`)."""
     try:
         fd = os.open(lock_path(database), os.O_RDONLY | os.O_CLOEXEC)
     except OSError:
