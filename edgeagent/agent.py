@@ -590,16 +590,15 @@ class Agent:
     def _store_write(self, write: Callable[[], Any], *, data: bool = True) -> Any:
         """Run one store write; a StoreError feeds ``store_failing`` and returns None instead of raising.
 
-        ``data``: a write of pipeline data (registration, alarm, retention) whose success also counts as
-        "the store works" for the alarm; heartbeat writes (in-place row updates that can succeed on a
-        full disk) only report failures.
+        ``data``: a write of pipeline data (a registration) whose success also counts as "the store
+        works" for the alarm and ends "store failing since"; heartbeat writes (in-place row updates that
+        can succeed on a full disk) and retention (a run that deletes nothing commits on a full disk
+        too: :meth:`_retention_job` counts only one that deleted rows) only report failures.
         """
         return self._store_attempt(write, data=data)[0]
 
     def _store_attempt(self, write: Callable[[], Any], *, data: bool = True) -> tuple[Any, StoreError | None]:
         """:meth:`_store_write`, returning ``(value, None)`` or ``(None, the StoreError)``."""
-        from edgeagent.monitor import reconcile
-
         try:
             value = write()
         except StoreError as exc:
@@ -610,8 +609,14 @@ class Agent:
                 events = self.monitor.observe_store(False, time.time(), str(exc))
             self._write_events(events, quiet=True)
             return None, exc
-        if not data:
-            return value, None
+        if data:
+            self._store_success()
+        return value, None
+
+    def _store_success(self) -> None:
+        """A write that proves the store works again: end the outage, clear the alarm, re-align."""
+        from edgeagent.monitor import reconcile
+
         self._store_works()
         with self._monitor_lock:
             events = self.monitor.observe_store(True, time.time())
@@ -624,7 +629,6 @@ class Agent:
             except StoreError as exc:
                 self._mark_dirty(exc)
                 log.warning("re-aligning alarms after a database outage failed: %s", exc)
-        return value, None
 
     def _write_events(self, events: list[Event], *, quiet: bool = False) -> None:
         from edgeagent.monitor import AlarmEvent, write_events
@@ -652,7 +656,9 @@ class Agent:
             return
         st = self.cfg.storage
         t0 = time.perf_counter()
-        report = self._store_write(lambda: self.store.apply_retention(st.keep_clouds, st.keep_days))
+        report = self._store_write(lambda: self.store.apply_retention(st.keep_clouds, st.keep_days), data=False)
+        if report is not None and (report.cloud_ids or report.registration_ids or report.alarm_ids):
+            self._store_success()  # it deleted rows, which needs room in the WAL: the store works
         if report is not None:
             with contextlib.suppress(StoreError):
                 self.store.checkpoint("PASSIVE")
