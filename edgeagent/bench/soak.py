@@ -221,6 +221,7 @@ def run_soak(
         "registrations": statuses,
         "rows_at_end": counts,
         "store_failures": agent.metrics.store_failures,
+        "registrations_lost": agent.metrics.registrations_lost,
         "watchdog_skipped": agent.metrics.watchdog_skipped,
         "latency_ms": agent.metrics.percentiles(),
         "stop_s": round(stop_s, 2),
@@ -239,7 +240,7 @@ def format_report(doc: dict[str, Any]) -> str:
         f"with grabbers {m.get('rss_with_grabbers_growth_mb')} MB, slope {m.get('rss_with_grabbers_slope_mb_per_h')} MB/h",
         f"  database max {m.get('db_mb_max')} MB, end {m.get('db_mb_end')} MB, range over the second half {m.get('db_mb_second_half_range')} MB",
         f"  ticks {doc['ticks']}, missed {doc['missed_ticks']}, without a new frame {doc['no_frame_ticks']}; registrations {doc['registrations']}",
-        f"  store failures {doc['store_failures']}, watchdog skipped {doc['watchdog_skipped']}, stop took {doc['stop_s']} s",
+        f"  store failures {doc['store_failures']}, registrations lost {doc.get('registrations_lost', 0)}, watchdog skipped {doc['watchdog_skipped']}, stop took {doc['stop_s']} s",
         "  latency ms (p50 / p90 / p99 / max, n):",
     ]
     for stage, p in doc.get("latency_ms", {}).items():
