@@ -233,7 +233,7 @@ class _FreshFrames:
                            0, 0, 0, 0, now, "", "good", 960, 540, now)
 
 
-def test_a_store_outage_loses_registrations_loudly_and_status_still_sees_the_daemon(reference_tiny, tmp_path, caplog):
+def test_a_store_outage_loses_registrations_loudly_and_status_still_sees_the_daemon(reference_tiny, tmp_path):
     """A full database (SQLite's page limit on the daemon's own file): every registration made meanwhile
     is logged as LOST with the reason and counted, never as a registration; ``status`` (reading the
     files as another process would) says "running, store failing since ..." with exit 3, then 0 once space
@@ -250,7 +250,21 @@ def test_a_store_outage_loses_registrations_loudly_and_status_still_sees_the_dae
                               capture_output=True, text=True, timeout=120, stdin=subprocess.DEVNULL)
         return proc.returncode, proc.stdout + proc.stderr
 
-    caplog.set_level("INFO", logger="edgeagent")
+    class Records(logging.Handler):
+        """The agent's log records, once each (the edgeagent tree stops propagating after `cli.main`)."""
+
+        def __init__(self):
+            super().__init__(logging.INFO)
+            self.records: list[logging.LogRecord] = []
+
+        def emit(self, record):
+            self.records.append(record)
+
+    records = Records()
+    agent_log = logging.getLogger("edgeagent.agent")
+    agent_log.addHandler(records)
+    old_level = agent_log.level
+    agent_log.setLevel(logging.INFO)
     state = tmp_path / "state"
     state.mkdir()
     config = tmp_path / "site.toml"
@@ -287,11 +301,13 @@ def test_a_store_outage_loses_registrations_loudly_and_status_still_sees_the_dae
         assert status()[0] == 0
     finally:
         agent.stop()
+        agent_log.removeHandler(records)
+        agent_log.setLevel(old_level)
     code, text = status()
     assert code == 1 and "agent NOT RUNNING" in text  # stopped: no daemon holds the lock
 
-    lost = [r for r in caplog.records if " LOST (not saved: " in r.getMessage()]
-    made = [r for r in caplog.records if r.getMessage().startswith("camera cam: registration ")]
+    lost = [r for r in records.records if " LOST (not saved: " in r.getMessage()]
+    made = [r for r in records.records if r.getMessage().startswith("camera cam: registration ")]
     assert lost and all(r.levelno == logging.ERROR and str(db) in r.getMessage() for r in lost)
     assert all(r.getMessage().startswith("camera cam: registration failed LOST (not saved: ") for r in lost)
     assert len(lost) == agent.metrics.registrations_lost == agent.camera_counters()["cam"]["lost"]
