@@ -201,3 +201,180 @@ def test_featureless_frame_is_stored_as_a_failed_registration_not_a_crash(refere
         assert agent.camera_counters()["cam"]["no_frame"] == 1
     finally:
         agent.stop()
+
+
+class _FreshFrames:
+    """A reader stand-in offering a new frame (next index) at every ``latest()``, always live: the
+    agent's tick and heartbeat are under test, not the capture."""
+
+    def __init__(self, cam, _capture, rgb):
+        self.cam, self.rgb, self.index = cam, rgb, 0
+        self.alive = True
+        self.last_progress = time.monotonic()
+
+    def start(self):
+        pass
+
+    def stop(self, timeout=0.0):
+        pass
+
+    def latest(self):
+        from edgeagent.capture.health import Frame
+
+        self.index += 1
+        self.last_progress = time.monotonic()
+        return Frame(self.cam.name, self.rgb, time.time(), self.index)
+
+    def stats(self):
+        from edgeagent.capture.health import CameraStats
+
+        now = time.time()
+        return CameraStats(self.cam.name, "rtsp://127.0.0.1:9/unused", "live", 1.0, 1.0, self.index, self.index, {},
+                           0, 0, 0, 0, now, "", "good", 960, 540, now)
+
+
+def test_a_store_outage_loses_registrations_loudly_and_status_still_sees_the_daemon(reference_tiny, tmp_path):
+    """A full database (SQLite's page limit on the daemon's own file): every registration made meanwhile
+    is logged as LOST with the reason and counted, never as a registration; ``status`` (reading the
+    files as another process would) says "running, store failing since ..." with exit 3, then 0 once space
+    is back, and 1 after the daemon stopped."""
+    import logging
+
+    import numpy as np
+
+    from edgeagent.tui.report import read_status
+
+    def status() -> tuple[int, str]:
+        """``edgeagent status`` in a process of its own, as an operator or a monitoring script runs it."""
+        proc = subprocess.run([sys.executable, "-m", "edgeagent", "status", "--config", str(config)],
+                              capture_output=True, text=True, timeout=120, stdin=subprocess.DEVNULL)
+        return proc.returncode, proc.stdout + proc.stderr
+
+    class Records(logging.Handler):
+        """The agent's log records, once each (the edgeagent tree stops propagating after `cli.main`)."""
+
+        def __init__(self):
+            super().__init__(logging.INFO)
+            self.records: list[logging.LogRecord] = []
+
+        def emit(self, record):
+            self.records.append(record)
+
+    records = Records()
+    agent_log = logging.getLogger("edgeagent.agent")
+    agent_log.addHandler(records)
+    old_level = agent_log.level
+    agent_log.setLevel(logging.INFO)
+    state = tmp_path / "state"
+    state.mkdir()
+    config = tmp_path / "site.toml"
+    config.write_text(render_config(state, reference_tiny, {"cam": "rtsp://127.0.0.1:9/unused"}, interval_s=1.0))
+    cfg = load_config(config)
+    grey = np.full((540, 960, 3), 128, np.uint8)  # nothing to match: a quick failed registration each tick
+    agent = Agent(cfg, reader_factory=lambda cam, cap: _FreshFrames(cam, cap, grey))
+    db = cfg.database_path
+    try:
+        agent.initialise()
+        agent.start()
+        assert wait_for(lambda: read_status(cfg).registrations_total >= 2, 60), agent.camera_counters()
+        assert status()[0] == 0
+
+        pages = agent.store.query("PRAGMA page_count")[0]["page_count"]
+        agent.store.set_max_page_count(pages)  # the disk is full from here on
+        assert wait_for(lambda: agent.metrics.registrations_lost >= 2, 120), agent.camera_counters()
+        assert wait_for(lambda: read_status(cfg).agent.store_failing_since is not None, 30)
+        snap = read_status(cfg)
+        assert snap.agent.running and snap.agent.summary.startswith("running, store failing since ")
+        assert str(db) in snap.agent.store_error and "full" in snap.agent.store_error
+        code, text = status()
+        assert code == 3 and "agent running, STORE FAILING since " in text and "database or disk is full" in text
+        # Retention (first run 30 s after start) commits on a full disk when it has nothing to delete:
+        # that is no sign that registrations can be saved again, and must not end the outage.
+        since = read_status(cfg).agent.store_failing_since
+        assert wait_for(lambda: "retention" in agent.metrics.latencies_ms, 90)
+        after = time.time()
+        assert wait_for(lambda: read_status(cfg).agent.last_beat > after, 30)  # a heartbeat since then
+        assert read_status(cfg).agent.store_failing_since == since
+
+        agent.store.set_max_page_count(1073741823)  # space is back
+        assert wait_for(lambda: read_status(cfg).agent.store_failing_since is None, 60)
+        assert status()[0] == 0
+    finally:
+        agent.stop()
+        agent_log.removeHandler(records)
+        agent_log.setLevel(old_level)
+    code, text = status()
+    assert code == 1 and "agent NOT RUNNING" in text  # stopped: no daemon holds the lock
+
+    lost = [r for r in records.records if " LOST (not saved: " in r.getMessage()]
+    made = [r for r in records.records if r.getMessage().startswith("camera cam: registration ")]
+    assert lost and all(r.levelno == logging.ERROR and str(db) in r.getMessage() for r in lost)
+    assert all(r.getMessage().startswith("camera cam: registration failed LOST (not saved: ") for r in lost)
+    assert len(lost) == agent.metrics.registrations_lost == agent.camera_counters()["cam"]["lost"]
+    with Store.open(db, readonly=True) as s:
+        stored = s.counts()["registrations"]
+    # Every registration logged as made is in the database; the others were logged as lost.
+    assert len(made) - len(lost) == stored
+
+
+_RUN_WITH_A_DISK_THAT_FILLS = """
+import resource, signal, sys
+from edgeagent.cli import main
+# SIGUSR1 toggles a 4 KiB file-size limit on this daemon: every database and WAL write then fails (EFBIG,
+# as ENOSPC on a full disk would), while files of up to 4 KiB (the heartbeat file) can still be rewritten.
+signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
+hard = resource.getrlimit(resource.RLIMIT_FSIZE)[1]
+def toggle(*_):
+    full = resource.getrlimit(resource.RLIMIT_FSIZE)[0] != hard
+    resource.setrlimit(resource.RLIMIT_FSIZE, (hard if full else 4096, hard))
+signal.signal(signal.SIGUSR1, toggle)
+sys.exit(main(["run", "--config", sys.argv[1]]))
+"""
+
+
+def test_status_sees_a_live_daemon_whose_heartbeat_row_cannot_be_written(reference_tiny, tmp_path, notify_socket):
+    """``edgeagent run`` whose database writes all fail (a real file-size limit): the agent row goes stale,
+    yet ``status`` says "running, store failing since ..." (exit 3), not "NOT RUNNING"."""
+    from edgeagent.store.reader import HEARTBEAT_INTERVAL_S, STALE_AFTER_BEATS
+
+    state = tmp_path / "state"
+    state.mkdir()
+    config = tmp_path / "site.toml"
+    config.write_text(render_config(state, reference_tiny, {}))  # no cameras: the heartbeat alone
+    db = state / "edgeagent.db"
+    env = {**os.environ, "NOTIFY_SOCKET": str(notify_socket.path), "OMP_NUM_THREADS": "1"}
+    proc = subprocess.Popen([sys.executable, "-c", _RUN_WITH_A_DISK_THAT_FILLS, str(config)], env=env,
+                            stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+    def status() -> tuple[int, str]:
+        p = subprocess.run([sys.executable, "-m", "edgeagent", "status", "--config", str(config)],
+                           capture_output=True, text=True, timeout=120, stdin=subprocess.DEVNULL)
+        return p.returncode, p.stdout + p.stderr
+
+    def row_age() -> float:
+        with Store.open(db, readonly=True) as s:
+            return time.time() - s.agent()["last_beat"]
+
+    try:
+        assert wait_for(lambda: notify_socket.seen("READY=1") or proc.poll() is not None, 120)
+        assert proc.poll() is None, proc.communicate()[1][-3000:]
+        assert wait_for(lambda: db.exists() and status()[0] == 0, 30)
+        proc.send_signal(signal.SIGUSR1)  # the disk is full
+        stale = STALE_AFTER_BEATS * HEARTBEAT_INTERVAL_S
+        assert wait_for(lambda: row_age() > stale + 2, 90)  # the row says "dead" ...
+        code, text = status()
+        assert proc.poll() is None
+        assert code == 3, text  # ... status knows better
+        assert "agent running, STORE FAILING since " in text and str(db) in text and "NOT RUNNING" not in text
+        proc.send_signal(signal.SIGUSR1)  # space is back
+        proc.send_signal(signal.SIGTERM)
+        _, err = proc.communicate(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert proc.returncode == 0, err[-3000:]
+    assert "saving the agent heartbeat failed" in err
+    code, text = status()
+    assert code == 1 and "agent NOT RUNNING" in text
+    assert not (state / "edgeagent.db.beat").exists()  # a clean stop leaves no heartbeat behind
