@@ -12,11 +12,18 @@ import dataclasses
 import time
 import weakref
 from collections.abc import Sequence
-from typing import Any
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from edgeagent.registration.result import RegistrationResult, Status
+
+if TYPE_CHECKING:
+    from edgeagent.config import Config
+    from edgeagent.pointmap.base import PairPointmaps, PointmapSource
+    from edgeagent.registration.dfm_ransac import TiePointIndex
+    from edgeagent.registration.pnp import SurveyView
+    from edgeagent.survey.bundle import ReferenceBundle
 
 __all__ = ["RegistrationResult", "Status", "register_frame", "register_pair", "survey_view"]
 
@@ -25,10 +32,10 @@ __all__ = ["RegistrationResult", "Status", "register_frame", "register_pair", "s
 #: only matches that land on a tie point count, and those are limited by the survey's tie points.
 MATCH_POINTS = 20_000
 
-_VIEW_CACHE: weakref.WeakKeyDictionary[Any, dict[str, Any]] = weakref.WeakKeyDictionary()
+_VIEW_CACHE: weakref.WeakKeyDictionary[ReferenceBundle, dict[str, SurveyView]] = weakref.WeakKeyDictionary()
 
 
-def survey_view(bundle: Any, name: str):
+def survey_view(bundle: ReferenceBundle, name: str) -> SurveyView:
     """The cached :class:`~edgeagent.registration.pnp.SurveyView` of survey image ``name``."""
     from edgeagent.registration.pnp import SurveyView
 
@@ -43,10 +50,10 @@ def survey_view(bundle: Any, name: str):
 
 def register_frame(
     frame_rgb: np.ndarray,
-    bundle: Any,
+    bundle: ReferenceBundle,
     survey_name: str | Sequence[str],
-    cfg: Any,
-    source: Any | None = None,
+    cfg: Config,
+    source: PointmapSource | None = None,
     *,
     method: str | None = None,
 ) -> RegistrationResult:
@@ -71,7 +78,7 @@ def register_frame(
     return res
 
 
-def _run_pnp(frame_rgb, bundle, names, cfg) -> RegistrationResult:
+def _run_pnp(frame_rgb: np.ndarray, bundle: ReferenceBundle, names: list[str], cfg: Config) -> RegistrationResult:
     from edgeagent.registration.pnp import METHOD, register_pnp
 
     try:
@@ -82,7 +89,9 @@ def _run_pnp(frame_rgb, bundle, names, cfg) -> RegistrationResult:
     return register_pnp(frame_rgb, views, cfg.registration, aoi=cfg.site.aoi)
 
 
-def _run_dfm(frame_rgb, bundle, names, cfg, source) -> RegistrationResult:
+def _run_dfm(
+    frame_rgb: np.ndarray, bundle: ReferenceBundle, names: list[str], cfg: Config, source: PointmapSource | None
+) -> RegistrationResult:
     from edgeagent.registration.dfm_ransac import METHOD, tie_point_index
 
     name = names[0] if names else None
@@ -110,14 +119,14 @@ def _run_dfm(frame_rgb, bundle, names, cfg, source) -> RegistrationResult:
 
 
 def register_pair(
-    pair: Any,
+    pair: PairPointmaps,
     frame_rgb: np.ndarray | None,
-    bundle: Any,
+    bundle: ReferenceBundle,
     survey_name: str,
-    cfg: Any,
+    cfg: Config,
     *,
     timings_ms: dict[str, float] | None = None,
-    index: Any | None = None,
+    index: TiePointIndex | None = None,
 ) -> RegistrationResult:
     """2DFM-RANSAC from an already inferred pointmap pair: mutual-NN matching, tie points, Sim3, cloud.
 

@@ -19,22 +19,25 @@ network's unknown scale; ``P`` and every output are in the site frame (metres, z
 from __future__ import annotations
 
 import math
-import time
 import weakref
 from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from scipy.spatial import cKDTree
 
 from edgeagent.geometry import sim3_parts, umeyama
 from edgeagent.pointmap.base import ImageMapping, PairPointmaps
+from edgeagent.registration.common import Reject, StageTimer, check_thresholds, pointmap_cloud
 from edgeagent.registration.result import RegistrationResult
+
+if TYPE_CHECKING:
+    from edgeagent.config import RegistrationConfig
+    from edgeagent.survey.bundle import ReferenceBundle
 
 __all__ = [
     "METHOD",
-    "Reject",
     "TiePointIndex",
     "RansacFit",
     "tie_point_index",
@@ -44,11 +47,6 @@ __all__ = [
     "estimate_scale",
     "ransac_sim3",
     "refine_sim3",
-    "voxel_downsample",
-    "crop_aoi",
-    "network_colours",
-    "pointmap_cloud",
-    "check_thresholds",
     "register_matches",
 ]
 
@@ -62,10 +60,6 @@ BATCH = 64
 SCORE_POINTS = 1000
 #: Local-optimisation rounds (Sim3 refit on the inliers, re-score) each time the best improves.
 LO_ROUNDS = 4
-
-
-class Reject(Exception):
-    """A frame cannot be registered for a reason that belongs in the record (never escapes the module)."""
 
 
 # ------------------------------------------------------------------------------------------ tie points
@@ -110,10 +104,10 @@ class TiePointIndex:
 
 # One KD-tree per (bundle, survey image), built on first use. Keyed weakly by the bundle so that a
 # reloaded bundle never sees a stale tree.
-_INDEX_CACHE: weakref.WeakKeyDictionary[Any, dict[str, TiePointIndex]] = weakref.WeakKeyDictionary()
+_INDEX_CACHE: weakref.WeakKeyDictionary[ReferenceBundle, dict[str, TiePointIndex]] = weakref.WeakKeyDictionary()
 
 
-def tie_point_index(bundle: Any, name: str) -> TiePointIndex:
+def tie_point_index(bundle: ReferenceBundle, name: str) -> TiePointIndex:
     """The cached :class:`TiePointIndex` of survey image ``name`` of a ``ReferenceBundle``."""
     try:
         per_bundle = _INDEX_CACHE.setdefault(bundle, {})
@@ -385,109 +379,7 @@ def _needed_iterations(w: float, confidence: float, cap: int) -> int:
     return int(min(cap, math.ceil(math.log(1.0 - confidence) / denom)))
 
 
-# --------------------------------------------------------------------------------------------- cloud
-
-
-def voxel_downsample(xyz: np.ndarray, rgb: np.ndarray, voxel_m: float) -> tuple[np.ndarray, np.ndarray]:
-    """Mean position and colour per occupied voxel of edge ``voxel_m`` (metres); float32 / uint8 out."""
-    xyz = np.asarray(xyz)
-    if len(xyz) == 0:
-        return np.zeros((0, 3), np.float32), np.zeros((0, 3), np.uint8)
-    # float32 throughout: site coordinates are local (tens to hundreds of metres), so voxel means keep
-    # sub-millimetre precision, at half the memory traffic of float64.
-    xyz = xyz.astype(np.float32, copy=False)
-    cell = ((xyz - xyz.min(axis=0)) * np.float32(1.0 / voxel_m)).astype(np.int64)
-    dims = cell.max(axis=0) + 1
-    key = (cell[:, 0] * dims[1] + cell[:, 1]) * dims[2] + cell[:, 2]
-    # One sort, then sums over runs of equal keys (cheaper than np.unique with inverse and counts).
-    order = np.argsort(key)
-    ks = key[order]
-    starts = np.flatnonzero(np.r_[True, ks[1:] != ks[:-1]])
-    counts = np.diff(np.r_[starts, len(ks)]).astype(np.float32)[:, None]
-    both = np.concatenate([xyz, np.asarray(rgb, np.float32)], axis=1)[order]
-    sums = np.add.reduceat(both, starts, axis=0) / counts
-    return sums[:, :3], np.clip(np.rint(sums[:, 3:]), 0, 255).astype(np.uint8)
-
-
-def crop_aoi(xyz: np.ndarray, aoi: Sequence[float]) -> np.ndarray:
-    """Mask of points whose x, y lie in ``aoi = [xmin, ymin, xmax, ymax]`` (site frame, m); all if empty."""
-    if not aoi:
-        return np.ones(len(xyz), dtype=bool)
-    xmin, ymin, xmax, ymax = (float(v) for v in aoi)
-    x, y = xyz[:, 0], xyz[:, 1]
-    return (x >= xmin) & (x <= xmax) & (y >= ymin) & (y <= ymax)
-
-
-def network_colours(frame_rgb: np.ndarray, frame_map: ImageMapping) -> np.ndarray:
-    """The frame resized and cropped exactly as ``frame_map`` says: (net_h, net_w, 3) uint8 colours."""
-    import cv2
-
-    m = frame_map
-    rw, rh = round(m.orig_w * m.scale), round(m.orig_h * m.scale)
-    interp = cv2.INTER_AREA if m.scale < 1 else cv2.INTER_LINEAR
-    small = cv2.resize(np.ascontiguousarray(frame_rgb[..., :3]), (rw, rh), interpolation=interp)
-    out = np.full((m.net_h, m.net_w, 3), 128, np.uint8)
-    crop = small[m.crop_y : m.crop_y + m.net_h, m.crop_x : m.crop_x + m.net_w]
-    out[: crop.shape[0], : crop.shape[1]] = crop
-    return out
-
-
-def pointmap_cloud(
-    pts_frame: np.ndarray,
-    conf_frame: np.ndarray,
-    conf_threshold: float,
-    frame_rgb: np.ndarray | None,
-    frame_map: ImageMapping,
-    transform: np.ndarray,
-    *,
-    aoi: Sequence[float] = (),
-    voxel_m: float = 0.05,
-    max_points: int = 200_000,
-    seed: int = 0,
-) -> tuple[np.ndarray, np.ndarray]:
-    """The frame's confident pointmap (H,W,3) mapped by ``transform`` into the site frame.
-
-    Colours come from the original ``frame_rgb`` (h,w,3 uint8) at each network pixel's original position
-    (grey when no frame is given). Cropped to ``aoi``, voxel-downsampled to ``voxel_m`` metres, then at most
-    ``max_points`` kept (a seeded random subset). Returns float32 (N,3) metres and uint8 (N,3).
-    """
-    import cv2
-
-    mask = conf_frame > conf_threshold
-    if not np.isfinite(pts_frame.reshape(-1)).all():  # per-pixel test only when needed (it is slow)
-        mask &= np.isfinite(pts_frame).all(axis=-1)
-    pts = np.ascontiguousarray(pts_frame[mask], dtype=np.float32)
-    # cv2.transform is a SIMD 3x4 affine map, several times faster than numpy's (N,3) @ (3,3).
-    xyz = cv2.transform(pts.reshape(-1, 1, 3), np.asarray(transform[:3], np.float64)).reshape(-1, 3)
-    keep = crop_aoi(xyz, aoi)
-    xyz = xyz[keep]
-    if frame_rgb is not None and len(xyz):
-        rgb = network_colours(frame_rgb, frame_map)[mask][keep]
-    else:
-        rgb = np.full((len(xyz), 3), 128, np.uint8)
-    xyz, rgb = voxel_downsample(xyz, rgb, voxel_m)
-    if len(xyz) > max_points:
-        sel = np.sort(np.random.default_rng(seed).choice(len(xyz), size=max_points, replace=False))
-        xyz, rgb = xyz[sel], rgb[sel]
-    return xyz, rgb
-
-
 # ------------------------------------------------------------------------------------------ the whole
-
-
-def check_thresholds(
-    n_inliers: int, inlier_ratio: float, rmse_m: float, scale_spread: float, reg: Any
-) -> str:
-    """The first acceptance threshold of ``[registration]`` that a fit fails, as a reason; '' when none."""
-    if n_inliers < reg.min_inliers:
-        return f"too few inliers: {n_inliers} < registration.min_inliers = {reg.min_inliers}"
-    if inlier_ratio < reg.min_inlier_ratio:
-        return f"inlier ratio {inlier_ratio:.3f} < registration.min_inlier_ratio = {reg.min_inlier_ratio}"
-    if not rmse_m <= reg.max_inlier_rmse_m:
-        return f"inlier RMSE {rmse_m:.3f} m > registration.max_inlier_rmse_m = {reg.max_inlier_rmse_m}"
-    if not scale_spread <= reg.max_scale_spread:
-        return f"scale spread {scale_spread:.3f} > registration.max_scale_spread = {reg.max_scale_spread}"
-    return ""
 
 
 def register_matches(
@@ -495,7 +387,7 @@ def register_matches(
     uv_frame: np.ndarray,
     uv_survey: np.ndarray,
     index: TiePointIndex,
-    reg: Any,
+    reg: RegistrationConfig,
     *,
     survey_mappings: Sequence[ImageMapping] | None = None,
     frame_rgb: np.ndarray | None = None,
@@ -529,14 +421,7 @@ def _clean(counts: dict[str, Any]) -> dict[str, Any]:
 
 
 def _register(pair, uv_frame, uv_survey, index, reg, survey_mappings, frame_rgb, aoi, timings, counts):
-    t0 = time.perf_counter()
-
-    def lap(name: str) -> None:
-        nonlocal t0
-        t1 = time.perf_counter()
-        timings[name] = timings.get(name, 0.0) + 1e3 * (t1 - t0)
-        t0 = t1
-
+    lap = StageTimer(timings).lap
     if not pair.finite():
         raise Reject("pointmap holds NaN/inf values")
     uv_frame = np.asarray(uv_frame, dtype=np.float64).reshape(-1, 2)

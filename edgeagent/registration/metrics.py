@@ -12,7 +12,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from edgeagent.geometry import rotation_angle_deg
-from edgeagent.registration.dfm_ransac import crop_aoi
+from edgeagent.registration.common import crop_aoi
 
 __all__ = ["GroundTruthCloud", "cloud_errors", "pose_errors", "summarise"]
 

@@ -15,16 +15,19 @@ site frame, i.e. the inverse of ``cam_from_world``.
 
 from __future__ import annotations
 
-import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from edgeagent.geometry import rotation_angle_deg
-from edgeagent.registration.dfm_ransac import Reject, check_thresholds, crop_aoi
+from edgeagent.registration.common import Reject, StageTimer, check_thresholds, crop_aoi
 from edgeagent.registration.result import RegistrationResult
+
+if TYPE_CHECKING:
+    from edgeagent.config import RegistrationConfig
+    from edgeagent.survey.bundle import ReferenceBundle
 
 __all__ = [
     "METHOD",
@@ -89,7 +92,7 @@ class SurveyView:
         return self._cache["flann"]
 
     @classmethod
-    def from_bundle(cls, bundle: Any, name: str) -> SurveyView:
+    def from_bundle(cls, bundle: ReferenceBundle, name: str) -> SurveyView:
         kp = bundle.keypoints(name)
         cam = bundle.camera(name)
         ids = np.asarray(kp.point3d_ids, np.int64)
@@ -116,7 +119,7 @@ def _root_sift(desc: np.ndarray) -> np.ndarray:
     return np.sqrt(d, dtype=np.float32)
 
 
-def _sift_normalization(bundle: Any) -> str:
+def _sift_normalization(bundle: ReferenceBundle) -> str:
     # pycolmap's SIFT (L1_ROOT) unless the manifest says otherwise, as the retrieval stage reads it.
     feats = getattr(bundle, "manifest", {}).get("features")
     return str(feats.get("normalization", "L1_ROOT")) if isinstance(feats, dict) else "L1_ROOT"
@@ -252,7 +255,7 @@ def pose_disagreement(wfc_a: np.ndarray, wfc_b: np.ndarray) -> dict[str, float]:
 def register_pnp(
     frame_rgb: np.ndarray,
     views: Sequence[SurveyView],
-    reg: Any,
+    reg: RegistrationConfig,
     *,
     aoi: Sequence[float] = (),
     frame_features: Features | None = None,
@@ -279,14 +282,7 @@ def register_pnp(
 def _register(frame_rgb, views, reg, aoi, frame_features, timings, counts):
     import pycolmap
 
-    t0 = time.perf_counter()
-
-    def lap(name: str) -> None:
-        nonlocal t0
-        t1 = time.perf_counter()
-        timings[name] = timings.get(name, 0.0) + 1e3 * (t1 - t0)
-        t0 = t1
-
+    lap = StageTimer(timings).lap
     if not views:
         raise Reject("no survey image to match against")
     h, w = frame_rgb.shape[:2]

@@ -8,16 +8,13 @@ import pytest
 from edgeagent.config import RegistrationConfig
 from edgeagent.geometry import apply_transform, rotation_from_axis_angle, sim3_matrix
 from edgeagent.pointmap.base import ImageMapping, PairPointmaps
+from edgeagent.registration.common import Reject, crop_aoi, pointmap_cloud, voxel_downsample
 from edgeagent.registration.dfm_ransac import (
-    Reject,
     TiePointIndex,
-    crop_aoi,
     estimate_scale,
     lookup_tie_points,
-    pointmap_cloud,
     ransac_sim3,
     register_matches,
-    voxel_downsample,
 )
 
 TRUE = sim3_matrix(7.3, rotation_from_axis_angle([1.0, 2.0, 3.0], 0.7), [10.0, 20.0, 30.0])
