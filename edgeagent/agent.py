@@ -216,7 +216,7 @@ class Agent:
 
     def init_models(self) -> None:
         """Load the pointmap source (``none`` -> None); a bad model fails start-up with ModelError."""
-        from edgeagent.pointmap.onnx_model import load_pointmap_source
+        from edgeagent.pointmap.base import load_pointmap_source
 
         source = load_pointmap_source(self.cfg.pointmap)
         self.source = LockedSource(source) if source is not None else None

@@ -1,4 +1,5 @@
-"""The pointmap-source protocol shared by ONNX models and the simulated model.
+"""The pointmap-source protocol shared by ONNX models and the simulated model, and the registry that
+picks a source by its ``[pointmap] model`` name.
 
 A pointmap source takes a (camera frame, survey image) pair of RGB images and returns, at the network's
 resolution, both pointmaps in the *frame camera's* coordinates (x right, y down, z forward; arbitrary
@@ -7,12 +8,18 @@ scale), their confidences, and the mapping from network pixels back to each orig
 
 from __future__ import annotations
 
+import importlib
 from dataclasses import dataclass
-from typing import Protocol, runtime_checkable
+from typing import TYPE_CHECKING, Protocol, runtime_checkable
 
 import numpy as np
 
-__all__ = ["ImageMapping", "PairPointmaps", "PointmapSource"]
+if TYPE_CHECKING:
+    from collections.abc import Callable
+
+    from edgeagent.config import PointmapConfig
+
+__all__ = ["ImageMapping", "PairPointmaps", "PointmapSource", "SOURCES", "load_pointmap_source"]
 
 
 @dataclass(frozen=True)
@@ -94,3 +101,28 @@ class PointmapSource(Protocol):
         simulated model needs it to know the survey camera's ground truth.
         """
         ...
+
+
+#: Pointmap sources by name, as ``"module:factory"``; a factory takes the :class:`PointmapConfig` and returns
+#: a :class:`PointmapSource`. The module is imported only when its source is picked (a plug-in, not an
+#: import), so this stage names the simulator without depending on it. ``[pointmap] model`` is one of
+#: these names, ``none`` (or empty: no source) or else the path of an ONNX model (the ``onnx`` source).
+SOURCES: dict[str, str] = {
+    "onnx": "edgeagent.pointmap.onnx_model:source_from_config",
+    "simulated": "edgeagent.sim:simulated_source",
+}
+
+
+def _factory(spec: str) -> Callable[[PointmapConfig], PointmapSource]:
+    module, _, attr = spec.partition(":")
+    return getattr(importlib.import_module(module), attr)
+
+
+def load_pointmap_source(cfg: PointmapConfig) -> PointmapSource | None:
+    """The pointmap source named by ``[pointmap] model``: None for ``none``, the simulated model for
+    ``simulated`` (synthetic site only, from ``sim_dir``), else the ONNX model at that path (validated
+    against ``pointmap/1``; :class:`~edgeagent.errors.ModelError` naming the file if it does not fit)."""
+    model = cfg.model.strip()
+    if model == "none" or not model:
+        return None
+    return _factory(SOURCES.get(model, SOURCES["onnx"]))(cfg)

@@ -1,4 +1,4 @@
-"""ONNX Runtime implementation of the pointmap-source protocol, and the factory the daemon calls.
+"""ONNX Runtime implementation of the pointmap-source protocol (the ``onnx`` entry of the source registry).
 
 One ``InferenceSession`` per process, opened and validated against ``pointmap/1`` at start-up so that a
 model that does not fit fails before any camera is read. External-data models load from beside the
@@ -17,7 +17,7 @@ import numpy as np
 
 from edgeagent.errors import ModelError
 from edgeagent.geometry import apply_transform, umeyama
-from edgeagent.pointmap.base import PairPointmaps, PointmapSource
+from edgeagent.pointmap.base import PairPointmaps
 from edgeagent.pointmap.contract import ModelInfo, validate_session, validate_split
 from edgeagent.pointmap.preprocess import preprocess_pair
 
@@ -30,7 +30,7 @@ __all__ = [
     "SplitOnnxPointmap",
     "open_session",
     "open_pointmap_model",
-    "load_pointmap_source",
+    "source_from_config",
 ]
 
 log = logging.getLogger("edgeagent.pointmap")
@@ -310,18 +310,11 @@ def _keep_more_confident(
     return merged
 
 
-def load_pointmap_source(cfg: PointmapConfig) -> PointmapSource | None:
-    """The pointmap source named by ``[pointmap] model``: None for ``none``, the simulated model for
-    ``simulated`` (synthetic site only), else :func:`open_pointmap_model` (validated; ModelError if not)."""
-    model = cfg.model.strip()
-    if model == "none" or not model:
-        return None
-    if model == "simulated":
-        from edgeagent.sim.pointmap_model import SimulatedPointmap
-
-        return SimulatedPointmap(cfg.sim_dir)
+def source_from_config(cfg: PointmapConfig) -> OnnxPointmap:
+    """The ``onnx`` entry of :data:`~edgeagent.pointmap.base.SOURCES`: :func:`open_pointmap_model` on the
+    path ``[pointmap] model`` (``~`` expanded) with its providers, threads and symmetric setting."""
     return open_pointmap_model(
-        Path(model).expanduser(),
+        Path(cfg.model.strip()).expanduser(),
         providers=tuple(cfg.providers) or DEFAULT_PROVIDERS,
         intra_op_threads=cfg.intra_op_threads,
         symmetric=cfg.symmetric,

@@ -10,9 +10,9 @@ import pytest
 
 from edgeagent.config import PointmapConfig
 from edgeagent.errors import ModelError
-from edgeagent.pointmap.base import PointmapSource
+from edgeagent.pointmap.base import PointmapSource, load_pointmap_source
 from edgeagent.pointmap.matching import mutual_nn_matches
-from edgeagent.pointmap.onnx_model import OnnxPointmap, _keep_more_confident, load_pointmap_source
+from edgeagent.pointmap.onnx_model import OnnxPointmap, _keep_more_confident
 from edgeagent.pointmap.preprocess import preprocess_image
 from tests.fixtures.pointmap import TINY_H, TINY_W, save_pointmap_model
 
