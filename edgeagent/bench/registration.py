@@ -237,11 +237,11 @@ def bench_frame(
 ) -> dict[str, dict[str, Any]]:
     """Every method on one frame -> method -> {time_s, mean_m, ..., status}."""
     from edgeagent.geometry import apply_transform
+    from edgeagent.oneshot import read_rgb
     from edgeagent.registration import register_frame, register_pair
     from edgeagent.registration.baselines import BASELINES, run_baseline
-    from edgeagent.registration.dfm_ransac import crop_aoi, voxel_downsample
+    from edgeagent.registration.common import crop_aoi, voxel_downsample
     from edgeagent.registration.metrics import cloud_errors, pose_errors
-    from edgeagent.registration.oneshot import read_rgb
 
     bundle, cfg, source, site = ctx["bundle"], ctx["cfg"], ctx["source"], ctx["site"]
     reg = cfg.registration
@@ -328,7 +328,7 @@ def run_bench(
     (a long run on a slow machine then leaves usable figures however far it got).
     """
     from edgeagent.config import Config, RegistrationConfig, SiteConfig
-    from edgeagent.registration.dfm_ransac import crop_aoi
+    from edgeagent.registration.common import crop_aoi
     from edgeagent.sim.pointmap_model import SimulatedPointmap
     from edgeagent.survey.bundle import ReferenceBundle
 

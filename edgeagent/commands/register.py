@@ -24,7 +24,7 @@ def configure(p: argparse.ArgumentParser) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
-    from edgeagent.registration.oneshot import register_image, result_to_dict
+    from edgeagent.oneshot import register_image, result_to_dict
 
     shot = register_image(
         args.reference, args.image, method=args.method, model=args.model, sim=args.sim,

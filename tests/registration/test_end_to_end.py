@@ -15,9 +15,9 @@ import numpy as np
 import pytest
 
 from edgeagent.config import Config, RegistrationConfig, SiteConfig
+from edgeagent.oneshot import read_rgb
 from edgeagent.registration import register_frame
 from edgeagent.registration.metrics import GroundTruthCloud, cloud_errors, pose_errors
-from edgeagent.registration.oneshot import read_rgb
 
 
 @pytest.fixture(scope="module")

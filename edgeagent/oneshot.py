@@ -1,4 +1,10 @@
-"""Register one image file end to end (the library behind ``edgeagent register``)."""
+"""Register one image file end to end (the library behind ``edgeagent register``).
+
+The one-shot orchestration of the stages, at the top level beside the daemon's ``Agent``: load the
+reference bundle, pick the survey images (retrieval), open the pointmap source (the registry in
+:mod:`edgeagent.pointmap.base`), register (:func:`edgeagent.registration.register_frame`) and write the
+site-frame cloud (:mod:`edgeagent.export`).
+"""
 
 from __future__ import annotations
 
@@ -6,12 +12,17 @@ import math
 import os
 from dataclasses import dataclass, replace
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from edgeagent.errors import BadInputError
 from edgeagent.registration.result import RegistrationResult
+
+if TYPE_CHECKING:
+    from edgeagent.config import Config
+    from edgeagent.pointmap.base import PointmapSource
+    from edgeagent.survey.bundle import ReferenceBundle
 
 __all__ = ["OneShot", "register_image", "result_to_dict", "read_rgb"]
 
@@ -71,20 +82,17 @@ def read_rgb(path: str | os.PathLike) -> np.ndarray:
     return np.ascontiguousarray(bgr[:, :, ::-1])
 
 
-def _source(method: str, model: str | None, sim: str | None, cfg: Any) -> Any:
+def _source(method: str, model: str | None, sim: str | None, cfg: Config) -> PointmapSource | None:
+    from edgeagent.pointmap.base import load_pointmap_source
+
     if method != "2dfm-ransac" and not cfg.registration.cross_check:
         return None
     if model and sim:
         raise BadInputError("give either --model or --sim, not both")
     if model:
-        from edgeagent.pointmap.onnx_model import OnnxPointmap
-
-        p = cfg.pointmap
-        return OnnxPointmap(model, providers=p.providers, intra_op_threads=p.intra_op_threads, symmetric=p.symmetric)
+        return load_pointmap_source(replace(cfg.pointmap, model=model))
     if sim:
-        from edgeagent.sim.pointmap_model import SimulatedPointmap
-
-        return SimulatedPointmap(sim)
+        return load_pointmap_source(replace(cfg.pointmap, model="simulated", sim_dir=str(sim)))
     if method == "2dfm-ransac":
         raise BadInputError("--method 2dfm-ransac needs a pointmap source: --model M.onnx or --sim DIR")
     return None
@@ -137,7 +145,7 @@ def register_image(
     return OneShot(res, names, written)
 
 
-def _retrieve(bundle: Any, frame: np.ndarray, cfg: Any) -> list[str]:
+def _retrieve(bundle: ReferenceBundle, frame: np.ndarray, cfg: Config) -> list[str]:
     from edgeagent.errors import RetrievalError
 
     try:
