@@ -20,6 +20,8 @@ from typing import Any
 
 import numpy as np
 
+from edgeagent.jsonio import json_default
+
 HELP = "2DFM-RANSAC vs FPFH-RANSAC, FGR, ICP and pnp on the synthetic site (the paper's Table 1)"
 
 #: Table 1 rows in the paper's order, with (label, needs initial alignment).
@@ -458,19 +460,12 @@ def run(args: argparse.Namespace) -> int:
         reference = Path(args.reference) if args.reference else ensure_reference(sim_dir, cache)
     def checkpoint(doc: dict[str, Any]) -> None:
         if args.json:
-            Path(args.json).write_text(json.dumps(doc, indent=1, default=_json_default) + "\n")
+            Path(args.json).write_text(json.dumps(doc, indent=1, default=json_default) + "\n")
 
     doc = run_bench(sim_dir, reference, args.frames, methods, seed=args.seed, checkpoint=checkpoint)
     print(format_table(doc))
     if args.json:
-        Path(args.json).write_text(json.dumps(doc, indent=1, default=_json_default) + "\n")
+        Path(args.json).write_text(json.dumps(doc, indent=1, default=json_default) + "\n")
         sys.stderr.write(f"wrote {args.json}\n")
     return 0
 
-
-def _json_default(o: Any) -> Any:
-    if isinstance(o, np.ndarray):
-        return o.tolist()
-    if isinstance(o, np.generic):
-        return o.item()
-    return str(o)

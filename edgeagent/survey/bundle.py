@@ -32,6 +32,7 @@ from typing import Any
 import numpy as np
 
 from edgeagent.errors import SurveyError
+from edgeagent.jsonio import json_default
 from edgeagent.pointmap.base import ImageMapping
 
 __all__ = [
@@ -509,22 +510,12 @@ def write_bundle(
             **dict(manifest),
             "images": entries,
         }
-        (tmp / "reference.json").write_text(json.dumps(doc, indent=2, default=_json_default) + "\n")
+        (tmp / "reference.json").write_text(json.dumps(doc, indent=2, default=json_default) + "\n")
         _replace_dir(tmp, out)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
     return out
-
-
-def _json_default(o: Any) -> Any:
-    if isinstance(o, np.ndarray):
-        return o.tolist()
-    if isinstance(o, np.generic):
-        return o.item()
-    if isinstance(o, Path):
-        return str(o)
-    raise TypeError(f"not JSON serialisable: {type(o).__name__}")
 
 
 def _replace_dir(src: Path, dst: Path) -> None:
@@ -554,6 +545,6 @@ def update_manifest(ref: str | os.PathLike, **fields: Any) -> dict:
         raise SurveyError(f"{mpath}: unreadable manifest ({exc})") from exc
     doc.update(fields)
     tmp = mpath.with_name(".reference.json.tmp")
-    tmp.write_text(json.dumps(doc, indent=2, default=_json_default) + "\n")
+    tmp.write_text(json.dumps(doc, indent=2, default=json_default) + "\n")
     tmp.replace(mpath)
     return doc
