@@ -25,7 +25,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from edgeagent.commands._common import say
+from edgeagent.console import say
 
 HELP = "ONNX pointmap inference and mutual-NN matching time per pair"
 

@@ -39,7 +39,7 @@ def sift_counts(site: Path) -> list[int]:
 
 def run(args: argparse.Namespace) -> int:
     from edgeagent import __version__
-    from edgeagent.commands._common import say
+    from edgeagent.console import say
     from edgeagent.sim import generate
 
     presets = args.preset or ["tiny", "small"]

@@ -32,7 +32,7 @@ def _run_site(args: argparse.Namespace) -> int:
     """Build from a simulator site with GT centres, then score it against the GT (Done-when figures)."""
     import tempfile
 
-    from edgeagent.commands._common import print_json, say
+    from edgeagent.console import print_json, say
     from edgeagent.survey.build import BuildOptions, build_survey
     from edgeagent.survey.evaluate import evaluate_against_sim
 
@@ -65,7 +65,7 @@ def run(args: argparse.Namespace) -> int:
 
     import numpy as np
 
-    from edgeagent.commands._common import print_json, say
+    from edgeagent.console import print_json, say
     from edgeagent.survey.bundle import ReferenceBundle
     from edgeagent.survey.fabricate import fabricate_bundle
 

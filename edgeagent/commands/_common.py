@@ -3,11 +3,10 @@
 from __future__ import annotations
 
 import argparse
-import json
-import sys
-from typing import Any
 
-from edgeagent.redact import redact
+from edgeagent.console import print_json, say
+
+__all__ = ["add_config", "add_json", "print_json", "say"]
 
 
 def add_config(parser: argparse.ArgumentParser, required: bool = True) -> None:
@@ -16,14 +15,3 @@ def add_config(parser: argparse.ArgumentParser, required: bool = True) -> None:
 
 def add_json(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--json", action="store_true", help="print one JSON object on stdout")
-
-
-def print_json(obj: Any) -> None:
-    """Write one JSON object on stdout (passwords masked)."""
-    sys.stdout.write(redact(json.dumps(obj, indent=2, sort_keys=False, default=str)) + "\n")
-    sys.stdout.flush()
-
-
-def say(*parts: Any) -> None:
-    """Human-readable text goes to stderr so that stdout stays machine-readable."""
-    print(*parts, file=sys.stderr)

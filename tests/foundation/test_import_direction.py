@@ -16,7 +16,7 @@ import pytest
 PACKAGE = Path(__file__).resolve().parents[2] / "edgeagent"
 
 #: Modules every room may import: no stage, no I/O beyond their own.
-FOUNDATION = {"errors", "redact", "geometry", "config", "logs", "sdnotify", "jsonio", "__init__"}
+FOUNDATION = {"errors", "redact", "geometry", "config", "logs", "sdnotify", "jsonio", "console", "__init__"}
 
 STAGES = {"capture", "retrieval", "pointmap", "registration", "survey", "store", "monitor", "export"}
 FUTURE_STAGES = {"densify", "sitemodel", "notify", "http"}
