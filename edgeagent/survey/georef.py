@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import csv
 import os
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -158,6 +159,34 @@ def _residuals(m: np.ndarray, src: np.ndarray, dst: np.ndarray) -> np.ndarray:
     return np.linalg.norm(apply_transform(m, src) - dst, axis=1)
 
 
+def _best_inliers(
+    samples: Sequence[np.ndarray],
+    fit: Callable[[np.ndarray], np.ndarray | None],
+    src: np.ndarray,
+    dst: np.ndarray,
+    threshold: float,
+) -> np.ndarray | None:
+    """The RANSAC scoring loop: the inlier mask (residual < ``threshold`` site metres) of the best sample.
+
+    ``fit`` maps a sample's item rows to a 4x4 model -> site similarity (None: unusable sample). Best =
+    most inliers, ties broken by the lower truncated residual sum (MSAC); the first such sample wins.
+    None when no sample fits at least 3 items.
+    """
+    best: tuple[int, float, np.ndarray] | None = None
+    for idx in samples:
+        m = fit(idx)
+        if m is None:
+            continue
+        res = _residuals(m, src, dst)
+        inl = res < threshold
+        score = (int(inl.sum()), -float(np.minimum(res, threshold).sum()))
+        if best is None or score > best[:2]:
+            best = (score[0], score[1], inl)
+    if best is None or best[0] < 3:
+        return None
+    return best[2]
+
+
 def robust_similarity(
     src: np.ndarray, dst: np.ndarray, threshold: float, *, iterations: int = 2000, seed: int = 0
 ) -> SimilarityFit:
@@ -172,28 +201,24 @@ def robust_similarity(
     if n < 3:
         raise SurveyError(f"georeference: {n} usable item(s), at least 3 are needed")
     rng = np.random.default_rng(seed)
-    best: tuple[int, float, np.ndarray] | None = None
     if n <= 22:
         from itertools import combinations
 
         samples = [np.array(c) for c in combinations(range(n), 3)]
     else:
         samples = [rng.choice(n, 3, replace=False) for _ in range(iterations)]
-    for idx in samples:
+
+    def fit3(idx: np.ndarray) -> np.ndarray | None:
         try:
-            m = umeyama(src[idx], dst[idx])
+            return umeyama(src[idx], dst[idx])
         except ValueError:
-            continue
-        res = _residuals(m, src, dst)
-        inl = res < threshold
-        score = (int(inl.sum()), -float(np.minimum(res, threshold).sum()))
-        if best is None or score > best[:2]:
-            best = (score[0], score[1], inl)
-    if best is None or best[0] < 3:
+            return None
+
+    inl = _best_inliers(samples, fit3, src, dst, threshold)
+    if inl is None:
         raise SurveyError(
             f"georeference: no similarity fits 3 of {n} items within {threshold} m (points collinear or wrong CSV?)"
         )
-    inl = best[2]
     m = np.eye(4)
     for _ in range(2):
         try:
@@ -253,22 +278,12 @@ def upright_similarity(
         return sim3_matrix(scale, rz @ r0, np.array([t_xy[0], t_xy[1], tz]))
 
     rng = np.random.default_rng(seed)
-    best = None
     pairs = [(i, j) for i in range(n) for j in range(i + 1, n)] if n <= 60 else [
         tuple(rng.choice(n, 2, replace=False)) for _ in range(2000)
     ]
-    for i, j in pairs:
-        m = fit2d(np.array([i, j]))
-        if m is None:
-            continue
-        res = _residuals(m, src, dst)
-        inl = res < threshold
-        score = (int(inl.sum()), -float(np.minimum(res, threshold).sum()))
-        if best is None or score > best[:2]:
-            best = (score[0], score[1], inl)
-    if best is None or best[0] < 3:
+    inl = _best_inliers([np.array(p) for p in pairs], fit2d, src, dst, threshold)
+    if inl is None:
         raise SurveyError(f"georeference: no upright similarity fits 3 of {n} items within {threshold} m")
-    inl = best[2]
     m = fit2d(np.flatnonzero(inl))
     for _ in range(2):
         res = _residuals(m, src, dst)
