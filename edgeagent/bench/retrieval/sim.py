@@ -1,4 +1,4 @@
-"""edgeagent bench retrieval: recall@k of the global descriptor on the synthetic site and on real photos.
+"""``edgeagent bench retrieval --sim DIR``: recall@k of the global descriptor on the synthetic site.
 
 Synthetic site (``--sim DIR``, output of ``edgeagent sim generate``): the survey images are the database,
 every crane-camera frame is a query. Ground truth is geometric, from the simulator's GT poses and depth
@@ -9,19 +9,10 @@ the frame sees. (a) alone saturates (a 50 m survey view sees all of a crane fram
 that see the frame's area only as a small part of a much larger footprint. Positives are the survey
 images scoring at least 80 % of the frame's best; ``recall_at_k`` is the fraction of frames with a
 positive in the top k, ``recall_at_k_best`` the strict "the best-scoring image is in the top k".
-
-Real photos (``--lund DIR``, a folder of overlapping photos): pycolmap SIFT matching with two-view
-verification (cached under ``--work``) gives the tie points each pair shares; each image in turn is the query against all others, the codebook
-trained on the others only (leave-one-out), and its best match is the image sharing the most tie points.
-The same protocol is run for pycolmap's ``VisualIndex`` (vocabulary tree) for comparison.
-
-Timings: ``describe_s`` is the median describe time of a 1920x1080 frame, ``query_ms`` the median
-top-k time over 1000 random unit descriptors of the VLAD dimension.
 """
 
 from __future__ import annotations
 
-import argparse
 import json
 import sys
 import time
@@ -30,55 +21,13 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from edgeagent.bench.retrieval.metrics import recall_at_k
+from edgeagent.console import say
+
 if TYPE_CHECKING:
     from edgeagent.sim.render import Intrinsics
 
-HELP = "recall@k of the global descriptor on the synthetic site and on real photos"
-
-__all__ = [
-    "HELP",
-    "configure",
-    "run",
-    "recall_at_k",
-    "overlap_fractions",
-    "backproject_depth",
-    "lund_matches",
-    "bench_lund",
-    "bench_sim",
-    "bench_timing",
-    "view_cache_figures",
-]
-
-
-def configure(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--json", metavar="FILE", help="also write the figures as JSON")
-    p.add_argument("--sim", metavar="DIR", help="simulator output (edgeagent sim generate)")
-    p.add_argument("--lund", metavar="DIR", help="folder of overlapping photos, e.g. ../shared/data/lund/images")
-    p.add_argument(
-        "--work", metavar="DIR", default="/tmp/edgeagent-bench-retrieval", help="cache for the SfM model of --lund"
-    )
-    p.add_argument("--ref", metavar="REF", help="bundle built from --sim's survey: use its descriptors and re-rank")
-    p.add_argument("--k", type=int, default=32, help="VLAD codebook size (default 32, as VladParams)")
-    p.add_argument("--pca", type=int, default=0, help="VLAD PCA-whitened dimension (0 = off)")
-    p.add_argument("--no-rerank", action="store_true", help="skip the re-ranking figures on --sim")
-    p.add_argument("--no-visual-index", action="store_true", help="skip the pycolmap VisualIndex comparison")
-
-
-def _say(*parts) -> None:
-    print(*parts, file=sys.stderr, flush=True)
-
-
-# -- pure metrics -------------------------------------------------------------------------------------
-
-
-def recall_at_k(ranked: np.ndarray, positives: list[set[int]], k: int) -> float:
-    """Fraction of queries with a positive among their first ``k`` ranked database indices.
-
-    ``ranked``: (q, >=k) int database indices, best first; ``positives``: per query the set of correct
-    database indices. Queries with no positive are not counted.
-    """
-    hits = [bool(set(int(i) for i in r[:k]) & pos) for r, pos in zip(ranked, positives, strict=True) if pos]
-    return float(np.mean(hits)) if hits else float("nan")
+__all__ = ["overlap_fractions", "backproject_depth", "bench_sim", "view_cache_figures"]
 
 
 def overlap_fractions(
@@ -125,144 +74,6 @@ def overlap_fractions(
             cos = (a * b).sum(1) / np.maximum(np.linalg.norm(a, axis=1) * np.linalg.norm(b, axis=1), 1e-12)
             vis &= cos >= np.cos(np.radians(max_angle_deg))
         out[j] = vis.mean()
-    return out
-
-
-# -- real photos (lund) -------------------------------------------------------------------------------
-
-
-def lund_matches(images: Path, work: Path) -> tuple[list[str], np.ndarray]:
-    """Names (sorted) and the (n, n) matrix of verified tie points shared by each pair of photos.
-
-    pycolmap SIFT (4000 per image) + exhaustive matching + two-view geometric verification, cached in
-    ``work/database.db``. A pair's count is its number of inlier matches: the tie points the pair
-    would contribute to an SfM model. (Incremental mapping of this set was tried and stalled for minutes
-    in pycolmap's structure-less fallback on the shared 2-core box; the verified matches are the same
-    evidence without the mapper.)
-    """
-    import pycolmap
-
-    pycolmap.logging.minloglevel = 2  # glog INFO lines would drown the progress output
-    work.mkdir(parents=True, exist_ok=True)
-    db_path = work / "database.db"
-    done = work / "matched.ok"
-    if not done.is_file():
-        for f in work.glob("database.db*"):
-            f.unlink()
-        _say(f"lund: SIFT + exhaustive matching of {images} (cached in {work}) ...")
-        t = time.perf_counter()
-        opts = pycolmap.FeatureExtractionOptions()
-        opts.sift.max_num_features = 4000
-        opts.num_threads = 2
-        pycolmap.extract_features(str(db_path), str(images), extraction_options=opts, device=pycolmap.Device.cpu)
-        pycolmap.match_exhaustive(str(db_path), device=pycolmap.Device.cpu)
-        done.write_text("ok\n")
-        _say(f"lund: matched in {time.perf_counter() - t:.0f} s")
-    db = pycolmap.Database.open(str(db_path))
-    try:
-        ims = sorted(db.read_all_images(), key=lambda im: im.name)
-        row = {im.image_id: i for i, im in enumerate(ims)}
-        pair_ids, counts = db.read_two_view_geometry_num_inliers()
-    finally:
-        db.close()
-    s = np.zeros((len(ims), len(ims)), np.int64)
-    for pid, c in zip(pair_ids, counts, strict=True):
-        a, b = pycolmap.pair_id_to_image_pair(pid)
-        s[row[a], row[b]] = s[row[b], row[a]] = int(c)
-    return [im.name for im in ims], s
-
-
-def _loo_rank_vlad(feats: list[np.ndarray], k: int, pca: int) -> np.ndarray:
-    """Leave-one-out ranking: for each query, codebook trained on the others; (n, n-1) ranked indices."""
-    from edgeagent.retrieval.vlad import VladDescriptor
-
-    n = len(feats)
-    ranked = []
-    for q in range(n):
-        others = [i for i in range(n) if i != q]
-        v = VladDescriptor(k=k, pca_dim=pca)
-        v.train_features([feats[i] for i in others])
-        db = np.stack([v.describe_features(feats[i]) for i in others])
-        s = db @ v.describe_features(feats[q])
-        ranked.append(np.array(others)[np.argsort(-s, kind="stable")])
-    return np.stack(ranked)
-
-
-def _loo_rank_visual_index(feats: list[np.ndarray], words: int) -> np.ndarray:
-    """Same protocol with pycolmap's VisualIndex built on the others' (RootSIFT) descriptors.
-
-    Raises RuntimeError when the bindings return no scores: in pycolmap 4.2.1 ``VisualIndex.query``
-    returns None and leaves the list passed for the scores empty (measured here).
-    """
-    import pycolmap
-
-    pycolmap.logging.minloglevel = 2
-    sift = pycolmap.FeatureExtractorType.SIFT
-
-    def fd(a: np.ndarray):
-        return pycolmap.FeatureDescriptorsFloat(sift, np.ascontiguousarray(a, np.float32))
-
-    def fk(n: int):
-        return pycolmap.FeatureKeypoints([pycolmap.FeatureKeypoint(x=0.0, y=0.0) for _ in range(n)])
-
-    n = len(feats)
-    ranked = []
-    for q in range(n):
-        others = [i for i in range(n) if i != q]
-        vi = pycolmap.VisualIndex.create(128, 64)
-        bo = pycolmap.VisualIndex.BuildOptions()
-        bo.num_visual_words, bo.num_threads, bo.num_iterations, bo.num_rounds = words, 2, 10, 1
-        vi.build(bo, fd(np.concatenate([feats[i] for i in others])))
-        io = pycolmap.VisualIndex.IndexOptions()
-        io.num_threads = 2
-        for i in others:
-            vi.add(io, i + 1, fk(len(feats[i])), fd(feats[i]))
-        vi.prepare()
-        qo = pycolmap.VisualIndex.QueryOptions()
-        qo.num_threads = 2
-        scores: list = []
-        vi.query(qo, fd(feats[q]), scores)
-        if not scores:
-            raise RuntimeError("VisualIndex.query returned no scores (the list passed for them stays empty)")
-        order = [s.image_id - 1 for s in sorted(scores, key=lambda s: -s.score)]
-        rest = [i for i in others if i not in set(order)]
-        ranked.append(np.array(order + rest))
-    return np.stack(ranked)
-
-
-def bench_lund(images: Path, work: Path, k: int = 32, pca: int = 0, visual_index: bool = True) -> dict:
-    """Leave-one-out recall@1/@3 on a folder of real photos (see the module docstring)."""
-    from edgeagent.retrieval.base import load_image_rgb
-    from edgeagent.retrieval.vlad import VladParams, sift_features
-
-    names, shared = lund_matches(images, work)
-    p = VladParams()
-    feats = [sift_features(load_image_rgb(images / n), p.long_side, p.max_keypoints)[1] for n in names]
-    positives = [{int(np.argmax(shared[i]))} if shared[i].max() > 0 else set() for i in range(len(names))]
-    top3 = [set(np.argsort(-shared[i])[:3].tolist()) if shared[i].max() > 0 else set() for i in range(len(names))]
-    t = time.perf_counter()
-    ranked = _loo_rank_vlad(feats, k, pca)
-    out = {
-        "images": len(names),
-        "vlad": {
-            "recall_at_1": recall_at_k(ranked, positives, 1),
-            "recall_at_3": recall_at_k(ranked, positives, 3),
-            "recall_at_3_top3": recall_at_k(ranked, top3, 3),
-            "s": round(time.perf_counter() - t, 2),
-        },
-    }
-    if visual_index:
-        t = time.perf_counter()
-        try:
-            r2 = _loo_rank_visual_index(feats, words=256)
-            out["visual_index"] = {
-                "recall_at_1": recall_at_k(r2, positives, 1),
-                "recall_at_3": recall_at_k(r2, positives, 3),
-                "recall_at_3_top3": recall_at_k(r2, top3, 3),
-                "s": round(time.perf_counter() - t, 2),
-            }
-        except Exception as e:  # report, do not hide the VLAD figures
-            out["visual_index"] = {"error": f"{type(e).__name__}: {e}"}
     return out
 
 
@@ -373,7 +184,7 @@ def bench_sim(
         desc = VladDescriptor(k=k, pca_dim=pca)
         t = time.perf_counter()
         desc.train(imgs)
-        _say(f"sim: codebook on {len(imgs)} survey images in {time.perf_counter() - t:.1f} s")
+        say(f"sim: codebook on {len(imgs)} survey images in {time.perf_counter() - t:.1f} s")
         db = np.stack([desc.describe(i) for i in imgs])
         db_names = s_names
         if rerank_proxy_dir is not None:
@@ -472,68 +283,3 @@ def view_cache_figures(
         "view_change_precision": tp / (tp + fp) if tp + fp else float("nan"),
         "view_change_recall": tp / (tp + fn) if tp + fn else float("nan"),
     }
-
-
-def bench_timing(dim: int, n_db: int = 1000, repeats: int = 200, frame: np.ndarray | None = None) -> dict:
-    """Median describe time of a 1920x1080 frame (s) and top-3 query time over ``n_db`` descriptors (ms).
-
-    ``frame``: a real camera frame (e.g. the simulator's); default a blurred-noise frame, on which SIFT
-    finds its whole keypoint budget (the worst case).
-    """
-    import cv2
-
-    from edgeagent.retrieval.retriever import top_k_cosine
-    from edgeagent.retrieval.vlad import VladDescriptor
-
-    rng = np.random.default_rng(0)
-    if frame is None:
-        base = rng.integers(0, 255, (135, 240, 3), dtype=np.uint8)
-        frame = cv2.GaussianBlur(cv2.resize(base, (1920, 1080), interpolation=cv2.INTER_CUBIC), (0, 0), 2)
-    frame = cv2.resize(frame, (1920, 1080), interpolation=cv2.INTER_AREA) if frame.shape[:2] != (1080, 1920) else frame
-    v = VladDescriptor()
-    v.train([frame])
-    v.describe(frame)  # warm-up: first SIFT call allocates its pyramids
-    times = []
-    for _ in range(7):
-        t = time.perf_counter()
-        v.describe(frame)
-        times.append(time.perf_counter() - t)
-    db = rng.standard_normal((n_db, dim)).astype(np.float32)
-    db /= np.linalg.norm(db, axis=1, keepdims=True)
-    q = db[0].copy()
-    # Steady state, as in the daemon: the first calls pay for BLAS thread start-up and page faults.
-    for _ in range(50):
-        top_k_cosine(db, q, 3)
-    qt = []
-    for _ in range(repeats):
-        t = time.perf_counter()
-        top_k_cosine(db, q, 3)
-        qt.append(time.perf_counter() - t)
-    return {"describe_s": float(np.median(times)), "query_ms": float(np.median(qt) * 1e3), "query_db": n_db, "dim": dim}
-
-
-def run(args: argparse.Namespace) -> int:
-    out: dict = {}
-    frame = None
-    if args.sim:
-        from edgeagent.retrieval.base import load_image_rgb
-
-        first = sorted(Path(args.sim).glob("cameras/*/frames/*.png"))
-        frame = load_image_rgb(first[0]) if first else None
-    timing = bench_timing(dim=args.k * 128 if not args.pca else args.pca, frame=frame)
-    timing["timing_frame"] = "simulator frame" if frame is not None else "blurred noise"
-    out.update(timing)
-    if args.sim:
-        ref = Path(args.ref) if args.ref else None
-        proxy = None if ref or args.no_rerank else Path(args.work) / "sim_proxy_ref"
-        sim = bench_sim(Path(args.sim), args.k, args.pca, ref, proxy)
-        out["sim"] = sim
-        out["recall_at_1"], out["recall_at_3"] = sim["recall_at_1"], sim["recall_at_3"]
-    if args.lund:
-        out["lund"] = bench_lund(Path(args.lund), Path(args.work) / "lund", args.k, args.pca, not args.no_visual_index)
-        out.setdefault("recall_at_1", out["lund"]["vlad"]["recall_at_1"])
-        out.setdefault("recall_at_3", out["lund"]["vlad"]["recall_at_3"])
-    _say(json.dumps(out, indent=2))
-    if args.json:
-        Path(args.json).write_text(json.dumps(out, indent=2) + "\n")
-    return 0
