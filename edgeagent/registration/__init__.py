@@ -1,5 +1,7 @@
 """Registration stage (DESIGN.md §2): a camera frame -> site frame pose, metrics and cloud.
 
+imports: pointmap, survey (and the foundation); used by: agent, oneshot, bench.
+
 :func:`register_frame` is the one entry point for the daemon and ``edgeagent register``; the method comes
 from ``[registration] method``: ``2dfm-ransac`` (the paper's, needs a pointmap source) or ``pnp``
 (weights-free). Both return a :class:`RegistrationResult`; bad data gives ``status="rejected"`` with the
