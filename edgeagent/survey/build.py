@@ -1,7 +1,9 @@
 """``edgeagent survey build``: UAV photos -> georeferenced reference bundle (pycolmap SfM).
 
-Phases, each resumable from ``<REF>.work/`` (the pycolmap database and the mapper's models):
-scan -> extract (SIFT) -> match -> map (incremental) -> georeference -> write bundle -> describe.
+Phases, each a function below and each resumable from ``<REF>.work/`` (the pycolmap database and the
+mapper's models): :func:`scan` -> :func:`open_work` -> :func:`extract` (SIFT) -> :func:`match` ->
+:func:`reconstruct` (incremental / global SfM) -> :func:`georeference` -> :func:`write` (the bundle) ->
+:func:`describe` (global descriptors); :func:`build_survey` chains them.
 The bundle is written to a temporary sibling folder and renamed at the end, so a failure never
 leaves a half-written ``REF``.
 """
@@ -15,7 +17,7 @@ import shutil
 import sys
 import time
 from collections.abc import Sequence
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -296,6 +298,28 @@ def _map_with_retries(db_path: Path, images: Path, sparse: Path, usable: Sequenc
     return best_kind
 
 
+@dataclass
+class _Build:
+    """What the steps of one :func:`build_survey` run hand on: inputs, the work folder and its state."""
+
+    images: Path
+    out: Path
+    opts: BuildOptions
+    prog: Progress
+    timings: dict[str, float]
+    resumed: list[str]
+    usable: list[str] = field(default_factory=list)
+    skipped: list[dict[str, str]] = field(default_factory=list)
+    mode: Any = None
+    no_focal: list[str] = field(default_factory=list)
+    work: Path = Path()
+    db_path: Path = Path()
+    state: dict = field(default_factory=dict)
+
+    def save(self) -> None:
+        _save_state(self.work, self.state)
+
+
 def build_survey(
     images: str | os.PathLike,
     out: str | os.PathLike,
@@ -314,11 +338,43 @@ def build_survey(
     import pycolmap
 
     opts = options or BuildOptions()
-    prog = progress or Progress()
-    images = Path(images)
-    out = Path(out)
+    b = _Build(Path(images), Path(out), opts, progress or Progress(), timings={}, resumed=[])
     t_start = time.perf_counter()
-    timings: dict[str, float] = {}
+    _check_options(b.out, opts)
+    scan(b)
+    open_work(b)
+    pycolmap.logging.minloglevel = 0 if log.isEnabledFor(logging.DEBUG) else 2
+    extract(b)
+    matcher, id_of, stats, n_pairs = match(b)
+    rec, registered, left_out = reconstruct(b, id_of, stats, n_pairs)
+    georef = georeference(b, rec)
+    write(b, rec, registered, left_out, matcher, georef)
+    descriptors = describe(b)
+    b.timings["total_s"] = time.perf_counter() - t_start
+    return {
+        "bundle": str(b.out),
+        "work_dir": str(b.work),
+        "images_found": len(b.usable) + len(b.skipped),
+        "images_usable": len(b.usable),
+        "images_registered": len(registered),
+        "registered_fraction": round(len(registered) / len(b.usable), 4),
+        "points": rec.num_points3D(),
+        "skipped": b.skipped,
+        "left_out": left_out,
+        "no_exif_focal": b.no_focal,
+        "matcher": matcher,
+        "mapper": b.state.get("mapped"),
+        "resumed": b.resumed,
+        "georeference": _short_georef(georef[0]),
+        "descriptors": descriptors,
+        "timings": {k: round(v, 2) for k, v in b.timings.items()},
+        "options": {k: v for k, v in asdict(opts).items() if v is not None},
+    }
+
+
+def _check_options(out: Path, opts: BuildOptions) -> None:
+    """:class:`BadInputError` for an existing ``out`` without ``overwrite`` and contradictory or missing
+    georeference files, before any work is done."""
     if out.exists() and not opts.overwrite:
         raise BadInputError(f"{out}: already exists (use --overwrite to replace it)")
     if opts.georef and opts.gps:
@@ -330,52 +386,61 @@ def build_survey(
     if opts.gcp_observations and not Path(opts.gcp_observations).is_file():
         raise BadInputError(f"{opts.gcp_observations}: GCP observations CSV does not exist")
 
-    # -- scan -----------------------------------------------------------------------------------------
-    t = time.perf_counter()
-    usable, skipped = scan_images(images)
-    for s in skipped:
-        prog.info(f"survey: skipped {images / s['name']}: {s['reason']}")
-    if len(usable) < 2:
-        listed = f"; skipped: {', '.join(s['name'] for s in skipped[:5])}" if skipped else ""
-        raise BadInputError(f"{images}: {len(usable)} usable survey image(s), at least 2 are needed{listed}")
-    mode, no_focal = _camera_mode(images, usable)
-    if no_focal:
-        prog.info(
-            f"survey: warning: {len(no_focal)} image(s) without EXIF focal length get a prior of 1.2 x the "
-            f"long side: {', '.join(no_focal[:5])}{' ...' if len(no_focal) > 5 else ''}"
-        )
-    timings["scan_s"] = time.perf_counter() - t
-    prog.phase("scan", note=f"{len(usable)} image(s), {len(skipped)} skipped, camera mode {mode.name}")
 
-    # -- work folder ----------------------------------------------------------------------------------
-    work = Path(opts.work) if opts.work else work_dir_for(out)
-    resumed: list[str] = []
-    db_path = work / "database.db"
+def scan(b: _Build) -> None:
+    """The usable photos (at least 2, else :class:`BadInputError`), the skipped files with reasons, the
+    images without EXIF focal length and pycolmap's camera mode (one shared camera when all agree)."""
+    t = time.perf_counter()
+    images, prog = b.images, b.prog
+    b.usable, b.skipped = scan_images(images)
+    for s in b.skipped:
+        prog.info(f"survey: skipped {images / s['name']}: {s['reason']}")
+    if len(b.usable) < 2:
+        listed = f"; skipped: {', '.join(s['name'] for s in b.skipped[:5])}" if b.skipped else ""
+        raise BadInputError(f"{images}: {len(b.usable)} usable survey image(s), at least 2 are needed{listed}")
+    b.mode, b.no_focal = _camera_mode(images, b.usable)
+    if b.no_focal:
+        prog.info(
+            f"survey: warning: {len(b.no_focal)} image(s) without EXIF focal length get a prior of 1.2 x the "
+            f"long side: {', '.join(b.no_focal[:5])}{' ...' if len(b.no_focal) > 5 else ''}"
+        )
+    b.timings["scan_s"] = time.perf_counter() - t
+    prog.phase("scan", note=f"{len(b.usable)} image(s), {len(b.skipped)} skipped, camera mode {b.mode.name}")
+
+
+def open_work(b: _Build) -> None:
+    """The work folder (``opts.work`` or ``<out>.work``) and its resumable state: cleared with ``fresh``,
+    or when the photos or extraction options differ from the last run's (its fingerprint)."""
+    opts = b.opts
+    b.work = work = Path(opts.work) if opts.work else work_dir_for(b.out)
+    b.db_path = work / "database.db"
     if opts.fresh:
         _clear_work(work)
     work.mkdir(parents=True, exist_ok=True)
-    state = _load_state(work)
+    b.state = _load_state(work)
     fingerprint = {
-        "images": usable,
-        "camera_mode": mode.name,
+        "images": b.usable,
+        "camera_mode": b.mode.name,
         "max_features": opts.max_features,
         "max_image_size": opts.max_image_size,
         "sift_first_octave": opts.sift_first_octave,
     }
-    if state.get("fingerprint") != fingerprint:
+    if b.state.get("fingerprint") != fingerprint:
         # Different photos or extraction options: the old database would mix two surveys.
-        if db_path.exists() or state:
-            prog.info(f"survey: {work}: inputs changed since the last run, starting over")
+        if b.db_path.exists() or b.state:
+            b.prog.info(f"survey: {work}: inputs changed since the last run, starting over")
         _clear_work(work)
-        state = {"fingerprint": fingerprint}
-        _save_state(work, state)
+        b.state = {"fingerprint": fingerprint}
+        b.save()
 
-    verbose = log.isEnabledFor(logging.DEBUG)
-    pycolmap.logging.minloglevel = 0 if verbose else 2
-    device = pycolmap.Device.cpu
 
-    # -- extract --------------------------------------------------------------------------------------
+def extract(b: _Build) -> None:
+    """Import the photos into the pycolmap database once, then SIFT in chunks of ``2 x num_threads``
+    images, recording each chunk in the state so that an interrupted build resumes where it stopped."""
+    import pycolmap
+
     t = time.perf_counter()
+    opts, images, db_path, state, prog = b.opts, b.images, b.db_path, b.state, b.prog
     reader = pycolmap.ImageReaderOptions()
     reader.camera_model = "SIMPLE_RADIAL"
     ext = pycolmap.FeatureExtractionOptions()
@@ -387,35 +452,43 @@ def build_survey(
         # All images enter the database first, so that a shared camera is created once, not per chunk.
         pycolmap.Database.open(db_path).close()
         try:
-            pycolmap.import_images(db_path, images, camera_mode=mode, image_names=usable, options=reader)
+            pycolmap.import_images(db_path, images, camera_mode=b.mode, image_names=b.usable, options=reader)
         except Exception as exc:
             raise SurveyError(f"{images}: cannot import the images into {db_path} ({exc})") from exc
         state["imported"] = True
-        _save_state(work, state)
+        b.save()
     done = set(state.get("extracted", []))
-    todo = [n for n in usable if n not in done]
+    todo = [n for n in b.usable if n not in done]
     if not todo:
-        resumed.append("extract")
+        b.resumed.append("extract")
     chunk = max(1, 2 * opts.num_threads)
-    prog.phase("extract", len(done), len(usable))
+    prog.phase("extract", len(done), len(b.usable))
     for k in range(0, len(todo), chunk):
         part = todo[k : k + chunk]
         try:
             pycolmap.extract_features(
-                db_path, images, image_names=part, camera_mode=mode, reader_options=reader,
-                extraction_options=ext, device=device,
+                db_path, images, image_names=part, camera_mode=b.mode, reader_options=reader,
+                extraction_options=ext, device=pycolmap.Device.cpu,
             )
         except Exception as exc:
             raise SurveyError(f"{images}: SIFT extraction failed on {part} ({exc})") from exc
         done.update(part)
         state["extracted"] = sorted(done)
-        _save_state(work, state)
-        prog.phase("extract", len(done), len(usable))
-    timings["extract_s"] = time.perf_counter() - t
+        b.save()
+        prog.phase("extract", len(done), len(b.usable))
+    b.timings["extract_s"] = time.perf_counter() - t
 
-    # -- match ----------------------------------------------------------------------------------------
+
+def match(b: _Build) -> tuple[str, dict[str, int], dict[int, tuple[int, int]], int]:
+    """Match and verify image pairs (exhaustive, sequential or spatial; skipped when the state says this
+    matcher already ran). Returns the matcher, image ids by name, per-image match stats and the number
+    of verified pairs."""
+    import pycolmap
+
     t = time.perf_counter()
-    matcher = _pick_matcher(opts, len(usable))
+    opts, db_path, state, prog = b.opts, b.db_path, b.state, b.prog
+    device = pycolmap.Device.cpu
+    matcher = _pick_matcher(opts, len(b.usable))
     if state.get("matched") != matcher:
         prog.phase("match", 0, 1, note=f"{matcher} ...")
         mo = pycolmap.FeatureMatchingOptions()
@@ -433,10 +506,10 @@ def build_survey(
             raise SurveyError(f"{db_path}: {matcher} matching failed ({exc})") from exc
         state["matched"] = matcher
         state.pop("mapped", None)
-        _save_state(work, state)
+        b.save()
     else:
-        resumed.append("match")
-    timings["match_s"] = time.perf_counter() - t
+        b.resumed.append("match")
+    b.timings["match_s"] = time.perf_counter() - t
     db = pycolmap.Database.open(db_path)
     try:
         id_of = {im.name: im.image_id for im in db.read_all_images()}
@@ -445,18 +518,26 @@ def build_survey(
     finally:
         db.close()
     prog.phase("match", 1, 1, note=f"{matcher}: {n_pairs} verified image pair(s)")
+    return matcher, id_of, stats, n_pairs
 
-    # -- map ------------------------------------------------------------------------------------------
+
+def reconstruct(
+    b: _Build, id_of: dict[str, int], stats: dict[int, tuple[int, int]], n_pairs: int
+) -> tuple[Any, set[str], list[dict[str, str]]]:
+    """Incremental / global SfM (skipped when the state holds a model of this mapper option); returns the
+    largest model, its registered image names and the images left out with reasons. :class:`SurveyError`
+    when nothing reconstructs or the largest model holds under ``min_registered_fraction`` of the photos."""
     t = time.perf_counter()
-    sparse = work / "sparse"
+    opts, state, prog, images, usable = b.opts, b.state, b.prog, b.images, b.usable
+    sparse = b.work / "sparse"
     if not state.get("mapped") or state.get("mapper_option") != opts.mapper:
-        state["mapped"] = _map_with_retries(db_path, images, sparse, usable, opts, prog)
+        state["mapped"] = _map_with_retries(b.db_path, images, sparse, usable, opts, prog)
         state["mapper_option"] = opts.mapper
-        _save_state(work, state)
+        b.save()
     else:
-        resumed.append("map")
+        b.resumed.append("map")
     models = sorted(_read_models(sparse), key=lambda r: r.num_reg_images(), reverse=True)
-    timings["map_s"] = time.perf_counter() - t
+    b.timings["map_s"] = time.perf_counter() - t
     if not models:
         best = max((s[1] for s in stats.values()), default=0)
         raise SurveyError(
@@ -488,61 +569,59 @@ def build_survey(
             f"{images}: the survey does not reconstruct as one model: disconnected parts of sizes {sizes}; the "
             f"largest registers {len(registered)} of {len(usable)} images (need {need}); add photos linking the parts"
         )
+    return rec, registered, left_out
 
-    # -- georeference ---------------------------------------------------------------------------------
-    t = time.perf_counter()
-    georef, frame = georeference_model(rec, images, opts, progress=prog)
-    timings["georef_s"] = time.perf_counter() - t
 
-    # -- features + write -----------------------------------------------------------------------------
+def georeference(b: _Build, rec: Any) -> tuple[dict, dict]:
+    """The model into the site frame (:func:`~edgeagent.survey.georef_apply.georeference_model`): the
+    georeference record (method, residuals in site metres) and the manifest's frame fields."""
     t = time.perf_counter()
-    features = read_features(db_path, registered)
+    georef, frame = georeference_model(rec, b.images, b.opts, progress=b.prog)
+    b.timings["georef_s"] = time.perf_counter() - t
+    return georef, frame
+
+
+def write(
+    b: _Build, rec: Any, registered: set[str], left_out: list[dict[str, str]], matcher: str,
+    georef: tuple[dict, dict],
+) -> None:
+    """The registered images' SIFT features and the manifest into the bundle ``out``
+    (:func:`~edgeagent.survey.bundle.write_bundle`: a temporary sibling renamed at the end)."""
+    import pycolmap
+
+    t = time.perf_counter()
+    record, frame = georef
+    features = read_features(b.db_path, registered)
     manifest = {
         "source": {
             "kind": "build",
-            "images_dir": str(images.resolve()),
-            "images": usable,
-            "skipped": skipped,
+            "images_dir": str(b.images.resolve()),
+            "images": b.usable,
+            "skipped": b.skipped,
             "left_out": left_out,
-            "no_exif_focal": no_focal,
+            "no_exif_focal": b.no_focal,
             "matcher": matcher,
-            "mapper": state.get("mapped"),
-            "camera_mode": mode.name,
+            "mapper": b.state.get("mapped"),
+            "camera_mode": b.mode.name,
             "pycolmap": pycolmap.__version__,
         },
-        "georeference": georef,
+        "georeference": record,
         **frame,
     }
     write_bundle(
-        out, rec, features, images, manifest, network_size=opts.network_size, overwrite=opts.overwrite,
-        progress=lambda d, n: prog.phase("write", d, n),
+        b.out, rec, features, b.images, manifest, network_size=b.opts.network_size, overwrite=b.opts.overwrite,
+        progress=lambda d, n: b.prog.phase("write", d, n),
     )
-    timings["write_s"] = time.perf_counter() - t
+    b.timings["write_s"] = time.perf_counter() - t
 
-    # -- describe -------------------------------------------------------------------------------------
+
+def describe(b: _Build) -> str:
+    """Global descriptors for retrieval (``opts.describe``, e.g. ``vlad``) or ``skipped``; see
+    :func:`describe_bundle` (a failure there is a warning, the bundle stays usable)."""
     t = time.perf_counter()
-    descriptors = describe_bundle(out, opts.describe, prog) if opts.describe else "skipped"
-    timings["describe_s"] = time.perf_counter() - t
-    timings["total_s"] = time.perf_counter() - t_start
-    return {
-        "bundle": str(out),
-        "work_dir": str(work),
-        "images_found": len(usable) + len(skipped),
-        "images_usable": len(usable),
-        "images_registered": len(registered),
-        "registered_fraction": round(len(registered) / len(usable), 4),
-        "points": rec.num_points3D(),
-        "skipped": skipped,
-        "left_out": left_out,
-        "no_exif_focal": no_focal,
-        "matcher": matcher,
-        "mapper": state.get("mapped"),
-        "resumed": resumed,
-        "georeference": _short_georef(georef),
-        "descriptors": descriptors,
-        "timings": {k: round(v, 2) for k, v in timings.items()},
-        "options": {k: v for k, v in asdict(opts).items() if v is not None},
-    }
+    descriptors = describe_bundle(b.out, b.opts.describe, b.prog) if b.opts.describe else "skipped"
+    b.timings["describe_s"] = time.perf_counter() - t
+    return descriptors
 
 
 def _short_georef(g: dict) -> dict:
