@@ -4,7 +4,8 @@ Order of work (each step fails fast with the error class of its stage):
 
 ``init_config`` → ``init_reference`` (:meth:`ReferenceBundle.load`) → ``init_models``
 (:func:`load_pointmap_source`: a bad model stops start-up) → ``init_retrieval`` (``Retriever`` +
-``ViewCache``) → ``init_database`` (:class:`Store`, integrity check, migrations, cameras) →
+``ViewCache``) → ``init_densify`` (the multi-view-stereo :class:`Densifier` for pnp clouds, unless
+``registration.densify = "none"``) → ``init_database`` (:class:`Store`, integrity check, migrations, cameras) →
 ``init_alarms`` (:class:`AlarmMonitor` resumed from the store) → ``READY=1`` → ``start_readers`` (one
 :class:`CameraReader` per enabled camera, each in its own process) → ``start_scheduler`` (APScheduler
 ``BackgroundScheduler``: one job per camera every ``interval_s`` with ``coalesce``, ``max_instances=1``
@@ -15,7 +16,7 @@ kills the grabbers and closes the database within :data:`STOP_TIMEOUT_S`.
 
 Per camera tick: the reader's newest frame → retrieval (cached per camera in a ``ViewCache``,
 re-retrieved when the view changes or the last registration failed) → ``register_frame`` →
-``Store.add_registration`` → alarms. Pointmap inference is serialised on one lock (one ONNX Runtime
+(``Densifier.densify``: the pnp cloud made dense) → ``Store.add_registration`` → alarms. Pointmap inference is serialised on one lock (one ONNX Runtime
 session); everything else of one camera runs in that camera's job thread, so cameras never wait for
 each other except for the model. A database write failure raises ``store_failing`` (once writes work
 again the monitor and the store are reconciled) and never stops the daemon. A camera whose job keeps
@@ -51,6 +52,7 @@ if TYPE_CHECKING:
 
     from edgeagent.capture.health import CameraStats, Frame
     from edgeagent.config import CaptureConfig
+    from edgeagent.densify.live import Densifier
     from edgeagent.monitor import AlarmMonitor, Event
     from edgeagent.pointmap.base import PairPointmaps, PointmapSource
     from edgeagent.retrieval.retriever import Retriever, ViewCache
@@ -213,6 +215,7 @@ class Agent:
         self.source: LockedSource | None = None
         self.retriever: Retriever | None = None
         self.view_cache: ViewCache | None = None
+        self.densifier: Densifier | None = None
         self.store: Store | None = None
         self.monitor: AlarmMonitor | None = None
         self.scheduler: BackgroundScheduler | None = None
@@ -294,6 +297,20 @@ class Agent:
         self.retriever = Retriever(self.bundle, top_k=r.top_k, rerank=r.rerank)
         self.view_cache = ViewCache(self.retriever.matrix, self.retriever.names, r.reretrieve_below)
 
+    def init_densify(self) -> None:
+        """The densifier that turns pnp's sparse clouds into dense ones (``registration.densify``)."""
+        reg = self.cfg.registration
+        if reg.densify != "mvs" or reg.method != "pnp":
+            return
+        from edgeagent.densify.cloud import DenseParams
+        from edgeagent.densify.live import Densifier
+
+        self.densifier = Densifier(self.bundle, DenseParams.from_config(reg), keep_per_camera=reg.densify_keep_per_camera,
+                                   max_age_s=reg.densify_max_age_s, voxel_m=reg.voxel_m, max_points=reg.max_points,
+                                   aoi=tuple(self.cfg.site.aoi))
+        log.info("densify: multi-view stereo at %d px, %d planes, up to %d sources", reg.densify_long_side,
+                 reg.densify_planes, reg.densify_sources)
+
     def init_database(self) -> None:
         """Open (create, check, migrate) the database and record the cameras."""
         from edgeagent.store.db import Store
@@ -319,6 +336,7 @@ class Agent:
         self.init_reference()
         self.init_models()
         self.init_retrieval()
+        self.init_densify()
         self.init_database()
         self.init_alarms()
         self._ready = True
@@ -519,6 +537,10 @@ class Agent:
         else:
             result = register_frame(frame.rgb, self.bundle, run.survey_names, self.cfg, self.source)
         timings["registration"] = 1e3 * (time.perf_counter() - t0)
+        if self.densifier is not None and result.ok and not self.stop_event.is_set():
+            t0 = time.perf_counter()
+            result = self.densifier.densify(name, frame.rgb, result, now=frame.captured_at)
+            timings["densify"] = 1e3 * (time.perf_counter() - t0)
         if not result.ok:
             # A failure with the cached survey image may mean the view moved: choose again next time.
             self.view_cache.forget(name)

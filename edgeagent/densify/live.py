@@ -74,10 +74,10 @@ class Densifier:
         """Keep ``view`` unless the camera already has one from (nearly) the same pose."""
         with self._lock:
             q = self._recent.setdefault(camera, deque(maxlen=self.keep))
-            for old in list(q):
-                same = np.linalg.norm(old.view.centre - view.centre) < 0.05 and rotation_angle_deg(old.view.R, view.R) < 0.5
-                if same:
-                    q.remove(old)
+            kept = [r for r in q if np.linalg.norm(r.view.centre - view.centre) >= 0.05
+                    or rotation_angle_deg(r.view.R, view.R) >= 0.5]
+            q.clear()
+            q.extend(kept)
             q.append(_Recent(view, now))
 
     def _live(self, now: float) -> list[View]:

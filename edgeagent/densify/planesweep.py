@@ -14,8 +14,10 @@ A pixel keeps a depth only when it is
 - photo-consistent in at least ``min_sources`` sources (NCC at the winning depth >= ``min_ncc``), and
 - geometrically consistent between them: each supporting source's own best plane lies within
   ``consistency_planes`` planes of the winner (so two sources agree on the depth, not just on a score),
-- and supported by a live view wherever one sees the pixel: survey images show the site as it was, so
-  where a live view disagrees with them the site has changed and they are not evidence.
+- supported by a live view wherever one sees the pixel: survey images show the site as it was, so
+  where a live view disagrees with them the site has changed and they are not evidence,
+- and part of a surface: connected regions of consistent depth smaller than ``speckle_px`` pixels
+  (islands of wrong matches on repetitive texture) are dropped.
 
 Everything else is NaN. Units: metres (depth is the z-depth in the reference camera), pixels in
 OpenCV's convention (the centre of the top-left pixel is (0, 0)), as the bundle's ``SurveyCamera.K``.
@@ -70,6 +72,16 @@ class SweepParams:
     min_ncc: float = 0.6
     min_texture: float = 0.01
     consistency_planes: float = 1.5
+    #: Uniqueness: the best plane's score must beat every plane more than ``unique_planes`` away by
+    #: ``min_margin`` (repetitive texture gives several good planes: then none is kept). Off (0) by
+    #: default: on the synthetic site the speckle filter removes the same gross errors at a third of the
+    #: completeness cost (docs/densify.md), and the test needs a byte per plane and pixel.
+    unique_planes: int = 3
+    min_margin: float = 0.0
+    #: Speckles: connected regions of kept depths (neighbours within ``speckle_planes`` planes) smaller
+    #: than ``speckle_px`` pixels are dropped; real surfaces are large, wrong matches come in islands.
+    speckle_px: int = 400
+    speckle_planes: float = 1.0
 
 
 @dataclass(frozen=True)
@@ -153,6 +165,9 @@ def plane_sweep(ref: View, sources: Sequence[View], depth_min: float, depth_max:
     own_idx = np.full((n_src, h, w), -1.0, np.float32)  # ... and its plane
     prev_score = np.full((h, w), np.nan, np.float32)
     nccs = np.empty((n_src, h, w), np.float32)
+    # Every plane's aggregated score, quantised to a byte (NCC in [-1, 1] -> 0..254), for the uniqueness
+    # test after the sweep: n_planes x H x W bytes (50 MB at 960x540 and 96 planes).
+    volume = np.empty((n, h, w), np.uint8) if params.min_margin > 0 else None
     const_i = np.empty((h, w), np.float32)
     nan_img = np.full((h, w), np.nan, np.float32)
     minus_one = np.full((h, w), -1.0, np.float32)
@@ -205,6 +220,9 @@ def plane_sweep(ref: View, sources: Sequence[View], depth_min: float, depth_max:
         for j in range(n_src):
             cv2.copyTo(nccs[j], improved, best_src[j])
         prev_score = score
+        if volume is not None:
+            np.multiply(np.clip(score, -1.0, 1.0) + 1.0, 127.0, out=tmp)
+            volume[i] = tmp
 
     # Sub-plane refinement: a parabola through (prev, best, next) in plane-index space.
     denom = best_prev - 2.0 * best + best_next
@@ -218,6 +236,12 @@ def plane_sweep(ref: View, sources: Sequence[View], depth_min: float, depth_max:
     supporters = (best_src >= params.min_ncc) & (np.abs(own_idx - best_idx[None]) <= params.consistency_planes)
     support = supporters.sum(axis=0).astype(np.int8)
     keep = textured & (support >= params.min_sources) & (best_idx > 0) & (best_idx < n - 1)
+    if volume is not None:  # uniqueness: the best score against the best of the planes far from it
+        rival = np.zeros((h, w), np.uint8)
+        for i in range(n):
+            far = (np.abs(best_idx - i) > params.unique_planes).view(np.uint8)
+            np.maximum(rival, cv2.bitwise_and(volume[i], volume[i], mask=far), out=rival)
+        keep &= (np.clip(best, -1.0, 1.0) + 1.0) * 127.0 - rival >= params.min_margin * 127.0
     # Live views win: where a view of the site as it is now covers the pixel, a depth that no live view
     # supports rests on survey images alone, which may show what has since gone.
     live = np.array([s.live for s in sources], bool)
@@ -225,6 +249,10 @@ def plane_sweep(ref: View, sources: Sequence[View], depth_min: float, depth_max:
         live_covers = (best_src[live] > -1.0).any(axis=0)
         live_supports = supporters[live].any(axis=0)
         keep &= ~live_covers | live_supports
+    if params.speckle_px > 0:
+        disp = np.where(keep, np.rint(index * 16.0), 0).astype(np.int16)  # plane index in 1/16 units
+        cv2.filterSpeckles(disp, 0, params.speckle_px, int(round(16 * params.speckle_planes)))
+        keep &= disp != 0
     depth = np.where(keep, 1.0 / np.maximum(inv_depth, 1e-12), np.nan).astype(np.float32)
     score = np.where(keep, best, np.nan).astype(np.float32)
     return DepthMap(depth, score, np.where(keep, support, 0).astype(np.int8), inv)
