@@ -273,12 +273,19 @@ class Agent:
         self._watchdog_s = watchdog_interval_s()
 
     def init_reference(self) -> None:
-        """Load the reference bundle (SurveyError naming the path on any problem)."""
+        """Check every file of the reference bundle against its checksums, then load it (BundleError
+        naming the file on any problem: a corrupt bundle stops start-up, it never half-works)."""
         from edgeagent.survey.bundle import ReferenceBundle
+        from edgeagent.survey.checksums import verify
 
         t0 = time.perf_counter()
-        self.bundle = ReferenceBundle.load(Path(self.cfg.site.reference).expanduser())
-        log.info("reference bundle %s: %d survey images (%.1f s)", self.bundle.root, len(self.bundle.image_names), time.perf_counter() - t0)
+        root = Path(self.cfg.site.reference).expanduser()
+        checked = verify(root, hashes=True)
+        for note in checked.notes:
+            log.warning("reference bundle %s: %s", root, note)
+        self.bundle = ReferenceBundle.load(root)
+        log.info("reference bundle %s: %d survey images, %d files verified (%.1f s)", self.bundle.root,
+                 len(self.bundle.image_names), checked.files, time.perf_counter() - t0)
 
     def init_models(self) -> None:
         """Load the pointmap source (``none`` -> None); a bad model fails start-up with ModelError."""
@@ -539,7 +546,13 @@ class Agent:
         timings["registration"] = 1e3 * (time.perf_counter() - t0)
         if self.densifier is not None and result.ok and not self.stop_event.is_set():
             t0 = time.perf_counter()
-            result = self.densifier.densify(name, frame.rgb, result, now=frame.captured_at)
+            try:
+                result = self.densifier.densify(name, frame.rgb, result, now=frame.captured_at)
+            except Exception as exc:  # noqa: BLE001 - a densify bug must not cost the registration
+                log.error("camera %s: densify failed, keeping the sparse cloud: %s", name, redact(f"{type(exc).__name__}: {exc}"),
+                          exc_info=True)
+                result = dataclasses.replace(result, extras={**result.extras, "densify": {
+                    "points": 0, "sources": [], "time_s": 0.0, "reason": f"failed: {type(exc).__name__}: {exc}"}})
             timings["densify"] = 1e3 * (time.perf_counter() - t0)
         if not result.ok:
             # A failure with the cached survey image may mean the view moved: choose again next time.

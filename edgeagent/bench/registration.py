@@ -102,9 +102,10 @@ def ensure_reference(sim_dir: Path, cache: Path | None = None) -> Path:
         build_survey(sim_dir / "survey" / "images", out, opts)
     if not (out / "descriptors.npy").exists():
         try:
-            from edgeagent.retrieval.index import build_bundle_descriptors
+            from edgeagent.survey.build import describe_bundle
 
-            build_bundle_descriptors(out)
+            if describe_bundle(out, "vlad") != "vlad":
+                raise RuntimeError("describe failed")
         except Exception as exc:  # noqa: BLE001 - retrieval is optional here: GT overlap picks instead
             sys.stderr.write(f"no global descriptors ({exc}); survey images chosen by ground-truth overlap\n")
     return out

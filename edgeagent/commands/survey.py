@@ -55,6 +55,11 @@ def configure(p: argparse.ArgumentParser) -> None:
     n = sub.add_parser("info", help="summary of a reference bundle")
     n.add_argument("ref", metavar="REF")
     add_json(n)
+    v = sub.add_parser("verify", help="check every file of a bundle against its checksums (exit 2 naming a bad one)")
+    v.add_argument("ref", metavar="REF")
+    v.add_argument("--seal", action="store_true",
+                   help="a bundle made before checksums existed: check its structure, then write checksums.json")
+    add_json(v)
 
 
 def main(args: argparse.Namespace) -> int:
@@ -69,6 +74,20 @@ def main(args: argparse.Namespace) -> int:
             print_json(info)
         else:
             say(format_info(info))
+        return 0
+    if cmd == "verify":
+        from edgeagent.survey.checksums import seal, verify
+
+        report = verify(args.ref, hashes=True)
+        if args.seal and not report.sealed:
+            seal(args.ref)
+            report = verify(args.ref, hashes=True)
+        doc = {"ref": str(args.ref), "ok": True, "sealed": report.sealed, "files": report.files,
+               "bytes": report.bytes, "notes": report.notes}
+        if args.json:
+            print_json(doc)
+        say(f"survey: {args.ref}: ok, {report.files} files ({report.bytes / 1e6:.1f} MB) match checksums.json"
+            if report.sealed else f"survey: {args.ref}: structure ok; " + "; ".join(report.notes))
         return 0
     if cmd == "describe":
         from edgeagent.errors import SurveyError

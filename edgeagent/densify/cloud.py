@@ -10,7 +10,7 @@ import numpy as np
 
 from edgeagent.config import RegistrationConfig
 from edgeagent.densify.planesweep import DepthMap, SweepParams, View, plane_sweep
-from edgeagent.densify.views import SourceChoice, depth_range, select_sources
+from edgeagent.densify.views import SourceChoice, depth_range, height_range, select_sources
 
 __all__ = ["DenseParams", "DenseCloud", "densify_view", "backproject"]
 
@@ -79,7 +79,7 @@ def densify_view(ref: View, ref_rgb: np.ndarray, candidates: Sequence[View], sce
                              max_angle_deg=params.max_angle_deg)
     if len(sources) < params.sweep.min_sources:
         return _empty(f"{len(sources)} source view(s) with overlap and baseline (need {params.sweep.min_sources})", t0, sources)
-    dm = plane_sweep(ref, [s.view for s in sources], rng[0], rng[1], params.sweep)
+    dm = plane_sweep(ref, [s.view for s in sources], rng[0], rng[1], params.sweep, heights=height_range(ref, scene_pts))
     xyz, vu = backproject(ref, dm.depth)
     if not len(xyz):
         return _empty("no photo-consistent depth", t0, sources, dm)

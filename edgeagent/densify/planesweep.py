@@ -82,6 +82,8 @@ class SweepParams:
     #: than ``speckle_px`` pixels are dropped; real surfaces are large, wrong matches come in islands.
     speckle_px: int = 400
     speckle_planes: float = 1.0
+    #: Planes of the second family (horizontal in the site frame; 0 = fronto-parallel planes only).
+    horizontal_planes: int = 64
 
 
 @dataclass(frozen=True)
@@ -118,17 +120,49 @@ def _box(img: np.ndarray, w: int) -> np.ndarray:
 
 
 def plane_sweep(ref: View, sources: Sequence[View], depth_min: float, depth_max: float,
-                params: SweepParams = SweepParams()) -> DepthMap:
-    """Depth map of ``ref`` from ``sources`` between ``depth_min`` and ``depth_max`` metres."""
+                params: SweepParams = SweepParams(), *, heights: tuple[float, float] | None = None) -> DepthMap:
+    """Depth map of ``ref`` from ``sources`` between ``depth_min`` and ``depth_max`` metres.
+
+    Two families of planes (Gallup et al., CVPR 2007, "multiple sweeping directions"): planes parallel
+    to the reference image, and, when ``heights`` (site z range, metres) is given, horizontal planes
+    ``z = h`` of the site frame, which fit the ground and slabs seen at a grazing angle exactly over
+    the whole window where a fronto-parallel plane cannot. Each pixel keeps the family that scores best.
+    """
     if not 0 < depth_min < depth_max or not np.isfinite(depth_max):
         raise ValueError(f"depth range must satisfy 0 < min < max < inf, got [{depth_min}, {depth_max}]")
     h, w = ref.image.shape
     n = params.n_planes
-    nan = np.full((h, w), np.nan, np.float32)
     inv = np.linspace(1.0 / depth_min, 1.0 / depth_max, n)  # near to far
+    nan = np.full((h, w), np.nan, np.float32)
     if len(sources) < params.min_sources:
         return DepthMap(nan, nan.copy(), np.zeros((h, w), np.int8), inv)
+    n_front = np.array([0.0, 0.0, 1.0])
+    k_inv = np.linalg.inv(np.asarray(ref.K, np.float64))
+    u, v = np.meshgrid(np.arange(w, dtype=np.float64), np.arange(h, dtype=np.float64))
+    rays = np.stack([u, v, np.ones_like(u)], -1) @ k_inv.T  # z = 1: a plane's z-depth is d / (n . ray)
+    families = [(n_front, 1.0 / inv, lambda d: d * np.ones((h, w)))]
+    if heights is not None and params.horizontal_planes > 0:
+        n_up = ref.R @ np.array([0.0, 0.0, 1.0])  # the site's up in the camera frame
+        cz = float(ref.centre[2])
+        zs = np.linspace(heights[0], heights[1], params.horizontal_planes)
+        dots = rays @ n_up
+        families.append((n_up, zs - cz, lambda d: d / dots))
+    best_depth, best_score, best_support = nan.copy(), nan.copy(), np.zeros((h, w), np.int8)
+    for normal, offsets, depth_of in families:
+        depth, score, support = _sweep(ref, sources, normal, offsets, depth_of, depth_min, depth_max, params)
+        better = np.isfinite(depth) & ~(score <= best_score)  # NaN best_score counts as worse
+        best_depth[better], best_score[better], best_support[better] = depth[better], score[better], support[better]
+    return DepthMap(best_depth, best_score, best_support, inv)
 
+
+def _sweep(ref: View, sources: Sequence[View], normal: np.ndarray, offsets: np.ndarray, depth_of,
+           depth_min: float, depth_max: float, params: SweepParams) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """One family of planes ``normal . X = offsets[i]`` (reference camera frame, metres), swept in
+    order; ``depth_of(offset)`` gives every pixel's z-depth on a plane (per pixel for a tilted one).
+    Returns the kept depth (NaN elsewhere), its score and its support."""
+    h, w = ref.image.shape
+    n = len(offsets)
+    n_vec = np.asarray(normal, np.float64)
     win = params.window
     r_img = _as_float(ref.image)
     r_mean = _box(r_img, win)
@@ -137,7 +171,6 @@ def plane_sweep(ref: View, sources: Sequence[View], depth_min: float, depth_max:
     r_std = np.sqrt(r_var) + 1e-6
 
     k_ref_inv = np.linalg.inv(np.asarray(ref.K, np.float64))
-    n_vec = np.array([0.0, 0.0, 1.0])
     rel = []
     for s in sources:
         r_rel = s.R @ ref.R.T
@@ -177,8 +210,7 @@ def plane_sweep(ref: View, sources: Sequence[View], depth_min: float, depth_max:
     flags_lin = cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP
     flags_nn = cv2.INTER_NEAREST | cv2.WARP_INVERSE_MAP
 
-    for i, inv_d in enumerate(inv):
-        d = 1.0 / inv_d
+    for i, d in enumerate(offsets):
         const_i.fill(float(i))
         top1.fill(-1.0)
         top2.fill(-1.0)
@@ -230,12 +262,22 @@ def plane_sweep(ref: View, sources: Sequence[View], depth_min: float, depth_max:
         offset = np.where(np.isfinite(denom) & (denom < 0), 0.5 * (best_prev - best_next) / denom, 0.0)
     offset = np.clip(np.nan_to_num(offset), -0.5, 0.5)
     index = best_idx + offset
-    step = inv[1] - inv[0] if n > 1 else 0.0
-    inv_depth = inv[0] + index * step
+    # Interpolate in the family's own parameter: inverse depth for fronto-parallel planes (uniform
+    # there), the plane offset for tilted ones.
+    if n_vec[2] == 1.0 and n_vec[0] == 0.0 and n_vec[1] == 0.0:
+        inv_o = 1.0 / offsets
+        step = inv_o[1] - inv_o[0] if n > 1 else 0.0
+        depth_px = 1.0 / np.maximum(inv_o[0] + index * step, 1e-12)
+    else:
+        step = offsets[1] - offsets[0] if n > 1 else 0.0
+        with np.errstate(divide="ignore", invalid="ignore"):
+            depth_px = depth_of(offsets[0] + index * step)
 
     supporters = (best_src >= params.min_ncc) & (np.abs(own_idx - best_idx[None]) <= params.consistency_planes)
     support = supporters.sum(axis=0).astype(np.int8)
     keep = textured & (support >= params.min_sources) & (best_idx > 0) & (best_idx < n - 1)
+    with np.errstate(invalid="ignore"):
+        keep &= (depth_px >= depth_min) & (depth_px <= depth_max)
     if volume is not None:  # uniqueness: the best score against the best of the planes far from it
         rival = np.zeros((h, w), np.uint8)
         for i in range(n):
@@ -253,6 +295,6 @@ def plane_sweep(ref: View, sources: Sequence[View], depth_min: float, depth_max:
         disp = np.where(keep, np.rint(index * 16.0), 0).astype(np.int16)  # plane index in 1/16 units
         cv2.filterSpeckles(disp, 0, params.speckle_px, int(round(16 * params.speckle_planes)))
         keep &= disp != 0
-    depth = np.where(keep, 1.0 / np.maximum(inv_depth, 1e-12), np.nan).astype(np.float32)
+    depth = np.where(keep, depth_px, np.nan).astype(np.float32)
     score = np.where(keep, best, np.nan).astype(np.float32)
-    return DepthMap(depth, score, np.where(keep, support, 0).astype(np.int8), inv)
+    return depth, score, np.where(keep, support, 0).astype(np.int8)

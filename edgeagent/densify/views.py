@@ -18,7 +18,8 @@ from edgeagent.densify.planesweep import View, to_grey
 if TYPE_CHECKING:
     from edgeagent.survey.bundle import ReferenceBundle
 
-__all__ = ["frame_view", "survey_view", "scaled_K", "SourceChoice", "select_sources", "depth_range", "visible_points"]
+__all__ = ["frame_view", "survey_view", "scaled_K", "SourceChoice", "select_sources", "depth_range", "height_range",
+           "visible_points"]
 
 
 def scaled_K(K: np.ndarray, s: float) -> np.ndarray:
@@ -85,6 +86,17 @@ def depth_range(view: View, pts: np.ndarray, *, percentiles: tuple[float, float]
     return float(lo * (1.0 - margin)), float(hi * (1.0 + margin))
 
 
+def height_range(view: View, pts: np.ndarray, *, percentiles: tuple[float, float] = (1.0, 99.0),
+                 margin_m: float = 1.0) -> tuple[float, float] | None:
+    """Site heights z (m) of the surfaces ``view`` sees, from the survey points in its image, widened by
+    ``margin_m``; None when fewer than 20 points are in view."""
+    inside = visible_points(view, pts)
+    if inside.sum() < 20:
+        return None
+    lo, hi = np.percentile(pts[inside, 2], percentiles)
+    return float(lo - margin_m), float(hi + margin_m)
+
+
 @dataclass(frozen=True)
 class SourceChoice:
     """A chosen source and why: ``overlap`` fraction of the frame's scene points it sees, median
@@ -132,4 +144,13 @@ def select_sources(ref: View, candidates: Sequence[View], scene_pts: np.ndarray,
         score = overlap * pref * (live_bonus if cand.live else 1.0)
         out.append(SourceChoice(cand, overlap, angle, float(score)))
     out.sort(key=lambda c: -c.score)
-    return out[:max_sources]
+    # Diversity: a source from (nearly) the viewpoint of one already chosen adds no evidence, only a
+    # second vote for the same mistakes (a panning camera offers many such frames).
+    chosen: list[SourceChoice] = []
+    for c in out:
+        base = np.linalg.norm(c.view.centre - c_ref)
+        if all(np.linalg.norm(c.view.centre - o.view.centre) > 0.25 * base for o in chosen):
+            chosen.append(c)
+        if len(chosen) == max_sources:
+            break
+    return chosen

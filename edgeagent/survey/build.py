@@ -659,9 +659,13 @@ def describe_bundle(ref: Path, method: str, prog: Progress | None = None) -> str
     except ImportError as exc:
         prog.info(f"survey: warning: no global descriptors ({exc}); run 'edgeagent survey describe {ref}' later")
         return f"missing: {exc}"
+    from edgeagent.survey.checksums import seal
+
     try:
         build_bundle_descriptors(Path(ref), method)
     except Exception as exc:  # retrieval's own errors and anything unexpected: the bundle stays usable
         prog.info(f"survey: warning: global descriptors ({method}) failed: {exc}; rerun 'edgeagent survey describe {ref}'")
         return f"failed: {exc}"
+    finally:
+        seal(Path(ref))  # the descriptors and reference.json changed: checksums follow
     return method

@@ -31,9 +31,10 @@ from typing import Any
 
 import numpy as np
 
-from edgeagent.errors import SurveyError
+from edgeagent.errors import BundleError, SurveyError
 from edgeagent.jsonio import json_default
 from edgeagent.pointmap.base import ImageMapping
+from edgeagent.survey.checksums import seal
 
 __all__ = [
     "FORMAT",
@@ -176,7 +177,7 @@ def _npz_members(path: Path) -> dict[str, np.ndarray]:
                         out[key] = np.lib.format.read_array(member, allow_pickle=False)
                     continue
                 if dtype.hasobject:
-                    raise SurveyError(f"{path}: member {key} holds Python objects")
+                    raise BundleError(f"{path}: member {key} holds Python objects")
                 if int(np.prod(shape)) == 0:
                     out[key] = np.zeros(shape, dtype=dtype)
                     continue
@@ -184,7 +185,7 @@ def _npz_members(path: Path) -> dict[str, np.ndarray]:
                     path, dtype=dtype, mode="r", offset=fh.tell(), shape=shape, order="F" if fortran else "C"
                 )
     except (OSError, zipfile.BadZipFile, ValueError) as exc:
-        raise SurveyError(f"{path}: cannot read features ({exc})") from exc
+        raise BundleError(f"{path}: cannot read features ({exc})") from exc
     return out
 
 
@@ -218,6 +219,8 @@ class ReferenceBundle:
         self.aoi: tuple = tuple(manifest.get("aoi") or ())
         self.georeference: dict = georef
         self.descriptors: np.ndarray | None = self._load_descriptors()
+        #: What the load-time check covered (``sealed`` False: a bundle written before checksums).
+        self.checked = None
 
     # -- loading ---------------------------------------------------------------------------------------
     @classmethod
@@ -225,47 +228,53 @@ class ReferenceBundle:
         """Open ``REF/``: manifest, COLMAP model, features (memory-mapped) and global descriptors if any."""
         import pycolmap
 
+        from edgeagent.survey.checksums import verify
+
         root = Path(path)
         if not root.is_dir():
-            raise SurveyError(f"{root}: no reference bundle here (not a folder)")
+            raise BundleError(f"{root}: no reference bundle here (not a folder)")
+        # Sizes against checksums.json and a bounded-memory walk of the COLMAP binaries, before pycolmap
+        # may trust the counts they declare (a truncated points3D.bin would allocate for its count).
+        checked = verify(root, hashes=False)
         mpath = root / "reference.json"
         try:
             manifest = json.loads(mpath.read_text())
         except FileNotFoundError as exc:
-            raise SurveyError(f"{mpath}: missing (not a reference bundle; make one with 'edgeagent survey build')") from exc
+            raise BundleError(f"{mpath}: missing (not a reference bundle; make one with 'edgeagent survey build')") from exc
         except (OSError, ValueError) as exc:
-            raise SurveyError(f"{mpath}: unreadable manifest ({exc})") from exc
+            raise BundleError(f"{mpath}: unreadable manifest ({exc})") from exc
         if manifest.get("format") != FORMAT:
-            raise SurveyError(f"{mpath}: format is {manifest.get('format')!r}, this edgeagent reads {FORMAT!r}")
+            raise BundleError(f"{mpath}: format is {manifest.get('format')!r}, this edgeagent reads {FORMAT!r}")
         if not isinstance(manifest.get("images"), list) or not manifest["images"]:
-            raise SurveyError(f"{mpath}: field 'images' is missing or empty")
+            raise BundleError(f"{mpath}: field 'images' is missing or empty")
         sparse = root / "sparse"
         for part in ("cameras.bin", "images.bin", "points3D.bin"):
             if not (sparse / part).is_file():
-                raise SurveyError(f"{sparse / part}: missing (the bundle's COLMAP model)")
+                raise BundleError(f"{sparse / part}: missing (the bundle's COLMAP model)")
         try:
             rec = pycolmap.Reconstruction()
             rec.read_binary(str(sparse))
         except Exception as exc:  # pycolmap raises plain RuntimeError/ValueError
-            raise SurveyError(f"{sparse}: cannot read the COLMAP model ({exc})") from exc
+            raise BundleError(f"{sparse}: cannot read the COLMAP model ({exc})") from exc
         fpath = root / "features.npz"
         if not fpath.is_file():
-            raise SurveyError(f"{fpath}: missing (per-image keypoints and descriptors)")
+            raise BundleError(f"{fpath}: missing (per-image keypoints and descriptors)")
         feats = _npz_members(fpath)
         need = ("keypoints", "point3d_ids", "descriptors", "offsets", "names", "point_ids", "points_xyz", "points_rgb")
         missing = [k for k in need if k not in feats]
         if missing:
-            raise SurveyError(f"{fpath}: missing arrays {missing}")
+            raise BundleError(f"{fpath}: missing arrays {missing}")
         names = [str(n) for n in np.asarray(feats["names"])]
         want = [e["name"] for e in manifest["images"]]
         if names != want:
-            raise SurveyError(f"{fpath}: image names differ from {mpath} (bundle written by two different builds?)")
+            raise BundleError(f"{fpath}: image names differ from {mpath} (bundle written by two different builds?)")
         if len(feats["offsets"]) != len(names) + 1 or int(feats["offsets"][-1]) != len(feats["keypoints"]):
-            raise SurveyError(f"{fpath}: offsets do not match the keypoints")
+            raise BundleError(f"{fpath}: offsets do not match the keypoints")
         bundle = cls(root, manifest, rec, feats)
         missing_img = [n for n in names if n not in bundle._image_ids]
         if missing_img:
-            raise SurveyError(f"{sparse}: images {missing_img[:5]} of {mpath} are not in the COLMAP model")
+            raise BundleError(f"{sparse}: images {missing_img[:5]} of {mpath} are not in the COLMAP model")
+        bundle.checked = checked
         return bundle
 
     def _load_descriptors(self) -> np.ndarray | None:
@@ -275,9 +284,9 @@ class ReferenceBundle:
         try:
             d = np.load(dpath, mmap_mode="r")
         except (OSError, ValueError) as exc:
-            raise SurveyError(f"{dpath}: unreadable global descriptors ({exc})") from exc
+            raise BundleError(f"{dpath}: unreadable global descriptors ({exc})") from exc
         if d.ndim != 2 or d.shape[0] != len(self.image_names):
-            raise SurveyError(
+            raise BundleError(
                 f"{dpath}: shape {d.shape} does not match {len(self.image_names)} images; "
                 "rerun 'edgeagent survey describe'"
             )
@@ -288,7 +297,7 @@ class ReferenceBundle:
         try:
             return self._index[name]
         except KeyError:
-            raise SurveyError(f"{self.root}: no survey image named {name!r}") from None
+            raise BundleError(f"{self.root}: no survey image named {name!r}") from None
 
     def keypoints(self, name: str) -> Keypoints:
         """All SIFT keypoints of survey image ``name`` (original-image pixels)."""
@@ -364,7 +373,7 @@ class ReferenceBundle:
             path = self.root / e["network_image"]
             bgr = cv2.imread(str(path), cv2.IMREAD_COLOR)
             if bgr is None:
-                raise SurveyError(f"{path}: missing or unreadable network image")
+                raise BundleError(f"{path}: missing or unreadable network image")
             self._net_images[name] = np.ascontiguousarray(bgr[:, :, ::-1])
         return self._net_images[name]
 
@@ -511,6 +520,7 @@ def write_bundle(
             "images": entries,
         }
         (tmp / "reference.json").write_text(json.dumps(doc, indent=2, default=json_default) + "\n")
+        seal(tmp)
         _replace_dir(tmp, out)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
@@ -547,4 +557,5 @@ def update_manifest(ref: str | os.PathLike, **fields: Any) -> dict:
     tmp = mpath.with_name(".reference.json.tmp")
     tmp.write_text(json.dumps(doc, indent=2, default=json_default) + "\n")
     tmp.replace(mpath)
+    seal(mpath.parent)
     return doc

@@ -160,6 +160,8 @@ def verify(root: str | os.PathLike, *, hashes: bool = True) -> VerifyReport:
     report = VerifyReport(root=root, hashed=hashes)
     if not root.is_dir():
         raise BundleError(f"{root}: no reference bundle here (not a folder)")
+    if not (root / "reference.json").is_file():
+        raise BundleError(f"{root / 'reference.json'}: missing (not a reference bundle; make one with 'edgeagent survey build')")
     cpath = root / CHECKSUMS
     listed: dict[str, dict] = {}
     if cpath.is_file():

@@ -87,7 +87,7 @@ def test_argument_conflicts(tmp_path):
 
 def test_info_on_a_non_bundle_names_the_file(tmp_path):
     r = _run_cli("info", str(tmp_path), "--json")
-    assert r.returncode == 1 and f"{tmp_path / 'reference.json'}: missing" in r.stderr and r.stdout == ""
+    assert r.returncode == 2 and f"{tmp_path / 'reference.json'}: missing" in r.stderr and r.stdout == ""
 
 
 def test_import_errors_name_the_folder(tmp_path):

@@ -8,7 +8,7 @@ import shutil
 import numpy as np
 import pytest
 
-from edgeagent.errors import SurveyError
+from edgeagent.errors import BundleError, SurveyError
 from edgeagent.survey.bundle import ReferenceBundle, network_mapping_for, write_bundle
 from edgeagent.survey.fabricate import fabricate_bundle
 
@@ -70,14 +70,22 @@ def test_descriptors_slot(fabricated_reference, tmp_path):
         (lambda r: (r / "reference.json").write_text("{not json"), r"reference\.json: unreadable manifest"),
         (lambda r: (r / "sparse" / "points3D.bin").unlink(), r"points3D\.bin: missing"),
         (lambda r: (r / "features.npz").write_bytes(b"garbage"), r"features\.npz: cannot read features"),
-        (lambda r: (r / "sparse" / "images.bin").write_bytes(b"\x00" * 5), r"sparse: cannot read the COLMAP model"),
+        (lambda r: (r / "sparse" / "images.bin").write_bytes(b"\x00" * 5), r"sparse/images\.bin: truncated"),
     ],
 )
 def test_damaged_bundles_name_the_file(fabricated_reference, tmp_path, damage, message):
     ref = tmp_path / "ref"
     shutil.copytree(fabricated_reference, ref)
+    # Sealed: the checksums name the damaged file first (exit 2).
+    sealed = tmp_path / "sealed"
+    shutil.copytree(fabricated_reference, sealed)
+    damage(sealed)
+    with pytest.raises(BundleError, match=message.split(":")[0]):
+        ReferenceBundle.load(sealed)
+    # A bundle written before checksums: the loader's own checks say what is wrong.
+    (ref / "checksums.json").unlink()
     damage(ref)
-    with pytest.raises(SurveyError, match=message):
+    with pytest.raises(BundleError, match=message):
         ReferenceBundle.load(ref)
 
 
@@ -87,6 +95,7 @@ def test_unknown_image_and_format(fabricated_reference, tmp_path):
         b.camera("nope.jpg")
     ref = tmp_path / "ref"
     shutil.copytree(fabricated_reference, ref)
+    (ref / "checksums.json").unlink()  # the loader's own check, not the checksums'
     doc = json.loads((ref / "reference.json").read_text())
     doc["format"] = "edgeagent-reference/99"
     (ref / "reference.json").write_text(json.dumps(doc))
