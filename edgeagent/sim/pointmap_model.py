@@ -14,12 +14,19 @@ How a pair is made:
    cover-and-centre-crop), so the :class:`ImageMapping` of each view is the ONNX one.
 3. Each network pixel is back-projected through its view's ground-truth camera and depth map and expressed
    in the frame camera's coordinates (x right, y down, z forward, metres).
-4. Errors, per view: a smooth low-frequency warp (relative depth scaling plus lateral bend), per-pixel
-   depth-proportional noise, a few percent gross outliers (more likely at depth edges); for the survey
-   view also a small rigid error of its pose relative to the frame (the network's relative-pose error).
-   Then one unknown global scale for both views (DUSt3R's output is normalised, not metric).
-5. Confidence ``1 + exp(x)`` (DUSt3R's ``conf_mode=exp``), ``x`` falling with the injected error (plus
-   noise). Pixels where nothing was hit (sky) get finite far points along their ray and confidence 1.0.
+4. Confidence ``1 + exp(x)`` (DUSt3R's ``conf_mode=exp``), computed first, from what a network can see
+   and nothing else (:class:`Cues`: depth-edge proximity, grazing angle, distance, local image texture,
+   distance to the image border), plus noise from its own random stream: :func:`confidence_from_cues`
+   never receives an injected error. Pixels where nothing was hit (sky) get finite far points along their
+   ray and confidence 1.0.
+5. Errors, per view: a smooth low-frequency warp (relative depth scaling plus lateral bend), per-pixel
+   depth-proportional noise; gross outliers of three kinds: flying pixels (depth blended across a depth
+   edge), random ones (likelier where the cues say the image is hard, at the rate a confidence-calibrated
+   network would have there) and, in the survey view, repeated elements (a column given the place of its
+   neighbour one bay over); a per-view error of the implied focal length (lateral coordinates scaled
+   against depth: no Sim3 absorbs it); for the survey view also a small rigid error of its pose relative
+   to the frame (the network's relative-pose error). Then one unknown global scale for both views
+   (DUSt3R's output is normalised, not metric). Gross outliers that look easy keep a high confidence.
 """
 
 from __future__ import annotations
@@ -36,27 +43,39 @@ from edgeagent.errors import SimError
 from edgeagent.pointmap.base import ImageMapping, PairPointmaps
 from edgeagent.sim.render import Intrinsics
 
-__all__ = ["SimulatedPointmap", "SimTruth", "ERROR_MODEL", "PROFILES", "frame_thumbnail"]
+__all__ = [
+    "SimulatedPointmap", "SimTruth", "Cues", "ERROR_MODEL", "PROFILES", "OUTLIER_KINDS", "frame_thumbnail",
+    "visible_cues", "confidence_from_cues",
+]
 
-#: Error-model profiles (see docs/sim.md for the reasoning). ``site`` is the default: per-point errors
-#: of ~0.6 % of depth (0.2-0.4 m at the crane cameras' 30-60 m ranges, the order of the paper's 0.358 m
-#: registration RMSE);
-#: ``zero-shot`` follows DUSt3R's published zero-shot multi-view depth errors (Wang et al., CVPR 2024,
-#: Table 3: 512 model, about 3-5 % mean relative error on ETH3D / T&T / DTU / ScanNet).
+#: Error-model profiles. Every number and where it comes from is in docs/sim.md ("Why these values");
+#: none was fitted to a benchmark figure. ``site`` is the default (a network that works well on this kind
+#: of site); ``zero-shot`` follows DUSt3R's published zero-shot multi-view depth errors (Wang et al.,
+#: CVPR 2024: 512 model, about 3-5 % mean relative error on ETH3D / T&T / DTU / ScanNet).
 PROFILES: dict[str, dict[str, float]] = {
     "site": {
         "noise_rel": 0.005,  # per-pixel Gaussian, std as a fraction of depth (along the ray; lateral half)
         "warp_rel": 0.004,  # smooth warp, RMS relative depth scaling over the image (lateral bend half)
         "warp_cells": 3.0,  # the warp's control grid is warp_cells x warp_cells over the image
-        "outlier_frac": 0.03,  # fraction of valid pixels that are gross outliers
-        "outlier_min_rel": 0.15,  # an outlier's depth is scaled by 1 +- U(min, max) (max < 1)
+        "outlier_frac": 0.03,  # random gross outliers: fraction of valid pixels, likelier where the image is hard
+        "outlier_min_rel": 0.15,  # a random outlier's depth is scaled by 1 +- U(min, max) (max < 1)
         "outlier_max_rel": 0.8,
+        "edge_jump_rel": 0.05,  # a depth edge: neighbouring network pixels' depths differ by more than this
+        "gross_rel": 0.03,  # a flying pixel moved by at least this fraction of its depth is a gross outlier
+        "flying_frac": 0.5,  # fraction of edge pixels whose depth is blended between the two sides
+        "repeat_frac": 0.1,  # survey view: fraction of visible repeated elements (columns) put one bay over
+        "focal_rel": 0.02,  # per view and pair: the pointmap's implied focal is f * (1 + N(0, focal_rel))
         "pose_rot_deg": 0.3,  # survey view: RMS rotation error of its pose relative to the frame (deg)
         "pose_trans_rel": 0.003,  # survey view: translation error as a fraction of the mean frame depth
         "scale_log_sigma": 0.3,  # global scale: exp(N(0, s)) around 1 / mean distance (DUSt3R normalisation)
-        "conf_max": 30.0,  # confidence of an error-free pixel (1 + exp(x) with x = log(conf_max - 1))
-        "conf_slope": 1.0,  # x falls by conf_slope per unit of (error / expected error)
-        "conf_noise": 0.3,  # std of the noise on x
+        "conf_max": 30.0,  # confidence of an easy pixel (1 + exp(x) with x = log(conf_max - 1))
+        "conf_slope": 1.0,  # multiplies the whole visible-difficulty term (0: confidence ignores the image)
+        "conf_w_edge": 2.5,  # difficulty weights of the visible cues (each cue in [0, 1], distance >= 0)
+        "conf_w_grazing": 2.0,
+        "conf_w_texture": 1.5,
+        "conf_w_border": 1.0,
+        "conf_w_distance": 1.0,
+        "conf_noise": 0.5,  # std of the noise on x (what the cues do not explain)
     },
     "zero-shot": {
         "noise_rel": 0.025,
@@ -65,14 +84,27 @@ PROFILES: dict[str, dict[str, float]] = {
         "outlier_frac": 0.05,
         "outlier_min_rel": 0.15,
         "outlier_max_rel": 0.8,
+        "edge_jump_rel": 0.05,
+        "gross_rel": 0.03,
+        "flying_frac": 1.0,
+        "repeat_frac": 0.25,
+        "focal_rel": 0.05,
         "pose_rot_deg": 2.0,
         "pose_trans_rel": 0.02,
         "scale_log_sigma": 0.3,
         "conf_max": 30.0,
         "conf_slope": 1.0,
-        "conf_noise": 0.3,
+        "conf_w_edge": 2.5,
+        "conf_w_grazing": 2.0,
+        "conf_w_texture": 1.5,
+        "conf_w_border": 1.0,
+        "conf_w_distance": 1.0,
+        "conf_noise": 0.5,
     },
 }
+
+#: Codes of ``SimTruth.outlier_kind_*``: which mechanism made a gross outlier (0: none).
+OUTLIER_KINDS = {1: "random", 2: "flying", 3: "repetition"}
 
 #: What sim.json records about the model (the default profile; the model reads its own parameters).
 ERROR_MODEL: dict[str, Any] = {"name": "simulated", "default_profile": "site", "profiles": PROFILES}
@@ -99,6 +131,9 @@ class SimTruth:
     ``frame_cam_from_world`` / ``survey_cam_from_world``: (3, 4) site frame -> camera; ``frame_K`` /
     ``survey_K``: ground-truth calibration matrices at the sizes the images were given in, and
     ``frame_camera`` / ``survey_camera`` the full intrinsics there (with the radial distortion, if any).
+    ``outlier_kind_*``: (H, W) uint8, the mechanism of each gross outlier (:data:`OUTLIER_KINDS`, 0: none).
+    ``focal_scale_*``: the network's implied focal over the true one for that view (lateral coordinates
+    are divided by it). ``difficulty_*``: the visible difficulty the confidence was computed from.
     """
 
     camera: str
@@ -118,6 +153,35 @@ class SimTruth:
     survey_K: np.ndarray
     frame_camera: Intrinsics
     survey_camera: Intrinsics
+    outlier_kind_frame: np.ndarray | None = None
+    outlier_kind_survey: np.ndarray | None = None
+    focal_scale_frame: float = 1.0
+    focal_scale_survey: float = 1.0
+    difficulty_frame: np.ndarray | None = None
+    difficulty_survey: np.ndarray | None = None
+
+
+@dataclass(frozen=True)
+class Cues:
+    """What a network can see at each pixel of one view, each (H, W) float, computed from the image and
+    the scene's geometry only (never from an injected error): the inputs of :func:`confidence_from_cues`.
+
+    ``edge``: exp(-distance to the nearest depth edge / 1.5 px); ``grazing``: 1 - |cos| of the angle between
+    the surface normal and the ray; ``texture``: lack of local image gradient (1: flat, 0: at or above the
+    image's median gradient energy); ``border``: exp(-distance to the image border / 8 px); ``distance``:
+    max(0, ln(depth / median depth)).
+    """
+
+    edge: np.ndarray
+    grazing: np.ndarray
+    texture: np.ndarray
+    border: np.ndarray
+    distance: np.ndarray
+
+    def difficulty(self, p: dict) -> np.ndarray:
+        """Weighted sum of the cues (the conf_w_* parameters)."""
+        return (p["conf_w_edge"] * self.edge + p["conf_w_grazing"] * self.grazing + p["conf_w_texture"] * self.texture
+                + p["conf_w_border"] * self.border + p["conf_w_distance"] * self.distance)
 
 
 @dataclass(frozen=True)
@@ -179,6 +243,7 @@ class SimulatedPointmap:
             self._survey[Path(im.name).stem] = view
             self._survey_index[im.name] = self._survey_index[Path(im.name).stem] = k
 
+        self._columns = _repeated_elements(self.meta)
         self._frames: list[tuple[str, int, _View]] = []
         thumbs = []
         cached = _load_thumbs(self.sim_dir / "gt" / "frame_thumbs.npz")
@@ -246,22 +311,31 @@ class SimulatedPointmap:
         fview = next(v for c, i, v in self._frames if c == cam and i == fidx)
 
         net_hw = self.net_hw or upstream_shape(frame_rgb.shape[1], frame_rgb.shape[0], self.size)
-        _, fmap = resize_and_crop(frame_rgb, self.size, net_hw)
-        _, smap = resize_and_crop(survey_rgb, self.size, net_hw)
+        net_f, fmap = resize_and_crop(frame_rgb, self.size, net_hw)
+        net_s, smap = resize_and_crop(survey_rgb, self.size, net_hw)
         H, W = net_hw
         p = self.params
         sidx = self._survey_index.get(survey_name, self._survey_index.get(Path(survey_name).name, 0))
-        rng = np.random.default_rng([self.seed, self._cam_index[cam], fidx, sidx])
+        key = [self.seed, self._cam_index[cam], fidx, sidx]
+        # Two independent streams: the confidence's noise never depends on the error parameters.
+        rng = np.random.default_rng(key)
+        rng_conf = np.random.default_rng([*key, 1])
 
         # Ground truth at the network pixels, each view in its own camera (metres).
         xf, vf, Kf = _backproject(fview, fmap, frame_rgb.shape)
         xs, vs, Ks = _backproject(sview, smap, survey_rgb.shape)
         df = np.where(vf, xf[..., 2], np.nan)
-        ds = np.where(vs, xs[..., 2], np.nan)
 
-        # Errors in each view's own camera, proportional to its own depth.
-        ef, of = _corrupt(xf, vf, p, rng, (H, W))
-        es, os_ = _corrupt(xs, vs, p, rng, (H, W))
+        # 1. Confidence: from what the network sees (images, scene geometry), before any error exists.
+        cues_f = visible_cues(net_f, xf, vf, p["edge_jump_rel"])
+        cues_s = visible_cues(net_s, xs, vs, p["edge_jump_rel"])
+        conf_f = confidence_from_cues(cues_f, vf, p, rng_conf)
+        conf_s = confidence_from_cues(cues_s, vs, p, rng_conf)
+
+        # 2. Errors in each view's own camera, proportional to its own depth; survey view also repetition.
+        ef, kf, focal_f = _corrupt(xf, vf, cues_f, p, rng, (H, W))
+        world_s = (xs - sview.t) @ sview.R  # survey view's GT points in the site frame
+        es, ks, focal_s = _corrupt(xs, vs, cues_s, p, rng, (H, W), repeat=(world_s, sview.R, self._columns))
 
         # Survey view into the frame camera: T_f * T_s^-1, plus the relative-pose error.
         r_fs = fview.R @ sview.R.T
@@ -271,13 +345,6 @@ class SimulatedPointmap:
         dt = rng.standard_normal(3) * p["pose_trans_rel"] * mean_depth / np.sqrt(3)
         gt_s_in_f = xs @ r_fs.T + t_fs
         pred_s_in_f = es @ (dr @ r_fs).T + (dr @ t_fs + dt)
-
-        # Per-pixel error (metres) relative to the expected error, for the confidence.
-        expected = np.hypot(p["noise_rel"], p["warp_rel"])
-        err_f = np.linalg.norm(ef - xf, axis=-1) / np.where(vf, df, 1.0)
-        err_s = np.linalg.norm(pred_s_in_f - gt_s_in_f, axis=-1) / np.where(vs, ds, 1.0)
-        conf_f = _confidence(err_f, vf, expected, p, rng)
-        conf_s = _confidence(err_s, vs, expected, p, rng)
 
         # Sky: finite far points along each pixel's ray, confidence exactly 1.
         far = 3.0 * float(np.nanmax(np.concatenate([df[vf], np.linalg.norm(gt_s_in_f[vs], axis=-1)]))) if (
@@ -296,10 +363,12 @@ class SimulatedPointmap:
             camera=cam, frame_index=fidx, match_distance=dist, survey_name=survey_name, scale=scale,
             gt_frame=np.where(vf[..., None], xf, nanv).astype(np.float32),
             gt_survey=np.where(vs[..., None], gt_s_in_f, nanv).astype(np.float32),
-            valid_frame=vf, valid_survey=vs, outlier_frame=of, outlier_survey=os_,
+            valid_frame=vf, valid_survey=vs, outlier_frame=kf > 0, outlier_survey=ks > 0,
             frame_cam_from_world=np.hstack([fview.R, fview.t[:, None]]),
             survey_cam_from_world=np.hstack([sview.R, sview.t[:, None]]),
             frame_K=Kf.K, survey_K=Ks.K, frame_camera=Kf, survey_camera=Ks,
+            outlier_kind_frame=kf, outlier_kind_survey=ks, focal_scale_frame=focal_f, focal_scale_survey=focal_s,
+            difficulty_frame=cues_f.difficulty(p), difficulty_survey=cues_s.difficulty(p),
         )  # fmt: skip
         out = PairPointmaps(
             pts_frame=(ef * scale).astype(np.float32),
@@ -365,10 +434,80 @@ def _smooth_field(rng: np.random.Generator, hw: tuple[int, int], cells: float) -
     return f / max(float(np.sqrt(np.mean(f**2))), 1e-9)
 
 
+def _depth_edges(z: np.ndarray, valid: np.ndarray, jump_rel: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Pixels at a depth discontinuity (a 3x3 neighbour's depth off by more than ``jump_rel``), with the
+    nearest and farthest valid depth in their 3x3 neighbourhood. Sky borders count as edges."""
+    big = np.float32(1e30)
+    zf = np.where(valid, z, np.nan).astype(np.float32)
+    kernel = np.ones((3, 3), np.uint8)
+    zmin = cv2.erode(np.where(valid, zf, big), kernel, borderType=cv2.BORDER_REPLICATE)
+    zmax = cv2.dilate(np.where(valid, zf, -big), kernel, borderType=cv2.BORDER_REPLICATE)
+    jump = valid & (zmax > zmin * (1.0 + jump_rel))
+    sky_border = valid & (cv2.erode(valid.astype(np.uint8), kernel, borderType=cv2.BORDER_REPLICATE) == 0)
+    return jump | sky_border, zmin.astype(np.float64), zmax.astype(np.float64)
+
+
+def visible_cues(net_rgb: np.ndarray, x: np.ndarray, valid: np.ndarray, edge_jump_rel: float) -> Cues:
+    """The :class:`Cues` of one view from its network image (H, W, 3 uint8) and its scene geometry
+    (GT points (H, W, 3) in its camera, hit mask): what is in front of the network, nothing injected."""
+    h, w = valid.shape
+    z = np.where(valid, x[..., 2], 1.0)
+    edges, _, _ = _depth_edges(z, valid, edge_jump_rel)
+    dist_edge = cv2.distanceTransform((~edges).astype(np.uint8), cv2.DIST_L2, 3)
+    edge = np.exp(-dist_edge / 1.5)
+    # Surface normal from the GT pointmap's one-sided differences, on each axis the side whose depth
+    # changes less (so a pixel at a depth edge gets its own surface's normal); angle to the viewing ray.
+    xv = np.where(valid[..., None], x, 0.0)
+    n = np.cross(_one_sided(xv, z, 1), _one_sided(xv, z, 0))
+    cos = np.abs(np.sum(n * xv, -1)) / np.maximum(np.linalg.norm(n, axis=-1) * np.linalg.norm(xv, axis=-1), 1e-12)
+    grazing = np.where(valid, 1.0 - np.clip(cos, 0.0, 1.0), 1.0)
+    # Image texture: smoothed gradient energy of the grey network image, relative to its median.
+    grey = cv2.cvtColor(np.ascontiguousarray(net_rgb), cv2.COLOR_RGB2GRAY).astype(np.float32)
+    g = np.hypot(cv2.Sobel(grey, cv2.CV_32F, 1, 0, ksize=3), cv2.Sobel(grey, cv2.CV_32F, 0, 1, ksize=3))
+    g = cv2.GaussianBlur(g, (0, 0), 3.0).astype(np.float64)
+    med = float(np.median(g[valid])) if np.any(valid) else float(np.median(g))
+    texture = np.clip(1.0 - g / max(med, 1e-6), 0.0, 1.0)
+    vv, uu = np.mgrid[0:h, 0:w]
+    border = np.exp(-np.minimum(np.minimum(uu, w - 1 - uu), np.minimum(vv, h - 1 - vv)) / 8.0)
+    zmed = float(np.median(z[valid])) if np.any(valid) else 1.0
+    distance = np.clip(np.log(np.maximum(z, 1e-6) / zmed), 0.0, None) * valid
+    return Cues(edge=edge, grazing=grazing, texture=texture, border=border.astype(np.float64), distance=distance)
+
+
+def _one_sided(x: np.ndarray, z: np.ndarray, axis: int) -> np.ndarray:
+    """Per-pixel difference of ``x`` along ``axis``: forward or backward, whichever changes ``z`` less."""
+    fwd = np.diff(x, axis=axis, append=np.take(x, [-1], axis=axis))
+    bwd = np.diff(x, axis=axis, prepend=np.take(x, [0], axis=axis))
+    dzf = np.abs(np.diff(z, axis=axis, append=np.take(z, [-1], axis=axis)))
+    dzb = np.abs(np.diff(z, axis=axis, prepend=np.take(z, [0], axis=axis)))
+    # At the image's last row/column the forward difference is zero: take the backward one there.
+    dzf = np.where(np.linalg.norm(fwd, axis=-1) == 0, np.inf, dzf)
+    return np.where((dzf <= dzb)[..., None], fwd, bwd)
+
+
+def confidence_from_cues(cues: Cues, valid: np.ndarray, p: dict, rng: np.random.Generator) -> np.ndarray:
+    """DUSt3R-style ``1 + exp(x)``, ``x = log(conf_max - 1) - conf_slope * difficulty + N(0, conf_noise)``.
+
+    Its inputs are the visible cues, the hit mask, the conf_* parameters and its own noise stream: it
+    cannot see the injected error, so a confidently wrong pixel (a repeated element one bay over, a
+    flying pixel in a well-textured spot) keeps a high confidence.
+    """
+    x = np.log(p["conf_max"] - 1.0) - p["conf_slope"] * cues.difficulty(p) + rng.normal(0.0, p["conf_noise"], valid.shape)
+    x = np.clip(x, np.log(0.01), 20.0)
+    conf = 1.0 + np.exp(x)
+    return np.where(valid, conf, 1.0).astype(np.float32)
+
+
 def _corrupt(
-    x: np.ndarray, valid: np.ndarray, p: dict, rng: np.random.Generator, hw: tuple[int, int]
-) -> tuple[np.ndarray, np.ndarray]:
-    """Warp, noise and outliers applied to GT points of one view (its own camera). Returns (points, outliers)."""
+    x: np.ndarray, valid: np.ndarray, cues: Cues, p: dict, rng: np.random.Generator, hw: tuple[int, int],
+    repeat: tuple[np.ndarray, np.ndarray, tuple[np.ndarray, np.ndarray, np.ndarray]] | None = None,
+) -> tuple[np.ndarray, np.ndarray, float]:
+    """Warp, noise, flying pixels, random outliers, (survey view) repeated-element mix-ups and the implied
+    focal error, applied to GT points of one view (its own camera).
+
+    Returns (points, outlier kind per pixel (0 none, see OUTLIER_KINDS), implied focal / true focal).
+    ``repeat``: (GT site-frame points, the view's cam_from_world rotation, :func:`_repeated_elements`).
+    """
     d = x[..., 2]
     warp = _smooth_field(rng, hw, p["warp_cells"]) * p["warp_rel"]
     bend_x = _smooth_field(rng, hw, p["warp_cells"]) * p["warp_rel"] * 0.5
@@ -378,16 +517,72 @@ def _corrupt(
     y = x * (1.0 + warp + along)[..., None]
     y[..., 0] += (bend_x + lat[..., 0]) * d
     y[..., 1] += (bend_y + lat[..., 1]) * d
-    # Gross outliers, twice as likely at depth discontinuities (where networks blur fg and bg).
-    logd = np.log(np.where(valid, d, 1.0)).astype(np.float32)
-    edge = (np.abs(cv2.Laplacian(logd, cv2.CV_32F)) > 0.05) | ~valid
-    edge = cv2.dilate(edge.astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool) & valid
-    w = np.where(edge, 2.0, 1.0) * valid
+    kind = np.zeros(hw, np.uint8)
+
+    # Flying pixels: at a depth edge the regressed depth is a blend of the two sides (along the ray).
+    z = np.where(valid, d, 1.0)
+    edges, zmin, zmax = _depth_edges(z, valid, p["edge_jump_rel"])
+    edges &= (zmax > zmin * (1.0 + p["edge_jump_rel"]))  # a sky border alone has no far side to blend with
+    fly = edges & (rng.random(hw) < p["flying_frac"])
+    other = np.where(z - zmin < zmax - z, zmax, zmin)  # the far side for a near pixel, the near for a far one
+    alpha = rng.random(hw)
+    ratio = np.where(fly, 1.0 + alpha * (other / z - 1.0), 1.0)
+    y *= ratio[..., None]
+    kind[fly & (np.abs(ratio - 1.0) >= p["gross_rel"])] = 2
+
+    # Random gross outliers where the image looks hard: a network trained with DUSt3R's confidence loss
+    # (C * err - alpha * log C, optimum C = alpha / err) has an expected error ~ 1 / confidence, so the
+    # outlier rate follows exp(difficulty), the same visible difficulty the confidence falls with. The
+    # draw itself is independent of the confidence's noise: calibrated on average, not an oracle.
+    w = np.exp(cues.difficulty(p)) * valid
     prob = np.clip(w * (p["outlier_frac"] * valid.sum() / max(float(w.sum()), 1.0)), 0, 1)
-    out = (rng.random(hw) < prob) & valid
+    out = (rng.random(hw) < prob) & valid & (kind == 0)
     factor = 1.0 + rng.uniform(p["outlier_min_rel"], p["outlier_max_rel"], hw) * rng.choice([-1.0, 1.0], hw)
     y[out] *= factor[out][:, None]
-    return y, out
+    kind[out] = 1
+
+    # Repeated elements (survey view): a column matched to its neighbour one bay over takes that one's place.
+    if repeat is not None:
+        world, r_cw, (lo, hi, bays) = repeat
+        draw = rng.random(len(lo))
+        dirs = rng.integers(0, 2 * len(bays), len(lo))
+        for k in np.flatnonzero(draw < p["repeat_frac"]):
+            inside = valid & np.all((world >= lo[k] - 0.02) & (world <= hi[k] + 0.02), axis=-1)
+            if not inside.any():
+                continue
+            bay = bays[dirs[k] // 2] * (1.0 if dirs[k] % 2 == 0 else -1.0)
+            y[inside] += r_cw @ bay
+            kind[inside] = 3
+
+    # The network's implied focal: lateral coordinates shrink by 1 / (1 + e) against depth.
+    focal = 1.0 + float(rng.normal(0.0, p["focal_rel"]))
+    y[..., 0] /= focal
+    y[..., 1] /= focal
+    kind[~valid] = 0
+    return y, kind, focal
+
+
+def _repeated_elements(meta: dict) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The column grid seen by the survey: column boxes present at the survey's stage (lo, hi: (n, 3), site
+    frame) and the grid's two bay vectors (2, 3). Empty when the site has no columns."""
+    from edgeagent.sim.scene import build_site
+
+    stage = int((meta.get("survey") or {}).get("stage", 0))
+    boxes = [b for b in build_site(int(meta.get("seed", 0))).boxes
+             if b.label.startswith(("column_", "column2_")) and not b.label.startswith("column_formwork")
+             and b.present(stage)]  # fmt: skip
+    if not boxes:
+        return np.zeros((0, 3)), np.zeros((0, 3)), np.zeros((0, 3))
+    lo = np.array([b.lo for b in boxes], np.float64)
+    hi = np.array([b.hi for b in boxes], np.float64)
+    c = (lo + hi) / 2
+    bays = []
+    for axis in (0, 1):
+        steps = np.diff(np.unique(np.round(c[:, axis], 3)))
+        v = np.zeros(3)
+        v[axis] = float(np.median(steps)) if steps.size else 0.0
+        bays.append(v)
+    return lo, hi, np.array(bays)
 
 
 def _small_rotation(rng: np.random.Generator, rms_deg: float) -> np.ndarray:
@@ -396,11 +591,3 @@ def _small_rotation(rng: np.random.Generator, rms_deg: float) -> np.ndarray:
     axis = rng.standard_normal(3)
     angle = np.radians(rms_deg) * abs(rng.standard_normal())
     return rotation_from_axis_angle(axis, angle)
-
-
-def _confidence(err: np.ndarray, valid: np.ndarray, expected: float, p: dict, rng: np.random.Generator) -> np.ndarray:
-    """DUSt3R-style ``1 + exp(x)``; x falls with the error (in units of the expected error)."""
-    x = np.log(p["conf_max"] - 1.0) - p["conf_slope"] * err / expected + rng.normal(0.0, p["conf_noise"], err.shape)
-    x = np.clip(x, np.log(0.01), 20.0)
-    conf = 1.0 + np.exp(x)
-    return np.where(valid, conf, 1.0).astype(np.float32)
