@@ -12,6 +12,13 @@ neighbours), FPFH within 5 voxels (100 neighbours), RANSAC correspondences withi
 edge-length (0.9) and distance checkers and 100 000 iterations at 0.999 confidence, FGR within 0.5
 voxels, ICP correspondences within 3 voxels (the t_icp tutorial's 0.07 m at 0.025 m), 50 iterations.
 
+Normals are oriented towards the cloud's sensors before FPFH (``source_views`` / ``target_views``: each
+normal is flipped to face its nearest viewpoint): FPFH's angles depend on the normals' signs, and Open3D's
+unoriented normals take a sign from the eigen-solver that does not rotate with the cloud, so the same
+cloud in two poses gets different features (FPFH-RANSAC and FGR then fail even on an exact copy; see
+tests/registration/test_baselines.py). The source is a pointmap in its camera's coordinates: its viewpoint
+is the origin (the default); the target's are the survey cameras' centres (the bench passes them).
+
 Frames: source in the frame camera's coordinates scaled to metres; targets and results in the site frame.
 Each function returns the 4x4 rigid transform source -> site and the time it took (seconds).
 """
@@ -30,6 +37,8 @@ __all__ = ["GLOBAL_VOXEL_M", "BASELINES", "fpfh_ransac", "fgr", "icp", "perturbe
 #: Voxel size (m) for the global methods' features: the coarser of the paper's ICP voxels, a site-scale
 #: version of the tutorial's 5 cm on a room.
 GLOBAL_VOXEL_M = 0.25
+#: The default source viewpoint: a pointmap's camera, at the origin of its coordinates.
+ORIGIN = np.zeros((1, 3))
 
 
 def _pcd(xyz: np.ndarray):
@@ -40,11 +49,28 @@ def _pcd(xyz: np.ndarray):
     return p
 
 
-def _prepare(xyz: np.ndarray, voxel: float, fpfh: bool):
+def _orient(pcd, views: np.ndarray | None) -> None:
+    """Flip each normal of ``pcd`` to face the nearest of ``views`` ((k, 3) points; None: leave them)."""
+    import open3d as o3d
+    from scipy.spatial import cKDTree
+
+    if views is None or not pcd.has_normals():
+        return
+    views = np.asarray(views, np.float64).reshape(-1, 3)
+    pts = np.asarray(pcd.points)
+    n = np.asarray(pcd.normals)
+    _, k = cKDTree(views).query(pts)
+    flip = np.sum(n * (views[k] - pts), axis=1) < 0
+    n = np.where(flip[:, None], -n, n)
+    pcd.normals = o3d.utility.Vector3dVector(n)
+
+
+def _prepare(xyz: np.ndarray, voxel: float, fpfh: bool, views: np.ndarray | None = None):
     import open3d as o3d
 
     down = _pcd(xyz).voxel_down_sample(voxel)
     down.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=2 * voxel, max_nn=30))
+    _orient(down, views)
     feat = None
     if fpfh:
         feat = o3d.pipelines.registration.compute_fpfh_feature(
@@ -53,15 +79,18 @@ def _prepare(xyz: np.ndarray, voxel: float, fpfh: bool):
     return down, feat
 
 
-def fpfh_ransac(source_xyz: np.ndarray, target_xyz: np.ndarray, voxel: float = GLOBAL_VOXEL_M, seed: int = 0):
-    """FPFH feature matching + RANSAC (Open3D global registration tutorial). -> (4x4, seconds)."""
+def fpfh_ransac(source_xyz: np.ndarray, target_xyz: np.ndarray, voxel: float = GLOBAL_VOXEL_M, seed: int = 0,
+                source_views: np.ndarray | None = ORIGIN, target_views: np.ndarray | None = None):
+    """FPFH feature matching + RANSAC (Open3D global registration tutorial). -> (4x4, seconds).
+
+    ``source_views`` / ``target_views``: sensor positions the normals are oriented towards (see above)."""
     import open3d as o3d
 
     reg = o3d.pipelines.registration
     o3d.utility.random.seed(seed)
     t0 = time.perf_counter()
-    src, fs = _prepare(source_xyz, voxel, True)
-    tgt, ft = _prepare(target_xyz, voxel, True)
+    src, fs = _prepare(source_xyz, voxel, True, source_views)
+    tgt, ft = _prepare(target_xyz, voxel, True, target_views)
     dist = 1.5 * voxel
     res = reg.registration_ransac_based_on_feature_matching(
         src, tgt, fs, ft, True, dist,
@@ -72,15 +101,16 @@ def fpfh_ransac(source_xyz: np.ndarray, target_xyz: np.ndarray, voxel: float = G
     return np.asarray(res.transformation), time.perf_counter() - t0
 
 
-def fgr(source_xyz: np.ndarray, target_xyz: np.ndarray, voxel: float = GLOBAL_VOXEL_M, seed: int = 0):
-    """Fast Global Registration on FPFH features (Open3D tutorial). -> (4x4, seconds)."""
+def fgr(source_xyz: np.ndarray, target_xyz: np.ndarray, voxel: float = GLOBAL_VOXEL_M, seed: int = 0,
+        source_views: np.ndarray | None = ORIGIN, target_views: np.ndarray | None = None):
+    """Fast Global Registration on FPFH features (Open3D tutorial). -> (4x4, seconds); views as fpfh_ransac."""
     import open3d as o3d
 
     reg = o3d.pipelines.registration
     o3d.utility.random.seed(seed)
     t0 = time.perf_counter()
-    src, fs = _prepare(source_xyz, voxel, True)
-    tgt, ft = _prepare(target_xyz, voxel, True)
+    src, fs = _prepare(source_xyz, voxel, True, source_views)
+    tgt, ft = _prepare(target_xyz, voxel, True, target_views)
     res = reg.registration_fgr_based_on_feature_matching(
         src, tgt, fs, ft, reg.FastGlobalRegistrationOption(maximum_correspondence_distance=0.5 * voxel)
     )
@@ -115,17 +145,20 @@ def perturbed_init(gt: np.ndarray, source_xyz: np.ndarray, offset_m=(1.0, 1.0, 1
     return m @ gt
 
 
-#: Table 1 rows: name -> (needs initial alignment, runner(source, target, gt, seed) -> (4x4, s)).
+#: Table 1 rows: name -> (needs initial alignment, runner(source, target, gt, seed, views) -> (4x4, s)).
 BASELINES: dict[str, tuple[bool, Callable]] = {
-    "fpfh-ransac": (False, lambda s, t, gt, seed: fpfh_ransac(s, t, seed=seed)),
-    "fgr": (False, lambda s, t, gt, seed: fgr(s, t, seed=seed)),
-    "icp-p2p-0.05": (True, lambda s, t, gt, seed: icp(s, t, perturbed_init(gt, s), 0.05, False)),
-    "icp-p2p-0.25": (True, lambda s, t, gt, seed: icp(s, t, perturbed_init(gt, s), 0.25, False)),
-    "icp-p2l-0.05": (True, lambda s, t, gt, seed: icp(s, t, perturbed_init(gt, s), 0.05, True)),
-    "icp-p2l-0.25": (True, lambda s, t, gt, seed: icp(s, t, perturbed_init(gt, s), 0.25, True)),
+    "fpfh-ransac": (False, lambda s, t, gt, seed, v: fpfh_ransac(s, t, seed=seed, source_views=v[0], target_views=v[1])),
+    "fgr": (False, lambda s, t, gt, seed, v: fgr(s, t, seed=seed, source_views=v[0], target_views=v[1])),
+    "icp-p2p-0.05": (True, lambda s, t, gt, seed, v: icp(s, t, perturbed_init(gt, s), 0.05, False)),
+    "icp-p2p-0.25": (True, lambda s, t, gt, seed, v: icp(s, t, perturbed_init(gt, s), 0.25, False)),
+    "icp-p2l-0.05": (True, lambda s, t, gt, seed, v: icp(s, t, perturbed_init(gt, s), 0.05, True)),
+    "icp-p2l-0.25": (True, lambda s, t, gt, seed, v: icp(s, t, perturbed_init(gt, s), 0.25, True)),
 }
 
 
-def run_baseline(name: str, source_xyz: np.ndarray, target_xyz: np.ndarray, gt: np.ndarray, seed: int = 0):
-    """Run baseline ``name`` (a key of :data:`BASELINES`). -> (4x4 source -> site, seconds)."""
-    return BASELINES[name][1](source_xyz, target_xyz, gt, seed)
+def run_baseline(name: str, source_xyz: np.ndarray, target_xyz: np.ndarray, gt: np.ndarray, seed: int = 0,
+                 source_views: np.ndarray | None = ORIGIN, target_views: np.ndarray | None = None):
+    """Run baseline ``name`` (a key of :data:`BASELINES`). -> (4x4 source -> site, seconds).
+
+    ``source_views`` / ``target_views``: the global methods' normal orientation (see the module docstring)."""
+    return BASELINES[name][1](source_xyz, target_xyz, gt, seed, (source_views, target_views))

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from edgeagent.geometry import (
     apply_transform,
@@ -49,3 +50,26 @@ def test_icp_point_to_plane_converges_from_the_offset():
     d = m @ invert_transform(gt)
     assert np.linalg.norm(d[:3, 3]) < 0.1 and rotation_angle_deg(d[:3, :3]) < 0.5
     assert seconds > 0
+
+
+@pytest.mark.parametrize("method", ["fpfh-ransac", "fgr"])
+def test_global_baselines_recover_a_known_transform_on_the_easy_case(method):
+    """The same dense cloud moved by a known Sim3 (the true scale given back), normals oriented towards one
+    physical viewpoint in each frame: FPFH-RANSAC and FGR find the transform to about a third of their
+    0.25 m voxel (a coarse alignment; it is ICP's job to refine). With Open3D's unoriented normals both
+    failed here by metres to 180 degrees, which is why the baselines orient them."""
+    rng = np.random.default_rng(3)
+    tgt = _scene(40_000, rng)
+    s, r, t = 0.37, rotation_from_axis_angle([0.2, -0.4, 1.0], 2.1), np.array([120.0, -35.0, 8.0])
+    site_from_src = sim3_matrix(s, r, t)
+    src = apply_transform(invert_transform(site_from_src), tgt) * s  # the same points, at the true scale
+    gt = sim3_matrix(1.0, r, t)  # rigid once the scale is given
+    view = np.array([[15.0, 10.0, 40.0]])  # a sensor above the scene, in each cloud's own coordinates
+    for seed in (0, 1):
+        m, seconds = run_baseline(method, src, tgt, np.full((4, 4), np.nan), seed=seed,
+                                  source_views=apply_transform(invert_transform(gt), view), target_views=view)
+        d = m @ invert_transform(gt)
+        moved = np.linalg.norm(apply_transform(d, tgt) - tgt, axis=1)
+        assert np.sqrt(np.mean(moved**2)) < 0.12, (seed, d)
+        assert rotation_angle_deg(d[:3, :3]) < 0.6
+        assert seconds > 0
