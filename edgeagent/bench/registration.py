@@ -4,8 +4,14 @@ For each crane-camera frame of a simulated site: the survey images are retrieved
 overlap when the bundle has no global descriptors), the simulated pointmap model gives the (frame, survey
 image) pointmaps, and every method registers the frame. Each registered cloud is compared with the
 ground-truth cloud of the frame's construction stage inside the area of interest: mean, std, median and
-RMSE of the point-to-nearest-GT distance (paper eqs. 11-15, plain distances). Figures are medians over
-frames. The baselines get the pointmap at the correct (ground-truth) scale; 2DFM-RANSAC and pnp get none.
+RMSE of the point-to-nearest-GT distance (paper eqs. 11-15, plain distances), and the camera-centre and
+rotation error of the recovered pose against the GT pose. Figures are medians over frames. The baselines
+get the pointmap at the correct (ground-truth) scale; 2DFM-RANSAC and pnp get none. Each baseline runs
+twice: against the survey's sparse SfM cloud (the paper's setting) and against a dense target, the GT
+cloud on a 5 cm voxel grid (``<name>-dense``: the easy case, showing the baselines work when the target is
+dense). The simulated pointmap's error profile (``--profile``), network size (``--size``) and single
+parameters (``--set KEY=VALUE``) are options; the fraction of its gross outliers that pass the confidence
+threshold is reported beside the methods.
 """
 
 from __future__ import annotations
@@ -33,6 +39,10 @@ ROWS = [
     ("2dfm-ransac", "2DFM-RANSAC (ours)", False),
     ("pnp", "pnp (weights-free, sparse)", False),
 ]
+#: Baselines also run against the dense target (the GT cloud on DENSE_VOXEL_M), reported as ``<name>-dense``.
+DENSE_SUFFIX = "-dense"
+DENSE_VOXEL_M = 0.05
+DENSE_ROWS = [(f"{key}{DENSE_SUFFIX}", f"{label} / dense GT", init) for key, label, init in ROWS[:6]]
 #: The paper's Table 1 (time s, mean, std, median, RMSE m), for side-by-side printing.
 PAPER = {
     "fpfh-ransac": (25.929, 1.568, 1.037, 1.400, 1.915),
@@ -48,6 +58,9 @@ DFM_REPEATS = 3
 #: Registered points (per method and frame) whose distance to the GT cloud is measured.
 EVAL_POINTS = 20_000
 STAT_KEYS = ("time_s", "mean_m", "std_m", "median_m", "rmse_m")
+POSE_KEYS = ("centre_err_m", "rot_err_deg")
+NOTE_DENSE = (f"<baseline>{DENSE_SUFFIX}: the same baseline against a dense target, the GT cloud subsampled to a "
+              f"{DENSE_VOXEL_M:g} m voxel grid, instead of the survey's sparse SfM cloud")
 NOTE_SCALE = ("baselines get the frame's pointmap at the ground-truth metric scale (an advantage the paper's "
               "baselines did not have); 2DFM-RANSAC and pnp recover scale and pose themselves")
 
@@ -63,7 +76,50 @@ def configure(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--cache", metavar="DIR", help="where generated sites and bundles are kept "
                    "(default: $XDG_CACHE_HOME/edgeagent/bench or ~/.cache/edgeagent/bench)")
+    p.add_argument("--profile", choices=["site", "zero-shot"], default="site",
+                   help="simulated pointmap error profile (docs/sim.md; default site)")
+    p.add_argument("--size", default="512x384", metavar="WxH",
+                   help="network input size, W and H multiples of 16 (default 512x384)")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", dest="set_params",
+                   help="override one error-model parameter of the profile, e.g. conf_slope=0 (repeatable)")
     p.add_argument("--json", metavar="FILE", help="also write the figures as JSON")
+
+
+def parse_size(text: str) -> tuple[int, int]:
+    """``"WxH"`` -> (W, H), both positive multiples of 16 (BadInputError otherwise)."""
+    from edgeagent.errors import BadInputError
+
+    try:
+        w, h = (int(v) for v in text.lower().split("x"))
+    except ValueError:
+        raise BadInputError(f"--size {text!r}: expected WxH, e.g. 512x384") from None
+    if w <= 0 or h <= 0 or w % 16 or h % 16:
+        raise BadInputError(f"--size {text!r}: W and H must be positive multiples of 16")
+    return w, h
+
+
+def parse_overrides(items: list[str], profile: str) -> dict[str, float]:
+    """``["KEY=VALUE", ...]`` -> {key: float}, keys of the profile's error model (BadInputError naming the bad one)."""
+    from edgeagent.errors import BadInputError
+    from edgeagent.sim.pointmap_model import PROFILES
+
+    out: dict[str, float] = {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        key = key.strip()
+        if not sep or not key:
+            raise BadInputError(f"--set {item!r}: expected KEY=VALUE")
+        if key not in PROFILES[profile]:
+            raise BadInputError(f"--set {item!r}: unknown error-model parameter {key!r} "
+                                f"(known: {', '.join(PROFILES[profile])})")
+        try:
+            v = float(value)
+        except ValueError:
+            raise BadInputError(f"--set {item!r}: value {value!r} of {key} is not a number") from None
+        if not np.isfinite(v):
+            raise BadInputError(f"--set {item!r}: value of {key} must be finite")
+        out[key] = v
+    return out
 
 
 def _cache_dir(arg: str | None) -> Path:
@@ -176,7 +232,7 @@ class Site:
                     "stage": int(f["stage"]), "cam_from_world": poses[name], "params": cam["params"],
                     "intrinsics": intrinsics[name],
                 })  # fmt: skip
-        self._gt: dict[int, Any] = {}
+        self._gt: dict[Any, Any] = {}
 
     def gt_cloud(self, stage: int):
         from edgeagent.registration.metrics import GroundTruthCloud
@@ -186,6 +242,16 @@ class Site:
             pts, _, _ = read_ply(self.dir / "gt" / f"cloud_{stage}.ply")
             self._gt[stage] = GroundTruthCloud(pts, self.aoi)
         return self._gt[stage]
+
+    def dense_target(self, stage: int) -> np.ndarray:
+        """The GT cloud of ``stage`` inside the AOI on a DENSE_VOXEL_M grid (the baselines' dense target)."""
+        from edgeagent.registration.dfm_ransac import voxel_downsample
+
+        key = ("dense", stage)
+        if key not in self._gt:
+            xyz = self.gt_cloud(stage).xyz
+            self._gt[key], _ = voxel_downsample(xyz, np.zeros((len(xyz), 3), np.uint8), DENSE_VOXEL_M)
+        return np.asarray(self._gt[key], np.float64)
 
     def pick(self, n: int) -> list[dict[str, Any]]:
         """``n`` frames spread evenly over all cameras' frames."""
@@ -267,12 +333,15 @@ def bench_frame(
                 cloud = cloud[rng.choice(len(cloud), EVAL_POINTS, replace=False)]
             row.update(cloud_errors(gt.distances(cloud)))
             if pose is not None:
-                row.update(pose_errors(pose[0], pose[1], cfw))
+                pe = pose_errors(pose[0], pose[1], cfw)
+                row.update(centre_err_m=pe["centre_err_m"], rot_err_deg=pe["rotation_err_deg"])
         out[method] = row
 
     need_pair = any(m in methods for m in ("2dfm-ransac", *BASELINES))
+    pm: dict[str, Any] = {}
     if need_pair:
-        pair = source.infer(rgb, bundle.network_image(names[0]), survey_name=names[0])
+        pair, truth = source.infer_with_truth(rgb, bundle.network_image(names[0]), survey_name=names[0])
+        pm = outlier_counts(pair, truth, reg.conf_threshold)
     if "2dfm-ransac" in methods:
         # Three runs (deterministic, same result): median wall time and median CPU time of the process;
         # on a shared, oversubscribed machine the CPU time is the fairer figure of the two.
@@ -295,12 +364,14 @@ def bench_frame(
         src, _ = voxel_downsample(pair.pts_frame[mask].astype(np.float64) * s,
                                   np.zeros((int(mask.sum()), 3), np.uint8), reg.voxel_m)
         src = src.astype(np.float64)
+        dense = site.dense_target(frame["stage"])
         for m in baselines:
-            t, secs = run_baseline(m, src, ctx["target"], wfc_gt, seed=reg.seed)
-            cloud = apply_transform(t, src)
-            record(m, secs, cloud[crop_aoi(cloud, site.aoi)])
-        # The floor: the same source placed with the GT pose (pointmap noise and warp only).
-        record("gt-pose", 0.0, apply_transform(wfc_gt, src))
+            for key, target in ((m, ctx["target"]), (m + DENSE_SUFFIX, dense)):
+                t, secs = run_baseline(m, src, target, wfc_gt, seed=reg.seed, target_views=ctx["survey_centres"])
+                cloud = apply_transform(t, src)
+                record(key, secs, cloud[crop_aoi(cloud, site.aoi)], pose=(t[:3, 3], t[:3, :3]))
+        # The floor: the same source placed with the GT pose (pointmap error only).
+        record("gt-pose", 0.0, apply_transform(wfc_gt, src), pose=(wfc_gt[:3, 3], wfc_gt[:3, :3]))
     if "pnp" in methods:
         t0, c0 = time.perf_counter(), time.process_time()
         res = register_frame(rgb, bundle, names, cfg, method="pnp")
@@ -312,6 +383,28 @@ def bench_frame(
                           frame_size=[int(rgb.shape[1]), int(rgb.shape[0])], timings_ms=res.timings_ms)
     for row in out.values():
         row["survey_image"] = names[0]
+    if pm:
+        out["_pointmap"] = pm
+    return out
+
+
+def outlier_counts(pair: Any, truth: Any, conf_threshold: float) -> dict[str, Any]:
+    """Injected gross outliers of one pair (both views) and how many pass ``conf > conf_threshold``, by kind."""
+    from edgeagent.sim.pointmap_model import OUTLIER_KINDS
+
+    out: dict[str, Any] = {"gross": 0, "above": 0, "valid": 0, "valid_above": 0}
+    for conf, kind, valid in ((pair.conf_frame, truth.outlier_kind_frame, truth.valid_frame),
+                              (pair.conf_survey, truth.outlier_kind_survey, truth.valid_survey)):
+        above = conf > conf_threshold
+        out["valid"] += int(valid.sum())
+        out["valid_above"] += int((above & valid).sum())
+        for code, name in OUTLIER_KINDS.items():
+            sel = kind == code
+            n, a = int(sel.sum()), int((sel & above).sum())
+            out["gross"] += n
+            out["above"] += a
+            out[f"{name}_gross"] = out.get(f"{name}_gross", 0) + n
+            out[f"{name}_above"] = out.get(f"{name}_above", 0) + a
     return out
 
 
@@ -320,9 +413,12 @@ def bench_frame(
 
 def run_bench(
     sim_dir: Path, reference: Path, n_frames: int, methods: list[str], seed: int = 0, progress: bool = True,
-    checkpoint: Any = None,
+    checkpoint: Any = None, profile: str = "site", size: tuple[int, int] = (512, 384),
+    overrides: dict[str, float] | None = None,
 ) -> dict[str, Any]:
     """Run the benchmark; return the JSON document (``methods``: medians over frames).
+
+    ``profile``, ``size`` (W, H) and ``overrides`` configure the simulated pointmap model.
 
     ``checkpoint(doc)``, when given, receives the document over the frames done so far after each frame
     (a long run on a slow machine then leaves usable figures however far it got).
@@ -350,8 +446,15 @@ def run_bench(
         return gt_overlap_survey(bundle, frame)
 
     target = bundle.points_xyz[crop_aoi(bundle.points_xyz, site.aoi)]
-    ctx = {"bundle": bundle, "cfg": cfg, "source": SimulatedPointmap(sim_dir), "site": site, "pick": pick,
-           "target": target}
+    source = SimulatedPointmap(sim_dir, profile=profile, seed=seed, size=max(size), net_hw=(size[1], size[0]),
+                               **(overrides or {}))
+    # The survey cameras' centres: where the target's normals are oriented (the source's: its camera).
+    centres = np.array([-bundle.camera(n).cam_from_world[:, :3].T @ bundle.camera(n).cam_from_world[:, 3]
+                        for n in bundle.image_names])
+    ctx = {"bundle": bundle, "cfg": cfg, "source": source, "site": site, "pick": pick, "target": target,
+           "survey_centres": centres}
+    pm_info = {"profile": profile, "size": f"{size[0]}x{size[1]}", "overrides": dict(overrides or {}),
+               "params": dict(source.params), "conf_threshold": cfg.registration.conf_threshold}
     frames = site.pick(n_frames)
     load0 = os.getloadavg()
     per_frame = []
@@ -360,31 +463,49 @@ def run_bench(
         if progress:
             _progress(label)
         rows = bench_frame(f, ctx, methods, (lambda msg, label=label: _progress(f"{label}: {msg}")) if progress else None)
-        per_frame.append({"camera": f["camera"], "frame": f["index"], "stage": f["stage"], "methods": rows})
+        pm = rows.pop("_pointmap", None)
+        per_frame.append({"camera": f["camera"], "frame": f["index"], "stage": f["stage"], "methods": rows,
+                          "pointmap": pm})
         if checkpoint is not None:
-            checkpoint(_document(site, sim_dir, reference, len(frames), methods, per_frame, retriever, load0))
+            checkpoint(_document(site, sim_dir, reference, len(frames), methods, per_frame, retriever, load0,
+                                 pm_info))
     if progress:
         sys.stderr.write("\n")
-    return _document(site, sim_dir, reference, len(frames), methods, per_frame, retriever, load0)
+    return _document(site, sim_dir, reference, len(frames), methods, per_frame, retriever, load0, pm_info)
 
 
-def _document(site, sim_dir, reference, n_frames, methods, per_frame, retriever, load0) -> dict[str, Any]:
+def _document(site, sim_dir, reference, n_frames, methods, per_frame, retriever, load0, pm_info=None) -> dict[str, Any]:
+    from edgeagent.registration.baselines import BASELINES
     from edgeagent.registration.metrics import summarise
 
+    pm_info = dict(pm_info or {})
     summary: dict[str, Any] = {}
-    for m in [*methods, "gt-pose"]:
+    dense = [m + DENSE_SUFFIX for m in methods if m in BASELINES]
+    for m in [*methods, *dense, "gt-pose"]:
         rows = [pf["methods"][m] for pf in per_frame if m in pf["methods"]]
         if not rows:
             continue
         ok = [r for r in rows if r["status"] == "ok"]
-        keys = list(STAT_KEYS) + (["centre_err_m", "rotation_err_deg", "cpu_s", "n_points"]
-                                  if m in ("pnp", "2dfm-ransac") else [])
+        keys = list(STAT_KEYS) + list(POSE_KEYS) + (["cpu_s", "n_points"] if m in ("pnp", "2dfm-ransac") else [])
         s = summarise(ok, keys)
         s["time_s"] = float(np.median([r["time_s"] for r in rows]))
-        s["frames"] = len(ok)
-        s["rejected"] = len(rows) - len(ok)
+        s["frames_ok"] = len(ok)
+        s["frames"] = len(rows)
         summary[m] = s
+    counts = [pf["pointmap"] for pf in per_frame if pf.get("pointmap")]
+    pointmap: dict[str, Any] = {"outliers_above_threshold": float("nan"), **pm_info}
+    if counts:
+        tot = {k: sum(c[k] for c in counts) for k in counts[0]}
+        pointmap["outliers_above_threshold"] = tot["above"] / max(tot["gross"], 1)
+        pointmap["gross_outlier_fraction"] = tot["gross"] / max(tot["valid"], 1)
+        pointmap["valid_above_threshold"] = tot["valid_above"] / max(tot["valid"], 1)
+        pointmap["by_kind"] = {k[:-6]: {"gross": tot[k], "above_threshold": tot[k[:-6] + "_above"] / max(tot[k], 1)}
+                               for k in tot if k.endswith("_gross")}
+        pointmap["pairs"] = len(counts)
     return {
+        "profile": pm_info.get("profile"),
+        "size": pm_info.get("size"),
+        "pointmap": pointmap,
         "preset": site.meta.get("preset"),
         "sim": str(sim_dir),
         "reference": str(reference),
@@ -393,7 +514,7 @@ def _document(site, sim_dir, reference, n_frames, methods, per_frame, retriever,
         "survey_choice": "retrieval" if retriever is not None else "ground-truth overlap",
         "reference_kind": _reference_kind(reference),
         "simulated_pointmaps": True,
-        "notes": [NOTE_SCALE, "figures are medians over frames; time_s of 2dfm-ransac covers matching + "
+        "notes": [NOTE_SCALE, NOTE_DENSE, "figures are medians over frames; time_s of 2dfm-ransac covers matching + "
                   "registration + cloud (pointmap inference excluded), of pnp the whole method"],
         "methods": summary,
         "cpus": os.cpu_count(),
@@ -412,24 +533,34 @@ def _reference_kind(reference: Path) -> str:
 
 
 def format_table(doc: dict[str, Any]) -> str:
-    """The paper's Table 1 layout, ours beside the paper's figures."""
-    head = f"{'':28s} {'init':>4s} {'time/s':>8s} {'mean/m':>7s} {'std/m':>7s} {'median/m':>8s} {'RMSE/m':>7s}  {'frames':>6s}   paper: time  RMSE"
-    lines = [f"Table 1 on the synthetic site ({doc['preset']} preset, {doc['frames']} frames, simulated pointmaps, "
+    """The paper's Table 1 layout, ours beside the paper's figures, plus pose errors and the pointmap's outliers."""
+    head = (f"{'':34s} {'init':>4s} {'time/s':>8s} {'mean/m':>7s} {'std/m':>7s} {'median/m':>8s} {'RMSE/m':>7s} "
+            f"{'centre/m':>8s} {'rot/deg':>7s}  {'frames':>6s}   paper: time  RMSE")
+    lines = [f"Table 1 on the synthetic site ({doc['preset']} preset, {doc['frames']} frames, simulated pointmaps "
+             f"profile {doc.get('profile') or 'site'} at {doc.get('size') or '?'}, "
              f"{doc.get('reference_kind', 'SfM')} reference, survey images by {doc['survey_choice']})", head]
-    for key, label, init in [*ROWS, ("gt-pose", "(GT pose, pointmap error only)", True)]:
+    for key, label, init in [*ROWS, *DENSE_ROWS, ("gt-pose", "(GT pose, pointmap error only)", True)]:
         s = doc["methods"].get(key)
         if s is None:
             continue
         vals = " ".join(f"{s.get(k, float('nan')):{w}.3f}" for k, w in zip(STAT_KEYS, (8, 7, 7, 8, 7), strict=True))
+        pose = f"{s.get('centre_err_m', float('nan')):8.3f} {s.get('rot_err_deg', float('nan')):7.3f}"
         paper = PAPER.get(key)
         ptxt = f"   {paper[0]:10.3f} {paper[4]:5.3f}" if paper else ""
-        lines.append(f"{label:28s} {'yes' if init else 'no':>4s} {vals}  {s['frames']:>3d}/{s['frames'] + s.get('rejected', 0):<3d}{ptxt}")
+        lines.append(f"{label:34s} {'yes' if init else 'no':>4s} {vals} {pose}  {s['frames_ok']:>3d}/{s['frames']:<3d}{ptxt}")
     for key in ("pnp", "2dfm-ransac"):
         s = doc["methods"].get(key)
-        if s and "centre_err_m" in s:
+        if s and "centre_err_m" in s and "cpu_s" in s:
             lines.append(f"{key}: camera-centre error median {s['centre_err_m']:.3f} m, rotation error median "
-                         f"{s['rotation_err_deg']:.3f} deg; time median {s['time_s']:.3f} s wall, "
+                         f"{s['rot_err_deg']:.3f} deg; time median {s['time_s']:.3f} s wall, "
                          f"{s['cpu_s']:.3f} s CPU; {s['n_points']:.0f} points per cloud")
+    pm = doc.get("pointmap") or {}
+    if pm.get("pairs"):
+        kinds = ", ".join(f"{k} {v['gross']} ({v['above_threshold']:.0%} above)" for k, v in pm["by_kind"].items())
+        over = ", ".join(f"{k}={v:g}" for k, v in (pm.get("overrides") or {}).items()) or "none"
+        lines.append(f"pointmap: {pm['gross_outlier_fraction']:.1%} of valid pixels are gross outliers; "
+                     f"{pm['outliers_above_threshold']:.1%} of them above conf_threshold {pm['conf_threshold']:g} "
+                     f"({kinds}); {pm['valid_above_threshold']:.1%} of valid pixels above it; overrides: {over}")
     if "load_avg" in doc:
         lines.append(f"machine: {doc.get('cpus')} CPUs, load average {doc['load_avg'][0]:.1f} at the start and "
                      f"{doc['load_avg_end'][0]:.1f} at the end (wall times on a shared machine)")
@@ -446,6 +577,8 @@ def run(args: argparse.Namespace) -> int:
     unknown = [m for m in methods if m not in all_methods]
     if unknown:
         raise BadInputError(f"--methods: unknown {', '.join(unknown)} (known: {', '.join(all_methods)})")
+    size = parse_size(args.size)
+    overrides = parse_overrides(args.set_params, args.profile)
     cache = _cache_dir(args.cache)
     sim_dir = Path(args.sim) if args.sim else ensure_sim(args.preset, args.seed, cache)
     if not (sim_dir / "sim.json").exists():
@@ -460,7 +593,8 @@ def run(args: argparse.Namespace) -> int:
         if args.json:
             Path(args.json).write_text(json.dumps(doc, indent=1, default=_json_default) + "\n")
 
-    doc = run_bench(sim_dir, reference, args.frames, methods, seed=args.seed, checkpoint=checkpoint)
+    doc = run_bench(sim_dir, reference, args.frames, methods, seed=args.seed, checkpoint=checkpoint,
+                    profile=args.profile, size=size, overrides=overrides)
     print(format_table(doc))
     if args.json:
         Path(args.json).write_text(json.dumps(doc, indent=1, default=_json_default) + "\n")

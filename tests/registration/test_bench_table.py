@@ -10,9 +10,10 @@ from edgeagent.pointmap.base import ImageMapping, PairPointmaps
 
 
 def test_table_lists_every_row_with_the_papers_figures():
-    stats = {"time_s": 1.0, "mean_m": 0.1, "std_m": 0.2, "median_m": 0.3, "rmse_m": 0.4, "frames": 2, "rejected": 1}
+    stats = {"time_s": 1.0, "mean_m": 0.1, "std_m": 0.2, "median_m": 0.3, "rmse_m": 0.4, "frames_ok": 2, "frames": 3,
+             "centre_err_m": 0.5, "rot_err_deg": 0.6}
     methods = {key: dict(stats) for key, _, _ in ROWS}
-    methods["pnp"].update(centre_err_m=0.02, rotation_err_deg=0.03, cpu_s=0.5, n_points=100)
+    methods["pnp"].update(centre_err_m=0.02, rot_err_deg=0.03, cpu_s=0.5, n_points=100)
     doc = {"preset": "tiny", "frames": 3, "survey_choice": "retrieval", "notes": ["n1"], "methods": methods}
     text = format_table(doc)
     for _, label, _ in ROWS:
