@@ -119,8 +119,13 @@ def test_2dfm_ransac_against_ground_truth(sim_tiny, site, bundle, candidates):
         assert err["centre_err_m"] < 0.5, err
         assert err["rotation_err_deg"] < 1.0, err
         gt = GroundTruthCloud(*_gt(site, frame))
-        stats = cloud_errors(gt.distances(res.cloud_xyz))
-        assert stats["rmse_m"] < 0.35, stats
+        d = gt.distances(res.cloud_xyz)
+        stats = cloud_errors(d)
+        # Under the honest pointmap model (issue 15) a few percent of the cloud are gross outliers the
+        # confidence threshold lets through (flying pixels, random ones in easy-looking places): they set
+        # the RMSE (~2 m here), whatever the registration does. The bulk is what the registration decides.
+        assert stats["median_m"] < 0.35, stats
+        assert np.mean(d < 0.5) > 0.85, stats
         assert 0 < len(res.cloud_xyz) <= cfg.registration.max_points
         cc = res.extras["cross_check"]
         assert "centre_m" in cc and cc["centre_m"] < 0.6, cc
