@@ -131,9 +131,12 @@ class RegistrationConfig:
     #: cameras' recent frames, the camera's own frames at other poses and the survey images) or ``none``
     #: (pnp's sparse cloud). 2dfm-ransac clouds are dense already. See docs/densify.md.
     densify: Literal["none", "mvs"] = "mvs"
-    #: Stereo resolution (long side of the frame, px), depth planes, source views per frame.
-    densify_long_side: int = 960
-    densify_planes: int = 96
+    #: Stereo resolution (long side of the frame, px), depth planes parallel to the image and
+    #: horizontal in the site (0 = none), source views per frame. Time grows with all four
+    #: (docs/densify.md has the measured trade-off).
+    densify_long_side: int = 640
+    densify_planes: int = 64
+    densify_horizontal_planes: int = 48
     densify_sources: int = 4
     #: NCC window (px, odd) and the NCC a source must reach to count as agreeing.
     densify_window: int = 7
@@ -355,6 +358,7 @@ RANGES: dict[str, tuple[float, float, bool]] = {
     "registration.max_points": (1, 100_000_000, True),
     "registration.densify_long_side": (64, 8192, True),
     "registration.densify_planes": (8, 1024, True),
+    "registration.densify_horizontal_planes": (0, 1024, True),
     "registration.densify_sources": (2, 16, True),
     "registration.densify_window": (3, 31, True),
     "registration.densify_min_ncc": (-1.0, 1.0, False),

@@ -31,6 +31,7 @@ def configure(p: argparse.ArgumentParser) -> None:
     p.add_argument("--frames", type=int, default=9, help="frames to densify and score, spread over the run (9)")
     p.add_argument("--long-side", type=int, default=None, help="stereo resolution, long side in px (config default)")
     p.add_argument("--planes", type=int, default=None, help="depth planes (config default)")
+    p.add_argument("--horizontal-planes", type=int, default=None, help="horizontal site planes (config default)")
     p.add_argument("--sources", type=int, default=None, help="source views per frame (config default)")
     p.add_argument("--json", metavar="FILE", help="also write the figures as JSON")
 
@@ -84,7 +85,8 @@ def run(args: argparse.Namespace) -> int:
         long_side=args.long_side or base.long_side,
         max_sources=args.sources or base.max_sources,
         min_overlap=base.min_overlap, min_angle_deg=base.min_angle_deg, max_angle_deg=base.max_angle_deg,
-        sweep=SweepParams(**{**base.sweep.__dict__, **({"n_planes": args.planes} if args.planes else {})}),
+        sweep=SweepParams(**{**base.sweep.__dict__, **({"n_planes": args.planes} if args.planes else {}),
+                             **({"horizontal_planes": args.horizontal_planes} if args.horizontal_planes is not None else {})}),
     )
     bundle = ReferenceBundle.load(ref)
     retriever = Retriever(bundle, top_k=cfg.retrieval.top_k, rerank=cfg.retrieval.rerank)
@@ -147,7 +149,8 @@ def run(args: argparse.Namespace) -> int:
         "points_per_frame": mean("points"),
         "time_s": float(np.median([r["time_s"] for r in scored])) if scored else float("nan"),
         "site_cloud": site,
-        "params": {"long_side": params.long_side, "planes": params.sweep.n_planes, "max_sources": params.max_sources},
+        "params": {"long_side": params.long_side, "planes": params.sweep.n_planes,
+                   "horizontal_planes": params.sweep.horizontal_planes, "max_sources": params.max_sources},
         "per_frame": rows,
         "load_average": list(os.getloadavg()),
     }

@@ -19,7 +19,7 @@ __all__ = ["DenseParams", "DenseCloud", "densify_view", "backproject"]
 class DenseParams:
     """``[registration] densify_*`` settings: frame resolution (long side, px), sources, the sweep."""
 
-    long_side: int = 960
+    long_side: int = 640
     max_sources: int = 4
     min_overlap: float = 0.25
     min_angle_deg: float = 1.5
@@ -30,7 +30,8 @@ class DenseParams:
     def from_config(cls, reg: RegistrationConfig) -> DenseParams:
         """The ``[registration] densify_*`` keys."""
         return cls(long_side=reg.densify_long_side, max_sources=reg.densify_sources,
-                   sweep=SweepParams(n_planes=reg.densify_planes, window=reg.densify_window, min_ncc=reg.densify_min_ncc))
+                   sweep=SweepParams(n_planes=reg.densify_planes, horizontal_planes=reg.densify_horizontal_planes,
+                                     window=reg.densify_window, min_ncc=reg.densify_min_ncc))
 
 
 @dataclass(frozen=True)

@@ -65,7 +65,7 @@ class View:
 class SweepParams:
     """Plane-sweep settings (see the module docstring)."""
 
-    n_planes: int = 96
+    n_planes: int = 64
     window: int = 7
     best_k: int = 2
     min_sources: int = 2
@@ -83,7 +83,7 @@ class SweepParams:
     speckle_px: int = 400
     speckle_planes: float = 1.0
     #: Planes of the second family (horizontal in the site frame; 0 = fronto-parallel planes only).
-    horizontal_planes: int = 64
+    horizontal_planes: int = 48
 
 
 @dataclass(frozen=True)

@@ -80,3 +80,22 @@ def test_a_source_from_before_a_change_puts_no_points_where_the_surface_has_gone
     # Where the points are, they are right (on the ground the box no longer hides).
     rel = np.abs(dm.depth[v, u] - gt[v, u]) / gt[v, u]
     assert np.median(rel) < 0.01
+
+
+def test_horizontal_planes_recover_ground_seen_at_a_grazing_angle():
+    """A low camera looking across the ground: windows on fronto-parallel planes straddle many depths,
+    a horizontal plane fits them exactly (Gallup et al.'s second sweeping direction)."""
+    R, t = look_at((0.0, -10.0, 3.0), (0.0, 30.0, 0.0))
+    img, gt, hit = render(K(), R, t)
+    ref = View(img, K(), R, t)
+    sources = []
+    for cx in (-2.0, 2.0):
+        Rs, ts = look_at((cx, -9.0, 3.2), (0.0, 30.0, 0.0))
+        sources.append(View(render(K(), Rs, ts)[0], K(), Rs, ts))
+    params = SweepParams(n_planes=96, horizontal_planes=64)
+    fronto = plane_sweep(ref, sources, 3.0, 120.0, params)
+    both = plane_sweep(ref, sources, 3.0, 120.0, params, heights=(-1.0, 1.0))
+    ok_f, ok_b = fronto.valid & hit, both.valid & hit
+    assert ok_b.sum() > 1.3 * ok_f.sum(), (ok_f.sum(), ok_b.sum())
+    rel = np.abs(both.depth[ok_b] - gt[ok_b]) / gt[ok_b]
+    assert np.median(rel) < 0.01
