@@ -18,6 +18,9 @@ def configure(p: argparse.ArgumentParser) -> None:
     g.add_argument("--workers", type=int, default=None, metavar="N", help="render threads (default: up to 2)")
     g.add_argument("--distortion", type=float, default=0.0, metavar="K1",
                    help="radial distortion k1 of the crane cameras (COLMAP SIMPLE_RADIAL; default 0: pinhole)")
+    g.add_argument("--gps-error", default="consumer", metavar="MODEL",
+                   help="survey EXIF GPS error: consumer (default: a non-RTK drone, docs/sim.md), exact (the GT "
+                        "centres), or consumer,key=value,... e.g. consumer,jumps=2,stale=0,bias_xy=0")
     g.add_argument("--quiet", action="store_true", help="no progress bar")
     add_json(g)
 
@@ -27,11 +30,17 @@ def main(args: argparse.Namespace) -> int:
     import time
     from pathlib import Path
 
+    from edgeagent.errors import BadInputError
     from edgeagent.sim import generate
+    from edgeagent.sim.gps import parse_gps_error
 
+    try:
+        gps_error = parse_gps_error(args.gps_error)
+    except ValueError as exc:
+        raise BadInputError(f"--gps-error {args.gps_error!r}: {exc}") from None
     t0 = time.monotonic()
     out = generate(Path(args.out), args.preset, args.seed, progress=not args.quiet, workers=args.workers,
-                   distortion=args.distortion)
+                   distortion=args.distortion, gps_error=gps_error)
     seconds = time.monotonic() - t0
     meta = json.loads((out / "sim.json").read_text())
     summary = {
@@ -39,6 +48,7 @@ def main(args: argparse.Namespace) -> int:
         "preset": args.preset,
         "seed": args.seed,
         "distortion": args.distortion,
+        "gps_faults": meta["survey"]["exif"]["gps_faults"],
         "seconds": round(seconds, 2),
         "survey_images": len(meta["survey"]["images"]),
         "cameras": {c["name"]: c["n_frames"] for c in meta["cameras"]},

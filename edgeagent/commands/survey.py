@@ -16,7 +16,9 @@ def _georef_args(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument("--gcp-observations", metavar="FILE", help="CSV image,gcp,u,v of GCP pixel observations")
     p.add_argument("--ransac-threshold", type=float, metavar="M", help="georeference inlier distance (site metres)")
-    p.add_argument("--max-residual", type=float, metavar="M", help="largest accepted median georeference residual (m)")
+    p.add_argument("--max-residual", type=float, metavar="M", help="largest accepted inlier median georeference residual (m)")
+    p.add_argument("--min-georef-inliers", type=float, default=0.6, metavar="FRACTION",
+                   help="fail unless this fraction of the georeference items support the fit; warn below 0.9 (0.6)")
     p.add_argument("--overwrite", action="store_true", help="replace an existing REF")
     p.add_argument("--network-size", type=int, default=512, metavar="PX", help="long side of the saved network images (512)")
     p.add_argument("--describe", default="vlad", metavar="METHOD", help="global descriptor method, or 'none' (vlad)")
@@ -30,6 +32,10 @@ def configure(p: argparse.ArgumentParser) -> None:
     b.add_argument("--out", required=True, metavar="REF", help="reference bundle folder to create")
     b.add_argument("--gps", action="store_true", help="georeference from EXIF GPS (local ENU frame)")
     b.add_argument("--utm", action="store_true", help="with --gps: site frame = UTM (zone from the GPS) minus an origin")
+    b.add_argument("--gps-std", metavar="XY,Z",
+                   help="GPS 1-sigma horizontal,vertical metres (default: EXIF/XMP accuracy tags, else 2,5: a non-RTK drone)")
+    b.add_argument("--no-position-priors", action="store_true",
+                   help="do not refine the model with the GPS / camera centres as position priors (similarity fit only)")
     b.add_argument("--matcher", choices=("exhaustive", "sequential", "spatial"),
                    help="image pairs to match (default: exhaustive up to 300 images)")
     b.add_argument("--mapper", choices=("auto", "incremental", "global"), default="auto",
@@ -90,12 +96,20 @@ def main(args: argparse.Namespace) -> int:
         network_size=args.network_size,
         ransac_threshold_m=args.ransac_threshold,
         max_median_residual_m=args.max_residual,
+        min_georef_inliers=args.min_georef_inliers,
         describe=None if args.describe == "none" else args.describe,
     )
     if cmd == "build":
+        from edgeagent.errors import BadInputError
         from edgeagent.survey.build import build_survey
+        from edgeagent.survey.gps_quality import parse_std
 
+        try:
+            gps_std = parse_std(args.gps_std) if args.gps_std else None
+        except ValueError as exc:
+            raise BadInputError(f"--gps-std {exc}") from None
         opts = BuildOptions(
+            gps_std=gps_std, position_priors=not args.no_position_priors,
             gps=args.gps, utm=args.utm, matcher=args.matcher, mapper=args.mapper, fresh=args.fresh, num_threads=args.threads,
             max_features=args.max_features, max_image_size=args.max_image_size,
             sift_first_octave=args.sift_first_octave,
@@ -106,14 +120,31 @@ def main(args: argparse.Namespace) -> int:
         from edgeagent.survey.importer import import_colmap
 
         report = import_colmap(args.colmap, args.images, args.out, BuildOptions(**common))
-    g = report["georeference"]
-    res = g.get("residuals") or {}
     say(
         f"survey: {report['bundle']}: {report['images_registered']}/{report['images_usable']} images registered, "
-        f"{report['points']} points, georeference {g.get('method')}"
-        + (f" (median {res.get('median_m')} m, max {res.get('max_m')} m)" if res else "")
-        + f", {report['timings'].get('total_s')} s"
+        f"{report['points']} points, georeference {georef_summary(report['georeference'])}, "
+        f"{report['timings'].get('total_s')} s"
     )
     if args.json:
         print_json(report)
     return 0
+
+
+def georef_summary(g: dict) -> str:
+    """One line: method, how many items support the fit, inlier and all-item residuals, the rejected ones."""
+    res = g.get("residuals") or {}
+    if not res:
+        return str(g.get("method"))
+    text = f"{g.get('method')}: {g.get('inliers')}/{g.get('items_used')} support it"
+    text += f" (inliers median {res.get('median_m')} m, max {res.get('max_m')} m"
+    if res.get("all"):
+        text += f"; all median {res['all'].get('median_m')} m, max {res['all'].get('max_m')} m"
+    text += ")"
+    rejected = g.get("rejected") or {}
+    if rejected:
+        text += f"; GPS rejected for {len(rejected)}: " if g.get("method") == "gps" else f"; rejected {len(rejected)}: "
+        text += ", ".join(f"{n} ({r.split(':')[0]})" for n, r in rejected.items())
+    if g.get("check_points"):
+        c = g["check_points"]
+        text += f"; check points {c.get('count')}: RMSE XY {c.get('rmse_xy_m')} m, Z {c.get('rmse_z_m')} m"
+    return text

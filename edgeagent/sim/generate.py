@@ -34,6 +34,7 @@ import numpy as np
 from edgeagent.errors import SimError
 from edgeagent.sim.cloud import Coverage, box_faces, write_mesh_ply, write_stage_clouds
 from edgeagent.sim.colmap_text import GTImage, colmap_camera, write_model
+from edgeagent.sim.gps import CONSUMER, GpsErrorModel, gps_errors
 from edgeagent.sim.poses import building_centre, camera_schedule, mount_point, survey_plan
 from edgeagent.sim.presets import CAMERAS, PRESETS
 from edgeagent.sim.render import Intrinsics, Renderer
@@ -42,7 +43,7 @@ from edgeagent.sim.textures import TextureBank
 from edgeagent.survey.exif import ExifInfo, exif_app1, insert_exif
 from edgeagent.survey.georef import enu_to_lla
 
-__all__ = ["generate", "FORMAT", "GEO_ORIGIN"]
+__all__ = ["generate", "FORMAT", "GEO_ORIGIN", "survey_gps", "rewrite_survey_gps"]
 
 FORMAT = "edgeagent-sim/1"
 #: Geographic position of the site origin (WGS84 latitude, longitude, ellipsoidal height). The site frame
@@ -185,6 +186,38 @@ def _with_gps(info: ExifInfo, centre: np.ndarray) -> ExifInfo:
     return replace(info, latitude=float(lat), longitude=float(lon), altitude=float(h))
 
 
+def survey_gps(centres: np.ndarray, model: GpsErrorModel, seed: int) -> tuple[np.ndarray, list[str]]:
+    """The survey EXIF positions (N,3 site metres) of GT centres in flight order, and each photo's fault
+    (``""``, ``"jump"``, ``"stale"``): :func:`edgeagent.sim.gps.gps_errors`, seeded by ``seed``."""
+    return gps_errors(centres, model, np.random.default_rng([seed, 5]))
+
+
+def _write_gps_csv(path: Path, names: list[str], pos: np.ndarray, faults: list[str]) -> None:
+    rows = ["name,x,y,z,fault"] + [f"{n},{p[0]:.6f},{p[1]:.6f},{p[2]:.6f},{f}" for n, p, f in zip(names, pos, faults, strict=True)]
+    path.write_text("\n".join(rows) + "\n")
+
+
+def rewrite_survey_gps(site: Path, out_images: Path, model: GpsErrorModel, seed: int = 0) -> Path:
+    """Copy the survey JPEGs of the generated ``site`` to ``out_images`` with the EXIF GPS of ``model``
+    (pixels, focal and the rest of the EXIF unchanged); writes ``out_images/../gps.csv`` (name,x,y,z,fault,
+    site metres) beside it. For tests that need another GPS error than the site was generated with."""
+    site, out_images = Path(site), Path(out_images)
+    meta = json.loads((site / "sim.json").read_text())
+    recs = meta["survey"]["images"]
+    names = [r["name"] for r in recs]
+    pos, faults = survey_gps(np.array([r["centre"] for r in recs]), model, seed)
+    out_images.mkdir(parents=True, exist_ok=True)
+    from edgeagent.survey.exif import read_exif
+
+    for name, p in zip(names, pos, strict=True):
+        data = (site / meta["survey"]["images_dir"] / name).read_bytes()
+        info = _with_gps(read_exif(site / meta["survey"]["images_dir"] / name), p)
+        app1 = exif_app1(info, meta["survey"]["width"], meta["survey"]["height"], sensor_width_mm=SURVEY_SENSOR_WIDTH_MM)
+        (out_images / name).write_bytes(insert_exif(data, app1))
+    _write_gps_csv(out_images.parent / "gps.csv", names, pos, faults)
+    return out_images
+
+
 def _camera_record(name: str, spec: dict, frames: list, cfg: dict, shift: dict, K: Intrinsics) -> dict:
     """sim.json record of one crane camera: mount, slewing circle, schedule, the shift, every frame."""
     sched, first = [], 0
@@ -229,12 +262,15 @@ def generate(
     progress: bool = True,
     workers: int | None = None,
     distortion: float = 0.0,
+    gps_error: GpsErrorModel = CONSUMER,
 ) -> Path:
     """Render the synthetic site for ``preset`` (tiny, small, paper) and ``seed`` into ``out``.
 
     Deterministic for a given (preset, seed) except the MP4 bytes (the PNG frames are the reference).
     ``workers``: render threads (default: up to 2, the cores of the target machine). ``distortion``: the
     crane cameras' radial coefficient k1 (COLMAP SIMPLE_RADIAL; 0 = pinhole, the survey is always pinhole).
+    ``gps_error``: the survey EXIF's GPS error (:mod:`edgeagent.sim.gps`; ``EXACT`` writes the GT
+    centres), recorded in ``survey/gt/gps.csv`` with each photo's fault.
     Returns ``out``. Raises SimError on a bad preset, a distortion that folds inside the image, an unusable
     ``out`` or an ffmpeg failure.
     """
@@ -287,6 +323,7 @@ def generate(
     img_dir.mkdir(parents=True, exist_ok=True)
     rend0 = renderer(0)
     exif_s = _survey_exif(K_s)
+    gps_pos, gps_faults = survey_gps(np.array([shot.pose.centre for shot in shots]), gps_error, seed)
 
     def survey_task(k: int) -> str:
         shot = shots[k]
@@ -298,7 +335,7 @@ def generate(
                                [cv2.IMWRITE_JPEG_QUALITY, int(cfg["jpeg_quality"])])  # fmt: skip
         if not ok:
             raise SimError(f"{path}: cannot encode survey image")
-        app1 = exif_app1(_with_gps(exif_s, shot.pose.centre), sw, sh, sensor_width_mm=SURVEY_SENSOR_WIDTH_MM)
+        app1 = exif_app1(_with_gps(exif_s, gps_pos[k]), sw, sh, sensor_width_mm=SURVEY_SENSOR_WIDTH_MM)
         try:
             path.write_bytes(insert_exif(buf.tobytes(), app1))
         except OSError as exc:
@@ -361,6 +398,7 @@ def generate(
                 prog.step(fut.result())
 
     survey_json = _write_survey_gt(gt_dir, shots, K_s)
+    _write_gps_csv(gt_dir / "gps.csv", [shot.name for shot in shots], gps_pos, gps_faults)
 
     cams_json = []
     for name in cam_names:
@@ -416,7 +454,9 @@ def generate(
         "survey": {
             "images_dir": "survey/images", "gt_dir": "survey/gt", "stage": 0, "width": sw, "height": sh,
             "model": "PINHOLE", "params": [K_s.fx, K_s.fy, K_s.cx, K_s.cy], "images": survey_json,
-            "exif": {"gps": True, "focal_mm": exif_s.focal_mm, "focal_35mm": exif_s.focal_35mm,
+            "exif": {"gps": True, "gps_error": gps_error.todict(), "gps_csv": "survey/gt/gps.csv",
+                     "gps_faults": {n: f for n, f in zip([s.name for s in shots], gps_faults, strict=True) if f},
+                     "focal_mm": exif_s.focal_mm, "focal_35mm": exif_s.focal_35mm,
                      "sensor_width_mm": SURVEY_SENSOR_WIDTH_MM, "make": SURVEY_MAKE, "model": SURVEY_MODEL},
         },
         "cameras": cams_json,

@@ -61,6 +61,13 @@ class BuildOptions:
     network_size: int = NETWORK_SIZE
     ransac_threshold_m: float | None = None
     max_median_residual_m: float | None = None
+    #: Fail when fewer than this fraction of the georeference items support the fit (warn below 0.9).
+    min_georef_inliers: float = 0.6
+    #: GPS 1-sigma (horizontal, vertical) metres for every photo; None: the EXIF/XMP accuracy tags where
+    #: present, else :data:`edgeagent.survey.gps_quality.DEFAULT_GPS_STD`.
+    gps_std: tuple[float, float] | None = None
+    #: GPS / camera centres as position priors in a bundle adjustment after the similarity fit.
+    position_priors: bool = True
     describe: str | None = "vlad"
     seed: int = 0
     #: Work folder (pycolmap database, models); default ``<out>.work`` beside the bundle.

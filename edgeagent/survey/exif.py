@@ -7,10 +7,13 @@ few tags (little-endian TIFF) for the simulator's survey photos.
 
 from __future__ import annotations
 
+import contextlib
 import os
 import struct
 from dataclasses import dataclass
 from pathlib import Path
+
+import numpy as np
 
 __all__ = ["ExifInfo", "read_exif", "exif_app1", "insert_exif"]
 
@@ -29,6 +32,10 @@ class ExifInfo:
     focal_35mm: float | None = None
     make: str = ""
     model: str = ""
+    #: The receiver's own 1-sigma estimate of the fix (metres): EXIF GPSHPositioningError (horizontal), or
+    #: DJI's XMP ``RtkStdLon``/``RtkStdLat``/``RtkStdHgt`` (RTK drones); None where the photo has none.
+    gps_std_xy: float | None = None
+    gps_std_z: float | None = None
 
     @property
     def has_gps(self) -> bool:
@@ -131,6 +138,10 @@ def read_exif(path: str | os.PathLike) -> ExifInfo:
         ref = gps.get(5)
         if isinstance(ref, list) and ref and ref[0] == 1:
             alt = -alt
+    std_xy, std_z = _xmp_rtk_std(data)
+    herr = gps.get(0x1F)
+    if std_xy is None and isinstance(herr, list) and herr and herr[0] > 0:
+        std_xy = float(herr[0])
     focal = exif.get(0x920A)
     f35 = exif.get(0xA405)
     return ExifInfo(
@@ -141,7 +152,24 @@ def read_exif(path: str | os.PathLike) -> ExifInfo:
         focal_35mm=float(f35[0]) if isinstance(f35, list) and f35 and f35[0] > 0 else None,
         make=str(ifd0.get(0x010F, "")),
         model=str(ifd0.get(0x0110, "")),
+        gps_std_xy=std_xy,
+        gps_std_z=std_z,
     )
+
+
+def _xmp_rtk_std(data: bytes) -> tuple[float | None, float | None]:
+    """DJI's RTK standard deviations from the XMP packet (attributes or elements), metres."""
+    import re
+
+    vals = {}
+    for key in ("RtkStdLon", "RtkStdLat", "RtkStdHgt"):
+        m = re.search(rb"drone-dji:" + key.encode() + rb'(?:="|>)\s*([-+0-9.eE]+)', data)
+        if m:
+            with contextlib.suppress(ValueError):
+                vals[key] = float(m.group(1))
+    xy = float(np.hypot(vals["RtkStdLon"], vals["RtkStdLat"]) / np.sqrt(2)) if {"RtkStdLon", "RtkStdLat"} <= vals.keys() else None
+    z = vals.get("RtkStdHgt")
+    return (xy if xy and xy > 0 else None), (z if z and z > 0 else None)
 
 
 # -- writer ----------------------------------------------------------------------------------------------

@@ -30,15 +30,22 @@ from edgeagent.survey.georef import (
     upright_similarity,
     utm_epsg,
 )
+from edgeagent.survey.gps_quality import DEFAULT_GPS_STD, GATE, altitude_drift, check_steps, classify_fixes
 
-__all__ = ["georeference_model", "DEFAULT_THRESHOLDS", "apply_sim3"]
+__all__ = ["georeference_model", "DEFAULT_THRESHOLDS", "apply_sim3", "prior_bundle_adjust"]
 
 #: method -> (RANSAC inlier distance, largest accepted median residual), site metres.
 DEFAULT_THRESHOLDS = {"centres": (1.0, 0.5), "gcp": (0.5, 0.25), "gps": (15.0, 10.0)}
 #: Below this ratio of singular values the items are treated as collinear (upright 4-DOF fit).
 COLLINEAR_RATIO = 0.12
-#: At least this fraction of the items must be inliers: a wrong CSV can still fit 3 items by chance.
-MIN_INLIER_FRACTION = 0.5
+#: Default of ``--min-georef-inliers``: below this fraction of the items supporting the fit the build
+#: fails (a wrong CSV can still fit 3 items by chance; GPS bad in most photos is no site frame).
+MIN_INLIER_FRACTION = 0.6
+#: Between ``--min-georef-inliers`` and this fraction the build succeeds with a loud warning.
+WARN_INLIER_FRACTION = 0.9
+#: 1-sigma (horizontal, vertical metres) of ``--georef`` camera centres as position priors: surveyed
+#: centres (the simulator's exact ones, or a total station's) are good to centimetres.
+CENTRES_STD = (0.02, 0.02)
 
 
 def _lookup(table: dict[str, Any], name: str) -> Any:
@@ -73,15 +80,21 @@ def apply_sim3(rec: Any, matrix: np.ndarray) -> None:
     rec.transform(pycolmap.Sim3d(np.asarray(matrix, dtype=np.float64)[:3, :4]))
 
 
-def _gps_pairs(rec: Any, images: Path, utm: bool) -> tuple[list[str], np.ndarray, np.ndarray, dict]:
+def _gps_pairs(
+    rec: Any, images: Path, utm: bool, std: tuple[float, float] | None
+) -> tuple[list[str], np.ndarray, np.ndarray, dict, np.ndarray]:
+    """Registered images with EXIF GPS (capture = name order): names, model centres, site positions, the
+    frame fields and the (N,2) 1-sigma per fix (``std`` for all, else the EXIF/XMP accuracy tags, else
+    :data:`~edgeagent.survey.gps_quality.DEFAULT_GPS_STD`)."""
     centres = _centres(rec)
-    names, src, lla = [], [], []
+    names, src, lla, sd = [], [], [], []
     for n, c in sorted(centres.items()):
         info = read_exif(images / n)
         if info.has_gps:
             names.append(n)
             src.append(c)
             lla.append([info.latitude, info.longitude, info.altitude if info.altitude is not None else 0.0])
+            sd.append(std or (info.gps_std_xy or DEFAULT_GPS_STD[0], info.gps_std_z or DEFAULT_GPS_STD[1]))
     if len(names) < 3:
         raise BadInputError(
             f"{images}: --gps needs EXIF GPS in at least 3 registered images, {len(names)} have it"
@@ -98,7 +111,7 @@ def _gps_pairs(rec: Any, images: Path, utm: bool) -> tuple[list[str], np.ndarray
         dst = lla_to_enu(lla, origin_lla)
         frame = {"crs": "local", "origin": [0.0, 0.0, 0.0]}
     frame["origin_lla"] = origin_lla.tolist()
-    return names, np.asarray(src), dst, frame
+    return names, np.asarray(src), dst, frame, np.asarray(sd, dtype=np.float64)
 
 
 def _gcp_pairs(rec: Any, gcp_csv: Path, obs_csv: Path) -> tuple[list[str], np.ndarray, np.ndarray, list[str]]:
@@ -133,20 +146,133 @@ def _gcp_pairs(rec: Any, gcp_csv: Path, obs_csv: Path) -> tuple[list[str], np.nd
     return names, np.asarray(src).reshape(-1, 3), np.asarray(dst).reshape(-1, 3), notes
 
 
+def prior_bundle_adjust(rec: Any, names: list[str], positions: np.ndarray, std: np.ndarray) -> dict[str, Any]:
+    """Bundle adjustment of ``rec`` (already in the site frame) with position priors on the camera centres.
+
+    ``positions`` (N,3) site metres for the images ``names`` and ``std`` (N,2) their horizontal and
+    vertical 1-sigma (metres): each centre is pulled towards its prior with weight 1/sigma^2 next to the
+    reprojection errors, so the model cannot bend away from the flight (pycolmap's pose-prior bundle
+    adjuster, Gaussian prior loss: rejected fixes are never given). Intrinsics are refined as in mapping.
+    Returns the solver's summary fields (cost before/after, termination).
+    """
+    import pycolmap
+
+    priors = []
+    for n, x, sd in zip(names, positions, std, strict=True):
+        im = rec.find_image_with_name(n)
+        if im is None:
+            continue
+        pp = pycolmap.PosePrior()
+        pp.corr_data_id = im.data_id
+        pp.position = np.asarray(x, dtype=np.float64)
+        pp.position_covariance = np.diag([sd[0] ** 2, sd[0] ** 2, sd[1] ** 2])
+        pp.coordinate_system = pycolmap.PosePriorCoordinateSystem.CARTESIAN
+        priors.append(pp)
+    cfg = pycolmap.BundleAdjustmentConfig()
+    for i in rec.reg_image_ids():
+        cfg.add_image(i)
+    opts = pycolmap.BundleAdjustmentOptions()
+    popts = pycolmap.PosePriorBundleAdjustmentOptions()
+    try:
+        summary = pycolmap.create_pose_prior_bundle_adjuster(opts, popts, cfg, priors, rec).solve()
+    except Exception as exc:  # pycolmap raises plain RuntimeErrors
+        raise SurveyError(f"bundle adjustment with position priors failed ({exc})") from exc
+    out = {"priors": len(priors)}
+    for key in ("initial_cost", "final_cost", "termination_type"):
+        v = getattr(summary, key, None)
+        if v is not None:
+            out[key] = v if isinstance(v, int | float) else str(v)
+    return out
+
+
+def _robust_fit(method: str, src: np.ndarray, dst: np.ndarray, rec: Any, thr: float, seed: int, say: Any) -> SimilarityFit:
+    if collinearity(dst) < COLLINEAR_RATIO and method != "gcp":
+        say(f"survey: the {method} positions are nearly collinear: upright 4-DOF fit (photos assumed level)")
+        return upright_similarity(src, dst, _up_in_model(rec), thr, seed=seed)
+    return robust_similarity(src, dst, thr, seed=seed)
+
+
+def _refit(fit: SimilarityFit, src: np.ndarray, dst: np.ndarray, inl: np.ndarray, rec: Any) -> SimilarityFit:
+    """The same kind of fit on the inlier mask ``inl`` (no RANSAC: the mask is decided)."""
+    from edgeagent.geometry import apply_transform, umeyama
+
+    if inl.sum() < 3:
+        return fit
+    if fit.kind == "upright":
+        m = upright_similarity(src[inl], dst[inl], _up_in_model(rec), 1e9).matrix
+    else:
+        m = umeyama(src[inl], dst[inl])
+    res = np.linalg.norm(apply_transform(m, src) - dst, axis=1)
+    return SimilarityFit(matrix=m, inliers=inl, residuals=res, kind=fit.kind, notes=fit.notes)
+
+
+def _gps_fit(names, src, dst, std, rec, thr, seed, say) -> tuple[SimilarityFit, dict[str, str], dict]:
+    """RANSAC start, then the GPS quality checks decide the inliers (stale fixes, jumps, disagreement
+    beyond :data:`GATE` sigma), refitted until the set is stable; returns the fit, the rejected fixes with
+    reasons and the quality record."""
+    from edgeagent.geometry import apply_transform
+
+    steps = check_steps(names, dst, src, float(np.median(std[:, 0])))
+    for n, k in steps.stale.items():
+        say(f"survey: GPS check: {n} repeats the fix of {k} (stale fix)")
+    for j in steps.jump_steps:
+        g, m = steps.steps[j - 1]
+        say(f"survey: GPS check: step {names[j - 1]} -> {names[j]} is {g:.1f} m by GPS, {m:.1f} m in the reconstruction")
+    fit = _robust_fit("gps", src, dst, rec, thr, seed, say)
+    inl = fit.inliers & np.array([n not in steps.stale for n in names])
+    fit = _refit(fit, src, dst, inl, rec)
+    reasons: dict[str, str] = {}
+    for _ in range(5):
+        fitted = apply_transform(fit.matrix, src)
+        new, reasons = classify_fixes(names, dst, fitted, std, steps)
+        if new.sum() < 3 or np.array_equal(new, fit.inliers):
+            break
+        fit = _refit(fit, src, dst, new, rec)
+    fitted = apply_transform(fit.matrix, src)
+    drift = altitude_drift(dst, fitted, fit.inliers)
+    quality = {
+        "median_step_m": round(steps.median_step_m, 3),
+        "scale_from_steps": round(steps.scale, 6),
+        "stale_fixes": dict(steps.stale),
+        "jump_steps": [[names[j - 1], names[j], round(float(steps.steps[j - 1, 0]), 2),
+                        round(float(steps.steps[j - 1, 1]), 2)] for j in steps.jump_steps],
+        "altitude_drift_m": round(drift, 3),
+        "gate_sigma": GATE,
+        "std_m": [round(float(np.median(std[:, 0])), 3), round(float(np.median(std[:, 1])), 3)],
+    }
+    if abs(drift) > 2 * float(np.median(std[:, 1])):
+        say(f"survey: warning: GPS altitude drifts {drift:+.1f} m against the reconstruction over the flight "
+            f"(a similarity absorbs part of a drift as tilt: check the height with GCPs)")
+    return fit, reasons, quality
+
+
+def _stats(res: np.ndarray) -> dict[str, float]:
+    if not len(res):
+        return {"median_m": None, "max_m": None, "rmse_m": None}
+    return {"median_m": round(float(np.median(res)), 4), "max_m": round(float(np.max(res)), 4),
+            "rmse_m": round(float(np.sqrt(np.mean(res**2))), 4)}
+
+
 def georeference_model(rec: Any, images: Path, opts: Any, *, progress: Any = None) -> tuple[dict, dict]:
     """Fit and apply model -> site; returns ``(georeference manifest entry, frame fields)``.
 
-    ``opts`` carries ``georef``, ``gcp_observations``, ``gps``, ``utm``, ``ransac_threshold_m`` and
-    ``max_median_residual_m`` (see :class:`edgeagent.survey.build.BuildOptions`). Without any source the
-    model keeps COLMAP's arbitrary frame and scale (method ``none``). Raises :class:`BadInputError`
-    when fewer than 3 usable items remain and :class:`SurveyError` when the residuals are too large.
+    ``opts`` carries ``georef``, ``gcp_observations``, ``gps``, ``utm``, ``ransac_threshold_m``,
+    ``max_median_residual_m``, ``min_georef_inliers``, ``gps_std`` and ``position_priors`` (see
+    :class:`edgeagent.survey.build.BuildOptions`). Without any source the model keeps COLMAP's arbitrary
+    frame and scale (method ``none``). With GPS the fixes are checked first (:mod:`edgeagent.survey.gps_quality`)
+    and every rejected one is named with its reason; GPS and camera centres then enter a bundle adjustment
+    as position priors (:func:`prior_bundle_adjust`), the similarity being only its start. Residuals
+    (site metres) are reported for the inliers and for all items. Raises :class:`BadInputError` when
+    fewer than 3 usable items remain and :class:`SurveyError` when fewer than ``min_georef_inliers`` of
+    the items support the fit or the inlier median exceeds the limit (``rec`` is then left untouched).
     """
     say = progress.info if progress else (lambda s: None)
     notes: list[str] = []
     frame: dict[str, Any] = {"crs": "local", "origin": [0.0, 0.0, 0.0]}
+    std = None
     if opts.gps:
         method = "gps"
-        names, src, dst, frame = _gps_pairs(rec, images, opts.utm)
+        names, src, dst, frame, std = _gps_pairs(rec, images, opts.utm, getattr(opts, "gps_std", None))
         source = str(images)
     elif opts.georef and opts.gcp_observations:
         method = "gcp"
@@ -164,6 +290,7 @@ def georeference_model(rec: Any, images: Path, opts: Any, *, progress: Any = Non
                 dst.append(x)
         src, dst = np.asarray(src).reshape(-1, 3), np.asarray(dst).reshape(-1, 3)
         source = str(opts.georef)
+        std = np.tile(np.asarray(CENTRES_STD, dtype=np.float64), (len(names), 1))
     else:
         say("survey: warning: not georeferenced (no --georef/--gps): the bundle's frame and scale are arbitrary")
         return {"method": "none", "residuals": None}, frame
@@ -175,47 +302,86 @@ def georeference_model(rec: Any, images: Path, opts: Any, *, progress: Any = Non
             f"{source}: {len(names)} usable {what} for the registered images, at least 3 are needed"
         )
     thr, max_med = DEFAULT_THRESHOLDS[method]
+    if method == "gps":
+        # RANSAC only starts the fit: wide enough for the GPS error of every good fix.
+        thr = GATE * float(np.median(np.hypot(np.sqrt(2) * std[:, 0], std[:, 1])))
     thr = opts.ransac_threshold_m or thr
     max_med = opts.max_median_residual_m or max_med
-    if collinearity(dst) < COLLINEAR_RATIO and method != "gcp":
-        fit: SimilarityFit = upright_similarity(src, dst, _up_in_model(rec), thr, seed=opts.seed)
-        say(f"survey: {what} are nearly collinear: upright 4-DOF fit (photos assumed level)")
+    min_frac = getattr(opts, "min_georef_inliers", None) or MIN_INLIER_FRACTION
+    quality: dict[str, Any] = {}
+    if method == "gps":
+        fit, rejected, quality = _gps_fit(names, src, dst, std, rec, thr, opts.seed, say)
     else:
-        fit = robust_similarity(src, dst, thr, seed=opts.seed)
+        fit = _robust_fit(method, src, dst, rec, thr, opts.seed, say)
+        rejected = {n: f"disagrees with the fit: {r:.3f} m > {thr:g} m" for n, r, i in
+                    zip(names, fit.residuals, fit.inliers, strict=True) if not i}
     n_in = int(fit.inliers.sum())
-    items = {
-        n: {"residual_m": round(float(r), 4), "inlier": bool(i)}
-        for n, r, i in zip(names, fit.residuals, fit.inliers, strict=True)
-    }
+    frac = n_in / len(names)
+    need = max(3, int(np.ceil(min_frac * len(names))))
+    listed = "; ".join(f"{n}: {r}" for n, r in rejected.items())
+    if n_in < need:
+        raise SurveyError(
+            f"{source}: only {n_in} of {len(names)} {what} agree within {thr:.3g} m with one similarity "
+            f"({frac:.0%}), {need} (--min-georef-inliers {min_frac:g}) are needed; rejected: {listed}"
+        )
+    if fit.median > max_med:
+        raise SurveyError(
+            f"{source}: georeference residuals too large (inlier median {fit.median:.3f} m > {max_med} m): wrong "
+            f"CSV, wrong image names or a bad reconstruction"
+        )
+    fit_residuals = {"inliers": _stats(fit.residuals[fit.inliers]), "all": _stats(fit.residuals)}
+    apply_sim3(rec, fit.matrix)
+    ba: dict[str, Any] | None = None
+    if std is not None and getattr(opts, "position_priors", True):
+        inl_names = [n for n, i in zip(names, fit.inliers, strict=True) if i]
+        ba = prior_bundle_adjust(rec, inl_names, dst[fit.inliers], std[fit.inliers])
+    # Final residuals: the centres (or triangulated GCPs) of the adjusted model against their positions.
+    diff = None
+    if method == "gcp":
+        final = fit.residuals
+    else:
+        now = _centres(rec)
+        diff = np.array([now[n] for n in names]) - dst
+        final = np.linalg.norm(diff, axis=1)
+    items = {}
+    for k, (n, r, i) in enumerate(zip(names, final, fit.inliers, strict=True)):
+        it: dict[str, Any] = {"residual_m": round(float(r), 4), "inlier": bool(i)}
+        if diff is not None:
+            it["residual_h_m"] = round(float(np.hypot(diff[k, 0], diff[k, 1])), 4)
+            it["residual_z_m"] = round(float(-diff[k, 2]), 4)
+        if n in rejected:
+            it["rejected"] = rejected[n]
+        items[n] = it
     scale = float(np.cbrt(np.linalg.det(fit.matrix[:3, :3])))
+    inl_stats = _stats(final[fit.inliers])
     entry = {
         "method": method,
         "source": source,
         "fit": fit.kind,
         "items_used": len(names),
         "inliers": n_in,
+        "inlier_fraction": round(frac, 4),
+        "rejected": rejected,
         "ransac_threshold_m": thr,
+        "min_georef_inliers": min_frac,
         "scale": scale,
         "model_to_site": fit.matrix.tolist(),
-        "residuals": {"median_m": round(fit.median, 4), "max_m": round(fit.max, 4)},
+        "residuals": {"median_m": inl_stats["median_m"], "max_m": inl_stats["max_m"], "rmse_m": inl_stats["rmse_m"],
+                      "all": _stats(final)},
+        "similarity_residuals": fit_residuals,
+        "position_priors": ba,
         "items": items,
     }
+    if quality:
+        entry["gps_quality"] = quality
     say(
-        f"survey: georeference {method} ({fit.kind}): {n_in}/{len(names)} inliers, residual median "
-        f"{fit.median:.3f} m, max {fit.max:.3f} m"
+        f"survey: georeference {method} ({fit.kind}{', position priors in BA' if ba else ''}): {n_in}/{len(names)} "
+        f"{what} support it; residual inliers median {inl_stats['median_m']:.3f} m, max {inl_stats['max_m']:.3f} m; "
+        f"all {entry['residuals']['all']['median_m']:.3f} m, max {entry['residuals']['all']['max_m']:.3f} m"
     )
     for n, it in items.items():
-        say(f"    {n:<32} {it['residual_m']:8.3f} m{'' if it['inlier'] else '  (outlier)'}")
-    need = max(3, int(np.ceil(MIN_INLIER_FRACTION * len(names))))
-    if n_in < need:
-        raise SurveyError(
-            f"{source}: only {n_in} of {len(names)} {what} agree within {thr} m with one similarity, {need} are "
-            f"needed (wrong CSV or image names?)"
-        )
-    if fit.median > max_med:
-        raise SurveyError(
-            f"{source}: georeference residuals too large (median {fit.median:.3f} m > {max_med} m): wrong CSV, "
-            f"wrong image names or a bad reconstruction"
-        )
-    apply_sim3(rec, fit.matrix)
+        say(f"    {n:<32} {it['residual_m']:8.3f} m{'' if it['inlier'] else '  REJECTED: ' + it.get('rejected', '')}")
+    if frac < WARN_INLIER_FRACTION:
+        say(f"survey: WARNING: only {n_in} of {len(names)} {what} ({frac:.0%}) support the georeference; "
+            f"rejected: {listed}")
     return entry, frame

@@ -84,7 +84,7 @@ def import_colmap(
     import cv2
     import pycolmap
 
-    opts = replace(options or BuildOptions(), gps=False)
+    opts = replace(options or BuildOptions(), gps=False, position_priors=False)
     prog = progress or Progress()
     sparse_dir, images, out = Path(sparse_dir), Path(images), Path(out)
     t0 = time.perf_counter()

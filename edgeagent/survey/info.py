@@ -49,7 +49,12 @@ def bundle_info(ref: str | os.PathLike) -> dict[str, Any]:
             "fit": georef.get("fit"),
             "inliers": georef.get("inliers"),
             "items_used": georef.get("items_used"),
+            "inlier_fraction": georef.get("inlier_fraction"),
             "residuals": georef.get("residuals"),
+            "rejected": georef.get("rejected", {}),
+            "gps_quality": georef.get("gps_quality"),
+            "position_priors": georef.get("position_priors"),
+            "check_points": georef.get("check_points"),
             "items": georef.get("items", {}),
         },
         "crs": b.crs,
@@ -83,6 +88,18 @@ def format_info(info: dict[str, Any]) -> str:
         f"bounds (m)    {info['bounds_1_99_m']['min']} .. {info['bounds_1_99_m']['max']} (1-99 %)",
         f"descriptors   {info['descriptors_shape'] or 'none'}",
     ]
+    if (r or {}).get("all"):
+        lines.append(f"  all items   median {r['all']['median_m']} m, max {r['all']['max_m']} m, RMSE {r['all']['rmse_m']} m")
+    for n, why in (g.get("rejected") or {}).items():
+        lines.append(f"  rejected    {n}: {why}")
+    q = g.get("gps_quality") or {}
+    if q:
+        lines.append(f"  GPS check   median step {q.get('median_step_m')} m, {len(q.get('stale_fixes', {}))} stale fix(es), "
+                     f"{len(q.get('jump_steps', []))} jump step(s), altitude drift {q.get('altitude_drift_m')} m")
+    c = g.get("check_points") or {}
+    if c:
+        lines.append(f"  check pts   {c.get('count')}: RMSE XY {c.get('rmse_xy_m')} m, Z {c.get('rmse_z_m')} m, "
+                     f"CE90 {c.get('ce90_m')} m, LE90 {c.get('le90_m')} m")
     for lo in info["left_out"]:
         lines.append(f"left out      {lo['name']}: {lo['reason']}")
     for s in info["skipped"]:
