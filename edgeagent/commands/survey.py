@@ -14,7 +14,11 @@ def _georef_args(p: argparse.ArgumentParser) -> None:
         "--georef", metavar="FILE",
         help="CSV of camera centres (image,x,y,z, site metres) or, with --gcp-observations, of ground control points (name,x,y,z)",
     )
-    p.add_argument("--gcp-observations", metavar="FILE", help="CSV image,gcp,u,v of GCP pixel observations")
+    p.add_argument("--gcp-observations", metavar="FILE",
+                   help="CSV image,gcp,u,v of GCP pixel observations, or OpenDroneMap's gcp_list.txt (positions included)")
+    p.add_argument("--check-points", metavar="NAMES",
+                   help="comma-separated GCP names kept out of the fit and reported as check points "
+                        "(with --gps every GCP is one)")
     p.add_argument("--ransac-threshold", type=float, metavar="M", help="georeference inlier distance (site metres)")
     p.add_argument("--max-residual", type=float, metavar="M", help="largest accepted inlier median georeference residual (m)")
     p.add_argument("--min-georef-inliers", type=float, default=0.6, metavar="FRACTION",
@@ -97,6 +101,7 @@ def main(args: argparse.Namespace) -> int:
         ransac_threshold_m=args.ransac_threshold,
         max_median_residual_m=args.max_residual,
         min_georef_inliers=args.min_georef_inliers,
+        check_points=tuple(n.strip() for n in (args.check_points or "").split(",") if n.strip()),
         describe=None if args.describe == "none" else args.describe,
     )
     if cmd == "build":

@@ -26,6 +26,7 @@ import numpy as np
 from edgeagent.errors import BadInputError, SurveyError
 from edgeagent.survey.bundle import NETWORK_SIZE, write_bundle
 from edgeagent.survey.exif import read_exif
+from edgeagent.survey.georef import is_odm_gcp_list
 from edgeagent.survey.georef_apply import georeference_model
 
 __all__ = ["IMAGE_SUFFIXES", "BuildOptions", "scan_images", "build_survey", "work_dir_for", "describe_bundle"]
@@ -68,6 +69,9 @@ class BuildOptions:
     gps_std: tuple[float, float] | None = None
     #: GPS / camera centres as position priors in a bundle adjustment after the similarity fit.
     position_priors: bool = True
+    #: GCP names kept out of the fit and reported as check points (with --gps or --georef centres every
+    #: GCP of --gcp-observations is one).
+    check_points: tuple[str, ...] = ()
     describe: str | None = "vlad"
     seed: int = 0
     #: Work folder (pycolmap database, models); default ``<out>.work`` beside the bundle.
@@ -388,10 +392,13 @@ def _check_options(out: Path, opts: BuildOptions) -> None:
         raise BadInputError("--georef and --gps: choose one georeference")
     if opts.georef and not Path(opts.georef).is_file():
         raise BadInputError(f"{opts.georef}: georeference CSV does not exist")
-    if opts.gcp_observations and not opts.georef:
-        raise BadInputError("--gcp-observations needs --georef GCPS.csv (name,x,y,z)")
     if opts.gcp_observations and not Path(opts.gcp_observations).is_file():
-        raise BadInputError(f"{opts.gcp_observations}: GCP observations CSV does not exist")
+        raise BadInputError(f"{opts.gcp_observations}: GCP observations file does not exist")
+    if opts.gcp_observations and not opts.georef and not is_odm_gcp_list(opts.gcp_observations):
+        raise BadInputError("--gcp-observations image,gcp,u,v CSV needs --georef GCPS.csv (name,x,y,z); "
+                            "OpenDroneMap's gcp_list.txt carries its own positions")
+    if opts.check_points and not opts.gcp_observations:
+        raise BadInputError("--check-points needs --gcp-observations (the GCPs they name)")
 
 
 def scan(b: _Build) -> None:

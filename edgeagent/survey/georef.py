@@ -33,6 +33,9 @@ __all__ = [
     "read_centres_csv",
     "read_gcp_csv",
     "read_gcp_observations_csv",
+    "is_odm_gcp_list",
+    "read_odm_gcp_list",
+    "parse_crs",
     "triangulate_rays",
 ]
 
@@ -367,6 +370,80 @@ def read_gcp_observations_csv(path: str | os.PathLike) -> list[tuple[str, str, f
     if not out:
         raise BadInputError(f"{path}: no observations (expected rows image,gcp,u,v)")
     return out
+
+
+def is_odm_gcp_list(path: str | os.PathLike) -> bool:
+    """True when ``path`` looks like OpenDroneMap's ``gcp_list.txt``: a first line that is a CRS, not a
+    comma-separated row."""
+    try:
+        with open(path, encoding="utf-8-sig") as fh:
+            first = next((line.strip() for line in fh if line.strip() and not line.startswith("#")), "")
+    except OSError:
+        return False
+    return "," not in first and len(first.split()) < 6
+
+
+def parse_crs(line: str) -> tuple[str, int | None]:
+    """The CRS header of an ODM ``gcp_list.txt`` -> (kind, EPSG): ``("utm", 326ZZ/327ZZ)``,
+    ``("geographic", 4326)`` (x = longitude, y = latitude degrees, z = ellipsoidal height), or
+    ``("local", None)`` (site metres). Raises :class:`BadInputError` for any other CRS: projected CRSs
+    other than WGS84 UTM need a projection library (pyproj), which is not used yet."""
+    text = line.strip()
+    low = text.lower()
+    import re
+
+    m = re.fullmatch(r"wgs\s*84\s+utm\s+(\d{1,2})\s*([ns])", low)
+    if m:
+        return "utm", (32600 if m.group(2) == "n" else 32700) + int(m.group(1))
+    m = re.fullmatch(r"epsg:\s*(\d+)", low)
+    if m:
+        code = int(m.group(1))
+        if code == 4326:
+            return "geographic", 4326
+        if 32601 <= code <= 32660 or 32701 <= code <= 32760:
+            return "utm", code
+    if low.startswith("+proj=utm"):
+        zone = re.search(r"\+zone=(\d+)", low)
+        if zone and ("+datum=wgs84" in low or "+ellps=wgs84" in low):
+            return "utm", (32700 if "+south" in low else 32600) + int(zone.group(1))
+    if low.startswith("+proj=longlat") and "wgs84" in low or low in ("wgs84", "wgs 84", "epsg:4326"):
+        return "geographic", 4326
+    if low in ("local", "site"):
+        return "local", None
+    raise BadInputError(
+        f"GCP list CRS {text!r} is not supported yet: use WGS84 UTM (e.g. 'WGS84 UTM 33N' or EPSG:326ZZ), "
+        f"EPSG:4326 or 'local' (site metres); other projections need pyproj, which is not used yet"
+    )
+
+
+def read_odm_gcp_list(path: str | os.PathLike) -> tuple[str, list[tuple[float, float, float, float, float, str, str]]]:
+    """OpenDroneMap's ``gcp_list.txt``: a CRS line, then rows ``geo_x geo_y geo_z im_x im_y image_name
+    [gcp_name [...]]`` separated by white space (pixel coordinates as OpenSfM reads them: (0,0) = centre
+    of the top-left pixel). Returns ``(crs line, [(x, y, z, u, v, image, gcp)])``; a row without a GCP
+    name is named by its coordinates (rows of one GCP share them). Errors name the file and line."""
+    path = Path(path)
+    try:
+        lines = path.read_text(encoding="utf-8-sig").splitlines()
+    except OSError as exc:
+        raise BadInputError(f"{path}: cannot read ({exc.strerror or exc})") from exc
+    rows, crs = [], None
+    for lineno, line in enumerate(lines, 1):
+        text = line.strip()
+        if not text or text.startswith("#"):
+            continue
+        if crs is None:
+            crs = text
+            continue
+        cells = text.split()
+        if len(cells) < 6:
+            raise BadInputError(f"{path}:{lineno}: expected geo_x geo_y geo_z im_x im_y image_name [gcp_name], "
+                                f"got {len(cells)} field(s)")
+        x, y, z, u, v = _floats(path, lineno, cells[:5], ("geo_x", "geo_y", "geo_z", "im_x", "im_y"))
+        name = cells[6] if len(cells) > 6 else f"{cells[0]}_{cells[1]}_{cells[2]}"
+        rows.append((x, y, z, u, v, cells[5], name))
+    if crs is None or not rows:
+        raise BadInputError(f"{path}: no GCP rows (expected a CRS line, then geo_x geo_y geo_z im_x im_y image_name)")
+    return crs, rows
 
 
 def triangulate_rays(cam_from_world: list[np.ndarray], rays: list[np.ndarray]) -> np.ndarray:

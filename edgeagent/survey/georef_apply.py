@@ -20,11 +20,14 @@ from edgeagent.survey.exif import read_exif
 from edgeagent.survey.georef import (
     SimilarityFit,
     collinearity,
+    is_odm_gcp_list,
     lla_to_enu,
     lla_to_utm,
+    parse_crs,
     read_centres_csv,
     read_gcp_csv,
     read_gcp_observations_csv,
+    read_odm_gcp_list,
     robust_similarity,
     triangulate_rays,
     upright_similarity,
@@ -32,7 +35,7 @@ from edgeagent.survey.georef import (
 )
 from edgeagent.survey.gps_quality import DEFAULT_GPS_STD, GATE, altitude_drift, check_steps, classify_fixes
 
-__all__ = ["georeference_model", "DEFAULT_THRESHOLDS", "apply_sim3", "prior_bundle_adjust"]
+__all__ = ["georeference_model", "DEFAULT_THRESHOLDS", "apply_sim3", "prior_bundle_adjust", "check_point_errors"]
 
 #: method -> (RANSAC inlier distance, largest accepted median residual), site metres.
 DEFAULT_THRESHOLDS = {"centres": (1.0, 0.5), "gcp": (0.5, 0.25), "gps": (15.0, 10.0)}
@@ -114,16 +117,69 @@ def _gps_pairs(
     return names, np.asarray(src), dst, frame, np.asarray(sd, dtype=np.float64)
 
 
-def _gcp_pairs(rec: Any, gcp_csv: Path, obs_csv: Path) -> tuple[list[str], np.ndarray, np.ndarray, list[str]]:
-    gcps = read_gcp_csv(gcp_csv)
-    obs = read_gcp_observations_csv(obs_csv)
+def _load_gcps(opts: Any, frame: dict | None) -> tuple[dict[str, np.ndarray], list, str, dict | None]:
+    """GCP site positions and pixel observations: the CSV pair (``--georef`` name,x,y,z in site metres +
+    ``--gcp-observations`` image,gcp,u,v) or OpenDroneMap's ``gcp_list.txt`` as ``--gcp-observations``.
+
+    ``frame`` is the site frame fixed by another source (GPS, camera centres), or None when the GCPs
+    define it: a UTM list then gives ``EPSG:326ZZ`` minus a rounded origin, a geographic one local ENU
+    about the GCPs' mean. Returns ``(positions, observations, source, frame the GCPs define or None)``.
+    """
+    obs_path = Path(opts.gcp_observations)
+    if not is_odm_gcp_list(obs_path):
+        if not opts.georef or getattr(opts, "gps", False):
+            raise BadInputError(f"{obs_path}: an image,gcp,u,v CSV needs --georef GCPS.csv (name,x,y,z) and no --gps; "
+                                f"OpenDroneMap's gcp_list.txt carries its own positions")
+        return read_gcp_csv(opts.georef), read_gcp_observations_csv(obs_path), str(opts.georef), None
+    crs, rows = read_odm_gcp_list(obs_path)
+    kind, epsg = parse_crs(crs)
+    raw: dict[str, np.ndarray] = {}
+    obs = []
+    for x, y, z, u, v, image, gcp in rows:
+        raw.setdefault(gcp, np.array([x, y, z]))
+        obs.append((image, gcp, u, v))
+    names = sorted(raw)
+    xyz = np.array([raw[n] for n in names])
+    own: dict | None = None
+    if kind == "geographic":
+        lla = xyz[:, [1, 0, 2]]
+        if frame is None:
+            origin_lla = lla.mean(axis=0)
+            own = {"crs": "local", "origin": [0.0, 0.0, 0.0], "origin_lla": origin_lla.tolist()}
+        elif frame.get("origin_lla") and frame.get("crs") == "local":
+            origin_lla = np.asarray(frame["origin_lla"])
+        else:
+            raise BadInputError(f"{obs_path}: GCPs in {crs} but the site frame is {frame.get('crs')} (use --gps without --utm)")
+        site = lla_to_enu(lla, origin_lla)
+    elif kind == "utm":
+        if frame is None:
+            origin = np.round(xyz.mean(axis=0))
+            own = {"crs": f"EPSG:{epsg}", "origin": origin.tolist()}
+        elif frame.get("crs") == f"EPSG:{epsg}":
+            origin = np.asarray(frame["origin"], dtype=np.float64)
+        else:
+            raise BadInputError(f"{obs_path}: GCPs in EPSG:{epsg} but the site frame is {frame.get('crs')} "
+                                f"(with --gps add --utm; other combinations need pyproj, not used yet)")
+        site = xyz - origin
+    else:
+        site = xyz
+    return dict(zip(names, site, strict=True)), obs, str(obs_path), own
+
+
+def _triangulate_gcps(
+    rec: Any, gcps: dict[str, np.ndarray], obs: list, source: str, only: set[str] | None = None
+) -> tuple[list[str], np.ndarray, np.ndarray, list[str]]:
+    """Each GCP (of ``only``, default all) seen in >= 2 registered images triangulated in ``rec``'s frame:
+    names, triangulated (N,3) model coordinates, known (N,3) site positions, notes."""
     by_name = {rec.image(i).name: rec.image(i) for i in rec.reg_image_ids()}
     rays: dict[str, tuple[list, list]] = {}
     notes = []
     for image, gcp, u, v in obs:
+        if only is not None and gcp not in only:
+            continue
         im = _lookup(by_name, image)
         if im is None:
-            notes.append(f"{obs_csv}: image {image} is not registered, its observation of {gcp} is unused")
+            notes.append(f"{source}: image {image} is not registered, its observation of {gcp} is unused")
             continue
         cam = rec.camera(im.camera_id)
         # Observations are in pixel-centre convention; COLMAP's image plane starts at the pixel corner.
@@ -136,7 +192,7 @@ def _gcp_pairs(rec: Any, gcp_csv: Path, obs_csv: Path) -> tuple[list[str], np.nd
     names, src, dst = [], [], []
     for gcp, (poses, dirs) in sorted(rays.items()):
         if gcp not in gcps:
-            raise BadInputError(f"{obs_csv}: GCP {gcp!r} is not in {gcp_csv}")
+            raise BadInputError(f"{source}: GCP {gcp!r} has no position")
         if len(poses) < 2:
             notes.append(f"GCP {gcp}: seen in {len(poses)} registered image(s), needs 2")
             continue
@@ -144,6 +200,31 @@ def _gcp_pairs(rec: Any, gcp_csv: Path, obs_csv: Path) -> tuple[list[str], np.nd
         src.append(triangulate_rays(poses, dirs))
         dst.append(gcps[gcp])
     return names, np.asarray(src).reshape(-1, 3), np.asarray(dst).reshape(-1, 3), notes
+
+
+#: NSSDA (FGDC-STD-007.3-1998) 90 % factors from the RMSEs: CE90 = 2.1460 RMSE_x (RMSE_x = RMSE_y) =
+#: 1.5175 RMSE_r; LE90 = 1.6449 RMSE_z.
+CE90_FACTOR, LE90_FACTOR = 2.1460 / np.sqrt(2.0), 1.6449
+
+
+def check_point_errors(names: list[str], measured: np.ndarray, known: np.ndarray) -> dict[str, Any]:
+    """Check-point accuracy (site metres): per point dx, dy, dz (measured - known), RMSE X, Y, XY
+    (horizontal radial), Z, and CE90 / LE90 both by the NSSDA factors and as the empirical 90th
+    percentiles of the horizontal and absolute vertical errors."""
+    d = np.asarray(measured, dtype=np.float64) - np.asarray(known, dtype=np.float64)
+    if not len(d):
+        return {"count": 0}
+    h = np.hypot(d[:, 0], d[:, 1])
+    rmse = lambda a: round(float(np.sqrt(np.mean(a**2))), 4)  # noqa: E731
+    rmse_xy, rmse_z = rmse(h), rmse(d[:, 2])
+    return {
+        "count": len(d),
+        "rmse_x_m": rmse(d[:, 0]), "rmse_y_m": rmse(d[:, 1]), "rmse_xy_m": rmse_xy, "rmse_z_m": rmse_z,
+        "ce90_m": round(CE90_FACTOR * rmse_xy, 4), "le90_m": round(LE90_FACTOR * rmse_z, 4),
+        "ce90_empirical_m": round(float(np.percentile(h, 90)), 4),
+        "le90_empirical_m": round(float(np.percentile(np.abs(d[:, 2]), 90)), 4),
+        "points": {n: [round(float(v), 4) for v in row] for n, row in zip(names, d, strict=True)},
+    }  # fmt: skip
 
 
 def prior_bundle_adjust(rec: Any, names: list[str], positions: np.ndarray, std: np.ndarray) -> dict[str, Any]:
@@ -270,14 +351,25 @@ def georeference_model(rec: Any, images: Path, opts: Any, *, progress: Any = Non
     notes: list[str] = []
     frame: dict[str, Any] = {"crs": "local", "origin": [0.0, 0.0, 0.0]}
     std = None
+    check_names = set(getattr(opts, "check_points", ()) or ())
+    gcps: dict[str, np.ndarray] = {}
+    gcp_obs: list = []
+    gcp_source = ""
+    gcp_fit = not opts.gps and bool(opts.gcp_observations) and (bool(opts.georef) or is_odm_gcp_list(opts.gcp_observations))
     if opts.gps:
         method = "gps"
         names, src, dst, frame, std = _gps_pairs(rec, images, opts.utm, getattr(opts, "gps_std", None))
         source = str(images)
-    elif opts.georef and opts.gcp_observations:
+    elif gcp_fit:
         method = "gcp"
-        names, src, dst, notes = _gcp_pairs(rec, Path(opts.georef), Path(opts.gcp_observations))
-        source = str(opts.georef)
+        gcps, gcp_obs, gcp_source, own = _load_gcps(opts, None)
+        frame = own or frame
+        unknown = check_names - set(gcps)
+        if unknown:
+            raise BadInputError(f"--check-points: {', '.join(sorted(unknown))} not in {gcp_source}")
+        control = set(gcps) - check_names
+        names, src, dst, notes = _triangulate_gcps(rec, gcps, gcp_obs, gcp_source, control)
+        source = gcp_source
     elif opts.georef:
         method = "centres"
         table = read_centres_csv(opts.georef)
@@ -294,6 +386,10 @@ def georeference_model(rec: Any, images: Path, opts: Any, *, progress: Any = Non
     else:
         say("survey: warning: not georeferenced (no --georef/--gps): the bundle's frame and scale are arbitrary")
         return {"method": "none", "residuals": None}, frame
+    if opts.gcp_observations and method != "gcp":
+        # GCPs beside another georeference: every one is a check point the fit never sees.
+        gcps, gcp_obs, gcp_source, _ = _load_gcps(opts, frame if method == "gps" else {"crs": "local"})
+        check_names = set(gcps)
     for note in notes:
         say(f"survey: {note}")
     what = {"centres": "camera centres", "gcp": "ground control points", "gps": "GPS positions"}[method]
@@ -374,6 +470,11 @@ def georeference_model(rec: Any, images: Path, opts: Any, *, progress: Any = Non
     }
     if quality:
         entry["gps_quality"] = quality
+    if check_names and gcps:
+        c_names, c_xyz, c_known, c_notes = _triangulate_gcps(rec, gcps, gcp_obs, gcp_source, check_names)
+        for note in c_notes:
+            say(f"survey: check points: {note}")
+        entry["check_points"] = check_point_errors(c_names, c_xyz, c_known) | {"source": gcp_source}
     say(
         f"survey: georeference {method} ({fit.kind}{', position priors in BA' if ba else ''}): {n_in}/{len(names)} "
         f"{what} support it; residual inliers median {inl_stats['median_m']:.3f} m, max {inl_stats['max_m']:.3f} m; "
@@ -381,6 +482,10 @@ def georeference_model(rec: Any, images: Path, opts: Any, *, progress: Any = Non
     )
     for n, it in items.items():
         say(f"    {n:<32} {it['residual_m']:8.3f} m{'' if it['inlier'] else '  REJECTED: ' + it.get('rejected', '')}")
+    c = entry.get("check_points")
+    if c and c.get("count"):
+        say(f"survey: check points ({c['count']}, never in the fit): RMSE XY {c['rmse_xy_m']:.3f} m, Z {c['rmse_z_m']:.3f} m, "
+            f"CE90 {c['ce90_m']:.3f} m, LE90 {c['le90_m']:.3f} m")
     if frac < WARN_INLIER_FRACTION:
         say(f"survey: WARNING: only {n_in} of {len(names)} {what} ({frac:.0%}) support the georeference; "
             f"rejected: {listed}")

@@ -20,6 +20,7 @@ import numpy as np
 from edgeagent.errors import BadInputError, SurveyError
 from edgeagent.survey.build import BuildOptions, Progress, describe_bundle
 from edgeagent.survey.bundle import read_image_bgr, write_bundle
+from edgeagent.survey.georef import is_odm_gcp_list
 from edgeagent.survey.georef_apply import georeference_model
 
 __all__ = ["import_colmap", "sift_descriptors_at", "colmap_normalise"]
@@ -90,7 +91,7 @@ def import_colmap(
     t0 = time.perf_counter()
     if out.exists() and not opts.overwrite:
         raise BadInputError(f"{out}: already exists (use --overwrite to replace it)")
-    if opts.gcp_observations and not opts.georef:
+    if opts.gcp_observations and not opts.georef and not is_odm_gcp_list(opts.gcp_observations):
         raise BadInputError("--gcp-observations needs --georef GCPS.csv (name,x,y,z)")
     if not sparse_dir.is_dir():
         raise BadInputError(f"{sparse_dir}: COLMAP model folder does not exist")

@@ -78,8 +78,15 @@ def test_argument_conflicts(tmp_path):
         build_survey(LUND, tmp_path / "ref", BuildOptions(gps=True, georef="x.csv"), progress=Progress(quiet=True))
     with pytest.raises(BadInputError, match="nope.csv: georeference CSV does not exist"):
         build_survey(LUND, tmp_path / "ref", BuildOptions(georef=str(tmp_path / "nope.csv")), progress=Progress(quiet=True))
-    with pytest.raises(BadInputError, match="--gcp-observations needs --georef"):
-        build_survey(LUND, tmp_path / "ref", BuildOptions(gcp_observations="obs.csv"), progress=Progress(quiet=True))
+    obs = tmp_path / "obs.csv"
+    obs.write_text("image,gcp,u,v\n01.jpg,G1,10,20\n")
+    with pytest.raises(BadInputError, match="--gcp-observations image,gcp,u,v CSV needs --georef"):
+        build_survey(LUND, tmp_path / "ref", BuildOptions(gcp_observations=str(obs)), progress=Progress(quiet=True))
+    with pytest.raises(BadInputError, match="gcp_list.txt: GCP observations file does not exist"):
+        build_survey(LUND, tmp_path / "ref", BuildOptions(gcp_observations=str(tmp_path / "gcp_list.txt")),
+                     progress=Progress(quiet=True))
+    with pytest.raises(BadInputError, match="--check-points needs --gcp-observations"):
+        build_survey(LUND, tmp_path / "ref", BuildOptions(gps=True, check_points=("G1",)), progress=Progress(quiet=True))
     (tmp_path / "ref").mkdir()
     with pytest.raises(BadInputError, match="already exists"):
         build_survey(LUND, tmp_path / "ref", progress=Progress(quiet=True))

@@ -106,13 +106,17 @@ def test_rebuild_resumes_from_the_work_folder(reference_tiny_report, sim_tiny, t
 
 
 def test_gps_build_puts_the_cameras_at_their_gt_centres(reference_tiny_report, sim_tiny, tmp_path):
-    """`survey build --gps` on the sim's EXIF GPS (resuming the fixture's SfM): the bundle's frame is ENU
-    about the mean GPS position, i.e. the GT site frame (ENU about geo_origin) moved to that origin."""
+    """`survey build --gps` on exact EXIF GPS (the sim's photos rewritten with the ``exact`` GPS model,
+    resuming the fixture's SfM): the bundle's frame is ENU about the mean GPS position, i.e. the GT site
+    frame (ENU about geo_origin) moved to that origin."""
+    from edgeagent.sim.generate import rewrite_survey_gps
+    from edgeagent.sim.gps import EXACT
     from edgeagent.survey.georef import enu_to_lla, lla_to_enu
 
     site = Path(sim_tiny)
+    images = rewrite_survey_gps(site, tmp_path / "exact" / "images", EXACT)
     opts = reference_tiny_report["options"]
-    cmd = [sys.executable, "-m", "edgeagent", "survey", "build", "--images", str(site / "survey" / "images"),
+    cmd = [sys.executable, "-m", "edgeagent", "survey", "build", "--images", str(images),
            "--out", str(tmp_path / "ref"), "--gps", "--work", reference_tiny_report["work_dir"], "--describe", "none",
            "--max-features", str(opts["max_features"]), "--sift-first-octave", str(opts["sift_first_octave"]),
            "--json"]  # fmt: skip
