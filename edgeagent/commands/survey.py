@@ -51,6 +51,13 @@ def configure(p: argparse.ArgumentParser) -> None:
     b.add_argument("--threads", type=int, default=2, metavar="N", help="pycolmap threads (2)")
     b.add_argument("--min-registered", type=float, default=0.5, metavar="FRACTION",
                    help="fail unless the largest model registers this fraction of the images (0.5)")
+    b.add_argument("--camera-model", default="SIMPLE_RADIAL", metavar="MODEL",
+                   help="COLMAP camera model to estimate: SIMPLE_RADIAL (default), OPENCV, PINHOLE, RADIAL, ...")
+    b.add_argument("--intrinsics", metavar="FILE",
+                   help="known intrinsics: a COLMAP camera line (MODEL W H PARAMS) or an OpenCV calibration YAML")
+    b.add_argument("--intrinsics-prior", action="store_true",
+                   help="with --intrinsics: refine them from that start instead of keeping them fixed")
+    b.add_argument("--refine-principal-point", action="store_true", help="refine the principal point in bundle adjustment")
     b.add_argument("--fresh", action="store_true", help="discard the work folder REF.work/ instead of resuming")
     b.add_argument("--work", metavar="DIR", help="work folder for the pycolmap database (default REF.work/ beside REF)")
     _georef_args(b)
@@ -114,7 +121,9 @@ def main(args: argparse.Namespace) -> int:
         except ValueError as exc:
             raise BadInputError(f"--gps-std {exc}") from None
         opts = BuildOptions(
-            gps_std=gps_std, position_priors=not args.no_position_priors,
+            gps_std=gps_std, position_priors=not args.no_position_priors, camera_model=args.camera_model,
+            intrinsics=args.intrinsics, intrinsics_fixed=not args.intrinsics_prior,
+            refine_principal_point=args.refine_principal_point,
             gps=args.gps, utm=args.utm, matcher=args.matcher, mapper=args.mapper, fresh=args.fresh, num_threads=args.threads,
             max_features=args.max_features, max_image_size=args.max_image_size,
             sift_first_octave=args.sift_first_octave,

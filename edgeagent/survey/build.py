@@ -69,6 +69,14 @@ class BuildOptions:
     gps_std: tuple[float, float] | None = None
     #: GPS / camera centres as position priors in a bundle adjustment after the similarity fit.
     position_priors: bool = True
+    #: COLMAP camera model of the estimated cameras (``SIMPLE_RADIAL``, ``OPENCV``, ...).
+    camera_model: str = "SIMPLE_RADIAL"
+    #: Known intrinsics (:func:`edgeagent.survey.intrinsics.read_intrinsics`): a COLMAP camera line or an
+    #: OpenCV calibration YAML; its model replaces ``camera_model``.
+    intrinsics: str | None = None
+    #: With ``intrinsics``: keep them fixed (True) or refine them from that start, as a prior (False).
+    intrinsics_fixed: bool = True
+    refine_principal_point: bool = False
     #: GCP names kept out of the fit and reported as check points (with --gps or --georef centres every
     #: GCP of --gcp-observations is one).
     check_points: tuple[str, ...] = ()
@@ -158,23 +166,44 @@ def scan_images(folder: str | os.PathLike) -> tuple[list[str], list[dict[str, st
     return usable, skipped
 
 
-def _camera_mode(folder: Path, names: Sequence[str]) -> tuple[Any, list[str]]:
-    """One shared camera when every image has the same size and EXIF focal, else one per image.
+def _camera_mode(folder: Path, names: Sequence[str]) -> tuple[Any, list[str], list[list[str]]]:
+    """Cameras by (image size, EXIF focal, make, model): one shared camera when all images agree, else
+    one camera per group (a mixed fleet: each drone's camera estimated once, whatever the photo order).
 
-    Returns ``(mode, names without EXIF focal)``.
+    Returns ``(mode, names without EXIF focal, groups of names sharing a camera)``.
     """
     import cv2
     import pycolmap
 
-    keys, no_focal = set(), []
+    groups: dict[tuple, list[str]] = {}
+    no_focal = []
     for n in names:
         info = read_exif(folder / n)
         if not info.has_focal:
             no_focal.append(n)
         img = cv2.imread(str(folder / n), cv2.IMREAD_REDUCED_GRAYSCALE_8 | cv2.IMREAD_IGNORE_ORIENTATION)
-        keys.add((img.shape[:2], info.focal_mm, info.focal_35mm, info.make, info.model))
-    mode = pycolmap.CameraMode.SINGLE if len(keys) == 1 else pycolmap.CameraMode.AUTO
-    return mode, no_focal
+        key = (img.shape[:2], info.focal_mm, info.focal_35mm, info.make, info.model)
+        # Without any EXIF focal, images cannot be told apart by camera: each keeps its own.
+        groups.setdefault(key if info.has_focal else (n,), []).append(n)
+    mode = pycolmap.CameraMode.SINGLE if len(groups) == 1 else pycolmap.CameraMode.AUTO
+    return mode, no_focal, [g for g in groups.values()]
+
+
+def _camera_setup(opts: BuildOptions) -> dict:
+    """Camera model and (known) parameters as they enter the database: part of the work fingerprint."""
+    if opts.intrinsics:
+        from edgeagent.survey.intrinsics import read_intrinsics
+
+        k = read_intrinsics(opts.intrinsics)
+        return {"model": k.model, "params": k.params_text, "size": [k.width, k.height], "fixed": opts.intrinsics_fixed}
+    return {"model": opts.camera_model.upper()}
+
+
+def _refine_flags(opts: BuildOptions) -> dict[str, bool]:
+    """Which intrinsics bundle adjustment refines: none for fixed known intrinsics."""
+    fixed = bool(opts.intrinsics) and opts.intrinsics_fixed
+    return {"focal_length": not fixed, "extra_params": not fixed,
+            "principal_point": opts.refine_principal_point and not fixed}
 
 
 def _load_state(work: Path) -> dict:
@@ -271,12 +300,22 @@ def _map_with_retries(db_path: Path, images: Path, sparse: Path, usable: Sequenc
                 mo.num_threads = opts.num_threads
                 mo.random_seed = opts.seed + attempt
                 mo.mapper.random_seed = opts.seed + attempt
+                refine = _refine_flags(opts)
+                mo.ba_refine_focal_length = refine["focal_length"]
+                mo.ba_refine_extra_params = refine["extra_params"]
+                mo.ba_refine_principal_point = refine["principal_point"]
+                mo.mapper.abs_pose_refine_focal_length = refine["focal_length"]
+                mo.mapper.abs_pose_refine_extra_params = refine["extra_params"]
                 recs = pycolmap.incremental_mapping(db_path, images, trial, options=mo, next_image_callback=_next)
             else:
                 prog.phase("map", 0, len(usable), note=f"attempt {attempt + 1}: global SfM ...")
                 go = pycolmap.GlobalPipelineOptions()
                 go.num_threads = opts.num_threads
                 go.random_seed = opts.seed
+                refine = _refine_flags(opts)
+                go.mapper.bundle_adjustment.refine_focal_length = refine["focal_length"]
+                go.mapper.bundle_adjustment.refine_extra_params = refine["extra_params"]
+                go.mapper.bundle_adjustment.refine_principal_point = refine["principal_point"]
                 recs = pycolmap.global_mapping(db_path, images, trial, options=go)
                 # Global SfM keeps only well-constrained tracks; retriangulating with the poses fixed,
                 # two-view tracks included, roughly triples the tie points (lund: 1874 -> 5315 points,
@@ -284,6 +323,9 @@ def _map_with_retries(db_path: Path, images: Path, sparse: Path, usable: Sequenc
                 tri = pycolmap.IncrementalPipelineOptions()
                 tri.num_threads = opts.num_threads
                 tri.triangulation.ignore_two_view_tracks = False
+                tri.ba_refine_focal_length = refine["focal_length"]
+                tri.ba_refine_extra_params = refine["extra_params"]
+                tri.ba_refine_principal_point = refine["principal_point"]
                 for k in list(recs):
                     (trial / str(k)).mkdir(exist_ok=True)
                     recs[k] = pycolmap.triangulate_points(
@@ -323,6 +365,7 @@ class _Build:
     skipped: list[dict[str, str]] = field(default_factory=list)
     mode: Any = None
     no_focal: list[str] = field(default_factory=list)
+    groups: list[list[str]] = field(default_factory=list)
     work: Path = Path()
     db_path: Path = Path()
     state: dict = field(default_factory=dict)
@@ -397,6 +440,12 @@ def _check_options(out: Path, opts: BuildOptions) -> None:
     if opts.gcp_observations and not opts.georef and not is_odm_gcp_list(opts.gcp_observations):
         raise BadInputError("--gcp-observations image,gcp,u,v CSV needs --georef GCPS.csv (name,x,y,z); "
                             "OpenDroneMap's gcp_list.txt carries its own positions")
+    from edgeagent.survey.intrinsics import CAMERA_MODELS, read_intrinsics
+
+    if opts.camera_model.upper() not in CAMERA_MODELS:
+        raise BadInputError(f"--camera-model {opts.camera_model!r}: choose one of {', '.join(CAMERA_MODELS)}")
+    if opts.intrinsics:
+        read_intrinsics(opts.intrinsics)
     if opts.check_points and not opts.gcp_observations:
         raise BadInputError("--check-points needs --gcp-observations (the GCPs they name)")
 
@@ -412,14 +461,15 @@ def scan(b: _Build) -> None:
     if len(b.usable) < 2:
         listed = f"; skipped: {', '.join(s['name'] for s in b.skipped[:5])}" if b.skipped else ""
         raise BadInputError(f"{images}: {len(b.usable)} usable survey image(s), at least 2 are needed{listed}")
-    b.mode, b.no_focal = _camera_mode(images, b.usable)
+    b.mode, b.no_focal, b.groups = _camera_mode(images, b.usable)
     if b.no_focal:
         prog.info(
             f"survey: warning: {len(b.no_focal)} image(s) without EXIF focal length get a prior of 1.2 x the "
             f"long side: {', '.join(b.no_focal[:5])}{' ...' if len(b.no_focal) > 5 else ''}"
         )
     b.timings["scan_s"] = time.perf_counter() - t
-    prog.phase("scan", note=f"{len(b.usable)} image(s), {len(b.skipped)} skipped, camera mode {b.mode.name}")
+    cams = "one camera" if len(b.groups) == 1 else f"{len(b.groups)} cameras (by size, EXIF focal, make, model)"
+    prog.phase("scan", note=f"{len(b.usable)} image(s), {len(b.skipped)} skipped, {cams}")
 
 
 def open_work(b: _Build) -> None:
@@ -438,6 +488,8 @@ def open_work(b: _Build) -> None:
         "max_features": opts.max_features,
         "max_image_size": opts.max_image_size,
         "sift_first_octave": opts.sift_first_octave,
+        "camera": _camera_setup(opts),
+        "camera_groups": b.groups,
     }
     if b.state.get("fingerprint") != fingerprint:
         # Different photos or extraction options: the old database would mix two surveys.
@@ -456,7 +508,10 @@ def extract(b: _Build) -> None:
     t = time.perf_counter()
     opts, images, db_path, state, prog = b.opts, b.images, b.db_path, b.state, b.prog
     reader = pycolmap.ImageReaderOptions()
-    reader.camera_model = "SIMPLE_RADIAL"
+    cam = _camera_setup(opts)
+    reader.camera_model = cam["model"]
+    if "params" in cam:
+        reader.camera_params = cam["params"]
     ext = pycolmap.FeatureExtractionOptions()
     ext.num_threads = opts.num_threads
     ext.max_image_size = opts.max_image_size
@@ -466,9 +521,18 @@ def extract(b: _Build) -> None:
         # All images enter the database first, so that a shared camera is created once, not per chunk.
         pycolmap.Database.open(db_path).close()
         try:
-            pycolmap.import_images(db_path, images, camera_mode=b.mode, image_names=b.usable, options=reader)
+            # One import per camera group, each with one shared camera.
+            for group in b.groups:
+                pycolmap.import_images(db_path, images, camera_mode=pycolmap.CameraMode.SINGLE, image_names=group,
+                                       options=reader)
         except Exception as exc:
             raise SurveyError(f"{images}: cannot import the images into {db_path} ({exc})") from exc
+        if "size" in cam:
+            try:
+                _check_known_size(db_path, cam["size"], opts.intrinsics)
+            except BadInputError:
+                _clear_work(b.work)
+                raise
         state["imported"] = True
         b.save()
     done = set(state.get("extracted", []))
@@ -491,6 +555,19 @@ def extract(b: _Build) -> None:
         b.save()
         prog.phase("extract", len(done), len(b.usable))
     b.timings["extract_s"] = time.perf_counter() - t
+
+
+def _check_known_size(db_path: Path, size: list[int], source: str) -> None:
+    import pycolmap
+
+    db = pycolmap.Database.open(db_path)
+    try:
+        bad = {(c.width, c.height) for c in db.read_all_cameras()} - {tuple(size)}
+    finally:
+        db.close()
+    if bad:
+        raise BadInputError(f"{source}: intrinsics for {size[0]}x{size[1]} images, but the survey has "
+                            f"{', '.join(f'{w}x{h}' for w, h in sorted(bad))} images")
 
 
 def match(b: _Build) -> tuple[str, dict[str, int], dict[int, tuple[int, int]], int]:
@@ -544,9 +621,10 @@ def reconstruct(
     t = time.perf_counter()
     opts, state, prog, images, usable = b.opts, b.state, b.prog, b.images, b.usable
     sparse = b.work / "sparse"
-    if not state.get("mapped") or state.get("mapper_option") != opts.mapper:
+    if not state.get("mapped") or state.get("mapper_option") != opts.mapper or state.get("refine", _refine_flags(opts)) != _refine_flags(opts):
         state["mapped"] = _map_with_retries(b.db_path, images, sparse, usable, opts, prog)
         state["mapper_option"] = opts.mapper
+        state["refine"] = _refine_flags(opts)
         b.save()
     else:
         b.resumed.append("map")

@@ -227,13 +227,17 @@ def check_point_errors(names: list[str], measured: np.ndarray, known: np.ndarray
     }  # fmt: skip
 
 
-def prior_bundle_adjust(rec: Any, names: list[str], positions: np.ndarray, std: np.ndarray) -> dict[str, Any]:
+def prior_bundle_adjust(
+    rec: Any, names: list[str], positions: np.ndarray, std: np.ndarray, *, refine_intrinsics: bool = True,
+    refine_principal_point: bool = False,
+) -> dict[str, Any]:
     """Bundle adjustment of ``rec`` (already in the site frame) with position priors on the camera centres.
 
     ``positions`` (N,3) site metres for the images ``names`` and ``std`` (N,2) their horizontal and
     vertical 1-sigma (metres): each centre is pulled towards its prior with weight 1/sigma^2 next to the
     reprojection errors, so the model cannot bend away from the flight (pycolmap's pose-prior bundle
-    adjuster, Gaussian prior loss: rejected fixes are never given). Intrinsics are refined as in mapping.
+    adjuster, Gaussian prior loss: rejected fixes are never given). Intrinsics are refined as in mapping
+    unless ``refine_intrinsics`` is False (known, fixed intrinsics).
     Returns the solver's summary fields (cost before/after, termination).
     """
     import pycolmap
@@ -253,6 +257,8 @@ def prior_bundle_adjust(rec: Any, names: list[str], positions: np.ndarray, std: 
     for i in rec.reg_image_ids():
         cfg.add_image(i)
     opts = pycolmap.BundleAdjustmentOptions()
+    opts.refine_focal_length = opts.refine_extra_params = refine_intrinsics
+    opts.refine_principal_point = refine_principal_point and refine_intrinsics
     popts = pycolmap.PosePriorBundleAdjustmentOptions()
     try:
         summary = pycolmap.create_pose_prior_bundle_adjuster(opts, popts, cfg, priors, rec).solve()
@@ -430,7 +436,9 @@ def georeference_model(rec: Any, images: Path, opts: Any, *, progress: Any = Non
     ba: dict[str, Any] | None = None
     if std is not None and getattr(opts, "position_priors", True):
         inl_names = [n for n, i in zip(names, fit.inliers, strict=True) if i]
-        ba = prior_bundle_adjust(rec, inl_names, dst[fit.inliers], std[fit.inliers])
+        fixed = bool(getattr(opts, "intrinsics", None)) and getattr(opts, "intrinsics_fixed", True)
+        ba = prior_bundle_adjust(rec, inl_names, dst[fit.inliers], std[fit.inliers], refine_intrinsics=not fixed,
+                                 refine_principal_point=getattr(opts, "refine_principal_point", False))
     # Final residuals: the centres (or triangulated GCPs) of the adjusted model against their positions.
     diff = None
     if method == "gcp":

@@ -120,8 +120,9 @@ def test_gps_build_puts_the_cameras_at_their_gt_centres(reference_tiny_report, s
            "--out", str(tmp_path / "ref"), "--gps", "--work", reference_tiny_report["work_dir"], "--describe", "none",
            "--max-features", str(opts["max_features"]), "--sift-first-octave", str(opts["sift_first_octave"]),
            "--json"]  # fmt: skip
-    report = json.loads(subprocess.run(cmd, capture_output=True, text=True, check=True).stdout)
-    assert report["resumed"] == ["extract", "match", "map"] and report["no_exif_focal"] == []
+    run = subprocess.run(cmd, capture_output=True, text=True, check=True)
+    report = json.loads(run.stdout)
+    assert report["resumed"] == ["extract", "match", "map"] and report["no_exif_focal"] == [], run.stderr[-2000:]
     assert report["images_registered"] == reference_tiny_report["images_registered"]
     b = ReferenceBundle.load(tmp_path / "ref")
     assert b.manifest["georeference"]["method"] == "gps" and b.crs == "local"

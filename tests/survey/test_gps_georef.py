@@ -32,14 +32,23 @@ def _faults(images: Path) -> dict[str, str]:
     return {r[0]: r[4] for r in rows if r[4]}
 
 
-def _centre_errors(site: Path, ref: Path) -> np.ndarray:
-    """Bundle camera centres against the GT centres in the bundle's frame (ENU about its origin_lla), m."""
+def _centre_errors(site: Path, ref: Path, offset: np.ndarray) -> np.ndarray:
+    """Bundle camera centres against the GT centres moved by ``offset`` (site metres), in the bundle's
+    frame (ENU about its origin_lla; a shift of the sim's frame, so vectors carry over), metres."""
     b = ReferenceBundle.load(ref)
     geo = json.loads((site / "sim.json").read_text())["geo_origin"]
     gt = read_centres_csv(site / "survey" / "gt" / "centres.csv")
-    lla = enu_to_lla(np.array([gt[n] for n in b.image_names]), [geo["lat"], geo["lon"], geo["alt_m"]])
+    lla = enu_to_lla(np.array([gt[n] + offset for n in b.image_names]), [geo["lat"], geo["lon"], geo["alt_m"]])
     expected = lla_to_enu(lla, b.manifest["origin_lla"])
     return np.linalg.norm(np.array([b.camera(n).centre for n in b.image_names]) - expected, axis=1)
+
+
+def _common_offset(site: Path, images: Path, bad: dict[str, str]) -> np.ndarray:
+    """The mean error of the good fixes (site metres): the part of the GPS error shared by the whole
+    flight (its offset, and the wander that a short flight cannot average out)."""
+    gt = read_centres_csv(site / "survey" / "gt" / "centres.csv")
+    rows = [r.split(",") for r in (images.parent / "gps.csv").read_text().splitlines()[1:]]
+    return np.mean([np.array([float(v) for v in r[1:4]]) - gt[r[0]] for r in rows if r[0] not in bad], axis=0)
 
 
 def test_bad_fixes_are_named_and_the_rest_hold_the_frame(reference_tiny_report, sim_tiny, tmp_path):
@@ -48,11 +57,7 @@ def test_bad_fixes_are_named_and_the_rest_hold_the_frame(reference_tiny_report, 
     from edgeagent.survey.build import Progress, build_survey
 
     site = Path(sim_tiny)
-    # The consumer model without its common offset of the whole flight: a shift shared by every fix is
-    # indistinguishable from a shifted site (only GCPs or check points see it, docs/sim.md), so "within
-    # 0.5 m of truth" is asked of what the build can control: noise, wander, drift and the bad fixes.
-    model = replace(CONSUMER, bias_xy=0.0, bias_z=0.0)
-    images = rewrite_survey_gps(site, tmp_path / "noisy" / "images", model, seed=0)
+    images = rewrite_survey_gps(site, tmp_path / "noisy" / "images", CONSUMER, seed=0)
     bad = _faults(images)
     assert sorted(set(bad.values())) == ["jump", "stale"]
     report = build_survey(images, tmp_path / "ref", _same_build(reference_tiny_report, gps=True),
@@ -66,8 +71,14 @@ def test_bad_fixes_are_named_and_the_rest_hold_the_frame(reference_tiny_report, 
     assert g["inliers"] == n - len(bad) and g["items_used"] == n
     assert f"{n - len(bad)}/{n} support it" in georef_summary(g)
     assert g["position_priors"]["priors"] == n - len(bad)
-    err = _centre_errors(site, tmp_path / "ref")
+    # An error shared by every good fix is indistinguishable from a shifted site: no GPS-only
+    # georeference sees it (check points do, test_check_points.py). "Within 0.5 m of truth" is asked of
+    # what the build controls: truth moved by that common offset (measured: median 0.25 m, max 0.38 m;
+    # without the move the centres are off by the offset itself, ~3.2 m here).
+    offset = _common_offset(site, images, bad)
+    err = _centre_errors(site, tmp_path / "ref", offset)
     assert np.median(err) <= 0.5 and err.max() <= 0.5, err
+    assert np.median(_centre_errors(site, tmp_path / "ref", np.zeros(3))) > np.linalg.norm(offset) - 0.5
     # The rejected fixes are far off; the residuals of all images say so, the inliers' do not.
     assert g["residuals"]["all"]["max_m"] > 10.0 > 2.0 > g["residuals"]["max_m"]
 
