@@ -46,8 +46,9 @@ def configure(p: argparse.ArgumentParser) -> None:
                    help="SfM: incremental, global, or auto = incremental then global SfM if it stalls (auto)")
     b.add_argument("--max-features", type=int, default=8192, metavar="N", help="SIFT features per image (8192)")
     b.add_argument("--max-image-size", type=int, default=3200, metavar="PX", help="SIFT on images downscaled to this long side (3200)")
-    b.add_argument("--sift-first-octave", type=int, default=-1, choices=(-1, 0),
-                   help="-1 upsamples first (COLMAP default), 0 is ~5x faster with fewer small features (-1)")
+    b.add_argument("--sift-first-octave", type=int, default=None, choices=(-1, 0),
+                   help="-1 upsamples first (COLMAP default), 0 is ~5x faster with fewer small features "
+                        "(default: -1 up to 2000 px, 0 above: 12-20 MP drone photos)")
     b.add_argument("--threads", type=int, default=2, metavar="N", help="pycolmap threads (2)")
     b.add_argument("--min-registered", type=float, default=0.5, metavar="FRACTION",
                    help="fail unless the largest model registers this fraction of the images (0.5)")

@@ -186,6 +186,18 @@ def _with_gps(info: ExifInfo, centre: np.ndarray) -> ExifInfo:
     return replace(info, latitude=float(lat), longitude=float(lon), altitude=float(h))
 
 
+#: Camera clock of the first survey photo; photo k is taken ``k * interval_s`` later (DateTimeOriginal).
+SURVEY_START = (2026, 3, 2, 10, 0, 0)
+
+
+def _capture_time(k: int, interval_s: float) -> str:
+    """DateTimeOriginal of survey photo ``k`` (whole seconds, as EXIF stores it)."""
+    from datetime import datetime, timedelta
+
+    t = datetime(*SURVEY_START) + timedelta(seconds=round(k * interval_s))
+    return t.strftime("%Y:%m:%d %H:%M:%S")
+
+
 def survey_gps(centres: np.ndarray, model: GpsErrorModel, seed: int) -> tuple[np.ndarray, list[str]]:
     """The survey EXIF positions (N,3 site metres) of GT centres in flight order, and each photo's fault
     (``""``, ``"jump"``, ``"stale"``): :func:`edgeagent.sim.gps.gps_errors`, seeded by ``seed``."""
@@ -209,9 +221,10 @@ def rewrite_survey_gps(site: Path, out_images: Path, model: GpsErrorModel, seed:
     out_images.mkdir(parents=True, exist_ok=True)
     from edgeagent.survey.exif import read_exif
 
-    for name, p in zip(names, pos, strict=True):
+    for k, (name, p) in enumerate(zip(names, pos, strict=True)):
         data = (site / meta["survey"]["images_dir"] / name).read_bytes()
-        info = _with_gps(read_exif(site / meta["survey"]["images_dir"] / name), p)
+        info = replace(_with_gps(read_exif(site / meta["survey"]["images_dir"] / name), p),
+                       datetime_original=_capture_time(k, model.interval_s))
         app1 = exif_app1(info, meta["survey"]["width"], meta["survey"]["height"], sensor_width_mm=SURVEY_SENSOR_WIDTH_MM)
         (out_images / name).write_bytes(insert_exif(data, app1))
     _write_gps_csv(out_images.parent / "gps.csv", names, pos, faults)
@@ -335,7 +348,8 @@ def generate(
                                [cv2.IMWRITE_JPEG_QUALITY, int(cfg["jpeg_quality"])])  # fmt: skip
         if not ok:
             raise SimError(f"{path}: cannot encode survey image")
-        app1 = exif_app1(_with_gps(exif_s, gps_pos[k]), sw, sh, sensor_width_mm=SURVEY_SENSOR_WIDTH_MM)
+        info = replace(_with_gps(exif_s, gps_pos[k]), datetime_original=_capture_time(k, gps_error.interval_s))
+        app1 = exif_app1(info, sw, sh, sensor_width_mm=SURVEY_SENSOR_WIDTH_MM)
         try:
             path.write_bytes(insert_exif(buf.tobytes(), app1))
         except OSError as exc:

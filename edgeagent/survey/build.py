@@ -56,8 +56,8 @@ class BuildOptions:
     max_features: int = 8192
     max_image_size: int = 3200
     #: SIFT's first octave: -1 (COLMAP's default) doubles the image first, 0 is ~5x faster with fewer
-    #: small-scale features.
-    sift_first_octave: int = -1
+    #: small-scale features; None picks by size (:func:`first_octave_for`).
+    sift_first_octave: int | None = None
     min_registered_fraction: float = 0.5
     network_size: int = NETWORK_SIZE
     ransac_threshold_m: float | None = None
@@ -95,6 +95,7 @@ class Progress:
         self.tty = hasattr(self.stream, "isatty") and self.stream.isatty()
         self._t0 = time.perf_counter()
         self.phase_s: dict[str, float] = {}
+        self._started: dict[str, tuple[float, int]] = {}
 
     def phase(self, name: str, done: int | None = None, total: int | None = None, note: str = "") -> None:
         if self.quiet:
@@ -103,15 +104,41 @@ class Progress:
         if total:
             k = int(20 * (done or 0) / total)
             bar = f" [{'#' * k}{'.' * (20 - k)}] {done}/{total}"
+            eta = self._eta(name, done or 0, total)
+            if eta:
+                note = f"{note} ETA {eta}".strip()
         line = f"survey {name:<10}{bar} {note}".rstrip()
         end = "\r" if self.tty and total and done != total else "\n"
         if not self.tty and total and done not in (total, 0) and done % max(1, total // 10):
             return
         print(line, end=end, file=self.stream, flush=True)
 
+    def _eta(self, name: str, done: int, total: int) -> str:
+        """Time left for phase ``name`` from its rate so far (items done since its first line)."""
+        now = time.perf_counter()
+        t0, d0 = self._started.setdefault(name, (now, done))
+        if done >= total or done <= d0 or now - t0 < 1.0:
+            return ""
+        left = (now - t0) / (done - d0) * (total - done)
+        return f"{int(left // 60)}m{int(left % 60):02d}s" if left >= 60 else f"{left:.0f}s"
+
     def info(self, text: str) -> None:
         if not self.quiet:
             print(text, file=self.stream, flush=True)
+
+
+#: With ``sift_first_octave`` None: images whose SIFT long side (after ``max_image_size``) exceeds this are
+#: not doubled first. A 12-20 MP drone photo is 4000-5500 px: downscaled to 3200 px, doubling it would
+#: make SIFT work on 6400 px, several minutes per photo on a small 2-core PC, for small-scale features
+#: the full-size image already has; photos of up to 2000 px keep COLMAP's -1 (lund, the sim presets).
+AUTO_OCTAVE_MAX_SIDE = 2000
+
+
+def first_octave_for(opts: BuildOptions, long_side: int) -> int:
+    """SIFT first octave of a build: ``opts.sift_first_octave``, or by size when it is None."""
+    if opts.sift_first_octave is not None:
+        return opts.sift_first_octave
+    return -1 if min(long_side, opts.max_image_size) <= AUTO_OCTAVE_MAX_SIDE else 0
 
 
 def work_dir_for(out: Path) -> Path:
@@ -166,27 +193,30 @@ def scan_images(folder: str | os.PathLike) -> tuple[list[str], list[dict[str, st
     return usable, skipped
 
 
-def _camera_mode(folder: Path, names: Sequence[str]) -> tuple[Any, list[str], list[list[str]]]:
+def _camera_mode(folder: Path, names: Sequence[str]) -> tuple[Any, list[str], list[list[str]], int]:
     """Cameras by (image size, EXIF focal, make, model): one shared camera when all images agree, else
     one camera per group (a mixed fleet: each drone's camera estimated once, whatever the photo order).
 
-    Returns ``(mode, names without EXIF focal, groups of names sharing a camera)``.
+    Returns ``(mode, names without EXIF focal, groups of names sharing a camera, longest side in pixels,
+    to 8 px)``.
     """
     import cv2
     import pycolmap
 
     groups: dict[tuple, list[str]] = {}
     no_focal = []
+    long_side = 0
     for n in names:
         info = read_exif(folder / n)
         if not info.has_focal:
             no_focal.append(n)
         img = cv2.imread(str(folder / n), cv2.IMREAD_REDUCED_GRAYSCALE_8 | cv2.IMREAD_IGNORE_ORIENTATION)
         key = (img.shape[:2], info.focal_mm, info.focal_35mm, info.make, info.model)
+        long_side = max(long_side, 8 * max(img.shape[:2]))  # read at 1/8 size
         # Without any EXIF focal, images cannot be told apart by camera: each keeps its own.
         groups.setdefault(key if info.has_focal else (n,), []).append(n)
     mode = pycolmap.CameraMode.SINGLE if len(groups) == 1 else pycolmap.CameraMode.AUTO
-    return mode, no_focal, [g for g in groups.values()]
+    return mode, no_focal, [g for g in groups.values()], long_side
 
 
 def _camera_setup(opts: BuildOptions) -> dict:
@@ -366,6 +396,7 @@ class _Build:
     mode: Any = None
     no_focal: list[str] = field(default_factory=list)
     groups: list[list[str]] = field(default_factory=list)
+    octave: int = -1
     work: Path = Path()
     db_path: Path = Path()
     state: dict = field(default_factory=dict)
@@ -422,7 +453,7 @@ def build_survey(
         "georeference": _short_georef(georef[0]),
         "descriptors": descriptors,
         "timings": {k: round(v, 2) for k, v in b.timings.items()},
-        "options": {k: v for k, v in asdict(opts).items() if v is not None},
+        "options": {k: v for k, v in asdict(opts).items() if v is not None} | {"sift_first_octave": b.octave},
     }
 
 
@@ -461,7 +492,8 @@ def scan(b: _Build) -> None:
     if len(b.usable) < 2:
         listed = f"; skipped: {', '.join(s['name'] for s in b.skipped[:5])}" if b.skipped else ""
         raise BadInputError(f"{images}: {len(b.usable)} usable survey image(s), at least 2 are needed{listed}")
-    b.mode, b.no_focal, b.groups = _camera_mode(images, b.usable)
+    b.mode, b.no_focal, b.groups, long_side = _camera_mode(images, b.usable)
+    b.octave = first_octave_for(b.opts, long_side)
     if b.no_focal:
         prog.info(
             f"survey: warning: {len(b.no_focal)} image(s) without EXIF focal length get a prior of 1.2 x the "
@@ -487,7 +519,7 @@ def open_work(b: _Build) -> None:
         "camera_mode": b.mode.name,
         "max_features": opts.max_features,
         "max_image_size": opts.max_image_size,
-        "sift_first_octave": opts.sift_first_octave,
+        "sift_first_octave": b.octave,
         "camera": _camera_setup(opts),
         "camera_groups": b.groups,
     }
@@ -516,7 +548,7 @@ def extract(b: _Build) -> None:
     ext.num_threads = opts.num_threads
     ext.max_image_size = opts.max_image_size
     ext.sift.max_num_features = opts.max_features
-    ext.sift.first_octave = opts.sift_first_octave
+    ext.sift.first_octave = b.octave
     if not state.get("imported"):
         # All images enter the database first, so that a shared camera is created once, not per chunk.
         pycolmap.Database.open(db_path).close()

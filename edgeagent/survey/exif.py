@@ -36,6 +36,8 @@ class ExifInfo:
     #: DJI's XMP ``RtkStdLon``/``RtkStdLat``/``RtkStdHgt`` (RTK drones); None where the photo has none.
     gps_std_xy: float | None = None
     gps_std_z: float | None = None
+    #: DateTimeOriginal, ``YYYY:MM:DD HH:MM:SS`` (camera clock): the capture order.
+    datetime_original: str | None = None
 
     @property
     def has_gps(self) -> bool:
@@ -154,6 +156,7 @@ def read_exif(path: str | os.PathLike) -> ExifInfo:
         model=str(ifd0.get(0x0110, "")),
         gps_std_xy=std_xy,
         gps_std_z=std_z,
+        datetime_original=exif.get(0x9003) if isinstance(exif.get(0x9003), str) and exif.get(0x9003) else None,
     )
 
 
@@ -227,6 +230,7 @@ def exif_app1(info: ExifInfo, width: int, height: int, *, sensor_width_mm: float
     """A complete JPEG APP1 ``Exif`` segment (marker and length included) holding ``info``.
 
     IFD0: Make, Model (when given) and the Exif and GPS sub-IFD pointers; Exif IFD: ExifVersion 0232,
+    DateTimeOriginal (when given),
     FocalLength (mm, rational), FocalLengthIn35mmFilm (mm, a SHORT: rounded to whole millimetres),
     PixelXDimension/PixelYDimension (``width`` x ``height`` pixels), and with ``sensor_width_mm`` the focal
     plane resolution (pixels per centimetre, square pixels) from which a reader recovers the focal length
@@ -239,6 +243,8 @@ def exif_app1(info: ExifInfo, width: int, height: int, *, sensor_width_mm: float
         0xA002: (4, 1, struct.pack("<I", int(width))),
         0xA003: (4, 1, struct.pack("<I", int(height))),
     }
+    if info.datetime_original:
+        exif[0x9003] = _ascii(info.datetime_original)
     if info.focal_mm:
         exif[0x920A] = _rational(info.focal_mm, _FOCAL_DENOMINATOR)
     if info.focal_35mm:

@@ -86,13 +86,16 @@ def apply_sim3(rec: Any, matrix: np.ndarray) -> None:
 def _gps_pairs(
     rec: Any, images: Path, utm: bool, std: tuple[float, float] | None
 ) -> tuple[list[str], np.ndarray, np.ndarray, dict, np.ndarray]:
-    """Registered images with EXIF GPS (capture = name order): names, model centres, site positions, the
+    """Registered images with EXIF GPS in capture order (EXIF DateTimeOriginal, then the name): names,
+    model centres, site positions, the
     frame fields and the (N,2) 1-sigma per fix (``std`` for all, else the EXIF/XMP accuracy tags, else
     :data:`~edgeagent.survey.gps_quality.DEFAULT_GPS_STD`)."""
     centres = _centres(rec)
     names, src, lla, sd = [], [], [], []
-    for n, c in sorted(centres.items()):
-        info = read_exif(images / n)
+    infos = {n: read_exif(images / n) for n in centres}
+    order = sorted(centres, key=lambda n: (infos[n].datetime_original is None, infos[n].datetime_original or "", n))
+    for n in order:
+        c, info = centres[n], infos[n]
         if info.has_gps:
             names.append(n)
             src.append(c)

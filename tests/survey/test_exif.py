@@ -175,3 +175,23 @@ def test_pycolmap_takes_its_focal_prior_and_gps_from_the_written_exif(tmp_path):
         lat, lon, alt = np.asarray(prior.position)
         assert (lat, lon) == pytest.approx((INFO.latitude, INFO.longitude), abs=1e-9)
         assert alt == pytest.approx(INFO.altitude, abs=1e-3)  # OpenImageIO keeps it as a float32
+
+
+def test_datetime_original_and_accuracy_tags_round_trip(tmp_path):
+    import cv2
+
+    from edgeagent.survey.exif import ExifInfo, exif_app1, insert_exif, read_exif
+
+    ok, buf = cv2.imencode(".jpg", np.zeros((8, 8, 3), np.uint8))
+    info = ExifInfo(latitude=55.7, longitude=13.2, altitude=40.0, focal_mm=4.3, datetime_original="2026:03:02 10:00:04")
+    p = tmp_path / "a.jpg"
+    p.write_bytes(insert_exif(buf.tobytes(), exif_app1(info, 8, 8)))
+    back = read_exif(p)
+    assert back.datetime_original == "2026:03:02 10:00:04" and back.gps_std_xy is None
+    # DJI's RTK standard deviations live in the XMP packet.
+    xmp = b'<x:xmpmeta><rdf:Description drone-dji:RtkStdLon="0.012" drone-dji:RtkStdLat="0.016" drone-dji:RtkStdHgt="0.03"/>'
+    data = p.read_bytes()
+    p.write_bytes(data[:2] + b"\xff\xe1" + (len(xmp) + 31).to_bytes(2, "big") + b"http://ns.adobe.com/xap/1.0/\x00" + xmp + data[2:])
+    back = read_exif(p)
+    assert back.gps_std_z == pytest.approx(0.03) and back.gps_std_xy == pytest.approx(np.hypot(0.012, 0.016) / np.sqrt(2))
+    assert back.latitude == pytest.approx(55.7)
