@@ -484,6 +484,8 @@ def _check_options(out: Path, opts: BuildOptions) -> None:
 def scan(b: _Build) -> None:
     """The usable photos (at least 2, else :class:`BadInputError`), the skipped files with reasons, the
     images without EXIF focal length and pycolmap's camera mode (one shared camera when all agree)."""
+    import pycolmap
+
     t = time.perf_counter()
     images, prog = b.images, b.prog
     b.usable, b.skipped = scan_images(images)
@@ -493,6 +495,9 @@ def scan(b: _Build) -> None:
         listed = f"; skipped: {', '.join(s['name'] for s in b.skipped[:5])}" if b.skipped else ""
         raise BadInputError(f"{images}: {len(b.usable)} usable survey image(s), at least 2 are needed{listed}")
     b.mode, b.no_focal, b.groups, long_side = _camera_mode(images, b.usable)
+    if b.opts.intrinsics:
+        # One known camera for every photo (their size is checked against it at import).
+        b.mode, b.no_focal, b.groups = pycolmap.CameraMode.SINGLE, [], [list(b.usable)]
     b.octave = first_octave_for(b.opts, long_side)
     if b.no_focal:
         prog.info(
