@@ -213,8 +213,7 @@ def _camera_mode(folder: Path, names: Sequence[str]) -> tuple[Any, list[str], li
         img = cv2.imread(str(folder / n), cv2.IMREAD_REDUCED_GRAYSCALE_8 | cv2.IMREAD_IGNORE_ORIENTATION)
         key = (img.shape[:2], info.focal_mm, info.focal_35mm, info.make, info.model)
         long_side = max(long_side, 8 * max(img.shape[:2]))  # read at 1/8 size
-        # Without any EXIF focal, images cannot be told apart by camera: each keeps its own.
-        groups.setdefault(key if info.has_focal else (n,), []).append(n)
+        groups.setdefault(key, []).append(n)
     mode = pycolmap.CameraMode.SINGLE if len(groups) == 1 else pycolmap.CameraMode.AUTO
     return mode, no_focal, [g for g in groups.values()], long_side
 

@@ -7,6 +7,7 @@ only the georeference, the bundle adjustment with position priors and the write 
 
 from __future__ import annotations
 
+import io
 import json
 from dataclasses import replace
 from pathlib import Path
@@ -60,8 +61,9 @@ def test_bad_fixes_are_named_and_the_rest_hold_the_frame(reference_tiny_report, 
     images = rewrite_survey_gps(site, tmp_path / "noisy" / "images", CONSUMER, seed=0)
     bad = _faults(images)
     assert sorted(set(bad.values())) == ["jump", "stale"]
+    log = io.StringIO()
     report = build_survey(images, tmp_path / "ref", _same_build(reference_tiny_report, gps=True),
-                          progress=Progress(quiet=True))
+                          progress=Progress(stream=log))
     g = report["georeference"]
     assert report["resumed"] == ["extract", "match", "map"]
     assert sorted(g["rejected"]) == sorted(bad), g["rejected"]  # every bad fix, and no good one
@@ -71,6 +73,16 @@ def test_bad_fixes_are_named_and_the_rest_hold_the_frame(reference_tiny_report, 
     assert g["inliers"] == n - len(bad) and g["items_used"] == n
     assert f"{n - len(bad)}/{n} support it" in georef_summary(g)
     assert g["position_priors"]["priors"] == n - len(bad)
+    # Between --min-georef-inliers (0.6) and 0.9 of the fixes: a loud warning naming the rejected ones.
+    warning = next(line for line in log.getvalue().splitlines() if "WARNING" in line)
+    assert f"only {n - len(bad)} of {n} GPS positions" in warning and all(name in warning for name in bad)
+    # survey info shows the same: the support, the rejected fixes with reasons, the GPS check.
+    from edgeagent.survey.info import bundle_info, format_info
+
+    info = bundle_info(tmp_path / "ref")
+    assert info["georeference"]["rejected"] == g["rejected"] and info["georeference"]["inliers"] == n - len(bad)
+    text = format_info(info)
+    assert all(f"rejected    {name}:" in text for name in bad) and "stale fix(es)" in text
     # An error shared by every good fix is indistinguishable from a shifted site: no GPS-only
     # georeference sees it (check points do, test_check_points.py). "Within 0.5 m of truth" is asked of
     # what the build controls: truth moved by that common offset (measured: median 0.25 m, max 0.38 m;

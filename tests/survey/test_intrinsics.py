@@ -67,3 +67,23 @@ def test_known_intrinsics_build_keeps_the_given_k(sim_tiny, tmp_path):
         build_survey(site / "survey" / "images", tmp_path / "ref2",
                      BuildOptions(intrinsics=str(tmp_path / "K2.txt"), describe=None, max_features=512, sift_first_octave=0,
                                   work=str(tmp_path / "w2")), progress=Progress(quiet=True))
+
+
+def test_a_mixed_fleet_gets_one_camera_per_drone(tmp_path):
+    """Photos of two drones interleaved by name: two cameras, one per (size, EXIF focal, make, model)."""
+    import cv2
+
+    from edgeagent.survey.build import _camera_mode
+    from edgeagent.survey.exif import ExifInfo, exif_app1, insert_exif
+
+    names = []
+    for k in range(6):
+        a = k % 2 == 0
+        w, h = (64, 48) if a else (80, 48)
+        info = ExifInfo(focal_mm=4.5 if a else 8.8, make="DJI", model="FC3170" if a else "FC6310")
+        ok, buf = cv2.imencode(".jpg", np.full((h, w, 3), 128, np.uint8))
+        (tmp_path / f"img_{k}.jpg").write_bytes(insert_exif(buf.tobytes(), exif_app1(info, w, h)))
+        names.append(f"img_{k}.jpg")
+    mode, no_focal, groups, long_side = _camera_mode(tmp_path, names)
+    assert sorted(groups) == [["img_0.jpg", "img_2.jpg", "img_4.jpg"], ["img_1.jpg", "img_3.jpg", "img_5.jpg"]]
+    assert no_focal == [] and mode.name == "AUTO" and long_side == 80
