@@ -26,6 +26,7 @@ import numpy as np
 from edgeagent.errors import BadInputError, SurveyError
 from edgeagent.survey.bundle import NETWORK_SIZE, write_bundle
 from edgeagent.survey.exif import read_exif
+from edgeagent.survey.georef import is_odm_gcp_list
 from edgeagent.survey.georef_apply import georeference_model
 
 __all__ = ["IMAGE_SUFFIXES", "BuildOptions", "scan_images", "build_survey", "work_dir_for", "describe_bundle"]
@@ -55,12 +56,30 @@ class BuildOptions:
     max_features: int = 8192
     max_image_size: int = 3200
     #: SIFT's first octave: -1 (COLMAP's default) doubles the image first, 0 is ~5x faster with fewer
-    #: small-scale features.
-    sift_first_octave: int = -1
+    #: small-scale features; None picks by size (:func:`first_octave_for`).
+    sift_first_octave: int | None = None
     min_registered_fraction: float = 0.5
     network_size: int = NETWORK_SIZE
     ransac_threshold_m: float | None = None
     max_median_residual_m: float | None = None
+    #: Fail when fewer than this fraction of the georeference items support the fit (warn below 0.9).
+    min_georef_inliers: float = 0.6
+    #: GPS 1-sigma (horizontal, vertical) metres for every photo; None: the EXIF/XMP accuracy tags where
+    #: present, else :data:`edgeagent.survey.gps_quality.DEFAULT_GPS_STD`.
+    gps_std: tuple[float, float] | None = None
+    #: GPS / camera centres as position priors in a bundle adjustment after the similarity fit.
+    position_priors: bool = True
+    #: COLMAP camera model of the estimated cameras (``SIMPLE_RADIAL``, ``OPENCV``, ...).
+    camera_model: str = "SIMPLE_RADIAL"
+    #: Known intrinsics (:func:`edgeagent.survey.intrinsics.read_intrinsics`): a COLMAP camera line or an
+    #: OpenCV calibration YAML; its model replaces ``camera_model``.
+    intrinsics: str | None = None
+    #: With ``intrinsics``: keep them fixed (True) or refine them from that start, as a prior (False).
+    intrinsics_fixed: bool = True
+    refine_principal_point: bool = False
+    #: GCP names kept out of the fit and reported as check points (with --gps or --georef centres every
+    #: GCP of --gcp-observations is one).
+    check_points: tuple[str, ...] = ()
     describe: str | None = "vlad"
     seed: int = 0
     #: Work folder (pycolmap database, models); default ``<out>.work`` beside the bundle.
@@ -76,6 +95,7 @@ class Progress:
         self.tty = hasattr(self.stream, "isatty") and self.stream.isatty()
         self._t0 = time.perf_counter()
         self.phase_s: dict[str, float] = {}
+        self._started: dict[str, tuple[float, int]] = {}
 
     def phase(self, name: str, done: int | None = None, total: int | None = None, note: str = "") -> None:
         if self.quiet:
@@ -84,15 +104,41 @@ class Progress:
         if total:
             k = int(20 * (done or 0) / total)
             bar = f" [{'#' * k}{'.' * (20 - k)}] {done}/{total}"
+            eta = self._eta(name, done or 0, total)
+            if eta:
+                note = f"{note} ETA {eta}".strip()
         line = f"survey {name:<10}{bar} {note}".rstrip()
         end = "\r" if self.tty and total and done != total else "\n"
         if not self.tty and total and done not in (total, 0) and done % max(1, total // 10):
             return
         print(line, end=end, file=self.stream, flush=True)
 
+    def _eta(self, name: str, done: int, total: int) -> str:
+        """Time left for phase ``name`` from its rate so far (items done since its first line)."""
+        now = time.perf_counter()
+        t0, d0 = self._started.setdefault(name, (now, done))
+        if done >= total or done <= d0 or now - t0 < 1.0:
+            return ""
+        left = (now - t0) / (done - d0) * (total - done)
+        return f"{int(left // 60)}m{int(left % 60):02d}s" if left >= 60 else f"{left:.0f}s"
+
     def info(self, text: str) -> None:
         if not self.quiet:
             print(text, file=self.stream, flush=True)
+
+
+#: With ``sift_first_octave`` None: images whose SIFT long side (after ``max_image_size``) exceeds this are
+#: not doubled first. A 12-20 MP drone photo is 4000-5500 px: downscaled to 3200 px, doubling it would
+#: make SIFT work on 6400 px, several minutes per photo on a small 2-core PC, for small-scale features
+#: the full-size image already has; photos of up to 2000 px keep COLMAP's -1 (lund, the sim presets).
+AUTO_OCTAVE_MAX_SIDE = 2000
+
+
+def first_octave_for(opts: BuildOptions, long_side: int) -> int:
+    """SIFT first octave of a build: ``opts.sift_first_octave``, or by size when it is None."""
+    if opts.sift_first_octave is not None:
+        return opts.sift_first_octave
+    return -1 if min(long_side, opts.max_image_size) <= AUTO_OCTAVE_MAX_SIDE else 0
 
 
 def work_dir_for(out: Path) -> Path:
@@ -147,23 +193,46 @@ def scan_images(folder: str | os.PathLike) -> tuple[list[str], list[dict[str, st
     return usable, skipped
 
 
-def _camera_mode(folder: Path, names: Sequence[str]) -> tuple[Any, list[str]]:
-    """One shared camera when every image has the same size and EXIF focal, else one per image.
+def _camera_mode(folder: Path, names: Sequence[str]) -> tuple[Any, list[str], list[list[str]], int]:
+    """Cameras by (image size, EXIF focal, make, model): one shared camera when all images agree, else
+    one camera per group (a mixed fleet: each drone's camera estimated once, whatever the photo order).
 
-    Returns ``(mode, names without EXIF focal)``.
+    Returns ``(mode, names without EXIF focal, groups of names sharing a camera, longest side in pixels,
+    to 8 px)``.
     """
     import cv2
     import pycolmap
 
-    keys, no_focal = set(), []
+    groups: dict[tuple, list[str]] = {}
+    no_focal = []
+    long_side = 0
     for n in names:
         info = read_exif(folder / n)
         if not info.has_focal:
             no_focal.append(n)
         img = cv2.imread(str(folder / n), cv2.IMREAD_REDUCED_GRAYSCALE_8 | cv2.IMREAD_IGNORE_ORIENTATION)
-        keys.add((img.shape[:2], info.focal_mm, info.focal_35mm, info.make, info.model))
-    mode = pycolmap.CameraMode.SINGLE if len(keys) == 1 else pycolmap.CameraMode.AUTO
-    return mode, no_focal
+        key = (img.shape[:2], info.focal_mm, info.focal_35mm, info.make, info.model)
+        long_side = max(long_side, 8 * max(img.shape[:2]))  # read at 1/8 size
+        groups.setdefault(key, []).append(n)
+    mode = pycolmap.CameraMode.SINGLE if len(groups) == 1 else pycolmap.CameraMode.AUTO
+    return mode, no_focal, [g for g in groups.values()], long_side
+
+
+def _camera_setup(opts: BuildOptions) -> dict:
+    """Camera model and (known) parameters as they enter the database: part of the work fingerprint."""
+    if opts.intrinsics:
+        from edgeagent.survey.intrinsics import read_intrinsics
+
+        k = read_intrinsics(opts.intrinsics)
+        return {"model": k.model, "params": k.params_text, "size": [k.width, k.height], "fixed": opts.intrinsics_fixed}
+    return {"model": opts.camera_model.upper()}
+
+
+def _refine_flags(opts: BuildOptions) -> dict[str, bool]:
+    """Which intrinsics bundle adjustment refines: none for fixed known intrinsics."""
+    fixed = bool(opts.intrinsics) and opts.intrinsics_fixed
+    return {"focal_length": not fixed, "extra_params": not fixed,
+            "principal_point": opts.refine_principal_point and not fixed}
 
 
 def _load_state(work: Path) -> dict:
@@ -260,12 +329,22 @@ def _map_with_retries(db_path: Path, images: Path, sparse: Path, usable: Sequenc
                 mo.num_threads = opts.num_threads
                 mo.random_seed = opts.seed + attempt
                 mo.mapper.random_seed = opts.seed + attempt
+                refine = _refine_flags(opts)
+                mo.ba_refine_focal_length = refine["focal_length"]
+                mo.ba_refine_extra_params = refine["extra_params"]
+                mo.ba_refine_principal_point = refine["principal_point"]
+                mo.mapper.abs_pose_refine_focal_length = refine["focal_length"]
+                mo.mapper.abs_pose_refine_extra_params = refine["extra_params"]
                 recs = pycolmap.incremental_mapping(db_path, images, trial, options=mo, next_image_callback=_next)
             else:
                 prog.phase("map", 0, len(usable), note=f"attempt {attempt + 1}: global SfM ...")
                 go = pycolmap.GlobalPipelineOptions()
                 go.num_threads = opts.num_threads
                 go.random_seed = opts.seed
+                refine = _refine_flags(opts)
+                go.mapper.bundle_adjustment.refine_focal_length = refine["focal_length"]
+                go.mapper.bundle_adjustment.refine_extra_params = refine["extra_params"]
+                go.mapper.bundle_adjustment.refine_principal_point = refine["principal_point"]
                 recs = pycolmap.global_mapping(db_path, images, trial, options=go)
                 # Global SfM keeps only well-constrained tracks; retriangulating with the poses fixed,
                 # two-view tracks included, roughly triples the tie points (lund: 1874 -> 5315 points,
@@ -273,6 +352,9 @@ def _map_with_retries(db_path: Path, images: Path, sparse: Path, usable: Sequenc
                 tri = pycolmap.IncrementalPipelineOptions()
                 tri.num_threads = opts.num_threads
                 tri.triangulation.ignore_two_view_tracks = False
+                tri.ba_refine_focal_length = refine["focal_length"]
+                tri.ba_refine_extra_params = refine["extra_params"]
+                tri.ba_refine_principal_point = refine["principal_point"]
                 for k in list(recs):
                     (trial / str(k)).mkdir(exist_ok=True)
                     recs[k] = pycolmap.triangulate_points(
@@ -312,6 +394,8 @@ class _Build:
     skipped: list[dict[str, str]] = field(default_factory=list)
     mode: Any = None
     no_focal: list[str] = field(default_factory=list)
+    groups: list[list[str]] = field(default_factory=list)
+    octave: int = -1
     work: Path = Path()
     db_path: Path = Path()
     state: dict = field(default_factory=dict)
@@ -368,7 +452,7 @@ def build_survey(
         "georeference": _short_georef(georef[0]),
         "descriptors": descriptors,
         "timings": {k: round(v, 2) for k, v in b.timings.items()},
-        "options": {k: v for k, v in asdict(opts).items() if v is not None},
+        "options": {k: v for k, v in asdict(opts).items() if v is not None} | {"sift_first_octave": b.octave},
     }
 
 
@@ -381,15 +465,26 @@ def _check_options(out: Path, opts: BuildOptions) -> None:
         raise BadInputError("--georef and --gps: choose one georeference")
     if opts.georef and not Path(opts.georef).is_file():
         raise BadInputError(f"{opts.georef}: georeference CSV does not exist")
-    if opts.gcp_observations and not opts.georef:
-        raise BadInputError("--gcp-observations needs --georef GCPS.csv (name,x,y,z)")
     if opts.gcp_observations and not Path(opts.gcp_observations).is_file():
-        raise BadInputError(f"{opts.gcp_observations}: GCP observations CSV does not exist")
+        raise BadInputError(f"{opts.gcp_observations}: GCP observations file does not exist")
+    if opts.gcp_observations and not opts.georef and not is_odm_gcp_list(opts.gcp_observations):
+        raise BadInputError("--gcp-observations image,gcp,u,v CSV needs --georef GCPS.csv (name,x,y,z); "
+                            "OpenDroneMap's gcp_list.txt carries its own positions")
+    from edgeagent.survey.intrinsics import CAMERA_MODELS, read_intrinsics
+
+    if opts.camera_model.upper() not in CAMERA_MODELS:
+        raise BadInputError(f"--camera-model {opts.camera_model!r}: choose one of {', '.join(CAMERA_MODELS)}")
+    if opts.intrinsics:
+        read_intrinsics(opts.intrinsics)
+    if opts.check_points and not opts.gcp_observations:
+        raise BadInputError("--check-points needs --gcp-observations (the GCPs they name)")
 
 
 def scan(b: _Build) -> None:
     """The usable photos (at least 2, else :class:`BadInputError`), the skipped files with reasons, the
     images without EXIF focal length and pycolmap's camera mode (one shared camera when all agree)."""
+    import pycolmap
+
     t = time.perf_counter()
     images, prog = b.images, b.prog
     b.usable, b.skipped = scan_images(images)
@@ -398,14 +493,19 @@ def scan(b: _Build) -> None:
     if len(b.usable) < 2:
         listed = f"; skipped: {', '.join(s['name'] for s in b.skipped[:5])}" if b.skipped else ""
         raise BadInputError(f"{images}: {len(b.usable)} usable survey image(s), at least 2 are needed{listed}")
-    b.mode, b.no_focal = _camera_mode(images, b.usable)
+    b.mode, b.no_focal, b.groups, long_side = _camera_mode(images, b.usable)
+    if b.opts.intrinsics:
+        # One known camera for every photo (their size is checked against it at import).
+        b.mode, b.no_focal, b.groups = pycolmap.CameraMode.SINGLE, [], [list(b.usable)]
+    b.octave = first_octave_for(b.opts, long_side)
     if b.no_focal:
         prog.info(
             f"survey: warning: {len(b.no_focal)} image(s) without EXIF focal length get a prior of 1.2 x the "
             f"long side: {', '.join(b.no_focal[:5])}{' ...' if len(b.no_focal) > 5 else ''}"
         )
     b.timings["scan_s"] = time.perf_counter() - t
-    prog.phase("scan", note=f"{len(b.usable)} image(s), {len(b.skipped)} skipped, camera mode {b.mode.name}")
+    cams = "one camera" if len(b.groups) == 1 else f"{len(b.groups)} cameras (by size, EXIF focal, make, model)"
+    prog.phase("scan", note=f"{len(b.usable)} image(s), {len(b.skipped)} skipped, {cams}")
 
 
 def open_work(b: _Build) -> None:
@@ -423,7 +523,9 @@ def open_work(b: _Build) -> None:
         "camera_mode": b.mode.name,
         "max_features": opts.max_features,
         "max_image_size": opts.max_image_size,
-        "sift_first_octave": opts.sift_first_octave,
+        "sift_first_octave": b.octave,
+        "camera": _camera_setup(opts),
+        "camera_groups": b.groups,
     }
     if b.state.get("fingerprint") != fingerprint:
         # Different photos or extraction options: the old database would mix two surveys.
@@ -442,19 +544,31 @@ def extract(b: _Build) -> None:
     t = time.perf_counter()
     opts, images, db_path, state, prog = b.opts, b.images, b.db_path, b.state, b.prog
     reader = pycolmap.ImageReaderOptions()
-    reader.camera_model = "SIMPLE_RADIAL"
+    cam = _camera_setup(opts)
+    reader.camera_model = cam["model"]
+    if "params" in cam:
+        reader.camera_params = cam["params"]
     ext = pycolmap.FeatureExtractionOptions()
     ext.num_threads = opts.num_threads
     ext.max_image_size = opts.max_image_size
     ext.sift.max_num_features = opts.max_features
-    ext.sift.first_octave = opts.sift_first_octave
+    ext.sift.first_octave = b.octave
     if not state.get("imported"):
         # All images enter the database first, so that a shared camera is created once, not per chunk.
         pycolmap.Database.open(db_path).close()
         try:
-            pycolmap.import_images(db_path, images, camera_mode=b.mode, image_names=b.usable, options=reader)
+            # One import per camera group, each with one shared camera.
+            for group in b.groups:
+                pycolmap.import_images(db_path, images, camera_mode=pycolmap.CameraMode.SINGLE, image_names=group,
+                                       options=reader)
         except Exception as exc:
             raise SurveyError(f"{images}: cannot import the images into {db_path} ({exc})") from exc
+        if "size" in cam:
+            try:
+                _check_known_size(db_path, cam["size"], opts.intrinsics)
+            except BadInputError:
+                _clear_work(b.work)
+                raise
         state["imported"] = True
         b.save()
     done = set(state.get("extracted", []))
@@ -477,6 +591,19 @@ def extract(b: _Build) -> None:
         b.save()
         prog.phase("extract", len(done), len(b.usable))
     b.timings["extract_s"] = time.perf_counter() - t
+
+
+def _check_known_size(db_path: Path, size: list[int], source: str) -> None:
+    import pycolmap
+
+    db = pycolmap.Database.open(db_path)
+    try:
+        bad = {(c.width, c.height) for c in db.read_all_cameras()} - {tuple(size)}
+    finally:
+        db.close()
+    if bad:
+        raise BadInputError(f"{source}: intrinsics for {size[0]}x{size[1]} images, but the survey has "
+                            f"{', '.join(f'{w}x{h}' for w, h in sorted(bad))} images")
 
 
 def match(b: _Build) -> tuple[str, dict[str, int], dict[int, tuple[int, int]], int]:
@@ -530,9 +657,10 @@ def reconstruct(
     t = time.perf_counter()
     opts, state, prog, images, usable = b.opts, b.state, b.prog, b.images, b.usable
     sparse = b.work / "sparse"
-    if not state.get("mapped") or state.get("mapper_option") != opts.mapper:
+    if not state.get("mapped") or state.get("mapper_option") != opts.mapper or state.get("refine", _refine_flags(opts)) != _refine_flags(opts):
         state["mapped"] = _map_with_retries(b.db_path, images, sparse, usable, opts, prog)
         state["mapper_option"] = opts.mapper
+        state["refine"] = _refine_flags(opts)
         b.save()
     else:
         b.resumed.append("map")
