@@ -698,10 +698,12 @@ class StoreReader(ReadAPI):
                 yaw_pitch_roll_deg=ypr,
                 timings_ms=last.timings_ms,
             )
+        newest = self._read("SELECT point_count FROM clouds WHERE camera = ? ORDER BY time DESC LIMIT 1", [cam.name])
         return CameraRow(
             name=cam.name,
             mount=cam.mount,
             enabled=cam.enabled,
+            cloud_points=int(newest[0]["point_count"]) if newest else None,
             state=None if state is None else state.state,
             fps=None if state is None else _float(state.fps),
             last_frame_age_s=None if state is None else _age(now, state.last_frame_time),

@@ -219,6 +219,8 @@ class CameraRow:
     centre: tuple[float, float, float] | None = None
     yaw_pitch_roll_deg: tuple[float, float, float] | None = None
     timings_ms: dict[str, float] = field(default_factory=dict)
+    #: Points of the camera's newest stored cloud (dense after multi-view stereo, sparse from pnp alone).
+    cloud_points: int | None = None
     drift_m: float | None = None
     drift_deg: float | None = None
     active_alarms: int = 0

@@ -7,7 +7,8 @@ import time
 from edgeagent.redact import redact
 from edgeagent.store.records import CameraRow
 
-__all__ = ["age", "duration", "num", "metres", "degrees", "clock_utc", "dash", "CAMERA_COLUMNS", "camera_cells", "detail_lines"]
+__all__ = ["age", "duration", "num", "metres", "degrees", "clock_utc", "dash", "CAMERA_COLUMNS", "camera_cells", "detail_lines",
+           "points"]
 
 #: Shown where a value is not known yet.
 dash = "–"
@@ -69,10 +70,22 @@ CAMERA_COLUMNS = (
     ("inliers", "Inliers"),
     ("rmse", "RMSE m"),
     ("scale", "Scale"),
+    ("points", "Points"),
     ("drift_m", "Drift m"),
     ("drift_deg", "Drift °"),
     ("alarms", "Alarms"),
 )
+
+
+def points(n: int | None) -> str:
+    """A point count as ``981``, ``48.2 k``, ``1.20 M``; a dash when unknown."""
+    if n is None:
+        return dash
+    if n < 10_000:
+        return str(n)
+    if n < 1_000_000:
+        return f"{n / 1e3:.1f} k"
+    return f"{n / 1e6:.2f} M"
 
 
 def camera_cells(c: CameraRow) -> tuple[str, ...]:
@@ -89,6 +102,7 @@ def camera_cells(c: CameraRow) -> tuple[str, ...]:
         num(c.n_inliers, "{:d}"),
         num(c.inlier_rmse_m, "{:.3f}"),
         num(c.scale, "{:.3f}"),
+        points(c.cloud_points),
         num(c.drift_m, "{:.2f}"),
         degrees(c.drift_deg),
         str(c.active_alarms) if c.active_alarms else "0",
@@ -118,6 +132,8 @@ def detail_lines(c: CameraRow) -> list[str]:
         ypr = c.yaw_pitch_roll_deg
         lines.append(f"centre ({x:.2f}, {y:.2f}, {z:.2f}) m" + (
             f" · yaw {ypr[0]:.1f}° pitch {ypr[1]:.1f}° roll {ypr[2]:.1f}°" if ypr and None not in ypr else ""))
+    if c.cloud_points is not None:
+        lines.append(f"newest cloud {points(c.cloud_points)} points")
     if c.timings_ms:
         lines.append("timings " + " · ".join(f"{k} {v:.0f} ms" for k, v in c.timings_ms.items()))
     return lines
