@@ -37,6 +37,9 @@ __all__ = [
     "StorageConfig",
     "AlarmsConfig",
     "CameraConfig",
+    "NotifyConfig",
+    "HttpConfig",
+    "NOTIFY_SCHEMES",
     "load_config",
     "parse_config",
     "config_problems",
@@ -167,6 +170,8 @@ class StorageConfig:
     keep_days: float = 30.0
     #: Retention job period, seconds.
     retention_interval_s: float = 300.0
+    #: Notification events kept for sinks that are down (oldest dropped first, and counted).
+    outbox_max_events: int = 10_000
 
 
 @dataclass(frozen=True)
@@ -225,6 +230,46 @@ class CameraConfig:
 
 
 @dataclass(frozen=True)
+class NotifyConfig:
+    """[[notify]]: one notification sink (docs/alarms.md "Notifications")."""
+
+    kind: Literal["mqtt", "webhook", "apprise"]
+    #: ``mqtt://user:password@host:1883``, ``mqtts://...`` (TLS) or ``https://...`` (webhook).
+    url: str = field(repr=False)
+    #: MQTT topics: ``<topic_prefix>/<site>/availability``, ``.../<camera>/state``, ``.../events``.
+    topic_prefix: str = "edgeagent"
+    #: Webhook: HMAC-SHA256 key of the ``X-Edgeagent-Signature`` header (empty: unsigned).
+    secret: str = field(default="", repr=False)
+    #: Events of alarms below this severity are not sent to this sink.
+    min_severity: Literal["info", "warning", "critical"] = "warning"
+    #: Seconds one delivery may take (connect, publish acknowledged, HTTP reply).
+    timeout_s: float = 10.0
+    #: Retry backoff after a failed delivery: first wait, cap (s); it doubles in between.
+    backoff_initial_s: float = 1.0
+    backoff_max_s: float = 300.0
+    #: TLS (mqtts, https): CA bundle file (empty: the system's).
+    ca_file: str = ""
+
+    @property
+    def masked_url(self) -> str:
+        """The URL with its password replaced by ``***``."""
+        return mask_url(self.url)
+
+    def __repr__(self) -> str:
+        return f"NotifyConfig(kind={self.kind!r}, url={self.masked_url!r}, min_severity={self.min_severity!r})"
+
+    __str__ = __repr__
+
+
+@dataclass(frozen=True)
+class HttpConfig:
+    """[http]: the read-only metrics endpoint (``/metrics``, ``/api/stats``)."""
+
+    #: ``host:port`` to listen on; ``""`` turns it off. Keep it on loopback unless a firewall guards it.
+    listen: str = "127.0.0.1:9108"
+
+
+@dataclass(frozen=True)
 class Config:
     """The whole configuration file."""
 
@@ -237,6 +282,8 @@ class Config:
     storage: StorageConfig = field(default_factory=StorageConfig)
     alarms: AlarmsConfig = field(default_factory=AlarmsConfig)
     cameras: tuple[CameraConfig, ...] = ()
+    notify: tuple[NotifyConfig, ...] = ()
+    http: HttpConfig = field(default_factory=HttpConfig)
     #: The file this was read from (not a TOML key).
     source: str = field(default="", compare=False)
 
@@ -367,6 +414,7 @@ RANGES: dict[str, tuple[float, float, bool]] = {
     "storage.keep_clouds": (1, 1_000_000, True),
     "storage.keep_days": (0.0, 36500.0, False),
     "storage.retention_interval_s": (1.0, 86400.0, True),
+    "storage.outbox_max_events": (1, 10_000_000, True),
     "alarms.raise_after": (1, 1000, True),
     "alarms.clear_after": (1, 1000, True),
     "alarms.stream_down_s": (0.0, 86400.0, False),
@@ -378,12 +426,17 @@ RANGES: dict[str, tuple[float, float, bool]] = {
     "alarms.baseline_registrations": (1, 1000, True),
     "cameras.interval_s": (0.1, 86400.0, True),
     "cameras.jib_radius_m": (0.0, 1000.0, True),
+    "notify.timeout_s": (0.0, 600.0, False),
+    "notify.backoff_initial_s": (0.0, 3600.0, False),
+    "notify.backoff_max_s": (0.0, 86400.0, False),
 }
 #: Coordinates: any finite number.
 _FINITE_LISTS = ("site.aoi", "cameras.mast_xy")
 
 #: Stream URL schemes a camera may use; a value without a scheme is a video file (tests, replays).
 URL_SCHEMES = ("rtsp", "rtsps", "rtmp", "http", "https", "file")
+#: URL schemes of each notification sink kind.
+NOTIFY_SCHEMES = {"mqtt": ("mqtt", "mqtts"), "webhook": ("http", "https")}
 
 #: Stands in for a required key that is missing or of the wrong type, so that the rest of its table
 #: is still checked (every problem of a table is reported together); never part of a usable config.
@@ -422,7 +475,46 @@ def _url_problem(url: str) -> str | None:
     return None
 
 
+def _check_notify(cfg: Config, problems: list[str]) -> None:
+    from urllib.parse import urlsplit
+
+    for i, n in enumerate(cfg.notify):
+        path = f"notify[{i}]"
+        for name in ("timeout_s", "backoff_initial_s", "backoff_max_s"):
+            _in_range(f"{path}.{name}", f"notify.{name}", getattr(n, name), problems)
+        if n.kind == "apprise":
+            problems.append(f"{path}.kind: 'apprise' is not supported by this edgeagent yet (use 'mqtt' or 'webhook')")
+            continue
+        if n.url == _UNSET or n.kind is None:
+            continue
+        try:
+            parts = urlsplit(n.url)
+            port = parts.port
+        except ValueError as exc:
+            problems.append(f"{path}.url: not a valid URL ({redact(str(exc))}): {n.masked_url}")
+            continue
+        schemes = NOTIFY_SCHEMES[n.kind]
+        if parts.scheme.lower() not in schemes:
+            problems.append(f"{path}.url: a {n.kind} sink needs a {' or '.join(s + '://' for s in schemes)} URL, got {n.masked_url!r}")
+        elif not parts.hostname:
+            problems.append(f"{path}.url: no host: {n.masked_url}")
+        elif port == 0:
+            problems.append(f"{path}.url: port 0: {n.masked_url}")
+        if n.kind == "mqtt" and (not n.topic_prefix or any(ch in n.topic_prefix for ch in "#+")):
+            problems.append(f"{path}.topic_prefix: expected a topic without '#' or '+', got {n.topic_prefix!r}")
+        if n.secret and n.kind != "webhook":
+            problems.append(f"{path}.secret: only webhook sinks sign their requests (kind is {n.kind!r})")
+        if n.backoff_max_s < n.backoff_initial_s:
+            problems.append(f"{path}.backoff_max_s: expected at least backoff_initial_s ({n.backoff_initial_s:g}), got {n.backoff_max_s!r}")
+    listen = cfg.http.listen
+    if listen:
+        host, sep, port_text = listen.rpartition(":")
+        if not sep or not host or not port_text.isdigit() or not 0 < int(port_text) < 65536:
+            problems.append(f"http.listen: expected 'host:port' (e.g. '127.0.0.1:9108') or '' (off), got {listen!r}")
+
+
 def _check_values(cfg: Config, problems: list[str]) -> None:
+    _check_notify(cfg, problems)
     for section in ("pointmap", "retrieval", "registration", "capture", "storage", "alarms"):
         table = getattr(cfg, section)
         for f in dataclasses.fields(table):
@@ -520,7 +612,7 @@ def load_config(path: str | os.PathLike[str]) -> Config:
     except (OSError, UnicodeDecodeError) as exc:
         raise ConfigError(f"{p}: cannot read config file: {exc}") from None
     cfg = parse_config(text, str(p))
-    if any(has_secret(c.url) for c in cfg.cameras):
+    if any(has_secret(c.url) for c in cfg.cameras) or any(has_secret(n.url) or n.secret for n in cfg.notify):
         try:
             mode = p.stat().st_mode
         except OSError:

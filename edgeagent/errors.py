@@ -20,6 +20,7 @@ __all__ = [
     "StoreError",
     "ExportError",
     "SimError",
+    "NotifyError",
 ]
 
 
@@ -83,3 +84,7 @@ class ExportError(EdgeAgentError):
 class SimError(EdgeAgentError):
     """The synthetic site could not be generated or read."""
 
+
+class NotifyError(EdgeAgentError):
+    """A notification sink (MQTT broker, webhook receiver) could not be reached or refused an event;
+    the message names the sink's URL with its password masked."""

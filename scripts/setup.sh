@@ -9,8 +9,9 @@ if [ "$(id -u)" != 0 ]; then SUDO="sudo"; fi
 
 # libusb-1.0-0 and libgomp1 for open3d; ffmpeg and GStreamer's RTSP server (run by the system Python
 # through PyGObject) for the loopback RTSP server of the tests and the demo; systemd for
-# systemd-analyze's checks of the unit file.
-DEB_PACKAGES="libusb-1.0-0 libgomp1 python3-venv ffmpeg python3-gi gir1.2-gst-rtsp-server-1.0 gstreamer1.0-plugins-good gstreamer1.0-plugins-bad systemd"
+# systemd-analyze's checks of the unit file; mosquitto, the MQTT broker the notify tests start on a loopback
+# port (the tests run their own instance; the package's system service is not used).
+DEB_PACKAGES="libusb-1.0-0 libgomp1 python3-venv ffmpeg python3-gi gir1.2-gst-rtsp-server-1.0 gstreamer1.0-plugins-good gstreamer1.0-plugins-bad systemd mosquitto"
 missing=""
 for pkg in $DEB_PACKAGES; do
   dpkg-query -W -f='${Status}' "$pkg" 2>/dev/null | grep -q "install ok installed" || missing="$missing $pkg"

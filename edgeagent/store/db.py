@@ -18,6 +18,7 @@ import os
 import sqlite3
 import threading
 import time as _time
+import uuid
 from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import Any
@@ -54,6 +55,8 @@ _STATE_FIELDS = (
 )
 
 _BUSY_TIMEOUT_MS = 10_000
+#: Default bound of the notification outbox (``storage.outbox_max_events``).
+OUTBOX_MAX_EVENTS = 10_000
 
 
 def _opt_float(value: Any) -> float | None:
@@ -159,6 +162,8 @@ class Store(ReadAPI):
         self._lock = threading.RLock()
         self._busy_timeout_ms = _BUSY_TIMEOUT_MS
         self._query_conn: sqlite3.Connection | None = None
+        #: Outbox rows kept for sinks that are behind; past it the oldest go (counted per sink as dropped).
+        self.outbox_max = OUTBOX_MAX_EVENTS
 
     def _error(self, exc: sqlite3.Error, doing: str) -> StoreError:
         return _explain(exc, self.path, doing, self._busy_timeout_ms)
@@ -521,7 +526,9 @@ class Store(ReadAPI):
                 "INSERT INTO alarms (camera, kind, severity, raised, message) VALUES (?, ?, ?, ?, ?)",
                 (camera, kind, severity, t, redact(message)),
             )
-            return int(cur.lastrowid)
+            alarm_id = int(cur.lastrowid)
+            self._outbox_add(c, alarm_id, "raised", t)
+            return alarm_id
 
     def clear_alarm(self, kind: str, *, camera: str | None = None, time: float | None = None) -> int | None:
         """Clear the active alarm of ``kind`` for ``camera``; return its id, or None if none was active."""
@@ -533,6 +540,7 @@ class Store(ReadAPI):
             if not row:
                 return None
             c.execute("UPDATE alarms SET cleared = ? WHERE id = ?", (t, row[0]))
+            self._outbox_add(c, int(row[0]), "cleared", t)
             return int(row[0])
 
     def acknowledge_alarm(self, alarm_id: int, *, time: float | None = None) -> bool:
@@ -541,8 +549,73 @@ class Store(ReadAPI):
         with self._write(f"acknowledging alarm {alarm_id}") as c:
             cur = c.execute("UPDATE alarms SET acknowledged = ? WHERE id = ? AND acknowledged IS NULL", (t, int(alarm_id)))
             if cur.rowcount:
+                self._outbox_add(c, int(alarm_id), "acknowledged", t)
                 return True
             return c.execute("SELECT 1 FROM alarms WHERE id = ?", (int(alarm_id),)).fetchone() is not None
+
+    # ------------------------------------------------------------------ notification outbox
+
+    def _outbox_add(self, c: sqlite3.Connection, alarm_id: int, state: str, t: float) -> None:
+        """Queue one alarm transition for the sinks, inside the caller's transaction (so that a crash
+        after the commit cannot lose the notification, and a rollback takes it back)."""
+        camera, kind, severity, message = c.execute(
+            "SELECT camera, kind, severity, message FROM alarms WHERE id = ?", (alarm_id,)
+        ).fetchone()
+        metrics: dict[str, Any] = {}
+        if camera is not None:
+            reg = c.execute(
+                "SELECT status, inlier_rmse_m, n_inliers, inlier_ratio, scale, time FROM registrations "
+                "WHERE camera = ? ORDER BY time DESC, id DESC LIMIT 1", (camera,)
+            ).fetchone()
+            if reg is not None:
+                metrics.update(registration_status=reg[0], inlier_rmse_m=reg[1], inliers=reg[2], inlier_ratio=reg[3],
+                               scale=reg[4], registration_age_s=round(t - reg[5], 3))
+            st = c.execute("SELECT state, last_frame_time FROM camera_state WHERE camera = ?", (camera,)).fetchone()
+            if st is not None:
+                metrics["stream"] = st[0]
+                if st[1] is not None:
+                    metrics["frame_age_s"] = round(t - st[1], 3)
+        metrics = {k: v for k, v in metrics.items() if v is not None}
+        c.execute(
+            "INSERT INTO outbox (event_id, time, alarm_id, camera, kind, state, severity, message, metrics) "
+            "VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?)",
+            (uuid.uuid4().hex, t, alarm_id, camera, kind, state, severity, message, dumps(metrics)),
+        )
+        n = c.execute("SELECT count(*) FROM outbox").fetchone()[0]
+        excess = n - int(self.outbox_max)
+        if excess > 0:
+            cut = c.execute("SELECT id FROM outbox ORDER BY id LIMIT 1 OFFSET ?", (excess - 1,)).fetchone()[0]
+            # Each sink counts the events it had not had yet; they are gone for it, and it moves past them.
+            c.execute("UPDATE outbox_sinks SET dropped = dropped + "
+                      "(SELECT count(*) FROM outbox o WHERE o.id <= ? AND o.id > outbox_sinks.last_id), "
+                      "last_id = max(last_id, ?)", (cut, cut))
+            c.execute("DELETE FROM outbox WHERE id <= ?", (cut,))
+
+    def set_sinks(self, sinks: Sequence[str]) -> None:
+        """Make ``sinks`` (``kind:masked URL``) the outbox's readers: a new one starts with the events queued
+        from now on; the cursors of sinks no longer configured are removed (their backlog with them)."""
+        now = _time.time()
+        with self._write("registering the notification sinks") as c:
+            newest = c.execute("SELECT coalesce(max(id), 0) FROM outbox").fetchone()[0]
+            names = list(dict.fromkeys(sinks))
+            c.execute(f"DELETE FROM outbox_sinks WHERE sink NOT IN ({', '.join('?' * len(names))})", names)
+            for name in names:
+                c.execute("INSERT OR IGNORE INTO outbox_sinks (sink, last_id, updated) VALUES (?, ?, ?)", (name, newest, now))
+            self._outbox_prune(c)
+
+    def outbox_mark(self, sink: str, last_id: int, delivered: int = 1) -> None:
+        """``sink`` has had every event up to outbox id ``last_id`` (``delivered`` of them sent, the rest
+        below its ``min_severity``). Rows every sink has had are deleted."""
+        with self._write(f"marking notifications delivered to {sink}") as c:
+            c.execute("UPDATE outbox_sinks SET last_id = max(last_id, ?), delivered = delivered + ?, updated = ? WHERE sink = ?",
+                      (int(last_id), int(delivered), _time.time(), sink))
+            self._outbox_prune(c)
+
+    @staticmethod
+    def _outbox_prune(c: sqlite3.Connection) -> None:
+        low = c.execute("SELECT min(last_id) FROM outbox_sinks").fetchone()[0]
+        if low is not None:
+            c.execute("DELETE FROM outbox WHERE id <= ?", (low,))
 
     # ------------------------------------------------------------------ baselines (pose_drift)
 

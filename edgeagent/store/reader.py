@@ -45,8 +45,10 @@ from edgeagent.store.records import (
     CameraRow,
     CameraState,
     Cloud,
+    OutboxEvent,
     RegistrationPoint,
     RegistrationRow,
+    SinkState,
     Snapshot,
 )
 
@@ -542,6 +544,31 @@ class ReadAPI:
                 r["n_registrations"],
             )
         return out
+
+    # ------------------------------------------------------------------ notification outbox
+
+    def outbox_pending(self, sink: str, limit: int = 100) -> list[OutboxEvent]:
+        """The events ``sink`` has not had yet, oldest first (none before its cursor exists)."""
+        if "outbox" not in self.tables():
+            return []
+        rows = self._read(
+            "SELECT o.* FROM outbox o JOIN outbox_sinks s ON s.sink = ? WHERE o.id > s.last_id ORDER BY o.id LIMIT ?",
+            (sink, int(limit)),
+        )
+        return [
+            OutboxEvent(r["id"], r["event_id"], r["time"], r["alarm_id"], r["camera"], r["kind"], r["state"],
+                        r["severity"], r["message"], _json(r["metrics"], {}))
+            for r in rows
+        ]
+
+    def outbox_sinks(self) -> dict[str, SinkState]:
+        """Every registered sink's cursor and backlog, by sink name (``kind:masked URL``)."""
+        if "outbox_sinks" not in self.tables():
+            return {}
+        rows = self._read(
+            "SELECT s.*, (SELECT count(*) FROM outbox o WHERE o.id > s.last_id) AS pending FROM outbox_sinks s ORDER BY s.sink"
+        )
+        return {r["sink"]: SinkState(r["sink"], r["last_id"], r["delivered"], r["dropped"], r["pending"], r["updated"]) for r in rows}
 
     # ------------------------------------------------------------------ whole-file
 

@@ -21,6 +21,8 @@ __all__ = [
     "Cloud",
     "Alarm",
     "Baseline",
+    "OutboxEvent",
+    "SinkState",
     "RetentionReport",
     "AgentInfo",
     "CameraRow",
@@ -137,6 +139,39 @@ class Baseline:
     centre: np.ndarray
     rotation: np.ndarray
     n_registrations: int
+
+
+@dataclass(frozen=True)
+class OutboxEvent:
+    """A row of ``outbox``: one alarm transition waiting to be delivered to the notification sinks.
+
+    ``seq`` orders delivery; ``event_id`` is stable across redeliveries (receivers dedup by it);
+    ``state`` is ``raised``, ``cleared`` or ``acknowledged``; ``metrics`` the camera's key figures then
+    (inlier RMSE m, inliers, inlier ratio, frame age s, stream state; absent keys unknown)."""
+
+    seq: int
+    event_id: str
+    time: float
+    alarm_id: int
+    camera: str | None
+    kind: str
+    state: str
+    severity: str
+    message: str
+    metrics: dict[str, Any]
+
+
+@dataclass(frozen=True)
+class SinkState:
+    """A row of ``outbox_sinks`` with its backlog: events waiting (``pending``), sent, and lost to the
+    outbox bound (``dropped``)."""
+
+    sink: str
+    last_id: int
+    delivered: int
+    dropped: int
+    pending: int
+    updated: float
 
 
 @dataclass(frozen=True)

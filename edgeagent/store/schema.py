@@ -102,6 +102,29 @@ MIGRATIONS: tuple[str, ...] = (
     );
     CREATE INDEX registrations_time ON registrations(time);
     """,
+    # 3: the notification outbox (edgeagent.notify): one row per alarm raise, clear and acknowledge,
+    # written in the alarm's own transaction; one delivery cursor per configured sink
+    """
+    CREATE TABLE outbox (
+        id INTEGER PRIMARY KEY AUTOINCREMENT,         -- delivery order
+        event_id TEXT NOT NULL UNIQUE,                -- stable across redeliveries: receivers dedup by it
+        time REAL NOT NULL,                           -- of the transition
+        alarm_id INTEGER NOT NULL,                    -- alarms.id (the alarm row may be gone after retention)
+        camera TEXT,                                  -- NULL for agent-wide alarms
+        kind TEXT NOT NULL,
+        state TEXT NOT NULL CHECK (state IN ('raised', 'cleared', 'acknowledged')),
+        severity TEXT NOT NULL,
+        message TEXT NOT NULL,                        -- masked
+        metrics TEXT NOT NULL                         -- JSON: the camera's key figures at that moment
+    );
+    CREATE TABLE outbox_sinks (
+        sink TEXT PRIMARY KEY,                        -- kind:masked URL (no secret)
+        last_id INTEGER NOT NULL,                     -- newest outbox.id delivered (or skipped by min_severity)
+        delivered INTEGER NOT NULL DEFAULT 0,
+        dropped INTEGER NOT NULL DEFAULT 0,           -- events removed by the bound before this sink got them
+        updated REAL NOT NULL
+    );
+    """,
 )
 
 SCHEMA_VERSION = len(MIGRATIONS)

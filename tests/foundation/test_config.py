@@ -40,7 +40,7 @@ def test_example_config_documents_every_key_with_its_default():
     table = tomllib.loads(EXAMPLE.read_text())
     defaults = Config()
     for section in dataclasses.fields(Config):
-        if section.name in ("cameras", "source"):
+        if section.name in ("cameras", "notify", "source"):
             continue
         documented = table[section.name]
         default = getattr(defaults, section.name)
@@ -56,6 +56,10 @@ def test_example_config_documents_every_key_with_its_default():
     text = EXAMPLE.read_text()
     for f in dataclasses.fields(CameraConfig):
         assert f"#   {f.name}" in text, f"cameras.{f.name} is not documented in the example"
+    from edgeagent.config import NotifyConfig
+
+    for f in dataclasses.fields(NotifyConfig):
+        assert f"#   {f.name}" in text or f", {f.name}" in text, f"notify.{f.name} is not documented in the example"
 
 
 def test_example_config_loads(tmp_path):

@@ -106,8 +106,9 @@ def test_a_password_in_the_query_string_triggers_the_permission_warning(tmp_path
 
 # ------------------------------------------------------------------------------------ property test
 
-_SECTIONS = {f.name: typing.get_type_hints(Config)[f.name] for f in dataclasses.fields(Config) if f.name not in ("cameras", "source")}
+_SECTIONS = {f.name: typing.get_type_hints(Config)[f.name] for f in dataclasses.fields(Config) if f.name not in ("cameras", "notify", "source")}
 _CAMERA_TP = typing.get_args(typing.get_type_hints(Config)["cameras"])[0]
+_NOTIFY_TP = typing.get_args(typing.get_type_hints(Config)["notify"])[0]
 
 _numbers = st.one_of(
     st.floats(allow_nan=True, allow_infinity=True),
@@ -166,10 +167,14 @@ _camera = st.fixed_dictionaries(
     {"name": st.sampled_from(["a", "b", "c", "bad name"]), "url": _urls},
 ).flatmap(lambda base: _table_for(_CAMERA_TP, "cameras", {"url": _urls, "mount": st.sampled_from(["fixed", "ptz", "crane", "x"]), "name": st.just(base["name"])}).map(lambda t: {**base, **t}))
 
+_notify_urls = st.sampled_from(["mqtt://u:pw@127.0.0.1:1883", "mqtts://127.0.0.1", "https://127.0.0.1/hook",
+                                 "http://127.0.0.1:0/x", "gopher://x", "mqtt://:pw@", ""])
+_notify = _table_for(_NOTIFY_TP, "notify", {"url": _notify_urls})
+
 _config_tables = st.fixed_dictionaries(
     {},
     optional={**{name: _table_for(tp, name) for name, tp in _SECTIONS.items()},
-              "cameras": st.lists(_camera, max_size=3)},
+              "cameras": st.lists(_camera, max_size=3), "notify": st.lists(_notify, max_size=2)},
 )
 
 
@@ -183,6 +188,11 @@ def _run_what_the_daemon_derives(cfg: Config) -> None:
         _ = parts.port  # the reader parses it too
         assert cam.masked_url == mask_url(cam.url)
     IntervalTrigger(seconds=cfg.storage.retention_interval_s)
+    from edgeagent.notify import make_sink
+
+    for n in cfg.notify:
+        make_sink(n, cfg.site.name)  # parses the URL as the sender does
+        assert mask_url(n.url) == n.masked_url
     timeout_ms(cfg.capture.open_timeout_s)
     timeout_ms(cfg.capture.read_timeout_s)
     for attempt in (0, 5, 60):
@@ -204,7 +214,7 @@ def test_random_configs_are_either_refused_by_key_or_run(table):
     cfg, found = config_problems(table, "site.toml")
     if found:
         assert cfg is None
-        roots = {*_SECTIONS, "cameras"}
+        roots = {*_SECTIONS, "cameras", "notify"}
         for p in found:
             root = p.split(":")[0].split(".")[0].split("[")[0]
             assert root in roots, f"problem without a key path: {p!r}"

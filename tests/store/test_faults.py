@@ -21,6 +21,7 @@ from edgeagent.errors import StoreError
 from edgeagent.monitor import AlarmMonitor, reconcile
 from edgeagent.registration.result import RegistrationResult
 from edgeagent.store import Store
+from edgeagent.store.schema import SCHEMA_VERSION
 
 CAM = CameraConfig(name="cam", url="rtsp://user:hunter2@192.0.2.1/s")
 # Forked children start in milliseconds (no interpreter start, no imports), which keeps 50 kills fast.
@@ -215,7 +216,7 @@ def test_a_failed_first_open_leaves_no_database_behind(tmp_path, limit):
     assert sorted(p.name for p in path.parent.iterdir()) == []  # no 0-byte, half-made or temporary file
     # Space is back: the next start creates a whole database.
     with Store.open(path) as store:
-        assert store.schema_version() == 2 and store.integrity_check() == ["ok"]
+        assert store.schema_version() == SCHEMA_VERSION and store.integrity_check() == ["ok"]
         store.upsert_camera(CAM)
 
 
@@ -223,7 +224,7 @@ def test_an_empty_file_left_by_an_older_start_is_replaced_by_a_whole_database(tm
     path = tmp_path / "edgeagent.db"
     path.touch()
     with Store.open(path) as store:
-        assert store.schema_version() == 2
+        assert store.schema_version() == SCHEMA_VERSION
         store.upsert_camera(CAM)
     with Store.open(path, readonly=True) as store:
         assert [c.name for c in store.cameras()] == ["cam"]

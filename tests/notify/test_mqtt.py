@@ -1,0 +1,122 @@
+"""The sender against a real Mosquitto broker on loopback: topics, retained state, availability and
+last will, and a broker outage while alarms come and go (every event arrives, by id, in order)."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import textwrap
+
+import pytest
+
+from edgeagent.config import NotifyConfig
+from edgeagent.notify import OutboxSender
+from edgeagent.store.db import Store
+from tests.agent.conftest import wait_for
+from tests.notify.conftest import Recorder
+
+SITE = "North Yard/B"  # topic segment: North_Yard_B
+
+
+class _Cam:
+    def __init__(self, name):
+        self.name, self.url, self.mount, self.enabled = name, "rtsp://127.0.0.1/x", "fixed", True
+
+
+@pytest.fixture
+def store(tmp_path):
+    s = Store.open(tmp_path / "e.db")
+    s.upsert_camera(_Cam("cam"))
+    yield s
+    s.close()
+
+
+def _sender(store, url, **kw):
+    cfg = NotifyConfig(kind="mqtt", url=url, backoff_initial_s=0.2, backoff_max_s=0.5, timeout_s=2.0, **kw)
+    return OutboxSender.from_config(store, [cfg], SITE, poll_s=0.1)
+
+
+def test_events_state_and_availability_reach_the_broker(mosquitto, store):
+    rec = Recorder(mosquitto.port, "edgeagent/#")
+    sender = _sender(store, mosquitto.url)
+    sender.start()
+    try:
+        assert wait_for(lambda: rec.on("North_Yard_B/availability") == ["online"], 10)
+        store.raise_alarm("pose_drift", "cam: moved 0.8 m", camera="cam", severity="critical", time=100.0)
+        store.raise_alarm("stream_frozen", "cam: frozen", camera="cam", severity="warning", time=101.0)
+        store.raise_alarm("quality_degraded", "info-level", camera="cam", severity="info", time=102.0)  # below min_severity
+        store.clear_alarm("pose_drift", camera="cam", time=103.0)
+        sender.wake()
+        assert wait_for(lambda: len(rec.events()) >= 3, 10)
+        events = rec.events()
+        assert [(e["kind"], e["state"]) for e in events] == [("pose_drift", "raised"), ("stream_frozen", "raised"), ("pose_drift", "cleared")]
+        assert events[0]["site"] == SITE and events[0]["camera"] == "cam" and events[0]["severity"] == "critical"
+        assert wait_for(lambda: any(json.loads(p)["active"] and json.loads(p)["severity"] == "warning"
+                                    for p in rec.on("North_Yard_B/cam/state")), 5)
+    finally:
+        sender.stop()
+    assert wait_for(lambda: rec.on("/availability")[-1:] == ["offline"], 5)
+    rec.close()
+    # A newcomer gets the retained topics: the last state of the camera and "offline".
+    late = Recorder(mosquitto.port, "edgeagent/#")
+    assert wait_for(lambda: late.on("/availability") == ["offline"] and late.on("/cam/state"), 5)
+    state = json.loads(late.on("/cam/state")[-1])
+    assert [a["kind"] for a in state["active"]] == ["stream_frozen", "quality_degraded"]
+    assert all(retained for _t, _p, retained in late.messages)
+    late.close()
+
+
+def test_the_last_will_says_offline_when_the_daemon_dies(mosquitto, tmp_path):
+    """A process holding the connection is killed with SIGKILL: the broker publishes the will."""
+    rec = Recorder(mosquitto.port, "edgeagent/+/availability")
+    code = textwrap.dedent(f"""
+        import time
+        from edgeagent.config import NotifyConfig
+        from edgeagent.notify.sinks import MqttSink
+        sink = MqttSink(NotifyConfig(kind="mqtt", url="{mosquitto.url}", timeout_s=2.0), "s", "n")
+        sink.start()
+        time.sleep(60)
+    """)
+    proc = subprocess.Popen([sys.executable, "-c", code])
+    try:
+        assert wait_for(lambda: rec.on("/availability") == ["online"], 15)
+        proc.kill()
+        proc.wait(5)
+        assert wait_for(lambda: rec.on("/availability") == ["online", "offline"], 15)  # keepalive 30 s: the socket closes at once
+    finally:
+        proc.kill()
+        rec.close()
+
+
+def test_a_broker_outage_loses_nothing_and_keeps_the_order(mosquitto, store):
+    rec = Recorder(mosquitto.port, "edgeagent/+/events")  # persistent session: it gets what was queued for it
+    sender = _sender(store, mosquitto.url)
+    sender.start()
+    try:
+        store.raise_alarm("stream_down", "down", camera="cam", severity="critical", time=1.0)
+        assert wait_for(lambda: len(rec.events()) == 1, 10)
+        # The broker goes away (persistence off: it forgets everything, retained topics included).
+        rec.client.disconnect()
+        rec.client.loop_stop()
+        mosquitto.stop()
+        kinds = ["pose_drift", "stream_frozen", "registration_failing"]
+        for i, kind in enumerate(kinds):
+            store.raise_alarm(kind, kind, camera="cam", severity="critical", time=10.0 + i)
+        for i, kind in enumerate(kinds):
+            store.clear_alarm(kind, camera="cam", time=20.0 + i)
+        store.clear_alarm("stream_down", camera="cam", time=30.0)
+        sender.wake()
+        assert wait_for(lambda: sender.progress[sender.sinks[0].name].failures >= 2, 10)  # it kept retrying
+        assert store.outbox_sinks()[sender.sinks[0].name].pending == 7
+        mosquitto.start()
+        rec2 = Recorder(mosquitto.port, "edgeagent/+/events")
+        assert wait_for(lambda: len({e["id"] for e in rec2.events()}) >= 7, 20)
+        got = rec2.events()
+        unique = list({e["id"]: e for e in got}.values())  # at least once: drop repeats by id
+        assert [(e["kind"], e["state"]) for e in unique] == [(k, "raised") for k in kinds] + [(k, "cleared") for k in kinds] + [("stream_down", "cleared")]
+        assert [e["seq"] for e in unique] == sorted(e["seq"] for e in unique)
+        assert store.outbox_sinks()[sender.sinks[0].name].pending == 0
+        rec2.close()
+    finally:
+        sender.stop()
