@@ -1,0 +1,150 @@
+"""The Prometheus metrics of the daemon, collected at scrape time from a read-only snapshot of the
+database and the agent's in-memory counters (nothing here writes)."""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Callable, Iterator
+from dataclasses import asdict
+from pathlib import Path
+from typing import Any
+
+from prometheus_client import CollectorRegistry, Histogram
+from prometheus_client.core import CounterMetricFamily, GaugeMetricFamily, Metric
+from prometheus_client.process_collector import ProcessCollector
+
+from edgeagent.store.reader import StoreReader, crane_geometry_from_config
+from edgeagent.store.records import Snapshot
+
+__all__ = ["AgentCollector", "TickHistograms", "build_registry", "snapshot_dict", "RuntimeStats", "SEVERITIES"]
+
+SEVERITIES = ("info", "warning", "critical")
+#: Tick stage latency buckets, seconds (a registration takes 1-20 s on the site PC).
+BUCKETS = (0.001, 0.005, 0.01, 0.05, 0.1, 0.25, 0.5, 1.0, 2.5, 5.0, 10.0, 20.0, 40.0, 80.0)
+
+#: ``() -> {camera: {"registrations": {status: n}, "lost": n, "ticks": n, ...}}``: the agent's counters.
+RuntimeStats = Callable[[], dict[str, dict[str, Any]]]
+
+
+def snapshot_dict(snap: Snapshot) -> dict[str, Any]:
+    """The JSON that ``edgeagent status --json`` prints (``tests/http`` checks it equals
+    :func:`edgeagent.tui.report.status_dict`, which this room may not import)."""
+    return {
+        "database": snap.path,
+        "now": snap.now,
+        "running": snap.agent.running,
+        "store_failing_since": snap.agent.store_failing_since,
+        "agent": asdict(snap.agent),
+        "cameras": [asdict(c) for c in snap.cameras],
+        "active_alarms": [asdict(a) for a in snap.active_alarms],
+        "registrations_total": snap.registrations_total,
+        "clouds_total": snap.clouds_total,
+    }
+
+
+def read_snapshot(cfg: Any) -> Snapshot:
+    """One read-only snapshot of ``cfg``'s database, as ``status`` reads it."""
+    with StoreReader(cfg.database_path, crane_geometry=crane_geometry_from_config(cfg)) as reader:
+        return reader.snapshot(recent=0)
+
+
+def _rss_bytes() -> int:
+    try:
+        pages = int(Path("/proc/self/statm").read_text().split()[1])
+    except (OSError, ValueError, IndexError):
+        return 0
+    return pages * os.sysconf("SC_PAGE_SIZE")
+
+
+class TickHistograms:
+    """Per-stage tick latency (``edgeagent_tick_stage_seconds{stage}``), fed by the agent in ms."""
+
+    def __init__(self, registry: CollectorRegistry):
+        self.hist = Histogram("edgeagent_tick_stage_seconds", "Latency of each stage of a camera tick",
+                              ["stage"], registry=registry, buckets=BUCKETS)
+
+    def observe(self, stage: str, ms: float) -> None:
+        self.hist.labels(stage=stage).observe(max(0.0, ms) / 1e3)
+
+
+class AgentCollector:
+    """Everything else, read when scraped: per camera (registrations, inlier RMSE, inliers, frame age,
+    stream up, reconnects), active alarms by severity, the outbox per sink, database size, RSS."""
+
+    def __init__(self, cfg: Any, runtime: RuntimeStats | None = None):
+        self.cfg = cfg
+        self.runtime = runtime or (lambda: {})
+
+    def collect(self) -> Iterator[Metric]:
+        snap = read_snapshot(self.cfg)
+        with StoreReader(self.cfg.database_path) as reader:
+            sinks = reader.outbox_sinks()
+        counters = self.runtime()
+
+        regs = CounterMetricFamily("edgeagent_registrations", "Registrations made since the daemon started, by status",
+                                   labels=["camera", "status"])
+        lost = CounterMetricFamily("edgeagent_registrations_lost", "Registrations made but not saved (store failing)",
+                                   labels=["camera"])
+        for cam, c in sorted(counters.items()):
+            for status in ("ok", "rejected", "failed"):
+                regs.add_metric([cam, status], float(c.get("registrations", {}).get(status, 0)))
+            lost.add_metric([cam], float(c.get("lost", 0)))
+        yield regs
+        yield lost
+
+        gauges = {
+            "rmse": GaugeMetricFamily("edgeagent_inlier_rmse_meters", "Inlier RMSE of the last registration (m)", labels=["camera"]),
+            "inl": GaugeMetricFamily("edgeagent_inliers", "Inliers of the last registration", labels=["camera"]),
+            "age": GaugeMetricFamily("edgeagent_frame_age_seconds", "Seconds since the camera's newest frame", labels=["camera"]),
+            "up": GaugeMetricFamily("edgeagent_stream_up", "1 while the camera's stream is live", labels=["camera"]),
+        }
+        reconnects = CounterMetricFamily("edgeagent_stream_reconnects", "Stream reconnects since the reader started", labels=["camera"])
+        for row in snap.cameras:
+            if row.inlier_rmse_m is not None:
+                gauges["rmse"].add_metric([row.name], float(row.inlier_rmse_m))
+            if row.n_inliers is not None:
+                gauges["inl"].add_metric([row.name], float(row.n_inliers))
+            if row.last_frame_age_s is not None:
+                gauges["age"].add_metric([row.name], float(row.last_frame_age_s))
+            gauges["up"].add_metric([row.name], 1.0 if row.state == "live" else 0.0)
+            reconnects.add_metric([row.name], float(row.reconnects))
+        yield from gauges.values()
+        yield reconnects
+
+        alarms = GaugeMetricFamily("edgeagent_active_alarms", "Active alarms by severity", labels=["severity"])
+        for sev in SEVERITIES:
+            alarms.add_metric([sev], float(sum(a.severity == sev for a in snap.active_alarms)))
+        yield alarms
+
+        running = GaugeMetricFamily("edgeagent_running", "1 when the heartbeat is fresh and the daemon holds its lock")
+        running.add_metric([], 1.0 if snap.agent.running else 0.0)
+        yield running
+
+        depth = GaugeMetricFamily("edgeagent_outbox_pending", "Notification events waiting for the sink", labels=["sink"])
+        sent = CounterMetricFamily("edgeagent_outbox_delivered", "Notification events delivered to the sink", labels=["sink"])
+        dropped = CounterMetricFamily("edgeagent_outbox_dropped", "Events the bounded outbox dropped before the sink had them", labels=["sink"])
+        for name, s in sinks.items():
+            depth.add_metric([name], float(s.pending))
+            sent.add_metric([name], float(s.delivered))
+            dropped.add_metric([name], float(s.dropped))
+        yield depth
+        yield sent
+        yield dropped
+
+        db = Path(snap.path)
+        size = sum(p.stat().st_size for p in (db, db.with_name(db.name + "-wal")) if p.exists())
+        g = GaugeMetricFamily("edgeagent_database_bytes", "Database file plus its WAL (bytes)")
+        g.add_metric([], float(size))
+        yield g
+        rss = GaugeMetricFamily("edgeagent_rss_bytes", "Resident memory of the daemon process (bytes)")
+        rss.add_metric([], float(_rss_bytes()))
+        yield rss
+
+
+def build_registry(cfg: Any, runtime: RuntimeStats | None = None) -> tuple[CollectorRegistry, TickHistograms]:
+    """A registry of its own (not prometheus_client's global one): the agent's collector, tick
+    histograms and the standard ``process_*`` metrics."""
+    registry = CollectorRegistry()
+    registry.register(AgentCollector(cfg, runtime))
+    ProcessCollector(registry=registry)
+    return registry, TickHistograms(registry)

@@ -1,0 +1,87 @@
+"""Webhooks to a real ``http.server`` receiver on loopback: signed, 5xx retried, and nothing lost when the
+process is killed with SIGKILL between the alarm's commit and its send."""
+
+from __future__ import annotations
+
+import hashlib
+import hmac
+import json
+import signal
+import subprocess
+import sys
+import textwrap
+
+from edgeagent.config import NotifyConfig
+from edgeagent.notify import OutboxSender
+from edgeagent.notify.sinks import SIGNATURE_HEADER
+from edgeagent.store.db import Store
+from tests.agent.conftest import wait_for
+
+SECRET = "hm4c-Secret"
+
+
+class _Cam:
+    name, url, mount, enabled = "cam", "rtsp://127.0.0.1/x", "fixed", True
+
+
+def _cfg(url: str) -> NotifyConfig:
+    return NotifyConfig(kind="webhook", url=url, secret=SECRET, backoff_initial_s=0.1, backoff_max_s=0.3, timeout_s=2.0)
+
+
+def test_signed_webhooks_and_5xx_retried(receiver, tmp_path, caplog):
+    with Store.open(tmp_path / "e.db") as store:
+        store.upsert_camera(_Cam())
+        sender = OutboxSender.from_config(store, [_cfg(receiver.url)], "site", poll_s=0.1)
+        sender.start()
+        try:
+            store.raise_alarm("pose_drift", "moved", camera="cam", severity="critical", time=5.0)
+            store.clear_alarm("pose_drift", camera="cam", time=6.0)
+            sender.wake()
+            assert wait_for(lambda: len(receiver.requests) == 2, 10)
+        finally:
+            sender.stop()
+        assert receiver.answered == 4  # the first two answers were 503: retried, not skipped
+        assert sender.progress[sender.sinks[0].name].retries == 2
+    bodies = []
+    for headers, body in receiver.requests:
+        want = "sha256=" + hmac.new(SECRET.encode(), body, hashlib.sha256).hexdigest()
+        assert headers[SIGNATURE_HEADER] == want
+        bodies.append(json.loads(body))
+    assert [(b["kind"], b["state"], b["time"]) for b in bodies] == [("pose_drift", "raised", 5.0), ("pose_drift", "cleared", 6.0)]
+    assert headers["X-Edgeagent-Event"] == bodies[-1]["id"]
+    assert SECRET not in caplog.text
+
+
+def test_kill_9_between_commit_and_send_loses_nothing(receiver, tmp_path):
+    """The alarms are committed while the receiver is unreachable, then the process dies (SIGKILL);
+    a new sender on the same database delivers every one of them, in order."""
+    receiver.fail_first = 0
+    db = tmp_path / "e.db"
+    code = textwrap.dedent(f"""
+        import os, signal
+        from edgeagent.config import NotifyConfig
+        from edgeagent.notify import OutboxSender
+        from edgeagent.store.db import Store
+        class Cam:
+            name, url, mount, enabled = "cam", "rtsp://127.0.0.1/x", "fixed", True
+        store = Store.open({str(db)!r})
+        store.upsert_camera(Cam())
+        cfg = NotifyConfig(kind="webhook", url={receiver.url!r}, timeout_s=1.0)
+        sender = OutboxSender.from_config(store, [cfg], "site")
+        store.set_sinks([s.name for s in sender.sinks])
+        for i in range(5):
+            store.raise_alarm(f"k{{i}}", "m", camera="cam", severity="critical", time=float(i))
+        os.kill(os.getpid(), signal.SIGKILL)  # committed, never sent
+    """)
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert proc.returncode == -signal.SIGKILL, proc.stderr
+    assert receiver.requests == []
+    with Store.open(db) as store:
+        sender = OutboxSender.from_config(store, [_cfg(receiver.url)], "site", poll_s=0.1)
+        sender.start()
+        try:
+            assert wait_for(lambda: len(receiver.requests) >= 5, 10)
+        finally:
+            sender.stop()
+        assert store.outbox_sinks()[sender.sinks[0].name].pending == 0
+    assert [json.loads(b)["kind"] for _h, b in receiver.requests] == [f"k{i}" for i in range(5)]
