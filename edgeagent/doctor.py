@@ -25,6 +25,8 @@ PACKAGES = (
     ("pycolmap", "pycolmap", True, "survey SfM, absolute pose"),
     ("apscheduler", "apscheduler", True, "daemon jobs"),
     ("textual", "textual", True, "dashboard"),
+    ("paho-mqtt", "paho.mqtt.client", True, "MQTT notifications"),
+    ("prometheus-client", "prometheus_client", True, "/metrics endpoint"),
     ("laspy", "laspy", False, "LAS export (pip install 'edgeagent[las]')"),
     ("onnx", "onnx", False, "building ONNX graphs (pip install 'edgeagent[onnx]')"),
 )
@@ -112,11 +114,27 @@ def _config_checks(cfg: Config) -> list[Check]:
     return checks
 
 
+def _notify_checks(cfg: Config) -> list[Check]:
+    """Each ``[[notify]]`` sink answers: the MQTT broker accepts a connection (credentials included), the
+    webhook receiver takes a TCP (and TLS) connection. No event is sent."""
+    from edgeagent.errors import NotifyError
+    from edgeagent.notify import make_sink
+
+    checks = []
+    for i, n in enumerate(cfg.notify):
+        what = f"notify[{i}] {n.kind}"
+        try:
+            checks.append(Check(what, True, make_sink(n, cfg.site.name).check()))
+        except NotifyError as exc:
+            checks.append(Check(what, False, str(exc)))
+    return checks
+
+
 def run_checks(cfg: Config | None = None) -> list[Check]:
-    """Run every check; config checks only when a config is given."""
+    """Run every check; config checks (paths, notification sinks) only when a config is given."""
     checks = _package_checks() + _system_checks() + _provider_checks()
     if cfg is not None:
-        checks += _config_checks(cfg)
+        checks += _config_checks(cfg) + _notify_checks(cfg)
     return checks
 
 

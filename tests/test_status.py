@@ -150,3 +150,41 @@ def test_a_heartbeat_record_stays_inside_its_preallocated_size(tmp_path):
     assert info["beat"] == NOW - 1.0 and info["store_failing_since"] == 1.0 and info["store_error"].endswith("...")
     beat.close()
     assert read_beat(db) is None and not (tmp_path / "x.db.beat").exists()
+
+
+# ------------------------------------------------------------------ --fail-on (issue 20)
+
+
+def test_fail_on_critical_exits_1_with_a_critical_alarm_active_and_0_without(cfg_path, capsys):
+    import time
+
+    from edgeagent.store.db import Store
+
+    path, db = cfg_path
+    con = make_schema_db(db)
+    con.execute("INSERT INTO agent VALUES (1, 7, '0.1.0', ?, ?, NULL, 'x', NULL)", (time.time() - 60, time.time()))
+    con.close()
+    with Store.open(db) as store:
+        store.raise_alarm("store_failing", "disk full", severity="critical")
+        store.raise_alarm("stream_frozen", "frozen", severity="warning")
+    args = ["status", "--config", str(path)]
+    assert main(args) == 0  # without --fail-on, alarms do not change the exit status
+    assert main([*args, "--fail-on", "critical"]) == 1
+    assert main([*args, "--fail-on", "warning", "--json"]) == 1
+    with Store.open(db) as store:
+        store.clear_alarm("store_failing")
+    assert main([*args, "--fail-on", "critical"]) == 0
+    assert main([*args, "--fail-on", "warning"]) == 1
+    with Store.open(db) as store:
+        store.clear_alarm("stream_frozen")
+    assert main([*args, "--fail-on", "warning"]) == 0
+    capsys.readouterr()
+
+
+def test_fail_on_keeps_not_running_and_store_failing():
+    from edgeagent.commands.status import fail_on_exit
+
+    assert fail_on_exit(1, [], "critical") == 1  # not running stays 1
+    assert fail_on_exit(3, [], "critical") == 3  # running, store failing stays 3
+    assert fail_on_exit(0, ["info"], "warning") == 0
+    assert fail_on_exit(0, ["critical"], None) == 0

@@ -3,7 +3,8 @@
 Exit status: 0 when the agent is running, 3 when it is running but cannot write its database ("running,
 store failing since ..."), 1 when it is not (stale or no heartbeat, no daemon holding the lock) or the
 database cannot be read, 2 for a bad config. ``--json`` prints one object in every one of those cases but
-the last.
+the last. ``--fail-on warning|critical`` also exits 1 while the agent runs with an active alarm of that
+severity or worse (for scripts and monitoring; "not running" stays 1, "store failing" 3).
 """
 
 from __future__ import annotations
@@ -14,10 +15,23 @@ from edgeagent.commands._common import add_config, add_json
 
 HELP = "one-shot status of the agent, the cameras and the alarms (exit 1 when the agent is not running, 3 when its store is failing)"
 
+#: Severities in rising order (``--fail-on`` counts its own and every one above).
+_RANK = {"info": 0, "warning": 1, "critical": 2}
+
 
 def configure(p: argparse.ArgumentParser) -> None:
     add_config(p)
     add_json(p)
+    p.add_argument("--fail-on", choices=("warning", "critical"), default=None,
+                   help="also exit 1 while an alarm of this severity or worse is active")
+
+
+def fail_on_exit(code: int, severities: list[str], fail_on: str | None) -> int:
+    """The exit status with ``--fail-on``: a running agent (``code`` 0) with an active alarm of severity
+    ``fail_on`` or worse exits 1; every other status keeps its code."""
+    if code != 0 or fail_on is None:
+        return code
+    return 1 if any(_RANK.get(s, 0) >= _RANK[fail_on] for s in severities) else 0
 
 
 def main(args: argparse.Namespace) -> int:
@@ -38,4 +52,4 @@ def main(args: argparse.Namespace) -> int:
         print_json(status_dict(snap))
     else:
         print(status_text(snap, cfg.site.name))
-    return exit_code(snap)
+    return fail_on_exit(exit_code(snap), [a.severity for a in snap.active_alarms], getattr(args, "fail_on", None))
