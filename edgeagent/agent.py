@@ -6,10 +6,11 @@ Order of work (each step fails fast with the error class of its stage):
 (:func:`load_pointmap_source`: a bad model stops start-up) → ``init_retrieval`` (``Retriever`` +
 ``ViewCache``) → ``init_densify`` (the multi-view-stereo :class:`Densifier` for pnp clouds, unless
 ``registration.densify = "none"``) → ``init_database`` (:class:`Store`, integrity check, migrations, cameras) →
-``init_alarms`` (:class:`AlarmMonitor` resumed from the store) → ``READY=1`` → ``start_readers`` (one
+``init_notify`` (the outbox sender's sinks, :mod:`edgeagent.notify`) → ``init_alarms`` (:class:`AlarmMonitor`
+resumed from the store) → ``init_http`` (the read-only metrics endpoint) → ``READY=1`` → ``start_readers`` (one
 :class:`CameraReader` per enabled camera, each in its own process) → ``start_scheduler`` (APScheduler
 ``BackgroundScheduler``: one job per camera every ``interval_s`` with ``coalesce``, ``max_instances=1``
-and a misfire grace; retention; heartbeat).
+and a misfire grace; retention; heartbeat) → ``start_notify`` (the outbox sender thread) → ``start_http``.
 
 One stop event ends everything: SIGTERM/SIGINT set it, :meth:`Agent.stop` shuts the scheduler down,
 kills the grabbers and closes the database within :data:`STOP_TIMEOUT_S`.
@@ -53,7 +54,9 @@ if TYPE_CHECKING:
     from edgeagent.capture.health import CameraStats, Frame
     from edgeagent.config import CaptureConfig
     from edgeagent.densify.live import Densifier
+    from edgeagent.http import MetricsServer
     from edgeagent.monitor import AlarmMonitor, Event
+    from edgeagent.notify import OutboxSender
     from edgeagent.pointmap.base import PairPointmaps, PointmapSource
     from edgeagent.retrieval.retriever import Retriever, ViewCache
     from edgeagent.sdnotify import Notifier
@@ -178,9 +181,13 @@ class AgentMetrics:
     registrations_lost: int = 0
     heartbeats: int = 0
     watchdog_skipped: int = 0
+    #: Also called with each sample (the /metrics tick histograms), when set.
+    hook: Callable[[str, float], None] | None = None
 
     def add(self, stage: str, ms: float) -> None:
         self.latencies_ms.setdefault(stage, deque(maxlen=LATENCY_SAMPLES)).append(float(ms))
+        if self.hook is not None:
+            self.hook(stage, float(ms))
 
     def percentiles(self) -> dict[str, dict[str, float]]:
         """``{stage: {p50, p90, p99, max, n}}`` in milliseconds."""
@@ -219,6 +226,8 @@ class Agent:
         self.store: Store | None = None
         self.monitor: AlarmMonitor | None = None
         self.scheduler: BackgroundScheduler | None = None
+        self.sender: OutboxSender | None = None
+        self.http: MetricsServer | None = None
         self._notifier = notifier
         self._reader_factory = reader_factory
         self._cams: dict[str, _CameraRun] = {c.name: _CameraRun(c) for c in cfg.cameras}
@@ -323,6 +332,7 @@ class Agent:
         from edgeagent.store.db import Store
 
         self.store = Store.open(self.cfg.database_path)
+        self.store.outbox_max = self.cfg.storage.outbox_max_events
         for run in self._cams.values():
             self.store.upsert_camera(run.cfg)
             self.store.set_camera_state(run.cfg.name, "reconnecting" if run.cfg.enabled else "disabled", frames=0, rejected_frames=0)
@@ -337,6 +347,29 @@ class Agent:
                                               registration=self.cfg.registration)
         reconcile(self.store, self.monitor, now)
 
+    def init_notify(self) -> None:
+        """The outbox sender for the ``[[notify]]`` sinks; their cursors are registered now, before any
+        alarm of this run is written, so a sink configured for the first time gets those too."""
+        if not self.cfg.notify:
+            self.store.set_sinks([])
+            return
+        from edgeagent.notify import OutboxSender
+
+        self.sender = OutboxSender.from_config(self.store, self.cfg.notify, self.cfg.site.name)
+        self.store.set_sinks([s.name for s in self.sender.sinks])
+        log.info("notify: %s", ", ".join(s.name for s in self.sender.sinks))
+
+    def init_http(self) -> None:
+        """The read-only metrics endpoint (``[http] listen``; ``""`` = off); started by :meth:`start`."""
+        if not self.cfg.http.listen:
+            return
+        from edgeagent.http import MetricsServer, build_registry, snapshot_dict
+        from edgeagent.http.metrics import read_snapshot
+
+        registry, ticks = build_registry(self.cfg, self.camera_counters)
+        self.metrics.hook = ticks.observe
+        self.http = MetricsServer(self.cfg.http.listen, registry, lambda: snapshot_dict(read_snapshot(self.cfg)))
+
     def initialise(self) -> None:
         """Every ``init_*`` in order, then ``READY=1`` (bundle, models and database are loaded)."""
         self.init_config()
@@ -345,7 +378,9 @@ class Agent:
         self.init_retrieval()
         self.init_densify()
         self.init_database()
+        self.init_notify()
         self.init_alarms()
+        self.init_http()
         self._ready = True
         self._notifier.ready(self.status_line())
 
@@ -408,6 +443,15 @@ class Agent:
         self._started_mono = time.monotonic()
         self.start_readers()
         self.start_scheduler()
+        if self.sender is not None:
+            self.sender.start()
+        if self.http is not None:
+            try:
+                self.http.start()
+            except ConfigError as exc:
+                # Metrics are for IT's dashboards; alarms and registrations must not stop for a taken port.
+                log.error("%s; running without the metrics endpoint", exc)
+                self.http = None
         log.info("started: %s", self.status_line())
 
     def run(self) -> int:
@@ -464,6 +508,12 @@ class Agent:
         # A tick may be inside registration; it checks the stop event before writing. Give it a moment.
         while time.monotonic() < deadline - 2.0 and self._jobs_running():
             time.sleep(0.1)
+        if self.http is not None:
+            with contextlib.suppress(Exception):
+                self.http.stop()
+        if self.sender is not None:
+            # Before the database closes; whatever it has not sent stays in the outbox for the next start.
+            self.sender.stop(timeout=max(0.5, min(3.0, deadline - time.monotonic() - 1.0)))
         if self.store is not None:
             try:
                 self._beat_store(time.time(), "stopped")
@@ -672,10 +722,13 @@ class Agent:
             return
         for ev in events:
             if isinstance(ev, AlarmEvent):
-                level = logging.WARNING if ev.action == "raise" else logging.INFO
+                # Critical alarms at ERROR, so that journald's priority (and `journalctl -p err`) shows them.
+                level = (logging.ERROR if ev.severity == "critical" else logging.WARNING) if ev.action == "raise" else logging.INFO
                 log.log(level, "alarm %s %s%s: %s", ev.action, ev.kind, f" [{ev.camera}]" if ev.camera else "", ev.message)
         try:
             write_events(self.store, events)
+            if self.sender is not None:
+                self.sender.wake()
         except StoreError as exc:
             # The monitor holds the truth; reconcile() writes it once the database works again.
             self._mark_dirty(exc)

@@ -25,8 +25,10 @@ def wait_for(cond: Callable[[], bool], timeout: float, step: float = 0.25) -> bo
     return bool(cond())
 
 
-def render_config(state: Path, reference: Path, cameras: dict[str, str], *, interval_s: float = 3.0) -> str:
-    """A daemon config for tests: pnp, short capture timeouts, quick alarms (raise/clear after 1)."""
+def render_config(state: Path, reference: Path, cameras: dict[str, str], *, interval_s: float = 3.0, extra: str = "",
+                  listen: str = "") -> str:
+    """A daemon config for tests: pnp, short capture timeouts, quick alarms (raise/clear after 1); the
+    metrics endpoint off unless ``listen`` is given (tests run side by side); ``extra``: more TOML."""
     cams = "".join(
         f'\n[[cameras]]\nname = "{name}"\nurl = "{url}"\ninterval_s = {interval_s}\n' for name, url in cameras.items()
     )
@@ -48,7 +50,9 @@ backoff_max_s = 2.0
 stream_down_s = 5.0
 raise_after = 1
 clear_after = 1
-{cams}"""
+[http]
+listen = "{listen}"
+{extra}{cams}"""
 
 
 @pytest.fixture
