@@ -76,9 +76,16 @@ class OutboxSender:
         """Register the sinks' cursors, connect them, start the thread."""
         self.store.set_sinks([s.name for s in self.sinks])
         for s in self.sinks:
+            if hasattr(s, "on_connected"):
+                s.on_connected = lambda name=s.name: self._retry_now(name)
             s.start()
         self._thread = threading.Thread(target=self._run, name="notify-sender", daemon=True)
         self._thread.start()
+
+    def _retry_now(self, name: str) -> None:
+        """The sink is reachable again: end its backoff and look at once."""
+        self.progress[name].next_try = 0.0
+        self._wake.set()
 
     def wake(self) -> None:
         """New events were queued: look now rather than at the next poll."""

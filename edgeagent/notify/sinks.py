@@ -82,6 +82,9 @@ class MqttSink:
         self._connected = threading.Event()
         self._state_due = threading.Event()
         self._last_error = ""
+        #: Called (from paho's thread) on every successful (re)connection: the sender retries at once
+        #: instead of waiting out its backoff.
+        self.on_connected: Any = None
 
     def state_topic(self, camera: str | None) -> str:
         return f"{self.base}/{AGENT_SEGMENT if camera is None else topic_safe(camera)}/state"
@@ -97,7 +100,9 @@ class MqttSink:
         if parts.scheme.lower() == "mqtts":
             client.tls_set_context(_tls_context(self.cfg))
         client.will_set(self.availability_topic, "offline", qos=1, retain=True)
-        client.reconnect_delay_set(min_delay=max(1, int(self.cfg.backoff_initial_s)), max_delay=max(1, int(min(self.cfg.backoff_max_s, 60))))
+        # paho's own reconnect attempts are cheap (one TCP connect): start at 1 s and cap at 30 s, so a
+        # broker that is back is found quickly whatever the sender's (per-event) backoff is.
+        client.reconnect_delay_set(min_delay=1, max_delay=max(1, int(min(self.cfg.backoff_max_s, 30))))
         client.on_connect = self._on_connect
         client.on_disconnect = self._on_disconnect
         return client
@@ -116,6 +121,8 @@ class MqttSink:
         self._connected.set()
         self._state_due.set()  # the broker may have lost the retained states (no persistence): send them again
         log.info("notify %s: connected", self.name)
+        if self.on_connected is not None:
+            self.on_connected()
 
     def _on_disconnect(self, _client: Any, _userdata: Any, _flags: Any, reason_code: Any, _props: Any = None) -> None:
         if self._connected.is_set():

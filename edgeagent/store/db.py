@@ -557,7 +557,10 @@ class Store(ReadAPI):
 
     def _outbox_add(self, c: sqlite3.Connection, alarm_id: int, state: str, t: float) -> None:
         """Queue one alarm transition for the sinks, inside the caller's transaction (so that a crash
-        after the commit cannot lose the notification, and a rollback takes it back)."""
+        after the commit cannot lose the notification, and a rollback takes it back). Nothing is queued
+        while no sink is registered (:meth:`set_sinks`): a sink configured later starts from then anyway."""
+        if c.execute("SELECT 1 FROM outbox_sinks LIMIT 1").fetchone() is None:
+            return
         camera, kind, severity, message = c.execute(
             "SELECT camera, kind, severity, message FROM alarms WHERE id = ?", (alarm_id,)
         ).fetchone()

@@ -120,3 +120,24 @@ def test_a_broker_outage_loses_nothing_and_keeps_the_order(mosquitto, store):
         rec2.close()
     finally:
         sender.stop()
+
+
+def test_a_reconnection_ends_the_backoff(mosquitto, store):
+    """A long backoff (60 s) after the broker went away does not delay delivery once it is back."""
+    cfg = NotifyConfig(kind="mqtt", url=mosquitto.url, backoff_initial_s=60.0, backoff_max_s=60.0, timeout_s=2.0)
+    sender = OutboxSender.from_config(store, [cfg], SITE, poll_s=0.1)
+    sender.start()
+    try:
+        name = sender.sinks[0].name
+        assert wait_for(lambda: store.outbox_sinks()[name].updated and sender.sinks[0]._connected.is_set(), 10)
+        mosquitto.stop()
+        assert wait_for(lambda: not sender.sinks[0]._connected.is_set(), 10)
+        store.raise_alarm("stream_down", "down", camera="cam", severity="critical", time=1.0)
+        sender.wake()
+        assert wait_for(lambda: sender.progress[name].failures == 1, 10)  # now backing off for 60 s
+        mosquitto.start()  # paho reconnects within its reconnect delay (1 s .. 60 s cap)
+        rec = Recorder(mosquitto.port, "edgeagent/+/events")
+        assert wait_for(lambda: store.outbox_sinks()[name].pending == 0, 45)
+        rec.close()
+    finally:
+        sender.stop()

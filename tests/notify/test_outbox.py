@@ -77,3 +77,11 @@ def test_the_outbox_is_bounded_and_counts_what_it_dropped(store):
     sinks = store.outbox_sinks()
     assert sinks["slow"].dropped == 3 and sinks["fast"].dropped == 0
     assert [e.kind for e in store.outbox_pending("fast")] == ["k4", "k5", "k6", "k7"]
+
+
+def test_nothing_is_queued_without_a_sink(store):
+    store.raise_alarm("stream_down", "m", camera="cam", severity="critical")
+    assert store.query("SELECT count(*) AS n FROM outbox")[0]["n"] == 0
+    store.set_sinks(["s"])
+    store.clear_alarm("stream_down", camera="cam")
+    assert [e.state for e in store.outbox_pending("s")] == ["cleared"]
