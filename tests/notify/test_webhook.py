@@ -42,6 +42,8 @@ def test_signed_webhooks_and_5xx_retried(receiver, tmp_path, caplog):
             sender.stop()
         assert receiver.answered == 4  # the first two answers were 503: retried, not skipped
         assert sender.progress[sender.sinks[0].name].retries == 2
+        stored = repr(store.query("SELECT * FROM outbox_sinks")) + repr(store.query("SELECT * FROM outbox"))
+        assert SECRET not in stored and SECRET not in repr(sender.sinks[0].cfg)
     bodies = []
     for headers, body in receiver.requests:
         want = "sha256=" + hmac.new(SECRET.encode(), body, hashlib.sha256).hexdigest()
