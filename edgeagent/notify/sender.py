@@ -124,7 +124,9 @@ class OutboxSender:
             try:
                 sent += self._drain_sink(sink, p)
             except StoreError as exc:
-                log.warning("notify %s: outbox not readable now: %s", sink.name, exc)
+                # A full or locked database: back off like a failed send, or a delivered event whose
+                # cursor cannot be committed would be re-sent at every pass.
+                self._fail(sink, p, exc)
         return sent
 
     def _fail(self, sink: Sink, p: _Progress, exc: Exception) -> None:

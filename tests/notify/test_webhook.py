@@ -87,3 +87,28 @@ def test_kill_9_between_commit_and_send_loses_nothing(receiver, tmp_path):
             sender.stop()
         assert store.outbox_sinks()[sender.sinks[0].name].pending == 0
     assert [json.loads(b)["kind"] for _h, b in receiver.requests] == [f"k{i}" for i in range(5)]
+
+
+def test_a_failing_database_backs_the_sender_off_instead_of_resending(receiver, tmp_path):
+    """The cursor cannot be committed (another writer holds the database): the delivered event is not
+    re-sent at every pass; the sender backs off and delivers nothing twice meanwhile."""
+    import sqlite3
+
+    receiver.fail_first = 0
+    with Store.open(tmp_path / "e.db", busy_timeout_ms=100) as store:
+        store.upsert_camera(_Cam())
+        cfg = NotifyConfig(kind="webhook", url=receiver.url, backoff_initial_s=30.0, backoff_max_s=30.0, timeout_s=2.0)
+        sender = OutboxSender.from_config(store, [cfg], "site", poll_s=0.05)
+        store.set_sinks([s.name for s in sender.sinks])
+        store.raise_alarm("pose_drift", "moved", camera="cam", severity="critical")
+        other = sqlite3.connect(tmp_path / "e.db", isolation_level=None)
+        other.execute("BEGIN IMMEDIATE")  # holds the write lock: outbox_mark fails (busy)
+        try:
+            for _ in range(5):
+                sender.drain_once()
+        finally:
+            other.execute("ROLLBACK")
+            other.close()
+        p = sender.progress[sender.sinks[0].name]
+        assert len(receiver.requests) == 1 and p.failures == 1 and "locked" in p.last_error
+        sender.stop()
