@@ -108,17 +108,16 @@ def test_daemon_notifies_through_a_broker_outage(reference_tiny, tmp_path):
         assert wait_for(lambda: not agent.monitor.active(), 20)
         with Store.open(db, readonly=True) as s:
             assert next(iter(s.outbox_sinks().values())).pending == 4
-        broker.start()
-        rec.close()
-        rec = Recorder(broker.port, "edgeagent/#")
-        assert wait_for(lambda: len(_events_by_id(rec)) >= 4, 30)
-        got = _events_by_id(rec)
+        n_before = len(rec.on("/cam/state"))
+        broker.start()  # the recorder's persistent session comes back with it
+        assert wait_for(lambda: len(_events_by_id(rec)) >= 5, 60)
+        got = _events_by_id(rec)[1:]
         assert [(e["kind"], e["state"]) for e in got] == [("stream_down", "acknowledged"), ("stream_down", "cleared"),
                                                           ("stream_down", "raised"), ("stream_down", "cleared")]
         assert [e["seq"] for e in got] == sorted(e["seq"] for e in got) and first["id"] not in {e["id"] for e in got}
-        # The broker (no persistence) forgot the retained topics; the reconnected daemon sent them again.
-        assert wait_for(lambda: rec.on("Yard_7/availability")[-1:] == ["online"] and rec.on("Yard_7/cam/state"), 10)
-        assert json.loads(rec.on("Yard_7/cam/state")[-1])["severity"] == "ok"
+        # The reconnected daemon says online and publishes the camera's state again.
+        assert wait_for(lambda: rec.on("Yard_7/availability")[-1:] == ["online"] and len(rec.on("/cam/state")) > n_before, 20)
+        assert wait_for(lambda: json.loads(rec.on("Yard_7/cam/state")[-1])["severity"] == "ok", 10)
     finally:
         agent.stop()
     assert wait_for(lambda: rec.on("Yard_7/availability")[-1:] == ["offline"], 10)

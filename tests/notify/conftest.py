@@ -24,7 +24,9 @@ def free_port() -> int:
 
 
 class Mosquitto:
-    """``mosquitto -c <conf>`` listening on 127.0.0.1 only, anonymous, no persistence; stop/start keep the port."""
+    """``mosquitto -c <conf>`` listening on 127.0.0.1 only, anonymous; stop/start keep the port and, through
+    its persistence file in the test's folder, the recorders' sessions: a subscriber connected before an
+    outage gets every QoS 1 message published after the restart, whoever reconnects first."""
 
     def __init__(self, folder: Path):
         exe = shutil.which("mosquitto") or next((p for p in ("/usr/sbin/mosquitto",) if Path(p).exists()), None)
@@ -33,7 +35,8 @@ class Mosquitto:
         self.exe = exe
         self.port = free_port()
         self.conf = folder / "mosquitto.conf"
-        self.conf.write_text(f"listener {self.port} 127.0.0.1\nallow_anonymous true\npersistence false\n")
+        self.conf.write_text(f"listener {self.port} 127.0.0.1\nallow_anonymous true\n"
+                             f"persistence true\npersistence_location {folder}/\n")
         self.log = folder / "mosquitto.log"
         self.proc: subprocess.Popen | None = None
 
@@ -69,7 +72,8 @@ def mosquitto(tmp_path) -> Iterator[Mosquitto]:
 
 
 class Recorder:
-    """An MQTT client subscribed to ``topic``; keeps (topic, payload text, retained) in arrival order."""
+    """An MQTT client subscribed to ``topic`` with a persistent session (it reconnects by itself after a
+    broker restart); keeps (topic, payload text, retained) in arrival order."""
 
     def __init__(self, port: int, topic: str):
         import paho.mqtt.client as mqtt

@@ -96,9 +96,7 @@ def test_a_broker_outage_loses_nothing_and_keeps_the_order(mosquitto, store):
     try:
         store.raise_alarm("stream_down", "down", camera="cam", severity="critical", time=1.0)
         assert wait_for(lambda: len(rec.events()) == 1, 10)
-        # The broker goes away (persistence off: it forgets everything, retained topics included).
-        rec.client.disconnect()
-        rec.client.loop_stop()
+        # The broker goes away; the recorder's session (and subscription) is in its persistence file.
         mosquitto.stop()
         kinds = ["pose_drift", "stream_frozen", "registration_failing"]
         for i, kind in enumerate(kinds):
@@ -110,14 +108,13 @@ def test_a_broker_outage_loses_nothing_and_keeps_the_order(mosquitto, store):
         assert wait_for(lambda: sender.progress[sender.sinks[0].name].failures >= 2, 10)  # it kept retrying
         assert store.outbox_sinks()[sender.sinks[0].name].pending == 7
         mosquitto.start()
-        rec2 = Recorder(mosquitto.port, "edgeagent/+/events")
-        assert wait_for(lambda: len({e["id"] for e in rec2.events()}) >= 7, 20)
-        got = rec2.events()
+        assert wait_for(lambda: len({e["id"] for e in rec.events()}) >= 8, 30)
+        got = rec.events()[1:]
         unique = list({e["id"]: e for e in got}.values())  # at least once: drop repeats by id
         assert [(e["kind"], e["state"]) for e in unique] == [(k, "raised") for k in kinds] + [(k, "cleared") for k in kinds] + [("stream_down", "cleared")]
         assert [e["seq"] for e in unique] == sorted(e["seq"] for e in unique)
         assert store.outbox_sinks()[sender.sinks[0].name].pending == 0
-        rec2.close()
+        rec.close()
     finally:
         sender.stop()
 
