@@ -114,6 +114,9 @@ class RegistrationConfig:
     tie_radius_px: float = 4.0
     #: RANSAC inlier distance in the site frame, metres.
     ransac_threshold_m: float = 0.3
+    #: 2dfm-ransac: the inlier distance grows with the pair's distance from the camera (a pointmap's error
+    #: does): max(ransac_threshold_m, ransac_threshold_rel x range). 0 = the metre threshold alone.
+    ransac_threshold_rel: float = 0.02
     ransac_max_iters: int = 2000
     ransac_confidence: float = 0.999
     seed: int = 0
@@ -121,6 +124,10 @@ class RegistrationConfig:
     min_inliers: int = 30
     min_inlier_ratio: float = 0.15
     max_inlier_rmse_m: float = 0.5
+    #: 2dfm-ransac: its residual RMSE (over the pairs within 3x their RANSAC distance) may reach
+    #: max(max_inlier_rmse_m, max_inlier_rmse_rel x the median range). Each must stay below 3x its
+    #: RANSAC counterpart, or the check could never fail (refused at load).
+    max_inlier_rmse_rel: float = 0.03
     max_scale_spread: float = 0.5
     #: Output cloud: voxel size (m) and a bound on its point count.
     voxel_m: float = 0.05
@@ -344,12 +351,14 @@ RANGES: dict[str, tuple[float, float, bool]] = {
     "registration.conf_threshold": (1.0, 1e6, True),
     "registration.tie_radius_px": (0.0, 100.0, False),
     "registration.ransac_threshold_m": (0.0, 100.0, False),
+    "registration.ransac_threshold_rel": (0.0, 1.0, True),
     "registration.ransac_max_iters": (1, 10_000_000, True),
     "registration.ransac_confidence": (0.0, 0.999999, False),
     "registration.seed": (0, 2**32 - 1, True),
     "registration.min_inliers": (3, 10_000_000, True),
     "registration.min_inlier_ratio": (0.0, 1.0, True),
     "registration.max_inlier_rmse_m": (0.0, 100.0, False),
+    "registration.max_inlier_rmse_rel": (0.0, 1.0, True),
     "registration.max_scale_spread": (0.0, 10.0, False),
     "registration.voxel_m": (0.0, 10.0, False),
     "registration.max_points": (1, 100_000_000, True),
@@ -438,6 +447,16 @@ def _check_values(cfg: Config, problems: list[str]) -> None:
     for j, v in enumerate(cfg.site.aoi):
         if not math.isfinite(v):
             problems.append(f"site.aoi[{j}]: expected a finite number, got {v!r}")
+    reg = cfg.registration
+    # The residual RMSE is taken over the pairs within 3x their RANSAC distance, so it never exceeds 3x that
+    # distance: a limit at or above it is a check that can never fail.
+    if not reg.max_inlier_rmse_m < 3.0 * reg.ransac_threshold_m:
+        problems.append(f"registration.max_inlier_rmse_m: expected less than 3 x registration.ransac_threshold_m "
+                        f"({3.0 * reg.ransac_threshold_m:g}; the RMSE is over pairs within 3x that distance, so the "
+                        f"check could never fail), got {reg.max_inlier_rmse_m!r}")
+    if reg.max_inlier_rmse_rel > 0 and not reg.max_inlier_rmse_rel < 3.0 * reg.ransac_threshold_rel:
+        problems.append(f"registration.max_inlier_rmse_rel: expected 0 or less than 3 x registration.ransac_threshold_rel "
+                        f"({3.0 * reg.ransac_threshold_rel:g}; the check could never fail), got {reg.max_inlier_rmse_rel!r}")
     if cfg.registration.densify_window % 2 == 0:
         problems.append(f"registration.densify_window: expected an odd number of pixels, got {cfg.registration.densify_window!r}")
     if cfg.capture.backoff_max_s < cfg.capture.backoff_initial_s:

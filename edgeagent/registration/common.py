@@ -55,15 +55,25 @@ class StageTimer:
 
 
 def check_thresholds(
-    n_inliers: int, inlier_ratio: float, rmse_m: float, scale_spread: float, reg: RegistrationConfig
+    n_inliers: int, inlier_ratio: float, rmse_m: float, scale_spread: float, reg: RegistrationConfig,
+    *, rmse_limit_m: float | None = None,
 ) -> str:
-    """The first acceptance threshold of ``[registration]`` that a fit fails, as a reason; '' when none."""
+    """The first acceptance threshold of ``[registration]`` that a fit fails, as a reason; '' when none.
+
+    ``rmse_limit_m`` replaces ``max_inlier_rmse_m`` when the method derives its limit from it (2dfm-ransac:
+    the larger of it and ``max_inlier_rmse_rel`` x the median range); the reason names both then.
+    """
     if n_inliers < reg.min_inliers:
         return f"too few inliers: {n_inliers} < registration.min_inliers = {reg.min_inliers}"
     if inlier_ratio < reg.min_inlier_ratio:
         return f"inlier ratio {inlier_ratio:.3f} < registration.min_inlier_ratio = {reg.min_inlier_ratio}"
-    if not rmse_m <= reg.max_inlier_rmse_m:
-        return f"inlier RMSE {rmse_m:.3f} m > registration.max_inlier_rmse_m = {reg.max_inlier_rmse_m}"
+    if rmse_limit_m is None:
+        if not rmse_m <= reg.max_inlier_rmse_m:
+            return f"inlier RMSE {rmse_m:.3f} m > registration.max_inlier_rmse_m = {reg.max_inlier_rmse_m}"
+    elif not rmse_m <= rmse_limit_m:
+        return (f"residual RMSE {rmse_m:.3f} m (pairs within 3x the RANSAC distance) > {rmse_limit_m:.3f} m "
+                f"(registration.max_inlier_rmse_m = {reg.max_inlier_rmse_m}, "
+                f"max_inlier_rmse_rel = {reg.max_inlier_rmse_rel} x the median range)")
     if not scale_spread <= reg.max_scale_spread:
         return f"scale spread {scale_spread:.3f} > registration.max_scale_spread = {reg.max_scale_spread}"
     return ""

@@ -48,6 +48,7 @@ __all__ = [
     "ransac_sim3",
     "refine_sim3",
     "register_matches",
+    "assess_fit",
 ]
 
 METHOD = "2dfm-ransac"
@@ -211,6 +212,8 @@ class RansacFit:
     inliers: np.ndarray
     iterations: int
     rmse_m: float
+    #: Which sampling found it: ``median-scale`` or the ``sim3-minimal`` fallback.
+    mode: str = "median-scale"
 
     @property
     def n_inliers(self) -> int:
@@ -231,9 +234,21 @@ def _batch_kabsch(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]
     return r, t
 
 
-def _msac(res2: np.ndarray, thr2: float) -> np.ndarray:
-    """MSAC cost (lower is better) of squared residuals (..., N)."""
-    return np.minimum(res2, thr2).sum(axis=-1)
+def _thr2(q_norm: np.ndarray, scale, threshold_m: float, threshold_rel: float) -> np.ndarray:
+    """Squared per-pair inlier distance: max(threshold_m, threshold_rel * range)², range = scale * |Q| (m).
+
+    ``q_norm`` (N,) is |Q| in pointmap units (the distance from the frame camera); ``scale`` a float or (B,1).
+    A pointmap's error grows with depth, so a fixed metre threshold is too tight far away and too loose
+    near; the relative part follows the depth. ``threshold_rel = 0`` gives the plain metre threshold.
+    """
+    if threshold_rel <= 0:
+        return np.full(np.broadcast_shapes(np.shape(scale), q_norm.shape), threshold_m**2)
+    return np.maximum(threshold_m, threshold_rel * np.asarray(scale) * q_norm) ** 2
+
+
+def _msac(res2: np.ndarray, thr2: np.ndarray) -> np.ndarray:
+    """MSAC cost (lower is better) of squared residuals (..., N) against per-pair squared thresholds."""
+    return np.minimum(res2 / thr2, 1.0).sum(axis=-1)
 
 
 def _residuals2(m: np.ndarray, q: np.ndarray, p: np.ndarray) -> np.ndarray:
@@ -241,16 +256,27 @@ def _residuals2(m: np.ndarray, q: np.ndarray, p: np.ndarray) -> np.ndarray:
     return np.einsum("ni,ni->n", d, d)
 
 
+def _scale_of(m: np.ndarray) -> float:
+    return float(np.cbrt(abs(np.linalg.det(m[:3, :3]))))
+
+
 def refine_sim3(
-    q_local: np.ndarray, p_site: np.ndarray, transform: np.ndarray, threshold_m: float, rounds: int = LO_ROUNDS
+    q_local: np.ndarray,
+    p_site: np.ndarray,
+    transform: np.ndarray,
+    threshold_m: float,
+    rounds: int = LO_ROUNDS,
+    threshold_rel: float = 0.0,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Iterated Sim3 (Umeyama) refit on the inliers of ``transform``; returns (transform, inlier mask).
 
-    Stops when the inlier set no longer changes; keeps the input when a refit would lose inliers.
+    Inliers: residual within ``max(threshold_m, threshold_rel * range)`` (see :func:`_thr2`, the range at
+    the current scale). Stops when the inlier set no longer changes; keeps the input when a refit would
+    lose inliers.
     """
-    thr2 = threshold_m**2
+    qn = np.linalg.norm(q_local, axis=1)
     best = transform
-    inl = _residuals2(best, q_local, p_site) <= thr2
+    inl = _residuals2(best, q_local, p_site) <= _thr2(qn, _scale_of(best), threshold_m, threshold_rel)
     for _ in range(rounds):
         if inl.sum() < 3:
             break
@@ -258,7 +284,7 @@ def refine_sim3(
             cand = umeyama(q_local[inl], p_site[inl], with_scale=True)
         except ValueError:
             break
-        cinl = _residuals2(cand, q_local, p_site) <= thr2
+        cinl = _residuals2(cand, q_local, p_site) <= _thr2(qn, _scale_of(cand), threshold_m, threshold_rel)
         if cinl.sum() < inl.sum():
             break
         same = np.array_equal(cinl, inl)
@@ -279,6 +305,15 @@ def _degenerate(p: np.ndarray, min_side: float) -> np.ndarray:
     return (longest < min_side) | (area2 < 0.02 * longest**2)
 
 
+def _sample_scales(ps: np.ndarray, qs: np.ndarray) -> np.ndarray:
+    """(B,3,3) site / local samples -> the scale of each sample's own Sim3 (ratio of RMS spreads)."""
+    dp = ps - ps.mean(axis=1, keepdims=True)
+    dq = qs - qs.mean(axis=1, keepdims=True)
+    num = np.einsum("bni,bni->b", dp, dp)
+    den = np.einsum("bni,bni->b", dq, dq)
+    return np.sqrt(num / np.maximum(den, 1e-300))
+
+
 def ransac_sim3(
     q_local: np.ndarray,
     p_site: np.ndarray,
@@ -288,14 +323,28 @@ def ransac_sim3(
     max_iters: int,
     confidence: float,
     seed: int = 0,
+    threshold_rel: float = 0.0,
+    min_consensus: int = 3,
+    modes: Sequence[str] = ("median-scale", "sim3-minimal"),
 ) -> RansacFit:
-    """RANSAC over a rigid motion on ``(scale * Q, P)``, then Sim3 local optimisation and refinement.
+    """RANSAC over a Sim3 on ``(Q, P)``, with Sim3 local optimisation and a final refinement.
 
-    ``q_local`` (N,3) pointmap units, ``p_site`` (N,3) metres, ``threshold_m`` the inlier distance in the site
-    frame. The iteration count adapts to the best inlier ratio (``log(1 - confidence) / log(1 - w^3)``),
-    capped at ``max_iters``. Minimal samples whose site triangle is collinear or tiny, or whose side lengths
-    disagree between ``s Q`` and ``P`` (a rigid motion keeps them), are skipped without fitting.
-    Deterministic for a seed. Raises :class:`Reject` when no hypothesis can be formed.
+    ``q_local`` (N,3) pointmap units, ``p_site`` (N,3) metres, ``scale`` the median-of-ratios estimate,
+    ``threshold_m`` / ``threshold_rel`` the per-pair inlier distance ``max(threshold_m, threshold_rel *
+    range)`` in the site frame. Two sampling modes:
+
+    * ``median-scale`` (first): rigid fits on ``(scale * Q, P)``; minimal samples whose side lengths
+      disagree between ``scale * Q`` and ``P`` are skipped without a fit (the scale gate);
+    * ``sim3-minimal`` (fallback, when the gate passed no sample or the best consensus is below
+      ``min_consensus``): each sample's own Sim3 (its scale from the sample), gated only by the sample's
+      inner consistency (its three side ratios agree). A median scale far off (most pairs outliers) then
+      still finds the consensus.
+
+    Samples whose site triangle is collinear or tiny are skipped in both. The iteration count adapts to the
+    best inlier ratio (``log(1 - confidence) / log(1 - w^3)``), capped at ``max_iters`` per mode. Each new
+    best gets a local optimisation (Umeyama refit on its inliers, iterated). Deterministic for a seed.
+    Raises :class:`Reject` only when neither mode can form a hypothesis. ``modes`` restricts the modes
+    tried (tests).
     """
     q = np.asarray(q_local, dtype=np.float64)
     p = np.asarray(p_site, dtype=np.float64)
@@ -303,29 +352,53 @@ def ransac_sim3(
     if n < 3:
         raise Reject(f"too few 3D-3D pairs for RANSAC ({n} < 3)")
     rng = np.random.default_rng(seed)
-    thr2 = threshold_m**2
-    sq = scale * q
-    # Score on a fixed subset for speed; the winner is re-scored on everything.
     score_idx = rng.choice(n, size=SCORE_POINTS, replace=False) if n > SCORE_POINTS else np.arange(n)
-    sq_s, p_s = sq[score_idx], p[score_idx]
-    # Side lengths of a rigid sample agree up to the noise and the scale's uncertainty.
-    side_tol_abs = 2.0 * threshold_m
-    side_tol_rel = 0.15
-
+    q_s, p_s = q[score_idx], p[score_idx]
+    qn_s = np.linalg.norm(q_s, axis=1)
     # A minimal sample must span more than the noise, but a coarse threshold must not outgrow the site.
     min_side = min(4.0 * threshold_m, 0.05 * float(np.linalg.norm(np.ptp(p, axis=0))))
-    best_cost = np.inf
-    best_m: np.ndarray | None = None
-    best_w = 0.0
+    best: tuple[float, np.ndarray, str] | None = None  # (cost, transform, mode)
+    iters = 0
+    for mode in modes:
+        found = _ransac_mode(mode, q, p, q_s, p_s, qn_s, scale, rng, threshold_m, threshold_rel, min_side,
+                             max_iters, confidence)
+        iters += found[2]
+        if found[0] is not None and (best is None or found[1] < best[0]):
+            best = (found[1], found[0], mode)
+        if best is not None:
+            thr2 = _thr2(qn_s, _scale_of(best[1]), threshold_m, threshold_rel)
+            if int((_residuals2(best[1], q_s, p_s) <= thr2).sum() * n / len(q_s)) >= min_consensus:
+                break
+    if best is None:
+        raise Reject("degenerate samples only (collinear, tiny or inconsistent triangles): no RANSAC hypothesis")
+    final, inl = refine_sim3(q, p, best[1], threshold_m, rounds=10, threshold_rel=threshold_rel)
+    if inl.sum() == 0:
+        return RansacFit(final, inl, iters, float("inf"), best[2])
+    rmse = float(np.sqrt(_residuals2(final, q[inl], p[inl]).mean()))
+    return RansacFit(final, inl, iters, rmse, best[2])
+
+
+def _ransac_mode(mode, q, p, q_s, p_s, qn_s, scale, rng, threshold_m, threshold_rel, min_side, max_iters,
+                 confidence):
+    """One sampling mode of :func:`ransac_sim3`: (best transform or None, its cost, hypotheses fitted)."""
+    n = len(q)
+    side_tol_abs = 2.0 * threshold_m
+    side_tol_rel = 0.15 + 2.0 * threshold_rel
+    best_cost, best_m, best_w = np.inf, None, 0.0
     needed = max_iters
-    it = 0
-    tries = 0
+    it = tries = 0
     while it < min(needed, max_iters) and tries < 20 * max_iters:
         idx = rng.integers(0, n, size=(BATCH, 3))
         tries += BATCH
         distinct = (idx[:, 0] != idx[:, 1]) & (idx[:, 0] != idx[:, 2]) & (idx[:, 1] != idx[:, 2])
-        ps, qs = p[idx], sq[idx]
-        ok = distinct & ~_degenerate(ps, min_side=min_side)
+        ps = p[idx]
+        if mode == "median-scale":
+            s_k = np.full(BATCH, scale)
+        else:
+            with np.errstate(invalid="ignore", divide="ignore"):
+                s_k = _sample_scales(ps, q[idx])
+        qs = s_k[:, None, None] * q[idx]
+        ok = distinct & ~_degenerate(ps, min_side=min_side) & np.isfinite(s_k) & (s_k > 0)
         for a, b in ((0, 1), (0, 2), (1, 2)):
             dp = np.linalg.norm(ps[:, a] - ps[:, b], axis=1)
             dq = np.linalg.norm(qs[:, a] - qs[:, b], axis=1)
@@ -335,37 +408,32 @@ def ransac_sim3(
         take = np.flatnonzero(ok)[: max(1, min(BATCH, min(needed, max_iters) - it))]
         it += len(take)
         r, t = _batch_kabsch(qs[take], ps[take])
-        d = np.matmul(sq_s, r.transpose(0, 2, 1))  # (B, n, 3)
-        d += (t - 0.0)[:, None, :]
+        sk = s_k[take]
+        d = np.matmul(q_s[None] * sk[:, None, None], r.transpose(0, 2, 1))  # (B, n, 3)
+        d += t[:, None, :]
         d -= p_s
         res2 = np.einsum("bni,bni->bn", d, d)
+        thr2 = _thr2(qn_s, sk[:, None], threshold_m, threshold_rel)
         cost = _msac(res2, thr2)
         k = int(np.argmin(cost))
         if cost[k] < best_cost:
             m = np.eye(4)
-            m[:3, :3] = r[k] * scale
+            m[:3, :3] = r[k] * sk[k]
             m[:3, 3] = t[k]
-            # Local optimisation: a Sim3 refit on the inliers also corrects the median's scale error.
-            m_lo, _ = refine_sim3(q[score_idx], p_s, m, threshold_m)
-            c = float(_msac(_residuals2(m_lo, q[score_idx], p_s), thr2))
+            # Local optimisation: a Sim3 refit on the inliers also corrects the scale's error.
+            m_lo, _ = refine_sim3(q_s, p_s, m, threshold_m, threshold_rel=threshold_rel)
+            c = float(_msac(_residuals2(m_lo, q_s, p_s), _thr2(qn_s, _scale_of(m_lo), threshold_m, threshold_rel)))
             if c <= cost[k]:
                 m = m_lo
             else:
                 c = float(cost[k])
             if c < best_cost:
-                best_cost = c
-                best_m = m
-                w = float((_residuals2(m, q[score_idx], p_s) <= thr2).mean())
+                best_cost, best_m = c, m
+                w = float((_residuals2(m, q_s, p_s) <= _thr2(qn_s, _scale_of(m), threshold_m, threshold_rel)).mean())
                 if w > best_w:
                     best_w = w
                     needed = _needed_iterations(w, confidence, max_iters)
-    if best_m is None:
-        raise Reject("degenerate samples only (collinear, tiny or inconsistent triangles): no RANSAC hypothesis")
-    final, inl = refine_sim3(q, p, best_m, threshold_m, rounds=10)
-    if inl.sum() == 0:
-        return RansacFit(final, inl, it, float("inf"))
-    rmse = float(np.sqrt(_residuals2(final, q[inl], p[inl]).mean()))
-    return RansacFit(final, inl, it, rmse)
+    return best_m, best_cost, it
 
 
 def _needed_iterations(w: float, confidence: float, cap: int) -> int:
@@ -380,6 +448,35 @@ def _needed_iterations(w: float, confidence: float, cap: int) -> int:
 
 
 # ------------------------------------------------------------------------------------------ the whole
+
+
+#: The acceptance RMSE is taken over the pairs within this multiple of their RANSAC distance: a
+#: misregistration shows there (the inlier RMSE alone is bounded by the threshold and cannot fail).
+RMSE_BAND = 3.0
+
+
+def assess_fit(q_local: np.ndarray, p_site: np.ndarray, transform: np.ndarray, reg: RegistrationConfig) -> dict[str, Any]:
+    """The acceptance residual of a Sim3 on all 3D-3D pairs: ``{"rmse_m", "limit_m", "pairs"}``.
+
+    ``rmse_m`` is the RMS residual (site metres) over every pair within ``RMSE_BAND`` x its RANSAC
+    distance ``max(ransac_threshold_m, ransac_threshold_rel * range)`` (range = the pair's distance from
+    the camera under ``transform``'s scale); ``limit_m`` = ``max(max_inlier_rmse_m, max_inlier_rmse_rel x
+    the median range of those pairs)``; ``pairs`` how many were in the band. A correct fit has its inliers
+    (small residuals) and few pairs in the band beyond; a wrong one has the band filled with residuals
+    spread up to 3x the threshold. Uses nothing but the pairs and the config.
+    """
+    q = np.asarray(q_local, np.float64)
+    p = np.asarray(p_site, np.float64)
+    qn = np.linalg.norm(q, axis=1)
+    s = _scale_of(transform)
+    res2 = _residuals2(transform, q, p)
+    band = res2 <= RMSE_BAND**2 * _thr2(qn, s, reg.ransac_threshold_m, reg.ransac_threshold_rel)
+    if not band.any():
+        return {"rmse_m": float("inf"), "limit_m": float(reg.max_inlier_rmse_m), "pairs": 0}
+    rng_m = float(np.median(s * qn[band]))
+    limit = max(reg.max_inlier_rmse_m, reg.max_inlier_rmse_rel * rng_m)
+    return {"rmse_m": float(np.sqrt(res2[band].mean())), "limit_m": float(limit), "pairs": int(band.sum())}
+
 
 
 def register_matches(
@@ -448,26 +545,42 @@ def _register(pair, uv_frame, uv_survey, index, reg, survey_mappings, frame_rgb,
             f"too few 3D-3D pairs: {len(rows)} of {len(uv_frame)} matches have a tie point within "
             f"{reg.tie_radius_px} px (registration.min_inliers = {reg.min_inliers})"
         )
-    scale0, spread, _ = estimate_scale(p_site, q_local, seed=reg.seed)
-    counts["scale_spread"] = spread
+    # The median of distance ratios over a random sample of pairs: robust while the inliers' ratios are
+    # the most common, but with most pairs outliers it can be far off; RANSAC falls back to minimal Sim3
+    # samples then, and the scale and its spread are re-estimated on the inliers below.
+    scale0, spread_all, _ = estimate_scale(p_site, q_local, seed=reg.seed)
+    counts["scale_spread"] = spread_all
     lap("scale")
     fit = ransac_sim3(
         q_local,
         p_site,
         scale0,
         threshold_m=reg.ransac_threshold_m,
+        threshold_rel=reg.ransac_threshold_rel,
         max_iters=reg.ransac_max_iters,
         confidence=reg.ransac_confidence,
         seed=reg.seed,
+        min_consensus=reg.min_inliers,
     )
     lap("ransac")
     s, r, t = sim3_parts(fit.transform)
     ratio = fit.n_inliers / len(rows)
+    check = assess_fit(q_local, p_site, fit.transform, reg)
+    spread = spread_all
+    scale_inl = float("nan")
+    if fit.n_inliers >= 3:
+        try:
+            scale_inl, spread, _ = estimate_scale(p_site[fit.inliers], q_local[fit.inliers], seed=reg.seed)
+        except Reject:
+            spread = float("inf")
     counts.update(
-        n_inliers=fit.n_inliers, inlier_ratio=ratio, inlier_rmse_m=fit.rmse_m, scale=s,
-        extras={"scale_median": scale0, "ransac_iterations": fit.iterations},
+        n_inliers=fit.n_inliers, inlier_ratio=ratio, inlier_rmse_m=check["rmse_m"], scale=s, scale_spread=spread,
+        extras={"scale_median": scale0, "scale_inliers": scale_inl, "scale_spread_all": spread_all,
+                "ransac_iterations": fit.iterations, "ransac_mode": fit.mode,
+                "rmse_limit_m": check["limit_m"], "rmse_pairs": check["pairs"],
+                "ransac_inlier_rmse_m": fit.rmse_m},
     )
-    reason = check_thresholds(fit.n_inliers, ratio, fit.rmse_m, spread, reg)
+    reason = check_thresholds(fit.n_inliers, ratio, check["rmse_m"], spread, reg, rmse_limit_m=check["limit_m"])
     if reason:
         raise Reject(reason)
     xyz, rgb = pointmap_cloud(

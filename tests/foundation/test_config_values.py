@@ -210,3 +210,23 @@ def test_random_configs_are_either_refused_by_key_or_run(table):
             assert root in roots, f"problem without a key path: {p!r}"
         return
     _run_what_the_daemon_derives(cfg)
+
+
+@pytest.mark.parametrize(
+    ("values", "key"),
+    [
+        ({"ransac_threshold_m": 0.1, "max_inlier_rmse_m": 0.35}, "registration.max_inlier_rmse_m"),
+        ({"ransac_threshold_rel": 0.01, "max_inlier_rmse_rel": 0.05}, "registration.max_inlier_rmse_rel"),
+        ({"ransac_threshold_rel": 0.0, "max_inlier_rmse_rel": 0.01}, "registration.max_inlier_rmse_rel"),
+    ],
+)
+def test_thresholds_that_make_the_rmse_check_impossible_are_refused(values, key):
+    # The residual RMSE is over the pairs within 3x the RANSAC distance: a limit at 3x or above can never fail.
+    from edgeagent.config import Config, RegistrationConfig, _check_values
+
+    problems: list[str] = []
+    _check_values(Config(registration=RegistrationConfig(**values)), problems)
+    assert any(pr.startswith(key) for pr in problems), problems
+    ok: list[str] = []
+    _check_values(Config(), ok)
+    assert not ok, ok

@@ -6,11 +6,18 @@ import numpy as np
 import pytest
 
 from edgeagent.config import RegistrationConfig
-from edgeagent.geometry import apply_transform, rotation_from_axis_angle, sim3_matrix
+from edgeagent.geometry import (
+    apply_transform,
+    rotation_angle_deg,
+    rotation_from_axis_angle,
+    sim3_matrix,
+    sim3_parts,
+)
 from edgeagent.pointmap.base import ImageMapping, PairPointmaps
-from edgeagent.registration.common import Reject, crop_aoi, pointmap_cloud, voxel_downsample
+from edgeagent.registration.common import Reject, check_thresholds, crop_aoi, pointmap_cloud, voxel_downsample
 from edgeagent.registration.dfm_ransac import (
     TiePointIndex,
+    assess_fit,
     estimate_scale,
     lookup_tie_points,
     ransac_sim3,
@@ -167,7 +174,7 @@ def test_point_cap_and_aoi_crop_in_cloud():
         ("no_matches", "no pixel matches"),
         ("no_ties", "has no tie points"),
         ("few_pairs", "too few 3D-3D pairs"),
-        ("rmse", "inlier RMSE"),
+        ("rmse", "residual RMSE"),
         ("spread", "scale spread"),
     ],
 )
@@ -191,7 +198,8 @@ def test_rejection_paths(case, reason):
         reg = RegistrationConfig(conf_threshold=1.0, min_inliers=10_000)
     elif case == "rmse":
         index = TiePointIndex.build("s.jpg", index.xy, xyz + np.random.default_rng(0).normal(0, 0.06, xyz.shape))
-        reg = RegistrationConfig(conf_threshold=1.0, ransac_threshold_m=0.3, min_inliers=20, max_inlier_rmse_m=0.02)
+        reg = RegistrationConfig(conf_threshold=1.0, ransac_threshold_m=0.3, min_inliers=20, max_inlier_rmse_m=0.02,
+                                 max_inlier_rmse_rel=0.0)
     elif case == "spread":
         warped = xyz * (1 + 0.8 * (xyz[:, :1] - xyz[:, 0].min()) / np.ptp(xyz[:, 0]))
         index = TiePointIndex.build("s.jpg", index.xy, warped)
@@ -201,3 +209,78 @@ def test_rejection_paths(case, reason):
     assert res.status == "rejected" and reason in res.reason, res.reason
     assert res.world_from_camera is None and len(res.cloud_xyz) == 0
 
+
+
+def test_sim3_recovered_at_60_percent_outliers_with_the_median_25_percent_off():
+    # Camera-like cloud (the local frame's origin is the camera): 40 % inliers with noise, 60 % gross.
+    rng = np.random.default_rng(11)
+    n = 1500
+    q = rng.uniform(-1, 1, (n, 3)) * [3, 2, 1] + [0, 0, 6]
+    p = apply_transform(TRUE, q) + rng.normal(0, 0.03, (n, 3))
+    out = rng.random(n) < 0.6
+    p[out] = rng.uniform(p.min(0), p.max(0), (int(out.sum()), 3))
+    s_med, _, _ = estimate_scale(p, q, seed=0)
+    scale_in = 7.3 * 1.25  # the median 25 % off: the scale gate of the median-scale samples empties
+    fit = ransac_sim3(q, p, scale_in, threshold_m=0.1, max_iters=2000, confidence=0.999, seed=0, min_consensus=30)
+    s, r, t = sim3_parts(fit.transform)
+    assert fit.mode == "sim3-minimal"
+    assert s == pytest.approx(7.3, rel=2e-3)
+    assert rotation_angle_deg(r, TRUE[:3, :3] / 7.3) < 0.05
+    assert np.linalg.norm(t - TRUE[:3, 3]) < 0.05
+    # The consensus is the inliers: (almost) all of them, few outliers that happen to land within 0.1 m.
+    assert fit.inliers[~out].mean() > 0.95 and fit.inliers[out].mean() < 0.01
+    # The median itself is closer here: it is the 25 % error given to RANSAC that empties the gate of
+    # consistent triangles; the median-scale samples alone find no consensus of min_consensus.
+    assert abs(s_med / 7.3 - 1) < 0.25
+    try:
+        alone = ransac_sim3(q, p, scale_in, threshold_m=0.1, max_iters=2000, confidence=0.999, seed=0,
+                            min_consensus=30, modes=("median-scale",))
+        assert alone.n_inliers < 30 or np.linalg.norm(alone.transform[:3, 3] - TRUE[:3, 3]) > 1.0
+    except Reject as exc:
+        assert "degenerate" in str(exc)
+
+
+def test_rmse_acceptance_rejects_a_misregistered_frame():
+    # A pointmap pair registered correctly passes; the same pairs under a transform turned 2.5 deg about
+    # the cloud's centre, which keeps enough pairs within the RANSAC distance (those near the centre) to
+    # pass the inlier counts, fail the residual RMSE.
+    rng = np.random.default_rng(5)
+    n = 800
+    q = rng.uniform(-1, 1, (n, 3)) * [6, 3, 2] + [0, 0, 8]
+    truth = sim3_matrix(5.0, rotation_from_axis_angle([0.2, 1.0, 0.1], 0.4), [30.0, -5.0, 12.0])
+    p = apply_transform(truth, q) + rng.normal(0, 0.1, (n, 3))
+    reg = RegistrationConfig(ransac_threshold_m=0.3, ransac_threshold_rel=0.0, max_inlier_rmse_m=0.5,
+                             max_inlier_rmse_rel=0.0, min_inliers=30, min_inlier_ratio=0.05)
+    good = assess_fit(q, p, truth, reg)
+    assert good["rmse_m"] < 0.25 and good["pairs"] == n
+    turn = rotation_from_axis_angle([0.3, 0.2, 1.0], np.radians(2.5))
+    centre = p.mean(0)
+    wrong = sim3_matrix(5.0, turn @ truth[:3, :3] / 5.0, turn @ (truth[:3, 3] - centre) + centre)
+    bad = assess_fit(q, p, wrong, reg)
+    res2 = ((apply_transform(wrong, q) - p) ** 2).sum(1)
+    n_inl = int((res2 <= 0.3**2).sum())
+    assert n_inl >= 30 and n_inl / n >= 0.05  # the inlier tests alone would accept it
+    assert bad["rmse_m"] > reg.max_inlier_rmse_m
+    reason = check_thresholds(n_inl, n_inl / n, bad["rmse_m"], 0.0, reg, rmse_limit_m=bad["limit_m"])
+    assert reason.startswith("residual RMSE")
+    # The old statistic (RMSE over the inliers at the RANSAC distance) cannot fail: it is at most 0.3 m.
+    assert np.sqrt(res2[res2 <= 0.3**2].mean()) <= 0.3 < reg.max_inlier_rmse_m
+
+
+def test_register_matches_stores_the_true_reason_when_most_pairs_are_outliers():
+    # 65 % of the tie points wrong: the median-of-ratios spread over all pairs is wide, but the frame has a
+    # consensus; it must be registered (the spread is re-estimated on the inliers), not rejected for it.
+    pair, uv = _pair()
+    truth = sim3_matrix(1 / 0.25, rotation_from_axis_angle([0, 0, 1], 0.3), [5.0, -2.0, 30.0])
+    sel = np.arange(0, len(uv), 4)
+    xyz = apply_transform(truth, pair.pts_frame.reshape(-1, 3)[sel].astype(np.float64))
+    rng = np.random.default_rng(2)
+    out = rng.random(len(sel)) < 0.65
+    xyz[out] = rng.uniform(xyz.min(0) - 5, xyz.max(0) + 5, (int(out.sum()), 3))
+    index = TiePointIndex.build("s.jpg", pair.survey_map.to_original(uv[sel]), xyz)
+    reg = RegistrationConfig(conf_threshold=1.0, ransac_threshold_m=0.1, ransac_threshold_rel=0.0,
+                             max_inlier_rmse_m=0.25, voxel_m=0.2, min_inliers=20, min_inlier_ratio=0.2)
+    res = register_matches(pair, uv, uv, index, reg, aoi=(-100, -100, 100, 100), survey_name="s.jpg")
+    assert res.ok, res.reason
+    assert res.extras["scale_spread_all"] > reg.max_scale_spread  # the all-pairs spread would have rejected it
+    assert res.scale_spread < 1e-6 and np.abs(res.world_from_camera - truth).max() < 1e-3
