@@ -132,6 +132,11 @@ class RegistrationConfig:
     #: Output cloud: voxel size (m) and a bound on its point count.
     voxel_m: float = 0.05
     max_points: int = 200_000
+    #: 2dfm-ransac's cloud: ``depth`` keeps a confident pixel only where its range agrees with its 5x5
+    #: neighbourhood within ``cloud_filter_sigmas`` robust deviations of the map's own noise (drops flying
+    #: pixels and isolated gross outliers that the confidence passed); ``none`` trusts the confidence alone.
+    cloud_filter: Literal["none", "depth"] = "depth"
+    cloud_filter_sigmas: float = 4.0
     #: Also run pnp and record how far the two poses disagree (2dfm-ransac only).
     cross_check: bool = False
     #: Dense cloud for pnp registrations: ``mvs`` (plane-sweep stereo of the frame against other
@@ -362,6 +367,7 @@ RANGES: dict[str, tuple[float, float, bool]] = {
     "registration.max_scale_spread": (0.0, 10.0, False),
     "registration.voxel_m": (0.0, 10.0, False),
     "registration.max_points": (1, 100_000_000, True),
+    "registration.cloud_filter_sigmas": (0.5, 100.0, True),
     "registration.densify_long_side": (64, 8192, True),
     "registration.densify_planes": (8, 1024, True),
     "registration.densify_sources": (2, 16, True),

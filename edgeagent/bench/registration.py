@@ -41,6 +41,11 @@ ROWS = [
     ("2dfm-ransac", "2DFM-RANSAC (ours)", False),
     ("pnp", "pnp (weights-free, sparse)", False),
 ]
+#: Extra rows: 2DFM-RANSAC's pose with the cloud unfiltered (confidence only), the floor filtered.
+EXTRA_ROWS = [
+    ("2dfm-ransac-unfiltered", "2DFM-RANSAC, cloud unfiltered", False),
+    ("gt-pose-filtered", "(GT pose, cloud filter)", True),
+]
 #: Baselines also run against the dense target (the GT cloud on DENSE_VOXEL_M), reported as ``<name>-dense``.
 DENSE_SUFFIX = "-dense"
 DENSE_VOXEL_M = 0.05
@@ -84,6 +89,8 @@ def configure(p: argparse.ArgumentParser) -> None:
                    help="network input size, W and H multiples of 16 (default 512x384)")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", dest="set_params",
                    help="override one error-model parameter of the profile, e.g. conf_slope=0 (repeatable)")
+    p.add_argument("--reg", action="append", default=[], metavar="KEY=VALUE", dest="reg_params",
+                   help="override one [registration] key of the methods, e.g. ransac_threshold_rel=0.04 (repeatable)")
     p.add_argument("--json", metavar="FILE", help="also write the figures as JSON")
 
 
@@ -121,6 +128,32 @@ def parse_overrides(items: list[str], profile: str) -> dict[str, float]:
         if not np.isfinite(v):
             raise BadInputError(f"--set {item!r}: value of {key} must be finite")
         out[key] = v
+    return out
+
+
+def parse_reg_overrides(items: list[str]) -> dict[str, Any]:
+    """``["KEY=VALUE", ...]`` -> {key: value} of RegistrationConfig keys, typed as their defaults, validated."""
+    import dataclasses
+
+    from edgeagent.config import Config, RegistrationConfig, _check_values
+    from edgeagent.errors import BadInputError
+
+    fields = {f.name: getattr(RegistrationConfig(), f.name) for f in dataclasses.fields(RegistrationConfig)}
+    out: dict[str, Any] = {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        key = key.strip()
+        if not sep or key not in fields:
+            raise BadInputError(f"--reg {item!r}: expected KEY=VALUE with a [registration] key")
+        default = fields[key]
+        try:
+            out[key] = (value.lower() in ("1", "true")) if isinstance(default, bool) else type(default)(value)
+        except ValueError:
+            raise BadInputError(f"--reg {item!r}: bad value for {key}") from None
+    problems: list[str] = []
+    _check_values(Config(registration=RegistrationConfig(**out)), problems)
+    if problems:
+        raise BadInputError(f"--reg: {'; '.join(problems)}")
     return out
 
 
@@ -309,7 +342,7 @@ def bench_frame(
     from edgeagent.oneshot import read_rgb
     from edgeagent.registration import register_frame, register_pair
     from edgeagent.registration.baselines import BASELINES, run_baseline
-    from edgeagent.registration.common import crop_aoi, voxel_downsample
+    from edgeagent.registration.common import crop_aoi, pointmap_cloud, voxel_downsample
     from edgeagent.registration.metrics import cloud_errors, pose_errors
 
     bundle, cfg, source, site = ctx["bundle"], ctx["cfg"], ctx["source"], ctx["site"]
@@ -358,7 +391,17 @@ def bench_frame(
                (res.camera_centre, res.camera_rotation) if res.ok else None)
         out["2dfm-ransac"].update(n_pairs=res.n_pairs, n_inliers=res.n_inliers, inlier_rmse_m=res.inlier_rmse_m,
                                   scale_spread=res.scale_spread, timings_ms=res.timings_ms,
-                                  cpu_s=float(np.median(cpus)), n_points=len(res.cloud_xyz))
+                                  cpu_s=float(np.median(cpus)), n_points=len(res.cloud_xyz),
+                                  ransac_mode=res.extras.get("ransac_mode"),
+                                  cloud_filter=res.extras.get("cloud_filter"))
+        if res.ok:
+            raw, _ = pointmap_cloud(pair.pts_frame, pair.conf_frame, reg.conf_threshold, None, pair.frame_map,
+                                    res.world_from_camera, aoi=site.aoi, voxel_m=reg.voxel_m,
+                                    max_points=reg.max_points, seed=reg.seed)
+            record("2dfm-ransac-unfiltered", float(np.median(walls)), raw, pose=(res.camera_centre, res.camera_rotation))
+        else:
+            record("2dfm-ransac-unfiltered", float(np.median(walls)), np.zeros((0, 3)), res.status, res.reason)
+        pm.update(filter_counts(pair, truth, reg))
     baselines = [m for m in methods if m in BASELINES]
     if baselines:
         # Source: the confident frame pointmap at the GT scale, camera coordinates, same voxel as 2dfm's cloud.
@@ -373,8 +416,17 @@ def bench_frame(
                 t, secs = run_baseline(m, src, target, wfc_gt, seed=reg.seed, target_views=ctx["survey_centres"])
                 cloud = apply_transform(t, src)
                 record(key, secs, cloud[crop_aoi(cloud, site.aoi)], pose=(t[:3, 3], t[:3, :3]))
-        # The floor: the same source placed with the GT pose (pointmap error only).
-        record("gt-pose", 0.0, apply_transform(wfc_gt, src), pose=(wfc_gt[:3, 3], wfc_gt[:3, :3]))
+    if need_pair:
+        # The floor: the frame's confident pointmap at the GT scale placed with the GT pose (pointmap error
+        # only), with and without the cloud filter (the filter sees only the pointmap, never the truth).
+        s = gt_scale(pair, np.load(frame["depth"]), reg.conf_threshold)
+        for key, keep in (("gt-pose", None), ("gt-pose-filtered", _filter_mask(pair, reg))):
+            m = (pair.conf_frame > reg.conf_threshold) & np.isfinite(pair.pts_frame).all(-1)
+            if keep is not None:
+                m &= keep
+            floor, _ = voxel_downsample(pair.pts_frame[m].astype(np.float64) * s,
+                                        np.zeros((int(m.sum()), 3), np.uint8), reg.voxel_m)
+            record(key, 0.0, apply_transform(wfc_gt, floor.astype(np.float64)), pose=(wfc_gt[:3, 3], wfc_gt[:3, :3]))
     if "pnp" in methods:
         t0, c0 = time.perf_counter(), time.process_time()
         res = register_frame(rgb, bundle, names, cfg, method="pnp")
@@ -389,6 +441,23 @@ def bench_frame(
     if pm:
         out["_pointmap"] = pm
     return out
+
+
+def _filter_mask(pair: Any, reg: Any) -> np.ndarray:
+    from edgeagent.registration.common import depth_consistency_mask
+
+    mask, _ = depth_consistency_mask(pair.pts_frame, pair.conf_frame > reg.conf_threshold, sigmas=reg.cloud_filter_sigmas)
+    return mask
+
+
+def filter_counts(pair: Any, truth: Any, reg: Any) -> dict[str, int]:
+    """Scoring of the cloud filter on the frame view (truth used here only): confident true-surface pixels
+    kept, confident gross outliers removed."""
+    conf = (pair.conf_frame > reg.conf_threshold) & truth.valid_frame
+    keep = _filter_mask(pair, reg)
+    out = truth.outlier_kind_frame > 0
+    return {"surface_conf": int((conf & ~out).sum()), "surface_kept": int((conf & ~out & keep).sum()),
+            "outlier_conf": int((conf & out).sum()), "outlier_removed": int((conf & out & ~keep).sum())}
 
 
 def outlier_counts(pair: Any, truth: Any, conf_threshold: float) -> dict[str, Any]:
@@ -417,7 +486,7 @@ def outlier_counts(pair: Any, truth: Any, conf_threshold: float) -> dict[str, An
 def run_bench(
     sim_dir: Path, reference: Path, n_frames: int, methods: list[str], seed: int = 0, progress: bool = True,
     checkpoint: Any = None, profile: str = "site", size: tuple[int, int] = (512, 384),
-    overrides: dict[str, float] | None = None,
+    overrides: dict[str, float] | None = None, reg_overrides: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
     """Run the benchmark; return the JSON document (``methods``: medians over frames).
 
@@ -433,7 +502,8 @@ def run_bench(
 
     site = Site(sim_dir)
     bundle = ReferenceBundle.load(reference)
-    cfg = Config(site=SiteConfig(aoi=site.aoi), registration=RegistrationConfig(method="2dfm-ransac", seed=seed))
+    cfg = Config(site=SiteConfig(aoi=site.aoi), registration=RegistrationConfig(
+        **{"method": "2dfm-ransac", "seed": seed, **(reg_overrides or {})}))
     retriever = None
     if bundle.descriptors is not None:
         try:
@@ -456,7 +526,7 @@ def run_bench(
                         for n in bundle.image_names])
     ctx = {"bundle": bundle, "cfg": cfg, "source": source, "site": site, "pick": pick, "target": target,
            "survey_centres": centres}
-    pm_info = {"profile": profile, "size": f"{size[0]}x{size[1]}", "overrides": dict(overrides or {}),
+    pm_info = {"registration_overrides": dict(reg_overrides or {}), "profile": profile, "size": f"{size[0]}x{size[1]}", "overrides": dict(overrides or {}),
                "params": dict(source.params), "conf_threshold": cfg.registration.conf_threshold}
     frames = site.pick(n_frames)
     load0 = os.getloadavg()
@@ -484,7 +554,7 @@ def _document(site, sim_dir, reference, n_frames, methods, per_frame, retriever,
     pm_info = dict(pm_info or {})
     summary: dict[str, Any] = {}
     dense = [m + DENSE_SUFFIX for m in methods if m in BASELINES]
-    for m in [*methods, *dense, "gt-pose"]:
+    for m in [*methods, *dense, "2dfm-ransac-unfiltered", "gt-pose", "gt-pose-filtered"]:
         rows = [pf["methods"][m] for pf in per_frame if m in pf["methods"]]
         if not rows:
             continue
@@ -505,8 +575,12 @@ def _document(site, sim_dir, reference, n_frames, methods, per_frame, retriever,
         pointmap["by_kind"] = {k[:-6]: {"gross": tot[k], "above_threshold": tot[k[:-6] + "_above"] / max(tot[k], 1)}
                                for k in tot if k.endswith("_gross")}
         pointmap["pairs"] = len(counts)
+        if "surface_conf" in tot:
+            pointmap["filter"] = {"surface_kept": tot["surface_kept"] / max(tot["surface_conf"], 1),
+                                  "outliers_removed": tot["outlier_removed"] / max(tot["outlier_conf"], 1)}
     return {
         "profile": pm_info.get("profile"),
+        "registration_overrides": pm_info.pop("registration_overrides", {}),
         "size": pm_info.get("size"),
         "pointmap": pointmap,
         "preset": site.meta.get("preset"),
@@ -542,7 +616,8 @@ def format_table(doc: dict[str, Any]) -> str:
     lines = [f"Table 1 on the synthetic site ({doc['preset']} preset, {doc['frames']} frames, simulated pointmaps "
              f"profile {doc.get('profile') or 'site'} at {doc.get('size') or '?'}, "
              f"{doc.get('reference_kind', 'SfM')} reference, survey images by {doc['survey_choice']})", head]
-    for key, label, init in [*ROWS, *DENSE_ROWS, ("gt-pose", "(GT pose, pointmap error only)", True)]:
+    for key, label, init in [*ROWS, *DENSE_ROWS, *EXTRA_ROWS[:1], ("gt-pose", "(GT pose, pointmap error only)", True),
+                             *EXTRA_ROWS[1:]]:
         s = doc["methods"].get(key)
         if s is None:
             continue
@@ -564,6 +639,12 @@ def format_table(doc: dict[str, Any]) -> str:
         lines.append(f"pointmap: {pm['gross_outlier_fraction']:.1%} of valid pixels are gross outliers; "
                      f"{pm['outliers_above_threshold']:.1%} of them above conf_threshold {pm['conf_threshold']:g} "
                      f"({kinds}); {pm['valid_above_threshold']:.1%} of valid pixels above it; overrides: {over}")
+        if pm.get("filter"):
+            lines.append(f"cloud filter (frame view, scored with the truth): {pm['filter']['surface_kept']:.1%} of the "
+                         f"confident true-surface pixels kept, {pm['filter']['outliers_removed']:.1%} of the confident "
+                         f"gross outliers removed")
+    if doc.get("registration_overrides"):
+        lines.append("registration overrides: " + ", ".join(f"{k}={v}" for k, v in doc["registration_overrides"].items()))
     if "load_avg" in doc:
         lines.append(f"machine: {doc.get('cpus')} CPUs, load average {doc['load_avg'][0]:.1f} at the start and "
                      f"{doc['load_avg_end'][0]:.1f} at the end (wall times on a shared machine)")
@@ -582,6 +663,7 @@ def run(args: argparse.Namespace) -> int:
         raise BadInputError(f"--methods: unknown {', '.join(unknown)} (known: {', '.join(all_methods)})")
     size = parse_size(args.size)
     overrides = parse_overrides(args.set_params, args.profile)
+    reg_overrides = parse_reg_overrides(args.reg_params)
     cache = _cache_dir(args.cache)
     sim_dir = Path(args.sim) if args.sim else ensure_sim(args.preset, args.seed, cache)
     if not (sim_dir / "sim.json").exists():
@@ -597,7 +679,7 @@ def run(args: argparse.Namespace) -> int:
             Path(args.json).write_text(json.dumps(doc, indent=1, default=json_default) + "\n")
 
     doc = run_bench(sim_dir, reference, args.frames, methods, seed=args.seed, checkpoint=checkpoint,
-                    profile=args.profile, size=size, overrides=overrides)
+                    profile=args.profile, size=size, overrides=overrides, reg_overrides=reg_overrides)
     print(format_table(doc))
     if args.json:
         Path(args.json).write_text(json.dumps(doc, indent=1, default=json_default) + "\n")

@@ -27,6 +27,7 @@ __all__ = [
     "voxel_downsample",
     "network_colours",
     "pointmap_cloud",
+    "depth_consistency_mask",
 ]
 
 
@@ -126,6 +127,53 @@ def network_colours(frame_rgb: np.ndarray, frame_map: ImageMapping) -> np.ndarra
     return out
 
 
+#: The relative range tolerance never goes below this (a floor for a noise-free map).
+FILTER_MIN_REL = 0.01
+#: Of a pixel's 24 neighbours in its 5x5 window, this many must agree with its range (a pixel in the
+#: corner of a surface patch still has 8 on its side).
+FILTER_MIN_SUPPORT = 6
+
+
+def depth_consistency_mask(
+    pts_frame: np.ndarray, valid: np.ndarray, sigmas: float = 4.0
+) -> tuple[np.ndarray, dict[str, float]]:
+    """Pixels of a pointmap whose range is supported by their 5x5 neighbourhood: (H,W) bool, figures.
+
+    A check that does not trust the confidence: each pixel's distance from the camera ``|Q|`` is compared
+    with its 24 neighbours' (the ``valid`` ones); it is kept when at least ``FILTER_MIN_SUPPORT`` of them
+    lie within the tolerance of it. A pixel on a continuous surface has its side of the window agreeing,
+    even at a depth edge; a random gross outlier (a depth off by a large factor) has none, and a flying
+    pixel (blended across a depth edge, a random way between the two sides) at most a chance neighbour.
+    The tolerance is ``sigmas`` robust standard deviations of the relative deviation from the 5x5 median
+    (1.4826 x its median over the image: the map's own noise level, estimated from the map), at least
+    ``FILTER_MIN_REL``. Statistical outlier removal at the pixel grid's scale, O(25 H W).
+    Returns the mask (``valid`` and supported) and ``{"noise_rel", "tolerance_rel", "kept"}``.
+    """
+    import cv2
+
+    rng = np.linalg.norm(np.asarray(pts_frame, np.float32), axis=-1)
+    valid = np.asarray(valid, bool) & np.isfinite(rng) & (rng > 0)
+    if not valid.any():
+        return valid, {"noise_rel": float("nan"), "tolerance_rel": float("nan"), "kept": 0.0}
+    img = np.where(valid, rng, 0).astype(np.float32)
+    med = cv2.medianBlur(img, 5)
+    dev = np.abs(img - med) / np.maximum(img, 1e-12)
+    noise = float(1.4826 * np.median(dev[valid]))
+    tol = max(FILTER_MIN_REL, sigmas * noise)
+    h, w = img.shape
+    pad = np.pad(img, 2, constant_values=-1.0)  # invalid (0) and outside (-1) never agree
+    lo, hi = img * (1 - tol), img * (1 + tol)
+    support = np.zeros((h, w), np.uint8)
+    for dy in range(5):
+        for dx in range(5):
+            if dy == 2 and dx == 2:
+                continue
+            nb = pad[dy : dy + h, dx : dx + w]
+            support += (nb >= lo) & (nb <= hi) & (nb > 0)
+    mask = valid & (support >= FILTER_MIN_SUPPORT)
+    return mask, {"noise_rel": noise, "tolerance_rel": tol, "kept": float(mask.sum() / max(valid.sum(), 1))}
+
+
 def pointmap_cloud(
     pts_frame: np.ndarray,
     conf_frame: np.ndarray,
@@ -138,16 +186,20 @@ def pointmap_cloud(
     voxel_m: float = 0.05,
     max_points: int = 200_000,
     seed: int = 0,
+    keep: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """The frame's confident pointmap (H,W,3) mapped by ``transform`` into the site frame.
 
     Colours come from the original ``frame_rgb`` (h,w,3 uint8) at each network pixel's original position
     (grey when no frame is given). Cropped to ``aoi``, voxel-downsampled to ``voxel_m`` metres, then at most
-    ``max_points`` kept (a seeded random subset). Returns float32 (N,3) metres and uint8 (N,3).
+    ``max_points`` kept (a seeded random subset). ``keep`` (H,W) bool, when given, also masks the pixels
+    (e.g. :func:`depth_consistency_mask`). Returns float32 (N,3) metres and uint8 (N,3).
     """
     import cv2
 
     mask = conf_frame > conf_threshold
+    if keep is not None:
+        mask &= keep
     if not np.isfinite(pts_frame.reshape(-1)).all():  # per-pixel test only when needed (it is slow)
         mask &= np.isfinite(pts_frame).all(axis=-1)
     pts = np.ascontiguousarray(pts_frame[mask], dtype=np.float32)

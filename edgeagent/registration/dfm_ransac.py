@@ -29,7 +29,13 @@ from scipy.spatial import cKDTree
 
 from edgeagent.geometry import sim3_parts, umeyama
 from edgeagent.pointmap.base import ImageMapping, PairPointmaps
-from edgeagent.registration.common import Reject, StageTimer, check_thresholds, pointmap_cloud
+from edgeagent.registration.common import (
+    Reject,
+    StageTimer,
+    check_thresholds,
+    depth_consistency_mask,
+    pointmap_cloud,
+)
 from edgeagent.registration.result import RegistrationResult
 
 if TYPE_CHECKING:
@@ -583,6 +589,11 @@ def _register(pair, uv_frame, uv_survey, index, reg, survey_mappings, frame_rgb,
     reason = check_thresholds(fit.n_inliers, ratio, check["rmse_m"], spread, reg, rmse_limit_m=check["limit_m"])
     if reason:
         raise Reject(reason)
+    keep = None
+    if reg.cloud_filter == "depth":
+        keep, info = depth_consistency_mask(pair.pts_frame, pair.conf_frame > reg.conf_threshold,
+                                            sigmas=reg.cloud_filter_sigmas)
+        counts["extras"]["cloud_filter"] = info
     xyz, rgb = pointmap_cloud(
         pair.pts_frame,
         pair.conf_frame,
@@ -594,6 +605,7 @@ def _register(pair, uv_frame, uv_survey, index, reg, survey_mappings, frame_rgb,
         voxel_m=reg.voxel_m,
         max_points=reg.max_points,
         seed=reg.seed,
+        keep=keep,
     )
     lap("cloud")
     if len(xyz) == 0:
