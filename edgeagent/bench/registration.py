@@ -281,7 +281,7 @@ class Site:
 
     def dense_target(self, stage: int) -> np.ndarray:
         """The GT cloud of ``stage`` inside the AOI on a DENSE_VOXEL_M grid (the baselines' dense target)."""
-        from edgeagent.registration.dfm_ransac import voxel_downsample
+        from edgeagent.registration.common import voxel_downsample
 
         key = ("dense", stage)
         if key not in self._gt:

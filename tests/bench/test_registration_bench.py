@@ -38,6 +38,8 @@ def test_bad_options_exit_2_naming_them(sim_tiny: Path, tmp_path: Path, capsys):
     assert "steep" in capsys.readouterr().err
     assert main([*base, "--size", "500x300"]) == 2
     assert "500x300" in capsys.readouterr().err
+    assert main([*base, "--reg", "max_inlier_rmse_m=5"]) == 2  # a check that could never fail
+    assert "max_inlier_rmse_m" in capsys.readouterr().err
 
 
 def test_profile_size_and_set_reach_the_json(sim_tiny: Path, tmp_path: Path, capsys):
@@ -54,7 +56,10 @@ def test_profile_size_and_set_reach_the_json(sim_tiny: Path, tmp_path: Path, cap
     # conf_slope = 0: the confidence ignores the image, so (almost) every gross outlier passes.
     assert 0.95 < pm["outliers_above_threshold"] <= 1.0
     assert {"random", "flying", "repetition"} == set(pm["by_kind"])
-    assert {"2dfm-ransac", "icp-p2p-0.25", "icp-p2p-0.25-dense", "gt-pose", "pnp"} == set(doc["methods"])
+    assert {"2dfm-ransac", "2dfm-ransac-unfiltered", "icp-p2p-0.25", "icp-p2p-0.25-dense", "gt-pose",
+            "gt-pose-filtered", "pnp"} == set(doc["methods"])
+    # The cloud filter is scored (with the truth, in the bench only): shares in [0, 1].
+    assert 0.0 <= pm["filter"]["surface_kept"] <= 1.0 and 0.0 <= pm["filter"]["outliers_removed"] <= 1.0
     for name, row in doc["methods"].items():
         assert set(row) >= METHOD_KEYS, name
         assert row["frames"] == 1 and 0 <= row["frames_ok"] <= 1
