@@ -129,47 +129,51 @@ def network_colours(frame_rgb: np.ndarray, frame_map: ImageMapping) -> np.ndarra
 
 #: The relative range tolerance never goes below this (a floor for a noise-free map).
 FILTER_MIN_REL = 0.01
-#: Of a pixel's 24 neighbours in its 5x5 window, this many must agree with its range (a pixel in the
-#: corner of a surface patch still has 8 on its side).
-FILTER_MIN_SUPPORT = 6
+#: Of a pixel's 8 neighbours, this many must agree with its range (a pixel in the corner of a surface
+#: patch still has 3 on its side).
+FILTER_MIN_SUPPORT = 2
 
 
 def depth_consistency_mask(
     pts_frame: np.ndarray, valid: np.ndarray, sigmas: float = 4.0
 ) -> tuple[np.ndarray, dict[str, float]]:
-    """Pixels of a pointmap whose range is supported by their 5x5 neighbourhood: (H,W) bool, figures.
+    """Pixels of a pointmap whose range is supported by their neighbours: (H,W) bool, figures.
 
     A check that does not trust the confidence: each pixel's distance from the camera ``|Q|`` is compared
-    with its 24 neighbours' (the ``valid`` ones); it is kept when at least ``FILTER_MIN_SUPPORT`` of them
+    with its 8 neighbours' (the ``valid`` ones); it is kept when at least ``FILTER_MIN_SUPPORT`` of them
     lie within the tolerance of it. A pixel on a continuous surface has its side of the window agreeing,
     even at a depth edge; a random gross outlier (a depth off by a large factor) has none, and a flying
     pixel (blended across a depth edge, a random way between the two sides) at most a chance neighbour.
     The tolerance is ``sigmas`` robust standard deviations of the relative deviation from the 5x5 median
     (1.4826 x its median over the image: the map's own noise level, estimated from the map), at least
-    ``FILTER_MIN_REL``. Statistical outlier removal at the pixel grid's scale, O(25 H W).
+    ``FILTER_MIN_REL``. Statistical outlier removal at the pixel grid's scale, O(H W) (OpenCV).
     Returns the mask (``valid`` and supported) and ``{"noise_rel", "tolerance_rel", "kept"}``.
     """
     import cv2
 
-    rng = np.linalg.norm(np.asarray(pts_frame, np.float32), axis=-1)
+    pts = np.asarray(pts_frame, np.float32)
+    rng = np.sqrt(np.einsum("hwi,hwi->hw", pts, pts))
     valid = np.asarray(valid, bool) & np.isfinite(rng) & (rng > 0)
     if not valid.any():
         return valid, {"noise_rel": float("nan"), "tolerance_rel": float("nan"), "kept": 0.0}
     img = np.where(valid, rng, 0).astype(np.float32)
     med = cv2.medianBlur(img, 5)
-    dev = np.abs(img - med) / np.maximum(img, 1e-12)
-    noise = float(1.4826 * np.median(dev[valid]))
+    # The noise level from every 7th valid pixel (a median of ~25 000 is as good as of all, at a tenth).
+    sel = np.flatnonzero(valid.ravel())[::7]
+    dev = np.abs(img.ravel()[sel] - med.ravel()[sel]) / img.ravel()[sel]
+    noise = float(1.4826 * np.median(dev))
     tol = max(FILTER_MIN_REL, sigmas * noise)
     h, w = img.shape
-    pad = np.pad(img, 2, constant_values=-1.0)  # invalid (0) and outside (-1) never agree
-    lo, hi = img * (1 - tol), img * (1 + tol)
+    # Invalid pixels are 0 and the border -1: never within the tolerance of a valid pixel's range.
+    pad = cv2.copyMakeBorder(img, 1, 1, 1, 1, cv2.BORDER_CONSTANT, value=-1.0)
+    tol_img = np.float32(tol) * img
     support = np.zeros((h, w), np.uint8)
-    for dy in range(5):
-        for dx in range(5):
-            if dy == 2 and dx == 2:
+    for dy in range(3):
+        for dx in range(3):
+            if dy == 1 and dx == 1:
                 continue
-            nb = pad[dy : dy + h, dx : dx + w]
-            support += (nb >= lo) & (nb <= hi) & (nb > 0)
+            agree = cv2.compare(cv2.absdiff(pad[dy : dy + h, dx : dx + w], img), tol_img, cv2.CMP_LE)
+            cv2.add(support, agree & 1, dst=support)
     mask = valid & (support >= FILTER_MIN_SUPPORT)
     return mask, {"noise_rel": noise, "tolerance_rel": tol, "kept": float(mask.sum() / max(valid.sum(), 1))}
 
