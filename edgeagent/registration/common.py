@@ -27,6 +27,7 @@ __all__ = [
     "voxel_downsample",
     "network_colours",
     "pointmap_cloud",
+    "depth_consistency_mask",
 ]
 
 
@@ -55,15 +56,25 @@ class StageTimer:
 
 
 def check_thresholds(
-    n_inliers: int, inlier_ratio: float, rmse_m: float, scale_spread: float, reg: RegistrationConfig
+    n_inliers: int, inlier_ratio: float, rmse_m: float, scale_spread: float, reg: RegistrationConfig,
+    *, rmse_limit_m: float | None = None,
 ) -> str:
-    """The first acceptance threshold of ``[registration]`` that a fit fails, as a reason; '' when none."""
+    """The first acceptance threshold of ``[registration]`` that a fit fails, as a reason; '' when none.
+
+    ``rmse_limit_m`` replaces ``max_inlier_rmse_m`` when the method derives its limit from it (2dfm-ransac:
+    the larger of it and ``max_inlier_rmse_rel`` x the median range); the reason names both then.
+    """
     if n_inliers < reg.min_inliers:
         return f"too few inliers: {n_inliers} < registration.min_inliers = {reg.min_inliers}"
     if inlier_ratio < reg.min_inlier_ratio:
         return f"inlier ratio {inlier_ratio:.3f} < registration.min_inlier_ratio = {reg.min_inlier_ratio}"
-    if not rmse_m <= reg.max_inlier_rmse_m:
-        return f"inlier RMSE {rmse_m:.3f} m > registration.max_inlier_rmse_m = {reg.max_inlier_rmse_m}"
+    if rmse_limit_m is None:
+        if not rmse_m <= reg.max_inlier_rmse_m:
+            return f"inlier RMSE {rmse_m:.3f} m > registration.max_inlier_rmse_m = {reg.max_inlier_rmse_m}"
+    elif not rmse_m <= rmse_limit_m:
+        return (f"residual RMSE {rmse_m:.3f} m (pairs within 3x the RANSAC distance) > {rmse_limit_m:.3f} m "
+                f"(registration.max_inlier_rmse_m = {reg.max_inlier_rmse_m}, "
+                f"max_inlier_rmse_rel = {reg.max_inlier_rmse_rel} x the median range)")
     if not scale_spread <= reg.max_scale_spread:
         return f"scale spread {scale_spread:.3f} > registration.max_scale_spread = {reg.max_scale_spread}"
     return ""
@@ -116,6 +127,57 @@ def network_colours(frame_rgb: np.ndarray, frame_map: ImageMapping) -> np.ndarra
     return out
 
 
+#: The relative range tolerance never goes below this (a floor for a noise-free map).
+FILTER_MIN_REL = 0.01
+#: Of a pixel's 8 neighbours, this many must agree with its range (a pixel in the corner of a surface
+#: patch still has 3 on its side).
+FILTER_MIN_SUPPORT = 2
+
+
+def depth_consistency_mask(
+    pts_frame: np.ndarray, valid: np.ndarray, sigmas: float = 4.0
+) -> tuple[np.ndarray, dict[str, float]]:
+    """Pixels of a pointmap whose range is supported by their neighbours: (H,W) bool, figures.
+
+    A check that does not trust the confidence: each pixel's distance from the camera ``|Q|`` is compared
+    with its 8 neighbours' (the ``valid`` ones); it is kept when at least ``FILTER_MIN_SUPPORT`` of them
+    lie within the tolerance of it. A pixel on a continuous surface has its side of the window agreeing,
+    even at a depth edge; a random gross outlier (a depth off by a large factor) has none, and a flying
+    pixel (blended across a depth edge, a random way between the two sides) at most a chance neighbour.
+    The tolerance is ``sigmas`` robust standard deviations of the relative deviation from the 5x5 median
+    (1.4826 x its median over the image: the map's own noise level, estimated from the map), at least
+    ``FILTER_MIN_REL``. Statistical outlier removal at the pixel grid's scale, O(H W) (OpenCV).
+    Returns the mask (``valid`` and supported) and ``{"noise_rel", "tolerance_rel", "kept"}``.
+    """
+    import cv2
+
+    pts = np.asarray(pts_frame, np.float32)
+    rng = np.sqrt(np.einsum("hwi,hwi->hw", pts, pts))
+    valid = np.asarray(valid, bool) & np.isfinite(rng) & (rng > 0)
+    if not valid.any():
+        return valid, {"noise_rel": float("nan"), "tolerance_rel": float("nan"), "kept": 0.0}
+    img = np.where(valid, rng, 0).astype(np.float32)
+    med = cv2.medianBlur(img, 5)
+    # The noise level from every 7th valid pixel (a median of ~25 000 is as good as of all, at a tenth).
+    sel = np.flatnonzero(valid.ravel())[::7]
+    dev = np.abs(img.ravel()[sel] - med.ravel()[sel]) / img.ravel()[sel]
+    noise = float(1.4826 * np.median(dev))
+    tol = max(FILTER_MIN_REL, sigmas * noise)
+    h, w = img.shape
+    # Invalid pixels are 0 and the border -1: never within the tolerance of a valid pixel's range.
+    pad = cv2.copyMakeBorder(img, 1, 1, 1, 1, cv2.BORDER_CONSTANT, value=-1.0)
+    tol_img = np.float32(tol) * img
+    support = np.zeros((h, w), np.uint8)
+    for dy in range(3):
+        for dx in range(3):
+            if dy == 1 and dx == 1:
+                continue
+            agree = cv2.compare(cv2.absdiff(pad[dy : dy + h, dx : dx + w], img), tol_img, cv2.CMP_LE)
+            cv2.add(support, agree & 1, dst=support)
+    mask = valid & (support >= FILTER_MIN_SUPPORT)
+    return mask, {"noise_rel": noise, "tolerance_rel": tol, "kept": float(mask.sum() / max(valid.sum(), 1))}
+
+
 def pointmap_cloud(
     pts_frame: np.ndarray,
     conf_frame: np.ndarray,
@@ -128,16 +190,20 @@ def pointmap_cloud(
     voxel_m: float = 0.05,
     max_points: int = 200_000,
     seed: int = 0,
+    keep: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """The frame's confident pointmap (H,W,3) mapped by ``transform`` into the site frame.
 
     Colours come from the original ``frame_rgb`` (h,w,3 uint8) at each network pixel's original position
     (grey when no frame is given). Cropped to ``aoi``, voxel-downsampled to ``voxel_m`` metres, then at most
-    ``max_points`` kept (a seeded random subset). Returns float32 (N,3) metres and uint8 (N,3).
+    ``max_points`` kept (a seeded random subset). ``keep`` (H,W) bool, when given, also masks the pixels
+    (e.g. :func:`depth_consistency_mask`). Returns float32 (N,3) metres and uint8 (N,3).
     """
     import cv2
 
     mask = conf_frame > conf_threshold
+    if keep is not None:
+        mask &= keep
     if not np.isfinite(pts_frame.reshape(-1)).all():  # per-pixel test only when needed (it is slow)
         mask &= np.isfinite(pts_frame).all(axis=-1)
     pts = np.ascontiguousarray(pts_frame[mask], dtype=np.float32)
