@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import os
 from collections.abc import Callable, Iterator
-from dataclasses import asdict
 from pathlib import Path
 from typing import Any
 
@@ -13,7 +12,7 @@ from prometheus_client import CollectorRegistry, Histogram
 from prometheus_client.core import CounterMetricFamily, GaugeMetricFamily, Metric
 from prometheus_client.process_collector import ProcessCollector
 
-from edgeagent.store.reader import StoreReader, crane_geometry_from_config
+from edgeagent.store.reader import StoreReader, read_snapshot
 from edgeagent.store.records import Snapshot
 
 __all__ = ["AgentCollector", "TickHistograms", "build_registry", "snapshot_dict", "RuntimeStats", "SEVERITIES"]
@@ -26,26 +25,8 @@ BUCKETS = (0.001, 0.005, 0.01, 0.05, 0.1, 0.25, 0.5, 1.0, 2.5, 5.0, 10.0, 20.0, 
 RuntimeStats = Callable[[], dict[str, dict[str, Any]]]
 
 
-def snapshot_dict(snap: Snapshot) -> dict[str, Any]:
-    """The JSON that ``edgeagent status --json`` prints (``tests/http`` checks it equals
-    :func:`edgeagent.tui.report.status_dict`, which this room may not import)."""
-    return {
-        "database": snap.path,
-        "now": snap.now,
-        "running": snap.agent.running,
-        "store_failing_since": snap.agent.store_failing_since,
-        "agent": asdict(snap.agent),
-        "cameras": [asdict(c) for c in snap.cameras],
-        "active_alarms": [asdict(a) for a in snap.active_alarms],
-        "registrations_total": snap.registrations_total,
-        "clouds_total": snap.clouds_total,
-    }
-
-
-def read_snapshot(cfg: Any) -> Snapshot:
-    """One read-only snapshot of ``cfg``'s database, as ``status`` reads it."""
-    with StoreReader(cfg.database_path, crane_geometry=crane_geometry_from_config(cfg)) as reader:
-        return reader.snapshot(recent=0)
+#: The JSON ``/api/stats`` serves: the one ``status --json`` prints.
+snapshot_dict = Snapshot.as_dict
 
 
 def _rss_bytes() -> int:

@@ -61,6 +61,7 @@ __all__ = [
     "connect_readonly",
     "pose_drift",
     "crane_geometry_from_config",
+    "read_snapshot",
     "acknowledge_alarm",
     "history_record",
     "write_history_csv",
@@ -245,6 +246,13 @@ def crane_geometry_from_config(cfg: object) -> dict[str, tuple[float, float, flo
         if cam.mount == "crane" and len(cam.mast_xy) == 2 and cam.jib_radius_m > 0:
             out[cam.name] = (float(cam.mast_xy[0]), float(cam.mast_xy[1]), float(cam.jib_radius_m))
     return out
+
+
+def read_snapshot(cfg: Any, *, clock: Callable[[], float] = time.time) -> Snapshot:
+    """One read-only snapshot of ``cfg``'s database as ``status``, ``/api/stats`` and the dashboard
+    read it (no recent-registration series); :class:`StoreError` names the path if it is missing."""
+    with StoreReader(cfg.database_path, clock=clock, crane_geometry=crane_geometry_from_config(cfg)) as reader:
+        return reader.snapshot(recent=0)
 
 
 def history_record(r: RegistrationRow) -> dict[str, Any]:

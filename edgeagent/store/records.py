@@ -9,7 +9,7 @@ camera -> site. :class:`Camera`, :class:`CameraState`, :class:`RegistrationRow`,
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 from typing import Any
 
 import numpy as np
@@ -295,3 +295,19 @@ class Snapshot:
 
     def camera(self, name: str) -> CameraRow | None:
         return next((c for c in self.cameras if c.name == name), None)
+
+    def as_dict(self) -> dict[str, Any]:
+        """JSON-ready, as ``edgeagent status --json`` prints it and ``/api/stats`` serves it: ``running``,
+        ``agent``, ``cameras`` (one object per camera), ``active_alarms`` and totals. Times are UNIX
+        seconds, ages seconds, distances metres."""
+        return {
+            "database": self.path,
+            "now": self.now,
+            "running": self.agent.running,
+            "store_failing_since": self.agent.store_failing_since,
+            "agent": asdict(self.agent),
+            "cameras": [asdict(c) for c in self.cameras],
+            "active_alarms": [asdict(a) for a in self.active_alarms],
+            "registrations_total": self.registrations_total,
+            "clouds_total": self.clouds_total,
+        }

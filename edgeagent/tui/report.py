@@ -9,11 +9,10 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
-from dataclasses import asdict
 from typing import Any
 
 from edgeagent.redact import redact
-from edgeagent.store.reader import StoreReader, crane_geometry_from_config
+from edgeagent.store.reader import read_snapshot
 from edgeagent.store.records import Snapshot
 from edgeagent.tui.format import CAMERA_COLUMNS, age, camera_cells, clock_utc, duration
 
@@ -34,24 +33,12 @@ def exit_code(snap: Snapshot) -> int:
 
 def read_status(cfg: Any, *, clock: Callable[[], float] = time.time) -> Snapshot:
     """One snapshot of ``cfg``'s database (read-only); :class:`StoreError` names the path if it is missing."""
-    with StoreReader(cfg.database_path, clock=clock, crane_geometry=crane_geometry_from_config(cfg)) as reader:
-        return reader.snapshot(recent=0)
+    return read_snapshot(cfg, clock=clock)
 
 
 def status_dict(snap: Snapshot) -> dict[str, Any]:
-    """JSON-ready: ``running``, ``agent``, ``cameras`` (one object per camera), ``alarms`` (active ones,
-    newest first) and totals. Times are UNIX seconds, ages seconds, distances metres."""
-    return {
-        "database": snap.path,
-        "now": snap.now,
-        "running": snap.agent.running,
-        "store_failing_since": snap.agent.store_failing_since,
-        "agent": asdict(snap.agent),
-        "cameras": [asdict(c) for c in snap.cameras],
-        "active_alarms": [asdict(a) for a in snap.active_alarms],
-        "registrations_total": snap.registrations_total,
-        "clouds_total": snap.clouds_total,
-    }
+    """JSON-ready snapshot (:meth:`Snapshot.as_dict`, the same object ``/api/stats`` serves)."""
+    return snap.as_dict()
 
 
 def _table(headings: list[str], rows: list[tuple[str, ...]]) -> list[str]:
