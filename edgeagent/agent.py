@@ -285,14 +285,13 @@ class Agent:
         """Check every file of the reference bundle against its checksums, then load it (BundleError
         naming the file on any problem: a corrupt bundle stops start-up, it never half-works)."""
         from edgeagent.survey.bundle import ReferenceBundle
-        from edgeagent.survey.checksums import verify
 
         t0 = time.perf_counter()
         root = Path(self.cfg.site.reference).expanduser()
-        checked = verify(root, hashes=True)
+        self.bundle = ReferenceBundle.load(root, hashes=True)
+        checked = self.bundle.checked
         for note in checked.notes:
             log.warning("reference bundle %s: %s", root, note)
-        self.bundle = ReferenceBundle.load(root)
         log.info("reference bundle %s: %d survey images, %d files verified (%.1f s)", self.bundle.root,
                  len(self.bundle.image_names), checked.files, time.perf_counter() - t0)
 

@@ -224,8 +224,12 @@ class ReferenceBundle:
 
     # -- loading ---------------------------------------------------------------------------------------
     @classmethod
-    def load(cls, path: str | os.PathLike) -> ReferenceBundle:
-        """Open ``REF/``: manifest, COLMAP model, features (memory-mapped) and global descriptors if any."""
+    def load(cls, path: str | os.PathLike, *, hashes: bool = False) -> ReferenceBundle:
+        """Open ``REF/``: manifest, COLMAP model, features (memory-mapped) and global descriptors if any.
+
+        Every load checks file sizes against ``checksums.json`` and walks the COLMAP binaries;
+        ``hashes`` also checks every SHA-256 (the daemon's start-up). ``bundle.checked`` says what was
+        covered."""
         import pycolmap
 
         from edgeagent.survey.checksums import verify
@@ -235,7 +239,7 @@ class ReferenceBundle:
             raise BundleError(f"{root}: no reference bundle here (not a folder)")
         # Sizes against checksums.json and a bounded-memory walk of the COLMAP binaries, before pycolmap
         # may trust the counts they declare (a truncated points3D.bin would allocate for its count).
-        checked = verify(root, hashes=False)
+        checked = verify(root, hashes=hashes)
         mpath = root / "reference.json"
         try:
             manifest = json.loads(mpath.read_text())
