@@ -343,6 +343,7 @@ def bench_frame(
     from edgeagent.registration import register_frame, register_pair
     from edgeagent.registration.baselines import BASELINES, run_baseline
     from edgeagent.registration.common import crop_aoi, pointmap_cloud, voxel_downsample
+    from edgeagent.registration.dfm_ransac import registered_pointmap
     from edgeagent.registration.metrics import cloud_errors, pose_errors
 
     bundle, cfg, source, site = ctx["bundle"], ctx["cfg"], ctx["source"], ctx["site"]
@@ -393,9 +394,10 @@ def bench_frame(
                                   scale_spread=res.scale_spread, timings_ms=res.timings_ms,
                                   cpu_s=float(np.median(cpus)), n_points=len(res.cloud_xyz),
                                   ransac_mode=res.extras.get("ransac_mode"),
+                                  pose_refine=res.extras.get("pose_refine"), sim3=res.extras.get("sim3"),
                                   cloud_filter=res.extras.get("cloud_filter"))
         if res.ok:
-            raw, _ = pointmap_cloud(pair.pts_frame, pair.conf_frame, reg.conf_threshold, None, pair.frame_map,
+            raw, _ = pointmap_cloud(registered_pointmap(pair, res), pair.conf_frame, reg.conf_threshold, None, pair.frame_map,
                                     res.world_from_camera, aoi=site.aoi, voxel_m=reg.voxel_m,
                                     max_points=reg.max_points, seed=reg.seed)
             record("2dfm-ransac-unfiltered", float(np.median(walls)), raw, pose=(res.camera_centre, res.camera_rotation))

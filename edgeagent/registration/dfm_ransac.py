@@ -36,6 +36,7 @@ from edgeagent.registration.common import (
     depth_consistency_mask,
     pointmap_cloud,
 )
+from edgeagent.registration.focal_refine import ray_pointmap, refine_focal_pose
 from edgeagent.registration.result import RegistrationResult
 
 if TYPE_CHECKING:
@@ -55,6 +56,7 @@ __all__ = [
     "refine_sim3",
     "register_matches",
     "assess_fit",
+    "registered_pointmap",
 ]
 
 METHOD = "2dfm-ransac"
@@ -485,6 +487,18 @@ def assess_fit(q_local: np.ndarray, p_site: np.ndarray, transform: np.ndarray, r
 
 
 
+def registered_pointmap(pair: PairPointmaps, res: RegistrationResult) -> np.ndarray:
+    """The frame pointmap that ``res.world_from_camera`` maps into the site (H, W, 3).
+
+    The pair's own pointmap, or, when the pose was refined (``extras["pose_refine"]`` holds a focal
+    length), its depths along the refined camera's rays (:func:`~edgeagent.registration.focal_refine.ray_pointmap`).
+    """
+    ref = res.extras.get("pose_refine") or {}
+    if "focal_net_px" not in ref:
+        return pair.pts_frame
+    return ray_pointmap(pair.pts_frame, float(ref["focal_net_px"]), tuple(ref["principal_net"]))
+
+
 def register_matches(
     pair: PairPointmaps,
     uv_frame: np.ndarray,
@@ -586,7 +600,30 @@ def _register(pair, uv_frame, uv_survey, index, reg, survey_mappings, frame_rgb,
                 "rmse_limit_m": check["limit_m"], "rmse_pairs": check["pairs"],
                 "ransac_inlier_rmse_m": fit.rmse_m},
     )
-    reason = check_thresholds(fit.n_inliers, ratio, check["rmse_m"], spread, reg, rmse_limit_m=check["limit_m"])
+    transform, pts = fit.transform, pair.pts_frame
+    refined = None
+    if reg.pose_refine == "focal":
+        refined = refine_focal_pose(uv_frame[rows], q_local, p_site, pair.frame_map, fit.transform, reg)
+        lap("refine")
+        if isinstance(refined, str):
+            counts["extras"]["pose_refine"] = {"declined": refined}
+            refined = None
+    if refined is None:
+        reason = check_thresholds(fit.n_inliers, ratio, check["rmse_m"], spread, reg, rmse_limit_m=check["limit_m"])
+    else:
+        # The refined pose replaces the Sim3's; its figures are the 2D-3D ones (the Sim3's stay in extras).
+        n_ref = int(refined.inliers.sum())
+        counts["extras"]["sim3"] = {"n_inliers": fit.n_inliers, "inlier_ratio": ratio, "residual_rmse_m": check["rmse_m"],
+                                    "scale": s, "scale_spread": spread, "camera_centre": t.tolist()}
+        counts["extras"]["pose_refine"] = refined.extras()
+        ratio = n_ref / len(rows)
+        counts.update(n_inliers=n_ref, inlier_ratio=ratio, inlier_rmse_m=refined.rmse_m, scale=refined.depth_scale,
+                      scale_spread=refined.depth_spread)
+        reason = check_thresholds(n_ref, ratio, refined.rmse_m, refined.depth_spread, reg,
+                                  reproj_rmse_px=refined.reproj_rmse_px)
+        transform = refined.world_from_camera
+        pts = ray_pointmap(pair.pts_frame, refined.focal_net_px, refined.principal_net)
+        s, r, t = sim3_parts(transform)
     if reason:
         raise Reject(reason)
     keep = None
@@ -595,12 +632,12 @@ def _register(pair, uv_frame, uv_survey, index, reg, survey_mappings, frame_rgb,
                                             sigmas=reg.cloud_filter_sigmas)
         counts["extras"]["cloud_filter"] = info
     xyz, rgb = pointmap_cloud(
-        pair.pts_frame,
+        pts,
         pair.conf_frame,
         reg.conf_threshold,
         frame_rgb,
         pair.frame_map,
-        fit.transform,
+        transform,
         aoi=aoi,
         voxel_m=reg.voxel_m,
         max_points=reg.max_points,
@@ -613,7 +650,7 @@ def _register(pair, uv_frame, uv_survey, index, reg, survey_mappings, frame_rgb,
     return RegistrationResult(
         status="ok",
         method=METHOD,
-        world_from_camera=fit.transform,
+        world_from_camera=transform,
         camera_centre=t.copy(),
         camera_rotation=r.copy(),
         timings_ms=timings,

@@ -127,7 +127,8 @@ def _pair(h: int = 48, w: int = 64, scale: float = 0.25) -> tuple[PairPointmaps,
     """A planar-ish scene seen by the frame camera; the survey pointmap is the same (identity match)."""
     vv, uu = np.mgrid[0:h, 0:w].astype(np.float64)
     z = 8.0 + 0.05 * uu + 0.02 * vv + np.sin(uu / 5.0)
-    pts = np.stack([(uu - w / 2) / 50 * z, (vv - h / 2) / 50 * z, z], -1) * scale
+    # A pinhole camera of focal 50 network pixels, its principal point at the image centre.
+    pts = np.stack([(uu - (w - 1) / 2) / 50 * z, (vv - (h - 1) / 2) / 50 * z, z], -1) * scale
     conf = np.full((h, w), 5.0, np.float32)
     m = ImageMapping(orig_w=w * 2, orig_h=h * 2, net_w=w, net_h=h, scale=0.5)
     pair = PairPointmaps(pts.astype(np.float32), pts.astype(np.float32), conf, conf.copy(), m, m, source="test")
@@ -175,6 +176,7 @@ def test_point_cap_and_aoi_crop_in_cloud():
         ("no_ties", "has no tie points"),
         ("few_pairs", "too few 3D-3D pairs"),
         ("rmse", "residual RMSE"),
+        ("reproj", "reprojection RMSE"),
         ("spread", "scale spread"),
     ],
 )
@@ -199,7 +201,12 @@ def test_rejection_paths(case, reason):
     elif case == "rmse":
         index = TiePointIndex.build("s.jpg", index.xy, xyz + np.random.default_rng(0).normal(0, 0.06, xyz.shape))
         reg = RegistrationConfig(conf_threshold=1.0, ransac_threshold_m=0.3, min_inliers=20, max_inlier_rmse_m=0.02,
-                                 max_inlier_rmse_rel=0.0)
+                                 max_inlier_rmse_rel=0.0, pose_refine="none")
+    elif case == "reproj":
+        # The same noisy tie points (about 0.3 network px of reprojection error) under the refined pose.
+        index = TiePointIndex.build("s.jpg", index.xy, xyz + np.random.default_rng(0).normal(0, 0.06, xyz.shape))
+        reg = RegistrationConfig(conf_threshold=1.0, ransac_threshold_m=0.3, min_inliers=20, refine_threshold_px=2.0,
+                                 max_reproj_rmse_px=0.1)
     elif case == "spread":
         warped = xyz * (1 + 0.8 * (xyz[:, :1] - xyz[:, 0].min()) / np.ptp(xyz[:, 0]))
         index = TiePointIndex.build("s.jpg", index.xy, warped)
