@@ -140,15 +140,11 @@ class RegistrationConfig:
     #: pixels and isolated gross outliers that the confidence passed); ``none`` trusts the confidence alone.
     cloud_filter: Literal["none", "depth"] = "depth"
     cloud_filter_sigmas: float = 4.0
-    #: 2dfm-ransac's pose refinement: ``focal`` re-estimates the pose and the focal length from the Sim3's
-    #: pairs as 2D-3D correspondences (P4Pf) and places the pointmap's depths along the refined rays (the
-    #: network's focal error is a few percent: docs/registration.md); ``none`` keeps the paper's Sim3.
-    pose_refine: Literal["none", "focal"] = "focal"
-    #: Its inlier distance (network pixels), its acceptance limit (RMS reprojection error over the pairs
-    #: within 3x that distance, network pixels: must stay below 3x the distance, or it could never fail),
-    #: and the largest camera shift from the Sim3's it accepts (fraction of the median range).
-    refine_threshold_px: float = 2.0
-    max_reproj_rmse_px: float = 3.0
+    #: 2dfm-ransac's pose: ``pnp`` also runs pnp (SIFT against the survey images' keypoints) and, when its
+    #: pose agrees with the Sim3's (camera within ``refine_max_shift_rel`` of the median range, 5 deg),
+    #: places the pointmap's depths along pnp's rays (the pairs carry the survey view's network error,
+    #: pnp's features do not: docs/registration.md); ``none`` keeps the Sim3 (the paper's method).
+    pose_refine: Literal["none", "pnp"] = "pnp"
     refine_max_shift_rel: float = 0.1
     #: Also run pnp and record how far the two poses disagree (2dfm-ransac only).
     cross_check: bool = False
@@ -428,8 +424,6 @@ RANGES: dict[str, tuple[float, float, bool]] = {
     "registration.voxel_m": (0.0, 10.0, False),
     "registration.max_points": (1, 100_000_000, True),
     "registration.cloud_filter_sigmas": (0.5, 100.0, True),
-    "registration.refine_threshold_px": (0.0, 100.0, False),
-    "registration.max_reproj_rmse_px": (0.0, 300.0, False),
     "registration.refine_max_shift_rel": (0.0, 10.0, False),
     "registration.densify_long_side": (64, 8192, True),
     "registration.densify_planes": (8, 1024, True),
@@ -572,10 +566,6 @@ def _check_values(cfg: Config, problems: list[str]) -> None:
     if reg.max_inlier_rmse_rel > 0 and not reg.max_inlier_rmse_rel < 3.0 * reg.ransac_threshold_rel:
         problems.append(f"registration.max_inlier_rmse_rel: expected 0 or less than 3 x registration.ransac_threshold_rel "
                         f"({3.0 * reg.ransac_threshold_rel:g}; the check could never fail), got {reg.max_inlier_rmse_rel!r}")
-    if not reg.max_reproj_rmse_px < 3.0 * reg.refine_threshold_px:
-        problems.append(f"registration.max_reproj_rmse_px: expected less than 3 x registration.refine_threshold_px "
-                        f"({3.0 * reg.refine_threshold_px:g}; the RMSE is over pairs within 3x that distance, so the "
-                        f"check could never fail), got {reg.max_reproj_rmse_px!r}")
     if cfg.registration.densify_window % 2 == 0:
         problems.append(f"registration.densify_window: expected an odd number of pixels, got {cfg.registration.densify_window!r}")
     if cfg.capture.backoff_max_s < cfg.capture.backoff_initial_s:

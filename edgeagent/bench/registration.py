@@ -17,6 +17,7 @@ threshold is reported beside the methods.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 import sys
@@ -39,6 +40,7 @@ ROWS = [
     ("icp-p2p-0.05", "ICP-point to point (0.05)", True),
     ("icp-p2p-0.25", "ICP-point to point (0.25)", True),
     ("2dfm-ransac", "2DFM-RANSAC (ours)", False),
+    ("2dfm-ransac+pnp", "2DFM-RANSAC on pnp's pose", False),
     ("pnp", "pnp (weights-free, sparse)", False),
 ]
 #: Extra rows: 2DFM-RANSAC's pose with the cloud unfiltered (confidence only), the floor filtered.
@@ -374,36 +376,49 @@ def bench_frame(
                 row.update(centre_err_m=pe["centre_err_m"], rot_err_deg=pe["rotation_err_deg"])
         out[method] = row
 
-    need_pair = any(m in methods for m in ("2dfm-ransac", *BASELINES))
+    need_pair = any(m in methods for m in ("2dfm-ransac", "2dfm-ransac+pnp", *BASELINES))
     pm: dict[str, Any] = {}
     if need_pair:
         pair, truth = source.infer_with_truth(rgb, bundle.network_image(names[0]), survey_name=names[0])
         pm = outlier_counts(pair, truth, reg.conf_threshold)
-    if "2dfm-ransac" in methods:
+    pnp_res, pnp_wall, pnp_cpu = None, 0.0, 0.0
+    if "pnp" in methods or "2dfm-ransac+pnp" in methods:
+        t0, c0 = time.perf_counter(), time.process_time()
+        pnp_res = register_frame(rgb, bundle, names, cfg, method="pnp")
+        pnp_wall, pnp_cpu = time.perf_counter() - t0, time.process_time() - c0
+
+    def run_dfm(key: str, refine: str, prior: Any, extra_wall: float, extra_cpu: float) -> Any:
         # Three runs (deterministic, same result): median wall time and median CPU time of the process;
         # on a shared, oversubscribed machine the CPU time is the fairer figure of the two.
+        c = dataclasses.replace(cfg, registration=dataclasses.replace(reg, pose_refine=refine))
         walls, cpus = [], []
         for _ in range(DFM_REPEATS):
             t0, c0 = time.perf_counter(), time.process_time()
-            res = register_pair(pair, rgb, bundle, names[0], cfg)
+            res = register_pair(pair, rgb, bundle, names[0], c, pose_prior=prior)
             walls.append(time.perf_counter() - t0)
             cpus.append(time.process_time() - c0)
-        record("2dfm-ransac", float(np.median(walls)), res.cloud_xyz, res.status, res.reason,
+        record(key, float(np.median(walls)) + extra_wall, res.cloud_xyz, res.status, res.reason,
                (res.camera_centre, res.camera_rotation) if res.ok else None)
-        out["2dfm-ransac"].update(n_pairs=res.n_pairs, n_inliers=res.n_inliers, inlier_rmse_m=res.inlier_rmse_m,
-                                  scale_spread=res.scale_spread, timings_ms=res.timings_ms,
-                                  cpu_s=float(np.median(cpus)), n_points=len(res.cloud_xyz),
-                                  ransac_mode=res.extras.get("ransac_mode"),
-                                  pose_refine=res.extras.get("pose_refine"), sim3=res.extras.get("sim3"),
-                                  cloud_filter=res.extras.get("cloud_filter"))
+        out[key].update(n_pairs=res.n_pairs, n_inliers=res.n_inliers, inlier_rmse_m=res.inlier_rmse_m,
+                        scale_spread=res.scale_spread, timings_ms=res.timings_ms,
+                        cpu_s=float(np.median(cpus)) + extra_cpu, n_points=len(res.cloud_xyz),
+                        ransac_mode=res.extras.get("ransac_mode"),
+                        pose_refine=res.extras.get("pose_refine"), sim3=res.extras.get("sim3"),
+                        cloud_filter=res.extras.get("cloud_filter"))
+        return res, float(np.median(walls))
+
+    if "2dfm-ransac" in methods:
+        res, wall = run_dfm("2dfm-ransac", "none", None, 0.0, 0.0)
         if res.ok:
-            raw, _ = pointmap_cloud(registered_pointmap(pair, res), pair.conf_frame, reg.conf_threshold, None, pair.frame_map,
-                                    res.world_from_camera, aoi=site.aoi, voxel_m=reg.voxel_m,
+            raw, _ = pointmap_cloud(registered_pointmap(pair, res), pair.conf_frame, reg.conf_threshold, None,
+                                    pair.frame_map, res.world_from_camera, aoi=site.aoi, voxel_m=reg.voxel_m,
                                     max_points=reg.max_points, seed=reg.seed)
-            record("2dfm-ransac-unfiltered", float(np.median(walls)), raw, pose=(res.camera_centre, res.camera_rotation))
+            record("2dfm-ransac-unfiltered", wall, raw, pose=(res.camera_centre, res.camera_rotation))
         else:
-            record("2dfm-ransac-unfiltered", float(np.median(walls)), np.zeros((0, 3)), res.status, res.reason)
+            record("2dfm-ransac-unfiltered", wall, np.zeros((0, 3)), res.status, res.reason)
         pm.update(filter_counts(pair, truth, reg))
+    if "2dfm-ransac+pnp" in methods:
+        run_dfm("2dfm-ransac+pnp", "pnp", pnp_res, pnp_wall, pnp_cpu)
     baselines = [m for m in methods if m in BASELINES]
     if baselines:
         # Source: the confident frame pointmap at the GT scale, camera coordinates, same voxel as 2dfm's cloud.
@@ -430,9 +445,7 @@ def bench_frame(
                                         np.zeros((int(m.sum()), 3), np.uint8), reg.voxel_m)
             record(key, 0.0, apply_transform(wfc_gt, floor.astype(np.float64)), pose=(wfc_gt[:3, 3], wfc_gt[:3, :3]))
     if "pnp" in methods:
-        t0, c0 = time.perf_counter(), time.process_time()
-        res = register_frame(rgb, bundle, names, cfg, method="pnp")
-        dt, cpu = time.perf_counter() - t0, time.process_time() - c0
+        res, dt, cpu = pnp_res, pnp_wall, pnp_cpu
         record("pnp", dt, res.cloud_xyz, res.status, res.reason,
                (res.camera_centre, res.camera_rotation) if res.ok else None)
         out["pnp"].update(n_pairs=res.n_pairs, n_inliers=res.n_inliers, focal_px=res.extras.get("focal_px"),
@@ -561,7 +574,7 @@ def _document(site, sim_dir, reference, n_frames, methods, per_frame, retriever,
         if not rows:
             continue
         ok = [r for r in rows if r["status"] == "ok"]
-        keys = list(STAT_KEYS) + list(POSE_KEYS) + (["cpu_s", "n_points"] if m in ("pnp", "2dfm-ransac") else [])
+        keys = list(STAT_KEYS) + list(POSE_KEYS) + (["cpu_s", "n_points"] if m in ("pnp", "2dfm-ransac", "2dfm-ransac+pnp") else [])
         s = summarise(ok, keys)
         s["time_s"] = float(np.median([r["time_s"] for r in rows]))
         s["frames_ok"] = len(ok)
@@ -594,7 +607,8 @@ def _document(site, sim_dir, reference, n_frames, methods, per_frame, retriever,
         "reference_kind": _reference_kind(reference),
         "simulated_pointmaps": True,
         "notes": [NOTE_SCALE, NOTE_DENSE, "figures are medians over frames; time_s of 2dfm-ransac covers matching + "
-                  "registration + cloud (pointmap inference excluded), of pnp the whole method"],
+                  "registration + cloud (pointmap inference excluded), of pnp the whole method, of "
+                  "2dfm-ransac+pnp both (pnp once, then the pair placed on its pose)"],
         "methods": summary,
         "cpus": os.cpu_count(),
         "load_avg": list(load0),
@@ -628,7 +642,7 @@ def format_table(doc: dict[str, Any]) -> str:
         paper = PAPER.get(key)
         ptxt = f"   {paper[0]:10.3f} {paper[4]:5.3f}" if paper else ""
         lines.append(f"{label:34s} {'yes' if init else 'no':>4s} {vals} {pose}  {s['frames_ok']:>3d}/{s['frames']:<3d}{ptxt}")
-    for key in ("pnp", "2dfm-ransac"):
+    for key in ("pnp", "2dfm-ransac", "2dfm-ransac+pnp"):
         s = doc["methods"].get(key)
         if s and "centre_err_m" in s and "cpu_s" in s:
             lines.append(f"{key}: camera-centre error median {s['centre_err_m']:.3f} m, rotation error median "
@@ -658,7 +672,7 @@ def run(args: argparse.Namespace) -> int:
     from edgeagent.errors import BadInputError
     from edgeagent.registration.baselines import BASELINES
 
-    all_methods = [*BASELINES, "2dfm-ransac", "pnp"]
+    all_methods = [*BASELINES, "2dfm-ransac", "2dfm-ransac+pnp", "pnp"]
     methods = all_methods if args.methods == "all" else [m.strip() for m in args.methods.split(",") if m.strip()]
     unknown = [m for m in methods if m not in all_methods]
     if unknown:

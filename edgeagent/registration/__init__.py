@@ -74,9 +74,17 @@ def register_frame(
         return _run_pnp(frame_rgb, bundle, names, cfg)
     if method != "2dfm-ransac":
         return RegistrationResult(status="failed", method=str(method), reason=f"unknown registration.method {method!r}")
-    res = _run_dfm(frame_rgb, bundle, names, cfg, source)
-    if cfg.registration.cross_check:
-        res = _cross_check(res, _run_pnp(frame_rgb, bundle, names, cfg))
+    reg = cfg.registration
+    pnp = None
+    if reg.pose_refine == "pnp" or reg.cross_check:
+        t0 = time.perf_counter()
+        pnp = _run_pnp(frame_rgb, bundle, names, cfg)
+        pnp = dataclasses.replace(pnp, timings_ms={**pnp.timings_ms, "total": 1e3 * (time.perf_counter() - t0)})
+    res = _run_dfm(frame_rgb, bundle, names, cfg, source, pose_prior=pnp)
+    if pnp is not None and "pnp" not in res.timings_ms:
+        res = dataclasses.replace(res, timings_ms={**res.timings_ms, "pnp": pnp.timings_ms["total"]})
+    if reg.cross_check and pnp is not None:
+        res = _cross_check(res, pnp)
     return res
 
 
@@ -92,7 +100,8 @@ def _run_pnp(frame_rgb: np.ndarray, bundle: ReferenceBundle, names: list[str], c
 
 
 def _run_dfm(
-    frame_rgb: np.ndarray, bundle: ReferenceBundle, names: list[str], cfg: Config, source: PointmapSource | None
+    frame_rgb: np.ndarray, bundle: ReferenceBundle, names: list[str], cfg: Config, source: PointmapSource | None,
+    *, pose_prior: RegistrationResult | None = None,
 ) -> RegistrationResult:
     from edgeagent.registration.dfm_ransac import METHOD, tie_point_index
 
@@ -117,7 +126,7 @@ def _run_dfm(
         return RegistrationResult(status="failed", method=METHOD, survey_image=name,
                                   reason=f"pointmap source {getattr(source, 'name', '?')} failed: {exc}")
     timings["inference"] = 1e3 * (time.perf_counter() - t0)
-    return register_pair(pair, frame_rgb, bundle, name, cfg, timings_ms=timings, index=index)
+    return register_pair(pair, frame_rgb, bundle, name, cfg, timings_ms=timings, index=index, pose_prior=pose_prior)
 
 
 def register_pair(
@@ -129,12 +138,14 @@ def register_pair(
     *,
     timings_ms: dict[str, float] | None = None,
     index: TiePointIndex | None = None,
+    pose_prior: RegistrationResult | None = None,
 ) -> RegistrationResult:
     """2DFM-RANSAC from an already inferred pointmap pair: mutual-NN matching, tie points, Sim3, cloud.
 
     ``pair`` is the :class:`~edgeagent.pointmap.base.PairPointmaps` of (frame, the bundle's network image
     of ``survey_name``); ``frame_rgb`` the original frame (for colours; None = grey). This is the part the
-    0.10 s target covers (matching + registration + cloud transform).
+    0.10 s target covers (matching + registration + cloud transform). ``pose_prior``: pnp's result for
+    the frame, adopted under ``registration.pose_refine = "pnp"`` when it agrees with the Sim3.
     """
     from edgeagent.pointmap.matching import mutual_nn_matches
     from edgeagent.registration.dfm_ransac import METHOD, register_matches, tie_point_index
@@ -160,7 +171,7 @@ def register_pair(
     return register_matches(
         pair, uv_f, uv_s, index, reg,
         survey_mappings=(pair.survey_map, net_map),
-        frame_rgb=frame_rgb, aoi=cfg.site.aoi, survey_name=survey_name, timings_ms=timings,
+        frame_rgb=frame_rgb, aoi=cfg.site.aoi, survey_name=survey_name, timings_ms=timings, pose_prior=pose_prior,
     )
 
 

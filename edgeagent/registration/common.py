@@ -57,24 +57,18 @@ class StageTimer:
 
 def check_thresholds(
     n_inliers: int, inlier_ratio: float, rmse_m: float, scale_spread: float, reg: RegistrationConfig,
-    *, rmse_limit_m: float | None = None, reproj_rmse_px: float | None = None,
+    *, rmse_limit_m: float | None = None,
 ) -> str:
     """The first acceptance threshold of ``[registration]`` that a fit fails, as a reason; '' when none.
 
     ``rmse_limit_m`` replaces ``max_inlier_rmse_m`` when the method derives its limit from it (2dfm-ransac:
     the larger of it and ``max_inlier_rmse_rel`` x the median range); the reason names both then.
-    ``reproj_rmse_px``, when given, is tested against ``max_reproj_rmse_px`` instead of any metre limit
-    (2dfm-ransac's refined pose: a reprojection residual, network pixels).
     """
     if n_inliers < reg.min_inliers:
         return f"too few inliers: {n_inliers} < registration.min_inliers = {reg.min_inliers}"
     if inlier_ratio < reg.min_inlier_ratio:
         return f"inlier ratio {inlier_ratio:.3f} < registration.min_inlier_ratio = {reg.min_inlier_ratio}"
-    if reproj_rmse_px is not None:
-        if not reproj_rmse_px <= reg.max_reproj_rmse_px:
-            return (f"reprojection RMSE {reproj_rmse_px:.2f} px (pairs within 3x registration.refine_threshold_px = "
-                    f"{reg.refine_threshold_px}) > registration.max_reproj_rmse_px = {reg.max_reproj_rmse_px}")
-    elif rmse_limit_m is None:
+    if rmse_limit_m is None:
         if not rmse_m <= reg.max_inlier_rmse_m:
             return f"inlier RMSE {rmse_m:.3f} m > registration.max_inlier_rmse_m = {reg.max_inlier_rmse_m}"
     elif not rmse_m <= rmse_limit_m:

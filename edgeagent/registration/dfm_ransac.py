@@ -36,7 +36,7 @@ from edgeagent.registration.common import (
     depth_consistency_mask,
     pointmap_cloud,
 )
-from edgeagent.registration.focal_refine import ray_pointmap, refine_focal_pose
+from edgeagent.registration.pose_fusion import place_on_pose, ray_pointmap
 from edgeagent.registration.result import RegistrationResult
 
 if TYPE_CHECKING:
@@ -490,8 +490,8 @@ def assess_fit(q_local: np.ndarray, p_site: np.ndarray, transform: np.ndarray, r
 def registered_pointmap(pair: PairPointmaps, res: RegistrationResult) -> np.ndarray:
     """The frame pointmap that ``res.world_from_camera`` maps into the site (H, W, 3).
 
-    The pair's own pointmap, or, when the pose was refined (``extras["pose_refine"]`` holds a focal
-    length), its depths along the refined camera's rays (:func:`~edgeagent.registration.focal_refine.ray_pointmap`).
+    The pair's own pointmap, or, when pnp's pose was adopted (``extras["pose_refine"]`` holds its focal
+    length), its depths along pnp's camera rays (:func:`~edgeagent.registration.pose_fusion.ray_pointmap`).
     """
     ref = res.extras.get("pose_refine") or {}
     if "focal_net_px" not in ref:
@@ -511,18 +511,21 @@ def register_matches(
     aoi: Sequence[float] = (),
     survey_name: str | None = None,
     timings_ms: dict[str, float] | None = None,
+    pose_prior: RegistrationResult | None = None,
 ) -> RegistrationResult:
     """Register one pointmap pair from its pixel matches (network pixels, ``(u, v)``) and tie points.
 
     ``reg`` is a :class:`~edgeagent.config.RegistrationConfig`. ``survey_mappings`` map survey network
     pixels back to the original survey image (default: ``(pair.survey_map,)``). Never raises for bad data:
     NaN/inf pointmaps, no matches, no tie points, too few pairs, degenerate samples and failed thresholds
-    give ``status="rejected"`` with the reason and no cloud.
+    give ``status="rejected"`` with the reason and no cloud. ``pose_prior`` is pnp's result for the same
+    frame, used when ``reg.pose_refine == "pnp"`` (:mod:`edgeagent.registration.pose_fusion`).
     """
     timings = dict(timings_ms or {})
     counts: dict[str, Any] = {"survey_image": survey_name, "simulated": pair.simulated}
     try:
-        return _register(pair, uv_frame, uv_survey, index, reg, survey_mappings, frame_rgb, aoi, timings, counts)
+        return _register(pair, uv_frame, uv_survey, index, reg, survey_mappings, frame_rgb, aoi, timings, counts,
+                         pose_prior)
     except Reject as exc:
         return RegistrationResult(status="rejected", method=METHOD, reason=str(exc), timings_ms=timings, **_clean(counts))
     except (ValueError, np.linalg.LinAlgError, FloatingPointError) as exc:
@@ -537,7 +540,7 @@ def _clean(counts: dict[str, Any]) -> dict[str, Any]:
     return {k: v for k, v in counts.items() if k in keys}
 
 
-def _register(pair, uv_frame, uv_survey, index, reg, survey_mappings, frame_rgb, aoi, timings, counts):
+def _register(pair, uv_frame, uv_survey, index, reg, survey_mappings, frame_rgb, aoi, timings, counts, pose_prior):
     lap = StageTimer(timings).lap
     if not pair.finite():
         raise Reject("pointmap holds NaN/inf values")
@@ -601,28 +604,36 @@ def _register(pair, uv_frame, uv_survey, index, reg, survey_mappings, frame_rgb,
                 "ransac_inlier_rmse_m": fit.rmse_m},
     )
     transform, pts = fit.transform, pair.pts_frame
-    refined = None
-    if reg.pose_refine == "focal":
-        refined = refine_focal_pose(uv_frame[rows], q_local, p_site, pair.frame_map, fit.transform, reg)
-        lap("refine")
-        if isinstance(refined, str):
-            counts["extras"]["pose_refine"] = {"declined": refined}
-            refined = None
-    if refined is None:
+    placed = None
+    if reg.pose_refine == "pnp":
+        if pose_prior is None:
+            placed = "pnp was not run"
+        else:
+            placed = place_on_pose(uv_frame[rows], q_local, p_site, fit.inliers, fit.transform, pose_prior,
+                                   pair.frame_map, reg)
+        lap("pose_fusion")
+        if isinstance(placed, str):
+            counts["extras"]["pose_refine"] = {"declined": placed}
+            placed = None
+    if placed is None:
         reason = check_thresholds(fit.n_inliers, ratio, check["rmse_m"], spread, reg, rmse_limit_m=check["limit_m"])
     else:
-        # The refined pose replaces the Sim3's; its figures are the 2D-3D ones (the Sim3's stay in extras).
-        n_ref = int(refined.inliers.sum())
-        counts["extras"]["sim3"] = {"n_inliers": fit.n_inliers, "inlier_ratio": ratio, "residual_rmse_m": check["rmse_m"],
-                                    "scale": s, "scale_spread": spread, "camera_centre": t.tolist()}
-        counts["extras"]["pose_refine"] = refined.extras()
-        ratio = n_ref / len(rows)
-        counts.update(n_inliers=n_ref, inlier_ratio=ratio, inlier_rmse_m=refined.rmse_m, scale=refined.depth_scale,
-                      scale_spread=refined.depth_spread)
-        reason = check_thresholds(n_ref, ratio, refined.rmse_m, refined.depth_spread, reg,
-                                  reproj_rmse_px=refined.reproj_rmse_px)
-        transform = refined.world_from_camera
-        pts = ray_pointmap(pair.pts_frame, refined.focal_net_px, refined.principal_net)
+        # pnp's pose replaces the Sim3's (pnp's own acceptance has passed); the Sim3's figures stay in extras.
+        counts["extras"]["sim3"] = {"n_inliers": fit.n_inliers, "inlier_ratio": ratio,
+                                    "residual_rmse_m": check["rmse_m"], "rmse_limit_m": check["limit_m"],
+                                    "scale": s, "scale_spread": spread, "camera_centre": t.tolist(),
+                                    "would_reject": check_thresholds(fit.n_inliers, ratio, check["rmse_m"], spread,
+                                                                     reg, rmse_limit_m=check["limit_m"])}
+        counts["extras"]["pose_refine"] = placed.extras()
+        counts.update(n_inliers=pose_prior.n_inliers, inlier_ratio=pose_prior.inlier_ratio,
+                      inlier_rmse_m=pose_prior.inlier_rmse_m, scale=placed.depth_scale,
+                      scale_spread=placed.depth_spread)
+        reason = ""
+        if not placed.depth_spread <= reg.max_scale_spread:
+            reason = (f"depth-ratio spread {placed.depth_spread:.3f} on pnp's pose > registration.max_scale_spread = "
+                      f"{reg.max_scale_spread}")
+        transform = placed.world_from_camera
+        pts = ray_pointmap(pair.pts_frame, placed.focal_net_px, placed.principal_net)
         s, r, t = sim3_parts(transform)
     if reason:
         raise Reject(reason)

@@ -176,7 +176,6 @@ def test_point_cap_and_aoi_crop_in_cloud():
         ("no_ties", "has no tie points"),
         ("few_pairs", "too few 3D-3D pairs"),
         ("rmse", "residual RMSE"),
-        ("reproj", "reprojection RMSE"),
         ("spread", "scale spread"),
     ],
 )
@@ -202,11 +201,6 @@ def test_rejection_paths(case, reason):
         index = TiePointIndex.build("s.jpg", index.xy, xyz + np.random.default_rng(0).normal(0, 0.06, xyz.shape))
         reg = RegistrationConfig(conf_threshold=1.0, ransac_threshold_m=0.3, min_inliers=20, max_inlier_rmse_m=0.02,
                                  max_inlier_rmse_rel=0.0, pose_refine="none")
-    elif case == "reproj":
-        # The same noisy tie points (about 0.3 network px of reprojection error) under the refined pose.
-        index = TiePointIndex.build("s.jpg", index.xy, xyz + np.random.default_rng(0).normal(0, 0.06, xyz.shape))
-        reg = RegistrationConfig(conf_threshold=1.0, ransac_threshold_m=0.3, min_inliers=20, refine_threshold_px=2.0,
-                                 max_reproj_rmse_px=0.1)
     elif case == "spread":
         warped = xyz * (1 + 0.8 * (xyz[:, :1] - xyz[:, 0].min()) / np.ptp(xyz[:, 0]))
         index = TiePointIndex.build("s.jpg", index.xy, warped)

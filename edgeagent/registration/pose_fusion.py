@@ -1,0 +1,161 @@
+"""2DFM-RANSAC's cloud on pnp's pose: the network lends its depth, the survey's features the pose.
+
+What limits 2DFM-RANSAC's camera pose is not the RANSAC but its pairs: a frame pixel is matched to the
+survey pixel whose *network* 3D point lies nearest, so every pair carries the survey view's pointmap
+error (its relative pose, its implied focal length, its warp) as a systematic offset; on the simulated
+``site`` profile the pairs' reprojection errors under the true pose have a median of 3-10 network
+pixels, under ``zero-shot`` 15-40 (docs/registration.md). A Sim3 fitted to them, or a P4Pf on them (tried:
+worse than the Sim3), inherits that. The weights-free pnp path matches SIFT features of the frame to the
+survey images' own keypoints and lands within centimetres. So, with ``registration.pose_refine = "pnp"``,
+pnp's pose and focal length are adopted when they agree with the Sim3 (the Sim3 is the gate: two
+independent estimators, 3D-3D on the network's geometry and 2D-3D on the images' features), and the
+pointmap is placed on that pose: each pixel's point is its network depth along pnp's camera ray
+(:func:`ray_pointmap`, which also removes the network's focal error from the cloud), scaled by the median
+ratio, over the Sim3's inlier pairs, of the tie point's depth in pnp's camera to the network's depth.
+
+Pure numpy; uses nothing but the pairs, the two results and the config.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from edgeagent.geometry import rotation_angle_deg, sim3_parts
+from edgeagent.pointmap.base import ImageMapping
+
+if TYPE_CHECKING:
+    from edgeagent.config import RegistrationConfig
+    from edgeagent.registration.result import RegistrationResult
+
+__all__ = ["PlacedPose", "place_on_pose", "ray_pointmap", "network_focal", "MAX_TURN_DEG"]
+
+#: pnp's pose is declined when turned by more than this from the Sim3's (degrees).
+MAX_TURN_DEG = 5.0
+
+
+@dataclass(frozen=True)
+class PlacedPose:
+    """The pointmap placed on an adopted pose.
+
+    ``world_from_camera`` (4x4) maps :func:`ray_pointmap` coordinates (network units) into the site:
+    ``depth_scale`` x pnp's rotation, translation = pnp's camera centre. ``focal_px`` is pnp's (original
+    frame pixels); ``focal_net_px`` and ``principal_net`` the same camera in network pixels;
+    ``network_focal_px`` the focal the pointmap itself implies. ``shift_m`` / ``turn_deg``: pnp's pose
+    against the Sim3's. ``depth_spread`` is the IQR / median of the depth ratios over ``depth_pairs``.
+    """
+
+    world_from_camera: np.ndarray
+    focal_px: float
+    focal_net_px: float
+    principal_net: tuple[float, float]
+    network_focal_px: float
+    depth_scale: float
+    depth_spread: float
+    depth_pairs: int
+    shift_m: float
+    turn_deg: float
+
+    def extras(self) -> dict[str, Any]:
+        return {
+            "source": "pnp", "focal_px": self.focal_px, "focal_net_px": self.focal_net_px,
+            "principal_net": list(self.principal_net), "network_focal_px": self.network_focal_px,
+            "depth_scale": self.depth_scale, "depth_spread": self.depth_spread, "depth_pairs": self.depth_pairs,
+            "shift_m": self.shift_m, "turn_deg": self.turn_deg,
+        }
+
+
+def _principal_original(frame_map: ImageMapping) -> np.ndarray:
+    # The image centre in pixel-centre coordinates ((0, 0) = the centre of the top-left pixel), as pnp's.
+    return np.array([frame_map.orig_w / 2.0 - 0.5, frame_map.orig_h / 2.0 - 0.5])
+
+
+def network_focal(uv_net: np.ndarray, q_local: np.ndarray, frame_map: ImageMapping) -> float:
+    """The focal length (original frame pixels) that the pointmap implies at its pixels (a robust median).
+
+    For each pixel away from the image centre: its distance from the centre over the tangent of its
+    point's angle off the axis. NaN when no pixel qualifies.
+    """
+    xy = frame_map.to_original(np.asarray(uv_net, np.float64)) - _principal_original(frame_map)
+    q = np.asarray(q_local, np.float64).reshape(-1, 3)
+    ok = q[:, 2] > 0
+    r_px = np.linalg.norm(xy, axis=1)
+    tan = np.linalg.norm(q[:, :2], axis=1) / np.where(ok, q[:, 2], 1.0)
+    ok &= (r_px > 0.1 * max(frame_map.orig_w, frame_map.orig_h)) & (tan > 1e-6)
+    if not ok.any():
+        return float("nan")
+    return float(np.median(r_px[ok] / tan[ok]))
+
+
+def ray_pointmap(pts: np.ndarray, focal_net_px: float, principal_net: tuple[float, float]) -> np.ndarray:
+    """The pointmap's depths along a pinhole camera's rays: (H, W, 3) float32, network units.
+
+    Pixel ``(u, v)`` of depth ``z`` becomes ``z ((u - cx) / f, (v - cy) / f, 1)``: the network's own lateral
+    coordinates (and its focal error) are replaced by the camera's rays.
+    """
+    h, w = pts.shape[:2]
+    z = pts[..., 2].astype(np.float32)
+    u = (np.arange(w, dtype=np.float32) - np.float32(principal_net[0])) / np.float32(focal_net_px)
+    v = (np.arange(h, dtype=np.float32) - np.float32(principal_net[1])) / np.float32(focal_net_px)
+    out = np.empty((h, w, 3), np.float32)
+    np.multiply(z, u[None, :], out=out[..., 0])
+    np.multiply(z, v[:, None], out=out[..., 1])
+    out[..., 2] = z
+    return out
+
+
+def place_on_pose(
+    uv_net: np.ndarray,
+    q_local: np.ndarray,
+    p_site: np.ndarray,
+    inliers: np.ndarray,
+    sim3: np.ndarray,
+    pose: RegistrationResult,
+    frame_map: ImageMapping,
+    reg: RegistrationConfig,
+) -> PlacedPose | str:
+    """Place the pointmap on ``pose`` (an ok pnp result) if it agrees with 2DFM-RANSAC's ``sim3``.
+
+    ``uv_net`` / ``q_local`` / ``p_site`` are the 3D-3D pairs (frame network pixels, pointmap points, tie
+    points), ``inliers`` the Sim3's inlier mask. Returns the :class:`PlacedPose`, or a string saying why the
+    pose was declined (the caller keeps the Sim3 then).
+    """
+    if not pose.ok or pose.camera_centre is None or pose.camera_rotation is None:
+        return f"pnp {pose.status}: {pose.reason}" if pose.reason else f"pnp {pose.status}"
+    focal = float(pose.extras.get("focal_px", float("nan")))
+    if not np.isfinite(focal) or focal <= 0:
+        return f"pnp gave no usable focal length ({focal!r})"
+    r_wc = np.asarray(pose.camera_rotation, np.float64)
+    centre = np.asarray(pose.camera_centre, np.float64)
+    q = np.asarray(q_local, np.float64).reshape(-1, 3)
+    p = np.asarray(p_site, np.float64).reshape(-1, 3)
+    inl = np.asarray(inliers, bool).ravel()
+    if len(p) != len(q) or len(inl) != len(p):
+        raise ValueError(f"place_on_pose: {len(q)} points, {len(p)} tie points, {len(inl)} inlier flags")
+    _, r_sim, t_sim = sim3_parts(sim3)
+    xc = (p - centre) @ r_wc  # site -> pnp's camera (rows: R_cw (P - C))
+    use = inl & (xc[:, 2] > 0) & (q[:, 2] > 0)
+    n_use = int(use.sum())
+    if n_use < max(3, reg.min_inliers):
+        return f"{n_use} Sim3 inlier pairs in front of pnp's camera < registration.min_inliers = {reg.min_inliers}"
+    rng = float(np.median(np.linalg.norm(p[use] - centre, axis=1)))
+    shift = float(np.linalg.norm(centre - t_sim))
+    turn = float(rotation_angle_deg(r_wc, r_sim))
+    if shift > reg.refine_max_shift_rel * rng or turn > MAX_TURN_DEG:
+        return (f"pnp's pose is {shift:.2f} m / {turn:.1f} deg from the Sim3's (limits "
+                f"registration.refine_max_shift_rel = {reg.refine_max_shift_rel} x {rng:.1f} m, {MAX_TURN_DEG:g} deg)")
+    ratios = xc[use, 2] / q[use, 2]
+    s = float(np.median(ratios))
+    q25, q75 = np.percentile(ratios, [25, 75])
+    spread = float((q75 - q25) / s) if s > 0 else float("inf")
+    wfc = np.eye(4)
+    wfc[:3, :3] = s * r_wc
+    wfc[:3, 3] = centre
+    pn = frame_map.to_network(_principal_original(frame_map)[None])[0]
+    return PlacedPose(
+        world_from_camera=wfc, focal_px=focal, focal_net_px=focal * frame_map.scale,
+        principal_net=(float(pn[0]), float(pn[1])), network_focal_px=network_focal(uv_net, q, frame_map),
+        depth_scale=s, depth_spread=spread, depth_pairs=n_use, shift_m=shift, turn_deg=turn,
+    )

@@ -1,0 +1,124 @@
+"""2DFM-RANSAC placed on pnp's pose: the network's focal error leaves the cloud, a disagreeing pose is declined."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+from scipy.spatial import cKDTree
+
+from edgeagent.config import RegistrationConfig
+from edgeagent.geometry import apply_transform, rotation_from_axis_angle, sim3_matrix
+from edgeagent.pointmap.base import ImageMapping, PairPointmaps
+from edgeagent.registration.dfm_ransac import TiePointIndex, register_matches, registered_pointmap
+from edgeagent.registration.pose_fusion import network_focal, ray_pointmap
+from edgeagent.registration.result import RegistrationResult
+
+H, W, F_NET = 48, 64, 50.0  # network pixels; the original frame is twice the size (focal 100 px)
+CX, CY = (W - 1) / 2, (H - 1) / 2
+SCALE = 0.25  # network units per metre
+TRUTH = sim3_matrix(1 / SCALE, rotation_from_axis_angle([0.2, 1.0, 0.3], 0.4), [5.0, -2.0, 30.0])
+
+
+def _true_camera_points() -> np.ndarray:
+    """The scene in the frame camera's coordinates (network units): a bumpy surface 8-12 m away."""
+    vv, uu = np.mgrid[0:H, 0:W].astype(np.float64)
+    z = 8.0 + 0.05 * uu + 0.02 * vv + np.sin(uu / 5.0)
+    return np.stack([(uu - CX) / F_NET * z, (vv - CY) / F_NET * z, z], -1) * SCALE
+
+
+def _pair_with_focal_error(focal_error: float) -> tuple[PairPointmaps, np.ndarray, TiePointIndex]:
+    true_pts = _true_camera_points()
+    net = true_pts.copy()
+    net[..., :2] /= 1.0 + focal_error  # the network's implied focal is f (1 + e): lateral coordinates shrink
+    conf = np.full((H, W), 5.0, np.float32)
+    m = ImageMapping(orig_w=2 * W, orig_h=2 * H, net_w=W, net_h=H, scale=0.5)
+    pair = PairPointmaps(net.astype(np.float32), net.astype(np.float32), conf, conf.copy(), m, m, source="test")
+    vv, uu = np.mgrid[0:H, 0:W]
+    uv = np.stack([uu.ravel(), vv.ravel()], 1).astype(np.float64)
+    sel = np.arange(0, len(uv), 3)
+    xyz = apply_transform(TRUTH, true_pts.reshape(-1, 3)[sel])
+    return pair, uv, TiePointIndex.build("s.jpg", m.to_original(uv[sel]), xyz)
+
+
+def _pnp_result(centre: np.ndarray, rotation: np.ndarray, focal_px: float = 2 * F_NET) -> RegistrationResult:
+    wfc = np.eye(4)
+    wfc[:3, :3], wfc[:3, 3] = rotation, centre
+    return RegistrationResult(status="ok", method="pnp", world_from_camera=wfc, camera_centre=centre,
+                              camera_rotation=rotation, n_inliers=400, inlier_ratio=0.8, inlier_rmse_m=0.01,
+                              extras={"focal_px": focal_px})
+
+
+def _reg(**kw) -> RegistrationConfig:
+    return RegistrationConfig(conf_threshold=1.0, ransac_threshold_m=0.05, ransac_threshold_rel=0.0,
+                              max_inlier_rmse_m=0.1, max_inlier_rmse_rel=0.0, voxel_m=0.001, min_inliers=20,
+                              min_inlier_ratio=0.05, cloud_filter="none", **kw)
+
+
+def _cloud_error(res: RegistrationResult) -> float:
+    truth = apply_transform(TRUTH, _true_camera_points().reshape(-1, 3))
+    d, _ = cKDTree(truth).query(res.cloud_xyz)
+    return float(np.median(d))
+
+
+def test_ray_pointmap_rebuilds_a_pinhole_pointmap_from_its_depths():
+    pts = _true_camera_points().astype(np.float32)
+    garbled = pts.copy()
+    garbled[..., :2] *= 1.07
+    assert np.abs(ray_pointmap(garbled, F_NET, (CX, CY)) - pts).max() < 1e-5
+
+
+def test_network_focal_reads_the_focal_a_pointmap_implies():
+    pair, uv, _ = _pair_with_focal_error(0.04)
+    q = pair.pts_frame.reshape(-1, 3).astype(np.float64)
+    assert network_focal(uv, q, pair.frame_map) == pytest.approx(2 * F_NET * 1.04, rel=1e-4)
+
+
+def test_pnp_pose_removes_the_network_focal_error_from_pose_and_cloud():
+    pair, uv, index = _pair_with_focal_error(0.04)
+    centre, rot = TRUTH[:3, 3].copy(), TRUTH[:3, :3] * SCALE
+    sim3_only = register_matches(pair, uv, uv, index, _reg(pose_refine="none"), aoi=(), survey_name="s.jpg")
+    fused = register_matches(pair, uv, uv, index, _reg(pose_refine="pnp"), aoi=(), survey_name="s.jpg",
+                             pose_prior=_pnp_result(centre, rot))
+    assert sim3_only.ok and fused.ok, (sim3_only.reason, fused.reason)
+    # The Sim3 cannot absorb a 4 % focal error: its camera and cloud are off; on pnp's pose both are right.
+    assert np.linalg.norm(sim3_only.camera_centre - centre) > 0.05
+    assert np.allclose(fused.camera_centre, centre) and np.allclose(fused.camera_rotation, rot)
+    assert fused.scale == pytest.approx(1 / SCALE, rel=1e-6) and fused.scale_spread < 1e-6
+    assert _cloud_error(fused) < 1e-3 < 0.02 < _cloud_error(sim3_only)
+    ext = fused.extras["pose_refine"]
+    assert ext["source"] == "pnp" and ext["focal_px"] == 2 * F_NET
+    assert ext["network_focal_px"] == pytest.approx(2 * F_NET * 1.04, rel=1e-3)
+    assert fused.extras["sim3"]["n_inliers"] > 0 and fused.n_inliers == 400  # pnp's figures, the Sim3's in extras
+    assert np.abs(registered_pointmap(pair, fused) - _true_camera_points()).max() < 1e-5
+
+
+def test_a_pnp_pose_that_disagrees_with_the_sim3_is_declined_with_the_reason():
+    pair, uv, index = _pair_with_focal_error(0.0)
+    far = TRUTH[:3, 3] + np.array([4.0, 0.0, 0.0])  # about 40 % of the ~10 m range away
+    res = register_matches(pair, uv, uv, index, _reg(pose_refine="pnp"), aoi=(), survey_name="s.jpg",
+                           pose_prior=_pnp_result(far, TRUTH[:3, :3] * SCALE))
+    assert res.ok
+    assert "from the Sim3's" in res.extras["pose_refine"]["declined"]
+    assert np.linalg.norm(res.camera_centre - TRUTH[:3, 3]) < 1e-3  # the Sim3 kept
+    assert "sim3" not in res.extras
+
+
+@pytest.mark.parametrize(
+    ("prior", "reason"),
+    [
+        (None, "pnp was not run"),
+        (RegistrationResult(status="rejected", method="pnp", reason="too few inliers: 4 < registration.min_inliers = 30"),
+         "pnp rejected: too few inliers"),
+    ],
+)
+def test_without_a_pnp_pose_the_sim3_and_its_checks_stand(prior, reason):
+    pair, uv, index = _pair_with_focal_error(0.0)
+    res = register_matches(pair, uv, uv, index, _reg(pose_refine="pnp"), aoi=(), survey_name="s.jpg", pose_prior=prior)
+    assert res.ok and res.extras["pose_refine"]["declined"].startswith(reason)
+    # ... and a Sim3 that fails its own residual check is still rejected for it.
+    strict = dataclasses.replace(_reg(pose_refine="pnp"), max_inlier_rmse_m=1e-3)
+    noisy = TiePointIndex.build("s.jpg", index.xy, index.xyz + np.random.default_rng(0).normal(0, 0.03, index.xyz.shape))
+    res = register_matches(pair, uv, uv, noisy, strict, aoi=(), survey_name="s.jpg", pose_prior=prior)
+    assert res.status == "rejected" and "residual RMSE" in res.reason
