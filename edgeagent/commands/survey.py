@@ -16,6 +16,11 @@ def _georef_args(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument("--gcp-observations", metavar="FILE",
                    help="CSV image,gcp,u,v of GCP pixel observations, or OpenDroneMap's gcp_list.txt (positions included)")
+    p.add_argument("--crs", metavar="CRS",
+                   help="CRS of the --georef / GCP coordinates (EPSG:nnnn, WKT, PROJ string or a .prj/.wkt file; "
+                        "default: plain site metres); with --gps the projected CRS of the site frame; with "
+                        "import and no --georef, the CRS the model is already in (or ODM's "
+                        "odm_georeferencing_model_geo.txt)")
     p.add_argument("--check-points", metavar="NAMES",
                    help="comma-separated GCP names kept out of the fit and reported as check points "
                         "(with --gps every GCP is one)")
@@ -34,8 +39,8 @@ def configure(p: argparse.ArgumentParser) -> None:
     b = sub.add_parser("build", help="UAV images -> reference bundle (pycolmap SfM)")
     b.add_argument("--images", required=True, metavar="DIR", help="folder of survey photos (searched recursively)")
     b.add_argument("--out", required=True, metavar="REF", help="reference bundle folder to create")
-    b.add_argument("--gps", action="store_true", help="georeference from EXIF GPS (local ENU frame)")
-    b.add_argument("--utm", action="store_true", help="with --gps: site frame = UTM (zone from the GPS) minus an origin")
+    b.add_argument("--gps", action="store_true", help="georeference from EXIF GPS (a topocentric ENU CRS about the GPS centroid)")
+    b.add_argument("--utm", action="store_true", help="with --gps: site frame = WGS 84 UTM (zone from the GPS, Norway/Svalbard exceptions) minus an origin")
     b.add_argument("--gps-std", metavar="XY,Z",
                    help="GPS 1-sigma horizontal,vertical metres (default: EXIF/XMP accuracy tags, else 2,5: a non-RTK drone)")
     b.add_argument("--no-position-priors", action="store_true",
@@ -123,6 +128,7 @@ def main(args: argparse.Namespace) -> int:
     common = dict(
         georef=args.georef,
         gcp_observations=args.gcp_observations,
+        crs=args.crs,
         overwrite=args.overwrite,
         network_size=args.network_size,
         ransac_threshold_m=args.ransac_threshold,

@@ -47,6 +47,9 @@ class BuildOptions:
     gcp_observations: str | None = None
     gps: bool = False
     utm: bool = False
+    #: CRS of the --georef / GCP coordinates (EPSG:nnnn, WKT, PROJ; None: plain site metres); with --gps,
+    #: the projected CRS of the site frame (edgeagent.survey.crs).
+    crs: str | None = None
     matcher: str | None = None
     #: ``auto`` (incremental, then global SfM if it stalls), ``incremental`` or ``global``.
     mapper: str = "auto"

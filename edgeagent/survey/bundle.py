@@ -192,8 +192,10 @@ def _npz_members(path: Path) -> dict[str, np.ndarray]:
 class ReferenceBundle:
     """A loaded reference bundle. Use :meth:`load`; every problem raises :class:`SurveyError` naming the path.
 
-    Coordinates are in the site frame (metres, z up); ``origin`` is the site frame's origin expressed in
-    ``crs`` (``local`` or ``EPSG:NNNN``), applied only at export.
+    Coordinates are in the site frame (metres, z up); ``origin`` (float64) is the site frame's origin
+    expressed in the CRS, applied only at export. ``crs`` is a label (``local``, ``EPSG:NNNN`` or a CRS
+    name) and ``crs_wkt`` the CRS itself (WKT2; None for ``local``). Bundles written before the WKT was
+    stored carry the label only: an ``EPSG:NNNN`` one is resolved by pyproj when :attr:`crs_wkt` is read.
     """
 
     def __init__(self, root: Path, manifest: dict, reconstruction: Any, features: dict[str, np.ndarray]):
@@ -214,13 +216,28 @@ class ReferenceBundle:
         self._cameras: dict[str, SurveyCamera] = {}
         self._net_images: dict[str, np.ndarray] = {}
         georef = manifest.get("georeference") or {}
-        self.crs: str = str(manifest.get("crs", "local"))
+        self.crs: str = str(manifest.get("crs") or "local")
         self.origin = np.asarray(manifest.get("origin", [0.0, 0.0, 0.0]), dtype=np.float64)
+        self._crs_wkt: str | None = manifest.get("crs_wkt") or None
         self.aoi: tuple = tuple(manifest.get("aoi") or ())
         self.georeference: dict = georef
         self.descriptors: np.ndarray | None = self._load_descriptors()
         #: What the load-time check covered (``sealed`` False: a bundle written before checksums).
         self.checked = None
+
+    @property
+    def crs_wkt(self) -> str | None:
+        """The site frame's CRS as WKT2 (None for ``local``); resolved from an old bundle's ``EPSG:NNNN``
+        label by pyproj. Raises :class:`SurveyError` for a label pyproj does not know."""
+        if self._crs_wkt is None and self.crs != "local":
+            from edgeagent.errors import BadInputError
+            from edgeagent.survey.crs import crs_wkt, frame_crs
+
+            try:
+                self._crs_wkt = crs_wkt(frame_crs({"crs": self.crs}, str(self.root / "reference.json")))
+            except BadInputError as exc:
+                raise SurveyError(str(exc)) from None
+        return self._crs_wkt
 
     # -- loading ---------------------------------------------------------------------------------------
     @classmethod
@@ -517,6 +534,7 @@ def write_bundle(
             "format": FORMAT,
             "created": datetime.now(UTC).isoformat(timespec="seconds"),
             "crs": "local",
+            "crs_wkt": None,
             "origin": [0.0, 0.0, 0.0],
             "aoi": [],
             "network_size": int(network_size),

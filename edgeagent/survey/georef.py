@@ -1,8 +1,8 @@
-"""Georeferencing: geodetic conversions and the robust similarity fit model -> site frame.
+"""Georeferencing: the robust similarity fit model -> site frame, and the georeference file readers.
 
-Pure functions (numpy in, numpy out) plus two CSV readers whose errors name the file and line.
-The site frame is metres, z up: either local ENU about an origin (lat, lon, h), or UTM easting/northing
-minus an origin (so that float32 clouds keep millimetres).
+Pure functions (numpy in, numpy out) plus CSV readers whose errors name the file and line. The site
+frame is metres, z up: a CRS minus a float64 origin (:mod:`edgeagent.survey.crs`; every geodetic
+conversion is pyproj's), or plain site metres (``local``).
 """
 
 from __future__ import annotations
@@ -17,16 +17,11 @@ import numpy as np
 
 from edgeagent.errors import BadInputError, SurveyError
 from edgeagent.geometry import apply_transform, sim3_matrix, umeyama
+from edgeagent.survey.crs import geodetic_to, to_geodetic, topocentric_crs
 
 __all__ = [
-    "WGS84_A",
-    "WGS84_F",
-    "lla_to_ecef",
-    "ecef_to_lla",
     "lla_to_enu",
     "enu_to_lla",
-    "utm_epsg",
-    "lla_to_utm",
     "SimilarityFit",
     "robust_similarity",
     "upright_similarity",
@@ -35,103 +30,22 @@ __all__ = [
     "read_gcp_observations_csv",
     "is_odm_gcp_list",
     "read_odm_gcp_list",
-    "parse_crs",
+    "read_odm_geo_offset",
     "triangulate_rays",
 ]
 
-WGS84_A = 6378137.0
-WGS84_F = 1.0 / 298.257223563
-
-
-def lla_to_ecef(lla: np.ndarray) -> np.ndarray:
-    """(N,3) latitude, longitude (degrees), ellipsoidal height (m) -> ECEF (N,3) metres (WGS84)."""
-    lla = np.atleast_2d(np.asarray(lla, dtype=np.float64))
-    lat, lon, h = np.radians(lla[:, 0]), np.radians(lla[:, 1]), lla[:, 2]
-    e2 = WGS84_F * (2 - WGS84_F)
-    n = WGS84_A / np.sqrt(1 - e2 * np.sin(lat) ** 2)
-    return np.column_stack(
-        [(n + h) * np.cos(lat) * np.cos(lon), (n + h) * np.cos(lat) * np.sin(lon), (n * (1 - e2) + h) * np.sin(lat)]
-    )
-
-
-def ecef_to_lla(xyz: np.ndarray) -> np.ndarray:
-    """(N,3) ECEF metres -> (N,3) latitude, longitude (degrees), ellipsoidal height (m) (WGS84).
-
-    Bowring's parametric-latitude iteration, three rounds: below 1e-9 m from the inverse of
-    :func:`lla_to_ecef` for heights within a few hundred kilometres of the ellipsoid.
-    """
-    xyz = np.atleast_2d(np.asarray(xyz, dtype=np.float64))
-    x, y, z = xyz[:, 0], xyz[:, 1], xyz[:, 2]
-    e2 = WGS84_F * (2 - WGS84_F)
-    b = WGS84_A * (1 - WGS84_F)
-    ep2 = e2 / (1 - e2)
-    p = np.hypot(x, y)
-    beta = np.arctan2(z, (1 - WGS84_F) * p)
-    for _ in range(3):
-        lat = np.arctan2(z + ep2 * b * np.sin(beta) ** 3, p - e2 * WGS84_A * np.cos(beta) ** 3)
-        beta = np.arctan2((1 - WGS84_F) * np.sin(lat), np.cos(lat))
-    # Height along the normal; this form holds at the poles too (no division by cos(lat)).
-    h = p * np.cos(lat) + z * np.sin(lat) - WGS84_A * np.sqrt(1 - e2 * np.sin(lat) ** 2)
-    return np.column_stack([np.degrees(lat), np.degrees(np.arctan2(y, x)), h])
-
-
-def _ecef_from_enu(origin_lla: np.ndarray) -> np.ndarray:
-    """Rotation whose rows are the East, North and Up axes at ``origin_lla``, in ECEF."""
-    lat, lon = np.radians(origin_lla[0]), np.radians(origin_lla[1])
-    return np.array(
-        [
-            [-np.sin(lon), np.cos(lon), 0.0],
-            [-np.sin(lat) * np.cos(lon), -np.sin(lat) * np.sin(lon), np.cos(lat)],
-            [np.cos(lat) * np.cos(lon), np.cos(lat) * np.sin(lon), np.sin(lat)],
-        ]
-    )
-
-
 def lla_to_enu(lla: np.ndarray, origin_lla: np.ndarray) -> np.ndarray:
-    """(N,3) geodetic points -> local East-North-Up metres about ``origin_lla`` (lat, lon deg, h m)."""
+    """(N,3) geodetic points (latitude, longitude degrees, WGS 84 ellipsoidal height m) -> local
+    East-North-Up metres about ``origin_lla`` (lat, lon deg, h m): pyproj's topocentric conversion."""
     o = np.asarray(origin_lla, dtype=np.float64).reshape(3)
-    d = lla_to_ecef(lla) - lla_to_ecef(o)
-    return d @ _ecef_from_enu(o).T
+    return geodetic_to(topocentric_crs(*o), lla)
 
 
 def enu_to_lla(enu: np.ndarray, origin_lla: np.ndarray) -> np.ndarray:
     """(N,3) local East-North-Up metres about ``origin_lla`` (lat, lon deg, h m) -> (N,3) latitude,
-    longitude (degrees), ellipsoidal height (m): the inverse of :func:`lla_to_enu`, through ECEF."""
+    longitude (degrees), ellipsoidal height (m): the inverse of :func:`lla_to_enu`."""
     o = np.asarray(origin_lla, dtype=np.float64).reshape(3)
-    enu = np.atleast_2d(np.asarray(enu, dtype=np.float64))
-    return ecef_to_lla(lla_to_ecef(o) + enu @ _ecef_from_enu(o))
-
-
-def utm_epsg(lat: float, lon: float) -> int:
-    """EPSG code of the WGS84 UTM zone holding (lat, lon): 326ZZ north, 327ZZ south (Norway/Svalbard
-    exceptions ignored)."""
-    zone = int(np.floor((lon + 180.0) / 6.0)) % 60 + 1
-    return (32600 if lat >= 0 else 32700) + zone
-
-
-def lla_to_utm(lla: np.ndarray, epsg: int) -> np.ndarray:
-    """(N,3) geodetic -> (N,3) UTM easting, northing (m) and the unchanged height, for a 326ZZ/327ZZ EPSG.
-
-    Transverse Mercator by Krüger's series to third order in n (sub-millimetre within a zone).
-    """
-    if not (32601 <= epsg <= 32660 or 32701 <= epsg <= 32760):
-        raise BadInputError(f"EPSG:{epsg} is not a WGS84 UTM zone (326ZZ or 327ZZ)")
-    zone = epsg % 100
-    south = epsg >= 32700
-    lla = np.atleast_2d(np.asarray(lla, dtype=np.float64))
-    lat = np.radians(lla[:, 0])
-    dlon = np.radians(lla[:, 1] - (zone * 6.0 - 183.0))
-    n = WGS84_F / (2 - WGS84_F)
-    a_rect = WGS84_A / (1 + n) * (1 + n**2 / 4 + n**4 / 64)
-    alpha = (n / 2 - 2 * n**2 / 3 + 5 * n**3 / 16, 13 * n**2 / 48 - 3 * n**3 / 5, 61 * n**3 / 240)
-    e = 2 * np.sqrt(n) / (1 + n)
-    t = np.sinh(np.arctanh(np.sin(lat)) - e * np.arctanh(e * np.sin(lat)))
-    xi = np.arctan2(t, np.cos(dlon))
-    eta = np.arctanh(np.sin(dlon) / np.sqrt(1 + t**2))
-    east = eta + sum(a * np.cos(2 * j * xi) * np.sinh(2 * j * eta) for j, a in enumerate(alpha, 1))
-    north = xi + sum(a * np.sin(2 * j * xi) * np.cosh(2 * j * eta) for j, a in enumerate(alpha, 1))
-    k0 = 0.9996
-    return np.column_stack([500000.0 + k0 * a_rect * east, (10_000_000.0 if south else 0.0) + k0 * a_rect * north, lla[:, 2]])
+    return to_geodetic(topocentric_crs(*o), enu)
 
 
 @dataclass(frozen=True)
@@ -336,7 +250,8 @@ def _is_header(cells: list[str], first: str) -> bool:
 
 
 def read_centres_csv(path: str | os.PathLike) -> dict[str, np.ndarray]:
-    """Camera centres CSV ``image,x,y,z`` (site metres; header optional) -> {image name: (3,)}."""
+    """Camera centres CSV ``image,x,y,z`` (site metres, or coordinates in the ``--crs``; header optional)
+    -> {image name: (3,)}."""
     path = Path(path)
     out: dict[str, np.ndarray] = {}
     for lineno, cells in _rows(path):
@@ -351,7 +266,8 @@ def read_centres_csv(path: str | os.PathLike) -> dict[str, np.ndarray]:
 
 
 def read_gcp_csv(path: str | os.PathLike) -> dict[str, np.ndarray]:
-    """Ground control points CSV ``name,x,y,z`` (site metres; header optional) -> {name: (3,)}."""
+    """Ground control points CSV ``name,x,y,z`` (site metres, or coordinates in the ``--crs``; header
+    optional) -> {name: (3,)}."""
     return read_centres_csv(path)
 
 
@@ -383,39 +299,6 @@ def is_odm_gcp_list(path: str | os.PathLike) -> bool:
     return "," not in first and len(first.split()) < 6
 
 
-def parse_crs(line: str) -> tuple[str, int | None]:
-    """The CRS header of an ODM ``gcp_list.txt`` -> (kind, EPSG): ``("utm", 326ZZ/327ZZ)``,
-    ``("geographic", 4326)`` (x = longitude, y = latitude degrees, z = ellipsoidal height), or
-    ``("local", None)`` (site metres). Raises :class:`BadInputError` for any other CRS: projected CRSs
-    other than WGS84 UTM need a projection library (pyproj), which is not used yet."""
-    text = line.strip()
-    low = text.lower()
-    import re
-
-    m = re.fullmatch(r"wgs\s*84\s+utm\s+(\d{1,2})\s*([ns])", low)
-    if m:
-        return "utm", (32600 if m.group(2) == "n" else 32700) + int(m.group(1))
-    m = re.fullmatch(r"epsg:\s*(\d+)", low)
-    if m:
-        code = int(m.group(1))
-        if code == 4326:
-            return "geographic", 4326
-        if 32601 <= code <= 32660 or 32701 <= code <= 32760:
-            return "utm", code
-    if low.startswith("+proj=utm"):
-        zone = re.search(r"\+zone=(\d+)", low)
-        if zone and ("+datum=wgs84" in low or "+ellps=wgs84" in low):
-            return "utm", (32700 if "+south" in low else 32600) + int(zone.group(1))
-    if low.startswith("+proj=longlat") and "wgs84" in low or low in ("wgs84", "wgs 84", "epsg:4326"):
-        return "geographic", 4326
-    if low in ("local", "site"):
-        return "local", None
-    raise BadInputError(
-        f"GCP list CRS {text!r} is not supported yet: use WGS84 UTM (e.g. 'WGS84 UTM 33N' or EPSG:326ZZ), "
-        f"EPSG:4326 or 'local' (site metres); other projections need pyproj, which is not used yet"
-    )
-
-
 def read_odm_gcp_list(path: str | os.PathLike) -> tuple[str, list[tuple[float, float, float, float, float, str, str]]]:
     """OpenDroneMap's ``gcp_list.txt``: a CRS line, then rows ``geo_x geo_y geo_z im_x im_y image_name
     [gcp_name [...]]`` separated by white space (pixel coordinates as OpenSfM reads them: (0,0) = centre
@@ -444,6 +327,28 @@ def read_odm_gcp_list(path: str | os.PathLike) -> tuple[str, list[tuple[float, f
     if crs is None or not rows:
         raise BadInputError(f"{path}: no GCP rows (expected a CRS line, then geo_x geo_y geo_z im_x im_y image_name)")
     return crs, rows
+
+
+def read_odm_geo_offset(path: str | os.PathLike) -> tuple[str, np.ndarray] | None:
+    """OpenDroneMap's ``odm_georeferencing/odm_georeferencing_model_geo.txt`` (a CRS line, then the
+    easting and northing that the model's coordinates are relative to) -> ``(CRS text, offset (3,)
+    metres)``; None when ``path`` is not a file of that shape (so it may be a CRS file instead)."""
+    p = Path(path)
+    try:
+        if not p.is_file() or p.stat().st_size > 4096:
+            return None
+        lines = [ln.strip() for ln in p.read_text(encoding="utf-8-sig").splitlines() if ln.strip()]
+    except (OSError, UnicodeDecodeError):
+        return None
+    if len(lines) != 2:
+        return None
+    try:
+        nums = [float(v) for v in lines[1].replace(",", " ").split()]
+    except ValueError:
+        return None
+    if len(nums) not in (2, 3):
+        return None
+    return lines[0], np.array((nums + [0.0])[:3], dtype=np.float64)
 
 
 def triangulate_rays(cam_from_world: list[np.ndarray], rays: list[np.ndarray]) -> np.ndarray:

@@ -4,8 +4,14 @@ Three sources of site coordinates (metres, z up):
 
 * camera centres CSV ``image,x,y,z`` (``--georef``; what the simulator writes in ``survey/gt/centres.csv``);
 * ground control points CSV ``name,x,y,z`` with a pixel observations CSV ``image,gcp,u,v``
-  (``--georef GCPS --gcp-observations OBS``); each GCP is triangulated in the model from >= 2 images;
-* EXIF GPS (``--gps``): local ENU about the GPS centroid, or UTM minus a rounded origin (``--utm``).
+  (``--georef GCPS --gcp-observations OBS``), or OpenDroneMap's ``gcp_list.txt``; each GCP is
+  triangulated in the model from >= 2 images;
+* EXIF GPS (``--gps``): a topocentric East-North-Up CRS about the GPS centroid, or UTM (``--utm``, the
+  zone from the grid's rule) or any projected ``--crs``, minus a rounded origin.
+
+CSV coordinates are plain site metres (CRS ``local``) unless ``--crs`` names their CRS; an ODM list names
+its own in its header line. The site frame is then that CRS minus a rounded float64 origin (a geographic
+CRS gives a topocentric frame); every conversion is pyproj's (:mod:`edgeagent.survey.crs`).
 """
 
 from __future__ import annotations
@@ -16,14 +22,22 @@ from typing import Any
 import numpy as np
 
 from edgeagent.errors import BadInputError, SurveyError
+from edgeagent.survey.crs import (
+    crs_label,
+    frame_crs,
+    frame_fields,
+    geodetic_to,
+    parse_crs,
+    rounded_origin,
+    topocentric_crs,
+    transform,
+    utm_epsg,
+)
 from edgeagent.survey.exif import read_exif
 from edgeagent.survey.georef import (
     SimilarityFit,
     collinearity,
     is_odm_gcp_list,
-    lla_to_enu,
-    lla_to_utm,
-    parse_crs,
     read_centres_csv,
     read_gcp_csv,
     read_gcp_observations_csv,
@@ -31,11 +45,11 @@ from edgeagent.survey.georef import (
     robust_similarity,
     triangulate_rays,
     upright_similarity,
-    utm_epsg,
 )
 from edgeagent.survey.gps_quality import DEFAULT_GPS_STD, GATE, altitude_drift, check_steps, classify_fixes
 
-__all__ = ["georeference_model", "DEFAULT_THRESHOLDS", "apply_sim3", "prior_bundle_adjust", "check_point_errors"]
+__all__ = ["georeference_model", "DEFAULT_THRESHOLDS", "apply_sim3", "prior_bundle_adjust", "check_point_errors",
+           "site_frame_for", "into_frame"]
 
 #: method -> (RANSAC inlier distance, largest accepted median residual), site metres.
 DEFAULT_THRESHOLDS = {"centres": (1.0, 0.5), "gcp": (0.5, 0.25), "gps": (15.0, 10.0)}
@@ -83,13 +97,46 @@ def apply_sim3(rec: Any, matrix: np.ndarray) -> None:
     rec.transform(pycolmap.Sim3d(np.asarray(matrix, dtype=np.float64)[:3, :4]))
 
 
+def site_frame_for(xyz: np.ndarray, crs: Any) -> tuple[np.ndarray, dict[str, Any]]:
+    """Items at ``xyz`` (N,3) in ``crs`` define the site frame: ``(site coordinates (N,3) metres, frame
+    fields)``. No CRS: the coordinates are site metres already; a projected CRS: minus the rounded mean
+    (float64 origin); a geographic one (x = longitude, y = latitude degrees, z = ellipsoidal height):
+    a topocentric ENU CRS about the mean, origin 0."""
+    xyz = np.asarray(xyz, np.float64).reshape(-1, 3)
+    if crs is None:
+        return xyz.copy(), frame_fields(None, np.zeros(3))
+    if crs.is_geographic:
+        lla = xyz[:, [1, 0, 2]]
+        origin_lla = lla.mean(axis=0)
+        topo = topocentric_crs(*origin_lla)
+        return geodetic_to(topo, lla), frame_fields(topo, np.zeros(3)) | {"origin_lla": origin_lla.tolist()}
+    origin = rounded_origin(xyz)
+    return xyz - origin, frame_fields(crs, origin)
+
+
+def into_frame(xyz: np.ndarray, crs: Any, frame: dict[str, Any], what: str) -> np.ndarray:
+    """Coordinates ``xyz`` (N,3) in ``crs`` (None: site metres) -> the site frame ``frame`` (its CRS minus
+    its origin), converted by pyproj when the CRSs differ. Raises :class:`BadInputError` naming ``what``
+    when one side has a CRS and the other none (plain site metres cannot be converted)."""
+    target = frame_crs(frame)
+    xyz = np.asarray(xyz, np.float64).reshape(-1, 3)
+    if (crs is None) != (target is None):
+        raise BadInputError(f"{what}: coordinates in {crs_label(crs)} but the site frame is {crs_label(target)}; "
+                            f"give both in a CRS (--crs) or both in plain site metres")
+    if crs is None:
+        return xyz.copy()
+    return transform(xyz, crs, target) - np.asarray(frame["origin"], np.float64)
+
+
 def _gps_pairs(
-    rec: Any, images: Path, utm: bool, std: tuple[float, float] | None
+    rec: Any, images: Path, utm: bool, std: tuple[float, float] | None, crs: Any = None
 ) -> tuple[list[str], np.ndarray, np.ndarray, dict, np.ndarray]:
     """Registered images with EXIF GPS in capture order (EXIF DateTimeOriginal, then the name): names,
     model centres, site positions, the
     frame fields and the (N,2) 1-sigma per fix (``std`` for all, else the EXIF/XMP accuracy tags, else
-    :data:`~edgeagent.survey.gps_quality.DEFAULT_GPS_STD`)."""
+    :data:`~edgeagent.survey.gps_quality.DEFAULT_GPS_STD`). The site frame: ``crs`` (projected) or the
+    UTM zone of the GPS centroid (``utm``) minus a rounded origin, else a topocentric ENU CRS about the
+    centroid."""
     centres = _centres(rec)
     names, src, lla, sd = [], [], [], []
     infos = {n: read_exif(images / n) for n in centres}
@@ -107,66 +154,63 @@ def _gps_pairs(
         )
     lla = np.asarray(lla)
     origin_lla = lla.mean(axis=0)
-    if utm:
-        epsg = utm_epsg(origin_lla[0], origin_lla[1])
-        en = lla_to_utm(lla, epsg)
-        origin = np.round(en.mean(axis=0))
+    if crs is None and utm:
+        crs = parse_crs(f"EPSG:{utm_epsg(origin_lla[0], origin_lla[1])}")
+    if crs is not None:
+        if crs.is_geographic:
+            raise BadInputError(f"--crs {crs_label(crs)}: with --gps the site frame needs a projected CRS (metres); "
+                                f"leave --crs out for a topocentric ENU frame")
+        en = geodetic_to(crs, lla)
+        origin = rounded_origin(en)
         dst = en - origin
-        frame = {"crs": f"EPSG:{epsg}", "origin": origin.tolist()}
+        frame = frame_fields(crs, origin)
     else:
-        dst = lla_to_enu(lla, origin_lla)
-        frame = {"crs": "local", "origin": [0.0, 0.0, 0.0]}
+        topo = topocentric_crs(*origin_lla)
+        dst = geodetic_to(topo, lla)
+        frame = frame_fields(topo, np.zeros(3))
     frame["origin_lla"] = origin_lla.tolist()
     return names, np.asarray(src), dst, frame, np.asarray(sd, dtype=np.float64)
 
 
 def _load_gcps(opts: Any, frame: dict | None) -> tuple[dict[str, np.ndarray], list, str, dict | None]:
-    """GCP site positions and pixel observations: the CSV pair (``--georef`` name,x,y,z in site metres +
-    ``--gcp-observations`` image,gcp,u,v) or OpenDroneMap's ``gcp_list.txt`` as ``--gcp-observations``.
+    """GCP site positions and pixel observations: the CSV pair (``--georef`` name,x,y,z in site metres, or
+    in ``--crs`` + ``--gcp-observations`` image,gcp,u,v) or OpenDroneMap's ``gcp_list.txt`` as
+    ``--gcp-observations`` (its header line names the CRS; a ``--crs`` given too must be the same).
 
     ``frame`` is the site frame fixed by another source (GPS, camera centres), or None when the GCPs
-    define it: a UTM list then gives ``EPSG:326ZZ`` minus a rounded origin, a geographic one local ENU
-    about the GCPs' mean. Returns ``(positions, observations, source, frame the GCPs define or None)``.
+    define it (:func:`site_frame_for`). Returns ``(positions, observations, source, frame the GCPs
+    define or None)``.
     """
     obs_path = Path(opts.gcp_observations)
+    # With --gps, --crs names the site frame's CRS, not the GCPs'.
+    crs = None if getattr(opts, "gps", False) else parse_crs(getattr(opts, "crs", None), "--crs")
     if not is_odm_gcp_list(obs_path):
         if not opts.georef or getattr(opts, "gps", False):
             raise BadInputError(f"{obs_path}: an image,gcp,u,v CSV needs --georef GCPS.csv (name,x,y,z) and no --gps; "
                                 f"OpenDroneMap's gcp_list.txt carries its own positions")
-        return read_gcp_csv(opts.georef), read_gcp_observations_csv(obs_path), str(opts.georef), None
-    crs, rows = read_odm_gcp_list(obs_path)
-    kind, epsg = parse_crs(crs)
-    raw: dict[str, np.ndarray] = {}
-    obs = []
-    for x, y, z, u, v, image, gcp in rows:
-        raw.setdefault(gcp, np.array([x, y, z]))
-        obs.append((image, gcp, u, v))
-    names = sorted(raw)
-    xyz = np.array([raw[n] for n in names])
-    own: dict | None = None
-    if kind == "geographic":
-        lla = xyz[:, [1, 0, 2]]
-        if frame is None:
-            origin_lla = lla.mean(axis=0)
-            own = {"crs": "local", "origin": [0.0, 0.0, 0.0], "origin_lla": origin_lla.tolist()}
-        elif frame.get("origin_lla") and frame.get("crs") == "local":
-            origin_lla = np.asarray(frame["origin_lla"])
-        else:
-            raise BadInputError(f"{obs_path}: GCPs in {crs} but the site frame is {frame.get('crs')} (use --gps without --utm)")
-        site = lla_to_enu(lla, origin_lla)
-    elif kind == "utm":
-        if frame is None:
-            origin = np.round(xyz.mean(axis=0))
-            own = {"crs": f"EPSG:{epsg}", "origin": origin.tolist()}
-        elif frame.get("crs") == f"EPSG:{epsg}":
-            origin = np.asarray(frame["origin"], dtype=np.float64)
-        else:
-            raise BadInputError(f"{obs_path}: GCPs in EPSG:{epsg} but the site frame is {frame.get('crs')} "
-                                f"(with --gps add --utm; other combinations need pyproj, not used yet)")
-        site = xyz - origin
+        raw = read_gcp_csv(opts.georef)
+        obs = read_gcp_observations_csv(obs_path)
+        source = str(opts.georef)
     else:
-        site = xyz
-    return dict(zip(names, site, strict=True)), obs, str(obs_path), own
+        header, rows = read_odm_gcp_list(obs_path)
+        own_crs = parse_crs(header, f"{obs_path}: CRS line")
+        if crs is not None and own_crs != crs:
+            raise BadInputError(f"{obs_path}: the GCP list is in {crs_label(own_crs)} (its header {header!r}) "
+                                f"but --crs is {crs_label(crs)}; leave --crs out or make them agree")
+        crs = own_crs
+        raw, obs = {}, []
+        for x, y, z, u, v, image, gcp in rows:
+            raw.setdefault(gcp, np.array([x, y, z]))
+            obs.append((image, gcp, u, v))
+        source = str(obs_path)
+    names = sorted(raw)
+    xyz = np.array([raw[n] for n in names]).reshape(-1, 3)
+    own: dict | None = None
+    if frame is None:
+        site, own = site_frame_for(xyz, crs)
+    else:
+        site = into_frame(xyz, crs, frame, source)
+    return dict(zip(names, site, strict=True)), obs, source, own
 
 
 def _triangulate_gcps(
@@ -358,16 +402,17 @@ def georeference_model(rec: Any, images: Path, opts: Any, *, progress: Any = Non
     """
     say = progress.info if progress else (lambda s: None)
     notes: list[str] = []
-    frame: dict[str, Any] = {"crs": "local", "origin": [0.0, 0.0, 0.0]}
+    frame: dict[str, Any] = frame_fields(None, np.zeros(3))
     std = None
     check_names = set(getattr(opts, "check_points", ()) or ())
     gcps: dict[str, np.ndarray] = {}
     gcp_obs: list = []
     gcp_source = ""
     gcp_fit = not opts.gps and bool(opts.gcp_observations) and (bool(opts.georef) or is_odm_gcp_list(opts.gcp_observations))
+    crs = parse_crs(getattr(opts, "crs", None), "--crs")
     if opts.gps:
         method = "gps"
-        names, src, dst, frame, std = _gps_pairs(rec, images, opts.utm, getattr(opts, "gps_std", None))
+        names, src, dst, frame, std = _gps_pairs(rec, images, opts.utm, getattr(opts, "gps_std", None), crs)
         source = str(images)
     elif gcp_fit:
         method = "gcp"
@@ -389,15 +434,18 @@ def georeference_model(rec: Any, images: Path, opts: Any, *, progress: Any = Non
                 names.append(n)
                 src.append(c)
                 dst.append(x)
-        src, dst = np.asarray(src).reshape(-1, 3), np.asarray(dst).reshape(-1, 3)
+        src = np.asarray(src).reshape(-1, 3)
+        dst, frame = site_frame_for(np.asarray(dst).reshape(-1, 3), crs)
         source = str(opts.georef)
         std = np.tile(np.asarray(CENTRES_STD, dtype=np.float64), (len(names), 1))
     else:
+        if crs is not None:
+            raise BadInputError(f"--crs {crs_label(crs)}: names the CRS of --georef / GCP coordinates, and none is given")
         say("survey: warning: not georeferenced (no --georef/--gps): the bundle's frame and scale are arbitrary")
         return {"method": "none", "residuals": None}, frame
     if opts.gcp_observations and method != "gcp":
         # GCPs beside another georeference: every one is a check point the fit never sees.
-        gcps, gcp_obs, gcp_source, _ = _load_gcps(opts, frame if method == "gps" else {"crs": "local"})
+        gcps, gcp_obs, gcp_source, _ = _load_gcps(opts, frame)
         check_names = set(gcps)
     for note in notes:
         say(f"survey: {note}")

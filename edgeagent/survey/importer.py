@@ -20,8 +20,9 @@ import numpy as np
 from edgeagent.errors import BadInputError, SurveyError
 from edgeagent.survey.build import BuildOptions, Progress, describe_bundle
 from edgeagent.survey.bundle import read_image_bgr, write_bundle
-from edgeagent.survey.georef import is_odm_gcp_list
-from edgeagent.survey.georef_apply import georeference_model
+from edgeagent.survey.crs import crs_label, frame_fields, parse_crs, rounded_origin
+from edgeagent.survey.georef import is_odm_gcp_list, read_odm_geo_offset
+from edgeagent.survey.georef_apply import apply_sim3, georeference_model
 
 __all__ = ["import_colmap", "sift_descriptors_at", "colmap_normalise"]
 
@@ -70,6 +71,32 @@ def sift_descriptors_at(gray: np.ndarray, xy: np.ndarray) -> tuple[np.ndarray, i
     return out, int(snapped.sum())
 
 
+def keep_model_crs(rec: Any, crs_text: str) -> tuple[dict, dict]:
+    """A model already georeferenced (COLMAP in a known CRS, OpenDroneMap's georeferenced model) keeps
+    its CRS: ``crs_text`` is the CRS of its coordinates (EPSG:nnnn, WKT, PROJ, a .prj file) or ODM's
+    ``odm_georeferencing_model_geo.txt`` (the CRS line, then the offset the coordinates are relative to).
+    The model is shifted in place by its rounded mean so float32 site coordinates stay small; returns
+    the ``(georeference record, frame fields)``. Raises :class:`BadInputError` for a geographic CRS (the
+    model's coordinates must be metres)."""
+    odm = read_odm_geo_offset(crs_text)
+    offset = np.zeros(3)
+    if odm is not None:
+        crs_text, offset = odm
+    crs = parse_crs(crs_text, "--crs")
+    if crs is None:
+        raise BadInputError("--crs local: a model in plain site metres needs no --crs")
+    if not crs.is_projected:
+        raise BadInputError(f"--crs {crs_label(crs)}: a model's coordinates are metres; give its projected CRS")
+    centres = np.array([rec.image(i).projection_center() for i in rec.reg_image_ids()], dtype=np.float64) + offset
+    origin = rounded_origin(centres)
+    shift = np.eye(4)
+    shift[:3, 3] = offset - origin
+    apply_sim3(rec, shift)
+    record = {"method": "model", "source": f"the imported model's own coordinates in {crs_label(crs)}",
+              "model_offset": offset.tolist(), "residuals": None}
+    return record, frame_fields(crs, origin)
+
+
 def import_colmap(
     sparse_dir: str | os.PathLike,
     images: str | os.PathLike,
@@ -80,7 +107,9 @@ def import_colmap(
 ) -> dict[str, Any]:
     """Turn the COLMAP model in ``sparse_dir`` (binary or text) plus its ``images`` into bundle ``out``.
 
-    Georeferences like ``build`` (``--georef`` centres or GCPs); returns the same report shape.
+    Georeferences like ``build`` (``--georef`` centres or GCPs, in ``--crs`` when given), or, with a
+    ``--crs`` and no ``--georef``, keeps the model's own georeference (:func:`keep_model_crs`); returns
+    the same report shape.
     """
     import cv2
     import pycolmap
@@ -112,7 +141,11 @@ def import_colmap(
     missing = [n for n in names if not (images / n).is_file()]
     if missing:
         raise BadInputError(f"{images}: {len(missing)} image(s) of the model are missing, e.g. {missing[:3]}")
-    georef, frame = georeference_model(rec, images, opts, progress=prog)
+    if opts.crs and not opts.georef and not opts.gcp_observations:
+        georef, frame = keep_model_crs(rec, opts.crs)
+        prog.info(f"survey: the model keeps its CRS {frame['crs']}; site origin {frame['origin']}")
+    else:
+        georef, frame = georeference_model(rec, images, opts, progress=prog)
     features: dict[str, tuple[np.ndarray, np.ndarray]] = {}
     snapped_total = kp_total = 0
     by_name = {rec.image(i).name: rec.image(i) for i in rec.reg_image_ids()}

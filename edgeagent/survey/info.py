@@ -58,6 +58,7 @@ def bundle_info(ref: str | os.PathLike) -> dict[str, Any]:
             "items": georef.get("items", {}),
         },
         "crs": b.crs,
+        "crs_wkt": b.crs_wkt,
         "origin": b.origin.tolist(),
         "origin_lla": m.get("origin_lla"),
         "bounds_m": box(xyz),

@@ -125,7 +125,12 @@ def test_gps_build_puts_the_cameras_at_their_gt_centres(reference_tiny_report, s
     assert report["resumed"] == ["extract", "match", "map"] and report["no_exif_focal"] == [], run.stderr[-2000:]
     assert report["images_registered"] == reference_tiny_report["images_registered"]
     b = ReferenceBundle.load(tmp_path / "ref")
-    assert b.manifest["georeference"]["method"] == "gps" and b.crs == "local"
+    assert b.manifest["georeference"]["method"] == "gps" and b.crs.startswith("WGS 84 / topocentric ENU about")
+    # A real CRS: the topocentric ENU frame about the GPS centroid, as a WKT pyproj reads back.
+    import pyproj
+
+    topo = pyproj.CRS.from_wkt(b.crs_wkt)
+    assert topo.is_projected and b.origin.tolist() == [0.0, 0.0, 0.0]
     geo = json.loads((site / "sim.json").read_text())["geo_origin"]
     gt = read_centres_csv(site / "survey" / "gt" / "centres.csv")
     names = b.image_names

@@ -9,20 +9,24 @@ import pytest
 
 from edgeagent.errors import BadInputError
 from edgeagent.survey.bundle import ReferenceBundle
-from edgeagent.survey.georef import is_odm_gcp_list, parse_crs, read_odm_gcp_list
+from edgeagent.survey.crs import crs_label, parse_crs
+from edgeagent.survey.georef import is_odm_gcp_list, read_odm_gcp_list
 from edgeagent.survey.georef_apply import check_point_errors
 
 
-def test_parse_crs_knows_utm_and_geographic_and_refuses_the_rest():
-    assert parse_crs("WGS84 UTM 33N") == ("utm", 32633)
-    assert parse_crs("WGS84 UTM 51S") == ("utm", 32751)
-    assert parse_crs("EPSG:32632") == ("utm", 32632)
-    assert parse_crs("+proj=utm +zone=10 +south +datum=WGS84 +units=m +no_defs") == ("utm", 32710)
-    assert parse_crs("EPSG:4326") == ("geographic", 4326)
-    assert parse_crs("+proj=longlat +datum=WGS84 +no_defs") == ("geographic", 4326)
-    for other in ("EPSG:2056", "+proj=tmerc +lat_0=0 +lon_0=15 +k=0.9996 +x_0=500000 +ellps=GRS80"):
-        with pytest.raises(BadInputError, match="not supported yet.*pyproj"):
-            parse_crs(other)
+def test_parse_crs_reads_odm_headers_and_any_crs_pyproj_knows():
+    assert crs_label(parse_crs("WGS84 UTM 33N")) == "EPSG:32633"
+    assert crs_label(parse_crs("WGS84 UTM 51S")) == "EPSG:32751"
+    assert crs_label(parse_crs("EPSG:32632")) == "EPSG:32632"
+    assert crs_label(parse_crs("+proj=utm +zone=10 +south +datum=WGS84 +units=m +no_defs")) == "EPSG:32710"
+    assert parse_crs("EPSG:4326").is_geographic
+    assert parse_crs("+proj=longlat +datum=WGS84 +no_defs").is_geographic
+    # Other projections (Swiss LV95, a custom transverse Mercator) are pyproj's to handle now.
+    assert crs_label(parse_crs("EPSG:2056")) == "EPSG:2056"
+    assert parse_crs("+proj=tmerc +lat_0=0 +lon_0=15 +k=0.9996 +x_0=500000 +ellps=GRS80").is_projected
+    assert parse_crs("local") is None
+    with pytest.raises(BadInputError, match=r"gcp_list.txt: CRS line: 'WGS84 UTM 99Q' is not a CRS pyproj knows"):
+        parse_crs("WGS84 UTM 99Q", "gcp_list.txt: CRS line")
 
 
 def test_odm_gcp_list_reader(tmp_path):

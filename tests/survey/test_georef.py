@@ -8,22 +8,21 @@ import pytest
 from edgeagent.errors import BadInputError, SurveyError
 from edgeagent.geometry import apply_transform, rotation_from_axis_angle, sim3_matrix
 from edgeagent.survey.exif import read_exif
+from edgeagent.survey.crs import geodetic_to, utm_epsg
 from edgeagent.survey.georef import (
-    WGS84_A,
-    WGS84_F,
     collinearity,
-    ecef_to_lla,
     enu_to_lla,
-    lla_to_ecef,
     lla_to_enu,
-    lla_to_utm,
     read_centres_csv,
     read_gcp_observations_csv,
     robust_similarity,
     triangulate_rays,
     upright_similarity,
-    utm_epsg,
 )
+
+#: WGS 84 ellipsoid, for the hand-computed expectations (the code itself uses pyproj).
+WGS84_A = 6378137.0
+WGS84_F = 1.0 / 298.257223563
 
 LUND = "/work/shared/data/lund/images"
 
@@ -43,10 +42,6 @@ def test_enu_to_lla_inverts_lla_to_enu_over_ten_kilometres():
     enu = rng.uniform(-10_000, 10_000, (500, 3)) * np.array([1, 1, 0.1])
     for origin in ([31.2304, 121.4737, 4.0], [-33.9, 151.2, -20.0], [69.6, -18.9, 300.0], [0.0, 180.0, 0.0]):
         assert np.abs(lla_to_enu(enu_to_lla(enu, origin), origin) - enu).max() < 1e-6
-    lla = np.array([[-89.99999, 10.0, 5.0], [0.0, -179.5, 1e5], [45.0, 45.0, -100.0], [90.0, 0.0, 1.0]])
-    back = ecef_to_lla(lla_to_ecef(lla))
-    assert np.abs(back[:, [0, 2]] - lla[:, [0, 2]]).max() < 1e-8
-    assert np.abs(back[:3, 1] - lla[:3, 1]).max() < 1e-12  # the pole has no longitude
 
 
 def test_enu_to_lla_hand_cases():
@@ -69,14 +64,12 @@ def test_enu_to_lla_hand_cases():
 def test_utm_on_the_central_meridian_is_the_scaled_meridian_arc():
     assert utm_epsg(55.7, 13.2) == 32633
     assert utm_epsg(-33.9, 151.2) == 32756
-    en = lla_to_utm(np.array([[45.0, 15.0, 12.0]]), 32633)[0]
+    en = geodetic_to("EPSG:32633", np.array([[45.0, 15.0, 12.0]]))[0]
     assert en[0] == pytest.approx(500000.0, abs=1e-6)
     assert en[1] == pytest.approx(0.9996 * 4984944.378, abs=0.01)  # WGS84 meridian arc to 45 deg
     assert en[2] == 12.0
-    south = lla_to_utm(np.array([[-45.0, 15.0, 0.0]]), 32733)[0]
+    south = geodetic_to("EPSG:32733", np.array([[-45.0, 15.0, 0.0]]))[0]
     assert south[1] == pytest.approx(10_000_000.0 - 0.9996 * 4984944.378, abs=0.01)
-    with pytest.raises(BadInputError, match="EPSG:4326"):
-        lla_to_utm(np.zeros((1, 3)), 4326)
 
 
 def _grid(n: int = 20, seed: int = 1) -> np.ndarray:

@@ -56,7 +56,7 @@ def test_lund_gps_georeference_is_metric_and_level(lund_ref):
     assert g["method"] == "gps" and g["inliers"] >= 20
     # Phone GPS is good to a few metres.
     assert g["residuals"]["median_m"] < 8.0
-    assert info["crs"] == "local" and len(info["origin_lla"]) == 3
+    assert info["crs"].startswith("WGS 84 / topocentric ENU") and info["crs_wkt"] and len(info["origin_lla"]) == 3
     b = ReferenceBundle.load(out)
     # Camera centres follow the GPS track in ENU metres (the walk is ~180 m long).
     names = b.image_names
