@@ -39,6 +39,7 @@ __all__ = [
     "CameraConfig",
     "NotifyConfig",
     "HttpConfig",
+    "ExportConfig",
     "NOTIFY_SCHEMES",
     "load_config",
     "parse_config",
@@ -285,6 +286,18 @@ class HttpConfig:
 
 
 @dataclass(frozen=True)
+class ExportConfig:
+    """[export]: ``edgeagent export`` and the dashboard's ``e``."""
+
+    #: A camera whose newest cloud is older than this (seconds) is stale; 0 = no limit (``--max-age``).
+    max_age_s: float = 3600.0
+    #: What a stale camera's cloud does: ``skip`` it or ``include`` it (a warning names it either way).
+    stale: Literal["skip", "include"] = "skip"
+    #: The dashboard's ``e`` writes this format.
+    format: Literal["ply", "las", "laz"] = "ply"
+
+
+@dataclass(frozen=True)
 class Config:
     """The whole configuration file."""
 
@@ -299,6 +312,7 @@ class Config:
     cameras: tuple[CameraConfig, ...] = ()
     notify: tuple[NotifyConfig, ...] = ()
     http: HttpConfig = field(default_factory=HttpConfig)
+    export: ExportConfig = field(default_factory=ExportConfig)
     #: The file this was read from (not a TOML key).
     source: str = field(default="", compare=False)
 
@@ -448,6 +462,7 @@ RANGES: dict[str, tuple[float, float, bool]] = {
     "notify.timeout_s": (0.0, 600.0, False),
     "notify.backoff_initial_s": (0.0, 3600.0, False),
     "notify.backoff_max_s": (0.0, 86400.0, False),
+    "export.max_age_s": (0.0, 86400.0 * 365, True),
 }
 #: Coordinates: any finite number.
 _FINITE_LISTS = ("site.aoi", "cameras.mast_xy")
@@ -534,7 +549,7 @@ def _check_notify(cfg: Config, problems: list[str]) -> None:
 
 def _check_values(cfg: Config, problems: list[str]) -> None:
     _check_notify(cfg, problems)
-    for section in ("pointmap", "retrieval", "registration", "capture", "storage", "alarms"):
+    for section in ("pointmap", "retrieval", "registration", "capture", "storage", "alarms", "export"):
         table = getattr(cfg, section)
         for f in dataclasses.fields(table):
             key = f"{section}.{f.name}"

@@ -1,4 +1,4 @@
-"""Site cloud export: the newest ok cloud per camera, merged in the site frame, as PLY or LAS 1.4.
+"""Site cloud export: the newest ok cloud per camera, merged in the site frame, as PLY, LAS 1.4 or LAZ.
 
 Pipeline (:func:`export_site_cloud`): read the newest cloud of an ok registration per camera from the
 database in **one read transaction** (so a daemon committing meanwhile cannot mix two generations),
@@ -9,17 +9,27 @@ file in the way (or ``force=True``), not a folder; each problem is a :class:`Bad
 The file's mode follows the umask, like any file the user creates.
 
 Frames and precision: stored clouds are float32 in the local site frame (metres, z up). The site origin
-(float64, in the bundle's CRS, ``reference.json`` ``origin``/``crs``) is applied only here: LAS files
-hold ``origin + local`` as int32 with a 1 mm scale and the origin as the header offset, so UTM-sized
-coordinates survive at millimetre precision. PLY files stay in the local site frame (float32 cannot hold
-UTM coordinates); their header names the origin and the CRS in comments.
+(float64, in the bundle's CRS, ``reference.json`` ``origin``/``crs``/``crs_wkt``) is applied only here:
+LAS/LAZ files hold ``origin + local`` as int32 with a 1 mm scale and the origin as the header offset,
+so UTM-sized coordinates survive at millimetre precision, in point format 7 (RGB + GPS time) with the
+CRS as an OGC WKT VLR and the global-encoding WKT bit set, as LAS 1.4 requires for formats 6-10 (a
+``local`` site frame gets an engineering CRS WKT). PLY files stay in the local site frame (float32
+cannot hold UTM coordinates); their header names the origin, the CRS label and its WKT in comments.
 
-Heavy and optional imports (laspy, pycolmap, the survey bundle) happen inside the functions that need
-them: the dashboard imports this module and must not pull in the pipeline.
+Provenance: every point's ``point_source_id`` is its camera's index (1-based, cameras by name; 0 = the
+survey's sparse cloud), mapped to names by an ``edgeagent`` VLR (LAS) or ``comment camera`` lines (PLY);
+``gps_time`` is the registration time as Adjusted Standard GPS time (GPS seconds - 1e9, global-encoding
+bit 0 set; :func:`unix_to_gps_time`). Stale clouds: a camera whose newest ok cloud is older than
+``max_age_s`` (``export.max_age_s`` in the config, 0 = no limit) is skipped or, with ``export.stale =
+"include"``, included; either way a warning names it and the age (:attr:`ExportResult.warnings`).
+
+Heavy and optional imports (laspy, pyproj, pycolmap, the survey bundle) happen inside the functions that
+need them: the dashboard imports this module and must not pull in the pipeline.
 """
 
 from __future__ import annotations
 
+import calendar
 import contextlib
 import json
 import math
@@ -46,10 +56,26 @@ __all__ = [
     "crop_aoi",
     "write_ply",
     "read_ply",
+    "read_ply_fields",
     "write_las",
+    "read_cloud",
+    "camera_ids",
+    "unix_to_gps_time",
+    "gps_time_to_unix",
+    "LOCAL_WKT",
 ]
 
-FORMATS = ("ply", "las")
+FORMATS = ("ply", "las", "laz")
+#: What ``export.stale`` may say about a camera whose newest cloud is older than the max age.
+STALE_POLICIES = ("skip", "include")
+#: The VLR naming the point source ids (LAS): user id and record id.
+SOURCE_VLR = ("edgeagent", 1)
+#: The CRS of a site frame without one (``local``): an engineering CRS, metres, x east, y north, z up.
+LOCAL_WKT = (
+    'ENGCRS["edgeagent local site frame",EDATUM["edgeagent site origin"],CS[Cartesian,3],'
+    'AXIS["site x (E)",east,ORDER[1],LENGTHUNIT["metre",1]],AXIS["site y (N)",north,ORDER[2],LENGTHUNIT["metre",1]],'
+    'AXIS["site z (U)",up,ORDER[3],LENGTHUNIT["metre",1]]]'
+)
 
 #: LAS coordinate resolution (metres).
 LAS_SCALE = 0.001
@@ -57,10 +83,25 @@ LAS_SCALE = 0.001
 
 @dataclass(frozen=True)
 class SiteOrigin:
-    """Where the site frame sits: ``origin`` (3,) float64 in ``crs`` (``local`` or ``EPSG:NNNN``)."""
+    """Where the site frame sits: ``origin`` (3,) float64 in the CRS ``crs`` (a label: ``local``,
+    ``EPSG:NNNN`` or a CRS name) whose WKT is ``wkt`` (None for ``local``, or not known)."""
 
     origin: tuple[float, float, float] = (0.0, 0.0, 0.0)
     crs: str = "local"
+    wkt: str | None = None
+
+    def pyproj_crs(self) -> Any:
+        """The CRS as ``pyproj.CRS`` (from the WKT, else the label), or None for ``local``. Raises
+        :class:`ExportError` when pyproj does not know it."""
+        if self.wkt is None and str(self.crs).strip().lower() in ("", "local"):
+            return None
+        from edgeagent.errors import BadInputError
+        from edgeagent.survey.crs import frame_crs
+
+        try:
+            return frame_crs({"crs": self.crs, "crs_wkt": self.wkt}, "site origin")
+        except BadInputError as exc:
+            raise ExportError(str(exc)) from None
 
     @property
     def epsg(self) -> int | None:
@@ -84,11 +125,21 @@ class ExportResult:
     origin: SiteOrigin = field(default_factory=SiteOrigin)
     #: Bounds of the written points in the local site frame (m): (xmin, ymin, zmin, xmax, ymax, zmax).
     bounds: tuple[float, ...] = ()
+    #: point_source_id -> camera name (0: the survey's sparse cloud).
+    camera_ids: dict[int, str] = field(default_factory=dict)
+    #: LAS point format written (None for PLY).
+    point_format: int | None = None
+    #: (camera, age in seconds, "skipped" or "included") of each camera whose newest cloud was past the max age.
+    stale: tuple[tuple[str, float, str], ...] = ()
+    #: Human-readable warnings (one per stale camera).
+    warnings: tuple[str, ...] = ()
 
     def to_json(self) -> dict[str, Any]:
         d = asdict(self)
         d["path"] = str(self.path)
         d["clouds"] = [dict(zip(("camera", "registration_id", "time", "points"), c, strict=True)) for c in self.clouds]
+        d["camera_ids"] = {str(k): v for k, v in self.camera_ids.items()}
+        d["stale"] = [dict(zip(("camera", "age_s", "action"), c, strict=True)) for c in self.stale]
         return d
 
 
@@ -136,6 +187,41 @@ def default_export_path(state_dir: str | os.PathLike, fmt: str = "ply", now: flo
     """``<state_dir>/exports/site-YYYYmmdd-HHMMSS.<fmt>`` (UTC), where the dashboard's ``e`` writes."""
     stamp = time.strftime("%Y%m%d-%H%M%S", time.gmtime(time.time() if now is None else now))
     return Path(state_dir) / "exports" / f"site-{stamp}.{fmt}"
+
+
+def camera_ids(names: Sequence[str]) -> dict[str, int]:
+    """Camera name -> ``point_source_id``: 1-based index over the names sorted (0 stays for the survey's
+    sparse cloud), so an id means the same camera in every export of one database."""
+    return {n: i for i, n in enumerate(sorted(set(names)), 1)}
+
+
+#: GPS - UTC in seconds from each leap second on (UTC dates): the GPS epoch is 1980-01-06 with 0.
+_LEAPS = [calendar.timegm(d + (0, 0, 0)) for d in (
+    (1981, 7, 1), (1982, 7, 1), (1983, 7, 1), (1985, 7, 1), (1988, 1, 1), (1990, 1, 1), (1991, 1, 1),
+    (1992, 7, 1), (1993, 7, 1), (1994, 7, 1), (1996, 1, 1), (1997, 7, 1), (1999, 1, 1), (2006, 1, 1),
+    (2009, 1, 1), (2012, 7, 1), (2015, 7, 1), (2017, 1, 1))]
+#: Unix time of the GPS epoch, 1980-01-06T00:00:00Z.
+GPS_EPOCH_UNIX = calendar.timegm((1980, 1, 6, 0, 0, 0))
+#: LAS "Adjusted Standard GPS Time" is GPS seconds minus this.
+GPS_ADJUST_S = 1e9
+
+
+def unix_to_gps_time(t: np.ndarray | float) -> np.ndarray:
+    """Unix seconds (UTC) -> LAS Adjusted Standard GPS time: GPS seconds since 1980-01-06 (leap seconds
+    added, 18 since 2017) minus 1e9."""
+    t = np.asarray(t, np.float64)
+    leaps = np.searchsorted(np.asarray(_LEAPS, np.float64), t, side="right")
+    return t - GPS_EPOCH_UNIX + leaps - GPS_ADJUST_S
+
+
+def gps_time_to_unix(g: np.ndarray | float) -> np.ndarray:
+    """The inverse of :func:`unix_to_gps_time` (Unix seconds, UTC)."""
+    approx = np.asarray(g, np.float64) + GPS_ADJUST_S + GPS_EPOCH_UNIX
+    leaps = np.asarray(_LEAPS, np.float64)
+    t = approx
+    for _ in range(2):  # the leap count at t, t = approx - leaps(t): two rounds settle it
+        t = approx - np.searchsorted(leaps, t, side="right")
+    return t
 
 
 # --------------------------------------------------------------------------------------------- writers
@@ -186,12 +272,21 @@ def _atomic(path: Path, *, overwrite: bool = True, parents: bool = True):
         raise
 
 
-def write_ply(path: str | os.PathLike, xyz: np.ndarray, rgb: np.ndarray, origin: SiteOrigin | None = None,
-              *, overwrite: bool = True, parents: bool = True) -> None:
-    """Binary little-endian PLY: float32 x y z (local site frame, metres) and uchar red green blue.
+def _source_arrays(n: int, source_id: np.ndarray | None, time_unix: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
+    sid = np.zeros(n, np.uint16) if source_id is None else np.asarray(source_id, np.uint16).reshape(n)
+    t = np.zeros(n, np.float64) if time_unix is None else np.asarray(time_unix, np.float64).reshape(n)
+    return sid, t
 
-    The site origin and CRS go into ``comment`` lines; the file is written atomically (``overwrite`` and
-    ``parents`` as in :func:`_atomic`).
+
+def write_ply(path: str | os.PathLike, xyz: np.ndarray, rgb: np.ndarray, origin: SiteOrigin | None = None,
+              *, source_id: np.ndarray | None = None, time_unix: np.ndarray | None = None,
+              sources: dict[int, str] | None = None, overwrite: bool = True, parents: bool = True) -> None:
+    """Binary little-endian PLY: float32 x y z (local site frame, metres), uchar red green blue, ushort
+    point_source_id (the camera, ``sources`` maps ids to names in ``comment camera ID NAME`` lines) and
+    double time (Unix seconds of the registration).
+
+    The site origin, the CRS label and its WKT go into ``comment`` lines (``site_origin``, ``crs``,
+    ``crs_wkt``); the file is written atomically (``overwrite`` and ``parents`` as in :func:`_atomic`).
     """
     path = Path(path)
     n = len(xyz)
@@ -200,36 +295,78 @@ def write_ply(path: str | os.PathLike, xyz: np.ndarray, rgb: np.ndarray, origin:
         ox, oy, oz = origin.origin
         comments.append(f"comment site_origin {ox!r} {oy!r} {oz!r}")
         comments.append(f"comment crs {origin.crs}")
+        if origin.wkt:
+            comments.append(f"comment crs_wkt {' '.join(origin.wkt.split())}")
+    for i, name in sorted((sources or {}).items()):
+        comments.append(f"comment camera {int(i)} {name}")
     header = "\n".join(
         ["ply", "format binary_little_endian 1.0", *comments, f"element vertex {n}",
          "property float x", "property float y", "property float z",
-         "property uchar red", "property uchar green", "property uchar blue", "end_header"]
+         "property uchar red", "property uchar green", "property uchar blue",
+         "property ushort point_source_id", "property double time", "end_header"]
     ) + "\n"
-    rec = np.empty(n, dtype=[("x", "<f4"), ("y", "<f4"), ("z", "<f4"), ("r", "u1"), ("g", "u1"), ("b", "u1")])
+    rec = np.empty(n, dtype=[("x", "<f4"), ("y", "<f4"), ("z", "<f4"), ("red", "u1"), ("green", "u1"), ("blue", "u1"),
+                             ("point_source_id", "<u2"), ("time", "<f8")])
     xyz = np.asarray(xyz, np.float32)
     rec["x"], rec["y"], rec["z"] = xyz[:, 0], xyz[:, 1], xyz[:, 2]
     rgb = np.asarray(rgb, np.uint8)
-    rec["r"], rec["g"], rec["b"] = rgb[:, 0], rgb[:, 1], rgb[:, 2]
+    rec["red"], rec["green"], rec["blue"] = rgb[:, 0], rgb[:, 1], rgb[:, 2]
+    rec["point_source_id"], rec["time"] = _source_arrays(n, source_id, time_unix)
     with _atomic(path, overwrite=overwrite, parents=parents) as f:
-        f.write(header.encode("ascii"))
+        f.write(header.encode("utf-8"))
         f.write(rec.tobytes())
 
 
-def read_ply(path: str | os.PathLike) -> tuple[np.ndarray, np.ndarray]:
-    """Read a PLY written by :func:`write_ply`: ``(xyz float32 (N,3), rgb uint8 (N,3))``."""
+_PLY_TYPES = {"char": "i1", "uchar": "u1", "short": "<i2", "ushort": "<u2", "int": "<i4", "uint": "<u4",
+              "float": "<f4", "double": "<f8", "int8": "i1", "uint8": "u1", "int16": "<i2", "uint16": "<u2",
+              "int32": "<i4", "uint32": "<u4", "float32": "<f4", "float64": "<f8"}
+
+
+def read_ply_fields(path: str | os.PathLike) -> tuple[np.ndarray, list[str]]:
+    """A binary little-endian PLY's vertex records (a numpy structured array, fields named as the
+    properties) and its ``comment`` lines (without the word ``comment``). Raises :class:`ExportError`
+    naming the path for anything else."""
     path = Path(path)
-    data = path.read_bytes()
+    try:
+        data = path.read_bytes()
+    except OSError as exc:
+        raise ExportError(f"{path}: cannot read ({exc.strerror or exc})") from None
     end = data.find(b"end_header\n")
     if not data.startswith(b"ply\n") or end < 0:
         raise ExportError(f"{path}: not a PLY file")
-    header = data[:end].decode("ascii").splitlines()
+    header = data[:end].decode("utf-8", errors="replace").splitlines()
     if "format binary_little_endian 1.0" not in header:
         raise ExportError(f"{path}: only binary little-endian PLY is supported")
-    n = next(int(line.split()[2]) for line in header if line.startswith("element vertex"))
-    rec = np.frombuffer(data, offset=end + len(b"end_header\n"), count=n,
-                        dtype=[("x", "<f4"), ("y", "<f4"), ("z", "<f4"), ("r", "u1"), ("g", "u1"), ("b", "u1")])
-    xyz = np.stack([rec["x"], rec["y"], rec["z"]], axis=1)
-    rgb = np.stack([rec["r"], rec["g"], rec["b"]], axis=1)
+    n, fields, comments, in_vertex = 0, [], [], False
+    for line in header:
+        words = line.split()
+        if not words:
+            continue
+        if words[0] == "comment":
+            comments.append(line[len("comment "):])
+        elif words[0] == "element":
+            in_vertex = words[1] == "vertex"
+            if in_vertex:
+                n = int(words[2])
+        elif words[0] == "property" and in_vertex:
+            if words[1] == "list" or words[1] not in _PLY_TYPES:
+                raise ExportError(f"{path}: vertex property {' '.join(words[1:])!r} is not supported")
+            fields.append((words[2], _PLY_TYPES[words[1]]))
+    try:
+        rec = np.frombuffer(data, offset=end + len(b"end_header\n"), count=n, dtype=fields)
+    except ValueError:
+        raise ExportError(f"{path}: shorter than its header's {n} vertices") from None
+    return rec, comments
+
+
+def read_ply(path: str | os.PathLike) -> tuple[np.ndarray, np.ndarray]:
+    """Read a PLY written by :func:`write_ply` (or the older x y z red green blue layout):
+    ``(xyz float32 (N,3), rgb uint8 (N,3))``."""
+    rec, _ = read_ply_fields(path)
+    names = rec.dtype.names or ()
+    red = ("red", "green", "blue") if "red" in names else ("r", "g", "b")
+    xyz = np.stack([rec["x"], rec["y"], rec["z"]], axis=1).astype(np.float32, copy=False)
+    rgb = np.stack([rec[c] for c in red], axis=1).astype(np.uint8, copy=False)
     return xyz, rgb
 
 
@@ -244,52 +381,56 @@ def _import_laspy():
     return laspy
 
 
-def _geokeys_vlr(laspy: Any, epsg: int) -> Any:
-    from laspy.vlrs.known import GeoKeyDirectoryVlr, GeoKeyEntryStruct, GeoKeysHeaderStructs
+def _laz_backend(laspy: Any) -> Any:
+    """laspy's lazrs backend, or :class:`ExportError` saying how to install it."""
+    backend = laspy.LazBackend.Lazrs
+    if not backend.is_available():
+        raise ExportError("LAZ export needs laspy's lazrs backend: pip install 'laspy[lazrs]' "
+                          "(or pip install 'edgeagent[las]'; or export LAS with --format las)")
+    return backend
 
-    # EPSG 4000-4999 are geographic 2D CRSs; everything else we expect on a site is projected (UTM, ...).
-    geographic = 4000 <= epsg <= 4999
-    vlr = GeoKeyDirectoryVlr()
-    vlr.geo_keys_header = GeoKeysHeaderStructs()
-    vlr.geo_keys = []
-    for key_id, value in (
-        (1024, 2 if geographic else 1),  # GTModelTypeGeoKey: geographic or projected
-        (1025, 1),  # GTRasterTypeGeoKey: PixelIsArea
-        (2048 if geographic else 3072, epsg),  # GeographicTypeGeoKey / ProjectedCSTypeGeoKey
-    ):
-        key = GeoKeyEntryStruct()
-        key.id, key.tiff_tag_location, key.count, key.value_offset = key_id, 0, 1, value
-        vlr.geo_keys.append(key)
-    vlr.geo_keys_header.number_of_keys = len(vlr.geo_keys)
-    return vlr
+
+def las_wkt(origin: SiteOrigin) -> str:
+    """The WKT that goes into the LAS CRS VLR: OGC WKT1 (GDAL's flavour, what LAStools, CloudCompare and
+    older PDAL read) when the CRS has one, else WKT2 (a topocentric CRS), :data:`LOCAL_WKT` for ``local``."""
+    crs = origin.pyproj_crs()
+    if crs is None:
+        return LOCAL_WKT
+    try:
+        wkt = crs.to_wkt("WKT1_GDAL")
+    except Exception:  # pyproj raises CRSError for a CRS WKT1 cannot hold
+        wkt = None
+    return wkt or crs.to_wkt("WKT2_2019")
 
 
 def write_las(path: str | os.PathLike, xyz: np.ndarray, rgb: np.ndarray, origin: SiteOrigin,
-              *, overwrite: bool = True, parents: bool = True) -> int:
-    """LAS 1.4 with RGB: coordinates ``origin + xyz`` (float64, in ``origin.crs``), 1 mm scale, the origin
-    as the header offset. Returns the point format used: 7 with a WKT CRS when pyproj can describe the
-    EPSG code, else 2 with GeoTIFF keys (legacy formats carry the CRS that way; no pyproj needed).
-    Raises :class:`ExportError` when laspy is missing."""
+              *, source_id: np.ndarray | None = None, time_unix: np.ndarray | None = None,
+              sources: dict[int, str] | None = None, compress: bool = False,
+              overwrite: bool = True, parents: bool = True) -> int:
+    """LAS 1.4 (LAZ with ``compress``, laspy's lazrs backend) in point format 7: coordinates
+    ``origin + xyz`` (float64, in the CRS), 1 mm scale, the origin as the header offset; RGB (16 bit);
+    ``point_source_id`` from ``source_id`` with an ``edgeagent`` VLR mapping ids to names (``sources``);
+    ``gps_time`` = ``time_unix`` as Adjusted Standard GPS time. The CRS is an OGC WKT VLR with the
+    global-encoding WKT bit set (required for formats 6-10). Returns the point format (7). Raises
+    :class:`ExportError` when laspy (or lazrs) is missing or a point lies too far from the origin."""
     laspy = _import_laspy()
-    path = Path(path)
-    epsg = origin.epsg
-    pyproj_crs = None
-    if epsg is not None:
-        try:
-            import pyproj
+    from laspy.vlrs.known import WktCoordinateSystemVlr
 
-            pyproj_crs = pyproj.CRS.from_epsg(epsg)
-        except Exception:  # pyproj missing or the code unknown to it: fall back to GeoTIFF keys
-            pyproj_crs = None
-    point_format = 7 if (epsg is None or pyproj_crs is not None) else 2
+    backend = _laz_backend(laspy) if compress else None
+    path = Path(path)
+    point_format = 7
     header = laspy.LasHeader(version="1.4", point_format=point_format)
-    offsets = np.asarray(origin.origin, np.float64)
-    header.offsets = offsets
+    header.offsets = np.asarray(origin.origin, np.float64)
     header.scales = np.array([LAS_SCALE] * 3)
-    if pyproj_crs is not None:
-        header.add_crs(pyproj_crs)
-    elif epsg is not None:
-        header.vlrs.append(_geokeys_vlr(laspy, epsg))
+    header.global_encoding.wkt = True
+    header.global_encoding.gps_time_type = laspy.header.GpsTimeType.STANDARD
+    header.generating_software = "edgeagent export"
+    header.system_identifier = "edgeagent site cloud"
+    header.vlrs.append(WktCoordinateSystemVlr(las_wkt(origin)))
+    if sources:
+        doc = json.dumps({"point_source_id": {str(k): v for k, v in sorted(sources.items())}}).encode("utf-8")
+        header.vlrs.append(laspy.VLR(user_id=SOURCE_VLR[0], record_id=SOURCE_VLR[1],
+                                     description="point_source_id -> camera", record_data=doc))
     las = laspy.LasData(header)
     local = np.asarray(xyz, np.float64)
     # Integer coordinates from the local frame directly: X = round(local / scale); the offset is the origin.
@@ -302,9 +443,51 @@ def write_las(path: str | os.PathLike, xyz: np.ndarray, rgb: np.ndarray, origin:
     # LAS colours are 16 bit: scale 0..255 to 0..65535 exactly (x * 257).
     rgb16 = np.asarray(rgb, np.uint16) * 257
     las.red, las.green, las.blue = rgb16[:, 0], rgb16[:, 1], rgb16[:, 2]
+    sid, t = _source_arrays(len(local), source_id, time_unix)
+    las.point_source_id = sid
+    las.gps_time = np.where(t > 0, unix_to_gps_time(t), 0.0)
+    # One return per point: LAS 1.4 readers (PDAL's checks) expect 1 <= return number <= number of returns.
+    las.return_number = np.ones(len(local), np.uint8)
+    las.number_of_returns = np.ones(len(local), np.uint8)
     with _atomic(path, overwrite=overwrite, parents=parents) as f:
-        las.write(f)
+        if compress:
+            las.write(f, do_compress=True, laz_backend=backend)
+        else:
+            las.write(f, do_compress=False)
     return point_format
+
+
+def read_cloud(path: str | os.PathLike) -> dict[str, Any]:
+    """Read an export back (PLY, LAS or LAZ): ``xyz`` (N,3) float64 in the local site frame (LAS:
+    the CRS coordinates minus the header offset, i.e. the origin), ``rgb`` (N,3) uint8, ``source_id``
+    (N,) uint16 (zeros when absent) and ``sources`` (id -> camera name)."""
+    path = Path(path)
+    if path.suffix.lower() == ".ply":
+        rec, comments = read_ply_fields(path)
+        xyz, rgb = read_ply(path)
+        names = rec.dtype.names or ()
+        sid = np.asarray(rec["point_source_id"], np.uint16) if "point_source_id" in names else np.zeros(len(xyz), np.uint16)
+        sources = {}
+        for c in comments:
+            w = c.split(maxsplit=2)
+            if len(w) == 3 and w[0] == "camera" and w[1].isdigit():
+                sources[int(w[1])] = w[2]
+        return {"xyz": xyz.astype(np.float64), "rgb": rgb, "source_id": sid, "sources": sources}
+    laspy = _import_laspy()
+    try:
+        las = laspy.read(path)
+    except Exception as exc:  # laspy raises LaspyException and plain errors for a bad file
+        raise ExportError(f"{path}: cannot read as LAS/LAZ ({exc})") from None
+    h = las.header
+    ints = np.stack([np.asarray(las.X), np.asarray(las.Y), np.asarray(las.Z)], axis=1).astype(np.float64)
+    xyz = ints * np.asarray(h.scales, np.float64)
+    rgb = (np.stack([np.asarray(las.red), np.asarray(las.green), np.asarray(las.blue)], axis=1) // 257).astype(np.uint8)
+    sources = {}
+    for v in h.vlrs:
+        if getattr(v, "user_id", "") == SOURCE_VLR[0] and getattr(v, "record_id", None) == SOURCE_VLR[1]:
+            with contextlib.suppress(ValueError, AttributeError):
+                sources = {int(k): n for k, n in json.loads(bytes(v.record_data))["point_source_id"].items()}
+    return {"xyz": xyz, "rgb": rgb, "source_id": np.asarray(las.point_source_id, np.uint16), "sources": sources}
 
 
 # ---------------------------------------------------------------------------------------- the export
@@ -330,7 +513,10 @@ def _reference_origin(reference: str) -> SiteOrigin:
     crs = manifest.get("crs", "local")
     if isinstance(crs, int):
         crs = f"EPSG:{crs}"
-    return SiteOrigin(o, str(crs or "local"))  # type: ignore[arg-type]
+    wkt = manifest.get("crs_wkt") or None
+    if wkt is not None and not isinstance(wkt, str):
+        raise ExportError(f"{path}: 'crs_wkt' must be a WKT string, got {wkt!r}")
+    return SiteOrigin(o, str(crs or "local"), wkt)  # type: ignore[arg-type]
 
 
 def _reference_points(reference: str) -> tuple[np.ndarray, np.ndarray]:
@@ -375,10 +561,24 @@ def _format_for(out: Path, fmt: str | None) -> str:
     if fmt is None:
         fmt = out.suffix.lower().lstrip(".")
         if fmt not in FORMATS:
-            raise BadInputError(f"{out}: cannot tell the format from the file name; use --format ply or las")
+            raise BadInputError(f"{out}: cannot tell the format from the file name; use --format ply, las or laz")
     if fmt not in FORMATS:
         raise BadInputError(f"unknown export format {fmt!r}; expected one of {', '.join(FORMATS)}")
     return fmt
+
+
+def _export_settings(cfg: Any, max_age_s: float | None, stale: str | None) -> tuple[float | None, str]:
+    """The max age (None: no limit) and stale policy: the arguments, else the config's ``[export]``."""
+    section = getattr(cfg, "export", None)
+    if max_age_s is None and section is not None:
+        max_age_s = float(section.max_age_s)
+    if stale is None:
+        stale = str(getattr(section, "stale", "skip"))
+    if max_age_s is not None and not (math.isfinite(max_age_s) and max_age_s >= 0):
+        raise BadInputError(f"--max-age must be a finite number of seconds >= 0 (0: no limit), got {max_age_s!r}")
+    if stale not in STALE_POLICIES:
+        raise BadInputError(f"stale cloud policy {stale!r}: expected one of {', '.join(STALE_POLICIES)}")
+    return (max_age_s or None), stale
 
 
 def export_site_cloud(
@@ -390,16 +590,21 @@ def export_site_cloud(
     max_age_s: float | None = None,
     with_reference: bool = False,
     *,
+    stale: str | None = None,
     force: bool = False,
     parents: bool = False,
     clock: Callable[[], float] = time.time,
 ) -> ExportResult:
     """Write the latest site cloud to ``out`` and describe it.
 
-    ``cfg`` is a :class:`edgeagent.config.Config` (the database, ``site.aoi`` and ``site.reference`` are
-    read from it). ``voxel`` is a voxel edge in metres; ``cameras`` restricts to those names;
-    ``max_age_s`` drops clouds older than that (seconds before ``clock()``); ``with_reference`` adds the
-    survey's sparse cloud; ``force`` replaces an existing file; ``parents`` creates a missing folder.
+    ``cfg`` is a :class:`edgeagent.config.Config` (the database, ``site.aoi``, ``site.reference`` and
+    ``[export]`` are read from it). ``fmt`` is ``ply``, ``las`` or ``laz`` (default: from the file
+    name). ``voxel`` is a voxel edge in metres; ``cameras`` restricts to those names; ``max_age_s``
+    (default ``export.max_age_s``; 0: no limit) is the age in seconds before ``clock()`` past which a
+    camera's newest cloud is stale, and ``stale`` (default ``export.stale``) whether a stale camera is
+    ``skip``-ped or ``include``-d: either way :attr:`ExportResult.warnings` names it with its age.
+    ``with_reference`` adds the survey's sparse cloud (point_source_id 0); ``force`` replaces an
+    existing file; ``parents`` creates a missing folder.
     Raises :class:`BadInputError` for a bad argument (voxel not finite and positive, unknown camera,
     ``out`` a folder, its folder missing, the file existing without ``force``), :class:`StoreError` when
     the database is missing, :class:`ExportError` when there is nothing to export or the file cannot be
@@ -412,42 +617,73 @@ def export_site_cloud(
     fmt = _format_for(out, fmt)
     if voxel is not None and not (math.isfinite(voxel) and voxel > 0):
         raise BadInputError(f"--voxel must be a finite positive size in metres, got {voxel!r}")
-    if fmt == "las":
-        _import_laspy()  # fail before any work
+    max_age, policy = _export_settings(cfg, max_age_s, stale)
+    if fmt in ("las", "laz"):
+        laspy = _import_laspy()  # fail before any work
+        if fmt == "laz":
+            _laz_backend(laspy)
     origin = _reference_origin(cfg.site.reference)
+    if fmt in ("las", "laz"):
+        las_wkt(origin)  # an unknown CRS fails before any work too
     db = cfg.database_path
+    now = float(clock())
     with StoreReader(db, clock=clock) as reader:
+        known = [c.name for c in reader.cameras()]
         if cameras:
-            known = {c.name for c in reader.cameras()}
             unknown = [c for c in cameras if c not in known]
             if unknown:
                 raise BadInputError(f"{db}: unknown camera(s) {', '.join(map(repr, unknown))}; "
                                     f"known: {', '.join(sorted(known)) or 'none'}")
-        clouds = reader.newest_clouds(cameras=cameras, max_age_s=max_age_s)
+        newest = reader.newest_clouds(cameras=cameras, max_age_s=None, now=now)
+    ids = camera_ids(known)
+    clouds, stale_list, warnings = [], [], []
+    for c in newest:
+        age = now - float(c.time)
+        if max_age is not None and age > max_age:
+            action = "included" if policy == "include" else "skipped"
+            stale_list.append((c.camera, round(age, 1), action))
+            warnings.append(f"camera {c.camera}: newest cloud is {age:.0f} s old (> max age {max_age:g} s), {action}")
+            if policy != "include":
+                continue
+        clouds.append(c)
     parts_xyz = [c.xyz for c in clouds]
     parts_rgb = [c.rgb for c in clouds]
+    parts_id = [np.full(len(c.xyz), ids[c.camera], np.uint16) for c in clouds]
+    parts_t = [np.full(len(c.xyz), float(c.time), np.float64) for c in clouds]
     n_ref = 0
     if with_reference:
         ref_xyz, ref_rgb = _reference_points(cfg.site.reference)
         n_ref = len(ref_xyz)
         parts_xyz.append(ref_xyz.astype(np.float32))
         parts_rgb.append(ref_rgb)
+        parts_id.append(np.zeros(n_ref, np.uint16))
+        parts_t.append(np.zeros(n_ref, np.float64))
     if not clouds and n_ref == 0:
         which = f" for camera(s) {', '.join(cameras)}" if cameras else ""
-        age = f" newer than {max_age_s:g} s" if max_age_s is not None else ""
-        raise ExportError(f"{db}: no cloud of an ok registration{which}{age} in the database; nothing to export")
+        age = f" newer than {max_age:g} s" if max_age is not None and stale_list else ""
+        raise ExportError(f"{db}: no cloud of an ok registration{which}{age} in the database; nothing to export"
+                          + (f" ({'; '.join(warnings)})" if warnings else ""))
     xyz = np.concatenate(parts_xyz).astype(np.float32, copy=False)
     rgb = np.concatenate(parts_rgb).astype(np.uint8, copy=False)
+    sid = np.concatenate(parts_id)
+    t = np.concatenate(parts_t)
     aoi = tuple(cfg.site.aoi)
-    xyz, rgb = crop_aoi(xyz, rgb, aoi)
+    if aoi:
+        xmin, ymin, xmax, ymax = (float(v) for v in aoi)
+        keep = (xyz[:, 0] >= xmin) & (xyz[:, 0] <= xmax) & (xyz[:, 1] >= ymin) & (xyz[:, 1] <= ymax)
+        xyz, rgb, sid, t = xyz[keep], rgb[keep], sid[keep], t[keep]
     if voxel is not None:
-        xyz, rgb = voxel_downsample(xyz, rgb, voxel)
+        xyz, rgb, sid, t = _voxel_by_source(xyz, rgb, sid, t, voxel)
     if len(xyz) == 0:
         raise ExportError(f"no points left after cropping to site.aoi {list(aoi)!r}; nothing to export")
+    sources = {ids[c.camera]: c.camera for c in clouds} | ({0: "survey"} if n_ref else {})
+    point_format = None
     if fmt == "ply":
-        write_ply(out, xyz, rgb, origin, overwrite=force, parents=parents)
+        write_ply(out, xyz, rgb, _with_wkt(origin), source_id=sid, time_unix=t, sources=sources,
+                  overwrite=force, parents=parents)
     else:
-        write_las(out, xyz, rgb, origin, overwrite=force, parents=parents)
+        point_format = write_las(out, xyz, rgb, origin, source_id=sid, time_unix=t, sources=sources,
+                                 compress=fmt == "laz", overwrite=force, parents=parents)
     bounds = tuple(float(v) for v in np.concatenate([xyz.min(axis=0), xyz.max(axis=0)]))
     return ExportResult(
         path=out,
@@ -460,4 +696,31 @@ def export_site_cloud(
         cropped_to=aoi,
         origin=origin,
         bounds=bounds,
+        camera_ids=dict(sorted(sources.items())),
+        point_format=point_format,
+        stale=tuple(stale_list),
+        warnings=tuple(warnings),
     )
+
+
+def _with_wkt(origin: SiteOrigin) -> SiteOrigin:
+    """``origin`` with its WKT filled in from the label where pyproj knows it (PLY comments)."""
+    if origin.wkt is not None:
+        return origin
+    crs = origin.pyproj_crs()
+    return origin if crs is None else SiteOrigin(origin.origin, origin.crs, crs.to_wkt("WKT2_2019"))
+
+
+def _voxel_by_source(xyz: np.ndarray, rgb: np.ndarray, sid: np.ndarray, t: np.ndarray, voxel_m: float):
+    """:func:`voxel_downsample` per point source, so a voxel point keeps one camera and its time."""
+    out = [], [], [], []
+    for s in np.unique(sid):
+        m = sid == s
+        v_xyz, v_rgb = voxel_downsample(xyz[m], rgb[m], voxel_m)
+        # One time per source in an export (the newest cloud), so the voxel's time is that time.
+        for part, arr in zip(out, (v_xyz, v_rgb, np.full(len(v_xyz), s, np.uint16),
+                                   np.full(len(v_xyz), t[m][0] if m.any() else 0.0)), strict=True):
+            part.append(arr)
+    if not out[0]:
+        return xyz, rgb, sid, t
+    return tuple(np.concatenate(p) for p in out)

@@ -1,8 +1,8 @@
-"""edgeagent export: the latest site cloud as PLY or LAS.
+"""edgeagent export: the latest site cloud as PLY, LAS 1.4 or LAZ, optionally with a PNG preview.
 
 Exit status: 0 written, 1 nothing to export or the database/file cannot be read or written, 2 for a bad
-argument (voxel, unknown camera, ``--out`` a folder / in a missing folder / an existing file without
-``--force``).
+argument (voxel, max age, unknown camera, ``--out`` a folder / in a missing folder / an existing file
+without ``--force``).
 """
 
 from __future__ import annotations
@@ -11,19 +11,26 @@ import argparse
 
 from edgeagent.commands._common import add_config, add_json
 
-HELP = "export the latest site cloud (PLY or LAS) from the newest clouds"
+HELP = "export the latest site cloud (PLY, LAS or LAZ) from the newest clouds"
 
 
 def configure(p: argparse.ArgumentParser) -> None:
     add_config(p)
-    p.add_argument("--out", required=True, metavar="FILE", help="output file (.ply or .las); its folder must exist")
+    p.add_argument("--out", required=True, metavar="FILE",
+                   help="output file (.ply local frame, .las/.laz in the bundle's CRS); its folder must exist")
     p.add_argument("--force", action="store_true", help="overwrite --out if it exists")
     p.add_argument("--parents", action="store_true", help="create --out's folder (and its parents) if missing")
-    p.add_argument("--format", choices=["ply", "las"], default=None, help="default: from the file name")
+    p.add_argument("--format", choices=["ply", "las", "laz"], default=None, help="default: from the file name")
     p.add_argument("--voxel", type=float, default=None, metavar="M", help="voxel size for downsampling (m, finite and > 0)")
     p.add_argument("--camera", action="append", default=None, metavar="NAME", help="only these cameras (repeatable)")
-    p.add_argument("--max-age", type=float, default=None, metavar="S", help="skip clouds older than S seconds")
-    p.add_argument("--with-reference", action="store_true", help="add the survey's sparse cloud")
+    p.add_argument("--max-age", type=float, default=None, metavar="S",
+                   help="a camera whose newest cloud is older than S seconds is stale (default: export.max_age_s; 0: no limit)")
+    p.add_argument("--stale", choices=["skip", "include"], default=None,
+                   help="skip or include stale cameras' clouds, warned either way (default: export.stale)")
+    p.add_argument("--with-reference", action="store_true", help="add the survey's sparse cloud (point_source_id 0)")
+    p.add_argument("--preview", metavar="PNG", default=None,
+                   help="also write a top-down + oblique rendering of the exported cloud to this PNG")
+    p.add_argument("--colour-by", choices=["camera", "height", "rgb"], default="camera", help="preview colours (camera)")
     add_json(p)
 
 
@@ -41,13 +48,40 @@ def main(args: argparse.Namespace) -> int:
         voxel=args.voxel,
         cameras=args.camera,
         max_age_s=args.max_age,
+        stale=args.stale,
         with_reference=args.with_reference,
         force=args.force,
         parents=args.parents,
     )
+    for warning in result.warnings:
+        say(f"export: warning: {warning}")
+    doc = result.to_json()
+    if args.preview:
+        doc["preview"] = str(write_export_preview(result, args.preview, args.colour_by))
     if args.json:
-        print_json(result.to_json())
+        print_json(doc)
     else:
         say(f"{result.path}: {result.point_count} points from {len(result.cameras)} camera(s)"
-            + (f" + {result.reference_points} survey points" if result.reference_points else ""))
+            + (f" + {result.reference_points} survey points" if result.reference_points else "")
+            + f", CRS {result.origin.crs}, origin {list(result.origin.origin)}")
+        if args.preview:
+            say(f"preview: {doc['preview']}")
     return 0
+
+
+def write_export_preview(result, png: str, colour_by: str = "camera"):
+    """Read the written export back (so the preview shows the file, not the data meant for it) and
+    render it (:func:`edgeagent.sim.cloud_preview.write_preview`)."""
+    from pathlib import Path
+
+    from edgeagent.errors import ExportError
+    from edgeagent.export import read_cloud
+    from edgeagent.sim.cloud_preview import write_preview
+
+    cloud = read_cloud(result.path)
+    title = f"{Path(result.path).name}: {result.point_count} points, CRS {result.origin.crs}"
+    try:
+        return write_preview(png, cloud["xyz"], cloud["rgb"], cloud["source_id"], cloud["sources"] or result.camera_ids,
+                             by=colour_by, title=title)
+    except OSError as exc:
+        raise ExportError(f"{png}: cannot write the preview ({exc})") from None

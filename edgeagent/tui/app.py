@@ -207,7 +207,8 @@ class DashboardApp(App[None]):
         from edgeagent.export import default_export_path, export_site_cloud
 
         try:
-            base = out = self.export_dir / default_export_path(".", "ply", now=self.clock()).name
+            fmt = getattr(getattr(self.cfg, "export", None), "format", "ply")  # [export] format: ply, las or laz
+            base = out = self.export_dir / default_export_path(".", fmt, now=self.clock()).name
             n = 1
             while out.exists():  # two exports in one second: a fresh name, never an overwrite
                 n += 1

@@ -64,7 +64,7 @@ def test_export_sees_one_generation_while_a_writer_commits(tmp_path):
         # Keep exporting until the writer has committed at least 30 more generations meanwhile.
         while (progress[-1] - start < 30 or exports < 10) and exports < 2000:
             out = tmp_path / "site.ply"
-            result = export_site_cloud(cfg, out, force=True, clock=lambda: 1e9)
+            result = export_site_cloud(cfg, out, force=True, max_age_s=0, clock=lambda: 1e9)  # no age limit: this is about generations
             xyz, _ = read_ply(out)
             gens = np.unique(xyz[:, 2])
             assert len(gens) == 1, f"export {exports} mixed generations {gens}"
