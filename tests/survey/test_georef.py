@@ -7,8 +7,8 @@ import pytest
 
 from edgeagent.errors import BadInputError, SurveyError
 from edgeagent.geometry import apply_transform, rotation_from_axis_angle, sim3_matrix
-from edgeagent.survey.exif import read_exif
 from edgeagent.survey.crs import geodetic_to, utm_epsg
+from edgeagent.survey.exif import read_exif
 from edgeagent.survey.georef import (
     collinearity,
     enu_to_lla,
