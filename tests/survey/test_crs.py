@@ -179,3 +179,81 @@ def test_gps_utm_in_norways_exception_zone_picks_32v(reference_tiny, sim_tiny, t
     _, frame3 = georeference_model(pycolmap.Reconstruction(str(reference_tiny / "sparse")), images,
                                    replace(opts, utm=False), progress=Progress(quiet=True))
     assert "topocentric" in frame3["crs"] and parse_crs(frame3["crs_wkt"]).is_projected
+
+
+def _odm_gcp_list(ref: Path, path: Path, header: str, offset: np.ndarray, k: int = 8) -> None:
+    """An ODM gcp_list.txt of ``k`` long-track tie points of ``ref`` shifted by ``offset`` into ``header``'s CRS."""
+    import pycolmap
+
+    rec = pycolmap.Reconstruction(str(ref / "sparse"))
+    pids = sorted(pid for pid, p in rec.points3D.items() if p.track.length() >= 4)
+    chosen = np.random.default_rng(4).choice(pids, k, replace=False)
+    rows = [header]
+    for j, pid in enumerate(chosen):
+        p = rec.point3D(int(pid))
+        x = np.asarray(p.xyz) + offset
+        for el in p.track.elements:
+            im = rec.image(el.image_id)
+            u, v = np.asarray(im.points2D[el.point2D_idx].xy) - 0.5
+            rows.append(f"{x[0]:.4f} {x[1]:.4f} {x[2]:.4f} {u:.3f} {v:.3f} {im.name} G{j}")
+    path.write_text("\n".join(rows) + "\n")
+
+
+def test_odm_gcp_list_in_any_crs_sets_the_frame(reference_tiny, tmp_path):
+    import pycolmap
+
+    from edgeagent.survey.build import BuildOptions, Progress
+    from edgeagent.survey.georef_apply import georeference_model
+
+    offset = np.array([512345.678, 5403210.987, 245.25])
+    gl = tmp_path / "gcp_list.txt"
+    _odm_gcp_list(reference_tiny, gl, "EPSG:25832", offset)
+    rec = pycolmap.Reconstruction(str(reference_tiny / "sparse"))
+    before = {im.name: np.asarray(im.projection_center()) for im in rec.images.values()}
+    g, frame = georeference_model(rec, Path("."), BuildOptions(gcp_observations=str(gl)), progress=Progress(quiet=True))
+    assert g["method"] == "gcp" and frame["crs"] == "EPSG:25832" and frame["origin"][0] > 500_000
+    after = {im.name: np.asarray(im.projection_center()) + frame["origin"] for im in rec.images.values()}
+    # Rays through noisy keypoints: the triangulated GCPs are good to a few centimetres (measured 0.018 m).
+    assert max(np.linalg.norm(after[n] - before[n] - offset) for n in before) < 0.05
+    with pytest.raises(BadInputError, match=r"gcp_list.txt: the GCP list is in EPSG:25832 .* but --crs is EPSG:32632"):
+        georeference_model(rec, Path("."), BuildOptions(gcp_observations=str(gl), crs="EPSG:32632"), progress=Progress(quiet=True))
+    with pytest.raises(BadInputError, match="--crs EPSG:25832: names the CRS of --georef / GCP coordinates, and none is given"):
+        georeference_model(rec, Path("."), BuildOptions(crs="EPSG:25832"), progress=Progress(quiet=True))
+
+
+def test_import_keeps_a_models_crs_and_odm_offset(reference_tiny, sim_tiny, tmp_path):
+    """`survey import --crs` without --georef: the model is already georeferenced (COLMAP in a known CRS,
+    or OpenDroneMap's model with odm_georeferencing_model_geo.txt's offset); nobody georeferences twice."""
+    import pycolmap
+
+    from edgeagent.survey.build import BuildOptions, Progress
+    from edgeagent.survey.georef_apply import apply_sim3
+    from edgeagent.survey.importer import import_colmap, keep_model_crs
+
+    offset = np.array([512000.0, 5403000.0, 0.0])
+    shift = np.eye(4)
+    shift[:3, 3] = [345.678, 210.987, 245.25]  # ODM's model coordinates: relative to the offset
+    rec = pycolmap.Reconstruction(str(reference_tiny / "sparse"))
+    site = {im.name: np.asarray(im.projection_center()) for im in rec.images.values()}
+    apply_sim3(rec, shift)
+    (tmp_path / "sparse").mkdir()
+    rec.write(str(tmp_path / "sparse"))
+    geo = tmp_path / "odm_georeferencing_model_geo.txt"
+    geo.write_text("WGS84 UTM 32N\n512000 5403000\n")
+    report = import_colmap(tmp_path / "sparse", Path(sim_tiny) / "survey" / "images", tmp_path / "ref",
+                           BuildOptions(crs=str(geo), describe=None), progress=Progress(quiet=True))
+    assert report["georeference"]["method"] == "model"
+    from edgeagent.survey.bundle import ReferenceBundle
+
+    b = ReferenceBundle.load(tmp_path / "ref")
+    assert b.crs == "EPSG:32632" and parse_crs(b.crs_wkt).to_epsg() == 32632
+    want = {n: c + shift[:3, 3] + offset for n, c in site.items()}
+    got = {n: b.camera(n).centre + b.origin for n in b.image_names}
+    assert max(np.linalg.norm(got[n] - want[n]) for n in got) < 1e-6
+    assert np.abs(b.points_xyz).max() < 1000  # small site coordinates
+    # A plain --crs: the model's coordinates are in it; a geographic one is refused.
+    rec2 = pycolmap.Reconstruction(str(tmp_path / "sparse"))
+    record, frame = keep_model_crs(rec2, "EPSG:25832")
+    assert frame["crs"] == "EPSG:25832" and record["model_offset"] == [0.0, 0.0, 0.0]
+    with pytest.raises(BadInputError, match="give its projected CRS"):
+        keep_model_crs(rec2, "EPSG:4326")
