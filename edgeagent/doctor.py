@@ -27,7 +27,9 @@ PACKAGES = (
     ("textual", "textual", True, "dashboard"),
     ("paho-mqtt", "paho.mqtt.client", True, "MQTT notifications"),
     ("prometheus-client", "prometheus_client", True, "/metrics endpoint"),
+    ("pyproj", "pyproj", True, "CRSs: survey --crs, GPS to UTM/ENU, the LAS WKT"),
     ("laspy", "laspy", False, "LAS export (pip install 'edgeagent[las]')"),
+    ("lazrs", "lazrs", False, "LAZ export (pip install 'edgeagent[las]')"),
     ("onnx", "onnx", False, "building ONNX graphs (pip install 'edgeagent[onnx]')"),
 )
 
