@@ -330,17 +330,18 @@ def read_odm_gcp_list(path: str | os.PathLike) -> tuple[str, list[tuple[float, f
 
 
 def read_odm_geo_offset(path: str | os.PathLike) -> tuple[str, np.ndarray] | None:
-    """OpenDroneMap's ``odm_georeferencing/odm_georeferencing_model_geo.txt`` (a CRS line, then the
-    easting and northing that the model's coordinates are relative to) -> ``(CRS text, offset (3,)
-    metres)``; None when ``path`` is not a file of that shape (so it may be a CRS file instead)."""
+    """OpenDroneMap's ``odm_georeferencing/odm_georeferencing_model_geo.txt`` (or the older
+    ``coords.txt``: a CRS line, then the easting and northing that the model's coordinates are relative
+    to, further lines ignored) -> ``(CRS text, offset (3,) metres)``; None when ``path`` is not a file of
+    that shape (so it may be a CRS file instead)."""
     p = Path(path)
     try:
-        if not p.is_file() or p.stat().st_size > 4096:
+        if not p.is_file() or p.stat().st_size > 1_000_000:
             return None
         lines = [ln.strip() for ln in p.read_text(encoding="utf-8-sig").splitlines() if ln.strip()]
     except (OSError, UnicodeDecodeError):
         return None
-    if len(lines) != 2:
+    if len(lines) < 2:
         return None
     try:
         nums = [float(v) for v in lines[1].replace(",", " ").split()]

@@ -49,10 +49,12 @@ def main() -> None:
         con.close()
         cfg = load_config(write_config(d, db))
         print(f"database {db.stat().st_size / 1e6:.0f} MB")
-        for label, out, kw in [("PLY", "x.ply", {}), ("LAS", "x.las", {}), ("PLY, --voxel 0.5", "v.ply", {"voxel": 0.5})]:
-            t = _median(lambda out=out, kw=kw: export_site_cloud(cfg, d / out, force=True, **kw), 3)
-            n = export_site_cloud(cfg, d / out, force=True, **kw).point_count
-            print(f"export {label}: {n} points, median {t:.2f} s")
+        # The clouds are from 2001: max_age_s=0 (no limit) keeps them.
+        for label, out, kw in [("PLY", "x.ply", {}), ("LAS", "x.las", {}), ("LAZ", "x.laz", {}),
+                               ("PLY, --voxel 0.5", "v.ply", {"voxel": 0.5})]:
+            t = _median(lambda out=out, kw=kw: export_site_cloud(cfg, d / out, force=True, max_age_s=0, **kw), 3)
+            n = export_site_cloud(cfg, d / out, force=True, max_age_s=0, **kw).point_count
+            print(f"export {label}: {n} points, median {t:.2f} s, {(d / out).stat().st_size / 1e6:.1f} MB")
         with StoreReader(db) as reader:
             t = _median(reader.snapshot, 21)
         print(f"dashboard poll (snapshot of 3 cameras x 1000 registrations): median {1000 * t:.1f} ms")
