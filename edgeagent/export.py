@@ -707,7 +707,10 @@ def _with_wkt(origin: SiteOrigin) -> SiteOrigin:
     """``origin`` with its WKT filled in from the label where pyproj knows it (PLY comments)."""
     if origin.wkt is not None:
         return origin
-    crs = origin.pyproj_crs()
+    try:
+        crs = origin.pyproj_crs()
+    except ExportError:  # a label pyproj does not know: PLY names it as it is (LAS refuses it)
+        return origin
     return origin if crs is None else SiteOrigin(origin.origin, origin.crs, crs.to_wkt("WKT2_2019"))
 
 
