@@ -289,13 +289,16 @@ def read_gcp_observations_csv(path: str | os.PathLike) -> list[tuple[str, str, f
 
 
 def is_odm_gcp_list(path: str | os.PathLike) -> bool:
-    """True when ``path`` looks like OpenDroneMap's ``gcp_list.txt``: a first line that is a CRS, not a
-    comma-separated row."""
+    """True when ``path`` looks like OpenDroneMap's ``gcp_list.txt``: a first line that is a CRS (a PROJ
+    string of any length, ``EPSG:nnnn``, ``WGS84 UTM 32N``, a one-line WKT), not a comma-separated row."""
     try:
         with open(path, encoding="utf-8-sig") as fh:
             first = next((line.strip() for line in fh if line.strip() and not line.startswith("#")), "")
     except OSError:
         return False
+    low = first.lower()
+    if low.startswith(("+proj", "+init", "epsg:", "wgs", "projcrs[", "projcs[", "geogcs[", "geogcrs[", "compd")):
+        return True
     return "," not in first and len(first.split()) < 6
 
 

@@ -257,3 +257,20 @@ def test_import_keeps_a_models_crs_and_odm_offset(reference_tiny, sim_tiny, tmp_
     assert frame["crs"] == "EPSG:25832" and record["model_offset"] == [0.0, 0.0, 0.0]
     with pytest.raises(BadInputError, match="give its projected CRS"):
         keep_model_crs(rec2, "EPSG:4326")
+
+
+def test_odm_headers_of_any_length_are_recognised(tmp_path):
+    from edgeagent.survey.georef import is_odm_gcp_list, read_odm_gcp_list
+
+    p = tmp_path / "gcp_list.txt"
+    header = "+proj=utm +zone=32 +ellps=GRS80 +towgs84=0,0,0,0,0,0,0 +units=m +no_defs +type=crs"
+    p.write_text(header + "\n512345.1 5403210.2 245.3 100.5 200.5 a.jpg G1\n")
+    assert is_odm_gcp_list(p)
+    crs_line, rows = read_odm_gcp_list(p)
+    assert parse_crs(crs_line).is_projected and rows[0][5:] == ("a.jpg", "G1")
+    wkt = tmp_path / "wkt_list.txt"
+    wkt.write_text(parse_crs("EPSG:25832").to_wkt() + "\n512345.1 5403210.2 245.3 100.5 200.5 a.jpg G1\n")
+    assert is_odm_gcp_list(wkt) and crs_label(parse_crs(read_odm_gcp_list(wkt)[0])) == "EPSG:25832"
+    csv = tmp_path / "obs.csv"
+    csv.write_text("image,gcp,u,v\na.jpg,G1,1,2\n")
+    assert not is_odm_gcp_list(csv)
