@@ -90,8 +90,9 @@ def mutual_nn_matches(
     # balanced_tree/compact_nodes off: faster build, queries barely slower at this size.
     tree1 = cKDTree(p1, balanced_tree=False, compact_nodes=False)
     tree2 = cKDTree(p2, balanced_tree=False, compact_nodes=False)
-    _, nn_12 = tree2.query(p1, k=1)
-    _, nn_21 = tree1.query(p2, k=1)
+    # Queries on every core (the result does not depend on it; the trees are read-only).
+    _, nn_12 = tree2.query(p1, k=1, workers=-1)
+    _, nn_21 = tree1.query(p2, k=1, workers=-1)
     i1 = _reciprocal(nn_12, nn_21)
     i2 = nn_12[i1]
     w1, w2 = pm.pts_frame.shape[1], pm.pts_survey.shape[1]
