@@ -71,7 +71,8 @@ POSE_KEYS = ("centre_err_m", "rot_err_deg")
 NOTE_DENSE = (f"<baseline>{DENSE_SUFFIX}: the same baseline against a dense target, the GT cloud subsampled to a "
               f"{DENSE_VOXEL_M:g} m voxel grid, instead of the survey's sparse SfM cloud")
 NOTE_SCALE = ("baselines get the frame's pointmap at the ground-truth metric scale (an advantage the paper's "
-              "baselines did not have); 2DFM-RANSAC and pnp recover scale and pose themselves")
+              "baselines did not have), through the same cloud filter as 2DFM-RANSAC's; 2DFM-RANSAC and pnp recover "
+              "scale and pose themselves")
 
 
 def configure(p: argparse.ArgumentParser) -> None:
@@ -421,9 +422,12 @@ def bench_frame(
         run_dfm("2dfm-ransac+pnp", "pnp", pnp_res, pnp_wall, pnp_cpu)
     baselines = [m for m in methods if m in BASELINES]
     if baselines:
-        # Source: the confident frame pointmap at the GT scale, camera coordinates, same voxel as 2dfm's cloud.
+        # Source: the confident frame pointmap at the GT scale, camera coordinates, same voxel as 2dfm's cloud,
+        # through the same cloud filter as 2DFM-RANSAC's (so that the rows compare registrations, not filters).
         s = gt_scale(pair, np.load(frame["depth"]), reg.conf_threshold)
         mask = (pair.conf_frame > reg.conf_threshold) & np.isfinite(pair.pts_frame).all(-1)
+        if reg.cloud_filter == "depth":
+            mask &= _filter_mask(pair, reg)
         src, _ = voxel_downsample(pair.pts_frame[mask].astype(np.float64) * s,
                                   np.zeros((int(mask.sum()), 3), np.uint8), reg.voxel_m)
         src = src.astype(np.float64)
