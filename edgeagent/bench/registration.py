@@ -94,6 +94,8 @@ def configure(p: argparse.ArgumentParser) -> None:
                    help="override one error-model parameter of the profile, e.g. conf_slope=0 (repeatable)")
     p.add_argument("--reg", action="append", default=[], metavar="KEY=VALUE", dest="reg_params",
                    help="override one [registration] key of the methods, e.g. ransac_threshold_rel=0.04 (repeatable)")
+    p.add_argument("--targets", choices=["sparse", "dense", "both"], default="both",
+                   help="the baselines' target: the survey's sparse SfM cloud, the dense GT cloud, or both (default)")
     p.add_argument("--json", metavar="FILE", help="also write the figures as JSON")
 
 
@@ -431,9 +433,14 @@ def bench_frame(
         src, _ = voxel_downsample(pair.pts_frame[mask].astype(np.float64) * s,
                                   np.zeros((int(mask.sum()), 3), np.uint8), reg.voxel_m)
         src = src.astype(np.float64)
-        dense = site.dense_target(frame["stage"])
+        targets = []
+        if ctx.get("targets", "both") in ("sparse", "both"):
+            targets.append(("", ctx["target"]))
+        if ctx.get("targets", "both") in ("dense", "both"):
+            targets.append((DENSE_SUFFIX, site.dense_target(frame["stage"])))
         for m in baselines:
-            for key, target in ((m, ctx["target"]), (m + DENSE_SUFFIX, dense)):
+            for suffix, target in targets:
+                key = m + suffix
                 t, secs = run_baseline(m, src, target, wfc_gt, seed=reg.seed, target_views=ctx["survey_centres"])
                 cloud = apply_transform(t, src)
                 record(key, secs, cloud[crop_aoi(cloud, site.aoi)], pose=(t[:3, 3], t[:3, :3]))
@@ -505,7 +512,7 @@ def outlier_counts(pair: Any, truth: Any, conf_threshold: float) -> dict[str, An
 def run_bench(
     sim_dir: Path, reference: Path, n_frames: int, methods: list[str], seed: int = 0, progress: bool = True,
     checkpoint: Any = None, profile: str = "site", size: tuple[int, int] = (512, 384),
-    overrides: dict[str, float] | None = None, reg_overrides: dict[str, Any] | None = None,
+    overrides: dict[str, float] | None = None, reg_overrides: dict[str, Any] | None = None, targets: str = "both",
 ) -> dict[str, Any]:
     """Run the benchmark; return the JSON document (``methods``: medians over frames).
 
@@ -544,7 +551,7 @@ def run_bench(
     centres = np.array([-bundle.camera(n).cam_from_world[:, :3].T @ bundle.camera(n).cam_from_world[:, 3]
                         for n in bundle.image_names])
     ctx = {"bundle": bundle, "cfg": cfg, "source": source, "site": site, "pick": pick, "target": target,
-           "survey_centres": centres}
+           "survey_centres": centres, "targets": targets}
     pm_info = {"registration_overrides": dict(reg_overrides or {}), "profile": profile, "size": f"{size[0]}x{size[1]}", "overrides": dict(overrides or {}),
                "params": dict(source.params), "conf_threshold": cfg.registration.conf_threshold}
     frames = site.pick(n_frames)
@@ -699,7 +706,8 @@ def run(args: argparse.Namespace) -> int:
             Path(args.json).write_text(json.dumps(doc, indent=1, default=json_default) + "\n")
 
     doc = run_bench(sim_dir, reference, args.frames, methods, seed=args.seed, checkpoint=checkpoint,
-                    profile=args.profile, size=size, overrides=overrides, reg_overrides=reg_overrides)
+                    profile=args.profile, size=size, overrides=overrides, reg_overrides=reg_overrides,
+                    targets=args.targets)
     print(format_table(doc))
     if args.json:
         Path(args.json).write_text(json.dumps(doc, indent=1, default=json_default) + "\n")
