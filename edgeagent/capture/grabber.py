@@ -6,8 +6,10 @@ buffer builds up, and every ``sample_period_s`` converts the newest frame to RGB
 the first error; the parent decides when to reconnect. A native call that never returns (OpenCV issue
 22677) or OpenCV's global open lock can only hang this child: the parent's watchdog kills it.
 
-Messages to the parent (tuples): ``("opened", width, height, nominal_fps)``, ``("beat", grabbed)``,
-``("frame", captured_at, rgb)``, ``("reject", reason)``, ``("error", message)``. One sender thread
+Messages to the parent (tuples): ``("opened", width, height, nominal_fps)``, ``("ring", path, height,
+width, slots)`` (frames go through shared memory, :mod:`edgeagent.capture.ring`), ``("beat", grabbed)``,
+``("frame", captured_at, rgb)`` or, with a ring, ``("frame", captured_at, seq)``, ``("reject", reason)``,
+``("error", message)``. One sender thread
 writes them (:class:`_Outbox`), so a slow parent never stalls the grab loop; an unsent frame is replaced
 by a newer one.
 
@@ -180,6 +182,9 @@ def grab_main(
     if not 0 < nominal < 1000:
         nominal = 0.0
     send("opened", width, height, nominal)
+    ring = _make_ring(camera, height, width)
+    if ring is not None:
+        send("ring", str(ring.path), ring.height, ring.width, ring.slots)
 
     grabbed = 0
     previous: bytes | None = None
@@ -222,7 +227,23 @@ def grab_main(
             if reason is not None:
                 send("reject", reason)
                 continue
-            rgb = np.ascontiguousarray(bgr[:, :, ::-1])
-            outbox.put_frame("frame", time.time(), rgb)
+            t = time.time()
+            if ring is not None and ring.fits(bgr):
+                outbox.put_frame("frame", t, ring.write(bgr, t))
+            else:
+                outbox.put_frame("frame", t, np.ascontiguousarray(bgr[:, :, ::-1]))
     finally:
         cap.release()
+
+
+def _make_ring(camera: str, height: int, width: int):  # -> FrameRing | None
+    """The shared-memory ring for this connection's frames, or None (pipe fallback) when it cannot be made."""
+    from edgeagent.capture.ring import FrameRing
+
+    if height <= 0 or width <= 0:
+        return None
+    safe = "".join(c if c.isalnum() else "_" for c in camera)[:40]
+    try:
+        return FrameRing.create(f"edgeagent-{os.getpid()}-{safe}", height, width)
+    except OSError:
+        return None

@@ -26,6 +26,8 @@ import time
 from collections import deque
 from dataclasses import dataclass
 
+import numpy as np
+
 from edgeagent.capture.grabber import grab_main
 from edgeagent.capture.health import (
     REJECT_REASONS,
@@ -35,6 +37,7 @@ from edgeagent.capture.health import (
     backoff_delay,
     connection_quality,
 )
+from edgeagent.capture.ring import FrameRing
 from edgeagent.config import CameraConfig, CaptureConfig
 from edgeagent.redact import mask_url, redact
 
@@ -80,6 +83,9 @@ class CameraReader:
         # Stats, guarded by _lock.
         self._state = "reconnecting"
         self._frame: Frame | None = None
+        # A frame announced in the grabber's shared-memory ring, copied out when first asked for.
+        self._ring = None
+        self._pending: tuple[int, float, int] | None = None  # (seq, captured_at, index)
         self._accepted = 0
         self._rejected = dict.fromkeys(REJECT_REASONS, 0)
         self._frozen_run = 0
@@ -119,15 +125,27 @@ class CameraReader:
     def latest(self) -> Frame | None:
         """The newest accepted frame (None before the first one); the same object until a newer arrives."""
         with self._lock:
-            return self._frame
+            return self._current()
+
+    def _current(self) -> Frame | None:
+        """The newest frame, copied out of the ring the first time it is asked for (call with ``_lock``)."""
+        if self._pending is not None and self._ring is not None:
+            seq, captured_at, index = self._pending
+            rgb = self._ring.read(seq)
+            if rgb is not None:
+                self._frame = Frame(self.camera.name, rgb, captured_at, index)
+            # else: overwritten during the copy (a stalled daemon); the next announced frame replaces it.
+            self._pending = None
+        return self._frame
 
     def wait_frame(self, after_index: int = -1, timeout: float = 10.0) -> Frame | None:
         """Block until a frame with ``index > after_index`` arrives (seconds); None on timeout or stop."""
         deadline = time.monotonic() + timeout
         with self._new_frame:
             while not self._stop.is_set():
-                if self._frame is not None and self._frame.index > after_index:
-                    return self._frame
+                frame = self._current()
+                if frame is not None and frame.index > after_index:
+                    return frame
                 left = deadline - time.monotonic()
                 if left <= 0:
                     return None
@@ -273,12 +291,24 @@ class CameraReader:
                     with self._lock:
                         self._grabbed_now = int(msg[1])
                         self._fps_samples.append((now, self._grabbed_before + self._grabbed_now))
+                elif kind == "ring":
+                    try:
+                        ring = FrameRing.attach(msg[1], int(msg[2]), int(msg[3]), int(msg[4]))
+                    except OSError as exc:
+                        error = f"cannot map the grabber's frame ring: {exc}"
+                        break
+                    with self._lock:
+                        self._ring = ring
                 elif kind == "frame":
                     deadline = now + cap.read_timeout_s + WATCHDOG_GRACE_S
                     delivered = True
                     self._last_progress = now
                     with self._new_frame:
-                        self._frame = Frame(self.camera.name, msg[2], float(msg[1]), self._accepted)
+                        if isinstance(msg[2], np.ndarray):
+                            self._frame = Frame(self.camera.name, msg[2], float(msg[1]), self._accepted)
+                            self._pending = None
+                        else:
+                            self._pending = (int(msg[2]), float(msg[1]), self._accepted)
                         self._accepted += 1
                         self._frozen_run = 0
                         self._last_frame_at = float(msg[1])
@@ -305,6 +335,11 @@ class CameraReader:
             recv_end.close()
             self._proc = None
             with self._lock:
+                # The newest frame outlives its connection: copy it out before the ring goes.
+                self._current()
+                if self._ring is not None:
+                    self._ring.close()
+                    self._ring = None
                 if self._state == "live":
                     self._state = "reconnecting"
         return _Outcome(delivered, error or "stopped")
