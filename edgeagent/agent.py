@@ -8,9 +8,10 @@ Order of work (each step fails fast with the error class of its stage):
 ``registration.densify = "none"``) → ``init_database`` (:class:`Store`, integrity check, migrations, cameras) →
 ``init_notify`` (the outbox sender's sinks, :mod:`edgeagent.notify`) → ``init_alarms`` (:class:`AlarmMonitor`
 resumed from the store) → ``init_http`` (the read-only metrics endpoint) → ``READY=1`` → ``start_readers`` (one
-:class:`CameraReader` per enabled camera, each in its own process) → ``start_scheduler`` (APScheduler
-``BackgroundScheduler``: one job per camera every ``interval_s`` with ``coalesce``, ``max_instances=1``
-and a misfire grace; retention; heartbeat) → ``start_notify`` (the outbox sender thread) → ``start_http``.
+:class:`CameraReader` per enabled camera, each in its own process) → ``start_scheduler`` (camera ticks on a
+:class:`~edgeagent.schedule.TickScheduler`: a bounded pool of workers, never two ticks of one camera at once,
+fair across cameras, every skipped tick counted with its reason; APScheduler for retention and the
+heartbeat) → ``start_notify`` (the outbox sender thread) → ``start_http``.
 
 One stop event ends everything: SIGTERM/SIGINT set it, :meth:`Agent.stop` shuts the scheduler down,
 kills the grabbers and closes the database within :data:`STOP_TIMEOUT_S`.
@@ -18,8 +19,8 @@ kills the grabbers and closes the database within :data:`STOP_TIMEOUT_S`.
 Per camera tick: the reader's newest frame → retrieval (cached per camera in a ``ViewCache``,
 re-retrieved when the view changes or the last registration failed) → ``register_frame`` →
 (``Densifier.densify``: the pnp cloud made dense) → ``Store.add_registration`` → alarms. Pointmap inference is serialised on one lock (one ONNX Runtime
-session); everything else of one camera runs in that camera's job thread, so cameras never wait for
-each other except for the model. A database write failure raises ``store_failing`` (once writes work
+session); a tick runs on one of ``registration.workers`` worker threads (default: one per CPU), so that
+cameras share the cores in turn instead of all slowing down together. A database write failure raises ``store_failing`` (once writes work
 again the monitor and the store are reconciled) and never stops the daemon. A camera whose job keeps
 crashing is suspended with a growing cool-down (:class:`RestartLimit`) instead of spinning.
 """
@@ -59,6 +60,7 @@ if TYPE_CHECKING:
     from edgeagent.notify import OutboxSender
     from edgeagent.pointmap.base import PairPointmaps, PointmapSource
     from edgeagent.retrieval.retriever import Retriever, ViewCache
+    from edgeagent.schedule import TickScheduler
     from edgeagent.sdnotify import Notifier
     from edgeagent.store import Store
     from edgeagent.store.beat import BeatFile
@@ -162,7 +164,7 @@ class _CameraRun:
     last_tick: float = 0.0  # monotonic, start of the last tick
     ticks: int = 0
     no_frame: int = 0  # ticks that found no new frame
-    missed: int = 0  # ticks APScheduler skipped (misfired or a previous tick still running)
+    missed: int = 0  # ticks the scheduler skipped (TickScheduler's reasons: busy, stale, late)
     crashes: int = 0
     reader_restarts: int = 0
     lost: int = 0  # registrations made but not saved (store failure)
@@ -208,7 +210,7 @@ class Agent:
     ``notifier``: an :class:`edgeagent.sdnotify.Notifier` (default: from ``$NOTIFY_SOCKET``).
     ``reader_factory(camera_cfg, capture_cfg)``: builds a camera reader (default :class:`CameraReader`).
 
-    Threads: one job thread per camera, the heartbeat, retention. Shared state has one owner lock each:
+    Threads: the tick workers (:class:`~edgeagent.schedule.TickScheduler`), the heartbeat, retention. Shared state has one owner lock each:
     the monitor ``_monitor_lock``, a camera's reader its ``_CameraRun.lock``, the store's outage flag
     ``_dirty_lock``; the bundle, retriever and config are read-only after :meth:`initialise`.
     """
@@ -226,6 +228,7 @@ class Agent:
         self.store: Store | None = None
         self.monitor: AlarmMonitor | None = None
         self.scheduler: BackgroundScheduler | None = None
+        self.ticks: TickScheduler | None = None
         self.sender: OutboxSender | None = None
         self.http: MetricsServer | None = None
         self._notifier = notifier
@@ -401,39 +404,35 @@ class Agent:
         return CameraReader(cam, self.cfg.capture)
 
     def start_scheduler(self) -> None:
-        """APScheduler jobs: one per enabled camera, retention, heartbeat."""
-        from apscheduler.events import EVENT_JOB_MAX_INSTANCES, EVENT_JOB_MISSED
+        """Camera ticks on the :class:`TickScheduler` (``registration.workers`` threads, 0 = one per CPU);
+        APScheduler jobs for retention and the heartbeat."""
         from apscheduler.executors.pool import ThreadPoolExecutor
         from apscheduler.schedulers.background import BackgroundScheduler
 
+        from edgeagent.schedule import TickScheduler, default_workers
+
         cams = [r for r in self._cams.values() if r.cfg.enabled]
-        sched = BackgroundScheduler(executors={"default": ThreadPoolExecutor(max_workers=len(cams) + 3)}, timezone="UTC")
-        start = time.time()
+        workers = self.cfg.registration.workers or default_workers(len(cams))
+        ticks = TickScheduler(self._camera_job, workers=max(1, workers), stop=self.stop_event)
+        mono = time.monotonic()
         for i, run in enumerate(cams):
-            interval = run.cfg.interval_s
-            sched.add_job(
-                self._camera_job,
-                "interval",
-                args=(run.cfg.name,),
-                id=f"camera:{run.cfg.name}",
-                seconds=interval,
-                coalesce=True,
-                max_instances=1,
-                misfire_grace_time=max(1, int(interval)),
-                # First tick soon (staggered), not one whole interval after start.
-                next_run_time=_utc(start + 2.0 + 0.5 * i),
-            )
+            # First tick soon, staggered over the interval so that cameras of one interval do not all
+            # come due together (the pool would serve them in turn anyway, but later ones would wait).
+            ticks.add(run.cfg.name, run.cfg.interval_s, first_due=mono + 2.0 + run.cfg.interval_s * i / max(1, len(cams)))
+        sched = BackgroundScheduler(executors={"default": ThreadPoolExecutor(max_workers=3)}, timezone="UTC")
+        start = time.time()
         sched.add_job(self._retention_job, "interval", id="retention", seconds=self.cfg.storage.retention_interval_s,
                       coalesce=True, max_instances=1, misfire_grace_time=60, next_run_time=_utc(start + 30.0))
         # The heartbeat carries WATCHDOG=1: at least as often as systemd's advised period (WATCHDOG_USEC / 2).
         beat_s = min(HEARTBEAT_S, self._watchdog_s) if self._watchdog_s else HEARTBEAT_S
         sched.add_job(self._heartbeat_job, "interval", id="heartbeat", seconds=beat_s,
                       coalesce=True, max_instances=1, misfire_grace_time=max(1, int(beat_s)), next_run_time=_utc(start + 0.5))
-        sched.add_listener(self._on_missed, EVENT_JOB_MISSED | EVENT_JOB_MAX_INSTANCES)
-        # A skipped tick is counted (camera_counters, soak bench), not logged each time.
         logging.getLogger("apscheduler").setLevel(logging.ERROR)
         sched.start()
         self.scheduler = sched
+        ticks.start()
+        self.ticks = ticks
+        log.info("camera ticks on %d worker thread(s)", ticks.workers)
 
     def start(self) -> None:
         """Readers, then the scheduler (call :meth:`initialise` first)."""
@@ -499,6 +498,8 @@ class Agent:
         if self.scheduler is not None:
             with contextlib.suppress(Exception):
                 self.scheduler.shutdown(wait=False)
+        if self.ticks is not None:
+            self.ticks.stop()
         for run in self._cams.values():
             with run.lock:
                 reader = run.reader
@@ -530,14 +531,9 @@ class Agent:
         return any(self._in_tick.values())
 
     # ------------------------------------------------------------------ jobs
-    def _on_missed(self, event: object) -> None:
-        job_id = getattr(event, "job_id", "")
-        if job_id.startswith("camera:"):
-            run = self._cams.get(job_id.split(":", 1)[1])
-            if run is not None:
-                run.missed += 1
-
-    def _camera_job(self, name: str) -> None:
+    def _camera_job(self, name: str, due: float | None = None) -> None:
+        """One scheduled tick (``due``: when it was due, monotonic s); a crash counts toward the camera's
+        restart limit."""
         run = self._cams[name]
         now = time.monotonic()
         if self.stop_event.is_set() or run.limit.suspended(now):
@@ -545,7 +541,7 @@ class Agent:
         run.last_tick = now
         self._in_tick[name] = True
         try:
-            self.process_tick(name)
+            self.process_tick(name, due=due)
             run.limit.success()
         except Exception as exc:  # noqa: BLE001 - one camera's bug must not stop the others
             run.crashes += 1
@@ -555,11 +551,14 @@ class Agent:
         finally:
             self._in_tick[name] = False
 
-    def process_tick(self, name: str) -> int | None:
+    def process_tick(self, name: str, *, due: float | None = None) -> int | None:
         """One registration of camera ``name`` from its newest frame; returns the registration id (or None).
 
         Called by the camera's job; public so that tests and the pipeline bench can drive it directly.
+        ``due``: when the tick was due (monotonic s): the timings then hold ``queue`` (due to start) and
+        ``e2e`` (due to stored row), the end-to-end latency the soak bench reports.
         """
+        t_start = time.monotonic()
         from edgeagent.registration import RegistrationResult, register_frame
 
         run = self._cams[name]
@@ -574,9 +573,19 @@ class Agent:
         # How old the newest frame already is when the tick starts (capture latency + sampling).
         timings: dict[str, float] = {"frame_age": 1e3 * max(0.0, time.time() - frame.captured_at)}
         t_all = time.perf_counter()
-        t0 = t_all
+        # pnp: the frame's SIFT once, for the pose and for ranking the retrieved views (by pnp's own
+        # matches) instead of a second SIFT and matching inside retrieval's re-ranking.
+        one_sift = self.cfg.registration.method == "pnp"
+        feats = None
+        if one_sift:
+            from edgeagent.registration.pnp import sift_features
+
+            feats = sift_features(frame.rgb)
+            timings["features"] = 1e3 * (time.perf_counter() - t_all)
+        t0 = time.perf_counter()
+        new_desc = None
         try:
-            self._retrieve(name, run, frame.rgb)
+            new_desc = self._retrieve(name, run, frame.rgb, rerank=not one_sift)
         except RetrievalError as exc:
             run.survey_names = []
             retrieval_error: str | None = str(exc)
@@ -590,6 +599,12 @@ class Agent:
             # Stored like any failed frame, so that the dashboard shows why and registration_failing can rise.
             result = RegistrationResult(status="failed", method=self.cfg.registration.method,
                                         reason=f"retrieval failed: {retrieval_error or 'no survey image'}")
+        elif one_sift:
+            result = self._register_pnp(frame.rgb, run.survey_names, feats)
+            if new_desc is not None and result.survey_image in run.survey_names:
+                # Retrieved this tick: cache the view pnp matched best, and try it first from now on.
+                self.view_cache.choose(name, result.survey_image, new_desc)
+                run.survey_names = [result.survey_image] + [n for n in run.survey_names if n != result.survey_image]
         else:
             result = register_frame(frame.rgb, self.bundle, run.survey_names, self.cfg, self.source)
         timings["registration"] = 1e3 * (time.perf_counter() - t0)
@@ -616,6 +631,9 @@ class Agent:
             lambda: self.store.add_registration(name, dataclasses.replace(result, timings_ms=merged), time=frame.captured_at))
         merged["store"] = 1e3 * (time.perf_counter() - t0)
         merged["total"] = 1e3 * (time.perf_counter() - t_all)
+        if due is not None:
+            merged["queue"] = 1e3 * max(0.0, t_start - due)
+            merged["e2e"] = 1e3 * max(0.0, time.monotonic() - due)
         for stage, ms in merged.items():
             self.metrics.add(stage, ms)
         with self._monitor_lock:
@@ -631,17 +649,37 @@ class Agent:
                  f" ({redact(result.reason)})" if result.reason else "", result.n_inliers or 0, merged["total"])
         return rid
 
-    def _retrieve(self, name: str, run: _CameraRun, frame_rgb: np.ndarray) -> None:
-        """Keep ``run.survey_names`` (top-k, best first) for this frame: cached while the view holds."""
+    def _retrieve(self, name: str, run: _CameraRun, frame_rgb: np.ndarray, *, rerank: bool = True) -> np.ndarray | None:
+        """Keep ``run.survey_names`` (top-k, best first) for this frame: cached while the view holds.
+
+        ``rerank=False``: cosine ranking only (pnp ranks the views by its own matches). Returns the frame's
+        descriptor when it retrieved anew this tick, else None.
+        """
         desc = self.retriever.describe(frame_rgb)
         decision = self.view_cache.check(name, desc)
-        if decision.retrieve or not run.survey_names:
-            cands = self.retriever.query(frame_rgb, desc)
-            run.survey_names = [c.name for c in cands]
-            if run.survey_names:
-                self.view_cache.choose(name, run.survey_names[0], desc)
-            if decision.view_changed:
-                log.info("camera %s: view changed, now matched to %s", name, run.survey_names[:1])
+        if not (decision.retrieve or not run.survey_names):
+            return None
+        cands = self.retriever.query(frame_rgb, desc) if rerank else self.retriever.rank(desc)
+        run.survey_names = [c.name for c in cands]
+        if run.survey_names:
+            self.view_cache.choose(name, run.survey_names[0], desc)
+        if decision.view_changed:
+            log.info("camera %s: view changed, now matched to %s", name, run.survey_names[:1])
+        return desc
+
+    def _register_pnp(self, frame_rgb: np.ndarray, names: list[str], feats: Any) -> Any:
+        """pnp on the retrieved views with the frame's features computed once (``register_frame``'s pnp
+        path, plus ``frame_features`` and the views ranked by pnp's own matches)."""
+        from edgeagent.registration import RegistrationResult, survey_view
+        from edgeagent.registration.pnp import METHOD, register_pnp
+
+        try:
+            views = [survey_view(self.bundle, n) for n in names]
+        except Exception as exc:  # noqa: BLE001 - a bundle problem is this frame's failure, not the daemon's
+            return RegistrationResult(status="failed", method=METHOD, reason=f"survey image unusable: {exc}",
+                                      survey_image=names[0] if names else None)
+        return register_pnp(frame_rgb, views, self.cfg.registration, aoi=self.cfg.site.aoi, frame_features=feats,
+                            rank_views=True)
 
     def _mark_dirty(self, exc: StoreError | None = None) -> None:
         """A write failed: the alarms need re-aligning later, and the outage starts now (if it had not)."""
@@ -759,12 +797,18 @@ class Agent:
         now = time.time()
         mono = time.monotonic()
         events: list[Event] = []
+        sched = self.ticks.stats() if self.ticks is not None else {}
         for name, run in self._cams.items():
             if not run.cfg.enabled or run.reader is None:
                 continue
             reader = self._supervise_reader(run, mono)
             s = reader.stats()
             self._store_write(lambda s=s: self.store.save_camera_stats(s), data=False)
+            if name in sched:  # the achieved interval and skipped ticks, for status and the dashboard
+                t = sched[name]
+                self._store_write(lambda s=s, t=t, run=run: self.store.save_schedule(
+                    s.camera, s.state, interval_s=run.cfg.interval_s, achieved_interval_s=t["achieved_interval_s"],
+                    ticks=run.ticks, skipped=t["skipped"]), data=False)
             obs = StreamObservation.from_stats(s)
             with self._monitor_lock:
                 events += self.monitor.observe_stream(name, obs, now)
@@ -877,14 +921,20 @@ class Agent:
         return (f"{len(self._cams)} cameras ({cams}); registrations {regs['ok']} ok, {regs['rejected']} rejected, "
                 f"{regs['failed']} failed" + (f", {lost} not saved" if lost else "") + f"; {active} alarm(s) active")
 
-    def camera_counters(self) -> dict[str, dict[str, int | dict[str, int]]]:
-        """Per camera: ticks, no-frame ticks, missed ticks, crashes, reader restarts, registrations made
-        (by status) and lost (made but not saved)."""
-        return {
-            name: {"ticks": r.ticks, "no_frame": r.no_frame, "missed": r.missed, "crashes": r.crashes,
-                   "reader_restarts": r.reader_restarts, "registrations": dict(r.registrations), "lost": r.lost}
-            for name, r in self._cams.items()
-        }
+    def camera_counters(self) -> dict[str, dict[str, Any]]:
+        """Per camera: ticks run, no-frame ticks, missed ticks (skipped by the scheduler) and ``skipped``
+        by reason (busy, stale, late), ``interval_s`` and ``achieved_interval_s`` (median start-to-start of
+        the last runs; None before two), crashes, reader restarts, registrations made (by status) and lost
+        (made but not saved)."""
+        sched = self.ticks.stats() if self.ticks is not None else {}
+        out: dict[str, dict[str, Any]] = {}
+        for name, r in self._cams.items():
+            s = sched.get(name, {})
+            out[name] = {"ticks": r.ticks, "no_frame": r.no_frame, "missed": int(s.get("skipped_total", r.missed)),
+                         "skipped": dict(s.get("skipped", {})), "interval_s": r.cfg.interval_s,
+                         "achieved_interval_s": s.get("achieved_interval_s"), "crashes": r.crashes,
+                         "reader_restarts": r.reader_restarts, "registrations": dict(r.registrations), "lost": r.lost}
+        return out
 
     def reader(self, name: str) -> FrameReader | None:
         """The camera's current reader (None when disabled or not started)."""

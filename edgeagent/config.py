@@ -159,6 +159,9 @@ class RegistrationConfig:
     #: Frames kept per camera as sources for later frames, and how long they stay valid (s).
     densify_keep_per_camera: int = 3
     densify_max_age_s: float = 600.0
+    #: Threads that run camera ticks (retrieval, registration, store); 0 = one per CPU, at most one per
+    #: camera. Fewer workers than cameras serve the cameras in turn (docs/daemon.md "Scheduling").
+    workers: int = 0
 
 
 @dataclass(frozen=True)
@@ -426,6 +429,7 @@ RANGES: dict[str, tuple[float, float, bool]] = {
     "registration.densify_min_ncc": (-1.0, 1.0, False),
     "registration.densify_keep_per_camera": (1, 100, True),
     "registration.densify_max_age_s": (1.0, 86400.0 * 30, True),
+    "registration.workers": (0, 256, True),
     "capture.open_timeout_s": (0.0, 3600.0, False),
     "capture.read_timeout_s": (0.0, 3600.0, False),
     "capture.backoff_initial_s": (0.0, 3600.0, False),

@@ -1,0 +1,107 @@
+"""The tick scheduler: the pure due-tick decision, and an overloaded schedule on real threads."""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections import Counter
+
+import pytest
+
+from edgeagent.schedule import CameraSchedule, TickScheduler, default_workers, on_due
+
+
+def test_a_due_tick_is_queued_replaces_a_waiting_one_or_is_busy():
+    cam = CameraSchedule("a", 1.0, next_due=0.0)
+    assert on_due(cam, 0.0) == "queue"
+    cam.queued_due = 0.0
+    assert on_due(cam, 1.0) == "replace"  # the waiting tick is stale: the new one takes its place
+    cam.queued_due, cam.running = None, True
+    assert on_due(cam, 2.0) == "busy"  # never a second tick of a camera while one runs
+
+
+def test_achieved_interval_is_the_median_start_to_start():
+    cam = CameraSchedule("a", 8.0, next_due=0.0)
+    assert cam.achieved_interval_s() is None
+    cam.starts.extend([0.0, 8.0, 16.5, 24.0, 40.0])  # gaps 8, 8.5, 7.5, 16
+    assert cam.achieved_interval_s() == pytest.approx(8.25)
+
+
+def test_default_workers_one_per_cpu_at_most_one_per_camera():
+    assert default_workers(1) == 1
+    assert 1 <= default_workers(64) <= 64
+    assert default_workers(0) == 1
+
+
+def test_bad_settings_are_refused():
+    with pytest.raises(ValueError, match="workers"):
+        TickScheduler(lambda n, d: None, workers=0)
+    s = TickScheduler(lambda n, d: None, workers=1)
+    with pytest.raises(ValueError, match="cam.*interval_s"):
+        s.add("cam", 0.0)
+
+
+def test_an_overloaded_schedule_skips_ticks_with_a_reason_and_never_runs_a_camera_twice_at_once():
+    """Four cameras every 50 ms, each tick takes 120 ms, one worker: far more due than can run."""
+    active: Counter[str] = Counter()
+    most: Counter[str] = Counter()
+    ran: Counter[str] = Counter()
+    lock = threading.Lock()
+    overlap = []
+
+    def tick(name: str, due: float) -> None:
+        with lock:
+            active[name] += 1
+            most[name] = max(most[name], active[name])
+            if active[name] > 1:
+                overlap.append(name)
+        time.sleep(0.12)
+        with lock:
+            active[name] -= 1
+            ran[name] += 1
+
+    names = ["a", "b", "c", "d"]
+    stop = threading.Event()
+    sched = TickScheduler(tick, workers=1, stop=stop)
+    t0 = time.monotonic()
+    for i, n in enumerate(names):
+        sched.add(n, 0.05, first_due=t0 + 0.01 * i)
+    sched.start()
+    deadline = time.monotonic() + 30.0
+    # Run until every camera has run at least twice (fair: none starves behind the others).
+    while min(ran[n] for n in names) < 2 and time.monotonic() < deadline:
+        time.sleep(0.05)
+    sched.stop(timeout=2.0)
+    stats = sched.stats()
+
+    assert not overlap and all(most[n] == 1 for n in names)
+    assert all(stats[n]["max_concurrent"] == 1 for n in names)
+    assert min(ran[n] for n in names) >= 2, ran
+    # Every tick that did not run is counted with its reason, and the counts add up.
+    for n in names:
+        s = stats[n]
+        assert s["skipped_total"] == sum(s["skipped"].values())
+        assert set(s["skipped"]) == {"busy", "stale", "late"}
+        assert s["runs"] + s["skipped_total"] <= s["due"] <= s["runs"] + s["skipped_total"] + 1
+    assert sum(stats[n]["skipped_total"] for n in names) > 0
+    assert sum(stats[n]["skipped"]["stale"] for n in names) > 0  # waited for the one worker
+    # Round robin: no camera ran more than a couple of turns more than another.
+    assert max(ran.values()) - min(ran.values()) <= 2, ran
+    assert all(stats[n]["achieved_interval_s"] is None or stats[n]["achieved_interval_s"] > 0.05 for n in names)
+
+
+def test_a_tick_that_raises_does_not_stop_the_worker():
+    calls: Counter[str] = Counter()
+
+    def tick(name: str, due: float) -> None:
+        calls[name] += 1
+        raise RuntimeError("boom")
+
+    sched = TickScheduler(tick, workers=1)
+    sched.add("a", 0.02)
+    sched.start()
+    deadline = time.monotonic() + 10.0
+    while calls["a"] < 3 and time.monotonic() < deadline:
+        time.sleep(0.02)
+    sched.stop(timeout=1.0)
+    assert calls["a"] >= 3
