@@ -73,6 +73,26 @@ class AgentCollector:
         yield regs
         yield lost
 
+        # The scheduler: each camera's achieved interval against its configured one, and the ticks it
+        # skipped by reason (busy: the previous still ran; stale: superseded while waiting; late).
+        interval = GaugeMetricFamily("edgeagent_tick_interval_seconds",
+                                     "Seconds between a camera's ticks: configured, and achieved (median start to start)",
+                                     labels=["camera", "kind"])
+        skipped = CounterMetricFamily("edgeagent_ticks_skipped", "Camera ticks the scheduler skipped, by reason",
+                                      labels=["camera", "reason"])
+        ran = CounterMetricFamily("edgeagent_ticks", "Camera ticks run since the daemon started", labels=["camera"])
+        for cam, c in sorted(counters.items()):
+            if c.get("interval_s") is not None:
+                interval.add_metric([cam, "configured"], float(c["interval_s"]))
+            if c.get("achieved_interval_s") is not None:
+                interval.add_metric([cam, "achieved"], float(c["achieved_interval_s"]))
+            for reason, n in sorted(c.get("skipped", {}).items()):
+                skipped.add_metric([cam, reason], float(n))
+            ran.add_metric([cam], float(c.get("ticks", 0)))
+        yield interval
+        yield skipped
+        yield ran
+
         gauges = {
             "rmse": GaugeMetricFamily("edgeagent_inlier_rmse_meters", "Inlier RMSE of the last registration (m)", labels=["camera"]),
             "inl": GaugeMetricFamily("edgeagent_inliers", "Inliers of the last registration", labels=["camera"]),

@@ -52,6 +52,11 @@ _STATE_FIELDS = (
     "stalls_1h",
     "quality",
     "last_error",
+    "interval_s",
+    "achieved_interval_s",
+    "ticks",
+    "ticks_skipped",
+    "skip_reasons",
 )
 
 _BUSY_TIMEOUT_MS = 10_000
@@ -406,6 +411,16 @@ class Store(ReadAPI):
                 f"ON CONFLICT(camera) DO UPDATE SET {sets}",
                 values,
             )
+
+    def save_schedule(self, camera: str, state: str, *, interval_s: float, achieved_interval_s: float | None,
+                      ticks: int, skipped: dict[str, int]) -> None:
+        """Store the scheduler's figures of ``camera`` in its state row (seconds; ``skipped`` by reason)."""
+        import json
+
+        self.set_camera_state(camera, state, interval_s=float(interval_s),
+                              achieved_interval_s=None if achieved_interval_s is None else float(achieved_interval_s),
+                              ticks=int(ticks), ticks_skipped=int(sum(skipped.values())),
+                              skip_reasons=json.dumps(dict(sorted(skipped.items()))))
 
     def save_camera_stats(self, stats: Any) -> None:
         """Store a capture :class:`~edgeagent.capture.health.CameraStats` as the camera's state row."""

@@ -57,6 +57,13 @@ class CameraState:
     quality: str | None
     last_error: str | None
     updated: float
+    #: The scheduler's figures (agent heartbeat): configured and achieved interval (s), ticks run and
+    #: skipped, skipped by reason (JSON text ``{"busy": n, "stale": n, "late": n}``).
+    interval_s: float | None = None
+    achieved_interval_s: float | None = None
+    ticks: int = 0
+    ticks_skipped: int = 0
+    skip_reasons: str | None = None
 
 
 @dataclass(frozen=True)
@@ -260,6 +267,14 @@ class CameraRow:
     drift_deg: float | None = None
     active_alarms: int = 0
     health: str = "unknown"
+    #: The scheduler: configured and achieved tick interval (s, median start to start), ticks run and
+    #: ticks skipped (by reason: busy = the previous tick still ran, stale = superseded while waiting
+    #: for a worker, late = the scheduler itself woke late).
+    interval_s: float | None = None
+    achieved_interval_s: float | None = None
+    ticks: int = 0
+    ticks_skipped: int = 0
+    skip_reasons: dict[str, int] = field(default_factory=dict)
 
 
 @dataclass(frozen=True)

@@ -125,6 +125,15 @@ MIGRATIONS: tuple[str, ...] = (
         updated REAL NOT NULL
     );
     """,
+    # 4: the scheduler's figures per camera, written by the agent's heartbeat: the configured and the
+    # achieved tick interval (median seconds start to start), ticks run, ticks skipped and by reason
+    """
+    ALTER TABLE camera_state ADD COLUMN interval_s REAL;
+    ALTER TABLE camera_state ADD COLUMN achieved_interval_s REAL;
+    ALTER TABLE camera_state ADD COLUMN ticks INTEGER NOT NULL DEFAULT 0;
+    ALTER TABLE camera_state ADD COLUMN ticks_skipped INTEGER NOT NULL DEFAULT 0;
+    ALTER TABLE camera_state ADD COLUMN skip_reasons TEXT;              -- JSON {busy, stale, late: n}
+    """,
 )
 
 SCHEMA_VERSION = len(MIGRATIONS)
