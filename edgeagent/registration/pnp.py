@@ -15,6 +15,9 @@ site frame, i.e. the inverse of ``cam_from_world``.
 
 from __future__ import annotations
 
+import contextlib
+import ctypes
+import threading
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
@@ -50,6 +53,10 @@ RATIO = 0.8
 #: FLANN KD-forest for the forward search (OpenCV's usual SIFT settings).
 FLANN_TREES = 4
 FLANN_CHECKS = 32
+#: Seed of every KD-forest: FLANN draws its split choices from the C library's rand() and OpenCV's
+#: thread-local RNG, so without a seed the same descriptors gave a different forest (and slightly
+#: different matches and pose) depending on what ran before, in which thread.
+FLANN_SEED = 0
 #: RANSAC reprojection threshold (frame pixels at full resolution) for the absolute pose.
 PNP_MAX_ERROR_PX = 6.0
 #: Triangulated points: reprojection bound (px, both views) and minimum triangulation angle (degrees).
@@ -82,14 +89,21 @@ class SurveyView:
     K: np.ndarray
     dist: np.ndarray
     cam_from_world: np.ndarray
-    #: Lazily built FLANN index over ``descriptors`` (reused across frames).
+    #: Lazily built FLANN indices over ``descriptors``, one per thread (reused across frames).
     _cache: dict = field(default_factory=dict, repr=False, compare=False)
 
     @property
     def index(self) -> Any:
-        if "flann" not in self._cache:
-            self._cache["flann"] = flann_index(self.descriptors)
-        return self._cache["flann"]
+        """The calling thread's FLANN index over ``descriptors``: OpenCV does not document a
+        ``flann_Index`` as safe to search from several threads at once, so each camera worker gets its
+        own, built once from the same seed (the same forest as every other thread's)."""
+        local = self._cache.get("flann")
+        if local is None:
+            local = self._cache.setdefault("flann", threading.local())
+        index = getattr(local, "index", None)
+        if index is None:
+            index = local.index = flann_index(self.descriptors)
+        return index
 
     @classmethod
     def from_bundle(cls, bundle: ReferenceBundle, name: str) -> SurveyView:
@@ -133,7 +147,27 @@ def _survey_descriptors(desc: np.ndarray, normalization: str) -> np.ndarray:
     return _root_sift(desc)
 
 
-_SIFT: dict[int, Any] = {}
+#: Per-thread OpenCV objects (a SIFT detector per feature count): one camera worker's detectAndCompute
+#: never shares an object with another's.
+_LOCAL = threading.local()
+_FLANN_BUILD = threading.Lock()
+
+
+def _thread_sift(n_features: int) -> Any:
+    import cv2
+
+    per = getattr(_LOCAL, "sift", None)
+    if per is None:
+        per = _LOCAL.sift = {}
+    if n_features not in per:
+        per[n_features] = cv2.SIFT_create(nfeatures=n_features)
+    return per[n_features]
+
+
+def _seed_c_rand(seed: int) -> None:
+    # No C library handle: forests stay unseeded.
+    with contextlib.suppress(OSError, AttributeError):
+        ctypes.CDLL(None).srand(ctypes.c_uint(seed))
 
 
 def sift_features(image_rgb: np.ndarray, max_side: int = SIFT_MAX_SIDE, n_features: int = SIFT_FEATURES) -> Features:
@@ -145,9 +179,7 @@ def sift_features(image_rgb: np.ndarray, max_side: int = SIFT_MAX_SIDE, n_featur
     f = min(1.0, max_side / max(h, w))
     if f < 1.0:
         gray = cv2.resize(gray, (round(w * f), round(h * f)), interpolation=cv2.INTER_AREA)
-    sift = _SIFT.get(n_features)
-    if sift is None:
-        sift = _SIFT[n_features] = cv2.SIFT_create(nfeatures=n_features)
+    sift = _thread_sift(n_features)
     kps, desc = sift.detectAndCompute(gray, None)
     if desc is None or not kps:
         return Features(np.zeros((0, 2)), np.zeros((0, 128), np.float32))
@@ -183,10 +215,16 @@ def match_descriptors(
 
 
 def flann_index(desc: np.ndarray) -> Any:
-    """A FLANN randomised KD-forest over descriptor rows (float32)."""
+    """A FLANN randomised KD-forest over descriptor rows (float32), built from :data:`FLANN_SEED`: the
+    same rows give the same forest in any thread and any order (builds take one lock, because the C
+    library's rand() state is process-wide)."""
     import cv2
 
-    return cv2.flann_Index(np.ascontiguousarray(desc, np.float32), {"algorithm": 1, "trees": FLANN_TREES})
+    data = np.ascontiguousarray(desc, np.float32)
+    with _FLANN_BUILD:
+        _seed_c_rand(FLANN_SEED)
+        cv2.setRNGSeed(FLANN_SEED)
+        return cv2.flann_Index(data, {"algorithm": 1, "trees": FLANN_TREES})
 
 
 def _colmap_px(xy: np.ndarray) -> np.ndarray:
@@ -259,6 +297,7 @@ def register_pnp(
     *,
     aoi: Sequence[float] = (),
     frame_features: Features | None = None,
+    rank_views: bool = False,
 ) -> RegistrationResult:
     """Register one frame (h,w,3 uint8 RGB) against survey views by PnP with an unknown focal length.
 
@@ -266,11 +305,17 @@ def register_pnp(
     ``focal_px`` and ``reproj_rmse_px`` in ``extras``; ``inlier_rmse_m`` is the inliers' object-space
     residual (distance of each 3D point from its pixel's viewing ray, metres). The cloud is the sparse,
     freshly triangulated scene, cropped to ``aoi``. Never raises for bad data (status ``rejected``).
+
+    ``frame_features``: the frame's :func:`sift_features`, when the caller has them already.
+    ``rank_views``: order the views by their 2D-3D pairs (most first) before pooling, so the best-matching
+    view's pairs win the de-duplication and it is recorded as ``survey_image``: the re-ranking that
+    retrieval would otherwise do with a SIFT and a matching of its own (the daemon passes cosine-ranked
+    views). ``extras["view_pairs"]`` holds ``{name: pairs}`` either way.
     """
     timings: dict[str, float] = {}
     counts: dict[str, Any] = {"survey_image": views[0].name if views else None}
     try:
-        return _register(frame_rgb, views, reg, aoi, frame_features, timings, counts)
+        return _register(frame_rgb, views, reg, aoi, frame_features, timings, counts, rank_views)
     except Reject as exc:
         return RegistrationResult(status="rejected", method=METHOD, reason=str(exc), timings_ms=timings, **counts)
     except (ValueError, np.linalg.LinAlgError) as exc:
@@ -279,7 +324,7 @@ def register_pnp(
         )
 
 
-def _register(frame_rgb, views, reg, aoi, frame_features, timings, counts):
+def _register(frame_rgb, views, reg, aoi, frame_features, timings, counts, rank_views=False):
     import pycolmap
 
     lap = StageTimer(timings).lap
@@ -291,8 +336,8 @@ def _register(frame_rgb, views, reg, aoi, frame_features, timings, counts):
     if len(feats.xy) < 4:
         raise Reject(f"too few SIFT keypoints in the frame ({len(feats.xy)})")
 
-    pairs_2d, pairs_3d, pair_pid = [], [], []
     tri: list[tuple[np.ndarray, np.ndarray, SurveyView]] = []  # (frame rows, survey rows, view)
+    per_view: list[tuple[SurveyView, np.ndarray, np.ndarray]] = []  # (view, matches, has a 3D point)
     n_matches = 0
     frame_index = flann_index(feats.descriptors)
     for view in views:
@@ -300,11 +345,18 @@ def _register(frame_rgb, views, reg, aoi, frame_features, timings, counts):
             continue
         m = match_descriptors(feats.descriptors, view.descriptors, index_b=view.index, index_a=frame_index)
         n_matches += len(m)
-        has3d = view.point3d_ids[m[:, 1]] >= 0
+        per_view.append((view, m, view.point3d_ids[m[:, 1]] >= 0))
+    if rank_views:
+        per_view.sort(key=lambda v: -int(v[2].sum()))  # stable: ties keep the retrieval order
+        if per_view:
+            counts["survey_image"] = per_view[0][0].name
+    pairs_2d, pairs_3d, pair_pid = [], [], []
+    for view, m, has3d in per_view:
         pairs_2d.append(feats.xy[m[has3d, 0]])
         pairs_3d.append(view.xyz[m[has3d, 1]])
         pair_pid.append(view.point3d_ids[m[has3d, 1]])
         tri.append((m[~has3d, 0], m[~has3d, 1], view))
+    view_pairs = {view.name: int(has3d.sum()) for view, _, has3d in per_view}
     counts["n_matches"] = n_matches
     lap("matching")
     if not pairs_2d:
@@ -358,7 +410,8 @@ def _register(frame_rgb, views, reg, aoi, frame_features, timings, counts):
     extras: dict[str, Any] = {
         "focal_px": focal,
         "reproj_rmse_px": reproj,
-        "survey_images": [v.name for v in views],
+        "survey_images": [v.name for v, _, _ in per_view] if rank_views else [v.name for v in views],
+        "view_pairs": view_pairs,
     }
     counts["extras"] = extras
     if not (np.isfinite(cfw).all() and focal > 0):

@@ -16,6 +16,7 @@ view change (a PTZ move or a crane slew).
 from __future__ import annotations
 
 import json
+import threading
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
@@ -99,9 +100,12 @@ def ransac_inliers(xy_a: np.ndarray, xy_b: np.ndarray, threshold_px: float = 4.0
 
 
 class _TieFeatures:
-    """Tie-point SIFT per survey image, from a ReferenceBundle or straight from ``features.npz``."""
+    """Tie-point SIFT per survey image, from a ReferenceBundle or straight from ``features.npz``.
+
+    Each image's arrays are made once (under a lock) and then shared read-only by every camera thread."""
 
     def __init__(self, root: Path, bundle: Any = None, normalization: str = "L1_ROOT"):
+        self._lock = threading.Lock()
         self.bundle = bundle
         self.root_sift_stored = normalization.upper() == "L1_ROOT"
         self.cache: dict[str, tuple[np.ndarray, np.ndarray]] = {}
@@ -119,6 +123,10 @@ class _TieFeatures:
 
     def get(self, name: str) -> tuple[np.ndarray, np.ndarray]:
         """(xy (K, 2) original survey px, RootSIFT (K, 128) float32) of the image's tie points."""
+        with self._lock:
+            return self._get(name)
+
+    def _get(self, name: str) -> tuple[np.ndarray, np.ndarray]:
         if name in self.cache:
             return self.cache[name]
         if self.bundle is not None:
@@ -139,6 +147,7 @@ class _TieFeatures:
             d /= np.maximum(np.linalg.norm(d, axis=1, keepdims=True), 1e-12)
         else:
             d = rootsift(d)
+        d.setflags(write=False)
         out = (xy, d)
         self.cache[name] = out
         return out
@@ -192,6 +201,7 @@ class Retriever:
         self.verify_long_side = int(verify_long_side)
         self.verify_keypoints = int(verify_keypoints)
         self._ties: _TieFeatures | None = None
+        self._ties_lock = threading.Lock()
 
     def _names(self) -> list[str]:
         if self.bundle is not None:
@@ -234,8 +244,9 @@ class Retriever:
 
     def verify(self, frame_rgb: np.ndarray, candidates: list[Candidate]) -> list[Candidate]:
         """Count tie-point matches per candidate and re-rank by (verified, matches, score)."""
-        if self._ties is None:
-            self._ties = _TieFeatures(self.root, self.bundle, self._sift_normalization())
+        with self._ties_lock:
+            if self._ties is None:
+                self._ties = _TieFeatures(self.root, self.bundle, self._sift_normalization())
         xy_f, d_f = sift_features(frame_rgb, self.verify_long_side, self.verify_keypoints)
         out = []
         for c in candidates:
