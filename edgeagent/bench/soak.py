@@ -1,16 +1,23 @@
-"""edgeagent bench soak: the daemon on several cameras: RSS, database size, missed ticks, latency percentiles.
+"""edgeagent bench soak: the daemon on several cameras: missed ticks, end-to-end latency, CPU per frame, RSS.
 
 The real daemon (:class:`edgeagent.agent.Agent`, in this process) runs for ``--minutes`` on ``--cameras``
-streams of the simulated site's crane-camera videos, served by the loopback RTSP server
-(:class:`edgeagent.capture.loopback.LoopbackRTSP`) exactly as a site PC would receive them. Every
+streams of the simulated site's camera videos, served by the loopback RTSP server
+(:class:`edgeagent.capture.loopback.LoopbackRTSP`) exactly as a site PC would receive them: one mount
+per sim camera (one ffmpeg pusher each, standing in for the cameras), and camera ``cam<i>`` reads mount
+``i mod <sim cameras>`` (the server shares a mount between its clients), so that eight cameras do not
+need eight 1080p encoders on the machine under test. Every
 ``--sample-s`` seconds it records the resident memory of the daemon and of its grabber processes (the
 loopback server and ffmpeg pushers, which stand in for the cameras, are not counted), the
 database size (file + WAL) and the registration count. Retention runs every ``--retention-s`` with
 ``--keep-clouds``, so a flat database size means retention keeps up.
 
-Figures: RSS growth after warm-up (goal < 50 MB over 30 min), database size at the end vs its maximum,
-ticks missed by the scheduler (a tick still running or past its misfire grace), ticks that found no new
-frame, per-stage latency percentiles (ms), registrations per status.
+Figures: ticks due and missed (skipped by the scheduler, by reason: ``busy``, ``stale``, ``late``), the
+end-to-end latency per frame (tick due to stored row, p50/p95), the achieved interval per camera, CPU
+seconds per registered frame (daemon plus its grabber processes), RSS growth after warm-up (goal < 50 MB),
+database size at the end vs its maximum, ticks that found no new frame, per-stage latency percentiles
+(ms), registrations per status. ``--json F`` writes the headline figures with exactly the keys
+:data:`JSON_KEYS`; ``--details F`` everything. ``--find-capacity`` raises the camera count from
+``--cameras`` by one per run until a run misses a tick, and reports the largest count that kept up.
 """
 
 from __future__ import annotations
@@ -23,7 +30,10 @@ import time
 from pathlib import Path
 from typing import Any
 
-HELP = "the daemon on several cameras: RSS, database size, missed ticks, latency percentiles"
+HELP = "the daemon on several cameras: missed ticks, end-to-end latency, CPU per frame, RSS; --find-capacity"
+
+#: The keys of ``--json``'s object (``latency_ms`` holds ``p50`` and ``p95``).
+JSON_KEYS = ("cameras", "interval_s", "minutes", "ticks", "missed", "latency_ms", "cpu_s_per_frame", "rss_growth_mb")
 
 
 def configure(p: argparse.ArgumentParser) -> None:
@@ -39,7 +49,14 @@ def configure(p: argparse.ArgumentParser) -> None:
     p.add_argument("--warmup-s", type=float, default=120.0, help="RSS growth is measured from this point on")
     p.add_argument("--state-dir", metavar="DIR", help="where the soak's database goes (default: a fresh temp folder)")
     p.add_argument("--cache", metavar="DIR", help="cache of generated sites and bundles (as bench registration)")
-    p.add_argument("--json", metavar="FILE", help="also write the figures as JSON")
+    p.add_argument("--densify", choices=["none", "mvs"], default="none",
+                   help="registration.densify during the soak (default none: pnp's sparse cloud, the issue's figure)")
+    p.add_argument("--workers", type=int, default=0, help="registration.workers (0 = one per CPU)")
+    p.add_argument("--find-capacity", action="store_true",
+                   help="repeat the soak with one more camera each time until ticks are missed; report the largest count that kept up")
+    p.add_argument("--max-cameras", type=int, default=16, help="--find-capacity stops here (default 16)")
+    p.add_argument("--json", metavar="FILE", help="write the headline figures as JSON (keys: " + ", ".join(JSON_KEYS) + ")")
+    p.add_argument("--details", metavar="FILE", help="write every figure (samples, per camera, per stage) as JSON")
 
 
 def rss_mb(pid: int) -> float:
@@ -66,6 +83,15 @@ def child_pids(pid: int) -> list[int]:
     return out
 
 
+def cpu_s(pid: int) -> float:
+    """User + system CPU seconds of process ``pid`` so far (from /proc); 0 when it is gone."""
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    except OSError:
+        return 0.0
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
 def db_size_mb(db: Path) -> float:
     """Size of the database file plus its WAL (MB)."""
     total = 0
@@ -77,12 +103,15 @@ def db_size_mb(db: Path) -> float:
 
 
 def _mount_toml(cam: dict[str, Any]) -> str:
-    """The sim camera's mount as [[cameras]] keys (crane cameras: mast position and radius)."""
+    """The sim camera's mount as [[cameras]] keys (crane cameras: mast position and radius; a ``ptz``
+    camera stays ``ptz``: as ``fixed`` its panning raised a false ``pose_drift``)."""
     mount = cam.get("mount", "fixed")
     radius = cam.get("radius_m", cam.get("radius"))
     if mount == "crane" and "mast_xy" in cam and radius:
         x, y = (float(v) for v in cam["mast_xy"])
         return f'mount = "crane"\nmast_xy = [{x}, {y}]\njib_radius_m = {float(radius)}\n'
+    if mount == "ptz":
+        return 'mount = "ptz"\n'
     return 'mount = "fixed"\n'
 
 
@@ -133,6 +162,8 @@ def run_soak(
     retention_s: float = 60.0,
     sample_s: float = 10.0,
     warmup_s: float = 120.0,
+    densify: str = "none",
+    workers: int = 0,
     progress: bool = True,
 ) -> dict[str, Any]:
     """Run the daemon for ``minutes`` on ``cameras`` loopback streams; return the figures (see module doc)."""
@@ -143,31 +174,36 @@ def run_soak(
 
     meta = json.loads((sim_dir / "sim.json").read_text())
     sim_cams = meta["cameras"]
-    streams = {f"cam{i + 1}": sim_dir / "cameras" / sim_cams[i % len(sim_cams)]["name"] / "video.mp4" for i in range(cameras)}
-    mounts = {f"cam{i + 1}": _mount_toml(sim_cams[i % len(sim_cams)]) for i in range(cameras)}
+    n_mounts = min(cameras, len(sim_cams))
+    streams = {sim_cams[j]["name"]: sim_dir / "cameras" / sim_cams[j]["name"] / "video.mp4" for j in range(n_mounts)}
+    source = {f"cam{i + 1}": sim_cams[i % len(sim_cams)] for i in range(cameras)}
     state_dir.mkdir(parents=True, exist_ok=True)
     db = state_dir / "edgeagent.db"
     for suffix in ("", "-wal", "-shm"):
         Path(str(db) + suffix).unlink(missing_ok=True)
     samples: list[dict[str, float]] = []
+    cpu: dict[int, float] = {}  # pid -> CPU seconds at its last sample (grabbers come and go)
     with LoopbackRTSP(streams, log_dir=state_dir / "rtsp-logs") as rtsp:
         cams = "".join(
-            f'\n[[cameras]]\nname = "{name}"\nurl = "{rtsp.url(name, user="soak", password="soak-password")}"\ninterval_s = {interval_s}\n{mounts[name]}'
-            for name in streams
+            f'\n[[cameras]]\nname = "{name}"\nurl = "{rtsp.url(sc["name"], user="soak", password="soak-password")}"\n'
+            f"interval_s = {interval_s}\n{_mount_toml(sc)}"
+            for name, sc in source.items()
         )
         text = (
             f'[site]\nname = "soak"\nstate_dir = "{state_dir}"\nreference = "{reference}"\n'
-            f"[registration]\nmethod = \"pnp\"\nmin_inliers = 20\n"
+            f'[registration]\nmethod = "pnp"\nmin_inliers = 20\ndensify = "{densify}"\nworkers = {int(workers)}\n'
             f"[storage]\nkeep_clouds = {keep_clouds}\nretention_interval_s = {retention_s}\n{cams}"
         )
         cfg = parse_config(text, "<soak>")
         agent = Agent(cfg)
         t_start = time.monotonic()
         agent.initialise()
-        agent.start()
         pid = os.getpid()
+        cpu0 = cpu_s(pid)
+        t_run = time.monotonic()
+        agent.start()
         try:
-            end = t_start + minutes * 60.0
+            end = t_run + minutes * 60.0
             next_sample = t_start
             while time.monotonic() < end:
                 now = time.monotonic()
@@ -175,6 +211,8 @@ def run_soak(
                     # The daemon's own children are its grabbers; the loopback server and pushers stand in
                     # for the cameras and are not counted.
                     kids = [k for k in child_pids(pid) if k not in set(rtsp.pids)]
+                    for k in kids:
+                        cpu[k] = max(cpu.get(k, 0.0), cpu_s(k))
                     regs = sum(sum(c["registrations"].values()) for c in agent.camera_counters().values())
                     sample = {
                         "t": round(now - t_start, 1),
@@ -188,37 +226,58 @@ def run_soak(
                     if progress:
                         left = max(0, int(end - now))
                         sys.stderr.write(
-                            f"\rsoak {left:5d}s left | rss {sample['rss_mb']:.0f} MB (+{sample['children_rss_mb']:.0f} MB in "
+                            f"\rsoak {cameras} cams {left:5d}s left | rss {sample['rss_mb']:.0f} MB (+{sample['children_rss_mb']:.0f} MB in "
                             f"{len(kids)} grabbers) | db {sample['db_mb']:.2f} MB | {regs} registrations   "
                         )
                         sys.stderr.flush()
                     next_sample = now + sample_s
                 time.sleep(0.5)
+            for k in child_pids(pid):
+                if k not in set(rtsp.pids):
+                    cpu[k] = max(cpu.get(k, 0.0), cpu_s(k))
+            daemon_cpu = cpu_s(pid) - cpu0
+            counters = agent.camera_counters()
         finally:
             if progress:
                 sys.stderr.write("\n")
             t0 = time.monotonic()
             agent.stop()
             stop_s = time.monotonic() - t0
-    counters = agent.camera_counters()
     with Store.open(db, readonly=True) as store:
         counts = store.counts()
     statuses: dict[str, int] = {}
+    skipped: dict[str, int] = {}
     for c in counters.values():
         for k, v in c["registrations"].items():
             statuses[k] = statuses.get(k, 0) + v
+        for k, v in c.get("skipped", {}).items():
+            skipped[k] = skipped.get(k, 0) + v
+    frames = sum(statuses.values())
+    lat = agent.metrics.latencies_ms
+    e2e = list(lat.get("e2e", []))
+    memory = summarise(samples, warmup_s)
+    grabbers_cpu = sum(cpu.values())
     return {
         "minutes": minutes,
         "cameras": cameras,
         "interval_s": interval_s,
+        "densify": densify,
+        "workers": agent.ticks.workers if agent.ticks is not None else None,
         "keep_clouds": keep_clouds,
         "retention_interval_s": retention_s,
         "sim": str(sim_dir),
-        "memory_and_db": summarise(samples, warmup_s),
+        "memory_and_db": memory,
+        # Ticks that came due; missed = skipped by the scheduler (busy, stale, late), never run.
+        "ticks": sum(c["ticks"] for c in counters.values()) + sum(skipped.values()),
+        "ticks_run": sum(c["ticks"] for c in counters.values()),
         "missed_ticks": sum(c["missed"] for c in counters.values()),
+        "missed_by_reason": skipped,
         "no_frame_ticks": sum(c["no_frame"] for c in counters.values()),
-        "ticks": sum(c["ticks"] for c in counters.values()),
         "registrations": statuses,
+        "e2e_ms": _percentiles(e2e),
+        "achieved_interval_s": {n: c.get("achieved_interval_s") for n, c in counters.items()},
+        "cpu_s": {"daemon": round(daemon_cpu, 1), "grabbers": round(grabbers_cpu, 1)},
+        "cpu_s_per_frame": round((daemon_cpu + grabbers_cpu) / frames, 3) if frames else None,
         "rows_at_end": counts,
         "store_failures": agent.metrics.store_failures,
         "registrations_lost": agent.metrics.registrations_lost,
@@ -230,16 +289,60 @@ def run_soak(
     }
 
 
+def _percentiles(values: list[float]) -> dict[str, float | None]:
+    import numpy as np
+
+    if not values:
+        return {"p50": None, "p95": None, "max": None, "n": 0}
+    a = np.asarray(values, np.float64)
+    return {"p50": round(float(np.percentile(a, 50)), 1), "p95": round(float(np.percentile(a, 95)), 1),
+            "max": round(float(a.max()), 1), "n": len(a)}
+
+
+def headline(doc: dict[str, Any]) -> dict[str, Any]:
+    """The ``--json`` object: exactly :data:`JSON_KEYS` (``latency_ms`` = end-to-end p50/p95, ms)."""
+    e2e = doc.get("e2e_ms", {})
+    return {
+        "cameras": doc["cameras"],
+        "interval_s": doc["interval_s"],
+        "minutes": doc["minutes"],
+        "ticks": doc["ticks"],
+        "missed": doc["missed_ticks"],
+        "latency_ms": {"p50": e2e.get("p50"), "p95": e2e.get("p95")},
+        "cpu_s_per_frame": doc.get("cpu_s_per_frame"),
+        "rss_growth_mb": doc.get("memory_and_db", {}).get("rss_growth_mb"),
+    }
+
+
+def capacity(runs: list[dict[str, Any]]) -> int:
+    """The largest camera count among ``runs`` that missed no tick while every smaller count kept up too
+    (0 when the first already missed). Pure."""
+    best = 0
+    for doc in sorted(runs, key=lambda d: d["cameras"]):
+        if doc["missed_ticks"] > 0:
+            break
+        best = doc["cameras"]
+    return best
+
+
 def format_report(doc: dict[str, Any]) -> str:
     """Human-readable summary of :func:`run_soak`'s figures."""
     m = doc.get("memory_and_db", {})
+    e2e = doc.get("e2e_ms", {})
+    ach = ", ".join(f"{n} {v:.2f} s" if v is not None else f"{n} -" for n, v in doc.get("achieved_interval_s", {}).items())
     lines = [
-        f"soak: {doc['minutes']:g} min, {doc['cameras']} cameras every {doc['interval_s']:g} s, keep_clouds {doc['keep_clouds']}",
+        f"soak: {doc['minutes']:g} min, {doc['cameras']} cameras every {doc['interval_s']:g} s, {doc.get('workers')} workers, "
+        f"densify {doc.get('densify')}, keep_clouds {doc['keep_clouds']}",
+        f"  ticks {doc['ticks']}, missed {doc['missed_ticks']} {doc.get('missed_by_reason', {})}, without a new frame "
+        f"{doc['no_frame_ticks']}; registrations {doc['registrations']}",
+        f"  end-to-end per frame (tick due -> stored row): p50 {e2e.get('p50')} ms, p95 {e2e.get('p95')} ms, max {e2e.get('max')} ms",
+        f"  achieved interval: {ach}",
+        f"  CPU {doc.get('cpu_s_per_frame')} s per frame (daemon {doc.get('cpu_s', {}).get('daemon')} s + grabbers "
+        f"{doc.get('cpu_s', {}).get('grabbers')} s)",
         f"  RSS daemon {m.get('rss_start_mb')} MB at start, {m.get('rss_after_warmup_mb')} -> {m.get('rss_end_mb')} MB after "
         f"warm-up (max {m.get('rss_max_mb')}); growth {m.get('rss_growth_mb')} MB (median last vs first quarter), "
         f"with grabbers {m.get('rss_with_grabbers_growth_mb')} MB, slope {m.get('rss_with_grabbers_slope_mb_per_h')} MB/h",
         f"  database max {m.get('db_mb_max')} MB, end {m.get('db_mb_end')} MB, range over the second half {m.get('db_mb_second_half_range')} MB",
-        f"  ticks {doc['ticks']}, missed {doc['missed_ticks']}, without a new frame {doc['no_frame_ticks']}; registrations {doc['registrations']}",
         f"  store failures {doc['store_failures']}, registrations lost {doc.get('registrations_lost', 0)}, watchdog skipped {doc['watchdog_skipped']}, stop took {doc['stop_s']} s",
         "  latency ms (p50 / p90 / p99 / max, n):",
     ]
@@ -257,18 +360,41 @@ def run(args: argparse.Namespace) -> int:
 
     if args.minutes <= 0 or args.cameras < 1:
         raise BadInputError("--minutes must be > 0 and --cameras >= 1")
+    if args.interval <= 0:
+        raise BadInputError(f"--interval must be > 0 seconds, got {args.interval!r}")
+    if args.find_capacity and args.max_cameras < args.cameras:
+        raise BadInputError(f"--max-cameras ({args.max_cameras}) must be >= --cameras ({args.cameras})")
     cache = _cache_dir(args.cache)
     sim_dir = Path(args.sim) if args.sim else ensure_sim(args.preset, 0, cache)
     reference = Path(args.reference) if args.reference else ensure_reference(sim_dir, cache)
     state = Path(args.state_dir) if args.state_dir else Path(tempfile.mkdtemp(prefix="edgeagent-soak-"))
     # The daemon's per-frame INFO lines would bury the progress line.
     setup_logging("WARNING")
-    doc = run_soak(args.minutes, args.cameras, sim_dir, reference, state, interval_s=args.interval,
-                   keep_clouds=args.keep_clouds, retention_s=args.retention_s, sample_s=args.sample_s,
-                   warmup_s=args.warmup_s)
-    doc["command"] = "edgeagent bench soak " + " ".join(sys.argv[3:]) if len(sys.argv) > 3 else "edgeagent bench soak"
-    print(format_report(doc), file=sys.stderr)
+    command = "edgeagent bench soak " + " ".join(sys.argv[3:]) if len(sys.argv) > 3 else "edgeagent bench soak"
+    kw = dict(interval_s=args.interval, keep_clouds=args.keep_clouds, retention_s=args.retention_s,
+              sample_s=args.sample_s, warmup_s=args.warmup_s, densify=args.densify, workers=args.workers)
+    if not args.find_capacity:
+        doc = run_soak(args.minutes, args.cameras, sim_dir, reference, state, **kw)
+        doc["command"] = command
+        print(format_report(doc), file=sys.stderr)
+        out, details = headline(doc), doc
+    else:
+        runs: list[dict[str, Any]] = []
+        for n in range(args.cameras, args.max_cameras + 1):
+            doc = run_soak(args.minutes, n, sim_dir, reference, state / f"cams{n}", **kw)
+            print(format_report(doc), file=sys.stderr)
+            runs.append(doc)
+            if doc["missed_ticks"] > 0:
+                break
+        best = capacity(runs)
+        print(f"capacity at {args.interval:g} s: {best} camera(s) with no missed tick "
+              f"(tried {', '.join(str(d['cameras']) for d in runs)})", file=sys.stderr)
+        out = {"interval_s": args.interval, "minutes": args.minutes, "capacity": best,
+               "runs": [headline(d) for d in runs], "command": command}
+        details = {"capacity": best, "runs": runs, "command": command}
     if args.json:
-        Path(args.json).write_text(json.dumps(doc, indent=2) + "\n")
+        Path(args.json).write_text(json.dumps(out, indent=2) + "\n")
         print(f"soak: figures written to {args.json}", file=sys.stderr)
+    if args.details:
+        Path(args.details).write_text(json.dumps(details, indent=2, default=str) + "\n")
     return 0

@@ -1,0 +1,45 @@
+"""The soak bench's report: the --json keys, the capacity rule, the sim mounts (pure, no daemon)."""
+
+from __future__ import annotations
+
+import json
+import os
+
+from edgeagent.bench.soak import JSON_KEYS, _mount_toml, capacity, cpu_s, headline
+from edgeagent.config import parse_config
+
+
+def _doc(cameras: int, missed: int) -> dict:
+    return {"cameras": cameras, "interval_s": 8.0, "minutes": 5.0, "ticks": 100, "missed_ticks": missed,
+            "e2e_ms": {"p50": 700.0, "p95": 1500.0, "max": 2000.0, "n": 90}, "cpu_s_per_frame": 0.9,
+            "memory_and_db": {"rss_growth_mb": 3.2}, "samples": [1, 2, 3]}
+
+
+def test_json_has_exactly_the_issue_keys():
+    out = headline(_doc(3, 2))
+    assert tuple(out) == JSON_KEYS
+    assert out["latency_ms"] == {"p50": 700.0, "p95": 1500.0}
+    assert out["missed"] == 2 and out["rss_growth_mb"] == 3.2 and out["cpu_s_per_frame"] == 0.9
+    json.dumps(out)  # JSON-ready
+
+
+def test_capacity_is_the_largest_count_that_kept_up():
+    assert capacity([_doc(3, 0), _doc(4, 0), _doc(5, 1)]) == 4
+    assert capacity([_doc(5, 1), _doc(3, 0), _doc(4, 0)]) == 4  # in camera order
+    assert capacity([_doc(3, 2)]) == 0
+    assert capacity([_doc(3, 0), _doc(4, 1), _doc(5, 0)]) == 3  # a count past a miss does not count
+
+
+def test_sim_mounts_keep_ptz_and_crane_geometry():
+    ptz = _mount_toml({"name": "mast", "mount": "ptz"})
+    crane = _mount_toml({"name": "jib", "mount": "crane", "mast_xy": [10, 20], "radius_m": 30})
+    assert ptz == 'mount = "ptz"\n'  # was "fixed": its panning raised a false pose_drift
+    for name, keys in (("a", ptz), ("b", crane)):
+        cfg = parse_config(f'[site]\nreference = "r"\n[[cameras]]\nname = "{name}"\nurl = "rtsp://127.0.0.1/x"\n{keys}', "<t>")
+        assert cfg.cameras[0].mount in ("ptz", "crane")
+    assert parse_config(f'[site]\nreference = "r"\n[[cameras]]\nname = "b"\nurl = "rtsp://127.0.0.1/x"\n{crane}', "<t>").cameras[0].jib_radius_m == 30.0
+
+
+def test_cpu_seconds_from_proc():
+    assert cpu_s(os.getpid()) > 0.0
+    assert cpu_s(2**22 + 12345) == 0.0
