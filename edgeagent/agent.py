@@ -164,6 +164,7 @@ class _CameraRun:
     last_tick: float = 0.0  # monotonic, start of the last tick
     ticks: int = 0
     no_frame: int = 0  # ticks that found no new frame
+    same_view: int = 0  # ticks whose frame showed the view last described: no descriptor, no retrieval
     missed: int = 0  # ticks the scheduler skipped (TickScheduler's reasons: busy, stale, late)
     crashes: int = 0
     reader_restarts: int = 0
@@ -653,9 +654,17 @@ class Agent:
         """Keep ``run.survey_names`` (top-k, best first) for this frame: cached while the view holds.
 
         ``rerank=False``: cosine ranking only (pnp ranks the views by its own matches). Returns the frame's
-        descriptor when it retrieved anew this tick, else None.
+        descriptor when it retrieved anew this tick, else None. A frame whose thumbnail shows the view
+        of the frame last described costs no descriptor at all (``same_view`` counts those ticks).
         """
+        from edgeagent.retrieval.retriever import view_thumbnail
+
+        thumb = view_thumbnail(frame_rgb)
+        if run.survey_names and self.view_cache.same_view(name, thumb):
+            run.same_view += 1
+            return None
         desc = self.retriever.describe(frame_rgb)
+        self.view_cache.remember_view(name, thumb)
         decision = self.view_cache.check(name, desc)
         if not (decision.retrieve or not run.survey_names):
             return None
@@ -930,7 +939,7 @@ class Agent:
         out: dict[str, dict[str, Any]] = {}
         for name, r in self._cams.items():
             s = sched.get(name, {})
-            out[name] = {"ticks": r.ticks, "no_frame": r.no_frame, "missed": int(s.get("skipped_total", r.missed)),
+            out[name] = {"ticks": r.ticks, "no_frame": r.no_frame, "same_view": r.same_view, "missed": int(s.get("skipped_total", r.missed)),
                          "skipped": dict(s.get("skipped", {})), "interval_s": r.cfg.interval_s,
                          "achieved_interval_s": s.get("achieved_interval_s"), "crashes": r.crashes,
                          "reader_restarts": r.reader_restarts, "registrations": dict(r.registrations), "lost": r.lost}

@@ -30,6 +30,8 @@ from edgeagent.retrieval.vlad import rootsift, sift_features
 __all__ = [
     "Candidate",
     "Retriever",
+    "SAME_VIEW_NCC",
+    "view_thumbnail",
     "ViewCache",
     "ViewDecision",
     "top_k_cosine",
@@ -297,6 +299,24 @@ class ViewDecision:
     frame_similarity: float | None = None
 
 
+#: Thumbnail size (px) and correlation at or above which a frame shows the same view as the frame last
+#: described. On the small sim (consecutive crane-camera frames): 1.000 while a camera holds still,
+#: 0.22-0.73 across a pan or slew step; H.264 and sensor noise average out at this size.
+THUMB_SIZE = (64, 36)
+SAME_VIEW_NCC = 0.98
+
+
+def view_thumbnail(image_rgb: np.ndarray) -> np.ndarray:
+    """A (64*36,) float32 zero-mean unit-norm grey thumbnail of an RGB frame (a few ms at 1080p)."""
+    import cv2
+
+    grey = cv2.cvtColor(np.ascontiguousarray(image_rgb[..., :3]), cv2.COLOR_RGB2GRAY)
+    t = cv2.resize(grey, THUMB_SIZE, interpolation=cv2.INTER_AREA).astype(np.float32).ravel()
+    t -= t.mean()
+    n = float(np.linalg.norm(t))
+    return t / n if n > 1e-6 else t
+
+
 @dataclass(frozen=True)
 class _Choice:
     name: str
@@ -338,6 +358,20 @@ class ViewCache:
         self.below = float(reretrieve_below)
         self.view_below = float(view_change_below)
         self._choice: dict[str, _Choice] = {}
+        self._thumbs: dict[str, np.ndarray] = {}
+
+    def same_view(self, camera: str, thumb: np.ndarray) -> bool:
+        """True when ``camera`` has a cached choice and ``thumb`` (:func:`view_thumbnail`) correlates with
+        the thumbnail of the frame last described at least :data:`SAME_VIEW_NCC`: the view has not moved,
+        so neither the descriptor nor a retrieval is needed."""
+        t = self._thumbs.get(camera)
+        if t is None or camera not in self._choice or t.shape != thumb.shape:
+            return False
+        return bool(float(t @ thumb) >= SAME_VIEW_NCC)
+
+    def remember_view(self, camera: str, thumb: np.ndarray) -> None:
+        """Keep ``thumb`` as the thumbnail of ``camera``'s frame just described."""
+        self._thumbs[camera] = np.asarray(thumb, np.float32)
 
     def choice(self, camera: str) -> str | None:
         """The cached survey image for ``camera`` (None if none yet)."""
@@ -378,3 +412,4 @@ class ViewCache:
     def forget(self, camera: str) -> None:
         """Drop the cached choice (e.g. after a failed registration with it)."""
         self._choice.pop(camera, None)
+        self._thumbs.pop(camera, None)

@@ -80,7 +80,8 @@ def _run(tmp: Path, reference: Path, frames: list[np.ndarray], *, concurrent: bo
                 r = s.registration(ids[n])
                 out[n] = (r.status, r.survey_image, r.n_matches, r.n_pairs, r.n_inliers,
                           None if r.inlier_rmse_m is None else round(r.inlier_rmse_m, 9),
-                          None if r.centre_x is None else tuple(round(v, 6) for v in (r.centre_x, r.centre_y, r.centre_z)))
+                          None if r.centre is None else tuple(round(float(v), 6) for v in r.centre),
+                          None if r.yaw_deg is None else round(r.yaw_deg, 6))
         return out
     finally:
         agent.stop()
