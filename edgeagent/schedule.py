@@ -7,10 +7,13 @@ cameras are served in turn (round robin by due time) instead of all at once on t
 every registration slow and every camera late (docs/daemon.md). What happens to a due tick is the pure
 decision :func:`on_due`:
 
-* the camera's previous tick is still **running**: the new one is skipped, reason ``busy``;
-* the camera's previous tick is still **waiting** for a worker: the waiting one is skipped, reason
-  ``stale`` (its frame would be older than the new one's), and the new one takes its place in the queue,
-  so a camera never loses its turn to the cameras queued after it;
+* the camera's previous tick is still **running**: the new one waits until it ends and then goes to the
+  back of the queue (deferred, not skipped: a camera whose ticks take longer than its interval runs as
+  often as its ticks allow, instead of every second interval);
+* a tick of the camera is already **pending** (deferred, or queued for a worker): the pending one is
+  skipped, reason ``busy`` (it waited for the camera's own previous tick) or ``stale`` (it waited for a
+  worker), and the new one takes its place, so a camera never loses its turn to the cameras queued after
+  it and never runs a tick whose frame is older than necessary;
 * the dispatcher itself woke more than one interval late (a stalled machine): each tick it slept past is
   skipped, reason ``late``.
 
@@ -57,7 +60,8 @@ class CameraSchedule:
     name: str
     interval_s: float
     next_due: float
-    queued_due: float | None = None  # due time of the tick waiting in the queue, if any
+    queued_due: float | None = None  # due time of the pending tick (deferred or in the queue), if any
+    in_queue: bool = False  # the pending tick is in the queue (else it waits for the running one)
     running: bool = False
     due: int = 0  # ticks that came due
     runs: int = 0  # ticks started
@@ -88,12 +92,13 @@ class CameraSchedule:
 
 def on_due(cam: CameraSchedule, due: float) -> str:
     """What to do with ``cam``'s tick due at ``due``: ``"queue"`` (put it at the back of the queue),
-    ``"replace"`` (a tick of this camera still waits: count it ``stale`` and give its place to this one) or
-    ``"busy"`` (the previous tick still runs: count this one ``busy``). Pure; the caller applies it."""
-    if cam.running:
-        return "busy"
+    ``"defer"`` (the previous tick still runs: queue this one when it ends), ``"busy"`` or ``"stale"`` (a
+    pending tick is superseded by this one, which takes its place: count the pending one with that reason:
+    it waited for the camera's running tick, or for a worker). Pure; the caller applies it."""
     if cam.queued_due is not None:
-        return "replace"
+        return "stale" if cam.in_queue else "busy"
+    if cam.running:
+        return "defer"
     return "queue"
 
 
@@ -142,6 +147,7 @@ class TickScheduler:
             self._queue.clear()
             for cam in self._cams.values():
                 cam.queued_due = None
+                cam.in_queue = False
             self._cv.notify_all()
         deadline = time.monotonic() + timeout
         for t in self._threads:
@@ -179,13 +185,14 @@ class TickScheduler:
                 cam.next_due = due + cam.interval_s
                 cam.due += 1
                 action = on_due(cam, due)
-                if action == "busy":
-                    cam.skipped["busy"] += 1
-                elif action == "replace":
-                    cam.skipped["stale"] += 1
-                    cam.queued_due = due  # keeps its place in the queue
+                if action in ("busy", "stale"):
+                    cam.skipped[action] += 1
+                    cam.queued_due = due  # keeps the pending one's place
+                elif action == "defer":
+                    cam.queued_due = due  # queued by the worker when the running tick ends
                 else:
                     cam.queued_due = due
+                    cam.in_queue = True
                     self._queue.append(cam.name)
                     self._cv.notify_all()
 
@@ -200,6 +207,7 @@ class TickScheduler:
                 cam = self._cams[name]
                 due = cam.queued_due
                 cam.queued_due = None
+                cam.in_queue = False
                 if due is None:  # cleared by stop()
                     continue
                 cam.running = True
@@ -217,4 +225,7 @@ class TickScheduler:
                 with self._cv:
                     cam._active -= 1
                     cam.running = False
+                    if cam.queued_due is not None and not cam.in_queue and not self._stop.is_set():
+                        cam.in_queue = True  # the tick deferred while this one ran
+                        self._queue.append(name)
                     self._cv.notify_all()

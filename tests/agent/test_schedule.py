@@ -11,13 +11,15 @@ import pytest
 from edgeagent.schedule import CameraSchedule, TickScheduler, default_workers, on_due
 
 
-def test_a_due_tick_is_queued_replaces_a_waiting_one_or_is_busy():
+def test_a_due_tick_is_queued_deferred_or_supersedes_the_pending_one():
     cam = CameraSchedule("a", 1.0, next_due=0.0)
     assert on_due(cam, 0.0) == "queue"
-    cam.queued_due = 0.0
-    assert on_due(cam, 1.0) == "replace"  # the waiting tick is stale: the new one takes its place
-    cam.queued_due, cam.running = None, True
-    assert on_due(cam, 2.0) == "busy"  # never a second tick of a camera while one runs
+    cam.queued_due, cam.in_queue = 0.0, True
+    assert on_due(cam, 1.0) == "stale"  # the tick waiting for a worker is superseded: the new one takes its place
+    cam.queued_due, cam.in_queue, cam.running = None, False, True
+    assert on_due(cam, 2.0) == "defer"  # never a second tick of a camera while one runs: it waits for it
+    cam.queued_due = 2.0
+    assert on_due(cam, 3.0) == "busy"  # the deferred one is superseded before the running one ended
 
 
 def test_achieved_interval_is_the_median_start_to_start():
@@ -84,7 +86,7 @@ def test_an_overloaded_schedule_skips_ticks_with_a_reason_and_never_runs_a_camer
         assert set(s["skipped"]) == {"busy", "stale", "late"}
         assert s["runs"] + s["skipped_total"] <= s["due"] <= s["runs"] + s["skipped_total"] + 1
     assert sum(stats[n]["skipped_total"] for n in names) > 0
-    assert sum(stats[n]["skipped"]["stale"] for n in names) > 0  # waited for the one worker
+    assert sum(stats[n]["skipped"]["stale"] + stats[n]["skipped"]["busy"] for n in names) > 0
     # Round robin: no camera ran more than a couple of turns more than another.
     assert max(ran.values()) - min(ran.values()) <= 2, ran
     assert all(stats[n]["achieved_interval_s"] is None or stats[n]["achieved_interval_s"] > 0.05 for n in names)
