@@ -89,21 +89,31 @@ class SurveyView:
     K: np.ndarray
     dist: np.ndarray
     cam_from_world: np.ndarray
-    #: Lazily built FLANN indices over ``descriptors``, one per thread (reused across frames).
+    #: The FLANN index over ``descriptors``, built once (lazily) and shared by every camera thread, and the
+    #: lock its searches take.
     _cache: dict = field(default_factory=dict, repr=False, compare=False)
 
     @property
     def index(self) -> Any:
-        """The calling thread's FLANN index over ``descriptors``: OpenCV does not document a
-        ``flann_Index`` as safe to search from several threads at once, so each camera worker gets its
-        own, built once from the same seed (the same forest as every other thread's)."""
-        local = self._cache.get("flann")
-        if local is None:
-            local = self._cache.setdefault("flann", threading.local())
-        index = getattr(local, "index", None)
+        """The FLANN index over ``descriptors``, built once from the seed. OpenCV does not document a
+        ``flann_Index`` as safe to search from several threads at once, so searches take
+        :attr:`search_lock`; one index per thread instead would cost ~10 MB per survey image and
+        thread (a 13 k-keypoint survey image of the small sim)."""
+        index = self._cache.get("flann")
         if index is None:
-            index = local.index = flann_index(self.descriptors)
+            with _FLANN_BUILD:  # reentrant: flann_index takes it too
+                index = self._cache.get("flann")
+                if index is None:
+                    index = self._cache["flann"] = flann_index(self.descriptors)
         return index
+
+    @property
+    def search_lock(self) -> threading.Lock:
+        """Held around every search of :attr:`index`."""
+        lock = self._cache.get("lock")
+        if lock is None:
+            lock = self._cache.setdefault("lock", threading.Lock())
+        return lock
 
     @classmethod
     def from_bundle(cls, bundle: ReferenceBundle, name: str) -> SurveyView:
@@ -150,7 +160,7 @@ def _survey_descriptors(desc: np.ndarray, normalization: str) -> np.ndarray:
 #: Per-thread OpenCV objects (a SIFT detector per feature count): one camera worker's detectAndCompute
 #: never shares an object with another's.
 _LOCAL = threading.local()
-_FLANN_BUILD = threading.Lock()
+_FLANN_BUILD = threading.RLock()
 
 
 def _thread_sift(n_features: int) -> Any:
@@ -189,18 +199,22 @@ def sift_features(image_rgb: np.ndarray, max_side: int = SIFT_MAX_SIDE, n_featur
 
 
 def match_descriptors(
-    a: np.ndarray, b: np.ndarray, ratio: float = RATIO, index_b: Any = None, index_a: Any = None
+    a: np.ndarray, b: np.ndarray, ratio: float = RATIO, index_b: Any = None, index_a: Any = None,
+    lock_b: threading.Lock | None = None,
 ) -> np.ndarray:
     """Ratio-test + mutual nearest-neighbour matches between unit descriptor rows; (K,2) index pairs (a, b).
 
     Both searches run in FLANN KD-forests (``index_a`` / ``index_b``, reusable: build them with
     :func:`flann_index`): forward two-nearest with Lowe's ratio test, then the matched ``b`` rows are
-    searched back in ``a`` and only pairs that pick each other are kept.
+    searched back in ``a`` and only pairs that pick each other are kept. ``lock_b`` is held around the
+    search of a shared ``index_b``.
     """
     if len(a) < 2 or len(b) < 2:
         return np.zeros((0, 2), np.int64)
     index_b = index_b if index_b is not None else flann_index(b)
-    idx, dist2 = index_b.knnSearch(np.ascontiguousarray(a, np.float32), 2, params={"checks": FLANN_CHECKS})
+    query = np.ascontiguousarray(a, np.float32)
+    with lock_b if lock_b is not None else contextlib.nullcontext():
+        idx, dist2 = index_b.knnSearch(query, 2, params={"checks": FLANN_CHECKS})
     idx = idx.astype(np.int64)
     # FLANN returns squared L2 distances.
     ok = (idx[:, 0] >= 0) & (np.sqrt(np.maximum(dist2[:, 0], 0)) < ratio * np.sqrt(np.maximum(dist2[:, 1], 0)))
@@ -343,7 +357,8 @@ def _register(frame_rgb, views, reg, aoi, frame_features, timings, counts, rank_
     for view in views:
         if not (view.point3d_ids >= 0).any():
             continue
-        m = match_descriptors(feats.descriptors, view.descriptors, index_b=view.index, index_a=frame_index)
+        m = match_descriptors(feats.descriptors, view.descriptors, index_b=view.index, index_a=frame_index,
+                              lock_b=view.search_lock)
         n_matches += len(m)
         per_view.append((view, m, view.point3d_ids[m[:, 1]] >= 0))
     if rank_views:
