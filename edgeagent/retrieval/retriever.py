@@ -16,6 +16,7 @@ view change (a PTZ move or a crane slew).
 from __future__ import annotations
 
 import json
+import threading
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
@@ -29,6 +30,8 @@ from edgeagent.retrieval.vlad import rootsift, sift_features
 __all__ = [
     "Candidate",
     "Retriever",
+    "SAME_VIEW_NCC",
+    "view_thumbnail",
     "ViewCache",
     "ViewDecision",
     "top_k_cosine",
@@ -99,9 +102,12 @@ def ransac_inliers(xy_a: np.ndarray, xy_b: np.ndarray, threshold_px: float = 4.0
 
 
 class _TieFeatures:
-    """Tie-point SIFT per survey image, from a ReferenceBundle or straight from ``features.npz``."""
+    """Tie-point SIFT per survey image, from a ReferenceBundle or straight from ``features.npz``.
+
+    Each image's arrays are made once (under a lock) and then shared read-only by every camera thread."""
 
     def __init__(self, root: Path, bundle: Any = None, normalization: str = "L1_ROOT"):
+        self._lock = threading.Lock()
         self.bundle = bundle
         self.root_sift_stored = normalization.upper() == "L1_ROOT"
         self.cache: dict[str, tuple[np.ndarray, np.ndarray]] = {}
@@ -119,6 +125,10 @@ class _TieFeatures:
 
     def get(self, name: str) -> tuple[np.ndarray, np.ndarray]:
         """(xy (K, 2) original survey px, RootSIFT (K, 128) float32) of the image's tie points."""
+        with self._lock:
+            return self._get(name)
+
+    def _get(self, name: str) -> tuple[np.ndarray, np.ndarray]:
         if name in self.cache:
             return self.cache[name]
         if self.bundle is not None:
@@ -139,6 +149,7 @@ class _TieFeatures:
             d /= np.maximum(np.linalg.norm(d, axis=1, keepdims=True), 1e-12)
         else:
             d = rootsift(d)
+        d.setflags(write=False)
         out = (xy, d)
         self.cache[name] = out
         return out
@@ -192,6 +203,7 @@ class Retriever:
         self.verify_long_side = int(verify_long_side)
         self.verify_keypoints = int(verify_keypoints)
         self._ties: _TieFeatures | None = None
+        self._ties_lock = threading.Lock()
 
     def _names(self) -> list[str]:
         if self.bundle is not None:
@@ -234,8 +246,9 @@ class Retriever:
 
     def verify(self, frame_rgb: np.ndarray, candidates: list[Candidate]) -> list[Candidate]:
         """Count tie-point matches per candidate and re-rank by (verified, matches, score)."""
-        if self._ties is None:
-            self._ties = _TieFeatures(self.root, self.bundle, self._sift_normalization())
+        with self._ties_lock:
+            if self._ties is None:
+                self._ties = _TieFeatures(self.root, self.bundle, self._sift_normalization())
         xy_f, d_f = sift_features(frame_rgb, self.verify_long_side, self.verify_keypoints)
         out = []
         for c in candidates:
@@ -286,6 +299,24 @@ class ViewDecision:
     frame_similarity: float | None = None
 
 
+#: Thumbnail size (px) and correlation at or above which a frame shows the same view as the frame last
+#: described. On the small sim (consecutive crane-camera frames): 1.000 while a camera holds still,
+#: 0.22-0.73 across a pan or slew step; H.264 and sensor noise average out at this size.
+THUMB_SIZE = (64, 36)
+SAME_VIEW_NCC = 0.98
+
+
+def view_thumbnail(image_rgb: np.ndarray) -> np.ndarray:
+    """A (64*36,) float32 zero-mean unit-norm grey thumbnail of an RGB frame (a few ms at 1080p)."""
+    import cv2
+
+    grey = cv2.cvtColor(np.ascontiguousarray(image_rgb[..., :3]), cv2.COLOR_RGB2GRAY)
+    t = cv2.resize(grey, THUMB_SIZE, interpolation=cv2.INTER_AREA).astype(np.float32).ravel()
+    t -= t.mean()
+    n = float(np.linalg.norm(t))
+    return t / n if n > 1e-6 else t
+
+
 @dataclass(frozen=True)
 class _Choice:
     name: str
@@ -327,6 +358,20 @@ class ViewCache:
         self.below = float(reretrieve_below)
         self.view_below = float(view_change_below)
         self._choice: dict[str, _Choice] = {}
+        self._thumbs: dict[str, np.ndarray] = {}
+
+    def same_view(self, camera: str, thumb: np.ndarray) -> bool:
+        """True when ``camera`` has a cached choice and ``thumb`` (:func:`view_thumbnail`) correlates with
+        the thumbnail of the frame last described at least :data:`SAME_VIEW_NCC`: the view has not moved,
+        so neither the descriptor nor a retrieval is needed."""
+        t = self._thumbs.get(camera)
+        if t is None or camera not in self._choice or t.shape != thumb.shape:
+            return False
+        return bool(float(t @ thumb) >= SAME_VIEW_NCC)
+
+    def remember_view(self, camera: str, thumb: np.ndarray) -> None:
+        """Keep ``thumb`` as the thumbnail of ``camera``'s frame just described."""
+        self._thumbs[camera] = np.asarray(thumb, np.float32)
 
     def choice(self, camera: str) -> str | None:
         """The cached survey image for ``camera`` (None if none yet)."""
@@ -367,3 +412,4 @@ class ViewCache:
     def forget(self, camera: str) -> None:
         """Drop the cached choice (e.g. after a failed registration with it)."""
         self._choice.pop(camera, None)
+        self._thumbs.pop(camera, None)
