@@ -482,6 +482,19 @@ class Store(ReadAPI):
                 )
         return rid
 
+    def put_thumbnail(self, camera: str, registration_id: int | None, status: str, thumb: Any, *,
+                      time: float | None = None) -> None:
+        """Make ``thumb`` (a :class:`edgeagent.store.thumbs.ThumbnailImage`) the camera's view, replacing
+        the previous one (one row per camera). ``time`` (UNIX s) is the frame's, default now."""
+        t = _time.time() if time is None else float(time)
+        pts = None if thumb.points is None else dumps([list(p) for p in thumb.points])
+        with self._write(f"saving the thumbnail of camera {camera!r}") as c:
+            c.execute(
+                "INSERT OR REPLACE INTO thumbnails (camera, registration_id, time, status, width, height, jpeg, points) "
+                "VALUES (?, ?, ?, ?, ?, ?, ?, ?)",
+                (camera, registration_id, t, status, int(thumb.width), int(thumb.height), bytes(thumb.jpeg), pts),
+            )
+
     # ------------------------------------------------------------------ agent heartbeat
 
     def beat(self, pid: int, version: str, config_hash: str | None, site_name: str | None, status: str, *, time: float | None = None) -> None:

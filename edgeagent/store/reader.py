@@ -45,11 +45,13 @@ from edgeagent.store.records import (
     CameraRow,
     CameraState,
     Cloud,
+    MetricSeries,
     OutboxEvent,
     RegistrationPoint,
     RegistrationRow,
     SinkState,
     Snapshot,
+    Thumbnail,
 )
 
 __all__ = [
@@ -553,6 +555,140 @@ class ReadAPI:
             )
         return out
 
+    def drift_reference(self, camera: str, baseline: Baseline | None = None) -> tuple[tuple[float, float, float] | None, np.ndarray | None]:
+        """The pose drift is measured from: the monitor's baseline (``baseline``, or the stored one), else
+        the camera's first ok registration still kept. ``(centre m, rotation camera -> site)``, site frame."""
+        if baseline is None:
+            baseline = self.baselines().get(camera)
+        if baseline is not None:
+            return tuple(float(v) for v in baseline.centre), baseline.rotation  # type: ignore[return-value]
+        return self._first_ok_pose(camera)
+
+    def _first_ok_pose(self, camera: str) -> tuple[tuple[float, float, float] | None, np.ndarray | None]:
+        first_ok = next(iter(self.registrations(camera, status="ok", n=1, oldest_first=True)), None)
+        if first_ok is None:
+            return None, None
+        return _centre(first_ok), _rotation(first_ok.world_from_camera)
+
+    # ------------------------------------------------------------------ the dashboard's plots and views
+
+    def metric_series(self, camera: str, since: float, until: float, *, max_points: int = 600,
+                      crane: tuple[float, float, float] | None = None) -> MetricSeries:
+        """``camera``'s registrations in ``[since, until]`` (UNIX s) as at most ``max_points`` buckets
+        (:class:`MetricSeries`: worst RMSE and inlier count per bucket, drift of its newest ok one).
+        ``crane`` is the camera's ``(mast_x, mast_y, jib_radius_m)`` (see :func:`pose_drift`)."""
+        since, until = float(since), float(until)
+        bucket = max(1.0, (until - since) / max(1, int(max_points)))
+        with self._read_transaction():
+            mount = next((c.mount for c in self.cameras() if c.name == camera), "fixed")
+            rows = self._read(
+                "SELECT CAST((time - ?) / ? AS INTEGER) AS b, max(time) AS t, count(*) AS n, "
+                "sum(status = 'ok') AS n_ok, max(inlier_rmse_m) AS rmse, min(n_inliers) AS inliers, "
+                "max(CASE WHEN status = 'ok' THEN id END) AS ok_id "
+                "FROM registrations WHERE camera = ? AND time >= ? AND time <= ? GROUP BY b ORDER BY b",
+                [since, bucket, camera, since, until],
+            )
+            ids = [int(r["ok_id"]) for r in rows if r["ok_id"] is not None]
+            poses: dict[int, tuple[Any, Any]] = {}
+            for start in range(0, len(ids), 500):
+                chunk = ids[start : start + 500]
+                for r in self._read(
+                    f"SELECT id, centre_x, centre_y, centre_z, world_from_camera FROM registrations WHERE id IN ({', '.join('?' * len(chunk))})",
+                    chunk,
+                ):
+                    c = None if r["centre_x"] is None else (_float(r["centre_x"]), _float(r["centre_y"]), _float(r["centre_z"]))
+                    m = _json(r["world_from_camera"], None)
+                    poses[int(r["id"])] = (c, _rotation(None if m is None else np.asarray(m, np.float64)))
+            base_c, base_r = self.drift_reference(camera)
+        dm: list[float | None] = []
+        dd: list[float | None] = []
+        for r in rows:
+            pose = poses.get(int(r["ok_id"])) if r["ok_id"] is not None else None
+            d = (None, None) if pose is None else pose_drift(mount, pose[0], pose[1], base_c, base_r, crane)
+            dm.append(d[0])
+            dd.append(d[1])
+        return MetricSeries(
+            camera=camera, mount=mount, since=since, until=until, bucket_s=bucket,
+            time=tuple(float(r["t"]) for r in rows),
+            n=tuple(int(r["n"]) for r in rows),
+            n_ok=tuple(int(r["n_ok"] or 0) for r in rows),
+            rmse_m=tuple(_float(r["rmse"]) for r in rows),
+            inliers=tuple(_int(r["inliers"]) for r in rows),
+            drift_m=tuple(dm),
+            drift_deg=tuple(dd),
+        )
+
+    def registrations_per_hour(self, since: float, until: float) -> dict[str, dict[float, int]]:
+        """Registrations of every camera in ``[since, until]`` (UNIX s), counted per UTC hour and status:
+        ``{status: {hour start (UNIX s): count}}``, hours without any left out."""
+        rows = self._read(
+            "SELECT CAST(time / 3600 AS INTEGER) AS h, status, count(*) AS n FROM registrations "
+            "WHERE time >= ? AND time <= ? GROUP BY h, status ORDER BY h",
+            [float(since), float(until)],
+        )
+        out: dict[str, dict[float, int]] = {}
+        for r in rows:
+            out.setdefault(r["status"], {})[float(r["h"]) * 3600.0] = int(r["n"])
+        return out
+
+    def thumbnail(self, camera: str) -> Thumbnail | None:
+        """The camera's stored view (its last processed frame), or None (none yet, or a database from
+        before the ``thumbnails`` table)."""
+        if "thumbnails" not in self.tables():
+            return None
+        rows = self._read("SELECT * FROM thumbnails WHERE camera = ?", [camera])
+        if not rows:
+            return None
+        r = rows[0]
+        pts = _json(r["points"], None)
+        try:
+            points = None if pts is None else tuple((float(p[0]), float(p[1])) for p in pts)
+        except (TypeError, ValueError, IndexError):
+            points = None
+        return Thumbnail(r["camera"], _int(r["registration_id"]), float(r["time"]), r["status"], int(r["width"]),
+                         int(r["height"]), bytes(r["jpeg"]), points)
+
+    def cleared_alarms(self, since: float, n: int = 500) -> list[Alarm]:
+        """Alarms cleared at or after ``since`` (UNIX s), the most recently cleared first."""
+        rows = self._read("SELECT * FROM alarms WHERE cleared IS NOT NULL AND cleared >= ? ORDER BY cleared DESC, id DESC LIMIT ?",
+                          [float(since), int(n)])
+        return [Alarm(**r) for r in rows]
+
+    def alarm_metrics(self, alarm: Alarm) -> dict[str, dict[str, Any]]:
+        """The camera's figures when ``alarm`` was raised and (if it was) cleared: ``{"raised": {...},
+        "cleared": {...}}``. Each comes from the notification outbox's event of that transition when it is
+        still kept (``source: "outbox"``), else from the camera's last registration at that time
+        (``source: "registrations"``); empty when neither is known (agent-wide alarms)."""
+        out: dict[str, dict[str, Any]] = {}
+        moments = [("raised", alarm.raised)] + ([("cleared", alarm.cleared)] if alarm.cleared is not None else [])
+        with self._read_transaction():
+            events = {}
+            if "outbox" in self.tables():
+                for r in self._read("SELECT state, time, metrics FROM outbox WHERE alarm_id = ? ORDER BY id", [alarm.id]):
+                    events.setdefault(r["state"], r)
+            for state, t in moments:
+                if state in events:
+                    m = _json(events[state]["metrics"], {})
+                    out[state] = {"time": float(events[state]["time"]), "source": "outbox", **(m if isinstance(m, dict) else {})}
+                    continue
+                if alarm.camera is None:
+                    out[state] = {"time": t}
+                    continue
+                reg = next(iter(self.registrations(alarm.camera, until=t, n=1)), None)
+                if reg is None:
+                    out[state] = {"time": t}
+                    continue
+                out[state] = {"time": t, "source": "registrations", "registration_status": reg.status,
+                              "inlier_rmse_m": reg.inlier_rmse_m, "inliers": reg.n_inliers, "inlier_ratio": reg.inlier_ratio,
+                              "scale": reg.scale, "registration_age_s": round(t - reg.time, 3)}
+                base_c, base_r = self.drift_reference(alarm.camera)
+                mount = next((c.mount for c in self.cameras() if c.name == alarm.camera), "fixed")
+                last_ok = next(iter(self.registrations(alarm.camera, status="ok", until=t, n=1)), None)
+                if last_ok is not None:
+                    dm, dd = pose_drift(mount, _centre(last_ok), _rotation(last_ok.world_from_camera), base_c, base_r)
+                    out[state].update(drift_m=dm, drift_deg=dd)
+        return out
+
     # ------------------------------------------------------------------ notification outbox
 
     def outbox_pending(self, sink: str, limit: int = 100) -> list[OutboxEvent]:
@@ -702,9 +838,7 @@ class StoreReader(ReadAPI):
             base_c: tuple[float, float, float] | None = tuple(float(v) for v in baseline.centre)  # type: ignore[assignment]
             base_r = baseline.rotation
         else:  # without the monitor's baseline, the first ok registration still kept
-            first_ok = next(iter(self.registrations(cam.name, status="ok", n=1, oldest_first=True)), None)
-            base_c = None if first_ok is None else _centre(first_ok)
-            base_r = None if first_ok is None else _rotation(first_ok.world_from_camera)
+            base_c, base_r = self._first_ok_pose(cam.name) if last_ok is not None else (None, None)
         drift_m = drift_deg = None
         if last_ok is not None:
             drift_m, drift_deg = pose_drift(
@@ -740,6 +874,7 @@ class StoreReader(ReadAPI):
             enabled=cam.enabled,
             cloud_points=int(newest[0]["point_count"]) if newest else None,
             state=None if state is None else state.state,
+            state_age_s=None if state is None else _age(now, state.updated),
             fps=None if state is None else _float(state.fps),
             last_frame_age_s=None if state is None else _age(now, state.last_frame_time),
             frames=0 if state is None else state.frames or 0,

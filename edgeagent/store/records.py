@@ -28,6 +28,8 @@ __all__ = [
     "CameraRow",
     "RegistrationPoint",
     "Snapshot",
+    "MetricSeries",
+    "Thumbnail",
 ]
 
 
@@ -231,6 +233,8 @@ class CameraRow:
     mount: str
     enabled: bool
     state: str | None = None
+    #: Seconds since the daemon last wrote the camera's state row (stream state, fps; every heartbeat).
+    state_age_s: float | None = None
     fps: float | None = None
     last_frame_age_s: float | None = None
     frames: int = 0
@@ -311,3 +315,49 @@ class Snapshot:
             "registrations_total": self.registrations_total,
             "clouds_total": self.clouds_total,
         }
+
+
+@dataclass(frozen=True)
+class MetricSeries:
+    """One camera's registration metrics over a time window, for the dashboard's plots.
+
+    The window ``[since, until]`` (UNIX s) is cut into buckets of ``bucket_s`` seconds; each non-empty
+    bucket gives one point at the time of its newest registration (``time``). Per point: ``rmse_m`` the
+    largest inlier RMSE (m) and ``inliers`` the smallest inlier count of the bucket's registrations (the
+    worst, so that a threshold crossing is never averaged away); ``drift_m`` / ``drift_deg`` the pose
+    drift of the bucket's newest ok registration from the camera's baseline (site frame, by the mount's
+    rule, as the camera table shows it; None without an ok registration or, for ``drift_deg``, for
+    mounts whose rotation does not count); ``n`` registrations and ``n_ok`` of them ok.
+    """
+
+    camera: str
+    mount: str
+    since: float
+    until: float
+    bucket_s: float
+    time: tuple[float, ...]
+    n: tuple[int, ...]
+    n_ok: tuple[int, ...]
+    rmse_m: tuple[float | None, ...]
+    inliers: tuple[int | None, ...]
+    drift_m: tuple[float | None, ...]
+    drift_deg: tuple[float | None, ...]
+
+
+@dataclass(frozen=True)
+class Thumbnail:
+    """A camera's last processed frame as a small JPEG (the ``thumbnails`` table, one row per camera).
+
+    ``points`` are pixel positions (x right, y down, in the thumbnail's ``width`` x ``height``) of the
+    registration's points projected into the frame by its pose (for pnp: the tie points it matched),
+    or None when the registration had none or no known focal length.
+    """
+
+    camera: str
+    registration_id: int | None
+    time: float
+    status: str
+    width: int
+    height: int
+    jpeg: bytes
+    points: tuple[tuple[float, float], ...] | None

@@ -125,6 +125,19 @@ MIGRATIONS: tuple[str, ...] = (
         updated REAL NOT NULL
     );
     """,
+    # the dashboard's view of each camera: its last processed frame as one small JPEG, replaced each time
+    # (one row per camera, so the table is bounded by the number of cameras)
+    """
+    CREATE TABLE thumbnails (
+        camera TEXT PRIMARY KEY REFERENCES cameras(name) ON DELETE CASCADE,
+        registration_id INTEGER,                      -- registrations.id (may be gone after retention)
+        time REAL NOT NULL,                           -- of the frame
+        status TEXT NOT NULL,                         -- of its registration: ok, rejected, failed
+        width INTEGER NOT NULL, height INTEGER NOT NULL,  -- of the JPEG, pixels
+        jpeg BLOB NOT NULL,
+        points TEXT                                   -- JSON [[x, y], ...] thumbnail pixels, or NULL
+    );
+    """,
 )
 
 SCHEMA_VERSION = len(MIGRATIONS)
