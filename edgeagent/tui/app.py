@@ -1,10 +1,17 @@
 """The edgeagent dashboard (Textual): reads the daemon's database, never calls into the pipeline.
 
-Layout: :class:`StatusHeader` (site, agent running or not, version, uptime), :class:`CameraTable`,
-:class:`CameraDetail` for the highlighted camera and :class:`AlarmTable`, then a status line and the
-key help. A ``@work(thread=True, exclusive=True)`` worker polls the database about once a second through
-:class:`edgeagent.store.reader.StoreReader` (one read transaction per poll) and posts a message; a lock
-makes a slow poll skip the next tick instead of overlapping it.
+Layout: :class:`StatusHeader` (site, agent running or not, version, uptime, cameras counted by state),
+:class:`CameraTable`, :class:`CameraDetail` for the highlighted camera (its fields with their ages, its
+stored view, plots over the selected window) and :class:`AlarmTable` (active and recent alarms, or the
+history of cleared ones), then a status line and the key help. A ``@work(thread=True)``
+worker polls the database about once a second through :class:`edgeagent.store.reader.StoreReader` (one
+read transaction for the snapshot, then the selected camera's series and view) and posts a message; a
+lock makes a slow poll skip the next tick instead of overlapping it (a skipped poll asked for by a key is
+run again when the current one ends).
+
+Every per-camera field is shown with its age and styled ``stale`` when the agent is not running or the
+value is older than :data:`~edgeagent.tui.format.STALE_AFTER_PERIODS` of its period (the heartbeat for
+the stream fields, the camera's ``interval_s`` for its registration): :func:`~edgeagent.tui.format.camera_view`.
 
 The database is opened read-only, with one exception: ``a`` acknowledges the highlighted alarm through a
 separate, short-lived writer connection that sets ``alarms.acknowledged`` only
@@ -17,6 +24,7 @@ are deterministic.
 
 from __future__ import annotations
 
+import dataclasses
 import threading
 import time
 from collections.abc import Callable
@@ -29,24 +37,38 @@ from textual.binding import Binding
 from textual.containers import Vertical
 from textual.message import Message
 from textual.reactive import reactive
-from textual.widgets import DataTable, Footer, Label, Static
+from textual.widgets import DataTable, Footer, Label, Static, TabbedContent
 from textual.worker import Worker, WorkerState
 
 from edgeagent.errors import EdgeAgentError
 from edgeagent.redact import redact
 from edgeagent.store.reader import StoreReader, acknowledge_alarm, crane_geometry_from_config
-from edgeagent.store.records import Snapshot
+from edgeagent.store.records import Alarm, Snapshot
 from edgeagent.tui.components import AlarmTable, CameraDetail, CameraTable, StatusHeader
+from edgeagent.tui.components.alarms import AlarmDetailScreen, alarm_detail_text
+from edgeagent.tui.components.detail import DetailData
+from edgeagent.tui.format import CameraView, camera_views
+from edgeagent.tui.plots import WINDOWS, camera_plots, site_plot, thresholds_from_config
 
 __all__ = ["DashboardApp", "run_dashboard"]
 
 
 class SnapshotReady(Message):
-    """A poll read the database."""
+    """A poll read the database: the snapshot, the selected camera's detail, the alarm history (or None)."""
 
-    def __init__(self, snapshot: Snapshot):
+    def __init__(self, snapshot: Snapshot, detail: DetailData | None = None, history: tuple[Alarm, ...] | None = None):
         super().__init__()
         self.snapshot = snapshot
+        self.detail = detail
+        self.history = history
+
+
+class AlarmDetailsRead(Message):
+    """The figures of one alarm at raise and clear were read."""
+
+    def __init__(self, text: str):
+        super().__init__()
+        self.text = text
 
 
 class PollFailed(Message):
@@ -65,11 +87,15 @@ class ActionDone(Message):
         self.action, self.text, self.error = action, text, error
 
 
+ALARMS_TITLE = "Alarms, newest first (a: acknowledge · enter: details · h: history of cleared alarms)"
+
+
 class DashboardApp(App[None]):
     """The dashboard on the database ``cfg.database_path``.
 
     ``clock`` gives UNIX seconds (ages are computed from it); ``refresh_s=None`` polls only on start and
-    on ``r`` (tests); ``export_dir`` defaults to ``<state_dir>/exports``.
+    on ``r`` (tests); ``export_dir`` defaults to ``<state_dir>/exports``; ``history_days`` is how far
+    back the alarm history (``h``) goes.
     """
 
     CSS_PATH = "dashboard.tcss"
@@ -79,12 +105,19 @@ class DashboardApp(App[None]):
         Binding("a", "acknowledge", "Acknowledge alarm"),
         Binding("e", "export", "Export site cloud"),
         Binding("r", "refresh", "Refresh"),
+        Binding("w", "window", "Plot window"),
+        Binding("p", "next_plots", "Next plots"),
+        Binding("h", "history", "Alarm history"),
         Binding("tab", "focus_next", "Next pane", show=False),
         Binding("q", "quit", "Quit"),
     ]
 
-    snapshot: reactive[Snapshot | None] = reactive(None, init=False)
+    snapshot: reactive[Snapshot | None] = reactive(None, init=False, always_update=True)
     selected: reactive[str | None] = reactive(None, init=False)
+    #: Index into :data:`edgeagent.tui.plots.WINDOWS` of the plots' window (24 h at start).
+    window: reactive[int] = reactive(1, init=False)
+    #: Whether the alarm pane shows the history of cleared alarms.
+    alarm_history: reactive[bool] = reactive(False, init=False)
 
     def __init__(
         self,
@@ -93,6 +126,7 @@ class DashboardApp(App[None]):
         clock: Callable[[], float] = time.time,
         refresh_s: float | None = 1.0,
         export_dir: str | Path | None = None,
+        history_days: float = 7.0,
     ):
         super().__init__()
         self.cfg = cfg
@@ -102,8 +136,17 @@ class DashboardApp(App[None]):
         self.export_dir = Path(export_dir) if export_dir else Path(cfg.site.state_dir) / "exports"
         self.poll_error: str | None = None
         self.last_export: Any = None
+        self.history_days = float(history_days)
         self._reader: StoreReader | None = None
         self._poll_lock = threading.Lock()
+        self._poll_again = False
+        self._crane = crane_geometry_from_config(cfg)
+        self._intervals = {c.name: float(c.interval_s) for c in getattr(cfg, "cameras", ())}
+        self._thresholds = thresholds_from_config(cfg)
+        self._detail_cache: tuple[tuple, DetailData] | None = None
+        self.views: tuple[CameraView, ...] = ()
+        self.detail: DetailData | None = None
+        self.history: tuple[Alarm, ...] = ()
 
     # ------------------------------------------------------------------------------------------ layout
 
@@ -112,7 +155,7 @@ class DashboardApp(App[None]):
         yield CameraTable(id="cameras")
         yield CameraDetail(id="detail")
         with Vertical(id="alarms-pane"):
-            yield Label("Alarms, newest first (a: acknowledge the highlighted one)", id="alarms-title")
+            yield Label(ALARMS_TITLE, id="alarms-title")
             yield AlarmTable(id="alarms")
         yield Static("", id="status-line")
         yield Footer()
@@ -131,15 +174,25 @@ class DashboardApp(App[None]):
 
     # ------------------------------------------------------------------------------------------ polling
 
-    @work(thread=True, exclusive=True, group="poll", exit_on_error=False)
+    @work(thread=True, group="poll", exit_on_error=False)
     def poll(self) -> None:
-        """Read one snapshot in a thread and post it; skip this tick if the last poll still runs."""
+        """Read one snapshot (and the selected camera's detail) in a thread and post it; if the last poll
+        still runs, skip this tick but have that one read again (a key's change is then not lost)."""
         if not self._poll_lock.acquire(blocking=False):
+            self._poll_again = True
             return
         try:
-            if self._reader is None:
-                self._reader = StoreReader(self.db_path, clock=self.clock, crane_geometry=crane_geometry_from_config(self.cfg))
-            self.post_message(SnapshotReady(self._reader.snapshot()))
+            while True:
+                self._poll_again = False
+                if self._reader is None:
+                    self._reader = StoreReader(self.db_path, clock=self.clock, crane_geometry=self._crane)
+                snap = self._reader.snapshot()
+                detail = self._read_detail(self._reader, snap, self.selected, self.window)
+                history = (tuple(self._reader.cleared_alarms(snap.now - self.history_days * 86400.0))
+                           if self.alarm_history else None)
+                self.post_message(SnapshotReady(snap, detail, history))
+                if not self._poll_again:
+                    break
         except EdgeAgentError as exc:
             self._drop_reader()
             self.post_message(PollFailed(str(exc)))
@@ -149,6 +202,28 @@ class DashboardApp(App[None]):
         finally:
             self._poll_lock.release()
 
+    def _read_detail(self, reader: StoreReader, snap: Snapshot, name: str | None, window: int) -> DetailData | None:
+        """The plots over ``window`` and the view of camera ``name`` (the first one when None). The
+        series are read again when the camera has a new registration, or after a minute."""
+        names = [c.name for c in snap.cameras]
+        if name not in names:
+            name = names[0] if names else None
+        if name is None:
+            return None
+        cam = snap.camera(name)
+        label, span = WINDOWS[window % len(WINDOWS)]
+        key = (name, window, None if cam is None else cam.reg_id, int(snap.now // 60))
+        thumb = reader.thumbnail(name)
+        if self._detail_cache is not None and self._detail_cache[0] == key:
+            return dataclasses.replace(self._detail_cache[1], thumbnail=thumb)
+        now = snap.now
+        plots = camera_plots(reader.metric_series(name, now - span, now, crane=self._crane.get(name)), self._thresholds, label)
+        site_span, site_label = (span, label) if span >= 86400 else (86400.0, "24 h")
+        plots["site"] = site_plot(reader.registrations_per_hour(now - site_span, now), now - site_span, now, site_label)
+        detail = DetailData(name, label, plots, thumb)
+        self._detail_cache = (key, detail)
+        return detail
+
     def _drop_reader(self) -> None:
         if self._reader is not None:
             self._reader.close()
@@ -156,6 +231,9 @@ class DashboardApp(App[None]):
 
     def on_snapshot_ready(self, message: SnapshotReady) -> None:
         self.poll_error = None
+        self.detail = message.detail
+        if message.history is not None:
+            self.history = message.history
         self.snapshot = message.snapshot
 
     def on_poll_failed(self, message: PollFailed) -> None:
@@ -165,23 +243,41 @@ class DashboardApp(App[None]):
     def watch_snapshot(self, snap: Snapshot | None) -> None:
         if snap is None:
             return
-        self.query_one(StatusHeader).show(snap)
+        self.views = camera_views(snap, self._intervals)
+        self.query_one(StatusHeader).show(snap, self.views)
         names = [c.name for c in snap.cameras]
         if self.selected not in names:
             self.selected = names[0] if names else None
-        self.query_one(CameraTable).show(snap.cameras, self.selected)
-        self.query_one(AlarmTable).show(snap.alarms, snap.now)
+        self.query_one(CameraTable).show(self.views, self.selected)
+        self._show_alarms()
         self._show_detail()
 
     def watch_selected(self, _name: str | None) -> None:
         self._show_detail()
+        self.poll()
+
+    def watch_window(self, _window: int) -> None:
+        self.poll()
+
+    def watch_alarm_history(self, history: bool) -> None:
+        days = f"{self.history_days:g} day{'s' if self.history_days != 1 else ''}"
+        self.query_one("#alarms-title", Label).update(
+            f"Cleared alarms of the last {days}, most recently cleared first (enter: details · h: back)" if history
+            else ALARMS_TITLE)
+        self._show_alarms()
+        self.poll()
+
+    def _show_alarms(self) -> None:
+        snap = self.snapshot
+        if snap is not None:
+            self.query_one(AlarmTable).show(self.history if self.alarm_history else snap.alarms, snap.now)
 
     def _show_detail(self) -> None:
         snap = self.snapshot
         if snap is None:
             return
-        cam = snap.camera(self.selected) if self.selected else None
-        self.query_one(CameraDetail).show(cam, snap.recent.get(self.selected or "", ()))
+        view = next((v for v in self.views if v.name == self.selected), None)
+        self.query_one(CameraDetail).show(view, self.detail, snap.now)
 
     @on(DataTable.RowHighlighted, "#cameras")
     def _camera_highlighted(self, event: DataTable.RowHighlighted) -> None:
@@ -197,6 +293,39 @@ class DashboardApp(App[None]):
 
     def action_refresh(self) -> None:
         self.poll()
+
+    def action_window(self) -> None:
+        """Plots over the next window: 1 h, 24 h, 7 d."""
+        self.window = (self.window + 1) % len(WINDOWS)
+        self._say(f"plots over the last {WINDOWS[self.window][0]}")
+
+    def action_next_plots(self) -> None:
+        tabs = self.query_one("#plots", TabbedContent)
+        order = ["drift", "quality", "site"]
+        tabs.active = order[(order.index(tabs.active) + 1) % len(order)] if tabs.active in order else order[0]
+
+    def action_history(self) -> None:
+        self.alarm_history = not self.alarm_history
+
+    @on(DataTable.RowSelected, "#alarms")
+    def _alarm_selected(self, event: DataTable.RowSelected) -> None:
+        alarm = self.query_one(AlarmTable).highlighted_alarm()
+        if alarm is not None:
+            self._alarm_details(alarm)
+
+    @work(thread=True, group="alarm-details", exit_on_error=False)
+    def _alarm_details(self, alarm: Alarm) -> None:
+        # Its own short-lived reader: the poll's is not shared across threads.
+        try:
+            with StoreReader(self.db_path, clock=self.clock, crane_geometry=self._crane) as reader:
+                metrics = reader.alarm_metrics(alarm)
+        except EdgeAgentError as exc:
+            self.post_message(ActionDone("details", f"alarm details failed: {exc}", error=True))
+            return
+        self.post_message(AlarmDetailsRead(alarm_detail_text(alarm, metrics, float(self.clock()))))
+
+    def on_alarm_details_read(self, message: AlarmDetailsRead) -> None:
+        self.push_screen(AlarmDetailScreen(message.text))
 
     def action_export(self) -> None:
         self._say("exporting the latest site cloud …")

@@ -3,12 +3,26 @@
 from __future__ import annotations
 
 import time
+from collections import Counter
+from dataclasses import dataclass
 
 from edgeagent.redact import redact
-from edgeagent.store.records import CameraRow
+from edgeagent.store.reader import HEARTBEAT_INTERVAL_S
+from edgeagent.store.records import CameraRow, Snapshot
 
 __all__ = ["age", "duration", "num", "metres", "degrees", "clock_utc", "dash", "CAMERA_COLUMNS", "camera_cells", "detail_lines",
-           "points"]
+           "points", "STALE_AFTER_PERIODS", "DEFAULT_INTERVAL_S", "CAMERA_STATES", "freshness", "CameraView", "camera_view",
+           "camera_views", "state_counts"]
+
+#: A value is stale once it is older than this many of its expected periods (the heartbeat's rule:
+#: the agent counts as running while its beat is younger than 3 beats).
+STALE_AFTER_PERIODS = 3.0
+#: The registration period of a camera the config does not name (``cameras.interval_s``'s default).
+DEFAULT_INTERVAL_S = 10.0
+#: The states the header counts cameras by, in its order. ``stale``: what is stored is older than its
+#: expected period (or the agent is not running), so the stream state shown is only the last one known;
+#: ``unknown``: nothing reported yet.
+CAMERA_STATES = ("live", "reconnecting", "down", "disabled", "stale", "unknown")
 
 #: Shown where a value is not known yet.
 dash = "–"
@@ -77,6 +91,74 @@ CAMERA_COLUMNS = (
 )
 
 
+def freshness(age_s: float | None, period_s: float, running: bool) -> str:
+    """``fresh``, ``stale`` or ``unknown`` for a value ``age_s`` seconds old that is renewed every
+    ``period_s`` seconds: unknown when never reported, stale when the agent is not running (nothing renews
+    it) or it is older than :data:`STALE_AFTER_PERIODS` periods."""
+    if age_s is None:
+        return "unknown"
+    if not running or age_s > STALE_AFTER_PERIODS * period_s:
+        return "stale"
+    return "fresh"
+
+
+@dataclass(frozen=True)
+class CameraView:
+    """One camera as the dashboard shows it: its row, and how far each part of it can be trusted.
+
+    ``stream`` is the freshness of the stream fields (state, fps, last frame: renewed each heartbeat),
+    ``registration`` that of the last registration's fields (status, counts, RMSE, drift: renewed every
+    ``interval_s``). ``state`` is what the header counts (:data:`CAMERA_STATES`); ``health`` the row
+    colour: the row's health while its stream fields are fresh, else ``stale``/``unknown``.
+    """
+
+    row: CameraRow
+    stream: str
+    registration: str
+    state: str
+    health: str
+    interval_s: float
+    running: bool = True
+
+    @property
+    def name(self) -> str:
+        return self.row.name
+
+
+def camera_view(c: CameraRow, running: bool, interval_s: float = DEFAULT_INTERVAL_S,
+                heartbeat_s: float = HEARTBEAT_INTERVAL_S) -> CameraView:
+    """How fresh camera ``c`` is with the agent ``running`` (or not), registering every ``interval_s``."""
+    stream = freshness(c.state_age_s, heartbeat_s, running) if c.state is not None else "unknown"
+    reg = freshness(c.reg_age_s, interval_s, running) if c.reg_status is not None else "unknown"
+    if stream == "fresh":
+        state, health = c.state or "unknown", c.health
+    elif stream == "stale" or reg == "stale":
+        state = health = "stale"
+    else:
+        state = health = "unknown"
+    if state == "disabled" or not c.enabled:
+        state, health = "disabled", "unknown"
+    if stream == "fresh" and reg == "stale" and health == "ok":
+        health = "warning"  # the stream is live but nothing registered for several periods
+    return CameraView(c, stream, reg, state, health, float(interval_s), running)
+
+
+def camera_views(snap: Snapshot, intervals: dict[str, float] | None = None) -> tuple[CameraView, ...]:
+    """:func:`camera_view` of every camera of ``snap``; ``intervals`` maps names to ``interval_s``."""
+    iv = intervals or {}
+    return tuple(camera_view(c, snap.agent.running, iv.get(c.name, DEFAULT_INTERVAL_S)) for c in snap.cameras)
+
+
+def state_counts(views: tuple[CameraView, ...]) -> dict[str, int]:
+    """Cameras per state, in :data:`CAMERA_STATES` order, states with none left out."""
+    n = Counter(v.state for v in views)
+    return {s: n[s] for s in CAMERA_STATES if n[s]}
+
+
+def _with_age(text: str, seconds: float | None) -> str:
+    return text if seconds is None else f"{text} · {age(seconds)}"
+
+
 def points(n: int | None) -> str:
     """A point count as ``981``, ``48.2 k``, ``1.20 M``; a dash when unknown."""
     if n is None:
@@ -88,12 +170,24 @@ def points(n: int | None) -> str:
     return f"{n / 1e6:.2f} M"
 
 
-def camera_cells(c: CameraRow) -> tuple[str, ...]:
-    """The text of each column for one camera."""
+#: Column keys of the stream fields and of the last registration's fields (styled by their freshness).
+STREAM_KEYS = ("state", "fps", "frame")
+REGISTRATION_KEYS = ("reg_age", "status", "method", "inliers", "rmse", "scale", "points", "drift_m", "drift_deg")
+
+
+def camera_cells(c: CameraRow, view: CameraView | None = None) -> tuple[str, ...]:
+    """The text of each column for one camera. With its ``view``, the stream column says ``stale`` or
+    ``unknown`` (with the age of the last state written) instead of a state that may no longer hold."""
+    if view is None or view.stream == "fresh":
+        stream = c.state or dash
+    elif view.stream == "stale":
+        stream = _with_age("stale", c.state_age_s)
+    else:
+        stream = "unknown"
     return (
         c.name,
         c.mount,
-        c.state or dash,
+        stream,
         num(c.fps, "{:.1f}"),
         age(c.last_frame_age_s),
         age(c.reg_age_s),
@@ -109,9 +203,13 @@ def camera_cells(c: CameraRow) -> tuple[str, ...]:
     )
 
 
-def detail_lines(c: CameraRow) -> list[str]:
-    """The metric lines of the pane (also printed by ``edgeagent status`` for one camera)."""
-    lines = [f"{c.name} ({c.mount}) · stream {c.state or dash} · {num(c.fps, '{:.1f}')} fps · "
+def detail_lines(c: CameraRow, view: CameraView | None = None) -> list[str]:
+    """The metric lines of the pane (also printed by ``edgeagent status`` for one camera). With its
+    ``view``, each group of fields says how old it is and whether it is stale."""
+    state = c.state or dash
+    if view is not None and view.stream != "fresh":
+        state = f"{view.stream} (last known {state}, written {age(c.state_age_s)} ago)" if c.state else "unknown"
+    lines = [f"{c.name} ({c.mount}) · stream {state} · {num(c.fps, '{:.1f}')} fps · "
              f"last frame {age(c.last_frame_age_s)} ago · {c.reconnects} reconnects"]
     if c.last_error:
         lines.append(f"last stream error: {redact(c.last_error)}")
@@ -119,7 +217,10 @@ def detail_lines(c: CameraRow) -> list[str]:
         lines.append("no registration yet")
         return lines
     lines.append(f"last registration {age(c.reg_age_s)} ago: {c.reg_status} by {c.reg_method}"
-                 + (f" ({c.reg_reason})" if c.reg_reason else ""))
+                 + (f" ({c.reg_reason})" if c.reg_reason else "")
+                 + ("" if view is None or view.registration != "stale"
+                    else " [STALE: agent not running]" if not view.running
+                    else f" [STALE: expected every {duration(view.interval_s)}]"))
     if c.simulated:
         lines.append("simulated pointmap (synthetic site, not a network)")
     lines.append(f"survey image {c.survey_image or dash}")

@@ -13,7 +13,7 @@ from textual.worker import WorkerFailed
 from edgeagent.config import load_config
 from edgeagent.export import read_ply
 from edgeagent.tui.app import DashboardApp
-from edgeagent.tui.components import AlarmTable, CameraTable, StatusHeader
+from edgeagent.tui.components import AlarmTable, CameraDetail, CameraTable, StatusHeader
 from tests.tui.sample_db import NOW, insert_registration, make_sample_db, make_schema_db, write_config
 
 SIZE = (140, 40)
@@ -72,14 +72,16 @@ async def test_running_agent_cameras_and_detail(tmp_path):
         detail = text_of(app.query_one("#detail-text"))
         assert "simulated pointmap" in detail and "survey image DJI_0042.JPG" in detail
         assert "drift 0.29 m / 1.4°" in detail
-        spark = app.query_one("#rmse-spark")
-        assert len(spark.data) == 30
-        assert spark.data[-1] == pytest.approx(0.12 + 0.03 * np.cos(29 / 4))
+        rmse = app.query_one(CameraDetail).plot("rmse").data
+        # 24 h in 144 s buckets, each the worst (largest) RMSE of its registrations; the newest last.
+        assert rmse.lines[0].x[-1] == NOW - 10 and len(rmse.lines[0].y) == 3
+        assert rmse.lines[0].y[-1] >= 0.12 + 0.03 * np.cos(29 / 4) - 1e-12
         # Selection follows the cursor: the detail pane shows the next camera.
         await select(app, pilot, "down", "gate-ptz")
         detail = text_of(app.query_one("#detail-text"))
         assert detail.startswith("gate-ptz (ptz) · stream down") and "simulated pointmap" not in detail
-        assert len(app.query_one("#inliers-spark").data) == 1
+        await settle(app, pilot)
+        assert app.query_one(CameraDetail).plot("inliers").data.lines[0].y == (150.0,)  # one registration, 50 min ago
         await select(app, pilot, "down", "tower-east")
         assert "last registration 20 s ago: rejected by pnp (too few inliers (12 < 30))" in text_of(app.query_one("#detail-text"))
         # A refresh keeps the selection.

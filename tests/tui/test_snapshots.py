@@ -4,6 +4,8 @@ pictures only change when the layout, the styles or Textual change."""
 
 from __future__ import annotations
 
+import time
+
 import pytest
 import textual
 
@@ -19,6 +21,16 @@ pytestmark = pytest.mark.skipif(
     textual.__version__ != SNAPSHOT_TEXTUAL,
     reason=f"snapshots made with Textual {SNAPSHOT_TEXTUAL}, this is {textual.__version__}",
 )
+
+
+@pytest.fixture(autouse=True)
+def _utc(monkeypatch):
+    """The plots' time axis is in local time: take the pictures in UTC wherever they run."""
+    monkeypatch.setenv("TZ", "UTC")
+    time.tzset()
+    yield
+    monkeypatch.undo()
+    time.tzset()
 
 
 def _app(tmp_path, *, empty: bool = False, **kw) -> DashboardApp:

@@ -1,49 +1,66 @@
-"""The camera table: one row per camera, coloured by health."""
+"""The camera table: one row per camera, coloured by health, stale fields styled as stale."""
 
 from __future__ import annotations
 
 from rich.text import Text
 from textual.widgets import DataTable
 
-from edgeagent.store.records import CameraRow
 from edgeagent.tui.format import CAMERA_COLUMNS as COLUMNS
+from edgeagent.tui.format import REGISTRATION_KEYS, STREAM_KEYS, CameraView
 from edgeagent.tui.format import camera_cells as cells
+
+_LEFT = {"name", "mount", "state", "status", "method"}
 
 
 class CameraTable(DataTable):
-    """Cameras; the row key is the camera name. Health colours come from ``dashboard.tcss``."""
+    """Cameras; the row key is the camera name. Colours come from ``dashboard.tcss``: the row's health,
+    except the stream fields and the last registration's fields, which take the ``stale``/``unknown``
+    style of their own freshness (a stopped agent's last ``live`` must not look live)."""
 
     COMPONENT_CLASSES = DataTable.COMPONENT_CLASSES | {
         "camera-table--ok",
         "camera-table--warning",
         "camera-table--critical",
         "camera-table--unknown",
+        "camera-table--stale",
     }
 
     def __init__(self, **kwargs):
         super().__init__(cursor_type="row", zebra_stripes=False, **kwargs)
         self._keys: tuple[str, ...] = ()
+        self.views: tuple[CameraView, ...] = ()
 
     def on_mount(self) -> None:
         for key, label in COLUMNS:
             self.add_column(label, key=key)
 
-    def _styled(self, c: CameraRow) -> list[Text]:
-        style = self.get_component_rich_style(f"camera-table--{c.health}", partial=True)
-        return [Text(v, style=style, justify="left" if i < 3 or i in (6, 7) else "right")
-                for i, v in enumerate(cells(c))]
+    def cell_style(self, v: CameraView, key: str) -> str:
+        """The style class (``ok``, ``warning``, ``critical``, ``unknown``, ``stale``) of one cell."""
+        if key in STREAM_KEYS and v.stream != "fresh":
+            return v.stream
+        if key in REGISTRATION_KEYS and v.registration != "fresh":
+            return v.registration
+        return v.health
 
-    def show(self, cameras: tuple[CameraRow, ...], selected: str | None) -> None:
+    def _styled(self, v: CameraView) -> list[Text]:
+        out = []
+        for (key, _), value in zip(COLUMNS, cells(v.row, v), strict=True):
+            style = self.get_component_rich_style(f"camera-table--{self.cell_style(v, key)}", partial=True)
+            out.append(Text(value, style=style, justify="left" if key in _LEFT else "right"))
+        return out
+
+    def show(self, views: tuple[CameraView, ...], selected: str | None) -> None:
         """Update the rows in place when the cameras are the same ones (the cursor stays put)."""
-        keys = tuple(c.name for c in cameras)
+        self.views = views
+        keys = tuple(v.name for v in views)
         if keys == self._keys:
-            for c in cameras:
-                for (col, _), value in zip(COLUMNS, self._styled(c), strict=True):
-                    self.update_cell(c.name, col, value)
+            for v in views:
+                for (col, _), value in zip(COLUMNS, self._styled(v), strict=True):
+                    self.update_cell(v.name, col, value)
             return
         self.clear()
-        for c in cameras:
-            self.add_row(*self._styled(c), key=c.name)
+        for v in views:
+            self.add_row(*self._styled(v), key=v.name)
         self._keys = keys
         if selected in keys:
             self.move_cursor(row=keys.index(selected))

@@ -7,7 +7,10 @@ from textual.widgets import Static
 
 from edgeagent import __version__
 from edgeagent.store.records import Snapshot
-from edgeagent.tui.format import age, clock_utc, duration
+from edgeagent.tui.format import CameraView, age, clock_utc, duration, state_counts
+
+#: How the header's camera counts are styled, by state (the rest plain).
+_COUNT_STYLES = {"live": "bold", "down": "bold reverse", "stale": "italic reverse", "unknown": "italic"}
 
 
 class StatusHeader(Static):
@@ -19,6 +22,8 @@ class StatusHeader(Static):
     def __init__(self, site_name: str, **kwargs):
         super().__init__("", **kwargs)
         self.site_name = site_name
+        #: The cameras counted by state at the last :meth:`show`.
+        self.counts: dict[str, int] = {}
 
     def on_mount(self) -> None:
         self.show_message("reading the database …")
@@ -32,7 +37,8 @@ class StatusHeader(Static):
         self._set_state("error" if error else "stopped")
         self.update(Text.assemble((f" {self.site_name} ", "bold"), f" · {message}", f"\n edgeagent {__version__}"))
 
-    def show(self, snap: Snapshot) -> None:
+    def show(self, snap: Snapshot, views: tuple[CameraView, ...] = ()) -> None:
+        """The agent's state and, from ``views``, the cameras counted by state (stale ones included)."""
         a = snap.agent
         site = a.site_name or self.site_name
         if a.running and a.store_failing_since is not None:
@@ -56,9 +62,13 @@ class StatusHeader(Static):
         if a.version and a.version != __version__:
             version += f" (dashboard {__version__})"
         n_active = len(snap.active_alarms)
+        self.counts = state_counts(views)
+        counts: list[str | tuple[str, str]] = [f" edgeagent {version} · {len(snap.cameras)} cameras"]
+        for i, (st, n) in enumerate(self.counts.items()):
+            counts += [": " if i == 0 else ", ", (f"{n} {st}", _COUNT_STYLES.get(st, ""))]
         second = (
-            f" edgeagent {version} · {len(snap.cameras)} cameras · {snap.registrations_total} registrations · "
+            f" · {snap.registrations_total} registrations · "
             f"{snap.clouds_total} clouds · {n_active} active alarm{'s' if n_active != 1 else ''} · "
             f"read {clock_utc(snap.now)}"
         )
-        self.update(Text.assemble((f" {site} ", "bold"), " · ", state, "\n", second))
+        self.update(Text.assemble((f" {site} ", "bold"), " · ", state, "\n", *counts, second))

@@ -1,0 +1,59 @@
+"""Plots of the detail pane (textual-plotext): a metric against local time with its thresholds, and
+the site's registrations per hour. They draw a :class:`edgeagent.tui.plots.PlotData` and keep it as
+``data``, which is what tests check."""
+
+from __future__ import annotations
+
+from textual_plotext import PlotextPlot
+
+from edgeagent.tui.plots import PlotData
+
+
+class MetricPlot(PlotextPlot):
+    """One :class:`PlotData`: its lines, each threshold as a labelled line across the window, and each
+    crossing into a threshold's bad side marked ``x``; stacked bars for the site plot."""
+
+    def __init__(self, placeholder: str = "no data", **kwargs):
+        super().__init__(**kwargs)
+        self.placeholder = placeholder
+        self.data: PlotData | None = None
+
+    def show(self, data: PlotData | None, placeholder: str | None = None) -> None:
+        if data == self.data and (placeholder is None or placeholder == self.placeholder):
+            return
+        if placeholder is not None:
+            self.placeholder = placeholder
+        self.data = data
+        self._draw()
+        self.refresh()
+
+    def _draw(self) -> None:
+        plt = self.plt
+        plt.clear_figure()
+        d = self.data
+        if d is None:
+            plt.title(self.placeholder)
+            return
+        plt.title(d.title + ("" if not d.empty else " (no registrations in the window)"))
+        plt.xlabel(d.xlabel + (f" · {d.note}" if d.note else ""))
+        plt.ylabel(d.ylabel)
+        ys = [v for ln in d.lines for v in ln.y] + [t.value for t in d.thresholds]
+        top = max(ys) if ys else 1.0
+        if d.bars:
+            if d.lines and d.lines[0].x:
+                plt.stacked_bar(list(d.lines[0].x), [list(ln.y) for ln in d.lines], labels=[ln.label for ln in d.lines],
+                                color=[ln.color for ln in d.lines], width=1.0)
+            top = max((sum(v) for v in zip(*(ln.y for ln in d.lines), strict=True)), default=1.0)
+        else:
+            for ln in d.lines:
+                if ln.x:
+                    plt.plot(list(ln.x), list(ln.y), label=ln.label, color=ln.color, marker="braille")
+            for t in d.thresholds:
+                plt.plot([d.since, d.until], [t.value, t.value], label=t.label, color=t.color, marker="braille")
+            cross = [(x, t.value) for t in d.thresholds for x in d.crossings.get(t.label, ())]
+            if cross:
+                plt.scatter([c[0] for c in cross], [c[1] for c in cross], marker="x", color="red+", label="crossed")
+        plt.xlim(d.since, d.until)
+        plt.ylim(0.0, max(top, 1e-6) * 1.15)
+        if d.xticks:
+            plt.xticks([t for t, _ in d.xticks], [label for _, label in d.xticks])

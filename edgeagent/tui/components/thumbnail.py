@@ -1,0 +1,75 @@
+"""The camera's view in the detail pane: its stored thumbnail (textual-image: sixel or the Terminal
+Graphics Protocol where the terminal has one, coloured half blocks otherwise), the registered points
+drawn over it; a placeholder when none is stored."""
+
+from __future__ import annotations
+
+import io
+import time
+
+from PIL import Image as PILImage
+from PIL import ImageDraw
+from textual.app import ComposeResult
+from textual.containers import Vertical
+from textual.widgets import Label, Static
+from textual_image.renderable import UnicodeImage
+from textual_image.widget import HalfcellImage
+from textual_image.widget import Image as AutoImage
+
+from edgeagent.store.records import Thumbnail
+from edgeagent.tui.format import age
+
+# Off a terminal (tests, snapshots, pipes) textual-image falls back to uncoloured unicode blocks; a frame
+# needs colour, so take half blocks there.
+ImageWidget = HalfcellImage if AutoImage._Renderable is UnicodeImage else AutoImage
+
+#: Colour of the overlaid points (bright magenta reads on sky, concrete and soil).
+POINT_COLOUR = (255, 0, 255)
+
+
+def overlay(thumb: Thumbnail) -> PILImage.Image:
+    """The thumbnail decoded, its points drawn as small dots."""
+    img = PILImage.open(io.BytesIO(thumb.jpeg)).convert("RGB")
+    if thumb.points:
+        draw = ImageDraw.Draw(img)
+        r = max(1, round(max(img.size) / 160))
+        for x, y in thumb.points:
+            draw.ellipse((x - r, y - r, x + r, y + r), fill=POINT_COLOUR)
+    return img
+
+
+class ThumbnailView(Vertical):
+    """A caption and the image; ``thumbnail`` is what it shows (None: the placeholder)."""
+
+    def __init__(self, **kwargs):
+        super().__init__(**kwargs)
+        self.thumbnail: Thumbnail | None = None
+        self._shown: tuple | None = None
+
+    def compose(self) -> ComposeResult:
+        yield Label("", id="thumb-caption")
+        yield Static("no frame stored for this camera yet", id="thumb-placeholder")
+        yield ImageWidget(id="thumb-image")
+
+    def on_mount(self) -> None:
+        self.query_one("#thumb-image").display = False
+
+    def show(self, thumb: Thumbnail | None, now: float, camera: str | None = None) -> None:
+        self.thumbnail = thumb
+        caption = self.query_one("#thumb-caption", Label)
+        image = self.query_one("#thumb-image", ImageWidget)
+        placeholder = self.query_one("#thumb-placeholder", Static)
+        if thumb is None:
+            caption.update(f"view of {camera}" if camera else "view")
+            placeholder.update("no frame stored for this camera yet" if camera else "")
+            image.display, placeholder.display = False, True
+            self._shown = None
+            return
+        pts = "no points overlaid" if thumb.points is None else f"{len(thumb.points)} registered points overlaid"
+        caption.update(f"{thumb.camera} at {time.strftime('%H:%M:%S', time.localtime(thumb.time))} "
+                       f"({age(now - thumb.time)} ago) · {thumb.status} · {pts}")
+        key = (thumb.camera, thumb.time, thumb.registration_id)
+        if key != self._shown:
+            image.image = overlay(thumb)
+            self._shown = key
+        image.display, placeholder.display = True, False
