@@ -12,6 +12,8 @@ HELP = "terminal dashboard: per-camera status, registrations and alarms"
 def configure(p: argparse.ArgumentParser) -> None:
     add_config(p)
     p.add_argument("--refresh", type=float, default=1.0, metavar="S", help="seconds between database polls (default 1)")
+    p.add_argument("--history-days", type=float, default=7.0, metavar="N",
+                   help="how far back the alarm history (key h) goes, days (default 7)")
 
 
 def main(args: argparse.Namespace) -> int:
@@ -21,6 +23,8 @@ def main(args: argparse.Namespace) -> int:
 
     if not args.refresh > 0:
         raise BadInputError(f"--refresh must be a positive number of seconds, got {args.refresh!r}")
+    if not args.history_days > 0:
+        raise BadInputError(f"--history-days must be a positive number of days, got {args.history_days!r}")
     cfg = load_config(args.config)
-    DashboardApp(cfg, refresh_s=args.refresh).run()
+    DashboardApp(cfg, refresh_s=args.refresh, history_days=args.history_days).run()
     return 0

@@ -186,7 +186,7 @@ class DashboardApp(App[None]):
                 self._poll_again = False
                 if self._reader is None:
                     self._reader = StoreReader(self.db_path, clock=self.clock, crane_geometry=self._crane)
-                snap = self._reader.snapshot()
+                snap = self._reader.snapshot(recent=0)  # the plots read their own series
                 detail = self._read_detail(self._reader, snap, self.selected, self.window)
                 history = (tuple(self._reader.cleared_alarms(snap.now - self.history_days * 86400.0))
                            if self.alarm_history else None)
@@ -252,9 +252,10 @@ class DashboardApp(App[None]):
         self._show_alarms()
         self._show_detail()
 
-    def watch_selected(self, _name: str | None) -> None:
+    def watch_selected(self, name: str | None) -> None:
         self._show_detail()
-        self.poll()
+        if self.detail is None or self.detail.camera != name:
+            self.poll()
 
     def watch_window(self, _window: int) -> None:
         self.poll()

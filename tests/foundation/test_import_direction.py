@@ -41,7 +41,7 @@ ALLOWED: dict[str, set[str]] = {
     "agent": STAGES | FUTURE_STAGES,
     "tui": {"store", "export"},
     "doctor": STAGES | FUTURE_STAGES,
-    "bench": STAGES | FUTURE_STAGES | {"agent", "sim", "oneshot"},
+    "bench": STAGES | FUTURE_STAGES | {"agent", "sim", "oneshot", "tui"},
     "demo": STAGES | FUTURE_STAGES | {"agent", "sim", "tui"},
     "commands": STAGES | FUTURE_STAGES | {"agent", "sim", "tui", "bench", "demo", "doctor", "oneshot"},
     "cli": {"commands"},

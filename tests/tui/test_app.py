@@ -227,8 +227,9 @@ async def test_polls_while_a_writer_commits(tmp_path):
                 await settle(app, pilot)
                 snap = app.snapshot
                 cam = snap.camera("crane-north")
-                # The row and the sparkline come from the same transaction.
-                assert snap.recent["crane-north"][-1].n_inliers == cam.n_inliers
+                # The row and the totals come from the same transaction: the i-th write has 1000 + i inliers.
+                written = snap.registrations_total - before
+                assert (cam.n_inliers - 1000 if written else 0) == written
         finally:
             stop.set()
             writer.join(10)
@@ -259,6 +260,8 @@ def test_dashboard_command_rejects_bad_input(tmp_path, capsys):
     cfg = write_config(tmp_path, tmp_path / "edgeagent.db")
     assert main(["dashboard", "--config", str(cfg), "--refresh", "0"]) == 2
     assert "--refresh must be a positive number of seconds, got 0.0" in capsys.readouterr().err
+    assert main(["dashboard", "--config", str(cfg), "--history-days", "-1"]) == 2
+    assert "--history-days must be a positive number of days, got -1.0" in capsys.readouterr().err
     assert main(["dashboard", "--config", str(tmp_path / "missing.toml")]) == 2
     assert "missing.toml: config file not found" in capsys.readouterr().err
 

@@ -42,25 +42,28 @@ class CameraTable(DataTable):
             return v.registration
         return v.health
 
-    def _styled(self, v: CameraView) -> list[Text]:
+    def _styled(self, v: CameraView, styles: dict[str, object]) -> list[Text]:
         out = []
         for (key, _), value in zip(COLUMNS, cells(v.row, v), strict=True):
-            style = self.get_component_rich_style(f"camera-table--{self.cell_style(v, key)}", partial=True)
-            out.append(Text(value, style=style, justify="left" if key in _LEFT else "right"))
+            cls = self.cell_style(v, key)
+            if cls not in styles:
+                styles[cls] = self.get_component_rich_style(f"camera-table--{cls}", partial=True)
+            out.append(Text(value, style=styles[cls], justify="left" if key in _LEFT else "right"))  # type: ignore[arg-type]
         return out
 
     def show(self, views: tuple[CameraView, ...], selected: str | None) -> None:
         """Update the rows in place when the cameras are the same ones (the cursor stays put)."""
         self.views = views
         keys = tuple(v.name for v in views)
+        styles: dict[str, object] = {}
         if keys == self._keys:
             for v in views:
-                for (col, _), value in zip(COLUMNS, self._styled(v), strict=True):
+                for (col, _), value in zip(COLUMNS, self._styled(v, styles), strict=True):
                     self.update_cell(v.name, col, value)
             return
         self.clear()
         for v in views:
-            self.add_row(*self._styled(v), key=v.name)
+            self.add_row(*self._styled(v, styles), key=v.name)
         self._keys = keys
         if selected in keys:
             self.move_cursor(row=keys.index(selected))
