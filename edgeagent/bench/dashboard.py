@@ -4,7 +4,8 @@ Builds a database of ``--cameras`` cameras with ``--days`` days of registrations
 ``--interval-s`` seconds per camera; a few percent rejected), a fresh heartbeat, a thumbnail per camera and
 cleared alarms, then starts the real dashboard (Textual, headless, 140 x 40) and times, ``--repeat``
 times, from the app's start to the first screen drawn with every camera, the selected camera's plots
-(24 h window) and its view. Also times the poll's reads alone (the snapshot, then the plots' series).
+(24 h window) and its view, in wall-clock and in CPU seconds (the CPU figure is what a loaded, shared
+machine does not inflate). Also times the poll's reads alone (the snapshot, then the plots' series).
 
 ``edgeagent bench dashboard [--cameras 50 --days 30 --interval-s 300] [--json]``
 """
@@ -90,17 +91,17 @@ def build_db(path: Path, cameras: int, days: float, interval_s: float, now: floa
     return {"registrations": n * cameras, "bytes": path.stat().st_size, "build_s": round(time.perf_counter() - t0, 1)}
 
 
-async def _first_screen(cfg: Any, now: float) -> float:
+async def _first_screen(cfg: Any, now: float) -> tuple[float, float]:
     from edgeagent.tui.app import DashboardApp
     from edgeagent.tui.components.detail import CameraDetail
 
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     app = DashboardApp(cfg, clock=lambda: now, refresh_s=None)
     async with app.run_test(size=(140, 40)) as pilot:
         while app.snapshot is None or app.detail is None or app.query_one(CameraDetail).plot("drift_m").data is None:
             await pilot.pause(0.002)
         await pilot.pause()  # the frame with them drawn
-        took = time.perf_counter() - t0
+        took = time.perf_counter() - t0, time.process_time() - c0
     return took
 
 
@@ -118,19 +119,23 @@ def measure(db: Path, cameras: int, days: float, interval_s: float, repeat: int)
     with StoreReader(db, clock=lambda: now) as r:
         for _ in range(repeat):
             t0 = time.perf_counter()
-            snap = r.snapshot()
+            snap = r.snapshot(recent=0)  # as the dashboard polls
             t1 = time.perf_counter()
             camera_plots(r.metric_series(snap.cameras[0].name, now - 86400, now), thresholds_from_config(cfg), "24 h")
             r.registrations_per_hour(now - 86400, now)
             r.thumbnail(snap.cameras[0].name)
             reads.append((t1 - t0, time.perf_counter() - t1))
-    screens = [asyncio.run(_first_screen(cfg, now)) for _ in range(repeat)]
+    runs = [asyncio.run(_first_screen(cfg, now)) for _ in range(repeat)]
+    screens = [w for w, _ in runs]
     return {
         "cameras": cameras, "days": days, "interval_s": interval_s, **built,
         "snapshot_read_s": round(statistics.median(a for a, _ in reads), 3),
         "detail_read_s": round(statistics.median(b for _, b in reads), 3),
         "first_screen_s": [round(s, 3) for s in screens],
         "first_screen_median_s": round(statistics.median(screens), 3),
+        # CPU seconds of this process (both threads) over the same span: what load on a shared machine
+        # does not inflate.
+        "first_screen_cpu_median_s": round(statistics.median(c for _, c in runs), 3),
     }
 
 
@@ -149,7 +154,7 @@ def run(args: argparse.Namespace) -> int:
         + (f", built in {out['build_s']} s" if "build_s" in out else ", reused") + ")\n"
         f"  poll reads: snapshot {out['snapshot_read_s'] * 1e3:.0f} ms, selected camera's plots + view {out['detail_read_s'] * 1e3:.0f} ms\n"
         f"  first screen (start -> every camera, plots and view drawn): median {out['first_screen_median_s']:.2f} s "
-        f"of {', '.join(f'{s:.2f}' for s in out['first_screen_s'])} s",
+        f"of {', '.join(f'{s:.2f}' for s in out['first_screen_s'])} s; CPU {out['first_screen_cpu_median_s']:.2f} s",
         file=sys.stderr,
     )
     return 0

@@ -4,6 +4,7 @@ the site's registrations per hour. They draw a :class:`edgeagent.tui.plots.PlotD
 
 from __future__ import annotations
 
+from textual.app import RenderResult
 from textual_plotext import PlotextPlot
 
 from edgeagent.tui.plots import PlotData
@@ -17,6 +18,15 @@ class MetricPlot(PlotextPlot):
         super().__init__(**kwargs)
         self.placeholder = placeholder
         self.data: PlotData | None = None
+        self._rendered: tuple[tuple, RenderResult] | None = None
+
+    def render(self) -> RenderResult:
+        # plotext rebuilds the whole canvas on every render; Textual renders a widget several times while
+        # the layout settles, so keep the text for as long as the data, size and theme stay the same.
+        key = (self.size, self.app.theme)
+        if self._rendered is None or self._rendered[0] != key:
+            self._rendered = (key, super().render())
+        return self._rendered[1]
 
     def show(self, data: PlotData | None, placeholder: str | None = None) -> None:
         if data == self.data and (placeholder is None or placeholder == self.placeholder):
@@ -25,6 +35,7 @@ class MetricPlot(PlotextPlot):
             self.placeholder = placeholder
         self.data = data
         self._draw()
+        self._rendered = None
         self.refresh()
 
     def _draw(self) -> None:
