@@ -51,5 +51,5 @@ def main(args: argparse.Namespace) -> int:
     if args.json:
         print_json(status_dict(snap))
     else:
-        print(status_text(snap, cfg.site.name))
+        print(status_text(snap, cfg.site.name, {c.name: c.interval_s for c in cfg.cameras}))
     return fail_on_exit(exit_code(snap), [a.severity for a in snap.active_alarms], getattr(args, "fail_on", None))

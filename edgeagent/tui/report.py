@@ -14,7 +14,15 @@ from typing import Any
 from edgeagent.redact import redact
 from edgeagent.store.reader import read_snapshot
 from edgeagent.store.records import Snapshot
-from edgeagent.tui.format import CAMERA_COLUMNS, age, camera_cells, clock_utc, duration
+from edgeagent.tui.format import (
+    CAMERA_COLUMNS,
+    age,
+    camera_cells,
+    camera_views,
+    clock_utc,
+    duration,
+    state_counts,
+)
 
 __all__ = ["EXIT_RUNNING", "EXIT_NOT_RUNNING", "EXIT_STORE_FAILING", "exit_code", "read_status", "status_dict", "status_text"]
 
@@ -47,8 +55,10 @@ def _table(headings: list[str], rows: list[tuple[str, ...]]) -> list[str]:
     return [fmt.format(*headings).rstrip()] + [fmt.format(*r).rstrip() for r in rows]
 
 
-def status_text(snap: Snapshot, site_name: str = "") -> str:
-    """The header, the camera table and the active alarms as lines of text."""
+def status_text(snap: Snapshot, site_name: str = "", intervals: dict[str, float] | None = None) -> str:
+    """The header, the camera table and the active alarms as lines of text. As in the dashboard, a
+    camera's stream column says ``stale`` (and its health column ``stale``) when the agent is not running
+    or the value is older than its period (``intervals``: camera -> ``interval_s``, default 10 s)."""
     a = snap.agent
     lines = [f"site {a.site_name or site_name or '?'} · database {snap.path} · read {clock_utc(snap.now)}"]
     if a.running and a.store_failing_since is not None:
@@ -61,12 +71,14 @@ def status_text(snap: Snapshot, site_name: str = "") -> str:
                      f"heartbeat {age(a.beat_age_s)} ago" + (f" · {a.status}" if a.status else ""))
     else:
         lines.append(f"agent NOT RUNNING: {a.summary.removeprefix('not running: ')}")
-    lines.append(f"{len(snap.cameras)} cameras · {snap.registrations_total} registrations · "
+    views = camera_views(snap, intervals)
+    counts = ", ".join(f"{n} {st}" for st, n in state_counts(views).items())
+    lines.append(f"{len(snap.cameras)} cameras{': ' + counts if counts else ''} · {snap.registrations_total} registrations · "
                  f"{snap.clouds_total} clouds · {len(snap.active_alarms)} active alarms")
     lines.append("")
     if snap.cameras:
         heads = [label for _, label in CAMERA_COLUMNS] + ["Health"]
-        lines += _table(heads, [(*camera_cells(c), c.health) for c in snap.cameras])
+        lines += _table(heads, [(*camera_cells(v.row, v), v.health) for v in views])
     else:
         lines.append("no cameras in the database yet")
     active = snap.active_alarms

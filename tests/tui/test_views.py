@@ -194,3 +194,16 @@ async def test_alarm_history_with_durations_and_details(tmp_path):
         await pilot.press("h")
         await settle(app, pilot)
         assert len(table.alarms) == 4
+
+
+def test_status_text_of_a_stopped_agent_says_stale(tmp_path):
+    from edgeagent.tui.report import read_status, status_text
+
+    db = tmp_path / "edgeagent.db"
+    make_sample_db(db, agent="stopped")
+    text = status_text(read_status(load_config(write_config(tmp_path, db)), clock=lambda: NOW))
+    assert "3 cameras: 3 stale · 43 registrations" in text
+    rows = [line for line in text.splitlines() if line.startswith(("crane-north", "gate-ptz", "tower-east"))]
+    assert len(rows) == 3
+    for line in rows:
+        assert line.split()[2:5] == ["stale", "·", "1.0"] and line.split()[-1] == "stale"
