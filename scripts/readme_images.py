@@ -30,6 +30,12 @@ async def _dashboard_svg(config: Path, size: tuple[int, int]) -> str:
         await pilot.pause()
         await pilot.press("down")
         await pilot.press("up")
+        # The selected camera's plots and view are read by the poll the selection asks for: wait for them.
+        for _ in range(500):
+            await app.workers.wait_for_complete()
+            if app.detail is not None and app.detail.camera == app.selected:
+                break
+            await pilot.pause(0.02)
         await pilot.pause()
         return app.export_screenshot()
 

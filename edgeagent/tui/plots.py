@@ -103,14 +103,15 @@ def thresholds_from_config(cfg: Any) -> dict[str, tuple[Threshold, ...]]:
     """The alarm and acceptance thresholds of ``cfg`` per plot key (drift_m, drift_deg, rmse, inliers)."""
     al, reg = cfg.alarms, cfg.registration
     return {
-        "drift_m": (Threshold(f"pose_drift alarm {al.drift_m:g} m", float(al.drift_m)),),
-        "drift_deg": (Threshold(f"pose_drift alarm {al.drift_deg:g}°", float(al.drift_deg)),),
+        # Short labels: plotext leaves out a legend wider than the plot.
+        "drift_m": (Threshold(f"pose_drift > {al.drift_m:g} m", float(al.drift_m)),),
+        "drift_deg": (Threshold(f"pose_drift > {al.drift_deg:g}°", float(al.drift_deg)),),
         "rmse": (
-            Threshold(f"rejected above {reg.max_inlier_rmse_m:g} m", float(reg.max_inlier_rmse_m)),
-            Threshold(f"quality_degraded above {al.quality_margin * reg.max_inlier_rmse_m:.2g} m",
+            Threshold(f"rejected > {reg.max_inlier_rmse_m:g} m", float(reg.max_inlier_rmse_m)),
+            Threshold(f"degraded > {al.quality_margin * reg.max_inlier_rmse_m:.2g} m",
                       float(al.quality_margin * reg.max_inlier_rmse_m), color="yellow"),
         ),
-        "inliers": (Threshold(f"rejected below {reg.min_inliers}", float(reg.min_inliers), above=False),),
+        "inliers": (Threshold(f"rejected < {reg.min_inliers}", float(reg.min_inliers), above=False),),
     }
 
 

@@ -77,3 +77,33 @@ def test_snapshot_agent_not_running(snap_compare, tmp_path):
 
 def test_snapshot_empty_database(snap_compare, tmp_path):
     assert snap_compare(_app(tmp_path, empty=True), terminal_size=SIZE, run_before=_loaded)
+
+
+def _with_view(tmp_path) -> DashboardApp:
+    """The sample database plus a stored view of crane-north (a drawn frame, two points over it)."""
+    import sqlite3
+
+    import numpy as np
+
+    from edgeagent.store.thumbs import make_thumbnail
+
+    app = _app(tmp_path)
+    img = np.zeros((360, 640, 3), np.uint8)
+    img[:150] = (110, 160, 225)  # sky
+    img[150:] = (125, 95, 60)  # soil
+    img[200:300, 100:260] = (180, 180, 175)  # a slab
+    th = make_thumbnail(img)
+    with sqlite3.connect(app.db_path) as con:
+        con.execute("INSERT INTO thumbnails VALUES ('crane-north', 30, ?, 'ok', ?, ?, ?, '[[90.0, 120.0], [120.0, 140.0]]')",
+                    (NOW - 10, th.width, th.height, th.jpeg))
+    return app
+
+
+async def _quality_tab(pilot) -> None:
+    await _loaded(pilot)
+    await pilot.press("p")
+    await pilot.pause()
+
+
+def test_snapshot_camera_view_and_quality_plots(snap_compare, tmp_path):
+    assert snap_compare(_with_view(tmp_path), terminal_size=SIZE, run_before=_quality_tab)

@@ -104,7 +104,7 @@ async def test_a_drifting_camera_plot_has_the_threshold_and_the_crossing(tmp_pat
         assert (drift.since, drift.until) == (NOW - 86400, NOW) and drift.ylabel == "drift (m)"
         # 24 h in 144 s buckets: each point is a bucket's newest registration (2-3 per bucket).
         (alarm,) = drift.thresholds
-        assert alarm.value == 0.5 and alarm.label == "pose_drift alarm 0.5 m"
+        assert alarm.value == 0.5 and alarm.label == "pose_drift > 0.5 m"
         first_bad = next(x for x, y in zip(drift.lines[0].x, drift.lines[0].y, strict=True) if y > 0.5)
         assert drift.crossings == {alarm.label: (first_bad,)} and NOW - 1800 + 660 <= first_bad < NOW - 1800 + 660 + 144
         assert drift.lines[0].y[-1] == pytest.approx(1.45)
