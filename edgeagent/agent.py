@@ -616,10 +616,6 @@ class Agent:
             lambda: self.store.add_registration(name, dataclasses.replace(result, timings_ms=merged), time=frame.captured_at))
         merged["store"] = 1e3 * (time.perf_counter() - t0)
         merged["total"] = 1e3 * (time.perf_counter() - t_all)
-        if rid is not None:  # the camera's view for the dashboard: one small JPEG per camera, replaced each time
-            from edgeagent.store.thumbs import make_thumbnail
-            self._store_write(lambda: self.store.put_thumbnail(
-                name, rid, result.status, make_thumbnail(frame.rgb, result), time=frame.captured_at), data=False)
         for stage, ms in merged.items():
             self.metrics.add(stage, ms)
         with self._monitor_lock:
@@ -633,6 +629,11 @@ class Agent:
             return None
         log.info("camera %s: registration %s%s (%d inliers, %.0f ms)", name, result.status,
                  f" ({redact(result.reason)})" if result.reason else "", result.n_inliers or 0, merged["total"])
+        # Last, once the registration is stored and observed: the camera's view for the dashboard, one
+        # small JPEG per camera, replaced each time.
+        from edgeagent.store.thumbs import make_thumbnail
+        self._store_write(lambda: self.store.put_thumbnail(
+            name, rid, result.status, make_thumbnail(frame.rgb, result), time=frame.captured_at), data=False)
         return rid
 
     def _retrieve(self, name: str, run: _CameraRun, frame_rgb: np.ndarray) -> None:
