@@ -30,10 +30,11 @@ async def _dashboard_svg(config: Path, size: tuple[int, int]) -> str:
         await pilot.pause()
         await pilot.press("down")
         await pilot.press("up")
+        await pilot.press("w", "w")  # plots over the last hour (24 h -> 7 d -> 1 h): a demo runs minutes
         # The selected camera's plots and view are read by the poll the selection asks for: wait for them.
         for _ in range(500):
             await app.workers.wait_for_complete()
-            if app.detail is not None and app.detail.camera == app.selected:
+            if app.detail is not None and app.detail.camera == app.selected and app.detail.window == "1 h":
                 break
             await pilot.pause(0.02)
         await pilot.pause()

@@ -868,11 +868,15 @@ class StoreReader(ReadAPI):
                 timings_ms=last.timings_ms,
             )
         newest = self._read("SELECT point_count FROM clouds WHERE camera = ? ORDER BY time DESC LIMIT 1", [cam.name])
+        times = [float(r["time"]) for r in self._read(
+            "SELECT time FROM registrations WHERE camera = ? ORDER BY time DESC LIMIT 6", [cam.name])]
+        spacing = float(np.median(np.diff(times[::-1]))) if len(times) >= 2 else None
         return CameraRow(
             name=cam.name,
             mount=cam.mount,
             enabled=cam.enabled,
             cloud_points=int(newest[0]["point_count"]) if newest else None,
+            reg_spacing_s=spacing,
             state=None if state is None else state.state,
             state_age_s=None if state is None else _age(now, state.updated),
             fps=None if state is None else _float(state.fps),

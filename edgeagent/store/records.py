@@ -243,6 +243,9 @@ class CameraRow:
     last_error: str | None = None
     reg_id: int | None = None
     reg_age_s: float | None = None
+    #: Median seconds between the camera's last registrations (its real cadence: a tick that takes
+    #: longer than ``interval_s`` spaces them out), or None with fewer than two.
+    reg_spacing_s: float | None = None
     reg_status: str | None = None
     reg_method: str | None = None
     reg_reason: str | None = None

@@ -108,7 +108,8 @@ class CameraView:
 
     ``stream`` is the freshness of the stream fields (state, fps, last frame: renewed each heartbeat),
     ``registration`` that of the last registration's fields (status, counts, RMSE, drift: renewed every
-    ``interval_s``). ``state`` is what the header counts (:data:`CAMERA_STATES`); ``health`` the row
+    ``interval_s``, or the camera's real cadence when slower: ``interval_s`` here is that period).
+    ``state`` is what the header counts (:data:`CAMERA_STATES`); ``health`` the row
     colour: the row's health while its stream fields are fresh, else ``stale``/``unknown``.
     """
 
@@ -128,8 +129,11 @@ class CameraView:
 def camera_view(c: CameraRow, running: bool, interval_s: float = DEFAULT_INTERVAL_S,
                 heartbeat_s: float = HEARTBEAT_INTERVAL_S) -> CameraView:
     """How fresh camera ``c`` is with the agent ``running`` (or not), registering every ``interval_s``."""
+    # The registration's period is the configured interval, or the camera's real cadence when its ticks
+    # take longer than that (a slow pipeline is not a stopped one).
+    period = max(float(interval_s), c.reg_spacing_s or 0.0)
     stream = freshness(c.state_age_s, heartbeat_s, running) if c.state is not None else "unknown"
-    reg = freshness(c.reg_age_s, interval_s, running) if c.reg_status is not None else "unknown"
+    reg = freshness(c.reg_age_s, period, running) if c.reg_status is not None else "unknown"
     if stream == "fresh":
         state, health = c.state or "unknown", c.health
     elif stream == "stale" or reg == "stale":
@@ -140,7 +144,7 @@ def camera_view(c: CameraRow, running: bool, interval_s: float = DEFAULT_INTERVA
         state, health = "disabled", "unknown"
     if stream == "fresh" and reg == "stale" and health == "ok":
         health = "warning"  # the stream is live but nothing registered for several periods
-    return CameraView(c, stream, reg, state, health, float(interval_s), running)
+    return CameraView(c, stream, reg, state, health, period, running)
 
 
 def camera_views(snap: Snapshot, intervals: dict[str, float] | None = None) -> tuple[CameraView, ...]:

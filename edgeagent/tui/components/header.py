@@ -71,4 +71,7 @@ class StatusHeader(Static):
             f"{snap.clouds_total} clouds · {n_active} active alarm{'s' if n_active != 1 else ''} · "
             f"read {clock_utc(snap.now)}"
         )
-        self.update(Text.assemble((f" {site} ", "bold"), " · ", state, "\n", *counts, second))
+        # One line each, cut at the edge: a long daemon status must not push the camera counts out of view.
+        first = Text.assemble((f" {site} ", "bold"), " · ", state, no_wrap=True, overflow="ellipsis")
+        first.truncate(max(20, self.size.width or 200), overflow="ellipsis")
+        self.update(Text.assemble(first, "\n", *counts, second, no_wrap=True, overflow="ellipsis"))

@@ -12,7 +12,8 @@ from edgeagent.tui.plots import PlotData
 
 class MetricPlot(PlotextPlot):
     """One :class:`PlotData`: its lines, each threshold as a labelled line across the window, and each
-    crossing into a threshold's bad side marked ``x``; stacked bars for the site plot."""
+    crossing into a threshold's bad side marked ``x``; stacked bars for the site plot. Lines use quadrant
+    blocks (``hd``), which every terminal font has (braille is missing from many, and wider in some)."""
 
     def __init__(self, placeholder: str = "no data", **kwargs):
         super().__init__(**kwargs)
@@ -58,13 +59,14 @@ class MetricPlot(PlotextPlot):
         else:
             for ln in d.lines:
                 if ln.x:
-                    plt.plot(list(ln.x), list(ln.y), label=ln.label, color=ln.color, marker="braille")
+                    plt.plot(list(ln.x), list(ln.y), label=ln.label, color=ln.color, marker="hd")
             for t in d.thresholds:
-                plt.plot([d.since, d.until], [t.value, t.value], label=t.label, color=t.color, marker="braille")
+                plt.plot([d.since, d.until], [t.value, t.value], label=t.label, color=t.color, marker="hd")
             cross = [(x, t.value) for t in d.thresholds for x in d.crossings.get(t.label, ())]
             if cross:
                 plt.scatter([c[0] for c in cross], [c[1] for c in cross], marker="x", color="red+", label="crossed")
         plt.xlim(d.since, d.until)
-        plt.ylim(0.0, max(top, 1e-6) * 1.15)
+        # Head room above the highest line or threshold: the legend sits there, not on the threshold.
+        plt.ylim(0.0, max(top, 1e-6) * (1.15 if d.bars else 1.45))
         if d.xticks:
             plt.xticks([t for t, _ in d.xticks], [label for _, label in d.xticks])

@@ -27,13 +27,21 @@ ImageWidget = HalfcellImage if AutoImage._Renderable is UnicodeImage else AutoIm
 POINT_COLOUR = (255, 0, 255)
 
 
-def overlay(thumb: Thumbnail) -> PILImage.Image:
-    """The thumbnail decoded, its points drawn as small dots."""
+def overlay(thumb: Thumbnail, rows: int = 0) -> PILImage.Image:
+    """The thumbnail decoded, its points drawn as dots sized for a display ``rows`` cells high (half
+    blocks: two image pixels per cell); at a coarse size only an even sample of the points is drawn, so
+    that the dots mark where the matches are instead of covering the frame."""
     img = PILImage.open(io.BytesIO(thumb.jpeg)).convert("RGB")
     if thumb.points:
+        # Thumbnail pixels per displayed pixel (1 when the display is unknown or finer).
+        per = max(1.0, img.size[1] / (2 * rows)) if rows > 0 else 1.0
+        r = max(1, round(per / 2))
+        keep = max(8, int(img.size[0] * img.size[1] / (per * per) / 12))  # about one dot in 12 displayed pixels
+        pts = thumb.points
+        if len(pts) > keep:
+            pts = tuple(pts[round(i * (len(pts) - 1) / (keep - 1))] for i in range(keep))
         draw = ImageDraw.Draw(img)
-        r = max(1, round(max(img.size) / 160))
-        for x, y in thumb.points:
+        for x, y in pts:
             draw.ellipse((x - r, y - r, x + r, y + r), fill=POINT_COLOUR)
     return img
 
@@ -68,8 +76,9 @@ class ThumbnailView(Vertical):
         pts = "no points overlaid" if thumb.points is None else f"{len(thumb.points)} registered points overlaid"
         caption.update(f"{thumb.camera} at {time.strftime('%H:%M:%S', time.localtime(thumb.time))} "
                        f"({age(now - thumb.time)} ago) · {thumb.status} · {pts}")
-        key = (thumb.camera, thumb.time, thumb.registration_id)
+        rows = max(0, self.size.height - 1)  # the caption takes one
+        key = (thumb.camera, thumb.time, thumb.registration_id, rows)
         if key != self._shown:
-            image.image = overlay(thumb)
+            image.image = overlay(thumb, rows)
             self._shown = key
         image.display, placeholder.display = True, False
