@@ -207,3 +207,20 @@ def test_status_text_of_a_stopped_agent_says_stale(tmp_path):
     assert len(rows) == 3
     for line in rows:
         assert line.split()[2:5] == ["stale", "·", "1.0"] and line.split()[-1] == "stale"
+
+
+def test_a_slow_pipeline_is_not_stale_a_stopped_one_is():
+    from edgeagent.store.records import CameraRow
+    from edgeagent.tui.format import camera_view
+
+    # interval_s 10 s, but each tick takes ~60 s: registrations 60 s apart.
+    row = CameraRow("cam", "fixed", True, state="live", state_age_s=2.0, reg_status="ok", reg_age_s=100.0,
+                    reg_spacing_s=60.0, health="ok")
+    v = camera_view(row, running=True, interval_s=10.0)
+    assert (v.stream, v.registration, v.state, v.health, v.interval_s) == ("fresh", "fresh", "live", "ok", 60.0)
+    late = camera_view(CameraRow(**{**row.__dict__, "reg_age_s": 200.0}), running=True, interval_s=10.0)
+    assert (late.registration, late.state, late.health) == ("stale", "live", "warning")  # live, but not registering
+    stopped = camera_view(row, running=False, interval_s=10.0)
+    assert (stopped.stream, stopped.registration, stopped.state, stopped.health) == ("stale",) * 4
+    never = camera_view(CameraRow("new", "fixed", True), running=True)
+    assert (never.stream, never.registration, never.state) == ("unknown", "unknown", "unknown")
