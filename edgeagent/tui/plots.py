@@ -95,8 +95,9 @@ def time_ticks(since: float, until: float, n: int = 5) -> tuple[tuple[float, str
 
 
 def _xlabel() -> str:
+    # Short: plotext leaves out an axis label wider than the plot.
     z = time.strftime("%z")
-    return f"local time (UTC{z[:3]}:{z[3:]})" if z else "local time"
+    return f"local UTC{z[:3]}:{z[3:]}" if z else "local time"
 
 
 def thresholds_from_config(cfg: Any) -> dict[str, tuple[Threshold, ...]]:
@@ -126,19 +127,18 @@ def _plot(key: str, title: str, ylabel: str, s: MetricSeries, y: tuple[Any, ...]
 
 def camera_plots(s: MetricSeries, thresholds: dict[str, tuple[Threshold, ...]], window: str = "") -> dict[str, PlotData]:
     """The four plots of one camera over its series' window (``window`` its label, for the titles)."""
-    every = f"each point the worst of {s.bucket_s:.0f} s" if s.bucket_s > 1 else ""
+    every = f"worst of {s.bucket_s:.0f} s" if s.bucket_s > 1 else ""
     w = f", {window}" if window else ""
-    deg_note = {"ptz": "ptz mounts: rotation is a view change, not drift",
-                "crane": "crane mounts: only the distance from the slewing circle counts"}.get(s.mount, "")
+    deg_note = {"ptz": "ptz: rotation is a view change", "crane": "crane: rotation does not count"}.get(s.mount, "")
     return {
-        "drift_m": _plot("drift_m", f"centre drift{w}", "drift (m)", s, s.drift_m,
+        "drift_m": _plot("drift_m", f"centre drift (m){w}", "drift (m)", s, s.drift_m,
                          thresholds.get("drift_m", ()), "centre drift m",
-                         "distance from the slewing circle (crane)" if s.mount == "crane" else ""),
-        "drift_deg": _plot("drift_deg", f"orientation drift{w}", "drift (deg)", s,
+                         "off the slewing circle" if s.mount == "crane" else ""),
+        "drift_deg": _plot("drift_deg", f"orientation drift (deg){w}", "drift (deg)", s,
                            s.drift_deg, thresholds.get("drift_deg", ()), "orientation drift °", deg_note),
-        "rmse": _plot("rmse", f"inlier RMSE{w}", "inlier RMSE (m)", s, s.rmse_m, thresholds.get("rmse", ()),
+        "rmse": _plot("rmse", f"inlier RMSE (m){w}", "inlier RMSE (m)", s, s.rmse_m, thresholds.get("rmse", ()),
                       "inlier RMSE m", every),
-        "inliers": _plot("inliers", f"inliers{w}", "inliers (count)", s, s.inliers,
+        "inliers": _plot("inliers", f"inliers (count){w}", "inliers (count)", s, s.inliers,
                          thresholds.get("inliers", ()), "inliers", every),
     }
 
@@ -155,5 +155,5 @@ def site_plot(per_hour: dict[str, dict[float, int]], since: float, until: float,
     lines = tuple(Line(st, hours, tuple(float(per_hour.get(st, {}).get(h, 0)) for h in hours), color)
                   for st, color in STATUS_COLORS)
     w = f", {window}" if window else ""
-    return PlotData("site", f"site: registrations per hour by status{w}", "registrations / h", first, until, lines, (), {},
+    return PlotData("site", f"site: registrations per hour{w}", "registrations / h", first, until, lines, (), {},
                     time_ticks(first, until), _xlabel(), bars=True)

@@ -118,7 +118,7 @@ async def test_a_drifting_camera_plot_has_the_threshold_and_the_crossing(tmp_pat
         await pilot.press("w")
         await settle(app, pilot)
         drift = detail.plot("drift_m").data
-        assert drift.since == NOW - 3600 and drift.title == "centre drift, 1 h"
+        assert drift.since == NOW - 3600 and drift.title == "centre drift (m), 1 h"
         assert len(drift.lines[0].x) == 30 and drift.lines[0].y[:2] == pytest.approx((0.0, 0.05))
         assert drift.crossings == {alarm.label: (NOW - 1800 + 60 * 11,)}
         rmse = detail.plot("rmse").data

@@ -26,6 +26,7 @@ class MetricPlot(PlotextPlot):
         # the layout settles, so keep the text for as long as the data, size and theme stay the same.
         key = (self.size, self.app.theme)
         if self._rendered is None or self._rendered[0] != key:
+            self._draw()  # the title's room depends on the size
             self._rendered = (key, super().render())
         return self._rendered[1]
 
@@ -35,7 +36,6 @@ class MetricPlot(PlotextPlot):
         if placeholder is not None:
             self.placeholder = placeholder
         self.data = data
-        self._draw()
         self._rendered = None
         self.refresh()
 
@@ -46,9 +46,15 @@ class MetricPlot(PlotextPlot):
         if d is None:
             plt.title(self.placeholder)
             return
-        plt.title(d.title + ("" if not d.empty else " (no registrations in the window)"))
-        plt.xlabel(d.xlabel + (f" · {d.note}" if d.note else ""))
-        plt.ylabel(d.ylabel)
+        # The note (what a point is, what a mount counts) goes in the title when there is room, since
+        # plotext leaves out a title or label wider than the plot.
+        title = d.title + (" (none in window)" if d.empty and not d.note else "")
+        if d.note and len(title) + len(d.note) + 3 <= max(0, self.size.width - 8):
+            title += f" ({d.note})"
+        elif d.note and d.empty:
+            title = d.note
+        plt.title(title)  # with the unit: a y label would push the time label out (they share a line)
+        plt.xlabel(d.xlabel)
         ys = [v for ln in d.lines for v in ln.y] + [t.value for t in d.thresholds]
         top = max(ys) if ys else 1.0
         if d.bars:

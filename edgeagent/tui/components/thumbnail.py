@@ -35,8 +35,8 @@ def overlay(thumb: Thumbnail, rows: int = 0) -> PILImage.Image:
     if thumb.points:
         # Thumbnail pixels per displayed pixel (1 when the display is unknown or finer).
         per = max(1.0, img.size[1] / (2 * rows)) if rows > 0 else 1.0
-        r = max(1, round(per / 2))
-        keep = max(8, int(img.size[0] * img.size[1] / (per * per) / 12))  # about one dot in 12 displayed pixels
+        r = max(1, round(per / 3))
+        keep = max(8, int(img.size[0] * img.size[1] / (per * per) / 30))  # about one dot in 30 displayed pixels
         pts = thumb.points
         if len(pts) > keep:
             pts = tuple(pts[round(i * (len(pts) - 1) / (keep - 1))] for i in range(keep))
