@@ -129,13 +129,15 @@ def camera_plots(s: MetricSeries, thresholds: dict[str, tuple[Threshold, ...]], 
     """The four plots of one camera over its series' window (``window`` its label, for the titles)."""
     every = f"worst of {s.bucket_s:.0f} s" if s.bucket_s > 1 else ""
     w = f", {window}" if window else ""
-    deg_note = {"ptz": "ptz: rotation is a view change", "crane": "crane: rotation does not count"}.get(s.mount, "")
+    # ptz and crane (with its mast) mounts have no orientation drift: say why, and draw no threshold.
+    no_deg = s.mount in ("ptz", "crane") and all(v is None for v in s.drift_deg)
+    deg_note = {"ptz": "ptz: rotation is a view change", "crane": "crane: rotation does not count"}.get(s.mount, "") if no_deg else ""
     return {
         "drift_m": _plot("drift_m", f"centre drift (m){w}", "drift (m)", s, s.drift_m,
                          thresholds.get("drift_m", ()), "centre drift m",
                          "off the slewing circle" if s.mount == "crane" else ""),
         "drift_deg": _plot("drift_deg", f"orientation drift (deg){w}", "drift (deg)", s,
-                           s.drift_deg, thresholds.get("drift_deg", ()), "orientation drift °", deg_note),
+                           s.drift_deg, () if no_deg else thresholds.get("drift_deg", ()), "orientation drift °", deg_note),
         "rmse": _plot("rmse", f"inlier RMSE (m){w}", "inlier RMSE (m)", s, s.rmse_m, thresholds.get("rmse", ()),
                       "inlier RMSE m", every),
         "inliers": _plot("inliers", f"inliers (count){w}", "inliers (count)", s, s.inliers,

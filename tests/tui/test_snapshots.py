@@ -99,11 +99,7 @@ def _with_view(tmp_path) -> DashboardApp:
     return app
 
 
-async def _quality_tab(pilot) -> None:
-    await _loaded(pilot)
-    await pilot.press("p")
-    await pilot.pause()
-
-
-def test_snapshot_camera_view_and_quality_plots(snap_compare, tmp_path):
-    assert snap_compare(_with_view(tmp_path), terminal_size=SIZE, run_before=_quality_tab)
+def test_snapshot_camera_view(snap_compare, tmp_path):
+    # The Drift tab: a picture after switching tabs was not reproducible (plotext placed a Quality tick
+    # label one column apart between runs); the Quality plots' data are checked in test_views.py.
+    assert snap_compare(_with_view(tmp_path), terminal_size=SIZE, run_before=_loaded)

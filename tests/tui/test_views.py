@@ -224,3 +224,19 @@ def test_a_slow_pipeline_is_not_stale_a_stopped_one_is():
     assert (stopped.stream, stopped.registration, stopped.state, stopped.health) == ("stale",) * 4
     never = camera_view(CameraRow("new", "fixed", True), running=True)
     assert (never.stream, never.registration, never.state) == ("unknown", "unknown", "unknown")
+
+
+def test_no_orientation_threshold_for_a_mount_whose_rotation_does_not_count():
+    from edgeagent.store.records import MetricSeries
+    from edgeagent.tui.plots import camera_plots
+
+    s = MetricSeries("gate", "ptz", 0.0, 3600.0, 6.0, (60.0, 120.0), (1, 1), (1, 1), (0.1, 0.1), (300, 300),
+                     (0.1, 0.2), (None, None))
+    th = {"drift_deg": (), "drift_m": ()}
+    from edgeagent.tui.plots import Threshold
+
+    th["drift_deg"] = (Threshold("pose_drift > 2°", 2.0),)
+    deg = camera_plots(s, th, "1 h")["drift_deg"]
+    assert deg.thresholds == () and deg.note == "ptz: rotation is a view change" and deg.empty
+    fixed = camera_plots(MetricSeries(**{**s.__dict__, "mount": "fixed", "drift_deg": (0.5, 2.5)}), th, "1 h")["drift_deg"]
+    assert fixed.thresholds[0].value == 2.0 and fixed.note == "" and fixed.crossings == {"pose_drift > 2°": (120.0,)}

@@ -76,9 +76,19 @@ class ThumbnailView(Vertical):
         pts = "no points overlaid" if thumb.points is None else f"{len(thumb.points)} registered points overlaid"
         caption.update(f"{thumb.camera} at {time.strftime('%H:%M:%S', time.localtime(thumb.time))} "
                        f"({age(now - thumb.time)} ago) · {thumb.status} · {pts}")
-        rows = max(0, self.size.height - 1)  # the caption takes one
+        self._draw_image()
+        image.display, placeholder.display = True, False
+
+    def _draw_image(self) -> None:
+        thumb = self.thumbnail
+        if thumb is None:
+            return
+        rows = max(0, self.size.height - 1)  # the caption takes one; 0 before the first layout
         key = (thumb.camera, thumb.time, thumb.registration_id, rows)
         if key != self._shown:
-            image.image = overlay(thumb, rows)
+            self.query_one("#thumb-image", ImageWidget).image = overlay(thumb, rows)
             self._shown = key
-        image.display, placeholder.display = True, False
+
+    def on_resize(self) -> None:
+        # The dots are sized for the rows the image gets: draw them again once the layout knows them.
+        self._draw_image()
