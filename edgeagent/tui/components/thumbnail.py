@@ -83,7 +83,9 @@ class ThumbnailView(Vertical):
         thumb = self.thumbnail
         if thumb is None:
             return
-        rows = max(0, self.size.height - 1)  # the caption takes one; 0 before the first layout
+        rows = max(0, self.size.height - 1)  # the caption takes one
+        if rows == 0:
+            return  # before the first layout: on_resize draws it (once, not twice: each image relayouts)
         key = (thumb.camera, thumb.time, thumb.registration_id, rows)
         if key != self._shown:
             self.query_one("#thumb-image", ImageWidget).image = overlay(thumb, rows)
