@@ -134,6 +134,19 @@ MIGRATIONS: tuple[str, ...] = (
     ALTER TABLE camera_state ADD COLUMN ticks_skipped INTEGER NOT NULL DEFAULT 0;
     ALTER TABLE camera_state ADD COLUMN skip_reasons TEXT;              -- JSON {busy, stale, late: n}
     """,
+    # 5: the dashboard's view of each camera: its last processed frame as one small JPEG, replaced each time
+    # (one row per camera, so the table is bounded by the number of cameras)
+    """
+    CREATE TABLE thumbnails (
+        camera TEXT PRIMARY KEY REFERENCES cameras(name) ON DELETE CASCADE,
+        registration_id INTEGER,                      -- registrations.id (may be gone after retention)
+        time REAL NOT NULL,                           -- of the frame
+        status TEXT NOT NULL,                         -- of its registration: ok, rejected, failed
+        width INTEGER NOT NULL, height INTEGER NOT NULL,  -- of the JPEG, pixels
+        jpeg BLOB NOT NULL,
+        points TEXT                                   -- JSON [[x, y], ...] thumbnail pixels, or NULL
+    );
+    """,
 )
 
 SCHEMA_VERSION = len(MIGRATIONS)

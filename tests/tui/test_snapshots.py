@@ -4,6 +4,8 @@ pictures only change when the layout, the styles or Textual change."""
 
 from __future__ import annotations
 
+import time
+
 import pytest
 import textual
 
@@ -19,6 +21,16 @@ pytestmark = pytest.mark.skipif(
     textual.__version__ != SNAPSHOT_TEXTUAL,
     reason=f"snapshots made with Textual {SNAPSHOT_TEXTUAL}, this is {textual.__version__}",
 )
+
+
+@pytest.fixture(autouse=True)
+def _utc(monkeypatch):
+    """The plots' time axis is in local time: take the pictures in UTC wherever they run."""
+    monkeypatch.setenv("TZ", "UTC")
+    time.tzset()
+    yield
+    monkeypatch.undo()
+    time.tzset()
 
 
 def _app(tmp_path, *, empty: bool = False, **kw) -> DashboardApp:
@@ -65,3 +77,29 @@ def test_snapshot_agent_not_running(snap_compare, tmp_path):
 
 def test_snapshot_empty_database(snap_compare, tmp_path):
     assert snap_compare(_app(tmp_path, empty=True), terminal_size=SIZE, run_before=_loaded)
+
+
+def _with_view(tmp_path) -> DashboardApp:
+    """The sample database plus a stored view of crane-north (a drawn frame, two points over it)."""
+    import sqlite3
+
+    import numpy as np
+
+    from edgeagent.store.thumbs import make_thumbnail
+
+    app = _app(tmp_path)
+    img = np.zeros((360, 640, 3), np.uint8)
+    img[:150] = (110, 160, 225)  # sky
+    img[150:] = (125, 95, 60)  # soil
+    img[200:300, 100:260] = (180, 180, 175)  # a slab
+    th = make_thumbnail(img)
+    with sqlite3.connect(app.db_path) as con:
+        con.execute("INSERT INTO thumbnails VALUES ('crane-north', 30, ?, 'ok', ?, ?, ?, '[[90.0, 120.0], [120.0, 140.0]]')",
+                    (NOW - 10, th.width, th.height, th.jpeg))
+    return app
+
+
+def test_snapshot_camera_view(snap_compare, tmp_path):
+    # The Drift tab: a picture after switching tabs was not reproducible (plotext placed a Quality tick
+    # label one column apart between runs); the Quality plots' data are checked in test_views.py.
+    assert snap_compare(_with_view(tmp_path), terminal_size=SIZE, run_before=_loaded)
