@@ -21,6 +21,7 @@ __all__ = [
     "ExportError",
     "SimError",
     "NotifyError",
+    "SiteModelError",
 ]
 
 
@@ -88,3 +89,8 @@ class SimError(EdgeAgentError):
 class NotifyError(EdgeAgentError):
     """A notification sink (MQTT broker, webhook receiver) could not be reached or refused an event;
     the message names the sink's URL with its password masked."""
+
+
+class SiteModelError(EdgeAgentError):
+    """The live site model (edgeagent.sitemodel) could not be built, loaded or compared: a grid that does
+    not match the stored one, a baseline that cannot be read, a time that is not one."""

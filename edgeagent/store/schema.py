@@ -125,6 +125,18 @@ MIGRATIONS: tuple[str, ...] = (
         updated REAL NOT NULL
     );
     """,
+    # the live site model (edgeagent.sitemodel): one row, its voxel rows as a compressed npz BLOB, replaced
+    # whole at each save (edgeagent.store.sitemodel)
+    """
+    CREATE TABLE sitemodel (
+        id INTEGER PRIMARY KEY CHECK (id = 1),
+        updated REAL,                                 -- time of the newest cloud fused (NULL: none yet)
+        saved REAL NOT NULL,                          -- when this row was written
+        n_clouds INTEGER NOT NULL,                    -- clouds fused since the model was created
+        meta TEXT NOT NULL,                           -- JSON: format, grid, params, cameras
+        data BLOB NOT NULL                            -- npz of the voxel rows (edgeagent.sitemodel.model)
+    );
+    """,
 )
 
 SCHEMA_VERSION = len(MIGRATIONS)

@@ -1,0 +1,186 @@
+"""Changes of the site model against a baseline: added and removed voxels, clustered into regions (pure).
+
+Two baselines:
+
+- **a time** ``T`` (UNIX s): the model as it was then, reconstructed from each voxel's history (a voxel
+  occupied now was occupied at ``T`` if its last transition to occupied was at or before ``T``; a voxel free
+  now was occupied at ``T`` if it was first hit at or before ``T`` and turned free after ``T``);
+- **the survey's points** (site frame, m): the voxels holding them, grown by ``survey_dilate`` voxels (an SfM
+  cloud is sparse, so a new voxel must be that far from every survey point to count as added); removal
+  against the survey needs the survey voxels seeded into the model (:meth:`SiteModel.seed`).
+
+Minimum evidence (with hysteresis): candidate voxels are the occupied ones not in the baseline (added) and the
+baseline ones free now (removed: their log-odds went to 0 or below, which takes several frames seeing through
+them); they are clustered (26-connected), and a region is reported only if at least ``min_voxels`` of its voxels
+were hit by ``min_frames`` frames or more (added), or seen through by ``min_frames`` frames or more since their
+last hit (removed), and ``min_cameras`` cameras saw it. Only the voxels of reported regions are changes.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from edgeagent.sitemodel.model import SiteModel
+
+__all__ = ["ChangeParams", "ChangeRegion", "Changes", "extract_changes", "survey_baseline_keys", "occupied_at",
+           "cluster"]
+
+
+@dataclass(frozen=True)
+class ChangeParams:
+    """Minimum evidence before a change is reported (frames, voxels, cameras), and the survey baseline's dilation."""
+
+    min_frames: int = 3
+    min_voxels: int = 4
+    min_cameras: int = 1
+    survey_dilate: int = 1
+
+
+@dataclass(frozen=True)
+class ChangeRegion:
+    """A connected set of added or removed voxels (26-connected). Site frame, metres, UNIX seconds."""
+
+    kind: str  # "added" | "removed"
+    voxels: int
+    #: Volume under the region: per (x, y) column, from its lowest to its highest voxel (a camera sees surfaces,
+    #: so the voxel count alone would miss a solid's inside), m^3.
+    volume_m3: float
+    bbox_min: tuple[float, float, float]
+    bbox_max: tuple[float, float, float]
+    cameras: tuple[str, ...]
+    first_seen: float | None
+    last_seen: float | None
+
+    def to_json(self) -> dict[str, object]:
+        return {"kind": self.kind, "voxels": self.voxels, "volume_m3": self.volume_m3, "bbox_min": list(self.bbox_min),
+                "bbox_max": list(self.bbox_max), "cameras": list(self.cameras), "first_seen": self.first_seen,
+                "last_seen": self.last_seen}
+
+
+@dataclass(frozen=True)
+class Changes:
+    """The changes against one baseline: voxel centres (N,3) m added and removed, and their regions newest first."""
+
+    baseline: str
+    voxel_m: float
+    added_xyz: np.ndarray
+    removed_xyz: np.ndarray
+    regions: list[ChangeRegion] = field(default_factory=list)
+
+    def to_json(self) -> dict[str, object]:
+        return {"baseline": self.baseline, "voxel_m": self.voxel_m, "added_voxels": len(self.added_xyz),
+                "removed_voxels": len(self.removed_xyz), "regions": [r.to_json() for r in self.regions]}
+
+
+def occupied_at(model: SiteModel, when: float) -> np.ndarray:
+    """Which rows (bool, per row) were occupied at UNIX time ``when`` (seeded, never-hit rows are not)."""
+    r = model.rows()
+    now = r["logodds"] > 0
+    hit = r["hits"] > 0
+    with np.errstate(invalid="ignore"):
+        was_now = now & hit & (r["changed"] <= when)
+        was_free = ~now & hit & (r["first_seen"] <= when) & (r["changed"] > when)
+    return was_now | was_free
+
+
+def survey_baseline_keys(model: SiteModel, xyz: np.ndarray, dilate: int) -> np.ndarray:
+    """Flat indices (sorted, unique) of the grid voxels holding the survey points ``xyz`` (site frame, m), grown by
+    ``dilate`` voxels in each direction."""
+    g = model.grid
+    q, inside = g.ijk(xyz)
+    q = np.unique(q[inside], axis=0)
+    if dilate > 0 and len(q):
+        r = np.arange(-dilate, dilate + 1)
+        offs = np.stack(np.meshgrid(r, r, r, indexing="ij"), -1).reshape(-1, 3)
+        q = (q[:, None, :] + offs[None, :, :]).reshape(-1, 3)
+        q = q[np.all((q >= 0) & (q < np.asarray(g.shape)), axis=1)]
+    return np.unique(g.flat(q))
+
+
+def cluster(ijk: np.ndarray) -> np.ndarray:
+    """Labels (N,) 0..L-1 of 26-connected components of voxel coordinates ``ijk`` (N,3) int."""
+    from scipy import ndimage
+
+    if len(ijk) == 0:
+        return np.zeros(0, np.int64)
+    lo = ijk.min(0)
+    q = ijk - lo
+    grid = np.zeros(tuple(q.max(0) + 1), bool)
+    grid[q[:, 0], q[:, 1], q[:, 2]] = True
+    labels, _ = ndimage.label(grid, structure=np.ones((3, 3, 3), bool))
+    return labels[q[:, 0], q[:, 1], q[:, 2]].astype(np.int64) - 1
+
+
+def _column_volume(ijk: np.ndarray, voxel_m: float) -> float:
+    cols: dict[tuple[int, int], tuple[int, int]] = {}
+    for i, j, k in ijk.tolist():
+        lo, hi = cols.get((i, j), (k, k))
+        cols[(i, j)] = (min(lo, k), max(hi, k))
+    return float(sum(hi - lo + 1 for lo, hi in cols.values()) * voxel_m**3)
+
+
+def _regions(
+    model: SiteModel, kind: str, weak: np.ndarray, strong: np.ndarray, cams: np.ndarray, p: ChangeParams
+) -> tuple[list[ChangeRegion], np.ndarray]:
+    """Regions of the ``weak`` rows (26-connected) holding at least ``min_voxels`` ``strong`` rows (hysteresis:
+    the weak voxels join a region that the evidence holds up, single-frame noise alone never makes one).
+    Returns the regions and the rows they cover."""
+    g = model.grid
+    r = model.rows()
+    rows = np.flatnonzero(weak)
+    ijk = g.unflat(r["keys"][rows])
+    labels = cluster(ijk)
+    out, kept = [], []
+    n_strong = np.bincount(labels, weights=strong[rows].astype(np.float64)) if len(rows) else np.zeros(0)
+    for lab in np.flatnonzero(n_strong >= p.min_voxels):
+        sel = labels == lab
+        mask = int(np.bitwise_or.reduce(cams[rows[sel]]))
+        names = tuple(model.camera_names(mask))
+        if len(names) < p.min_cameras:
+            continue
+        q = ijk[sel]
+        lo = g.lo + q.min(0) * g.voxel_m
+        hi = g.lo + (q.max(0) + 1) * g.voxel_m
+        fs = r["first_seen"][rows[sel]]
+        ls = r["last_seen"][rows[sel]] if kind == "added" else r["changed"][rows[sel]]
+        out.append(ChangeRegion(
+            kind=kind, voxels=int(sel.sum()), volume_m3=_column_volume(q, g.voxel_m),
+            bbox_min=tuple(float(v) for v in lo), bbox_max=tuple(float(v) for v in hi), cameras=names,
+            first_seen=float(np.nanmin(fs)) if np.isfinite(fs).any() else None,
+            last_seen=float(np.nanmax(ls)) if np.isfinite(ls).any() else None,
+        ))  # fmt: skip
+        kept.append(rows[sel])
+    return out, (np.concatenate(kept) if kept else np.zeros(0, np.int64))
+
+
+def extract_changes(
+    model: SiteModel,
+    *,
+    since: float | None = None,
+    survey_xyz: np.ndarray | None = None,
+    params: ChangeParams | None = None,
+) -> Changes:
+    """Voxels added and removed against the model at UNIX time ``since``, or against ``survey_xyz`` (site frame,
+    m), exactly one of the two; regions newest first (by last seen)."""
+    p = params or ChangeParams()
+    if (since is None) == (survey_xyz is None):
+        raise ValueError("extract_changes: give exactly one baseline, since= or survey_xyz=")
+    r = model.rows()
+    now = r["logodds"] > 0
+    if since is not None:
+        base = occupied_at(model, since)
+        label = f"model at {since:.0f}"
+    else:
+        keys = survey_baseline_keys(model, survey_xyz, p.survey_dilate)
+        base = np.isin(r["keys"], keys, assume_unique=False) | (r["seeded"] > 0)
+        label = "survey"
+    new = now & ~base & (r["hits"] > 0)
+    gone = ~now & base & (r["free"] > 0)
+    reg_a, added = _regions(model, "added", new, r["hits"] >= p.min_frames, r["hit_cams"], p)
+    reg_r, removed = _regions(model, "removed", gone, r["free"] >= p.min_frames, r["free_cams"], p)
+    regions = reg_a + reg_r
+    regions.sort(key=lambda g: -(g.last_seen or 0.0))
+    g = model.grid
+    return Changes(label, g.voxel_m, g.centres(r["keys"][added]), g.centres(r["keys"][removed]), regions)

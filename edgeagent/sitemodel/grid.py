@@ -1,0 +1,152 @@
+"""The site model's voxel grid and ray carving: pure functions, numpy in, numpy out (site frame, metres).
+
+A :class:`Grid` is an axis-aligned box of cubic voxels over the site's area of interest (x, y from the AOI,
+z from a configured range). A voxel is named by its flat index ``(i * ny + j) * nz + k`` (int64), where
+``(i, j, k)`` counts voxels from the box's minimum corner. :func:`free_voxels` walks the rays from a camera
+centre to the points it saw and returns the voxels each ray crossed *before* its hit, which is the free-space
+evidence of the frame.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from edgeagent.errors import SiteModelError
+
+__all__ = ["Grid", "free_voxels", "hit_voxels"]
+
+
+@dataclass(frozen=True)
+class Grid:
+    """A voxel box in the site frame: minimum corner ``origin`` (m), cubic voxels of ``voxel_m``, ``shape`` (nx, ny, nz)."""
+
+    origin: tuple[float, float, float]
+    voxel_m: float
+    shape: tuple[int, int, int]
+
+    @classmethod
+    def from_aoi(cls, aoi: tuple[float, ...], z_min: float, z_max: float, voxel_m: float) -> Grid:
+        """The grid over ``aoi`` = ``[xmin, ymin, xmax, ymax]`` (m) and heights ``[z_min, z_max]`` (m), its lowest
+        layer moved down by up to half a voxel so that z = 0 is the middle of a layer."""
+        if len(aoi) != 4:
+            raise SiteModelError(f"site.aoi: the site model needs an area of interest [xmin, ymin, xmax, ymax], got {list(aoi)}")
+        if not (math.isfinite(voxel_m) and voxel_m > 0):
+            raise SiteModelError(f"sitemodel.voxel_m: {voxel_m!r} is not a finite size > 0 (m)")
+        x0, y0, x1, y1 = (float(v) for v in aoi)
+        if not (x1 > x0 and y1 > y0 and z_max > z_min):
+            raise SiteModelError(f"site model box: aoi {list(aoi)} with z [{z_min}, {z_max}] is empty")
+        # The z layers are centred on z = 0 (the site's ground datum): flat ground falls inside one layer, not on
+        # the boundary of two, where depth noise would split it and grazing rays would carve it.
+        z0 = (math.floor(z_min / voxel_m + 0.5) - 0.5) * voxel_m
+        shape = tuple(max(1, math.ceil(round(span / voxel_m, 6))) for span in (x1 - x0, y1 - y0, z_max - z0))
+        return cls((x0, y0, float(z0)), float(voxel_m), shape)  # type: ignore[arg-type]
+
+    @property
+    def n_voxels(self) -> int:
+        nx, ny, nz = self.shape
+        return nx * ny * nz
+
+    @property
+    def lo(self) -> np.ndarray:
+        """Minimum corner (3,) m."""
+        return np.asarray(self.origin, np.float64)
+
+    @property
+    def hi(self) -> np.ndarray:
+        """Maximum corner (3,) m."""
+        return self.lo + np.asarray(self.shape, np.float64) * self.voxel_m
+
+    def ijk(self, xyz: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Voxel coordinates (N,3) int64 of site-frame points (N,3) m, and which are inside the box (N,) bool."""
+        q = np.floor((np.asarray(xyz, np.float64).reshape(-1, 3) - self.lo) / self.voxel_m).astype(np.int64)
+        inside = np.all((q >= 0) & (q < np.asarray(self.shape)), axis=1)
+        return q, inside
+
+    def flat(self, ijk: np.ndarray) -> np.ndarray:
+        """Flat int64 voxel indices of voxel coordinates (N,3)."""
+        _, ny, nz = self.shape
+        ijk = np.asarray(ijk, np.int64).reshape(-1, 3)
+        return (ijk[:, 0] * ny + ijk[:, 1]) * nz + ijk[:, 2]
+
+    def unflat(self, flat: np.ndarray) -> np.ndarray:
+        """Voxel coordinates (N,3) int64 of flat indices."""
+        _, ny, nz = self.shape
+        flat = np.asarray(flat, np.int64)
+        return np.stack([flat // (ny * nz), (flat // nz) % ny, flat % nz], axis=1)
+
+    def centres(self, flat: np.ndarray) -> np.ndarray:
+        """Site-frame centres (N,3) m of flat voxel indices."""
+        return self.lo + (self.unflat(flat) + 0.5) * self.voxel_m
+
+    def to_json(self) -> dict[str, object]:
+        return {"origin": list(self.origin), "voxel_m": self.voxel_m, "shape": list(self.shape)}
+
+    @classmethod
+    def from_json(cls, d: dict[str, object]) -> Grid:
+        return cls(tuple(float(v) for v in d["origin"]), float(d["voxel_m"]), tuple(int(v) for v in d["shape"]))  # type: ignore[arg-type]
+
+
+def hit_voxels(grid: Grid, xyz: np.ndarray, weights: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """The voxels holding points: unique flat indices (M,) and the summed point weight in each (M,) (1 per point
+    when ``weights`` is None). Points outside the box are ignored."""
+    q, inside = grid.ijk(xyz)
+    flat = grid.flat(q[inside])
+    w = None if weights is None else np.asarray(weights, np.float64).reshape(-1)[inside]
+    keys, inv = np.unique(flat, return_inverse=True)
+    return keys, np.bincount(inv, weights=w, minlength=len(keys)).astype(np.float64)
+
+
+def free_voxels(
+    grid: Grid,
+    centre: np.ndarray,
+    targets: np.ndarray,
+    *,
+    margin_m: float,
+    margin_rel: float = 0.0,
+    step_frac: float = 0.5,
+    z_top: float | None = None,
+    unique: bool = True,
+) -> np.ndarray:
+    """Flat indices (unique, int64) of the voxels crossed by the rays from ``centre`` (3,) to each of ``targets``
+    (N,3), site frame, m, stopping ``margin_m + margin_rel * range`` short of the target (the depth noise
+    of the hit: a ray must not carve the surface it ends on). Each ray is clipped to the box and sampled every
+    ``step_frac`` voxels; a voxel a ray only grazes at a corner may be missed, which errs on the side of
+    keeping geometry. ``z_top`` (m) lowers the box's top for the walk (nothing above it can be carved: the
+    highest voxel that ever held a point); ``unique=False`` returns one index per sample, repeats included."""
+    c = np.asarray(centre, np.float64).reshape(3)
+    t = np.asarray(targets, np.float64).reshape(-1, 3)
+    if len(t) == 0:
+        return np.zeros(0, np.int64)
+    d = t - c
+    rng = np.linalg.norm(d, axis=1)
+    ok = rng > 1e-9
+    d, rng = d[ok], rng[ok]
+    u = d / rng[:, None]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        inv = 1.0 / u
+        hi = grid.hi.copy()
+        if z_top is not None:
+            hi[2] = min(hi[2], max(float(z_top), grid.lo[2]))
+        t1 = (grid.lo - c) * inv
+        t2 = (hi - c) * inv
+    tmin = np.nanmax(np.where(np.isnan(t1), -np.inf, np.minimum(t1, t2)), axis=1)
+    tmax = np.nanmin(np.where(np.isnan(t1), np.inf, np.maximum(t1, t2)), axis=1)
+    start = np.maximum(tmin, 0.0)
+    end = np.minimum(tmax, rng - margin_m - margin_rel * rng)
+    step = grid.voxel_m * step_frac
+    n = np.where(end > start, np.ceil((end - start) / step), 0).astype(np.int64)
+    total = int(n.sum())
+    if total == 0:
+        return np.zeros(0, np.int64)
+    ray = np.repeat(np.arange(len(n)), n)
+    k = np.arange(total, dtype=np.int64) - np.repeat(np.cumsum(n) - n, n)
+    s = np.minimum(start[ray] + (k + 0.5) * step, end[ray])
+    # float32 from here: the walk's positions need millimetres, not more, and it halves the traffic
+    pts = (c - grid.lo).astype(np.float32) + u[ray].astype(np.float32) * s[:, None].astype(np.float32)
+    q = np.floor(pts * np.float32(1.0 / grid.voxel_m)).astype(np.int64)
+    inside = np.all((q >= 0) & (q < np.asarray(grid.shape)), axis=1)
+    flat = grid.flat(q[inside])
+    return np.unique(flat) if unique else flat

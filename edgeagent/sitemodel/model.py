@@ -1,0 +1,276 @@
+"""The live site model: a voxel map of the site frame fused from every accepted cloud (log-odds occupancy).
+
+Each accepted cloud comes with its camera centre (site frame, m). Per frame, the voxels holding the cloud's
+points get occupied evidence (``+l_hit``), and the voxels that the rays from the camera centre to those points
+cross before their hit get free evidence (``l_miss``, negative): a camera that sees *through* a voxel that used
+to be occupied lowers it (ray carving), so removed formwork disappears from the model. Log-odds are clamped to
+``[l_min, l_max]`` so that old evidence can be overturned by a bounded number of frames. A voxel is occupied
+while its log-odds is > 0.
+
+Memory is bounded by the grid (the site AOI at ``voxel_m`` between ``z_min`` and ``z_max``): a dense int32
+index over the grid, and one row per voxel that has ever held a point (or was seeded from a baseline). Free
+evidence is kept only on those rows: a voxel that never held anything cannot become "removed", so empty air
+costs nothing.
+
+Per row: the flat voxel index, log-odds, the frames that hit it (``hits``), the frames that saw through it since
+its last hit (``free``), first and last hit (UNIX s), the last occupied/free transition (``changed``, UNIX s),
+and two bitmasks of cameras (up to 32): those that ever hit it and those that saw through it since its last hit.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import time as _time
+from dataclasses import asdict, dataclass, field
+
+import numpy as np
+
+from edgeagent.errors import SiteModelError
+from edgeagent.sitemodel.grid import Grid, free_voxels, hit_voxels
+
+__all__ = ["SiteModelParams", "SiteModel", "FuseReport", "MAX_CAMERAS"]
+
+#: Cameras tracked per voxel (a uint32 bitmask); later cameras share the last bit.
+MAX_CAMERAS = 32
+_FIELDS = ("keys", "logodds", "hits", "free", "first_seen", "last_seen", "changed", "hit_cams", "free_cams", "seeded")
+_DTYPES = {"keys": np.int64, "logodds": np.float32, "hits": np.uint16, "free": np.uint16, "first_seen": np.float64,
+           "last_seen": np.float64, "changed": np.float64, "hit_cams": np.uint32, "free_cams": np.uint32,
+           "seeded": np.uint8}  # fmt: skip
+
+
+@dataclass(frozen=True)
+class SiteModelParams:
+    """How the model fuses a cloud. Lengths in metres, log-odds in natural-log units."""
+
+    voxel_m: float = 0.25
+    z_min: float = -1.0
+    z_max: float = 20.0
+    #: Occupied evidence of one frame's hit (a voxel with ``min_points`` points or more).
+    l_hit: float = 0.85
+    #: Free evidence of one frame's ray crossing a voxel (negative).
+    l_miss: float = -0.4
+    l_min: float = -2.0
+    l_max: float = 3.5
+    #: Points (summed confidence weights) a voxel needs in one frame to count as hit.
+    min_points: float = 1.0
+    #: A ray stops this far short of its hit (m) plus ``carve_margin_rel`` of its range (depth noise).
+    carve_margin_m: float = 0.4
+    carve_margin_rel: float = 0.02
+    #: Rays carved per frame at most (to the hit voxels' centres, a seeded subset beyond it).
+    max_rays: int = 20_000
+    #: Log-odds of a voxel seeded from a baseline (the survey's points) before any camera saw it.
+    l_seed: float = 0.85
+
+
+@dataclass(frozen=True)
+class FuseReport:
+    """What one :meth:`SiteModel.fuse` did: voxels hit, voxels given free evidence, new rows, transitions."""
+
+    hit: int
+    carved: int
+    new: int
+    became_occupied: int
+    became_free: int
+    seconds: float
+
+
+@dataclass
+class SiteModel:
+    """The voxel map (see the module docstring). Build with :meth:`SiteModel.create`, feed with :meth:`fuse`."""
+
+    grid: Grid
+    params: SiteModelParams
+    cameras: list[str] = field(default_factory=list)
+    n_clouds: int = 0
+    updated: float | None = None
+    _n: int = 0
+    _rows: dict[str, np.ndarray] = field(default_factory=dict, repr=False)
+    _index: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int32), repr=False)
+    _k_top: int = field(default=-1, repr=False)
+
+    # ------------------------------------------------------------------ build
+
+    @classmethod
+    def create(cls, aoi: tuple[float, ...], params: SiteModelParams | None = None) -> SiteModel:
+        """An empty model over ``aoi`` = ``[xmin, ymin, xmax, ymax]`` (site frame, m)."""
+        p = params or SiteModelParams()
+        grid = Grid.from_aoi(aoi, p.z_min, p.z_max, p.voxel_m)
+        m = cls(grid, p)
+        m._index = np.full(grid.n_voxels, -1, np.int32)
+        m._rows = {k: np.zeros(1024, _DTYPES[k]) for k in _FIELDS}
+        return m
+
+    def __len__(self) -> int:
+        return self._n
+
+    def _col(self, name: str) -> np.ndarray:
+        return self._rows[name][: self._n]
+
+    def rows(self) -> dict[str, np.ndarray]:
+        """The rows as read-only views (see the module docstring for the fields)."""
+        out = {}
+        for k in _FIELDS:
+            v = self._col(k).view()
+            v.flags.writeable = False
+            out[k] = v
+        return out
+
+    @property
+    def nbytes(self) -> int:
+        """Memory held by the model's arrays (bytes): the dense index plus the rows' capacity."""
+        return int(self._index.nbytes + sum(a.nbytes for a in self._rows.values()))
+
+    def _add_rows(self, keys: np.ndarray) -> np.ndarray:
+        """Append rows for ``keys`` (flat indices not in the model yet); return their row numbers."""
+        n_new = len(keys)
+        need = self._n + n_new
+        cap = len(self._rows["keys"])
+        if need > cap:
+            cap = max(need, cap * 2)
+            for k, a in self._rows.items():
+                b = np.zeros(cap, a.dtype)
+                b[: self._n] = a[: self._n]
+                self._rows[k] = b
+        rows = np.arange(self._n, need, dtype=np.int64)
+        self._rows["keys"][rows] = keys
+        for k in ("first_seen", "last_seen", "changed"):
+            self._rows[k][rows] = np.nan
+        self._index[keys] = rows.astype(np.int32)
+        self._n = need
+        return rows
+
+    def camera_bit(self, camera: str) -> int:
+        """The camera's bit in the per-voxel bitmasks (registering a new camera)."""
+        if camera not in self.cameras:
+            self.cameras.append(camera)
+        return 1 << min(self.cameras.index(camera), MAX_CAMERAS - 1)
+
+    def camera_names(self, mask: int) -> list[str]:
+        """Camera names of a bitmask."""
+        return [c for i, c in enumerate(self.cameras) if mask & (1 << min(i, MAX_CAMERAS - 1))]
+
+    # ------------------------------------------------------------------ evidence
+
+    def seed(self, xyz: np.ndarray) -> int:
+        """Seed the voxels holding ``xyz`` (site frame, m: a baseline such as the survey's points) as occupied
+        before any camera saw them (``l_seed``, ``seeded`` = 1, no hits), so that cameras seeing through them
+        later can mark them removed. Returns the rows added."""
+        keys, _ = hit_voxels(self.grid, xyz)
+        new = keys[self._index[keys] < 0]
+        rows = self._add_rows(new)
+        self._rows["logodds"][rows] = self.params.l_seed
+        self._rows["seeded"][rows] = 1
+        if len(new):
+            self._k_top = max(self._k_top, int(self.grid.unflat(new)[:, 2].max()))
+        return len(rows)
+
+    def fuse(
+        self,
+        xyz: np.ndarray,
+        centre: np.ndarray,
+        when: float,
+        camera: str,
+        weights: np.ndarray | None = None,
+        *,
+        seed: int = 0,
+    ) -> FuseReport:
+        """Fuse one accepted cloud: ``xyz`` (N,3) site frame m, seen from camera centre ``centre`` (3,) m at UNIX
+        time ``when`` by ``camera``; ``weights`` (N,) are per-point confidences in [0, 1] (default 1)."""
+        t0 = _time.perf_counter()
+        p = self.params
+        xyz = np.asarray(xyz, np.float64).reshape(-1, 3)
+        centre = np.asarray(centre, np.float64).reshape(3)
+        if not np.all(np.isfinite(centre)):
+            raise SiteModelError(f"camera {camera!r}: camera centre {centre.tolist()} is not finite")
+        finite = np.all(np.isfinite(xyz), axis=1)
+        xyz = xyz[finite]
+        if weights is not None:
+            weights = np.clip(np.asarray(weights, np.float64).reshape(-1)[finite], 0.0, 1.0)
+        bit = self.camera_bit(camera)
+        keys, w = hit_voxels(self.grid, xyz, weights)
+        keys = keys[w >= p.min_points]
+        # Rays to the hit voxels' centres (one per voxel: the points of a voxel carve nearly the same voxels).
+        targets = keys
+        if len(targets) > p.max_rays:
+            targets = np.sort(np.random.default_rng(seed).choice(targets, p.max_rays, replace=False))
+        new_keys = keys[self._index[keys] < 0]
+        self._add_rows(new_keys)
+        hit_rows = self._index[keys].astype(np.int64)
+        if len(new_keys):
+            self._k_top = max(self._k_top, int(self.grid.unflat(new_keys)[:, 2].max()))
+        # Nothing above the highest voxel that ever held a point can be carved: the walk stops there.
+        z_top = self.grid.lo[2] + (self._k_top + 1) * self.grid.voxel_m
+        crossed = free_voxels(self.grid, centre, self.grid.centres(targets), margin_m=p.carve_margin_m,
+                              margin_rel=p.carve_margin_rel, z_top=z_top, unique=False)
+        free_rows = self._index[crossed]
+        free_rows = free_rows[free_rows >= 0]
+        # One miss per voxel and frame; a voxel hit in this frame is not carved by it (grazing rays pass
+        # through the surface voxels they run along).
+        mark = np.zeros(self._n, bool)
+        mark[free_rows] = True
+        mark[hit_rows] = False
+        free_rows = np.flatnonzero(mark)
+        r = self._rows
+        before = r["logodds"][: self._n] > 0
+        r["logodds"][hit_rows] = np.minimum(r["logodds"][hit_rows] + p.l_hit, p.l_max)
+        r["logodds"][free_rows] = np.maximum(r["logodds"][free_rows] + p.l_miss, p.l_min)
+        r["hits"][hit_rows] = np.minimum(r["hits"][hit_rows].astype(np.int64) + 1, 65535)
+        r["free"][hit_rows] = 0
+        r["free_cams"][hit_rows] = 0
+        r["free"][free_rows] = np.minimum(r["free"][free_rows].astype(np.int64) + 1, 65535)
+        fs = r["first_seen"][hit_rows]
+        r["first_seen"][hit_rows] = np.where(np.isnan(fs), when, fs)
+        r["last_seen"][hit_rows] = when
+        r["hit_cams"][hit_rows] |= np.uint32(bit)
+        r["free_cams"][free_rows] |= np.uint32(bit)
+        after = r["logodds"][: self._n] > 0
+        flipped = np.flatnonzero(before != after)
+        r["changed"][flipped] = when
+        self.n_clouds += 1
+        self.updated = float(when)
+        return FuseReport(hit=len(hit_rows), carved=len(free_rows), new=len(new_keys),
+                          became_occupied=int((after & ~before).sum()), became_free=int((before & ~after).sum()),
+                          seconds=time_since(t0))
+
+    # ------------------------------------------------------------------ persistence
+
+    def to_bytes(self) -> tuple[str, bytes]:
+        """(meta JSON, data) for the store: the rows as a compressed ``.npz`` (the index is rebuilt on load)."""
+        meta = {"format": "sitemodel/1", "grid": self.grid.to_json(), "params": asdict(self.params),
+                "cameras": list(self.cameras), "n_clouds": self.n_clouds, "updated": self.updated, "rows": self._n}
+        buf = io.BytesIO()
+        np.savez_compressed(buf, **{k: self._col(k) for k in _FIELDS})
+        return json.dumps(meta), buf.getvalue()
+
+    @classmethod
+    def from_bytes(cls, meta_json: str, data: bytes, where: str = "site model") -> SiteModel:
+        """The model written by :meth:`to_bytes` (``where`` names its origin in errors)."""
+        try:
+            meta = json.loads(meta_json)
+            if meta.get("format") != "sitemodel/1":
+                raise ValueError(f"format {meta.get('format')!r} is not sitemodel/1")
+            grid = Grid.from_json(meta["grid"])
+            params = SiteModelParams(**meta["params"])
+            with np.load(io.BytesIO(data)) as z:
+                arrays = {k: np.asarray(z[k], _DTYPES[k]) for k in _FIELDS}
+        except (ValueError, KeyError, TypeError, OSError) as exc:
+            raise SiteModelError(f"{where}: cannot read the stored site model ({exc})") from None
+        m = cls(grid, params, cameras=list(meta["cameras"]), n_clouds=int(meta["n_clouds"]), updated=meta["updated"])
+        n = len(arrays["keys"])
+        if n and (arrays["keys"].min() < 0 or arrays["keys"].max() >= grid.n_voxels):
+            raise SiteModelError(f"{where}: stored voxel indices fall outside its grid {grid.shape}")
+        m._rows = {k: np.concatenate([a, np.zeros(max(1024 - n, 0), a.dtype)]) for k, a in arrays.items()}
+        m._n = n
+        m._index = np.full(grid.n_voxels, -1, np.int32)
+        m._index[arrays["keys"]] = np.arange(n, dtype=np.int32)
+        m._k_top = int(grid.unflat(arrays["keys"])[:, 2].max()) if n else -1
+        return m
+
+    def compatible(self, aoi: tuple[float, ...], params: SiteModelParams) -> bool:
+        """Whether this (loaded) model has the grid that ``aoi`` and ``params`` would give."""
+        return self.grid == Grid.from_aoi(aoi, params.z_min, params.z_max, params.voxel_m)
+
+
+def time_since(t0: float) -> float:
+    return _time.perf_counter() - t0

@@ -1,0 +1,114 @@
+"""The site model on a tiny synthetic site (tests/sitemodel/scene.py): a box added, a box removed, a camera that
+looks away, and the pure parts (grid, ray walk, clustering) on hand-computed cases."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from edgeagent.errors import SiteModelError
+from edgeagent.sitemodel import ChangeParams, Grid, SiteModel, SiteModelParams, extract_changes
+from edgeagent.sitemodel.changes import cluster, occupied_at
+from edgeagent.sitemodel.grid import free_voxels
+from tests.sitemodel.scene import AOI, BOX, CAM_A, CAM_AWAY, CAM_B, see
+
+PARAMS = SiteModelParams(voxel_m=0.25, z_max=6.0)
+V = PARAMS.voxel_m
+
+
+def _fuse(model: SiteModel, boxes, frames: int, t0: float, cams=((CAM_A, "a"), (CAM_B, "b"))) -> float:
+    t = t0
+    for i in range(frames):
+        for cam, name in cams:
+            t += 1.0
+            model.fuse(see(cam, boxes, noise_m=0.02, seed=int(t)), cam[0], t, name, seed=i)
+    return t
+
+
+def test_grid_centres_z_layers_on_the_ground_and_round_trips_indices():
+    g = Grid.from_aoi(AOI, -1.0, 6.0, 0.25)
+    assert g.origin == (-10.0, -10.0, -1.125)  # z = 0 is the middle of a layer
+    assert g.shape == (80, 80, 29)
+    xyz = np.array([[0.1, -9.9, 0.0], [9.99, 9.99, 5.0]])
+    q, inside = g.ijk(xyz)
+    assert inside.all()
+    assert np.allclose(g.centres(g.flat(q)), [[0.125, -9.875, 0.0], [9.875, 9.875, 5.0]])
+    with pytest.raises(SiteModelError, match="site.aoi"):
+        Grid.from_aoi((), -1.0, 6.0, 0.25)
+
+
+def test_a_ray_carves_the_voxels_before_its_hit_and_not_the_hit():
+    g = Grid.from_aoi((0.0, 0.0, 10.0, 1.0), -0.5, 0.5, 1.0)  # a row of ten 1 m voxels along x, z layer [-0.5, 0.5)
+    crossed = free_voxels(g, np.array([-5.0, 0.5, 0.0]), np.array([[7.5, 0.5, 0.0]]), margin_m=1.0)
+    assert g.unflat(crossed)[:, 0].tolist() == [0, 1, 2, 3, 4, 5, 6]  # the hit voxel 7 is kept
+
+
+def test_clustering_is_26_connected():
+    ijk = np.array([[0, 0, 0], [1, 1, 1], [5, 5, 5]])
+    labels = cluster(ijk)
+    assert labels[0] == labels[1] != labels[2]
+
+
+def test_a_box_added_between_two_stages_is_one_added_region_within_one_voxel_of_its_bounds():
+    model = SiteModel.create(AOI, PARAMS)
+    t = _fuse(model, [], 3, 0.0)
+    between = t + 0.5
+    _fuse(model, [BOX], 3, t)
+    changes = extract_changes(model, since=between)
+    added = [r for r in changes.regions if r.kind == "added"]
+    assert len(added) == 1, changes.to_json()
+    assert not [r for r in changes.regions if r.kind == "removed"]
+    region = added[0]
+    lo, hi = BOX
+    # The camera sees the top and two sides; the box's lowest layer is also the ground's (in the baseline).
+    assert np.all(np.abs(np.array(region.bbox_min) - lo) <= V + 1e-9), region
+    assert np.all(np.abs(np.array(region.bbox_max) - hi) <= V + 1e-9), region
+    assert set(region.cameras) == {"a", "b"}
+    assert 0.5 * 4.5 < region.volume_m3 < 1.5 * 4.5  # the box is 2 x 1.5 x 1.5 m
+    # Against the model before anything was fused, the ground is new too: the box is part of a bigger change.
+    assert extract_changes(model, since=-1.0).added_xyz.shape[0] > len(changes.added_xyz)
+
+
+def test_a_box_removed_is_reported_only_after_it_has_been_seen_through():
+    model = SiteModel.create(AOI, PARAMS)
+    t = _fuse(model, [BOX], 3, 0.0)
+    between = t + 0.5
+    # The box is gone, but only a camera looking elsewhere runs: nothing saw through it.
+    t = _fuse(model, [], 5, t, cams=((CAM_AWAY, "away"),))
+    assert not [r for r in extract_changes(model, since=between).regions if r.kind == "removed"]
+    # One frame seeing through it is not enough evidence.
+    t = _fuse(model, [], 1, t, cams=((CAM_A, "a"),))
+    assert not [r for r in extract_changes(model, since=between).regions if r.kind == "removed"]
+    t = _fuse(model, [], 10, t, cams=((CAM_A, "a"),))
+    removed = [r for r in extract_changes(model, since=between).regions if r.kind == "removed"]
+    assert len(removed) == 1
+    lo, hi = BOX
+    assert np.all(np.array(removed[0].bbox_min) >= lo - V - 1e-9) and np.all(np.array(removed[0].bbox_max) <= hi + V + 1e-9)
+    assert "a" in removed[0].cameras and "away" not in removed[0].cameras
+
+
+def test_a_camera_that_stops_seeing_a_region_does_not_make_it_removed():
+    model = SiteModel.create(AOI, PARAMS)
+    t = _fuse(model, [BOX], 3, 0.0)
+    between = t + 0.5
+    box_rows = occupied_at(model, between)
+    _fuse(model, [BOX], 20, t, cams=((CAM_AWAY, "away"),))
+    assert not [r for r in extract_changes(model, since=between).regions if r.kind == "removed"]
+    assert np.all(model.rows()["logodds"][: len(box_rows)][box_rows] > 0)  # still occupied
+
+
+def test_survey_baseline_added_and_removed():
+    model = SiteModel.create(AOI, PARAMS)
+    ground = see(CAM_A, [])  # the "survey": ground plus the box
+    survey = np.concatenate([ground, see(CAM_A, [BOX]), see(CAM_B, [BOX])])
+    model.seed(survey)
+    _fuse(model, [], 10, 0.0)  # the box is gone
+    changes = extract_changes(model, survey_xyz=survey, params=ChangeParams())
+    kinds = [r.kind for r in changes.regions]
+    assert kinds.count("removed") == 1 and "added" not in kinds, changes.to_json()
+
+
+def test_fuse_rejects_a_camera_centre_that_is_not_finite():
+    model = SiteModel.create(AOI, PARAMS)
+    with pytest.raises(SiteModelError, match="camera 'a'"):
+        model.fuse(np.zeros((3, 3)), np.array([np.nan, 0, 0]), 0.0, "a")
