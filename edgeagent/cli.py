@@ -27,6 +27,7 @@ COMMANDS = (
     "dashboard",
     "status",
     "export",
+    "changes",
     "history",
     "survey",
     "register",

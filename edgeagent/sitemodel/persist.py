@@ -32,9 +32,13 @@ def load_model(reader: Any) -> SiteModel | None:
     return SiteModel.from_bytes(meta, data, where=f"{reader.path}: sitemodel")
 
 
-def build_from_store(reader: Any, aoi: tuple[float, ...], params: SiteModelParams | None = None) -> SiteModel:
-    """A model fused from every stored cloud of an ok registration, oldest first (site frame, m)."""
+def build_from_store(reader: Any, aoi: tuple[float, ...], params: SiteModelParams | None = None, *,
+                     seed_xyz: Any = None) -> SiteModel:
+    """A model fused from every stored cloud of an ok registration, oldest first (site frame, m); seeded first
+    with ``seed_xyz`` (N,3) m, the survey's points, when given (:meth:`SiteModel.seed`)."""
     model = SiteModel.create(aoi, params)
+    if seed_xyz is not None:
+        model.seed(seed_xyz)
     regs = {r.id: r for r in reader.registrations(status="ok", oldest_first=True)}
     for cloud in reader.clouds():
         reg = regs.get(cloud.registration_id)

@@ -1,0 +1,123 @@
+"""``edgeagent changes`` as a library call: the site model of a configured site against a baseline.
+
+:func:`site_changes` opens the site's database read-only, takes the stored model (or rebuilds one from the
+stored clouds when none matches the grid), and extracts the changes since a time or against the survey.
+:func:`parse_since` reads the ``--since`` argument; :func:`heatmap` draws the top-down picture (pure).
+"""
+
+from __future__ import annotations
+
+import re
+import time as _time
+from dataclasses import dataclass
+from datetime import datetime, timezone
+from typing import Any
+
+import numpy as np
+
+from edgeagent.errors import BadInputError, SiteModelError
+from edgeagent.sitemodel.changes import ChangeParams, Changes, extract_changes
+from edgeagent.sitemodel.model import SiteModel, SiteModelParams
+
+__all__ = ["parse_since", "site_changes", "heatmap", "SiteChanges"]
+
+_UNITS = {"s": 1.0, "m": 60.0, "h": 3600.0, "d": 86400.0, "w": 7 * 86400.0}
+
+
+def parse_since(text: str, now: float | None = None) -> float | None:
+    """``--since``: ``survey`` (None: the survey baseline), a duration back from now (``90s``, ``30m``, ``12h``,
+    ``7d``, ``2w``) or an ISO 8601 time (UTC when it names no zone) -> UNIX seconds."""
+    t = text.strip()
+    if t.lower() == "survey":
+        return None
+    now = _time.time() if now is None else now
+    m = re.fullmatch(r"(\d+(?:\.\d+)?)\s*([smhdw])", t.lower())
+    if m:
+        return now - float(m.group(1)) * _UNITS[m.group(2)]
+    try:
+        dt = datetime.fromisoformat(t)
+    except ValueError:
+        raise BadInputError(f"--since {text!r}: expected 'survey', a duration such as 7d / 12h / 30m, "
+                            "or an ISO 8601 time such as 2026-05-01T08:00") from None
+    if dt.tzinfo is None:
+        dt = dt.replace(tzinfo=timezone.utc)
+    return dt.timestamp()
+
+
+@dataclass(frozen=True)
+class SiteChanges:
+    """The model used (``how``: stored or rebuilt from the stored clouds) and its changes."""
+
+    model: SiteModel
+    how: str
+    changes: Changes
+    since: float | None
+
+    def to_json(self) -> dict[str, Any]:
+        m = self.model
+        return {**self.changes.to_json(), "since": self.since, "model": {
+            "source": self.how, "clouds": m.n_clouds, "voxels": len(m), "cameras": list(m.cameras),
+            "updated": m.updated, "grid": m.grid.to_json(), "memory_bytes": m.nbytes}}
+
+
+def site_changes(cfg: Any, since: float | None, params: SiteModelParams | None = None,
+                 change_params: ChangeParams | None = None) -> SiteChanges:
+    """The changes of the site of ``cfg`` (a :class:`~edgeagent.config.Config`) since UNIX time ``since``, or
+    against the survey's points when ``since`` is None."""
+    from edgeagent.sitemodel.persist import build_from_store, load_model
+    from edgeagent.store.reader import StoreReader
+
+    aoi = tuple(cfg.site.aoi)
+    if len(aoi) != 4:
+        raise SiteModelError("site.aoi: the site model needs an area of interest [xmin, ymin, xmax, ymax] in the config")
+    p = params or SiteModelParams()
+    survey = None
+    if since is None:
+        survey = _survey_points(cfg)
+    with StoreReader(cfg.database_path) as reader:
+        model, how = load_model(reader), "stored"
+        # Removal against the survey needs the survey's voxels in the model before the clouds were fused.
+        unseeded = survey is not None and model is not None and not model.rows()["seeded"].any()
+        if model is None or not model.compatible(aoi, p) or unseeded:
+            model, how = build_from_store(reader, aoi, p, seed_xyz=survey), "rebuilt"
+    changes = extract_changes(model, since=since, survey_xyz=survey, params=change_params)
+    return SiteChanges(model, how, changes, since)
+
+
+def _survey_points(cfg: Any) -> np.ndarray:
+    from edgeagent.survey.bundle import ReferenceBundle
+
+    if not cfg.site.reference:
+        raise BadInputError("--since survey: site.reference is not set (no survey to compare with); "
+                            "give --since 7d or an ISO time instead")
+    return np.asarray(ReferenceBundle.load(cfg.site.reference).points_xyz, np.float64)
+
+
+def heatmap(model: SiteModel, changes: Changes, px_per_voxel: int = 2) -> np.ndarray:
+    """A top-down BGR image (uint8) of the site's grid, north (+y) up: grey where the model is occupied now,
+    green by the number of added voxels per column, red by the number of removed voxels per column."""
+    g = model.grid
+    nx, ny, _ = g.shape
+    occ = np.zeros((nx, ny))
+    r = model.rows()
+    q = g.unflat(r["keys"][r["logodds"] > 0])
+    np.add.at(occ, (q[:, 0], q[:, 1]), 1.0)
+
+    def columns(xyz: np.ndarray) -> np.ndarray:
+        c = np.zeros((nx, ny))
+        if len(xyz):
+            qq, inside = g.ijk(xyz)
+            np.add.at(c, (qq[inside, 0], qq[inside, 1]), 1.0)
+        return c
+
+    add, rem = columns(changes.added_xyz), columns(changes.removed_xyz)
+    img = np.zeros((ny, nx, 3), np.float64)
+    base = np.clip(occ / max(occ.max(), 1.0), 0, 1).T * 90 + 20
+    img[:] = base[:, :, None]
+    for ch, cnt in ((1, add), (2, rem)):
+        sel = cnt.T > 0
+        val = 120 + 135 * np.clip(cnt.T / max(cnt.max(), 1.0), 0, 1)
+        img[sel] = 0
+        img[..., ch][sel] = val[sel]
+    img = np.flipud(img).astype(np.uint8)  # image rows run south; +y up
+    return np.repeat(np.repeat(img, px_per_voxel, 0), px_per_voxel, 1)
