@@ -10,7 +10,7 @@ from __future__ import annotations
 import re
 import time as _time
 from dataclasses import dataclass
-from datetime import datetime, timezone
+from datetime import UTC, datetime
 from typing import Any
 
 import numpy as np
@@ -40,7 +40,7 @@ def parse_since(text: str, now: float | None = None) -> float | None:
         raise BadInputError(f"--since {text!r}: expected 'survey', a duration such as 7d / 12h / 30m, "
                             "or an ISO 8601 time such as 2026-05-01T08:00") from None
     if dt.tzinfo is None:
-        dt = dt.replace(tzinfo=timezone.utc)
+        dt = dt.replace(tzinfo=UTC)
     return dt.timestamp()
 
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from datetime import UTC
 
 import cv2
 import numpy as np
@@ -25,9 +26,9 @@ def site(tmp_path):
 
 def test_changes_json_reports_the_added_box(site, capsys):
     cfg, between = site
-    from datetime import datetime, timezone
+    from datetime import datetime
 
-    iso = datetime.fromtimestamp(between, timezone.utc).isoformat()
+    iso = datetime.fromtimestamp(between, UTC).isoformat()
     assert main(["changes", "--config", str(cfg), "--since", iso, "--json"]) == 0
     doc = json.loads(capsys.readouterr().out)
     added = [r for r in doc["regions"] if r["kind"] == "added"]
@@ -37,9 +38,9 @@ def test_changes_json_reports_the_added_box(site, capsys):
 
 def test_changes_writes_ply_and_png(site, tmp_path, capsys):
     cfg, between = site
-    from datetime import datetime, timezone
+    from datetime import datetime
 
-    iso = datetime.fromtimestamp(between, timezone.utc).isoformat()
+    iso = datetime.fromtimestamp(between, UTC).isoformat()
     ply, png = tmp_path / "c.ply", tmp_path / "c.png"
     assert main(["changes", "--config", str(cfg), "--since", iso, "--out", str(ply)]) == 0
     assert "added" in capsys.readouterr().err
