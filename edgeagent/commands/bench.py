@@ -9,10 +9,10 @@ from __future__ import annotations
 import argparse
 import importlib
 
-HELP = "benchmarks that print figures: registration (the paper's Table 1), retrieval, pointmap, sim, survey, store, pipeline, soak, dense"
+HELP = "benchmarks that print figures: registration (the paper's Table 1), retrieval, pointmap, sim, survey, store, pipeline, soak, dense, changes"
 
 #: Benchmark names, each a module in edgeagent/bench/.
-BENCHES = ("registration", "retrieval", "pointmap", "sim", "survey", "store", "pipeline", "soak", "dense")
+BENCHES = ("registration", "retrieval", "pointmap", "sim", "survey", "store", "pipeline", "soak", "dense", "changes")
 
 
 def configure(p: argparse.ArgumentParser) -> None:

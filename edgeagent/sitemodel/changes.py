@@ -9,11 +9,12 @@ Two baselines:
   cloud is sparse, so a new voxel must be that far from every survey point to count as added); removal
   against the survey needs the survey voxels seeded into the model (:meth:`SiteModel.seed`).
 
-Minimum evidence (with hysteresis): candidate voxels are the occupied ones not in the baseline (added) and the
+Against a time, only voxels in (x, y) columns that the model had seen by then can be added
+(:func:`observed_columns`). Minimum evidence (with hysteresis): candidate voxels are the occupied ones not in the baseline (added) and the
 baseline ones free now (removed: their log-odds went to 0 or below, which takes several frames seeing through
 them); they are clustered (26-connected), and a region is reported only if at least ``min_voxels`` of its voxels
 were hit by ``min_frames`` frames or more (added), or seen through by ``min_frames`` frames or more since their
-last hit (removed), and ``min_cameras`` cameras saw it. Only the voxels of reported regions are changes.
+last hit (removed; hit by ``min_frames`` frames before, too), and ``min_cameras`` cameras saw it. Only the voxels of reported regions are changes.
 """
 
 from __future__ import annotations
@@ -25,7 +26,7 @@ import numpy as np
 from edgeagent.sitemodel.model import SiteModel
 
 __all__ = ["ChangeParams", "ChangeRegion", "Changes", "extract_changes", "survey_baseline_keys", "occupied_at",
-           "cluster"]
+           "cluster", "column_volume", "observed_columns"]
 
 
 @dataclass(frozen=True)
@@ -85,6 +86,17 @@ def occupied_at(model: SiteModel, when: float) -> np.ndarray:
     return was_now | was_free
 
 
+def observed_columns(model: SiteModel, when: float) -> np.ndarray:
+    """Which rows (bool) lie in an (x, y) column of the grid that held a hit at or before UNIX time ``when``: a
+    part of the site the cameras had seen by then. A voxel first hit later elsewhere (a camera panning onto
+    ground it never saw) is newly *seen*, not newly *built*, and is not "added" against that time."""
+    r = model.rows()
+    col = r["keys"] // model.grid.shape[2]  # i * ny + j
+    with np.errstate(invalid="ignore"):
+        early = r["first_seen"] <= when
+    return np.isin(col, np.unique(col[early]))
+
+
 def survey_baseline_keys(model: SiteModel, xyz: np.ndarray, dilate: int) -> np.ndarray:
     """Flat indices (sorted, unique) of the grid voxels holding the survey points ``xyz`` (site frame, m), grown by
     ``dilate`` voxels in each direction."""
@@ -113,7 +125,8 @@ def cluster(ijk: np.ndarray) -> np.ndarray:
     return labels[q[:, 0], q[:, 1], q[:, 2]].astype(np.int64) - 1
 
 
-def _column_volume(ijk: np.ndarray, voxel_m: float) -> float:
+def column_volume(ijk: np.ndarray, voxel_m: float) -> float:
+    """Volume (m^3) under voxels (N,3): per (x, y) column, its lowest to its highest voxel."""
     cols: dict[tuple[int, int], tuple[int, int]] = {}
     for i, j, k in ijk.tolist():
         lo, hi = cols.get((i, j), (k, k))
@@ -146,7 +159,7 @@ def _regions(
         fs = r["first_seen"][rows[sel]]
         ls = r["last_seen"][rows[sel]] if kind == "added" else r["changed"][rows[sel]]
         out.append(ChangeRegion(
-            kind=kind, voxels=int(sel.sum()), volume_m3=_column_volume(q, g.voxel_m),
+            kind=kind, voxels=int(sel.sum()), volume_m3=column_volume(q, g.voxel_m),
             bbox_min=tuple(float(v) for v in lo), bbox_max=tuple(float(v) for v in hi), cameras=names,
             first_seen=float(np.nanmin(fs)) if np.isfinite(fs).any() else None,
             last_seen=float(np.nanmax(ls)) if np.isfinite(ls).any() else None,
@@ -169,17 +182,22 @@ def extract_changes(
         raise ValueError("extract_changes: give exactly one baseline, since= or survey_xyz=")
     r = model.rows()
     now = r["logodds"] > 0
+    observed = np.ones(len(r["keys"]), bool)
     if since is not None:
         base = occupied_at(model, since)
         label = f"model at {since:.0f}"
+        observed = observed_columns(model, since)
     else:
         keys = survey_baseline_keys(model, survey_xyz, p.survey_dilate)
         base = np.isin(r["keys"], keys, assume_unique=False) | (r["seeded"] > 0)
         label = "survey"
-    new = now & ~base & (r["hits"] > 0)
+    new = now & ~base & (r["hits"] > 0) & observed
     gone = ~now & base & (r["free"] > 0)
     reg_a, added = _regions(model, "added", new, r["hits"] >= p.min_frames, r["hit_cams"], p)
-    reg_r, removed = _regions(model, "removed", gone, r["free"] >= p.min_frames, r["free_cams"], p)
+    # A removed voxel must have been established first (hit by min_frames frames): pointmap noise that one
+    # frame put in the air and the next saw through is not a removal (a survey-seeded voxel is established).
+    strong_gone = (r["free"] >= p.min_frames) & ((r["hits"] >= p.min_frames) | (r["seeded"] > 0))
+    reg_r, removed = _regions(model, "removed", gone, strong_gone, r["free_cams"], p)
     regions = reg_a + reg_r
     regions.sort(key=lambda g: -(g.last_seen or 0.0))
     g = model.grid

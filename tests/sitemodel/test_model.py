@@ -65,8 +65,8 @@ def test_a_box_added_between_two_stages_is_one_added_region_within_one_voxel_of_
     assert np.all(np.abs(np.array(region.bbox_max) - hi) <= V + 1e-9), region
     assert set(region.cameras) == {"a", "b"}
     assert 0.5 * 4.5 < region.volume_m3 < 1.5 * 4.5  # the box is 2 x 1.5 x 1.5 m
-    # Against the model before anything was fused, the ground is new too: the box is part of a bigger change.
-    assert extract_changes(model, since=-1.0).added_xyz.shape[0] > len(changes.added_xyz)
+    # Against the model before anything was fused nothing was built: all of it was first *seen* since.
+    assert len(extract_changes(model, since=-1.0).added_xyz) == 0
 
 
 def test_a_box_removed_is_reported_only_after_it_has_been_seen_through():

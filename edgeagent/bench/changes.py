@@ -1,0 +1,284 @@
+"""edgeagent bench changes: the live site model fed with the crane frames of both construction stages, its
+changes between the stages scored against the ground truth at the model's voxel size.
+
+The frames of stage 0 are fused first (all cameras, in frame order), then those of stage 1; the changes are
+taken against the model as it was between the two (``since``). Each frame's cloud comes from one or more
+*sources*, each feeding a model of its own:
+
+- ``gt-pose``: the simulated pointmap of the frame (confident pixels, the cloud filter of the daemon), at the
+  ground-truth scale and placed with the ground-truth pose: the pointmap's error only;
+- ``2dfm-ransac``: the daemon's own registration of that pointmap (:func:`register_pair`, 2DFM-RANSAC without
+  the pnp pose prior), its accepted cloud and recovered camera centre; rejected frames feed nothing;
+- ``pnp``: the weights-free path, :func:`register_frame` with ``method = "pnp"``: its sparse SIFT tie-point
+  cloud (the daemon's plane-sweep densifier is not run here).
+
+Ground truth: the voxels of the GT clouds of both stages (``gt/cloud_S.ply``). A GT added voxel is one of
+stage 1 not of stage 0 that a stage-1 frame sees (GT depth); a GT removed voxel is one of stage 0 not of
+stage 1 that a stage-0 frame saw and a stage-1 frame's GT ray crosses. Precision counts a reported voxel as
+right when a GT changed voxel is within one voxel of it (26-neighbourhood), recall a GT voxel as found when a
+reported one is within one voxel; the strict (same voxel) figures are reported beside them.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from edgeagent.jsonio import json_default
+
+HELP = "site model: changes between the simulator's two stages vs the ground truth (precision, recall, update time)"
+
+SOURCES = ("gt-pose", "2dfm-ransac", "pnp")
+#: GT depth pixels used per frame (every GT_STRIDE-th row and column).
+GT_STRIDE = 4
+
+
+def configure(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--sim", metavar="SIM", required=True, help="a simulated site with two stages (sim generate --preset small)")
+    p.add_argument("--reference", metavar="REF", required=True, help="its reference bundle")
+    p.add_argument("--sources", default="gt-pose,2dfm-ransac", help=f"comma list of {', '.join(SOURCES)} (default gt-pose,2dfm-ransac)")
+    p.add_argument("--voxel", type=float, default=0.25, metavar="M", help="the model's voxel size (m, default 0.25)")
+    p.add_argument("--frames", type=int, default=0, metavar="N", help="at most N frames per stage, spread over the cameras (0: all)")
+    p.add_argument("--profile", choices=["site", "zero-shot"], default="site", help="simulated pointmap error profile")
+    p.add_argument("--size", default="512x384", metavar="WxH", help="network input size (default 512x384)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--json", metavar="FILE", help="also write the figures as JSON")
+
+
+# ------------------------------------------------------------------------------------------- scoring
+
+
+def grow_keys(grid: Any, keys: np.ndarray, r: int) -> np.ndarray:
+    """Flat voxel keys grown by ``r`` voxels (26-neighbourhood for r = 1), clipped to the grid."""
+    q = grid.unflat(keys)
+    rr = np.arange(-r, r + 1)
+    offs = np.stack(np.meshgrid(rr, rr, rr, indexing="ij"), -1).reshape(-1, 3)
+    q = (q[:, None, :] + offs[None]).reshape(-1, 3)
+    q = q[np.all((q >= 0) & (q < np.asarray(grid.shape)), axis=1)]
+    return np.unique(grid.flat(q))
+
+
+def score(grid: Any, found: np.ndarray, truth: np.ndarray) -> dict[str, float]:
+    """Precision and recall of ``found`` vs ``truth`` (flat voxel keys): within one voxel, and strict."""
+    found, truth = np.unique(found), np.unique(truth)
+    near_truth = grow_keys(grid, truth, 1) if len(truth) else truth
+    near_found = grow_keys(grid, found, 1) if len(found) else found
+
+    def frac(a: np.ndarray, b: np.ndarray) -> float:
+        return float(np.isin(a, b).mean()) if len(a) else float("nan")
+
+    return {"precision": frac(found, near_truth), "recall": frac(truth, near_found),
+            "precision_strict": frac(found, truth), "recall_strict": frac(truth, found),
+            "found": int(len(found)), "truth": int(len(truth))}
+
+
+def region_volumes(grid: Any, regions: list[Any], truth: np.ndarray) -> list[dict[str, Any]]:
+    """Each reported region against the GT changed voxels inside its bounding box grown by one voxel: the
+    region's volume, the GT's (same column measure), and the relative error."""
+    from edgeagent.sitemodel.changes import column_volume
+
+    out = []
+    centres = grid.centres(truth) if len(truth) else np.zeros((0, 3))
+    for r in regions:
+        lo = np.asarray(r.bbox_min) - grid.voxel_m
+        hi = np.asarray(r.bbox_max) + grid.voxel_m
+        inside = np.all((centres >= lo) & (centres <= hi), axis=1)
+        gt_v = column_volume(grid.unflat(truth[inside]), grid.voxel_m) if inside.any() else 0.0
+        out.append({"kind": r.kind, "volume_m3": r.volume_m3, "gt_volume_m3": gt_v, "voxels": r.voxels,
+                    "volume_err_rel": abs(r.volume_m3 - gt_v) / gt_v if gt_v > 0 else None,
+                    "bbox_min": list(r.bbox_min), "bbox_max": list(r.bbox_max), "cameras": list(r.cameras)})
+    return out
+
+
+# ------------------------------------------------------------------------------------------- the run
+
+
+def _gt_voxels(grid: Any, path: Path) -> np.ndarray:
+    import open3d as o3d
+
+    pts = np.asarray(o3d.io.read_point_cloud(str(path)).points)
+    q, inside = grid.ijk(pts)
+    return np.unique(grid.flat(q[inside]))
+
+
+def _gt_view(frame: dict[str, Any]) -> tuple[np.ndarray, np.ndarray]:
+    """GT surface points (N,3) site frame of a frame's depth map (every GT_STRIDE-th pixel) and its camera centre."""
+    depth = np.load(frame["depth"])
+    h, w = depth.shape
+    ys, xs = np.mgrid[0:h:GT_STRIDE, 0:w:GT_STRIDE]
+    z = depth[ys, xs]
+    ok = np.isfinite(z) & (z > 0)
+    pc = frame["intrinsics"].backproject(xs[ok] + 0.5, ys[ok] + 0.5, z[ok])
+    cfw = frame["cam_from_world"]
+    centre = -cfw[:, :3].T @ cfw[:, 3]
+    return (pc - cfw[:, 3]) @ cfw[:, :3], centre
+
+
+def run_bench(sim_dir: Path, reference: Path, sources: list[str], voxel_m: float = 0.25, max_frames: int = 0,
+              profile: str = "site", size: tuple[int, int] = (512, 384), seed: int = 0,
+              progress: bool = True) -> dict[str, Any]:
+    """Run the benchmark; return the JSON document (one entry per source under ``sources``)."""
+    import dataclasses
+
+    from edgeagent.bench.registration import Site, _filter_mask, _progress, gt_overlap_survey, gt_scale
+    from edgeagent.config import Config, RegistrationConfig, SiteConfig
+    from edgeagent.geometry import apply_transform
+    from edgeagent.oneshot import read_rgb
+    from edgeagent.registration import register_frame, register_pair
+    from edgeagent.registration.common import crop_aoi, voxel_downsample
+    from edgeagent.sim.pointmap_model import SimulatedPointmap
+    from edgeagent.sitemodel import SiteModel, SiteModelParams, extract_changes
+    from edgeagent.sitemodel.grid import free_voxels, hit_voxels
+    from edgeagent.survey.bundle import ReferenceBundle
+
+    load0 = os.getloadavg()
+    site = Site(sim_dir)
+    stages = sorted({f["stage"] for f in site.frames})
+    if len(stages) < 2:
+        from edgeagent.errors import BadInputError
+
+        raise BadInputError(f"{sim_dir}: one construction stage only ({stages}); generate --preset small")
+    bundle = ReferenceBundle.load(reference)
+    cfg = Config(site=SiteConfig(aoi=site.aoi), registration=RegistrationConfig(method="2dfm-ransac", seed=seed))
+    reg = cfg.registration
+    cfg_dfm = dataclasses.replace(cfg, registration=dataclasses.replace(reg, pose_refine="none"))
+    params = SiteModelParams(voxel_m=voxel_m)
+    models = {s: SiteModel.create(site.aoi, params) for s in sources}
+    grid = models[sources[0]].grid
+    need_pair = any(s in sources for s in ("gt-pose", "2dfm-ransac"))
+    pm = SimulatedPointmap(sim_dir, profile=profile, seed=seed, size=max(size), net_hw=(size[1], size[0])) if need_pair else None
+    fps = float(site.meta.get("crane", {}).get("fps", 2.0) or 2.0) if isinstance(site.meta.get("crane"), dict) else 2.0
+
+    # GT visibility: voxels the frames see (hits) and cross (GT rays), per stage.
+    seen = {s: [] for s in stages}
+    crossed = {s: [] for s in stages}
+    update_s: dict[str, list[float]] = {s: [] for s in sources}
+    fed = {s: 0 for s in sources}
+    rejected = {s: 0 for s in sources}
+    t_between = None
+    n_done = 0
+    for stage in stages[:2]:
+        frames = sorted([f for f in site.frames if f["stage"] == stage], key=lambda f: (f["index"], f["camera"]))
+        if max_frames and len(frames) > max_frames:
+            frames = [frames[i] for i in np.unique(np.linspace(0, len(frames) - 1, max_frames).round().astype(int))]
+        for f in frames:
+            n_done += 1
+            if progress:
+                _progress(f"bench changes: stage {stage}, frame {n_done} ({f['camera']} {f['index']})")
+            when = 1_000_000.0 + stage * 100_000.0 + f["index"] / fps
+            gt_xyz, gt_centre = _gt_view(f)
+            keys, _ = hit_voxels(grid, gt_xyz)
+            seen[stage].append(keys)
+            # GT rays below the highest GT surface only (nothing above it can have been removed): a 16th of them.
+            crossed[stage].append(free_voxels(grid, gt_centre, gt_xyz[::16], margin_m=voxel_m,
+                                              z_top=float(gt_xyz[:, 2].max()) + voxel_m))
+            rgb = read_rgb(f["file"])
+            names = gt_overlap_survey(bundle, f)
+            pair = None
+            if need_pair:
+                pair, _ = pm.infer_with_truth(rgb, bundle.network_image(names[0]), survey_name=names[0])
+            for s in sources:
+                if s == "gt-pose":
+                    sc = gt_scale(pair, np.load(f["depth"]), reg.conf_threshold)
+                    m = (pair.conf_frame > reg.conf_threshold) & np.isfinite(pair.pts_frame).all(-1) & _filter_mask(pair, reg)
+                    cam_xyz, _ = voxel_downsample(pair.pts_frame[m].astype(np.float64) * sc,
+                                                  np.zeros((int(m.sum()), 3), np.uint8), reg.voxel_m)
+                    cfw = f["cam_from_world"]
+                    wfc = np.eye(4)
+                    wfc[:3, :3] = cfw[:, :3].T
+                    wfc[:3, 3] = -cfw[:, :3].T @ cfw[:, 3]
+                    xyz = apply_transform(wfc, cam_xyz.astype(np.float64))
+                    xyz, centre = xyz[crop_aoi(xyz, site.aoi)], wfc[:3, 3]
+                else:
+                    res = (register_pair(pair, rgb, bundle, names[0], cfg_dfm) if s == "2dfm-ransac"
+                           else register_frame(rgb, bundle, names, cfg, method="pnp"))
+                    if not res.ok or res.camera_centre is None or len(res.cloud_xyz) == 0:
+                        rejected[s] += 1
+                        continue
+                    xyz, centre = np.asarray(res.cloud_xyz, np.float64), np.asarray(res.camera_centre, np.float64)
+                rep = models[s].fuse(xyz, centre, when, f["camera"], seed=n_done)
+                update_s[s].append(rep.seconds)
+                fed[s] += 1
+        if t_between is None:
+            t_between = 1_000_000.0 + stage * 100_000.0 + 50_000.0
+    if progress:
+        sys.stderr.write("\nbench changes: reading the GT clouds ...\n")
+    s0 = _gt_voxels(grid, sim_dir / "gt" / f"cloud_{stages[0]}.ply")
+    s1 = _gt_voxels(grid, sim_dir / "gt" / f"cloud_{stages[1]}.ply")
+    v0 = np.unique(np.concatenate(seen[stages[0]]))
+    v1 = np.unique(np.concatenate(seen[stages[1]]))
+    x1 = np.unique(np.concatenate(crossed[stages[1]]))
+    gt_added = np.intersect1d(np.setdiff1d(s1, s0), v1)
+    gt_removed = np.intersect1d(np.intersect1d(np.setdiff1d(s0, s1), v0), x1)
+    out: dict[str, Any] = {}
+    for s in sources:
+        model = models[s]
+        ch = extract_changes(model, since=t_between)
+        a_keys = grid.flat(grid.ijk(ch.added_xyz)[0])
+        r_keys = grid.flat(grid.ijk(ch.removed_xyz)[0])
+        regions = region_volumes(grid, [r for r in ch.regions if r.kind == "added"], gt_added) + \
+            region_volumes(grid, [r for r in ch.regions if r.kind == "removed"], gt_removed)
+        errs = [r["volume_err_rel"] for r in regions if r["volume_err_rel"] is not None]
+        u = np.asarray(update_s[s]) if update_s[s] else np.zeros(1)
+        out[s] = {"voxel_m": voxel_m, "added": score(grid, a_keys, gt_added), "removed": score(grid, r_keys, gt_removed),
+                  "regions": regions, "region_volume_err_rel_median": float(np.median(errs)) if errs else None,
+                  "update_s": float(np.median(u)), "update_s_p95": float(np.percentile(u, 95)),
+                  "update_s_max": float(u.max()), "clouds_fused": fed[s], "frames_rejected": rejected[s],
+                  "model_voxels": len(model), "model_memory_bytes": model.nbytes,
+                  "model_saved_bytes": len(model.to_bytes()[1]), "source": s}
+    return {"sim": str(sim_dir), "reference": str(reference), "preset": site.meta.get("preset"), "profile": profile,
+            "size": f"{size[0]}x{size[1]}", "frames": n_done, "grid": grid.to_json(),
+            "gt": {"added_voxels": int(len(gt_added)), "removed_voxels": int(len(gt_removed))},
+            "sources": out, "cpus": os.cpu_count(), "load_avg": list(load0), "load_avg_end": list(os.getloadavg())}
+
+
+def format_report(doc: dict[str, Any]) -> str:
+    lines = [f"bench changes: {doc['preset']} preset, {doc['frames']} frames over two stages, pointmap profile "
+             f"{doc['profile']} at {doc['size']}, voxel {doc['grid']['voxel_m']:g} m; GT: {doc['gt']['added_voxels']} "
+             f"added, {doc['gt']['removed_voxels']} removed voxels (visible)"]
+    lines.append(f"{'source':12s} {'add P':>6s} {'add R':>6s} {'rem P':>6s} {'rem R':>6s}  (strict: add P/R, rem P/R)  "
+                 f"{'regions':>7s} {'vol err':>7s} {'update s':>8s} {'p95':>6s} {'memory MB':>9s} clouds")
+    for s, r in doc["sources"].items():
+        a, m = r["added"], r["removed"]
+        ve = r["region_volume_err_rel_median"]
+        vtxt = "-" if ve is None else f"{ve:.2f}"
+        lines.append(f"{s:12s} {a['precision']:6.3f} {a['recall']:6.3f} {m['precision']:6.3f} {m['recall']:6.3f}  "
+                     f"({a['precision_strict']:.3f}/{a['recall_strict']:.3f}, {m['precision_strict']:.3f}/{m['recall_strict']:.3f})"
+                     f"  {len(r['regions']):7d} {vtxt:>7s} {r['update_s']:8.3f} "
+                     f"{r['update_s_p95']:6.3f} {r['model_memory_bytes'] / 1e6:9.1f} {r['clouds_fused']}"
+                     f" (+{r['frames_rejected']} rejected)")
+    lines.append(f"machine: {doc['cpus']} CPUs, load average {doc['load_avg'][0]:.1f} at the start, "
+                 f"{doc['load_avg_end'][0]:.1f} at the end")
+    return "\n".join(lines)
+
+
+def run(args: argparse.Namespace) -> int:
+    from edgeagent.bench.registration import parse_size
+    from edgeagent.errors import BadInputError
+
+    sources = [s.strip() for s in args.sources.split(",") if s.strip()]
+    bad = [s for s in sources if s not in SOURCES]
+    if bad or not sources:
+        raise BadInputError(f"--sources: unknown {', '.join(bad) or '(none)'} (known: {', '.join(SOURCES)})")
+    if not (np.isfinite(args.voxel) and args.voxel > 0):
+        raise BadInputError(f"--voxel {args.voxel}: must be a finite size > 0 (m)")
+    sim_dir = Path(args.sim)
+    if not (sim_dir / "sim.json").exists():
+        raise BadInputError(f"{sim_dir}: not a simulated site (no sim.json)")
+    t0 = time.perf_counter()
+    doc = run_bench(sim_dir, Path(args.reference), sources, voxel_m=args.voxel, max_frames=args.frames,
+                    profile=args.profile, size=parse_size(args.size), seed=args.seed)
+    doc["wall_s"] = time.perf_counter() - t0
+    print(format_report(doc))
+    if args.json:
+        flat = {"voxel_m": args.voxel, **{k: doc["sources"][sources[0]][k] for k in ("added", "removed", "regions", "update_s", "source")}}
+        Path(args.json).write_text(json.dumps({**flat, "all": doc}, indent=1, default=json_default) + "\n")
+        sys.stderr.write(f"wrote {args.json}\n")
+    return 0
