@@ -37,6 +37,8 @@ class ChangeParams:
     min_voxels: int = 4
     min_cameras: int = 1
     survey_dilate: int = 1
+    #: Voxels within this many voxels of unchanged geometry are not changes (the depth-noise band).
+    keep_out: int = 1
 
 
 @dataclass(frozen=True)
@@ -84,6 +86,27 @@ def occupied_at(model: SiteModel, when: float) -> np.ndarray:
         was_now = now & hit & (r["changed"] <= when)
         was_free = ~now & hit & (r["first_seen"] <= when) & (r["changed"] > when)
     return was_now | was_free
+
+
+def near(model: SiteModel, rows: np.ndarray, r: int) -> np.ndarray:
+    """Which rows (bool) lie within ``r`` voxels (26-neighbourhood for 1) of a row selected by ``rows`` (bool),
+    the selected ones included."""
+    from scipy import ndimage
+
+    sel = model.rows()["keys"][rows]
+    out = np.zeros(len(rows), bool)
+    if r <= 0 or len(sel) == 0:
+        out[rows] = True
+        return out
+    g = model.grid
+    q = g.unflat(sel)
+    allq = g.unflat(model.rows()["keys"])
+    lo = np.minimum(q.min(0), allq.min(0))
+    dims = tuple(np.maximum(q.max(0), allq.max(0)) - lo + 1)
+    dense = np.zeros(dims, bool)
+    dense[tuple((q - lo).T)] = True
+    dense = ndimage.binary_dilation(dense, structure=np.ones((3, 3, 3), bool), iterations=r)
+    return dense[tuple((allq - lo).T)]
 
 
 def observed_columns(model: SiteModel, when: float) -> np.ndarray:
@@ -191,12 +214,19 @@ def extract_changes(
         keys = survey_baseline_keys(model, survey_xyz, p.survey_dilate)
         base = np.isin(r["keys"], keys, assume_unique=False) | (r["seeded"] > 0)
         label = "survey"
+    # Depth noise thickens every surface by about a voxel: candidates within ``keep_out`` voxels of unchanged
+    # geometry (the band) never start a region; they join one only next to its core (so a new wall keeps its
+    # lowest layer on the slab), never run along a surface.
     new = now & ~base & (r["hits"] > 0) & observed
     gone = ~now & base & (r["free"] > 0)
-    reg_a, added = _regions(model, "added", new, r["hits"] >= p.min_frames, r["hit_cams"], p)
+    new_core = new & ~near(model, base, p.keep_out)
+    gone_core = gone & ~near(model, now & base, p.keep_out)
+    new = new_core | (new & near(model, new_core, 1))
+    gone = gone_core | (gone & near(model, gone_core, 1))
+    reg_a, added = _regions(model, "added", new, new_core & (r["hits"] >= p.min_frames), r["hit_cams"], p)
     # A removed voxel must have been established first (hit by min_frames frames): pointmap noise that one
     # frame put in the air and the next saw through is not a removal (a survey-seeded voxel is established).
-    strong_gone = (r["free"] >= p.min_frames) & ((r["hits"] >= p.min_frames) | (r["seeded"] > 0))
+    strong_gone = gone_core & (r["free"] >= p.min_frames) & ((r["hits"] >= p.min_frames) | (r["seeded"] > 0))
     reg_r, removed = _regions(model, "removed", gone, strong_gone, r["free_cams"], p)
     regions = reg_a + reg_r
     regions.sort(key=lambda g: -(g.last_seen or 0.0))

@@ -55,10 +55,10 @@ class SiteModelParams:
     #: Points (summed confidence weights) a voxel needs in one frame to count as hit.
     min_points: float = 1.0
     #: A ray stops this far short of its hit (m) plus ``carve_margin_rel`` of its range (depth noise).
-    carve_margin_m: float = 0.4
-    carve_margin_rel: float = 0.02
+    carve_margin_m: float = 0.25
+    carve_margin_rel: float = 0.01
     #: Rays carved per frame at most (to the hit voxels' centres, a seeded subset beyond it).
-    max_rays: int = 20_000
+    max_rays: int = 10_000
     #: Log-odds of a voxel seeded from a baseline (the survey's points) before any camera saw it.
     l_seed: float = 0.85
 
@@ -197,9 +197,8 @@ class SiteModel:
         new_keys = keys[self._index[keys] < 0]
         self._add_rows(new_keys)
         hit_rows = self._index[keys].astype(np.int64)
-        if len(new_keys):
-            self._k_top = max(self._k_top, int(self.grid.unflat(new_keys)[:, 2].max()))
-        # Nothing above the highest voxel that ever held a point can be carved: the walk stops there.
+        # Nothing above the highest voxel that two frames or more have hit can be carved: the walk stops there
+        # (a one-frame outlier high in the air neither raises it nor could ever make a change).
         z_top = self.grid.lo[2] + (self._k_top + 1) * self.grid.voxel_m
         crossed = free_voxels(self.grid, centre, self.grid.centres(targets), margin_m=p.carve_margin_m,
                               margin_rel=p.carve_margin_rel, z_top=z_top, unique=False)
@@ -216,6 +215,9 @@ class SiteModel:
         r["logodds"][hit_rows] = np.minimum(r["logodds"][hit_rows] + p.l_hit, p.l_max)
         r["logodds"][free_rows] = np.maximum(r["logodds"][free_rows] + p.l_miss, p.l_min)
         r["hits"][hit_rows] = np.minimum(r["hits"][hit_rows].astype(np.int64) + 1, 65535)
+        second = hit_rows[r["hits"][hit_rows] == 2]
+        if len(second):
+            self._k_top = max(self._k_top, int(self.grid.unflat(r["keys"][second])[:, 2].max()))
         r["free"][hit_rows] = 0
         r["free_cams"][hit_rows] = 0
         r["free"][free_rows] = np.minimum(r["free"][free_rows].astype(np.int64) + 1, 65535)
@@ -264,7 +266,8 @@ class SiteModel:
         m._n = n
         m._index = np.full(grid.n_voxels, -1, np.int32)
         m._index[arrays["keys"]] = np.arange(n, dtype=np.int32)
-        m._k_top = int(grid.unflat(arrays["keys"])[:, 2].max()) if n else -1
+        tall = arrays["keys"][(arrays["hits"] >= 2) | (arrays["seeded"] > 0)]
+        m._k_top = int(grid.unflat(tall)[:, 2].max()) if len(tall) else -1
         return m
 
     def compatible(self, aoi: tuple[float, ...], params: SiteModelParams) -> bool:
