@@ -219,6 +219,7 @@ class Agent:
         self.metrics = AgentMetrics()
         self.started_at = time.time()
         self.bundle: ReferenceBundle | None = None
+        self.sitemodel: Any = None  # edgeagent.sitemodel.live.LiveSiteModel when [sitemodel] enabled
         self.source: LockedSource | None = None
         self.retriever: Retriever | None = None
         self.view_cache: ViewCache | None = None
@@ -336,6 +337,11 @@ class Agent:
             self.store.upsert_camera(run.cfg)
             self.store.set_camera_state(run.cfg.name, "reconnecting" if run.cfg.enabled else "disabled", frames=0, rejected_frames=0)
         log.info("database %s", self.cfg.database_path)
+        if self.cfg.sitemodel.enabled:
+            from edgeagent.sitemodel.live import LiveSiteModel, params_from_config
+
+            self.sitemodel = LiveSiteModel.open(self.store, tuple(self.cfg.site.aoi), params_from_config(self.cfg.sitemodel),
+                                                self.cfg.sitemodel.save_every_s, None if self.bundle is None else self.bundle.points_xyz)
 
     def init_alarms(self) -> None:
         """The alarm monitor, resumed from the store's active alarms and baselines."""
@@ -513,6 +519,8 @@ class Agent:
         if self.sender is not None:
             # Before the database closes; whatever it has not sent stays in the outbox for the next start.
             self.sender.stop(timeout=max(0.5, min(3.0, deadline - time.monotonic() - 1.0)))
+        if self.sitemodel is not None:
+            self.sitemodel.close()
         if self.store is not None:
             try:
                 self._beat_store(time.time(), "stopped")
@@ -627,6 +635,8 @@ class Agent:
             self.metrics.registrations_lost += 1
             log.error("camera %s: registration %s LOST (not saved: %s)", name, result.status, store_error)
             return None
+        if self.sitemodel is not None:
+            self.sitemodel.observe(name, result, frame.captured_at)  # never raises; ok results only
         log.info("camera %s: registration %s%s (%d inliers, %.0f ms)", name, result.status,
                  f" ({redact(result.reason)})" if result.reason else "", result.n_inliers or 0, merged["total"])
         return rid

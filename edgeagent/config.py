@@ -40,6 +40,7 @@ __all__ = [
     "NotifyConfig",
     "HttpConfig",
     "ExportConfig",
+    "SiteModelConfig",
     "NOTIFY_SCHEMES",
     "load_config",
     "parse_config",
@@ -304,6 +305,20 @@ class ExportConfig:
 
 
 @dataclass(frozen=True)
+class SiteModelConfig:
+    """[sitemodel]: the live site model (docs/sitemodel.md), fused by the daemon from accepted clouds."""
+
+    #: Fuse every accepted cloud into the site model and save it in the database (needs site.aoi).
+    enabled: bool = False
+    #: Voxel edge (m) and the heights (m, site frame) the model covers over site.aoi.
+    voxel_m: float = 0.25
+    z_min: float = -1.0
+    z_max: float = 20.0
+    #: Seconds between saves of the model to the database (and one at stop).
+    save_every_s: float = 300.0
+
+
+@dataclass(frozen=True)
 class Config:
     """The whole configuration file."""
 
@@ -319,6 +334,7 @@ class Config:
     notify: tuple[NotifyConfig, ...] = ()
     http: HttpConfig = field(default_factory=HttpConfig)
     export: ExportConfig = field(default_factory=ExportConfig)
+    sitemodel: SiteModelConfig = field(default_factory=SiteModelConfig)
     #: The file this was read from (not a TOML key).
     source: str = field(default="", compare=False)
 
@@ -470,6 +486,10 @@ RANGES: dict[str, tuple[float, float, bool]] = {
     "notify.backoff_initial_s": (0.0, 3600.0, False),
     "notify.backoff_max_s": (0.0, 86400.0, False),
     "export.max_age_s": (0.0, 86400.0 * 365, True),
+    "sitemodel.voxel_m": (0.01, 10.0, True),
+    "sitemodel.z_min": (-1000.0, 1000.0, True),
+    "sitemodel.z_max": (-1000.0, 1000.0, True),
+    "sitemodel.save_every_s": (1.0, 86400.0, True),
 }
 #: Coordinates: any finite number.
 _FINITE_LISTS = ("site.aoi", "cameras.mast_xy")
@@ -556,7 +576,7 @@ def _check_notify(cfg: Config, problems: list[str]) -> None:
 
 def _check_values(cfg: Config, problems: list[str]) -> None:
     _check_notify(cfg, problems)
-    for section in ("pointmap", "retrieval", "registration", "capture", "storage", "alarms", "export"):
+    for section in ("pointmap", "retrieval", "registration", "capture", "storage", "alarms", "export", "sitemodel"):
         table = getattr(cfg, section)
         for f in dataclasses.fields(table):
             key = f"{section}.{f.name}"
@@ -586,6 +606,10 @@ def _check_values(cfg: Config, problems: list[str]) -> None:
     if cfg.capture.backoff_max_s < cfg.capture.backoff_initial_s:
         problems.append(f"capture.backoff_max_s: expected at least capture.backoff_initial_s ({cfg.capture.backoff_initial_s:g}), got {cfg.capture.backoff_max_s!r}")
 
+    if not cfg.sitemodel.z_max > cfg.sitemodel.z_min:
+        problems.append(f"sitemodel.z_max: expected more than sitemodel.z_min ({cfg.sitemodel.z_min:g}), got {cfg.sitemodel.z_max!r}")
+    if cfg.sitemodel.enabled and len(cfg.site.aoi) != 4:
+        problems.append("sitemodel.enabled: the site model needs site.aoi = [xmin, ymin, xmax, ymax]")
     if cfg.site.aoi and (
         len(cfg.site.aoi) != 4 or cfg.site.aoi[0] >= cfg.site.aoi[2] or cfg.site.aoi[1] >= cfg.site.aoi[3]
     ):

@@ -70,7 +70,9 @@ def site_changes(cfg: Any, since: float | None, params: SiteModelParams | None =
     aoi = tuple(cfg.site.aoi)
     if len(aoi) != 4:
         raise SiteModelError("site.aoi: the site model needs an area of interest [xmin, ymin, xmax, ymax] in the config")
-    p = params or SiteModelParams()
+    from edgeagent.sitemodel.live import params_from_config
+
+    p = params or params_from_config(cfg.sitemodel)
     survey = None
     if since is None:
         survey = _survey_points(cfg)

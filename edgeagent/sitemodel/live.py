@@ -1,0 +1,92 @@
+"""The daemon's site model: every accepted cloud fused once it is stored, the model saved every so often.
+
+:class:`LiveSiteModel` is what ``agent.py`` holds when ``sitemodel.enabled`` is true. It is thread-safe (one
+lock: the camera jobs fuse from their own threads) and never raises into the tick: a failed fuse or save is
+logged and the registration it came with stands.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time as _time
+from typing import Any
+
+import numpy as np
+
+from edgeagent.geometry import sim3_parts
+from edgeagent.sitemodel.model import FuseReport, SiteModel, SiteModelParams
+from edgeagent.sitemodel.persist import load_model, save_model
+
+__all__ = ["LiveSiteModel", "params_from_config"]
+
+log = logging.getLogger("edgeagent.sitemodel")
+
+
+def params_from_config(section: Any) -> SiteModelParams:
+    """The model's parameters from the ``[sitemodel]`` config section."""
+    return SiteModelParams(voxel_m=float(section.voxel_m), z_min=float(section.z_min), z_max=float(section.z_max))
+
+
+class LiveSiteModel:
+    """A :class:`SiteModel` fed by the daemon and saved to its store every ``save_every_s`` seconds."""
+
+    def __init__(self, store: Any, model: SiteModel, save_every_s: float, clock: Any = _time.monotonic):
+        self.store = store
+        self.model = model
+        self.save_every_s = float(save_every_s)
+        self._clock = clock
+        self._saved_at = clock()
+        self._dirty = False
+        self._lock = threading.Lock()
+
+    @classmethod
+    def open(cls, store: Any, aoi: tuple[float, ...], params: SiteModelParams, save_every_s: float,
+             survey_xyz: np.ndarray | None = None) -> LiveSiteModel:
+        """The stored model if its grid matches, else a new one (seeded with ``survey_xyz``, site frame m)."""
+        model = load_model(store)
+        if model is None or not model.compatible(aoi, params):
+            if model is not None:
+                log.warning("site model: the stored grid differs from the config's; starting a new model")
+            model = SiteModel.create(aoi, params)
+            if survey_xyz is not None:
+                model.seed(survey_xyz)
+        else:
+            log.info("site model: %d voxels from %d clouds loaded", len(model), model.n_clouds)
+        return cls(store, model, save_every_s)
+
+    def observe(self, camera: str, result: Any, when: float) -> FuseReport | None:
+        """Fuse an ok, stored :class:`~edgeagent.registration.result.RegistrationResult` of ``camera`` taken at
+        UNIX time ``when``; None when there was nothing to fuse or fusing failed (logged)."""
+        if not result.ok or result.cloud_xyz is None or len(result.cloud_xyz) == 0:
+            return None
+        centre = result.camera_centre
+        if centre is None and result.world_from_camera is not None:
+            centre = sim3_parts(np.asarray(result.world_from_camera, np.float64))[2]
+        if centre is None:
+            return None
+        try:
+            with self._lock:
+                report = self.model.fuse(result.cloud_xyz, centre, when, camera)
+                self._dirty = True
+                if self._clock() - self._saved_at >= self.save_every_s:
+                    self._save()
+            return report
+        except Exception as exc:  # noqa: BLE001 - the site model must never cost a registration
+            log.error("site model: fusing a cloud of camera %s failed: %s", camera, f"{type(exc).__name__}: {exc}")
+            return None
+
+    def _save(self) -> None:
+        size = save_model(self.store, self.model)
+        self._saved_at = self._clock()
+        self._dirty = False
+        log.info("site model saved: %d voxels, %d clouds, %.1f MB", len(self.model), self.model.n_clouds, size / 1e6)
+
+    def close(self) -> None:
+        """Save what was fused since the last save (errors logged)."""
+        with self._lock:
+            if self._dirty:
+                try:
+                    self._save()
+                except Exception as exc:  # noqa: BLE001
+                    log.error("site model: final save failed: %s", f"{type(exc).__name__}: {exc}")
