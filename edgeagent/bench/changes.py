@@ -49,7 +49,29 @@ def configure(p: argparse.ArgumentParser) -> None:
     p.add_argument("--profile", choices=["site", "zero-shot"], default="site", help="simulated pointmap error profile")
     p.add_argument("--size", default="512x384", metavar="WxH", help="network input size (default 512x384)")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", dest="model_params",
+                   help="override one SiteModelParams field, e.g. l_miss=-0.7 (repeatable)")
     p.add_argument("--json", metavar="FILE", help="also write the figures as JSON")
+
+
+def parse_model_params(items: list[str]) -> dict[str, float]:
+    """``["KEY=VALUE", ...]`` -> {SiteModelParams field: float} (BadInputError naming a bad one)."""
+    import dataclasses
+
+    from edgeagent.errors import BadInputError
+    from edgeagent.sitemodel import SiteModelParams
+
+    known = {f.name for f in dataclasses.fields(SiteModelParams)} - {"voxel_m"}
+    out: dict[str, float] = {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        if not sep or key.strip() not in known:
+            raise BadInputError(f"--set {item!r}: expected KEY=VALUE with KEY one of {', '.join(sorted(known))}")
+        try:
+            out[key.strip()] = int(value) if key.strip() == "max_rays" else float(value)
+        except ValueError:
+            raise BadInputError(f"--set {item!r}: {value!r} is not a number") from None
+    return out
 
 
 # ------------------------------------------------------------------------------------------- scoring
@@ -123,7 +145,7 @@ def _gt_view(frame: dict[str, Any]) -> tuple[np.ndarray, np.ndarray]:
 
 def run_bench(sim_dir: Path, reference: Path, sources: list[str], voxel_m: float = 0.25, max_frames: int = 0,
               profile: str = "site", size: tuple[int, int] = (512, 384), seed: int = 0,
-              progress: bool = True) -> dict[str, Any]:
+              progress: bool = True, model_params: dict[str, float] | None = None) -> dict[str, Any]:
     """Run the benchmark; return the JSON document (one entry per source under ``sources``)."""
     import dataclasses
 
@@ -149,7 +171,7 @@ def run_bench(sim_dir: Path, reference: Path, sources: list[str], voxel_m: float
     cfg = Config(site=SiteConfig(aoi=site.aoi), registration=RegistrationConfig(method="2dfm-ransac", seed=seed))
     reg = cfg.registration
     cfg_dfm = dataclasses.replace(cfg, registration=dataclasses.replace(reg, pose_refine="none"))
-    params = SiteModelParams(voxel_m=voxel_m)
+    params = SiteModelParams(voxel_m=voxel_m, **(model_params or {}))
     models = {s: SiteModel.create(site.aoi, params) for s in sources}
     grid = models[sources[0]].grid
     need_pair = any(s in sources for s in ("gt-pose", "2dfm-ransac"))
@@ -235,6 +257,7 @@ def run_bench(sim_dir: Path, reference: Path, sources: list[str], voxel_m: float
                   "model_saved_bytes": len(model.to_bytes()[1]), "source": s}
     return {"sim": str(sim_dir), "reference": str(reference), "preset": site.meta.get("preset"), "profile": profile,
             "size": f"{size[0]}x{size[1]}", "frames": n_done, "grid": grid.to_json(),
+            "model_params": dataclasses.asdict(params),
             "gt": {"added_voxels": int(len(gt_added)), "removed_voxels": int(len(gt_removed))},
             "sources": out, "cpus": os.cpu_count(), "load_avg": list(load0), "load_avg_end": list(os.getloadavg())}
 
@@ -274,7 +297,8 @@ def run(args: argparse.Namespace) -> int:
         raise BadInputError(f"{sim_dir}: not a simulated site (no sim.json)")
     t0 = time.perf_counter()
     doc = run_bench(sim_dir, Path(args.reference), sources, voxel_m=args.voxel, max_frames=args.frames,
-                    profile=args.profile, size=parse_size(args.size), seed=args.seed)
+                    profile=args.profile, size=parse_size(args.size), seed=args.seed,
+                    model_params=parse_model_params(args.model_params))
     doc["wall_s"] = time.perf_counter() - t0
     print(format_report(doc))
     if args.json:

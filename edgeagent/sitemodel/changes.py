@@ -39,6 +39,10 @@ class ChangeParams:
     survey_dilate: int = 1
     #: Voxels within this many voxels of unchanged geometry are not changes (the depth-noise band).
     keep_out: int = 1
+    #: Nothing below this height (m, site frame) is a change; None: below the ground layer (z < -voxel/2), where
+    #: only depth noise behind the ground lands (no camera sees below it, so nothing ever carves it). Set it
+    #: lower for an excavation.
+    min_z: float | None = None
 
 
 @dataclass(frozen=True)
@@ -217,8 +221,10 @@ def extract_changes(
     # Depth noise thickens every surface by about a voxel: candidates within ``keep_out`` voxels of unchanged
     # geometry (the band) never start a region; they join one only next to its core (so a new wall keeps its
     # lowest layer on the slab), never run along a surface.
-    new = now & ~base & (r["hits"] > 0) & observed
-    gone = ~now & base & (r["free"] > 0)
+    min_z = -0.5 * model.grid.voxel_m if p.min_z is None else p.min_z
+    above = model.grid.centres(r["keys"])[:, 2] >= min_z
+    new = now & ~base & (r["hits"] > 0) & observed & above
+    gone = ~now & base & (r["free"] > 0) & above
     new_core = new & ~near(model, base, p.keep_out)
     gone_core = gone & ~near(model, now & base, p.keep_out)
     new = new_core | (new & near(model, new_core, 1))

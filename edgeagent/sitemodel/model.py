@@ -49,11 +49,14 @@ class SiteModelParams:
     #: Occupied evidence of one frame's hit (a voxel with ``min_points`` points or more).
     l_hit: float = 0.85
     #: Free evidence of one frame's ray crossing a voxel (negative).
-    l_miss: float = -0.4
+    l_miss: float = -0.7
     l_min: float = -2.0
     l_max: float = 3.5
-    #: Points (summed confidence weights) a voxel needs in one frame to count as hit.
+    #: Points (summed confidence weights) a voxel needs in one frame to count as hit: at least ``min_points``,
+    #: and at least ``min_points_rel`` times the frame's median over its voxels (a dense cloud puts many points
+    #: in each surface voxel; the one or two of its depth-noise tail that land a voxel off are not a surface).
     min_points: float = 1.0
+    min_points_rel: float = 0.25
     #: A ray stops this far short of its hit (m) plus ``carve_margin_rel`` of its range (depth noise).
     carve_margin_m: float = 0.25
     carve_margin_rel: float = 0.01
@@ -189,7 +192,8 @@ class SiteModel:
             weights = np.clip(np.asarray(weights, np.float64).reshape(-1)[finite], 0.0, 1.0)
         bit = self.camera_bit(camera)
         keys, w = hit_voxels(self.grid, xyz, weights)
-        keys = keys[w >= p.min_points]
+        need = max(p.min_points, p.min_points_rel * float(np.median(w))) if len(w) else p.min_points
+        keys = keys[w >= need]
         # Rays to the hit voxels' centres (one per voxel: the points of a voxel carve nearly the same voxels).
         targets = keys
         if len(targets) > p.max_rays:
