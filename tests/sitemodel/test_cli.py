@@ -36,7 +36,7 @@ def test_changes_json_reports_the_added_box(site, capsys):
     assert abs(added[0]["bbox_max"][2] - 1.5) <= 0.25 + 1e-9
 
 
-def test_changes_writes_ply_and_png(site, tmp_path, capsys):
+def test_changes_writes_ply_las_and_png(site, tmp_path, capsys):
     cfg, between = site
     from datetime import datetime
 
@@ -46,6 +46,10 @@ def test_changes_writes_ply_and_png(site, tmp_path, capsys):
     assert "added" in capsys.readouterr().err
     cloud = read_cloud(ply)
     assert len(cloud["xyz"]) > 50 and np.all(cloud["rgb"] == [40, 200, 60])  # all added, green
+    las = tmp_path / "c.las"
+    assert main(["changes", "--config", str(cfg), "--since", iso, "--out", str(las)]) == 0
+    back = read_cloud(las)
+    assert len(back["xyz"]) == len(cloud["xyz"])
     assert main(["changes", "--config", str(cfg), "--since", iso, "--out", str(png)]) == 0
     img = cv2.imread(str(png))
     assert img is not None and (img[..., 1] > 100).any() and img.shape[:2] == (160, 160)
