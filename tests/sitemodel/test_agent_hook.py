@@ -1,0 +1,61 @@
+"""The daemon's hook: with ``[sitemodel] enabled``, each stored ok registration's cloud is fused, and the model
+is in the database after the agent stops (a real Agent, a real tiny-site crane frame, pnp, a real SQLite file)."""
+
+from __future__ import annotations
+
+import json
+import time
+
+from edgeagent.agent import Agent
+from edgeagent.config import load_config
+from edgeagent.oneshot import read_rgb
+from edgeagent.sitemodel.persist import load_model
+from edgeagent.store.db import Store
+from tests.agent.conftest import render_config
+
+
+class _Frames:
+    """A reader stand-in: a new frame (next index) of the same image at every ``latest()``, always live."""
+
+    def __init__(self, cam, _capture, rgb):
+        self.cam, self.rgb, self.index = cam, rgb, 0
+        self.alive = True
+        self.last_progress = time.monotonic()
+
+    def start(self):
+        pass
+
+    def stop(self, timeout=0.0):
+        pass
+
+    def latest(self):
+        from edgeagent.capture.health import Frame
+
+        self.index += 1
+        self.last_progress = time.monotonic()
+        return Frame(self.cam.name, self.rgb, time.time(), self.index)
+
+
+def test_enabled_site_model_fuses_stored_clouds_and_is_saved_at_stop(reference_tiny, sim_tiny, tmp_path):
+    meta = json.loads((sim_tiny / "sim.json").read_text())
+    cam = meta["cameras"][0]
+    rgb = read_rgb(sim_tiny / cam["frames_dir"] / cam["frames"][0]["file"].split("/")[-1])
+    aoi = ", ".join(str(float(v)) for v in meta["site"]["aoi"])
+    state = tmp_path / "state"
+    state.mkdir()
+    text = render_config(state, reference_tiny, {"cam": "rtsp://127.0.0.1:9/unused"},
+                         extra="[sitemodel]\nenabled = true\nz_max = 12.0\nsave_every_s = 3600\n")
+    (tmp_path / "site.toml").write_text(text.replace("[site]\n", f"[site]\naoi = [{aoi}]\n", 1))
+    agent = Agent(load_config(tmp_path / "site.toml"), reader_factory=lambda c, cap: _Frames(c, cap, rgb))
+    agent.initialise()
+    try:
+        agent.start_readers()
+        for _ in range(2):
+            agent.process_tick("cam")
+    finally:
+        agent.stop()
+    with Store.open(agent.cfg.database_path, readonly=True) as s:
+        ok = [r for r in s.registrations(status="ok")]
+        model = load_model(s)
+    assert ok, "the tiny crane frame should register with pnp"
+    assert model is not None and model.n_clouds == len(ok) and model.cameras == ["cam"] and len(model) > 0
