@@ -49,6 +49,9 @@ def configure(p: argparse.ArgumentParser) -> None:
     p.add_argument("--profile", choices=["site", "zero-shot"], default="site", help="simulated pointmap error profile")
     p.add_argument("--size", default="512x384", metavar="WxH", help="network input size (default 512x384)")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--min-frames", type=int, default=3, metavar="N", help="change evidence: frames (default 3)")
+    p.add_argument("--keep-out", type=int, default=1, metavar="N",
+                   help="change evidence: voxels kept off unchanged geometry (default 1)")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", dest="model_params",
                    help="override one SiteModelParams field, e.g. l_miss=-0.7 (repeatable)")
     p.add_argument("--json", metavar="FILE", help="also write the figures as JSON")
@@ -145,7 +148,8 @@ def _gt_view(frame: dict[str, Any]) -> tuple[np.ndarray, np.ndarray]:
 
 def run_bench(sim_dir: Path, reference: Path, sources: list[str], voxel_m: float = 0.25, max_frames: int = 0,
               profile: str = "site", size: tuple[int, int] = (512, 384), seed: int = 0,
-              progress: bool = True, model_params: dict[str, float] | None = None) -> dict[str, Any]:
+              progress: bool = True, model_params: dict[str, float] | None = None,
+              change_params: Any = None) -> dict[str, Any]:
     """Run the benchmark; return the JSON document (one entry per source under ``sources``)."""
     import dataclasses
 
@@ -242,7 +246,7 @@ def run_bench(sim_dir: Path, reference: Path, sources: list[str], voxel_m: float
     out: dict[str, Any] = {}
     for s in sources:
         model = models[s]
-        ch = extract_changes(model, since=t_between)
+        ch = extract_changes(model, since=t_between, params=change_params)
         a_keys = grid.flat(grid.ijk(ch.added_xyz)[0])
         r_keys = grid.flat(grid.ijk(ch.removed_xyz)[0])
         regions = region_volumes(grid, [r for r in ch.regions if r.kind == "added"], gt_added) + \
@@ -285,6 +289,7 @@ def format_report(doc: dict[str, Any]) -> str:
 def run(args: argparse.Namespace) -> int:
     from edgeagent.bench.registration import parse_size
     from edgeagent.errors import BadInputError
+    from edgeagent.sitemodel import ChangeParams
 
     sources = [s.strip() for s in args.sources.split(",") if s.strip()]
     bad = [s for s in sources if s not in SOURCES]
@@ -298,7 +303,8 @@ def run(args: argparse.Namespace) -> int:
     t0 = time.perf_counter()
     doc = run_bench(sim_dir, Path(args.reference), sources, voxel_m=args.voxel, max_frames=args.frames,
                     profile=args.profile, size=parse_size(args.size), seed=args.seed,
-                    model_params=parse_model_params(args.model_params))
+                    model_params=parse_model_params(args.model_params),
+                    change_params=ChangeParams(min_frames=args.min_frames, keep_out=args.keep_out))
     doc["wall_s"] = time.perf_counter() - t0
     print(format_report(doc))
     if args.json:
