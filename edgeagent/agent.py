@@ -659,10 +659,12 @@ class Agent:
         log.info("camera %s: registration %s%s (%d inliers, %.0f ms)", name, result.status,
                  f" ({redact(result.reason)})" if result.reason else "", result.n_inliers or 0, merged["total"])
         # Last, once the registration is stored and observed: the camera's view for the dashboard, one
-        # small JPEG per camera, replaced each time.
-        from edgeagent.store.thumbs import make_thumbnail
-        self._store_write(lambda: self.store.put_thumbnail(
-            name, rid, result.status, make_thumbnail(frame.rgb, result), time=frame.captured_at), data=False)
+        # small JPEG per camera, replaced each time. Not while the store is failing: replacing a JPEG on a
+        # full disk frees and takes pages that registrations need, and the view can wait.
+        if self.store_failing() is None:
+            from edgeagent.store.thumbs import make_thumbnail
+            self._store_write(lambda: self.store.put_thumbnail(
+                name, rid, result.status, make_thumbnail(frame.rgb, result), time=frame.captured_at), data=False)
         return rid
 
     def _retrieve(self, name: str, run: _CameraRun, frame_rgb: np.ndarray, *, rerank: bool = True) -> np.ndarray | None:
