@@ -290,11 +290,15 @@ def test_a_store_outage_loses_registrations_loudly_and_status_still_sees_the_dae
         assert code == 3 and "agent running, STORE FAILING since " in text and "database or disk is full" in text
         # Retention (first run 30 s after start) commits on a full disk when it has nothing to delete:
         # that is no sign that registrations can be saved again, and must not end the outage.
-        since = read_status(cfg).agent.store_failing_since
+        # (A registration row small enough for the free space left in the file's pages is really saved: that
+        # ends the outage rightly, and the next failure starts a new one.)
+        before = read_status(cfg)
+        since, saved = before.agent.store_failing_since, before.registrations_total
         assert wait_for(lambda: "retention" in agent.metrics.latencies_ms, 90)
         after = time.time()
         assert wait_for(lambda: read_status(cfg).agent.last_beat > after, 30)  # a heartbeat since then
-        assert read_status(cfg).agent.store_failing_since == since
+        now = read_status(cfg)
+        assert now.agent.store_failing_since == since or now.registrations_total > saved
 
         agent.store.set_max_page_count(1073741823)  # space is back
         assert wait_for(lambda: read_status(cfg).agent.store_failing_since is None, 60)
