@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import http.server
 import json
+import os
 import shutil
 import socket
 import subprocess
@@ -35,8 +36,12 @@ class Mosquitto:
         self.exe = exe
         self.port = free_port()
         self.conf = folder / "mosquitto.conf"
+        # Run as root, mosquitto drops to the ``mosquitto`` user unless told otherwise, and that user cannot
+        # write the persistence file into the test's private folder: the sessions are then lost at each
+        # restart and the outage tests pass only when the recorder happens to reconnect first.
+        user = "user root\n" if os.geteuid() == 0 else ""
         self.conf.write_text(f"listener {self.port} 127.0.0.1\nallow_anonymous true\n"
-                             f"persistence true\npersistence_location {folder}/\n")
+                             f"persistence true\npersistence_location {folder}/\n{user}")
         self.log = folder / "mosquitto.log"
         self.proc: subprocess.Popen | None = None
 
@@ -61,6 +66,8 @@ class Mosquitto:
             self.proc.terminate()
             self.proc.wait(5)
             self.proc = None
+            log = self.log.read_text(errors="replace")
+            assert "Error saving in-memory database" not in log, f"mosquitto lost its sessions at stop:\n{log}"
 
 
 @pytest.fixture
