@@ -55,6 +55,39 @@ listen = "{listen}"
 {extra}{cams}"""
 
 
+class FrameSequence:
+    """A reader stand-in for tests of the agent's tick (not of the capture): always live, it offers the
+    given frames one per ``latest()`` and then the last one again, each with a new frame index."""
+
+    def __init__(self, cam, _capture, frames):
+        self.cam, self.frames, self.index = cam, list(frames), 0
+        if not self.frames:
+            raise ValueError("FrameSequence needs at least one frame")
+        self.alive = True
+        self.last_progress = time.monotonic()
+
+    def start(self):
+        pass
+
+    def stop(self, timeout=0.0):
+        pass
+
+    def latest(self):
+        from edgeagent.capture.health import Frame
+
+        rgb = self.frames[min(self.index, len(self.frames) - 1)]
+        self.index += 1
+        self.last_progress = time.monotonic()
+        return Frame(self.cam.name, rgb, time.time(), self.index)
+
+    def stats(self):
+        from edgeagent.capture.health import CameraStats
+
+        now = time.time()
+        return CameraStats(self.cam.name, "rtsp://127.0.0.1:9/unused", "live", 1.0, 1.0, self.index, self.index, {},
+                           0, 0, 0, 0, now, "", "good", 960, 540, now)
+
+
 @pytest.fixture
 def sim_rtsp(sim_tiny, tmp_path) -> Iterator:
     """The sim tiny crane camera streamed twice (``jib``, ``jib2``) by a real RTSP server on loopback."""

@@ -16,7 +16,7 @@ from edgeagent.agent import Agent, RestartLimit
 from edgeagent.config import load_config
 from edgeagent.sdnotify import Notifier
 from edgeagent.store.db import Store
-from tests.agent.conftest import PASSWORD, render_config, wait_for
+from tests.agent.conftest import PASSWORD, FrameSequence, render_config, wait_for
 
 rtsp = pytest.mark.rtsp
 
@@ -203,36 +203,6 @@ def test_featureless_frame_is_stored_as_a_failed_registration_not_a_crash(refere
         agent.stop()
 
 
-class _FreshFrames:
-    """A reader stand-in offering a new frame (next index) at every ``latest()``, always live: the
-    agent's tick and heartbeat are under test, not the capture."""
-
-    def __init__(self, cam, _capture, rgb):
-        self.cam, self.rgb, self.index = cam, rgb, 0
-        self.alive = True
-        self.last_progress = time.monotonic()
-
-    def start(self):
-        pass
-
-    def stop(self, timeout=0.0):
-        pass
-
-    def latest(self):
-        from edgeagent.capture.health import Frame
-
-        self.index += 1
-        self.last_progress = time.monotonic()
-        return Frame(self.cam.name, self.rgb, time.time(), self.index)
-
-    def stats(self):
-        from edgeagent.capture.health import CameraStats
-
-        now = time.time()
-        return CameraStats(self.cam.name, "rtsp://127.0.0.1:9/unused", "live", 1.0, 1.0, self.index, self.index, {},
-                           0, 0, 0, 0, now, "", "good", 960, 540, now)
-
-
 def test_a_store_outage_loses_registrations_loudly_and_status_still_sees_the_daemon(reference_tiny, tmp_path):
     """A full database (SQLite's page limit on the daemon's own file): every registration made meanwhile
     is logged as LOST with the reason and counted, never as a registration; ``status`` (reading the
@@ -271,7 +241,7 @@ def test_a_store_outage_loses_registrations_loudly_and_status_still_sees_the_dae
     config.write_text(render_config(state, reference_tiny, {"cam": "rtsp://127.0.0.1:9/unused"}, interval_s=1.0))
     cfg = load_config(config)
     grey = np.full((540, 960, 3), 128, np.uint8)  # nothing to match: a quick failed registration each tick
-    agent = Agent(cfg, reader_factory=lambda cam, cap: _FreshFrames(cam, cap, grey))
+    agent = Agent(cfg, reader_factory=lambda cam, cap: FrameSequence(cam, cap, [grey]))
     db = cfg.database_path
     try:
         agent.initialise()

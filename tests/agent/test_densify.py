@@ -3,7 +3,6 @@ images and the camera's own earlier frames, stored as the frame's cloud."""
 
 from __future__ import annotations
 
-import time
 from pathlib import Path
 
 import cv2
@@ -12,28 +11,7 @@ import numpy as np
 from edgeagent.agent import Agent
 from edgeagent.config import load_config
 from edgeagent.store import Store
-from tests.agent.conftest import render_config
-
-
-class _Frames:
-    """A reader stand-in offering the sim camera's frames in order, one per ``latest()``."""
-
-    def __init__(self, cam, _capture, frames):
-        self.cam, self.frames, self.i = cam, frames, -1
-        self.alive = True
-        self.last_progress = time.monotonic()
-
-    def start(self):
-        pass
-
-    def stop(self, timeout=0.0):
-        pass
-
-    def latest(self):
-        from edgeagent.capture.health import Frame
-
-        self.i = min(self.i + 1, len(self.frames) - 1)
-        return Frame(self.cam.name, self.frames[self.i], time.time(), self.i)
+from tests.agent.conftest import FrameSequence, render_config
 
 
 def _agent(tmp_path, reference, frames, densify):
@@ -43,7 +21,7 @@ def _agent(tmp_path, reference, frames, densify):
         '[registration]\nmethod = "pnp"', f'[registration]\nmethod = "pnp"\ndensify = "{densify}"\ndensify_long_side = 480')
     cfg_path = tmp_path / f"site-{densify}.toml"
     cfg_path.write_text(text)
-    return Agent(load_config(cfg_path), reader_factory=lambda cam, cap: _Frames(cam, cap, frames))
+    return Agent(load_config(cfg_path), reader_factory=lambda cam, cap: FrameSequence(cam, cap, frames))
 
 
 def test_pnp_frames_get_dense_clouds_that_lie_on_the_site(sim_tiny, reference_tiny, tmp_path):

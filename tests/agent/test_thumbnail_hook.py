@@ -4,37 +4,13 @@ crane frame against its reference bundle, real SQLite."""
 
 from __future__ import annotations
 
-import time
-
 import cv2
 import numpy as np
 
 from edgeagent.agent import Agent
 from edgeagent.config import load_config
 from edgeagent.store import StoreReader
-from tests.agent.conftest import render_config
-
-
-class _Frames:
-    """A reader stand-in offering the given frames one after the other (the tick is under test)."""
-
-    def __init__(self, cam, _capture, frames):
-        self.cam, self.frames, self.index = cam, frames, 0
-        self.alive = True
-        self.last_progress = time.monotonic()
-
-    def start(self):
-        pass
-
-    def stop(self, timeout=0.0):
-        pass
-
-    def latest(self):
-        from edgeagent.capture.health import Frame
-
-        rgb = self.frames[min(self.index, len(self.frames) - 1)]
-        self.index += 1
-        return Frame(self.cam.name, rgb, time.time(), self.index)
+from tests.agent.conftest import FrameSequence, render_config
 
 
 def test_each_stored_registration_replaces_the_cameras_thumbnail(reference_tiny, sim_tiny, tmp_path):
@@ -44,7 +20,7 @@ def test_each_stored_registration_replaces_the_cameras_thumbnail(reference_tiny,
     state = tmp_path / "state"
     state.mkdir()
     (tmp_path / "site.toml").write_text(render_config(state, reference_tiny, {"cam": "rtsp://127.0.0.1:9/unused"}))
-    agent = Agent(load_config(tmp_path / "site.toml"), reader_factory=lambda cam, cap: _Frames(cam, cap, [grey, crane]))
+    agent = Agent(load_config(tmp_path / "site.toml"), reader_factory=lambda cam, cap: FrameSequence(cam, cap, [grey, crane]))
     agent.initialise()
     try:
         agent.start_readers()

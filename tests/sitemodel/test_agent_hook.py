@@ -4,36 +4,13 @@ is in the database after the agent stops (a real Agent, a real tiny-site crane f
 from __future__ import annotations
 
 import json
-import time
 
 from edgeagent.agent import Agent
 from edgeagent.config import load_config
 from edgeagent.oneshot import read_rgb
 from edgeagent.sitemodel.persist import load_model
 from edgeagent.store.db import Store
-from tests.agent.conftest import render_config
-
-
-class _Frames:
-    """A reader stand-in: a new frame (next index) of the same image at every ``latest()``, always live."""
-
-    def __init__(self, cam, _capture, rgb):
-        self.cam, self.rgb, self.index = cam, rgb, 0
-        self.alive = True
-        self.last_progress = time.monotonic()
-
-    def start(self):
-        pass
-
-    def stop(self, timeout=0.0):
-        pass
-
-    def latest(self):
-        from edgeagent.capture.health import Frame
-
-        self.index += 1
-        self.last_progress = time.monotonic()
-        return Frame(self.cam.name, self.rgb, time.time(), self.index)
+from tests.agent.conftest import FrameSequence, render_config
 
 
 def test_enabled_site_model_fuses_stored_clouds_and_is_saved_at_stop(reference_tiny, sim_tiny, tmp_path):
@@ -46,7 +23,7 @@ def test_enabled_site_model_fuses_stored_clouds_and_is_saved_at_stop(reference_t
     text = render_config(state, reference_tiny, {"cam": "rtsp://127.0.0.1:9/unused"},
                          extra="[sitemodel]\nenabled = true\nz_max = 12.0\nsave_every_s = 3600\n")
     (tmp_path / "site.toml").write_text(text.replace("[site]\n", f"[site]\naoi = [{aoi}]\n", 1))
-    agent = Agent(load_config(tmp_path / "site.toml"), reader_factory=lambda c, cap: _Frames(c, cap, rgb))
+    agent = Agent(load_config(tmp_path / "site.toml"), reader_factory=lambda c, cap: FrameSequence(c, cap, [rgb]))
     agent.initialise()
     try:
         agent.start_readers()
