@@ -43,6 +43,20 @@ def _reciprocal(nn_12: np.ndarray, nn_21: np.ndarray) -> np.ndarray:
     return np.flatnonzero(nn_21[nn_12] == np.arange(nn_12.size))
 
 
+def _reverse_nn(tree1: cKDTree, p2: np.ndarray, nn_12: np.ndarray) -> np.ndarray:
+    """View 2 -> view 1 nearest neighbours, computed only where the reciprocity test reads them.
+
+    :func:`_reciprocal` looks at ``nn_21[j]`` only for ``j`` in ``nn_12``, and on a pointmap pair those are
+    a quarter to a third of view 2 (many frame points share one survey point): the other rows are left
+    at -1 (never equal to an index). The same matches as a query of every point, at a fraction of it.
+    """
+    nn_21 = np.full(len(p2), -1, dtype=np.intp)
+    hit = np.unique(nn_12)
+    if hit.size:
+        _, nn_21[hit] = tree1.query(np.take(p2, hit, axis=0), k=1, workers=-1)
+    return nn_21
+
+
 def _flat_to_uv(flat: np.ndarray, width: int) -> np.ndarray:
     """Flat pixel indices -> ``(N, 2)`` float64 ``(u, v)`` = (column, row) network pixels."""
     v, u = np.divmod(flat, width)
@@ -79,8 +93,9 @@ def mutual_nn_matches(
     idx2 = confident_pixels(pm.conf_survey, conf_threshold, max_points, rng)
     if idx1.size == 0 or idx2.size == 0:
         return empty
-    p1 = pm.pts_frame.reshape(-1, 3)[idx1].astype(np.float64)
-    p2 = pm.pts_survey.reshape(-1, 3)[idx2].astype(np.float64)
+    # np.take on flat rows: several times faster than fancy indexing of an (N, 3) array.
+    p1 = np.take(pm.pts_frame.reshape(-1, 3), idx1, axis=0).astype(np.float64)
+    p2 = np.take(pm.pts_survey.reshape(-1, 3), idx2, axis=0).astype(np.float64)
     ok1 = np.isfinite(p1).all(axis=1)
     ok2 = np.isfinite(p2).all(axis=1)
     if not (ok1.all() and ok2.all()):
@@ -92,7 +107,7 @@ def mutual_nn_matches(
     tree2 = cKDTree(p2, balanced_tree=False, compact_nodes=False)
     # Queries on every core (the result does not depend on it; the trees are read-only).
     _, nn_12 = tree2.query(p1, k=1, workers=-1)
-    _, nn_21 = tree1.query(p2, k=1, workers=-1)
+    nn_21 = _reverse_nn(tree1, p2, nn_12)
     i1 = _reciprocal(nn_12, nn_21)
     i2 = nn_12[i1]
     w1, w2 = pm.pts_frame.shape[1], pm.pts_survey.shape[1]
