@@ -60,7 +60,9 @@ class PairPointmaps:
 
     ``pts_frame`` and ``pts_survey`` are ``(H, W, 3)`` float32 in the frame camera's coordinates (unknown
     global scale); ``conf_*`` are ``(H, W)`` float32 (>= 1 for DUSt3R-style confidence). Optional MASt3R
-    descriptors ``(H, W, D)`` and encoder tokens ``(N, C)``.
+    descriptors ``(H, W, D)`` and encoder tokens ``(N, C)``. ``frame_net_rgb`` is the frame as the network
+    saw it, ``(H, W, 3)`` uint8 (resized and cropped as ``frame_map`` says), when the source kept it: the
+    registered cloud takes its colours from it instead of resizing the frame again.
     """
 
     pts_frame: np.ndarray
@@ -75,6 +77,7 @@ class PairPointmaps:
     desc_survey: np.ndarray | None = None
     enc_frame: np.ndarray | None = None
     enc_survey: np.ndarray | None = None
+    frame_net_rgb: np.ndarray | None = None
 
     @property
     def simulated(self) -> bool:

@@ -19,7 +19,7 @@ from edgeagent.errors import ModelError
 from edgeagent.geometry import apply_transform, umeyama
 from edgeagent.pointmap.base import PairPointmaps
 from edgeagent.pointmap.contract import ModelInfo, validate_session, validate_split
-from edgeagent.pointmap.preprocess import preprocess_pair
+from edgeagent.pointmap.preprocess import preprocess_pair_images
 
 if TYPE_CHECKING:
     from edgeagent.config import PointmapConfig
@@ -142,7 +142,7 @@ class OnnxPointmap:
         Images are ``(h, w, 3)`` uint8 RGB at their original sizes; ``survey_name`` is ignored here (the
         split model caches survey encodings under it).
         """
-        x1, x2, m1, m2 = preprocess_pair(
+        x1, x2, m1, m2, net1 = preprocess_pair_images(
             frame_rgb, survey_rgb, self.resize_size, net_hw=(self.info.height, self.info.width)
         )
         out = self._forward(x1, x2, survey_name)
@@ -162,6 +162,7 @@ class OnnxPointmap:
             desc_survey=first("desc_2"),
             enc_frame=first("enc_feat_1"),
             enc_survey=first("enc_feat_2"),
+            frame_net_rgb=net1,
         )
 
 

@@ -24,7 +24,8 @@ import numpy as np
 from edgeagent.errors import BadInputError
 from edgeagent.pointmap.base import ImageMapping
 
-__all__ = ["upstream_shape", "resize_and_crop", "normalize", "preprocess_image", "preprocess_pair"]
+__all__ = ["upstream_shape", "resize_and_crop", "normalize", "preprocess_image", "preprocess_pair",
+           "preprocess_pair_images"]
 
 
 def _check_rgb(rgb: np.ndarray, what: str) -> None:
@@ -121,10 +122,18 @@ def preprocess_pair(
 
     Without ``net_hw`` both views take the frame's upstream size, so that they always agree.
     """
+    x1, x2, m1, m2, _ = preprocess_pair_images(frame_rgb, survey_rgb, size, net_hw)
+    return x1, x2, m1, m2
+
+
+def preprocess_pair_images(
+    frame_rgb: np.ndarray, survey_rgb: np.ndarray, size: int = 512, net_hw: tuple[int, int] | None = None
+) -> tuple[np.ndarray, np.ndarray, ImageMapping, ImageMapping, np.ndarray]:
+    """:func:`preprocess_pair`, plus the frame's ``(H, W, 3)`` uint8 network image (the cloud's colours)."""
     _check_rgb(frame_rgb, "frame image")
     _check_rgb(survey_rgb, "survey image")
     if net_hw is None:
         net_hw = upstream_shape(frame_rgb.shape[1], frame_rgb.shape[0], size)
-    x1, m1 = preprocess_image(frame_rgb, size, net_hw)
+    net1, m1 = resize_and_crop(frame_rgb, size, net_hw)
     x2, m2 = preprocess_image(survey_rgb, size, net_hw)
-    return x1, x2, m1, m2
+    return normalize(net1), x2, m1, m2, net1

@@ -241,11 +241,13 @@ def pointmap_cloud(
     max_points: int = 200_000,
     seed: int = 0,
     keep: np.ndarray | None = None,
+    net_rgb: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """The frame's confident pointmap (H,W,3) mapped by ``transform`` into the site frame.
 
     Colours come from the original ``frame_rgb`` (h,w,3 uint8) at each network pixel's original position
-    (grey when no frame is given). Cropped to ``aoi``, voxel-downsampled to ``voxel_m`` metres, then at most
+    (grey when no frame is given); ``net_rgb``, the frame already resized and cropped as ``frame_map``
+    says (``PairPointmaps.frame_net_rgb``, the network's input), saves that resize when given with it. Cropped to ``aoi``, voxel-downsampled to ``voxel_m`` metres, then at most
     ``max_points`` kept (a seeded random subset). ``keep`` (H,W) bool, when given, also masks the pixels
     (e.g. :func:`depth_consistency_mask`). Returns float32 (N,3) metres and uint8 (N,3).
     """
@@ -265,7 +267,9 @@ def pointmap_cloud(
         inside = np.flatnonzero(crop_aoi(xyz, aoi))
         xyz, sel = np.take(xyz, inside, axis=0), sel[inside]
     if frame_rgb is not None and len(xyz):
-        rgb = np.take(network_colours(frame_rgb, frame_map).reshape(-1, 3), sel, axis=0)
+        fits = net_rgb is not None and net_rgb.shape == (frame_map.net_h, frame_map.net_w, 3)
+        net = net_rgb if fits else network_colours(frame_rgb, frame_map)
+        rgb = np.take(np.asarray(net, np.uint8).reshape(-1, 3), sel, axis=0)
     else:
         rgb = np.full((len(xyz), 3), 128, np.uint8)
     xyz, rgb = voxel_downsample(xyz, rgb, voxel_m)

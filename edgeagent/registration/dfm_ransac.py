@@ -195,8 +195,8 @@ def estimate_scale(
     i = rng.integers(0, n, size=m)
     j = rng.integers(0, n - 1, size=m)
     j = j + (j >= i)  # j != i
-    dp = np.linalg.norm(p[i] - p[j], axis=1)
-    dq = np.linalg.norm(q[i] - q[j], axis=1)
+    dp = _row_norms(p[i] - p[j])
+    dq = _row_norms(q[i] - q[j])
     # Pairs closer than a small fraction of the cloud's extent carry mostly noise in the ratio.
     extent_q = float(np.linalg.norm(q.max(0) - q.min(0)))
     keep = (dq > 1e-3 * extent_q) & (dp > 0) & np.isfinite(dp) & np.isfinite(dq)
@@ -207,6 +207,11 @@ def estimate_scale(
     if not med > 0:
         raise Reject("scale median is not positive")
     return float(med), float((q75 - q25) / med), ratios
+
+
+def _row_norms(d: np.ndarray) -> np.ndarray:
+    """|row| of an (N, 3) array: the same additions as ``np.linalg.norm(d, axis=1)``, several times faster."""
+    return np.sqrt((d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1]) + d[:, 2] * d[:, 2])
 
 
 # -------------------------------------------------------------------------------------------- RANSAC
@@ -654,6 +659,7 @@ def _register(pair, uv_frame, uv_survey, index, reg, survey_mappings, frame_rgb,
         max_points=reg.max_points,
         seed=reg.seed,
         keep=keep,
+        net_rgb=pair.frame_net_rgb,
     )
     lap("cloud")
     if len(xyz) == 0:

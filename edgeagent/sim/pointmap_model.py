@@ -378,6 +378,7 @@ class SimulatedPointmap:
             frame_map=fmap,
             survey_map=smap,
             source="simulated",
+            frame_net_rgb=net_f,
         )
         return out, truth
 

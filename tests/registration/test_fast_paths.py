@@ -158,3 +158,34 @@ def test_mutual_nn_matches_equal_brute_force(seed, max_points):
     assert len(r1) > 50
     np.testing.assert_array_equal(uv1, r1)
     np.testing.assert_array_equal(uv2, r2)
+
+
+def test_row_norms_equal_numpy_norm_bit_for_bit():
+    from edgeagent.registration.dfm_ransac import _row_norms
+
+    rng = np.random.default_rng(5)
+    for n in (1, 7, 1000, 20000):
+        d = rng.normal(0, 30, (n, 3)) * rng.uniform(1e-3, 1e3, (n, 1))
+        np.testing.assert_array_equal(_row_norms(d), np.linalg.norm(d, axis=1))
+
+
+def test_cloud_colours_from_the_network_image_equal_a_fresh_resize():
+    # The pair's frame_net_rgb (the network's input, from preprocessing) gives the colours a resize of
+    # the original frame gives: the same pixels, without the second resize. A wrong shape is not used.
+    from edgeagent.pointmap.preprocess import preprocess_pair_images
+
+    rng = np.random.default_rng(11)
+    frame = cv2.GaussianBlur(rng.integers(0, 256, (270, 480, 3)).astype(np.uint8), (5, 5), 0)
+    survey = rng.integers(0, 256, (300, 400, 3)).astype(np.uint8)
+    _, _, m, _, net = preprocess_pair_images(frame, survey, 128, (64, 96))
+    np.testing.assert_array_equal(net, network_colours(frame, m))
+    h, w = m.net_h, m.net_w
+    pts = np.concatenate([rng.uniform(-5, 5, (h, w, 2)), rng.uniform(10, 20, (h, w, 1))], -1).astype(np.float32)
+    conf = rng.uniform(1, 6, (h, w)).astype(np.float32)
+    base = pointmap_cloud(pts, conf, 3.0, frame, m, np.eye(4), voxel_m=0.2)
+    for given in (net, net[:-1]):
+        out = pointmap_cloud(pts, conf, 3.0, frame, m, np.eye(4), voxel_m=0.2, net_rgb=given)
+        np.testing.assert_array_equal(out[0], base[0])
+        np.testing.assert_array_equal(out[1], base[1])
+    grey = pointmap_cloud(pts, conf, 3.0, None, m, np.eye(4), voxel_m=0.2, net_rgb=net)[1]
+    assert (grey == 128).all()  # no frame: grey, as before
