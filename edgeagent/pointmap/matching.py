@@ -48,7 +48,8 @@ def _reverse_nn(tree1: cKDTree, p2: np.ndarray, nn_12: np.ndarray) -> np.ndarray
 
     :func:`_reciprocal` looks at ``nn_21[j]`` only for ``j`` in ``nn_12``, and on a pointmap pair those are
     a quarter to a third of view 2 (many frame points share one survey point): the other rows are left
-    at -1 (never equal to an index). The same matches as a query of every point, at a fraction of it.
+    at -1 (never read, and never equal to an index). The same matches as a query of every point, at a
+    fraction of it.
     """
     nn_21 = np.full(len(p2), -1, dtype=np.intp)
     hit = np.unique(nn_12)

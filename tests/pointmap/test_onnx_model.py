@@ -51,6 +51,10 @@ def test_infer_outputs_follow_the_preprocessed_pixels(tiny_pointmap_onnx, rgb_pa
     np.testing.assert_allclose(pm.pts_survey, x2[0].transpose(1, 2, 0) + [0, 0, 2], atol=1e-6)
     assert pm.survey_map == m2
     assert (pm.conf_frame >= 1).all()
+    # The frame's network image is kept (the cloud's colours): the pixels img1 was made of.
+    x1, m1 = preprocess_image(frame, 48, (TINY_H, TINY_W))
+    np.testing.assert_allclose(pm.frame_net_rgb / 127.5 - 1.0, x1[0].transpose(1, 2, 0), atol=1e-6)
+    assert pm.frame_net_rgb.dtype == np.uint8 and pm.frame_map == m1
 
 
 def test_identical_images_match_pixel_for_pixel(tmp_path):

@@ -52,6 +52,10 @@ def test_it_is_a_pointmap_source_with_the_onnx_shapes(model, pair):
     assert out.pts_survey.shape == (H, W, 3) and out.conf_frame.shape == out.conf_survey.shape == (H, W)
     assert (out.frame_map.net_w, out.frame_map.net_h) == (out.survey_map.net_w, out.survey_map.net_h) == (W, H)
     assert out.conf_frame.min() >= 1.0 and out.conf_survey.min() >= 1.0
+    # The frame as the network saw it, kept for the cloud's colours: the pixels a fresh resize gives.
+    from edgeagent.registration.common import network_colours
+
+    np.testing.assert_array_equal(out.frame_net_rgb, network_colours(frame, out.frame_map))
     # Network pixel (0, 0) maps back inside each original image.
     for m, img in ((out.frame_map, frame), (out.survey_map, survey)):
         x, y = m.to_original(np.array([[0.0, 0.0], [W - 1.0, H - 1.0]])).T
