@@ -91,17 +91,44 @@ def grow_keys(grid: Any, keys: np.ndarray, r: int) -> np.ndarray:
 
 
 def score(grid: Any, found: np.ndarray, truth: np.ndarray) -> dict[str, float]:
-    """Precision and recall of ``found`` vs ``truth`` (flat voxel keys): within one voxel, and strict."""
+    """Precision and recall of ``found`` vs ``truth`` (flat voxel keys): within one voxel, and strict. A
+    figure with nothing to count (precision with nothing found, recall with no truth) is None, with the
+    reason under ``precision_undefined`` / ``recall_undefined``, never 0 or NaN."""
     found, truth = np.unique(found), np.unique(truth)
     near_truth = grow_keys(grid, truth, 1) if len(truth) else truth
     near_found = grow_keys(grid, found, 1) if len(found) else found
 
-    def frac(a: np.ndarray, b: np.ndarray) -> float:
-        return float(np.isin(a, b).mean()) if len(a) else float("nan")
+    def frac(a: np.ndarray, b: np.ndarray) -> float | None:
+        return float(np.isin(a, b).mean()) if len(a) else None
 
-    return {"precision": frac(found, near_truth), "recall": frac(truth, near_found),
-            "precision_strict": frac(found, truth), "recall_strict": frac(truth, found),
-            "found": int(len(found)), "truth": int(len(truth))}
+    out: dict[str, Any] = {"precision": frac(found, near_truth), "recall": frac(truth, near_found),
+                           "precision_strict": frac(found, truth), "recall_strict": frac(truth, found),
+                           "found": int(len(found)), "truth": int(len(truth))}
+    if not len(found):
+        out["precision_undefined"] = "nothing reported (no voxel to be right or wrong)"
+    if not len(truth):
+        out["recall_undefined"] = "no GT changed voxel visible to the frames"
+    return out
+
+
+def false_breakdown(grid: Any, found: np.ndarray, truth: np.ndarray, s0: np.ndarray, s1: np.ndarray,
+                    near_truth: np.ndarray | None = None) -> dict[str, int]:
+    """Where the reported voxels that are *not* within one voxel of a GT changed voxel lie (flat keys; ``s0``,
+    ``s1``: the GT surface voxels of the two stages): ``unchanged`` within one voxel of a surface of both stages
+    (the band around geometry that stayed: a thickened or carved surface), ``stage0`` / ``stage1`` within one
+    voxel of a surface of one stage only, ``air`` farther from every GT surface (depth noise in the open).
+    Scoring only: nothing here reaches the model."""
+    found = np.unique(found)
+    if near_truth is None:
+        near_truth = grow_keys(grid, np.unique(truth), 1) if len(truth) else truth
+    wrong = found[~np.isin(found, near_truth)]
+    both = np.intersect1d(s0, s1)
+    near_both = np.isin(wrong, grow_keys(grid, both, 1)) if len(both) else np.zeros(len(wrong), bool)
+    near0 = np.isin(wrong, grow_keys(grid, s0, 1)) if len(s0) else np.zeros(len(wrong), bool)
+    near1 = np.isin(wrong, grow_keys(grid, s1, 1)) if len(s1) else np.zeros(len(wrong), bool)
+    return {"wrong": int(len(wrong)), "unchanged": int(near_both.sum()),
+            "stage0": int((~near_both & near0 & ~near1).sum()), "stage1": int((~near_both & near1 & ~near0).sum()),
+            "both_stages_apart": int((~near_both & near0 & near1).sum()), "air": int((~near0 & ~near1).sum())}
 
 
 def region_volumes(grid: Any, regions: list[Any], truth: np.ndarray) -> list[dict[str, Any]]:
@@ -149,8 +176,9 @@ def _gt_view(frame: dict[str, Any]) -> tuple[np.ndarray, np.ndarray]:
 def run_bench(sim_dir: Path, reference: Path, sources: list[str], voxel_m: float = 0.25, max_frames: int = 0,
               profile: str = "site", size: tuple[int, int] = (512, 384), seed: int = 0,
               progress: bool = True, model_params: dict[str, float] | None = None,
-              change_params: Any = None) -> dict[str, Any]:
-    """Run the benchmark; return the JSON document (one entry per source under ``sources``)."""
+              change_params: Any = None, keep: dict[str, Any] | None = None) -> dict[str, Any]:
+    """Run the benchmark; return the JSON document (one entry per source under ``sources``). ``keep``, a dict,
+    receives the fused models (``models``, by source), the grid and the GT voxel sets, for a closer look."""
     import dataclasses
 
     from edgeagent.bench.registration import Site, _filter_mask, _progress, gt_overlap_survey, gt_scale
@@ -243,6 +271,9 @@ def run_bench(sim_dir: Path, reference: Path, sources: list[str], voxel_m: float
     x1 = np.unique(np.concatenate(crossed[stages[1]]))
     gt_added = np.intersect1d(np.setdiff1d(s1, s0), v1)
     gt_removed = np.intersect1d(np.intersect1d(np.setdiff1d(s0, s1), v0), x1)
+    if keep is not None:
+        keep.update(models=models, grid=grid, s0=s0, s1=s1, gt_added=gt_added, gt_removed=gt_removed,
+                    t_between=t_between)
     out: dict[str, Any] = {}
     for s in sources:
         model = models[s]
@@ -253,7 +284,10 @@ def run_bench(sim_dir: Path, reference: Path, sources: list[str], voxel_m: float
             region_volumes(grid, [r for r in ch.regions if r.kind == "removed"], gt_removed)
         errs = [r["volume_err_rel"] for r in regions if r["volume_err_rel"] is not None]
         u = np.asarray(update_s[s]) if update_s[s] else np.zeros(1)
-        out[s] = {"voxel_m": voxel_m, "added": score(grid, a_keys, gt_added), "removed": score(grid, r_keys, gt_removed),
+        sc_a, sc_r = score(grid, a_keys, gt_added), score(grid, r_keys, gt_removed)
+        sc_a["false"] = false_breakdown(grid, a_keys, gt_added, s0, s1)
+        sc_r["false"] = false_breakdown(grid, r_keys, gt_removed, s0, s1)
+        out[s] = {"voxel_m": voxel_m, "added": sc_a, "removed": sc_r,
                   "regions": regions, "region_volume_err_rel_median": float(np.median(errs)) if errs else None,
                   "update_s": float(np.median(u)), "update_s_p95": float(np.percentile(u, 95)),
                   "update_s_max": float(u.max()), "clouds_fused": fed[s], "frames_rejected": rejected[s],
@@ -272,15 +306,24 @@ def format_report(doc: dict[str, Any]) -> str:
              f"added, {doc['gt']['removed_voxels']} removed voxels (visible)"]
     lines.append(f"{'source':12s} {'add P':>6s} {'add R':>6s} {'rem P':>6s} {'rem R':>6s}  (strict: add P/R, rem P/R)  "
                  f"{'regions':>7s} {'vol err':>7s} {'update s':>8s} {'p95':>6s} {'memory MB':>9s} clouds")
+    def f(v: float | None, w: int = 6) -> str:
+        return f"{'-':>{w}s}" if v is None else f"{v:{w}.3f}"
+
     for s, r in doc["sources"].items():
         a, m = r["added"], r["removed"]
         ve = r["region_volume_err_rel_median"]
         vtxt = "-" if ve is None else f"{ve:.2f}"
-        lines.append(f"{s:12s} {a['precision']:6.3f} {a['recall']:6.3f} {m['precision']:6.3f} {m['recall']:6.3f}  "
-                     f"({a['precision_strict']:.3f}/{a['recall_strict']:.3f}, {m['precision_strict']:.3f}/{m['recall_strict']:.3f})"
+        lines.append(f"{s:12s} {f(a['precision'])} {f(a['recall'])} {f(m['precision'])} {f(m['recall'])}  "
+                     f"({f(a['precision_strict'], 0)}/{f(a['recall_strict'], 0)}, "
+                     f"{f(m['precision_strict'], 0)}/{f(m['recall_strict'], 0)})"
                      f"  {len(r['regions']):7d} {vtxt:>7s} {r['update_s']:8.3f} "
                      f"{r['update_s_p95']:6.3f} {r['model_memory_bytes'] / 1e6:9.1f} {r['clouds_fused']}"
                      f" (+{r['frames_rejected']} rejected)")
+    for s, r in doc["sources"].items():
+        for kind in ("added", "removed"):
+            why = r[kind].get("precision_undefined")
+            if why:
+                lines.append(f"{s}: {kind} precision undefined: {why}")
     lines.append(f"machine: {doc['cpus']} CPUs, load average {doc['load_avg'][0]:.1f} at the start, "
                  f"{doc['load_avg_end'][0]:.1f} at the end")
     return "\n".join(lines)

@@ -43,6 +43,12 @@ class ChangeParams:
     #: only depth noise behind the ground lands (no camera sees below it, so nothing ever carves it). Set it
     #: lower for an excavation.
     min_z: float | None = None
+    #: A removed candidate closer than this (m) plus ``removed_band_rel`` of its range to geometry that is still
+    #: occupied is that geometry's depth noise (seen a little nearer or farther from another view), not a
+    #: removal. None: the model's own carve margin (``carve_margin_m``, ``carve_margin_rel``): the one depth
+    #: noise assumption the carving already makes.
+    removed_band_m: float | None = None
+    removed_band_rel: float | None = None
 
 
 @dataclass(frozen=True)
@@ -138,6 +144,34 @@ def survey_baseline_keys(model: SiteModel, xyz: np.ndarray, dilate: int) -> np.n
     return np.unique(g.flat(q))
 
 
+def _within_noise(model: SiteModel, cand: np.ndarray, solid: np.ndarray, p: ChangeParams) -> np.ndarray:
+    """Which rows (bool) of ``cand`` lie within the depth noise of a ``solid`` row: closer (m, centre to centre)
+    than ``band_m + band_rel * range``, the range from the cameras that saw through the candidate."""
+    from scipy import ndimage
+
+    out = np.zeros(len(cand), bool)
+    band_m = model.params.carve_margin_m if p.removed_band_m is None else p.removed_band_m
+    band_rel = model.params.carve_margin_rel if p.removed_band_rel is None else p.removed_band_rel
+    if not cand.any() or not solid.any() or (band_m <= 0 and band_rel <= 0):
+        return out
+    g, r = model.grid, model.rows()
+    rows = np.flatnonzero(cand)
+    qc, qs = g.unflat(r["keys"][rows]), g.unflat(r["keys"][solid])
+    reach = band_m + band_rel * model.ranges(r["keys"][rows], r["free_cams"][rows])
+    reach = np.where(np.isfinite(reach), reach, band_m)
+    pad = int(np.ceil(reach.max() / g.voxel_m)) + 1
+    lo = qc.min(0) - pad
+    hi = qc.max(0) + pad
+    inside = np.all((qs >= lo) & (qs <= hi), axis=1)
+    if not inside.any():
+        return out
+    free = np.ones(tuple(hi - lo + 1), bool)
+    free[tuple((qs[inside] - lo).T)] = False
+    dist = ndimage.distance_transform_edt(free)[tuple((qc - lo).T)] * g.voxel_m
+    out[rows] = dist <= reach + 1e-9
+    return out
+
+
 def cluster(ijk: np.ndarray) -> np.ndarray:
     """Labels (N,) 0..L-1 of 26-connected components of voxel coordinates ``ijk`` (N,3) int."""
     from scipy import ndimage
@@ -162,11 +196,14 @@ def column_volume(ijk: np.ndarray, voxel_m: float) -> float:
 
 
 def _regions(
-    model: SiteModel, kind: str, weak: np.ndarray, strong: np.ndarray, cams: np.ndarray, p: ChangeParams
+    model: SiteModel, kind: str, weak: np.ndarray, strong: np.ndarray, cams: np.ndarray, p: ChangeParams,
+    enough: np.ndarray | None = None,
 ) -> tuple[list[ChangeRegion], np.ndarray]:
     """Regions of the ``weak`` rows (26-connected) holding at least ``min_voxels`` ``strong`` rows (hysteresis:
     the weak voxels join a region that the evidence holds up, single-frame noise alone never makes one).
-    Returns the regions and the rows they cover."""
+    Only the rows of a region that have ``enough`` evidence themselves (default: all) are reported: a voxel
+    that one or two frames hit is not a change because it touches one. Returns the regions and the rows
+    they cover."""
     g = model.grid
     r = model.rows()
     rows = np.flatnonzero(weak)
@@ -174,8 +211,9 @@ def _regions(
     labels = cluster(ijk)
     out, kept = [], []
     n_strong = np.bincount(labels, weights=strong[rows].astype(np.float64)) if len(rows) else np.zeros(0)
+    ok = np.ones(len(rows), bool) if enough is None else enough[rows]
     for lab in np.flatnonzero(n_strong >= p.min_voxels):
-        sel = labels == lab
+        sel = (labels == lab) & ok
         mask = int(np.bitwise_or.reduce(cams[rows[sel]]))
         names = tuple(model.camera_names(mask))
         if len(names) < p.min_cameras:
@@ -226,14 +264,18 @@ def extract_changes(
     new = now & ~base & (r["hits"] > 0) & observed & above
     gone = ~now & base & (r["free"] > 0) & above
     new_core = new & ~near(model, base, p.keep_out)
-    gone_core = gone & ~near(model, now & base, p.keep_out)
+    gone_core = gone & ~near(model, now & base, p.keep_out) & ~_within_noise(model, gone, now, p)
     new = new_core | (new & near(model, new_core, 1))
     gone = gone_core | (gone & near(model, gone_core, 1))
-    reg_a, added = _regions(model, "added", new, new_core & (r["hits"] >= p.min_frames), r["hit_cams"], p)
+    # Every reported voxel carries the minimum evidence itself (hit by min_frames frames; removed: established
+    # so, and seen through by min_frames frames since): the one- or two-frame depth-noise shell around a new
+    # object joins its cluster, but it is not part of the change.
+    hit_enough = r["hits"] >= p.min_frames
+    reg_a, added = _regions(model, "added", new, new_core & hit_enough, r["hit_cams"], p, enough=hit_enough)
     # A removed voxel must have been established first (hit by min_frames frames): pointmap noise that one
     # frame put in the air and the next saw through is not a removal (a survey-seeded voxel is established).
-    strong_gone = gone_core & (r["free"] >= p.min_frames) & ((r["hits"] >= p.min_frames) | (r["seeded"] > 0))
-    reg_r, removed = _regions(model, "removed", gone, strong_gone, r["free_cams"], p)
+    gone_enough = (r["free"] >= p.min_frames) & (hit_enough | (r["seeded"] > 0))
+    reg_r, removed = _regions(model, "removed", gone, gone_core & gone_enough, r["free_cams"], p, enough=gone_enough)
     regions = reg_a + reg_r
     regions.sort(key=lambda g: -(g.last_seen or 0.0))
     g = model.grid

@@ -85,6 +85,8 @@ class SiteModel:
     grid: Grid
     params: SiteModelParams
     cameras: list[str] = field(default_factory=list)
+    #: Each camera's newest centre (site frame, m): the range at which it sees a voxel (depth noise grows with it).
+    centres: dict[str, list[float]] = field(default_factory=dict)
     n_clouds: int = 0
     updated: float | None = None
     _n: int = 0
@@ -149,6 +151,22 @@ class SiteModel:
             self.cameras.append(camera)
         return 1 << min(self.cameras.index(camera), MAX_CAMERAS - 1)
 
+    def ranges(self, keys: np.ndarray, masks: np.ndarray) -> np.ndarray:
+        """Distance (m) from each voxel ``keys`` (flat) to the nearest centre of the cameras in its bitmask
+        ``masks`` (their newest centres); inf where none of them has a known centre."""
+        out = np.full(len(keys), np.inf)
+        if not len(keys):
+            return out
+        c = self.grid.centres(keys)
+        masks = np.asarray(masks, np.int64)
+        for i, name in enumerate(self.cameras):
+            where = self.centres.get(name)
+            sel = ((masks >> min(i, MAX_CAMERAS - 1)) & 1) > 0
+            if where is None or not sel.any():
+                continue
+            out[sel] = np.minimum(out[sel], np.linalg.norm(c[sel] - np.asarray(where, np.float64), axis=1))
+        return out
+
     def camera_names(self, mask: int) -> list[str]:
         """Camera names of a bitmask."""
         return [c for i, c in enumerate(self.cameras) if mask & (1 << min(i, MAX_CAMERAS - 1))]
@@ -191,6 +209,7 @@ class SiteModel:
         if weights is not None:
             weights = np.clip(np.asarray(weights, np.float64).reshape(-1)[finite], 0.0, 1.0)
         bit = self.camera_bit(camera)
+        self.centres[camera] = [float(v) for v in centre]
         keys, w = hit_voxels(self.grid, xyz, weights)
         need = max(p.min_points, p.min_points_rel * float(np.median(w))) if len(w) else p.min_points
         keys = keys[w >= need]
@@ -244,7 +263,7 @@ class SiteModel:
     def to_bytes(self) -> tuple[str, bytes]:
         """(meta JSON, data) for the store: the rows as a compressed ``.npz`` (the index is rebuilt on load)."""
         meta = {"format": "sitemodel/1", "grid": self.grid.to_json(), "params": asdict(self.params),
-                "cameras": list(self.cameras), "n_clouds": self.n_clouds, "updated": self.updated, "rows": self._n}
+                "cameras": list(self.cameras), "centres": dict(self.centres), "n_clouds": self.n_clouds, "updated": self.updated, "rows": self._n}
         buf = io.BytesIO()
         np.savez_compressed(buf, **{k: self._col(k) for k in _FIELDS})
         return json.dumps(meta), buf.getvalue()
@@ -262,7 +281,7 @@ class SiteModel:
                 arrays = {k: np.asarray(z[k], _DTYPES[k]) for k in _FIELDS}
         except (ValueError, KeyError, TypeError, OSError) as exc:
             raise SiteModelError(f"{where}: cannot read the stored site model ({exc})") from None
-        m = cls(grid, params, cameras=list(meta["cameras"]), n_clouds=int(meta["n_clouds"]), updated=meta["updated"])
+        m = cls(grid, params, cameras=list(meta["cameras"]), centres=dict(meta.get("centres", {})), n_clouds=int(meta["n_clouds"]), updated=meta["updated"])
         n = len(arrays["keys"])
         if n and (arrays["keys"].min() < 0 or arrays["keys"].max() >= grid.n_voxels):
             raise SiteModelError(f"{where}: stored voxel indices fall outside its grid {grid.shape}")

@@ -27,4 +27,17 @@ def test_score_within_one_voxel_and_strict():
     s = score(G, found, truth)
     assert math.isclose(s["precision"], 2 / 3) and math.isclose(s["precision_strict"], 1 / 3)
     assert s["recall"] == 1.0 and s["recall_strict"] == 0.5
-    assert math.isnan(score(G, found[:0], truth)["precision"]) and score(G, found[:0], truth)["recall"] == 0.0
+    none = score(G, found[:0], truth)
+    assert none["precision"] is None and "nothing reported" in none["precision_undefined"] and none["recall"] == 0.0
+    assert score(G, found, truth[:0])["recall"] is None
+
+
+def test_false_breakdown_says_where_the_wrong_voxels_lie():
+    from edgeagent.bench.changes import false_breakdown
+
+    s0 = k([1, 1, 1], [5, 1, 1])  # a surface of both stages at (1, 1, 1); of stage 0 only at (5, 1, 1)
+    s1 = k([1, 1, 1], [8, 8, 8])
+    truth = k([8, 8, 8])
+    found = k([8, 8, 7], [1, 2, 1], [5, 2, 1], [3, 5, 5])  # right, unchanged band, stage-0 band, air
+    b = false_breakdown(G, found, truth, s0, s1)
+    assert b == {"wrong": 3, "unchanged": 1, "stage0": 1, "stage1": 0, "both_stages_apart": 0, "air": 1}

@@ -112,3 +112,49 @@ def test_fuse_rejects_a_camera_centre_that_is_not_finite():
     model = SiteModel.create(AOI, PARAMS)
     with pytest.raises(SiteModelError, match="camera 'a'"):
         model.fuse(np.zeros((3, 3)), np.array([np.nan, 0, 0]), 0.0, "a")
+
+
+def test_voxels_that_one_frame_hit_next_to_a_new_box_are_not_reported():
+    model = SiteModel.create(AOI, PARAMS)
+    t = _fuse(model, [], 3, 0.0)
+    between = t + 0.5
+    t = _fuse(model, [BOX], 3, t)
+    # One frame's depth-noise shell: a layer of points half a metre above the box top, hit once.
+    lo, hi = BOX
+    xs, ys = np.meshgrid(np.arange(lo[0] + 0.1, hi[0], 0.05), np.arange(lo[1] + 0.1, hi[1], 0.05))
+    shell = np.stack([xs.ravel(), ys.ravel(), np.full(xs.size, hi[2] + 0.3)], axis=1)
+    model.fuse(np.concatenate([see(CAM_A, [BOX], noise_m=0.02, seed=99), shell]), CAM_A[0], t + 1.0, "a")
+    changes = extract_changes(model, since=between)
+    added = [r for r in changes.regions if r.kind == "added"]
+    assert len(added) == 1
+    assert changes.added_xyz[:, 2].max() < hi[2] + V  # the shell (one hit) is not part of the change
+    assert added[0].bbox_max[2] <= hi[2] + V + 1e-9
+    rows = model._index[model.grid.flat(model.grid.ijk(changes.added_xyz)[0])]
+    assert np.all(model.rows()["hits"][rows] >= ChangeParams().min_frames)
+
+
+WALL = (np.array([-1.0, 2.0, 0.0]), np.array([4.0, 2.3, 2.0]))
+
+
+def _moved_wall(shift_m: float) -> tuple[SiteModel, float]:
+    """A wall seen ``shift_m`` nearer the cameras (−y) by the first frames, then where it is."""
+    model = SiteModel.create(AOI, PARAMS)
+    ghost = (WALL[0] - [0, shift_m, 0], WALL[1] - [0, shift_m, 0])
+    t = _fuse(model, [ghost], 4, 0.0)
+    _fuse(model, [WALL], 8, t)
+    return model, t + 0.5
+
+
+def test_a_surface_seen_again_within_its_depth_noise_is_not_removed_but_one_moved_farther_is():
+    # ~15 m from the cameras the carve margin (0.25 m + 1 % of the range) is 0.4 m: a wall seen 0.3 m off by
+    # earlier frames is the same wall (depth noise of another view), not a removal.
+    model, between = _moved_wall(0.3)
+    assert not [r for r in extract_changes(model, since=between).regions if r.kind == "removed"]
+    # Without the band its old place would be "removed".
+    flat = ChangeParams(removed_band_m=0.0, removed_band_rel=0.0)
+    assert [r for r in extract_changes(model, since=between, params=flat).regions if r.kind == "removed"]
+    # Moved by more than the noise: removed at its old place, added at its new one.
+    model, between = _moved_wall(0.6)
+    kinds = [r.kind for r in extract_changes(model, since=between).regions]
+    assert "removed" in kinds and "added" in kinds
+    assert model.centres["a"] == CAM_A[0].tolist()
