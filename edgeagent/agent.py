@@ -345,7 +345,8 @@ class Agent:
             from edgeagent.sitemodel.live import LiveSiteModel, params_from_config
 
             self.sitemodel = LiveSiteModel.open(self.store, tuple(self.cfg.site.aoi), params_from_config(self.cfg.sitemodel),
-                                                self.cfg.sitemodel.save_every_s, None if self.bundle is None else self.bundle.points_xyz)
+                                                self.cfg.sitemodel.save_every_s, None if self.bundle is None else self.bundle.points_xyz,
+                                                notify_min_m3=self.cfg.sitemodel.notify_min_m3)
 
     def init_alarms(self) -> None:
         """The alarm monitor, resumed from the store's active alarms and baselines."""

@@ -317,8 +317,12 @@ class SiteModelConfig:
     voxel_m: float = 0.25
     z_min: float = -1.0
     z_max: float = 20.0
-    #: Seconds between saves of the model to the database (and one at stop).
+    #: Seconds between saves of the model to the database (and one at stop); each save also refreshes its change
+    #: regions against the survey (the dashboard's Changes pane).
     save_every_s: float = 300.0
+    #: A change region of at least this volume (m^3) queues one ``site_changed`` event for the [[notify]] sinks
+    #: (once per region); 0: no such events.
+    notify_min_m3: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -494,6 +498,7 @@ RANGES: dict[str, tuple[float, float, bool]] = {
     "sitemodel.z_min": (-1000.0, 1000.0, True),
     "sitemodel.z_max": (-1000.0, 1000.0, True),
     "sitemodel.save_every_s": (1.0, 86400.0, True),
+    "sitemodel.notify_min_m3": (0.0, 1e6, True),
 }
 #: Coordinates: any finite number.
 _FINITE_LISTS = ("site.aoi", "cameras.mast_xy")
@@ -614,6 +619,10 @@ def _check_values(cfg: Config, problems: list[str]) -> None:
         problems.append(f"sitemodel.z_max: expected more than sitemodel.z_min ({cfg.sitemodel.z_min:g}), got {cfg.sitemodel.z_max!r}")
     if cfg.sitemodel.enabled and len(cfg.site.aoi) != 4:
         problems.append("sitemodel.enabled: the site model needs site.aoi = [xmin, ymin, xmax, ymax]")
+    if cfg.sitemodel.notify_min_m3 > 0 and not (cfg.sitemodel.enabled and any(n.min_severity == "info" for n in cfg.notify)):
+        problems.append(f"sitemodel.notify_min_m3: {cfg.sitemodel.notify_min_m3:g} m3 needs sitemodel.enabled = true "
+                        "and a [[notify]] sink with min_severity = \"info\" to deliver site_changed events (info); "
+                        "or set it to 0")
     if cfg.site.aoi and (
         len(cfg.site.aoi) != 4 or cfg.site.aoi[0] >= cfg.site.aoi[2] or cfg.site.aoi[1] >= cfg.site.aoi[3]
     ):

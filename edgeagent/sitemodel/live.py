@@ -31,10 +31,15 @@ def params_from_config(section: Any) -> SiteModelParams:
 class LiveSiteModel:
     """A :class:`SiteModel` fed by the daemon and saved to its store every ``save_every_s`` seconds."""
 
-    def __init__(self, store: Any, model: SiteModel, save_every_s: float, clock: Any = _time.monotonic):
+    def __init__(self, store: Any, model: SiteModel, save_every_s: float, clock: Any = _time.monotonic, *,
+                 survey_xyz: np.ndarray | None = None, notify_min_m3: float = 0.0, wall_clock: Any = _time.time):
         self.store = store
         self.model = model
         self.save_every_s = float(save_every_s)
+        #: The survey's points (site frame, m): the baseline of the change regions saved with the model.
+        self.survey_xyz = survey_xyz
+        self.notify_min_m3 = float(notify_min_m3)
+        self._wall = wall_clock
         self._clock = clock
         self._saved_at = clock()
         self._dirty = False
@@ -42,8 +47,10 @@ class LiveSiteModel:
 
     @classmethod
     def open(cls, store: Any, aoi: tuple[float, ...], params: SiteModelParams, save_every_s: float,
-             survey_xyz: np.ndarray | None = None) -> LiveSiteModel:
-        """The stored model if its grid matches, else a new one (seeded with ``survey_xyz``, site frame m)."""
+             survey_xyz: np.ndarray | None = None, *, notify_min_m3: float = 0.0) -> LiveSiteModel:
+        """The stored model if its grid matches, else a new one (seeded with ``survey_xyz``, site frame m).
+        Each save refreshes the change regions against ``survey_xyz`` (none without it) and queues a
+        ``site_changed`` event for a new region of at least ``notify_min_m3`` m^3 (0: none)."""
         model = load_model(store)
         if model is None or not model.compatible(aoi, params):
             if model is not None:
@@ -53,7 +60,7 @@ class LiveSiteModel:
                 model.seed(survey_xyz)
         else:
             log.info("site model: %d voxels from %d clouds loaded", len(model), model.n_clouds)
-        return cls(store, model, save_every_s)
+        return cls(store, model, save_every_s, survey_xyz=survey_xyz, notify_min_m3=notify_min_m3)
 
     def observe(self, camera: str, result: Any, when: float) -> FuseReport | None:
         """Fuse an ok, stored :class:`~edgeagent.registration.result.RegistrationResult` of ``camera`` taken at
@@ -81,6 +88,23 @@ class LiveSiteModel:
         self._saved_at = self._clock()
         self._dirty = False
         log.info("site model saved: %d voxels, %d clouds, %.1f MB", len(self.model), self.model.n_clouds, size / 1e6)
+        self.refresh_changes()
+
+    def refresh_changes(self) -> list[int]:
+        """Extract the changes against the survey and store their regions (one transaction, with any
+        ``site_changed`` events); the ids of the regions notified now. Nothing without the survey's points,
+        or when the model was not seeded with them (a model loaded from an older daemon)."""
+        from edgeagent.sitemodel.changes import extract_changes
+        from edgeagent.store.sitemodel import save_change_regions
+
+        if self.survey_xyz is None or not self.model.rows()["seeded"].any():
+            return []
+        changes = extract_changes(self.model, survey_xyz=self.survey_xyz)
+        ids = save_change_regions(self.store, [r.to_json() for r in changes.regions], now=self._wall(),
+                                  notify_min_m3=self.notify_min_m3)
+        if ids:
+            log.info("site model: site_changed queued for region(s) %s", ", ".join(map(str, ids)))
+        return ids
 
     def close(self) -> None:
         """Save what was fused since the last save (errors logged)."""

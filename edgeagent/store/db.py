@@ -583,7 +583,8 @@ class Store(ReadAPI):
 
     # ------------------------------------------------------------------ notification outbox
 
-    def _outbox_add(self, c: sqlite3.Connection, alarm_id: int, state: str, t: float) -> None:
+    def _outbox_add(self, c: sqlite3.Connection, alarm_id: int, state: str, t: float,
+                    extra: dict[str, Any] | None = None) -> None:
         """Queue one alarm transition for the sinks, inside the caller's transaction (so that a crash
         after the commit cannot lose the notification, and a rollback takes it back). Nothing is queued
         while no sink is registered (:meth:`set_sinks`): a sink configured later starts from then anyway."""
@@ -606,6 +607,7 @@ class Store(ReadAPI):
                 metrics["stream"] = st[0]
                 if st[1] is not None:
                     metrics["frame_age_s"] = round(t - st[1], 3)
+        metrics.update(extra or {})
         metrics = {k: v for k, v in metrics.items() if v is not None}
         c.execute(
             "INSERT INTO outbox (event_id, time, alarm_id, camera, kind, state, severity, message, metrics) "

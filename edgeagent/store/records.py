@@ -30,6 +30,7 @@ __all__ = [
     "Snapshot",
     "MetricSeries",
     "Thumbnail",
+    "SiteChangeRow",
 ]
 
 
@@ -379,3 +380,24 @@ class Thumbnail:
     height: int
     jpeg: bytes
     points: tuple[tuple[float, float], ...] | None
+
+
+@dataclass(frozen=True)
+class SiteChangeRow:
+    """A row of ``site_changes``: one change region of the live site model (``kind`` added or removed), its
+    volume (m^3), bounding box (site frame, m), the cameras that saw it, its first/last seen times, when the
+    daemon first found it (``detected``) and when its ``site_changed`` event was queued (``notified``)."""
+
+    id: int
+    kind: str
+    voxels: int
+    volume_m3: float
+    bbox_min: tuple[float, float, float]
+    bbox_max: tuple[float, float, float]
+    cameras: tuple[str, ...]
+    first_seen: float | None
+    last_seen: float | None
+    detected: float
+    updated: float
+    active: bool
+    notified: float | None

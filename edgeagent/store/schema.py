@@ -159,6 +159,27 @@ MIGRATIONS: tuple[str, ...] = (
         data BLOB NOT NULL                            -- npz of the voxel rows (edgeagent.sitemodel.model)
     );
     """,
+    # 7: the site model's change regions as the daemon last found them (edgeagent.sitemodel.live), for the
+    # dashboard's Changes pane and the site_changed event; a region keeps its row (and id) across refreshes
+    # while it overlaps the one found before, so it is notified once
+    """
+    CREATE TABLE site_changes (
+        id INTEGER PRIMARY KEY AUTOINCREMENT,
+        kind TEXT NOT NULL CHECK (kind IN ('added', 'removed')),
+        voxels INTEGER NOT NULL,
+        volume_m3 REAL NOT NULL,
+        min_x REAL NOT NULL, min_y REAL NOT NULL, min_z REAL NOT NULL,  -- bounding box, site frame (m)
+        max_x REAL NOT NULL, max_y REAL NOT NULL, max_z REAL NOT NULL,
+        cameras TEXT NOT NULL,                        -- JSON list of camera names
+        first_seen REAL,                              -- of its voxels (UNIX s)
+        last_seen REAL,
+        detected REAL NOT NULL,                       -- when the daemon first found the region
+        updated REAL NOT NULL,                        -- the last refresh that found it
+        active INTEGER NOT NULL DEFAULT 1,            -- 0: the last refresh did not find it
+        notified REAL                                 -- when its site_changed event was queued (NULL: none)
+    );
+    CREATE INDEX site_changes_active_detected ON site_changes(active, detected);
+    """,
 )
 
 SCHEMA_VERSION = len(MIGRATIONS)

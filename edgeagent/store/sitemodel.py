@@ -6,13 +6,23 @@ imports the site model).
 
 from __future__ import annotations
 
+import json
 import sqlite3
 import time as _time
+from collections.abc import Mapping, Sequence
 from typing import Any
 
 from edgeagent.errors import StoreError
+from edgeagent.store.records import SiteChangeRow
 
-__all__ = ["save_site_model", "load_site_model", "clear_site_model"]
+__all__ = ["save_site_model", "load_site_model", "clear_site_model", "save_change_regions", "load_change_regions",
+           "SITE_CHANGED", "KEEP_INACTIVE_S"]
+
+#: The alarm kind (and outbox event kind) of a change region that reached ``sitemodel.notify_min_m3``.
+SITE_CHANGED = "site_changed"
+#: Seconds a region the daemon no longer finds keeps its row (and its id: one that comes back within this
+#: time is the same region, not notified again).
+KEEP_INACTIVE_S = 7 * 86400.0
 
 
 def save_site_model(store: Any, meta: str, data: bytes, *, n_clouds: int, updated: float | None) -> None:
@@ -46,3 +56,93 @@ def clear_site_model(store: Any) -> bool:
     """Delete the stored site model (a new grid starts from scratch); True if there was one."""
     with store._write("deleting the site model") as c:
         return c.execute("DELETE FROM sitemodel WHERE id = 1").rowcount > 0
+
+
+def _overlap(a: Mapping[str, Any], lo: Sequence[float], hi: Sequence[float]) -> float:
+    """Volume (m^3) shared by a region's box and ``lo``..``hi``; touching boxes share 0, not nothing (-1)."""
+    v = 1.0
+    for k in range(3):
+        d = min(a["bbox_max"][k], hi[k]) - max(a["bbox_min"][k], lo[k])
+        if d < 0:
+            return -1.0
+        v *= d
+    return v
+
+
+def save_change_regions(store: Any, regions: Sequence[Mapping[str, Any]], *, now: float | None = None,
+                        notify_min_m3: float = 0.0) -> list[int]:
+    """Refresh ``site_changes`` with the regions found now (dicts as :meth:`ChangeRegion.to_json` gives them),
+    in one transaction, and queue a ``site_changed`` event for each region of at least ``notify_min_m3`` m^3
+    (0: none) that has not had one. Returns the ids of the regions notified now.
+
+    A region whose bounding box overlaps (or touches) a stored region of its kind is that region: it keeps
+    its id, ``detected`` and ``notified`` (so it is notified once, however often it is found again, and
+    however it grows); a region that overlaps none is new. Stored regions not found now become inactive,
+    and are deleted :data:`KEEP_INACTIVE_S` later. The event is an ``info`` alarm raised and cleared at once
+    (the alarm history keeps it; nothing stays active) with its ``raised`` outbox event, whose metrics
+    carry the region."""
+    t = _time.time() if now is None else float(now)
+    notified: list[int] = []
+    with store._write("saving the site model's change regions") as c:
+        stored = [dict(zip(("id", "kind", "min_x", "min_y", "min_z", "max_x", "max_y", "max_z"), r, strict=True))
+                  for r in c.execute("SELECT id, kind, min_x, min_y, min_z, max_x, max_y, max_z FROM site_changes")]
+        free = {r["id"]: r for r in stored}
+        for reg in sorted(regions, key=lambda g: -float(g["volume_m3"])):
+            best, best_v = None, -1.0
+            for row in free.values():
+                if row["kind"] != reg["kind"]:
+                    continue
+                v = _overlap(reg, (row["min_x"], row["min_y"], row["min_z"]), (row["max_x"], row["max_y"], row["max_z"]))
+                if v > best_v:
+                    best, best_v = row, v
+            lo, hi = [float(v) for v in reg["bbox_min"]], [float(v) for v in reg["bbox_max"]]
+            values = (int(reg["voxels"]), float(reg["volume_m3"]), *lo, *hi, json.dumps(list(reg["cameras"])),
+                      reg.get("first_seen"), reg.get("last_seen"), t)
+            if best is not None:
+                del free[best["id"]]
+                c.execute("UPDATE site_changes SET voxels = ?, volume_m3 = ?, min_x = ?, min_y = ?, min_z = ?, "
+                          "max_x = ?, max_y = ?, max_z = ?, cameras = ?, first_seen = ?, last_seen = ?, updated = ?, "
+                          "active = 1 WHERE id = ?", (*values, best["id"]))
+                rid = int(best["id"])
+            else:
+                cur = c.execute("INSERT INTO site_changes (voxels, volume_m3, min_x, min_y, min_z, max_x, max_y, max_z, "
+                                "cameras, first_seen, last_seen, updated, kind, detected) "
+                                "VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)", (*values, reg["kind"], t))
+                rid = int(cur.lastrowid)
+            due = notify_min_m3 > 0 and float(reg["volume_m3"]) >= notify_min_m3
+            if due and c.execute("SELECT notified FROM site_changes WHERE id = ?", (rid,)).fetchone()[0] is None:
+                _queue_site_changed(store, c, rid, reg, t)
+                c.execute("UPDATE site_changes SET notified = ? WHERE id = ?", (t, rid))
+                notified.append(rid)
+        if free:
+            c.execute(f"UPDATE site_changes SET active = 0 WHERE id IN ({', '.join('?' * len(free))})", list(free))
+        c.execute("DELETE FROM site_changes WHERE active = 0 AND updated < ?", (t - KEEP_INACTIVE_S,))
+    return notified
+
+
+def _queue_site_changed(store: Any, c: sqlite3.Connection, rid: int, reg: Mapping[str, Any], t: float) -> None:
+    lo, hi = reg["bbox_min"], reg["bbox_max"]
+    cams = ", ".join(reg["cameras"]) or "no camera"
+    msg = (f"{reg['kind']} region {rid}: {float(reg['volume_m3']):.2f} m3 at x {lo[0]:.2f}..{hi[0]:.2f}, "
+           f"y {lo[1]:.2f}..{hi[1]:.2f}, z {lo[2]:.2f}..{hi[2]:.2f} m (seen by {cams})")
+    cur = c.execute("INSERT INTO alarms (camera, kind, severity, raised, cleared, message) VALUES (NULL, ?, 'info', ?, ?, ?)",
+                    (SITE_CHANGED, t, t, msg))
+    store._outbox_add(c, int(cur.lastrowid), "raised", t, extra={
+        "region_id": rid, "change": reg["kind"], "volume_m3": round(float(reg["volume_m3"]), 3),
+        "voxels": int(reg["voxels"]), "bbox_min": [round(float(v), 3) for v in lo],
+        "bbox_max": [round(float(v), 3) for v in hi], "cameras": list(reg["cameras"])})
+
+
+def load_change_regions(reader: Any, limit: int = 50) -> list[SiteChangeRow]:
+    """The active change regions, newest first (by when the daemon found them), at most ``limit`` (one
+    indexed query); [] for a database older than the table. ``reader`` is any store."""
+    if "site_changes" not in reader.tables():
+        return []
+    rows = reader._read("SELECT * FROM site_changes WHERE active = 1 ORDER BY detected DESC, id DESC LIMIT ?",
+                        (int(limit),))
+    return [SiteChangeRow(
+        id=int(r["id"]), kind=r["kind"], voxels=int(r["voxels"]), volume_m3=float(r["volume_m3"]),
+        bbox_min=(r["min_x"], r["min_y"], r["min_z"]), bbox_max=(r["max_x"], r["max_y"], r["max_z"]),
+        cameras=tuple(json.loads(r["cameras"])), first_seen=r["first_seen"], last_seen=r["last_seen"],
+        detected=float(r["detected"]), updated=float(r["updated"]), active=bool(r["active"]),
+        notified=r["notified"]) for r in rows]
