@@ -12,6 +12,8 @@ import time as _time
 from collections.abc import Mapping, Sequence
 from typing import Any
 
+import numpy as np
+
 from edgeagent.errors import StoreError
 from edgeagent.store.records import SiteChangeRow
 
@@ -58,17 +60,6 @@ def clear_site_model(store: Any) -> bool:
         return c.execute("DELETE FROM sitemodel WHERE id = 1").rowcount > 0
 
 
-def _overlap(a: Mapping[str, Any], lo: Sequence[float], hi: Sequence[float]) -> float:
-    """Volume (m^3) shared by a region's box and ``lo``..``hi``; touching boxes share 0, not nothing (-1)."""
-    v = 1.0
-    for k in range(3):
-        d = min(a["bbox_max"][k], hi[k]) - max(a["bbox_min"][k], lo[k])
-        if d < 0:
-            return -1.0
-        v *= d
-    return v
-
-
 def save_change_regions(store: Any, regions: Sequence[Mapping[str, Any]], *, now: float | None = None,
                         notify_min_m3: float = 0.0) -> list[int]:
     """Refresh ``site_changes`` with the regions found now (dicts as :meth:`ChangeRegion.to_json` gives them),
@@ -84,26 +75,25 @@ def save_change_regions(store: Any, regions: Sequence[Mapping[str, Any]], *, now
     t = _time.time() if now is None else float(now)
     notified: list[int] = []
     with store._write("saving the site model's change regions") as c:
-        stored = [dict(zip(("id", "kind", "min_x", "min_y", "min_z", "max_x", "max_y", "max_z"), r, strict=True))
-                  for r in c.execute("SELECT id, kind, min_x, min_y, min_z, max_x, max_y, max_z FROM site_changes")]
-        free = {r["id"]: r for r in stored}
+        stored = c.execute("SELECT id, kind, min_x, min_y, min_z, max_x, max_y, max_z FROM site_changes").fetchall()
+        ids = np.array([r[0] for r in stored], np.int64)
+        kinds = np.array([r[1] for r in stored], object)
+        boxes = np.array([r[2:] for r in stored], np.float64).reshape(-1, 6)
+        free = np.ones(len(stored), bool)
         for reg in sorted(regions, key=lambda g: -float(g["volume_m3"])):
-            best, best_v = None, -1.0
-            for row in free.values():
-                if row["kind"] != reg["kind"]:
-                    continue
-                v = _overlap(reg, (row["min_x"], row["min_y"], row["min_z"]), (row["max_x"], row["max_y"], row["max_z"]))
-                if v > best_v:
-                    best, best_v = row, v
             lo, hi = [float(v) for v in reg["bbox_min"]], [float(v) for v in reg["bbox_max"]]
+            # Shared extent per axis (m): negative where the boxes are apart, 0 where they touch.
+            d = np.minimum(boxes[:, 3:], hi) - np.maximum(boxes[:, :3], lo)
+            ok = free & (kinds == reg["kind"]) & np.all(d >= 0, axis=1)
             values = (int(reg["voxels"]), float(reg["volume_m3"]), *lo, *hi, json.dumps(list(reg["cameras"])),
                       reg.get("first_seen"), reg.get("last_seen"), t)
-            if best is not None:
-                del free[best["id"]]
+            if ok.any():
+                best = int(np.argmax(np.where(ok, np.prod(np.clip(d, 0, None), axis=1), -1.0)))
+                free[best] = False
+                rid = int(ids[best])
                 c.execute("UPDATE site_changes SET voxels = ?, volume_m3 = ?, min_x = ?, min_y = ?, min_z = ?, "
                           "max_x = ?, max_y = ?, max_z = ?, cameras = ?, first_seen = ?, last_seen = ?, updated = ?, "
-                          "active = 1 WHERE id = ?", (*values, best["id"]))
-                rid = int(best["id"])
+                          "active = 1 WHERE id = ?", (*values, rid))
             else:
                 cur = c.execute("INSERT INTO site_changes (voxels, volume_m3, min_x, min_y, min_z, max_x, max_y, max_z, "
                                 "cameras, first_seen, last_seen, updated, kind, detected) "
@@ -114,8 +104,9 @@ def save_change_regions(store: Any, regions: Sequence[Mapping[str, Any]], *, now
                 _queue_site_changed(store, c, rid, reg, t)
                 c.execute("UPDATE site_changes SET notified = ? WHERE id = ?", (t, rid))
                 notified.append(rid)
-        if free:
-            c.execute(f"UPDATE site_changes SET active = 0 WHERE id IN ({', '.join('?' * len(free))})", list(free))
+        gone = [int(i) for i in ids[free]]
+        if gone:
+            c.executemany("UPDATE site_changes SET active = 0 WHERE id = ?", [(i,) for i in gone])
         c.execute("DELETE FROM site_changes WHERE active = 0 AND updated < ?", (t - KEEP_INACTIVE_S,))
     return notified
 

@@ -3,7 +3,8 @@
 Layout: :class:`StatusHeader` (site, agent running or not, version, uptime, cameras counted by state),
 :class:`CameraTable`, :class:`CameraDetail` for the highlighted camera (its fields with their ages, its
 stored view, plots over the selected window) and :class:`AlarmTable` (active and recent alarms, or the
-history of cleared ones), then a status line and the key help. A ``@work(thread=True)``
+history of cleared ones; with ``[sitemodel] enabled``, ``c`` puts the :class:`ChangesTable` of the site
+model's change regions, newest first, in its place), then a status line and the key help. A ``@work(thread=True)``
 worker polls the database about once a second through :class:`edgeagent.store.reader.StoreReader` (one
 read transaction for the snapshot, then the selected camera's series and view) and posts a message; a
 lock makes a slow poll skip the next tick instead of overlapping it (a skipped poll asked for by a key is
@@ -43,8 +44,9 @@ from textual.worker import Worker, WorkerState
 from edgeagent.errors import EdgeAgentError
 from edgeagent.redact import redact
 from edgeagent.store.reader import StoreReader, acknowledge_alarm, crane_geometry_from_config
-from edgeagent.store.records import Alarm, Snapshot
-from edgeagent.tui.components import AlarmTable, CameraDetail, CameraTable, StatusHeader
+from edgeagent.store.records import Alarm, SiteChangeRow, Snapshot
+from edgeagent.store.sitemodel import load_change_regions
+from edgeagent.tui.components import AlarmTable, CameraDetail, CameraTable, ChangesTable, StatusHeader
 from edgeagent.tui.components.alarms import AlarmDetailScreen, alarm_detail_text
 from edgeagent.tui.components.detail import DetailData
 from edgeagent.tui.format import CameraView, camera_views
@@ -54,13 +56,16 @@ __all__ = ["DashboardApp", "run_dashboard"]
 
 
 class SnapshotReady(Message):
-    """A poll read the database: the snapshot, the selected camera's detail, the alarm history (or None)."""
+    """A poll read the database: the snapshot, the selected camera's detail, the alarm history (or None), the
+    site model's change regions (None when the Changes pane is off)."""
 
-    def __init__(self, snapshot: Snapshot, detail: DetailData | None = None, history: tuple[Alarm, ...] | None = None):
+    def __init__(self, snapshot: Snapshot, detail: DetailData | None = None, history: tuple[Alarm, ...] | None = None,
+                 changes: tuple[SiteChangeRow, ...] | None = None):
         super().__init__()
         self.snapshot = snapshot
         self.detail = detail
         self.history = history
+        self.changes = changes
 
 
 class AlarmDetailsRead(Message):
@@ -88,6 +93,9 @@ class ActionDone(Message):
 
 
 ALARMS_TITLE = "Alarms, newest first (a: acknowledge · enter: details · h: history of cleared alarms)"
+CHANGES_TITLE = "Site changes against the survey, newest first, as the site model last saved them (c: alarms)"
+#: Change regions the Changes pane reads per poll (one indexed query).
+CHANGES_LIMIT = 50
 
 
 class DashboardApp(App[None]):
@@ -147,6 +155,9 @@ class DashboardApp(App[None]):
         self.views: tuple[CameraView, ...] = ()
         self.detail: DetailData | None = None
         self.history: tuple[Alarm, ...] = ()
+        #: The Changes pane is there when the daemon keeps a site model (``[sitemodel] enabled``).
+        self.show_changes = bool(getattr(getattr(cfg, "sitemodel", None), "enabled", False))
+        self.changes: tuple[SiteChangeRow, ...] = ()
 
     # ------------------------------------------------------------------------------------------ layout
 
@@ -157,10 +168,16 @@ class DashboardApp(App[None]):
         with Vertical(id="alarms-pane"):
             yield Label(ALARMS_TITLE, id="alarms-title")
             yield AlarmTable(id="alarms")
+        if self.show_changes:
+            with Vertical(id="changes-pane"):
+                yield Label(CHANGES_TITLE, id="changes-title")
+                yield ChangesTable(id="changes")
         yield Static("", id="status-line")
         yield Footer()
 
     def on_mount(self) -> None:
+        if self.show_changes:
+            self.bind("c", "changes", description="Changes / alarms")
         self.query_one(CameraTable).focus()
         self.poll()
         if self.refresh_s:
@@ -190,7 +207,8 @@ class DashboardApp(App[None]):
                 detail = self._read_detail(self._reader, snap, self.selected, self.window)
                 history = (tuple(self._reader.cleared_alarms(snap.now - self.history_days * 86400.0))
                            if self.alarm_history else None)
-                self.post_message(SnapshotReady(snap, detail, history))
+                changes = tuple(load_change_regions(self._reader, CHANGES_LIMIT)) if self.show_changes else None
+                self.post_message(SnapshotReady(snap, detail, history, changes))
                 if not self._poll_again:
                     break
         except EdgeAgentError as exc:
@@ -234,6 +252,8 @@ class DashboardApp(App[None]):
         self.detail = message.detail
         if message.history is not None:
             self.history = message.history
+        if message.changes is not None:
+            self.changes = message.changes
         self.snapshot = message.snapshot
 
     def on_poll_failed(self, message: PollFailed) -> None:
@@ -250,6 +270,8 @@ class DashboardApp(App[None]):
             self.selected = names[0] if names else None
         self.query_one(CameraTable).show(self.views, self.selected)
         self._show_alarms()
+        if self.show_changes:
+            self.query_one(ChangesTable).show(self.changes, snap.now)
         self._show_detail()
 
     def watch_selected(self, name: str | None) -> None:
@@ -307,6 +329,16 @@ class DashboardApp(App[None]):
 
     def action_history(self) -> None:
         self.alarm_history = not self.alarm_history
+
+    def action_changes(self) -> None:
+        """The bottom pane shows the site model's change regions instead of the alarms, or back."""
+        if not self.show_changes:
+            return
+        changes = self.query_one("#changes-pane")
+        changes.display = not changes.display
+        self.query_one("#alarms-pane").display = not changes.display
+        if changes.display:
+            self.query_one(ChangesTable).focus()
 
     @on(DataTable.RowSelected, "#alarms")
     def _alarm_selected(self, event: DataTable.RowSelected) -> None:

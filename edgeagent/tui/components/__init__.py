@@ -2,7 +2,8 @@
 
 from edgeagent.tui.components.alarms import AlarmTable
 from edgeagent.tui.components.cameras import CameraTable
+from edgeagent.tui.components.changes import ChangesTable
 from edgeagent.tui.components.detail import CameraDetail
 from edgeagent.tui.components.header import StatusHeader
 
-__all__ = ["AlarmTable", "CameraTable", "CameraDetail", "StatusHeader"]
+__all__ = ["AlarmTable", "CameraTable", "CameraDetail", "ChangesTable", "StatusHeader"]
