@@ -13,7 +13,7 @@ def configure(p: argparse.ArgumentParser) -> None:
     sub = p.add_subparsers(dest="sim_command", metavar="SUBCOMMAND", required=True)
     g = sub.add_parser("generate", help="render a synthetic site (layout: docs/sim.md)")
     g.add_argument("--out", required=True, metavar="DIR", help="output folder (created; a previous site is replaced)")
-    g.add_argument("--preset", choices=["tiny", "small", "paper"], default="small")
+    g.add_argument("--preset", choices=["tiny", "small", "small-removal", "paper"], default="small")
     g.add_argument("--seed", type=int, default=0)
     g.add_argument("--workers", type=int, default=None, metavar="N", help="render threads (default: up to 2)")
     g.add_argument("--distortion", type=float, default=0.0, metavar="K1",

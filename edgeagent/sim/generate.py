@@ -300,7 +300,7 @@ def generate(
         raise SimError(f"distortion {distortion:g}: {e}") from e
     _prepare_out(out)
     rng = np.random.default_rng([seed, 1])
-    site = build_site(seed)
+    site = build_site(seed, removals=bool(cfg.get("removals", False)))
     bank = TextureBank(seed)
     sun_az, sun_el = float(rng.uniform(120.0, 240.0)), float(rng.uniform(40.0, 55.0))
     sun = np.array(

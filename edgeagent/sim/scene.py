@@ -109,8 +109,10 @@ def _overlaps(lo, hi, taken: list[tuple[tuple, tuple]], margin: float) -> bool:
     return False
 
 
-def build_site(seed: int) -> Site:
-    """Lay the site out for ``seed``: the same seed gives the same site in every preset."""
+def build_site(seed: int, removals: bool = False) -> Site:
+    """Lay the site out for ``seed``: the same seed gives the same site in every preset. ``removals``: some
+    things of stage 0 are gone at stage 1 (container_1 taken away, the first four material stacks used up),
+    for measuring removal (the ``small-removal`` preset); stage 0, and so the survey, is the same either way."""
     rng = np.random.default_rng([seed, 0x517E])
     boxes: list[Box] = []
 
@@ -180,7 +182,7 @@ def build_site(seed: int) -> Site:
     for k in range(4):
         y0 = 4.0 + 7.0 * k
         lo, hi = (31.0, y0, 0.0), (33.44, y0 + 6.06, 2.59)
-        add(lo, hi, "container", _tint(rng, colours[k % 5]), f"container_{k}")
+        add(lo, hi, "container", _tint(rng, colours[k % 5]), f"container_{k}", 0, 0 if removals and k == 1 else -1)
         taken.append(((lo[0], lo[1]), (hi[0], hi[1])))
     add((31.0, 4.0, 2.59), (33.44, 10.06, 5.18), "container", _tint(rng, colours[4]), "container_stacked")
     for k in range(3):
@@ -208,7 +210,7 @@ def build_site(seed: int) -> Site:
         if _overlaps(lo, hi, taken, 1.5):
             continue
         add((x, y, 0.0), (x + w, y + ln, rng.uniform(h0, h1)), mat, _tint(rng, base), f"stack_{placed}_{mat}",
-            0 if placed < 16 else 1)
+            0 if placed < 16 else 1, 0 if removals and placed < 4 else -1)
         taken.append((lo, hi))
         placed += 1
     # Small clutter (barrels, boxes, cones) for texture-poor gaps.

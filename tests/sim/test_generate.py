@@ -132,3 +132,17 @@ def test_progress_goes_to_stderr(capsys):
     quiet = _Progress(2, enabled=False)
     quiet.step("x")
     assert capsys.readouterr().err == ""
+
+
+def test_small_removal_takes_things_away_at_stage_1_and_keeps_stage_0():
+    from edgeagent.sim.presets import PRESETS
+    from edgeagent.sim.scene import build_site
+
+    plain, rm = build_site(0), build_site(0, removals=True)
+    assert PRESETS["small-removal"]["removals"] and not PRESETS["small"].get("removals")
+    assert [b.label for b in plain.boxes] == [b.label for b in rm.boxes]
+    assert plain.stage_boxes(0) == rm.stage_boxes(0)  # the survey's stage is the same
+    gone = {rm.boxes[i].label for i in set(rm.stage_boxes(0)) - set(rm.stage_boxes(1))}
+    assert "container_1" in gone and sum(label.startswith("stack_") for label in gone) == 4
+    assert not {plain.boxes[i].label for i in set(plain.stage_boxes(0)) - set(plain.stage_boxes(1))} - {
+        b.label for b in plain.boxes if b.label.startswith("column_formwork")}
