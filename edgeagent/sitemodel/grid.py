@@ -141,12 +141,20 @@ def free_voxels(
     total = int(n.sum())
     if total == 0:
         return np.zeros(0, np.int64)
-    ray = np.repeat(np.arange(len(n)), n)
-    k = np.arange(total, dtype=np.int64) - np.repeat(np.cumsum(n) - n, n)
-    s = np.minimum(start[ray] + (k + 0.5) * step, end[ray])
-    # float32 from here: the walk's positions need millimetres, not more, and it halves the traffic
-    pts = (c - grid.lo).astype(np.float32) + u[ray].astype(np.float32) * s[:, None].astype(np.float32)
-    q = np.floor(pts * np.float32(1.0 / grid.voxel_m)).astype(np.int64)
-    inside = np.all((q >= 0) & (q < np.asarray(grid.shape)), axis=1)
-    flat = grid.flat(q[inside])
+    # In voxel units and float32 from here, one axis at a time (1-D arrays, no (N, 3) temporaries): the walk's
+    # positions need millimetres, not more, and this is most of a fuse's time.
+    ray = np.repeat(np.arange(len(n), dtype=np.int32), n)
+    k = np.arange(total, dtype=np.int32) - np.repeat((np.cumsum(n) - n).astype(np.int32), n)
+    iv = 1.0 / grid.voxel_m
+    s = np.minimum((start * iv).astype(np.float32)[ray] + (k.astype(np.float32) + np.float32(0.5)) * np.float32(step_frac),
+                   (end * iv).astype(np.float32)[ray])
+    cv = ((c - grid.lo) * iv).astype(np.float32)
+    uf = u.astype(np.float32)
+    flat = np.zeros(total, np.int64)
+    inside = np.ones(total, bool)
+    for axis, size in enumerate(grid.shape):
+        q = np.floor(cv[axis] + uf[:, axis][ray] * s).astype(np.int64)
+        inside &= (q >= 0) & (q < size)
+        flat = flat * size + q
+    flat = flat[inside]
     return np.unique(flat) if unique else flat
