@@ -54,6 +54,7 @@ def test_restart_keeps_the_model(tmp_path):
     with StoreReader(path) as r:
         back = load_model(r)
     assert back is not None and back.grid == model.grid and back.cameras == ["a", "b"] and back.n_clouds == 12
+    assert back.centres == {"a": CAM_A[0].tolist(), "b": CAM_B[0].tolist()}  # the ranges of the removal band
     for k, v in model.rows().items():
         np.testing.assert_array_equal(back.rows()[k], v, err_msg=k)
     before = extract_changes(model, since=3.5).to_json()
