@@ -83,6 +83,7 @@ PRESETS: dict[str, dict[str, Any]] = {
         "jpeg_quality": 92,
     },
 }
-#: The small site where a container is taken away and four material stacks are used up between the stages
-#: (stage 0 and so the survey as in "small"): removal larger than the depth noise, for ``bench changes``.
+#: The small site where the upper site cabin is taken away, an inner block wall taken down and a timber stack
+#: used up between the stages (stage 0 and so the survey as in "small"): removal larger than the depth noise,
+#: where the crane cameras see it, for ``bench changes``.
 PRESETS["small-removal"] = {**PRESETS["small"], "removals": True}

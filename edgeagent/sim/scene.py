@@ -111,8 +111,9 @@ def _overlaps(lo, hi, taken: list[tuple[tuple, tuple]], margin: float) -> bool:
 
 def build_site(seed: int, removals: bool = False) -> Site:
     """Lay the site out for ``seed``: the same seed gives the same site in every preset. ``removals``: some
-    things of stage 0 are gone at stage 1 (container_1 taken away, the first four material stacks used up),
-    for measuring removal (the ``small-removal`` preset); stage 0, and so the survey, is the same either way."""
+    things the crane cameras see at stage 0 are gone at stage 1 (the upper site cabin taken away, the inner
+    block wall wall_2 taken down, timber stack 11 used up), for measuring removal (the ``small-removal``
+    preset); stage 0, and so the survey, is the same either way."""
     rng = np.random.default_rng([seed, 0x517E])
     boxes: list[Box] = []
 
@@ -149,7 +150,7 @@ def build_site(seed: int, removals: bool = False) -> Site:
         ((bx0 + 25.0, by0 + 4.0, SLAB_TOP), (bx0 + 25.0 + t, by0 + 12.0, SLAB_TOP + 3.0), 1),
     ]
     for k, (lo, hi, first) in enumerate(walls):
-        add(lo, hi, "blockwall", _tint(rng, (0.95, 0.93, 0.9), 0.04), f"wall_{k}", first)
+        add(lo, hi, "blockwall", _tint(rng, (0.95, 0.93, 0.9), 0.04), f"wall_{k}", first, 0 if removals and k == 2 else -1)
 
     # Stage 1: deck formwork for the second slab over the first bays; stage 2: the second slab cast there.
     add((bx0, by0, top1), (xs[3] + 0.25, by1, top1 + 0.05), "formwork", _tint(rng, (0.85, 0.66, 0.26)),
@@ -182,13 +183,14 @@ def build_site(seed: int, removals: bool = False) -> Site:
     for k in range(4):
         y0 = 4.0 + 7.0 * k
         lo, hi = (31.0, y0, 0.0), (33.44, y0 + 6.06, 2.59)
-        add(lo, hi, "container", _tint(rng, colours[k % 5]), f"container_{k}", 0, 0 if removals and k == 1 else -1)
+        add(lo, hi, "container", _tint(rng, colours[k % 5]), f"container_{k}")
         taken.append(((lo[0], lo[1]), (hi[0], hi[1])))
     add((31.0, 4.0, 2.59), (33.44, 10.06, 5.18), "container", _tint(rng, colours[4]), "container_stacked")
     for k in range(3):
         lo = (-37.0 + 3.2 * k, 20.0, 0.0)
         add(lo, (lo[0] + 3.0, 26.0, 2.8), "cabin", _tint(rng, (0.88, 0.88, 0.85), 0.02), f"cabin_{k}")
-    add((-37.0, 20.0, 2.8), (-31.0, 26.0, 5.6), "cabin", _tint(rng, (0.88, 0.88, 0.85), 0.02), "cabin_upper")
+    add((-37.0, 20.0, 2.8), (-31.0, 26.0, 5.6), "cabin", _tint(rng, (0.88, 0.88, 0.85), 0.02), "cabin_upper", 0,
+        0 if removals else -1)
     taken.append(((-38.0, 19.0), (-27.0, 27.0)))
 
     # Material stacks in the yard: timber, rebar bundles, pallets of blocks, formwork panel stacks.
@@ -210,7 +212,7 @@ def build_site(seed: int, removals: bool = False) -> Site:
         if _overlaps(lo, hi, taken, 1.5):
             continue
         add((x, y, 0.0), (x + w, y + ln, rng.uniform(h0, h1)), mat, _tint(rng, base), f"stack_{placed}_{mat}",
-            0 if placed < 16 else 1, 0 if removals and placed < 4 else -1)
+            0 if placed < 16 else 1, 0 if removals and placed == 11 else -1)
         taken.append((lo, hi))
         placed += 1
     # Small clutter (barrels, boxes, cones) for texture-poor gaps.

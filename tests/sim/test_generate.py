@@ -143,6 +143,6 @@ def test_small_removal_takes_things_away_at_stage_1_and_keeps_stage_0():
     assert [b.label for b in plain.boxes] == [b.label for b in rm.boxes]
     assert plain.stage_boxes(0) == rm.stage_boxes(0)  # the survey's stage is the same
     gone = {rm.boxes[i].label for i in set(rm.stage_boxes(0)) - set(rm.stage_boxes(1))}
-    assert "container_1" in gone and sum(label.startswith("stack_") for label in gone) == 4
+    assert {"cabin_upper", "wall_2"} <= gone and sum(label.startswith("stack_11_") for label in gone) == 1 and len({g for g in gone if not g.startswith("column_formwork")}) == 3
     assert not {plain.boxes[i].label for i in set(plain.stage_boxes(0)) - set(plain.stage_boxes(1))} - {
         b.label for b in plain.boxes if b.label.startswith("column_formwork")}
