@@ -83,3 +83,7 @@ PRESETS: dict[str, dict[str, Any]] = {
         "jpeg_quality": 92,
     },
 }
+#: The small site where the upper site cabin is taken away, an inner block wall taken down and a timber stack
+#: used up between the stages (stage 0 and so the survey as in "small"): removal larger than the depth noise,
+#: where the crane cameras see it, for ``bench changes``.
+PRESETS["small-removal"] = {**PRESETS["small"], "removals": True}
