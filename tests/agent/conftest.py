@@ -57,10 +57,11 @@ listen = "{listen}"
 
 class FrameSequence:
     """A reader stand-in for tests of the agent's tick (not of the capture): always live, it offers the
-    given frames one per ``latest()`` and then the last one again, each with a new frame index."""
+    given frames one per ``latest()`` and then the last one again, each with a new frame index; with
+    ``fresh=False`` the last frame keeps its index (a camera whose stream offers nothing new)."""
 
-    def __init__(self, cam, _capture, frames):
-        self.cam, self.frames, self.index = cam, list(frames), 0
+    def __init__(self, cam, _capture, frames, *, fresh: bool = True):
+        self.cam, self.frames, self.index, self.fresh = cam, list(frames), 0, fresh
         if not self.frames:
             raise ValueError("FrameSequence needs at least one frame")
         self.alive = True
@@ -75,10 +76,10 @@ class FrameSequence:
     def latest(self):
         from edgeagent.capture.health import Frame
 
-        rgb = self.frames[min(self.index, len(self.frames) - 1)]
+        i = min(self.index, len(self.frames) - 1)
         self.index += 1
         self.last_progress = time.monotonic()
-        return Frame(self.cam.name, rgb, time.time(), self.index)
+        return Frame(self.cam.name, self.frames[i], time.time(), self.index if self.fresh else i)
 
     def stats(self):
         from edgeagent.capture.health import CameraStats

@@ -160,26 +160,6 @@ def test_bad_model_fails_fast_at_start(reference_tiny, tmp_path):
     assert not (state / "edgeagent.db").exists()  # nothing started before the model was checked
 
 
-class _StillCamera:
-    """A reader stand-in that always offers one given frame (the agent's tick is under test here)."""
-
-    def __init__(self, cam, _capture, rgb):
-        from edgeagent.capture.health import Frame
-
-        self.frame = Frame(cam.name, rgb, time.time(), 0)
-        self.alive = True
-        self.last_progress = time.monotonic()
-
-    def start(self):
-        pass
-
-    def stop(self, timeout=0.0):
-        pass
-
-    def latest(self):
-        return self.frame
-
-
 def test_featureless_frame_is_stored_as_a_failed_registration_not_a_crash(reference_tiny, tmp_path):
     import numpy as np
 
@@ -187,7 +167,7 @@ def test_featureless_frame_is_stored_as_a_failed_registration_not_a_crash(refere
     state.mkdir()
     (tmp_path / "site.toml").write_text(render_config(state, reference_tiny, {"cam": "rtsp://127.0.0.1:9/unused"}))
     grey = np.full((540, 960, 3), 128, np.uint8)  # a covered lens: nothing to retrieve or match
-    agent = Agent(load_config(tmp_path / "site.toml"), reader_factory=lambda cam, cap: _StillCamera(cam, cap, grey))
+    agent = Agent(load_config(tmp_path / "site.toml"), reader_factory=lambda cam, cap: FrameSequence(cam, cap, [grey], fresh=False))
     agent.initialise()
     try:
         agent.start_readers()

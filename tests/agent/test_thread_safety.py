@@ -4,7 +4,6 @@ retrieval, pnp with per-thread OpenCV objects and seeded FLANN forests, the stor
 from __future__ import annotations
 
 import threading
-import time
 from pathlib import Path
 
 import numpy as np
@@ -12,27 +11,7 @@ import numpy as np
 from edgeagent.agent import Agent
 from edgeagent.config import load_config
 from edgeagent.store.db import Store
-from tests.agent.conftest import render_config
-
-
-class _OneFrame:
-    """A reader stand-in that offers one given frame, always live (the tick is under test, not capture)."""
-
-    def __init__(self, cam, _capture, rgb):
-        from edgeagent.capture.health import Frame
-
-        self.frame = Frame(cam.name, rgb, time.time(), 0)
-        self.alive = True
-        self.last_progress = time.monotonic()
-
-    def start(self):
-        pass
-
-    def stop(self, timeout=0.0):
-        pass
-
-    def latest(self):
-        return self.frame
+from tests.agent.conftest import FrameSequence, render_config
 
 
 def _frames(sim: Path) -> list[np.ndarray]:
@@ -49,7 +28,7 @@ def _run(tmp: Path, reference: Path, frames: list[np.ndarray], *, concurrent: bo
     names = [f"cam{i}" for i in range(len(frames))]
     (tmp / "site.toml").write_text(render_config(state, reference, dict.fromkeys(names, "rtsp://127.0.0.1:9/unused")))
     by_name = dict(zip(names, frames, strict=True))
-    agent = Agent(load_config(tmp / "site.toml"), reader_factory=lambda cam, cap: _OneFrame(cam, cap, by_name[cam.name]))
+    agent = Agent(load_config(tmp / "site.toml"), reader_factory=lambda cam, cap: FrameSequence(cam, cap, [by_name[cam.name]], fresh=False))
     agent.initialise()
     ids: dict[str, int | None] = {}
     errors: list[BaseException] = []
