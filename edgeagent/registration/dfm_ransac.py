@@ -615,7 +615,7 @@ def _register(pair, uv_frame, uv_survey, index, reg, survey_mappings, frame_rgb,
             placed = "pnp was not run"
         else:
             placed = place_on_pose(uv_frame[rows], q_local, p_site, fit.inliers, fit.transform, pose_prior,
-                                   pair.frame_map, reg)
+                                   pair.frame_map, reg, pointmap=(pair.pts_frame, pair.conf_frame))
         lap("pose_fusion")
         if isinstance(placed, str):
             counts["extras"]["pose_refine"] = {"declined": placed}

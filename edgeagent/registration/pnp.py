@@ -467,5 +467,6 @@ def _register(frame_rgb, views, reg, aoi, frame_features, timings, counts, rank_
         timings_ms=timings,
         cloud_xyz=xyz,
         cloud_rgb=rgb,
+        pose_pairs=(x2[inl].copy(), x3[inl].copy()),
         **counts,
     )

@@ -13,6 +13,16 @@ pointmap is placed on that pose: each pixel's point is its network depth along p
 (:func:`ray_pointmap`, which also removes the network's focal error from the cloud), scaled by the median
 ratio, over the Sim3's inlier pairs, of the tie point's depth in pnp's camera to the network's depth.
 
+When the Sim3 finds no consensus at all (fewer inliers than ``registration.min_inliers``: on the
+``zero-shot`` profile the pairs' systematic offsets leave 15-25 of 100 pairs within the RANSAC distance
+on the paper preset), it can neither confirm nor contradict pnp, and the frame used to be lost although
+pnp's own acceptance had passed. Then pnp's pose is adopted on pnp's evidence alone (``gate = "pnp"``)
+and the depth scale comes from pnp's own inlier pairs instead: the median ratio of each inlier 3D
+point's depth in pnp's camera to the network's confident depth at its SIFT keypoint. Those pairs are
+exact image features, not the network's matches, so the ratio is what checks the network against the
+pose: ``registration.max_scale_spread`` refuses a pointmap whose depths do not follow pnp's geometry. A
+Sim3 *with* a consensus that disagrees with pnp still declines pnp's pose.
+
 Pure numpy; uses nothing but the pairs, the two results and the config.
 """
 
@@ -30,7 +40,7 @@ if TYPE_CHECKING:
     from edgeagent.config import RegistrationConfig
     from edgeagent.registration.result import RegistrationResult
 
-__all__ = ["PlacedPose", "place_on_pose", "ray_pointmap", "network_focal", "MAX_TURN_DEG"]
+__all__ = ["PlacedPose", "place_on_pose", "place_on_pnp_pairs", "ray_pointmap", "network_focal", "MAX_TURN_DEG"]
 
 #: pnp's pose is declined when turned by more than this from the Sim3's (degrees).
 MAX_TURN_DEG = 5.0
@@ -45,6 +55,8 @@ class PlacedPose:
     frame pixels); ``focal_net_px`` and ``principal_net`` the same camera in network pixels;
     ``network_focal_px`` the focal the pointmap itself implies. ``shift_m`` / ``turn_deg``: pnp's pose
     against the Sim3's. ``depth_spread`` is the IQR / median of the depth ratios over ``depth_pairs``.
+    ``gate``: what confirmed pnp's pose, ``"sim3"`` (the Sim3 agreed; depth ratios over its inliers) or
+    ``"pnp"`` (the Sim3 had no consensus; depth ratios over pnp's inlier pairs).
     """
 
     world_from_camera: np.ndarray
@@ -57,10 +69,11 @@ class PlacedPose:
     depth_pairs: int
     shift_m: float
     turn_deg: float
+    gate: str = "sim3"
 
     def extras(self) -> dict[str, Any]:
         return {
-            "source": "pnp", "focal_px": self.focal_px, "focal_net_px": self.focal_net_px,
+            "source": "pnp", "gate": self.gate, "focal_px": self.focal_px, "focal_net_px": self.focal_net_px,
             "principal_net": list(self.principal_net), "network_focal_px": self.network_focal_px,
             "depth_scale": self.depth_scale, "depth_spread": self.depth_spread, "depth_pairs": self.depth_pairs,
             "shift_m": self.shift_m, "turn_deg": self.turn_deg,
@@ -115,25 +128,28 @@ def place_on_pose(
     pose: RegistrationResult,
     frame_map: ImageMapping,
     reg: RegistrationConfig,
+    *,
+    pointmap: tuple[np.ndarray, np.ndarray] | None = None,
 ) -> PlacedPose | str:
     """Place the pointmap on ``pose`` (an ok pnp result) if it agrees with 2DFM-RANSAC's ``sim3``.
 
     ``uv_net`` / ``q_local`` / ``p_site`` are the 3D-3D pairs (frame network pixels, pointmap points, tie
     points), ``inliers`` the Sim3's inlier mask. Returns the :class:`PlacedPose`, or a string saying why the
-    pose was declined (the caller keeps the Sim3 then).
+    pose was declined (the caller keeps the Sim3 then). ``pointmap`` = the frame's ``(pts, conf)``: given,
+    a Sim3 with fewer than ``reg.min_inliers`` inliers hands over to :func:`place_on_pnp_pairs`.
     """
-    if not pose.ok or pose.camera_centre is None or pose.camera_rotation is None:
-        return f"pnp {pose.status}: {pose.reason}" if pose.reason else f"pnp {pose.status}"
-    focal = float(pose.extras.get("focal_px", float("nan")))
-    if not np.isfinite(focal) or focal <= 0:
-        return f"pnp gave no usable focal length ({focal!r})"
-    r_wc = np.asarray(pose.camera_rotation, np.float64)
-    centre = np.asarray(pose.camera_centre, np.float64)
+    problem = _pose_problem(pose)
+    if problem:
+        return problem
     q = np.asarray(q_local, np.float64).reshape(-1, 3)
     p = np.asarray(p_site, np.float64).reshape(-1, 3)
     inl = np.asarray(inliers, bool).ravel()
     if len(p) != len(q) or len(inl) != len(p):
         raise ValueError(f"place_on_pose: {len(q)} points, {len(p)} tie points, {len(inl)} inlier flags")
+    if pointmap is not None and int(inl.sum()) < reg.min_inliers:
+        return place_on_pnp_pairs(pointmap[0], pointmap[1], pose, frame_map, reg, sim3=sim3)
+    r_wc = np.asarray(pose.camera_rotation, np.float64)
+    centre = np.asarray(pose.camera_centre, np.float64)
     _, r_sim, t_sim = sim3_parts(sim3)
     xc = (p - centre) @ r_wc  # site -> pnp's camera (rows: R_cw (P - C))
     use = inl & (xc[:, 2] > 0) & (q[:, 2] > 0)
@@ -146,16 +162,84 @@ def place_on_pose(
     if shift > reg.refine_max_shift_rel * rng or turn > MAX_TURN_DEG:
         return (f"pnp's pose is {shift:.2f} m / {turn:.1f} deg from the Sim3's (limits "
                 f"registration.refine_max_shift_rel = {reg.refine_max_shift_rel} x {rng:.1f} m, {MAX_TURN_DEG:g} deg)")
-    ratios = xc[use, 2] / q[use, 2]
+    return _placed(xc[use, 2] / q[use, 2], pose, frame_map, network_focal(uv_net, q, frame_map), shift, turn, "sim3")
+
+
+def place_on_pnp_pairs(
+    pts_frame: np.ndarray,
+    conf_frame: np.ndarray,
+    pose: RegistrationResult,
+    frame_map: ImageMapping,
+    reg: RegistrationConfig,
+    *,
+    sim3: np.ndarray | None = None,
+) -> PlacedPose | str:
+    """Place the pointmap on ``pose`` (an ok pnp result) scaled by pnp's own inlier pairs (``gate = "pnp"``).
+
+    ``pts_frame`` (H, W, 3) / ``conf_frame`` (H, W) are the frame's pointmap and confidence (network
+    pixels). Each of pnp's inlier pairs ``pose.pose_pairs`` (SIFT keypoint, 3D point) whose keypoint falls
+    on a pixel with confidence above ``reg.conf_threshold`` gives one ratio: the 3D point's depth in pnp's
+    camera over the network's depth there; the scale is their median, the spread their IQR / median (the
+    caller holds it to ``reg.max_scale_spread``). Declined (a string saying why) when pnp failed, carries no
+    pairs, or fewer than ``reg.min_inliers`` of them fall on confident pixels in front of both cameras.
+    ``sim3``: the (no-consensus) Sim3, only to record how far pnp's pose is from it.
+    """
+    problem = _pose_problem(pose)
+    if problem:
+        return problem
+    if pose.pose_pairs is None:
+        return "pnp's inlier pairs are not available"
+    xy, xyz = (np.asarray(a, np.float64) for a in pose.pose_pairs)
+    pts = np.asarray(pts_frame)
+    conf = np.asarray(conf_frame)
+    h, w = pts.shape[:2]
+    if conf.shape != (h, w) or len(xy) != len(xyz):
+        raise ValueError(f"place_on_pnp_pairs: pointmap {pts.shape}, confidence {conf.shape}, "
+                         f"{len(xy)} pixels for {len(xyz)} points")
+    px = np.rint(frame_map.to_network(xy.reshape(-1, 2))).astype(np.int64)
+    inside = (px[:, 0] >= 0) & (px[:, 0] < w) & (px[:, 1] >= 0) & (px[:, 1] < h)
+    u, v = np.clip(px[:, 0], 0, w - 1), np.clip(px[:, 1], 0, h - 1)
+    q = pts[v, u].astype(np.float64)
+    r_wc = np.asarray(pose.camera_rotation, np.float64)
+    centre = np.asarray(pose.camera_centre, np.float64)
+    xc = (xyz.reshape(-1, 3) - centre) @ r_wc
+    with np.errstate(invalid="ignore"):
+        use = inside & (conf[v, u] > reg.conf_threshold) & (q[:, 2] > 0) & (xc[:, 2] > 0) & np.isfinite(q).all(1)
+    n_use = int(use.sum())
+    if n_use < max(3, reg.min_inliers):
+        return (f"{n_use} of pnp's {len(xy)} inlier pairs fall on confident pixels in front of the camera "
+                f"< registration.min_inliers = {reg.min_inliers} (the Sim3 had no consensus either)")
+    shift = turn = float("nan")
+    if sim3 is not None:
+        _, r_sim, t_sim = sim3_parts(sim3)
+        shift = float(np.linalg.norm(centre - t_sim))
+        turn = float(rotation_angle_deg(r_wc, r_sim))
+    uv_net = np.stack([u[use], v[use]], 1).astype(np.float64)
+    return _placed(xc[use, 2] / q[use, 2], pose, frame_map, network_focal(uv_net, q[use], frame_map), shift, turn,
+                   "pnp")
+
+
+def _pose_problem(pose: RegistrationResult) -> str:
+    if not pose.ok or pose.camera_centre is None or pose.camera_rotation is None:
+        return f"pnp {pose.status}: {pose.reason}" if pose.reason else f"pnp {pose.status}"
+    focal = float(pose.extras.get("focal_px", float("nan")))
+    if not np.isfinite(focal) or focal <= 0:
+        return f"pnp gave no usable focal length ({focal!r})"
+    return ""
+
+
+def _placed(ratios: np.ndarray, pose: RegistrationResult, frame_map: ImageMapping, net_focal: float,
+            shift: float, turn: float, gate: str) -> PlacedPose:
     s = float(np.median(ratios))
     q25, q75 = np.percentile(ratios, [25, 75])
     spread = float((q75 - q25) / s) if s > 0 else float("inf")
+    focal = float(pose.extras["focal_px"])
     wfc = np.eye(4)
-    wfc[:3, :3] = s * r_wc
-    wfc[:3, 3] = centre
+    wfc[:3, :3] = s * np.asarray(pose.camera_rotation, np.float64)
+    wfc[:3, 3] = np.asarray(pose.camera_centre, np.float64)
     pn = frame_map.to_network(_principal_original(frame_map)[None])[0]
     return PlacedPose(
         world_from_camera=wfc, focal_px=focal, focal_net_px=focal * frame_map.scale,
-        principal_net=(float(pn[0]), float(pn[1])), network_focal_px=network_focal(uv_net, q, frame_map),
-        depth_scale=s, depth_spread=spread, depth_pairs=n_use, shift_m=shift, turn_deg=turn,
+        principal_net=(float(pn[0]), float(pn[1])), network_focal_px=net_focal,
+        depth_scale=s, depth_spread=spread, depth_pairs=len(ratios), shift_m=shift, turn_deg=turn, gate=gate,
     )

@@ -44,6 +44,9 @@ class RegistrationResult:
     simulated: bool = False
     #: Method-specific figures: focal_px, reproj_rmse_px, cross_check {centre_m, angle_deg}, ...
     extras: dict[str, Any] = field(default_factory=dict)
+    #: pnp only: its inlier 2D-3D pairs ``(frame px (N, 2) original image, site m (N, 3))``, held in memory
+    #: for :mod:`~edgeagent.registration.pose_fusion` and never stored.
+    pose_pairs: tuple[np.ndarray, np.ndarray] | None = field(default=None, repr=False, compare=False)
 
     @property
     def ok(self) -> bool:

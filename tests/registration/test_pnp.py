@@ -67,6 +67,12 @@ def test_pnp_recovers_pose_and_focal(fab_bundle):
     assert res.extras["focal_px"] == pytest.approx(focal, rel=0.01)
     assert res.extras["reproj_rmse_px"] < 1.0
     assert res.n_inliers >= 0.9 * n_vis and res.inlier_rmse_m < 0.05
+    # Its inlier pairs (kept for pose fusion) reproject onto their keypoints under the recovered camera.
+    xy, xyz = res.pose_pairs
+    assert len(xy) == len(xyz) == res.n_inliers
+    xc = (xyz - res.camera_centre) @ res.camera_rotation
+    proj = res.extras["focal_px"] * xc[:, :2] / xc[:, 2:] + [w / 2 - 0.5, h / 2 - 0.5]
+    assert np.median(np.linalg.norm(proj - xy, axis=1)) < 1.0
     # world_from_camera is the inverse of cam_from_world.
     assert np.allclose(res.world_from_camera[:3, :3] @ cfw[:, :3], np.eye(3), atol=2e-3)
 

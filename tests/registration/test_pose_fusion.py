@@ -122,3 +122,63 @@ def test_without_a_pnp_pose_the_sim3_and_its_checks_stand(prior, reason):
     noisy = TiePointIndex.build("s.jpg", index.xy, index.xyz + np.random.default_rng(0).normal(0, 0.03, index.xyz.shape))
     res = register_matches(pair, uv, uv, noisy, strict, aoi=(), survey_name="s.jpg", pose_prior=prior)
     assert res.status == "rejected" and "residual RMSE" in res.reason
+
+
+def _pnp_with_pairs(centre: np.ndarray, rotation: np.ndarray, every: int = 5) -> RegistrationResult:
+    """pnp's result with its inlier pairs: exact keypoints (original px) of true scene points."""
+    m = ImageMapping(orig_w=2 * W, orig_h=2 * H, net_w=W, net_h=H, scale=0.5)
+    vv, uu = np.mgrid[0:H, 0:W]
+    uv = np.stack([uu.ravel(), vv.ravel()], 1).astype(np.float64)[::every]
+    xyz = apply_transform(TRUTH, _true_camera_points().reshape(-1, 3)[::every])
+    return dataclasses.replace(_pnp_result(centre, rotation), pose_pairs=(m.to_original(uv), xyz))
+
+
+def _no_consensus(uv: np.ndarray) -> np.ndarray:
+    """Survey pixels shuffled against the frame's: every 3D-3D pair is wrong, the Sim3 finds no consensus."""
+    return uv[np.random.default_rng(1).permutation(len(uv))]
+
+
+def test_without_a_sim3_consensus_pnp_pose_is_placed_by_its_own_pairs():
+    pair, uv, index = _pair_with_focal_error(0.04)
+    centre, rot = TRUTH[:3, 3].copy(), TRUTH[:3, :3] * SCALE
+    alone = register_matches(pair, uv, _no_consensus(uv), index, _reg(pose_refine="none"), aoi=(), survey_name="s.jpg")
+    assert alone.status == "rejected" and "too few inliers" in alone.reason
+    fused = register_matches(pair, uv, _no_consensus(uv), index, _reg(pose_refine="pnp"), aoi=(),
+                             survey_name="s.jpg", pose_prior=_pnp_with_pairs(centre, rot))
+    assert fused.ok, fused.reason
+    ext = fused.extras["pose_refine"]
+    assert ext["gate"] == "pnp" and ext["depth_pairs"] == len(range(0, H * W, 5))
+    assert fused.scale == pytest.approx(1 / SCALE, rel=1e-6) and fused.scale_spread < 1e-6
+    assert np.allclose(fused.camera_centre, centre) and _cloud_error(fused) < 1e-3
+    # The Sim3's own verdict is kept beside it, so the record says what confirmed the pose.
+    assert "too few inliers" in fused.extras["sim3"]["would_reject"]
+
+
+def test_without_a_sim3_consensus_depths_that_do_not_follow_pnp_are_refused():
+    pair, uv, index = _pair_with_focal_error(0.0)
+    rng = np.random.default_rng(2)
+    garbled = pair.pts_frame * rng.uniform(0.2, 3.0, pair.pts_frame.shape[:2] + (1,)).astype(np.float32)
+    bad = dataclasses.replace(pair, pts_frame=garbled)  # confident, and unrelated to the scene's depth
+    res = register_matches(bad, uv, _no_consensus(uv), index, _reg(pose_refine="pnp"), aoi=(), survey_name="s.jpg",
+                           pose_prior=_pnp_with_pairs(TRUTH[:3, 3].copy(), TRUTH[:3, :3] * SCALE))
+    assert res.status == "rejected"
+    assert "depth-ratio spread" in res.reason and "max_scale_spread" in res.reason
+
+
+@pytest.mark.parametrize(
+    ("conf", "every", "reason"),
+    [
+        (5.0, None, "pnp's inlier pairs are not available"),
+        (0.5, 5, "fall on confident pixels"),  # every keypoint on a pixel below conf_threshold
+        (5.0, 200, "fall on confident pixels"),  # too few pairs (16 < min_inliers = 20)
+    ],
+)
+def test_without_a_sim3_consensus_or_usable_pnp_pairs_the_frame_is_rejected(conf, every, reason):
+    pair, uv, index = _pair_with_focal_error(0.0)
+    low = dataclasses.replace(pair, conf_frame=np.full((H, W), conf, np.float32))
+    centre, rot = TRUTH[:3, 3].copy(), TRUTH[:3, :3] * SCALE
+    prior = _pnp_result(centre, rot) if every is None else _pnp_with_pairs(centre, rot, every)
+    res = register_matches(low, uv, _no_consensus(uv), index, _reg(pose_refine="pnp"),
+                           aoi=(), survey_name="s.jpg", pose_prior=prior)
+    assert res.status == "rejected" and "too few inliers" in res.reason
+    assert reason in res.extras["pose_refine"]["declined"]
