@@ -7,10 +7,18 @@ taken against the model as it was between the two (``since``). Each frame's clou
 
 - ``gt-pose``: the simulated pointmap of the frame (confident pixels, the cloud filter of the daemon), at the
   ground-truth scale and placed with the ground-truth pose: the pointmap's error only;
-- ``2dfm-ransac``: the daemon's own registration of that pointmap (:func:`register_pair`, 2DFM-RANSAC without
-  the pnp pose prior), its accepted cloud and recovered camera centre; rejected frames feed nothing;
-- ``pnp``: the weights-free path, :func:`register_frame` with ``method = "pnp"``: its sparse SIFT tie-point
-  cloud (the daemon's plane-sweep densifier is not run here).
+- ``2dfm-ransac``: the daemon's own registration of that pointmap with its default ``registration.pose_refine
+  = "pnp"``: pnp runs on the frame and its result is the ``pose_prior`` of :func:`register_pair`, so the
+  pointmap's cloud is placed on pnp's pose where the two agree and on the Sim3 where pnp declines (both counted);
+  its accepted cloud and camera centre; rejected frames feed nothing;
+- ``2dfm-ransac-sim3``: the same pointmap registered by the Sim3 alone (``pose_refine = "none"``, no pnp);
+- ``pnp``: the weights-free path, :func:`register_frame` with ``method = "pnp"``: its sparse SIFT tie-point cloud;
+- ``pnp+densify``: pnp's result made dense as the daemon does (``registration.densify = "mvs"``,
+  :class:`~edgeagent.densify.live.Densifier`, which keeps the frames it densified as stereo sources for the
+  later ones); a frame that cannot be densified keeps pnp's sparse cloud, as in the daemon.
+
+Each frame's survey images come from the daemon's retriever (:func:`~edgeagent.bench.registration.survey_picker`);
+only a bundle without global descriptors falls back to the GT overlap, and the JSON's ``survey_choice`` says which.
 
 Ground truth: the voxels of the GT clouds of both stages (``gt/cloud_S.ply``). A GT added voxel is one of
 stage 1 not of stage 0 that a stage-1 frame sees (GT depth); a GT removed voxel is one of stage 0 not of
@@ -35,7 +43,15 @@ from edgeagent.jsonio import json_default
 
 HELP = "site model: changes between the simulator's two stages vs the ground truth (precision, recall, update time)"
 
-SOURCES = ("gt-pose", "2dfm-ransac", "pnp")
+SOURCES = ("gt-pose", "2dfm-ransac", "2dfm-ransac-sim3", "pnp", "pnp+densify")
+#: What each source is, for the report and the JSON.
+SOURCE_LABELS = {
+    "gt-pose": "simulated pointmap at the GT scale on the GT pose (the pointmap's error only)",
+    "2dfm-ransac": "2DFM-RANSAC on pnp's pose (pose_refine = pnp, the daemon's default)",
+    "2dfm-ransac-sim3": "2DFM-RANSAC, the Sim3 alone (pose_refine = none)",
+    "pnp": "pnp, its sparse tie-point cloud (registration.densify = none)",
+    "pnp+densify": "pnp made dense by plane-sweep stereo (registration.densify = mvs, the daemon's weights-free default)",
+}
 #: GT depth pixels used per frame (every GT_STRIDE-th row and column).
 GT_STRIDE = 4
 
@@ -173,6 +189,112 @@ def _gt_view(frame: dict[str, Any]) -> tuple[np.ndarray, np.ndarray]:
     return (pc - cfw[:, 3]) @ cfw[:, :3], centre
 
 
+class FrameSources:
+    """Each source's cloud for one crane frame of the simulated site: what the bench fuses.
+
+    Built once per run: the reference bundle, the daemon's config (``registration`` defaults, ``site.aoi``),
+    the survey picker (retrieval), the simulated pointmap (when a pointmap source runs) and the densifier
+    (``pnp+densify``: it remembers each densified frame as a source for the later ones, so feed the frames in
+    time order). ``counts[source]`` tallies what happened to each frame (fed, rejected, pnp's pose adopted or
+    declined, densified or kept sparse).
+    """
+
+    def __init__(self, sim_dir: Path, site: Any, bundle: Any, sources: list[str], profile: str = "site",
+                 size: tuple[int, int] = (512, 384), seed: int = 0):
+        import dataclasses
+
+        from edgeagent.bench.registration import survey_picker
+        from edgeagent.config import Config, RegistrationConfig, SiteConfig
+        from edgeagent.sim.pointmap_model import SimulatedPointmap
+
+        self.site, self.bundle, self.sources = site, bundle, list(sources)
+        # The daemon's registration defaults; pose_refine named here as the "2dfm-ransac" source's label says.
+        self.cfg = Config(site=SiteConfig(aoi=site.aoi),
+                          registration=RegistrationConfig(method="2dfm-ransac", seed=seed, pose_refine="pnp"))
+        reg = self.cfg.registration
+        self.cfg_sim3 = dataclasses.replace(self.cfg, registration=dataclasses.replace(reg, pose_refine="none"))
+        self.pick, self.survey_choice = survey_picker(bundle, self.cfg)
+        need_pair = any(s in sources for s in ("gt-pose", "2dfm-ransac", "2dfm-ransac-sim3"))
+        self.pm = (SimulatedPointmap(sim_dir, profile=profile, seed=seed, size=max(size), net_hw=(size[1], size[0]))
+                   if need_pair else None)
+        self.densifier = None
+        if "pnp+densify" in sources:
+            from edgeagent.densify.cloud import DenseParams
+            from edgeagent.densify.live import Densifier
+
+            self.densifier = Densifier(bundle, DenseParams.from_config(reg), keep_per_camera=reg.densify_keep_per_camera,
+                                       max_age_s=reg.densify_max_age_s, voxel_m=reg.voxel_m, max_points=reg.max_points,
+                                       aoi=tuple(site.aoi))
+        self.counts: dict[str, dict[str, int]] = {s: {} for s in sources}
+        self.densify_s: list[float] = []
+        self.dense_points: list[int] = []
+
+    def _count(self, source: str, what: str) -> None:
+        self.counts[source][what] = self.counts[source].get(what, 0) + 1
+
+    def clouds(self, frame: dict[str, Any], when: float) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+        """source -> (cloud (N,3) site frame m, camera centre (3,) site frame m) for ``frame`` (a
+        :class:`~edgeagent.bench.registration.Site` frame) at ``when`` (UNIX s); a source whose registration
+        is not ok is left out (and counted ``rejected``)."""
+        from edgeagent.bench.registration import _filter_mask, gt_scale
+        from edgeagent.geometry import apply_transform
+        from edgeagent.oneshot import read_rgb
+        from edgeagent.registration import register_frame, register_pair
+        from edgeagent.registration.common import crop_aoi, voxel_downsample
+
+        reg = self.cfg.registration
+        rgb = read_rgb(frame["file"])
+        names = self.pick(rgb, frame)
+        pair = None
+        if self.pm is not None:
+            pair, _ = self.pm.infer_with_truth(rgb, self.bundle.network_image(names[0]), survey_name=names[0])
+        pnp = None
+        if any(s in self.sources for s in ("2dfm-ransac", "pnp", "pnp+densify")):
+            pnp = register_frame(rgb, self.bundle, names, self.cfg, method="pnp")
+        out: dict[str, tuple[np.ndarray, np.ndarray]] = {}
+        for s in self.sources:
+            if s == "gt-pose":
+                # Scoring-side floor: GT scale and GT pose, never a method's input.
+                sc = gt_scale(pair, np.load(frame["depth"]), reg.conf_threshold)
+                m = (pair.conf_frame > reg.conf_threshold) & np.isfinite(pair.pts_frame).all(-1) & _filter_mask(pair, reg)
+                cam_xyz, _ = voxel_downsample(pair.pts_frame[m].astype(np.float64) * sc,
+                                              np.zeros((int(m.sum()), 3), np.uint8), reg.voxel_m)
+                cfw = frame["cam_from_world"]
+                wfc = np.eye(4)
+                wfc[:3, :3] = cfw[:, :3].T
+                wfc[:3, 3] = -cfw[:, :3].T @ cfw[:, 3]
+                xyz = apply_transform(wfc, cam_xyz.astype(np.float64))
+                out[s] = (xyz[crop_aoi(xyz, self.site.aoi)], wfc[:3, 3])
+                self._count(s, "fed")
+                continue
+            if s == "2dfm-ransac":
+                res = register_pair(pair, rgb, self.bundle, names[0], self.cfg, pose_prior=pnp)
+                if res.ok:
+                    refine = res.extras.get("pose_refine") or {}
+                    self._count(s, "pnp_pose_adopted" if refine.get("source") == "pnp" else "pnp_pose_declined")
+            elif s == "2dfm-ransac-sim3":
+                res = register_pair(pair, rgb, self.bundle, names[0], self.cfg_sim3)
+            elif s == "pnp":
+                res = pnp
+            else:  # pnp+densify: the daemon's Agent.process_tick path (a densify failure keeps the sparse cloud)
+                res = pnp
+                if res.ok:
+                    res = self.densifier.densify(frame["camera"], rgb, pnp, now=when)
+                    note = res.extras.get("densify") or {}
+                    self.densify_s.append(float(note.get("time_s", 0.0)))
+                    if note.get("points", 0) > 0:
+                        self._count(s, "densified")
+                        self.dense_points.append(int(note["points"]))
+                    else:
+                        self._count(s, "kept_sparse")
+            if not res.ok or res.camera_centre is None or len(res.cloud_xyz) == 0:
+                self._count(s, "rejected")
+                continue
+            self._count(s, "fed")
+            out[s] = (np.asarray(res.cloud_xyz, np.float64), np.asarray(res.camera_centre, np.float64))
+        return out
+
+
 def run_bench(sim_dir: Path, reference: Path, sources: list[str], voxel_m: float = 0.25, max_frames: int = 0,
               profile: str = "site", size: tuple[int, int] = (512, 384), seed: int = 0,
               progress: bool = True, model_params: dict[str, float] | None = None,
@@ -181,13 +303,7 @@ def run_bench(sim_dir: Path, reference: Path, sources: list[str], voxel_m: float
     receives the fused models (``models``, by source), the grid and the GT voxel sets, for a closer look."""
     import dataclasses
 
-    from edgeagent.bench.registration import Site, _filter_mask, _progress, gt_overlap_survey, gt_scale
-    from edgeagent.config import Config, RegistrationConfig, SiteConfig
-    from edgeagent.geometry import apply_transform
-    from edgeagent.oneshot import read_rgb
-    from edgeagent.registration import register_frame, register_pair
-    from edgeagent.registration.common import crop_aoi, voxel_downsample
-    from edgeagent.sim.pointmap_model import SimulatedPointmap
+    from edgeagent.bench.registration import Site, _progress
     from edgeagent.sitemodel import SiteModel, SiteModelParams, extract_changes
     from edgeagent.sitemodel.grid import free_voxels, hit_voxels
     from edgeagent.survey.bundle import ReferenceBundle
@@ -200,24 +316,19 @@ def run_bench(sim_dir: Path, reference: Path, sources: list[str], voxel_m: float
 
         raise BadInputError(f"{sim_dir}: one construction stage only ({stages}); generate --preset small")
     bundle = ReferenceBundle.load(reference)
-    cfg = Config(site=SiteConfig(aoi=site.aoi), registration=RegistrationConfig(method="2dfm-ransac", seed=seed))
-    reg = cfg.registration
-    cfg_dfm = dataclasses.replace(cfg, registration=dataclasses.replace(reg, pose_refine="none"))
+    feed = FrameSources(sim_dir, site, bundle, sources, profile=profile, size=size, seed=seed)
     params = SiteModelParams(voxel_m=voxel_m, **(model_params or {}))
     models = {s: SiteModel.create(site.aoi, params) for s in sources}
     grid = models[sources[0]].grid
-    need_pair = any(s in sources for s in ("gt-pose", "2dfm-ransac"))
-    pm = SimulatedPointmap(sim_dir, profile=profile, seed=seed, size=max(size), net_hw=(size[1], size[0])) if need_pair else None
     fps = float(site.meta.get("crane", {}).get("fps", 2.0) or 2.0) if isinstance(site.meta.get("crane"), dict) else 2.0
 
     # GT visibility: voxels the frames see (hits) and cross (GT rays), per stage.
     seen = {s: [] for s in stages}
     crossed = {s: [] for s in stages}
     update_s: dict[str, list[float]] = {s: [] for s in sources}
-    fed = {s: 0 for s in sources}
-    rejected = {s: 0 for s in sources}
     t_between = None
     n_done = 0
+    t_run = time.perf_counter()
     for stage in stages[:2]:
         frames = sorted([f for f in site.frames if f["stage"] == stage], key=lambda f: (f["index"], f["camera"]))
         if max_frames and len(frames) > max_frames:
@@ -225,7 +336,8 @@ def run_bench(sim_dir: Path, reference: Path, sources: list[str], voxel_m: float
         for f in frames:
             n_done += 1
             if progress:
-                _progress(f"bench changes: stage {stage}, frame {n_done} ({f['camera']} {f['index']})")
+                _progress(f"bench changes: stage {stage}, frame {n_done} ({f['camera']} {f['index']}), "
+                          f"{time.perf_counter() - t_run:.0f} s")
             when = 1_000_000.0 + stage * 100_000.0 + f["index"] / fps
             gt_xyz, gt_centre = _gt_view(f)
             keys, _ = hit_voxels(grid, gt_xyz)
@@ -233,33 +345,9 @@ def run_bench(sim_dir: Path, reference: Path, sources: list[str], voxel_m: float
             # GT rays below the highest GT surface only (nothing above it can have been removed): a 16th of them.
             crossed[stage].append(free_voxels(grid, gt_centre, gt_xyz[::16], margin_m=voxel_m,
                                               z_top=float(gt_xyz[:, 2].max()) + voxel_m))
-            rgb = read_rgb(f["file"])
-            names = gt_overlap_survey(bundle, f)
-            pair = None
-            if need_pair:
-                pair, _ = pm.infer_with_truth(rgb, bundle.network_image(names[0]), survey_name=names[0])
-            for s in sources:
-                if s == "gt-pose":
-                    sc = gt_scale(pair, np.load(f["depth"]), reg.conf_threshold)
-                    m = (pair.conf_frame > reg.conf_threshold) & np.isfinite(pair.pts_frame).all(-1) & _filter_mask(pair, reg)
-                    cam_xyz, _ = voxel_downsample(pair.pts_frame[m].astype(np.float64) * sc,
-                                                  np.zeros((int(m.sum()), 3), np.uint8), reg.voxel_m)
-                    cfw = f["cam_from_world"]
-                    wfc = np.eye(4)
-                    wfc[:3, :3] = cfw[:, :3].T
-                    wfc[:3, 3] = -cfw[:, :3].T @ cfw[:, 3]
-                    xyz = apply_transform(wfc, cam_xyz.astype(np.float64))
-                    xyz, centre = xyz[crop_aoi(xyz, site.aoi)], wfc[:3, 3]
-                else:
-                    res = (register_pair(pair, rgb, bundle, names[0], cfg_dfm) if s == "2dfm-ransac"
-                           else register_frame(rgb, bundle, names, cfg, method="pnp"))
-                    if not res.ok or res.camera_centre is None or len(res.cloud_xyz) == 0:
-                        rejected[s] += 1
-                        continue
-                    xyz, centre = np.asarray(res.cloud_xyz, np.float64), np.asarray(res.camera_centre, np.float64)
+            for s, (xyz, centre) in feed.clouds(f, when).items():
                 rep = models[s].fuse(xyz, centre, when, f["camera"], seed=n_done)
                 update_s[s].append(rep.seconds)
-                fed[s] += 1
         if t_between is None:
             t_between = 1_000_000.0 + stage * 100_000.0 + 50_000.0
     if progress:
@@ -290,11 +378,16 @@ def run_bench(sim_dir: Path, reference: Path, sources: list[str], voxel_m: float
         out[s] = {"voxel_m": voxel_m, "added": sc_a, "removed": sc_r,
                   "regions": regions, "region_volume_err_rel_median": float(np.median(errs)) if errs else None,
                   "update_s": float(np.median(u)), "update_s_p95": float(np.percentile(u, 95)),
-                  "update_s_max": float(u.max()), "clouds_fused": fed[s], "frames_rejected": rejected[s],
+                  "update_s_max": float(u.max()), "clouds_fused": feed.counts[s].get("fed", 0),
+                  "frames_rejected": feed.counts[s].get("rejected", 0), "frame_counts": dict(feed.counts[s]),
                   "model_voxels": len(model), "model_memory_bytes": model.nbytes,
-                  "model_saved_bytes": len(model.to_bytes()[1]), "source": s}
+                  "model_saved_bytes": len(model.to_bytes()[1]), "source": s, "label": SOURCE_LABELS[s]}
+        if s == "pnp+densify":
+            out[s]["densify"] = {"time_s_median": float(np.median(feed.densify_s)) if feed.densify_s else None,
+                                 "points_median": int(np.median(feed.dense_points)) if feed.dense_points else 0}
     return {"sim": str(sim_dir), "reference": str(reference), "preset": site.meta.get("preset"), "profile": profile,
-            "size": f"{size[0]}x{size[1]}", "frames": n_done, "grid": grid.to_json(),
+            "size": f"{size[0]}x{size[1]}", "frames": n_done, "frames_per_stage": max_frames or None,
+            "survey_choice": feed.survey_choice, "grid": grid.to_json(),
             "model_params": dataclasses.asdict(params),
             "gt": {"added_voxels": int(len(gt_added)), "removed_voxels": int(len(gt_removed))},
             "sources": out, "cpus": os.cpu_count(), "load_avg": list(load0), "load_avg_end": list(os.getloadavg())}
@@ -324,6 +417,14 @@ def format_report(doc: dict[str, Any]) -> str:
             why = r[kind].get("precision_undefined")
             if why:
                 lines.append(f"{s}: {kind} precision undefined: {why}")
+    for s, r in doc["sources"].items():
+        counts = ", ".join(f"{k} {v}" for k, v in sorted(r.get("frame_counts", {}).items()))
+        lines.append(f"{s}: {r.get('label', '')}; frames: {counts}")
+        d = r.get("densify")
+        if d and d["time_s_median"] is not None:
+            lines.append(f"{s}: densify {d['time_s_median']:.1f} s median per frame, {d['points_median']} points median")
+    per_stage = f", at most {doc['frames_per_stage']} frames per stage" if doc.get("frames_per_stage") else ""
+    lines.append(f"survey images chosen by {doc['survey_choice']}{per_stage}")
     lines.append(f"machine: {doc['cpus']} CPUs, load average {doc['load_avg'][0]:.1f} at the start, "
                  f"{doc['load_avg_end'][0]:.1f} at the end")
     return "\n".join(lines)

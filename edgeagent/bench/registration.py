@@ -302,6 +302,39 @@ class Site:
         return [self.frames[i] for i in idx]
 
 
+#: ``survey_choice`` of a bench whose survey images came from the daemon's retriever, and of one that fell
+#: back to the simulator's ground truth (no global descriptors in the bundle, or retrieval failed to load).
+SURVEY_BY_RETRIEVAL = "retrieval"
+SURVEY_BY_GT_OVERLAP = "ground-truth overlap"
+
+
+def survey_picker(bundle: Any, cfg: Any) -> tuple[Any, str]:
+    """How a bench chooses each frame's survey images: ``(pick, survey_choice)``.
+
+    ``pick(rgb, frame) -> [name, ...]`` (best first) queries the daemon's retriever (``cfg.retrieval``'s
+    top-k and re-ranking) when the bundle has global descriptors; only without them does it fall back to
+    :func:`gt_overlap_survey` (the simulator's GT choosing the method's input: the figures are then
+    optimistic, and ``survey_choice`` says so).
+    """
+    retriever = None
+    if bundle.descriptors is not None:
+        try:
+            from edgeagent.retrieval.retriever import Retriever
+
+            retriever = Retriever(bundle, top_k=cfg.retrieval.top_k, rerank=cfg.retrieval.rerank)
+        except Exception as exc:  # noqa: BLE001 - retrieval is optional here: GT overlap picks instead
+            sys.stderr.write(f"retrieval unavailable ({exc}); survey images chosen by ground-truth overlap\n")
+    else:
+        sys.stderr.write("the bundle has no global descriptors; survey images chosen by ground-truth overlap\n")
+
+    def pick(rgb: np.ndarray, frame: dict[str, Any]) -> list[str]:
+        if retriever is not None:
+            return [c.name for c in retriever.query(rgb)]
+        return gt_overlap_survey(bundle, frame)
+
+    return pick, (SURVEY_BY_RETRIEVAL if retriever is not None else SURVEY_BY_GT_OVERLAP)
+
+
 def gt_overlap_survey(bundle: Any, frame: dict[str, Any], k: int = 3) -> list[str]:
     """Survey images that see most of the frame's GT surface (fallback when there is no retrieval)."""
     depth = np.load(frame["depth"])
@@ -530,19 +563,7 @@ def run_bench(
     bundle = ReferenceBundle.load(reference)
     cfg = Config(site=SiteConfig(aoi=site.aoi), registration=RegistrationConfig(
         **{"method": "2dfm-ransac", "seed": seed, **(reg_overrides or {})}))
-    retriever = None
-    if bundle.descriptors is not None:
-        try:
-            from edgeagent.retrieval.retriever import Retriever
-
-            retriever = Retriever(bundle, top_k=cfg.retrieval.top_k, rerank=cfg.retrieval.rerank)
-        except Exception as exc:  # noqa: BLE001
-            sys.stderr.write(f"retrieval unavailable ({exc}); survey images chosen by ground-truth overlap\n")
-
-    def pick(rgb: np.ndarray, frame: dict[str, Any]) -> list[str]:
-        if retriever is not None:
-            return [c.name for c in retriever.query(rgb)]
-        return gt_overlap_survey(bundle, frame)
+    pick, survey_choice = survey_picker(bundle, cfg)
 
     target = bundle.points_xyz[crop_aoi(bundle.points_xyz, site.aoi)]
     source = SimulatedPointmap(sim_dir, profile=profile, seed=seed, size=max(size), net_hw=(size[1], size[0]),
@@ -566,14 +587,14 @@ def run_bench(
         per_frame.append({"camera": f["camera"], "frame": f["index"], "stage": f["stage"], "methods": rows,
                           "pointmap": pm})
         if checkpoint is not None:
-            checkpoint(_document(site, sim_dir, reference, len(frames), methods, per_frame, retriever, load0,
+            checkpoint(_document(site, sim_dir, reference, len(frames), methods, per_frame, survey_choice, load0,
                                  pm_info))
     if progress:
         sys.stderr.write("\n")
-    return _document(site, sim_dir, reference, len(frames), methods, per_frame, retriever, load0, pm_info)
+    return _document(site, sim_dir, reference, len(frames), methods, per_frame, survey_choice, load0, pm_info)
 
 
-def _document(site, sim_dir, reference, n_frames, methods, per_frame, retriever, load0, pm_info=None) -> dict[str, Any]:
+def _document(site, sim_dir, reference, n_frames, methods, per_frame, survey_choice, load0, pm_info=None) -> dict[str, Any]:
     from edgeagent.registration.baselines import BASELINES
     from edgeagent.registration.metrics import summarise
 
@@ -614,7 +635,7 @@ def _document(site, sim_dir, reference, n_frames, methods, per_frame, retriever,
         "reference": str(reference),
         "frames": len(per_frame),
         "frames_planned": n_frames,
-        "survey_choice": "retrieval" if retriever is not None else "ground-truth overlap",
+        "survey_choice": survey_choice,
         "reference_kind": _reference_kind(reference),
         "simulated_pointmaps": True,
         "notes": [NOTE_SCALE, NOTE_DENSE, "figures are medians over frames; time_s of 2dfm-ransac covers matching + "

@@ -1,0 +1,54 @@
+"""The clouds ``edgeagent bench changes`` fuses, on one frame of the tiny simulated site with its real SfM
+bundle: survey images from the retriever (GT overlap only without descriptors, and said so), and the
+``2dfm-ransac`` source on pnp's pose (the daemon's ``pose_refine = "pnp"``) apart from the Sim3 alone."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from edgeagent.bench.changes import SOURCE_LABELS, SOURCES, FrameSources
+from edgeagent.bench.registration import SURVEY_BY_GT_OVERLAP, SURVEY_BY_RETRIEVAL, Site, survey_picker
+from edgeagent.config import Config
+from edgeagent.oneshot import read_rgb
+from edgeagent.survey.bundle import ReferenceBundle
+
+
+@pytest.fixture(scope="module")
+def site(sim_tiny) -> Site:
+    return Site(Path(sim_tiny))
+
+
+def test_survey_images_come_from_the_retriever_and_the_fallback_is_named(site, reference_tiny):
+    from edgeagent.retrieval.retriever import Retriever
+
+    bundle = ReferenceBundle.load(reference_tiny)
+    cfg = Config()
+    frame = site.frames[-1]
+    rgb = read_rgb(frame["file"])
+    pick, choice = survey_picker(bundle, cfg)
+    assert choice == SURVEY_BY_RETRIEVAL
+    want = [c.name for c in Retriever(bundle, top_k=cfg.retrieval.top_k, rerank=cfg.retrieval.rerank).query(rgb)]
+    assert pick(rgb, frame) == want
+    bundle.descriptors = None  # a bundle built without global descriptors
+    pick, choice = survey_picker(bundle, cfg)
+    assert choice == SURVEY_BY_GT_OVERLAP
+    assert len(pick(rgb, frame)) == 3
+
+
+def test_the_registration_source_is_the_daemons_pnp_pose_and_the_sim3_one_is_apart(sim_tiny, site, reference_tiny):
+    assert set(SOURCE_LABELS) == set(SOURCES)
+    bundle = ReferenceBundle.load(reference_tiny)
+    feed = FrameSources(Path(sim_tiny), site, bundle, ["2dfm-ransac", "2dfm-ransac-sim3", "pnp"])
+    assert feed.survey_choice == SURVEY_BY_RETRIEVAL
+    assert feed.cfg.registration.pose_refine == "pnp" and feed.cfg_sim3.registration.pose_refine == "none"
+    clouds = feed.clouds(site.frames[0], 1_000_000.0)
+    assert set(clouds) == {"2dfm-ransac", "2dfm-ransac-sim3", "pnp"}, feed.counts
+    assert feed.counts["2dfm-ransac"] == {"fed": 1, "pnp_pose_adopted": 1}
+    (xyz, centre), (xyz3, centre3), (_, centre_pnp) = (clouds[s] for s in ("2dfm-ransac", "2dfm-ransac-sim3", "pnp"))
+    # On pnp's pose the camera centre is pnp's; the Sim3 alone lands elsewhere (by centimetres on this site).
+    assert np.allclose(centre, centre_pnp, atol=1e-6)
+    assert np.linalg.norm(centre3 - centre_pnp) > 1e-4
+    assert len(xyz) > 1000 and len(xyz3) > 1000
