@@ -23,7 +23,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from edgeagent.sitemodel.model import SiteModel
+from edgeagent.sitemodel.model import MAX_CAMERAS, SiteModel
 
 __all__ = ["ChangeParams", "ChangeRegion", "Changes", "extract_changes", "survey_baseline_keys", "occupied_at",
            "cluster", "column_volume", "observed_columns"]
@@ -172,6 +172,44 @@ def _within_noise(model: SiteModel, cand: np.ndarray, solid: np.ndarray, p: Chan
     return out
 
 
+def _in_front_of_stronger(model: SiteModel, cand: np.ndarray, base: np.ndarray, p: ChangeParams) -> np.ndarray:
+    """Which rows (bool) of ``cand`` lie within the depth noise *in front of* a baseline row hit by more frames:
+    along the line from a camera that hit the candidate (its newest centre), deeper by at most ``band_m +
+    band_rel * range`` (default: the carve margin). The rays of the frames that hit that stronger surface
+    passed through the candidate but stopped short of carving it (the carve margin), so while the surface
+    stood nothing could show the candidate to be air: it is the near side of that surface's depth noise, and
+    its carving once the surface is gone is the surface's removal, not one of its own."""
+    out = np.zeros(len(cand), bool)
+    band_m = model.params.carve_margin_m if p.removed_band_m is None else p.removed_band_m
+    band_rel = model.params.carve_margin_rel if p.removed_band_rel is None else p.removed_band_rel
+    if not cand.any() or (band_m <= 0 and band_rel <= 0):
+        return out
+    g, r = model.grid, model.rows()
+    hits_base = np.where(base, r["hits"], 0).astype(np.int64)
+    rows = np.flatnonzero(cand)
+    c = g.centres(r["keys"][rows])
+    own = r["hits"][rows].astype(np.int64)
+    masks = r["hit_cams"][rows].astype(np.int64)
+    step = 0.5 * g.voxel_m
+    for i, name in enumerate(model.cameras):
+        where = model.centres.get(name)
+        sel = np.flatnonzero(((masks >> min(i, MAX_CAMERAS - 1)) & 1) > 0)
+        if where is None or not len(sel):
+            continue
+        d = c[sel] - np.asarray(where, np.float64)
+        rng = np.linalg.norm(d, axis=1)
+        u = d / np.maximum(rng, 1e-9)[:, None]
+        reach = band_m + band_rel * rng
+        for t in np.arange(step, float(reach.max()) + 1e-9, step):
+            live = np.flatnonzero(t <= reach + 1e-9)
+            q, inside = g.ijk(c[sel[live]] + t * u[live])
+            live, q = live[inside], q[inside]
+            row = model._index[g.flat(q)]
+            stronger = (row >= 0) & (hits_base[np.maximum(row, 0)] > own[sel[live]])
+            out[rows[sel[live[stronger]]]] = True
+    return out
+
+
 def cluster(ijk: np.ndarray) -> np.ndarray:
     """Labels (N,) 0..L-1 of 26-connected components of voxel coordinates ``ijk`` (N,3) int."""
     from scipy import ndimage
@@ -264,6 +302,9 @@ def extract_changes(
     new = now & ~base & (r["hits"] > 0) & observed & above
     gone = ~now & base & (r["free"] > 0) & above
     new_core = new & ~near(model, base, p.keep_out)
+    # Removed candidates in the carve margin's blind spot in front of a stronger baseline surface are that
+    # surface's depth noise: they neither start nor join a removed region.
+    gone &= ~_in_front_of_stronger(model, gone, base, p)
     gone_core = gone & ~near(model, now & base, p.keep_out) & ~_within_noise(model, gone, now, p)
     new = new_core | (new & near(model, new_core, 1))
     gone = gone_core | (gone & near(model, gone_core, 1))

@@ -158,3 +158,23 @@ def test_a_surface_seen_again_within_its_depth_noise_is_not_removed_but_one_move
     kinds = [r.kind for r in extract_changes(model, since=between).regions]
     assert "removed" in kinds and "added" in kinds
     assert model.centres["a"] == CAM_A[0].tolist()
+
+
+def test_depth_noise_in_front_of_a_removed_box_is_not_removed_with_it():
+    # A wide depth-noise band (carve margin 0.25 m + 4 % of the ~15 m range = 0.87 m): 4 of the 20 stage-0 frames
+    # see the box 0.6 m nearer camera a (horizontally), inside the margin, so no ray of the box's own frames could
+    # carve those voxels while it stood. Once the box is gone and seen through, they turn free with it; they are
+    # the near side of the box's noise, not a removal of their own: the removed region stays on the box.
+    params = SiteModelParams(voxel_m=0.25, z_max=6.0, carve_margin_rel=0.04)
+    model = SiteModel.create(AOI, params)
+    lo, hi = BOX
+    view = ((lo + hi) / 2 - CAM_A[0]) * [1.0, 1.0, 0.0]
+    shift = -0.6 * view / np.linalg.norm(view)
+    t = _fuse(model, [(lo + shift, hi + shift)], 4, 0.0, cams=((CAM_A, "a"),))
+    t = _fuse(model, [BOX], 16, t, cams=((CAM_A, "a"),))
+    between = t + 0.5
+    _fuse(model, [], 12, t, cams=((CAM_A, "a"),))
+    removed = [r for r in extract_changes(model, since=between).regions if r.kind == "removed"]
+    assert removed
+    for r in removed:
+        assert np.all(np.array(r.bbox_min) >= lo - V - 1e-9) and np.all(np.array(r.bbox_max) <= hi + V + 1e-9), r
