@@ -36,7 +36,7 @@ from edgeagent.registration.common import (
     depth_consistency_mask,
     pointmap_cloud,
 )
-from edgeagent.registration.pose_fusion import place_on_pose, ray_pointmap
+from edgeagent.registration.pose_fusion import place_on_pnp_pairs, place_on_pose, ray_pointmap
 from edgeagent.registration.result import RegistrationResult
 
 if TYPE_CHECKING:
@@ -613,9 +613,12 @@ def _register(pair, uv_frame, uv_survey, index, reg, survey_mappings, frame_rgb,
     if reg.pose_refine == "pnp":
         if pose_prior is None:
             placed = "pnp was not run"
+        elif fit.n_inliers < reg.min_inliers:  # no Sim3 consensus: pnp's pose on its own pairs
+            placed = place_on_pnp_pairs(pair.pts_frame, pair.conf_frame, pose_prior, pair.frame_map, reg,
+                                        sim3=fit.transform)
         else:
             placed = place_on_pose(uv_frame[rows], q_local, p_site, fit.inliers, fit.transform, pose_prior,
-                                   pair.frame_map, reg, pointmap=(pair.pts_frame, pair.conf_frame))
+                                   pair.frame_map, reg)
         lap("pose_fusion")
         if isinstance(placed, str):
             counts["extras"]["pose_refine"] = {"declined": placed}

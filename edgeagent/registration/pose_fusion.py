@@ -128,15 +128,13 @@ def place_on_pose(
     pose: RegistrationResult,
     frame_map: ImageMapping,
     reg: RegistrationConfig,
-    *,
-    pointmap: tuple[np.ndarray, np.ndarray] | None = None,
 ) -> PlacedPose | str:
     """Place the pointmap on ``pose`` (an ok pnp result) if it agrees with 2DFM-RANSAC's ``sim3``.
 
     ``uv_net`` / ``q_local`` / ``p_site`` are the 3D-3D pairs (frame network pixels, pointmap points, tie
     points), ``inliers`` the Sim3's inlier mask. Returns the :class:`PlacedPose`, or a string saying why the
-    pose was declined (the caller keeps the Sim3 then). ``pointmap`` = the frame's ``(pts, conf)``: given,
-    a Sim3 with fewer than ``reg.min_inliers`` inliers hands over to :func:`place_on_pnp_pairs`.
+    pose was declined (the caller keeps the Sim3 then). For a Sim3 without a consensus (fewer than
+    ``reg.min_inliers`` inliers) the caller uses :func:`place_on_pnp_pairs` instead.
     """
     problem = _pose_problem(pose)
     if problem:
@@ -146,19 +144,15 @@ def place_on_pose(
     inl = np.asarray(inliers, bool).ravel()
     if len(p) != len(q) or len(inl) != len(p):
         raise ValueError(f"place_on_pose: {len(q)} points, {len(p)} tie points, {len(inl)} inlier flags")
-    if pointmap is not None and int(inl.sum()) < reg.min_inliers:
-        return place_on_pnp_pairs(pointmap[0], pointmap[1], pose, frame_map, reg, sim3=sim3)
     r_wc = np.asarray(pose.camera_rotation, np.float64)
     centre = np.asarray(pose.camera_centre, np.float64)
-    _, r_sim, t_sim = sim3_parts(sim3)
     xc = (p - centre) @ r_wc  # site -> pnp's camera (rows: R_cw (P - C))
     use = inl & (xc[:, 2] > 0) & (q[:, 2] > 0)
     n_use = int(use.sum())
     if n_use < max(3, reg.min_inliers):
         return f"{n_use} Sim3 inlier pairs in front of pnp's camera < registration.min_inliers = {reg.min_inliers}"
     rng = float(np.median(np.linalg.norm(p[use] - centre, axis=1)))
-    shift = float(np.linalg.norm(centre - t_sim))
-    turn = float(rotation_angle_deg(r_wc, r_sim))
+    shift, turn = _offset(centre, r_wc, sim3)
     if shift > reg.refine_max_shift_rel * rng or turn > MAX_TURN_DEG:
         return (f"pnp's pose is {shift:.2f} m / {turn:.1f} deg from the Sim3's (limits "
                 f"registration.refine_max_shift_rel = {reg.refine_max_shift_rel} x {rng:.1f} m, {MAX_TURN_DEG:g} deg)")
@@ -209,14 +203,16 @@ def place_on_pnp_pairs(
     if n_use < max(3, reg.min_inliers):
         return (f"{n_use} of pnp's {len(xy)} inlier pairs fall on confident pixels in front of the camera "
                 f"< registration.min_inliers = {reg.min_inliers} (the Sim3 had no consensus either)")
-    shift = turn = float("nan")
-    if sim3 is not None:
-        _, r_sim, t_sim = sim3_parts(sim3)
-        shift = float(np.linalg.norm(centre - t_sim))
-        turn = float(rotation_angle_deg(r_wc, r_sim))
+    shift, turn = _offset(centre, r_wc, sim3) if sim3 is not None else (float("nan"), float("nan"))
     uv_net = np.stack([u[use], v[use]], 1).astype(np.float64)
     return _placed(xc[use, 2] / q[use, 2], pose, frame_map, network_focal(uv_net, q[use], frame_map), shift, turn,
                    "pnp")
+
+
+def _offset(centre: np.ndarray, r_wc: np.ndarray, sim3: np.ndarray) -> tuple[float, float]:
+    # pnp's camera against the Sim3's: centre distance (m) and rotation angle (degrees).
+    _, r_sim, t_sim = sim3_parts(sim3)
+    return float(np.linalg.norm(centre - t_sim)), float(rotation_angle_deg(r_wc, r_sim))
 
 
 def _pose_problem(pose: RegistrationResult) -> str:
