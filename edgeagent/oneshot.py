@@ -1,15 +1,16 @@
 """Register one image file end to end (the library behind ``edgeagent register``).
 
-The one-shot orchestration of the stages, at the top level beside the daemon's ``Agent``: load the
-reference bundle, pick the survey images (retrieval), open the pointmap source (the registry in
-:mod:`edgeagent.pointmap.base`), register (:func:`edgeagent.registration.register_frame`) and write the
-site-frame cloud (:mod:`edgeagent.export`).
+The one-shot orchestration at the top level beside the daemon: load the reference bundle, open the
+pointmap source (the registry in :mod:`edgeagent.pointmap.base`), run the frame through the daemon's own
+frame path (:class:`edgeagent.daemon.frame_path.FramePath`: retrieval, registration, densify) and write
+the site-frame cloud (:mod:`edgeagent.export`).
 """
 
 from __future__ import annotations
 
 import math
 import os
+import time
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -22,9 +23,11 @@ from edgeagent.registration.result import RegistrationResult
 if TYPE_CHECKING:
     from edgeagent.config import Config
     from edgeagent.pointmap.base import PointmapSource
-    from edgeagent.survey.bundle import ReferenceBundle
 
-__all__ = ["OneShot", "register_image", "result_to_dict", "read_rgb"]
+__all__ = ["OneShot", "register_image", "result_to_dict", "read_rgb", "ONESHOT_CAMERA"]
+
+#: The camera name ``edgeagent register`` registers its image as (in logs and the densifier's sources).
+ONESHOT_CAMERA = "register"
 
 
 @dataclass(frozen=True)
@@ -111,30 +114,49 @@ def register_image(
 ) -> OneShot:
     """Register ``image`` against the bundle at ``reference``; write the cloud to ``out`` (PLY) when ok.
 
+    The frame goes the daemon's own way (:class:`~edgeagent.daemon.frame_path.FramePath`: retrieval as a
+    camera's first frame, the registration method with pnp's view ranking, densify when the config asks
+    for it, the same area-of-interest rule), so what one image gives here is what the daemon would store.
     Without ``survey_image`` the retrieval stage picks the survey images (``[retrieval] top_k``). Settings
-    come from ``config`` (a site TOML) or the defaults; ``method`` overrides ``registration.method``; the
-    area of interest is ``site.aoi`` or else the bundle's. Raises :class:`BadInputError` for bad
-    arguments or files; a frame that cannot be registered is a result with ``status != "ok"``.
+    come from ``config`` (a site TOML) or the defaults; ``method`` overrides ``registration.method``.
+    Raises :class:`BadInputError` for bad arguments or files; a frame that cannot be registered is a
+    result with ``status != "ok"``.
     """
     from edgeagent.config import Config, load_config
-    from edgeagent.registration import register_frame
+    from edgeagent.daemon.frame_path import FramePath, make_densifier, with_site_aoi
+    from edgeagent.errors import RetrievalError
+    from edgeagent.retrieval.camera_views import CameraViews
+    from edgeagent.retrieval.retriever import Retriever
     from edgeagent.survey.bundle import ReferenceBundle
 
     cfg = load_config(config) if config else Config()
     method = method or cfg.registration.method
     cfg = replace(cfg, registration=replace(cfg.registration, method=method))
     bundle = ReferenceBundle.load(reference)
-    if not cfg.site.aoi and getattr(bundle, "aoi", ()):
-        cfg = replace(cfg, site=replace(cfg.site, aoi=tuple(float(v) for v in bundle.aoi)))
+    cfg = with_site_aoi(cfg, bundle)
     frame = read_rgb(image)
     source = _source(method, model, sim, cfg)
+    names: list[str] | None = None
     if survey_image:
         if survey_image not in bundle.image_names:
             raise BadInputError(f"--survey-image {survey_image!r}: not an image of {bundle.root}")
         names = [survey_image]
-    else:
-        names = _retrieve(bundle, frame, cfg)
-    res = register_frame(frame, bundle, names, cfg, source)
+    r = cfg.retrieval
+    try:
+        retriever = Retriever(bundle, top_k=r.top_k, rerank=r.rerank)
+    except RetrievalError as exc:
+        if names is None:
+            raise BadInputError(f"{exc} (or name the survey image with --survey-image)") from None
+        retriever = None
+    views = CameraViews(retriever, reretrieve_below=r.reretrieve_below, view_change_below=r.view_change_below) \
+        if retriever is not None else None
+    path = FramePath(cfg, bundle, views, source, make_densifier(cfg, bundle))
+    outcome = path.register(ONESHOT_CAMERA, frame, time.time(), survey_names=names)
+    if outcome.retrieval_error is not None:
+        raise BadInputError(f"{outcome.retrieval_error} (or name the survey image with --survey-image)")
+    if not outcome.survey_names:
+        raise BadInputError(f"{bundle.root}: retrieval found no survey image (name one with --survey-image)")
+    res = outcome.result
     written = None
     if out and res.ok:
         from edgeagent.export import SiteOrigin, write_ply
@@ -142,19 +164,4 @@ def register_image(
         origin = SiteOrigin(origin=tuple(float(v) for v in bundle.origin), crs=str(bundle.crs))
         write_ply(out, res.cloud_xyz, res.cloud_rgb, origin)
         written = Path(out)
-    return OneShot(res, names, written)
-
-
-def _retrieve(bundle: ReferenceBundle, frame: np.ndarray, cfg: Config) -> list[str]:
-    from edgeagent.errors import RetrievalError
-
-    try:
-        from edgeagent.retrieval.retriever import Retriever
-
-        retriever = Retriever(bundle, top_k=cfg.retrieval.top_k, rerank=cfg.retrieval.rerank)
-        cands = retriever.query(frame)
-    except RetrievalError as exc:
-        raise BadInputError(f"{exc} (or name the survey image with --survey-image)") from None
-    if not cands:
-        raise BadInputError(f"{bundle.root}: retrieval found no survey image (name one with --survey-image)")
-    return [c.name for c in cands]
+    return OneShot(res, outcome.survey_names, written)

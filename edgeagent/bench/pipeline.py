@@ -1,7 +1,7 @@
 """edgeagent bench pipeline: per-stage latency of the whole frame pipeline.
 
 One camera of the simulated site is read from its video file by the real capture reader (grabber child
-process, frame checks), and the daemon's own per-frame path (:meth:`edgeagent.agent.Agent.process_tick`:
+process, frame checks), and the daemon's own per-frame path (:meth:`edgeagent.daemon.Agent.process_tick`:
 retrieval with the per-camera view cache, registration, the SQLite write, alarms) runs ``--frames``
 times, one frame after the other, without the scheduler. Printed: per-stage latency percentiles (ms)
 and registrations per status. ``--method 2dfm-ransac`` uses the simulated pointmap model (synthetic
@@ -33,8 +33,8 @@ def configure(p: argparse.ArgumentParser) -> None:
 
 def run_pipeline(sim_dir: Path, reference: Path, state_dir: Path, *, frames: int = 10, method: str = "pnp", camera: str | None = None) -> dict[str, Any]:
     """Push ``frames`` frames of one sim camera through the daemon's per-frame path; return the figures."""
-    from edgeagent.agent import Agent
     from edgeagent.config import parse_config
+    from edgeagent.daemon import Agent
 
     meta = json.loads((sim_dir / "sim.json").read_text())
     name = camera or meta["cameras"][0]["name"]

@@ -1,6 +1,6 @@
 """edgeagent bench soak: the daemon on several cameras: missed ticks, end-to-end latency, CPU per frame, RSS.
 
-The real daemon (:class:`edgeagent.agent.Agent`, in this process) runs for ``--minutes`` on ``--cameras``
+The real daemon (:class:`edgeagent.daemon.Agent`, in this process) runs for ``--minutes`` on ``--cameras``
 streams of the simulated site's camera videos, served by the loopback RTSP server
 (:class:`edgeagent.capture.loopback.LoopbackRTSP`) exactly as a site PC would receive them: one mount
 per sim camera (one ffmpeg pusher each, standing in for the cameras), and camera ``cam<i>`` reads mount
@@ -167,9 +167,9 @@ def run_soak(
     progress: bool = True,
 ) -> dict[str, Any]:
     """Run the daemon for ``minutes`` on ``cameras`` loopback streams; return the figures (see module doc)."""
-    from edgeagent.agent import Agent
     from edgeagent.capture.loopback import LoopbackRTSP
     from edgeagent.config import parse_config
+    from edgeagent.daemon import Agent
     from edgeagent.store.db import Store
 
     meta = json.loads((sim_dir / "sim.json").read_text())

@@ -46,8 +46,8 @@ def run_daemon(config_path: str, *, log_level: str | None = None) -> int:
     import sys
     import threading
 
-    from edgeagent.agent import Agent
     from edgeagent.config import load_config
+    from edgeagent.daemon import Agent
     from edgeagent.logs import setup_logging
 
     cfg = load_config(config_path)

@@ -87,6 +87,18 @@ def open_session(
     return session
 
 
+
+def ort_run(session: Any, outputs: list[str], feeds: dict[str, np.ndarray], name: str) -> list[np.ndarray]:
+    """``session.run`` with ONNX Runtime's own exception types (Fail, InvalidArgument, ..., which derive
+    from ``Exception`` only) turned into :class:`ModelError` naming the model, so callers can tell a model
+    failure from a bug."""
+    try:
+        return session.run(outputs, feeds)
+    except (MemoryError, KeyboardInterrupt):
+        raise
+    except Exception as exc:  # noqa: BLE001 - ORT's exception classes have no common base of their own
+        raise ModelError(f"{name}: inference failed: {type(exc).__name__}: {exc}") from exc
+
 class OnnxPointmap:
     """A ``pointmap/1`` ONNX model behind the :class:`~edgeagent.pointmap.base.PointmapSource` protocol."""
 
@@ -125,7 +137,7 @@ class OnnxPointmap:
 
     def run_tensors(self, x1: np.ndarray, x2: np.ndarray) -> dict[str, np.ndarray]:
         """One forward pass on two ``(1, 3, H, W)`` float32 tensors in [-1, 1]: output name -> array."""
-        values = self.session.run(self._outputs, {"img1": x1, "img2": x2})
+        values = ort_run(self.session, self._outputs, {"img1": x1, "img2": x2}, self.name)
         return dict(zip(self._outputs, values, strict=True))
 
     def _forward(self, x1: np.ndarray, x2: np.ndarray, survey_name: str | None) -> dict[str, np.ndarray]:
@@ -212,7 +224,7 @@ class SplitOnnxPointmap(OnnxPointmap):
     def encode(self, x: np.ndarray) -> np.ndarray:
         """``(1, 3, H, W)`` float32 in [-1, 1] -> encoder tokens ``(1, N, C)`` float32."""
         self.encoder_runs += 1
-        return self.encoder.run(["enc_feat"], {"img": x})[0]
+        return ort_run(self.encoder, ["enc_feat"], {"img": x}, self.name)[0]
 
     def _survey_encoding(self, x2: np.ndarray, survey_name: str | None) -> np.ndarray:
         if survey_name is None:
@@ -227,7 +239,7 @@ class SplitOnnxPointmap(OnnxPointmap):
 
     def decode(self, e1: np.ndarray, e2: np.ndarray) -> dict[str, np.ndarray]:
         """Encoder tokens of the frame and the survey image -> the four ``pointmap/1`` outputs."""
-        values = self.session.run(self._outputs, {"enc_feat_1": e1, "enc_feat_2": e2})
+        values = ort_run(self.session, self._outputs, {"enc_feat_1": e1, "enc_feat_2": e2}, self.name)
         return dict(zip(self._outputs, values, strict=True))
 
     def run_tensors(self, x1: np.ndarray, x2: np.ndarray) -> dict[str, np.ndarray]:

@@ -1,11 +1,16 @@
-"""Registration stage (DESIGN.md §2): a camera frame -> site frame pose, metrics and cloud.
+"""Registration stage (docs/architecture.md, docs/registration.md): a camera frame -> site frame pose,
+metrics and cloud.
 
-imports: pointmap, survey (and the foundation); used by: agent, oneshot, bench.
+imports: pointmap, survey (and the foundation); used by: daemon (through its frame path, which
+``edgeagent register`` shares), bench.
 
-:func:`register_frame` is the one entry point for the daemon and ``edgeagent register``; the method comes
+:func:`register_frame` is the one entry point for the daemon, ``edgeagent register`` and the benches; the method comes
 from ``[registration] method``: ``2dfm-ransac`` (the paper's, needs a pointmap source) or ``pnp``
 (weights-free). Both return a :class:`RegistrationResult`; bad data gives ``status="rejected"`` with the
-reason (never a fallback pose), a failing pointmap source ``status="failed"``.
+reason (never a fallback pose), a failing pointmap source or an unreadable survey image
+``status="failed"``. Only the errors a bad input or a failing model raise are turned into such results
+(:data:`FRAME_ERRORS`); a programming error propagates, so the daemon logs it with its traceback instead
+of recording a rejected frame.
 """
 
 from __future__ import annotations
@@ -18,13 +23,14 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from edgeagent.errors import EdgeAgentError
 from edgeagent.registration.result import RegistrationResult, Status
 
 if TYPE_CHECKING:
     from edgeagent.config import Config
     from edgeagent.pointmap.base import PairPointmaps, PointmapSource
     from edgeagent.registration.dfm_ransac import TiePointIndex
-    from edgeagent.registration.pnp import SurveyView
+    from edgeagent.registration.pnp import Features, SurveyView
     from edgeagent.survey.bundle import ReferenceBundle
 
 __all__ = ["RegistrationResult", "Status", "register_frame", "register_pair", "survey_view"]
@@ -33,6 +39,11 @@ __all__ = ["RegistrationResult", "Status", "register_frame", "register_pair", "s
 #: matcher's 30 000 default) keeps ~90 % of the 3D-3D pairs on the sim at two thirds of the KD-tree work:
 #: only matches that land on a tie point count, and those are limited by the survey's tie points.
 MATCH_POINTS = 20_000
+
+#: What a bad survey image, a failing model or degenerate data raise: such a frame is recorded as failed or
+#: rejected with the reason. Anything else (TypeError, AttributeError, ...) is a bug and propagates.
+FRAME_ERRORS: tuple[type[BaseException], ...] = (EdgeAgentError, OSError, ValueError, KeyError, IndexError,
+                                                 RuntimeError, MemoryError)
 
 _VIEW_CACHE: weakref.WeakKeyDictionary[ReferenceBundle, dict[str, SurveyView]] = weakref.WeakKeyDictionary()
 
@@ -58,6 +69,8 @@ def register_frame(
     source: PointmapSource | None = None,
     *,
     method: str | None = None,
+    features: Features | None = None,
+    rank_views: bool = False,
 ) -> RegistrationResult:
     """Register one frame (h,w,3 uint8 RGB, original size) against survey image(s) of a reference bundle.
 
@@ -67,18 +80,23 @@ def register_frame(
     ``2dfm-ransac``); ``method`` overrides ``cfg.registration.method``. With
     ``registration.cross_check`` and a 2dfm-ransac run, pnp runs too and ``extras["cross_check"]`` holds
     ``{"centre_m", "angle_deg"}`` between the two poses (or pnp's rejection reason).
+
+    ``features``: the frame's :func:`~edgeagent.registration.pnp.sift_features`, when the caller computed
+    them already (the daemon does, once per frame). ``rank_views``: pnp orders the views by its own 2D-3D
+    pairs and records the best as ``survey_image`` (the re-ranking retrieval would otherwise do; the
+    daemon passes cosine-ranked views).
     """
     names = [survey_name] if isinstance(survey_name, str) else list(survey_name)
     method = method or cfg.registration.method
     if method == "pnp":
-        return _run_pnp(frame_rgb, bundle, names, cfg)
+        return _run_pnp(frame_rgb, bundle, names, cfg, features=features, rank_views=rank_views)
     if method != "2dfm-ransac":
         return RegistrationResult(status="failed", method=str(method), reason=f"unknown registration.method {method!r}")
     reg = cfg.registration
     pnp = None
     if reg.pose_refine == "pnp" or reg.cross_check:
         t0 = time.perf_counter()
-        pnp = _run_pnp(frame_rgb, bundle, names, cfg)
+        pnp = _run_pnp(frame_rgb, bundle, names, cfg, features=features)
         pnp = dataclasses.replace(pnp, timings_ms={**pnp.timings_ms, "total": 1e3 * (time.perf_counter() - t0)})
     res = _run_dfm(frame_rgb, bundle, names, cfg, source, pose_prior=pnp)
     if pnp is not None and "pnp" not in res.timings_ms:
@@ -88,15 +106,17 @@ def register_frame(
     return res
 
 
-def _run_pnp(frame_rgb: np.ndarray, bundle: ReferenceBundle, names: list[str], cfg: Config) -> RegistrationResult:
+def _run_pnp(frame_rgb: np.ndarray, bundle: ReferenceBundle, names: list[str], cfg: Config, *,
+             features: Features | None = None, rank_views: bool = False) -> RegistrationResult:
     from edgeagent.registration.pnp import METHOD, register_pnp
 
     try:
         views = [survey_view(bundle, n) for n in names]
-    except Exception as exc:  # noqa: BLE001 - a bundle problem is this frame's failure, not the daemon's
+    except FRAME_ERRORS as exc:  # a bundle problem is this frame's failure, not the daemon's
         return RegistrationResult(status="failed", method=METHOD, reason=f"survey image unusable: {exc}",
                                   survey_image=names[0] if names else None)
-    return register_pnp(frame_rgb, views, cfg.registration, aoi=cfg.site.aoi)
+    return register_pnp(frame_rgb, views, cfg.registration, aoi=cfg.site.aoi, frame_features=features,
+                        rank_views=rank_views)
 
 
 def _run_dfm(
@@ -116,13 +136,13 @@ def _run_dfm(
     try:
         index = tie_point_index(bundle, name)
         survey_rgb = bundle.network_image(name)
-    except Exception as exc:  # noqa: BLE001
+    except FRAME_ERRORS as exc:
         return RegistrationResult(status="failed", method=METHOD, survey_image=name, reason=f"survey image unusable: {exc}")
     timings["survey_load"] = 1e3 * (time.perf_counter() - t0)
     t0 = time.perf_counter()
     try:
         pair = source.infer(frame_rgb, survey_rgb, survey_name=name)
-    except Exception as exc:  # noqa: BLE001 - a model failure is recorded as this frame's failure
+    except FRAME_ERRORS as exc:  # a model failure is recorded as this frame's failure
         return RegistrationResult(status="failed", method=METHOD, survey_image=name,
                                   reason=f"pointmap source {getattr(source, 'name', '?')} failed: {exc}")
     timings["inference"] = 1e3 * (time.perf_counter() - t0)
@@ -159,12 +179,12 @@ def register_pair(
     try:
         index = index if index is not None else tie_point_index(bundle, survey_name)
         net_map = bundle.network_mapping(survey_name)
-    except Exception as exc:  # noqa: BLE001
+    except FRAME_ERRORS as exc:
         return RegistrationResult(status="failed", method=METHOD, survey_image=survey_name,
                                   reason=f"survey image unusable: {exc}", timings_ms=timings)
     try:
         uv_f, uv_s = mutual_nn_matches(pair, reg.conf_threshold, max_points=MATCH_POINTS, seed=reg.seed)
-    except Exception as exc:  # noqa: BLE001
+    except FRAME_ERRORS as exc:
         return RegistrationResult(status="rejected", method=METHOD, survey_image=survey_name, simulated=pair.simulated,
                                   reason=f"matching failed: {exc}", timings_ms=timings)
     timings["matching"] = 1e3 * (time.perf_counter() - t0)

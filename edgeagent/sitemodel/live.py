@@ -1,8 +1,12 @@
 """The daemon's site model: every accepted cloud fused once it is stored, the model saved every so often.
 
-:class:`LiveSiteModel` is what ``agent.py`` holds when ``sitemodel.enabled`` is true. It is thread-safe (one
-lock: the camera jobs fuse from their own threads) and never raises into the tick: a failed fuse or save is
-logged and the registration it came with stands.
+:class:`LiveSiteModel` is what the daemon (:mod:`edgeagent.daemon`) holds when ``sitemodel.enabled`` is true.
+It is thread-safe: one lock guards the model, and it is held only to fuse a cloud or to take a copy of the
+model's bytes; the SQLite writes and the change extraction of :meth:`LiveSiteModel.save` run outside it, on
+the daemon's own site-model job, so a camera worker never waits behind a save. It never raises into the
+tick: a failed fuse or save is logged and the registration it came with stands. Every write goes through
+the ``write`` callable given to :meth:`save` (the daemon's store guard, which counts a failure and raises
+``store_failing``), and a save whose write failed leaves the model marked unsaved.
 """
 
 from __future__ import annotations
@@ -10,13 +14,14 @@ from __future__ import annotations
 import logging
 import threading
 import time as _time
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
 
 from edgeagent.geometry import sim3_parts
 from edgeagent.sitemodel.model import FuseReport, SiteModel, SiteModelParams
-from edgeagent.sitemodel.persist import load_model, save_model
+from edgeagent.sitemodel.persist import load_model
 
 __all__ = ["LiveSiteModel", "params_from_config"]
 
@@ -64,7 +69,8 @@ class LiveSiteModel:
 
     def observe(self, camera: str, result: Any, when: float) -> FuseReport | None:
         """Fuse an ok, stored :class:`~edgeagent.registration.result.RegistrationResult` of ``camera`` taken at
-        UNIX time ``when``; None when there was nothing to fuse or fusing failed (logged)."""
+        UNIX time ``when``; None when there was nothing to fuse or fusing failed (logged). Saving is
+        :meth:`save`'s job (:meth:`save_due` says when)."""
         if not result.ok or result.cloud_xyz is None or len(result.cloud_xyz) == 0:
             return None
         centre = result.camera_centre
@@ -76,41 +82,74 @@ class LiveSiteModel:
             with self._lock:
                 report = self.model.fuse(result.cloud_xyz, centre, when, camera)
                 self._dirty = True
-                if self._clock() - self._saved_at >= self.save_every_s:
-                    self._save()
             return report
         except Exception as exc:  # noqa: BLE001 - the site model must never cost a registration
-            log.error("site model: fusing a cloud of camera %s failed: %s", camera, f"{type(exc).__name__}: {exc}")
+            log.error("site model: fusing a cloud of camera %s failed: %s", camera, f"{type(exc).__name__}: {exc}",
+                      exc_info=True)
             return None
 
-    def _save(self) -> None:
-        size = save_model(self.store, self.model)
-        self._saved_at = self._clock()
-        self._dirty = False
-        log.info("site model saved: %d voxels, %d clouds, %.1f MB", len(self.model), self.model.n_clouds, size / 1e6)
-        self.refresh_changes()
+    def save_due(self) -> bool:
+        """True when something was fused since the last save and ``save_every_s`` has passed."""
+        with self._lock:
+            return self._dirty and self._clock() - self._saved_at >= self.save_every_s
 
-    def refresh_changes(self) -> list[int]:
+    def save(self, write: Callable[[Callable[[], Any]], Any] | None = None) -> bool:
+        """Save the model and refresh its change regions, if anything was fused since the last save.
+
+        ``write(fn)`` runs one store write ``fn`` and returns its value, or None when it failed (the daemon's
+        store guard, which counts and reports the failure); by default ``fn`` is called as it is (and may
+        raise). The lock is held only while the model's bytes are taken. Returns True when a save was
+        written (False: nothing to save, or the write failed and the model stays marked unsaved)."""
+        from edgeagent.store.sitemodel import save_site_model
+
+        with self._lock:
+            if not self._dirty:
+                return False
+            meta, data = self.model.to_bytes()
+            n_clouds, updated, n_voxels = self.model.n_clouds, self.model.updated, len(self.model)
+            self._dirty = False
+            self._saved_at = self._clock()
+        run = write if write is not None else (lambda fn: fn())
+        ok = run(lambda: save_site_model(self.store, meta, data, n_clouds=n_clouds, updated=updated) or True)
+        if not ok:
+            with self._lock:
+                self._dirty = True
+            return False
+        log.info("site model saved: %d voxels, %d clouds, %.1f MB", n_voxels, n_clouds, len(data) / 1e6)
+        # The change extraction reads a copy of the model as saved, so fusing goes on meanwhile.
+        self.refresh_changes(SiteModel.from_bytes(meta, data, where="site model (saved copy)"), write=run)
+        return True
+
+    def refresh_changes(self, model: SiteModel | None = None,
+                        write: Callable[[Callable[[], Any]], Any] | None = None) -> list[int]:
         """Extract the changes against the survey and store their regions (one transaction, with any
-        ``site_changed`` events); the ids of the regions notified now. Nothing without the survey's points,
+        ``site_changed`` events); the ids of the regions notified now. ``model``: the model to read (default:
+        the live one, read under its lock); ``write`` as for :meth:`save`. Nothing without the survey's points,
         or when the model was not seeded with them (a model loaded from an older daemon)."""
         from edgeagent.sitemodel.changes import extract_changes
         from edgeagent.store.sitemodel import save_change_regions
 
-        if self.survey_xyz is None or not self.model.rows()["seeded"].any():
+        if self.survey_xyz is None:
             return []
-        changes = extract_changes(self.model, survey_xyz=self.survey_xyz)
-        ids = save_change_regions(self.store, [r.to_json() for r in changes.regions], now=self._wall(),
-                                  notify_min_m3=self.notify_min_m3)
+        if model is None:
+            with self._lock:
+                if not self.model.rows()["seeded"].any():
+                    return []
+                changes = extract_changes(self.model, survey_xyz=self.survey_xyz)
+        else:
+            if not model.rows()["seeded"].any():
+                return []
+            changes = extract_changes(model, survey_xyz=self.survey_xyz)
+        regions = [r.to_json() for r in changes.regions]
+        run = write if write is not None else (lambda fn: fn())
+        ids = run(lambda: save_change_regions(self.store, regions, now=self._wall(), notify_min_m3=self.notify_min_m3))
         if ids:
             log.info("site model: site_changed queued for region(s) %s", ", ".join(map(str, ids)))
-        return ids
+        return list(ids or [])
 
-    def close(self) -> None:
-        """Save what was fused since the last save (errors logged)."""
-        with self._lock:
-            if self._dirty:
-                try:
-                    self._save()
-                except Exception as exc:  # noqa: BLE001
-                    log.error("site model: final save failed: %s", f"{type(exc).__name__}: {exc}")
+    def close(self, write: Callable[[Callable[[], Any]], Any] | None = None) -> None:
+        """Save what was fused since the last save (errors logged, never raised)."""
+        try:
+            self.save(write)
+        except Exception as exc:  # noqa: BLE001 - the final save must not stop the daemon's stop
+            log.error("site model: final save failed: %s", f"{type(exc).__name__}: {exc}", exc_info=True)

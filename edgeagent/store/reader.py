@@ -69,7 +69,7 @@ __all__ = [
     "write_history_csv",
 ]
 
-#: The daemon's heartbeat period (seconds): ``edgeagent.agent.HEARTBEAT_S``, repeated here because the
+#: The daemon's heartbeat period (seconds): ``edgeagent.daemon.HEARTBEAT_S``, repeated here because the
 #: readers must not import the daemon (a test checks that the two agree).
 HEARTBEAT_INTERVAL_S = 5.0
 #: The agent counts as running while its last beat is younger than this many heartbeat periods.

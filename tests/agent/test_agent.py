@@ -12,8 +12,8 @@ from pathlib import Path
 
 import pytest
 
-from edgeagent.agent import Agent, RestartLimit
 from edgeagent.config import load_config
+from edgeagent.daemon import Agent, RestartLimit
 from edgeagent.sdnotify import Notifier
 from edgeagent.store.db import Store
 from tests.agent.conftest import PASSWORD, FrameSequence, render_config, wait_for

@@ -16,8 +16,8 @@ from pathlib import Path
 
 from prometheus_client.parser import text_string_to_metric_families
 
-from edgeagent.agent import Agent
 from edgeagent.config import load_config
+from edgeagent.daemon import Agent
 from edgeagent.store import acknowledge_alarm
 from edgeagent.store.db import Store
 from tests.agent.conftest import render_config, wait_for

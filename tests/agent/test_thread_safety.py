@@ -8,8 +8,8 @@ from pathlib import Path
 
 import numpy as np
 
-from edgeagent.agent import Agent
 from edgeagent.config import load_config
+from edgeagent.daemon import Agent
 from edgeagent.store.db import Store
 from tests.agent.conftest import FrameSequence, render_config
 

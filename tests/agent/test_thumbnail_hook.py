@@ -7,8 +7,8 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from edgeagent.agent import Agent
 from edgeagent.config import load_config
+from edgeagent.daemon import Agent
 from edgeagent.store import StoreReader
 from tests.agent.conftest import FrameSequence, render_config
 

@@ -21,7 +21,7 @@ FOUNDATION = {"errors", "redact", "geometry", "config", "logs", "sdnotify", "jso
 STAGES = {"capture", "retrieval", "pointmap", "registration", "survey", "store", "monitor", "export"}
 FUTURE_STAGES = {"densify", "sitemodel", "notify", "http"}
 
-#: room -> the rooms (besides FOUNDATION and itself) it may import. Stages never import the agent, the
+#: room -> the rooms (besides FOUNDATION and itself) it may import. Stages never import the daemon, the
 #: dashboard, the simulator, the benches or the CLI.
 ALLOWED: dict[str, set[str]] = {
     "capture": set(),
@@ -37,14 +37,14 @@ ALLOWED: dict[str, set[str]] = {
     "notify": {"store", "monitor"},
     "http": {"store", "monitor", "notify"},
     "sim": {"pointmap", "survey"},
-    "oneshot": STAGES | FUTURE_STAGES,
+    "oneshot": STAGES | FUTURE_STAGES | {"daemon"},
     "schedule": set(),
-    "agent": STAGES | FUTURE_STAGES | {"schedule"},
+    "daemon": STAGES | FUTURE_STAGES | {"schedule"},
     "tui": {"store", "export"},
     "doctor": STAGES | FUTURE_STAGES,
-    "bench": STAGES | FUTURE_STAGES | {"agent", "sim", "oneshot", "tui"},
-    "demo": STAGES | FUTURE_STAGES | {"agent", "sim", "tui"},
-    "commands": STAGES | FUTURE_STAGES | {"agent", "sim", "tui", "bench", "demo", "doctor", "oneshot"},
+    "bench": STAGES | FUTURE_STAGES | {"daemon", "sim", "oneshot", "tui"},
+    "demo": STAGES | FUTURE_STAGES | {"daemon", "sim", "tui"},
+    "commands": STAGES | FUTURE_STAGES | {"daemon", "sim", "tui", "bench", "demo", "doctor", "oneshot"},
     "cli": {"commands"},
     "__main__": {"cli"},
 }
@@ -137,8 +137,9 @@ def test_every_import_runs_with_the_arrows():
         ("edgeagent.bench.pointmap", "edgeagent.commands._common"),
         ("edgeagent.bench.survey", "edgeagent.commands._common"),
         ("edgeagent.registration.pnp", "edgeagent.registration.dfm_ransac"),
-        ("edgeagent.tui.app", "edgeagent.agent"),
-        ("edgeagent.capture.reader", "edgeagent.agent"),
+        ("edgeagent.tui.app", "edgeagent.daemon.agent"),
+        ("edgeagent.capture.reader", "edgeagent.daemon"),
+        ("edgeagent.registration.pnp", "edgeagent.daemon.frame_path"),
     ],
 )
 def test_the_known_wrong_way_imports_are_caught(module, target):

@@ -5,8 +5,8 @@ from __future__ import annotations
 
 import json
 
-from edgeagent.agent import Agent
 from edgeagent.config import load_config
+from edgeagent.daemon import Agent
 from edgeagent.oneshot import read_rgb
 from edgeagent.sitemodel.persist import load_model
 from edgeagent.store.db import Store

@@ -78,7 +78,7 @@ def test_heartbeat_staleness(sample):
 
 
 def test_heartbeat_interval_matches_the_agent():
-    import edgeagent.agent as agent
+    import edgeagent.daemon as agent
 
     assert agent.HEARTBEAT_S == HEARTBEAT_INTERVAL_S
 

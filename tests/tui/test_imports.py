@@ -8,7 +8,7 @@ import sys
 
 import pytest
 
-PIPELINE = ("edgeagent.registration", "edgeagent.pointmap", "edgeagent.capture", "edgeagent.agent",
+PIPELINE = ("edgeagent.registration", "edgeagent.pointmap", "edgeagent.capture", "edgeagent.daemon",
             "edgeagent.survey", "edgeagent.retrieval")
 HEAVY = ("open3d", "pycolmap", "onnxruntime", "cv2", "laspy")
 
@@ -34,7 +34,7 @@ def test_status_and_export_commands_import_light():
         assert bad == [], f"{module} pulls in {bad}"
 
 
-CORE = ("edgeagent.store.db", "edgeagent.registration", "edgeagent.agent", "edgeagent.capture",
+CORE = ("edgeagent.store.db", "edgeagent.registration", "edgeagent.daemon", "edgeagent.capture",
         "edgeagent.pointmap", "edgeagent.monitor", "edgeagent.survey.bundle", "edgeagent.store.reader",
         "edgeagent.store.records")
 

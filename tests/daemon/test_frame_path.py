@@ -1,0 +1,45 @@
+"""One path for a frame: ``edgeagent register`` stores what the daemon's tick would (real pnp, real
+densify, the real tiny site's bundle)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from edgeagent.config import load_config
+from edgeagent.daemon import Agent
+from edgeagent.oneshot import read_rgb, register_image
+from edgeagent.store.db import Store
+from tests.agent.conftest import FrameSequence, render_config
+
+
+def test_register_gives_what_the_daemon_stores_for_the_same_frame(reference_tiny, sim_tiny, tmp_path):
+    image = sorted((Path(sim_tiny) / "cameras" / "jib" / "frames").glob("*.png"))[1]
+    state = tmp_path / "state"
+    state.mkdir()
+    # The defaults otherwise: pnp, densify "mvs", the AOI from the bundle.
+    toml = tmp_path / "site.toml"
+    toml.write_text(render_config(state, reference_tiny, {"cam": "rtsp://127.0.0.1:9/unused"}))
+    cfg = load_config(toml)
+    assert cfg.registration.densify == "mvs"
+    frame = read_rgb(image)
+    agent = Agent(cfg, reader_factory=lambda cam, cap: FrameSequence(cam, cap, [frame]))
+    try:
+        agent.initialise()
+        agent.start_readers()
+        rid = agent.process_tick("cam")
+    finally:
+        agent.stop()
+    with Store.open(cfg.database_path, readonly=True) as s:
+        stored = s.registration(rid)
+        cloud = s.cloud(rid)
+    one = register_image(reference_tiny, image, config=toml).result
+    assert stored.status == one.status == "ok"
+    assert stored.survey_image == one.survey_image
+    assert (stored.n_matches, stored.n_pairs, stored.n_inliers) == (one.n_matches, one.n_pairs, one.n_inliers)
+    assert np.allclose(stored.centre, one.camera_centre, atol=1e-6)
+    # The same densify ran on both: a dense cloud of the same size, not pnp's sparse one.
+    assert one.extras["densify"]["points"] > 1000
+    assert stored.extras["densify"]["points"] == one.extras["densify"]["points"]
+    assert cloud is not None and len(cloud.xyz) == len(one.cloud_xyz)
