@@ -497,6 +497,31 @@ class Store(ReadAPI):
                 )
         return rid
 
+    def replace_cloud(self, registration_id: int, xyz: Any, rgb: Any, *, extras: dict[str, Any] | None = None,
+                      timings_ms: dict[str, float] | None = None) -> bool:
+        """Make ``xyz`` (N,3 float32, site frame, m) / ``rgb`` (N,3 uint8) the cloud of an ok registration
+        (the daemon's dense cloud, made after the sparse one was stored), and with it the row's ``extras``
+        and ``timings_ms`` when given; one transaction. False when the registration is gone (retention) or
+        is not ok; nothing is written then."""
+        xyz = np.asarray(xyz, dtype=np.float32).reshape(-1, 3)
+        if len(xyz) == 0:
+            return False
+        blob = encode_cloud(xyz, rgb)
+        lo = xyz.min(axis=0).astype(float)
+        hi = xyz.max(axis=0).astype(float)
+        with self._write(f"replacing the cloud of registration {registration_id}") as c:
+            row = c.execute("SELECT camera, time, status FROM registrations WHERE id = ?", (int(registration_id),)).fetchone()
+            if row is None or row[2] != "ok":
+                return False
+            c.execute("INSERT OR REPLACE INTO clouds (registration_id, camera, time, point_count, min_x, min_y, min_z, "
+                      "max_x, max_y, max_z, data) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
+                      (int(registration_id), row[0], row[1], len(xyz), *lo, *hi, blob))
+            if extras is not None:
+                c.execute("UPDATE registrations SET extras = ? WHERE id = ?", (redact(dumps(extras)), int(registration_id)))
+            if timings_ms is not None:
+                c.execute("UPDATE registrations SET timings_ms = ? WHERE id = ?", (dumps(timings_ms), int(registration_id)))
+        return True
+
     def put_thumbnail(self, camera: str, registration_id: int | None, status: str, thumb: Any, *,
                       time: float | None = None) -> None:
         """Make ``thumb`` (a :class:`edgeagent.store.thumbs.ThumbnailImage`) the camera's view, replacing

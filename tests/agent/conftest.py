@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import os
 import shutil
 import socket
 import tempfile
@@ -146,16 +145,3 @@ def notify_socket() -> Iterator[NotifySocket]:
     yield ns
     ns.close()
     shutil.rmtree(folder, ignore_errors=True)
-
-
-# Developer speed-up: EDGEAGENT_DEV_SIM_TINY / EDGEAGENT_DEV_REFERENCE_TINY point these tests at a site
-# and bundle built earlier (same preset and seed) instead of regenerating them (~3 min on 2 cores).
-if os.environ.get("EDGEAGENT_DEV_SIM_TINY") and os.environ.get("EDGEAGENT_DEV_REFERENCE_TINY"):
-
-    @pytest.fixture(scope="session")
-    def sim_tiny() -> Path:
-        return Path(os.environ["EDGEAGENT_DEV_SIM_TINY"])
-
-    @pytest.fixture(scope="session")
-    def reference_tiny() -> Path:
-        return Path(os.environ["EDGEAGENT_DEV_REFERENCE_TINY"])

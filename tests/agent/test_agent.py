@@ -211,7 +211,7 @@ def test_a_store_outage_loses_registrations_loudly_and_status_still_sees_the_dae
             self.records.append(record)
 
     records = Records()
-    agent_log = logging.getLogger("edgeagent.agent")
+    agent_log = logging.getLogger("edgeagent.daemon")
     agent_log.addHandler(records)
     old_level = agent_log.level
     agent_log.setLevel(logging.INFO)

@@ -119,8 +119,8 @@ def test_stop_never_closes_the_database_under_a_running_tick(reference_tiny, sim
         assert _BlockedReader.entered.wait(10.0)
         agent.stop(timeout=2.0)
         assert agent.pipeline.busy() == ["cam"]
-        # The tick still runs: the database it will use is open (before the split stop() closed it).
-        assert agent.store.query("SELECT COUNT(*) AS n FROM registrations")[0]["n"] == 0
+        # The tick still runs: the database it may write to is open (before the split stop() closed it here).
+        agent.store.set_camera_state("cam", "live", frames=1, rejected_frames=0)
         assert "still running" in caplog.text
     finally:
         _BlockedReader.release.set()
