@@ -44,6 +44,8 @@ from typing import Any
 
 import numpy as np
 
+from edgeagent import plyio
+from edgeagent.cloudops import crop_aoi, voxel_downsample
 from edgeagent.errors import BadInputError, ExportError
 
 __all__ = [
@@ -52,8 +54,6 @@ __all__ = [
     "SiteOrigin",
     "export_site_cloud",
     "default_export_path",
-    "voxel_downsample",
-    "crop_aoi",
     "write_ply",
     "read_ply",
     "read_ply_fields",
@@ -144,43 +144,6 @@ class ExportResult:
 
 
 # ------------------------------------------------------------------------------------------ pure parts
-
-
-def crop_aoi(xyz: np.ndarray, rgb: np.ndarray, aoi: Sequence[float]) -> tuple[np.ndarray, np.ndarray]:
-    """Keep points whose (x, y) lie inside ``aoi = [xmin, ymin, xmax, ymax]`` (site frame, metres,
-    inclusive); an empty ``aoi`` keeps everything."""
-    if not aoi:
-        return xyz, rgb
-    xmin, ymin, xmax, ymax = (float(v) for v in aoi)
-    keep = (xyz[:, 0] >= xmin) & (xyz[:, 0] <= xmax) & (xyz[:, 1] >= ymin) & (xyz[:, 1] <= ymax)
-    return xyz[keep], rgb[keep]
-
-
-def voxel_downsample(xyz: np.ndarray, rgb: np.ndarray, voxel_m: float) -> tuple[np.ndarray, np.ndarray]:
-    """One point per occupied voxel of edge ``voxel_m`` metres: the mean position (float32) and mean
-    colour (uint8) of the points in it. Voxels are aligned to the site frame's origin, output ordered
-    by voxel index."""
-    if not (math.isfinite(voxel_m) and voxel_m > 0):
-        raise BadInputError(f"voxel size must be a finite positive number of metres, got {voxel_m!r}")
-    if len(xyz) == 0:
-        return xyz, rgb
-    pts = np.asarray(xyz, np.float64)
-    cells = np.floor(pts / voxel_m).astype(np.int64)
-    cells -= cells.min(axis=0)
-    span = cells.max(axis=0) + 1
-    if float(span[0]) * float(span[1]) * float(span[2]) < 2**62:
-        # One int64 per voxel (row-major over x, y, z): a 1-D unique is far faster than unique(axis=0).
-        keys = (cells[:, 0] * span[1] + cells[:, 1]) * span[2] + cells[:, 2]
-        _, inverse, counts = np.unique(keys, return_inverse=True, return_counts=True)
-    else:
-        _, inverse, counts = np.unique(cells, axis=0, return_inverse=True, return_counts=True)
-    inverse = inverse.reshape(-1)
-    n = len(counts)
-    sums = np.stack([np.bincount(inverse, weights=pts[:, j], minlength=n) for j in range(3)], axis=1)
-    csum = np.stack([np.bincount(inverse, weights=rgb[:, j].astype(np.float64), minlength=n) for j in range(3)], axis=1)
-    xyz_out = (sums / counts[:, None]).astype(np.float32)
-    rgb_out = np.clip(np.rint(csum / counts[:, None]), 0, 255).astype(np.uint8)
-    return xyz_out, rgb_out
 
 
 def default_export_path(state_dir: str | os.PathLike, fmt: str = "ply", now: float | None = None) -> Path:
@@ -317,57 +280,16 @@ def write_ply(path: str | os.PathLike, xyz: np.ndarray, rgb: np.ndarray, origin:
         f.write(rec.tobytes())
 
 
-_PLY_TYPES = {"char": "i1", "uchar": "u1", "short": "<i2", "ushort": "<u2", "int": "<i4", "uint": "<u4",
-              "float": "<f4", "double": "<f8", "int8": "i1", "uint8": "u1", "int16": "<i2", "uint16": "<u2",
-              "int32": "<i4", "uint32": "<u4", "float32": "<f4", "float64": "<f8"}
-
-
 def read_ply_fields(path: str | os.PathLike) -> tuple[np.ndarray, list[str]]:
-    """A binary little-endian PLY's vertex records (a numpy structured array, fields named as the
-    properties) and its ``comment`` lines (without the word ``comment``). Raises :class:`ExportError`
-    naming the path for anything else."""
-    path = Path(path)
-    try:
-        data = path.read_bytes()
-    except OSError as exc:
-        raise ExportError(f"{path}: cannot read ({exc.strerror or exc})") from None
-    end = data.find(b"end_header\n")
-    if not data.startswith(b"ply\n") or end < 0:
-        raise ExportError(f"{path}: not a PLY file")
-    header = data[:end].decode("utf-8", errors="replace").splitlines()
-    if "format binary_little_endian 1.0" not in header:
-        raise ExportError(f"{path}: only binary little-endian PLY is supported")
-    n, fields, comments, in_vertex = 0, [], [], False
-    for line in header:
-        words = line.split()
-        if not words:
-            continue
-        if words[0] == "comment":
-            comments.append(line[len("comment "):])
-        elif words[0] == "element":
-            in_vertex = words[1] == "vertex"
-            if in_vertex:
-                n = int(words[2])
-        elif words[0] == "property" and in_vertex:
-            if words[1] == "list" or words[1] not in _PLY_TYPES:
-                raise ExportError(f"{path}: vertex property {' '.join(words[1:])!r} is not supported")
-            fields.append((words[2], _PLY_TYPES[words[1]]))
-    try:
-        rec = np.frombuffer(data, offset=end + len(b"end_header\n"), count=n, dtype=fields)
-    except ValueError:
-        raise ExportError(f"{path}: shorter than its header's {n} vertices") from None
-    return rec, comments
+    """:func:`edgeagent.plyio.read_ply_fields` (the vertex records and the ``comment`` lines) with
+    :class:`ExportError` naming the path for a file it cannot read."""
+    return plyio.read_ply_fields(path, ExportError)
 
 
 def read_ply(path: str | os.PathLike) -> tuple[np.ndarray, np.ndarray]:
     """Read a PLY written by :func:`write_ply` (or the older x y z red green blue layout):
-    ``(xyz float32 (N,3), rgb uint8 (N,3))``."""
-    rec, _ = read_ply_fields(path)
-    names = rec.dtype.names or ()
-    red = ("red", "green", "blue") if "red" in names else ("r", "g", "b")
-    xyz = np.stack([rec["x"], rec["y"], rec["z"]], axis=1).astype(np.float32, copy=False)
-    rgb = np.stack([rec[c] for c in red], axis=1).astype(np.uint8, copy=False)
-    return xyz, rgb
+    ``(xyz float32 (N,3), rgb uint8 (N,3))``, local site frame (m); :class:`ExportError` naming the path."""
+    return plyio.read_ply(path, ExportError)
 
 
 def _import_laspy():
@@ -669,8 +591,7 @@ def export_site_cloud(
     t = np.concatenate(parts_t)
     aoi = tuple(cfg.site.aoi)
     if aoi:
-        xmin, ymin, xmax, ymax = (float(v) for v in aoi)
-        keep = (xyz[:, 0] >= xmin) & (xyz[:, 0] <= xmax) & (xyz[:, 1] >= ymin) & (xyz[:, 1] <= ymax)
+        keep = crop_aoi(xyz, aoi)
         xyz, rgb, sid, t = xyz[keep], rgb[keep], sid[keep], t[keep]
     if voxel is not None:
         xyz, rgb, sid, t = _voxel_by_source(xyz, rgb, sid, t, voxel)
@@ -715,7 +636,7 @@ def _with_wkt(origin: SiteOrigin) -> SiteOrigin:
 
 
 def _voxel_by_source(xyz: np.ndarray, rgb: np.ndarray, sid: np.ndarray, t: np.ndarray, voxel_m: float):
-    """:func:`voxel_downsample` per point source, so a voxel point keeps one camera and its time."""
+    """:func:`edgeagent.cloudops.voxel_downsample` per point source, so a voxel point keeps one camera and its time."""
     out = [], [], [], []
     for s in np.unique(sid):
         m = sid == s

@@ -237,10 +237,10 @@ class FrameSources:
         :class:`~edgeagent.bench.registration.Site` frame) at ``when`` (UNIX s); a source whose registration
         is not ok is left out (and counted ``rejected``)."""
         from edgeagent.bench.registration import _filter_mask, gt_scale
+        from edgeagent.cloudops import crop_aoi, voxel_downsample
         from edgeagent.geometry import apply_transform
         from edgeagent.oneshot import read_rgb
         from edgeagent.registration import register_frame, register_pair
-        from edgeagent.registration.common import crop_aoi, voxel_downsample
 
         reg = self.cfg.registration
         rgb = read_rgb(frame["file"])

@@ -66,12 +66,12 @@ def depth_scores(depth: np.ndarray, gt: np.ndarray) -> dict[str, float]:
 def run(args: argparse.Namespace) -> int:
     import cv2
 
+    from edgeagent.cloudops import voxel_downsample
     from edgeagent.config import Config, RegistrationConfig
     from edgeagent.densify.cloud import DenseParams
     from edgeagent.densify.live import Densifier
     from edgeagent.densify.planesweep import SweepParams
     from edgeagent.registration import register_frame
-    from edgeagent.registration.common import voxel_downsample
     from edgeagent.registration.metrics import cloud_errors
     from edgeagent.retrieval.retriever import Retriever
     from edgeagent.survey.bundle import ReferenceBundle

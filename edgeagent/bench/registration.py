@@ -286,7 +286,7 @@ class Site:
 
     def dense_target(self, stage: int) -> np.ndarray:
         """The GT cloud of ``stage`` inside the AOI on a DENSE_VOXEL_M grid (the baselines' dense target)."""
-        from edgeagent.registration.common import voxel_downsample
+        from edgeagent.cloudops import voxel_downsample
 
         key = ("dense", stage)
         if key not in self._gt:
@@ -376,11 +376,12 @@ def bench_frame(
     frame: dict[str, Any], ctx: dict[str, Any], methods: list[str], progress: Any = None
 ) -> dict[str, dict[str, Any]]:
     """Every method on one frame -> method -> {time_s, mean_m, ..., status}."""
+    from edgeagent.cloudops import crop_aoi, voxel_downsample
     from edgeagent.geometry import apply_transform
     from edgeagent.oneshot import read_rgb
     from edgeagent.registration import register_frame, register_pair
     from edgeagent.registration.baselines import BASELINES, run_baseline
-    from edgeagent.registration.common import crop_aoi, pointmap_cloud, voxel_downsample
+    from edgeagent.registration.common import pointmap_cloud
     from edgeagent.registration.dfm_ransac import registered_pointmap
     from edgeagent.registration.metrics import cloud_errors, pose_errors
 
@@ -554,8 +555,8 @@ def run_bench(
     ``checkpoint(doc)``, when given, receives the document over the frames done so far after each frame
     (a long run on a slow machine then leaves usable figures however far it got).
     """
+    from edgeagent.cloudops import crop_aoi
     from edgeagent.config import Config, RegistrationConfig, SiteConfig
-    from edgeagent.registration.common import crop_aoi
     from edgeagent.sim.pointmap_model import SimulatedPointmap
     from edgeagent.survey.bundle import ReferenceBundle
 

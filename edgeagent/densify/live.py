@@ -18,11 +18,11 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from edgeagent.cloudops import crop_aoi, voxel_downsample
 from edgeagent.densify.cloud import DenseCloud, DenseParams, densify_view
 from edgeagent.densify.planesweep import View
 from edgeagent.densify.views import frame_view, survey_view
 from edgeagent.geometry import invert_transform, rotation_angle_deg, sim3_parts
-from edgeagent.registration.common import crop_aoi, voxel_downsample
 from edgeagent.registration.result import RegistrationResult
 
 if TYPE_CHECKING:

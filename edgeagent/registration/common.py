@@ -1,8 +1,8 @@
 """What the registration methods share: the rejection signal, the acceptance thresholds, the stage timer
-and the site-frame cloud helpers (crop to the area of interest, voxel downsampling, pointmap -> cloud).
+and the pointmap -> site-frame cloud (cropped and voxel-downsampled by :mod:`edgeagent.cloudops`, the one
+crop and voxel grid that export, densify and the benches use too).
 
-``pnp`` and ``dfm_ransac`` both import from here and never from each other; ``metrics`` and the benches
-crop with the same :func:`crop_aoi`. Pure numpy (OpenCV for the pointmap transform and colours). Clouds
+``pnp`` and ``dfm_ransac`` both import from here and never from each other. Pure numpy (OpenCV for the pointmap transform and colours). Clouds
 are in the site frame (metres, z up); pointmaps in the frame camera's coordinates.
 """
 
@@ -14,6 +14,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from edgeagent.cloudops import crop_aoi, voxel_downsample
 from edgeagent.pointmap.base import ImageMapping
 
 if TYPE_CHECKING:
@@ -23,8 +24,6 @@ __all__ = [
     "Reject",
     "StageTimer",
     "check_thresholds",
-    "crop_aoi",
-    "voxel_downsample",
     "network_colours",
     "pointmap_cloud",
     "depth_consistency_mask",
@@ -81,86 +80,6 @@ def check_thresholds(
 
 
 # --------------------------------------------------------------------------------------------- cloud
-
-
-def voxel_downsample(xyz: np.ndarray, rgb: np.ndarray, voxel_m: float) -> tuple[np.ndarray, np.ndarray]:
-    """Mean position and colour per occupied voxel of edge ``voxel_m`` (metres); float32 / uint8 out.
-
-    Voxels come out in the order of their index (x-major over the cloud's bounding box); each mean is a
-    float64 sum in input order / count, rounded once to float32 (colours to the nearest integer), so the
-    result does not depend on the sort's implementation (tests/registration/test_fast_paths.py pins it to
-    a plain per-voxel loop).
-    """
-    xyz = np.asarray(xyz)
-    if len(xyz) == 0:
-        return np.zeros((0, 3), np.float32), np.zeros((0, 3), np.uint8)
-    # float32 throughout: site coordinates are local (tens to hundreds of metres), so voxel means keep
-    # sub-millimetre precision, at half the memory traffic of float64.
-    xyz = np.ascontiguousarray(xyz, dtype=np.float32)
-    n = len(xyz)
-    cells, dims = _voxel_cells(xyz, voxel_m)
-    # One sort of the voxel index packed with the point's row (the row in the low bits): the voxel order
-    # with ties in input order, from np.sort (several times faster than an argsort of the keys).
-    row_bits = max(1, (n - 1).bit_length())
-    if dims[0] * dims[1] * dims[2] <= 1 << (62 - row_bits):
-        key = cells[0] * dims[1]
-        key += cells[1]
-        key *= dims[2]
-        key += cells[2]
-        packed = np.sort((key << row_bits) | np.arange(n, dtype=np.int64))
-        order = packed & ((1 << row_bits) - 1)
-        ks = packed >> row_bits
-        new_run = np.empty(n, bool)
-        new_run[0] = True
-        np.not_equal(ks[1:], ks[:-1], out=new_run[1:])
-    else:  # a huge extent at a small voxel: the same order from a (stable) lexicographic sort of the cells
-        order = np.lexsort(cells[::-1])
-        sc = np.stack([c[order] for c in cells], axis=1)
-        new_run = np.r_[True, (sc[1:] != sc[:-1]).any(axis=1)]
-    starts = np.flatnonzero(new_run)
-    counts = np.diff(starts, append=n)
-    rgb = np.asarray(rgb).reshape(n, 3)
-    # At a cloud's own density most voxels hold one point: those are copied (the mean of one point is the
-    # point, its colour the colour), and sums are taken only over the voxels of several points.
-    first = np.take(order, starts)
-    out_xyz = np.take(xyz, first, axis=0)
-    out_rgb = np.take(rgb, first, axis=0)
-    if out_rgb.dtype != np.uint8:  # float colours: rounded as the voxel means are
-        out_rgb = np.clip(np.rint(out_rgb.astype(np.float64)), 0, 255).astype(np.uint8)
-    multi = np.flatnonzero(counts > 1)
-    if multi.size:
-        seg_start, seg_len = starts[multi], counts[multi]
-        offsets = np.cumsum(seg_len) - seg_len
-        rows = np.take(order, np.repeat(seg_start - offsets, seg_len) + np.arange(int(seg_len.sum())))
-        bins = np.repeat(np.arange(multi.size), seg_len)
-        # bincount: float64 sums in input order, whatever the sort (a float32 reduceat's order is its own).
-        sums = np.stack([np.bincount(bins, weights=col, minlength=multi.size)
-                         for col in (*np.take(xyz, rows, axis=0).T, *np.take(rgb, rows, axis=0).T)], axis=1)
-        means = sums / seg_len[:, None]
-        out_xyz[multi] = means[:, :3]
-        out_rgb[multi] = np.clip(np.rint(means[:, 3:]), 0, 255).astype(np.uint8)
-    return out_xyz, out_rgb
-
-
-def _voxel_cells(xyz: np.ndarray, voxel_m: float) -> tuple[list[np.ndarray], list[int]]:
-    """(N,3) float32 -> (each point's voxel coordinates in the cloud's bounding box, 3 x (N,) int64; the
-    box's size in voxels, 3 ints)."""
-    inv = np.float32(1.0 / voxel_m)
-    # Column by column: a reduction or cast over a strided (N, 3) float32 array is many times slower.
-    cells = []
-    for c in range(3):
-        col = xyz[:, c]
-        cells.append(((col - col.min()) * inv).astype(np.int64))
-    return cells, [int(cell.max()) + 1 for cell in cells]
-
-
-def crop_aoi(xyz: np.ndarray, aoi: Sequence[float]) -> np.ndarray:
-    """Mask of points whose x, y lie in ``aoi = [xmin, ymin, xmax, ymax]`` (site frame, m); all if empty."""
-    if not aoi:
-        return np.ones(len(xyz), dtype=bool)
-    xmin, ymin, xmax, ymax = (float(v) for v in aoi)
-    x, y = xyz[:, 0], xyz[:, 1]
-    return (x >= xmin) & (x <= xmax) & (y >= ymin) & (y <= ymax)
 
 
 def network_colours(frame_rgb: np.ndarray, frame_map: ImageMapping) -> np.ndarray:

@@ -11,8 +11,8 @@ from collections.abc import Sequence
 import numpy as np
 from scipy.spatial import cKDTree
 
+from edgeagent.cloudops import crop_aoi
 from edgeagent.geometry import rotation_angle_deg
-from edgeagent.registration.common import crop_aoi
 
 __all__ = ["GroundTruthCloud", "cloud_errors", "pose_errors", "summarise"]
 

@@ -24,8 +24,9 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from edgeagent.cloudops import crop_aoi
 from edgeagent.geometry import rotation_angle_deg
-from edgeagent.registration.common import Reject, StageTimer, check_thresholds, crop_aoi
+from edgeagent.registration.common import Reject, StageTimer, check_thresholds
 from edgeagent.registration.result import RegistrationResult
 
 if TYPE_CHECKING:

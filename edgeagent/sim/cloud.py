@@ -22,6 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from edgeagent.errors import SimError
+from edgeagent.plyio import read_ply_fields
 from edgeagent.sim.scene import SITE_HALF, Site
 
 __all__ = ["TILE_M", "Face", "box_faces", "Coverage", "write_stage_clouds", "read_ply", "write_mesh_ply"]
@@ -284,20 +285,18 @@ def write_stage_clouds(
 
 
 def read_ply(path: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Read a PLY written by :func:`write_stage_clouds`: ``points (N,3) float32, normals (N,3) float32, rgb (N,3) uint8``."""
-    try:
-        with open(path, "rb") as f:
-            data = f.read()
-    except OSError as e:
-        raise SimError(f"{path}: cannot read ground-truth cloud: {e}") from e
-    end = data.find(b"end_header\n")
-    if not data.startswith(b"ply\n") or end < 0:
-        raise SimError(f"{path}: not a PLY file")
-    header = data[:end].decode("ascii").splitlines()
-    n = next(int(ln.split()[2]) for ln in header if ln.startswith("element vertex"))
-    dt = np.dtype([("p", "<f4", 3), ("n", "<f4", 3), ("c", "u1", 3)])
-    rec = np.frombuffer(data, dtype=dt, count=n, offset=end + len(b"end_header\n"))
-    return rec["p"].copy(), rec["n"].copy(), rec["c"].copy()
+    """Read a PLY written by :func:`write_stage_clouds` (through :func:`edgeagent.plyio.read_ply_fields`):
+    ``points (N,3) float32, normals (N,3) float32, rgb (N,3) uint8``, site frame (m); :class:`SimError`
+    naming the path for a file it cannot read."""
+    rec, _ = read_ply_fields(path, SimError)
+    missing = [f for f in _PLY_DTYPE.names if f not in (rec.dtype.names or ())]
+    if missing:
+        raise SimError(f"{path}: not a ground-truth cloud (no vertex property {', '.join(missing)})")
+
+    def cols(*names: str) -> np.ndarray:
+        return np.stack([rec[c] for c in names], axis=1)
+
+    return cols("x", "y", "z"), cols("nx", "ny", "nz"), cols("red", "green", "blue")
 
 
 def write_mesh_ply(path: Path, vertices: np.ndarray, triangles: np.ndarray) -> None:

@@ -10,14 +10,13 @@ import numpy as np
 import pytest
 
 from edgeagent.cli import main
+from edgeagent.cloudops import crop_aoi, voxel_downsample
 from edgeagent.config import load_config
 from edgeagent.errors import BadInputError, ExportError, StoreError
 from edgeagent.export import (
     SiteOrigin,
-    crop_aoi,
     export_site_cloud,
     read_ply,
-    voxel_downsample,
     write_las,
 )
 from tests.tui.sample_db import NOW, make_sample_db, make_schema_db, write_config
@@ -139,10 +138,10 @@ def test_aoi_crop_from_the_config(tmp_path):
 def test_crop_aoi_is_inclusive():
     xyz = np.array([[0, 0, 0], [1, 1, 9], [1.01, 0, 0], [0, -0.01, 0]], np.float32)
     rgb = np.arange(12, dtype=np.uint8).reshape(4, 3)
-    kx, kr = crop_aoi(xyz, rgb, (0, 0, 1, 1))
-    np.testing.assert_array_equal(kx, xyz[:2])
-    np.testing.assert_array_equal(kr, rgb[:2])
-    assert crop_aoi(xyz, rgb, ())[0] is xyz
+    keep = crop_aoi(xyz, (0, 0, 1, 1))
+    np.testing.assert_array_equal(xyz[keep], xyz[:2])
+    np.testing.assert_array_equal(rgb[keep], rgb[:2])
+    assert crop_aoi(xyz, ()).all()
 
 
 def test_voxel_downsample_averages_per_voxel():

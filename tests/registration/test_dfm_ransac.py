@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from edgeagent.cloudops import crop_aoi, voxel_downsample
 from edgeagent.config import RegistrationConfig
 from edgeagent.geometry import (
     apply_transform,
@@ -14,7 +15,7 @@ from edgeagent.geometry import (
     sim3_parts,
 )
 from edgeagent.pointmap.base import ImageMapping, PairPointmaps
-from edgeagent.registration.common import Reject, check_thresholds, crop_aoi, pointmap_cloud, voxel_downsample
+from edgeagent.registration.common import Reject, check_thresholds, pointmap_cloud
 from edgeagent.registration.dfm_ransac import (
     TiePointIndex,
     assess_fit,

@@ -11,18 +11,21 @@ import cv2
 import numpy as np
 import pytest
 
+from edgeagent import cloudops
+from edgeagent.cloudops import crop_aoi, voxel_downsample
 from edgeagent.pointmap.base import ImageMapping, PairPointmaps
 from edgeagent.pointmap.matching import confident_pixels, mutual_nn_matches
-from edgeagent.registration import common
-from edgeagent.registration.common import crop_aoi, network_colours, pointmap_cloud, voxel_downsample
+from edgeagent.registration.common import network_colours, pointmap_cloud
 
 
 def voxel_means_reference(xyz: np.ndarray, rgb: np.ndarray, voxel_m: float) -> tuple[np.ndarray, np.ndarray]:
-    """Per voxel (index over the cloud's bounding box, ascending): a float64 sum of its points in input
-    order / count, rounded to float32 (colours: to the nearest integer, clipped to 0-255)."""
-    xyz = np.asarray(xyz, np.float32)
+    """Per voxel of the site grid (``floor(p / voxel_m)``, ascending index): a float64 sum of its points as
+    given (float32 or float64) in input order / count, rounded to float32 (colours: to the nearest
+    integer, clipped to 0-255)."""
+    xyz = np.asarray(xyz)
     rgb = np.asarray(rgb).reshape(-1, 3)
-    cell = ((xyz - xyz.min(axis=0)) * np.float32(1.0 / voxel_m)).astype(np.int64)
+    cell = np.floor(xyz.astype(np.float64) / voxel_m).astype(np.int64)
+    cell -= cell.min(axis=0)
     dims = cell.max(axis=0) + 1
     groups: dict[int, list[int]] = {}
     for i, (a, b, c) in enumerate(cell.tolist()):
@@ -73,7 +76,7 @@ def test_voxel_downsample_huge_extent_takes_the_lexicographic_sort_and_agrees(fa
     rng = np.random.default_rng(3)
     xyz = np.concatenate([rng.uniform(0, 0.05, (300, 3)), [[far, far, far]]]).astype(np.float32)
     rgb = rng.integers(0, 256, (301, 3)).astype(np.uint8)
-    _, dims = common._voxel_cells(xyz, 0.01)
+    _, dims = cloudops.voxel_cells(xyz, 0.01)
     assert dims[0] * dims[1] * dims[2] > 1 << 53
     v, c = voxel_downsample(xyz, rgb, 0.01)
     assert 1 < len(v) < 301
