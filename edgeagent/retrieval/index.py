@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from edgeagent.errors import RetrievalError
+from edgeagent.manifest import update_manifest_fields
 from edgeagent.retrieval.base import load_image_rgb
 from edgeagent.retrieval.methods import STATE_DIR, make_descriptor
 
@@ -108,17 +109,7 @@ def build_bundle_descriptors(
         "file": DESCRIPTORS_FILE,
         **state,
     }
-    _update_manifest(ref_dir, descriptor=info, descriptor_method=desc.method)
+    # Re-read right before writing (inside update_manifest_fields) so that fields another stage wrote meanwhile survive.
+    update_manifest_fields(ref_dir, RetrievalError, descriptor=info, descriptor_method=desc.method)
 
 
-def _update_manifest(ref_dir: Path, **fields) -> None:
-    # Re-read right before writing so that fields another stage wrote meanwhile survive.
-    mpath = ref_dir / "reference.json"
-    try:
-        doc = json.loads(mpath.read_text())
-    except (OSError, ValueError) as e:
-        raise RetrievalError(f"{mpath}: unreadable manifest ({e})") from None
-    doc.update(fields)
-    tmp = mpath.with_name(".reference.json.retrieval.tmp")
-    tmp.write_text(json.dumps(doc, indent=2) + "\n")
-    os.replace(tmp, mpath)

@@ -32,7 +32,7 @@ from typing import Any
 import numpy as np
 
 from edgeagent.errors import BundleError, SurveyError
-from edgeagent.jsonio import json_default
+from edgeagent.manifest import update_manifest_fields, write_manifest
 from edgeagent.pointmap.base import ImageMapping
 from edgeagent.survey.checksums import seal
 
@@ -541,7 +541,7 @@ def write_bundle(
             **dict(manifest),
             "images": entries,
         }
-        (tmp / "reference.json").write_text(json.dumps(doc, indent=2, default=json_default) + "\n")
+        write_manifest(tmp, doc)
         seal(tmp)
         _replace_dir(tmp, out)
     except BaseException:
@@ -569,15 +569,9 @@ def _replace_dir(src: Path, dst: Path) -> None:
 
 
 def update_manifest(ref: str | os.PathLike, **fields: Any) -> dict:
-    """Rewrite ``reference.json`` with ``fields`` changed (atomic replace); returns the new manifest."""
-    mpath = Path(ref) / "reference.json"
-    try:
-        doc = json.loads(mpath.read_text())
-    except (OSError, ValueError) as exc:
-        raise SurveyError(f"{mpath}: unreadable manifest ({exc})") from exc
-    doc.update(fields)
-    tmp = mpath.with_name(".reference.json.tmp")
-    tmp.write_text(json.dumps(doc, indent=2, default=json_default) + "\n")
-    tmp.replace(mpath)
-    seal(mpath.parent)
+    """Rewrite ``reference.json`` with ``fields`` changed (:func:`edgeagent.manifest.update_manifest_fields`,
+    atomic) and seal the bundle again; returns the new manifest. :class:`SurveyError` naming the file when
+    the manifest is unreadable."""
+    doc = update_manifest_fields(ref, SurveyError, **fields)
+    seal(Path(ref))
     return doc

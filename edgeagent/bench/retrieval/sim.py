@@ -13,7 +13,6 @@ positive in the top k, ``recall_at_k_best`` the strict "the best-scoring image i
 
 from __future__ import annotations
 
-import json
 import sys
 import time
 from pathlib import Path
@@ -23,6 +22,7 @@ import numpy as np
 
 from edgeagent.bench.retrieval.metrics import recall_at_k
 from edgeagent.console import say
+from edgeagent.manifest import write_manifest
 
 if TYPE_CHECKING:
     from edgeagent.sim.render import Intrinsics
@@ -145,7 +145,7 @@ def _proxy_bundle(root: Path, sim_dir: Path, names: list[str], desc, db: np.ndar
     np.save(root / "descriptors.npy", db)
     info = {"method": desc.method, **desc.save(root / STATE_DIR)}
     manifest = {"images": [{"name": n} for n in names], "descriptor": info, "features": {"normalization": "L2"}}
-    (root / "reference.json").write_text(json.dumps(manifest))
+    write_manifest(root, manifest)
     return root
 
 
