@@ -53,6 +53,7 @@ from edgeagent.store.records import (
     Snapshot,
     Thumbnail,
 )
+from edgeagent.timefmt import age as age_text
 
 __all__ = [
     "HEARTBEAT_INTERVAL_S",
@@ -177,13 +178,8 @@ def _age(now: float, t: float | None) -> float | None:
 
 
 def _ago(seconds: float) -> str:
-    if seconds < 120:
-        return f"{seconds:.0f} s ago"
-    if seconds < 7200:
-        return f"{seconds / 60:.0f} min ago"
-    if seconds < 172800:
-        return f"{seconds / 3600:.1f} h ago"
-    return f"{seconds / 86400:.1f} days ago"
+    """``15 s ago``, ``1 h 00 min ago`` (:func:`edgeagent.timefmt.age`, as the dashboard writes it)."""
+    return f"{age_text(seconds)} ago"
 
 
 def _rotation(m: np.ndarray | None) -> np.ndarray | None:

@@ -9,6 +9,7 @@ from dataclasses import dataclass
 from edgeagent.redact import redact
 from edgeagent.store.reader import HEARTBEAT_INTERVAL_S
 from edgeagent.store.records import CameraRow, Snapshot
+from edgeagent.timefmt import age, dash, duration
 
 __all__ = ["age", "duration", "num", "metres", "degrees", "clock_utc", "dash", "CAMERA_COLUMNS", "camera_cells", "detail_lines",
            "points", "STALE_AFTER_PERIODS", "DEFAULT_INTERVAL_S", "CAMERA_STATES", "freshness", "CameraView", "camera_view",
@@ -23,34 +24,6 @@ DEFAULT_INTERVAL_S = 10.0
 #: expected period (or the agent is not running), so the stream state shown is only the last one known;
 #: ``unknown``: nothing reported yet.
 CAMERA_STATES = ("live", "reconnecting", "down", "disabled", "stale", "unknown")
-
-#: Shown where a value is not known yet.
-dash = "–"
-
-
-def duration(seconds: float | None) -> str:
-    """``42 s``, ``7 min``, ``3 h 05 min``, ``2 d 04 h``."""
-    if seconds is None:
-        return dash
-    s = int(max(0.0, seconds))
-    if s < 120:
-        return f"{s} s"
-    if s < 3600:
-        return f"{s // 60} min"
-    if s < 86400:
-        return f"{s // 3600} h {s % 3600 // 60:02d} min"
-    return f"{s // 86400} d {s % 86400 // 3600:02d} h"
-
-
-def age(seconds: float | None) -> str:
-    """An age as ``0.4 s``, ``12 s``, ``7 min``...; a dash when unknown."""
-    if seconds is None:
-        return dash
-    seconds = max(0.0, seconds)  # clock skew between the daemon and this reader
-    if seconds < 10:
-        return f"{seconds:.1f} s"
-    return duration(seconds)
-
 
 def num(value: float | int | None, fmt: str = "{:.2f}") -> str:
     return dash if value is None else fmt.format(value)

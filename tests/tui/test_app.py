@@ -96,7 +96,7 @@ async def test_not_running_is_said_plainly(tmp_path):
         await settle(app, pilot)
         header = app.query_one(StatusHeader)
         assert header.has_class("-stopped") and not header.has_class("-running")
-        assert "agent NOT RUNNING · last heartbeat 60 min ago (pid 4242)" in text_of(header)
+        assert "agent NOT RUNNING · last heartbeat 1 h 00 min ago (pid 4242)" in text_of(header)
 
 
 async def test_a_failing_store_is_said_plainly(tmp_path):
