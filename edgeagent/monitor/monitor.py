@@ -20,6 +20,7 @@ from edgeagent.config import AlarmsConfig, CameraConfig, RegistrationConfig
 from edgeagent.monitor import rules
 from edgeagent.monitor.hysteresis import RuleState, step
 from edgeagent.monitor.rules import StreamObservation
+from edgeagent.records import RegistrationResult
 from edgeagent.redact import redact
 
 __all__ = ["AlarmMonitor", "AlarmEvent", "BaselineEvent", "Event", "KINDS", "SEVERITY", "StreamObservation"]
@@ -187,8 +188,8 @@ class AlarmMonitor:
         events += self._apply(cam, "stream_frozen", rules.stream_frozen_bad(obs, a.frozen_frames), now, frozen_msg)
         return events
 
-    def observe_registration(self, camera: str, result: Any, now: float) -> list[Event]:
-        """Feed one :class:`~edgeagent.registration.result.RegistrationResult` (``now`` UNIX s)."""
+    def observe_registration(self, camera: str, result: RegistrationResult, now: float) -> list[Event]:
+        """Feed one :class:`~edgeagent.records.RegistrationResult` (``now`` UNIX s)."""
         cam = self._cam(camera)
         a = self.config
         events: list[Event] = []
@@ -234,7 +235,7 @@ class AlarmMonitor:
             events += self._observe_pose(cam, result, now)
         return events
 
-    def _observe_pose(self, cam: _Camera, result: Any, now: float) -> list[Event]:
+    def _observe_pose(self, cam: _Camera, result: RegistrationResult, now: float) -> list[Event]:
         pose = _pose(result)
         if pose is None:
             return []
@@ -276,16 +277,7 @@ class AlarmMonitor:
         return [AlarmEvent(transition, "store_failing", None, SEVERITY["store_failing"], text, now)]
 
 
-def _pose(result: Any) -> tuple[np.ndarray, np.ndarray] | None:
-    """Camera centre and rotation (camera -> site) of a result, from its fields or its 4x4 matrix."""
-    centre, rotation = result.camera_centre, result.camera_rotation
-    m = result.world_from_camera
-    if (centre is None or rotation is None) and m is not None:
-        from edgeagent.geometry import sim3_parts
-
-        _, r, t = sim3_parts(np.asarray(m, dtype=np.float64))
-        centre = t if centre is None else centre
-        rotation = r if rotation is None else rotation
-    if centre is None or rotation is None:
-        return None
-    return np.asarray(centre, dtype=np.float64).reshape(3), np.asarray(rotation, dtype=np.float64).reshape(3, 3)
+def _pose(result: RegistrationResult) -> tuple[np.ndarray, np.ndarray] | None:
+    """Camera centre (m) and rotation (camera -> site) of a result (site frame), None without both."""
+    centre, rotation = result.camera_pose()
+    return None if centre is None or rotation is None else (centre, rotation)

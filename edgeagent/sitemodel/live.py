@@ -15,6 +15,7 @@ from typing import Any
 import numpy as np
 
 from edgeagent.geometry import sim3_parts
+from edgeagent.records import RegistrationResult
 from edgeagent.sitemodel.model import FuseReport, SiteModel, SiteModelParams
 from edgeagent.sitemodel.persist import load_model, save_model
 
@@ -62,8 +63,8 @@ class LiveSiteModel:
             log.info("site model: %d voxels from %d clouds loaded", len(model), model.n_clouds)
         return cls(store, model, save_every_s, survey_xyz=survey_xyz, notify_min_m3=notify_min_m3)
 
-    def observe(self, camera: str, result: Any, when: float) -> FuseReport | None:
-        """Fuse an ok, stored :class:`~edgeagent.registration.result.RegistrationResult` of ``camera`` taken at
+    def observe(self, camera: str, result: RegistrationResult, when: float) -> FuseReport | None:
+        """Fuse an ok, stored :class:`~edgeagent.records.RegistrationResult` of ``camera`` taken at
         UNIX time ``when``; None when there was nothing to fuse or fusing failed (logged)."""
         if not result.ok or result.cloud_xyz is None or len(result.cloud_xyz) == 0:
             return None

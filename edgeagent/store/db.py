@@ -27,8 +27,9 @@ from urllib.parse import quote
 import numpy as np
 
 from edgeagent.errors import StoreError
-from edgeagent.geometry import sim3_parts, yaw_pitch_roll_deg
+from edgeagent.geometry import yaw_pitch_roll_deg
 from edgeagent.jsonio import dumps
+from edgeagent.records import RegistrationResult
 from edgeagent.redact import mask_url, redact
 from edgeagent.store import retention as _retention
 from edgeagent.store.blobs import encode_cloud
@@ -133,20 +134,6 @@ def _split_sql(script: str) -> list[str]:
     if buf.strip().strip(";").strip():
         statements.append(buf.strip())
     return statements
-
-
-def _camera_pose(result: Any) -> tuple[np.ndarray | None, np.ndarray | None]:
-    """Camera centre (3,) and rotation camera -> site (3,3) of a result, from its fields or its matrix."""
-    centre = result.camera_centre
-    rotation = result.camera_rotation
-    m = result.world_from_camera
-    if m is not None and (centre is None or rotation is None):
-        _, r, t = sim3_parts(np.asarray(m, dtype=np.float64))
-        centre = t if centre is None else centre
-        rotation = r if rotation is None else rotation
-    centre = None if centre is None else np.asarray(centre, dtype=np.float64).reshape(3)
-    rotation = None if rotation is None else np.asarray(rotation, dtype=np.float64).reshape(3, 3)
-    return centre, rotation
 
 
 # --------------------------------------------------------------------------------------------- store
@@ -441,14 +428,14 @@ class Store(ReadAPI):
 
     # ------------------------------------------------------------------ registrations and clouds
 
-    def add_registration(self, camera: str, result: Any, time: float | None = None) -> int:
-        """Store one :class:`~edgeagent.registration.result.RegistrationResult`; return its id.
+    def add_registration(self, camera: str, result: RegistrationResult, time: float | None = None) -> int:
+        """Store one :class:`~edgeagent.records.RegistrationResult`; return its id.
 
         The row and (when the result is ok and has points) its cloud BLOB go in one transaction, so a
         crash leaves both or neither. ``time`` (UNIX s) defaults to now.
         """
         t = _time.time() if time is None else float(time)
-        centre, rotation = _camera_pose(result)
+        centre, rotation = result.camera_pose()
         ypr: tuple[float | None, ...] = (None, None, None)
         if rotation is not None:
             ypr = yaw_pitch_roll_deg(rotation)

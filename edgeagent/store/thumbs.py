@@ -18,6 +18,7 @@ from typing import Any
 import numpy as np
 
 from edgeagent.geometry import sim3_parts
+from edgeagent.records import RegistrationResult
 
 __all__ = ["THUMB_MAX_SIDE", "THUMB_QUALITY", "THUMB_MAX_POINTS", "ThumbnailImage", "make_thumbnail", "project_points"]
 
@@ -70,10 +71,10 @@ def project_points(xyz: np.ndarray, world_from_camera: np.ndarray, focal_px: flo
     return uv[inside]
 
 
-def make_thumbnail(rgb: np.ndarray, result: Any = None, *, max_side: int = THUMB_MAX_SIDE,
+def make_thumbnail(rgb: np.ndarray, result: RegistrationResult | None = None, *, max_side: int = THUMB_MAX_SIDE,
                    quality: int = THUMB_QUALITY) -> ThumbnailImage:
     """A frame (H, W, 3) uint8 RGB as a JPEG whose long side is at most ``max_side`` pixels, with the
-    points of ``result`` (a :class:`~edgeagent.registration.result.RegistrationResult`, or None)
+    points of ``result`` (a :class:`~edgeagent.records.RegistrationResult`, or None)
     projected into it when it is ok and has a focal length. Raises ValueError on a non-image array."""
     import cv2
 
