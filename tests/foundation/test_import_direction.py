@@ -16,13 +16,12 @@ import pytest
 PACKAGE = Path(__file__).resolve().parents[2] / "edgeagent"
 
 #: Modules every room may import: no stage, no I/O beyond their own.
-FOUNDATION = {"errors", "redact", "geometry", "config", "logs", "sdnotify", "jsonio", "console", "__init__"}
+FOUNDATION = {"errors", "redact", "geometry", "config", "logs", "sdnotify", "jsonio", "console", "cloudops", "plyio",
+              "manifest", "timefmt", "records", "__init__"}
 
-STAGES = {"capture", "retrieval", "pointmap", "registration", "survey", "store", "monitor", "export"}
-FUTURE_STAGES = {"densify", "sitemodel", "notify", "http"}
-
-#: room -> the rooms (besides FOUNDATION and itself) it may import. Stages never import the agent, the
-#: dashboard, the simulator, the benches or the CLI.
+#: room -> the rooms (besides FOUNDATION and itself) it imports, exactly: an arrow is here only while some
+#: module uses it (test_every_allowed_arrow_is_used). Stages never import the agent, the dashboard, the
+#: simulator, the benches or the CLI.
 ALLOWED: dict[str, set[str]] = {
     "capture": set(),
     "pointmap": set(),
@@ -32,20 +31,22 @@ ALLOWED: dict[str, set[str]] = {
     "store": set(),
     "monitor": {"store"},
     "export": {"store", "survey"},
-    "densify": {"pointmap", "survey", "registration"},
-    "sitemodel": {"store", "survey", "registration"},
-    "notify": {"store", "monitor"},
-    "http": {"store", "monitor", "notify"},
+    "densify": {"survey", "registration"},
+    "sitemodel": {"store", "survey"},
+    "notify": {"store"},
+    "http": {"store"},
     "sim": {"pointmap", "survey"},
-    "oneshot": STAGES | FUTURE_STAGES,
+    "oneshot": {"export", "pointmap", "registration", "retrieval", "survey"},
     "schedule": set(),
-    "agent": STAGES | FUTURE_STAGES | {"schedule"},
+    "agent": {"capture", "densify", "http", "monitor", "notify", "pointmap", "registration", "retrieval", "schedule",
+              "sitemodel", "store", "survey"},
     "tui": {"store", "export"},
-    "doctor": STAGES | FUTURE_STAGES,
-    "bench": STAGES | FUTURE_STAGES | {"agent", "sim", "oneshot", "tui"},
-    "demo": STAGES | FUTURE_STAGES | {"agent", "sim", "tui"},
-    "commands": STAGES | FUTURE_STAGES | {"agent", "sim", "tui", "bench", "demo", "doctor", "oneshot"},
-    "cli": {"commands"},
+    "doctor": {"notify"},
+    "bench": {"agent", "capture", "densify", "oneshot", "pointmap", "registration", "retrieval", "sim", "sitemodel",
+              "store", "survey", "tui"},
+    "demo": {"capture"},  # the rest of the system runs in the subprocesses it starts
+    "commands": {"agent", "demo", "doctor", "export", "oneshot", "pointmap", "sim", "sitemodel", "store", "survey", "tui"},
+    "cli": set(),  # it names edgeagent.commands.<name> by string (importlib), which is not an arrow
     "__main__": {"cli"},
 }
 for _name in FOUNDATION:
@@ -72,8 +73,18 @@ def module_name(path: Path) -> str:
     return ".".join(parts)
 
 
+def _is_module(name: str) -> bool:
+    """Whether ``edgeagent.x.y`` names a module or package of this source tree."""
+    rel = PACKAGE.parent.joinpath(*name.split("."))
+    return rel.is_dir() or rel.with_suffix(".py").is_file()
+
+
 def imports_of(source: str, module: str, is_package: bool) -> list[tuple[int, str]]:
-    """(line, imported module) for every edgeagent import in ``source``, relative ones resolved."""
+    """(line, imported module) for every edgeagent import in ``source``, relative ones resolved.
+
+    ``from P import n`` names module ``P.n`` when that is a module of the tree (``from edgeagent import
+    store``, ``from edgeagent.registration import pnp``, ``from . import pnp``), else ``P`` itself (a
+    function, class or constant of ``P``)."""
     found: list[tuple[int, str]] = []
     for node in ast.walk(ast.parse(source)):
         if isinstance(node, ast.Import):
@@ -88,12 +99,9 @@ def imports_of(source: str, module: str, is_package: bool) -> list[tuple[int, st
                 target = node.module or ""
             if target.split(".")[0] != "edgeagent":
                 continue
-            if target == "edgeagent":  # ``from edgeagent import store`` (a room) or ``__version__``
-                for a in node.names:
-                    is_room = (PACKAGE / a.name).is_dir() or (PACKAGE / f"{a.name}.py").is_file()
-                    found.append((node.lineno, f"edgeagent.{a.name}" if is_room else "edgeagent"))
-            else:
-                found.append((node.lineno, target))
+            for a in node.names:
+                sub = f"{target}.{a.name}"
+                found.append((node.lineno, sub if _is_module(sub) else target))
     return found
 
 
@@ -148,8 +156,32 @@ def test_the_known_wrong_way_imports_are_caught(module, target):
 def test_relative_and_lazy_imports_are_seen():
     source = "def f():\n    from ..sim import generate\n    import edgeagent.tui.app\n"
     found = imports_of(source, "edgeagent.store.db", is_package=False)
-    assert [t for _, t in found] == ["edgeagent.sim", "edgeagent.tui.app"]
+    assert [t for _, t in found] == ["edgeagent.sim.generate", "edgeagent.tui.app"]
     assert len(violations("edgeagent.store.db", found)) == 2
+
+
+def test_from_a_package_import_a_module_names_the_module():
+    source = ("from . import pnp\nfrom edgeagent.registration import dfm_ransac, register_frame\n"
+              "from edgeagent import store\nfrom edgeagent.sim.cloud import read_ply\n")
+    found = [t for _, t in imports_of(source, "edgeagent.registration.baselines", is_package=False)]
+    assert found == ["edgeagent.registration.pnp", "edgeagent.registration.dfm_ransac", "edgeagent.registration",
+                     "edgeagent.store", "edgeagent.sim.cloud"]
+    # ``from . import dfm_ransac`` inside pnp is a method importing another: caught as such.
+    assert violations("edgeagent.registration.pnp", imports_of("from . import dfm_ransac\n", "edgeagent.registration.pnp",
+                                                                is_package=False))
+
+
+def test_every_allowed_arrow_is_used():
+    used: dict[str, set[str]] = {}
+    for module, path in all_modules():
+        src = room_of(module)
+        for _, target in imports_of(path.read_text(), module, path.name == "__init__.py"):
+            dst = room_of(target)
+            if dst != src and dst not in FOUNDATION:
+                used.setdefault(src, set()).add(dst)
+    unused = {room: sorted(arrows - used.get(room, set())) for room, arrows in ALLOWED.items()}
+    unused = {room: arrows for room, arrows in unused.items() if arrows}
+    assert not unused, f"arrows no module uses (drop them here and in docs/architecture.md): {unused}"
 
 
 def test_a_new_room_must_be_placed():
