@@ -99,6 +99,8 @@ def _config_checks(cfg: Config) -> list[Check]:
     else:
         manifest = Path(ref) / "reference.json"
         checks.append(Check("reference bundle", manifest.is_file(), str(manifest) if manifest.is_file() else f"{manifest} not found"))
+        if manifest.is_file():
+            checks.append(_retrieval_method_check(Path(ref), cfg.retrieval.method))
     model = cfg.pointmap.model
     if model not in ("none", "simulated"):
         checks.append(Check("pointmap model", Path(model).is_file(), model if Path(model).is_file() else f"{model} not found"))
@@ -114,6 +116,20 @@ def _config_checks(cfg: Config) -> list[Check]:
     except OSError as exc:
         checks.append(Check("state dir writable", False, f"{state}: {exc.strerror or exc}"))
     return checks
+
+
+def _retrieval_method_check(ref: Path, method: str) -> Check:
+    """``retrieval.method`` names the method the bundle's descriptors were made with
+    (:func:`edgeagent.retrieval.methods.check_method`)."""
+    from edgeagent.errors import RetrievalError
+    from edgeagent.retrieval.methods import check_method, recorded_method
+
+    try:
+        recorded = recorded_method(ref)
+        check_method(ref, method, recorded)
+    except RetrievalError as exc:
+        return Check("retrieval method", False, str(exc))
+    return Check("retrieval method", True, recorded)
 
 
 def _notify_checks(cfg: Config) -> list[Check]:

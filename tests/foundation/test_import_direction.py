@@ -41,7 +41,7 @@ ALLOWED: dict[str, set[str]] = {
     "agent": {"capture", "densify", "http", "monitor", "notify", "pointmap", "registration", "retrieval", "schedule",
               "sitemodel", "store", "survey"},
     "tui": {"store", "export"},
-    "doctor": {"notify"},
+    "doctor": {"notify", "retrieval"},
     "bench": {"agent", "capture", "densify", "oneshot", "pointmap", "registration", "retrieval", "sim", "sitemodel",
               "store", "survey", "tui"},
     "demo": {"capture"},  # the rest of the system runs in the subprocesses it starts
