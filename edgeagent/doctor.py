@@ -63,7 +63,7 @@ def _package_checks() -> list[Check]:
             continue
         try:
             importlib.import_module(module)
-        except Exception as exc:  # e.g. open3d without libusb
+        except Exception as exc:  # noqa: BLE001 - any import failure is the finding (open3d without libusb, ...)
             checks.append(Check(f"python: {dist}", False, f"{version} installed but import fails: {exc}", required))
             continue
         checks.append(Check(f"python: {dist}", True, version, required))
@@ -86,7 +86,7 @@ def _provider_checks() -> list[Check]:
         import onnxruntime as ort
 
         providers = ort.get_available_providers()
-    except Exception as exc:
+    except (ImportError, OSError) as exc:  # not installed, or its shared libraries are not
         return [Check("onnxruntime providers", False, str(exc))]
     return [Check("onnxruntime providers", "CPUExecutionProvider" in providers, ", ".join(providers))]
 

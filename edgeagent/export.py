@@ -318,9 +318,11 @@ def las_wkt(origin: SiteOrigin) -> str:
     crs = origin.pyproj_crs()
     if crs is None:
         return LOCAL_WKT
+    from pyproj.exceptions import CRSError
+
     try:
         wkt = crs.to_wkt("WKT1_GDAL")
-    except Exception:  # pyproj raises CRSError for a CRS WKT1 cannot hold
+    except CRSError:  # a CRS WKT1 cannot hold
         wkt = None
     return wkt or crs.to_wkt("WKT2_2019")
 
@@ -398,7 +400,7 @@ def read_cloud(path: str | os.PathLike) -> dict[str, Any]:
     laspy = _import_laspy()
     try:
         las = laspy.read(path)
-    except Exception as exc:  # laspy raises LaspyException and plain errors for a bad file
+    except Exception as exc:  # noqa: BLE001 - laspy raises LaspyException and plain errors for a bad file; re-raised naming it
         raise ExportError(f"{path}: cannot read as LAS/LAZ ({exc})") from None
     h = las.header
     ints = np.stack([np.asarray(las.X), np.asarray(las.Y), np.asarray(las.Z)], axis=1).astype(np.float64)
@@ -457,7 +459,7 @@ def _reference_points(reference: str) -> tuple[np.ndarray, np.ndarray]:
     sparse = Path(reference) / "sparse"
     try:
         rec = pycolmap.Reconstruction(str(sparse))
-    except Exception as exc:
+    except Exception as exc:  # noqa: BLE001 - pycolmap's C++ errors have no Python type of their own; re-raised naming the folder
         raise ExportError(f"{sparse}: cannot read the survey's sparse model: {exc}") from None
     pts = list(rec.points3D.values())
     xyz = np.array([p.xyz for p in pts], np.float64).reshape(-1, 3)

@@ -26,6 +26,7 @@ from pathlib import Path
 from typing import Any
 
 from edgeagent.console import say
+from edgeagent.errors import ModelError
 
 HELP = "ONNX pointmap inference and mutual-NN matching time per pair"
 
@@ -249,7 +250,7 @@ def run(args: argparse.Namespace) -> int:
             from edgeagent.pointmap.export import import_upstream
 
             import_upstream()
-        except Exception as exc:  # ImportError or ModelError: say why and keep the other figures
+        except (ImportError, ModelError) as exc:  # say why and keep the other figures
             report["full_size_skipped"] = f"torch/upstream not importable: {exc}"
             say(f"bench pointmap: full-size models skipped: {report['full_size_skipped']}")
             archs = []

@@ -86,7 +86,7 @@ def import_upstream() -> Upstream:
             with contextlib.redirect_stdout(io.StringIO()):
                 module = __import__(f"{package}.model", fromlist=["AsymmetricCroCo3DStereo"])
             cls = module.AsymmetricCroCo3DStereo
-        except Exception as exc:  # ImportError, or an upstream import-time assertion
+        except Exception as exc:  # noqa: BLE001 - ImportError, or an upstream import-time assertion; each is reported
             errors.append(f"{package}: {type(exc).__name__}: {exc}")
             continue
         from importlib.metadata import PackageNotFoundError, version
@@ -160,13 +160,13 @@ def load_checkpoint(path: str | Path, upstream: Upstream | None = None) -> tuple
 
         try:
             state = load_file(str(weights))
-        except Exception as exc:
+        except Exception as exc:  # noqa: BLE001 - safetensors' Rust errors; re-raised naming the file
             raise ModelError(f"{weights}: cannot read safetensors: {exc}") from None
     elif path.is_file():
         try:
             # torch >= 2.6 defaults to weights_only=True, which refuses the argparse Namespace in "args".
             ckpt = torch.load(str(path), map_location="cpu", weights_only=False)
-        except Exception as exc:
+        except Exception as exc:  # noqa: BLE001 - unpickling raises anything; re-raised naming the file
             raise ModelError(
                 f"{path}: cannot read as a torch checkpoint: {type(exc).__name__}: {exc}"
             ) from None
@@ -187,7 +187,7 @@ def load_checkpoint(path: str | Path, upstream: Upstream | None = None) -> tuple
     build = dict(kwargs, patch_embed_cls="PatchEmbedDust3R", landscape_only=False)
     try:
         net = upstream.AsymmetricCroCo3DStereo(**build)
-    except Exception as exc:
+    except Exception as exc:  # noqa: BLE001 - upstream code; re-raised naming the checkpoint and its arguments
         raise ModelError(
             f"{path}: upstream cannot build the model from {kwargs}: {type(exc).__name__}: {exc}"
         ) from None

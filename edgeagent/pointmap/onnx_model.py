@@ -79,7 +79,7 @@ def open_session(
         session = ort.InferenceSession(
             str(path), sess_options=opts, providers=[(p, _provider_options(p, path)) for p in chosen]
         )
-    except Exception as exc:  # ORT raises its own exception types (InvalidProtobuf, Fail, ...)
+    except Exception as exc:  # noqa: BLE001 - ORT raises its own exception types (InvalidProtobuf, Fail, ...); re-raised
         first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
         raise ModelError(
             f"{path}: cannot load as an ONNX model (missing, truncated or not ONNX?): {first}"

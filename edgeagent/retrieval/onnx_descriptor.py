@@ -72,7 +72,7 @@ class OnnxDescriptor:
             self.session = ort.InferenceSession(
                 str(self.path), opts, providers=[p for p in providers if p in avail] or ["CPUExecutionProvider"]
             )
-        except Exception as e:  # onnxruntime raises its own untyped errors
+        except Exception as e:  # noqa: BLE001 - onnxruntime raises its own untyped errors; re-raised naming the model
             raise ModelError(f"{self.path}: cannot open ONNX model ({e})") from None
         ins = self.session.get_inputs()
         if len(ins) != 1 or len(ins[0].shape) != 4 or ins[0].type != "tensor(float)":
@@ -112,7 +112,7 @@ class OnnxDescriptor:
         x = preprocess_for_descriptor(image_rgb, self.hw, self.normalization, self.long_side)
         try:
             (y,) = self.session.run([self.output_name], {self.input_name: x})
-        except Exception as e:
+        except Exception as e:  # noqa: BLE001 - onnxruntime's own error types; re-raised naming the model
             raise RetrievalError(f"{self.path}: inference failed ({e})") from None
         y = np.asarray(y)
         if y.ndim not in (1, 2) or (y.ndim == 2 and y.shape[0] != 1):

@@ -45,7 +45,7 @@ class PointmapEncoderDescriptor:
             self.session = ort.InferenceSession(
                 str(self.path), providers=[p for p in providers if p in avail] or ["CPUExecutionProvider"]
             )
-        except Exception as e:
+        except Exception as e:  # noqa: BLE001 - onnxruntime's own error types; re-raised naming the model
             raise ModelError(f"{self.path}: cannot open ONNX model ({e})") from None
         outs = {o.name: o for o in self.session.get_outputs()}
         if "enc_feat_1" not in outs:
@@ -79,7 +79,7 @@ class PointmapEncoderDescriptor:
         feeds = {name: x for name in self.inputs}
         try:
             (tok,) = self.session.run(["enc_feat_1"], feeds)
-        except Exception as e:
+        except Exception as e:  # noqa: BLE001 - onnxruntime's own error types; re-raised naming the model
             raise RetrievalError(f"{self.path}: inference failed ({e})") from None
         v = pool_tokens(tok, f"{self.path} enc_feat_1")
         self._dim = v.size

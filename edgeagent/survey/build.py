@@ -23,7 +23,7 @@ from typing import Any
 
 import numpy as np
 
-from edgeagent.errors import BadInputError, SurveyError
+from edgeagent.errors import BadInputError, EdgeAgentError, SurveyError
 from edgeagent.survey.bundle import NETWORK_SIZE, write_bundle
 from edgeagent.survey.exif import read_exif
 from edgeagent.survey.georef import is_odm_gcp_list
@@ -794,7 +794,7 @@ def describe_bundle(ref: Path, method: str, prog: Progress | None = None) -> str
 
     try:
         build_bundle_descriptors(Path(ref), method)
-    except Exception as exc:  # retrieval's own errors and anything unexpected: the bundle stays usable
+    except (EdgeAgentError, OSError) as exc:  # retrieval's and the model's errors: the bundle stays usable (a bug still raises)
         prog.info(f"survey: warning: global descriptors ({method}) failed: {exc}; rerun 'edgeagent survey describe {ref}'")
         return f"failed: {exc}"
     finally:

@@ -31,7 +31,7 @@ def test_threads_share_one_store(tmp_path):
             for i in range(40):
                 store.add_registration(cam.name, _result(i, 50), time=float(i))
                 store.set_camera_state(cam.name, "live", frames=i)
-        except BaseException as exc:  # reported below: a thread's exception would be lost
+        except BaseException as exc:  # noqa: BLE001 - reported below: a thread's exception would be lost
             errors.append(exc)
 
     def housekeeping() -> None:
@@ -40,7 +40,7 @@ def test_threads_share_one_store(tmp_path):
                 store.apply_retention(keep_clouds=5, keep_days=365, now=100.0)
                 store.beat(1, "t", None, "site", f"tick {i}")
                 store.checkpoint()
-        except BaseException as exc:
+        except BaseException as exc:  # noqa: BLE001 - as above
             errors.append(exc)
 
     threads = [threading.Thread(target=camera_job, args=(c,)) for c in CAMS] + [threading.Thread(target=housekeeping)]

@@ -149,6 +149,6 @@ def bench_lund(images: Path, work: Path, k: int = 32, pca: int = 0, visual_index
                 "recall_at_3_top3": recall_at_k(r2, top3, 3),
                 "s": round(time.perf_counter() - t, 2),
             }
-        except Exception as e:  # report, do not hide the VLAD figures
+        except Exception as e:  # noqa: BLE001 - reported with its type in the figures, next to the VLAD ones
             out["visual_index"] = {"error": f"{type(e).__name__}: {e}"}
     return out
