@@ -34,7 +34,7 @@ from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
-__all__ = ["SKIP_REASONS", "CameraSchedule", "TickScheduler", "on_due", "default_workers", "INTERVAL_SAMPLES"]
+__all__ = ["SKIP_REASONS", "CameraSchedule", "TickScheduler", "on_due", "default_workers", "usable_cpus", "INTERVAL_SAMPLES"]
 
 log = logging.getLogger(__name__)
 
@@ -44,13 +44,18 @@ SKIP_REASONS = ("busy", "stale", "late")
 INTERVAL_SAMPLES = 16
 
 
-def default_workers(cameras: int) -> int:
-    """Worker threads for ``cameras`` cameras: one per CPU this process may run on, at most one per camera."""
+def usable_cpus() -> int:
+    """CPUs this process may run on (its affinity mask; ``os.cpu_count()`` where there is none), >= 1."""
     try:
-        cpus = len(os.sched_getaffinity(0))
+        return len(os.sched_getaffinity(0)) or 1
     except (AttributeError, OSError):
-        cpus = os.cpu_count() or 1
-    return max(1, min(int(cameras), cpus))
+        return os.cpu_count() or 1
+
+
+def default_workers(cameras: int, cpus: int | None = None) -> int:
+    """Worker threads for ``cameras`` cameras: one per CPU (``cpus``, default :func:`usable_cpus`), at most
+    one per camera, at least one."""
+    return max(1, min(int(cameras), usable_cpus() if cpus is None else int(cpus)))
 
 
 @dataclass

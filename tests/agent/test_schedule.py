@@ -2,13 +2,14 @@
 
 from __future__ import annotations
 
+import os
 import threading
 import time
 from collections import Counter
 
 import pytest
 
-from edgeagent.schedule import CameraSchedule, TickScheduler, default_workers, on_due
+from edgeagent.schedule import CameraSchedule, TickScheduler, default_workers, on_due, usable_cpus
 
 
 def test_a_due_tick_is_queued_deferred_or_supersedes_the_pending_one():
@@ -29,10 +30,16 @@ def test_achieved_interval_is_the_median_start_to_start():
     assert cam.achieved_interval_s() == pytest.approx(8.25)
 
 
-def test_default_workers_one_per_cpu_at_most_one_per_camera():
-    assert default_workers(1) == 1
-    assert 1 <= default_workers(64) <= 64
-    assert default_workers(0) == 1
+@pytest.mark.parametrize("cpus", [1, 2, 8])
+@pytest.mark.parametrize("cameras", [0, 1, 3, 16])
+def test_default_workers_one_per_cpu_at_most_one_per_camera(cameras, cpus):
+    assert default_workers(cameras, cpus) == max(1, min(cameras, cpus))
+
+
+def test_default_workers_counts_the_cpus_this_process_may_use():
+    cpus = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    assert usable_cpus() == cpus
+    assert default_workers(1000) == cpus and default_workers(1) == 1
 
 
 def test_bad_settings_are_refused():
@@ -107,3 +114,31 @@ def test_a_tick_that_raises_does_not_stop_the_worker():
         time.sleep(0.02)
     sched.stop(timeout=1.0)
     assert calls["a"] >= 3
+
+
+def test_a_dispatcher_that_wakes_intervals_late_skips_the_ticks_it_slept_past_as_late():
+    """A stalled machine, on a clock the test moves: camera due every 1 s, the dispatcher next looks at
+    10.3 s: the ticks due at 1..9 s are lost (reason ``late``), the one due at 10 s runs."""
+    now = [0.0]
+    ran: list[float] = []
+    went = threading.Condition()
+
+    def tick(name: str, due: float) -> None:
+        with went:
+            ran.append(due)
+            went.notify_all()
+
+    sched = TickScheduler(tick, workers=1, clock=lambda: now[0])
+    sched.add("a", 1.0, first_due=0.0)
+    sched.start()
+    try:
+        with went:
+            assert went.wait_for(lambda: len(ran) == 1, timeout=30.0)
+            now[0] = 10.3  # the dispatcher reads it within a second (it never sleeps longer)
+            assert went.wait_for(lambda: len(ran) == 2, timeout=30.0)
+    finally:
+        sched.stop(timeout=2.0)
+    assert ran == [0.0, 10.0]
+    s = sched.stats()["a"]
+    assert s["skipped"] == {"busy": 0, "stale": 0, "late": 9}
+    assert (s["due"], s["runs"]) == (11, 2)

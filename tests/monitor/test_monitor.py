@@ -127,10 +127,19 @@ def test_store_failing_and_resume_from_active():
 
 @pytest.mark.parametrize("status", ["failed", "rejected"])
 def test_no_pose_from_results_that_are_not_ok(status):
+    # A not-ok result that carries a pose anyway (a method's bug, a hand-made record) must still not
+    # feed the baseline: the monitor reads the status, not the presence of a pose.
     mon = AlarmMonitor(CFG, CAMS)
-    r = RegistrationResult(status=status, method="pnp", world_from_camera=None)
-    feed(mon, "fix", [r] * 5)
+    pose = sim3_matrix(1.0, R0, np.array([1.0, 2.0, 3.0]))
+    r = RegistrationResult(status=status, method="pnp", reason="too few inliers", world_from_camera=pose,
+                           camera_centre=np.array([1.0, 2.0, 3.0]), camera_rotation=R0)
+    events = feed(mon, "fix", [r] * 5)
     assert mon.baseline("fix") is None
+    assert not [e for e in events if isinstance(e, BaselineEvent)]
+    # The same records marked ok do make the baseline (so the test can tell the two apart).
+    mon_ok = AlarmMonitor(CFG, CAMS)
+    feed(mon_ok, "fix", [RegistrationResult(status="ok", method="pnp", world_from_camera=pose)] * 5)
+    assert mon_ok.baseline("fix") is not None
 
 
 def test_unknown_camera_is_named():
