@@ -21,7 +21,7 @@ from edgeagent.redact import redact
 
 __all__ = ["COMMANDS", "build_parser", "main"]
 
-#: Top-level commands, in the order ``--help`` lists them (DESIGN.md §3).
+#: Top-level commands, in the order ``--help`` lists them (README.md, "Commands").
 COMMANDS = (
     "run",
     "dashboard",

@@ -177,7 +177,7 @@ def pose_deviation(
 
     - ``fixed``: centre distance and rotation angle between the two poses;
     - ``ptz``: centre distance only (pan/tilt is a view change, not drift);
-    - ``crane``: only leaving the slewing circle counts (DESIGN.md §7): the distance from the circle of
+    - ``crane``: only leaving the slewing circle counts (docs/alarms.md, "pose_drift by mount"): the distance from the circle of
       radius ``jib_radius_m`` around ``mast_xy`` at the baseline height. Orientation does not count:
       the slew turns the camera, and crane cameras usually pan and tilt on their own heads as well
       (the baseline for a crane is stored at azimuth 0, see :func:`to_crane_reference`).

@@ -1,4 +1,4 @@
-"""capture stage (see DESIGN.md §2): one supervised reader per camera, newest frame only.
+"""capture stage (docs/capture.md; its room and arrows: docs/architecture.md): one supervised reader per camera, newest frame only.
 
 :class:`CameraReader` (``reader.py``) runs each camera's OpenCV/FFmpeg grabber in a child process with a
 parent-side watchdog; :mod:`edgeagent.capture.health` holds the pure rules (frame checks, backoff,

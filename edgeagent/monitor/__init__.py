@@ -1,4 +1,4 @@
-"""monitor stage: alarms with hysteresis (DESIGN.md §7).
+"""monitor stage: alarms with hysteresis (docs/alarms.md).
 
 Pure rules in :mod:`~edgeagent.monitor.rules`, the hysteresis step in :mod:`~edgeagent.monitor.hysteresis`,
 per-camera state in :class:`~edgeagent.monitor.monitor.AlarmMonitor`, store writes in

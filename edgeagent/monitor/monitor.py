@@ -79,7 +79,7 @@ class _Camera:
 
 
 class AlarmMonitor:
-    """Hysteresis over the DESIGN.md §7 rules for every configured camera, plus ``store_failing``."""
+    """Hysteresis over the rules of docs/alarms.md for every configured camera, plus ``store_failing``."""
 
     def __init__(
         self,

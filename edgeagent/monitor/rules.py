@@ -1,4 +1,4 @@
-"""Alarm rules as pure functions (DESIGN.md §7): one observation in, "bad" / "good" / no opinion out.
+"""Alarm rules as pure functions (docs/alarms.md, "Rules"): one observation in, "bad" / "good" / no opinion out.
 
 Each ``*_bad`` function returns True (bad), False (good) or None (this observation says nothing about
 the rule, e.g. a pnp result has no scale); :mod:`edgeagent.monitor.hysteresis` turns runs of them into

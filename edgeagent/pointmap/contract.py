@@ -1,4 +1,4 @@
-"""The ``pointmap/1`` ONNX contract (DESIGN.md §5) and its validation.
+"""The ``pointmap/1`` ONNX contract (docs/pointmap.md, "The contract pointmap/1") and its validation.
 
 Validation reads only what ONNX Runtime exposes (input/output names, element types, shapes, custom
 metadata), so ``model check`` and the daemon need no ``onnx`` package. Static dims are checked where the

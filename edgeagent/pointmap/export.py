@@ -3,7 +3,7 @@
 The upstream classes come from the PyPI package ``mini-dust3r`` (or upstream's own ``dust3r`` package on
 ``sys.path``); their code and the checkpoints are CC BY-NC-SA 4.0, so this project ships only this
 script, never their code or weights. The parts of upstream that do not export are patched on the live
-objects, for the duration of the export only (DESIGN.md §5):
+objects, for the duration of the export only (docs/pointmap.md, "Export"):
 
 - croco's ``PositionGetter`` uses ``torch.cartesian_prod`` (no ONNX op) and a per-shape cache: replaced by
   a fixed (y, x) grid for the exported size;

@@ -1,4 +1,4 @@
-"""retrieval stage (see DESIGN.md §2).
+"""retrieval stage (docs/retrieval.md; its room and arrows: docs/architecture.md).
 
 imports: pointmap (and the foundation); used by: survey, agent, oneshot, bench.
 """

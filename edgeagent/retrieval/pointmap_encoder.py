@@ -1,4 +1,4 @@
-"""Global descriptor from a pointmap model's encoder tokens (``enc_feat_1``, DESIGN.md §5).
+"""Global descriptor from a pointmap model's encoder tokens (``enc_feat_1``, docs/pointmap.md "The contract pointmap/1").
 
 A ``pointmap/1`` ONNX model that exposes ``enc_feat_1`` ([1, N, C], N = H/16 * W/16) gives a descriptor
 for free when the pair is run anyway; standalone (``pointmap-encoder:MODEL.onnx``) the image is fed as

@@ -1,4 +1,4 @@
-"""sim stage (DESIGN.md §9): the synthetic construction site with ground truth, and the simulated
+"""sim stage (docs/sim.md): the synthetic construction site with ground truth, and the simulated
 pointmap model that the benchmark and the demo use (never presented as a network). See docs/sim.md.
 
 imports: pointmap, survey (and the foundation); used by: bench, commands, and the pointmap registry by name (``simulated``).

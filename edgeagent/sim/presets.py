@@ -18,7 +18,7 @@ from typing import Any
 __all__ = ["PRESETS", "CAMERAS"]
 
 #: The three crane cameras of the paper (heights above ground, metres). ``radius`` is the distance of
-#: the camera from the mast axis; ``mount`` follows DESIGN.md §7 (crane: only deviation from the
+#: the camera from the mast axis; ``mount`` follows docs/alarms.md "pose_drift by mount" (crane: only deviation from the
 #: slewing circle counts as drift; ptz: a pan/tilt camera on the mast, which does not slew, so its
 #: pans are view changes and only a moved centre is drift).
 CAMERAS: dict[str, dict[str, Any]] = {

@@ -1,4 +1,4 @@
-"""SQLite store (DESIGN.md §6): store imports only the foundation (errors, redact, geometry, config, jsonio);
+"""SQLite store (docs/store.md): store imports only the foundation (errors, redact, geometry, config, jsonio, records, timefmt);
 used by monitor, export, tui, agent, bench.
 
 - :mod:`~edgeagent.store.records`: the frozen dataclasses, one per kind of row;

@@ -1,4 +1,4 @@
-"""The writer: every database write of edgeagent goes through :class:`Store` (DESIGN.md §6).
+"""The writer: every database write of edgeagent goes through :class:`Store` (docs/store.md, "API").
 
 One writer (the daemon) and any number of readers (dashboard, ``status``, ``export``) share one SQLite
 file in WAL mode: readers see a consistent snapshot and never block the writer. Each write is one

@@ -1,4 +1,4 @@
-"""The database schema as versioned migrations (DESIGN.md §6).
+"""The database schema as versioned migrations (docs/store.md, "Schema").
 
 This is the contract between the daemon (the one writer) and the dashboard, ``status`` and ``export``
 (readers). Times are UNIX seconds (float, UTC). Coordinates are in the site frame (metres, z up).

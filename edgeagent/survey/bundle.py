@@ -1,4 +1,4 @@
-"""The reference bundle on disk (DESIGN.md §4): reader and writer.
+"""The reference bundle on disk (docs/survey.md, "Bundle layout"): reader and writer.
 
 Layout of ``REF/``::
 

@@ -1,1 +1,1 @@
-"""tui stage (see DESIGN.md §2)."""
+"""tui stage: the Textual dashboard (docs/dashboard.md; its room and arrows: docs/architecture.md)."""

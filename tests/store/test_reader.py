@@ -146,7 +146,7 @@ def test_pose_drift_by_mount():
     # Off the circle by 0.4 m radially (and 0.3 m down): hypot.
     m, _ = pose_drift("crane", (0.0, 12.4, 29.7), r, (12.0, 0.0, 30.0), base_r, crane)
     assert m == pytest.approx(0.5)
-    # Panned 10 degrees on its head without slewing: a view change (DESIGN.md §7: only leaving the
+    # Panned 10 degrees on its head without slewing: a view change (docs/alarms.md: only leaving the
     # slewing circle counts for cranes).
     m, d = pose_drift("crane", (12.0, 0.0, 30.0), _yawed(10.0) @ base_r, (12.0, 0.0, 30.0), base_r, crane)
     assert m == pytest.approx(0.0, abs=1e-9) and d is None
