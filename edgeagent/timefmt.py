@@ -1,7 +1,8 @@
 """The one way edgeagent writes a span of time for a person: ``42 s``, ``7 min``, ``3 h 05 min``,
 ``2 d 04 h`` (a foundation module, no I/O).
 
-The dashboard, ``edgeagent status`` and the store's agent summary (``last heartbeat 15 s ago``) all use
+The dashboard, ``edgeagent status``, the store's agent summary (``last heartbeat 15 s ago``) and the
+survey build's progress ETA all use
 :func:`duration` and :func:`age`, so one span reads the same everywhere.
 """
 

@@ -28,6 +28,7 @@ from edgeagent.survey.bundle import NETWORK_SIZE, write_bundle
 from edgeagent.survey.exif import read_exif
 from edgeagent.survey.georef import is_odm_gcp_list
 from edgeagent.survey.georef_apply import georeference_model
+from edgeagent.timefmt import duration
 
 __all__ = ["IMAGE_SUFFIXES", "BuildOptions", "scan_images", "build_survey", "work_dir_for", "describe_bundle"]
 
@@ -123,7 +124,7 @@ class Progress:
         if done >= total or done <= d0 or now - t0 < 1.0:
             return ""
         left = (now - t0) / (done - d0) * (total - done)
-        return f"{int(left // 60)}m{int(left % 60):02d}s" if left >= 60 else f"{left:.0f}s"
+        return duration(left)  # "42 s", "7 min", as the dashboard writes a span
 
     def info(self, text: str) -> None:
         if not self.quiet:
