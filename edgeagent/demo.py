@@ -198,14 +198,15 @@ def _summarise(db: Path, summary: DemoSummary) -> None:
 def cloud_error_vs_gt(cloud_path: Path, sim_dir: Path) -> dict[str, float]:
     """Distances (m) from each exported point to the densest ground-truth cloud: mean, median, RMSE."""
     import numpy as np
-    import open3d as o3d
     from scipy.spatial import cKDTree
+
+    from edgeagent.plyio import read_ply
 
     clouds = sorted((sim_dir / "gt").glob("cloud_*.ply"))
     if not clouds:
         return {}
-    gt = np.asarray(o3d.io.read_point_cloud(str(clouds[-1])).points)
-    pts = np.asarray(o3d.io.read_point_cloud(str(cloud_path)).points)
+    gt = read_ply(clouds[-1])[0].astype(np.float64)
+    pts = read_ply(cloud_path)[0].astype(np.float64)
     if len(pts) == 0 or len(gt) == 0:
         return {}
     d, _ = cKDTree(gt).query(pts, workers=-1)
