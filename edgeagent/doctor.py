@@ -63,7 +63,7 @@ def _package_checks() -> list[Check]:
             continue
         try:
             importlib.import_module(module)
-        except Exception as exc:  # e.g. open3d without libusb
+        except Exception as exc:  # noqa: BLE001 - any import failure is the finding (open3d without libusb, ...)
             checks.append(Check(f"python: {dist}", False, f"{version} installed but import fails: {exc}", required))
             continue
         checks.append(Check(f"python: {dist}", True, version, required))
@@ -86,7 +86,7 @@ def _provider_checks() -> list[Check]:
         import onnxruntime as ort
 
         providers = ort.get_available_providers()
-    except Exception as exc:
+    except (ImportError, OSError) as exc:  # not installed, or its shared libraries are not
         return [Check("onnxruntime providers", False, str(exc))]
     return [Check("onnxruntime providers", "CPUExecutionProvider" in providers, ", ".join(providers))]
 
@@ -99,6 +99,8 @@ def _config_checks(cfg: Config) -> list[Check]:
     else:
         manifest = Path(ref) / "reference.json"
         checks.append(Check("reference bundle", manifest.is_file(), str(manifest) if manifest.is_file() else f"{manifest} not found"))
+        if manifest.is_file():
+            checks.append(_retrieval_method_check(Path(ref), cfg.retrieval.method))
     model = cfg.pointmap.model
     if model not in ("none", "simulated"):
         checks.append(Check("pointmap model", Path(model).is_file(), model if Path(model).is_file() else f"{model} not found"))
@@ -114,6 +116,20 @@ def _config_checks(cfg: Config) -> list[Check]:
     except OSError as exc:
         checks.append(Check("state dir writable", False, f"{state}: {exc.strerror or exc}"))
     return checks
+
+
+def _retrieval_method_check(ref: Path, method: str) -> Check:
+    """``retrieval.method`` names the method the bundle's descriptors were made with
+    (:func:`edgeagent.retrieval.methods.check_method`)."""
+    from edgeagent.errors import RetrievalError
+    from edgeagent.retrieval.methods import check_method, recorded_method
+
+    try:
+        recorded = recorded_method(ref)
+        check_method(ref, method, recorded)
+    except RetrievalError as exc:
+        return Check("retrieval method", False, str(exc))
+    return Check("retrieval method", True, recorded)
 
 
 def _notify_checks(cfg: Config) -> list[Check]:

@@ -1,4 +1,4 @@
-"""Global descriptor from a pointmap model's encoder tokens (``enc_feat_1``, DESIGN.md §5).
+"""Global descriptor from a pointmap model's encoder tokens (``enc_feat_1``, docs/pointmap.md "The contract pointmap/1").
 
 A ``pointmap/1`` ONNX model that exposes ``enc_feat_1`` ([1, N, C], N = H/16 * W/16) gives a descriptor
 for free when the pair is run anyway; standalone (``pointmap-encoder:MODEL.onnx``) the image is fed as
@@ -45,7 +45,7 @@ class PointmapEncoderDescriptor:
             self.session = ort.InferenceSession(
                 str(self.path), providers=[p for p in providers if p in avail] or ["CPUExecutionProvider"]
             )
-        except Exception as e:
+        except Exception as e:  # noqa: BLE001 - onnxruntime's own error types; re-raised naming the model
             raise ModelError(f"{self.path}: cannot open ONNX model ({e})") from None
         outs = {o.name: o for o in self.session.get_outputs()}
         if "enc_feat_1" not in outs:
@@ -79,7 +79,7 @@ class PointmapEncoderDescriptor:
         feeds = {name: x for name in self.inputs}
         try:
             (tok,) = self.session.run(["enc_feat_1"], feeds)
-        except Exception as e:
+        except Exception as e:  # noqa: BLE001 - onnxruntime's own error types; re-raised naming the model
             raise RetrievalError(f"{self.path}: inference failed ({e})") from None
         v = pool_tokens(tok, f"{self.path} enc_feat_1")
         self._dim = v.size

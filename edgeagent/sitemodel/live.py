@@ -20,6 +20,7 @@ from typing import Any
 import numpy as np
 
 from edgeagent.geometry import sim3_parts
+from edgeagent.records import RegistrationResult
 from edgeagent.sitemodel.model import FuseReport, SiteModel, SiteModelParams
 from edgeagent.sitemodel.persist import load_model
 
@@ -67,8 +68,8 @@ class LiveSiteModel:
             log.info("site model: %d voxels from %d clouds loaded", len(model), model.n_clouds)
         return cls(store, model, save_every_s, survey_xyz=survey_xyz, notify_min_m3=notify_min_m3)
 
-    def observe(self, camera: str, result: Any, when: float) -> FuseReport | None:
-        """Fuse an ok, stored :class:`~edgeagent.registration.result.RegistrationResult` of ``camera`` taken at
+    def observe(self, camera: str, result: RegistrationResult, when: float) -> FuseReport | None:
+        """Fuse an ok, stored :class:`~edgeagent.records.RegistrationResult` of ``camera`` taken at
         UNIX time ``when``; None when there was nothing to fuse or fusing failed (logged). Saving is
         :meth:`save`'s job (:meth:`save_due` says when)."""
         if not result.ok or result.cloud_xyz is None or len(result.cloud_xyz) == 0:
