@@ -167,6 +167,9 @@ class RegistrationConfig:
     #: Frames kept per camera as sources for later frames, and how long they stay valid (s).
     densify_keep_per_camera: int = 3
     densify_max_age_s: float = 600.0
+    #: Least seconds between two dense clouds of one camera (0: as often as the dense queue gets to it).
+    #: The daemon densifies on its own lower-priority thread, one frame per camera pending at most.
+    densify_min_interval_s: float = 0.0
     #: Threads that run camera ticks (retrieval, registration, store); 0 = one per CPU, at most one per
     #: camera. Fewer workers than cameras serve the cameras in turn (docs/daemon.md "Scheduling").
     workers: int = 0
@@ -470,6 +473,7 @@ RANGES: dict[str, tuple[float, float, bool]] = {
     "registration.densify_min_ncc": (-1.0, 1.0, False),
     "registration.densify_keep_per_camera": (1, 100, True),
     "registration.densify_max_age_s": (1.0, 86400.0 * 30, True),
+    "registration.densify_min_interval_s": (0.0, 86400.0, True),
     "registration.workers": (0, 256, True),
     "capture.open_timeout_s": (0.0, 3600.0, False),
     "capture.read_timeout_s": (0.0, 3600.0, False),

@@ -48,6 +48,7 @@ from edgeagent.redact import redact
 if TYPE_CHECKING:
     from apscheduler.schedulers.background import BackgroundScheduler
 
+    from edgeagent.daemon.dense import DenseQueue
     from edgeagent.daemon.store_guard import StoreGuard
     from edgeagent.densify.live import Densifier
     from edgeagent.http import MetricsServer
@@ -94,6 +95,7 @@ class Agent:
         self.monitor: AlarmMonitor | None = None
         self.guard: StoreGuard | None = None
         self.pipeline: CameraPipeline | None = None
+        self.dense: DenseQueue | None = None
         self.scheduler: BackgroundScheduler | None = None
         self.ticks: TickScheduler | None = None
         self.sender: OutboxSender | None = None
@@ -229,7 +231,13 @@ class Agent:
                                 on_events=None if self.sender is None else self.sender.wake)
         self.supervisor.guard = self.guard
         path = FramePath(self.cfg, self.bundle, self.views, self.source, self.densifier)
-        self.pipeline = CameraPipeline(self._cams, path, self.guard, self.metrics, self.stop_event, sitemodel=self.sitemodel)
+        if self.densifier is not None:
+            from edgeagent.daemon.dense import DenseQueue
+
+            self.dense = DenseQueue(path.densify, self.guard, self.metrics, cameras=list(self._cams),
+                                    min_interval_s=self.cfg.registration.densify_min_interval_s, sitemodel=self.sitemodel)
+        self.pipeline = CameraPipeline(self._cams, path, self.guard, self.metrics, self.stop_event, sitemodel=self.sitemodel,
+                                       dense=self.dense)
 
     def init_http(self) -> None:
         """The read-only metrics endpoint (``[http] listen``; ``""`` = off); started by :meth:`start`."""
@@ -295,6 +303,8 @@ class Agent:
         self.scheduler = sched
         ticks.start()
         self.ticks = ticks
+        if self.dense is not None:
+            self.dense.start()
         log.info("camera ticks on %d worker thread(s)", ticks.workers)
 
     def start(self) -> None:
@@ -370,6 +380,8 @@ class Agent:
         if self.ticks is not None:
             self.ticks.stop(timeout=max(0.0, deadline - time.monotonic() - 1.0))
         busy = self.pipeline.busy() if self.pipeline is not None else []
+        if self.dense is not None and not self.dense.stop(timeout=max(0.0, deadline - time.monotonic() - 1.0)):
+            busy.append(f"densify ({self.dense.busy() or '?'})")
         if self.supervisor is not None:
             self.supervisor.stop_readers(deadline)
         if self.http is not None:
@@ -456,9 +468,11 @@ class Agent:
         """Per camera: ticks run, no-frame ticks, same-view ticks, missed ticks (skipped by the scheduler)
         and ``skipped`` by reason (busy, stale, late), ``interval_s`` and ``achieved_interval_s`` (median
         start-to-start of the last runs; None before two), crashes, reader restarts, registrations made
-        (by status), lost (made but not saved) and dropped (at stop)."""
+        (by status), lost (made but not saved) and dropped (at stop); with the dense queue, ``dense``: dense
+        clouds ``done``, ``skipped`` by reason, ``pending`` and their ``achieved_interval_s``."""
         sched = self.ticks.stats() if self.ticks is not None else {}
         same = self.views.same_view if self.views is not None else {}
+        dense = self.dense.counters() if self.dense is not None else None
         out: dict[str, dict[str, Any]] = {}
         for name, r in self._cams.items():
             s = sched.get(name, {})
@@ -467,6 +481,8 @@ class Agent:
                          "interval_s": r.cfg.interval_s, "achieved_interval_s": s.get("achieved_interval_s"),
                          "crashes": r.crashes, "reader_restarts": r.reader_restarts,
                          "registrations": dict(r.registrations), "lost": r.lost, "dropped": r.dropped}
+            if dense is not None:
+                out[name]["dense"] = dense.get(name, {})
         return out
 
     def reader(self, name: str) -> FrameReader | None:

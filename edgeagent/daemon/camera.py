@@ -2,10 +2,12 @@
 
 :meth:`CameraPipeline.process_tick` is the path a newcomer should follow: the camera's reader (its newest
 :class:`~edgeagent.capture.health.Frame`) -> :meth:`FramePath.register
-<edgeagent.daemon.frame_path.FramePath.register>` (retrieval, registration, densify) ->
+<edgeagent.daemon.frame_path.FramePath.register>` (retrieval, registration) ->
 :meth:`Store.add_registration <edgeagent.store.db.Store.add_registration>` through the
 :class:`~edgeagent.daemon.store_guard.StoreGuard` -> the alarm monitor (through the same guard) -> the
-live site model -> the dashboard's thumbnail. Every stage is timed.
+live site model (or, for an ok pnp frame, the :class:`~edgeagent.daemon.dense.DenseQueue`, which
+densifies it later at a lower priority and fuses the dense cloud) -> the dashboard's thumbnail. Every stage
+is timed.
 
 State: a :class:`CameraRun` per camera. Its counters are changed only by that camera's tick (the scheduler
 never runs two ticks of one camera at once) and read by the heartbeat and ``/metrics``; its reader is
@@ -28,6 +30,7 @@ from edgeagent.redact import redact
 if TYPE_CHECKING:
     from edgeagent.capture.health import CameraStats, Frame
     from edgeagent.config import CameraConfig, CaptureConfig
+    from edgeagent.daemon.dense import DenseQueue
     from edgeagent.daemon.frame_path import FramePath
     from edgeagent.daemon.metrics import AgentMetrics
     from edgeagent.daemon.store_guard import StoreGuard
@@ -87,13 +90,16 @@ class CameraPipeline:
     """The tick of every camera: :meth:`run_tick` (the scheduler's job) and :meth:`process_tick`."""
 
     def __init__(self, runs: dict[str, CameraRun], path: FramePath, guard: StoreGuard, metrics: AgentMetrics,
-                 stop: threading.Event, *, sitemodel: LiveSiteModel | None = None):
+                 stop: threading.Event, *, sitemodel: LiveSiteModel | None = None, dense: DenseQueue | None = None):
         self.runs = runs
         self.path = path
         self.guard = guard
         self.metrics = metrics
         self.stop = stop
         self.sitemodel = sitemodel
+        #: Where ok pnp frames go to be densified (lower priority, after the sparse row is stored); None:
+        #: the frame path densifies inline (no densifier, or 2dfm-ransac's clouds are dense already).
+        self.dense = dense
 
     def run_tick(self, name: str, due: float | None = None) -> None:
         """One scheduled tick (``due``: when it was due, monotonic s); a crash counts toward the camera's
@@ -137,7 +143,7 @@ class CameraPipeline:
         # How old the newest frame already is when the tick starts (capture latency + sampling).
         timings: dict[str, float] = {"frame_age": 1e3 * max(0.0, time.time() - frame.captured_at)}
         t_all = time.perf_counter()
-        outcome = self.path.register(name, frame.rgb, frame.captured_at, stop=self.stop.is_set)
+        outcome = self.path.register(name, frame.rgb, frame.captured_at, stop=self.stop.is_set, densify=self.dense is None)
         result = outcome.result
         if result is None or self.stop.is_set():
             run.dropped += 1
@@ -163,7 +169,13 @@ class CameraPipeline:
             self.metrics.count("registrations_lost")
             log.error("camera %s: registration %s LOST (not saved: %s)", name, result.status, store_error)
             return None
-        if self.sitemodel is not None:
+        if self.dense is not None and result.ok:
+            from edgeagent.daemon.dense import DenseJob
+            from edgeagent.retrieval.retriever import view_thumbnail
+
+            # The dense cloud replaces this row's sparse one later; the queue fuses the final cloud.
+            self.dense.submit(DenseJob(name, rid, frame.rgb, result, frame.captured_at, view_thumbnail(frame.rgb)))
+        elif self.sitemodel is not None:
             self.sitemodel.observe(name, result, frame.captured_at)  # never raises; ok results only
         log.info("camera %s: registration %s%s (%d inliers, %.0f ms)", name, result.status,
                  f" ({redact(result.reason)})" if result.reason else "", result.n_inliers or 0, merged["total"])

@@ -26,7 +26,6 @@ cloud, the achieved interval between dense clouds, and CPU seconds per densified
 
 from __future__ import annotations
 
-import dataclasses
 import logging
 import os
 import statistics
@@ -134,6 +133,12 @@ class DenseQueue:
                 self._cv.notify_all()
         if reason is not None:
             self._fuse(job.camera, job.result, job.captured_at)
+        elif self._thread is None:
+            # Not started (a test or bench driving ticks by hand): densify now, on the caller's thread.
+            with self._cv:
+                queued, cam.pending = cam.pending, None
+            if queued is not None:
+                self._run(queued)
         return reason
 
     @staticmethod
@@ -260,8 +265,3 @@ class DenseQueue:
         if cpu:
             out["cpu_s_per_frame"] = round(float(statistics.median(cpu)), 3)
         return out
-
-
-def replace_timing(result: RegistrationResult, **timings: float) -> RegistrationResult:
-    """``result`` with more stage timings (ms)."""
-    return dataclasses.replace(result, timings_ms={**result.timings_ms, **timings})

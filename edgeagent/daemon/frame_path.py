@@ -113,12 +113,15 @@ class FramePath:
         self.densifier = densifier
 
     def register(self, camera: str, frame_rgb: np.ndarray, captured_at: float, *,
-                 survey_names: Sequence[str] | None = None, stop: Callable[[], bool] | None = None) -> FrameOutcome:
+                 survey_names: Sequence[str] | None = None, stop: Callable[[], bool] | None = None,
+                 densify: bool = True) -> FrameOutcome:
         """Register ``camera``'s frame (h,w,3 uint8 RGB, taken at UNIX time ``captured_at``).
 
         ``survey_names``: register against these survey images instead of retrieving (``register
         --survey-image``). ``stop``: checked between stages; when it returns True the frame is dropped
-        (``result`` None) and the reason logged. A retrieval failure is a ``failed`` result with the reason.
+        (``result`` None) and the reason logged. ``densify=False``: leave the densify step to the caller
+        (the daemon runs :meth:`densify` later, on its dense queue). A retrieval failure is a ``failed``
+        result with the reason.
         """
         from edgeagent.registration import register_frame
 
@@ -161,20 +164,26 @@ class FramePath:
             if pick is not None:
                 self.views.confirm(camera, pick, result.survey_image)
         timings["registration"] = 1e3 * (time.perf_counter() - t0)
-        if self.densifier is not None and result.ok:
+        if densify and self.densifier is not None and result.ok:
             if stop():
                 log.info("camera %s: registration %s dropped at stop (before densify)", camera, result.status)
                 return FrameOutcome(None, timings, names)
             t0 = time.perf_counter()
-            result = self._densify(camera, frame_rgb, result, captured_at)
+            result = self.densify(camera, frame_rgb, result, captured_at)
             timings["densify"] = 1e3 * (time.perf_counter() - t0)
         if not result.ok and survey_names is None:
             # A failure with the cached survey image may mean the view moved: choose again next time.
             self.views.forget(camera)
         return FrameOutcome(result, timings, names, retrieval_error)
 
-    def _densify(self, camera: str, frame_rgb: np.ndarray, result: RegistrationResult, captured_at: float) -> RegistrationResult:
+    def densify(self, camera: str, frame_rgb: np.ndarray, result: RegistrationResult, captured_at: float) -> RegistrationResult:
+        """``result`` (an ok pnp registration of ``camera``'s frame) with the densifier's dense cloud, or with
+        its sparse cloud and the reason in ``extras["densify"]`` (a densify failure never costs the
+        registration). ``captured_at``: the frame's UNIX time (the densifier's source ages)."""
         from edgeagent.errors import EdgeAgentError
+
+        if self.densifier is None or not result.ok:
+            return result
 
         try:
             return self.densifier.densify(camera, frame_rgb, result, now=captured_at)
