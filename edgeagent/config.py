@@ -170,6 +170,9 @@ class RegistrationConfig:
     #: Least seconds between two dense clouds of one camera (0: as often as the dense queue gets to it).
     #: The daemon densifies on its own lower-priority thread, one frame per camera pending at most.
     densify_min_interval_s: float = 0.0
+    #: An unchanged view (same thumbnail, camera in the same place) gets no new dense cloud until its last
+    #: one is this old (s), so slow changes too small for the thumbnail still reach the site model.
+    densify_refresh_s: float = 30.0
     #: Threads that run camera ticks (retrieval, registration, store); 0 = one per CPU, at most one per
     #: camera. Fewer workers than cameras serve the cameras in turn (docs/daemon.md "Scheduling").
     workers: int = 0
@@ -474,6 +477,7 @@ RANGES: dict[str, tuple[float, float, bool]] = {
     "registration.densify_keep_per_camera": (1, 100, True),
     "registration.densify_max_age_s": (1.0, 86400.0 * 30, True),
     "registration.densify_min_interval_s": (0.0, 86400.0, True),
+    "registration.densify_refresh_s": (0.0, 86400.0, True),
     "registration.workers": (0, 256, True),
     "capture.open_timeout_s": (0.0, 3600.0, False),
     "capture.read_timeout_s": (0.0, 3600.0, False),

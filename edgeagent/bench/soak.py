@@ -15,9 +15,12 @@ Figures: ticks due and missed (skipped by the scheduler, by reason: ``busy``, ``
 end-to-end latency per frame (tick due to stored row, p50/p95), the achieved interval per camera, CPU
 seconds per registered frame (daemon plus its grabber processes), RSS growth after warm-up (goal < 50 MB),
 database size at the end vs its maximum, ticks that found no new frame, per-stage latency percentiles
-(ms), registrations per status. ``--json F`` writes the headline figures with exactly the keys
+(ms), registrations per status; with ``--densify mvs`` (the daemon's default) the dense queue's figures:
+capture to stored dense cloud (p50/p95), the achieved and longest interval between a camera's dense
+clouds, CPU seconds per densified frame and the frames it skipped by reason. ``--json F`` writes the headline figures with exactly the keys
 :data:`JSON_KEYS`; ``--details F`` everything. ``--find-capacity`` raises the camera count from
-``--cameras`` by one per run until a run misses a tick, and reports the largest count that kept up.
+``--cameras`` by one per run until a run misses a tick (or, densifying, leaves a camera without a dense
+cloud for longer than ``--dense-every``), and reports the largest count that kept up.
 """
 
 from __future__ import annotations
@@ -30,10 +33,13 @@ import time
 from pathlib import Path
 from typing import Any
 
+from edgeagent.config import RegistrationConfig
+
 HELP = "the daemon on several cameras: missed ticks, end-to-end latency, CPU per frame, RSS; --find-capacity"
 
 #: The keys of ``--json``'s object (``latency_ms`` holds ``p50`` and ``p95``).
-JSON_KEYS = ("cameras", "interval_s", "minutes", "ticks", "missed", "latency_ms", "cpu_s_per_frame", "rss_growth_mb")
+JSON_KEYS = ("cameras", "interval_s", "minutes", "densify", "ticks", "missed", "latency_ms", "cpu_s_per_frame",
+             "rss_growth_mb", "dense_latency_ms", "dense_per_camera_s", "densify_cpu_s_per_frame")
 
 
 def configure(p: argparse.ArgumentParser) -> None:
@@ -49,14 +55,24 @@ def configure(p: argparse.ArgumentParser) -> None:
     p.add_argument("--warmup-s", type=float, default=120.0, help="RSS growth is measured from this point on")
     p.add_argument("--state-dir", metavar="DIR", help="where the soak's database goes (default: a fresh temp folder)")
     p.add_argument("--cache", metavar="DIR", help="cache of generated sites and bundles (as bench registration)")
-    p.add_argument("--densify", choices=["none", "mvs"], default="none",
-                   help="registration.densify during the soak (default none: pnp's sparse cloud, the issue's figure)")
+    p.add_argument("--densify", choices=["none", "mvs"], default=RegistrationConfig.densify,
+                   help=f"registration.densify during the soak (default {RegistrationConfig.densify!r}, the daemon's)")
+    p.add_argument("--dense-every", type=float, default=60.0, metavar="S",
+                   help="--find-capacity, densifying: a count keeps up only while every camera gets a dense cloud "
+                        "at least every S seconds (default 60)")
     p.add_argument("--workers", type=int, default=0, help="registration.workers (0 = one per CPU)")
     p.add_argument("--find-capacity", action="store_true",
                    help="repeat the soak with one more camera each time until ticks are missed; report the largest count that kept up")
     p.add_argument("--max-cameras", type=int, default=16, help="--find-capacity stops here (default 16)")
     p.add_argument("--json", metavar="FILE", help="write the headline figures as JSON (keys: " + ", ".join(JSON_KEYS) + ")")
     p.add_argument("--details", metavar="FILE", help="write every figure (samples, per camera, per stage) as JSON")
+
+
+def build_parser_defaults() -> dict[str, Any]:
+    """The command's option defaults (``--densify`` follows the daemon's config default)."""
+    p = argparse.ArgumentParser()
+    configure(p)
+    return vars(p.parse_args([]))
 
 
 def rss_mb(pid: int) -> float:
@@ -283,9 +299,29 @@ def run_soak(
         "registrations_lost": agent.metrics.registrations_lost,
         "watchdog_skipped": agent.metrics.watchdog_skipped,
         "latency_ms": agent.metrics.percentiles(),
+        "dense": _dense_figures(agent, counters),
         "stop_s": round(stop_s, 2),
         "per_camera": counters,
         "samples": samples,
+    }
+
+
+def _dense_figures(agent: Any, counters: dict[str, dict[str, Any]]) -> dict[str, Any] | None:
+    """The dense queue's figures (None when the soak did not densify)."""
+    if agent.dense is None:
+        return None
+    fig = agent.dense.figures()
+    skipped: dict[str, int] = {}
+    for c in counters.values():
+        for k, v in c.get("dense", {}).get("skipped", {}).items():
+            skipped[k] = skipped.get(k, 0) + v
+    return {
+        "latency_ms": fig["latency_ms"],
+        "cpu_s_per_frame": fig["cpu_s_per_frame"],
+        "clouds": sum(c.get("dense", {}).get("done", 0) for c in counters.values()),
+        "per_camera_s": {n: {"achieved": c.get("dense", {}).get("achieved_interval_s"),
+                             "max": c.get("dense", {}).get("max_interval_s")} for n, c in counters.items()},
+        "skipped": skipped,
     }
 
 
@@ -302,24 +338,40 @@ def _percentiles(values: list[float]) -> dict[str, float | None]:
 def headline(doc: dict[str, Any]) -> dict[str, Any]:
     """The ``--json`` object: exactly :data:`JSON_KEYS` (``latency_ms`` = end-to-end p50/p95, ms)."""
     e2e = doc.get("e2e_ms", {})
+    dense = doc.get("dense")
     return {
         "cameras": doc["cameras"],
         "interval_s": doc["interval_s"],
         "minutes": doc["minutes"],
+        "densify": doc.get("densify"),
         "ticks": doc["ticks"],
         "missed": doc["missed_ticks"],
         "latency_ms": {"p50": e2e.get("p50"), "p95": e2e.get("p95")},
         "cpu_s_per_frame": doc.get("cpu_s_per_frame"),
         "rss_growth_mb": doc.get("memory_and_db", {}).get("rss_growth_mb"),
+        "dense_latency_ms": (dense or {}).get("latency_ms"),
+        "dense_per_camera_s": (dense or {}).get("per_camera_s"),
+        "densify_cpu_s_per_frame": (dense or {}).get("cpu_s_per_frame"),
     }
 
 
-def capacity(runs: list[dict[str, Any]]) -> int:
-    """The largest camera count among ``runs`` that missed no tick while every smaller count kept up too
-    (0 when the first already missed). Pure."""
+def kept_up(doc: dict[str, Any], dense_every_s: float | None = None) -> bool:
+    """Whether a soak run kept up: no missed sparse tick and, when ``dense_every_s`` is given and the run
+    densified, every camera had dense clouds no further apart than that (and at least two). Pure."""
+    if doc["missed_ticks"] > 0:
+        return False
+    dense = doc.get("dense")
+    if dense_every_s is None or not dense:
+        return True
+    return all(v.get("max") is not None and v["max"] <= dense_every_s for v in dense["per_camera_s"].values())
+
+
+def capacity(runs: list[dict[str, Any]], dense_every_s: float | None = None) -> int:
+    """The largest camera count among ``runs`` that kept up (:func:`kept_up`) while every smaller count kept
+    up too (0 when the first did not). Pure."""
     best = 0
     for doc in sorted(runs, key=lambda d: d["cameras"]):
-        if doc["missed_ticks"] > 0:
+        if not kept_up(doc, dense_every_s):
             break
         best = doc["cameras"]
     return best
@@ -346,6 +398,15 @@ def format_report(doc: dict[str, Any]) -> str:
         f"  store failures {doc['store_failures']}, registrations lost {doc.get('registrations_lost', 0)}, watchdog skipped {doc['watchdog_skipped']}, stop took {doc['stop_s']} s",
         "  latency ms (p50 / p90 / p99 / max, n):",
     ]
+    dense = doc.get("dense")
+    if dense:
+        per = ", ".join(f"{n} {v['achieved']:.1f}/{v['max']:.1f} s" if v.get("max") is not None else f"{n} -"
+                        for n, v in dense["per_camera_s"].items())
+        lines[5:5] = [
+            f"  dense: {dense['clouds']} clouds; capture -> stored dense cloud {dense['latency_ms']}; "
+            f"{dense['cpu_s_per_frame']} CPU-s per densified frame; skipped {dense['skipped']}",
+            f"  dense interval per camera (median/longest): {per}",
+        ]
     for stage, p in doc.get("latency_ms", {}).items():
         lines.append(f"    {stage:14s} {p['p50']:9.1f} {p['p90']:9.1f} {p['p99']:9.1f} {p['max']:9.1f}  {p['n']}")
     return "\n".join(lines)
@@ -384,10 +445,11 @@ def run(args: argparse.Namespace) -> int:
             doc = run_soak(args.minutes, n, sim_dir, reference, state / f"cams{n}", **kw)
             print(format_report(doc), file=sys.stderr)
             runs.append(doc)
-            if doc["missed_ticks"] > 0:
+            if not kept_up(doc, args.dense_every):
                 break
-        best = capacity(runs)
-        print(f"capacity at {args.interval:g} s: {best} camera(s) with no missed tick "
+        best = capacity(runs, args.dense_every)
+        rule = f" and a dense cloud per camera at least every {args.dense_every:g} s" if args.densify != "none" else ""
+        print(f"capacity at {args.interval:g} s: {best} camera(s) with no missed tick{rule} "
               f"(tried {', '.join(str(d['cameras']) for d in runs)})", file=sys.stderr)
         out = {"interval_s": args.interval, "minutes": args.minutes, "capacity": best,
                "runs": [headline(d) for d in runs], "command": command}

@@ -235,7 +235,8 @@ class Agent:
             from edgeagent.daemon.dense import DenseQueue
 
             self.dense = DenseQueue(path.densify, self.guard, self.metrics, cameras=list(self._cams),
-                                    min_interval_s=self.cfg.registration.densify_min_interval_s, sitemodel=self.sitemodel)
+                                    min_interval_s=self.cfg.registration.densify_min_interval_s,
+                                    refresh_s=self.cfg.registration.densify_refresh_s, sitemodel=self.sitemodel)
         self.pipeline = CameraPipeline(self._cams, path, self.guard, self.metrics, self.stop_event, sitemodel=self.sitemodel,
                                        dense=self.dense)
 

@@ -13,7 +13,8 @@ policy (docs/densify.md, "In the daemon"):
 * **an unchanged view needs no new cloud**: a frame whose grey thumbnail correlates with the frame of
   the camera's last dense cloud at least :data:`~edgeagent.retrieval.retriever.SAME_VIEW_NCC` and whose
   camera centre moved less than :data:`UNCHANGED_MOVE_M` shows what that cloud shows (reason
-  ``unchanged``);
+  ``unchanged``), until that cloud is ``registration.densify_refresh_s`` old (a change too small for a
+  64x36 thumbnail still reaches the site model within that time);
 * **the camera that waited longest goes first** (since its last dense cloud), so every camera gets one in
   turn and a camera whose scene changes is not starved by another's;
 * frames still pending at stop are dropped (reason ``stopped``, logged); a densify that fails keeps the
@@ -93,12 +94,13 @@ class DenseQueue:
 
     def __init__(self, densify: Callable[[str, np.ndarray, RegistrationResult, float], RegistrationResult],
                  guard: StoreGuard, metrics: AgentMetrics, *, cameras: list[str], min_interval_s: float = 0.0,
-                 sitemodel: LiveSiteModel | None = None):
+                 refresh_s: float = 30.0, sitemodel: LiveSiteModel | None = None):
         self._densify = densify
         self.guard = guard
         self.metrics = metrics
         self.sitemodel = sitemodel
         self.min_interval_s = float(min_interval_s)
+        self.refresh_s = float(refresh_s)
         self._cams = {c: _CameraDense() for c in cameras}
         self._cv = threading.Condition()
         self._stop = threading.Event()
@@ -120,7 +122,8 @@ class DenseQueue:
                 reason = "stopped"
             elif cam.last_done is not None and job.captured_at - cam.last_done < self.min_interval_s:
                 reason = "interval"
-            elif cam.last_thumb is not None and cam.last_thumb.shape == job.thumb.shape \
+            elif cam.last_thumb is not None and job.captured_at - cam.last_done < self.refresh_s \
+                    and cam.last_thumb.shape == job.thumb.shape \
                     and float(cam.last_thumb @ job.thumb) >= SAME_VIEW_NCC and self._same_place(cam, job.result):
                 reason = "unchanged"
             if reason is not None:
@@ -247,11 +250,12 @@ class DenseQueue:
 
     # ------------------------------------------------------------------ figures
     def counters(self) -> dict[str, dict[str, Any]]:
-        """Per camera: ``done``, ``skipped`` by reason, ``pending`` (0/1), ``achieved_interval_s`` (median
-        seconds between its dense clouds; None before two)."""
+        """Per camera: ``done``, ``skipped`` by reason, ``pending`` (0/1), ``achieved_interval_s`` and
+        ``max_interval_s`` (median and longest seconds between its dense clouds; None before two)."""
         with self._cv:
             return {n: {"done": c.done, "skipped": dict(c.skipped), "pending": int(c.pending is not None),
-                        "achieved_interval_s": statistics.median(c.intervals) if c.intervals else None}
+                        "achieved_interval_s": statistics.median(c.intervals) if c.intervals else None,
+                        "max_interval_s": max(c.intervals) if c.intervals else None}
                     for n, c in self._cams.items()}
 
     def figures(self) -> dict[str, Any]:

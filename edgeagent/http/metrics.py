@@ -93,6 +93,31 @@ class AgentCollector:
         yield skipped
         yield ran
 
+        # The dense queue (registration.densify = "mvs"): dense clouds made, frames it skipped by reason
+        # (superseded, interval, unchanged, failed, stopped: docs/densify.md), what waits, the achieved interval.
+        dense_done = CounterMetricFamily("edgeagent_dense_clouds", "Dense clouds stored since the daemon started",
+                                         labels=["camera"])
+        dense_skipped = CounterMetricFamily("edgeagent_dense_skipped", "Ok registrations the dense queue did not densify, by reason",
+                                            labels=["camera", "reason"])
+        dense_pending = GaugeMetricFamily("edgeagent_dense_pending", "Frames waiting for the dense queue (0 or 1 per camera)",
+                                          labels=["camera"])
+        dense_interval = GaugeMetricFamily("edgeagent_dense_interval_seconds",
+                                           "Achieved seconds between a camera's dense clouds (median)", labels=["camera"])
+        for cam, c in sorted(counters.items()):
+            d = c.get("dense")
+            if not d:
+                continue
+            dense_done.add_metric([cam], float(d.get("done", 0)))
+            for reason, n in sorted(d.get("skipped", {}).items()):
+                dense_skipped.add_metric([cam, reason], float(n))
+            dense_pending.add_metric([cam], float(d.get("pending", 0)))
+            if d.get("achieved_interval_s") is not None:
+                dense_interval.add_metric([cam], float(d["achieved_interval_s"]))
+        yield dense_done
+        yield dense_skipped
+        yield dense_pending
+        yield dense_interval
+
         gauges = {
             "rmse": GaugeMetricFamily("edgeagent_inlier_rmse_meters", "Inlier RMSE of the last registration (m)", labels=["camera"]),
             "inl": GaugeMetricFamily("edgeagent_inliers", "Inliers of the last registration", labels=["camera"]),

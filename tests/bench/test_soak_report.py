@@ -5,14 +5,20 @@ from __future__ import annotations
 import json
 import os
 
-from edgeagent.bench.soak import JSON_KEYS, _mount_toml, capacity, cpu_s, headline
+from edgeagent.bench.soak import JSON_KEYS, _mount_toml, build_parser_defaults, capacity, cpu_s, headline
 from edgeagent.config import parse_config
 
 
-def _doc(cameras: int, missed: int) -> dict:
-    return {"cameras": cameras, "interval_s": 8.0, "minutes": 5.0, "ticks": 100, "missed_ticks": missed,
-            "e2e_ms": {"p50": 700.0, "p95": 1500.0, "max": 2000.0, "n": 90}, "cpu_s_per_frame": 0.9,
-            "memory_and_db": {"rss_growth_mb": 3.2}, "samples": [1, 2, 3]}
+def _doc(cameras: int, missed: int, dense_max: float | None = None) -> dict:
+    doc = {"cameras": cameras, "interval_s": 8.0, "minutes": 5.0, "ticks": 100, "missed_ticks": missed,
+           "e2e_ms": {"p50": 700.0, "p95": 1500.0, "max": 2000.0, "n": 90}, "cpu_s_per_frame": 0.9,
+           "memory_and_db": {"rss_growth_mb": 3.2}, "samples": [1, 2, 3], "densify": "none", "dense": None}
+    if dense_max is not None:
+        doc["densify"] = "mvs"
+        doc["dense"] = {"latency_ms": {"p50": 3000.0, "p95": 6000.0}, "cpu_s_per_frame": 1.1, "clouds": 9,
+                        "per_camera_s": {f"cam{i + 1}": {"achieved": dense_max / 2, "max": dense_max} for i in range(cameras)},
+                        "skipped": {"superseded": 1}}
+    return doc
 
 
 def test_json_has_exactly_the_issue_keys():
@@ -21,6 +27,17 @@ def test_json_has_exactly_the_issue_keys():
     assert out["latency_ms"] == {"p50": 700.0, "p95": 1500.0}
     assert out["missed"] == 2 and out["rss_growth_mb"] == 3.2 and out["cpu_s_per_frame"] == 0.9
     json.dumps(out)  # JSON-ready
+    assert out["dense_latency_ms"] is None  # --densify none
+    dense = headline(_doc(3, 0, dense_max=20.0))
+    assert dense["densify"] == "mvs" and dense["dense_latency_ms"] == {"p50": 3000.0, "p95": 6000.0}
+    assert dense["densify_cpu_s_per_frame"] == 1.1 and dense["dense_per_camera_s"]["cam2"]["max"] == 20.0
+
+
+def test_soak_measures_the_daemons_default_densify():
+    from edgeagent.config import parse_config as parse
+
+    default = parse('[site]\nreference = "r"\n', "<t>").registration.densify
+    assert build_parser_defaults()["densify"] == default
 
 
 def test_capacity_is_the_largest_count_that_kept_up():
@@ -28,6 +45,10 @@ def test_capacity_is_the_largest_count_that_kept_up():
     assert capacity([_doc(5, 1), _doc(3, 0), _doc(4, 0)]) == 4  # in camera order
     assert capacity([_doc(3, 2)]) == 0
     assert capacity([_doc(3, 0), _doc(4, 1), _doc(5, 0)]) == 3  # a count past a miss does not count
+    # Densifying, a count keeps up only while every camera gets a dense cloud often enough.
+    assert capacity([_doc(3, 0, 40.0), _doc(4, 0, 55.0), _doc(5, 0, 70.0)], dense_every_s=60.0) == 4
+    assert capacity([_doc(3, 0, 70.0)], dense_every_s=60.0) == 0
+    assert capacity([_doc(3, 0, 70.0)]) == 3  # no dense rule asked for
 
 
 def test_sim_mounts_keep_ptz_and_crane_geometry():

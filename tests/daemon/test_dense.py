@@ -125,17 +125,19 @@ def test_the_dense_thread_runs_at_a_lower_priority(store):
 
 def test_skips_by_reason_interval_unchanged_and_stopped(store):
     dense = Dense()
-    q = _queue(store, dense, ["a", "b"], min_interval_s=30.0)  # not started: submit densifies in place
+    q = _queue(store, dense, ["a", "b"], min_interval_s=30.0, refresh_s=60.0)  # not started: densifies in place
     assert q.submit(_job(store, "a", 100.0, 0)) is None and q.counters()["a"]["done"] == 1
     assert q.submit(_job(store, "a", 110.0, 1)) == "interval"  # 10 s after the last dense cloud
     assert q.submit(_job(store, "a", 140.0, 0)) == "unchanged"  # same thumbnail, same place, 40 s on
     assert q.submit(_job(store, "a", 170.0, 0, centre=(3.0, -8.0, 5.0))) is None  # same picture, camera moved
+    assert q.submit(_job(store, "a", 200.0, 0, centre=(3.0, -8.0, 5.0))) == "unchanged"
+    assert q.submit(_job(store, "a", 231.0, 0, centre=(3.0, -8.0, 5.0))) is None  # unchanged, but 61 s old: refreshed
     assert q.submit(_job(store, "b", 100.0, 5)) is None  # another camera has its own interval
     q.stop()
     assert q.submit(_job(store, "b", 200.0, 6)) == "stopped"
     c = q.counters()
-    assert c["a"]["skipped"]["interval"] == 1 and c["a"]["skipped"]["unchanged"] == 1
-    assert c["a"]["done"] == 2 and c["b"]["done"] == 1 and c["b"]["skipped"]["stopped"] == 1
+    assert c["a"]["skipped"]["interval"] == 1 and c["a"]["skipped"]["unchanged"] == 2
+    assert c["a"]["done"] == 3 and c["b"]["done"] == 1 and c["b"]["skipped"]["stopped"] == 1
 
 
 def test_the_camera_that_waited_longest_goes_first(store):

@@ -24,7 +24,9 @@ def served(filled_db, tmp_path):
     with Store.open(filled_db) as s:
         s.set_sinks(["webhook:http://127.0.0.1/x"])
         s.raise_alarm("pose_drift", "moved", camera="gate", severity="critical")
-    runtime = {"gate": {"registrations": {"ok": 4, "rejected": 1, "failed": 0}, "lost": 2}}
+    runtime = {"gate": {"registrations": {"ok": 4, "rejected": 1, "failed": 0}, "lost": 2,
+                        "dense": {"done": 3, "skipped": {"superseded": 2, "unchanged": 5}, "pending": 1,
+                                  "achieved_interval_s": 12.5}}}
     registry, ticks = build_registry(cfg, lambda: runtime)
     ticks.observe("registration", 1500.0)
     ticks.observe("registration", 30.0)
@@ -61,6 +63,11 @@ def test_metrics_scrape_parses_and_matches_the_store(served):
     assert samples[("edgeagent_outbox_pending", (("sink", "webhook:http://127.0.0.1/x"),))] == 1
     assert samples[("edgeagent_tick_stage_seconds_count", (("stage", "registration"),))] == 2
     assert samples[("edgeagent_tick_stage_seconds_bucket", (("le", "0.05"), ("stage", "registration")))] == 1
+    assert samples[("edgeagent_dense_clouds_total", (("camera", "gate"),))] == 3
+    assert samples[("edgeagent_dense_skipped_total", (("camera", "gate"), ("reason", "unchanged")))] == 5
+    assert samples[("edgeagent_dense_skipped_total", (("camera", "gate"), ("reason", "superseded")))] == 2
+    assert samples[("edgeagent_dense_pending", (("camera", "gate"),))] == 1
+    assert samples[("edgeagent_dense_interval_seconds", (("camera", "gate"),))] == 12.5
     assert samples[("edgeagent_database_bytes", ())] > 0 and samples[("edgeagent_rss_bytes", ())] > 0
     assert ("process_resident_memory_bytes", ()) in samples
 
