@@ -119,6 +119,39 @@ def _box(img: np.ndarray, w: int) -> np.ndarray:
     return cv2.boxFilter(img, cv2.CV_32F, (w, w), normalize=True, borderType=cv2.BORDER_REFLECT)
 
 
+#: Sub-pixel bits of the polygon that :func:`_inside` fills (OpenCV's ``shift``).
+_SHIFT = 8
+
+
+def _inside(H: np.ndarray, src_mask: np.ndarray, size: tuple[int, int], half: int, out: np.ndarray) -> np.ndarray:
+    """Which reference pixels ``x`` land, by ``H`` (reference -> source pixels), on a source pixel whose
+    window lies inside the source image (``src_mask``: 1 there, 0 in the half-window border).
+
+    The set is the preimage of the source's inner rectangle: where the whole reference image maps in
+    front of the source (every corner's homogeneous ``w`` > 0), that is the convex quadrilateral through
+    the rectangle's corners mapped back by ``H^-1``, filled in ~1/25 of the time a nearest-neighbour
+    warp of the mask takes (the profile in docs/densify.md); otherwise (the plane's horizon crosses the
+    image) the mask is warped. ``out``: an (h, w) uint8 buffer it may fill and return."""
+    w, h = size
+    corners = np.array([[0.0, 0.0, 1.0], [w - 1.0, 0.0, 1.0], [w - 1.0, h - 1.0, 1.0], [0.0, h - 1.0, 1.0]])
+    sh, sw = src_mask.shape
+    # Nearest-neighbour sampling takes source pixel round(u): inside for u in [half - 0.5, sw - half - 0.5).
+    lo_u, hi_u, lo_v, hi_v = half - 0.5, sw - half - 0.5, half - 0.5, sh - half - 0.5
+    rect = np.array([[lo_u, lo_v, 1.0], [hi_u, lo_v, 1.0], [hi_u, hi_v, 1.0], [lo_u, hi_v, 1.0]])
+    if hi_u > lo_u and hi_v > lo_v and np.all(corners @ H[2] > 0):
+        back = rect @ np.linalg.inv(H).T
+        if np.all(back[:, 2] > 0):
+            quad = back[:, :2] / back[:, 2:]
+            if np.all(np.isfinite(quad)) and np.all(np.abs(quad) < 1e6):
+                out.fill(0)
+                # Pixel centres are integer coordinates; fillConvexPoly's sub-pixel vertices with ``shift``.
+                cv2.fillConvexPoly(out, np.rint(quad * (1 << _SHIFT)).astype(np.int64).astype(np.int32), 1,
+                                   lineType=cv2.LINE_8, shift=_SHIFT)
+                return out
+    return cv2.warpPerspective(src_mask, H, (w, h), flags=cv2.INTER_NEAREST | cv2.WARP_INVERSE_MAP,
+                               borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+
+
 def plane_sweep(ref: View, sources: Sequence[View], depth_min: float, depth_max: float,
                 params: SweepParams = SweepParams(), *, heights: tuple[float, float] | None = None) -> DepthMap:
     """Depth map of ``ref`` from ``sources`` between ``depth_min`` and ``depth_max`` metres.
@@ -208,7 +241,7 @@ def _sweep(ref: View, sources: Sequence[View], normal: np.ndarray, offsets: np.n
     top2 = np.empty((h, w), np.float32)
     tmp = np.empty((h, w), np.float32)
     flags_lin = cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP
-    flags_nn = cv2.INTER_NEAREST | cv2.WARP_INVERSE_MAP
+    quad_mask = np.empty((h, w), np.uint8)
 
     for i, d in enumerate(offsets):
         const_i.fill(float(i))
@@ -217,7 +250,7 @@ def _sweep(ref: View, sources: Sequence[View], normal: np.ndarray, offsets: np.n
         for j, (k_s, r_rel, t_rel, s_img) in enumerate(rel):
             H = k_s @ (r_rel + np.outer(t_rel, n_vec) / d) @ k_ref_inv
             warped = cv2.warpPerspective(s_img, H, (w, h), flags=flags_lin, borderMode=cv2.BORDER_CONSTANT, borderValue=0.0)
-            inside = cv2.warpPerspective(inside_src[j], H, (w, h), flags=flags_nn, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+            inside = _inside(H, inside_src[j], (w, h), half, quad_mask)
             s_mean = _box(warped, win)
             s_var = _box(warped * warped, win)
             s_var -= s_mean * s_mean

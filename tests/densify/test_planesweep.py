@@ -99,3 +99,22 @@ def test_horizontal_planes_recover_ground_seen_at_a_grazing_angle():
     assert ok_b.sum() > 1.3 * ok_f.sum(), (ok_f.sum(), ok_b.sum())
     rel = np.abs(both.depth[ok_b] - gt[ok_b]) / gt[ok_b]
     assert np.median(rel) < 0.01
+
+
+def test_the_inside_mask_is_the_warped_one_up_to_its_boundary():
+    import cv2
+
+    from edgeagent.densify.planesweep import _inside
+
+    src = np.zeros((200, 300), np.uint8)
+    src[3:-3, 3:-3] = 1
+    out = np.empty((180, 320), np.uint8)
+    rng = np.random.default_rng(1)
+    for _ in range(20):
+        H = np.eye(3) + rng.normal(0, [[0.05, 0.05, 20], [0.05, 0.05, 20], [1e-4, 1e-4, 0]])
+        fast = _inside(H, src, (320, 180), 3, out).copy()
+        slow = cv2.warpPerspective(src, H, (320, 180), flags=cv2.INTER_NEAREST | cv2.WARP_INVERSE_MAP)
+        differ = fast != slow
+        # Only on the boundary: every differing pixel has a neighbour on which both agree it is inside.
+        both = cv2.dilate((fast & slow).astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool)
+        assert slow.sum() > 1000 and differ.sum() < 0.02 * slow.sum() and np.all(both[differ])
