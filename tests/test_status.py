@@ -155,7 +155,7 @@ def test_a_heartbeat_record_stays_inside_its_preallocated_size(tmp_path):
 # ------------------------------------------------------------------ --fail-on (issue 20)
 
 
-def test_fail_on_critical_exits_1_with_a_critical_alarm_active_and_0_without(cfg_path, capsys):
+def test_fail_on_critical_exits_4_with_a_critical_alarm_active_and_0_without(cfg_path, capsys):
     import time
 
     from edgeagent.store.db import Store
@@ -169,12 +169,12 @@ def test_fail_on_critical_exits_1_with_a_critical_alarm_active_and_0_without(cfg
         store.raise_alarm("stream_frozen", "frozen", severity="warning")
     args = ["status", "--config", str(path)]
     assert main(args) == 0  # without --fail-on, alarms do not change the exit status
-    assert main([*args, "--fail-on", "critical"]) == 1
-    assert main([*args, "--fail-on", "warning", "--json"]) == 1
+    assert main([*args, "--fail-on", "critical"]) == 4  # its own code: not 1, "not running"
+    assert main([*args, "--fail-on", "warning", "--json"]) == 4
     with Store.open(db) as store:
         store.clear_alarm("store_failing")
     assert main([*args, "--fail-on", "critical"]) == 0
-    assert main([*args, "--fail-on", "warning"]) == 1
+    assert main([*args, "--fail-on", "warning"]) == 4
     with Store.open(db) as store:
         store.clear_alarm("stream_frozen")
     assert main([*args, "--fail-on", "warning"]) == 0
@@ -188,3 +188,30 @@ def test_fail_on_keeps_not_running_and_store_failing():
     assert fail_on_exit(3, [], "critical") == 3  # running, store failing stays 3
     assert fail_on_exit(0, ["info"], "warning") == 0
     assert fail_on_exit(0, ["critical"], None) == 0
+    assert fail_on_exit(0, ["critical"], "warning") == 4
+
+
+def test_status_json_of_a_stopped_agent_says_every_camera_is_stale_as_the_text_does(cfg_path, capsys):
+    """A stopped agent's last written camera rows say live/ok; the JSON must not (issue 32)."""
+    path, db = cfg_path
+    make_sample_db(db, agent="stopped")
+    cfg = load_config(path)
+    snap = read_status(cfg, clock=lambda: NOW)
+    doc = json.loads(json.dumps(status_dict(snap, {c.name: c.interval_s for c in cfg.cameras}), default=str))
+    assert doc["running"] is False and doc["cameras"]
+    stored = {c["name"]: (c["stored_state"], c["stored_health"]) for c in doc["cameras"]}
+    assert any(st == "live" for st, _ in stored.values())  # what the rows hold ...
+    for c in doc["cameras"]:  # ... is not what the JSON reports
+        if c["stored_state"] is not None:
+            assert c["state"] == "stale" and c["health"] == "stale" and c["fresh"] is False, c
+    text = status_text(snap)
+    assert "stale" in text and "NOT RUNNING" in text
+
+
+def test_status_json_of_a_running_agent_keeps_fresh_cameras_as_stored(filled_db, tmp_path):
+    from tests.fixtures.store import FILLED_NOW
+
+    cfg = load_config(write_config(tmp_path, filled_db))
+    doc = status_dict(read_status(cfg, clock=lambda: FILLED_NOW), {c.name: c.interval_s for c in cfg.cameras})
+    fresh = [c for c in doc["cameras"] if c["stream_freshness"] == "fresh"]
+    assert fresh and all(c["state"] == c["stored_state"] for c in fresh)

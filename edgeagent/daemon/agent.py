@@ -249,7 +249,8 @@ class Agent:
 
         registry, ticks = build_registry(self.cfg, self.camera_counters)
         self.metrics.hook = ticks.observe
-        self.http = MetricsServer(self.cfg.http.listen, registry, lambda: snapshot_dict(read_snapshot(self.cfg)))
+        intervals = {c.name: c.interval_s for c in self.cfg.cameras}
+        self.http = MetricsServer(self.cfg.http.listen, registry, lambda: snapshot_dict(read_snapshot(self.cfg), intervals))
 
     def initialise(self) -> None:
         """Every ``init_*`` in order, then ``READY=1`` (bundle, models and database are loaded)."""

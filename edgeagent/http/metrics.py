@@ -12,8 +12,8 @@ from prometheus_client import CollectorRegistry, Histogram
 from prometheus_client.core import CounterMetricFamily, GaugeMetricFamily, Metric
 from prometheus_client.process_collector import ProcessCollector
 
+from edgeagent.store.freshness import snapshot_dict
 from edgeagent.store.reader import StoreReader, read_snapshot
-from edgeagent.store.records import Snapshot
 
 __all__ = ["AgentCollector", "TickHistograms", "build_registry", "snapshot_dict", "RuntimeStats", "SEVERITIES"]
 
@@ -26,7 +26,6 @@ RuntimeStats = Callable[[], dict[str, dict[str, Any]]]
 
 
 #: The JSON ``/api/stats`` serves: the one ``status --json`` prints.
-snapshot_dict = Snapshot.as_dict
 
 
 def _rss_bytes() -> int:

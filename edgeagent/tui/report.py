@@ -44,9 +44,14 @@ def read_status(cfg: Any, *, clock: Callable[[], float] = time.time) -> Snapshot
     return read_snapshot(cfg, clock=clock)
 
 
-def status_dict(snap: Snapshot) -> dict[str, Any]:
-    """JSON-ready snapshot (:meth:`Snapshot.as_dict`, the same object ``/api/stats`` serves)."""
-    return snap.as_dict()
+def status_dict(snap: Snapshot, intervals: dict[str, float] | None = None) -> dict[str, Any]:
+    """JSON-ready snapshot, the same object ``/api/stats`` serves: :meth:`Snapshot.as_dict` with each
+    camera's ``state``/``health`` judged as the text output and the dashboard judge them (``stale`` when
+    the agent is down or the value is older than its period; ``fresh``, the parts' freshness and the
+    stored values beside them: :func:`edgeagent.store.freshness.snapshot_dict`)."""
+    from edgeagent.store.freshness import snapshot_dict
+
+    return snapshot_dict(snap, intervals)
 
 
 def _table(headings: list[str], rows: list[tuple[str, ...]]) -> list[str]:
