@@ -3,15 +3,15 @@ database and the agent's in-memory counters (nothing here writes)."""
 
 from __future__ import annotations
 
-import os
 from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
 from prometheus_client import CollectorRegistry, Histogram
-from prometheus_client.core import CounterMetricFamily, GaugeMetricFamily, Metric
+from prometheus_client.core import CounterMetricFamily, GaugeMetricFamily, InfoMetricFamily, Metric
 from prometheus_client.process_collector import ProcessCollector
 
+from edgeagent import __version__
 from edgeagent.store.freshness import snapshot_dict
 from edgeagent.store.reader import StoreReader, read_snapshot
 
@@ -26,14 +26,6 @@ RuntimeStats = Callable[[], dict[str, dict[str, Any]]]
 
 
 #: The JSON ``/api/stats`` serves: the one ``status --json`` prints.
-
-
-def _rss_bytes() -> int:
-    try:
-        pages = int(Path("/proc/self/statm").read_text().split()[1])
-    except (OSError, ValueError, IndexError):
-        return 0
-    return pages * os.sysconf("SC_PAGE_SIZE")
 
 
 class TickHistograms:
@@ -118,6 +110,15 @@ class AgentCollector:
         yield dense_interval
 
         gauges = {
+            "drift_m": GaugeMetricFamily("edgeagent_camera_drift_meters",
+                                         "Camera centre's drift from its baseline pose (m, site frame, by the mount's rule)",
+                                         labels=["camera"]),
+            "drift_deg": GaugeMetricFamily("edgeagent_camera_drift_degrees",
+                                           "Camera rotation's drift from its baseline (degrees; fixed mounts)", labels=["camera"]),
+            "frame_ts": GaugeMetricFamily("edgeagent_camera_last_frame_timestamp_seconds",
+                                          "UNIX time of the camera's newest frame", labels=["camera"]),
+            "reg_ts": GaugeMetricFamily("edgeagent_camera_last_registration_timestamp_seconds",
+                                        "UNIX time of the camera's newest stored registration", labels=["camera"]),
             "rmse": GaugeMetricFamily("edgeagent_inlier_rmse_meters", "Inlier RMSE of the last registration (m)", labels=["camera"]),
             "inl": GaugeMetricFamily("edgeagent_inliers", "Inliers of the last registration", labels=["camera"]),
             "age": GaugeMetricFamily("edgeagent_frame_age_seconds", "Seconds since the camera's newest frame", labels=["camera"]),
@@ -125,6 +126,14 @@ class AgentCollector:
         }
         reconnects = CounterMetricFamily("edgeagent_stream_reconnects", "Stream reconnects since the reader started", labels=["camera"])
         for row in snap.cameras:
+            if row.drift_m is not None:
+                gauges["drift_m"].add_metric([row.name], float(row.drift_m))
+            if row.drift_deg is not None:
+                gauges["drift_deg"].add_metric([row.name], float(row.drift_deg))
+            if row.last_frame_age_s is not None:
+                gauges["frame_ts"].add_metric([row.name], float(snap.now - row.last_frame_age_s))
+            if row.reg_age_s is not None:
+                gauges["reg_ts"].add_metric([row.name], float(snap.now - row.reg_age_s))
             if row.inlier_rmse_m is not None:
                 gauges["rmse"].add_metric([row.name], float(row.inlier_rmse_m))
             if row.n_inliers is not None:
@@ -140,6 +149,19 @@ class AgentCollector:
         for sev in SEVERITIES:
             alarms.add_metric([sev], float(sum(a.severity == sev for a in snap.active_alarms)))
         yield alarms
+        # One series per active alarm (camera "" for agent-wide ones): 1 while it is active; a cleared
+        # alarm's series disappears, as Prometheus' own ALERTS series do.
+        active = GaugeMetricFamily("edgeagent_alarm_active", "1 for each active alarm, by camera, kind and severity",
+                                   labels=["camera", "kind", "severity"])
+        seen: set[tuple[str, str, str]] = set()
+        for a in snap.active_alarms:
+            key = (a.camera or "", a.kind, a.severity)
+            if key not in seen:
+                seen.add(key)
+                active.add_metric(list(key), 1.0)
+        yield active
+        info = InfoMetricFamily("edgeagent_build", "The running edgeagent", value={"version": __version__})
+        yield info
 
         running = GaugeMetricFamily("edgeagent_running", "1 when the heartbeat is fresh and the daemon holds its lock")
         running.add_metric([], 1.0 if snap.agent.running else 0.0)
@@ -161,9 +183,6 @@ class AgentCollector:
         g = GaugeMetricFamily("edgeagent_database_bytes", "Database file plus its WAL (bytes)")
         g.add_metric([], float(size))
         yield g
-        rss = GaugeMetricFamily("edgeagent_rss_bytes", "Resident memory of the daemon process (bytes)")
-        rss.add_metric([], float(_rss_bytes()))
-        yield rss
 
 
 def build_registry(cfg: Any, runtime: RuntimeStats | None = None) -> tuple[CollectorRegistry, TickHistograms]:

@@ -10,6 +10,7 @@ import urllib.request
 import pytest
 from prometheus_client.parser import text_string_to_metric_families
 
+import edgeagent
 from edgeagent.config import load_config
 from edgeagent.http import MetricsServer, build_registry, snapshot_dict
 from edgeagent.http.metrics import read_snapshot
@@ -68,7 +69,24 @@ def test_metrics_scrape_parses_and_matches_the_store(served):
     assert samples[("edgeagent_dense_skipped_total", (("camera", "gate"), ("reason", "superseded")))] == 2
     assert samples[("edgeagent_dense_pending", (("camera", "gate"),))] == 1
     assert samples[("edgeagent_dense_interval_seconds", (("camera", "gate"),))] == 12.5
-    assert samples[("edgeagent_database_bytes", ())] > 0 and samples[("edgeagent_rss_bytes", ())] > 0
+    assert samples[("edgeagent_database_bytes", ())] > 0 and ("edgeagent_rss_bytes", ()) not in samples
+    assert samples[("edgeagent_build_info", (("version", edgeagent.__version__),))] == 1
+    for a in snap.active_alarms:
+        assert samples[("edgeagent_alarm_active", (("camera", a.camera or ""), ("kind", a.kind), ("severity", a.severity)))] == 1
+    assert sum(v for (n, _), v in samples.items() if n == "edgeagent_alarm_active") == len(
+        {(a.camera, a.kind, a.severity) for a in snap.active_alarms})
+    for c in snap.cameras:
+        if c.drift_m is not None:
+            assert samples[("edgeagent_camera_drift_meters", (("camera", c.name),))] == pytest.approx(c.drift_m)
+        if c.drift_deg is not None:
+            assert samples[("edgeagent_camera_drift_degrees", (("camera", c.name),))] == pytest.approx(c.drift_deg)
+        if c.reg_age_s is not None:
+            ts = samples[("edgeagent_camera_last_registration_timestamp_seconds", (("camera", c.name),))]
+            assert ts == pytest.approx(snap.now - c.reg_age_s, abs=5.0)
+        if c.last_frame_age_s is not None:
+            ts = samples[("edgeagent_camera_last_frame_timestamp_seconds", (("camera", c.name),))]
+            assert ts == pytest.approx(snap.now - c.last_frame_age_s, abs=5.0)
+    assert any(c.drift_m is not None for c in snap.cameras)
     assert ("process_resident_memory_bytes", ()) in samples
 
 
