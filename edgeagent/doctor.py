@@ -107,15 +107,34 @@ def _config_checks(cfg: Config) -> list[Check]:
     elif model == "simulated":
         sim = Path(cfg.pointmap.sim_dir) / "sim.json"
         checks.append(Check("pointmap model", sim.is_file(), f"simulated ({sim})" if sim.is_file() else f"{sim} not found"))
-    state = cfg.state_path
-    try:
-        state.mkdir(parents=True, exist_ok=True)
-        with tempfile.NamedTemporaryFile(dir=state):
-            pass
-        checks.append(Check("state dir writable", True, str(state)))
-    except OSError as exc:
-        checks.append(Check("state dir writable", False, f"{state}: {exc.strerror or exc}"))
+    checks.append(_state_dir_check(cfg.state_path))
     return checks
+
+
+def _state_dir_check(state: Path) -> Check:
+    """Whether the daemon will be able to write ``state``. The doctor looks and never creates: run as
+    root it would leave a root-owned folder the service user cannot write (the service's
+    ``StateDirectory=`` creates /var/lib/edgeagent with the right owner at its first start)."""
+    if state.is_dir():
+        try:
+            with tempfile.NamedTemporaryFile(dir=state):
+                pass
+        except OSError as exc:
+            return Check("state dir writable", False, f"{state}: {exc.strerror or exc}")
+        return Check("state dir writable", True, str(state))
+    if state.exists():
+        return Check("state dir writable", False, f"{state}: exists and is not a folder")
+    parent = state.parent
+    while not parent.exists() and parent != parent.parent:
+        parent = parent.parent
+    if not parent.is_dir():
+        return Check("state dir writable", False, f"{state}: cannot be created: {parent} is not a folder")
+    if not os.access(parent, os.W_OK | os.X_OK):
+        return Check("state dir writable", False,
+                     f"{state}: does not exist and {parent} is not writable by this user (the service's "
+                     "StateDirectory= creates /var/lib/edgeagent at its first start)", required=False)
+    return Check("state dir writable", True, f"{state}: does not exist yet; the daemon creates it at its first start",
+                 required=False)
 
 
 def _retrieval_method_check(ref: Path, method: str) -> Check:

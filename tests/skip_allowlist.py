@@ -16,6 +16,7 @@ import pytest
 SKIP_ALLOWED: dict[str, str] = {
     r"this kernel has no PR_SET_MDWE": "the MemoryDenyWriteExecute check needs Linux >= 6.3",
     r"systemd-analyze has no --offline": "offline security scoring needs systemd >= 250",
+    r"chown to root needs root": "the service install's config-folder ownership can only be set by root",
 }
 
 _unlisted: list[tuple[str, str]] = []

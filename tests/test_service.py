@@ -27,9 +27,14 @@ def test_render_fills_every_placeholder():
     lines = _lines(text)
     assert f"ExecStart={EXE} run --config {CFG}" in lines
     assert {"User=edgeagent", "Group=edgeagent", "Type=notify", "NotifyAccess=main", "Restart=on-failure"} <= lines
-    assert {"StateDirectory=edgeagent", "ConfigurationDirectory=edgeagent", "ProtectSystem=strict", "ProtectHome=yes"} <= lines
+    assert {"StateDirectory=edgeagent", "ProtectSystem=strict", "ProtectHome=yes"} <= lines
+    # systemd makes a ConfigurationDirectory= root:root 0750: the service user could not read its config.
+    assert not any(line.startswith("ConfigurationDirectory") for line in lines)
     assert {"PrivateDevices=yes", "MemoryDenyWriteExecute=yes", "CapabilityBoundingSet=", "NoNewPrivileges=yes"} <= lines
-    assert "{" not in text.replace("{edgeagent}", "")  # only the header comment names a placeholder
+    assert "{" not in text and "}" not in text  # no placeholder left, in settings or comments
+    header = text.splitlines()[:3]
+    assert header[0].startswith("# edgeagent:") and "TEMPLATE" not in text
+    assert header[1] == "# Rendered by `edgeagent service install` for user edgeagent, group edgeagent,"
     assert not any(line.startswith("DeviceAllow=") for line in lines)
 
 
@@ -145,3 +150,43 @@ def test_security_exposure_stays_at_most_3(tmp_path, gpu):
         pytest.skip("this systemd-analyze has no --offline (systemd < 250)")
     assert match, done.stdout[-1000:] + done.stderr[-1000:]
     assert float(match.group(1)) <= 3.0
+
+
+def test_group_is_the_users_primary_group_not_its_name():
+    import grp
+    import pwd
+
+    from edgeagent.commands.service import primary_group
+
+    nobody = pwd.getpwnam("nobody")
+    want = grp.getgrgid(nobody.pw_gid).gr_name  # "nogroup" on Debian: there is no group "nobody"
+    assert primary_group("nobody") == want
+    lines = _lines(render_unit(UnitParams(edgeagent=EXE, config=CFG, user="nobody")))
+    assert "User=nobody" in lines and f"Group={want}" in lines
+    assert primary_group("no-such-user-xyz") is None
+
+
+def test_the_config_folder_is_made_readable_by_the_service_group_only(tmp_path):
+    import grp
+    import os
+    import stat
+
+    from edgeagent.commands.service import prepare_config_dir
+
+    if os.geteuid() != 0:
+        pytest.skip("chown to root needs root")
+    group = grp.getgrgid(os.getgid()).gr_name if os.getgid() != 0 else "nogroup"
+    gid = grp.getgrnam(group).gr_gid
+    config = tmp_path / "etc" / "edgeagent" / "site.toml"
+    done = prepare_config_dir(config, group)  # the folder does not exist yet
+    folder = config.parent
+    st = folder.stat()
+    assert stat.S_IMODE(st.st_mode) == 0o750 and st.st_uid == 0 and st.st_gid == gid
+    assert done[0] == f"created {folder}"
+    config.write_text("[site]\n")
+    config.chmod(0o644)
+    prepare_config_dir(config, group)
+    st = config.stat()
+    assert stat.S_IMODE(st.st_mode) == 0o640 and st.st_uid == 0 and st.st_gid == gid
+    with pytest.raises(BadInputError, match="does not exist"):
+        prepare_config_dir(config, "no-such-group-xyz")

@@ -16,7 +16,8 @@ from edgeagent.errors import BadInputError, EdgeAgentError
 
 HELP = "install the systemd service (renders systemd/edgeagent.service with real paths)"
 
-__all__ = ["TEMPLATE", "UnitParams", "default_executable", "render_unit", "install_unit"]
+__all__ = ["TEMPLATE", "UnitParams", "default_executable", "render_unit", "install_unit", "primary_group",
+           "prepare_config_dir"]
 
 #: The unit template in the source tree.
 TEMPLATE = Path(__file__).resolve().parents[2] / "systemd" / "edgeagent.service"
@@ -87,9 +88,19 @@ def render_unit(params: UnitParams, template: str | None = None) -> str:
         "edgeagent": " ".join(_quote(p) for p in argv),
         "config": _quote(params.config),
         "user": params.user,
-        "group": params.group or params.user,
+        "group": params.group or primary_group(params.user) or params.user,
     }
-    text = _PLACEHOLDER.sub(lambda m: values[m.group(1)], template)
+    # Placeholders are filled on setting lines only; the template's own header says what it is.
+    lines = []
+    for line in template.splitlines(keepends=True):
+        if line.startswith("# TEMPLATE:"):
+            lines.append(f"# Rendered by `edgeagent service install` for user {values['user']}, group {values['group']},\n"
+                         f"# config {params.config}. Edit the template (systemd/edgeagent.service) or re-run the install.\n")
+        elif line.startswith("#"):
+            lines.append(line)
+        else:
+            lines.append(_PLACEHOLDER.sub(lambda m: values[m.group(1)], line))
+    text = "".join(lines)
     if params.gpu:
         gpu = ["PrivateDevices=no", "DevicePolicy=closed", *(f"DeviceAllow={d} rw" for d in _GPU_DEVICES)]
         text = re.sub(r"^PrivateDevices=yes$", "\n".join(gpu), text, count=1, flags=re.M)
@@ -100,6 +111,48 @@ def render_unit(params: UnitParams, template: str | None = None) -> str:
         lines = "\n".join(f"ReadWritePaths={_quote(p)}" for p in params.read_write_paths)
         text = re.sub(r"^(ProtectSystem=strict)$", rf"\1\n{lines}", text, count=1, flags=re.M)
     return text
+
+
+def primary_group(user: str) -> str | None:
+    """The name of ``user``'s primary group (``nobody`` -> ``nogroup`` on Debian), None when the user or
+    its group is unknown here."""
+    import grp
+    import pwd
+
+    try:
+        return grp.getgrgid(pwd.getpwnam(user).pw_gid).gr_name
+    except KeyError:
+        return None
+
+
+def prepare_config_dir(config: Path, group: str) -> list[str]:
+    """Make the config's folder ``root:group`` 0750 (created when missing) and, when it exists, the config
+    ``root:group`` 0640: readable by the service, writable by root only. Returns what was done, one line
+    each. Needs root (anything else cannot chown to root); the folder's parents are created 0755."""
+    import grp
+
+    try:
+        gid = grp.getgrnam(group).gr_gid
+    except KeyError:
+        raise BadInputError(f"group {group!r} does not exist") from None
+    done = []
+    folder = config.parent
+    try:
+        if not folder.is_dir():
+            folder.mkdir(parents=True, mode=0o755)
+            done.append(f"created {folder}")
+        os.chown(folder, 0, gid)
+        folder.chmod(0o750)
+        done.append(f"{folder}: root:{group} 0750")
+        if config.is_file():
+            os.chown(config, 0, gid)
+            config.chmod(0o640)
+            done.append(f"{config}: root:{group} 0640")
+    except PermissionError as exc:
+        raise EdgeAgentError(f"{exc.filename or folder}: cannot set root:{group} ({exc.strerror}); run as root") from None
+    except OSError as exc:
+        raise EdgeAgentError(f"{exc.filename or folder}: {exc.strerror or exc}") from None
+    return done
 
 
 def _user_exists(user: str) -> bool:
@@ -184,6 +237,8 @@ def configure(p: argparse.ArgumentParser) -> None:
     i.add_argument("--dest", metavar="DIR", default="/etc/systemd/system", help="folder to install the unit into")
     i.add_argument("--gpu", action="store_true", help="allow the NVIDIA device nodes (CUDA/TensorRT execution providers)")
     i.add_argument("--print", action="store_true", help="print the rendered unit on stdout and install nothing")
+    i.add_argument("--no-config-dir", action="store_true",
+                   help="leave the config's folder alone (by default, as root: root:<group> 0750, the config 0640)")
     add_json(i)
 
 
@@ -202,8 +257,20 @@ def main(args: argparse.Namespace) -> int:
     if not Path(config).is_file():
         say(f"warning: {config} does not exist yet; put the site config there before starting the service")
     target = install_unit(params, Path(args.dest), create_user=args.create_user)
+    group = primary_group(params.user) or params.user
+    done: list[str] = []
+    if os.geteuid() == 0 and not args.no_config_dir:
+        done = prepare_config_dir(Path(config), group)
     if args.json:
-        print_json({"unit": str(target), "edgeagent": list(params.edgeagent), "config": config, "user": params.user, "gpu": params.gpu})
+        print_json({"unit": str(target), "edgeagent": list(params.edgeagent), "config": config, "user": params.user,
+                    "group": group, "gpu": params.gpu, "config_dir": done})
     say(f"installed {target}")
-    say(f"next: chown root:{params.user} {config}; chmod 640 {config}; systemctl enable --now edgeagent")
+    for line in done:
+        say(f"  {line}")
+    if not done:
+        say(f"next: install -d -m 750 -o root -g {group} {Path(config).parent}; "
+            f"install -m 640 -o root -g {group} site.toml {config}")
+    elif not Path(config).is_file():
+        say(f"next: install -m 640 -o root -g {group} site.toml {config}")
+    say("then: systemctl enable --now edgeagent")
     return 0
