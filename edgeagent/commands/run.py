@@ -20,7 +20,7 @@ def main(args: argparse.Namespace) -> int:
 
     if args.validate_config:
         try:
-            load_config(args.config)
+            cfg = load_config(args.config)
         except ConfigError as exc:
             if exc.problems:
                 say(f"{args.config}: {len(exc.problems)} problem(s)")
@@ -29,9 +29,31 @@ def main(args: argparse.Namespace) -> int:
             else:
                 print(str(exc))
             return 2
-        print("ok")
+        warnings = config_warnings(cfg)
+        for w in warnings:
+            print(f"warning: {w}")
+        print("ok" if not warnings else f"ok, with {len(warnings)} warning(s): the daemon will not start until they are fixed")
         return 0
     return run_daemon(args.config, log_level=getattr(args, "log_level", None))
+
+
+def config_warnings(cfg) -> list[str]:
+    """What a valid config still lacks for ``run`` to start: the files it names (``--validate-config``
+    checks the text; this looks at the disk, as ``doctor`` does in full)."""
+    from pathlib import Path
+
+    out = []
+    ref = cfg.site.reference
+    if not ref:
+        out.append("site.reference is empty: build the survey's bundle with `edgeagent survey build` and name it there")
+    elif not (Path(ref) / "reference.json").is_file():
+        out.append(f"site.reference = {ref!r}: {Path(ref) / 'reference.json'} not found")
+    model = cfg.pointmap.model
+    if model not in ("none", "simulated") and "://" not in model and not Path(model).is_file():
+        out.append(f"pointmap.model = {model!r}: file not found")
+    if not cfg.cameras:
+        out.append("no [[cameras]]: the daemon would have nothing to do")
+    return out
 
 
 def run_daemon(config_path: str, *, log_level: str | None = None) -> int:

@@ -17,10 +17,22 @@ SECRET = "pa55word-xyz"
 
 
 def test_validate_config_ok(tmp_path, capsys):
+    (tmp_path / "ref").mkdir()
+    (tmp_path / "ref" / "reference.json").write_text("{}")
     path = tmp_path / "site.toml"
-    path.write_text("[site]\nname = 'x'\n")
+    path.write_text(f"[site]\nname = 'x'\nreference = '{tmp_path / 'ref'}'\n"
+                    "[[cameras]]\nname = 'north'\nurl = 'rtsp://127.0.0.1/x'\n")
     assert main(["run", "--config", str(path), "--validate-config"]) == 0
     assert capsys.readouterr().out.strip() == "ok"
+
+
+def test_validate_config_warns_about_an_empty_reference_that_run_would_refuse(tmp_path, capsys):
+    path = tmp_path / "site.toml"
+    path.write_text("[site]\nname = 'x'\n")
+    assert main(["run", "--config", str(path), "--validate-config"]) == 0  # the text is valid ...
+    out = capsys.readouterr().out
+    assert "warning: site.reference is empty" in out and "no [[cameras]]" in out  # ... but says what run lacks
+    assert out.strip().splitlines()[-1].startswith("ok, with 2 warning(s)")
 
 
 def test_validate_config_misspelt_key_exits_2_naming_key_without_password(tmp_path, capsys):
