@@ -32,7 +32,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from textual import on, work
+from textual import events, on, work
 from textual.app import App, ComposeResult
 from textual.binding import Binding
 from textual.containers import Vertical
@@ -52,7 +52,13 @@ from edgeagent.tui.components.detail import DetailData
 from edgeagent.tui.format import CameraView, camera_views
 from edgeagent.tui.plots import WINDOWS, camera_plots, site_plot, thresholds_from_config
 
-__all__ = ["DashboardApp", "run_dashboard"]
+__all__ = ["DashboardApp", "run_dashboard", "SHORT_ROWS", "NARROW_COLUMNS"]
+
+#: Fewer terminal rows than this hide the camera detail (header 2 + cameras up to 12 + detail 16 +
+#: alarms 9 + status and key lines 2 would not fit).
+SHORT_ROWS = 36
+#: Fewer columns than this hide the detail's plots (its fields and view need 62).
+NARROW_COLUMNS = 110
 
 
 class SnapshotReady(Message):
@@ -116,6 +122,7 @@ class DashboardApp(App[None]):
         Binding("w", "window", "Plot window"),
         Binding("p", "next_plots", "Next plots"),
         Binding("h", "history", "Alarm history"),
+        Binding("c", "changes", "Changes / alarms", show=False),
         Binding("tab", "focus_next", "Next pane", show=False),
         Binding("q", "quit", "Quit"),
     ]
@@ -178,10 +185,21 @@ class DashboardApp(App[None]):
     def on_mount(self) -> None:
         if self.show_changes:
             self.bind("c", "changes", description="Changes / alarms")
+        self._fit(self.size.width, self.size.height)
         self.query_one(CameraTable).focus()
         self.poll()
         if self.refresh_s:
             self.set_interval(self.refresh_s, self.poll)
+
+    def on_resize(self, event: events.Resize) -> None:
+        self._fit(event.size.width, event.size.height)
+
+    def _fit(self, width: int, height: int) -> None:
+        """Small terminals (an ssh session at 80x24) keep the header, the camera table, the alarms and the
+        status line; the camera detail (fields, view, plots) gives way first: below :data:`SHORT_ROWS`
+        rows it is hidden, below :data:`NARROW_COLUMNS` columns its plots are."""
+        self.screen.set_class(height < SHORT_ROWS, "-short")
+        self.screen.set_class(width < NARROW_COLUMNS, "-narrow")
 
     def on_unmount(self) -> None:
         with self._poll_lock:
@@ -333,6 +351,7 @@ class DashboardApp(App[None]):
     def action_changes(self) -> None:
         """The bottom pane shows the site model's change regions instead of the alarms, or back."""
         if not self.show_changes:
+            self._say("no change regions to show: the site model is off ([sitemodel] enabled = false, docs/sitemodel.md)")
             return
         changes = self.query_one("#changes-pane")
         changes.display = not changes.display

@@ -280,3 +280,30 @@ async def test_an_unexpected_poll_failure_is_shown_not_fatal(tmp_path):
         await pilot.press("r")
         await settle(app, pilot)
         assert header.has_class("-running") and app.query_one(CameraTable).row_count == 3
+
+
+@pytest.mark.parametrize("size", [(80, 24), (100, 30), (200, 60)])
+async def test_small_terminals_keep_the_header_cameras_and_alarms_on_screen(tmp_path, size):
+    """At 80x24 (an ssh session) the camera detail gives way; the header, camera table, alarms and status
+    line stay whole on the screen (issue 32: they were scrolled off)."""
+    app = make_app(tmp_path, agent="stopped")
+    w, h = size
+    async with app.run_test(size=size) as pilot:
+        await settle(app, pilot)
+        for wid in ("#header", "#cameras", "#alarms-pane", "#status-line"):
+            r = app.query_one(wid).region
+            assert r.height > 0 and r.y >= 0 and r.bottom <= h and r.width == w, (wid, r)
+        assert "NOT RUNNING" in str(app.query_one(StatusHeader).render())
+        detail = app.query_one("#detail").region
+        assert (detail.height > 0) == (h >= 36)  # the detail shows only where it fits
+        if detail.height:
+            assert detail.bottom <= h
+
+
+async def test_the_changes_key_says_why_it_cannot_act(tmp_path):
+    app = make_app(tmp_path)  # [sitemodel] off
+    async with app.run_test(size=SIZE) as pilot:
+        await settle(app, pilot)
+        await pilot.press("c")
+        await pilot.pause()
+        assert "site model is off" in text_of(app.query_one("#status-line"))

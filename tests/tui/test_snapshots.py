@@ -103,3 +103,12 @@ def test_snapshot_camera_view(snap_compare, tmp_path):
     # The Drift tab: a picture after switching tabs was not reproducible (plotext placed a Quality tick
     # label one column apart between runs); the Quality plots' data are checked in test_views.py.
     assert snap_compare(_with_view(tmp_path), terminal_size=SIZE, run_before=_loaded)
+
+
+def test_snapshot_ssh_terminal_80x24_agent_not_running(snap_compare, tmp_path):
+    """An ssh session: header, cameras and alarms whole; the detail gave way (issue 32)."""
+    assert snap_compare(_app(tmp_path, agent="stopped"), terminal_size=(80, 24), run_before=_loaded)
+
+
+def test_snapshot_large_terminal_200x60(snap_compare, tmp_path):
+    assert snap_compare(_app(tmp_path), terminal_size=(200, 60), run_before=_loaded)
