@@ -52,10 +52,19 @@ def _die_with_parent() -> None:
         os._exit(0)
 
 
+def native_line(camera: str, line: str, journal: bool) -> str:
+    """One line of FFmpeg's/OpenCV's own stderr as the child writes it on: masked by the caller, named by
+    camera and, when stderr is the journal, with a syslog priority (``<4>`` warning: FFmpeg prints
+    warnings and errors at OpenCV's log level) so that journald files it like the daemon's own lines."""
+    return f"{'<4>' if journal else ''}capture[{camera}]: {line}\n"
+
+
 def _redact_native_stderr(camera: str, last_line: list[str]) -> None:
     """Route fd 2 through a pipe whose lines are masked, prefixed and kept (the last one) for errors."""
+    from edgeagent.logs import stderr_is_journal
     from edgeagent.redact import redact
 
+    journal = stderr_is_journal(sys.stderr)
     real = os.dup(2)
     r, w = os.pipe()
     os.dup2(w, 2)
@@ -69,7 +78,7 @@ def _redact_native_stderr(camera: str, last_line: list[str]) -> None:
                 if not line:
                     continue
                 last_line[0] = line
-                os.write(real, f"capture[{camera}]: {line}\n".encode())
+                os.write(real, native_line(camera, line, journal).encode())
 
     threading.Thread(target=pump, daemon=True).start()
 
