@@ -12,6 +12,7 @@ Units: metres and seconds unless a key's name says otherwise; coordinates are in
 from __future__ import annotations
 
 import dataclasses
+import ipaddress
 import logging
 import math
 import os
@@ -291,8 +292,11 @@ class NotifyConfig:
 class HttpConfig:
     """[http]: the read-only metrics endpoint (``/metrics``, ``/api/stats``)."""
 
-    #: ``host:port`` to listen on; ``""`` turns it off. Keep it on loopback unless a firewall guards it.
+    #: ``host:port`` to listen on (IPv6 as ``[::1]:9108``); ``""`` turns it off.
     listen: str = "127.0.0.1:9108"
+    #: A ``listen`` address other than loopback (``0.0.0.0``, a LAN address) is refused unless this is true
+    #: (then the daemon logs a WARNING at start): anyone who reaches it reads the site's metrics.
+    allow_remote: bool = False
 
 
 @dataclass(frozen=True)
@@ -545,6 +549,31 @@ def _url_problem(url: str) -> str | None:
     return None
 
 
+def parse_listen(listen: str) -> tuple[str, int]:
+    """``"127.0.0.1:9108"`` -> ``("127.0.0.1", 9108)``; ``"[::1]:9108"`` -> ``("::1", 9108)``."""
+    host, sep, port = listen.rpartition(":")
+    if not sep or not host or not port.isdigit() or not 0 <= int(port) < 65536:
+        raise ConfigError(f"http.listen: expected 'host:port' (IPv6 as '[::1]:port'), got {listen!r}")
+    if host.startswith("["):
+        if not host.endswith("]"):
+            raise ConfigError(f"http.listen: expected '[IPv6]:port', got {listen!r}")
+        host = host[1:-1]
+    elif ":" in host:
+        raise ConfigError(f"http.listen: an IPv6 address needs brackets ('[{host}]:{port}'), got {listen!r}")
+    return host, int(port)
+
+
+def is_loopback_host(host: str) -> bool:
+    """True for ``localhost`` and loopback addresses (``127.0.0.0/8``, ``::1``); False for ``0.0.0.0``,
+    ``::`` (every interface) and any other name or address."""
+    if host.lower() == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
+
+
 def _check_notify(cfg: Config, problems: list[str]) -> None:
     from urllib.parse import urlsplit
 
@@ -578,9 +607,16 @@ def _check_notify(cfg: Config, problems: list[str]) -> None:
             problems.append(f"{path}.backoff_max_s: expected at least backoff_initial_s ({n.backoff_initial_s:g}), got {n.backoff_max_s!r}")
     listen = cfg.http.listen
     if listen:
-        host, sep, port_text = listen.rpartition(":")
-        if not sep or not host or not port_text.isdigit() or not 0 < int(port_text) < 65536:
-            problems.append(f"http.listen: expected 'host:port' (e.g. '127.0.0.1:9108') or '' (off), got {listen!r}")
+        try:
+            host, port_num = parse_listen(listen)
+        except ConfigError:
+            host, port_num = "", 0
+        if not host or not 0 < port_num < 65536:
+            problems.append(f"http.listen: expected 'host:port' (e.g. '127.0.0.1:9108', '[::1]:9108') or '' (off), "
+                            f"got {listen!r}")
+        elif not is_loopback_host(host) and not cfg.http.allow_remote:
+            problems.append(f"http.listen: {listen!r} is not a loopback address; set [http] allow_remote = true "
+                            "to serve the metrics beyond this machine (behind a firewall)")
 
 
 def _check_values(cfg: Config, problems: list[str]) -> None:
