@@ -61,6 +61,8 @@ def state_payload(camera: str | None, site: str, active: Sequence[Alarm], now: f
     }
 
 
-def sink_name(kind: str, url: str) -> str:
-    """The sink's key in the outbox cursors: ``kind:URL`` with the password masked (never stored)."""
-    return f"{kind}:{mask_url(url)}"
+def sink_name(kind: str, url: str, name: str = "") -> str:
+    """The sink's label in logs and metrics and its key in the outbox cursors: ``[[notify]] name`` when set,
+    else ``kind:URL`` with every secret masked (:func:`~edgeagent.redact.mask_url`: passwords, secret
+    parameters, opaque path tokens)."""
+    return name or f"{kind}:{mask_url(url)}"

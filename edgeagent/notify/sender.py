@@ -33,7 +33,7 @@ _BATCH = 100
 
 def make_sink(cfg: NotifyConfig, site: str) -> Sink:
     """The sink for one ``[[notify]]`` table."""
-    name = sink_name(cfg.kind, cfg.url)
+    name = sink_name(cfg.kind, cfg.url, cfg.name)
     if cfg.kind == "mqtt":
         return MqttSink(cfg, site, name)
     if cfg.kind == "webhook":

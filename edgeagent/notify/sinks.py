@@ -10,7 +10,9 @@ import logging
 import socket
 import ssl
 import threading
+import time
 import urllib.error
+import urllib.parse
 import urllib.request
 import uuid
 from typing import Any, Protocol
@@ -20,14 +22,21 @@ from edgeagent import __version__
 from edgeagent.config import NotifyConfig
 from edgeagent.errors import NotifyError
 from edgeagent.notify.events import AGENT_SEGMENT, topic_safe
-from edgeagent.redact import redact
+from edgeagent.redact import mask_url, redact
 
-__all__ = ["Sink", "MqttSink", "WebhookSink", "signature", "PermanentError", "SIGNATURE_HEADER"]
+__all__ = ["Sink", "MqttSink", "WebhookSink", "signature", "verify_signature", "PermanentError", "SIGNATURE_HEADER",
+           "TIMESTAMP_HEADER", "REPLAY_WINDOW_S"]
 
 log = logging.getLogger(__name__)
 
-#: The webhook's HMAC header: ``sha256=<hex of HMAC-SHA256(secret, body)>``.
+#: The webhook's HMAC header: ``sha256=<hex of HMAC-SHA256(secret, "<timestamp>." + body)>``.
 SIGNATURE_HEADER = "X-Edgeagent-Signature"
+#: The UNIX time (s, decimal) the request was signed at; part of the signed bytes.
+TIMESTAMP_HEADER = "X-Edgeagent-Timestamp"
+#: Seconds either side of a receiver's clock a signed timestamp is accepted within (docs/alarms.md).
+REPLAY_WINDOW_S = 300.0
+#: Redirects with the body (307, 308) followed per delivery at most.
+MAX_REDIRECTS = 3
 
 
 class PermanentError(NotifyError):
@@ -55,9 +64,21 @@ def _body(obj: dict[str, Any]) -> bytes:
     return json.dumps(obj, sort_keys=True, separators=(",", ":"), default=str).encode()
 
 
-def signature(secret: str, body: bytes) -> str:
-    """The value of :data:`SIGNATURE_HEADER` for ``body``: ``sha256=`` + hex HMAC-SHA256 with ``secret``."""
-    return "sha256=" + hmac.new(secret.encode(), body, hashlib.sha256).hexdigest()
+def signature(secret: str, body: bytes, timestamp: int | str) -> str:
+    """The value of :data:`SIGNATURE_HEADER`: ``sha256=`` + hex HMAC-SHA256, keyed with ``secret``'s UTF-8 bytes
+    (as written in the config, never hex- or base64-decoded), over ``b"<timestamp>." + body`` where
+    ``timestamp`` is :data:`TIMESTAMP_HEADER`'s value (UNIX seconds, decimal)."""
+    message = str(timestamp).encode("ascii") + b"." + body
+    return "sha256=" + hmac.new(secret.encode("utf-8"), message, hashlib.sha256).hexdigest()
+
+
+def verify_signature(secret: str, body: bytes, timestamp: str, header: str, *, now: float,
+                     window_s: float = REPLAY_WINDOW_S) -> bool:
+    """What a receiver checks (docs/alarms.md): the signature matches ``timestamp`` and ``body``, and
+    ``timestamp`` (UNIX s) is within ``window_s`` seconds of ``now`` (a replayed request is older)."""
+    if not timestamp.isdigit() or abs(now - int(timestamp)) > window_s:
+        return False
+    return hmac.compare_digest(signature(secret, body, timestamp), header)
 
 
 def _tls_context(cfg: NotifyConfig) -> ssl.SSLContext:
@@ -215,42 +236,79 @@ class MqttSink:
 # --------------------------------------------------------------------------------------------- webhook
 
 
-class WebhookSink:
-    """One JSON POST per event; signed with ``secret`` (header :data:`SIGNATURE_HEADER`) when set.
+class _NoRedirects(urllib.request.HTTPRedirectHandler):
+    """Hand every 3xx back to the sink: urllib would turn a POST's 301/302/303 into a bodiless GET."""
 
-    2xx is delivered; 5xx, 408, 429 and network errors are retried by the sender (with backoff); any
-    other reply is a :class:`PermanentError` (logged, and the event skipped for this sink)."""
+    def redirect_request(self, *_args: Any, **_kw: Any) -> None:
+        return None
+
+
+class WebhookSink:
+    """One JSON POST per event; signed with ``secret`` (headers :data:`SIGNATURE_HEADER`,
+    :data:`TIMESTAMP_HEADER`) when set.
+
+    Only a 2xx answer to the POST itself is delivered. 307/308 are followed with the same body (at most
+    :data:`MAX_REDIRECTS`, never from https to http); 301/302/303 (which would drop the body) are delivery
+    errors naming the new location, retried like 5xx, 408, 429 and network errors; any other reply is a
+    :class:`PermanentError` (logged, and the event skipped for this sink)."""
 
     def __init__(self, cfg: NotifyConfig, site: str, name: str):
         self.cfg = cfg
         self.name = name
         self.site = site
         self._tls = _tls_context(cfg) if urlsplit(cfg.url).scheme.lower() == "https" else None
+        handlers: list[Any] = [_NoRedirects()]
+        if self._tls is not None:
+            handlers.append(urllib.request.HTTPSHandler(context=self._tls))
+        self._opener = urllib.request.build_opener(*handlers)
 
     def start(self) -> None:
         pass
 
-    def _post(self, body: bytes, event_id: str) -> int:
+    def _post(self, url: str, body: bytes, event_id: str) -> tuple[int, str]:
+        """``(status, Location header)`` of one POST to ``url`` (redirects not followed)."""
         headers = {"Content-Type": "application/json", "User-Agent": f"edgeagent/{__version__}", "X-Edgeagent-Event": event_id}
         if self.cfg.secret:
-            headers[SIGNATURE_HEADER] = signature(self.cfg.secret, body)
-        req = urllib.request.Request(self.cfg.url, data=body, headers=headers, method="POST")
+            stamp = str(int(time.time()))
+            headers[TIMESTAMP_HEADER] = stamp
+            headers[SIGNATURE_HEADER] = signature(self.cfg.secret, body, stamp)
+        req = urllib.request.Request(url, data=body, headers=headers, method="POST")
         try:
-            with urllib.request.urlopen(req, timeout=self.cfg.timeout_s, context=self._tls) as resp:
-                return int(resp.status)
+            with self._opener.open(req, timeout=self.cfg.timeout_s) as resp:
+                return int(resp.status), ""
         except urllib.error.HTTPError as exc:
-            return int(exc.code)
+            location = exc.headers.get("Location", "") if exc.headers is not None else ""
+            exc.close()
+            return int(exc.code), location
         except OSError as exc:  # URLError and TimeoutError are OSErrors
             reason = getattr(exc, "reason", exc)
             raise NotifyError(redact(f"{self.cfg.masked_url}: POST failed: {reason}")) from None
 
     def send(self, event: dict[str, Any]) -> None:
-        code = self._post(_body(event), str(event.get("id", "")))
-        if 200 <= code < 300:
-            return
-        if code >= 500 or code in (408, 429):
-            raise NotifyError(f"{self.cfg.masked_url}: receiver answered HTTP {code}; will retry")
-        raise PermanentError(f"{self.cfg.masked_url}: receiver refused event {event.get('id')} with HTTP {code}")
+        body, event_id = _body(event), str(event.get("id", ""))
+        url = self.cfg.url
+        for _hop in range(MAX_REDIRECTS + 1):
+            code, location = self._post(url, body, event_id)
+            if 200 <= code < 300:
+                return
+            if code in (301, 302, 303, 307, 308):
+                target = urllib.parse.urljoin(url, location) if location else ""
+                shown = mask_url(target) if target else "(no Location header)"
+                if code in (301, 302, 303):
+                    raise NotifyError(f"{self.cfg.masked_url}: receiver redirected the POST with HTTP {code} to "
+                                      f"{shown}, which would drop the event's body; not delivered (set [[notify]] "
+                                      "url to the new location); will retry")
+                old_scheme, new_scheme = urlsplit(url).scheme.lower(), urlsplit(target).scheme.lower()
+                if not target or new_scheme not in ("http", "https") or (old_scheme == "https" and new_scheme != "https"):
+                    raise NotifyError(f"{self.cfg.masked_url}: receiver redirected with HTTP {code} to {shown}, "
+                                      "which is not followed (not http(s), or https to http); will retry")
+                url = target
+                continue
+            if code >= 500 or code in (408, 429):
+                raise NotifyError(f"{self.cfg.masked_url}: receiver answered HTTP {code}; will retry")
+            raise PermanentError(f"{self.cfg.masked_url}: receiver refused event {event.get('id')} with HTTP {code}")
+        raise NotifyError(f"{self.cfg.masked_url}: more than {MAX_REDIRECTS} redirects (last to {mask_url(url)}); "
+                          "will retry")
 
     def wants_state(self) -> bool:
         return False

@@ -10,10 +10,11 @@ import signal
 import subprocess
 import sys
 import textwrap
+import time
 
 from edgeagent.config import NotifyConfig
 from edgeagent.notify import OutboxSender
-from edgeagent.notify.sinks import SIGNATURE_HEADER
+from edgeagent.notify.sinks import REPLAY_WINDOW_S, SIGNATURE_HEADER, TIMESTAMP_HEADER, verify_signature
 from edgeagent.store.db import Store
 from tests.agent.conftest import wait_for
 
@@ -46,8 +47,16 @@ def test_signed_webhooks_and_5xx_retried(receiver, tmp_path, caplog):
         assert SECRET not in stored and SECRET not in repr(sender.sinks[0].cfg)
     bodies = []
     for headers, body in receiver.requests:
-        want = "sha256=" + hmac.new(SECRET.encode(), body, hashlib.sha256).hexdigest()
+        # What docs/alarms.md tells a receiver to compute: HMAC-SHA256 keyed with the secret's UTF-8 bytes
+        # over "<timestamp>." + body, the timestamp within the replay window of the receiver's clock.
+        stamp = headers[TIMESTAMP_HEADER]
+        want = "sha256=" + hmac.new(SECRET.encode("utf-8"), stamp.encode() + b"." + body, hashlib.sha256).hexdigest()
         assert headers[SIGNATURE_HEADER] == want
+        assert abs(time.time() - int(stamp)) < REPLAY_WINDOW_S
+        assert verify_signature(SECRET, body, stamp, headers[SIGNATURE_HEADER], now=time.time())
+        # a replay: the same request presented after the window is refused, and so is a re-stamped one
+        assert not verify_signature(SECRET, body, stamp, headers[SIGNATURE_HEADER], now=int(stamp) + REPLAY_WINDOW_S + 1)
+        assert not verify_signature(SECRET, body, str(int(time.time())), headers[SIGNATURE_HEADER], now=int(stamp) + 10)
         bodies.append(json.loads(body))
     assert [(b["kind"], b["state"], b["time"]) for b in bodies] == [("pose_drift", "raised", 5.0), ("pose_drift", "cleared", 6.0)]
     assert headers["X-Edgeagent-Event"] == bodies[-1]["id"]
