@@ -263,9 +263,15 @@ class NotifyConfig:
     kind: Literal["mqtt", "webhook", "apprise"]
     #: ``mqtt://user:password@host:1883``, ``mqtts://...`` (TLS) or ``https://...`` (webhook).
     url: str = field(repr=False)
-    #: MQTT topics: ``<topic_prefix>/<site>/availability``, ``.../<camera>/state``, ``.../events``.
+    #: What logs, metrics, the database and ``doctor`` call this sink (letters, digits, ``-_.``, at most
+    #: :data:`MAX_NAME_LEN`); empty: ``kind:<the URL with every secret masked>``.
+    name: str = ""
+    #: MQTT topics: ``<topic_prefix>/<site>/availability``, ``.../<camera>/state``, ``.../events``. MQTT's rules:
+    #: no ``$`` first (broker-internal topics), no ``+``/``#`` wildcards, no NUL, at most
+    #: :data:`MAX_TOPIC_PREFIX_LEN` characters.
     topic_prefix: str = "edgeagent"
-    #: Webhook: HMAC-SHA256 key of the ``X-Edgeagent-Signature`` header (empty: unsigned).
+    #: Webhook: HMAC-SHA256 key (its UTF-8 bytes as written) of the ``X-Edgeagent-Signature`` header over
+    #: ``"<X-Edgeagent-Timestamp>." + body`` (empty: unsigned).
     secret: str = field(default="", repr=False)
     #: Events of alarms below this severity are not sent to this sink.
     min_severity: Literal["info", "warning", "critical"] = "warning"
@@ -283,7 +289,8 @@ class NotifyConfig:
         return mask_url(self.url)
 
     def __repr__(self) -> str:
-        return f"NotifyConfig(kind={self.kind!r}, url={self.masked_url!r}, min_severity={self.min_severity!r})"
+        return (f"NotifyConfig(kind={self.kind!r}, name={self.name!r}, url={self.masked_url!r}, "
+                f"min_severity={self.min_severity!r})")
 
     __str__ = __repr__
 
@@ -574,11 +581,48 @@ def is_loopback_host(host: str) -> bool:
         return False
 
 
+#: Camera, sink and site names: at most this many characters (they become MQTT topic levels, metric labels
+#: and database keys).
+MAX_NAME_LEN = 64
+#: ``[[notify]] topic_prefix``: at most this many characters (MQTT allows 65535 bytes per topic; a prefix
+#: this long leaves room for the site and camera levels).
+MAX_TOPIC_PREFIX_LEN = 128
+
+
+def name_problem(name: str) -> str | None:
+    """Why ``name`` cannot name a camera or sink (letters, digits, ``-_.``, 1 to :data:`MAX_NAME_LEN`), or None."""
+    if not name or not all(ch.isalnum() or ch in "-_." for ch in name):
+        return "expected letters, digits, '-', '_' or '.'"
+    if len(name) > MAX_NAME_LEN:
+        return f"expected at most {MAX_NAME_LEN} characters (it has {len(name)})"
+    return None
+
+
+def topic_prefix_problem(prefix: str) -> str | None:
+    """Why ``prefix`` cannot start the MQTT topics (MQTT 3.1.1 4.7), or None."""
+    if not prefix:
+        return "expected a topic such as 'edgeagent'"
+    if prefix.startswith("$"):
+        return "expected a topic not starting with '$' (brokers keep $-topics such as $SYS for themselves and drop publishes to them)"
+    if "+" in prefix or "#" in prefix:
+        return "expected a topic without the wildcards '+' and '#'"
+    if any(ord(ch) < 0x20 or ord(ch) == 0x7F for ch in prefix):
+        return "expected a topic without NUL or other control characters"
+    if len(prefix) > MAX_TOPIC_PREFIX_LEN:
+        return f"expected at most {MAX_TOPIC_PREFIX_LEN} characters (it has {len(prefix)})"
+    return None
+
+
 def _check_notify(cfg: Config, problems: list[str]) -> None:
     from urllib.parse import urlsplit
 
+    labels: set[str] = set()
     for i, n in enumerate(cfg.notify):
         path = f"notify[{i}]"
+        label = n.name or f"{n.kind}:{n.masked_url}"
+        if label in labels:
+            problems.append(f"{path}.name: two sinks are called {label!r}; give each a distinct [[notify]] name")
+        labels.add(label)
         for name in ("timeout_s", "backoff_initial_s", "backoff_max_s"):
             _in_range(f"{path}.{name}", f"notify.{name}", getattr(n, name), problems)
         if n.kind == "apprise":
@@ -599,8 +643,10 @@ def _check_notify(cfg: Config, problems: list[str]) -> None:
             problems.append(f"{path}.url: no host: {n.masked_url}")
         elif port == 0:
             problems.append(f"{path}.url: port 0: {n.masked_url}")
-        if n.kind == "mqtt" and (not n.topic_prefix or any(ch in n.topic_prefix for ch in "#+")):
-            problems.append(f"{path}.topic_prefix: expected a topic without '#' or '+', got {n.topic_prefix!r}")
+        if n.kind == "mqtt" and (why := topic_prefix_problem(n.topic_prefix)) is not None:
+            problems.append(f"{path}.topic_prefix: {why}, got {n.topic_prefix!r}")
+        if n.name and (why := name_problem(n.name)) is not None:
+            problems.append(f"{path}.name: {why}, got {n.name!r}")
         if n.secret and n.kind != "webhook":
             problems.append(f"{path}.secret: only webhook sinks sign their requests (kind is {n.kind!r})")
         if n.backoff_max_s < n.backoff_initial_s:
@@ -663,6 +709,9 @@ def _check_values(cfg: Config, problems: list[str]) -> None:
         len(cfg.site.aoi) != 4 or cfg.site.aoi[0] >= cfg.site.aoi[2] or cfg.site.aoi[1] >= cfg.site.aoi[3]
     ):
         problems.append(f"site.aoi: expected [xmin, ymin, xmax, ymax] with xmin < xmax and ymin < ymax, got {list(cfg.site.aoi)!r}")
+    if len(cfg.site.name) > MAX_TOPIC_PREFIX_LEN or any(ord(ch) < 0x20 for ch in cfg.site.name):
+        problems.append(f"site.name: expected at most {MAX_TOPIC_PREFIX_LEN} characters and no control characters, "
+                        f"got {cfg.site.name[:80]!r}{'...' if len(cfg.site.name) > 80 else ''}")
     if not cfg.site.state_dir:
         problems.append("site.state_dir: expected a folder path, got ''")
     pm = cfg.pointmap.model
@@ -676,8 +725,8 @@ def _check_values(cfg: Config, problems: list[str]) -> None:
     for i, cam in enumerate(cfg.cameras):
         path = f"cameras[{i}]"
         if cam.name != _UNSET:
-            if not cam.name or not all(ch.isalnum() or ch in "-_." for ch in cam.name):
-                problems.append(f"{path}.name: expected letters, digits, '-', '_' or '.', got {cam.name!r}")
+            if (why := name_problem(cam.name)) is not None:
+                problems.append(f"{path}.name: {why}, got {cam.name!r}")
             if cam.name in names:
                 problems.append(f"{path}.name: duplicate camera name {cam.name!r}")
             names.add(cam.name)
@@ -742,5 +791,5 @@ def load_config(path: str | os.PathLike[str]) -> Config:
         except OSError:
             mode = 0
         if mode & (stat.S_IROTH | stat.S_IWOTH):
-            log.warning("%s holds camera passwords and is readable by other users; run: chmod 600 %s", p, p)
+            log.warning("%s holds secrets (passwords, tokens) and is readable by other users; run: chmod 600 %s", p, p)
     return cfg
