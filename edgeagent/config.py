@@ -613,6 +613,30 @@ def topic_prefix_problem(prefix: str) -> str | None:
     return None
 
 
+#: The site model keeps a dense index of 4 bytes (int32) per voxel of its box over site.aoi (docs/sitemodel.md);
+#: a [sitemodel] whose box needs more than this is refused at validation.
+MAX_SITEMODEL_INDEX_BYTES = 512 * 2**20
+#: Bytes per voxel of that index.
+SITEMODEL_INDEX_BYTES_PER_VOXEL = 4
+
+
+def voxel_grid_shape(aoi: tuple[float, ...], z_min: float, z_max: float, voxel_m: float) -> tuple[float, tuple[int, int, int]]:
+    """``(z0, (nx, ny, nz))`` of the site model's box over ``aoi`` = ``[xmin, ymin, xmax, ymax]`` and heights
+    ``[z_min, z_max]`` (site frame, m) in voxels of ``voxel_m``: its lowest layer moved down by up to half a
+    voxel so that z = 0 is the middle of a layer. Pure arithmetic: the config checks the box's memory with it
+    before anything is allocated, and :class:`edgeagent.sitemodel.grid.Grid` is built from it."""
+    x0, y0, x1, y1 = (float(v) for v in aoi)
+    z0 = (math.floor(z_min / voxel_m + 0.5) - 0.5) * voxel_m
+    nx, ny, nz = (max(1, math.ceil(round(span / voxel_m, 6))) for span in (x1 - x0, y1 - y0, z_max - z0))
+    return float(z0), (nx, ny, nz)
+
+
+def sitemodel_index_bytes(aoi: tuple[float, ...], z_min: float, z_max: float, voxel_m: float) -> int:
+    """Bytes of the site model's dense voxel index over ``aoi`` (see :func:`voxel_grid_shape`)."""
+    _, (nx, ny, nz) = voxel_grid_shape(aoi, z_min, z_max, voxel_m)
+    return nx * ny * nz * SITEMODEL_INDEX_BYTES_PER_VOXEL
+
+
 def _check_notify(cfg: Config, problems: list[str]) -> None:
     from urllib.parse import urlsplit
 
@@ -701,6 +725,17 @@ def _check_values(cfg: Config, problems: list[str]) -> None:
         problems.append(f"sitemodel.z_max: expected more than sitemodel.z_min ({cfg.sitemodel.z_min:g}), got {cfg.sitemodel.z_max!r}")
     if cfg.sitemodel.enabled and len(cfg.site.aoi) != 4:
         problems.append("sitemodel.enabled: the site model needs site.aoi = [xmin, ymin, xmax, ymax]")
+    sm, aoi = cfg.sitemodel, cfg.site.aoi
+    if (len(aoi) == 4 and all(map(math.isfinite, aoi)) and aoi[0] < aoi[2] and aoi[1] < aoi[3]
+            and 0.01 <= sm.voxel_m <= 10.0 and math.isfinite(sm.z_min) and math.isfinite(sm.z_max) and sm.z_max > sm.z_min):
+        need = sitemodel_index_bytes(aoi, sm.z_min, sm.z_max, sm.voxel_m)
+        if need > MAX_SITEMODEL_INDEX_BYTES:
+            # Checked whether or not the model is enabled: `edgeagent changes` builds one from the same keys.
+            _, (nx, ny, nz) = voxel_grid_shape(aoi, sm.z_min, sm.z_max, sm.voxel_m)
+            problems.append(f"sitemodel.voxel_m: {sm.voxel_m:g} m over site.aoi {list(aoi)!r} and z [{sm.z_min:g}, "
+                            f"{sm.z_max:g}] is {nx} x {ny} x {nz} voxels, whose index needs {need / 2**20:,.0f} MiB "
+                            f"(limit {MAX_SITEMODEL_INDEX_BYTES / 2**20:.0f} MiB); use a larger voxel_m, a smaller "
+                            "site.aoi or a lower sitemodel.z_max")
     if cfg.sitemodel.notify_min_m3 > 0 and not (cfg.sitemodel.enabled and any(n.min_severity == "info" for n in cfg.notify)):
         problems.append(f"sitemodel.notify_min_m3: {cfg.sitemodel.notify_min_m3:g} m3 needs sitemodel.enabled = true "
                         "and a [[notify]] sink with min_severity = \"info\" to deliver site_changed events (info); "

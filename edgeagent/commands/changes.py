@@ -1,6 +1,7 @@
 """edgeagent changes: what changed on site, from the live site model (docs/sitemodel.md).
 
-Exit status: 0 done (changes or none), 1 the database cannot be read, 2 a bad argument (``--since``, ``--out``).
+Exit status: 0 done (changes or none), 1 the database cannot be read (or, with ``--reset``, a daemon is
+running on it), 2 a bad argument (``--since``, ``--out``).
 """
 
 from __future__ import annotations
@@ -22,6 +23,9 @@ def configure(p: argparse.ArgumentParser) -> None:
                         "added, 2 removed) or .png (top-down heat map of change over the site)")
     p.add_argument("--min-frames", type=int, default=None, metavar="N",
                    help="frames of evidence a change needs (default 3)")
+    p.add_argument("--reset", action="store_true",
+                   help="delete the stored site model and its change regions (the clouds stay), then exit: the "
+                        "daemon starts a new model at its next start; stop the daemon first")
     add_json(p)
 
 
@@ -34,6 +38,16 @@ def main(args: argparse.Namespace) -> int:
     from edgeagent.sitemodel.changes import ChangeParams
     from edgeagent.sitemodel.report import parse_since, site_changes
 
+    if args.reset:
+        from edgeagent.sitemodel.report import reset_site_model
+
+        done = reset_site_model(load_config(args.config))
+        if args.json:
+            print_json(done)
+        else:
+            what = "deleted the stored site model" if done["removed"] else "no stored site model to delete"
+            say(f"{done['database']}: {what}; the daemon starts a new one at its next start")
+        return 0
     since = parse_since(args.since)
     out = Path(args.out) if args.out else None
     if out is not None:

@@ -14,6 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from edgeagent.config import MAX_SITEMODEL_INDEX_BYTES, SITEMODEL_INDEX_BYTES_PER_VOXEL, voxel_grid_shape
 from edgeagent.errors import SiteModelError
 
 __all__ = ["Grid", "free_voxels", "hit_voxels"]
@@ -40,9 +41,19 @@ class Grid:
             raise SiteModelError(f"site model box: aoi {list(aoi)} with z [{z_min}, {z_max}] is empty")
         # The z layers are centred on z = 0 (the site's ground datum): flat ground falls inside one layer, not on
         # the boundary of two, where depth noise would split it and grazing rays would carve it.
-        z0 = (math.floor(z_min / voxel_m + 0.5) - 0.5) * voxel_m
-        shape = tuple(max(1, math.ceil(round(span / voxel_m, 6))) for span in (x1 - x0, y1 - y0, z_max - z0))
-        return cls((x0, y0, float(z0)), float(voxel_m), shape)  # type: ignore[arg-type]
+        z0, shape = voxel_grid_shape(aoi, z_min, z_max, voxel_m)
+        grid = cls((x0, y0, z0), float(voxel_m), shape)
+        grid.check_size()
+        return grid
+
+    def check_size(self, where: str = "sitemodel.voxel_m") -> None:
+        """SiteModelError when the dense index of this box would exceed the documented limit (before any
+        allocation: a config that skipped validation, or a stored grid)."""
+        need = self.n_voxels * SITEMODEL_INDEX_BYTES_PER_VOXEL
+        if need > MAX_SITEMODEL_INDEX_BYTES:
+            raise SiteModelError(f"{where}: a grid of {self.shape[0]} x {self.shape[1]} x {self.shape[2]} voxels of "
+                                 f"{self.voxel_m:g} m needs {need / 2**20:,.0f} MiB for its index (limit "
+                                 f"{MAX_SITEMODEL_INDEX_BYTES / 2**20:.0f} MiB)")
 
     @property
     def n_voxels(self) -> int:

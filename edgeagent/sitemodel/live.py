@@ -10,17 +10,33 @@ from __future__ import annotations
 import logging
 import threading
 import time as _time
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
+from edgeagent.errors import SiteModelError, StoreError
 from edgeagent.geometry import sim3_parts
+from edgeagent.sitemodel.grid import Grid
 from edgeagent.sitemodel.model import FuseReport, SiteModel, SiteModelParams
 from edgeagent.sitemodel.persist import load_model, save_model
+from edgeagent.store.sitemodel import load_site_model, set_aside_site_model
 
-__all__ = ["LiveSiteModel", "params_from_config"]
+__all__ = ["LiveSiteModel", "SetAside", "params_from_config"]
 
 log = logging.getLogger("edgeagent.sitemodel")
+
+
+@dataclass(frozen=True)
+class SetAside:
+    """A stored site model that could not be read and was moved aside by :meth:`LiveSiteModel.open`."""
+
+    #: The database file.
+    database: str
+    #: Its row id in table ``sitemodel_set_aside`` (None: the row vanished meanwhile).
+    row: int | None
+    #: Why it could not be read.
+    reason: str
 
 
 def params_from_config(section: Any) -> SiteModelParams:
@@ -44,23 +60,42 @@ class LiveSiteModel:
         self._saved_at = clock()
         self._dirty = False
         self._lock = threading.Lock()
+        #: What :meth:`open` set aside because it could not be read (None: nothing); the daemon raises an alarm.
+        self.set_aside: SetAside | None = None
 
     @classmethod
     def open(cls, store: Any, aoi: tuple[float, ...], params: SiteModelParams, save_every_s: float,
              survey_xyz: np.ndarray | None = None, *, notify_min_m3: float = 0.0) -> LiveSiteModel:
         """The stored model if its grid matches, else a new one (seeded with ``survey_xyz``, site frame m).
         Each save refreshes the change regions against ``survey_xyz`` (none without it) and queues a
-        ``site_changed`` event for a new region of at least ``notify_min_m3`` m^3 (0: none)."""
-        model = load_model(store)
-        if model is None or not model.compatible(aoi, params):
-            if model is not None:
+        ``site_changed`` event for a new region of at least ``notify_min_m3`` m^3 (0: none).
+
+        A stored row that cannot be read (truncated, corrupt, a grid past the size limit) never stops the
+        daemon: it is moved whole to ``sitemodel_set_aside`` (logged at ERROR with the database and both rows),
+        a new model starts, and :attr:`set_aside` says what was set aside (for the daemon's alarm)."""
+        grid = Grid.from_aoi(aoi, params.z_min, params.z_max, params.voxel_m)
+        set_aside: SetAside | None = None
+        try:
+            model = load_model(store, expect=grid)
+        except (SiteModelError, StoreError) as exc:
+            reason = str(exc)
+            row = set_aside_site_model(store, reason)
+            set_aside = SetAside(str(store.path), row, reason)
+            log.error("site model: %s: the stored model (table sitemodel, row id 1) cannot be read (%s); moved to "
+                      "table sitemodel_set_aside, row id %s, and starting a new model (the clouds in the database "
+                      "are kept; `edgeagent changes` rebuilds from them)", store.path, reason, row)
+            model = None
+        if model is None:
+            if set_aside is None and load_site_model(store) is not None:
                 log.warning("site model: the stored grid differs from the config's; starting a new model")
             model = SiteModel.create(aoi, params)
             if survey_xyz is not None:
                 model.seed(survey_xyz)
         else:
             log.info("site model: %d voxels from %d clouds loaded", len(model), model.n_clouds)
-        return cls(store, model, save_every_s, survey_xyz=survey_xyz, notify_min_m3=notify_min_m3)
+        live = cls(store, model, save_every_s, survey_xyz=survey_xyz, notify_min_m3=notify_min_m3)
+        live.set_aside = set_aside
+        return live
 
     def observe(self, camera: str, result: Any, when: float) -> FuseReport | None:
         """Fuse an ok, stored :class:`~edgeagent.registration.result.RegistrationResult` of ``camera`` taken at

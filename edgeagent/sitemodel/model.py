@@ -22,6 +22,8 @@ from __future__ import annotations
 import io
 import json
 import time as _time
+import zipfile
+import zlib
 from dataclasses import asdict, dataclass, field
 
 import numpy as np
@@ -268,6 +270,14 @@ class SiteModel:
         np.savez_compressed(buf, **{k: self._col(k) for k in _FIELDS})
         return json.dumps(meta), buf.getvalue()
 
+    @staticmethod
+    def grid_of(meta_json: str, where: str = "site model") -> Grid:
+        """The grid a stored model's meta JSON names (nothing allocated); SiteModelError when unreadable."""
+        try:
+            return Grid.from_json(json.loads(meta_json)["grid"])
+        except (ValueError, KeyError, TypeError, AttributeError) as exc:
+            raise SiteModelError(f"{where}: cannot read the stored site model ({type(exc).__name__}: {exc})") from None
+
     @classmethod
     def from_bytes(cls, meta_json: str, data: bytes, where: str = "site model") -> SiteModel:
         """The model written by :meth:`to_bytes` (``where`` names its origin in errors)."""
@@ -276,15 +286,22 @@ class SiteModel:
             if meta.get("format") != "sitemodel/1":
                 raise ValueError(f"format {meta.get('format')!r} is not sitemodel/1")
             grid = Grid.from_json(meta["grid"])
+            grid.check_size(where)
             params = SiteModelParams(**meta["params"])
             with np.load(io.BytesIO(data)) as z:
                 arrays = {k: np.asarray(z[k], _DTYPES[k]) for k in _FIELDS}
-        except (ValueError, KeyError, TypeError, OSError) as exc:
-            raise SiteModelError(f"{where}: cannot read the stored site model ({exc})") from None
-        m = cls(grid, params, cameras=list(meta["cameras"]), centres=dict(meta.get("centres", {})), n_clouds=int(meta["n_clouds"]), updated=meta["updated"])
-        n = len(arrays["keys"])
-        if n and (arrays["keys"].min() < 0 or arrays["keys"].max() >= grid.n_voxels):
-            raise SiteModelError(f"{where}: stored voxel indices fall outside its grid {grid.shape}")
+            m = cls(grid, params, cameras=list(meta["cameras"]), centres=dict(meta.get("centres", {})),
+                    n_clouds=int(meta["n_clouds"]), updated=meta["updated"])
+            n = len(arrays["keys"])
+            if any(len(a) != n for a in arrays.values()):
+                raise ValueError("its columns differ in length")
+            if n and (arrays["keys"].min() < 0 or arrays["keys"].max() >= grid.n_voxels):
+                raise ValueError(f"stored voxel indices fall outside its grid {grid.shape}")
+        except SiteModelError:
+            raise
+        except (ValueError, KeyError, TypeError, AttributeError, IndexError, OSError, EOFError, zipfile.BadZipFile,
+                zlib.error) as exc:
+            raise SiteModelError(f"{where}: cannot read the stored site model ({type(exc).__name__}: {exc})") from None
         m._rows = {k: np.concatenate([a, np.zeros(max(1024 - n, 0), a.dtype)]) for k, a in arrays.items()}
         m._n = n
         m._index = np.full(grid.n_voxels, -1, np.int32)

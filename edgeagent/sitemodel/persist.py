@@ -10,6 +10,7 @@ from __future__ import annotations
 from typing import Any
 
 from edgeagent.errors import SiteModelError
+from edgeagent.sitemodel.grid import Grid
 from edgeagent.sitemodel.model import SiteModel, SiteModelParams
 from edgeagent.store.sitemodel import load_site_model, save_site_model
 
@@ -23,13 +24,18 @@ def save_model(store: Any, model: SiteModel) -> int:
     return len(data)
 
 
-def load_model(reader: Any) -> SiteModel | None:
-    """The model stored in the database of ``reader`` (any store), or None when none was saved."""
+def load_model(reader: Any, expect: Grid | None = None) -> SiteModel | None:
+    """The model stored in the database of ``reader`` (any store), or None when none was saved; with
+    ``expect``, also None when the stored grid is another one (its index is then never built: one model's
+    memory at a time). SiteModelError (naming the database) when the row cannot be read."""
     found = load_site_model(reader)
     if found is None:
         return None
     meta, data, _ = found
-    return SiteModel.from_bytes(meta, data, where=f"{reader.path}: sitemodel")
+    where = f"{reader.path}: sitemodel"
+    if expect is not None and SiteModel.grid_of(meta, where) != expect:
+        return None
+    return SiteModel.from_bytes(meta, data, where=where)
 
 
 def build_from_store(reader: Any, aoi: tuple[float, ...], params: SiteModelParams | None = None, *,
@@ -53,9 +59,9 @@ def load_or_build(reader: Any, aoi: tuple[float, ...], params: SiteModelParams |
     ``"stored"`` or ``"rebuilt"``."""
     p = params or SiteModelParams()
     try:
-        stored = load_model(reader)
+        stored = load_model(reader, expect=Grid.from_aoi(aoi, p.z_min, p.z_max, p.voxel_m))
     except SiteModelError:
         stored = None
-    if stored is not None and stored.compatible(aoi, p):
+    if stored is not None:
         return stored, "stored"
     return build_from_store(reader, aoi, p), "rebuilt"

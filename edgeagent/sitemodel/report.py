@@ -7,6 +7,7 @@ stored clouds when none matches the grid), and extracts the changes since a time
 
 from __future__ import annotations
 
+import logging
 import re
 import time as _time
 from dataclasses import dataclass
@@ -17,9 +18,12 @@ import numpy as np
 
 from edgeagent.errors import BadInputError, SiteModelError
 from edgeagent.sitemodel.changes import ChangeParams, Changes, extract_changes
+from edgeagent.sitemodel.grid import Grid
 from edgeagent.sitemodel.model import SiteModel, SiteModelParams
 
-__all__ = ["parse_since", "site_changes", "heatmap", "SiteChanges"]
+__all__ = ["parse_since", "site_changes", "heatmap", "SiteChanges", "reset_site_model"]
+
+log = logging.getLogger("edgeagent.sitemodel")
 
 _UNITS = {"s": 1.0, "m": 60.0, "h": 3600.0, "d": 86400.0, "w": 7 * 86400.0}
 
@@ -76,14 +80,40 @@ def site_changes(cfg: Any, since: float | None, params: SiteModelParams | None =
     survey = None
     if since is None:
         survey = _survey_points(cfg)
+    grid = Grid.from_aoi(aoi, p.z_min, p.z_max, p.voxel_m)
     with StoreReader(cfg.database_path) as reader:
-        model, how = load_model(reader), "stored"
+        try:
+            # Only a model of this grid is decoded (its index built): never two models' memory at once.
+            model, how = load_model(reader, expect=grid), "stored"
+        except SiteModelError as exc:
+            log.warning("%s; rebuilding from the stored clouds (the daemon sets such a row aside at its next start, "
+                        "or run: edgeagent changes --reset)", exc)
+            model = None
         # Removal against the survey needs the survey's voxels in the model before the clouds were fused.
-        unseeded = survey is not None and model is not None and not model.rows()["seeded"].any()
-        if model is None or not model.compatible(aoi, p) or unseeded:
+        if model is not None and survey is not None and not model.rows()["seeded"].any():
+            model = None  # dropped before the rebuild allocates its own index
+        if model is None:
             model, how = build_from_store(reader, aoi, p, seed_xyz=survey), "rebuilt"
     changes = extract_changes(model, since=since, survey_xyz=survey, params=change_params)
     return SiteChanges(model, how, changes, since)
+
+
+def reset_site_model(cfg: Any) -> dict[str, Any]:
+    """Delete the stored site model and its change regions from the database of ``cfg``, so that the daemon
+    starts a new one (seeded from the survey) and ``changes`` rebuilds from the stored clouds; the clouds,
+    registrations, alarms and set-aside rows are kept. Refused (StoreError) while a daemon holds the
+    database's instance lock: it would save its model over the reset. ``{"database", "removed"}``."""
+    from edgeagent.errors import StoreError
+    from edgeagent.store.db import Store
+    from edgeagent.store.lock import InstanceLock
+    from edgeagent.store.sitemodel import clear_site_model
+
+    db = cfg.database_path
+    if not db.exists():
+        raise StoreError(f"{db}: no database here (storage.database / site.state_dir); nothing to reset")
+    with InstanceLock(db), Store.open(db) as store:
+        removed = clear_site_model(store)
+    return {"database": str(db), "removed": removed}
 
 
 def _survey_points(cfg: Any) -> np.ndarray:

@@ -1,9 +1,16 @@
-"""One daemon per database: an exclusive ``flock`` on ``<database>.lock``, held for the process's life.
+"""One daemon per database: an exclusive ``flock`` on the database file itself, and one on ``<database>.lock``
+(beside the real file, symlinks resolved), held for the process's life.
 
 Two writers on one database (a manual ``edgeagent run`` beside the service) would stream the same
-cameras twice and interleave their heartbeats. The lock is advisory and tied to the open file: the
-kernel drops it when the process dies in any way (kill -9 included), so a stale lock file never blocks
-a restart. Readers (``status``, ``dashboard``, ``export``) never take it.
+cameras twice and interleave their heartbeats. The lock on the database file is what makes it sure: a
+deleted lock file, or the database reached through a symlink or another path, still meets it (a flock
+belongs to the file, whatever the name). The lock file carries the PID and is what readers probe
+(:func:`daemon_holds_lock`): a reader never opens the database file outside SQLite, because closing such
+a descriptor would drop its own connection's POSIX locks. flock and SQLite's fcntl locks do not interact
+on a local file system (on NFS flock is emulated with fcntl locks: keep the database on a local disk).
+The locks are advisory and tied to the open files: the kernel drops them when the process dies in any way
+(kill -9 included), so a stale lock file never blocks a restart. Readers (``status``, ``dashboard``,
+``export``) never take them. Release only after the process' SQLite connections are closed.
 """
 
 from __future__ import annotations
@@ -20,8 +27,8 @@ __all__ = ["InstanceLock", "daemon_holds_lock", "lock_path"]
 
 
 def lock_path(database: str | os.PathLike[str]) -> Path:
-    """The lock file beside ``database``."""
-    db = Path(database)
+    """The lock file beside ``database`` (beside the file a symlink points to: one lock file per database)."""
+    db = Path(os.path.realpath(database))
     return db.with_name(db.name + ".lock")
 
 
@@ -32,17 +39,26 @@ class InstanceLock:
         self.database = Path(database)
         self.path = lock_path(database)
         self._fd: int | None = None
+        self._db_fd: int | None = None
 
     def acquire(self) -> InstanceLock:
         try:
+            # Created empty when missing: SQLite takes an empty file for a new database.
+            db_fd = os.open(self.database, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC, 0o644)
+        except OSError as exc:
+            raise StoreError(f"{self.database}: cannot open the database to lock it: {exc.strerror}") from None
+        try:
             fd = os.open(self.path, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC, 0o644)
         except OSError as exc:
+            os.close(db_fd)
             raise StoreError(f"{self.path}: cannot create the database lock file: {exc.strerror}") from None
         try:
+            _flock_exclusive(db_fd)
             _flock_exclusive(fd)
         except BlockingIOError:
             holder = _read_pid(fd)
             os.close(fd)
+            os.close(db_fd)  # no SQLite connection is open here yet: nothing of ours to drop
             who = f"pid {holder}" if holder else "another process"
             raise StoreError(
                 f"{self.database}: another edgeagent daemon ({who}) is running on this database "
@@ -50,14 +66,15 @@ class InstanceLock:
             ) from None
         os.ftruncate(fd, 0)
         os.write(fd, f"{os.getpid()}\n".encode())
-        self._fd = fd
+        self._fd, self._db_fd = fd, db_fd
         return self
 
     def release(self) -> None:
-        if self._fd is not None:
-            with contextlib.suppress(OSError):
-                os.close(self._fd)  # closing drops the flock; the file stays (removing it would race)
-            self._fd = None
+        for fd in (self._fd, self._db_fd):
+            if fd is not None:
+                with contextlib.suppress(OSError):
+                    os.close(fd)  # closing drops the flock; the files stay (removing the lock file would race)
+        self._fd = self._db_fd = None
 
     @property
     def held(self) -> bool:

@@ -180,6 +180,17 @@ MIGRATIONS: tuple[str, ...] = (
     );
     CREATE INDEX site_changes_active_detected ON site_changes(active, detected);
     """,
+    # 8: site model rows that could not be read, set aside whole (edgeagent.store.sitemodel) so that the daemon
+    # starts a fresh model instead of failing; kept for a look, never read back by the daemon
+    """
+    CREATE TABLE sitemodel_set_aside (
+        id INTEGER PRIMARY KEY AUTOINCREMENT,
+        set_aside REAL NOT NULL,                      -- when (UNIX s)
+        reason TEXT NOT NULL,                         -- why it could not be read
+        updated REAL, saved REAL, n_clouds INTEGER,   -- as the sitemodel row had them
+        meta TEXT, data BLOB
+    );
+    """,
 )
 
 SCHEMA_VERSION = len(MIGRATIONS)

@@ -17,7 +17,8 @@ import numpy as np
 from edgeagent.errors import StoreError
 from edgeagent.store.records import SiteChangeRow
 
-__all__ = ["save_site_model", "load_site_model", "clear_site_model", "save_change_regions", "load_change_regions",
+__all__ = ["save_site_model", "load_site_model", "clear_site_model", "set_aside_site_model", "save_change_regions",
+           "load_change_regions",
            "SITE_CHANGED", "KEEP_INACTIVE_S"]
 
 #: The alarm kind (and outbox event kind) of a change region that reached ``sitemodel.notify_min_m3``.
@@ -55,9 +56,24 @@ def load_site_model(reader: Any) -> tuple[str, bytes, dict[str, Any]] | None:
 
 
 def clear_site_model(store: Any) -> bool:
-    """Delete the stored site model (a new grid starts from scratch); True if there was one."""
+    """Delete the stored site model and its change regions (a new model starts from scratch); True if there
+    was a model. The alarm history and the outbox keep the ``site_changed`` events already queued."""
     with store._write("deleting the site model") as c:
+        c.execute("DELETE FROM site_changes")
         return c.execute("DELETE FROM sitemodel WHERE id = 1").rowcount > 0
+
+
+def set_aside_site_model(store: Any, reason: str) -> int | None:
+    """Move the stored site model row, whole, into ``sitemodel_set_aside`` with ``reason`` (one transaction);
+    the id of its new row there, or None when there was no model row. ``store`` is a writer."""
+    with store._write("setting the unreadable site model aside") as c:
+        row = c.execute("SELECT updated, saved, n_clouds, meta, data FROM sitemodel WHERE id = 1").fetchone()
+        if row is None:
+            return None
+        cur = c.execute("INSERT INTO sitemodel_set_aside (set_aside, reason, updated, saved, n_clouds, meta, data) "
+                        "VALUES (?, ?, ?, ?, ?, ?, ?)", (_time.time(), str(reason), *tuple(row)))
+        c.execute("DELETE FROM sitemodel WHERE id = 1")
+        return int(cur.lastrowid)
 
 
 def save_change_regions(store: Any, regions: Sequence[Mapping[str, Any]], *, now: float | None = None,
