@@ -58,11 +58,15 @@ class MetricsServer:
     Read-only by construction: only GET (and HEAD) are served; the collectors read the database through
     read-only connections. :meth:`start` binds (an error names the address), :meth:`stop` shuts it down.
     ``request_timeout_s``: seconds a client has from connecting to sending its whole request head, and again
-    to take the reply; ``max_connections``: open connections at most; ``workers``: threads answering."""
+    to take the reply; ``max_connections``: open connections at most; ``workers``: threads answering;
+    ``allow_remote``: ``[http] allow_remote`` (without it :meth:`start` refuses a non-loopback ``listen``, as
+    the config does)."""
 
     def __init__(self, listen: str, registry: CollectorRegistry, stats: Callable[[], dict[str, Any]], *,
-                 request_timeout_s: float = 10.0, max_connections: int = 64, workers: int = 4):
+                 request_timeout_s: float = 10.0, max_connections: int = 64, workers: int = 4,
+                 allow_remote: bool = False):
         self.host, self.port = parse_listen(listen)
+        self.allow_remote = bool(allow_remote)
         self.registry = registry
         self.stats = stats
         self.request_timeout_s = float(request_timeout_s)
@@ -89,6 +93,9 @@ class MetricsServer:
     # ------------------------------------------------------------------------------------------ lifecycle
 
     def start(self) -> None:
+        if not self.allow_remote and not is_loopback_host(self.host):
+            raise ConfigError(f"http.listen: {self.host!r} is not a loopback address; set [http] allow_remote = true "
+                              "to serve the metrics beyond this machine")
         family = socket.AF_INET6 if ":" in self.host else socket.AF_INET
         sock = socket.socket(family, socket.SOCK_STREAM)
         try:

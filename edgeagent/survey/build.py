@@ -23,11 +23,12 @@ from typing import Any
 
 import numpy as np
 
-from edgeagent.errors import BadInputError, SurveyError
+from edgeagent.errors import BadInputError, EdgeAgentError, SurveyError
 from edgeagent.survey.bundle import NETWORK_SIZE, write_bundle
 from edgeagent.survey.exif import read_exif
 from edgeagent.survey.georef import is_odm_gcp_list
 from edgeagent.survey.georef_apply import georeference_model
+from edgeagent.timefmt import duration
 
 __all__ = ["IMAGE_SUFFIXES", "BuildOptions", "scan_images", "build_survey", "work_dir_for", "describe_bundle"]
 
@@ -123,7 +124,7 @@ class Progress:
         if done >= total or done <= d0 or now - t0 < 1.0:
             return ""
         left = (now - t0) / (done - d0) * (total - done)
-        return f"{int(left // 60)}m{int(left % 60):02d}s" if left >= 60 else f"{left:.0f}s"
+        return duration(left)  # "42 s", "7 min", as the dashboard writes a span
 
     def info(self, text: str) -> None:
         if not self.quiet:
@@ -794,7 +795,7 @@ def describe_bundle(ref: Path, method: str, prog: Progress | None = None) -> str
 
     try:
         build_bundle_descriptors(Path(ref), method)
-    except Exception as exc:  # retrieval's own errors and anything unexpected: the bundle stays usable
+    except (EdgeAgentError, OSError) as exc:  # retrieval's and the model's errors: the bundle stays usable (a bug still raises)
         prog.info(f"survey: warning: global descriptors ({method}) failed: {exc}; rerun 'edgeagent survey describe {ref}'")
         return f"failed: {exc}"
     finally:

@@ -12,8 +12,8 @@ from pathlib import Path
 
 import pytest
 
-from edgeagent.agent import Agent, RestartLimit
 from edgeagent.config import load_config
+from edgeagent.daemon import Agent, RestartLimit
 from edgeagent.sdnotify import Notifier
 from edgeagent.store.db import Store
 from tests.agent.conftest import PASSWORD, FrameSequence, render_config, wait_for
@@ -211,7 +211,7 @@ def test_a_store_outage_loses_registrations_loudly_and_status_still_sees_the_dae
             self.records.append(record)
 
     records = Records()
-    agent_log = logging.getLogger("edgeagent.agent")
+    agent_log = logging.getLogger("edgeagent.daemon")
     agent_log.addHandler(records)
     old_level = agent_log.level
     agent_log.setLevel(logging.INFO)

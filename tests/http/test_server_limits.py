@@ -196,3 +196,17 @@ def test_non_loopback_start_line_is_a_warning(caplog):
         MetricsServer("127.0.0.1:9108", _registry(), lambda: {}).announce("http://127.0.0.1:9108")
     levels = [(r.levelno, "NOT loopback" in r.getMessage()) for r in caplog.records]
     assert levels == [(logging.WARNING, True), (logging.INFO, False)]
+
+
+def test_a_non_loopback_listen_is_refused_at_start_without_allow_remote():
+    # the server itself holds the line the config draws (a caller that skipped validation binds nothing)
+    with pytest.raises(ConfigError) as info:
+        MetricsServer("0.0.0.0:0", _registry(), lambda: {}).start()
+    assert "allow_remote" in str(info.value) and "0.0.0.0" in str(info.value)
+    server = MetricsServer("0.0.0.0:0", _registry(), lambda: {}, allow_remote=True)
+    server.start()
+    try:
+        with urllib.request.urlopen(f"http://127.0.0.1:{server.address[1]}/metrics", timeout=5) as r:
+            assert r.status == 200
+    finally:
+        server.stop()

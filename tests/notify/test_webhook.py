@@ -56,7 +56,7 @@ def test_signed_webhooks_and_5xx_retried(receiver, tmp_path, caplog):
         assert verify_signature(SECRET, body, stamp, headers[SIGNATURE_HEADER], now=time.time())
         # a replay: the same request presented after the window is refused, and so is a re-stamped one
         assert not verify_signature(SECRET, body, stamp, headers[SIGNATURE_HEADER], now=int(stamp) + REPLAY_WINDOW_S + 1)
-        assert not verify_signature(SECRET, body, str(int(time.time())), headers[SIGNATURE_HEADER], now=int(stamp) + 10)
+        assert not verify_signature(SECRET, body, str(int(stamp) + 5), headers[SIGNATURE_HEADER], now=int(stamp) + 10)
         bodies.append(json.loads(body))
     assert [(b["kind"], b["state"], b["time"]) for b in bodies] == [("pose_drift", "raised", 5.0), ("pose_drift", "cleared", 6.0)]
     assert headers["X-Edgeagent-Event"] == bodies[-1]["id"]
