@@ -230,6 +230,14 @@ class Agent:
         self.guard = StoreGuard(self.store, self.monitor, self.metrics,
                                 on_events=None if self.sender is None else self.sender.wake)
         self.supervisor.guard = self.guard
+        aside = None if self.sitemodel is None else self.sitemodel.set_aside
+        if aside is not None:  # raised after init_notify registered the sinks: every sink hears of it
+            from edgeagent.store.sitemodel import SITEMODEL_SET_ASIDE
+
+            where = "could not be moved aside" if aside.row is None else f"kept in table sitemodel_set_aside, row id {aside.row}"
+            self.guard.write(lambda: self.store.raise_alarm(
+                SITEMODEL_SET_ASIDE, f"{aside.database}: the stored site model could not be read ({aside.reason}); "
+                f"{where}; a new model started (clear with: edgeagent changes --reset)", severity="warning"), data=False)
         path = FramePath(self.cfg, self.bundle, self.views, self.source, self.densifier)
         if self.densifier is not None:
             from edgeagent.daemon.dense import DenseQueue

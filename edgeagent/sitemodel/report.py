@@ -101,18 +101,20 @@ def site_changes(cfg: Any, since: float | None, params: SiteModelParams | None =
 def reset_site_model(cfg: Any) -> dict[str, Any]:
     """Delete the stored site model and its change regions from the database of ``cfg``, so that the daemon
     starts a new one (seeded from the survey) and ``changes`` rebuilds from the stored clouds; the clouds,
-    registrations, alarms and set-aside rows are kept. Refused (StoreError) while a daemon holds the
+    registrations, alarm history and set-aside rows are kept (an active ``sitemodel_set_aside`` alarm is
+    cleared). Refused (StoreError) while a daemon holds the
     database's instance lock: it would save its model over the reset. ``{"database", "removed"}``."""
     from edgeagent.errors import StoreError
     from edgeagent.store.db import Store
     from edgeagent.store.lock import InstanceLock
-    from edgeagent.store.sitemodel import clear_site_model
+    from edgeagent.store.sitemodel import SITEMODEL_SET_ASIDE, clear_site_model
 
     db = cfg.database_path
     if not db.exists():
         raise StoreError(f"{db}: no database here (storage.database / site.state_dir); nothing to reset")
     with InstanceLock(db), Store.open(db) as store:
         removed = clear_site_model(store)
+        store.clear_alarm(SITEMODEL_SET_ASIDE)  # the daemon's warning about a model it set aside, if any
     return {"database": str(db), "removed": removed}
 
 

@@ -19,10 +19,13 @@ from edgeagent.store.records import SiteChangeRow
 
 __all__ = ["save_site_model", "load_site_model", "clear_site_model", "set_aside_site_model", "save_change_regions",
            "load_change_regions",
-           "SITE_CHANGED", "KEEP_INACTIVE_S"]
+           "SITE_CHANGED", "SITEMODEL_SET_ASIDE", "KEEP_INACTIVE_S"]
 
 #: The alarm kind (and outbox event kind) of a change region that reached ``sitemodel.notify_min_m3``.
 SITE_CHANGED = "site_changed"
+#: The agent-wide warning alarm raised when the daemon set an unreadable stored site model aside; it stays
+#: active until ``edgeagent changes --reset`` (docs/sitemodel.md).
+SITEMODEL_SET_ASIDE = "sitemodel_set_aside"
 #: Seconds a region the daemon no longer finds keeps its row (and its id: one that comes back within this
 #: time is the same region, not notified again).
 KEEP_INACTIVE_S = 7 * 86400.0
