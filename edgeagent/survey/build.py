@@ -169,8 +169,10 @@ def _check_jpeg_end(path: Path) -> str | None:
 def scan_images(folder: str | os.PathLike) -> tuple[list[str], list[dict[str, str]]]:
     """List the usable survey images of ``folder`` (recursively, names relative to it, sorted).
 
-    Returns ``(usable, skipped)``; ``skipped`` rows are ``{"name", "reason"}`` for non-image files and
-    unreadable or corrupt images. Raises :class:`BadInputError` when the folder does not exist.
+    Returns ``(usable, skipped)``; ``skipped`` rows are ``{"name", "reason"}`` for non-image files,
+    unreadable or corrupt images, and images whose EXIF GPS is out of range (latitude 999: SfM's GPS priors
+    would fail far into the build naming no image). Raises :class:`BadInputError` when the folder does not
+    exist.
     """
     import cv2
 
@@ -190,6 +192,8 @@ def scan_images(folder: str | os.PathLike) -> tuple[list[str], list[dict[str, st
             img = cv2.imread(str(p), cv2.IMREAD_REDUCED_GRAYSCALE_8 | cv2.IMREAD_IGNORE_ORIENTATION)
             if img is None or img.size == 0:
                 reason = "unreadable or corrupt image"
+            else:
+                reason = read_exif(p).gps_problem()
         if reason:
             skipped.append({"name": name, "reason": reason})
         else:

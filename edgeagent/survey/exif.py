@@ -8,6 +8,7 @@ few tags (little-endian TIFF) for the simulator's survey photos.
 from __future__ import annotations
 
 import contextlib
+import math
 import os
 import struct
 from dataclasses import dataclass
@@ -18,6 +19,10 @@ import numpy as np
 __all__ = ["ExifInfo", "read_exif", "exif_app1", "insert_exif"]
 
 _TYPE_SIZES = {1: 1, 2: 1, 3: 2, 4: 4, 5: 8, 7: 1, 9: 4, 10: 8, 11: 4, 12: 8}
+
+
+#: The farthest an EXIF GPS altitude may be from its reference (m): a survey camera is not in orbit.
+MAX_GPS_ALTITUDE_M = 100_000.0
 
 
 @dataclass(frozen=True)
@@ -46,6 +51,21 @@ class ExifInfo:
     @property
     def has_focal(self) -> bool:
         return bool(self.focal_mm) or bool(self.focal_35mm)
+
+    def gps_problem(self) -> str | None:
+        """Why this image's EXIF GPS cannot be a position (None: it can, or it has none): a latitude outside
+        [-90, 90], a longitude outside [-180, 180], an altitude beyond +-:data:`MAX_GPS_ALTITUDE_M`, or a
+        value that is not finite (a corrupt tag, which PROJ would refuse only deep inside SfM)."""
+        if not self.has_gps:
+            return None
+        lat, lon, alt = float(self.latitude), float(self.longitude), self.altitude  # type: ignore[arg-type]
+        if not (math.isfinite(lat) and -90.0 <= lat <= 90.0):
+            return f"EXIF GPS latitude {lat:g} is out of range (-90 to 90)"
+        if not (math.isfinite(lon) and -180.0 <= lon <= 180.0):
+            return f"EXIF GPS longitude {lon:g} is out of range (-180 to 180)"
+        if alt is not None and not (math.isfinite(alt) and abs(alt) <= MAX_GPS_ALTITUDE_M):
+            return f"EXIF GPS altitude {alt:g} m is out of range (-{MAX_GPS_ALTITUDE_M:g} to {MAX_GPS_ALTITUDE_M:g})"
+        return None
 
 
 def _app1_exif(data: bytes) -> bytes | None:

@@ -140,6 +140,10 @@ def _gps_pairs(
     centres = _centres(rec)
     names, src, lla, sd = [], [], [], []
     infos = {n: read_exif(images / n) for n in centres}
+    bad = [(n, problem) for n in sorted(infos) if (problem := infos[n].gps_problem())]
+    if bad:
+        raise BadInputError(f"{images}: {len(bad)} image(s) with EXIF GPS out of range: "
+                            + "; ".join(f"{images / n}: {why}" for n, why in bad[:5]))
     order = sorted(centres, key=lambda n: (infos[n].datetime_original is None, infos[n].datetime_original or "", n))
     for n in order:
         c, info = centres[n], infos[n]
