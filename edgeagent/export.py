@@ -53,6 +53,7 @@ __all__ = [
     "ExportResult",
     "SiteOrigin",
     "export_site_cloud",
+    "check_destination",
     "default_export_path",
     "write_ply",
     "read_ply",
@@ -467,18 +468,33 @@ def _reference_points(reference: str) -> tuple[np.ndarray, np.ndarray]:
     return xyz, rgb
 
 
-def _check_destination(out: Path, *, force: bool, parents: bool) -> None:
-    """The checks on ``--out`` that need no data (BadInputError naming the path): checked again at the
-    rename, so a file created meanwhile is not replaced either."""
+def check_destination(out: Path, *, force: bool, parents: bool, option: str = "--out", example: str = "site.ply") -> None:
+    """The checks on an output path that need no data, made before anything is written (BadInputError
+    naming ``option`` and the path): not a folder, not an existing file without ``force``, its folder there
+    (or ``parents``) and a folder; where the folder exists, a file can be made in it (a probe file created
+    and removed: a read-only folder or file system fails here, ExportError, not after the cloud is
+    written). ``--out`` is checked again at the rename, so a file created meanwhile is not replaced."""
     if out.is_dir():
-        raise BadInputError(f"{out}: is a folder; give a file name (e.g. {out / 'site.ply'})")
+        raise BadInputError(f"{out}: is a folder; give a file name (e.g. {out / example}) for {option}")
     if out.exists() and not force:
-        raise BadInputError(f"{out}: file exists; use --force to overwrite it")
+        raise BadInputError(f"{out}: file exists; use --force to overwrite it ({option})")
     parent = out.parent
+    ancestor = parent
+    while not ancestor.exists() and ancestor != ancestor.parent:
+        ancestor = ancestor.parent
     if not parent.exists() and not parents:
-        raise BadInputError(f"{parent}: folder does not exist; create it or use --parents")
-    if parent.exists() and not parent.is_dir():
-        raise BadInputError(f"{parent}: is not a folder")
+        raise BadInputError(f"{parent}: folder does not exist; create it or use --parents ({option} {out})")
+    if not ancestor.is_dir():
+        raise BadInputError(f"{ancestor}: is not a folder ({option} {out})")
+    try:
+        fd, probe = tempfile.mkstemp(dir=ancestor, prefix=f".{out.name}.", suffix=".probe")
+        os.close(fd)
+        os.unlink(probe)
+    except OSError as exc:
+        raise ExportError(f"{ancestor}: cannot write here ({option} {out}): {exc.strerror or exc}") from None
+
+
+_check_destination = check_destination
 
 
 def _format_for(out: Path, fmt: str | None) -> str:

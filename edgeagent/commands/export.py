@@ -1,8 +1,10 @@
 """edgeagent export: the latest site cloud as PLY, LAS 1.4 or LAZ, optionally with a PNG preview.
 
-Exit status: 0 written, 1 nothing to export or the database/file cannot be read or written, 2 for a bad
-argument (voxel, max age, unknown camera, ``--out`` a folder / in a missing folder / an existing file
-without ``--force``).
+Exit status: 0 written, 1 nothing to export or the database/file cannot be read or written (a folder that
+cannot be written in is found before anything is written), 2 for a bad argument (voxel, max age, unknown
+camera, ``--out`` or ``--preview`` a folder / in a missing folder / an existing file without ``--force``, a
+``--preview`` not ending in .png or equal to ``--out``). Every output path is checked before anything is
+written.
 """
 
 from __future__ import annotations
@@ -40,6 +42,8 @@ def main(args: argparse.Namespace) -> int:
     from edgeagent.export import export_site_cloud
 
     cfg = load_config(args.config)
+    if args.preview:
+        check_preview(args.preview, args.out, force=args.force, parents=args.parents)
     say("exporting the newest clouds ...")
     result = export_site_cloud(
         cfg,
@@ -57,7 +61,7 @@ def main(args: argparse.Namespace) -> int:
         say(f"export: warning: {warning}")
     doc = result.to_json()
     if args.preview:
-        doc["preview"] = str(write_export_preview(result, args.preview, args.colour_by))
+        doc["preview"] = str(write_export_preview(result, args.preview, args.colour_by, parents=args.parents))
     if args.json:
         print_json(doc)
     else:
@@ -69,7 +73,24 @@ def main(args: argparse.Namespace) -> int:
     return 0
 
 
-def write_export_preview(result, png: str, colour_by: str = "camera"):
+def check_preview(png: str, out: str, *, force: bool, parents: bool) -> None:
+    """Every check on ``--preview`` before anything is written (BadInputError, exit 2, naming it): a .png
+    name, not ``--out`` itself, and the destination checks of ``--out`` (folder, existing file without
+    ``--force``, missing folder without ``--parents``, a folder it cannot write in)."""
+    from pathlib import Path
+
+    from edgeagent.errors import BadInputError
+    from edgeagent.export import check_destination
+
+    path = Path(png)
+    if path.resolve() == Path(out).resolve():
+        raise BadInputError(f"--preview {png}: is the --out file itself; give another name")
+    if path.suffix.lower() != ".png":
+        raise BadInputError(f"--preview {png}: the preview is a PNG; give a file name ending in .png")
+    check_destination(path, force=force, parents=parents, option="--preview", example="site.png")
+
+
+def write_export_preview(result, png: str, colour_by: str = "camera", *, parents: bool = False):
     """Read the written export back (so the preview shows the file, not the data meant for it) and
     render it (:func:`edgeagent.sim.cloud_preview.write_preview`)."""
     from pathlib import Path
@@ -78,6 +99,11 @@ def write_export_preview(result, png: str, colour_by: str = "camera"):
     from edgeagent.export import read_cloud
     from edgeagent.sim.cloud_preview import write_preview
 
+    if parents:
+        try:
+            Path(png).parent.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise ExportError(f"{png}: cannot create its folder ({exc})") from None
     cloud = read_cloud(result.path)
     title = f"{Path(result.path).name}: {result.point_count} points, CRS {result.origin.crs}"
     try:
