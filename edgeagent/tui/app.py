@@ -47,6 +47,7 @@ from edgeagent.store.reader import StoreReader, acknowledge_alarm, crane_geometr
 from edgeagent.store.records import Alarm, SiteChangeRow, Snapshot
 from edgeagent.store.sitemodel import load_change_regions
 from edgeagent.tui.components import AlarmTable, CameraDetail, CameraTable, ChangesTable, StatusHeader
+from edgeagent.tui.terminal import too_small
 from edgeagent.tui.components.alarms import AlarmDetailScreen, alarm_detail_text
 from edgeagent.tui.components.detail import DetailData
 from edgeagent.tui.format import CameraView, camera_views
@@ -158,6 +159,8 @@ class DashboardApp(App[None]):
         #: The Changes pane is there when the daemon keeps a site model (``[sitemodel] enabled``).
         self.show_changes = bool(getattr(getattr(cfg, "sitemodel", None), "enabled", False))
         self.changes: tuple[SiteChangeRow, ...] = ()
+        #: Why the app refused to draw (a terminal too small, :mod:`edgeagent.tui.terminal`), else None.
+        self.refused: str | None = None
 
     # ------------------------------------------------------------------------------------------ layout
 
@@ -176,6 +179,11 @@ class DashboardApp(App[None]):
         yield Footer()
 
     def on_mount(self) -> None:
+        problem = too_small(self.size.width, self.size.height)
+        if problem:  # nothing is drawn or read: a clear line instead of a broken layout
+            self.refused = f"edgeagent dashboard: {problem}"
+            self.exit(return_code=2, message=self.refused)
+            return
         if self.show_changes:
             self.bind("c", "changes", description="Changes / alarms")
         self.query_one(CameraTable).focus()
