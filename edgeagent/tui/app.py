@@ -47,11 +47,11 @@ from edgeagent.store.reader import StoreReader, acknowledge_alarm, crane_geometr
 from edgeagent.store.records import Alarm, SiteChangeRow, Snapshot
 from edgeagent.store.sitemodel import load_change_regions
 from edgeagent.tui.components import AlarmTable, CameraDetail, CameraTable, ChangesTable, StatusHeader
-from edgeagent.tui.terminal import too_small
 from edgeagent.tui.components.alarms import AlarmDetailScreen, alarm_detail_text
 from edgeagent.tui.components.detail import DetailData
 from edgeagent.tui.format import CameraView, camera_views
 from edgeagent.tui.plots import WINDOWS, camera_plots, site_plot, thresholds_from_config
+from edgeagent.tui.terminal import too_small
 
 __all__ = ["DashboardApp", "run_dashboard"]
 
