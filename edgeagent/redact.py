@@ -27,9 +27,12 @@ SECRET_PARAMS = frozenset({"password", "passwd", "pass", "pwd", "token", "key", 
 #: A parameter whose (normalised) name ends with one of these is secret too (``x_api_key``, ``auth_token``).
 _SECRET_SUFFIXES = ("token", "secret", "password", "passwd", "key", "sig", "signature", "auth")
 
-_SCHEME_USER = re.compile(r"(?P<scheme>[a-zA-Z][a-zA-Z0-9+.\-]*://)(?P<user>[^:/@\s]*):")
+# A scheme is at most 32 characters here: an unbounded run made each of these scans quadratic in a long
+# word (a 40 000-character one took 3 s; a 70 000-character camera name stalled the heartbeat for 42 s).
+_SCHEME = r"[a-zA-Z][a-zA-Z0-9+.\-]{0,31}://"
+_SCHEME_USER = re.compile(r"(?P<scheme>" + _SCHEME + r")(?P<user>[^:/@\s]*):")
 _PARAM = re.compile(r"(?P<lead>[?&;])(?P<name>[A-Za-z0-9_.\-]+)=(?P<value>[^&;#\s]*)")
-_URL = re.compile(r"[a-zA-Z][a-zA-Z0-9+.\-]*://[^\s\"'<>]+")
+_URL = re.compile(_SCHEME + r"[^\s\"'<>]+")
 _ALNUM_RUN = re.compile(r"[A-Za-z0-9]{16,}")
 _TOKEN_CHARS = re.compile(r"[A-Za-z0-9._~+=\-]{32,}")
 
