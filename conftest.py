@@ -8,4 +8,5 @@ pytest_plugins = [
     "tests.fixtures.store",
     "tests.fixtures.rtsp",
     "tests.fixtures.pointmap",
+    "tests.fixtures.logging_state",
 ]

@@ -12,6 +12,7 @@ Units: metres and seconds unless a key's name says otherwise; coordinates are in
 from __future__ import annotations
 
 import dataclasses
+import ipaddress
 import logging
 import math
 import os
@@ -268,9 +269,15 @@ class NotifyConfig:
     kind: Literal["mqtt", "webhook", "apprise"]
     #: ``mqtt://user:password@host:1883``, ``mqtts://...`` (TLS) or ``https://...`` (webhook).
     url: str = field(repr=False)
-    #: MQTT topics: ``<topic_prefix>/<site>/availability``, ``.../<camera>/state``, ``.../events``.
+    #: What logs, metrics, the database and ``doctor`` call this sink (letters, digits, ``-_.``, at most
+    #: :data:`MAX_NAME_LEN`); empty: ``kind:<the URL with every secret masked>``.
+    name: str = ""
+    #: MQTT topics: ``<topic_prefix>/<site>/availability``, ``.../<camera>/state``, ``.../events``. MQTT's rules:
+    #: no ``$`` first (broker-internal topics), no ``+``/``#`` wildcards, no NUL, at most
+    #: :data:`MAX_TOPIC_PREFIX_LEN` characters.
     topic_prefix: str = "edgeagent"
-    #: Webhook: HMAC-SHA256 key of the ``X-Edgeagent-Signature`` header (empty: unsigned).
+    #: Webhook: HMAC-SHA256 key (its UTF-8 bytes as written) of the ``X-Edgeagent-Signature`` header over
+    #: ``"<X-Edgeagent-Timestamp>." + body`` (empty: unsigned).
     secret: str = field(default="", repr=False)
     #: Events of alarms below this severity are not sent to this sink.
     min_severity: Literal["info", "warning", "critical"] = "warning"
@@ -288,7 +295,8 @@ class NotifyConfig:
         return mask_url(self.url)
 
     def __repr__(self) -> str:
-        return f"NotifyConfig(kind={self.kind!r}, url={self.masked_url!r}, min_severity={self.min_severity!r})"
+        return (f"NotifyConfig(kind={self.kind!r}, name={self.name!r}, url={self.masked_url!r}, "
+                f"min_severity={self.min_severity!r})")
 
     __str__ = __repr__
 
@@ -297,8 +305,11 @@ class NotifyConfig:
 class HttpConfig:
     """[http]: the read-only metrics endpoint (``/metrics``, ``/api/stats``)."""
 
-    #: ``host:port`` to listen on; ``""`` turns it off. Keep it on loopback unless a firewall guards it.
+    #: ``host:port`` to listen on (IPv6 as ``[::1]:9108``); ``""`` turns it off.
     listen: str = "127.0.0.1:9108"
+    #: A ``listen`` address other than loopback (``0.0.0.0``, a LAN address) is refused unless this is true
+    #: (then the daemon logs a WARNING at start): anyone who reaches it reads the site's metrics.
+    allow_remote: bool = False
 
 
 @dataclass(frozen=True)
@@ -553,11 +564,97 @@ def _url_problem(url: str) -> str | None:
     return None
 
 
+def parse_listen(listen: str) -> tuple[str, int]:
+    """``"127.0.0.1:9108"`` -> ``("127.0.0.1", 9108)``; ``"[::1]:9108"`` -> ``("::1", 9108)``."""
+    host, sep, port = listen.rpartition(":")
+    if not sep or not host or not port.isdigit() or not 0 <= int(port) < 65536:
+        raise ConfigError(f"http.listen: expected 'host:port' (IPv6 as '[::1]:port'), got {listen!r}")
+    if host.startswith("["):
+        if not host.endswith("]"):
+            raise ConfigError(f"http.listen: expected '[IPv6]:port', got {listen!r}")
+        host = host[1:-1]
+    elif ":" in host:
+        raise ConfigError(f"http.listen: an IPv6 address needs brackets ('[{host}]:{port}'), got {listen!r}")
+    return host, int(port)
+
+
+def is_loopback_host(host: str) -> bool:
+    """True for ``localhost`` and loopback addresses (``127.0.0.0/8``, ``::1``); False for ``0.0.0.0``,
+    ``::`` (every interface) and any other name or address."""
+    if host.lower() == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
+
+
+#: Camera, sink and site names: at most this many characters (they become MQTT topic levels, metric labels
+#: and database keys).
+MAX_NAME_LEN = 64
+#: ``[[notify]] topic_prefix``: at most this many characters (MQTT allows 65535 bytes per topic; a prefix
+#: this long leaves room for the site and camera levels).
+MAX_TOPIC_PREFIX_LEN = 128
+
+
+def name_problem(name: str) -> str | None:
+    """Why ``name`` cannot name a camera or sink (letters, digits, ``-_.``, 1 to :data:`MAX_NAME_LEN`), or None."""
+    if not name or not all(ch.isalnum() or ch in "-_." for ch in name):
+        return "expected letters, digits, '-', '_' or '.'"
+    if len(name) > MAX_NAME_LEN:
+        return f"expected at most {MAX_NAME_LEN} characters (it has {len(name)})"
+    return None
+
+
+def topic_prefix_problem(prefix: str) -> str | None:
+    """Why ``prefix`` cannot start the MQTT topics (MQTT 3.1.1 4.7), or None."""
+    if not prefix:
+        return "expected a topic such as 'edgeagent'"
+    if prefix.startswith("$"):
+        return "expected a topic not starting with '$' (brokers keep $-topics such as $SYS for themselves and drop publishes to them)"
+    if "+" in prefix or "#" in prefix:
+        return "expected a topic without the wildcards '+' and '#'"
+    if any(ord(ch) < 0x20 or ord(ch) == 0x7F for ch in prefix):
+        return "expected a topic without NUL or other control characters"
+    if len(prefix) > MAX_TOPIC_PREFIX_LEN:
+        return f"expected at most {MAX_TOPIC_PREFIX_LEN} characters (it has {len(prefix)})"
+    return None
+
+
+#: The site model keeps a dense index of 4 bytes (int32) per voxel of its box over site.aoi (docs/sitemodel.md);
+#: a [sitemodel] whose box needs more than this is refused at validation.
+MAX_SITEMODEL_INDEX_BYTES = 512 * 2**20
+#: Bytes per voxel of that index.
+SITEMODEL_INDEX_BYTES_PER_VOXEL = 4
+
+
+def voxel_grid_shape(aoi: tuple[float, ...], z_min: float, z_max: float, voxel_m: float) -> tuple[float, tuple[int, int, int]]:
+    """``(z0, (nx, ny, nz))`` of the site model's box over ``aoi`` = ``[xmin, ymin, xmax, ymax]`` and heights
+    ``[z_min, z_max]`` (site frame, m) in voxels of ``voxel_m``: its lowest layer moved down by up to half a
+    voxel so that z = 0 is the middle of a layer. Pure arithmetic: the config checks the box's memory with it
+    before anything is allocated, and :class:`edgeagent.sitemodel.grid.Grid` is built from it."""
+    x0, y0, x1, y1 = (float(v) for v in aoi)
+    z0 = (math.floor(z_min / voxel_m + 0.5) - 0.5) * voxel_m
+    nx, ny, nz = (max(1, math.ceil(round(span / voxel_m, 6))) for span in (x1 - x0, y1 - y0, z_max - z0))
+    return float(z0), (nx, ny, nz)
+
+
+def sitemodel_index_bytes(aoi: tuple[float, ...], z_min: float, z_max: float, voxel_m: float) -> int:
+    """Bytes of the site model's dense voxel index over ``aoi`` (see :func:`voxel_grid_shape`)."""
+    _, (nx, ny, nz) = voxel_grid_shape(aoi, z_min, z_max, voxel_m)
+    return nx * ny * nz * SITEMODEL_INDEX_BYTES_PER_VOXEL
+
+
 def _check_notify(cfg: Config, problems: list[str]) -> None:
     from urllib.parse import urlsplit
 
+    labels: set[str] = set()
     for i, n in enumerate(cfg.notify):
         path = f"notify[{i}]"
+        label = n.name or f"{n.kind}:{n.masked_url}"
+        if label in labels:
+            problems.append(f"{path}.name: two sinks are called {label!r}; give each a distinct [[notify]] name")
+        labels.add(label)
         for name in ("timeout_s", "backoff_initial_s", "backoff_max_s"):
             _in_range(f"{path}.{name}", f"notify.{name}", getattr(n, name), problems)
         if n.kind == "apprise":
@@ -578,17 +675,26 @@ def _check_notify(cfg: Config, problems: list[str]) -> None:
             problems.append(f"{path}.url: no host: {n.masked_url}")
         elif port == 0:
             problems.append(f"{path}.url: port 0: {n.masked_url}")
-        if n.kind == "mqtt" and (not n.topic_prefix or any(ch in n.topic_prefix for ch in "#+")):
-            problems.append(f"{path}.topic_prefix: expected a topic without '#' or '+', got {n.topic_prefix!r}")
+        if n.kind == "mqtt" and (why := topic_prefix_problem(n.topic_prefix)) is not None:
+            problems.append(f"{path}.topic_prefix: {why}, got {n.topic_prefix!r}")
+        if n.name and (why := name_problem(n.name)) is not None:
+            problems.append(f"{path}.name: {why}, got {n.name!r}")
         if n.secret and n.kind != "webhook":
             problems.append(f"{path}.secret: only webhook sinks sign their requests (kind is {n.kind!r})")
         if n.backoff_max_s < n.backoff_initial_s:
             problems.append(f"{path}.backoff_max_s: expected at least backoff_initial_s ({n.backoff_initial_s:g}), got {n.backoff_max_s!r}")
     listen = cfg.http.listen
     if listen:
-        host, sep, port_text = listen.rpartition(":")
-        if not sep or not host or not port_text.isdigit() or not 0 < int(port_text) < 65536:
-            problems.append(f"http.listen: expected 'host:port' (e.g. '127.0.0.1:9108') or '' (off), got {listen!r}")
+        try:
+            host, port_num = parse_listen(listen)
+        except ConfigError:
+            host, port_num = "", 0
+        if not host or not 0 < port_num < 65536:
+            problems.append(f"http.listen: expected 'host:port' (e.g. '127.0.0.1:9108', '[::1]:9108') or '' (off), "
+                            f"got {listen!r}")
+        elif not is_loopback_host(host) and not cfg.http.allow_remote:
+            problems.append(f"http.listen: {listen!r} is not a loopback address; set [http] allow_remote = true "
+                            "to serve the metrics beyond this machine (behind a firewall)")
 
 
 def _check_values(cfg: Config, problems: list[str]) -> None:
@@ -627,6 +733,17 @@ def _check_values(cfg: Config, problems: list[str]) -> None:
         problems.append(f"sitemodel.z_max: expected more than sitemodel.z_min ({cfg.sitemodel.z_min:g}), got {cfg.sitemodel.z_max!r}")
     if cfg.sitemodel.enabled and len(cfg.site.aoi) != 4:
         problems.append("sitemodel.enabled: the site model needs site.aoi = [xmin, ymin, xmax, ymax]")
+    sm, aoi = cfg.sitemodel, cfg.site.aoi
+    if (len(aoi) == 4 and all(map(math.isfinite, aoi)) and aoi[0] < aoi[2] and aoi[1] < aoi[3]
+            and 0.01 <= sm.voxel_m <= 10.0 and math.isfinite(sm.z_min) and math.isfinite(sm.z_max) and sm.z_max > sm.z_min):
+        need = sitemodel_index_bytes(aoi, sm.z_min, sm.z_max, sm.voxel_m)
+        if need > MAX_SITEMODEL_INDEX_BYTES:
+            # Checked whether or not the model is enabled: `edgeagent changes` builds one from the same keys.
+            _, (nx, ny, nz) = voxel_grid_shape(aoi, sm.z_min, sm.z_max, sm.voxel_m)
+            problems.append(f"sitemodel.voxel_m: {sm.voxel_m:g} m over site.aoi {list(aoi)!r} and z [{sm.z_min:g}, "
+                            f"{sm.z_max:g}] is {nx} x {ny} x {nz} voxels, whose index needs {need / 2**20:,.0f} MiB "
+                            f"(limit {MAX_SITEMODEL_INDEX_BYTES / 2**20:.0f} MiB); use a larger voxel_m, a smaller "
+                            "site.aoi or a lower sitemodel.z_max")
     if cfg.sitemodel.notify_min_m3 > 0 and not (cfg.sitemodel.enabled and any(n.min_severity == "info" for n in cfg.notify)):
         problems.append(f"sitemodel.notify_min_m3: {cfg.sitemodel.notify_min_m3:g} m3 needs sitemodel.enabled = true "
                         "and a [[notify]] sink with min_severity = \"info\" to deliver site_changed events (info); "
@@ -635,6 +752,9 @@ def _check_values(cfg: Config, problems: list[str]) -> None:
         len(cfg.site.aoi) != 4 or cfg.site.aoi[0] >= cfg.site.aoi[2] or cfg.site.aoi[1] >= cfg.site.aoi[3]
     ):
         problems.append(f"site.aoi: expected [xmin, ymin, xmax, ymax] with xmin < xmax and ymin < ymax, got {list(cfg.site.aoi)!r}")
+    if len(cfg.site.name) > MAX_TOPIC_PREFIX_LEN or any(ord(ch) < 0x20 for ch in cfg.site.name):
+        problems.append(f"site.name: expected at most {MAX_TOPIC_PREFIX_LEN} characters and no control characters, "
+                        f"got {cfg.site.name[:80]!r}{'...' if len(cfg.site.name) > 80 else ''}")
     if not cfg.site.state_dir:
         problems.append("site.state_dir: expected a folder path, got ''")
     pm = cfg.pointmap.model
@@ -648,8 +768,8 @@ def _check_values(cfg: Config, problems: list[str]) -> None:
     for i, cam in enumerate(cfg.cameras):
         path = f"cameras[{i}]"
         if cam.name != _UNSET:
-            if not cam.name or not all(ch.isalnum() or ch in "-_." for ch in cam.name):
-                problems.append(f"{path}.name: expected letters, digits, '-', '_' or '.', got {cam.name!r}")
+            if (why := name_problem(cam.name)) is not None:
+                problems.append(f"{path}.name: {why}, got {cam.name!r}")
             if cam.name in names:
                 problems.append(f"{path}.name: duplicate camera name {cam.name!r}")
             names.add(cam.name)
@@ -714,5 +834,5 @@ def load_config(path: str | os.PathLike[str]) -> Config:
         except OSError:
             mode = 0
         if mode & (stat.S_IROTH | stat.S_IWOTH):
-            log.warning("%s holds camera passwords and is readable by other users; run: chmod 600 %s", p, p)
+            log.warning("%s holds secrets (passwords, tokens) and is readable by other users; run: chmod 600 %s", p, p)
     return cfg

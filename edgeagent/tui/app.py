@@ -51,6 +51,7 @@ from edgeagent.tui.components.alarms import AlarmDetailScreen, alarm_detail_text
 from edgeagent.tui.components.detail import DetailData
 from edgeagent.tui.format import CameraView, camera_views
 from edgeagent.tui.plots import WINDOWS, camera_plots, site_plot, thresholds_from_config
+from edgeagent.tui.terminal import too_small
 
 __all__ = ["DashboardApp", "run_dashboard", "SHORT_ROWS", "NARROW_COLUMNS"]
 
@@ -165,6 +166,8 @@ class DashboardApp(App[None]):
         #: The Changes pane is there when the daemon keeps a site model (``[sitemodel] enabled``).
         self.show_changes = bool(getattr(getattr(cfg, "sitemodel", None), "enabled", False))
         self.changes: tuple[SiteChangeRow, ...] = ()
+        #: Why the app refused to draw (a terminal too small, :mod:`edgeagent.tui.terminal`), else None.
+        self.refused: str | None = None
 
     # ------------------------------------------------------------------------------------------ layout
 
@@ -183,6 +186,11 @@ class DashboardApp(App[None]):
         yield Footer()
 
     def on_mount(self) -> None:
+        problem = too_small(self.size.width, self.size.height)
+        if problem:  # nothing is drawn or read: a clear line instead of a broken layout
+            self.refused = f"edgeagent dashboard: {problem}"
+            self.exit(return_code=2, message=self.refused)
+            return
         if self.show_changes:
             self.bind("c", "changes", description="Changes / alarms")
         self._fit(self.size.width, self.size.height)
