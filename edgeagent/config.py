@@ -288,6 +288,13 @@ class NotifyConfig:
     backoff_max_s: float = 300.0
     #: TLS (mqtts, https): CA bundle file (empty: the system's).
     ca_file: str = ""
+    #: MQTT: seconds between the retained per-camera stats (``<topic_prefix>/<site>/<camera>/stats``: drift,
+    #: RMSE, fps, last registration, points); 0 = none.
+    stats_interval_s: float = 60.0
+    #: MQTT: publish Home Assistant MQTT discovery configs (retained, under ``discovery_prefix``): a problem
+    #: binary sensor and drift sensors per camera, tied to the availability topic.
+    homeassistant: bool = False
+    discovery_prefix: str = "homeassistant"
 
     @property
     def masked_url(self) -> str:
@@ -512,6 +519,7 @@ RANGES: dict[str, tuple[float, float, bool]] = {
     "notify.timeout_s": (0.0, 600.0, False),
     "notify.backoff_initial_s": (0.0, 3600.0, False),
     "notify.backoff_max_s": (0.0, 86400.0, False),
+    "notify.stats_interval_s": (0.0, 86400.0, True),
     "export.max_age_s": (0.0, 86400.0 * 365, True),
     "sitemodel.voxel_m": (0.01, 10.0, True),
     "sitemodel.z_min": (-1000.0, 1000.0, True),
@@ -655,8 +663,12 @@ def _check_notify(cfg: Config, problems: list[str]) -> None:
         if label in labels:
             problems.append(f"{path}.name: two sinks are called {label!r}; give each a distinct [[notify]] name")
         labels.add(label)
-        for name in ("timeout_s", "backoff_initial_s", "backoff_max_s"):
+        for name in ("timeout_s", "backoff_initial_s", "backoff_max_s", "stats_interval_s"):
             _in_range(f"{path}.{name}", f"notify.{name}", getattr(n, name), problems)
+        if n.kind != "mqtt" and n.homeassistant:
+            problems.append(f"{path}.homeassistant: Home Assistant discovery is MQTT's (kind is {n.kind!r})")
+        if n.kind == "mqtt" and n.homeassistant and (why := topic_prefix_problem(n.discovery_prefix)) is not None:
+            problems.append(f"{path}.discovery_prefix: {why}, got {n.discovery_prefix!r}")
         if n.kind == "apprise":
             problems.append(f"{path}.kind: 'apprise' is not supported by this edgeagent yet (use 'mqtt' or 'webhook')")
             continue

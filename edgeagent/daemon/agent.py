@@ -213,7 +213,7 @@ class Agent:
             return
         from edgeagent.notify import OutboxSender
 
-        self.sender = OutboxSender.from_config(self.store, self.cfg.notify, self.cfg.site.name)
+        self.sender = OutboxSender.from_config(self.store, self.cfg.notify, self.cfg.site.name, stats=self._camera_stats)
         self.store.set_sinks([s.name for s in self.sender.sinks])
         log.info("notify: %s", ", ".join(s.name for s in self.sender.sinks))
 
@@ -247,6 +247,16 @@ class Agent:
                                     refresh_s=self.cfg.registration.densify_refresh_s, sitemodel=self.sitemodel)
         self.pipeline = CameraPipeline(self._cams, path, self.guard, self.metrics, self.stop_event, sitemodel=self.sitemodel,
                                        dense=self.dense)
+
+    def _camera_stats(self) -> dict[str, dict[str, Any]]:
+        """Each camera's MQTT stats payload, judged as the dashboard judges it (read from the database)."""
+        from edgeagent.notify.events import stats_payload
+        from edgeagent.store.freshness import camera_views
+        from edgeagent.store.reader import read_snapshot
+
+        snap = read_snapshot(self.cfg)
+        views = camera_views(snap, {c.name: c.interval_s for c in self.cfg.cameras})
+        return {v.name: stats_payload(v, self.cfg.site.name, snap.now) for v in views}
 
     def init_http(self) -> None:
         """The read-only metrics endpoint (``[http] listen``; ``""`` = off); started by :meth:`start`."""

@@ -12,8 +12,9 @@ from __future__ import annotations
 import logging
 import threading
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
+from typing import Any
 
 from edgeagent.config import NotifyConfig
 from edgeagent.errors import NotifyError, StoreError
@@ -58,7 +59,12 @@ class OutboxSender:
     ``site``: ``site.name`` as the events carry it (MQTT topics use it made topic-safe)."""
 
     def __init__(self, store: Store, sinks: Sequence[Sink], site: str, *, stop_event: threading.Event | None = None,
-                 poll_s: float = POLL_S):
+                 poll_s: float = POLL_S, stats: Callable[[], dict[str, dict[str, Any]]] | None = None):
+        #: camera -> its stats payload (:func:`~edgeagent.notify.events.stats_payload`), read when an MQTT
+        #: sink's ``stats_interval_s`` comes round; the daemon passes one that reads its database.
+        self.stats = stats
+        self._stats_due: dict[str, float] = {}
+        self._discovered: dict[str, set[str]] = {}
         self.store = store
         self.sinks = list(sinks)
         self.site = site
@@ -144,6 +150,15 @@ class OutboxSender:
         if sink.wants_state():
             try:
                 self._publish_states(sink)
+                # A (re)connected broker may have lost the retained topics: discovery and stats again.
+                self._discovered.pop(sink.name, None)
+                self._stats_due[sink.name] = 0.0
+            except NotifyError as exc:
+                self._fail(sink, p, exc)
+                return 0
+        if isinstance(sink, MqttSink):
+            try:
+                self._publish_stats(sink)
             except NotifyError as exc:
                 self._fail(sink, p, exc)
                 return 0
@@ -189,6 +204,26 @@ class OutboxSender:
         cams: list[str | None] = [camera] if camera is not type else [None, *(c.name for c in self.store.cameras())]  # type: ignore[list-item]
         for cam in cams:
             sink.publish_state(cam, state_payload(cam, self.site, active, now))
+
+    def _publish_stats(self, sink: MqttSink) -> None:
+        """Each camera's retained stats when the sink's ``stats_interval_s`` has come round, and its Home
+        Assistant discovery configs (once per connection) with ``homeassistant = true``."""
+        if self.stats is None or (sink.cfg.stats_interval_s <= 0 and not sink.cfg.homeassistant):
+            return
+        now = time.monotonic()
+        if now < self._stats_due.get(sink.name, 0.0):
+            return
+        stats = self.stats()
+        if sink.cfg.homeassistant:
+            done = self._discovered.setdefault(sink.name, set())
+            for camera in stats:
+                if camera not in done:
+                    sink.publish_discovery(camera, self.site)
+                    done.add(camera)
+        for camera, payload in stats.items():
+            sink.publish_stats(camera, payload)
+        interval = sink.cfg.stats_interval_s if sink.cfg.stats_interval_s > 0 else 60.0
+        self._stats_due[sink.name] = now + interval
 
     def backlog(self) -> dict[str, int]:
         """Events waiting per sink (the outbox depth)."""

@@ -182,6 +182,23 @@ class MqttSink:
     def publish_state(self, camera: str | None, state: dict[str, Any]) -> None:
         self._publish(self.state_topic(camera), _body(state), retain=True)
 
+    def stats_topic(self, camera: str) -> str:
+        return f"{self.base}/{topic_safe(camera)}/stats"
+
+    def publish_stats(self, camera: str, stats: dict[str, Any]) -> None:
+        """The camera's retained stats (``stats_interval_s``)."""
+        self._publish(self.stats_topic(camera), _body(stats), retain=True)
+
+    def publish_discovery(self, camera: str, site: str) -> None:
+        """Home Assistant discovery configs of ``camera`` (retained), with ``homeassistant = true``."""
+        from edgeagent import __version__
+        from edgeagent.notify.events import discovery_configs
+
+        for topic, config in discovery_configs(camera, site, discovery_prefix=self.cfg.discovery_prefix.rstrip("/"),
+                                               state_topic=self.state_topic(camera), stats_topic=self.stats_topic(camera),
+                                               availability_topic=self.availability_topic, version=__version__):
+            self._publish(topic, _body(config), retain=True)
+
     def close(self) -> None:
         """Say ``offline`` (retained) and disconnect cleanly (a clean disconnect does not fire the will)."""
         client, self._client = self._client, None

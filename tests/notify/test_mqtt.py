@@ -138,3 +138,66 @@ def test_a_reconnection_ends_the_backoff(mosquitto, store):
         rec.close()
     finally:
         sender.stop()
+
+
+def test_stats_and_home_assistant_discovery_are_retained_on_the_broker(mosquitto, tmp_path):
+    """Per-camera stats (drift, RMSE, last registration, ...) judged as the dashboard judges them, and Home
+    Assistant discovery configs tied to the availability topic (issue 32), on a real broker."""
+    from edgeagent.config import load_config
+    from edgeagent.notify.events import stats_payload
+    from edgeagent.store.freshness import camera_views
+    from edgeagent.tui.report import read_status
+    from tests.tui.sample_db import NOW, make_sample_db, write_config
+
+    db = tmp_path / "edgeagent.db"
+    make_sample_db(db)
+    cfg = load_config(write_config(tmp_path, db))
+
+    def stats():
+        snap = read_status(cfg, clock=lambda: NOW)
+        return {v.name: stats_payload(v, SITE, snap.now) for v in camera_views(snap)}
+
+    want = stats()
+    rec = Recorder(mosquitto.port, "#")
+    with Store.open(db) as store:
+        sender = OutboxSender.from_config(
+            store, [NotifyConfig(kind="mqtt", url=mosquitto.url, timeout_s=2.0, homeassistant=True, stats_interval_s=3600)],
+            SITE, poll_s=0.1, stats=stats)
+        sender.start()
+        try:
+            assert wait_for(lambda: all(rec.on(f"North_Yard_B/{c}/stats") for c in want), 10)
+            assert wait_for(lambda: len([t for t, _p, _r in rec.messages if t.startswith("homeassistant/")]) == 3 * len(want), 10)
+        finally:
+            sender.stop()
+    for camera, payload in want.items():
+        got = json.loads(rec.on(f"North_Yard_B/{camera}/stats")[-1])
+        assert got["drift_m"] == payload["drift_m"] and got["inlier_rmse_m"] == payload["inlier_rmse_m"]
+        assert got["last_registration"] == payload["last_registration"] and got["state"] == payload["state"]
+    assert any(p["drift_m"] is not None for p in want.values())
+    configs = {t: json.loads(p) for t, p, _r in rec.messages if t.startswith("homeassistant/")}
+    problem = [c for t, c in configs.items() if t.startswith("homeassistant/binary_sensor/") and "crane-north" in t]
+    assert len(problem) == 1 and problem[0]["device_class"] == "problem"
+    assert problem[0]["availability_topic"] == "edgeagent/North_Yard_B/availability"
+    assert problem[0]["state_topic"] == "edgeagent/North_Yard_B/crane-north/state"
+    drift = [c for t, c in configs.items() if t.endswith("crane-north_drift_m/config")]
+    assert drift and drift[0]["state_topic"] == "edgeagent/North_Yard_B/crane-north/stats" and drift[0]["unit_of_measurement"] == "m"
+    assert len({c["unique_id"] for c in configs.values()}) == len(configs)  # HA needs them distinct
+    # Retained: a late subscriber (Home Assistant started after the daemon) gets the configs and stats.
+    late = Recorder(mosquitto.port, "homeassistant/#")
+    assert wait_for(lambda: len(late.messages) == len(configs), 10)
+    assert all(retained for _t, _p, retained in late.messages)
+    late.close()
+    rec.close()
+
+
+def test_home_assistant_needs_mqtt_and_a_valid_discovery_prefix():
+    from edgeagent.config import parse_config
+    from edgeagent.errors import ConfigError
+
+    base = '[site]\nreference = "r"\n[[notify]]\n'
+    with pytest.raises(ConfigError, match="homeassistant: Home Assistant discovery is MQTT's"):
+        parse_config(base + 'kind = "webhook"\nurl = "https://127.0.0.1/x"\nhomeassistant = true\n', "<t>")
+    with pytest.raises(ConfigError, match="discovery_prefix"):
+        parse_config(base + 'kind = "mqtt"\nurl = "mqtt://127.0.0.1"\nhomeassistant = true\ndiscovery_prefix = "ha/#"\n', "<t>")
+    with pytest.raises(ConfigError, match="stats_interval_s"):
+        parse_config(base + 'kind = "mqtt"\nurl = "mqtt://127.0.0.1"\nstats_interval_s = -1\n', "<t>")
