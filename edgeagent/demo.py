@@ -51,6 +51,9 @@ class DemoOptions:
     preset: str = "small"
     seed: int = 0
     status_every_s: float = 5.0
+    #: A site made elsewhere (``sim generate``) instead of the cached preset, and its bundle.
+    sim: Path | None = None
+    reference: Path | None = None
 
 
 @dataclass
@@ -79,7 +82,11 @@ def _run_step(title: str, argv: list[str]) -> None:
 
 
 def ensure_site(opts: DemoOptions) -> Path:
-    """Generate the synthetic site once; return its folder."""
+    """Generate the synthetic site once (or take ``opts.sim``); return its folder."""
+    if opts.sim is not None:
+        if not (opts.sim / "sim.json").is_file():
+            raise EdgeAgentError(f"--sim {opts.sim}: no sim.json there (make one with edgeagent sim generate --out {opts.sim})")
+        return opts.sim
     sim_dir = opts.state_dir / f"sim-{opts.preset}-{opts.seed}"
     if not (sim_dir / "sim.json").is_file():
         tmp = sim_dir.with_name(sim_dir.name + ".partial")
@@ -95,8 +102,16 @@ def ensure_site(opts: DemoOptions) -> Path:
 
 
 def ensure_reference(opts: DemoOptions, sim_dir: Path) -> Path:
-    """Build the reference bundle once from the site's UAV survey; return its folder."""
-    ref = opts.state_dir / f"reference-{opts.preset}-{opts.seed}"
+    """Build the reference bundle once from the site's UAV survey (or take ``opts.reference``); return
+    its folder."""
+    if opts.reference is not None:
+        if not (opts.reference / "reference.json").is_file():
+            raise EdgeAgentError(f"--reference {opts.reference}: no reference.json there (build it with edgeagent survey build)")
+        return opts.reference
+    if opts.sim is not None:
+        ref = opts.state_dir / f"reference-{opts.sim.resolve().name}"
+    else:
+        ref = opts.state_dir / f"reference-{opts.preset}-{opts.seed}"
     if not (ref / "reference.json").is_file():
         _run_step(
             "building the reference bundle from the UAV survey",

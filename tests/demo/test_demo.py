@@ -29,9 +29,14 @@ def _state_with_cached_site(tmp_path: Path, sim_tiny: Path, reference_tiny: Path
 
 @pytest.mark.parametrize("pointmap", ["none", "simulated"])
 def test_headless_demo_registers_exports_and_leaves_nothing_running(tmp_path, sim_tiny, reference_tiny, pointmap):
-    state = _state_with_cached_site(tmp_path, sim_tiny, reference_tiny)
+    if pointmap == "simulated":  # the site and bundle where the demo caches its own
+        state = _state_with_cached_site(tmp_path, sim_tiny, reference_tiny)
+        site = ["--preset", "tiny"]
+    else:  # a site made elsewhere, named by --sim and --reference
+        state = tmp_path / "demo"
+        site = ["--sim", str(sim_tiny), "--reference", str(reference_tiny)]
     proc = subprocess.run(
-        [sys.executable, "-m", "edgeagent", "demo", "--headless", "--preset", "tiny", "--minutes", "0.75",
+        [sys.executable, "-m", "edgeagent", "demo", "--headless", *site, "--minutes", "0.75",
          "--pointmap", pointmap, "--state-dir", str(state), "--json"],
         capture_output=True, text=True, timeout=400, stdin=subprocess.DEVNULL,
     )
@@ -58,3 +63,12 @@ def test_headless_demo_registers_exports_and_leaves_nothing_running(tmp_path, si
     ps = subprocess.run(["ps", "-eo", "args"], capture_output=True, text=True).stdout
     assert str(config) not in ps
     assert str(state) not in ps
+
+
+def test_demo_refuses_a_sim_or_reference_that_is_not_one(tmp_path, capsys):
+    from edgeagent.cli import main
+
+    assert main(["demo", "--headless", "--sim", str(tmp_path), "--state-dir", str(tmp_path / "s")]) == 1
+    assert f"--sim {tmp_path}: no sim.json there" in capsys.readouterr().err
+    assert main(["demo", "--headless", "--reference", str(tmp_path), "--state-dir", str(tmp_path / "s")]) == 2
+    assert "--reference needs --sim" in capsys.readouterr().err
