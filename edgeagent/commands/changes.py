@@ -20,7 +20,7 @@ def configure(p: argparse.ArgumentParser) -> None:
                         "or an ISO 8601 time (UTC unless it names a zone)")
     p.add_argument("--out", metavar="FILE", default=None,
                    help="also write the changed voxels: .ply / .las (green added, red removed; point_source_id 1 "
-                        "added, 2 removed) or .png (top-down heat map of change over the site)")
+                        "added, 2 removed) or .png (a printable map: added green, removed red over what stands now; axes, scale bar, north, legend)")
     p.add_argument("--min-frames", type=int, default=None, metavar="N",
                    help="frames of evidence a change needs (default 3)")
     p.add_argument("--reset", action="store_true",
@@ -78,21 +78,50 @@ def main(args: argparse.Namespace) -> int:
     return 0
 
 
+def changes_map(result, out, reference: str = ""):
+    """The printable top-down map of ``result`` (:class:`~edgeagent.sitemodel.report.SiteChanges`): what the
+    model holds now in grey, added voxels green, removed red, in easting/northing when the bundle is
+    georeferenced; the title says against what and the subtitle over which time span
+    (:func:`edgeagent.maps.draw_site_map`)."""
+    import time
+
+    import numpy as np
+
+    from edgeagent.export import _reference_origin
+    from edgeagent.maps import MapLayer, draw_site_map, time_span
+
+    model, ch = result.model, result.changes
+    r = model.rows()
+    occupied = model.grid.centres(r["keys"][r["logodds"] > 0]) if len(r["keys"]) else np.zeros((0, 3))
+    seen = np.concatenate([r["first_seen"], r["last_seen"]]) if len(r["keys"]) else np.zeros(0)
+    seen = seen[np.isfinite(seen)]
+    span = time_span([seen.min(), seen.max()]) if len(seen) else ""
+    origin = _reference_origin(reference) if reference else None
+    since = ch.baseline if result.since is None else time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime(result.since))
+    subtitle = (f"{len(ch.added_xyz):,} voxels added ({len(ch.added_xyz) * ch.voxel_m ** 3:,.1f} m³), "
+                f"{len(ch.removed_xyz):,} removed ({len(ch.removed_xyz) * ch.voxel_m ** 3:,.1f} m³); {ch.voxel_m:g} m voxels; "
+                f"{model.n_clouds} clouds from {', '.join(model.cameras) or 'no camera'}" + (f"; seen {span}" if span else ""))
+    layers = [MapLayer("occupied now", occupied, (0.72, 0.72, 0.72), 1.0, z=1),
+              MapLayer("added", ch.added_xyz, (0.10, 0.62, 0.20), 3.0, z=3),
+              MapLayer("removed", ch.removed_xyz, (0.85, 0.12, 0.12), 3.0, z=2)]
+    return draw_site_map(out, layers, title=f"Site changes since {since}", subtitle=subtitle,
+                         origin=None if origin is None else tuple(origin.origin),
+                         crs="" if origin is None else origin.crs)
+
+
 def write_changes(result, out, reference: str = ""):
     """Write the changed voxels' centres (PLY/LAS: added green, removed red) or the heat map (PNG)."""
     import numpy as np
 
     from edgeagent.errors import ExportError
-    from edgeagent.sitemodel.report import heatmap
 
     ch = result.changes
     suffix = out.suffix.lower()
     if suffix == ".png":
-        import cv2
-
-        if not cv2.imwrite(str(out), heatmap(result.model, ch)):
-            raise ExportError(f"{out}: could not write the PNG")
-        return out
+        try:
+            return changes_map(result, out, reference)
+        except OSError as exc:
+            raise ExportError(f"{out}: could not write the PNG ({exc})") from None
     from edgeagent.export import _reference_origin, write_las, write_ply
 
     xyz = np.concatenate([ch.added_xyz, ch.removed_xyz]).astype(np.float64)

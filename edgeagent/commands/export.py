@@ -92,12 +92,11 @@ def check_preview(png: str, out: str, *, force: bool, parents: bool) -> None:
 
 def write_export_preview(result, png: str, colour_by: str = "camera", *, parents: bool = False):
     """Read the written export back (so the preview shows the file, not the data meant for it) and
-    render it (:func:`edgeagent.sim.cloud_preview.write_preview`)."""
+    render it (:func:`draw_export_preview`)."""
     from pathlib import Path
 
     from edgeagent.errors import ExportError
     from edgeagent.export import read_cloud
-    from edgeagent.sim.cloud_preview import write_preview
 
     if parents:
         try:
@@ -105,9 +104,39 @@ def write_export_preview(result, png: str, colour_by: str = "camera", *, parents
         except OSError as exc:
             raise ExportError(f"{png}: cannot create its folder ({exc})") from None
     cloud = read_cloud(result.path)
-    title = f"{Path(result.path).name}: {result.point_count} points, CRS {result.origin.crs}"
     try:
-        return write_preview(png, cloud["xyz"], cloud["rgb"], cloud["source_id"], cloud["sources"] or result.camera_ids,
-                             by=colour_by, title=title)
+        return draw_export_preview(png, cloud, result, colour_by)
     except OSError as exc:
         raise ExportError(f"{png}: cannot write the preview ({exc})") from None
+
+
+def draw_export_preview(png, cloud: dict, result, colour_by: str = "camera"):
+    """The printable preview of a written export (:func:`edgeagent.maps.draw_site_map`): top-down in
+    easting/northing (site-frame metres for a local CRS) with a side elevation, one legend entry per
+    camera (``colour_by = "camera"``) or the points' height ramp / own colours; the title names the file,
+    its point count and CRS, the subtitle the cameras and the time span of their clouds."""
+    from pathlib import Path
+
+    import numpy as np
+
+    from edgeagent.maps import MapLayer, draw_site_map, time_span
+    from edgeagent.sim.cloud_preview import point_colours, source_colour
+
+    xyz, sid = cloud["xyz"], np.asarray(cloud["source_id"])
+    names = cloud["sources"] or result.camera_ids
+    if colour_by == "camera":
+        layers = [MapLayer(names.get(int(i), "survey" if int(i) == 0 else f"source {int(i)}"), xyz[sid == i],
+                           tuple(source_colour(int(i)) / 255.0), 1.0, z=2 if int(i) else 1) for i in np.unique(sid)]
+    else:
+        colours = point_colours(xyz, cloud["rgb"], sid, colour_by).astype(np.float64) / 255.0
+        label = "points by height" if colour_by == "height" else "points (their colours)"
+        if colour_by == "height" and len(xyz):
+            lo, hi = np.percentile(xyz[:, 2], [1, 99])
+            label = f"height {lo:.1f} m (blue) .. {hi:.1f} m (red)"
+        layers = [MapLayer(label, xyz, colours, 1.0)]
+    span = time_span([t for _c, _r, t, _n in result.clouds])
+    cams = ", ".join(sorted({c for c, _r, _t, _n in result.clouds})) or "none"
+    subtitle = f"clouds of {cams}" + (f", {span}" if span else "")
+    title = f"{Path(result.path).name}: {result.point_count:,} points, CRS {result.origin.crs}"
+    return draw_site_map(png, layers, title=title, subtitle=subtitle, origin=tuple(result.origin.origin),
+                         crs=str(result.origin.crs), side_view=True)

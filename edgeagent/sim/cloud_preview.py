@@ -5,20 +5,17 @@ The views use the simulator's camera model (:mod:`edgeagent.sim.render`: :class:
 z-buffer (far points first, near ones overwrite), so ``edgeagent export --preview site.png`` checks an
 export without opening a viewer. Points are coloured by camera (``point_source_id``, one palette colour
 each, named in a legend), by height (a colour ramp over the 1st-99th percentile of z) or by their RGB.
-Pure numpy except :func:`write_preview` (OpenCV for the text and the PNG).
+Pure numpy. The export preview's colours come from here (:func:`point_colours`, :func:`source_colour`); the
+printable picture itself is drawn by :mod:`edgeagent.maps`.
 """
 
 from __future__ import annotations
-
-import os
-from collections.abc import Mapping
-from pathlib import Path
 
 import numpy as np
 
 from edgeagent.sim.render import Intrinsics, Pose, look_at
 
-__all__ = ["COLOUR_BY", "PALETTE", "point_colours", "splat", "preview_views", "write_preview"]
+__all__ = ["COLOUR_BY", "PALETTE", "point_colours", "splat", "preview_views"]
 
 COLOUR_BY = ("camera", "height", "rgb")
 #: One colour per point source (RGB), cycled; id 0 (the survey's sparse cloud) is grey.
@@ -101,37 +98,3 @@ def preview_views(xyz: np.ndarray, colours: np.ndarray, width: int = 800, height
     eye2 = centre + d * direction
     oblique = splat(p, colours, K2, Pose.from_centre(look_at(eye2, centre), eye2))
     return [top, oblique]
-
-
-def write_preview(out: str | os.PathLike, xyz: np.ndarray, rgb: np.ndarray, source_id: np.ndarray,
-                  sources: Mapping[int, str] | None = None, *, by: str = "camera", title: str = "",
-                  width: int = 800, height: int = 600) -> Path:
-    """Write the two views side by side to the PNG ``out``, with ``title`` and, coloured by camera, a
-    legend naming each point source (``sources``: id -> name); by height, the z range in metres.
-    Returns the path; raises OSError when the PNG cannot be written."""
-    import cv2
-
-    out = Path(out)
-    colours = point_colours(xyz, rgb, source_id, by)
-    img = np.concatenate(preview_views(xyz, colours, width, height), axis=1)
-    bgr = np.ascontiguousarray(img[:, :, ::-1])
-    font = cv2.FONT_HERSHEY_SIMPLEX
-    if title:
-        cv2.putText(bgr, title, (10, 24), font, 0.6, (235, 235, 235), 1, cv2.LINE_AA)
-    cv2.putText(bgr, "top-down (north up)", (10, height - 12), font, 0.5, (200, 200, 200), 1, cv2.LINE_AA)
-    cv2.putText(bgr, "oblique (from the south-west)", (width + 10, height - 12), font, 0.5, (200, 200, 200), 1, cv2.LINE_AA)
-    if by == "camera":
-        present = sorted(int(i) for i in np.unique(np.asarray(source_id)))
-        for k, i in enumerate(present):
-            name = (sources or {}).get(i, "survey" if i == 0 else f"source {i}")
-            y = 50 + 20 * k
-            c = source_colour(i)
-            cv2.rectangle(bgr, (width + 10, y - 10), (width + 22, y + 2), (int(c[2]), int(c[1]), int(c[0])), -1)
-            cv2.putText(bgr, f"{i}: {name}", (width + 28, y), font, 0.5, (235, 235, 235), 1, cv2.LINE_AA)
-    elif by == "height" and len(xyz):
-        lo, hi = np.percentile(np.asarray(xyz, np.float64)[:, 2], [1, 99])
-        cv2.putText(bgr, f"height {lo:.1f} m (blue) .. {hi:.1f} m (red)", (width + 10, 50), font, 0.5,
-                    (235, 235, 235), 1, cv2.LINE_AA)
-    if not cv2.imwrite(str(out), bgr):
-        raise OSError(f"{out}: cannot write the PNG")
-    return out

@@ -2,7 +2,8 @@
 
 :func:`site_changes` opens the site's database read-only, takes the stored model (or rebuilds one from the
 stored clouds when none matches the grid), and extracts the changes since a time or against the survey.
-:func:`parse_since` reads the ``--since`` argument; :func:`heatmap` draws the top-down picture (pure).
+:func:`parse_since` reads the ``--since`` argument (the picture: ``edgeagent changes --out x.png``, drawn by
+:mod:`edgeagent.maps`).
 """
 
 from __future__ import annotations
@@ -21,7 +22,7 @@ from edgeagent.sitemodel.changes import ChangeParams, Changes, extract_changes
 from edgeagent.sitemodel.grid import Grid
 from edgeagent.sitemodel.model import SiteModel, SiteModelParams
 
-__all__ = ["parse_since", "site_changes", "heatmap", "SiteChanges", "reset_site_model"]
+__all__ = ["parse_since", "site_changes", "SiteChanges", "reset_site_model"]
 
 log = logging.getLogger("edgeagent.sitemodel")
 
@@ -125,33 +126,3 @@ def _survey_points(cfg: Any) -> np.ndarray:
         raise BadInputError("--since survey: site.reference is not set (no survey to compare with); "
                             "give --since 7d or an ISO time instead")
     return np.asarray(ReferenceBundle.load(cfg.site.reference).points_xyz, np.float64)
-
-
-def heatmap(model: SiteModel, changes: Changes, px_per_voxel: int = 2) -> np.ndarray:
-    """A top-down BGR image (uint8) of the site's grid, north (+y) up: grey where the model is occupied now,
-    green by the number of added voxels per column, red by the number of removed voxels per column."""
-    g = model.grid
-    nx, ny, _ = g.shape
-    occ = np.zeros((nx, ny))
-    r = model.rows()
-    q = g.unflat(r["keys"][r["logodds"] > 0])
-    np.add.at(occ, (q[:, 0], q[:, 1]), 1.0)
-
-    def columns(xyz: np.ndarray) -> np.ndarray:
-        c = np.zeros((nx, ny))
-        if len(xyz):
-            qq, inside = g.ijk(xyz)
-            np.add.at(c, (qq[inside, 0], qq[inside, 1]), 1.0)
-        return c
-
-    add, rem = columns(changes.added_xyz), columns(changes.removed_xyz)
-    img = np.zeros((ny, nx, 3), np.float64)
-    base = np.clip(occ / max(occ.max(), 1.0), 0, 1).T * 90 + 20
-    img[:] = base[:, :, None]
-    for ch, cnt in ((1, add), (2, rem)):
-        sel = cnt.T > 0
-        val = 120 + 135 * np.clip(cnt.T / max(cnt.max(), 1.0), 0, 1)
-        img[sel] = 0
-        img[..., ch][sel] = val[sel]
-    img = np.flipud(img).astype(np.uint8)  # image rows run south; +y up
-    return np.repeat(np.repeat(img, px_per_voxel, 0), px_per_voxel, 1)

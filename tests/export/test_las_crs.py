@@ -222,11 +222,20 @@ def test_cli_exports_laz_with_a_preview(tmp_path):
     import cv2
 
     img = cv2.imread(str(png))
-    assert img is not None and img.shape[1] == 2 * img.shape[0] * 4 // 3
-    # Both views hold points: their pixels are not all background.
-    w = img.shape[1] // 2
-    for view in (img[:, :w], img[:, w:]):
-        assert (np.abs(view.astype(int) - 24).sum(axis=2) > 30).mean() > 0.002
+    # A printable map (issue 32): plan and side elevation side by side on white paper, points drawn.
+    assert img is not None and img.shape[1] > img.shape[0] and (img > 245).all(axis=2).mean() > 0.3
+    assert ((np.abs(img.astype(int) - 255).sum(axis=2) > 120).mean()) > 0.002
+    from edgeagent.commands.export import draw_export_preview
+    from edgeagent.export import read_cloud
+
+    class _Result:  # what the export reported, as draw_export_preview reads it
+        path, point_count, clouds = out, doc["point_count"], [("crane-north", 1, 1800000000.0, 10)]
+        camera_ids, origin = {}, type("O", (), {"origin": (412345.678, 5312345.432, 120.0), "crs": "EPSG:25832"})()
+
+    svg = draw_export_preview(tmp_path / "p.svg", read_cloud(out), _Result())
+    text = svg.read_text()
+    assert "easting (m, EPSG:25832)" in text and "side elevation" in text and "2027-01-15" in text
+    assert f"site.laz: {doc['point_count']:,} points, CRS EPSG:25832" in text
     # The stale camera is named on stderr with the config's limit.
     run = subprocess.run([sys.executable, "-m", "edgeagent", "export", "--config", cfg.source, "--out",
                           str(tmp_path / "b.las")], capture_output=True, text=True)

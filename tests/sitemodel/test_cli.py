@@ -52,7 +52,11 @@ def test_changes_writes_ply_las_and_png(site, tmp_path, capsys):
     assert len(back["xyz"]) == len(cloud["xyz"])
     assert main(["changes", "--config", str(cfg), "--since", iso, "--out", str(png)]) == 0
     img = cv2.imread(str(png))
-    assert img is not None and (img[..., 1] > 100).any() and img.shape[:2] == (160, 160)
+    # A printable map (issue 32): white paper, the added voxels drawn in green, no removed (red) ones.
+    assert img is not None and img.shape[1] >= 1000 and (img > 245).all(axis=2).mean() > 0.5
+    green = (img[..., 1] > 120) & (img[..., 2] < 90) & (img[..., 0] < 90)
+    red = (img[..., 2] > 150) & (img[..., 1] < 60) & (img[..., 0] < 60)
+    assert green.sum() > 20 and red.sum() == 0
 
 
 def test_changes_bad_input_names_the_argument(site, capsys):
