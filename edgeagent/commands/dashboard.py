@@ -1,6 +1,7 @@
 """edgeagent dashboard: the Textual TUI (reads the database only).
 
 Exit status: 0 quit, 2 a bad argument or a terminal too small to draw in (edgeagent.tui.terminal).
+``--serve HOST:PORT`` serves the same app, read-only, to web browsers (textual-serve) until Ctrl+C.
 """
 
 from __future__ import annotations
@@ -17,6 +18,12 @@ def configure(p: argparse.ArgumentParser) -> None:
     p.add_argument("--refresh", type=float, default=1.0, metavar="S", help="seconds between database polls (default 1)")
     p.add_argument("--history-days", type=float, default=7.0, metavar="N",
                    help="how far back the alarm history (key h) goes, days (default 7)")
+    p.add_argument("--read-only", action="store_true", help="change nothing: 'a' (acknowledge) and 'e' (export) say so")
+    p.add_argument("--serve", metavar="HOST:PORT",
+                   help="serve the dashboard to web browsers (read-only, one app per browser tab; textual-serve), "
+                        "e.g. 127.0.0.1:8080")
+    p.add_argument("--allow-remote", action="store_true",
+                   help="with --serve: accept a non-loopback address (anyone who reaches it sees the site)")
 
 
 def main(args: argparse.Namespace) -> int:
@@ -29,6 +36,8 @@ def main(args: argparse.Namespace) -> int:
     if not args.history_days > 0:
         raise BadInputError(f"--history-days must be a positive number of days, got {args.history_days!r}")
     cfg = load_config(args.config)
+    if args.serve:
+        return serve(cfg, args)
     size = terminal_size()
     problem = None if size is None else too_small(*size)
     if problem:
@@ -36,6 +45,39 @@ def main(args: argparse.Namespace) -> int:
         raise BadInputError(f"dashboard: {problem}")
     from edgeagent.tui.app import DashboardApp
 
-    app = DashboardApp(cfg, refresh_s=args.refresh, history_days=args.history_days)
+    app = DashboardApp(cfg, refresh_s=args.refresh, history_days=args.history_days, read_only=args.read_only)
     app.run()
     return int(app.return_code or 0)
+
+
+def serve(cfg, args: argparse.Namespace) -> int:
+    """The browser view: textual-serve runs ``edgeagent dashboard --read-only`` for each browser tab that
+    connects and streams it over a websocket. Loopback only unless ``--allow-remote`` (then a WARNING):
+    the page has no login of its own; put it behind the site's reverse proxy for that."""
+    import logging
+    import shlex
+    import sys
+    from pathlib import Path
+
+    from edgeagent.config import is_loopback_host, parse_listen
+    from edgeagent.errors import BadInputError, ConfigError
+
+    try:
+        host, port = parse_listen(args.serve)
+    except (ConfigError, ValueError) as exc:
+        raise BadInputError(f"--serve {args.serve!r}: {exc}") from None
+    if not is_loopback_host(host):
+        if not args.allow_remote:
+            raise BadInputError(f"--serve {args.serve}: {host} is not a loopback address; the page has no login, so "
+                                "add --allow-remote to serve it to the network anyway (or use 127.0.0.1)")
+        logging.getLogger("edgeagent").warning("dashboard: serving on %s:%d, beyond this machine, without a login", host, port)
+    try:
+        from textual_serve.server import Server
+    except ImportError:
+        raise BadInputError("--serve needs textual-serve (pip install textual-serve; scripts/setup.sh installs it)") from None
+    config = str(Path(args.config).absolute()) if args.config else str(Path(cfg.source).absolute())
+    command = shlex.join([sys.executable, "-m", "edgeagent", "dashboard", "--config", config, "--read-only",
+                          "--refresh", f"{args.refresh:g}", "--history-days", f"{args.history_days:g}"])
+    print(f"dashboard: serving read-only on http://{host}:{port}/ (Ctrl+C stops)", file=sys.stderr, flush=True)
+    Server(command, host=host, port=port, title=f"edgeagent · {cfg.site.name or 'site'}").serve()
+    return 0

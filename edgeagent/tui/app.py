@@ -143,9 +143,12 @@ class DashboardApp(App[None]):
         refresh_s: float | None = 1.0,
         export_dir: str | Path | None = None,
         history_days: float = 7.0,
+        read_only: bool = False,
     ):
         super().__init__()
         self.cfg = cfg
+        #: A view that changes nothing (the browser view, ``dashboard --serve``): ``a`` and ``e`` say so.
+        self.read_only = read_only
         self.db_path = Path(cfg.database_path)
         self.clock = clock
         self.refresh_s = refresh_s
@@ -388,6 +391,9 @@ class DashboardApp(App[None]):
         self.push_screen(AlarmDetailScreen(message.text))
 
     def action_export(self) -> None:
+        if self.read_only:
+            self._say("read-only view: export the site cloud with `edgeagent export` on the site PC")
+            return
         self._say("exporting the latest site cloud …")
         self._export()
 
@@ -411,6 +417,9 @@ class DashboardApp(App[None]):
             "export", f"exported {result.point_count} points from {len(result.cameras)} camera(s) to {result.path}"))
 
     def action_acknowledge(self) -> None:
+        if self.read_only:
+            self._say("read-only view: acknowledge alarms in the dashboard on the site PC")
+            return
         alarm = self.query_one(AlarmTable).highlighted_alarm()
         if alarm is None:
             self._say("no alarm to acknowledge")

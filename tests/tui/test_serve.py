@@ -1,0 +1,123 @@
+"""The browser view (`edgeagent dashboard --serve`): textual-serve on loopback, driven by a real
+websocket client as a browser drives it — the page, the app started per connection, the cameras on the
+screen, and a view that changes nothing."""
+
+from __future__ import annotations
+
+import asyncio
+import re
+import subprocess
+import sys
+import time
+import urllib.request
+
+import pytest
+
+from edgeagent.cli import main
+from tests.notify.conftest import free_port
+from tests.tui.sample_db import make_sample_db, write_config
+
+ANSI = re.compile(r"\x1b\[[0-9;?]*[ -/]*[@-~]|\x1b[()][0-9A-B]|\x1b[=>]")
+
+
+def _start(cfg, port):
+    proc = subprocess.Popen([sys.executable, "-m", "edgeagent", "dashboard", "--config", str(cfg), "--serve", f"127.0.0.1:{port}"],
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline:
+        try:
+            with urllib.request.urlopen(f"http://127.0.0.1:{port}/", timeout=2) as r:
+                return proc, r.read().decode()
+        except OSError:
+            if proc.poll() is not None:
+                raise AssertionError(proc.stdout.read().decode()) from None
+            time.sleep(0.3)
+    proc.kill()
+    raise AssertionError("the dashboard server did not answer within 60 s")
+
+
+async def _screen(port: int, keys: str = "", seconds: float = 25.0, want: tuple[str, ...] = ()) -> str:
+    """Connect as the page's script does, optionally type ``keys``, and return the text drawn."""
+    import aiohttp
+
+    out: list[str] = []
+    async with aiohttp.ClientSession() as session, session.ws_connect(f"http://127.0.0.1:{port}/ws?width=160&height=45") as ws:
+        deadline = time.monotonic() + seconds
+        sent = False
+        while time.monotonic() < deadline:
+            try:
+                msg = await ws.receive(timeout=1.0)
+            except TimeoutError:
+                msg = None
+            if msg is not None and msg.type == aiohttp.WSMsgType.BINARY:
+                out.append(msg.data.decode("utf-8", "replace"))
+            elif msg is not None and msg.type == aiohttp.WSMsgType.TEXT:
+                out.append(msg.data)
+            elif msg is not None and msg.type in (aiohttp.WSMsgType.CLOSE, aiohttp.WSMsgType.CLOSED, aiohttp.WSMsgType.ERROR):
+                break
+            text = ANSI.sub("", "".join(out))
+            if keys and not sent and "crane-north" in text:
+                await ws.send_json(["stdin", keys])
+                sent = True
+            if all(w in text for w in want) and (sent or not keys):
+                break
+    return ANSI.sub("", "".join(out))
+
+
+def test_the_browser_view_serves_the_dashboard_read_only(tmp_path):
+    db = tmp_path / "edgeagent.db"
+    make_sample_db(db)
+    cfg = write_config(tmp_path, db)
+    import sqlite3
+
+    con = sqlite3.connect(db)
+    acked = con.execute("SELECT COUNT(*) FROM alarms WHERE acknowledged IS NOT NULL").fetchone()[0]
+    con.close()
+    port = free_port()
+    proc, page = _start(cfg, port)
+    try:
+        assert "textual.js" in page and "edgeagent" in page
+        text = asyncio.run(_screen(port, keys="a", want=("crane-north", "gate-ptz", "read-only view")))
+        assert "crane-north" in text and "gate-ptz" in text  # the cameras of the database, on the page
+        assert "read-only view" in text  # 'a' acknowledges nothing here
+    finally:
+        proc.terminate()
+        proc.wait(20)
+    # Nothing acknowledged: the alarms are as the sample wrote them.
+    import sqlite3
+
+    con = sqlite3.connect(db)
+    assert con.execute("SELECT COUNT(*) FROM alarms WHERE acknowledged IS NOT NULL").fetchone()[0] == acked
+    con.close()
+
+
+def test_serving_beyond_loopback_needs_allow_remote(tmp_path, capsys):
+    db = tmp_path / "edgeagent.db"
+    make_sample_db(db)
+    cfg = write_config(tmp_path, db)
+    assert main(["dashboard", "--config", str(cfg), "--serve", "0.0.0.0:8080"]) == 2
+    assert "0.0.0.0 is not a loopback address" in capsys.readouterr().err
+    assert main(["dashboard", "--config", str(cfg), "--serve", "nonsense"]) == 2
+    assert "--serve 'nonsense'" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("key", ["a", "e"])
+def test_read_only_keys_say_why(tmp_path, key):
+    from edgeagent.config import load_config
+    from edgeagent.tui.app import DashboardApp
+    from tests.tui.sample_db import NOW
+
+    db = tmp_path / "edgeagent.db"
+    make_sample_db(db)
+    app = DashboardApp(load_config(write_config(tmp_path, db)), clock=lambda: NOW, refresh_s=None, read_only=True)
+
+    async def run():
+        async with app.run_test(size=(140, 40)) as pilot:
+            await app.workers.wait_for_complete()
+            await pilot.pause()
+            await pilot.press(key)
+            await pilot.pause()
+            return str(app.query_one("#status-line").content)
+
+    assert "read-only view" in asyncio.run(run())
+    assert not (tmp_path / "state" / "exports").exists() or not any((tmp_path / "state" / "exports").iterdir())
