@@ -12,6 +12,8 @@ if [ "$(id -u)" != 0 ]; then SUDO="sudo"; fi
 # systemd-analyze's checks of the unit file; mosquitto, the MQTT broker the notify tests start on a loopback
 # port (the tests run their own instance; the package's system service is not used).
 DEB_PACKAGES="libusb-1.0-0 libgomp1 python3-venv ffmpeg python3-gi gir1.2-gst-rtsp-server-1.0 gstreamer1.0-plugins-good gstreamer1.0-plugins-bad systemd mosquitto"
+# What only the tests need (scripts/test.sh sets it): Chromium, the browser that loads `dashboard --serve`.
+DEB_PACKAGES="$DEB_PACKAGES ${EDGEAGENT_TEST_DEBS:-}"
 missing=""
 for pkg in $DEB_PACKAGES; do
   dpkg-query -W -f='${Status}' "$pkg" 2>/dev/null | grep -q "install ok installed" || missing="$missing $pkg"

@@ -2,6 +2,7 @@
 # Set up (idempotent) and run the whole test suite: ruff, then pytest.
 set -euo pipefail
 cd "$(dirname "${BASH_SOURCE[0]}")/.."
+export EDGEAGENT_TEST_DEBS="chromium"
 source scripts/setup.sh
 .venv/bin/ruff check edgeagent tests models scripts
 exec .venv/bin/python -m pytest "$@"

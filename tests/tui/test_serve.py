@@ -1,6 +1,7 @@
 """The browser view (`edgeagent dashboard --serve`): textual-serve on loopback, driven by a real
-websocket client as a browser drives it — the page, the app started per connection, the cameras on the
-screen, and a view that changes nothing."""
+websocket client as the page's script drives it (the page, the app started per connection, the cameras on
+the screen, a view that changes nothing) and loaded in a real headless Chromium (Debian's, installed by
+scripts/test.sh), whose screenshots of a running and a stopped agent are compared."""
 
 from __future__ import annotations
 
@@ -121,3 +122,72 @@ def test_read_only_keys_say_why(tmp_path, key):
 
     assert "read-only view" in asyncio.run(run())
     assert not (tmp_path / "state" / "exports").exists() or not any((tmp_path / "state" / "exports").iterdir())
+
+
+async def _chromium_screenshot(url: str, out, tmp_path, wait_s: float = 12.0) -> None:
+    """Load ``url`` in headless Chromium (the probe's flags: no sandbox as root, no background networking)
+    and save a screenshot after ``wait_s`` real seconds, through the DevTools protocol."""
+    import base64
+    import json
+    from pathlib import Path
+
+    import aiohttp
+
+    port = free_port()
+    chrome = subprocess.Popen(["chromium", "--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
+                               "--disable-background-networking", "--disable-component-update", "--disable-sync",
+                               f"--user-data-dir={tmp_path / 'chrome'}", "--window-size=1280,800",
+                               f"--remote-debugging-port={port}", "--remote-allow-origins=*", url],
+                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        pages = []
+        for _ in range(150):
+            try:
+                with urllib.request.urlopen(f"http://127.0.0.1:{port}/json", timeout=2) as r:
+                    pages = [p for p in json.load(r) if p.get("type") == "page"]
+                if pages:
+                    break
+            except OSError:
+                pass
+            await asyncio.sleep(0.2)
+        assert pages, "Chromium's DevTools endpoint did not come up"
+        await asyncio.sleep(wait_s)
+        async with aiohttp.ClientSession() as session, session.ws_connect(pages[0]["webSocketDebuggerUrl"], max_msg_size=0) as ws:
+            await ws.send_json({"id": 1, "method": "Page.captureScreenshot", "params": {"format": "png"}})
+            while True:
+                msg = json.loads((await ws.receive(timeout=30)).data)
+                if msg.get("id") == 1:
+                    Path(out).write_bytes(base64.b64decode(msg["result"]["data"]))
+                    return
+    finally:
+        chrome.terminate()
+        chrome.wait(20)
+
+
+def test_the_page_in_chromium_draws_the_dashboard_and_tells_running_from_stopped(tmp_path):
+    import cv2
+    import numpy as np
+
+    shots = {}
+    for agent in ("running", "stopped"):
+        folder = tmp_path / agent
+        folder.mkdir()
+        db = folder / "edgeagent.db"
+        # The served app reads the real clock: the running agent's last beat a little ahead of it, so that it
+        # is still fresh when Chromium has drawn the page; the stopped one's an hour old.
+        make_sample_db(db, agent=agent, now=time.time() + (120.0 if agent == "running" else 0.0))
+        port = free_port()
+        proc, _page = _start(write_config(folder, db), port)
+        try:
+            asyncio.run(_chromium_screenshot(f"http://127.0.0.1:{port}/", folder / "shot.png", folder))
+        finally:
+            proc.terminate()
+            proc.wait(20)
+        shots[agent] = cv2.imread(str(folder / "shot.png"))[..., ::-1]
+    for agent, img in shots.items():
+        assert img is not None and img.shape[1] == 1280
+        table = img[60:140, 10:1200].reshape(-1, 3)
+        assert (table.max(axis=1) > 150).mean() > 0.02, agent  # the camera rows' text is drawn
+    # The header bar says it in colour: green while the agent runs, red when it does not.
+    run, stop = (np.median(shots[a][2:34].reshape(-1, 3), axis=0) for a in ("running", "stopped"))
+    assert run[1] > run[0] + 40 and stop[0] > stop[1] + 40, (run, stop)
