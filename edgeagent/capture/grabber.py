@@ -52,6 +52,17 @@ def _die_with_parent() -> None:
         os._exit(0)
 
 
+def _leave_stopping_to_the_parent() -> None:
+    """Ignore SIGINT and SIGTERM: Ctrl+C reaches the whole foreground process group and systemd's stop
+    the whole control group, and a grabber that died of them before its daemon began to stop would look
+    like a lost stream ("disconnected; reconnecting", a WARNING at every clean stop). The daemon's reader
+    kills its child when it stops (and the kernel when the daemon dies: :func:`_die_with_parent`)."""
+    import signal
+
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, signal.SIG_IGN)
+
+
 def native_line(camera: str, line: str, journal: bool) -> str:
     """One line of FFmpeg's/OpenCV's own stderr as the child writes it on: masked by the caller, named by
     camera and, when stderr is the journal, with a syslog priority (``<4>`` warning: FFmpeg prints
@@ -150,6 +161,7 @@ def grab_main(
 ) -> None:
     """Child-process entry: stream ``url`` until an error, sending sampled frames on ``conn``."""
     _die_with_parent()
+    _leave_stopping_to_the_parent()
     last_native = [""]
     _redact_native_stderr(camera, last_native)
     # Setting this variable replaces OpenCV's own default (which prefers TCP), so say the transport.

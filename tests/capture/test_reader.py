@@ -223,3 +223,22 @@ def test_loopback_leaves_no_process_behind(rtsp_video):
         pids += server.pids
     for pid in set(pids):
         assert not Path(f"/proc/{pid}").exists() or "Z" in Path(f"/proc/{pid}/stat").read_text().split()[2]
+
+
+def test_a_clean_stop_signal_to_the_whole_group_does_not_look_like_a_lost_stream(rtsp_server, readers, caplog):
+    """Ctrl+C (SIGINT to the process group) and systemd's stop (SIGTERM to the cgroup) reach the grabber
+    child too; it leaves stopping to its daemon, so no 'reconnecting' WARNING is logged (issue 32)."""
+    import logging
+    import signal
+    import time
+
+    cam = reader(readers, "cam1", rtsp_server.url("cam1"))
+    assert cam.wait_frame(timeout=30) is not None
+    pid = cam.child_pid
+    with caplog.at_level(logging.WARNING, logger="edgeagent"):
+        os.kill(pid, signal.SIGINT)
+        os.kill(pid, signal.SIGTERM)
+        time.sleep(1.5)
+        assert cam.child_pid == pid and cam.stats().reconnects == 0  # the same child, still streaming
+        cam.stop()
+    assert not [r for r in caplog.records if "reconnecting" in r.getMessage()]
