@@ -18,6 +18,11 @@ def configure(p: argparse.ArgumentParser) -> None:
     g.add_argument("--workers", type=int, default=None, metavar="N", help="render threads (default: up to 2)")
     g.add_argument("--distortion", type=float, default=0.0, metavar="K1",
                    help="radial distortion k1 of the crane cameras (COLMAP SIMPLE_RADIAL; default 0: pinhole)")
+    g.add_argument("--conditions", default=None, metavar="SPEC",
+                   help="live frames over times of day and weather: 'all' or a comma list of clear, low-sun, "
+                        "overcast, dusk, night, night-dark, fog, substream (default: the seeded sun; the survey never changes)")
+    g.add_argument("--lens", choices=["pinhole", "wide"], default="pinhole",
+                   help="crane-camera lenses: wide = each camera its own wide-angle radial distortion (k1, k2)")
     g.add_argument("--gps-error", default="consumer", metavar="MODEL",
                    help="survey EXIF GPS error: consumer (default: a non-RTK drone, docs/sim.md), exact (the GT "
                         "centres), or consumer,key=value,... e.g. consumer,jumps=2,stale=0,bias_xy=0")
@@ -40,7 +45,7 @@ def main(args: argparse.Namespace) -> int:
         raise BadInputError(f"--gps-error {args.gps_error!r}: {exc}") from None
     t0 = time.monotonic()
     out = generate(Path(args.out), args.preset, args.seed, progress=not args.quiet, workers=args.workers,
-                   distortion=args.distortion, gps_error=gps_error)
+                   distortion=args.distortion, gps_error=gps_error, conditions=args.conditions, lens=args.lens)
     seconds = time.monotonic() - t0
     meta = json.loads((out / "sim.json").read_text())
     summary = {

@@ -37,7 +37,7 @@ from edgeagent.sim.colmap_text import GTImage, colmap_camera, write_model
 from edgeagent.sim.gps import CONSUMER, GpsErrorModel, gps_errors
 from edgeagent.sim.poses import building_centre, camera_schedule, mount_point, survey_plan
 from edgeagent.sim.presets import CAMERAS, PRESETS
-from edgeagent.sim.render import Intrinsics, Renderer
+from edgeagent.sim.render import Intrinsics, Lighting, Renderer
 from edgeagent.sim.scene import BUILDING, GROUND_HALF, MAST_HEIGHT, MAST_XY, SITE_HALF, build_site
 from edgeagent.sim.textures import TextureBank
 from edgeagent.survey.exif import ExifInfo, exif_app1, insert_exif
@@ -116,6 +116,14 @@ def _write_video(path: Path, frames: list[Path], size: tuple[int, int], fps: flo
     err = proc.stderr.read().decode(errors="replace") if proc.stderr else ""
     if proc.wait() != 0:
         raise SimError(f"{path}: ffmpeg failed to encode the video: {err.strip()[-400:]}")
+
+
+def _link(src: Path, dst: Path) -> None:
+    """Hard-link ``dst`` to ``src`` (a copy where the file system has no hard links)."""
+    try:
+        os.link(src, dst)
+    except OSError:
+        shutil.copyfile(src, dst)
 
 
 def _prepare_out(out: Path) -> None:
@@ -276,6 +284,8 @@ def generate(
     workers: int | None = None,
     distortion: float = 0.0,
     gps_error: GpsErrorModel = CONSUMER,
+    conditions: str | list[str] | None = None,
+    lens: str = "pinhole",
 ) -> Path:
     """Render the synthetic site for ``preset`` (tiny, small, paper) and ``seed`` into ``out``.
 
@@ -283,10 +293,14 @@ def generate(
     ``workers``: render threads (default: up to 2, the cores of the target machine). ``distortion``: the
     crane cameras' radial coefficient k1 (COLMAP SIMPLE_RADIAL; 0 = pinhole, the survey is always pinhole).
     ``gps_error``: the survey EXIF's GPS error (:mod:`edgeagent.sim.gps`; ``EXACT`` writes the GT
-    centres), recorded in ``survey/gt/gps.csv`` with each photo's fault.
+    centres), recorded in ``survey/gt/gps.csv`` with each photo's fault. ``conditions``: ``"all"`` or condition
+    names (:data:`edgeagent.sim.conditions.CONDITIONS`) the live frames cycle through (time of day, weather,
+    camera response; None = the default seeded sun); ``lens``: ``"wide"`` gives each crane camera its own
+    wide-angle radial distortion (:func:`edgeagent.sim.conditions.wide_lens`). Neither changes the survey.
     Returns ``out``. Raises SimError on a bad preset, a distortion that folds inside the image, an unusable
     ``out`` or an ffmpeg failure.
     """
+    from edgeagent.sim import conditions as cond_mod
     from edgeagent.sim.pointmap_model import ERROR_MODEL, frame_thumbnail
 
     out = Path(out)
@@ -294,8 +308,19 @@ def generate(
         raise SimError(f"unknown preset {preset!r}; expected one of {', '.join(PRESETS)}")
     cfg = PRESETS[preset]
     cw, ch = cfg["camera_size"]
+    if lens not in cond_mod.LENSES:
+        raise SimError(f"unknown lens {lens!r}; expected one of {', '.join(cond_mod.LENSES)}")
+    if lens == "wide" and distortion:
+        raise SimError("--lens wide draws each camera's distortion; it cannot be combined with --distortion")
+    try:
+        cond_names = None if conditions is None else (
+            cond_mod.parse_conditions(conditions) if isinstance(conditions, str) else cond_mod.parse_conditions(",".join(conditions)))
+    except ValueError as e:
+        raise SimError(f"--conditions: {e}") from e
     try:
         K_c = Intrinsics.from_hfov(cw, ch, cfg["camera_hfov"], k1=float(distortion))
+        K_cam = {name: (Intrinsics.from_hfov(cw, ch, cfg["camera_hfov"], *cond_mod.wide_lens(seed, ci)) if lens == "wide" else K_c)
+                 for ci, name in enumerate(cfg["camera_names"])}  # fmt: skip
     except ValueError as e:
         raise SimError(f"distortion {distortion:g}: {e}") from e
     _prepare_out(out)
@@ -325,7 +350,12 @@ def generate(
     bc = building_centre()
     arc_centre = float(np.degrees(np.arctan2(first_centre[1] - bc[1], first_centre[0] - bc[0])))
     shots = survey_plan(cfg, arc_centre)
-
+    # Each live frame's condition (ground truth only: sim.json and the camera's gt/conditions.json).
+    frame_cond: dict[str, list] = {}
+    if cond_names is not None:
+        for ci, name in enumerate(cam_names):
+            frame_cond[name] = cond_mod.plan_conditions(cond_names, len(cam_frames[name]), GEO_ORIGIN["lat"],
+                                                        GEO_ORIGIN["lon"], seed, ci)
 
     # Survey (stage 0: flown before the crane cameras' period).
     sw, sh = cfg["survey_size"]
@@ -377,20 +407,50 @@ def generate(
     # What the crane cameras see is what the ground-truth cloud has to cover (edgeagent.sim.cloud).
     coverage = Coverage(site, box_faces(site, cfg["stages"]))
 
+    def conditioned_frame(ci: int, name: str, f: Any, first: bool, depth_to: Path | None) -> np.ndarray:
+        """Render frame ``f`` under its condition and expose it as the camera would (sim.conditions)."""
+        c = frame_cond[name][f.index]
+        light = Lighting(c.sun_direction, c.sun_lx, c.sky_lx, tuple((lp.position, lp.candela) for lp in c.lamps),
+                         overcast=c.overcast)
+        rend = renderers[f.stage]
+        res = rend.render(K_cam[name], f.pose, on_hits=coverage.mark if first else None, lighting=light)
+        ray_len = rend._grid(K_cam[name])[1].reshape(res.depth.shape)
+        if depth_to is not None:
+            np.save(depth_to, res.depth)
+        rng_m = np.where(res.depth > 0, res.depth * ray_len, np.inf)
+        frng = np.random.default_rng([seed, 9, ci, f.index])
+        img, exposure = cond_mod.expose(res.rgb, rng_m, c, frng)
+        if c.substream:
+            takes = [img] + [cond_mod.expose(res.rgb, rng_m, c, frng)[0] for _ in range(cond_mod.SUBSTREAM["frames"] - 1)]
+            try:
+                img = cond_mod.substream(takes, f"{name} frame {f.index}")
+            except RuntimeError as exc:
+                raise SimError(str(exc)) from exc
+        frame_cond[name][f.index] = replace(c, exposure={"t_s": _r(exposure["t_s"], 8), "gain": _r(exposure["gain"], 3)})
+        return img
+
     def camera_task(g: int) -> str:
         ci, name, fr = groups[g]
         cdir = out / "cameras" / name
-        res = renderers[fr[0].stage].render(K_c, fr[0].pose, on_hits=coverage.mark)
+        if cond_names is not None:
+            # Every frame its own light: rendered one by one (the depth is the group's, hard-linked as below).
+            first_depth = cdir / "gt" / "depth" / f"{fr[0].index:06d}.npy"
+            for k, f in enumerate(fr):
+                img = conditioned_frame(ci, name, f, first=k == 0, depth_to=None if k else first_depth)
+                if k:
+                    _link(first_depth, cdir / "gt" / "depth" / f"{f.index:06d}.npy")
+                path = cdir / "frames" / f"{f.index:06d}.png"
+                if not cv2.imwrite(str(path), cv2.cvtColor(img, cv2.COLOR_RGB2BGR)):
+                    raise SimError(f"{path}: cannot write frame")
+                thumbs[f"{name}/{f.index:06d}.png"] = frame_thumbnail(img)
+            return f"{name} {fr[-1].index:06d}.png"
+        res = renderers[fr[0].stage].render(K_cam[name], fr[0].pose, on_hits=coverage.mark)
         first_depth = cdir / "gt" / "depth" / f"{fr[0].index:06d}.npy"
         np.save(first_depth, res.depth)
         for f in fr:
             if f is not fr[0]:
                 # Same pose and stage: the same depth map; a hard link saves disk and time.
-                depth_path = cdir / "gt" / "depth" / f"{f.index:06d}.npy"
-                try:
-                    os.link(first_depth, depth_path)
-                except OSError:
-                    shutil.copyfile(first_depth, depth_path)
+                _link(first_depth, cdir / "gt" / "depth" / f"{f.index:06d}.npy")
             frng = np.random.default_rng([seed, 4, ci, f.index])
             img = _finish(res.rgb, frng, 0.6, 2.0, 1.0)
             path = cdir / "frames" / f"{f.index:06d}.png"
@@ -418,10 +478,21 @@ def generate(
     for name in cam_names:
         cdir = out / "cameras" / name
         frames = cam_frames[name]
-        write_model(cdir / "gt", {1: K_c}, [GTImage(f.index + 1, f"{f.index:06d}.png", 1, f.pose) for f in frames])
+        write_model(cdir / "gt", {1: K_cam[name]}, [GTImage(f.index + 1, f"{f.index:06d}.png", 1, f.pose) for f in frames])
         _write_video(cdir / "video.mp4", [cdir / "frames" / f"{f.index:06d}.png" for f in frames], (cw, ch), cfg["fps"])
         prog.step(f"{name} video.mp4")
-        cams_json.append(_camera_record(name, CAMERAS[name], frames, cfg, shifts[name], K_c))
+        rec = _camera_record(name, CAMERAS[name], frames, cfg, shifts[name], K_cam[name])
+        if lens != "pinhole":
+            rec["lens"] = lens
+        if cond_names is not None:
+            # The frames' ground truth of their conditions: never an input of a method.
+            per_frame = [frame_cond[name][f.index].todict() for f in frames]
+            for fj, cj in zip(rec["frames"], per_frame, strict=True):
+                fj["condition"] = cj
+            (cdir / "gt" / "conditions.json").write_text(json.dumps({"frames": [
+                {"file": f"{f.index:06d}.png", **cj} for f, cj in zip(frames, per_frame, strict=True)]}, indent=1) + "\n")
+            rec["conditions_gt"] = f"cameras/{name}/gt/conditions.json"
+        cams_json.append(rec)
 
     # Ground-truth clouds, one per stage used; frame thumbnails for the simulated model's frame look-up.
     (out / "gt").mkdir(parents=True, exist_ok=True)
@@ -476,6 +547,16 @@ def generate(
         "cameras": cams_json,
         "pointmap_model": ERROR_MODEL,
     }  # fmt: skip
+    if cond_names is not None or lens != "pinhole":
+        # Only with --conditions / --lens, so that the default site stays byte for byte what it was.
+        meta["conditions"] = {
+            "names": cond_names, "lens": lens, "utc_offset_h": cond_mod.UTC_OFFSET_H,
+            "first_day": "{:04d}-{:02d}-{:02d}".format(*cond_mod.FIRST_DAY), "days": cond_mod.DAYS,
+            "survey": {"name": "clear", "sun": "the seeded sun above (sim.json: sun), as without --conditions"},
+            "sensor": {"full_well_e": round(cond_mod.SENSOR.full_well_e, 1),
+                       "electrons_per_lux_s": round(cond_mod.SENSOR.electrons_per_lux_s(), 3),
+                       "max_gain": round(cond_mod.SENSOR.max_gain, 1)},
+        }
     tmp = out / "sim.json.tmp"
     tmp.write_text(json.dumps(meta, indent=1) + "\n")
     tmp.replace(out / "sim.json")

@@ -20,8 +20,8 @@ from edgeagent.sim.scene import SITE_HALF, Site
 from edgeagent.sim.textures import TextureBank, albedo
 
 __all__ = [
-    "Intrinsics", "Pose", "RenderResult", "Renderer", "look_at", "yaw_pitch_rotation", "distort", "undistort",
-    "fold_radius",
+    "Intrinsics", "Pose", "RenderResult", "Renderer", "Lighting", "look_at", "yaw_pitch_rotation", "distort",
+    "undistort", "fold_radius",
 ]
 
 
@@ -220,6 +220,22 @@ def look_at(centre: np.ndarray, target: np.ndarray, roll_deg: float = 0.0) -> np
 
 
 @dataclass(frozen=True)
+class Lighting:
+    """Physical light of one view (``sim generate --conditions``), in lux: the sun's direct-normal
+    illuminance ``sun_lx`` from unit direction ``sun_dir`` (site frame, towards the sun; cast shadows), the
+    sky's horizontal illuminance ``sky_lx`` (isotropic sky: a face of normal n receives sky_lx (1 + n_z) / 2),
+    and point lamps ``lamps`` ((x, y, z) metres, candela; inverse-square falloff, shadowed). A rendered value
+    is then albedo x illuminance (lux-equivalent radiance); the sky where nothing is hit shows ``sky_lx``
+    (clear: the blue gradient, ``overcast``: flat grey)."""
+
+    sun_dir: tuple[float, float, float]
+    sun_lx: float
+    sky_lx: float
+    lamps: tuple[tuple[tuple[float, float, float], float], ...] = ()
+    overcast: bool = False
+
+
+@dataclass(frozen=True)
 class RenderResult:
     """One rendered view: ``rgb`` (H, W, 3) float32 in [0, 1] before sensor effects, ``depth`` (H, W)
     float32 z-depth metres (0 = nothing hit), ``box`` (H, W) int32 box index (-1 = nothing hit)."""
@@ -261,11 +277,13 @@ class Renderer:
         return t, box, r["primitive_normals"].numpy()
 
     def shade(
-        self, points: np.ndarray, normals: np.ndarray, box: np.ndarray, footprint: np.ndarray, shadows: bool | None = None
+        self, points: np.ndarray, normals: np.ndarray, box: np.ndarray, footprint: np.ndarray, shadows: bool | None = None,
+        lighting: Lighting | None = None,
     ) -> np.ndarray:
         """Lambert-shaded display RGB (N, 3) of surface points (site frame) with face normals facing the viewer.
 
         ``footprint`` (N,) metres per sample; ``shadows``: cast sun shadows (default: the renderer's setting).
+        With ``lighting`` the light is that :class:`Lighting`'s (values in lux-equivalent, not display RGB).
         """
         points = np.asarray(points, np.float32)
         normals = np.asarray(normals, np.float32)
@@ -273,6 +291,8 @@ class Renderer:
         col = albedo(
             self.bank, self._mat[box], self._tint[box], self._key[box], points, normals, footprint, SITE_HALF
         )
+        if lighting is not None:
+            return col * self._light(points, normals, lighting)[:, None]
         ndl = np.clip(normals @ self.sun.astype(np.float32), 0.0, None)
         if (self.shadows if shadows is None else shadows) and points.shape[0]:
             lit = ndl > 0
@@ -283,6 +303,32 @@ class Renderer:
             ndl[idx[occ]] = 0.0
         light = 0.30 + 0.12 * normals[:, 2] + 0.85 * ndl
         return col * light[:, None]
+
+    def _visible(self, points: np.ndarray, normals: np.ndarray, idx: np.ndarray, dirs: np.ndarray, tfar: float) -> np.ndarray:
+        """Whether the segments from surface points ``idx`` (nudged off the face) along ``dirs`` (N, 3,
+        unnormalised, up to parameter ``tfar``) are free of the scene."""
+        o = points[idx] + normals[idx] * np.float32(0.01)
+        rays = np.concatenate([o, dirs.astype(np.float32)], axis=1)
+        return ~self.scene.test_occlusions(self._o3c.Tensor(rays), tfar=float(tfar)).numpy()
+
+    def _light(self, points: np.ndarray, normals: np.ndarray, lighting: Lighting) -> np.ndarray:
+        """Illuminance (lux, N) of each surface point under ``lighting``: sky, shadowed sun and lamps."""
+        light = np.float32(lighting.sky_lx) * (np.float32(0.5) + np.float32(0.5) * normals[:, 2])
+        if lighting.sun_lx > 0.0 and points.shape[0]:
+            sun = np.asarray(lighting.sun_dir, np.float32)
+            ndl = np.clip(normals @ sun, 0.0, None)
+            idx = np.nonzero(ndl > 0)[0]
+            vis = self._visible(points, normals, idx, np.broadcast_to(sun, (len(idx), 3)), np.inf)
+            light[idx] += np.float32(lighting.sun_lx) * ndl[idx] * vis
+        for pos, cd in lighting.lamps:
+            vec = np.asarray(pos, np.float32) - points
+            d2 = np.maximum(np.einsum("ij,ij->i", vec, vec), np.float32(1.0))
+            ndl = np.einsum("ij,ij->i", normals, vec) / np.sqrt(d2)
+            idx = np.nonzero(ndl > 0)[0]
+            if idx.size:
+                vis = self._visible(points, normals, idx, vec[idx], 0.999)
+                light[idx] += np.float32(cd) * ndl[idx] / d2[idx] * vis
+        return light
 
     def _grid(self, K: Intrinsics) -> tuple[np.ndarray, np.ndarray]:
         """Camera-frame ray directions (z = 1) through every pixel centre, undistorted, and their lengths
@@ -296,8 +342,11 @@ class Renderer:
             self._grids[K] = grid
         return grid
 
-    def render(self, K: Intrinsics, pose: Pose, on_hits: Callable[..., None] | None = None) -> RenderResult:
-        """Render one pinhole view (see module docstring for conventions).
+    def render(
+        self, K: Intrinsics, pose: Pose, on_hits: Callable[..., None] | None = None, lighting: Lighting | None = None
+    ) -> RenderResult:
+        """Render one pinhole view (see module docstring for conventions); ``lighting``: see :class:`Lighting`
+        (default: the seeded sun and sky in display RGB).
 
         ``on_hits(points, normals, box)``, if given, receives the site-frame hit points (N, 3), the hit
         faces' normals turned towards the camera (N, 3) and the hit box indices (N,).
@@ -320,7 +369,7 @@ class Renderer:
         # Pixel footprint on the surface (m/px): geometric mean of the two axes of the oblique ellipse.
         fp = (th * lh) / np.float32(K.fx) / np.sqrt(np.maximum(cos, np.float32(0.15)))
         rgb = np.empty((w * h, 3), np.float32)
-        rgb[idx] = self.shade(pts, n, box[idx], fp)
+        rgb[idx] = self.shade(pts, n, box[idx], fp, lighting=lighting)
         if on_hits is not None:
             on_hits(pts, n, box[idx])
         miss = np.nonzero(~hit)[0]
@@ -328,4 +377,8 @@ class Renderer:
             el = dirs[miss, 2] / d_len[miss]
             tt = np.clip(el, 0, 1)[:, None]
             rgb[miss] = np.array([0.85, 0.88, 0.92], np.float32) * (1 - tt) + np.array([0.45, 0.62, 0.88], np.float32) * tt
+            if lighting is not None:
+                if lighting.overcast:
+                    rgb[miss] = np.float32(0.88)
+                rgb[miss] *= np.float32(lighting.sky_lx)
         return RenderResult(rgb.reshape(h, w, 3), depth.reshape(h, w), box.reshape(h, w))
