@@ -70,6 +70,12 @@ def register_frame(
     """
     names = [survey_name] if isinstance(survey_name, str) else list(survey_name)
     method = method or cfg.registration.method
+    from edgeagent.registration.frame_quality import assess  # a dark, blank or fogged-out frame is refused
+
+    quality = assess(frame_rgb, cfg.registration.min_inliers)
+    if quality.reason is not None:
+        return RegistrationResult(status="rejected", method=str(method), reason=quality.reason,
+                                  survey_image=names[0] if names else None, extras={"frame_quality": quality.todict()})
     if method == "pnp":
         return _run_pnp(frame_rgb, bundle, names, cfg)
     if method != "2dfm-ransac":

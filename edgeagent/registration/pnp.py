@@ -26,6 +26,7 @@ import numpy as np
 
 from edgeagent.geometry import rotation_angle_deg
 from edgeagent.registration.common import Reject, StageTimer, check_thresholds, crop_aoi
+from edgeagent.registration.frame_quality import low_contrast_note
 from edgeagent.registration.result import RegistrationResult
 
 if TYPE_CHECKING:
@@ -348,7 +349,7 @@ def _register(frame_rgb, views, reg, aoi, frame_features, timings, counts, rank_
     feats = frame_features if frame_features is not None else sift_features(frame_rgb)
     lap("features")
     if len(feats.xy) < 4:
-        raise Reject(f"too few SIFT keypoints in the frame ({len(feats.xy)})")
+        raise Reject(f"too few SIFT keypoints in the frame ({len(feats.xy)}){low_contrast_note(frame_rgb)}")
 
     tri: list[tuple[np.ndarray, np.ndarray, SurveyView]] = []  # (frame rows, survey rows, view)
     per_view: list[tuple[SurveyView, np.ndarray, np.ndarray]] = []  # (view, matches, has a 3D point)
@@ -388,7 +389,8 @@ def _register(frame_rgb, views, reg, aoi, frame_features, timings, counts, rank_
     x2, x3 = x2[keep], x3[keep]
     counts["n_pairs"] = len(x2)
     if len(x2) < max(6, reg.min_inliers):
-        raise Reject(f"too few 2D-3D pairs: {len(x2)} (registration.min_inliers = {reg.min_inliers})")
+        raise Reject(f"too few 2D-3D pairs: {len(x2)} (registration.min_inliers = {reg.min_inliers})"
+                     f"{low_contrast_note(frame_rgb)}")
 
     f0 = 1.2 * max(w, h)
     cam = pycolmap.Camera(model="SIMPLE_PINHOLE", width=w, height=h, params=[f0, w / 2.0, h / 2.0])
@@ -433,7 +435,7 @@ def _register(frame_rgb, views, reg, aoi, frame_features, timings, counts, rank_
         raise Reject("absolute pose is not finite")
     reason = check_thresholds(n_inl, ratio, rmse_m, 0.0, reg)
     if reason:
-        raise Reject(reason)
+        raise Reject(reason + low_contrast_note(frame_rgb))
 
     xyz_all, rgb_all = [], []
     for frows, srows, view in tri:
