@@ -9,10 +9,11 @@ from __future__ import annotations
 import argparse
 import importlib
 
-HELP = "benchmarks that print figures: registration (the paper's Table 1), retrieval, pointmap, sim, survey, store, pipeline, soak, dense, dashboard, changes"
+HELP = "benchmarks that print figures: registration (the paper's Table 1), retrieval, pointmap, sim, survey, store, pipeline, soak, dense, dashboard, changes, conditions"
 
 #: Benchmark names, each a module in edgeagent/bench/.
-BENCHES = ("registration", "retrieval", "pointmap", "sim", "survey", "store", "pipeline", "soak", "dense", "dashboard", "changes")
+BENCHES = ("registration", "retrieval", "pointmap", "sim", "survey", "store", "pipeline", "soak", "dense", "dashboard", "changes",
+           "conditions")
 
 
 def configure(p: argparse.ArgumentParser) -> None:

@@ -1,0 +1,163 @@
+"""edgeagent bench conditions: registration over times of day, weather and camera response, per condition.
+
+For every crane-camera frame of a site generated with ``sim generate --conditions``: the survey images come
+from the daemon's retriever (``survey_picker``: ground truth chooses them only when the bundle has no
+global descriptors, and the output says so), the frame goes through the daemon's entry point
+``registration.register_frame`` (the frame-quality gate included), and its pose is scored against the GT
+pose. The frame's condition is read from the ground truth for the grouping only; nothing of it reaches
+the method. One row per condition:
+``{frames, ok, within_5cm_0.5deg, within_25cm_2deg, within_50cm_5deg, wrong_ok, centre_err_median_m,
+rot_err_median_deg}``; ``wrong_ok`` counts frames reported ok whose camera is more than 0.5 m or 2 deg off,
+the medians are over the ok frames. ``rejected`` (reason -> count) says why the others were refused.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+from collections import Counter
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from edgeagent.jsonio import json_default
+
+HELP = "registration per condition (time of day, weather, camera) on a site generated with --conditions"
+
+#: (key, centre metres, rotation degrees) of the accuracy bands.
+BANDS = (("within_5cm_0.5deg", 0.05, 0.5), ("within_25cm_2deg", 0.25, 2.0), ("within_50cm_5deg", 0.50, 5.0))
+#: An ok frame further off than this is a wrong pose reported as right.
+WRONG_M, WRONG_DEG = 0.5, 2.0
+ROW_KEYS = ("frames", "ok", *(b[0] for b in BANDS), "wrong_ok", "centre_err_median_m", "rot_err_median_deg")
+
+
+def configure(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--sim", required=True, metavar="DIR", help="a site generated with sim generate --conditions")
+    p.add_argument("--reference", required=True, metavar="DIR",
+                   help="reference bundle of its survey (survey build; the plain site's of the same preset and seed serves)")
+    p.add_argument("--method", choices=["pnp", "2dfm-ransac"], default="pnp")
+    p.add_argument("--frames", type=int, default=0, metavar="N", help="at most N frames, spread over the cameras (0 = all)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--json", metavar="FILE", help="write the document here (also after every frame)")
+
+
+def summarise(per_frame: list[dict[str, Any]]) -> dict[str, dict[str, Any]]:
+    """Per-frame records ``{condition, status, reason, centre_err_m, rot_err_deg}`` -> one row per condition
+    (in first-seen order), keys :data:`ROW_KEYS` plus ``rejected`` {reason: count}."""
+    rows: dict[str, dict[str, Any]] = {}
+    for name in dict.fromkeys(f["condition"] for f in per_frame):
+        fr = [f for f in per_frame if f["condition"] == name]
+        ok = [f for f in fr if f["status"] == "ok"]
+        ce = np.array([f["centre_err_m"] for f in ok], np.float64)
+        re = np.array([f["rot_err_deg"] for f in ok], np.float64)
+        row: dict[str, Any] = {"frames": len(fr), "ok": len(ok)}
+        for key, m, deg in BANDS:
+            row[key] = int(np.count_nonzero((ce <= m) & (re <= deg)))
+        row["wrong_ok"] = int(np.count_nonzero((ce > WRONG_M) | (re > WRONG_DEG)))
+        row["centre_err_median_m"] = float(np.median(ce)) if len(ce) else None
+        row["rot_err_median_deg"] = float(np.median(re)) if len(re) else None
+        row["rejected"] = dict(Counter(_reason_kind(f["reason"]) for f in fr if f["status"] != "ok"))
+        rows[name] = row
+    return rows
+
+
+def _reason_kind(reason: str) -> str:
+    """A rejection reason without its numbers (``"too dark: sensor noise ..."`` -> ``"too dark"``)."""
+    head = reason.split(":")[0].strip()
+    return head + (" (low-contrast frame)" if "low-contrast frame" in reason else "")
+
+
+def run_bench(sim_dir: Path, reference: Path, method: str = "pnp", n_frames: int = 0, seed: int = 0,
+              progress: bool = True, checkpoint: Any = None) -> dict[str, Any]:
+    """Register every frame (or ``n_frames`` of them) of ``sim_dir`` with ``method``; the JSON document."""
+    import cv2
+
+    from edgeagent.bench.registration import Site, survey_picker
+    from edgeagent.config import Config, RegistrationConfig, SiteConfig
+    from edgeagent.errors import BadInputError
+    from edgeagent.registration import register_frame
+    from edgeagent.registration.metrics import pose_errors
+    from edgeagent.survey.bundle import ReferenceBundle
+
+    site = Site(sim_dir)
+    conds: dict[tuple[str, int], str] = {}
+    for cam in site.meta["cameras"]:
+        for f in cam["frames"]:
+            if "condition" not in f:
+                raise BadInputError(f"{sim_dir / 'sim.json'}: camera {cam['name']} frame {f['index']} has no "
+                                    "condition: generate the site with sim generate --conditions")
+            conds[(cam["name"], f["index"])] = f["condition"]["name"]
+    bundle = ReferenceBundle.load(reference)
+    cfg = Config(site=SiteConfig(aoi=site.aoi), registration=RegistrationConfig(method=method, seed=seed))
+    pick, survey_choice = survey_picker(bundle, cfg)
+    source = None
+    if method == "2dfm-ransac":
+        from edgeagent.sim.pointmap_model import SimulatedPointmap
+
+        source = SimulatedPointmap(sim_dir, seed=seed)
+    frames = site.pick(n_frames) if n_frames else list(site.frames)
+    load0 = os.getloadavg()
+    per_frame: list[dict[str, Any]] = []
+
+    def document() -> dict[str, Any]:
+        return {"bench": "conditions", "sim": str(sim_dir), "reference": str(reference), "method": method,
+                "survey_choice": survey_choice, "frames": len(per_frame), "load_avg_start": load0,
+                "load_avg_end": os.getloadavg(), "lens": site.meta.get("conditions", {}).get("lens", "pinhole"),
+                "conditions": summarise(per_frame), "per_frame": per_frame}  # fmt: skip
+
+    for i, f in enumerate(frames):
+        bgr = cv2.imread(str(f["file"]), cv2.IMREAD_COLOR)
+        if bgr is None:
+            raise BadInputError(f"{f['file']}: cannot read the frame")
+        rgb = cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
+        names = pick(rgb, f)
+        res = register_frame(rgb, bundle, names, cfg, source, method=method)
+        rec: dict[str, Any] = {"camera": f["camera"], "frame": f["index"], "condition": conds[(f["camera"], f["index"])],
+                               "status": res.status, "reason": res.reason or "", "survey_image": res.survey_image}
+        if res.ok:
+            pe = pose_errors(res.camera_centre, res.camera_rotation, f["cam_from_world"])
+            rec.update(centre_err_m=pe["centre_err_m"], rot_err_deg=pe["rotation_err_deg"])
+        per_frame.append(rec)
+        if progress:
+            sys.stderr.write(f"\r\x1b[2Kbench conditions: {i + 1}/{len(frames)} {rec['camera']} {rec['frame']} "
+                             f"{rec['condition']}: {res.status}")
+            sys.stderr.flush()
+        if checkpoint is not None:
+            checkpoint(document())
+    if progress:
+        sys.stderr.write("\n")
+    return document()
+
+
+def format_table(doc: dict[str, Any]) -> str:
+    head = f"{'condition':<11} {'frames':>6} {'ok':>4} {'5cm/0.5':>8} {'25cm/2':>7} {'50cm/5':>7} {'wrong':>6} {'centre':>8} {'rot':>7}  rejected"
+    lines = [f"bench conditions: {doc['method']}, survey images by {doc['survey_choice']}, lens {doc['lens']}", head]
+    for name, r in doc["conditions"].items():
+        ce = "-" if r["centre_err_median_m"] is None else f"{r['centre_err_median_m']:.3f}"
+        re = "-" if r["rot_err_median_deg"] is None else f"{r['rot_err_median_deg']:.3f}"
+        rej = ", ".join(f"{k} {v}" for k, v in r["rejected"].items())
+        lines.append(f"{name:<11} {r['frames']:>6} {r['ok']:>4} {r['within_5cm_0.5deg']:>8} {r['within_25cm_2deg']:>7} "
+                     f"{r['within_50cm_5deg']:>7} {r['wrong_ok']:>6} {ce:>8} {re:>7}  {rej}")
+    return "\n".join(lines)
+
+
+def run(args: argparse.Namespace) -> int:
+    from edgeagent.errors import BadInputError
+
+    sim_dir, reference = Path(args.sim), Path(args.reference)
+    if not (sim_dir / "sim.json").exists():
+        raise BadInputError(f"{sim_dir}: not a simulated site (no sim.json)")
+    if not (reference / "reference.json").exists():
+        raise BadInputError(f"{reference}: not a reference bundle (no reference.json)")
+
+    def checkpoint(doc: dict[str, Any]) -> None:
+        if args.json:
+            Path(args.json).write_text(json.dumps(doc, indent=1, default=json_default) + "\n")
+
+    doc = run_bench(sim_dir, reference, args.method, args.frames, args.seed, checkpoint=checkpoint)
+    print(format_table(doc))
+    checkpoint(doc)
+    return 0
