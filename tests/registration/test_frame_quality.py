@@ -88,14 +88,16 @@ def test_night_frame_is_refused_with_its_reason(sim_tiny_conditions, reference_t
     assert res.world_from_camera is None and res.extras["frame_quality"]["noise"] > fq.NOISE_MAX
 
 
-def test_low_evening_sun_frame_still_registers(sim_tiny_conditions, reference_tiny):
+def test_low_sun_frame_still_registers(sim_tiny_conditions, reference_tiny):
     from edgeagent.registration.metrics import pose_errors
     from edgeagent.sim.colmap_text import read_model
     from edgeagent.survey.bundle import ReferenceBundle
 
     meta = json.loads((sim_tiny_conditions / "sim.json").read_text())
     cond = meta["cameras"][0]["frames"][3]["condition"]
-    assert cond["name"] == "low-sun" and int(cond["local_time"][11:13]) >= 12  # evening, the sun 2-12 deg up
+    # The seeded draw is a morning one (07:03, 10.9 deg up, from the east-south-east): long shadows at
+    # right angles to the survey's; the passing gate and pnp must still place it.
+    assert cond["name"] == "low-sun" and 2.0 <= cond["sun_elevation_deg"] <= 12.1
     bundle = ReferenceBundle.load(reference_tiny)
     res = register_frame(_frame(sim_tiny_conditions, 3), bundle, list(bundle.image_names), _cfg(sim_tiny_conditions))
     assert res.ok, res.reason
