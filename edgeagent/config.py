@@ -167,6 +167,11 @@ class RegistrationConfig:
     #: Frames kept per camera as sources for later frames, and how long they stay valid (s).
     densify_keep_per_camera: int = 3
     densify_max_age_s: float = 600.0
+    #: pnp's self-calibration of each camera (docs/registration.md "Self-calibration"): its focal length and
+    #: radial distortion (k1, k2) fitted over this many of its accepted frames, fitted again over as many
+    #: more registered on the first fit, and used from then on (re-estimated when frames stop fitting);
+    #: 0 = off (a focal length per frame, no distortion). At least 2.
+    self_calibration_frames: int = 8
     #: Threads that run camera ticks (retrieval, registration, store); 0 = one per CPU, at most one per
     #: camera. Fewer workers than cameras serve the cameras in turn (docs/daemon.md "Scheduling").
     workers: int = 0
@@ -471,6 +476,7 @@ RANGES: dict[str, tuple[float, float, bool]] = {
     "registration.densify_keep_per_camera": (1, 100, True),
     "registration.densify_max_age_s": (1.0, 86400.0 * 30, True),
     "registration.workers": (0, 256, True),
+    "registration.self_calibration_frames": (0, 10_000, True),
     "capture.open_timeout_s": (0.0, 3600.0, False),
     "capture.read_timeout_s": (0.0, 3600.0, False),
     "capture.backoff_initial_s": (0.0, 3600.0, False),
@@ -610,6 +616,9 @@ def _check_values(cfg: Config, problems: list[str]) -> None:
     if reg.max_inlier_rmse_rel > 0 and not reg.max_inlier_rmse_rel < 3.0 * reg.ransac_threshold_rel:
         problems.append(f"registration.max_inlier_rmse_rel: expected 0 or less than 3 x registration.ransac_threshold_rel "
                         f"({3.0 * reg.ransac_threshold_rel:g}; the check could never fail), got {reg.max_inlier_rmse_rel!r}")
+    if cfg.registration.self_calibration_frames == 1:
+        problems.append("registration.self_calibration_frames: expected 0 (off) or at least 2 frames (a fit shares "
+                        "one set of intrinsics between frames), got 1")
     if cfg.registration.densify_window % 2 == 0:
         problems.append(f"registration.densify_window: expected an odd number of pixels, got {cfg.registration.densify_window!r}")
     if cfg.capture.backoff_max_s < cfg.capture.backoff_initial_s:

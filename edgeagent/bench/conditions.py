@@ -78,8 +78,9 @@ def run_bench(sim_dir: Path, reference: Path, method: str = "pnp", n_frames: int
     from edgeagent.bench.registration import Site, survey_picker
     from edgeagent.config import Config, RegistrationConfig, SiteConfig
     from edgeagent.errors import BadInputError
-    from edgeagent.registration import register_frame
+    from edgeagent.registration import register_camera_frame
     from edgeagent.registration.metrics import pose_errors
+    from edgeagent.registration.self_calibration import SelfCalibration
     from edgeagent.survey.bundle import ReferenceBundle
 
     site = Site(sim_dir)
@@ -98,6 +99,8 @@ def run_bench(sim_dir: Path, reference: Path, method: str = "pnp", n_frames: int
         from edgeagent.sim.pointmap_model import SimulatedPointmap
 
         source = SimulatedPointmap(sim_dir, seed=seed)
+    # Each camera self-calibrates from its own frames, in their order, as in the daemon.
+    calibration = SelfCalibration(cfg.registration.self_calibration_frames)
     frames = site.pick(n_frames) if n_frames else list(site.frames)
     load0 = os.getloadavg()
     per_frame: list[dict[str, Any]] = []
@@ -106,7 +109,8 @@ def run_bench(sim_dir: Path, reference: Path, method: str = "pnp", n_frames: int
         return {"bench": "conditions", "sim": str(sim_dir), "reference": str(reference), "method": method,
                 "survey_choice": survey_choice, "frames": len(per_frame), "load_avg_start": load0,
                 "load_avg_end": os.getloadavg(), "lens": site.meta.get("conditions", {}).get("lens", "pinhole"),
-                "conditions": summarise(per_frame), "per_frame": per_frame}  # fmt: skip
+                "conditions": summarise(per_frame), "calibration": _calibrations(site, calibration),
+                "per_frame": per_frame}  # fmt: skip
 
     for i, f in enumerate(frames):
         bgr = cv2.imread(str(f["file"]), cv2.IMREAD_COLOR)
@@ -114,9 +118,10 @@ def run_bench(sim_dir: Path, reference: Path, method: str = "pnp", n_frames: int
             raise BadInputError(f"{f['file']}: cannot read the frame")
         rgb = cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
         names = pick(rgb, f)
-        res = register_frame(rgb, bundle, names, cfg, source, method=method)
+        res, _ = register_camera_frame(f["camera"], rgb, bundle, names, cfg, calibration, source)
         rec: dict[str, Any] = {"camera": f["camera"], "frame": f["index"], "condition": conds[(f["camera"], f["index"])],
-                               "status": res.status, "reason": res.reason or "", "survey_image": res.survey_image}
+                               "status": res.status, "reason": res.reason or "", "survey_image": res.survey_image,
+                               "intrinsics": (res.extras.get("intrinsics") or {}).get("model")}
         if res.ok:
             pe = pose_errors(res.camera_centre, res.camera_rotation, f["cam_from_world"])
             rec.update(centre_err_m=pe["centre_err_m"], rot_err_deg=pe["rotation_err_deg"])
@@ -132,6 +137,24 @@ def run_bench(sim_dir: Path, reference: Path, method: str = "pnp", n_frames: int
     return document()
 
 
+def _calibrations(site: Any, calibration: Any) -> dict[str, dict[str, Any]]:
+    """Each camera's self-calibration at the end, beside the simulator's lens (read here, for scoring only)."""
+    truth = {c["name"]: c for c in site.meta["cameras"]}
+    out = {}
+    for name, st in calibration.states().items():
+        intr = st.get("intrinsics") or {}
+        cam = truth.get(name, {})
+        dist = cam.get("distortion") or {}
+        row = {"state": st["state"], "refits": st["refits"], "reason": st["reason"],
+               "focal_px": intr.get("focal_px"), "k1": intr.get("k1"), "k2": intr.get("k2"), "rmse_px": intr.get("rmse_px"),
+               "generation": intr.get("generation"), "k1_true": dist.get("k1", 0.0), "k2_true": dist.get("k2", 0.0),
+               "focal_true_px": (cam.get("params") or [None])[0]}
+        if row["k1"] is not None:
+            row["k1_err"] = row["k1"] - row["k1_true"]
+        out[name] = row
+    return out
+
+
 def format_table(doc: dict[str, Any]) -> str:
     head = f"{'condition':<11} {'frames':>6} {'ok':>4} {'5cm/0.5':>8} {'25cm/2':>7} {'50cm/5':>7} {'wrong':>6} {'centre':>8} {'rot':>7}  rejected"
     lines = [f"bench conditions: {doc['method']}, survey images by {doc['survey_choice']}, lens {doc['lens']}", head]
@@ -141,6 +164,11 @@ def format_table(doc: dict[str, Any]) -> str:
         rej = ", ".join(f"{k} {v}" for k, v in r["rejected"].items())
         lines.append(f"{name:<11} {r['frames']:>6} {r['ok']:>4} {r['within_5cm_0.5deg']:>8} {r['within_25cm_2deg']:>7} "
                      f"{r['within_50cm_5deg']:>7} {r['wrong_ok']:>6} {ce:>8} {re:>7}  {rej}")
+    for name, c in doc.get("calibration", {}).items():
+        fit = "" if c["k1"] is None else (f": focal {c['focal_px']:.1f} px (true {c['focal_true_px']:.1f}), k1 {c['k1']:.4f} "
+                                          f"(true {c['k1_true']:.4f}), k2 {c['k2']:.4f} (true {c['k2_true']:.4f}), "
+                                          f"fit {c['rmse_px']:.2f} px, generation {c['generation']}")
+        lines.append(f"self-calibration {name}: {c['state']}{fit}" + (f" ({c['reason']})" if c["reason"] else ""))
     return "\n".join(lines)
 
 

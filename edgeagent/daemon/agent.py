@@ -228,7 +228,12 @@ class Agent:
         self.guard = StoreGuard(self.store, self.monitor, self.metrics,
                                 on_events=None if self.sender is None else self.sender.wake)
         self.supervisor.guard = self.guard
-        path = FramePath(self.cfg, self.bundle, self.views, self.source, self.densifier)
+        from edgeagent.registration.self_calibration import SelfCalibration
+
+        # Each camera's self-calibration as the database last held it (a restart keeps the fits).
+        calibration = SelfCalibration(self.cfg.registration.self_calibration_frames,
+                                      list(self.store.calibrations().values()))
+        path = FramePath(self.cfg, self.bundle, self.views, self.source, self.densifier, calibration)
         self.pipeline = CameraPipeline(self._cams, path, self.guard, self.metrics, self.stop_event, sitemodel=self.sitemodel)
 
     def init_http(self) -> None:

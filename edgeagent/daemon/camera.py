@@ -138,6 +138,10 @@ class CameraPipeline:
         timings: dict[str, float] = {"frame_age": 1e3 * max(0.0, time.time() - frame.captured_at)}
         t_all = time.perf_counter()
         outcome = self.path.register(name, frame.rgb, frame.captured_at, stop=self.stop.is_set)
+        if outcome.calibration is not None:
+            # The camera's self-calibration (a fit, a refused fit, a frame collected): kept across restarts.
+            state = outcome.calibration
+            self.guard.write(lambda: self.guard.store.save_calibration(state), data=False)
         result = outcome.result
         if result is None or self.stop.is_set():
             run.dropped += 1

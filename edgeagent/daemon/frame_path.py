@@ -31,6 +31,7 @@ if TYPE_CHECKING:
     from edgeagent.config import Config
     from edgeagent.densify.live import Densifier
     from edgeagent.pointmap.base import PairPointmaps, PointmapSource
+    from edgeagent.registration.self_calibration import SelfCalibration
     from edgeagent.retrieval.camera_views import CameraViews
     from edgeagent.survey.bundle import ReferenceBundle
 
@@ -94,23 +95,30 @@ class FrameOutcome:
     #: The survey images the frame was registered against (best first) and why retrieval failed, if it did.
     survey_names: list[str] = field(default_factory=list)
     retrieval_error: str | None = None
+    #: The camera's self-calibration state when this frame changed it (``CameraCalibration.todict``: the
+    #: daemon stores it), else None.
+    calibration: dict[str, Any] | None = None
 
 
 class FramePath:
     """The stages one frame goes through, shared by every camera of a daemon (or one ``register`` run).
 
     ``views``: the per-camera survey-image choice; ``source``: the pointmap source (None for pnp);
-    ``densifier``: from :func:`make_densifier` (None: keep pnp's sparse cloud). ``cfg`` should have passed
-    through :func:`with_site_aoi`.
+    ``densifier``: from :func:`make_densifier` (None: keep pnp's sparse cloud); ``calibration``: every camera's
+    self-calibration (default: a fresh one with ``registration.self_calibration_frames``; the daemon passes
+    the states its database holds). ``cfg`` should have passed through :func:`with_site_aoi`.
     """
 
     def __init__(self, cfg: Config, bundle: ReferenceBundle, views: CameraViews | None, source: PointmapSource | None = None,
-                 densifier: Densifier | None = None):
+                 densifier: Densifier | None = None, calibration: SelfCalibration | None = None):
+        from edgeagent.registration.self_calibration import SelfCalibration
+
         self.cfg = cfg
         self.bundle = bundle
         self.views = views
         self.source = source
         self.densifier = densifier
+        self.calibration = calibration if calibration is not None else SelfCalibration(cfg.registration.self_calibration_frames)
 
     def register(self, camera: str, frame_rgb: np.ndarray, captured_at: float, *,
                  survey_names: Sequence[str] | None = None, stop: Callable[[], bool] | None = None) -> FrameOutcome:
@@ -120,7 +128,7 @@ class FramePath:
         --survey-image``). ``stop``: checked between stages; when it returns True the frame is dropped
         (``result`` None) and the reason logged. A retrieval failure is a ``failed`` result with the reason.
         """
-        from edgeagent.registration import register_frame
+        from edgeagent.registration import register_camera_frame
 
         stop = stop or (lambda: False)
         reg = self.cfg.registration
@@ -151,27 +159,29 @@ class FramePath:
             log.info("camera %s: frame dropped at stop (after retrieval)", camera)
             return FrameOutcome(None, timings, names, retrieval_error)
         t0 = time.perf_counter()
+        calibration = None
         if retrieval_error is not None or not names:
             # Stored like any failed frame, so that the dashboard shows why and registration_failing can rise.
             result = RegistrationResult(status="failed", method=reg.method,
                                         reason=f"retrieval failed: {retrieval_error or 'no survey image'}")
         else:
-            result = register_frame(frame_rgb, self.bundle, names, self.cfg, self.source,
-                                    features=feats, rank_views=one_sift)
+            result, changed = register_camera_frame(camera, frame_rgb, self.bundle, names, self.cfg, self.calibration,
+                                                    self.source, features=feats, rank_views=one_sift, now=captured_at)
+            calibration = None if changed is None else changed.todict()
             if pick is not None:
                 self.views.confirm(camera, pick, result.survey_image)
         timings["registration"] = 1e3 * (time.perf_counter() - t0)
         if self.densifier is not None and result.ok:
             if stop():
                 log.info("camera %s: registration %s dropped at stop (before densify)", camera, result.status)
-                return FrameOutcome(None, timings, names)
+                return FrameOutcome(None, timings, names, calibration=calibration)
             t0 = time.perf_counter()
             result = self._densify(camera, frame_rgb, result, captured_at)
             timings["densify"] = 1e3 * (time.perf_counter() - t0)
         if not result.ok and survey_names is None:
             # A failure with the cached survey image may mean the view moved: choose again next time.
             self.views.forget(camera)
-        return FrameOutcome(result, timings, names, retrieval_error)
+        return FrameOutcome(result, timings, names, retrieval_error, calibration)
 
     def _densify(self, camera: str, frame_rgb: np.ndarray, result: RegistrationResult, captured_at: float) -> RegistrationResult:
         from edgeagent.errors import EdgeAgentError

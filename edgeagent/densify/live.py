@@ -33,11 +33,23 @@ __all__ = ["Densifier", "frame_intrinsics"]
 
 def frame_intrinsics(result: RegistrationResult, width: int, height: int) -> np.ndarray | None:
     """Pinhole K of a registered frame (OpenCV pixel convention): pnp's focal length, the principal
-    point at the image centre (what pnp assumed). None when the result has no focal length."""
+    point at the image centre (what pnp assumed) or the camera's self-calibrated one. None when the result
+    has no focal length."""
     f = result.extras.get("focal_px")
     if f is None or not np.isfinite(f) or f <= 0:
         return None
-    return np.array([[f, 0.0, (width - 1) / 2.0], [0.0, f, (height - 1) / 2.0], [0.0, 0.0, 1.0]])
+    intr = result.extras.get("intrinsics") or {}
+    cx = intr.get("cx", (width - 1) / 2.0)
+    cy = intr.get("cy", (height - 1) / 2.0)
+    return np.array([[f, 0.0, cx], [0.0, f, cy], [0.0, 0.0, 1.0]])
+
+
+def frame_distortion(result: RegistrationResult) -> np.ndarray | None:
+    """The frame's radial distortion (OpenCV order k1, k2, p1, p2) when pnp registered it on a
+    self-calibrated camera with distortion, else None (a pinhole)."""
+    intr = result.extras.get("intrinsics") or {}
+    k1, k2 = float(intr.get("k1") or 0.0), float(intr.get("k2") or 0.0)
+    return None if k1 == 0.0 and k2 == 0.0 else np.array([k1, k2, 0.0, 0.0])
 
 
 @dataclasses.dataclass
@@ -97,6 +109,12 @@ class Densifier:
         if abs(scale - 1.0) > 1e-6:
             return "a pointmap registration (its cloud is dense already)"
         cfw = invert_transform(result.world_from_camera)
+        dist = frame_distortion(result)
+        if dist is not None:
+            # Stereo runs on pinhole geometry: the frame resampled onto its undistorted pinhole image (same K).
+            import cv2
+
+            frame_rgb = cv2.undistort(frame_rgb, K, dist)
         return frame_view(frame_rgb, K, cfw, long_side=self.params.long_side, name=f"{camera}@{now:.1f}")
 
     def remember(self, camera: str, view: View, now: float) -> None:

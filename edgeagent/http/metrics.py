@@ -100,7 +100,18 @@ class AgentCollector:
             "up": GaugeMetricFamily("edgeagent_stream_up", "1 while the camera's stream is live", labels=["camera"]),
         }
         reconnects = CounterMetricFamily("edgeagent_stream_reconnects", "Stream reconnects since the reader started", labels=["camera"])
+        calibrated = GaugeMetricFamily("edgeagent_camera_calibrated", "1 while the camera's self-calibration is in use",
+                                       labels=["camera"])
+        reproj = GaugeMetricFamily("edgeagent_calibration_reprojection_px",
+                                   "Reprojection RMSE (px) of the camera's self-calibration fit and of its last frame on it",
+                                   labels=["camera", "kind"])
         for row in snap.cameras:
+            if row.calibration is not None:
+                calibrated.add_metric([row.name], 1.0 if row.calibration == "calibrated" else 0.0)
+            if row.calibration_rmse_px is not None:
+                reproj.add_metric([row.name, "fit"], float(row.calibration_rmse_px))
+            if row.recent_rmse_px is not None:
+                reproj.add_metric([row.name, "recent"], float(row.recent_rmse_px))
             if row.inlier_rmse_m is not None:
                 gauges["rmse"].add_metric([row.name], float(row.inlier_rmse_m))
             if row.n_inliers is not None:
@@ -111,6 +122,8 @@ class AgentCollector:
             reconnects.add_metric([row.name], float(row.reconnects))
         yield from gauges.values()
         yield reconnects
+        yield calibrated
+        yield reproj
 
         alarms = GaugeMetricFamily("edgeagent_active_alarms", "Active alarms by severity", labels=["severity"])
         for sev in SEVERITIES:

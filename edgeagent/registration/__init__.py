@@ -31,9 +31,10 @@ if TYPE_CHECKING:
     from edgeagent.pointmap.base import PairPointmaps, PointmapSource
     from edgeagent.registration.dfm_ransac import TiePointIndex
     from edgeagent.registration.pnp import Features, SurveyView
+    from edgeagent.registration.self_calibration import CameraCalibration, Intrinsics, SelfCalibration
     from edgeagent.survey.bundle import ReferenceBundle
 
-__all__ = ["RegistrationResult", "Status", "register_frame", "register_pair", "survey_view"]
+__all__ = ["RegistrationResult", "Status", "register_frame", "register_camera_frame", "register_pair", "survey_view"]
 
 #: Confident points per view that take part in the mutual nearest-neighbour matching. 20 000 (not the
 #: matcher's 30 000 default) keeps ~90 % of the 3D-3D pairs on the sim at two thirds of the KD-tree work:
@@ -71,6 +72,7 @@ def register_frame(
     method: str | None = None,
     features: Features | None = None,
     rank_views: bool = False,
+    intrinsics: Intrinsics | None = None,
 ) -> RegistrationResult:
     """Register one frame (h,w,3 uint8 RGB, original size) against survey image(s) of a reference bundle.
 
@@ -84,7 +86,9 @@ def register_frame(
     ``features``: the frame's :func:`~edgeagent.registration.pnp.sift_features`, when the caller computed
     them already (the daemon does, once per frame). ``rank_views``: pnp orders the views by its own 2D-3D
     pairs and records the best as ``survey_image`` (the re-ranking retrieval would otherwise do; the
-    daemon passes cosine-ranked views).
+    daemon passes cosine-ranked views). ``intrinsics``: the camera's self-calibration
+    (:mod:`edgeagent.registration.self_calibration`), used by pnp (both as the method and as 2dfm-ransac's
+    pose refinement); None = pnp estimates the focal length per frame.
     """
     names = [survey_name] if isinstance(survey_name, str) else list(survey_name)
     method = method or cfg.registration.method
@@ -95,14 +99,14 @@ def register_frame(
         return RegistrationResult(status="rejected", method=str(method), reason=quality.reason,
                                   survey_image=names[0] if names else None, extras={"frame_quality": quality.todict()})
     if method == "pnp":
-        return _run_pnp(frame_rgb, bundle, names, cfg, features=features, rank_views=rank_views)
+        return _run_pnp(frame_rgb, bundle, names, cfg, features=features, rank_views=rank_views, intrinsics=intrinsics)
     if method != "2dfm-ransac":
         return RegistrationResult(status="failed", method=str(method), reason=f"unknown registration.method {method!r}")
     reg = cfg.registration
     pnp = None
     if reg.pose_refine == "pnp" or reg.cross_check:
         t0 = time.perf_counter()
-        pnp = _run_pnp(frame_rgb, bundle, names, cfg, features=features)
+        pnp = _run_pnp(frame_rgb, bundle, names, cfg, features=features, intrinsics=intrinsics)
         pnp = dataclasses.replace(pnp, timings_ms={**pnp.timings_ms, "total": 1e3 * (time.perf_counter() - t0)})
     res = _run_dfm(frame_rgb, bundle, names, cfg, source, pose_prior=pnp)
     if pnp is not None and "pnp" not in res.timings_ms:
@@ -112,8 +116,54 @@ def register_frame(
     return res
 
 
+def register_camera_frame(
+    camera: str,
+    frame_rgb: np.ndarray,
+    bundle: ReferenceBundle,
+    survey_name: str | Sequence[str],
+    cfg: Config,
+    calibration: SelfCalibration,
+    source: PointmapSource | None = None,
+    *,
+    features: Features | None = None,
+    rank_views: bool = False,
+    now: float | None = None,
+) -> tuple[RegistrationResult, CameraCalibration | None]:
+    """:func:`register_frame` for a frame of ``camera``, on the camera's self-calibration (docs/registration.md
+    "Self-calibration"): the one way the daemon, ``edgeagent register`` and the benches register a camera's
+    frames. Returns the result and the camera's calibration state when it changed (a fit made or refused,
+    a calibration dropped: the caller stores it), else None.
+
+    With ``registration.method = "pnp"`` and a calibrated camera, pnp registers on the camera's intrinsics;
+    a frame that does not fit them (rejected, or reprojecting worse than the fit allows) is registered
+    again with a per-frame focal and that result kept when ok (``extras["intrinsics"]["misfit"]``):
+    consecutive misfits (a PTZ zoom) drop the calibration, which is then estimated again. Every ok pnp
+    result feeds the calibration (:meth:`SelfCalibration.observe`).
+    """
+    method = cfg.registration.method
+    h, w = frame_rgb.shape[:2]
+    intr = calibration.intrinsics(camera, w, h) if method == "pnp" else None
+    res = register_frame(frame_rgb, bundle, survey_name, cfg, source, features=features, rank_views=rank_views,
+                         intrinsics=intr)
+    if method != "pnp" or not calibration.enabled or "frame_quality" in res.extras:
+        return res, None  # a refused frame says nothing about the lens
+    # A frame that does not fit the calibration is tried with a per-frame focal: when that registers, the
+    # image has changed (a zoom); when neither does, the frame says nothing about the lens (fog, a wall).
+    free = None
+    if intr is not None and calibration.misfit(camera, res):
+        free = register_frame(frame_rgb, bundle, survey_name, cfg, source, features=features, rank_views=rank_views)
+    misfit = free is not None and (res.ok or free.ok)
+    changed = calibration.observe(camera, res, w, h, calibrated=intr is not None, misfit=misfit, now=now)
+    if misfit and free.ok:
+        note = {**free.extras["intrinsics"], "misfit": (f"on the calibration: {res.status}, reprojection "
+                                                        f"{res.extras.get('reproj_rmse_px')} px")}
+        res = dataclasses.replace(free, extras={**free.extras, "intrinsics": note})
+    return res, changed
+
+
 def _run_pnp(frame_rgb: np.ndarray, bundle: ReferenceBundle, names: list[str], cfg: Config, *,
-             features: Features | None = None, rank_views: bool = False) -> RegistrationResult:
+             features: Features | None = None, rank_views: bool = False,
+             intrinsics: Intrinsics | None = None) -> RegistrationResult:
     from edgeagent.registration.pnp import METHOD, register_pnp
 
     try:
@@ -122,7 +172,7 @@ def _run_pnp(frame_rgb: np.ndarray, bundle: ReferenceBundle, names: list[str], c
         return RegistrationResult(status="failed", method=METHOD, reason=f"survey image unusable: {exc}",
                                   survey_image=names[0] if names else None)
     return register_pnp(frame_rgb, views, cfg.registration, aoi=cfg.site.aoi, frame_features=features,
-                        rank_views=rank_views)
+                        rank_views=rank_views, intrinsics=intrinsics)
 
 
 def _run_dfm(

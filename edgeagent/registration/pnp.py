@@ -32,6 +32,7 @@ from edgeagent.registration.result import RegistrationResult
 
 if TYPE_CHECKING:
     from edgeagent.config import RegistrationConfig
+    from edgeagent.registration.self_calibration import Intrinsics
     from edgeagent.survey.bundle import ReferenceBundle
 
 __all__ = [
@@ -248,15 +249,6 @@ def _colmap_px(xy: np.ndarray) -> np.ndarray:
     return np.asarray(xy, np.float64) + 0.5
 
 
-def _project(K: np.ndarray, cam_from_world: np.ndarray, xyz: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Pinhole projection (no distortion): pixels (N,2) and depths (N,)."""
-    xc = xyz @ cam_from_world[:3, :3].T + cam_from_world[:3, 3]
-    z = xc[:, 2]
-    with np.errstate(divide="ignore", invalid="ignore"):
-        uv = xc[:, :2] / z[:, None]
-    return uv * [K[0, 0], K[1, 1]] + [K[0, 2], K[1, 2]], z
-
-
 def _undistort(xy: np.ndarray, K: np.ndarray, dist: np.ndarray) -> np.ndarray:
     """Original pixels -> normalised camera coordinates (N,2), distortion (OpenCV order) removed."""
     import cv2
@@ -314,8 +306,10 @@ def register_pnp(
     aoi: Sequence[float] = (),
     frame_features: Features | None = None,
     rank_views: bool = False,
+    intrinsics: Intrinsics | None = None,
 ) -> RegistrationResult:
-    """Register one frame (h,w,3 uint8 RGB) against survey views by PnP with an unknown focal length.
+    """Register one frame (h,w,3 uint8 RGB) against survey views by PnP with an unknown focal length, or
+    on a calibrated camera.
 
     ``reg`` is a :class:`~edgeagent.config.RegistrationConfig` (acceptance thresholds, seed). Records
     ``focal_px`` and ``reproj_rmse_px`` in ``extras``; ``inlier_rmse_m`` is the inliers' object-space
@@ -327,11 +321,16 @@ def register_pnp(
     view's pairs win the de-duplication and it is recorded as ``survey_image``: the re-ranking that
     retrieval would otherwise do with a SIFT and a matching of its own (the daemon passes cosine-ranked
     views). ``extras["view_pairs"]`` holds ``{name: pairs}`` either way.
+
+    ``intrinsics``: the camera's :class:`~edgeagent.registration.self_calibration.Intrinsics` (its
+    self-calibration): the pose is estimated on that camera (focal, principal point and radial distortion
+    fixed, P3P) and the triangulation undistorts the frame's keypoints; ``extras["intrinsics"]`` says
+    which camera model was used.
     """
     timings: dict[str, float] = {}
     counts: dict[str, Any] = {"survey_image": views[0].name if views else None}
     try:
-        return _register(frame_rgb, views, reg, aoi, frame_features, timings, counts, rank_views)
+        return _register(frame_rgb, views, reg, aoi, frame_features, timings, counts, rank_views, intrinsics)
     except Reject as exc:
         return RegistrationResult(status="rejected", method=METHOD, reason=str(exc), timings_ms=timings, **counts)
     except (ValueError, np.linalg.LinAlgError) as exc:
@@ -340,8 +339,10 @@ def register_pnp(
         )
 
 
-def _register(frame_rgb, views, reg, aoi, frame_features, timings, counts, rank_views=False):
+def _register(frame_rgb, views, reg, aoi, frame_features, timings, counts, rank_views=False, intrinsics=None):
     import pycolmap
+
+    from edgeagent.registration.self_calibration import Intrinsics, normalise, project
 
     lap = StageTimer(timings).lap
     if not views:
@@ -393,16 +394,21 @@ def _register(frame_rgb, views, reg, aoi, frame_features, timings, counts, rank_
         raise Reject(f"too few 2D-3D pairs: {len(x2)} (registration.min_inliers = {reg.min_inliers})"
                      f"{low_contrast_note(frame_rgb)}")
 
-    f0 = 1.2 * max(w, h)
-    cam = pycolmap.Camera(model="SIMPLE_PINHOLE", width=w, height=h, params=[f0, w / 2.0, h / 2.0])
+    if intrinsics is not None and (intrinsics.width, intrinsics.height) != (w, h):
+        raise ValueError(f"intrinsics are for {intrinsics.width}x{intrinsics.height} px, the frame is {w}x{h}")
+    if intrinsics is None:
+        f0 = 1.2 * max(w, h)
+        cam = pycolmap.Camera(model="SIMPLE_PINHOLE", width=w, height=h, params=[f0, w / 2.0, h / 2.0])
+    else:
+        cam = pycolmap.Camera(model="RADIAL", width=w, height=h, params=intrinsics.colmap_params())
     eo = pycolmap.AbsolutePoseEstimationOptions()
-    eo.estimate_focal_length = True
+    eo.estimate_focal_length = intrinsics is None
     eo.ransac.max_error = PNP_MAX_ERROR_PX
     eo.ransac.confidence = reg.ransac_confidence
     eo.ransac.max_num_trials = max(1000, reg.ransac_max_iters * 5)
     eo.ransac.random_seed = reg.seed
     ro = pycolmap.AbsolutePoseRefinementOptions()
-    ro.refine_focal_length = True
+    ro.refine_focal_length = intrinsics is None
     ro.refine_extra_params = False
     out = pycolmap.estimate_and_refine_absolute_pose(_colmap_px(x2), x3, cam, eo, ro)
     lap("pose")
@@ -410,9 +416,13 @@ def _register(frame_rgb, views, reg, aoi, frame_features, timings, counts, rank_
         raise Reject(f"absolute pose failed on {len(x2)} 2D-3D pairs (no consistent pose)")
     cfw = np.asarray(out["cam_from_world"].matrix(), np.float64)
     inl = np.asarray(out["inlier_mask"], bool).ravel()
-    focal = float(cam.params[0])
-    K = np.array([[focal, 0, cam.params[1] - 0.5], [0, focal, cam.params[2] - 0.5], [0, 0, 1.0]])
-    uv, z = _project(K, cfw, x3[inl])
+    if intrinsics is None:
+        focal = float(cam.params[0])
+        intr = Intrinsics(w, h, focal, float(cam.params[1]) - 0.5, float(cam.params[2]) - 0.5)
+    else:
+        intr = intrinsics
+        focal = intr.focal_px
+    uv, z = project(intr, cfw, x3[inl])
     err = np.linalg.norm(uv - x2[inl], axis=1)
     reproj = float(np.sqrt(np.mean(err**2))) if inl.any() else float("inf")
     obj_err = err * np.abs(z) / focal  # pixel error at the point's depth, metres
@@ -428,6 +438,9 @@ def _register(frame_rgb, views, reg, aoi, frame_features, timings, counts, rank_
     extras: dict[str, Any] = {
         "focal_px": focal,
         "reproj_rmse_px": reproj,
+        "intrinsics": ({"model": "per-frame focal"} if intrinsics is None else
+                       {"model": "self-calibrated", "generation": intr.generation, "cx": intr.cx, "cy": intr.cy,
+                        "k1": intr.k1, "k2": intr.k2}),
         "survey_images": [v.name for v, _, _ in per_view] if rank_views else [v.name for v in views],
         "view_pairs": view_pairs,
     }
@@ -442,11 +455,11 @@ def _register(frame_rgb, views, reg, aoi, frame_features, timings, counts, rank_
     for frows, srows, view in tri:
         if len(frows) == 0:
             continue
-        nf = (feats.xy[frows] - [K[0, 2], K[1, 2]]) / focal
+        nf = normalise(intr, feats.xy[frows])
         ns = _undistort(view.xy[srows], view.K, view.dist)
         xyz, depth, ang = triangulate_pairs(nf, cfw[:3], ns, view.cam_from_world)
         ok = np.isfinite(xyz).all(1) & (depth > 0).all(1) & (ang >= TRI_MIN_ANGLE_DEG)
-        uvf, _ = _project(K, cfw, xyz)
+        uvf, _ = project(intr, cfw, xyz)
         ok &= np.linalg.norm(uvf - feats.xy[frows], axis=1) <= TRI_MAX_ERROR_PX
         ns_back = xyz @ view.cam_from_world[:3, :3].T + view.cam_from_world[:3, 3]
         with np.errstate(divide="ignore", invalid="ignore"):

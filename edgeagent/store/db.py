@@ -683,6 +683,22 @@ class Store(ReadAPI):
         with self._write(f"resetting the baseline of camera {camera!r}") as c:
             return c.execute("DELETE FROM baselines WHERE camera = ?", (camera,)).rowcount > 0
 
+    # ------------------------------------------------------------------ self-calibration
+
+    def save_calibration(self, state: dict[str, Any]) -> None:
+        """Replace camera ``state["camera"]``'s self-calibration row with ``state``
+        (:meth:`CameraCalibration.todict <edgeagent.registration.self_calibration.CameraCalibration.todict>`)."""
+        intr = state.get("intrinsics") or {}
+        with self._write(f"saving the calibration of camera {state['camera']!r}") as c:
+            c.execute(
+                "INSERT INTO calibrations (camera, updated, state, focal_px, k1, k2, rmse_px, data) VALUES (?, ?, ?, ?, ?, ?, ?, ?) "
+                "ON CONFLICT(camera) DO UPDATE SET updated = excluded.updated, state = excluded.state, "
+                "focal_px = excluded.focal_px, k1 = excluded.k1, k2 = excluded.k2, rmse_px = excluded.rmse_px, data = excluded.data",
+                (str(state["camera"]), float(state.get("updated") or _time.time()), str(state["state"]),
+                 _opt_float(intr.get("focal_px")), _opt_float(intr.get("k1")), _opt_float(intr.get("k2")),
+                 _opt_float(intr.get("rmse_px")), dumps(state)),
+            )
+
     # ------------------------------------------------------------------ retention and maintenance
 
     def apply_retention(self, keep_clouds: int, keep_days: float, now: float | None = None) -> RetentionReport:

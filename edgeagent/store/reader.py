@@ -205,6 +205,17 @@ def _health(state: str | None, reg_status: str | None, severities: Sequence[str]
     return "unknown"
 
 
+def _calibration_fields(d: dict[str, Any] | None) -> dict[str, Any]:
+    """The :class:`CameraRow` fields of a stored self-calibration state (``CameraCalibration.todict``)."""
+    if not d:
+        return {}
+    intr = d.get("intrinsics") or {}
+    return {"calibration": str(d.get("state")), "calibration_frames": _int(d.get("collected")),
+            "calibration_reason": d.get("reason"), "focal_px": _float(intr.get("focal_px")), "k1": _float(intr.get("k1")),
+            "k2": _float(intr.get("k2")), "calibration_rmse_px": _float(intr.get("rmse_px")),
+            "recent_rmse_px": _float(d.get("recent_rmse_px"))}
+
+
 def pose_drift(
     mount: str,
     centre: tuple[float, float, float] | None,
@@ -551,6 +562,19 @@ class ReadAPI:
             )
         return out
 
+    def calibrations(self) -> dict[str, dict[str, Any]]:
+        """Every camera's stored self-calibration state (``CameraCalibration.todict``), by camera name (none
+        before schema 8). A row whose JSON does not parse reads as its columns alone."""
+        if "calibrations" not in self.tables():
+            return {}
+        out: dict[str, dict[str, Any]] = {}
+        for r in self._read("SELECT * FROM calibrations"):
+            d = _json(r["data"], None)
+            if not isinstance(d, dict):
+                d = {"camera": r["camera"], "state": r["state"], "updated": r["updated"], "intrinsics": None}
+            out[r["camera"]] = d
+        return out
+
     def drift_reference(self, camera: str, baseline: Baseline | None = None) -> tuple[tuple[float, float, float] | None, np.ndarray | None]:
         """The pose drift is measured from: the monitor's baseline (``baseline``, or the stored one), else
         the camera's first ok registration still kept. ``(centre m, rotation camera -> site)``, site frame."""
@@ -826,7 +850,8 @@ class StoreReader(ReadAPI):
             store_error=store_error,
         )
 
-    def _camera_row(self, cam: Camera, state: CameraState | None, baseline: Baseline | None, now: float) -> CameraRow:
+    def _camera_row(self, cam: Camera, state: CameraState | None, baseline: Baseline | None, now: float,
+                    calibration: dict[str, Any] | None = None) -> CameraRow:
         last = next(iter(self.registrations(cam.name, n=1)), None)
         last_ok = next(iter(self.registrations(cam.name, status="ok", n=1)), None)
         severities = [a.severity for a in self.active_alarms(cam.name)]
@@ -890,6 +915,7 @@ class StoreReader(ReadAPI):
             drift_deg=drift_deg,
             active_alarms=len(severities),
             health=_health(None if state is None else state.state, None if last is None else last.status, severities, cam.enabled),
+            **_calibration_fields(calibration),
             **kw,  # type: ignore[arg-type]
         )
 
@@ -901,8 +927,10 @@ class StoreReader(ReadAPI):
             agent = self._agent_info(now)
             states = self.camera_states()
             baselines = self.baselines()
+            calibrations = self.calibrations()
             cameras = tuple(
-                self._camera_row(c, states.get(c.name), baselines.get(c.name), now) for c in self.cameras()
+                self._camera_row(c, states.get(c.name), baselines.get(c.name), now, calibrations.get(c.name))
+                for c in self.cameras()
             )
             rows = tuple(self.alarms(alarms))
             rec = {

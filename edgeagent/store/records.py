@@ -275,6 +275,17 @@ class CameraRow:
     drift_deg: float | None = None
     active_alarms: int = 0
     health: str = "unknown"
+    #: Self-calibration (docs/registration.md): ``collecting`` (``calibration_frames`` gathered toward a fit),
+    #: ``calibrated`` or ``failed`` (``calibration_reason``); None before the camera's first pnp frame. The
+    #: fit's focal (px), k1, k2 and reprojection RMSE (px), and that of the last frame registered on it.
+    calibration: str | None = None
+    calibration_frames: int | None = None
+    calibration_reason: str | None = None
+    focal_px: float | None = None
+    k1: float | None = None
+    k2: float | None = None
+    calibration_rmse_px: float | None = None
+    recent_rmse_px: float | None = None
     #: The scheduler: configured and achieved tick interval (s, median start to start), ticks run and
     #: ticks skipped (by reason: busy = the previous tick still ran, stale = superseded while waiting
     #: for a worker, late = the scheduler itself woke late).

@@ -180,6 +180,18 @@ MIGRATIONS: tuple[str, ...] = (
     );
     CREATE INDEX site_changes_active_detected ON site_changes(active, detected);
     """,
+    # 8: each camera's self-calibration (edgeagent.registration.self_calibration): its state and, once
+    # fitted, its intrinsics; one row per camera, replaced at each change, read back when the daemon starts
+    """
+    CREATE TABLE calibrations (
+        camera TEXT PRIMARY KEY REFERENCES cameras(name) ON DELETE CASCADE,
+        updated REAL NOT NULL,                        -- of the last change (fit made or refused, dropped)
+        state TEXT NOT NULL CHECK (state IN ('collecting', 'calibrated', 'failed')),
+        focal_px REAL, k1 REAL, k2 REAL,              -- NULL until fitted
+        rmse_px REAL,                                 -- reprojection RMSE of the fit
+        data TEXT NOT NULL                            -- JSON: the whole state (CameraCalibration.todict)
+    );
+    """,
 )
 
 SCHEMA_VERSION = len(MIGRATIONS)

@@ -60,6 +60,7 @@ CAMERA_COLUMNS = (
     ("points", "Points"),
     ("drift_m", "Drift m"),
     ("drift_deg", "Drift °"),
+    ("calibration", "Calib."),
     ("alarms", "Alarms"),
 )
 
@@ -176,8 +177,19 @@ def camera_cells(c: CameraRow, view: CameraView | None = None) -> tuple[str, ...
         points(c.cloud_points),
         num(c.drift_m, "{:.2f}"),
         degrees(c.drift_deg),
+        calibration_cell(c),
         str(c.active_alarms) if c.active_alarms else "0",
     )
+
+
+def calibration_cell(c: CameraRow) -> str:
+    """The camera's self-calibration in a few characters: ``0.81 px`` (calibrated: the fit's reprojection
+    RMSE), ``3/8`` (frames collected toward a fit), ``failed``, or a dash."""
+    if c.calibration == "calibrated":
+        return f"{num(c.calibration_rmse_px, '{:.2f}')} px"
+    if c.calibration == "collecting":
+        return f"{c.calibration_frames or 0} fr." if c.calibration_frames is not None else "collecting"
+    return c.calibration or dash
 
 
 def detail_lines(c: CameraRow, view: CameraView | None = None) -> list[str]:
@@ -190,6 +202,11 @@ def detail_lines(c: CameraRow, view: CameraView | None = None) -> list[str]:
              f"last frame {age(c.last_frame_age_s)} ago · {c.reconnects} reconnects"]
     if c.last_error:
         lines.append(f"last stream error: {redact(c.last_error)}")
+    if c.calibration is not None:
+        lines.append(f"self-calibration {c.calibration}" + (
+            f": focal {num(c.focal_px, '{:.1f}')} px, k1 {num(c.k1, '{:.4f}')}, k2 {num(c.k2, '{:.4f}')}, fit "
+            f"{num(c.calibration_rmse_px, '{:.2f}')} px, last frame {num(c.recent_rmse_px, '{:.2f}')} px"
+            if c.calibration == "calibrated" else "") + (f" ({c.calibration_reason})" if c.calibration_reason else ""))
     if c.reg_status is None:
         lines.append("no registration yet")
         return lines

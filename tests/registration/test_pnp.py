@@ -97,7 +97,11 @@ def test_pnp_rejections(fab_bundle):
 
 
 def test_register_frame_pnp_by_config(fab_bundle):
-    frame = np.zeros((600, 800, 3), np.uint8)
+    # Texture (not a black frame, which the frame-quality check refuses before any method), matching nothing.
+    import cv2
+
+    blobs = np.random.default_rng(0).integers(0, 256, (150, 200, 3), dtype=np.uint8)
+    frame = cv2.resize(blobs, (800, 600), interpolation=cv2.INTER_CUBIC)
     cfg = Config()
     res = register_frame(frame, fab_bundle, fab_bundle.image_names[0], cfg)
     assert res.method == "pnp" and res.status == "rejected"

@@ -1,0 +1,395 @@
+"""Self-calibration of a camera from its own accepted registrations: focal length and radial distortion.
+
+A camera's intrinsics are not configured: pnp estimates a focal length per frame (P4Pf, principal point at
+the image centre, no distortion). That scatters from frame to frame and cannot model a wide-angle lens's
+barrel distortion, whose image corners are tens of pixels off a pinhole's. :func:`calibrate` refines, over
+the 2D-3D inlier pairs of a camera's first accepted frames, one set of intrinsics shared by all of them
+(focal length ``f``, radial ``k1``, ``k2``; the principal point optionally) together with each frame's pose:
+a bundle adjustment with the 3D points held fixed (they are the survey's), by SciPy's trust-region
+least squares with a Huber loss. :class:`SelfCalibration` is the per-camera state: it collects frames, fits,
+hands the fit to pnp from then on (which then registers on the calibrated camera), refits once from
+frames registered with the first fit (whose inliers reach the image corners the pinhole fit could not),
+and starts over when the image no longer fits (a PTZ zoom: see :meth:`SelfCalibration.observe`).
+
+Model (COLMAP's ``RADIAL``, OpenCV's with ``p1 = p2 = k3 = 0``): a camera point ``(x, y, z)`` -> ``(a, b) =
+(x, y) / z``, ``d = 1 + k1 r^2 + k2 r^4`` with ``r^2 = a^2 + b^2``, pixel ``(f a d + cx, f b d + cy)``. Pixels
+here have (0, 0) at the centre of the top-left pixel (COLMAP's principal point is ``cx + 0.5``).
+
+Pure: no I/O; the daemon stores :meth:`CameraCalibration.todict` in the database (``calibrations`` table).
+Nothing of a simulator's ground truth reaches it: it sees only a camera's registrations.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, field, replace
+from typing import Any
+
+import numpy as np
+
+__all__ = ["Intrinsics", "Observation", "CameraCalibration", "SelfCalibration", "calibrate", "project",
+           "normalise", "CalibrationError", "MISFIT_FACTOR", "MISFIT_FLOOR_PX"]
+
+#: Points used per frame in the fit (an even stride over the inliers): 600 pairs of a frame constrain its
+#: six pose parameters many times over, and keep one fit of 8 frames well under a second.
+POINTS_PER_FRAME = 600
+#: Huber loss scale (px): residuals beyond it count linearly (pnp's inliers reach its 6 px threshold).
+HUBER_PX = 1.0
+#: After the first fit, pairs further than this from the fitted model are dropped and the fit repeated.
+OUTLIER_PX = 3.0
+#: A frame registered on the calibrated camera "misfits" when its reprojection RMSE exceeds
+#: max(MISFIT_FACTOR x the fit's RMSE, the fit's RMSE + MISFIT_FLOOR_PX): the RMSE of a frame's hundreds of
+#: inliers concentrates tightly around the fit's (same lens, same noise), so twice it is not sampling
+#: scatter; the floor keeps a very clean fit (0.3 px) from calling 0.7 px a misfit.
+MISFIT_FACTOR = 2.0
+MISFIT_FLOOR_PX = 0.5
+#: Consecutive misfits after which the calibration is dropped and estimated again from new frames.
+MISFITS_TO_REFIT = 3
+#: The fit is refused when the lens mapping folds (stops growing with the radius) before this multiple of
+#: the image's corner radius: such coefficients extrapolate nonsense to the corners.
+FOLD_MARGIN = 1.05
+
+
+class CalibrationError(ValueError):
+    """A fit that cannot be trusted (too few frames or points, a folding lens, no convergence)."""
+
+
+@dataclass(frozen=True)
+class Intrinsics:
+    """One camera's intrinsics: image size (px), focal ``focal_px``, principal point ``(cx, cy)`` (px, (0, 0)
+    = centre of the top-left pixel), radial ``k1``, ``k2``; and what the fit that made them saw: reprojection
+    RMSE ``rmse_px`` over ``points`` pairs of ``frames`` frames, the RMSE of the same pairs under the frames'
+    registrations' focal lengths without distortion ``pinhole_rmse_px``, and ``generation`` (1 = the first fit, 2 = the refit)."""
+
+    width: int
+    height: int
+    focal_px: float
+    cx: float
+    cy: float
+    k1: float = 0.0
+    k2: float = 0.0
+    rmse_px: float = math.nan
+    pinhole_rmse_px: float = math.nan
+    frames: int = 0
+    points: int = 0
+    generation: int = 1
+
+    @property
+    def K(self) -> np.ndarray:
+        return np.array([[self.focal_px, 0.0, self.cx], [0.0, self.focal_px, self.cy], [0.0, 0.0, 1.0]])
+
+    @property
+    def dist(self) -> np.ndarray:
+        """OpenCV order (k1, k2, p1, p2)."""
+        return np.array([self.k1, self.k2, 0.0, 0.0])
+
+    def colmap_params(self) -> list[float]:
+        """COLMAP ``RADIAL`` params ``[f, cx, cy, k1, k2]`` (COLMAP's pixel origin is the top-left corner)."""
+        return [self.focal_px, self.cx + 0.5, self.cy + 0.5, self.k1, self.k2]
+
+    def misfit_px(self) -> float:
+        """The reprojection RMSE above which a frame does not fit these intrinsics."""
+        rmse = self.rmse_px if math.isfinite(self.rmse_px) else 1.0
+        return max(MISFIT_FACTOR * rmse, rmse + MISFIT_FLOOR_PX)
+
+    def todict(self) -> dict[str, Any]:
+        return {k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in self.__dict__.items()}
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> Intrinsics:
+        names = {f for f in cls.__dataclass_fields__}
+        kw = {k: (math.nan if v is None else v) for k, v in d.items() if k in names}
+        return cls(**kw)
+
+
+@dataclass(frozen=True)
+class Observation:
+    """One accepted frame of a camera: its inlier pixels ``x2`` (N,2), their 3D points ``x3`` (N,3, site
+    metres), its ``cam_from_world`` (3,4) and the focal length its registration used."""
+
+    x2: np.ndarray
+    x3: np.ndarray
+    cam_from_world: np.ndarray
+    focal_px: float
+
+
+def _distort(ab: np.ndarray, k1: float, k2: float) -> np.ndarray:
+    r2 = np.einsum("ni,ni->n", ab, ab)
+    return ab * (1.0 + k1 * r2 + k2 * r2 * r2)[:, None]
+
+
+def project(intr: Intrinsics, cam_from_world: np.ndarray, xyz: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Pixels (N,2) of site points ``xyz`` (N,3) seen by a camera with ``intr`` at ``cam_from_world``
+    (3,4 or 4,4), and their depths (N,)."""
+    xc = np.asarray(xyz, np.float64) @ cam_from_world[:3, :3].T + cam_from_world[:3, 3]
+    z = xc[:, 2]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ab = xc[:, :2] / z[:, None]
+    return _distort(ab, intr.k1, intr.k2) * intr.focal_px + [intr.cx, intr.cy], z
+
+
+def normalise(intr: Intrinsics, xy: np.ndarray, iterations: int = 20) -> np.ndarray:
+    """Pixels (N,2) -> undistorted normalised coordinates (N,2) (Newton on the radius; exact inverse of
+    :func:`project`'s mapping inside its fold, which :func:`calibrate` keeps outside the image)."""
+    d = (np.asarray(xy, np.float64) - [intr.cx, intr.cy]) / intr.focal_px
+    if intr.k1 == 0.0 and intr.k2 == 0.0:
+        return d
+    rd = np.linalg.norm(d, axis=1)
+    r = rd.copy()
+    for _ in range(iterations):
+        s = r * r
+        g = r * (1.0 + intr.k1 * s + intr.k2 * s * s) - rd
+        dg = 1.0 + 3.0 * intr.k1 * s + 5.0 * intr.k2 * s * s
+        r = r - g / np.where(np.abs(dg) > 1e-9, dg, 1e-9)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        f = np.where(rd > 1e-12, r / rd, 1.0)
+    return d * f[:, None]
+
+
+def fold_radius(k1: float, k2: float) -> float:
+    """The normalised radius where ``r (1 + k1 r^2 + k2 r^4)`` stops growing (inf: never)."""
+    # derivative 1 + 3 k1 s + 5 k2 s^2 (s = r^2): its smallest positive root
+    if abs(k2) < 1e-15:
+        return math.sqrt(-1.0 / (3.0 * k1)) if k1 < 0 else math.inf
+    roots = np.roots([5.0 * k2, 3.0 * k1, 1.0])
+    pos = [float(s.real) for s in roots if abs(s.imag) < 1e-12 and s.real > 0]
+    return math.sqrt(min(pos)) if pos else math.inf
+
+
+def _rotvec(R: np.ndarray) -> np.ndarray:
+    from scipy.spatial.transform import Rotation
+
+    return Rotation.from_matrix(R).as_rotvec()
+
+
+def _matrix(rv: np.ndarray) -> np.ndarray:
+    from scipy.spatial.transform import Rotation
+
+    return Rotation.from_rotvec(rv).as_matrix()
+
+
+def _subsample(n: int, limit: int) -> np.ndarray:
+    return np.arange(n) if n <= limit else np.linspace(0, n - 1, limit).round().astype(np.int64)
+
+
+def calibrate(observations: Sequence[Observation], width: int, height: int, *, principal_point: bool = False,
+              generation: int = 1) -> Intrinsics:
+    """Shared intrinsics of a camera from its frames' inlier pairs (frames' poses refined with them).
+
+    Starts from the frames' median focal, no distortion and the image centre; refines ``f``, ``k1``, ``k2``
+    (and ``cx``, ``cy`` with ``principal_point``) and every frame's pose under a Huber loss; drops pairs
+    more than :data:`OUTLIER_PX` off and refits. Raises :class:`CalibrationError` with the reason when it
+    cannot be trusted.
+    """
+    from scipy.optimize import least_squares
+
+    obs = [o for o in observations if len(o.x2) >= 6]
+    if len(obs) < 2:
+        raise CalibrationError(f"self-calibration needs at least 2 frames with 6 or more inliers, got {len(obs)}")
+    picks = [_subsample(len(o.x2), POINTS_PER_FRAME) for o in obs]
+    x2 = [np.asarray(o.x2, np.float64)[p] for o, p in zip(obs, picks, strict=True)]
+    x3 = [np.asarray(o.x3, np.float64)[p] for o, p in zip(obs, picks, strict=True)]
+    f0 = float(np.median([o.focal_px for o in obs]))
+    c0 = np.array([(width - 1) / 2.0, (height - 1) / 2.0])
+    pinhole = Intrinsics(width, height, f0, *c0)
+    pin_err = np.concatenate([np.linalg.norm(project(replace(pinhole, focal_px=o.focal_px), o.cam_from_world, b)[0] - a, axis=1)
+                              for o, a, b in zip(obs, x2, x3, strict=True)])
+    n_intr = 5 if principal_point else 3
+    poses0 = np.concatenate([np.r_[_rotvec(o.cam_from_world[:3, :3]), o.cam_from_world[:3, 3]] for o in obs])
+
+    def unpack(p: np.ndarray) -> Intrinsics:
+        cx, cy = (p[3], p[4]) if principal_point else c0
+        return Intrinsics(width, height, float(p[0]), float(cx), float(cy), float(p[1]), float(p[2]))
+
+    def frame_errors(p: np.ndarray, i: int, k: np.ndarray | slice = slice(None)) -> np.ndarray:
+        q = p[n_intr + 6 * i: n_intr + 6 * i + 6]
+        uv, _ = project(unpack(p), np.hstack([_matrix(q[:3]), q[3:, None]]), x3[i][k])
+        return uv - x2[i][k]
+
+    def residuals(p: np.ndarray, keep: list[np.ndarray]) -> np.ndarray:
+        return np.concatenate([frame_errors(p, i, k).ravel() for i, k in enumerate(keep)])
+
+    def jacobian(p: np.ndarray, keep: list[np.ndarray]) -> np.ndarray:
+        # Forward differences, dense (exact trust-region steps), grouped: a frame's residuals depend on the
+        # shared intrinsics and its own pose only, so each pose coordinate is perturbed in every frame at
+        # once (n_intr + 6 evaluations per Jacobian instead of n_intr + 6 x frames).
+        r0 = residuals(p, keep)
+        rows = np.r_[0, np.cumsum([2 * int(k.sum()) for k in keep])]
+        jac = np.zeros((len(r0), len(p)))
+        for j in range(n_intr + 6):
+            q = p.copy()
+            cols = [j] if j < n_intr else [n_intr + 6 * i + j - n_intr for i in range(len(keep))]
+            h = 1e-6 * np.maximum(1.0, np.abs(q[cols]))
+            q[cols] += h
+            d = residuals(q, keep) - r0
+            if j < n_intr:
+                jac[:, j] = d / h[0]
+            else:
+                for i, c in enumerate(cols):
+                    jac[rows[i]: rows[i + 1], c] = d[rows[i]: rows[i + 1]] / h[i]
+        return jac
+
+    start = np.r_[f0, 0.0, 0.0, c0 if principal_point else [], poses0]
+    keep = [np.ones(len(a), bool) for a in x2]
+    p = start
+    for _ in range(2):
+        sol = least_squares(residuals, p, args=(keep,), jac=jacobian, loss="huber", f_scale=HUBER_PX,
+                            method="trf", x_scale="jac", max_nfev=200)
+        p = sol.x
+        errs = [np.linalg.norm(frame_errors(p, i), axis=1) for i in range(len(x2))]
+        keep = [e <= OUTLIER_PX for e in errs]
+    intr = unpack(p)
+    kept = np.concatenate([e[k] for e, k in zip(errs, keep, strict=True)])
+    if len(kept) < 20 or sol.status <= 0:
+        raise CalibrationError(f"self-calibration did not converge ({sol.message}; {len(kept)} pairs within {OUTLIER_PX} px)")
+    if not (np.isfinite(p).all() and intr.focal_px > 0):
+        raise CalibrationError("self-calibration gave non-finite intrinsics")
+    corner = math.hypot(max(intr.cx, width - 1 - intr.cx), max(intr.cy, height - 1 - intr.cy)) / intr.focal_px
+    fold = fold_radius(intr.k1, intr.k2)
+    if fold < FOLD_MARGIN * corner:
+        raise CalibrationError(f"self-calibration gave a lens that folds inside the image (k1={intr.k1:.4f}, "
+                               f"k2={intr.k2:.4f}: fold at r={fold:.3f}, image corner at r={corner:.3f})")
+    return replace(intr, rmse_px=float(np.sqrt(np.mean(kept**2))), pinhole_rmse_px=float(np.sqrt(np.mean(pin_err**2))),
+                   frames=len(obs), points=len(kept), generation=generation)
+
+
+@dataclass
+class CameraCalibration:
+    """One camera's calibration state (``todict`` is what the database and ``status`` show).
+
+    ``state``: ``collecting`` (no intrinsics yet: pnp estimates a focal per frame, ``collected`` of
+    ``needed`` frames gathered), ``calibrated`` (``intrinsics`` in use), ``failed`` (the last fit was
+    refused, ``reason`` says why; collecting again). ``recent_rmse_px``: the reprojection RMSE of the last
+    frame registered on the calibrated camera; ``misfits``: consecutive frames that did not fit.
+    """
+
+    camera: str
+    state: str = "collecting"
+    intrinsics: Intrinsics | None = None
+    needed: int = 0
+    collected: int = 0
+    recent_rmse_px: float | None = None
+    misfits: int = 0
+    refits: int = 0
+    reason: str | None = None
+    updated: float = 0.0
+    _frames: list[Observation] = field(default_factory=list, repr=False)
+
+    def todict(self) -> dict[str, Any]:
+        return {"camera": self.camera, "state": self.state, "needed": self.needed, "collected": self.collected,
+                "recent_rmse_px": self.recent_rmse_px, "misfits": self.misfits, "refits": self.refits,
+                "reason": self.reason, "updated": self.updated,
+                "intrinsics": None if self.intrinsics is None else self.intrinsics.todict()}
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> CameraCalibration:
+        intr = d.get("intrinsics")
+        return cls(camera=str(d["camera"]), state=str(d.get("state", "collecting")),
+                   intrinsics=Intrinsics.from_dict(intr) if intr else None, needed=int(d.get("needed") or 0),
+                   collected=0, recent_rmse_px=d.get("recent_rmse_px"), misfits=int(d.get("misfits") or 0),
+                   refits=int(d.get("refits") or 0), reason=d.get("reason"), updated=float(d.get("updated") or 0.0))
+
+
+class SelfCalibration:
+    """Every camera's :class:`CameraCalibration`, shared by the camera threads of one frame path.
+
+    ``frames``: accepted frames per fit (0 = off: pnp keeps its per-frame focal). ``stored``: the states
+    loaded from the database (``CameraCalibration.todict`` rows), so a restart keeps each camera's fit.
+    """
+
+    def __init__(self, frames: int, stored: Sequence[dict[str, Any]] = (), *, principal_point: bool = False):
+        self.frames = int(frames)
+        self.principal_point = principal_point
+        self._lock = threading.Lock()
+        self._cams: dict[str, CameraCalibration] = {}
+        for d in stored:
+            c = CameraCalibration.from_dict(d)
+            c.needed = self.frames
+            self._cams[c.camera] = c
+
+    @property
+    def enabled(self) -> bool:
+        return self.frames > 0
+
+    def state(self, camera: str) -> CameraCalibration:
+        with self._lock:
+            return self._cams.setdefault(camera, CameraCalibration(camera, needed=self.frames))
+
+    def states(self) -> dict[str, dict[str, Any]]:
+        with self._lock:
+            return {n: c.todict() for n, c in self._cams.items()}
+
+    def intrinsics(self, camera: str, width: int, height: int) -> Intrinsics | None:
+        """The camera's intrinsics for a ``width`` x ``height`` frame, or None (not calibrated, or calibrated
+        at another image size: a changed stream resolution is a different image)."""
+        if not self.enabled:
+            return None
+        intr = self.state(camera).intrinsics
+        if intr is None or (intr.width, intr.height) != (width, height):
+            return None
+        return intr
+
+    def misfit(self, camera: str, result: Any) -> bool:
+        """Whether ``result`` (registered on the camera's intrinsics) does not fit them."""
+        intr = self.state(camera).intrinsics
+        if intr is None or not result.ok:
+            return intr is not None
+        rmse = result.extras.get("reproj_rmse_px")
+        return rmse is None or not math.isfinite(rmse) or rmse > intr.misfit_px()
+
+    def observe(self, camera: str, result: Any, width: int, height: int, *, calibrated: bool, misfit: bool = False,
+                now: float | None = None) -> CameraCalibration | None:
+        """Take one registration of ``camera`` (``calibrated``: it was made on the camera's intrinsics;
+        ``misfit``: it did not fit them, see :meth:`misfit`). Returns the camera's state when the frame
+        changed it (the caller stores it: a frame collected, a fit made or refused, the recent reprojection
+        error, a calibration dropped), else None.
+
+        Frames are collected (ok results with inlier pairs) until a fit: the first from frames registered
+        with a per-frame focal, the second (generation 2) from frames registered on the first fit; then
+        the fit is kept. :data:`MISFITS_TO_REFIT` consecutive misfits drop it and collecting starts over.
+        """
+        if not self.enabled:
+            return None
+        now = time.time() if now is None else now
+        with self._lock:
+            c = self._cams.setdefault(camera, CameraCalibration(camera, needed=self.frames))
+            if c.intrinsics is not None and calibrated:
+                if not result.ok and not misfit:
+                    return None  # refused on the calibration and with a per-frame focal: says nothing
+                rmse = result.extras.get("reproj_rmse_px") if result.ok else None
+                c.recent_rmse_px = float(rmse) if rmse is not None else None
+                c.misfits = c.misfits + 1 if misfit else 0
+                c.updated = now
+                if c.misfits >= MISFITS_TO_REFIT:
+                    c.reason = (f"{c.misfits} frames in a row did not fit the calibration (reprojection above "
+                                f"{c.intrinsics.misfit_px():.2f} px): estimating again")
+                    c.state, c.intrinsics, c.misfits, c._frames, c.collected = "collecting", None, 0, [], 0
+                    c.refits += 1
+                    c.updated = now
+                    return c
+            elif c.intrinsics is not None and misfit:
+                return None
+            gen = 0 if c.intrinsics is None else c.intrinsics.generation
+            if gen >= 2 or not result.ok or result.pose_pairs is None or (gen == 1 and not calibrated) or misfit:
+                return c if calibrated else None
+            x2, x3 = (np.asarray(a, np.float64) for a in result.pose_pairs)
+            wfc = np.asarray(result.world_from_camera, np.float64)
+            cfw = np.hstack([wfc[:3, :3].T, (-wfc[:3, :3].T @ wfc[:3, 3])[:, None]])
+            c._frames.append(Observation(x2, x3, cfw, float(result.extras.get("focal_px") or 0.0)))
+            c.collected = len(c._frames)
+            c.updated = now
+            if c.collected < self.frames:
+                return c
+            frames, c._frames, c.collected = c._frames, [], 0
+        try:
+            intr = calibrate(frames, width, height, principal_point=self.principal_point, generation=gen + 1)
+        except CalibrationError as exc:
+            with self._lock:
+                c.state, c.reason, c.updated = ("calibrated" if c.intrinsics is not None else "failed"), str(exc), now
+            return c
+        with self._lock:
+            c.state, c.intrinsics, c.reason, c.updated, c.misfits = "calibrated", intr, None, now, 0
+        return c

@@ -1,0 +1,205 @@
+"""Self-calibration of a camera from its own registrations (edgeagent.registration.self_calibration).
+
+The tiny site through a wide-angle lens (``sim_tiny_wide``, k1 about -0.35) registered with real SIFT and
+pycolmap: pnp's per-frame pinhole puts the camera a metre off; the camera self-calibrated from its own
+frames is within centimetres, and its k1 within 0.02 of the lens's. The simulator's truth is read only to
+assert. The fit itself, the refit rule and the store round trip on exact synthetic data.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+
+import cv2
+import numpy as np
+import pytest
+
+from edgeagent.config import Config, RegistrationConfig, SiteConfig
+from edgeagent.records import RegistrationResult
+from edgeagent.registration import register_camera_frame, register_frame
+from edgeagent.registration.metrics import pose_errors
+from edgeagent.registration.self_calibration import (
+    MISFITS_TO_REFIT,
+    CalibrationError,
+    Intrinsics,
+    Observation,
+    SelfCalibration,
+    calibrate,
+    normalise,
+    project,
+)
+
+
+def _frames(site):
+    from edgeagent.bench.registration import Site
+
+    s = Site(site)
+    return s, [(f, cv2.cvtColor(cv2.imread(str(f["file"])), cv2.COLOR_BGR2RGB)) for f in s.frames]
+
+
+@pytest.fixture(scope="module")
+def wide_run(sim_tiny_wide, reference_tiny):
+    """Every frame of the wide-lens camera, in order, through the daemon's registration with a 3-frame
+    self-calibration; and the same frames again on the camera's final calibration and with pnp's pinhole."""
+    from edgeagent.bench.registration import survey_picker
+    from edgeagent.survey.bundle import ReferenceBundle
+
+    site, frames = _frames(sim_tiny_wide)
+    bundle = ReferenceBundle.load(reference_tiny)
+    cfg = Config(site=SiteConfig(aoi=site.aoi), registration=RegistrationConfig(self_calibration_frames=3))
+    pick, _ = survey_picker(bundle, cfg)
+    calib = SelfCalibration(3)
+    names = [pick(rgb, f) for f, rgb in frames]
+    changes = [register_camera_frame(f["camera"], rgb, bundle, n, cfg, calib)[1]
+               for (f, rgb), n in zip(frames, names, strict=True)]
+    cam = frames[0][0]["camera"]
+    intr = calib.state(cam).intrinsics
+    pin, cal = [], []
+    for (f, rgb), n in zip(frames, names, strict=True):
+        for out, kw in ((pin, {}), (cal, {"intrinsics": intr})):
+            r = register_frame(rgb, bundle, n, cfg, **kw)
+            out.append(pose_errors(r.camera_centre, r.camera_rotation, f["cam_from_world"]) if r.ok else None)
+    return site, calib, cam, changes, pin, cal
+
+
+def test_a_self_calibrated_wide_lens_camera_is_placed_far_better_than_with_the_pinhole(wide_run):
+    _, calib, cam, changes, pin, cal = wide_run
+    st = calib.state(cam)
+    assert st.state == "calibrated" and st.intrinsics.generation == 2, st.todict()
+    assert all(e is not None for e in cal), "a frame the calibrated camera could not register"
+    cal_m = float(np.median([e["centre_err_m"] for e in cal]))
+    pin_m = float(np.median([e["centre_err_m"] for e in pin if e is not None]))
+    cal_deg = float(np.median([e["rotation_err_deg"] for e in cal]))
+    assert cal_m < 0.10 and cal_deg < 0.2, (cal_m, cal_deg)
+    assert pin_m > 5 * cal_m, (pin_m, cal_m)  # measured: ~1.1 m with the pinhole, ~0.03 m calibrated
+    assert changes[-1] is not None and changes[-1].intrinsics.generation == 2  # the refit is reported to store
+
+
+def test_the_estimated_k1_is_the_lens_s(wide_run):
+    site, calib, cam, *_ = wide_run
+    truth = next(c for c in site.meta["cameras"] if c["name"] == cam)  # read only to assert
+    intr = calib.state(cam).intrinsics
+    assert abs(intr.k1 - truth["distortion"]["k1"]) < 0.02, (intr.k1, truth["distortion"])
+    assert abs(intr.focal_px - truth["params"][0]) / truth["params"][0] < 0.01, (intr.focal_px, truth["params"][0])
+    assert intr.rmse_px < 1.5 and intr.pinhole_rmse_px > 3 * intr.rmse_px, intr
+
+
+# ------------------------------------------------------------------ the fit on exact synthetic data
+
+
+def _synthetic(intr: Intrinsics, n_frames: int = 4, noise_px: float = 0.3, seed: int = 0) -> list[Observation]:
+    rng = np.random.default_rng(seed)
+    obs = []
+    for i in range(n_frames):
+        R = cv2.Rodrigues(np.array([0.05 * i, -0.04 * i, 0.02]))[0]
+        t = np.array([0.3 * i, -0.2, 0.1 * i])
+        # points spread over the whole image at 15-40 m
+        uv = rng.uniform([0, 0], [intr.width - 1, intr.height - 1], size=(800, 2))
+        z = rng.uniform(15, 40, size=800)
+        ab = normalise(intr, uv)
+        xc = np.c_[ab * z[:, None], z]
+        xyz = (xc - t) @ R  # world = R^T (xc - t)
+        cfw = np.hstack([R, t[:, None]])
+        x2 = project(intr, cfw, xyz)[0] + rng.normal(0, noise_px, size=(800, 2))
+        # the frame's own (pinhole) pose estimate, a little off
+        cfw0 = np.hstack([cv2.Rodrigues(cv2.Rodrigues(R)[0] + 0.002)[0], (t + 0.05)[:, None]])
+        obs.append(Observation(x2, xyz, cfw0, intr.focal_px * 0.97))
+    return obs
+
+
+def test_calibrate_recovers_focal_and_radial_distortion():
+    truth = Intrinsics(960, 540, 700.0, 479.5, 269.5, k1=-0.28, k2=0.09)
+    got = calibrate(_synthetic(truth), 960, 540)
+    assert abs(got.focal_px - 700.0) < 2.0 and abs(got.k1 + 0.28) < 0.01 and abs(got.k2 - 0.09) < 0.02, got
+    assert got.rmse_px < 0.6 and got.frames == 4
+
+
+def test_a_pinhole_camera_calibrates_to_no_distortion():
+    got = calibrate(_synthetic(Intrinsics(960, 540, 700.0, 479.5, 269.5)), 960, 540)
+    assert abs(got.k1) < 0.01 and abs(got.k2) < 0.02, got
+
+
+def test_one_frame_is_not_a_calibration():
+    obs = _synthetic(Intrinsics(960, 540, 700.0, 479.5, 269.5), n_frames=1)
+    with pytest.raises(CalibrationError, match="at least 2 frames"):
+        calibrate(obs, 960, 540)
+
+
+def _result(o: Observation, rmse_px: float, ok: bool = True) -> RegistrationResult:
+    R, t = o.cam_from_world[:, :3], o.cam_from_world[:, 3]
+    wfc = np.eye(4)
+    wfc[:3, :3], wfc[:3, 3] = R.T, -R.T @ t
+    if not ok:
+        return RegistrationResult(status="rejected", method="pnp", reason="too few inliers")
+    return RegistrationResult(status="ok", method="pnp", world_from_camera=wfc, camera_centre=wfc[:3, 3],
+                              camera_rotation=R.T, pose_pairs=(o.x2, o.x3),
+                              extras={"focal_px": o.focal_px, "reproj_rmse_px": rmse_px})
+
+
+def test_frames_that_stop_fitting_drop_the_calibration_and_it_is_estimated_again():
+    obs = _synthetic(Intrinsics(960, 540, 700.0, 479.5, 269.5, k1=-0.2), n_frames=4)
+    calib = SelfCalibration(2)
+    for o in obs[:2]:
+        calib.observe("cam", _result(o, 3.0), 960, 540, calibrated=False)
+    st = calib.state("cam")
+    assert st.state == "calibrated" and st.intrinsics.generation == 1
+    assert calib.intrinsics("cam", 960, 540) is st.intrinsics and calib.intrinsics("cam", 1920, 1080) is None
+    limit = st.intrinsics.misfit_px()
+    fits = _result(obs[2], 0.5 * limit)
+    assert not calib.misfit("cam", fits) and calib.misfit("cam", _result(obs[2], 1.5 * limit))
+    # a zoom: frames register only with a per-frame focal (the caller found that), MISFITS_TO_REFIT in a row
+    for i in range(MISFITS_TO_REFIT):
+        assert calib.state("cam").intrinsics is not None, i
+        calib.observe("cam", _result(obs[2], 0.0, ok=False), 960, 540, calibrated=True, misfit=True)
+    st = calib.state("cam")
+    assert st.state == "collecting" and st.intrinsics is None and st.refits == 1 and "did not fit" in st.reason
+    # a frame refused on the calibration *and* without it (fog) says nothing: no misfit counted
+    calib2 = SelfCalibration(2)
+    for o in obs[:2]:
+        calib2.observe("cam", _result(o, 3.0), 960, 540, calibrated=False)
+    for _ in range(2 * MISFITS_TO_REFIT):
+        calib2.observe("cam", _result(obs[2], 0.0, ok=False), 960, 540, calibrated=True, misfit=False)
+    assert calib2.state("cam").state == "calibrated" and calib2.state("cam").misfits == 0
+
+
+def test_the_calibration_is_stored_read_back_and_shown(tmp_path):
+    from edgeagent.config import CameraConfig
+    from edgeagent.store.db import Store
+    from edgeagent.store.reader import StoreReader
+    from edgeagent.tui.format import calibration_cell, detail_lines
+
+    obs = _synthetic(Intrinsics(960, 540, 700.0, 479.5, 269.5, k1=-0.2), n_frames=2)
+    calib = SelfCalibration(2)
+    state = None
+    for o in obs:
+        state = calib.observe("cam", _result(o, 3.0), 960, 540, calibrated=False) or state
+    db = tmp_path / "e.db"
+    with Store.open(db) as s:
+        s.upsert_camera(CameraConfig(name="cam", url="rtsp://h/s", mount="fixed"))
+        s.save_calibration(state.todict())
+        s.save_calibration(state.todict())  # replaced, not added
+        assert len(s.query("SELECT * FROM calibrations")) == 1
+    with StoreReader(db) as r:
+        stored = r.calibrations()
+        row = r.snapshot().cameras[0]
+    again = SelfCalibration(2, list(stored.values()))
+    assert again.intrinsics("cam", 960, 540) == state.intrinsics  # a restart keeps the fit
+    assert row.calibration == "calibrated" and math.isclose(row.k1, state.intrinsics.k1)
+    assert row.calibration_rmse_px == pytest.approx(state.intrinsics.rmse_px)
+    assert calibration_cell(row).endswith(" px")
+    assert any("self-calibration calibrated" in line for line in detail_lines(row))
+    assert json.loads(json.dumps(stored))["cam"]["intrinsics"]["k1"] == pytest.approx(state.intrinsics.k1)
+    # /metrics: the state and the fit's reprojection error, from the same database
+    from prometheus_client import generate_latest
+    from prometheus_client.parser import text_string_to_metric_families
+
+    from edgeagent.config import StorageConfig
+    from edgeagent.http import build_registry
+
+    registry, _ = build_registry(Config(storage=StorageConfig(database=str(db))))
+    samples = {(s.name, tuple(sorted(s.labels.items()))): s.value
+               for fam in text_string_to_metric_families(generate_latest(registry).decode()) for s in fam.samples}
+    assert samples[("edgeagent_camera_calibrated", (("camera", "cam"),))] == 1.0
+    assert samples[("edgeagent_calibration_reprojection_px", (("camera", "cam"), ("kind", "fit")))] == pytest.approx(
+        state.intrinsics.rmse_px)
