@@ -41,6 +41,8 @@ def configure(p: argparse.ArgumentParser) -> None:
     p.add_argument("--method", choices=["pnp", "2dfm-ransac"], default="pnp")
     p.add_argument("--frames", type=int, default=0, metavar="N", help="at most N frames, spread over the cameras (0 = all)")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--self-calibration-frames", type=int, default=8, metavar="N",
+                   help="registration.self_calibration_frames: frames per self-calibration fit (0 = off, pnp's per-frame focal)")
     p.add_argument("--json", metavar="FILE", help="write the document here (also after every frame)")
 
 
@@ -71,7 +73,7 @@ def _reason_kind(reason: str) -> str:
 
 
 def run_bench(sim_dir: Path, reference: Path, method: str = "pnp", n_frames: int = 0, seed: int = 0,
-              progress: bool = True, checkpoint: Any = None) -> dict[str, Any]:
+              progress: bool = True, checkpoint: Any = None, self_calibration_frames: int = 8) -> dict[str, Any]:
     """Register every frame (or ``n_frames`` of them) of ``sim_dir`` with ``method``; the JSON document."""
     import cv2
 
@@ -92,7 +94,8 @@ def run_bench(sim_dir: Path, reference: Path, method: str = "pnp", n_frames: int
                                     "condition: generate the site with sim generate --conditions")
             conds[(cam["name"], f["index"])] = f["condition"]["name"]
     bundle = ReferenceBundle.load(reference)
-    cfg = Config(site=SiteConfig(aoi=site.aoi), registration=RegistrationConfig(method=method, seed=seed))
+    cfg = Config(site=SiteConfig(aoi=site.aoi), registration=RegistrationConfig(method=method, seed=seed,
+                                                                      self_calibration_frames=self_calibration_frames))
     pick, survey_choice = survey_picker(bundle, cfg)
     source = None
     if method == "2dfm-ransac":
@@ -107,7 +110,7 @@ def run_bench(sim_dir: Path, reference: Path, method: str = "pnp", n_frames: int
 
     def document() -> dict[str, Any]:
         return {"bench": "conditions", "sim": str(sim_dir), "reference": str(reference), "method": method,
-                "survey_choice": survey_choice, "frames": len(per_frame), "load_avg_start": load0,
+                "survey_choice": survey_choice, "self_calibration_frames": self_calibration_frames, "frames": len(per_frame), "load_avg_start": load0,
                 "load_avg_end": os.getloadavg(), "lens": site.meta.get("conditions", {}).get("lens", "pinhole"),
                 "conditions": summarise(per_frame), "calibration": _calibrations(site, calibration),
                 "per_frame": per_frame}  # fmt: skip
@@ -157,7 +160,8 @@ def _calibrations(site: Any, calibration: Any) -> dict[str, dict[str, Any]]:
 
 def format_table(doc: dict[str, Any]) -> str:
     head = f"{'condition':<11} {'frames':>6} {'ok':>4} {'5cm/0.5':>8} {'25cm/2':>7} {'50cm/5':>7} {'wrong':>6} {'centre':>8} {'rot':>7}  rejected"
-    lines = [f"bench conditions: {doc['method']}, survey images by {doc['survey_choice']}, lens {doc['lens']}", head]
+    lines = [f"bench conditions: {doc['method']}, survey images by {doc['survey_choice']}, lens {doc['lens']}, "
+             f"self-calibration {doc.get('self_calibration_frames', 0) or 'off'} frames", head]
     for name, r in doc["conditions"].items():
         ce = "-" if r["centre_err_median_m"] is None else f"{r['centre_err_median_m']:.3f}"
         re = "-" if r["rot_err_median_deg"] is None else f"{r['rot_err_median_deg']:.3f}"
@@ -185,7 +189,10 @@ def run(args: argparse.Namespace) -> int:
         if args.json:
             Path(args.json).write_text(json.dumps(doc, indent=1, default=json_default) + "\n")
 
-    doc = run_bench(sim_dir, reference, args.method, args.frames, args.seed, checkpoint=checkpoint)
+    if args.self_calibration_frames == 1 or args.self_calibration_frames < 0:
+        raise BadInputError(f"--self-calibration-frames {args.self_calibration_frames}: expected 0 (off) or at least 2")
+    doc = run_bench(sim_dir, reference, args.method, args.frames, args.seed, checkpoint=checkpoint,
+                    self_calibration_frames=args.self_calibration_frames)
     print(format_table(doc))
     checkpoint(doc)
     return 0

@@ -3,7 +3,8 @@
 The frame's SIFT features (OpenCV) are matched to the stored SIFT descriptors of one or more survey images
 (Lowe ratio test + mutual check). Matches to keypoints that have a 3D point give 2D-3D pairs for
 pycolmap's LO-RANSAC absolute pose with focal-length estimation (P4Pf) and a non-linear refinement of
-pose and focal length; the camera is uncalibrated (simple pinhole, principal point at the image centre).
+pose, focal length and radial k1; the camera is uncalibrated (COLMAP's SIMPLE_RADIAL, principal point at the
+image centre) until its self-calibration (:mod:`edgeagent.registration.self_calibration`) is passed in.
 The other matches, to survey keypoints without a 3D point, are triangulated with both poses known into a
 sparse cloud of the current scene (cheirality and reprojection filtered).
 
@@ -308,8 +309,8 @@ def register_pnp(
     rank_views: bool = False,
     intrinsics: Intrinsics | None = None,
 ) -> RegistrationResult:
-    """Register one frame (h,w,3 uint8 RGB) against survey views by PnP with an unknown focal length, or
-    on a calibrated camera.
+    """Register one frame (h,w,3 uint8 RGB) against survey views by PnP with an unknown focal length and
+    radial distortion (k1), or on a calibrated camera.
 
     ``reg`` is a :class:`~edgeagent.config.RegistrationConfig` (acceptance thresholds, seed). Records
     ``focal_px`` and ``reproj_rmse_px`` in ``extras``; ``inlier_rmse_m`` is the inliers' object-space
@@ -397,8 +398,10 @@ def _register(frame_rgb, views, reg, aoi, frame_features, timings, counts, rank_
     if intrinsics is not None and (intrinsics.width, intrinsics.height) != (w, h):
         raise ValueError(f"intrinsics are for {intrinsics.width}x{intrinsics.height} px, the frame is {w}x{h}")
     if intrinsics is None:
+        # Focal and radial k1 of this frame: P4Pf RANSAC (distortion-free), then both refined over its
+        # inliers (a wide-angle lens's barrel distortion otherwise bends the pose by metres).
         f0 = 1.2 * max(w, h)
-        cam = pycolmap.Camera(model="SIMPLE_PINHOLE", width=w, height=h, params=[f0, w / 2.0, h / 2.0])
+        cam = pycolmap.Camera(model="SIMPLE_RADIAL", width=w, height=h, params=[f0, w / 2.0, h / 2.0, 0.0])
     else:
         cam = pycolmap.Camera(model="RADIAL", width=w, height=h, params=intrinsics.colmap_params())
     eo = pycolmap.AbsolutePoseEstimationOptions()
@@ -409,7 +412,7 @@ def _register(frame_rgb, views, reg, aoi, frame_features, timings, counts, rank_
     eo.ransac.random_seed = reg.seed
     ro = pycolmap.AbsolutePoseRefinementOptions()
     ro.refine_focal_length = intrinsics is None
-    ro.refine_extra_params = False
+    ro.refine_extra_params = intrinsics is None
     out = pycolmap.estimate_and_refine_absolute_pose(_colmap_px(x2), x3, cam, eo, ro)
     lap("pose")
     if out is None:
@@ -418,7 +421,7 @@ def _register(frame_rgb, views, reg, aoi, frame_features, timings, counts, rank_
     inl = np.asarray(out["inlier_mask"], bool).ravel()
     if intrinsics is None:
         focal = float(cam.params[0])
-        intr = Intrinsics(w, h, focal, float(cam.params[1]) - 0.5, float(cam.params[2]) - 0.5)
+        intr = Intrinsics(w, h, focal, float(cam.params[1]) - 0.5, float(cam.params[2]) - 0.5, float(cam.params[3]))
     else:
         intr = intrinsics
         focal = intr.focal_px
@@ -438,7 +441,7 @@ def _register(frame_rgb, views, reg, aoi, frame_features, timings, counts, rank_
     extras: dict[str, Any] = {
         "focal_px": focal,
         "reproj_rmse_px": reproj,
-        "intrinsics": ({"model": "per-frame focal"} if intrinsics is None else
+        "intrinsics": ({"model": "per-frame focal", "k1": intr.k1} if intrinsics is None else
                        {"model": "self-calibrated", "generation": intr.generation, "cx": intr.cx, "cy": intr.cy,
                         "k1": intr.k1, "k2": intr.k2}),
         "survey_images": [v.name for v, _, _ in per_view] if rank_views else [v.name for v in views],

@@ -1,13 +1,14 @@
 """Self-calibration of a camera from its own registrations (edgeagent.registration.self_calibration).
 
 The tiny site through a wide-angle lens (``sim_tiny_wide``, k1 about -0.35) registered with real SIFT and
-pycolmap: pnp's per-frame pinhole puts the camera a metre off; the camera self-calibrated from its own
-frames is within centimetres, and its k1 within 0.02 of the lens's. The simulator's truth is read only to
+pycolmap: the camera self-calibrated from its own frames is within centimetres, the same camera model
+without distortion far off, and its k1 within 0.02 of the lens's. The simulator's truth is read only to
 assert. The fit itself, the refit rule and the store round trip on exact synthetic data.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 
@@ -41,7 +42,8 @@ def _frames(site):
 @pytest.fixture(scope="module")
 def wide_run(sim_tiny_wide, reference_tiny):
     """Every frame of the wide-lens camera, in order, through the daemon's registration with a 3-frame
-    self-calibration; and the same frames again on the camera's final calibration and with pnp's pinhole."""
+    self-calibration; and the same frames again on the camera's final calibration and on the same camera
+    without distortion."""
     from edgeagent.bench.registration import survey_picker
     from edgeagent.survey.bundle import ReferenceBundle
 
@@ -55,24 +57,26 @@ def wide_run(sim_tiny_wide, reference_tiny):
                for (f, rgb), n in zip(frames, names, strict=True)]
     cam = frames[0][0]["camera"]
     intr = calib.state(cam).intrinsics
+    # the same camera without its distortion: an undistorted-only model
+    pinhole = dataclasses.replace(intr, k1=0.0, k2=0.0)
     pin, cal = [], []
     for (f, rgb), n in zip(frames, names, strict=True):
-        for out, kw in ((pin, {}), (cal, {"intrinsics": intr})):
+        for out, kw in ((pin, {"intrinsics": pinhole}), (cal, {"intrinsics": intr})):
             r = register_frame(rgb, bundle, n, cfg, **kw)
             out.append(pose_errors(r.camera_centre, r.camera_rotation, f["cam_from_world"]) if r.ok else None)
     return site, calib, cam, changes, pin, cal
 
 
-def test_a_self_calibrated_wide_lens_camera_is_placed_far_better_than_with_the_pinhole(wide_run):
+def test_a_self_calibrated_wide_lens_camera_is_placed_far_better_than_an_undistorted_model(wide_run):
     _, calib, cam, changes, pin, cal = wide_run
     st = calib.state(cam)
     assert st.state == "calibrated" and st.intrinsics.generation == 2, st.todict()
     assert all(e is not None for e in cal), "a frame the calibrated camera could not register"
     cal_m = float(np.median([e["centre_err_m"] for e in cal]))
-    pin_m = float(np.median([e["centre_err_m"] for e in pin if e is not None]))
+    pin_m = float(np.median([e["centre_err_m"] if e is not None else math.inf for e in pin]))
     cal_deg = float(np.median([e["rotation_err_deg"] for e in cal]))
     assert cal_m < 0.10 and cal_deg < 0.2, (cal_m, cal_deg)
-    assert pin_m > 5 * cal_m, (pin_m, cal_m)  # measured: ~1.1 m with the pinhole, ~0.03 m calibrated
+    assert pin_m > 5 * cal_m, (pin_m, cal_m)
     assert changes[-1] is not None and changes[-1].intrinsics.generation == 2  # the refit is reported to store
 
 
