@@ -111,6 +111,7 @@ def register_image(
     survey_image: str | None = None,
     out: str | os.PathLike | None = None,
     config: str | os.PathLike | None = None,
+    camera: str | None = None,
 ) -> OneShot:
     """Register ``image`` against the bundle at ``reference``; write the cloud to ``out`` (PLY) when ok.
 
@@ -119,11 +120,13 @@ def register_image(
     for it, the same area-of-interest rule), so what one image gives here is what the daemon would store.
     Without ``survey_image`` the retrieval stage picks the survey images (``[retrieval] top_k``). Settings
     come from ``config`` (a site TOML) or the defaults; ``method`` overrides ``registration.method``.
-    Raises :class:`BadInputError` for bad arguments or files; a frame that cannot be registered is a
-    result with ``status != "ok"``.
+    ``camera``: register the image as that camera of the site, on its self-calibration as the config's
+    database holds it (docs/registration.md "Self-calibration"; read-only); without it the image is a
+    camera of its own (a per-frame focal). Raises :class:`BadInputError` for bad arguments or files; a
+    frame that cannot be registered is a result with ``status != "ok"``.
     """
     from edgeagent.config import Config, load_config
-    from edgeagent.daemon.frame_path import FramePath, make_densifier, with_site_aoi
+    from edgeagent.daemon.frame_path import FramePath, make_densifier, stored_calibration, with_site_aoi
     from edgeagent.errors import RetrievalError
     from edgeagent.retrieval.camera_views import CameraViews
     from edgeagent.retrieval.retriever import Retriever
@@ -150,8 +153,15 @@ def register_image(
         retriever = None
     views = CameraViews(retriever, reretrieve_below=r.reretrieve_below, view_change_below=r.view_change_below) \
         if retriever is not None else None
-    path = FramePath(cfg, bundle, views, source, make_densifier(cfg, bundle))
-    outcome = path.register(ONESHOT_CAMERA, frame, time.time(), survey_names=names)
+    calibration = None
+    if camera is not None:
+        calibration = stored_calibration(cfg)
+        if calibration.intrinsics(camera, frame.shape[1], frame.shape[0]) is None:
+            state = calibration.states().get(camera)
+            raise BadInputError(f"--camera {camera!r}: no self-calibration for a {frame.shape[1]}x{frame.shape[0]} image "
+                                f"in {cfg.database_path} ({state['state'] if state else 'camera not calibrated yet'})")
+    path = FramePath(cfg, bundle, views, source, make_densifier(cfg, bundle), calibration)
+    outcome = path.register(camera or ONESHOT_CAMERA, frame, time.time(), survey_names=names)
     if outcome.retrieval_error is not None:
         raise BadInputError(f"{outcome.retrieval_error} (or name the survey image with --survey-image)")
     if not outcome.survey_names:

@@ -20,6 +20,8 @@ def configure(p: argparse.ArgumentParser) -> None:
     p.add_argument("--survey-image", metavar="NAME", help="survey image to register against (default: retrieval)")
     p.add_argument("--out", metavar="CLOUD.ply", help="write the site-frame cloud here when the frame registers")
     p.add_argument("--config", "-c", metavar="FILE", help="site config for thresholds and the area of interest")
+    p.add_argument("--camera", metavar="NAME",
+                   help="register as this camera, on its self-calibration in the config's database (read-only)")
     add_json(p)
 
 
@@ -28,7 +30,7 @@ def main(args: argparse.Namespace) -> int:
 
     shot = register_image(
         args.reference, args.image, method=args.method, model=args.model, sim=args.sim,
-        survey_image=args.survey_image, out=args.out, config=args.config,
+        survey_image=args.survey_image, out=args.out, config=args.config, camera=args.camera,
     )
     res = shot.result
     doc = result_to_dict(res)

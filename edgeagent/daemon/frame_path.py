@@ -35,7 +35,7 @@ if TYPE_CHECKING:
     from edgeagent.retrieval.camera_views import CameraViews
     from edgeagent.survey.bundle import ReferenceBundle
 
-__all__ = ["FramePath", "FrameOutcome", "LockedSource", "make_densifier", "with_site_aoi"]
+__all__ = ["FramePath", "FrameOutcome", "LockedSource", "make_densifier", "stored_calibration", "with_site_aoi"]
 
 log = logging.getLogger("edgeagent.daemon")
 
@@ -63,6 +63,19 @@ def make_densifier(cfg: Config, bundle: ReferenceBundle) -> Densifier | None:
     return Densifier(bundle, DenseParams.from_config(reg), keep_per_camera=reg.densify_keep_per_camera,
                      max_age_s=reg.densify_max_age_s, voxel_m=reg.voxel_m, max_points=reg.max_points,
                      aoi=tuple(cfg.site.aoi))
+
+
+def stored_calibration(cfg: Config) -> SelfCalibration:
+    """Every camera's self-calibration as the config's database holds it (read-only; the daemon writes it),
+    or none yet when there is no database: what ``edgeagent register --camera`` registers on."""
+    from edgeagent.registration.self_calibration import SelfCalibration
+    from edgeagent.store.reader import StoreReader
+
+    frames = cfg.registration.self_calibration_frames
+    if not cfg.database_path.exists():
+        return SelfCalibration(frames)
+    with StoreReader(cfg.database_path) as reader:
+        return SelfCalibration(frames, list(reader.calibrations().values()))
 
 
 class LockedSource:

@@ -207,3 +207,28 @@ def test_the_calibration_is_stored_read_back_and_shown(tmp_path):
     assert samples[("edgeagent_camera_calibrated", (("camera", "cam"),))] == 1.0
     assert samples[("edgeagent_calibration_reprojection_px", (("camera", "cam"), ("kind", "fit")))] == pytest.approx(
         state.intrinsics.rmse_px)
+
+
+def test_register_camera_registers_one_image_on_the_camera_s_stored_calibration(wide_run, sim_tiny_wide, reference_tiny,
+                                                                              tmp_path):
+    """``edgeagent register --camera``: the daemon's database holds the camera's fit; one image of that camera
+    is registered on it (the same frame path), read-only."""
+    from edgeagent.config import CameraConfig
+    from edgeagent.errors import BadInputError
+    from edgeagent.oneshot import register_image
+    from edgeagent.store.db import Store
+
+    site, calib, cam, *_ = wide_run
+    db = tmp_path / "site.db"
+    with Store.open(db) as s:
+        s.upsert_camera(CameraConfig(name=cam, url="rtsp://h/1", mount="crane", mast_xy=(0.0, 0.0), jib_radius_m=1.0))
+        s.save_calibration(calib.state(cam).todict())
+    cfg = tmp_path / "site.toml"
+    cfg.write_text(f'[storage]\ndatabase = "{db}"\n')
+    frame = site.frames[-1]
+    shot = register_image(reference_tiny, frame["file"], config=cfg, camera=cam, survey_image=None)
+    assert shot.result.ok and shot.result.extras["intrinsics"]["model"] == "self-calibrated"
+    err = pose_errors(shot.result.camera_centre, shot.result.camera_rotation, frame["cam_from_world"])
+    assert err["centre_err_m"] < 0.1, err
+    with pytest.raises(BadInputError, match="no self-calibration"):
+        register_image(reference_tiny, frame["file"], config=cfg, camera="other")
