@@ -94,6 +94,7 @@ def run_bench(sim_dir: Path, reference: Path, method: str = "pnp", n_frames: int
                                     "condition: generate the site with sim generate --conditions")
             conds[(cam["name"], f["index"])] = f["condition"]["name"]
     bundle = ReferenceBundle.load(reference)
+    align, alignment = survey_alignment(bundle, sim_dir)
     cfg = Config(site=SiteConfig(aoi=site.aoi), registration=RegistrationConfig(method=method, seed=seed,
                                                                       self_calibration_frames=self_calibration_frames))
     pick, survey_choice = survey_picker(bundle, cfg)
@@ -110,7 +111,8 @@ def run_bench(sim_dir: Path, reference: Path, method: str = "pnp", n_frames: int
 
     def document() -> dict[str, Any]:
         return {"bench": "conditions", "sim": str(sim_dir), "reference": str(reference), "method": method,
-                "survey_choice": survey_choice, "self_calibration_frames": self_calibration_frames, "frames": len(per_frame), "load_avg_start": load0,
+                "survey_choice": survey_choice, "survey_alignment": alignment,
+                "self_calibration_frames": self_calibration_frames, "frames": len(per_frame), "load_avg_start": load0,
                 "load_avg_end": os.getloadavg(), "lens": site.meta.get("conditions", {}).get("lens", "pinhole"),
                 "conditions": summarise(per_frame), "calibration": _calibrations(site, calibration),
                 "per_frame": per_frame}  # fmt: skip
@@ -126,8 +128,12 @@ def run_bench(sim_dir: Path, reference: Path, method: str = "pnp", n_frames: int
                                "status": res.status, "reason": res.reason or "", "survey_image": res.survey_image,
                                "intrinsics": (res.extras.get("intrinsics") or {}).get("model")}
         if res.ok:
-            pe = pose_errors(res.camera_centre, res.camera_rotation, f["cam_from_world"])
-            rec.update(centre_err_m=pe["centre_err_m"], rot_err_deg=pe["rotation_err_deg"])
+            centre = align[:3, :3] @ np.asarray(res.camera_centre, np.float64) + align[:3, 3]
+            rot = align[:3, :3] / np.cbrt(np.linalg.det(align[:3, :3])) @ np.asarray(res.camera_rotation, np.float64)
+            pe = pose_errors(centre, rot, f["cam_from_world"])
+            rec.update(centre_err_m=pe["centre_err_m"], rot_err_deg=pe["rotation_err_deg"],
+                       centre=[float(v) for v in res.camera_centre],
+                       rotation=np.asarray(res.camera_rotation, np.float64).tolist())
         per_frame.append(rec)
         if progress:
             sys.stderr.write(f"\r\x1b[2Kbench conditions: {i + 1}/{len(frames)} {rec['camera']} {rec['frame']} "
@@ -138,6 +144,35 @@ def run_bench(sim_dir: Path, reference: Path, method: str = "pnp", n_frames: int
     if progress:
         sys.stderr.write("\n")
     return document()
+
+
+def survey_alignment(bundle: Any, sim_dir: Path) -> tuple[np.ndarray, dict[str, Any]]:
+    """The similarity (4x4) from the bundle's frame onto the simulator's site frame, fitted (Umeyama) on the
+    survey cameras' centres against the simulator's (``survey/gt/centres.csv``), and its figures. A bundle
+    georeferenced by GPS sits metres off the site frame (its ENU origin is the fixes' centroid; the fixes
+    are metres noisy); the scores then measure registration against the survey, not the survey's own
+    georeference (that is ``bench survey``'s). Bench scoring only: nothing reaches a method."""
+    import csv
+
+    from edgeagent.geometry import rotation_angle_deg, umeyama
+
+    truth = {}
+    with (sim_dir / "survey" / "gt" / "centres.csv").open() as fh:
+        for row in csv.DictReader(fh):
+            truth[row["name"]] = [float(row["x"]), float(row["y"]), float(row["z"])]
+    names = [n for n in bundle.image_names if n in truth]
+    src = []
+    for n in names:
+        cfw = np.asarray(bundle.camera(n).cam_from_world, np.float64)
+        src.append(-cfw[:3, :3].T @ cfw[:3, 3])
+    src_a, dst = np.asarray(src), np.asarray([truth[n] for n in names])
+    m = umeyama(src_a, dst, with_scale=True)
+    res = np.linalg.norm(src_a @ m[:3, :3].T + m[:3, 3] - dst, axis=1)
+    scale = float(np.cbrt(np.linalg.det(m[:3, :3])))
+    r = m[:3, :3] / scale
+    return m, {"cameras": len(names), "scale": scale, "rotation_deg": rotation_angle_deg(r, np.eye(3)),
+               "shift_m": float(np.linalg.norm(m[:3, 3])), "residual_median_m": float(np.median(res)),
+               "residual_max_m": float(res.max())}
 
 
 def _calibrations(site: Any, calibration: Any) -> dict[str, dict[str, Any]]:
@@ -160,8 +195,12 @@ def _calibrations(site: Any, calibration: Any) -> dict[str, dict[str, Any]]:
 
 def format_table(doc: dict[str, Any]) -> str:
     head = f"{'condition':<11} {'frames':>6} {'ok':>4} {'5cm/0.5':>8} {'25cm/2':>7} {'50cm/5':>7} {'wrong':>6} {'centre':>8} {'rot':>7}  rejected"
+    al = doc.get("survey_alignment") or {}
     lines = [f"bench conditions: {doc['method']}, survey images by {doc['survey_choice']}, lens {doc['lens']}, "
-             f"self-calibration {doc.get('self_calibration_frames', 0) or 'off'} frames", head]
+             f"self-calibration {doc.get('self_calibration_frames', 0) or 'off'} frames",
+             f"survey frame onto the site frame by its {al.get('cameras')} cameras: shift {al.get('shift_m', 0):.2f} m, "
+             f"rotation {al.get('rotation_deg', 0):.3f} deg, scale {al.get('scale', 1):.5f}, residual median "
+             f"{al.get('residual_median_m', 0):.3f} m", head]
     for name, r in doc["conditions"].items():
         ce = "-" if r["centre_err_median_m"] is None else f"{r['centre_err_median_m']:.3f}"
         re = "-" if r["rot_err_median_deg"] is None else f"{r['rot_err_median_deg']:.3f}"
