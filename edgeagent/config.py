@@ -172,6 +172,9 @@ class RegistrationConfig:
     #: more registered on the first fit, and used from then on (re-estimated when frames stop fitting);
     #: 0 = off (a focal length per frame, no distortion). At least 2.
     self_calibration_frames: int = 8
+    #: pnp: the frame's grey image before SIFT: ``none``, or ``clahe`` (contrast-limited adaptive histogram
+    #: equalisation, OpenCV's defaults) for frames whose light differs from the survey's (docs/registration.md).
+    contrast: Literal["none", "clahe"] = "none"
     #: Threads that run camera ticks (retrieval, registration, store); 0 = one per CPU, at most one per
     #: camera. Fewer workers than cameras serve the cameras in turn (docs/daemon.md "Scheduling").
     workers: int = 0

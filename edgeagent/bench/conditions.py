@@ -41,6 +41,7 @@ def configure(p: argparse.ArgumentParser) -> None:
     p.add_argument("--method", choices=["pnp", "2dfm-ransac"], default="pnp")
     p.add_argument("--frames", type=int, default=0, metavar="N", help="at most N frames, spread over the cameras (0 = all)")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--contrast", choices=["none", "clahe"], default="none", help="registration.contrast (pnp)")
     p.add_argument("--self-calibration-frames", type=int, default=8, metavar="N",
                    help="registration.self_calibration_frames: frames per self-calibration fit (0 = off, pnp's per-frame focal)")
     p.add_argument("--json", metavar="FILE", help="write the document here (also after every frame)")
@@ -73,7 +74,8 @@ def _reason_kind(reason: str) -> str:
 
 
 def run_bench(sim_dir: Path, reference: Path, method: str = "pnp", n_frames: int = 0, seed: int = 0,
-              progress: bool = True, checkpoint: Any = None, self_calibration_frames: int = 8) -> dict[str, Any]:
+              progress: bool = True, checkpoint: Any = None, self_calibration_frames: int = 8,
+              contrast: str = "none") -> dict[str, Any]:
     """Register every frame (or ``n_frames`` of them) of ``sim_dir`` with ``method``; the JSON document."""
     import cv2
 
@@ -96,7 +98,8 @@ def run_bench(sim_dir: Path, reference: Path, method: str = "pnp", n_frames: int
     bundle = ReferenceBundle.load(reference)
     align, alignment = survey_alignment(bundle, sim_dir)
     cfg = Config(site=SiteConfig(aoi=site.aoi), registration=RegistrationConfig(method=method, seed=seed,
-                                                                      self_calibration_frames=self_calibration_frames))
+                                                                      self_calibration_frames=self_calibration_frames,
+                                                                      contrast=contrast))
     pick, survey_choice = survey_picker(bundle, cfg)
     source = None
     if method == "2dfm-ransac":
@@ -112,7 +115,7 @@ def run_bench(sim_dir: Path, reference: Path, method: str = "pnp", n_frames: int
     def document() -> dict[str, Any]:
         return {"bench": "conditions", "sim": str(sim_dir), "reference": str(reference), "method": method,
                 "survey_choice": survey_choice, "survey_alignment": alignment,
-                "self_calibration_frames": self_calibration_frames, "frames": len(per_frame), "load_avg_start": load0,
+                "self_calibration_frames": self_calibration_frames, "contrast": contrast, "frames": len(per_frame), "load_avg_start": load0,
                 "load_avg_end": os.getloadavg(), "lens": site.meta.get("conditions", {}).get("lens", "pinhole"),
                 "conditions": summarise(per_frame), "calibration": _calibrations(site, calibration),
                 "per_frame": per_frame}  # fmt: skip
@@ -197,7 +200,7 @@ def format_table(doc: dict[str, Any]) -> str:
     head = f"{'condition':<11} {'frames':>6} {'ok':>4} {'5cm/0.5':>8} {'25cm/2':>7} {'50cm/5':>7} {'wrong':>6} {'centre':>8} {'rot':>7}  rejected"
     al = doc.get("survey_alignment") or {}
     lines = [f"bench conditions: {doc['method']}, survey images by {doc['survey_choice']}, lens {doc['lens']}, "
-             f"self-calibration {doc.get('self_calibration_frames', 0) or 'off'} frames",
+             f"self-calibration {doc.get('self_calibration_frames', 0) or 'off'} frames, contrast {doc.get('contrast', 'none')}",
              f"survey frame onto the site frame by its {al.get('cameras')} cameras: shift {al.get('shift_m', 0):.2f} m, "
              f"rotation {al.get('rotation_deg', 0):.3f} deg, scale {al.get('scale', 1):.5f}, residual median "
              f"{al.get('residual_median_m', 0):.3f} m", head]
@@ -231,7 +234,7 @@ def run(args: argparse.Namespace) -> int:
     if args.self_calibration_frames == 1 or args.self_calibration_frames < 0:
         raise BadInputError(f"--self-calibration-frames {args.self_calibration_frames}: expected 0 (off) or at least 2")
     doc = run_bench(sim_dir, reference, args.method, args.frames, args.seed, checkpoint=checkpoint,
-                    self_calibration_frames=args.self_calibration_frames)
+                    self_calibration_frames=args.self_calibration_frames, contrast=args.contrast)
     print(format_table(doc))
     checkpoint(doc)
     return 0

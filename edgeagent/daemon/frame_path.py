@@ -154,7 +154,7 @@ class FramePath:
         if one_sift:
             from edgeagent.registration.pnp import sift_features
 
-            feats = sift_features(frame_rgb)
+            feats = sift_features(frame_rgb, contrast=reg.contrast)
             timings["features"] = 1e3 * (time.perf_counter() - t_all)
         t0 = time.perf_counter()
         pick = None

@@ -184,8 +184,18 @@ def _seed_c_rand(seed: int) -> None:
         ctypes.CDLL(None).srand(ctypes.c_uint(seed))
 
 
-def sift_features(image_rgb: np.ndarray, max_side: int = SIFT_MAX_SIDE, n_features: int = SIFT_FEATURES) -> Features:
-    """SIFT keypoints (original-image pixels) and RootSIFT descriptors of an RGB uint8 image."""
+#: CLAHE (Zuiderveld, "Contrast Limited Adaptive Histogram Equalization", Graphics Gems IV, 1994) as
+#: OpenCV ships it: clip limit 2.0 over an 8x8 grid of tiles (OpenCV's defaults, the usual choice).
+CLAHE_CLIP = 2.0
+CLAHE_TILES = 8
+
+
+def sift_features(image_rgb: np.ndarray, max_side: int = SIFT_MAX_SIDE, n_features: int = SIFT_FEATURES,
+                  contrast: str = "none") -> Features:
+    """SIFT keypoints (original-image pixels) and RootSIFT descriptors of an RGB uint8 image.
+
+    ``contrast``: ``clahe`` equalises the grey image's local contrast (:data:`CLAHE_CLIP`, :data:`CLAHE_TILES`)
+    at SIFT's resolution before detection (``registration.contrast``); ``none`` leaves it."""
     import cv2
 
     gray = cv2.cvtColor(np.ascontiguousarray(image_rgb[..., :3]), cv2.COLOR_RGB2GRAY)
@@ -193,6 +203,8 @@ def sift_features(image_rgb: np.ndarray, max_side: int = SIFT_MAX_SIDE, n_featur
     f = min(1.0, max_side / max(h, w))
     if f < 1.0:
         gray = cv2.resize(gray, (round(w * f), round(h * f)), interpolation=cv2.INTER_AREA)
+    if contrast == "clahe":
+        gray = cv2.createCLAHE(clipLimit=CLAHE_CLIP, tileGridSize=(CLAHE_TILES, CLAHE_TILES)).apply(gray)
     sift = _thread_sift(n_features)
     kps, desc = sift.detectAndCompute(gray, None)
     if desc is None or not kps:
@@ -349,7 +361,7 @@ def _register(frame_rgb, views, reg, aoi, frame_features, timings, counts, rank_
     if not views:
         raise Reject("no survey image to match against")
     h, w = frame_rgb.shape[:2]
-    feats = frame_features if frame_features is not None else sift_features(frame_rgb)
+    feats = frame_features if frame_features is not None else sift_features(frame_rgb, contrast=reg.contrast)
     lap("features")
     if len(feats.xy) < 4:
         raise Reject(f"too few SIFT keypoints in the frame ({len(feats.xy)}){low_contrast_note(frame_rgb)}")

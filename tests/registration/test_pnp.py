@@ -135,3 +135,19 @@ def test_pose_disagreement_of_sim3_and_rigid():
     b = sim3_matrix(1.0, r, [1.0, 2.0, 3.5])
     d = pose_disagreement(a, b)
     assert d["centre_m"] == pytest.approx(0.5) and d["angle_deg"] == pytest.approx(3.0)
+
+
+def test_clahe_finds_keypoints_in_a_dim_flat_frame():
+    """registration.contrast = "clahe": a frame with a fifth of the survey's contrast (dusk, haze) gets its
+    keypoints back; unchanged config (``none``) is SIFT on the grey image as it is."""
+    import cv2
+
+    from edgeagent.registration.pnp import sift_features
+
+    blobs = np.random.default_rng(1).integers(0, 256, (120, 160), dtype=np.uint8)
+    tex = cv2.resize(blobs, (960, 720), interpolation=cv2.INTER_CUBIC).astype(np.float32)
+    dim = np.clip(110 + (tex - 128) * 0.1, 0, 255).astype(np.uint8)
+    rgb = np.repeat(dim[..., None], 3, axis=2)
+    plain = sift_features(rgb)
+    eq = sift_features(rgb, contrast="clahe")
+    assert len(eq.xy) > 3 * max(1, len(plain.xy)), (len(plain.xy), len(eq.xy))
