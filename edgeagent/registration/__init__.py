@@ -149,10 +149,18 @@ def register_camera_frame(
         return res, None  # a refused frame says nothing about the lens
     # A frame that does not fit the calibration is tried with a per-frame focal: when that registers, the
     # image has changed (a zoom); when neither does, the frame says nothing about the lens (fog, a wall).
+    # A new fit is on probation: its first frames are registered both ways, and a fit that explains
+    # clearly fewer pairs than the per-frame model is dropped there and then.
     free = None
-    if intr is not None and calibration.misfit(camera, res):
+    probation = intr is not None and calibration.on_probation(camera)
+    if intr is not None and (probation or calibration.misfit(camera, res)):
         free = register_frame(frame_rgb, bundle, survey_name, cfg, source, features=features, rank_views=rank_views)
-    misfit = free is not None and (res.ok or free.ok)
+    if probation:
+        dropped = calibration.judge(camera, res, free, now=now)
+        if dropped is not None:
+            note = {**free.extras["intrinsics"], "misfit": dropped.reason}
+            return dataclasses.replace(free, extras={**free.extras, "intrinsics": note}), dropped
+    misfit = free is not None and calibration.misfit(camera, res) and (res.ok or free.ok)
     changed = calibration.observe(camera, res, w, h, calibrated=intr is not None, misfit=misfit, now=now)
     if misfit and free.ok:
         note = {**free.extras["intrinsics"], "misfit": (f"on the calibration: {res.status}, reprojection "

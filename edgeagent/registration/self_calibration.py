@@ -46,6 +46,13 @@ OUTLIER_PX = 3.0
 #: scatter; the floor keeps a very clean fit (0.3 px) from calling 0.7 px a misfit.
 MISFIT_FACTOR = 2.0
 MISFIT_FLOOR_PX = 0.5
+#: A frame stays in the fit while at least this fraction of its pairs lie within OUTLIER_PX of it.
+MIN_FRAME_FIT = 0.5
+#: After a fit, this many frames are registered both on it and with a per-frame focal: a fit that explains
+#: clearly fewer pairs (inliers) than the per-frame model (below PROBATION_RATIO of its count) is wrong
+#: (fitted to frames registered wrong, or extrapolating the lens past the pairs it saw) and is dropped.
+PROBATION_FRAMES = 3
+PROBATION_RATIO = 0.9
 #: Consecutive misfits after which the calibration is dropped and estimated again from new frames.
 MISFITS_TO_REFIT = 3
 #: The fit is refused when the lens mapping folds (stops growing with the radius) before this multiple of
@@ -62,7 +69,8 @@ class Intrinsics:
     """One camera's intrinsics: image size (px), focal ``focal_px``, principal point ``(cx, cy)`` (px, (0, 0)
     = centre of the top-left pixel), radial ``k1``, ``k2``; and what the fit that made them saw: reprojection
     RMSE ``rmse_px`` over ``points`` pairs of ``frames`` frames, the RMSE of the same pairs under the frames'
-    registrations' focal lengths without distortion ``pinhole_rmse_px``, and ``generation`` (1 = the first fit, 2 = the refit)."""
+    registrations' focal lengths without distortion ``pinhole_rmse_px``, frames left out because the fit
+    could not explain them ``dropped_frames``, and ``generation`` (1 = the first fit, 2 = the refit)."""
 
     width: int
     height: int
@@ -76,6 +84,7 @@ class Intrinsics:
     frames: int = 0
     points: int = 0
     generation: int = 1
+    dropped_frames: int = 0
 
     @property
     def K(self) -> np.ndarray:
@@ -235,12 +244,21 @@ def calibrate(observations: Sequence[Observation], width: int, height: int, *, p
     start = np.r_[f0, 0.0, 0.0, c0 if principal_point else [], poses0]
     keep = [np.ones(len(a), bool) for a in x2]
     p = start
-    for _ in range(2):
+    dropped = 0
+    for it in range(3):
         sol = least_squares(residuals, p, args=(keep,), jac=jacobian, loss="huber", f_scale=HUBER_PX,
                             method="trf", x_scale="jac", max_nfev=200)
         p = sol.x
         errs = [np.linalg.norm(frame_errors(p, i), axis=1) for i in range(len(x2))]
         keep = [e <= OUTLIER_PX for e in errs]
+        # A frame most of whose pairs the shared intrinsics cannot explain was registered wrong (a wrong
+        # pose fits its own pairs with its own focal): it leaves the fit, which is made again without it.
+        good = [i for i, k in enumerate(keep) if k.mean() >= MIN_FRAME_FIT]
+        if it == 2 or len(good) == len(keep) or len(good) < 2:
+            break
+        dropped += len(keep) - len(good)
+        x2, x3, keep = [x2[i] for i in good], [x3[i] for i in good], [keep[i] for i in good]
+        p = np.r_[p[:n_intr], np.concatenate([p[n_intr + 6 * i: n_intr + 6 * i + 6] for i in good])]
     intr = unpack(p)
     kept = np.concatenate([e[k] for e, k in zip(errs, keep, strict=True)])
     if len(kept) < 20 or sol.status <= 0:
@@ -253,7 +271,7 @@ def calibrate(observations: Sequence[Observation], width: int, height: int, *, p
         raise CalibrationError(f"self-calibration gave a lens that folds inside the image (k1={intr.k1:.4f}, "
                                f"k2={intr.k2:.4f}: fold at r={fold:.3f}, image corner at r={corner:.3f})")
     return replace(intr, rmse_px=float(np.sqrt(np.mean(kept**2))), pinhole_rmse_px=float(np.sqrt(np.mean(pin_err**2))),
-                   frames=len(obs), points=len(kept), generation=generation)
+                   frames=len(x2), points=len(kept), generation=generation, dropped_frames=dropped)
 
 
 @dataclass
@@ -276,12 +294,14 @@ class CameraCalibration:
     refits: int = 0
     reason: str | None = None
     updated: float = 0.0
+    #: Frames still to be registered both on the fit and with a per-frame focal (PROBATION_FRAMES).
+    probation: int = 0
     _frames: list[Observation] = field(default_factory=list, repr=False)
 
     def todict(self) -> dict[str, Any]:
         return {"camera": self.camera, "state": self.state, "needed": self.needed, "collected": self.collected,
                 "recent_rmse_px": self.recent_rmse_px, "misfits": self.misfits, "refits": self.refits,
-                "reason": self.reason, "updated": self.updated,
+                "reason": self.reason, "updated": self.updated, "probation": self.probation,
                 "intrinsics": None if self.intrinsics is None else self.intrinsics.todict()}
 
     @classmethod
@@ -290,7 +310,8 @@ class CameraCalibration:
         return cls(camera=str(d["camera"]), state=str(d.get("state", "collecting")),
                    intrinsics=Intrinsics.from_dict(intr) if intr else None, needed=int(d.get("needed") or 0),
                    collected=0, recent_rmse_px=d.get("recent_rmse_px"), misfits=int(d.get("misfits") or 0),
-                   refits=int(d.get("refits") or 0), reason=d.get("reason"), updated=float(d.get("updated") or 0.0))
+                   refits=int(d.get("refits") or 0), reason=d.get("reason"), updated=float(d.get("updated") or 0.0),
+                   probation=int(d.get("probation") or 0))
 
 
 class SelfCalibration:
@@ -331,6 +352,32 @@ class SelfCalibration:
         if intr is None or (intr.width, intr.height) != (width, height):
             return None
         return intr
+
+    def on_probation(self, camera: str) -> bool:
+        """Whether the camera's fit is new: its next frames are registered both ways (:meth:`judge`)."""
+        c = self.state(camera)
+        return c.intrinsics is not None and c.probation > 0
+
+    def judge(self, camera: str, calibrated: Any, free: Any, *, now: float | None = None) -> CameraCalibration | None:
+        """One probation frame: ``calibrated`` registered on the fit, ``free`` with a per-frame focal. A fit
+        that explains fewer than PROBATION_RATIO of the per-frame model's inliers is dropped (state
+        ``failed``, collecting again); returns the state when it was dropped, else None."""
+        now = time.time() if now is None else now
+        with self._lock:
+            c = self._cams[camera]
+            if c.intrinsics is None or c.probation <= 0 or not free.ok:
+                return None
+            n_cal = int(calibrated.n_inliers or 0) if calibrated.ok else 0
+            n_free = int(free.n_inliers or 0)
+            if n_cal >= PROBATION_RATIO * n_free:
+                c.probation -= 1
+                return None
+            c.reason = (f"fit generation {c.intrinsics.generation} dropped: it explained {n_cal} inliers of a frame "
+                        f"where a per-frame focal explains {n_free} (below {PROBATION_RATIO:g}x)")
+            c.state, c.intrinsics, c.probation, c._frames, c.collected, c.misfits = "failed", None, 0, [], 0, 0
+            c.refits += 1
+            c.updated = now
+            return c
 
     def misfit(self, camera: str, result: Any) -> bool:
         """Whether ``result`` (registered on the camera's intrinsics) does not fit them."""
@@ -392,4 +439,5 @@ class SelfCalibration:
             return c
         with self._lock:
             c.state, c.intrinsics, c.reason, c.updated, c.misfits = "calibrated", intr, None, now, 0
+            c.probation = PROBATION_FRAMES
         return c

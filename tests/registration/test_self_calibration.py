@@ -232,3 +232,21 @@ def test_register_camera_registers_one_image_on_the_camera_s_stored_calibration(
     assert err["centre_err_m"] < 0.1, err
     with pytest.raises(BadInputError, match="no self-calibration"):
         register_image(reference_tiny, frame["file"], config=cfg, camera="other")
+
+
+def test_a_new_fit_that_explains_fewer_pairs_than_a_per_frame_focal_is_dropped():
+    from edgeagent.registration.self_calibration import PROBATION_FRAMES
+
+    obs = _synthetic(Intrinsics(960, 540, 700.0, 479.5, 269.5, k1=-0.2), n_frames=3)
+    calib = SelfCalibration(2)
+    for o in obs[:2]:
+        calib.observe("cam", _result(o, 3.0), 960, 540, calibrated=False)
+    assert calib.on_probation("cam")
+    free = dataclasses.replace(_result(obs[2], 1.0), n_inliers=400)
+    # as many inliers on the fit: one probation frame passed, the fit stays
+    assert calib.judge("cam", dataclasses.replace(free, n_inliers=390), free) is None
+    assert calib.state("cam").probation == PROBATION_FRAMES - 1
+    # clearly fewer: dropped, collecting again
+    dropped = calib.judge("cam", dataclasses.replace(free, n_inliers=200), free)
+    assert dropped is not None and dropped.state == "failed" and dropped.intrinsics is None
+    assert "200 inliers" in dropped.reason and not calib.on_probation("cam")
