@@ -20,21 +20,21 @@ def test_the_daemon_stores_the_calibration_and_a_restart_registers_on_it(referen
     state.mkdir()
     toml = tmp_path / "site.toml"
     toml.write_text(render_config(state, reference_tiny, {"cam": "rtsp://127.0.0.1:9/unused"}).replace(
-        'method = "pnp"', 'method = "pnp"\nself_calibration_frames = 2\ndensify = "none"'))
+        'method = "pnp"', 'method = "pnp"\nself_calibration_frames = 3\ndensify = "none"'))
     cfg = load_config(toml)
-    agent = Agent(cfg, reader_factory=lambda cam, cap: FrameSequence(cam, cap, frames[:3]))
+    agent = Agent(cfg, reader_factory=lambda cam, cap: FrameSequence(cam, cap, frames[:4]))
     try:
         agent.initialise()
         agent.start_readers()
-        rids = [agent.process_tick("cam") for _ in range(3)]
+        rids = [agent.process_tick("cam") for _ in range(4)]
     finally:
         agent.stop()
     with Store.open(cfg.database_path, readonly=True) as s:
         rows = s.calibrations()
-        third = s.registration(rids[2])
+        fourth = s.registration(rids[3])
     assert rows["cam"]["state"] == "calibrated" and rows["cam"]["intrinsics"]["k1"] < -0.2, rows
-    assert third.extras["intrinsics"]["model"] == "self-calibrated"  # the fit made after frame 2, used by frame 3
-    agent = Agent(cfg, reader_factory=lambda cam, cap: FrameSequence(cam, cap, frames[3:4]))
+    assert fourth.extras["intrinsics"]["model"] == "self-calibrated", fourth.extras["intrinsics"]  # fit of frames 1-3
+    agent = Agent(cfg, reader_factory=lambda cam, cap: FrameSequence(cam, cap, frames[4:5]))
     try:
         agent.initialise()
         agent.start_readers()
