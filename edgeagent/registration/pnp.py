@@ -61,6 +61,9 @@ FLANN_CHECKS = 32
 #: thread-local RNG, so without a seed the same descriptors gave a different forest (and slightly
 #: different matches and pose) depending on what ran before, in which thread.
 FLANN_SEED = 0
+#: Uncalibrated frames: pose, focal and k1 estimated this many rounds (the second RANSAC runs on the
+#: camera the first refined).
+PER_FRAME_ROUNDS = 2
 #: RANSAC reprojection threshold (frame pixels at full resolution) for the absolute pose.
 PNP_MAX_ERROR_PX = 6.0
 #: Triangulated points: reprojection bound (px, both views) and minimum triangulation angle (degrees).
@@ -426,6 +429,18 @@ def _register(frame_rgb, views, reg, aoi, frame_features, timings, counts, rank_
     ro.refine_focal_length = intrinsics is None
     ro.refine_extra_params = intrinsics is None
     out = pycolmap.estimate_and_refine_absolute_pose(_colmap_px(x2), x3, cam, eo, ro)
+    if out is not None and intrinsics is None and PER_FRAME_ROUNDS > 1:
+        # P4Pf's RANSAC is distortion-free: under a wide lens its inliers stay near the image centre. Once
+        # focal and k1 are refined on them, RANSAC again on that camera (P3P) reaches the corners.
+        eo2 = pycolmap.AbsolutePoseEstimationOptions()
+        eo2.estimate_focal_length = False
+        eo2.ransac.max_error = PNP_MAX_ERROR_PX
+        eo2.ransac.confidence = reg.ransac_confidence
+        eo2.ransac.max_num_trials = max(1000, reg.ransac_max_iters * 5)
+        eo2.ransac.random_seed = reg.seed
+        again = pycolmap.estimate_and_refine_absolute_pose(_colmap_px(x2), x3, cam, eo2, ro)
+        if again is not None and int(np.sum(again["inlier_mask"])) > int(np.sum(out["inlier_mask"])):
+            out = again
     lap("pose")
     if out is None:
         raise Reject(f"absolute pose failed on {len(x2)} 2D-3D pairs (no consistent pose)")
