@@ -38,6 +38,8 @@ __all__ = ["Intrinsics", "Observation", "CameraCalibration", "SelfCalibration", 
 POINTS_PER_FRAME = 600
 #: Huber loss scale (px): residuals beyond it count linearly (pnp's inliers reach its 6 px threshold).
 HUBER_PX = 1.0
+#: The first pass's Huber scale (px): a start tens of pixels off is pulled in before the 1 px pass.
+HUBER_START_PX = 20.0
 #: After the first fit, pairs further than this from the fitted model are dropped and the fit repeated.
 OUTLIER_PX = 3.0
 #: A frame registered on the calibrated camera "misfits" when its reprojection RMSE exceeds
@@ -46,6 +48,8 @@ OUTLIER_PX = 3.0
 #: scatter; the floor keeps a very clean fit (0.3 px) from calling 0.7 px a misfit.
 MISFIT_FACTOR = 2.0
 MISFIT_FLOOR_PX = 0.5
+#: A fit must explain at least this fraction of its (remaining) frames' pairs within OUTLIER_PX.
+MIN_PAIRS_FIT = 0.5
 #: A frame stays in the fit while at least this fraction of its pairs lie within OUTLIER_PX of it.
 MIN_FRAME_FIT = 0.5
 #: After a fit, this many frames are registered both on it and with a per-frame focal: a fit that explains
@@ -117,12 +121,14 @@ class Intrinsics:
 @dataclass(frozen=True)
 class Observation:
     """One accepted frame of a camera: its inlier pixels ``x2`` (N,2), their 3D points ``x3`` (N,3, site
-    metres), its ``cam_from_world`` (3,4) and the focal length its registration used."""
+    metres), its ``cam_from_world`` (3,4) and the focal length and k1 its registration used."""
 
     x2: np.ndarray
     x3: np.ndarray
     cam_from_world: np.ndarray
     focal_px: float
+    #: The radial k1 the registration used (pnp refines one per frame), the fit's starting point.
+    k1: float = 0.0
 
 
 def _distort(ab: np.ndarray, k1: float, k2: float) -> np.ndarray:
@@ -241,14 +247,19 @@ def calibrate(observations: Sequence[Observation], width: int, height: int, *, p
                     jac[rows[i]: rows[i + 1], c] = d[rows[i]: rows[i + 1]] / h[i]
         return jac
 
-    start = np.r_[f0, 0.0, 0.0, c0 if principal_point else [], poses0]
+    # From the frames' own focal and k1: from k1 = 0 under a wide lens the pairs start tens of pixels off,
+    # where the Huber loss barely pulls, and the first pass's 3 px cut would leave almost none.
+    k0 = float(np.median([o.k1 for o in obs]))
+    start = np.r_[f0, k0, 0.0, c0 if principal_point else [], poses0]
     keep = [np.ones(len(a), bool) for a in x2]
     p = start
     dropped = 0
     for it in range(3):
-        sol = least_squares(residuals, p, args=(keep,), jac=jacobian, loss="huber", f_scale=HUBER_PX,
-                            method="trf", x_scale="jac", max_nfev=200)
-        p = sol.x
+        # Graduated: a wide Huber scale first (frames metres off start tens of pixels out), then 1 px.
+        for scale in ((HUBER_START_PX, HUBER_PX) if it == 0 else (HUBER_PX,)):
+            sol = least_squares(residuals, p, args=(keep,), jac=jacobian, loss="huber", f_scale=scale,
+                                method="trf", x_scale="jac", max_nfev=200)
+            p = sol.x
         errs = [np.linalg.norm(frame_errors(p, i), axis=1) for i in range(len(x2))]
         keep = [e <= OUTLIER_PX for e in errs]
         # A frame most of whose pairs the shared intrinsics cannot explain was registered wrong (a wrong
@@ -261,6 +272,10 @@ def calibrate(observations: Sequence[Observation], width: int, height: int, *, p
         p = np.r_[p[:n_intr], np.concatenate([p[n_intr + 6 * i: n_intr + 6 * i + 6] for i in good])]
     intr = unpack(p)
     kept = np.concatenate([e[k] for e, k in zip(errs, keep, strict=True)])
+    total = sum(len(e) for e in errs)
+    if len(kept) < MIN_PAIRS_FIT * total:
+        raise CalibrationError(f"self-calibration explains only {len(kept)} of {total} pairs within {OUTLIER_PX} px "
+                               f"(< {MIN_PAIRS_FIT:.0%}): its frames disagree")
     if len(kept) < 20 or sol.status <= 0:
         raise CalibrationError(f"self-calibration did not converge ({sol.message}; {len(kept)} pairs within {OUTLIER_PX} px)")
     if not (np.isfinite(p).all() and intr.focal_px > 0):
@@ -425,7 +440,8 @@ class SelfCalibration:
             x2, x3 = (np.asarray(a, np.float64) for a in result.pose_pairs)
             wfc = np.asarray(result.world_from_camera, np.float64)
             cfw = np.hstack([wfc[:3, :3].T, (-wfc[:3, :3].T @ wfc[:3, 3])[:, None]])
-            c._frames.append(Observation(x2, x3, cfw, float(result.extras.get("focal_px") or 0.0)))
+            k1 = (result.extras.get("intrinsics") or {}).get("k1") or 0.0
+            c._frames.append(Observation(x2, x3, cfw, float(result.extras.get("focal_px") or 0.0), float(k1)))
             c.collected = len(c._frames)
             c.updated = now
             if c.collected < self.frames:
