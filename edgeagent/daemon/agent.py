@@ -238,7 +238,12 @@ class Agent:
             self.guard.write(lambda: self.store.raise_alarm(
                 SITEMODEL_SET_ASIDE, f"{aside.database}: the stored site model could not be read ({aside.reason}); "
                 f"{where}; a new model started (clear with: edgeagent changes --reset)", severity="warning"), data=False)
-        path = FramePath(self.cfg, self.bundle, self.views, self.source, self.densifier)
+        from edgeagent.registration.self_calibration import SelfCalibration
+
+        # Each camera's self-calibration as the database last held it (a restart keeps the fits).
+        calibration = SelfCalibration(self.cfg.registration.self_calibration_frames,
+                                      list(self.store.calibrations().values()))
+        path = FramePath(self.cfg, self.bundle, self.views, self.source, self.densifier, calibration)
         if self.densifier is not None:
             from edgeagent.daemon.dense import DenseQueue
 

@@ -3,7 +3,8 @@
 The frame's SIFT features (OpenCV) are matched to the stored SIFT descriptors of one or more survey images
 (Lowe ratio test + mutual check). Matches to keypoints that have a 3D point give 2D-3D pairs for
 pycolmap's LO-RANSAC absolute pose with focal-length estimation (P4Pf) and a non-linear refinement of
-pose and focal length; the camera is uncalibrated (simple pinhole, principal point at the image centre).
+pose, focal length and radial k1; the camera is uncalibrated (COLMAP's SIMPLE_RADIAL, principal point at the
+image centre) until its self-calibration (:mod:`edgeagent.registration.self_calibration`) is passed in.
 The other matches, to survey keypoints without a 3D point, are triangulated with both poses known into a
 sparse cloud of the current scene (cheirality and reprojection filtered).
 
@@ -27,10 +28,12 @@ import numpy as np
 from edgeagent.cloudops import crop_aoi
 from edgeagent.geometry import rotation_angle_deg
 from edgeagent.registration.common import Reject, StageTimer, check_thresholds
+from edgeagent.registration.frame_quality import low_contrast_note
 from edgeagent.registration.result import RegistrationResult
 
 if TYPE_CHECKING:
     from edgeagent.config import RegistrationConfig
+    from edgeagent.registration.self_calibration import Intrinsics
     from edgeagent.survey.bundle import ReferenceBundle
 
 __all__ = [
@@ -58,6 +61,9 @@ FLANN_CHECKS = 32
 #: thread-local RNG, so without a seed the same descriptors gave a different forest (and slightly
 #: different matches and pose) depending on what ran before, in which thread.
 FLANN_SEED = 0
+#: Uncalibrated frames: pose, focal and k1 estimated this many rounds (the second RANSAC runs on the
+#: camera the first refined).
+PER_FRAME_ROUNDS = 2
 #: RANSAC reprojection threshold (frame pixels at full resolution) for the absolute pose.
 PNP_MAX_ERROR_PX = 6.0
 #: Triangulated points: reprojection bound (px, both views) and minimum triangulation angle (degrees).
@@ -181,8 +187,18 @@ def _seed_c_rand(seed: int) -> None:
         ctypes.CDLL(None).srand(ctypes.c_uint(seed))
 
 
-def sift_features(image_rgb: np.ndarray, max_side: int = SIFT_MAX_SIDE, n_features: int = SIFT_FEATURES) -> Features:
-    """SIFT keypoints (original-image pixels) and RootSIFT descriptors of an RGB uint8 image."""
+#: CLAHE (Zuiderveld, "Contrast Limited Adaptive Histogram Equalization", Graphics Gems IV, 1994) as
+#: OpenCV ships it: clip limit 2.0 over an 8x8 grid of tiles (OpenCV's defaults, the usual choice).
+CLAHE_CLIP = 2.0
+CLAHE_TILES = 8
+
+
+def sift_features(image_rgb: np.ndarray, max_side: int = SIFT_MAX_SIDE, n_features: int = SIFT_FEATURES,
+                  contrast: str = "none") -> Features:
+    """SIFT keypoints (original-image pixels) and RootSIFT descriptors of an RGB uint8 image.
+
+    ``contrast``: ``clahe`` equalises the grey image's local contrast (:data:`CLAHE_CLIP`, :data:`CLAHE_TILES`)
+    at SIFT's resolution before detection (``registration.contrast``); ``none`` leaves it."""
     import cv2
 
     gray = cv2.cvtColor(np.ascontiguousarray(image_rgb[..., :3]), cv2.COLOR_RGB2GRAY)
@@ -190,6 +206,8 @@ def sift_features(image_rgb: np.ndarray, max_side: int = SIFT_MAX_SIDE, n_featur
     f = min(1.0, max_side / max(h, w))
     if f < 1.0:
         gray = cv2.resize(gray, (round(w * f), round(h * f)), interpolation=cv2.INTER_AREA)
+    if contrast == "clahe":
+        gray = cv2.createCLAHE(clipLimit=CLAHE_CLIP, tileGridSize=(CLAHE_TILES, CLAHE_TILES)).apply(gray)
     sift = _thread_sift(n_features)
     kps, desc = sift.detectAndCompute(gray, None)
     if desc is None or not kps:
@@ -245,15 +263,6 @@ def flann_index(desc: np.ndarray) -> Any:
 def _colmap_px(xy: np.ndarray) -> np.ndarray:
     # COLMAP puts (0, 0) at the top-left *corner* of the image; we use pixel centres.
     return np.asarray(xy, np.float64) + 0.5
-
-
-def _project(K: np.ndarray, cam_from_world: np.ndarray, xyz: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Pinhole projection (no distortion): pixels (N,2) and depths (N,)."""
-    xc = xyz @ cam_from_world[:3, :3].T + cam_from_world[:3, 3]
-    z = xc[:, 2]
-    with np.errstate(divide="ignore", invalid="ignore"):
-        uv = xc[:, :2] / z[:, None]
-    return uv * [K[0, 0], K[1, 1]] + [K[0, 2], K[1, 2]], z
 
 
 def _undistort(xy: np.ndarray, K: np.ndarray, dist: np.ndarray) -> np.ndarray:
@@ -313,8 +322,10 @@ def register_pnp(
     aoi: Sequence[float] = (),
     frame_features: Features | None = None,
     rank_views: bool = False,
+    intrinsics: Intrinsics | None = None,
 ) -> RegistrationResult:
-    """Register one frame (h,w,3 uint8 RGB) against survey views by PnP with an unknown focal length.
+    """Register one frame (h,w,3 uint8 RGB) against survey views by PnP with an unknown focal length and
+    radial distortion (k1), or on a calibrated camera.
 
     ``reg`` is a :class:`~edgeagent.config.RegistrationConfig` (acceptance thresholds, seed). Records
     ``focal_px`` and ``reproj_rmse_px`` in ``extras``; ``inlier_rmse_m`` is the inliers' object-space
@@ -326,11 +337,16 @@ def register_pnp(
     view's pairs win the de-duplication and it is recorded as ``survey_image``: the re-ranking that
     retrieval would otherwise do with a SIFT and a matching of its own (the daemon passes cosine-ranked
     views). ``extras["view_pairs"]`` holds ``{name: pairs}`` either way.
+
+    ``intrinsics``: the camera's :class:`~edgeagent.registration.self_calibration.Intrinsics` (its
+    self-calibration): the pose is estimated on that camera (focal, principal point and radial distortion
+    fixed, P3P) and the triangulation undistorts the frame's keypoints; ``extras["intrinsics"]`` says
+    which camera model was used.
     """
     timings: dict[str, float] = {}
     counts: dict[str, Any] = {"survey_image": views[0].name if views else None}
     try:
-        return _register(frame_rgb, views, reg, aoi, frame_features, timings, counts, rank_views)
+        return _register(frame_rgb, views, reg, aoi, frame_features, timings, counts, rank_views, intrinsics)
     except Reject as exc:
         return RegistrationResult(status="rejected", method=METHOD, reason=str(exc), timings_ms=timings, **counts)
     except (ValueError, np.linalg.LinAlgError) as exc:
@@ -339,17 +355,19 @@ def register_pnp(
         )
 
 
-def _register(frame_rgb, views, reg, aoi, frame_features, timings, counts, rank_views=False):
+def _register(frame_rgb, views, reg, aoi, frame_features, timings, counts, rank_views=False, intrinsics=None):
     import pycolmap
+
+    from edgeagent.registration.self_calibration import Intrinsics, normalise, project
 
     lap = StageTimer(timings).lap
     if not views:
         raise Reject("no survey image to match against")
     h, w = frame_rgb.shape[:2]
-    feats = frame_features if frame_features is not None else sift_features(frame_rgb)
+    feats = frame_features if frame_features is not None else sift_features(frame_rgb, contrast=reg.contrast)
     lap("features")
     if len(feats.xy) < 4:
-        raise Reject(f"too few SIFT keypoints in the frame ({len(feats.xy)})")
+        raise Reject(f"too few SIFT keypoints in the frame ({len(feats.xy)}){low_contrast_note(frame_rgb)}")
 
     tri: list[tuple[np.ndarray, np.ndarray, SurveyView]] = []  # (frame rows, survey rows, view)
     per_view: list[tuple[SurveyView, np.ndarray, np.ndarray]] = []  # (view, matches, has a 3D point)
@@ -389,28 +407,52 @@ def _register(frame_rgb, views, reg, aoi, frame_features, timings, counts, rank_
     x2, x3 = x2[keep], x3[keep]
     counts["n_pairs"] = len(x2)
     if len(x2) < max(6, reg.min_inliers):
-        raise Reject(f"too few 2D-3D pairs: {len(x2)} (registration.min_inliers = {reg.min_inliers})")
+        raise Reject(f"too few 2D-3D pairs: {len(x2)} (registration.min_inliers = {reg.min_inliers})"
+                     f"{low_contrast_note(frame_rgb)}")
 
-    f0 = 1.2 * max(w, h)
-    cam = pycolmap.Camera(model="SIMPLE_PINHOLE", width=w, height=h, params=[f0, w / 2.0, h / 2.0])
+    if intrinsics is not None and (intrinsics.width, intrinsics.height) != (w, h):
+        raise ValueError(f"intrinsics are for {intrinsics.width}x{intrinsics.height} px, the frame is {w}x{h}")
+    if intrinsics is None:
+        # Focal and radial k1 of this frame: P4Pf RANSAC (distortion-free), then both refined over its
+        # inliers (a wide-angle lens's barrel distortion otherwise bends the pose by metres).
+        f0 = 1.2 * max(w, h)
+        cam = pycolmap.Camera(model="SIMPLE_RADIAL", width=w, height=h, params=[f0, w / 2.0, h / 2.0, 0.0])
+    else:
+        cam = pycolmap.Camera(model="RADIAL", width=w, height=h, params=intrinsics.colmap_params())
     eo = pycolmap.AbsolutePoseEstimationOptions()
-    eo.estimate_focal_length = True
+    eo.estimate_focal_length = intrinsics is None
     eo.ransac.max_error = PNP_MAX_ERROR_PX
     eo.ransac.confidence = reg.ransac_confidence
     eo.ransac.max_num_trials = max(1000, reg.ransac_max_iters * 5)
     eo.ransac.random_seed = reg.seed
     ro = pycolmap.AbsolutePoseRefinementOptions()
-    ro.refine_focal_length = True
-    ro.refine_extra_params = False
+    ro.refine_focal_length = intrinsics is None
+    ro.refine_extra_params = intrinsics is None
     out = pycolmap.estimate_and_refine_absolute_pose(_colmap_px(x2), x3, cam, eo, ro)
+    if out is not None and intrinsics is None and PER_FRAME_ROUNDS > 1:
+        # P4Pf's RANSAC is distortion-free: under a wide lens its inliers stay near the image centre. Once
+        # focal and k1 are refined on them, RANSAC again on that camera (P3P) reaches the corners.
+        eo2 = pycolmap.AbsolutePoseEstimationOptions()
+        eo2.estimate_focal_length = False
+        eo2.ransac.max_error = PNP_MAX_ERROR_PX
+        eo2.ransac.confidence = reg.ransac_confidence
+        eo2.ransac.max_num_trials = max(1000, reg.ransac_max_iters * 5)
+        eo2.ransac.random_seed = reg.seed
+        again = pycolmap.estimate_and_refine_absolute_pose(_colmap_px(x2), x3, cam, eo2, ro)
+        if again is not None and int(np.sum(again["inlier_mask"])) > int(np.sum(out["inlier_mask"])):
+            out = again
     lap("pose")
     if out is None:
         raise Reject(f"absolute pose failed on {len(x2)} 2D-3D pairs (no consistent pose)")
     cfw = np.asarray(out["cam_from_world"].matrix(), np.float64)
     inl = np.asarray(out["inlier_mask"], bool).ravel()
-    focal = float(cam.params[0])
-    K = np.array([[focal, 0, cam.params[1] - 0.5], [0, focal, cam.params[2] - 0.5], [0, 0, 1.0]])
-    uv, z = _project(K, cfw, x3[inl])
+    if intrinsics is None:
+        focal = float(cam.params[0])
+        intr = Intrinsics(w, h, focal, float(cam.params[1]) - 0.5, float(cam.params[2]) - 0.5, float(cam.params[3]))
+    else:
+        intr = intrinsics
+        focal = intr.focal_px
+    uv, z = project(intr, cfw, x3[inl])
     err = np.linalg.norm(uv - x2[inl], axis=1)
     reproj = float(np.sqrt(np.mean(err**2))) if inl.any() else float("inf")
     obj_err = err * np.abs(z) / focal  # pixel error at the point's depth, metres
@@ -426,6 +468,9 @@ def _register(frame_rgb, views, reg, aoi, frame_features, timings, counts, rank_
     extras: dict[str, Any] = {
         "focal_px": focal,
         "reproj_rmse_px": reproj,
+        "intrinsics": ({"model": "per-frame focal", "k1": intr.k1} if intrinsics is None else
+                       {"model": "self-calibrated", "generation": intr.generation, "cx": intr.cx, "cy": intr.cy,
+                        "k1": intr.k1, "k2": intr.k2}),
         "survey_images": [v.name for v, _, _ in per_view] if rank_views else [v.name for v in views],
         "view_pairs": view_pairs,
     }
@@ -434,17 +479,17 @@ def _register(frame_rgb, views, reg, aoi, frame_features, timings, counts, rank_
         raise Reject("absolute pose is not finite")
     reason = check_thresholds(n_inl, ratio, rmse_m, 0.0, reg)
     if reason:
-        raise Reject(reason)
+        raise Reject(reason + low_contrast_note(frame_rgb))
 
     xyz_all, rgb_all = [], []
     for frows, srows, view in tri:
         if len(frows) == 0:
             continue
-        nf = (feats.xy[frows] - [K[0, 2], K[1, 2]]) / focal
+        nf = normalise(intr, feats.xy[frows])
         ns = _undistort(view.xy[srows], view.K, view.dist)
         xyz, depth, ang = triangulate_pairs(nf, cfw[:3], ns, view.cam_from_world)
         ok = np.isfinite(xyz).all(1) & (depth > 0).all(1) & (ang >= TRI_MIN_ANGLE_DEG)
-        uvf, _ = _project(K, cfw, xyz)
+        uvf, _ = project(intr, cfw, xyz)
         ok &= np.linalg.norm(uvf - feats.xy[frows], axis=1) <= TRI_MAX_ERROR_PX
         ns_back = xyz @ view.cam_from_world[:3, :3].T + view.cam_from_world[:3, 3]
         with np.errstate(divide="ignore", invalid="ignore"):
