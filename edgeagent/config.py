@@ -108,6 +108,11 @@ class RetrievalConfig:
     view_change_below: float = 0.85
 
 
+#: pnp's RANSAC reprojection threshold (frame pixels at full resolution): its inliers lie within it, so
+#: ``registration.max_reproj_rmse_px`` must stay below it (edgeagent.registration.pnp uses this value).
+PNP_MAX_ERROR_PX = 6.0
+
+
 @dataclass(frozen=True)
 class RegistrationConfig:
     """[registration]: frame -> site frame."""
@@ -134,6 +139,17 @@ class RegistrationConfig:
     #: RANSAC counterpart, or the check could never fail (refused at load).
     max_inlier_rmse_rel: float = 0.03
     max_scale_spread: float = 0.5
+    #: pnp: the inliers' reprojection RMSE (frame px) may reach this; below the 6 px RANSAC threshold (the
+    #: inliers lie within it: at or above it the check could never fail; refused at load).
+    max_reproj_rmse_px: float = 3.0
+    #: pnp against the camera's own recent accepted frames (``history_frames`` of them, at least 3): the
+    #: focal may differ from their median by this fraction (not for ``ptz`` mounts, which zoom); a
+    #: ``fixed`` mount's centre may move this far (m) and turn this much (deg) from its recent poses
+    #: (docs/registration.md "pnp's checks").
+    max_focal_change_rel: float = 0.1
+    max_pose_jump_m: float = 0.5
+    max_pose_jump_deg: float = 2.0
+    history_frames: int = 10
     #: Output cloud: voxel size (m) and a bound on its point count.
     voxel_m: float = 0.05
     max_points: int = 200_000
@@ -458,6 +474,11 @@ RANGES: dict[str, tuple[float, float, bool]] = {
     "registration.max_inlier_rmse_m": (0.0, 100.0, False),
     "registration.max_inlier_rmse_rel": (0.0, 1.0, True),
     "registration.max_scale_spread": (0.0, 10.0, False),
+    "registration.max_reproj_rmse_px": (0.0, 100.0, False),
+    "registration.max_focal_change_rel": (0.0, 10.0, False),
+    "registration.max_pose_jump_m": (0.0, 1000.0, False),
+    "registration.max_pose_jump_deg": (0.0, 180.0, False),
+    "registration.history_frames": (3, 10_000, True),
     "registration.voxel_m": (0.0, 10.0, False),
     "registration.max_points": (1, 100_000_000, True),
     "registration.cloud_filter_sigmas": (0.5, 100.0, True),
@@ -610,6 +631,9 @@ def _check_values(cfg: Config, problems: list[str]) -> None:
     if reg.max_inlier_rmse_rel > 0 and not reg.max_inlier_rmse_rel < 3.0 * reg.ransac_threshold_rel:
         problems.append(f"registration.max_inlier_rmse_rel: expected 0 or less than 3 x registration.ransac_threshold_rel "
                         f"({3.0 * reg.ransac_threshold_rel:g}; the check could never fail), got {reg.max_inlier_rmse_rel!r}")
+    if not reg.max_reproj_rmse_px < PNP_MAX_ERROR_PX:
+        problems.append(f"registration.max_reproj_rmse_px: expected less than pnp's RANSAC threshold ({PNP_MAX_ERROR_PX:g} px; "
+                        f"the inliers lie within it, so the check could never fail), got {reg.max_reproj_rmse_px!r}")
     if cfg.registration.densify_window % 2 == 0:
         problems.append(f"registration.densify_window: expected an odd number of pixels, got {cfg.registration.densify_window!r}")
     if cfg.capture.backoff_max_s < cfg.capture.backoff_initial_s:

@@ -52,6 +52,12 @@ class RegistrationResult:
     simulated: bool = False
     #: Method-specific figures: focal_px, reproj_rmse_px, cross_check {centre_m, angle_deg}, ...
     extras: dict[str, Any] = field(default_factory=dict)
+    #: The acceptance that decided ``status``, ``reason`` and ``inlier_rmse_m``: ``"pnp"`` (pnp's checks; also
+    #: 2dfm-ransac on pnp's adopted pose) or ``"sim3"`` (2dfm-ransac's own); None when no fit was judged.
+    gate: str | None = None
+    #: 2dfm-ransac: the Sim3's own verdict, ``"ok"`` or the reason it would reject (stored beside the row's
+    #: status even when pnp's pose was adopted); None when no Sim3 was fitted (pnp, or rejected before).
+    sim3_verdict: str | None = None
     #: pnp only: its inlier 2D-3D pairs ``(frame px (N, 2) original image, site m (N, 3))``, held in memory
     #: for :mod:`~edgeagent.registration.pose_fusion` and never stored.
     pose_pairs: tuple[np.ndarray, np.ndarray] | None = field(default=None, repr=False, compare=False)

@@ -31,6 +31,7 @@ if TYPE_CHECKING:
     from edgeagent.config import Config
     from edgeagent.densify.live import Densifier
     from edgeagent.pointmap.base import PairPointmaps, PointmapSource
+    from edgeagent.registration.camera_history import CameraHistory
     from edgeagent.retrieval.camera_views import CameraViews
     from edgeagent.survey.bundle import ReferenceBundle
 
@@ -111,6 +112,21 @@ class FramePath:
         self.views = views
         self.source = source
         self.densifier = densifier
+        #: Per camera: its recent accepted frames, for pnp's focal and pose checks.
+        self._histories: dict[str, CameraHistory] = {}
+        self._histories_lock = threading.Lock()
+
+    def history(self, camera: str) -> CameraHistory:
+        """``camera``'s :class:`~edgeagent.registration.camera_history.CameraHistory` (made on first use, with
+        the camera's ``mount`` from the config; ``fixed`` for a camera the config does not list)."""
+        from edgeagent.registration.camera_history import CameraHistory
+
+        with self._histories_lock:
+            hist = self._histories.get(camera)
+            if hist is None:
+                mount = next((c.mount for c in self.cfg.cameras if c.name == camera), "fixed")
+                hist = self._histories[camera] = CameraHistory(mount, self.cfg.registration.history_frames)
+            return hist
 
     def register(self, camera: str, frame_rgb: np.ndarray, captured_at: float, *,
                  survey_names: Sequence[str] | None = None, stop: Callable[[], bool] | None = None) -> FrameOutcome:
@@ -156,8 +172,10 @@ class FramePath:
             result = RegistrationResult(status="failed", method=reg.method,
                                         reason=f"retrieval failed: {retrieval_error or 'no survey image'}")
         else:
+            history = self.history(camera)
             result = register_frame(frame_rgb, self.bundle, names, self.cfg, self.source,
-                                    features=feats, rank_views=one_sift)
+                                    features=feats, rank_views=one_sift, history=history)
+            history.accept(result)
             if pick is not None:
                 self.views.confirm(camera, pick, result.survey_image)
         timings["registration"] = 1e3 * (time.perf_counter() - t0)

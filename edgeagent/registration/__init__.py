@@ -29,6 +29,7 @@ from edgeagent.registration.result import RegistrationResult, Status
 if TYPE_CHECKING:
     from edgeagent.config import Config
     from edgeagent.pointmap.base import PairPointmaps, PointmapSource
+    from edgeagent.registration.camera_history import CameraHistory
     from edgeagent.registration.dfm_ransac import TiePointIndex
     from edgeagent.registration.pnp import Features, SurveyView
     from edgeagent.survey.bundle import ReferenceBundle
@@ -71,6 +72,7 @@ def register_frame(
     method: str | None = None,
     features: Features | None = None,
     rank_views: bool = False,
+    history: CameraHistory | None = None,
 ) -> RegistrationResult:
     """Register one frame (h,w,3 uint8 RGB, original size) against survey image(s) of a reference bundle.
 
@@ -84,19 +86,21 @@ def register_frame(
     ``features``: the frame's :func:`~edgeagent.registration.pnp.sift_features`, when the caller computed
     them already (the daemon does, once per frame). ``rank_views``: pnp orders the views by its own 2D-3D
     pairs and records the best as ``survey_image`` (the re-ranking retrieval would otherwise do; the
-    daemon passes cosine-ranked views).
+    daemon passes cosine-ranked views). ``history``: the camera's recent accepted frames, for pnp's focal
+    and pose checks (:mod:`edgeagent.registration.camera_history`; the daemon's frame path keeps one per
+    camera and adds the frames it accepts).
     """
     names = [survey_name] if isinstance(survey_name, str) else list(survey_name)
     method = method or cfg.registration.method
     if method == "pnp":
-        return _run_pnp(frame_rgb, bundle, names, cfg, features=features, rank_views=rank_views)
+        return _run_pnp(frame_rgb, bundle, names, cfg, features=features, rank_views=rank_views, history=history)
     if method != "2dfm-ransac":
         return RegistrationResult(status="failed", method=str(method), reason=f"unknown registration.method {method!r}")
     reg = cfg.registration
     pnp = None
     if reg.pose_refine == "pnp" or reg.cross_check:
         t0 = time.perf_counter()
-        pnp = _run_pnp(frame_rgb, bundle, names, cfg, features=features)
+        pnp = _run_pnp(frame_rgb, bundle, names, cfg, features=features, history=history)
         pnp = dataclasses.replace(pnp, timings_ms={**pnp.timings_ms, "total": 1e3 * (time.perf_counter() - t0)})
     res = _run_dfm(frame_rgb, bundle, names, cfg, source, pose_prior=pnp)
     if pnp is not None and "pnp" not in res.timings_ms:
@@ -107,7 +111,8 @@ def register_frame(
 
 
 def _run_pnp(frame_rgb: np.ndarray, bundle: ReferenceBundle, names: list[str], cfg: Config, *,
-             features: Features | None = None, rank_views: bool = False) -> RegistrationResult:
+             features: Features | None = None, rank_views: bool = False,
+             history: CameraHistory | None = None) -> RegistrationResult:
     from edgeagent.registration.pnp import METHOD, register_pnp
 
     try:
@@ -116,7 +121,7 @@ def _run_pnp(frame_rgb: np.ndarray, bundle: ReferenceBundle, names: list[str], c
         return RegistrationResult(status="failed", method=METHOD, reason=f"survey image unusable: {exc}",
                                   survey_image=names[0] if names else None)
     return register_pnp(frame_rgb, views, cfg.registration, aoi=cfg.site.aoi, frame_features=features,
-                        rank_views=rank_views)
+                        rank_views=rank_views, history=history)
 
 
 def _run_dfm(

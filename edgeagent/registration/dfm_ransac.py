@@ -541,7 +541,7 @@ def register_matches(
 
 def _clean(counts: dict[str, Any]) -> dict[str, Any]:
     keys = {"survey_image", "simulated", "n_matches", "n_pairs", "n_inliers", "inlier_ratio", "inlier_rmse_m",
-            "scale", "scale_spread", "extras"}
+            "scale", "scale_spread", "extras", "gate", "sim3_verdict"}
     return {k: v for k, v in counts.items() if k in keys}
 
 
@@ -608,6 +608,8 @@ def _register(pair, uv_frame, uv_survey, index, reg, survey_mappings, frame_rgb,
                 "rmse_limit_m": check["limit_m"], "rmse_pairs": check["pairs"],
                 "ransac_inlier_rmse_m": fit.rmse_m},
     )
+    sim3_reason = check_thresholds(fit.n_inliers, ratio, check["rmse_m"], spread, reg, rmse_limit_m=check["limit_m"])
+    counts.update(gate="sim3", sim3_verdict=sim3_reason or "ok")
     transform, pts = fit.transform, pair.pts_frame
     placed = None
     if reg.pose_refine == "pnp":
@@ -624,18 +626,17 @@ def _register(pair, uv_frame, uv_survey, index, reg, survey_mappings, frame_rgb,
             counts["extras"]["pose_refine"] = {"declined": placed}
             placed = None
     if placed is None:
-        reason = check_thresholds(fit.n_inliers, ratio, check["rmse_m"], spread, reg, rmse_limit_m=check["limit_m"])
+        reason = sim3_reason
     else:
         # pnp's pose replaces the Sim3's (pnp's own acceptance has passed); the Sim3's figures stay in extras.
         counts["extras"]["sim3"] = {"n_inliers": fit.n_inliers, "inlier_ratio": ratio,
                                     "residual_rmse_m": check["rmse_m"], "rmse_limit_m": check["limit_m"],
                                     "scale": s, "scale_spread": spread, "camera_centre": t.tolist(),
-                                    "would_reject": check_thresholds(fit.n_inliers, ratio, check["rmse_m"], spread,
-                                                                     reg, rmse_limit_m=check["limit_m"])}
+                                    "would_reject": sim3_reason}
         counts["extras"]["pose_refine"] = placed.extras()
         counts.update(n_inliers=pose_prior.n_inliers, inlier_ratio=pose_prior.inlier_ratio,
                       inlier_rmse_m=pose_prior.inlier_rmse_m, scale=placed.depth_scale,
-                      scale_spread=placed.depth_spread)
+                      scale_spread=placed.depth_spread, gate="pnp")
         reason = ""
         if not placed.depth_spread <= reg.max_scale_spread:
             reason = (f"depth-ratio spread {placed.depth_spread:.3f} on pnp's pose > registration.max_scale_spread = "

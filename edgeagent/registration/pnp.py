@@ -25,12 +25,14 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from edgeagent.cloudops import crop_aoi
+from edgeagent.config import PNP_MAX_ERROR_PX as _PNP_MAX_ERROR_PX
 from edgeagent.geometry import rotation_angle_deg
 from edgeagent.registration.common import Reject, StageTimer, check_thresholds
 from edgeagent.registration.result import RegistrationResult
 
 if TYPE_CHECKING:
     from edgeagent.config import RegistrationConfig
+    from edgeagent.registration.camera_history import CameraHistory
     from edgeagent.survey.bundle import ReferenceBundle
 
 __all__ = [
@@ -58,8 +60,9 @@ FLANN_CHECKS = 32
 #: thread-local RNG, so without a seed the same descriptors gave a different forest (and slightly
 #: different matches and pose) depending on what ran before, in which thread.
 FLANN_SEED = 0
-#: RANSAC reprojection threshold (frame pixels at full resolution) for the absolute pose.
-PNP_MAX_ERROR_PX = 6.0
+#: RANSAC reprojection threshold (frame pixels at full resolution) for the absolute pose; defined in the
+#: config, which refuses a ``registration.max_reproj_rmse_px`` at or above it.
+PNP_MAX_ERROR_PX = _PNP_MAX_ERROR_PX
 #: Triangulated points: reprojection bound (px, both views) and minimum triangulation angle (degrees).
 TRI_MAX_ERROR_PX = 4.0
 TRI_MIN_ANGLE_DEG = 1.5
@@ -313,6 +316,7 @@ def register_pnp(
     aoi: Sequence[float] = (),
     frame_features: Features | None = None,
     rank_views: bool = False,
+    history: CameraHistory | None = None,
 ) -> RegistrationResult:
     """Register one frame (h,w,3 uint8 RGB) against survey views by PnP with an unknown focal length.
 
@@ -328,9 +332,9 @@ def register_pnp(
     views). ``extras["view_pairs"]`` holds ``{name: pairs}`` either way.
     """
     timings: dict[str, float] = {}
-    counts: dict[str, Any] = {"survey_image": views[0].name if views else None}
+    counts: dict[str, Any] = {"survey_image": views[0].name if views else None, "gate": None}
     try:
-        return _register(frame_rgb, views, reg, aoi, frame_features, timings, counts, rank_views)
+        return _register(frame_rgb, views, reg, aoi, frame_features, timings, counts, rank_views, history)
     except Reject as exc:
         return RegistrationResult(status="rejected", method=METHOD, reason=str(exc), timings_ms=timings, **counts)
     except (ValueError, np.linalg.LinAlgError) as exc:
@@ -339,7 +343,7 @@ def register_pnp(
         )
 
 
-def _register(frame_rgb, views, reg, aoi, frame_features, timings, counts, rank_views=False):
+def _register(frame_rgb, views, reg, aoi, frame_features, timings, counts, rank_views=False, history=None):
     import pycolmap
 
     lap = StageTimer(timings).lap
@@ -422,7 +426,7 @@ def _register(frame_rgb, views, reg, aoi, frame_features, timings, counts, rank_
     wfc = np.eye(4)
     wfc[:3, :3] = r_wc
     wfc[:3, 3] = centre
-    counts.update(n_inliers=n_inl, inlier_ratio=ratio, inlier_rmse_m=rmse_m, scale=1.0, scale_spread=0.0)
+    counts.update(n_inliers=n_inl, inlier_ratio=ratio, inlier_rmse_m=rmse_m, scale=1.0, scale_spread=0.0, gate="pnp")
     extras: dict[str, Any] = {
         "focal_px": focal,
         "reproj_rmse_px": reproj,
@@ -433,6 +437,11 @@ def _register(frame_rgb, views, reg, aoi, frame_features, timings, counts, rank_
     if not (np.isfinite(cfw).all() and focal > 0):
         raise Reject("absolute pose is not finite")
     reason = check_thresholds(n_inl, ratio, rmse_m, 0.0, reg)
+    if not reason and not reproj <= reg.max_reproj_rmse_px:
+        reason = (f"reprojection RMSE {reproj:.2f} px over {n_inl} inliers > registration.max_reproj_rmse_px = "
+                  f"{reg.max_reproj_rmse_px}")
+    if not reason and history is not None:
+        reason = history.judge(focal, centre, r_wc, reg)
     if reason:
         raise Reject(reason)
 

@@ -460,6 +460,8 @@ class Store(ReadAPI):
             *(None if v is None else float(v) for v in ypr),
             dumps(result.timings_ms or {}),
             redact(dumps(result.extras or {})),
+            result.gate,
+            redact(result.sim3_verdict) if result.sim3_verdict else None,
         )
         xyz = np.asarray(result.cloud_xyz).reshape(-1, 3)
         with_cloud = result.ok and len(xyz) > 0
@@ -471,8 +473,8 @@ class Store(ReadAPI):
             cur = c.execute(
                 "INSERT INTO registrations (time, camera, survey_image, method, simulated, status, reason, "
                 "n_matches, n_pairs, n_inliers, inlier_ratio, inlier_rmse_m, scale, scale_spread, "
-                "world_from_camera, centre_x, centre_y, centre_z, yaw_deg, pitch_deg, roll_deg, timings_ms, extras) "
-                "VALUES (" + ", ".join("?" * 23) + ")",
+                "world_from_camera, centre_x, centre_y, centre_z, yaw_deg, pitch_deg, roll_deg, timings_ms, extras, "
+                "gate, sim3_verdict) VALUES (" + ", ".join("?" * 25) + ")",
                 row,
             )
             rid = int(cur.lastrowid)

@@ -100,6 +100,8 @@ HISTORY_COLUMNS = (
     "inlier_rmse_m",
     "scale",
     "scale_spread",
+    "gate",
+    "sim3_verdict",
     "centre_x",
     "centre_y",
     "centre_z",
@@ -274,6 +276,8 @@ def history_record(r: RegistrationRow) -> dict[str, Any]:
         "inlier_rmse_m": r.inlier_rmse_m,
         "scale": r.scale,
         "scale_spread": r.scale_spread,
+        "gate": r.gate,
+        "sim3_verdict": r.sim3_verdict,
         "centre_x": centre[0],
         "centre_y": centre[1],
         "centre_z": centre[2],
@@ -392,6 +396,8 @@ class ReadAPI:
             timings_ms=timings if isinstance(timings, dict) else {},
             extras=extras if isinstance(extras, dict) else {},
             has_cloud=bool(r["has_cloud"]),
+            gate=r.get("gate"),
+            sim3_verdict=r.get("sim3_verdict"),
         )
 
     def registrations(

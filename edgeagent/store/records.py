@@ -101,6 +101,10 @@ class RegistrationRow:
     timings_ms: dict[str, float]
     extras: dict[str, Any]
     has_cloud: bool
+    #: The acceptance that decided the row (``pnp`` / ``sim3``) and the Sim3's own verdict (``ok`` or its
+    #: rejection reason; None when no Sim3 was fitted): schema 8.
+    gate: str | None = None
+    sim3_verdict: str | None = None
 
     @property
     def ok(self) -> bool:

@@ -180,6 +180,13 @@ MIGRATIONS: tuple[str, ...] = (
     );
     CREATE INDEX site_changes_active_detected ON site_changes(active, detected);
     """,
+    # 8: which acceptance decided a registration ('pnp' or 'sim3'; its status, reason and inlier_rmse_m are
+    # that gate's) and the Sim3's own verdict beside it ('ok' or the reason it would reject; NULL when no
+    # Sim3 was fitted), no longer only in extras
+    """
+    ALTER TABLE registrations ADD COLUMN gate TEXT;
+    ALTER TABLE registrations ADD COLUMN sim3_verdict TEXT;
+    """,
 )
 
 SCHEMA_VERSION = len(MIGRATIONS)

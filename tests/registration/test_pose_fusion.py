@@ -122,6 +122,7 @@ def test_without_a_pnp_pose_the_sim3_and_its_checks_stand(prior, reason):
     noisy = TiePointIndex.build("s.jpg", index.xy, index.xyz + np.random.default_rng(0).normal(0, 0.03, index.xyz.shape))
     res = register_matches(pair, uv, uv, noisy, strict, aoi=(), survey_name="s.jpg", pose_prior=prior)
     assert res.status == "rejected" and "residual RMSE" in res.reason
+    assert res.gate == "sim3" and res.sim3_verdict == res.reason
 
 
 def _pnp_with_pairs(centre: np.ndarray, rotation: np.ndarray, every: int = 5) -> RegistrationResult:
@@ -152,6 +153,9 @@ def test_without_a_sim3_consensus_pnp_pose_is_placed_by_its_own_pairs():
     assert np.allclose(fused.camera_centre, centre) and _cloud_error(fused) < 1e-3
     # The Sim3's own verdict is kept beside it, so the record says what confirmed the pose.
     assert "too few inliers" in fused.extras["sim3"]["would_reject"]
+    # ... as its own field (a store column), and the gate that decided the record is pnp's.
+    assert fused.gate == "pnp" and fused.sim3_verdict == fused.extras["sim3"]["would_reject"]
+    assert alone.gate == "sim3" and alone.sim3_verdict == alone.reason
 
 
 def test_without_a_sim3_consensus_depths_that_do_not_follow_pnp_are_refused():

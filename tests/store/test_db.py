@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import sqlite3
 
 import numpy as np
@@ -60,6 +61,18 @@ def test_add_registration_row_and_cloud(store):
     np.testing.assert_array_equal(cloud.xyz, _ok_result().cloud_xyz)
     bounds = store.query("SELECT min_x, max_z FROM clouds WHERE registration_id = ?", [rid])[0]
     assert bounds == {"min_x": 0.0, "max_z": 14.0}
+
+
+def test_gate_and_sim3_verdict_are_columns(store):
+    # 2dfm-ransac on pnp's adopted pose: pnp's gate decided; the Sim3's failing verdict is kept beside it.
+    res = dataclasses.replace(_ok_result(), method="2dfm-ransac", gate="pnp",
+                              sim3_verdict="residual RMSE 0.900 m > 0.500 m")
+    row = store.registration(store.add_registration("cam", res))
+    assert row.gate == "pnp" and row.sim3_verdict == "residual RMSE 0.900 m > 0.500 m"
+    cols = store.query("SELECT gate, sim3_verdict FROM registrations WHERE gate = 'pnp'")
+    assert cols == [{"gate": "pnp", "sim3_verdict": "residual RMSE 0.900 m > 0.500 m"}]
+    plain = store.registration(store.add_registration("cam", _ok_result()))
+    assert plain.gate is None and plain.sim3_verdict is None
 
 
 def test_rejected_and_empty_results_store_no_cloud(store):
