@@ -43,3 +43,31 @@ def test_register_gives_what_the_daemon_stores_for_the_same_frame(reference_tiny
     assert one.extras["densify"]["points"] > 1000
     assert stored.extras["densify"]["points"] == one.extras["densify"]["points"]
     assert cloud is not None and len(cloud.xyz) == len(one.cloud_xyz)
+
+
+def test_fixed_camera_frame_that_jumps_from_its_recent_poses_is_refused(reference_tiny, sim_tiny, tmp_path):
+    # The tiny site's jib camera: frames 0 and 1 from one pose, frame 2 panned 6 deg. Configured as a
+    # fixed camera, three ticks on frame 0 make its history; the panned frame is then refused (2 deg).
+    frames = sorted((Path(sim_tiny) / "cameras" / "jib" / "frames").glob("*.png"))
+    still, panned = read_rgb(frames[0]), read_rgb(frames[2])
+    state = tmp_path / "state"
+    state.mkdir()
+    toml = tmp_path / "site.toml"
+    toml.write_text(render_config(state, reference_tiny, {"cam": "rtsp://127.0.0.1:9/unused"}))
+    cfg = load_config(toml)
+    assert cfg.cameras[0].mount == "fixed"
+    agent = Agent(cfg, reader_factory=lambda cam, cap: FrameSequence(cam, cap, [still, still, still, panned]))
+    try:
+        agent.initialise()
+        agent.start_readers()
+        rids = [agent.process_tick("cam") for _ in range(4)]
+    finally:
+        agent.stop()
+    with Store.open(cfg.database_path, readonly=True) as s:
+        rows = [s.registration(r) for r in rids]
+    assert [r.status for r in rows[:3]] == ["ok"] * 3, [r.reason for r in rows]
+    assert rows[3].status == "rejected" and "pose jump: rotation" in rows[3].reason, rows[3].reason
+    assert "registration.max_pose_jump_deg" in rows[3].reason
+    assert all(r.gate == "pnp" for r in rows)
+    # The same panned frame on its own (no history: `edgeagent register`) is accepted.
+    assert register_image(reference_tiny, frames[2], config=toml).result.ok
