@@ -21,6 +21,9 @@ def configure(p: argparse.ArgumentParser) -> None:
     g.add_argument("--gps-error", default="consumer", metavar="MODEL",
                    help="survey EXIF GPS error: consumer (default: a non-RTK drone, docs/sim.md), exact (the GT "
                         "centres), or consumer,key=value,... e.g. consumer,jumps=2,stale=0,bias_xy=0")
+    g.add_argument("--busy", action="store_true",
+                   help="workers, trucks, an excavator, the crane's hook and load and a parked van move through the "
+                        "crane cameras' frames, with per-frame masks (docs/sim.md \"A busy site\"); survey unchanged")
     g.add_argument("--quiet", action="store_true", help="no progress bar")
     add_json(g)
 
@@ -40,7 +43,7 @@ def main(args: argparse.Namespace) -> int:
         raise BadInputError(f"--gps-error {args.gps_error!r}: {exc}") from None
     t0 = time.monotonic()
     out = generate(Path(args.out), args.preset, args.seed, progress=not args.quiet, workers=args.workers,
-                   distortion=args.distortion, gps_error=gps_error)
+                   distortion=args.distortion, gps_error=gps_error, busy=args.busy)
     seconds = time.monotonic() - t0
     meta = json.loads((out / "sim.json").read_text())
     summary = {

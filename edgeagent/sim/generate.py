@@ -268,6 +268,12 @@ def _camera_record(name: str, spec: dict, frames: list, cfg: dict, shift: dict, 
     }  # fmt: skip
 
 
+def _busy_setup(site, seed: int, cfg: dict, cam_frames: dict):
+    from edgeagent.sim.actors import BusyRun
+
+    return BusyRun.make(site, seed, cfg, cam_frames, _finish)
+
+
 def generate(
     out: Path,
     preset: str = "small",
@@ -276,6 +282,7 @@ def generate(
     workers: int | None = None,
     distortion: float = 0.0,
     gps_error: GpsErrorModel = CONSUMER,
+    busy: bool = False,
 ) -> Path:
     """Render the synthetic site for ``preset`` (tiny, small, paper) and ``seed`` into ``out``.
 
@@ -284,6 +291,9 @@ def generate(
     crane cameras' radial coefficient k1 (COLMAP SIMPLE_RADIAL; 0 = pinhole, the survey is always pinhole).
     ``gps_error``: the survey EXIF's GPS error (:mod:`edgeagent.sim.gps`; ``EXACT`` writes the GT
     centres), recorded in ``survey/gt/gps.csv`` with each photo's fault.
+    ``busy``: workers, trucks, an excavator, the crane's hook and load and a parked van move through the
+    crane cameras' frames (:mod:`edgeagent.sim.actors`; the survey is unchanged), with per-frame masks in
+    ``cameras/<name>/gt/actors/`` and ``sim.json["busy"]``; False leaves the output as without it.
     Returns ``out``. Raises SimError on a bad preset, a distortion that folds inside the image, an unusable
     ``out`` or an ffmpeg failure.
     """
@@ -325,6 +335,7 @@ def generate(
     bc = building_centre()
     arc_centre = float(np.degrees(np.arctan2(first_centre[1] - bc[1], first_centre[0] - bc[0])))
     shots = survey_plan(cfg, arc_centre)
+    busy_run = _busy_setup(site, seed, cfg, cam_frames) if busy else None
 
 
     # Survey (stage 0: flown before the crane cameras' period).
@@ -384,6 +395,10 @@ def generate(
         first_depth = cdir / "gt" / "depth" / f"{fr[0].index:06d}.npy"
         np.save(first_depth, res.depth)
         for f in fr:
+            if busy_run is not None:
+                img = busy_run.frame(cdir, name, ci, f, res, K_c, bank, sun)
+                thumbs[f"{name}/{f.index:06d}.png"] = frame_thumbnail(img)
+                continue
             if f is not fr[0]:
                 # Same pose and stage: the same depth map; a hard link saves disk and time.
                 depth_path = cdir / "gt" / "depth" / f"{f.index:06d}.npy"
@@ -476,6 +491,8 @@ def generate(
         "cameras": cams_json,
         "pointmap_model": ERROR_MODEL,
     }  # fmt: skip
+    if busy_run is not None:
+        meta["busy"] = busy_run.record()
     tmp = out / "sim.json.tmp"
     tmp.write_text(json.dumps(meta, indent=1) + "\n")
     tmp.replace(out / "sim.json")

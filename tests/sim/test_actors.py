@@ -1,0 +1,107 @@
+"""A busy site (``sim generate --busy``): actors move on their paths, the survey and the static ground truth
+are those of the plain site, the per-frame masks say where the actors are (real renders of the tiny site)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from edgeagent.sim.actors import TRUCK_MPS, WALK_MPS, actor_boxes, busy_actors, composite
+from edgeagent.sim.scene import BUILDING, build_site
+
+
+def _centre(boxes) -> np.ndarray:
+    lo = np.min([b.lo for b in boxes], axis=0)
+    hi = np.max([b.hi for b in boxes], axis=0)
+    return (lo + hi) / 2
+
+
+@pytest.fixture(scope="module")
+def actors():
+    return {a.label: a for a in busy_actors(build_site(0), 0, duration_s=15.0)}
+
+
+def test_actors_move_at_their_speeds_on_their_paths(actors):
+    w = actors["worker_0"]
+    a, b = _centre(actor_boxes(w, 1.0, 142.0)), _centre(actor_boxes(w, 1.5, 142.0))
+    step = np.linalg.norm(a - b)
+    assert 0 < step <= WALK_MPS * 1.1 * 0.5 + 1e-9
+    # Workers stay on the slab, inside the building.
+    bx0, by0, bx1, by1 = BUILDING
+    for t in np.linspace(0, 15, 31):
+        c = _centre(actor_boxes(w, t, 142.0))
+        assert bx0 < c[0] < bx1 and by0 < c[1] < by1
+    # The delivery truck: moving in, parked (the same place) between 0.25 T and 0.6 T, then driving out.
+    truck = actors["delivery_truck"]
+    parked = [_centre(actor_boxes(truck, t, 142.0)) for t in (4.0, 6.0, 8.5)]
+    assert np.allclose(parked[0], parked[1]) and np.allclose(parked[1], parked[2])
+    before = _centre(actor_boxes(truck, 3.0, 142.0))
+    assert np.linalg.norm(before - parked[0]) == pytest.approx(TRUCK_MPS * 0.75)
+    assert actor_boxes(truck, 100.0, 142.0) == []
+    # The hook and load hang on the slewing jib: they turn with the crane.
+    load = actors["hook_and_load"]
+    c1, c2 = _centre(actor_boxes(load, 2.0, 142.0)), _centre(actor_boxes(load, 2.0, 100.0))
+    assert np.linalg.norm(c1[:2] - c2[:2]) > 5.0
+    # A van parked for most of the sequence, then gone.
+    van = actors["parked_van"]
+    assert actor_boxes(van, 7.0, 142.0) and not actor_boxes(van, 14.5, 142.0)
+
+
+def test_composite_keeps_the_nearer_surface():
+    static_rgb, actor_rgb = np.zeros((2, 2, 3), np.float32), np.ones((2, 2, 3), np.float32)
+    static_depth = np.array([[10.0, 10.0], [0.0, 5.0]], np.float32)
+    actor_depth = np.array([[4.0, 0.0], [7.0, 6.0]], np.float32)  # in front, none, over sky, behind
+    box = np.zeros((2, 2), np.int32)
+    rgb, depth, label = composite(static_rgb, static_depth, actor_rgb, actor_depth, box, np.array([3]))
+    assert label.tolist() == [[3, 0], [3, 0]]
+    assert depth.tolist() == [[4.0, 10.0], [7.0, 5.0]]
+    assert rgb[0, 0, 0] == 1.0 and rgb[1, 1, 0] == 0.0
+
+
+@pytest.fixture(scope="module")
+def busy_tiny(tmp_path_factory) -> Path:
+    from edgeagent.sim import generate
+
+    return generate(tmp_path_factory.mktemp("busy") / "site", "tiny", seed=0, progress=False, busy=True)
+
+
+def test_busy_site_keeps_the_survey_and_static_truth_and_masks_the_actors(busy_tiny, sim_tiny):
+    busy, plain = Path(busy_tiny), Path(sim_tiny)
+    # The survey and the static ground truth are the plain site's, byte for byte.
+    for rel in sorted(p.relative_to(plain) for p in (plain / "survey").rglob("*") if p.is_file()):
+        assert (busy / rel).read_bytes() == (plain / rel).read_bytes(), rel
+    assert (busy / "gt" / "cloud_0.ply").read_bytes() == (plain / "gt" / "cloud_0.ply").read_bytes()
+    meta, plain_meta = json.loads((busy / "sim.json").read_text()), json.loads((plain / "sim.json").read_text())
+    assert "busy" not in plain_meta
+    frames = meta["busy"]["frames"]["jib"]
+    assert [f["index"] for f in frames] == list(range(6))
+    kinds = {v["kind"] for f in frames for v in f["visible"]}
+    assert {"worker", "truck", "crane_load"} <= kinds, kinds
+    moved = 0
+    for f in frames:
+        idx = f["index"]
+        label = cv2.imread(str(busy / "cameras" / "jib" / "gt" / "actors" / f"{idx:06d}.png"), cv2.IMREAD_UNCHANGED)
+        depth = np.load(busy / "cameras" / "jib" / "gt" / "depth" / f"{idx:06d}.npy")
+        depth0 = np.load(plain / "cameras" / "jib" / "gt" / "depth" / f"{idx:06d}.npy")
+        img = cv2.imread(str(busy / "cameras" / "jib" / "frames" / f"{idx:06d}.png"))
+        img0 = cv2.imread(str(plain / "cameras" / "jib" / "frames" / f"{idx:06d}.png"))
+        on = label > 0
+        # The actors stand in front of the static site where the mask says, and nowhere else.
+        assert on.any()
+        assert ((depth[on] < depth0[on]) | (depth0[on] == 0)).all()
+        assert np.array_equal(depth[~on], depth0[~on])
+        # The image too, away from the mask's edge (the lens blur spreads an actor over ~2 px).
+        far = cv2.dilate(on.astype(np.uint8), np.ones((7, 7), np.uint8)) == 0
+        assert np.array_equal(img[far], img0[far])
+        assert not np.array_equal(img[on], img0[on])
+        for v in f["visible"]:
+            ys, xs = np.nonzero(label == v["actor"])
+            assert v["pixels"] == len(xs) and v["box_px"] == [xs.min(), ys.min(), xs.max(), ys.max()]
+        if idx:
+            prev = cv2.imread(str(busy / "cameras" / "jib" / "gt" / "actors" / f"{idx - 1:06d}.png"), cv2.IMREAD_UNCHANGED)
+            moved += int(not np.array_equal(prev > 0, on))
+    assert moved >= 4  # the masks change from frame to frame: things move
