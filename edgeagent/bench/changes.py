@@ -62,7 +62,7 @@ def configure(p: argparse.ArgumentParser) -> None:
     p.add_argument("--sources", default="gt-pose,2dfm-ransac", help=f"comma list of {', '.join(SOURCES)} (default gt-pose,2dfm-ransac)")
     p.add_argument("--voxel", type=float, default=0.25, metavar="M", help="the model's voxel size (m, default 0.25)")
     p.add_argument("--frames", type=int, default=0, metavar="N", help="at most N frames per stage, spread over the cameras (0: all)")
-    p.add_argument("--profile", choices=["site", "zero-shot"], default="site", help="simulated pointmap error profile")
+    p.add_argument("--profile", choices=["site", "zero-shot", "patchy"], default="site", help="simulated pointmap error profile")
     p.add_argument("--size", default="512x384", metavar="WxH", help="network input size (default 512x384)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--min-frames", type=int, default=3, metavar="N", help="change evidence: frames (default 3)")

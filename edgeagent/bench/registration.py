@@ -86,7 +86,7 @@ def configure(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--cache", metavar="DIR", help="where generated sites and bundles are kept "
                    "(default: $XDG_CACHE_HOME/edgeagent/bench or ~/.cache/edgeagent/bench)")
-    p.add_argument("--profile", choices=["site", "zero-shot"], default="site",
+    p.add_argument("--profile", choices=["site", "zero-shot", "patchy"], default="site",
                    help="simulated pointmap error profile (docs/sim.md; default site)")
     p.add_argument("--size", default="512x384", metavar="WxH",
                    help="network input size, W and H multiples of 16 (default 512x384)")

@@ -103,11 +103,33 @@ PROFILES: dict[str, dict[str, float]] = {
     },
 }
 
-#: Codes of ``SimTruth.outlier_kind_*``: which mechanism made a gross outlier (0: none).
-OUTLIER_KINDS = {1: "random", 2: "flying", 3: "repetition"}
+#: Codes of ``SimTruth.outlier_kind_*``: which mechanism made a gross outlier (0: none); 4-7 only in the
+#: ``patchy`` profile (:func:`_patch_failures`).
+OUTLIER_KINDS = {1: "random", 2: "flying", 3: "repetition", 4: "object", 5: "sky_bleed", 6: "thin", 7: "reflective"}
 
-#: What sim.json records about the model (the default profile; the model reads its own parameters).
-ERROR_MODEL: dict[str, Any] = {"name": "simulated", "default_profile": "site", "profiles": PROFILES}
+#: What sim.json records about the model (the default profile; the model reads its own parameters). The
+#: profiles of the site generator's own era only, so that adding a profile leaves ``sim generate``'s output
+#: as it was.
+ERROR_MODEL: dict[str, Any] = {"name": "simulated", "default_profile": "site", "profiles": dict(PROFILES)}
+
+#: ``patchy``: the ``site`` profile with failures that come in patches, as a network's do (docs/sim.md
+#: "Correlated failures: the patchy profile"), and a confidence whose edge cue comes from the image's own
+#: gradients (never from the true depth edges) plus a saturation cue. Each patch mechanism draws from its
+#: own random stream, so the site profile's output is unchanged.
+PROFILES["patchy"] = {
+    **PROFILES["site"],
+    "patch_object_frac": 0.05,  # fraction of object-sized segments (0.01-5 % of the view) put at a wrong depth
+    "patch_object_min_rel": 0.1,  # ... their depth scaled by 1 +- U(min, max), the whole segment alike
+    "patch_object_max_rel": 0.4,
+    "sky_bleed_px": 3.0,  # a band this wide (network px) of surface along the sky is pulled towards the far plane
+    "sky_bleed_rel": 1.0,  # ... its depth scaled by 1 + U(0.5, 1) x this
+    "thin_max_px": 3.0,  # structures at most this wide (network px) in front of a background ...
+    "thin_frac": 0.5,  # ... are smeared into it (take the background's depth) with this probability each
+    "wet_frac": 0.04,  # fraction of upward-facing surface under reflective (wet) blobs
+    "wet_rel": 0.3,  # ... depth of the mirrored scene: scaled by 1 + U(0.3, 1) x this (the virtual image lies behind)
+    "conf_image_edges": 1.0,  # 1: the confidence's edge cue from image gradients (Canny), not depth edges
+    "conf_w_saturation": 1.0,  # difficulty weight of near-white (saturated, specular-looking) pixels
+}
 
 _THUMB = (64, 36)
 #: RMS difference (in units of the thumbnail's own contrast) above which a frame matches nothing.
@@ -177,11 +199,16 @@ class Cues:
     texture: np.ndarray
     border: np.ndarray
     distance: np.ndarray
+    #: Near-white pixels (all channels >= 245, smoothed over 2 px): glare, a specular-looking surface.
+    saturation: np.ndarray | None = None
 
     def difficulty(self, p: dict) -> np.ndarray:
         """Weighted sum of the cues (the conf_w_* parameters)."""
-        return (p["conf_w_edge"] * self.edge + p["conf_w_grazing"] * self.grazing + p["conf_w_texture"] * self.texture
-                + p["conf_w_border"] * self.border + p["conf_w_distance"] * self.distance)
+        d = (p["conf_w_edge"] * self.edge + p["conf_w_grazing"] * self.grazing + p["conf_w_texture"] * self.texture
+             + p["conf_w_border"] * self.border + p["conf_w_distance"] * self.distance)
+        if p.get("conf_w_saturation", 0.0) and self.saturation is not None:
+            d = d + p["conf_w_saturation"] * self.saturation
+        return d
 
 
 @dataclass(frozen=True)
@@ -327,8 +354,9 @@ class SimulatedPointmap:
         df = np.where(vf, xf[..., 2], np.nan)
 
         # 1. Confidence: from what the network sees (images, scene geometry), before any error exists.
-        cues_f = visible_cues(net_f, xf, vf, p["edge_jump_rel"])
-        cues_s = visible_cues(net_s, xs, vs, p["edge_jump_rel"])
+        image_edges = bool(p.get("conf_image_edges", 0.0))
+        cues_f = visible_cues(net_f, xf, vf, p["edge_jump_rel"], image_edges)
+        cues_s = visible_cues(net_s, xs, vs, p["edge_jump_rel"], image_edges)
         conf_f = confidence_from_cues(cues_f, vf, p, rng_conf)
         conf_s = confidence_from_cues(cues_s, vs, p, rng_conf)
 
@@ -336,6 +364,10 @@ class SimulatedPointmap:
         ef, kf, focal_f = _corrupt(xf, vf, cues_f, p, rng, (H, W))
         world_s = (xs - sview.t) @ sview.R  # survey view's GT points in the site frame
         es, ks, focal_s = _corrupt(xs, vs, cues_s, p, rng, (H, W), repeat=(world_s, sview.R, self._columns))
+        if p.get("patch_object_frac") is not None:
+            # Failures in patches (the patchy profile), each view from its own streams.
+            ef = _patch_failures(ef, xf, vf, kf, fview.R, p, [*key, 2])
+            es = _patch_failures(es, xs, vs, ks, sview.R, p, [*key, 3])
 
         # Survey view into the frame camera: T_f * T_s^-1, plus the relative-pose error.
         r_fs = fview.R @ sview.R.T
@@ -448,12 +480,21 @@ def _depth_edges(z: np.ndarray, valid: np.ndarray, jump_rel: float) -> tuple[np.
     return jump | sky_border, zmin.astype(np.float64), zmax.astype(np.float64)
 
 
-def visible_cues(net_rgb: np.ndarray, x: np.ndarray, valid: np.ndarray, edge_jump_rel: float) -> Cues:
+def visible_cues(net_rgb: np.ndarray, x: np.ndarray, valid: np.ndarray, edge_jump_rel: float,
+                 image_edges: bool = False) -> Cues:
     """The :class:`Cues` of one view from its network image (H, W, 3 uint8) and its scene geometry
-    (GT points (H, W, 3) in its camera, hit mask): what is in front of the network, nothing injected."""
+    (GT points (H, W, 3) in its camera, hit mask): what is in front of the network, nothing injected.
+
+    ``image_edges``: the edge cue from the image's own edges (Canny on the grey network image, thresholds
+    50 / 150, OpenCV's usual pair) instead of the true depth edges: a network sees image edges, which
+    coincide with depth edges only in part (texture edges without depth, depth edges without contrast)."""
     h, w = valid.shape
     z = np.where(valid, x[..., 2], 1.0)
-    edges, _, _ = _depth_edges(z, valid, edge_jump_rel)
+    if image_edges:
+        grey8 = cv2.cvtColor(np.ascontiguousarray(net_rgb), cv2.COLOR_RGB2GRAY)
+        edges = cv2.Canny(grey8, 50, 150) > 0
+    else:
+        edges, _, _ = _depth_edges(z, valid, edge_jump_rel)
     dist_edge = cv2.distanceTransform((~edges).astype(np.uint8), cv2.DIST_L2, 3)
     edge = np.exp(-dist_edge / 1.5)
     # Surface normal from the GT pointmap's one-sided differences, on each axis the side whose depth
@@ -472,7 +513,10 @@ def visible_cues(net_rgb: np.ndarray, x: np.ndarray, valid: np.ndarray, edge_jum
     border = np.exp(-np.minimum(np.minimum(uu, w - 1 - uu), np.minimum(vv, h - 1 - vv)) / 8.0)
     zmed = float(np.median(z[valid])) if np.any(valid) else 1.0
     distance = np.clip(np.log(np.maximum(z, 1e-6) / zmed), 0.0, None) * valid
-    return Cues(edge=edge, grazing=grazing, texture=texture, border=border.astype(np.float64), distance=distance)
+    white = (np.asarray(net_rgb) >= 245).all(-1).astype(np.float32)
+    saturation = np.clip(cv2.GaussianBlur(white, (0, 0), 2.0), 0.0, 1.0).astype(np.float64)
+    return Cues(edge=edge, grazing=grazing, texture=texture, border=border.astype(np.float64), distance=distance,
+                saturation=saturation)
 
 
 def _one_sided(x: np.ndarray, z: np.ndarray, axis: int) -> np.ndarray:
@@ -561,6 +605,117 @@ def _corrupt(
     y[..., 1] /= focal
     kind[~valid] = 0
     return y, kind, focal
+
+
+def _shifted(a: np.ndarray, d: int, axis: int, fill: float) -> np.ndarray:
+    """``a`` moved by ``d`` pixels along ``axis`` (out[i] = a[i - d]), ``fill`` where nothing moved in."""
+    out = np.full_like(a, fill)
+    n = a.shape[axis]
+    if abs(d) >= n:
+        return out
+    src = [slice(None)] * a.ndim
+    dst = [slice(None)] * a.ndim
+    src[axis] = slice(max(0, -d), n - max(0, d))
+    dst[axis] = slice(max(0, d), n - max(0, -d))
+    out[tuple(dst)] = a[tuple(src)]
+    return out
+
+
+def _patch_failures(y: np.ndarray, x: np.ndarray, valid: np.ndarray, kind: np.ndarray, r_cw: np.ndarray, p: dict,
+                    key: list[int]) -> np.ndarray:
+    """The patchy profile's correlated failures on one view's predicted points ``y`` (its camera, after
+    :func:`_corrupt`), from its GT points ``x`` and hit mask; marks ``kind`` (4-7) where a pixel moved by
+    at least ``gross_rel`` of its depth. ``r_cw``: the view's cam_from_world rotation (for "upward").
+
+    Every change scales a pixel's point along its ray (depth), the same factor over a whole patch, so that
+    a patch is consistent with itself (neighbours agree: a depth-consistency filter keeps it):
+
+    - **object**: segments of the view (8-connected, bounded by depth edges and 30-degree creases of the
+      surface normal: a box face, a stack, a vehicle side) of 0.01-5 % of the image (20-10 000 px at 512 x 384)
+      taken with probability ``patch_object_frac``, depth x (1 +- U(min, max));
+    - **sky_bleed**: surface within ``sky_bleed_px`` of the sky, depth x (1 + U(0.5, 1) x ``sky_bleed_rel``),
+      one factor per band segment;
+    - **thin**: structures at most ``thin_max_px`` wide with a farther surface on both sides, each taken
+      with probability ``thin_frac``, given the background's depth;
+    - **reflective**: smooth blobs covering ``wet_frac`` of the upward-facing surface, depth of the mirrored
+      scene behind it, x (1 + U(0.3, 1) x ``wet_rel``) per blob.
+    """
+    h, w = valid.shape
+    z = np.where(valid, x[..., 2], 0.0)
+    ratio = np.ones((h, w))
+    code = np.zeros((h, w), np.uint8)
+    edges, _, _ = _depth_edges(np.where(valid, z, 1.0), valid, p["edge_jump_rel"])
+
+    def segments(mask: np.ndarray) -> tuple[int, np.ndarray, np.ndarray]:
+        n, lab, stats, _ = cv2.connectedComponentsWithStats(mask.astype(np.uint8), connectivity=8)
+        return n, lab, stats[:, cv2.CC_STAT_AREA]
+
+    # Surface normals (GT points), for the segments' creases and for "upward".
+    xv = np.where(valid[..., None], x, 0.0)
+    nrm = np.cross(_one_sided(xv, z, 1), _one_sided(xv, z, 0))
+    nrm /= np.maximum(np.linalg.norm(nrm, axis=-1, keepdims=True), 1e-12)
+    crease = np.zeros((h, w), bool)
+    for axis in (0, 1):
+        crease |= np.abs(np.sum(nrm * _shifted(nrm, 1, axis, 0.0), -1)) < np.cos(np.radians(30.0))
+
+    # Objects at a wrong depth: segments bounded by depth edges and creases (a box's faces, a stack, ...).
+    rng = np.random.default_rng([*key, 1])
+    n, lab, area = segments(valid & ~edges & ~crease)
+    frac = area / float(h * w)
+    pick = (frac >= 1e-4) & (frac <= 0.05) & (rng.random(n) < p["patch_object_frac"])
+    pick[0] = False
+    fac = 1.0 + rng.uniform(p["patch_object_min_rel"], p["patch_object_max_rel"], n) * rng.choice([-1.0, 1.0], n)
+    sel = pick[lab]
+    ratio[sel] = fac[lab[sel]]
+    code[sel] = 4
+
+    # Sky bleeding into the edges against it (roofs, the mast, a load against the sky).
+    rng = np.random.default_rng([*key, 2])
+    if (~valid).any() and p["sky_bleed_px"] > 0:
+        d_sky = cv2.distanceTransform(valid.astype(np.uint8), cv2.DIST_L2, 3)
+        band = valid & (d_sky <= p["sky_bleed_px"])
+        n, lab, _ = segments(band)
+        fac = 1.0 + rng.uniform(0.5, 1.0, n) * p["sky_bleed_rel"]
+        ratio[band] = fac[lab[band]]
+        code[band] = 5
+
+    # Thin structures smeared into the background behind them.
+    rng = np.random.default_rng([*key, 3])
+    k = int(round(p["thin_max_px"]))
+    if k > 0:
+        jump = 1.0 + p["edge_jump_rel"]
+        thin = np.zeros((h, w), bool)
+        bg = np.zeros((h, w))
+        for axis in (0, 1):
+            far_a = np.max([_shifted(z, j, axis, 0.0) for j in range(1, k + 1)], axis=0)
+            far_b = np.max([_shifted(z, -j, axis, 0.0) for j in range(1, k + 1)], axis=0)
+            t = valid & (far_a > z * jump) & (far_b > z * jump)
+            bg = np.where(t & ~thin, np.minimum(far_a, far_b), bg)
+            thin |= t
+        n, lab, _ = segments(thin)
+        take = rng.random(n) < p["thin_frac"]
+        take[0] = False
+        sel = thin & take[lab]
+        ratio[sel] = bg[sel] / np.maximum(z[sel], 1e-9)
+        code[sel] = 6
+
+    # Reflective (wet) surfaces: upward-facing blobs show the mirrored scene, farther than the surface.
+    rng = np.random.default_rng([*key, 4])
+    if p["wet_frac"] > 0:
+        up = valid & (np.abs(nrm @ np.asarray(r_cw, np.float64)[:, 2]) > 0.9)  # world z of the normal
+        if up.any():
+            field = _smooth_field(rng, (h, w), 12.0)
+            cut = np.quantile(field[up], 1.0 - p["wet_frac"])
+            wet = up & (field > cut)
+            n, lab, _ = segments(wet)
+            fac = 1.0 + rng.uniform(0.3, 1.0, n) * p["wet_rel"]
+            ratio[wet] = fac[lab[wet]]
+            code[wet] = 7
+
+    y = y * ratio[..., None]
+    moved = valid & (code > 0) & (np.abs(ratio - 1.0) >= p["gross_rel"])
+    kind[moved] = code[moved]
+    return y
 
 
 def _repeated_elements(meta: dict) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
