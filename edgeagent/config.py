@@ -339,6 +339,10 @@ class SiteModelConfig:
     #: A change region of at least this volume (m^3) queues one ``site_changed`` event for the [[notify]] sinks
     #: (once per region); 0: no such events.
     notify_min_m3: float = 0.0
+    #: The time constant of "permanent" (s): an added voxel's hits must span this long, a removed one must
+    #: have stood this long (a parked vehicle, a load set down for an hour, a passing worker are not site
+    #: changes); 0: off. docs/sitemodel.md "Moving and parked things".
+    min_persist_s: float = 3600.0
 
 
 @dataclass(frozen=True)
@@ -520,6 +524,7 @@ RANGES: dict[str, tuple[float, float, bool]] = {
     "sitemodel.z_max": (-1000.0, 1000.0, True),
     "sitemodel.save_every_s": (1.0, 86400.0, True),
     "sitemodel.notify_min_m3": (0.0, 1e6, True),
+    "sitemodel.min_persist_s": (0.0, 86400.0 * 30, True),
 }
 #: Coordinates: any finite number.
 _FINITE_LISTS = ("site.aoi", "cameras.mast_xy")

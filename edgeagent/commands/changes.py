@@ -26,6 +26,7 @@ def configure(p: argparse.ArgumentParser) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
+    import dataclasses
     from pathlib import Path
 
     from edgeagent.commands._common import print_json, say
@@ -44,7 +45,9 @@ def main(args: argparse.Namespace) -> int:
     if args.min_frames is not None and args.min_frames < 1:
         raise BadInputError(f"--min-frames {args.min_frames}: must be 1 or more")
     cfg = load_config(args.config)
-    cp = ChangeParams() if args.min_frames is None else ChangeParams(min_frames=args.min_frames)
+    cp = ChangeParams(min_persist_s=cfg.sitemodel.min_persist_s)
+    if args.min_frames is not None:
+        cp = dataclasses.replace(cp, min_frames=args.min_frames)
     result = site_changes(cfg, since, change_params=cp)
     doc = result.to_json()
     if out is not None:

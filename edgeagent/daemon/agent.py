@@ -202,6 +202,9 @@ class Agent:
             self.sitemodel = LiveSiteModel.open(self.store, tuple(self.cfg.site.aoi), params_from_config(self.cfg.sitemodel),
                                                 self.cfg.sitemodel.save_every_s, None if self.bundle is None else self.bundle.points_xyz,
                                                 notify_min_m3=self.cfg.sitemodel.notify_min_m3)
+            from edgeagent.sitemodel.changes import ChangeParams
+
+            self.sitemodel.change_params = ChangeParams(min_persist_s=self.cfg.sitemodel.min_persist_s)
 
     def init_notify(self) -> None:
         """The outbox sender for the ``[[notify]]`` sinks; their cursors are registered now, before any

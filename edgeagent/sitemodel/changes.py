@@ -49,13 +49,19 @@ class ChangeParams:
     #: noise assumption the carving already makes.
     removed_band_m: float | None = None
     removed_band_rel: float | None = None
+    #: The time constant (s) of "permanent": an added voxel's hits must span at least this long (first to last
+    #: hit), and a removed voxel must have been hit over at least this long before it went; 0: no such rule.
+    #: A moving thing never holds a voxel that long, a briefly parked one not either (docs/sitemodel.md,
+    #: "Moving and parked things"). Either way an added voxel that ``min_frames`` frames have seen through
+    #: since its last hit is not added: what was there has gone.
+    min_persist_s: float = 0.0
 
 
 @dataclass(frozen=True)
 class ChangeRegion:
     """A connected set of added or removed voxels (26-connected). Site frame, metres, UNIX seconds."""
 
-    kind: str  # "added" | "removed"
+    kind: str  # "added" | "removed" | "transient" (held back by the persistence rule)
     voxels: int
     #: Volume under the region: per (x, y) column, from its lowest to its highest voxel (a camera sees surfaces,
     #: so the voxel count alone would miss a solid's inside), m^3.
@@ -81,6 +87,9 @@ class Changes:
     added_xyz: np.ndarray
     removed_xyz: np.ndarray
     regions: list[ChangeRegion] = field(default_factory=list)
+    #: Regions with an added change's evidence that the persistence rule held back (kind ``transient``): a
+    #: moving or briefly parked thing, or one that has gone; never in ``regions`` nor in ``added_xyz``.
+    transient: list[ChangeRegion] = field(default_factory=list)
 
     def to_json(self) -> dict[str, object]:
         return {"baseline": self.baseline, "voxel_m": self.voxel_m, "added_voxels": len(self.added_xyz),
@@ -300,6 +309,12 @@ def extract_changes(
     min_z = -0.5 * model.grid.voxel_m if p.min_z is None else p.min_z
     above = model.grid.centres(r["keys"])[:, 2] >= min_z
     new = now & ~base & (r["hits"] > 0) & observed & above
+    # Persistence (evidence over time and across cameras): an added voxel that min_frames frames (of any camera)
+    # saw through since its last hit has gone; one whose hits span less than min_persist_s is not permanent yet.
+    with np.errstate(invalid="ignore"):
+        lasted = (r["last_seen"] - r["first_seen"]) >= p.min_persist_s
+    passing = new & ((r["free"] >= p.min_frames) | ~lasted)
+    new &= ~passing
     gone = ~now & base & (r["free"] > 0) & above
     new_core = new & ~near(model, base, p.keep_out)
     # Removed candidates in the carve margin's blind spot in front of a stronger baseline surface are that
@@ -315,9 +330,12 @@ def extract_changes(
     reg_a, added = _regions(model, "added", new, new_core & hit_enough, r["hit_cams"], p, enough=hit_enough)
     # A removed voxel must have been established first (hit by min_frames frames): pointmap noise that one
     # frame put in the air and the next saw through is not a removal (a survey-seeded voxel is established).
-    gone_enough = (r["free"] >= p.min_frames) & (hit_enough | (r["seeded"] > 0))
+    gone_enough = (r["free"] >= p.min_frames) & ((hit_enough & lasted) | (r["seeded"] > 0))
     reg_r, removed = _regions(model, "removed", gone, gone_core & gone_enough, r["free_cams"], p, enough=gone_enough)
     regions = reg_a + reg_r
     regions.sort(key=lambda g: -(g.last_seen or 0.0))
+    # What the persistence rule held back, clustered with the same evidence as an added region.
+    passing_core = passing & ~near(model, base, p.keep_out)
+    reg_t, _ = _regions(model, "transient", passing, passing_core & hit_enough, r["hit_cams"], p, enough=hit_enough)
     g = model.grid
-    return Changes(label, g.voxel_m, g.centres(r["keys"][added]), g.centres(r["keys"][removed]), regions)
+    return Changes(label, g.voxel_m, g.centres(r["keys"][added]), g.centres(r["keys"][removed]), regions, reg_t)

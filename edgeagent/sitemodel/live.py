@@ -37,6 +37,10 @@ def params_from_config(section: Any) -> SiteModelParams:
 class LiveSiteModel:
     """A :class:`SiteModel` fed by the daemon and saved to its store every ``save_every_s`` seconds."""
 
+    #: The change rules of the saved regions (:class:`~edgeagent.sitemodel.changes.ChangeParams`; None: the
+    #: defaults); the daemon sets its ``min_persist_s`` from ``sitemodel.min_persist_s``.
+    change_params: Any = None
+
     def __init__(self, store: Any, model: SiteModel, save_every_s: float, clock: Any = _time.monotonic, *,
                  survey_xyz: np.ndarray | None = None, notify_min_m3: float = 0.0, wall_clock: Any = _time.time):
         self.store = store
@@ -136,11 +140,11 @@ class LiveSiteModel:
             with self._lock:
                 if not self.model.rows()["seeded"].any():
                     return []
-                changes = extract_changes(self.model, survey_xyz=self.survey_xyz)
+                changes = extract_changes(self.model, survey_xyz=self.survey_xyz, params=self.change_params)
         else:
             if not model.rows()["seeded"].any():
                 return []
-            changes = extract_changes(model, survey_xyz=self.survey_xyz)
+            changes = extract_changes(model, survey_xyz=self.survey_xyz, params=self.change_params)
         regions = [r.to_json() for r in changes.regions]
         run = write if write is not None else (lambda fn: fn())
         ids = run(lambda: save_change_regions(self.store, regions, now=self._wall(), notify_min_m3=self.notify_min_m3))

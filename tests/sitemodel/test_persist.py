@@ -23,7 +23,8 @@ def _result(cam, cloud: np.ndarray) -> RegistrationResult:
 
 
 def _filled_store(path) -> float:
-    """Three frames per camera of the ground, then three with the box; returns a time between the two."""
+    """Three frames per camera of the ground, then three with the box, frames 20 minutes apart (the box stays
+    longer than sitemodel.min_persist_s, an hour); returns a time between the two."""
     with Store.open(path) as s:
         for name in ("a", "b"):
             s.upsert_camera(CameraConfig(name=name, url="rtsp://127.0.0.1/x"))
@@ -31,7 +32,7 @@ def _filled_store(path) -> float:
         for boxes in ([], [BOX]):
             for _ in range(3):
                 for cam, name in ((CAM_A, "a"), (CAM_B, "b")):
-                    t += 1.0
+                    t += 1200.0
                     s.add_registration(name, _result(cam, see(cam, boxes, noise_m=0.02, seed=int(t))), time=t)
             if not boxes:
                 between = t + 0.5

@@ -1,0 +1,76 @@
+"""Moving and parked things are not site changes (tests/sitemodel/scene.py, real SiteModel): a truck parked for
+less than the time constant, one that drove away, a worker walking through; a box that stays is added."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from edgeagent.sitemodel import ChangeParams, SiteModel, extract_changes
+from tests.sitemodel.scene import AOI, BOX, CAM_A, CAM_B, see
+from tests.sitemodel.test_model import PARAMS
+
+TAU = 600.0  # s: the time constant of these tests
+STEP = 60.0  # s between two frames of a camera
+
+
+def _run(model: SiteModel, scene_at, t0: float, n: int) -> float:
+    """Fuse ``n`` rounds of both cameras; ``scene_at(t)`` gives the boxes at time t."""
+    t = t0
+    for i in range(n):
+        t += STEP
+        for cam, name in ((CAM_A, "a"), (CAM_B, "b")):
+            model.fuse(see(cam, scene_at(t), noise_m=0.02, seed=int(t) + len(name)), cam[0], t, name, seed=i)
+    return t
+
+
+def _added(model: SiteModel, since: float, tau: float = TAU):
+    ch = extract_changes(model, since=since, params=ChangeParams(min_persist_s=tau))
+    return [r for r in ch.regions if r.kind == "added"], ch.transient, [r for r in ch.regions if r.kind == "removed"]
+
+
+def test_a_box_that_stays_longer_than_the_time_constant_is_added():
+    model = SiteModel.create(AOI, PARAMS)
+    t = _run(model, lambda t: [], 0.0, 3)
+    between = t + 1.0
+    _run(model, lambda t: [BOX], t, 15)  # 15 minutes
+    added, transient, _ = _added(model, between)
+    assert len(added) == 1 and not transient
+
+
+def test_a_truck_parked_less_than_the_time_constant_is_transient_not_added():
+    model = SiteModel.create(AOI, PARAMS)
+    t = _run(model, lambda t: [], 0.0, 3)
+    between = t + 1.0
+    t = _run(model, lambda t: [BOX], t, 6)  # parked for 5 minutes (hits span 300 s < 600 s), still there
+    added, transient, removed = _added(model, between)
+    assert not added and not removed
+    assert len(transient) == 1 and transient[0].kind == "transient"
+    # Without the time constant the same evidence is an added region: the rule is what holds it back.
+    assert len(_added(model, between, tau=0.0)[0]) == 1
+
+
+def test_a_truck_that_drove_away_is_not_added_nor_removed():
+    model = SiteModel.create(AOI, PARAMS)
+    t = _run(model, lambda t: [], 0.0, 3)
+    between = t + 1.0
+    t = _run(model, lambda t: [BOX], t, 15)  # 14 minutes parked ...
+    t = _run(model, lambda t: [], t, 2)  # ... then gone: 4 frames saw through it, its log-odds still > 0
+    assert (model.rows()["logodds"] > 0).sum() > 0
+    added, _, removed = _added(model, between, tau=0.0)
+    assert not added  # seen through since its last hit: gone, even with no time constant
+    assert not removed  # it was never in the baseline
+
+
+def test_a_worker_walking_through_is_never_a_change():
+    model = SiteModel.create(AOI, PARAMS)
+    t = _run(model, lambda t: [], 0.0, 3)
+    between = t + 1.0
+    t0 = t
+
+    def walker(t):  # 0.5 x 0.4 x 1.75 m, 1.2 m/s along x: 72 m a minute, so frames see it at a new place
+        x = -8.0 + ((t - t0) / STEP) * 1.5
+        return [(np.array([x, -2.0, 0.0]), np.array([x + 0.5, -1.6, 1.75]))]
+
+    _run(model, walker, t, 10)
+    added, transient, removed = _added(model, between)
+    assert not added and not removed and not transient
