@@ -52,6 +52,19 @@ SOURCE_LABELS = {
     "pnp": "pnp, its sparse tie-point cloud (registration.densify = none)",
     "pnp+densify": "pnp made dense by plane-sweep stereo (registration.densify = mvs, the daemon's weights-free default)",
 }
+#: Sources that use the simulator's ground truth (pose or scale): flagged ``uses_ground_truth`` in the JSON,
+#: never the headline.
+GT_SOURCES = ("gt-pose",)
+#: The headline of ``--json``, first run wins: the daemon's own default path (pnp made dense), then its
+#: 2dfm-ransac path; a ground-truth source only when nothing else ran.
+HEADLINE_ORDER = ("pnp+densify", "2dfm-ransac", "pnp", "2dfm-ransac-sim3", "gt-pose")
+
+
+def headline_source(sources: list[str]) -> str:
+    """The source whose figures head ``bench changes --json``: the first of :data:`HEADLINE_ORDER` that ran."""
+    return next(s for s in HEADLINE_ORDER if s in sources)
+
+
 #: GT depth pixels used per frame (every GT_STRIDE-th row and column).
 GT_STRIDE = 4
 
@@ -66,6 +79,9 @@ def configure(p: argparse.ArgumentParser) -> None:
     p.add_argument("--size", default="512x384", metavar="WxH", help="network input size (default 512x384)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--min-frames", type=int, default=3, metavar="N", help="change evidence: frames (default 3)")
+    p.add_argument("--persist-s", type=float, default=0.0, metavar="S",
+                   help="the site model's time constant of permanence (sitemodel.min_persist_s; default 0 here: the "
+                        "simulator's frames are 0.5 s apart, docs/sitemodel.md \"Moving and parked things\")")
     p.add_argument("--keep-out", type=int, default=1, metavar="N",
                    help="change evidence: voxels kept off unchanged geometry (default 1)")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", dest="model_params",
@@ -187,6 +203,40 @@ def _gt_view(frame: dict[str, Any]) -> tuple[np.ndarray, np.ndarray]:
     cfw = frame["cam_from_world"]
     centre = -cfw[:, :3].T @ cfw[:, 3]
     return (pc - cfw[:, 3]) @ cfw[:, :3], centre
+
+
+def _actor_points(frame: dict[str, Any]) -> np.ndarray:
+    """GT points (N,3) site frame of the moving and parked things a busy site's frame shows (its actor mask,
+    ``gt/actors/NNNNNN.png``, every GT_STRIDE-th pixel); none for a plain site. Scoring only."""
+    import cv2
+
+    mask_path = Path(frame["depth"]).parent.parent / "actors" / (Path(frame["depth"]).stem + ".png")
+    if not mask_path.exists():
+        return np.zeros((0, 3))
+    label = cv2.imread(str(mask_path), cv2.IMREAD_UNCHANGED)
+    depth = np.load(frame["depth"])
+    ys, xs = np.mgrid[0:depth.shape[0]:GT_STRIDE, 0:depth.shape[1]:GT_STRIDE]
+    z = depth[ys, xs]
+    ok = np.isfinite(z) & (z > 0) & (label[ys, xs] > 0)
+    pc = frame["intrinsics"].backproject(xs[ok] + 0.5, ys[ok] + 0.5, z[ok])
+    cfw = frame["cam_from_world"]
+    return (pc - cfw[:, 3]) @ cfw[:, :3]
+
+
+def transient_regions(grid: Any, regions: list[Any], actor_keys: np.ndarray, changed_keys: np.ndarray) -> list[dict[str, Any]]:
+    """The reported regions that lie where only a moving or parked thing was: their bounding box (grown by one
+    voxel) holds a voxel an actor occupied in some frame and no GT changed voxel (flat keys). Scoring only."""
+    out = []
+    if not len(actor_keys):
+        return out
+    a = grid.centres(actor_keys)
+    c = grid.centres(changed_keys) if len(changed_keys) else np.zeros((0, 3))
+    for r in regions:
+        lo = np.asarray(r.bbox_min) - grid.voxel_m
+        hi = np.asarray(r.bbox_max) + grid.voxel_m
+        if np.all((a >= lo) & (a <= hi), axis=1).any() and not np.all((c >= lo) & (c <= hi), axis=1).any():
+            out.append(r.to_json())
+    return out
 
 
 class FrameSources:
@@ -327,6 +377,7 @@ def run_bench(sim_dir: Path, reference: Path, sources: list[str], voxel_m: float
     crossed = {s: [] for s in stages}
     update_s: dict[str, list[float]] = {s: [] for s in sources}
     t_between = None
+    actor_keys: list[np.ndarray] = []
     n_done = 0
     t_run = time.perf_counter()
     for stage in stages[:2]:
@@ -340,6 +391,7 @@ def run_bench(sim_dir: Path, reference: Path, sources: list[str], voxel_m: float
                           f"{time.perf_counter() - t_run:.0f} s")
             when = 1_000_000.0 + stage * 100_000.0 + f["index"] / fps
             gt_xyz, gt_centre = _gt_view(f)
+            actor_keys.append(hit_voxels(grid, _actor_points(f))[0])
             keys, _ = hit_voxels(grid, gt_xyz)
             seen[stage].append(keys)
             # GT rays below the highest GT surface only (nothing above it can have been removed): a 16th of them.
@@ -359,6 +411,7 @@ def run_bench(sim_dir: Path, reference: Path, sources: list[str], voxel_m: float
     x1 = np.unique(np.concatenate(crossed[stages[1]]))
     gt_added = np.intersect1d(np.setdiff1d(s1, s0), v1)
     gt_removed = np.intersect1d(np.intersect1d(np.setdiff1d(s0, s1), v0), x1)
+    actors = np.unique(np.concatenate(actor_keys)) if actor_keys else np.zeros(0, np.int64)
     if keep is not None:
         keep.update(models=models, grid=grid, s0=s0, s1=s1, gt_added=gt_added, gt_removed=gt_removed,
                     t_between=t_between)
@@ -381,7 +434,10 @@ def run_bench(sim_dir: Path, reference: Path, sources: list[str], voxel_m: float
                   "update_s_max": float(u.max()), "clouds_fused": feed.counts[s].get("fed", 0),
                   "frames_rejected": feed.counts[s].get("rejected", 0), "frame_counts": dict(feed.counts[s]),
                   "model_voxels": len(model), "model_memory_bytes": model.nbytes,
-                  "model_saved_bytes": len(model.to_bytes()[1]), "source": s, "label": SOURCE_LABELS[s]}
+                  "model_saved_bytes": len(model.to_bytes()[1]), "source": s, "label": SOURCE_LABELS[s],
+                  "uses_ground_truth": s in GT_SOURCES,
+                  "transient_regions": transient_regions(grid, ch.regions, actors, np.union1d(gt_added, gt_removed)),
+                  "held_back_regions": [r.to_json() for r in ch.transient]}
         if s == "pnp+densify":
             out[s]["densify"] = {"time_s_median": float(np.median(feed.densify_s)) if feed.densify_s else None,
                                  "points_median": int(np.median(feed.dense_points)) if feed.dense_points else 0}
@@ -389,7 +445,9 @@ def run_bench(sim_dir: Path, reference: Path, sources: list[str], voxel_m: float
             "size": f"{size[0]}x{size[1]}", "frames": n_done, "frames_per_stage": max_frames or None,
             "survey_choice": feed.survey_choice, "grid": grid.to_json(),
             "model_params": dataclasses.asdict(params),
-            "gt": {"added_voxels": int(len(gt_added)), "removed_voxels": int(len(gt_removed))},
+            "gt": {"added_voxels": int(len(gt_added)), "removed_voxels": int(len(gt_removed)),
+                   "actor_voxels": int(len(actors))},
+            "change_params": dataclasses.asdict(change_params) if change_params is not None else None,
             "sources": out, "cpus": os.cpu_count(), "load_avg": list(load0), "load_avg_end": list(os.getloadavg())}
 
 
@@ -420,6 +478,9 @@ def format_report(doc: dict[str, Any]) -> str:
     for s, r in doc["sources"].items():
         counts = ", ".join(f"{k} {v}" for k, v in sorted(r.get("frame_counts", {}).items()))
         lines.append(f"{s}: {r.get('label', '')}; frames: {counts}")
+        if r.get("transient_regions") is not None and doc["gt"].get("actor_voxels"):
+            lines.append(f"{s}: {len(r['transient_regions'])} region(s) reported where only a moving or parked thing "
+                         f"was; {len(r.get('held_back_regions', []))} held back by the persistence rule")
         d = r.get("densify")
         if d and d["time_s_median"] is not None:
             lines.append(f"{s}: densify {d['time_s_median']:.1f} s median per frame, {d['points_median']} points median")
@@ -448,11 +509,14 @@ def run(args: argparse.Namespace) -> int:
     doc = run_bench(sim_dir, Path(args.reference), sources, voxel_m=args.voxel, max_frames=args.frames,
                     profile=args.profile, size=parse_size(args.size), seed=args.seed,
                     model_params=parse_model_params(args.model_params),
-                    change_params=ChangeParams(min_frames=args.min_frames, keep_out=args.keep_out))
+                    change_params=ChangeParams(min_frames=args.min_frames, keep_out=args.keep_out,
+                                               min_persist_s=args.persist_s))
     doc["wall_s"] = time.perf_counter() - t0
     print(format_report(doc))
     if args.json:
-        flat = {"voxel_m": args.voxel, **{k: doc["sources"][sources[0]][k] for k in ("added", "removed", "regions", "update_s", "source")}}
+        head = headline_source(sources)
+        flat = {"voxel_m": args.voxel, **{k: doc["sources"][head][k] for k in (
+            "added", "removed", "regions", "transient_regions", "update_s", "source", "uses_ground_truth")}}
         Path(args.json).write_text(json.dumps({**flat, "all": doc}, indent=1, default=json_default) + "\n")
         sys.stderr.write(f"wrote {args.json}\n")
     return 0

@@ -105,3 +105,21 @@ def test_busy_site_keeps_the_survey_and_static_truth_and_masks_the_actors(busy_t
             prev = cv2.imread(str(busy / "cameras" / "jib" / "gt" / "actors" / f"{idx - 1:06d}.png"), cv2.IMREAD_UNCHANGED)
             moved += int(not np.array_equal(prev > 0, on))
     assert moved >= 4  # the masks change from frame to frame: things move
+
+
+def test_bench_actor_points_lie_on_the_actors(busy_tiny, sim_tiny):
+    from edgeagent.bench.changes import _actor_points
+    from edgeagent.bench.registration import Site
+
+    meta = json.loads((Path(busy_tiny) / "sim.json").read_text())
+    actors = busy_actors(build_site(0), 0, duration_s=6 / meta["cameras"][0]["fps"])
+    frame = Site(Path(busy_tiny)).frames[3]
+    pts = _actor_points(frame)
+    assert len(pts) > 100
+    slew = meta["cameras"][0]["frames"][3]["slew_deg"]  # the crane's, which the hook hangs from
+    boxes = [b for a in actors for b in actor_boxes(a, frame["index"] / meta["cameras"][0]["fps"], slew)]
+    lo = np.array([b.lo for b in boxes]) - 0.1
+    hi = np.array([b.hi for b in boxes]) + 0.1
+    inside = ((pts[:, None, :] >= lo[None]) & (pts[:, None, :] <= hi[None])).all(-1).any(1)
+    assert inside.mean() > 0.8, inside.mean()
+    assert len(_actor_points(Site(Path(sim_tiny)).frames[3])) == 0  # a plain site has none

@@ -41,3 +41,28 @@ def test_false_breakdown_says_where_the_wrong_voxels_lie():
     found = k([8, 8, 7], [1, 2, 1], [5, 2, 1], [3, 5, 5])  # right, unchanged band, stage-0 band, air
     b = false_breakdown(G, found, truth, s0, s1)
     assert b == {"wrong": 3, "unchanged": 1, "stage0": 1, "stage1": 0, "both_stages_apart": 0, "air": 1}
+
+
+def test_transient_regions_are_those_where_only_an_actor_was():
+    from edgeagent.bench.changes import transient_regions
+    from edgeagent.sitemodel.changes import ChangeRegion
+
+    def region(lo, hi):
+        return ChangeRegion("added", 1, 1.0, tuple(map(float, lo)), tuple(map(float, hi)), ("a",), 0.0, 1.0)
+
+    actor = k([2, 2, 1], [2, 3, 1])  # a parked truck's voxels in some frame
+    changed = k([7, 7, 1])  # a real (GT) change
+    truck = region((2, 2, 0.5), (3, 4, 1.5))
+    real = region((7, 7, 0.5), (8, 8, 1.5))
+    both = region((2, 2, 0.5), (8, 8, 1.5))  # over the truck and the real change: not only an actor
+    out = transient_regions(G, [truck, real, both], actor, changed)
+    assert [r["bbox_min"] for r in out] == [list(truck.bbox_min)]
+    assert transient_regions(G, [truck], actor[:0], changed) == []  # a plain site has no actors
+
+
+def test_the_headline_is_the_daemons_own_path_never_a_ground_truth_row():
+    from edgeagent.bench.changes import GT_SOURCES, headline_source
+
+    assert headline_source(["gt-pose", "2dfm-ransac"]) == "2dfm-ransac"
+    assert headline_source(["gt-pose", "2dfm-ransac", "pnp+densify"]) == "pnp+densify"
+    assert headline_source(["gt-pose"]) == "gt-pose" and GT_SOURCES == ("gt-pose",)
