@@ -496,8 +496,9 @@ def bench_frame(
         out["pnp"].update(n_pairs=res.n_pairs, n_inliers=res.n_inliers, focal_px=res.extras.get("focal_px"),
                           reproj_rmse_px=res.extras.get("reproj_rmse_px"), cpu_s=cpu, n_points=len(res.cloud_xyz),
                           frame_size=[int(rgb.shape[1]), int(rgb.shape[0])], timings_ms=res.timings_ms)
-    for row in out.values():
+    for key, row in out.items():
         row["survey_image"] = names[0]
+        row["uses_ground_truth"] = key.startswith("gt-pose")
     if pm:
         out["_pointmap"] = pm
     return out
@@ -612,6 +613,8 @@ def _document(site, sim_dir, reference, n_frames, methods, per_frame, survey_cho
         s["time_s"] = float(np.median([r["time_s"] for r in rows]))
         s["frames_ok"] = len(ok)
         s["frames"] = len(rows)
+        # The GT-pose rows place the pointmap with the simulator's pose and scale: a floor, never a method.
+        s["uses_ground_truth"] = m.startswith("gt-pose")
         summary[m] = s
     counts = [pf["pointmap"] for pf in per_frame if pf.get("pointmap")]
     pointmap: dict[str, Any] = {"outliers_above_threshold": float("nan"), **pm_info}
@@ -620,8 +623,10 @@ def _document(site, sim_dir, reference, n_frames, methods, per_frame, survey_cho
         pointmap["outliers_above_threshold"] = tot["above"] / max(tot["gross"], 1)
         pointmap["gross_outlier_fraction"] = tot["gross"] / max(tot["valid"], 1)
         pointmap["valid_above_threshold"] = tot["valid_above"] / max(tot["valid"], 1)
+        # The patchy profile's kinds only where it made them (the site and zero-shot reports stay as they were).
         pointmap["by_kind"] = {k[:-6]: {"gross": tot[k], "above_threshold": tot[k[:-6] + "_above"] / max(tot[k], 1)}
-                               for k in tot if k.endswith("_gross")}
+                               for k in tot if k.endswith("_gross")
+                               and (tot[k] > 0 or k[:-6] in ("random", "flying", "repetition"))}
         pointmap["pairs"] = len(counts)
         if "surface_conf" in tot:
             pointmap["filter"] = {"surface_kept": tot["surface_kept"] / max(tot["surface_conf"], 1),
@@ -638,6 +643,7 @@ def _document(site, sim_dir, reference, n_frames, methods, per_frame, survey_cho
         "frames_planned": n_frames,
         "survey_choice": survey_choice,
         "reference_kind": _reference_kind(reference),
+        "reference_georef": _reference_georef(reference),
         "simulated_pointmaps": True,
         "notes": [NOTE_SCALE, NOTE_DENSE, "figures are medians over frames; time_s of 2dfm-ransac covers matching + "
                   "registration + cloud (pointmap inference excluded), of pnp the whole method, of "
@@ -648,6 +654,22 @@ def _document(site, sim_dir, reference, n_frames, methods, per_frame, survey_cho
         "load_avg_end": list(os.getloadavg()),
         "per_frame": per_frame,
     }
+
+
+def _reference_georef(reference: Path) -> dict[str, Any]:
+    """How the reference was georeferenced (``reference.json["georeference"]["method"]``: ``centres`` from the
+    simulator's exact camera centres, ``gps`` from the survey's simulated consumer GPS, ...) and whether that
+    used the simulator's ground truth (the exact centres, or a GT oracle bundle)."""
+    try:
+        doc = json.loads((Path(reference) / "reference.json").read_text())
+    except (OSError, ValueError):
+        return {"method": "unknown", "uses_ground_truth": None}
+    geo = doc.get("georeference") if isinstance(doc.get("georeference"), dict) else {}
+    method = str(geo.get("method") or "unknown")
+    src = str(geo.get("source") or "")
+    oracle = _reference_kind(reference).startswith("GT oracle")
+    exact = method == "centres" and src.replace("\\", "/").endswith("survey/gt/centres.csv")
+    return {"method": method, "source": src or None, "uses_ground_truth": bool(oracle or exact)}
 
 
 def _reference_kind(reference: Path) -> str:

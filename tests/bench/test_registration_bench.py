@@ -64,6 +64,10 @@ def test_profile_size_and_set_reach_the_json(sim_tiny: Path, tmp_path: Path, cap
         assert set(row) >= METHOD_KEYS, name
         assert row["frames"] == 1 and 0 <= row["frames_ok"] <= 1
     assert doc["methods"]["gt-pose"]["centre_err_m"] == 0.0 and math.isfinite(doc["methods"]["gt-pose"]["rmse_m"])
+    # Rows that use the simulator's ground truth say so, in the summary and per frame; the reference too.
+    assert {m for m, row in doc["methods"].items() if row["uses_ground_truth"]} == {"gt-pose", "gt-pose-filtered"}
+    assert all(row["uses_ground_truth"] == m.startswith("gt-pose") for m, row in doc["per_frame"][0]["methods"].items())
+    assert doc["reference_georef"]["uses_ground_truth"] is True  # the GT oracle bundle
     assert doc["per_frame"][0]["pointmap"]["gross"] > 0
     text = capsys.readouterr().out
     assert "profile zero-shot at 320x240" in text and "dense GT" in text and "above conf_threshold 3" in text
