@@ -31,6 +31,7 @@ if TYPE_CHECKING:
     from edgeagent.config import Config
     from edgeagent.densify.live import Densifier
     from edgeagent.pointmap.base import PairPointmaps, PointmapSource
+    from edgeagent.registration.camera_history import CameraHistory
     from edgeagent.registration.self_calibration import SelfCalibration
     from edgeagent.retrieval.camera_views import CameraViews
     from edgeagent.survey.bundle import ReferenceBundle
@@ -132,6 +133,21 @@ class FramePath:
         self.source = source
         self.densifier = densifier
         self.calibration = calibration if calibration is not None else SelfCalibration(cfg.registration.self_calibration_frames)
+        #: Per camera: its recent accepted frames, for pnp's focal and pose checks.
+        self._histories: dict[str, CameraHistory] = {}
+        self._histories_lock = threading.Lock()
+
+    def history(self, camera: str) -> CameraHistory:
+        """``camera``'s :class:`~edgeagent.registration.camera_history.CameraHistory` (made on first use, with
+        the camera's ``mount`` from the config; ``fixed`` for a camera the config does not list)."""
+        from edgeagent.registration.camera_history import CameraHistory
+
+        with self._histories_lock:
+            hist = self._histories.get(camera)
+            if hist is None:
+                mount = next((c.mount for c in self.cfg.cameras if c.name == camera), "fixed")
+                hist = self._histories[camera] = CameraHistory(mount, self.cfg.registration.history_frames)
+            return hist
 
     def register(self, camera: str, frame_rgb: np.ndarray, captured_at: float, *,
                  survey_names: Sequence[str] | None = None, stop: Callable[[], bool] | None = None,
@@ -181,8 +197,11 @@ class FramePath:
             result = RegistrationResult(status="failed", method=reg.method,
                                         reason=f"retrieval failed: {retrieval_error or 'no survey image'}")
         else:
+            history = self.history(camera)
             result, changed = register_camera_frame(camera, frame_rgb, self.bundle, names, self.cfg, self.calibration,
-                                                    self.source, features=feats, rank_views=one_sift, now=captured_at)
+                                                    self.source, features=feats, rank_views=one_sift, now=captured_at,
+                                                    history=history)
+            history.accept(result)
             calibration = None if changed is None else changed.todict()
             if pick is not None:
                 self.views.confirm(camera, pick, result.survey_image)

@@ -29,6 +29,7 @@ from edgeagent.registration.result import RegistrationResult, Status
 if TYPE_CHECKING:
     from edgeagent.config import Config
     from edgeagent.pointmap.base import PairPointmaps, PointmapSource
+    from edgeagent.registration.camera_history import CameraHistory
     from edgeagent.registration.dfm_ransac import TiePointIndex
     from edgeagent.registration.pnp import Features, SurveyView
     from edgeagent.registration.self_calibration import CameraCalibration, Intrinsics, SelfCalibration
@@ -73,6 +74,7 @@ def register_frame(
     features: Features | None = None,
     rank_views: bool = False,
     intrinsics: Intrinsics | None = None,
+    history: CameraHistory | None = None,
 ) -> RegistrationResult:
     """Register one frame (h,w,3 uint8 RGB, original size) against survey image(s) of a reference bundle.
 
@@ -88,7 +90,9 @@ def register_frame(
     pairs and records the best as ``survey_image`` (the re-ranking retrieval would otherwise do; the
     daemon passes cosine-ranked views). ``intrinsics``: the camera's self-calibration
     (:mod:`edgeagent.registration.self_calibration`), used by pnp (both as the method and as 2dfm-ransac's
-    pose refinement); None = pnp estimates the focal length per frame.
+    pose refinement); None = pnp estimates the focal length per frame. ``history``: the camera's recent
+    accepted frames, for pnp's focal and pose checks (:mod:`edgeagent.registration.camera_history`; the
+    daemon's frame path keeps one per camera and adds the frames it accepts).
     """
     names = [survey_name] if isinstance(survey_name, str) else list(survey_name)
     method = method or cfg.registration.method
@@ -99,14 +103,15 @@ def register_frame(
         return RegistrationResult(status="rejected", method=str(method), reason=quality.reason,
                                   survey_image=names[0] if names else None, extras={"frame_quality": quality.todict()})
     if method == "pnp":
-        return _run_pnp(frame_rgb, bundle, names, cfg, features=features, rank_views=rank_views, intrinsics=intrinsics)
+        return _run_pnp(frame_rgb, bundle, names, cfg, features=features, rank_views=rank_views, intrinsics=intrinsics,
+                        history=history)
     if method != "2dfm-ransac":
         return RegistrationResult(status="failed", method=str(method), reason=f"unknown registration.method {method!r}")
     reg = cfg.registration
     pnp = None
     if reg.pose_refine == "pnp" or reg.cross_check:
         t0 = time.perf_counter()
-        pnp = _run_pnp(frame_rgb, bundle, names, cfg, features=features, intrinsics=intrinsics)
+        pnp = _run_pnp(frame_rgb, bundle, names, cfg, features=features, intrinsics=intrinsics, history=history)
         pnp = dataclasses.replace(pnp, timings_ms={**pnp.timings_ms, "total": 1e3 * (time.perf_counter() - t0)})
     res = _run_dfm(frame_rgb, bundle, names, cfg, source, pose_prior=pnp)
     if pnp is not None and "pnp" not in res.timings_ms:
@@ -128,6 +133,7 @@ def register_camera_frame(
     features: Features | None = None,
     rank_views: bool = False,
     now: float | None = None,
+    history: CameraHistory | None = None,
 ) -> tuple[RegistrationResult, CameraCalibration | None]:
     """:func:`register_frame` for a frame of ``camera``, on the camera's self-calibration (docs/registration.md
     "Self-calibration"): the one way the daemon, ``edgeagent register`` and the benches register a camera's
@@ -143,8 +149,11 @@ def register_camera_frame(
     method = cfg.registration.method
     h, w = frame_rgb.shape[:2]
     intr = calibration.intrinsics(camera, w, h) if method == "pnp" else None
+    # ``history`` (pnp's focal and pose checks against the camera's recent frames) judges the frame as the
+    # camera is calibrated; the per-frame retry below, which asks whether the lens changed (a zoom), is
+    # judged on its own checks.
     res = register_frame(frame_rgb, bundle, survey_name, cfg, source, features=features, rank_views=rank_views,
-                         intrinsics=intr)
+                         intrinsics=intr, history=history)
     if method != "pnp" or not calibration.enabled or "frame_quality" in res.extras:
         return res, None  # a refused frame says nothing about the lens
     # A frame that does not fit the calibration is tried with a per-frame focal: when that registers, the
@@ -171,7 +180,7 @@ def register_camera_frame(
 
 def _run_pnp(frame_rgb: np.ndarray, bundle: ReferenceBundle, names: list[str], cfg: Config, *,
              features: Features | None = None, rank_views: bool = False,
-             intrinsics: Intrinsics | None = None) -> RegistrationResult:
+             intrinsics: Intrinsics | None = None, history: CameraHistory | None = None) -> RegistrationResult:
     from edgeagent.registration.pnp import METHOD, register_pnp
 
     try:
@@ -180,7 +189,7 @@ def _run_pnp(frame_rgb: np.ndarray, bundle: ReferenceBundle, names: list[str], c
         return RegistrationResult(status="failed", method=METHOD, reason=f"survey image unusable: {exc}",
                                   survey_image=names[0] if names else None)
     return register_pnp(frame_rgb, views, cfg.registration, aoi=cfg.site.aoi, frame_features=features,
-                        rank_views=rank_views, intrinsics=intrinsics)
+                        rank_views=rank_views, intrinsics=intrinsics, history=history)
 
 
 def _run_dfm(

@@ -26,6 +26,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from edgeagent.cloudops import crop_aoi
+from edgeagent.config import PNP_MAX_ERROR_PX as _PNP_MAX_ERROR_PX
 from edgeagent.geometry import rotation_angle_deg
 from edgeagent.registration.common import Reject, StageTimer, check_thresholds
 from edgeagent.registration.frame_quality import low_contrast_note
@@ -33,6 +34,7 @@ from edgeagent.registration.result import RegistrationResult
 
 if TYPE_CHECKING:
     from edgeagent.config import RegistrationConfig
+    from edgeagent.registration.camera_history import CameraHistory
     from edgeagent.registration.self_calibration import Intrinsics
     from edgeagent.survey.bundle import ReferenceBundle
 
@@ -64,8 +66,9 @@ FLANN_SEED = 0
 #: Uncalibrated frames: pose, focal and k1 estimated this many rounds (the second RANSAC runs on the
 #: camera the first refined).
 PER_FRAME_ROUNDS = 2
-#: RANSAC reprojection threshold (frame pixels at full resolution) for the absolute pose.
-PNP_MAX_ERROR_PX = 6.0
+#: RANSAC reprojection threshold (frame pixels at full resolution) for the absolute pose; defined in the
+#: config, which refuses a ``registration.max_reproj_rmse_px`` at or above it.
+PNP_MAX_ERROR_PX = _PNP_MAX_ERROR_PX
 #: Triangulated points: reprojection bound (px, both views) and minimum triangulation angle (degrees).
 TRI_MAX_ERROR_PX = 4.0
 TRI_MIN_ANGLE_DEG = 1.5
@@ -323,6 +326,7 @@ def register_pnp(
     frame_features: Features | None = None,
     rank_views: bool = False,
     intrinsics: Intrinsics | None = None,
+    history: CameraHistory | None = None,
 ) -> RegistrationResult:
     """Register one frame (h,w,3 uint8 RGB) against survey views by PnP with an unknown focal length and
     radial distortion (k1), or on a calibrated camera.
@@ -344,9 +348,9 @@ def register_pnp(
     which camera model was used.
     """
     timings: dict[str, float] = {}
-    counts: dict[str, Any] = {"survey_image": views[0].name if views else None}
+    counts: dict[str, Any] = {"survey_image": views[0].name if views else None, "gate": None}
     try:
-        return _register(frame_rgb, views, reg, aoi, frame_features, timings, counts, rank_views, intrinsics)
+        return _register(frame_rgb, views, reg, aoi, frame_features, timings, counts, rank_views, intrinsics, history)
     except Reject as exc:
         return RegistrationResult(status="rejected", method=METHOD, reason=str(exc), timings_ms=timings, **counts)
     except (ValueError, np.linalg.LinAlgError) as exc:
@@ -355,7 +359,7 @@ def register_pnp(
         )
 
 
-def _register(frame_rgb, views, reg, aoi, frame_features, timings, counts, rank_views=False, intrinsics=None):
+def _register(frame_rgb, views, reg, aoi, frame_features, timings, counts, rank_views=False, intrinsics=None, history=None):
     import pycolmap
 
     from edgeagent.registration.self_calibration import Intrinsics, normalise, project
@@ -464,7 +468,7 @@ def _register(frame_rgb, views, reg, aoi, frame_features, timings, counts, rank_
     wfc = np.eye(4)
     wfc[:3, :3] = r_wc
     wfc[:3, 3] = centre
-    counts.update(n_inliers=n_inl, inlier_ratio=ratio, inlier_rmse_m=rmse_m, scale=1.0, scale_spread=0.0)
+    counts.update(n_inliers=n_inl, inlier_ratio=ratio, inlier_rmse_m=rmse_m, scale=1.0, scale_spread=0.0, gate="pnp")
     extras: dict[str, Any] = {
         "focal_px": focal,
         "reproj_rmse_px": reproj,
@@ -478,6 +482,11 @@ def _register(frame_rgb, views, reg, aoi, frame_features, timings, counts, rank_
     if not (np.isfinite(cfw).all() and focal > 0):
         raise Reject("absolute pose is not finite")
     reason = check_thresholds(n_inl, ratio, rmse_m, 0.0, reg)
+    if not reason and not reproj <= reg.max_reproj_rmse_px:
+        reason = (f"reprojection RMSE {reproj:.2f} px over {n_inl} inliers > registration.max_reproj_rmse_px = "
+                  f"{reg.max_reproj_rmse_px}")
+    if not reason and history is not None:
+        reason = history.judge(focal, centre, r_wc, reg)
     if reason:
         raise Reject(reason + low_contrast_note(frame_rgb))
 

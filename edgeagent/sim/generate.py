@@ -276,6 +276,12 @@ def _camera_record(name: str, spec: dict, frames: list, cfg: dict, shift: dict, 
     }  # fmt: skip
 
 
+def _busy_setup(site, seed: int, cfg: dict, cam_frames: dict):
+    from edgeagent.sim.actors import BusyRun
+
+    return BusyRun.make(site, seed, cfg, cam_frames, _finish)
+
+
 def generate(
     out: Path,
     preset: str = "small",
@@ -286,6 +292,7 @@ def generate(
     gps_error: GpsErrorModel = CONSUMER,
     conditions: str | list[str] | None = None,
     lens: str = "pinhole",
+    busy: bool = False,
 ) -> Path:
     """Render the synthetic site for ``preset`` (tiny, small, paper) and ``seed`` into ``out``.
 
@@ -297,6 +304,9 @@ def generate(
     names (:data:`edgeagent.sim.conditions.CONDITIONS`) the live frames cycle through (time of day, weather,
     camera response; None = the default seeded sun); ``lens``: ``"wide"`` gives each crane camera its own
     wide-angle radial distortion (:func:`edgeagent.sim.conditions.wide_lens`). Neither changes the survey.
+    ``busy``: workers, trucks, an excavator, the crane's hook and load and a parked van move through the
+    crane cameras' frames (:mod:`edgeagent.sim.actors`; the survey is unchanged), with per-frame masks in
+    ``cameras/<name>/gt/actors/`` and ``sim.json["busy"]``; False leaves the output as without it.
     Returns ``out``. Raises SimError on a bad preset, a distortion that folds inside the image, an unusable
     ``out`` or an ffmpeg failure.
     """
@@ -356,6 +366,11 @@ def generate(
         for ci, name in enumerate(cam_names):
             frame_cond[name] = cond_mod.plan_conditions(cond_names, len(cam_frames[name]), GEO_ORIGIN["lat"],
                                                         GEO_ORIGIN["lon"], seed, ci)
+    if busy and (cond_names is not None or lens != "pinhole"):
+        raise SimError("--busy with --conditions or --lens is not supported yet: the moving things are drawn on the "
+                       "plain site's frames; generate them apart")
+    busy_run = _busy_setup(site, seed, cfg, cam_frames) if busy else None
+
 
     # Survey (stage 0: flown before the crane cameras' period).
     sw, sh = cfg["survey_size"]
@@ -448,6 +463,10 @@ def generate(
         first_depth = cdir / "gt" / "depth" / f"{fr[0].index:06d}.npy"
         np.save(first_depth, res.depth)
         for f in fr:
+            if busy_run is not None:
+                img = busy_run.frame(cdir, name, ci, f, res, K_c, bank, sun)
+                thumbs[f"{name}/{f.index:06d}.png"] = frame_thumbnail(img)
+                continue
             if f is not fr[0]:
                 # Same pose and stage: the same depth map; a hard link saves disk and time.
                 _link(first_depth, cdir / "gt" / "depth" / f"{f.index:06d}.npy")
@@ -557,6 +576,8 @@ def generate(
                        "electrons_per_lux_s": round(cond_mod.SENSOR.electrons_per_lux_s(), 3),
                        "max_gain": round(cond_mod.SENSOR.max_gain, 1)},
         }
+    if busy_run is not None:
+        meta["busy"] = busy_run.record()
     tmp = out / "sim.json.tmp"
     tmp.write_text(json.dumps(meta, indent=1) + "\n")
     tmp.replace(out / "sim.json")

@@ -20,7 +20,9 @@ def test_the_daemon_stores_the_calibration_and_a_restart_registers_on_it(referen
     state.mkdir()
     toml = tmp_path / "site.toml"
     toml.write_text(render_config(state, reference_tiny, {"cam": "rtsp://127.0.0.1:9/unused"}).replace(
-        'method = "pnp"', 'method = "pnp"\nself_calibration_frames = 3\ndensify = "none"'))
+        'method = "pnp"', 'method = "pnp"\nself_calibration_frames = 3\ndensify = "none"')
+        # The jib camera slews: not a fixed mount, whose pose pnp's history would hold to its recent ones.
+        .replace('interval_s = 3.0\n', 'interval_s = 3.0\nmount = "ptz"\n'))
     cfg = load_config(toml)
     agent = Agent(cfg, reader_factory=lambda cam, cap: FrameSequence(cam, cap, frames[:4]))
     try:
