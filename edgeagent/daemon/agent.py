@@ -193,6 +193,8 @@ class Agent:
         from edgeagent.store.db import Store
 
         self.store = Store.open(self.cfg.database_path)
+        if self._instance_lock is not None:
+            self._instance_lock.lock_database()  # the file as the store left it (a new one was renamed into place)
         self.store.outbox_max = self.cfg.storage.outbox_max_events
         for run in self._cams.values():
             self.store.upsert_camera(run.cfg)

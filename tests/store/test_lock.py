@@ -58,3 +58,20 @@ def test_the_lock_keeps_the_database_usable(tmp_path):
         assert len(s.active_alarms()) == 1
     with pytest.raises(StoreError), InstanceLock(db), InstanceLock(db):
         pass
+
+
+def test_a_new_database_is_locked_once_the_store_made_it(tmp_path):
+    db = tmp_path / "fresh.db"
+    lock = InstanceLock(db).acquire()
+    try:
+        assert not db.exists()  # nothing made before the daemon's checks pass
+        with Store.open(db):  # built beside the path and renamed onto it
+            lock.lock_database()
+            lock_path(db).unlink()
+            proc = _try_in_another_process(db)
+            assert proc.returncode == 3, proc.stdout + proc.stderr
+            assert "another edgeagent daemon" in proc.stdout
+            lock.lock_database()  # the same file again: nothing to do
+    finally:
+        lock.release()
+    assert _try_in_another_process(db).returncode == 0
