@@ -26,7 +26,7 @@ def test_status_text_of_a_running_agent(cfg_path):
     lines = text.splitlines()
     crane = next(line for line in lines if line.startswith("crane-north"))
     assert crane.split() == ["crane-north", "crane", "live", "5.0", "0.4", "s", "10", "s", "ok", "2dfm-ransac",
-                             "886", "0.137", "3.200", "400", "0.29", "1.4°", "0", "ok"]
+                             "886", "0.137", "3.200", "400", "0.29", "1.4°", "–", "0", "ok"]  # Calib.: none yet
     assert "[critical] gate-ptz stream_down, 90 s ago: no frame for 90 s (> 30 s)" in text
     # The cleared alarms are not listed as active.
     assert "store_failing" not in text and "active alarms: 2" in text
