@@ -7,6 +7,7 @@ Exit status: 0 quit, 2 a bad argument or a terminal too small to draw in (edgeag
 from __future__ import annotations
 
 import argparse
+import os
 
 from edgeagent.commands._common import add_config
 
@@ -38,6 +39,8 @@ def main(args: argparse.Namespace) -> int:
     cfg = load_config(args.config)
     if args.serve:
         return serve(cfg, args)
+    if args.read_only and os.environ.get("TEXTUAL_DRIVER", "").endswith(":WebDriver"):
+        _die_with_server()
     size = terminal_size()
     problem = None if size is None else too_small(*size)
     if problem:
@@ -48,6 +51,20 @@ def main(args: argparse.Namespace) -> int:
     app = DashboardApp(cfg, refresh_s=args.refresh, history_days=args.history_days, read_only=args.read_only)
     app.run()
     return int(app.return_code or 0)
+
+
+def _die_with_server() -> None:
+    """A browser tab's app (started by ``--serve``'s server, which it replaced its shell for) ends when the
+    server does, even by ``kill -9``: an orphaned app whose page is gone would spin on its dead pipe."""
+    import ctypes
+    import signal
+
+    try:
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGKILL, 0, 0, 0)  # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        return
+    if os.getppid() == 1:  # the server was gone before prctl took effect
+        os._exit(0)
 
 
 def serve(cfg, args: argparse.Namespace) -> int:
@@ -76,8 +93,10 @@ def serve(cfg, args: argparse.Namespace) -> int:
     except ImportError:
         raise BadInputError("--serve needs textual-serve (pip install textual-serve; scripts/setup.sh installs it)") from None
     config = str(Path(args.config).absolute()) if args.config else str(Path(cfg.source).absolute())
-    command = shlex.join([sys.executable, "-m", "edgeagent", "dashboard", "--config", config, "--read-only",
-                          "--refresh", f"{args.refresh:g}", "--history-days", f"{args.history_days:g}"])
+    # exec: the shell textual-serve starts the app with becomes the app, whose parent is then this server
+    # (it dies with it: _die_with_server).
+    command = "exec " + shlex.join([sys.executable, "-m", "edgeagent", "dashboard", "--config", config, "--read-only",
+                                    "--refresh", f"{args.refresh:g}", "--history-days", f"{args.history_days:g}"])
     print(f"dashboard: serving read-only on http://{host}:{port}/ (Ctrl+C stops)", file=sys.stderr, flush=True)
     Server(command, host=host, port=port, title=f"edgeagent · {cfg.site.name or 'site'}").serve()
     return 0

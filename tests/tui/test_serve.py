@@ -21,6 +21,19 @@ from tests.tui.sample_db import make_sample_db, write_config
 ANSI = re.compile(r"\x1b\[[0-9;?]*[ -/]*[@-~]|\x1b[()][0-9A-B]|\x1b[=>]")
 
 
+def _apps_of(cfg) -> list[str]:
+    """The served dashboards (``--read-only`` apps) still running on ``cfg``."""
+    out = subprocess.run(["ps", "-ww", "-eo", "pid,args"], capture_output=True, text=True).stdout.splitlines()
+    return [line for line in out if f"--config {cfg}" in line and "--read-only" in line]
+
+
+def _no_app_left(cfg) -> None:
+    deadline = time.monotonic() + 15
+    while _apps_of(cfg) and time.monotonic() < deadline:
+        time.sleep(0.2)
+    assert not _apps_of(cfg), _apps_of(cfg)  # none orphaned when the server ends (one spun at 80 % CPU)
+
+
 def _start(cfg, port):
     proc = subprocess.Popen([sys.executable, "-m", "edgeagent", "dashboard", "--config", str(cfg), "--serve", f"127.0.0.1:{port}"],
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
@@ -84,6 +97,7 @@ def test_the_browser_view_serves_the_dashboard_read_only(tmp_path):
     finally:
         proc.terminate()
         proc.wait(20)
+    _no_app_left(cfg)
     # Nothing acknowledged: the alarms are as the sample wrote them.
     import sqlite3
 
@@ -124,7 +138,7 @@ def test_read_only_keys_say_why(tmp_path, key):
     assert not (tmp_path / "state" / "exports").exists() or not any((tmp_path / "state" / "exports").iterdir())
 
 
-async def _chromium_screenshot(url: str, out, tmp_path, wait_s: float = 12.0) -> None:
+async def _chromium_screenshot(url: str, out, tmp_path, wait_s: float = 12.0, on_shot=None) -> None:
     """Load ``url`` in headless Chromium (the probe's flags: no sandbox as root, no background networking)
     and save a screenshot after ``wait_s`` real seconds, through the DevTools protocol."""
     import base64
@@ -158,6 +172,8 @@ async def _chromium_screenshot(url: str, out, tmp_path, wait_s: float = 12.0) ->
                 msg = json.loads((await ws.receive(timeout=30)).data)
                 if msg.get("id") == 1:
                     Path(out).write_bytes(base64.b64decode(msg["result"]["data"]))
+                    if on_shot is not None:
+                        on_shot()  # while the page is still open
                     return
     finally:
         chrome.terminate()
@@ -177,12 +193,19 @@ def test_the_page_in_chromium_draws_the_dashboard_and_tells_running_from_stopped
         # is still fresh when Chromium has drawn the page; the stopped one's an hour old.
         make_sample_db(db, agent=agent, now=time.time() + (120.0 if agent == "running" else 0.0))
         port = free_port()
-        proc, _page = _start(write_config(folder, db), port)
-        try:
-            asyncio.run(_chromium_screenshot(f"http://127.0.0.1:{port}/", folder / "shot.png", folder))
-        finally:
-            proc.terminate()
+        cfg = write_config(folder, db)
+        proc, _page = _start(cfg, port)
+        def kill_server(cfg=cfg, proc=proc):
+            assert len(_apps_of(cfg)) == 1  # the open page's own app
+            proc.kill()  # even a server killed outright, its page still open, takes its apps with it
             proc.wait(20)
+
+        try:
+            asyncio.run(_chromium_screenshot(f"http://127.0.0.1:{port}/", folder / "shot.png", folder, on_shot=kill_server))
+        finally:
+            proc.kill()
+            proc.wait(20)
+        _no_app_left(cfg)
         shots[agent] = cv2.imread(str(folder / "shot.png"))[..., ::-1]
     for agent, img in shots.items():
         assert img is not None and img.shape[1] == 1280
