@@ -161,12 +161,14 @@ def test_stats_and_home_assistant_discovery_are_retained_on_the_broker(mosquitto
     rec = Recorder(mosquitto.port, "#")
     with Store.open(db) as store:
         sender = OutboxSender.from_config(
-            store, [NotifyConfig(kind="mqtt", url=mosquitto.url, timeout_s=2.0, homeassistant=True, stats_interval_s=3600)],
+            store, [NotifyConfig(kind="mqtt", url=mosquitto.url, timeout_s=2.0, backoff_initial_s=0.2, backoff_max_s=0.5,
+                                 homeassistant=True, stats_interval_s=3600)],
             SITE, poll_s=0.1, stats=stats)
         sender.start()
         try:
-            assert wait_for(lambda: all(rec.on(f"North_Yard_B/{c}/stats") for c in want), 10)
-            assert wait_for(lambda: len([t for t, _p, _r in rec.messages if t.startswith("homeassistant/")]) == 3 * len(want), 10)
+            # A first pass before the broker has the connection backs off (0.2-0.5 s here) and tries again.
+            assert wait_for(lambda: all(rec.on(f"North_Yard_B/{c}/stats") for c in want), 30)
+            assert wait_for(lambda: len([t for t, _p, _r in rec.messages if t.startswith("homeassistant/")]) == 3 * len(want), 30)
         finally:
             sender.stop()
     for camera, payload in want.items():
