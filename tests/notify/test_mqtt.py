@@ -168,7 +168,8 @@ def test_stats_and_home_assistant_discovery_are_retained_on_the_broker(mosquitto
         try:
             # A first pass before the broker has the connection backs off (0.2-0.5 s here) and tries again.
             assert wait_for(lambda: all(rec.on(f"North_Yard_B/{c}/stats") for c in want), 30)
-            assert wait_for(lambda: len([t for t, _p, _r in rec.messages if t.startswith("homeassistant/")]) == 3 * len(want), 30)
+            # Three configs per camera (sent again after a reconnection: count the topics, not the messages).
+            assert wait_for(lambda: len({t for t, _p, _r in rec.messages if t.startswith("homeassistant/")}) == 3 * len(want), 30)
         finally:
             sender.stop()
     for camera, payload in want.items():
@@ -186,7 +187,7 @@ def test_stats_and_home_assistant_discovery_are_retained_on_the_broker(mosquitto
     assert len({c["unique_id"] for c in configs.values()}) == len(configs)  # HA needs them distinct
     # Retained: a late subscriber (Home Assistant started after the daemon) gets the configs and stats.
     late = Recorder(mosquitto.port, "homeassistant/#")
-    assert wait_for(lambda: len(late.messages) == len(configs), 10)
+    assert wait_for(lambda: len({t for t, _p, _r in late.messages}) == len(configs), 10)
     assert all(retained for _t, _p, retained in late.messages)
     late.close()
     rec.close()
