@@ -195,3 +195,17 @@ def test_datetime_original_and_accuracy_tags_round_trip(tmp_path):
     back = read_exif(p)
     assert back.gps_std_z == pytest.approx(0.03) and back.gps_std_xy == pytest.approx(np.hypot(0.012, 0.016) / np.sqrt(2))
     assert back.latitude == pytest.approx(55.7)
+
+
+LUND_01 = Path("/work/shared/data/lund/images/01.jpg")
+
+
+@pytest.mark.skipif(not LUND_01.is_file(), reason="lund photos not present")
+def test_real_phone_exif_reads_its_gps_and_focal():
+    """A real iPhone photo (big-endian TIFF inside APP1, GPS as degree/minute/second rationals)."""
+    e = read_exif(LUND_01)
+    assert e.latitude == pytest.approx(55 + 41 / 60 + 53.4 / 3600, abs=1e-9)
+    assert e.longitude == pytest.approx(13 + 11 / 60 + 43.4 / 3600, abs=1e-9)
+    assert e.altitude == pytest.approx(37.0)
+    assert e.focal_mm == pytest.approx(4.3) and e.focal_35mm == pytest.approx(35.0)
+    assert e.gps_problem() is None and e.has_gps and e.has_focal
