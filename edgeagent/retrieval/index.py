@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import json
 import os
-import sys
 import time
 from collections.abc import Callable
 from datetime import UTC, datetime
@@ -24,13 +23,6 @@ from edgeagent.retrieval.methods import STATE_DIR, make_descriptor
 __all__ = ["build_bundle_descriptors", "survey_image_paths", "DESCRIPTORS_FILE"]
 
 DESCRIPTORS_FILE = "descriptors.npy"
-
-
-def _stderr_progress(done: int, total: int) -> None:
-    sys.stderr.write(f"\rdescriptors: {done}/{total} images")
-    if done == total:
-        sys.stderr.write("\n")
-    sys.stderr.flush()
 
 
 def survey_image_paths(ref_dir: Path) -> tuple[list[str], list[Path], dict]:
@@ -67,7 +59,7 @@ def build_bundle_descriptors(
     ref_dir: Path,
     method: str = "vlad",
     *,
-    progress: Callable[[int, int], None] | None = _stderr_progress,
+    progress: Callable[[int, int], None] | None = None,
 ) -> None:
     """Train ``method`` on the bundle's network images and write ``descriptors.npy`` and its state.
 

@@ -21,8 +21,6 @@ import json
 import os
 import shutil
 import subprocess
-import sys
-import time
 from concurrent.futures import ThreadPoolExecutor, as_completed
 from dataclasses import replace
 from pathlib import Path
@@ -32,6 +30,7 @@ import cv2
 import numpy as np
 
 from edgeagent.errors import SimError
+from edgeagent.progress import Progress
 from edgeagent.sim.cloud import Coverage, box_faces, write_mesh_ply, write_stage_clouds
 from edgeagent.sim.colmap_text import GTImage, colmap_camera, write_model
 from edgeagent.sim.gps import CONSUMER, GpsErrorModel, gps_errors
@@ -57,27 +56,17 @@ SURVEY_MAKE, SURVEY_MODEL = "edgeagent", "edgeagent sim"
 
 
 class _Progress:
-    """A one-line progress bar on stderr (rewritten in place on a terminal, a line per 10 % otherwise)."""
+    """The generator's steps as one progress phase on stderr (:class:`edgeagent.progress.Progress`)."""
 
     def __init__(self, total: int, enabled: bool):
-        self.total, self.done, self.enabled = max(total, 1), 0, enabled
-        self.t0 = time.monotonic()
-        self.tty = sys.stderr.isatty()
-        self._last_decile = -1
+        self.total, self.done = max(total, 1), 0
+        self.bars = Progress("sim", quiet=not enabled)
 
     def step(self, label: str) -> None:
         self.done += 1
-        if not self.enabled:
-            return
-        frac = self.done / self.total
-        bar = "#" * int(30 * frac)
-        line = f"sim [{bar:<30}] {self.done}/{self.total} {time.monotonic() - self.t0:6.1f}s {label}"
-        if self.tty:
-            sys.stderr.write("\r" + line[:110].ljust(110) + ("\n" if self.done >= self.total else ""))
-            sys.stderr.flush()
-        elif int(frac * 10) != self._last_decile or self.done == self.total:
-            self._last_decile = int(frac * 10)
-            print(line, file=sys.stderr, flush=True)
+        self.bars.phase("generate", self.done, self.total, note=label)
+        if self.done >= self.total:
+            self.bars.close()
 
 
 def _finish(rgb: np.ndarray, rng: np.random.Generator, blur: float, noise: float, gain: float) -> np.ndarray:

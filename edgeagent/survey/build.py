@@ -14,7 +14,6 @@ import json
 import logging
 import os
 import shutil
-import sys
 import time
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field
@@ -24,11 +23,11 @@ from typing import Any
 import numpy as np
 
 from edgeagent.errors import BadInputError, EdgeAgentError, SurveyError
+from edgeagent.progress import Progress as _Progress
 from edgeagent.survey.bundle import NETWORK_SIZE, write_bundle
 from edgeagent.survey.exif import read_exif
 from edgeagent.survey.georef import is_odm_gcp_list
 from edgeagent.survey.georef_apply import georeference_model
-from edgeagent.timefmt import duration
 
 __all__ = ["IMAGE_SUFFIXES", "BuildOptions", "scan_images", "build_survey", "work_dir_for", "describe_bundle"]
 
@@ -90,45 +89,11 @@ class BuildOptions:
     work: str | None = None
 
 
-class Progress:
-    """One stderr line per phase, redrawn in place on a terminal."""
+class Progress(_Progress):
+    """The survey's phases (scan, extract, match, map, georef, write, describe) on stderr."""
 
     def __init__(self, stream=None, quiet: bool = False):
-        self.stream = stream or sys.stderr
-        self.quiet = quiet
-        self.tty = hasattr(self.stream, "isatty") and self.stream.isatty()
-        self._t0 = time.perf_counter()
-        self.phase_s: dict[str, float] = {}
-        self._started: dict[str, tuple[float, int]] = {}
-
-    def phase(self, name: str, done: int | None = None, total: int | None = None, note: str = "") -> None:
-        if self.quiet:
-            return
-        bar = ""
-        if total:
-            k = int(20 * (done or 0) / total)
-            bar = f" [{'#' * k}{'.' * (20 - k)}] {done}/{total}"
-            eta = self._eta(name, done or 0, total)
-            if eta:
-                note = f"{note} ETA {eta}".strip()
-        line = f"survey {name:<10}{bar} {note}".rstrip()
-        end = "\r" if self.tty and total and done != total else "\n"
-        if not self.tty and total and done not in (total, 0) and done % max(1, total // 10):
-            return
-        print(line, end=end, file=self.stream, flush=True)
-
-    def _eta(self, name: str, done: int, total: int) -> str:
-        """Time left for phase ``name`` from its rate so far (items done since its first line)."""
-        now = time.perf_counter()
-        t0, d0 = self._started.setdefault(name, (now, done))
-        if done >= total or done <= d0 or now - t0 < 1.0:
-            return ""
-        left = (now - t0) / (done - d0) * (total - done)
-        return duration(left)  # "42 s", "7 min", as the dashboard writes a span
-
-    def info(self, text: str) -> None:
-        if not self.quiet:
-            print(text, file=self.stream, flush=True)
+        super().__init__("survey", stream, quiet)
 
 
 #: With ``sift_first_octave`` None: images whose SIFT long side (after ``max_image_size``) exceeds this are
@@ -442,6 +407,7 @@ def build_survey(
     georef = georeference(b, rec)
     write(b, rec, registered, left_out, matcher, georef)
     descriptors = describe(b)
+    b.prog.close()
     b.timings["total_s"] = time.perf_counter() - t_start
     return {
         "bundle": str(b.out),
@@ -798,7 +764,7 @@ def describe_bundle(ref: Path, method: str, prog: Progress | None = None) -> str
     from edgeagent.survey.checksums import seal
 
     try:
-        build_bundle_descriptors(Path(ref), method)
+        build_bundle_descriptors(Path(ref), method, progress=lambda d, n: prog.phase("describe", d, n))
     except (EdgeAgentError, OSError) as exc:  # retrieval's and the model's errors: the bundle stays usable (a bug still raises)
         prog.info(f"survey: warning: global descriptors ({method}) failed: {exc}; rerun 'edgeagent survey describe {ref}'")
         return f"failed: {exc}"

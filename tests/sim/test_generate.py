@@ -128,7 +128,7 @@ def test_progress_goes_to_stderr(capsys):
         prog.step(f"item {k}")
     cap = capsys.readouterr()
     assert cap.out == ""
-    assert "4/4" in cap.err and "item 3" in cap.err and "#" * 30 in cap.err
+    assert "4/4" in cap.err and "item 3" in cap.err and "#" * 20 in cap.err and "\r" not in cap.err
     quiet = _Progress(2, enabled=False)
     quiet.step("x")
     assert capsys.readouterr().err == ""
