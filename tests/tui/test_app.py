@@ -307,3 +307,25 @@ async def test_the_changes_key_says_why_it_cannot_act(tmp_path):
         await pilot.press("c")
         await pilot.pause()
         assert "site model is off" in text_of(app.query_one("#status-line"))
+
+
+async def test_one_line_texts_cut_by_a_narrow_terminal_end_in_an_ellipsis(tmp_path):
+    """At 80x24 the header's counts and the alarms' title do not fit: they end in "…", never cut mid-word
+    without one (issue 32); at 200 columns the same texts are whole."""
+    from textual.geometry import Region
+
+    def shown(app, wid: str) -> list[str]:
+        w = app.query_one(wid)
+        return [s.text.rstrip() for s in w.render_lines(Region(0, 0, w.outer_size.width, w.outer_size.height))]
+
+    for size, cut in (((80, 24), True), ((200, 60), False)):
+        (tmp_path / f"{size[0]}").mkdir()
+        app = make_app(tmp_path / f"{size[0]}", agent="stopped")
+        async with app.run_test(size=size) as pilot:
+            await settle(app, pilot)
+            title = shown(app, "#alarms-title")[0]
+            header = shown(app, "#header")
+            assert title.endswith("…") == cut, title
+            assert header[1].endswith("…") == cut, header
+            if not cut:
+                assert title.endswith("history of cleared alarms)") and "active alarm" in header[1]
