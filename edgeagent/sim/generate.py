@@ -30,7 +30,7 @@ import cv2
 import numpy as np
 
 from edgeagent.errors import SimError
-from edgeagent.progress import Progress
+from edgeagent.progress_bars import Progress
 from edgeagent.sim.cloud import Coverage, box_faces, write_mesh_ply, write_stage_clouds
 from edgeagent.sim.colmap_text import GTImage, colmap_camera, write_model
 from edgeagent.sim.gps import CONSUMER, GpsErrorModel, gps_errors
@@ -56,7 +56,7 @@ SURVEY_MAKE, SURVEY_MODEL = "edgeagent", "edgeagent sim"
 
 
 class _Progress:
-    """The generator's steps as one progress phase on stderr (:class:`edgeagent.progress.Progress`)."""
+    """The generator's steps as one progress phase on stderr (:class:`edgeagent.progress_bars.Progress`)."""
 
     def __init__(self, total: int, enabled: bool):
         self.total, self.done = max(total, 1), 0

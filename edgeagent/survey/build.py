@@ -23,7 +23,7 @@ from typing import Any
 import numpy as np
 
 from edgeagent.errors import BadInputError, EdgeAgentError, SurveyError
-from edgeagent.progress import Progress as _Progress
+from edgeagent.progress_bars import Progress as _Progress
 from edgeagent.survey.bundle import NETWORK_SIZE, write_bundle
 from edgeagent.survey.exif import read_exif
 from edgeagent.survey.georef import is_odm_gcp_list

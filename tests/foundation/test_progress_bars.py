@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import io
 
-from edgeagent.progress import Progress
+from edgeagent.progress_bars import Progress
 
 
 class _Terminal(io.StringIO):
