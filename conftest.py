@@ -8,5 +8,6 @@ pytest_plugins = [
     "tests.fixtures.store",
     "tests.fixtures.rtsp",
     "tests.fixtures.pointmap",
+    "tests.fixtures.triton",
     "tests.fixtures.logging_state",
 ]

@@ -79,7 +79,10 @@ class LoggingConfig:
 class PointmapConfig:
     """[pointmap]: the pointmap network used by 2dfm-ransac."""
 
-    #: Path of a ``pointmap/1`` ONNX file, ``simulated`` (synthetic site only) or ``none``.
+    #: Path of a ``pointmap/1`` ONNX file, ``simulated`` (synthetic site only), ``none``, or a model on a
+    #: Triton / KServe v2 server: ``grpc://HOST:8001/MODEL`` or ``http://HOST:8000/MODEL`` (``grpcs://``,
+    #: ``https://`` for TLS; optionally ``/versions/N``; HTTP basic auth as ``user:password@`` in the URL,
+    #: masked everywhere). See docs/pointmap.md "A pointmap server".
     model: str = "none"
     #: Simulator output folder; required when ``model = "simulated"``.
     sim_dir: str = ""
@@ -89,6 +92,27 @@ class PointmapConfig:
     intra_op_threads: int = 0
     #: Run both orders (frame, survey) and (survey, frame) and keep the more confident, as upstream does.
     symmetric: bool = False
+    #: A server model: each request's deadline (s, connecting and waiting for a free slot included), the
+    #: requests in flight at once over all cameras (a camera finding every slot taken waits at most its
+    #: own deadline), and how long the server may be away before the ``pointmap_unavailable`` alarm.
+    timeout_s: float = 5.0
+    max_in_flight: int = 4
+    unavailable_alarm_s: float = 60.0
+    #: A server model: TLS on (also implied by ``grpcs://`` / ``https://``), a CA bundle to verify the
+    #: server with (empty: the system's), and a bearer token sent as ``Authorization: Bearer ...``.
+    tls: bool = False
+    ca_file: str = ""
+    token: str = field(default="", repr=False)
+
+    @property
+    def masked_model(self) -> str:
+        """``model`` with a URL's password masked (for logs, messages and the database)."""
+        return mask_url(self.model) if "://" in self.model else self.model
+
+    def __repr__(self) -> str:
+        return (f"PointmapConfig(model={self.masked_model!r}, sim_dir={self.sim_dir!r}, providers={self.providers!r}, "
+                f"timeout_s={self.timeout_s!r}, max_in_flight={self.max_in_flight!r}, tls={self.tls!r}, "
+                f"token={'***' if self.token else ''!r})")
 
 
 @dataclass(frozen=True)
@@ -119,6 +143,10 @@ class RegistrationConfig:
     """[registration]: frame -> site frame."""
 
     method: Literal["2dfm-ransac", "pnp"] = "pnp"
+    #: 2dfm-ransac when its pointmap server is away (refused, timeout, 5xx, model unloaded): ``pnp``
+    #: registers the frame with pnp instead (stored as pnp, the reason in its extras); ``skip`` stores it
+    #: as failed with the reason.
+    fallback: Literal["pnp", "skip"] = "pnp"
     #: Pointmap confidence threshold (paper §2.4.1 uses 10 for DUSt3R's 1 + exp(x) confidence).
     conf_threshold: float = 3.0
     #: Survey pixel -> tie-point keypoint lookup radius, in original survey-image pixels.
@@ -495,6 +523,9 @@ def _build(cls: type, table: dict[str, Any], prefix: str, problems: list[str]) -
 #: negative count disabling an alarm). Units as in the key's name.
 RANGES: dict[str, tuple[float, float, bool]] = {
     "pointmap.intra_op_threads": (0, 256, True),
+    "pointmap.timeout_s": (0.0, 3600.0, False),
+    "pointmap.max_in_flight": (1, 1024, True),
+    "pointmap.unavailable_alarm_s": (0.0, 86400.0, True),
     "retrieval.top_k": (1, 100, True),
     "retrieval.reretrieve_below": (0.0, 1.0, False),
     "retrieval.view_change_below": (0.0, 1.0, True),
@@ -813,8 +844,16 @@ def _check_values(cfg: Config, problems: list[str]) -> None:
     pm = cfg.pointmap.model
     if pm == "simulated" and not cfg.pointmap.sim_dir:
         problems.append("pointmap.sim_dir: required when pointmap.model = 'simulated'")
-    if pm not in ("none", "simulated") and not pm.endswith(".onnx"):
-        problems.append(f"pointmap.model: expected 'none', 'simulated' or a path to a .onnx file, got {pm!r}")
+    if "://" in pm:
+        from edgeagent.pointmap.remote import server_url_problem
+
+        if (why := server_url_problem(pm)) is not None:
+            problems.append(f"pointmap.model: {why}, got {cfg.pointmap.masked_model!r}")
+    elif pm not in ("none", "simulated") and not pm.endswith(".onnx"):
+        problems.append(f"pointmap.model: expected 'none', 'simulated', a path to a .onnx file or a server model "
+                        f"(grpc://HOST:8001/MODEL, http://HOST:8000/MODEL), got {pm!r}")
+    if cfg.pointmap.token and "://" not in pm:
+        problems.append("pointmap.token: only a server model (grpc://, http://) sends a token")
     if cfg.registration.method == "2dfm-ransac" and pm == "none":
         problems.append("registration.method: '2dfm-ransac' needs a pointmap model (pointmap.model is 'none'); use 'pnp' or set pointmap.model")
     names: set[str] = set()
@@ -881,7 +920,8 @@ def load_config(path: str | os.PathLike[str]) -> Config:
     except (OSError, UnicodeDecodeError) as exc:
         raise ConfigError(f"{p}: cannot read config file: {exc}") from None
     cfg = parse_config(text, str(p))
-    if any(has_secret(c.url) for c in cfg.cameras) or any(has_secret(n.url) or n.secret for n in cfg.notify):
+    if (any(has_secret(c.url) for c in cfg.cameras) or any(has_secret(n.url) or n.secret for n in cfg.notify)
+            or cfg.pointmap.token or has_secret(cfg.pointmap.model)):
         try:
             mode = p.stat().st_mode
         except OSError:

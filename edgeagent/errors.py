@@ -15,6 +15,7 @@ __all__ = [
     "SurveyError",
     "BundleError",
     "ModelError",
+    "PointmapUnavailable",
     "StreamError",
     "RetrievalError",
     "StoreError",
@@ -64,6 +65,15 @@ class BundleError(SurveyError):
 
 class ModelError(BadInputError):
     """A pointmap or descriptor model is missing, corrupt or off-contract."""
+
+
+class PointmapUnavailable(ModelError):
+    """A pointmap server did not answer (``kind``: refused, timeout, server_error, unloaded, busy): the
+    frame path falls back (``registration.fallback``) instead of recording a model failure."""
+
+    def __init__(self, message: str, kind: str = "refused"):
+        super().__init__(message)
+        self.kind = kind
 
 
 class StreamError(EdgeAgentError):

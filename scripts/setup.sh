@@ -53,3 +53,19 @@ if [ "${EDGEAGENT_SKIP_TORCH:-0}" != 1 ] && ! .venv/bin/python -c "import torch,
     echo "setup: torch/mini-dust3r not installed; the export parity tests will be skipped" >&2
   fi
 fi
+
+# --- the pointmap-server tests' Triton (tests/fixtures/triton.py) -----------------------------------------
+# A real Triton Inference Server, the `tritonserver` binary that the nvidia-pytriton wheel ships, in its own
+# venv made with Debian's python3: the wheel's Python backend stub fails on other 3.11 builds
+# ('_thread.RLock' object has no attribute '_recursion_count'). Only the tests need it (scripts/test.sh
+# sets EDGEAGENT_TRITON_VENV=1); the daemon never runs a server. Cached like .venv: nothing on a second run.
+if [ "${EDGEAGENT_TRITON_VENV:-0}" = 1 ]; then
+  triton_want="nvidia-pytriton==0.7.0 onnxruntime numpy"
+  if [ ! -f .venv-triton/.edgeagent-installed ] || [ "$(cat .venv-triton/.edgeagent-installed)" != "$triton_want" ]; then
+    echo "setup: creating .venv-triton (the test Triton server: $triton_want)" >&2
+    rm -rf .venv-triton
+    /usr/bin/python3 -m venv .venv-triton
+    .venv-triton/bin/python -m pip install -q $triton_want >/dev/null
+    echo "$triton_want" > .venv-triton/.edgeagent-installed
+  fi
+fi

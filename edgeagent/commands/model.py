@@ -12,7 +12,8 @@ HELP = "check an ONNX pointmap model against the pointmap/1 contract; export a D
 def configure(p: argparse.ArgumentParser) -> None:
     sub = p.add_subparsers(dest="model_command", metavar="SUBCOMMAND", required=True)
     c = sub.add_parser("check", help="validate a model and time one inference")
-    c.add_argument("model", metavar="MODEL.onnx")
+    c.add_argument("model", metavar="MODEL.onnx|URL",
+                   help="a pointmap/1 file, or a model on a Triton / KServe v2 server (grpc://HOST:8001/MODEL, http://HOST:8000/MODEL)")
     c.add_argument(
         "--providers",
         default=None,
@@ -73,7 +74,8 @@ def main(args: argparse.Namespace) -> int:
         else:
             say(f"{report['file']}: {report['contract']} ok")
             say(
-                f"  family {report['family']}, {report['width']}x{report['height']} px, patch {report['patch_size']}, {report['bytes'] / 1e6:.1f} MB"
+                f"  family {report['family']}, {report['width']}x{report['height']} px, patch {report['patch_size']}, "
+                + (f"server, max batch {report['max_batch_size']}" if report.get("server") else f"{report['bytes'] / 1e6:.1f} MB")
             )
             say(f"  checkpoint {report['checkpoint']}, licence {report['license']}")
             say(f"  providers {', '.join(report['providers'])}")

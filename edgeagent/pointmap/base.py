@@ -71,7 +71,8 @@ class PairPointmaps:
     conf_survey: np.ndarray
     frame_map: ImageMapping
     survey_map: ImageMapping
-    #: Where this came from: ``onnx:<file name>`` or ``simulated`` (never presented as a network).
+    #: Where this came from: ``onnx:<file name>``, ``triton:<server URL>`` or ``simulated`` (never presented
+    #: as a network).
     source: str
     desc_frame: np.ndarray | None = None
     desc_survey: np.ndarray | None = None
@@ -109,10 +110,12 @@ class PointmapSource(Protocol):
 #: Pointmap sources by name, as ``"module:factory"``; a factory takes the :class:`PointmapConfig` and returns
 #: a :class:`PointmapSource`. The module is imported only when its source is picked (a plug-in, not an
 #: import), so this stage names the simulator without depending on it. ``[pointmap] model`` is one of
-#: these names, ``none`` (or empty: no source) or else the path of an ONNX model (the ``onnx`` source).
+#: these names, ``none`` (or empty: no source), a server URL (``grpc://``, ``http://``: the ``remote`` source) or
+#: else the path of an ONNX model (the ``onnx`` source).
 SOURCES: dict[str, str] = {
     "onnx": "edgeagent.pointmap.onnx_model:source_from_config",
     "simulated": "edgeagent.sim:simulated_source",
+    "remote": "edgeagent.pointmap.remote:source_from_config",
 }
 
 
@@ -128,4 +131,6 @@ def load_pointmap_source(cfg: PointmapConfig) -> PointmapSource | None:
     model = cfg.model.strip()
     if model == "none" or not model:
         return None
+    if "://" in model:
+        return _factory(SOURCES["remote"])(cfg)
     return _factory(SOURCES.get(model, SOURCES["onnx"]))(cfg)

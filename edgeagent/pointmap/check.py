@@ -13,7 +13,7 @@ from edgeagent.errors import ModelError
 from edgeagent.pointmap.contract import OPTIONAL_OUTPUTS
 from edgeagent.pointmap.onnx_model import DEFAULT_PROVIDERS, SplitOnnxPointmap, open_pointmap_model
 
-__all__ = ["synthetic_pair", "check_model"]
+__all__ = ["synthetic_pair", "check_model", "check_server_model"]
 
 
 def synthetic_pair(height: int, width: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
@@ -41,6 +41,8 @@ def check_model(
     truncated, not ONNX or off-contract, or when its outputs on the synthetic pair are not finite or its
     confidences are below 1. Times are seconds per pair (preprocessing included).
     """
+    if "://" in str(path):
+        return check_server_model(str(path), runs=runs)
     path = Path(path)
     t0 = time.perf_counter()
     model = open_pointmap_model(path, providers=providers, intra_op_threads=intra_op_threads)
@@ -88,4 +90,56 @@ def check_model(
         "time_per_pair_cached_survey_s": cached,
         "runs": len(times),
         "conf_range": [conf_min, float(max(pm.conf_frame.max(), pm.conf_survey.max()))],
+    }
+
+
+def check_server_model(url: str, runs: int = 1, timeout_s: float = 30.0, token: str = "") -> dict[str, Any]:
+    """:func:`check_model` for a model on a KServe v2 server (``grpc://HOST:8001/MODEL``, ``http://...``):
+    the contract checked from the server's metadata and config, ``runs`` requests on a synthetic pair
+    timed (seconds per pair, preprocessing and the round trip included). Raises
+    :class:`~edgeagent.errors.PointmapUnavailable` when the server does not answer, :class:`ModelError`
+    when the model is off-contract; the URL's password is masked in both."""
+    from edgeagent.pointmap.remote import RemotePointmap, parse_server_url
+
+    t0 = time.perf_counter()
+    model = RemotePointmap(parse_server_url(url), timeout_s=timeout_s, token=token)
+    load_s = time.perf_counter() - t0
+    info = model.info
+    frame, survey = synthetic_pair(info.height, info.width)
+    times = []
+    for _ in range(max(1, runs)):
+        t0 = time.perf_counter()
+        pm = model.infer(frame, survey)
+        times.append(time.perf_counter() - t0)
+    if not pm.finite():
+        raise ModelError(f"{model.name}: outputs on a synthetic pair are not finite (NaN or inf in pts3d/conf)")
+    conf_min = float(min(pm.conf_frame.min(), pm.conf_survey.min()))
+    if conf_min < 1.0 - 1e-4:
+        raise ModelError(f"{model.name}: confidence {conf_min:.4g} < 1 on a synthetic pair (pointmap/1 needs 1 + exp(x))")
+    return {
+        "file": model.server.label,
+        "server": model.server.label,
+        "bytes": 0,
+        "contract": info.metadata.get("edgeagent.contract", "pointmap/1"),
+        "contract_source": "server parameters" if "edgeagent.contract" in info.metadata else "server shapes",
+        "family": info.family,
+        "checkpoint": info.metadata.get("checkpoint"),
+        "license": info.metadata.get("license"),
+        "height": info.height,
+        "width": info.width,
+        "patch_size": info.patch_size,
+        "providers": [f"server ({model.server.protocol})"],
+        "max_batch_size": model.max_batch_size,
+        "outputs": list(info.outputs),
+        "optional_outputs": [n for n in OPTIONAL_OUTPUTS if n in info.outputs],
+        "desc_dim": info.desc_dim,
+        "enc_dim": info.enc_dim,
+        "metadata": info.metadata,
+        "load_s": round(load_s, 4),
+        "time_per_pair_s": round(min(times), 4),
+        "split": False,
+        "time_per_pair_cached_survey_s": None,
+        "runs": len(times),
+        "conf_range": [conf_min, float(max(pm.conf_frame.max(), pm.conf_survey.max()))],
+        "health": model.health(),
     }

@@ -21,7 +21,9 @@ __all__ = [
     "REQUIRED_OUTPUTS",
     "OPTIONAL_OUTPUTS",
     "ModelInfo",
+    "TensorSpec",
     "validate_session",
+    "validate_signature",
     "validate_split",
 ]
 
@@ -131,44 +133,61 @@ def _check_metadata(path: Path, meta: dict[str, str]) -> tuple[int, int, int]:
     return h, w, p
 
 
-def validate_session(path: Path, session: Any) -> ModelInfo:
-    """Check an ``onnxruntime.InferenceSession`` of ``path`` against ``pointmap/1``.
+@dataclass(frozen=True)
+class TensorSpec:
+    """One input or output as a server declares it: name, ONNX-style element type (``tensor(float)``,
+    ``tensor(float16)``, ...) and dims (ints; a dynamic or batch dim as a string). Duck-types ONNX
+    Runtime's ``NodeArg`` so that a server model is checked by the same code as a file."""
 
-    Raises :class:`ModelError` naming the file and the first mismatch (metadata key, input or output
-    name, dtype, rank or dim).
+    name: str
+    type: str
+    shape: tuple[int | str, ...]
+
+
+def validate_signature(
+    path: Path | str, meta: dict[str, str], inputs: list[Any], outputs: list[Any], *, hw: tuple[int, int] | None = None
+) -> ModelInfo:
+    """Check inputs/outputs (``NodeArg`` or :class:`TensorSpec`) against ``pointmap/1``.
+
+    ``meta`` must carry the ``pointmap/1`` metadata unless ``hw`` gives (H, W): a server whose config has
+    no ``parameters`` (the dust3r family and patch 16 are then assumed). Raises :class:`ModelError` naming
+    ``path`` and the first mismatch.
     """
-    meta = dict(session.get_modelmeta().custom_metadata_map)
-    h, w, p = _check_metadata(path, meta)
+    if hw is None:
+        h, w, p = _check_metadata(path, meta)
+    else:
+        (h, w), p = hw, 16
+        meta = {"family": "dust3r", "patch_size": str(p), "height": str(h), "width": str(w), **meta}
     n_tokens = (h // p) * (w // p)
 
-    inputs = {a.name: a for a in session.get_inputs()}
+    inputs_by = {a.name: a for a in inputs}
     for name in INPUTS:
-        if name not in inputs:
-            raise ModelError(f"{path}: input {name!r} is missing (inputs: {', '.join(inputs) or 'none'})")
-        _check_arg(path, "input", inputs[name], h, w, n_tokens)
-    extra = sorted(set(inputs) - set(INPUTS))
+        if name not in inputs_by:
+            raise ModelError(f"{path}: input {name!r} is missing (inputs: {', '.join(inputs_by) or 'none'})")
+        _check_arg(path, "input", inputs_by[name], h, w, n_tokens)
+    extra = sorted(set(inputs_by) - set(INPUTS))
     if extra:
         raise ModelError(f"{path}: unexpected input {extra[0]!r} ({CONTRACT} inputs are img1, img2)")
 
-    outputs = {a.name: a for a in session.get_outputs()}
+    outputs_by = {a.name: a for a in outputs}
     for name in REQUIRED_OUTPUTS:
-        if name not in outputs:
-            raise ModelError(f"{path}: output {name!r} is missing (outputs: {', '.join(outputs) or 'none'})")
-    for name, arg in outputs.items():
+        if name not in outputs_by:
+            raise ModelError(f"{path}: output {name!r} is missing (outputs: {', '.join(outputs_by) or 'none'})")
+    for name, arg in outputs_by.items():
         if name in REQUIRED_OUTPUTS or name in OPTIONAL_OUTPUTS:
             _check_arg(path, "output", arg, h, w, n_tokens)
     for a, b in (("desc_1", "desc_2"), ("desc_conf_1", "desc_conf_2"), ("enc_feat_1", "enc_feat_2")):
-        if (a in outputs) != (b in outputs):
-            present, absent = (a, b) if a in outputs else (b, a)
+        if (a in outputs_by) != (b in outputs_by):
+            present, absent = (a, b) if a in outputs_by else (b, a)
             raise ModelError(f"{path}: output {absent!r} is missing while {present!r} is present")
 
     def last_dim(name: str) -> int:
-        d = outputs[name].shape[-1] if name in outputs else 0
+        d = outputs_by[name].shape[-1] if name in outputs_by else 0
         return d if isinstance(d, int) else 0
 
-    known = tuple(n for n in (*REQUIRED_OUTPUTS, *OPTIONAL_OUTPUTS) if n in outputs)
+    known = tuple(n for n in (*REQUIRED_OUTPUTS, *OPTIONAL_OUTPUTS) if n in outputs_by)
     return ModelInfo(
-        path=path,
+        path=Path(path),
         family=meta["family"],
         height=h,
         width=w,
@@ -178,6 +197,16 @@ def validate_session(path: Path, session: Any) -> ModelInfo:
         desc_dim=last_dim("desc_1"),
         enc_dim=last_dim("enc_feat_1"),
     )
+
+
+def validate_session(path: Path, session: Any) -> ModelInfo:
+    """Check an ``onnxruntime.InferenceSession`` of ``path`` against ``pointmap/1``.
+
+    Raises :class:`ModelError` naming the file and the first mismatch (metadata key, input or output
+    name, dtype, rank or dim).
+    """
+    meta = dict(session.get_modelmeta().custom_metadata_map)
+    return validate_signature(path, meta, list(session.get_inputs()), list(session.get_outputs()))
 
 
 def _check_part(
