@@ -6,7 +6,7 @@ import argparse
 
 from edgeagent.commands._common import add_json, print_json, say
 
-HELP = "check an ONNX pointmap model against the pointmap/1 contract; export a DUSt3R checkpoint"
+HELP = "check a pointmap model (file or server) against the pointmap/1 contract; export a DUSt3R checkpoint; write a Triton repository"
 
 
 def configure(p: argparse.ArgumentParser) -> None:
@@ -22,6 +22,16 @@ def configure(p: argparse.ArgumentParser) -> None:
     c.add_argument("--threads", type=int, default=0, help="intra-op threads (0 = ONNX Runtime's default)")
     c.add_argument("--runs", type=int, default=1, help="inferences to time (the fastest is reported)")
     add_json(c)
+    t = sub.add_parser("triton-repo", help="write a Triton model repository (onnxruntime backend) for a pointmap/1 file")
+    t.add_argument("model", metavar="MODEL.onnx")
+    t.add_argument("--out", required=True, metavar="REPO", help="the model repository folder (tritonserver --model-repository)")
+    t.add_argument("--name", default="pointmap", help="the model's name on the server (default pointmap)")
+    t.add_argument("--max-batch", type=int, default=8,
+                   help="Triton's max_batch_size with dynamic batching across cameras (0: none, the file as it is)")
+    t.add_argument("--fp16", action="store_true", help="TensorRT execution accelerator in fp16 (implies --tensorrt)")
+    t.add_argument("--tensorrt", action="store_true", help="TensorRT execution accelerator (GPU) in fp32")
+    t.add_argument("--instances", type=int, default=1, help="model instances (instance_group count)")
+    add_json(t)
     e = sub.add_parser(
         "export-dust3r",
         help="DUSt3R checkpoint (.pth or Hugging Face folder) -> pointmap/1 ONNX (needs torch + mini-dust3r)",
@@ -87,6 +97,19 @@ def main(args: argparse.Namespace) -> int:
                 say(
                     f"  split model: {report['time_per_pair_cached_survey_s']:.3f} s per pair with the survey encoding cached"
                 )
+        return 0
+    if args.model_command == "triton-repo":
+        from edgeagent.pointmap.triton_repo import write_triton_repo
+
+        report = write_triton_repo(args.model, args.out, name=args.name, max_batch=args.max_batch, fp16=args.fp16,
+                                   tensorrt=args.tensorrt, instances=args.instances)
+        if args.json:
+            print_json(report)
+        else:
+            say(f"wrote {report['config']} and {report['onnx']} (max batch {report['max_batch_size']}, "
+                f"{report['instances']} instance(s){', TensorRT ' + ('fp16' if report['fp16'] else 'fp32') if report['tensorrt'] else ''})")
+            say(f"serve it: tritonserver --model-repository {report['repository']}; "
+                f"then pointmap.model = \"grpc://HOST:8001/{report['model']}\"")
         return 0
     if args.model_command == "export-dust3r":
         from edgeagent.pointmap.export import export_checkpoint
