@@ -56,6 +56,11 @@ def configure(p: argparse.ArgumentParser) -> None:
     p.add_argument("--workdir", default=None, help="where to write the exported models (default: a temp dir)")
     p.add_argument("--no-torch", action="store_true", help="skip the torch timings of the full-size models")
     p.add_argument("--no-split", action="store_true", help="skip the encoder/decoder split timings")
+    p.add_argument("--server", metavar="URL", help="instead: a model on a Triton / KServe v2 server "
+                   "(grpc://HOST:8001/MODEL) under concurrent cameras (edgeagent/bench/pointmap_server.py)")
+    p.add_argument("--cameras", default="1,4,16", help="with --server: concurrent cameras per run, comma-separated")
+    p.add_argument("--seconds", type=float, default=20.0, help="with --server: seconds per run")
+    p.add_argument("--server-timeout", type=float, default=30.0, help="with --server: each request's deadline (s)")
 
 
 def _median_time(fn, runs: int) -> float:
@@ -220,6 +225,11 @@ def bench_architecture(
 def run(args: argparse.Namespace) -> int:
     import os
     import platform
+
+    if getattr(args, "server", None):
+        from edgeagent.bench.pointmap_server import run_server
+
+        return run_server(args)
 
     archs = [a.strip() for a in args.archs.split(",") if a.strip()]
     unknown = [a for a in archs if a not in ARCHITECTURES]

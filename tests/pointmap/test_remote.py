@@ -104,3 +104,13 @@ def test_classify():
     assert classify(ConnectionRefusedError()) == "refused"
     assert classify(RuntimeError("Request for unknown model: 'x' is not found")) == "unloaded"
     assert classify(RuntimeError("[500] internal")) == "server_error"
+
+
+def test_bench_server_reports_pairs_latency_and_the_servers_batches(triton_server):
+    from edgeagent.bench.pointmap_server import bench_server
+
+    r = bench_server(triton_server.url("grpc"), 3, 1.0)
+    assert r["pairs"] > 0 and all(n > 0 for n in r["per_camera_pairs"]) and not r["errors"]
+    assert r["latency_p50_ms"] <= r["latency_p95_ms"]
+    # The server's own statistics: every execution it ran in that second, by batch size.
+    assert r["server_batch_sizes"] and sum(int(b) * n for b, n in r["server_batch_sizes"].items()) >= r["pairs"]
