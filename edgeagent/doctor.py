@@ -102,7 +102,9 @@ def _config_checks(cfg: Config) -> list[Check]:
         if manifest.is_file():
             checks.append(_retrieval_method_check(Path(ref), cfg.retrieval.method))
     model = cfg.pointmap.model
-    if model not in ("none", "simulated"):
+    if "://" in model:
+        checks.append(_server_model_check(cfg))
+    elif model not in ("none", "simulated"):
         checks.append(Check("pointmap model", Path(model).is_file(), model if Path(model).is_file() else f"{model} not found"))
     elif model == "simulated":
         sim = Path(cfg.pointmap.sim_dir) / "sim.json"
@@ -182,3 +184,18 @@ def format_table(checks: list[Check]) -> str:
         mark = "ok  " if c.ok else ("FAIL" if c.required else "warn")
         lines.append(f"{mark}  {c.what.ljust(width)}  {c.detail}")
     return os.linesep.join(lines)
+
+
+def _server_model_check(cfg: Config) -> Check:
+    """The pointmap server answers and serves a pointmap/1 model (URL masked; one metadata round trip)."""
+    from edgeagent.errors import ModelError
+    from edgeagent.pointmap.remote import RemotePointmap, parse_server_url
+
+    p = cfg.pointmap
+    try:
+        src = RemotePointmap(parse_server_url(p.model), timeout_s=p.timeout_s, token=p.token, tls=p.tls,
+                             ca_file=p.ca_file)
+    except ModelError as exc:
+        return Check("pointmap server", False, str(exc))
+    return Check("pointmap server", True, f"{src.name}: {src.info.family} {src.info.width}x{src.info.height}, "
+                                          f"max batch {src.max_batch_size}")

@@ -54,6 +54,7 @@ if TYPE_CHECKING:
     from edgeagent.http import MetricsServer
     from edgeagent.monitor import AlarmMonitor
     from edgeagent.notify import OutboxSender
+    from edgeagent.pointmap.base import PointmapSource
     from edgeagent.retrieval.camera_views import CameraViews
     from edgeagent.retrieval.retriever import Retriever
     from edgeagent.schedule import TickScheduler
@@ -69,6 +70,8 @@ log = logging.getLogger("edgeagent.daemon")
 
 #: Seconds :meth:`Agent.stop` may take (systemd's TimeoutStopSec is larger).
 STOP_TIMEOUT_S = 10.0
+#: Seconds between looks at the pointmap server's state (the pointmap_unavailable alarm).
+POINTMAP_POLL_S = 2.0
 
 
 class Agent:
@@ -87,7 +90,7 @@ class Agent:
         self.started_at = time.time()
         self.bundle: ReferenceBundle | None = None
         self.sitemodel: LiveSiteModel | None = None
-        self.source: LockedSource | None = None
+        self.source: PointmapSource | None = None
         self.retriever: Retriever | None = None
         self.views: CameraViews | None = None
         self.densifier: Densifier | None = None
@@ -167,7 +170,9 @@ class Agent:
         from edgeagent.pointmap.base import load_pointmap_source
 
         source = load_pointmap_source(self.cfg.pointmap)
-        self.source = LockedSource(source) if source is not None else None
+        # A server model bounds its own requests in flight (pointmap.max_in_flight) with a deadline each:
+        # one lock around it would make every camera wait behind the slowest request.
+        self.source = source if source is None or hasattr(source, "health") else LockedSource(source)
         if self.source is not None:
             log.info("pointmap source: %s", self.source.name)
 
@@ -275,7 +280,8 @@ class Agent:
         from edgeagent.http import MetricsServer, build_registry, snapshot_dict
         from edgeagent.http.metrics import read_snapshot
 
-        registry, ticks = build_registry(self.cfg, self.camera_counters)
+        registry, ticks = build_registry(self.cfg, self.camera_counters,
+                                         pointmap=self.pointmap_health if self.pointmap_health() is not None else None)
         self.metrics.hook = ticks.observe
         intervals = {c.name: c.interval_s for c in self.cfg.cameras}
         self.http = MetricsServer(self.cfg.http.listen, registry, lambda: snapshot_dict(read_snapshot(self.cfg), intervals),
@@ -325,6 +331,9 @@ class Agent:
         sched.add_job(lambda: self.supervisor.heartbeat(self.stop_event.is_set()), "interval", id="heartbeat",
                       seconds=beat_s, coalesce=True, max_instances=1, misfire_grace_time=max(1, int(beat_s)),
                       next_run_time=_utc(start + 0.5))
+        if self.pointmap_health() is not None:
+            sched.add_job(self._pointmap_job, "interval", id="pointmap", seconds=POINTMAP_POLL_S, coalesce=True,
+                          max_instances=1, misfire_grace_time=max(1, int(POINTMAP_POLL_S)))
         if self.sitemodel is not None:
             # Saves (a SQLite write and the change extraction) off the camera workers.
             sched.add_job(self._sitemodel_job, "interval", id="sitemodel", seconds=max(1.0, self.cfg.sitemodel.save_every_s),
@@ -449,6 +458,20 @@ class Agent:
             return
         self.sitemodel.save(self._guarded_write)
 
+    def _pointmap_job(self) -> None:
+        """Raise ``pointmap_unavailable`` once the pointmap server has been away ``pointmap.unavailable_alarm_s``,
+        clear it when it answers (its state comes from the frames' own requests: no extra traffic)."""
+        h = self.pointmap_health()
+        if self.stop_event.is_set() or h is None or self.guard is None:
+            return
+        self.guard.observe(lambda m: m.observe_pointmap(h["down_since"], time.time(), self.cfg.pointmap.unavailable_alarm_s,
+                                                        h["last_error"]))
+
+    def pointmap_health(self) -> dict[str, Any] | None:
+        """The pointmap server's state (:meth:`RemotePointmap.health`), or None without a server model."""
+        health = getattr(self.source, "health", None)
+        return health() if callable(health) else None
+
     def _retention_job(self) -> None:
         if self.stop_event.is_set():
             return
@@ -492,8 +515,14 @@ class Agent:
         active = self.guard.active_alarms() if self.guard is not None else 0
         cams = ", ".join(f"{n} {s}" for s, n in sorted(states.items())) or "no cameras"
         lost = sum(r.lost for r in self._cams.values())
-        return (f"{len(self._cams)} cameras ({cams}); registrations {regs['ok']} ok, {regs['rejected']} rejected, "
+        line = (f"{len(self._cams)} cameras ({cams}); registrations {regs['ok']} ok, {regs['rejected']} rejected, "
                 f"{regs['failed']} failed" + (f", {lost} not saved" if lost else "") + f"; {active} alarm(s) active")
+        h = self.pointmap_health()
+        if h is not None:
+            errors = sum(h["errors"].values())
+            p50 = "" if h["latency_p50_ms"] is None else f", p50 {h['latency_p50_ms']:.0f} ms"
+            line += f"; pointmap server {h['state']}{p50}, {errors} error(s)"
+        return line
 
     def camera_counters(self) -> dict[str, dict[str, Any]]:
         """Per camera: ticks run, no-frame ticks, same-view ticks, missed ticks (skipped by the scheduler)

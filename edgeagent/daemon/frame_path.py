@@ -23,7 +23,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from edgeagent.errors import RetrievalError
+from edgeagent.errors import PointmapUnavailable, RetrievalError
 from edgeagent.redact import redact
 from edgeagent.registration.result import RegistrationResult
 
@@ -198,9 +198,14 @@ class FramePath:
                                         reason=f"retrieval failed: {retrieval_error or 'no survey image'}")
         else:
             history = self.history(camera)
-            result, changed = register_camera_frame(camera, frame_rgb, self.bundle, names, self.cfg, self.calibration,
-                                                    self.source, features=feats, rank_views=one_sift, now=captured_at,
-                                                    history=history)
+            try:
+                result, changed = register_camera_frame(camera, frame_rgb, self.bundle, names, self.cfg, self.calibration,
+                                                        self.source, features=feats, rank_views=one_sift, now=captured_at,
+                                                        history=history)
+            except PointmapUnavailable as exc:
+                result, changed = self._fallback(camera, frame_rgb, names, captured_at, history, exc)
+            if result.method == "2dfm-ransac" and self.source is not None:
+                result = dataclasses.replace(result, extras={**result.extras, "pointmap_model": self.source.name})
             history.accept(result)
             calibration = None if changed is None else changed.todict()
             if pick is not None:
@@ -217,6 +222,21 @@ class FramePath:
             # A failure with the cached survey image may mean the view moved: choose again next time.
             self.views.forget(camera)
         return FrameOutcome(result, timings, names, retrieval_error, calibration)
+
+    def _fallback(self, camera: str, frame_rgb: np.ndarray, names: list[str], captured_at: float,
+                  history: CameraHistory, exc: PointmapUnavailable) -> tuple[RegistrationResult, Any]:
+        """The frame when its pointmap server is away: ``registration.fallback = "pnp"`` registers it with pnp
+        (stored as pnp; ``extras["fallback"]`` says from what and why), ``"skip"`` stores it failed with the reason."""
+        from edgeagent.registration import register_camera_frame
+
+        reg = self.cfg.registration
+        why = redact(f"pointmap server away ({exc.kind}): {exc}")
+        if reg.fallback == "skip":
+            return RegistrationResult(status="failed", method=reg.method, reason=why, survey_image=names[0]), None
+        cfg = dataclasses.replace(self.cfg, registration=dataclasses.replace(reg, method="pnp"))
+        res, changed = register_camera_frame(camera, frame_rgb, self.bundle, names, cfg, self.calibration, None,
+                                             now=captured_at, history=history)
+        return dataclasses.replace(res, extras={**res.extras, "fallback": {"from": reg.method, "reason": why}}), changed
 
     def densify(self, camera: str, frame_rgb: np.ndarray, result: RegistrationResult, captured_at: float) -> RegistrationResult:
         """``result`` (an ok pnp registration of ``camera``'s frame) with the densifier's dense cloud, or with

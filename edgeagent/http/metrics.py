@@ -198,10 +198,46 @@ class AgentCollector:
         yield g
 
 
-def build_registry(cfg: Any, runtime: RuntimeStats | None = None) -> tuple[CollectorRegistry, TickHistograms]:
+class PointmapCollector:
+    """The pointmap server's state, requests, errors by kind and latency (``pointmap.model`` a server URL)."""
+
+    def __init__(self, health: Callable[[], dict[str, Any] | None]):
+        self.health = health
+
+    def collect(self) -> Iterator[Metric]:
+        h = self.health()
+        if h is None:
+            return
+        up = GaugeMetricFamily("edgeagent_pointmap_server_up", "1 while the pointmap server answers, 0 while it is away",
+                               labels=["model"])
+        up.add_metric([h["model"]], 1.0 if h["state"] == "up" else 0.0)
+        yield up
+        reqs = CounterMetricFamily("edgeagent_pointmap_requests", "Requests to the pointmap server, by outcome",
+                                   labels=["model", "outcome"])
+        reqs.add_metric([h["model"], "ok"], float(h["ok"]))
+        for kind, n in sorted(h["errors"].items()):
+            reqs.add_metric([h["model"], kind], float(n))
+        yield reqs
+        lat = GaugeMetricFamily("edgeagent_pointmap_latency_seconds", "Pointmap request latency over recent requests",
+                                labels=["model", "quantile"])
+        for q in ("p50", "p95"):
+            v = h.get(f"latency_{q}_ms")
+            if v is not None:
+                lat.add_metric([h["model"], q], v / 1e3)
+        yield lat
+        inflight = GaugeMetricFamily("edgeagent_pointmap_in_flight", "Pointmap requests in flight", labels=["model"])
+        inflight.add_metric([h["model"]], float(h["in_flight"]))
+        yield inflight
+
+
+def build_registry(cfg: Any, runtime: RuntimeStats | None = None, *,
+                   pointmap: Callable[[], dict[str, Any] | None] | None = None) -> tuple[CollectorRegistry, TickHistograms]:
     """A registry of its own (not prometheus_client's global one): the agent's collector, tick
-    histograms and the standard ``process_*`` metrics."""
+    histograms, the pointmap server's (``pointmap``: its health, when the model is on a server) and the
+    standard ``process_*`` metrics."""
     registry = CollectorRegistry()
     registry.register(AgentCollector(cfg, runtime))
+    if pointmap is not None:
+        registry.register(PointmapCollector(pointmap))
     ProcessCollector(registry=registry)
     return registry, TickHistograms(registry)

@@ -34,9 +34,12 @@ SEVERITY: dict[str, str] = {
     "scale_unstable": "warning",
     "pose_drift": "critical",
     "store_failing": "critical",
+    "pointmap_unavailable": "warning",
 }
 KINDS = tuple(SEVERITY)
-_CAMERA_KINDS = tuple(k for k in KINDS if k != "store_failing")
+#: Agent-wide kinds (camera None): the database, the pointmap server.
+_AGENT_KINDS = ("store_failing", "pointmap_unavailable")
+_CAMERA_KINDS = tuple(k for k in KINDS if k not in _AGENT_KINDS)
 _SCALE_HISTORY = 10
 
 
@@ -104,12 +107,16 @@ class AlarmMonitor:
         self._cams = {c.name: _Camera(c, now) for c in cameras}
         self._store = RuleState()
         self._store_message = "database writes fail"
+        self._pointmap = RuleState()
+        self._pointmap_message = "pointmap server away"
         for name, b in (baselines or {}).items():
             if name in self._cams:
                 self._cams[name].baseline = (np.asarray(b.centre, dtype=np.float64), np.asarray(b.rotation, dtype=np.float64))
         for camera, kind in active:
             if camera is None and kind == "store_failing":
                 self._store = RuleState(active=True, raised=now)
+            elif camera is None and kind == "pointmap_unavailable":
+                self._pointmap = RuleState(active=True, raised=now)
             elif camera in self._cams and kind in _CAMERA_KINDS:
                 self._cams[camera].rules[kind] = RuleState(active=True, raised=now)
 
@@ -130,6 +137,8 @@ class AlarmMonitor:
     def active(self) -> set[tuple[str | None, str]]:
         """The ``(camera, kind)`` alarms the monitor holds active."""
         out: set[tuple[str | None, str]] = {(None, "store_failing")} if self._store.active else set()
+        if self._pointmap.active:
+            out.add((None, "pointmap_unavailable"))
         for name, cam in self._cams.items():
             out.update((name, kind) for kind, st in cam.rules.items() if st.active)
         return out
@@ -137,12 +146,15 @@ class AlarmMonitor:
     def message(self, camera: str | None, kind: str) -> str:
         """The message of the newest bad observation of a rule (for re-raising after a store outage)."""
         if camera is None:
-            return self._store_message
+            return self._pointmap_message if kind == "pointmap_unavailable" else self._store_message
         return self._cam(camera).messages.get(kind, kind.replace("_", " "))
 
     def raised_time(self, camera: str | None, kind: str) -> float | None:
         """When the monitor raised ``kind`` for ``camera`` (UNIX s), or None if it is not active."""
-        st = self._store if camera is None else self._cam(camera).rules[kind]
+        if camera is None:
+            st = self._pointmap if kind == "pointmap_unavailable" else self._store
+        else:
+            st = self._cam(camera).rules[kind]
         return st.raised
 
     def baseline(self, camera: str) -> tuple[np.ndarray, np.ndarray] | None:
@@ -275,6 +287,25 @@ class AlarmMonitor:
             return []
         text = self._store_message if transition == "raise" else "database writes succeed again"
         return [AlarmEvent(transition, "store_failing", None, SEVERITY["store_failing"], text, now)]
+
+
+    def observe_pointmap(self, down_since: float | None, now: float, after_s: float, error: str = "") -> list[Event]:
+        """Feed the pointmap server's state: ``down_since`` (UNIX s) while it does not answer, None while it
+        does. Agent-wide ``pointmap_unavailable`` is raised once it has been away ``after_s`` seconds
+        (frames fall back meanwhile) and cleared when it answers again."""
+        if down_since is not None:
+            self._pointmap_message = redact(f"pointmap server away for {now - down_since:.0f} s"
+                                            + (f": {error}" if error else ""))
+            if self._pointmap.active or now - down_since < after_s:
+                return []
+            self._pointmap = RuleState(active=True, raised=now)
+            return [AlarmEvent("raise", "pointmap_unavailable", None, SEVERITY["pointmap_unavailable"],
+                               self._pointmap_message, now)]
+        if not self._pointmap.active:
+            return []
+        self._pointmap = RuleState()
+        return [AlarmEvent("clear", "pointmap_unavailable", None, SEVERITY["pointmap_unavailable"],
+                           "pointmap server answers again", now)]
 
 
 def _pose(result: RegistrationResult) -> tuple[np.ndarray, np.ndarray] | None:

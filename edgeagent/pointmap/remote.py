@@ -58,6 +58,8 @@ FAILURE_KINDS = ("refused", "timeout", "server_error", "unloaded", "busy")
 #: KServe v2 datatypes accepted for pointmap/1 tensors (fp16 is sent and received as such, used as float32).
 _FLOAT_TYPES = {"FP32": np.float32, "FP16": np.float16}
 LATENCY_SAMPLES = 2000
+#: The gRPC channel's longest wait between reconnection attempts to a server that went away (ms).
+RECONNECT_MAX_MS = 2000
 
 
 @dataclass(frozen=True)
@@ -226,9 +228,15 @@ class RemotePointmap:
                             root = open(self.ca_file, "rb").read()  # noqa: SIM115 - read once
                         except OSError as exc:
                             raise ModelError(f"pointmap.ca_file {self.ca_file}: cannot read: {exc.strerror}") from None
-                    # One channel for every camera: gRPC multiplexes concurrent calls over it.
+                    # One channel for every camera: gRPC multiplexes concurrent calls over it. Its reconnect
+                    # back-off is capped (gRPC's own grows to 120 s): a server back from a restart is
+                    # used again within seconds, not minutes.
+                    big = 2**31 - 1
+                    args = [("grpc.max_send_message_length", big), ("grpc.max_receive_message_length", big),
+                            ("grpc.initial_reconnect_backoff_ms", 250), ("grpc.min_reconnect_backoff_ms", 250),
+                            ("grpc.max_reconnect_backoff_ms", RECONNECT_MAX_MS)]
                     self._grpc = grpcclient.InferenceServerClient(self.server.address, ssl=self.server.tls,
-                                                                  root_certificates=root)
+                                                                  root_certificates=root, channel_args=args)
                 return self._grpc
         client = getattr(self._local, "client", None)
         if client is None:

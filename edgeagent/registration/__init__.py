@@ -23,7 +23,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from edgeagent.errors import EdgeAgentError
+from edgeagent.errors import EdgeAgentError, PointmapUnavailable
 from edgeagent.registration.result import RegistrationResult, Status
 
 if TYPE_CHECKING:
@@ -215,6 +215,8 @@ def _run_dfm(
     t0 = time.perf_counter()
     try:
         pair = source.infer(frame_rgb, survey_rgb, survey_name=name)
+    except PointmapUnavailable:
+        raise  # a server that is away is not this frame's model failure: the frame path falls back
     except FRAME_ERRORS as exc:  # a model failure is recorded as this frame's failure
         return RegistrationResult(status="failed", method=METHOD, survey_image=name,
                                   reason=f"pointmap source {getattr(source, 'name', '?')} failed: {exc}")

@@ -114,3 +114,14 @@ def test_bench_server_reports_pairs_latency_and_the_servers_batches(triton_serve
     assert r["latency_p50_ms"] <= r["latency_p95_ms"]
     # The server's own statistics: every execution it ran in that second, by batch size.
     assert r["server_batch_sizes"] and sum(int(b) * n for b, n in r["server_batch_sizes"].items()) >= r["pairs"]
+
+
+def test_doctor_checks_the_server_model(triton_server, tmp_path):
+    from edgeagent.doctor import _config_checks
+
+    good = parse_config(f'[pointmap]\nmodel = "{triton_server.url("grpc")}"\n')
+    check = next(c for c in _config_checks(good) if c.what == "pointmap server")
+    assert check.ok and "32" in check.detail
+    away = parse_config(f'[pointmap]\nmodel = "grpc://127.0.0.1:{free_port()}/pointmap"\ntimeout_s = 2\n')
+    check = next(c for c in _config_checks(away) if c.what == "pointmap server")
+    assert not check.ok and "refused" in check.detail
