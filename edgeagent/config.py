@@ -617,6 +617,38 @@ def _in_range(path: str, key: str, value: float, problems: list[str]) -> None:
         problems.append(f"{path}: expected a number in {lo}{low:g}, {high:g}], got {value!r}")
 
 
+#: ``pointmap.model`` URL schemes of a server model -> (protocol, TLS).
+POINTMAP_SCHEMES: dict[str, tuple[str, bool]] = {
+    "grpc": ("grpc", False), "grpcs": ("grpc", True), "http": ("http", False), "https": ("http", True),
+}
+
+
+def server_url_problem(url: str) -> str | None:
+    """Why ``url`` is not a pointmap server model URL (``pointmap.model``), or None (pure: the config check
+    and :func:`edgeagent.pointmap.remote.parse_server_url` use it)."""
+    from urllib.parse import urlsplit
+
+    try:
+        parts = urlsplit(url.strip())
+        port = parts.port
+    except ValueError as exc:
+        return f"not a valid URL ({redact(str(exc))})"
+    if parts.scheme.lower() not in POINTMAP_SCHEMES:
+        return f"unsupported scheme {parts.scheme!r} (expected one of {', '.join(s + '://' for s in POINTMAP_SCHEMES)})"
+    if not parts.hostname:
+        return "no host"
+    if port == 0:
+        return "port 0"
+    segs = [s for s in parts.path.split("/") if s]
+    if not segs:
+        return "no model name (expected SCHEME://HOST:PORT/MODEL)"
+    if len(segs) == 2 or len(segs) > 3 or (len(segs) == 3 and (segs[1] != "versions" or not segs[2].isdigit())):
+        return "expected SCHEME://HOST:PORT/MODEL or SCHEME://HOST:PORT/MODEL/versions/N"
+    if parts.query or parts.fragment:
+        return "no query or fragment expected"
+    return None
+
+
 def _url_problem(url: str) -> str | None:
     """Why a camera URL cannot be streamed (scheme, host, port), or None. Passwords never shown."""
     from urllib.parse import urlsplit
@@ -845,8 +877,6 @@ def _check_values(cfg: Config, problems: list[str]) -> None:
     if pm == "simulated" and not cfg.pointmap.sim_dir:
         problems.append("pointmap.sim_dir: required when pointmap.model = 'simulated'")
     if "://" in pm:
-        from edgeagent.pointmap.remote import server_url_problem
-
         if (why := server_url_problem(pm)) is not None:
             problems.append(f"pointmap.model: {why}, got {cfg.pointmap.masked_model!r}")
     elif pm not in ("none", "simulated") and not pm.endswith(".onnx"):

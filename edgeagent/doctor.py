@@ -187,15 +187,17 @@ def format_table(checks: list[Check]) -> str:
 
 
 def _server_model_check(cfg: Config) -> Check:
-    """The pointmap server answers and serves a pointmap/1 model (URL masked; one metadata round trip)."""
-    from edgeagent.errors import ModelError
-    from edgeagent.pointmap.remote import RemotePointmap, parse_server_url
+    """The pointmap server's port answers (a TCP connect; the model and its contract: ``edgeagent model
+    check URL``). The URL's password is masked."""
+    import socket
+    from urllib.parse import urlsplit
 
-    p = cfg.pointmap
+    parts = urlsplit(cfg.pointmap.model)
+    port = parts.port or (8001 if parts.scheme.startswith("grpc") else 8000)
+    where = cfg.pointmap.masked_model
     try:
-        src = RemotePointmap(parse_server_url(p.model), timeout_s=p.timeout_s, token=p.token, tls=p.tls,
-                             ca_file=p.ca_file)
-    except ModelError as exc:
-        return Check("pointmap server", False, str(exc))
-    return Check("pointmap server", True, f"{src.name}: {src.info.family} {src.info.width}x{src.info.height}, "
-                                          f"max batch {src.max_batch_size}")
+        with socket.create_connection((parts.hostname, port), timeout=min(5.0, cfg.pointmap.timeout_s)):
+            pass
+    except OSError as exc:
+        return Check("pointmap server", False, f"{where}: {parts.hostname}:{port} does not answer ({exc.strerror or exc})")
+    return Check("pointmap server", True, f"{where} answers (its model: edgeagent model check {where})")

@@ -28,6 +28,8 @@ from urllib.parse import unquote, urlsplit
 
 import numpy as np
 
+from edgeagent.config import POINTMAP_SCHEMES as SCHEMES
+from edgeagent.config import server_url_problem
 from edgeagent.errors import ModelError, PointmapUnavailable
 from edgeagent.pointmap.base import PairPointmaps
 from edgeagent.pointmap.contract import INPUTS, ModelInfo, TensorSpec, validate_signature
@@ -38,21 +40,15 @@ if TYPE_CHECKING:
     from edgeagent.config import PointmapConfig
 
 __all__ = [
-    "SCHEMES",
     "ServerModel",
     "RemotePointmap",
     "parse_server_url",
-    "server_url_problem",
     "source_from_config",
     "FAILURE_KINDS",
 ]
 
 log = logging.getLogger("edgeagent.pointmap")
 
-#: URL scheme -> (protocol, TLS).
-SCHEMES: dict[str, tuple[str, bool]] = {
-    "grpc": ("grpc", False), "grpcs": ("grpc", True), "http": ("http", False), "https": ("http", True),
-}
 #: Why a request found no server, as counted in :meth:`RemotePointmap.health`.
 FAILURE_KINDS = ("refused", "timeout", "server_error", "unloaded", "busy")
 #: KServe v2 datatypes accepted for pointmap/1 tensors (fp16 is sent and received as such, used as float32).
@@ -102,29 +98,6 @@ def parse_server_url(url: str) -> ServerModel:
     return ServerModel(protocol=protocol, host=parts.hostname or "", port=parts.port or (8001 if protocol == "grpc" else 8000),
                        model=segs[0], version=segs[2] if len(segs) == 3 else "", tls=tls,
                        username=unquote(parts.username or ""), password=unquote(parts.password or ""))
-
-
-def server_url_problem(url: str) -> str | None:
-    """Why ``url`` is not a server model URL, or None (pure; the config check uses it)."""
-    try:
-        parts = urlsplit(url.strip())
-        port = parts.port
-    except ValueError as exc:
-        return f"not a valid URL ({redact(str(exc))})"
-    if parts.scheme.lower() not in SCHEMES:
-        return f"unsupported scheme {parts.scheme!r} (expected one of {', '.join(s + '://' for s in SCHEMES)})"
-    if not parts.hostname:
-        return "no host"
-    if port == 0:
-        return "port 0"
-    segs = [s for s in parts.path.split("/") if s]
-    if not segs:
-        return "no model name (expected SCHEME://HOST:PORT/MODEL)"
-    if len(segs) == 2 or len(segs) > 3 or (len(segs) == 3 and (segs[1] != "versions" or not segs[2].isdigit())):
-        return "expected SCHEME://HOST:PORT/MODEL or SCHEME://HOST:PORT/MODEL/versions/N"
-    if parts.query or parts.fragment:
-        return "no query or fragment expected"
-    return None
 
 
 def classify(exc: BaseException) -> str:

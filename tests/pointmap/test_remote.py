@@ -7,11 +7,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from edgeagent.config import PointmapConfig, parse_config
+from edgeagent.config import PointmapConfig, parse_config, server_url_problem
 from edgeagent.errors import ConfigError, ModelError, PointmapUnavailable
 from edgeagent.pointmap.base import load_pointmap_source
 from edgeagent.pointmap.onnx_model import OnnxPointmap
-from edgeagent.pointmap.remote import RemotePointmap, classify, parse_server_url, server_url_problem
+from edgeagent.pointmap.remote import RemotePointmap, classify, parse_server_url
 from tests.fixtures.triton import free_port, start_triton
 
 
@@ -121,7 +121,7 @@ def test_doctor_checks_the_server_model(triton_server, tmp_path):
 
     good = parse_config(f'[pointmap]\nmodel = "{triton_server.url("grpc")}"\n')
     check = next(c for c in _config_checks(good) if c.what == "pointmap server")
-    assert check.ok and "32" in check.detail
+    assert check.ok and "answers" in check.detail
     away = parse_config(f'[pointmap]\nmodel = "grpc://127.0.0.1:{free_port()}/pointmap"\ntimeout_s = 2\n')
     check = next(c for c in _config_checks(away) if c.what == "pointmap server")
-    assert not check.ok and "refused" in check.detail
+    assert not check.ok and "does not answer" in check.detail
