@@ -102,7 +102,9 @@ def _config_checks(cfg: Config) -> list[Check]:
         if manifest.is_file():
             checks.append(_retrieval_method_check(Path(ref), cfg.retrieval.method))
     model = cfg.pointmap.model
-    if model not in ("none", "simulated"):
+    if "://" in model:
+        checks.append(_server_model_check(cfg))
+    elif model not in ("none", "simulated"):
         checks.append(Check("pointmap model", Path(model).is_file(), model if Path(model).is_file() else f"{model} not found"))
     elif model == "simulated":
         sim = Path(cfg.pointmap.sim_dir) / "sim.json"
@@ -182,3 +184,20 @@ def format_table(checks: list[Check]) -> str:
         mark = "ok  " if c.ok else ("FAIL" if c.required else "warn")
         lines.append(f"{mark}  {c.what.ljust(width)}  {c.detail}")
     return os.linesep.join(lines)
+
+
+def _server_model_check(cfg: Config) -> Check:
+    """The pointmap server's port answers (a TCP connect; the model and its contract: ``edgeagent model
+    check URL``). The URL's password is masked."""
+    import socket
+    from urllib.parse import urlsplit
+
+    parts = urlsplit(cfg.pointmap.model)
+    port = parts.port or (8001 if parts.scheme.startswith("grpc") else 8000)
+    where = cfg.pointmap.masked_model
+    try:
+        with socket.create_connection((parts.hostname, port), timeout=min(5.0, cfg.pointmap.timeout_s)):
+            pass
+    except OSError as exc:
+        return Check("pointmap server", False, f"{where}: {parts.hostname}:{port} does not answer ({exc.strerror or exc})")
+    return Check("pointmap server", True, f"{where} answers (its model: edgeagent model check {where})")
