@@ -96,7 +96,7 @@ def test_server_killed_falls_back_to_pnp_and_resumes_when_restarted(reference_ti
         assert health["state"] == "down" and sum(health["errors"].values()) >= 2
         assert "pointmap server down" in agent.status_line()
         with Store.open(agent.cfg.database_path, readonly=True) as s:
-            assert s.query("PRAGMA integrity_check")[0][0] == "ok"
+            assert s.integrity_check() == ["ok"]
 
         server.start()  # same ports
         for _ in range(20):  # the channel reconnects within its capped back-off (a frame may still fall back)
