@@ -18,6 +18,7 @@ import json
 import os
 import sys
 from collections import Counter
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -35,7 +36,10 @@ ROW_KEYS = ("frames", "ok", *(b[0] for b in BANDS), "wrong_ok", "centre_err_medi
 
 
 def configure(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--sim", required=True, metavar="DIR", help="a site generated with sim generate --conditions")
+    p.add_argument("--sim", required=True, metavar="DIR", action="append",
+                   help="a site generated with sim generate --conditions; repeat for several sites of one survey (the "
+                        "same preset and seed, other conditions), registered one after another as later days of the "
+                        "same cameras (each camera's self-calibration carries over)")
     p.add_argument("--reference", required=True, metavar="DIR",
                    help="reference bundle of its survey (survey build; the plain site's of the same preset and seed serves)")
     p.add_argument("--method", choices=["pnp", "2dfm-ransac"], default="pnp")
@@ -70,13 +74,19 @@ def summarise(per_frame: list[dict[str, Any]]) -> dict[str, dict[str, Any]]:
 def _reason_kind(reason: str) -> str:
     """A rejection reason without its numbers (``"too dark: sensor noise ..."`` -> ``"too dark"``)."""
     head = reason.split(":")[0].strip()
+    if head.startswith("uncalibrated wide-angle lens"):
+        head = "uncalibrated wide-angle lens"
     return head + (" (low-contrast frame)" if "low-contrast frame" in reason else "")
 
 
-def run_bench(sim_dir: Path, reference: Path, method: str = "pnp", n_frames: int = 0, seed: int = 0,
+def run_bench(sim_dir: Path | Sequence[Path], reference: Path, method: str = "pnp", n_frames: int = 0, seed: int = 0,
               progress: bool = True, checkpoint: Any = None, self_calibration_frames: int = 8,
               contrast: str = "none") -> dict[str, Any]:
-    """Register every frame (or ``n_frames`` of them) of ``sim_dir`` with ``method``; the JSON document."""
+    """Register every frame (or ``n_frames`` of each site) of ``sim_dir`` with ``method``; the JSON document.
+
+    ``sim_dir``: one site or several of the same survey (their ``survey/gt/centres.csv`` identical, else
+    :class:`BadInputError`), registered in the order given with one self-calibration for all: the same
+    cameras on later days."""
     import cv2
 
     from edgeagent.bench.registration import Site, survey_picker
@@ -87,47 +97,54 @@ def run_bench(sim_dir: Path, reference: Path, method: str = "pnp", n_frames: int
     from edgeagent.registration.self_calibration import SelfCalibration
     from edgeagent.survey.bundle import ReferenceBundle
 
-    site = Site(sim_dir)
-    conds: dict[tuple[str, int], str] = {}
-    for cam in site.meta["cameras"]:
-        for f in cam["frames"]:
-            if "condition" not in f:
-                raise BadInputError(f"{sim_dir / 'sim.json'}: camera {cam['name']} frame {f['index']} has no "
-                                    "condition: generate the site with sim generate --conditions")
-            conds[(cam["name"], f["index"])] = f["condition"]["name"]
+    sim_dirs = [Path(sim_dir)] if isinstance(sim_dir, (str, Path)) else [Path(d) for d in sim_dir]
+    sites = [Site(d) for d in sim_dirs]
+    site = sites[0]
+    conds: dict[tuple[int, str, int], str] = {}
+    for k, (d, st) in enumerate(zip(sim_dirs, sites, strict=True)):
+        if k and (d / "survey" / "gt" / "centres.csv").read_bytes() != (sim_dirs[0] / "survey" / "gt" / "centres.csv").read_bytes():
+            raise BadInputError(f"{d}: its survey is not {sim_dirs[0]}'s (survey/gt/centres.csv differs): several "
+                                "--sim sites must share one survey (the same preset and seed)")
+        for cam in st.meta["cameras"]:
+            for f in cam["frames"]:
+                if "condition" not in f:
+                    raise BadInputError(f"{d / 'sim.json'}: camera {cam['name']} frame {f['index']} has no "
+                                        "condition: generate the site with sim generate --conditions")
+                conds[(k, cam["name"], f["index"])] = f["condition"]["name"]
     bundle = ReferenceBundle.load(reference)
-    align, alignment = survey_alignment(bundle, sim_dir)
+    align, alignment = survey_alignment(bundle, sim_dirs[0])
     cfg = Config(site=SiteConfig(aoi=site.aoi), registration=RegistrationConfig(method=method, seed=seed,
                                                                       self_calibration_frames=self_calibration_frames,
                                                                       contrast=contrast))
     pick, survey_choice = survey_picker(bundle, cfg)
-    source = None
+    sources: list[Any] = [None] * len(sites)
     if method == "2dfm-ransac":
         from edgeagent.sim.pointmap_model import SimulatedPointmap
 
-        source = SimulatedPointmap(sim_dir, seed=seed)
+        sources = [SimulatedPointmap(d, seed=seed) for d in sim_dirs]
     # Each camera self-calibrates from its own frames, in their order, as in the daemon.
     calibration = SelfCalibration(cfg.registration.self_calibration_frames)
-    frames = site.pick(n_frames) if n_frames else list(site.frames)
+    frames = [(k, f) for k, st in enumerate(sites) for f in (st.pick(n_frames) if n_frames else list(st.frames))]
     load0 = os.getloadavg()
     per_frame: list[dict[str, Any]] = []
 
     def document() -> dict[str, Any]:
-        return {"bench": "conditions", "sim": str(sim_dir), "reference": str(reference), "method": method,
+        return {"bench": "conditions", "sim": str(sim_dirs[0]), "sims": [str(d) for d in sim_dirs], "reference": str(reference), "method": method,
                 "survey_choice": survey_choice, "survey_alignment": alignment,
                 "self_calibration_frames": self_calibration_frames, "contrast": contrast, "frames": len(per_frame), "load_avg_start": load0,
                 "load_avg_end": os.getloadavg(), "lens": site.meta.get("conditions", {}).get("lens", "pinhole"),
                 "conditions": summarise(per_frame), "calibration": _calibrations(site, calibration),
                 "per_frame": per_frame}  # fmt: skip
 
-    for i, f in enumerate(frames):
+    for i, (k, f) in enumerate(frames):
         bgr = cv2.imread(str(f["file"]), cv2.IMREAD_COLOR)
         if bgr is None:
             raise BadInputError(f"{f['file']}: cannot read the frame")
         rgb = cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
         names = pick(rgb, f)
-        res, _ = register_camera_frame(f["camera"], rgb, bundle, names, cfg, calibration, source)
-        rec: dict[str, Any] = {"camera": f["camera"], "frame": f["index"], "condition": conds[(f["camera"], f["index"])],
+        res, _ = register_camera_frame(f["camera"], rgb, bundle, names, cfg, calibration, sources[k])
+        rec: dict[str, Any] = {"site": k, "camera": f["camera"], "frame": f["index"],
+                               "condition": conds[(k, f["camera"], f["index"])],
                                "status": res.status, "reason": res.reason or "", "survey_image": res.survey_image,
                                "intrinsics": (res.extras.get("intrinsics") or {}).get("model")}
         if res.ok:
@@ -221,9 +238,10 @@ def format_table(doc: dict[str, Any]) -> str:
 def run(args: argparse.Namespace) -> int:
     from edgeagent.errors import BadInputError
 
-    sim_dir, reference = Path(args.sim), Path(args.reference)
-    if not (sim_dir / "sim.json").exists():
-        raise BadInputError(f"{sim_dir}: not a simulated site (no sim.json)")
+    sim_dirs, reference = [Path(d) for d in args.sim], Path(args.reference)
+    for sim_dir in sim_dirs:
+        if not (sim_dir / "sim.json").exists():
+            raise BadInputError(f"{sim_dir}: not a simulated site (no sim.json)")
     if not (reference / "reference.json").exists():
         raise BadInputError(f"{reference}: not a reference bundle (no reference.json)")
 
@@ -233,7 +251,7 @@ def run(args: argparse.Namespace) -> int:
 
     if args.self_calibration_frames == 1 or args.self_calibration_frames < 0:
         raise BadInputError(f"--self-calibration-frames {args.self_calibration_frames}: expected 0 (off) or at least 2")
-    doc = run_bench(sim_dir, reference, args.method, args.frames, args.seed, checkpoint=checkpoint,
+    doc = run_bench(sim_dirs, reference, args.method, args.frames, args.seed, checkpoint=checkpoint,
                     self_calibration_frames=args.self_calibration_frames, contrast=args.contrast)
     print(format_table(doc))
     checkpoint(doc)

@@ -75,6 +75,7 @@ def register_frame(
     rank_views: bool = False,
     intrinsics: Intrinsics | None = None,
     history: CameraHistory | None = None,
+    pnp_result: RegistrationResult | None = None,
 ) -> RegistrationResult:
     """Register one frame (h,w,3 uint8 RGB, original size) against survey image(s) of a reference bundle.
 
@@ -92,14 +93,17 @@ def register_frame(
     (:mod:`edgeagent.registration.self_calibration`), used by pnp (both as the method and as 2dfm-ransac's
     pose refinement); None = pnp estimates the focal length per frame. ``history``: the camera's recent
     accepted frames, for pnp's focal and pose checks (:mod:`edgeagent.registration.camera_history`; the
-    daemon's frame path keeps one per camera and adds the frames it accepts).
+    daemon's frame path keeps one per camera and adds the frames it accepts). ``pnp_result``: 2dfm-ransac
+    only, pnp's result for this frame already made (:func:`register_camera_frame` makes it on the camera's
+    calibration); it stands in for the pnp run of the pose refinement and the cross-check, and the
+    frame-quality gate it passed is not run again.
     """
     names = [survey_name] if isinstance(survey_name, str) else list(survey_name)
     method = method or cfg.registration.method
     from edgeagent.registration.frame_quality import assess  # a dark, blank or fogged-out frame is refused
 
-    quality = assess(frame_rgb, cfg.registration.min_inliers)
-    if quality.reason is not None:
+    quality = assess(frame_rgb, cfg.registration.min_inliers) if pnp_result is None else None
+    if quality is not None and quality.reason is not None:
         return RegistrationResult(status="rejected", method=str(method), reason=quality.reason,
                                   survey_image=names[0] if names else None, extras={"frame_quality": quality.todict()})
     if method == "pnp":
@@ -108,14 +112,14 @@ def register_frame(
     if method != "2dfm-ransac":
         return RegistrationResult(status="failed", method=str(method), reason=f"unknown registration.method {method!r}")
     reg = cfg.registration
-    pnp = None
-    if reg.pose_refine == "pnp" or reg.cross_check:
+    pnp = pnp_result
+    if pnp is None and (reg.pose_refine == "pnp" or reg.cross_check):
         t0 = time.perf_counter()
         pnp = _run_pnp(frame_rgb, bundle, names, cfg, features=features, intrinsics=intrinsics, history=history)
         pnp = dataclasses.replace(pnp, timings_ms={**pnp.timings_ms, "total": 1e3 * (time.perf_counter() - t0)})
     res = _run_dfm(frame_rgb, bundle, names, cfg, source, pose_prior=pnp)
     if pnp is not None and "pnp" not in res.timings_ms:
-        res = dataclasses.replace(res, timings_ms={**res.timings_ms, "pnp": pnp.timings_ms["total"]})
+        res = dataclasses.replace(res, timings_ms={**res.timings_ms, "pnp": pnp.timings_ms.get("total", 0.0)})
     if reg.cross_check and pnp is not None:
         res = _cross_check(res, pnp)
     return res
@@ -140,21 +144,71 @@ def register_camera_frame(
     frames. Returns the result and the camera's calibration state when it changed (a fit made or refused,
     a calibration dropped: the caller stores it), else None.
 
-    With ``registration.method = "pnp"`` and a calibrated camera, pnp registers on the camera's intrinsics;
-    a frame that does not fit them (rejected, or reprojecting worse than the fit allows) is registered
-    again with a per-frame focal and that result kept when ok (``extras["intrinsics"]["misfit"]``):
-    consecutive misfits (a PTZ zoom) drop the calibration, which is then estimated again. Every ok pnp
-    result feeds the calibration (:meth:`SelfCalibration.observe`).
+    Wherever pnp runs (``registration.method = "pnp"``, and 2dfm-ransac's pose refinement
+    ``pose_refine = "pnp"`` or its ``cross_check``) and the camera is calibrated, pnp registers on the
+    camera's intrinsics; a frame that does not fit them (rejected, or reprojecting worse than the fit
+    allows) is registered again with a per-frame focal and that result kept when ok
+    (``extras["intrinsics"]["misfit"]``): consecutive misfits (a PTZ zoom) drop the calibration, which is
+    then estimated again. Every ok pnp result feeds the calibration (:meth:`SelfCalibration.observe`).
+    2dfm-ransac then adopts (or declines) that pnp result as it would its own pnp run.
+
+    Before a camera's first fit, a frame whose per-frame k1 says the lens is wide-angle (``|k1| >``
+    :data:`~edgeagent.registration.self_calibration.PROVISIONAL_K1`) is provisional: its pairs go into the
+    self-calibration and the result is ``rejected`` ("uncalibrated wide-angle lens ..."), never ok.
     """
-    method = cfg.registration.method
+    reg = cfg.registration
+    method = reg.method
+    if method == "pnp":
+        return _calibrated_pnp(camera, frame_rgb, bundle, survey_name, cfg, calibration, features=features,
+                               rank_views=rank_views, now=now, history=history)
+    if method != "2dfm-ransac" or not (reg.pose_refine == "pnp" or reg.cross_check):
+        return register_frame(frame_rgb, bundle, survey_name, cfg, source, features=features, rank_views=rank_views,
+                              history=history), None
+    # 2dfm-ransac's pnp on the camera's calibration, exactly as the pnp method registers (undistorted
+    # pairs, calibrated K; the per-frame retry on a misfit; the probation of a new fit), then the Sim3.
+    pnp, changed = _calibrated_pnp(camera, frame_rgb, bundle, survey_name, cfg, calibration, features=features,
+                                   now=now, history=history)
+    if "frame_quality" in pnp.extras:  # refused before any method: the same refusal, as 2dfm-ransac's
+        from edgeagent.registration.dfm_ransac import METHOD
+
+        return dataclasses.replace(pnp, method=METHOD), None
+    if pnp.extras.get("provisional") is not None:
+        # The camera's lens is not known yet: nothing on it is trusted, the Sim3 alone neither.
+        from edgeagent.registration.dfm_ransac import METHOD
+
+        return dataclasses.replace(pnp, method=METHOD), changed
+    res = register_frame(frame_rgb, bundle, survey_name, cfg, source, features=features, history=history,
+                         pnp_result=pnp)
+    if pnp.extras.get("intrinsics") is not None:
+        res = dataclasses.replace(res, extras={**res.extras, "intrinsics": pnp.extras["intrinsics"]})
+    return res, changed
+
+
+def _calibrated_pnp(
+    camera: str,
+    frame_rgb: np.ndarray,
+    bundle: ReferenceBundle,
+    survey_name: str | Sequence[str],
+    cfg: Config,
+    calibration: SelfCalibration,
+    *,
+    features: Features | None = None,
+    rank_views: bool = False,
+    now: float | None = None,
+    history: CameraHistory | None = None,
+) -> tuple[RegistrationResult, CameraCalibration | None]:
+    """pnp on ``camera``'s self-calibration (see :func:`register_camera_frame`); the result and the changed
+    calibration state, or None."""
+    from edgeagent.registration.self_calibration import provisional_reason
+
     h, w = frame_rgb.shape[:2]
-    intr = calibration.intrinsics(camera, w, h) if method == "pnp" else None
+    intr = calibration.intrinsics(camera, w, h)
+    kw = {"method": "pnp", "features": features, "rank_views": rank_views}
     # ``history`` (pnp's focal and pose checks against the camera's recent frames) judges the frame as the
     # camera is calibrated; the per-frame retry below, which asks whether the lens changed (a zoom), is
     # judged on its own checks.
-    res = register_frame(frame_rgb, bundle, survey_name, cfg, source, features=features, rank_views=rank_views,
-                         intrinsics=intr, history=history)
-    if method != "pnp" or not calibration.enabled or "frame_quality" in res.extras:
+    res = register_frame(frame_rgb, bundle, survey_name, cfg, intrinsics=intr, history=history, **kw)
+    if not calibration.enabled or "frame_quality" in res.extras:
         return res, None  # a refused frame says nothing about the lens
     # A frame that does not fit the calibration is tried with a per-frame focal: when that registers, the
     # image has changed (a zoom); when neither does, the frame says nothing about the lens (fog, a wall).
@@ -163,19 +217,37 @@ def register_camera_frame(
     free = None
     probation = intr is not None and calibration.on_probation(camera)
     if intr is not None and (probation or calibration.misfit(camera, res)):
-        free = register_frame(frame_rgb, bundle, survey_name, cfg, source, features=features, rank_views=rank_views)
+        free = register_frame(frame_rgb, bundle, survey_name, cfg, **kw)
     if probation:
         dropped = calibration.judge(camera, res, free, now=now)
         if dropped is not None:
             note = {**free.extras["intrinsics"], "misfit": dropped.reason}
-            return dataclasses.replace(free, extras={**free.extras, "intrinsics": note}), dropped
+            return _provisional(dataclasses.replace(free, extras={**free.extras, "intrinsics": note}), calibration,
+                                camera), dropped
     misfit = free is not None and calibration.misfit(camera, res) and (res.ok or free.ok)
     changed = calibration.observe(camera, res, w, h, calibrated=intr is not None, misfit=misfit, now=now)
     if misfit and free.ok:
         note = {**free.extras["intrinsics"], "misfit": (f"on the calibration: {res.status}, reprojection "
                                                         f"{res.extras.get('reproj_rmse_px')} px")}
         res = dataclasses.replace(free, extras={**free.extras, "intrinsics": note})
+    if intr is None and provisional_reason(res, calibration.state(camera)):
+        return _provisional(res, calibration, camera), changed
     return res, changed
+
+
+def _provisional(res: RegistrationResult, calibration: SelfCalibration, camera: str) -> RegistrationResult:
+    """``res`` (registered with a per-frame focal and k1) refused as provisional when its k1 says the lens is
+    wide-angle: a per-frame focal and k1 trade off against depth (measured: metres off on the small site's
+    mast camera), so such a pose waits for the camera's fit. Its pairs have gone into the calibration."""
+    from edgeagent.registration.self_calibration import provisional_reason
+
+    why = provisional_reason(res, calibration.state(camera))
+    if not why:
+        return res
+    return dataclasses.replace(res, status="rejected", reason=why, world_from_camera=None, camera_centre=None,
+                               camera_rotation=None, cloud_xyz=np.zeros((0, 3), np.float32),
+                               cloud_rgb=np.zeros((0, 3), np.uint8),
+                               extras={**res.extras, "provisional": {"centre": [float(v) for v in res.camera_centre]}})
 
 
 def _run_pnp(frame_rgb: np.ndarray, bundle: ReferenceBundle, names: list[str], cfg: Config, *,

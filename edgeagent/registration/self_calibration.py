@@ -31,7 +31,7 @@ from typing import Any
 import numpy as np
 
 __all__ = ["Intrinsics", "Observation", "CameraCalibration", "SelfCalibration", "calibrate", "project",
-           "normalise", "CalibrationError", "MISFIT_FACTOR", "MISFIT_FLOOR_PX"]
+           "normalise", "CalibrationError", "MISFIT_FACTOR", "MISFIT_FLOOR_PX", "PROVISIONAL_K1", "provisional_reason"]
 
 #: Points used per frame in the fit (an even stride over the inliers): 600 pairs of a frame constrain its
 #: six pose parameters many times over, and keep one fit of 8 frames well under a second.
@@ -57,6 +57,13 @@ MIN_FRAME_FIT = 0.5
 #: (fitted to frames registered wrong, or extrapolating the lens past the pairs it saw) and is dropped.
 PROBATION_FRAMES = 3
 PROBATION_RATIO = 0.9
+#: Before a camera's first fit, a frame registered with a per-frame focal whose per-frame k1 is beyond
+#: this (a wide-angle lens) is provisional, never ok: over a nearly planar site seen obliquely the
+#: per-frame focal and k1 trade off against depth (the small site's mast camera, k1 -0.33: 0.8-1.6 m and up
+#: to 2.8 deg off before its fit, within 8 cm after). On a pinhole camera the per-frame k1 scatters by
+#: about 0.001 (the tiny site's six frames: 0.000002-0.00076), where a per-frame pose is what pnp always
+#: gave (centimetres): 0.02 is twenty times that scatter, and the accuracy the issue asks of a fitted k1.
+PROVISIONAL_K1 = 0.02
 #: Consecutive misfits after which the calibration is dropped and estimated again from new frames.
 MISFITS_TO_REFIT = 3
 #: The fit is refused when the lens mapping folds (stops growing with the radius) before this multiple of
@@ -327,6 +334,20 @@ class CameraCalibration:
                    collected=0, recent_rmse_px=d.get("recent_rmse_px"), misfits=int(d.get("misfits") or 0),
                    refits=int(d.get("refits") or 0), reason=d.get("reason"), updated=float(d.get("updated") or 0.0),
                    probation=int(d.get("probation") or 0))
+
+
+def provisional_reason(result: Any, state: CameraCalibration) -> str:
+    """Why ``result``, registered with a per-frame focal and k1 while its camera had no fit, is only
+    provisional: its per-frame ``|k1|`` > :data:`PROVISIONAL_K1`; '' when it is not (a pinhole-like lens, a
+    frame not ok or registered on a fit). ``state``: the camera's calibration state, for the message."""
+    intr = (result.extras or {}).get("intrinsics") or {}
+    if not result.ok or intr.get("model") != "per-frame focal":
+        return ""
+    k1 = float(intr.get("k1") or 0.0)
+    if abs(k1) <= PROVISIONAL_K1:
+        return ""
+    return (f"uncalibrated wide-angle lens (per-frame k1 {k1:.3f}, |k1| > {PROVISIONAL_K1}): the pose waits for "
+            f"the camera's self-calibration ({state.collected or state.needed} of {state.needed} frames collected)")
 
 
 class SelfCalibration:

@@ -89,6 +89,66 @@ def test_the_estimated_k1_is_the_lens_s(wide_run):
     assert intr.rmse_px < 1.5 and intr.pinhole_rmse_px > 3 * intr.rmse_px, intr
 
 
+@pytest.fixture(scope="module")
+def wide_dfm_run(sim_tiny_wide, reference_tiny):
+    """The wide-lens camera's frames through 2dfm-ransac (the simulated pointmap, pnp's pose refinement) with a
+    3-frame self-calibration, in order; and the same frames through 2dfm-ransac with a per-frame focal."""
+    from edgeagent.bench.registration import survey_picker
+    from edgeagent.sim.pointmap_model import SimulatedPointmap
+    from edgeagent.survey.bundle import ReferenceBundle
+
+    site, frames = _frames(sim_tiny_wide)
+    bundle = ReferenceBundle.load(reference_tiny)
+    cfg = Config(site=SiteConfig(aoi=site.aoi), registration=RegistrationConfig(method="2dfm-ransac", self_calibration_frames=3))
+    pick, _ = survey_picker(bundle, cfg)
+    source = SimulatedPointmap(sim_tiny_wide, seed=0)
+    calib = SelfCalibration(3)
+    names = [pick(rgb, f) for f, rgb in frames]
+    on_fit = [register_camera_frame(f["camera"], rgb, bundle, n, cfg, calib, source)[0]
+              for (f, rgb), n in zip(frames, names, strict=True)]
+    per_frame = [register_frame(rgb, bundle, n, cfg, source) for (f, rgb), n in zip(frames, names, strict=True)]
+    return frames, calib, on_fit, per_frame
+
+
+def _err(res, frame):
+    return pose_errors(res.camera_centre, res.camera_rotation, frame["cam_from_world"]) if res.ok else None
+
+
+def test_2dfm_ransac_refines_its_pose_on_the_camera_s_self_calibration(wide_dfm_run):
+    """2dfm-ransac's pnp refinement uses the stored calibration as the pnp method does: the frames after the
+    camera's fit are registered on it and placed closer than the same frames with a per-frame focal."""
+    frames, calib, on_fit, per_frame = wide_dfm_run
+    cam = frames[0][0]["camera"]
+    assert calib.state(cam).state == "calibrated", calib.state(cam).todict()
+    fitted = [i for i, r in enumerate(on_fit) if r.ok and r.extras["intrinsics"]["model"] == "self-calibrated"]
+    assert len(fitted) >= 2, [(r.status, r.reason, r.extras.get("intrinsics")) for r in on_fit]
+    assert all(on_fit[i].method == "2dfm-ransac" and on_fit[i].extras["pose_refine"]["source"] == "pnp" for i in fitted)
+    cal_m = float(np.median([_err(on_fit[i], frames[i][0])["centre_err_m"] for i in fitted]))
+    free = [_err(per_frame[i], frames[i][0]) for i in fitted]
+    free_m = float(np.median([e["centre_err_m"] if e is not None else math.inf for e in free]))
+    assert cal_m < 0.05 and cal_m < 0.7 * free_m, (cal_m, free_m)
+
+
+def test_wide_lens_frames_before_the_camera_s_first_fit_are_never_ok(wide_dfm_run, sim_tiny, reference_tiny):
+    """Before a camera's first fit a per-frame k1 of a wide lens is not trusted (it trades off against depth):
+    those frames are refused as provisional, their pairs collected for the fit; a pinhole camera's are ok."""
+    from edgeagent.bench.registration import survey_picker
+    from edgeagent.survey.bundle import ReferenceBundle
+
+    frames, calib, on_fit, _ = wide_dfm_run
+    for r in on_fit[:3]:  # the three frames the fit is made from
+        assert r.status == "rejected" and r.reason.startswith("uncalibrated wide-angle lens"), (r.status, r.reason)
+        assert r.world_from_camera is None and len(r.cloud_xyz) == 0
+    assert calib.state(frames[0][0]["camera"]).intrinsics is not None  # their pairs made the fit
+    site, plain = _frames(sim_tiny)
+    bundle = ReferenceBundle.load(reference_tiny)
+    cfg = Config(site=SiteConfig(aoi=site.aoi), registration=RegistrationConfig(self_calibration_frames=3))
+    pick, _ = survey_picker(bundle, cfg)
+    f, rgb = plain[0]
+    res, _ = register_camera_frame(f["camera"], rgb, bundle, pick(rgb, f), cfg, SelfCalibration(3))
+    assert res.ok and res.extras["intrinsics"]["model"] == "per-frame focal", (res.status, res.reason)
+
+
 # ------------------------------------------------------------------ the fit on exact synthetic data
 
 
