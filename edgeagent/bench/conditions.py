@@ -91,8 +91,8 @@ def run_bench(sim_dir: Path | Sequence[Path], reference: Path, method: str = "pn
 
     from edgeagent.bench.registration import Site, survey_picker
     from edgeagent.config import Config, RegistrationConfig, SiteConfig
-    from edgeagent.errors import BadInputError
-    from edgeagent.registration import register_camera_frame
+    from edgeagent.errors import BadInputError, RetrievalError
+    from edgeagent.registration import refused_frame, register_camera_frame
     from edgeagent.registration.metrics import pose_errors
     from edgeagent.registration.self_calibration import SelfCalibration
     from edgeagent.survey.bundle import ReferenceBundle
@@ -141,8 +141,12 @@ def run_bench(sim_dir: Path | Sequence[Path], reference: Path, method: str = "pn
         if bgr is None:
             raise BadInputError(f"{f['file']}: cannot read the frame")
         rgb = cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
-        names = pick(rgb, f)
-        res, _ = register_camera_frame(f["camera"], rgb, bundle, names, cfg, calibration, sources[k])
+        try:
+            names = pick(rgb, f)
+        except RetrievalError as exc:  # as the daemon's frame path: the gate's reason, else a failed retrieval
+            res = refused_frame(rgb, cfg, f"retrieval failed: {exc}")
+        else:
+            res, _ = register_camera_frame(f["camera"], rgb, bundle, names, cfg, calibration, sources[k])
         rec: dict[str, Any] = {"site": k, "camera": f["camera"], "frame": f["index"],
                                "condition": conds[(k, f["camera"], f["index"])],
                                "status": res.status, "reason": res.reason or "", "survey_image": res.survey_image,

@@ -193,9 +193,11 @@ class FramePath:
         t0 = time.perf_counter()
         calibration = None
         if retrieval_error is not None or not names:
-            # Stored like any failed frame, so that the dashboard shows why and registration_failing can rise.
-            result = RegistrationResult(status="failed", method=reg.method,
-                                        reason=f"retrieval failed: {retrieval_error or 'no survey image'}")
+            # Stored like any failed frame, so that the dashboard shows why and registration_failing can rise; a
+            # dark or blank frame (nothing for retrieval either) is the frame-quality gate's rejection instead.
+            from edgeagent.registration import refused_frame
+
+            result = refused_frame(frame_rgb, self.cfg, f"retrieval failed: {retrieval_error or 'no survey image'}")
         else:
             history = self.history(camera)
             result, changed = register_camera_frame(camera, frame_rgb, self.bundle, names, self.cfg, self.calibration,

@@ -35,7 +35,8 @@ if TYPE_CHECKING:
     from edgeagent.registration.self_calibration import CameraCalibration, Intrinsics, SelfCalibration
     from edgeagent.survey.bundle import ReferenceBundle
 
-__all__ = ["RegistrationResult", "Status", "register_frame", "register_camera_frame", "register_pair", "survey_view"]
+__all__ = ["RegistrationResult", "Status", "register_frame", "register_camera_frame", "register_pair", "refused_frame",
+           "survey_view"]
 
 #: Confident points per view that take part in the mutual nearest-neighbour matching. 20 000 (not the
 #: matcher's 30 000 default) keeps ~90 % of the 3D-3D pairs on the sim at two thirds of the KD-tree work:
@@ -123,6 +124,20 @@ def register_frame(
     if reg.cross_check and pnp is not None:
         res = _cross_check(res, pnp)
     return res
+
+
+def refused_frame(frame_rgb: np.ndarray, cfg: Config, failure: str) -> RegistrationResult:
+    """The result of a frame no survey image could be chosen for (``failure``: why): the frame-quality gate's
+    rejection when the frame is dark, blank or fogged out (its reason says so: the health alarms see "too
+    dark", not a retrieval failure), else ``failed`` with ``failure``."""
+    from edgeagent.registration.frame_quality import assess
+
+    method = str(cfg.registration.method)
+    quality = assess(frame_rgb, cfg.registration.min_inliers)
+    if quality.reason is not None:
+        return RegistrationResult(status="rejected", method=method, reason=quality.reason,
+                                  extras={"frame_quality": quality.todict()})
+    return RegistrationResult(status="failed", method=method, reason=failure)
 
 
 def register_camera_frame(

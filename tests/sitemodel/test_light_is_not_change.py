@@ -1,0 +1,67 @@
+"""A shadow that moved is not a change: the site model's ``changes`` under other light (issue 30, item 5).
+
+The tiny site under conditions (``sim_tiny_conditions``): its frames 3 and 4 share a pose, lit by a low sun
+(10.9 deg up) and by a clear day's. A fixed camera sees each light for hours: each frame is registered
+(pnp), densified and fused three times over two hours, one light, then a day later the other; ``changes``
+since between the two, with the daemon's evidence rules (``sitemodel.min_persist_s``), must report no more
+than the same frames of the plain site (one light, the control: its own noise, 25-48 voxels) do: nothing
+was built. Real SIFT, pycolmap, plane sweep and site model; the simulator's truth is not read.
+
+Not met yet (strict xfail, measured at 2026-12-24 on this branch): 607 added voxels (low sun, then clear)
+and 226 (clear, then low sun) against the control's 25 and 48. Of the 607, 327 are surfaces the plain site's
+model holds too (the low sun left them without depth; the clear frames observe them for the first time),
+the rest 0.25-3.25 m up. ``changes`` judges "added" per (x, y) column seen by the baseline time
+(``observed_columns``), not per voxel known free then: a first-time observation in a seen column counts as
+built. The fix needs the time a voxel was first carved (a site-model row field, a persisted format change).
+"""
+
+from __future__ import annotations
+
+import cv2
+import pytest
+
+from edgeagent.config import Config, SiteConfig, SiteModelConfig
+from edgeagent.sitemodel.changes import ChangeParams, extract_changes
+
+DAY = 86_400.0
+
+
+def _fused(site_dir, reference, order):
+    from edgeagent.bench.registration import Site, survey_picker
+    from edgeagent.densify.live import Densifier
+    from edgeagent.registration import register_frame
+    from edgeagent.sitemodel.model import SiteModel, SiteModelParams
+    from edgeagent.survey.bundle import ReferenceBundle
+
+    site = Site(site_dir)
+    bundle = ReferenceBundle.load(reference)
+    cfg = Config(site=SiteConfig(aoi=site.aoi))
+    pick, _ = survey_picker(bundle, cfg)
+    dens = Densifier(bundle, aoi=tuple(site.aoi))
+    model = SiteModel.create(tuple(site.aoi), SiteModelParams(z_max=12.0))
+    for day, idx in enumerate(order):
+        f = site.frames[idx]
+        rgb = cv2.cvtColor(cv2.imread(str(f["file"])), cv2.COLOR_BGR2RGB)
+        res = register_frame(rgb, bundle, pick(rgb, f), cfg)
+        assert res.ok, (idx, res.reason)
+        for hour in range(3):  # the same light for two hours
+            t = day * DAY + hour * 3600.0
+            dense = dens.densify("jib", rgb, res, now=t)
+            model.fuse(dense.cloud_xyz, dense.camera_centre, t, "jib")
+    params = ChangeParams(min_persist_s=SiteModelConfig().min_persist_s)
+    return extract_changes(model, since=DAY - 1800.0, params=params)
+
+
+def _voxels(ch) -> int:
+    return len(ch.added_xyz) + len(ch.removed_xyz)
+
+
+@pytest.mark.xfail(strict=True, reason="light still becomes change: first-time observations in columns the baseline "
+                   "saw count as added (module docstring; measured 607 / 226 voxels against the control's 25 / 48)")
+@pytest.mark.parametrize("order", [(3, 4), (4, 3)], ids=["low-sun-then-clear", "clear-then-low-sun"])
+def test_a_shadow_that_moved_is_not_a_change(sim_tiny_conditions, sim_tiny, reference_tiny, order):
+    plain = _fused(sim_tiny, reference_tiny, order)
+    lit = _fused(sim_tiny_conditions, reference_tiny, order)
+    # Light may cost no more than the control's own noise (twice it, and 20 voxels: 0.3 m^3 at 0.25 m).
+    assert _voxels(lit) <= 2 * _voxels(plain) + 20, (_voxels(lit), _voxels(plain),
+                                                    [(r.kind, r.voxels) for r in lit.regions][:8])
