@@ -16,6 +16,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import re
 import sys
 from collections import Counter
 from collections.abc import Sequence
@@ -48,6 +49,9 @@ def configure(p: argparse.ArgumentParser) -> None:
     p.add_argument("--contrast", choices=["none", "clahe"], default="none", help="registration.contrast (pnp)")
     p.add_argument("--self-calibration-frames", type=int, default=8, metavar="N",
                    help="registration.self_calibration_frames: frames per self-calibration fit (0 = off, pnp's per-frame focal)")
+    p.add_argument("--keyframes", type=int, default=0, metavar="N",
+                   help="lend each calibrated camera's frame its N keyframes nearest its last pose (0 = off; "
+                        "registration/keyframes.py)")
     p.add_argument("--json", metavar="FILE", help="write the document here (also after every frame)")
 
 
@@ -73,15 +77,16 @@ def summarise(per_frame: list[dict[str, Any]]) -> dict[str, dict[str, Any]]:
 
 def _reason_kind(reason: str) -> str:
     """A rejection reason without its numbers (``"too dark: sensor noise ..."`` -> ``"too dark"``)."""
-    head = reason.split(":")[0].strip()
+    head = reason.split(":")[0].split(" > ")[0].strip()
     if head.startswith("uncalibrated wide-angle lens"):
         head = "uncalibrated wide-angle lens"
+    head = re.sub(r"(?<![A-Za-z0-9])\d+(\.\d+)?(?![A-Za-z0-9])", "N", head)
     return head + (" (low-contrast frame)" if "low-contrast frame" in reason else "")
 
 
 def run_bench(sim_dir: Path | Sequence[Path], reference: Path, method: str = "pnp", n_frames: int = 0, seed: int = 0,
               progress: bool = True, checkpoint: Any = None, self_calibration_frames: int = 8,
-              contrast: str = "none") -> dict[str, Any]:
+              contrast: str = "none", keyframes: int = 0) -> dict[str, Any]:
     """Register every frame (or ``n_frames`` of each site) of ``sim_dir`` with ``method``; the JSON document.
 
     ``sim_dir``: one site or several of the same survey (their ``survey/gt/centres.csv`` identical, else
@@ -93,6 +98,7 @@ def run_bench(sim_dir: Path | Sequence[Path], reference: Path, method: str = "pn
     from edgeagent.config import Config, RegistrationConfig, SiteConfig
     from edgeagent.errors import BadInputError, RetrievalError
     from edgeagent.registration import refused_frame, register_camera_frame
+    from edgeagent.registration.keyframes import Keyframes
     from edgeagent.registration.metrics import pose_errors
     from edgeagent.registration.self_calibration import SelfCalibration
     from edgeagent.survey.bundle import ReferenceBundle
@@ -124,6 +130,7 @@ def run_bench(sim_dir: Path | Sequence[Path], reference: Path, method: str = "pn
         sources = [SimulatedPointmap(d, seed=seed) for d in sim_dirs]
     # Each camera self-calibrates from its own frames, in their order, as in the daemon.
     calibration = SelfCalibration(cfg.registration.self_calibration_frames)
+    kf = Keyframes(keyframes) if keyframes > 0 else None
     frames = [(k, f) for k, st in enumerate(sites) for f in (st.pick(n_frames) if n_frames else list(st.frames))]
     load0 = os.getloadavg()
     per_frame: list[dict[str, Any]] = []
@@ -131,7 +138,7 @@ def run_bench(sim_dir: Path | Sequence[Path], reference: Path, method: str = "pn
     def document() -> dict[str, Any]:
         return {"bench": "conditions", "sim": str(sim_dirs[0]), "sims": [str(d) for d in sim_dirs], "reference": str(reference), "method": method,
                 "survey_choice": survey_choice, "survey_alignment": alignment,
-                "self_calibration_frames": self_calibration_frames, "contrast": contrast, "frames": len(per_frame), "load_avg_start": load0,
+                "self_calibration_frames": self_calibration_frames, "contrast": contrast, "keyframes": keyframes, "frames": len(per_frame), "load_avg_start": load0,
                 "load_avg_end": os.getloadavg(), "lens": site.meta.get("conditions", {}).get("lens", "pinhole"),
                 "conditions": summarise(per_frame), "calibration": _calibrations(site, calibration),
                 "per_frame": per_frame}  # fmt: skip
@@ -146,7 +153,7 @@ def run_bench(sim_dir: Path | Sequence[Path], reference: Path, method: str = "pn
         except RetrievalError as exc:  # as the daemon's frame path: the gate's reason, else a failed retrieval
             res = refused_frame(rgb, cfg, f"retrieval failed: {exc}")
         else:
-            res, _ = register_camera_frame(f["camera"], rgb, bundle, names, cfg, calibration, sources[k])
+            res, _ = register_camera_frame(f["camera"], rgb, bundle, names, cfg, calibration, sources[k], keyframes=kf)
         rec: dict[str, Any] = {"site": k, "camera": f["camera"], "frame": f["index"],
                                "condition": conds[(k, f["camera"], f["index"])],
                                "status": res.status, "reason": res.reason or "", "survey_image": res.survey_image,
@@ -221,7 +228,8 @@ def format_table(doc: dict[str, Any]) -> str:
     head = f"{'condition':<11} {'frames':>6} {'ok':>4} {'5cm/0.5':>8} {'25cm/2':>7} {'50cm/5':>7} {'wrong':>6} {'centre':>8} {'rot':>7}  rejected"
     al = doc.get("survey_alignment") or {}
     lines = [f"bench conditions: {doc['method']}, survey images by {doc['survey_choice']}, lens {doc['lens']}, "
-             f"self-calibration {doc.get('self_calibration_frames', 0) or 'off'} frames, contrast {doc.get('contrast', 'none')}",
+             f"self-calibration {doc.get('self_calibration_frames', 0) or 'off'} frames, contrast {doc.get('contrast', 'none')}, "
+             f"keyframes {doc.get('keyframes', 0) or 'off'}",
              f"survey frame onto the site frame by its {al.get('cameras')} cameras: shift {al.get('shift_m', 0):.2f} m, "
              f"rotation {al.get('rotation_deg', 0):.3f} deg, scale {al.get('scale', 1):.5f}, residual median "
              f"{al.get('residual_median_m', 0):.3f} m", head]
@@ -256,7 +264,8 @@ def run(args: argparse.Namespace) -> int:
     if args.self_calibration_frames == 1 or args.self_calibration_frames < 0:
         raise BadInputError(f"--self-calibration-frames {args.self_calibration_frames}: expected 0 (off) or at least 2")
     doc = run_bench(sim_dirs, reference, args.method, args.frames, args.seed, checkpoint=checkpoint,
-                    self_calibration_frames=args.self_calibration_frames, contrast=args.contrast)
+                    self_calibration_frames=args.self_calibration_frames, contrast=args.contrast,
+                    keyframes=args.keyframes)
     print(format_table(doc))
     checkpoint(doc)
     return 0

@@ -31,6 +31,7 @@ if TYPE_CHECKING:
     from edgeagent.pointmap.base import PairPointmaps, PointmapSource
     from edgeagent.registration.camera_history import CameraHistory
     from edgeagent.registration.dfm_ransac import TiePointIndex
+    from edgeagent.registration.keyframes import Keyframes
     from edgeagent.registration.pnp import Features, SurveyView
     from edgeagent.registration.self_calibration import CameraCalibration, Intrinsics, SelfCalibration
     from edgeagent.survey.bundle import ReferenceBundle
@@ -77,6 +78,7 @@ def register_frame(
     intrinsics: Intrinsics | None = None,
     history: CameraHistory | None = None,
     pnp_result: RegistrationResult | None = None,
+    keyframes: Sequence[SurveyView] = (),
 ) -> RegistrationResult:
     """Register one frame (h,w,3 uint8 RGB, original size) against survey image(s) of a reference bundle.
 
@@ -97,7 +99,8 @@ def register_frame(
     daemon's frame path keeps one per camera and adds the frames it accepts). ``pnp_result``: 2dfm-ransac
     only, pnp's result for this frame already made (:func:`register_camera_frame` makes it on the camera's
     calibration); it stands in for the pnp run of the pose refinement and the cross-check, and the
-    frame-quality gate it passed is not run again.
+    frame-quality gate it passed is not run again. ``keyframes``: the camera's keyframes
+    (:mod:`edgeagent.registration.keyframes`) whose 2D-3D pairs pnp pools with the survey images'.
     """
     names = [survey_name] if isinstance(survey_name, str) else list(survey_name)
     method = method or cfg.registration.method
@@ -109,7 +112,7 @@ def register_frame(
                                   survey_image=names[0] if names else None, extras={"frame_quality": quality.todict()})
     if method == "pnp":
         return _run_pnp(frame_rgb, bundle, names, cfg, features=features, rank_views=rank_views, intrinsics=intrinsics,
-                        history=history)
+                        history=history, keyframes=keyframes)
     if method != "2dfm-ransac":
         return RegistrationResult(status="failed", method=str(method), reason=f"unknown registration.method {method!r}")
     reg = cfg.registration
@@ -153,6 +156,7 @@ def register_camera_frame(
     rank_views: bool = False,
     now: float | None = None,
     history: CameraHistory | None = None,
+    keyframes: Keyframes | None = None,
 ) -> tuple[RegistrationResult, CameraCalibration | None]:
     """:func:`register_frame` for a frame of ``camera``, on the camera's self-calibration (docs/registration.md
     "Self-calibration"): the one way the daemon, ``edgeagent register`` and the benches register a camera's
@@ -170,19 +174,22 @@ def register_camera_frame(
     Before a camera's first fit, a frame whose per-frame k1 says the lens is wide-angle (``|k1| >``
     :data:`~edgeagent.registration.self_calibration.PROVISIONAL_K1`) is provisional: its pairs go into the
     self-calibration and the result is ``rejected`` ("uncalibrated wide-angle lens ..."), never ok.
+
+    ``keyframes``: the cameras' keyframes (:mod:`edgeagent.registration.keyframes`): a calibrated camera's
+    frame is registered with its keyframes' pairs too, and kept as a keyframe when it passes every check.
     """
     reg = cfg.registration
     method = reg.method
     if method == "pnp":
         return _calibrated_pnp(camera, frame_rgb, bundle, survey_name, cfg, calibration, features=features,
-                               rank_views=rank_views, now=now, history=history)
+                               rank_views=rank_views, now=now, history=history, keyframes=keyframes)
     if method != "2dfm-ransac" or not (reg.pose_refine == "pnp" or reg.cross_check):
         return register_frame(frame_rgb, bundle, survey_name, cfg, source, features=features, rank_views=rank_views,
                               history=history), None
     # 2dfm-ransac's pnp on the camera's calibration, exactly as the pnp method registers (undistorted
     # pairs, calibrated K; the per-frame retry on a misfit; the probation of a new fit), then the Sim3.
     pnp, changed = _calibrated_pnp(camera, frame_rgb, bundle, survey_name, cfg, calibration, features=features,
-                                   now=now, history=history)
+                                   now=now, history=history, keyframes=keyframes)
     if "frame_quality" in pnp.extras:  # refused before any method: the same refusal, as 2dfm-ransac's
         from edgeagent.registration.dfm_ransac import METHOD
 
@@ -211,6 +218,7 @@ def _calibrated_pnp(
     rank_views: bool = False,
     now: float | None = None,
     history: CameraHistory | None = None,
+    keyframes: Keyframes | None = None,
 ) -> tuple[RegistrationResult, CameraCalibration | None]:
     """pnp on ``camera``'s self-calibration (see :func:`register_camera_frame`); the result and the changed
     calibration state, or None."""
@@ -218,11 +226,17 @@ def _calibrated_pnp(
 
     h, w = frame_rgb.shape[:2]
     intr = calibration.intrinsics(camera, w, h)
+    lend = keyframes is not None and keyframes.enabled and intr is not None
+    kf_views = keyframes.views(camera, intr.generation, now) if lend else []
+    if lend and features is None:  # a keyframe keeps the frame's SIFT: computed once here
+        from edgeagent.registration.pnp import sift_features
+
+        features = sift_features(frame_rgb, contrast=cfg.registration.contrast)
     kw = {"method": "pnp", "features": features, "rank_views": rank_views}
     # ``history`` (pnp's focal and pose checks against the camera's recent frames) judges the frame as the
     # camera is calibrated; the per-frame retry below, which asks whether the lens changed (a zoom), is
     # judged on its own checks.
-    res = register_frame(frame_rgb, bundle, survey_name, cfg, intrinsics=intr, history=history, **kw)
+    res = register_frame(frame_rgb, bundle, survey_name, cfg, intrinsics=intr, history=history, keyframes=kf_views, **kw)
     if not calibration.enabled or "frame_quality" in res.extras:
         return res, None  # a refused frame says nothing about the lens
     # A frame that does not fit the calibration is tried with a per-frame focal: when that registers, the
@@ -247,6 +261,12 @@ def _calibrated_pnp(
         res = dataclasses.replace(free, extras={**free.extras, "intrinsics": note})
     if intr is None and provisional_reason(res, calibration.state(camera)):
         return _provisional(res, calibration, camera), changed
+    if lend and res.ok:
+        keyframes.seen(camera, res)
+        if not probation and not misfit:  # passed every check on the calibrated camera
+            names = [survey_name] if isinstance(survey_name, str) else list(survey_name)
+            keyframes.offer(camera, res, features, intr, [survey_view(bundle, n) for n in names],
+                            cfg.registration.min_inliers, now)
     return res, changed
 
 
@@ -267,7 +287,8 @@ def _provisional(res: RegistrationResult, calibration: SelfCalibration, camera: 
 
 def _run_pnp(frame_rgb: np.ndarray, bundle: ReferenceBundle, names: list[str], cfg: Config, *,
              features: Features | None = None, rank_views: bool = False,
-             intrinsics: Intrinsics | None = None, history: CameraHistory | None = None) -> RegistrationResult:
+             intrinsics: Intrinsics | None = None, history: CameraHistory | None = None,
+             keyframes: Sequence[SurveyView] = ()) -> RegistrationResult:
     from edgeagent.registration.pnp import METHOD, register_pnp
 
     try:
@@ -276,7 +297,7 @@ def _run_pnp(frame_rgb: np.ndarray, bundle: ReferenceBundle, names: list[str], c
         return RegistrationResult(status="failed", method=METHOD, reason=f"survey image unusable: {exc}",
                                   survey_image=names[0] if names else None)
     return register_pnp(frame_rgb, views, cfg.registration, aoi=cfg.site.aoi, frame_features=features,
-                        rank_views=rank_views, intrinsics=intrinsics, history=history)
+                        rank_views=rank_views, intrinsics=intrinsics, history=history, extra_views=keyframes)
 
 
 def _run_dfm(

@@ -327,6 +327,7 @@ def register_pnp(
     rank_views: bool = False,
     intrinsics: Intrinsics | None = None,
     history: CameraHistory | None = None,
+    extra_views: Sequence[SurveyView] = (),
 ) -> RegistrationResult:
     """Register one frame (h,w,3 uint8 RGB) against survey views by PnP with an unknown focal length and
     radial distortion (k1), or on a calibrated camera.
@@ -346,11 +347,15 @@ def register_pnp(
     self-calibration): the pose is estimated on that camera (focal, principal point and radial distortion
     fixed, P3P) and the triangulation undistorts the frame's keypoints; ``extras["intrinsics"]`` says
     which camera model was used.
+
+    ``extra_views``: the camera's keyframes (:mod:`edgeagent.registration.keyframes`): their 2D-3D pairs are
+    pooled after the survey views' (never ranked first, never the ``survey_image``, no triangulation).
     """
     timings: dict[str, float] = {}
     counts: dict[str, Any] = {"survey_image": views[0].name if views else None, "gate": None}
     try:
-        return _register(frame_rgb, views, reg, aoi, frame_features, timings, counts, rank_views, intrinsics, history)
+        return _register(frame_rgb, views, reg, aoi, frame_features, timings, counts, rank_views, intrinsics, history,
+                         extra_views)
     except Reject as exc:
         return RegistrationResult(status="rejected", method=METHOD, reason=str(exc), timings_ms=timings, **counts)
     except (ValueError, np.linalg.LinAlgError) as exc:
@@ -359,7 +364,8 @@ def register_pnp(
         )
 
 
-def _register(frame_rgb, views, reg, aoi, frame_features, timings, counts, rank_views=False, intrinsics=None, history=None):
+def _register(frame_rgb, views, reg, aoi, frame_features, timings, counts, rank_views=False, intrinsics=None, history=None,
+              extra_views=()):
     import pycolmap
 
     from edgeagent.registration.self_calibration import Intrinsics, normalise, project
@@ -388,13 +394,20 @@ def _register(frame_rgb, views, reg, aoi, frame_features, timings, counts, rank_
         per_view.sort(key=lambda v: -int(v[2].sum()))  # stable: ties keep the retrieval order
         if per_view:
             counts["survey_image"] = per_view[0][0].name
+    kf_view: list[tuple[SurveyView, np.ndarray, np.ndarray]] = []
+    for view in extra_views:  # the camera's keyframes: pairs only, after the survey's
+        m = match_descriptors(feats.descriptors, view.descriptors, index_b=view.index, index_a=frame_index,
+                              lock_b=view.search_lock)
+        n_matches += len(m)
+        kf_view.append((view, m, view.point3d_ids[m[:, 1]] >= 0))
     pairs_2d, pairs_3d, pair_pid = [], [], []
-    for view, m, has3d in per_view:
+    for view, m, has3d in per_view + kf_view:
         pairs_2d.append(feats.xy[m[has3d, 0]])
         pairs_3d.append(view.xyz[m[has3d, 1]])
         pair_pid.append(view.point3d_ids[m[has3d, 1]])
+    for view, m, has3d in per_view:
         tri.append((m[~has3d, 0], m[~has3d, 1], view))
-    view_pairs = {view.name: int(has3d.sum()) for view, _, has3d in per_view}
+    view_pairs = {view.name: int(has3d.sum()) for view, _, has3d in per_view + kf_view}
     counts["n_matches"] = n_matches
     lap("matching")
     if not pairs_2d:
