@@ -220,7 +220,7 @@ def test_a_store_outage_loses_registrations_loudly_and_status_still_sees_the_dae
     config = tmp_path / "site.toml"
     config.write_text(render_config(state, reference_tiny, {"cam": "rtsp://127.0.0.1:9/unused"}, interval_s=1.0))
     cfg = load_config(config)
-    grey = np.full((540, 960, 3), 128, np.uint8)  # nothing to match: a quick failed registration each tick
+    grey = np.full((540, 960, 3), 128, np.uint8)  # nothing to match: a quick refused registration each tick
     agent = Agent(cfg, reader_factory=lambda cam, cap: FrameSequence(cam, cap, [grey]))
     db = cfg.database_path
     try:
@@ -263,7 +263,8 @@ def test_a_store_outage_loses_registrations_loudly_and_status_still_sees_the_dae
     lost = [r for r in records.records if " LOST (not saved: " in r.getMessage()]
     made = [r for r in records.records if r.getMessage().startswith("camera cam: registration ")]
     assert lost and all(r.levelno == logging.ERROR and str(db) in r.getMessage() for r in lost)
-    assert all(r.getMessage().startswith("camera cam: registration failed LOST (not saved: ") for r in lost)
+    # A blank frame (nothing for retrieval) is the frame-quality gate's rejection ("blank/occluded").
+    assert all(r.getMessage().startswith("camera cam: registration rejected LOST (not saved: ") for r in lost)
     assert len(lost) == agent.metrics.registrations_lost == agent.camera_counters()["cam"]["lost"]
     with Store.open(db, readonly=True) as s:
         stored = s.counts()["registrations"]
