@@ -198,6 +198,9 @@ class RegistrationConfig:
     #: pnp: the frame's grey image before SIFT: ``none``, or ``clahe`` (contrast-limited adaptive histogram
     #: equalisation, OpenCV's defaults) for frames whose light differs from the survey's (docs/registration.md).
     contrast: Literal["none", "clahe"] = "none"
+    #: pnp on a self-calibrated camera: pool the 2D-3D pairs of this many of the camera's keyframes (its own
+    #: accepted frames, docs/registration.md "Keyframes") nearest its last pose; 0 = off.
+    keyframes: int = 0
     #: Threads that run camera ticks (retrieval, registration, store); 0 = one per CPU, at most one per
     #: camera. Fewer workers than cameras serve the cameras in turn (docs/daemon.md "Scheduling").
     workers: int = 0
@@ -531,6 +534,7 @@ RANGES: dict[str, tuple[float, float, bool]] = {
     "registration.densify_refresh_s": (0.0, 86400.0, True),
     "registration.workers": (0, 256, True),
     "registration.self_calibration_frames": (0, 10_000, True),
+    "registration.keyframes": (0, 64, True),
     "capture.open_timeout_s": (0.0, 3600.0, False),
     "capture.read_timeout_s": (0.0, 3600.0, False),
     "capture.backoff_initial_s": (0.0, 3600.0, False),

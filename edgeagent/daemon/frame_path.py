@@ -133,6 +133,10 @@ class FramePath:
         self.source = source
         self.densifier = densifier
         self.calibration = calibration if calibration is not None else SelfCalibration(cfg.registration.self_calibration_frames)
+        from edgeagent.registration.keyframes import Keyframes
+
+        #: Every camera's keyframes (``registration.keyframes`` lent per frame; off at 0).
+        self.keyframes = Keyframes(cfg.registration.keyframes)
         #: Per camera: its recent accepted frames, for pnp's focal and pose checks.
         self._histories: dict[str, CameraHistory] = {}
         self._histories_lock = threading.Lock()
@@ -202,7 +206,7 @@ class FramePath:
             history = self.history(camera)
             result, changed = register_camera_frame(camera, frame_rgb, self.bundle, names, self.cfg, self.calibration,
                                                     self.source, features=feats, rank_views=one_sift, now=captured_at,
-                                                    history=history)
+                                                    history=history, keyframes=self.keyframes)
             history.accept(result)
             calibration = None if changed is None else changed.todict()
             if pick is not None:
