@@ -169,7 +169,8 @@ def register_camera_frame(
     allows) is registered again with a per-frame focal and that result kept when ok
     (``extras["intrinsics"]["misfit"]``): consecutive misfits (a PTZ zoom) drop the calibration, which is
     then estimated again. Every ok pnp result feeds the calibration (:meth:`SelfCalibration.observe`).
-    2dfm-ransac then adopts (or declines) that pnp result as it would its own pnp run.
+    2dfm-ransac then adopts (or declines) that pnp result as it would its own pnp run; on a wide-angle
+    camera (its k1, fitted or per frame, beyond ``PROVISIONAL_K1``) the Sim3 alone is refused.
 
     Before a camera's first fit, a frame whose per-frame k1 says the lens is wide-angle (``|k1| >``
     :data:`~edgeagent.registration.self_calibration.PROVISIONAL_K1`) is provisional: its pairs go into the
@@ -178,6 +179,8 @@ def register_camera_frame(
     ``keyframes``: the cameras' keyframes (:mod:`edgeagent.registration.keyframes`): a calibrated camera's
     frame is registered with its keyframes' pairs too, and kept as a keyframe when it passes every check.
     """
+    from edgeagent.registration.self_calibration import PROVISIONAL_K1
+
     reg = cfg.registration
     method = reg.method
     if method == "pnp":
@@ -201,6 +204,16 @@ def register_camera_frame(
         return dataclasses.replace(pnp, method=METHOD), changed
     res = register_frame(frame_rgb, bundle, survey_name, cfg, source, features=features, history=history,
                          pnp_result=pnp)
+    k1 = calibration.lens_k1(camera)
+    if k1 is None:
+        k1 = (pnp.extras.get("intrinsics") or {}).get("k1")
+    if res.ok and res.gate != "pnp" and k1 is not None and abs(k1) > PROVISIONAL_K1:
+        # The Sim3 alone cannot use the lens model (the pointmap's rays are the network's): on a wide-angle
+        # camera it is refused; measured on the small conditions site, its 6 poses were all 0.25-1.7 m off.
+        res = dataclasses.replace(res, status="rejected", world_from_camera=None, camera_centre=None, camera_rotation=None,
+                                  cloud_xyz=np.zeros((0, 3), np.float32), cloud_rgb=np.zeros((0, 3), np.uint8),
+                                  reason=(f"Sim3 alone on a wide-angle lens (k1 {k1:.3f}, |k1| > {PROVISIONAL_K1}): "
+                                          f"pnp on the camera's lens model refused the frame ({pnp.reason})"))
     if pnp.extras.get("intrinsics") is not None:
         res = dataclasses.replace(res, extras={**res.extras, "intrinsics": pnp.extras["intrinsics"]})
     return res, changed

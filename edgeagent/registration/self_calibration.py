@@ -389,6 +389,17 @@ class SelfCalibration:
             return None
         return intr
 
+    def lens_k1(self, camera: str) -> float | None:
+        """The camera's radial k1 as far as it is known: its fit's, else the median of the per-frame k1 of
+        the frames collected for its fit; None when neither."""
+        with self._lock:
+            c = self._cams.get(camera)
+            if c is None:
+                return None
+            if c.intrinsics is not None:
+                return float(c.intrinsics.k1)
+            return float(np.median([o.k1 for o in c._frames])) if c._frames else None
+
     def on_probation(self, camera: str) -> bool:
         """Whether the camera's fit is new: its next frames are registered both ways (:meth:`judge`)."""
         c = self.state(camera)
