@@ -16,8 +16,10 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import re
 import sys
 from collections import Counter
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -35,7 +37,10 @@ ROW_KEYS = ("frames", "ok", *(b[0] for b in BANDS), "wrong_ok", "centre_err_medi
 
 
 def configure(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--sim", required=True, metavar="DIR", help="a site generated with sim generate --conditions")
+    p.add_argument("--sim", required=True, metavar="DIR", action="append",
+                   help="a site generated with sim generate --conditions; repeat for several sites of one survey (the "
+                        "same preset and seed, other conditions), registered one after another as later days of the "
+                        "same cameras (each camera's self-calibration carries over)")
     p.add_argument("--reference", required=True, metavar="DIR",
                    help="reference bundle of its survey (survey build; the plain site's of the same preset and seed serves)")
     p.add_argument("--method", choices=["pnp", "2dfm-ransac"], default="pnp")
@@ -44,6 +49,9 @@ def configure(p: argparse.ArgumentParser) -> None:
     p.add_argument("--contrast", choices=["none", "clahe"], default="none", help="registration.contrast (pnp)")
     p.add_argument("--self-calibration-frames", type=int, default=8, metavar="N",
                    help="registration.self_calibration_frames: frames per self-calibration fit (0 = off, pnp's per-frame focal)")
+    p.add_argument("--keyframes", type=int, default=0, metavar="N",
+                   help="lend each calibrated camera's frame its N keyframes nearest its last pose (0 = off; "
+                        "registration/keyframes.py)")
     p.add_argument("--json", metavar="FILE", help="write the document here (also after every frame)")
 
 
@@ -69,65 +77,85 @@ def summarise(per_frame: list[dict[str, Any]]) -> dict[str, dict[str, Any]]:
 
 def _reason_kind(reason: str) -> str:
     """A rejection reason without its numbers (``"too dark: sensor noise ..."`` -> ``"too dark"``)."""
-    head = reason.split(":")[0].strip()
+    head = reason.split(":")[0].split(" > ")[0].strip()
+    if head.startswith("uncalibrated wide-angle lens"):
+        head = "uncalibrated wide-angle lens"
+    head = re.sub(r"(?<![A-Za-z0-9])\d+(\.\d+)?(?![A-Za-z0-9])", "N", head)
     return head + (" (low-contrast frame)" if "low-contrast frame" in reason else "")
 
 
-def run_bench(sim_dir: Path, reference: Path, method: str = "pnp", n_frames: int = 0, seed: int = 0,
+def run_bench(sim_dir: Path | Sequence[Path], reference: Path, method: str = "pnp", n_frames: int = 0, seed: int = 0,
               progress: bool = True, checkpoint: Any = None, self_calibration_frames: int = 8,
-              contrast: str = "none") -> dict[str, Any]:
-    """Register every frame (or ``n_frames`` of them) of ``sim_dir`` with ``method``; the JSON document."""
+              contrast: str = "none", keyframes: int = 0) -> dict[str, Any]:
+    """Register every frame (or ``n_frames`` of each site) of ``sim_dir`` with ``method``; the JSON document.
+
+    ``sim_dir``: one site or several of the same survey (their ``survey/gt/centres.csv`` identical, else
+    :class:`BadInputError`), registered in the order given with one self-calibration for all: the same
+    cameras on later days."""
     import cv2
 
     from edgeagent.bench.registration import Site, survey_picker
     from edgeagent.config import Config, RegistrationConfig, SiteConfig
-    from edgeagent.errors import BadInputError
-    from edgeagent.registration import register_camera_frame
+    from edgeagent.errors import BadInputError, RetrievalError
+    from edgeagent.registration import refused_frame, register_camera_frame
+    from edgeagent.registration.keyframes import Keyframes
     from edgeagent.registration.metrics import pose_errors
     from edgeagent.registration.self_calibration import SelfCalibration
     from edgeagent.survey.bundle import ReferenceBundle
 
-    site = Site(sim_dir)
-    conds: dict[tuple[str, int], str] = {}
-    for cam in site.meta["cameras"]:
-        for f in cam["frames"]:
-            if "condition" not in f:
-                raise BadInputError(f"{sim_dir / 'sim.json'}: camera {cam['name']} frame {f['index']} has no "
-                                    "condition: generate the site with sim generate --conditions")
-            conds[(cam["name"], f["index"])] = f["condition"]["name"]
+    sim_dirs = [Path(sim_dir)] if isinstance(sim_dir, (str, Path)) else [Path(d) for d in sim_dir]
+    sites = [Site(d) for d in sim_dirs]
+    site = sites[0]
+    conds: dict[tuple[int, str, int], str] = {}
+    for k, (d, st) in enumerate(zip(sim_dirs, sites, strict=True)):
+        if k and (d / "survey" / "gt" / "centres.csv").read_bytes() != (sim_dirs[0] / "survey" / "gt" / "centres.csv").read_bytes():
+            raise BadInputError(f"{d}: its survey is not {sim_dirs[0]}'s (survey/gt/centres.csv differs): several "
+                                "--sim sites must share one survey (the same preset and seed)")
+        for cam in st.meta["cameras"]:
+            for f in cam["frames"]:
+                if "condition" not in f:
+                    raise BadInputError(f"{d / 'sim.json'}: camera {cam['name']} frame {f['index']} has no "
+                                        "condition: generate the site with sim generate --conditions")
+                conds[(k, cam["name"], f["index"])] = f["condition"]["name"]
     bundle = ReferenceBundle.load(reference)
-    align, alignment = survey_alignment(bundle, sim_dir)
+    align, alignment = survey_alignment(bundle, sim_dirs[0])
     cfg = Config(site=SiteConfig(aoi=site.aoi), registration=RegistrationConfig(method=method, seed=seed,
                                                                       self_calibration_frames=self_calibration_frames,
                                                                       contrast=contrast))
     pick, survey_choice = survey_picker(bundle, cfg)
-    source = None
+    sources: list[Any] = [None] * len(sites)
     if method == "2dfm-ransac":
         from edgeagent.sim.pointmap_model import SimulatedPointmap
 
-        source = SimulatedPointmap(sim_dir, seed=seed)
+        sources = [SimulatedPointmap(d, seed=seed) for d in sim_dirs]
     # Each camera self-calibrates from its own frames, in their order, as in the daemon.
     calibration = SelfCalibration(cfg.registration.self_calibration_frames)
-    frames = site.pick(n_frames) if n_frames else list(site.frames)
+    kf = Keyframes(keyframes) if keyframes > 0 else None
+    frames = [(k, f) for k, st in enumerate(sites) for f in (st.pick(n_frames) if n_frames else list(st.frames))]
     load0 = os.getloadavg()
     per_frame: list[dict[str, Any]] = []
 
     def document() -> dict[str, Any]:
-        return {"bench": "conditions", "sim": str(sim_dir), "reference": str(reference), "method": method,
+        return {"bench": "conditions", "sim": str(sim_dirs[0]), "sims": [str(d) for d in sim_dirs], "reference": str(reference), "method": method,
                 "survey_choice": survey_choice, "survey_alignment": alignment,
-                "self_calibration_frames": self_calibration_frames, "contrast": contrast, "frames": len(per_frame), "load_avg_start": load0,
+                "self_calibration_frames": self_calibration_frames, "contrast": contrast, "keyframes": keyframes, "frames": len(per_frame), "load_avg_start": load0,
                 "load_avg_end": os.getloadavg(), "lens": site.meta.get("conditions", {}).get("lens", "pinhole"),
                 "conditions": summarise(per_frame), "calibration": _calibrations(site, calibration),
                 "per_frame": per_frame}  # fmt: skip
 
-    for i, f in enumerate(frames):
+    for i, (k, f) in enumerate(frames):
         bgr = cv2.imread(str(f["file"]), cv2.IMREAD_COLOR)
         if bgr is None:
             raise BadInputError(f"{f['file']}: cannot read the frame")
         rgb = cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
-        names = pick(rgb, f)
-        res, _ = register_camera_frame(f["camera"], rgb, bundle, names, cfg, calibration, source)
-        rec: dict[str, Any] = {"camera": f["camera"], "frame": f["index"], "condition": conds[(f["camera"], f["index"])],
+        try:
+            names = pick(rgb, f)
+        except RetrievalError as exc:  # as the daemon's frame path: the gate's reason, else a failed retrieval
+            res = refused_frame(rgb, cfg, f"retrieval failed: {exc}")
+        else:
+            res, _ = register_camera_frame(f["camera"], rgb, bundle, names, cfg, calibration, sources[k], keyframes=kf)
+        rec: dict[str, Any] = {"site": k, "camera": f["camera"], "frame": f["index"],
+                               "condition": conds[(k, f["camera"], f["index"])],
                                "status": res.status, "reason": res.reason or "", "survey_image": res.survey_image,
                                "intrinsics": (res.extras.get("intrinsics") or {}).get("model")}
         if res.ok:
@@ -200,7 +228,8 @@ def format_table(doc: dict[str, Any]) -> str:
     head = f"{'condition':<11} {'frames':>6} {'ok':>4} {'5cm/0.5':>8} {'25cm/2':>7} {'50cm/5':>7} {'wrong':>6} {'centre':>8} {'rot':>7}  rejected"
     al = doc.get("survey_alignment") or {}
     lines = [f"bench conditions: {doc['method']}, survey images by {doc['survey_choice']}, lens {doc['lens']}, "
-             f"self-calibration {doc.get('self_calibration_frames', 0) or 'off'} frames, contrast {doc.get('contrast', 'none')}",
+             f"self-calibration {doc.get('self_calibration_frames', 0) or 'off'} frames, contrast {doc.get('contrast', 'none')}, "
+             f"keyframes {doc.get('keyframes', 0) or 'off'}",
              f"survey frame onto the site frame by its {al.get('cameras')} cameras: shift {al.get('shift_m', 0):.2f} m, "
              f"rotation {al.get('rotation_deg', 0):.3f} deg, scale {al.get('scale', 1):.5f}, residual median "
              f"{al.get('residual_median_m', 0):.3f} m", head]
@@ -221,9 +250,10 @@ def format_table(doc: dict[str, Any]) -> str:
 def run(args: argparse.Namespace) -> int:
     from edgeagent.errors import BadInputError
 
-    sim_dir, reference = Path(args.sim), Path(args.reference)
-    if not (sim_dir / "sim.json").exists():
-        raise BadInputError(f"{sim_dir}: not a simulated site (no sim.json)")
+    sim_dirs, reference = [Path(d) for d in args.sim], Path(args.reference)
+    for sim_dir in sim_dirs:
+        if not (sim_dir / "sim.json").exists():
+            raise BadInputError(f"{sim_dir}: not a simulated site (no sim.json)")
     if not (reference / "reference.json").exists():
         raise BadInputError(f"{reference}: not a reference bundle (no reference.json)")
 
@@ -233,8 +263,9 @@ def run(args: argparse.Namespace) -> int:
 
     if args.self_calibration_frames == 1 or args.self_calibration_frames < 0:
         raise BadInputError(f"--self-calibration-frames {args.self_calibration_frames}: expected 0 (off) or at least 2")
-    doc = run_bench(sim_dir, reference, args.method, args.frames, args.seed, checkpoint=checkpoint,
-                    self_calibration_frames=args.self_calibration_frames, contrast=args.contrast)
+    doc = run_bench(sim_dirs, reference, args.method, args.frames, args.seed, checkpoint=checkpoint,
+                    self_calibration_frames=args.self_calibration_frames, contrast=args.contrast,
+                    keyframes=args.keyframes)
     print(format_table(doc))
     checkpoint(doc)
     return 0

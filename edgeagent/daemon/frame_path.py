@@ -133,6 +133,10 @@ class FramePath:
         self.source = source
         self.densifier = densifier
         self.calibration = calibration if calibration is not None else SelfCalibration(cfg.registration.self_calibration_frames)
+        from edgeagent.registration.keyframes import Keyframes
+
+        #: Every camera's keyframes (``registration.keyframes`` lent per frame; off at 0).
+        self.keyframes = Keyframes(cfg.registration.keyframes)
         #: Per camera: its recent accepted frames, for pnp's focal and pose checks.
         self._histories: dict[str, CameraHistory] = {}
         self._histories_lock = threading.Lock()
@@ -193,15 +197,17 @@ class FramePath:
         t0 = time.perf_counter()
         calibration = None
         if retrieval_error is not None or not names:
-            # Stored like any failed frame, so that the dashboard shows why and registration_failing can rise.
-            result = RegistrationResult(status="failed", method=reg.method,
-                                        reason=f"retrieval failed: {retrieval_error or 'no survey image'}")
+            # Stored like any failed frame, so that the dashboard shows why and registration_failing can rise; a
+            # dark or blank frame (nothing for retrieval either) is the frame-quality gate's rejection instead.
+            from edgeagent.registration import refused_frame
+
+            result = refused_frame(frame_rgb, self.cfg, f"retrieval failed: {retrieval_error or 'no survey image'}")
         else:
             history = self.history(camera)
             try:
                 result, changed = register_camera_frame(camera, frame_rgb, self.bundle, names, self.cfg, self.calibration,
                                                         self.source, features=feats, rank_views=one_sift, now=captured_at,
-                                                        history=history)
+                                                        history=history, keyframes=self.keyframes)
             except PointmapUnavailable as exc:
                 result, changed = self._fallback(camera, frame_rgb, names, captured_at, history, exc)
             if result.method == "2dfm-ransac" and self.source is not None:
@@ -235,7 +241,7 @@ class FramePath:
             return RegistrationResult(status="failed", method=reg.method, reason=why, survey_image=names[0]), None
         cfg = dataclasses.replace(self.cfg, registration=dataclasses.replace(reg, method="pnp"))
         res, changed = register_camera_frame(camera, frame_rgb, self.bundle, names, cfg, self.calibration, None,
-                                             now=captured_at, history=history)
+                                             now=captured_at, history=history, keyframes=self.keyframes)
         return dataclasses.replace(res, extras={**res.extras, "fallback": {"from": reg.method, "reason": why}}), changed
 
     def densify(self, camera: str, frame_rgb: np.ndarray, result: RegistrationResult, captured_at: float) -> RegistrationResult:

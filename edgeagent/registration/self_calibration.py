@@ -31,7 +31,7 @@ from typing import Any
 import numpy as np
 
 __all__ = ["Intrinsics", "Observation", "CameraCalibration", "SelfCalibration", "calibrate", "project",
-           "normalise", "CalibrationError", "MISFIT_FACTOR", "MISFIT_FLOOR_PX"]
+           "normalise", "CalibrationError", "MISFIT_FACTOR", "MISFIT_FLOOR_PX", "PROVISIONAL_K1", "provisional_reason"]
 
 #: Points used per frame in the fit (an even stride over the inliers): 600 pairs of a frame constrain its
 #: six pose parameters many times over, and keep one fit of 8 frames well under a second.
@@ -57,6 +57,13 @@ MIN_FRAME_FIT = 0.5
 #: (fitted to frames registered wrong, or extrapolating the lens past the pairs it saw) and is dropped.
 PROBATION_FRAMES = 3
 PROBATION_RATIO = 0.9
+#: Before a camera's first fit, a frame registered with a per-frame focal whose per-frame k1 is beyond
+#: this (a wide-angle lens) is provisional, never ok: over a nearly planar site seen obliquely the
+#: per-frame focal and k1 trade off against depth (the small site's mast camera, k1 -0.33: 0.8-1.6 m and up
+#: to 2.8 deg off before its fit, within 8 cm after). On a pinhole camera the per-frame k1 scatters by
+#: about 0.001 (the tiny site's six frames: 0.000002-0.00076), where a per-frame pose is what pnp always
+#: gave (centimetres): 0.02 is twenty times that scatter, and the accuracy the issue asks of a fitted k1.
+PROVISIONAL_K1 = 0.02
 #: Consecutive misfits after which the calibration is dropped and estimated again from new frames.
 MISFITS_TO_REFIT = 3
 #: The fit is refused when the lens mapping folds (stops growing with the radius) before this multiple of
@@ -329,6 +336,20 @@ class CameraCalibration:
                    probation=int(d.get("probation") or 0))
 
 
+def provisional_reason(result: Any, state: CameraCalibration) -> str:
+    """Why ``result``, registered with a per-frame focal and k1 while its camera had no fit, is only
+    provisional: its per-frame ``|k1|`` > :data:`PROVISIONAL_K1`; '' when it is not (a pinhole-like lens, a
+    frame not ok or registered on a fit). ``state``: the camera's calibration state, for the message."""
+    intr = (result.extras or {}).get("intrinsics") or {}
+    if not result.ok or intr.get("model") != "per-frame focal":
+        return ""
+    k1 = float(intr.get("k1") or 0.0)
+    if abs(k1) <= PROVISIONAL_K1:
+        return ""
+    return (f"uncalibrated wide-angle lens (per-frame k1 {k1:.3f}, |k1| > {PROVISIONAL_K1}): the pose waits for "
+            f"the camera's self-calibration ({state.collected or state.needed} of {state.needed} frames collected)")
+
+
 class SelfCalibration:
     """Every camera's :class:`CameraCalibration`, shared by the camera threads of one frame path.
 
@@ -367,6 +388,17 @@ class SelfCalibration:
         if intr is None or (intr.width, intr.height) != (width, height):
             return None
         return intr
+
+    def lens_k1(self, camera: str) -> float | None:
+        """The camera's radial k1 as far as it is known: its fit's, else the median of the per-frame k1 of
+        the frames collected for its fit; None when neither."""
+        with self._lock:
+            c = self._cams.get(camera)
+            if c is None:
+                return None
+            if c.intrinsics is not None:
+                return float(c.intrinsics.k1)
+            return float(np.median([o.k1 for o in c._frames])) if c._frames else None
 
     def on_probation(self, camera: str) -> bool:
         """Whether the camera's fit is new: its next frames are registered both ways (:meth:`judge`)."""
