@@ -79,7 +79,7 @@ def test_keyframes_age_out_change_with_the_fit_and_are_replaced_by_the_nearest_n
 
 
 def test_frames_after_the_fit_are_registered_with_their_camera_s_keyframes(sim_tiny_wide, reference_tiny):
-    """The wide-lens camera's frames twice over (a later day): after the fit, pnp pools keyframe pairs too,
+    """The wide-lens camera's frames twice over (a later day): once keyframes are held, pnp pools their pairs too,
     and the frames stay where they were placed without them (within centimetres of the truth)."""
     import cv2
 
@@ -99,11 +99,14 @@ def test_frames_after_the_fit_are_registered_with_their_camera_s_keyframes(sim_t
     for day in range(2):
         for f in site.frames:
             rgb = cv2.cvtColor(cv2.imread(str(f["file"])), cv2.COLOR_BGR2RGB)
+            held = kf.count(f["camera"])  # keyframes of the fit in force before this frame
             res, _ = register_camera_frame(f["camera"], rgb, bundle, pick(rgb, f), cfg, calib, keyframes=kf,
                                            now=day * 86_400.0 + f["index"])
-            if day and res.ok:
+            if day and res.ok and held:
                 lent.append(sum(n for name, n in res.extras["view_pairs"].items() if name.startswith("keyframe:")))
                 errs.append(pose_errors(res.camera_centre, res.camera_rotation, f["cam_from_world"])["centre_err_m"])
                 assert res.survey_image is not None and not res.survey_image.startswith("keyframe:")
-    assert len(kf) > 0 and len(lent) >= 4 and min(lent) > 0, lent
+    # Keyframes are admitted only after the fit's probation (and its refinement's), so the first frames of
+    # the later day may find none; every frame that found some was lent their pairs.
+    assert len(kf) > 0 and len(lent) >= 2 and min(lent) > 0, lent
     assert max(errs) < 0.1, errs
