@@ -39,22 +39,18 @@ from typing import Any
 
 import numpy as np
 
+from edgeagent.bench.georef import Georef, aoi_in_bundle, bundle_to_site
+from edgeagent.bench.methods import METHODS, ground_truth_flag
 from edgeagent.jsonio import json_default
 
 HELP = "site model: changes between the simulator's two stages vs the ground truth (precision, recall, update time)"
 
 SOURCES = ("gt-pose", "2dfm-ransac", "2dfm-ransac-sim3", "pnp", "pnp+densify")
-#: What each source is, for the report and the JSON.
-SOURCE_LABELS = {
-    "gt-pose": "simulated pointmap at the GT scale on the GT pose (the pointmap's error only)",
-    "2dfm-ransac": "2DFM-RANSAC on pnp's pose (pose_refine = pnp, the daemon's default)",
-    "2dfm-ransac-sim3": "2DFM-RANSAC, the Sim3 alone (pose_refine = none)",
-    "pnp": "pnp, its sparse tie-point cloud (registration.densify = none)",
-    "pnp+densify": "pnp made dense by plane-sweep stereo (registration.densify = mvs, the daemon's weights-free default)",
-}
+#: What each source is (its label's one meaning across benches, edgeagent/bench/methods.py).
+SOURCE_LABELS = {s: METHODS[s].meaning for s in SOURCES}
 #: Sources that use the simulator's ground truth (pose or scale): flagged ``uses_ground_truth`` in the JSON,
 #: never the headline.
-GT_SOURCES = ("gt-pose",)
+GT_SOURCES = tuple(s for s in SOURCES if ground_truth_flag(s))
 #: The headline of ``--json``, first run wins: the daemon's own default path (pnp made dense), then its
 #: 2dfm-ransac path; a ground-truth source only when nothing else ran.
 HEADLINE_ORDER = ("pnp+densify", "2dfm-ransac", "pnp", "2dfm-ransac-sim3", "gt-pose")
@@ -250,7 +246,7 @@ class FrameSources:
     """
 
     def __init__(self, sim_dir: Path, site: Any, bundle: Any, sources: list[str], profile: str = "site",
-                 size: tuple[int, int] = (512, 384), seed: int = 0):
+                 size: tuple[int, int] = (512, 384), seed: int = 0, georef: Georef | None = None):
         import dataclasses
 
         from edgeagent.bench.registration import survey_picker
@@ -258,8 +254,12 @@ class FrameSources:
         from edgeagent.sim.pointmap_model import SimulatedPointmap
 
         self.site, self.bundle, self.sources = site, bundle, list(sources)
+        # The methods run in the bundle's frame (the AOI carried into it); their clouds are carried back into the
+        # simulator's frame, where the models and the GT live (bench/georef.py; identity for an exact bundle).
+        self.georef = georef or Georef(np.eye(4), {"identity": True, "fit": "none (exact georeference)"})
+        aoi = aoi_in_bundle(site.aoi, self.georef)
         # The daemon's registration defaults; pose_refine named here as the "2dfm-ransac" source's label says.
-        self.cfg = Config(site=SiteConfig(aoi=site.aoi),
+        self.cfg = Config(site=SiteConfig(aoi=aoi),
                           registration=RegistrationConfig(method="2dfm-ransac", seed=seed, pose_refine="pnp"))
         reg = self.cfg.registration
         self.cfg_sim3 = dataclasses.replace(self.cfg, registration=dataclasses.replace(reg, pose_refine="none"))
@@ -274,7 +274,7 @@ class FrameSources:
 
             self.densifier = Densifier(bundle, DenseParams.from_config(reg), keep_per_camera=reg.densify_keep_per_camera,
                                        max_age_s=reg.densify_max_age_s, voxel_m=reg.voxel_m, max_points=reg.max_points,
-                                       aoi=tuple(site.aoi))
+                                       aoi=tuple(aoi))
         self.counts: dict[str, dict[str, int]] = {s: {} for s in sources}
         self.densify_s: list[float] = []
         self.dense_points: list[int] = []
@@ -341,7 +341,7 @@ class FrameSources:
                 self._count(s, "rejected")
                 continue
             self._count(s, "fed")
-            out[s] = (np.asarray(res.cloud_xyz, np.float64), np.asarray(res.camera_centre, np.float64))
+            out[s] = (self.georef.points(res.cloud_xyz), self.georef.points(res.camera_centre)[0])
         return out
 
 
@@ -366,7 +366,11 @@ def run_bench(sim_dir: Path, reference: Path, sources: list[str], voxel_m: float
 
         raise BadInputError(f"{sim_dir}: one construction stage only ({stages}); generate --preset small")
     bundle = ReferenceBundle.load(reference)
-    feed = FrameSources(sim_dir, site, bundle, sources, profile=profile, size=size, seed=seed)
+    from edgeagent.bench.registration import _reference_georef
+
+    geo = _reference_georef(reference)
+    georef = bundle_to_site(bundle, sim_dir, exact=bool(geo["uses_ground_truth"]))
+    feed = FrameSources(sim_dir, site, bundle, sources, profile=profile, size=size, seed=seed, georef=georef)
     params = SiteModelParams(voxel_m=voxel_m, **(model_params or {}))
     models = {s: SiteModel.create(site.aoi, params) for s in sources}
     grid = models[sources[0]].grid
@@ -444,6 +448,7 @@ def run_bench(sim_dir: Path, reference: Path, sources: list[str], voxel_m: float
     return {"sim": str(sim_dir), "reference": str(reference), "preset": site.meta.get("preset"), "profile": profile,
             "size": f"{size[0]}x{size[1]}", "frames": n_done, "frames_per_stage": max_frames or None,
             "survey_choice": feed.survey_choice, "grid": grid.to_json(),
+            "reference_georef": geo, "scored_through": georef.info,
             "model_params": dataclasses.asdict(params),
             "gt": {"added_voxels": int(len(gt_added)), "removed_voxels": int(len(gt_removed)),
                    "actor_voxels": int(len(actors))},
@@ -484,6 +489,12 @@ def format_report(doc: dict[str, Any]) -> str:
         d = r.get("densify")
         if d and d["time_s_median"] is not None:
             lines.append(f"{s}: densify {d['time_s_median']:.1f} s median per frame, {d['points_median']} points median")
+    via = doc.get("scored_through") or {}
+    if via and not via.get("identity"):
+        lines.append(f"reference georeferenced by {(doc.get('reference_georef') or {}).get('method')}: the methods ran in "
+                     f"its frame, their clouds carried into the simulator's by the survey cameras' similarity (shift "
+                     f"{via['shift_m']:.2f} m, rotation {via['rotation_deg']:.3f} deg, residual median "
+                     f"{via['residual_median_m']:.4f} m)")
     per_stage = f", at most {doc['frames_per_stage']} frames per stage" if doc.get("frames_per_stage") else ""
     lines.append(f"survey images chosen by {doc['survey_choice']}{per_stage}")
     lines.append(f"machine: {doc['cpus']} CPUs, load average {doc['load_avg'][0]:.1f} at the start, "

@@ -23,6 +23,7 @@ from typing import Any
 
 import numpy as np
 
+from edgeagent.bench.methods import daemon_path
 from edgeagent.jsonio import json_default
 
 HELP = "registration per condition (time of day, weather, camera) on a site generated with --conditions"
@@ -114,6 +115,7 @@ def run_bench(sim_dir: Path, reference: Path, method: str = "pnp", n_frames: int
 
     def document() -> dict[str, Any]:
         return {"bench": "conditions", "sim": str(sim_dir), "reference": str(reference), "method": method,
+                "path": daemon_path(method, densify="none"), "uses_ground_truth": False,  # poses only: bench/methods.py
                 "survey_choice": survey_choice, "survey_alignment": alignment,
                 "self_calibration_frames": self_calibration_frames, "contrast": contrast, "frames": len(per_frame), "load_avg_start": load0,
                 "load_avg_end": os.getloadavg(), "lens": site.meta.get("conditions", {}).get("lens", "pinhole"),

@@ -20,6 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
+from edgeagent.bench.methods import ground_truth_flag
 from edgeagent.console import print_json, say
 
 HELP = "dense cloud without a network (pnp + plane-sweep stereo) vs the sim's GT depth"
@@ -141,6 +142,7 @@ def run(args: argparse.Namespace) -> int:
             dist.append(mesh_distances(xyz, sim / "gt" / f"mesh_{stage}.ply"))
         site = cloud_errors(np.concatenate(dist))
     doc = {
+        "path": "pnp+densify", "uses_ground_truth": ground_truth_flag("pnp+densify"),  # bench/methods.py
         "frames": len(scored),
         "completeness": mean("completeness"),
         "median_rel_err": float(np.nanmedian([r["median_rel_err"] for r in scored])) if scored else float("nan"),

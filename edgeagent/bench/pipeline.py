@@ -17,6 +17,8 @@ import time
 from pathlib import Path
 from typing import Any
 
+from edgeagent.bench.methods import daemon_path, ground_truth_flag
+
 HELP = "per-stage latency of the whole frame pipeline"
 
 
@@ -70,6 +72,9 @@ def run_pipeline(sim_dir: Path, reference: Path, state_dir: Path, *, frames: int
         "sim": str(sim_dir),
         "camera": name,
         "method": method,
+        # The daemon's default densify and pose_refine: the label of bench/methods.py.
+        "path": daemon_path(method),
+        "uses_ground_truth": ground_truth_flag(daemon_path(method)),
         "frames": done,
         "init_s": round(init_s, 2),
         "registrations": agent.camera_counters()[name]["registrations"],

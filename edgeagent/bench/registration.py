@@ -27,6 +27,9 @@ from typing import Any
 
 import numpy as np
 
+from edgeagent.bench.conditions import WRONG_DEG, WRONG_M
+from edgeagent.bench.georef import GEOREFS, aoi_in_bundle, bundle_to_site
+from edgeagent.bench.methods import METHODS, RENAMED, ground_truth_flag
 from edgeagent.jsonio import json_default
 
 HELP = "2DFM-RANSAC vs FPFH-RANSAC, FGR, ICP and pnp on the synthetic site (the paper's Table 1)"
@@ -39,13 +42,13 @@ ROWS = [
     ("icp-p2l-0.25", "ICP-point to plane (0.25)", True),
     ("icp-p2p-0.05", "ICP-point to point (0.05)", True),
     ("icp-p2p-0.25", "ICP-point to point (0.25)", True),
-    ("2dfm-ransac", "2DFM-RANSAC (ours)", False),
-    ("2dfm-ransac+pnp", "2DFM-RANSAC on pnp's pose", False),
+    ("2dfm-ransac-sim3", "2DFM-RANSAC, Sim3 alone (ours)", False),
+    ("2dfm-ransac", "2DFM-RANSAC on pnp's pose", False),
     ("pnp", "pnp (weights-free, sparse)", False),
 ]
 #: Extra rows: 2DFM-RANSAC's pose with the cloud unfiltered (confidence only), the floor filtered.
 EXTRA_ROWS = [
-    ("2dfm-ransac-unfiltered", "2DFM-RANSAC, cloud unfiltered", False),
+    ("2dfm-ransac-sim3-unfiltered", "2DFM-RANSAC, Sim3 alone, unfiltered", False),
     ("gt-pose-filtered", "(GT pose, cloud filter)", True),
 ]
 #: Baselines also run against the dense target (the GT cloud on DENSE_VOXEL_M), reported as ``<name>-dense``.
@@ -60,7 +63,7 @@ PAPER = {
     "icp-p2l-0.25": (4.198, 0.313, 0.257, 0.251, 0.408),
     "icp-p2p-0.05": (4.192, 0.844, 0.409, 0.857, 0.940),
     "icp-p2p-0.25": (4.182, 0.361, 0.282, 0.298, 0.460),
-    "2dfm-ransac": (2.474, 0.268, 0.230, 0.220, 0.358),
+    "2dfm-ransac-sim3": (2.474, 0.268, 0.230, 0.220, 0.358),
 }
 #: Repetitions of the (cheap, deterministic) 2DFM-RANSAC run per frame for its timing.
 DFM_REPEATS = 3
@@ -80,7 +83,13 @@ def configure(p: argparse.ArgumentParser) -> None:
                    help="simulator preset generated (and cached) when --sim is not given")
     p.add_argument("--sim", metavar="DIR", help="an existing simulated site (edgeagent sim generate)")
     p.add_argument("--reference", metavar="REF", help="its reference bundle (default: built from the sim by SfM and "
-                   "cached; 'gt': an oracle bundle with tie points from GT depth, fast but optimistic)")
+                   "cached, georeferenced as --georef says; 'gt': an oracle bundle with tie points from GT depth, fast "
+                   "but optimistic)")
+    p.add_argument("--georef", choices=GEOREFS, default="gps",
+                   help="how the bundle built here is georeferenced: 'gps', the survey's simulated consumer GPS (the "
+                        "default, the headline figures'), or 'centres', the simulator's exact camera centres; a "
+                        "bundle not georeferenced exactly is scored through the survey cameras' similarity onto the "
+                        "simulator's frame (bench/georef.py)")
     p.add_argument("--frames", type=int, default=12, metavar="N", help="crane-camera frames, spread over the cameras")
     p.add_argument("--methods", default="all", help="comma list of methods (default: all Table 1 rows and pnp)")
     p.add_argument("--seed", type=int, default=0)
@@ -185,14 +194,24 @@ def ensure_sim(preset: str, seed: int, cache: Path) -> Path:
     return out
 
 
-def ensure_reference(sim_dir: Path, cache: Path | None = None) -> Path:
-    """A reference bundle of the sim's survey (georeferenced with the GT centres), built once and cached."""
-    out = (cache or sim_dir.parent) / f"{sim_dir.name}-ref"
+def ensure_reference(sim_dir: Path, cache: Path | None = None, georef: str = "centres") -> Path:
+    """A reference bundle of the sim's survey, built once and cached: georeferenced from the survey images'
+    simulated consumer GPS (``georef = "gps"``, EXIF, as ``survey build --gps``) or from the simulator's
+    exact camera centres (``"centres"``, ``--georef survey/gt/centres.csv``: the exact case)."""
+    from edgeagent.errors import BadInputError
+
+    if georef not in GEOREFS:
+        raise BadInputError(f"--georef {georef!r}: expected one of {', '.join(GEOREFS)}")
+    out = (cache or sim_dir.parent) / (f"{sim_dir.name}-ref" if georef == "centres" else f"{sim_dir.name}-ref-{georef}")
     if not (out / "reference.json").exists():
         from edgeagent.survey.build import BuildOptions, build_survey
 
-        sys.stderr.write(f"building the reference bundle {out} (pycolmap SfM, --georef GT centres) ...\n")
-        opts = BuildOptions(georef=str(sim_dir / "survey" / "gt" / "centres.csv"), overwrite=True)
+        if georef == "gps":
+            sys.stderr.write(f"building the reference bundle {out} (pycolmap SfM, --gps: the survey's simulated GPS) ...\n")
+            opts = BuildOptions(gps=True, overwrite=True)
+        else:
+            sys.stderr.write(f"building the reference bundle {out} (pycolmap SfM, --georef GT centres) ...\n")
+            opts = BuildOptions(georef=str(sim_dir / "survey" / "gt" / "centres.csv"), overwrite=True)
         build_survey(sim_dir / "survey" / "images", out, opts)
     if not (out / "descriptors.npy").exists():
         try:
@@ -386,6 +405,8 @@ def bench_frame(
     from edgeagent.registration.metrics import cloud_errors, pose_errors
 
     bundle, cfg, source, site = ctx["bundle"], ctx["cfg"], ctx["source"], ctx["site"]
+    # The methods run in the bundle's frame; their clouds and poses are scored in the simulator's (georef.py).
+    geo = ctx["georef"]
     reg = cfg.registration
     rgb = read_rgb(frame["file"])
     gt = site.gt_cloud(frame["stage"])
@@ -413,13 +434,13 @@ def bench_frame(
                 row.update(centre_err_m=pe["centre_err_m"], rot_err_deg=pe["rotation_err_deg"])
         out[method] = row
 
-    need_pair = any(m in methods for m in ("2dfm-ransac", "2dfm-ransac+pnp", *BASELINES))
+    need_pair = any(m in methods for m in ("2dfm-ransac-sim3", "2dfm-ransac", *BASELINES))
     pm: dict[str, Any] = {}
     if need_pair:
         pair, truth = source.infer_with_truth(rgb, bundle.network_image(names[0]), survey_name=names[0])
         pm = outlier_counts(pair, truth, reg.conf_threshold)
     pnp_res, pnp_wall, pnp_cpu = None, 0.0, 0.0
-    if "pnp" in methods or "2dfm-ransac+pnp" in methods:
+    if "pnp" in methods or "2dfm-ransac" in methods:
         t0, c0 = time.perf_counter(), time.process_time()
         pnp_res = register_frame(rgb, bundle, names, cfg, method="pnp")
         pnp_wall, pnp_cpu = time.perf_counter() - t0, time.process_time() - c0
@@ -434,8 +455,8 @@ def bench_frame(
             res = register_pair(pair, rgb, bundle, names[0], c, pose_prior=prior)
             walls.append(time.perf_counter() - t0)
             cpus.append(time.process_time() - c0)
-        record(key, float(np.median(walls)) + extra_wall, res.cloud_xyz, res.status, res.reason,
-               (res.camera_centre, res.camera_rotation) if res.ok else None)
+        record(key, float(np.median(walls)) + extra_wall, geo.points(res.cloud_xyz), res.status, res.reason,
+               geo.pose(res.camera_centre, res.camera_rotation) if res.ok else None)
         out[key].update(n_pairs=res.n_pairs, n_inliers=res.n_inliers, inlier_rmse_m=res.inlier_rmse_m,
                         scale_spread=res.scale_spread, timings_ms=res.timings_ms,
                         cpu_s=float(np.median(cpus)) + extra_cpu, n_points=len(res.cloud_xyz),
@@ -444,18 +465,18 @@ def bench_frame(
                         cloud_filter=res.extras.get("cloud_filter"))
         return res, float(np.median(walls))
 
-    if "2dfm-ransac" in methods:
-        res, wall = run_dfm("2dfm-ransac", "none", None, 0.0, 0.0)
+    if "2dfm-ransac-sim3" in methods:
+        res, wall = run_dfm("2dfm-ransac-sim3", "none", None, 0.0, 0.0)
         if res.ok:
             raw, _ = pointmap_cloud(registered_pointmap(pair, res), pair.conf_frame, reg.conf_threshold, None,
-                                    pair.frame_map, res.world_from_camera, aoi=site.aoi, voxel_m=reg.voxel_m,
+                                    pair.frame_map, res.world_from_camera, aoi=cfg.site.aoi, voxel_m=reg.voxel_m,
                                     max_points=reg.max_points, seed=reg.seed)
-            record("2dfm-ransac-unfiltered", wall, raw, pose=(res.camera_centre, res.camera_rotation))
+            record("2dfm-ransac-sim3-unfiltered", wall, geo.points(raw), pose=geo.pose(res.camera_centre, res.camera_rotation))
         else:
-            record("2dfm-ransac-unfiltered", wall, np.zeros((0, 3)), res.status, res.reason)
+            record("2dfm-ransac-sim3-unfiltered", wall, np.zeros((0, 3)), res.status, res.reason)
         pm.update(filter_counts(pair, truth, reg))
-    if "2dfm-ransac+pnp" in methods:
-        run_dfm("2dfm-ransac+pnp", "pnp", pnp_res, pnp_wall, pnp_cpu)
+    if "2dfm-ransac" in methods:
+        run_dfm("2dfm-ransac", "pnp", pnp_res, pnp_wall, pnp_cpu)
     baselines = [m for m in methods if m in BASELINES]
     if baselines:
         # Source: the confident frame pointmap at the GT scale, camera coordinates, same voxel as 2dfm's cloud,
@@ -491,14 +512,14 @@ def bench_frame(
             record(key, 0.0, apply_transform(wfc_gt, floor.astype(np.float64)), pose=(wfc_gt[:3, 3], wfc_gt[:3, :3]))
     if "pnp" in methods:
         res, dt, cpu = pnp_res, pnp_wall, pnp_cpu
-        record("pnp", dt, res.cloud_xyz, res.status, res.reason,
-               (res.camera_centre, res.camera_rotation) if res.ok else None)
+        record("pnp", dt, geo.points(res.cloud_xyz), res.status, res.reason,
+               geo.pose(res.camera_centre, res.camera_rotation) if res.ok else None)
         out["pnp"].update(n_pairs=res.n_pairs, n_inliers=res.n_inliers, focal_px=res.extras.get("focal_px"),
                           reproj_rmse_px=res.extras.get("reproj_rmse_px"), cpu_s=cpu, n_points=len(res.cloud_xyz),
                           frame_size=[int(rgb.shape[1]), int(rgb.shape[0])], timings_ms=res.timings_ms)
     for key, row in out.items():
         row["survey_image"] = names[0]
-        row["uses_ground_truth"] = key.startswith("gt-pose")
+        row["uses_ground_truth"] = ground_truth_flag(key)
     if pm:
         out["_pointmap"] = pm
     return out
@@ -563,19 +584,23 @@ def run_bench(
 
     site = Site(sim_dir)
     bundle = ReferenceBundle.load(reference)
-    cfg = Config(site=SiteConfig(aoi=site.aoi), registration=RegistrationConfig(
+    # The daemon's frame is the bundle's: the AOI carried into it; scores carried back (bench/georef.py).
+    georef = bundle_to_site(bundle, sim_dir, exact=bool(_reference_georef(reference)["uses_ground_truth"]))
+    cfg = Config(site=SiteConfig(aoi=aoi_in_bundle(site.aoi, georef)), registration=RegistrationConfig(
         **{"method": "2dfm-ransac", "seed": seed, **(reg_overrides or {})}))
     pick, survey_choice = survey_picker(bundle, cfg)
 
-    target = bundle.points_xyz[crop_aoi(bundle.points_xyz, site.aoi)]
+    # The baselines (GT scale, GT start: comparisons, not the daemon) run in the simulator's frame.
+    target = georef.points(bundle.points_xyz)
+    target = target[crop_aoi(target, site.aoi)]
     source = SimulatedPointmap(sim_dir, profile=profile, seed=seed, size=max(size), net_hw=(size[1], size[0]),
                                **(overrides or {}))
     # The survey cameras' centres: where the target's normals are oriented (the source's: its camera).
-    centres = np.array([-bundle.camera(n).cam_from_world[:, :3].T @ bundle.camera(n).cam_from_world[:, 3]
-                        for n in bundle.image_names])
-    ctx = {"bundle": bundle, "cfg": cfg, "source": source, "site": site, "pick": pick, "target": target,
+    centres = georef.points(np.array([-bundle.camera(n).cam_from_world[:, :3].T @ bundle.camera(n).cam_from_world[:, 3]
+                                      for n in bundle.image_names]))
+    ctx = {"georef": georef, "bundle": bundle, "cfg": cfg, "source": source, "site": site, "pick": pick, "target": target,
            "survey_centres": centres, "targets": targets}
-    pm_info = {"registration_overrides": dict(reg_overrides or {}), "profile": profile, "size": f"{size[0]}x{size[1]}", "overrides": dict(overrides or {}),
+    pm_info = {"georef": georef.info, "registration_overrides": dict(reg_overrides or {}), "profile": profile, "size": f"{size[0]}x{size[1]}", "overrides": dict(overrides or {}),
                "params": dict(source.params), "conf_threshold": cfg.registration.conf_threshold}
     frames = site.pick(n_frames)
     load0 = os.getloadavg()
@@ -601,20 +626,27 @@ def _document(site, sim_dir, reference, n_frames, methods, per_frame, survey_cho
     from edgeagent.registration.metrics import summarise
 
     pm_info = dict(pm_info or {})
+    georef_info = pm_info.pop("georef", None)
     summary: dict[str, Any] = {}
     dense = [m + DENSE_SUFFIX for m in methods if m in BASELINES]
-    for m in [*methods, *dense, "2dfm-ransac-unfiltered", "gt-pose", "gt-pose-filtered"]:
+    for m in [*methods, *dense, "2dfm-ransac-sim3-unfiltered", "gt-pose", "gt-pose-filtered"]:
         rows = [pf["methods"][m] for pf in per_frame if m in pf["methods"]]
         if not rows:
             continue
         ok = [r for r in rows if r["status"] == "ok"]
-        keys = list(STAT_KEYS) + list(POSE_KEYS) + (["cpu_s", "n_points"] if m in ("pnp", "2dfm-ransac", "2dfm-ransac+pnp") else [])
+        keys = list(STAT_KEYS) + list(POSE_KEYS) + (["cpu_s", "n_points"] if m in ("pnp", "2dfm-ransac", "2dfm-ransac-sim3") else [])
         s = summarise(ok, keys)
         s["time_s"] = float(np.median([r["time_s"] for r in rows]))
         s["frames_ok"] = len(ok)
         s["frames"] = len(rows)
-        # The GT-pose rows place the pointmap with the simulator's pose and scale: a floor, never a method.
-        s["uses_ground_truth"] = m.startswith("gt-pose")
+        # The issue-31 shares (bench conditions' bands): frames within 5 cm / 0.5 deg, and ok frames further off
+        # than 0.5 m / 2 deg (a wrong pose stored as right).
+        posed = [r for r in ok if "centre_err_m" in r]
+        s["within_5cm_0.5deg"] = sum(r["centre_err_m"] <= 0.05 and r["rot_err_deg"] <= 0.5 for r in posed)
+        s["wrong_ok"] = sum(r["centre_err_m"] > WRONG_M or r["rot_err_deg"] > WRONG_DEG for r in posed)
+        # The GT-pose rows place the pointmap with the simulator's pose and scale (a floor); the baselines get
+        # its scale (ICP a start near its pose): never a method's figure (bench/methods.py).
+        s["uses_ground_truth"] = ground_truth_flag(m)
         summary[m] = s
     counts = [pf["pointmap"] for pf in per_frame if pf.get("pointmap")]
     pointmap: dict[str, Any] = {"outliers_above_threshold": float("nan"), **pm_info}
@@ -644,10 +676,12 @@ def _document(site, sim_dir, reference, n_frames, methods, per_frame, survey_cho
         "survey_choice": survey_choice,
         "reference_kind": _reference_kind(reference),
         "reference_georef": _reference_georef(reference),
+        "scored_through": georef_info,
         "simulated_pointmaps": True,
-        "notes": [NOTE_SCALE, NOTE_DENSE, "figures are medians over frames; time_s of 2dfm-ransac covers matching + "
+        "notes": [NOTE_SCALE, NOTE_DENSE, "figures are medians over frames; time_s of 2dfm-ransac-sim3 covers matching + "
                   "registration + cloud (pointmap inference excluded), of pnp the whole method, of "
-                  "2dfm-ransac+pnp both (pnp once, then the pair placed on its pose)"],
+                  "2dfm-ransac both (pnp once, then the pair placed on its pose)"],
+        "labels": {m: METHODS[m].meaning for m in summary},
         "methods": summary,
         "cpus": os.cpu_count(),
         "load_avg": list(load0),
@@ -697,12 +731,14 @@ def format_table(doc: dict[str, Any]) -> str:
         paper = PAPER.get(key)
         ptxt = f"   {paper[0]:10.3f} {paper[4]:5.3f}" if paper else ""
         lines.append(f"{label:34s} {'yes' if init else 'no':>4s} {vals} {pose}  {s['frames_ok']:>3d}/{s['frames']:<3d}{ptxt}")
-    for key in ("pnp", "2dfm-ransac", "2dfm-ransac+pnp"):
+    for key in ("pnp", "2dfm-ransac", "2dfm-ransac-sim3"):
         s = doc["methods"].get(key)
         if s and "centre_err_m" in s and "cpu_s" in s:
             lines.append(f"{key}: camera-centre error median {s['centre_err_m']:.3f} m, rotation error median "
                          f"{s['rot_err_deg']:.3f} deg; time median {s['time_s']:.3f} s wall, "
-                         f"{s['cpu_s']:.3f} s CPU; {s['n_points']:.0f} points per cloud")
+                         f"{s['cpu_s']:.3f} s CPU; {s['n_points']:.0f} points per cloud; "
+                         f"{s.get('within_5cm_0.5deg', 0)}/{s['frames']} frames within 5 cm / 0.5 deg, "
+                         f"{s.get('wrong_ok', 0)} stored ok further than {WRONG_M:g} m / {WRONG_DEG:g} deg")
     pm = doc.get("pointmap") or {}
     if pm.get("pairs"):
         kinds = ", ".join(f"{k} {v['gross']} ({v['above_threshold']:.0%} above)" for k, v in pm["by_kind"].items())
@@ -714,6 +750,14 @@ def format_table(doc: dict[str, Any]) -> str:
             lines.append(f"cloud filter (frame view, scored with the truth): {pm['filter']['surface_kept']:.1%} of the "
                          f"confident true-surface pixels kept, {pm['filter']['outliers_removed']:.1%} of the confident "
                          f"gross outliers removed")
+    geo, via = doc.get("reference_georef") or {}, doc.get("scored_through") or {}
+    if via and not via.get("identity"):
+        lines.append(f"reference georeferenced by {geo.get('method')}: scored through the survey cameras' similarity onto "
+                     f"the simulator's frame (shift {via['shift_m']:.2f} m, rotation {via['rotation_deg']:.3f} deg, scale "
+                     f"{via['scale']:.5f}, residual median {via['residual_median_m']:.4f} m); the methods ran in the "
+                     "bundle's frame")
+    elif geo:
+        lines.append(f"reference georeferenced by {geo.get('method')} (exact: used as it is)")
     if doc.get("registration_overrides"):
         lines.append("registration overrides: " + ", ".join(f"{k}={v}" for k, v in doc["registration_overrides"].items()))
     if "load_avg" in doc:
@@ -727,11 +771,13 @@ def run(args: argparse.Namespace) -> int:
     from edgeagent.errors import BadInputError
     from edgeagent.registration.baselines import BASELINES
 
-    all_methods = [*BASELINES, "2dfm-ransac", "2dfm-ransac+pnp", "pnp"]
+    all_methods = [*BASELINES, "2dfm-ransac-sim3", "2dfm-ransac", "pnp"]
     methods = all_methods if args.methods == "all" else [m.strip() for m in args.methods.split(",") if m.strip()]
     unknown = [m for m in methods if m not in all_methods]
     if unknown:
-        raise BadInputError(f"--methods: unknown {', '.join(unknown)} (known: {', '.join(all_methods)})")
+        moved = "".join(f"; {m} is now {RENAMED[m]}" for m in unknown if m in RENAMED)
+        raise BadInputError(f"--methods: unknown {', '.join(unknown)} (known: {', '.join(all_methods)}){moved} "
+                            "(one meaning per label across benches: edgeagent/bench/methods.py)")
     size = parse_size(args.size)
     overrides = parse_overrides(args.set_params, args.profile)
     reg_overrides = parse_reg_overrides(args.reg_params)
@@ -744,7 +790,8 @@ def run(args: argparse.Namespace) -> int:
         if not (reference / "reference.json").exists():
             build_gt_reference(sim_dir, reference)
     else:
-        reference = Path(args.reference) if args.reference else ensure_reference(sim_dir, cache)
+        reference = Path(args.reference) if args.reference else ensure_reference(sim_dir, cache, args.georef)
+
     def checkpoint(doc: dict[str, Any]) -> None:
         if args.json:
             Path(args.json).write_text(json.dumps(doc, indent=1, default=json_default) + "\n")

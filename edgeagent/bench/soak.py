@@ -33,6 +33,7 @@ import time
 from pathlib import Path
 from typing import Any
 
+from edgeagent.bench.methods import daemon_path
 from edgeagent.config import RegistrationConfig
 
 HELP = "the daemon on several cameras: missed ticks, end-to-end latency, CPU per frame, RSS; --find-capacity"
@@ -278,6 +279,7 @@ def run_soak(
         "cameras": cameras,
         "interval_s": interval_s,
         "densify": densify,
+        "path": daemon_path("pnp", densify),  # the label of bench/methods.py
         "workers": agent.ticks.workers if agent.ticks is not None else None,
         "keep_clouds": keep_clouds,
         "retention_interval_s": retention_s,

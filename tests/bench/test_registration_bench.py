@@ -40,12 +40,15 @@ def test_bad_options_exit_2_naming_them(sim_tiny: Path, tmp_path: Path, capsys):
     assert "500x300" in capsys.readouterr().err
     assert main([*base, "--reg", "max_inlier_rmse_m=5"]) == 2  # a check that could never fail
     assert "max_inlier_rmse_m" in capsys.readouterr().err
+    # A label that meant something else before (the Sim3 on pnp's pose) names what to ask for now.
+    assert main([*base, "--methods", "2dfm-ransac+pnp"]) == 2
+    assert "2dfm-ransac+pnp is now 2dfm-ransac" in capsys.readouterr().err
 
 
 def test_profile_size_and_set_reach_the_json(sim_tiny: Path, tmp_path: Path, capsys):
     out = tmp_path / "b.json"
     rc = main(["bench", "registration", "--sim", str(sim_tiny), "--reference", "gt", "--cache", str(tmp_path),
-               "--frames", "1", "--methods", "2dfm-ransac,icp-p2p-0.25,pnp", "--profile", "zero-shot",
+               "--frames", "1", "--methods", "2dfm-ransac-sim3,icp-p2p-0.25,pnp", "--profile", "zero-shot",
                "--size", "320x240", "--set", "conf_slope=0", "--set", "focal_rel=0.05", "--json", str(out)])
     assert rc == 0
     doc = json.loads(out.read_text())
@@ -56,7 +59,7 @@ def test_profile_size_and_set_reach_the_json(sim_tiny: Path, tmp_path: Path, cap
     # conf_slope = 0: the confidence ignores the image, so (almost) every gross outlier passes.
     assert 0.95 < pm["outliers_above_threshold"] <= 1.0
     assert {"random", "flying", "repetition"} == set(pm["by_kind"])
-    assert {"2dfm-ransac", "2dfm-ransac-unfiltered", "icp-p2p-0.25", "icp-p2p-0.25-dense", "gt-pose",
+    assert {"2dfm-ransac-sim3", "2dfm-ransac-sim3-unfiltered", "icp-p2p-0.25", "icp-p2p-0.25-dense", "gt-pose",
             "gt-pose-filtered", "pnp"} == set(doc["methods"])
     # The cloud filter is scored (with the truth, in the bench only): shares in [0, 1].
     assert 0.0 <= pm["filter"]["surface_kept"] <= 1.0 and 0.0 <= pm["filter"]["outliers_removed"] <= 1.0
@@ -64,10 +67,33 @@ def test_profile_size_and_set_reach_the_json(sim_tiny: Path, tmp_path: Path, cap
         assert set(row) >= METHOD_KEYS, name
         assert row["frames"] == 1 and 0 <= row["frames_ok"] <= 1
     assert doc["methods"]["gt-pose"]["centre_err_m"] == 0.0 and math.isfinite(doc["methods"]["gt-pose"]["rmse_m"])
-    # Rows that use the simulator's ground truth say so, in the summary and per frame; the reference too.
-    assert {m for m, row in doc["methods"].items() if row["uses_ground_truth"]} == {"gt-pose", "gt-pose-filtered"}
-    assert all(row["uses_ground_truth"] == m.startswith("gt-pose") for m, row in doc["per_frame"][0]["methods"].items())
+    # Rows that use the simulator's ground truth say so, in the summary and per frame (the GT-pose floors, and
+    # the baselines: GT scale, ICP a start near the GT pose); the reference too.
+    assert {m for m, row in doc["methods"].items() if row["uses_ground_truth"]} == {
+        "gt-pose", "gt-pose-filtered", "icp-p2p-0.25", "icp-p2p-0.25-dense"}
+    assert all(row["uses_ground_truth"] == (m.startswith(("gt-pose", "icp")))
+               for m, row in doc["per_frame"][0]["methods"].items())
+    assert doc["labels"]["2dfm-ransac-sim3"].startswith("2DFM-RANSAC, the pointmap's Sim3 alone")
+    assert doc["scored_through"]["identity"] is True  # an exact reference is used as it is
     assert doc["reference_georef"]["uses_ground_truth"] is True  # the GT oracle bundle
     assert doc["per_frame"][0]["pointmap"]["gross"] > 0
     text = capsys.readouterr().out
     assert "profile zero-shot at 320x240" in text and "dense GT" in text and "above conf_threshold 3" in text
+
+
+def test_georef_gps_reference_is_scored_through_the_survey_similarity(sim_tiny: Path, tmp_path: Path):
+    """A bundle georeferenced by the survey's simulated consumer GPS (its ENU origin the fixes' centroid, metres
+    off the simulator's frame): the methods run in its frame and are scored through the survey similarity,
+    so pnp's camera lands centimetres from the truth, not metres."""
+    from edgeagent.bench.registration import run_bench
+    from edgeagent.survey.build import BuildOptions, Progress, build_survey
+
+    ref = tmp_path / "ref-gps"
+    build_survey(Path(sim_tiny) / "survey" / "images", ref, BuildOptions(gps=True, max_features=4000, sift_first_octave=0),
+                 progress=Progress(quiet=True))
+    doc = run_bench(Path(sim_tiny), ref, 1, ["pnp"], progress=False)
+    assert doc["reference_georef"]["method"] == "gps" and doc["reference_georef"]["uses_ground_truth"] is False
+    via = doc["scored_through"]
+    assert via["identity"] is False and via["shift_m"] > 5.0 and via["residual_median_m"] < 0.05
+    row = doc["methods"]["pnp"]
+    assert row["frames_ok"] == 1 and row["centre_err_m"] < 0.15 and row["uses_ground_truth"] is False
