@@ -731,11 +731,12 @@ def topic_prefix_problem(prefix: str) -> str | None:
     return None
 
 
-#: The site model keeps a dense index of 4 bytes (int32) per voxel of its box over site.aoi (docs/sitemodel.md);
-#: a [sitemodel] whose box needs more than this is refused at validation.
-MAX_SITEMODEL_INDEX_BYTES = 512 * 2**20
-#: Bytes per voxel of that index.
-SITEMODEL_INDEX_BYTES_PER_VOXEL = 4
+#: The site model keeps two dense arrays over the voxels of its box over site.aoi (docs/sitemodel.md): its row
+#: index (int32) and each voxel's first-crossed time (uint32, "known free"); a [sitemodel] whose box needs more
+#: than this is refused at validation (the same largest box as when the index alone was limited to 512 MiB).
+MAX_SITEMODEL_INDEX_BYTES = 1024 * 2**20
+#: Bytes per voxel of those arrays.
+SITEMODEL_INDEX_BYTES_PER_VOXEL = 8
 
 
 def voxel_grid_shape(aoi: tuple[float, ...], z_min: float, z_max: float, voxel_m: float) -> tuple[float, tuple[int, int, int]]:
@@ -861,7 +862,7 @@ def _check_values(cfg: Config, problems: list[str]) -> None:
             # Checked whether or not the model is enabled: `edgeagent changes` builds one from the same keys.
             _, (nx, ny, nz) = voxel_grid_shape(aoi, sm.z_min, sm.z_max, sm.voxel_m)
             problems.append(f"sitemodel.voxel_m: {sm.voxel_m:g} m over site.aoi {list(aoi)!r} and z [{sm.z_min:g}, "
-                            f"{sm.z_max:g}] is {nx} x {ny} x {nz} voxels, whose index needs {need / 2**20:,.0f} MiB "
+                            f"{sm.z_max:g}] is {nx} x {ny} x {nz} voxels, whose dense arrays need {need / 2**20:,.0f} MiB "
                             f"(limit {MAX_SITEMODEL_INDEX_BYTES / 2**20:.0f} MiB); use a larger voxel_m, a smaller "
                             "site.aoi or a lower sitemodel.z_max")
     if cfg.sitemodel.notify_min_m3 > 0 and not (cfg.sitemodel.enabled and any(n.min_severity == "info" for n in cfg.notify)):

@@ -13,10 +13,14 @@ import pytest
 #: Skip reasons that may end a run green: the machine, not the project, lacks a feature. Each pattern is
 #: matched against the skip's reason; everything the set-up script installs (ffmpeg, onnx, laspy, torch,
 #: the pinned Textual, systemd-analyze, the lund photos in ../shared) is not here, so missing it fails.
+#: The one exception is a *strict* xfail of a target the docs report as missed, with its measured figure: it
+#: runs every time and fails the run the day it passes (XPASS), so the docs and this list get updated.
 SKIP_ALLOWED: dict[str, str] = {
     r"this kernel has no PR_SET_MDWE": "the MemoryDenyWriteExecute check needs Linux >= 6.3",
     r"systemd-analyze has no --offline": "offline security scoring needs systemd >= 250",
     r"chown to root needs root": "the service install's config-folder ownership can only be set by root",
+    r"^xfail: light still becomes change after a low-sun baseline": "issue 30 item 5, measured and reported as "
+    "missed in docs/sitemodel.md (strict: an XPASS fails the run)",
 }
 
 _unlisted: list[tuple[str, str]] = []

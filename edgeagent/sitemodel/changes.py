@@ -9,8 +9,11 @@ Two baselines:
   cloud is sparse, so a new voxel must be that far from every survey point to count as added); removal
   against the survey needs the survey voxels seeded into the model (:meth:`SiteModel.seed`).
 
-Against a time, only voxels in (x, y) columns that the model had seen by then can be added
-(:func:`observed_columns`). Minimum evidence (with hysteresis): candidate voxels are the occupied ones not in the baseline (added) and the
+Against a time, only voxels **known free** then can be added: a ray had crossed them at or before it
+(:meth:`SiteModel.known_free_at`). A voxel seen for the first time later (a surface a low sun left without
+depth, ground a truck stood on, a camera panning onto new ground) was *unknown*, not empty, so seeing it is
+not building it. A model saved before the first-crossed times were kept falls back, for a time before its
+history starts, to the (x, y) columns the model had seen by then (:func:`observed_columns`). Minimum evidence (with hysteresis): candidate voxels are the occupied ones not in the baseline (added) and the
 baseline ones free now (removed: their log-odds went to 0 or below, which takes several frames seeing through
 them); they are clustered (26-connected), and a region is reported only if at least ``min_voxels`` of its voxels
 were hit by ``min_frames`` frames or more (added), or seen through by ``min_frames`` frames or more since their
@@ -298,7 +301,8 @@ def extract_changes(
     if since is not None:
         base = occupied_at(model, since)
         label = f"model at {since:.0f}"
-        observed = observed_columns(model, since)
+        known = model.known_free_at(r["keys"], since)
+        observed = observed_columns(model, since) if known is None else known
     else:
         keys = survey_baseline_keys(model, survey_xyz, p.survey_dilate)
         base = np.isin(r["keys"], keys, assume_unique=False) | (r["seeded"] > 0)

@@ -47,12 +47,12 @@ class Grid:
         return grid
 
     def check_size(self, where: str = "sitemodel.voxel_m") -> None:
-        """SiteModelError when the dense index of this box would exceed the documented limit (before any
+        """SiteModelError when the dense arrays (index, first-crossed times) of this box would exceed the documented limit (before any
         allocation: a config that skipped validation, or a stored grid)."""
         need = self.n_voxels * SITEMODEL_INDEX_BYTES_PER_VOXEL
         if need > MAX_SITEMODEL_INDEX_BYTES:
             raise SiteModelError(f"{where}: a grid of {self.shape[0]} x {self.shape[1]} x {self.shape[2]} voxels of "
-                                 f"{self.voxel_m:g} m needs {need / 2**20:,.0f} MiB for its index (limit "
+                                 f"{self.voxel_m:g} m needs {need / 2**20:,.0f} MiB for its dense arrays (limit "
                                  f"{MAX_SITEMODEL_INDEX_BYTES / 2**20:.0f} MiB)")
 
     @property
@@ -119,6 +119,7 @@ def free_voxels(
     margin_rel: float = 0.0,
     step_frac: float = 0.5,
     z_top: float | None = None,
+    z_bottom: float | None = None,
     unique: bool = True,
 ) -> np.ndarray:
     """Flat indices (unique, int64) of the voxels crossed by the rays from ``centre`` (3,) to each of ``targets``
@@ -126,7 +127,8 @@ def free_voxels(
     of the hit: a ray must not carve the surface it ends on). Each ray is clipped to the box and sampled every
     ``step_frac`` voxels; a voxel a ray only grazes at a corner may be missed, which errs on the side of
     keeping geometry. ``z_top`` (m) lowers the box's top for the walk (nothing above it can be carved: the
-    highest voxel that ever held a point); ``unique=False`` returns one index per sample, repeats included."""
+    highest voxel that ever held a point); ``z_bottom`` (m) raises its bottom likewise (the walk above a
+    ``z_top``); ``unique=False`` returns one index per sample, repeats included."""
     c = np.asarray(centre, np.float64).reshape(3)
     t = np.asarray(targets, np.float64).reshape(-1, 3)
     if len(t) == 0:
@@ -139,9 +141,12 @@ def free_voxels(
     with np.errstate(divide="ignore", invalid="ignore"):
         inv = 1.0 / u
         hi = grid.hi.copy()
+        lo = grid.lo.copy()
         if z_top is not None:
             hi[2] = min(hi[2], max(float(z_top), grid.lo[2]))
-        t1 = (grid.lo - c) * inv
+        if z_bottom is not None:
+            lo[2] = min(max(lo[2], float(z_bottom)), hi[2])
+        t1 = (lo - c) * inv
         t2 = (hi - c) * inv
     tmin = np.nanmax(np.where(np.isnan(t1), -np.inf, np.minimum(t1, t2)), axis=1)
     tmax = np.nanmin(np.where(np.isnan(t1), np.inf, np.maximum(t1, t2)), axis=1)

@@ -15,6 +15,15 @@ costs nothing.
 Per row: the flat voxel index, log-odds, the frames that hit it (``hits``), the frames that saw through it since
 its last hit (``free``), first and last hit (UNIX s), the last occupied/free transition (``changed``, UNIX s),
 and two bitmasks of cameras (up to 32): those that ever hit it and those that saw through it since its last hit.
+
+**Known free** (:meth:`SiteModel.first_crossed`): beside the rows, a second dense array over the grid holds,
+per voxel, the first time (UNIX s, whole seconds) a camera's ray crossed it while that frame did not hit it:
+the moment the voxel became *known empty*. Unknown is not free: a surface a low sun left without depth, or
+ground behind an object, was never crossed, so seeing it later is newly *seen*, not newly *built*
+(``changes`` asks for it, docs/sitemodel.md). The walk that records it runs to the grid's top (air above the
+tallest structure is known empty too, so what grows above it counts); the free evidence on the rows stops at
+the highest voxel two frames hit, as before. The history runs from ``carve_since`` (UNIX s; -inf for a model
+built with it; the last update for a model saved before it existed).
 """
 
 from __future__ import annotations
@@ -35,6 +44,8 @@ __all__ = ["SiteModelParams", "SiteModel", "FuseReport", "MAX_CAMERAS"]
 
 #: Cameras tracked per voxel (a uint32 bitmask); later cameras share the last bit.
 MAX_CAMERAS = 32
+#: ``first_crossed`` of a voxel no ray has crossed yet.
+NEVER_CROSSED = np.uint32(0xFFFFFFFF)
 _FIELDS = ("keys", "logodds", "hits", "free", "first_seen", "last_seen", "changed", "hit_cams", "free_cams", "seeded")
 _DTYPES = {"keys": np.int64, "logodds": np.float32, "hits": np.uint16, "free": np.uint16, "first_seen": np.float64,
            "last_seen": np.float64, "changed": np.float64, "hit_cams": np.uint32, "free_cams": np.uint32,
@@ -95,6 +106,10 @@ class SiteModel:
     _rows: dict[str, np.ndarray] = field(default_factory=dict, repr=False)
     _index: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int32), repr=False)
     _k_top: int = field(default=-1, repr=False)
+    #: Per grid voxel, the first time (UNIX s, floor) a ray crossed it (NEVER_CROSSED: never).
+    _crossed: np.ndarray = field(default_factory=lambda: np.zeros(0, np.uint32), repr=False)
+    #: Since when (UNIX s) ``_crossed`` has been recorded (module docstring).
+    carve_since: float = -np.inf
 
     # ------------------------------------------------------------------ build
 
@@ -105,6 +120,7 @@ class SiteModel:
         grid = Grid.from_aoi(aoi, p.z_min, p.z_max, p.voxel_m)
         m = cls(grid, p)
         m._index = np.full(grid.n_voxels, -1, np.int32)
+        m._crossed = np.full(grid.n_voxels, NEVER_CROSSED, np.uint32)
         m._rows = {k: np.zeros(1024, _DTYPES[k]) for k in _FIELDS}
         return m
 
@@ -125,8 +141,22 @@ class SiteModel:
 
     @property
     def nbytes(self) -> int:
-        """Memory held by the model's arrays (bytes): the dense index plus the rows' capacity."""
-        return int(self._index.nbytes + sum(a.nbytes for a in self._rows.values()))
+        """Memory held by the model's arrays (bytes): the dense index and first-crossed times plus the rows'
+        capacity."""
+        return int(self._index.nbytes + self._crossed.nbytes + sum(a.nbytes for a in self._rows.values()))
+
+    def first_crossed(self, keys: np.ndarray) -> np.ndarray:
+        """UNIX time (float64, s) at which a ray first crossed each voxel of ``keys`` (flat indices) without that
+        frame hitting it; +inf for a voxel never crossed since ``carve_since``."""
+        t = self._crossed[np.asarray(keys, np.int64)]
+        return np.where(t == NEVER_CROSSED, np.inf, t.astype(np.float64))
+
+    def known_free_at(self, keys: np.ndarray, when: float) -> np.ndarray:
+        """Which voxels of ``keys`` a ray had crossed at or before UNIX time ``when`` (bool); None when the
+        history does not reach back to ``when`` (a model saved before it was kept)."""
+        if when < self.carve_since:
+            return None
+        return self.first_crossed(keys) <= when
 
     def _add_rows(self, keys: np.ndarray) -> np.ndarray:
         """Append rows for ``keys`` (flat indices not in the model yet); return their row numbers."""
@@ -225,8 +255,14 @@ class SiteModel:
         # Nothing above the highest voxel that two frames or more have hit can be carved: the walk stops there
         # (a one-frame outlier high in the air neither raises it nor could ever make a change).
         z_top = self.grid.lo[2] + (self._k_top + 1) * self.grid.voxel_m
-        crossed = free_voxels(self.grid, centre, self.grid.centres(targets), margin_m=p.carve_margin_m,
-                              margin_rel=p.carve_margin_rel, z_top=z_top, unique=False)
+        tc = self.grid.centres(targets)
+        crossed = free_voxels(self.grid, centre, tc, margin_m=p.carve_margin_m, margin_rel=p.carve_margin_rel,
+                              z_top=z_top, unique=False)
+        # The first-crossed times also take the walk's part above z_top (known-empty air over the tallest
+        # structure, where what grows above it will stand); no row there gets free evidence.
+        above = free_voxels(self.grid, centre, tc, margin_m=p.carve_margin_m, margin_rel=p.carve_margin_rel,
+                            z_bottom=z_top, unique=False)
+        self._mark_crossed(np.concatenate([crossed, above]), keys, when)
         free_rows = self._index[crossed]
         free_rows = free_rows[free_rows >= 0]
         # One miss per voxel and frame; a voxel hit in this frame is not carved by it (grazing rays pass
@@ -260,14 +296,28 @@ class SiteModel:
                           became_occupied=int((after & ~before).sum()), became_free=int((before & ~after).sum()),
                           seconds=time_since(t0))
 
+    def _mark_crossed(self, crossed: np.ndarray, hit_keys: np.ndarray, when: float) -> None:
+        """Record ``when`` as the first-crossed time of the voxels ``crossed`` (flat, repeats allowed) that have
+        none yet, except those this frame hit (``hit_keys``: a grazing ray runs along the surface it sees)."""
+        if len(hit_keys):
+            crossed = crossed[~np.isin(crossed, hit_keys)]
+        stamp = np.uint32(min(max(np.floor(when), 0.0), float(NEVER_CROSSED) - 1.0))
+        crossed = crossed[self._crossed[crossed] > stamp]
+        self._crossed[crossed] = stamp
+
     # ------------------------------------------------------------------ persistence
 
     def to_bytes(self) -> tuple[str, bytes]:
-        """(meta JSON, data) for the store: the rows as a compressed ``.npz`` (the index is rebuilt on load)."""
+        """(meta JSON, data) for the store: the rows as a compressed ``.npz`` (the index is rebuilt on load), and
+        the first-crossed times of the voxels that have one (``crossed_step``: the gaps between their sorted
+        flat indices, which deflate to little; ``crossed_at``: their times)."""
         meta = {"format": "sitemodel/1", "grid": self.grid.to_json(), "params": asdict(self.params),
-                "cameras": list(self.cameras), "centres": dict(self.centres), "n_clouds": self.n_clouds, "updated": self.updated, "rows": self._n}
+                "cameras": list(self.cameras), "centres": dict(self.centres), "n_clouds": self.n_clouds, "updated": self.updated, "rows": self._n,
+                "carve_since": None if not np.isfinite(self.carve_since) else float(self.carve_since)}
+        keys = np.flatnonzero(self._crossed != NEVER_CROSSED)
         buf = io.BytesIO()
-        np.savez_compressed(buf, **{k: self._col(k) for k in _FIELDS})
+        np.savez_compressed(buf, **{k: self._col(k) for k in _FIELDS},
+                            crossed_step=np.diff(keys, prepend=0).astype(np.uint32), crossed_at=self._crossed[keys])
         return json.dumps(meta), buf.getvalue()
 
     @staticmethod
@@ -290,6 +340,13 @@ class SiteModel:
             params = SiteModelParams(**meta["params"])
             with np.load(io.BytesIO(data)) as z:
                 arrays = {k: np.asarray(z[k], _DTYPES[k]) for k in _FIELDS}
+                crossed = None
+                if "crossed_step" in z.files:  # a model saved before the first-crossed times has none
+                    ck = np.cumsum(np.asarray(z["crossed_step"], np.int64))
+                    ct = np.asarray(z["crossed_at"], np.uint32)
+                    if len(ck) != len(ct) or (len(ck) and (ck[0] < 0 or ck[-1] >= grid.n_voxels)):
+                        raise ValueError(f"its first-crossed voxels fall outside its grid {grid.shape} or differ in length")
+                    crossed = (ck, ct)
             m = cls(grid, params, cameras=list(meta["cameras"]), centres=dict(meta.get("centres", {})),
                     n_clouds=int(meta["n_clouds"]), updated=meta["updated"])
             n = len(arrays["keys"])
@@ -306,6 +363,13 @@ class SiteModel:
         m._n = n
         m._index = np.full(grid.n_voxels, -1, np.int32)
         m._index[arrays["keys"]] = np.arange(n, dtype=np.int32)
+        m._crossed = np.full(grid.n_voxels, NEVER_CROSSED, np.uint32)
+        if crossed is not None:
+            m._crossed[crossed[0]] = crossed[1]
+            since = meta.get("carve_since")
+            m.carve_since = -np.inf if since is None else float(since)
+        else:  # the history starts now: nothing is known free before the model's last update
+            m.carve_since = float(meta["updated"]) if meta.get("updated") is not None else -np.inf
         tall = arrays["keys"][(arrays["hits"] >= 2) | (arrays["seeded"] > 0)]
         m._k_top = int(grid.unflat(tall)[:, 2].max()) if len(tall) else -1
         return m

@@ -7,12 +7,15 @@ since between the two, with the daemon's evidence rules (``sitemodel.min_persist
 than the same frames of the plain site (one light, the control: its own noise, 25-48 voxels) do: nothing
 was built. Real SIFT, pycolmap, plane sweep and site model; the simulator's truth is not read.
 
-Not met yet (strict xfail, measured at 2026-12-24 on this branch): 607 added voxels (low sun, then clear)
-and 226 (clear, then low sun) against the control's 25 and 48. Of the 607, 327 are surfaces the plain site's
-model holds too (the low sun left them without depth; the clear frames observe them for the first time),
-the rest 0.25-3.25 m up. ``changes`` judges "added" per (x, y) column seen by the baseline time
-(``observed_columns``), not per voxel known free then: a first-time observation in a seen column counts as
-built. The fix needs the time a voxel was first carved (a site-model row field, a persisted format change).
+Known free, not seen (measured at 2026-12-24): ``changes`` against a time counts a voxel as added only when a
+ray had crossed it by then (:meth:`SiteModel.known_free_at`); before, any first-time observation in an
+(x, y) column the baseline saw counted, and light gave 607 added voxels (low sun, then clear) and 226 (clear,
+then low sun) against the control's 25 and 48. Now the control gives 0 and 14, clear-then-low-sun 38 (met),
+and **low-sun-then-clear 201 (not met, strict xfail)**: regions of 4-26 voxels 0.6-3.9 m up, which the
+clear frames hit where the low-sun frames' rays had passed. The low sun's dense depths lie behind the
+surfaces there (their rays cross them); a stricter texture threshold does not remove them (min_texture 0.03:
+240, 0.05: 136) and a stricter NCC halves them (min_ncc 0.8: 89), so the cause is the plane sweep's matches
+under the low sun's shadows against the survey's midday images, not the site model. docs/sitemodel.md.
 """
 
 from __future__ import annotations
@@ -56,9 +59,12 @@ def _voxels(ch) -> int:
     return len(ch.added_xyz) + len(ch.removed_xyz)
 
 
-@pytest.mark.xfail(strict=True, reason="light still becomes change: first-time observations in columns the baseline "
-                   "saw count as added (module docstring; measured 607 / 226 voxels against the control's 25 / 48)")
-@pytest.mark.parametrize("order", [(3, 4), (4, 3)], ids=["low-sun-then-clear", "clear-then-low-sun"])
+LOW_SUN_FIRST = pytest.param((3, 4), id="low-sun-then-clear", marks=pytest.mark.xfail(
+    strict=True, reason="light still becomes change after a low-sun baseline: its dense depths lie behind surfaces "
+    "the clear frames then hit (module docstring; measured 201 voxels against the control's 0)"))
+
+
+@pytest.mark.parametrize("order", [LOW_SUN_FIRST, pytest.param((4, 3), id="clear-then-low-sun")])
 def test_a_shadow_that_moved_is_not_a_change(sim_tiny_conditions, sim_tiny, reference_tiny, order):
     plain = _fused(sim_tiny, reference_tiny, order)
     lit = _fused(sim_tiny_conditions, reference_tiny, order)

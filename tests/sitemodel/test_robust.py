@@ -128,8 +128,8 @@ def test_a_grid_too_big_is_refused_at_validation_with_its_memory():
         parse_config(text)
     (p,) = [p for p in info.value.problems if p.startswith("sitemodel.voxel_m:")]
     need = sitemodel_index_bytes((-50.0, -40.0, 60.0, 45.0), -1.0, 20.0, 0.01)
-    assert need > 300 * 2**30  # the 376 GiB of the report, as an index of int32
-    assert f"{need / 2**20:,.0f} MiB" in p and "limit 512 MiB" in p
+    assert need > 600 * 2**30  # the index (int32) and first-crossed times (uint32) of 196 G voxels
+    assert f"{need / 2**20:,.0f} MiB" in p and "limit 1024 MiB" in p and "dense arrays" in p
     # 400 x 400 m at the default voxel is refused too, 200 x 200 m is fine
     with pytest.raises(ConfigError):
         parse_config("[site]\naoi = [0.0, 0.0, 400.0, 400.0]\n")
@@ -139,11 +139,11 @@ def test_a_grid_too_big_is_refused_at_validation_with_its_memory():
 def test_the_config_figure_is_the_grid_the_model_allocates():
     for aoi, voxel in (((-10.0, -10.0, 10.0, 10.0), 0.25), ((0.0, 0.0, 123.4, 56.7), 0.3), ((-5.0, 0.0, 5.0, 1.0), 0.05)):
         grid = Grid.from_aoi(aoi, -1.0, 20.0, voxel)
-        assert sitemodel_index_bytes(aoi, -1.0, 20.0, voxel) == grid.n_voxels * 4
-        assert SiteModel.create(aoi, params_from_config(parse_config("").sitemodel).__class__(voxel_m=voxel)).nbytes >= grid.n_voxels * 4
+        assert sitemodel_index_bytes(aoi, -1.0, 20.0, voxel) == grid.n_voxels * 8
+        assert SiteModel.create(aoi, params_from_config(parse_config("").sitemodel).__class__(voxel_m=voxel)).nbytes >= grid.n_voxels * 8
     with pytest.raises(SiteModelError) as info:
         Grid.from_aoi((0.0, 0.0, 1000.0, 1000.0), -1.0, 20.0, 0.1)  # a config that skipped validation
-    assert "limit" in str(info.value) and MAX_SITEMODEL_INDEX_BYTES == 512 * 2**20
+    assert "limit" in str(info.value) and MAX_SITEMODEL_INDEX_BYTES == 1024 * 2**20
 
 
 def test_load_model_with_another_grid_builds_no_index(tmp_path):
