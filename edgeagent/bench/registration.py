@@ -178,8 +178,21 @@ def _cache_dir(arg: str | None) -> Path:
     return Path(base) / "edgeagent" / "bench"
 
 
+#: Off a terminal, a bench's progress is a whole line at most this often (s): a log gets no \r-joined lines.
+PROGRESS_LINE_S = 10.0
+_last_line = [-float("inf")]
+
+
 def _progress(msg: str) -> None:
-    sys.stderr.write(f"\r\x1b[2K{msg}")
+    """One progress message: redrawn in place on a terminal, a whole line every PROGRESS_LINE_S off one."""
+    if sys.stderr.isatty():
+        sys.stderr.write(f"\r\x1b[2K{msg}")
+    else:
+        now = time.monotonic()
+        if now - _last_line[0] < PROGRESS_LINE_S:
+            return
+        _last_line[0] = now
+        sys.stderr.write(f"{msg}\n")
     sys.stderr.flush()
 
 
