@@ -12,6 +12,8 @@ Output (``out/``)::
     cameras/<name>/gt/{cameras,images,points3D}.txt, gt/depth/NNNNNN.npy
     gt/cloud_<stage>.ply                dense coloured cloud of the faces the crane cameras see, with normals
     gt/mesh_<stage>.ply                 the exact surface: every box of the stage as a triangle mesh
+    gt/plan.ifc                         the as-planned building (IFC4): permanent elements, their first stage
+                                        (edgeagent.sim.plan_ifc; not named in sim.json)
     sim.json                            everything else (written last: its presence marks a complete site)
 """
 
@@ -34,6 +36,7 @@ from edgeagent.progress_bars import Progress
 from edgeagent.sim.cloud import Coverage, box_faces, write_mesh_ply, write_stage_clouds
 from edgeagent.sim.colmap_text import GTImage, colmap_camera, write_model
 from edgeagent.sim.gps import CONSUMER, GpsErrorModel, gps_errors
+from edgeagent.sim.plan_ifc import write_plan_ifc
 from edgeagent.sim.poses import building_centre, camera_schedule, mount_point, survey_plan
 from edgeagent.sim.presets import CAMERAS, PRESETS
 from edgeagent.sim.render import Intrinsics, Lighting, Renderer
@@ -521,6 +524,7 @@ def generate(
         verts, tris, _ = site.mesh(st)
         write_mesh_ply(out / "gt" / f"mesh_{st}.ply", verts, tris)
         prog.step(f"cloud stage {st}")
+    write_plan_ifc(out / "gt" / "plan.ifc", site)
     stages_json = [
         {"index": st, "name": site.stage_names[st], "cloud": f"gt/cloud_{st}.ply", "points": counts[st],
          "spacing_m": spacing, "coverage": "faces seen by a crane-camera frame, 1 tile margin",
