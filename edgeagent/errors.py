@@ -23,6 +23,7 @@ __all__ = [
     "SimError",
     "NotifyError",
     "SiteModelError",
+    "ProgressError",
 ]
 
 
@@ -104,3 +105,9 @@ class NotifyError(EdgeAgentError):
 class SiteModelError(EdgeAgentError):
     """The live site model (edgeagent.sitemodel) could not be built, loaded or compared: a grid that does
     not match the stored one, a baseline that cannot be read, a time that is not one."""
+
+
+class ProgressError(BadInputError):
+    """Progress against a BIM model (edgeagent.progress) could not be measured: an IFC file that cannot be
+    opened, holds no building elements, or cannot be placed in the site frame (no IfcMapConversion to the
+    site frame and no ``[progress] ifc_to_site``); the message names the file and the reason."""

@@ -33,6 +33,7 @@ ALLOWED: dict[str, set[str]] = {
     "export": {"store", "survey"},
     "densify": {"survey", "registration"},
     "sitemodel": {"store", "survey"},
+    "progress": set(),
     "notify": {"store"},
     "http": {"store"},
     "sim": {"pointmap", "survey"},

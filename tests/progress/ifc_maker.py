@@ -1,0 +1,55 @@
+"""Tiny IFC4 files for the progress tests, authored with ifcopenshell.api (real files, read back by real
+ifcopenshell): boxes as IfcExtrudedAreaSolid rectangles in one storey, optionally georeferenced."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+
+def make_ifc(path: Path, boxes: list[tuple[str, str, tuple, tuple]], *, crs: str | None = "EDGEAGENT:SITE",
+             eastings: float = 0.0, northings: float = 0.0, height: float = 0.0, angle_deg: float = 0.0) -> Path:
+    """Write ``boxes`` = ``[(ifc_class, name, lo, hi)]`` (project coordinates, m) to ``path``; with ``crs``, an
+    IfcMapConversion (eastings, northings, height, rotation of the x axis by ``angle_deg``) to an
+    IfcProjectedCRS of that name; without, no georeferencing at all."""
+    import ifcopenshell.api
+
+    run = ifcopenshell.api.run
+    f = run("project.create_file", version="IFC4")
+    project = run("root.create_entity", f, ifc_class="IfcProject", name="test")
+    run("unit.assign_unit", f, units=[run("unit.add_si_unit", f, unit_type="LENGTHUNIT")])
+    model = run("context.add_context", f, context_type="Model")
+    body = run("context.add_context", f, context_type="Model", context_identifier="Body", target_view="MODEL_VIEW",
+               parent=model)
+    if crs is not None:
+        a = np.radians(angle_deg)
+        run("georeference.add_georeferencing", f)
+        run("georeference.edit_georeferencing", f, projected_crs={"Name": crs},
+            coordinate_operation={"Eastings": eastings, "Northings": northings, "OrthogonalHeight": height,
+                                  "XAxisAbscissa": float(np.cos(a)), "XAxisOrdinate": float(np.sin(a)), "Scale": 1.0})
+    site = run("root.create_entity", f, ifc_class="IfcSite", name="site")
+    building = run("root.create_entity", f, ifc_class="IfcBuilding", name="b")
+    storey = run("root.create_entity", f, ifc_class="IfcBuildingStorey", name="Level 0")
+    run("aggregate.assign_object", f, relating_object=project, products=[site])
+    run("aggregate.assign_object", f, relating_object=site, products=[building])
+    run("aggregate.assign_object", f, relating_object=building, products=[storey])
+    origin = f.createIfcAxis2Placement3D(f.createIfcCartesianPoint((0.0, 0.0, 0.0)), None, None)
+    up = f.createIfcDirection((0.0, 0.0, 1.0))
+    products = []
+    for ifc_class, name, lo, hi in boxes:
+        el = run("root.create_entity", f, ifc_class=ifc_class, name=name)
+        m = np.eye(4)
+        m[:3, 3] = lo
+        run("geometry.edit_object_placement", f, product=el, matrix=m, is_si=True)
+        dx, dy, dz = (float(h - v) for v, h in zip(lo, hi, strict=True))
+        prof = f.createIfcRectangleProfileDef("AREA", None, f.createIfcAxis2Placement2D(
+            f.createIfcCartesianPoint((dx / 2, dy / 2)), None), dx, dy)
+        solid = f.createIfcExtrudedAreaSolid(prof, origin, up, dz)
+        run("geometry.assign_representation", f, product=el,
+            representation=f.createIfcShapeRepresentation(body, "Body", "SweptSolid", [solid]))
+        products.append(el)
+    if products:
+        run("spatial.assign_container", f, products=products, relating_structure=storey)
+    f.write(str(path))
+    return path
