@@ -1,0 +1,126 @@
+"""Per-element status (edgeagent.progress.status) on a real SiteModel fused from synthetic clouds, against
+the elements of a real IFC file (written and read with ifcopenshell, placed by its IfcMapConversion).
+
+The site: a slab (-6..6 m square, 0.3 m thick) with, on it, a column that stands (the top camera's cloud
+holds its top and the two faces towards the camera) and a column that was planned but not built (the camera
+sees the slab where it would stand: its rays cross the column's place); off the slab, a column in a corner no
+ray ever reaches (the cloud covers the slab only).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from edgeagent.progress.ifc import read_ifc
+from edgeagent.progress.status import ProgressParams, element_statuses, status_counts, surface_cells
+from edgeagent.sitemodel.model import SiteModel, SiteModelParams
+from tests.progress.ifc_maker import make_ifc
+
+AOI = (-10.0, -10.0, 10.0, 10.0)
+TOP = np.array([0.0, 0.0, 30.0])
+T0 = 1_700_000_000.0
+STEP = 0.04
+
+SLAB = ("IfcSlab", "slab", (-6.0, -6.0, 0.0), (6.0, 6.0, 0.3))
+BUILT = ("IfcColumn", "built", (-3.0, -3.0, 0.3), (-2.5, -2.5, 2.3))
+NOT_BUILT = ("IfcColumn", "not_built", (3.0, 2.0, 0.3), (3.5, 2.5, 2.3))
+UNSEEN = ("IfcColumn", "unseen", (8.0, -8.0, 0.0), (8.5, -7.5, 2.0))
+
+
+def _plane(axis: int, at: float, lo: tuple, hi: tuple) -> np.ndarray:
+    """Points every STEP on the plane ``axis = at`` over the other two axes' [lo, hi) (3-vectors)."""
+    other = [a for a in range(3) if a != axis]
+    u, v = np.meshgrid(np.arange(lo[other[0]], hi[other[0]], STEP), np.arange(lo[other[1]], hi[other[1]], STEP))
+    out = np.zeros((u.size, 3))
+    out[:, axis], out[:, other[0]], out[:, other[1]] = at, u.ravel(), v.ravel()
+    return out
+
+
+def _hidden(points: np.ndarray, lo, hi) -> np.ndarray:
+    """Which points the box [lo, hi] hides from TOP (the segment from TOP to the point enters the box)."""
+    d = points - TOP
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t1, t2 = (np.asarray(lo) - TOP) / d, (np.asarray(hi) - TOP) / d
+    tmin = np.nanmax(np.minimum(t1, t2), axis=1)
+    tmax = np.nanmin(np.maximum(t1, t2), axis=1)
+    return (tmax > tmin) & (tmin < 1.0 - 1e-6) & (tmax > 0)
+
+
+def _cloud() -> np.ndarray:
+    """What TOP sees: the slab (but where the built column hides it or stands) and the column's faces towards it."""
+    (bx0, by0, _), (bx1, by1, bz1) = BUILT[2], BUILT[3]
+    slab = _plane(2, 0.3, (-6, -6, 0), (6, 6, 0))
+    return np.vstack([slab[~_hidden(slab, BUILT[2], BUILT[3])],
+                      _plane(2, bz1, (bx0, by0, 0), (bx1, by1, 0)),  # its top
+                      _plane(0, bx1, (0, by0, 0.3), (0, by1, bz1)),  # its +x face, towards the camera
+                      _plane(1, by1, (bx0, 0, 0.3), (bx1, 0, bz1))])  # its +y face
+
+
+@pytest.fixture(scope="module")
+def model() -> SiteModel:
+    m = SiteModel.create(AOI, SiteModelParams(z_max=8.0))
+    for i in range(3):
+        m.fuse(_cloud(), TOP, T0 + 60.0 * i, "top")
+    return m
+
+
+@pytest.fixture(scope="module")
+def plan(tmp_path_factory):
+    return read_ifc(make_ifc(tmp_path_factory.mktemp("ifc") / "plan.ifc", [SLAB, BUILT, NOT_BUILT, UNSEEN]))
+
+
+def _by_name(statuses):
+    return {s.name: s for s in statuses}
+
+
+def test_built_not_built_and_unseen(model, plan):
+    st = _by_name(element_statuses(model, plan.elements))
+    assert st["built"].status == "built", st["built"]
+    # Not 1: the model carves along rays to voxel centres, and a few of those to the slab just past the
+    # column's shadow clip its back corner (known free where it stands).
+    assert st["built"].observed_fraction >= 0.8
+    assert st["slab"].status == "built", st["slab"]
+    assert st["not_built"].status == "not built", st["not_built"]
+    assert st["not_built"].occupied == 0 and st["not_built"].known_free >= 0.8 * st["not_built"].voxels
+    assert st["unseen"].status == "unseen" and st["unseen"].seen_fraction == 0.0
+    assert st["unseen"].observed_fraction is None and st["unseen"].first_seen is None
+    assert status_counts(st.values()) == {"built": 2, "partly built": 0, "not built": 1, "unseen": 1}
+
+
+def test_the_evidence_names_the_camera_and_the_times(model, plan):
+    st = _by_name(element_statuses(model, plan.elements))
+    b = st["built"]
+    assert b.cameras == ("top",)
+    assert b.first_seen == T0 and b.last_seen == T0 + 120.0
+    nb = st["not_built"]
+    assert nb.cameras == () or nb.cameras == ("top",)
+    assert nb.first_seen == T0 and nb.last_seen is None  # known free since the first frame, never hit
+
+
+def test_only_the_surface_counts_not_the_core(model, plan):
+    # A built column seen from one side: its core is never seen. Counting the volume would make it unseen
+    # (a 0.5 m column at 0.25 m voxels has no core; a 1.5 m one does): the surface rule keeps it seen.
+    col = [e for e in plan.elements if e.name == "built"][0]
+    ki, _ = surface_cells(model.grid, col.vertices, col.faces)
+    centres = model.grid.centres(np.unique(ki))
+    lo, hi = np.asarray(BUILT[2]), np.asarray(BUILT[3])
+    half = model.grid.voxel_m / 2
+    assert np.all((centres[:, :2] > lo[:2]) & (centres[:, :2] < hi[:2]))  # inner voxels: inside in x, y
+    assert np.all((centres[:, 2] > lo[2] - half) & (centres[:, 2] < hi[2] + half))  # and overlapping in z
+    # Down-facing faces are out: no voxel of the column's foot layer comes from its bottom face alone, and
+    # the foot layer is shared with the slab's top, so it is excluded from both.
+    st = _by_name(element_statuses(model, plan.elements))
+    assert st["built"].voxels < len(np.unique(ki))
+
+
+def test_partly_built_between_the_thresholds(model, plan):
+    st = _by_name(element_statuses(model, plan.elements))
+    b = st["built"]
+    # The same evidence under thresholds that put the built column between them.
+    p = ProgressParams(built_at=1.01, not_built_at=0.0)
+    assert _by_name(element_statuses(model, plan.elements, p))["built"].status == "partly built"
+    # And the unseen rule: demanding every surface voxel seen makes the one-sided column unseen.
+    p = ProgressParams(min_seen_fraction=1.0)
+    assert b.seen_fraction < 1.0
+    assert _by_name(element_statuses(model, plan.elements, p))["built"].status == "unseen"
