@@ -28,6 +28,7 @@ COMMANDS = (
     "status",
     "export",
     "changes",
+    "progress",
     "history",
     "survey",
     "register",

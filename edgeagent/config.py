@@ -42,6 +42,7 @@ __all__ = [
     "HttpConfig",
     "ExportConfig",
     "SiteModelConfig",
+    "ProgressConfig",
     "NOTIFY_SCHEMES",
     "load_config",
     "parse_config",
@@ -409,6 +410,17 @@ class SiteModelConfig:
 
 
 @dataclass(frozen=True)
+class ProgressConfig:
+    """[progress]: ``edgeagent progress``, the as-planned IFC against the site model (docs/progress.md)."""
+
+    #: The as-planned IFC file (``--ifc`` overrides it; empty: none).
+    ifc: str = ""
+    #: IFC project coordinates (m) -> site frame (m): a 4x4 matrix, 16 numbers row-major; empty: the file's
+    #: IfcMapConversion, which must then map to the site frame itself ("EDGEAGENT:SITE").
+    ifc_to_site: tuple[float, ...] = ()
+
+
+@dataclass(frozen=True)
 class Config:
     """The whole configuration file."""
 
@@ -425,6 +437,7 @@ class Config:
     http: HttpConfig = field(default_factory=HttpConfig)
     export: ExportConfig = field(default_factory=ExportConfig)
     sitemodel: SiteModelConfig = field(default_factory=SiteModelConfig)
+    progress: ProgressConfig = field(default_factory=ProgressConfig)
     #: The file this was read from (not a TOML key).
     source: str = field(default="", compare=False)
 
@@ -812,6 +825,25 @@ def _check_notify(cfg: Config, problems: list[str]) -> None:
                             "to serve the metrics beyond this machine (behind a firewall)")
 
 
+def _check_progress(pr: ProgressConfig, problems: list[str]) -> None:
+    """[progress] ifc_to_site: empty, or an affine 4x4 (16 finite numbers, last row 0 0 0 1, invertible)."""
+    m = pr.ifc_to_site
+    if not m:
+        return
+    if len(m) != 16:
+        problems.append(f"progress.ifc_to_site: expected 16 numbers (a 4x4 matrix, row-major) or [], got {len(m)}")
+    elif not all(math.isfinite(v) for v in m):
+        problems.append(f"progress.ifc_to_site: expected finite numbers, got {list(m)!r}")
+    elif list(m[12:]) != [0.0, 0.0, 0.0, 1.0]:
+        problems.append(f"progress.ifc_to_site: the last row must be 0, 0, 0, 1 (an affine map), got {list(m[12:])!r}")
+    else:
+        a = [m[0:3], m[4:7], m[8:11]]
+        det = (a[0][0] * (a[1][1] * a[2][2] - a[1][2] * a[2][1]) - a[0][1] * (a[1][0] * a[2][2] - a[1][2] * a[2][0])
+               + a[0][2] * (a[1][0] * a[2][1] - a[1][1] * a[2][0]))
+        if abs(det) < 1e-12:
+            problems.append("progress.ifc_to_site: its upper 3x3 is singular (it maps the model onto a plane or a line)")
+
+
 def _check_values(cfg: Config, problems: list[str]) -> None:
     _check_notify(cfg, problems)
     for section in ("pointmap", "retrieval", "registration", "capture", "storage", "alarms", "export", "sitemodel"):
@@ -850,6 +882,7 @@ def _check_values(cfg: Config, problems: list[str]) -> None:
     if cfg.capture.backoff_max_s < cfg.capture.backoff_initial_s:
         problems.append(f"capture.backoff_max_s: expected at least capture.backoff_initial_s ({cfg.capture.backoff_initial_s:g}), got {cfg.capture.backoff_max_s!r}")
 
+    _check_progress(cfg.progress, problems)
     if not cfg.sitemodel.z_max > cfg.sitemodel.z_min:
         problems.append(f"sitemodel.z_max: expected more than sitemodel.z_min ({cfg.sitemodel.z_min:g}), got {cfg.sitemodel.z_max!r}")
     if cfg.sitemodel.enabled and len(cfg.site.aoi) != 4:

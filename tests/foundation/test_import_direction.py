@@ -33,7 +33,7 @@ ALLOWED: dict[str, set[str]] = {
     "export": {"store", "survey"},
     "densify": {"survey", "registration"},
     "sitemodel": {"store", "survey"},
-    "progress": set(),
+    "progress": {"sitemodel", "store"},
     "notify": {"store"},
     "http": {"store"},
     "sim": {"pointmap", "survey"},
@@ -46,7 +46,8 @@ ALLOWED: dict[str, set[str]] = {
     "bench": {"daemon", "capture", "densify", "oneshot", "pointmap", "registration", "retrieval", "sim", "sitemodel",
               "store", "survey", "tui"},
     "demo": {"capture"},  # the rest of the system runs in the subprocesses it starts
-    "commands": {"daemon", "demo", "doctor", "export", "oneshot", "pointmap", "sim", "sitemodel", "store", "survey", "tui"},
+    "commands": {"daemon", "demo", "doctor", "export", "oneshot", "pointmap", "progress", "sim", "sitemodel", "store",
+                 "survey", "tui"},
     "cli": set(),  # it names edgeagent.commands.<name> by string (importlib), which is not an arrow
     "__main__": {"cli"},
 }
