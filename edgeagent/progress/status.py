@@ -140,9 +140,9 @@ def surface_cells(grid, vertices: np.ndarray, faces: np.ndarray,
     qi, inside = grid.ijk(pin)
     qo, outside_ok = grid.ijk(pout)
     qo = np.where(outside_ok[:, None], qo, qi)  # an outer voxel off the grid: the inner one alone
-    ki, ko = grid.flat(qi[inside]), grid.flat(qo[inside])
-    pairs = np.unique(np.column_stack([ki, ko]), axis=0)
-    return pairs[:, 0], pairs[:, 1]
+    n = np.int64(grid.n_voxels)
+    pairs = np.unique(grid.flat(qi[inside]) * n + grid.flat(qo[inside]))  # one int64 per pair (n^2 < 2^63)
+    return pairs // n, pairs % n
 
 
 def _fraction(a: int, b: int) -> float | None:

@@ -1,0 +1,76 @@
+"""The simulator's as-planned IFC (``gt/plan.ifc`` of the tiny site) read back by edgeagent.progress.ifc, and held
+against a site model fused from the tiny site's own crane frames (their ground-truth depth, back-projected):
+the tiny site is at stage 0, so what is planned for stage 1 or 2 is never built."""
+
+from __future__ import annotations
+
+import json
+from collections import Counter
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from edgeagent.progress.ifc import read_ifc
+from edgeagent.progress.status import element_statuses
+from edgeagent.sim.colmap_text import read_model
+from edgeagent.sim.scene import build_site
+from edgeagent.sitemodel.model import SiteModel, SiteModelParams
+
+
+@pytest.fixture(scope="module")
+def plan(sim_tiny: Path):
+    return read_ifc(sim_tiny / "gt" / "plan.ifc")
+
+
+def test_the_plan_holds_the_permanent_elements_with_their_boxes_and_stages(sim_tiny: Path, plan):
+    import ifcopenshell
+    import ifcopenshell.util.element as ue
+
+    meta = json.loads((sim_tiny / "sim.json").read_text())
+    boxes = {b.label: b for b in build_site(meta["seed"]).boxes}
+    assert plan.placement == "IfcMapConversion" and plan.schema == "IFC4" and not plan.skipped
+    assert Counter(e.ifc_class for e in plan.elements) == {"IfcColumn": 78, "IfcSlab": 2, "IfcWall": 6}
+    assert Counter(e.storey for e in plan.elements) == {"Level 0": 61, "Level 1": 25}
+    names = {e.name for e in plan.elements}
+    assert not any(n.startswith(("ground", "column_formwork", "deck_formwork", "mast", "cabin", "stack", "container",
+                                 "hoarding", "clutter")) for n in names)
+    for e in plan.elements:
+        b = boxes[e.name]
+        np.testing.assert_allclose(e.vertices.min(0), b.lo, atol=1e-6)
+        np.testing.assert_allclose(e.vertices.max(0), b.hi, atol=1e-6)
+    f = ifcopenshell.open(str(sim_tiny / "gt" / "plan.ifc"))
+    stages = {el.Name: ue.get_psets(el)["Pset_EdgeagentSim"]["PlannedStage"] for el in f.by_type("IfcBuildingElement")}
+    assert stages == {n: boxes[n].first for n in names}
+    assert "plan.ifc" not in (sim_tiny / "sim.json").read_text()  # sim.json is as it was
+
+
+def _fused(sim_tiny: Path) -> SiteModel:
+    meta = json.loads((sim_tiny / "sim.json").read_text())
+    model = SiteModel.create(tuple(meta["site"]["aoi"]), SiteModelParams())
+    for cam in meta["cameras"]:
+        cams, images = read_model(sim_tiny / cam["gt_dir"])
+        for im in images:
+            depth = np.load(sim_tiny / cam["gt_dir"] / "depth" / f"{Path(im.name).stem}.npy")
+            iy, ix = np.mgrid[0:depth.shape[0]:4, 0:depth.shape[1]:4]
+            d = depth[iy, ix].astype(np.float64)
+            keep = d > 0
+            xc = cams[1].backproject(ix[keep] + 0.5, iy[keep] + 0.5, d[keep])
+            model.fuse((xc - im.pose.t) @ im.pose.R, -im.pose.R.T @ im.pose.t, 1e9 + 60.0 * im.image_id, cam["name"])
+    return model
+
+
+def test_the_tiny_site_at_stage_0_against_its_plan(sim_tiny: Path, plan):
+    meta = json.loads((sim_tiny / "sim.json").read_text())
+    assert [s["index"] for s in meta["stages"]] == [0]
+    first = {b.label: b.first for b in build_site(meta["seed"]).boxes}
+    st = element_statuses(_fused(sim_tiny), plan.elements)
+    now = [s for s in st if first[s.name] == 0 and s.status != "unseen"]
+    later = [s for s in st if first[s.name] > 0]
+    # What stands at stage 0 and was seen is built (a wall seen at a grazing angle may be partly built) ...
+    assert len(now) >= 25
+    assert sum(s.status == "built" for s in now) >= 0.85 * len(now), [(s.name, s.status) for s in now]
+    assert all(s.status in ("built", "partly built") for s in now)
+    # ... and nothing planned for a later stage is built; most of it is seen not built.
+    assert not any(s.status == "built" for s in later), [(s.name, s.observed_fraction) for s in later if s.status == "built"]
+    assert sum(s.status == "not built" for s in later) >= 0.6 * len(later)
