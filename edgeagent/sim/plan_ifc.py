@@ -17,7 +17,8 @@ Each element is an IfcExtrudedAreaSolid of a rectangle (its box's footprint, ext
 at its box's minimum corner, contained in its IfcBuildingStorey (``Level 0`` for what stands on the ground
 slab, ``Level 1`` for the second slab and what stands on it), with the stage it first appears at in
 ``Pset_EdgeagentSim`` (``PlannedStage``, the stage's index, and ``PlannedStageName``) and its box label as
-``Tag`` and ``Name``; its GlobalId is derived from the label (the same in every generated site).
+``Tag`` and ``Name``; its GlobalId is derived from the label (the same in every generated site), and the
+whole file is the same bytes for the same site (fixed header time stamp, every GlobalId derived).
 
 Georeferencing: the sim's site frame is a local metric frame (ENU about ``GEO_ORIGIN``) that no EPSG code
 names, so the file carries an IfcMapConversion with Eastings = Northings = OrthogonalHeight = 0, no rotation
@@ -76,7 +77,6 @@ def write_plan_ifc(path: Path, site: Site, name: str = "edgeagent sim site") -> 
     import ifcopenshell
     import ifcopenshell.api
     import ifcopenshell.guid
-    import numpy as np
 
     run = ifcopenshell.api.run
     f = ifcopenshell.api.run("project.create_file", version="IFC4")
@@ -103,17 +103,19 @@ def write_plan_ifc(path: Path, site: Site, name: str = "edgeagent sim site") -> 
         storeys.append(st)
     origin = f.createIfcAxis2Placement3D(f.createIfcCartesianPoint((0.0, 0.0, 0.0)), None, None)
     up = f.createIfcDirection((0.0, 0.0, 1.0))
-    by_storey: dict[int, list] = {}
     for i, ifc_class, predefined, storey in elements:
         box = site.boxes[i]
         (x0, y0, z0), (x1, y1, z1) = box.lo, box.hi
         el = run("root.create_entity", f, ifc_class=ifc_class, name=box.label, predefined_type=predefined)
+        # Contained first, placed after: the api's containment re-places an element it finds placed.
+        run("spatial.assign_container", f, products=[el], relating_structure=storeys[storey])
         el.Tag = box.label
         # The same label gives the same GlobalId in every generated site (a CSV keyed by it compares across runs).
         el.GlobalId = ifcopenshell.guid.compress(uuid.uuid5(_GUID_NAMESPACE, box.label).hex)
-        m = np.eye(4)
-        m[:3, 3] = (x0, y0, z0)
-        run("geometry.edit_object_placement", f, product=el, matrix=m, is_si=True)
+        # An absolute placement at the box's minimum corner (written directly: the same entities in the same
+        # order every run).
+        el.ObjectPlacement = f.createIfcLocalPlacement(None, f.createIfcAxis2Placement3D(
+            f.createIfcCartesianPoint((float(x0), float(y0), float(z0))), None, None))
         # The rectangle's own placement puts its centre at the half extents: the profile spans [0, dx] x [0, dy].
         prof_pos = f.createIfcAxis2Placement2D(f.createIfcCartesianPoint(((x1 - x0) / 2, (y1 - y0) / 2)), None)
         profile = f.createIfcRectangleProfileDef("AREA", None, prof_pos, float(x1 - x0), float(y1 - y0))
@@ -124,9 +126,27 @@ def write_plan_ifc(path: Path, site: Site, name: str = "edgeagent sim site") -> 
         run("pset.edit_pset", f, pset=pset, properties={
             "PlannedStage": int(box.first), "PlannedStageName": site.stage_names[box.first]
             if 0 <= box.first < len(site.stage_names) else str(box.first)})
-        by_storey.setdefault(storey, []).append(el)
-    for k, products in by_storey.items():
-        run("spatial.assign_container", f, products=products, relating_structure=storeys[k])
+    # Byte for byte the same file for the same site: every other GlobalId from its class and order, and a
+    # fixed header (IFC wants a time stamp; the build's own time would differ between two runs).
+    seen: dict[str, int] = {}
+    for ent in sorted(f.by_type("IfcRoot"), key=lambda e: e.id()):
+        if ent.is_a("IfcElement"):
+            continue
+        k = seen[ent.is_a()] = seen.get(ent.is_a(), -1) + 1
+        ent.GlobalId = ifcopenshell.guid.compress(uuid.uuid5(_GUID_NAMESPACE, f"{ent.is_a()}#{k}").hex)
+    # The api keeps some aggregates as sets (their order follows hashes): write them in entity order.
+    for cls, attr in (("IfcUnitAssignment", "Units"), ("IfcRelAggregates", "RelatedObjects"),
+                      ("IfcRelContainedInSpatialStructure", "RelatedElements"),
+                      ("IfcRelDefinesByProperties", "RelatedObjects"), ("IfcPropertySet", "HasProperties")):
+        for ent in f.by_type(cls):
+            setattr(ent, attr, sorted(getattr(ent, attr), key=lambda e: e.id()))
+    from edgeagent import __version__
+
+    f.header.file_name.name = path.name
+    f.header.file_name.time_stamp = "1970-01-01T00:00:00"
+    f.header.file_name.author = ("edgeagent sim",)
+    f.header.file_name.originating_system = f"edgeagent {__version__}"
+    f.header.file_name.authorization = "none"
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(path.name + ".tmp")
     f.write(str(tmp))

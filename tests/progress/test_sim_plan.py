@@ -74,3 +74,15 @@ def test_the_tiny_site_at_stage_0_against_its_plan(sim_tiny: Path, plan):
     # ... and nothing planned for a later stage is built; most of it is seen not built.
     assert not any(s.status == "built" for s in later), [(s.name, s.observed_fraction) for s in later if s.status == "built"]
     assert sum(s.status == "not built" for s in later) >= 0.6 * len(later)
+
+
+def test_the_plan_is_the_same_bytes_for_the_same_site_and_leaves_out_what_is_taken_away(tmp_path):
+    from edgeagent.sim.plan_ifc import plan_elements, write_plan_ifc
+
+    a, b = tmp_path / "a" / "plan.ifc", tmp_path / "b" / "plan.ifc"
+    assert write_plan_ifc(a, build_site(0)) == write_plan_ifc(b, build_site(0)) == 86
+    assert a.read_bytes() == b.read_bytes()
+    # The small-removal site takes wall_2 down at stage 1: not in the plan (what stands at the end).
+    removal = build_site(0, removals=True)
+    labels = {removal.boxes[i].label for i, *_ in plan_elements(removal)}
+    assert "wall_2" not in labels and "wall_1" in labels and len(labels) == 85
