@@ -2,11 +2,11 @@
 
 **Which voxels stand for an element** (:func:`surface_cells`): the voxels of its *visible surface*, not its
 volume. A camera only ever sees the outside of a solid (a column's core stays unknown however long it is
-watched), so counting interior voxels would hold a built column "unseen". The element's triangles are sampled
-every ``voxel_m / 4`` (the centroids of sub-triangles: inside each face, never on an edge); each sample moved ``NUDGE_M`` (1 cm) into the solid along the face's normal names an
-*inner* voxel (the element's surface voxels are these), and moved 1 cm out of it an *outer* voxel: the same
-voxel, unless the face lies on a voxel boundary (the sim's columns do), where a cloud's points of that face
-fall on either side. Left out:
+watched), so counting interior voxels would hold a built column "unseen". The element's triangles are
+sampled every ``voxel_m / 2`` (the centroids of sub-triangles: inside each face, never on an edge); each
+sample moved ``NUDGE_M`` (1 cm) into the solid along the face's normal names an *inner* voxel (the element's
+surface voxels are these), and moved 1 cm out of it an *outer* voxel: the same voxel, unless the face lies on
+a voxel boundary (the sim's columns do), where a cloud's points of that face fall on either side. Left out:
 
 * faces pointing down (normal z < -0.5): they rest on what carries the element (the ground, the slab below,
   formwork) and share its voxels; the cameras look down on the site;
@@ -18,8 +18,8 @@ fall on either side. Left out:
 least one hit; *known free* when not occupied and a camera's ray crossed it at some time
 (``SiteModel.first_crossed`` finite: a ray to what lies behind the planned element went through where it
 would stand); else *unknown* (never hit, never crossed: unseen). Only the inner voxel's crossing counts:
-the air in front of a built face is crossed by the rays that see it. ``seen_fraction = (occupied + known_free) / voxels``, ``observed_fraction = occupied /
-(occupied + known_free)``.
+the air in front of a built face is crossed by the rays that see it.
+``seen_fraction = (occupied + known_free) / voxels``, ``observed_fraction = occupied / (occupied + known_free)``.
 
 **Status** (:class:`ProgressParams`): ``unseen`` when ``seen_fraction < min_seen_fraction`` (or the element
 has no voxel left: outside the grid, or all shared), never a guess; else ``built`` when ``observed_fraction >=
@@ -134,7 +134,7 @@ def surface_cells(grid, vertices: np.ndarray, faces: np.ndarray,
     voxel unless the face lies within NUDGE_M of a voxel boundary); before the exclusion of inner voxels
     shared with other elements (module docstring)."""
     p = params or ProgressParams()
-    pin, pout = _samples(vertices, faces, grid.voxel_m / 4.0, p.down_normal_z)
+    pin, pout = _samples(vertices, faces, grid.voxel_m / 2.0, p.down_normal_z)
     if not len(pin):
         return np.zeros(0, np.int64), np.zeros(0, np.int64)
     qi, inside = grid.ijk(pin)
