@@ -13,7 +13,10 @@ Placing them in the site frame, in this order:
    :data:`SITE_CRS_NAME`, as the simulator's ``gt/plan.ifc`` is): ``E = Eastings + s (a x - o y)``,
    ``N = Northings + s (o x + a y)``, ``H = OrthogonalHeight + s z`` with ``(a, o)`` = XAxisAbscissa /
    XAxisOrdinate normalised and ``s`` = Scale (1 when absent; applied to heights too, as
-   ``ifcopenshell.util.geolocation.local2global`` does);
+   ``ifcopenshell.util.geolocation.local2global`` does). ``x, y, z`` are in the file's length unit and
+   E, N, H in the CRS's MapUnit (metres when absent): a file in millimetres carries Scale = 0.001, and
+   ``ifcopenshell.geom``'s metres are taken back to project units first. IFC4X3's ScaleY / ScaleZ are not
+   read;
 3. else the file is refused (:class:`~edgeagent.errors.ProgressError`, naming the file and why): a map
    conversion to another CRS (an EPSG code) is not applied, because the site frame is that CRS minus an origin
    that only the survey bundle knows; give ``ifc_to_site`` for it.
@@ -136,12 +139,19 @@ def _placement(f, path: Path, ifc_to_site: np.ndarray | None) -> tuple[np.ndarra
         name = getattr(crs, "Name", None) or ""
         targets.append(name)
         if name == SITE_CRS_NAME:
+            import ifcopenshell.util.unit as units
+
+            # ifcopenshell.geom gives metres; the conversion's Scale takes project units to map units, and
+            # the map unit (the CRS's MapUnit, metres when absent) to metres.
+            project_m = units.calculate_unit_scale(f)
+            map_m = units.get_named_unit_scale(crs.MapUnit) if getattr(crs, "MapUnit", None) is not None else 1.0
             try:
                 m = map_conversion_matrix(mc.Eastings, mc.Northings, mc.OrthogonalHeight, mc.XAxisAbscissa,
                                           mc.XAxisOrdinate, mc.Scale)
             except (TypeError, ValueError) as exc:
                 raise ProgressError(f"{path}: IfcMapConversion #{mc.id()}: {exc}") from None
-            return m, "IfcMapConversion"
+            m[:3, :3] /= project_m  # metres -> project units, then the conversion
+            return np.diag([map_m, map_m, map_m, 1.0]) @ m, "IfcMapConversion"
     raise ProgressError(f"{path}: its IfcMapConversion maps to {', '.join(repr(t) for t in targets)}, not to the "
                         f"site frame ({SITE_CRS_NAME!r}), and no [progress] ifc_to_site is given: cannot place its "
                         "elements in the site frame (give ifc_to_site: project metres -> site frame)")

@@ -9,16 +9,20 @@ import numpy as np
 
 
 def make_ifc(path: Path, boxes: list[tuple[str, str, tuple, tuple]], *, crs: str | None = "EDGEAGENT:SITE",
-             eastings: float = 0.0, northings: float = 0.0, height: float = 0.0, angle_deg: float = 0.0) -> Path:
+             eastings: float = 0.0, northings: float = 0.0, height: float = 0.0, angle_deg: float = 0.0,
+             millimetres: bool = False) -> Path:
     """Write ``boxes`` = ``[(ifc_class, name, lo, hi)]`` (project coordinates, m) to ``path``; with ``crs``, an
     IfcMapConversion (eastings, northings, height, rotation of the x axis by ``angle_deg``) to an
-    IfcProjectedCRS of that name; without, no georeferencing at all."""
+    IfcProjectedCRS of that name; without, no georeferencing at all. ``millimetres``: the file's length unit
+    is the millimetre (its map conversion's Scale 0.001, as the standard asks)."""
     import ifcopenshell.api
 
     run = ifcopenshell.api.run
     f = run("project.create_file", version="IFC4")
     project = run("root.create_entity", f, ifc_class="IfcProject", name="test")
-    run("unit.assign_unit", f, units=[run("unit.add_si_unit", f, unit_type="LENGTHUNIT")])
+    run("unit.assign_unit", f, units=[run("unit.add_si_unit", f, unit_type="LENGTHUNIT",
+                                          prefix="MILLI" if millimetres else None)])
+    k = 1000.0 if millimetres else 1.0
     model = run("context.add_context", f, context_type="Model")
     body = run("context.add_context", f, context_type="Model", context_identifier="Body", target_view="MODEL_VIEW",
                parent=model)
@@ -27,7 +31,7 @@ def make_ifc(path: Path, boxes: list[tuple[str, str, tuple, tuple]], *, crs: str
         run("georeference.add_georeferencing", f)
         run("georeference.edit_georeferencing", f, projected_crs={"Name": crs},
             coordinate_operation={"Eastings": eastings, "Northings": northings, "OrthogonalHeight": height,
-                                  "XAxisAbscissa": float(np.cos(a)), "XAxisOrdinate": float(np.sin(a)), "Scale": 1.0})
+                                  "XAxisAbscissa": float(np.cos(a)), "XAxisOrdinate": float(np.sin(a)), "Scale": 1.0 / k})
     site = run("root.create_entity", f, ifc_class="IfcSite", name="site")
     building = run("root.create_entity", f, ifc_class="IfcBuilding", name="b")
     storey = run("root.create_entity", f, ifc_class="IfcBuildingStorey", name="Level 0")
@@ -42,7 +46,7 @@ def make_ifc(path: Path, boxes: list[tuple[str, str, tuple, tuple]], *, crs: str
         m = np.eye(4)
         m[:3, 3] = lo
         run("geometry.edit_object_placement", f, product=el, matrix=m, is_si=True)
-        dx, dy, dz = (float(h - v) for v, h in zip(lo, hi, strict=True))
+        dx, dy, dz = (k * float(h - v) for v, h in zip(lo, hi, strict=True))
         prof = f.createIfcRectangleProfileDef("AREA", None, f.createIfcAxis2Placement2D(
             f.createIfcCartesianPoint((dx / 2, dy / 2)), None), dx, dy)
         solid = f.createIfcExtrudedAreaSolid(prof, origin, up, dz)

@@ -34,6 +34,15 @@ def test_map_conversion_offset_and_rotation_are_applied(tmp_path):
     np.testing.assert_allclose(v.max(0), [100.0, 200.5, 8.0], atol=1e-9)
 
 
+def test_a_file_in_millimetres_lands_in_metres(tmp_path):
+    # The same boxes in a millimetre file, its map conversion's Scale 0.001 (project units -> map metres).
+    m = read_ifc(make_ifc(tmp_path / "m.ifc", BOXES, eastings=10.0, angle_deg=30.0))
+    mm = read_ifc(make_ifc(tmp_path / "mm.ifc", BOXES, eastings=10.0, angle_deg=30.0, millimetres=True))
+    for a, b in zip(m.elements, mm.elements, strict=True):
+        np.testing.assert_allclose(b.vertices, a.vertices, atol=1e-6)
+    assert np.ptp(mm.elements[0].vertices[:, 2]) == pytest.approx(3.0)
+
+
 def test_explicit_ifc_to_site_wins_over_the_file(tmp_path):
     m = np.eye(4)
     m[:3, 3] = (10.0, -3.0, 1.0)
