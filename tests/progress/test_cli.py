@@ -14,9 +14,7 @@ from edgeagent.sitemodel.model import SiteModel, SiteModelParams
 from edgeagent.sitemodel.persist import save_model
 from edgeagent.store import Store
 from tests.progress.ifc_maker import make_ifc
-from tests.progress.test_status import AOI, BUILT, NOT_BUILT, SLAB, T0, TOP, UNSEEN, _cloud
-
-PLAN = [SLAB, BUILT, NOT_BUILT, UNSEEN]
+from tests.progress.test_status import AOI, PLAN, T0, TOP, _cloud
 
 
 @pytest.fixture(scope="module")
@@ -40,7 +38,7 @@ def test_json_and_csv(site, capsys):
     assert main(["progress", "--config", str(cfg), "--ifc", str(ifc), "--json", "--csv", str(out)]) == 0
     doc = json.loads(capsys.readouterr().out)
     assert doc["model"]["source"] == "stored" and doc["model"]["clouds"] == 3
-    assert doc["counts"] == {"built": 2, "partly built": 0, "not built": 1, "unseen": 1}
+    assert doc["counts"] == {"built": 2, "partly built": 1, "not built": 1, "unseen": 1}
     by_name = {e["name"]: e for e in doc["elements"]}
     assert [by_name[n]["status"] for n in ("slab", "built", "not_built", "unseen")] == \
         ["built", "built", "not built", "unseen"]
@@ -58,7 +56,7 @@ def test_text_table(site, capsys):
     _, cfg, ifc = site
     assert main(["progress", "--config", str(cfg), "--ifc", str(ifc)]) == 0
     err = capsys.readouterr().err
-    assert "4 elements (IfcMapConversion)" in err and "2 built, 0 partly built, 1 not built, 1 unseen" in err
+    assert "5 elements (IfcMapConversion)" in err and "2 built, 1 partly built, 1 not built, 1 unseen" in err
     assert sum("not built" in line for line in err.splitlines()[2:]) == 1
 
 
@@ -79,7 +77,7 @@ def test_the_config_names_the_ifc_and_places_an_ungeoreferenced_one(site, capsys
     assert main(["progress", "--config", str(cfg2), "--json"]) == 0
     doc = json.loads(capsys.readouterr().out)
     assert doc["ifc"]["placement"] == "ifc_to_site"
-    assert doc["counts"] == {"built": 2, "partly built": 0, "not built": 1, "unseen": 1}
+    assert doc["counts"] == {"built": 2, "partly built": 1, "not built": 1, "unseen": 1}
 
 
 def test_refusals_exit_2_with_the_reason(site, capsys):

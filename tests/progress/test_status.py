@@ -2,9 +2,9 @@
 the elements of a real IFC file (written and read with ifcopenshell, placed by its IfcMapConversion).
 
 The site: a slab (-6..6 m square, 0.3 m thick) with, on it, a column that stands (the top camera's cloud
-holds its top and the two faces towards the camera) and a column that was planned but not built (the camera
-sees the slab where it would stand: its rays cross the column's place); off the slab, a column in a corner no
-ray ever reaches (the cloud covers the slab only).
+holds its top and the two faces towards the camera), a column that was planned but not built (the camera
+sees the slab where it would stand: its rays cross the column's place) and one cast to half its height; off
+the slab, a column in a corner no ray ever reaches (the cloud covers the slab only).
 """
 
 from __future__ import annotations
@@ -26,6 +26,10 @@ SLAB = ("IfcSlab", "slab", (-6.0, -6.0, 0.0), (6.0, 6.0, 0.3))
 BUILT = ("IfcColumn", "built", (-3.0, -3.0, 0.3), (-2.5, -2.5, 2.3))
 NOT_BUILT = ("IfcColumn", "not_built", (3.0, 2.0, 0.3), (3.5, 2.5, 2.3))
 UNSEEN = ("IfcColumn", "unseen", (8.0, -8.0, 0.0), (8.5, -7.5, 2.0))
+#: Planned 2 m tall, cast to 1.3 m only (its stump stands; the camera sees through where the rest would be).
+HALF = ("IfcColumn", "half", (-3.0, 3.0, 0.3), (-2.5, 3.5, 2.3))
+HALF_TOP = 1.3
+PLAN = [SLAB, BUILT, NOT_BUILT, UNSEEN, HALF]
 
 
 def _plane(axis: int, at: float, lo: tuple, hi: tuple) -> np.ndarray:
@@ -47,14 +51,21 @@ def _hidden(points: np.ndarray, lo, hi) -> np.ndarray:
     return (tmax > tmin) & (tmin < 1.0 - 1e-6) & (tmax > 0)
 
 
+def _column_seen(lo, hi) -> list[np.ndarray]:
+    """A column's top and its two faces towards TOP (the camera at the origin's vertical: +x and +y for a
+    column at -x -y, +x and -y for one at -x +y)."""
+    (x0, y0, z0), (x1, y1, z1) = lo, hi
+    y_face = y1 if y1 <= 0 else y0
+    return [_plane(2, z1, (x0, y0, 0), (x1, y1, 0)), _plane(0, x1, (0, y0, z0), (0, y1, z1)),
+            _plane(1, y_face, (x0, 0, z0), (x1, 0, z1))]
+
+
 def _cloud() -> np.ndarray:
-    """What TOP sees: the slab (but where the built column hides it or stands) and the column's faces towards it."""
-    (bx0, by0, _), (bx1, by1, bz1) = BUILT[2], BUILT[3]
+    """What TOP sees: the slab (but where a standing column hides it) and the columns' faces towards it."""
+    stump = (HALF[2], (HALF[3][0], HALF[3][1], HALF_TOP))
     slab = _plane(2, 0.3, (-6, -6, 0), (6, 6, 0))
-    return np.vstack([slab[~_hidden(slab, BUILT[2], BUILT[3])],
-                      _plane(2, bz1, (bx0, by0, 0), (bx1, by1, 0)),  # its top
-                      _plane(0, bx1, (0, by0, 0.3), (0, by1, bz1)),  # its +x face, towards the camera
-                      _plane(1, by1, (bx0, 0, 0.3), (bx1, 0, bz1))])  # its +y face
+    slab = slab[~_hidden(slab, BUILT[2], BUILT[3]) & ~_hidden(slab, *stump)]
+    return np.vstack([slab, *_column_seen(BUILT[2], BUILT[3]), *_column_seen(*stump)])
 
 
 @pytest.fixture(scope="module")
@@ -67,14 +78,14 @@ def model() -> SiteModel:
 
 @pytest.fixture(scope="module")
 def plan(tmp_path_factory):
-    return read_ifc(make_ifc(tmp_path_factory.mktemp("ifc") / "plan.ifc", [SLAB, BUILT, NOT_BUILT, UNSEEN]))
+    return read_ifc(make_ifc(tmp_path_factory.mktemp("ifc") / "plan.ifc", PLAN))
 
 
 def _by_name(statuses):
     return {s.name: s for s in statuses}
 
 
-def test_built_not_built_and_unseen(model, plan):
+def test_built_partly_built_not_built_and_unseen(model, plan):
     st = _by_name(element_statuses(model, plan.elements))
     assert st["built"].status == "built", st["built"]
     # Not 1: the model carves along rays to voxel centres, and a few of those to the slab just past the
@@ -85,7 +96,10 @@ def test_built_not_built_and_unseen(model, plan):
     assert st["not_built"].occupied == 0 and st["not_built"].known_free >= 0.8 * st["not_built"].voxels
     assert st["unseen"].status == "unseen" and st["unseen"].seen_fraction == 0.0
     assert st["unseen"].observed_fraction is None and st["unseen"].first_seen is None
-    assert status_counts(st.values()) == {"built": 2, "partly built": 0, "not built": 1, "unseen": 1}
+    # Half cast: its lower half's surface is occupied, the rest known free.
+    assert st["half"].status == "partly built", st["half"]
+    assert 0.3 <= st["half"].observed_fraction <= 0.7
+    assert status_counts(st.values()) == {"built": 2, "partly built": 1, "not built": 1, "unseen": 1}
 
 
 def test_the_evidence_names_the_camera_and_the_times(model, plan):
