@@ -134,7 +134,7 @@ def write_plan_ifc(path: Path, site: Site, name: str = "edgeagent sim site") -> 
             continue
         k = seen[ent.is_a()] = seen.get(ent.is_a(), -1) + 1
         ent.GlobalId = ifcopenshell.guid.compress(uuid.uuid5(_GUID_NAMESPACE, f"{ent.is_a()}#{k}").hex)
-    # The api keeps some aggregates as sets (their order follows hashes): write them in entity order.
+    # The api keeps some aggregates as sets (their order can change between runs): write them in entity order.
     for cls, attr in (("IfcUnitAssignment", "Units"), ("IfcRelAggregates", "RelatedObjects"),
                       ("IfcRelContainedInSpatialStructure", "RelatedElements"),
                       ("IfcRelDefinesByProperties", "RelatedObjects"), ("IfcPropertySet", "HasProperties")):

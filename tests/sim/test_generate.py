@@ -27,7 +27,7 @@ def _digest(root: Path, patterns: tuple[str, ...]) -> dict[str, str]:
 
 
 _DETERMINISTIC = ("survey/images/*.jpg", "survey/gt/*", "survey/gt/depth/*.npy", "cameras/*/frames/*.png",
-                  "cameras/*/gt/*.txt", "cameras/*/gt/depth/*.npy", "gt/*.ply", "sim.json")  # fmt: skip
+                  "cameras/*/gt/*.txt", "cameras/*/gt/depth/*.npy", "gt/*.ply", "gt/plan.ifc", "sim.json")  # fmt: skip
 
 
 def test_layout_matches_the_documented_one(sim_tiny: Path):
