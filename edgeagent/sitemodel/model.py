@@ -259,11 +259,13 @@ class SiteModel:
         crossed = free_voxels(self.grid, centre, tc, margin_m=p.carve_margin_m, margin_rel=p.carve_margin_rel,
                               z_top=z_top, unique=False)
         # The first-crossed times also take the walk's part above z_top (known-empty air over the tallest
-        # structure, where what grows above it will stand); no row there gets free evidence.
+        # structure, where what grows above it will stand; no row there gets free evidence), the same rays at
+        # a whole-voxel step: a voxel a ray only clips may stay unknown, which errs on the side of "not built".
         above = free_voxels(self.grid, centre, tc, margin_m=p.carve_margin_m, margin_rel=p.carve_margin_rel,
-                            z_bottom=z_top, unique=False)
-        self._mark_crossed(np.concatenate([crossed, above]), keys, when)
+                            step_frac=1.0, z_bottom=z_top, unique=False)
         free_rows = self._index[crossed]
+        self._mark_crossed(crossed, free_rows, hit_rows, when)
+        self._mark_crossed(above, self._index[above], hit_rows, when)
         free_rows = free_rows[free_rows >= 0]
         # One miss per voxel and frame; a voxel hit in this frame is not carved by it (grazing rays pass
         # through the surface voxels they run along).
@@ -296,11 +298,14 @@ class SiteModel:
                           became_occupied=int((after & ~before).sum()), became_free=int((before & ~after).sum()),
                           seconds=time_since(t0))
 
-    def _mark_crossed(self, crossed: np.ndarray, hit_keys: np.ndarray, when: float) -> None:
-        """Record ``when`` as the first-crossed time of the voxels ``crossed`` (flat, repeats allowed) that have
-        none yet, except those this frame hit (``hit_keys``: a grazing ray runs along the surface it sees)."""
-        if len(hit_keys):
-            crossed = crossed[~np.isin(crossed, hit_keys)]
+    def _mark_crossed(self, crossed: np.ndarray, crossed_rows: np.ndarray, hit_rows: np.ndarray, when: float) -> None:
+        """Record ``when`` as the first-crossed time of the voxels ``crossed`` (flat, repeats allowed; their rows
+        ``crossed_rows``, -1 for none) that have none yet, except those this frame hit (``hit_rows``: a grazing
+        ray runs along the surface it sees)."""
+        if len(hit_rows):
+            is_hit = np.zeros(self._n + 1, bool)
+            is_hit[hit_rows] = True
+            crossed = crossed[~is_hit[crossed_rows]]  # row -1 reads the last entry: always False
         stamp = np.uint32(min(max(np.floor(when), 0.0), float(NEVER_CROSSED) - 1.0))
         crossed = crossed[self._crossed[crossed] > stamp]
         self._crossed[crossed] = stamp
