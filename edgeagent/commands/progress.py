@@ -19,6 +19,8 @@ def configure(p: argparse.ArgumentParser) -> None:
                    help="the as-planned IFC file (default: [progress] ifc); placed in the site frame by "
                         "[progress] ifc_to_site or its IfcMapConversion to the site frame")
     p.add_argument("--csv", metavar="FILE", default=None, help="also write one row per element, keyed by GlobalId")
+    p.add_argument("--out", metavar="FILE", default=None,
+                   help="also write a copy of the IFC with Pset_EdgeagentProgress on every judged element")
     add_json(p)
 
 
@@ -33,9 +35,16 @@ def main(args: argparse.Namespace) -> int:
     out = Path(args.csv) if args.csv else None
     if out is not None and not out.parent.exists():
         raise BadInputError(f"--csv {out}: folder {out.parent} does not exist")
+    annotated = Path(args.out) if args.out else None
+    if annotated is not None and not annotated.parent.exists():
+        raise BadInputError(f"--out {annotated}: folder {annotated.parent} does not exist")
     cfg = load_config(args.config)
     result = site_progress(cfg, args.ifc)
     doc = result.to_json()
+    if annotated is not None:
+        from edgeagent.progress.annotate import annotate_ifc
+
+        doc["annotated_ifc"] = str(annotate_ifc(result.plan.path, annotated, result.elements))
     if out is not None:
         doc["csv"] = str(write_csv(result, out))
     if args.json:
@@ -45,4 +54,6 @@ def main(args: argparse.Namespace) -> int:
         say(line)
     if out is not None:
         say(f"wrote {doc['csv']}")
+    if annotated is not None:
+        say(f"wrote {doc['annotated_ifc']}")
     return 0

@@ -1,0 +1,72 @@
+"""The annotated IFC (``edgeagent progress --out``): read back with ifcopenshell, each judged element's
+Pset_EdgeagentProgress equals the JSON report's figures; an element without a status gets none; the input
+file is left byte for byte as it was."""
+
+from __future__ import annotations
+
+import json
+
+import ifcopenshell
+import ifcopenshell.util.element
+import pytest
+
+from edgeagent.cli import main
+from edgeagent.progress.annotate import PSET, annotate_ifc, iso_utc
+from edgeagent.progress.status import ElementStatus
+from tests.progress.test_cli import site  # noqa: F401 - the fixture
+
+
+def test_the_annotated_copy_carries_the_reports_figures(site, capsys):  # noqa: F811
+    root, cfg, ifc = site
+    before = ifc.read_bytes()
+    out = root / "annotated.ifc"
+    assert main(["progress", "--config", str(cfg), "--ifc", str(ifc), "--json", "--out", str(out)]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    assert doc["annotated_ifc"] == str(out)
+    assert ifc.read_bytes() == before
+    assert not list(root.glob(".annotated.ifc.*"))  # no temp file left behind
+    f = ifcopenshell.open(str(out))
+    assert len(doc["elements"]) == 5
+    for e in doc["elements"]:
+        ps = ifcopenshell.util.element.get_psets(f.by_guid(e["global_id"]))[PSET]
+        assert ps["Status"] == e["status"]
+        obs = -1.0 if e["observed_fraction"] is None else e["observed_fraction"]
+        assert ps["ObservedFraction"] == pytest.approx(obs)
+        assert ps["SeenFraction"] == pytest.approx(e["seen_fraction"])
+        assert ps["LastSeen"] == iso_utc(e["last_seen"])
+        assert ps["Cameras"] == ",".join(e["cameras"])
+    assert {ifcopenshell.util.element.get_psets(f.by_guid(e["global_id"]))[PSET]["Status"]
+            for e in doc["elements"]} == {"built", "partly built", "not built", "unseen"}
+    # The original carries no such set.
+    g = ifcopenshell.open(str(ifc))
+    assert all(PSET not in ifcopenshell.util.element.get_psets(p) for p in g.by_type("IfcElement"))
+
+
+def test_an_element_without_a_status_gets_none_and_reannotating_edits_in_place(site, tmp_path):  # noqa: F811
+    _, _, ifc = site
+    f = ifcopenshell.open(str(ifc))
+    a, b = f.by_type("IfcColumn")[:2]
+    st = ElementStatus(a.GlobalId, "IfcColumn", a.Name, "Level 0", "built", 10, 9, 1, 0.9, 1.0, ("top", "crane"),
+                       1.7e9, 1.7e9 + 61.0)
+    out = annotate_ifc(ifc, tmp_path / "one.ifc", [st])
+    g = ifcopenshell.open(str(out))
+    ps = ifcopenshell.util.element.get_psets(g.by_guid(a.GlobalId))[PSET]
+    assert ps["Status"] == "built" and ps["Cameras"] == "top,crane"
+    assert ps["LastSeen"] == iso_utc(1.7e9 + 61.0) and ps["LastSeen"].endswith("Z")
+    assert PSET not in ifcopenshell.util.element.get_psets(g.by_guid(b.GlobalId))
+    # Annotating the annotated copy again: one set, the new figures.
+    st2 = ElementStatus(a.GlobalId, "IfcColumn", a.Name, "Level 0", "not built", 10, 0, 10, 0.0, 1.0, (), None, None)
+    out2 = annotate_ifc(out, tmp_path / "two.ifc", [st2])
+    h = ifcopenshell.open(str(out2))
+    rels = [r for r in h.by_type("IfcPropertySet") if r.Name == PSET]
+    assert len(rels) == 1
+    ps2 = ifcopenshell.util.element.get_psets(h.by_guid(a.GlobalId))[PSET]
+    assert ps2["Status"] == "not built" and ps2["LastSeen"] == "" and ps2["Cameras"] == ""
+
+
+def test_refuses_to_overwrite_the_input(site):  # noqa: F811
+    from edgeagent.errors import ProgressError
+
+    _, _, ifc = site
+    with pytest.raises(ProgressError, match="must not overwrite the input IFC"):
+        annotate_ifc(ifc, ifc, [])
