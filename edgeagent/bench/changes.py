@@ -345,6 +345,61 @@ class FrameSources:
         return out
 
 
+class StageFusion:
+    """The sim's frames fused stage by stage into one SiteModel per source, as ``bench changes`` does (shared by
+    ``bench progress``): the site, its reference bundle georeferenced onto the simulator's frame, the
+    :class:`FrameSources` feed and the models. :meth:`stage_frames` the frames of a stage (at most
+    ``max_frames``, spread over the cameras), :meth:`when` a frame's time stamp, :meth:`fuse` one frame into
+    every source's model (the fuse times kept in ``update_s``)."""
+
+    def __init__(self, sim_dir: Path, reference: Path, sources: list[str], voxel_m: float = 0.25,
+                 profile: str = "site", size: tuple[int, int] = (512, 384), seed: int = 0,
+                 model_params: dict[str, float] | None = None, min_stages: int = 1):
+        from edgeagent.bench.registration import Site, _reference_georef
+        from edgeagent.sitemodel import SiteModel, SiteModelParams
+        from edgeagent.survey.bundle import ReferenceBundle
+
+        self.site = site = Site(sim_dir)
+        self.stages = sorted({f["stage"] for f in site.frames})
+        if len(self.stages) < min_stages:
+            from edgeagent.errors import BadInputError
+
+            raise BadInputError(f"{sim_dir}: one construction stage only ({self.stages}); generate --preset small")
+        self.bundle = ReferenceBundle.load(reference)
+        self.geo = _reference_georef(reference)
+        self.georef = bundle_to_site(self.bundle, sim_dir, exact=bool(self.geo["uses_ground_truth"]))
+        self.feed = FrameSources(sim_dir, site, self.bundle, sources, profile=profile, size=size, seed=seed,
+                                 georef=self.georef)
+        self.params = SiteModelParams(voxel_m=voxel_m, **(model_params or {}))
+        self.models = {s: SiteModel.create(site.aoi, self.params) for s in sources}
+        self.grid = self.models[sources[0]].grid
+        crane = site.meta.get("crane")
+        self.fps = float(crane.get("fps", 2.0) or 2.0) if isinstance(crane, dict) else 2.0
+        self.update_s: dict[str, list[float]] = {s: [] for s in sources}
+        self.n_done = 0
+
+    def stage_frames(self, stage: int, max_frames: int = 0) -> list[dict[str, Any]]:
+        frames = sorted([f for f in self.site.frames if f["stage"] == stage], key=lambda f: (f["index"], f["camera"]))
+        if max_frames and len(frames) > max_frames:
+            frames = [frames[i] for i in np.unique(np.linspace(0, len(frames) - 1, max_frames).round().astype(int))]
+        return frames
+
+    def when(self, stage: int, frame: dict[str, Any]) -> float:
+        return 1_000_000.0 + stage * 100_000.0 + frame["index"] / self.fps
+
+    @staticmethod
+    def between(stage: int) -> float:
+        """A time after every frame of ``stage`` and before every frame of the next."""
+        return 1_000_000.0 + stage * 100_000.0 + 50_000.0
+
+    def fuse(self, frame: dict[str, Any], when: float) -> None:
+        """Each source's cloud of ``frame`` fused into its model (counted in ``n_done``, the fuse's seed)."""
+        self.n_done += 1
+        for s, (xyz, centre) in self.feed.clouds(frame, when).items():
+            rep = self.models[s].fuse(xyz, centre, when, frame["camera"], seed=self.n_done)
+            self.update_s[s].append(rep.seconds)
+
+
 def run_bench(sim_dir: Path, reference: Path, sources: list[str], voxel_m: float = 0.25, max_frames: int = 0,
               profile: str = "site", size: tuple[int, int] = (512, 384), seed: int = 0,
               progress: bool = True, model_params: dict[str, float] | None = None,
@@ -353,47 +408,28 @@ def run_bench(sim_dir: Path, reference: Path, sources: list[str], voxel_m: float
     receives the fused models (``models``, by source), the grid and the GT voxel sets, for a closer look."""
     import dataclasses
 
-    from edgeagent.bench.registration import Site, _progress
-    from edgeagent.sitemodel import SiteModel, SiteModelParams, extract_changes
+    from edgeagent.bench.registration import _progress
+    from edgeagent.sitemodel import extract_changes
     from edgeagent.sitemodel.grid import free_voxels, hit_voxels
-    from edgeagent.survey.bundle import ReferenceBundle
 
     load0 = os.getloadavg()
-    site = Site(sim_dir)
-    stages = sorted({f["stage"] for f in site.frames})
-    if len(stages) < 2:
-        from edgeagent.errors import BadInputError
-
-        raise BadInputError(f"{sim_dir}: one construction stage only ({stages}); generate --preset small")
-    bundle = ReferenceBundle.load(reference)
-    from edgeagent.bench.registration import _reference_georef
-
-    geo = _reference_georef(reference)
-    georef = bundle_to_site(bundle, sim_dir, exact=bool(geo["uses_ground_truth"]))
-    feed = FrameSources(sim_dir, site, bundle, sources, profile=profile, size=size, seed=seed, georef=georef)
-    params = SiteModelParams(voxel_m=voxel_m, **(model_params or {}))
-    models = {s: SiteModel.create(site.aoi, params) for s in sources}
-    grid = models[sources[0]].grid
-    fps = float(site.meta.get("crane", {}).get("fps", 2.0) or 2.0) if isinstance(site.meta.get("crane"), dict) else 2.0
+    fusion = StageFusion(sim_dir, reference, sources, voxel_m=voxel_m, profile=profile, size=size, seed=seed,
+                         model_params=model_params, min_stages=2)
+    site, stages, feed, models, grid = fusion.site, fusion.stages, fusion.feed, fusion.models, fusion.grid
+    geo, georef, params, update_s = fusion.geo, fusion.georef, fusion.params, fusion.update_s
 
     # GT visibility: voxels the frames see (hits) and cross (GT rays), per stage.
     seen = {s: [] for s in stages}
     crossed = {s: [] for s in stages}
-    update_s: dict[str, list[float]] = {s: [] for s in sources}
     t_between = None
     actor_keys: list[np.ndarray] = []
-    n_done = 0
     t_run = time.perf_counter()
     for stage in stages[:2]:
-        frames = sorted([f for f in site.frames if f["stage"] == stage], key=lambda f: (f["index"], f["camera"]))
-        if max_frames and len(frames) > max_frames:
-            frames = [frames[i] for i in np.unique(np.linspace(0, len(frames) - 1, max_frames).round().astype(int))]
-        for f in frames:
-            n_done += 1
+        for f in fusion.stage_frames(stage, max_frames):
             if progress:
-                _progress(f"bench changes: stage {stage}, frame {n_done} ({f['camera']} {f['index']}), "
+                _progress(f"bench changes: stage {stage}, frame {fusion.n_done + 1} ({f['camera']} {f['index']}), "
                           f"{time.perf_counter() - t_run:.0f} s")
-            when = 1_000_000.0 + stage * 100_000.0 + f["index"] / fps
+            when = fusion.when(stage, f)
             gt_xyz, gt_centre = _gt_view(f)
             actor_keys.append(hit_voxels(grid, _actor_points(f))[0])
             keys, _ = hit_voxels(grid, gt_xyz)
@@ -401,11 +437,10 @@ def run_bench(sim_dir: Path, reference: Path, sources: list[str], voxel_m: float
             # GT rays below the highest GT surface only (nothing above it can have been removed): a 16th of them.
             crossed[stage].append(free_voxels(grid, gt_centre, gt_xyz[::16], margin_m=voxel_m,
                                               z_top=float(gt_xyz[:, 2].max()) + voxel_m))
-            for s, (xyz, centre) in feed.clouds(f, when).items():
-                rep = models[s].fuse(xyz, centre, when, f["camera"], seed=n_done)
-                update_s[s].append(rep.seconds)
+            fusion.fuse(f, when)
         if t_between is None:
-            t_between = 1_000_000.0 + stage * 100_000.0 + 50_000.0
+            t_between = fusion.between(stage)
+    n_done = fusion.n_done
     if progress:
         sys.stderr.write("\nbench changes: reading the GT clouds ...\n")
     s0 = _gt_voxels(grid, sim_dir / "gt" / f"cloud_{stages[0]}.ply")
