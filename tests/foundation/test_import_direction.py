@@ -43,8 +43,8 @@ ALLOWED: dict[str, set[str]] = {
               "sitemodel", "store", "survey"},
     "tui": {"store", "export"},
     "doctor": {"notify", "retrieval"},
-    "bench": {"daemon", "capture", "densify", "oneshot", "pointmap", "registration", "retrieval", "sim", "sitemodel",
-              "store", "survey", "tui"},
+    "bench": {"daemon", "capture", "densify", "oneshot", "pointmap", "progress", "registration", "retrieval", "sim",
+              "sitemodel", "store", "survey", "tui"},
     "demo": {"capture"},  # the rest of the system runs in the subprocesses it starts
     "commands": {"daemon", "demo", "doctor", "export", "oneshot", "pointmap", "progress", "sim", "sitemodel", "store",
                  "survey", "tui"},
