@@ -18,7 +18,7 @@ def test_table_lists_every_row_with_the_papers_figures():
     text = format_table(doc)
     for _, label, _ in ROWS:
         assert label in text
-    assert f"{PAPER['2dfm-ransac'][4]:5.3f}" in text and "2/3" in text
+    assert f"{PAPER['2dfm-ransac-sim3'][4]:5.3f}" in text and "2/3" in text
     assert "camera-centre error median 0.020 m" in text and "note: n1" in text
 
 
