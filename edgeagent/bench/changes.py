@@ -537,10 +537,10 @@ def format_report(doc: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
-def run(args: argparse.Namespace) -> int:
-    from edgeagent.bench.registration import parse_size
+def stage_bench_args(args: argparse.Namespace) -> tuple[list[str], Path]:
+    """The ``--sources`` list and ``--sim`` folder of a bench that fuses a sim's stages (``bench changes``,
+    ``bench progress``), checked: BadInputError naming the bad source, voxel size or folder."""
     from edgeagent.errors import BadInputError
-    from edgeagent.sitemodel import ChangeParams
 
     sources = [s.strip() for s in args.sources.split(",") if s.strip()]
     bad = [s for s in sources if s not in SOURCES]
@@ -551,6 +551,14 @@ def run(args: argparse.Namespace) -> int:
     sim_dir = Path(args.sim)
     if not (sim_dir / "sim.json").exists():
         raise BadInputError(f"{sim_dir}: not a simulated site (no sim.json)")
+    return sources, sim_dir
+
+
+def run(args: argparse.Namespace) -> int:
+    from edgeagent.bench.registration import parse_size
+    from edgeagent.sitemodel import ChangeParams
+
+    sources, sim_dir = stage_bench_args(args)
     t0 = time.perf_counter()
     doc = run_bench(sim_dir, Path(args.reference), sources, voxel_m=args.voxel, max_frames=args.frames,
                     profile=args.profile, size=parse_size(args.size), seed=args.seed,

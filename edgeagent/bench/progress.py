@@ -214,20 +214,10 @@ def format_report(doc: dict[str, Any]) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
-    import numpy as np
-
+    from edgeagent.bench.changes import stage_bench_args
     from edgeagent.bench.registration import parse_size
-    from edgeagent.errors import BadInputError
 
-    sources = [s.strip() for s in args.sources.split(",") if s.strip()]
-    bad = [s for s in sources if s not in SOURCES]
-    if bad or not sources:
-        raise BadInputError(f"--sources: unknown {', '.join(bad) or '(none)'} (known: {', '.join(SOURCES)})")
-    if not (np.isfinite(args.voxel) and args.voxel > 0):
-        raise BadInputError(f"--voxel {args.voxel}: must be a finite size > 0 (m)")
-    sim_dir = Path(args.sim)
-    if not (sim_dir / "sim.json").exists():
-        raise BadInputError(f"{sim_dir}: not a simulated site (no sim.json)")
+    sources, sim_dir = stage_bench_args(args)
     t0 = time.perf_counter()
     doc = run_bench(sim_dir, Path(args.reference), sources, voxel_m=args.voxel, max_frames=args.frames,
                     profile=args.profile, size=parse_size(args.size), seed=args.seed)
