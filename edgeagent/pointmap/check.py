@@ -16,6 +16,18 @@ from edgeagent.pointmap.onnx_model import DEFAULT_PROVIDERS, SplitOnnxPointmap, 
 __all__ = ["synthetic_pair", "check_model", "check_server_model"]
 
 
+def _timed_synthetic_pairs(model, runs: int):
+    """``model``'s pointmaps of a synthetic pair at its input size, and the seconds of each of ``runs`` (>= 1)
+    inferences."""
+    frame, survey = synthetic_pair(model.info.height, model.info.width)
+    times = []
+    for _ in range(max(1, runs)):
+        t0 = time.perf_counter()
+        pm = model.infer(frame, survey)
+        times.append(time.perf_counter() - t0)
+    return pm, times
+
+
 def synthetic_pair(height: int, width: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
     """Two textured ``(2H, 2W, 3)`` uint8 RGB images, the second a shifted view of the first."""
     rng = np.random.default_rng(seed)
@@ -48,15 +60,11 @@ def check_model(
     model = open_pointmap_model(path, providers=providers, intra_op_threads=intra_op_threads)
     load_s = time.perf_counter() - t0
     info = model.info
-    frame, survey = synthetic_pair(info.height, info.width)
-    times = []
-    for _ in range(max(1, runs)):
-        t0 = time.perf_counter()
-        pm = model.infer(frame, survey)
-        times.append(time.perf_counter() - t0)
+    pm, times = _timed_synthetic_pairs(model, runs)
     cached = None
     if isinstance(model, SplitOnnxPointmap):
         # Second and later frames paired with the same survey image reuse its encoding.
+        frame, survey = synthetic_pair(info.height, info.width)
         model.infer(frame, survey, survey_name="synthetic")
         t0 = time.perf_counter()
         model.infer(frame, survey, survey_name="synthetic")
@@ -105,12 +113,7 @@ def check_server_model(url: str, runs: int = 1, timeout_s: float = 30.0, token: 
     model = RemotePointmap(parse_server_url(url), timeout_s=timeout_s, token=token)
     load_s = time.perf_counter() - t0
     info = model.info
-    frame, survey = synthetic_pair(info.height, info.width)
-    times = []
-    for _ in range(max(1, runs)):
-        t0 = time.perf_counter()
-        pm = model.infer(frame, survey)
-        times.append(time.perf_counter() - t0)
+    pm, times = _timed_synthetic_pairs(model, runs)
     if not pm.finite():
         raise ModelError(f"{model.name}: outputs on a synthetic pair are not finite (NaN or inf in pts3d/conf)")
     conf_min = float(min(pm.conf_frame.min(), pm.conf_survey.min()))
