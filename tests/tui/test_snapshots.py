@@ -42,13 +42,28 @@ def _app(tmp_path, *, empty: bool = False, **kw) -> DashboardApp:
     return DashboardApp(load_config(write_config(tmp_path, db)), clock=lambda: NOW, refresh_s=None)
 
 
+async def _settle(pilot) -> None:
+    """Wait until every DataTable has measured its new rows: Textual sizes the columns on the table's next
+    Idle event, and a picture taken before it shows cells cut to their labels' widths (one run in three
+    here, on the alarm table). The Textual pinned above keeps that work in these attributes."""
+    from textual.widgets import DataTable
+
+    await pilot.pause()
+    for _ in range(200):
+        tables = list(pilot.app.screen.query(DataTable))
+        if not any(t._new_rows or t._updated_cells or t._require_update_dimensions for t in tables):
+            break
+        await pilot.pause(0.02)
+    await pilot.pause()
+
+
 async def _loaded(pilot) -> None:
     await pilot.app.workers.wait_for_complete()
     for _ in range(100):  # the poll's SnapshotReady message may still be on its way
         if pilot.app.snapshot is not None:
             break
         await pilot.pause(0.02)
-    await pilot.pause()
+    await _settle(pilot)
 
 
 def test_snapshot_running(snap_compare, tmp_path):
@@ -64,7 +79,7 @@ async def _third_camera(pilot) -> None:
         if pilot.app.selected == "tower-east":
             break
         await pilot.pause(0.02)
-    await pilot.pause()
+    await _settle(pilot)
 
 
 def test_snapshot_third_camera_selected(snap_compare, tmp_path):

@@ -15,6 +15,7 @@ from textual.widgets import DataTable, Static
 
 from edgeagent.redact import redact
 from edgeagent.store.records import Alarm
+from edgeagent.tui.components.fit import fit_columns
 from edgeagent.tui.format import age, clock_utc, dash, duration
 
 COLUMNS = (("raised", "Raised (UTC)"), ("age", "Age"), ("severity", "Severity"), ("camera", "Camera"),
@@ -67,12 +68,15 @@ class AlarmTable(DataTable):
         self._now = now
         keep = self.highlighted_alarm()
         self.clear()
+        added = []
         for a in alarms:
             cls = a.severity if (a.active and a.acknowledged is None) else "inactive"
             style = self.get_component_rich_style(f"alarm-table--{cls}", partial=True)
             values = (time.strftime("%Y-%m-%d %H:%M:%S", time.gmtime(a.raised)), age(now - a.raised), a.severity,
                       a.camera or "(agent)", a.kind, alarm_state(a), alarm_duration(a, now), redact(a.message))
             self.add_row(*(Text(v, style=style) for v in values), key=str(a.id))
+            added.append(values)
+        fit_columns(self, [k for k, _ in COLUMNS], added)
         self._rows = alarms
         if keep is not None:
             ids = [a.id for a in alarms]

@@ -5,6 +5,7 @@ from __future__ import annotations
 from rich.text import Text
 from textual.widgets import DataTable
 
+from edgeagent.tui.components.fit import fit_columns
 from edgeagent.tui.format import CAMERA_COLUMNS as COLUMNS
 from edgeagent.tui.format import REGISTRATION_KEYS, STREAM_KEYS, CameraView
 from edgeagent.tui.format import camera_cells as cells
@@ -56,14 +57,17 @@ class CameraTable(DataTable):
         self.views = views
         keys = tuple(v.name for v in views)
         styles: dict[str, object] = {}
+        rows = [self._styled(v, styles) for v in views]
         if keys == self._keys:
-            for v in views:
-                for (col, _), value in zip(COLUMNS, self._styled(v, styles), strict=True):
+            for v, row in zip(views, rows, strict=True):
+                for (col, _), value in zip(COLUMNS, row, strict=True):
                     self.update_cell(v.name, col, value)
+            fit_columns(self, [k for k, _ in COLUMNS], rows)
             return
         self.clear()
-        for v in views:
-            self.add_row(*self._styled(v, styles), key=v.name)
+        for v, row in zip(views, rows, strict=True):
+            self.add_row(*row, key=v.name)
+        fit_columns(self, [k for k, _ in COLUMNS], rows)
         self._keys = keys
         if selected in keys:
             self.move_cursor(row=keys.index(selected))

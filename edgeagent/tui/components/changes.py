@@ -7,6 +7,7 @@ from rich.text import Text
 from textual.widgets import DataTable
 
 from edgeagent.store.records import SiteChangeRow
+from edgeagent.tui.components.fit import fit_columns
 from edgeagent.tui.format import age, clock_utc
 
 COLUMNS = (("detected", "Found (UTC)"), ("age", "Age"), ("kind", "Kind"), ("volume", "Volume m³"),
@@ -47,7 +48,10 @@ class ChangesTable(DataTable):
             return
         self._now = now
         self.clear()
+        added = []
         for r in regions:
             style = self.get_component_rich_style(f"changes-table--{r.kind}", partial=True)
-            self.add_row(*(Text(v, style=style) for v in change_cells(r, now)), key=str(r.id))
+            added.append(change_cells(r, now))
+            self.add_row(*(Text(v, style=style) for v in added[-1]), key=str(r.id))
+        fit_columns(self, [k for k, _ in COLUMNS], added)
         self._rows = regions
