@@ -28,6 +28,17 @@ def _timed_synthetic_pairs(model, runs: int):
     return pm, times
 
 
+def _checked_outputs(pm, where: str) -> list[float]:
+    """The [min, max] confidence of a synthetic pair's pointmaps; ModelError naming ``where`` when they are
+    not finite or a confidence is below 1 (pointmap/1's ``1 + exp(x)``)."""
+    if not pm.finite():
+        raise ModelError(f"{where}: outputs on a synthetic pair are not finite (NaN or inf in pts3d/conf)")
+    conf_min = float(min(pm.conf_frame.min(), pm.conf_survey.min()))
+    if conf_min < 1.0 - 1e-4:
+        raise ModelError(f"{where}: confidence {conf_min:.4g} < 1 on a synthetic pair (pointmap/1 needs 1 + exp(x))")
+    return [conf_min, float(max(pm.conf_frame.max(), pm.conf_survey.max()))]
+
+
 def synthetic_pair(height: int, width: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
     """Two textured ``(2H, 2W, 3)`` uint8 RGB images, the second a shifted view of the first."""
     rng = np.random.default_rng(seed)
@@ -69,13 +80,7 @@ def check_model(
         t0 = time.perf_counter()
         model.infer(frame, survey, survey_name="synthetic")
         cached = round(time.perf_counter() - t0, 4)
-    if not pm.finite():
-        raise ModelError(f"{path}: outputs on a synthetic pair are not finite (NaN or inf in pts3d/conf)")
-    conf_min = float(min(pm.conf_frame.min(), pm.conf_survey.min()))
-    if conf_min < 1.0 - 1e-4:
-        raise ModelError(
-            f"{path}: confidence {conf_min:.4g} < 1 on a synthetic pair (pointmap/1 needs 1 + exp(x))"
-        )
+    conf_range = _checked_outputs(pm, str(path))
     return {
         "file": str(path),
         "bytes": _file_bytes(path),
@@ -97,7 +102,7 @@ def check_model(
         "split": isinstance(model, SplitOnnxPointmap),
         "time_per_pair_cached_survey_s": cached,
         "runs": len(times),
-        "conf_range": [conf_min, float(max(pm.conf_frame.max(), pm.conf_survey.max()))],
+        "conf_range": conf_range,
     }
 
 
@@ -114,11 +119,7 @@ def check_server_model(url: str, runs: int = 1, timeout_s: float = 30.0, token: 
     load_s = time.perf_counter() - t0
     info = model.info
     pm, times = _timed_synthetic_pairs(model, runs)
-    if not pm.finite():
-        raise ModelError(f"{model.name}: outputs on a synthetic pair are not finite (NaN or inf in pts3d/conf)")
-    conf_min = float(min(pm.conf_frame.min(), pm.conf_survey.min()))
-    if conf_min < 1.0 - 1e-4:
-        raise ModelError(f"{model.name}: confidence {conf_min:.4g} < 1 on a synthetic pair (pointmap/1 needs 1 + exp(x))")
+    conf_range = _checked_outputs(pm, model.name)
     return {
         "file": model.server.label,
         "server": model.server.label,
@@ -143,6 +144,6 @@ def check_server_model(url: str, runs: int = 1, timeout_s: float = 30.0, token: 
         "split": False,
         "time_per_pair_cached_survey_s": None,
         "runs": len(times),
-        "conf_range": [conf_min, float(max(pm.conf_frame.max(), pm.conf_survey.max()))],
+        "conf_range": conf_range,
         "health": model.health(),
     }
