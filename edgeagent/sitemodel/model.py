@@ -264,8 +264,10 @@ class SiteModel:
         above = free_voxels(self.grid, centre, tc, margin_m=p.carve_margin_m, margin_rel=p.carve_margin_rel,
                             step_frac=1.0, z_bottom=z_top, unique=False)
         free_rows = self._index[crossed]
-        self._mark_crossed(crossed, free_rows, hit_rows, when)
-        self._mark_crossed(above, self._index[above], hit_rows, when)
+        is_hit = np.zeros(self._n + 1, bool)  # per row (the last entry stands for "no row": never hit)
+        is_hit[hit_rows] = True
+        self._mark_crossed(crossed[~is_hit[free_rows]], when)
+        self._mark_crossed(above[~is_hit[self._index[above]]], when)
         free_rows = free_rows[free_rows >= 0]
         # One miss per voxel and frame; a voxel hit in this frame is not carved by it (grazing rays pass
         # through the surface voxels they run along).
@@ -298,14 +300,9 @@ class SiteModel:
                           became_occupied=int((after & ~before).sum()), became_free=int((before & ~after).sum()),
                           seconds=time_since(t0))
 
-    def _mark_crossed(self, crossed: np.ndarray, crossed_rows: np.ndarray, hit_rows: np.ndarray, when: float) -> None:
-        """Record ``when`` as the first-crossed time of the voxels ``crossed`` (flat, repeats allowed; their rows
-        ``crossed_rows``, -1 for none) that have none yet, except those this frame hit (``hit_rows``: a grazing
-        ray runs along the surface it sees)."""
-        if len(hit_rows):
-            is_hit = np.zeros(self._n + 1, bool)
-            is_hit[hit_rows] = True
-            crossed = crossed[~is_hit[crossed_rows]]  # row -1 reads the last entry: always False
+    def _mark_crossed(self, crossed: np.ndarray, when: float) -> None:
+        """Record ``when`` as the first-crossed time of the voxels ``crossed`` (flat, repeats allowed; the
+        caller leaves out those its frame hit: a grazing ray runs along the surface it sees) that have none yet."""
         stamp = np.uint32(min(max(np.floor(when), 0.0), float(NEVER_CROSSED) - 1.0))
         crossed = crossed[self._crossed[crossed] > stamp]
         self._crossed[crossed] = stamp
