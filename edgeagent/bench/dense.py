@@ -5,8 +5,12 @@ The frames of every camera are fed in time order through the daemon's own path: 
 registration, and the :class:`~edgeagent.densify.live.Densifier` (which remembers each registered frame
 as a source for the later ones). Every ``--frames`` evaluated frame is densified and scored at the
 stereo resolution against its GT z-depth: completeness (fraction of GT-valid pixels that got a depth),
-median relative depth error, fractions within 1 % and 3 % of depth, points, time. The evaluated frames'
-clouds, merged as ``export`` would, are scored against the GT mesh of their construction stage.
+median relative depth error, fractions within 1 % and 3 % of depth, points, wall and CPU time of the
+stereo (``time_s``, ``cpu_s``: the process's CPU seconds, every thread, while that frame is densified).
+The evaluated frames' clouds, merged as ``export`` would, are scored against the GT mesh of their
+construction stage. A bundle not georeferenced exactly (``survey build --gps``) is scored through the survey
+cameras' similarity onto the simulator's frame (:mod:`edgeagent.bench.georef`, as the other benches): its
+scale multiplies the depths before they meet the GT, its full similarity carries the clouds onto the mesh.
 Nothing the simulator knows reaches the method: poses come from pnp, focal lengths too.
 """
 
@@ -67,6 +71,8 @@ def depth_scores(depth: np.ndarray, gt: np.ndarray) -> dict[str, float]:
 def run(args: argparse.Namespace) -> int:
     import cv2
 
+    from edgeagent.bench.georef import bundle_to_site
+    from edgeagent.bench.registration import _reference_georef
     from edgeagent.cloudops import voxel_downsample
     from edgeagent.config import Config, RegistrationConfig
     from edgeagent.densify.cloud import DenseParams
@@ -90,6 +96,9 @@ def run(args: argparse.Namespace) -> int:
                              **({"horizontal_planes": args.horizontal_planes} if args.horizontal_planes is not None else {})}),
     )
     bundle = ReferenceBundle.load(ref)
+    georef = bundle_to_site(bundle, sim, exact=bool(_reference_georef(ref)["uses_ground_truth"]))
+    # Depths of the bundle's frame in the simulator's metres (1 for an exact georeference).
+    depth_scale = 1.0 if georef.identity else float(np.cbrt(np.linalg.det(georef.site_from_bundle[:3, :3])))
     retriever = Retriever(bundle, top_k=cfg.retrieval.top_k, rerank=cfg.retrieval.rerank)
     densifier = Densifier(bundle, params, voxel_m=reg.voxel_m, max_points=reg.max_points)
     frames = _frames(sim)
@@ -113,19 +122,22 @@ def run(args: argparse.Namespace) -> int:
             continue
         view, colours = made
         if i in picks:
+            c0 = time.process_time()
             dense = densifier.dense_cloud(view, colours, fr["time_s"])
+            cpu_s = time.process_time() - c0
             gt = np.load(fr["depth"])
             gt = cv2.resize(gt, view.size, interpolation=cv2.INTER_NEAREST)
             depth = dense.depth.depth if dense.depth is not None else np.full(gt.shape, np.nan, np.float32)
-            s = depth_scores(depth, gt)
+            s = depth_scores(depth * depth_scale, gt)
             row = {"camera": fr["camera"], "index": fr["index"], **s, "points": dense.n, "time_s": dense.time_s,
-                   "pnp_s": t_reg, "sources": [f"{c.view.name} ({c.angle_deg:.1f} deg)" for c in dense.sources],
+                   "cpu_s": cpu_s, "pnp_s": t_reg, "sources": [f"{c.view.name} ({c.angle_deg:.1f} deg)" for c in dense.sources],
                    "reason": dense.reason}
             rows.append(row)
             if dense.n:
-                clouds.append((fr["stage"], dense.xyz, dense.rgb))
+                clouds.append((fr["stage"], georef.points(dense.xyz), dense.rgb))
             say(f"  {fr['camera']} {fr['index']:3d}: completeness {s['completeness']:.3f}, median {100 * s['median_rel_err']:.2f} %, "
-                f"within 3 % {s['within_3pct']:.3f}, {dense.n} points, {dense.time_s:.2f} s ({len(dense.sources)} sources"
+                f"within 3 % {s['within_3pct']:.3f}, {dense.n} points, {dense.time_s:.2f} s, {cpu_s:.2f} CPU-s "
+                f"({len(dense.sources)} sources"
                 f"{'; ' + dense.reason if dense.reason else ''})")
         densifier.remember(fr["camera"], view, fr["time_s"])
 
@@ -150,6 +162,8 @@ def run(args: argparse.Namespace) -> int:
         "within_3pct": mean("within_3pct"),
         "points_per_frame": mean("points"),
         "time_s": float(np.median([r["time_s"] for r in scored])) if scored else float("nan"),
+        "cpu_s": float(np.median([r["cpu_s"] for r in scored])) if scored else float("nan"),
+        "georef": georef.info,
         "site_cloud": site,
         "params": {"long_side": params.long_side, "planes": params.sweep.n_planes,
                    "horizontal_planes": params.sweep.horizontal_planes, "max_sources": params.max_sources},
@@ -158,7 +172,7 @@ def run(args: argparse.Namespace) -> int:
     }
     say(f"dense: {doc['frames']} frames, completeness {doc['completeness']:.3f}, median rel err "
         f"{100 * doc['median_rel_err']:.2f} %, within 1 % {doc['within_1pct']:.3f}, within 3 % {doc['within_3pct']:.3f}, "
-        f"{doc['points_per_frame']:.0f} points per frame, {doc['time_s']:.2f} s per frame (median); site cloud vs GT mesh: "
+        f"{doc['points_per_frame']:.0f} points per frame, {doc['time_s']:.2f} s and {doc['cpu_s']:.2f} CPU-s per frame (median); site cloud vs GT mesh: "
         f"median {site.get('median_m', float('nan')):.3f} m, RMSE {site.get('rmse_m', float('nan')):.3f} m; "
         f"load average {os.getloadavg()[0]:.1f}")
     print_json(doc)
