@@ -40,7 +40,7 @@ HELP = "the daemon on several cameras: missed ticks, end-to-end latency, CPU per
 
 #: The keys of ``--json``'s object (``latency_ms`` holds ``p50`` and ``p95``).
 JSON_KEYS = ("cameras", "interval_s", "minutes", "densify", "ticks", "missed", "latency_ms", "cpu_s_per_frame",
-             "rss_growth_mb", "dense_latency_ms", "dense_per_camera_s", "densify_cpu_s_per_frame")
+             "rss_growth_mb", "rss_anon_growth_mb", "dense_latency_ms", "dense_per_camera_s", "densify_cpu_s_per_frame")
 
 
 def configure(p: argparse.ArgumentParser) -> None:
@@ -76,11 +76,13 @@ def build_parser_defaults() -> dict[str, Any]:
     return vars(p.parse_args([]))
 
 
-def rss_mb(pid: int) -> float:
-    """Resident memory of process ``pid`` (MB, from /proc); 0 when it is gone."""
+def rss_mb(pid: int, field: str = "VmRSS") -> float:
+    """Resident memory of process ``pid`` (MB, from /proc/PID/status): ``VmRSS`` (all of it), ``RssAnon``
+    (anonymous: the heap, what a leak grows) or ``RssFile`` (file-backed pages: the bundle's memory-mapped
+    ``features.npz`` and the libraries, which the kernel can drop and read again); 0 when it is gone."""
     try:
         for line in Path(f"/proc/{pid}/status").read_text().splitlines():
-            if line.startswith("VmRSS:"):
+            if line.startswith(f"{field}:"):
                 return int(line.split()[1]) / 1024.0
     except OSError:
         pass
@@ -135,11 +137,15 @@ def _mount_toml(cam: dict[str, Any]) -> str:
 def summarise(samples: list[dict[str, float]], warmup_s: float) -> dict[str, Any]:
     """RSS and database-size figures from the samples (pure: tested without a daemon).
 
-    ``samples``: dicts with ``t`` (s since start), ``rss_mb`` (daemon), ``children_rss_mb``, ``db_mb``.
+    ``samples``: dicts with ``t`` (s since start), ``rss_mb`` (daemon), ``children_rss_mb``, ``db_mb``, and
+    optionally ``rss_anon_mb`` / ``rss_file_mb`` (the daemon's RSS split, :func:`rss_mb`).
     After ``warmup_s`` (bundle, descriptors, libraries and every thread's allocator arenas are in by
     then) RSS growth is the median of the last quarter of the samples minus the median of the first
     quarter: a registration in flight adds ~100 MB for a few seconds, and a single sample would measure
-    that instead of a leak. The slope (MB per hour, least squares) covers the same samples.
+    that instead of a leak. The slope (MB per hour, least squares) covers the same samples. The same
+    growth of the anonymous and the file-backed parts says which grew: the bundle's ``features.npz`` is
+    memory-mapped, so each survey image a camera matches for the first time adds its descriptors' pages
+    to RSS (up to the file's size, 75 MB on the small site) without a byte of heap.
     """
     import numpy as np
 
@@ -151,6 +157,11 @@ def summarise(samples: list[dict[str, float]], warmup_s: float) -> dict[str, Any
     total = np.array([s["rss_mb"] + s["children_rss_mb"] for s in after])
     slope = float(np.polyfit(t / 3600.0, total, 1)[0]) if len(after) >= 3 and np.ptp(t) > 0 else 0.0
     q = max(1, len(after) // 4)
+    parts = {}
+    for part in ("rss_anon", "rss_file"):
+        if all(f"{part}_mb" in s for s in after):
+            v = np.array([s[f"{part}_mb"] for s in after])
+            parts[f"{part}_growth_mb"] = round(float(np.median(v[-q:]) - np.median(v[:q])), 1)
     dbs = [s["db_mb"] for s in samples]
     half = dbs[len(dbs) // 2 :]
     return {
@@ -160,6 +171,7 @@ def summarise(samples: list[dict[str, float]], warmup_s: float) -> dict[str, Any
         "rss_max_mb": round(max(s["rss_mb"] for s in samples), 1),
         "rss_growth_mb": round(float(np.median(rss[-q:]) - np.median(rss[:q])), 1),
         "rss_with_grabbers_growth_mb": round(float(np.median(total[-q:]) - np.median(total[:q])), 1),
+        **parts,
         "rss_with_grabbers_slope_mb_per_h": round(slope, 1),
         "db_mb_max": round(max(dbs), 3),
         "db_mb_end": round(dbs[-1], 3),
@@ -234,6 +246,8 @@ def run_soak(
                     sample = {
                         "t": round(now - t_start, 1),
                         "rss_mb": round(rss_mb(pid), 1),
+                        "rss_anon_mb": round(rss_mb(pid, "RssAnon"), 1),
+                        "rss_file_mb": round(rss_mb(pid, "RssFile"), 1),
                         "children_rss_mb": round(sum(rss_mb(k) for k in kids), 1),
                         "grabbers": len(kids),
                         "db_mb": round(db_size_mb(db), 3),
@@ -351,6 +365,7 @@ def headline(doc: dict[str, Any]) -> dict[str, Any]:
         "latency_ms": {"p50": e2e.get("p50"), "p95": e2e.get("p95")},
         "cpu_s_per_frame": doc.get("cpu_s_per_frame"),
         "rss_growth_mb": doc.get("memory_and_db", {}).get("rss_growth_mb"),
+        "rss_anon_growth_mb": doc.get("memory_and_db", {}).get("rss_anon_growth_mb"),
         "dense_latency_ms": (dense or {}).get("latency_ms"),
         "dense_per_camera_s": (dense or {}).get("per_camera_s"),
         "densify_cpu_s_per_frame": (dense or {}).get("cpu_s_per_frame"),
@@ -394,7 +409,8 @@ def format_report(doc: dict[str, Any]) -> str:
         f"  CPU {doc.get('cpu_s_per_frame')} s per frame (daemon {doc.get('cpu_s', {}).get('daemon')} s + grabbers "
         f"{doc.get('cpu_s', {}).get('grabbers')} s)",
         f"  RSS daemon {m.get('rss_start_mb')} MB at start, {m.get('rss_after_warmup_mb')} -> {m.get('rss_end_mb')} MB after "
-        f"warm-up (max {m.get('rss_max_mb')}); growth {m.get('rss_growth_mb')} MB (median last vs first quarter), "
+        f"warm-up (max {m.get('rss_max_mb')}); growth {m.get('rss_growth_mb')} MB (median last vs first quarter: "
+        f"anonymous {m.get('rss_anon_growth_mb')} MB, file-backed {m.get('rss_file_growth_mb')} MB), "
         f"with grabbers {m.get('rss_with_grabbers_growth_mb')} MB, slope {m.get('rss_with_grabbers_slope_mb_per_h')} MB/h",
         f"  database max {m.get('db_mb_max')} MB, end {m.get('db_mb_end')} MB, range over the second half {m.get('db_mb_second_half_range')} MB",
         f"  store failures {doc['store_failures']}, registrations lost {doc.get('registrations_lost', 0)}, watchdog skipped {doc['watchdog_skipped']}, stop took {doc['stop_s']} s",
