@@ -13,6 +13,13 @@ Steps, each cached under the demo's state directory so that a second run starts 
    the median inlier RMSE and the cloud's error against the ground truth.
 
 The daemon and the dashboard run as child processes of the real CLI, exactly as a site PC runs them.
+
+A bundle given with ``--reference`` need not sit in the simulator's frame (``survey build --gps`` puts its
+origin at the GPS fixes' centroid, metres off): the site's area of interest and each crane camera's mast
+and jib radius, which the simulator knows in its own frame, are carried into the bundle's frame, and the
+exported cloud back, through the survey cameras' similarity (:mod:`edgeagent.bench.georef`), as an
+installer measures the mast in the survey's frame. The demo's own bundle (built from the exact centres) is
+in the simulator's frame: nothing moves.
 """
 
 from __future__ import annotations
@@ -135,8 +142,37 @@ def _toml_value(value) -> str:
     return repr(value)
 
 
-def render_config(template: dict, *, state_dir: Path, reference: Path, sim_dir: Path, cameras: list[dict], pointmap: str) -> str:
-    """Render the demo's config: the template's settings with real paths, cameras and pointmap choice."""
+def site_georef(reference: Path, sim_dir: Path):
+    """The :class:`~edgeagent.bench.georef.Georef` from the bundle's frame onto the simulator's: the identity
+    for a bundle georeferenced with the simulator's exact survey centres (the demo's own), else the survey
+    cameras' similarity."""
+    from edgeagent.bench.georef import bundle_to_site
+    from edgeagent.bench.registration import _reference_georef
+    from edgeagent.survey.bundle import ReferenceBundle
+
+    exact = bool(_reference_georef(reference)["uses_ground_truth"])
+    return bundle_to_site(None if exact else ReferenceBundle.load(reference), sim_dir, exact=exact)
+
+
+def _in_bundle(cam: dict, georef) -> dict:
+    """A crane camera entry's ``mast_xy`` (the axis at the camera's height) and ``jib_radius_m`` in the bundle's
+    frame."""
+    import numpy as np
+
+    if georef is None or georef.identity or "mast_xy" not in cam:
+        return cam
+    m = georef.site_from_bundle
+    scale = float(np.cbrt(np.linalg.det(m[:3, :3])))
+    axis = np.array([*cam["mast_xy"], float(cam.pop("_height_m", 0.0))])
+    mast = np.linalg.solve(m[:3, :3], axis - m[:3, 3])
+    return {**cam, "mast_xy": [round(float(mast[0]), 4), round(float(mast[1]), 4)],
+            "jib_radius_m": round(float(cam["jib_radius_m"]) / scale, 4)}
+
+
+def render_config(template: dict, *, state_dir: Path, reference: Path, sim_dir: Path, cameras: list[dict], pointmap: str,
+                  georef=None) -> str:
+    """Render the demo's config: the template's settings with real paths, cameras and pointmap choice.
+    ``georef``: the bundle -> simulator similarity (:func:`site_georef`; None: the same frame)."""
     table = {k: dict(v) for k, v in template.items() if isinstance(v, dict)}
     table.setdefault("site", {})
     table["site"]["state_dir"] = str(state_dir.resolve())
@@ -144,7 +180,12 @@ def render_config(template: dict, *, state_dir: Path, reference: Path, sim_dir: 
     # The synthetic site knows its own area of interest.
     sim_meta = json.loads((sim_dir / "sim.json").read_text())
     if sim_meta.get("site", {}).get("aoi"):
-        table["site"]["aoi"] = [float(v) for v in sim_meta["site"]["aoi"]]
+        aoi = tuple(float(v) for v in sim_meta["site"]["aoi"])
+        if georef is not None and not georef.identity:
+            from edgeagent.bench.georef import aoi_in_bundle
+
+            aoi = tuple(round(float(v), 3) for v in aoi_in_bundle(aoi, georef))
+        table["site"]["aoi"] = list(aoi)
     table.setdefault("pointmap", {})
     table.setdefault("registration", {})
     if pointmap == "simulated":
@@ -159,6 +200,8 @@ def render_config(template: dict, *, state_dir: Path, reference: Path, sim_dir: 
         lines.append(f"\n[{section}]")
         lines += [f"{k} = {_toml_value(v)}" for k, v in values.items()]
     for cam in cameras:
+        cam = _in_bundle(dict(cam), georef)
+        cam.pop("_height_m", None)
         lines.append("\n[[cameras]]")
         lines += [f"{k} = {_toml_value(v)}" for k, v in cam.items()]
     return "\n".join(lines) + "\n"
@@ -173,6 +216,7 @@ def _demo_cameras(sim_dir: Path, urls: dict[str, str], interval_s: float) -> lis
         if entry["mount"] == "crane":
             entry["mast_xy"] = list(cam["mast_xy"])
             entry["jib_radius_m"] = float(cam["radius_m"])
+            entry["_height_m"] = float(cam.get("height_m", 0.0))  # where the axis is carried (render_config)
         cams.append(entry)
     return cams
 
@@ -210,8 +254,9 @@ def _summarise(db: Path, summary: DemoSummary) -> None:
         summary.median_inlier_rmse_m = float(rmse[len(rmse) // 2])
 
 
-def cloud_error_vs_gt(cloud_path: Path, sim_dir: Path) -> dict[str, float]:
-    """Distances (m) from each exported point to the densest ground-truth cloud: mean, median, RMSE."""
+def cloud_error_vs_gt(cloud_path: Path, sim_dir: Path, georef=None) -> dict[str, float]:
+    """Distances (m) from each exported point to the densest ground-truth cloud: mean, median, RMSE.
+    ``georef``: the exported cloud's frame onto the simulator's (:func:`site_georef`; None: the same)."""
     import numpy as np
     from scipy.spatial import cKDTree
 
@@ -222,6 +267,8 @@ def cloud_error_vs_gt(cloud_path: Path, sim_dir: Path) -> dict[str, float]:
         return {}
     gt = read_ply(clouds[-1])[0].astype(np.float64)
     pts = read_ply(cloud_path)[0].astype(np.float64)
+    if georef is not None:
+        pts = georef.points(pts)
     if len(pts) == 0 or len(gt) == 0:
         return {}
     d, _ = cKDTree(gt).query(pts, workers=-1)
@@ -255,6 +302,10 @@ def run_demo(opts: DemoOptions) -> DemoSummary:
     t1 = time.monotonic()
     ref = ensure_reference(opts, sim_dir)
     summary.timings_s["reference"] = round(time.monotonic() - t1, 1)
+    georef = site_georef(ref, sim_dir)
+    if not georef.identity:
+        print(f"demo: {ref} is not in the simulator's frame ({georef.info.get('fit')}): the area of interest and the "
+              "masts are carried into it, the exported cloud back for its error", file=sys.stderr)
 
     template = tomllib.loads(DEMO_TEMPLATE.read_text())
     run_dir = opts.state_dir / "run"
@@ -272,7 +323,8 @@ def run_demo(opts: DemoOptions) -> DemoSummary:
     with LoopbackRTSP(videos, log_dir=run_dir) as rtsp:
         urls = {name: rtsp.url(name, user="demo", password="demo-password") for name in videos}
         config = run_dir / "demo.toml"
-        config.write_text(render_config(template, state_dir=run_dir, reference=ref, sim_dir=sim_dir, cameras=_demo_cameras(sim_dir, urls, interval), pointmap=opts.pointmap))
+        config.write_text(render_config(template, state_dir=run_dir, reference=ref, sim_dir=sim_dir, cameras=_demo_cameras(sim_dir, urls, interval), pointmap=opts.pointmap,
+                                         georef=georef))
         os.chmod(config, 0o600)
         try:
             print(f"demo: starting the daemon: edgeagent run --config {config}", file=sys.stderr)
@@ -308,7 +360,7 @@ def run_demo(opts: DemoOptions) -> DemoSummary:
         result = json.loads(proc.stdout)
         summary.export_path = str(out)
         summary.export_points = int(result.get("point_count", 0))
-        summary.cloud_error_vs_gt_m = cloud_error_vs_gt(out, sim_dir)
+        summary.cloud_error_vs_gt_m = cloud_error_vs_gt(out, sim_dir, georef)
     else:
         print(f"demo: export failed: {proc.stderr.strip()}", file=sys.stderr)
     summary.timings_s["total"] = round(time.monotonic() - t0, 1)

@@ -45,7 +45,9 @@ ALLOWED: dict[str, set[str]] = {
     "doctor": {"notify", "retrieval"},
     "bench": {"daemon", "capture", "densify", "oneshot", "pointmap", "progress", "registration", "retrieval", "sim",
               "sitemodel", "store", "survey", "tui"},
-    "demo": {"capture"},  # the rest of the system runs in the subprocesses it starts
+    # The rest of the system runs in the subprocesses it starts; the bench's survey similarity carries the
+    # simulator's AOI and masts into a bundle of another frame (--reference).
+    "demo": {"bench", "capture", "survey"},
     "commands": {"daemon", "demo", "doctor", "export", "oneshot", "pointmap", "progress", "sim", "sitemodel", "store",
                  "survey", "tui"},
     "cli": set(),  # it names edgeagent.commands.<name> by string (importlib), which is not an arrow
