@@ -13,6 +13,7 @@ from prometheus_client.process_collector import ProcessCollector
 
 from edgeagent import __version__
 from edgeagent.store.freshness import snapshot_dict
+from edgeagent.store.progress import status_totals
 from edgeagent.store.reader import StoreReader, read_snapshot
 
 __all__ = ["AgentCollector", "TickHistograms", "build_registry", "snapshot_dict", "RuntimeStats", "SEVERITIES"]
@@ -51,6 +52,7 @@ class AgentCollector:
         snap = read_snapshot(self.cfg)
         with StoreReader(self.cfg.database_path) as reader:
             sinks = reader.outbox_sinks()
+            progress = status_totals(reader)
         counters = self.runtime()
 
         regs = CounterMetricFamily("edgeagent_registrations", "Registrations made since the daemon started, by status",
@@ -190,6 +192,15 @@ class AgentCollector:
         yield depth
         yield sent
         yield dropped
+
+        # The plan's elements by status as the daemon last judged them (docs/progress.md); none without a plan.
+        if any(progress.values()):
+            elements = GaugeMetricFamily("edgeagent_progress_elements",
+                                         "Elements of the as-planned IFC by status, as the daemon last judged them",
+                                         labels=["status"])
+            for status, n in progress.items():
+                elements.add_metric([status], float(n))
+            yield elements
 
         db = Path(snap.path)
         size = sum(p.stat().st_size for p in (db, db.with_name(db.name + "-wal")) if p.exists())

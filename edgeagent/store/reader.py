@@ -37,6 +37,7 @@ from edgeagent.geometry import pose_deviation, sim3_parts, to_crane_reference
 from edgeagent.store.beat import read_beat
 from edgeagent.store.blobs import decode_cloud
 from edgeagent.store.lock import daemon_holds_lock, lock_path
+from edgeagent.store.progress import status_totals
 from edgeagent.store.records import (
     AgentInfo,
     Alarm,
@@ -947,6 +948,7 @@ class StoreReader(ReadAPI):
                 for c in cameras
             }
             counts = self.counts()
+            totals = status_totals(self)
         return Snapshot(
             path=str(self.path),
             now=now,
@@ -956,6 +958,7 @@ class StoreReader(ReadAPI):
             recent=rec,
             registrations_total=counts["registrations"],
             clouds_total=counts["clouds"],
+            progress=totals if any(totals.values()) else None,
         )
 
 

@@ -31,6 +31,7 @@ __all__ = [
     "MetricSeries",
     "Thumbnail",
     "SiteChangeRow",
+    "ProgressElementRow",
 ]
 
 
@@ -326,6 +327,8 @@ class Snapshot:
     recent: dict[str, tuple[RegistrationPoint, ...]]
     registrations_total: int = 0
     clouds_total: int = 0
+    #: Elements of the as-planned IFC per status as the daemon last judged them (None: no judged element).
+    progress: dict[str, int] | None = None
 
     @property
     def active_alarms(self) -> tuple[Alarm, ...]:
@@ -336,7 +339,8 @@ class Snapshot:
 
     def as_dict(self) -> dict[str, Any]:
         """JSON-ready, as ``edgeagent status --json`` prints it and ``/api/stats`` serves it: ``running``,
-        ``agent``, ``cameras`` (one object per camera), ``active_alarms`` and totals. Times are UNIX
+        ``agent``, ``cameras`` (one object per camera), ``active_alarms``, totals and ``progress`` (the plan's elements
+        per status, null without a judged plan). Times are UNIX
         seconds, ages seconds, distances metres."""
         return {
             "database": self.path,
@@ -348,6 +352,7 @@ class Snapshot:
             "active_alarms": [asdict(a) for a in self.active_alarms],
             "registrations_total": self.registrations_total,
             "clouds_total": self.clouds_total,
+            "progress": None if self.progress is None else dict(self.progress),
         }
 
 
@@ -416,3 +421,28 @@ class SiteChangeRow:
     updated: float
     active: bool
     notified: float | None
+
+
+@dataclass(frozen=True)
+class ProgressElementRow:
+    """A row of ``progress_elements``: one element of the as-planned IFC as the daemon last judged it against
+    the site model: its confirmed ``status``, the evidence of the last judgement (fractions, cameras, times),
+    when its status last changed (``changed_at``, None: as first judged) and from what (``previous_status``),
+    and a differing status not yet confirmed (``pending_status``, said ``pending_count`` judgements in a row)."""
+
+    global_id: str
+    ifc_class: str
+    name: str
+    storey: str
+    status: str
+    observed_fraction: float | None
+    seen_fraction: float
+    cameras: tuple[str, ...]
+    first_seen: float | None
+    last_seen: float | None
+    first_judged: float
+    judged_at: float
+    changed_at: float | None
+    previous_status: str | None
+    pending_status: str | None
+    pending_count: int

@@ -210,6 +210,29 @@ MIGRATIONS: tuple[str, ...] = (
     ALTER TABLE registrations ADD COLUMN gate TEXT;
     ALTER TABLE registrations ADD COLUMN sim3_verdict TEXT;
     """,
+    # 11: the as-planned IFC's elements as the daemon last judged them against the site model (edgeagent.progress.live,
+    # edgeagent.store.progress): one row per element of the plan, its confirmed status and the evidence of the
+    # last judgement; a differing status replaces the stored one only after progress.confirm judgements in a row
+    """
+    CREATE TABLE progress_elements (
+        global_id TEXT PRIMARY KEY,                   -- IfcRoot.GlobalId
+        ifc_class TEXT NOT NULL,
+        name TEXT NOT NULL,
+        storey TEXT NOT NULL,                         -- the nearest IfcBuildingStorey's name ('' for none)
+        status TEXT NOT NULL CHECK (status IN ('built', 'partly built', 'not built', 'unseen')),  -- confirmed
+        observed_fraction REAL,                       -- of the last judgement (NULL: nothing seen)
+        seen_fraction REAL NOT NULL,                  -- of the last judgement
+        cameras TEXT NOT NULL,                        -- JSON list of camera names, of the last judgement
+        first_seen REAL, last_seen REAL,              -- evidence of the last judgement (UNIX s)
+        first_judged REAL NOT NULL,                   -- when the element was first judged
+        judged_at REAL NOT NULL,                      -- the last judgement
+        changed_at REAL,                              -- when the status last changed (NULL: as first judged)
+        previous_status TEXT,                         -- the status before that change
+        pending_status TEXT,                          -- a differing status judged in a row, not yet confirmed
+        pending_count INTEGER NOT NULL DEFAULT 0      -- how many judgements in a row said pending_status
+    );
+    CREATE INDEX progress_elements_changed ON progress_elements(changed_at);
+    """,
 )
 
 SCHEMA_VERSION = len(MIGRATIONS)

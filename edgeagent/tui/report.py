@@ -80,6 +80,9 @@ def status_text(snap: Snapshot, site_name: str = "", intervals: dict[str, float]
     counts = ", ".join(f"{n} {st}" for st, n in state_counts(views).items())
     lines.append(f"{len(snap.cameras)} cameras{': ' + counts if counts else ''} · {snap.registrations_total} registrations · "
                  f"{snap.clouds_total} clouds · {len(snap.active_alarms)} active alarms")
+    if snap.progress is not None:
+        lines.append(f"plan: {sum(snap.progress.values())} elements as last judged: "
+                     + ", ".join(f"{n} {s}" for s, n in snap.progress.items()))
     lines.append("")
     if snap.cameras:
         heads = [label for _, label in CAMERA_COLUMNS] + ["Health"]
