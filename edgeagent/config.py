@@ -418,6 +418,13 @@ class ProgressConfig:
     #: IFC project coordinates (m) -> site frame (m): a 4x4 matrix, 16 numbers row-major; empty: the file's
     #: IfcMapConversion, which must then map to the site frame itself ("EDGEAGENT:SITE").
     ifc_to_site: tuple[float, ...] = ()
+    #: The daemon judges the plan after a site-model save at most every this many seconds (needs ``ifc`` and
+    #: ``[sitemodel] enabled``); 0: no live judging (docs/progress.md "Live judging").
+    interval_s: float = 300.0
+    #: A status judged differently replaces the stored one only after this many judgements in a row agree.
+    confirm: int = 2
+    #: A confirmed status change queues a ``progress_changed`` event (info) for the [[notify]] sinks.
+    notify: bool = True
 
 
 @dataclass(frozen=True)
@@ -609,6 +616,8 @@ RANGES: dict[str, tuple[float, float, bool]] = {
     "sitemodel.save_every_s": (1.0, 86400.0, True),
     "sitemodel.notify_min_m3": (0.0, 1e6, True),
     "sitemodel.min_persist_s": (0.0, 86400.0 * 30, True),
+    "progress.interval_s": (0.0, 86400.0 * 7, True),
+    "progress.confirm": (1, 1000, True),
 }
 #: Coordinates: any finite number.
 _FINITE_LISTS = ("site.aoi", "cameras.mast_xy")
@@ -846,7 +855,8 @@ def _check_progress(pr: ProgressConfig, problems: list[str]) -> None:
 
 def _check_values(cfg: Config, problems: list[str]) -> None:
     _check_notify(cfg, problems)
-    for section in ("pointmap", "retrieval", "registration", "capture", "storage", "alarms", "export", "sitemodel"):
+    for section in ("pointmap", "retrieval", "registration", "capture", "storage", "alarms", "export", "sitemodel",
+                    "progress"):
         table = getattr(cfg, section)
         for f in dataclasses.fields(table):
             key = f"{section}.{f.name}"

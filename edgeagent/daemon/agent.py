@@ -9,7 +9,9 @@ Order of work (each step fails fast with the error class of its stage):
 (:func:`~edgeagent.daemon.frame_path.make_densifier`) → ``init_database`` (:class:`Store`, integrity
 check, migrations, cameras; the live site model) → ``init_notify`` (the outbox sender's sinks) →
 ``init_alarms`` (:class:`AlarmMonitor` resumed from the store, and the
-:class:`~edgeagent.daemon.store_guard.StoreGuard` that owns it) → ``init_http`` (the read-only metrics
+:class:`~edgeagent.daemon.store_guard.StoreGuard` that owns it) → ``init_progress`` (with ``[progress] ifc``:
+the as-planned IFC read and placed once, judged after each site-model save; a file that cannot be read
+raises an alarm, never stops the daemon) → ``init_http`` (the read-only metrics
 endpoint) → ``READY=1`` → ``start_readers`` (:class:`~edgeagent.daemon.supervisor.Supervisor`: one
 :class:`CameraReader` per enabled camera, each in its own process) → ``start_scheduler`` (camera ticks
 on a :class:`~edgeagent.schedule.TickScheduler`; APScheduler for the heartbeat, retention and the site
@@ -55,6 +57,7 @@ if TYPE_CHECKING:
     from edgeagent.monitor import AlarmMonitor
     from edgeagent.notify import OutboxSender
     from edgeagent.pointmap.base import PointmapSource
+    from edgeagent.progress.live import LiveProgress
     from edgeagent.retrieval.camera_views import CameraViews
     from edgeagent.retrieval.retriever import Retriever
     from edgeagent.schedule import TickScheduler
@@ -90,6 +93,7 @@ class Agent:
         self.started_at = time.time()
         self.bundle: ReferenceBundle | None = None
         self.sitemodel: LiveSiteModel | None = None
+        self.progress: LiveProgress | None = None
         self.source: PointmapSource | None = None
         self.retriever: Retriever | None = None
         self.views: CameraViews | None = None
@@ -263,6 +267,60 @@ class Agent:
         self.pipeline = CameraPipeline(self._cams, path, self.guard, self.metrics, self.stop_event, sitemodel=self.sitemodel,
                                        dense=self.dense)
 
+    def init_progress(self) -> None:
+        """With ``[progress] ifc`` (and ``interval_s`` > 0, the site model on): read and place the plan once and
+        judge it after each site-model save (:class:`~edgeagent.progress.live.LiveProgress`). A file that cannot
+        be read or placed never stops the daemon: logged at ERROR with the file and the reason, and the
+        agent-wide ``progress_ifc_failed`` warning raised (cleared by the next start that reads the plan, or
+        that has no plan to read)."""
+        from edgeagent.store.progress import PROGRESS_IFC_FAILED
+
+        pr = self.cfg.progress
+        def clear() -> None:  # a warning of an earlier start, if any
+            self.guard.write(lambda: self.store.clear_alarm(PROGRESS_IFC_FAILED), data=False)
+
+        if not pr.ifc:
+            clear()
+            return
+        if pr.interval_s <= 0:
+            log.info("progress: live judging off ([progress] interval_s = 0); `edgeagent progress` judges %s on demand",
+                     pr.ifc)
+            clear()
+            return
+        if self.sitemodel is None:
+            log.warning("progress: [progress] ifc is set but the site model is off ([sitemodel] enabled = false): the "
+                        "daemon does not judge the plan live; `edgeagent progress` judges it from the stored clouds")
+            clear()
+            return
+        from edgeagent.progress.live import LiveProgress, read_plan
+
+        t0 = time.perf_counter()
+        try:
+            plan = read_plan(pr)
+        except Exception as exc:  # noqa: BLE001 - a plan that cannot be read must not stop the cameras
+            reason = redact(str(exc) if isinstance(exc, EdgeAgentError) else f"{type(exc).__name__}: {exc}")
+            log.error("progress: [progress] ifc = %s cannot be read or placed: %s; the daemon runs on without judging "
+                      "the plan", pr.ifc, reason)
+            self.guard.write(lambda: self.store.raise_alarm(
+                PROGRESS_IFC_FAILED, f"[progress] ifc {pr.ifc}: the as-planned IFC could not be read or placed ({reason}); "
+                "progress is not judged (fix the file or the key, then restart)", severity="warning"), data=False)
+            return
+        clear()
+        self.progress = LiveProgress(self.store, plan, interval_s=pr.interval_s, confirm=pr.confirm, notify=pr.notify)
+        self.sitemodel.on_saved = self._judge_progress
+        log.info("progress: %s: %d elements (%s, %.1f s), judged after the site model's saves at most every %g s; "
+                 "a status change is confirmed by %d judgement(s)%s", plan.path, len(plan.elements), plan.placement,
+                 time.perf_counter() - t0, pr.interval_s, pr.confirm,
+                 "" if pr.notify else "; no progress_changed events ([progress] notify = false)")
+        if pr.notify and self.cfg.notify and not any(n.min_severity == "info" for n in self.cfg.notify):
+            log.info("progress: progress_changed events are info: no [[notify]] sink has min_severity = \"info\", so "
+                     "none delivers them (the dashboard's Progress pane and the alarm history still show them)")
+
+    def _judge_progress(self, model: Any, write: Any) -> None:
+        """The site model's ``on_saved``: judge the plan against the saved copy (not at the final save of a stop)."""
+        if self.progress is not None and not self.stop_event.is_set():
+            self.progress.judge(model, write)
+
     def _camera_stats(self) -> dict[str, dict[str, Any]]:
         """Each camera's MQTT stats payload, judged as the dashboard judges it (read from the database)."""
         from edgeagent.notify.events import stats_payload
@@ -297,6 +355,7 @@ class Agent:
         self.init_database()
         self.init_notify()
         self.init_alarms()
+        self.init_progress()
         self.init_http()
         self._ready = True
         self._notifier.ready(self.status_line())

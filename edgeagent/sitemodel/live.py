@@ -6,7 +6,9 @@ model's bytes; the SQLite writes and the change extraction of :meth:`LiveSiteMod
 the daemon's own site-model job, so a camera worker never waits behind a save. It never raises into the
 tick: a failed fuse or save is logged and the registration it came with stands. Every write goes through
 the ``write`` callable given to :meth:`save` (the daemon's store guard, which counts a failure and raises
-``store_failing``), and a save whose write failed leaves the model marked unsaved.
+``store_failing``), and a save whose write failed leaves the model marked unsaved. After a save that was
+written, :attr:`LiveSiteModel.on_saved` (the daemon's live progress judging, docs/progress.md) gets the same
+saved copy the change extraction read, on the same job; its errors are logged, never raised.
 """
 
 from __future__ import annotations
@@ -56,6 +58,10 @@ class LiveSiteModel:
     #: The change rules of the saved regions (:class:`~edgeagent.sitemodel.changes.ChangeParams`; None: the
     #: defaults); the daemon sets its ``min_persist_s`` from ``sitemodel.min_persist_s``.
     change_params: Any = None
+    #: Called as ``on_saved(model, write)`` after each save that was written, with the saved copy of the model
+    #: (the one the change regions were read from) and the same ``write``; None: nothing. The daemon's live
+    #: progress judging (:class:`edgeagent.progress.live.LiveProgress`) hangs here.
+    on_saved: Callable[[SiteModel, Callable[[Callable[[], Any]], Any]], Any] | None = None
 
     def __init__(self, store: Any, model: SiteModel, save_every_s: float, clock: Any = _time.monotonic, *,
                  survey_xyz: np.ndarray | None = None, notify_min_m3: float = 0.0, wall_clock: Any = _time.time):
@@ -161,7 +167,14 @@ class LiveSiteModel:
             return False
         log.info("site model saved: %d voxels, %d clouds, %.1f MB", n_voxels, n_clouds, len(data) / 1e6)
         # The change extraction reads a copy of the model as saved, so fusing goes on meanwhile.
-        self.refresh_changes(SiteModel.from_bytes(meta, data, where="site model (saved copy)"), write=run)
+        saved = SiteModel.from_bytes(meta, data, where="site model (saved copy)")
+        self.refresh_changes(saved, write=run)
+        hook = self.on_saved
+        if hook is not None:
+            try:
+                hook(saved, run)
+            except Exception as exc:  # noqa: BLE001 - what hangs on a save must not cost the save
+                log.error("site model: after the save: %s", f"{type(exc).__name__}: {exc}", exc_info=True)
         return True
 
     def refresh_changes(self, model: SiteModel | None = None,

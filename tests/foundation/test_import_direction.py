@@ -39,7 +39,7 @@ ALLOWED: dict[str, set[str]] = {
     "sim": {"pointmap", "survey"},
     "oneshot": {"daemon", "export", "pointmap", "registration", "retrieval", "survey"},
     "schedule": set(),
-    "daemon": {"capture", "densify", "http", "monitor", "notify", "pointmap", "registration", "retrieval", "schedule",
+    "daemon": {"capture", "densify", "http", "monitor", "notify", "pointmap", "progress", "registration", "retrieval", "schedule",
               "sitemodel", "store", "survey"},
     "tui": {"store", "export"},
     "doctor": {"notify", "retrieval"},

@@ -1,0 +1,137 @@
+"""The daemon judges the plan live: a real daemon init on a real SQLite file with ``[progress] ifc``, the site
+model fed clouds and saved as the site-model job saves it; the plan's elements are judged against the saved
+copy. A plan that cannot be read never stops the daemon (ERROR log and the ``progress_ifc_failed`` warning),
+and a judgement that cannot be written is counted by the store guard and leaves the stored state whole."""
+
+from __future__ import annotations
+
+import logging
+import sqlite3
+
+from edgeagent.config import load_config
+from edgeagent.daemon import Agent
+from edgeagent.store.db import Store
+from edgeagent.store.progress import PROGRESS_IFC_FAILED, load_progress
+from tests.progress.ifc_maker import make_ifc
+from tests.progress.test_status import PLAN, T0, TOP, _cloud
+from tests.sitemodel.test_persist import _result
+
+
+def _config(tmp_path, reference, ifc, interval_s: float = 1.0) -> object:
+    state = tmp_path / "state"
+    state.mkdir(exist_ok=True)
+    path = tmp_path / "site.toml"
+    path.write_text(f'[site]\nstate_dir = "{state}"\nreference = "{reference}"\naoi = [-10.0, -10.0, 10.0, 10.0]\n'
+                    "[sitemodel]\nenabled = true\nz_max = 8.0\n"
+                    f'[progress]\nifc = "{ifc}"\ninterval_s = {interval_s}\nconfirm = 1\n')
+    return load_config(path)
+
+
+def _start(cfg) -> Agent:
+    agent = Agent(cfg)
+    agent.init_config()
+    agent.init_database()
+    agent.init_notify()
+    agent.init_alarms()
+    agent.init_progress()
+    return agent
+
+
+def _feed(agent: Agent, t: float) -> None:
+    for i in range(3):
+        agent.sitemodel.observe("top", _result((TOP, None), _cloud()), t + 60.0 * i)
+
+
+def _active(cfg) -> dict[str, object]:
+    with Store.open(cfg.database_path, readonly=True) as s:
+        return {a.kind: a for a in s.active_alarms()}
+
+
+def test_the_daemon_judges_the_plan_after_a_site_model_save(tmp_path, fabricated_reference):
+    cfg = _config(tmp_path, fabricated_reference, make_ifc(tmp_path / "plan.ifc", PLAN))
+    agent = _start(cfg)
+    try:
+        assert agent.progress is not None and len(agent.progress.plan.elements) == len(PLAN)
+        assert agent.sitemodel.on_saved is not None
+        _feed(agent, T0)
+        assert agent.sitemodel.save(agent._guarded_write)  # what the site-model job runs
+        with Store.open(cfg.database_path, readonly=True) as s:
+            rows = {r.name: r for r in load_progress(s)}
+        assert {n: r.status for n, r in rows.items()} == {"slab": "built", "built": "built", "not_built": "not built",
+                                                          "unseen": "unseen", "half": "partly built"}
+        assert rows["built"].cameras == ("top",) and rows["built"].storey == "Level 0"
+        assert agent.progress.judgements == 1
+        assert PROGRESS_IFC_FAILED not in _active(cfg)
+
+        # A judgement that cannot be written (another writer holds the lock): counted, the outage begun,
+        # the stored state as it was.
+        before = rows
+        failures = agent.metrics.store_failures
+        with agent.store._lock:
+            agent.store._conn.execute("PRAGMA busy_timeout = 100")
+        other = sqlite3.connect(cfg.database_path)
+        other.execute("BEGIN IMMEDIATE")
+        try:
+            agent.progress._judged = None  # due now
+            assert agent.progress.judge(agent.sitemodel.model, agent._guarded_write) is None
+        finally:
+            other.rollback()
+            other.close()
+        assert agent.metrics.store_failures > failures
+        failing = agent.store_failing()  # the outage the guard keeps (store_failing is raised after alarms.raise_after)
+        assert failing is not None and "saving the plan's progress" in failing[1]
+        with Store.open(cfg.database_path, readonly=True) as s:
+            assert {r.name: r for r in load_progress(s)} == before
+    finally:
+        agent.stop()
+
+
+def test_an_unreadable_plan_is_logged_alarmed_and_the_daemon_runs_on(tmp_path, fabricated_reference, caplog):
+    bad = tmp_path / "plan.ifc"
+    bad.write_text("this is not an IFC file\n")
+    cfg = _config(tmp_path, fabricated_reference, bad)
+    logging.getLogger("edgeagent").addHandler(caplog.handler)
+    try:
+        with caplog.at_level(logging.ERROR, logger="edgeagent"):
+            agent = _start(cfg)
+    finally:
+        logging.getLogger("edgeagent").removeHandler(caplog.handler)
+    try:
+        assert agent.progress is None and agent.sitemodel.on_saved is None
+        errors = [r.getMessage() for r in caplog.records if r.levelno == logging.ERROR]
+        assert any(str(bad) in m and "cannot open as IFC" in m for m in errors), errors
+        alarm = _active(cfg)[PROGRESS_IFC_FAILED]
+        assert alarm.camera is None and alarm.severity == "warning"
+        assert str(bad) in alarm.message and "cannot open as IFC" in alarm.message
+        _feed(agent, T0)
+        assert agent.sitemodel.save(agent._guarded_write)  # the site model goes on
+    finally:
+        agent.stop()
+    # Fixed and restarted: the plan is read, the warning cleared.
+    make_ifc(bad, PLAN)
+    agent = _start(cfg)
+    try:
+        assert agent.progress is not None
+        assert PROGRESS_IFC_FAILED not in _active(cfg)
+    finally:
+        agent.stop()
+
+
+def test_a_plan_not_placed_in_the_site_frame_is_refused_with_its_reason(tmp_path, fabricated_reference):
+    cfg = _config(tmp_path, fabricated_reference, make_ifc(tmp_path / "plan.ifc", PLAN, crs="EPSG:25832"))
+    agent = _start(cfg)
+    try:
+        assert agent.progress is None
+        msg = _active(cfg)[PROGRESS_IFC_FAILED].message
+        assert "EPSG:25832" in msg and "ifc_to_site" in msg
+    finally:
+        agent.stop()
+
+
+def test_interval_zero_reads_no_plan(tmp_path, fabricated_reference):
+    cfg = _config(tmp_path, fabricated_reference, tmp_path / "missing.ifc", interval_s=0.0)
+    agent = _start(cfg)
+    try:
+        assert agent.progress is None and PROGRESS_IFC_FAILED not in _active(cfg)  # not read at all
+    finally:
+        agent.stop()
