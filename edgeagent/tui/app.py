@@ -4,7 +4,9 @@ Layout: :class:`StatusHeader` (site, agent running or not, version, uptime, came
 :class:`CameraTable`, :class:`CameraDetail` for the highlighted camera (its fields with their ages, its
 stored view, plots over the selected window) and :class:`AlarmTable` (active and recent alarms, or the
 history of cleared ones; with ``[sitemodel] enabled``, ``c`` puts the :class:`ChangesTable` of the site
-model's change regions, newest first, in its place), then a status line and the key help. A ``@work(thread=True)``
+model's change regions, newest first, in its place; once the daemon has judged the as-planned IFC, or with
+``[progress] ifc`` set, ``b`` puts the Progress pane there: counts per storey and class, and the elements whose
+status changed today, :mod:`edgeagent.tui.components.progress`), then a status line and the key help. A ``@work(thread=True)``
 worker polls the database about once a second through :class:`edgeagent.store.reader.StoreReader` (one
 read transaction for the snapshot, then the selected camera's series and view) and posts a message; a
 lock makes a slow poll skip the next tick instead of overlapping it (a skipped poll asked for by a key is
@@ -43,12 +45,14 @@ from textual.worker import Worker, WorkerState
 
 from edgeagent.errors import EdgeAgentError
 from edgeagent.redact import redact
+from edgeagent.store.progress import progress_changed_since, progress_counts
 from edgeagent.store.reader import StoreReader, acknowledge_alarm, crane_geometry_from_config
 from edgeagent.store.records import Alarm, SiteChangeRow, Snapshot
 from edgeagent.store.sitemodel import load_change_regions
 from edgeagent.tui.components import AlarmTable, CameraDetail, CameraTable, ChangesTable, StatusHeader
 from edgeagent.tui.components.alarms import AlarmDetailScreen, alarm_detail_text
 from edgeagent.tui.components.detail import DetailData
+from edgeagent.tui.components.progress import ProgressData, ProgressPane, local_day_start
 from edgeagent.tui.format import CameraView, camera_views
 from edgeagent.tui.plots import WINDOWS, camera_plots, site_plot, thresholds_from_config
 from edgeagent.tui.terminal import too_small
@@ -64,15 +68,17 @@ NARROW_COLUMNS = 110
 
 class SnapshotReady(Message):
     """A poll read the database: the snapshot, the selected camera's detail, the alarm history (or None), the
-    site model's change regions (None when the Changes pane is off)."""
+    site model's change regions (None when the Changes pane is off), the plan's progress (None: no rows and no
+    [progress] ifc)."""
 
     def __init__(self, snapshot: Snapshot, detail: DetailData | None = None, history: tuple[Alarm, ...] | None = None,
-                 changes: tuple[SiteChangeRow, ...] | None = None):
+                 changes: tuple[SiteChangeRow, ...] | None = None, progress: ProgressData | None = None):
         super().__init__()
         self.snapshot = snapshot
         self.detail = detail
         self.history = history
         self.changes = changes
+        self.progress = progress
 
 
 class AlarmDetailsRead(Message):
@@ -103,6 +109,10 @@ ALARMS_TITLE = "Alarms, newest first (a: acknowledge · enter: details · h: his
 CHANGES_TITLE = "Site changes against the survey, newest first, as the site model last saved them (c: alarms)"
 #: Change regions the Changes pane reads per poll (one indexed query).
 CHANGES_LIMIT = 50
+PROGRESS_TITLE = ("Progress against the BIM model (IFC) as the daemon last judged it: elements per storey and class "
+                  "· changed today (this host's local day), newest first (b: alarms)")
+#: Changed elements the Progress pane reads per poll (one indexed query).
+PROGRESS_LIMIT = 100
 
 
 class DashboardApp(App[None]):
@@ -124,6 +134,7 @@ class DashboardApp(App[None]):
         Binding("p", "next_plots", "Next plots"),
         Binding("h", "history", "Alarm history"),
         Binding("c", "changes", "Changes / alarms", show=False),
+        Binding("b", "progress", "Progress / alarms", show=False),
         Binding("tab", "focus_next", "Next pane", show=False),
         Binding("q", "quit", "Quit"),
     ]
@@ -169,6 +180,9 @@ class DashboardApp(App[None]):
         #: The Changes pane is there when the daemon keeps a site model (``[sitemodel] enabled``).
         self.show_changes = bool(getattr(getattr(cfg, "sitemodel", None), "enabled", False))
         self.changes: tuple[SiteChangeRow, ...] = ()
+        #: The Progress pane is there with [progress] ifc, or once a poll finds the daemon's judged elements.
+        self.show_progress = bool(getattr(getattr(cfg, "progress", None), "ifc", ""))
+        self.progress: ProgressData | None = None
         #: Why the app refused to draw (a terminal too small, :mod:`edgeagent.tui.terminal`), else None.
         self.refused: str | None = None
 
@@ -185,6 +199,8 @@ class DashboardApp(App[None]):
             with Vertical(id="changes-pane"):
                 yield Label(CHANGES_TITLE, id="changes-title")
                 yield ChangesTable(id="changes")
+        if self.show_progress:
+            yield self._progress_pane()
         yield Static("", id="status-line")
         yield Footer()
 
@@ -196,6 +212,8 @@ class DashboardApp(App[None]):
             return
         if self.show_changes:
             self.bind("c", "changes", description="Changes / alarms")
+        if self.show_progress:
+            self.bind("b", "progress", description="Progress / alarms")
         self._fit(self.size.width, self.size.height)
         self.query_one(CameraTable).focus()
         self.poll()
@@ -237,7 +255,7 @@ class DashboardApp(App[None]):
                 history = (tuple(self._reader.cleared_alarms(snap.now - self.history_days * 86400.0))
                            if self.alarm_history else None)
                 changes = tuple(load_change_regions(self._reader, CHANGES_LIMIT)) if self.show_changes else None
-                self.post_message(SnapshotReady(snap, detail, history, changes))
+                self.post_message(SnapshotReady(snap, detail, history, changes, self._read_progress(self._reader, snap.now)))
                 if not self._poll_again:
                     break
         except EdgeAgentError as exc:
@@ -271,6 +289,19 @@ class DashboardApp(App[None]):
         self._detail_cache = (key, detail)
         return detail
 
+    def _read_progress(self, reader: StoreReader, now: float) -> ProgressData | None:
+        """The plan's counts per storey and class and the elements changed since this host's local midnight
+        (two queries); None while there are no judged elements and no [progress] ifc (no pane)."""
+        counts = tuple(progress_counts(reader))
+        if not counts and not self.show_progress:
+            return None
+        since = local_day_start(now)
+        return ProgressData(counts, tuple(progress_changed_since(reader, since, PROGRESS_LIMIT)), since)
+
+    @staticmethod
+    def _progress_pane(data: ProgressData | None = None) -> Vertical:
+        return Vertical(Label(PROGRESS_TITLE, id="progress-title"), ProgressPane(data, id="progress"), id="progress-pane")
+
     def _drop_reader(self) -> None:
         if self._reader is not None:
             self._reader.close()
@@ -283,6 +314,13 @@ class DashboardApp(App[None]):
             self.history = message.history
         if message.changes is not None:
             self.changes = message.changes
+        if message.progress is not None:
+            self.progress = message.progress
+            if not self.show_progress:  # the daemon judged the plan: the pane (and its key) from now on
+                self.show_progress = True
+                self.mount(self._progress_pane(message.progress), before=self.query_one("#status-line"))
+                self.bind("b", "progress", description="Progress / alarms")
+                self.refresh_bindings()
         self.snapshot = message.snapshot
 
     def on_poll_failed(self, message: PollFailed) -> None:
@@ -301,6 +339,9 @@ class DashboardApp(App[None]):
         self._show_alarms()
         if self.show_changes:
             self.query_one(ChangesTable).show(self.changes, snap.now)
+        if self.show_progress and self.progress is not None:
+            for pane in self.query(ProgressPane):  # none yet while a pane mounted by this poll mounts
+                pane.show(self.progress)
         self._show_detail()
 
     def watch_selected(self, name: str | None) -> None:
@@ -364,11 +405,25 @@ class DashboardApp(App[None]):
         if not self.show_changes:
             self._say("no change regions to show: the site model is off ([sitemodel] enabled = false, docs/sitemodel.md)")
             return
-        changes = self.query_one("#changes-pane")
-        changes.display = not changes.display
-        self.query_one("#alarms-pane").display = not changes.display
-        if changes.display:
+        self._bottom("alarms" if self.query_one("#changes-pane").display else "changes")
+        if self.query_one("#changes-pane").display:
             self.query_one(ChangesTable).focus()
+
+    def action_progress(self) -> None:
+        """The bottom pane shows the plan's progress instead of the alarms, or back."""
+        if not self.show_progress:
+            self._say("no progress to show: the daemon has judged no plan (set [progress] ifc with [sitemodel] enabled, "
+                      "docs/progress.md)")
+            return
+        self._bottom("alarms" if self.query_one("#progress-pane").display else "progress")
+        if self.query_one("#progress-pane").display:
+            self.query_one("#progress-changes", DataTable).focus()
+
+    def _bottom(self, which: str) -> None:
+        """Show the bottom pane ``which`` (alarms, changes or progress) and hide the others."""
+        for name in ("alarms", "changes", "progress"):
+            for pane in self.query(f"#{name}-pane"):
+                pane.display = name == which
 
     @on(DataTable.RowSelected, "#alarms")
     def _alarm_selected(self, event: DataTable.RowSelected) -> None:
