@@ -18,7 +18,7 @@ from edgeagent.sitemodel.model import SiteModel, SiteModelParams
 from edgeagent.store import Store
 from edgeagent.store.progress import PROGRESS_CHANGED, load_progress
 from tests.agent.conftest import wait_for
-from tests.notify.conftest import receiver  # noqa: F401 - the real HTTP receiver fixture
+from tests.notify.conftest import mosquitto, receiver  # noqa: F401 - the real broker and HTTP receiver fixtures
 from tests.progress.ifc_maker import make_ifc
 from tests.progress.test_status import AOI, NOT_BUILT, PLAN, T0, TOP, _cloud, _hidden, _plane
 
@@ -140,3 +140,33 @@ def test_the_live_keys_are_validated_with_their_names():
         parse_config("[progress]\nconfirm = 1.5\n")
     with pytest.raises(ConfigError, match=r"progress\.notify: expected true or false, got 'yes'"):
         parse_config('[progress]\nnotify = "yes"\n')
+
+
+def test_every_sink_gets_it_through_the_outbox_and_min_severity_filters_it(mosquitto, receiver, tmp_path):  # noqa: F811 - fixtures
+    """An MQTT sink with min_severity = "info" delivers the event on its events topic; a webhook at the default
+    floor (warning) skips it (its cursor moves past, nothing is posted)."""
+    from edgeagent.store.progress import save_progress
+    from tests.notify.conftest import Recorder
+
+    receiver.fail_first = 0
+    rec = Recorder(mosquitto.port, "edgeagent/#")
+    el = {"global_id": "C4", "ifc_class": "IfcColumn", "name": "column C4", "storey": "Level 1", "status": "not built",
+          "observed_fraction": 0.05, "seen_fraction": 1.0, "cameras": ["a"], "first_seen": 1.0, "last_seen": None}
+    with Store.open(tmp_path / "s.db") as s:
+        sinks = [NotifyConfig(kind="mqtt", url=mosquitto.url, min_severity="info", backoff_initial_s=0.2,
+                              backoff_max_s=0.5, timeout_s=2.0),
+                 NotifyConfig(kind="webhook", url=receiver.url, backoff_initial_s=0.1, backoff_max_s=0.3, timeout_s=2.0)]
+        sender = OutboxSender.from_config(s, sinks, "site", poll_s=0.1)
+        sender.start()
+        try:
+            save_progress(s, [el], now=10.0, confirm=1)
+            save_progress(s, [{**el, "status": "built", "observed_fraction": 0.9}], now=20.0, confirm=1)
+            sender.wake()
+            assert wait_for(lambda: any(e["kind"] == PROGRESS_CHANGED for e in rec.events()), 10)
+            assert wait_for(lambda: all(v.pending == 0 for v in s.outbox_sinks().values()), 10)
+        finally:
+            sender.stop()
+        assert receiver.requests == []  # below the webhook's floor
+    (ev,) = [e for e in rec.events() if e["kind"] == PROGRESS_CHANGED]
+    assert ev["message"] == "column C4 (IfcColumn, Level 1): not built -> built" and ev["metrics"]["to"] == "built"
+    rec.close()
