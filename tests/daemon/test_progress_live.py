@@ -1,7 +1,8 @@
 """The daemon judges the plan live: a real daemon init on a real SQLite file with ``[progress] ifc``, the site
 model fed clouds and saved as the site-model job saves it; the plan's elements are judged against the saved
 copy. A plan that cannot be read never stops the daemon (ERROR log and the ``progress_ifc_failed`` warning),
-and a judgement that cannot be written is counted by the store guard and leaves the stored state whole."""
+and a judgement that cannot be written is counted by the store guard and leaves the stored state whole. The last
+test lets the scheduler's own site-model job run."""
 
 from __future__ import annotations
 
@@ -17,12 +18,12 @@ from tests.progress.test_status import PLAN, T0, TOP, _cloud
 from tests.sitemodel.test_persist import _result
 
 
-def _config(tmp_path, reference, ifc, interval_s: float = 1.0) -> object:
+def _config(tmp_path, reference, ifc, interval_s: float = 1.0, save_every_s: float = 300.0) -> object:
     state = tmp_path / "state"
     state.mkdir(exist_ok=True)
     path = tmp_path / "site.toml"
     path.write_text(f'[site]\nstate_dir = "{state}"\nreference = "{reference}"\naoi = [-10.0, -10.0, 10.0, 10.0]\n'
-                    "[sitemodel]\nenabled = true\nz_max = 8.0\n"
+                    f"[sitemodel]\nenabled = true\nz_max = 8.0\nsave_every_s = {save_every_s}\n"
                     f'[progress]\nifc = "{ifc}"\ninterval_s = {interval_s}\nconfirm = 1\n')
     return load_config(path)
 
@@ -133,5 +134,25 @@ def test_interval_zero_reads_no_plan(tmp_path, fabricated_reference):
     agent = _start(cfg)
     try:
         assert agent.progress is None and PROGRESS_IFC_FAILED not in _active(cfg)  # not read at all
+    finally:
+        agent.stop()
+
+
+def test_the_site_model_job_of_a_started_daemon_judges_the_plan(tmp_path, fabricated_reference):
+    """The scheduler's own site-model job (a save every second) of a started daemon judges the plan."""
+    from tests.agent.conftest import wait_for
+
+    cfg = _config(tmp_path, fabricated_reference, make_ifc(tmp_path / "plan.ifc", PLAN), save_every_s=1.0)
+    agent = _start(cfg)
+    try:
+        agent.start_scheduler()
+        _feed(agent, T0)
+
+        def judged() -> bool:
+            with Store.open(cfg.database_path, readonly=True) as s:
+                return len(load_progress(s)) == len(PLAN)
+
+        assert wait_for(judged, 20)
+        assert agent.progress.judgements >= 1
     finally:
         agent.stop()
