@@ -211,14 +211,21 @@ class DashboardApp(App[None]):
             self.exit(return_code=2, message=self.refused)
             return
         if self.show_changes:
-            self.bind("c", "changes", description="Changes / alarms")
+            self._show_key("c", "changes", "Changes / alarms")
         if self.show_progress:
-            self.bind("b", "progress", description="Progress / alarms")
+            self._show_key("b", "progress", "Progress / alarms")
         self._fit(self.size.width, self.size.height)
         self.query_one(CameraTable).focus()
         self.poll()
         if self.refresh_s:
             self.set_interval(self.refresh_s, self.poll)
+
+    def _show_key(self, key: str, action: str, description: str) -> None:
+        """Show ``key`` in the key help: its hidden binding (there so that the key says why it cannot act) gives
+        way to a shown one (``bind`` alone adds a second binding behind the hidden one, which the footer takes)."""
+        self._bindings.key_to_bindings.pop(key, None)
+        self.bind(key, action, description=description)
+        self.refresh_bindings()
 
     def on_resize(self, event: events.Resize) -> None:
         self._fit(event.size.width, event.size.height)
@@ -319,8 +326,7 @@ class DashboardApp(App[None]):
             if not self.show_progress:  # the daemon judged the plan: the pane (and its key) from now on
                 self.show_progress = True
                 self.mount(self._progress_pane(message.progress), before=self.query_one("#status-line"))
-                self.bind("b", "progress", description="Progress / alarms")
-                self.refresh_bindings()
+                self._show_key("b", "progress", "Progress / alarms")
         self.snapshot = message.snapshot
 
     def on_poll_failed(self, message: PollFailed) -> None:

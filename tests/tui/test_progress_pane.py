@@ -49,6 +49,10 @@ def _judge(s: Store, statuses: dict[str, str], t: float) -> None:
                   now=t, confirm=1)
 
 
+def _keys_shown(app) -> set[str]:
+    return {k for k, b in app.screen.active_bindings.items() if b.binding.show}
+
+
 def _app(tmp_path, *, rows: bool = True, ifc: str = "") -> DashboardApp:
     db = tmp_path / "edgeagent.db"
     make_sample_db(db)
@@ -72,6 +76,7 @@ async def test_progress_pane_counts_and_todays_changes(tmp_path):
         await pilot.pause()
         # No [progress] ifc in the config: the pane came with the first poll that found judged elements.
         assert app.show_progress and not app.query_one("#progress-pane").display
+        assert "b" in _keys_shown(app)  # and its key in the key help
         assert app.query_one("#alarms-pane").display
         await pilot.press("b")
         await pilot.pause()
@@ -104,6 +109,7 @@ async def test_no_progress_pane_without_rows_or_plan(tmp_path):
     async with app.run_test(size=(140, 40)) as pilot:
         await settle(app, pilot)
         assert not app.show_progress and not app.query("#progress-pane")
+        assert "b" not in _keys_shown(app)
         await pilot.press("b")
         await pilot.pause()
         assert app.query_one("#alarms-pane").display
