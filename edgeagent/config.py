@@ -415,6 +415,9 @@ class ProgressConfig:
 
     #: The as-planned IFC file (``--ifc`` overrides it; empty: none).
     ifc: str = ""
+    #: A ``GlobalId,planned_date`` CSV of plan dates, over the IFC's own 4D schedule per element
+    #: (``--schedule`` overrides it; empty: the IFC's only). docs/progress.md "Plan dates".
+    schedule: str = ""
     #: IFC project coordinates (m) -> site frame (m): a 4x4 matrix, 16 numbers row-major; empty: the file's
     #: IfcMapConversion, which must then map to the site frame itself ("EDGEAGENT:SITE").
     ifc_to_site: tuple[float, ...] = ()

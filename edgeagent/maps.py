@@ -20,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["MapLayer", "draw_site_map", "nice_length", "time_span"]
+__all__ = ["MapLayer", "draw_site_map", "nice_length", "time_span", "add_scale_bar", "add_north_arrow"]
 
 
 @dataclass(frozen=True)
@@ -64,6 +64,27 @@ def time_span(times: Sequence[float]) -> str:
     return f"{first} - {_time.strftime('%Y-%m-%d %H:%M', b)} UTC"
 
 
+def add_scale_bar(ax, span_m: float, label: str = "{:g} m", loc: str = "lower left") -> float:
+    """A scale bar of :func:`nice_length` of ``span_m`` (data units = metres) on ``ax``; returns its length."""
+    from mpl_toolkits.axes_grid1.anchored_artists import AnchoredSizeBar
+
+    bar = nice_length(span_m)
+    ax.add_artist(AnchoredSizeBar(ax.transData, bar, label.format(bar), loc, pad=0.6, frameon=True,
+                                  size_vertical=span_m / 150.0, color="black"))
+    return bar
+
+
+def add_north_arrow(ax, direction: tuple[float, float] = (0.0, 1.0)) -> None:
+    """A north arrow in the top right corner of ``ax``; ``direction``: north on the page (default up: the
+    site frame's +y is north, east-north-up)."""
+    dx, dy = direction
+    n = math.hypot(dx, dy) or 1.0
+    dx, dy = 0.12 * dx / n, 0.12 * dy / n
+    x, y = 0.95 - max(dx, 0.0), 0.95 - max(dy, 0.0)
+    ax.annotate("N", xy=(x + dx, y + dy), xytext=(x, y), xycoords="axes fraction", ha="center", va="center",
+                fontsize=12, fontweight="bold", arrowprops={"arrowstyle": "-|>", "color": "black", "lw": 1.5})
+
+
 def draw_site_map(out: str | os.PathLike, layers: Sequence[MapLayer], *, title: str, subtitle: str = "",
                   origin: tuple[float, float, float] | None = None, crs: str = "", side_view: bool = False,
                   dpi: int = 150) -> Path:
@@ -76,7 +97,6 @@ def draw_site_map(out: str | os.PathLike, layers: Sequence[MapLayer], *, title: 
     matplotlib.use("Agg", force=False)
     import matplotlib.pyplot as plt
     from matplotlib.ticker import FuncFormatter
-    from mpl_toolkits.axes_grid1.anchored_artists import AnchoredSizeBar
 
     out = Path(out)
     present = [layer for layer in layers if len(layer.xyz)]
@@ -108,13 +128,8 @@ def draw_site_map(out: str | os.PathLike, layers: Sequence[MapLayer], *, title: 
         ax.set_xlabel("x (m, site frame; east)")
         ax.set_ylabel("y (m, site frame; north)")
     if len(all_xyz):
-        span = float(np.ptp(all_xyz[:, 0])) or 1.0
-        bar = nice_length(span)
-        ax.add_artist(AnchoredSizeBar(ax.transData, bar, f"{bar:g} m", "lower left", pad=0.6, frameon=True,
-                                      size_vertical=span / 150.0, color="black"))
-    # North arrow: +y of the site frame (east-north-up).
-    ax.annotate("N", xy=(0.95, 0.95), xytext=(0.95, 0.83), xycoords="axes fraction", ha="center", va="center",
-                fontsize=12, fontweight="bold", arrowprops={"arrowstyle": "-|>", "color": "black", "lw": 1.5})
+        add_scale_bar(ax, float(np.ptp(all_xyz[:, 0])) or 1.0)
+    add_north_arrow(ax)
     if present:
         ax.legend(loc="upper left", fontsize=8, markerscale=6, framealpha=0.9)
     else:

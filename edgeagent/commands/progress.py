@@ -1,7 +1,8 @@
 """edgeagent progress: each element of the as-planned IFC against the site model (docs/progress.md).
 
 Exit status: 0 done, 1 the database cannot be read, 2 a bad argument or IFC file (not IFC, no building
-elements, not placed in the site frame, no IFC given).
+elements, not placed in the site frame, no IFC given), a schedule CSV that cannot be read, or an output
+(--csv, --out, --png) whose folder is missing or not writable.
 """
 
 from __future__ import annotations
@@ -21,26 +22,50 @@ def configure(p: argparse.ArgumentParser) -> None:
     p.add_argument("--csv", metavar="FILE", default=None, help="also write one row per element, keyed by GlobalId")
     p.add_argument("--out", metavar="FILE", default=None,
                    help="also write a copy of the IFC with Pset_EdgeagentProgress on every judged element")
+    p.add_argument("--png", metavar="FILE", default=None,
+                   help="also draw a plan view and an oblique view of the elements coloured by status (PNG)")
+    p.add_argument("--schedule", metavar="FILE", default=None,
+                   help="plan dates: a CSV GlobalId,planned_date, over the IFC's own IfcTask dates per element "
+                        "(default: [progress] schedule)")
+    p.add_argument("--as-of", metavar="YYYY-MM-DD", default=None,
+                   help="judge behind plan on this date (default: today, UTC)")
     add_json(p)
 
 
 def main(args: argparse.Namespace) -> int:
+    import os
     from pathlib import Path
 
     from edgeagent.commands._common import print_json, say
     from edgeagent.config import load_config
     from edgeagent.errors import BadInputError
     from edgeagent.progress.report import site_progress, table_lines, write_csv
+    from edgeagent.progress.schedule import parse_as_of
 
-    out = Path(args.csv) if args.csv else None
-    if out is not None and not out.parent.exists():
-        raise BadInputError(f"--csv {out}: folder {out.parent} does not exist")
-    annotated = Path(args.out) if args.out else None
-    if annotated is not None and not annotated.parent.exists():
-        raise BadInputError(f"--out {annotated}: folder {annotated.parent} does not exist")
+    def output(flag: str, value: str | None) -> Path | None:
+        # Refused before any work: a missing or unwritable folder, naming the option and the path.
+        if not value:
+            return None
+        path = Path(value)
+        if not path.parent.exists():
+            raise BadInputError(f"{flag} {path}: folder {path.parent} does not exist")
+        if not path.parent.is_dir():
+            raise BadInputError(f"{flag} {path}: {path.parent} is not a folder")
+        if path.is_dir():
+            raise BadInputError(f"{flag} {path}: is a folder, not a file")
+        if not os.access(path.parent, os.W_OK) or (path.exists() and not os.access(path, os.W_OK)):
+            raise BadInputError(f"{flag} {path}: not writable")
+        return path
+
+    out, annotated, png = output("--csv", args.csv), output("--out", args.out), output("--png", args.png)
+    as_of = parse_as_of(args.as_of)
     cfg = load_config(args.config)
-    result = site_progress(cfg, args.ifc)
+    result = site_progress(cfg, args.ifc, schedule=args.schedule, as_of=as_of)
     doc = result.to_json()
+    if png is not None:
+        from edgeagent.progress.render import render_site_progress
+
+        doc["png"] = str(render_site_progress(result, png).path)
     if annotated is not None:
         from edgeagent.progress.annotate import annotate_ifc
 
@@ -56,4 +81,6 @@ def main(args: argparse.Namespace) -> int:
         say(f"wrote {doc['csv']}")
     if annotated is not None:
         say(f"wrote {doc['annotated_ifc']}")
+    if png is not None:
+        say(f"wrote {doc['png']}")
     return 0

@@ -2,8 +2,9 @@
 
 :func:`annotate_ifc` opens the input with ifcopenshell, adds (or edits) the property set through
 ``ifcopenshell.api.pset`` on each element that has a status (Status, ObservedFraction, SeenFraction, LastSeen as
-ISO 8601 UTC text, Cameras as a comma list) and writes the copy atomically (a temp file in the same folder,
-then a rename); the input file is never written.
+ISO 8601 UTC text, Cameras as a comma list, PlannedDate as an IfcDate, absent when the element has none,
+BehindPlan as an IfcLogical: TRUE, FALSE or UNKNOWN for the report's null) and writes the copy atomically (a
+temp file in the same folder, then a rename); the input file is never written.
 """
 
 from __future__ import annotations
@@ -30,12 +31,15 @@ def iso_utc(t: float | None) -> str:
 
 def pset_values(e: ElementStatus) -> dict[str, object]:
     """The property set's values for one element (pure). ObservedFraction is -1 when nothing was seen (IFC
-    has no null real; the Status says ``unseen``)."""
+    has no null real; the Status says ``unseen``). PlannedDate is the ISO date or None (no property),
+    BehindPlan True, False or None (written as IfcLogical UNKNOWN): :func:`annotate_ifc` types them."""
     return {"Status": e.status,
             "ObservedFraction": -1.0 if e.observed_fraction is None else float(e.observed_fraction),
             "SeenFraction": float(e.seen_fraction),
             "LastSeen": iso_utc(e.last_seen),
-            "Cameras": ",".join(e.cameras)}
+            "Cameras": ",".join(e.cameras),
+            "PlannedDate": e.planned_date,
+            "BehindPlan": e.behind_plan}
 
 
 def annotate_ifc(src: str | Path, out: str | Path, statuses: Iterable[ElementStatus]) -> Path:
@@ -60,7 +64,12 @@ def annotate_ifc(src: str | Path, out: str | Path, statuses: Iterable[ElementSta
             raise ProgressError(f"{src}: no element with GlobalId {e.global_id!r} to annotate") from None
         existing = ifcopenshell.util.element.get_psets(product).get(PSET)
         pset = f.by_id(existing["id"]) if existing else ifcopenshell.api.pset.add_pset(f, product=product, name=PSET)
-        ifcopenshell.api.pset.edit_pset(f, pset=pset, properties=pset_values(e))
+        values = pset_values(e)
+        # Typed here, as the api would make text of a date and cannot write an unknown logical.
+        if values["PlannedDate"] is not None:
+            values["PlannedDate"] = f.create_entity("IfcDate", values["PlannedDate"])
+        values["BehindPlan"] = f.create_entity("IfcLogical", "UNKNOWN" if e.behind_plan is None else bool(e.behind_plan))
+        ifcopenshell.api.pset.edit_pset(f, pset=pset, properties=values)
     fd, tmp = tempfile.mkstemp(prefix=f".{out.name}.", suffix=".tmp", dir=out.parent)
     os.close(fd)
     try:

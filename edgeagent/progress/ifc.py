@@ -22,13 +22,17 @@ Placing them in the site frame, in this order:
    that only the survey bundle knows; give ``ifc_to_site`` for it.
 
 Refused as well: a file that is not IFC or cannot be opened, and a file without any building element.
+
+The file's 4D schedule (IfcTask / IfcTaskTime linked to the elements), when it has one, gives each element
+its planned date (:attr:`IfcPlan.planned_dates`, :mod:`edgeagent.progress.schedule`).
 """
 
 from __future__ import annotations
 
+import datetime
 import logging
 import math
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -76,6 +80,9 @@ class IfcPlan:
     to_site: np.ndarray = field(repr=False)
     #: ``"<GlobalId> <class>: <reason>"`` of the elements left out (no body, geometry failed).
     skipped: tuple[str, ...] = ()
+    #: GlobalId -> planned date from the file's 4D schedule (IfcTask / IfcTaskTime linked to the element:
+    #: :func:`edgeagent.progress.schedule.ifc_planned_dates`); undated elements are absent.
+    planned_dates: Mapping[str, datetime.date] = field(default_factory=dict, repr=False)
 
 
 def parse_ifc_to_site(values: Sequence[float], where: str = "progress.ifc_to_site") -> np.ndarray | None:
@@ -215,4 +222,7 @@ def read_ifc(path: str | Path, ifc_to_site: np.ndarray | None = None) -> IfcPlan
                             f"({skipped[0] if skipped else ''})")
     for s in skipped:
         log.warning("%s: left out %s", path, s)
-    return IfcPlan(str(path), str(f.schema), tuple(elements), how, to_site, tuple(skipped))
+    from edgeagent.progress.schedule import ifc_planned_dates
+
+    dates = ifc_planned_dates(f, [e.global_id for e in elements], path)
+    return IfcPlan(str(path), str(f.schema), tuple(elements), how, to_site, tuple(skipped), dates)

@@ -83,13 +83,18 @@ class ElementStatus:
     first_seen: float | None
     #: Latest hit on one of its voxels (UNIX s); None without one (crossing times are kept only first).
     last_seen: float | None
+    #: The planned date (ISO ``YYYY-MM-DD``) from the 4D schedule or the schedule CSV; None without one
+    #: (edgeagent.progress.schedule; not this module's business: filled in by the report).
+    planned_date: str | None = None
+    #: Due and not (fully) built; None when unseen or undated (edgeagent.progress.schedule.behind_plan).
+    behind_plan: bool | None = None
 
     def to_json(self) -> dict:
         return {"global_id": self.global_id, "ifc_class": self.ifc_class, "name": self.name, "storey": self.storey,
                 "status": self.status, "observed_fraction": self.observed_fraction,
                 "seen_fraction": self.seen_fraction, "cameras": list(self.cameras), "first_seen": self.first_seen,
                 "last_seen": self.last_seen, "voxels": self.voxels, "occupied": self.occupied,
-                "known_free": self.known_free}
+                "known_free": self.known_free, "planned_date": self.planned_date, "behind_plan": self.behind_plan}
 
 
 def _samples(vertices: np.ndarray, faces: np.ndarray, step: float, down_z: float) -> tuple[np.ndarray, np.ndarray]:

@@ -20,6 +20,15 @@ slab, ``Level 1`` for the second slab and what stands on it), with the stage it 
 ``Tag`` and ``Name``; its GlobalId is derived from the label (the same in every generated site), and the
 whole file is the same bytes for the same site (fixed header time stamp, every GlobalId derived).
 
+The 4D schedule: an IfcWorkSchedule ("edgeagent sim stages") with one IfcTask per construction stage of the
+site (its name the stage's name, its Identification ``stage <k>``), each with an IfcTaskTime whose
+ScheduleFinish is the stage's date (:func:`stage_date`, 17:00), and each element linked to its stage's task as
+the task's output (``ifcopenshell.api.sequence.assign_product``: IfcRelAssignsToProduct). The sim has no
+calendar of its own for the stages (a frame's ``time_s`` counts from its sequence's start, its condition's day
+lies within 14 days of the survey whatever its stage, and ``bench``'s StageFusion clock, 1e6 s + 1e5 s a
+stage, is a synthetic one in January 1970), so a stage's date is fixed: the survey date :data:`PLAN_START`
+(2026-03-02; the survey is flown at stage 0) plus :data:`STAGE_INTERVAL_DAYS` (28) days a stage.
+
 Georeferencing: the sim's site frame is a local metric frame (ENU about ``GEO_ORIGIN``) that no EPSG code
 names, so the file carries an IfcMapConversion with Eastings = Northings = OrthogonalHeight = 0, no rotation
 and scale 1, to an IfcProjectedCRS named :data:`SITE_CRS_NAME` ("the site frame"): IFC coordinates are site
@@ -29,17 +38,25 @@ metres. ``edgeagent progress`` places a file on that CRS through its map convers
 
 from __future__ import annotations
 
+import datetime
 import re
 import uuid
 from pathlib import Path
 
 from edgeagent.sim.scene import Box, Site
 
-__all__ = ["SITE_CRS_NAME", "plan_elements", "write_plan_ifc"]
+__all__ = ["SITE_CRS_NAME", "PLAN_START", "STAGE_INTERVAL_DAYS", "plan_elements", "stage_date", "write_plan_ifc"]
 
 #: The IfcProjectedCRS name of "the site frame itself" (edgeagent.progress.ifc reads it the same way).
 SITE_CRS_NAME = "EDGEAGENT:SITE"
 SITE_CRS_DESCRIPTION = "the edgeagent site frame: local metric frame, metres, z up"
+
+#: Stage 0's planned date: the survey date (edgeagent.sim.generate.SURVEY_START; the survey is flown at stage 0).
+PLAN_START = datetime.date(2026, 3, 2)
+#: Days from one stage's planned date to the next's.
+STAGE_INTERVAL_DAYS = 28
+#: The work schedule's name.
+SCHEDULE_NAME = "edgeagent sim stages"
 
 _GUID_NAMESPACE = uuid.UUID("6f1c3a52-2d7e-4b8e-9a51-3c0e5d2b7a10")
 
@@ -70,6 +87,34 @@ def plan_elements(site: Site) -> list[tuple[int, str, str | None, int]]:
             continue
         out.append((i, kind[0], kind[1], 1 if box.lo[2] >= storey_z - 1e-6 else 0))
     return out
+
+
+def stage_date(stage: int) -> datetime.date:
+    """The planned date of construction stage ``stage``: :data:`PLAN_START` + ``stage`` x
+    :data:`STAGE_INTERVAL_DAYS` days (module docstring; pure)."""
+    return PLAN_START + datetime.timedelta(days=STAGE_INTERVAL_DAYS * int(stage))
+
+
+def _add_schedule(f, site: Site, elements: list, products: list) -> None:
+    """The work schedule, one task per stage, each product its stage's task's output (module docstring)."""
+    import ifcopenshell.api
+
+    run = ifcopenshell.api.run
+    start = datetime.datetime.combine(PLAN_START, datetime.time(0, 0))
+    schedule = run("sequence.add_work_schedule", f, name=SCHEDULE_NAME, predefined_type="PLANNED", start_time=start)
+    schedule.CreationDate = start.isoformat()  # the api stamps the build's own time: fixed, as the header is
+    n_stages = max([len(site.stage_names)] + [site.boxes[i].first + 1 for i, *_ in elements])
+    tasks = []
+    for k in range(n_stages):
+        name = site.stage_names[k] if k < len(site.stage_names) else f"stage {k}"
+        task = run("sequence.add_task", f, work_schedule=schedule, name=name, identification=f"stage {k}",
+                   predefined_type="CONSTRUCTION")
+        task_time = run("sequence.add_task_time", f, task=task)
+        run("sequence.edit_task_time", f, task_time=task_time, attributes={
+            "ScheduleFinish": datetime.datetime.combine(stage_date(k), datetime.time(17, 0))})
+        tasks.append(task)
+    for (i, *_), product in zip(elements, products, strict=True):
+        run("sequence.assign_product", f, relating_product=product, related_object=tasks[max(site.boxes[i].first, 0)])
 
 
 def write_plan_ifc(path: Path, site: Site, name: str = "edgeagent sim site") -> int:
@@ -103,6 +148,7 @@ def write_plan_ifc(path: Path, site: Site, name: str = "edgeagent sim site") -> 
         storeys.append(st)
     origin = f.createIfcAxis2Placement3D(f.createIfcCartesianPoint((0.0, 0.0, 0.0)), None, None)
     up = f.createIfcDirection((0.0, 0.0, 1.0))
+    products = []
     for i, ifc_class, predefined, storey in elements:
         box = site.boxes[i]
         (x0, y0, z0), (x1, y1, z1) = box.lo, box.hi
@@ -126,6 +172,8 @@ def write_plan_ifc(path: Path, site: Site, name: str = "edgeagent sim site") -> 
         run("pset.edit_pset", f, pset=pset, properties={
             "PlannedStage": int(box.first), "PlannedStageName": site.stage_names[box.first]
             if 0 <= box.first < len(site.stage_names) else str(box.first)})
+        products.append(el)
+    _add_schedule(f, site, elements, products)
     # Byte for byte the same file for the same site: every other GlobalId from its class and order, and a
     # fixed header (IFC wants a time stamp; the build's own time would differ between two runs).
     seen: dict[str, int] = {}
@@ -137,7 +185,9 @@ def write_plan_ifc(path: Path, site: Site, name: str = "edgeagent sim site") -> 
     # The api keeps some aggregates as sets (their order can change between runs): write them in entity order.
     for cls, attr in (("IfcUnitAssignment", "Units"), ("IfcRelAggregates", "RelatedObjects"),
                       ("IfcRelContainedInSpatialStructure", "RelatedElements"),
-                      ("IfcRelDefinesByProperties", "RelatedObjects"), ("IfcPropertySet", "HasProperties")):
+                      ("IfcRelDefinesByProperties", "RelatedObjects"), ("IfcPropertySet", "HasProperties"),
+                      ("IfcRelDeclares", "RelatedDefinitions"), ("IfcRelAssignsToControl", "RelatedObjects"),
+                      ("IfcRelAssignsToProduct", "RelatedObjects")):
         for ent in f.by_type(cls):
             setattr(ent, attr, sorted(getattr(ent, attr), key=lambda e: e.id()))
     from edgeagent import __version__

@@ -10,11 +10,16 @@ import numpy as np
 
 def make_ifc(path: Path, boxes: list[tuple[str, str, tuple, tuple]], *, crs: str | None = "EDGEAGENT:SITE",
              eastings: float = 0.0, northings: float = 0.0, height: float = 0.0, angle_deg: float = 0.0,
-             millimetres: bool = False) -> Path:
+             millimetres: bool = False, tasks: list[dict] | None = None) -> Path:
     """Write ``boxes`` = ``[(ifc_class, name, lo, hi)]`` (project coordinates, m) to ``path``; with ``crs``, an
     IfcMapConversion (eastings, northings, height, rotation of the x axis by ``angle_deg``) to an
     IfcProjectedCRS of that name; without, no georeferencing at all. ``millimetres``: the file's length unit
-    is the millimetre (its map conversion's Scale 0.001, as the standard asks)."""
+    is the millimetre (its map conversion's Scale 0.001, as the standard asks).
+
+    ``tasks``: a 4D schedule, one IfcWorkSchedule with an IfcTask per dict: ``name``; ``finish`` / ``start``
+    (IfcTaskTime ScheduleFinish / ScheduleStart text, written as given; neither: no task time); ``outputs``
+    (box names linked by ``sequence.assign_product``), ``inputs`` (by ``sequence.assign_process``);
+    ``parent`` (the name of an earlier task to nest it under, instead of the schedule)."""
     import ifcopenshell.api
 
     run = ifcopenshell.api.run
@@ -55,5 +60,22 @@ def make_ifc(path: Path, boxes: list[tuple[str, str, tuple, tuple]], *, crs: str
         products.append(el)
     if products:
         run("spatial.assign_container", f, products=products, relating_structure=storey)
+    if tasks:
+        by_name = {p.Name: p for p in products}
+        schedule = run("sequence.add_work_schedule", f, name="test schedule")
+        made = {}
+        for t in tasks:
+            parent = made.get(t.get("parent"))
+            task = run("sequence.add_task", f, work_schedule=None if parent else schedule, parent_task=parent,
+                       name=t["name"])
+            made[t["name"]] = task
+            if t.get("finish") or t.get("start"):
+                tt = run("sequence.add_task_time", f, task=task)
+                tt.ScheduleFinish = t.get("finish")
+                tt.ScheduleStart = t.get("start")
+            for name in t.get("outputs", ()):
+                run("sequence.assign_product", f, relating_product=by_name[name], related_object=task)
+            for name in t.get("inputs", ()):
+                run("sequence.assign_process", f, relating_process=task, related_object=by_name[name])
     f.write(str(path))
     return path

@@ -70,3 +70,35 @@ def test_refuses_to_overwrite_the_input(site):  # noqa: F811
     _, _, ifc = site
     with pytest.raises(ProgressError, match="must not overwrite the input IFC"):
         annotate_ifc(ifc, ifc, [])
+
+
+def test_plan_dates_in_the_annotated_copy(site, capsys):  # noqa: F811
+    from tests.progress.ifc_maker import make_ifc
+    from tests.progress.test_status import PLAN
+
+    root, cfg, _ = site
+    ifc = make_ifc(root / "dated_for_out.ifc", PLAN, tasks=[{"name": "all", "finish": "2026-03-30T17:00:00",
+                                                             "outputs": [b[1] for b in PLAN[:4]]}])
+    out = root / "dated_annotated.ifc"
+    assert main(["progress", "--config", str(cfg), "--ifc", str(ifc), "--json", "--as-of", "2026-04-01",
+                 "--out", str(out)]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    f = ifcopenshell.open(str(out))
+    seen = set()
+    for e in doc["elements"]:
+        ps = ifcopenshell.util.element.get_psets(f.by_guid(e["global_id"]))[PSET]
+        assert ps.get("PlannedDate") == e["planned_date"]  # absent when none
+        assert ps["BehindPlan"] == {True: True, False: False, None: "UNKNOWN"}[e["behind_plan"]]
+        seen.add(ps["BehindPlan"])
+        if e["planned_date"]:
+            prop = [p for p in f.by_id(ps["id"]).HasProperties if p.Name == "PlannedDate"][0]
+            assert prop.NominalValue.is_a("IfcDate")
+    assert seen == {True, False, "UNKNOWN"}  # half has no date: UNKNOWN; not_built due: True; built: False
+    # Annotated again without dates: the date goes, the verdict becomes UNKNOWN (one set still).
+    undated = [ElementStatus(e["global_id"], e["ifc_class"], e["name"], e["storey"], "built", 10, 9, 1, 0.9, 1.0, (),
+                             None, None) for e in doc["elements"]]
+    g = ifcopenshell.open(str(annotate_ifc(out, root / "undated_annotated.ifc", undated)))
+    for e in doc["elements"]:
+        ps = ifcopenshell.util.element.get_psets(g.by_guid(e["global_id"]))[PSET]
+        assert "PlannedDate" not in ps and ps["BehindPlan"] == "UNKNOWN"
+    assert len([r for r in g.by_type("IfcPropertySet") if r.Name == PSET]) == len(doc["elements"])

@@ -86,3 +86,29 @@ def test_the_plan_is_the_same_bytes_for_the_same_site_and_leaves_out_what_is_tak
     removal = build_site(0, removals=True)
     labels = {removal.boxes[i].label for i, *_ in plan_elements(removal)}
     assert "wall_2" not in labels and "wall_1" in labels and len(labels) == 85
+
+
+def test_the_plan_carries_its_stages_as_a_4d_schedule_that_reads_back_one_date_per_element(sim_tiny: Path, plan):
+    import ifcopenshell
+    import ifcopenshell.util.sequence as us
+
+    from edgeagent.sim.generate import SURVEY_START
+    from edgeagent.sim.plan_ifc import PLAN_START, STAGE_INTERVAL_DAYS, stage_date
+
+    meta = json.loads((sim_tiny / "sim.json").read_text())
+    site = build_site(meta["seed"])
+    first = {b.label: b.first for b in site.boxes}
+    # Every element has exactly its stage's date: the survey date plus 28 days a stage.
+    assert PLAN_START.timetuple()[:3] == SURVEY_START[:3] and STAGE_INTERVAL_DAYS == 28
+    assert {e.name: plan.planned_dates[e.global_id] for e in plan.elements} == \
+        {e.name: stage_date(first[e.name]) for e in plan.elements}
+    assert stage_date(2).isoformat() == "2026-04-27"
+    # One work schedule, one task per stage named as the stage, each element the output of one task.
+    f = ifcopenshell.open(str(sim_tiny / "gt" / "plan.ifc"))
+    (ws,) = f.by_type("IfcWorkSchedule")
+    tasks = sorted(us.get_work_schedule_tasks(ws), key=lambda t: t.Identification)
+    assert [t.Name for t in tasks] == list(site.stage_names)
+    assert [t.TaskTime.ScheduleFinish for t in tasks] == [f"{stage_date(k).isoformat()}T17:00:00" for k in range(3)]
+    for el in f.by_type("IfcBuildingElement"):
+        inputs, outputs = us.get_tasks_for_product(el)
+        assert not inputs and len(outputs) == 1 and outputs[0].Identification == f"stage {first[el.Name]}"
