@@ -222,7 +222,9 @@ def render_progress(out: str | os.PathLike, elements: Sequence, statuses: Sequen
         edge = _outline(tri, n)
         (behind_lines if behind[i] else outlines).extend(edge)
     if polys:
-        ax.add_collection(PolyCollection(polys, facecolors=colours, edgecolors=colours, linewidths=0.3, zorder=2))
+        # Not antialiased: two abutting antialiased triangles leave a seam of what lies below them.
+        ax.add_collection(PolyCollection(polys, facecolors=colours, edgecolors=colours, linewidths=0.3, zorder=2,
+                                         antialiased=False))
     if outlines:
         ax.add_collection(LineCollection(outlines, colors="0.2", linewidths=0.5, zorder=3))
     if behind_lines:
@@ -230,7 +232,7 @@ def render_progress(out: str | os.PathLike, elements: Sequence, statuses: Sequen
     pad = 0.12 * span
     ax.set_xlim(lo[0] - pad, hi[0] + pad)
     ax.set_ylim(lo[1] - pad, hi[1] + pad)
-    ax.set_aspect("equal", adjustable="datalim")
+    ax.set_aspect("equal", adjustable="box")
     ax.grid(True, color="0.88", linewidth=0.5, zorder=0)
     ax.set_axisbelow(True)
     ax.set_xlabel("x (m, site frame; east)")
@@ -265,19 +267,19 @@ def render_progress(out: str | os.PathLike, elements: Sequence, statuses: Sequen
         far_first = np.argsort(depth, kind="stable")
         fc = np.concatenate(face_col)[far_first]
         ob.add_collection(PolyCollection(uvd[far_first, :, :2], facecolors=fc, edgecolors=fc, linewidths=0.3,
-                                         zorder=2))
+                                         zorder=2, antialiased=False))
     corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
     uv = corners @ basis[:2].T
     ulo, uhi = uv.min(0), uv.max(0)
     upad = 0.08 * max(float(np.ptp(uv[:, 0])), 1.0)
     ob.set_xlim(ulo[0] - upad, uhi[0] + upad)
     ob.set_ylim(ulo[1] - upad, uhi[1] + upad)
-    ob.set_aspect("equal", adjustable="datalim")
+    ob.set_aspect("equal", adjustable="box")
     ob.set_xticks([])
     ob.set_yticks([])
     ob.set_title(f"oblique view from the south-east ({OBLIQUE_ELEVATION_DEG:g}° above the horizon)", fontsize=9)
     # Lengths across the view (level, at right angles to the line of sight) are true in an orthographic view.
-    add_scale_bar(ob, float(np.ptp(uv[:, 0])) or 1.0, label="{:g} m (level, across the view)")
+    add_scale_bar(ob, float(np.ptp(uv[:, 0])) or 1.0, label="{:g} m (level, across the view)", loc="upper left")
     north = basis[:2] @ np.array([0.0, 1.0, 0.0])
     add_north_arrow(ob, (float(north[0]), float(north[1])))
 

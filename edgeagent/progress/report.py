@@ -21,7 +21,7 @@ from typing import Any
 
 from edgeagent.errors import BadInputError, ProgressError, SiteModelError
 from edgeagent.progress.ifc import IfcPlan, parse_ifc_to_site, read_ifc
-from edgeagent.progress.schedule import PlanDates, behind_plan, plan_dates
+from edgeagent.progress.schedule import PlanDates, behind_plan, parse_as_of, plan_dates
 from edgeagent.progress.status import ElementStatus, ProgressParams, element_statuses, status_counts
 
 __all__ = ["SiteProgress", "site_progress", "write_csv", "table_lines", "CSV_FIELDS"]
@@ -97,7 +97,7 @@ def site_progress(cfg: Any, ifc: str | Path | None = None, params: ProgressParam
     to_site = parse_ifc_to_site(cfg.progress.ifc_to_site)
     plan = read_ifc(path, to_site)
     if as_of is None:
-        as_of = _dt.datetime.now(_dt.timezone.utc).date()
+        as_of = parse_as_of(None)
     dates = plan_dates(plan.planned_dates, schedule or cfg.progress.schedule or None,
                        [e.global_id for e in plan.elements], as_of)
     model, how = _load_model(cfg)

@@ -65,7 +65,7 @@ def parse_date(text: str) -> _dt.date:
 def parse_as_of(text: str | None) -> _dt.date:
     """The ``--as-of`` date (``YYYY-MM-DD``); today (UTC) for None; BadInputError naming the value otherwise."""
     if text is None:
-        return _dt.datetime.now(_dt.timezone.utc).date()
+        return _dt.datetime.now(_dt.UTC).date()
     try:
         return _dt.date.fromisoformat(text.strip())
     except ValueError:

@@ -96,4 +96,4 @@ def test_the_view_and_the_shade():
                                       np.sin(np.radians(35))], atol=1e-12)
     assert b[0, 2] == pytest.approx(0.0) and b[1, 2] > 0  # screen right is level; up is up
     s = shade(np.array([[0, 0, 1.0], [1.0, 0, 0], [0, -1.0, 0], [0, 0, -1.0]]))
-    assert s[0] == 1.0 and 0.35 <= s.min() and s[1] != s[2] and s[1] < 1.0 and s[2] < 1.0
+    assert s[0] == 1.0 and s.min() >= 0.35 and s[1] != s[2] and s[1] < 1.0 and s[2] < 1.0

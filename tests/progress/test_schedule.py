@@ -131,6 +131,7 @@ def test_behind_plan_never_guesses():
 
 def test_as_of():
     assert parse_as_of("2026-04-01") == D(2026, 4, 1)
-    assert parse_as_of(None) == dt.datetime.now(dt.timezone.utc).date()
+    before = dt.datetime.now(dt.UTC).date()
+    assert before <= parse_as_of(None) <= dt.datetime.now(dt.UTC).date()  # today, UTC (midnight may pass)
     with pytest.raises(BadInputError, match=r"--as-of: expected a date YYYY-MM-DD, got '1 April'"):
         parse_as_of("1 April")
