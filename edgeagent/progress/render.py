@@ -16,10 +16,12 @@ covers still shows its place. An element behind plan has a thick black outline.
 :data:`OBLIQUE_ELEVATION_DEG` 35 above the horizon. Faces turned away from the viewer are culled; the rest
 are filled with the status colour times a shade from their normal (:func:`shade`: 1 for a face pointing up,
 so the tops carry the exact legend colour, darker for the sides) and drawn far to near (painter's order by
-each face's centroid depth). Large faces are first cut into pieces of at most a 25th of the scene's size:
+each face's centroid depth). Large faces are first cut into pieces of at most a 25th of the scene's size
+(coarser where that would pass :data:`_MAX_PIECES`):
 with whole faces, a slab's two big top triangles, whose centroids lie near the middle of the slab, would be
 drawn over the columns standing on its far half. Painter's order can still err where two pieces of that size
-interpenetrate; at the size of a site plan it does not show.
+interpenetrate; at the size of a site plan it does not show. Fills are not antialiased in either panel:
+two abutting antialiased triangles leave a seam of what lies below them.
 
 Why an own projection rather than mplot3d's ``Poly3DCollection``: the picture is a fixed view, and a plain 2-D
 axes with an explicit orthographic projection gives an exact, testable data-to-pixel map
