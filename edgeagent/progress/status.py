@@ -25,6 +25,39 @@ the air in front of a built face is crossed by the rays that see it.
 has no voxel left: outside the grid, or all shared), never a guess; else ``built`` when ``observed_fraction >=
 built_at``, ``not built`` when ``observed_fraction <= not_built_at``, else ``partly built``.
 
+**Temporary work in the element's place** (formwork, a stack, scaffolding: something that fills the surface
+voxels but is not the element). An element the fractions call built or partly built is ``not built`` instead,
+with its ``reason``, when the geometry says the surface seen is not the element's own:
+
+* ``hollow`` (formwork or a shell): a solid element's top must be occupied where seen; a formwork shell is open
+  at the top and cameras looking down see into it. Hollow when the *core of the top* (the voxels of faces
+  pointing up, normal z > ``up_normal_z``, that are none of the side faces' voxels: away from the outline,
+  where a voxel holding a sliver of the top may stay unhit) is seen and at most ``hollow_top_at`` of it
+  occupied, while the *rim* (the side voxels of the top layer: side samples within one voxel of the element's
+  top) is occupied as a built side is (observed >= ``built_at``). A column cast to part of its height has a
+  free rim, so it stays partly built. A 0.5 m column has a core at 0.25 m voxels only when its faces lie inside
+  voxels (3 x 3 top voxels, the middle one); one whose faces lie on voxel boundaries (2 x 2) has none.
+* ``low top`` (deck formwork, an earlier layer): an element's top must lie at its planned height. For the top
+  voxels with the element's body below them (the voxel one layer down is none of the element's side voxels nor
+  a voxel one voxel in from a side: a slab's top away from its edges; a 0.5 m column or a 0.2 m wall has none
+  at 0.25 m voxels), at least ``low_top_min_voxels`` of them, the
+  hits of the occupied voxels one layer below, in, and one layer above the top voxel are summed (``H-``, ``H0``,
+  ``H+``); the surface seen lies ``(H+ - H-) / (H- + H0 + H+)`` voxels from the top voxels' centres (depth
+  noise spreads a surface's points over the layers beside it; this centroid is its height to about a fifth of a
+  voxel). A surface more than ``low_top_voxels`` voxels (default half a voxel) below the planned top face is not
+  the element's top: deck formwork stands a slab's thickness (0.15 to 0.3 m, more than half of a 0.25 m voxel)
+  lower than the slab's top.
+
+What the model cannot tell at 0.25 m voxels: a closed box a little larger than the element (the simulator's
+column formwork is a closed box 0.11 m outside each face of the 0.5 m column, its top at the column's top):
+the 0.11 m lies within one voxel and within the depth noise (docs/progress.md, "Temporary work").
+
+**Joints** (the shared-voxel rule above, widened by one voxel): a voxel that another element *claims* (its
+inner, outer or *guard* voxel: a surface sample moved one voxel out along its face's normal) counts for
+neither. Depth noise spreads a surface's points one voxel along its normal: a slab's top puts points in the
+layer above it, where a wall or a column planned on the slab starts, and a column's faces in the voxels beside
+it, where a wall that meets it runs.
+
 Known free is a proxy of visibility: a voxel whose ray a camera crossed *once* is counted free though a later
 frame may see something there (it is then occupied, which wins); a per-camera ray cast against the planned
 element (was its surface in view and unoccluded?) is not done yet (docs/progress.md).
@@ -58,6 +91,18 @@ class ProgressParams:
     not_built_at: float = 0.15
     #: Faces whose normal's z is below this point down and are left out (module docstring).
     down_normal_z: float = -0.5
+    #: Faces whose normal's z is above this point up: the element's top (the hollow and low-top rules).
+    up_normal_z: float = 0.5
+    #: Hollow (formwork or a shell): at most this share of the seen top voxels occupied, with the rim built.
+    hollow_top_at: float = 0.5
+    #: Enclosed: at least this share of the side samples with a surface seen at their face or one voxel out have
+    #: it one voxel out with the face itself hidden (one side of a four-sided element: 0.25).
+    enclosed_at: float = 0.25
+    #: Low top: the surface seen more than this many voxels below the planned top face is not the element's.
+    low_top_voxels: float = 0.5
+    #: Low top: the rule needs at least this many top voxels with the body below them (a 2 x 2 patch: one voxel
+    #: column's hits, a few frames' counts, are too few to place a surface).
+    low_top_min_voxels: int = 4
 
 
 @dataclass(frozen=True)
@@ -88,22 +133,32 @@ class ElementStatus:
     planned_date: str | None = None
     #: Due and not (fully) built; None when unseen or undated (edgeagent.progress.schedule.behind_plan).
     behind_plan: bool | None = None
+    #: Why the element is ``not built`` though its surface voxels are occupied (module docstring): ``"hollow"``
+    #: (formwork or a shell) or ``"low top"`` (its top lies below the planned height: deck formwork, an earlier
+    #: layer); None otherwise.
+    reason: str | None = None
+    #: Low top's measure: how far (m) the surface seen lies below the planned top face; None where the rule has
+    #: no voxel to go by (no top with the body below it, or nothing occupied there).
+    top_drop_m: float | None = None
 
     def to_json(self) -> dict:
         return {"global_id": self.global_id, "ifc_class": self.ifc_class, "name": self.name, "storey": self.storey,
                 "status": self.status, "observed_fraction": self.observed_fraction,
                 "seen_fraction": self.seen_fraction, "cameras": list(self.cameras), "first_seen": self.first_seen,
                 "last_seen": self.last_seen, "voxels": self.voxels, "occupied": self.occupied,
-                "known_free": self.known_free, "planned_date": self.planned_date, "behind_plan": self.behind_plan}
+                "known_free": self.known_free, "planned_date": self.planned_date, "behind_plan": self.behind_plan,
+                "reason": self.reason, "top_drop_m": self.top_drop_m}
 
 
-def _samples(vertices: np.ndarray, faces: np.ndarray, step: float, down_z: float) -> tuple[np.ndarray, np.ndarray]:
-    """Points every ``step`` (m) or closer on each triangle not pointing down, moved NUDGE_M inwards and
-    outwards (two (N, 3) arrays)."""
+def _samples(vertices: np.ndarray, faces: np.ndarray, step: float,
+             down_z: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Points every ``step`` (m) or closer on each triangle not pointing down, on the face (N, 3), and their
+    faces' outward unit normals (N, 3)."""
     v = np.asarray(vertices, np.float64)
     tri = v[np.asarray(faces, np.int64)]
+    none = np.zeros((0, 3)), np.zeros((0, 3))
     if not len(tri):
-        return np.zeros((0, 3)), np.zeros((0, 3))
+        return none
     n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
     norm = np.linalg.norm(n, axis=1)
     keep = norm > 1e-12
@@ -114,7 +169,7 @@ def _samples(vertices: np.ndarray, faces: np.ndarray, step: float, down_z: float
         n = -n
     up = n[:, 2] >= down_z
     tri, n = tri[up], n[up]
-    inner, outer = [], []
+    points, normals = [], []
     for t, nn in zip(tri, n, strict=True):
         edge = max(np.linalg.norm(t[1] - t[0]), np.linalg.norm(t[2] - t[1]), np.linalg.norm(t[0] - t[2]))
         k = max(1, math.ceil(edge / step))
@@ -124,12 +179,100 @@ def _samples(vertices: np.ndarray, faces: np.ndarray, step: float, down_z: float
         up, down = i + j <= k - 1, i + j <= k - 2
         a = np.concatenate([i[up] + 1 / 3, i[down] + 2 / 3]) / k
         b = np.concatenate([j[up] + 1 / 3, j[down] + 2 / 3]) / k
-        p = t[0] + a[:, None] * (t[1] - t[0]) + b[:, None] * (t[2] - t[0])
-        inner.append(p - NUDGE_M * nn)
-        outer.append(p + NUDGE_M * nn)
-    if not inner:
-        return np.zeros((0, 3)), np.zeros((0, 3))
-    return np.concatenate(inner), np.concatenate(outer)
+        points.append(t[0] + a[:, None] * (t[1] - t[0]) + b[:, None] * (t[2] - t[0]))
+        normals.append(np.broadcast_to(nn, (len(a), 3)))
+    if not points:
+        return none
+    return np.concatenate(points), np.concatenate(normals)
+
+
+@dataclass(frozen=True)
+class _Cells:
+    """One element's voxels (flat indices of the grid): per surface sample inside the grid, its inner and outer
+    voxel, its guard voxel (one voxel out along the normal; the inner voxel where that leaves the grid), its
+    voxel one voxel in (the inner voxel where that leaves the grid), whether its face points up (the top) or
+    sideways, and its height; and the element's top height (m)."""
+
+    inner: np.ndarray
+    outer: np.ndarray
+    guard: np.ndarray
+    deep: np.ndarray
+    top: np.ndarray
+    side: np.ndarray
+    z: np.ndarray
+    z_top: float
+    z_base: float
+    #: The samples themselves (N, 3), for the test against the other elements' bodies.
+    points: np.ndarray
+
+
+def _cells(grid, vertices: np.ndarray, faces: np.ndarray, p: ProgressParams) -> _Cells:
+    pts, nrm = _samples(vertices, faces, grid.voxel_m / 2.0, p.down_normal_z)
+    z_top = float(np.asarray(vertices, np.float64)[:, 2].max()) if len(vertices) else 0.0
+    z_base = float(np.asarray(vertices, np.float64)[:, 2].min()) if len(vertices) else 0.0
+    qi, inside = grid.ijk(pts - NUDGE_M * nrm)
+    qo, outside_ok = grid.ijk(pts + NUDGE_M * nrm)
+    qg, guard_ok = grid.ijk(pts + grid.voxel_m * nrm)
+    qd, deep_ok = grid.ijk(pts - grid.voxel_m * nrm)
+    fi = grid.flat(qi[inside])
+    fo = np.where(outside_ok[inside], grid.flat(np.where(outside_ok[:, None], qo, qi)[inside]), fi)
+    fg = np.where(guard_ok[inside], grid.flat(np.where(guard_ok[:, None], qg, qi)[inside]), fi)
+    fd = np.where(deep_ok[inside], grid.flat(np.where(deep_ok[:, None], qd, qi)[inside]), fi)
+    nz = nrm[inside, 2]
+    return _Cells(fi, fo, fg, fd, nz > p.up_normal_z, np.abs(nz) <= p.up_normal_z, pts[inside, 2], z_top,
+                  z_base, pts[inside])
+
+
+def _convex_planes(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray | None:
+    """The planes (K, 4: outward unit normal, offset) of a closed convex body, None when it is not convex (every
+    vertex must lie on or behind every face's plane, within 1 mm)."""
+    v = np.asarray(vertices, np.float64)
+    tri = v[np.asarray(faces, np.int64)]
+    if not len(tri):
+        return None
+    n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    norm = np.linalg.norm(n, axis=1)
+    keep = norm > 1e-12
+    tri, n = tri[keep], n[keep] / norm[keep, None]
+    rel = tri - v.mean(0)
+    if np.einsum("ij,ij->i", rel[:, 0], np.cross(rel[:, 1], rel[:, 2])).sum() < 0:
+        n = -n
+    planes = np.unique(np.round(np.c_[n, np.einsum("ij,ij->i", n, tri[:, 0])], 9), axis=0)
+    if np.any(v @ planes[:, :3].T - planes[:, 3] > 1e-3):
+        return None
+    return planes
+
+
+def _inside_others(cells: list[_Cells], elements: Sequence) -> list[np.ndarray]:
+    """Per element, which of its samples lie inside another element's body by more than NUDGE_M (a wall's face
+    running through a column is no visible surface); only convex bodies are tested (a box, a straight wall, a
+    column, a slab: the usual case), a concave one hides nothing."""
+    boxes = [(np.asarray(e.vertices, np.float64).min(0), np.asarray(e.vertices, np.float64).max(0))
+             if len(e.vertices) else (np.zeros(3), -np.ones(3)) for e in elements]
+    planes: dict[int, np.ndarray | None] = {}
+    out = []
+    for a, c in enumerate(cells):
+        hidden = np.zeros(len(c.points), bool)
+        for b, (lo, hi) in enumerate(boxes):
+            if b == a or not len(c.points) or np.any(lo >= boxes[a][1]) or np.any(hi <= boxes[a][0]):
+                continue
+            if b not in planes:
+                planes[b] = _convex_planes(elements[b].vertices, elements[b].faces)
+            pl = planes[b]
+            if pl is None:
+                continue
+            near = np.all((c.points > lo) & (c.points < hi), axis=1)
+            if near.any():
+                d = c.points[near] @ pl[:, :3].T - pl[:, 3]
+                hidden[np.flatnonzero(near)[np.all(d < -NUDGE_M, axis=1)]] = True
+        out.append(hidden)
+    return out
+
+
+def _pairs(inner: np.ndarray, outer: np.ndarray, n_voxels: int) -> tuple[np.ndarray, np.ndarray]:
+    n = np.int64(n_voxels)
+    pairs = np.unique(inner * n + outer)  # one int64 per pair (n^2 < 2^63)
+    return pairs // n, pairs % n
 
 
 def surface_cells(grid, vertices: np.ndarray, faces: np.ndarray,
@@ -137,17 +280,9 @@ def surface_cells(grid, vertices: np.ndarray, faces: np.ndarray,
     """The element's visible surface as cells of ``grid`` (a site model's Grid): unique pairs (inner voxel,
     outer voxel) of flat indices, the voxels just behind and just in front of each surface sample (the same
     voxel unless the face lies within NUDGE_M of a voxel boundary); before the exclusion of inner voxels
-    shared with other elements (module docstring)."""
-    p = params or ProgressParams()
-    pin, pout = _samples(vertices, faces, grid.voxel_m / 2.0, p.down_normal_z)
-    if not len(pin):
-        return np.zeros(0, np.int64), np.zeros(0, np.int64)
-    qi, inside = grid.ijk(pin)
-    qo, outside_ok = grid.ijk(pout)
-    qo = np.where(outside_ok[:, None], qo, qi)  # an outer voxel off the grid: the inner one alone
-    n = np.int64(grid.n_voxels)
-    pairs = np.unique(grid.flat(qi[inside]) * n + grid.flat(qo[inside]))  # one int64 per pair (n^2 < 2^63)
-    return pairs // n, pairs % n
+    claimed by other elements (module docstring)."""
+    c = _cells(grid, vertices, faces, params or ProgressParams())
+    return _pairs(c.inner, c.outer, grid.n_voxels)
 
 
 def _fraction(a: int, b: int) -> float | None:
@@ -160,13 +295,18 @@ def element_statuses(model, elements: Sequence, params: ProgressParams | None = 
     :class:`edgeagent.progress.ifc.IfcElement` does."""
     p = params or ProgressParams()
     grid = model.grid
-    cells = [surface_cells(grid, e.vertices, e.faces, p) for e in elements]
+    v = grid.voxel_m
+    nz = grid.shape[2]
+    cells = [_cells(grid, e.vertices, e.faces, p) for e in elements]
+    # Samples inside another element's body are no surface (module docstring): out before anything else.
+    visible = [~h for h in _inside_others(cells, elements)]
+    claimed = np.zeros(0, np.int64)
     if cells:
-        # An inner voxel of two elements' surfaces counts for neither (module docstring).
-        owners = np.concatenate([np.unique(ki) for ki, _ in cells])
+        # A voxel that two elements claim (inner, outer or guard voxel) counts for neither (module docstring).
+        owners = np.concatenate([np.unique(np.concatenate([c.inner[s], c.outer[s], c.guard[s]]))
+                                 for c, s in zip(cells, visible, strict=True)])
         uniq, count = np.unique(owners, return_counts=True)
-        shared = uniq[count > 1]
-        cells = [(ki[~np.isin(ki, shared)], ko[~np.isin(ki, shared)]) for ki, ko in cells]
+        claimed = uniq[count > 1]
     rows = model.rows()
     n_rows = len(rows["keys"])
     order = np.argsort(rows["keys"]) if n_rows else np.zeros(0, np.int64)
@@ -184,28 +324,41 @@ def element_statuses(model, elements: Sequence, params: ProgressParams | None = 
         out[have] = (rows["logodds"][r[have]] > 0) & (rows["hits"][r[have]] > 0)
         return out
 
-    out = []
-    for e, (ki, ko) in zip(elements, cells, strict=True):
-        ri, ro = row_of(ki), row_of(ko)
-        occ_i, occ_o = occupied(ri), occupied(ro)
-        # Per inner voxel: occupied when it or a voxel just in front of it (a face on the boundary) is.
+    def occupied_hits(k: np.ndarray) -> np.ndarray:
+        r = row_of(k)
+        return np.where(occupied(r), rows["hits"][np.maximum(r, 0)].astype(np.int64), 0)
+
+    def state(ki: np.ndarray, ko: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Per unique inner voxel of the pairs (ki, ko): the voxel, occupied (it or an outer voxel), known free."""
         vox, inv = np.unique(ki, return_inverse=True)
         occ = np.zeros(len(vox), bool)
-        np.logical_or.at(occ, inv, occ_i | occ_o)
+        np.logical_or.at(occ, inv, occupied(row_of(ki)) | occupied(row_of(ko)))
+        return vox, occ, ~occ & np.isfinite(model.first_crossed(vox))
+
+    out = []
+    for e, c, vis in zip(elements, cells, visible, strict=True):
+        keep = vis & ~np.isin(c.inner, claimed)
+        ki, ko = _pairs(c.inner[keep], c.outer[keep], grid.n_voxels)
+        ri, ro = row_of(ki), row_of(ko)
+        occ_i, occ_o = occupied(ri), occupied(ro)
+        vox, occ, free = state(ki, ko)
         crossed = model.first_crossed(vox)
-        free = ~occ & np.isfinite(crossed)
         n_occ, n_free, n = int(occ.sum()), int(free.sum()), len(vox)
         seen = n_occ + n_free
         seen_fraction = round(seen / n, 4) if n else 0.0
         observed = _fraction(n_occ, seen)
+        reason, drop = None, None
         if n == 0 or seen / n < p.min_seen_fraction:
             status = "unseen"
-        elif observed >= p.built_at:
-            status = "built"
-        elif observed <= p.not_built_at:
-            status = "not built"
         else:
-            status = "partly built"
+            status = ("built" if observed >= p.built_at else "not built" if observed <= p.not_built_at
+                      else "partly built")
+            reason, drop = _temporary_work(c, keep, np.isin(c.guard, claimed), state, occupied_hits, lambda k: occupied(row_of(k)),
+                                           model.first_crossed, float(grid.lo[2]), v, nz, p)
+            if reason is not None and status != "not built":
+                status = "not built"
+            elif reason is not None:
+                reason = None  # not built by its fractions already: nothing to overrule
         rr = np.unique(np.concatenate([ri[ri >= 0], ro[ro >= 0]]))
         occ_rows = np.unique(np.concatenate([ri[occ_i], ro[occ_o]]))
         mask = 0
@@ -217,8 +370,59 @@ def element_statuses(model, elements: Sequence, params: ProgressParams | None = 
         last = float(np.nanmax(rows["last_seen"][occ_rows])) if len(occ_rows) else None
         out.append(ElementStatus(e.global_id, e.ifc_class, e.name, e.storey, status, n, n_occ, n_free, observed,
                                  seen_fraction, tuple(model.camera_names(mask)), min(firsts) if firsts else None,
-                                 last))
+                                 last, reason=reason, top_drop_m=drop))
     return out
+
+
+def _temporary_work(c: _Cells, keep: np.ndarray, guard_claimed: np.ndarray, state, occupied_hits, state_rows, crossed, z0: float, v: float,
+                    nz: int, p: ProgressParams) -> tuple[str | None, float | None]:
+    """The hollow and low-top rules (module docstring) on one element's cells (``keep``: its samples whose inner
+    voxel no other element claims): (reason or None, the low top's drop in m or None)."""
+    top, side = c.top & keep, c.side & keep
+    hollow = False
+    outline = np.concatenate([c.inner[c.side], c.outer[c.side]])
+    core = top & ~np.isin(c.inner, outline)
+    if core.any():
+        _, t_occ, t_free = state(c.inner[core], c.outer[core])
+        rim = side & (c.z >= c.z_top - v)
+        _, r_occ, r_free = state(c.inner[rim], c.outer[rim])
+        t_seen, r_seen = int(t_occ.sum() + t_free.sum()), int(r_occ.sum() + r_free.sum())
+        hollow = (t_seen > 0 and r_seen > 0 and t_occ.sum() <= p.hollow_top_at * t_seen
+                  and r_occ.sum() >= p.built_at * r_seen)
+    drop = None
+    if top.any():
+        # The top voxels with the element's body below them: the voxel one layer down is none of its side voxels
+        # nor one voxel in from a side (a side's depth noise reaches that far).
+        own_side = np.concatenate([c.inner[c.side], c.outer[c.side], c.deep[c.side]])
+        k = np.unique(c.inner[top])
+        layer = k % nz
+        k = k[(layer > 0) & (layer < nz - 1) & ~np.isin(k - 1, own_side)]
+        if len(k) >= p.low_top_min_voxels:
+            below, at, above = occupied_hits(k - 1).sum(), occupied_hits(k).sum(), occupied_hits(k + 1).sum()
+            total = below + at + above
+            if total > 0:
+                z_seen = z0 + (float(np.mean(k % nz)) + 0.5) * v + (above - below) / total * v
+                z_plan = float(np.mean(c.z[top & np.isin(c.inner, k)]))
+                drop = round(z_plan - z_seen, 4)
+    # Enclosed: side samples whose face voxel (inner and outer) is not occupied and was never crossed (hidden)
+    # while the voxel one voxel out (the guard) is occupied: something stands just outside the planned face.
+    # Not within one voxel of the element's base (the guard there is what carries it: the ground, a slab), nor
+    # where the guard voxel is another element's.
+    enclosed = False
+    lifted = side & (c.z >= c.z_base + v) & ~guard_claimed
+    if lifted.any():
+        r = state_rows(c.inner[lifted]), state_rows(c.outer[lifted]), state_rows(c.guard[lifted])
+        face = r[0] | r[1]
+        hidden = ~face & ~np.isfinite(crossed(c.inner[lifted])) & (c.guard[lifted] != c.outer[lifted]) & r[2]
+        evidence = int((face | hidden).sum())
+        enclosed = evidence > 0 and hidden.sum() >= p.enclosed_at * evidence
+    if hollow:
+        return "hollow", drop
+    if enclosed:
+        return "enclosed", drop
+    if drop is not None and drop > p.low_top_voxels * v:
+        return "low top", drop
+    return None, drop
 
 
 def status_counts(statuses: Sequence[ElementStatus]) -> dict[str, int]:
