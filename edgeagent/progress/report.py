@@ -30,7 +30,8 @@ log = logging.getLogger("edgeagent.progress")
 
 #: The CSV's columns, in order (GlobalId first: the key).
 CSV_FIELDS = ("global_id", "ifc_class", "name", "storey", "status", "observed_fraction", "seen_fraction",
-              "voxels", "occupied", "known_free", "cameras", "first_seen", "last_seen", "planned_date", "behind_plan")
+              "voxels", "occupied", "known_free", "cameras", "first_seen", "last_seen", "planned_date", "behind_plan",
+              "reason", "top_drop_m")
 
 
 @dataclass(frozen=True)
@@ -150,7 +151,7 @@ def table_lines(result: SiteProgress) -> list[str]:
         behind = "-" if e.behind_plan is None else ("yes" if e.behind_plan else "no")
         lines.append(f"  {e.global_id:22s}  {e.ifc_class[:14]:14s}  {e.name[:18]:18s}  {e.storey[:10]:10s}  "
                      f"{e.status:12s}  {obs:>5s}  {e.seen_fraction:5.2f}  {e.planned_date or '-':10s}  {behind:6s}  "
-                     f"{','.join(e.cameras) or '-'} {_when(e.last_seen)}")
+                     f"{','.join(e.cameras) or '-'} {_when(e.last_seen)}" + (f"  ({e.reason})" if e.reason else ""))
     for s in result.plan.skipped:
         lines.append(f"  left out: {s}")
     for w in dates.warnings if dates is not None else ():

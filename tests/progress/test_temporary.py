@@ -1,0 +1,148 @@
+"""Temporary work standing where an element is planned (edgeagent.progress.status: the hollow and low-top rules)
+on real SiteModels fused from synthetic clouds, against the elements of a real IFC file.
+
+Hollow: a column (0.5 m square, its faces inside voxels, so its top has a core voxel at 0.25 m) planned on a
+slab; one model holds the cast column, the other a formwork shell 0.72 m square around its place, open at the
+top, seen by a camera straight above (that sees into the shell, down to the slab inside it) and an oblique
+camera (that sees two of the shell's outer faces). Low top: a slab planned with its top at 3.8 m; one model
+holds it, the other deck formwork 0.25 m lower (a slab's thickness), both seen from above with depth noise.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from edgeagent.progress.ifc import read_ifc
+from edgeagent.progress.status import ProgressParams, element_statuses
+from edgeagent.sitemodel.model import SiteModel, SiteModelParams
+from tests.progress.ifc_maker import make_ifc
+
+AOI = (-10.0, -10.0, 10.0, 10.0)
+T0 = 1_700_000_000.0
+STEP = 0.04
+
+SLAB = ("IfcSlab", "slab", (-6.0, -6.0, 0.0), (6.0, 6.0, 0.3))
+#: Faces at -3.125 and -2.625 m: inside the voxels [-3.25, -3) and [-2.75, -2.5); the middle voxel is its core.
+COLUMN = ("IfcColumn", "column", (-3.125, -3.125, 0.3), (-2.625, -2.625, 2.3))
+#: The shell: 0.11 m outside each face of the column, 0.03 m walls, as tall as the column.
+SHELL_OUT = (-3.235, -2.515)
+SHELL_IN = (-3.205, -2.545)
+ABOVE = np.array([-2.875, -2.875, 30.0])
+OBLIQUE = np.array([9.0, 9.0, 20.0])
+
+
+def _plane(axis: int, at: float, lo: tuple, hi: tuple) -> np.ndarray:
+    """Points every STEP on the plane ``axis = at`` over the other two axes' [lo, hi) (3-vectors)."""
+    other = [a for a in range(3) if a != axis]
+    u, v = np.meshgrid(np.arange(lo[other[0]], hi[other[0]], STEP), np.arange(lo[other[1]], hi[other[1]], STEP))
+    out = np.zeros((u.size, 3))
+    out[:, axis], out[:, other[0]], out[:, other[1]] = at, u.ravel(), v.ravel()
+    return out
+
+
+def _hidden(points: np.ndarray, cam: np.ndarray, lo, hi) -> np.ndarray:
+    """Which points the box [lo, hi] hides from ``cam`` (the segment from the camera to the point enters it)."""
+    d = points - cam
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t1, t2 = (np.asarray(lo) - cam) / d, (np.asarray(hi) - cam) / d
+    tmin = np.nanmax(np.minimum(t1, t2), axis=1)
+    tmax = np.nanmin(np.maximum(t1, t2), axis=1)
+    return (tmax > tmin) & (tmin < 1.0 - 1e-6) & (tmax > 0)
+
+
+def _slab_seen(cam: np.ndarray, lo, hi) -> np.ndarray:
+    slab = _plane(2, 0.3, (-6, -6, 0), (6, 6, 0))
+    return slab[~_hidden(slab, cam, lo, hi)]
+
+
+def _shell_clouds() -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    (o0, o1), (i0, i1), top = SHELL_OUT, SHELL_IN, COLUMN[3][2]
+    rim = _plane(2, top, (o0, o0, 0), (o1, o1, 0))
+    rim = rim[~np.all((rim[:, :2] > i0) & (rim[:, :2] < i1), axis=1)]
+    # Straight above: the rim and, through the open top, the slab inside the shell; outside, the slab.
+    inside = _plane(2, 0.3, (i0, i0, 0), (i1, i1, 0))
+    outside = _slab_seen(ABOVE, (o0, o0, 0.3), (o1, o1, top))
+    outside = outside[~np.all((outside[:, :2] >= o0) & (outside[:, :2] <= o1), axis=1)]
+    above = np.vstack([rim, inside, outside])
+    # Oblique: the rim, the shell's +x and +y outer faces, the slab it does not hide.
+    faces = [_plane(0, o1, (0, o0, 0.3), (0, o1, top)), _plane(1, o1, (o0, 0, 0.3), (o1, 0, top))]
+    oblique = np.vstack([rim, *faces, _slab_seen(OBLIQUE, (o0, o0, 0.3), (o1, o1, top))])
+    return {"above": (above, ABOVE), "oblique": (oblique, OBLIQUE)}
+
+
+def _column_clouds() -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    (x0, y0, z0), (x1, y1, z1) = COLUMN[2], COLUMN[3]
+    top = _plane(2, z1, (x0, y0, 0), (x1, y1, 0))
+    above = np.vstack([top, _slab_seen(ABOVE, COLUMN[2], COLUMN[3])])
+    faces = [_plane(0, x1, (0, y0, z0), (0, y1, z1)), _plane(1, y1, (x0, 0, z0), (x1, 0, z1))]
+    oblique = np.vstack([top, *faces, _slab_seen(OBLIQUE, COLUMN[2], COLUMN[3])])
+    return {"above": (above, ABOVE), "oblique": (oblique, OBLIQUE)}
+
+
+def _model(clouds: dict[str, tuple[np.ndarray, np.ndarray]], noise_m: float = 0.0) -> SiteModel:
+    m = SiteModel.create(AOI, SiteModelParams(z_max=8.0))
+    rng = np.random.default_rng(0)
+    for i in range(3):
+        for name, (xyz, cam) in clouds.items():
+            # Depth noise along the ray, as a pointmap's (an even share of its points lands in the voxel beside).
+            ray = (xyz - cam) / np.linalg.norm(xyz - cam, axis=1, keepdims=True)
+            m.fuse(xyz + ray * rng.normal(0.0, noise_m, (len(xyz), 1)), cam, T0 + 60.0 * i, name)
+    return m
+
+
+@pytest.fixture(scope="module")
+def plan(tmp_path_factory):
+    return read_ifc(make_ifc(tmp_path_factory.mktemp("ifc") / "plan.ifc", [SLAB, COLUMN]))
+
+
+def _by_name(statuses):
+    return {s.name: s for s in statuses}
+
+
+def test_a_formwork_shell_where_a_column_is_planned_is_not_built_and_the_cast_column_is_built(plan):
+    shell = _by_name(element_statuses(_model(_shell_clouds()), plan.elements))
+    cast = _by_name(element_statuses(_model(_column_clouds()), plan.elements))
+    # The shell's walls fill the column's face voxels: by its surface alone the column would be built ...
+    assert shell["column"].observed_fraction >= ProgressParams().built_at, shell["column"]
+    # ... but its top's core is seen empty (the cameras above look into the shell): hollow, not built.
+    assert shell["column"].status == "not built" and shell["column"].reason == "hollow", shell["column"]
+    assert cast["column"].status == "built" and cast["column"].reason is None, cast["column"]
+    assert shell["slab"].status == cast["slab"].status == "built"
+    assert shell["column"].to_json()["reason"] == "hollow" and cast["column"].to_json()["reason"] is None
+
+
+def test_a_column_cast_to_part_of_its_height_is_partly_built_not_hollow(plan):
+    # Its top is free too, but so is its rim: what stands is a stump, not a shell.
+    (x0, y0, z0), (x1, y1, _) = COLUMN[2], COLUMN[3]
+    z1 = 1.3
+    top = _plane(2, z1, (x0, y0, 0), (x1, y1, 0))
+    faces = [_plane(0, x1, (0, y0, z0), (0, y1, z1)), _plane(1, y1, (x0, 0, z0), (x1, 0, z1))]
+    stump = (COLUMN[2], (x1, y1, z1))
+    clouds = {"above": (np.vstack([top, _slab_seen(ABOVE, *stump)]), ABOVE),
+              "oblique": (np.vstack([top, *faces, _slab_seen(OBLIQUE, *stump)]), OBLIQUE)}
+    st = _by_name(element_statuses(_model(clouds), plan.elements))["column"]
+    assert st.status == "partly built" and st.reason is None, st
+
+
+DECK = 3.55  # the deck formwork's top: 0.25 m (a slab's thickness) under the planned slab's top
+SLAB_UP = ("IfcSlab", "slab_up", (-4.0, -4.0, 3.5), (4.0, 4.0, 3.8))
+
+
+@pytest.mark.parametrize("noise_m", [0.0, 0.1])
+def test_deck_formwork_a_slab_thickness_below_a_planned_slab_is_not_built(tmp_path, noise_m):
+    plan = read_ifc(make_ifc(tmp_path / "plan.ifc", [SLAB_UP]))
+    top = SLAB_UP[3][2]
+    deck = {"above": (_plane(2, DECK, (-4, -4, 0), (4, 4, 0)), np.array([0.0, 0.0, 30.0]))}
+    cast = {"above": (_plane(2, top, (-4, -4, 0), (4, 4, 0)), np.array([0.0, 0.0, 30.0]))}
+    on_deck = element_statuses(_model(deck, noise_m), plan.elements)[0]
+    slab = element_statuses(_model(cast, noise_m), plan.elements)[0]
+    assert slab.status == "built" and slab.reason is None, slab
+    assert abs(slab.top_drop_m) < 0.1, slab
+    # The deck is a quarter metre lower: with depth noise its points fill the slab's top voxels too, and only
+    # the height of the surface seen tells it from the slab.
+    assert on_deck.status in ("not built", "unseen"), on_deck
+    if noise_m:
+        assert on_deck.observed_fraction >= ProgressParams().built_at, on_deck
+        assert on_deck.status == "not built" and on_deck.reason == "low top", on_deck
+        assert on_deck.top_drop_m > 0.125, on_deck
