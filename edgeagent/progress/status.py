@@ -10,8 +10,12 @@ a voxel boundary (the sim's columns do), where a cloud's points of that face fal
 
 * faces pointing down (normal z < -0.5): they rest on what carries the element (the ground, the slab below,
   formwork) and share its voxels; the cameras look down on the site;
+* samples inside another element's body by more than NUDGE_M (a wall's faces where it runs through a column,
+  the column's faces inside the wall: no camera sees them); only convex bodies are tested (a box, a straight
+  wall, a column, a slab), a concave one hides nothing;
 * voxels that hold the surface of two elements or more (a column's foot in the slab's top layer): such a voxel
-  cannot tell the two apart, so it counts for neither;
+  cannot tell the two apart, so it counts for neither; widened to the voxels another element *claims*
+  ("Joints" below);
 * voxels outside the model's grid.
 
 **Per surface voxel**: *occupied* when it, or an outer voxel of its samples, has a row with log-odds > 0 and at
@@ -37,6 +41,13 @@ with its ``reason``, when the geometry says the surface seen is not the element'
   top) is occupied as a built side is (observed >= ``built_at``). A column cast to part of its height has a
   free rim, so it stays partly built. A 0.5 m column has a core at 0.25 m voxels only when its faces lie inside
   voxels (3 x 3 top voxels, the middle one); one whose faces lie on voxel boundaries (2 x 2) has none.
+* ``enclosed`` (a larger object in its place: closed formwork, a stack): a side face whose voxel (inner and
+  outer) is not occupied and was never crossed (hidden) while its guard voxel (one voxel out along the normal)
+  is occupied has something standing just outside it. Enclosed when such faces are at least ``enclosed_at``
+  (a quarter: one side of a four-sided element) of the side samples with a surface seen at the face or one
+  voxel out; side samples within one voxel of the element's base (the guard there is what carries it) or whose
+  guard another element claims are left out. Depth noise puts the outside object's points into the face's
+  voxel too, so on a noisy cloud this rarely fires (docs/progress.md, "Temporary work").
 * ``low top`` (deck formwork, an earlier layer): an element's top must lie at its planned height. For the top
   voxels with the element's body below them (the voxel one layer down is none of the element's side voxels nor
   a voxel one voxel in from a side: a slab's top away from its edges; a 0.5 m column or a 0.2 m wall has none
@@ -48,9 +59,10 @@ with its ``reason``, when the geometry says the surface seen is not the element'
   the element's top: deck formwork stands a slab's thickness (0.15 to 0.3 m, more than half of a 0.25 m voxel)
   lower than the slab's top.
 
-What the model cannot tell at 0.25 m voxels: a closed box a little larger than the element (the simulator's
-column formwork is a closed box 0.11 m outside each face of the 0.5 m column, its top at the column's top):
-the 0.11 m lies within one voxel and within the depth noise (docs/progress.md, "Temporary work").
+What the model cannot tell at 0.25 m voxels from a noisy cloud: a closed box a little larger than the element
+(the simulator's column formwork is a closed box 0.11 m outside each face of the 0.5 m column, its top at the
+column's top): the 0.11 m lies within one voxel and within the depth noise (docs/progress.md, "Temporary
+work").
 
 **Joints** (the shared-voxel rule above, widened by one voxel): a voxel that another element *claims* (its
 inner, outer or *guard* voxel: a surface sample moved one voxel out along its face's normal) counts for
@@ -134,8 +146,8 @@ class ElementStatus:
     #: Due and not (fully) built; None when unseen or undated (edgeagent.progress.schedule.behind_plan).
     behind_plan: bool | None = None
     #: Why the element is ``not built`` though its surface voxels are occupied (module docstring): ``"hollow"``
-    #: (formwork or a shell) or ``"low top"`` (its top lies below the planned height: deck formwork, an earlier
-    #: layer); None otherwise.
+    #: (formwork or a shell), ``"enclosed"`` (a larger object in its place) or ``"low top"`` (its top lies below
+    #: the planned height: deck formwork, an earlier layer); None otherwise.
     reason: str | None = None
     #: Low top's measure: how far (m) the surface seen lies below the planned top face; None where the rule has
     #: no voxel to go by (no top with the body below it, or nothing occupied there).
