@@ -24,6 +24,10 @@ class DenseParams:
     min_overlap: float = 0.25
     min_angle_deg: float = 1.5
     max_angle_deg: float = 40.0
+    #: Live views taken first among the sources (``select_sources``' ``min_live``); None: as many as the
+    #: sweep needs agreeing sources (``sweep.min_sources``), so new geometry seen by that many live views can
+    #: get a depth.
+    min_live: int | None = None
     sweep: SweepParams = field(default_factory=SweepParams)
 
     @classmethod
@@ -77,7 +81,8 @@ def densify_view(ref: View, ref_rgb: np.ndarray, candidates: Sequence[View], sce
         return _empty("fewer than 20 survey points in the frame's view", t0)
     sources = select_sources(ref, candidates, scene_pts, max_sources=params.max_sources,
                              min_overlap=params.min_overlap, min_angle_deg=params.min_angle_deg,
-                             max_angle_deg=params.max_angle_deg)
+                             max_angle_deg=params.max_angle_deg,
+                             min_live=params.sweep.min_sources if params.min_live is None else params.min_live)
     if len(sources) < params.sweep.min_sources:
         return _empty(f"{len(sources)} source view(s) with overlap and baseline (need {params.sweep.min_sources})", t0, sources)
     dm = plane_sweep(ref, [s.view for s in sources], rng[0], rng[1], params.sweep, heights=height_range(ref, scene_pts))

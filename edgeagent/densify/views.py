@@ -110,12 +110,18 @@ class SourceChoice:
 
 def select_sources(ref: View, candidates: Sequence[View], scene_pts: np.ndarray, *, max_sources: int = 4,
                    min_overlap: float = 0.25, min_angle_deg: float = 1.5, max_angle_deg: float = 40.0,
-                   max_axis_deg: float = 60.0, live_bonus: float = 1.5) -> list[SourceChoice]:
+                   max_axis_deg: float = 60.0, live_bonus: float = 1.5, min_live: int = 0) -> list[SourceChoice]:
     """The sources of ``ref`` among ``candidates``: those that see enough of the frame's scene points
     (``scene_pts``, site frame, e.g. the survey tie points in the frame's view) from a baseline that
     gives depth (triangulation angle between ``min_angle_deg`` and ``max_angle_deg``), with a viewing
     direction close enough for window matching (``max_axis_deg``). Ranked by overlap times an angle
-    preference peaking near 10 degrees; live views get ``live_bonus``. Best first."""
+    preference peaking near 10 degrees; live views get ``live_bonus``. Best first.
+
+    ``min_live``: the best ``min_live`` qualifying live views are taken first, whatever their rank against
+    the survey images. Only live views can show what was built since the survey (the sweep never takes a
+    survey image as evidence where a live view disagrees), and a depth needs ``SweepParams.min_sources``
+    agreeing sources: with fewer live views among the sources than that, new geometry can get no depth at
+    all, however well the survey images fit the rest of the frame (docs/densify.md, "New geometry")."""
     pts = scene_pts[visible_points(ref, scene_pts)]
     if len(pts) < 20:
         return []
@@ -147,10 +153,16 @@ def select_sources(ref: View, candidates: Sequence[View], scene_pts: np.ndarray,
     # Diversity: a source from (nearly) the viewpoint of one already chosen adds no evidence, only a
     # second vote for the same mistakes (a panning camera offers many such frames).
     chosen: list[SourceChoice] = []
-    for c in out:
-        base = np.linalg.norm(c.view.centre - c_ref)
-        if all(np.linalg.norm(c.view.centre - o.view.centre) > 0.25 * base for o in chosen):
-            chosen.append(c)
-        if len(chosen) == max_sources:
-            break
+
+    def take(pool: list[SourceChoice], limit: int) -> None:
+        for c in pool:
+            if len(chosen) >= limit:
+                return
+            base = np.linalg.norm(c.view.centre - c_ref)
+            if all(c is not o for o in chosen) and all(np.linalg.norm(c.view.centre - o.view.centre) > 0.25 * base for o in chosen):
+                chosen.append(c)
+
+    take([c for c in out if c.view.live], min(min_live, max_sources))
+    take(out, max_sources)
+    chosen.sort(key=lambda c: -c.score)
     return chosen
