@@ -84,6 +84,10 @@ class SweepParams:
     speckle_planes: float = 1.0
     #: Planes of the second family (horizontal in the site frame; 0 = fronto-parallel planes only).
     horizontal_planes: int = 48
+    #: Changed since the survey: where survey images see the pixel and none agrees with the winning depth,
+    #: one live source agreeing at NCC >= ``changed_min_ncc`` is enough (the survey cannot be the second
+    #: vote for what was built after it; docs/densify.md "New geometry"). 0 = off: ``min_sources`` everywhere.
+    changed_min_ncc: float = 0.7
 
 
 @dataclass(frozen=True)
@@ -308,7 +312,13 @@ def _sweep(ref: View, sources: Sequence[View], normal: np.ndarray, offsets: np.n
 
     supporters = (best_src >= params.min_ncc) & (np.abs(own_idx - best_idx[None]) <= params.consistency_planes)
     support = supporters.sum(axis=0).astype(np.int8)
-    keep = textured & (support >= params.min_sources) & (best_idx > 0) & (best_idx < n - 1)
+    enough = support >= params.min_sources
+    live = np.array([s.live for s in sources], bool)
+    if params.changed_min_ncc > 0 and live.any() and (~live).any():
+        survey_disagrees = (best_src[~live] > -1.0).any(axis=0) & ~supporters[~live].any(axis=0)
+        one_live = (supporters[live] & (best_src[live] >= params.changed_min_ncc)).any(axis=0)
+        enough |= survey_disagrees & one_live
+    keep = textured & enough & (best_idx > 0) & (best_idx < n - 1)
     with np.errstate(invalid="ignore"):
         keep &= (depth_px >= depth_min) & (depth_px <= depth_max)
     if volume is not None:  # uniqueness: the best score against the best of the planes far from it
@@ -319,7 +329,6 @@ def _sweep(ref: View, sources: Sequence[View], normal: np.ndarray, offsets: np.n
         keep &= (np.clip(best, -1.0, 1.0) + 1.0) * 127.0 - rival >= params.min_margin * 127.0
     # Live views win: where a view of the site as it is now covers the pixel, a depth that no live view
     # supports rests on survey images alone, which may show what has since gone.
-    live = np.array([s.live for s in sources], bool)
     if live.any():
         live_covers = (best_src[live] > -1.0).any(axis=0)
         live_supports = supporters[live].any(axis=0)
