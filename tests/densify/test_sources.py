@@ -81,3 +81,22 @@ def test_min_live_takes_the_best_live_views_first_and_keeps_the_rest_by_rank():
     # No live view qualifying: the same choice as without the rule.
     assert [c.view.name for c in select_sources(ref, survey, pts, max_sources=4, min_live=2)] == \
         [c.view.name for c in select_sources(ref, survey, pts, max_sources=4)]
+
+
+def test_where_the_survey_disagrees_one_live_view_is_the_evidence_there_is():
+    """The box is seen by one live source only: the survey images, which have not seen it, cannot be its
+    second vote, so where none of them agrees one live source at NCC >= changed_min_ncc keeps the depth."""
+    ref, gt = _view((0.0, -10.0, 18.0), boxes=[NEW_BOX], name="ref")
+    live = _view((4.0, -9.0, 18.5), boxes=[NEW_BOX], name="live")[0]
+    survey = [_view(c, live=False, name=f"survey{i}")[0] for i, c in enumerate(SURVEY[:3])]
+    sweep = SweepParams(n_planes=96, horizontal_planes=0)
+    rgb = np.zeros((*ref.image.shape, 3), np.uint8)
+    two_votes = densify_view(ref, rgb, [live, *survey], _ground_points(), DenseParams(sweep=sweep))
+    assert two_votes.depth is not None
+    off = SweepParams(**{**sweep.__dict__, "changed_min_ncc": 0.0})
+    strict = densify_view(ref, rgb, [live, *survey], _ground_points(), DenseParams(sweep=off))
+    box_px = int((np.abs(gt - render(K(), ref.R, ref.t)[1]) > 0.1).sum())
+    right_strict, _ = _in_box_face(ref, strict.depth.depth, gt)
+    right, wrong = _in_box_face(ref, two_votes.depth.depth, gt)
+    assert right_strict < 0.05 * box_px, (right_strict, box_px)
+    assert right > 0.3 * box_px and wrong < 0.05 * right, (right, wrong, box_px)
