@@ -13,7 +13,10 @@ A pixel keeps a depth only when it is
 - textured (the reference window's grey-level std above ``min_texture``),
 - photo-consistent in at least ``min_sources`` sources (NCC at the winning depth >= ``min_ncc``), and
 - geometrically consistent between them: each supporting source's own best plane lies within
-  ``consistency_planes`` planes of the winner (so two sources agree on the depth, not just on a score),
+  ``consistency_planes`` planes of the winner (so two sources agree on the depth, not just on a score);
+  where survey images see the pixel and none of them supports the winner (the site changed there: they
+  cannot be the second vote for what was built since), one live source supporting it at NCC >=
+  ``changed_min_ncc`` is enough,
 - supported by a live view wherever one sees the pixel: survey images show the site as it was, so
   where a live view disagrees with them the site has changed and they are not evidence,
 - and part of a surface: connected regions of consistent depth smaller than ``speckle_px`` pixels
