@@ -46,7 +46,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from edgeagent.errors import ProgressError
-from edgeagent.progress.status import STATUSES
+from edgeagent.progress.status import STATUSES, outward_triangles
 
 if TYPE_CHECKING:
     from edgeagent.progress.report import SiteProgress
@@ -121,17 +121,8 @@ def shade(normals: np.ndarray) -> np.ndarray:
 
 def _triangles(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """The element's non-degenerate triangles (T, 3, 3) and their unit outward normals (T, 3): a closed mesh
-    of either winding is turned outward by its signed volume (as edgeagent.progress.status does)."""
-    v = np.asarray(vertices, np.float64)
-    tri = v[np.asarray(faces, np.int64)].reshape(-1, 3, 3)
-    n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
-    norm = np.linalg.norm(n, axis=1)
-    keep = norm > 1e-12
-    tri, n = tri[keep], n[keep] / norm[keep, None]
-    rel = tri - v.mean(0)
-    if np.einsum("ij,ij->i", rel[:, 0], np.cross(rel[:, 1], rel[:, 2])).sum() < 0:
-        n = -n
-    return tri, n
+    of either winding is turned outward by its signed volume (:func:`~edgeagent.progress.status.outward_triangles`)."""
+    return outward_triangles(vertices, faces)
 
 
 def _subdivide(tri: np.ndarray, max_edge: float) -> tuple[np.ndarray, np.ndarray]:

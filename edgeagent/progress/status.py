@@ -83,7 +83,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["ProgressParams", "ElementStatus", "surface_cells", "status_counts", "element_statuses", "STATUSES", "NUDGE_M"]
+__all__ = ["ProgressParams", "ElementStatus", "surface_cells", "status_counts", "element_statuses", "STATUSES", "NUDGE_M",
+           "outward_triangles"]
 
 #: The statuses, in the order the table and the counts list them.
 STATUSES = ("built", "partly built", "not built", "unseen")
@@ -162,23 +163,29 @@ class ElementStatus:
                 "reason": self.reason, "top_drop_m": self.top_drop_m}
 
 
-def _samples(vertices: np.ndarray, faces: np.ndarray, step: float,
-             down_z: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Points every ``step`` (m) or closer on each triangle not pointing down, on the face (N, 3), and their
-    faces' outward unit normals (N, 3)."""
+def outward_triangles(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """An element's non-degenerate triangles (T, 3, 3) and their outward unit normals (T, 3): a closed mesh of
+    either winding is turned outward by its signed volume (all flipped when it is negative)."""
     v = np.asarray(vertices, np.float64)
-    tri = v[np.asarray(faces, np.int64)]
-    none = np.zeros((0, 3)), np.zeros((0, 3))
-    if not len(tri):
-        return none
+    tri = v[np.asarray(faces, np.int64)].reshape(-1, 3, 3)
     n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
     norm = np.linalg.norm(n, axis=1)
     keep = norm > 1e-12
     tri, n = tri[keep], n[keep] / norm[keep, None]
-    # Outward normals for a closed mesh of either winding: flip all when its signed volume is negative.
     rel = tri - v.mean(0)
     if np.einsum("ij,ij->i", rel[:, 0], np.cross(rel[:, 1], rel[:, 2])).sum() < 0:
         n = -n
+    return tri, n
+
+
+def _samples(vertices: np.ndarray, faces: np.ndarray, step: float,
+             down_z: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Points every ``step`` (m) or closer on each triangle not pointing down, on the face (N, 3), and their
+    faces' outward unit normals (N, 3)."""
+    none = np.zeros((0, 3)), np.zeros((0, 3))
+    if not len(faces):
+        return none
+    tri, n = outward_triangles(vertices, faces)
     up = n[:, 2] >= down_z
     tri, n = tri[up], n[up]
     points, normals = [], []
@@ -239,16 +246,9 @@ def _convex_planes(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray | None
     """The planes (K, 4: outward unit normal, offset) of a closed convex body, None when it is not convex (every
     vertex must lie on or behind every face's plane, within 1 mm)."""
     v = np.asarray(vertices, np.float64)
-    tri = v[np.asarray(faces, np.int64)]
-    if not len(tri):
+    if not len(faces):
         return None
-    n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
-    norm = np.linalg.norm(n, axis=1)
-    keep = norm > 1e-12
-    tri, n = tri[keep], n[keep] / norm[keep, None]
-    rel = tri - v.mean(0)
-    if np.einsum("ij,ij->i", rel[:, 0], np.cross(rel[:, 1], rel[:, 2])).sum() < 0:
-        n = -n
+    tri, n = outward_triangles(v, faces)
     planes = np.unique(np.round(np.c_[n, np.einsum("ij,ij->i", n, tri[:, 0])], 9), axis=0)
     if np.any(v @ planes[:, :3].T - planes[:, 3] > 1e-3):
         return None
