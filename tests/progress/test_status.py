@@ -16,11 +16,11 @@ from edgeagent.progress.ifc import read_ifc
 from edgeagent.progress.status import ProgressParams, element_statuses, status_counts, surface_cells
 from edgeagent.sitemodel.model import SiteModel, SiteModelParams
 from tests.progress.ifc_maker import make_ifc
+from tests.progress.scene import hidden, plane
 
 AOI = (-10.0, -10.0, 10.0, 10.0)
 TOP = np.array([0.0, 0.0, 30.0])
 T0 = 1_700_000_000.0
-STEP = 0.04
 
 SLAB = ("IfcSlab", "slab", (-6.0, -6.0, 0.0), (6.0, 6.0, 0.3))
 BUILT = ("IfcColumn", "built", (-3.0, -3.0, 0.3), (-2.5, -2.5, 2.3))
@@ -32,39 +32,20 @@ HALF_TOP = 1.3
 PLAN = [SLAB, BUILT, NOT_BUILT, UNSEEN, HALF]
 
 
-def _plane(axis: int, at: float, lo: tuple, hi: tuple) -> np.ndarray:
-    """Points every STEP on the plane ``axis = at`` over the other two axes' [lo, hi) (3-vectors)."""
-    other = [a for a in range(3) if a != axis]
-    u, v = np.meshgrid(np.arange(lo[other[0]], hi[other[0]], STEP), np.arange(lo[other[1]], hi[other[1]], STEP))
-    out = np.zeros((u.size, 3))
-    out[:, axis], out[:, other[0]], out[:, other[1]] = at, u.ravel(), v.ravel()
-    return out
-
-
-def _hidden(points: np.ndarray, lo, hi) -> np.ndarray:
-    """Which points the box [lo, hi] hides from TOP (the segment from TOP to the point enters the box)."""
-    d = points - TOP
-    with np.errstate(divide="ignore", invalid="ignore"):
-        t1, t2 = (np.asarray(lo) - TOP) / d, (np.asarray(hi) - TOP) / d
-    tmin = np.nanmax(np.minimum(t1, t2), axis=1)
-    tmax = np.nanmin(np.maximum(t1, t2), axis=1)
-    return (tmax > tmin) & (tmin < 1.0 - 1e-6) & (tmax > 0)
-
-
 def _column_seen(lo, hi) -> list[np.ndarray]:
     """A column's top and its two faces towards TOP (the camera at the origin's vertical: +x and +y for a
     column at -x -y, +x and -y for one at -x +y)."""
     (x0, y0, z0), (x1, y1, z1) = lo, hi
     y_face = y1 if y1 <= 0 else y0
-    return [_plane(2, z1, (x0, y0, 0), (x1, y1, 0)), _plane(0, x1, (0, y0, z0), (0, y1, z1)),
-            _plane(1, y_face, (x0, 0, z0), (x1, 0, z1))]
+    return [plane(2, z1, (x0, y0, 0), (x1, y1, 0)), plane(0, x1, (0, y0, z0), (0, y1, z1)),
+            plane(1, y_face, (x0, 0, z0), (x1, 0, z1))]
 
 
 def _cloud() -> np.ndarray:
     """What TOP sees: the slab (but where a standing column hides it) and the columns' faces towards it."""
     stump = (HALF[2], (HALF[3][0], HALF[3][1], HALF_TOP))
-    slab = _plane(2, 0.3, (-6, -6, 0), (6, 6, 0))
-    slab = slab[~_hidden(slab, BUILT[2], BUILT[3]) & ~_hidden(slab, *stump)]
+    slab = plane(2, 0.3, (-6, -6, 0), (6, 6, 0))
+    slab = slab[~hidden(slab, TOP, BUILT[2], BUILT[3]) & ~hidden(slab, TOP, *stump)]
     return np.vstack([slab, *_column_seen(BUILT[2], BUILT[3]), *_column_seen(*stump)])
 
 

@@ -17,10 +17,10 @@ from edgeagent.progress.ifc import read_ifc
 from edgeagent.progress.status import ProgressParams, element_statuses
 from edgeagent.sitemodel.model import SiteModel, SiteModelParams
 from tests.progress.ifc_maker import make_ifc
+from tests.progress.scene import hidden, plane
 
 AOI = (-10.0, -10.0, 10.0, 10.0)
 T0 = 1_700_000_000.0
-STEP = 0.04
 
 SLAB = ("IfcSlab", "slab", (-6.0, -6.0, 0.0), (6.0, 6.0, 0.3))
 #: Faces at -3.125 and -2.625 m: inside the voxels [-3.25, -3) and [-2.75, -2.5); the middle voxel is its core.
@@ -32,50 +32,31 @@ ABOVE = np.array([-2.875, -2.875, 30.0])
 OBLIQUE = np.array([9.0, 9.0, 20.0])
 
 
-def _plane(axis: int, at: float, lo: tuple, hi: tuple) -> np.ndarray:
-    """Points every STEP on the plane ``axis = at`` over the other two axes' [lo, hi) (3-vectors)."""
-    other = [a for a in range(3) if a != axis]
-    u, v = np.meshgrid(np.arange(lo[other[0]], hi[other[0]], STEP), np.arange(lo[other[1]], hi[other[1]], STEP))
-    out = np.zeros((u.size, 3))
-    out[:, axis], out[:, other[0]], out[:, other[1]] = at, u.ravel(), v.ravel()
-    return out
-
-
-def _hidden(points: np.ndarray, cam: np.ndarray, lo, hi) -> np.ndarray:
-    """Which points the box [lo, hi] hides from ``cam`` (the segment from the camera to the point enters it)."""
-    d = points - cam
-    with np.errstate(divide="ignore", invalid="ignore"):
-        t1, t2 = (np.asarray(lo) - cam) / d, (np.asarray(hi) - cam) / d
-    tmin = np.nanmax(np.minimum(t1, t2), axis=1)
-    tmax = np.nanmin(np.maximum(t1, t2), axis=1)
-    return (tmax > tmin) & (tmin < 1.0 - 1e-6) & (tmax > 0)
-
-
 def _slab_seen(cam: np.ndarray, lo, hi) -> np.ndarray:
-    slab = _plane(2, 0.3, (-6, -6, 0), (6, 6, 0))
-    return slab[~_hidden(slab, cam, lo, hi)]
+    slab = plane(2, 0.3, (-6, -6, 0), (6, 6, 0))
+    return slab[~hidden(slab, cam, lo, hi)]
 
 
 def _shell_clouds() -> dict[str, tuple[np.ndarray, np.ndarray]]:
     (o0, o1), (i0, i1), top = SHELL_OUT, SHELL_IN, COLUMN[3][2]
-    rim = _plane(2, top, (o0, o0, 0), (o1, o1, 0))
+    rim = plane(2, top, (o0, o0, 0), (o1, o1, 0))
     rim = rim[~np.all((rim[:, :2] > i0) & (rim[:, :2] < i1), axis=1)]
     # Straight above: the rim and, through the open top, the slab inside the shell; outside, the slab.
-    inside = _plane(2, 0.3, (i0, i0, 0), (i1, i1, 0))
+    inside = plane(2, 0.3, (i0, i0, 0), (i1, i1, 0))
     outside = _slab_seen(ABOVE, (o0, o0, 0.3), (o1, o1, top))
     outside = outside[~np.all((outside[:, :2] >= o0) & (outside[:, :2] <= o1), axis=1)]
     above = np.vstack([rim, inside, outside])
     # Oblique: the rim, the shell's +x and +y outer faces, the slab it does not hide.
-    faces = [_plane(0, o1, (0, o0, 0.3), (0, o1, top)), _plane(1, o1, (o0, 0, 0.3), (o1, 0, top))]
+    faces = [plane(0, o1, (0, o0, 0.3), (0, o1, top)), plane(1, o1, (o0, 0, 0.3), (o1, 0, top))]
     oblique = np.vstack([rim, *faces, _slab_seen(OBLIQUE, (o0, o0, 0.3), (o1, o1, top))])
     return {"above": (above, ABOVE), "oblique": (oblique, OBLIQUE)}
 
 
 def _column_clouds() -> dict[str, tuple[np.ndarray, np.ndarray]]:
     (x0, y0, z0), (x1, y1, z1) = COLUMN[2], COLUMN[3]
-    top = _plane(2, z1, (x0, y0, 0), (x1, y1, 0))
+    top = plane(2, z1, (x0, y0, 0), (x1, y1, 0))
     above = np.vstack([top, _slab_seen(ABOVE, COLUMN[2], COLUMN[3])])
-    faces = [_plane(0, x1, (0, y0, z0), (0, y1, z1)), _plane(1, y1, (x0, 0, z0), (x1, 0, z1))]
+    faces = [plane(0, x1, (0, y0, z0), (0, y1, z1)), plane(1, y1, (x0, 0, z0), (x1, 0, z1))]
     oblique = np.vstack([top, *faces, _slab_seen(OBLIQUE, COLUMN[2], COLUMN[3])])
     return {"above": (above, ABOVE), "oblique": (oblique, OBLIQUE)}
 
@@ -116,8 +97,8 @@ def test_a_column_cast_to_part_of_its_height_is_partly_built_not_hollow(plan):
     # Its top is free too, but so is its rim: what stands is a stump, not a shell.
     (x0, y0, z0), (x1, y1, _) = COLUMN[2], COLUMN[3]
     z1 = 1.3
-    top = _plane(2, z1, (x0, y0, 0), (x1, y1, 0))
-    faces = [_plane(0, x1, (0, y0, z0), (0, y1, z1)), _plane(1, y1, (x0, 0, z0), (x1, 0, z1))]
+    top = plane(2, z1, (x0, y0, 0), (x1, y1, 0))
+    faces = [plane(0, x1, (0, y0, z0), (0, y1, z1)), plane(1, y1, (x0, 0, z0), (x1, 0, z1))]
     stump = (COLUMN[2], (x1, y1, z1))
     clouds = {"above": (np.vstack([top, _slab_seen(ABOVE, *stump)]), ABOVE),
               "oblique": (np.vstack([top, *faces, _slab_seen(OBLIQUE, *stump)]), OBLIQUE)}
@@ -133,8 +114,8 @@ SLAB_UP = ("IfcSlab", "slab_up", (-4.0, -4.0, 3.5), (4.0, 4.0, 3.8))
 def test_deck_formwork_a_slab_thickness_below_a_planned_slab_is_not_built(tmp_path, noise_m):
     plan = read_ifc(make_ifc(tmp_path / "plan.ifc", [SLAB_UP]))
     top = SLAB_UP[3][2]
-    deck = {"above": (_plane(2, DECK, (-4, -4, 0), (4, 4, 0)), np.array([0.0, 0.0, 30.0]))}
-    cast = {"above": (_plane(2, top, (-4, -4, 0), (4, 4, 0)), np.array([0.0, 0.0, 30.0]))}
+    deck = {"above": (plane(2, DECK, (-4, -4, 0), (4, 4, 0)), np.array([0.0, 0.0, 30.0]))}
+    cast = {"above": (plane(2, top, (-4, -4, 0), (4, 4, 0)), np.array([0.0, 0.0, 30.0]))}
     on_deck = element_statuses(_model(deck, noise_m), plan.elements)[0]
     slab = element_statuses(_model(cast, noise_m), plan.elements)[0]
     assert slab.status == "built" and slab.reason is None, slab
