@@ -20,7 +20,8 @@ from edgeagent.store.progress import PROGRESS_CHANGED, load_progress
 from tests.agent.conftest import wait_for
 from tests.notify.conftest import mosquitto, receiver  # noqa: F401 - the real broker and HTTP receiver fixtures
 from tests.progress.ifc_maker import make_ifc
-from tests.progress.test_status import AOI, NOT_BUILT, PLAN, T0, TOP, _cloud, _hidden, _plane
+from tests.progress.scene import hidden, plane
+from tests.progress.test_status import AOI, NOT_BUILT, PLAN, T0, TOP, _cloud
 
 
 def _cloud_with_the_column() -> np.ndarray:
@@ -28,9 +29,9 @@ def _cloud_with_the_column() -> np.ndarray:
     the scene but what the column hides."""
     (x0, y0, z0), (x1, y1, z1) = NOT_BUILT[2], NOT_BUILT[3]
     rest = _cloud()
-    rest = rest[~_hidden(rest, NOT_BUILT[2], NOT_BUILT[3])]
-    return np.vstack([rest, _plane(2, z1, (x0, y0, 0), (x1, y1, 0)), _plane(0, x0, (0, y0, z0), (0, y1, z1)),
-                      _plane(1, y0, (x0, 0, z0), (x1, 0, z1))])
+    rest = rest[~hidden(rest, TOP, NOT_BUILT[2], NOT_BUILT[3])]
+    return np.vstack([rest, plane(2, z1, (x0, y0, 0), (x1, y1, 0)), plane(0, x0, (0, y0, z0), (0, y1, z1)),
+                      plane(1, y0, (x0, 0, z0), (x1, 0, z1))])
 
 
 def _model(cloud: np.ndarray) -> SiteModel:
