@@ -20,7 +20,13 @@ from collections.abc import Callable
 from typing import Any
 
 from edgeagent.progress.ifc import IfcPlan, parse_ifc_to_site, read_ifc
-from edgeagent.progress.status import ProgressParams, element_statuses, status_counts
+from edgeagent.progress.status import (
+    PlanGeometry,
+    ProgressParams,
+    element_statuses,
+    plan_geometry,
+    status_counts,
+)
 
 __all__ = ["LiveProgress", "read_plan"]
 
@@ -48,6 +54,8 @@ class LiveProgress:
         self._clock = clock
         self._wall = wall_clock
         self._judged: float | None = None
+        #: The plan's geometry on the model's grid (the same for every judgement of one plan and grid).
+        self._geometry: PlanGeometry | None = None
         #: Judgements written since start, and the seconds of the last one (status step and write).
         self.judgements = 0
         self.last_seconds: float | None = None
@@ -67,7 +75,9 @@ class LiveProgress:
         if not self.due():
             return None
         t0 = _time.perf_counter()
-        statuses = element_statuses(model, self.plan.elements, self.params)
+        if self._geometry is None or self._geometry.grid != model.grid:
+            self._geometry = plan_geometry(model.grid, self.plan.elements, self.params)
+        statuses = element_statuses(model, self.plan.elements, self.params, geometry=self._geometry)
         rows = [s.to_json() for s in statuses]
         run = write if write is not None else (lambda fn: fn())
         now = self._wall()

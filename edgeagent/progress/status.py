@@ -84,7 +84,7 @@ from dataclasses import dataclass
 import numpy as np
 
 __all__ = ["ProgressParams", "ElementStatus", "surface_cells", "status_counts", "element_statuses", "STATUSES", "NUDGE_M",
-           "outward_triangles"]
+           "outward_triangles", "PlanGeometry", "plan_geometry"]
 
 #: The statuses, in the order the table and the counts list them.
 STATUSES = ("built", "partly built", "not built", "unseen")
@@ -301,14 +301,23 @@ def _fraction(a: int, b: int) -> float | None:
     return None if b == 0 else round(a / b, 4)
 
 
-def element_statuses(model, elements: Sequence, params: ProgressParams | None = None) -> list[ElementStatus]:
-    """Each element's status against ``model`` (a :class:`~edgeagent.sitemodel.model.SiteModel`), in the order
-    given; ``elements`` carry ``global_id, ifc_class, name, storey, vertices, faces`` (site frame, m), as
-    :class:`edgeagent.progress.ifc.IfcElement` does."""
+@dataclass(frozen=True)
+class PlanGeometry:
+    """What the rule needs of the plan's elements on one grid, the model aside: each element's cells, which of
+    its samples are visible surface, and the voxels two elements claim. It depends on the elements, the grid
+    and the parameters only, so a daemon judging one plan again and again computes it once
+    (:func:`plan_geometry`)."""
+
+    grid: object
+    params: ProgressParams
+    cells: tuple[_Cells, ...]
+    visible: tuple[np.ndarray, ...]
+    claimed: np.ndarray
+
+
+def plan_geometry(grid, elements: Sequence, params: ProgressParams | None = None) -> PlanGeometry:
+    """The :class:`PlanGeometry` of ``elements`` (as :func:`element_statuses` takes them) on ``grid``."""
     p = params or ProgressParams()
-    grid = model.grid
-    v = grid.voxel_m
-    nz = grid.shape[2]
     cells = [_cells(grid, e.vertices, e.faces, p) for e in elements]
     # Samples inside another element's body are no surface (module docstring): out before anything else.
     visible = [~h for h in _inside_others(cells, elements)]
@@ -319,6 +328,22 @@ def element_statuses(model, elements: Sequence, params: ProgressParams | None = 
                                  for c, s in zip(cells, visible, strict=True)])
         uniq, count = np.unique(owners, return_counts=True)
         claimed = uniq[count > 1]
+    return PlanGeometry(grid, p, tuple(cells), tuple(visible), claimed)
+
+
+def element_statuses(model, elements: Sequence, params: ProgressParams | None = None,
+                     geometry: PlanGeometry | None = None) -> list[ElementStatus]:
+    """Each element's status against ``model`` (a :class:`~edgeagent.sitemodel.model.SiteModel`), in the order
+    given; ``elements`` carry ``global_id, ifc_class, name, storey, vertices, faces`` (site frame, m), as
+    :class:`edgeagent.progress.ifc.IfcElement` does. ``geometry``: their :func:`plan_geometry` on the model's
+    grid with these parameters, when the caller keeps it (computed here when None, or for another grid)."""
+    p = params or ProgressParams()
+    grid = model.grid
+    v = grid.voxel_m
+    nz = grid.shape[2]
+    if geometry is None or geometry.grid != grid or geometry.params != p or len(geometry.cells) != len(elements):
+        geometry = plan_geometry(grid, elements, p)
+    cells, visible, claimed = geometry.cells, geometry.visible, geometry.claimed
     rows = model.rows()
     n_rows = len(rows["keys"])
     order = np.argsort(rows["keys"]) if n_rows else np.zeros(0, np.int64)
