@@ -3,7 +3,8 @@
 :func:`annotate_ifc` opens the input with ifcopenshell, adds (or edits) the property set through
 ``ifcopenshell.api.pset`` on each element that has a status (Status, ObservedFraction, SeenFraction, LastSeen as
 ISO 8601 UTC text, Cameras as a comma list, PlannedDate as an IfcDate, absent when the element has none,
-BehindPlan as an IfcLogical: TRUE, FALSE or UNKNOWN for the report's null) and writes the copy atomically (a
+BehindPlan as an IfcLogical: TRUE, FALSE or UNKNOWN for the report's null, Reason as text: ``hollow``,
+``enclosed``, ``low top`` for a not-built element whose surface something else occupies, empty for none) and writes the copy atomically (a
 temp file in the same folder, then a rename); the input file is never written.
 """
 
@@ -32,14 +33,16 @@ def iso_utc(t: float | None) -> str:
 def pset_values(e: ElementStatus) -> dict[str, object]:
     """The property set's values for one element (pure). ObservedFraction is -1 when nothing was seen (IFC
     has no null real; the Status says ``unseen``). PlannedDate is the ISO date or None (no property),
-    BehindPlan True, False or None (written as IfcLogical UNKNOWN): :func:`annotate_ifc` types them."""
+    BehindPlan True, False or None (written as IfcLogical UNKNOWN): :func:`annotate_ifc` types them. Reason
+    is the report's reason (temporary work in the element's place), empty for none (as LastSeen)."""
     return {"Status": e.status,
             "ObservedFraction": -1.0 if e.observed_fraction is None else float(e.observed_fraction),
             "SeenFraction": float(e.seen_fraction),
             "LastSeen": iso_utc(e.last_seen),
             "Cameras": ",".join(e.cameras),
             "PlannedDate": e.planned_date,
-            "BehindPlan": e.behind_plan}
+            "BehindPlan": e.behind_plan,
+            "Reason": e.reason or ""}
 
 
 def annotate_ifc(src: str | Path, out: str | Path, statuses: Iterable[ElementStatus]) -> Path:

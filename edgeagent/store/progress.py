@@ -8,6 +8,12 @@ in a row said it (a judgement that says a third status starts the count again at
 *confirmed change*: ``changed_at``, ``previous_status`` and, when notifying, one ``progress_changed`` event.
 With ``confirm = 1`` every differing judgement is a change.
 
+**The reason** (``reason``: ``hollow``, ``enclosed``, ``low top``, why an element with its surface occupied is
+judged not built: temporary work in its place, :mod:`edgeagent.progress.status`) goes with the stored status: a
+judgement that agrees with the stored status (or confirms a change) writes its reason, None included; one
+whose status is still pending leaves the stored reason, so a row never shows ``built`` with the reason of a
+pending ``not built``.
+
 The store only moves the rows; :mod:`edgeagent.progress` judges the elements (the store never imports it).
 """
 
@@ -22,8 +28,9 @@ from typing import Any
 from edgeagent.redact import redact
 from edgeagent.store.records import ProgressElementRow
 
-__all__ = ["PROGRESS_CHANGED", "PROGRESS_IFC_FAILED", "PROGRESS_STATUSES", "step_status", "save_progress",
-           "load_progress", "progress_counts", "progress_changed_since", "status_totals"]
+__all__ = ["PROGRESS_CHANGED", "PROGRESS_IFC_FAILED", "PROGRESS_STATUSES", "PROGRESS_REASONS", "step_status",
+           "save_progress", "load_progress", "progress_counts", "reason_counts", "reason_totals",
+           "progress_changed_since", "status_totals"]
 
 #: The alarm kind (and outbox event kind) of a confirmed status change of an element.
 PROGRESS_CHANGED = "progress_changed"
@@ -31,6 +38,8 @@ PROGRESS_CHANGED = "progress_changed"
 PROGRESS_IFC_FAILED = "progress_ifc_failed"
 #: The statuses, in the order the tables and counts list them (as :data:`edgeagent.progress.status.STATUSES`).
 PROGRESS_STATUSES = ("built", "partly built", "not built", "unseen")
+#: The reasons a not-built element's surface is occupied by something else (as :data:`edgeagent.progress.status.REASONS`).
+PROGRESS_REASONS = ("hollow", "enclosed", "low top")
 
 
 def step_status(stored: tuple[str, str | None, int] | None, judged: str,
@@ -54,13 +63,19 @@ def _label(el: Mapping[str, Any]) -> str:
     return f"{el['name'] or el['global_id']} ({where})"
 
 
+def _reason(el: Mapping[str, Any]) -> str | None:
+    r = el.get("reason")
+    return None if r is None else str(r)
+
+
 def save_progress(store: Any, elements: Sequence[Mapping[str, Any]], *, now: float | None = None, confirm: int = 2,
                   notify: bool = True) -> list[dict[str, Any]]:
     """Store one judgement of every element of the plan (dicts as
     :meth:`edgeagent.progress.status.ElementStatus.to_json` gives them) through the rule (module docstring),
     in one transaction with the ``progress_changed`` events of the confirmed changes (``notify``); rows of
     elements no longer in the plan are deleted. Returns the confirmed changes (``global_id``, ``name``,
-    ``ifc_class``, ``storey``, ``from``, ``to``, ``observed_fraction``), in the order given.
+    ``ifc_class``, ``storey``, ``from``, ``to``, ``observed_fraction``, ``reason``), in the order given. An
+    element's ``reason`` (None when absent) is stored with the status it goes with (module docstring).
 
     A failed write (StoreError: a full disk, a locked database) rolls back whole: the stored statuses,
     pending counts and events are those of the judgement before. The event is an ``info`` alarm raised and
@@ -68,8 +83,9 @@ def save_progress(store: Any, elements: Sequence[Mapping[str, Any]], *, now: flo
     t = _time.time() if now is None else float(now)
     changes: list[dict[str, Any]] = []
     with store._write("saving the plan's progress") as c:
-        stored = {r[0]: (r[1], r[2], int(r[3])) for r in
-                  c.execute("SELECT global_id, status, pending_status, pending_count FROM progress_elements")}
+        rows = c.execute("SELECT global_id, status, pending_status, pending_count, reason FROM progress_elements").fetchall()
+        stored = {r[0]: (r[1], r[2], int(r[3])) for r in rows}
+        reasons = {r[0]: r[4] for r in rows}
         seen: set[str] = set()
         for el in elements:
             gid = str(el["global_id"])
@@ -81,20 +97,23 @@ def save_progress(store: Any, elements: Sequence[Mapping[str, Any]], *, now: flo
             evidence = (el["observed_fraction"], float(el["seen_fraction"]), json.dumps(list(el["cameras"])),
                         el["first_seen"], el["last_seen"])
             names = (str(el["ifc_class"]), str(el["name"]), str(el["storey"]))
+            # The reason goes with the stored status: a judgement still pending leaves it (module docstring).
+            reason = _reason(el) if status == str(el["status"]) else reasons.get(gid)
             if before is None:
                 c.execute("INSERT INTO progress_elements (global_id, ifc_class, name, storey, status, observed_fraction, "
-                          "seen_fraction, cameras, first_seen, last_seen, first_judged, judged_at) "
-                          "VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)", (gid, *names, status, *evidence, t, t))
+                          "seen_fraction, cameras, first_seen, last_seen, first_judged, judged_at, reason) "
+                          "VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)", (gid, *names, status, *evidence, t, t, reason))
                 continue
             c.execute("UPDATE progress_elements SET ifc_class = ?, name = ?, storey = ?, status = ?, observed_fraction = ?, "
                       "seen_fraction = ?, cameras = ?, first_seen = ?, last_seen = ?, judged_at = ?, pending_status = ?, "
-                      "pending_count = ? WHERE global_id = ?", (*names, status, *evidence, t, pending, count, gid))
+                      "pending_count = ?, reason = ? WHERE global_id = ?",
+                      (*names, status, *evidence, t, pending, count, reason, gid))
             if not changed:
                 continue
             c.execute("UPDATE progress_elements SET changed_at = ?, previous_status = ? WHERE global_id = ?",
                       (t, before[0], gid))
             change = {"global_id": gid, "name": names[1], "ifc_class": names[0], "storey": names[2], "from": before[0],
-                      "to": status, "observed_fraction": el["observed_fraction"]}
+                      "to": status, "observed_fraction": el["observed_fraction"], "reason": reason}
             changes.append(change)
             if notify:
                 _queue_progress_changed(store, c, change, t)
@@ -105,12 +124,12 @@ def save_progress(store: Any, elements: Sequence[Mapping[str, Any]], *, now: flo
 
 
 def _queue_progress_changed(store: Any, c: sqlite3.Connection, ch: Mapping[str, Any], t: float) -> None:
-    msg = redact(f"{_label(ch)}: {ch['from']} -> {ch['to']}")
+    msg = redact(f"{_label(ch)}: {ch['from']} -> {ch['to']}" + (f" ({ch['reason']})" if ch.get("reason") else ""))
     cur = c.execute("INSERT INTO alarms (camera, kind, severity, raised, cleared, message) VALUES (NULL, ?, 'info', ?, ?, ?)",
                     (PROGRESS_CHANGED, t, t, msg))
     store._outbox_add(c, int(cur.lastrowid), "raised", t, extra={
         "global_id": ch["global_id"], "name": ch["name"], "ifc_class": ch["ifc_class"], "storey": ch["storey"],
-        "from": ch["from"], "to": ch["to"], "observed_fraction": ch["observed_fraction"]})
+        "from": ch["from"], "to": ch["to"], "observed_fraction": ch["observed_fraction"], "reason": ch.get("reason")})
 
 
 def _row(r: Any) -> ProgressElementRow:
@@ -119,7 +138,8 @@ def _row(r: Any) -> ProgressElementRow:
         observed_fraction=r["observed_fraction"], seen_fraction=float(r["seen_fraction"]),
         cameras=tuple(json.loads(r["cameras"])), first_seen=r["first_seen"], last_seen=r["last_seen"],
         first_judged=float(r["first_judged"]), judged_at=float(r["judged_at"]), changed_at=r["changed_at"],
-        previous_status=r["previous_status"], pending_status=r["pending_status"], pending_count=int(r["pending_count"]))
+        previous_status=r["previous_status"], pending_status=r["pending_status"], pending_count=int(r["pending_count"]),
+        reason=r["reason"])
 
 
 def _has_table(reader: Any) -> bool:
@@ -145,6 +165,29 @@ def progress_counts(reader: Any) -> list[tuple[str, str, dict[str, int]]]:
         counts = out.setdefault((r["storey"], r["ifc_class"]), dict.fromkeys(PROGRESS_STATUSES, 0))
         counts[r["status"]] = int(r["n"])
     return [(s, k, n) for (s, k), n in out.items()]
+
+
+def reason_counts(reader: Any) -> list[tuple[str, str, dict[str, int]]]:
+    """``(storey, ifc_class, {reason: n})`` per storey and class of the elements stored with a reason (temporary
+    work in their place; every reason named, 0 when none), by storey then class; one grouped query; [] without
+    the table or such rows."""
+    if not _has_table(reader):
+        return []
+    out: dict[tuple[str, str], dict[str, int]] = {}
+    for r in reader._read("SELECT storey, ifc_class, reason, count(*) AS n FROM progress_elements WHERE reason IS NOT NULL "
+                          "GROUP BY storey, ifc_class, reason ORDER BY storey, ifc_class"):
+        counts = out.setdefault((r["storey"], r["ifc_class"]), dict.fromkeys(PROGRESS_REASONS, 0))
+        counts[r["reason"]] = counts.get(r["reason"], 0) + int(r["n"])
+    return [(s, k, n) for (s, k), n in out.items()]
+
+
+def reason_totals(reader: Any) -> dict[str, int]:
+    """Elements stored with each reason over the whole plan (every reason named; all 0 without such rows)."""
+    totals = dict.fromkeys(PROGRESS_REASONS, 0)
+    for _, _, counts in reason_counts(reader):
+        for s, n in counts.items():
+            totals[s] = totals.get(s, 0) + n
+    return totals
 
 
 def status_totals(reader: Any) -> dict[str, int]:

@@ -37,7 +37,7 @@ from edgeagent.geometry import pose_deviation, sim3_parts, to_crane_reference
 from edgeagent.store.beat import read_beat
 from edgeagent.store.blobs import decode_cloud
 from edgeagent.store.lock import daemon_holds_lock, lock_path
-from edgeagent.store.progress import status_totals
+from edgeagent.store.progress import reason_totals, status_totals
 from edgeagent.store.records import (
     AgentInfo,
     Alarm,
@@ -949,6 +949,7 @@ class StoreReader(ReadAPI):
             }
             counts = self.counts()
             totals = status_totals(self)
+            reasons = reason_totals(self)
         return Snapshot(
             path=str(self.path),
             now=now,
@@ -959,6 +960,7 @@ class StoreReader(ReadAPI):
             registrations_total=counts["registrations"],
             clouds_total=counts["clouds"],
             progress=totals if any(totals.values()) else None,
+            progress_reasons=reasons if any(totals.values()) else None,
         )
 
 

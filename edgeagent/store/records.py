@@ -329,6 +329,9 @@ class Snapshot:
     clouds_total: int = 0
     #: Elements of the as-planned IFC per status as the daemon last judged them (None: no judged element).
     progress: dict[str, int] | None = None
+    #: Of those, the elements stored with each reason (temporary work in their place: ``hollow``, ``enclosed``, ``low
+    #: top``; every reason named); None with ``progress``.
+    progress_reasons: dict[str, int] | None = None
 
     @property
     def active_alarms(self) -> tuple[Alarm, ...]:
@@ -340,7 +343,8 @@ class Snapshot:
     def as_dict(self) -> dict[str, Any]:
         """JSON-ready, as ``edgeagent status --json`` prints it and ``/api/stats`` serves it: ``running``,
         ``agent``, ``cameras`` (one object per camera), ``active_alarms``, totals and ``progress`` (the plan's elements
-        per status, null without a judged plan). Times are UNIX
+        per status, null without a judged plan) with ``progress_reasons`` (of those, how many are not built with
+        each reason: temporary work in their place; null with ``progress``). Times are UNIX
         seconds, ages seconds, distances metres."""
         return {
             "database": self.path,
@@ -353,6 +357,7 @@ class Snapshot:
             "registrations_total": self.registrations_total,
             "clouds_total": self.clouds_total,
             "progress": None if self.progress is None else dict(self.progress),
+            "progress_reasons": None if self.progress_reasons is None else dict(self.progress_reasons),
         }
 
 
@@ -428,7 +433,8 @@ class ProgressElementRow:
     """A row of ``progress_elements``: one element of the as-planned IFC as the daemon last judged it against
     the site model: its confirmed ``status``, the evidence of the last judgement (fractions, cameras, times),
     when its status last changed (``changed_at``, None: as first judged) and from what (``previous_status``),
-    and a differing status not yet confirmed (``pending_status``, said ``pending_count`` judgements in a row)."""
+    and a differing status not yet confirmed (``pending_status``, said ``pending_count`` judgements in a row), and
+    the ``reason`` of a not-built status whose surface something else occupies."""
 
     global_id: str
     ifc_class: str
@@ -446,3 +452,6 @@ class ProgressElementRow:
     previous_status: str | None
     pending_status: str | None
     pending_count: int
+    #: Why the stored status is ``not built`` though the element's surface is occupied (temporary work in its place:
+    #: ``hollow``, ``enclosed``, ``low top``; docs/progress.md), from the last judgement that agreed with it; None.
+    reason: str | None = None

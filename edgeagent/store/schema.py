@@ -233,6 +233,11 @@ MIGRATIONS: tuple[str, ...] = (
     );
     CREATE INDEX progress_elements_changed ON progress_elements(changed_at);
     """,
+    # 12: why an element is judged not built though its surface is occupied (temporary work in its place:
+    # 'hollow', 'enclosed', 'low top'; edgeagent.progress.status), of the last judgement; NULL for none
+    """
+    ALTER TABLE progress_elements ADD COLUMN reason TEXT;
+    """,
 )
 
 SCHEMA_VERSION = len(MIGRATIONS)

@@ -45,7 +45,7 @@ from textual.worker import Worker, WorkerState
 
 from edgeagent.errors import EdgeAgentError
 from edgeagent.redact import redact
-from edgeagent.store.progress import progress_changed_since, progress_counts
+from edgeagent.store.progress import progress_changed_since, progress_counts, reason_counts
 from edgeagent.store.reader import StoreReader, acknowledge_alarm, crane_geometry_from_config
 from edgeagent.store.records import Alarm, SiteChangeRow, Snapshot
 from edgeagent.store.sitemodel import load_change_regions
@@ -298,12 +298,14 @@ class DashboardApp(App[None]):
 
     def _read_progress(self, reader: StoreReader, now: float) -> ProgressData | None:
         """The plan's counts per storey and class and the elements changed since this host's local midnight
-        (two queries); None while there are no judged elements and no [progress] ifc (no pane)."""
+        (three queries: the third, those with temporary work in their place); None while there are no judged
+        elements and no [progress] ifc (no pane)."""
         counts = tuple(progress_counts(reader))
         if not counts and not self.show_progress:
             return None
         since = local_day_start(now)
-        return ProgressData(counts, tuple(progress_changed_since(reader, since, PROGRESS_LIMIT)), since)
+        return ProgressData(counts, tuple(progress_changed_since(reader, since, PROGRESS_LIMIT)), since,
+                            tuple(reason_counts(reader)))
 
     @staticmethod
     def _progress_pane(data: ProgressData | None = None) -> Vertical:

@@ -81,8 +81,13 @@ def status_text(snap: Snapshot, site_name: str = "", intervals: dict[str, float]
     lines.append(f"{len(snap.cameras)} cameras{': ' + counts if counts else ''} · {snap.registrations_total} registrations · "
                  f"{snap.clouds_total} clouds · {len(snap.active_alarms)} active alarms")
     if snap.progress is not None:
+        reasons = ", ".join(f"{n} {r}" for r, n in (snap.progress_reasons or {}).items() if n)
+
+        def part(s: str, n: int) -> str:  # the not-built count says how many have temporary work in their place
+            return f"{n} {s}" + (f" ({reasons})" if s == "not built" and reasons else "")
+
         lines.append(f"plan: {sum(snap.progress.values())} elements as last judged: "
-                     + ", ".join(f"{n} {s}" for s, n in snap.progress.items()))
+                     + ", ".join(part(s, n) for s, n in snap.progress.items()))
     lines.append("")
     if snap.cameras:
         heads = [label for _, label in CAMERA_COLUMNS] + ["Health"]

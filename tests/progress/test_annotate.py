@@ -4,6 +4,7 @@ file is left byte for byte as it was."""
 
 from __future__ import annotations
 
+import dataclasses
 import json
 
 import ifcopenshell
@@ -35,6 +36,7 @@ def test_the_annotated_copy_carries_the_reports_figures(site, capsys):  # noqa: 
         assert ps["SeenFraction"] == pytest.approx(e["seen_fraction"])
         assert ps["LastSeen"] == iso_utc(e["last_seen"])
         assert ps["Cameras"] == ",".join(e["cameras"])
+        assert ps["Reason"] == (e["reason"] or "")
     assert {ifcopenshell.util.element.get_psets(f.by_guid(e["global_id"]))[PSET]["Status"]
             for e in doc["elements"]} == {"built", "partly built", "not built", "unseen"}
     # The original carries no such set.
@@ -62,6 +64,26 @@ def test_an_element_without_a_status_gets_none_and_reannotating_edits_in_place(s
     assert len(rels) == 1
     ps2 = ifcopenshell.util.element.get_psets(h.by_guid(a.GlobalId))[PSET]
     assert ps2["Status"] == "not built" and ps2["LastSeen"] == "" and ps2["Cameras"] == ""
+    assert ps["Reason"] == "" and ps2["Reason"] == ""
+
+
+def test_the_reason_of_temporary_work_reads_back(site, tmp_path):  # noqa: F811
+    """A not-built element whose surface something else occupies carries its reason; annotated again without
+    one, the property is emptied (one set still)."""
+    _, _, ifc = site
+    f = ifcopenshell.open(str(ifc))
+    a, b = f.by_type("IfcColumn")[:2]
+    sts = [ElementStatus(a.GlobalId, "IfcColumn", a.Name, "Level 0", "not built", 10, 9, 1, 0.9, 1.0, ("top",), 1.7e9,
+                         1.7e9, reason="enclosed"),
+           ElementStatus(b.GlobalId, "IfcColumn", b.Name, "Level 0", "not built", 12, 8, 4, 0.67, 1.0, ("top",), 1.7e9,
+                         1.7e9, reason="low top", top_drop_m=0.22)]
+    g = ifcopenshell.open(str(annotate_ifc(ifc, tmp_path / "reasons.ifc", sts)))
+    assert [ifcopenshell.util.element.get_psets(g.by_guid(x.GlobalId))[PSET]["Reason"] for x in (a, b)] == [
+        "enclosed", "low top"]
+    again = annotate_ifc(tmp_path / "reasons.ifc", tmp_path / "again.ifc", [dataclasses.replace(sts[0], reason=None)])
+    h = ifcopenshell.open(str(again))
+    assert ifcopenshell.util.element.get_psets(h.by_guid(a.GlobalId))[PSET]["Reason"] == ""
+    assert ifcopenshell.util.element.get_psets(h.by_guid(b.GlobalId))[PSET]["Reason"] == "low top"  # not re-judged
 
 
 def test_refuses_to_overwrite_the_input(site):  # noqa: F811

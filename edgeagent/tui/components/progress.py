@@ -1,7 +1,9 @@
 """The Progress pane: the as-planned IFC's elements as the daemon last judged them (``progress_elements``,
 :mod:`edgeagent.store.progress`): counts per storey and class (rows storey x class, columns built / partly /
-not built / unseen), and beside them the elements whose status changed today, newest first. "Today" is the
-local day of the dashboard's host: from its local midnight (:func:`local_day_start`) to now."""
+not built / of those, with temporary work in their place / unseen), and beside them the elements whose status
+changed today, newest first, with the reason of a not-built status whose surface something else occupies
+(``hollow``, ``enclosed``, ``low top``: docs/progress.md, "Temporary work"). "Today" is the local day of the
+dashboard's host: from its local midnight (:func:`local_day_start`) to now."""
 
 from __future__ import annotations
 
@@ -23,9 +25,9 @@ __all__ = ["ProgressData", "ProgressPane", "ProgressCountsTable", "ProgressChang
 #: The statuses counted, in column order (as :data:`edgeagent.store.progress.PROGRESS_STATUSES`).
 STATUSES = ("built", "partly built", "not built", "unseen")
 COUNT_COLUMNS = (("storey", "Storey"), ("class", "Class"), ("built", "Built"), ("partly", "Partly"),
-                 ("not_built", "Not built"), ("unseen", "Unseen"), ("total", "Total"))
+                 ("not_built", "Not built"), ("temporary", "Temp. work"), ("unseen", "Unseen"), ("total", "Total"))
 CHANGE_COLUMNS = (("changed", "Changed (local)"), ("element", "Element"), ("class", "Class"), ("storey", "Storey"),
-                  ("from", "From"), ("to", "To"), ("observed", "Observed"))
+                  ("from", "From"), ("to", "To"), ("reason", "Reason"), ("observed", "Observed"))
 
 
 @dataclass(frozen=True)
@@ -36,6 +38,8 @@ class ProgressData:
     changed: tuple[ProgressElementRow, ...]
     #: The local midnight the changes are read from (UNIX s).
     since: float
+    #: ``(storey, class, {reason: n})`` of the elements stored with a reason (:func:`edgeagent.store.progress.reason_counts`).
+    reasons: tuple[tuple[str, str, dict[str, int]], ...] = ()
 
     @property
     def elements(self) -> int:
@@ -48,17 +52,20 @@ def local_day_start(now: float) -> float:
     return time.mktime((t.tm_year, t.tm_mon, t.tm_mday, 0, 0, 0, 0, 0, -1))
 
 
-def count_cells(storey: str, ifc_class: str, counts: dict[str, int]) -> tuple[str, ...]:
-    """A counts row: storey (``-`` for none), class, one count per status, the total."""
-    return (storey or dash, ifc_class, *(str(counts.get(s, 0)) for s in STATUSES), str(sum(counts.values())))
+def count_cells(storey: str, ifc_class: str, counts: dict[str, int], temporary: int = 0) -> tuple[str, ...]:
+    """A counts row: storey (``-`` for none), class, one count per status (after ``not built``, how many of
+    those have temporary work in their place: ``temporary``), the total."""
+    per = [str(counts.get(s, 0)) for s in STATUSES]
+    return (storey or dash, ifc_class, *per[:3], str(temporary), *per[3:], str(sum(counts.values())))
 
 
 def change_cells(r: ProgressElementRow) -> tuple[str, ...]:
     """A change row: when (local clock time), the element (its name, else its GlobalId), class, storey, the
-    status before and after, the observed fraction of the last judgement."""
+    status before and after, the reason (a dash for none), the observed fraction of the last judgement."""
     when = dash if r.changed_at is None else time.strftime("%H:%M:%S", time.localtime(r.changed_at))
     obs = dash if r.observed_fraction is None else f"{r.observed_fraction:.2f}"
-    return (when, r.name or r.global_id, r.ifc_class, r.storey or dash, r.previous_status or dash, r.status, obs)
+    return (when, r.name or r.global_id, r.ifc_class, r.storey or dash, r.previous_status or dash, r.status,
+            r.reason or dash, obs)
 
 
 class ProgressCountsTable(DataTable):
@@ -73,21 +80,24 @@ class ProgressCountsTable(DataTable):
         for key, label in COUNT_COLUMNS:
             self.add_column(label, key=key)
         if self._pending is not None:
-            self.show(self._pending)
+            self.show(*self._pending)
 
-    def show(self, counts: tuple[tuple[str, str, dict[str, int]], ...]) -> None:
+    def show(self, counts: tuple[tuple[str, str, dict[str, int]], ...],
+             reasons: tuple[tuple[str, str, dict[str, int]], ...] = ()) -> None:
+        """``counts`` per storey and class; ``reasons``: the elements with temporary work in their place, likewise."""
         if not self.columns:  # shown before it was mounted (a pane mounted by a poll): once it is
-            self._pending = counts
+            self._pending = (counts, reasons)
             return
-        if counts == self._rows:
+        if (counts, reasons) == self._rows:
             return
         self.clear()
+        temporary = {(s, k): sum(c.values()) for s, k, c in reasons}
         added = []
         for storey, ifc_class, c in counts:
-            added.append(count_cells(storey, ifc_class, c))
+            added.append(count_cells(storey, ifc_class, c, temporary.get((storey, ifc_class), 0)))
             self.add_row(*added[-1], key=f"{storey}/{ifc_class}")
         fit_columns(self, [k for k, _ in COUNT_COLUMNS], added)
-        self._rows = counts
+        self._rows = (counts, reasons)
 
 
 class ProgressChangesTable(DataTable):
@@ -151,5 +161,5 @@ class ProgressPane(Horizontal):
         if not counts or not changes:  # not composed yet: on_mount shows it
             self._pending = data
             return
-        counts.first().show(data.counts)
+        counts.first().show(data.counts, data.reasons)
         changes.first().show(data.changed)
