@@ -10,9 +10,10 @@ Order of work (each step fails fast with the error class of its stage):
 check, migrations, cameras; the live site model) → ``init_notify`` (the outbox sender's sinks) →
 ``init_alarms`` (:class:`AlarmMonitor` resumed from the store, and the
 :class:`~edgeagent.daemon.store_guard.StoreGuard` that owns it) → ``init_progress`` (with ``[progress] ifc``:
-the as-planned IFC read and placed once, judged after each site-model save; a file that cannot be read
-raises an alarm, never stops the daemon) → ``init_http`` (the read-only metrics
-endpoint) → ``READY=1`` → ``start_readers`` (:class:`~edgeagent.daemon.supervisor.Supervisor`: one
+whether the plan is judged live; nothing is read yet) → ``init_http`` (the read-only metrics
+endpoint) → ``READY=1`` → ``start_progress`` (the as-planned IFC read and placed on a thread of its own, then
+judged after each site-model save: a large IFC does not hold ``READY=1``; a file that cannot be read raises an
+alarm, never stops the daemon) → ``start_readers`` (:class:`~edgeagent.daemon.supervisor.Supervisor`: one
 :class:`CameraReader` per enabled camera, each in its own process) → ``start_scheduler`` (camera ticks
 on a :class:`~edgeagent.schedule.TickScheduler`; APScheduler for the heartbeat, retention and the site
 model's saves) → the outbox sender thread → the HTTP endpoint.
@@ -94,6 +95,10 @@ class Agent:
         self.bundle: ReferenceBundle | None = None
         self.sitemodel: LiveSiteModel | None = None
         self.progress: LiveProgress | None = None
+        #: The thread that reads the plan after READY=1 (:meth:`start_progress`); None when there is none to read.
+        self.progress_loader: threading.Thread | None = None
+        self._progress_due = False
+        self._progress_lock = threading.Lock()
         self.source: PointmapSource | None = None
         self.retriever: Retriever | None = None
         self.views: CameraViews | None = None
@@ -268,11 +273,9 @@ class Agent:
                                        dense=self.dense)
 
     def init_progress(self) -> None:
-        """With ``[progress] ifc`` (and ``interval_s`` > 0, the site model on): read and place the plan once and
-        judge it after each site-model save (:class:`~edgeagent.progress.live.LiveProgress`). A file that cannot
-        be read or placed never stops the daemon: logged at ERROR with the file and the reason, and the
-        agent-wide ``progress_ifc_failed`` warning raised (cleared by the next start that reads the plan, or
-        that has no plan to read)."""
+        """With ``[progress] ifc`` (and ``interval_s`` > 0, the site model on): the plan is to be read by
+        :meth:`start_progress`, after ``READY=1``; without, any ``progress_ifc_failed`` of an earlier start is
+        cleared. Nothing is read here: a large IFC must not hold the daemon's readiness."""
         from edgeagent.store.progress import PROGRESS_IFC_FAILED
 
         pr = self.cfg.progress
@@ -292,25 +295,54 @@ class Agent:
                         "daemon does not judge the plan live; `edgeagent progress` judges it from the stored clouds")
             clear()
             return
-        from edgeagent.progress.live import LiveProgress, read_plan
+        self._progress_due = True
 
+    def start_progress(self) -> threading.Thread | None:
+        """Read the plan that :meth:`init_progress` found due on a thread of its own (``progress_loader``),
+        the first thing :meth:`start` does, after ``READY=1``; the thread, or None when there is no plan to read."""
+        if not self._progress_due or self.progress_loader is not None:
+            return self.progress_loader
+        self.progress_loader = threading.Thread(target=self._load_progress, name="edgeagent-progress-plan", daemon=True)
+        self.progress_loader.start()
+        return self.progress_loader
+
+    def _load_progress(self) -> None:
+        """The loader thread: read and place the plan once, compute its geometry on the site model's grid, then
+        judge it after each site-model save (:class:`~edgeagent.progress.live.LiveProgress`). A file that cannot
+        be read or placed never stops the daemon: logged at ERROR with the file and the reason, and the
+        agent-wide ``progress_ifc_failed`` warning raised (cleared by the next start that reads the plan, or
+        that has no plan to read). Nothing is written once the daemon stops (the lock :meth:`stop` takes before
+        it closes the database)."""
+        from edgeagent.progress.live import LiveProgress, read_plan
+        from edgeagent.store.progress import PROGRESS_IFC_FAILED
+
+        pr = self.cfg.progress
         t0 = time.perf_counter()
         try:
             plan = read_plan(pr)
+            live = LiveProgress(self.store, plan, interval_s=pr.interval_s, confirm=pr.confirm, notify=pr.notify)
+            live.prepare(self.sitemodel.model.grid)
         except Exception as exc:  # noqa: BLE001 - a plan that cannot be read must not stop the cameras
             reason = redact(str(exc) if isinstance(exc, EdgeAgentError) else f"{type(exc).__name__}: {exc}")
-            log.error("progress: [progress] ifc = %s cannot be read or placed: %s; the daemon runs on without judging "
-                      "the plan", pr.ifc, reason)
-            self.guard.write(lambda: self.store.raise_alarm(
-                PROGRESS_IFC_FAILED, f"[progress] ifc {pr.ifc}: the as-planned IFC could not be read or placed ({reason}); "
-                "progress is not judged (fix the file or the key, then restart)", severity="warning"), data=False)
+            with self._progress_lock:
+                if self.stop_event.is_set():
+                    return
+                log.error("progress: [progress] ifc = %s cannot be read or placed: %s; the daemon runs on without "
+                          "judging the plan", pr.ifc, reason)
+                self.guard.write(lambda: self.store.raise_alarm(
+                    PROGRESS_IFC_FAILED, f"[progress] ifc {pr.ifc}: the as-planned IFC could not be read or placed "
+                    f"({reason}); progress is not judged (fix the file or the key, then restart)", severity="warning"),
+                    data=False)
             return
-        clear()
-        self.progress = LiveProgress(self.store, plan, interval_s=pr.interval_s, confirm=pr.confirm, notify=pr.notify)
-        self.sitemodel.on_saved = self._judge_progress
-        log.info("progress: %s: %d elements (%s, %.1f s), judged after the site model's saves at most every %g s; "
-                 "a status change is confirmed by %d judgement(s)%s", plan.path, len(plan.elements), plan.placement,
-                 time.perf_counter() - t0, pr.interval_s, pr.confirm,
+        with self._progress_lock:
+            if self.stop_event.is_set():
+                return
+            self.guard.write(lambda: self.store.clear_alarm(PROGRESS_IFC_FAILED), data=False)
+            self.progress = live
+            self.sitemodel.on_saved = self._judge_progress
+        log.info("progress: %s: %d elements (%s, read and placed in %.1f s after READY), judged after the site "
+                 "model's saves at most every %g s; a status change is confirmed by %d judgement(s)%s", plan.path,
+                 len(plan.elements), plan.placement, time.perf_counter() - t0, pr.interval_s, pr.confirm,
                  "" if pr.notify else "; no progress_changed events ([progress] notify = false)")
         if pr.notify and self.cfg.notify and not any(n.min_severity == "info" for n in self.cfg.notify):
             log.info("progress: progress_changed events are info: no [[notify]] sink has min_severity = \"info\", so "
@@ -407,9 +439,11 @@ class Agent:
         log.info("camera ticks on %d worker thread(s)", ticks.workers)
 
     def start(self) -> None:
-        """Readers, then the scheduler, the sender and the HTTP endpoint (call :meth:`initialise` first)."""
+        """The plan's reader thread, readers, then the scheduler, the sender and the HTTP endpoint (call
+        :meth:`initialise` first)."""
         if not self._ready:
             raise EdgeAgentError("Agent.start(): call initialise() first")
+        self.start_progress()
         self.start_readers()
         self.start_scheduler()
         if self.sender is not None:
@@ -489,6 +523,10 @@ class Agent:
         if self.sender is not None:
             # Before the database closes; whatever it has not sent stays in the outbox for the next start.
             self.sender.stop(timeout=max(0.5, min(3.0, deadline - time.monotonic() - 1.0)))
+        # The plan's reader writes nothing once the stop event is set (it checks under this lock): wait for a
+        # write it may be in; a read still going is left to the process's exit (a daemon thread).
+        with self._progress_lock:
+            pass
         if busy:
             log.warning("stop: the tick of %s is still running after %.0f s; the database is left open to it "
                         "(closed when the process exits)", ", ".join(busy), timeout)

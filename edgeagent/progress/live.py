@@ -1,7 +1,9 @@
 """The daemon's live progress: the as-planned IFC judged against the site model after its saves.
 
 :class:`LiveProgress` holds the plan the daemon read and placed once at start (:func:`read_plan`: the same
-:func:`~edgeagent.progress.ifc.read_ifc` as ``edgeagent progress``). The daemon hangs :meth:`LiveProgress.judge`
+:func:`~edgeagent.progress.ifc.read_ifc` as ``edgeagent progress``), on a thread of its own after ``READY=1``
+(a large IFC must not hold the daemon's readiness: systemd's start timeout), with the plan's geometry on the
+model's grid computed there too (:meth:`LiveProgress.prepare`). The daemon hangs :meth:`LiveProgress.judge`
 on :attr:`edgeagent.sitemodel.live.LiveSiteModel.on_saved`: after a site-model save, on the site-model job
 (never on a camera tick), every element is judged against the saved copy of the model (the copy the change
 regions were read from) by :func:`~edgeagent.progress.status.element_statuses`, the entry point
@@ -60,6 +62,12 @@ class LiveProgress:
         self.judgements = 0
         self.last_seconds: float | None = None
 
+    def prepare(self, grid: Any) -> None:
+        """Compute the plan's geometry on ``grid`` now (the model's grid: the first judgement then only looks the
+        voxels up); :meth:`judge` computes it itself for a grid it has not."""
+        if self._geometry is None or self._geometry.grid != grid:
+            self._geometry = plan_geometry(grid, self.plan.elements, self.params)
+
     def due(self) -> bool:
         """True when live judging is on and ``interval_s`` has passed since the last judgement written."""
         if self.interval_s <= 0:
@@ -75,8 +83,7 @@ class LiveProgress:
         if not self.due():
             return None
         t0 = _time.perf_counter()
-        if self._geometry is None or self._geometry.grid != model.grid:
-            self._geometry = plan_geometry(model.grid, self.plan.elements, self.params)
+        self.prepare(model.grid)
         statuses = element_statuses(model, self.plan.elements, self.params, geometry=self._geometry)
         rows = [s.to_json() for s in statuses]
         run = write if write is not None else (lambda fn: fn())

@@ -1,13 +1,17 @@
 """The daemon judges the plan live: a real daemon init on a real SQLite file with ``[progress] ifc``, the site
 model fed clouds and saved as the site-model job saves it; the plan's elements are judged against the saved
-copy. A plan that cannot be read never stops the daemon (ERROR log and the ``progress_ifc_failed`` warning),
+copy. The plan is read after ``READY=1``, on a thread of its own (a real start with a real sd_notify socket).
+A plan that cannot be read never stops the daemon (ERROR log and the ``progress_ifc_failed`` warning),
 and a judgement that cannot be written is counted by the store guard and leaves the stored state whole. The last
 test lets the scheduler's own site-model job run."""
 
 from __future__ import annotations
 
 import logging
+import shutil
 import sqlite3
+import tempfile
+from pathlib import Path
 
 from edgeagent.config import load_config
 from edgeagent.daemon import Agent
@@ -29,12 +33,17 @@ def _config(tmp_path, reference, ifc, interval_s: float = 1.0, save_every_s: flo
 
 
 def _start(cfg) -> Agent:
+    """The init steps the plan needs, then its reader thread, waited for."""
     agent = Agent(cfg)
     agent.init_config()
     agent.init_database()
     agent.init_notify()
     agent.init_alarms()
     agent.init_progress()
+    loader = agent.start_progress()
+    if loader is not None:
+        loader.join(60.0)
+        assert not loader.is_alive()
     return agent
 
 
@@ -136,6 +145,47 @@ def test_interval_zero_reads_no_plan(tmp_path, fabricated_reference):
         assert agent.progress is None and PROGRESS_IFC_FAILED not in _active(cfg)  # not read at all
     finally:
         agent.stop()
+
+
+def test_ready_comes_before_the_plan_is_read_and_a_bad_plan_still_raises_the_alarm(tmp_path, reference_tiny):
+    """A real start (``initialise``, ``start``: the tiny site's reference bundle, its retrieval index and the
+    database, no camera) with a real sd_notify socket: READY=1 is sent with nothing of
+    the IFC read (no plan, no alarm yet); the plan's reader thread then reads it. A file that is no IFC is
+    found after READY the same way, and raises ``progress_ifc_failed`` with its reason."""
+    from edgeagent.sdnotify import Notifier
+    from tests.agent.conftest import NotifySocket, wait_for
+
+    ifc = make_ifc(tmp_path / "plan.ifc", PLAN)
+    for plan_file, good in ((ifc, True), (tmp_path / "bad.ifc", False)):
+        if not good:
+            plan_file.write_text("this is not an IFC file\n")
+        cfg = _config(tmp_path, reference_tiny, plan_file)
+        sock_dir = Path(tempfile.mkdtemp(prefix="ea-notify-"))  # AF_UNIX paths are short
+        ns = NotifySocket(sock_dir / "n.sock")
+        agent = Agent(cfg, notifier=Notifier(str(ns.path)))
+        try:
+            agent.initialise()
+            assert ns.seen("READY=1")
+            # Ready, and nothing of the IFC read: no plan, no reader thread yet, no alarm either way.
+            assert agent.progress is None and agent.progress_loader is None
+            assert agent.sitemodel.on_saved is None and PROGRESS_IFC_FAILED not in _active(cfg)
+            agent.start()
+            assert agent.progress_loader is not None
+            agent.progress_loader.join(60.0)
+            if good:
+                assert agent.progress is not None and len(agent.progress.plan.elements) == len(PLAN)
+                assert agent.sitemodel.on_saved is not None
+                assert agent.progress._geometry is not None  # computed on the reader thread, not at a judgement
+                assert PROGRESS_IFC_FAILED not in _active(cfg)
+            else:
+                assert wait_for(lambda c=cfg: PROGRESS_IFC_FAILED in _active(c), 10)
+                msg = _active(cfg)[PROGRESS_IFC_FAILED].message
+                assert str(plan_file) in msg and "cannot open as IFC" in msg
+                assert agent.progress is None and agent.sitemodel.on_saved is None
+        finally:
+            agent.stop()
+            ns.close()
+            shutil.rmtree(sock_dir, ignore_errors=True)
 
 
 def test_the_site_model_job_of_a_started_daemon_judges_the_plan(tmp_path, fabricated_reference):
