@@ -3,7 +3,10 @@
 **Which voxels stand for an element** (:func:`surface_cells`): the voxels of its *visible surface*, not its
 volume. A camera only ever sees the outside of a solid (a column's core stays unknown however long it is
 watched), so counting interior voxels would hold a built column "unseen". The element's triangles are
-sampled every ``voxel_m / 2`` (the centroids of sub-triangles: inside each face, never on an edge); each
+sampled every ``voxel_m / 2`` along both edges from each one's apex (the vertex opposite its longest edge;
+the centroids of the sub-triangles of that grid: inside each face, never on an edge; a triangle that reaches
+into another element's bounding box every ``voxel_m / 2`` along its longest edge in both, a seam's sliver
+sampled however thin: :func:`_sample_triangles`, the whole plan at once); each
 sample moved ``NUDGE_M`` (1 cm) into the solid along the face's normal names an *inner* voxel (the element's
 surface voxels are these), and moved 1 cm out of it an *outer* voxel: the same voxel, unless the face lies on
 a voxel boundary (the sim's columns do), where a cloud's points of that face fall on either side. Left out:
@@ -77,7 +80,6 @@ element (was its surface in view and unoccluded?) is not done yet (docs/progress
 
 from __future__ import annotations
 
-import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -178,31 +180,70 @@ def outward_triangles(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarr
     return tri, n
 
 
-def _samples(vertices: np.ndarray, faces: np.ndarray, step: float,
-             down_z: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Points every ``step`` (m) or closer on each triangle not pointing down, on the face (N, 3), and their
-    faces' outward unit normals (N, 3)."""
-    none = np.zeros((0, 3)), np.zeros((0, 3))
-    if not len(faces):
-        return none
-    tri, n = outward_triangles(vertices, faces)
-    up = n[:, 2] >= down_z
-    tri, n = tri[up], n[up]
-    points, normals = [], []
-    for t, nn in zip(tri, n, strict=True):
-        edge = max(np.linalg.norm(t[1] - t[0]), np.linalg.norm(t[2] - t[1]), np.linalg.norm(t[0] - t[2]))
-        k = max(1, math.ceil(edge / step))
-        # The centroids of the k x k sub-triangles: inside the face, never on its edges (an edge on a voxel
-        # boundary would give its samples to the voxel beside the element).
-        i, j = np.meshgrid(np.arange(k), np.arange(k), indexing="ij")
-        up, down = i + j <= k - 1, i + j <= k - 2
-        a = np.concatenate([i[up] + 1 / 3, i[down] + 2 / 3]) / k
-        b = np.concatenate([j[up] + 1 / 3, j[down] + 2 / 3]) / k
-        points.append(t[0] + a[:, None] * (t[1] - t[0]) + b[:, None] * (t[2] - t[0]))
-        normals.append(np.broadcast_to(nn, (len(a), 3)))
-    if not points:
-        return none
-    return np.concatenate(points), np.concatenate(normals)
+_PATTERNS: dict[tuple[int, int], tuple[np.ndarray, np.ndarray]] = {}
+
+
+def _pattern(k1: int, k2: int) -> tuple[np.ndarray, np.ndarray]:
+    """Barycentric coordinates (a, b) along a triangle's two edges from its apex (``a`` along the first, ``b``
+    along the second and longer): the second edge cut in ``k2`` columns, each column's middle line ``b_j =
+    (j + 1/2) / k2`` inside the triangle (``0 < a < 1 - b_j``) cut in ``ceil((1 - b_j) k1)`` equal parts and their
+    middles taken. Every point strictly inside the triangle (never on an edge: an edge on a voxel boundary
+    would give its samples to the voxel beside the element), every column sampled however thin the triangle
+    is there (its acute corners), and every point of the triangle within about half a column and half a part
+    of a sample."""
+    key = (k1, k2)
+    if key not in _PATTERNS:
+        b_mid = (np.arange(k2) + 0.5) / k2
+        width = 1.0 - b_mid
+        n = np.maximum(1, np.ceil(width * k1 - 1e-9)).astype(np.int64)
+        col = np.repeat(np.arange(k2), n)
+        part = np.arange(int(n.sum())) - np.repeat(np.cumsum(n) - n, n)
+        _PATTERNS[key] = ((part + 0.5) * width[col] / n[col], b_mid[col])
+    return _PATTERNS[key]
+
+
+def _sample_triangles(tri: np.ndarray, n: np.ndarray, step: float,
+                      fine: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Points every ``step`` (m) or closer along both edges from each triangle's apex (the vertex opposite its
+    longest edge: the two edges from it are its shortest), on the triangles (T, 3, 3): (N, 3), their normals
+    (N, 3) and triangle index (N,), triangle by triangle in order (:func:`_pattern`): a long thin face (a slab's
+    side, half of a wall's) gets a few rows along its length, not the square of its length's count. The
+    ``fine`` triangles (T,) bool are cut every ``step`` of their *longest* edge along both (a sliver of the
+    face however thin gets samples). Triangles of one ``(k1, k2)`` at once."""
+    if not len(tri):
+        return np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0, np.int64)
+    opposite = np.stack([np.linalg.norm(tri[:, 2] - tri[:, 1], axis=1), np.linalg.norm(tri[:, 0] - tri[:, 2], axis=1),
+                         np.linalg.norm(tri[:, 1] - tri[:, 0], axis=1)], axis=1)
+    apex = np.argmax(opposite, axis=1)
+    # The apex first, then the ends of its shorter and of its longer edge.
+    nxt, prv = (apex + 1) % 3, (apex + 2) % 3
+    rows = np.arange(len(tri))
+    # |apex - next| is the edge opposite prev, |apex - prev| the one opposite next.
+    next_shorter = opposite[rows, prv] <= opposite[rows, nxt]
+    first, second = np.where(next_shorter, nxt, prv), np.where(next_shorter, prv, nxt)
+    tri = np.stack([tri[rows, apex], tri[rows, first], tri[rows, second]], axis=1)
+    k1 = np.maximum(1, np.ceil(np.linalg.norm(tri[:, 1] - tri[:, 0], axis=1) / step)).astype(np.int64)
+    k2 = np.maximum(1, np.ceil(np.linalg.norm(tri[:, 2] - tri[:, 0], axis=1) / step)).astype(np.int64)
+    if fine is not None and fine.any():
+        k1[fine] = k2[fine] = np.maximum(1, np.ceil(opposite[fine].max(axis=1) / step)).astype(np.int64)
+    pair = k1 * (int(k2.max()) + 1) + k2
+    counts = np.zeros(len(tri), np.int64)
+    groups = []
+    for key in np.unique(pair):
+        sel = np.flatnonzero(pair == key)
+        a, b = _pattern(int(k1[sel[0]]), int(k2[sel[0]]))
+        counts[sel] = len(a)
+        groups.append((sel, a, b))
+    start = np.concatenate([[0], np.cumsum(counts)[:-1]])
+    total = int(counts.sum())
+    pts, nrm = np.empty((total, 3)), np.empty((total, 3))
+    for sel, a, b in groups:
+        t = tri[sel]
+        at = t[:, None, 0] + a[None, :, None] * (t[:, None, 1] - t[:, None, 0]) + b[None, :, None] * (t[:, None, 2] - t[:, None, 0])
+        idx = (start[sel][:, None] + np.arange(len(a))).ravel()
+        pts[idx] = at.reshape(-1, 3)
+        nrm[idx] = np.repeat(n[sel], len(a), axis=0)
+    return pts, nrm, np.repeat(np.arange(len(tri)), counts)
 
 
 @dataclass(frozen=True)
@@ -225,10 +266,34 @@ class _Cells:
     points: np.ndarray
 
 
-def _cells(grid, vertices: np.ndarray, faces: np.ndarray, p: ProgressParams) -> _Cells:
-    pts, nrm = _samples(vertices, faces, grid.voxel_m / 2.0, p.down_normal_z)
-    z_top = float(np.asarray(vertices, np.float64)[:, 2].max()) if len(vertices) else 0.0
-    z_base = float(np.asarray(vertices, np.float64)[:, 2].min()) if len(vertices) else 0.0
+def _plan_cells(grid, bodies: Sequence[tuple[np.ndarray, np.ndarray]],
+                p: ProgressParams) -> tuple[list[_Cells], np.ndarray]:
+    """Every body's (``(vertices, faces)`` per element) :class:`_Cells`, the whole plan's samples at once (one
+    pass over all the triangles, one voxel lookup per offset), and each sample's element (in the cells'
+    order, concatenated)."""
+    tris, norms, owner = [np.zeros((0, 3, 3))], [np.zeros((0, 3))], [np.zeros(0, np.int64)]
+    for i, (vertices, faces) in enumerate(bodies):
+        if not len(faces):
+            continue
+        tri, n = outward_triangles(vertices, faces)
+        up = n[:, 2] >= p.down_normal_z  # faces pointing down are left out
+        tris.append(tri[up])
+        norms.append(n[up])
+        owner.append(np.full(int(up.sum()), i, np.int64))
+    tri_owner = np.concatenate(owner)
+    tri = np.concatenate(tris)
+    # Seams: a triangle that reaches into another element's bounding box is sampled finely (the k * k similar
+    # sub-triangles of its longest edge's k, as every triangle once was): where a face runs into another body,
+    # its visible part beside that body may be a sliver (a column's face within NUDGE_M of the wall that runs
+    # through it) whose voxel is a joint (module docstring); any other face every voxel_m / 2 along its edges.
+    t_lo, t_hi = tri.min(axis=1), tri.max(axis=1)
+    fine = np.zeros(len(tri), bool)
+    for i, (vertices, _) in enumerate(bodies):
+        if len(vertices):
+            v = np.asarray(vertices, np.float64)
+            fine |= np.all((t_hi > v.min(0)) & (t_lo < v.max(0)), axis=1) & (tri_owner != i)
+    pts, nrm, t_of = _sample_triangles(tri, np.concatenate(norms), grid.voxel_m / 2.0, fine)
+    who = tri_owner[t_of]
     qi, inside = grid.ijk(pts - NUDGE_M * nrm)
     qo, outside_ok = grid.ijk(pts + NUDGE_M * nrm)
     qg, guard_ok = grid.ijk(pts + grid.voxel_m * nrm)
@@ -237,9 +302,17 @@ def _cells(grid, vertices: np.ndarray, faces: np.ndarray, p: ProgressParams) -> 
     fo = np.where(outside_ok[inside], grid.flat(np.where(outside_ok[:, None], qo, qi)[inside]), fi)
     fg = np.where(guard_ok[inside], grid.flat(np.where(guard_ok[:, None], qg, qi)[inside]), fi)
     fd = np.where(deep_ok[inside], grid.flat(np.where(deep_ok[:, None], qd, qi)[inside]), fi)
-    nz = nrm[inside, 2]
-    return _Cells(fi, fo, fg, fd, nz > p.up_normal_z, np.abs(nz) <= p.up_normal_z, pts[inside, 2], z_top,
-                  z_base, pts[inside])
+    nz, z, pin, win = nrm[inside, 2], pts[inside, 2], pts[inside], who[inside]
+    top, side = nz > p.up_normal_z, np.abs(nz) <= p.up_normal_z
+    bounds = np.searchsorted(win, np.arange(len(bodies) + 1))
+    cells = []
+    for i, (vertices, _) in enumerate(bodies):
+        a, b = bounds[i], bounds[i + 1]
+        v = np.asarray(vertices, np.float64)
+        z_top = float(v[:, 2].max()) if len(v) else 0.0
+        z_base = float(v[:, 2].min()) if len(v) else 0.0
+        cells.append(_Cells(fi[a:b], fo[a:b], fg[a:b], fd[a:b], top[a:b], side[a:b], z[a:b], z_top, z_base, pin[a:b]))
+    return cells, win
 
 
 def _convex_planes(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray | None:
@@ -258,25 +331,33 @@ def _convex_planes(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray | None
 def _inside_others(cells: list[_Cells], elements: Sequence) -> list[np.ndarray]:
     """Per element, which of its samples lie inside another element's body by more than NUDGE_M (a wall's face
     running through a column is no visible surface); only convex bodies are tested (a box, a straight wall, a
-    column, a slab: the usual case), a concave one hides nothing."""
-    boxes = [(np.asarray(e.vertices, np.float64).min(0), np.asarray(e.vertices, np.float64).max(0))
-             if len(e.vertices) else (np.zeros(3), -np.ones(3)) for e in elements]
+    column, a slab: the usual case), a concave one hides nothing. Only pairs whose bounding boxes overlap are
+    tested, and of an element's samples only those within the other's x range (its samples sorted by x)."""
+    boxes = np.array([(np.asarray(e.vertices, np.float64).min(0), np.asarray(e.vertices, np.float64).max(0))
+                      if len(e.vertices) else (np.zeros(3), -np.ones(3)) for e in elements]).reshape(-1, 2, 3)
+    lo, hi = boxes[:, 0], boxes[:, 1]
+    overlap = np.all((lo[:, None] < hi[None]) & (hi[:, None] > lo[None]), axis=2)
+    np.fill_diagonal(overlap, False)
     planes: dict[int, np.ndarray | None] = {}
     out = []
     for a, c in enumerate(cells):
         hidden = np.zeros(len(c.points), bool)
-        for b, (lo, hi) in enumerate(boxes):
-            if b == a or not len(c.points) or np.any(lo >= boxes[a][1]) or np.any(hi <= boxes[a][0]):
+        others = np.flatnonzero(overlap[a]) if len(c.points) else ()
+        if len(others):
+            order = np.argsort(c.points[:, 0], kind="stable")
+            xs = c.points[order, 0]
+        for b in others:
+            cand = order[np.searchsorted(xs, lo[b, 0], "right"):np.searchsorted(xs, hi[b, 0], "left")]
+            near = cand[np.all((c.points[cand] > lo[b]) & (c.points[cand] < hi[b]), axis=1)]
+            if not len(near):
                 continue
             if b not in planes:
                 planes[b] = _convex_planes(elements[b].vertices, elements[b].faces)
             pl = planes[b]
             if pl is None:
                 continue
-            near = np.all((c.points > lo) & (c.points < hi), axis=1)
-            if near.any():
-                d = c.points[near] @ pl[:, :3].T - pl[:, 3]
-                hidden[np.flatnonzero(near)[np.all(d < -NUDGE_M, axis=1)]] = True
+            d = c.points[near] @ pl[:, :3].T - pl[:, 3]
+            hidden[near[np.all(d < -NUDGE_M, axis=1)]] = True
         out.append(hidden)
     return out
 
@@ -293,7 +374,7 @@ def surface_cells(grid, vertices: np.ndarray, faces: np.ndarray,
     outer voxel) of flat indices, the voxels just behind and just in front of each surface sample (the same
     voxel unless the face lies within NUDGE_M of a voxel boundary); before the exclusion of inner voxels
     claimed by other elements (module docstring)."""
-    c = _cells(grid, vertices, faces, params or ProgressParams())
+    c = _plan_cells(grid, [(vertices, faces)], params or ProgressParams())[0][0]
     return _pairs(c.inner, c.outer, grid.n_voxels)
 
 
@@ -312,22 +393,23 @@ class PlanGeometry:
     params: ProgressParams
     cells: tuple[_Cells, ...]
     visible: tuple[np.ndarray, ...]
+    #: Per voxel of the grid (flat index), whether two elements claim it.
     claimed: np.ndarray
 
 
 def plan_geometry(grid, elements: Sequence, params: ProgressParams | None = None) -> PlanGeometry:
     """The :class:`PlanGeometry` of ``elements`` (as :func:`element_statuses` takes them) on ``grid``."""
     p = params or ProgressParams()
-    cells = [_cells(grid, e.vertices, e.faces, p) for e in elements]
+    cells, _ = _plan_cells(grid, [(e.vertices, e.faces) for e in elements], p)
     # Samples inside another element's body are no surface (module docstring): out before anything else.
     visible = [~h for h in _inside_others(cells, elements)]
-    claimed = np.zeros(0, np.int64)
+    claimed = np.zeros(grid.n_voxels, bool)
     if cells:
-        # A voxel that two elements claim (inner, outer or guard voxel) counts for neither (module docstring).
+        # A voxel that two elements claim (inner, outer or guard voxel) counts for neither (module docstring):
+        # each element's voxels once, counted over the grid.
         owners = np.concatenate([np.unique(np.concatenate([c.inner[s], c.outer[s], c.guard[s]]))
                                  for c, s in zip(cells, visible, strict=True)])
-        uniq, count = np.unique(owners, return_counts=True)
-        claimed = uniq[count > 1]
+        claimed = np.bincount(owners, minlength=grid.n_voxels) > 1
     return PlanGeometry(grid, p, tuple(cells), tuple(visible), claimed)
 
 
@@ -345,15 +427,7 @@ def element_statuses(model, elements: Sequence, params: ProgressParams | None = 
         geometry = plan_geometry(grid, elements, p)
     cells, visible, claimed = geometry.cells, geometry.visible, geometry.claimed
     rows = model.rows()
-    n_rows = len(rows["keys"])
-    order = np.argsort(rows["keys"]) if n_rows else np.zeros(0, np.int64)
-    sorted_keys = rows["keys"][order]
-
-    def row_of(k: np.ndarray) -> np.ndarray:
-        if not n_rows:
-            return np.full(len(k), -1, np.int64)
-        pos = np.minimum(np.searchsorted(sorted_keys, k), n_rows - 1)
-        return np.where(sorted_keys[pos] == k, order[pos], -1)
+    row_of = model.row_of
 
     def occupied(r: np.ndarray) -> np.ndarray:
         out = np.zeros(len(r), bool)
@@ -374,7 +448,7 @@ def element_statuses(model, elements: Sequence, params: ProgressParams | None = 
 
     out = []
     for e, c, vis in zip(elements, cells, visible, strict=True):
-        keep = vis & ~np.isin(c.inner, claimed)
+        keep = vis & ~claimed[c.inner]
         ki, ko = _pairs(c.inner[keep], c.outer[keep], grid.n_voxels)
         ri, ro = row_of(ki), row_of(ko)
         occ_i, occ_o = occupied(ri), occupied(ro)
@@ -390,7 +464,7 @@ def element_statuses(model, elements: Sequence, params: ProgressParams | None = 
         else:
             status = ("built" if observed >= p.built_at else "not built" if observed <= p.not_built_at
                       else "partly built")
-            reason, drop = _temporary_work(c, keep, np.isin(c.guard, claimed), state, occupied_hits, lambda k: occupied(row_of(k)),
+            reason, drop = _temporary_work(c, keep, claimed[c.guard], state, occupied_hits, lambda k: occupied(row_of(k)),
                                            model.first_crossed, float(grid.lo[2]), v, nz, p)
             if reason is not None and status != "not built":
                 status = "not built"

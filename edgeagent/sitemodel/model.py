@@ -145,6 +145,11 @@ class SiteModel:
         capacity."""
         return int(self._index.nbytes + self._crossed.nbytes + sum(a.nbytes for a in self._rows.values()))
 
+    def row_of(self, keys: np.ndarray) -> np.ndarray:
+        """The row (int64, an index into :meth:`rows`' arrays) of each voxel of ``keys`` (flat indices); -1 for a
+        voxel without a row."""
+        return self._index[np.asarray(keys, np.int64)].astype(np.int64)
+
     def first_crossed(self, keys: np.ndarray) -> np.ndarray:
         """UNIX time (float64, s) at which a ray first crossed each voxel of ``keys`` (flat indices) without that
         frame hitting it; +inf for a voxel never crossed since ``carve_since``."""

@@ -119,3 +119,36 @@ def test_partly_built_between_the_thresholds(model, plan):
     p = ProgressParams(min_seen_fraction=1.0)
     assert b.seen_fraction < 1.0
     assert _by_name(element_statuses(model, plan.elements, p))["built"].status == "unseen"
+
+
+def test_sampling_covers_a_long_thin_face_every_half_voxel_inside_and_a_seam_finely():
+    """The samples of a triangle (edgeagent.progress.status._sample_triangles, pure): strictly inside it, every
+    point of it within a step of one, and a long thin face (a slab's side: 30 m by 0.3 m) sampled in rows along
+    its length, not the square of its length's count; a triangle marked fine (a seam) gets its longest edge's
+    count in both directions, so a 1 cm strip along its long side has samples."""
+    from edgeagent.progress.status import _sample_triangles
+
+    step = 0.125
+    tri = np.array([[[0.0, 0.0, 0.0], [30.0, 0.0, 0.0], [30.0, 0.3, 0.0]]])
+    n = np.array([[0.0, 0.0, 1.0]])
+    pts, nrm, which = _sample_triangles(tri, n, step)
+    assert 240 <= len(pts) <= 3 * 240  # 240 columns along the length, 1 to 3 samples across: not ~241 ** 2 / 2
+    assert np.all(nrm == n[0]) and np.all(which == 0)
+    # Strictly inside: barycentric coordinates all > 0.
+    t = tri[0]
+    m = np.linalg.inv(np.c_[t[1, :2] - t[0, :2], t[2, :2] - t[0, :2]])
+    ab = (pts[:, :2] - t[0, :2]) @ m.T
+    assert np.all(ab > 0) and np.all(ab.sum(1) < 1)
+    # Every point of the face within a step of a sample.
+    rng = np.random.default_rng(0)
+    u = rng.random((4000, 2))
+    u = np.where(u.sum(1, keepdims=True) > 1, 1 - u, u)
+    probe = t[0] + u[:, :1] * (t[1] - t[0]) + u[:, 1:] * (t[2] - t[0])
+    near = np.array([np.min(np.linalg.norm(pts - q, axis=1)) for q in probe])
+    assert near.max() <= step
+    # Fine: the k of the longest edge in both directions; a 1 cm strip below the long edge is sampled.
+    fine, _, _ = _sample_triangles(tri, n, step, np.array([True]))
+    k = int(np.ceil(np.hypot(30.0, 0.3) / step))
+    assert k * k / 2 <= len(fine) <= k * (k + 1) / 2 + k
+    strip = fine[(fine[:, 1] > 0.3 * fine[:, 0] / 30.0 - 0.01) & (fine[:, 1] < 0.3 * fine[:, 0] / 30.0)]
+    assert len(strip) > 100
