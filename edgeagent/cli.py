@@ -2,7 +2,9 @@
 
 Each command lives in ``edgeagent/commands/<name>.py`` with ``HELP``, ``configure(parser)`` and
 ``main(args) -> int``; those modules import heavy dependencies inside ``main`` only, so that
-``edgeagent --help`` stays fast. ``--json`` output is one JSON object on stdout; human text goes to stderr.
+``edgeagent --help`` stays fast. A command line that names a command gets the parser of that command only
+(:func:`build_parser` with ``argv``): the others' modules (``bench`` imports every benchmark) are not
+imported, so a one-shot command (``edgeagent progress``) does not pay for them. ``--json`` output is one JSON object on stdout; human text goes to stderr.
 Exit codes: 0 ok, 1 runtime failure, 2 bad input.
 """
 
@@ -41,7 +43,25 @@ COMMANDS = (
 )
 
 
-def build_parser() -> argparse.ArgumentParser:
+def _command_named(argv: Sequence[str]) -> str | None:
+    """The command ``argv`` names (its first word that is no top-level option, ``--log-level``'s value skipped),
+    when it is one of :data:`COMMANDS`; else None."""
+    skip = False
+    for word in argv:
+        if skip:
+            skip = False
+        elif word == "--log-level":
+            skip = True
+        elif not word.startswith("-"):
+            return word if word in COMMANDS else None
+        elif word in ("-h", "--help", "--version"):
+            return None
+    return None
+
+
+def build_parser(argv: Sequence[str] | None = None) -> argparse.ArgumentParser:
+    """The parser of every command; with ``argv`` naming one, of that command only (module docstring)."""
+    named = _command_named(argv) if argv is not None else None
     parser = argparse.ArgumentParser(
         prog="edgeagent",
         description="Registered, metric 3D point clouds of a construction site from its surveillance cameras.",
@@ -50,7 +70,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--log-level", default=None, choices=["DEBUG", "INFO", "WARNING", "ERROR"], help="log level (default: from the config, else INFO)")
     parser.add_argument("--debug", action="store_true", help="show tracebacks on errors")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
-    for name in COMMANDS:
+    for name in COMMANDS if named is None else (named,):
         module = importlib.import_module(f"edgeagent.commands.{name}")
         p = sub.add_parser(name, help=module.HELP, description=module.HELP)
         module.configure(p)
@@ -59,7 +79,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = build_parser()
+    argv = sys.argv[1:] if argv is None else list(argv)
+    parser = build_parser(argv)
     args = parser.parse_args(argv)
     setup_logging(args.log_level or "INFO")
     try:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import argparse
 import os
 import re
 import subprocess
@@ -57,6 +58,23 @@ def test_help_lists_every_design_command():
     text = build_parser().format_help()
     for name in COMMANDS:
         assert re.search(rf"^\s+{name}\s", text, re.M), f"{name} missing from --help"
+
+
+def test_a_named_command_gets_its_own_parser_only_and_the_rest_all(capsys):
+    """``edgeagent progress ...`` builds the parser of progress alone (no benchmark imported for it); no
+    command, a top-level option first, or a word that is no command: every command, as before."""
+    one = build_parser(["--log-level", "WARNING", "progress", "--config", "x.toml"])
+    (sub,) = [a for a in one._actions if isinstance(a, argparse._SubParsersAction)]
+    assert list(sub.choices) == ["progress"]
+    for argv in ([], ["--help"], ["--log-level", "INFO"], ["nosuch"], ["--version", "progress"]):
+        (sub,) = [a for a in build_parser(argv)._actions if isinstance(a, argparse._SubParsersAction)]
+        assert list(sub.choices) == list(COMMANDS), argv
+    with pytest.raises(SystemExit):
+        main(["progress", "--help"])
+    assert "--ifc" in capsys.readouterr().out
+    with pytest.raises(SystemExit):
+        main(["nosuch"])
+    assert "invalid choice: 'nosuch'" in capsys.readouterr().err
 
 
 def test_console_script_runs_as_a_process(tmp_path):
