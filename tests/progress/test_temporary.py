@@ -127,3 +127,21 @@ def test_deck_formwork_a_slab_thickness_below_a_planned_slab_is_not_built(tmp_pa
         assert on_deck.observed_fraction >= ProgressParams().built_at, on_deck
         assert on_deck.status == "not built" and on_deck.reason == "low top", on_deck
         assert on_deck.top_drop_m > 0.125, on_deck
+
+
+def test_the_daemons_judgement_stores_the_reason(tmp_path):
+    """The live path end to end: the deck formwork judged by LiveProgress into a real SQLite file: first judged
+    not built with ``low top``, and the stored row carries the reason (the annotated IFC's:
+    tests/progress/test_annotate.py; the store's rule and the dashboard: tests/store, tests/tui)."""
+    from edgeagent.progress.live import LiveProgress
+    from edgeagent.store import Store
+    from edgeagent.store.progress import load_progress
+
+    plan = read_ifc(make_ifc(tmp_path / "plan.ifc", [SLAB_UP]))
+    deck = {"above": (plane(2, DECK, (-4, -4, 0), (4, 4, 0)), np.array([0.0, 0.0, 30.0]))}
+    model = _model(deck, 0.1)
+    with Store.open(tmp_path / "s.db") as s:
+        live = LiveProgress(s, plan, interval_s=1.0, clock=lambda: 0.0)
+        assert live.judge(model) == []  # the first judgement: recorded, no change
+        (row,) = load_progress(s)
+    assert (row.name, row.status, row.reason) == ("slab_up", "not built", "low top")
