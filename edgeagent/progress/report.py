@@ -30,7 +30,7 @@ log = logging.getLogger("edgeagent.progress")
 
 #: The CSV's columns, in order (GlobalId first: the key).
 CSV_FIELDS = ("global_id", "ifc_class", "name", "storey", "status", "observed_fraction", "seen_fraction",
-              "voxels", "occupied", "known_free", "cameras", "first_seen", "last_seen", "planned_date", "behind_plan",
+              "voxels", "occupied", "known_free", "hidden", "cameras", "first_seen", "last_seen", "planned_date", "behind_plan",
               "reason", "top_drop_m")
 
 

@@ -26,7 +26,14 @@ least one hit; *known free* when not occupied and a camera's ray crossed it at s
 (``SiteModel.first_crossed`` finite: a ray to what lies behind the planned element went through where it
 would stand); else *unknown* (never hit, never crossed: unseen). Only the inner voxel's crossing counts:
 the air in front of a built face is crossed by the rays that see it.
-``seen_fraction = (occupied + known_free) / voxels``, ``observed_fraction = occupied / (occupied + known_free)``.
+**Hidden**: an unknown voxel that no camera can see is not held against the element: from each camera's newest
+centre (``SiteModel.centres``) the line of sight to the voxel's centre is walked every half voxel, and the
+voxel is *hidden* when, for every camera, it enters an occupied voxel more than ``hidden_stop_voxels`` before
+it (behind another element, a stack, the element's own near face; nearer is the surface itself and its noise).
+Only never-crossed voxels are tested (a crossed one was in some ray's path). An element hidden behind another
+is so judged on what the cameras see of it.
+``seen_fraction = (occupied + known_free) / (voxels - hidden)``, ``observed_fraction = occupied / (occupied +
+known_free)``.
 
 **Status** (:class:`ProgressParams`): ``unseen`` when ``seen_fraction < min_seen_fraction`` (or the element
 has no voxel left: outside the grid, or all shared), never a guess; else ``built`` when ``observed_fraction >=
@@ -74,8 +81,10 @@ layer above it, where a wall or a column planned on the slab starts, and a colum
 it, where a wall that meets it runs.
 
 Known free is a proxy of visibility: a voxel whose ray a camera crossed *once* is counted free though a later
-frame may see something there (it is then occupied, which wins); a per-camera ray cast against the planned
-element (was its surface in view and unoccluded?) is not done yet (docs/progress.md).
+frame may see something there (it is then occupied, which wins). The hidden test goes from each camera's
+newest centre only: a crane camera that slewed is tested from where it is now, and whether a voxel lies in a
+camera's field of view is not tested (the model keeps no orientation): an unknown voxel in plain line of sight
+but out of every frame stays unknown (docs/progress.md).
 """
 
 from __future__ import annotations
@@ -118,6 +127,9 @@ class ProgressParams:
     #: Low top: the rule needs at least this many top voxels with the body below them (a 2 x 2 patch: one voxel
     #: column's hits, a few frames' counts, are too few to place a surface).
     low_top_min_voxels: int = 4
+    #: Hidden: an occupied voxel on a camera's line of sight hides a surface voxel when it lies more than this many
+    #: voxels before it (nearer is the surface itself, its noise, a joint).
+    hidden_stop_voxels: float = 1.5
 
 
 @dataclass(frozen=True)
@@ -155,14 +167,18 @@ class ElementStatus:
     #: Low top's measure: how far (m) the surface seen lies below the planned top face; None where the rule has
     #: no voxel to go by (no top with the body below it, or nothing occupied there).
     top_drop_m: float | None = None
+    #: Of ``voxels``, the unknown ones no camera can see: every camera's line of sight to them (from its newest
+    #: centre) runs through an occupied voxel first (module docstring, "Hidden"); not in ``seen_fraction``'s
+    #: denominator.
+    hidden: int = 0
 
     def to_json(self) -> dict:
         return {"global_id": self.global_id, "ifc_class": self.ifc_class, "name": self.name, "storey": self.storey,
                 "status": self.status, "observed_fraction": self.observed_fraction,
                 "seen_fraction": self.seen_fraction, "cameras": list(self.cameras), "first_seen": self.first_seen,
                 "last_seen": self.last_seen, "voxels": self.voxels, "occupied": self.occupied,
-                "known_free": self.known_free, "planned_date": self.planned_date, "behind_plan": self.behind_plan,
-                "reason": self.reason, "top_drop_m": self.top_drop_m}
+                "known_free": self.known_free, "hidden": self.hidden, "planned_date": self.planned_date,
+                "behind_plan": self.behind_plan, "reason": self.reason, "top_drop_m": self.top_drop_m}
 
 
 def outward_triangles(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -428,6 +444,16 @@ def element_statuses(model, elements: Sequence, params: ProgressParams | None = 
     cells, visible, claimed = geometry.cells, geometry.visible, geometry.claimed
     rows = model.rows()
     row_of = model.row_of
+    # Hidden (module docstring): the plan's never-crossed surface voxels that every camera sees only through an
+    # occupied voxel; an element is judged on the rest.
+    occupied_mask = np.zeros(grid.n_voxels, bool)
+    occupied_mask[rows["keys"][(rows["logodds"] > 0) & (rows["hits"] > 0)]] = True
+    surface = np.unique(np.concatenate([np.zeros(0, np.int64)] + [c.inner[vis & ~claimed[c.inner]]
+                                                                   for c, vis in zip(cells, visible, strict=True)]))
+    surface = surface[~occupied_mask[surface] & ~np.isfinite(model.first_crossed(surface))]
+    hidden_mask = np.zeros(grid.n_voxels, bool)
+    hidden_mask[surface[_hidden_from_cameras(grid, occupied_mask, list(model.centres.values()), surface,
+                                             p.hidden_stop_voxels * v)]] = True
 
     def occupied(r: np.ndarray) -> np.ndarray:
         out = np.zeros(len(r), bool)
@@ -455,11 +481,12 @@ def element_statuses(model, elements: Sequence, params: ProgressParams | None = 
         vox, occ, free = state(ki, ko)
         crossed = model.first_crossed(vox)
         n_occ, n_free, n = int(occ.sum()), int(free.sum()), len(vox)
-        seen = n_occ + n_free
-        seen_fraction = round(seen / n, 4) if n else 0.0
+        n_hidden = int((hidden_mask[vox] & ~occ & ~free).sum())
+        seen, in_view = n_occ + n_free, n - n_hidden
+        seen_fraction = round(seen / in_view, 4) if in_view else 0.0
         observed = _fraction(n_occ, seen)
         reason, drop = None, None
-        if n == 0 or seen / n < p.min_seen_fraction:
+        if in_view == 0 or seen / in_view < p.min_seen_fraction:
             status = "unseen"
         else:
             status = ("built" if observed >= p.built_at else "not built" if observed <= p.not_built_at
@@ -481,7 +508,43 @@ def element_statuses(model, elements: Sequence, params: ProgressParams | None = 
         last = float(np.nanmax(rows["last_seen"][occ_rows])) if len(occ_rows) else None
         out.append(ElementStatus(e.global_id, e.ifc_class, e.name, e.storey, status, n, n_occ, n_free, observed,
                                  seen_fraction, tuple(model.camera_names(mask)), min(firsts) if firsts else None,
-                                 last, reason=reason, top_drop_m=drop))
+                                 last, reason=reason, top_drop_m=drop, hidden=n_hidden))
+    return out
+
+
+def _hidden_from_cameras(grid, occupied: np.ndarray, centres: list, vox: np.ndarray, stop_m: float) -> np.ndarray:
+    """Which of the voxels ``vox`` (flat) no camera sees: from every centre (site frame, m) the line of sight to
+    the voxel's centre, walked every half voxel, enters an ``occupied`` voxel (a grid-sized mask) more than
+    ``stop_m`` before it (nearer than that is the element's own surface and its noise). All False without a
+    centre."""
+    out = np.zeros(len(vox), bool)
+    if not centres or not len(vox):
+        return out
+    out[:] = True
+    target = grid.centres(vox)
+    step = grid.voxel_m / 2.0
+    shape = np.asarray(grid.shape)
+    for centre in centres:
+        c = np.asarray(centre, np.float64)
+        d = target - c
+        dist = np.linalg.norm(d, axis=1)
+        u = d / np.maximum(dist, 1e-9)[:, None]
+        n_steps = np.floor((dist - stop_m) / step).astype(np.int64)
+        blocked = np.zeros(len(vox), bool)
+        todo = np.flatnonzero(out & (n_steps > 0))
+        for s0 in range(1, int(n_steps.max(initial=0)) + 1, 32):
+            todo = todo[~blocked[todo] & (n_steps[todo] >= s0)]
+            if not len(todo):
+                break
+            s = np.arange(s0, s0 + 32) * step
+            pts = c + u[todo, None, :] * s[None, :, None]  # (M, 32, 3)
+            q = np.floor((pts - grid.lo) / grid.voxel_m).astype(np.int64)
+            ok = np.all((q >= 0) & (q < shape), axis=2) & (np.arange(s0, s0 + 32)[None] <= n_steps[todo, None])
+            flat = (q[..., 0] * shape[1] + q[..., 1]) * shape[2] + q[..., 2]
+            hit = np.zeros(ok.shape, bool)
+            hit[ok] = occupied[flat[ok]]
+            blocked[todo[hit.any(axis=1)]] = True
+        out &= blocked
     return out
 
 

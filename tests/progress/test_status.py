@@ -115,10 +115,13 @@ def test_partly_built_between_the_thresholds(model, plan):
     # The same evidence under thresholds that put the built column between them.
     p = ProgressParams(built_at=1.01, not_built_at=0.0)
     assert _by_name(element_statuses(model, plan.elements, p))["built"].status == "partly built"
-    # And the unseen rule: demanding every surface voxel seen makes the one-sided column unseen.
+    # And the unseen rule: the one-sided column's far faces are hidden behind its near ones (not held against it:
+    # all it shows is seen), so even demanding every voxel in view seen keeps it built; with its hidden voxels
+    # counted it would fall short of that.
+    assert b.hidden > 0 and b.seen_fraction == 1.0
+    assert (b.occupied + b.known_free) / b.voxels < 1.0
     p = ProgressParams(min_seen_fraction=1.0)
-    assert b.seen_fraction < 1.0
-    assert _by_name(element_statuses(model, plan.elements, p))["built"].status == "unseen"
+    assert _by_name(element_statuses(model, plan.elements, p))["built"].status == "built"
 
 
 def test_sampling_covers_a_long_thin_face_every_half_voxel_inside_and_a_seam_finely():
@@ -152,3 +155,46 @@ def test_sampling_covers_a_long_thin_face_every_half_voxel_inside_and_a_seam_fin
     assert k * k / 2 <= len(fine) <= k * (k + 1) / 2 + k
     strip = fine[(fine[:, 1] > 0.3 * fine[:, 0] / 30.0 - 0.01) & (fine[:, 1] < 0.3 * fine[:, 0] / 30.0)]
     assert len(strip) > 100
+
+
+#: One column hides the lower part of another from the only camera, low on the +x side (scene of the next test).
+HIDE_CAM = np.array([12.0, -0.25, 1.6])
+FRONT = ("IfcColumn", "front", (2.0, -0.5, 0.3), (2.5, 0.0, 2.0))
+BACK = ("IfcColumn", "back", (-1.0, -0.5, 0.3), (-0.5, 0.0, 2.8))
+
+
+def _hide_model(back_built: bool) -> SiteModel:
+    """The slab and a wall behind the site at x = -8 (the rays to it cross where the back column's top would
+    be), the front column's face, and the back column's face where the front one does not hide it."""
+    backdrop = np.vstack([plane(2, 0.3, (-8, -6, 0), (8, 6, 0)), plane(0, -8.0, (0, -6, 0.3), (0, 6, 5.0))])
+    backdrop = backdrop[~hidden(backdrop, HIDE_CAM, FRONT[2], FRONT[3])]
+    parts = [plane(0, 2.5, (0, -0.5, 0.3), (0, 0.0, 2.0))]
+    if back_built:
+        backdrop = backdrop[~hidden(backdrop, HIDE_CAM, BACK[2], BACK[3])]
+        face = plane(0, -0.5, (0, -0.5, 0.3), (0, 0.0, 2.8))
+        parts.append(face[~hidden(face, HIDE_CAM, FRONT[2], FRONT[3])])
+    ground = backdrop
+    m = SiteModel.create(AOI, SiteModelParams(z_max=8.0))
+    for i in range(3):
+        m.fuse(np.vstack([ground, *parts]), HIDE_CAM, T0 + 60.0 * i, "low")
+    return m
+
+
+def test_an_element_hidden_behind_another_is_judged_on_what_the_camera_sees_of_it(tmp_path):
+    """The only camera sees the back column's face only above the front column (its top 0.7 m): the rest of its
+    surface is hidden (behind the front column, or behind its own face) and it is judged on what is in view:
+    present (built or partly built: its top layer's voxels are crossed over it, a voxel's worth above its top)
+    where, with every surface voxel counted, a site asking for 40 % of an element seen would call it unseen; not
+    built when it does not stand (the rays to the wall behind cross where its top would be)."""
+    plan = read_ifc(make_ifc(tmp_path / "hide.ifc", [("IfcSlab", "slab", (-8.0, -6.0, 0.0), (8.0, 6.0, 0.3)), FRONT, BACK]))
+    p = ProgressParams(min_seen_fraction=0.4)
+    built = _by_name(element_statuses(_hide_model(True), plan.elements, p))
+    back = built["back"]
+    assert back.hidden > back.voxels / 2
+    assert (back.occupied + back.known_free) / back.voxels < p.min_seen_fraction  # all voxels counted: unseen
+    assert back.status in ("built", "partly built") and back.seen_fraction >= p.min_seen_fraction, back
+    assert back.observed_fraction >= 0.5 and back.cameras == ("low",)
+    assert built["front"].status == "built"
+    absent = _by_name(element_statuses(_hide_model(False), plan.elements, p))["back"]
+    assert absent.status == "not built" and absent.hidden > 0 and absent.known_free > 0, absent
+    assert absent.to_json()["hidden"] == absent.hidden
