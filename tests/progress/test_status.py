@@ -115,7 +115,86 @@ def test_partly_built_between_the_thresholds(model, plan):
     # The same evidence under thresholds that put the built column between them.
     p = ProgressParams(built_at=1.01, not_built_at=0.0)
     assert _by_name(element_statuses(model, plan.elements, p))["built"].status == "partly built"
-    # And the unseen rule: demanding every surface voxel seen makes the one-sided column unseen.
+    # And the unseen rule: the one-sided column's far faces are hidden behind its near ones (not held against it:
+    # all it shows is seen), so even demanding every voxel in view seen keeps it built; with its hidden voxels
+    # counted it would fall short of that.
+    assert b.hidden > 0 and b.seen_fraction == 1.0
+    assert (b.occupied + b.known_free) / b.voxels < 1.0
     p = ProgressParams(min_seen_fraction=1.0)
-    assert b.seen_fraction < 1.0
-    assert _by_name(element_statuses(model, plan.elements, p))["built"].status == "unseen"
+    assert _by_name(element_statuses(model, plan.elements, p))["built"].status == "built"
+
+
+def test_sampling_covers_a_long_thin_face_every_half_voxel_inside_and_a_seam_finely():
+    """The samples of a triangle (edgeagent.progress.status._sample_triangles, pure): strictly inside it, every
+    point of it within a step of one, and a long thin face (a slab's side: 30 m by 0.3 m) sampled in rows along
+    its length, not the square of its length's count; a triangle marked fine (a seam) gets its longest edge's
+    count in both directions, so a 1 cm strip along its long side has samples."""
+    from edgeagent.progress.status import _sample_triangles
+
+    step = 0.125
+    tri = np.array([[[0.0, 0.0, 0.0], [30.0, 0.0, 0.0], [30.0, 0.3, 0.0]]])
+    n = np.array([[0.0, 0.0, 1.0]])
+    pts, nrm, which = _sample_triangles(tri, n, step)
+    assert 240 <= len(pts) <= 3 * 240  # 240 columns along the length, 1 to 3 samples across: not ~241 ** 2 / 2
+    assert np.all(nrm == n[0]) and np.all(which == 0)
+    # Strictly inside: barycentric coordinates all > 0.
+    t = tri[0]
+    m = np.linalg.inv(np.c_[t[1, :2] - t[0, :2], t[2, :2] - t[0, :2]])
+    ab = (pts[:, :2] - t[0, :2]) @ m.T
+    assert np.all(ab > 0) and np.all(ab.sum(1) < 1)
+    # Every point of the face within a step of a sample.
+    rng = np.random.default_rng(0)
+    u = rng.random((4000, 2))
+    u = np.where(u.sum(1, keepdims=True) > 1, 1 - u, u)
+    probe = t[0] + u[:, :1] * (t[1] - t[0]) + u[:, 1:] * (t[2] - t[0])
+    near = np.array([np.min(np.linalg.norm(pts - q, axis=1)) for q in probe])
+    assert near.max() <= step
+    # Fine: the k of the longest edge in both directions; a 1 cm strip below the long edge is sampled.
+    fine, _, _ = _sample_triangles(tri, n, step, np.array([True]))
+    k = int(np.ceil(np.hypot(30.0, 0.3) / step))
+    assert k * k / 2 <= len(fine) <= k * (k + 1) / 2 + k
+    strip = fine[(fine[:, 1] > 0.3 * fine[:, 0] / 30.0 - 0.01) & (fine[:, 1] < 0.3 * fine[:, 0] / 30.0)]
+    assert len(strip) > 100
+
+
+#: One column hides the lower part of another from the only camera, low on the +x side (scene of the next test).
+HIDE_CAM = np.array([12.0, -0.25, 1.6])
+FRONT = ("IfcColumn", "front", (2.0, -0.5, 0.3), (2.5, 0.0, 2.0))
+BACK = ("IfcColumn", "back", (-1.0, -0.5, 0.3), (-0.5, 0.0, 2.8))
+
+
+def _hide_model(back_built: bool) -> SiteModel:
+    """The slab and a wall behind the site at x = -8 (the rays to it cross where the back column's top would
+    be), the front column's face, and the back column's face where the front one does not hide it."""
+    backdrop = np.vstack([plane(2, 0.3, (-8, -6, 0), (8, 6, 0)), plane(0, -8.0, (0, -6, 0.3), (0, 6, 5.0))])
+    backdrop = backdrop[~hidden(backdrop, HIDE_CAM, FRONT[2], FRONT[3])]
+    parts = [plane(0, 2.5, (0, -0.5, 0.3), (0, 0.0, 2.0))]
+    if back_built:
+        backdrop = backdrop[~hidden(backdrop, HIDE_CAM, BACK[2], BACK[3])]
+        face = plane(0, -0.5, (0, -0.5, 0.3), (0, 0.0, 2.8))
+        parts.append(face[~hidden(face, HIDE_CAM, FRONT[2], FRONT[3])])
+    ground = backdrop
+    m = SiteModel.create(AOI, SiteModelParams(z_max=8.0))
+    for i in range(3):
+        m.fuse(np.vstack([ground, *parts]), HIDE_CAM, T0 + 60.0 * i, "low")
+    return m
+
+
+def test_an_element_hidden_behind_another_is_judged_on_what_the_camera_sees_of_it(tmp_path):
+    """The only camera sees the back column's face only above the front column (its top 0.7 m): the rest of its
+    surface is hidden (behind the front column, or behind its own face) and it is judged on what is in view:
+    present (built or partly built: its top layer's voxels are crossed over it, a voxel's worth above its top)
+    where, with every surface voxel counted, a site asking for 40 % of an element seen would call it unseen; not
+    built when it does not stand (the rays to the wall behind cross where its top would be)."""
+    plan = read_ifc(make_ifc(tmp_path / "hide.ifc", [("IfcSlab", "slab", (-8.0, -6.0, 0.0), (8.0, 6.0, 0.3)), FRONT, BACK]))
+    p = ProgressParams(min_seen_fraction=0.4)
+    built = _by_name(element_statuses(_hide_model(True), plan.elements, p))
+    back = built["back"]
+    assert back.hidden > back.voxels / 2
+    assert (back.occupied + back.known_free) / back.voxels < p.min_seen_fraction  # all voxels counted: unseen
+    assert back.status in ("built", "partly built") and back.seen_fraction >= p.min_seen_fraction, back
+    assert back.observed_fraction >= 0.5 and back.cameras == ("low",)
+    assert built["front"].status == "built"
+    absent = _by_name(element_statuses(_hide_model(False), plan.elements, p))["back"]
+    assert absent.status == "not built" and absent.hidden > 0 and absent.known_free > 0, absent
+    assert absent.to_json()["hidden"] == absent.hidden
