@@ -46,10 +46,10 @@ class ChangeParams:
     #: only depth noise behind the ground lands (no camera sees below it, so nothing ever carves it). Set it
     #: lower for an excavation.
     min_z: float | None = None
-    #: A removed candidate closer than this (m) plus ``removed_band_rel`` of its range to geometry that is still
-    #: occupied is that geometry's depth noise (seen a little nearer or farther from another view), not a
-    #: removal. None: the model's own carve margin (``carve_margin_m``, ``carve_margin_rel``): the one depth
-    #: noise assumption the carving already makes.
+    #: A removed candidate closer than this (m) plus ``removed_band_rel`` of the range, along the line of a camera
+    #: that hit it, to established geometry that is still occupied is that geometry's depth noise (seen a little
+    #: nearer or farther), not a removal. None: the model's own carve margin (``carve_margin_m``,
+    #: ``carve_margin_rel``): the one depth noise assumption the carving already makes.
     removed_band_m: float | None = None
     removed_band_rel: float | None = None
     #: The time constant (s) of "permanent": an added voxel's hits must span at least this long (first to last
