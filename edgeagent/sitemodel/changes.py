@@ -46,10 +46,10 @@ class ChangeParams:
     #: only depth noise behind the ground lands (no camera sees below it, so nothing ever carves it). Set it
     #: lower for an excavation.
     min_z: float | None = None
-    #: A removed candidate closer than this (m) plus ``removed_band_rel`` of the range, along the line of a camera
-    #: that hit it, to established geometry that is still occupied is that geometry's depth noise (seen a little
-    #: nearer or farther), not a removal. None: the model's own carve margin (``carve_margin_m``,
-    #: ``carve_margin_rel``): the one depth noise assumption the carving already makes.
+    #: A removed candidate closer than this (m) plus ``removed_band_rel`` of its range to geometry the frames
+    #: show standing (occupied, established, hit again since the baseline) is that geometry's depth noise (seen
+    #: a little nearer or farther from another view), not a removal. None: the model's own carve margin (``carve_margin_m``, ``carve_margin_rel``): the one depth
+    #: noise assumption the carving already makes.
     removed_band_m: float | None = None
     removed_band_rel: float | None = None
     #: The time constant (s) of "permanent": an added voxel's hits must span at least this long (first to last
@@ -156,30 +156,65 @@ def survey_baseline_keys(model: SiteModel, xyz: np.ndarray, dilate: int) -> np.n
     return np.unique(g.flat(q))
 
 
-def _established(r: dict[str, np.ndarray], p: ChangeParams) -> np.ndarray:
-    """Which rows (bool) are geometry the frames established: hit by ``min_frames`` frames or more, or seeded
-    from the survey."""
-    return (r["hits"] >= p.min_frames) | (r["seeded"] > 0)
+def _standing(model: SiteModel, since: float | None, p: ChangeParams) -> np.ndarray:
+    """Which rows (bool) the frames show standing since the baseline: occupied now, established (hit by
+    ``min_frames`` frames or more, or seeded from the survey) and hit again after ``since`` (against the survey:
+    hit by a camera at all). A removal is kept off this geometry's depth noise (:func:`_within_noise`). A voxel
+    still occupied only because no ray has crossed it since (the uncarved remnant of what was taken away: the
+    rays to the slab under it stop the carve margin short of it) shows nothing standing, and one that one or two
+    noisy frames hit is no surface."""
+    r = model.rows()
+    established = (r["hits"] >= p.min_frames) | (r["seeded"] > 0)
+    with np.errstate(invalid="ignore"):
+        again = np.isfinite(r["last_seen"]) if since is None else r["last_seen"] > since
+    return (r["logodds"] > 0) & established & again
 
 
-def _band(model: SiteModel, p: ChangeParams) -> tuple[float, float]:
-    """The removed candidates' depth-noise band (m, share of the range): ``removed_band_m`` /
-    ``removed_band_rel``, by default the model's carve margin."""
+def _within_noise(model: SiteModel, cand: np.ndarray, solid: np.ndarray, p: ChangeParams) -> np.ndarray:
+    """Which rows (bool) of ``cand`` lie within the depth noise of a ``solid`` row: closer (m, centre to centre)
+    than ``band_m + band_rel * range``, the range from the cameras that saw through the candidate."""
+    from scipy import ndimage
+
+    out = np.zeros(len(cand), bool)
     band_m = model.params.carve_margin_m if p.removed_band_m is None else p.removed_band_m
     band_rel = model.params.carve_margin_rel if p.removed_band_rel is None else p.removed_band_rel
-    return band_m, band_rel
-
-
-def _hit_lines(model: SiteModel, rows: np.ndarray, p: ChangeParams, both_sides: bool):
-    """Walk the line from each camera that hit a row of ``rows`` (its newest centre) through the row's centre,
-    every half voxel up to ``band_m + band_rel * range`` (that camera's range) beyond it and, with
-    ``both_sides``, as far before it: the depth noise of that camera's hit. Yields (positions into ``rows``,
-    the model row of the voxel each sample falls in, -1 for none) per step."""
-    band_m, band_rel = _band(model, p)
-    if not len(rows) or (band_m <= 0 and band_rel <= 0):
-        return
+    if not cand.any() or not solid.any() or (band_m <= 0 and band_rel <= 0):
+        return out
     g, r = model.grid, model.rows()
+    rows = np.flatnonzero(cand)
+    qc, qs = g.unflat(r["keys"][rows]), g.unflat(r["keys"][solid])
+    reach = band_m + band_rel * model.ranges(r["keys"][rows], r["free_cams"][rows])
+    reach = np.where(np.isfinite(reach), reach, band_m)
+    pad = int(np.ceil(reach.max() / g.voxel_m)) + 1
+    lo = qc.min(0) - pad
+    hi = qc.max(0) + pad
+    inside = np.all((qs >= lo) & (qs <= hi), axis=1)
+    if not inside.any():
+        return out
+    free = np.ones(tuple(hi - lo + 1), bool)
+    free[tuple((qs[inside] - lo).T)] = False
+    dist = ndimage.distance_transform_edt(free)[tuple((qc - lo).T)] * g.voxel_m
+    out[rows] = dist <= reach + 1e-9
+    return out
+
+
+def _in_front_of_stronger(model: SiteModel, cand: np.ndarray, base: np.ndarray, p: ChangeParams) -> np.ndarray:
+    """Which rows (bool) of ``cand`` lie within the depth noise *in front of* a baseline row hit by more frames:
+    along the line from a camera that hit the candidate (its newest centre), deeper by at most ``band_m +
+    band_rel * range`` (default: the carve margin). The rays of the frames that hit that stronger surface
+    passed through the candidate but stopped short of carving it (the carve margin), so while the surface
+    stood nothing could show the candidate to be air: it is the near side of that surface's depth noise, and
+    its carving once the surface is gone is the surface's removal, not one of its own."""
+    out = np.zeros(len(cand), bool)
+    band_m = model.params.carve_margin_m if p.removed_band_m is None else p.removed_band_m
+    band_rel = model.params.carve_margin_rel if p.removed_band_rel is None else p.removed_band_rel
+    if not cand.any() or (band_m <= 0 and band_rel <= 0):
+        return out
+    g, r = model.grid, model.rows()
+    hits_base = np.where(base, r["hits"], 0).astype(np.int64)
+    rows = np.flatnonzero(cand)
     c = g.centres(r["keys"][rows])
+    own = r["hits"][rows].astype(np.int64)
     masks = r["hit_cams"][rows].astype(np.int64)
     step = 0.5 * g.voxel_m
     for i, name in enumerate(model.cameras):
@@ -193,41 +228,11 @@ def _hit_lines(model: SiteModel, rows: np.ndarray, p: ChangeParams, both_sides: 
         reach = band_m + band_rel * rng
         for t in np.arange(step, float(reach.max()) + 1e-9, step):
             live = np.flatnonzero(t <= reach + 1e-9)
-            for sign in ((1.0, -1.0) if both_sides else (1.0,)):
-                q, inside = g.ijk(c[sel[live]] + sign * t * u[live])
-                yield sel[live[inside]], model._index[g.flat(q[inside])]
-
-
-def _in_line_noise(model: SiteModel, cand: np.ndarray, solid: np.ndarray, p: ChangeParams) -> np.ndarray:
-    """Which rows (bool) of ``cand`` lie within the depth noise of a ``solid`` row *along the line of a camera
-    that hit them*: at most ``band_m + band_rel * range`` (default: the carve margin) nearer or farther along
-    the line from that camera (its newest centre) through the candidate. Depth noise moves a point along its
-    camera's ray, so only there could a standing surface have put the hits that made the candidate occupied;
-    geometry standing beside it, or below it across a camera's line, did not (a wall taken down next to a
-    column, over the slab, under a deck)."""
-    out = np.zeros(len(cand), bool)
-    rows = np.flatnonzero(cand)
-    for pos, row in _hit_lines(model, rows, p, both_sides=True):
-        hit = (row >= 0) & solid[np.maximum(row, 0)]
-        out[rows[pos[hit]]] = True
-    return out
-
-
-def _in_front_of_stronger(model: SiteModel, cand: np.ndarray, base: np.ndarray, p: ChangeParams) -> np.ndarray:
-    """Which rows (bool) of ``cand`` lie within the depth noise *in front of* a baseline row hit by more frames:
-    along the line from a camera that hit the candidate (its newest centre), deeper by at most ``band_m +
-    band_rel * range`` (default: the carve margin). The rays of the frames that hit that stronger surface
-    passed through the candidate but stopped short of carving it (the carve margin), so while the surface
-    stood nothing could show the candidate to be air: it is the near side of that surface's depth noise, and
-    its carving once the surface is gone is the surface's removal, not one of its own."""
-    out = np.zeros(len(cand), bool)
-    r = model.rows()
-    hits_base = np.where(base, r["hits"], 0).astype(np.int64)
-    rows = np.flatnonzero(cand)
-    own = r["hits"][rows].astype(np.int64)
-    for pos, row in _hit_lines(model, rows, p, both_sides=False):
-        stronger = (row >= 0) & (hits_base[np.maximum(row, 0)] > own[pos])
-        out[rows[pos[stronger]]] = True
+            q, inside = g.ijk(c[sel[live]] + t * u[live])
+            live, q = live[inside], q[inside]
+            row = model._index[g.flat(q)]
+            stronger = (row >= 0) & (hits_base[np.maximum(row, 0)] > own[sel[live]])
+            out[rows[sel[live[stronger]]]] = True
     return out
 
 
@@ -333,11 +338,9 @@ def extract_changes(
     # Removed candidates in the carve margin's blind spot in front of a stronger baseline surface are that
     # surface's depth noise: they neither start nor join a removed region.
     gone &= ~_in_front_of_stronger(model, gone, base, p)
-    # Geometry that still stands is what frames have established (hit by min_frames or seeded) and is occupied
-    # now; a removed candidate within its depth noise along a line the candidate's own hits came in on may be
-    # that geometry seen a little off, not a removal. A voxel one noisy frame put in the air stands for nothing.
-    standing = now & _established(r, p)
-    gone_core = gone & ~near(model, standing & base, p.keep_out) & ~_in_line_noise(model, gone, standing, p)
+    # Geometry the frames show standing since the baseline keeps the removed candidates within its depth noise
+    # out of a region's core; a remnant nothing has seen since, or a voxel one noisy frame hit, does not.
+    gone_core = gone & ~near(model, now & base, p.keep_out) & ~_within_noise(model, gone, _standing(model, since, p), p)
     new = new_core | (new & near(model, new_core, 1))
     gone = gone_core | (gone & near(model, gone_core, 1))
     # Every reported voxel carries the minimum evidence itself (hit by min_frames frames; removed: established

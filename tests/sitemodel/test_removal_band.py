@@ -1,9 +1,10 @@
-"""The removed side's depth-noise band (edgeagent/sitemodel/changes.py, ``_in_line_noise``): a removed candidate is
-the depth noise of geometry still standing only where that geometry lies along the line of a camera whose hits
-made the candidate occupied, within the band (the carve margin). Two tiny scenes (tests/sitemodel/scene.py), with
-a wide band (carve margin 0.25 m + 3 % of the ~15 m range: about 0.7 m, as at 45 m with the default 1 %): a wall
-taken down between two columns on the slab, and standing geometry that one camera's frames saw half a metre off
-along its rays (a pointmap's depth error) before they saw it where it is."""
+"""The removed side's depth-noise band (edgeagent/sitemodel/changes.py, ``_standing``, ``_within_noise``): a removed
+candidate within the band (the carve margin) of geometry that the frames show standing since the baseline is that
+geometry's depth noise, not a removal; geometry that nothing has seen since (what was taken away and that no ray
+has crossed since) or that one noisy frame hit shows nothing standing. Two tiny scenes (tests/sitemodel/scene.py),
+with a wide band (carve margin 0.25 m + 3 % of the ~15 m range: about 0.7 m, as at 45 m with the default 1 %): a
+wall taken down whose lower half no later ray crosses, and standing geometry that one camera's frames saw half a
+metre off along its rays (a pointmap's depth error) before they saw it where it is."""
 
 from __future__ import annotations
 
@@ -14,42 +15,56 @@ from tests.sitemodel.scene import AOI, see
 
 PARAMS = SiteModelParams(voxel_m=0.25, z_max=6.0, carve_margin_rel=0.03)
 V = PARAMS.voxel_m
-#: A block wall between two standing columns, on the ground (the slab), and two cameras ~15 m away.
-COLUMNS = [(np.array([-2.75, 0.0, 0.0]), np.array([-2.25, 0.5, 3.0])), (np.array([2.25, 0.0, 0.0]), np.array([2.75, 0.5, 3.0]))]
-WALL = (np.array([-2.25, 0.05, 0.0]), np.array([2.25, 0.2, 2.0]))
-CAMS = (((np.array([-8.0, -12.0, 8.0]), np.array([0.0, 0.0, 1.0])), "a"),
-        ((np.array([8.0, -12.0, 8.0]), np.array([0.0, 0.0, 1.0])), "b"))
-
-
-def _fuse(model: SiteModel, boxes, frames: int, t: float, cams=CAMS) -> float:
-    for i in range(frames):
-        for cam, name in cams:
-            t += 1.0
-            model.fuse(see(cam, boxes, noise_m=0.02, seed=int(t)), cam[0], t, name, seed=i)
-    return t
+#: A block wall on the ground (the slab) beside a standing column, and two cameras ~15 m away.
+COLUMN = (np.array([2.25, 1.9, 0.0]), np.array([2.75, 2.4, 3.0]))
+WALL = (np.array([-2.25, 2.05, 0.0]), np.array([2.25, 2.2, 2.0]))
+CAMS = (((np.array([-8.0, -12.0, 8.0]), np.array([0.0, 2.0, 1.0])), "a"),
+        ((np.array([8.0, -12.0, 8.0]), np.array([0.0, 2.0, 1.0])), "b"))
+#: Below this height no stage-1 ray crosses the wall's place (m).
+HIDDEN_Z = 1.0
 
 
 def _removed(changes):
     return [r for r in changes.regions if r.kind == "removed"]
 
 
-def test_a_wall_taken_down_between_columns_on_the_slab_is_removed_up_to_a_voxel_from_them():
+def _not_through_the_lower_wall(camera, pts: np.ndarray) -> np.ndarray:
+    """``pts`` less those whose ray from ``camera`` crosses the wall's plane inside the wall below HIDDEN_Z: the
+    pixels that found no depth there, so that no ray carves the wall's lower half (as rays to the slab stop the
+    carve margin short of the lowest layers of a wall taken down)."""
+    c = camera[0]
+    y = 0.5 * (WALL[0][1] + WALL[1][1])
+    s = (y - c[1]) / (pts[:, 1] - c[1])
+    x = c[0] + s * (pts[:, 0] - c[0])
+    z = c[2] + s * (pts[:, 2] - c[2])
+    through = (s > 0) & (s < 1) & (x > WALL[0][0]) & (x < WALL[1][0]) & (z < HIDDEN_Z)
+    return pts[~through]
+
+
+def test_a_wall_taken_down_is_removed_down_to_the_part_no_ray_crossed_since():
     model = SiteModel.create(AOI, PARAMS)
-    t = _fuse(model, [*COLUMNS, WALL], 5, 0.0)
+    t = 0.0
+    for i in range(5):
+        for cam, name in CAMS:
+            t += 1.0
+            model.fuse(see(cam, [COLUMN, WALL], noise_m=0.02, seed=int(t)), cam[0], t, name, seed=i)
     between = t + 0.5
-    _fuse(model, COLUMNS, 10, t)
+    for i in range(10):
+        for cam, name in CAMS:
+            t += 1.0
+            pts = _not_through_the_lower_wall(cam, see(cam, [COLUMN], noise_m=0.02, seed=int(t)))
+            model.fuse(pts, cam[0], t, name, seed=i)
     removed = _removed(extract_changes(model, since=between))
     assert len(removed) == 1, [r.to_json() for r in removed]
     lo, hi = np.array(removed[0].bbox_min), np.array(removed[0].bbox_max)
-    # Within the wall's bounds (one voxel of tolerance) ...
     assert np.all(lo >= WALL[0] - V - 1e-9) and np.all(hi <= WALL[1] + V + 1e-9), removed[0]
-    # ... and all of it, up to one voxel from the columns and from the slab: they stand beside the wall and
-    # under it, across the cameras' lines, so no hit of the wall can have been their depth noise. A band
-    # around everything still standing, whatever the direction (the rule before), kept the region 0.7 m
-    # (the band) off both: x from -1.75 to 1.75, z from 0.375.
-    assert lo[0] <= WALL[0][0] + V + 1e-9 and hi[0] >= WALL[1][0] - V - 1e-9, removed[0]
-    assert lo[2] <= WALL[0][2] + V / 2 + 1e-9, removed[0]  # the layer just above the ground's
-    assert removed[0].voxels >= 0.8 * (4.5 / V) * (2.0 / V)  # 18 x 8 voxels of wall face
+    # Down to the lowest layer that rays crossed, right above the lower half, which is still occupied (nothing
+    # crossed it) but which nothing has seen standing since either. Taking every occupied voxel for standing
+    # geometry (the rule before) kept the region's core the band (0.7 m) above it: z from 1.125, 48 voxels.
+    assert lo[2] <= HIDDEN_Z - V / 2 + 1e-9, removed[0]
+    assert removed[0].voxels >= 0.9 * (4.0 / V) * (1.0 / V)  # the 16 x 4 voxels crossed up to the band of the column
+    # The column beside it was seen again: the wall's voxels within the band of it are not reported.
+    assert hi[0] <= COLUMN[0][0] - 0.5 + 1e-9, removed[0]
 
 
 def _offset(camera, boxes, shift_m: float, t: float) -> np.ndarray:
@@ -63,7 +78,8 @@ def _offset(camera, boxes, shift_m: float, t: float) -> np.ndarray:
 def test_standing_geometry_one_camera_saw_off_along_its_rays_is_not_removed():
     # Camera a's stage-0 frames see the wall and the ground 0.5 m nearer and farther along its rays (alternate
     # frames: within the band), b and c see them where they are; then every camera sees them where they are.
-    # b's and c's rays cross the layer a put over the ground and carve it: without the band that is removed.
+    # b's and c's rays cross the layer a put over the ground and carve it: without the band that is removed (the
+    # ground and the wall, seen again by every camera, stand).
     wall = (np.array([-1.0, 2.05, 0.0]), np.array([4.0, 2.2, 2.0]))
     cams = (((np.array([1.5, -12.0, 6.0]), np.array([1.5, 2.0, 1.0])), "a"),
             ((np.array([-11.0, -4.0, 7.0]), np.array([1.5, 2.0, 0.5])), "b"),
