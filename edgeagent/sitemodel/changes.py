@@ -46,9 +46,9 @@ class ChangeParams:
     #: only depth noise behind the ground lands (no camera sees below it, so nothing ever carves it). Set it
     #: lower for an excavation.
     min_z: float | None = None
-    #: A removed candidate closer than this (m) plus ``removed_band_rel`` of its range to geometry that is still
-    #: occupied is that geometry's depth noise (seen a little nearer or farther from another view), not a
-    #: removal. None: the model's own carve margin (``carve_margin_m``, ``carve_margin_rel``): the one depth
+    #: A removed candidate closer than this (m) plus ``removed_band_rel`` of its range to geometry the frames
+    #: show standing (occupied, established, hit again since the baseline) is that geometry's depth noise (seen
+    #: a little nearer or farther from another view), not a removal. None: the model's own carve margin (``carve_margin_m``, ``carve_margin_rel``): the one depth
     #: noise assumption the carving already makes.
     removed_band_m: float | None = None
     removed_band_rel: float | None = None
@@ -154,6 +154,20 @@ def survey_baseline_keys(model: SiteModel, xyz: np.ndarray, dilate: int) -> np.n
         q = (q[:, None, :] + offs[None, :, :]).reshape(-1, 3)
         q = q[np.all((q >= 0) & (q < np.asarray(g.shape)), axis=1)]
     return np.unique(g.flat(q))
+
+
+def _standing(model: SiteModel, since: float | None, p: ChangeParams) -> np.ndarray:
+    """Which rows (bool) the frames show standing since the baseline: occupied now, established (hit by
+    ``min_frames`` frames or more, or seeded from the survey) and hit again after ``since`` (against the survey:
+    hit by a camera at all). A removal is kept off this geometry's depth noise (:func:`_within_noise`). A voxel
+    still occupied only because no ray has crossed it since (the uncarved remnant of what was taken away: the
+    rays to the slab under it stop the carve margin short of it) shows nothing standing, and one that one or two
+    noisy frames hit is no surface."""
+    r = model.rows()
+    established = (r["hits"] >= p.min_frames) | (r["seeded"] > 0)
+    with np.errstate(invalid="ignore"):
+        again = np.isfinite(r["last_seen"]) if since is None else r["last_seen"] > since
+    return (r["logodds"] > 0) & established & again
 
 
 def _within_noise(model: SiteModel, cand: np.ndarray, solid: np.ndarray, p: ChangeParams) -> np.ndarray:
@@ -324,7 +338,9 @@ def extract_changes(
     # Removed candidates in the carve margin's blind spot in front of a stronger baseline surface are that
     # surface's depth noise: they neither start nor join a removed region.
     gone &= ~_in_front_of_stronger(model, gone, base, p)
-    gone_core = gone & ~near(model, now & base, p.keep_out) & ~_within_noise(model, gone, now, p)
+    # Geometry the frames show standing since the baseline keeps the removed candidates within its depth noise
+    # out of a region's core; a remnant nothing has seen since, or a voxel one noisy frame hit, does not.
+    gone_core = gone & ~near(model, now & base, p.keep_out) & ~_within_noise(model, gone, _standing(model, since, p), p)
     new = new_core | (new & near(model, new_core, 1))
     gone = gone_core | (gone & near(model, gone_core, 1))
     # Every reported voxel carries the minimum evidence itself (hit by min_frames frames; removed: established
