@@ -210,6 +210,9 @@ class RegistrationConfig:
     #: NCC window (px, odd) and the NCC a source must reach to count as agreeing.
     densify_window: int = 7
     densify_min_ncc: float = 0.6
+    #: Depths this many pixels from an occluding edge or from a pixel without a depth are dropped (edge
+    #: fattening, docs/densify.md "Edges"); 0: kept (the default: the band costs new thin geometry).
+    densify_edge_band_px: int = 0
     #: Frames kept per camera as sources for later frames, and how long they stay valid (s).
     densify_keep_per_camera: int = 3
     densify_max_age_s: float = 600.0
@@ -582,6 +585,7 @@ RANGES: dict[str, tuple[float, float, bool]] = {
     "registration.densify_sources": (2, 16, True),
     "registration.densify_window": (3, 31, True),
     "registration.densify_min_ncc": (-1.0, 1.0, False),
+    "registration.densify_edge_band_px": (0, 15, True),
     "registration.densify_keep_per_camera": (1, 100, True),
     "registration.densify_max_age_s": (1.0, 86400.0 * 30, True),
     "registration.densify_min_interval_s": (0.0, 86400.0, True),

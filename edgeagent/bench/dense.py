@@ -37,6 +37,8 @@ def configure(p: argparse.ArgumentParser) -> None:
     p.add_argument("--long-side", type=int, default=None, help="stereo resolution, long side in px (config default)")
     p.add_argument("--planes", type=int, default=None, help="depth planes (config default)")
     p.add_argument("--horizontal-planes", type=int, default=None, help="horizontal site planes (config default)")
+    p.add_argument("--edge-band", type=int, default=None, metavar="PX",
+                   help="drop depths this many px from an occluding edge (config default; 0: off)")
     p.add_argument("--sources", type=int, default=None, help="source views per frame (config default)")
     p.add_argument("--json", metavar="FILE", help="also write the figures as JSON")
 
@@ -93,7 +95,8 @@ def run(args: argparse.Namespace) -> int:
         max_sources=args.sources or base.max_sources,
         min_overlap=base.min_overlap, min_angle_deg=base.min_angle_deg, max_angle_deg=base.max_angle_deg,
         sweep=SweepParams(**{**base.sweep.__dict__, **({"n_planes": args.planes} if args.planes else {}),
-                             **({"horizontal_planes": args.horizontal_planes} if args.horizontal_planes is not None else {})}),
+                             **({"horizontal_planes": args.horizontal_planes} if args.horizontal_planes is not None else {}),
+                             **({"edge_band_px": args.edge_band} if args.edge_band is not None else {})}),
     )
     bundle = ReferenceBundle.load(ref)
     georef = bundle_to_site(bundle, sim, exact=bool(_reference_georef(ref)["uses_ground_truth"]))
@@ -166,7 +169,8 @@ def run(args: argparse.Namespace) -> int:
         "georef": georef.info,
         "site_cloud": site,
         "params": {"long_side": params.long_side, "planes": params.sweep.n_planes,
-                   "horizontal_planes": params.sweep.horizontal_planes, "max_sources": params.max_sources},
+                   "horizontal_planes": params.sweep.horizontal_planes, "max_sources": params.max_sources,
+                   "edge_band_px": params.sweep.edge_band_px},
         "per_frame": rows,
         "load_average": list(os.getloadavg()),
     }

@@ -35,7 +35,8 @@ class DenseParams:
         """The ``[registration] densify_*`` keys."""
         return cls(long_side=reg.densify_long_side, max_sources=reg.densify_sources,
                    sweep=SweepParams(n_planes=reg.densify_planes, horizontal_planes=reg.densify_horizontal_planes,
-                                     window=reg.densify_window, min_ncc=reg.densify_min_ncc))
+                                     window=reg.densify_window, min_ncc=reg.densify_min_ncc,
+                                     edge_band_px=reg.densify_edge_band_px))
 
 
 @dataclass(frozen=True)

@@ -91,6 +91,17 @@ class SweepParams:
     #: one live source agreeing at NCC >= ``changed_min_ncc`` is enough (the survey cannot be the second
     #: vote for what was built after it; docs/densify.md "New geometry"). 0 = off: ``min_sources`` everywhere.
     changed_min_ncc: float = 0.7
+    #: Edge fattening: near an occluding edge a window straddles both surfaces and the stronger texture
+    #: wins it, so the background within about half a window of a silhouette gets the foreground's depth:
+    #: points in the air beside the object (Kang, Szeliski & Chai, CVPR 2001, "Handling occlusions in
+    #: dense multi-view stereo"). A kept depth within ``edge_band_px`` pixels (a square) of a depth farther
+    #: by more than ``edge_jump_planes`` fronto-parallel plane steps of inverse depth, or of a pixel without
+    #: a depth (the far side of a silhouette is often sky, shadow or background only one view sees), is
+    #: dropped: the fattened band goes, and with it the outermost pixels of every surface. 0 = off (the
+    #: default: at 2 px the weights-free path's added recall fell from 0.831 to 0.568 on small seed 1, the
+    #: rims of new thin columns going with the fattening; docs/densify.md "Edges").
+    edge_band_px: int = 0
+    edge_jump_planes: float = 2.0
 
 
 @dataclass(frozen=True)
@@ -192,7 +203,30 @@ def plane_sweep(ref: View, sources: Sequence[View], depth_min: float, depth_max:
         depth, score, support = _sweep(ref, sources, normal, offsets, depth_of, depth_min, depth_max, params)
         better = np.isfinite(depth) & ~(score <= best_score)  # NaN best_score counts as worse
         best_depth[better], best_score[better], best_support[better] = depth[better], score[better], support[better]
+    if params.edge_band_px > 0:
+        jump = params.edge_jump_planes * (inv[0] - inv[-1]) / max(n - 1, 1)
+        drop = near_edge(best_depth, params.edge_band_px, jump, params.speckle_px)
+        best_depth[drop], best_score[drop], best_support[drop] = np.nan, np.nan, 0
     return DepthMap(best_depth, best_score, best_support, inv)
+
+
+def near_edge(depth: np.ndarray, band: int, jump: float, hole_px: int = 0) -> np.ndarray:
+    """Which kept pixels of ``depth`` (m, NaN: none) lie within ``band`` pixels (a square) of a pixel
+    farther by more than ``jump`` in inverse depth (1/m), or of a region without a depth of at least
+    ``hole_px`` pixels (counted as infinitely far: sky, a shadow, background only one view sees): the
+    near side of an occluding edge, where a matching window straddles it. A smaller region without a
+    depth is a hole in a surface, not its far side, and casts no vote."""
+    kept = np.isfinite(depth)
+    inv = np.zeros(depth.shape, np.float32)
+    np.divide(1.0, depth, out=inv, where=kept)
+    if hole_px > 1:
+        n, labels, stats, _ = cv2.connectedComponentsWithStats((~kept).view(np.uint8), connectivity=8)
+        small = stats[:, cv2.CC_STAT_AREA] < hole_px
+        small[0] = False  # label 0: the kept pixels
+        inv[small[labels]] = np.inf
+    far = cv2.erode(inv, np.ones((2 * band + 1, 2 * band + 1), np.uint8), borderType=cv2.BORDER_REPLICATE)
+    with np.errstate(invalid="ignore"):  # inf - inf where a hole meets a hole
+        return kept & (inv - far > jump)
 
 
 def _sweep(ref: View, sources: Sequence[View], normal: np.ndarray, offsets: np.ndarray, depth_of,

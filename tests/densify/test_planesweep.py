@@ -118,3 +118,37 @@ def test_the_inside_mask_is_the_warped_one_up_to_its_boundary():
         # Only on the boundary: every differing pixel has a neighbour on which both agree it is inside.
         both = cv2.dilate((fast & slow).astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool)
         assert slow.sum() > 1000 and differ.sum() < 0.02 * slow.sum() and np.all(both[differ])
+
+
+def test_near_edge_drops_the_near_side_of_an_occluding_edge_and_the_rim_of_unknown():
+    from edgeagent.densify.planesweep import near_edge
+
+    depth = np.full((40, 60), 30.0, np.float32)  # a far wall
+    depth[10:30, 20:40] = 10.0  # a near block in front of it
+    depth[:, 50:] = np.nan  # no depth there (sky)
+    jump = 2 * (1 / 8.0 - 1 / 80.0) / 63  # two plane steps of a 64-plane sweep over 8-80 m
+    drop = near_edge(depth, 2, jump)
+    # The block's outer two pixels go (its windows straddle the wall), its inside stays.
+    assert drop[10:12, 20:40].all() and drop[28:30, 20:40].all() and drop[10:30, 20:22].all()
+    assert not drop[12:28, 22:38].any()
+    # The wall beside the block is the far side: kept; next to the pixels without a depth it goes.
+    assert not drop[10:30, 15:18].any() and not drop[:, 42:48].any()
+    assert drop[:, 48:50].all() and not drop[:, 50:].any()
+    # A gentle slope (less than the jump per pixel) is no edge.
+    ramp = np.tile(np.linspace(20.0, 20.5, 60, dtype=np.float32), (40, 1))
+    assert not near_edge(ramp, 2, jump)[3:-3, 3:-3].any()
+
+
+def test_the_background_beside_a_silhouette_does_not_take_the_foreground_depth():
+    ref, gt, _ = _view((0.0, -10.0, 18.0), boxes=[BOX])
+    sources = [_view((-4.0, -9.0, 18.0), boxes=[BOX])[0], _view((4.0, -9.0, 18.5), boxes=[BOX])[0]]
+
+    def nearer_than_truth(edge_band_px):
+        dm = plane_sweep(ref, sources, 8.0, 80.0, SweepParams(n_planes=96, edge_band_px=edge_band_px))
+        ok = dm.valid
+        return int((dm.depth[ok] < 0.97 * gt[ok]).sum()), _in_box(_world(ref, dm)[0]).sum()
+
+    (fat_off, box_off), (fat_on, box_on) = nearer_than_truth(0), nearer_than_truth(2)
+    # Edge fattening: ground beside the box given the box's depth (more than 3 % nearer than the truth).
+    assert fat_off >= 10 and fat_on <= 0.2 * fat_off, (fat_off, fat_on)
+    assert box_on > 0.6 * box_off  # the box keeps most of its points: only its rim goes

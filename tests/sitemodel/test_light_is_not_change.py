@@ -7,15 +7,16 @@ since between the two, with the daemon's evidence rules (``sitemodel.min_persist
 than the same frames of the plain site (one light, the control: its own noise, 25-48 voxels) do: nothing
 was built. Real SIFT, pycolmap, plane sweep and site model; the simulator's truth is not read.
 
-Known free, not seen (measured at 2026-12-24): ``changes`` against a time counts a voxel as added only when a
-ray had crossed it by then (:meth:`SiteModel.known_free_at`); before, any first-time observation in an
-(x, y) column the baseline saw counted, and light gave 607 added voxels (low sun, then clear) and 226 (clear,
-then low sun) against the control's 25 and 48. Now the control gives 0 and 14, clear-then-low-sun 38 (met),
-and **low-sun-then-clear 201 (not met, strict xfail)**: regions of 4-26 voxels 0.6-3.9 m up, which the
-clear frames hit where the low-sun frames' rays had passed. The low sun's dense depths lie behind the
-surfaces there (their rays cross them); a stricter texture threshold does not remove them (min_texture 0.03:
-240, 0.05: 136) and a stricter NCC halves them (min_ncc 0.8: 89), so the cause is the plane sweep's matches
-under the low sun's shadows against the survey's midday images, not the site model. docs/sitemodel.md.
+Measured (2026-12-24): with "added" judged per (x, y) column the baseline saw, light gave 607 added voxels
+(low sun, then clear) and 226 (clear, then low sun) against the control's 25 and 48. Then ``changes`` counted a
+voxel as added only where a ray had crossed it by then (:meth:`SiteModel.known_free_at`): control 0 and 14,
+clear-then-low-sun 38, low-sun-then-clear 201. Those 201 were the clear frames' edge fattening: depths in the
+air beside columns and walls (80 % of the points more than 3 % nearer than the truth lie within 4 px of a true
+depth edge), where the low sun's rays had passed. The same light repeats them, so the control does not see
+them. With the plane sweep dropping the near side of occluding edges (``densify_edge_band_px = 2``,
+docs/densify.md "Edges"): **0 and 0**, the control 0 and 0. That band is not the default (it cost the
+weights-free path's added recall 0.831 -> 0.568 on small seed 1), so the default's low-sun-then-clear case
+stays a strict xfail, and the band's case is tested beside it.
 """
 
 from __future__ import annotations
@@ -29,9 +30,11 @@ from edgeagent.sitemodel.changes import ChangeParams, extract_changes
 DAY = 86_400.0
 
 
-def _fused(site_dir, reference, order):
+def _fused(site_dir, reference, order, edge_band_px=0):
     from edgeagent.bench.registration import Site, survey_picker
+    from edgeagent.densify.cloud import DenseParams
     from edgeagent.densify.live import Densifier
+    from edgeagent.densify.planesweep import SweepParams
     from edgeagent.registration import register_frame
     from edgeagent.sitemodel.model import SiteModel, SiteModelParams
     from edgeagent.survey.bundle import ReferenceBundle
@@ -40,7 +43,7 @@ def _fused(site_dir, reference, order):
     bundle = ReferenceBundle.load(reference)
     cfg = Config(site=SiteConfig(aoi=site.aoi))
     pick, _ = survey_picker(bundle, cfg)
-    dens = Densifier(bundle, aoi=tuple(site.aoi))
+    dens = Densifier(bundle, DenseParams(sweep=SweepParams(edge_band_px=edge_band_px)), aoi=tuple(site.aoi))
     model = SiteModel.create(tuple(site.aoi), SiteModelParams(z_max=12.0))
     for day, idx in enumerate(order):
         f = site.frames[idx]
@@ -59,15 +62,18 @@ def _voxels(ch) -> int:
     return len(ch.added_xyz) + len(ch.removed_xyz)
 
 
-LOW_SUN_FIRST = pytest.param((3, 4), id="low-sun-then-clear", marks=pytest.mark.xfail(
-    strict=True, reason="light still becomes change after a low-sun baseline: its dense depths lie behind surfaces "
-    "the clear frames then hit (module docstring; measured 201 voxels against the control's 0)"))
+LOW_SUN_FIRST = pytest.param((3, 4), 0, id="low-sun-then-clear", marks=pytest.mark.xfail(
+    strict=True, reason="light still becomes change after a low-sun baseline: the clear frames' edge fattening, "
+    "where the low sun's rays had passed (module docstring; measured 201 voxels against the control's 0)"))
 
 
-@pytest.mark.parametrize("order", [LOW_SUN_FIRST, pytest.param((4, 3), id="clear-then-low-sun")])
-def test_a_shadow_that_moved_is_not_a_change(sim_tiny_conditions, sim_tiny, reference_tiny, order):
-    plain = _fused(sim_tiny, reference_tiny, order)
-    lit = _fused(sim_tiny_conditions, reference_tiny, order)
+@pytest.mark.parametrize(("order", "edge_band_px"), [
+    LOW_SUN_FIRST, pytest.param((4, 3), 0, id="clear-then-low-sun"),
+    pytest.param((3, 4), 2, id="low-sun-then-clear-edge-band"),
+])
+def test_a_shadow_that_moved_is_not_a_change(sim_tiny_conditions, sim_tiny, reference_tiny, order, edge_band_px):
+    plain = _fused(sim_tiny, reference_tiny, order, edge_band_px)
+    lit = _fused(sim_tiny_conditions, reference_tiny, order, edge_band_px)
     # Light may cost no more than the control's own noise (twice it, and 20 voxels: 0.3 m^3 at 0.25 m).
     assert _voxels(lit) <= 2 * _voxels(plain) + 20, (_voxels(lit), _voxels(plain),
                                                     [(r.kind, r.voxels) for r in lit.regions][:8])
