@@ -407,6 +407,10 @@ class SiteModelConfig:
     #: have stood this long (a parked vehicle, a load set down for an hour, a passing worker are not site
     #: changes); 0: off. docs/sitemodel.md "Moving and parked things".
     min_persist_s: float = 3600.0
+    #: An added voxel occupied in less than this share of the frames that saw it (hits over hits plus frames
+    #: that saw through it, since it first held something) is transient, not built: a walking line, a lane;
+    #: 0: off. docs/sitemodel.md "Moving and parked things".
+    min_occupied_share: float = 0.5
 
 
 @dataclass(frozen=True)
@@ -619,6 +623,7 @@ RANGES: dict[str, tuple[float, float, bool]] = {
     "sitemodel.save_every_s": (1.0, 86400.0, True),
     "sitemodel.notify_min_m3": (0.0, 1e6, True),
     "sitemodel.min_persist_s": (0.0, 86400.0 * 30, True),
+    "sitemodel.min_occupied_share": (0.0, 1.0, True),
     "progress.interval_s": (0.0, 86400.0 * 7, True),
     "progress.confirm": (1, 1000, True),
 }

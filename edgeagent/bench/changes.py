@@ -78,6 +78,9 @@ def configure(p: argparse.ArgumentParser) -> None:
     p.add_argument("--persist-s", type=float, default=0.0, metavar="S",
                    help="the site model's time constant of permanence (sitemodel.min_persist_s; default 0 here: the "
                         "simulator's frames are 0.5 s apart, docs/sitemodel.md \"Moving and parked things\")")
+    p.add_argument("--min-share", type=float, default=None, metavar="F",
+                   help="the occupied share below which an added voxel is transient (sitemodel.min_occupied_share; "
+                        "default its default, 0.5; 0: off). The figures without it are reported beside")
     p.add_argument("--keep-out", type=int, default=1, metavar="N",
                    help="change evidence: voxels kept off unchanged geometry (default 1)")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", dest="model_params",
@@ -409,7 +412,7 @@ def run_bench(sim_dir: Path, reference: Path, sources: list[str], voxel_m: float
     import dataclasses
 
     from edgeagent.bench.registration import _progress
-    from edgeagent.sitemodel import extract_changes
+    from edgeagent.sitemodel import ChangeParams, extract_changes
     from edgeagent.sitemodel.grid import free_voxels, hit_voxels
 
     load0 = os.getloadavg()
@@ -477,6 +480,17 @@ def run_bench(sim_dir: Path, reference: Path, sources: list[str], voxel_m: float
                   "uses_ground_truth": s in GT_SOURCES,
                   "transient_regions": transient_regions(grid, ch.regions, actors, np.union1d(gt_added, gt_removed)),
                   "held_back_regions": [r.to_json() for r in ch.transient]}
+        # The same model without the occupied-share rule (min_occupied_share = 0): what the rule changes, on
+        # the same frames and clouds.
+        cp = change_params or ChangeParams()
+        if cp.min_occupied_share > 0:
+            ch0 = extract_changes(model, since=t_between, params=dataclasses.replace(cp, min_occupied_share=0.0))
+            sc0 = score(grid, grid.flat(grid.ijk(ch0.added_xyz)[0]), gt_added)
+            out[s]["without_share_rule"] = {
+                "added": {k: sc0[k] for k in ("precision", "recall", "found")},
+                "regions": len(ch0.regions),
+                "transient_regions": len(transient_regions(grid, ch0.regions, actors, np.union1d(gt_added, gt_removed))),
+                "held_back_regions": len(ch0.transient)}
         if s == "pnp+densify":
             out[s]["densify"] = {"time_s_median": float(np.median(feed.densify_s)) if feed.densify_s else None,
                                  "points_median": int(np.median(feed.dense_points)) if feed.dense_points else 0}
@@ -521,6 +535,11 @@ def format_report(doc: dict[str, Any]) -> str:
         if r.get("transient_regions") is not None and doc["gt"].get("actor_voxels"):
             lines.append(f"{s}: {len(r['transient_regions'])} region(s) reported where only a moving or parked thing "
                          f"was; {len(r.get('held_back_regions', []))} held back by the persistence rule")
+        w = r.get("without_share_rule")
+        if w:
+            lines.append(f"{s}: without the occupied-share rule: add P {f(w['added']['precision'], 0)}, R "
+                         f"{f(w['added']['recall'], 0)}, {w['transient_regions']} region(s) where only a moving or "
+                         f"parked thing was, {w['held_back_regions']} held back")
         d = r.get("densify")
         if d and d["time_s_median"] is not None:
             lines.append(f"{s}: densify {d['time_s_median']:.1f} s median per frame, {d['points_median']} points median")
@@ -556,15 +575,21 @@ def stage_bench_args(args: argparse.Namespace) -> tuple[list[str], Path]:
 
 def run(args: argparse.Namespace) -> int:
     from edgeagent.bench.registration import parse_size
+    from edgeagent.errors import BadInputError
     from edgeagent.sitemodel import ChangeParams
 
     sources, sim_dir = stage_bench_args(args)
+    share = {}
+    if args.min_share is not None:
+        if not (0.0 <= args.min_share <= 1.0):
+            raise BadInputError(f"--min-share {args.min_share}: must be a share in [0, 1]")
+        share = {"min_occupied_share": args.min_share}
     t0 = time.perf_counter()
     doc = run_bench(sim_dir, Path(args.reference), sources, voxel_m=args.voxel, max_frames=args.frames,
                     profile=args.profile, size=parse_size(args.size), seed=args.seed,
                     model_params=parse_model_params(args.model_params),
                     change_params=ChangeParams(min_frames=args.min_frames, keep_out=args.keep_out,
-                                               min_persist_s=args.persist_s))
+                                               min_persist_s=args.persist_s, **share))
     doc["wall_s"] = time.perf_counter() - t0
     print(format_report(doc))
     if args.json:

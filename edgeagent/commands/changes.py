@@ -59,7 +59,7 @@ def main(args: argparse.Namespace) -> int:
     if args.min_frames is not None and args.min_frames < 1:
         raise BadInputError(f"--min-frames {args.min_frames}: must be 1 or more")
     cfg = load_config(args.config)
-    cp = ChangeParams(min_persist_s=cfg.sitemodel.min_persist_s)
+    cp = ChangeParams(min_persist_s=cfg.sitemodel.min_persist_s, min_occupied_share=cfg.sitemodel.min_occupied_share)
     if args.min_frames is not None:
         cp = dataclasses.replace(cp, min_frames=args.min_frames)
     result = site_changes(cfg, since, change_params=cp)

@@ -217,7 +217,8 @@ class Agent:
                                                 notify_min_m3=self.cfg.sitemodel.notify_min_m3)
             from edgeagent.sitemodel.changes import ChangeParams
 
-            self.sitemodel.change_params = ChangeParams(min_persist_s=self.cfg.sitemodel.min_persist_s)
+            self.sitemodel.change_params = ChangeParams(min_persist_s=self.cfg.sitemodel.min_persist_s,
+                                                        min_occupied_share=self.cfg.sitemodel.min_occupied_share)
 
     def init_notify(self) -> None:
         """The outbox sender for the ``[[notify]]`` sinks; their cursors are registered now, before any

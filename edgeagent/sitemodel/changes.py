@@ -18,6 +18,11 @@ baseline ones free now (removed: their log-odds went to 0 or below, which takes 
 them); they are clustered (26-connected), and a region is reported only if at least ``min_voxels`` of its voxels
 were hit by ``min_frames`` frames or more (added), or seen through by ``min_frames`` frames or more since their
 last hit (removed; hit by ``min_frames`` frames before, too), and ``min_cameras`` cameras saw it. Only the voxels of reported regions are changes.
+
+Persistence (docs/sitemodel.md, "Moving and parked things"): an added candidate is held back as *transient*
+when ``min_frames`` frames saw through it since its last hit (gone), when its hits span less than
+``min_persist_s`` (not permanent yet), or when it was occupied in less than ``min_occupied_share`` of the
+frames that looked at it since it first held something (``hits / (hits + passes)``: a walking line, a lane).
 """
 
 from __future__ import annotations
@@ -26,7 +31,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from edgeagent.sitemodel.model import MAX_CAMERAS, SiteModel
+from edgeagent.sitemodel.model import MAX_CAMERAS, PASSES_UNKNOWN, SiteModel
 
 __all__ = ["ChangeParams", "ChangeRegion", "Changes", "extract_changes", "survey_baseline_keys", "occupied_at",
            "cluster", "column_volume", "observed_columns"]
@@ -58,6 +63,11 @@ class ChangeParams:
     #: "Moving and parked things"). Either way an added voxel that ``min_frames`` frames have seen through
     #: since its last hit is not added: what was there has gone.
     min_persist_s: float = 0.0
+    #: An added voxel occupied in less than this share of the frames that saw it since it first held something
+    #: (``hits / (hits + passes)``) is transient: air most of the time it is looked at, a walking line or a
+    #: vehicle's lane, not something built (docs/sitemodel.md, "Moving and parked things"). 0.5: occupied more
+    #: often than not; 0: off. Rows whose ``passes`` is unknown (a model saved before it was kept) are exempt.
+    min_occupied_share: float = 0.5
 
 
 @dataclass(frozen=True)
@@ -317,7 +327,11 @@ def extract_changes(
     # saw through since its last hit has gone; one whose hits span less than min_persist_s is not permanent yet.
     with np.errstate(invalid="ignore"):
         lasted = (r["last_seen"] - r["first_seen"]) >= p.min_persist_s
-    passing = new & ((r["free"] >= p.min_frames) | ~lasted)
+    # ... and one seen through in most of the frames that looked at it since it first held something is air
+    # that things cross (its share of occupied looks is below min_occupied_share; unknown counts are exempt).
+    looks = r["hits"].astype(np.int64) + r["passes"].astype(np.int64)
+    seldom = (r["passes"] != PASSES_UNKNOWN) & (r["hits"] < p.min_occupied_share * looks)
+    passing = new & ((r["free"] >= p.min_frames) | ~lasted | seldom)
     new &= ~passing
     gone = ~now & base & (r["free"] > 0) & above
     new_core = new & ~near(model, base, p.keep_out)

@@ -56,7 +56,7 @@ class LiveSiteModel:
     """A :class:`SiteModel` fed by the daemon and saved to its store every ``save_every_s`` seconds."""
 
     #: The change rules of the saved regions (:class:`~edgeagent.sitemodel.changes.ChangeParams`; None: the
-    #: defaults); the daemon sets its ``min_persist_s`` from ``sitemodel.min_persist_s``.
+    #: defaults); the daemon sets its ``min_persist_s`` and ``min_occupied_share`` from ``[sitemodel]``.
     change_params: Any = None
     #: Called as ``on_saved(model, write)`` after each save that was written, with the saved copy of the model
     #: (the one the change regions were read from) and the same ``write``; None: nothing. The daemon's live

@@ -13,8 +13,11 @@ evidence is kept only on those rows: a voxel that never held anything cannot bec
 costs nothing.
 
 Per row: the flat voxel index, log-odds, the frames that hit it (``hits``), the frames that saw through it since
-its last hit (``free``), first and last hit (UNIX s), the last occupied/free transition (``changed``, UNIX s),
-and two bitmasks of cameras (up to 32): those that ever hit it and those that saw through it since its last hit.
+its last hit (``free``), the frames that saw through it since the row was created (``passes``, never reset by a
+hit: with ``hits``, the share of the times it was seen that it was occupied; :data:`PASSES_UNKNOWN` on a row
+loaded from a model saved before it was kept), first and last hit (UNIX s), the last occupied/free transition
+(``changed``, UNIX s), and two bitmasks of cameras (up to 32): those that ever hit it and those that saw
+through it since its last hit.
 
 **Known free** (:meth:`SiteModel.first_crossed`): beside the rows, a second dense array over the grid holds,
 per voxel, the first time (UNIX s, whole seconds) a camera's ray crossed it while that frame did not hit it:
@@ -40,16 +43,22 @@ import numpy as np
 from edgeagent.errors import SiteModelError
 from edgeagent.sitemodel.grid import Grid, free_voxels, hit_voxels
 
-__all__ = ["SiteModelParams", "SiteModel", "FuseReport", "MAX_CAMERAS"]
+__all__ = ["SiteModelParams", "SiteModel", "FuseReport", "MAX_CAMERAS", "PASSES_UNKNOWN"]
 
 #: Cameras tracked per voxel (a uint32 bitmask); later cameras share the last bit.
 MAX_CAMERAS = 32
 #: ``first_crossed`` of a voxel no ray has crossed yet.
 NEVER_CROSSED = np.uint32(0xFFFFFFFF)
-_FIELDS = ("keys", "logodds", "hits", "free", "first_seen", "last_seen", "changed", "hit_cams", "free_cams", "seeded")
-_DTYPES = {"keys": np.int64, "logodds": np.float32, "hits": np.uint16, "free": np.uint16, "first_seen": np.float64,
-           "last_seen": np.float64, "changed": np.float64, "hit_cams": np.uint32, "free_cams": np.uint32,
-           "seeded": np.uint8}  # fmt: skip
+#: ``passes`` of a row whose count is unknown: loaded from a model saved before ``passes`` was kept (its frames
+#: that saw through it before then were never counted). Counts saturate one below it.
+PASSES_UNKNOWN = 0xFFFF
+_FIELDS = ("keys", "logodds", "hits", "free", "passes", "first_seen", "last_seen", "changed", "hit_cams", "free_cams",
+           "seeded")
+_DTYPES = {"keys": np.int64, "logodds": np.float32, "hits": np.uint16, "free": np.uint16, "passes": np.uint16,
+           "first_seen": np.float64, "last_seen": np.float64, "changed": np.float64, "hit_cams": np.uint32,
+           "free_cams": np.uint32, "seeded": np.uint8}  # fmt: skip
+#: Row fields a model saved by an older edgeagent may lack, and what its rows get instead.
+_OPTIONAL = {"passes": PASSES_UNKNOWN}
 
 
 @dataclass(frozen=True)
@@ -286,6 +295,9 @@ class SiteModel:
         r["free"][hit_rows] = 0
         r["free_cams"][hit_rows] = 0
         r["free"][free_rows] = np.minimum(r["free"][free_rows].astype(np.int64) + 1, 65535)
+        passes = r["passes"][free_rows].astype(np.int64)
+        r["passes"][free_rows] = np.where(passes == PASSES_UNKNOWN, PASSES_UNKNOWN,
+                                          np.minimum(passes + 1, PASSES_UNKNOWN - 1))
         fs = r["first_seen"][hit_rows]
         r["first_seen"][hit_rows] = np.where(np.isnan(fs), when, fs)
         r["last_seen"][hit_rows] = when
@@ -341,7 +353,11 @@ class SiteModel:
             grid.check_size(where)
             params = SiteModelParams(**meta["params"])
             with np.load(io.BytesIO(data)) as z:
-                arrays = {k: np.asarray(z[k], _DTYPES[k]) for k in _FIELDS}
+                # A field an older edgeagent did not save (``_OPTIONAL``) is unknown on its rows.
+                arrays = {k: np.asarray(z[k], _DTYPES[k]) for k in _FIELDS if k in z.files or k not in _OPTIONAL}
+                for k, unknown in _OPTIONAL.items():
+                    if k not in arrays:
+                        arrays[k] = np.full(len(arrays["keys"]), unknown, _DTYPES[k])
                 crossed = None
                 if "crossed_step" in z.files:  # a model saved before the first-crossed times has none
                     ck = np.cumsum(np.asarray(z["crossed_step"], np.int64))
