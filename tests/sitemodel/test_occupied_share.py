@@ -77,6 +77,9 @@ def test_a_walking_line_is_transient_while_a_wall_built_meanwhile_is_added():
     off = extract_changes(model, since=since, params=OFF)
     assert any(_overlaps(r, WORKER) for r in off.regions if r.kind == "added")
     assert _inside(off.added_xyz, WORKER).sum() >= 4
+    # Grazing rays of the other view clip the voxels the wall only half fills: the rule costs a few of those
+    # (6 of 227 when measured), never the wall.
+    assert _inside(ch.added_xyz, WALL).sum() >= 0.95 * _inside(off.added_xyz, WALL).sum()
 
 
 def test_a_wall_built_on_a_former_walking_line_is_added_once_seen_more_often_than_seen_through():
