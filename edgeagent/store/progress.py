@@ -157,27 +157,27 @@ def load_progress(reader: Any) -> list[ProgressElementRow]:
 def progress_counts(reader: Any) -> list[tuple[str, str, dict[str, int]]]:
     """``(storey, ifc_class, {status: n})`` per storey and class (every status named, 0 when none), by storey
     then class; one grouped query; [] without the table or rows."""
-    if not _has_table(reader):
-        return []
-    out: dict[tuple[str, str], dict[str, int]] = {}
-    for r in reader._read("SELECT storey, ifc_class, status, count(*) AS n FROM progress_elements "
-                          "GROUP BY storey, ifc_class, status ORDER BY storey, ifc_class"):
-        counts = out.setdefault((r["storey"], r["ifc_class"]), dict.fromkeys(PROGRESS_STATUSES, 0))
-        counts[r["status"]] = int(r["n"])
-    return [(s, k, n) for (s, k), n in out.items()]
+    return _counts_by_storey_class(reader, "status", PROGRESS_STATUSES)
 
 
 def reason_counts(reader: Any) -> list[tuple[str, str, dict[str, int]]]:
     """``(storey, ifc_class, {reason: n})`` per storey and class of the elements stored with a reason (temporary
     work in their place; every reason named, 0 when none), by storey then class; one grouped query; [] without
     the table or such rows."""
+    return _counts_by_storey_class(reader, "reason", PROGRESS_REASONS)
+
+
+def _counts_by_storey_class(reader: Any, column: str, names: Sequence[str]) -> list[tuple[str, str, dict[str, int]]]:
+    """``(storey, ifc_class, {value: n})`` of the stored elements with a ``column`` (``status`` or ``reason``,
+    one of ours, never user input), every value of ``names`` present (0 when none; a value outside them counted
+    too), by storey then class; one grouped query; [] without the table or such rows."""
     if not _has_table(reader):
         return []
     out: dict[tuple[str, str], dict[str, int]] = {}
-    for r in reader._read("SELECT storey, ifc_class, reason, count(*) AS n FROM progress_elements WHERE reason IS NOT NULL "
-                          "GROUP BY storey, ifc_class, reason ORDER BY storey, ifc_class"):
-        counts = out.setdefault((r["storey"], r["ifc_class"]), dict.fromkeys(PROGRESS_REASONS, 0))
-        counts[r["reason"]] = counts.get(r["reason"], 0) + int(r["n"])
+    for r in reader._read(f"SELECT storey, ifc_class, {column} AS value, count(*) AS n FROM progress_elements "
+                          f"WHERE {column} IS NOT NULL GROUP BY storey, ifc_class, {column} ORDER BY storey, ifc_class"):
+        counts = out.setdefault((r["storey"], r["ifc_class"]), dict.fromkeys(names, 0))
+        counts[r["value"]] = counts.get(r["value"], 0) + int(r["n"])
     return [(s, k, n) for (s, k), n in out.items()]
 
 
