@@ -523,7 +523,6 @@ def _hidden_from_cameras(grid, occupied: np.ndarray, centres: list, vox: np.ndar
     out[:] = True
     target = grid.centres(vox)
     step = grid.voxel_m / 2.0
-    shape = np.asarray(grid.shape)
     for centre in centres:
         c = np.asarray(centre, np.float64)
         d = target - c
@@ -538,11 +537,10 @@ def _hidden_from_cameras(grid, occupied: np.ndarray, centres: list, vox: np.ndar
                 break
             s = np.arange(s0, s0 + 32) * step
             pts = c + u[todo, None, :] * s[None, :, None]  # (M, 32, 3)
-            q = np.floor((pts - grid.lo) / grid.voxel_m).astype(np.int64)
-            ok = np.all((q >= 0) & (q < shape), axis=2) & (np.arange(s0, s0 + 32)[None] <= n_steps[todo, None])
-            flat = (q[..., 0] * shape[1] + q[..., 1]) * shape[2] + q[..., 2]
+            q, inside = grid.ijk(pts)
+            ok = inside.reshape(len(todo), 32) & (np.arange(s0, s0 + 32)[None] <= n_steps[todo, None])
             hit = np.zeros(ok.shape, bool)
-            hit[ok] = occupied[flat[ok]]
+            hit[ok] = occupied[grid.flat(q[ok.ravel()])]
             blocked[todo[hit.any(axis=1)]] = True
         out &= blocked
     return out
