@@ -189,7 +189,8 @@ class DenseQueue:
 
     def _work(self) -> None:
         try:
-            os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), NICE)  # this thread only (Linux)
+            tid = threading.get_native_id()  # this thread only (Linux: nice is per thread)
+            os.setpriority(os.PRIO_PROCESS, tid, min(19, os.getpriority(os.PRIO_PROCESS, tid) + NICE))
         except (OSError, AttributeError) as exc:
             log.info("densify: cannot lower the dense thread's priority (%s); it runs at the daemon's", exc)
         while not self._stop.is_set():
