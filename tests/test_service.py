@@ -30,7 +30,9 @@ def test_render_fills_every_placeholder():
     assert {"StateDirectory=edgeagent", "ProtectSystem=strict", "ProtectHome=yes"} <= lines
     # systemd makes a ConfigurationDirectory= root:root 0750: the service user could not read its config.
     assert not any(line.startswith("ConfigurationDirectory") for line in lines)
-    assert {"PrivateDevices=yes", "MemoryDenyWriteExecute=yes", "CapabilityBoundingSet=", "NoNewPrivileges=yes"} <= lines
+    assert {"PrivateDevices=yes", "CapabilityBoundingSet=", "NoNewPrivileges=yes"} <= lines
+    # numba's JIT (the plane sweep's kernel) needs writable-then-executable memory; its cache outlives a start.
+    assert {"MemoryDenyWriteExecute=no", "CacheDirectory=edgeagent", "Environment=NUMBA_CACHE_DIR=%C/edgeagent/numba"} <= lines
     assert "{" not in text and "}" not in text  # no placeholder left, in settings or comments
     header = text.splitlines()[:3]
     assert header[0].startswith("# edgeagent:") and "TEMPLATE" not in text
@@ -122,12 +124,41 @@ _MDWE_CHECK = textwrap.dedent(
 
 
 def test_memory_deny_write_execute_does_not_break_the_cpu_stack():
-    """MemoryDenyWriteExecute=yes is in the unit: ONNX Runtime (CPU), OpenCV and numpy must run under it."""
+    """ONNX Runtime (CPU), OpenCV and numpy run under MemoryDenyWriteExecute (a site that does not densify
+    may turn it back on in a drop-in)."""
     done = subprocess.run([sys.executable, "-c", _MDWE_CHECK], capture_output=True, text=True, timeout=120,
                           env={"OMP_NUM_THREADS": "2", "PATH": "/usr/bin:/bin"})
     if done.returncode == 77:
         pytest.skip("this kernel has no PR_SET_MDWE")
     assert done.returncode == 0 and done.stdout.strip() == "ok", done.stderr[-2000:]
+
+
+_MDWE_SWEEP = textwrap.dedent(
+    """
+    import ctypes, sys
+    libc = ctypes.CDLL(None, use_errno=True)
+    if libc.prctl(65, 1, 0, 0, 0) != 0:  # PR_SET_MDWE, PR_MDWE_REFUSE_EXEC_GAIN (Linux >= 6.3)
+        sys.exit(77)
+    try:
+        from edgeagent.densify.sweep_kernel import warm_up  # llvmlite checks at numba's import already
+        warm_up()
+    except PermissionError as exc:
+        print("refused:", exc)
+        sys.exit(0)
+    print("ran")
+    """
+)
+
+
+def test_the_sweep_kernel_cannot_run_under_memory_deny_write_execute(tmp_path):
+    """Why the unit has MemoryDenyWriteExecute=no: the JIT's code cannot be made executable under it, not
+    even from a warm cache (an empty one here, so that a compile is attempted either way)."""
+    env = {"PATH": "/usr/bin:/bin", "NUMBA_CACHE_DIR": str(tmp_path / "numba"), "PYTHONPATH": str(TEMPLATE.parent.parent)}
+    done = subprocess.run([sys.executable, "-c", _MDWE_SWEEP], capture_output=True, text=True, timeout=300, env=env)
+    if done.returncode == 77:
+        pytest.skip("this kernel has no PR_SET_MDWE")
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert done.stdout.startswith("refused:") and "executable memory" in done.stdout, done.stdout
 
 
 def test_template_is_in_the_source_tree():

@@ -70,8 +70,8 @@ def _quote(value: str) -> str:
 def render_unit(params: UnitParams, template: str | None = None) -> str:
     """Return the unit text for ``params`` (the template is :data:`TEMPLATE` unless given).
 
-    Adjustments: ``--gpu`` opens the NVIDIA device nodes and turns off MemoryDenyWriteExecute; an
-    executable under /home or /root gets ``ProtectHome=read-only`` (``yes`` would hide it from systemd).
+    Adjustments: ``--gpu`` opens the NVIDIA device nodes (MemoryDenyWriteExecute is off in every variant:
+    the plane sweep's kernel is JIT-compiled, see the template); an executable under /home or /root gets ``ProtectHome=read-only`` (``yes`` would hide it from systemd).
     """
     if template is None:
         try:
@@ -104,7 +104,6 @@ def render_unit(params: UnitParams, template: str | None = None) -> str:
     if params.gpu:
         gpu = ["PrivateDevices=no", "DevicePolicy=closed", *(f"DeviceAllow={d} rw" for d in _GPU_DEVICES)]
         text = re.sub(r"^PrivateDevices=yes$", "\n".join(gpu), text, count=1, flags=re.M)
-        text = re.sub(r"^MemoryDenyWriteExecute=yes$", "MemoryDenyWriteExecute=no", text, count=1, flags=re.M)
     if any((p + "/").startswith(_HOME_PREFIXES) for p in (argv[0], params.config)):
         text = re.sub(r"^ProtectHome=yes$", "ProtectHome=read-only", text, count=1, flags=re.M)
     if params.read_write_paths:

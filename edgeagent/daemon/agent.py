@@ -269,7 +269,8 @@ class Agent:
 
             self.dense = DenseQueue(path.densify, self.guard, self.metrics, cameras=list(self._cams),
                                     min_interval_s=self.cfg.registration.densify_min_interval_s,
-                                    refresh_s=self.cfg.registration.densify_refresh_s, sitemodel=self.sitemodel)
+                                    refresh_s=self.cfg.registration.densify_refresh_s, sitemodel=self.sitemodel,
+                                    prepare=_warm_sweep)
         self.pipeline = CameraPipeline(self._cams, path, self.guard, self.metrics, self.stop_event, sitemodel=self.sitemodel,
                                        dense=self.dense)
 
@@ -646,6 +647,13 @@ class Agent:
     def reader(self, name: str) -> FrameReader | None:
         """The camera's current reader (None when disabled or not started)."""
         return self._cams[name].current_reader()
+
+
+def _warm_sweep() -> None:
+    """Compile or load the plane sweep's kernel (the dense thread calls it before its first frame)."""
+    from edgeagent.densify.sweep_kernel import warm_up
+
+    warm_up()
 
 
 def _utc(t: float) -> datetime:

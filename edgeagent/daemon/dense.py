@@ -18,11 +18,15 @@ policy (docs/densify.md, "In the daemon"):
 * **the camera that waited longest goes first** (since its last dense cloud), so every camera gets one in
   turn and a camera whose scene changes is not starved by another's;
 * frames still pending at stop are dropped (reason ``stopped``, logged); a densify that fails keeps the
-  sparse cloud (reason ``failed``).
+  sparse cloud (reason ``failed``);
+* **a stereo kernel that cannot run is said once**: the worker compiles (or loads) the plane sweep's kernel
+  before its first frame; where that fails (a process that may not map executable memory) it logs the
+  reason at ERROR and every frame from then on keeps its sparse cloud (reason ``unavailable``).
 
 The site model fuses each registration's final cloud: the dense one, or the sparse one when the frame
 was skipped. Counters per camera: done, skipped by reason, the latency from capture to the stored dense
-cloud, the achieved interval between dense clouds, and CPU seconds per densified frame.
+cloud, the achieved interval between dense clouds, and CPU seconds per densified frame (the worker's own
+thread time and that of the sweep's band threads it started; OpenCV's own worker threads are not in it).
 """
 
 from __future__ import annotations
@@ -39,6 +43,8 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from edgeagent.redact import redact
+
 if TYPE_CHECKING:
     from edgeagent.daemon.metrics import AgentMetrics
     from edgeagent.daemon.store_guard import StoreGuard
@@ -50,7 +56,7 @@ __all__ = ["DenseQueue", "DenseJob", "SKIP_REASONS", "NICE", "UNCHANGED_MOVE_M"]
 log = logging.getLogger("edgeagent.daemon")
 
 #: Why a frame got no dense cloud.
-SKIP_REASONS = ("superseded", "interval", "unchanged", "failed", "stopped")
+SKIP_REASONS = ("superseded", "interval", "unchanged", "failed", "stopped", "unavailable")
 #: How much nicer (lower CPU priority, Linux per-thread nice) the dense thread runs than the daemon.
 NICE = 10
 #: A camera centre that moved less than this (m) since the last dense cloud, with the same thumbnail,
@@ -94,8 +100,12 @@ class DenseQueue:
 
     def __init__(self, densify: Callable[[str, np.ndarray, RegistrationResult, float], RegistrationResult],
                  guard: StoreGuard, metrics: AgentMetrics, *, cameras: list[str], min_interval_s: float = 0.0,
-                 refresh_s: float = 30.0, sitemodel: LiveSiteModel | None = None):
+                 refresh_s: float = 30.0, sitemodel: LiveSiteModel | None = None,
+                 prepare: Callable[[], None] | None = None):
         self._densify = densify
+        self._prepare = prepare
+        #: Why no frame can be densified (the stereo kernel cannot run here), or None.
+        self.unavailable: str | None = None
         self.guard = guard
         self.metrics = metrics
         self.sitemodel = sitemodel
@@ -120,6 +130,8 @@ class DenseQueue:
             reason = None
             if self._stop.is_set():
                 reason = "stopped"
+            elif self.unavailable is not None:
+                reason = "unavailable"
             elif cam.last_done is not None and job.captured_at - cam.last_done < self.min_interval_s:
                 reason = "interval"
             elif cam.last_thumb is not None and job.captured_at - cam.last_done < self.refresh_s \
@@ -193,6 +205,12 @@ class DenseQueue:
             os.setpriority(os.PRIO_PROCESS, tid, min(19, os.getpriority(os.PRIO_PROCESS, tid) + NICE))
         except (OSError, AttributeError) as exc:
             log.info("densify: cannot lower the dense thread's priority (%s); it runs at the daemon's", exc)
+        if self._prepare is not None:
+            try:
+                self._prepare()  # on this thread, so the sweep's workers it starts inherit its priority
+            except (OSError, RuntimeError, ImportError) as exc:
+                self._refuse(exc)
+                return
         while not self._stop.is_set():
             with self._cv:
                 job = self._next()
@@ -207,10 +225,30 @@ class DenseQueue:
             finally:
                 self._busy = None
 
+    def _refuse(self, exc: BaseException) -> None:
+        """The stereo kernel cannot run: say so once, keep every frame's sparse cloud from now on."""
+        self.unavailable = f"{type(exc).__name__}: {exc}"
+        hint = (" (the process may not map executable memory: systemd's MemoryDenyWriteExecute=yes or an SELinux"
+                " execmem denial; the unit `edgeagent service install` writes has it off)"
+                if isinstance(exc, PermissionError) else "")
+        log.error("densify: the plane-sweep kernel cannot run, dense clouds are off and every frame keeps its "
+                  "sparse cloud: %s%s", redact(self.unavailable), hint)
+        left = []
+        with self._cv:
+            for cam in self._cams.values():
+                if cam.pending is not None:
+                    cam.skipped["unavailable"] += 1
+                    left.append(cam.pending)
+                    cam.pending = None
+        for job in left:
+            self._fuse(job.camera, job.result, job.captured_at)
+
     def _run(self, job: DenseJob) -> None:
-        cpu0 = time.thread_time()
+        from edgeagent.densify.sweep_kernel import helper_cpu_s
+
+        cpu0, helpers0 = time.thread_time(), helper_cpu_s()
         dense = self._densify(job.camera, job.frame_rgb, job.result, job.captured_at)
-        cpu = time.thread_time() - cpu0
+        cpu = time.thread_time() - cpu0 + helper_cpu_s() - helpers0  # this thread and its sweep workers
         note = dense.extras.get("densify", {})
         cam = self._cams[job.camera]
         if not note.get("points") or dense.cloud_xyz is job.result.cloud_xyz:

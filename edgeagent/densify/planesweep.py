@@ -234,11 +234,19 @@ def _sweep(ref: View, sources: Sequence[View], normal: np.ndarray, offsets: np.n
     """One family of planes ``normal . X = offsets[i]`` (reference camera frame, metres), swept in
     order; ``depth_of(offset)`` gives every pixel's z-depth on a plane (per pixel for a tilted one).
     Returns the kept depth (NaN elsewhere), its score and its support."""
+    from edgeagent.densify.sweep_kernel import (  # numba: imported when first swept
+        levels,
+        plane_step,
+        quantise,
+    )
+
     h, w = ref.image.shape
     n = len(offsets)
     n_vec = np.asarray(normal, np.float64)
     win = params.window
-    r_img = _as_float(ref.image)
+    n_levels = levels(win)
+    r_q = quantise(_as_float(ref.image), n_levels)  # the kernel's integer window sums (exact for 8-bit images)
+    r_img = r_q.astype(np.float32) * np.float32(1.0 / n_levels)
     r_mean = _box(r_img, win)
     r_var = np.maximum(_box(r_img * r_img, win) - r_mean * r_mean, 0.0)
     textured = np.sqrt(r_var) >= params.min_texture
@@ -261,74 +269,42 @@ def _sweep(ref: View, sources: Sequence[View], normal: np.ndarray, offsets: np.n
         inside_src.append(m)
     n_src = len(sources)
     k = min(params.best_k, n_src)
-    # Masked updates go through cv2.copyTo with uint8 masks: an order of magnitude faster than numpy's
-    # boolean indexing at these sizes. Plane indices are kept as float32 for the same reason.
-    best = np.full((h, w), -np.inf, np.float32)
-    best_idx = np.full((h, w), -1.0, np.float32)
-    best_prev = np.full((h, w), np.nan, np.float32)  # aggregated score one plane nearer than the best
-    best_next = np.full((h, w), np.nan, np.float32)  # one plane farther
-    best_src = np.full((n_src, h, w), -1.0, np.float32)  # each source's NCC at the best plane
-    own_val = np.full((n_src, h, w), -np.inf, np.float32)  # each source's own best NCC ...
-    own_idx = np.full((n_src, h, w), -1.0, np.float32)  # ... and its plane
+    # Each plane's step (window sums, NCC, best-k score, each source's own best and the winner with its
+    # neighbours' scores) is one compiled pass: edgeagent.densify.sweep_kernel.
+    # Finite starts below any score (NCC is -1 where a source window leaves its image): the kernel blends.
+    best = np.full((h, w), -3.0, np.float32)
+    best_idx = np.full((h, w), -1.0, np.float32)  # plane indices as float32, compared with the plane's
+    state = {
+        "best": best, "best_idx": best_idx,
+        "best_prev": np.full((h, w), np.nan, np.float32),  # aggregated score one plane nearer than the best
+        "best_next": np.full((h, w), np.nan, np.float32),  # one plane farther
+        "best_src": np.full((n_src, h, w), -1.0, np.float32),  # each source's NCC at the best plane
+        "own_val": np.full((n_src, h, w), -2.0, np.float32),  # each source's own best NCC ...
+        "own_idx": np.full((n_src, h, w), -1.0, np.float32),  # ... and its plane
+    }
     prev_score = np.full((h, w), np.nan, np.float32)
-    nccs = np.empty((n_src, h, w), np.float32)
+    score = np.empty((h, w), np.float32)
+    warped = np.empty((n_src, h, w), np.float32)
+    inside = np.empty((n_src, h, w), np.uint8)
     # Every plane's aggregated score, quantised to a byte (NCC in [-1, 1] -> 0..254), for the uniqueness
     # test after the sweep: n_planes x H x W bytes (50 MB at 960x540 and 96 planes).
     volume = np.empty((n, h, w), np.uint8) if params.min_margin > 0 else None
-    const_i = np.empty((h, w), np.float32)
-    nan_img = np.full((h, w), np.nan, np.float32)
-    minus_one = np.full((h, w), -1.0, np.float32)
-    top1 = np.empty((h, w), np.float32)
-    top2 = np.empty((h, w), np.float32)
-    tmp = np.empty((h, w), np.float32)
     flags_lin = cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP
-    quad_mask = np.empty((h, w), np.uint8)
 
     for i, d in enumerate(offsets):
-        const_i.fill(float(i))
-        top1.fill(-1.0)
-        top2.fill(-1.0)
         for j, (k_s, r_rel, t_rel, s_img) in enumerate(rel):
             H = k_s @ (r_rel + np.outer(t_rel, n_vec) / d) @ k_ref_inv
-            warped = cv2.warpPerspective(s_img, H, (w, h), flags=flags_lin, borderMode=cv2.BORDER_CONSTANT, borderValue=0.0)
-            inside = _inside(H, inside_src[j], (w, h), half, quad_mask)
-            s_mean = _box(warped, win)
-            s_var = _box(warped * warped, win)
-            s_var -= s_mean * s_mean
-            np.maximum(s_var, 0.0, out=s_var)
-            np.sqrt(s_var, out=s_var)
-            s_var += 1e-6
-            s_var *= r_std
-            ncc = nccs[j]
-            np.subtract(_box(warped * r_img, win), s_mean * r_mean, out=ncc)
-            ncc /= s_var
-            cv2.copyTo(minus_one, (inside == 0).view(np.uint8), ncc)
-            better = (ncc > own_val[j]).view(np.uint8)
-            cv2.copyTo(ncc, better, own_val[j])
-            cv2.copyTo(const_i, better, own_idx[j])
-            # best-k aggregation, k <= 2 incrementally: top2 = max(top2, min(top1, x)); top1 = max(top1, x)
-            np.minimum(top1, ncc, out=tmp)
-            np.maximum(top2, tmp, out=top2)
-            np.maximum(top1, ncc, out=top1)
-        if k == 1:
-            score = top1.copy()
-        elif k == 2:
-            score = (top1 + top2) * 0.5
-        else:
-            score = np.partition(nccs, n_src - k, axis=0)[n_src - k:].mean(axis=0)
-        # The plane just after the current best is the best's "next" neighbour.
-        cv2.copyTo(score, (best_idx == i - 1).view(np.uint8), best_next)
-        improved = (score > best).view(np.uint8)
-        cv2.copyTo(score, improved, best)
-        cv2.copyTo(const_i, improved, best_idx)
-        cv2.copyTo(prev_score, improved, best_prev)
-        cv2.copyTo(nan_img, improved, best_next)
-        for j in range(n_src):
-            cv2.copyTo(nccs[j], improved, best_src[j])
-        prev_score = score
+            cv2.warpPerspective(s_img, H, (w, h), dst=warped[j], flags=flags_lin, borderMode=cv2.BORDER_CONSTANT,
+                                borderValue=0.0)
+            out = inside[j]
+            mask = _inside(H, inside_src[j], (w, h), half, out)
+            if mask is not out:
+                out[...] = mask
+        plane_step(i, k, half, warped, inside, r_q, r_mean, r_std, state, prev_score, score)
+        prev_score, score = score, prev_score
         if volume is not None:
-            np.multiply(np.clip(score, -1.0, 1.0) + 1.0, 127.0, out=tmp)
-            volume[i] = tmp
+            volume[i] = (np.clip(prev_score, -1.0, 1.0) + 1.0) * 127.0
+    best_prev, best_next, best_src, own_idx = state["best_prev"], state["best_next"], state["best_src"], state["own_idx"]
 
     # Sub-plane refinement: a parabola through (prev, best, next) in plane-index space.
     denom = best_prev - 2.0 * best + best_next

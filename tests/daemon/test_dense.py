@@ -158,3 +158,26 @@ def test_the_camera_that_waited_longest_goes_first(store):
     finally:
         dense.hold.set()
         q.stop(5.0)
+
+
+def test_a_kernel_that_cannot_run_is_said_once_and_every_frame_keeps_its_sparse_cloud(store, caplog):
+    dense = Dense()
+
+    def prepare():  # what llvmlite raises under MemoryDenyWriteExecute (tests/test_service.py runs the real one)
+        raise PermissionError(13, "cannot allocate executable memory")
+
+    q = _queue(store, dense, ["a"], prepare=prepare)
+    with caplog.at_level("ERROR", logger="edgeagent.daemon"):
+        q.start()
+        q._thread.join(10.0)
+    try:
+        assert not q._thread.is_alive()  # the worker ends: nothing to densify with
+        assert "cannot allocate executable memory" in q.unavailable
+        errors = [r.getMessage() for r in caplog.records if r.levelname == "ERROR"]
+        assert len(errors) == 1 and "dense clouds are off" in errors[0] and "MemoryDenyWriteExecute" in errors[0]
+        job = _job(store, "a", 100.0, 0)
+        assert q.submit(job) == "unavailable"
+        assert q.counters()["a"]["skipped"]["unavailable"] == 1 and dense.calls == []
+        assert len(store.cloud(job.registration_id).xyz) == 5  # the sparse cloud stays
+    finally:
+        q.stop(1.0)
