@@ -104,6 +104,9 @@ def run(args: argparse.Namespace) -> int:
     depth_scale = 1.0 if georef.identity else float(np.cbrt(np.linalg.det(georef.site_from_bundle[:3, :3])))
     retriever = Retriever(bundle, top_k=cfg.retrieval.top_k, rerank=cfg.retrieval.rerank)
     densifier = Densifier(bundle, params, voxel_m=reg.voxel_m, max_points=reg.max_points)
+    from edgeagent.densify.sweep_kernel import warm_up
+
+    warm_up()  # the stereo kernel compiled or loaded before the first timed frame, as the daemon does at start
     frames = _frames(sim)
     picks = set(np.linspace(1, len(frames) - 1, min(args.frames, len(frames) - 1)).round().astype(int).tolist())
     last = max(picks)

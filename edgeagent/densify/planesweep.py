@@ -151,21 +151,33 @@ def _inside(H: np.ndarray, src_mask: np.ndarray, size: tuple[int, int], half: in
     warp of the mask takes (the profile in docs/densify.md); otherwise (the plane's horizon crosses the
     image) the mask is warped. ``out``: an (h, w) uint8 buffer it may fill and return."""
     w, h = size
-    corners = np.array([[0.0, 0.0, 1.0], [w - 1.0, 0.0, 1.0], [w - 1.0, h - 1.0, 1.0], [0.0, h - 1.0, 1.0]])
     sh, sw = src_mask.shape
     # Nearest-neighbour sampling takes source pixel round(u): inside for u in [half - 0.5, sw - half - 0.5).
     lo_u, hi_u, lo_v, hi_v = half - 0.5, sw - half - 0.5, half - 0.5, sh - half - 0.5
-    rect = np.array([[lo_u, lo_v, 1.0], [hi_u, lo_v, 1.0], [hi_u, hi_v, 1.0], [lo_u, hi_v, 1.0]])
-    if hi_u > lo_u and hi_v > lo_v and np.all(corners @ H[2] > 0):
-        back = rect @ np.linalg.inv(H).T
-        if np.all(back[:, 2] > 0):
-            quad = back[:, :2] / back[:, 2:]
-            if np.all(np.isfinite(quad)) and np.all(np.abs(quad) < 1e6):
-                out.fill(0)
-                # Pixel centres are integer coordinates; fillConvexPoly's sub-pixel vertices with ``shift``.
-                cv2.fillConvexPoly(out, np.rint(quad * (1 << _SHIFT)).astype(np.int64).astype(np.int32), 1,
-                                   lineType=cv2.LINE_8, shift=_SHIFT)
-                return out
+    # Plain floats, not numpy: this runs for every plane and source, and 3x3 numpy calls cost more than
+    # the fill (docs/densify.md "Where the time goes").
+    (a, b, c), (d, e, f), (g, k, m) = H.tolist()
+    if hi_u > lo_u and hi_v > lo_v and min(m, g * (w - 1) + m, g * (w - 1) + k * (h - 1) + m, k * (h - 1) + m) > 0:
+        # H^-1 up to a positive factor: the adjugate, signed by the determinant.
+        i00, i01, i02 = e * m - f * k, c * k - b * m, b * f - c * e
+        i10, i11, i12 = f * g - d * m, a * m - c * g, c * d - a * f
+        i20, i21, i22 = d * k - e * g, b * g - a * k, a * e - b * d
+        det = a * i00 + b * i10 + c * i20
+        sign = 1.0 if det > 0 else -1.0
+        quad = []
+        for u, v in ((lo_u, lo_v), (hi_u, lo_v), (hi_u, hi_v), (lo_u, hi_v)):
+            z = sign * (i20 * u + i21 * v + i22)
+            if det == 0 or not z > 0:
+                break
+            x, y = sign * (i00 * u + i01 * v + i02) / z, sign * (i10 * u + i11 * v + i12) / z
+            if not (abs(x) < 1e6 and abs(y) < 1e6):  # False for NaN too
+                break
+            # Pixel centres are integer coordinates; fillConvexPoly's sub-pixel vertices with ``shift``.
+            quad.append((round(x * (1 << _SHIFT)), round(y * (1 << _SHIFT))))
+        else:
+            out.fill(0)
+            cv2.fillConvexPoly(out, np.array(quad, np.int32), 1, lineType=cv2.LINE_8, shift=_SHIFT)
+            return out
     return cv2.warpPerspective(src_mask, H, (w, h), flags=cv2.INTER_NEAREST | cv2.WARP_INVERSE_MAP,
                                borderMode=cv2.BORDER_CONSTANT, borderValue=0)
 

@@ -214,9 +214,8 @@ def _band(r0, r1, i, k, half, lv_int, warped, inside, r_q, r_mean, r_std,
                 bs[x] = a if improved[x] != 0 else b
 
 
-def _workers() -> int:
-    """Threads a sweep uses: every core (the kernel releases the GIL)."""
-    return max(1, min(8, os.cpu_count() or 1))
+#: Threads a sweep uses: every core (the kernel releases the GIL), at most 8.
+_WORKERS = max(1, min(8, os.cpu_count() or 1))
 
 
 class _Pool(threading.local):
@@ -266,7 +265,7 @@ def plane_step(i: int, k: int, half: int, warped: np.ndarray, inside: np.ndarray
     ``k``: sources averaged (1 <= k <= S); ``half``: half the window. The rows are cut into one band per
     worker (``workers``: every core by default), each run on its own thread."""
     h = warped.shape[1]
-    n = max(1, min(workers or _workers(), h))
+    n = max(1, min(workers or _WORKERS, h))
     args = (i, k, half, levels(2 * half + 1), warped, inside, r_q, r_mean, r_std, state["best"], state["best_idx"], state["best_prev"],
             state["best_next"], state["best_src"], state["own_val"], state["own_idx"], prev_score, score)
     if n == 1:
