@@ -40,7 +40,22 @@ def configure(p: argparse.ArgumentParser) -> None:
     p.add_argument("--edge-band", type=int, default=None, metavar="PX",
                    help="drop depths this many px from an occluding edge (config default; 0: off)")
     p.add_argument("--sources", type=int, default=None, help="source views per frame (config default)")
+    p.add_argument("--profile", type=int, default=0, metavar="N",
+                   help="also print the N functions that took the most CPU in the scored frames' stereo (cProfile)")
     p.add_argument("--json", metavar="FILE", help="also write the figures as JSON")
+
+
+def _profile_report(prof, n: int, frames: int) -> list[dict]:
+    """The ``n`` functions with the most own time over the profiled frames, per frame: what ``--profile``
+    prints and stores. cProfile sees the calling thread only: the sweep's band threads (their share of
+    ``_band``) are in ``cpu_s``, not here."""
+    import pstats
+
+    stats = pstats.Stats(prof).stats
+    rows = sorted(((tt, ct, nc, f"{Path(fn).name}:{line}({name})") for (fn, line, name), (_, nc, tt, ct, _) in stats.items()),
+                  reverse=True)[:n]
+    return [{"function": f, "calls_per_frame": nc / frames, "own_s_per_frame": tt / frames, "cum_s_per_frame": ct / frames}
+            for tt, ct, nc, f in rows]
 
 
 def _frames(sim: Path) -> list[dict]:
@@ -113,6 +128,11 @@ def run(args: argparse.Namespace) -> int:
     say(f"bench dense: {len(frames)} frames of {len({f['camera'] for f in frames})} cameras, scoring {len(picks)} "
         f"at {params.long_side} px, {params.sweep.n_planes} planes, up to {params.max_sources} sources")
     rows, clouds = [], []
+    prof = None
+    if args.profile > 0:
+        import cProfile
+
+        prof = cProfile.Profile(timer=time.process_time)
     for i, fr in enumerate(frames[: last + 1]):
         bgr = cv2.imread(str(fr["png"]), cv2.IMREAD_COLOR)
         rgb = np.ascontiguousarray(bgr[:, :, ::-1])
@@ -129,7 +149,11 @@ def run(args: argparse.Namespace) -> int:
         view, colours = made
         if i in picks:
             c0 = time.process_time()
+            if prof is not None:
+                prof.enable()
             dense = densifier.dense_cloud(view, colours, fr["time_s"])
+            if prof is not None:
+                prof.disable()
             cpu_s = time.process_time() - c0
             gt = np.load(fr["depth"])
             gt = cv2.resize(gt, view.size, interpolation=cv2.INTER_NEAREST)
@@ -177,6 +201,12 @@ def run(args: argparse.Namespace) -> int:
         "per_frame": rows,
         "load_average": list(os.getloadavg()),
     }
+    if prof is not None and scored:
+        doc["profile"] = _profile_report(prof, args.profile, len(scored))
+        say("profile (the scored frames' stereo, per frame; the calling thread only, so the sweep's band threads are in"
+            " cpu_s but not here):")
+        for r in doc["profile"]:
+            say(f"  {r['own_s_per_frame']:7.3f} s own {r['cum_s_per_frame']:7.3f} s cum {r['calls_per_frame']:8.1f} calls  {r['function']}")
     say(f"dense: {doc['frames']} frames, completeness {doc['completeness']:.3f}, median rel err "
         f"{100 * doc['median_rel_err']:.2f} %, within 1 % {doc['within_1pct']:.3f}, within 3 % {doc['within_3pct']:.3f}, "
         f"{doc['points_per_frame']:.0f} points per frame, {doc['time_s']:.2f} s and {doc['cpu_s']:.2f} CPU-s per frame (median); site cloud vs GT mesh: "

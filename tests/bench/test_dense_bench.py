@@ -67,3 +67,20 @@ def test_moved_bundle_scores_as_the_exact_one(sim_tiny, reference_tiny, tmp_path
     assert off["site_cloud"]["median_m"] < 0.5
     assert off["site_cloud"]["median_m"] == pytest.approx(exact["site_cloud"]["median_m"], abs=0.1)
     assert off["cpu_s"] > 0 and exact["cpu_s"] > 0
+
+
+def test_profile_names_where_the_stereo_time_goes(sim_tiny, reference_tiny, tmp_path):
+    from edgeagent.cli import main
+
+    out = tmp_path / "p.json"
+    assert main(["bench", "dense", "--sim", str(sim_tiny), "--reference", str(reference_tiny), "--frames", "1",
+                 "--profile", "6", "--json", str(out)]) == 0
+    doc = json.loads(out.read_text())
+    rows = doc["profile"]
+    assert len(rows) == 6
+    own = [r["own_s_per_frame"] for r in rows]
+    assert own == sorted(own, reverse=True) and own[0] > 0
+    # The calling thread's own time cannot exceed the process's CPU time for the frame.
+    assert sum(own) <= doc["cpu_s"] * 1.05
+    names = " ".join(r["function"] for r in rows)
+    assert "warpPerspective" in names or "_band" in names  # the sweep's two big parts
