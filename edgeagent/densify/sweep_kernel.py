@@ -4,15 +4,18 @@ bookkeeping of every pixel for one plane, given the sources already warped onto 
 What :func:`~edgeagent.densify.planesweep.plane_sweep` did for each plane and source in a chain of whole-image
 OpenCV and numpy calls (three box filters, a dozen elementwise passes, masked copies: 19 passes over the
 image's memory) is here one pass per band of rows that keeps its data in cache: running column sums of the
-warped source ``s``, ``s^2`` and ``s * r`` over the window's rows, running row sums over its columns, the
-zero-mean NCC
+warped source ``s``, ``s^2`` and ``s * r`` over the window's rows (slid down one row at a time), window sums
+of those along each row, the zero-mean NCC
 
     ncc = (E[s r] - E[s] E[r]) / ((sqrt(max(E[s^2] - E[s]^2, 0)) + 1e-6) * r_std)
 
 (-1 where the source window leaves the source image), each source's own best plane, the mean of the best
 ``k`` sources (the plane's score), and the winner so far with its neighbours' scores for the sub-plane
-parabola. The arithmetic is the same; the window sums are kept in float64 (OpenCV's box filter sums in
-float32), so depths agree with the step it replaces to rounding (tests/densify/test_sweep_kernel.py).
+parabola. The sums are int32 on the images quantised to :func:`levels` (16 steps per 8-bit grey level):
+exact, so a running sum never drifts, where float32 running sums moved a low-texture window's variance
+(the difference of two near-equal sums) enough to change depths; the NCC is float32 from them. Depths
+agree with the float64 step to the quantisation's rounding (tests/densify/test_sweep_kernel.py; on
+real frames 8-163 of 118-204 k pixels differ by more than 0.01 %, docs/densify.md).
 
 Window edges: the reference's own border is reflected as ``cv2.BORDER_REFLECT`` (``fedcba|abcdef``); a source
 window that leaves the source image scores -1 by the inside mask, as before.
@@ -44,14 +47,16 @@ def levels(window: int) -> int:
     top = int(np.sqrt((2**31 - 1) / (window * window)))
     return int(min(16, max(1, top // 255)) * 255)
 
+
 @numba.njit(cache=True, inline="always")
 def _reflect(i: int, n: int) -> int:
-    """``cv2.BORDER_REFLECT`` index (the edge pixel repeated): -1 -> 0, -2 -> 1, n -> n - 1."""
+    """``cv2.BORDER_REFLECT`` index (the edge pixel repeated): -1 -> 0, -2 -> 1, n -> n - 1; clamped into
+    the image when a window is wider than it (the kernel has no bounds checks)."""
     if i < 0:
         i = -i - 1
     if i >= n:
         i = 2 * n - i - 1
-    return i
+    return min(max(i, 0), n - 1)
 
 
 _JIT = {"cache": True, "nogil": True, "error_model": "numpy"}  # numpy's errors: no zero-division branch

@@ -123,3 +123,15 @@ def test_levels_keep_the_integer_sums_inside_int32():
     assert levels(7) == 4080
     img = np.arange(256, dtype=np.float32) / 255.0
     assert np.array_equal(quantise(img, levels(7)), np.arange(256) * 16)  # 8-bit images are exact
+
+
+def test_an_image_narrower_than_the_window_stays_inside_its_arrays():
+    """3 x 2 pixels under a 7 px window: reflection alone would index outside; the kernel clamps."""
+    h, w, n_src = 3, 2, 2
+    st = _state(n_src, h, w)
+    warped = np.full((n_src, h, w), 0.5, np.float32)
+    r_q = quantise(np.array([[0.1, 0.9], [0.5, 0.2], [0.7, 0.3]], np.float32), levels(7))
+    ones = np.ones((h, w), np.float32)
+    plane_step(0, 2, 3, warped, np.ones((n_src, h, w), np.uint8), r_q, ones * 0.4, ones * 0.3, st,
+               np.full((h, w), np.nan, np.float32), np.empty((h, w), np.float32))
+    assert np.all(np.isfinite(st["best"])) and np.all(st["best_idx"] == 0)
