@@ -141,7 +141,8 @@ def _box(img: np.ndarray, w: int) -> np.ndarray:
 _SHIFT = 8
 
 
-def _inside(H: np.ndarray, src_mask: np.ndarray, size: tuple[int, int], half: int, out: np.ndarray) -> np.ndarray:
+def _inside(H: np.ndarray, src_mask: np.ndarray, size: tuple[int, int], half: int,
+            out: np.ndarray) -> tuple[np.ndarray, tuple[int, int, int, int]]:
     """Which reference pixels ``x`` land, by ``H`` (reference -> source pixels), on a source pixel whose
     window lies inside the source image (``src_mask``: 1 there, 0 in the half-window border).
 
@@ -149,7 +150,9 @@ def _inside(H: np.ndarray, src_mask: np.ndarray, size: tuple[int, int], half: in
     front of the source (every corner's homogeneous ``w`` > 0), that is the convex quadrilateral through
     the rectangle's corners mapped back by ``H^-1``, filled in ~1/25 of the time a nearest-neighbour
     warp of the mask takes (the profile in docs/densify.md); otherwise (the plane's horizon crosses the
-    image) the mask is warped. ``out``: an (h, w) uint8 buffer it may fill and return."""
+    image) the mask is warped. ``out``: an (h, w) uint8 buffer it may fill and return. Also returns the
+    box ``(x0, y0, x1, y1)`` (exclusive ends) outside which the mask is 0: the quadrilateral's bounds, or
+    the whole image where the mask was warped."""
     w, h = size
     sh, sw = src_mask.shape
     # Nearest-neighbour sampling takes source pixel round(u): inside for u in [half - 0.5, sw - half - 0.5).
@@ -177,9 +180,11 @@ def _inside(H: np.ndarray, src_mask: np.ndarray, size: tuple[int, int], half: in
         else:
             out.fill(0)
             cv2.fillConvexPoly(out, np.array(quad, np.int32), 1, lineType=cv2.LINE_8, shift=_SHIFT)
-            return out
+            xs, ys = [q[0] >> _SHIFT for q in quad], [q[1] >> _SHIFT for q in quad]
+            box = (max(0, min(xs)), max(0, min(ys)), min(w, max(xs) + 2), min(h, max(ys) + 2))
+            return out, box if box[0] < box[2] and box[1] < box[3] else (0, 0, 0, 0)
     return cv2.warpPerspective(src_mask, H, (w, h), flags=cv2.INTER_NEAREST | cv2.WARP_INVERSE_MAP,
-                               borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+                               borderMode=cv2.BORDER_CONSTANT, borderValue=0), (0, 0, w, h)
 
 
 def plane_sweep(ref: View, sources: Sequence[View], depth_min: float, depth_max: float,
@@ -296,7 +301,9 @@ def _sweep(ref: View, sources: Sequence[View], normal: np.ndarray, offsets: np.n
     }
     prev_score = np.full((h, w), np.nan, np.float32)
     score = np.empty((h, w), np.float32)
-    warped = np.empty((n_src, h, w), np.float32)
+    # Zeros, not garbage: a plane warps each source only over the box its inside mask can reach (plus half a
+    # window), and what lies outside is never used but is summed (the kernel's running sums pass over it).
+    warped = np.zeros((n_src, h, w), np.float32)
     inside = np.empty((n_src, h, w), np.uint8)
     # Every plane's aggregated score, quantised to a byte (NCC in [-1, 1] -> 0..254), for the uniqueness
     # test after the sweep: n_planes x H x W bytes (50 MB at 960x540 and 96 planes).
@@ -306,12 +313,16 @@ def _sweep(ref: View, sources: Sequence[View], normal: np.ndarray, offsets: np.n
     for i, d in enumerate(offsets):
         for j, (k_s, r_rel, t_rel, s_img) in enumerate(rel):
             H = k_s @ (r_rel + np.outer(t_rel, n_vec) / d) @ k_ref_inv
-            cv2.warpPerspective(s_img, H, (w, h), dst=warped[j], flags=flags_lin, borderMode=cv2.BORDER_CONSTANT,
-                                borderValue=0.0)
             out = inside[j]
-            mask = _inside(H, inside_src[j], (w, h), half, out)
+            mask, (x0, y0, x1, y1) = _inside(H, inside_src[j], (w, h), half, out)
             if mask is not out:
                 out[...] = mask
+            # Only the pixels a window of an inside pixel can reach are warped (a fifth fewer on these sites).
+            x0, y0, x1, y1 = max(0, x0 - half), max(0, y0 - half), min(w, x1 + half), min(h, y1 + half)
+            if x1 > x0 and y1 > y0:
+                shift = np.array([[1.0, 0.0, x0], [0.0, 1.0, y0], [0.0, 0.0, 1.0]])
+                cv2.warpPerspective(s_img, H @ shift, (x1 - x0, y1 - y0), dst=warped[j, y0:y1, x0:x1], flags=flags_lin,
+                                    borderMode=cv2.BORDER_CONSTANT, borderValue=0.0)
         plane_step(i, k, half, warped, inside, r_q, r_mean, r_std, state, prev_score, score)
         prev_score, score = score, prev_score
         if volume is not None:

@@ -112,7 +112,9 @@ def test_the_inside_mask_is_the_warped_one_up_to_its_boundary():
     rng = np.random.default_rng(1)
     for _ in range(20):
         H = np.eye(3) + rng.normal(0, [[0.05, 0.05, 20], [0.05, 0.05, 20], [1e-4, 1e-4, 0]])
-        fast = _inside(H, src, (320, 180), 3, out).copy()
+        fast, (x0, y0, x1, y1) = _inside(H, src, (320, 180), 3, out)
+        fast = fast.copy()
+        assert not fast[:y0].any() and not fast[y1:].any() and not fast[:, :x0].any() and not fast[:, x1:].any()
         slow = cv2.warpPerspective(src, H, (320, 180), flags=cv2.INTER_NEAREST | cv2.WARP_INVERSE_MAP)
         differ = fast != slow
         # Only on the boundary: every differing pixel has a neighbour on which both agree it is inside.
