@@ -154,3 +154,16 @@ def test_the_background_beside_a_silhouette_does_not_take_the_foreground_depth()
     # Edge fattening: ground beside the box given the box's depth (more than 3 % nearer than the truth).
     assert fat_off >= 10 and fat_on <= 0.2 * fat_off, (fat_off, fat_on)
     assert box_on > 0.6 * box_off  # the box keeps most of its points: only its rim goes
+
+
+def test_the_uniqueness_margin_keeps_a_subset_of_the_depths():
+    """min_margin > 0 (off by default): the best plane must beat every plane far from it; it only removes."""
+    ref, gt, hit = _view((0.0, -10.0, 18.0))
+    sources = [_view((-4.0, -9.0, 18.0))[0], _view((4.0, -9.0, 18.5))[0]]
+    plain = plane_sweep(ref, sources, 8.0, 80.0, SweepParams(n_planes=64))
+    strict = plane_sweep(ref, sources, 8.0, 80.0, SweepParams(n_planes=64, min_margin=0.3))
+    assert strict.valid.sum() > 0.5 * plain.valid.sum()
+    assert not (strict.valid & ~plain.valid).any()
+    assert strict.valid.sum() < plain.valid.sum()  # a 0.3 margin removes something on this texture
+    both = strict.valid
+    assert np.array_equal(strict.depth[both], plain.depth[both])
