@@ -265,9 +265,8 @@ def plane_step(i: int, k: int, half: int, warped: np.ndarray, inside: np.ndarray
     ``own_val`` finite, below -1 before the first plane) and ``score`` (this plane's aggregated NCC, (H, W)
     float32). ``warped`` (S, H, W): the sources on this plane, uint8 grey (the sweep's) or float32 in
     [0, 1]; ``inside`` (S, H, W) uint8: 1 where a source window lies inside its image; ``r_q`` (H, W)
-    int32: the reference, quantised
-    to :func:`levels` of the window (:func:`quantise`); ``r_mean``, ``r_std`` (H, W) float32: its window mean
-    and std (+1e-6) on ``r_q / levels``; ``prev_score``: the previous plane's ``score`` (NaN for the first);
+    int32: the reference, quantised to :func:`levels` of the window (:func:`quantise`); ``r_mean``,
+    ``r_std`` (H, W) float32: its window mean and std (+1e-6) on ``r_q / levels``; ``prev_score``: the previous plane's ``score`` (NaN for the first);
     ``k``: sources averaged (1 <= k <= S); ``half``: half the window. The rows are cut into one band per
     worker (``workers``: every core by default), each run on its own thread."""
     h = warped.shape[1]
