@@ -133,13 +133,6 @@ def _as_float(img: np.ndarray) -> np.ndarray:
     return img.astype(np.float32, copy=False)
 
 
-def _as_uint8(img: np.ndarray) -> np.ndarray:
-    """A view's image as uint8 grey (the warps' input)."""
-    if img.dtype == np.uint8:
-        return img
-    return np.rint(np.clip(img, 0.0, 1.0) * 255.0).astype(np.uint8)
-
-
 def _box(img: np.ndarray, w: int) -> np.ndarray:
     return cv2.boxFilter(img, cv2.CV_32F, (w, w), normalize=True, borderType=cv2.BORDER_REFLECT)
 
@@ -281,7 +274,7 @@ def _sweep(ref: View, sources: Sequence[View], normal: np.ndarray, offsets: np.n
     for s in sources:
         r_rel = s.R @ ref.R.T
         t_rel = s.t - r_rel @ ref.t
-        rel.append((np.asarray(s.K, np.float64), r_rel, t_rel, _as_uint8(s.image)))
+        rel.append((np.asarray(s.K, np.float64), r_rel, t_rel, _as_float(s.image)))
 
     # Where a source window is inside the source image: its mask with a border of half a window removed
     # (box filters are running sums, so out-of-image pixels are masked, never NaN).
@@ -310,7 +303,7 @@ def _sweep(ref: View, sources: Sequence[View], normal: np.ndarray, offsets: np.n
     score = np.empty((h, w), np.float32)
     # Zeros, not garbage: a plane warps each source only over the box its inside mask can reach (plus half a
     # window), and what lies outside is never used but is summed (the kernel's running sums pass over it).
-    warped = np.zeros((n_src, h, w), np.uint8)
+    warped = np.zeros((n_src, h, w), np.float32)
     inside = np.empty((n_src, h, w), np.uint8)
     # Every plane's aggregated score, quantised to a byte (NCC in [-1, 1] -> 0..254), for the uniqueness
     # test after the sweep: n_planes x H x W bytes (50 MB at 960x540 and 96 planes).

@@ -263,8 +263,8 @@ def plane_step(i: int, k: int, half: int, warped: np.ndarray, inside: np.ndarray
     """Plane ``i``'s step (module docstring), in place on ``state`` (``best``, ``best_idx``, ``best_prev``,
     ``best_next``: (H, W); ``best_src``, ``own_val``, ``own_idx``: (S, H, W); all float32, ``best`` and
     ``own_val`` finite, below -1 before the first plane) and ``score`` (this plane's aggregated NCC, (H, W)
-    float32). ``warped`` (S, H, W): the sources on this plane, uint8 grey (the sweep's) or float32 in
-    [0, 1]; ``inside`` (S, H, W) uint8: 1 where a source window lies inside its image; ``r_q`` (H, W)
+    float32). ``warped`` (S, H, W): the sources on this plane, float32 in [0, 1] (the sweep's) or uint8
+    grey; ``inside`` (S, H, W) uint8: 1 where a source window lies inside its image; ``r_q`` (H, W)
     int32: the reference, quantised to :func:`levels` of the window (:func:`quantise`); ``r_mean``,
     ``r_std`` (H, W) float32: its window mean and std (+1e-6) on ``r_q / levels``; ``prev_score``: the previous plane's ``score`` (NaN for the first);
     ``k``: sources averaged (1 <= k <= S); ``half``: half the window. The rows are cut into one band per
@@ -296,5 +296,5 @@ def warm_up() -> None:
     state = {"best": np.full((h, w), -3.0, np.float32), "best_idx": np.full((h, w), -1.0, np.float32),
              "best_prev": f.copy(), "best_next": f.copy(), "best_src": np.zeros((s, h, w), np.float32),
              "own_val": np.full((s, h, w), -2.0, np.float32), "own_idx": np.zeros((s, h, w), np.float32)}
-    plane_step(0, 1, 1, np.zeros((s, h, w), np.uint8), np.ones((s, h, w), np.uint8), np.zeros((h, w), np.int32),
+    plane_step(0, 1, 1, np.zeros((s, h, w), np.float32), np.ones((s, h, w), np.uint8), np.zeros((h, w), np.int32),
                f, f + 1.0, state, f.copy(), f.copy())
