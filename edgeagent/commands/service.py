@@ -71,7 +71,8 @@ def render_unit(params: UnitParams, template: str | None = None) -> str:
     """Return the unit text for ``params`` (the template is :data:`TEMPLATE` unless given).
 
     Adjustments: ``--gpu`` opens the NVIDIA device nodes (MemoryDenyWriteExecute is off in every variant:
-    the plane sweep's kernel is JIT-compiled, see the template); an executable under /home or /root gets ``ProtectHome=read-only`` (``yes`` would hide it from systemd).
+    the plane sweep's kernel is JIT-compiled, see the template); an executable under /home or /root gets
+    ``ProtectHome=read-only`` (``yes`` would hide it from systemd).
     """
     if template is None:
         try:

@@ -93,7 +93,7 @@ def _window_sum(col, pad, out, half):
 
 
 @numba.njit(**_JIT)
-def _band(r0, r1, i, k, half, lv_int, sample_scale, warped, inside, r_q, r_mean, r_std,
+def _band(r0, r1, i, k, half, lv_int, warped, inside, r_q, r_mean, r_std,
           best, best_idx, best_prev, best_next, best_src, own_val, own_idx, score_prev, score):
     """Rows ``r0 .. r1 - 1`` of plane ``i``'s step (see :func:`plane_step`)."""
     n_src, h, w = warped.shape
@@ -123,7 +123,7 @@ def _band(r0, r1, i, k, half, lv_int, sample_scale, warped, inside, r_q, r_mean,
     t2 = np.empty(w, np.float32)
     improved = np.empty(w, np.uint8)
     top = np.empty(n_src, np.float32)
-    lv = np.float32(sample_scale)  # a warped sample -> its quantised value
+    lv = np.float32(lv_int)  # a warped sample in [0, 1] -> its quantised value
     half_step = np.float32(0.5)
     for j in range(n_src):
         cj0, cj1, cj2 = c0[j], c1[j], c2[j]
@@ -263,8 +263,7 @@ def plane_step(i: int, k: int, half: int, warped: np.ndarray, inside: np.ndarray
     """Plane ``i``'s step (module docstring), in place on ``state`` (``best``, ``best_idx``, ``best_prev``,
     ``best_next``: (H, W); ``best_src``, ``own_val``, ``own_idx``: (S, H, W); all float32, ``best`` and
     ``own_val`` finite, below -1 before the first plane) and ``score`` (this plane's aggregated NCC, (H, W)
-    float32). ``warped`` (S, H, W): the sources on this plane, float32 in [0, 1] (the sweep's) or uint8
-    grey; ``inside`` (S, H, W) uint8: 1 where a source window lies inside its image; ``r_q`` (H, W)
+    float32). ``warped`` (S, H, W) float32 in [0, 1]: the sources on this plane; ``inside`` (S, H, W) uint8: 1 where a source window lies inside its image; ``r_q`` (H, W)
     int32: the reference, quantised to :func:`levels` of the window (:func:`quantise`); ``r_mean``,
     ``r_std`` (H, W) float32: its window mean and std (+1e-6) on ``r_q / levels``; ``prev_score``: the previous plane's ``score`` (NaN for the first);
     ``k``: sources averaged (1 <= k <= S); ``half``: half the window. The rows are cut into one band per
@@ -272,9 +271,7 @@ def plane_step(i: int, k: int, half: int, warped: np.ndarray, inside: np.ndarray
     h = warped.shape[1]
     n = max(1, min(workers or _WORKERS, h))
     n_lv = levels(2 * half + 1)
-    # levels per unit for float images in [0, 1], per 8-bit step for uint8 ones
-    scale = float(n_lv) if warped.dtype != np.uint8 else n_lv / 255.0
-    args = (i, k, half, n_lv, scale, warped, inside, r_q, r_mean, r_std, state["best"], state["best_idx"], state["best_prev"],
+    args = (i, k, half, n_lv, warped, inside, r_q, r_mean, r_std, state["best"], state["best_idx"], state["best_prev"],
             state["best_next"], state["best_src"], state["own_val"], state["own_idx"], prev_score, score)
     if n == 1:
         _band(0, h, *args)

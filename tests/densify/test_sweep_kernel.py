@@ -136,23 +136,3 @@ def test_an_image_narrower_than_the_window_stays_inside_its_arrays():
                np.full((h, w), np.nan, np.float32), np.empty((h, w), np.float32))
     assert np.all(np.isfinite(st["best"])) and np.all(st["best_idx"] == 0)
 
-
-def test_uint8_sources_give_what_the_same_grey_levels_as_floats_give():
-    """The sweep warps 8-bit images: a uint8 sample and the same level as a float in [0, 1] quantise alike."""
-    rng = np.random.default_rng(5)
-    h, w, n_src = 23, 31, 3
-    r_img, planes, inside = _scene(rng, n_src, h, w, 4)
-    r_q = quantise(r_img, levels(7))
-    r_mean, r_std = np.full((h, w), 0.5, np.float32), np.full((h, w), 0.2, np.float32)
-    runs = []
-    for as_u8 in (False, True):
-        st = _state(n_src, h, w)
-        prev, score = np.full((h, w), np.nan, np.float32), np.empty((h, w), np.float32)
-        for i in range(4):
-            u8 = np.rint(planes[i] * 255).astype(np.uint8)
-            warped = u8 if as_u8 else u8.astype(np.float32) / np.float32(255.0)
-            plane_step(i, 2, 3, warped, inside[i], r_q, r_mean, r_std, st, prev, score)
-            prev, score = score, prev
-        runs.append(st)
-    for key in runs[0]:
-        assert np.array_equal(runs[0][key], runs[1][key], equal_nan=True), key
