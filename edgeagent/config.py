@@ -227,9 +227,10 @@ class RegistrationConfig:
     #: more registered on the first fit, and used from then on (re-estimated when frames stop fitting);
     #: 0 = off (a focal length per frame, no distortion). At least 2.
     self_calibration_frames: int = 8
-    #: pnp: the frame's grey image before SIFT: ``none``, or ``clahe`` (contrast-limited adaptive histogram
-    #: equalisation, OpenCV's defaults) for frames whose light differs from the survey's (docs/registration.md).
-    contrast: Literal["none", "clahe"] = "none"
+    #: pnp: the frame's grey image before SIFT: ``none``; ``clahe`` (contrast-limited adaptive histogram
+    #: equalisation, OpenCV's defaults) on every frame; ``auto`` equalises only a frame too flat for SIFT as
+    #: it is (fog, haze: docs/registration.md "Frame-quality gate"), and the gate judges what SIFT sees.
+    contrast: Literal["none", "clahe", "auto"] = "none"
     #: pnp on a self-calibrated camera: pool the 2D-3D pairs of this many of the camera's keyframes (its own
     #: accepted frames, docs/registration.md "Keyframes") nearest its last pose; 0 = off.
     keyframes: int = 0

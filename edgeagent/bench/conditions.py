@@ -47,7 +47,7 @@ def configure(p: argparse.ArgumentParser) -> None:
     p.add_argument("--method", choices=["pnp", "2dfm-ransac"], default="pnp")
     p.add_argument("--frames", type=int, default=0, metavar="N", help="at most N frames, spread over the cameras (0 = all)")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--contrast", choices=["none", "clahe"], default="none", help="registration.contrast (pnp)")
+    p.add_argument("--contrast", choices=["none", "clahe", "auto"], default="none", help="registration.contrast (pnp)")
     p.add_argument("--self-calibration-frames", type=int, default=8, metavar="N",
                    help="registration.self_calibration_frames: frames per self-calibration fit (0 = off, pnp's per-frame focal)")
     p.add_argument("--keyframes", type=int, default=0, metavar="N",
@@ -143,6 +143,8 @@ def run_bench(sim_dir: Path | Sequence[Path], reference: Path, method: str = "pn
                 "self_calibration_frames": self_calibration_frames, "contrast": contrast, "keyframes": keyframes, "frames": len(per_frame), "load_avg_start": load0,
                 "load_avg_end": os.getloadavg(), "lens": site.meta.get("conditions", {}).get("lens", "pinhole"),
                 "conditions": summarise(per_frame), "calibration": _calibrations(site, calibration),
+                "keyframes_kept": len(kf) if kf is not None else 0,
+                "keyframes_mb": round(kf.nbytes() / 1e6, 3) if kf is not None else 0.0,
                 "per_frame": per_frame}  # fmt: skip
 
     for i, (k, f) in enumerate(frames):
@@ -231,7 +233,8 @@ def format_table(doc: dict[str, Any]) -> str:
     al = doc.get("survey_alignment") or {}
     lines = [f"bench conditions: {doc['method']}, survey images by {doc['survey_choice']}, lens {doc['lens']}, "
              f"self-calibration {doc.get('self_calibration_frames', 0) or 'off'} frames, contrast {doc.get('contrast', 'none')}, "
-             f"keyframes {doc.get('keyframes', 0) or 'off'}",
+             f"keyframes {doc.get('keyframes', 0) or 'off'}"
+             + (f" ({doc['keyframes_kept']} kept, {doc['keyframes_mb']:.1f} MB)" if doc.get("keyframes") else ""),
              f"survey frame onto the site frame by its {al.get('cameras')} cameras: shift {al.get('shift_m', 0):.2f} m, "
              f"rotation {al.get('rotation_deg', 0):.3f} deg, scale {al.get('scale', 1):.5f}, residual median "
              f"{al.get('residual_median_m', 0):.3f} m", head]

@@ -106,7 +106,8 @@ def register_frame(
     method = method or cfg.registration.method
     from edgeagent.registration.frame_quality import assess  # a dark, blank or fogged-out frame is refused
 
-    quality = assess(frame_rgb, cfg.registration.min_inliers) if pnp_result is None else None
+    quality = (assess(frame_rgb, cfg.registration.min_inliers, cfg.registration.contrast)
+               if pnp_result is None else None)
     if quality is not None and quality.reason is not None:
         return RegistrationResult(status="rejected", method=str(method), reason=quality.reason,
                                   survey_image=names[0] if names else None, extras={"frame_quality": quality.todict()})
@@ -136,7 +137,7 @@ def refused_frame(frame_rgb: np.ndarray, cfg: Config, failure: str) -> Registrat
     from edgeagent.registration.frame_quality import assess
 
     method = str(cfg.registration.method)
-    quality = assess(frame_rgb, cfg.registration.min_inliers)
+    quality = assess(frame_rgb, cfg.registration.min_inliers, cfg.registration.contrast)
     if quality.reason is not None:
         return RegistrationResult(status="rejected", method=method, reason=quality.reason,
                                   extras={"frame_quality": quality.todict()})

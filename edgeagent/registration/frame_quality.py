@@ -24,6 +24,16 @@ derived from the detector the registration uses (OpenCV's SIFT, run on the frame
   ``10 x registration.min_inliers`` cannot give ``min_inliers`` inliers even if one match in ten is right.
   Below 1 % of the pixels (:data:`LOW_CONTRAST_FRACTION`) the detector cannot fill its 5000-keypoint budget
   on a 960 x 540 frame (0.96 %): pnp's too-few-matches rejection then says the frame is low-contrast.
+
+**Contrast normalisation** (``registration.contrast``, :func:`sift_grey`): SIFT's threshold is absolute, so a
+frame whose contrast fog or haze has scaled down (airlight: ``I = J t + A (1 - t)``, every difference times
+the transmission ``t``) loses its keypoints although its noise is far below them. ``clahe`` equalises every
+frame's grey image (CLAHE: Zuiderveld, Graphics Gems IV, 1994; OpenCV's defaults, clip 2.0 over 8 x 8
+tiles, so no tile's contrast is stretched more than about 2x) before SIFT; ``auto`` equalises only a frame
+that cannot fill SIFT's budget as it is (under :data:`LOW_CONTRAST_FRACTION` of its pixels above the
+threshold), and leaves every other frame as SIFT always saw it. The gate then judges the image SIFT will see:
+its contrast count and its noise (an equalised noisy frame is refused for the noise the stretch amplified);
+the mean and the blank-frame spread stay the sensor's.
 """
 
 from __future__ import annotations
@@ -33,7 +43,8 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-__all__ = ["FrameQuality", "assess", "low_contrast_note", "SIFT_CONTRAST", "NOISE_MAX", "DARK_MEAN"]
+__all__ = ["FrameQuality", "assess", "low_contrast_note", "sift_grey", "SIFT_CONTRAST", "NOISE_MAX", "DARK_MEAN",
+           "CLAHE_CLIP", "CLAHE_TILES"]
 
 SIFT_CONTRAST = 0.04 / 3.0
 #: DoG noise gain for Gaussians of SIGMA and SIGMA * 2^(1/3) on white noise (see the module docstring).
@@ -59,6 +70,11 @@ PIXELS_PER_INLIER = 10
 LOW_CONTRAST_FRACTION = 0.01
 #: Long side of the analysed image: the size SIFT sees in pnp.
 ANALYSIS_SIDE = 960
+#: CLAHE (Zuiderveld, "Contrast Limited Adaptive Histogram Equalization", Graphics Gems IV, 1994) as
+#: OpenCV ships it: clip limit 2.0 over an 8x8 grid of tiles (OpenCV's defaults, the usual choice).
+CLAHE_CLIP = 2.0
+CLAHE_TILES = 8
+CONTRAST_MODES = ("none", "clahe", "auto")
 
 
 @dataclass(frozen=True)
@@ -74,19 +90,55 @@ class FrameQuality:
     contrast_pixels: int
     contrast_fraction: float
     reason: str | None
+    #: The measures are of the equalised image SIFT sees (``registration.contrast``), mean and spread aside.
+    equalised: bool = False
 
     def todict(self) -> dict:
         return {"mean": round(self.mean, 4), "noise": round(self.noise, 4), "contrast_pixels": self.contrast_pixels,
-                "contrast_fraction": round(self.contrast_fraction, 6), "reason": self.reason}
+                "contrast_fraction": round(self.contrast_fraction, 6), "equalised": self.equalised, "reason": self.reason}
+
+
+def _resized_grey(frame_rgb: np.ndarray, max_side: int) -> tuple[np.ndarray, float]:
+    """The uint8 grey image at ``max_side`` px long side at most (INTER_AREA) and the scale factor."""
+    grey = cv2.cvtColor(np.ascontiguousarray(frame_rgb[..., :3]), cv2.COLOR_RGB2GRAY)
+    h, w = grey.shape
+    f = min(1.0, max_side / max(h, w))
+    if f < 1.0:
+        grey = cv2.resize(grey, (round(w * f), round(h * f)), interpolation=cv2.INTER_AREA)
+    return grey, f
+
+
+def _strong(grey: np.ndarray) -> int:
+    """Pixels of ``grey`` (float, full scale 1) whose DoG passes SIFT's contrast threshold."""
+    dog = cv2.GaussianBlur(grey, (0, 0), SIGMA) - cv2.GaussianBlur(grey, (0, 0), _S2)
+    return int(np.count_nonzero(np.abs(dog) >= SIFT_CONTRAST))
+
+
+def _spread(grey: np.ndarray) -> float:
+    """The 1st-99th percentile luminance spread of ``grey`` (float) smoothed at 2 px."""
+    lo, hi = np.percentile(cv2.GaussianBlur(grey, (0, 0), 2.0), [1, 99])
+    return float(hi - lo)
+
+
+def _unit(grey_u8: np.ndarray) -> np.ndarray:
+    return grey_u8.astype(np.float32) / np.float32(255.0)
+
+
+def sift_grey(frame_rgb: np.ndarray, max_side: int = ANALYSIS_SIDE, contrast: str = "none") -> tuple[np.ndarray, float, bool]:
+    """The grey image SIFT detects on (uint8, ``max_side`` px long side at most), its scale factor, and
+    whether it was equalised: ``contrast`` ``none`` as it is, ``clahe`` always, ``auto`` when under
+    :data:`LOW_CONTRAST_FRACTION` of its pixels pass SIFT's threshold as it is (module docstring)."""
+    if contrast not in CONTRAST_MODES:
+        raise ValueError(f"registration.contrast {contrast!r}: not one of {', '.join(CONTRAST_MODES)}")
+    grey, f = _resized_grey(frame_rgb, max_side)
+    equalise = contrast == "clahe" or (contrast == "auto" and _strong(_unit(grey)) < LOW_CONTRAST_FRACTION * grey.size)
+    if equalise:
+        grey = cv2.createCLAHE(clipLimit=CLAHE_CLIP, tileGridSize=(CLAHE_TILES, CLAHE_TILES)).apply(grey)
+    return grey, f, bool(equalise)
 
 
 def _grey(frame_rgb: np.ndarray) -> np.ndarray:
-    grey = cv2.cvtColor(np.ascontiguousarray(frame_rgb), cv2.COLOR_RGB2GRAY)
-    h, w = grey.shape
-    f = min(1.0, ANALYSIS_SIDE / max(h, w))
-    if f < 1.0:
-        grey = cv2.resize(grey, (round(w * f), round(h * f)), interpolation=cv2.INTER_AREA)
-    return grey.astype(np.float32) / np.float32(255.0)
+    return _unit(_resized_grey(frame_rgb, ANALYSIS_SIDE)[0])
 
 
 def noise_std(grey: np.ndarray) -> float:
@@ -97,32 +149,37 @@ def noise_std(grey: np.ndarray) -> float:
     return float(np.sqrt(np.pi / 2.0) * np.abs(r).mean() / 6.0)
 
 
-def assess(frame_rgb: np.ndarray, min_inliers: int = 30) -> FrameQuality:
-    """Measure ``frame_rgb`` (H, W, 3 uint8 RGB) and say why it cannot be registered, if it cannot:
+def assess(frame_rgb: np.ndarray, min_inliers: int = 30, contrast: str = "none") -> FrameQuality:
+    """Measure ``frame_rgb`` (H, W, 3 uint8 RGB) as SIFT will see it under ``contrast``
+    (``registration.contrast``, :func:`sift_grey`) and say why it cannot be registered, if it cannot:
     ``"too dark: ..."``, ``"blank/occluded: ..."`` or ``"low contrast (fog/haze?): ..."``."""
     grey = _grey(frame_rgb)
     mean = float(grey.mean())
-    noise = noise_std(grey)
-    dog = cv2.GaussianBlur(grey, (0, 0), SIGMA) - cv2.GaussianBlur(grey, (0, 0), _S2)
-    strong = int(np.count_nonzero(np.abs(dog) >= SIFT_CONTRAST))
-    frac = strong / dog.size
+    raw_strong = _strong(grey)
+    equalised = False
+    seen = grey
+    if contrast != "none":
+        eq, _, equalised = sift_grey(frame_rgb, ANALYSIS_SIDE, contrast)
+        seen = _unit(eq) if equalised else grey
+    noise = noise_std(seen)
+    strong = _strong(seen) if equalised else raw_strong
+    frac = strong / seen.size
+    after = " after equalising" if equalised else ""
     need = PIXELS_PER_INLIER * int(min_inliers)
     reason = None
     if mean < DARK_MEAN:
         reason = f"too dark: mean luminance {255 * mean:.1f} grey levels (< {255 * DARK_MEAN:.0f}: exposure ran out of gain)"
     elif noise > NOISE_MAX:
-        reason = (f"too dark: sensor noise {255 * noise:.1f} grey levels (> {255 * NOISE_MAX:.1f}: the noise alone "
+        reason = (f"too dark: sensor noise {255 * noise:.1f} grey levels{after} (> {255 * NOISE_MAX:.1f}: the noise alone "
                   f"passes SIFT's contrast threshold; too few photons)")
+    elif raw_strong < need and _spread(grey) < BLANK_SPREAD:
+        # The sensor's picture holds no pattern: what an equalisation would find in it is its noise.
+        reason = (f"blank/occluded: luminance spread {255 * _spread(grey):.1f} grey levels, {raw_strong} pixels above "
+                  f"SIFT's contrast threshold (< {need})")
     elif strong < need:
-        smooth = cv2.GaussianBlur(grey, (0, 0), 2.0)
-        lo, hi = np.percentile(smooth, [1, 99])
-        if hi - lo < BLANK_SPREAD:
-            reason = (f"blank/occluded: luminance spread {255 * (hi - lo):.1f} grey levels, {strong} pixels above "
-                      f"SIFT's contrast threshold (< {need})")
-        else:
-            reason = (f"low contrast (fog/haze?): {strong} pixels above SIFT's contrast threshold "
-                      f"(< {need} = {PIXELS_PER_INLIER} x registration.min_inliers)")
-    return FrameQuality(mean, noise, strong, frac, reason)
+        reason = (f"low contrast (fog/haze?): {strong} pixels above SIFT's contrast threshold{after} "
+                  f"(< {need} = {PIXELS_PER_INLIER} x registration.min_inliers)")
+    return FrameQuality(mean, noise, strong, frac, reason, equalised)
 
 
 def low_contrast_note(frame_rgb: np.ndarray) -> str:

@@ -29,7 +29,7 @@ from edgeagent.cloudops import crop_aoi
 from edgeagent.config import PNP_MAX_ERROR_PX as _PNP_MAX_ERROR_PX
 from edgeagent.geometry import rotation_angle_deg
 from edgeagent.registration.common import Reject, StageTimer, check_thresholds
-from edgeagent.registration.frame_quality import low_contrast_note
+from edgeagent.registration.frame_quality import low_contrast_note, sift_grey
 from edgeagent.registration.result import RegistrationResult
 
 if TYPE_CHECKING:
@@ -190,27 +190,14 @@ def _seed_c_rand(seed: int) -> None:
         ctypes.CDLL(None).srand(ctypes.c_uint(seed))
 
 
-#: CLAHE (Zuiderveld, "Contrast Limited Adaptive Histogram Equalization", Graphics Gems IV, 1994) as
-#: OpenCV ships it: clip limit 2.0 over an 8x8 grid of tiles (OpenCV's defaults, the usual choice).
-CLAHE_CLIP = 2.0
-CLAHE_TILES = 8
-
-
 def sift_features(image_rgb: np.ndarray, max_side: int = SIFT_MAX_SIDE, n_features: int = SIFT_FEATURES,
                   contrast: str = "none") -> Features:
     """SIFT keypoints (original-image pixels) and RootSIFT descriptors of an RGB uint8 image.
 
-    ``contrast``: ``clahe`` equalises the grey image's local contrast (:data:`CLAHE_CLIP`, :data:`CLAHE_TILES`)
-    at SIFT's resolution before detection (``registration.contrast``); ``none`` leaves it."""
-    import cv2
-
-    gray = cv2.cvtColor(np.ascontiguousarray(image_rgb[..., :3]), cv2.COLOR_RGB2GRAY)
-    h, w = gray.shape
-    f = min(1.0, max_side / max(h, w))
-    if f < 1.0:
-        gray = cv2.resize(gray, (round(w * f), round(h * f)), interpolation=cv2.INTER_AREA)
-    if contrast == "clahe":
-        gray = cv2.createCLAHE(clipLimit=CLAHE_CLIP, tileGridSize=(CLAHE_TILES, CLAHE_TILES)).apply(gray)
+    ``contrast`` (``registration.contrast``): ``clahe`` equalises the grey image's local contrast at SIFT's
+    resolution before detection, ``auto`` only a frame too flat to fill SIFT's budget as it is, ``none``
+    leaves it (:func:`edgeagent.registration.frame_quality.sift_grey`)."""
+    gray, f, _ = sift_grey(image_rgb, max_side, contrast)
     sift = _thread_sift(n_features)
     kps, desc = sift.detectAndCompute(gray, None)
     if desc is None or not kps:

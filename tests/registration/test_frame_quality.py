@@ -104,3 +104,39 @@ def test_low_sun_frame_still_registers(sim_tiny_conditions, reference_tiny):
     gt = {im.name: im.pose.matrix for im in read_model(sim_tiny_conditions / "cameras" / "jib" / "gt")[1]}
     pe = pose_errors(res.camera_centre, res.camera_rotation, gt["000003.png"])
     assert pe["centre_err_m"] < 0.25 and pe["rotation_err_deg"] < 2.0, pe
+
+
+def _haze(t: float, seed: int = 3) -> np.ndarray:
+    """The textured scene behind fog: ``I = J t + A (1 - t)`` (airlight A = 0.8) with 1 grey level of noise."""
+    rng = np.random.default_rng(seed)
+    return _texture() * t + 0.8 * (1 - t) + rng.normal(0.0, 1 / 255, (540, 960)).astype(np.float32)
+
+
+def test_auto_contrast_equalises_a_hazed_frame_and_leaves_a_day_frame_as_it_was():
+    from edgeagent.registration.pnp import sift_features
+
+    day = _rgb(_texture())
+    grey, f, eq = fq.sift_grey(day, contrast="auto")
+    assert not eq and np.array_equal(grey, fq.sift_grey(day, contrast="none")[0]) and f == 1.0
+    haze = _rgb(_haze(0.25))  # a quarter of the scene's contrast left
+    q = fq.assess(haze)
+    assert q.reason is not None and q.reason.startswith("low contrast (fog/haze?)") and not q.equalised, q
+    q = fq.assess(haze, contrast="auto")
+    assert q.reason is None and q.equalised and q.contrast_pixels >= 10 * 30, q
+    assert len(sift_features(haze, contrast="auto").xy) > 100 * max(1, len(sift_features(haze).xy))
+    with pytest.raises(ValueError, match="registration.contrast 'dehaze': not one of none, clahe, auto"):
+        fq.sift_grey(day, contrast="dehaze")
+
+
+def test_equalising_finds_no_scene_in_noise():
+    """A stretch amplifies the noise with the scene: a blank frame stays blank, and a flat noisy one is refused
+    for the noise the stretch made, though SIFT would find keypoints in both."""
+    rng = np.random.default_rng(4)
+    flat = 0.5 + 0.03 * (_texture() - 0.5)
+    blank = _rgb(flat + rng.normal(0.0, 0.03, flat.shape).astype(np.float32))
+    q = fq.assess(blank, contrast="auto")
+    assert q.equalised and q.contrast_pixels >= 10 * 30 and q.reason.startswith("blank/occluded"), q
+    noisy = _rgb(flat + rng.normal(0.0, 0.04, flat.shape).astype(np.float32))
+    assert fq.assess(noisy).reason.startswith("blank/occluded")  # as it is: nothing passes SIFT's threshold
+    q = fq.assess(noisy, contrast="auto")
+    assert q.equalised and q.reason.startswith("too dark: sensor noise") and "after equalising" in q.reason, q
