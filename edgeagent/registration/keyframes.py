@@ -4,10 +4,13 @@ The survey was flown once, at one hour under one sky, from a drone; a crane came
 own place, at every hour. Long-term localization keeps the query side's own past images as references
 (experience-based navigation, Churchill & Newman, IJRR 2013; the keyframe maps of visual SLAM, Mur-Artal
 et al., T-RO 2015): a frame matches its own camera's earlier frames with no viewpoint change and, with
-enough of them kept, under a nearer light. Here a **keyframe** is an accepted frame's SIFT keypoints and
-descriptors, its inlier keypoints carrying the survey's 3D points pnp matched them to (the survey's point
-ids, so pnp's de-duplication counts a point once whichever view it came through), and the camera's
-calibrated intrinsics and the frame's pose. pnp pools the 2D-3D pairs of the retrieved survey images and
+enough of them kept, under a nearer light. Here a **keyframe** is an accepted frame's inlier keypoints
+with their SIFT descriptors and the survey's 3D points pnp matched them to (the survey's point ids, so
+pnp's de-duplication counts a point once whichever view it came through), and the camera's calibrated
+intrinsics and the frame's pose. Its other keypoints are not kept: matched, they would lend no pair (they
+carry no 3D point), and they were 80-95 % of a keyframe's memory (:meth:`Keyframes.nbytes`). The matches
+to a keyframe stay mutual (each keyframe keypoint picks its frame keypoint back among all the frame's),
+which is what keeps a smaller set from matching loosely. pnp pools the 2D-3D pairs of the retrieved survey images and
 of the camera's keyframes nearest its last accepted pose (:meth:`Keyframes.views`); a keyframe is never
 the recorded ``survey_image`` and lends no triangulation.
 
@@ -88,6 +91,13 @@ class Keyframes:
         with self._lock:
             return len(self._kf.get(camera, ()))
 
+    def nbytes(self) -> int:
+        """Bytes the keyframes' arrays hold (keypoints, 3D points, ids, descriptors), without the FLANN
+        index a keyframe builds when first matched (about as large again as its descriptors)."""
+        with self._lock:
+            views = [k.view for v in self._kf.values() for k in v]
+        return sum(v.xy.nbytes + v.point3d_ids.nbytes + v.xyz.nbytes + v.descriptors.nbytes for v in views)
+
     def _prune(self, camera: str, generation: int, now: float) -> list[_Keyframe]:
         kept = [k for k in self._kf.get(camera, []) if k.generation == generation and now - k.at <= self.max_age_s]
         self._kf[camera] = kept
@@ -138,13 +148,16 @@ class Keyframes:
             i, p = rows.get(a.tobytes()), ids.get(b.tobytes())
             if i is not None and p is not None:
                 pid[i], xyz[i] = p, b
-        if int((pid >= 0).sum()) < min_inliers:
+        carry = pid >= 0
+        if int(carry.sum()) < min_inliers:
             return False
         wfc = np.asarray(result.world_from_camera, np.float64)
         cfw = np.hstack([wfc[:3, :3].T, (-wfc[:3, :3].T @ wfc[:3, 3])[:, None]])
-        view = SurveyView(name=f"keyframe:{camera}@{now:.1f}", xy=np.asarray(features.xy, np.float64), point3d_ids=pid,
-                          xyz=xyz, descriptors=np.asarray(features.descriptors, np.float32), K=intrinsics.K,
-                          dist=intrinsics.dist, cam_from_world=cfw)
+        # Only the keypoints that carry a survey point: the others could only be matched to lend nothing.
+        view = SurveyView(name=f"keyframe:{camera}@{now:.1f}", xy=np.asarray(features.xy, np.float64)[carry],
+                          point3d_ids=pid[carry], xyz=xyz[carry],
+                          descriptors=np.ascontiguousarray(np.asarray(features.descriptors, np.float32)[carry]),
+                          K=intrinsics.K, dist=intrinsics.dist, cam_from_world=cfw)
         kf = _Keyframe(view, wfc[:3, 3].copy(), wfc[:3, :3].copy(), now, int(intrinsics.generation))
         with self._lock:
             kept = self._prune(camera, kf.generation, now)

@@ -37,17 +37,24 @@ def _result(survey, n_inl=120, model="self-calibrated", centre=(0.0, 0.0, 30.0),
     return res, feats, rows, pts
 
 
-def test_a_keyframe_carries_the_survey_s_point_ids_on_the_frame_s_inlier_keypoints():
+def test_a_keyframe_is_the_frame_s_inlier_keypoints_with_the_survey_s_point_ids():
     survey = _survey()
     kf = Keyframes(per_frame=2)
     res, feats, rows, pts = _result(survey)
     assert kf.offer("jib", res, feats, INTR, [survey], min_inliers=30, now=100.0)
     (view,) = kf.views("jib", generation=2, now=200.0)
-    assert view.name.startswith("keyframe:jib@") and len(view.xy) == len(feats.xy)
-    assert np.array_equal(view.point3d_ids[rows], survey.point3d_ids[pts])
-    assert (view.point3d_ids >= 0).sum() == len(rows)
-    np.testing.assert_array_equal(view.xyz[rows], survey.xyz[pts])
+    # Only the inliers are kept, in the frame's keypoint order, each with its descriptor and survey point.
+    order = np.sort(rows)
+    assert view.name.startswith("keyframe:jib@") and len(view.xy) == len(rows) < len(feats.xy)
+    np.testing.assert_array_equal(view.xy, feats.xy[order])
+    np.testing.assert_array_equal(view.descriptors, feats.descriptors[order])
+    by_row = dict(zip(rows.tolist(), pts.tolist(), strict=True))
+    want = [by_row[r] for r in order.tolist()]
+    np.testing.assert_array_equal(view.point3d_ids, survey.point3d_ids[want])
+    np.testing.assert_array_equal(view.xyz, survey.xyz[want])
     np.testing.assert_allclose(view.K, INTR.K) and np.testing.assert_allclose(view.dist, INTR.dist)
+    arrays = view.xy.nbytes + view.point3d_ids.nbytes + view.xyz.nbytes + view.descriptors.nbytes
+    assert kf.nbytes() == arrays
 
 
 @pytest.mark.parametrize("kw", [{"model": "per-frame focal"}, {"misfit": True}, {"n_inl": MIN_INLIERS_FACTOR * 30 - 1}],
