@@ -108,6 +108,7 @@ class Agent:
         self.guard: StoreGuard | None = None
         self.pipeline: CameraPipeline | None = None
         self.dense: DenseQueue | None = None
+        self.frame_path: FramePath | None = None
         self.scheduler: BackgroundScheduler | None = None
         self.ticks: TickScheduler | None = None
         self.sender: OutboxSender | None = None
@@ -263,7 +264,7 @@ class Agent:
         # Each camera's self-calibration as the database last held it (a restart keeps the fits).
         calibration = SelfCalibration(self.cfg.registration.self_calibration_frames,
                                       list(self.store.calibrations().values()))
-        path = FramePath(self.cfg, self.bundle, self.views, self.source, self.densifier, calibration)
+        path = self.frame_path = FramePath(self.cfg, self.bundle, self.views, self.source, self.densifier, calibration)
         if self.densifier is not None:
             from edgeagent.daemon.dense import DenseQueue
 
@@ -628,10 +629,12 @@ class Agent:
         and ``skipped`` by reason (busy, stale, late), ``interval_s`` and ``achieved_interval_s`` (median
         start-to-start of the last runs; None before two), crashes, reader restarts, registrations made
         (by status), lost (made but not saved) and dropped (at stop); with the dense queue, ``dense``: dense
-        clouds ``done``, ``skipped`` by reason, ``pending`` and their ``achieved_interval_s``."""
+        clouds ``done``, ``skipped`` by reason, ``pending`` and their ``achieved_interval_s``; with
+        ``registration.keyframes``, ``keyframes``: ``count`` and ``bytes`` held."""
         sched = self.ticks.stats() if self.ticks is not None else {}
         same = self.views.same_view if self.views is not None else {}
         dense = self.dense.counters() if self.dense is not None else None
+        kf = self.frame_path.keyframes if self.frame_path is not None and self.frame_path.keyframes.enabled else None
         out: dict[str, dict[str, Any]] = {}
         for name, r in self._cams.items():
             s = sched.get(name, {})
@@ -642,6 +645,8 @@ class Agent:
                          "registrations": dict(r.registrations), "lost": r.lost, "dropped": r.dropped}
             if dense is not None:
                 out[name]["dense"] = dense.get(name, {})
+            if kf is not None:
+                out[name]["keyframes"] = {"count": kf.count(name), "bytes": kf.nbytes(name)}
         return out
 
     def reader(self, name: str) -> FrameReader | None:

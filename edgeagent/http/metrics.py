@@ -111,6 +111,19 @@ class AgentCollector:
         yield dense_pending
         yield dense_interval
 
+        # Each camera's keyframes (registration.keyframes, docs/registration.md "Keyframes"): in memory only.
+        kf_count = GaugeMetricFamily("edgeagent_keyframes", "Keyframes the camera holds (its own accepted frames)",
+                                     labels=["camera"])
+        kf_bytes = GaugeMetricFamily("edgeagent_keyframes_bytes", "Bytes the camera's keyframes hold (without FLANN indexes)",
+                                     labels=["camera"])
+        for cam, c in sorted(counters.items()):
+            k = c.get("keyframes")
+            if k:
+                kf_count.add_metric([cam], float(k.get("count", 0)))
+                kf_bytes.add_metric([cam], float(k.get("bytes", 0)))
+        yield kf_count
+        yield kf_bytes
+
         gauges = {
             "drift_m": GaugeMetricFamily("edgeagent_camera_drift_meters",
                                          "Camera centre's drift from its baseline pose (m, site frame, by the mount's rule)",

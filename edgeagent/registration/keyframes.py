@@ -91,11 +91,11 @@ class Keyframes:
         with self._lock:
             return len(self._kf.get(camera, ()))
 
-    def nbytes(self) -> int:
-        """Bytes the keyframes' arrays hold (keypoints, 3D points, ids, descriptors), without the FLANN
-        index a keyframe builds when first matched (about as large again as its descriptors)."""
+    def nbytes(self, camera: str | None = None) -> int:
+        """Bytes the keyframes' arrays hold (keypoints, 3D points, ids, descriptors; ``camera``'s, or every
+        camera's), without the FLANN index a keyframe builds when first matched."""
         with self._lock:
-            views = [k.view for v in self._kf.values() for k in v]
+            views = [k.view for c, v in self._kf.items() if camera is None or c == camera for k in v]
         return sum(v.xy.nbytes + v.point3d_ids.nbytes + v.xyz.nbytes + v.descriptors.nbytes for v in views)
 
     def _prune(self, camera: str, generation: int, now: float) -> list[_Keyframe]:

@@ -27,7 +27,8 @@ def served(filled_db, tmp_path):
         s.raise_alarm("pose_drift", "moved", camera="gate", severity="critical")
     runtime = {"gate": {"registrations": {"ok": 4, "rejected": 1, "failed": 0}, "lost": 2,
                         "dense": {"done": 3, "skipped": {"superseded": 2, "unchanged": 5}, "pending": 1,
-                                  "achieved_interval_s": 12.5}}}
+                                  "achieved_interval_s": 12.5},
+                        "keyframes": {"count": 7, "bytes": 2_345_678}}}
     registry, ticks = build_registry(cfg, lambda: runtime)
     ticks.observe("registration", 1500.0)
     ticks.observe("registration", 30.0)
@@ -69,6 +70,8 @@ def test_metrics_scrape_parses_and_matches_the_store(served):
     assert samples[("edgeagent_dense_skipped_total", (("camera", "gate"), ("reason", "superseded")))] == 2
     assert samples[("edgeagent_dense_pending", (("camera", "gate"),))] == 1
     assert samples[("edgeagent_dense_interval_seconds", (("camera", "gate"),))] == 12.5
+    assert samples[("edgeagent_keyframes", (("camera", "gate"),))] == 7
+    assert samples[("edgeagent_keyframes_bytes", (("camera", "gate"),))] == 2_345_678
     assert samples[("edgeagent_database_bytes", ())] > 0 and ("edgeagent_rss_bytes", ()) not in samples
     assert samples[("edgeagent_build_info", (("version", edgeagent.__version__),))] == 1
     for a in snap.active_alarms:
