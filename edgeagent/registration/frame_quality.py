@@ -43,7 +43,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-__all__ = ["FrameQuality", "assess", "low_contrast_note", "sift_grey", "SIFT_CONTRAST", "NOISE_MAX", "DARK_MEAN",
+__all__ = ["FrameQuality", "assess", "equalise", "low_contrast_note", "sift_grey", "SIFT_CONTRAST", "NOISE_MAX", "DARK_MEAN",
            "CLAHE_CLIP", "CLAHE_TILES"]
 
 SIFT_CONTRAST = 0.04 / 3.0
@@ -128,13 +128,20 @@ def sift_grey(frame_rgb: np.ndarray, max_side: int = ANALYSIS_SIDE, contrast: st
     """The grey image SIFT detects on (uint8, ``max_side`` px long side at most), its scale factor, and
     whether it was equalised: ``contrast`` ``none`` as it is, ``clahe`` always, ``auto`` when under
     :data:`LOW_CONTRAST_FRACTION` of its pixels pass SIFT's threshold as it is (module docstring)."""
+    grey, f = _resized_grey(frame_rgb, max_side)
+    grey, equalised = equalise(grey, contrast)
+    return grey, f, equalised
+
+
+def equalise(grey: np.ndarray, contrast: str = "auto") -> tuple[np.ndarray, bool]:
+    """``grey`` (uint8) as SIFT should see it under ``contrast`` (``none``, ``clahe``, ``auto``: see
+    :func:`sift_grey`) and whether it was equalised."""
     if contrast not in CONTRAST_MODES:
         raise ValueError(f"registration.contrast {contrast!r}: not one of {', '.join(CONTRAST_MODES)}")
-    grey, f = _resized_grey(frame_rgb, max_side)
-    equalise = contrast == "clahe" or (contrast == "auto" and _strong(_unit(grey)) < LOW_CONTRAST_FRACTION * grey.size)
-    if equalise:
-        grey = cv2.createCLAHE(clipLimit=CLAHE_CLIP, tileGridSize=(CLAHE_TILES, CLAHE_TILES)).apply(grey)
-    return grey, f, bool(equalise)
+    flat = contrast == "auto" and _strong(_unit(grey)) < LOW_CONTRAST_FRACTION * grey.size
+    if contrast == "clahe" or flat:
+        return cv2.createCLAHE(clipLimit=CLAHE_CLIP, tileGridSize=(CLAHE_TILES, CLAHE_TILES)).apply(grey), True
+    return grey, False
 
 
 def _grey(frame_rgb: np.ndarray) -> np.ndarray:

@@ -56,13 +56,19 @@ def rootsift(desc: np.ndarray) -> np.ndarray:
 def sift_features(image_rgb: np.ndarray, long_side: int, max_keypoints: int) -> tuple[np.ndarray, np.ndarray]:
     """OpenCV SIFT on the downscaled grey image.
 
+    An image too flat for SIFT's threshold as it is (fog, haze) is equalised first, by the same rule as
+    ``registration.contrast = "auto"`` (:func:`edgeagent.registration.frame_quality.equalise`); any other
+    image, a survey image of a clear day included, is described as it is.
+
     Returns keypoint positions (M, 2) float32 in the *input* image's pixels and RootSIFT descriptors
     (M, 128) float32 (unit L2 rows). M may be 0 for a featureless image.
     """
     import cv2
 
+    from edgeagent.registration.frame_quality import equalise
+
     small, s = resize_long_side(image_rgb, long_side)
-    grey = cv2.cvtColor(small, cv2.COLOR_RGB2GRAY)
+    grey, _ = equalise(cv2.cvtColor(small, cv2.COLOR_RGB2GRAY), "auto")
     sift = cv2.SIFT_create(nfeatures=int(max_keypoints))
     kps, desc = sift.detectAndCompute(grey, None)
     if desc is None or len(kps) == 0:

@@ -65,6 +65,28 @@ def test_empty_survey_is_an_error():
         VladDescriptor().train([])
 
 
+def test_a_hazed_copy_is_equalised_and_retrieves_itself_and_a_clear_image_is_described_as_it_is(trained_vlad, lund_images):
+    """Fog scales every contrast by its transmission: SIFT's absolute threshold then finds almost nothing.
+    The VLAD's SIFT equalises such an image (registration.contrast = "auto"'s rule) and leaves others."""
+    import cv2
+
+    from edgeagent.retrieval.vlad import sift_features
+
+    names = list(lund_images)
+    db = np.stack([trained_vlad.describe(lund_images[n]) for n in names])
+    for i, n in enumerate(names):
+        img = lund_images[n]
+        grey = cv2.cvtColor(img, cv2.COLOR_RGB2GRAY)
+        small = cv2.resize(grey, None, fx=512 / max(grey.shape), fy=512 / max(grey.shape), interpolation=cv2.INTER_AREA)
+        plain = cv2.SIFT_create(nfeatures=1500).detect(small, None)
+        assert len(sift_features(img, 512, 1500)[0]) == len(plain)  # a clear image: SIFT as it always was
+        haze = np.clip(img.astype(np.float32) * 0.2 + 0.8 * 200.0, 0, 255).astype(np.uint8)  # a fifth of its contrast
+        hazed = cv2.resize(cv2.cvtColor(haze, cv2.COLOR_RGB2GRAY), small.shape[::-1], interpolation=cv2.INTER_AREA)
+        assert len(cv2.SIFT_create(nfeatures=1500).detect(hazed, None)) < 0.1 * len(plain)
+        assert len(sift_features(haze, 512, 1500)[0]) > 0.4 * len(plain)
+        assert int(np.argmax(db @ trained_vlad.describe(haze))) == i, n
+
+
 def test_featureless_image_is_an_error(trained_vlad):
     with pytest.raises(RetrievalError, match="no SIFT features"):
         trained_vlad.describe(np.full((200, 300, 3), 128, np.uint8))
