@@ -230,7 +230,7 @@ class RegistrationConfig:
     #: pnp: the frame's grey image before SIFT: ``none``; ``clahe`` (contrast-limited adaptive histogram
     #: equalisation, OpenCV's defaults) on every frame; ``auto`` equalises only a frame too flat for SIFT as
     #: it is (fog, haze: docs/registration.md "Frame-quality gate"), and the gate judges what SIFT sees.
-    contrast: Literal["none", "clahe", "auto"] = "none"
+    contrast: Literal["none", "clahe", "auto"] = "auto"
     #: pnp on a self-calibrated camera: pool the 2D-3D pairs of this many of the camera's keyframes (its own
     #: accepted frames, docs/registration.md "Keyframes") nearest its last pose; 0 = off.
     keyframes: int = 0

@@ -47,12 +47,16 @@ def configure(p: argparse.ArgumentParser) -> None:
     p.add_argument("--method", choices=["pnp", "2dfm-ransac"], default="pnp")
     p.add_argument("--frames", type=int, default=0, metavar="N", help="at most N frames, spread over the cameras (0 = all)")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--contrast", choices=["none", "clahe", "auto"], default="none", help="registration.contrast (pnp)")
+    from edgeagent.config import RegistrationConfig
+
+    default = RegistrationConfig()
+    p.add_argument("--contrast", choices=["none", "clahe", "auto"], default=default.contrast,
+                   help="registration.contrast (pnp; default: the config's, %(default)s)")
     p.add_argument("--self-calibration-frames", type=int, default=8, metavar="N",
                    help="registration.self_calibration_frames: frames per self-calibration fit (0 = off, pnp's per-frame focal)")
-    p.add_argument("--keyframes", type=int, default=0, metavar="N",
+    p.add_argument("--keyframes", type=int, default=default.keyframes, metavar="N",
                    help="lend each calibrated camera's frame its N keyframes nearest its last pose (0 = off; "
-                        "registration/keyframes.py)")
+                        "registration/keyframes.py; default: the config's, %(default)s)")
     p.add_argument("--json", metavar="FILE", help="write the document here (also after every frame)")
 
 
@@ -87,7 +91,7 @@ def _reason_kind(reason: str) -> str:
 
 def run_bench(sim_dir: Path | Sequence[Path], reference: Path, method: str = "pnp", n_frames: int = 0, seed: int = 0,
               progress: bool = True, checkpoint: Any = None, self_calibration_frames: int = 8,
-              contrast: str = "none", keyframes: int = 0) -> dict[str, Any]:
+              contrast: str = "auto", keyframes: int = 0) -> dict[str, Any]:
     """Register every frame (or ``n_frames`` of each site) of ``sim_dir`` with ``method``; the JSON document.
 
     ``sim_dir``: one site or several of the same survey (their ``survey/gt/centres.csv`` identical, else
