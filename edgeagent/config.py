@@ -233,7 +233,7 @@ class RegistrationConfig:
     contrast: Literal["none", "clahe", "auto"] = "auto"
     #: pnp on a self-calibrated camera: pool the 2D-3D pairs of this many of the camera's keyframes (its own
     #: accepted frames, docs/registration.md "Keyframes") nearest its last pose; 0 = off.
-    keyframes: int = 0
+    keyframes: int = 2
     #: Threads that run camera ticks (retrieval, registration, store); 0 = one per CPU, at most one per
     #: camera. Fewer workers than cameras serve the cameras in turn (docs/daemon.md "Scheduling").
     workers: int = 0

@@ -68,6 +68,10 @@ def test_daemon_registers_survives_a_dead_camera_and_a_full_database(reference_t
         assert ("dead", "stream_down") in alarms
         assert states["dead"].state in ("reconnecting", "down") and states["jib"].state == "live"
         assert "404" in (states["dead"].last_error or "")
+        # The cameras' keyframes (registration.keyframes, on by default) in the counters /metrics reads.
+        kf = agent.frame_path.keyframes
+        assert kf.enabled and agent.camera_counters()["jib"]["keyframes"] == {"count": kf.count("jib"),
+                                                                               "bytes": kf.nbytes("jib")}
         assert any("STATUS=3 cameras" in m for m in notify_socket.drain())
 
         # The camera that was down at start appears: picked up, registered, its alarm cleared.
