@@ -246,9 +246,6 @@ def near_edge(depth: np.ndarray, band: int, jump: float, hole_px: int = 0) -> np
         return kept & (inv - far > jump)
 
 
-_NUMBA_WARPS = True
-
-
 def _sweep(ref: View, sources: Sequence[View], normal: np.ndarray, offsets: np.ndarray, depth_of,
            depth_min: float, depth_max: float, params: SweepParams) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """One family of planes ``normal . X = offsets[i]`` (reference camera frame, metres), swept in
@@ -256,9 +253,7 @@ def _sweep(ref: View, sources: Sequence[View], normal: np.ndarray, offsets: np.n
     Returns the kept depth (NaN elsewhere), its score and its support."""
     from edgeagent.densify.sweep_kernel import (  # numba: imported when first swept
         levels,
-        pad_source,
         plane_step,
-        plane_step_warp,
         quantise,
     )
 
@@ -306,16 +301,9 @@ def _sweep(ref: View, sources: Sequence[View], normal: np.ndarray, offsets: np.n
     }
     prev_score = np.full((h, w), np.nan, np.float32)
     score = np.empty((h, w), np.float32)
-    # Each source padded once for the kernel's own warp (sources may differ in size: one array, each
-    # with its own height and width).
-    big = (max(s.image.shape[0] for s in sources), max(s.image.shape[1] for s in sources))
-    srcs = np.stack([pad_source(s_img, big) for *_, s_img in rel]) if _NUMBA_WARPS else None
-    sizes = np.array([s.image.shape for s in sources], np.int64)
-    hs = np.empty((n_src, 9), np.float64)
-    boxes = np.empty((n_src, 4), np.int64)
     # Zeros, not garbage: a plane warps each source only over the box its inside mask can reach (plus half a
     # window), and what lies outside is never used but is summed (the kernel's running sums pass over it).
-    warped = None if _NUMBA_WARPS else np.zeros((n_src, h, w), np.float32)
+    warped = np.zeros((n_src, h, w), np.float32)
     inside = np.empty((n_src, h, w), np.uint8)
     # Every plane's aggregated score, quantised to a byte (NCC in [-1, 1] -> 0..254), for the uniqueness
     # test after the sweep: n_planes x H x W bytes (50 MB at 960x540 and 96 planes).
@@ -331,17 +319,11 @@ def _sweep(ref: View, sources: Sequence[View], normal: np.ndarray, offsets: np.n
                 out[...] = mask
             # Only the pixels a window of an inside pixel can reach are warped (a fifth fewer on these sites).
             x0, y0, x1, y1 = max(0, x0 - half), max(0, y0 - half), min(w, x1 + half), min(h, y1 + half)
-            if warped is None:
-                hs[j] = H.ravel()
-                boxes[j] = (x0, y0, x1, y1) if x1 > x0 and y1 > y0 else (0, 0, 0, 0)
-            elif x1 > x0 and y1 > y0:
+            if x1 > x0 and y1 > y0:
                 shift = np.array([[1.0, 0.0, x0], [0.0, 1.0, y0], [0.0, 0.0, 1.0]])
                 cv2.warpPerspective(s_img, H @ shift, (x1 - x0, y1 - y0), dst=warped[j, y0:y1, x0:x1], flags=flags_lin,
                                     borderMode=cv2.BORDER_CONSTANT, borderValue=0.0)
-        if warped is None:
-            plane_step_warp(i, k, half, srcs, sizes, hs, boxes, inside, r_q, r_mean, r_std, state, prev_score, score)
-        else:
-            plane_step(i, k, half, warped, inside, r_q, r_mean, r_std, state, prev_score, score)
+        plane_step(i, k, half, warped, inside, r_q, r_mean, r_std, state, prev_score, score)
         prev_score, score = score, prev_score
         if volume is not None:
             volume[i] = (np.clip(prev_score, -1.0, 1.0) + 1.0) * 127.0

@@ -36,7 +36,7 @@ from concurrent.futures import ThreadPoolExecutor
 import numba
 import numpy as np
 
-__all__ = ["helper_cpu_s", "levels", "pad_source", "plane_step", "plane_step_warp", "quantise", "warm_up", "warp"]
+__all__ = ["helper_cpu_s", "levels", "plane_step", "quantise", "warm_up"]
 
 
 def levels(window: int) -> int:
@@ -92,114 +92,11 @@ def _window_sum(col, pad, out, half):
             out[x] += pad[x + d]
 
 
-def pad_source(img: np.ndarray, shape: tuple[int, int] | None = None) -> np.ndarray:
-    """(H, W) float in [0, 1] -> float32 with a border of zeros one pixel wide (the warp's
-    ``BORDER_CONSTANT`` 0: a sample within a pixel of the edge blends with it), at least ``shape``
-    (its rows and columns beyond the image are zero too, so sources of several sizes share one array)."""
-    h, w = img.shape
-    ph, pw = (h, w) if shape is None else (max(h, shape[0]), max(w, shape[1]))
-    out = np.zeros((ph + 2, pw + 2), np.float32)
-    out[1:h + 1, 1:w + 1] = img
-    return out
-
-
 @numba.njit(**_JIT)
-def _warp_row(src, sh, sw, hm, r, x0, x1, out, idx, fu, fv, ok, scale):
-    """``out[x0:x1]`` = the bilinear sample of source pixel ``H (x, r, 1)`` for each reference column ``x``
-    (``hm``: the 3x3 homography ``H``, reference -> source pixels, as 9 float64), 0 where that lies a pixel
-    or more outside the source or behind its camera; ``src``: the source padded by :func:`pad_source`
-    (``sh`` x ``sw`` inside). Two loops, both vectorised: the coordinates (float32, one division per
-    pixel), then the four taps (AVX2 gathers). ``idx``, ``fu``, ``fv``, ``ok``: scratch of the row's width."""
-    zero = np.float32(0.0)
-    one = np.float32(1.0)
-    fsw, fsh = np.float32(sw), np.float32(sh)
-    fsw1, fsh1 = fsw + one, fsh + one
-    h00, h01, h02 = np.float32(hm[0]), np.float32(hm[1]), np.float32(hm[2])
-    h10, h11, h12 = np.float32(hm[3]), np.float32(hm[4]), np.float32(hm[5])
-    h20, h21, h22 = np.float32(hm[6]), np.float32(hm[7]), np.float32(hm[8])
-    fr = np.float32(r)
-    xr, yr, wr = h01 * fr + h02, h11 * fr + h12, h21 * fr + h22
-    pw = src.shape[1]
-    for x in range(x0, x1):
-        fx = np.float32(x)
-        wd = wr + h20 * fx
-        iw = one / wd
-        u = (xr + h00 * fx) * iw + one  # in the padded source
-        v = (yr + h10 * fx) * iw + one
-        inside = (wd > zero) & (u > zero) & (u < fsw1) & (v > zero) & (v < fsh1)
-        u = u if u > zero else zero  # NaN -> 0: the index stays in the array whatever H gives
-        u = u if u < fsw1 else fsw
-        v = v if v > zero else zero
-        v = v if v < fsh1 else fsh
-        iu, iv = np.int32(u), np.int32(v)  # floor (u, v >= 0): at most sw, sh, so the taps + 1 stay in the pad
-        idx[x] = iv * pw + iu
-        fu[x] = u - np.float32(iu)
-        fv[x] = v - np.float32(iv)
-        ok[x] = scale if inside else zero
-    flat = src.ravel()
-    for x in range(x0, x1):
-        p = idx[x]
-        a, b = np.float32(flat[p]), np.float32(flat[p + 1])
-        c, d = np.float32(flat[p + pw]), np.float32(flat[p + pw + 1])
-        gu, gv = fu[x], fv[x]
-        top = a + (b - a) * gu
-        bot = c + (d - c) * gu
-        out[x] = (top + (bot - top) * gv) * ok[x]
-
-
-@numba.njit(**_JIT)
-def _warp_rows(src, sh, sw, hm, r0, r1, out, scale):
-    w = out.shape[1]
-    idx = np.empty(w, np.int32)
-    fu = np.empty(w, np.float32)
-    fv = np.empty(w, np.float32)
-    ok = np.empty(w, np.float32)
-    for r in range(r0, r1):
-        _warp_row(src, sh, sw, hm, r, 0, w, out[r], idx, fu, fv, ok, scale)
-
-
-def warp(src: np.ndarray, H: np.ndarray, size: tuple[int, int]) -> np.ndarray:
-    """``src`` (H, W) float in [0, 1] warped onto a ``size`` = (width, height) image: reference pixel
-    ``(x, y)`` takes the bilinear sample at ``H (x, y, 1)`` (``H``: reference -> source pixels, OpenCV's
-    ``WARP_INVERSE_MAP``), 0 where that is a pixel or more outside ``src`` (``BORDER_CONSTANT`` 0). What
-    the fused sweep step samples (:func:`plane_step_warp`), one image at a time; float32."""
-    w, h = size
-    out = np.empty((h, w), np.float32)
-    sh, sw = src.shape
-    _warp_rows(pad_source(src), sh, sw, np.ascontiguousarray(H, np.float64).ravel(), 0, h, out, np.float32(1.0))
-    return out
-
-
-@numba.njit(**_JIT)
-def _source_row(fused, j, rr, lv, half_step, warped, srcs, sizes, hs, boxes, out, row, idx, fu, fv, ok):
-    """Source ``j``'s row ``rr`` on this plane, quantised (``int32(value * lv + 0.5)``) into ``out``: from
-    ``warped`` or, ``fused``, warped here from ``srcs`` over its box (0 outside it)."""
-    w = out.shape[0]
-    if not fused:
-        ws = warped[j, rr]
-        for x in range(w):
-            out[x] = np.int32(ws[x] * lv + half_step)
-        return
-    x0, y0, x1, y1 = boxes[j, 0], boxes[j, 1], boxes[j, 2], boxes[j, 3]
-    if rr < y0 or rr >= y1 or x1 <= x0:
-        for x in range(w):
-            out[x] = 0
-        return
-    _warp_row(srcs[j], sizes[j, 0], sizes[j, 1], hs[j], rr, x0, x1, row, idx, fu, fv, ok, np.float32(1.0))
-    for x in range(x0):
-        out[x] = 0
-    for x in range(x0, x1):
-        out[x] = np.int32(row[x] * lv + half_step)
-    for x in range(x1, w):
-        out[x] = 0
-
-
-@numba.njit(**_JIT)
-def _band(r0, r1, i, k, half, lv_int, fused, warped, srcs, sizes, hs, boxes, inside, r_q, r_mean, r_std,
+def _band(r0, r1, i, k, half, lv_int, warped, inside, r_q, r_mean, r_std,
           best, best_idx, best_prev, best_next, best_src, own_val, own_idx, score_prev, score):
-    """Rows ``r0 .. r1 - 1`` of plane ``i``'s step (see :func:`plane_step`; ``fused``: the sources are
-    warped here, :func:`plane_step_warp`)."""
-    n_src, h, w = inside.shape
+    """Rows ``r0 .. r1 - 1`` of plane ``i``'s step (see :func:`plane_step`)."""
+    n_src, h, w = warped.shape
     win = 2 * half + 1
     n_px = win * win
     s1 = np.float32(1.0 / (n_px * lv_int))  # integer sums -> window means
@@ -220,6 +117,7 @@ def _band(r0, r1, i, k, half, lv_int, fused, warped, srcs, sizes, hs, boxes, ins
     a1 = np.empty(w, np.int32)
     a2 = np.empty(w, np.int32)
     qa = np.empty(w, np.int32)
+    qs = np.empty(w, np.int32)
     ncc = np.empty((n_src, w), np.float32)
     t1 = np.empty(w, np.float32)
     t2 = np.empty(w, np.float32)
@@ -227,23 +125,13 @@ def _band(r0, r1, i, k, half, lv_int, fused, warped, srcs, sizes, hs, boxes, ins
     top = np.empty(n_src, np.float32)
     lv = np.float32(lv_int)  # a warped sample in [0, 1] -> its quantised value
     half_step = np.float32(0.5)
-    # The window's rows of each source, quantised, in a ring: row p in slot (p - r0 + half) % win, so the
-    # row that leaves the window (p - win) is in the slot the entering one (p) takes; each row is read or
-    # warped once.
-    ring = np.empty((n_src, win, w), np.int32)
-    row = np.empty(w, np.float32)
-    idx = np.empty(w, np.int32)
-    fu = np.empty(w, np.float32)
-    fv = np.empty(w, np.float32)
-    ok = np.empty(w, np.float32)
     for j in range(n_src):
         cj0, cj1, cj2 = c0[j], c1[j], c2[j]
         for dr in range(-half, half + 1):
             rr = _reflect(r0 + dr, h)
-            qv, rs = ring[j, dr + half], r_q[rr]
-            _source_row(fused, j, rr, lv, half_step, warped, srcs, sizes, hs, boxes, qv, row, idx, fu, fv, ok)
+            ws, rs = warped[j, rr], r_q[rr]
             for x in range(w):
-                sv = qv[x]
+                sv = np.int32(ws[x] * lv + half_step)
                 cj0[x] += sv
                 cj1[x] += sv * sv
                 cj2[x] += sv * rs[x]
@@ -251,17 +139,17 @@ def _band(r0, r1, i, k, half, lv_int, fused, warped, srcs, sizes, hs, boxes, ins
         if r > r0:  # slide the column sums down one row
             ra, rs_ = _reflect(r + half, h), _reflect(r - half - 1, h)
             ima, ims = r_q[ra], r_q[rs_]
-            slot = (r - r0 + 2 * half) % win
             for j in range(n_src):
-                _source_row(fused, j, ra, lv, half_step, warped, srcs, sizes, hs, boxes, qa, row, idx, fu, fv, ok)
-                qs = ring[j, slot]
+                wa, ws = warped[j, ra], warped[j, rs_]
                 cj0, cj1, cj2 = c0[j], c1[j], c2[j]
+                for x in range(w):
+                    qa[x] = np.int32(wa[x] * lv + half_step)
+                    qs[x] = np.int32(ws[x] * lv + half_step)
                 for x in range(w):
                     sa, ss = qa[x], qs[x]
                     cj0[x] += sa - ss
                     cj1[x] += sa * sa - ss * ss
                     cj2[x] += sa * ima[x] - ss * ims[x]
-                    qs[x] = sa
         rm, rsd = r_mean[r], r_std[r]
         for x in range(w):
             t1[x] = np.float32(-2.0)  # below any NCC (-1 outside a source): the first source always enters
@@ -369,13 +257,6 @@ def quantise(img: np.ndarray, n_levels: int) -> np.ndarray:
     return np.rint(np.clip(img, 0.0, 1.0) * n_levels).astype(np.int32)
 
 
-_NO_WARPED = np.zeros((0, 1, 1), np.float32)
-_NO_SRCS = np.zeros((0, 1, 1), np.float32)
-_NO_SIZES = np.zeros((0, 2), np.int64)
-_NO_HS = np.zeros((0, 9), np.float64)
-_NO_BOXES = np.zeros((0, 4), np.int64)
-
-
 def plane_step(i: int, k: int, half: int, warped: np.ndarray, inside: np.ndarray, r_q: np.ndarray,
                r_mean: np.ndarray, r_std: np.ndarray, state: dict[str, np.ndarray], prev_score: np.ndarray,
                score: np.ndarray, *, workers: int | None = None) -> None:
@@ -387,33 +268,11 @@ def plane_step(i: int, k: int, half: int, warped: np.ndarray, inside: np.ndarray
     ``r_std`` (H, W) float32: its window mean and std (+1e-6) on ``r_q / levels``; ``prev_score``: the previous plane's ``score`` (NaN for the first);
     ``k``: sources averaged (1 <= k <= S); ``half``: half the window. The rows are cut into one band per
     worker (``workers``: every core by default), each run on its own thread."""
-    _run(False, (warped, _NO_SRCS, _NO_SIZES, _NO_HS, _NO_BOXES), i, k, half, inside, r_q, r_mean, r_std, state,
-         prev_score, score, workers)
-
-
-def plane_step_warp(i: int, k: int, half: int, srcs: np.ndarray, sizes: np.ndarray, hs: np.ndarray,
-                    boxes: np.ndarray, inside: np.ndarray, r_q: np.ndarray, r_mean: np.ndarray, r_std: np.ndarray,
-                    state: dict[str, np.ndarray], prev_score: np.ndarray, score: np.ndarray, *,
-                    workers: int | None = None) -> None:
-    """:func:`plane_step` with the warps done in the pass: each band warps the rows its window reaches as
-    it slides (each row once per band; a band's first rows are also warped by the band above, 2 x half
-    rows per cut), on the band's thread, not OpenCV's. ``srcs`` (S, Hs + 2, Ws + 2) float32: the sources
-    padded by :func:`pad_source` to the largest's size; ``sizes`` (S, 2) int64: each one's (height, width);
-    ``hs`` (S, 9) float64: this plane's homographies, reference -> source pixels (:func:`warp`); ``boxes``
-    (S, 4) int64: ``(x0, y0, x1, y1)``, exclusive ends, the reference pixels each source is warped over (0
-    elsewhere: what no inside pixel's window reads). The same result as :func:`plane_step` on the
-    :func:`warp` of each source masked to its box, to the bit."""
-    _run(True, (_NO_WARPED, srcs, sizes, hs, boxes), i, k, half, inside, r_q, r_mean, r_std, state, prev_score,
-         score, workers)
-
-
-def _run(fused, sources, i, k, half, inside, r_q, r_mean, r_std, state, prev_score, score, workers) -> None:
-    h = inside.shape[1]
+    h = warped.shape[1]
     n = max(1, min(workers or _WORKERS, h))
     n_lv = levels(2 * half + 1)
-    args = (i, k, half, n_lv, fused, *sources, inside, r_q, r_mean, r_std, state["best"], state["best_idx"],
-            state["best_prev"], state["best_next"], state["best_src"], state["own_val"], state["own_idx"],
-            prev_score, score)
+    args = (i, k, half, n_lv, warped, inside, r_q, r_mean, r_std, state["best"], state["best_idx"], state["best_prev"],
+            state["best_next"], state["best_src"], state["own_val"], state["own_idx"], prev_score, score)
     if n == 1:
         _band(0, h, *args)
         return
@@ -426,7 +285,7 @@ def _run(fused, sources, i, k, half, inside, r_q, r_mean, r_std, state, prev_sco
 
 def warm_up() -> None:
     """Compile (or load from numba's cache, ``NUMBA_CACHE_DIR``) the kernel on a tiny input, so a daemon's
-    first dense frame does not pay for it (both steps and the warp; about 4 s to compile, 0.5 s from the cache). Raises
+    first dense frame does not pay for it (about 4 s to compile, 0.5 s from the cache). Raises
     ``PermissionError`` where the process may not map executable memory (systemd's
     ``MemoryDenyWriteExecute=yes``, an SELinux ``execmem`` denial): a JIT cannot run there."""
     s, h, w = 2, 4, 5
@@ -436,10 +295,3 @@ def warm_up() -> None:
              "own_val": np.full((s, h, w), -2.0, np.float32), "own_idx": np.zeros((s, h, w), np.float32)}
     plane_step(0, 1, 1, np.zeros((s, h, w), np.float32), np.ones((s, h, w), np.uint8), np.zeros((h, w), np.int32),
                f, f + 1.0, state, f.copy(), f.copy())
-    srcs = np.stack([pad_source(f)] * s)
-    hs = np.tile(np.eye(3).ravel(), (s, 1))
-    boxes = np.tile(np.array([0, 0, w, h], np.int64), (s, 1))
-    sizes = np.tile(np.array([h, w], np.int64), (s, 1))
-    plane_step_warp(0, 1, 1, srcs, sizes, hs, boxes, np.ones((s, h, w), np.uint8), np.zeros((h, w), np.int32),
-                    f, f + 1.0, state, f.copy(), f.copy())
-    warp(f, np.eye(3), (w, h))

@@ -6,7 +6,7 @@ import cv2
 import numpy as np
 import pytest
 
-from edgeagent.densify.sweep_kernel import levels, pad_source, plane_step, plane_step_warp, quantise, warp
+from edgeagent.densify.sweep_kernel import levels, plane_step, quantise
 
 
 def _box(img, win):
@@ -136,96 +136,3 @@ def test_an_image_narrower_than_the_window_stays_inside_its_arrays():
                np.full((h, w), np.nan, np.float32), np.empty((h, w), np.float32))
     assert np.all(np.isfinite(st["best"])) and np.all(st["best_idx"] == 0)
 
-
-
-def _homography(rng, src_shape, size):
-    """A perspective map of a ``size`` reference onto a part of a ``src_shape`` source, tilted and
-    partly off its edges."""
-    (sh, sw), (w, h) = src_shape, size
-    quad = np.float32([[-0.1 * sw, 0.05 * sh], [0.8 * sw, -0.08 * sh], [0.95 * sw, 1.1 * sh], [0.1 * sw, 0.85 * sh]])
-    quad += rng.normal(0, 2.0, quad.shape).astype(np.float32)
-    corners = np.float32([[0, 0], [w - 1, 0], [w - 1, h - 1], [0, h - 1]])
-    return cv2.getPerspectiveTransform(corners, quad).astype(np.float64)  # reference -> source
-
-
-def test_the_warp_is_opencvs_bilinear_warp():
-    """Inside the source, OpenCV's bilinear ``warpPerspective`` (WARP_INVERSE_MAP) to its fixed-point
-    rounding; 0 where the sample lies a pixel or more off the source, as its constant border."""
-    rng = np.random.default_rng(7)
-    src = cv2.GaussianBlur(rng.random((90, 130)).astype(np.float32), (0, 0), 1.0)
-    size = (110, 70)
-    H = _homography(rng, src.shape, size)
-    got = warp(src, H, size)
-    want = cv2.warpPerspective(src, H, size, flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
-                               borderMode=cv2.BORDER_CONSTANT, borderValue=0.0)
-    u, v = np.meshgrid(np.arange(size[0], dtype=np.float64), np.arange(size[1], dtype=np.float64))
-    p = np.stack([u, v, np.ones_like(u)], -1) @ H.T
-    su, sv = p[..., 0] / p[..., 2], p[..., 1] / p[..., 2]
-    interior = (su >= 0.01) & (su <= src.shape[1] - 1.01) & (sv >= 0.01) & (sv <= src.shape[0] - 1.01)
-    off = (su <= -1.01) | (su >= src.shape[1] + 0.01) | (sv <= -1.01) | (sv >= src.shape[0] + 0.01)
-    assert interior.mean() > 0.5 and off.mean() > 0.05  # both cases are exercised
-    assert np.abs(got - want)[interior].max() < 2e-3
-    assert np.all(got[off] == 0.0)
-    rim = ~interior & ~off  # within a pixel of the edge: a blend with the zero border, as OpenCV's
-    assert np.abs(got - want)[rim].max() < 2e-2
-
-
-def test_the_warp_is_zero_behind_the_source_camera():
-    """Reference pixels whose ray meets the plane behind the source (homogeneous w <= 0) sample nothing."""
-    src = np.ones((200, 200), np.float32)
-    H = np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, -0.1, 1.0]])  # w = 1 - 0.1 y: <= 0 from row 10 down
-    got = warp(src, H, (8, 16))
-    assert np.all(got[:10] == 1.0) and np.all(got[10:] == 0.0)
-
-
-def _warp_scene(rng, n_src, h, w, n_planes):
-    """Sources of two sizes and, per plane, homographies that slide them across the reference, with boxes
-    (one empty) and random inside masks."""
-    shapes = [(h + 10, w + 6), (h - 4, w + 12)] * n_src
-    imgs = [cv2.GaussianBlur(rng.random(shapes[j]).astype(np.float32), (0, 0), 1.0) for j in range(n_src)]
-    hs, boxes, inside = [], [], []
-    for i in range(n_planes):
-        hp = np.empty((n_src, 9))
-        for j in range(n_src):
-            H = np.array([[1.02, 0.03 * j, 0.7 * i - 2.0 + j], [-0.02, 0.98, 1.3], [1e-4 * i, -2e-4, 1.0]])
-            hp[j] = H.ravel()
-        hs.append(hp)
-        b = np.array([[2, 1, w - 3, h - 2], [0, 0, w, h], [5, 9, w, h - 7], [0, 0, 0, 0]][:n_src], np.int64)
-        boxes.append(b)
-        inside.append((rng.random((n_src, h, w)) > 0.05).astype(np.uint8))
-    return imgs, hs, boxes, inside
-
-
-def test_the_fused_warp_gives_the_step_on_warped_sources_to_the_bit():
-    """``plane_step_warp`` (warps in the pass, several bands) equals ``plane_step`` on each source
-    ``warp``ed and masked to its box, and one band equals four."""
-    rng = np.random.default_rng(11)
-    h, w, n_src, n_planes = 43, 37, 4, 5
-    imgs, hs, boxes, inside = _warp_scene(rng, n_src, h, w, n_planes)
-    r_img = np.rint(rng.random((h, w)) * 255).astype(np.float32) / 255.0
-    r_q = quantise(r_img, levels(7))
-    r_mean = np.full((h, w), 0.5, np.float32)
-    r_std = np.full((h, w), 0.2, np.float32)
-    big = (max(i.shape[0] for i in imgs), max(i.shape[1] for i in imgs))
-    srcs = np.stack([pad_source(im, big) for im in imgs])
-    sizes = np.array([im.shape for im in imgs], np.int64)
-    runs = []
-    for fused, workers in ((False, 1), (True, 1), (True, 4)):
-        st = _state(n_src, h, w)
-        prev, score = np.full((h, w), np.nan, np.float32), np.empty((h, w), np.float32)
-        for i in range(n_planes):
-            if fused:
-                plane_step_warp(i, 2, 3, srcs, sizes, hs[i], boxes[i], inside[i], r_q, r_mean, r_std, st, prev,
-                                score, workers=workers)
-            else:
-                warped = np.zeros((n_src, h, w), np.float32)
-                for j in range(n_src):
-                    x0, y0, x1, y1 = boxes[i][j]
-                    warped[j, y0:y1, x0:x1] = warp(imgs[j], hs[i][j].reshape(3, 3), (w, h))[y0:y1, x0:x1]
-                plane_step(i, 2, 3, warped, inside[i], r_q, r_mean, r_std, st, prev, score, workers=workers)
-            prev, score = score, prev
-        runs.append(st)
-    assert np.isfinite(runs[0]["best"]).all() and (runs[0]["best_src"] > -1).mean() > 0.5
-    for run in runs[1:]:
-        for key in run:
-            assert np.array_equal(runs[0][key], run[key], equal_nan=True), key
