@@ -167,3 +167,58 @@ def test_the_uniqueness_margin_keeps_a_subset_of_the_depths():
     assert strict.valid.sum() < plain.valid.sum()  # a 0.3 margin removes something on this texture
     both = strict.valid
     assert np.array_equal(strict.depth[both], plain.depth[both])
+
+
+def test_the_warp_pieces_tile_the_box_and_give_opencvs_whole_warp():
+    """Pieces of at most 2^16 pixels (so OpenCV runs each whole on the thread that calls it) cover the box
+    once; warped on any number of threads they give the same image, and the one whole-box warp's."""
+    import cv2
+
+    from edgeagent.densify import sweep_kernel
+    from edgeagent.densify.planesweep import _PIECE_PX, _shares, _warp_all, _warp_pieces
+
+    rng = np.random.default_rng(5)
+    img = cv2.GaussianBlur(rng.random((300, 400)).astype(np.float32), (0, 0), 1.0)
+    H = np.array([[0.9, 0.04, 25.0], [-0.03, 1.05, 12.0], [2e-4, -1e-4, 1.0]])
+    box = (7, 3, 611, 350)  # x0, y0, x1, y1
+    runs = []
+    for n in (1, 2, 5):
+        dst = np.full((360, 640), -1.0, np.float32)
+        pieces = _warp_pieces(img, H, box, dst)
+        assert all(p[2].size <= _PIECE_PX for p in pieces) and len(pieces) == 4  # 604 x 347 px
+        shares = _shares(pieces, n)
+        flat = [p for share in shares for p in share]
+        assert len(shares) == min(n, 3) and len(flat) == len(pieces)  # by pixels: the short last piece joins a share
+        assert all(a is b for a, b in zip(flat, pieces, strict=True))
+        sweep_kernel.run_on_pool([(_warp_all, share) for share in shares])
+        runs.append(dst)
+    x0, y0, x1, y1 = box
+    inner = np.zeros((360, 640), bool)
+    inner[y0:y1, x0:x1] = True
+    assert np.all(runs[0][~inner] == -1.0) and np.all(runs[0][inner] != -1.0)  # each box pixel once, nothing else
+    for run in runs[1:]:
+        assert np.array_equal(run, runs[0])
+    shift = np.array([[1.0, 0.0, x0], [0.0, 1.0, y0], [0.0, 0.0, 1.0]])
+    whole = cv2.warpPerspective(img, H @ shift, (x1 - x0, y1 - y0), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
+                                borderMode=cv2.BORDER_CONSTANT, borderValue=0.0)
+    assert np.abs(runs[0][y0:y1, x0:x1] - whole).max() < 1e-3 and (whole > 0).mean() > 0.5
+    assert _warp_pieces(img, H, (5, 5, 5, 9), dst) == [] and _shares([], 2) == []
+
+
+def test_the_sweep_gives_the_same_depths_on_one_thread_or_several():
+    """The warps and the kernel's bands on one thread or four: the same depth map, to the bit."""
+    from edgeagent.densify import sweep_kernel
+
+    ref, _, _ = _view((0.0, -10.0, 18.0))
+    sources = [_view((-4.0, -9.0, 18.0))[0], _view((4.0, -9.0, 18.5))[0]]
+    maps = []
+    for n in (1, 4):
+        old = sweep_kernel._WORKERS
+        sweep_kernel._WORKERS = n
+        try:
+            maps.append(plane_sweep(ref, sources, 8.0, 80.0, SweepParams(n_planes=96)))
+        finally:
+            sweep_kernel._WORKERS = old
+    assert maps[0].valid.mean() > 0.5
+    for key in ("depth", "score", "support"):
+        assert np.array_equal(getattr(maps[0], key), getattr(maps[1], key), equal_nan=True), key
