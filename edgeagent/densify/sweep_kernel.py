@@ -23,11 +23,7 @@ window that leaves the source image scores -1 by the inside mask, as before.
 The compiled code releases the GIL; the rows are cut into one band per core, each band on its own Python
 thread (not numba's parallel loops, whose OpenMP workers spin-wait between launches and cost CPU time that
 a loaded site PC does not have, and whose default threading layer refuses two launches at once from two
-threads). The same pool runs each plane's warps before its bands (:func:`run_on_pool`, from
-``planesweep._sweep``): OpenCV's ``warpPerspective`` on pieces small enough that OpenCV does not hand them
-to its own worker threads, whose waits between the 448 warps of a frame cost CPU time (docs/densify.md
-"Where the time goes"). A numba bilinear warp in the band pass was tried there first and was slower than
-OpenCV's (1.50 against 0.99 CPU-s per sweep).
+threads).
 """
 
 from __future__ import annotations
