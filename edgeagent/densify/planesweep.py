@@ -246,46 +246,6 @@ def near_edge(depth: np.ndarray, band: int, jump: float, hole_px: int = 0) -> np
         return kept & (inv - far > jump)
 
 
-#: Pixels of one warp call: OpenCV cuts a ``warpPerspective`` into ``pixels / 2^16`` stripes (rounded) for
-#: its worker threads, so a piece of at most 2^16 pixels runs whole on the calling thread.
-_PIECE_PX = 1 << 16
-_FLAGS_LIN = cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP
-
-
-def _warp_pieces(img: np.ndarray, H: np.ndarray, box: tuple[int, int, int, int],
-                 dst: np.ndarray) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
-    """The bilinear warp of ``img`` by ``H`` (reference -> source pixels) over ``box`` (x0, y0, x1, y1,
-    exclusive ends) of ``dst``, as pieces of whole rows of at most :data:`_PIECE_PX` pixels: ``(img,
-    H shifted to the piece's corner, the piece of dst)`` for :func:`_warp_all`. The pieces do not depend on
-    how many threads share them, so neither does the result."""
-    x0, y0, x1, y1 = box
-    if x1 <= x0 or y1 <= y0:
-        return []
-    rows = max(1, _PIECE_PX // (x1 - x0))
-    pieces = []
-    for ya in range(y0, y1, rows):
-        yb = min(y1, ya + rows)
-        shift = np.array([[1.0, 0.0, x0], [0.0, 1.0, ya], [0.0, 0.0, 1.0]])
-        pieces.append((img, H @ shift, dst[ya:yb, x0:x1]))
-    return pieces
-
-
-def _warp_all(pieces: Sequence[tuple[np.ndarray, np.ndarray, np.ndarray]]) -> None:
-    for img, H, out in pieces:  # OpenCV releases the GIL for each
-        cv2.warpPerspective(img, H, (out.shape[1], out.shape[0]), dst=out, flags=_FLAGS_LIN,
-                            borderMode=cv2.BORDER_CONSTANT, borderValue=0.0)
-
-
-def _shares(pieces: list, n: int) -> list[list]:
-    """``pieces`` cut into at most ``n`` runs of about equal pixel counts, in order."""
-    sizes = np.cumsum([p[2].size for p in pieces])
-    if not len(sizes):
-        return []
-    cut = np.searchsorted(sizes, sizes[-1] * np.arange(1, n) / n, side="right")
-    bounds = [0, *cut.tolist(), len(pieces)]
-    return [pieces[a:b] for a, b in zip(bounds[:-1], bounds[1:], strict=True) if b > a]
-
-
 def _sweep(ref: View, sources: Sequence[View], normal: np.ndarray, offsets: np.ndarray, depth_of,
            depth_min: float, depth_max: float, params: SweepParams) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """One family of planes ``normal . X = offsets[i]`` (reference camera frame, metres), swept in
@@ -295,8 +255,6 @@ def _sweep(ref: View, sources: Sequence[View], normal: np.ndarray, offsets: np.n
         levels,
         plane_step,
         quantise,
-        run_on_pool,
-        workers,
     )
 
     h, w = ref.image.shape
@@ -350,10 +308,9 @@ def _sweep(ref: View, sources: Sequence[View], normal: np.ndarray, offsets: np.n
     # Every plane's aggregated score, quantised to a byte (NCC in [-1, 1] -> 0..254), for the uniqueness
     # test after the sweep: n_planes x H x W bytes (50 MB at 960x540 and 96 planes).
     volume = np.empty((n, h, w), np.uint8) if params.min_margin > 0 else None
-    n_workers = workers()
+    flags_lin = cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP
 
     for i, d in enumerate(offsets):
-        pieces = []
         for j, (k_s, r_rel, t_rel, s_img) in enumerate(rel):
             H = k_s @ (r_rel + np.outer(t_rel, n_vec) / d) @ k_ref_inv
             out = inside[j]
@@ -362,10 +319,10 @@ def _sweep(ref: View, sources: Sequence[View], normal: np.ndarray, offsets: np.n
                 out[...] = mask
             # Only the pixels a window of an inside pixel can reach are warped (a fifth fewer on these sites).
             x0, y0, x1, y1 = max(0, x0 - half), max(0, y0 - half), min(w, x1 + half), min(h, y1 + half)
-            pieces += _warp_pieces(s_img, H, (x0, y0, x1, y1), warped[j])
-        # The warps run on the sweep's own threads, a share of the pieces each (OpenCV's pool would split
-        # each warp with its worker threads, whose waits cost as much CPU time as their share of the work).
-        run_on_pool([(_warp_all, part) for part in _shares(pieces, n_workers)])
+            if x1 > x0 and y1 > y0:
+                shift = np.array([[1.0, 0.0, x0], [0.0, 1.0, y0], [0.0, 0.0, 1.0]])
+                cv2.warpPerspective(s_img, H @ shift, (x1 - x0, y1 - y0), dst=warped[j, y0:y1, x0:x1], flags=flags_lin,
+                                    borderMode=cv2.BORDER_CONSTANT, borderValue=0.0)
         plane_step(i, k, half, warped, inside, r_q, r_mean, r_std, state, prev_score, score)
         prev_score, score = score, prev_score
         if volume is not None:

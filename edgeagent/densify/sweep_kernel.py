@@ -36,7 +36,7 @@ from concurrent.futures import ThreadPoolExecutor
 import numba
 import numpy as np
 
-__all__ = ["helper_cpu_s", "levels", "plane_step", "quantise", "run_on_pool", "warm_up", "workers"]
+__all__ = ["helper_cpu_s", "levels", "plane_step", "quantise", "warm_up"]
 
 
 def levels(window: int) -> int:
@@ -246,32 +246,10 @@ def helper_cpu_s() -> float:
     return _POOL.cpu_s
 
 
-def _timed(fn, *args) -> float:
+def _timed_band(*args) -> float:
     t0 = time.thread_time()
-    fn(*args)
+    _band(*args)
     return time.thread_time() - t0
-
-
-def workers() -> int:
-    """Threads a sweep step uses by default: every core (at most 8)."""
-    return _WORKERS
-
-
-def run_on_pool(tasks: list[tuple]) -> None:
-    """Run ``tasks`` (``(fn, *args)``, work that releases the GIL) at once: the first on the calling thread,
-    the others on its pool (:class:`_Pool`), whose CPU time :func:`helper_cpu_s` counts; returns when all
-    are done (an error in one is raised here)."""
-    if not tasks:
-        return
-    if len(tasks) == 1:
-        tasks[0][0](*tasks[0][1:])
-        return
-    pool = _POOL.get(max(1, _WORKERS - 1))
-    futures = [pool.submit(_timed, *t) for t in tasks[1:]]
-    try:
-        tasks[0][0](*tasks[0][1:])
-    finally:
-        _POOL.cpu_s += sum(f.result() for f in futures)
 
 
 def quantise(img: np.ndarray, n_levels: int) -> np.ndarray:
@@ -295,8 +273,14 @@ def plane_step(i: int, k: int, half: int, warped: np.ndarray, inside: np.ndarray
     n_lv = levels(2 * half + 1)
     args = (i, k, half, n_lv, warped, inside, r_q, r_mean, r_std, state["best"], state["best_idx"], state["best_prev"],
             state["best_next"], state["best_src"], state["own_val"], state["own_idx"], prev_score, score)
+    if n == 1:
+        _band(0, h, *args)
+        return
     cuts = [b * h // n for b in range(n + 1)]
-    run_on_pool([(_band, cuts[b], cuts[b + 1], *args) for b in range(n)])
+    pool = _POOL.get(n - 1)
+    futures = [pool.submit(_timed_band, cuts[b], cuts[b + 1], *args) for b in range(1, n)]
+    _band(cuts[0], cuts[1], *args)
+    _POOL.cpu_s += sum(f.result() for f in futures)
 
 
 def warm_up() -> None:
