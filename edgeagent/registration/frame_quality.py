@@ -43,13 +43,24 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-__all__ = ["FrameQuality", "assess", "equalise", "low_contrast_note", "sift_grey", "SIFT_CONTRAST", "NOISE_MAX", "DARK_MEAN",
-           "CLAHE_CLIP", "CLAHE_TILES"]
+from edgeagent.contrast import (
+    CLAHE_CLIP,
+    CLAHE_TILES,
+    CONTRAST_MODES,
+    LOW_CONTRAST_FRACTION,
+    SIFT_CONTRAST,
+    SIGMA,
+    SIGMA2,
+    equalise,
+    strong_pixels,
+    unit,
+)
 
-SIFT_CONTRAST = 0.04 / 3.0
+__all__ = ["FrameQuality", "assess", "equalise", "low_contrast_note", "sift_grey", "SIFT_CONTRAST", "NOISE_MAX", "DARK_MEAN",
+           "CLAHE_CLIP", "CLAHE_TILES", "CONTRAST_MODES", "LOW_CONTRAST_FRACTION", "SIGMA"]
+
 #: DoG noise gain for Gaussians of SIGMA and SIGMA * 2^(1/3) on white noise (see the module docstring).
-SIGMA = 1.6
-_S2 = SIGMA * 2.0 ** (1.0 / 3.0)
+_S2 = SIGMA2
 DOG_NOISE_GAIN = float(np.sqrt((1 / SIGMA**2 + 1 / _S2**2 - 4 / (SIGMA**2 + _S2**2)) / (4 * np.pi)))
 NOISE_MAX = SIFT_CONTRAST / (3.0 * DOG_NOISE_GAIN)
 DARK_MEAN = 12.0 / 255.0
@@ -67,14 +78,8 @@ def _dog_gain() -> float:
 BLANK_SPREAD = SIFT_CONTRAST / _dog_gain()
 #: Candidate pixels needed per required inlier (one match in ten right).
 PIXELS_PER_INLIER = 10
-LOW_CONTRAST_FRACTION = 0.01
 #: Long side of the analysed image: the size SIFT sees in pnp.
 ANALYSIS_SIDE = 960
-#: CLAHE (Zuiderveld, "Contrast Limited Adaptive Histogram Equalization", Graphics Gems IV, 1994) as
-#: OpenCV ships it: clip limit 2.0 over an 8x8 grid of tiles (OpenCV's defaults, the usual choice).
-CLAHE_CLIP = 2.0
-CLAHE_TILES = 8
-CONTRAST_MODES = ("none", "clahe", "auto")
 
 
 @dataclass(frozen=True)
@@ -108,20 +113,14 @@ def _resized_grey(frame_rgb: np.ndarray, max_side: int) -> tuple[np.ndarray, flo
     return grey, f
 
 
-def _strong(grey: np.ndarray) -> int:
-    """Pixels of ``grey`` (float, full scale 1) whose DoG passes SIFT's contrast threshold."""
-    dog = cv2.GaussianBlur(grey, (0, 0), SIGMA) - cv2.GaussianBlur(grey, (0, 0), _S2)
-    return int(np.count_nonzero(np.abs(dog) >= SIFT_CONTRAST))
+_strong = strong_pixels
+_unit = unit
 
 
 def _spread(grey: np.ndarray) -> float:
     """The 1st-99th percentile luminance spread of ``grey`` (float) smoothed at 2 px."""
     lo, hi = np.percentile(cv2.GaussianBlur(grey, (0, 0), 2.0), [1, 99])
     return float(hi - lo)
-
-
-def _unit(grey_u8: np.ndarray) -> np.ndarray:
-    return grey_u8.astype(np.float32) / np.float32(255.0)
 
 
 def sift_grey(frame_rgb: np.ndarray, max_side: int = ANALYSIS_SIDE, contrast: str = "none") -> tuple[np.ndarray, float, bool]:
@@ -131,17 +130,6 @@ def sift_grey(frame_rgb: np.ndarray, max_side: int = ANALYSIS_SIDE, contrast: st
     grey, f = _resized_grey(frame_rgb, max_side)
     grey, equalised = equalise(grey, contrast)
     return grey, f, equalised
-
-
-def equalise(grey: np.ndarray, contrast: str = "auto") -> tuple[np.ndarray, bool]:
-    """``grey`` (uint8) as SIFT should see it under ``contrast`` (``none``, ``clahe``, ``auto``: see
-    :func:`sift_grey`) and whether it was equalised."""
-    if contrast not in CONTRAST_MODES:
-        raise ValueError(f"registration.contrast {contrast!r}: not one of {', '.join(CONTRAST_MODES)}")
-    flat = contrast == "auto" and _strong(_unit(grey)) < LOW_CONTRAST_FRACTION * grey.size
-    if contrast == "clahe" or flat:
-        return cv2.createCLAHE(clipLimit=CLAHE_CLIP, tileGridSize=(CLAHE_TILES, CLAHE_TILES)).apply(grey), True
-    return grey, False
 
 
 def _grey(frame_rgb: np.ndarray) -> np.ndarray:

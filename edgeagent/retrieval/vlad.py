@@ -57,7 +57,7 @@ def sift_features(image_rgb: np.ndarray, long_side: int, max_keypoints: int) -> 
     """OpenCV SIFT on the downscaled grey image.
 
     An image too flat for SIFT's threshold as it is (fog, haze) is equalised first, by the same rule as
-    ``registration.contrast = "auto"`` (:func:`edgeagent.registration.frame_quality.equalise`); any other
+    ``registration.contrast = "auto"`` (:func:`edgeagent.contrast.equalise`); any other
     image, a survey image of a clear day included, is described as it is.
 
     Returns keypoint positions (M, 2) float32 in the *input* image's pixels and RootSIFT descriptors
@@ -65,7 +65,7 @@ def sift_features(image_rgb: np.ndarray, long_side: int, max_keypoints: int) -> 
     """
     import cv2
 
-    from edgeagent.registration.frame_quality import equalise
+    from edgeagent.contrast import equalise
 
     small, s = resize_long_side(image_rgb, long_side)
     grey, _ = equalise(cv2.cvtColor(small, cv2.COLOR_RGB2GRAY), "auto")

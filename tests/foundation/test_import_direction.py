@@ -17,7 +17,7 @@ PACKAGE = Path(__file__).resolve().parents[2] / "edgeagent"
 
 #: Modules every room may import: no stage, no I/O beyond their own.
 FOUNDATION = {"errors", "redact", "geometry", "config", "logs", "sdnotify", "jsonio", "console", "cloudops", "plyio",
-              "manifest", "timefmt", "records", "maps", "progress_bars", "__init__"}
+              "manifest", "timefmt", "records", "maps", "progress_bars", "contrast", "__init__"}
 
 #: room -> the rooms (besides FOUNDATION and itself) it imports, exactly: an arrow is here only while some
 #: module uses it (test_every_allowed_arrow_is_used). Stages never import the daemon, the dashboard, the
