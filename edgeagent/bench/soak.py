@@ -62,6 +62,8 @@ def configure(p: argparse.ArgumentParser) -> None:
                    help="--find-capacity, densifying: a count keeps up only while every camera gets a dense cloud "
                         "at least every S seconds (default 60)")
     p.add_argument("--workers", type=int, default=0, help="registration.workers (0 = one per CPU)")
+    p.add_argument("--keyframes", type=int, default=RegistrationConfig.keyframes, metavar="N",
+                   help=f"registration.keyframes during the soak (default {RegistrationConfig.keyframes}, the daemon's; 0 = off)")
     p.add_argument("--find-capacity", action="store_true",
                    help="repeat the soak with one more camera each time until ticks are missed; report the largest count that kept up")
     p.add_argument("--max-cameras", type=int, default=16, help="--find-capacity stops here (default 16)")
@@ -193,6 +195,7 @@ def run_soak(
     warmup_s: float = 120.0,
     densify: str = "none",
     workers: int = 0,
+    keyframes: int = RegistrationConfig.keyframes,
     progress: bool = True,
 ) -> dict[str, Any]:
     """Run the daemon for ``minutes`` on ``cameras`` loopback streams; return the figures (see module doc)."""
@@ -221,6 +224,7 @@ def run_soak(
         text = (
             f'[site]\nname = "soak"\nstate_dir = "{state_dir}"\nreference = "{reference}"\n'
             f'[registration]\nmethod = "pnp"\nmin_inliers = 20\ndensify = "{densify}"\nworkers = {int(workers)}\n'
+            f"keyframes = {int(keyframes)}\n"
             f"[storage]\nkeep_clouds = {keep_clouds}\nretention_interval_s = {retention_s}\n{cams}"
         )
         cfg = parse_config(text, "<soak>")
@@ -293,6 +297,7 @@ def run_soak(
         "cameras": cameras,
         "interval_s": interval_s,
         "densify": densify,
+        "keyframes": int(keyframes),
         "path": daemon_path("pnp", densify),  # the label of bench/methods.py
         "workers": agent.ticks.workers if agent.ticks is not None else None,
         "keep_clouds": keep_clouds,
@@ -401,7 +406,7 @@ def format_report(doc: dict[str, Any]) -> str:
     ach = ", ".join(f"{n} {v:.2f} s" if v is not None else f"{n} -" for n, v in doc.get("achieved_interval_s", {}).items())
     lines = [
         f"soak: {doc['minutes']:g} min, {doc['cameras']} cameras every {doc['interval_s']:g} s, {doc.get('workers')} workers, "
-        f"densify {doc.get('densify')}, keep_clouds {doc['keep_clouds']}",
+        f"densify {doc.get('densify')}, keyframes {doc.get('keyframes', '-')}, keep_clouds {doc['keep_clouds']}",
         f"  ticks {doc['ticks']}, missed {doc['missed_ticks']} {doc.get('missed_by_reason', {})}, without a new frame "
         f"{doc['no_frame_ticks']}; registrations {doc['registrations']}",
         f"  end-to-end per frame (tick due -> stored row): p50 {e2e.get('p50')} ms, p95 {e2e.get('p95')} ms, max {e2e.get('max')} ms",
@@ -451,7 +456,8 @@ def run(args: argparse.Namespace) -> int:
     setup_logging("WARNING")
     command = "edgeagent bench soak " + " ".join(sys.argv[3:]) if len(sys.argv) > 3 else "edgeagent bench soak"
     kw = dict(interval_s=args.interval, keep_clouds=args.keep_clouds, retention_s=args.retention_s,
-              sample_s=args.sample_s, warmup_s=args.warmup_s, densify=args.densify, workers=args.workers)
+              sample_s=args.sample_s, warmup_s=args.warmup_s, densify=args.densify, workers=args.workers,
+              keyframes=args.keyframes)
     if not args.find_capacity:
         doc = run_soak(args.minutes, args.cameras, sim_dir, reference, state, **kw)
         doc["command"] = command

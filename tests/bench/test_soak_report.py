@@ -36,8 +36,9 @@ def test_json_has_exactly_the_issue_keys():
 def test_soak_measures_the_daemons_default_densify():
     from edgeagent.config import parse_config as parse
 
-    default = parse('[site]\nreference = "r"\n', "<t>").registration.densify
-    assert build_parser_defaults()["densify"] == default
+    reg = parse('[site]\nreference = "r"\n', "<t>").registration
+    assert build_parser_defaults()["densify"] == reg.densify
+    assert build_parser_defaults()["keyframes"] == reg.keyframes == 2  # the daemon's keyframes too
 
 
 def test_capacity_is_the_largest_count_that_kept_up():
