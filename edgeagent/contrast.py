@@ -43,12 +43,15 @@ def strong_pixels(grey: np.ndarray) -> int:
     return int(np.count_nonzero(np.abs(dog) >= SIFT_CONTRAST))
 
 
-def equalise(grey: np.ndarray, contrast: str = "auto") -> tuple[np.ndarray, bool]:
+def equalise(grey: np.ndarray, contrast: str = "auto", strong: int | None = None) -> tuple[np.ndarray, bool]:
     """``grey`` (uint8) as SIFT should see it under ``contrast`` (``none``, ``clahe``, ``auto``: module
-    docstring) and whether it was equalised."""
+    docstring) and whether it was equalised. ``strong``: :func:`strong_pixels` of ``grey``, when the caller
+    has it already (``auto`` counts them otherwise)."""
     if contrast not in CONTRAST_MODES:
         raise ValueError(f"registration.contrast {contrast!r}: not one of {', '.join(CONTRAST_MODES)}")
-    flat = contrast == "auto" and strong_pixels(unit(grey)) < LOW_CONTRAST_FRACTION * grey.size
+    if contrast == "auto" and strong is None:
+        strong = strong_pixels(unit(grey))
+    flat = contrast == "auto" and strong < LOW_CONTRAST_FRACTION * grey.size
     if contrast == "clahe" or flat:
         return cv2.createCLAHE(clipLimit=CLAHE_CLIP, tileGridSize=(CLAHE_TILES, CLAHE_TILES)).apply(grey), True
     return grey, False

@@ -60,8 +60,7 @@ __all__ = ["FrameQuality", "assess", "equalise", "low_contrast_note", "sift_grey
            "CLAHE_CLIP", "CLAHE_TILES", "CONTRAST_MODES", "LOW_CONTRAST_FRACTION", "SIGMA"]
 
 #: DoG noise gain for Gaussians of SIGMA and SIGMA * 2^(1/3) on white noise (see the module docstring).
-_S2 = SIGMA2
-DOG_NOISE_GAIN = float(np.sqrt((1 / SIGMA**2 + 1 / _S2**2 - 4 / (SIGMA**2 + _S2**2)) / (4 * np.pi)))
+DOG_NOISE_GAIN = float(np.sqrt((1 / SIGMA**2 + 1 / SIGMA2**2 - 4 / (SIGMA**2 + SIGMA2**2)) / (4 * np.pi)))
 NOISE_MAX = SIFT_CONTRAST / (3.0 * DOG_NOISE_GAIN)
 DARK_MEAN = 12.0 / 255.0
 
@@ -69,7 +68,7 @@ DARK_MEAN = 12.0 / 255.0
 def _dog_gain() -> float:
     """The L1 norm of the DoG kernel's positive lobe: no pattern of luminance spread h gives |DoG| > h x this."""
     r = np.arange(-12, 13, dtype=np.float64)
-    g = [np.exp(-(r[:, None] ** 2 + r[None, :] ** 2) / (2 * s * s)) / (2 * np.pi * s * s) for s in (SIGMA, _S2)]
+    g = [np.exp(-(r[:, None] ** 2 + r[None, :] ** 2) / (2 * s * s)) / (2 * np.pi * s * s) for s in (SIGMA, SIGMA2)]
     return float(np.clip(g[0] - g[1], 0.0, None).sum())
 
 
@@ -113,10 +112,6 @@ def _resized_grey(frame_rgb: np.ndarray, max_side: int) -> tuple[np.ndarray, flo
     return grey, f
 
 
-_strong = strong_pixels
-_unit = unit
-
-
 def _spread(grey: np.ndarray) -> float:
     """The 1st-99th percentile luminance spread of ``grey`` (float) smoothed at 2 px."""
     lo, hi = np.percentile(cv2.GaussianBlur(grey, (0, 0), 2.0), [1, 99])
@@ -132,10 +127,6 @@ def sift_grey(frame_rgb: np.ndarray, max_side: int = ANALYSIS_SIDE, contrast: st
     return grey, f, equalised
 
 
-def _grey(frame_rgb: np.ndarray) -> np.ndarray:
-    return _unit(_resized_grey(frame_rgb, ANALYSIS_SIDE)[0])
-
-
 def noise_std(grey: np.ndarray) -> float:
     """Immerkaer's estimate of the white-noise std of ``grey`` (H, W float): sqrt(pi/2) / (6 (W-2)(H-2))
     x sum |grey * N| with the 3x3 operator N = [[1,-2,1],[-2,4,-2],[1,-2,1]]."""
@@ -148,16 +139,14 @@ def assess(frame_rgb: np.ndarray, min_inliers: int = 30, contrast: str = "none")
     """Measure ``frame_rgb`` (H, W, 3 uint8 RGB) as SIFT will see it under ``contrast``
     (``registration.contrast``, :func:`sift_grey`) and say why it cannot be registered, if it cannot:
     ``"too dark: ..."``, ``"blank/occluded: ..."`` or ``"low contrast (fog/haze?): ..."``."""
-    grey = _grey(frame_rgb)
+    grey_u8, _ = _resized_grey(frame_rgb, ANALYSIS_SIDE)
+    grey = unit(grey_u8)
     mean = float(grey.mean())
-    raw_strong = _strong(grey)
-    equalised = False
-    seen = grey
-    if contrast != "none":
-        eq, _, equalised = sift_grey(frame_rgb, ANALYSIS_SIDE, contrast)
-        seen = _unit(eq) if equalised else grey
+    raw_strong = strong_pixels(grey)
+    eq, equalised = equalise(grey_u8, contrast, strong=raw_strong)  # the one resize and DoG, shared
+    seen = unit(eq) if equalised else grey
     noise = noise_std(seen)
-    strong = _strong(seen) if equalised else raw_strong
+    strong = strong_pixels(seen) if equalised else raw_strong
     frac = strong / seen.size
     after = " after equalising" if equalised else ""
     need = PIXELS_PER_INLIER * int(min_inliers)
@@ -167,9 +156,9 @@ def assess(frame_rgb: np.ndarray, min_inliers: int = 30, contrast: str = "none")
     elif noise > NOISE_MAX:
         reason = (f"too dark: sensor noise {255 * noise:.1f} grey levels{after} (> {255 * NOISE_MAX:.1f}: the noise alone "
                   f"passes SIFT's contrast threshold; too few photons)")
-    elif raw_strong < need and _spread(grey) < BLANK_SPREAD:
+    elif raw_strong < need and (spread := _spread(grey)) < BLANK_SPREAD:
         # The sensor's picture holds no pattern: what an equalisation would find in it is its noise.
-        reason = (f"blank/occluded: luminance spread {255 * _spread(grey):.1f} grey levels, {raw_strong} pixels above "
+        reason = (f"blank/occluded: luminance spread {255 * spread:.1f} grey levels, {raw_strong} pixels above "
                   f"SIFT's contrast threshold (< {need})")
     elif strong < need:
         reason = (f"low contrast (fog/haze?): {strong} pixels above SIFT's contrast threshold{after} "

@@ -156,7 +156,7 @@ class Keyframes:
         # Only the keypoints that carry a survey point: the others could only be matched to lend nothing.
         view = SurveyView(name=f"keyframe:{camera}@{now:.1f}", xy=np.asarray(features.xy, np.float64)[carry],
                           point3d_ids=pid[carry], xyz=xyz[carry],
-                          descriptors=np.ascontiguousarray(np.asarray(features.descriptors, np.float32)[carry]),
+                          descriptors=np.asarray(features.descriptors, np.float32)[carry],
                           K=intrinsics.K, dist=intrinsics.dist, cam_from_world=cfw)
         kf = _Keyframe(view, wfc[:3, 3].copy(), wfc[:3, :3].copy(), now, int(intrinsics.generation))
         with self._lock:
