@@ -210,9 +210,11 @@ class RegistrationConfig:
     #: NCC window (px, odd) and the NCC a source must reach to count as agreeing.
     densify_window: int = 7
     densify_min_ncc: float = 0.6
-    #: Depths this many pixels from an occluding edge or from a pixel without a depth are dropped (edge
-    #: fattening, docs/densify.md "Edges"); 0: kept (the default: the band costs new thin geometry).
-    densify_edge_band_px: int = 0
+    #: Edge fattening (docs/densify.md "Edges"): depths within this many pixels of an occluding edge or of a
+    #: region without a depth are judged by ``densify_edge_rule``: ``colour`` drops those whose colour is the
+    #: far side's (the background that took the foreground's depth), ``drop`` all of them; 0: none judged.
+    densify_edge_band_px: int = 3
+    densify_edge_rule: Literal["colour", "drop"] = "colour"
     #: Frames kept per camera as sources for later frames, and how long they stay valid (s).
     densify_keep_per_camera: int = 3
     densify_max_age_s: float = 600.0

@@ -26,6 +26,7 @@ import numpy as np
 
 from edgeagent.bench.methods import ground_truth_flag
 from edgeagent.console import print_json, say
+from edgeagent.densify.planesweep import EDGE_RULES
 
 HELP = "dense cloud without a network (pnp + plane-sweep stereo) vs the sim's GT depth"
 
@@ -38,7 +39,9 @@ def configure(p: argparse.ArgumentParser) -> None:
     p.add_argument("--planes", type=int, default=None, help="depth planes (config default)")
     p.add_argument("--horizontal-planes", type=int, default=None, help="horizontal site planes (config default)")
     p.add_argument("--edge-band", type=int, default=None, metavar="PX",
-                   help="drop depths this many px from an occluding edge (config default; 0: off)")
+                   help="judge depths this many px from an occluding edge by --edge-rule (config default; 0: none)")
+    p.add_argument("--edge-rule", choices=EDGE_RULES, default=None,
+                   help="what goes of the edge band: colour (those coloured like the far side) or drop (all); config default")
     p.add_argument("--sources", type=int, default=None, help="source views per frame (config default)")
     p.add_argument("--profile", type=int, default=0, metavar="N",
                    help="also print the N functions that took the most CPU in the scored frames' stereo (cProfile)")
@@ -111,7 +114,8 @@ def run(args: argparse.Namespace) -> int:
         min_overlap=base.min_overlap, min_angle_deg=base.min_angle_deg, max_angle_deg=base.max_angle_deg,
         sweep=SweepParams(**{**base.sweep.__dict__, **({"n_planes": args.planes} if args.planes else {}),
                              **({"horizontal_planes": args.horizontal_planes} if args.horizontal_planes is not None else {}),
-                             **({"edge_band_px": args.edge_band} if args.edge_band is not None else {})}),
+                             **({"edge_band_px": args.edge_band} if args.edge_band is not None else {}),
+                             **({"edge_rule": args.edge_rule} if args.edge_rule else {})}),
     )
     bundle = ReferenceBundle.load(ref)
     georef = bundle_to_site(bundle, sim, exact=bool(_reference_georef(ref)["uses_ground_truth"]))
@@ -197,7 +201,7 @@ def run(args: argparse.Namespace) -> int:
         "site_cloud": site,
         "params": {"long_side": params.long_side, "planes": params.sweep.n_planes,
                    "horizontal_planes": params.sweep.horizontal_planes, "max_sources": params.max_sources,
-                   "edge_band_px": params.sweep.edge_band_px},
+                   "edge_band_px": params.sweep.edge_band_px, "edge_rule": params.sweep.edge_rule},
         "per_frame": rows,
         "load_average": list(os.getloadavg()),
     }

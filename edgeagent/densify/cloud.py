@@ -36,7 +36,7 @@ class DenseParams:
         return cls(long_side=reg.densify_long_side, max_sources=reg.densify_sources,
                    sweep=SweepParams(n_planes=reg.densify_planes, horizontal_planes=reg.densify_horizontal_planes,
                                      window=reg.densify_window, min_ncc=reg.densify_min_ncc,
-                                     edge_band_px=reg.densify_edge_band_px))
+                                     edge_band_px=reg.densify_edge_band_px, edge_rule=reg.densify_edge_rule))
 
 
 @dataclass(frozen=True)
@@ -86,7 +86,8 @@ def densify_view(ref: View, ref_rgb: np.ndarray, candidates: Sequence[View], sce
                              min_live=params.sweep.min_sources if params.min_live is None else params.min_live)
     if len(sources) < params.sweep.min_sources:
         return _empty(f"{len(sources)} source view(s) with overlap and baseline (need {params.sweep.min_sources})", t0, sources)
-    dm = plane_sweep(ref, [s.view for s in sources], rng[0], rng[1], params.sweep, heights=height_range(ref, scene_pts))
+    dm = plane_sweep(ref, [s.view for s in sources], rng[0], rng[1], params.sweep, heights=height_range(ref, scene_pts),
+                    colour=ref_rgb)
     xyz, vu = backproject(ref, dm.depth)
     if not len(xyz):
         return _empty("no photo-consistent depth", t0, sources, dm)

@@ -34,7 +34,10 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-__all__ = ["View", "SweepParams", "DepthMap", "plane_sweep", "to_grey"]
+__all__ = ["EDGE_RULES", "View", "SweepParams", "DepthMap", "plane_sweep", "to_grey"]
+
+#: What :class:`SweepParams`' ``edge_rule`` may say of the pixels in the edge band.
+EDGE_RULES = ("colour", "drop")
 
 
 @dataclass(frozen=True)
@@ -95,13 +98,17 @@ class SweepParams:
     #: wins it, so the background within about half a window of a silhouette gets the foreground's depth:
     #: points in the air beside the object (Kang, Szeliski & Chai, CVPR 2001, "Handling occlusions in
     #: dense multi-view stereo"). A kept depth within ``edge_band_px`` pixels (a square) of a depth farther
-    #: by more than ``edge_jump_planes`` fronto-parallel plane steps of inverse depth, or of a pixel without
-    #: a depth (the far side of a silhouette is often sky, shadow or background only one view sees), is
-    #: dropped: the fattened band goes, and with it the outermost pixels of every surface. 0 = off (the
-    #: default: at 2 px the weights-free path's added recall fell from 0.831 to 0.568 on small seed 1, the
-    #: rims of new thin columns going with the fattening; docs/densify.md "Edges").
-    edge_band_px: int = 0
+    #: by more than ``edge_jump_planes`` fronto-parallel plane steps of inverse depth, or of a region without
+    #: a depth (the far side of a silhouette is often sky, shadow or background only one view sees), is in
+    #: the band; 0: no band. ``edge_rule`` says what goes: ``"colour"`` (the default) the band's pixels whose
+    #: colour belongs to the far side, nearer the mean colour of the farther pixels around than that of
+    #: their own surface's, within ``edge_band_px`` + half a window (a fattened pixel is the background's, a
+    #: rim pixel its object's: the colour cue of adaptive support weights, Yoon & Kweon, TPAMI 2006);
+    #: ``"drop"`` every pixel of it, the outermost pixels of every surface with the fattening (at 2 px the
+    #: weights-free path's added recall fell from 0.831 to 0.568 on small seed 1; docs/densify.md "Edges").
+    edge_band_px: int = 3
     edge_jump_planes: float = 2.0
+    edge_rule: str = "colour"
 
 
 @dataclass(frozen=True)
@@ -188,14 +195,18 @@ def _inside(H: np.ndarray, src_mask: np.ndarray, size: tuple[int, int], half: in
 
 
 def plane_sweep(ref: View, sources: Sequence[View], depth_min: float, depth_max: float,
-                params: SweepParams = SweepParams(), *, heights: tuple[float, float] | None = None) -> DepthMap:
-    """Depth map of ``ref`` from ``sources`` between ``depth_min`` and ``depth_max`` metres.
+                params: SweepParams = SweepParams(), *, heights: tuple[float, float] | None = None,
+                colour: np.ndarray | None = None) -> DepthMap:
+    """Depth map of ``ref`` from ``sources`` between ``depth_min`` and ``depth_max`` metres; ``colour``: the
+    reference's RGB image at its size (uint8, or float in [0, 1]) for the colour edge rule, else its grey.
 
     Two families of planes (Gallup et al., CVPR 2007, "multiple sweeping directions"): planes parallel
     to the reference image, and, when ``heights`` (site z range, metres) is given, horizontal planes
     ``z = h`` of the site frame, which fit the ground and slabs seen at a grazing angle exactly over
     the whole window where a fronto-parallel plane cannot. Each pixel keeps the family that scores best.
     """
+    if params.edge_rule not in EDGE_RULES:
+        raise ValueError(f"edge_rule must be one of {', '.join(EDGE_RULES)}, got {params.edge_rule!r}")
     if not 0 < depth_min < depth_max or not np.isfinite(depth_max):
         raise ValueError(f"depth range must satisfy 0 < min < max < inf, got [{depth_min}, {depth_max}]")
     h, w = ref.image.shape
@@ -223,8 +234,39 @@ def plane_sweep(ref: View, sources: Sequence[View], depth_min: float, depth_max:
     if params.edge_band_px > 0:
         jump = params.edge_jump_planes * (inv[0] - inv[-1]) / max(n - 1, 1)
         drop = near_edge(best_depth, params.edge_band_px, jump, params.speckle_px)
+        if params.edge_rule == "colour" and drop.any():
+            drop = _far_coloured(best_depth, drop, ref.image if colour is None else colour,
+                                 params.edge_band_px + params.window // 2, jump, params.speckle_px)
         best_depth[drop], best_score[drop], best_support[drop] = np.nan, np.nan, 0
     return DepthMap(best_depth, best_score, best_support, inv)
+
+
+def _inverse(depth: np.ndarray, hole_px: int) -> np.ndarray:
+    """``1 / depth`` where kept; 0 (infinitely far) in regions without a depth of at least ``hole_px``
+    pixels, inf (no vote) in smaller ones."""
+    kept = np.isfinite(depth)
+    inv = np.zeros(depth.shape, np.float32)
+    np.divide(1.0, depth, out=inv, where=kept)
+    if hole_px > 1:
+        n, labels, stats, _ = cv2.connectedComponentsWithStats((~kept).view(np.uint8), connectivity=8)
+        small = stats[:, cv2.CC_STAT_AREA] < hole_px
+        small[0] = False  # label 0: the kept pixels
+        inv[small[labels]] = np.inf
+    return inv
+
+
+def _far_coloured(depth: np.ndarray, band: np.ndarray, image: np.ndarray, radius: int, jump: float,
+                  hole_px: int) -> np.ndarray:
+    """The pixels of ``band`` whose colour is the far side's (``sweep_kernel.far_side``), in CIELab for an
+    RGB ``image`` (uint8 or float in [0, 1]), grey otherwise."""
+    from edgeagent.densify.sweep_kernel import far_side
+
+    img = _as_float(image) if image.dtype == np.uint8 else image.astype(np.float32, copy=False)
+    if img.ndim == 3:
+        img = cv2.cvtColor(np.ascontiguousarray(img), cv2.COLOR_RGB2Lab)  # L 0..100, a and b about -128..127
+    else:
+        img = img[..., None] * np.float32(100.0)  # grey on L's scale
+    return far_side(_inverse(depth, hole_px), band, img, radius, jump)
 
 
 def near_edge(depth: np.ndarray, band: int, jump: float, hole_px: int = 0) -> np.ndarray:
@@ -234,13 +276,7 @@ def near_edge(depth: np.ndarray, band: int, jump: float, hole_px: int = 0) -> np
     near side of an occluding edge, where a matching window straddles it. A smaller region without a
     depth is a hole in a surface, not its far side, and casts no vote."""
     kept = np.isfinite(depth)
-    inv = np.zeros(depth.shape, np.float32)
-    np.divide(1.0, depth, out=inv, where=kept)
-    if hole_px > 1:
-        n, labels, stats, _ = cv2.connectedComponentsWithStats((~kept).view(np.uint8), connectivity=8)
-        small = stats[:, cv2.CC_STAT_AREA] < hole_px
-        small[0] = False  # label 0: the kept pixels
-        inv[small[labels]] = np.inf
+    inv = _inverse(depth, hole_px)
     far = cv2.erode(inv, np.ones((2 * band + 1, 2 * band + 1), np.uint8), borderType=cv2.BORDER_REPLICATE)
     with np.errstate(invalid="ignore"):  # inf - inf where a hole meets a hole
         return kept & (inv - far > jump)

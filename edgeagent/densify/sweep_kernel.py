@@ -36,7 +36,7 @@ from concurrent.futures import ThreadPoolExecutor
 import numba
 import numpy as np
 
-__all__ = ["helper_cpu_s", "levels", "plane_step", "quantise", "warm_up"]
+__all__ = ["far_side", "helper_cpu_s", "levels", "plane_step", "quantise", "warm_up"]
 
 
 def levels(window: int) -> int:
@@ -235,6 +235,60 @@ class _Pool(threading.local):
         if self.executor is None:
             self.executor = ThreadPoolExecutor(max_workers=n, thread_name_prefix="edgeagent-sweep")
         return self.executor
+
+
+@numba.njit(**_JIT)
+def _far_side(inv, cand, colour, radius, jump, out):
+    h, w = inv.shape
+    nc = colour.shape[2]
+    near_sum = np.empty(nc, np.float32)
+    far_sum = np.empty(nc, np.float32)
+    for y in range(h):
+        for x in range(w):
+            if not cand[y, x]:
+                continue
+            ip = inv[y, x]
+            near_sum[:] = 0.0
+            far_sum[:] = 0.0
+            n_near = 0
+            n_far = 0
+            for yy in range(max(0, y - radius), min(h, y + radius + 1)):
+                for xx in range(max(0, x - radius), min(w, x + radius + 1)):
+                    iq = inv[yy, xx]
+                    if (yy == y and xx == x) or not iq < np.inf:  # itself, or a small hole (no vote)
+                        continue
+                    if ip - iq > jump:  # farther (0: a hole of the far side)
+                        n_far += 1
+                        for c in range(nc):
+                            far_sum[c] += colour[yy, xx, c]
+                    elif iq > 0.0 and abs(iq - ip) <= jump:  # the same surface
+                        n_near += 1
+                        for c in range(nc):
+                            near_sum[c] += colour[yy, xx, c]
+            if n_far == 0:
+                continue
+            d_far = 0.0
+            d_near = 0.0
+            for c in range(nc):
+                a = colour[y, x, c] - far_sum[c] / n_far
+                d_far += a * a
+                if n_near > 0:
+                    b = colour[y, x, c] - near_sum[c] / n_near
+                    d_near += b * b
+            out[y, x] = n_near == 0 or d_far < d_near
+
+
+def far_side(inv: np.ndarray, candidates: np.ndarray, colour: np.ndarray, radius: int, jump: float) -> np.ndarray:
+    """Which ``candidates`` (H, W) bool look like the far side of their edge: a pixel whose colour
+    (``colour``: (H, W, C) float32) is nearer the mean colour of the pixels within ``radius`` (a square) that
+    are farther than it by more than ``jump`` in inverse depth (``inv``: (H, W) float32, 1/m; 0 for a hole
+    counted as far, inf for one that casts no vote) than the mean colour of those on its own surface
+    (within ``jump``), or that has no pixel of its own surface there. Candidates with nothing farther
+    around are not."""
+    out = np.zeros(inv.shape, np.bool_)
+    _far_side(np.ascontiguousarray(inv, np.float32), np.ascontiguousarray(candidates, np.bool_),
+              np.ascontiguousarray(colour, np.float32), int(radius), np.float32(jump), out)
+    return out
 
 
 _POOL = _Pool()

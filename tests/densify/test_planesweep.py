@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import cv2
 import numpy as np
+import pytest
 
 from edgeagent.densify import SweepParams, View, plane_sweep
 from tests.densify.scene import K, look_at, render
@@ -141,27 +143,66 @@ def test_near_edge_drops_the_near_side_of_an_occluding_edge_and_the_rim_of_unkno
     assert not near_edge(ramp, 2, jump)[3:-3, 3:-3].any()
 
 
+def test_the_colour_rule_drops_the_fattened_background_and_keeps_the_rim():
+    from edgeagent.densify.planesweep import _far_coloured, near_edge
+
+    rng = np.random.default_rng(3)
+    depth = np.full((40, 60), 30.0, np.float32)  # a far wall
+    depth[10:30, 20:40] = 10.0  # a near block in front of it
+    depth[10:30, 17:20] = 10.0  # fattened: three columns of the wall beside it took the block's depth
+    depth[:, 50:] = np.nan  # no depth there (sky)
+    rgb = np.empty((40, 60, 3), np.float32)
+    rgb[...] = (120, 90, 60)  # a brown wall
+    rgb[10:30, 20:40] = (170, 170, 175)  # a grey block
+    rgb[:, 50:] = (140, 180, 230)  # the sky
+    rgb = np.clip(rgb + rng.normal(0, 8, (40, 60, 1)), 0, 255).astype(np.uint8)  # texture
+    jump = 2 * (1 / 8.0 - 1 / 80.0) / 63
+    band = near_edge(depth, 3, jump)
+    drop = _far_coloured(depth, band, rgb, 3 + 3, jump, 0)
+    # The fattened wall pixels are the wall's colour: they go, every one.
+    assert drop[10:30, 17:20].all()
+    # The block's rim is in the band (the drop rule takes it) but is the block's colour: it stays.
+    assert band[10:13, 20:40].all() and band[10:30, 37:40].all() and not drop[10:30, 20:40].any()
+    # The wall beside the sky is in the band too (a region without a depth is far) but wall-coloured: kept.
+    assert band[:, 47:50].all() and not drop[:, 47:50].any()
+    # Nothing outside the band goes; in grey (no colour) the brown wall and the grey block still differ.
+    assert not (drop & ~band).any()
+    grey = cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY)
+    assert np.array_equal(_far_coloured(depth, band, grey, 6, jump, 0)[10:30, 16:24], drop[10:30, 16:24])
+
+
+def test_an_unknown_edge_rule_is_refused():
+    ref, _, _ = _view((0.0, -10.0, 18.0))
+    with pytest.raises(ValueError, match="edge_rule must be one of colour, drop, got 'erode'"):
+        plane_sweep(ref, [ref, ref], 8.0, 80.0, SweepParams(edge_rule="erode"))
+
+
 def test_the_background_beside_a_silhouette_does_not_take_the_foreground_depth():
     ref, gt, _ = _view((0.0, -10.0, 18.0), boxes=[BOX])
     sources = [_view((-4.0, -9.0, 18.0), boxes=[BOX])[0], _view((4.0, -9.0, 18.5), boxes=[BOX])[0]]
 
-    def nearer_than_truth(edge_band_px):
-        dm = plane_sweep(ref, sources, 8.0, 80.0, SweepParams(n_planes=96, edge_band_px=edge_band_px))
+    def nearer_than_truth(edge_band_px, edge_rule):
+        dm = plane_sweep(ref, sources, 8.0, 80.0, SweepParams(n_planes=96, edge_band_px=edge_band_px, edge_rule=edge_rule))
         ok = dm.valid
         return int((dm.depth[ok] < 0.97 * gt[ok]).sum()), _in_box(_world(ref, dm)[0]).sum()
 
-    (fat_off, box_off), (fat_on, box_on) = nearer_than_truth(0), nearer_than_truth(2)
+    (fat_off, box_off), (fat_drop, box_drop) = nearer_than_truth(0, "drop"), nearer_than_truth(2, "drop")
+    fat_colour, box_colour = nearer_than_truth(3, "colour")  # the default
     # Edge fattening: ground beside the box given the box's depth (more than 3 % nearer than the truth).
-    assert fat_off >= 10 and fat_on <= 0.2 * fat_off, (fat_off, fat_on)
-    assert box_on > 0.6 * box_off  # the box keeps most of its points: only its rim goes
+    assert fat_off >= 10 and fat_drop <= 0.2 * fat_off, (fat_off, fat_drop)
+    assert box_drop > 0.6 * box_off  # the box keeps most of its points: only its rim goes
+    # The colour rule on this grey world (box and ground share one texture's grey levels): it takes part of the
+    # fattening (21 -> 13 pixels when written) and keeps more of the box than the drop rule (2019 against 1785).
+    assert fat_colour < fat_off and box_colour > box_drop, (fat_colour, box_colour)
 
 
 def test_the_uniqueness_margin_keeps_a_subset_of_the_depths():
     """min_margin > 0 (off by default): the best plane must beat every plane far from it; it only removes."""
     ref, gt, hit = _view((0.0, -10.0, 18.0))
     sources = [_view((-4.0, -9.0, 18.0))[0], _view((4.0, -9.0, 18.5))[0]]
-    plain = plane_sweep(ref, sources, 8.0, 80.0, SweepParams(n_planes=64))
-    strict = plane_sweep(ref, sources, 8.0, 80.0, SweepParams(n_planes=64, min_margin=0.3))
+    # No edge band: which pixels it judges depends on the depths around them, which the margin thins.
+    plain = plane_sweep(ref, sources, 8.0, 80.0, SweepParams(n_planes=64, edge_band_px=0))
+    strict = plane_sweep(ref, sources, 8.0, 80.0, SweepParams(n_planes=64, min_margin=0.3, edge_band_px=0))
     assert strict.valid.sum() > 0.5 * plain.valid.sum()
     assert not (strict.valid & ~plain.valid).any()
     assert strict.valid.sum() < plain.valid.sum()  # a 0.3 margin removes something on this texture

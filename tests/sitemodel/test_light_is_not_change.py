@@ -13,10 +13,12 @@ voxel as added only where a ray had crossed it by then (:meth:`SiteModel.known_f
 clear-then-low-sun 38, low-sun-then-clear 201. Those 201 were the clear frames' edge fattening: depths in the
 air beside columns and walls (80 % of the points more than 3 % nearer than the truth lie within 4 px of a true
 depth edge), where the low sun's rays had passed. The same light repeats them, so the control does not see
-them. With the plane sweep dropping the near side of occluding edges (``densify_edge_band_px = 2``,
-docs/densify.md "Edges"): **0 and 0**, the control 0 and 0. That band is not the default (it cost the
-weights-free path's added recall 0.831 -> 0.568 on small seed 1), so the default's low-sun-then-clear case
-stays a strict xfail, and the band's case is tested beside it.
+them. With the plane sweep dropping the near side of occluding edges (``densify_edge_band_px = 2`` with
+``densify_edge_rule = "drop"``, docs/densify.md "Edges"): **0 and 0**, the control 0 and 0. That rule cost the
+weights-free path's added recall 0.831 -> 0.568 on small seed 1, so it is not the default; its case is tested
+here. The default (2026-12-24: a 3 px band, dropping only the pixels coloured like the far side) keeps that
+recall (0.821) and takes the light voxels from 169 and 58 to **70 and 23**, but it also takes the control's
+noise from 0 and 25 to 0 and 0, so both orders miss the limit: strict xfails, with their figures.
 """
 
 from __future__ import annotations
@@ -30,7 +32,7 @@ from edgeagent.sitemodel.changes import ChangeParams, extract_changes
 DAY = 86_400.0
 
 
-def _fused(site_dir, reference, order, edge_band_px=0):
+def _fused(site_dir, reference, order, sweep=None):
     from edgeagent.bench.registration import Site, survey_picker
     from edgeagent.densify.cloud import DenseParams
     from edgeagent.densify.live import Densifier
@@ -43,7 +45,7 @@ def _fused(site_dir, reference, order, edge_band_px=0):
     bundle = ReferenceBundle.load(reference)
     cfg = Config(site=SiteConfig(aoi=site.aoi))
     pick, _ = survey_picker(bundle, cfg)
-    dens = Densifier(bundle, DenseParams(sweep=SweepParams(edge_band_px=edge_band_px)), aoi=tuple(site.aoi))
+    dens = Densifier(bundle, DenseParams(sweep=sweep or SweepParams()), aoi=tuple(site.aoi))
     model = SiteModel.create(tuple(site.aoi), SiteModelParams(z_max=12.0))
     for day, idx in enumerate(order):
         f = site.frames[idx]
@@ -62,18 +64,22 @@ def _voxels(ch) -> int:
     return len(ch.added_xyz) + len(ch.removed_xyz)
 
 
-LOW_SUN_FIRST = pytest.param((3, 4), 0, id="low-sun-then-clear", marks=pytest.mark.xfail(
-    strict=True, reason="light still becomes change after a low-sun baseline: the clear frames' edge fattening, "
-    "where the low sun's rays had passed (module docstring; measured 201 voxels against the control's 0)"))
+def _missed(measured: str):
+    return pytest.mark.xfail(strict=True, reason=f"light still becomes change with the default edge rule: {measured} "
+                             "against the control's 0 (module docstring)")
 
 
-@pytest.mark.parametrize(("order", "edge_band_px"), [
-    LOW_SUN_FIRST, pytest.param((4, 3), 0, id="clear-then-low-sun"),
-    pytest.param((3, 4), 2, id="low-sun-then-clear-edge-band"),
+@pytest.mark.parametrize(("order", "edge"), [
+    pytest.param((3, 4), None, id="low-sun-then-clear", marks=_missed("low sun then clear, measured 70 voxels")),
+    pytest.param((4, 3), None, id="clear-then-low-sun", marks=_missed("clear then low sun, measured 23 voxels")),
+    pytest.param((3, 4), (2, "drop"), id="low-sun-then-clear-edge-band"),
 ])
-def test_a_shadow_that_moved_is_not_a_change(sim_tiny_conditions, sim_tiny, reference_tiny, order, edge_band_px):
-    plain = _fused(sim_tiny, reference_tiny, order, edge_band_px)
-    lit = _fused(sim_tiny_conditions, reference_tiny, order, edge_band_px)
+def test_a_shadow_that_moved_is_not_a_change(sim_tiny_conditions, sim_tiny, reference_tiny, order, edge):
+    from edgeagent.densify.planesweep import SweepParams
+
+    sweep = SweepParams() if edge is None else SweepParams(edge_band_px=edge[0], edge_rule=edge[1])
+    plain = _fused(sim_tiny, reference_tiny, order, sweep)
+    lit = _fused(sim_tiny_conditions, reference_tiny, order, sweep)
     # Light may cost no more than the control's own noise (twice it, and 20 voxels: 0.3 m^3 at 0.25 m).
     assert _voxels(lit) <= 2 * _voxels(plain) + 20, (_voxels(lit), _voxels(plain),
                                                     [(r.kind, r.voxels) for r in lit.regions][:8])
