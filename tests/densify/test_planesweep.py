@@ -208,3 +208,16 @@ def test_the_uniqueness_margin_keeps_a_subset_of_the_depths():
     assert strict.valid.sum() < plain.valid.sum()  # a 0.3 margin removes something on this texture
     both = strict.valid
     assert np.array_equal(strict.depth[both], plain.depth[both])
+
+
+def test_the_edge_keys_reach_the_sweep_and_a_wrong_rule_is_named():
+    from edgeagent.config import ConfigError, parse_config
+    from edgeagent.densify.cloud import DenseParams
+
+    default = DenseParams.from_config(parse_config("").registration).sweep
+    assert (default.edge_band_px, default.edge_rule) == (3, "colour")
+    cfg = parse_config('[registration]\ndensify_edge_band_px = 2\ndensify_edge_rule = "drop"\n')
+    sweep = DenseParams.from_config(cfg.registration).sweep
+    assert (sweep.edge_band_px, sweep.edge_rule) == (2, "drop")
+    with pytest.raises(ConfigError, match=r"registration\.densify_edge_rule.*'erode'"):
+        parse_config('[registration]\ndensify_edge_rule = "erode"\n', "site.toml")
