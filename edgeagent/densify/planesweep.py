@@ -19,8 +19,10 @@ A pixel keeps a depth only when it is
   ``changed_min_ncc`` is enough,
 - supported by a live view wherever one sees the pixel: survey images show the site as it was, so
   where a live view disagrees with them the site has changed and they are not evidence,
-- and part of a surface: connected regions of consistent depth smaller than ``speckle_px`` pixels
-  (islands of wrong matches on repetitive texture) are dropped.
+- part of a surface: connected regions of consistent depth smaller than ``speckle_px`` pixels
+  (islands of wrong matches on repetitive texture) are dropped,
+- and not the background fattened at an occluding edge: within ``edge_band_px`` of a farther depth or of a
+  region without one, a pixel coloured like the far side is dropped (``edge_rule``, :class:`SweepParams`).
 
 Everything else is NaN. Units: metres (depth is the z-depth in the reference camera), pixels in
 OpenCV's convention (the centre of the top-left pixel is (0, 0)), as the bundle's ``SurveyCamera.K``.

@@ -20,6 +20,9 @@ real frames 8-163 of 118-204 k pixels differ by more than 0.01 %, docs/densify.m
 Window edges: the reference's own border is reflected as ``cv2.BORDER_REFLECT`` (``fedcba|abcdef``); a source
 window that leaves the source image scores -1 by the inside mask, as before.
 
+:func:`far_side` is the edge rule's pass after the sweep (``planesweep``'s ``edge_rule = "colour"``): per pixel of
+the edge band, the mean colours of the farther and of the same-surface pixels around it.
+
 The compiled code releases the GIL; the rows are cut into one band per core, each band on its own Python
 thread (not numba's parallel loops, whose OpenMP workers spin-wait between launches and cost CPU time that
 a loaded site PC does not have, and whose default threading layer refuses two launches at once from two
@@ -338,7 +341,7 @@ def plane_step(i: int, k: int, half: int, warped: np.ndarray, inside: np.ndarray
 
 
 def warm_up() -> None:
-    """Compile (or load from numba's cache, ``NUMBA_CACHE_DIR``) the kernel on a tiny input, so a daemon's
+    """Compile (or load from numba's cache, ``NUMBA_CACHE_DIR``) the kernels on a tiny input, so a daemon's
     first dense frame does not pay for it (about 4 s to compile, 0.5 s from the cache). Raises
     ``PermissionError`` where the process may not map executable memory (systemd's
     ``MemoryDenyWriteExecute=yes``, an SELinux ``execmem`` denial): a JIT cannot run there."""
@@ -349,3 +352,4 @@ def warm_up() -> None:
              "own_val": np.full((s, h, w), -2.0, np.float32), "own_idx": np.zeros((s, h, w), np.float32)}
     plane_step(0, 1, 1, np.zeros((s, h, w), np.float32), np.ones((s, h, w), np.uint8), np.zeros((h, w), np.int32),
                f, f + 1.0, state, f.copy(), f.copy())
+    far_side(f + 1.0, np.ones((h, w), np.bool_), np.zeros((h, w, 3), np.float32), 1, 0.1)
