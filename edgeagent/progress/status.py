@@ -70,9 +70,10 @@ with its ``reason``, when the geometry says the surface seen is not the element'
   lower than the slab's top.
 
 What the model cannot tell at 0.25 m voxels from a noisy cloud: a closed box a little larger than the element
-(the simulator's column formwork is a closed box 0.11 m outside each face of the 0.5 m column, its top at the
-column's top): the 0.11 m lies within one voxel and within the depth noise (docs/progress.md, "Temporary
-work").
+(0.11 m outside each face: within one voxel and within the depth noise), nor, with a pointmap's depth noise
+(0.5 % of the range: 15 to 25 cm at a crane camera's 30 to 50 m), the open top of a column form as thin as the
+simulator's (0.11 m walls on a 0.5 m column's faces): the form's own inner faces and rim fill the one core
+voxel of its top (docs/progress.md, "What 0.25 m voxels cannot tell").
 
 **Joints** (the shared-voxel rule above, widened by one voxel): a voxel that another element *claims* (its
 inner, outer or *guard* voxel: a surface sample moved one voxel out along its face's normal) counts for

@@ -17,7 +17,7 @@ import numpy as np
 
 from edgeagent.sim.textures import MATERIALS
 
-__all__ = ["Box", "Site", "build_site", "SITE_HALF", "BUILDING", "MAST_XY", "MAST_HEIGHT", "GROUND_HALF"]
+__all__ = ["Box", "Site", "build_site", "formwork_walls", "FORMWORK_WALL_M", "SITE_HALF", "BUILDING", "MAST_XY", "MAST_HEIGHT", "GROUND_HALF"]
 
 #: Half extents (x, y) of the site inside the hoarding, metres.
 SITE_HALF = (40.0, 30.0)
@@ -30,6 +30,10 @@ MAST_HEIGHT = 33.0
 GROUND_HALF = 400.0
 SLAB_TOP = 0.3
 STOREY = 3.2
+#: Wall thickness of a column form (m): a plywood face (18 to 21 mm) on timber studs on edge (about 90 mm),
+#: walers and clamps outside them; 0.11 m puts the form's outer face 0.72 m square around a 0.5 m column.
+#: The form is open at the top (the concrete is poured in from there): docs/sim.md.
+FORMWORK_WALL_M = 0.11
 
 _BOX_TRIS = np.array(
     [
@@ -97,6 +101,17 @@ class Site:
         return mat, tint, key
 
 
+def formwork_walls(lo, hi, wall: float) -> list[tuple[tuple[float, float, float], tuple[float, float, float]]]:
+    """The four walls ``(lo, hi)`` of an open-topped column form around the column box ``lo``-``hi`` (pure): each
+    wall ``wall`` thick, its inner face on a face of the column (the form shapes the concrete), as tall as the
+    column, no top and no bottom (it stands on the slab). The walls on the -y and +y sides run the form's whole
+    outer width along x, those on the -x and +x sides fit between them: no two walls overlap."""
+    (x0, y0, z0), (x1, y1, z1) = lo, hi
+    ox0, ox1, oy0, oy1 = x0 - wall, x1 + wall, y0 - wall, y1 + wall
+    return [((ox0, oy0, z0), (ox1, y0, z1)), ((ox0, y1, z0), (ox1, oy1, z1)),
+            ((ox0, y0, z0), (x0, y1, z1)), ((x1, y0, z0), (ox1, y1, z1))]
+
+
 def _tint(rng: np.random.Generator, base, spread: float = 0.05) -> tuple[float, float, float]:
     t = np.clip(np.asarray(base) * rng.normal(1.0, spread, 3), 0.02, 1.0)
     return (float(t[0]), float(t[1]), float(t[2]))
@@ -135,9 +150,11 @@ def build_site(seed: int, removals: bool = False) -> Site:
             add((x - 0.25, y - 0.25, SLAB_TOP), (x + 0.25, y + 0.25, top1), "concrete", _tint(rng, (1, 1, 0.98), 0.03),
                 f"column_{i}_{j}", first)
             if i == 5 and j % 2 == 0:
-                # Column formwork standing at stage 0, struck (removed) once the column is cast.
-                add((x - 0.36, y - 0.36, SLAB_TOP), (x + 0.36, y + 0.36, top1), "formwork",
-                    _tint(rng, (0.78, 0.50, 0.24)), f"column_formwork_{i}_{j}", 0, 0)
+                # Column formwork standing at stage 0, struck (removed) once the column is cast: an open-topped
+                # shell of four walls (FORMWORK_WALL_M), one tint (one draw of rng, as the closed box had).
+                form_tint = _tint(rng, (0.78, 0.50, 0.24))
+                for lo, hi in formwork_walls((x - 0.25, y - 0.25, SLAB_TOP), (x + 0.25, y + 0.25, top1), FORMWORK_WALL_M):
+                    add(lo, hi, "formwork", form_tint, f"column_formwork_{i}_{j}", 0, 0)
 
     # Partial block walls on the perimeter and inside, growing with the stages.
     t = 0.2

@@ -46,13 +46,16 @@ def test_the_plan_holds_the_permanent_elements_with_their_boxes_and_stages(sim_t
 
 
 def _fused(sim_tiny: Path) -> SiteModel:
+    """The tiny site's crane frames' GT depth, every 2nd pixel (about the daemon's 512 x 384 pointmap of a 960 x
+    540 frame: at every 4th, 17 cm apart at the jib's range, the 0.5 m opening of a column form gets too few rays
+    to see into it), back-projected and fused."""
     meta = json.loads((sim_tiny / "sim.json").read_text())
     model = SiteModel.create(tuple(meta["site"]["aoi"]), SiteModelParams())
     for cam in meta["cameras"]:
         cams, images = read_model(sim_tiny / cam["gt_dir"])
         for im in images:
             depth = np.load(sim_tiny / cam["gt_dir"] / "depth" / f"{Path(im.name).stem}.npy")
-            iy, ix = np.mgrid[0:depth.shape[0]:4, 0:depth.shape[1]:4]
+            iy, ix = np.mgrid[0:depth.shape[0]:2, 0:depth.shape[1]:2]
             d = depth[iy, ix].astype(np.float64)
             keep = d > 0
             xc = cams[1].backproject(ix[keep] + 0.5, iy[keep] + 0.5, d[keep])
@@ -74,6 +77,11 @@ def test_the_tiny_site_at_stage_0_against_its_plan(sim_tiny: Path, plan):
     # ... and nothing planned for a later stage is built; most of it is seen not built.
     assert not any(s.status == "built" for s in later), [(s.name, s.observed_fraction) for s in later if s.status == "built"]
     assert sum(s.status == "not built" for s in later) >= 0.6 * len(later)
+    # The column formwork (an open-topped shell) stands where column_5_2 and column_5_4 are planned: its walls
+    # fill their faces' voxels, the camera looks into it from above: not built, hollow.
+    by_name = {s.name: s for s in st}
+    for name in ("column_5_2", "column_5_4"):
+        assert by_name[name].status == "not built" and by_name[name].reason == "hollow", by_name[name]
 
 
 def test_the_plan_is_the_same_bytes_for_the_same_site_and_leaves_out_what_is_taken_away(tmp_path):

@@ -6,6 +6,11 @@ slab; one model holds the cast column, the other a formwork shell 0.72 m square 
 top, seen by a camera straight above (that sees into the shell, down to the slab inside it) and an oblique
 camera (that sees two of the shell's outer faces). Low top: a slab planned with its top at 3.8 m; one model
 holds it, the other deck formwork 0.25 m lower (a slab's thickness), both seen from above with depth noise.
+
+The simulator's own column formwork (edgeagent.sim.scene: an open-topped shell, 0.11 m walls on the faces of the
+column it shutters): the small site's geometry ray cast by the simulator's renderer from the three crane
+cameras' mounts (ground-truth depth, no noise), fused, and judged against the sim's own plan (gt/plan.ifc):
+at stage 0 the form stands where ``column_5_2`` and ``column_5_4`` are planned, at stage 1 they are cast.
 """
 
 from __future__ import annotations
@@ -145,3 +150,54 @@ def test_the_daemons_judgement_stores_the_reason(tmp_path):
         assert live.judge(model) == []  # the first judgement: recorded, no change
         (row,) = load_progress(s)
     assert (row.name, row.status, row.reason) == ("slab_up", "not built", "low top")
+
+
+SIM_COLUMNS = ("column_4_2", "column_5_2", "column_5_4")
+
+
+@pytest.fixture(scope="module")
+def sim_plan(tmp_path_factory):
+    from edgeagent.sim.plan_ifc import write_plan_ifc
+    from edgeagent.sim.scene import build_site
+
+    path = tmp_path_factory.mktemp("sim_plan") / "plan.ifc"
+    write_plan_ifc(path, build_site(0))
+    return [e for e in read_ifc(path).elements if e.name in SIM_COLUMNS]
+
+
+def _sim_gt_model(stage: int) -> SiteModel:
+    """The sim's scene at ``stage`` ray cast from each crane camera's mount (three slew angles each) at a point
+    every 3 cm over the bays of columns 4 and 5 at mid-height (x -3 to 4.5 m, y -3 to 11.5 m): the hits fused."""
+    from edgeagent.sim.poses import mount_point
+    from edgeagent.sim.presets import CAMERAS
+    from edgeagent.sim.render import Renderer
+    from edgeagent.sim.scene import build_site
+    from edgeagent.sim.textures import TextureBank
+
+    rend = Renderer(build_site(0), stage, TextureBank(0), np.array([0.3, -0.4, 0.8]), shadows=False)
+    m = SiteModel.create((-6.0, -6.0, 8.0, 14.0), SiteModelParams(z_max=8.0))
+    gx, gy = np.meshgrid(np.arange(-3.0, 4.5, 0.03), np.arange(-3.0, 11.5, 0.03))
+    target = np.stack([gx.ravel(), gy.ravel(), np.full(gx.size, 2.0)], axis=1)
+    centres = [mount_point(c["radius"], c["height"], c["slew0"] + s) for c in CAMERAS.values() for s in (-8, 0, 8)]
+    for k, c in enumerate(centres):
+        d = target - c
+        t, _, _ = rend.cast(np.repeat(c[None], len(d), axis=0), d)
+        hit = np.isfinite(t)
+        m.fuse(c + d[hit] * t[hit, None], c, T0 + 60.0 * k, f"crane{k // 3}")
+    return m
+
+
+def test_the_sims_open_column_form_is_hollow_where_the_column_is_planned_and_the_cast_column_is_built(sim_plan):
+    at0 = _by_name(element_statuses(_sim_gt_model(0), sim_plan))
+    at1 = _by_name(element_statuses(_sim_gt_model(1), sim_plan))
+    # Stage 0: column_4_2 stands (cast at stage 0); the form stands where column_5_2 and column_5_4 are planned.
+    assert at0["column_4_2"].status == "built" and at0["column_4_2"].reason is None, at0["column_4_2"]
+    for name in ("column_5_2", "column_5_4"):
+        st = at0[name]
+        # Its walls fill the planned column's face voxels (partly built at least by the fractions alone), but the
+        # cameras look into it from above: its top's core is seen empty.
+        assert st.seen_fraction >= 0.8 and st.observed_fraction > ProgressParams().not_built_at, st
+        assert st.status == "not built" and st.reason == "hollow", st
+    # Stage 1: the form struck, the columns cast in its place.
+    for name in SIM_COLUMNS:
+        assert at1[name].status == "built" and at1[name].reason is None, at1[name]
