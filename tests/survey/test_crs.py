@@ -181,13 +181,42 @@ def test_gps_utm_in_norways_exception_zone_picks_32v(reference_tiny, sim_tiny, t
     assert "topocentric" in frame3["crs"] and parse_crs(frame3["crs_wkt"]).is_projected
 
 
+def spread_points(xyz: np.ndarray, k: int) -> list[int]:
+    """Indices of ``k`` well-spread rows of ``xyz`` (N,3), as a surveyor places GCPs: the one nearest the
+    centroid, then each time the one farthest from those chosen (farthest-point order; deterministic)."""
+    chosen = [int(np.argmin(np.linalg.norm(xyz - xyz.mean(axis=0), axis=1)))]
+    dist = np.linalg.norm(xyz - xyz[chosen[0]], axis=1)
+    while len(chosen) < k:
+        chosen.append(int(np.argmax(dist)))
+        dist = np.minimum(dist, np.linalg.norm(xyz - xyz[chosen[-1]], axis=1))
+    return chosen
+
+
+def test_spread_points_takes_the_centre_then_the_corners():
+    corners = np.array([[x, y, 0.0] for x in (-10.0, 10.0) for y in (-5.0, 5.0)])
+    inner = np.array([[x, y, 0.0] for x in (-4.0, -2.0, 2.0, 4.0) for y in (-2.0, -1.0, 1.0, 2.0)])
+    xyz = np.vstack([inner, corners, [[0.0, 0.0, 0.0]]])
+    got = spread_points(xyz, 5)
+    assert got[0] == 20 and sorted(got[1:]) == [16, 17, 18, 19]
+
+
 def _odm_gcp_list(ref: Path, path: Path, header: str, offset: np.ndarray, k: int = 8) -> None:
-    """An ODM gcp_list.txt of ``k`` long-track tie points of ``ref`` shifted by ``offset`` into ``header``'s CRS."""
+    """An ODM gcp_list.txt of ``k`` long-track tie points of ``ref`` shifted by ``offset`` into ``header``'s CRS,
+    placed as a surveyor places GCPs: inside the site's hoarding (``SITE_HALF``; not the ground 70 m out that
+    few oblique photos see, its rays triangulate 6-9 cm off) and spread over it (:func:`spread_points`). A
+    random draw can bunch them, and a similarity fitted to bunched GCPs tilts the cameras 30-50 m above them:
+    over 30 random draws of 8 from all long-track points of the tiny site (open column forms) the worst camera
+    was 0.028 m off at the median, 0.06 m at p90 and 0.24 m at worst; the draw this helper used to make, 0.053 m
+    (CI); this choice, 0.015 m."""
     import pycolmap
 
+    from edgeagent.sim.scene import SITE_HALF
+
     rec = pycolmap.Reconstruction(str(ref / "sparse"))
-    pids = sorted(pid for pid, p in rec.points3D.items() if p.track.length() >= 4)
-    chosen = np.random.default_rng(4).choice(pids, k, replace=False)
+    pids = [pid for pid, p in sorted(rec.points3D.items()) if p.track.length() >= 4
+            and abs(p.xyz[0]) < SITE_HALF[0] and abs(p.xyz[1]) < SITE_HALF[1]]
+    xyz = np.array([rec.point3D(pid).xyz for pid in pids])
+    chosen = [pids[i] for i in spread_points(xyz, k)]
     rows = [header]
     for j, pid in enumerate(chosen):
         p = rec.point3D(int(pid))
@@ -213,7 +242,8 @@ def test_odm_gcp_list_in_any_crs_sets_the_frame(reference_tiny, tmp_path):
     g, frame = georeference_model(rec, Path("."), BuildOptions(gcp_observations=str(gl)), progress=Progress(quiet=True))
     assert g["method"] == "gcp" and frame["crs"] == "EPSG:25832" and frame["origin"][0] > 500_000
     after = {im.name: np.asarray(im.projection_center()) + frame["origin"] for im in rec.images.values()}
-    # Rays through noisy keypoints: the triangulated GCPs are good to a few centimetres (measured 0.018 m).
+    # Rays through noisy keypoints: the triangulated GCPs are good to a few centimetres, the cameras after the
+    # fit too (measured 0.015 m at the worst camera on the tiny site with the open column forms).
     assert max(np.linalg.norm(after[n] - before[n] - offset) for n in before) < 0.05
     with pytest.raises(BadInputError, match=r"gcp_list.txt: the GCP list is in EPSG:25832 .* but --crs is EPSG:32632"):
         georeference_model(rec, Path("."), BuildOptions(gcp_observations=str(gl), crs="EPSG:32632"), progress=Progress(quiet=True))
