@@ -17,8 +17,10 @@ them. With the plane sweep dropping the near side of occluding edges (``densify_
 ``densify_edge_rule = "drop"``, docs/densify.md "Edges"): **0 and 0**, the control 0 and 0. That rule cost the
 weights-free path's added recall 0.831 -> 0.568 on small seed 1, so it is not the default; its case is tested
 here. The default (2026-12-24: a 3 px band, dropping only the pixels coloured like the far side) keeps that
-recall (0.821) and takes the light voxels from 169 and 58 to **70 and 23**, but it also takes the control's
-noise from 0 and 25 to 0 and 0, so both orders miss the limit: strict xfails, with their figures.
+recall (0.821) and takes the light voxels from 169 and 58 to **70 and 23** on the tiny site with closed form
+boxes, but it also takes the control's noise from 0 and 25 to 0 and 0, so both orders miss the limit: strict
+xfails, with their figures. With the sim's open column forms (the fixture since): 159 and 44 without the rule,
+**98 and 29** with it, the control 0 and 0 both ways (docs/sitemodel.md).
 """
 
 from __future__ import annotations
@@ -70,8 +72,8 @@ def _missed(measured: str):
 
 
 @pytest.mark.parametrize(("order", "edge"), [
-    pytest.param((3, 4), None, id="low-sun-then-clear", marks=_missed("low sun then clear, measured 70 voxels")),
-    pytest.param((4, 3), None, id="clear-then-low-sun", marks=_missed("clear then low sun, measured 23 voxels")),
+    pytest.param((3, 4), None, id="low-sun-then-clear", marks=_missed("low sun then clear, measured 98 voxels")),
+    pytest.param((4, 3), None, id="clear-then-low-sun", marks=_missed("clear then low sun, measured 29 voxels")),
     pytest.param((3, 4), (2, "drop"), id="low-sun-then-clear-edge-band"),
 ])
 def test_a_shadow_that_moved_is_not_a_change(sim_tiny_conditions, sim_tiny, reference_tiny, order, edge):
