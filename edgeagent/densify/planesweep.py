@@ -212,6 +212,8 @@ def plane_sweep(ref: View, sources: Sequence[View], depth_min: float, depth_max:
     if not 0 < depth_min < depth_max or not np.isfinite(depth_max):
         raise ValueError(f"depth range must satisfy 0 < min < max < inf, got [{depth_min}, {depth_max}]")
     h, w = ref.image.shape
+    if colour is not None and colour.shape[:2] != (h, w):
+        raise ValueError(f"colour image is {colour.shape[1]}x{colour.shape[0]} px, the view {w}x{h}")
     n = params.n_planes
     inv = np.linspace(1.0 / depth_min, 1.0 / depth_max, n)  # near to far
     nan = np.full((h, w), np.nan, np.float32)

@@ -175,6 +175,8 @@ def test_an_unknown_edge_rule_is_refused():
     ref, _, _ = _view((0.0, -10.0, 18.0))
     with pytest.raises(ValueError, match="edge_rule must be one of colour, drop, got 'erode'"):
         plane_sweep(ref, [ref, ref], 8.0, 80.0, SweepParams(edge_rule="erode"))
+    with pytest.raises(ValueError, match="colour image is 320x180 px, the view 480x270"):
+        plane_sweep(ref, [ref, ref], 8.0, 80.0, colour=np.zeros((180, 320, 3), np.uint8))
 
 
 def test_the_background_beside_a_silhouette_does_not_take_the_foreground_depth():
