@@ -241,7 +241,8 @@ def _calibrated_pnp(
     h, w = frame_rgb.shape[:2]
     intr = calibration.intrinsics(camera, w, h)
     lend = keyframes is not None and keyframes.enabled and intr is not None
-    kf_views = keyframes.views(camera, intr.generation, now) if lend else []
+    lineage = calibration.lineage(camera)
+    kf_views = keyframes.views(camera, lineage, now) if lend else []
     if lend and features is None:  # a keyframe keeps the frame's SIFT: computed once here
         from edgeagent.registration.pnp import sift_features
 
@@ -260,7 +261,8 @@ def _calibrated_pnp(
     free = None
     probation = intr is not None and calibration.on_probation(camera)
     if intr is not None and (probation or calibration.misfit(camera, res)):
-        free = register_frame(frame_rgb, bundle, survey_name, cfg, **kw)
+        # On probation the fit is judged against the per-frame model on the same pairs: the keyframes' too.
+        free = register_frame(frame_rgb, bundle, survey_name, cfg, keyframes=kf_views if probation else (), **kw)
     if probation:
         dropped = calibration.judge(camera, res, free, now=now)
         if dropped is not None:
@@ -280,7 +282,7 @@ def _calibrated_pnp(
         if not probation and not misfit:  # passed every check on the calibrated camera
             names = [survey_name] if isinstance(survey_name, str) else list(survey_name)
             keyframes.offer(camera, res, features, intr, [survey_view(bundle, n) for n in names],
-                            cfg.registration.min_inliers, now)
+                            cfg.registration.min_inliers, now, lineage=lineage)
     return res, changed
 
 

@@ -22,8 +22,13 @@ own), so one that slipped through can only repeat pairs its frame's RANSAC alrea
 
 **Ageing**: at most ``keep`` keyframes per camera; a new one replaces the one nearest its pose when the
 camera has ``keep`` already (the same view, newer light), and every keyframe older than ``max_age_s``
-(default 30 days: the site changes) or made on another calibration generation (the fit changed) is
-dropped. In memory, per daemon run (the frame path holds one; it starts empty).
+(default 30 days: the site changes) or made before the camera's calibration was last dropped (its
+``lineage``, :meth:`SelfCalibration.lineage`: a zoom, or a fit found wrong) is dropped. The planned
+refinement of a fit (generation 1 -> 2) keeps them: what a keyframe lends, its keypoints' pixels and the
+survey's 3D points, does not depend on the intrinsics (its K and pose serve no triangulation), and the
+frames just after the refit, on the new fit's probation, are those that need them most (seed 2's mast
+camera: four of its frames refused with 6-13 inliers when the refit had dropped them, docs/registration.md
+"Conditions"). In memory, per daemon run (the frame path holds one; it starts empty).
 
 Frames: site frame (metres), rotations camera -> site; pixels of the original frame.
 """
@@ -59,7 +64,7 @@ class _Keyframe:
     centre: np.ndarray
     rotation: np.ndarray
     at: float
-    generation: int
+    lineage: int
 
 
 def _nearness(a_c: np.ndarray, a_r: np.ndarray, b_c: np.ndarray, b_r: np.ndarray) -> float:
@@ -98,19 +103,19 @@ class Keyframes:
             views = [k.view for c, v in self._kf.items() if camera is None or c == camera for k in v]
         return sum(v.xy.nbytes + v.point3d_ids.nbytes + v.xyz.nbytes + v.descriptors.nbytes for v in views)
 
-    def _prune(self, camera: str, generation: int, now: float) -> list[_Keyframe]:
-        kept = [k for k in self._kf.get(camera, []) if k.generation == generation and now - k.at <= self.max_age_s]
+    def _prune(self, camera: str, lineage: int, now: float) -> list[_Keyframe]:
+        kept = [k for k in self._kf.get(camera, []) if k.lineage == lineage and now - k.at <= self.max_age_s]
         self._kf[camera] = kept
         return kept
 
-    def views(self, camera: str, generation: int, now: float | None = None) -> list[SurveyView]:
+    def views(self, camera: str, lineage: int, now: float | None = None) -> list[SurveyView]:
         """The camera's keyframes (at most ``per_frame``) for its next frame, nearest its last accepted pose
-        first; only those made on calibration ``generation``."""
+        first; only those made since its calibration ``lineage`` began (:meth:`SelfCalibration.lineage`)."""
         if not self.enabled:
             return []
         now = time.time() if now is None else now
         with self._lock:
-            kept = self._prune(camera, generation, now)
+            kept = self._prune(camera, lineage, now)
             last = self._last.get(camera)
             if last is not None:
                 kept = sorted(kept, key=lambda k: _nearness(k.centre, k.rotation, *last))
@@ -125,10 +130,12 @@ class Keyframes:
                 self._last[camera] = (np.asarray(result.camera_centre, np.float64), np.asarray(result.camera_rotation, np.float64))
 
     def offer(self, camera: str, result: RegistrationResult, features: Features, intrinsics: Intrinsics,
-              survey_views: Sequence[SurveyView], min_inliers: int, now: float | None = None) -> bool:
+              survey_views: Sequence[SurveyView], min_inliers: int, now: float | None = None, *, lineage: int = 0) -> bool:
         """Keep ``result`` (``camera``'s frame, registered on ``intrinsics``, its SIFT ``features``) as a keyframe
         when it passed every check (module docstring); ``survey_views``: the survey images it was matched
-        against (its inliers' point ids are read from them). Returns whether it was kept."""
+        against (its inliers' point ids are read from them); ``lineage``: the camera's calibration lineage
+        (:meth:`SelfCalibration.lineage`; the camera's keyframes of another are dropped). Returns whether it
+        was kept."""
         from edgeagent.registration.pnp import SurveyView
 
         intr_note = (result.extras or {}).get("intrinsics") or {}
@@ -158,9 +165,9 @@ class Keyframes:
                           point3d_ids=pid[carry], xyz=xyz[carry],
                           descriptors=np.asarray(features.descriptors, np.float32)[carry],
                           K=intrinsics.K, dist=intrinsics.dist, cam_from_world=cfw)
-        kf = _Keyframe(view, wfc[:3, 3].copy(), wfc[:3, :3].copy(), now, int(intrinsics.generation))
+        kf = _Keyframe(view, wfc[:3, 3].copy(), wfc[:3, :3].copy(), now, int(lineage))
         with self._lock:
-            kept = self._prune(camera, kf.generation, now)
+            kept = self._prune(camera, kf.lineage, now)
             if len(kept) >= self.keep:
                 nearest = min(range(len(kept)), key=lambda j: _nearness(kept[j].centre, kept[j].rotation, kf.centre, kf.rotation))
                 kept.pop(nearest)

@@ -400,6 +400,12 @@ class SelfCalibration:
                 return float(c.intrinsics.k1)
             return float(np.median([o.k1 for o in c._frames])) if c._frames else None
 
+    def lineage(self, camera: str) -> int:
+        """How many times the camera's calibration has been dropped (its ``refits``: a zoom, a fit found wrong on
+        probation): what was learnt on the camera's fits since the last drop (its keyframes) holds while this
+        stays the same, through the planned refit of generation 1 into 2."""
+        return int(self.state(camera).refits)
+
     def on_probation(self, camera: str) -> bool:
         """Whether the camera's fit is new: its next frames are registered both ways (:meth:`judge`)."""
         c = self.state(camera)

@@ -4,6 +4,8 @@ camera's fit are registered with their keyframes' pairs (real SIFT and pycolmap)
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -42,7 +44,7 @@ def test_a_keyframe_is_the_frame_s_inlier_keypoints_with_the_survey_s_point_ids(
     kf = Keyframes(per_frame=2)
     res, feats, rows, pts = _result(survey)
     assert kf.offer("jib", res, feats, INTR, [survey], min_inliers=30, now=100.0)
-    (view,) = kf.views("jib", generation=2, now=200.0)
+    (view,) = kf.views("jib", lineage=0, now=200.0)
     # Only the inliers are kept, in the frame's keypoint order, each with its descriptor and survey point.
     order = np.sort(rows)
     assert view.name.startswith("keyframe:jib@") and len(view.xy) == len(rows) < len(feats.xy)
@@ -69,20 +71,22 @@ def test_only_a_frame_that_passed_every_check_on_the_calibrated_camera_becomes_a
     assert len(kf) == 0
 
 
-def test_keyframes_age_out_change_with_the_fit_and_are_replaced_by_the_nearest_newer_one():
+def test_keyframes_age_out_go_with_a_dropped_calibration_and_are_replaced_by_the_nearest_newer_one():
     survey = _survey()
     kf = Keyframes(per_frame=3, keep=2, max_age_s=1000.0)
-    for i, x in enumerate((0.0, 5.0)):
+    gen1 = dataclasses.replace(INTR, generation=1)
+    for i, x in enumerate((0.0, 5.0)):  # made on the camera's first fit
         res, feats, *_ = _result(survey, centre=(x, 0.0, 30.0), seed=i)
-        assert kf.offer("jib", res, feats, INTR, [survey], min_inliers=30, now=100.0 + i)
-    res, feats, *_ = _result(survey, centre=(4.8, 0.0, 30.0), seed=5)  # nearest the one at x = 5
-    assert kf.offer("jib", res, feats, INTR, [survey], min_inliers=30, now=110.0)
-    names = {v.name for v in kf.views("jib", 2, now=120.0)}
-    assert names == {"keyframe:jib@100.0", "keyframe:jib@110.0"}  # the x = 5 one replaced, the kept count 2
+        assert kf.offer("jib", res, feats, gen1, [survey], min_inliers=30, now=100.0 + i, lineage=4)
+    res, feats, *_ = _result(survey, centre=(4.8, 0.0, 30.0), seed=5)  # nearest the one at x = 5, on the refit
+    assert kf.offer("jib", res, feats, INTR, [survey], min_inliers=30, now=110.0, lineage=4)
+    names = {v.name for v in kf.views("jib", 4, now=120.0)}
+    # the x = 5 one replaced, the kept count 2; the refit (generation 2) kept the first fit's keyframe
+    assert names == {"keyframe:jib@100.0", "keyframe:jib@110.0"}
     kf.seen("jib", _result(survey, centre=(5.0, 0.0, 30.0))[0])
-    assert kf.views("jib", 2, now=120.0)[0].name == "keyframe:jib@110.0"  # nearest the last pose first
-    assert [v.name for v in kf.views("jib", 2, now=1105.0)] == ["keyframe:jib@110.0"]  # the one at 100 s aged out
-    assert kf.views("jib", 3, now=1105.0) == [] and kf.count("jib") == 0  # a new fit generation: all dropped
+    assert kf.views("jib", 4, now=120.0)[0].name == "keyframe:jib@110.0"  # nearest the last pose first
+    assert [v.name for v in kf.views("jib", 4, now=1105.0)] == ["keyframe:jib@110.0"]  # the one at 100 s aged out
+    assert kf.views("jib", 5, now=1105.0) == [] and kf.count("jib") == 0  # the calibration dropped: all dropped
 
 
 def test_frames_after_the_fit_are_registered_with_their_camera_s_keyframes(sim_tiny_wide, reference_tiny):

@@ -227,6 +227,25 @@ def test_frames_that_stop_fitting_drop_the_calibration_and_it_is_estimated_again
     assert calib2.state("cam").state == "calibrated" and calib2.state("cam").misfits == 0
 
 
+def test_the_refit_keeps_the_camera_s_lineage_and_a_dropped_calibration_starts_a_new_one():
+    """The lineage (what keeps a camera's keyframes) holds from the first fit through its refit and changes
+    when the calibration is dropped."""
+    obs = _synthetic(Intrinsics(960, 540, 700.0, 479.5, 269.5, k1=-0.2), n_frames=4)
+    calib = SelfCalibration(2)
+    assert calib.lineage("cam") == 0
+    for o in obs[:2]:
+        calib.observe("cam", _result(o, 3.0), 960, 540, calibrated=False)
+    st = calib.state("cam")
+    assert st.intrinsics.generation == 1 and calib.lineage("cam") == 0
+    fits = 0.5 * st.intrinsics.misfit_px()
+    for o in obs[2:]:  # frames registered on the first fit make the refit
+        calib.observe("cam", _result(o, fits), 960, 540, calibrated=True)
+    assert calib.state("cam").intrinsics.generation == 2 and calib.lineage("cam") == 0, calib.state("cam").todict()
+    for _ in range(MISFITS_TO_REFIT):
+        calib.observe("cam", _result(obs[2], 0.0, ok=False), 960, 540, calibrated=True, misfit=True)
+    assert calib.state("cam").intrinsics is None and calib.lineage("cam") == 1
+
+
 def test_the_calibration_is_stored_read_back_and_shown(tmp_path):
     from edgeagent.config import CameraConfig
     from edgeagent.store.db import Store
