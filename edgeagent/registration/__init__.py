@@ -175,7 +175,11 @@ def register_camera_frame(
 
     Before a camera's first fit, a frame whose per-frame k1 says the lens is wide-angle (``|k1| >``
     :data:`~edgeagent.registration.self_calibration.PROVISIONAL_K1`) is provisional: its pairs go into the
-    self-calibration and the result is ``rejected`` ("uncalibrated wide-angle lens ..."), never ok.
+    self-calibration and the result is ``rejected`` ("uncalibrated wide-angle lens ..."), never ok. Such a
+    frame, or one the per-frame model refused, on a camera whose collected frames agree on a pinhole-like
+    lens (:meth:`~edgeagent.registration.self_calibration.SelfCalibration.provisional_intrinsics`) is
+    registered again on that lens (their median focal and k1) and kept when ok
+    (``extras["intrinsics"]["model"] = "provisional"``, the per-frame attempt under ``"per_frame"``).
 
     ``keyframes``: the cameras' keyframes (:mod:`edgeagent.registration.keyframes`): a calibrated camera's
     frame is registered with its keyframes' pairs too, and kept as a keyframe when it passes every check.
@@ -254,6 +258,18 @@ def _calibrated_pnp(
     res = register_frame(frame_rgb, bundle, survey_name, cfg, intrinsics=intr, history=history, keyframes=kf_views, **kw)
     if not calibration.enabled or "frame_quality" in res.extras:
         return res, None  # a refused frame says nothing about the lens
+    if intr is None and (not res.ok or provisional_reason(res, calibration.state(camera))):
+        # Before the first fit: a frame whose own focal and k1 went astray (refused, or a wide-angle k1 on a
+        # camera whose frames so far agree on a pinhole-like lens) is registered again on that lens.
+        prior = calibration.provisional_intrinsics(camera, w, h)
+        if prior is not None:
+            again = register_frame(frame_rgb, bundle, survey_name, cfg, intrinsics=prior, history=history, **kw)
+            if again.ok:
+                own = res.extras.get("intrinsics") or {}
+                note = {"model": "provisional", "focal_px": prior.focal_px, "k1": prior.k1,
+                        "per_frame": {"status": res.status, "reason": res.reason, "focal_px": res.extras.get("focal_px"),
+                                      "k1": own.get("k1")}}
+                res = dataclasses.replace(again, extras={**again.extras, "intrinsics": note})
     # A frame that does not fit the calibration is tried with a per-frame focal: when that registers, the
     # image has changed (a zoom); when neither does, the frame says nothing about the lens (fog, a wall).
     # A new fit is on probation: its first frames are registered both ways, and a fit that explains

@@ -31,7 +31,8 @@ from typing import Any
 import numpy as np
 
 __all__ = ["Intrinsics", "Observation", "CameraCalibration", "SelfCalibration", "calibrate", "project",
-           "normalise", "CalibrationError", "MISFIT_FACTOR", "MISFIT_FLOOR_PX", "PROVISIONAL_K1", "provisional_reason"]
+           "normalise", "CalibrationError", "MISFIT_FACTOR", "MISFIT_FLOOR_PX", "PRIOR_FRAMES", "PROVISIONAL_K1",
+           "provisional_reason"]
 
 #: Points used per frame in the fit (an even stride over the inliers): 600 pairs of a frame constrain its
 #: six pose parameters many times over, and keep one fit of 8 frames well under a second.
@@ -64,6 +65,10 @@ PROBATION_RATIO = 0.9
 #: about 0.001 (the tiny site's six frames: 0.000002-0.00076), where a per-frame pose is what pnp always
 #: gave (centimetres): 0.02 is twenty times that scatter, and the accuracy the issue asks of a fitted k1.
 PROVISIONAL_K1 = 0.02
+#: Before a camera's first fit, this many collected frames that agree on a pinhole-like lens make a prior
+#: (:meth:`SelfCalibration.provisional_intrinsics`): a frame whose own focal and k1 went astray (refused,
+#: or a wide-angle k1) is registered again on the median focal and k1 of its camera's frames.
+PRIOR_FRAMES = 3
 #: Consecutive misfits after which the calibration is dropped and estimated again from new frames.
 MISFITS_TO_REFIT = 3
 #: The fit is refused when the lens mapping folds (stops growing with the radius) before this multiple of
@@ -399,6 +404,22 @@ class SelfCalibration:
             if c.intrinsics is not None:
                 return float(c.intrinsics.k1)
             return float(np.median([o.k1 for o in c._frames])) if c._frames else None
+
+    def provisional_intrinsics(self, camera: str, width: int, height: int) -> Intrinsics | None:
+        """Before the camera's first fit, the lens its collected frames agree on, when that is a pinhole-like
+        one: the median focal and median per-frame k1 of at least :data:`PRIOR_FRAMES` collected frames,
+        whose median ``|k1|`` is within :data:`PROVISIONAL_K1` (generation 0); None otherwise (fitted
+        already, too few frames, a wide-angle lens: its per-frame models trade focal and k1 against depth,
+        their median no better)."""
+        with self._lock:
+            c = self._cams.get(camera)
+            if c is None or c.intrinsics is not None or len(c._frames) < PRIOR_FRAMES:
+                return None
+            focal = float(np.median([o.focal_px for o in c._frames]))
+            k1 = float(np.median([o.k1 for o in c._frames]))
+        if not (abs(k1) <= PROVISIONAL_K1 and focal > 0):
+            return None
+        return Intrinsics(width, height, focal, (width - 1) / 2.0, (height - 1) / 2.0, k1, 0.0, generation=0)
 
     def lineage(self, camera: str) -> int:
         """How many times the camera's calibration has been dropped (its ``refits``: a zoom, a fit found wrong on

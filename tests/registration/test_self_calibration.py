@@ -246,6 +246,32 @@ def test_the_refit_keeps_the_camera_s_lineage_and_a_dropped_calibration_starts_a
     assert calib.state("cam").intrinsics is None and calib.lineage("cam") == 1
 
 
+def test_before_the_first_fit_a_pinhole_like_camera_s_frames_are_a_prior_a_wide_lens_s_are_not():
+    from edgeagent.registration.self_calibration import PRIOR_FRAMES
+
+    def per_frame(o, focal, k1):  # a frame registered with its own focal and k1
+        res = _result(dataclasses.replace(o, focal_px=focal), 1.0)
+        return dataclasses.replace(res, extras={**res.extras, "intrinsics": {"model": "per-frame focal", "k1": k1}})
+
+    pin = _synthetic(Intrinsics(960, 540, 700.0, 479.5, 269.5), n_frames=PRIOR_FRAMES)
+    calib = SelfCalibration(8)
+    for i, o in enumerate(pin):
+        assert calib.provisional_intrinsics("cam", 960, 540) is None, i  # too few frames yet
+        calib.observe("cam", per_frame(o, 700.0 + 10.0 * i, (-0.004, 0.001, 0.03)[i % 3]), 960, 540, calibrated=False)
+    prior = calib.provisional_intrinsics("cam", 960, 540)
+    # the median focal and k1 of the collected frames (one frame's k1 astray does not move it), no k2
+    assert prior is not None and prior.focal_px == 710.0 and prior.k1 == 0.001 and prior.k2 == 0.0, prior
+    assert (prior.cx, prior.cy, prior.generation) == (479.5, 269.5, 0)
+    wide = SelfCalibration(8)
+    for o in pin:
+        wide.observe("cam", per_frame(o, 700.0, -0.3), 960, 540, calibrated=False)
+    assert wide.provisional_intrinsics("cam", 960, 540) is None  # a wide-angle lens: its frames are no prior
+    fitted = SelfCalibration(2)
+    for o in pin[:2]:
+        fitted.observe("cam", per_frame(o, 700.0, 0.0), 960, 540, calibrated=False)
+    assert fitted.state("cam").intrinsics is not None and fitted.provisional_intrinsics("cam", 960, 540) is None
+
+
 def test_the_calibration_is_stored_read_back_and_shown(tmp_path):
     from edgeagent.config import CameraConfig
     from edgeagent.store.db import Store
