@@ -85,6 +85,8 @@ def _reason_kind(reason: str) -> str:
     head = reason.split(":")[0].split(" > ")[0].strip()
     if head.startswith("uncalibrated wide-angle lens"):
         head = "uncalibrated wide-angle lens"
+    elif head.startswith("per-frame lens model astray"):
+        head = "per-frame lens model astray"
     head = re.sub(r"(?<![A-Za-z0-9])\d+(\.\d+)?(?![A-Za-z0-9])", "N", head)
     return head + (" (low-contrast frame)" if "low-contrast frame" in reason else "")
 

@@ -258,12 +258,14 @@ def _calibrated_pnp(
     res = register_frame(frame_rgb, bundle, survey_name, cfg, intrinsics=intr, history=history, keyframes=kf_views, **kw)
     if not calibration.enabled or "frame_quality" in res.extras:
         return res, None  # a refused frame says nothing about the lens
+    prior, prior_refusal = None, ""  # the pinhole-like lens a frame was tried on before the first fit, and why it failed
     if intr is None and (not res.ok or provisional_reason(res, calibration.state(camera))):
         # Before the first fit: a frame whose own focal and k1 went astray (refused, or a wide-angle k1 on a
         # camera whose frames so far agree on a pinhole-like lens) is registered again on that lens.
         prior = calibration.provisional_intrinsics(camera, w, h)
         if prior is not None:
             again = register_frame(frame_rgb, bundle, survey_name, cfg, intrinsics=prior, history=history, **kw)
+            prior_refusal = again.reason
             if again.ok:
                 own = res.extras.get("intrinsics") or {}
                 note = {"model": "provisional", "focal_px": prior.focal_px, "k1": prior.k1,
@@ -292,7 +294,7 @@ def _calibrated_pnp(
                                                         f"{res.extras.get('reproj_rmse_px')} px")}
         res = dataclasses.replace(free, extras={**free.extras, "intrinsics": note})
     if intr is None and provisional_reason(res, calibration.state(camera)):
-        return _provisional(res, calibration, camera), changed
+        return _provisional(res, calibration, camera, prior, prior_refusal), changed
     if lend and res.ok:
         keyframes.seen(camera, res)
         if not probation and not misfit:  # passed every check on the calibrated camera
@@ -302,13 +304,14 @@ def _calibrated_pnp(
     return res, changed
 
 
-def _provisional(res: RegistrationResult, calibration: SelfCalibration, camera: str) -> RegistrationResult:
+def _provisional(res: RegistrationResult, calibration: SelfCalibration, camera: str, prior: Intrinsics | None = None,
+                 prior_refusal: str = "") -> RegistrationResult:
     """``res`` (registered with a per-frame focal and k1) refused as provisional when its k1 says the lens is
     wide-angle: a per-frame focal and k1 trade off against depth (measured: metres off on the small site's
     mast camera), so such a pose waits for the camera's fit. Its pairs have gone into the calibration."""
     from edgeagent.registration.self_calibration import provisional_reason
 
-    why = provisional_reason(res, calibration.state(camera))
+    why = provisional_reason(res, calibration.state(camera), prior, prior_refusal)
     if not why:
         return res
     return dataclasses.replace(res, status="rejected", reason=why, world_from_camera=None, camera_centre=None,

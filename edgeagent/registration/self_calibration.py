@@ -341,18 +341,27 @@ class CameraCalibration:
                    probation=int(d.get("probation") or 0))
 
 
-def provisional_reason(result: Any, state: CameraCalibration) -> str:
+def provisional_reason(result: Any, state: CameraCalibration, prior: Intrinsics | None = None,
+                       prior_refusal: str = "") -> str:
     """Why ``result``, registered with a per-frame focal and k1 while its camera had no fit, is only
     provisional: its per-frame ``|k1|`` > :data:`PROVISIONAL_K1`; '' when it is not (a pinhole-like lens, a
-    frame not ok or registered on a fit). ``state``: the camera's calibration state, for the message."""
+    frame not ok or registered on a fit). ``state``: the camera's calibration state, for the message;
+    ``prior``: the pinhole-like lens the camera's frames agree on (:meth:`SelfCalibration.provisional_intrinsics`),
+    when the frame was tried on it and ``prior_refusal`` says why that failed: then the lens is not wide-angle,
+    the frame's own model went astray, and the reason says so."""
     intr = (result.extras or {}).get("intrinsics") or {}
     if not result.ok or intr.get("model") != "per-frame focal":
         return ""
     k1 = float(intr.get("k1") or 0.0)
     if abs(k1) <= PROVISIONAL_K1:
         return ""
-    return (f"uncalibrated wide-angle lens (per-frame k1 {k1:.3f}, |k1| > {PROVISIONAL_K1}): the pose waits for "
-            f"the camera's self-calibration ({state.collected or state.needed} of {state.needed} frames collected)")
+    waits = (f"the pose waits for the camera's self-calibration ({state.collected or state.needed} of "
+             f"{state.needed} frames collected)")
+    if prior is not None:
+        return (f"per-frame lens model astray (k1 {k1:.3f}, |k1| > {PROVISIONAL_K1}) where the camera's frames so "
+                f"far agree on a pinhole-like lens (focal {prior.focal_px:.0f} px, k1 {prior.k1:.3f}), which "
+                f"refused the frame ({prior_refusal or 'no reason given'}): {waits}")
+    return f"uncalibrated wide-angle lens (per-frame k1 {k1:.3f}, |k1| > {PROVISIONAL_K1}): {waits}"
 
 
 class SelfCalibration:
