@@ -265,7 +265,10 @@ def test_a_store_outage_loses_registrations_loudly_and_status_still_sees_the_dae
     assert code == 1 and "agent NOT RUNNING" in text  # stopped: no daemon holds the lock
 
     lost = [r for r in records.records if " LOST (not saved: " in r.getMessage()]
-    made = [r for r in records.records if r.getMessage().startswith("camera cam: registration ")]
+    # A tick that finished as the agent stopped logs "dropped at stop (not stored)": made, but neither stored
+    # nor lost (its row was never attempted), so it is not counted.
+    made = [r for r in records.records if r.getMessage().startswith("camera cam: registration ")
+            and "dropped at stop" not in r.getMessage()]
     assert lost and all(r.levelno == logging.ERROR and str(db) in r.getMessage() for r in lost)
     # A blank frame (nothing for retrieval) is the frame-quality gate's rejection ("blank/occluded").
     assert all(r.getMessage().startswith("camera cam: registration rejected LOST (not saved: ") for r in lost)
