@@ -237,10 +237,11 @@ def plane_sweep(ref: View, sources: Sequence[View], depth_min: float, depth_max:
         best_depth[better], best_score[better], best_support[better] = depth[better], score[better], support[better]
     if params.edge_band_px > 0:
         jump = params.edge_jump_planes * (inv[0] - inv[-1]) / max(n - 1, 1)
-        drop = near_edge(best_depth, params.edge_band_px, jump, params.speckle_px)
+        inv_depth = _inverse(best_depth, params.speckle_px)  # the band and the colour rule share it
+        drop = _edge_band(inv_depth, params.edge_band_px, jump)
         if params.edge_rule == "colour" and drop.any():
-            drop = _far_coloured(best_depth, drop, ref.image if colour is None else colour,
-                                 params.edge_band_px + params.window // 2, jump, params.speckle_px)
+            drop = _far_coloured(inv_depth, drop, ref.image if colour is None else colour,
+                                 params.edge_band_px + params.window // 2, jump)
         best_depth[drop], best_score[drop], best_support[drop] = np.nan, np.nan, 0
     return DepthMap(best_depth, best_score, best_support, inv)
 
@@ -259,18 +260,17 @@ def _inverse(depth: np.ndarray, hole_px: int) -> np.ndarray:
     return inv
 
 
-def _far_coloured(depth: np.ndarray, band: np.ndarray, image: np.ndarray, radius: int, jump: float,
-                  hole_px: int) -> np.ndarray:
-    """The pixels of ``band`` whose colour is the far side's (``sweep_kernel.far_side``), in CIELab for an
-    RGB ``image`` (uint8 or float in [0, 1]), grey otherwise."""
+def _far_coloured(inv: np.ndarray, band: np.ndarray, image: np.ndarray, radius: int, jump: float) -> np.ndarray:
+    """The pixels of ``band`` whose colour is the far side's (``sweep_kernel.far_side``; ``inv``: the depth map
+    as :func:`_inverse` gives it), in CIELab for an RGB ``image`` (uint8 or float in [0, 1]), grey otherwise."""
     from edgeagent.densify.sweep_kernel import far_side
 
-    img = _as_float(image) if image.dtype == np.uint8 else image.astype(np.float32, copy=False)
+    img = _as_float(image)
     if img.ndim == 3:
         img = cv2.cvtColor(np.ascontiguousarray(img), cv2.COLOR_RGB2Lab)  # L 0..100, a and b about -128..127
     else:
         img = img[..., None] * np.float32(100.0)  # grey on L's scale
-    return far_side(_inverse(depth, hole_px), band, img, radius, jump)
+    return far_side(inv, band, img, radius, jump)
 
 
 def near_edge(depth: np.ndarray, band: int, jump: float, hole_px: int = 0) -> np.ndarray:
@@ -279,11 +279,14 @@ def near_edge(depth: np.ndarray, band: int, jump: float, hole_px: int = 0) -> np
     ``hole_px`` pixels (counted as infinitely far: sky, a shadow, background only one view sees): the
     near side of an occluding edge, where a matching window straddles it. A smaller region without a
     depth is a hole in a surface, not its far side, and casts no vote."""
-    kept = np.isfinite(depth)
-    inv = _inverse(depth, hole_px)
+    return _edge_band(_inverse(depth, hole_px), band, jump)
+
+
+def _edge_band(inv: np.ndarray, band: int, jump: float) -> np.ndarray:
+    """:func:`near_edge` on the depth map as :func:`_inverse` gives it (a kept depth: 0 < inv < inf)."""
     far = cv2.erode(inv, np.ones((2 * band + 1, 2 * band + 1), np.uint8), borderType=cv2.BORDER_REPLICATE)
     with np.errstate(invalid="ignore"):  # inf - inf where a hole meets a hole
-        return kept & (inv - far > jump)
+        return (inv > 0) & (inv < np.inf) & (inv - far > jump)
 
 
 def _sweep(ref: View, sources: Sequence[View], normal: np.ndarray, offsets: np.ndarray, depth_of,

@@ -417,7 +417,7 @@ class SelfCalibration:
     def provisional_intrinsics(self, camera: str, width: int, height: int) -> Intrinsics | None:
         """Before the camera's first fit, the lens its collected frames agree on, when that is a pinhole-like
         one: the median focal and median per-frame k1 of at least :data:`PRIOR_FRAMES` collected frames,
-        whose median ``|k1|`` is within :data:`PROVISIONAL_K1` (generation 0); None otherwise (fitted
+        when that median k1 is within +-:data:`PROVISIONAL_K1` (generation 0); None otherwise (fitted
         already, too few frames, a wide-angle lens: its per-frame models trade focal and k1 against depth,
         their median no better)."""
         with self._lock:

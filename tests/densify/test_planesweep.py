@@ -144,7 +144,7 @@ def test_near_edge_drops_the_near_side_of_an_occluding_edge_and_the_rim_of_unkno
 
 
 def test_the_colour_rule_drops_the_fattened_background_and_keeps_the_rim():
-    from edgeagent.densify.planesweep import _far_coloured, near_edge
+    from edgeagent.densify.planesweep import _far_coloured, _inverse, near_edge
 
     rng = np.random.default_rng(3)
     depth = np.full((40, 60), 30.0, np.float32)  # a far wall
@@ -158,7 +158,7 @@ def test_the_colour_rule_drops_the_fattened_background_and_keeps_the_rim():
     rgb = np.clip(rgb + rng.normal(0, 8, (40, 60, 1)), 0, 255).astype(np.uint8)  # texture
     jump = 2 * (1 / 8.0 - 1 / 80.0) / 63
     band = near_edge(depth, 3, jump)
-    drop = _far_coloured(depth, band, rgb, 3 + 3, jump, 0)
+    drop = _far_coloured(_inverse(depth, 0), band, rgb, 3 + 3, jump)
     # The fattened wall pixels are the wall's colour: they go, every one.
     assert drop[10:30, 17:20].all()
     # The block's rim is in the band (the drop rule takes it) but is the block's colour: it stays.
@@ -168,7 +168,7 @@ def test_the_colour_rule_drops_the_fattened_background_and_keeps_the_rim():
     # Nothing outside the band goes; in grey (no colour) the brown wall and the grey block still differ.
     assert not (drop & ~band).any()
     grey = cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY)
-    assert np.array_equal(_far_coloured(depth, band, grey, 6, jump, 0)[10:30, 16:24], drop[10:30, 16:24])
+    assert np.array_equal(_far_coloured(_inverse(depth, 0), band, grey, 6, jump)[10:30, 16:24], drop[10:30, 16:24])
 
 
 def test_an_unknown_edge_rule_is_refused():
