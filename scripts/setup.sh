@@ -7,6 +7,17 @@ cd "$(dirname "${BASH_SOURCE[0]}")/.."
 SUDO=""
 if [ "$(id -u)" != 0 ]; then SUDO="sudo"; fi
 
+# Say so first when the disk is nearly full: a full disk otherwise surfaces deep inside pip or apt as
+# "[Errno 28] No space left on device". A fresh .venv with the test extras and CPU torch takes about
+# 3.5 GiB, .venv-triton 0.5 GiB; the test suite writes up to about 3 GiB under $TMPDIR while it runs.
+free_gib() { df -Pk "$1" 2>/dev/null | awk 'NR == 2 { printf "%.1f", $4 / 1048576 }'; }
+need_gib=1
+if [ ! -x .venv/bin/python ]; then need_gib=5; fi
+here_free="$(free_gib .)"
+if [ -n "$here_free" ] && awk -v f="$here_free" -v n="$need_gib" 'BEGIN { exit !(f < n) }'; then
+  echo "setup: warning: only $here_free GiB free on the disk of $PWD; set-up needs about $need_gib GiB" >&2
+fi
+
 # libusb-1.0-0 and libgomp1 for open3d; ffmpeg and GStreamer's RTSP server (run by the system Python
 # through PyGObject) for the loopback RTSP server of the tests and the demo; systemd for
 # systemd-analyze's checks of the unit file; mosquitto, the MQTT broker the notify tests start on a loopback
