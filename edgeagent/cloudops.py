@@ -13,7 +13,7 @@ import numpy as np
 
 from edgeagent.errors import BadInputError
 
-__all__ = ["crop_aoi", "voxel_downsample", "voxel_cells"]
+__all__ = ["crop_aoi", "voxel_downsample", "voxel_downsample_weighted", "voxel_cells"]
 
 
 def crop_aoi(xyz: np.ndarray, aoi: Sequence[float]) -> np.ndarray:
@@ -27,6 +27,13 @@ def crop_aoi(xyz: np.ndarray, aoi: Sequence[float]) -> np.ndarray:
 
 
 def voxel_downsample(xyz: np.ndarray, rgb: np.ndarray, voxel_m: float) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`voxel_downsample_weighted` without the weights."""
+    out_xyz, out_rgb, _ = voxel_downsample_weighted(xyz, rgb, None, voxel_m)
+    return out_xyz, out_rgb
+
+
+def voxel_downsample_weighted(xyz: np.ndarray, rgb: np.ndarray, weight: np.ndarray | None,
+                              voxel_m: float) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
     """One point per occupied voxel of edge ``voxel_m`` metres: the mean position (float32) and mean colour
     (uint8) of its points. Raises :class:`BadInputError` unless ``voxel_m`` is finite and positive.
 
@@ -38,13 +45,18 @@ def voxel_downsample(xyz: np.ndarray, rgb: np.ndarray, voxel_m: float) -> tuple[
     (x-major, then y, then z); each mean is a float64 sum in input order over the points as given
     (float32 or float64) / count, rounded once to float32 (colours to the nearest integer, clipped to
     0-255), so the result does not depend on the sort's implementation
-    (tests/registration/test_fast_paths.py pins it to a plain per-voxel loop).
+    (tests/registration/test_fast_paths.py pins it to a plain per-voxel loop). ``weight`` (N,) per-point
+    confidences, when given, come out as each voxel's mean (float32); None gives None.
     """
     if not (math.isfinite(voxel_m) and voxel_m > 0):
         raise BadInputError(f"voxel size must be a finite positive number of metres, got {voxel_m!r}")
     xyz = np.asarray(xyz)
+    if weight is not None:
+        weight = np.asarray(weight, np.float64).reshape(-1)
+        if len(weight) != len(xyz):
+            raise BadInputError(f"cloud has {len(xyz)} points but {len(weight)} weights")
     if len(xyz) == 0:
-        return np.zeros((0, 3), np.float32), np.zeros((0, 3), np.uint8)
+        return np.zeros((0, 3), np.float32), np.zeros((0, 3), np.uint8), None if weight is None else np.zeros(0, np.float32)
     if xyz.dtype not in (np.float32, np.float64):
         xyz = xyz.astype(np.float64)
     xyz = np.ascontiguousarray(xyz)
@@ -78,6 +90,7 @@ def voxel_downsample(xyz: np.ndarray, rgb: np.ndarray, voxel_m: float) -> tuple[
     out_rgb = np.take(rgb, first, axis=0)
     if out_rgb.dtype != np.uint8:  # float colours: rounded as the voxel means are
         out_rgb = np.clip(np.rint(out_rgb.astype(np.float64)), 0, 255).astype(np.uint8)
+    out_w = None if weight is None else np.take(weight, first).astype(np.float32)
     multi = np.flatnonzero(counts > 1)
     if multi.size:
         seg_start, seg_len = starts[multi], counts[multi]
@@ -90,7 +103,9 @@ def voxel_downsample(xyz: np.ndarray, rgb: np.ndarray, voxel_m: float) -> tuple[
         means = sums / seg_len[:, None]
         out_xyz[multi] = means[:, :3]
         out_rgb[multi] = np.clip(np.rint(means[:, 3:]), 0, 255).astype(np.uint8)
-    return out_xyz, out_rgb
+        if out_w is not None:
+            out_w[multi] = np.bincount(bins, weights=np.take(weight, rows), minlength=multi.size) / seg_len
+    return out_xyz, out_rgb, out_w
 
 
 def voxel_cells(xyz: np.ndarray, voxel_m: float) -> tuple[list[np.ndarray], list[int]]:

@@ -215,6 +215,9 @@ class RegistrationConfig:
     #: far side's (the background that took the foreground's depth), ``drop`` all of them; 0: none judged.
     densify_edge_band_px: int = 3
     densify_edge_rule: Literal["colour", "drop"] = "colour"
+    #: What a depth the rule keeps in that band counts for in the site model (0-1 of an interior point's
+    #: evidence; docs/sitemodel.md "Evidence"): the band holds the rims, and the fattening colour missed.
+    densify_edge_weight: float = 0.25
     #: Frames kept per camera as sources for later frames, and how long they stay valid (s).
     densify_keep_per_camera: int = 3
     densify_max_age_s: float = 600.0
@@ -593,6 +596,7 @@ RANGES: dict[str, tuple[float, float, bool]] = {
     "registration.densify_window": (3, 31, True),
     "registration.densify_min_ncc": (-1.0, 1.0, False),
     "registration.densify_edge_band_px": (0, 15, True),
+    "registration.densify_edge_weight": (0.0, 1.0, True),
     "registration.densify_keep_per_camera": (1, 100, True),
     "registration.densify_max_age_s": (1.0, 86400.0 * 30, True),
     "registration.densify_min_interval_s": (0.0, 86400.0, True),

@@ -48,6 +48,9 @@ class RegistrationResult:
     timings_ms: dict[str, float] = field(default_factory=dict)
     cloud_xyz: np.ndarray = field(default_factory=lambda: np.zeros((0, 3), np.float32))
     cloud_rgb: np.ndarray = field(default_factory=lambda: np.zeros((0, 3), np.uint8))
+    #: Per-point confidence (N,) float32 in [0, 1], the site model's fusion weight; None: every point 1 (a
+    #: dense cloud's edge-band points get less: ``registration.densify_edge_weight``).
+    cloud_weight: np.ndarray | None = None
     #: True when the pointmaps came from the simulated model (benchmarks and demo only).
     simulated: bool = False
     #: Method-specific figures: focal_px, reproj_rmse_px, cross_check {centre_m, angle_deg}, ...

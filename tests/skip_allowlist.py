@@ -19,8 +19,6 @@ SKIP_ALLOWED: dict[str, str] = {
     r"this kernel has no PR_SET_MDWE": "the MemoryDenyWriteExecute check needs Linux >= 6.3",
     r"systemd-analyze has no --offline": "offline security scoring needs systemd >= 250",
     r"chown to root needs root": "the service install's config-folder ownership can only be set by root",
-    r"^xfail: light still becomes change with the default edge rule": "issue 30 item 5, measured and reported as "
-    "missed in docs/sitemodel.md (strict: an XPASS fails the run)",
 }
 
 _unlisted: list[tuple[str, str]] = []

@@ -285,8 +285,9 @@ class FrameSources:
     def _count(self, source: str, what: str) -> None:
         self.counts[source][what] = self.counts[source].get(what, 0) + 1
 
-    def clouds(self, frame: dict[str, Any], when: float) -> dict[str, tuple[np.ndarray, np.ndarray]]:
-        """source -> (cloud (N,3) site frame m, camera centre (3,) site frame m) for ``frame`` (a
+    def clouds(self, frame: dict[str, Any], when: float) -> dict[str, tuple[np.ndarray, np.ndarray, np.ndarray | None]]:
+        """source -> (cloud (N,3) site frame m, camera centre (3,) site frame m, the points' fusion weights (N,)
+        or None for all 1, as the daemon fuses them) for ``frame`` (a
         :class:`~edgeagent.bench.registration.Site` frame) at ``when`` (UNIX s); a source whose registration
         is not ok is left out (and counted ``rejected``)."""
         from edgeagent.bench.registration import _filter_mask, gt_scale
@@ -304,7 +305,7 @@ class FrameSources:
         pnp = None
         if any(s in self.sources for s in ("2dfm-ransac", "pnp", "pnp+densify")):
             pnp = register_frame(rgb, self.bundle, names, self.cfg, method="pnp")
-        out: dict[str, tuple[np.ndarray, np.ndarray]] = {}
+        out: dict[str, tuple[np.ndarray, np.ndarray, np.ndarray | None]] = {}
         for s in self.sources:
             if s == "gt-pose":
                 # Scoring-side floor: GT scale and GT pose, never a method's input.
@@ -317,7 +318,7 @@ class FrameSources:
                 wfc[:3, :3] = cfw[:, :3].T
                 wfc[:3, 3] = -cfw[:, :3].T @ cfw[:, 3]
                 xyz = apply_transform(wfc, cam_xyz.astype(np.float64))
-                out[s] = (xyz[crop_aoi(xyz, self.site.aoi)], wfc[:3, 3])
+                out[s] = (xyz[crop_aoi(xyz, self.site.aoi)], wfc[:3, 3], None)
                 self._count(s, "fed")
                 continue
             if s == "2dfm-ransac":
@@ -344,7 +345,7 @@ class FrameSources:
                 self._count(s, "rejected")
                 continue
             self._count(s, "fed")
-            out[s] = (self.georef.points(res.cloud_xyz), self.georef.points(res.camera_centre)[0])
+            out[s] = (self.georef.points(res.cloud_xyz), self.georef.points(res.camera_centre)[0], res.cloud_weight)
         return out
 
 
@@ -398,8 +399,8 @@ class StageFusion:
     def fuse(self, frame: dict[str, Any], when: float) -> None:
         """Each source's cloud of ``frame`` fused into its model (counted in ``n_done``, the fuse's seed)."""
         self.n_done += 1
-        for s, (xyz, centre) in self.feed.clouds(frame, when).items():
-            rep = self.models[s].fuse(xyz, centre, when, frame["camera"], seed=self.n_done)
+        for s, (xyz, centre, weight) in self.feed.clouds(frame, when).items():
+            rep = self.models[s].fuse(xyz, centre, when, frame["camera"], weight, seed=self.n_done)
             self.update_s[s].append(rep.seconds)
 
 

@@ -263,7 +263,8 @@ class DenseQueue:
                      job.camera, job.registration_id)
             return
         stored = self.guard.write(lambda: self.guard.store.replace_cloud(
-            job.registration_id, dense.cloud_xyz, dense.cloud_rgb, extras=dense.extras, timings_ms=dense.timings_ms),
+            job.registration_id, dense.cloud_xyz, dense.cloud_rgb, extras=dense.extras, timings_ms=dense.timings_ms,
+            weight=dense.cloud_weight),
             data=False)
         now = time.time()
         with self._cv:

@@ -29,6 +29,10 @@ class DenseParams:
     #: get a depth.
     min_live: int | None = None
     sweep: SweepParams = field(default_factory=SweepParams)
+    #: The confidence (fusion weight, 0-1) of a point from the sweep's edge band (``DepthMap.edge``): the
+    #: rim pixels the edge rule keeps, among them what fattening the colour could not tell from a rim. The
+    #: site model counts such a point as this fraction of one (docs/sitemodel.md "Evidence"); others are 1.
+    edge_weight: float = 0.25
 
     @classmethod
     def from_config(cls, reg: RegistrationConfig) -> DenseParams:
@@ -36,13 +40,16 @@ class DenseParams:
         return cls(long_side=reg.densify_long_side, max_sources=reg.densify_sources,
                    sweep=SweepParams(n_planes=reg.densify_planes, horizontal_planes=reg.densify_horizontal_planes,
                                      window=reg.densify_window, min_ncc=reg.densify_min_ncc,
-                                     edge_band_px=reg.densify_edge_band_px, edge_rule=reg.densify_edge_rule))
+                                     edge_band_px=reg.densify_edge_band_px, edge_rule=reg.densify_edge_rule),
+                   edge_weight=reg.densify_edge_weight)
 
 
 @dataclass(frozen=True)
 class DenseCloud:
-    """``xyz`` (N, 3) float32 site frame, ``rgb`` (N, 3) uint8, ``score`` (N,) float32 (aggregated NCC);
-    empty with ``reason`` when the frame could not be densified; ``depth`` the depth map (or None)."""
+    """``xyz`` (N, 3) float32 site frame, ``rgb`` (N, 3) uint8, ``score`` (N,) float32 (aggregated NCC),
+    ``weight`` (N,) float32 the point's confidence for fusion (``DenseParams.edge_weight`` in the edge band,
+    1 elsewhere); empty with ``reason`` when the frame could not be densified; ``depth`` the depth map (or
+    None)."""
 
     xyz: np.ndarray
     rgb: np.ndarray
@@ -51,6 +58,7 @@ class DenseCloud:
     depth: DepthMap | None = None
     reason: str = ""
     time_s: float = 0.0
+    weight: np.ndarray = field(default_factory=lambda: np.zeros(0, np.float32))
 
     @property
     def n(self) -> int:
@@ -92,5 +100,8 @@ def densify_view(ref: View, ref_rgb: np.ndarray, candidates: Sequence[View], sce
     if not len(xyz):
         return _empty("no photo-consistent depth", t0, sources, dm)
     rgb = ref_rgb[vu[:, 0], vu[:, 1]]
+    weight = np.ones(len(xyz), np.float32)
+    if dm.edge is not None:
+        weight[dm.edge[vu[:, 0], vu[:, 1]]] = params.edge_weight
     return DenseCloud(xyz.astype(np.float32), np.ascontiguousarray(rgb, np.uint8), dm.score[vu[:, 0], vu[:, 1]],
-                      tuple(sources), dm, "", time.perf_counter() - t0)
+                      tuple(sources), dm, "", time.perf_counter() - t0, weight)

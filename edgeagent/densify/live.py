@@ -18,7 +18,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from edgeagent.cloudops import crop_aoi, voxel_downsample
+from edgeagent.cloudops import crop_aoi, voxel_downsample_weighted
 from edgeagent.densify.cloud import DenseCloud, DenseParams, densify_view
 from edgeagent.densify.planesweep import View
 from edgeagent.densify.views import frame_view, survey_view
@@ -144,11 +144,12 @@ class Densifier:
         if dense.n == 0:
             return dataclasses.replace(result, extras={**result.extras, "densify": note})
         keep = crop_aoi(dense.xyz, self.aoi)
-        xyz, rgb = voxel_downsample(dense.xyz[keep], dense.rgb[keep], self.voxel_m)
+        xyz, rgb, weight = voxel_downsample_weighted(dense.xyz[keep], dense.rgb[keep], dense.weight[keep], self.voxel_m)
         if len(xyz) > self.max_points:
             pick = np.random.default_rng(0).choice(len(xyz), self.max_points, replace=False)
-            xyz, rgb = xyz[pick], rgb[pick]
+            xyz, rgb, weight = xyz[pick], rgb[pick], weight[pick]
         note["points"] = len(xyz)
+        note["edge_points"] = int(np.count_nonzero(weight < 1.0))
         timings = {**result.timings_ms, "densify": 1e3 * dense.time_s}
-        return dataclasses.replace(result, cloud_xyz=xyz.astype(np.float32), cloud_rgb=rgb, timings_ms=timings,
-                                   extras={**result.extras, "densify": note})
+        return dataclasses.replace(result, cloud_xyz=xyz.astype(np.float32), cloud_rgb=rgb, cloud_weight=weight,
+                                   timings_ms=timings, extras={**result.extras, "densify": note})

@@ -116,12 +116,15 @@ class SweepParams:
 @dataclass(frozen=True)
 class DepthMap:
     """``depth`` (H, W) float32 metres, NaN where no depth was kept; ``score`` the aggregated NCC there;
-    ``support`` the number of sources that agree; ``planes`` the inverse-depth samples used."""
+    ``support`` the number of sources that agree; ``planes`` the inverse-depth samples used; ``edge`` (H, W)
+    bool: the kept depths in the edge band (``edge_band_px`` of a farther depth: the rim pixels the edge rule
+    kept, and what fattening it could not tell from them), all False with no band."""
 
     depth: np.ndarray
     score: np.ndarray
     support: np.ndarray
     planes: np.ndarray
+    edge: np.ndarray | None = None
 
     @property
     def valid(self) -> np.ndarray:
@@ -218,7 +221,7 @@ def plane_sweep(ref: View, sources: Sequence[View], depth_min: float, depth_max:
     inv = np.linspace(1.0 / depth_min, 1.0 / depth_max, n)  # near to far
     nan = np.full((h, w), np.nan, np.float32)
     if len(sources) < params.min_sources:
-        return DepthMap(nan, nan.copy(), np.zeros((h, w), np.int8), inv)
+        return DepthMap(nan, nan.copy(), np.zeros((h, w), np.int8), inv, np.zeros((h, w), bool))
     n_front = np.array([0.0, 0.0, 1.0])
     k_inv = np.linalg.inv(np.asarray(ref.K, np.float64))
     u, v = np.meshgrid(np.arange(w, dtype=np.float64), np.arange(h, dtype=np.float64))
@@ -231,6 +234,7 @@ def plane_sweep(ref: View, sources: Sequence[View], depth_min: float, depth_max:
         dots = rays @ n_up
         families.append((n_up, zs - cz, lambda d: d / dots))
     best_depth, best_score, best_support = nan.copy(), nan.copy(), np.zeros((h, w), np.int8)
+    edge = np.zeros((h, w), bool)
     for normal, offsets, depth_of in families:
         depth, score, support = _sweep(ref, sources, normal, offsets, depth_of, depth_min, depth_max, params)
         better = np.isfinite(depth) & ~(score <= best_score)  # NaN best_score counts as worse
@@ -238,12 +242,14 @@ def plane_sweep(ref: View, sources: Sequence[View], depth_min: float, depth_max:
     if params.edge_band_px > 0:
         jump = params.edge_jump_planes * (inv[0] - inv[-1]) / max(n - 1, 1)
         inv_depth = _inverse(best_depth, params.speckle_px)  # the band and the colour rule share it
-        drop = _edge_band(inv_depth, params.edge_band_px, jump)
-        if params.edge_rule == "colour" and drop.any():
-            drop = _far_coloured(inv_depth, drop, ref.image if colour is None else colour,
+        edge = _edge_band(inv_depth, params.edge_band_px, jump)
+        drop = edge
+        if params.edge_rule == "colour" and edge.any():
+            drop = _far_coloured(inv_depth, edge, ref.image if colour is None else colour,
                                  params.edge_band_px + params.window // 2, jump)
         best_depth[drop], best_score[drop], best_support[drop] = np.nan, np.nan, 0
-    return DepthMap(best_depth, best_score, best_support, inv)
+        edge = edge & ~drop
+    return DepthMap(best_depth, best_score, best_support, inv, edge)
 
 
 def _inverse(depth: np.ndarray, hole_px: int) -> np.ndarray:

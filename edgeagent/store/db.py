@@ -466,7 +466,7 @@ class Store(ReadAPI):
         xyz = np.asarray(result.cloud_xyz).reshape(-1, 3)
         with_cloud = result.ok and len(xyz) > 0
         if with_cloud:
-            blob = encode_cloud(xyz, result.cloud_rgb)
+            blob = encode_cloud(xyz, result.cloud_rgb, result.cloud_weight)
             lo = xyz.min(axis=0).astype(float)
             hi = xyz.max(axis=0).astype(float)
         with self._write(f"saving a registration of camera {camera!r}") as c:
@@ -487,15 +487,16 @@ class Store(ReadAPI):
         return rid
 
     def replace_cloud(self, registration_id: int, xyz: Any, rgb: Any, *, extras: dict[str, Any] | None = None,
-                      timings_ms: dict[str, float] | None = None) -> bool:
-        """Make ``xyz`` (N,3 float32, site frame, m) / ``rgb`` (N,3 uint8) the cloud of an ok registration
-        (the daemon's dense cloud, made after the sparse one was stored), and with it the row's ``extras``
+                      timings_ms: dict[str, float] | None = None, weight: Any = None) -> bool:
+        """Make ``xyz`` (N,3 float32, site frame, m) / ``rgb`` (N,3 uint8) / ``weight`` (N,) confidences or None
+        the cloud of an ok registration (the daemon's dense cloud, made after the sparse one was stored), and with
+        it the row's ``extras``
         and ``timings_ms`` when given; one transaction. False when the registration is gone (retention) or
         is not ok; nothing is written then."""
         xyz = np.asarray(xyz, dtype=np.float32).reshape(-1, 3)
         if len(xyz) == 0:
             return False
-        blob = encode_cloud(xyz, rgb)
+        blob = encode_cloud(xyz, rgb, weight)
         lo = xyz.min(axis=0).astype(float)
         hi = xyz.max(axis=0).astype(float)
         with self._write(f"replacing the cloud of registration {registration_id}") as c:

@@ -114,13 +114,15 @@ class RegistrationRow:
 
 @dataclass(frozen=True)
 class Cloud:
-    """A stored cloud: site-frame xyz float32 (N,3) metres, rgb uint8 (N,3)."""
+    """A stored cloud: site-frame xyz float32 (N,3) metres, rgb uint8 (N,3); ``weight`` (N,) float32 the points'
+    confidences for the site model, None when every point weighs 1 (:mod:`edgeagent.store.blobs`)."""
 
     registration_id: int
     camera: str
     time: float
     xyz: np.ndarray
     rgb: np.ndarray
+    weight: np.ndarray | None = None
 
     @property
     def point_count(self) -> int:

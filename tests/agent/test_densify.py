@@ -46,6 +46,10 @@ def test_pnp_frames_get_dense_clouds_that_lie_on_the_site(sim_tiny, reference_ti
         if densify == "mvs":
             note = rows[1].extras["densify"]
             assert note["points"] == len(clouds[1].xyz) and len(note["sources"]) >= 2, note
+            # The edge band's points are stored with their lower fusion weight (the rest weigh 1).
+            w = clouds[1].weight
+            assert w is not None and int((w < 1).sum()) == note["edge_points"] > 0, note
+            assert 0 < note["edge_points"] < 0.5 * note["points"] and w.min() >= 0.25 - 1 / 255, note
             # The cloud lies on the site's true surface.
             mesh = o3d.t.geometry.TriangleMesh.from_legacy(o3d.io.read_triangle_mesh(str(Path(sim_tiny) / "gt" / "mesh_0.ply")))
             scene = o3d.t.geometry.RaycastingScene()

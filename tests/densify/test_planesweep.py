@@ -190,6 +190,15 @@ def test_the_background_beside_a_silhouette_does_not_take_the_foreground_depth()
 
     (fat_off, box_off), (fat_drop, box_drop) = nearer_than_truth(0, "drop"), nearer_than_truth(2, "drop")
     fat_colour, box_colour = nearer_than_truth(3, "colour")  # the default
+    # What the colour rule keeps of the band is marked (the site model weighs it less): kept depths only, next to
+    # a farther one; none without a band.
+    dm = plane_sweep(ref, sources, 8.0, 80.0, SweepParams(n_planes=96))
+    assert dm.edge.any() and not (dm.edge & ~dm.valid).any()
+    assert dm.edge.sum() < 0.2 * dm.valid.sum()
+    from edgeagent.densify.planesweep import near_edge
+    jump = 2.0 * (dm.planes[0] - dm.planes[-1]) / (len(dm.planes) - 1)
+    assert not (dm.edge & ~near_edge(dm.depth, 3 + 1, jump, SweepParams().speckle_px)).any()
+    assert not plane_sweep(ref, sources, 8.0, 80.0, SweepParams(n_planes=96, edge_band_px=0)).edge.any()
     # Edge fattening: ground beside the box given the box's depth (more than 3 % nearer than the truth).
     assert fat_off >= 10 and fat_drop <= 0.2 * fat_off, (fat_off, fat_drop)
     assert box_drop > 0.6 * box_off  # the box keeps most of its points: only its rim goes
@@ -216,10 +225,12 @@ def test_the_edge_keys_reach_the_sweep_and_a_wrong_rule_is_named():
     from edgeagent.config import ConfigError, parse_config
     from edgeagent.densify.cloud import DenseParams
 
-    default = DenseParams.from_config(parse_config("").registration).sweep
-    assert (default.edge_band_px, default.edge_rule) == (3, "colour")
-    cfg = parse_config('[registration]\ndensify_edge_band_px = 2\ndensify_edge_rule = "drop"\n')
-    sweep = DenseParams.from_config(cfg.registration).sweep
-    assert (sweep.edge_band_px, sweep.edge_rule) == (2, "drop")
+    default = DenseParams.from_config(parse_config("").registration)
+    assert (default.sweep.edge_band_px, default.sweep.edge_rule, default.edge_weight) == (3, "colour", 0.25)
+    cfg = parse_config('[registration]\ndensify_edge_band_px = 2\ndensify_edge_rule = "drop"\ndensify_edge_weight = 1.0\n')
+    params = DenseParams.from_config(cfg.registration)
+    assert (params.sweep.edge_band_px, params.sweep.edge_rule, params.edge_weight) == (2, "drop", 1.0)
     with pytest.raises(ConfigError, match=r"registration\.densify_edge_rule.*'erode'"):
         parse_config('[registration]\ndensify_edge_rule = "erode"\n', "site.toml")
+    with pytest.raises(ConfigError, match=r"registration\.densify_edge_weight.*1\.5"):
+        parse_config('[registration]\ndensify_edge_weight = 1.5\n', "site.toml")

@@ -93,6 +93,9 @@ def test_where_the_survey_disagrees_one_live_view_is_the_evidence_there_is():
     rgb = np.zeros((*ref.image.shape, 3), np.uint8)
     two_votes = densify_view(ref, rgb, [live, *survey], _ground_points(), DenseParams(sweep=sweep))
     assert two_votes.depth is not None
+    # Each point's fusion weight: the edge band's depths a quarter (DenseParams.edge_weight), the rest 1.
+    assert len(two_votes.weight) == two_votes.n and set(np.unique(two_votes.weight)) == {0.25, 1.0}
+    assert int((two_votes.weight < 1).sum()) == int(two_votes.depth.edge.sum())
     off = SweepParams(**{**sweep.__dict__, "changed_min_ncc": 0.0})
     strict = densify_view(ref, rgb, [live, *survey], _ground_points(), DenseParams(sweep=off))
     box_px = int((np.abs(gt - render(K(), ref.R, ref.t)[1]) > 0.1).sum())

@@ -39,6 +39,25 @@ def test_voxel_size_is_checked_and_empty_clouds_pass():
     assert v.shape == (0, 3) and v.dtype == np.float32 and c.dtype == np.uint8
 
 
+def test_weights_come_out_as_each_voxels_mean_and_a_wrong_count_is_named():
+    from edgeagent.cloudops import voxel_downsample_weighted
+
+    rng = np.random.default_rng(0)
+    xyz = rng.uniform(0, 2, (500, 3)).astype(np.float32)
+    rgb = rng.integers(0, 255, (500, 3)).astype(np.uint8)
+    w = rng.choice([0.25, 1.0], 500)
+    v, c, vw = voxel_downsample_weighted(xyz, rgb, w, 0.5)
+    v0, c0 = voxel_downsample(xyz, rgb, 0.5)
+    assert np.array_equal(v, v0) and np.array_equal(c, c0) and vw.dtype == np.float32
+    cells = np.floor(xyz / 0.5).astype(int)
+    for i in rng.choice(len(v), 10, replace=False):
+        inside = (cells == np.floor(v[i] / 0.5).astype(int)).all(axis=1)
+        assert vw[i] == pytest.approx(w[inside].mean(), abs=1e-6)
+    assert voxel_downsample_weighted(xyz, rgb, None, 0.5)[2] is None
+    with pytest.raises(BadInputError, match="500 points but 499 weights"):
+        voxel_downsample_weighted(xyz, rgb, w[:-1], 0.5)
+
+
 def test_crop_is_inclusive_and_empty_keeps_all():
     xyz = np.array([[0, 0, 0], [1, 1, 9], [1.01, 0, 0], [0, -0.01, 0]], np.float32)
     assert crop_aoi(xyz, (0, 0, 1, 1)).tolist() == [True, True, False, False]

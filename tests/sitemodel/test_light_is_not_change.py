@@ -18,9 +18,13 @@ them. With the plane sweep dropping the near side of occluding edges (``densify_
 weights-free path's added recall 0.831 -> 0.568 on small seed 1, so it is not the default; its case is tested
 here. The default (2026-12-24: a 3 px band, dropping only the pixels coloured like the far side) keeps that
 recall (0.821) and takes the light voxels from 169 and 58 to **70 and 23** on the tiny site with closed form
-boxes, but it also takes the control's noise from 0 and 25 to 0 and 0, so both orders miss the limit: strict
-xfails, with their figures. With the sim's open column forms (the fixture since): 159 and 44 without the rule,
-**98 and 29** with it, the control 0 and 0 both ways (docs/sitemodel.md).
+boxes, but it also takes the control's noise from 0 and 25 to 0 and 0, so both orders missed the limit. With
+the sim's open column forms (the fixture since): 159 and 44 without the rule, 98 and 29 with it, the control 0
+and 0 both ways. What was left lay in the band itself: fattening at a slab's edge over soil where a shadow
+stripe crosses both sides, so the colours cannot tell the sides apart. Since 2026-12-25 a depth the rule keeps
+in the band is a quarter of a point's evidence in the site model (``registration.densify_edge_weight = 0.25``,
+the points' weights stored with their cloud): a voxel only rims reach is not a surface on its own. Light:
+**0 and 0**, the control 0 and 0 (docs/sitemodel.md "Evidence").
 """
 
 from __future__ import annotations
@@ -57,7 +61,7 @@ def _fused(site_dir, reference, order, sweep=None):
         for hour in range(3):  # the same light for two hours
             t = day * DAY + hour * 3600.0
             dense = dens.densify("jib", rgb, res, now=t)
-            model.fuse(dense.cloud_xyz, dense.camera_centre, t, "jib")
+            model.fuse(dense.cloud_xyz, dense.camera_centre, t, "jib", dense.cloud_weight)
     params = ChangeParams(min_persist_s=SiteModelConfig().min_persist_s)
     return extract_changes(model, since=DAY - 1800.0, params=params)
 
@@ -66,14 +70,9 @@ def _voxels(ch) -> int:
     return len(ch.added_xyz) + len(ch.removed_xyz)
 
 
-def _missed(measured: str):
-    return pytest.mark.xfail(strict=True, reason=f"light still becomes change with the default edge rule: {measured} "
-                             "against the control's 0 (module docstring)")
-
-
 @pytest.mark.parametrize(("order", "edge"), [
-    pytest.param((3, 4), None, id="low-sun-then-clear", marks=_missed("low sun then clear, measured 98 voxels")),
-    pytest.param((4, 3), None, id="clear-then-low-sun", marks=_missed("clear then low sun, measured 29 voxels")),
+    pytest.param((3, 4), None, id="low-sun-then-clear"),
+    pytest.param((4, 3), None, id="clear-then-low-sun"),
     pytest.param((3, 4), (2, "drop"), id="low-sun-then-clear-edge-band"),
 ])
 def test_a_shadow_that_moved_is_not_a_change(sim_tiny_conditions, sim_tiny, reference_tiny, order, edge):

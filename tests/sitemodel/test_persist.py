@@ -86,3 +86,33 @@ def test_a_stored_model_of_another_grid_is_rebuilt(tmp_path):
         assert how == "stored" and kept.n_clouds == 0
         rebuilt, how = load_or_build(s, AOI, PARAMS)
         assert how == "rebuilt" and rebuilt.n_clouds == 12
+
+
+def test_the_points_weights_are_stored_with_their_cloud_and_fused_again_on_rebuild(tmp_path):
+    """A dense cloud's edge-band points weigh less (registration.densify_edge_weight): the weights go into the
+    store with the cloud (a byte a point), and the model rebuilt from the store is the one fused live."""
+    from dataclasses import replace
+
+    path = tmp_path / "site.db"
+    live = SiteModel.create(AOI, PARAMS)
+    t = 1000.0
+    with Store.open(path) as s:
+        for name in ("a", "b"):
+            s.upsert_camera(CameraConfig(name=name, url="rtsp://127.0.0.1/x"))
+        for boxes in ([], [BOX]):
+            for _ in range(3):
+                for cam, name in ((CAM_A, "a"), (CAM_B, "b")):
+                    t += 1200.0
+                    cloud = see(cam, boxes, noise_m=0.02, seed=int(t))
+                    # The box's points a fifth of one (51 / 255: what a byte stores exactly), the ground's 1.
+                    w = np.where(cloud[:, 2] > 0.1, np.float32(51) / np.float32(255), np.float32(1)).astype(np.float32)
+                    rid = s.add_registration(name, replace(_result(cam, cloud), cloud_weight=w), time=t)
+                    live.fuse(cloud.astype(np.float32), cam[0], t, name, w, seed=rid)
+    with StoreReader(path) as r:
+        clouds = r.clouds()
+        rebuilt = build_from_store(r, AOI, PARAMS)
+    # The ground-only clouds weigh 1 throughout: stored as before, without weights.
+    assert [c.weight is None for c in clouds] == [True] * 6 + [False] * 6
+    assert np.all(np.isin(clouds[-1].weight, [np.float32(51) / np.float32(255), 1.0]))
+    for k in ("keys", "logodds", "hits", "free"):
+        np.testing.assert_array_equal(rebuilt.rows()[k], live.rows()[k], err_msg=k)

@@ -63,6 +63,28 @@ def test_add_registration_row_and_cloud(store):
     assert bounds == {"min_x": 0.0, "max_z": 14.0}
 
 
+def test_a_clouds_point_weights_are_stored_with_it_in_a_byte_a_point(store):
+    from edgeagent.store.blobs import decode_cloud_weighted, encode_cloud
+
+    res = _ok_result()
+    assert store.cloud(store.add_registration("cam", res, time=100.0)).weight is None  # no weights: all 1
+    w = np.array([1.0, 0.25, 1.0, 0.0, 0.5], np.float32)
+    rid = store.add_registration("cam", dataclasses.replace(res, cloud_weight=w), time=101.0)
+    np.testing.assert_allclose(store.cloud(rid).weight, w, atol=0.5 / 255)
+    size = store.query("SELECT length(data) AS n FROM clouds WHERE registration_id = ?", [rid])[0]["n"]
+    assert size == 5 * 16
+    # The daemon's dense cloud replaces the sparse one with its weights; all 1 is stored as a cloud without.
+    assert store.replace_cloud(rid, res.cloud_xyz, res.cloud_rgb, weight=np.ones(5))
+    assert store.cloud(rid).weight is None
+    assert store.query("SELECT length(data) AS n FROM clouds WHERE registration_id = ?", [rid])[0]["n"] == 5 * 15
+    assert store.replace_cloud(rid, res.cloud_xyz, res.cloud_rgb, weight=w[::-1])
+    np.testing.assert_allclose(store.cloud(rid).weight, w[::-1], atol=0.5 / 255)
+    with pytest.raises(ValueError, match="5 points but 4 weights"):
+        encode_cloud(res.cloud_xyz, res.cloud_rgb, w[:4])
+    with pytest.raises(ValueError, match="cloud blob has 79 bytes, expected 75 \\(or 80 with weights\\) for 5 points"):
+        decode_cloud_weighted(b"\0" * 79, 5)
+
+
 def test_gate_and_sim3_verdict_are_columns(store):
     # 2dfm-ransac on pnp's adopted pose: pnp's gate decided; the Sim3's failing verdict is kept beside it.
     res = dataclasses.replace(_ok_result(), method="2dfm-ransac", gate="pnp",
