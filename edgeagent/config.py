@@ -216,7 +216,8 @@ class RegistrationConfig:
     densify_edge_band_px: int = 3
     densify_edge_rule: Literal["colour", "drop"] = "colour"
     #: What a depth the rule keeps in that band counts for in the site model (0-1 of an interior point's
-    #: evidence; docs/sitemodel.md "Evidence"): the band holds the rims, and the fattening colour missed.
+    #: evidence; docs/sitemodel.md "Evidence of a rim"): the band holds the rims, and the fattening colour missed;
+    #: a voxel only such depths reach counts once a second camera reaches it too. 1: as any depth.
     densify_edge_weight: float = 0.25
     #: Frames kept per camera as sources for later frames, and how long they stay valid (s).
     densify_keep_per_camera: int = 3

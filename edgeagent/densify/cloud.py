@@ -31,7 +31,8 @@ class DenseParams:
     sweep: SweepParams = field(default_factory=SweepParams)
     #: The confidence (fusion weight, 0-1) of a point from the sweep's edge band (``DepthMap.edge``): the
     #: rim pixels the edge rule keeps, among them what fattening the colour could not tell from a rim. The
-    #: site model counts such a point as this fraction of one (docs/sitemodel.md "Evidence"); others are 1.
+    #: site model counts such a point as this fraction of one, and a voxel only such points reach once a second
+    #: camera reaches it too (docs/sitemodel.md "Evidence of a rim"); others are 1.
     edge_weight: float = 0.25
 
     @classmethod

@@ -16,8 +16,16 @@ Per row: the flat voxel index, log-odds, the frames that hit it (``hits``), the 
 its last hit (``free``), the frames that saw through it since the row was created (``passes``, never reset by a
 hit: with ``hits``, the share of the times it was seen that it was occupied; :data:`PASSES_UNKNOWN` on a row
 loaded from a model saved before it was kept), first and last hit (UNIX s), the last occupied/free transition
-(``changed``, UNIX s), and two bitmasks of cameras (up to 32): those that ever hit it and those that saw
-through it since its last hit.
+(``changed``, UNIX s), and three bitmasks of cameras (up to 32): those that ever hit it, those that saw
+through it since its last hit, and those whose frames reached it only weakly (``weak_cams``, below).
+
+**Weak hits.** A frame's points carry confidences (``weights``; a dense cloud's edge-band depths weigh less,
+docs/sitemodel.md "Evidence of a rim"). A voxel whose points are enough by count but not by weight is a *weak
+hit*: only the edge band reaches it, a rim or the background fattened beside a silhouette. Fattening is the
+camera's own (it lies along that camera's rays beside the silhouette it sees, elsewhere for another camera); a
+rim is where it is for every camera. So a weak hit counts as a hit once another camera has hit the voxel or
+reached it weakly; until then it is no evidence either way: it records its camera in ``weak_cams``, casts no
+ray (a fattened depth is nearer than what its pixel sees) and is not carved by its own frame.
 
 **Known free** (:meth:`SiteModel.first_crossed`): beside the rows, a second dense array over the grid holds,
 per voxel, the first time (UNIX s, whole seconds) a camera's ray crossed it while that frame did not hit it:
@@ -53,12 +61,12 @@ NEVER_CROSSED = np.uint32(0xFFFFFFFF)
 #: that saw through it before then were never counted). Counts saturate one below it.
 PASSES_UNKNOWN = 0xFFFF
 _FIELDS = ("keys", "logodds", "hits", "free", "passes", "first_seen", "last_seen", "changed", "hit_cams", "free_cams",
-           "seeded")
+           "seeded", "weak_cams")
 _DTYPES = {"keys": np.int64, "logodds": np.float32, "hits": np.uint16, "free": np.uint16, "passes": np.uint16,
            "first_seen": np.float64, "last_seen": np.float64, "changed": np.float64, "hit_cams": np.uint32,
-           "free_cams": np.uint32, "seeded": np.uint8}  # fmt: skip
+           "free_cams": np.uint32, "seeded": np.uint8, "weak_cams": np.uint32}  # fmt: skip
 #: Row fields a model saved by an older edgeagent may lack, and what its rows get instead.
-_OPTIONAL = {"passes": PASSES_UNKNOWN}
+_OPTIONAL = {"passes": PASSES_UNKNOWN, "weak_cams": 0}
 
 
 @dataclass(frozen=True)
@@ -256,16 +264,33 @@ class SiteModel:
             weights = np.clip(np.asarray(weights, np.float64).reshape(-1)[finite], 0.0, 1.0)
         bit = self.camera_bit(camera)
         self.centres[camera] = [float(v) for v in centre]
-        keys, w = hit_voxels(self.grid, xyz, weights)
+        all_keys, w = hit_voxels(self.grid, xyz, weights)
         need = max(p.min_points, p.min_points_rel * float(np.median(w))) if len(w) else p.min_points
-        keys = keys[w >= need]
-        # Rays to the hit voxels' centres (one per voxel: the points of a voxel carve nearly the same voxels).
+        strong = w >= need
+        keys, weak_keys = all_keys[strong], all_keys[:0]
+        if weights is not None and len(all_keys):
+            # Weak hits (module docstring): enough points by count, not by weight; a hit where another camera has
+            # hit the voxel or reached it weakly before, else only recorded.
+            _, count = hit_voxels(self.grid, xyz)
+            weak = ~strong & (count >= max(p.min_points, p.min_points_rel * float(np.median(count))))
+            cand = all_keys[weak]
+            rows_c = self._index[cand].astype(np.int64)
+            seen_by = np.zeros(len(cand), np.uint32)
+            has = rows_c >= 0
+            seen_by[has] = self._rows["hit_cams"][rows_c[has]] | self._rows["weak_cams"][rows_c[has]]
+            other = (seen_by & ~np.uint32(bit)) != 0
+            keys = np.sort(np.concatenate([keys, cand[other]]))
+            weak_keys = cand[~other]
+        touched = np.concatenate([keys, weak_keys])
+        # Rays to the hit voxels' centres (one per voxel: the points of a voxel carve nearly the same voxels); none
+        # to a weak hit's (module docstring).
         targets = keys
         if len(targets) > p.max_rays:
             targets = np.sort(np.random.default_rng(seed).choice(targets, p.max_rays, replace=False))
-        new_keys = keys[self._index[keys] < 0]
+        new_keys = touched[self._index[touched] < 0]
         self._add_rows(new_keys)
         hit_rows = self._index[keys].astype(np.int64)
+        weak_rows = self._index[weak_keys].astype(np.int64)
         # Nothing above the highest voxel that two frames or more have hit can be carved: the walk stops there
         # (a one-frame outlier high in the air neither raises it nor could ever make a change).
         z_top = self.grid.lo[2] + (self._k_top + 1) * self.grid.voxel_m
@@ -280,6 +305,7 @@ class SiteModel:
         free_rows = self._index[crossed]
         is_hit = np.zeros(self._n + 1, bool)  # per row (the last entry stands for "no row": never hit)
         is_hit[hit_rows] = True
+        is_hit[weak_rows] = True
         self._mark_crossed(crossed[~is_hit[free_rows]], when)
         self._mark_crossed(above[~is_hit[self._index[above]]], when)
         free_rows = free_rows[free_rows >= 0]
@@ -288,6 +314,7 @@ class SiteModel:
         mark = np.zeros(self._n, bool)
         mark[free_rows] = True
         mark[hit_rows] = False
+        mark[weak_rows] = False
         free_rows = np.flatnonzero(mark)
         r = self._rows
         before = r["logodds"][: self._n] > 0
@@ -307,6 +334,7 @@ class SiteModel:
         r["first_seen"][hit_rows] = np.where(np.isnan(fs), when, fs)
         r["last_seen"][hit_rows] = when
         r["hit_cams"][hit_rows] |= np.uint32(bit)
+        r["weak_cams"][weak_rows] |= np.uint32(bit)
         r["free_cams"][free_rows] |= np.uint32(bit)
         after = r["logodds"][: self._n] > 0
         flipped = np.flatnonzero(before != after)

@@ -23,8 +23,9 @@ the sim's open column forms (the fixture since): 159 and 44 without the rule, 98
 and 0 both ways. What was left lay in the band itself: fattening at a slab's edge over soil where a shadow
 stripe crosses both sides, so the colours cannot tell the sides apart. Since 2026-12-25 a depth the rule keeps
 in the band is a quarter of a point's evidence in the site model (``registration.densify_edge_weight = 0.25``,
-the points' weights stored with their cloud): a voxel only rims reach is not a surface on its own. Light:
-**0 and 0**, the control 0 and 0 (docs/sitemodel.md "Evidence").
+the points' weights stored with their cloud), and a voxel only such depths reach is a weak hit, which counts
+once a second camera reaches it (fattening is one camera's own; this site has one). Light: **0 and 0**, the
+control 0 and 0 (docs/sitemodel.md "Evidence of a rim").
 """
 
 from __future__ import annotations

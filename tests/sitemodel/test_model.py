@@ -178,3 +178,51 @@ def test_depth_noise_in_front_of_a_removed_box_is_not_removed_with_it():
     assert removed
     for r in removed:
         assert np.all(np.array(r.bbox_min) >= lo - V - 1e-9) and np.all(np.array(r.bbox_max) <= hi + V + 1e-9), r
+
+
+def _box_points(n_per_voxel: int, lo=(2.0, 2.0, 1.0), size=(1.0, 1.0, 0.25)) -> np.ndarray:
+    """``n_per_voxel`` points in each 0.25 m voxel of a thin box (a rim, say), voxel centres +- 5 cm."""
+    rng = np.random.default_rng(n_per_voxel)
+    c = np.stack(np.meshgrid(*(np.arange(a + V / 2, a + s, V) for a, s in zip(lo, size, strict=True)),
+                             indexing="ij"), -1).reshape(-1, 3)
+    return np.repeat(c, n_per_voxel, axis=0) + rng.uniform(-0.05, 0.05, (len(c) * n_per_voxel, 3))
+
+
+def test_a_voxel_only_the_edge_band_reaches_counts_once_a_second_camera_reaches_it():
+    """Weak hits (SiteModel docstring): points enough by count, not by weight. One camera alone never makes
+    them occupied (its own fattening repeats frame after frame); a second camera's reaching them does."""
+    ground = see(CAM_A, [])
+    rim = _box_points(3)
+    xyz = np.concatenate([ground, rim])
+    w = np.concatenate([np.ones(len(ground)), np.full(len(rim), 0.25)])  # 3 x 0.25 < 1 point
+    model = SiteModel.create(AOI, PARAMS)
+    rim_keys = np.unique(model.grid.flat(model.grid.ijk(rim)[0]))
+    for t in range(6):
+        model.fuse(xyz, CAM_A[0], float(t), "a", w)
+    rows = model.row_of(rim_keys)
+    r = model.rows()
+    assert (rows >= 0).all() and (r["hits"][rows] == 0).all() and (r["logodds"][rows] == 0).all()
+    assert (r["weak_cams"][rows] == 1).all() and (r["hit_cams"][rows] == 0).all()
+    # With weight 1 the same points are hits at once: the weight is what held them back.
+    plain = SiteModel.create(AOI, PARAMS)
+    plain.fuse(xyz, CAM_A[0], 0.0, "a")
+    assert (plain.rows()["hits"][plain.row_of(rim_keys)] == 1).all()
+    # A second camera's weak hits count: the rim is where it is for every camera.
+    model.fuse(np.concatenate([see(CAM_B, []), rim]), CAM_B[0], 10.0, "b",
+               np.concatenate([np.ones(len(see(CAM_B, []))), np.full(len(rim), 0.25)]))
+    r = model.rows()
+    assert (r["hits"][rows] == 1).all() and (r["logodds"][rows] > 0).all() and (r["hit_cams"][rows] == 2).all()
+    # ... and so do the first camera's from then on.
+    model.fuse(xyz, CAM_A[0], 11.0, "a", w)
+    assert (model.rows()["hits"][rows] == 2).all()
+    # The weak cameras survive a save and load; a model saved before they were kept loads with none.
+    meta, data = model.to_bytes()
+    back = SiteModel.from_bytes(meta, data)
+    np.testing.assert_array_equal(back.rows()["weak_cams"], model.rows()["weak_cams"])
+    import io
+
+    with np.load(io.BytesIO(data)) as z:
+        old = {k: z[k] for k in z.files if k != "weak_cams"}
+    buf = io.BytesIO()
+    np.savez_compressed(buf, **old)
+    assert not SiteModel.from_bytes(meta, buf.getvalue()).rows()["weak_cams"].any()
