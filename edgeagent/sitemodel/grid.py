@@ -17,7 +17,7 @@ import numpy as np
 from edgeagent.config import MAX_SITEMODEL_INDEX_BYTES, SITEMODEL_INDEX_BYTES_PER_VOXEL, voxel_grid_shape
 from edgeagent.errors import SiteModelError
 
-__all__ = ["Grid", "free_voxels", "hit_voxels"]
+__all__ = ["Grid", "free_voxels", "hit_voxels", "hit_voxels_counted"]
 
 
 @dataclass(frozen=True)
@@ -103,11 +103,22 @@ class Grid:
 def hit_voxels(grid: Grid, xyz: np.ndarray, weights: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """The voxels holding points: unique flat indices (M,) and the summed point weight in each (M,) (1 per point
     when ``weights`` is None). Points outside the box are ignored."""
+    keys, summed, _ = hit_voxels_counted(grid, xyz, weights)
+    return keys, summed
+
+
+def hit_voxels_counted(grid: Grid, xyz: np.ndarray,
+                       weights: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`hit_voxels` with, third, the number of points in each voxel (M,) float64 (its summed weight too
+    when ``weights`` is None)."""
     q, inside = grid.ijk(xyz)
     flat = grid.flat(q[inside])
-    w = None if weights is None else np.asarray(weights, np.float64).reshape(-1)[inside]
     keys, inv = np.unique(flat, return_inverse=True)
-    return keys, np.bincount(inv, weights=w, minlength=len(keys)).astype(np.float64)
+    count = np.bincount(inv, minlength=len(keys)).astype(np.float64)
+    if weights is None:
+        return keys, count, count
+    w = np.asarray(weights, np.float64).reshape(-1)[inside]
+    return keys, np.bincount(inv, weights=w, minlength=len(keys)).astype(np.float64), count
 
 
 def free_voxels(

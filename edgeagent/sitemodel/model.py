@@ -49,7 +49,7 @@ from dataclasses import asdict, dataclass, field
 import numpy as np
 
 from edgeagent.errors import SiteModelError
-from edgeagent.sitemodel.grid import Grid, free_voxels, hit_voxels
+from edgeagent.sitemodel.grid import Grid, free_voxels, hit_voxels, hit_voxels_counted
 
 __all__ = ["SiteModelParams", "SiteModel", "FuseReport", "MAX_CAMERAS", "PASSES_UNKNOWN"]
 
@@ -264,14 +264,13 @@ class SiteModel:
             weights = np.clip(np.asarray(weights, np.float64).reshape(-1)[finite], 0.0, 1.0)
         bit = self.camera_bit(camera)
         self.centres[camera] = [float(v) for v in centre]
-        all_keys, w = hit_voxels(self.grid, xyz, weights)
+        all_keys, w, count = hit_voxels_counted(self.grid, xyz, weights)
         need = max(p.min_points, p.min_points_rel * float(np.median(w))) if len(w) else p.min_points
         strong = w >= need
         keys, weak_keys = all_keys[strong], all_keys[:0]
         if weights is not None and len(all_keys):
             # Weak hits (module docstring): enough points by count, not by weight; a hit where another camera has
             # hit the voxel or reached it weakly before, else only recorded.
-            _, count = hit_voxels(self.grid, xyz)
             weak = ~strong & (count >= max(p.min_points, p.min_points_rel * float(np.median(count))))
             cand = all_keys[weak]
             rows_c = self._index[cand].astype(np.int64)

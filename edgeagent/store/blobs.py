@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["encode_cloud", "decode_cloud", "decode_cloud_weighted"]
+__all__ = ["encode_cloud", "decode_cloud"]
 
 
 def encode_cloud(xyz: np.ndarray, rgb: np.ndarray, weight: np.ndarray | None = None) -> bytes:
@@ -28,7 +28,7 @@ def encode_cloud(xyz: np.ndarray, rgb: np.ndarray, weight: np.ndarray | None = N
     return blob if bool(np.all(q == 255)) else blob + q.tobytes()
 
 
-def decode_cloud_weighted(blob: bytes, point_count: int) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+def decode_cloud(blob: bytes, point_count: int) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
     """Unpack a BLOB into ``(xyz float32 (N,3), rgb uint8 (N,3), weight float32 (N,) or None)``; raise
     ValueError if its size is neither 15 nor 16 bytes a point."""
     if len(blob) not in (point_count * 15, point_count * 16):
@@ -40,9 +40,3 @@ def decode_cloud_weighted(blob: bytes, point_count: int) -> tuple[np.ndarray, np
     if len(blob) == point_count * 16 and point_count:
         weight = np.frombuffer(blob, dtype=np.uint8, offset=point_count * 15).astype(np.float32) / np.float32(255.0)
     return xyz, rgb, weight
-
-
-def decode_cloud(blob: bytes, point_count: int) -> tuple[np.ndarray, np.ndarray]:
-    """:func:`decode_cloud_weighted` without the weights."""
-    xyz, rgb, _ = decode_cloud_weighted(blob, point_count)
-    return xyz, rgb

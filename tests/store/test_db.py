@@ -64,7 +64,7 @@ def test_add_registration_row_and_cloud(store):
 
 
 def test_a_clouds_point_weights_are_stored_with_it_in_a_byte_a_point(store):
-    from edgeagent.store.blobs import decode_cloud_weighted, encode_cloud
+    from edgeagent.store.blobs import decode_cloud, encode_cloud
 
     res = _ok_result()
     assert store.cloud(store.add_registration("cam", res, time=100.0)).weight is None  # no weights: all 1
@@ -82,7 +82,7 @@ def test_a_clouds_point_weights_are_stored_with_it_in_a_byte_a_point(store):
     with pytest.raises(ValueError, match="5 points but 4 weights"):
         encode_cloud(res.cloud_xyz, res.cloud_rgb, w[:4])
     with pytest.raises(ValueError, match="cloud blob has 79 bytes, expected 75 \\(or 80 with weights\\) for 5 points"):
-        decode_cloud_weighted(b"\0" * 79, 5)
+        decode_cloud(b"\0" * 79, 5)
 
 
 def test_gate_and_sim3_verdict_are_columns(store):
