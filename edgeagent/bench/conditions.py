@@ -83,7 +83,9 @@ def summarise(per_frame: list[dict[str, Any]]) -> dict[str, dict[str, Any]]:
 def _reason_kind(reason: str) -> str:
     """A rejection reason without its numbers (``"too dark: sensor noise ..."`` -> ``"too dark"``)."""
     head = reason.split(":")[0].split(" > ")[0].strip()
-    if head.startswith("uncalibrated wide-angle lens"):
+    if reason.startswith("Sim3 alone (") and "): " in reason:  # "Sim3 alone (pnp's reason): why it is refused"
+        head = "Sim3 alone: " + reason.split("): ", 1)[1].split(":")[0].strip()
+    elif head.startswith("uncalibrated wide-angle lens"):
         head = "uncalibrated wide-angle lens"
     elif head.startswith("per-frame lens model astray"):
         head = "per-frame lens model astray"
@@ -138,6 +140,9 @@ def run_bench(sim_dir: Path | Sequence[Path], reference: Path, method: str = "pn
     # Each camera self-calibrates from its own frames, in their order, as in the daemon.
     calibration = SelfCalibration(cfg.registration.self_calibration_frames)
     kf = Keyframes(keyframes) if keyframes > 0 else None
+    # ... and each keeps its recent accepted poses as the daemon's frame path does (pnp's focal check, the
+    # Sim3 alone held against the mount), its mount and mast as a site's config would give them.
+    histories = camera_histories(site.meta, cfg, align)
     frames = [(k, f) for k, st in enumerate(sites) for f in (st.pick(n_frames) if n_frames else list(st.frames))]
     load0 = os.getloadavg()
     per_frame: list[dict[str, Any]] = []
@@ -163,7 +168,10 @@ def run_bench(sim_dir: Path | Sequence[Path], reference: Path, method: str = "pn
         except RetrievalError as exc:  # as the daemon's frame path: the gate's reason, else a failed retrieval
             res = refused_frame(rgb, cfg, f"retrieval failed: {exc}")
         else:
-            res, _ = register_camera_frame(f["camera"], rgb, bundle, names, cfg, calibration, sources[k], keyframes=kf)
+            hist = histories[f["camera"]]
+            res, _ = register_camera_frame(f["camera"], rgb, bundle, names, cfg, calibration, sources[k], keyframes=kf,
+                                           history=hist)
+            hist.accept(res)
         rec: dict[str, Any] = {"site": k, "camera": f["camera"], "frame": f["index"],
                                "condition": conds[(k, f["camera"], f["index"])],
                                "status": res.status, "reason": res.reason or "", "survey_image": res.survey_image,
@@ -185,6 +193,27 @@ def run_bench(sim_dir: Path | Sequence[Path], reference: Path, method: str = "pn
     if progress:
         sys.stderr.write("\n")
     return document()
+
+
+def camera_histories(meta: dict[str, Any], cfg: Any, site_from_bundle: np.ndarray) -> dict[str, Any]:
+    """camera -> a :class:`~edgeagent.registration.camera_history.CameraHistory` for each camera of a site's
+    ``sim.json`` (``meta``): its ``mount``, and for a crane its mast axis in the bundle's frame (the config's
+    ``cameras.mast_xy``: where a site engineer's survey of the crane puts it; carried through the survey
+    similarity, as the demo writes its config). The mount is the operator's knowledge, not the ground truth
+    of a pose."""
+    from edgeagent.registration.camera_history import CameraHistory
+
+    m = np.asarray(site_from_bundle, np.float64)
+    out = {}
+    for cam in meta["cameras"]:
+        mount = cam.get("mount", "fixed")
+        mast: tuple[float, ...] = ()
+        if mount == "crane" and cam.get("mast_xy"):
+            axis = np.array([*cam["mast_xy"], float(cam.get("height_m", 0.0))], np.float64)
+            back = np.linalg.solve(m[:3, :3], axis - m[:3, 3])
+            mast = (float(back[0]), float(back[1]))
+        out[cam["name"]] = CameraHistory(mount, cfg.registration.history_frames, mast)
+    return out
 
 
 def survey_alignment(bundle: Any, sim_dir: Path) -> tuple[np.ndarray, dict[str, Any]]:

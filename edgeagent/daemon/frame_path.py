@@ -143,14 +143,15 @@ class FramePath:
 
     def history(self, camera: str) -> CameraHistory:
         """``camera``'s :class:`~edgeagent.registration.camera_history.CameraHistory` (made on first use, with
-        the camera's ``mount`` from the config; ``fixed`` for a camera the config does not list)."""
+        the camera's ``mount`` and ``mast_xy`` from the config; ``fixed`` for a camera the config does not list)."""
         from edgeagent.registration.camera_history import CameraHistory
 
         with self._histories_lock:
             hist = self._histories.get(camera)
             if hist is None:
-                mount = next((c.mount for c in self.cfg.cameras if c.name == camera), "fixed")
-                hist = self._histories[camera] = CameraHistory(mount, self.cfg.registration.history_frames)
+                cam = next((c for c in self.cfg.cameras if c.name == camera), None)
+                mount, mast = ("fixed", ()) if cam is None else (cam.mount, cam.mast_xy)
+                hist = self._histories[camera] = CameraHistory(mount, self.cfg.registration.history_frames, mast)
             return hist
 
     def register(self, camera: str, frame_rgb: np.ndarray, captured_at: float, *,

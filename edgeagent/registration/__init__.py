@@ -123,11 +123,28 @@ def register_frame(
         pnp = _run_pnp(frame_rgb, bundle, names, cfg, features=features, intrinsics=intrinsics, history=history)
         pnp = dataclasses.replace(pnp, timings_ms={**pnp.timings_ms, "total": 1e3 * (time.perf_counter() - t0)})
     res = _run_dfm(frame_rgb, bundle, names, cfg, source, pose_prior=pnp)
+    if res.ok and res.gate != "pnp" and reg.pose_refine == "pnp" and history is not None:
+        # pnp's pose was not adopted (pnp refused the frame, or the Sim3 declined it): the Sim3 stands
+        # alone, the weaker estimator, so it is held against the camera's recent poses by its mount.
+        centre, rotation = res.camera_pose()
+        jump = history.judge_pose(centre, rotation, reg) if centre is not None and rotation is not None else ""
+        if jump:
+            why = (pnp.reason if pnp is not None and not pnp.ok else
+                   (res.extras.get("pose_refine") or {}).get("declined", "pnp's pose not adopted"))
+            res = refuse_sim3_alone(res, f"Sim3 alone ({why}): {jump}")
     if pnp is not None and "pnp" not in res.timings_ms:
         res = dataclasses.replace(res, timings_ms={**res.timings_ms, "pnp": pnp.timings_ms.get("total", 0.0)})
     if reg.cross_check and pnp is not None:
         res = _cross_check(res, pnp)
     return res
+
+
+def refuse_sim3_alone(res: RegistrationResult, reason: str) -> RegistrationResult:
+    """``res`` (2dfm-ransac's Sim3 standing alone, ok by its own checks) refused with ``reason``: no pose, no
+    cloud; its figures stay as the Sim3 measured them."""
+    return dataclasses.replace(res, status="rejected", world_from_camera=None, camera_centre=None, camera_rotation=None,
+                               cloud_xyz=np.zeros((0, 3), np.float32), cloud_rgb=np.zeros((0, 3), np.uint8),
+                               cloud_weight=None, reason=reason)
 
 
 def refused_frame(frame_rgb: np.ndarray, cfg: Config, failure: str) -> RegistrationResult:
@@ -215,10 +232,8 @@ def register_camera_frame(
     if res.ok and res.gate != "pnp" and k1 is not None and abs(k1) > PROVISIONAL_K1:
         # The Sim3 alone cannot use the lens model (the pointmap's rays are the network's): on a wide-angle
         # camera it is refused; measured on the small conditions site, its 6 poses were all 0.25-1.7 m off.
-        res = dataclasses.replace(res, status="rejected", world_from_camera=None, camera_centre=None, camera_rotation=None,
-                                  cloud_xyz=np.zeros((0, 3), np.float32), cloud_rgb=np.zeros((0, 3), np.uint8),
-                                  reason=(f"Sim3 alone on a wide-angle lens (k1 {k1:.3f}, |k1| > {PROVISIONAL_K1}): "
-                                          f"pnp on the camera's lens model refused the frame ({pnp.reason})"))
+        res = refuse_sim3_alone(res, (f"Sim3 alone on a wide-angle lens (k1 {k1:.3f}, |k1| > {PROVISIONAL_K1}): "
+                                      f"pnp on the camera's lens model refused the frame ({pnp.reason})"))
     if pnp.extras.get("intrinsics") is not None:
         res = dataclasses.replace(res, extras={**res.extras, "intrinsics": pnp.extras["intrinsics"]})
     return res, changed

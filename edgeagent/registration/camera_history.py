@@ -14,6 +14,14 @@ camera's last accepted frames (focal length in frame pixels, centre and rotation
   with each other within the same limits (and none was accepted in between), the frame passes and the
   history restarts from them (the ``pose_drift`` alarm reports the move against the stored baseline).
 
+:meth:`CameraHistory.judge_pose` checks a pose that has no focal of its own: 2dfm-ransac's Sim3 standing
+alone where pnp refused the frame (or its pose was declined). The Sim3 alone is the weaker estimator (its
+camera about 1.4 % of the depth off on the `site` profile, docs/registration.md), so it is held against the
+camera's recent accepted poses on every mount, as far as the mount fixes the pose: ``fixed`` the centre and
+the rotation, ``ptz`` the centre (pan and tilt turn the camera about it), ``crane`` the slewing circle (the
+height, and with ``mast_xy`` the radius from the mast axis: a slew moves the camera along the circle only).
+Its refused poses join the same rebase as pnp's.
+
 Both checks need :data:`MIN_HISTORY` accepted frames first. The history is in memory, one per camera,
 kept by the daemon's frame path (:mod:`edgeagent.daemon.frame_path`); it starts empty at each start.
 Frames: site frame (metres, z up), rotations camera -> site (3x3).
@@ -29,13 +37,13 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from edgeagent.geometry import rotation_angle_deg
+from edgeagent.geometry import pose_deviation, rotation_angle_deg
 
 if TYPE_CHECKING:
     from edgeagent.config import RegistrationConfig
     from edgeagent.records import RegistrationResult
 
-__all__ = ["CameraHistory", "MIN_HISTORY", "REBASE_FRAMES", "focal_of", "pose_jump"]
+__all__ = ["CameraHistory", "MIN_HISTORY", "REBASE_FRAMES", "focal_of", "mount_jump", "pose_jump"]
 
 #: Accepted frames needed before the focal and pose checks apply.
 MIN_HISTORY = 3
@@ -82,14 +90,46 @@ def pose_jump(centre: np.ndarray, rotation: np.ndarray, poses: Sequence[_Pose], 
     return ""
 
 
+def mount_jump(mount: str, centre: np.ndarray, rotation: np.ndarray, poses: Sequence[_Pose], reg: RegistrationConfig,
+               mast_xy: Sequence[float] = ()) -> str:
+    """Why (centre, rotation) is not a pose the ``mount`` allows from ``poses`` within ``max_pose_jump_m`` /
+    ``_deg``; '' if it is. ``fixed``: :func:`pose_jump`. ``ptz``: the centre only. ``crane``: the distance
+    from the slewing circle through ``poses`` (their median height and, with ``mast_xy``, their median
+    radius from the mast axis; the height alone without it)."""
+    if mount == "fixed":
+        return pose_jump(centre, rotation, poses, reg)
+    c = np.asarray(centre, np.float64)
+    ref = _medoid(poses)
+    if mount == "crane":
+        height = float(np.median([p.centre[2] for p in poses]))
+        if len(mast_xy) == 2:
+            radius = float(np.median([np.linalg.norm(p.centre[:2] - np.asarray(mast_xy, np.float64)) for p in poses]))
+            off = pose_deviation("crane", c, rotation, np.array([0.0, 0.0, height]), ref.rotation, mast_xy, radius)
+            shift, what = off.distance_m, (f"{off.distance_m:.2f} m off its slewing circle (radius {off.radial_m:+.2f} m, "
+                                           f"height {off.height_m:+.2f} m)")
+        else:
+            shift = abs(float(c[2]) - height)
+            what = f"height {float(c[2]) - height:+.2f} m from its recent poses"
+        if shift > reg.max_pose_jump_m:
+            return f"pose jump: camera centre {what} > registration.max_pose_jump_m = {reg.max_pose_jump_m} (crane mount)"
+        return ""
+    shift = float(np.linalg.norm(c - ref.centre))
+    if shift > reg.max_pose_jump_m:
+        return (f"pose jump: camera centre {shift:.2f} m from its recent poses > registration.max_pose_jump_m = "
+                f"{reg.max_pose_jump_m} ({mount} mount)")
+    return ""
+
+
 class CameraHistory:
     """One camera's recent accepted frames (at most ``registration.history_frames``) and refused poses.
 
-    ``mount``: the camera's ``cameras.mount`` (``fixed``, ``ptz``, ``crane``). Thread-safe.
+    ``mount``: the camera's ``cameras.mount`` (``fixed``, ``ptz``, ``crane``); ``mast_xy``: a crane
+    mount's mast axis ``[x, y]`` (site frame, m; ``cameras.mast_xy``), () when not known. Thread-safe.
     """
 
-    def __init__(self, mount: str, size: int):
+    def __init__(self, mount: str, size: int, mast_xy: Sequence[float] = ()):
         self.mount = mount
+        self.mast_xy = tuple(float(v) for v in mast_xy)
         self._accepted: deque[_Pose] = deque(maxlen=max(int(size), MIN_HISTORY))
         self._refused: deque[_Pose] = deque(maxlen=REBASE_FRAMES)
         self._lock = threading.Lock()
@@ -123,6 +163,29 @@ class CameraHistory:
                 not pose_jump(p.centre, p.rotation, refused, reg) for p in refused
             ):
                 # The camera was moved: the refused poses agree with each other; start again from them.
+                self._accepted.clear()
+                self._accepted.extend(refused[:-1])
+                self._refused.clear()
+                return ""
+            self._refused.append(pose)
+            return reason
+
+    def judge_pose(self, centre: np.ndarray, rotation: np.ndarray, reg: RegistrationConfig) -> str:
+        """The reason a pose without a focal of its own (the Sim3 alone) is not one the camera's mount allows
+        from its recent accepted poses (:func:`mount_jump`); '' when it is, or with fewer than
+        :data:`MIN_HISTORY` of them. A refused pose joins the rebase of :meth:`judge`."""
+        with self._lock:
+            accepted = list(self._accepted)
+            if len(accepted) < MIN_HISTORY:
+                return ""
+            pose = _Pose(None, np.asarray(centre, np.float64).copy(), np.asarray(rotation, np.float64).copy())
+            reason = mount_jump(self.mount, pose.centre, pose.rotation, accepted, reg, self.mast_xy)
+            if not reason:
+                return ""
+            refused = [*self._refused, pose]
+            if len(refused) >= REBASE_FRAMES and all(
+                not mount_jump(self.mount, p.centre, p.rotation, refused, reg, self.mast_xy) for p in refused
+            ):
                 self._accepted.clear()
                 self._accepted.extend(refused[:-1])
                 self._refused.clear()

@@ -163,3 +163,69 @@ def test_tie_point_index_built_once_per_bundle(bundle):
     a = tie_point_index(bundle, name)
     assert tie_point_index(bundle, name) is a
     assert len(a) == len(bundle.tie_points(name).xy) > 0
+
+
+def _accepted_at(centre, rotation):
+    from edgeagent.records import RegistrationResult
+
+    wfc = np.eye(4)
+    wfc[:3, :3], wfc[:3, 3] = rotation, centre
+    return RegistrationResult(status="ok", method="pnp", world_from_camera=wfc, camera_centre=np.asarray(centre, float),
+                              camera_rotation=np.asarray(rotation, float), extras={"focal_px": 1000.0})
+
+
+def test_a_sim3_alone_where_pnp_refused_is_held_against_the_cameras_recent_poses(sim_tiny, site, bundle, candidates):
+    """2dfm-ransac with pose_refine = pnp: where pnp refused the frame the Sim3 stands alone, and it is refused
+    when it is not a pose the camera's mount allows from its recent accepted poses (the crane's slewing circle,
+    a fixed camera's pose, a PTZ camera's centre); a Sim3 that agrees with them is kept."""
+    from edgeagent.records import RegistrationResult
+    from edgeagent.registration.camera_history import CameraHistory
+
+    source = _simulated(sim_tiny)
+    cfg = Config(site=SiteConfig(aoi=site.aoi), registration=RegistrationConfig(method="2dfm-ransac", pose_refine="pnp"))
+    frame, names = candidates[0]
+    rgb = read_rgb(frame["file"])
+    refused = RegistrationResult(status="rejected", method="pnp", reason="too few inliers: 24 < registration.min_inliers = 30")
+    alone = register_frame(rgb, bundle, names, cfg, source, pnp_result=refused)
+    assert alone.ok and alone.gate == "sim3", alone.reason
+    centre, rotation = alone.camera_pose()
+    mast = json.loads((Path(sim_tiny) / "sim.json").read_text())["crane"]["mast_xy"]
+
+    def history(mount, shift, n=3):
+        hist = CameraHistory(mount, 10, mast if mount == "crane" else ())
+        for _ in range(n):
+            hist.accept(_accepted_at(centre + np.asarray(shift, float), rotation))
+        return hist
+
+    # Recent poses where the Sim3 puts the camera: kept, the same pose and cloud.
+    for mount in ("crane", "fixed", "ptz"):
+        same = register_frame(rgb, bundle, names, cfg, source, pnp_result=refused, history=history(mount, [0, 0, 0]))
+        assert same.ok, (mount, same.reason)
+        assert np.allclose(same.camera_centre, centre) and len(same.cloud_xyz) == len(alone.cloud_xyz)
+    # A crane camera 1 m below the height it keeps: refused, naming the slewing circle and pnp's refusal.
+    low = register_frame(rgb, bundle, names, cfg, source, pnp_result=refused, history=history("crane", [0, 0, 1.0]))
+    assert low.status == "rejected" and low.camera_centre is None and len(low.cloud_xyz) == 0
+    assert "Sim3 alone (too few inliers: 24" in low.reason and "off its slewing circle" in low.reason, low.reason
+    assert "height -1.00 m" in low.reason and "registration.max_pose_jump_m = 0.5" in low.reason
+    from edgeagent.bench.conditions import _reason_kind
+
+    assert _reason_kind(low.reason) == "Sim3 alone: pose jump"  # the conditions bench's rejected column
+    # A slew moves a crane camera along its circle: a history elsewhere on the circle is no jump.
+    d = centre[:2] - np.asarray(mast, float)
+    turn = _turn2d(0.5)
+    along = np.array([*(turn @ d - d), 0.0])
+    assert register_frame(rgb, bundle, names, cfg, source, pnp_result=refused, history=history("crane", along)).ok
+    # Fixed and PTZ cameras do not move: 1 m off their recent centre is refused; a fewer-than-3 history decides nothing.
+    for mount in ("fixed", "ptz"):
+        moved = register_frame(rgb, bundle, names, cfg, source, pnp_result=refused, history=history(mount, [1.0, 0, 0]))
+        assert moved.status == "rejected" and f"({mount} mount)" in moved.reason, moved.reason
+        young = register_frame(rgb, bundle, names, cfg, source, pnp_result=refused, history=history(mount, [1.0, 0, 0], n=2))
+        assert young.ok
+    # The Sim3 alone by choice (pose_refine = none, the paper's method) is not held against the history.
+    paper = Config(site=cfg.site, registration=RegistrationConfig(method="2dfm-ransac", pose_refine="none"))
+    assert register_frame(rgb, bundle, names, paper, source, history=history("fixed", [1.0, 0, 0])).ok
+
+
+def _turn2d(angle: float) -> np.ndarray:
+    c, s = np.cos(angle), np.sin(angle)
+    return np.array([[c, -s], [s, c]])

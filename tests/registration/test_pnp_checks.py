@@ -151,6 +151,41 @@ def test_history_rebases_after_consistent_refused_poses():
         assert "pose jump" in hist.judge(FOCAL, np.array([x, 0, 0]), rot, reg)
 
 
+def test_a_pose_without_a_focal_is_judged_by_the_mount_and_rebases_as_pnps():
+    # judge_pose: the Sim3 standing alone (no focal of its own) against the camera's recent accepted poses.
+    from edgeagent.geometry import rotation_from_axis_angle
+
+    reg = RegistrationConfig()
+    rot = np.eye(3)
+    mast = (0.0, 0.0)
+    crane = CameraHistory("crane", 10, mast)
+    for angle in (0.0, 0.2, 0.4):  # slewing: 10 m from the mast, 30 m up
+        crane.accept(_accepted([10 * np.cos(angle), 10 * np.sin(angle), 30.0], rot, FOCAL))
+    assert crane.judge_pose(np.array([0.0, 10.0, 30.1]), rot, reg) == ""  # a quarter turn on, on the circle
+    why = crane.judge_pose(np.array([0.0, 10.6, 30.0]), rot, reg)
+    assert "0.60 m off its slewing circle (radius +0.60 m, height +0.00 m)" in why and "(crane mount)" in why
+    # Without the mast's position only the height is known.
+    blind = CameraHistory("crane", 10)
+    for angle in (0.0, 0.2, 0.4):
+        blind.accept(_accepted([10 * np.cos(angle), 10 * np.sin(angle), 30.0], rot, FOCAL))
+    assert blind.judge_pose(np.array([0.0, 10.6, 30.0]), rot, reg) == ""
+    assert "height -0.70 m from its recent poses" in blind.judge_pose(np.array([0.0, 10.0, 29.3]), rot, reg)
+    # PTZ: the centre, not the rotation; fixed: both.
+    turned = rotation_from_axis_angle(np.array([0, 0, 1.0]), np.radians(30.0))
+    ptz = _history("ptz", np.zeros(3), rot, FOCAL)
+    assert ptz.judge_pose(np.zeros(3), turned, reg) == ""
+    assert "(ptz mount)" in ptz.judge_pose(np.array([0.0, 0.7, 0.0]), rot, reg)
+    fixed = _history("fixed", np.zeros(3), rot, FOCAL)
+    assert "pose jump: rotation" in fixed.judge_pose(np.zeros(3), turned, reg)
+    # Three refused poses that agree: the camera was moved, the history restarts from them.
+    fixed = _history("fixed", np.zeros(3), rot, FOCAL)
+    moved = np.array([2.0, 0.0, 0.0])
+    assert fixed.judge_pose(moved, rot, reg) and fixed.judge_pose(moved + 0.05, rot, reg)
+    assert fixed.judge_pose(moved + 0.02, rot, reg) == ""
+    fixed.accept(_accepted(moved + 0.02, rot, FOCAL))  # the frame it passed, accepted
+    assert fixed.judge(FOCAL, moved, rot, reg) == "" and "pose jump" in fixed.judge(FOCAL, np.zeros(3), rot, reg)
+
+
 def test_reprojection_limit_below_the_ransac_threshold_is_enforced():
     with pytest.raises(ConfigError) as info:
         parse_config("[registration]\nmax_reproj_rmse_px = 6.0\n", "site.toml")
