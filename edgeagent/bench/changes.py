@@ -204,14 +204,15 @@ def _gt_view(frame: dict[str, Any]) -> tuple[np.ndarray, np.ndarray]:
     return (pc - cfw[:, 3]) @ cfw[:, :3], centre
 
 
-def _actor_points(frame: dict[str, Any]) -> np.ndarray:
+def _actor_points(frame: dict[str, Any], by_actor: bool = False) -> np.ndarray | dict[int, np.ndarray]:
     """GT points (N,3) site frame of the moving and parked things a busy site's frame shows (its actor mask,
-    ``gt/actors/NNNNNN.png``, every GT_STRIDE-th pixel); none for a plain site. Scoring only."""
+    ``gt/actors/NNNNNN.png``, every GT_STRIDE-th pixel); none for a plain site. ``by_actor``: a dict actor id
+    -> its points instead. Scoring only."""
     import cv2
 
     mask_path = Path(frame["depth"]).parent.parent / "actors" / (Path(frame["depth"]).stem + ".png")
     if not mask_path.exists():
-        return np.zeros((0, 3))
+        return {} if by_actor else np.zeros((0, 3))
     label = cv2.imread(str(mask_path), cv2.IMREAD_UNCHANGED)
     depth = np.load(frame["depth"])
     ys, xs = np.mgrid[0:depth.shape[0]:GT_STRIDE, 0:depth.shape[1]:GT_STRIDE]
@@ -219,23 +220,51 @@ def _actor_points(frame: dict[str, Any]) -> np.ndarray:
     ok = np.isfinite(z) & (z > 0) & (label[ys, xs] > 0)
     pc = frame["intrinsics"].backproject(xs[ok] + 0.5, ys[ok] + 0.5, z[ok])
     cfw = frame["cam_from_world"]
-    return (pc - cfw[:, 3]) @ cfw[:, :3]
+    pts = (pc - cfw[:, 3]) @ cfw[:, :3]
+    if not by_actor:
+        return pts
+    ids = label[ys, xs][ok]
+    return {int(a): pts[ids == a] for a in np.unique(ids)}
 
 
-def transient_regions(grid: Any, regions: list[Any], actor_keys: np.ndarray, changed_keys: np.ndarray) -> list[dict[str, Any]]:
-    """The reported regions that lie where only a moving or parked thing was: their bounding box (grown by one
-    voxel) holds a voxel an actor occupied in some frame and no GT changed voxel (flat keys). Scoring only."""
-    out = []
-    if not len(actor_keys):
-        return out
-    a = grid.centres(actor_keys)
+def transient_regions(grid: Any, regions: list[Any], actor_keys: np.ndarray | dict[int, np.ndarray],
+                      changed_keys: np.ndarray, stays_s: dict[int, float] | None = None,
+                      tau_s: float | None = None) -> list[dict[str, Any]]:
+    """The reported regions that lie where only a moving or briefly parked thing was: their bounding box (grown
+    by one voxel) holds a voxel an actor occupied in some frame and no GT changed voxel (flat keys). With
+    ``actor_keys`` per actor id, ``stays_s`` (id -> the longest time it stood at one place,
+    :func:`edgeagent.sim.actors.stay_s`) and ``tau_s`` (the site model's documented time constant), a region
+    where an actor that stayed ``tau_s`` or longer was is left out: to the model it is as permanent as a stack
+    set down (docs/sitemodel.md "Moving and parked things"); see :func:`stayed_regions`. Scoring only."""
+    return _actor_regions(grid, regions, actor_keys, changed_keys, stays_s, tau_s)[0]
+
+
+def stayed_regions(grid: Any, regions: list[Any], actor_keys: dict[int, np.ndarray], changed_keys: np.ndarray,
+                   stays_s: dict[int, float], tau_s: float) -> list[dict[str, Any]]:
+    """The reported regions over no GT change where an actor that stood at one place for ``tau_s`` or longer
+    was (the parked van, the excavator): what the time constant lets through by design. Scoring only."""
+    return _actor_regions(grid, regions, actor_keys, changed_keys, stays_s, tau_s)[1]
+
+
+def _actor_regions(grid, regions, actor_keys, changed_keys, stays_s, tau_s):
+    per = actor_keys if isinstance(actor_keys, dict) else {0: np.asarray(actor_keys)}
+    per = {a: k for a, k in per.items() if len(k)}
+    brief, stayed = [], []
+    if not per:
+        return brief, stayed
+    centres = {a: grid.centres(k) for a, k in per.items()}
     c = grid.centres(changed_keys) if len(changed_keys) else np.zeros((0, 3))
     for r in regions:
         lo = np.asarray(r.bbox_min) - grid.voxel_m
         hi = np.asarray(r.bbox_max) + grid.voxel_m
-        if np.all((a >= lo) & (a <= hi), axis=1).any() and not np.all((c >= lo) & (c <= hi), axis=1).any():
-            out.append(r.to_json())
-    return out
+        if np.all((c >= lo) & (c <= hi), axis=1).any():
+            continue
+        inside = [a for a, xyz in centres.items() if np.all((xyz >= lo) & (xyz <= hi), axis=1).any()]
+        if not inside:
+            continue
+        long = stays_s is not None and tau_s is not None and any(stays_s.get(a, 0.0) >= tau_s for a in inside)
+        (stayed if long else brief).append({**r.to_json(), "actors": sorted(int(a) for a in inside)})
+    return brief, stayed
 
 
 class FrameSources:
@@ -349,6 +378,14 @@ class FrameSources:
         return out
 
 
+#: The bench's epoch (UNIX s) for the simulator's clock: any fixed time; the model reads only differences.
+T0 = 1_000_000.0
+#: Added at each stage boundary (s): the model keeps its first-crossed times in whole seconds, and the plain
+#: presets' frames are 0.5 s apart, so a whole second must lie between one stage's last frame and the next's
+#: first for the baseline between them to part them.
+STAGE_GAP_S = 2.0
+
+
 class StageFusion:
     """The sim's frames fused stage by stage into one SiteModel per source, as ``bench changes`` does (shared by
     ``bench progress``): the site, its reference bundle georeferenced onto the simulator's frame, the
@@ -379,6 +416,8 @@ class StageFusion:
         self.grid = self.models[sources[0]].grid
         crane = site.meta.get("crane")
         self.fps = float(crane.get("fps", 2.0) or 2.0) if isinstance(crane, dict) else 2.0
+        self._times = {(cam["name"], fr["index"]): fr.get("time_s") for cam in site.meta.get("cameras", [])
+                       for fr in cam.get("frames", [])}
         self.update_s: dict[str, list[float]] = {s: [] for s in sources}
         self.n_done = 0
 
@@ -389,12 +428,28 @@ class StageFusion:
         return frames
 
     def when(self, stage: int, frame: dict[str, Any]) -> float:
-        return 1_000_000.0 + stage * 100_000.0 + frame["index"] / self.fps
+        """``frame``'s time stamp (UNIX s): the simulator's own clock (its ``time_s``: ``index x interval_s``, so a
+        site generated with ``--interval`` spans hours) from a fixed epoch, each later stage :data:`STAGE_GAP_S`
+        more. The stages follow each other as the frames do (the stage-1 work appears between two frames), so
+        the moving and parked things, whose clock it is too, keep their real durations across the boundary."""
+        return T0 + self.time_s(frame) + STAGE_GAP_S * self.stages.index(stage)
 
-    @staticmethod
-    def between(stage: int) -> float:
-        """A time after every frame of ``stage`` and before every frame of the next."""
-        return 1_000_000.0 + stage * 100_000.0 + 50_000.0
+    def time_s(self, frame: dict[str, Any]) -> float:
+        t = self._times.get((frame["camera"], frame["index"]))
+        return float(t) if t is not None else frame["index"] / self.fps
+
+    def between(self, stage: int) -> float:
+        """A time after every frame of ``stage`` and before every frame of the next (midway between the two)."""
+        last = max(self.when(f["stage"], f) for f in self.site.frames if f["stage"] == stage)
+        later = [self.when(f["stage"], f) for f in self.site.frames if f["stage"] > stage]
+        nxt = min(later) if later else last + STAGE_GAP_S
+        return 0.5 * (last + nxt)
+
+    def duration_s(self) -> float:
+        """The sequence's length on the simulator's clock: its last frame's time and one interval more."""
+        times = sorted({self.time_s(f) for f in self.site.frames})
+        step = times[-1] - times[-2] if len(times) > 1 else 1.0 / self.fps
+        return times[-1] + step
 
     def fuse(self, frame: dict[str, Any], when: float) -> None:
         """Each source's cloud of ``frame`` fused into its model (counted in ``n_done``, the fuse's seed)."""
@@ -426,7 +481,7 @@ def run_bench(sim_dir: Path, reference: Path, sources: list[str], voxel_m: float
     seen = {s: [] for s in stages}
     crossed = {s: [] for s in stages}
     t_between = None
-    actor_keys: list[np.ndarray] = []
+    actor_keys: dict[int, list[np.ndarray]] = {}
     t_run = time.perf_counter()
     for stage in stages[:2]:
         for f in fusion.stage_frames(stage, max_frames):
@@ -435,7 +490,8 @@ def run_bench(sim_dir: Path, reference: Path, sources: list[str], voxel_m: float
                           f"{time.perf_counter() - t_run:.0f} s")
             when = fusion.when(stage, f)
             gt_xyz, gt_centre = _gt_view(f)
-            actor_keys.append(hit_voxels(grid, _actor_points(f))[0])
+            for a, pts in _actor_points(f, by_actor=True).items():
+                actor_keys.setdefault(a, []).append(hit_voxels(grid, pts)[0])
             keys, _ = hit_voxels(grid, gt_xyz)
             seen[stage].append(keys)
             # GT rays below the highest GT surface only (nothing above it can have been removed): a 16th of them.
@@ -454,7 +510,13 @@ def run_bench(sim_dir: Path, reference: Path, sources: list[str], voxel_m: float
     x1 = np.unique(np.concatenate(crossed[stages[1]]))
     gt_added = np.intersect1d(np.setdiff1d(s1, s0), v1)
     gt_removed = np.intersect1d(np.intersect1d(np.setdiff1d(s0, s1), v0), x1)
-    actors = np.unique(np.concatenate(actor_keys)) if actor_keys else np.zeros(0, np.int64)
+    actors = {a: np.unique(np.concatenate(k)) for a, k in actor_keys.items()}
+    all_actors = np.unique(np.concatenate(list(actors.values()))) if actors else np.zeros(0, np.int64)
+    # How long each moving or parked thing stood at one place (GT), against the documented time constant.
+    from edgeagent.sim.actors import stay_s
+
+    tau = ChangeParams().min_persist_s
+    stays = {int(a["id"]): stay_s(a, fusion.duration_s()) for a in (site.meta.get("busy") or {}).get("actors", [])}
     if keep is not None:
         keep.update(models=models, grid=grid, s0=s0, s1=s1, gt_added=gt_added, gt_removed=gt_removed,
                     t_between=t_between)
@@ -479,7 +541,9 @@ def run_bench(sim_dir: Path, reference: Path, sources: list[str], voxel_m: float
                   "model_voxels": len(model), "model_memory_bytes": model.nbytes,
                   "model_saved_bytes": len(model.to_bytes()[1]), "source": s, "label": SOURCE_LABELS[s],
                   "uses_ground_truth": s in GT_SOURCES,
-                  "transient_regions": transient_regions(grid, ch.regions, actors, np.union1d(gt_added, gt_removed)),
+                  "transient_regions": transient_regions(grid, ch.regions, actors, np.union1d(gt_added, gt_removed),
+                                                         stays, tau),
+                  "stayed_regions": stayed_regions(grid, ch.regions, actors, np.union1d(gt_added, gt_removed), stays, tau),
                   "held_back_regions": [r.to_json() for r in ch.transient]}
         # The same model without the occupied-share rule (min_occupied_share = 0): what the rule changes, on
         # the same frames and clouds.
@@ -490,7 +554,8 @@ def run_bench(sim_dir: Path, reference: Path, sources: list[str], voxel_m: float
             out[s]["without_share_rule"] = {
                 "added": {k: sc0[k] for k in ("precision", "recall", "found")},
                 "regions": len(ch0.regions),
-                "transient_regions": len(transient_regions(grid, ch0.regions, actors, np.union1d(gt_added, gt_removed))),
+                "transient_regions": len(transient_regions(grid, ch0.regions, actors, np.union1d(gt_added, gt_removed),
+                                                           stays, tau)),
                 "held_back_regions": len(ch0.transient)}
         if s == "pnp+densify":
             out[s]["densify"] = {"time_s_median": float(np.median(feed.densify_s)) if feed.densify_s else None,
@@ -501,7 +566,8 @@ def run_bench(sim_dir: Path, reference: Path, sources: list[str], voxel_m: float
             "reference_georef": geo, "scored_through": georef.info,
             "model_params": dataclasses.asdict(params),
             "gt": {"added_voxels": int(len(gt_added)), "removed_voxels": int(len(gt_removed)),
-                   "actor_voxels": int(len(actors))},
+                   "actor_voxels": int(len(all_actors)), "time_constant_s": tau,
+                   "actor_stays_s": {str(a): v for a, v in sorted(stays.items())}},
             "change_params": dataclasses.asdict(change_params) if change_params is not None else None,
             "sources": out, "cpus": os.cpu_count(), "load_avg": list(load0), "load_avg_end": list(os.getloadavg())}
 
@@ -534,8 +600,10 @@ def format_report(doc: dict[str, Any]) -> str:
         counts = ", ".join(f"{k} {v}" for k, v in sorted(r.get("frame_counts", {}).items()))
         lines.append(f"{s}: {r.get('label', '')}; frames: {counts}")
         if r.get("transient_regions") is not None and doc["gt"].get("actor_voxels"):
-            lines.append(f"{s}: {len(r['transient_regions'])} region(s) reported where only a moving or parked thing "
-                         f"was; {len(r.get('held_back_regions', []))} held back by the persistence rule")
+            tau = doc["gt"].get("time_constant_s")
+            lines.append(f"{s}: {len(r['transient_regions'])} region(s) reported where only a moving thing or one "
+                         f"parked under {tau:g} s was; {len(r.get('stayed_regions', []))} where one stood longer; "
+                         f"{len(r.get('held_back_regions', []))} held back by the persistence rule")
         w = r.get("without_share_rule")
         if w:
             lines.append(f"{s}: without the occupied-share rule: add P {f(w['added']['precision'], 0)}, R "

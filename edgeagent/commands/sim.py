@@ -29,6 +29,9 @@ def configure(p: argparse.ArgumentParser) -> None:
     g.add_argument("--busy", action="store_true",
                    help="workers, trucks, an excavator, the crane's hook and load and a parked van move through the "
                         "crane cameras' frames, with per-frame masks (docs/sim.md \"A busy site\"); survey unchanged")
+    g.add_argument("--interval", type=float, default=None, metavar="S",
+                   help="seconds between a camera's frames (default: the preset's 0.5): a site seen at a real capture "
+                        "interval over hours; frame times and the busy site's actors run on it")
     g.add_argument("--quiet", action="store_true", help="no progress bar")
     add_json(g)
 
@@ -49,7 +52,7 @@ def main(args: argparse.Namespace) -> int:
     t0 = time.monotonic()
     out = generate(Path(args.out), args.preset, args.seed, progress=not args.quiet, workers=args.workers,
                    distortion=args.distortion, gps_error=gps_error, conditions=args.conditions, lens=args.lens,
-                   busy=args.busy)
+                   busy=args.busy, interval_s=args.interval)
     seconds = time.monotonic() - t0
     meta = json.loads((out / "sim.json").read_text())
     summary = {

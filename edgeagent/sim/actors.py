@@ -2,7 +2,8 @@
 parked van, moving over the crane cameras' frames, with their ground truth per frame.
 
 Every actor is made of axis-aligned boxes (like :mod:`edgeagent.sim.scene`) whose positions are a pure
-function of the frame time ``t`` (seconds, ``index / fps``, the same clock for every camera, so that two
+function of the frame time ``t`` (seconds, ``index x interval_s``: ``sim generate --interval``, else the preset's
+``1 / fps``; the same clock for every camera, so that two
 cameras see an actor at the same place in their frames of the same index). The timelines are fractions
 of the sequence's duration ``T`` so that every preset, the 6-frame tiny one included, sees each kind:
 
@@ -38,7 +39,7 @@ import numpy as np
 
 from edgeagent.sim.scene import BUILDING, MAST_HEIGHT, MAST_XY, SLAB_TOP, Box, Site
 
-__all__ = ["Actor", "ActorBox", "busy_actors", "actor_boxes", "composite", "frame_record", "WALK_MPS", "TRUCK_MPS"]
+__all__ = ["Actor", "ActorBox", "busy_actors", "actor_boxes", "composite", "frame_record", "stay_s", "WALK_MPS", "TRUCK_MPS"]
 
 #: Walking speed of a worker (m/s) and a truck's speed on site (m/s, ~11 km/h, below the usual 15-20 km/h
 #: site limits).
@@ -145,6 +146,22 @@ def busy_actors(site: Site, seed: int, duration_s: float) -> list[Actor]:
     vy = _clear_y(site, [17.0, 16.5, 28.0], -36.0, -31.0, 1.1)
     actors.append(Actor(len(actors) + 1, "van", "parked_van", {"xy": (-33.5, vy), "from_s": 0.15 * T, "to_s": 0.85 * T}))
     return actors
+
+
+def stay_s(actor: dict, duration_s: float) -> float:
+    """The longest time (s) ``actor`` (its ``sim.json["busy"]["actors"]`` record) stands at one place over a
+    sequence of ``duration_s`` seconds: 0 for what keeps moving (workers, the passing truck, the crane's hook
+    and load), the parked time for the delivery truck and the van, the whole sequence for the excavator
+    (its tracks and body stay; the boom swings). Ground truth, for scoring only: what a change report may
+    show is what stayed longer than the site model's time constant."""
+    kind = actor["kind"]
+    if kind == "truck" and "park_y" in actor:
+        return max(0.0, float(actor["leave_s"]) - float(actor["arrive_s"]))
+    if kind == "van":
+        return max(0.0, float(actor["to_s"]) - float(actor["from_s"]))
+    if kind == "excavator":
+        return float(duration_s)
+    return 0.0
 
 
 def _pingpong(s: float, span: float) -> float:
@@ -308,9 +325,10 @@ class BusyRun:
 
     @classmethod
     def make(cls, site: Site, seed: int, cfg: dict, cam_frames: dict, finish) -> BusyRun:
+        from edgeagent.sim.generate import frame_interval_s
         from edgeagent.sim.presets import CAMERAS
 
-        fps = float(cfg["fps"])
+        fps = 1.0 / frame_interval_s(cfg)
         n = max(len(fr) for fr in cam_frames.values())
         # The slewing part's azimuth per frame index: a crane-mounted camera's slew (all of them ride on it).
         crane = next((nm for nm in cam_frames if CAMERAS[nm]["mount"] == "crane"), None)
@@ -340,7 +358,7 @@ class BusyRun:
     def record(self) -> dict:
         """``sim.json["busy"]``: the actors, the clock, the mask layout and each camera's frames."""
         return {
-            "clock": "t = frame index / fps (s), the same for every camera",
+            "clock": "t = frame index x the camera's interval_s (s), the same for every camera",
             "masks": "cameras/<name>/gt/actors/NNNNNN.png: uint8, 0 = no actor, k = actor id",
             "actors": [a.todict() for a in self.actors],
             "frames": {cam: [fr[i] for i in sorted(fr)] for cam, fr in sorted(self.frames.items())},

@@ -231,6 +231,13 @@ def rewrite_survey_gps(site: Path, out_images: Path, model: GpsErrorModel, seed:
     return out_images
 
 
+def frame_interval_s(cfg: dict) -> float:
+    """Seconds between a camera's consecutive frames: ``--interval`` (the capture interval of the daemon's
+    cameras, ``cameras.interval_s``), else the preset's ``1 / fps``. The frames' ``time_s`` and the busy
+    site's actors run on it; the MP4 replay keeps the preset's fps."""
+    return float(cfg.get("interval_s") or 1.0 / float(cfg["fps"]))
+
+
 def _camera_record(name: str, spec: dict, frames: list, cfg: dict, shift: dict, K: Intrinsics) -> dict:
     """sim.json record of one crane camera: mount, slewing circle, schedule, the shift, every frame."""
     sched, first = [], 0
@@ -247,7 +254,7 @@ def _camera_record(name: str, spec: dict, frames: list, cfg: dict, shift: dict, 
                    "pitch_deg": _r(shift["pitch"]), "roll_deg": _r(shift["roll"]), "deviation_from_circle_m": _r(dev)}  # fmt: skip
     frames_json = [
         {
-            "index": f.index, "file": f"frames/{f.index:06d}.png", "time_s": round(f.index / cfg["fps"], 6),
+            "index": f.index, "file": f"frames/{f.index:06d}.png", "time_s": round(f.index * frame_interval_s(cfg), 6),
             "stage": f.stage, "segment": f.segment, "kind": f.kind, "slew_deg": _r(f.slew_deg),
             "pan_deg": _r(f.pan_deg), "pitch_deg": _r(f.pitch_deg), "shifted": f.shifted,
             "centre": _r(f.pose.centre),
@@ -260,7 +267,7 @@ def _camera_record(name: str, spec: dict, frames: list, cfg: dict, shift: dict, 
         "slewing_circle": {"centre": _r(circle_centre), "radius_m": spec["radius"], "moves": spec["mount"] == "crane"},
         "width": K.width, "height": K.height, "model": colmap_camera(K)[0], "params": colmap_camera(K)[1],
         "distortion": {"k1": K.k1, "k2": K.k2},
-        "fps": cfg["fps"], "n_frames": len(frames), "video": f"cameras/{name}/video.mp4",
+        "fps": cfg["fps"], "interval_s": frame_interval_s(cfg), "n_frames": len(frames), "video": f"cameras/{name}/video.mp4",
         "frames_dir": f"cameras/{name}/frames", "gt_dir": f"cameras/{name}/gt",
         "initial": {"slew_deg": spec["slew0"], "pan_deg": spec["pan0"], "pitch_deg": spec["pitch"],
                     "centre": _r(mount_point(spec["radius"], spec["height"], spec["slew0"]))},
@@ -285,6 +292,7 @@ def generate(
     conditions: str | list[str] | None = None,
     lens: str = "pinhole",
     busy: bool = False,
+    interval_s: float | None = None,
 ) -> Path:
     """Render the synthetic site for ``preset`` (tiny, small, paper) and ``seed`` into ``out``.
 
@@ -299,6 +307,8 @@ def generate(
     ``busy``: workers, trucks, an excavator, the crane's hook and load and a parked van move through the
     crane cameras' frames (:mod:`edgeagent.sim.actors`; the survey is unchanged), with per-frame masks in
     ``cameras/<name>/gt/actors/`` and ``sim.json["busy"]``; False leaves the output as without it.
+    ``interval_s``: seconds between a camera's frames (None: the preset's ``1 / fps``, 0.5 s): a site seen at
+    a real capture interval, over hours (:func:`frame_interval_s`); the rendered views are the same.
     Returns ``out``. Raises SimError on a bad preset, a distortion that folds inside the image, an unusable
     ``out`` or an ffmpeg failure.
     """
@@ -309,6 +319,10 @@ def generate(
     if preset not in PRESETS:
         raise SimError(f"unknown preset {preset!r}; expected one of {', '.join(PRESETS)}")
     cfg = PRESETS[preset]
+    if interval_s is not None:
+        if not (np.isfinite(interval_s) and interval_s > 0):
+            raise SimError(f"--interval {interval_s!r}: the seconds between a camera's frames must be > 0")
+        cfg = {**cfg, "interval_s": float(interval_s)}
     cw, ch = cfg["camera_size"]
     if lens not in cond_mod.LENSES:
         raise SimError(f"unknown lens {lens!r}; expected one of {', '.join(cond_mod.LENSES)}")

@@ -123,3 +123,41 @@ def test_bench_actor_points_lie_on_the_actors(busy_tiny, sim_tiny):
     inside = ((pts[:, None, :] >= lo[None]) & (pts[:, None, :] <= hi[None])).all(-1).any(1)
     assert inside.mean() > 0.8, inside.mean()
     assert len(_actor_points(Site(Path(sim_tiny)).frames[3])) == 0  # a plain site has none
+
+
+def test_each_actor_says_how_long_it_stands_at_one_place():
+    from edgeagent.sim.actors import stay_s
+
+    recs = {a.label: a.todict() for a in busy_actors(build_site(0), 0, duration_s=9000.0)}
+    stays = {label: stay_s(r, 9000.0) for label, r in recs.items()}
+    assert stays["delivery_truck"] == pytest.approx(0.35 * 9000)  # parked 0.25 T to 0.6 T
+    assert stays["parked_van"] == pytest.approx(0.7 * 9000)
+    assert stays["excavator"] == 9000.0  # its tracks stay; only the boom swings
+    assert stays["passing_truck"] == stays["hook_and_load"] == stays["worker_0"] == 0.0
+    # The same truck parks where stay_s says, for that long, on the actors' own clock.
+    truck = next(a for a in busy_actors(build_site(0), 0, duration_s=9000.0) if a.label == "delivery_truck")
+    at = [_centre(actor_boxes(truck, t, 142.0)) for t in (0.26 * 9000, 0.59 * 9000)]
+    assert np.allclose(at[0], at[1])
+
+
+def test_a_site_seen_at_a_capture_interval_runs_its_clock_and_actors_on_it(tmp_path, busy_tiny):
+    from edgeagent.errors import SimError
+    from edgeagent.sim import generate
+
+    out = generate(tmp_path / "slow", "tiny", seed=0, progress=False, busy=True, interval_s=600.0)
+    meta = json.loads((out / "sim.json").read_text())
+    fast = json.loads((Path(busy_tiny) / "sim.json").read_text())
+    cam = meta["cameras"][0]
+    assert cam["interval_s"] == 600.0 and fast["cameras"][0]["interval_s"] == 0.5
+    assert [f["time_s"] for f in cam["frames"]] == [600.0 * f["index"] for f in cam["frames"]]
+    assert [f["time_s"] for f in meta["busy"]["frames"][cam["name"]]] == [600.0 * f["index"] for f in cam["frames"]]
+    # The views are the same; the actors are where the 600-s clock puts them: workers 1.2 m/s x 600 s on.
+    assert [f["centre"] for f in cam["frames"]] == [f["centre"] for f in fast["cameras"][0]["frames"]]
+    workers = {a["id"] for a in meta["busy"]["actors"] if a["kind"] == "worker"}
+
+    def boxes(m, i):
+        return {v["actor"]: v["box_px"] for v in m["busy"]["frames"][cam["name"]][i]["visible"] if v["actor"] in workers}
+
+    assert any(boxes(meta, i) != boxes(fast, i) for i in range(1, 6))
+    with pytest.raises(SimError, match="--interval"):
+        generate(tmp_path / "bad", "tiny", seed=0, progress=False, interval_s=0.0)

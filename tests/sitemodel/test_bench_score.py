@@ -60,9 +60,49 @@ def test_transient_regions_are_those_where_only_an_actor_was():
     assert transient_regions(G, [truck], actor[:0], changed) == []  # a plain site has no actors
 
 
+def test_a_thing_that_stayed_longer_than_the_time_constant_is_no_transient_region():
+    from edgeagent.bench.changes import stayed_regions, transient_regions
+    from edgeagent.sitemodel.changes import ChangeRegion
+
+    def region(lo, hi):
+        return ChangeRegion("added", 1, 1.0, tuple(map(float, lo)), tuple(map(float, hi)), ("a",), 0.0, 1.0)
+
+    per = {3: k([2, 2, 1], [2, 3, 1]), 7: k([5, 5, 1])}  # a truck parked 20 min, a van parked 2 h
+    stays, tau = {3: 1200.0, 7: 7200.0}, 3600.0
+    truck, van = region((2, 2, 0.5), (3, 4, 1.5)), region((5, 5, 0.5), (6, 6, 1.5))
+    out = transient_regions(G, [truck, van], per, k([9, 9, 1]), stays, tau)
+    assert [(r["bbox_min"], r["actors"]) for r in out] == [(list(truck.bbox_min), [3])]
+    assert [r["actors"] for r in stayed_regions(G, [truck, van], per, k([9, 9, 1]), stays, tau)] == [[7]]
+    # Without the stays every actor's region counts, as on a site seen for seconds.
+    assert len(transient_regions(G, [truck, van], per, k([9, 9, 1]))) == 2
+
+
 def test_the_headline_is_the_daemons_own_path_never_a_ground_truth_row():
     from edgeagent.bench.changes import GT_SOURCES, headline_source
 
     assert headline_source(["gt-pose", "2dfm-ransac"]) == "2dfm-ransac"
     assert headline_source(["gt-pose", "2dfm-ransac", "pnp+densify"]) == "pnp+densify"
     assert headline_source(["gt-pose"]) == "gt-pose" and GT_SOURCES == ("gt-pose",)
+
+
+def test_the_bench_clock_is_the_simulators_with_a_whole_second_between_stages():
+    from types import SimpleNamespace
+
+    from edgeagent.bench.changes import STAGE_GAP_S, T0, StageFusion
+
+    def fusion(interval):
+        frames = [{"camera": "jib", "index": i, "stage": int(i >= 3)} for i in range(6)]
+        f = StageFusion.__new__(StageFusion)  # the clock only: no bundle, no sources
+        f.site, f.stages, f.fps = SimpleNamespace(frames=frames), [0, 1], 2.0
+        f._times = {("jib", i): i * interval for i in range(6)}
+        return f, frames
+
+    fast, frames = fusion(0.5)
+    times = [fast.when(fr["stage"], fr) for fr in frames]
+    assert times == [T0 + 0.5 * i + STAGE_GAP_S * (i >= 3) for i in range(6)]
+    cut = fast.between(0)
+    assert times[2] < cut < times[3] and int(times[2]) <= cut < int(times[3])  # the model's whole seconds part them
+    slow, _ = fusion(600.0)
+    # Hours of frames keep their durations across the stage boundary (a parked truck's stay stays its own).
+    assert slow.when(1, frames[4]) - slow.when(0, frames[1]) == 1800.0 + STAGE_GAP_S
+    assert slow.duration_s() == 3600.0
