@@ -380,10 +380,9 @@ class FrameSources:
 
 #: The bench's epoch (UNIX s) for the simulator's clock: any fixed time; the model reads only differences.
 T0 = 1_000_000.0
-#: Added at each stage boundary (s): the model keeps its first-crossed times in whole seconds, and the plain
-#: presets' frames are 0.5 s apart, so a whole second must lie between one stage's last frame and the next's
-#: first for the baseline between them to part them.
-STAGE_GAP_S = 2.0
+#: From one construction stage's day to the next's (s): the bench's frame times put each stage this much
+#: after the one before, then the simulator's clock within the stage.
+STAGE_GAP_S = 100_000.0
 
 
 class StageFusion:
@@ -428,11 +427,12 @@ class StageFusion:
         return frames
 
     def when(self, stage: int, frame: dict[str, Any]) -> float:
-        """``frame``'s time stamp (UNIX s): the simulator's own clock (its ``time_s``: ``index x interval_s``, so a
-        site generated with ``--interval`` spans hours) from a fixed epoch, each later stage :data:`STAGE_GAP_S`
-        more. The stages follow each other as the frames do (the stage-1 work appears between two frames), so
-        the moving and parked things, whose clock it is too, keep their real durations across the boundary."""
-        return T0 + self.time_s(frame) + STAGE_GAP_S * self.stages.index(stage)
+        """``frame``'s time stamp (UNIX s): each stage a day of its own, :data:`STAGE_GAP_S` after the one
+        before (the work between them takes days: past ``densify_max_age_s``, so a stage-0 frame is never a
+        stereo source for a stage-1 one), and within it the simulator's clock (the frame's ``time_s``:
+        ``index x interval_s``, so a site generated with ``--interval`` spans hours of each day, as its moving
+        and parked things do)."""
+        return T0 + STAGE_GAP_S * self.stages.index(stage) + self.time_s(frame)
 
     def time_s(self, frame: dict[str, Any]) -> float:
         t = self._times.get((frame["camera"], frame["index"]))
@@ -445,11 +445,21 @@ class StageFusion:
         nxt = min(later) if later else last + STAGE_GAP_S
         return 0.5 * (last + nxt)
 
-    def duration_s(self) -> float:
-        """The sequence's length on the simulator's clock: its last frame's time and one interval more."""
-        times = sorted({self.time_s(f) for f in self.site.frames})
-        step = times[-1] - times[-2] if len(times) > 1 else 1.0 / self.fps
-        return times[-1] + step
+    def actor_stays(self) -> dict[int, float]:
+        """Actor id -> the longest it stood at one place in any stage's day (s; ``inf``: never left), from a
+        ``--busy`` site's ``sim.json`` (ground truth, scoring only); {} for a plain site."""
+        import math
+
+        from edgeagent.sim.actors import stay_s
+
+        busy = self.site.meta.get("busy") or {}
+        out: dict[int, float] = {}
+        for per in (busy.get("stays_s") or {}).values():
+            for a, v in per.items():
+                out[int(a)] = max(out.get(int(a), 0.0), math.inf if v is None else float(v))
+        for a in busy.get("actors", []):  # a site generated before the stays were recorded
+            out.setdefault(int(a["id"]), stay_s(a))
+        return out
 
     def fuse(self, frame: dict[str, Any], when: float) -> None:
         """Each source's cloud of ``frame`` fused into its model (counted in ``n_done``, the fuse's seed)."""
@@ -513,10 +523,8 @@ def run_bench(sim_dir: Path, reference: Path, sources: list[str], voxel_m: float
     actors = {a: np.unique(np.concatenate(k)) for a, k in actor_keys.items()}
     all_actors = np.unique(np.concatenate(list(actors.values()))) if actors else np.zeros(0, np.int64)
     # How long each moving or parked thing stood at one place (GT), against the documented time constant.
-    from edgeagent.sim.actors import stay_s
-
     tau = ChangeParams().min_persist_s
-    stays = {int(a["id"]): stay_s(a, fusion.duration_s()) for a in (site.meta.get("busy") or {}).get("actors", [])}
+    stays = fusion.actor_stays()
     if keep is not None:
         keep.update(models=models, grid=grid, s0=s0, s1=s1, gt_added=gt_added, gt_removed=gt_removed,
                     t_between=t_between)
@@ -557,6 +565,16 @@ def run_bench(sim_dir: Path, reference: Path, sources: list[str], voxel_m: float
                 "transient_regions": len(transient_regions(grid, ch0.regions, actors, np.union1d(gt_added, gt_removed),
                                                            stays, tau)),
                 "held_back_regions": len(ch0.transient)}
+        if cp.min_persist_s > 0:  # ... and without the time constant (min_persist_s = 0): what tau changes
+            ch1 = extract_changes(model, since=t_between, params=dataclasses.replace(cp, min_persist_s=0.0))
+            sc1 = score(grid, grid.flat(grid.ijk(ch1.added_xyz)[0]), gt_added)
+            out[s]["without_persistence"] = {
+                "added": {k: sc1[k] for k in ("precision", "recall", "found")},
+                "regions": len(ch1.regions),
+                "transient_regions": len(transient_regions(grid, ch1.regions, actors, np.union1d(gt_added, gt_removed),
+                                                           stays, tau)),
+                "stayed_regions": len(stayed_regions(grid, ch1.regions, actors, np.union1d(gt_added, gt_removed),
+                                                     stays, tau))}
         if s == "pnp+densify":
             out[s]["densify"] = {"time_s_median": float(np.median(feed.densify_s)) if feed.densify_s else None,
                                  "points_median": int(np.median(feed.dense_points)) if feed.dense_points else 0}
@@ -567,7 +585,7 @@ def run_bench(sim_dir: Path, reference: Path, sources: list[str], voxel_m: float
             "model_params": dataclasses.asdict(params),
             "gt": {"added_voxels": int(len(gt_added)), "removed_voxels": int(len(gt_removed)),
                    "actor_voxels": int(len(all_actors)), "time_constant_s": tau,
-                   "actor_stays_s": {str(a): v for a, v in sorted(stays.items())}},
+                   "actor_stays_s": {str(a): (v if np.isfinite(v) else None) for a, v in sorted(stays.items())}},
             "change_params": dataclasses.asdict(change_params) if change_params is not None else None,
             "sources": out, "cpus": os.cpu_count(), "load_avg": list(load0), "load_avg_end": list(os.getloadavg())}
 
@@ -609,6 +627,11 @@ def format_report(doc: dict[str, Any]) -> str:
             lines.append(f"{s}: without the occupied-share rule: add P {f(w['added']['precision'], 0)}, R "
                          f"{f(w['added']['recall'], 0)}, {w['transient_regions']} region(s) where only a moving or "
                          f"parked thing was, {w['held_back_regions']} held back")
+        w = r.get("without_persistence")
+        if w:
+            lines.append(f"{s}: without the time constant: add P {f(w['added']['precision'], 0)}, R "
+                         f"{f(w['added']['recall'], 0)}, {w['transient_regions']} region(s) where only a moving thing "
+                         f"or one parked under it was, {w['stayed_regions']} where one stood longer")
         d = r.get("densify")
         if d and d["time_s_median"] is not None:
             lines.append(f"{s}: densify {d['time_s_median']:.1f} s median per frame, {d['points_median']} points median")

@@ -148,20 +148,24 @@ def busy_actors(site: Site, seed: int, duration_s: float) -> list[Actor]:
     return actors
 
 
-def stay_s(actor: dict, duration_s: float) -> float:
-    """The longest time (s) ``actor`` (its ``sim.json["busy"]["actors"]`` record) stands at one place over a
-    sequence of ``duration_s`` seconds: 0 for what keeps moving (workers, the passing truck, the crane's hook
-    and load), the parked time for the delivery truck and the van, the whole sequence for the excavator
-    (its tracks and body stay; the boom swings). Ground truth, for scoring only: what a change report may
-    show is what stayed longer than the site model's time constant."""
+def stay_s(actor: dict) -> float:
+    """The longest time (s) ``actor`` (its ``sim.json["busy"]["actors"]`` record) stands at one place: 0 for
+    what keeps moving (workers, the passing truck, the crane's hook and load), the parked time for the delivery
+    truck and the van, ``inf`` for the excavator (its tracks and body keep one spot in every stage; only the
+    boom swings). Ground truth, for scoring only: what a change report may show is what stayed longer than
+    the site model's time constant."""
     kind = actor["kind"]
     if kind == "truck" and "park_y" in actor:
         return max(0.0, float(actor["leave_s"]) - float(actor["arrive_s"]))
     if kind == "van":
         return max(0.0, float(actor["to_s"]) - float(actor["from_s"]))
     if kind == "excavator":
-        return float(duration_s)
+        return float("inf")
     return 0.0
+
+
+def _finite(v: float) -> float | None:
+    return None if not np.isfinite(v) else round(float(v), 6)
 
 
 def _pingpong(s: float, span: float) -> float:
@@ -319,8 +323,14 @@ class BusyRun:
     """The busy frames of one ``generate`` run: the actors, the crane's slew per frame index, and the
     per-frame records (filled by :meth:`frame` from the render threads)."""
 
-    def __init__(self, actors: list[Actor], slew: dict[int, float], fps: float, seed: int, finish):
-        self.actors, self.slew, self.fps, self.seed, self._finish = actors, slew, fps, seed, finish
+    def __init__(self, actors: dict[int, list[Actor]], slew: dict[int, float], interval_s: float, seed: int, finish,
+                 first: dict[int, int] | None = None, durations: dict[int, float] | None = None):
+        #: Per stage: its actors (the same ids, labels and paths; the timelines of that stage's day) and its
+        #: first frame index (the stage's clock starts there).
+        self.by_stage, self.first = actors, first or dict.fromkeys(actors, 0)
+        self.actors = actors[min(actors)]
+        self.slew, self.interval_s, self.seed, self._finish = slew, interval_s, seed, finish
+        self.durations = dict(durations or {})
         self.frames: dict[str, dict[int, dict]] = {}
 
     @classmethod
@@ -328,12 +338,27 @@ class BusyRun:
         from edgeagent.sim.generate import frame_interval_s
         from edgeagent.sim.presets import CAMERAS
 
-        fps = 1.0 / frame_interval_s(cfg)
-        n = max(len(fr) for fr in cam_frames.values())
+        interval = frame_interval_s(cfg)
+        # Each construction stage is its own day on site: its frames' clock starts at the stage's first frame,
+        # and the trucks, the van and the workers come and go within it (the excavator keeps its spot).
+        frames = max(cam_frames.values(), key=len)
+        first: dict[int, int] = {}
+        count: dict[int, int] = {}
+        for f in frames:
+            first[f.stage] = min(first.get(f.stage, f.index), f.index)
+            count[f.stage] = count.get(f.stage, 0) + 1
         # The slewing part's azimuth per frame index: a crane-mounted camera's slew (all of them ride on it).
         crane = next((nm for nm in cam_frames if CAMERAS[nm]["mount"] == "crane"), None)
         slew = {f.index: float(f.slew_deg) for f in cam_frames[crane]} if crane else {}
-        return cls(busy_actors(site, seed, n / fps), slew, fps, seed, finish)
+        durations = {st: n * interval for st, n in count.items()}
+        actors = {st: busy_actors(site, seed, d) for st, d in durations.items()}
+        return cls(actors, slew, interval, seed, finish, first, durations)
+
+    def clock(self, f) -> tuple[float, list[Actor]]:
+        """Frame ``f``'s time on its stage's clock (s) and that stage's actors."""
+        st = getattr(f, "stage", min(self.by_stage))
+        st = st if st in self.by_stage else min(self.by_stage)
+        return (f.index - self.first.get(st, 0)) * self.interval_s, self.by_stage[st]
 
     def frame(self, cdir, name: str, ci: int, f, static, K, bank, sun) -> np.ndarray:
         """Render, finish and write frame ``f`` of camera ``name`` (PNG, depth, label); its 8-bit image."""
@@ -341,8 +366,8 @@ class BusyRun:
 
         from edgeagent.errors import SimError
 
-        t = f.index / self.fps
-        rgb, depth, label = render_actors(static, K, f.pose, t, self.slew.get(f.index, 142.0), self.actors, bank, sun)
+        t, actors = self.clock(f)
+        rgb, depth, label = render_actors(static, K, f.pose, t, self.slew.get(f.index, 142.0), actors, bank, sun)
         img = self._finish(rgb, np.random.default_rng([self.seed, 4, ci, f.index]), 0.6, 2.0, 1.0)
         path = cdir / "frames" / f"{f.index:06d}.png"
         if not cv2.imwrite(str(path), cv2.cvtColor(img, cv2.COLOR_RGB2BGR)):
@@ -352,13 +377,18 @@ class BusyRun:
         mpath = cdir / "gt" / "actors" / f"{f.index:06d}.png"
         if not cv2.imwrite(str(mpath), label):
             raise SimError(f"{mpath}: cannot write the actor mask")
-        self.frames.setdefault(name, {})[f.index] = {**frame_record(f.index, label, self.actors), "time_s": round(t, 6)}
+        self.frames.setdefault(name, {})[f.index] = {**frame_record(f.index, label, actors), "time_s": round(t, 6)}
         return img
 
     def record(self) -> dict:
         """``sim.json["busy"]``: the actors, the clock, the mask layout and each camera's frames."""
         return {
-            "clock": "t = frame index x the camera's interval_s (s), the same for every camera",
+            "clock": ("t = (frame index - its stage's first index) x the camera's interval_s (s), the same for every "
+                      "camera: each stage is its own day, its actors' timelines fractions of its duration"),
+            "stage_duration_s": {str(st): round(d, 6) for st, d in sorted(self.durations.items())},
+            # How long each stands at one place in each stage's day (s; null: it never leaves). Ground truth.
+            "stays_s": {str(st): {str(a.id): _finite(stay_s(a.todict())) for a in acts}
+                        for st, acts in sorted(self.by_stage.items())},
             "masks": "cameras/<name>/gt/actors/NNNNNN.png: uint8, 0 = no actor, k = actor id",
             "actors": [a.todict() for a in self.actors],
             "frames": {cam: [fr[i] for i in sorted(fr)] for cam, fr in sorted(self.frames.items())},

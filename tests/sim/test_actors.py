@@ -129,10 +129,10 @@ def test_each_actor_says_how_long_it_stands_at_one_place():
     from edgeagent.sim.actors import stay_s
 
     recs = {a.label: a.todict() for a in busy_actors(build_site(0), 0, duration_s=9000.0)}
-    stays = {label: stay_s(r, 9000.0) for label, r in recs.items()}
+    stays = {label: stay_s(r) for label, r in recs.items()}
     assert stays["delivery_truck"] == pytest.approx(0.35 * 9000)  # parked 0.25 T to 0.6 T
     assert stays["parked_van"] == pytest.approx(0.7 * 9000)
-    assert stays["excavator"] == 9000.0  # its tracks stay; only the boom swings
+    assert stays["excavator"] == float("inf")  # its tracks keep their spot in every stage; only the boom swings
     assert stays["passing_truck"] == stays["hook_and_load"] == stays["worker_0"] == 0.0
     # The same truck parks where stay_s says, for that long, on the actors' own clock.
     truck = next(a for a in busy_actors(build_site(0), 0, duration_s=9000.0) if a.label == "delivery_truck")
@@ -159,5 +159,27 @@ def test_a_site_seen_at_a_capture_interval_runs_its_clock_and_actors_on_it(tmp_p
         return {v["actor"]: v["box_px"] for v in m["busy"]["frames"][cam["name"]][i]["visible"] if v["actor"] in workers}
 
     assert any(boxes(meta, i) != boxes(fast, i) for i in range(1, 6))
+    # The stays, recorded per stage (the tiny preset has one): the van 0.7 of the 3600-s day, the excavator never leaves.
+    assert meta["busy"]["stage_duration_s"] == {"0": 3600.0}
+    van = next(a["id"] for a in meta["busy"]["actors"] if a["kind"] == "van")
+    dig = next(a["id"] for a in meta["busy"]["actors"] if a["kind"] == "excavator")
+    stays = meta["busy"]["stays_s"]["0"]
+    assert stays[str(van)] == pytest.approx(0.7 * 3600) and stays[str(dig)] is None
     with pytest.raises(SimError, match="--interval"):
         generate(tmp_path / "bad", "tiny", seed=0, progress=False, interval_s=0.0)
+
+
+def test_each_stage_is_a_day_of_its_own_on_the_actors_clock():
+    from types import SimpleNamespace
+
+    from edgeagent.sim.actors import BusyRun
+
+    frames = [SimpleNamespace(index=i, stage=int(i >= 15), slew_deg=142.0) for i in range(30)]
+    run = BusyRun.make(build_site(0), 0, {"fps": 2.0, "interval_s": 300.0}, {"jib": frames}, finish=None)
+    assert run.durations == {0: 4500.0, 1: 4500.0}
+    t14, acts0 = run.clock(frames[14])
+    t15, acts1 = run.clock(frames[15])
+    assert (t14, t15, run.clock(frames[29])[0]) == (4200.0, 0.0, 4200.0)  # stage 1's day starts at its first frame
+    assert [a.label for a in acts0] == [a.label for a in acts1]  # the same actors come back each day
+    truck = next(a for a in acts1 if a.label == "delivery_truck")
+    assert truck.params["arrive_s"] == pytest.approx(0.25 * 4500)  # and park within the day
