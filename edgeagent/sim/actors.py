@@ -2,10 +2,11 @@
 parked van, moving over the crane cameras' frames, with their ground truth per frame.
 
 Every actor is made of axis-aligned boxes (like :mod:`edgeagent.sim.scene`) whose positions are a pure
-function of the frame time ``t`` (seconds, ``index x interval_s``: ``sim generate --interval``, else the preset's
-``1 / fps``; the same clock for every camera, so that two
-cameras see an actor at the same place in their frames of the same index). The timelines are fractions
-of the sequence's duration ``T`` so that every preset, the 6-frame tiny one included, sees each kind:
+function of the frame time ``t`` (seconds from the frame's stage's first frame, ``x interval_s``: ``sim generate
+--interval``, else the preset's ``1 / fps``; the same clock for every camera, so that two cameras see an actor
+at the same place in their frames of the same index). Each construction stage is a day of its own: the same
+actors come back and their timelines are fractions of the stage's duration ``T``, so that every preset, the
+6-frame tiny one included, sees each kind:
 
 - **workers** (hi-vis, 0.5 x 0.4 x 1.75 m) walk to and fro at 1.2 m/s (a typical walking speed on site)
   on the slab along the lines midway between column rows, the whole sequence;
