@@ -523,7 +523,9 @@ def run_bench(sim_dir: Path, reference: Path, sources: list[str], voxel_m: float
     actors = {a: np.unique(np.concatenate(k)) for a, k in actor_keys.items()}
     all_actors = np.unique(np.concatenate(list(actors.values()))) if actors else np.zeros(0, np.int64)
     # How long each moving or parked thing stood at one place (GT), against the documented time constant.
-    tau = ChangeParams().min_persist_s
+    from edgeagent.config import SiteModelConfig
+
+    tau = SiteModelConfig().min_persist_s  # the documented default (the daemon's), whatever --persist-s the run used
     stays = fusion.actor_stays()
     if keep is not None:
         keep.update(models=models, grid=grid, s0=s0, s1=s1, gt_added=gt_added, gt_removed=gt_removed,

@@ -364,7 +364,12 @@ def extract_changes(
     reg_a, added = _regions(model, "added", new, new_core & hit_enough, r["hit_cams"], p, enough=hit_enough)
     # A removed voxel must have been established first (hit by min_frames frames): pointmap noise that one
     # frame put in the air and the next saw through is not a removal (a survey-seeded voxel is established).
-    gone_enough = (r["free"] >= p.min_frames) & ((hit_enough & lasted) | (r["seeded"] > 0))
+    # ... and occupied in at least min_occupied_share of the looks it had while it stood (its hits against the
+    # frames that saw through it before its last hit): a walking line or the air a load swings through was
+    # crossed more often than it was seen full, so its emptiness now is no removal.
+    looks_before = r["hits"].astype(np.int64) + np.maximum(r["passes"].astype(np.int64) - r["free"].astype(np.int64), 0)
+    seldom_before = (r["passes"] != PASSES_UNKNOWN) & (r["hits"] < p.min_occupied_share * looks_before)
+    gone_enough = (r["free"] >= p.min_frames) & ((hit_enough & lasted & ~seldom_before) | (r["seeded"] > 0))
     reg_r, removed = _regions(model, "removed", gone, gone_core & gone_enough, r["free_cams"], p, enough=gone_enough)
     regions = reg_a + reg_r
     regions.sort(key=lambda g: -(g.last_seen or 0.0))

@@ -18,7 +18,7 @@ from edgeagent.errors import ConfigError
 from edgeagent.sitemodel import ChangeParams, SiteModel, extract_changes
 from edgeagent.sitemodel.model import PASSES_UNKNOWN
 from tests.sitemodel.corridor import BEFORE, STEP, WALL, WORKER, corridor_rounds
-from tests.sitemodel.scene import AOI, CAM_A, see
+from tests.sitemodel.scene import AOI, CAM_A, CAM_B, see
 from tests.sitemodel.test_model import PARAMS
 
 DATA = Path(__file__).parent / "data"
@@ -151,3 +151,26 @@ def test_min_occupied_share_is_a_validated_config_key():
     with pytest.raises(ConfigError, match=r"sitemodel\.min_occupied_share: expected a number in \[0, 1\], got 1\.5"):
         parse_config("[sitemodel]\nmin_occupied_share = 1.5\n")
     assert ChangeParams().min_occupied_share == parse_config("[sitemodel]\n").sitemodel.min_occupied_share
+
+
+def test_a_walking_line_emptied_is_no_removal_while_a_wall_taken_down_is():
+    # The wall stands from the start; a worker crosses his spot now and then, then works there for the two
+    # rounds before the baseline; after it the wall is taken down and the worker has moved on: both emptied.
+    model = SiteModel.create(AOI, PARAMS)
+    worker_rounds = {2, 5, 10, 11}
+    for i in range(20):
+        t = (i + 1) * STEP
+        boxes = ([WORKER] if i in worker_rounds else []) + ([WALL] if i < 12 else [])
+        for cam, name in ((CAM_A, "a"), (CAM_B, "b")):
+            model.fuse(see(cam, boxes, noise_m=0.02, seed=int(t) + len(name)), cam[0], t, name, seed=i)
+    since = 12 * STEP + 30.0
+    ch = extract_changes(model, since=since)
+    removed = [r for r in ch.regions if r.kind == "removed"]
+    assert any(_overlaps(r, WALL) for r in removed) and _inside(ch.removed_xyz, WALL).sum() >= 20
+    assert not _inside(ch.removed_xyz, WORKER).any() and not any(_overlaps(r, WORKER, 0.0) for r in removed)
+    # The worker's voxels were seen full in fewer than half the looks they had while he came and went; without
+    # the rule the same model reports his spot removed.
+    off = extract_changes(model, since=since, params=OFF)
+    assert _inside(off.removed_xyz, WORKER).sum() >= 4
+    # Grazing rays cost the rule an edge voxel of the wall or so (141 of 142 when written), never the wall.
+    assert _inside(ch.removed_xyz, WALL).sum() >= 0.95 * _inside(off.removed_xyz, WALL).sum()
