@@ -34,7 +34,12 @@ def test_a_box_that_stays_longer_than_the_time_constant_is_added():
     between = t + 1.0
     _run(model, lambda t: [BOX], t, 15)  # 15 minutes
     added, transient, _ = _added(model, between)
-    assert len(added) == 1 and not transient
+    assert len(added) == 1
+    # A few edge voxels that grazing rays turned free and a later hit turned back have stood less than the time
+    # constant on end since (7 of the box's voxels when written): held back, inside the box, until they have.
+    lo, hi = BOX
+    assert all(np.all(np.asarray(r.bbox_min) >= lo - 0.25) and np.all(np.asarray(r.bbox_max) <= hi + 0.25) for r in transient)
+    assert sum(r.voxels for r in transient) <= 0.1 * added[0].voxels
 
 
 def test_a_truck_parked_less_than_the_time_constant_is_transient_not_added():
@@ -74,3 +79,21 @@ def test_a_worker_walking_through_is_never_a_change():
     _run(model, walker, t, 10)
     added, transient, removed = _added(model, between)
     assert not added and not removed and not transient
+
+
+def test_a_truck_that_parks_on_one_spot_every_day_for_less_than_the_time_constant_is_never_added():
+    # Day 1: parked 5 minutes, then gone (seen through); day 2, a day later: the same spot, 5 minutes again. Its
+    # hits span a day, but it never stood the 10 minutes on end; a box that then stays 15 minutes is added.
+    model = SiteModel.create(AOI, PARAMS)
+    t = _run(model, lambda t: [], 0.0, 3)
+    t = _run(model, lambda t: [BOX], t, 6)
+    t = _run(model, lambda t: [], t, 8)
+    between = t + 1.0
+    t = _run(model, lambda t: [], 86_400.0, 2)
+    t = _run(model, lambda t: [BOX], t, 6)
+    added, transient, _ = _added(model, between)
+    assert not added and any(r.kind == "transient" for r in transient)
+    r = model.rows()
+    assert np.nanmax(r["last_seen"][r["logodds"] > 0] - r["first_seen"][r["logodds"] > 0]) > 86_000.0
+    _run(model, lambda t: [BOX], t, 10)
+    assert len(_added(model, between)[0]) == 1
