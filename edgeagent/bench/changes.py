@@ -267,6 +267,20 @@ def _actor_regions(grid, regions, actor_keys, changed_keys, stays_s, tau_s):
     return brief, stayed
 
 
+def _rule_variant(model: Any, since: float, params: Any, grid: Any, gt_added: np.ndarray, actors: dict[int, np.ndarray],
+                  changed: np.ndarray, stays: dict[int, float], tau: float) -> dict[str, Any]:
+    """The same model's changes under other rule parameters: added precision / recall / voxels found, regions,
+    transient, stayed and held-back regions. Scoring only."""
+    from edgeagent.sitemodel import extract_changes
+
+    ch = extract_changes(model, since=since, params=params)
+    sc = score(grid, grid.flat(grid.ijk(ch.added_xyz)[0]), gt_added)
+    return {"added": {k: sc[k] for k in ("precision", "recall", "found")}, "regions": len(ch.regions),
+            "transient_regions": len(transient_regions(grid, ch.regions, actors, changed, stays, tau)),
+            "stayed_regions": len(stayed_regions(grid, ch.regions, actors, changed, stays, tau)),
+            "held_back_regions": len(ch.transient)}
+
+
 class FrameSources:
     """Each source's cloud for one crane frame of the simulated site: what the bench fuses.
 
@@ -558,25 +572,13 @@ def run_bench(sim_dir: Path, reference: Path, sources: list[str], voxel_m: float
         # The same model without the occupied-share rule (min_occupied_share = 0): what the rule changes, on
         # the same frames and clouds.
         cp = change_params or ChangeParams()
+        truth = (grid, gt_added, actors, np.union1d(gt_added, gt_removed), stays, tau)
         if cp.min_occupied_share > 0:
-            ch0 = extract_changes(model, since=t_between, params=dataclasses.replace(cp, min_occupied_share=0.0))
-            sc0 = score(grid, grid.flat(grid.ijk(ch0.added_xyz)[0]), gt_added)
-            out[s]["without_share_rule"] = {
-                "added": {k: sc0[k] for k in ("precision", "recall", "found")},
-                "regions": len(ch0.regions),
-                "transient_regions": len(transient_regions(grid, ch0.regions, actors, np.union1d(gt_added, gt_removed),
-                                                           stays, tau)),
-                "held_back_regions": len(ch0.transient)}
+            out[s]["without_share_rule"] = _rule_variant(model, t_between, dataclasses.replace(cp, min_occupied_share=0.0),
+                                                         *truth)
         if cp.min_persist_s > 0:  # ... and without the time constant (min_persist_s = 0): what tau changes
-            ch1 = extract_changes(model, since=t_between, params=dataclasses.replace(cp, min_persist_s=0.0))
-            sc1 = score(grid, grid.flat(grid.ijk(ch1.added_xyz)[0]), gt_added)
-            out[s]["without_persistence"] = {
-                "added": {k: sc1[k] for k in ("precision", "recall", "found")},
-                "regions": len(ch1.regions),
-                "transient_regions": len(transient_regions(grid, ch1.regions, actors, np.union1d(gt_added, gt_removed),
-                                                           stays, tau)),
-                "stayed_regions": len(stayed_regions(grid, ch1.regions, actors, np.union1d(gt_added, gt_removed),
-                                                     stays, tau))}
+            out[s]["without_persistence"] = _rule_variant(model, t_between, dataclasses.replace(cp, min_persist_s=0.0),
+                                                          *truth)
         if s == "pnp+densify":
             out[s]["densify"] = {"time_s_median": float(np.median(feed.densify_s)) if feed.densify_s else None,
                                  "points_median": int(np.median(feed.dense_points)) if feed.dense_points else 0}

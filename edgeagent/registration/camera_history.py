@@ -155,20 +155,7 @@ class CameraHistory:
             if self.mount != "fixed":
                 return ""
             pose = _Pose(float(focal_px), np.asarray(centre, np.float64).copy(), np.asarray(rotation, np.float64).copy())
-            reason = pose_jump(pose.centre, pose.rotation, accepted, reg)
-            if not reason:
-                return ""
-            refused = [*self._refused, pose]
-            if len(refused) >= REBASE_FRAMES and all(
-                not pose_jump(p.centre, p.rotation, refused, reg) for p in refused
-            ):
-                # The camera was moved: the refused poses agree with each other; start again from them.
-                self._accepted.clear()
-                self._accepted.extend(refused[:-1])
-                self._refused.clear()
-                return ""
-            self._refused.append(pose)
-            return reason
+            return self._judged(pose, accepted, reg)
 
     def judge_pose(self, centre: np.ndarray, rotation: np.ndarray, reg: RegistrationConfig) -> str:
         """The reason a pose without a focal of its own (the Sim3 alone) is not one the camera's mount allows
@@ -179,19 +166,24 @@ class CameraHistory:
             if len(accepted) < MIN_HISTORY:
                 return ""
             pose = _Pose(None, np.asarray(centre, np.float64).copy(), np.asarray(rotation, np.float64).copy())
-            reason = mount_jump(self.mount, pose.centre, pose.rotation, accepted, reg, self.mast_xy)
-            if not reason:
-                return ""
-            refused = [*self._refused, pose]
-            if len(refused) >= REBASE_FRAMES and all(
-                not mount_jump(self.mount, p.centre, p.rotation, refused, reg, self.mast_xy) for p in refused
-            ):
-                self._accepted.clear()
-                self._accepted.extend(refused[:-1])
-                self._refused.clear()
-                return ""
-            self._refused.append(pose)
-            return reason
+            return self._judged(pose, accepted, reg)
+
+    def _judged(self, pose: _Pose, accepted: list[_Pose], reg: RegistrationConfig) -> str:
+        """``pose`` against ``accepted`` by the mount (lock held): the reason, or '' (also when the refused poses
+        now agree with each other: the camera was moved, the history restarts from them)."""
+        reason = mount_jump(self.mount, pose.centre, pose.rotation, accepted, reg, self.mast_xy)
+        if not reason:
+            return ""
+        refused = [*self._refused, pose]
+        if len(refused) >= REBASE_FRAMES and all(
+            not mount_jump(self.mount, p.centre, p.rotation, refused, reg, self.mast_xy) for p in refused
+        ):
+            self._accepted.clear()
+            self._accepted.extend(refused[:-1])
+            self._refused.clear()
+            return ""
+        self._refused.append(pose)
+        return reason
 
     def accept(self, result: RegistrationResult) -> None:
         """Add an ok result (its pose, and its focal when it has one) as the newest accepted frame."""
