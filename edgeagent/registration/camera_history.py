@@ -76,17 +76,21 @@ def _medoid(poses: Sequence[_Pose]) -> _Pose:
     return min(poses, key=lambda p: float(np.linalg.norm(p.centre - med)))
 
 
-def pose_jump(centre: np.ndarray, rotation: np.ndarray, poses: Sequence[_Pose], reg: RegistrationConfig) -> str:
-    """Why (centre, rotation) is not the pose of ``poses`` within ``max_pose_jump_m`` / ``_deg``; '' if it is."""
+def pose_jump(centre: np.ndarray, rotation: np.ndarray, poses: Sequence[_Pose], reg: RegistrationConfig,
+              mount: str = "fixed") -> str:
+    """Why (centre, rotation) is not the pose of ``poses`` within ``max_pose_jump_m`` / ``_deg``; '' if it is.
+    ``mount = "ptz"``: the centre only (pan and tilt turn the camera about it)."""
     ref = _medoid(poses)
     shift = float(np.linalg.norm(np.asarray(centre, np.float64) - ref.centre))
-    turn = rotation_angle_deg(np.asarray(rotation, np.float64), ref.rotation)
     if shift > reg.max_pose_jump_m:
         return (f"pose jump: camera centre {shift:.2f} m from its recent poses > registration.max_pose_jump_m = "
-                f"{reg.max_pose_jump_m} (fixed mount)")
+                f"{reg.max_pose_jump_m} ({mount} mount)")
+    if mount == "ptz":
+        return ""
+    turn = rotation_angle_deg(np.asarray(rotation, np.float64), ref.rotation)
     if turn > reg.max_pose_jump_deg:
         return (f"pose jump: rotation {turn:.2f} deg from its recent poses > registration.max_pose_jump_deg = "
-                f"{reg.max_pose_jump_deg} (fixed mount)")
+                f"{reg.max_pose_jump_deg} ({mount} mount)")
     return ""
 
 
@@ -96,27 +100,21 @@ def mount_jump(mount: str, centre: np.ndarray, rotation: np.ndarray, poses: Sequ
     ``_deg``; '' if it is. ``fixed``: :func:`pose_jump`. ``ptz``: the centre only. ``crane``: the distance
     from the slewing circle through ``poses`` (their median height and, with ``mast_xy``, their median
     radius from the mast axis; the height alone without it)."""
-    if mount == "fixed":
-        return pose_jump(centre, rotation, poses, reg)
+    if mount != "crane":
+        return pose_jump(centre, rotation, poses, reg, mount)
     c = np.asarray(centre, np.float64)
-    ref = _medoid(poses)
-    if mount == "crane":
-        height = float(np.median([p.centre[2] for p in poses]))
-        if len(mast_xy) == 2:
-            radius = float(np.median([np.linalg.norm(p.centre[:2] - np.asarray(mast_xy, np.float64)) for p in poses]))
-            off = pose_deviation("crane", c, rotation, np.array([0.0, 0.0, height]), ref.rotation, mast_xy, radius)
-            shift, what = off.distance_m, (f"{off.distance_m:.2f} m off its slewing circle (radius {off.radial_m:+.2f} m, "
-                                           f"height {off.height_m:+.2f} m)")
-        else:
-            shift = abs(float(c[2]) - height)
-            what = f"height {float(c[2]) - height:+.2f} m from its recent poses"
-        if shift > reg.max_pose_jump_m:
-            return f"pose jump: camera centre {what} > registration.max_pose_jump_m = {reg.max_pose_jump_m} (crane mount)"
-        return ""
-    shift = float(np.linalg.norm(c - ref.centre))
+    height = float(np.median([p.centre[2] for p in poses]))
+    if len(mast_xy) == 2:
+        radius = float(np.median([np.linalg.norm(p.centre[:2] - np.asarray(mast_xy, np.float64)) for p in poses]))
+        # Rotation does not count for a crane (pose_deviation ignores it).
+        off = pose_deviation("crane", c, rotation, np.array([0.0, 0.0, height]), rotation, mast_xy, radius)
+        shift, what = off.distance_m, (f"{off.distance_m:.2f} m off its slewing circle (radius {off.radial_m:+.2f} m, "
+                                       f"height {off.height_m:+.2f} m)")
+    else:
+        shift = abs(float(c[2]) - height)
+        what = f"height {float(c[2]) - height:+.2f} m from its recent poses"
     if shift > reg.max_pose_jump_m:
-        return (f"pose jump: camera centre {shift:.2f} m from its recent poses > registration.max_pose_jump_m = "
-                f"{reg.max_pose_jump_m} ({mount} mount)")
+        return f"pose jump: camera centre {what} > registration.max_pose_jump_m = {reg.max_pose_jump_m} (crane mount)"
     return ""
 
 
