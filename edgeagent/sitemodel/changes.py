@@ -342,14 +342,14 @@ def extract_changes(
     with np.errstate(invalid="ignore"):
         lasted = (r["last_seen"] - r["first_seen"]) >= p.min_persist_s
         # An added voxel must have stood min_persist_s on end: from its last turn to occupied (``changed``) to its
-        # last hit, not from a first hit on an earlier day. A truck that parks on one spot for less than the time
-        # constant every day is never there that long at a stretch; a slab cast stays.
+        # last hit, not from a first hit on an earlier day (so its hits span it too). A truck that parks on one
+        # spot for less than the time constant every day is never there that long at a stretch; a slab cast stays.
         stood = (r["last_seen"] - np.fmax(r["first_seen"], r["changed"])) >= p.min_persist_s
     # ... and one seen through in most of the frames that looked at it since it first held something is air
     # that things cross (its share of occupied looks is below min_occupied_share; unknown counts are exempt).
     looks = r["hits"].astype(np.int64) + r["passes"].astype(np.int64)
     seldom = (r["passes"] != PASSES_UNKNOWN) & (r["hits"] < p.min_occupied_share * looks)
-    passing = new & ((r["free"] >= p.min_frames) | ~(lasted & stood) | seldom)
+    passing = new & ((r["free"] >= p.min_frames) | ~stood | seldom)
     new &= ~passing
     gone = ~now & base & (r["free"] > 0) & above
     new_core = new & ~near(model, base, p.keep_out)
