@@ -427,10 +427,6 @@ class StageFusion:
         self.params = SiteModelParams(voxel_m=voxel_m, **(model_params or {}))
         self.models = {s: SiteModel.create(site.aoi, self.params) for s in sources}
         self.grid = self.models[sources[0]].grid
-        crane = site.meta.get("crane")
-        self.fps = float(crane.get("fps", 2.0) or 2.0) if isinstance(crane, dict) else 2.0
-        self._times = {(cam["name"], fr["index"]): fr.get("time_s") for cam in site.meta.get("cameras", [])
-                       for fr in cam.get("frames", [])}
         self.update_s: dict[str, list[float]] = {s: [] for s in sources}
         self.n_done = 0
 
@@ -446,11 +442,7 @@ class StageFusion:
         stereo source for a stage-1 one), and within it the simulator's clock (the frame's ``time_s``:
         ``index x interval_s``, so a site generated with ``--interval`` spans hours of each day, as its moving
         and parked things do)."""
-        return T0 + STAGE_GAP_S * self.stages.index(stage) + self.time_s(frame)
-
-    def time_s(self, frame: dict[str, Any]) -> float:
-        t = self._times.get((frame["camera"], frame["index"]))
-        return float(t) if t is not None else frame["index"] / self.fps
+        return T0 + STAGE_GAP_S * self.stages.index(stage) + frame["time_s"]
 
     def between(self, stage: int) -> float:
         """A time after every frame of ``stage`` and before every frame of the next (midway between the two)."""
@@ -541,6 +533,7 @@ def run_bench(sim_dir: Path, reference: Path, sources: list[str], voxel_m: float
 
     tau = SiteModelConfig().min_persist_s  # the documented default (the daemon's), whatever --persist-s the run used
     stays = fusion.actor_stays()
+    gt_changed = np.union1d(gt_added, gt_removed)
     if keep is not None:
         keep.update(models=models, grid=grid, s0=s0, s1=s1, gt_added=gt_added, gt_removed=gt_removed,
                     t_between=t_between)
@@ -565,14 +558,13 @@ def run_bench(sim_dir: Path, reference: Path, sources: list[str], voxel_m: float
                   "model_voxels": len(model), "model_memory_bytes": model.nbytes,
                   "model_saved_bytes": len(model.to_bytes()[1]), "source": s, "label": SOURCE_LABELS[s],
                   "uses_ground_truth": s in GT_SOURCES,
-                  "transient_regions": transient_regions(grid, ch.regions, actors, np.union1d(gt_added, gt_removed),
-                                                         stays, tau),
-                  "stayed_regions": stayed_regions(grid, ch.regions, actors, np.union1d(gt_added, gt_removed), stays, tau),
+                  "transient_regions": transient_regions(grid, ch.regions, actors, gt_changed, stays, tau),
+                  "stayed_regions": stayed_regions(grid, ch.regions, actors, gt_changed, stays, tau),
                   "held_back_regions": [r.to_json() for r in ch.transient]}
         # The same model without the occupied-share rule (min_occupied_share = 0): what the rule changes, on
         # the same frames and clouds.
         cp = change_params or ChangeParams()
-        truth = (grid, gt_added, actors, np.union1d(gt_added, gt_removed), stays, tau)
+        truth = (grid, gt_added, actors, gt_changed, stays, tau)
         if cp.min_occupied_share > 0:
             out[s]["without_share_rule"] = _rule_variant(model, t_between, dataclasses.replace(cp, min_occupied_share=0.0),
                                                          *truth)

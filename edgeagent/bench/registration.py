@@ -302,7 +302,7 @@ class Site:
                 self.frames.append({
                     "camera": cam["name"], "index": f["index"], "file": self.dir / cam["frames_dir"] / name,
                     "depth": self.dir / cam["gt_dir"] / "depth" / (Path(name).stem + ".npy"),
-                    "stage": int(f["stage"]), "cam_from_world": poses[name], "params": cam["params"],
+                    "stage": int(f["stage"]), "time_s": float(f["time_s"]), "cam_from_world": poses[name], "params": cam["params"],
                     "intrinsics": intrinsics[name],
                 })  # fmt: skip
         self._gt: dict[Any, Any] = {}

@@ -91,10 +91,9 @@ def test_the_bench_clock_gives_each_stage_its_day_and_the_simulators_time_within
     from edgeagent.bench.changes import STAGE_GAP_S, T0, StageFusion
 
     def fusion(interval, busy=None):
-        frames = [{"camera": "jib", "index": i, "stage": int(i >= 3)} for i in range(6)]
+        frames = [{"camera": "jib", "index": i, "stage": int(i >= 3), "time_s": i * interval} for i in range(6)]
         f = StageFusion.__new__(StageFusion)  # the clock only: no bundle, no sources
-        f.site, f.stages, f.fps = SimpleNamespace(frames=frames, meta={"busy": busy} if busy else {}), [0, 1], 2.0
-        f._times = {("jib", i): i * interval for i in range(6)}
+        f.site, f.stages = SimpleNamespace(frames=frames, meta={"busy": busy} if busy else {}), [0, 1]
         return f, frames
 
     fast, frames = fusion(0.5)
@@ -103,8 +102,8 @@ def test_the_bench_clock_gives_each_stage_its_day_and_the_simulators_time_within
     assert STAGE_GAP_S > 600.0  # past densify_max_age_s: no stage-0 frame is a stereo source for stage 1
     cut = fast.between(0)
     assert times[2] < cut < times[3] and int(times[2]) <= cut < int(times[3])
-    slow, _ = fusion(600.0, busy={"stays_s": {"0": {"3": 1200.0, "5": None}, "1": {"3": 1500.0, "5": None}}})
+    slow, slow_frames = fusion(600.0, busy={"stays_s": {"0": {"3": 1200.0, "5": None}, "1": {"3": 1500.0, "5": None}}})
     # Hours of a stage's day keep their durations: two frames of stage 1 are 1200 s apart.
-    assert slow.when(1, frames[5]) - slow.when(1, frames[3]) == 1200.0
+    assert slow.when(1, slow_frames[5]) - slow.when(1, slow_frames[3]) == 1200.0
     assert slow.actor_stays() == {3: 1500.0, 5: float("inf")}  # the longest stay of any day; null: never left
     assert fast.actor_stays() == {}
