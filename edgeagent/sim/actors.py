@@ -325,13 +325,12 @@ class BusyRun:
     per-frame records (filled by :meth:`frame` from the render threads)."""
 
     def __init__(self, actors: dict[int, list[Actor]], slew: dict[int, float], interval_s: float, seed: int, finish,
-                 first: dict[int, int] | None = None, durations: dict[int, float] | None = None):
-        #: Per stage: its actors (the same ids, labels and paths; the timelines of that stage's day) and its
-        #: first frame index (the stage's clock starts there).
-        self.by_stage, self.first = actors, first or dict.fromkeys(actors, 0)
+                 first: dict[int, int], durations: dict[int, float]):
+        #: Per stage: its actors (the same ids, labels and paths; the timelines of that stage's day), its first
+        #: frame index (the stage's clock starts there) and its duration (s).
+        self.by_stage, self.first, self.durations = actors, first, durations
         self.actors = actors[min(actors)]
         self.slew, self.interval_s, self.seed, self._finish = slew, interval_s, seed, finish
-        self.durations = dict(durations or {})
         self.frames: dict[str, dict[int, dict]] = {}
 
     @classmethod
@@ -357,9 +356,7 @@ class BusyRun:
 
     def clock(self, f) -> tuple[float, list[Actor]]:
         """Frame ``f``'s time on its stage's clock (s) and that stage's actors."""
-        st = getattr(f, "stage", min(self.by_stage))
-        st = st if st in self.by_stage else min(self.by_stage)
-        return (f.index - self.first.get(st, 0)) * self.interval_s, self.by_stage[st]
+        return (f.index - self.first[f.stage]) * self.interval_s, self.by_stage[f.stage]
 
     def frame(self, cdir, name: str, ci: int, f, static, K, bank, sun) -> np.ndarray:
         """Render, finish and write frame ``f`` of camera ``name`` (PNG, depth, label); its 8-bit image."""
