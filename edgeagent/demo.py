@@ -161,10 +161,11 @@ def _in_bundle(cam: dict, georef) -> dict:
 
     if georef is None or georef.identity or "mast_xy" not in cam:
         return cam
+    from edgeagent.bench.georef import site_point_in_bundle
+
     m = georef.site_from_bundle
     scale = float(np.cbrt(np.linalg.det(m[:3, :3])))
-    axis = np.array([*cam["mast_xy"], float(cam.pop("_height_m", 0.0))])
-    mast = np.linalg.solve(m[:3, :3], axis - m[:3, 3])
+    mast = site_point_in_bundle([*cam["mast_xy"], float(cam.pop("_height_m", 0.0))], m)
     return {**cam, "mast_xy": [round(float(mast[0]), 4), round(float(mast[1]), 4)],
             "jib_radius_m": round(float(cam["jib_radius_m"]) / scale, 4)}
 

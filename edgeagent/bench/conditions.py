@@ -201,16 +201,15 @@ def camera_histories(meta: dict[str, Any], cfg: Any, site_from_bundle: np.ndarra
     ``cameras.mast_xy``: where a site engineer's survey of the crane puts it; carried through the survey
     similarity, as the demo writes its config). The mount is the operator's knowledge, not the ground truth
     of a pose."""
+    from edgeagent.bench.georef import site_point_in_bundle
     from edgeagent.registration.camera_history import CameraHistory
 
-    m = np.asarray(site_from_bundle, np.float64)
     out = {}
     for cam in meta["cameras"]:
         mount = cam.get("mount", "fixed")
         mast: tuple[float, ...] = ()
         if mount == "crane" and cam.get("mast_xy"):
-            axis = np.array([*cam["mast_xy"], float(cam.get("height_m", 0.0))], np.float64)
-            back = np.linalg.solve(m[:3, :3], axis - m[:3, 3])
+            back = site_point_in_bundle([*cam["mast_xy"], float(cam.get("height_m", 0.0))], site_from_bundle)
             mast = (float(back[0]), float(back[1]))
         out[cam["name"]] = CameraHistory(mount, cfg.registration.history_frames, mast)
     return out

@@ -18,7 +18,7 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["GEOREFS", "Georef", "aoi_in_bundle", "bundle_to_site", "survey_alignment"]
+__all__ = ["GEOREFS", "Georef", "aoi_in_bundle", "bundle_to_site", "site_point_in_bundle", "survey_alignment"]
 
 #: ``--georef`` of a bench that builds its own reference: ``gps`` (the survey's simulated consumer GPS, the
 #: default for headline figures) or ``centres`` (the simulator's exact survey camera centres).
@@ -69,6 +69,12 @@ def bundle_to_site(bundle: Any, sim_dir: Path, exact: bool) -> Georef:
         return Georef(np.eye(4), {"identity": True, "fit": "none (exact georeference)"})
     m, info = survey_alignment(bundle, sim_dir)
     return Georef(m, {"identity": False, "fit": "survey camera centres (Umeyama, scoring only)", **info})
+
+
+def site_point_in_bundle(point: np.ndarray, site_from_bundle: np.ndarray) -> np.ndarray:
+    """A point (3,) of the simulator's frame in the bundle's: ``site_from_bundle`` (4x4 similarity) undone."""
+    m = np.asarray(site_from_bundle, np.float64)
+    return np.linalg.solve(m[:3, :3], np.asarray(point, np.float64) - m[:3, 3])
 
 
 def aoi_in_bundle(aoi: tuple[float, ...], georef: Georef) -> tuple[float, ...]:
