@@ -95,14 +95,15 @@ def parse_model_params(items: list[str]) -> dict[str, float]:
     from edgeagent.errors import BadInputError
     from edgeagent.sitemodel import SiteModelParams
 
-    known = {f.name for f in dataclasses.fields(SiteModelParams)} - {"voxel_m"}
+    types = {f.name: f.type for f in dataclasses.fields(SiteModelParams)}
+    known = set(types) - {"voxel_m"}
     out: dict[str, float] = {}
     for item in items:
         key, sep, value = item.partition("=")
         if not sep or key.strip() not in known:
             raise BadInputError(f"--set {item!r}: expected KEY=VALUE with KEY one of {', '.join(sorted(known))}")
         try:
-            out[key.strip()] = int(value) if key.strip() == "max_rays" else float(value)
+            out[key.strip()] = int(value) if types[key.strip()] in (int, "int") else float(value)
         except ValueError:
             raise BadInputError(f"--set {item!r}: {value!r} is not a number") from None
     return out

@@ -4,7 +4,8 @@ A :class:`Grid` is an axis-aligned box of cubic voxels over the site's area of i
 z from a configured range). A voxel is named by its flat index ``(i * ny + j) * nz + k`` (int64), where
 ``(i, j, k)`` counts voxels from the box's minimum corner. :func:`free_voxels` walks the rays from a camera
 centre to the points it saw and returns the voxels each ray crossed *before* its hit, which is the free-space
-evidence of the frame.
+evidence of the frame. :func:`seen_through` asks the same question the other way round, for given voxels:
+does the frame's depth lie beyond them along their line of sight (the projective test of depth-map fusion)?
 """
 
 from __future__ import annotations
@@ -17,7 +18,7 @@ import numpy as np
 from edgeagent.config import MAX_SITEMODEL_INDEX_BYTES, SITEMODEL_INDEX_BYTES_PER_VOXEL, voxel_grid_shape
 from edgeagent.errors import SiteModelError
 
-__all__ = ["Grid", "free_voxels", "hit_voxels", "hit_voxels_counted"]
+__all__ = ["Grid", "free_voxels", "hit_voxels", "hit_voxels_counted", "seen_through"]
 
 
 @dataclass(frozen=True)
@@ -185,3 +186,98 @@ def free_voxels(
         flat = flat * size + q
     flat = flat[inside]
     return np.unique(flat) if unique else flat
+
+
+#: :func:`seen_through` projects onto the tangent plane of the cloud's mean direction; points and voxels more
+#: than this far (rad) off that direction are left out (a camera's field of view is well inside it).
+_MAX_OFF_AXIS_RAD = math.radians(80.0)
+
+
+def seen_through(
+    centre: np.ndarray,
+    points: np.ndarray,
+    queries: np.ndarray,
+    *,
+    spacings: float,
+    max_cell_rad: float,
+    margin_m: float,
+    margin_rel: float = 0.0,
+    min_points: int = 3,
+    depth_ok: np.ndarray | None = None,
+) -> np.ndarray:
+    """Which of ``queries`` (M,3) the frame shows empty: its points ``points`` (N,3), seen from ``centre`` (3,),
+    lie beyond them along their line of sight (site frame, m; bool (M,)).
+
+    The frame's points are binned by direction into square cells (a gnomonic projection about their mean
+    direction: a virtual camera at ``centre``) ``spacings`` times the points' mean angular spacing wide (their
+    extent over their number), at most ``max_cell_rad``; a cell holding at least ``min_points`` points, one
+    of them or more with ``depth_ok`` (default all), is a *depth sample* at the range of its **nearest**
+    point. A query whose direction falls into such a cell is seen through when its range is short of that
+    depth by ``margin_m + margin_rel * depth`` (the depth noise, as :func:`free_voxels` stops short of its
+    hits). Any point nearer in the cell, a flying pixel or the edge of something standing,
+    vetoes it; a cell without enough points (a sparse cloud, a hole in the depth) says nothing. Unlike the
+    ray walk, which samples rays to the points, every query in view gets its answer."""
+    c = np.asarray(centre, np.float64).reshape(3)
+    pts = np.asarray(points, np.float64).reshape(-1, 3)
+    q = np.asarray(queries, np.float64).reshape(-1, 3)
+    out = np.zeros(len(q), bool)
+    if len(pts) < max(min_points, 1) or len(q) == 0 or not (spacings > 0 and max_cell_rad > 0):
+        return out
+    d = pts - c
+    r = np.linalg.norm(d, axis=1)
+    keep = r > 1e-9
+    d, r = d[keep], r[keep]
+    ok = np.ones(len(r), bool) if depth_ok is None else np.asarray(depth_ok, bool).reshape(-1)[keep]
+    u = d / r[:, None]
+    axis = u.mean(axis=0)
+    norm = float(np.linalg.norm(axis))
+    if norm < 1e-6:
+        return out
+    axis /= norm
+    helper = np.array([0.0, 0.0, 1.0]) if abs(axis[2]) < 0.9 else np.array([1.0, 0.0, 0.0])
+    e1 = np.cross(axis, helper)
+    e1 /= np.linalg.norm(e1)
+    e2 = np.cross(axis, e1)
+    cos_max = math.cos(_MAX_OFF_AXIS_RAD)
+
+    def tangent(v: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        z = v @ axis
+        front = z > cos_max * np.linalg.norm(v, axis=1)
+        z = np.where(front, z, 1.0)
+        return np.where(front, (v @ e1) / z, 0.0), np.where(front, (v @ e2) / z, 0.0), front
+
+    def cells(tx: np.ndarray, ty: np.ndarray) -> np.ndarray:
+        ix = np.floor(tx / cell).astype(np.int64)
+        iy = np.floor(ty / cell).astype(np.int64)
+        return (ix << 32) + (iy & 0xFFFFFFFF)
+
+    tx, ty, pfront = tangent(d)
+    tx, ty, r, ok = tx[pfront], ty[pfront], r[pfront], ok[pfront]
+    if len(r) < max(min_points, 1):
+        return out
+    # The points' mean spacing on the tangent plane: the extent they cover (the 1st to 99th percentile box: a
+    # few stray points do not widen it) over their number. Holes (sky, no depth) overstate it, which only
+    # puts more points in a cell.
+    ext = np.diff(np.percentile(np.stack([tx, ty], axis=1), [1.0, 99.0], axis=0), axis=0).reshape(2)
+    spacing = math.sqrt(max(float(ext[0] * ext[1]), 0.0) / len(r))
+    cell = min(spacings * spacing, max_cell_rad)
+    if not cell > 0:
+        return out
+    pk = cells(tx, ty)
+    order = np.argsort(pk, kind="stable")
+    pk, r, ok = pk[order], r[order], ok[order]
+    keys, start, count = np.unique(pk, return_index=True, return_counts=True)
+    depth = np.minimum.reduceat(r, start)
+    sample = (count >= min_points) & (np.add.reduceat(ok.astype(np.int64), start) > 0)
+    keys, depth = keys[sample], depth[sample]
+    if len(keys) == 0:
+        return out
+    dq = q - c
+    qx, qy, qfront = tangent(dq)
+    qk = cells(qx, qy)
+    at = np.minimum(np.searchsorted(keys, qk), len(keys) - 1)
+    found = qfront & (keys[at] == qk)
+    rq = np.linalg.norm(dq, axis=1)
+    limit = depth[at] - margin_m - margin_rel * depth[at]
+    out[found] = rq[found] <= limit[found]
+    return out

@@ -27,6 +27,17 @@ rim is where it is for every camera. So a weak hit counts as a hit once another 
 reached it weakly; until then it is no evidence either way: it records its camera in ``weak_cams``, casts no
 ray (a fattened depth is nearer than what its pixel sees) and is not carved by its own frame.
 
+**Seen through.** The ray walk casts at most ``max_rays`` rays a frame, to a sample of the hit voxels, so a
+voxel is crossed only by the rays that happen to pass it: on a crane camera's frame (40 000-60 000 hit voxels)
+an established voxel of something taken away was seen through by one frame in several, and its log-odds
+barely fell. So every row also gets the *projective* test of depth-map fusion (:func:`seen_through`, as
+KinectFusion-style TSDF integration and free-space change detection project each voxel into the depth image):
+a row whose line of sight from the camera meets the frame's depth beyond it, by the carve margin, was seen
+through by this frame and gets its one miss (with the walk's, one per frame). The depth is the frame's own
+points binned by direction, each cell at its nearest point (any nearer point, a flying pixel or an edge,
+vetoes); a cell needs ``see_through_min_points`` points, so a sparse cloud (pnp's tie points alone) gives
+little evidence. Rows above the walk's top (``z_top``, below) are not tested, as they are not walked.
+
 **Known free** (:meth:`SiteModel.first_crossed`): beside the rows, a second dense array over the grid holds,
 per voxel, the first time (UNIX s, whole seconds) a camera's ray crossed it while that frame did not hit it:
 the moment the voxel became *known empty*. Unknown is not free: a surface a low sun left without depth, or
@@ -49,7 +60,7 @@ from dataclasses import asdict, dataclass, field
 import numpy as np
 
 from edgeagent.errors import SiteModelError
-from edgeagent.sitemodel.grid import Grid, free_voxels, hit_voxels, hit_voxels_counted
+from edgeagent.sitemodel.grid import Grid, free_voxels, hit_voxels, hit_voxels_counted, seen_through
 
 __all__ = ["SiteModelParams", "SiteModel", "FuseReport", "MAX_CAMERAS", "PASSES_UNKNOWN"]
 
@@ -92,6 +103,12 @@ class SiteModelParams:
     carve_margin_rel: float = 0.01
     #: Rays carved per frame at most (to the hit voxels' centres, a seeded subset beyond it).
     max_rays: int = 10_000
+    #: The projective test (module docstring, "Seen through"): the frame's depth binned by direction into cells
+    #: this many times its points' mean angular spacing wide (at most two voxels at the frame's median range, so
+    #: that a sparse cloud's cells stay nearly empty); 0: off, the ray walk alone (the model before it).
+    see_through_cell: float = 2.0
+    #: Points a cell needs to be a depth sample (fewer: a sparse cloud or a hole says nothing).
+    see_through_min_points: int = 3
     #: Log-odds of a voxel seeded from a baseline (the survey's points) before any camera saw it.
     l_seed: float = 0.85
 
@@ -308,6 +325,7 @@ class SiteModel:
         self._mark_crossed(crossed[~is_hit[free_rows]], when)
         self._mark_crossed(above[~is_hit[self._index[above]]], when)
         free_rows = free_rows[free_rows >= 0]
+        free_rows = np.concatenate([free_rows, self._seen_through(xyz, centre, keys, weak_keys)])
         # One miss per voxel and frame; a voxel hit in this frame is not carved by it (grazing rays pass
         # through the surface voxels they run along).
         mark = np.zeros(self._n, bool)
@@ -343,6 +361,34 @@ class SiteModel:
         return FuseReport(hit=len(hit_rows), carved=len(free_rows), new=len(new_keys),
                           became_occupied=int((after & ~before).sum()), became_free=int((before & ~after).sum()),
                           seconds=time_since(t0))
+
+    def _seen_through(self, xyz: np.ndarray, centre: np.ndarray, keys: np.ndarray, weak_keys: np.ndarray) -> np.ndarray:
+        """Rows the frame's depth shows empty (module docstring, "Seen through"): rows at or below the walk's top
+        in the box spanned by the camera and its points, not hit by this frame (``keys``, ``weak_keys``)."""
+        p = self.params
+        if not (p.see_through_cell > 0 and self._n and len(keys)):
+            return np.zeros(0, np.int64)
+        k = self._col("keys")
+        q = self.grid.unflat(k)
+        lo = np.minimum(self.grid.ijk(xyz.min(axis=0))[0][0], self.grid.ijk(centre)[0][0])
+        hi = np.maximum(self.grid.ijk(xyz.max(axis=0))[0][0], self.grid.ijk(centre)[0][0])
+        hi[2] = min(hi[2], self._k_top)
+        cand = np.flatnonzero(np.all((q >= lo) & (q <= hi), axis=1))
+        if not len(cand):
+            return cand
+        hit = np.zeros(self._n, bool)
+        hit[self._index[np.concatenate([keys, weak_keys])]] = True
+        cand = cand[~hit[cand]]
+        in_grid = self.grid.ijk(xyz)[1]
+        strong = np.zeros(len(xyz), bool)
+        strong[in_grid] = np.isin(self.grid.flat(self.grid.ijk(xyz[in_grid])[0]), keys, assume_unique=False)
+        d = xyz - centre
+        median_range = float(np.median(np.linalg.norm(d, axis=1)))
+        seen = seen_through(centre, xyz, self.grid.centres(k[cand]), spacings=p.see_through_cell,
+                            max_cell_rad=2.0 * self.grid.voxel_m / max(median_range, self.grid.voxel_m),
+                            margin_m=p.carve_margin_m, margin_rel=p.carve_margin_rel,
+                            min_points=p.see_through_min_points, depth_ok=strong)
+        return cand[seen]
 
     def _mark_crossed(self, crossed: np.ndarray, when: float) -> None:
         """Record ``when`` as the first-crossed time of the voxels ``crossed`` (flat, repeats allowed; the

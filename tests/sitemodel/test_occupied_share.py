@@ -8,6 +8,7 @@ and ``SiteModel.to_bytes()`` (meta JSON, rows ``.npz``), the same frames as the 
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 
 import numpy as np
@@ -130,8 +131,9 @@ def test_a_model_saved_before_passes_loads_and_the_rule_spares_its_rows(tmp_path
     ch = extract_changes(old, since=since)
     assert _inside(ch.added_xyz, WORKER).sum() >= 4
     assert extract_changes(old, since=since, params=OFF).to_json() == ch.to_json()
-    # ... while the same frames fused now hold it back.
-    model = SiteModel.create(AOI, PARAMS)
+    # ... while the same frames fused now hold it back (without the projective test, which came after that
+    # model and would add misses of its own: the rows must match the old fuse's).
+    model = SiteModel.create(AOI, dataclasses.replace(PARAMS, see_through_cell=0.0))
     corridor_rounds(model)
     assert not _inside(extract_changes(model, since=since).added_xyz, WORKER).any()
     for k in ("keys", "hits", "free", "logodds"):
