@@ -264,9 +264,10 @@ def seen_through(
     if not cell > 0:
         return out
     pk = cells(tx, ty)
-    order = np.argsort(pk, kind="stable")
+    order = np.argsort(pk)
     pk, r, ok = pk[order], r[order], ok[order]
-    keys, start, count = np.unique(pk, return_index=True, return_counts=True)
+    start = np.flatnonzero(np.concatenate([[True], pk[1:] != pk[:-1]]))
+    keys, count = pk[start], np.diff(np.append(start, len(pk)))
     depth = np.minimum.reduceat(r, start)
     sample = (count >= min_points) & (np.add.reduceat(ok.astype(np.int64), start) > 0)
     keys, depth = keys[sample], depth[sample]

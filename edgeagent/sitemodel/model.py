@@ -379,9 +379,11 @@ class SiteModel:
         hit = np.zeros(self._n, bool)
         hit[self._index[np.concatenate([keys, weak_keys])]] = True
         cand = cand[~hit[cand]]
-        in_grid = self.grid.ijk(xyz)[1]
+        qp, in_grid = self.grid.ijk(xyz)
+        flat = self.grid.flat(qp[in_grid])
+        at = np.minimum(np.searchsorted(keys, flat), len(keys) - 1)  # keys: sorted, unique
         strong = np.zeros(len(xyz), bool)
-        strong[in_grid] = np.isin(self.grid.flat(self.grid.ijk(xyz[in_grid])[0]), keys, assume_unique=False)
+        strong[in_grid] = keys[at] == flat
         d = xyz - centre
         median_range = float(np.median(np.linalg.norm(d, axis=1)))
         seen = seen_through(centre, xyz, self.grid.centres(k[cand]), spacings=p.see_through_cell,
