@@ -205,6 +205,21 @@ def _gt_view(frame: dict[str, Any]) -> tuple[np.ndarray, np.ndarray]:
     return (pc - cfw[:, 3]) @ cfw[:, :3], centre
 
 
+def gt_shown_empty(grid: Any, centre: np.ndarray, gt_xyz: np.ndarray, queries: np.ndarray) -> np.ndarray:
+    """Which of ``queries`` (M,3) a frame's exact GT view (its surface points ``gt_xyz`` from ``centre``) shows
+    empty: its depth along their line of sight lies beyond them by a voxel (the projective test,
+    :func:`edgeagent.sitemodel.grid.seen_through`, on the GT depth; cells twice the points' spacing, at most two
+    voxels at the view's median range). Scoring only: every query in view is answered, where GT rays to a
+    sample of the pixels cross only the voxels they happen to pass."""
+    from edgeagent.sitemodel.grid import seen_through
+
+    if not len(queries) or not len(gt_xyz):
+        return np.zeros(len(queries), bool)
+    rng = float(np.median(np.linalg.norm(gt_xyz - centre, axis=1)))
+    return seen_through(centre, gt_xyz, queries, spacings=2.0, max_cell_rad=2.0 * grid.voxel_m / max(rng, grid.voxel_m),
+                        margin_m=grid.voxel_m)
+
+
 def _actor_points(frame: dict[str, Any], by_actor: bool = False) -> np.ndarray | dict[int, np.ndarray]:
     """GT points (N,3) site frame of the moving and parked things a busy site's frame shows (its actor mask,
     ``gt/actors/NNNNNN.png``, every GT_STRIDE-th pixel); none for a plain site. ``by_actor``: a dict actor id
@@ -494,7 +509,14 @@ def run_bench(sim_dir: Path, reference: Path, sources: list[str], voxel_m: float
     site, stages, feed, models, grid = fusion.site, fusion.stages, fusion.feed, fusion.models, fusion.grid
     geo, georef, params, update_s = fusion.geo, fusion.georef, fusion.params, fusion.update_s
 
-    # GT visibility: voxels the frames see (hits) and cross (GT rays), per stage.
+    # GT visibility: voxels the frames see (hits) and cross (GT rays), per stage; and which of stage 0's voxels
+    # that stage 1 no longer holds a stage-1 frame shows empty (its exact depth beyond them by a voxel: the
+    # projective test on the GT depth, every voxel in view answered, where the 16th of the rays misses most).
+    s0 = _gt_voxels(grid, sim_dir / "gt" / f"cloud_{stages[0]}.ply")
+    s1 = _gt_voxels(grid, sim_dir / "gt" / f"cloud_{stages[1]}.ply")
+    gone_gt = np.setdiff1d(s0, s1)
+    gone_gt_xyz = grid.centres(gone_gt)
+    gone_seen_through = np.zeros(len(gone_gt), bool)
     seen = {s: [] for s in stages}
     crossed = {s: [] for s in stages}
     t_between = None
@@ -514,19 +536,21 @@ def run_bench(sim_dir: Path, reference: Path, sources: list[str], voxel_m: float
             # GT rays below the highest GT surface only (nothing above it can have been removed): a 16th of them.
             crossed[stage].append(free_voxels(grid, gt_centre, gt_xyz[::16], margin_m=voxel_m,
                                               z_top=float(gt_xyz[:, 2].max()) + voxel_m))
+            if stage == stages[1]:
+                gone_seen_through |= gt_shown_empty(grid, gt_centre, gt_xyz, gone_gt_xyz)
             fusion.fuse(f, when)
         if t_between is None:
             t_between = fusion.between(stage)
     n_done = fusion.n_done
     if progress:
-        sys.stderr.write("\nbench changes: reading the GT clouds ...\n")
-    s0 = _gt_voxels(grid, sim_dir / "gt" / f"cloud_{stages[0]}.ply")
-    s1 = _gt_voxels(grid, sim_dir / "gt" / f"cloud_{stages[1]}.ply")
+        sys.stderr.write("\n")
     v0 = np.unique(np.concatenate(seen[stages[0]]))
     v1 = np.unique(np.concatenate(seen[stages[1]]))
-    x1 = np.unique(np.concatenate(crossed[stages[1]]))
+    x1_rays = np.unique(np.concatenate(crossed[stages[1]]))
+    x1 = np.union1d(x1_rays, gone_gt[gone_seen_through])
     gt_added = np.intersect1d(np.setdiff1d(s1, s0), v1)
-    gt_removed = np.intersect1d(np.intersect1d(np.setdiff1d(s0, s1), v0), x1)
+    gt_removed = np.intersect1d(np.intersect1d(gone_gt, v0), x1)
+    n_removed_rays = len(np.intersect1d(np.intersect1d(gone_gt, v0), x1_rays))  # the GT before the projective test
     actors = {a: np.unique(np.concatenate(k)) for a, k in actor_keys.items()}
     all_actors = np.unique(np.concatenate(list(actors.values()))) if actors else np.zeros(0, np.int64)
     # How long each moving or parked thing stood at one place (GT), against the documented time constant.
@@ -581,6 +605,7 @@ def run_bench(sim_dir: Path, reference: Path, sources: list[str], voxel_m: float
             "reference_georef": geo, "scored_through": georef.info,
             "model_params": dataclasses.asdict(params),
             "gt": {"added_voxels": int(len(gt_added)), "removed_voxels": int(len(gt_removed)),
+                   "removed_voxels_rays_only": int(n_removed_rays),
                    "actor_voxels": int(len(all_actors)), "time_constant_s": tau,
                    "actor_stays_s": {str(a): (v if np.isfinite(v) else None) for a, v in sorted(stays.items())}},
             "change_params": dataclasses.asdict(change_params) if change_params is not None else None,

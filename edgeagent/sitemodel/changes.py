@@ -357,8 +357,11 @@ def extract_changes(
     # surface's depth noise: they neither start nor join a removed region.
     gone &= ~_in_front_of_stronger(model, gone, base, p)
     # Geometry the frames show standing since the baseline keeps the removed candidates within its depth noise
-    # out of a region's core; a remnant nothing has seen since, or a voxel one noisy frame hit, does not.
-    gone_core = gone & ~near(model, now & base, p.keep_out) & ~_within_noise(model, gone, _standing(model, since, p), p)
+    # (the keep-out band and the carve margin) out of a region's core; a remnant nothing has seen since, or a
+    # voxel one noisy frame hit, does not: what was taken away is carved only in part, and its uncarved rest,
+    # occupied but unseen, would hold every carved voxel beside it out of the change.
+    standing = _standing(model, since, p)
+    gone_core = gone & ~near(model, standing & base, p.keep_out) & ~_within_noise(model, gone, standing, p)
     new = new_core | (new & near(model, new_core, 1))
     gone = gone_core | (gone & near(model, gone_core, 1))
     # Every reported voxel carries the minimum evidence itself (hit by min_frames frames; removed: established

@@ -107,3 +107,23 @@ def test_the_bench_clock_gives_each_stage_its_day_and_the_simulators_time_within
     assert slow.when(1, slow_frames[5]) - slow.when(1, slow_frames[3]) == 1200.0
     assert slow.actor_stays() == {3: 1500.0, 5: float("inf")}  # the longest stay of any day; null: never left
     assert fast.actor_stays() == {}
+
+
+def test_the_gt_removed_set_holds_every_voxel_a_later_view_shows_empty():
+    """A box taken away, seen before and after by one camera (the ground behind it): the projective test on the
+    later view's exact depth shows every box voxel above its lowest layers empty (those lie within the margin,
+    a voxel, in front of the ground), where GT rays to a 16th of the pixels cross fewer of them."""
+    from edgeagent.bench.changes import gt_shown_empty
+    from edgeagent.sitemodel.grid import free_voxels, hit_voxels
+    from tests.sitemodel.scene import AOI, BOX, CAM_A, see
+
+    grid = Grid.from_aoi(AOI, -1.0, 6.0, 0.25)
+    before, after = see(CAM_A, [BOX]), see(CAM_A, [])
+    gone = np.setdiff1d(hit_voxels(grid, before)[0], hit_voxels(grid, after)[0])
+    xyz = grid.centres(gone)
+    assert len(gone) > 20
+    shown = gt_shown_empty(grid, CAM_A[0], after, xyz)
+    up = xyz[:, 2] > 2 * grid.voxel_m
+    assert shown[up].all(), (int(shown[up].sum()), int(up.sum()))
+    walk = np.isin(gone, free_voxels(grid, CAM_A[0], after[::16], margin_m=grid.voxel_m))
+    assert walk.sum() < shown.sum()

@@ -28,8 +28,8 @@ def _removed(changes):
     return [r for r in changes.regions if r.kind == "removed"]
 
 
-def _not_through_the_lower_wall(camera, pts: np.ndarray) -> np.ndarray:
-    """``pts`` less those whose ray from ``camera`` crosses the wall's plane inside the wall below HIDDEN_Z: the
+def _not_through_the_lower_wall(camera, pts: np.ndarray, hidden_z: float = HIDDEN_Z) -> np.ndarray:
+    """``pts`` less those whose ray from ``camera`` crosses the wall's plane inside the wall below ``hidden_z``: the
     pixels that found no depth there, so that no ray carves the wall's lower half (as rays to the slab stop the
     carve margin short of the lowest layers of a wall taken down)."""
     c = camera[0]
@@ -37,11 +37,13 @@ def _not_through_the_lower_wall(camera, pts: np.ndarray) -> np.ndarray:
     s = (y - c[1]) / (pts[:, 1] - c[1])
     x = c[0] + s * (pts[:, 0] - c[0])
     z = c[2] + s * (pts[:, 2] - c[2])
-    through = (s > 0) & (s < 1) & (x > WALL[0][0]) & (x < WALL[1][0]) & (z < HIDDEN_Z)
+    through = (s > 0) & (s < 1) & (x > WALL[0][0]) & (x < WALL[1][0]) & (z < hidden_z)
     return pts[~through]
 
 
-def test_a_wall_taken_down_is_removed_down_to_the_part_no_ray_crossed_since():
+def _wall_taken_down(hidden_z: float = HIDDEN_Z) -> tuple[SiteModel, float]:
+    """The column and the wall seen by both cameras, then the column alone with no ray through the wall's place
+    below ``hidden_z``; the model and a time between the two."""
     model = SiteModel.create(AOI, PARAMS)
     t = 0.0
     for i in range(5):
@@ -52,8 +54,13 @@ def test_a_wall_taken_down_is_removed_down_to_the_part_no_ray_crossed_since():
     for i in range(10):
         for cam, name in CAMS:
             t += 1.0
-            pts = _not_through_the_lower_wall(cam, see(cam, [COLUMN], noise_m=0.02, seed=int(t)))
+            pts = _not_through_the_lower_wall(cam, see(cam, [COLUMN], noise_m=0.02, seed=int(t)), hidden_z)
             model.fuse(pts, cam[0], t, name, seed=i)
+    return model, between
+
+
+def test_a_wall_taken_down_is_removed_down_to_the_part_no_ray_crossed_since():
+    model, between = _wall_taken_down()
     removed = _removed(extract_changes(model, since=between))
     assert len(removed) == 1, [r.to_json() for r in removed]
     lo, hi = np.array(removed[0].bbox_min), np.array(removed[0].bbox_max)
@@ -64,6 +71,23 @@ def test_a_wall_taken_down_is_removed_down_to_the_part_no_ray_crossed_since():
     assert lo[2] <= HIDDEN_Z - V / 2 + 1e-9, removed[0]
     assert removed[0].voxels >= 0.9 * (4.0 / V) * (1.0 / V)  # the 16 x 4 voxels crossed up to the band of the column
     # The column beside it was seen again: the wall's voxels within the band of it are not reported.
+    assert hi[0] <= COLUMN[0][0] - 0.5 + 1e-9, removed[0]
+
+
+def test_a_remnant_nothing_saw_since_keeps_no_band_off_what_was_carved_above_it():
+    # After it came down no ray crosses the wall below its top layer: every carved voxel is within one voxel of the
+    # uncarved rest below, which is occupied but seen by nothing since. That rest is no unchanged geometry, so
+    # its keep-out band does not hold the carved layer out of the change (as it did while every occupied baseline
+    # voxel counted: nothing was reported).
+    top = WALL[1][2] - V / 2  # a layer boundary: one layer of the grid crossed
+    model, between = _wall_taken_down(hidden_z=top)
+    removed = _removed(extract_changes(model, since=between))
+    assert len(removed) == 1, [r.to_json() for r in removed]
+    lo, hi = np.array(removed[0].bbox_min), np.array(removed[0].bbox_max)
+    # The crossed layer and the one below it, which oblique rays clip inside the wall's thickness; no lower.
+    assert lo[2] >= top - V - 1e-9 and hi[2] <= WALL[1][2] + V / 2 + 1e-9, removed[0]
+    assert removed[0].voxels >= 8, removed[0]
+    # The column beside it was seen again: its band still applies.
     assert hi[0] <= COLUMN[0][0] - 0.5 + 1e-9, removed[0]
 
 
