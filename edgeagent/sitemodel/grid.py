@@ -218,41 +218,36 @@ def seen_through(
     vetoes it; a cell without enough points (a sparse cloud, a hole in the depth) says nothing. Unlike the
     ray walk, which samples rays to the points, every query in view gets its answer."""
     c = np.asarray(centre, np.float64).reshape(3)
-    pts = np.asarray(points, np.float64).reshape(-1, 3)
-    q = np.asarray(queries, np.float64).reshape(-1, 3)
-    out = np.zeros(len(q), bool)
-    if len(pts) < max(min_points, 1) or len(q) == 0 or not (spacings > 0 and max_cell_rad > 0):
+    d = np.asarray(points, np.float64).reshape(-1, 3) - c
+    dq = np.asarray(queries, np.float64).reshape(-1, 3) - c
+    out = np.zeros(len(dq), bool)
+    if len(d) < max(min_points, 1) or len(dq) == 0 or not (spacings > 0 and max_cell_rad > 0):
         return out
-    d = pts - c
-    r = np.linalg.norm(d, axis=1)
+    r = np.sqrt(np.einsum("ij,ij->i", d, d))
     keep = r > 1e-9
-    d, r = d[keep], r[keep]
+    if not keep.all():
+        d, r = d[keep], r[keep]
     ok = np.ones(len(r), bool) if depth_ok is None else np.asarray(depth_ok, bool).reshape(-1)[keep]
-    u = d / r[:, None]
-    axis = u.mean(axis=0)
+    axis = np.einsum("i,ij->j", 1.0 / r, d)  # the sum of the points' unit directions (einsum: no BLAS threads)
     norm = float(np.linalg.norm(axis))
-    if norm < 1e-6:
+    if norm < 1e-6 * len(r):
         return out
     axis /= norm
     helper = np.array([0.0, 0.0, 1.0]) if abs(axis[2]) < 0.9 else np.array([1.0, 0.0, 0.0])
     e1 = np.cross(axis, helper)
     e1 /= np.linalg.norm(e1)
-    e2 = np.cross(axis, e1)
+    basis = np.stack([axis, e1, np.cross(axis, e1)], axis=1)  # columns: the virtual camera's axis, x, y
     cos_max = math.cos(_MAX_OFF_AXIS_RAD)
 
-    def tangent(v: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        z = v @ axis
-        front = z > cos_max * np.linalg.norm(v, axis=1)
-        z = np.where(front, z, 1.0)
-        return np.where(front, (v @ e1) / z, 0.0), np.where(front, (v @ e2) / z, 0.0), front
+    def tangent(v: np.ndarray, rng: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Gnomonic coordinates (x, y) of the directions ``v`` in front, and which those are."""
+        zxy = np.einsum("ij,jk->ik", v, basis)  # not v @ basis: a BLAS call spins its threads for a 3x3
+        front = np.flatnonzero(zxy[:, 0] > cos_max * rng)
+        zxy = zxy[front]
+        return zxy[:, 1] / zxy[:, 0], zxy[:, 2] / zxy[:, 0], front
 
-    def cells(tx: np.ndarray, ty: np.ndarray) -> np.ndarray:
-        ix = np.floor(tx / cell).astype(np.int64)
-        iy = np.floor(ty / cell).astype(np.int64)
-        return (ix << 32) + (iy & 0xFFFFFFFF)
-
-    tx, ty, pfront = tangent(d)
-    tx, ty, r, ok = tx[pfront], ty[pfront], r[pfront], ok[pfront]
+    tx, ty, pfront = tangent(d, r)
+    r, ok = r[pfront], ok[pfront]
     if len(r) < max(min_points, 1):
         return out
     # The points' mean spacing on the tangent plane: the extent they cover (the 1st to 99th percentile box: a
@@ -263,7 +258,14 @@ def seen_through(
     cell = min(spacings * spacing, max_cell_rad)
     if not cell > 0:
         return out
-    pk = cells(tx, ty)
+    ix = np.floor(tx / cell).astype(np.int64)
+    iy = np.floor(ty / cell).astype(np.int64)
+    x0, y0 = int(ix.min()), int(iy.min())
+    nx, ny = int(ix.max()) - x0 + 1, int(iy.max()) - y0 + 1
+    # Cells as one dense image over the points' extent (a depth map at the cell size), or, when stray points
+    # spread it too wide, as sorted keys.
+    dense = nx * ny <= max(4 * len(r), 1 << 20)
+    pk = (ix - x0) * ny + (iy - y0) if dense else (ix << 32) + (iy & 0xFFFFFFFF)
     order = np.argsort(pk)
     pk, r, ok = pk[order], r[order], ok[order]
     start = np.flatnonzero(np.concatenate([[True], pk[1:] != pk[:-1]]))
@@ -273,12 +275,23 @@ def seen_through(
     keys, depth = keys[sample], depth[sample]
     if len(keys) == 0:
         return out
-    dq = q - c
-    qx, qy, qfront = tangent(dq)
-    qk = cells(qx, qy)
-    at = np.minimum(np.searchsorted(keys, qk), len(keys) - 1)
-    found = qfront & (keys[at] == qk)
-    rq = np.linalg.norm(dq, axis=1)
-    limit = depth[at] - margin_m - margin_rel * depth[at]
-    out[found] = rq[found] <= limit[found]
+    rq = np.sqrt(np.einsum("ij,ij->i", dq, dq))
+    qx, qy, qfront = tangent(dq, rq)
+    jx = np.floor(qx / cell).astype(np.int64)
+    jy = np.floor(qy / cell).astype(np.int64)
+    if dense:
+        img = np.full(nx * ny, np.inf)
+        img[keys] = depth
+        jx -= x0
+        jy -= y0
+        inside = np.flatnonzero((jx >= 0) & (jx < nx) & (jy >= 0) & (jy < ny))
+        dep = img[jx[inside] * ny + jy[inside]]
+        sampled = np.isfinite(dep)  # a cell without a depth sample says nothing
+        at, dep = qfront[inside[sampled]], dep[sampled]
+    else:
+        qk = (jx << 32) + (jy & 0xFFFFFFFF)
+        pos = np.minimum(np.searchsorted(keys, qk), len(keys) - 1)
+        hit = keys[pos] == qk
+        at, dep = qfront[hit], depth[pos[hit]]
+    out[at] = rq[at] <= dep - margin_m - margin_rel * dep
     return out

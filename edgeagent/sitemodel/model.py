@@ -368,26 +368,35 @@ class SiteModel:
         p = self.params
         if not (p.see_through_cell > 0 and self._n and len(keys)):
             return np.zeros(0, np.int64)
+        g = self.grid
+        _, ny, nz = g.shape
         k = self._col("keys")
-        q = self.grid.unflat(k)
-        lo = np.minimum(self.grid.ijk(xyz.min(axis=0))[0][0], self.grid.ijk(centre)[0][0])
-        hi = np.maximum(self.grid.ijk(xyz.max(axis=0))[0][0], self.grid.ijk(centre)[0][0])
+        lo = np.minimum(g.ijk(xyz.min(axis=0))[0][0], g.ijk(centre)[0][0])
+        hi = np.maximum(g.ijk(xyz.max(axis=0))[0][0], g.ijk(centre)[0][0])
         hi[2] = min(hi[2], self._k_top)
-        cand = np.flatnonzero(np.all((q >= lo) & (q <= hi), axis=1))
+        # The rows in that box, column by column on the flat keys (i, j, k of the grid).
+        i = k // (ny * nz)
+        cand = np.flatnonzero((i >= lo[0]) & (i <= hi[0]))
+        rest = k[cand] - i[cand] * (ny * nz)
+        j, kk = rest // nz, rest % nz
+        sel = (j >= lo[1]) & (j <= hi[1]) & (kk >= lo[2]) & (kk <= hi[2])
+        cand, ijk = cand[sel], np.stack([i[cand[sel]], j[sel], kk[sel]], axis=1)
         if not len(cand):
             return cand
-        hit = np.zeros(self._n, bool)
+        hit = np.zeros(self._n + 1, bool)  # per row (the last entry: "no row", never a hit)
         hit[self._index[np.concatenate([keys, weak_keys])]] = True
-        cand = cand[~hit[cand]]
-        qp, in_grid = self.grid.ijk(xyz)
-        flat = self.grid.flat(qp[in_grid])
-        at = np.minimum(np.searchsorted(keys, flat), len(keys) - 1)  # keys: sorted, unique
+        fresh = ~hit[cand]
+        cand, ijk = cand[fresh], ijk[fresh]
+        # A point is a strong hit when its voxel's row is one of this frame's (strong) hits.
+        strong_row = np.zeros(self._n + 1, bool)
+        strong_row[self._index[keys]] = True
+        qp, in_grid = g.ijk(xyz)
         strong = np.zeros(len(xyz), bool)
-        strong[in_grid] = keys[at] == flat
+        strong[in_grid] = strong_row[self._index[g.flat(qp[in_grid])]]
         d = xyz - centre
-        median_range = float(np.median(np.linalg.norm(d, axis=1)))
-        seen = seen_through(centre, xyz, self.grid.centres(k[cand]), spacings=p.see_through_cell,
-                            max_cell_rad=2.0 * self.grid.voxel_m / max(median_range, self.grid.voxel_m),
+        median_range = float(np.median(np.sqrt(np.einsum("ij,ij->i", d, d))))
+        seen = seen_through(centre, xyz, g.lo + (ijk + 0.5) * g.voxel_m, spacings=p.see_through_cell,
+                            max_cell_rad=2.0 * g.voxel_m / max(median_range, g.voxel_m),
                             margin_m=p.carve_margin_m, margin_rel=p.carve_margin_rel,
                             min_points=p.see_through_min_points, depth_ok=strong)
         return cand[seen]
