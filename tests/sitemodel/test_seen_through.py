@@ -59,13 +59,18 @@ def test_cells_follow_the_clouds_own_spacing():
     assert not _ask(coarse, [[5.0, 0.1, 0.1]], spacings=3.0, max_cell_rad=0.01).any()
 
 
-def _carve(params: SiteModelParams, frames_after: int) -> tuple[SiteModel, np.ndarray, float]:
-    model = SiteModel.create(AOI, params)
-    t = 0.0
-    for i in range(3):
+def _see_box(model: SiteModel, rounds: int, noise_m: float, t: float = 0.0) -> float:
+    """Both cameras see the box ``rounds`` times, from time ``t`` on; the time of the last frame."""
+    for i in range(rounds):
         for cam, name in ((CAM_A, "a"), (CAM_B, "b")):
             t += 1.0
-            model.fuse(see(cam, [BOX], noise_m=0.02, seed=int(t)), cam[0], t, name, seed=i)
+            model.fuse(see(cam, [BOX], noise_m=noise_m, seed=int(t)), cam[0], t, name, seed=i)
+    return t
+
+
+def _carve(params: SiteModelParams, frames_after: int) -> tuple[SiteModel, np.ndarray, float]:
+    model = SiteModel.create(AOI, params)
+    t = _see_box(model, 3, 0.02)
     between = t + 0.5
     box = occupied_at(model, between)
     for i in range(frames_after):
@@ -103,13 +108,8 @@ def test_a_box_taken_away_is_carved_whole_with_a_small_ray_budget_and_not_withou
 def test_standing_geometry_seen_again_is_not_carved_by_the_test():
     params = SiteModelParams(voxel_m=0.25, z_max=6.0)
     model = SiteModel.create(AOI, params)
-    t = 0.0
-    for i in range(12):
-        for cam, name in ((CAM_A, "a"), (CAM_B, "b")):
-            t += 1.0
-            model.fuse(see(cam, [BOX], noise_m=0.05, seed=int(t)), cam[0], t, name, seed=i)
-            if i == 2 and name == "b":
-                between = t + 0.5
+    between = _see_box(model, 3, 0.05) + 0.5
+    _see_box(model, 9, 0.05, between - 0.5)
     assert not [r for r in extract_changes(model, since=between).regions if r.kind == "removed"]
     r = model.rows()
     lo, hi = BOX
