@@ -215,9 +215,7 @@ def gt_shown_empty(grid: Any, centre: np.ndarray, gt_xyz: np.ndarray, queries: n
 
     if not len(queries) or not len(gt_xyz):
         return np.zeros(len(queries), bool)
-    rng = float(np.median(np.linalg.norm(gt_xyz - centre, axis=1)))
-    return seen_through(centre, gt_xyz, queries, spacings=2.0, max_cell_rad=2.0 * grid.voxel_m / max(rng, grid.voxel_m),
-                        margin_m=grid.voxel_m)
+    return seen_through(centre, gt_xyz, queries, spacings=2.0, max_cell_m=2.0 * grid.voxel_m, margin_m=grid.voxel_m)
 
 
 def _actor_points(frame: dict[str, Any], by_actor: bool = False) -> np.ndarray | dict[int, np.ndarray]:
@@ -549,8 +547,9 @@ def run_bench(sim_dir: Path, reference: Path, sources: list[str], voxel_m: float
     x1_rays = np.unique(np.concatenate(crossed[stages[1]]))
     x1 = np.union1d(x1_rays, gone_gt[gone_seen_through])
     gt_added = np.intersect1d(np.setdiff1d(s1, s0), v1)
-    gt_removed = np.intersect1d(np.intersect1d(gone_gt, v0), x1)
-    n_removed_rays = len(np.intersect1d(np.intersect1d(gone_gt, v0), x1_rays))  # the GT before the projective test
+    gone_seen = np.intersect1d(gone_gt, v0)
+    gt_removed = np.intersect1d(gone_seen, x1)
+    n_removed_rays = len(np.intersect1d(gone_seen, x1_rays))  # the GT before the projective test
     actors = {a: np.unique(np.concatenate(k)) for a, k in actor_keys.items()}
     all_actors = np.unique(np.concatenate(list(actors.values()))) if actors else np.zeros(0, np.int64)
     # How long each moving or parked thing stood at one place (GT), against the documented time constant.

@@ -199,7 +199,8 @@ def seen_through(
     queries: np.ndarray,
     *,
     spacings: float,
-    max_cell_rad: float,
+    max_cell_rad: float | None = None,
+    max_cell_m: float | None = None,
     margin_m: float,
     margin_rel: float = 0.0,
     min_points: int = 3,
@@ -210,7 +211,8 @@ def seen_through(
 
     The frame's points are binned by direction into square cells (a gnomonic projection about their mean
     direction: a virtual camera at ``centre``) ``spacings`` times the points' mean angular spacing wide (their
-    extent over their number), at most ``max_cell_rad``; a cell holding at least ``min_points`` points, one
+    extent over their number), at most ``max_cell_rad``, or ``max_cell_m`` wide at the points' median range (not
+    under ``max_cell_m / 2``: one of the two); a cell holding at least ``min_points`` points, one
     of them or more with ``depth_ok`` (default all), is a *depth sample* at the range of its **nearest**
     point. A query whose direction falls into such a cell is seen through when its range is short of that
     depth by ``margin_m + margin_rel * depth`` (the depth noise, as :func:`free_voxels` stops short of its
@@ -221,13 +223,18 @@ def seen_through(
     d = np.asarray(points, np.float64).reshape(-1, 3) - c
     dq = np.asarray(queries, np.float64).reshape(-1, 3) - c
     out = np.zeros(len(dq), bool)
-    if len(d) < max(min_points, 1) or len(dq) == 0 or not (spacings > 0 and max_cell_rad > 0):
+    if (max_cell_rad is None) == (max_cell_m is None):
+        raise ValueError("seen_through: give exactly one of max_cell_rad, max_cell_m")
+    cap = max_cell_m if max_cell_rad is None else max_cell_rad
+    if len(d) < max(min_points, 1) or len(dq) == 0 or not (spacings > 0 and cap > 0):
         return out
     r = np.sqrt(np.einsum("ij,ij->i", d, d))
     keep = r > 1e-9
     if not keep.all():
         d, r = d[keep], r[keep]
     ok = np.ones(len(r), bool) if depth_ok is None else np.asarray(depth_ok, bool).reshape(-1)[keep]
+    if max_cell_rad is None:
+        max_cell_rad = max_cell_m / max(float(np.median(r)), 0.5 * max_cell_m)
     axis = np.einsum("i,ij->j", 1.0 / r, d)  # the sum of the points' unit directions (einsum: no BLAS threads)
     norm = float(np.linalg.norm(axis))
     if norm < 1e-6 * len(r):

@@ -325,7 +325,7 @@ class SiteModel:
         self._mark_crossed(crossed[~is_hit[free_rows]], when)
         self._mark_crossed(above[~is_hit[self._index[above]]], when)
         free_rows = free_rows[free_rows >= 0]
-        free_rows = np.concatenate([free_rows, self._seen_through(xyz, centre, keys, weak_keys)])
+        free_rows = np.concatenate([free_rows, self._seen_through(xyz, centre, hit_rows, is_hit)])
         # One miss per voxel and frame; a voxel hit in this frame is not carved by it (grazing rays pass
         # through the surface voxels they run along).
         mark = np.zeros(self._n, bool)
@@ -362,11 +362,12 @@ class SiteModel:
                           became_occupied=int((after & ~before).sum()), became_free=int((before & ~after).sum()),
                           seconds=time_since(t0))
 
-    def _seen_through(self, xyz: np.ndarray, centre: np.ndarray, keys: np.ndarray, weak_keys: np.ndarray) -> np.ndarray:
+    def _seen_through(self, xyz: np.ndarray, centre: np.ndarray, hit_rows: np.ndarray, is_hit: np.ndarray) -> np.ndarray:
         """Rows the frame's depth shows empty (module docstring, "Seen through"): rows at or below the walk's top
-        in the box spanned by the camera and its points, not hit by this frame (``keys``, ``weak_keys``)."""
+        in the box spanned by the camera and its points, not hit by this frame (``is_hit``, per row and one for
+        "no row"; ``hit_rows``: its strong hits)."""
         p = self.params
-        if not (p.see_through_cell > 0 and self._n and len(keys)):
+        if not (p.see_through_cell > 0 and self._n and len(hit_rows)):
             return np.zeros(0, np.int64)
         g = self.grid
         _, ny, nz = g.shape
@@ -383,21 +384,16 @@ class SiteModel:
         cand, ijk = cand[sel], np.stack([i[cand[sel]], j[sel], kk[sel]], axis=1)
         if not len(cand):
             return cand
-        hit = np.zeros(self._n + 1, bool)  # per row (the last entry: "no row", never a hit)
-        hit[self._index[np.concatenate([keys, weak_keys])]] = True
-        fresh = ~hit[cand]
+        fresh = ~is_hit[cand]
         cand, ijk = cand[fresh], ijk[fresh]
         # A point is a strong hit when its voxel's row is one of this frame's (strong) hits.
-        strong_row = np.zeros(self._n + 1, bool)
-        strong_row[self._index[keys]] = True
+        strong_row = np.zeros(self._n + 1, bool)  # the last entry: "no row", never a hit
+        strong_row[hit_rows] = True
         qp, in_grid = g.ijk(xyz)
         strong = np.zeros(len(xyz), bool)
         strong[in_grid] = strong_row[self._index[g.flat(qp[in_grid])]]
-        d = xyz - centre
-        median_range = float(np.median(np.sqrt(np.einsum("ij,ij->i", d, d))))
         seen = seen_through(centre, xyz, g.lo + (ijk + 0.5) * g.voxel_m, spacings=p.see_through_cell,
-                            max_cell_rad=2.0 * g.voxel_m / max(median_range, g.voxel_m),
-                            margin_m=p.carve_margin_m, margin_rel=p.carve_margin_rel,
+                            max_cell_m=2.0 * g.voxel_m, margin_m=p.carve_margin_m, margin_rel=p.carve_margin_rel,
                             min_points=p.see_through_min_points, depth_ok=strong)
         return cand[seen]
 

@@ -4,6 +4,7 @@ to the site model: a box taken away is carved whole even when the ray walk's bud
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from edgeagent.sitemodel import ChangeParams, SiteModel, SiteModelParams, extract_changes
 from edgeagent.sitemodel.changes import occupied_at
@@ -66,6 +67,19 @@ def _see_box(model: SiteModel, rounds: int, noise_m: float, t: float = 0.0) -> f
             t += 1.0
             model.fuse(see(cam, [BOX], noise_m=noise_m, seed=int(t)), cam[0], t, name, seed=i)
     return t
+
+
+def test_the_cell_cap_in_metres_is_that_width_at_the_points_median_range_and_one_cap_is_needed():
+    coarse = _wall(10.0, n=21)  # 0.5 m apart at 10 m: 0.05 rad
+    kw = dict(spacings=3.0, max_cell_rad=None)
+    # 2 m at the 10-11 m median range is about 0.19 rad: cells wide enough to hold the sparse points ...
+    assert _ask(coarse, [[5.0, 0.1, 0.1]], max_cell_m=2.0, **kw).all()
+    # ... 0.1 m (0.01 rad) is not, as max_cell_rad=0.01 above.
+    assert not _ask(coarse, [[5.0, 0.1, 0.1]], max_cell_m=0.1, **kw).any()
+    with pytest.raises(ValueError, match="exactly one of max_cell_rad, max_cell_m"):
+        _ask(coarse, [[5.0, 0.1, 0.1]], max_cell_m=0.1)
+    with pytest.raises(ValueError, match="exactly one"):
+        _ask(coarse, [[5.0, 0.1, 0.1]], **kw)
 
 
 def _carve(params: SiteModelParams, frames_after: int) -> tuple[SiteModel, np.ndarray, float]:
