@@ -13,7 +13,7 @@ import numpy as np
 
 from edgeagent.errors import BadInputError
 
-__all__ = ["crop_aoi", "voxel_downsample", "voxel_downsample_weighted", "voxel_cells"]
+__all__ = ["crop_aoi", "sight_points", "voxel_downsample", "voxel_downsample_weighted", "voxel_cells"]
 
 
 def crop_aoi(xyz: np.ndarray, aoi: Sequence[float]) -> np.ndarray:
@@ -24,6 +24,26 @@ def crop_aoi(xyz: np.ndarray, aoi: Sequence[float]) -> np.ndarray:
     xmin, ymin, xmax, ymax = (float(v) for v in aoi)
     x, y = xyz[:, 0], xyz[:, 1]
     return (x >= xmin) & (x <= xmax) & (y >= ymin) & (y <= ymax)
+
+
+def sight_points(xyz: np.ndarray, outside: np.ndarray, voxel_m: float, max_points: int, seed: int = 0) -> np.ndarray:
+    """A frame's *sight points*: its points ``xyz[outside]`` beyond the area of interest, voxel-downsampled to
+    ``voxel_m`` m as its cloud is, at most ``max_points`` of them (a seeded random subset); float32 (M,3).
+
+    They are kept with the cloud as depth only: the site model's free-space test (docs/sitemodel.md "Seen
+    through") needs to know how far a pixel sees *past* a voxel that has gone, and the background behind a
+    thing near the AOI's edge lies outside it. They are never geometry (no voxel is hit by them, no export
+    holds them). Empty when ``max_points`` is 0."""
+    if max_points <= 0:
+        return np.zeros((0, 3), np.float32)
+    pts = np.asarray(xyz).reshape(-1, 3)[np.asarray(outside, bool).reshape(-1)]
+    pts = pts[np.isfinite(pts).all(axis=1)]
+    if not len(pts):
+        return np.zeros((0, 3), np.float32)
+    out, _, _ = voxel_downsample_weighted(pts, np.zeros((len(pts), 3), np.uint8), None, voxel_m)
+    if len(out) > max_points:
+        out = out[np.sort(np.random.default_rng(seed).choice(len(out), size=max_points, replace=False))]
+    return np.ascontiguousarray(out, np.float32)
 
 
 def voxel_downsample(xyz: np.ndarray, rgb: np.ndarray, voxel_m: float) -> tuple[np.ndarray, np.ndarray]:

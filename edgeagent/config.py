@@ -183,6 +183,10 @@ class RegistrationConfig:
     #: Output cloud: voxel size (m) and a bound on its point count.
     voxel_m: float = 0.05
     max_points: int = 200_000
+    #: A frame's points beyond site.aoi kept with its cloud (at most this many, downsampled as the cloud) as
+    #: depth for the site model's free-space test only: a thing near the AOI's edge is seen gone against the
+    #: background behind it (docs/sitemodel.md "Seen through"); never geometry, never exported. 0: none kept.
+    sight_max_points: int = 50_000
     #: 2dfm-ransac's cloud: ``depth`` keeps a confident pixel only where its range agrees with its 5x5
     #: neighbourhood within ``cloud_filter_sigmas`` robust deviations of the map's own noise (drops flying
     #: pixels and isolated gross outliers that the confidence passed); ``none`` trusts the confidence alone.
@@ -588,6 +592,7 @@ RANGES: dict[str, tuple[float, float, bool]] = {
     "registration.history_frames": (3, 10_000, True),
     "registration.voxel_m": (0.0, 10.0, False),
     "registration.max_points": (1, 100_000_000, True),
+    "registration.sight_max_points": (0, 100_000_000, True),
     "registration.cloud_filter_sigmas": (0.5, 100.0, True),
     "registration.refine_max_shift_rel": (0.0, 10.0, False),
     "registration.densify_long_side": (64, 8192, True),

@@ -51,6 +51,10 @@ class RegistrationResult:
     #: Per-point confidence (N,) float32 in [0, 1], the site model's fusion weight; None: every point 1 (a
     #: dense cloud's edge-band points get less: ``registration.densify_edge_weight``).
     cloud_weight: np.ndarray | None = None
+    #: The frame's points beyond ``site.aoi`` (float32 (M,3), site frame m; :func:`edgeagent.cloudops.sight_points`),
+    #: depth for the site model's free-space test only, never geometry; None or empty: none kept
+    #: (``registration.sight_max_points = 0``, or nothing of the frame lies outside the AOI).
+    sight_xyz: np.ndarray | None = None
     #: True when the pointmaps came from the simulated model (benchmarks and demo only).
     simulated: bool = False
     #: Method-specific figures: focal_px, reproj_rmse_px, cross_check {centre_m, angle_deg}, ...

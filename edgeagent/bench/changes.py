@@ -35,7 +35,7 @@ import os
 import sys
 import time
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -295,6 +295,15 @@ def _rule_variant(model: Any, since: float, params: Any, grid: Any, gt_added: np
             "held_back_regions": len(ch.transient)}
 
 
+class FedCloud(NamedTuple):
+    """One source's cloud of a frame, as the daemon fuses it (site frame, m)."""
+
+    xyz: np.ndarray
+    centre: np.ndarray
+    weight: np.ndarray | None
+    sight: np.ndarray | None
+
+
 class FrameSources:
     """Each source's cloud for one crane frame of the simulated site: what the bench fuses.
 
@@ -334,7 +343,7 @@ class FrameSources:
 
             self.densifier = Densifier(bundle, DenseParams.from_config(reg), keep_per_camera=reg.densify_keep_per_camera,
                                        max_age_s=reg.densify_max_age_s, voxel_m=reg.voxel_m, max_points=reg.max_points,
-                                       aoi=tuple(aoi))
+                                       aoi=tuple(aoi), sight_max_points=reg.sight_max_points)
         self.counts: dict[str, dict[str, int]] = {s: {} for s in sources}
         self.densify_s: list[float] = []
         self.dense_points: list[int] = []
@@ -342,13 +351,14 @@ class FrameSources:
     def _count(self, source: str, what: str) -> None:
         self.counts[source][what] = self.counts[source].get(what, 0) + 1
 
-    def clouds(self, frame: dict[str, Any], when: float) -> dict[str, tuple[np.ndarray, np.ndarray, np.ndarray | None]]:
-        """source -> (cloud (N,3) site frame m, camera centre (3,) site frame m, the points' fusion weights (N,)
-        or None for all 1, as the daemon fuses them) for ``frame`` (a
+    def clouds(self, frame: dict[str, Any], when: float) -> dict[str, FedCloud]:
+        """source -> :class:`FedCloud` (cloud (N,3) site frame m, camera centre (3,) site frame m, the points'
+        fusion weights (N,) or None for all 1, the sight points beyond the AOI (M,3) or None, as the daemon
+        fuses them) for ``frame`` (a
         :class:`~edgeagent.bench.registration.Site` frame) at ``when`` (UNIX s); a source whose registration
         is not ok is left out (and counted ``rejected``)."""
         from edgeagent.bench.registration import _filter_mask, gt_scale
-        from edgeagent.cloudops import crop_aoi, voxel_downsample
+        from edgeagent.cloudops import crop_aoi, sight_points, voxel_downsample
         from edgeagent.geometry import apply_transform
         from edgeagent.oneshot import read_rgb
         from edgeagent.registration import register_frame, register_pair
@@ -362,7 +372,7 @@ class FrameSources:
         pnp = None
         if any(s in self.sources for s in ("2dfm-ransac", "pnp", "pnp+densify")):
             pnp = register_frame(rgb, self.bundle, names, self.cfg, method="pnp")
-        out: dict[str, tuple[np.ndarray, np.ndarray, np.ndarray | None]] = {}
+        out: dict[str, FedCloud] = {}
         for s in self.sources:
             if s == "gt-pose":
                 # Scoring-side floor: GT scale and GT pose, never a method's input.
@@ -375,7 +385,9 @@ class FrameSources:
                 wfc[:3, :3] = cfw[:, :3].T
                 wfc[:3, 3] = -cfw[:, :3].T @ cfw[:, 3]
                 xyz = apply_transform(wfc, cam_xyz.astype(np.float64))
-                out[s] = (xyz[crop_aoi(xyz, self.site.aoi)], wfc[:3, 3], None)
+                inside = crop_aoi(xyz, self.site.aoi)
+                sight = sight_points(xyz, ~inside, reg.voxel_m, reg.sight_max_points) if self.site.aoi else None
+                out[s] = FedCloud(xyz[inside], wfc[:3, 3], None, sight)
                 self._count(s, "fed")
                 continue
             if s == "2dfm-ransac":
@@ -402,7 +414,9 @@ class FrameSources:
                 self._count(s, "rejected")
                 continue
             self._count(s, "fed")
-            out[s] = (self.georef.points(res.cloud_xyz), self.georef.points(res.camera_centre)[0], res.cloud_weight)
+            sight = None if res.sight_xyz is None or not len(res.sight_xyz) else self.georef.points(res.sight_xyz)
+            out[s] = FedCloud(self.georef.points(res.cloud_xyz), self.georef.points(res.camera_centre)[0],
+                              res.cloud_weight, sight)
         return out
 
 
@@ -484,8 +498,9 @@ class StageFusion:
     def fuse(self, frame: dict[str, Any], when: float) -> None:
         """Each source's cloud of ``frame`` fused into its model (counted in ``n_done``, the fuse's seed)."""
         self.n_done += 1
-        for s, (xyz, centre, weight) in self.feed.clouds(frame, when).items():
-            rep = self.models[s].fuse(xyz, centre, when, frame["camera"], weight, seed=self.n_done)
+        for s, fed in self.feed.clouds(frame, when).items():
+            rep = self.models[s].fuse(fed.xyz, fed.centre, when, frame["camera"], fed.weight, seed=self.n_done,
+                                      sight=fed.sight)
             self.update_s[s].append(rep.seconds)
 
 

@@ -264,7 +264,7 @@ class DenseQueue:
             return
         stored = self.guard.write(lambda: self.guard.store.replace_cloud(
             job.registration_id, dense.cloud_xyz, dense.cloud_rgb, extras=dense.extras, timings_ms=dense.timings_ms,
-            weight=dense.cloud_weight),
+            weight=dense.cloud_weight, sight=dense.sight_xyz),
             data=False)
         now = time.time()
         with self._cv:

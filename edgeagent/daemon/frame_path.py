@@ -63,7 +63,7 @@ def make_densifier(cfg: Config, bundle: ReferenceBundle) -> Densifier | None:
 
     return Densifier(bundle, DenseParams.from_config(reg), keep_per_camera=reg.densify_keep_per_camera,
                      max_age_s=reg.densify_max_age_s, voxel_m=reg.voxel_m, max_points=reg.max_points,
-                     aoi=tuple(cfg.site.aoi))
+                     aoi=tuple(cfg.site.aoi), sight_max_points=reg.sight_max_points)
 
 
 def stored_calibration(cfg: Config) -> SelfCalibration:

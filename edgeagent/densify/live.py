@@ -18,7 +18,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from edgeagent.cloudops import crop_aoi, voxel_downsample_weighted
+from edgeagent.cloudops import crop_aoi, sight_points, voxel_downsample_weighted
 from edgeagent.densify.cloud import DenseCloud, DenseParams, densify_view
 from edgeagent.densify.planesweep import View
 from edgeagent.densify.views import frame_view, survey_view
@@ -63,13 +63,14 @@ class Densifier:
 
     def __init__(self, bundle: ReferenceBundle, params: DenseParams | None = None, *, keep_per_camera: int = 3,
                  max_age_s: float = 600.0, voxel_m: float = 0.05, max_points: int = 200_000,
-                 aoi: tuple[float, ...] = (), survey_sources: bool = True):
+                 aoi: tuple[float, ...] = (), survey_sources: bool = True, sight_max_points: int = 0):
         self.bundle = bundle
         self.params = params or DenseParams()
         self.keep = keep_per_camera
         self.max_age_s = max_age_s
         self.voxel_m = voxel_m
         self.max_points = max_points
+        self.sight_max_points = sight_max_points
         self.aoi = aoi
         self._lock = threading.Lock()
         self._recent: dict[str, deque[_Recent]] = {}
@@ -128,7 +129,7 @@ class Densifier:
     def densify(self, camera: str, frame_rgb: np.ndarray, result: RegistrationResult, *,
                 now: float | None = None) -> RegistrationResult:
         """``result`` with its cloud replaced by the frame's dense cloud (AOI-cropped, voxel-downsampled,
-        at most ``max_points``) and ``extras["densify"]`` saying what was done; unchanged but for that
+        at most ``max_points``; its points beyond the AOI, at most ``sight_max_points``, as ``sight_xyz``) and ``extras["densify"]`` saying what was done; unchanged but for that
         note when the frame cannot be densified (no pose, no focal length, no sources). The frame is
         then remembered as a source for the next frames."""
         now = time.time() if now is None else now
@@ -144,6 +145,7 @@ class Densifier:
         if dense.n == 0:
             return dataclasses.replace(result, extras={**result.extras, "densify": note})
         keep = crop_aoi(dense.xyz, self.aoi)
+        sight = sight_points(dense.xyz, ~keep, self.voxel_m, self.sight_max_points) if self.aoi else None
         xyz, rgb, weight = voxel_downsample_weighted(dense.xyz[keep], dense.rgb[keep], dense.weight[keep], self.voxel_m)
         if len(xyz) > self.max_points:
             pick = np.random.default_rng(0).choice(len(xyz), self.max_points, replace=False)
@@ -152,4 +154,5 @@ class Densifier:
         note["edge_points"] = int(np.count_nonzero(weight < 1.0))
         timings = {**result.timings_ms, "densify": 1e3 * dense.time_s}
         return dataclasses.replace(result, cloud_xyz=xyz.astype(np.float32), cloud_rgb=rgb, cloud_weight=weight,
+                                   sight_xyz=sight,
                                    timings_ms=timings, extras={**result.extras, "densify": note})

@@ -14,7 +14,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from edgeagent.cloudops import crop_aoi, voxel_downsample
+from edgeagent.cloudops import crop_aoi, sight_points, voxel_downsample
 from edgeagent.pointmap.base import ImageMapping
 
 if TYPE_CHECKING:
@@ -26,6 +26,7 @@ __all__ = [
     "check_thresholds",
     "network_colours",
     "pointmap_cloud",
+    "pointmap_cloud_and_sight",
     "depth_consistency_mask",
 ]
 
@@ -147,7 +148,13 @@ def depth_consistency_mask(
     return mask, {"noise_rel": noise, "tolerance_rel": tol, "kept": float(mask.sum() / max(valid.sum(), 1))}
 
 
-def pointmap_cloud(
+def pointmap_cloud(*args, **kwargs) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`pointmap_cloud_and_sight` without the sight points."""
+    xyz, rgb, _ = pointmap_cloud_and_sight(*args, **kwargs)
+    return xyz, rgb
+
+
+def pointmap_cloud_and_sight(
     pts_frame: np.ndarray,
     conf_frame: np.ndarray,
     conf_threshold: float,
@@ -161,14 +168,16 @@ def pointmap_cloud(
     seed: int = 0,
     keep: np.ndarray | None = None,
     net_rgb: np.ndarray | None = None,
-) -> tuple[np.ndarray, np.ndarray]:
-    """The frame's confident pointmap (H,W,3) mapped by ``transform`` into the site frame.
+    sight_max_points: int = 0,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The frame's confident pointmap (H,W,3) mapped by ``transform`` into the site frame, and its sight points.
 
     Colours come from the original ``frame_rgb`` (h,w,3 uint8) at each network pixel's original position
     (grey when no frame is given); ``net_rgb``, the frame already resized and cropped as ``frame_map``
     says (``PairPointmaps.frame_net_rgb``, the network's input), saves that resize when given with it. Cropped to ``aoi``, voxel-downsampled to ``voxel_m`` metres, then at most
     ``max_points`` kept (a seeded random subset). ``keep`` (H,W) bool, when given, also masks the pixels
-    (e.g. :func:`depth_consistency_mask`). Returns float32 (N,3) metres and uint8 (N,3).
+    (e.g. :func:`depth_consistency_mask`). Returns float32 (N,3) metres and uint8 (N,3), and the confident
+    points beyond ``aoi``, at most ``sight_max_points`` (:func:`edgeagent.cloudops.sight_points`; float32 (M,3)).
     """
     import cv2
 
@@ -182,8 +191,12 @@ def pointmap_cloud(
     pts = np.take(np.asarray(pts_frame).reshape(-1, 3), sel, axis=0).astype(np.float32, copy=False)
     # cv2.transform is a SIMD 3x4 affine map, several times faster than numpy's (N,3) @ (3,3).
     xyz = cv2.transform(pts.reshape(-1, 1, 3), np.asarray(transform[:3], np.float64)).reshape(-1, 3)
+    sight = np.zeros((0, 3), np.float32)
     if aoi:
-        inside = np.flatnonzero(crop_aoi(xyz, aoi))
+        in_aoi = crop_aoi(xyz, aoi)
+        if sight_max_points > 0:
+            sight = sight_points(xyz, ~in_aoi, voxel_m, sight_max_points, seed)
+        inside = np.flatnonzero(in_aoi)
         xyz, sel = np.take(xyz, inside, axis=0), sel[inside]
     if frame_rgb is not None and len(xyz):
         fits = net_rgb is not None and net_rgb.shape == (frame_map.net_h, frame_map.net_w, 3)
@@ -195,4 +208,4 @@ def pointmap_cloud(
     if len(xyz) > max_points:
         sel = np.sort(np.random.default_rng(seed).choice(len(xyz), size=max_points, replace=False))
         xyz, rgb = xyz[sel], rgb[sel]
-    return xyz, rgb
+    return xyz, rgb, sight

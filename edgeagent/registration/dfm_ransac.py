@@ -34,7 +34,7 @@ from edgeagent.registration.common import (
     StageTimer,
     check_thresholds,
     depth_consistency_mask,
-    pointmap_cloud,
+    pointmap_cloud_and_sight,
 )
 from edgeagent.registration.pose_fusion import place_on_pnp_pairs, place_on_pose, ray_pointmap
 from edgeagent.registration.result import RegistrationResult
@@ -651,7 +651,7 @@ def _register(pair, uv_frame, uv_survey, index, reg, survey_mappings, frame_rgb,
         keep, info = depth_consistency_mask(pair.pts_frame, pair.conf_frame > reg.conf_threshold,
                                             sigmas=reg.cloud_filter_sigmas)
         counts["extras"]["cloud_filter"] = info
-    xyz, rgb = pointmap_cloud(
+    xyz, rgb, sight = pointmap_cloud_and_sight(
         pts,
         pair.conf_frame,
         reg.conf_threshold,
@@ -664,6 +664,7 @@ def _register(pair, uv_frame, uv_survey, index, reg, survey_mappings, frame_rgb,
         seed=reg.seed,
         keep=keep,
         net_rgb=pair.frame_net_rgb,
+        sight_max_points=reg.sight_max_points,
     )
     lap("cloud")
     if len(xyz) == 0:
@@ -677,5 +678,6 @@ def _register(pair, uv_frame, uv_survey, index, reg, survey_mappings, frame_rgb,
         timings_ms=timings,
         cloud_xyz=xyz,
         cloud_rgb=rgb,
+        sight_xyz=sight,
         **_clean(counts),
     )

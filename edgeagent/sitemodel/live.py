@@ -130,7 +130,8 @@ class LiveSiteModel:
             return None
         try:
             with self._lock:
-                report = self.model.fuse(result.cloud_xyz, centre, when, camera, result.cloud_weight)
+                report = self.model.fuse(result.cloud_xyz, centre, when, camera, result.cloud_weight,
+                                         sight=result.sight_xyz)
                 self._dirty = True
             return report
         except Exception as exc:  # noqa: BLE001 - the site model must never cost a registration

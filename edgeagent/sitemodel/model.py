@@ -36,7 +36,11 @@ a row whose line of sight from the camera meets the frame's depth beyond it, by 
 through by this frame and gets its one miss (with the walk's, one per frame). The depth is the frame's own
 points binned by direction, each cell at its nearest point (any nearer point, a flying pixel or an edge,
 vetoes); a cell needs ``see_through_min_points`` points, so a sparse cloud (pnp's tie points alone) gives
-little evidence. Rows above the walk's top (``z_top``, below) are not tested, as they are not walked.
+little evidence. Rows above the walk's top (``z_top``, below) are not tested, as they are not walked. The
+depth includes the frame's *sight points* (``fuse(..., sight=)``), its points beyond the AOI, which the cloud
+is cropped to: a thing near the AOI's edge is seen gone against the background behind it. A sight point is
+depth only where its voxel (the grid's lattice, outside it) holds as many of the frame's points as a strong
+hit needs (elsewhere it is left out); it hits nothing.
 
 **Known free** (:meth:`SiteModel.first_crossed`): beside the rows, a second dense array over the grid holds,
 per voxel, the first time (UNIX s, whole seconds) a camera's ray crossed it while that frame did not hit it:
@@ -266,9 +270,12 @@ class SiteModel:
         weights: np.ndarray | None = None,
         *,
         seed: int = 0,
+        sight: np.ndarray | None = None,
     ) -> FuseReport:
         """Fuse one accepted cloud: ``xyz`` (N,3) site frame m, seen from camera centre ``centre`` (3,) m at UNIX
-        time ``when`` by ``camera``; ``weights`` (N,) are per-point confidences in [0, 1] (default 1)."""
+        time ``when`` by ``camera``; ``weights`` (N,) are per-point confidences in [0, 1] (default 1). ``sight``
+        (M,3) m, the frame's points beyond the AOI (:func:`edgeagent.cloudops.sight_points`), are depth for
+        the projective free-space test only (module docstring, "Seen through"): they hit nothing."""
         t0 = _time.perf_counter()
         p = self.params
         xyz = np.asarray(xyz, np.float64).reshape(-1, 3)
@@ -325,7 +332,7 @@ class SiteModel:
         self._mark_crossed(crossed[~is_hit[free_rows]], when)
         self._mark_crossed(above[~is_hit[self._index[above]]], when)
         free_rows = free_rows[free_rows >= 0]
-        free_rows = np.concatenate([free_rows, self._seen_through(xyz, centre, hit_rows, is_hit)])
+        free_rows = np.concatenate([free_rows, self._seen_through(xyz, centre, hit_rows, is_hit, sight, need)])
         # One miss per voxel and frame; a voxel hit in this frame is not carved by it (grazing rays pass
         # through the surface voxels they run along).
         mark = np.zeros(self._n, bool)
@@ -362,15 +369,26 @@ class SiteModel:
                           became_occupied=int((after & ~before).sum()), became_free=int((before & ~after).sum()),
                           seconds=time_since(t0))
 
-    def _seen_through(self, xyz: np.ndarray, centre: np.ndarray, hit_rows: np.ndarray, is_hit: np.ndarray) -> np.ndarray:
+    def _seen_through(self, xyz: np.ndarray, centre: np.ndarray, hit_rows: np.ndarray, is_hit: np.ndarray,
+                      sight: np.ndarray | None = None, need: float = 1.0) -> np.ndarray:
         """Rows the frame's depth shows empty (module docstring, "Seen through"): rows at or below the walk's top
         in the box spanned by the camera and its points, not hit by this frame (``is_hit``, per row and one for
-        "no row"; ``hit_rows``: its strong hits)."""
+        "no row"; ``hit_rows``: its strong hits). ``sight``: the frame's points beyond the AOI, depth where
+        their voxel holds ``need`` of them (the points a strong hit needs), left out elsewhere."""
         p = self.params
         if not (p.see_through_cell > 0 and self._n and len(hit_rows)):
             return np.zeros(0, np.int64)
         g = self.grid
         _, ny, nz = g.shape
+        n_own = len(xyz)
+        if sight is not None and len(sight):
+            sight = np.asarray(sight, np.float64).reshape(-1, 3)
+            sight = sight[np.all(np.isfinite(sight), axis=1)]
+            # Outside the grid, the voxels on the grid's own lattice: a sight point is depth where its voxel
+            # holds as many of the frame's points as a strong hit needs; the others (stray far points) are
+            # left out, so they neither fill a cell nor widen the cells.
+            _, inv, cnt = np.unique(g.ijk(sight)[0], axis=0, return_inverse=True, return_counts=True)
+            xyz = np.concatenate([xyz, sight[cnt[inv.reshape(-1)] >= need]])
         k = self._col("keys")
         lo = np.minimum(g.ijk(xyz.min(axis=0))[0][0], g.ijk(centre)[0][0])
         hi = np.maximum(g.ijk(xyz.max(axis=0))[0][0], g.ijk(centre)[0][0])
@@ -392,6 +410,7 @@ class SiteModel:
         qp, in_grid = g.ijk(xyz)
         strong = np.zeros(len(xyz), bool)
         strong[in_grid] = strong_row[self._index[g.flat(qp[in_grid])]]
+        strong[n_own:] = True
         seen = seen_through(centre, xyz, g.lo + (ijk + 0.5) * g.voxel_m, spacings=p.see_through_cell,
                             max_cell_m=2.0 * g.voxel_m, margin_m=p.carve_margin_m, margin_rel=p.carve_margin_rel,
                             min_points=p.see_through_min_points, depth_ok=strong)

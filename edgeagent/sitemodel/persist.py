@@ -50,7 +50,8 @@ def build_from_store(reader: Any, aoi: tuple[float, ...], params: SiteModelParam
         reg = regs.get(cloud.registration_id)
         if reg is None or reg.centre is None:
             continue
-        model.fuse(cloud.xyz, reg.centre, cloud.time, cloud.camera, cloud.weight, seed=cloud.registration_id)
+        model.fuse(cloud.xyz, reg.centre, cloud.time, cloud.camera, cloud.weight, seed=cloud.registration_id,
+                   sight=cloud.sight)
     return model
 
 

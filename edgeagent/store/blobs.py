@@ -3,13 +3,16 @@
 The weights are the points' confidences for the site model (:attr:`RegistrationResult.cloud_weight`), in
 [0, 1] quantised to 1/255. A cloud whose points all weigh 1 is stored without them (15 bytes a point, the
 format before weights were kept), and such a BLOB, old or new, decodes to weights None (every point 1).
+
+A cloud's sight points (:func:`edgeagent.cloudops.sight_points`) are a BLOB of their own: M*3 float32 xyz
+(little-endian); none is NULL.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["encode_cloud", "decode_cloud"]
+__all__ = ["encode_cloud", "decode_cloud", "encode_sight", "decode_sight"]
 
 
 def encode_cloud(xyz: np.ndarray, rgb: np.ndarray, weight: np.ndarray | None = None) -> bytes:
@@ -40,3 +43,20 @@ def decode_cloud(blob: bytes, point_count: int) -> tuple[np.ndarray, np.ndarray,
     if len(blob) == point_count * 16 and point_count:
         weight = np.frombuffer(blob, dtype=np.uint8, offset=point_count * 15).astype(np.float32) / np.float32(255.0)
     return xyz, rgb, weight
+
+
+def encode_sight(xyz: np.ndarray | None) -> bytes | None:
+    """Pack sight points (site frame, metres) into a BLOB; None for none."""
+    if xyz is None:
+        return None
+    xyz = np.ascontiguousarray(xyz, dtype="<f4").reshape(-1, 3)
+    return xyz.tobytes() if len(xyz) else None
+
+
+def decode_sight(blob: bytes | None) -> np.ndarray | None:
+    """Unpack a sight BLOB into float32 (M,3), None for NULL; raise ValueError unless it is 12 bytes a point."""
+    if blob is None:
+        return None
+    if len(blob) % 12:
+        raise ValueError(f"sight blob has {len(blob)} bytes, not a multiple of 12 (3 float32 a point)")
+    return np.frombuffer(blob, dtype="<f4").reshape(-1, 3)

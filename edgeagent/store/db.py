@@ -32,7 +32,7 @@ from edgeagent.jsonio import dumps
 from edgeagent.records import RegistrationResult
 from edgeagent.redact import mask_url, redact
 from edgeagent.store import retention as _retention
-from edgeagent.store.blobs import encode_cloud
+from edgeagent.store.blobs import encode_cloud, encode_sight
 from edgeagent.store.reader import ReadAPI, connect_readonly
 from edgeagent.store.records import RetentionReport
 from edgeagent.store.schema import MIGRATIONS, SCHEMA_VERSION
@@ -467,6 +467,7 @@ class Store(ReadAPI):
         with_cloud = result.ok and len(xyz) > 0
         if with_cloud:
             blob = encode_cloud(xyz, result.cloud_rgb, result.cloud_weight)
+            sight = encode_sight(result.sight_xyz)
             lo = xyz.min(axis=0).astype(float)
             hi = xyz.max(axis=0).astype(float)
         with self._write(f"saving a registration of camera {camera!r}") as c:
@@ -481,22 +482,23 @@ class Store(ReadAPI):
             if with_cloud:
                 c.execute(
                     "INSERT INTO clouds (registration_id, camera, time, point_count, min_x, min_y, min_z, "
-                    "max_x, max_y, max_z, data) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
-                    (rid, camera, t, len(xyz), *lo, *hi, blob),
+                    "max_x, max_y, max_z, data, sight) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
+                    (rid, camera, t, len(xyz), *lo, *hi, blob, sight),
                 )
         return rid
 
     def replace_cloud(self, registration_id: int, xyz: Any, rgb: Any, *, extras: dict[str, Any] | None = None,
-                      timings_ms: dict[str, float] | None = None, weight: Any = None) -> bool:
+                      timings_ms: dict[str, float] | None = None, weight: Any = None, sight: Any = None) -> bool:
         """Make ``xyz`` (N,3 float32, site frame, m) / ``rgb`` (N,3 uint8) / ``weight`` (N,) confidences or None
-        the cloud of an ok registration (the daemon's dense cloud, made after the sparse one was stored), and with
-        it the row's ``extras``
+        the cloud of an ok registration (the daemon's dense cloud, made after the sparse one was stored), with its
+        ``sight`` points (M,3) or None (:func:`edgeagent.cloudops.sight_points`), and with it the row's ``extras``
         and ``timings_ms`` when given; one transaction. False when the registration is gone (retention) or
         is not ok; nothing is written then."""
         xyz = np.asarray(xyz, dtype=np.float32).reshape(-1, 3)
         if len(xyz) == 0:
             return False
         blob = encode_cloud(xyz, rgb, weight)
+        sight_blob = encode_sight(sight)
         lo = xyz.min(axis=0).astype(float)
         hi = xyz.max(axis=0).astype(float)
         with self._write(f"replacing the cloud of registration {registration_id}") as c:
@@ -504,8 +506,8 @@ class Store(ReadAPI):
             if row is None or row[2] != "ok":
                 return False
             c.execute("INSERT OR REPLACE INTO clouds (registration_id, camera, time, point_count, min_x, min_y, min_z, "
-                      "max_x, max_y, max_z, data) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
-                      (int(registration_id), row[0], row[1], len(xyz), *lo, *hi, blob))
+                      "max_x, max_y, max_z, data, sight) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
+                      (int(registration_id), row[0], row[1], len(xyz), *lo, *hi, blob, sight_blob))
             if extras is not None:
                 c.execute("UPDATE registrations SET extras = ? WHERE id = ?", (redact(dumps(extras)), int(registration_id)))
             if timings_ms is not None:

@@ -35,7 +35,7 @@ import numpy as np
 from edgeagent.errors import BadInputError, StoreError
 from edgeagent.geometry import pose_deviation, sim3_parts, to_crane_reference
 from edgeagent.store.beat import read_beat
-from edgeagent.store.blobs import decode_cloud
+from edgeagent.store.blobs import decode_cloud, decode_sight
 from edgeagent.store.lock import daemon_holds_lock, lock_path
 from edgeagent.store.progress import reason_totals, status_totals
 from edgeagent.store.records import (
@@ -466,16 +466,17 @@ class ReadAPI:
     # ------------------------------------------------------------------ clouds
 
     _CLOUD_SELECT = (
-        "SELECT c.registration_id, c.camera, c.time, c.point_count, c.data FROM clouds c "
+        "SELECT c.registration_id, c.camera, c.time, c.point_count, c.data, c.sight FROM clouds c "
         "JOIN registrations r ON r.id = c.registration_id"
     )
 
     def _cloud(self, r: dict[str, Any]) -> Cloud:
         try:
             xyz, rgb, weight = decode_cloud(r["data"], r["point_count"])
+            sight = decode_sight(r["sight"])
         except ValueError as exc:
             raise StoreError(f"{self.path}: cloud of registration {r['registration_id']}: {exc}") from None
-        return Cloud(r["registration_id"], r["camera"], r["time"], xyz, rgb, weight)
+        return Cloud(r["registration_id"], r["camera"], r["time"], xyz, rgb, weight, sight)
 
     def _clouds(
         self,

@@ -115,7 +115,8 @@ class RegistrationRow:
 @dataclass(frozen=True)
 class Cloud:
     """A stored cloud: site-frame xyz float32 (N,3) metres, rgb uint8 (N,3); ``weight`` (N,) float32 the points'
-    confidences for the site model, None when every point weighs 1 (:mod:`edgeagent.store.blobs`)."""
+    confidences for the site model, None when every point weighs 1 (:mod:`edgeagent.store.blobs`); ``sight``
+    (M,3) float32 the frame's points beyond the AOI, depth for the site model only, None when none was kept."""
 
     registration_id: int
     camera: str
@@ -123,6 +124,7 @@ class Cloud:
     xyz: np.ndarray
     rgb: np.ndarray
     weight: np.ndarray | None = None
+    sight: np.ndarray | None = None
 
     @property
     def point_count(self) -> int:

@@ -238,6 +238,11 @@ MIGRATIONS: tuple[str, ...] = (
     """
     ALTER TABLE progress_elements ADD COLUMN reason TEXT;
     """,
+    # 13: a cloud's sight points (edgeagent.cloudops.sight_points): the frame's points beyond site.aoi, depth for
+    # the site model's free-space test only; M*3 float32 little-endian, NULL for none (older rows, or none kept)
+    """
+    ALTER TABLE clouds ADD COLUMN sight BLOB;
+    """,
 )
 
 SCHEMA_VERSION = len(MIGRATIONS)

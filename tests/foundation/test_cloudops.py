@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from edgeagent.cloudops import crop_aoi, voxel_downsample
+from edgeagent.cloudops import crop_aoi, sight_points, voxel_downsample
 from edgeagent.errors import BadInputError, ExportError, SimError
 from edgeagent.plyio import read_ply, read_ply_fields
 
@@ -56,6 +56,23 @@ def test_weights_come_out_as_each_voxels_mean_and_a_wrong_count_is_named():
     assert voxel_downsample_weighted(xyz, rgb, None, 0.5)[2] is None
     with pytest.raises(BadInputError, match="500 points but 499 weights"):
         voxel_downsample_weighted(xyz, rgb, w[:-1], 0.5)
+
+
+def test_sight_points_are_the_rest_downsampled_as_the_cloud_and_capped():
+    rng = np.random.default_rng(1)
+    xyz = rng.uniform(-20, 20, (5000, 3))
+    xyz[:10] = np.nan
+    outside = ~crop_aoi(xyz, (-10.0, -10.0, 10.0, 10.0))
+    got = sight_points(xyz, outside, 2.0, 100_000)
+    assert got.dtype == np.float32 and np.isfinite(got).all()
+    assert not crop_aoi(got, (-10.0, -10.0, 10.0, 10.0)).any()  # none inside
+    want, _ = voxel_downsample(xyz[outside & np.isfinite(xyz).all(axis=1)], np.zeros((int(outside.sum()) - 10, 3), np.uint8), 2.0)
+    np.testing.assert_array_equal(got, want)
+    capped = sight_points(xyz, outside, 2.0, 50, seed=3)
+    assert len(capped) == 50 and np.isin(capped.view("V12"), want.view("V12")).all()
+    np.testing.assert_array_equal(capped, sight_points(xyz, outside, 2.0, 50, seed=3))  # seeded
+    assert sight_points(xyz, outside, 2.0, 0).shape == (0, 3)
+    assert sight_points(xyz, np.zeros(len(xyz), bool), 2.0, 10).shape == (0, 3)
 
 
 def test_crop_is_inclusive_and_empty_keeps_all():

@@ -162,6 +162,30 @@ def test_register_matches_end_to_end_and_cloud():
     assert d.max() < 0.2
 
 
+def test_the_points_beyond_the_aoi_come_back_as_sight_points_and_only_when_asked():
+    pair, uv = _pair()
+    truth = sim3_matrix(1 / 0.25, rotation_from_axis_angle([0, 0, 1], 0.3), [5.0, -2.0, 30.0])
+    sel = np.arange(0, len(uv), 4)
+    xyz = apply_transform(truth, pair.pts_frame.reshape(-1, 3)[sel].astype(np.float64))
+    index = TiePointIndex.build("s.jpg", pair.survey_map.to_original(uv[sel]), xyz)
+    gt = apply_transform(truth, pair.pts_frame.reshape(-1, 3).astype(np.float64))
+    x_mid = float(np.median(gt[:, 0]))
+    aoi = (x_mid, -1000.0, 1000.0, 1000.0)  # about half the frame's points lie beyond it
+    for n in (0, 50_000):
+        reg = RegistrationConfig(conf_threshold=1.0, ransac_threshold_m=0.1, voxel_m=0.2, min_inliers=20,
+                                 sight_max_points=n)
+        res = register_matches(pair, uv, uv, index, reg, aoi=aoi, survey_name="s.jpg")
+        assert res.ok, res.reason
+        assert (res.cloud_xyz[:, 0] >= x_mid).all()
+        if n == 0:
+            assert len(res.sight_xyz) == 0
+            continue
+        assert len(res.sight_xyz) > 0.3 * len(res.cloud_xyz) and (res.sight_xyz[:, 0] < x_mid).all()
+        from scipy.spatial import cKDTree
+
+        assert cKDTree(gt).query(res.sight_xyz)[0].max() < 0.2  # on the frame's own surface
+
+
 def test_point_cap_and_aoi_crop_in_cloud():
     pair, _ = _pair()
     xyz, rgb = pointmap_cloud(pair.pts_frame, pair.conf_frame, 1.0, None, pair.frame_map, np.eye(4),

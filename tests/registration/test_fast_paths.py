@@ -12,10 +12,10 @@ import numpy as np
 import pytest
 
 from edgeagent import cloudops
-from edgeagent.cloudops import crop_aoi, voxel_downsample
+from edgeagent.cloudops import crop_aoi, sight_points, voxel_downsample
 from edgeagent.pointmap.base import ImageMapping, PairPointmaps
 from edgeagent.pointmap.matching import confident_pixels, mutual_nn_matches
-from edgeagent.registration.common import network_colours, pointmap_cloud
+from edgeagent.registration.common import network_colours, pointmap_cloud, pointmap_cloud_and_sight
 
 
 def voxel_means_reference(xyz: np.ndarray, rgb: np.ndarray, voxel_m: float) -> tuple[np.ndarray, np.ndarray]:
@@ -122,6 +122,16 @@ def test_pointmap_cloud_equals_the_masked_reference(seed):
     assert 10 < len(xyz) < (conf > 3.0).sum()
     np.testing.assert_array_equal(xyz, rx)
     np.testing.assert_array_equal(rgb, rc)
+    # The same cloud with its sight points: the confident kept points the AOI crop left out.
+    xyz2, rgb2, sight = pointmap_cloud_and_sight(pts, conf, 3.0, frame, m, t, aoi=aoi, voxel_m=0.5, keep=keep,
+                                                 sight_max_points=10_000)
+    np.testing.assert_array_equal(xyz2, xyz)
+    np.testing.assert_array_equal(rgb2, rgb)
+    sel = (conf > 3.0) & keep & np.isfinite(pts).all(axis=-1)
+    every = cv2.transform(pts[sel].reshape(-1, 1, 3), t[:3]).reshape(-1, 3)
+    out = ~crop_aoi(every, aoi)
+    assert out.sum() > 10 and len(sight) > 10
+    np.testing.assert_array_equal(sight, sight_points(every, out, 0.5, 10_000))
 
 
 def _mutual_nn_reference(pm: PairPointmaps, thr: float, max_points, seed: int):

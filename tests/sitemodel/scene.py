@@ -11,6 +11,10 @@ BOX = (np.array([1.0, 1.0, 0.0]), np.array([3.0, 2.5, 1.5]))
 #: Camera centres (m) and what each looks at.
 CAM_A = (np.array([-9.0, -9.0, 8.0]), np.array([1.5, 1.5, 0.0]))
 CAM_B = (np.array([9.5, -9.0, 8.0]), np.array([1.5, 1.5, 0.0]))
+#: A box by the AOI's edge (x up to 10 m) and a camera looking out over it: behind the box's upper part it
+#: sees ground beyond the AOI, which the clouds are cropped to.
+EDGE_BOX = (np.array([8.0, 0.0, 0.0]), np.array([9.5, 1.5, 2.0]))
+CAM_OUT = (np.array([-5.0, 0.75, 8.0]), np.array([9.0, 0.75, 0.0]))
 #: Looks at the far corner of the site, away from the box.
 CAM_AWAY = (np.array([-9.0, 9.0, 8.0]), np.array([-7.0, 7.0, 0.0]))
 
@@ -30,10 +34,11 @@ def rays(centre: np.ndarray, target: np.ndarray, size: tuple[int, int] = (120, 9
 
 
 def see(camera: tuple[np.ndarray, np.ndarray], boxes: list[tuple[np.ndarray, np.ndarray]], noise_m: float = 0.0,
-        seed: int = 0) -> np.ndarray:
-    """The cloud (N,3) m the camera sees of the ground and ``boxes`` (depth noise along the ray, ``noise_m`` std)."""
+        seed: int = 0, size: tuple[int, int] = (120, 90)) -> np.ndarray:
+    """The cloud (N,3) m the camera sees of the ground and ``boxes`` (depth noise along the ray, ``noise_m`` std)
+    in an image of ``size`` (w, h) pixels."""
     c, target = camera
-    u = rays(c, target)
+    u = rays(c, target, size)
     with np.errstate(divide="ignore", invalid="ignore"):
         t = np.where(u[:, 2] < 0, -c[2] / u[:, 2], np.inf)
         for lo, hi in boxes:
@@ -47,3 +52,13 @@ def see(camera: tuple[np.ndarray, np.ndarray], boxes: list[tuple[np.ndarray, np.
     if noise_m:
         t = t + np.random.default_rng(seed).normal(0, noise_m, len(t))
     return c + u[ok] * t[:, None]
+
+
+def see_cropped(camera: tuple[np.ndarray, np.ndarray], boxes: list[tuple[np.ndarray, np.ndarray]], noise_m: float = 0.0,
+                seed: int = 0, size: tuple[int, int] = (120, 90)) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`see`'s cloud cropped to the AOI, and the rest as its sight points, as registration gives them."""
+    from edgeagent.cloudops import crop_aoi, sight_points
+
+    cloud = see(camera, boxes, noise_m=noise_m, seed=seed, size=size)
+    inside = crop_aoi(cloud, AOI)
+    return cloud[inside], sight_points(cloud, ~inside, 0.05, 50_000)

@@ -52,7 +52,8 @@ def _fused(site_dir, reference, order, sweep=None):
     bundle = ReferenceBundle.load(reference)
     cfg = Config(site=SiteConfig(aoi=site.aoi))
     pick, _ = survey_picker(bundle, cfg)
-    dens = Densifier(bundle, DenseParams(sweep=sweep or SweepParams()), aoi=tuple(site.aoi))
+    dens = Densifier(bundle, DenseParams(sweep=sweep or SweepParams()), aoi=tuple(site.aoi),
+                     sight_max_points=cfg.registration.sight_max_points)
     model = SiteModel.create(tuple(site.aoi), SiteModelParams(z_max=12.0))
     for day, idx in enumerate(order):
         f = site.frames[idx]
@@ -62,7 +63,9 @@ def _fused(site_dir, reference, order, sweep=None):
         for hour in range(3):  # the same light for two hours
             t = day * DAY + hour * 3600.0
             dense = dens.densify("jib", rgb, res, now=t)
-            model.fuse(dense.cloud_xyz, dense.camera_centre, t, "jib", dense.cloud_weight)
+            # As the daemon fuses it: with the depths beyond the AOI (sight points) as free-space evidence.
+            assert dense.sight_xyz is not None
+            model.fuse(dense.cloud_xyz, dense.camera_centre, t, "jib", dense.cloud_weight, sight=dense.sight_xyz)
     params = ChangeParams(min_persist_s=SiteModelConfig().min_persist_s)
     return extract_changes(model, since=DAY - 1800.0, params=params)
 

@@ -10,7 +10,7 @@ from edgeagent.sitemodel import SiteModel, SiteModelParams, extract_changes
 from edgeagent.sitemodel.persist import build_from_store, load_model, load_or_build, save_model
 from edgeagent.store import Store
 from edgeagent.store.reader import StoreReader
-from tests.sitemodel.scene import AOI, BOX, CAM_A, CAM_B, see
+from tests.sitemodel.scene import AOI, BOX, CAM_A, CAM_B, CAM_OUT, EDGE_BOX, see, see_cropped
 
 PARAMS = SiteModelParams(voxel_m=0.25, z_max=6.0)
 
@@ -116,3 +116,33 @@ def test_the_points_weights_are_stored_with_their_cloud_and_fused_again_on_rebui
     assert np.all(np.isin(clouds[-1].weight, [np.float32(51) / np.float32(255), 1.0]))
     for k in ("keys", "logodds", "hits", "free"):
         np.testing.assert_array_equal(rebuilt.rows()[k], live.rows()[k], err_msg=k)
+
+
+def test_the_sight_points_are_stored_with_their_cloud_and_the_rebuilt_model_is_the_live_one(tmp_path):
+    """A frame's points beyond the AOI go into the store beside its cloud; rebuilt from the store, the model
+    carves the box by the AOI's edge as the live one did."""
+    from dataclasses import replace
+
+    path = tmp_path / "site.db"
+    live = SiteModel.create(AOI, PARAMS)
+    t = 1000.0
+    with Store.open(path) as s:
+        s.upsert_camera(CameraConfig(name="out", url="rtsp://127.0.0.1/x"))
+        for boxes in ([EDGE_BOX], []):
+            for _ in range(4):
+                t += 1200.0
+                xyz, sight = see_cropped(CAM_OUT, boxes, noise_m=0.02, seed=int(t))
+                res = replace(_result(CAM_OUT, xyz), sight_xyz=sight)
+                rid = s.add_registration("out", res, time=t)
+                live.fuse(res.cloud_xyz, CAM_OUT[0], t, "out", seed=rid, sight=res.sight_xyz)
+    with StoreReader(path) as r:
+        clouds = r.clouds()
+        rebuilt = build_from_store(r, AOI, PARAMS)
+    assert all(c.sight is not None and len(c.sight) > 100 for c in clouds)
+    for k in ("keys", "logodds", "hits", "free"):
+        np.testing.assert_array_equal(rebuilt.rows()[k], live.rows()[k], err_msg=k)
+    # Without them (a store of an older edgeagent), the rebuilt model sees through less of the box.
+    blind = SiteModel.create(AOI, PARAMS)
+    for c in clouds:
+        blind.fuse(c.xyz, CAM_OUT[0], c.time, "out", seed=c.registration_id)
+    assert int((blind.rows()["free"] > 0).sum()) < int((rebuilt.rows()["free"] > 0).sum())

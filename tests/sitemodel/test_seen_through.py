@@ -9,7 +9,7 @@ import pytest
 from edgeagent.sitemodel import ChangeParams, SiteModel, SiteModelParams, extract_changes
 from edgeagent.sitemodel.changes import occupied_at
 from edgeagent.sitemodel.grid import seen_through
-from tests.sitemodel.scene import AOI, BOX, CAM_A, CAM_B, see
+from tests.sitemodel.scene import AOI, BOX, CAM_A, CAM_B, CAM_OUT, EDGE_BOX, see, see_cropped
 
 CENTRE = np.zeros(3)
 
@@ -141,3 +141,64 @@ def test_bench_set_reads_each_field_as_its_type_and_turns_the_test_off():
     assert got == {"see_through_cell": 0.0, "see_through_min_points": 4, "max_rays": 500}
     assert isinstance(got["see_through_min_points"], int) and isinstance(got["see_through_cell"], float)
     assert SiteModelParams(**got).see_through_cell == 0.0
+
+
+def _edge_frame(boxes, t: float, size: tuple[int, int] = (120, 90)) -> tuple[np.ndarray, np.ndarray]:
+    return see_cropped(CAM_OUT, boxes, noise_m=0.02, seed=int(t), size=size)
+
+
+def _edge_box_left(with_sight: bool) -> tuple[int, int]:
+    """Occupied voxels of the box's upper half left after six frames without it, of those before."""
+    model = SiteModel.create(AOI, SiteModelParams(voxel_m=0.25, z_max=6.0, max_rays=60))
+    t = 0.0
+    for boxes, n in (([EDGE_BOX], 4), ([], 6)):
+        for i in range(n):
+            t += 1.0
+            xyz, sight = _edge_frame(boxes, t)
+            model.fuse(xyz, CAM_OUT[0], t, "out", seed=i, sight=sight if with_sight else None)
+        if boxes:
+            r = model.rows()
+            c = model.grid.centres(r["keys"])
+            upper = (r["logodds"] > 0) & (c[:, 2] > 1.0) & (c[:, 0] > EDGE_BOX[0][0]) & (c[:, 0] < EDGE_BOX[1][0])
+            rows = np.flatnonzero(upper)
+    return int((model.rows()["logodds"][rows] > 0).sum()), len(rows)
+
+
+def test_a_box_by_the_aois_edge_is_seen_gone_against_the_background_beyond_the_aoi():
+    left, n = _edge_box_left(with_sight=True)
+    left0, n0 = _edge_box_left(with_sight=False)
+    assert n == n0 and n > 10
+    # The background behind the box's upper half lies beyond the AOI: only the sight points show it there.
+    assert left0 >= 0.5 * n0, (left0, n0)
+    assert left <= 0.2 * n, (left, n)
+
+
+#: A denser image for the tests that need several points in a voxel.
+DENSE = (480, 360)
+
+
+def test_a_sight_point_is_depth_only_where_its_voxel_holds_the_points_of_a_hit():
+    # A hit needs three points in a voxel here. Far stray points beyond the AOI, one per voxel, behind the box:
+    # no depth, nothing carved by them; the frame's whole background beyond the AOI is.
+    model = SiteModel.create(AOI, SiteModelParams(voxel_m=0.25, z_max=6.0, max_rays=60, min_points=3.0))
+    t = 0.0
+    for i in range(4):
+        t += 1.0
+        xyz, _ = _edge_frame([EDGE_BOX], t, DENSE)
+        model.fuse(xyz, CAM_OUT[0], t, "out", seed=i)
+    xyz, sight = _edge_frame([], t + 1.0, DENSE)
+    q = np.floor(sight / 0.25).astype(np.int64)
+    _, first = np.unique(q, axis=0, return_index=True)
+    stray = sight[np.sort(first)]  # one point per voxel
+    a = model.rows()["logodds"]
+    m1 = SiteModel.from_bytes(*model.to_bytes())
+    m1.fuse(xyz, CAM_OUT[0], t + 1.0, "out", seed=9, sight=stray)
+    m2 = SiteModel.from_bytes(*model.to_bytes())
+    m2.fuse(xyz, CAM_OUT[0], t + 1.0, "out", seed=9, sight=sight)
+    n = len(a)
+    carved1 = int((m1.rows()["logodds"][:n] < a[:n]).sum())
+    carved2 = int((m2.rows()["logodds"][:n] < a[:n]).sum())
+    m0 = SiteModel.from_bytes(*model.to_bytes())
+    m0.fuse(xyz, CAM_OUT[0], t + 1.0, "out", seed=9)
+    carved0 = int((m0.rows()["logodds"][:n] < a[:n]).sum())
+    assert carved1 == carved0 and carved2 > carved0 + 10, (carved0, carved1, carved2)

@@ -85,6 +85,25 @@ def test_a_clouds_point_weights_are_stored_with_it_in_a_byte_a_point(store):
         decode_cloud(b"\0" * 79, 5)
 
 
+def test_a_clouds_sight_points_are_stored_beside_it_and_an_older_row_has_none(store):
+    from edgeagent.store.blobs import decode_sight
+
+    res = _ok_result()
+    assert store.cloud(store.add_registration("cam", res, time=100.0)).sight is None
+    sight = np.array([[50.0, 1.0, 2.0], [51.0, -1.5, 0.25]], np.float32)
+    rid = store.add_registration("cam", dataclasses.replace(res, sight_xyz=sight), time=101.0)
+    np.testing.assert_array_equal(store.cloud(rid).sight, sight)
+    assert store.cloud(rid).point_count == 5  # the sight points are not the cloud's
+    assert store.query("SELECT length(sight) AS n FROM clouds WHERE registration_id = ?", [rid])[0]["n"] == 2 * 12
+    # The dense cloud replaces the sparse one with its own sight points, or with none.
+    assert store.replace_cloud(rid, res.cloud_xyz, res.cloud_rgb, sight=sight[:1])
+    np.testing.assert_array_equal(store.cloud(rid).sight, sight[:1])
+    assert store.replace_cloud(rid, res.cloud_xyz, res.cloud_rgb, sight=np.zeros((0, 3)))
+    assert store.cloud(rid).sight is None
+    with pytest.raises(ValueError, match="sight blob has 13 bytes, not a multiple of 12"):
+        decode_sight(b"\0" * 13)
+
+
 def test_gate_and_sim3_verdict_are_columns(store):
     # 2dfm-ransac on pnp's adopted pose: pnp's gate decided; the Sim3's failing verdict is kept beside it.
     res = dataclasses.replace(_ok_result(), method="2dfm-ransac", gate="pnp",

@@ -88,7 +88,8 @@ def insert_registration(
         xyz, rgb = cloud
         lo, hi = xyz.min(axis=0), xyz.max(axis=0)
         con.execute(
-            "INSERT INTO clouds VALUES (?,?,?,?,?,?,?,?,?,?,?)",
+            "INSERT INTO clouds (registration_id, camera, time, point_count, min_x, min_y, min_z, max_x, max_y, max_z, "
+            "data) VALUES (?,?,?,?,?,?,?,?,?,?,?)",
             (rid, camera, t, len(xyz), *map(float, lo), *map(float, hi), encode_cloud(xyz, rgb)),
         )
     return rid
