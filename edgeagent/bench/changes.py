@@ -347,6 +347,8 @@ class FrameSources:
         self.counts: dict[str, dict[str, int]] = {s: {} for s in sources}
         self.densify_s: list[float] = []
         self.dense_points: list[int] = []
+        #: Per source, the points of each fed cloud and of its sight points (what the store keeps of a frame).
+        self.fed_points: dict[str, list[tuple[int, int]]] = {s: [] for s in sources}
 
     def _count(self, source: str, what: str) -> None:
         self.counts[source][what] = self.counts[source].get(what, 0) + 1
@@ -388,6 +390,7 @@ class FrameSources:
                 inside = crop_aoi(xyz, self.site.aoi)
                 sight = sight_points(xyz, ~inside, reg.voxel_m, reg.sight_max_points) if self.site.aoi else None
                 out[s] = FedCloud(xyz[inside], wfc[:3, 3], None, sight)
+                self.fed_points[s].append((int(inside.sum()), 0 if sight is None else len(sight)))
                 self._count(s, "fed")
                 continue
             if s == "2dfm-ransac":
@@ -415,6 +418,7 @@ class FrameSources:
                 continue
             self._count(s, "fed")
             sight = None if res.sight_xyz is None or not len(res.sight_xyz) else self.georef.points(res.sight_xyz)
+            self.fed_points[s].append((len(res.cloud_xyz), 0 if sight is None else len(sight)))
             out[s] = FedCloud(self.georef.points(res.cloud_xyz), self.georef.points(res.camera_centre)[0],
                               res.cloud_weight, sight)
         return out
@@ -600,6 +604,9 @@ def run_bench(sim_dir: Path, reference: Path, sources: list[str], voxel_m: float
                   "transient_regions": transient_regions(grid, ch.regions, actors, gt_changed, stays, tau),
                   "stayed_regions": stayed_regions(grid, ch.regions, actors, gt_changed, stays, tau),
                   "held_back_regions": [r.to_json() for r in ch.transient]}
+        fed = np.asarray(feed.fed_points.get(s) or [(0, 0)], np.int64)
+        out[s]["cloud_points_median"] = int(np.median(fed[:, 0]))
+        out[s]["sight_points_median"] = int(np.median(fed[:, 1]))
         # The same model without the occupied-share rule (min_occupied_share = 0): what the rule changes, on
         # the same frames and clouds.
         cp = change_params or ChangeParams()
@@ -668,6 +675,9 @@ def format_report(doc: dict[str, Any]) -> str:
             lines.append(f"{s}: without the time constant: add P {f(w['added']['precision'], 0)}, R "
                          f"{f(w['added']['recall'], 0)}, {w['transient_regions']} region(s) where only a moving thing "
                          f"or one parked under it was, {w['stayed_regions']} where one stood longer")
+        if r.get("sight_points_median"):
+            lines.append(f"{s}: {r['cloud_points_median']} cloud points and {r['sight_points_median']} sight points "
+                         f"(beyond the AOI: depth for the free-space test) median per frame")
         d = r.get("densify")
         if d and d["time_s_median"] is not None:
             lines.append(f"{s}: densify {d['time_s_median']:.1f} s median per frame, {d['points_median']} points median")

@@ -215,6 +215,24 @@ def _in_front_of_stronger(model: SiteModel, cand: np.ndarray, base: np.ndarray, 
     passed through the candidate but stopped short of carving it (the carve margin), so while the surface
     stood nothing could show the candidate to be air: it is the near side of that surface's depth noise, and
     its carving once the surface is gone is the surface's removal, not one of its own."""
+    return _beside_stronger(model, cand, base, p, toward_camera=False)
+
+
+def _behind_stronger(model: SiteModel, cand: np.ndarray, base: np.ndarray, p: ChangeParams) -> np.ndarray:
+    """Which rows (bool) of ``cand`` lie within the depth noise *behind* a baseline row hit by more frames, for
+    every camera that hit the candidate: along the line from each such camera, nearer to it by at most
+    ``band_m + band_rel * range`` and not one of the candidate's 26 neighbours (toward the camera along a
+    surface seen at a grazing angle, the next voxel of that same surface lies in front). A camera does not see behind an opaque surface; its hits there are that
+    surface's depth noise (the inside of a cabin under its roof), so the candidate's carving once the surface
+    is gone is the surface's removal, not one of its own. A voxel that some camera hit as its first surface
+    (the far face of the thing, seen from the other side) is not."""
+    return _beside_stronger(model, cand, base, p, toward_camera=True)
+
+
+def _beside_stronger(model: SiteModel, cand: np.ndarray, base: np.ndarray, p: ChangeParams, *,
+                     toward_camera: bool) -> np.ndarray:
+    """:func:`_in_front_of_stronger` (the stronger row deeper, for any camera) or :func:`_behind_stronger`
+    (the stronger row nearer the camera, for every camera that hit the candidate)."""
     out = np.zeros(len(cand), bool)
     band_m = model.params.carve_margin_m if p.removed_band_m is None else p.removed_band_m
     band_rel = model.params.carve_margin_rel if p.removed_band_rel is None else p.removed_band_rel
@@ -227,22 +245,43 @@ def _in_front_of_stronger(model: SiteModel, cand: np.ndarray, base: np.ndarray, 
     own = r["hits"][rows].astype(np.int64)
     masks = r["hit_cams"][rows].astype(np.int64)
     step = 0.5 * g.voxel_m
+    sign = -1.0 if toward_camera else 1.0
+    own_ijk = g.unflat(r["keys"][rows])
+    # Behind: every camera that hit the candidate must see the stronger row in front of it (a camera with no
+    # known centre cannot say, so it keeps the candidate).
+    every = np.ones(len(rows), bool) if toward_camera else None
     for i, name in enumerate(model.cameras):
         where = model.centres.get(name)
         sel = np.flatnonzero(((masks >> min(i, MAX_CAMERAS - 1)) & 1) > 0)
-        if where is None or not len(sel):
+        if not len(sel):
+            continue
+        if where is None:
+            if every is not None:
+                every[sel] = False
             continue
         d = c[sel] - np.asarray(where, np.float64)
         rng = np.linalg.norm(d, axis=1)
         u = d / np.maximum(rng, 1e-9)[:, None]
         reach = band_m + band_rel * rng
+        found = np.zeros(len(sel), bool)
         for t in np.arange(step, float(reach.max()) + 1e-9, step):
             live = np.flatnonzero(t <= reach + 1e-9)
-            q, inside = g.ijk(c[sel[live]] + t * u[live])
+            q, inside = g.ijk(c[sel[live]] + sign * t * u[live])
             live, q = live[inside], q[inside]
+            if toward_camera:
+                # Not the candidate's own neighbours: toward the camera along a surface seen at a grazing
+                # angle, the next voxel of that surface lies in front; only a surface apart from it hides it.
+                apart = np.abs(q - own_ijk[sel[live]]).max(axis=1) > 1
+                live, q = live[apart], q[apart]
             row = model._index[g.flat(q)]
             stronger = (row >= 0) & (hits_base[np.maximum(row, 0)] > own[sel[live]])
-            out[rows[sel[live[stronger]]]] = True
+            found[live[stronger]] = True
+        if every is None:
+            out[rows[sel[found]]] = True
+        else:
+            every[sel[~found]] = False
+    if every is not None:
+        out[rows] = every & (masks != 0)
     return out
 
 
@@ -354,8 +393,11 @@ def extract_changes(
     gone = ~now & base & (r["free"] > 0) & above
     new_core = new & ~near(model, base, p.keep_out)
     # Removed candidates in the carve margin's blind spot in front of a stronger baseline surface are that
-    # surface's depth noise: they neither start nor join a removed region.
+    # surface's depth noise: they neither start nor join a removed region ...
     gone &= ~_in_front_of_stronger(model, gone, base, p)
+    # ... and so are those within its depth noise behind it, for every camera that hit them: no camera sees
+    # behind an opaque surface (the inside of a cabin under its roof held only its faces' noise).
+    gone &= ~_behind_stronger(model, gone, base, p)
     # Geometry the frames show standing since the baseline keeps the removed candidates within its depth noise
     # (the keep-out band and the carve margin) out of a region's core; a remnant nothing has seen since, or a
     # voxel one noisy frame hit, does not: what was taken away is carved only in part, and its uncarved rest,

@@ -47,8 +47,10 @@ def test_the_registration_source_is_the_daemons_pnp_pose_and_the_sim3_one_is_apa
     clouds = feed.clouds(site.frames[0], 1_000_000.0)
     assert set(clouds) == {"2dfm-ransac", "2dfm-ransac-sim3", "pnp"}, feed.counts
     assert feed.counts["2dfm-ransac"] == {"fed": 1, "pnp_pose_adopted": 1}
-    (xyz, centre, w, _), (xyz3, centre3, _, _), (_, centre_pnp, _, _) = (
+    (xyz, centre, w, sight), (xyz3, centre3, _, _), (_, centre_pnp, _, _) = (
         clouds[s] for s in ("2dfm-ransac", "2dfm-ransac-sim3", "pnp"))
+    # The frame's points beyond the AOI come as its sight points (counted with the cloud's for the JSON).
+    assert feed.fed_points["2dfm-ransac"] == [(len(xyz), 0 if sight is None else len(sight))]
     assert w is None  # a sparse or pointmap cloud: every point weighs 1
     # On pnp's pose the camera centre is pnp's; the Sim3 alone lands elsewhere (by centimetres on this site).
     assert np.allclose(centre, centre_pnp, atol=1e-6)
