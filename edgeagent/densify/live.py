@@ -129,9 +129,10 @@ class Densifier:
     def densify(self, camera: str, frame_rgb: np.ndarray, result: RegistrationResult, *,
                 now: float | None = None) -> RegistrationResult:
         """``result`` with its cloud replaced by the frame's dense cloud (AOI-cropped, voxel-downsampled,
-        at most ``max_points``; its points beyond the AOI, at most ``sight_max_points``, as ``sight_xyz``) and ``extras["densify"]`` saying what was done; unchanged but for that
-        note when the frame cannot be densified (no pose, no focal length, no sources). The frame is
-        then remembered as a source for the next frames."""
+        at most ``max_points``; its depths beyond the AOI, at most ``sight_max_points``, as ``sight_xyz``)
+        and ``extras["densify"]`` saying what was done; unchanged but for that note when the frame cannot be
+        densified (no pose, no focal length, no sources). The frame is then remembered as a source for the
+        next frames."""
         now = time.time() if now is None else now
         made = self.frame(camera, frame_rgb, result, now)
         if isinstance(made, str):

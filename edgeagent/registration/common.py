@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Sequence
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -148,7 +148,7 @@ def depth_consistency_mask(
     return mask, {"noise_rel": noise, "tolerance_rel": tol, "kept": float(mask.sum() / max(valid.sum(), 1))}
 
 
-def pointmap_cloud(*args, **kwargs) -> tuple[np.ndarray, np.ndarray]:
+def pointmap_cloud(*args: Any, **kwargs: Any) -> tuple[np.ndarray, np.ndarray]:
     """:func:`pointmap_cloud_and_sight` without the sight points."""
     xyz, rgb, _ = pointmap_cloud_and_sight(*args, **kwargs)
     return xyz, rgb
