@@ -222,10 +222,11 @@ def _behind_stronger(model: SiteModel, cand: np.ndarray, base: np.ndarray, p: Ch
     """Which rows (bool) of ``cand`` lie within the depth noise *behind* a baseline row hit by more frames, for
     every camera that hit the candidate: along the line from each such camera, nearer to it by at most
     ``band_m + band_rel * range`` and not one of the candidate's 26 neighbours (toward the camera along a
-    surface seen at a grazing angle, the next voxel of that same surface lies in front). A camera does not see behind an opaque surface; its hits there are that
-    surface's depth noise (the inside of a cabin under its roof), so the candidate's carving once the surface
-    is gone is the surface's removal, not one of its own. A voxel that some camera hit as its first surface
-    (the far face of the thing, seen from the other side) is not."""
+    surface seen at a grazing angle, the next voxel of that same surface lies in front). A camera does not see
+    behind an opaque surface; its hits there are that surface's depth noise (the inside of a cabin under its
+    roof), so the candidate's carving once the surface is gone is the surface's removal, not one of its own.
+    A voxel that some camera hit as its first surface (the far face of the thing, seen from the other side)
+    is not."""
     return _beside_stronger(model, cand, base, p, toward_camera=True)
 
 

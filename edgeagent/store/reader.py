@@ -22,6 +22,7 @@ from __future__ import annotations
 import contextlib
 import csv
 import json
+import logging
 import os
 import sqlite3
 import time
@@ -473,9 +474,14 @@ class ReadAPI:
     def _cloud(self, r: dict[str, Any]) -> Cloud:
         try:
             xyz, rgb, weight = decode_cloud(r["data"], r["point_count"])
-            sight = decode_sight(r["sight"])
         except ValueError as exc:
             raise StoreError(f"{self.path}: cloud of registration {r['registration_id']}: {exc}") from None
+        try:
+            sight = decode_sight(r["sight"])
+        except ValueError as exc:  # only depth for the site model: the cloud itself is whole, so read on
+            logging.getLogger(__name__).warning("%s: sight points of registration %s left out: %s", self.path,
+                                                r["registration_id"], exc)
+            sight = None
         return Cloud(r["registration_id"], r["camera"], r["time"], xyz, rgb, weight, sight)
 
     def _clouds(

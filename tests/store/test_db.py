@@ -85,7 +85,7 @@ def test_a_clouds_point_weights_are_stored_with_it_in_a_byte_a_point(store):
         decode_cloud(b"\0" * 79, 5)
 
 
-def test_a_clouds_sight_points_are_stored_beside_it_and_an_older_row_has_none(store):
+def test_a_clouds_sight_points_are_stored_beside_it_and_an_older_row_has_none(store, caplog):
     from edgeagent.store.blobs import decode_sight
 
     res = _ok_result()
@@ -102,6 +102,14 @@ def test_a_clouds_sight_points_are_stored_beside_it_and_an_older_row_has_none(st
     assert store.cloud(rid).sight is None
     with pytest.raises(ValueError, match="sight blob has 13 bytes, not a multiple of 12"):
         decode_sight(b"\0" * 13)
+    # A damaged sight BLOB costs only the sight points: the cloud still reads, named in the log.
+    store.replace_cloud(rid, res.cloud_xyz, res.cloud_rgb, sight=sight)
+    with store._write("damaging a sight blob") as c:
+        c.execute("UPDATE clouds SET sight = ? WHERE registration_id = ?", (b"\0" * 13, rid))
+    with caplog.at_level("WARNING"):
+        back = store.cloud(rid)
+    assert back.sight is None and back.point_count == 5
+    assert f"sight points of registration {rid} left out: sight blob has 13 bytes" in caplog.text
 
 
 def test_gate_and_sim3_verdict_are_columns(store):
