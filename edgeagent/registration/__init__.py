@@ -19,7 +19,7 @@ import dataclasses
 import time
 import weakref
 from collections.abc import Sequence
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -255,7 +255,7 @@ def _calibrated_pnp(
 ) -> tuple[RegistrationResult, CameraCalibration | None]:
     """pnp on ``camera``'s self-calibration (see :func:`register_camera_frame`); the result and the changed
     calibration state, or None."""
-    from edgeagent.registration.self_calibration import provisional_reason
+    from edgeagent.registration.self_calibration import PROVISIONAL_K1, provisional_reason
 
     h, w = frame_rgb.shape[:2]
     intr = calibration.intrinsics(camera, w, h)
@@ -307,7 +307,14 @@ def _calibrated_pnp(
     if misfit and free.ok:
         note = {**free.extras["intrinsics"], "misfit": (f"on the calibration: {res.status}, reprojection "
                                                         f"{res.extras.get('reproj_rmse_px')} px")}
-        res = dataclasses.replace(free, extras={**free.extras, "intrinsics": note})
+        if abs(intr.k1) > PROVISIONAL_K1:
+            # On a wide-angle lens the per-frame focal and k1 trade off against depth (as before the first
+            # fit): the misfit counts toward a refit, but its pose is never stored ok; the calibrated attempt
+            # stands when it passed its checks.
+            if not res.ok:
+                res = _misfit_on_wide_lens(free, intr, res, note)
+        else:
+            res = dataclasses.replace(free, extras={**free.extras, "intrinsics": note})
     if intr is None and provisional_reason(res, calibration.state(camera)):
         return _provisional(res, calibration, camera, prior, prior_refusal), changed
     if lend and res.ok:
@@ -317,6 +324,22 @@ def _calibrated_pnp(
             keyframes.offer(camera, res, features, intr, [survey_view(bundle, n) for n in names],
                             cfg.registration.min_inliers, now, lineage=lineage)
     return res, changed
+
+
+def _misfit_on_wide_lens(free: RegistrationResult, intr: Intrinsics, calibrated: RegistrationResult,
+                         note: dict[str, Any]) -> RegistrationResult:
+    """``free`` (a per-frame focal and k1, ok) refused: its camera's fitted lens is wide-angle, which such a
+    pose cannot model, and the calibrated attempt was refused (``calibrated.reason``)."""
+    from edgeagent.registration.self_calibration import PROVISIONAL_K1
+
+    why = (f"frame does not fit the camera's wide-angle calibration (k1 {intr.k1:.3f}, |k1| > {PROVISIONAL_K1}; on "
+           f"it: {calibrated.reason}); a per-frame focal and k1 trade off against depth on such a lens, so the "
+           f"pose waits for a frame that fits or the camera's refit")
+    return dataclasses.replace(free, status="rejected", reason=why, world_from_camera=None, camera_centre=None,
+                               camera_rotation=None, cloud_xyz=np.zeros((0, 3), np.float32),
+                               cloud_rgb=np.zeros((0, 3), np.uint8), sight_xyz=None,
+                               extras={**free.extras, "intrinsics": note,
+                                       "misfit_pose": {"centre": [float(v) for v in free.camera_centre]}})
 
 
 def _provisional(res: RegistrationResult, calibration: SelfCalibration, camera: str, prior: Intrinsics | None = None,

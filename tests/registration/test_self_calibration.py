@@ -149,6 +149,38 @@ def test_wide_lens_frames_before_the_camera_s_first_fit_are_never_ok(wide_dfm_ru
     assert res.ok and res.extras["intrinsics"]["model"] == "per-frame focal", (res.status, res.reason)
 
 
+def test_a_frame_that_no_longer_fits_a_wide_lens_s_calibration_is_refused_not_placed_by_a_per_frame_focal(
+        wide_run, reference_tiny):
+    """After the fit, a frame that misfits a wide-angle calibration (here a 1.25x zoom) is registered again with
+    a per-frame focal and k1 to count the misfit toward a refit, but that pose trades focal and k1 against depth
+    on such a lens (0.78 m off on the small site's mast, substream frame, seed 3): it is refused with the
+    reason, never stored ok."""
+    from edgeagent.bench.registration import survey_picker
+    from edgeagent.survey.bundle import ReferenceBundle
+
+    site, fitted, cam, _, _, _ = wide_run
+    # A copy, as a restart loads it, of a camera long past its fit's probation (the tiny site has too few
+    # frames to get there: a frame on probation is judged against the per-frame model instead).
+    calib = SelfCalibration(3, [{**d, "probation": 0} for d in fitted.states().values()])
+    intr = calib.state(cam).intrinsics
+    assert intr is not None and abs(intr.k1) > 0.02
+    bundle = ReferenceBundle.load(reference_tiny)
+    cfg = Config(site=SiteConfig(aoi=site.aoi), registration=RegistrationConfig(self_calibration_frames=3))
+    pick, _ = survey_picker(bundle, cfg)
+    _, frames = _frames(site.dir)
+    f, rgb = frames[-1]
+    h, w = rgb.shape[:2]
+    dx, dy = int(0.1 * w), int(0.1 * h)
+    zoomed = cv2.resize(rgb[dy:h - dy, dx:w - dx], (w, h), interpolation=cv2.INTER_LINEAR)
+    misfits = calib.state(cam).misfits
+    res, _ = register_camera_frame(cam, zoomed, bundle, pick(zoomed, f), cfg, calib)
+    assert res.status == "rejected", (res.status, res.reason, res.extras.get("intrinsics"))
+    assert res.reason.startswith("frame does not fit the camera's wide-angle calibration"), res.reason
+    assert res.world_from_camera is None and len(res.cloud_xyz) == 0
+    assert res.extras["intrinsics"]["model"] == "per-frame focal" and "misfit" in res.extras["intrinsics"]
+    assert calib.state(cam).misfits == misfits + 1  # counted toward the refit a zoom needs
+
+
 # ------------------------------------------------------------------ the fit on exact synthetic data
 
 
