@@ -84,6 +84,11 @@ _DTYPES = {"keys": np.int64, "logodds": np.float32, "hits": np.uint16, "free": n
 _OPTIONAL = {"passes": PASSES_UNKNOWN, "weak_cams": 0}
 
 
+
+#: Sight points further than this many voxels from the grid's origin on any axis (262 km at 0.25 m) are left
+#: out: their voxel index packs into 21 bits an axis for one sort of flat keys.
+_SIGHT_REACH = 1 << 20
+
 @dataclass(frozen=True)
 class SiteModelParams:
     """How the model fuses a cloud. Lengths in metres, log-odds in natural-log units."""
@@ -387,7 +392,11 @@ class SiteModel:
             # Outside the grid, the voxels on the grid's own lattice: a sight point is depth where its voxel
             # holds as many of the frame's points as a strong hit needs; the others (stray far points) are
             # left out, so they neither fill a cell nor widen the cells.
-            _, inv, cnt = np.unique(g.ijk(sight)[0], axis=0, return_inverse=True, return_counts=True)
+            q = g.ijk(sight)[0]
+            packs = np.all(np.abs(q) < _SIGHT_REACH, axis=1)  # voxel indices that pack into 21 bits an axis
+            sight, q = sight[packs], q[packs] + _SIGHT_REACH
+            _, inv, cnt = np.unique((q[:, 0] << 42) | (q[:, 1] << 21) | q[:, 2], return_inverse=True,
+                                    return_counts=True)
             xyz = np.concatenate([xyz, sight[cnt[inv.reshape(-1)] >= need]])
         k = self._col("keys")
         lo = np.minimum(g.ijk(xyz.min(axis=0))[0][0], g.ijk(centre)[0][0])
