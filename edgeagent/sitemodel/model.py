@@ -392,9 +392,11 @@ class SiteModel:
             # Outside the grid, the voxels on the grid's own lattice: a sight point is depth where its voxel
             # holds as many of the frame's points as a strong hit needs; the others (stray far points) are
             # left out, so they neither fill a cell nor widen the cells.
-            q = g.ijk(sight)[0]
-            packs = np.all(np.abs(q) < _SIGHT_REACH, axis=1)  # voxel indices that pack into 21 bits an axis
-            sight, q = sight[packs], q[packs] + _SIGHT_REACH
+            # Voxel indices that pack into 21 bits an axis (judged before the cast: a wild far point must not
+            # wrap around in int64).
+            packs = np.all(np.abs((sight - g.lo) / g.voxel_m) < _SIGHT_REACH - 1, axis=1)
+            sight = sight[packs]
+            q = g.ijk(sight)[0] + _SIGHT_REACH
             _, inv, cnt = np.unique((q[:, 0] << 42) | (q[:, 1] << 21) | q[:, 2], return_inverse=True,
                                     return_counts=True)
             xyz = np.concatenate([xyz, sight[cnt[inv.reshape(-1)] >= need]])

@@ -202,3 +202,17 @@ def test_a_sight_point_is_depth_only_where_its_voxel_holds_the_points_of_a_hit()
     m0.fuse(xyz, CAM_OUT[0], t + 1.0, "out", seed=9)
     carved0 = int((m0.rows()["logodds"][:n] < a[:n]).sum())
     assert carved1 == carved0 and carved2 > carved0 + 10, (carved0, carved1, carved2)
+
+
+def test_wild_far_sight_points_change_nothing():
+    # A broken pointmap's points 1e25-1e30 m away: left out before their voxel index is cast, so none wraps
+    # around in int64 into a voxel that fifty of them would fill.
+    xyz, sight = _edge_frame([EDGE_BOX], 1.0)
+    wild = np.concatenate([sight, np.full((50, 3), 1e30), np.full((50, 3), -1e25)])
+    models = []
+    for s in (sight, wild):
+        m = SiteModel.create(AOI, SiteModelParams(voxel_m=0.25, z_max=6.0))
+        m.fuse(xyz, CAM_OUT[0], 1.0, "out", sight=s)
+        models.append(m)
+    for k in ("keys", "logodds", "free"):
+        np.testing.assert_array_equal(models[0].rows()[k], models[1].rows()[k], err_msg=k)
