@@ -139,12 +139,19 @@ def register_frame(
     return res
 
 
+def _withdrawn(res: RegistrationResult, reason: str, extras: dict[str, Any] | None = None) -> RegistrationResult:
+    """``res``, ok by its own checks, refused with ``reason``: no pose, no cloud (nor its weights and sight
+    points); its figures stay as measured, its ``extras`` replaced by ``extras`` when given."""
+    return dataclasses.replace(res, status="rejected", reason=reason, world_from_camera=None, camera_centre=None,
+                               camera_rotation=None, cloud_xyz=np.zeros((0, 3), np.float32),
+                               cloud_rgb=np.zeros((0, 3), np.uint8), cloud_weight=None, sight_xyz=None,
+                               extras=res.extras if extras is None else extras)
+
+
 def refuse_sim3_alone(res: RegistrationResult, reason: str) -> RegistrationResult:
     """``res`` (2dfm-ransac's Sim3 standing alone, ok by its own checks) refused with ``reason``: no pose, no
     cloud; its figures stay as the Sim3 measured them."""
-    return dataclasses.replace(res, status="rejected", world_from_camera=None, camera_centre=None, camera_rotation=None,
-                               cloud_xyz=np.zeros((0, 3), np.float32), cloud_rgb=np.zeros((0, 3), np.uint8),
-                               cloud_weight=None, reason=reason)
+    return _withdrawn(res, reason)
 
 
 def refused_frame(frame_rgb: np.ndarray, cfg: Config, failure: str) -> RegistrationResult:
@@ -335,11 +342,8 @@ def _misfit_on_wide_lens(free: RegistrationResult, intr: Intrinsics, calibrated:
     why = (f"frame does not fit the camera's wide-angle calibration (k1 {intr.k1:.3f}, |k1| > {PROVISIONAL_K1}; on "
            f"it: {calibrated.reason}); a per-frame focal and k1 trade off against depth on such a lens, so the "
            f"pose waits for a frame that fits or the camera's refit")
-    return dataclasses.replace(free, status="rejected", reason=why, world_from_camera=None, camera_centre=None,
-                               camera_rotation=None, cloud_xyz=np.zeros((0, 3), np.float32),
-                               cloud_rgb=np.zeros((0, 3), np.uint8), sight_xyz=None,
-                               extras={**free.extras, "intrinsics": note,
-                                       "misfit_pose": {"centre": [float(v) for v in free.camera_centre]}})
+    return _withdrawn(free, why, {**free.extras, "intrinsics": note,
+                                  "misfit_pose": {"centre": [float(v) for v in free.camera_centre]}})
 
 
 def _provisional(res: RegistrationResult, calibration: SelfCalibration, camera: str, prior: Intrinsics | None = None,
@@ -352,10 +356,7 @@ def _provisional(res: RegistrationResult, calibration: SelfCalibration, camera: 
     why = provisional_reason(res, calibration.state(camera), prior, prior_refusal)
     if not why:
         return res
-    return dataclasses.replace(res, status="rejected", reason=why, world_from_camera=None, camera_centre=None,
-                               camera_rotation=None, cloud_xyz=np.zeros((0, 3), np.float32),
-                               cloud_rgb=np.zeros((0, 3), np.uint8),
-                               extras={**res.extras, "provisional": {"centre": [float(v) for v in res.camera_centre]}})
+    return _withdrawn(res, why, {**res.extras, "provisional": {"centre": [float(v) for v in res.camera_centre]}})
 
 
 def _run_pnp(frame_rgb: np.ndarray, bundle: ReferenceBundle, names: list[str], cfg: Config, *,
