@@ -237,6 +237,11 @@ class RegistrationConfig:
     #: more registered on the first fit, and used from then on (re-estimated when frames stop fitting);
     #: 0 = off (a focal length per frame, no distortion). At least 2.
     self_calibration_frames: int = 8
+    #: The self-calibration's principal point: ``centre`` (held at the image centre), ``fit`` (estimated
+    #: with the focal and distortion) or ``auto`` (estimated, and kept only where its offset from the centre
+    #: stands out of the fit's uncertainty: a camera that sees one view cannot tell it from a turn of its
+    #: pose; docs/registration.md "Self-calibration").
+    self_calibration_principal_point: Literal["centre", "fit", "auto"] = "auto"
     #: pnp: the frame's grey image before SIFT: ``none``; ``clahe`` (contrast-limited adaptive histogram
     #: equalisation, OpenCV's defaults) on every frame; ``auto`` equalises only a frame too flat for SIFT as
     #: it is (fog, haze: docs/registration.md "Frame-quality gate"), and the gate judges what SIFT sees.

@@ -54,6 +54,8 @@ def configure(p: argparse.ArgumentParser) -> None:
                    help="registration.contrast (pnp; default: the config's, %(default)s)")
     p.add_argument("--self-calibration-frames", type=int, default=8, metavar="N",
                    help="registration.self_calibration_frames: frames per self-calibration fit (0 = off, pnp's per-frame focal)")
+    p.add_argument("--principal-point", choices=["auto", "fit", "centre"], default=default.self_calibration_principal_point,
+                   help="registration.self_calibration_principal_point (default: the config's, %(default)s)")
     p.add_argument("--keyframes", type=int, default=default.keyframes, metavar="N",
                    help="lend each calibrated camera's frame its N keyframes nearest its last pose (0 = off; "
                         "registration/keyframes.py; default: the config's, %(default)s)")
@@ -95,7 +97,7 @@ def _reason_kind(reason: str) -> str:
 
 def run_bench(sim_dir: Path | Sequence[Path], reference: Path, method: str = "pnp", n_frames: int = 0, seed: int = 0,
               progress: bool = True, checkpoint: Any = None, self_calibration_frames: int = 8,
-              contrast: str = "auto", keyframes: int = 0) -> dict[str, Any]:
+              contrast: str = "auto", keyframes: int = 0, principal_point: str = "auto") -> dict[str, Any]:
     """Register every frame (or ``n_frames`` of each site) of ``sim_dir`` with ``method``; the JSON document.
 
     ``sim_dir``: one site or several of the same survey (their ``survey/gt/centres.csv`` identical, else
@@ -130,6 +132,7 @@ def run_bench(sim_dir: Path | Sequence[Path], reference: Path, method: str = "pn
     align, alignment = survey_alignment(bundle, sim_dirs[0])
     cfg = Config(site=SiteConfig(aoi=site.aoi), registration=RegistrationConfig(method=method, seed=seed,
                                                                       self_calibration_frames=self_calibration_frames,
+                                                                      self_calibration_principal_point=principal_point,
                                                                       contrast=contrast))
     pick, survey_choice = survey_picker(bundle, cfg)
     sources: list[Any] = [None] * len(sites)
@@ -138,7 +141,7 @@ def run_bench(sim_dir: Path | Sequence[Path], reference: Path, method: str = "pn
 
         sources = [SimulatedPointmap(d, seed=seed) for d in sim_dirs]
     # Each camera self-calibrates from its own frames, in their order, as in the daemon.
-    calibration = SelfCalibration(cfg.registration.self_calibration_frames)
+    calibration = SelfCalibration.from_config(cfg.registration)
     kf = Keyframes(keyframes) if keyframes > 0 else None
     # ... and each keeps its recent accepted poses as the daemon's frame path does (pnp's focal check, the
     # Sim3 alone held against the mount), its mount and mast as a site's config would give them.
@@ -151,7 +154,7 @@ def run_bench(sim_dir: Path | Sequence[Path], reference: Path, method: str = "pn
         return {"bench": "conditions", "sim": str(sim_dirs[0]), "sims": [str(d) for d in sim_dirs], "reference": str(reference), "method": method,
                 "path": daemon_path(method, densify="none"), "uses_ground_truth": False,  # poses only: bench/methods.py
                 "survey_choice": survey_choice, "survey_alignment": alignment,
-                "self_calibration_frames": self_calibration_frames, "contrast": contrast, "keyframes": keyframes, "frames": len(per_frame), "load_avg_start": load0,
+                "self_calibration_frames": self_calibration_frames, "principal_point": principal_point, "contrast": contrast, "keyframes": keyframes, "frames": len(per_frame), "load_avg_start": load0,
                 "load_avg_end": os.getloadavg(), "lens": site.meta.get("conditions", {}).get("lens", "pinhole"),
                 "conditions": summarise(per_frame), "calibration": _calibrations(site, calibration),
                 "keyframes_kept": len(kf) if kf is not None else 0,
@@ -223,18 +226,29 @@ def survey_alignment(bundle: Any, sim_dir: Path) -> tuple[np.ndarray, dict[str, 
     georeference (that is ``bench survey``'s). Bench scoring only: nothing reaches a method."""
     import csv
 
-    from edgeagent.geometry import rotation_angle_deg, umeyama
-
     truth = {}
     with (sim_dir / "survey" / "gt" / "centres.csv").open() as fh:
         for row in csv.DictReader(fh):
             truth[row["name"]] = [float(row["x"]), float(row["y"]), float(row["z"])]
+    return align_to_truth(bundle, truth)
+
+
+def align_to_truth(bundle: Any, truth: dict[str, Any]) -> tuple[np.ndarray, dict[str, Any]]:
+    """The similarity (4x4, Umeyama) from the bundle's frame onto the frame of ``truth`` (survey image name ->
+    its true camera centre), fitted on the bundle's cameras named there, and its figures (``cameras``,
+    ``scale``, ``rotation_deg``, ``shift_m``, residual median and max)."""
+    from edgeagent.errors import BadInputError
+    from edgeagent.geometry import rotation_angle_deg, umeyama
+
     names = [n for n in bundle.image_names if n in truth]
+    if len(names) < 3:
+        raise BadInputError(f"the bundle's survey has {len(names)} camera(s) with a known true centre: 3 or more are "
+                            "needed to put its frame onto the truth's")
     src = []
     for n in names:
         cfw = np.asarray(bundle.camera(n).cam_from_world, np.float64)
         src.append(-cfw[:3, :3].T @ cfw[:3, 3])
-    src_a, dst = np.asarray(src), np.asarray([truth[n] for n in names])
+    src_a, dst = np.asarray(src), np.asarray([truth[n] for n in names], np.float64)
     m = umeyama(src_a, dst, with_scale=True)
     res = np.linalg.norm(src_a @ m[:3, :3].T + m[:3, 3] - dst, axis=1)
     scale = float(np.cbrt(np.linalg.det(m[:3, :3])))
@@ -254,7 +268,9 @@ def _calibrations(site: Any, calibration: Any) -> dict[str, dict[str, Any]]:
         dist = cam.get("distortion") or {}
         row = {"state": st["state"], "refits": st["refits"], "reason": st["reason"],
                "focal_px": intr.get("focal_px"), "k1": intr.get("k1"), "k2": intr.get("k2"), "rmse_px": intr.get("rmse_px"),
-               "generation": intr.get("generation"), "k1_true": dist.get("k1", 0.0), "k2_true": dist.get("k2", 0.0),
+               "generation": intr.get("generation"), "principal_point": intr.get("principal_point"),
+               "cx": intr.get("cx"), "cy": intr.get("cy"), "cx_sd_px": intr.get("cx_sd_px"), "cy_sd_px": intr.get("cy_sd_px"),
+               "k1_true": dist.get("k1", 0.0), "k2_true": dist.get("k2", 0.0),
                "focal_true_px": (cam.get("params") or [None])[0]}
         if row["k1"] is not None:
             row["k1_err"] = row["k1"] - row["k1_true"]
@@ -281,7 +297,10 @@ def format_table(doc: dict[str, Any]) -> str:
     for name, c in doc.get("calibration", {}).items():
         fit = "" if c["k1"] is None else (f": focal {c['focal_px']:.1f} px (true {c['focal_true_px']:.1f}), k1 {c['k1']:.4f} "
                                           f"(true {c['k1_true']:.4f}), k2 {c['k2']:.4f} (true {c['k2_true']:.4f}), "
-                                          f"fit {c['rmse_px']:.2f} px, generation {c['generation']}")
+                                          f"fit {c['rmse_px']:.2f} px, generation {c['generation']}, principal point "
+                                          f"{c.get('principal_point') or 'centre'}"
+                                          + ("" if c.get("cx_sd_px") is None else
+                                             f" (a free fit's sd {c['cx_sd_px']:.2f} / {c['cy_sd_px']:.2f} px)"))
         lines.append(f"self-calibration {name}: {c['state']}{fit}" + (f" ({c['reason']})" if c["reason"] else ""))
     return "\n".join(lines)
 
@@ -304,7 +323,7 @@ def run(args: argparse.Namespace) -> int:
         raise BadInputError(f"--self-calibration-frames {args.self_calibration_frames}: expected 0 (off) or at least 2")
     doc = run_bench(sim_dirs, reference, args.method, args.frames, args.seed, checkpoint=checkpoint,
                     self_calibration_frames=args.self_calibration_frames, contrast=args.contrast,
-                    keyframes=args.keyframes)
+                    keyframes=args.keyframes, principal_point=args.principal_point)
     print(format_table(doc))
     checkpoint(doc)
     return 0

@@ -9,11 +9,11 @@ from __future__ import annotations
 import argparse
 import importlib
 
-HELP = "benchmarks that print figures: registration (the paper's Table 1), retrieval, pointmap, sim, survey, store, pipeline, soak, dense, dashboard, changes, conditions, progress"
+HELP = "benchmarks that print figures: registration (the paper's Table 1), retrieval, pointmap, sim, survey, store, pipeline, soak, dense, dashboard, changes, conditions, holdout, progress"
 
 #: Benchmark names, each a module in edgeagent/bench/.
 BENCHES = ("registration", "retrieval", "pointmap", "sim", "survey", "store", "pipeline", "soak", "dense", "dashboard", "changes",
-           "conditions", "progress")
+           "conditions", "holdout", "progress")
 
 
 def configure(p: argparse.ArgumentParser) -> None:

@@ -262,8 +262,7 @@ class Agent:
         from edgeagent.registration.self_calibration import SelfCalibration
 
         # Each camera's self-calibration as the database last held it (a restart keeps the fits).
-        calibration = SelfCalibration(self.cfg.registration.self_calibration_frames,
-                                      list(self.store.calibrations().values()))
+        calibration = SelfCalibration.from_config(self.cfg.registration, list(self.store.calibrations().values()))
         path = self.frame_path = FramePath(self.cfg, self.bundle, self.views, self.source, self.densifier, calibration)
         if self.densifier is not None:
             from edgeagent.daemon.dense import DenseQueue

@@ -72,11 +72,10 @@ def stored_calibration(cfg: Config) -> SelfCalibration:
     from edgeagent.registration.self_calibration import SelfCalibration
     from edgeagent.store.reader import StoreReader
 
-    frames = cfg.registration.self_calibration_frames
     if not cfg.database_path.exists():
-        return SelfCalibration(frames)
+        return SelfCalibration.from_config(cfg.registration)
     with StoreReader(cfg.database_path) as reader:
-        return SelfCalibration(frames, list(reader.calibrations().values()))
+        return SelfCalibration.from_config(cfg.registration, list(reader.calibrations().values()))
 
 
 class LockedSource:
@@ -132,7 +131,7 @@ class FramePath:
         self.views = views
         self.source = source
         self.densifier = densifier
-        self.calibration = calibration if calibration is not None else SelfCalibration(cfg.registration.self_calibration_frames)
+        self.calibration = calibration if calibration is not None else SelfCalibration.from_config(cfg.registration)
         from edgeagent.registration.keyframes import Keyframes
 
         #: Every camera's keyframes (``registration.keyframes`` lent per frame; off at 0).

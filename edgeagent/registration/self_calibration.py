@@ -26,7 +26,7 @@ import threading
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 
@@ -37,6 +37,19 @@ __all__ = ["Intrinsics", "Observation", "CameraCalibration", "SelfCalibration", 
 #: Points used per frame in the fit (an even stride over the inliers): 600 pairs of a frame constrain its
 #: six pose parameters many times over, and keep one fit of 8 frames well under a second.
 POINTS_PER_FRAME = 600
+#: ``principal_point="auto"``: the fit keeps the principal point it estimates only where the frames pin it
+#: down (its standard deviation on both axes, from the covariance at the solution, at most PP_MAX_SD_PX)
+#: and its offset from the image centre stands out of that by PP_SIGNIFICANCE standard deviations on an
+#: axis (a Wald test of the nested models); otherwise the fit is made again at the centre. A camera that
+#: sees one view (a fixed or crane camera: its frames differ by a few degrees) cannot tell a principal
+#: point offset from a turn of its pose, and a free one drags the focal and the pose along (the tiny
+#: site's crane camera: cy 6.2 px off at a standard deviation of 3.7 px, focal -1.2 %, the camera 0.43 m
+#: off against 0.03 m at the centre; there the covariance also called cx 0.6 px off at 0.13 px, so the
+#: Wald test alone is too trusting). Photos from many viewpoints pin it to under half a pixel
+#: (fountain-P11: 0.4 px off, the camera 0.023 m off against 0.035 m at the centre). A pixel is as well as
+#: SIFT places a keypoint: a principal point known no better than that is no gain over the centre.
+PP_MAX_SD_PX = 1.0
+PP_SIGNIFICANCE = 3.0
 #: Huber loss scale (px): residuals beyond it count linearly (pnp's inliers reach its 6 px threshold).
 HUBER_PX = 1.0
 #: The first pass's Huber scale (px): a start tens of pixels off is pulled in before the 1 px pass.
@@ -101,6 +114,11 @@ class Intrinsics:
     points: int = 0
     generation: int = 1
     dropped_frames: int = 0
+    #: ``centre`` (held at the image centre) or ``fitted``; the fit's standard deviation of cx, cy (px) where
+    #: the principal point was estimated (``fitted``, or tried and found not to stand out: ``centre``).
+    principal_point: str = "centre"
+    cx_sd_px: float = math.nan
+    cy_sd_px: float = math.nan
 
     @property
     def K(self) -> np.ndarray:
@@ -202,15 +220,31 @@ def _subsample(n: int, limit: int) -> np.ndarray:
     return np.arange(n) if n <= limit else np.linspace(0, n - 1, limit).round().astype(np.int64)
 
 
-def calibrate(observations: Sequence[Observation], width: int, height: int, *, principal_point: bool = False,
-              generation: int = 1) -> Intrinsics:
+def calibrate(observations: Sequence[Observation], width: int, height: int, *,
+              principal_point: bool | Literal["auto"] = False, generation: int = 1) -> Intrinsics:
     """Shared intrinsics of a camera from its frames' inlier pairs (frames' poses refined with them).
 
     Starts from the frames' median focal, no distortion and the image centre; refines ``f``, ``k1``, ``k2``
     (and ``cx``, ``cy`` with ``principal_point``) and every frame's pose under a Huber loss; drops pairs
-    more than :data:`OUTLIER_PX` off and refits. Raises :class:`CalibrationError` with the reason when it
-    cannot be trusted.
+    more than :data:`OUTLIER_PX` off and refits. ``principal_point="auto"`` fits it free, and keeps that
+    fit only where the frames pin it down (:data:`PP_MAX_SD_PX`) and its offset from the image centre
+    stands out of its standard deviation (:data:`PP_SIGNIFICANCE`), else fits again at the centre. Raises :class:`CalibrationError` with the
+    reason when it cannot be trusted.
     """
+    if principal_point == "auto":
+        free = _calibrate(observations, width, height, principal_point=True, generation=generation)
+        c0 = np.array([(width - 1) / 2.0, (height - 1) / 2.0])
+        sd = np.array([free.cx_sd_px, free.cy_sd_px])
+        z = np.abs(np.array([free.cx, free.cy]) - c0) / sd
+        if np.all(np.isfinite(z)) and sd.max() <= PP_MAX_SD_PX and z.max() > PP_SIGNIFICANCE:
+            return free
+        fixed = _calibrate(observations, width, height, principal_point=False, generation=generation)
+        return replace(fixed, cx_sd_px=free.cx_sd_px, cy_sd_px=free.cy_sd_px)
+    return _calibrate(observations, width, height, principal_point=bool(principal_point), generation=generation)
+
+
+def _calibrate(observations: Sequence[Observation], width: int, height: int, *, principal_point: bool,
+               generation: int) -> Intrinsics:
     from scipy.optimize import least_squares
 
     obs = [o for o in observations if len(o.x2) >= 6]
@@ -297,8 +331,14 @@ def calibrate(observations: Sequence[Observation], width: int, height: int, *, p
     if fold < FOLD_MARGIN * corner:
         raise CalibrationError(f"self-calibration gave a lens that folds inside the image (k1={intr.k1:.4f}, "
                                f"k2={intr.k2:.4f}: fold at r={fold:.3f}, image corner at r={corner:.3f})")
+    sd = (math.nan, math.nan)
+    if principal_point:  # the covariance of cx, cy at the solution, from the pairs kept
+        jac, r = jacobian(p, keep), residuals(p, keep)
+        cov = np.linalg.pinv(jac.T @ jac) * float(r @ r) / max(1, len(r) - len(p))
+        sd = (float(np.sqrt(max(cov[3, 3], 0.0))), float(np.sqrt(max(cov[4, 4], 0.0))))
     return replace(intr, rmse_px=float(np.sqrt(np.mean(kept**2))), pinhole_rmse_px=float(np.sqrt(np.mean(pin_err**2))),
-                   frames=len(x2), points=len(kept), generation=generation, dropped_frames=dropped)
+                   frames=len(x2), points=len(kept), generation=generation, dropped_frames=dropped,
+                   principal_point="fitted" if principal_point else "centre", cx_sd_px=sd[0], cy_sd_px=sd[1])
 
 
 @dataclass
@@ -369,9 +409,12 @@ class SelfCalibration:
 
     ``frames``: accepted frames per fit (0 = off: pnp keeps its per-frame focal). ``stored``: the states
     loaded from the database (``CameraCalibration.todict`` rows), so a restart keeps each camera's fit.
+    ``principal_point``: held at the image centre (False), fitted (True) or fitted where it stands out of
+    its uncertainty (``"auto"``, :data:`PP_MAX_SD_PX`, :data:`PP_SIGNIFICANCE`).
     """
 
-    def __init__(self, frames: int, stored: Sequence[dict[str, Any]] = (), *, principal_point: bool = False):
+    def __init__(self, frames: int, stored: Sequence[dict[str, Any]] = (), *,
+                 principal_point: bool | Literal["auto"] = False):
         self.frames = int(frames)
         self.principal_point = principal_point
         self._lock = threading.Lock()
@@ -380,6 +423,13 @@ class SelfCalibration:
             c = CameraCalibration.from_dict(d)
             c.needed = self.frames
             self._cams[c.camera] = c
+
+    @classmethod
+    def from_config(cls, reg: Any, stored: Sequence[dict[str, Any]] = ()) -> SelfCalibration:
+        """From a :class:`~edgeagent.config.RegistrationConfig`: ``self_calibration_frames`` and
+        ``self_calibration_principal_point`` (``centre``, ``fit`` or ``auto``)."""
+        mode = {"centre": False, "fit": True, "auto": "auto"}[reg.self_calibration_principal_point]
+        return cls(reg.self_calibration_frames, stored, principal_point=mode)
 
     @property
     def enabled(self) -> bool:

@@ -217,7 +217,9 @@ def _calibration_fields(d: dict[str, Any] | None) -> dict[str, Any]:
     return {"calibration": str(d.get("state")), "calibration_frames": _int(d.get("collected")),
             "calibration_reason": d.get("reason"), "focal_px": _float(intr.get("focal_px")), "k1": _float(intr.get("k1")),
             "k2": _float(intr.get("k2")), "calibration_rmse_px": _float(intr.get("rmse_px")),
-            "recent_rmse_px": _float(d.get("recent_rmse_px"))}
+            "recent_rmse_px": _float(d.get("recent_rmse_px")),
+            "principal_point": ((_float(intr.get("cx")), _float(intr.get("cy")))
+                                if intr.get("principal_point") == "fitted" else None)}
 
 
 def pose_drift(

@@ -293,6 +293,9 @@ class CameraRow:
     focal_px: float | None = None
     k1: float | None = None
     k2: float | None = None
+    #: The fit's principal point (px, 0 = the top-left pixel's centre) where it was fitted, else None (the
+    #: image centre).
+    principal_point: tuple[float, float] | None = None
     calibration_rmse_px: float | None = None
     recent_rmse_px: float | None = None
     #: The scheduler: configured and achieved tick interval (s, median start to start), ticks run and

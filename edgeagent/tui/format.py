@@ -139,7 +139,10 @@ def detail_lines(c: CameraRow, view: CameraView | None = None) -> list[str]:
         lines.append(f"last stream error: {redact(c.last_error)}")
     if c.calibration is not None:
         lines.append(f"self-calibration {c.calibration}" + (
-            f": focal {num(c.focal_px, '{:.1f}')} px, k1 {num(c.k1, '{:.4f}')}, k2 {num(c.k2, '{:.4f}')}, fit "
+            f": focal {num(c.focal_px, '{:.1f}')} px, k1 {num(c.k1, '{:.4f}')}, k2 {num(c.k2, '{:.4f}')}, "
+            + ("" if c.principal_point is None else
+               f"principal point ({num(c.principal_point[0], '{:.1f}')}, {num(c.principal_point[1], '{:.1f}')}) px, ")
+            + "fit "
             f"{num(c.calibration_rmse_px, '{:.2f}')} px, last frame {num(c.recent_rmse_px, '{:.2f}')} px"
             if c.calibration == "calibrated" else "") + (f" ({c.calibration_reason})" if c.calibration_reason else ""))
     if c.reg_status is None:

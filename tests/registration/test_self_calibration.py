@@ -409,3 +409,84 @@ def test_a_provisional_frame_says_whether_the_lens_is_wide_or_its_own_model_went
     assert provisional_reason(dataclasses.replace(astray, status="rejected"), state, prior) == ""
     fitted = dataclasses.replace(astray, extras={"intrinsics": {"model": "self-calibrated", "k1": -0.031}})
     assert provisional_reason(fitted, state, prior) == ""
+
+
+def _views(intr: Intrinsics, poses: list[tuple[np.ndarray, np.ndarray]], relief_m: float = 10.0, noise_px: float = 0.5,
+           seed: int = 0) -> list[Observation]:
+    """Observations of a scene (a 40 x 40 m block around the origin, ``relief_m`` high) by ``intr`` at
+    ``poses`` (rotation vector, camera centre; the camera looks at the origin), from pinhole frames."""
+    rng = np.random.default_rng(seed)
+    scene = rng.uniform([-20, -20, 0], [20, 20, relief_m], size=(20000, 3))
+    obs = []
+    for rv, centre in poses:
+        fwd = -centre / np.linalg.norm(centre)
+        right = np.cross(fwd, [0, 0, 1.0])
+        right /= np.linalg.norm(right)
+        R = cv2.Rodrigues(np.asarray(rv, float))[0] @ np.vstack([right, np.cross(fwd, right), fwd])
+        cfw = np.hstack([R, (-R @ centre)[:, None]])
+        uv, z = project(intr, cfw, scene)
+        inside = (z > 1) & (uv[:, 0] >= 0) & (uv[:, 0] < intr.width) & (uv[:, 1] >= 0) & (uv[:, 1] < intr.height)
+        k = np.flatnonzero(inside)[:800]
+        x2 = uv[k] + rng.normal(0, noise_px, size=(len(k), 2))
+        cfw0 = np.hstack([cv2.Rodrigues(cv2.Rodrigues(R)[0] + 0.002)[0], (cfw[:, 3] + 0.05)[:, None]])
+        obs.append(Observation(x2, scene[k], cfw0, intr.focal_px * 0.98))
+    return obs
+
+
+#: A principal point 20 px right of and 15 px above the centre of a 960 x 540 image.
+_OFF_CENTRE = Intrinsics(960, 540, 700.0, 499.5, 254.5, k1=-0.05)
+
+
+def test_a_principal_point_seen_from_many_viewpoints_is_fitted():
+    # eight viewpoints around the block, 35-50 m away, 25-60 deg apart: the fountain-P11 case
+    poses = [(np.zeros(3), np.array([45 * np.cos(a), 45 * np.sin(a), 12 + 3 * (i % 3)]))
+             for i, a in enumerate(np.linspace(0, 1.6 * np.pi, 8))]
+    got = calibrate(_views(_OFF_CENTRE, poses), 960, 540, principal_point="auto")
+    assert got.principal_point == "fitted", got
+    assert abs(got.cx - 499.5) < 1.0 and abs(got.cy - 254.5) < 1.0 and abs(got.focal_px - 700.0) < 2.0, got
+    centre = calibrate(_views(_OFF_CENTRE, poses), 960, 540, principal_point=False)
+    assert centre.principal_point == "centre" and centre.rmse_px > got.rmse_px + 0.2, (centre.rmse_px, got.rmse_px)
+
+
+def test_a_principal_point_of_a_camera_that_sees_one_view_stays_at_the_centre():
+    # a crane camera 25 m up over a flat site (half a metre of relief), turning by a degree or two: an offset
+    # of the principal point is a turn of the pose
+    base = np.array([40.0, 10.0, 25.0])
+    poses = [(np.array([0.01 * (i % 3), -0.015 * (i % 2), 0.0]), base + [0.02 * i, 0, 0]) for i in range(8)]
+    free = calibrate(_views(_OFF_CENTRE, poses, relief_m=0.5), 960, 540, principal_point=True)
+    got = calibrate(_views(_OFF_CENTRE, poses, relief_m=0.5), 960, 540, principal_point="auto")
+    assert max(free.cx_sd_px, free.cy_sd_px) > 1.0, free  # the frames cannot pin it down
+    assert got.principal_point == "centre" and (got.cx, got.cy) == (479.5, 269.5), got
+    assert got.cx_sd_px == pytest.approx(free.cx_sd_px)  # what the free fit saw is kept
+
+
+def test_a_fitted_principal_point_is_stored_used_and_shown(tmp_path):
+    from edgeagent.config import CameraConfig
+    from edgeagent.store.db import Store
+    from edgeagent.store.reader import StoreReader
+    from edgeagent.tui.format import detail_lines
+
+    poses = [(np.zeros(3), np.array([45 * np.cos(a), 45 * np.sin(a), 12 + 3 * (i % 3)]))
+             for i, a in enumerate(np.linspace(0, 1.6 * np.pi, 8))]
+    calib = SelfCalibration.from_config(RegistrationConfig(self_calibration_frames=8))  # the default: auto
+    state = None
+    for o in _views(_OFF_CENTRE, poses):
+        state = calib.observe("cam", _result(o, 1.0), 960, 540, calibrated=False) or state
+    intr = calib.intrinsics("cam", 960, 540)
+    assert intr.principal_point == "fitted" and abs(intr.cx - 499.5) < 1.0 and abs(intr.K[1, 2] - 254.5) < 1.0
+    db = tmp_path / "e.db"
+    with Store.open(db) as s:
+        s.upsert_camera(CameraConfig(name="cam", url="rtsp://h/s", mount="fixed"))
+        s.save_calibration(state.todict())
+    with StoreReader(db) as r:
+        again = SelfCalibration.from_config(RegistrationConfig(), list(r.calibrations().values()))
+        row = r.snapshot().cameras[0]
+    assert again.intrinsics("cam", 960, 540) == intr  # a restart keeps the fitted principal point
+    assert row.principal_point == pytest.approx((intr.cx, intr.cy))
+    assert any(f"principal point ({intr.cx:.1f}, {intr.cy:.1f}) px" in line for line in detail_lines(row))
+    # the centre is not shown as a principal point
+    centre = SelfCalibration.from_config(RegistrationConfig(self_calibration_frames=8,
+                                                            self_calibration_principal_point="centre"))
+    for o in _views(_OFF_CENTRE, poses):
+        centre.observe("cam", _result(o, 1.0), 960, 540, calibrated=False)
+    assert centre.intrinsics("cam", 960, 540).principal_point == "centre"
