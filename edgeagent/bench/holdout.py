@@ -106,10 +106,9 @@ def run_bench(images: Path, cameras: Path, reference: Path, every: int = 4, prin
     from edgeagent.bench.conditions import align_to_truth
     from edgeagent.config import Config, RegistrationConfig
     from edgeagent.errors import BadInputError, RetrievalError
-    from edgeagent.geometry import rotation_angle_deg
     from edgeagent.registration import refused_frame, register_camera_frame
     from edgeagent.registration.metrics import pose_errors
-    from edgeagent.registration.self_calibration import SelfCalibration
+    from edgeagent.registration.self_calibration import CameraCalibration, Intrinsics, SelfCalibration
     from edgeagent.retrieval.retriever import Retriever
     from edgeagent.survey.bundle import ReferenceBundle
 
@@ -153,6 +152,11 @@ def run_bench(images: Path, cameras: Path, reference: Path, every: int = 4, prin
         if bgr is None:
             raise BadInputError(f"{images / n}: cannot read the photo")
         frames[n] = cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
+    def score(res: Any, name: str) -> dict[str, float]:
+        centre = align[:3, :3] @ np.asarray(res.camera_centre, np.float64) + align[:3, 3]
+        rot = align[:3, :3] / scale @ np.asarray(res.camera_rotation, np.float64)
+        return pose_errors(centre, rot, truth[name]["cam_from_world"])
+
     load0 = os.getloadavg()
     passes: list[dict[str, Any]] = []
     scored_left = SCORED_PASSES
@@ -174,9 +178,7 @@ def run_bench(images: Path, cameras: Path, reference: Path, every: int = 4, prin
                                    "focal_px": res.extras.get("focal_px"), "n_inliers": res.n_inliers,
                                    "reproj_rmse_px": res.extras.get("reproj_rmse_px")}
             if res.ok:
-                centre = align[:3, :3] @ np.asarray(res.camera_centre, np.float64) + align[:3, 3]
-                rot = align[:3, :3] / scale @ np.asarray(res.camera_rotation, np.float64)
-                pe = pose_errors(centre, rot, truth[n]["cam_from_world"])
+                pe = score(res, n)
                 row.update(centre_err_m=pe["centre_err_m"], rot_err_deg=pe["rotation_err_deg"])
             rows.append(row)
             if progress:
@@ -208,13 +210,33 @@ def run_bench(images: Path, cameras: Path, reference: Path, every: int = 4, prin
         # pixel's centre
         calib["principal_point_err_px"] = float(np.hypot(fit.cx + 0.5 - K[0, 2], fit.cy + 0.5 - K[1, 2]))
     final = next((p for p in reversed(passes) if p["on_fit"] == 2), passes[-1])
+    # The floor: the same registration on the photos' true K (square pixels: sqrt(fx fy); no distortion),
+    # held fixed. A ground-truth row (uses_ground_truth), never the headline.
+    f_true = float(np.sqrt(K[0, 0] * K[1, 1]))
+    w, h = truth[held[0]]["size"]
+    true_k = Intrinsics(w, h, f_true, K[0, 2] - 0.5, K[1, 2] - 0.5, generation=2, rmse_px=1.0)
+    floor_cal = SelfCalibration(len(held), [CameraCalibration(CAMERA, "calibrated", true_k, needed=len(held)).todict()])
+    floor_rows = []
+    for n in held:
+        res, _ = register_camera_frame(CAMERA, frames[n], bundle, [c.name for c in retriever.query(frames[n])], cfg,
+                                       floor_cal)
+        row = {"image": n, "status": res.status}
+        if res.ok:
+            pe = score(res, n)
+            row.update(centre_err_m=pe["centre_err_m"], rot_err_deg=pe["rotation_err_deg"])
+        floor_rows.append(row)
+    floor_ok = [r for r in floor_rows if "centre_err_m" in r]
+    floor = {"uses_ground_truth": True, "focal_px": f_true, "ok": len(floor_ok), "frames": len(floor_rows),
+             "centre_err_median_m": float(np.median([r["centre_err_m"] for r in floor_ok])) if floor_ok else None,
+             "rot_err_median_deg": float(np.median([r["rot_err_deg"] for r in floor_ok])) if floor_ok else None,
+             "frames_detail": floor_rows}
     return {"bench": "holdout", "images": str(images), "reference": str(reference), "every": None if held_out else every,
             "held_out": held, "surveyed": surveyed, "path": "pnp", "uses_ground_truth": False,
             "principal_point": principal_point, "survey_alignment": alignment,
             "survey_choice": "retrieval",
             "calibration": calib, "passes": passes,
             "centre_err_median_m": final["centre_err_median_m"], "rot_err_median_deg": final["rot_err_median_deg"],
-            "rotation_check_deg": rotation_angle_deg(align[:3, :3] / scale, np.eye(3)),
+            "true_k": floor,
             "load_avg_start": load0, "load_avg_end": os.getloadavg()}
 
 
@@ -231,6 +253,10 @@ def format_table(doc: dict[str, Any]) -> str:
         lines.append(f"{p['pass']:>4} {('gen ' + str(p['on_fit'])) if p['on_fit'] else 'none':>7} "
                      f"{p['ok']:>2}/{p['frames']:<2} {fmt(p['centre_err_median_m'], 4):>11} {fmt(p['centre_err_max_m'], 4):>7} "
                      f"{fmt(p['rot_err_median_deg'], 3):>8} {fmt(p['rot_err_max_deg'], 3):>7}")
+    fl = doc["true_k"]
+    if fl["centre_err_median_m"] is not None:
+        lines.append(f"on the true K held fixed (focal {fl['focal_px']:.1f} px; ground truth, a floor): {fl['ok']}/"
+                     f"{fl['frames']} ok, centre {fl['centre_err_median_m']:.4f} m, rotation {fl['rot_err_median_deg']:.3f} deg")
     c = doc["calibration"]
     t = c["true"]
     if c.get("focal_px") is not None:
