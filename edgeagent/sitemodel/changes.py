@@ -68,13 +68,20 @@ class ChangeParams:
     #: vehicle's lane, not something built (docs/sitemodel.md, "Moving and parked things"). 0.5: occupied more
     #: often than not; 0: off. Rows whose ``passes`` is unknown (a model saved before it was kept) are exempt.
     min_occupied_share: float = 0.5
+    #: A region that nothing holds up is not construction: an added region, or a removed one as the baseline
+    #: had it, whose solid neighbourhood (occupied voxels joined within ``support_gap_voxels``) never comes
+    #: down to the lowest solid voxel of the (x, y) columns it covers — the ground, or whatever the cameras saw
+    #: lowest there — is held back (kind ``floating``): a crane's hook and load hang from a cable no camera
+    #: resolves, while what is built stands on the ground or on what was built before (docs/sitemodel.md,
+    #: "Moving and parked things"). None: off.
+    support_gap_voxels: int | None = 1
 
 
 @dataclass(frozen=True)
 class ChangeRegion:
     """A connected set of added or removed voxels (26-connected). Site frame, metres, UNIX seconds."""
 
-    kind: str  # "added" | "removed" | "transient" (held back by the persistence rule)
+    kind: str  # "added" | "removed" | "transient" (held back by the persistence rule) | "floating" (held up by nothing)
     voxels: int
     #: Volume under the region: per (x, y) column, from its lowest to its highest voxel (a camera sees surfaces,
     #: so the voxel count alone would miss a solid's inside), m^3.
@@ -101,7 +108,8 @@ class Changes:
     removed_xyz: np.ndarray
     regions: list[ChangeRegion] = field(default_factory=list)
     #: Regions with an added change's evidence that the persistence rule held back (kind ``transient``): a
-    #: moving or briefly parked thing, or one that has gone; never in ``regions`` nor in ``added_xyz``.
+    #: moving or briefly parked thing, or one that has gone; and added or removed regions that nothing holds
+    #: up (kind ``floating``: ``ChangeParams.support_gap_voxels``); never in ``regions`` nor in ``added_xyz``.
     transient: list[ChangeRegion] = field(default_factory=list)
 
     def to_json(self) -> dict[str, object]:
@@ -286,6 +294,44 @@ def _beside_stronger(model: SiteModel, cand: np.ndarray, base: np.ndarray, p: Ch
     return out
 
 
+def held_up(model: SiteModel, solid: np.ndarray, gap: int) -> np.ndarray:
+    """Which rows (bool) of ``solid`` (bool per row) belong to solid geometry that comes down to the ground:
+    the ``solid`` voxels, joined into components when within ``gap`` voxels of each other (26-connected
+    after a dilation by ``gap``), a component being held up when one of its voxels is the lowest voxel with
+    any evidence (hit, or seeded from the survey) in its (x, y) column. Where the cameras never saw below
+    something, it is its column's lowest and so held up: the rule only drops what they saw the air under."""
+    from scipy import ndimage
+
+    out = np.zeros(len(solid), bool)
+    r = model.rows()
+    if not solid.any():
+        return out
+    g = model.grid
+    seen = (r["hits"] > 0) | (r["seeded"] > 0)
+    q_seen = g.unflat(r["keys"][seen])
+    col_seen = q_seen[:, 0] * g.shape[1] + q_seen[:, 1]
+    order = np.lexsort((q_seen[:, 2], col_seen))
+    first = np.r_[True, col_seen[order][1:] != col_seen[order][:-1]]
+    ground_cols, ground_k = col_seen[order][first], q_seen[order][first, 2]
+    rows = np.flatnonzero(solid)
+    q = g.unflat(r["keys"][rows])
+    lo = q.min(0) - gap
+    dims = tuple(q.max(0) + gap - lo + 1)
+    dense = np.zeros(dims, bool)
+    dense[tuple((q - lo).T)] = True
+    if gap > 0:
+        dense = ndimage.binary_dilation(dense, structure=np.ones((3, 3, 3), bool), iterations=gap)
+    labels, _ = ndimage.label(dense, structure=np.ones((3, 3, 3), bool))
+    lab = labels[tuple((q - lo).T)]
+    col = q[:, 0] * g.shape[1] + q[:, 1]
+    at = np.searchsorted(ground_cols, col)
+    has = (at < len(ground_cols)) & (ground_cols[np.minimum(at, len(ground_cols) - 1)] == col)
+    lowest = has & (q[:, 2] <= ground_k[np.minimum(at, len(ground_cols) - 1)] + gap)
+    grounded = np.unique(lab[lowest])
+    out[rows] = np.isin(lab, grounded)
+    return out
+
+
 def cluster(ijk: np.ndarray) -> np.ndarray:
     """Labels (N,) 0..L-1 of 26-connected components of voxel coordinates ``ijk`` (N,3) int."""
     from scipy import ndimage
@@ -311,13 +357,14 @@ def column_volume(ijk: np.ndarray, voxel_m: float) -> float:
 
 def _regions(
     model: SiteModel, kind: str, weak: np.ndarray, strong: np.ndarray, cams: np.ndarray, p: ChangeParams,
-    enough: np.ndarray | None = None,
+    enough: np.ndarray | None = None, held: np.ndarray | None = None, floating: list[ChangeRegion] | None = None,
 ) -> tuple[list[ChangeRegion], np.ndarray]:
     """Regions of the ``weak`` rows (26-connected) holding at least ``min_voxels`` ``strong`` rows (hysteresis:
     the weak voxels join a region that the evidence holds up, single-frame noise alone never makes one).
     Only the rows of a region that have ``enough`` evidence themselves (default: all) are reported: a voxel
-    that one or two frames hit is not a change because it touches one. Returns the regions and the rows
-    they cover."""
+    that one or two frames hit is not a change because it touches one. A region none of whose rows is
+    ``held`` up (:func:`held_up`; default: all are) goes to ``floating`` (kind ``floating``) instead.
+    Returns the regions and the rows they cover."""
     g = model.grid
     r = model.rows()
     rows = np.flatnonzero(weak)
@@ -337,13 +384,15 @@ def _regions(
         hi = g.lo + (q.max(0) + 1) * g.voxel_m
         fs = r["first_seen"][rows[sel]]
         ls = r["last_seen"][rows[sel]] if kind == "added" else r["changed"][rows[sel]]
-        out.append(ChangeRegion(
-            kind=kind, voxels=int(sel.sum()), volume_m3=column_volume(q, g.voxel_m),
+        aloft = held is not None and not held[rows[sel]].any()
+        (floating if aloft and floating is not None else out).append(ChangeRegion(
+            kind="floating" if aloft else kind, voxels=int(sel.sum()), volume_m3=column_volume(q, g.voxel_m),
             bbox_min=tuple(float(v) for v in lo), bbox_max=tuple(float(v) for v in hi), cameras=names,
             first_seen=float(np.nanmin(fs)) if np.isfinite(fs).any() else None,
             last_seen=float(np.nanmax(ls)) if np.isfinite(ls).any() else None,
         ))  # fmt: skip
-        kept.append(rows[sel])
+        if not aloft:
+            kept.append(rows[sel])
     return out, (np.concatenate(kept) if kept else np.zeros(0, np.int64))
 
 
@@ -411,7 +460,16 @@ def extract_changes(
     # so, and seen through by min_frames frames since): the one- or two-frame depth-noise shell around a new
     # object joins its cluster, but it is not part of the change.
     hit_enough = r["hits"] >= p.min_frames
-    reg_a, added = _regions(model, "added", new, new_core & hit_enough, r["hit_cams"], p, enough=hit_enough)
+    # Held up by something (gravity): the added voxels with what stands now, the removed ones with what the
+    # baseline had; every voxel with evidence counts as support (weak reconstructions leave holes in it).
+    evidence = (r["hits"] > 0) | (r["seeded"] > 0)
+    floating: list[ChangeRegion] = []
+    held_now = held_base = None
+    if p.support_gap_voxels is not None:
+        held_now = held_up(model, (now & evidence & above) | new, p.support_gap_voxels)
+        held_base = held_up(model, (base & evidence & above) | gone, p.support_gap_voxels)
+    reg_a, added = _regions(model, "added", new, new_core & hit_enough, r["hit_cams"], p, enough=hit_enough,
+                            held=held_now, floating=floating)
     # A removed voxel must have been established first (hit by min_frames frames): pointmap noise that one
     # frame put in the air and the next saw through is not a removal (a survey-seeded voxel is established).
     # ... and occupied in at least min_occupied_share of the looks it had while it stood (its hits against the
@@ -420,11 +478,13 @@ def extract_changes(
     looks_before = r["hits"].astype(np.int64) + np.maximum(r["passes"].astype(np.int64) - r["free"].astype(np.int64), 0)
     seldom_before = (r["passes"] != PASSES_UNKNOWN) & (r["hits"] < p.min_occupied_share * looks_before)
     gone_enough = (r["free"] >= p.min_frames) & ((hit_enough & lasted & ~seldom_before) | (r["seeded"] > 0))
-    reg_r, removed = _regions(model, "removed", gone, gone_core & gone_enough, r["free_cams"], p, enough=gone_enough)
+    reg_r, removed = _regions(model, "removed", gone, gone_core & gone_enough, r["free_cams"], p, enough=gone_enough,
+                              held=held_base, floating=floating)
     regions = reg_a + reg_r
     regions.sort(key=lambda g: -(g.last_seen or 0.0))
     # What the persistence rule held back, clustered with the same evidence as an added region.
     passing_core = passing & ~near(model, base, p.keep_out)
     reg_t, _ = _regions(model, "transient", passing, passing_core & hit_enough, r["hit_cams"], p, enough=hit_enough)
     g = model.grid
-    return Changes(label, g.voxel_m, g.centres(r["keys"][added]), g.centres(r["keys"][removed]), regions, reg_t)
+    return Changes(label, g.voxel_m, g.centres(r["keys"][added]), g.centres(r["keys"][removed]), regions,
+                   reg_t + floating)
