@@ -58,7 +58,8 @@ class ChangeParams:
     removed_band_m: float | None = None
     removed_band_rel: float | None = None
     #: The time constant (s) of "permanent": an added voxel's hits must span at least this long (first to last
-    #: hit), and a removed voxel must have been hit over at least this long before it went; 0: no such rule.
+    #: hit), and a removed voxel must have stood this long on end before it went (its last turn to occupied to
+    #: its last hit); 0: no such rule.
     #: A moving thing never holds a voxel that long, a briefly parked one not either (docs/sitemodel.md,
     #: "Moving and parked things"). Either way an added voxel that ``min_frames`` frames have seen through
     #: since its last hit is not added: what was there has gone.
@@ -429,7 +430,12 @@ def extract_changes(
     # Persistence (evidence over time and across cameras): an added voxel that min_frames frames (of any camera)
     # saw through since its last hit has gone; one whose hits span less than min_persist_s is not permanent yet.
     with np.errstate(invalid="ignore"):
-        lasted = (r["last_seen"] - r["first_seen"]) >= p.min_persist_s
+        # A removed voxel must have stood min_persist_s on end before it went: from its last turn to occupied
+        # (``risen``, kept through its turn to free) to its last hit. A truck that parks on one spot for less
+        # than that each day has hits spanning days, yet went free in between and never stood that long; a
+        # row from a model saved before ``risen`` was kept is judged on its first hit, as before.
+        risen = np.where(np.isnan(r["risen"]), r["first_seen"], r["risen"])
+        lasted = (r["last_seen"] - np.fmax(r["first_seen"], risen)) >= p.min_persist_s
         # An added voxel must have stood min_persist_s on end: from its last turn to occupied (``changed``) to its
         # last hit, not from a first hit on an earlier day (so its hits span it too). A truck that parks on one
         # spot for less than the time constant every day is never there that long at a stretch; a slab cast stays.

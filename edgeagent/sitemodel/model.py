@@ -16,7 +16,9 @@ Per row: the flat voxel index, log-odds, the frames that hit it (``hits``), the 
 its last hit (``free``), the frames that saw through it since the row was created (``passes``, never reset by a
 hit: with ``hits``, the share of the times it was seen that it was occupied; :data:`PASSES_UNKNOWN` on a row
 loaded from a model saved before it was kept), first and last hit (UNIX s), the last occupied/free transition
-(``changed``, UNIX s), and three bitmasks of cameras (up to 32): those that ever hit it, those that saw
+(``changed``, UNIX s), the last turn to occupied (``risen``, UNIX s; kept when the row turns free again, so a
+removed voxel still says how long it stood on end; NaN on a row loaded from a model saved before it was
+kept), and three bitmasks of cameras (up to 32): those that ever hit it, those that saw
 through it since its last hit, and those whose frames reached it only weakly (``weak_cams``, below).
 
 **Weak hits.** A frame's points carry confidences (``weights``; a dense cloud's edge-band depths weigh less,
@@ -76,12 +78,12 @@ NEVER_CROSSED = np.uint32(0xFFFFFFFF)
 #: that saw through it before then were never counted). Counts saturate one below it.
 PASSES_UNKNOWN = 0xFFFF
 _FIELDS = ("keys", "logodds", "hits", "free", "passes", "first_seen", "last_seen", "changed", "hit_cams", "free_cams",
-           "seeded", "weak_cams")
+           "seeded", "weak_cams", "risen")
 _DTYPES = {"keys": np.int64, "logodds": np.float32, "hits": np.uint16, "free": np.uint16, "passes": np.uint16,
            "first_seen": np.float64, "last_seen": np.float64, "changed": np.float64, "hit_cams": np.uint32,
-           "free_cams": np.uint32, "seeded": np.uint8, "weak_cams": np.uint32}  # fmt: skip
+           "free_cams": np.uint32, "seeded": np.uint8, "weak_cams": np.uint32, "risen": np.float64}  # fmt: skip
 #: Row fields a model saved by an older edgeagent may lack, and what its rows get instead.
-_OPTIONAL = {"passes": PASSES_UNKNOWN, "weak_cams": 0}
+_OPTIONAL = {"passes": PASSES_UNKNOWN, "weak_cams": 0, "risen": np.nan}
 
 
 
@@ -219,7 +221,7 @@ class SiteModel:
                 self._rows[k] = b
         rows = np.arange(self._n, need, dtype=np.int64)
         self._rows["keys"][rows] = keys
-        for k in ("first_seen", "last_seen", "changed"):
+        for k in ("first_seen", "last_seen", "changed", "risen"):
             self._rows[k][rows] = np.nan
         self._index[keys] = rows.astype(np.int32)
         self._n = need
@@ -368,6 +370,7 @@ class SiteModel:
         after = r["logodds"][: self._n] > 0
         flipped = np.flatnonzero(before != after)
         r["changed"][flipped] = when
+        r["risen"][flipped[after[flipped]]] = when
         self.n_clouds += 1
         self.updated = float(when)
         return FuseReport(hit=len(hit_rows), carved=len(free_rows), new=len(new_keys),

@@ -97,3 +97,43 @@ def test_a_truck_that_parks_on_one_spot_every_day_for_less_than_the_time_constan
     assert np.nanmax(r["last_seen"][r["logodds"] > 0] - r["first_seen"][r["logodds"] > 0]) > 86_000.0
     _run(model, lambda t: [BOX], t, 10)
     assert len(_added(model, between)[0]) == 1
+
+
+def test_a_spot_a_truck_parks_on_each_day_for_less_than_the_time_constant_is_not_removed_when_it_leaves():
+    # Day 1: the truck parks 8 minutes and leaves (its spot seen through, free again); the baseline; day 2: the
+    # same spot 8 minutes again, then empty. Its hits span both days (over tau), neither stay lasts tau.
+    model = SiteModel.create(AOI, PARAMS)
+    t = _run(model, lambda t: [BOX], 0.0, 8)
+    t = _run(model, lambda t: [], t, 10)
+    assert not (model.rows()["logodds"][model.rows()["hits"] > 3] > 0).all()  # the spot went free on day 1
+    between = t + 1.0
+    t = _run(model, lambda t: [], t + 86_400.0, 2)
+    t = _run(model, lambda t: [BOX], t, 8)
+    t = _run(model, lambda t: [], t, 10)
+    _, _, removed = _added(model, between)
+    assert not removed
+    # ... while a box that stood over the time constant on end before it went is removed
+    model = SiteModel.create(AOI, PARAMS)
+    t = _run(model, lambda t: [BOX], 0.0, 15)
+    between = t + 1.0
+    t = _run(model, lambda t: [], t, 10)
+    assert len(_added(model, between)[2]) == 1
+
+
+def test_the_last_turn_to_occupied_survives_a_save_and_a_model_saved_before_it_loads_without_it():
+    model = SiteModel.create(AOI, PARAMS)
+    t = _run(model, lambda t: [BOX], 0.0, 4)
+    _run(model, lambda t: [], t, 10)
+    r = model.rows()
+    went = (r["hits"] >= 3) & ~(r["logodds"] > 0)
+    assert went.any() and np.isfinite(r["risen"][went]).all() and (r["risen"][went] <= r["changed"][went]).all()
+    again = SiteModel.from_bytes(*model.to_bytes()).rows()
+    np.testing.assert_array_equal(again["risen"], r["risen"])
+    import io
+
+    meta, data = model.to_bytes()
+    with np.load(io.BytesIO(data)) as z:
+        old = {k: z[k] for k in z.files if k != "risen"}
+    buf = io.BytesIO()
+    np.savez_compressed(buf, **old)
+    assert np.isnan(SiteModel.from_bytes(meta, buf.getvalue()).rows()["risen"]).all()
