@@ -45,9 +45,9 @@ POINTS_PER_FRAME = 600
 #: point offset from a turn of its pose, and a free one drags the focal and the pose along (the tiny
 #: site's crane camera: cy 6.2 px off at a standard deviation of 3.7 px, focal -1.2 %, the camera 0.43 m
 #: off against 0.03 m at the centre; there the covariance also called cx 0.6 px off at 0.13 px, so the
-#: Wald test alone is too trusting). Photos from many viewpoints pin it to under half a pixel
-#: (fountain-P11: 0.4 px off, the camera 0.023 m off against 0.035 m at the centre). A pixel is as well as
-#: SIFT places a keypoint: a principal point known no better than that is no gain over the centre.
+#: Wald test alone is too trusting). Photos from many viewpoints pin it to under half a pixel (fountain-P11:
+#: a standard deviation of 0.4 px, 0.6 px off, the camera 0.023 m off against 0.035 m at the centre). A
+#: pixel is as well as SIFT places a keypoint: a principal point known no better is no gain over the centre.
 PP_MAX_SD_PX = 1.0
 PP_SIGNIFICANCE = 3.0
 #: Huber loss scale (px): residuals beyond it count linearly (pnp's inliers reach its 6 px threshold).
@@ -228,14 +228,18 @@ def calibrate(observations: Sequence[Observation], width: int, height: int, *,
     (and ``cx``, ``cy`` with ``principal_point``) and every frame's pose under a Huber loss; drops pairs
     more than :data:`OUTLIER_PX` off and refits. ``principal_point="auto"`` fits it free, and keeps that
     fit only where the frames pin it down (:data:`PP_MAX_SD_PX`) and its offset from the image centre
-    stands out of its standard deviation (:data:`PP_SIGNIFICANCE`), else fits again at the centre. Raises :class:`CalibrationError` with the
-    reason when it cannot be trusted.
+    stands out of its standard deviation (:data:`PP_SIGNIFICANCE`), else fits again at the centre. Raises
+    :class:`CalibrationError` with the reason when it cannot be trusted.
     """
     if principal_point == "auto":
-        free = _calibrate(observations, width, height, principal_point=True, generation=generation)
+        try:
+            free = _calibrate(observations, width, height, principal_point=True, generation=generation)
+        except CalibrationError:  # a free principal point the frames cannot carry: the centre's fit decides
+            return _calibrate(observations, width, height, principal_point=False, generation=generation)
         c0 = np.array([(width - 1) / 2.0, (height - 1) / 2.0])
         sd = np.array([free.cx_sd_px, free.cy_sd_px])
-        z = np.abs(np.array([free.cx, free.cy]) - c0) / sd
+        with np.errstate(divide="ignore", invalid="ignore"):
+            z = np.abs(np.array([free.cx, free.cy]) - c0) / sd
         if np.all(np.isfinite(z)) and sd.max() <= PP_MAX_SD_PX and z.max() > PP_SIGNIFICANCE:
             return free
         fixed = _calibrate(observations, width, height, principal_point=False, generation=generation)

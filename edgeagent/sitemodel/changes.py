@@ -364,7 +364,8 @@ def _regions(
     the weak voxels join a region that the evidence holds up, single-frame noise alone never makes one).
     Only the rows of a region that have ``enough`` evidence themselves (default: all) are reported: a voxel
     that one or two frames hit is not a change because it touches one. A region none of whose rows is
-    ``held`` up (:func:`held_up`; default: all are) goes to ``floating`` (kind ``floating``) instead.
+    ``held`` up (:func:`held_up`; default, or without a ``floating`` list: all are) goes to ``floating``
+    (kind ``floating``) instead.
     Returns the regions and the rows they cover."""
     g = model.grid
     r = model.rows()
@@ -385,8 +386,8 @@ def _regions(
         hi = g.lo + (q.max(0) + 1) * g.voxel_m
         fs = r["first_seen"][rows[sel]]
         ls = r["last_seen"][rows[sel]] if kind == "added" else r["changed"][rows[sel]]
-        aloft = held is not None and not held[rows[sel]].any()
-        (floating if aloft and floating is not None else out).append(ChangeRegion(
+        aloft = held is not None and floating is not None and not held[rows[sel]].any()
+        (floating if aloft else out).append(ChangeRegion(
             kind="floating" if aloft else kind, voxels=int(sel.sum()), volume_m3=column_volume(q, g.voxel_m),
             bbox_min=tuple(float(v) for v in lo), bbox_max=tuple(float(v) for v in hi), cameras=names,
             first_seen=float(np.nanmin(fs)) if np.isfinite(fs).any() else None,
