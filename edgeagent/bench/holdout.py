@@ -30,6 +30,7 @@ from typing import Any
 
 import numpy as np
 
+from edgeagent.bench.methods import daemon_path
 from edgeagent.jsonio import json_default
 
 HELP = "real calibrated photos held out of the survey, registered as one self-calibrating camera (issue 30)"
@@ -231,7 +232,7 @@ def run_bench(images: Path, cameras: Path, reference: Path, every: int = 4, prin
              "rot_err_median_deg": float(np.median([r["rot_err_deg"] for r in floor_ok])) if floor_ok else None,
              "frames_detail": floor_rows}
     return {"bench": "holdout", "images": str(images), "reference": str(reference), "every": None if held_out else every,
-            "held_out": held, "surveyed": surveyed, "path": "pnp", "uses_ground_truth": False,
+            "held_out": held, "surveyed": surveyed, "path": daemon_path("pnp", densify="none"), "uses_ground_truth": False,
             "principal_point": principal_point, "survey_alignment": alignment,
             "survey_choice": "retrieval",
             "calibration": calib, "passes": passes,

@@ -93,7 +93,7 @@ def test_held_out_frames_self_calibrate_as_one_camera(sim_tiny, reference_tiny, 
     assert doc["centre_err_median_m"] < 0.10 and doc["rot_err_median_deg"] < 0.5, last
     assert doc["survey_alignment"]["residual_median_m"] < 0.05
     floor = doc["true_k"]  # the same frames on the true K, flagged as ground truth
-    assert floor["uses_ground_truth"] is True and doc["uses_ground_truth"] is False
+    assert floor["uses_ground_truth"] is True and doc["uses_ground_truth"] is False and doc["path"] == "pnp"
     assert floor["ok"] == 6 and floor["centre_err_median_m"] < 0.10
 
 
