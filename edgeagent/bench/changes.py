@@ -345,6 +345,8 @@ class FrameSources:
                                        max_age_s=reg.densify_max_age_s, voxel_m=reg.voxel_m, max_points=reg.max_points,
                                        aoi=tuple(aoi), sight_max_points=reg.sight_max_points)
         self.counts: dict[str, dict[str, int]] = {s: {} for s in sources}
+        #: Per source, why its frames were refused: the reasons without their numbers, counted by camera.
+        self.rejected: dict[str, dict[str, int]] = {s: {} for s in sources}
         self.densify_s: list[float] = []
         self.dense_points: list[int] = []
         #: Per source, the points of each fed cloud and of its sight points (what the store keeps of a frame).
@@ -352,6 +354,14 @@ class FrameSources:
 
     def _count(self, source: str, what: str) -> None:
         self.counts[source][what] = self.counts[source].get(what, 0) + 1
+
+    def _refuse(self, source: str, frame: dict[str, Any], res: Any) -> None:
+        """Count a frame that feeds nothing, and why (camera: the reason without its numbers)."""
+        from edgeagent.bench.conditions import _reason_kind
+
+        self._count(source, "rejected")
+        why = f"{frame['camera']}: " + (_reason_kind(res.reason) if res.reason else "no cloud")
+        self.rejected[source][why] = self.rejected[source].get(why, 0) + 1
 
     def clouds(self, frame: dict[str, Any], when: float) -> dict[str, FedCloud]:
         """source -> :class:`FedCloud` (cloud (N,3) site frame m, camera centre (3,) site frame m, the points'
@@ -361,13 +371,20 @@ class FrameSources:
         is not ok is left out (and counted ``rejected``)."""
         from edgeagent.bench.registration import _filter_mask, gt_scale
         from edgeagent.cloudops import crop_aoi, sight_points, voxel_downsample
+        from edgeagent.errors import RetrievalError
         from edgeagent.geometry import apply_transform
         from edgeagent.oneshot import read_rgb
-        from edgeagent.registration import register_frame, register_pair
+        from edgeagent.registration import refused_frame, register_frame, register_pair
 
         reg = self.cfg.registration
         rgb = read_rgb(frame["file"])
-        names = self.pick(rgb, frame)
+        try:
+            names = self.pick(rgb, frame)
+        except RetrievalError as exc:  # as the daemon's frame path: the frame gate's reason, else the retrieval's
+            refused = refused_frame(rgb, self.cfg, f"retrieval failed: {exc}")
+            for s in self.sources:
+                self._refuse(s, frame, refused)
+            return {}
         pair = None
         if self.pm is not None:
             pair, _ = self.pm.infer_with_truth(rgb, self.bundle.network_image(names[0]), survey_name=names[0])
@@ -414,7 +431,7 @@ class FrameSources:
                     else:
                         self._count(s, "kept_sparse")
             if not res.ok or res.camera_centre is None or len(res.cloud_xyz) == 0:
-                self._count(s, "rejected")
+                self._refuse(s, frame, res)
                 continue
             self._count(s, "fed")
             sight = None if res.sight_xyz is None or not len(res.sight_xyz) else self.georef.points(res.sight_xyz)
@@ -598,6 +615,7 @@ def run_bench(sim_dir: Path, reference: Path, sources: list[str], voxel_m: float
                   "update_s": float(np.median(u)), "update_s_p95": float(np.percentile(u, 95)),
                   "update_s_max": float(u.max()), "clouds_fused": feed.counts[s].get("fed", 0),
                   "frames_rejected": feed.counts[s].get("rejected", 0), "frame_counts": dict(feed.counts[s]),
+                  "rejected_reasons": dict(sorted(feed.rejected[s].items(), key=lambda kv: -kv[1])),
                   "model_voxels": len(model), "model_memory_bytes": model.nbytes,
                   "model_saved_bytes": len(model.to_bytes()[1]), "source": s, "label": SOURCE_LABELS[s],
                   "uses_ground_truth": s in GT_SOURCES,
@@ -660,6 +678,8 @@ def format_report(doc: dict[str, Any]) -> str:
     for s, r in doc["sources"].items():
         counts = ", ".join(f"{k} {v}" for k, v in sorted(r.get("frame_counts", {}).items()))
         lines.append(f"{s}: {r.get('label', '')}; frames: {counts}")
+        if r.get("rejected_reasons"):
+            lines.append(f"{s}: refused: " + ", ".join(f"{k} {v}" for k, v in r["rejected_reasons"].items()))
         if r.get("transient_regions") is not None and doc["gt"].get("actor_voxels"):
             tau = doc["gt"].get("time_constant_s")
             lines.append(f"{s}: {len(r['transient_regions'])} region(s) reported where only a moving thing or one "

@@ -56,3 +56,16 @@ def test_the_registration_source_is_the_daemons_pnp_pose_and_the_sim3_one_is_apa
     assert np.allclose(centre, centre_pnp, atol=1e-6)
     assert np.linalg.norm(centre3 - centre_pnp) > 1e-4
     assert len(xyz) > 1000 and len(xyz3) > 1000
+
+
+def test_a_refused_frame_is_counted_with_its_camera_and_reason(sim_tiny, site, reference_tiny, tmp_path):
+    import cv2
+
+    bundle = ReferenceBundle.load(reference_tiny)
+    feed = FrameSources(Path(sim_tiny), site, bundle, ["pnp"])
+    dark = dict(site.frames[0], file=tmp_path / "dark.png")
+    cv2.imwrite(str(dark["file"]), np.zeros((540, 960, 3), np.uint8))  # a night frame with the lights off
+    assert feed.clouds(dark, 1_000_000.0) == {}
+    assert feed.counts["pnp"] == {"rejected": 1}
+    (why, n), = feed.rejected["pnp"].items()
+    assert n == 1 and why.startswith(f"{dark['camera']}: ") and "dark" in why, why
