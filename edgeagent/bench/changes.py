@@ -12,7 +12,9 @@ taken against the model as it was between the two (``since``). Each frame's clou
   pointmap's cloud is placed on pnp's pose where the two agree and on the Sim3 where pnp declines (both counted);
   its accepted cloud and camera centre; rejected frames feed nothing;
 - ``2dfm-ransac-sim3``: the same pointmap registered by the Sim3 alone (``pose_refine = "none"``, no pnp);
-- ``pnp``: the weights-free path, :func:`register_frame` with ``method = "pnp"``: its sparse SIFT tie-point cloud;
+- ``pnp``: the weights-free path as the daemon runs it for a camera, :func:`register_camera_frame` with
+  ``method = "pnp"`` (the camera's self-calibration, its keyframes, its recent accepted poses for the mount's
+  checks): its sparse SIFT tie-point cloud; the pnp run that ``2dfm-ransac`` and ``pnp+densify`` stand on;
 - ``pnp+densify``: pnp's result made dense as the daemon does (``registration.densify = "mvs"``,
   :class:`~edgeagent.densify.live.Densifier`, which keeps the frames it densified as stereo sources for the
   later ones); a frame that cannot be densified keeps pnp's sparse cloud, as in the daemon.
@@ -344,6 +346,17 @@ class FrameSources:
             self.densifier = Densifier(bundle, DenseParams.from_config(reg), keep_per_camera=reg.densify_keep_per_camera,
                                        max_age_s=reg.densify_max_age_s, voxel_m=reg.voxel_m, max_points=reg.max_points,
                                        aoi=tuple(aoi), sight_max_points=reg.sight_max_points)
+        # pnp as the daemon runs it for a camera (registration.register_camera_frame): on the camera's
+        # self-calibration, with its keyframes and its recent accepted poses (the mount's checks), its mast as
+        # a site's config gives it; shared by the sources that stand on pnp's pose.
+        from edgeagent.bench.conditions import camera_histories
+        from edgeagent.registration.keyframes import Keyframes
+        from edgeagent.registration.self_calibration import SelfCalibration
+
+        self.cfg_pnp = dataclasses.replace(self.cfg, registration=dataclasses.replace(reg, method="pnp"))
+        self.calibration = SelfCalibration.from_config(reg)
+        self.keyframes = Keyframes(reg.keyframes) if reg.keyframes > 0 else None
+        self.histories = camera_histories(site.meta, self.cfg, self.georef.site_from_bundle)
         self.counts: dict[str, dict[str, int]] = {s: {} for s in sources}
         #: Per source, why its frames were refused: the reasons without their numbers, counted by camera.
         self.rejected: dict[str, dict[str, int]] = {s: {} for s in sources}
@@ -374,7 +387,7 @@ class FrameSources:
         from edgeagent.errors import RetrievalError
         from edgeagent.geometry import apply_transform
         from edgeagent.oneshot import read_rgb
-        from edgeagent.registration import refused_frame, register_frame, register_pair
+        from edgeagent.registration import refused_frame, register_camera_frame, register_pair
 
         reg = self.cfg.registration
         rgb = read_rgb(frame["file"])
@@ -390,7 +403,11 @@ class FrameSources:
             pair, _ = self.pm.infer_with_truth(rgb, self.bundle.network_image(names[0]), survey_name=names[0])
         pnp = None
         if any(s in self.sources for s in ("2dfm-ransac", "pnp", "pnp+densify")):
-            pnp = register_frame(rgb, self.bundle, names, self.cfg, method="pnp")
+            hist = self.histories.get(frame["camera"])
+            pnp, _ = register_camera_frame(frame["camera"], rgb, self.bundle, names, self.cfg_pnp, self.calibration,
+                                           keyframes=self.keyframes, history=hist, now=when)
+            if hist is not None:
+                hist.accept(pnp)
         out: dict[str, FedCloud] = {}
         for s in self.sources:
             if s == "gt-pose":

@@ -47,6 +47,9 @@ def test_the_registration_source_is_the_daemons_pnp_pose_and_the_sim3_one_is_apa
     clouds = feed.clouds(site.frames[0], 1_000_000.0)
     assert set(clouds) == {"2dfm-ransac", "2dfm-ransac-sim3", "pnp"}, feed.counts
     assert feed.counts["2dfm-ransac"] == {"fed": 1, "pnp_pose_adopted": 1}
+    # pnp ran as the daemon runs a camera's frame: its ok result went into the camera's self-calibration
+    cam = site.frames[0]["camera"]
+    assert feed.calibration.state(cam).collected == 1 and feed.calibration.frames == feed.cfg.registration.self_calibration_frames
     (xyz, centre, w, sight), (xyz3, centre3, _, _), (_, centre_pnp, _, _) = (
         clouds[s] for s in ("2dfm-ransac", "2dfm-ransac-sim3", "pnp"))
     # The frame's points beyond the AOI come as its sight points (counted with the cloud's for the JSON).
