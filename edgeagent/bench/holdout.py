@@ -147,58 +147,56 @@ def run_bench(images: Path, cameras: Path, reference: Path, every: int = 4, prin
         raise BadInputError(f"{reference}: the bundle has no global descriptors, so the held-out photos cannot pick "
                             "their survey images as the daemon does (build it without --describe none)")
     retriever = Retriever(bundle, top_k=cfg.retrieval.top_k, rerank=cfg.retrieval.rerank)
-    frames = {}
+    frames, picks = {}, {}
     for n in held:
         bgr = cv2.imread(str(images / n), cv2.IMREAD_COLOR)
         if bgr is None:
             raise BadInputError(f"{images / n}: cannot read the photo")
         frames[n] = cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
-    def score(res: Any, name: str) -> dict[str, float]:
-        centre = align[:3, :3] @ np.asarray(res.camera_centre, np.float64) + align[:3, 3]
-        rot = align[:3, :3] / scale @ np.asarray(res.camera_rotation, np.float64)
-        return pose_errors(centre, rot, truth[name]["cam_from_world"])
+        # A photo's survey images are retrieved once: the photo does not change between passes (the daemon
+        # caches a camera's too), and the floor row registers against the same ones.
+        try:
+            picks[n] = [c.name for c in retriever.query(frames[n])]
+        except RetrievalError as exc:
+            picks[n] = exc
 
-    load0 = os.getloadavg()
-    passes: list[dict[str, Any]] = []
-    scored_left = SCORED_PASSES
-    for k in range(MAX_PASSES):
-        state = calibration.state(CAMERA)
-        intr = state.intrinsics
+    def register_all(cal: Any, k: int | None = None) -> list[dict[str, Any]]:
+        """Every held-out photo registered on ``cal``, in order; a row each, scored when ok."""
         rows = []
         for n in held:
-            rgb = frames[n]
-            try:
-                pick = [c.name for c in retriever.query(rgb)]
-            except RetrievalError as exc:
-                res = refused_frame(rgb, cfg, f"retrieval failed: {exc}")
+            rgb, pick = frames[n], picks[n]
+            if isinstance(pick, RetrievalError):
+                res = refused_frame(rgb, cfg, f"retrieval failed: {pick}")
             else:
-                res, _ = register_camera_frame(CAMERA, rgb, bundle, pick, cfg, calibration)
+                res, _ = register_camera_frame(CAMERA, rgb, bundle, pick, cfg, cal)
             row: dict[str, Any] = {"image": n, "status": res.status, "reason": res.reason or "",
                                    "survey_image": res.survey_image,
                                    "model": (res.extras.get("intrinsics") or {}).get("model"),
                                    "focal_px": res.extras.get("focal_px"), "n_inliers": res.n_inliers,
                                    "reproj_rmse_px": res.extras.get("reproj_rmse_px")}
             if res.ok:
-                pe = score(res, n)
+                centre = align[:3, :3] @ np.asarray(res.camera_centre, np.float64) + align[:3, 3]
+                rot = align[:3, :3] / scale @ np.asarray(res.camera_rotation, np.float64)
+                pe = pose_errors(centre, rot, truth[n]["cam_from_world"])
                 row.update(centre_err_m=pe["centre_err_m"], rot_err_deg=pe["rotation_err_deg"])
             rows.append(row)
             if progress:
-                sys.stderr.write(f"\r\x1b[2Kbench holdout: pass {k + 1}, {n}: {res.status}")
+                what = "true K" if k is None else f"pass {k + 1}"
+                sys.stderr.write(f"\r\x1b[2Kbench holdout: {what}, {n}: {res.status}")
                 sys.stderr.flush()
-        ok = [r for r in rows if "centre_err_m" in r]
-        passes.append({"pass": k + 1, "on_fit": None if intr is None else intr.generation,
-                       "ok": len(ok), "frames": len(rows),
-                       "centre_err_median_m": float(np.median([r["centre_err_m"] for r in ok])) if ok else None,
-                       "centre_err_max_m": float(np.max([r["centre_err_m"] for r in ok])) if ok else None,
-                       "rot_err_median_deg": float(np.median([r["rot_err_deg"] for r in ok])) if ok else None,
-                       "rot_err_max_deg": float(np.max([r["rot_err_deg"] for r in ok])) if ok else None,
-                       "frames_detail": rows})
+        return rows
+
+    load0 = os.getloadavg()
+    passes: list[dict[str, Any]] = []
+    scored_left = SCORED_PASSES
+    for k in range(MAX_PASSES):
+        intr = calibration.state(CAMERA).intrinsics
+        rows = register_all(calibration, k)
+        passes.append({"pass": k + 1, "on_fit": None if intr is None else intr.generation, **_summary(rows)})
         if intr is not None and intr.generation >= 2:
             scored_left -= 1
             if scored_left <= 0:
                 break
-    if progress:
-        sys.stderr.write("\n")
     state = calibration.state(CAMERA)
     K = np.median([truth[n]["K"] for n in held], axis=0)
     fit = state.intrinsics
@@ -217,20 +215,9 @@ def run_bench(images: Path, cameras: Path, reference: Path, every: int = 4, prin
     w, h = truth[held[0]]["size"]
     true_k = Intrinsics(w, h, f_true, K[0, 2] - 0.5, K[1, 2] - 0.5, generation=2, rmse_px=1.0)
     floor_cal = SelfCalibration(len(held), [CameraCalibration(CAMERA, "calibrated", true_k, needed=len(held)).todict()])
-    floor_rows = []
-    for n in held:
-        res, _ = register_camera_frame(CAMERA, frames[n], bundle, [c.name for c in retriever.query(frames[n])], cfg,
-                                       floor_cal)
-        row = {"image": n, "status": res.status}
-        if res.ok:
-            pe = score(res, n)
-            row.update(centre_err_m=pe["centre_err_m"], rot_err_deg=pe["rotation_err_deg"])
-        floor_rows.append(row)
-    floor_ok = [r for r in floor_rows if "centre_err_m" in r]
-    floor = {"uses_ground_truth": True, "focal_px": f_true, "ok": len(floor_ok), "frames": len(floor_rows),
-             "centre_err_median_m": float(np.median([r["centre_err_m"] for r in floor_ok])) if floor_ok else None,
-             "rot_err_median_deg": float(np.median([r["rot_err_deg"] for r in floor_ok])) if floor_ok else None,
-             "frames_detail": floor_rows}
+    floor = {"uses_ground_truth": True, "focal_px": f_true, **_summary(register_all(floor_cal))}
+    if progress:
+        sys.stderr.write("\n")
     return {"bench": "holdout", "images": str(images), "reference": str(reference), "every": None if held_out else every,
             "held_out": held, "surveyed": surveyed, "path": daemon_path("pnp", densify="none"), "uses_ground_truth": False,
             "principal_point": principal_point, "survey_alignment": alignment,
@@ -239,6 +226,19 @@ def run_bench(images: Path, cameras: Path, reference: Path, every: int = 4, prin
             "centre_err_median_m": final["centre_err_median_m"], "rot_err_median_deg": final["rot_err_median_deg"],
             "true_k": floor,
             "load_avg_start": load0, "load_avg_end": os.getloadavg()}
+
+
+def _summary(rows: list[dict[str, Any]]) -> dict[str, Any]:
+    """A pass's figures over its rows (medians and maxima over the ok ones)."""
+    ok = [r for r in rows if "centre_err_m" in r]
+
+    def stat(f: Any, key: str) -> float | None:
+        return float(f([r[key] for r in ok])) if ok else None
+
+    return {"ok": len(ok), "frames": len(rows),
+            "centre_err_median_m": stat(np.median, "centre_err_m"), "centre_err_max_m": stat(np.max, "centre_err_m"),
+            "rot_err_median_deg": stat(np.median, "rot_err_deg"), "rot_err_max_deg": stat(np.max, "rot_err_deg"),
+            "frames_detail": rows}
 
 
 def format_table(doc: dict[str, Any]) -> str:
