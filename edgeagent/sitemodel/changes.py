@@ -295,12 +295,26 @@ def _beside_stronger(model: SiteModel, cand: np.ndarray, base: np.ndarray, p: Ch
     return out
 
 
-def held_up(model: SiteModel, solid: np.ndarray, gap: int) -> np.ndarray:
+def column_floors(model: SiteModel) -> tuple[np.ndarray, np.ndarray]:
+    """The lowest voxel with any evidence (hit, or seeded from the survey) in each (x, y) column of the grid:
+    the columns (``i * ny + j``, sorted) and the k index of that voxel in each."""
+    r, g = model.rows(), model.grid
+    seen = (r["hits"] > 0) | (r["seeded"] > 0)
+    q_seen = g.unflat(r["keys"][seen])
+    col_seen = q_seen[:, 0] * g.shape[1] + q_seen[:, 1]
+    order = np.lexsort((q_seen[:, 2], col_seen))
+    first = np.r_[True, col_seen[order][1:] != col_seen[order][:-1]]
+    return col_seen[order][first], q_seen[order][first, 2]
+
+
+def held_up(model: SiteModel, solid: np.ndarray, gap: int,
+            floors: tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray:
     """Which rows (bool) of ``solid`` (bool per row) belong to solid geometry that comes down to the ground:
     the ``solid`` voxels, joined into components when within ``gap`` voxels of each other (26-connected
     after a dilation by ``gap``), a component being held up when one of its voxels is the lowest voxel with
-    any evidence (hit, or seeded from the survey) in its (x, y) column. Where the cameras never saw below
-    something, it is its column's lowest and so held up: the rule only drops what they saw the air under."""
+    any evidence (hit, or seeded from the survey) in its (x, y) column (``floors``: :func:`column_floors`,
+    computed when not given). Where the cameras never saw below something, it is its column's lowest and so
+    held up: the rule only drops what they saw the air under."""
     from scipy import ndimage
 
     out = np.zeros(len(solid), bool)
@@ -308,12 +322,9 @@ def held_up(model: SiteModel, solid: np.ndarray, gap: int) -> np.ndarray:
     if not solid.any():
         return out
     g = model.grid
-    seen = (r["hits"] > 0) | (r["seeded"] > 0)
-    q_seen = g.unflat(r["keys"][seen])
-    col_seen = q_seen[:, 0] * g.shape[1] + q_seen[:, 1]
-    order = np.lexsort((q_seen[:, 2], col_seen))
-    first = np.r_[True, col_seen[order][1:] != col_seen[order][:-1]]
-    ground_cols, ground_k = col_seen[order][first], q_seen[order][first, 2]
+    ground_cols, ground_k = column_floors(model) if floors is None else floors
+    if not len(ground_cols):
+        return out
     rows = np.flatnonzero(solid)
     q = g.unflat(r["keys"][rows])
     lo = q.min(0) - gap
@@ -325,9 +336,8 @@ def held_up(model: SiteModel, solid: np.ndarray, gap: int) -> np.ndarray:
     labels, _ = ndimage.label(dense, structure=np.ones((3, 3, 3), bool))
     lab = labels[tuple((q - lo).T)]
     col = q[:, 0] * g.shape[1] + q[:, 1]
-    at = np.searchsorted(ground_cols, col)
-    has = (at < len(ground_cols)) & (ground_cols[np.minimum(at, len(ground_cols) - 1)] == col)
-    lowest = has & (q[:, 2] <= ground_k[np.minimum(at, len(ground_cols) - 1)] + gap)
+    at = np.minimum(np.searchsorted(ground_cols, col), len(ground_cols) - 1)
+    lowest = (ground_cols[at] == col) & (q[:, 2] <= ground_k[at] + gap)
     grounded = np.unique(lab[lowest])
     out[rows] = np.isin(lab, grounded)
     return out
@@ -473,8 +483,9 @@ def extract_changes(
     floating: list[ChangeRegion] = []
     held_now = held_base = None
     if p.support_gap_voxels is not None:
-        held_now = held_up(model, (now & evidence & above) | new, p.support_gap_voxels)
-        held_base = held_up(model, (base & evidence & above) | gone, p.support_gap_voxels)
+        floors = column_floors(model)
+        held_now = held_up(model, (now & evidence & above) | new, p.support_gap_voxels, floors)
+        held_base = held_up(model, (base & evidence & above) | gone, p.support_gap_voxels, floors)
     reg_a, added = _regions(model, "added", new, new_core & hit_enough, r["hit_cams"], p, enough=hit_enough,
                             held=held_now, floating=floating)
     # A removed voxel must have been established first (hit by min_frames frames): pointmap noise that one

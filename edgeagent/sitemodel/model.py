@@ -84,12 +84,10 @@ _DTYPES = {"keys": np.int64, "logodds": np.float32, "hits": np.uint16, "free": n
            "free_cams": np.uint32, "seeded": np.uint8, "weak_cams": np.uint32, "risen": np.float64}  # fmt: skip
 #: Row fields a model saved by an older edgeagent may lack, and what its rows get instead.
 _OPTIONAL = {"passes": PASSES_UNKNOWN, "weak_cams": 0, "risen": np.nan}
-
-
-
 #: Sight points further than this many voxels from the grid's origin on any axis (262 km at 0.25 m) are left
 #: out: their voxel index packs into 21 bits an axis for one sort of flat keys.
 _SIGHT_REACH = 1 << 20
+
 
 @dataclass(frozen=True)
 class SiteModelParams:
