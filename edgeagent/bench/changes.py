@@ -370,10 +370,10 @@ class FrameSources:
 
     def _refuse(self, source: str, frame: dict[str, Any], res: Any) -> None:
         """Count a frame that feeds nothing, and why (camera: the reason without its numbers)."""
-        from edgeagent.bench.conditions import _reason_kind
+        from edgeagent.bench.conditions import reason_kind
 
         self._count(source, "rejected")
-        why = f"{frame['camera']}: " + (_reason_kind(res.reason) if res.reason else "no cloud")
+        why = f"{frame['camera']}: " + (reason_kind(res.reason) if res.reason else "no cloud")
         self.rejected[source][why] = self.rejected[source].get(why, 0) + 1
 
     def clouds(self, frame: dict[str, Any], when: float) -> dict[str, FedCloud]:

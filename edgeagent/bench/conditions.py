@@ -77,12 +77,12 @@ def summarise(per_frame: list[dict[str, Any]]) -> dict[str, dict[str, Any]]:
         row["wrong_ok"] = int(np.count_nonzero((ce > WRONG_M) | (re > WRONG_DEG)))
         row["centre_err_median_m"] = float(np.median(ce)) if len(ce) else None
         row["rot_err_median_deg"] = float(np.median(re)) if len(re) else None
-        row["rejected"] = dict(Counter(_reason_kind(f["reason"]) for f in fr if f["status"] != "ok"))
+        row["rejected"] = dict(Counter(reason_kind(f["reason"]) for f in fr if f["status"] != "ok"))
         rows[name] = row
     return rows
 
 
-def _reason_kind(reason: str) -> str:
+def reason_kind(reason: str) -> str:
     """A rejection reason without its numbers (``"too dark: sensor noise ..."`` -> ``"too dark"``)."""
     head = reason.split(":")[0].split(" > ")[0].strip()
     if reason.startswith("Sim3 alone (") and "): " in reason:  # "Sim3 alone (pnp's reason): why it is refused"

@@ -207,9 +207,9 @@ def test_a_sim3_alone_where_pnp_refused_is_held_against_the_cameras_recent_poses
     assert low.status == "rejected" and low.camera_centre is None and len(low.cloud_xyz) == 0
     assert "Sim3 alone (too few inliers: 24" in low.reason and "off its slewing circle" in low.reason, low.reason
     assert "height -1.00 m" in low.reason and "registration.max_pose_jump_m = 0.5" in low.reason
-    from edgeagent.bench.conditions import _reason_kind
+    from edgeagent.bench.conditions import reason_kind
 
-    assert _reason_kind(low.reason) == "Sim3 alone: pose jump"  # the conditions bench's rejected column
+    assert reason_kind(low.reason) == "Sim3 alone: pose jump"  # the conditions bench's rejected column
     # A slew moves a crane camera along its circle: a history elsewhere on the circle is no jump.
     d = centre[:2] - np.asarray(mast, float)
     turn = _turn2d(0.5)

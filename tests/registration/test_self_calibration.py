@@ -390,7 +390,7 @@ def test_a_new_fit_that_explains_fewer_pairs_than_a_per_frame_focal_is_dropped()
 
 
 def test_a_provisional_frame_says_whether_the_lens_is_wide_or_its_own_model_went_astray():
-    from edgeagent.bench.conditions import _reason_kind
+    from edgeagent.bench.conditions import reason_kind
     from edgeagent.registration.self_calibration import CameraCalibration, Intrinsics, provisional_reason
 
     state = CameraCalibration("mast", needed=8, collected=3)
@@ -402,7 +402,7 @@ def test_a_provisional_frame_says_whether_the_lens_is_wide_or_its_own_model_went
     why = provisional_reason(astray, state, prior, "too few inliers: 24 < registration.min_inliers = 30")
     assert why.startswith("per-frame lens model astray (k1 -0.031, |k1| > 0.02)"), why
     assert "pinhole-like lens (focal 1423 px, k1 0.001)" in why and "too few inliers: 24" in why and "3 of 8" in why
-    assert _reason_kind(why) == "per-frame lens model astray" and _reason_kind(wide) == "uncalibrated wide-angle lens"
+    assert reason_kind(why) == "per-frame lens model astray" and reason_kind(wide) == "uncalibrated wide-angle lens"
     # A pinhole-like per-frame k1, a refused frame, or one on a fit is not provisional at all.
     small = dataclasses.replace(astray, extras={"intrinsics": {"model": "per-frame focal", "k1": 0.004}})
     assert provisional_reason(small, state, prior) == ""
