@@ -38,6 +38,7 @@ from edgeagent.registration.common import (
 )
 from edgeagent.registration.pose_fusion import place_on_pnp_pairs, place_on_pose, ray_pointmap
 from edgeagent.registration.result import RegistrationResult
+from edgeagent.registration.self_calibration import Intrinsics
 
 if TYPE_CHECKING:
     from edgeagent.config import RegistrationConfig
@@ -496,12 +497,21 @@ def registered_pointmap(pair: PairPointmaps, res: RegistrationResult) -> np.ndar
     """The frame pointmap that ``res.world_from_camera`` maps into the site (H, W, 3).
 
     The pair's own pointmap, or, when pnp's pose was adopted (``extras["pose_refine"]`` holds its focal
-    length), its depths along pnp's camera rays (:func:`~edgeagent.registration.pose_fusion.ray_pointmap`).
+    length), its depths along pnp's camera rays (:func:`~edgeagent.registration.pose_fusion.ray_pointmap`;
+    results stored before the extras named pnp's principal point and distortion: at the image centre,
+    without distortion, as they were placed then).
     """
     ref = res.extras.get("pose_refine") or {}
     if "focal_net_px" not in ref:
         return pair.pts_frame
-    return ray_pointmap(pair.pts_frame, float(ref["focal_net_px"]), tuple(ref["principal_net"]))
+    m = pair.frame_map
+    if "principal_px" in ref:
+        cx, cy = (float(c) for c in ref["principal_px"])
+    else:
+        cx, cy = (float(c) for c in m.to_original(np.array([ref["principal_net"]], np.float64))[0])
+    camera = Intrinsics(m.orig_w, m.orig_h, float(ref["focal_net_px"]) / m.scale, cx, cy,
+                        float(ref.get("k1", 0.0)), float(ref.get("k2", 0.0)))
+    return ray_pointmap(pair.pts_frame, camera, m)
 
 
 def register_matches(
@@ -642,7 +652,7 @@ def _register(pair, uv_frame, uv_survey, index, reg, survey_mappings, frame_rgb,
             reason = (f"depth-ratio spread {placed.depth_spread:.3f} on pnp's pose > registration.max_scale_spread = "
                       f"{reg.max_scale_spread}")
         transform = placed.world_from_camera
-        pts = ray_pointmap(pair.pts_frame, placed.focal_net_px, placed.principal_net)
+        pts = ray_pointmap(pair.pts_frame, placed.camera, pair.frame_map)
         s, r, t = sim3_parts(transform)
     if reason:
         raise Reject(reason)

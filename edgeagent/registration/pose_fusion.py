@@ -28,6 +28,7 @@ Pure numpy; uses nothing but the pairs, the two results and the config.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
@@ -35,12 +36,13 @@ import numpy as np
 
 from edgeagent.geometry import rotation_angle_deg, sim3_parts
 from edgeagent.pointmap.base import ImageMapping
+from edgeagent.registration.self_calibration import Intrinsics, fold_radius, normalise
 
 if TYPE_CHECKING:
     from edgeagent.config import RegistrationConfig
     from edgeagent.registration.result import RegistrationResult
 
-__all__ = ["PlacedPose", "place_on_pose", "place_on_pnp_pairs", "ray_pointmap", "network_focal", "MAX_TURN_DEG"]
+__all__ = ["PlacedPose", "place_on_pose", "place_on_pnp_pairs", "pose_camera", "ray_pointmap", "network_focal", "MAX_TURN_DEG"]
 
 #: pnp's pose is declined when turned by more than this from the Sim3's (degrees).
 MAX_TURN_DEG = 5.0
@@ -56,7 +58,8 @@ class PlacedPose:
     ``network_focal_px`` the focal the pointmap itself implies. ``shift_m`` / ``turn_deg``: pnp's pose
     against the Sim3's. ``depth_spread`` is the IQR / median of the depth ratios over ``depth_pairs``.
     ``gate``: what confirmed pnp's pose, ``"sim3"`` (the Sim3 agreed; depth ratios over its inliers) or
-    ``"pnp"`` (the Sim3 had no consensus; depth ratios over pnp's inlier pairs).
+    ``"pnp"`` (the Sim3 had no consensus; depth ratios over pnp's inlier pairs). ``camera``: pnp's
+    intrinsics, principal point and radial distortion included (the extras' ``principal_px``, ``k1``, ``k2``).
     """
 
     world_from_camera: np.ndarray
@@ -70,11 +73,15 @@ class PlacedPose:
     shift_m: float
     turn_deg: float
     gate: str = "sim3"
+    #: pnp's camera (:func:`pose_camera`): the rays the pointmap's depths are placed along.
+    camera: Intrinsics | None = None
 
     def extras(self) -> dict[str, Any]:
+        cam = self.camera
+        lens = {} if cam is None else {"principal_px": [cam.cx, cam.cy], "k1": cam.k1, "k2": cam.k2}
         return {
             "source": "pnp", "gate": self.gate, "focal_px": self.focal_px, "focal_net_px": self.focal_net_px,
-            "principal_net": list(self.principal_net), "network_focal_px": self.network_focal_px,
+            "principal_net": list(self.principal_net), **lens, "network_focal_px": self.network_focal_px,
             "depth_scale": self.depth_scale, "depth_spread": self.depth_spread, "depth_pairs": self.depth_pairs,
             "shift_m": self.shift_m, "turn_deg": self.turn_deg,
         }
@@ -102,21 +109,61 @@ def network_focal(uv_net: np.ndarray, q_local: np.ndarray, frame_map: ImageMappi
     return float(np.median(r_px[ok] / tan[ok]))
 
 
-def ray_pointmap(pts: np.ndarray, focal_net_px: float, principal_net: tuple[float, float]) -> np.ndarray:
-    """The pointmap's depths along a pinhole camera's rays: (H, W, 3) float32, network units.
+def pose_camera(pose: RegistrationResult, frame_map: ImageMapping) -> Intrinsics:
+    """The camera pnp estimated ``pose`` on (original frame pixels): its focal length, and the principal
+    point and radial distortion its ``extras["intrinsics"]`` name (a per-frame fit: the image centre and its
+    own k1; a self-calibrated camera: the fit's principal point, k1 and k2)."""
+    intr = pose.extras.get("intrinsics") or {}
+    centre = _principal_original(frame_map)
+    cx, cy = intr.get("cx", centre[0]), intr.get("cy", centre[1])
+    return Intrinsics(frame_map.orig_w, frame_map.orig_h, float(pose.extras["focal_px"]), float(cx), float(cy),
+                      float(intr.get("k1", 0.0)), float(intr.get("k2", 0.0)))
 
-    Pixel ``(u, v)`` of depth ``z`` becomes ``z ((u - cx) / f, (v - cy) / f, 1)``: the network's own lateral
-    coordinates (and its focal error) are replaced by the camera's rays.
+
+def ray_pointmap(pts: np.ndarray, camera: Intrinsics, frame_map: ImageMapping) -> np.ndarray:
+    """The pointmap's depths along the camera's rays: (H, W, 3) float32, network units.
+
+    Network pixel ``(u, v)`` of depth ``z`` becomes ``z (x, y, 1)``, where ``(x, y)`` is the undistorted
+    normalised ray of its original pixel under ``camera`` (focal, principal point, radial k1 / k2): the
+    network's own lateral coordinates (and its focal error) are replaced by the camera's rays. Pixels past
+    the lens model's fold (where its radius stops growing) are NaN: no ray of that camera reaches them.
     """
     h, w = pts.shape[:2]
     z = pts[..., 2].astype(np.float32)
-    u = (np.arange(w, dtype=np.float32) - np.float32(principal_net[0])) / np.float32(focal_net_px)
-    v = (np.arange(h, dtype=np.float32) - np.float32(principal_net[1])) / np.float32(focal_net_px)
     out = np.empty((h, w, 3), np.float32)
-    np.multiply(z, u[None, :], out=out[..., 0])
-    np.multiply(z, v[:, None], out=out[..., 1])
+    if camera.k1 == 0.0 and camera.k2 == 0.0:  # separable: one row and one column of rays
+        f = np.float32(camera.focal_px * frame_map.scale)
+        pn = frame_map.to_network(np.array([[camera.cx, camera.cy]]))[0]
+        u = (np.arange(w, dtype=np.float32) - np.float32(pn[0])) / f
+        v = (np.arange(h, dtype=np.float32) - np.float32(pn[1])) / f
+        np.multiply(z, u[None, :], out=out[..., 0])
+        np.multiply(z, v[:, None], out=out[..., 1])
+    else:
+        rays = _distorted_rays(frame_map, h, w, camera.focal_px, camera.cx, camera.cy, camera.k1, camera.k2)
+        np.multiply(z, rays[..., 0], out=out[..., 0])
+        np.multiply(z, rays[..., 1], out=out[..., 1])
     out[..., 2] = z
     return out
+
+
+@functools.lru_cache(maxsize=32)
+def _distorted_rays(frame_map: ImageMapping, h: int, w: int, focal: float, cx: float, cy: float, k1: float,
+                    k2: float) -> np.ndarray:
+    # Every network pixel's undistorted normalised ray (H, W, 2) float32, NaN past the fold; a camera's
+    # rays are the same frame after frame, so they are computed once per (mapping, intrinsics).
+    camera = Intrinsics(frame_map.orig_w, frame_map.orig_h, focal, cx, cy, k1, k2)
+    vv, uu = np.mgrid[0:h, 0:w]
+    xy = frame_map.to_original(np.stack([uu.ravel(), vv.ravel()], 1).astype(np.float64))
+    ab = normalise(camera, xy)
+    r_fold = fold_radius(k1, k2)
+    if np.isfinite(r_fold):
+        s = r_fold * r_fold
+        rd_fold = r_fold * (1.0 + k1 * s + k2 * s * s)
+        rd = np.linalg.norm((xy - [cx, cy]) / focal, axis=1)
+        ab[rd >= rd_fold] = np.nan
+    rays = ab.reshape(h, w, 2).astype(np.float32)
+    rays.setflags(write=False)
+    return rays
 
 
 def place_on_pose(
@@ -229,13 +276,14 @@ def _placed(ratios: np.ndarray, pose: RegistrationResult, frame_map: ImageMappin
     s = float(np.median(ratios))
     q25, q75 = np.percentile(ratios, [25, 75])
     spread = float((q75 - q25) / s) if s > 0 else float("inf")
-    focal = float(pose.extras["focal_px"])
+    camera = pose_camera(pose, frame_map)
     wfc = np.eye(4)
     wfc[:3, :3] = s * np.asarray(pose.camera_rotation, np.float64)
     wfc[:3, 3] = np.asarray(pose.camera_centre, np.float64)
-    pn = frame_map.to_network(_principal_original(frame_map)[None])[0]
+    pn = frame_map.to_network(np.array([[camera.cx, camera.cy]]))[0]
     return PlacedPose(
-        world_from_camera=wfc, focal_px=focal, focal_net_px=focal * frame_map.scale,
+        world_from_camera=wfc, focal_px=camera.focal_px, focal_net_px=camera.focal_px * frame_map.scale,
         principal_net=(float(pn[0]), float(pn[1])), network_focal_px=net_focal,
         depth_scale=s, depth_spread=spread, depth_pairs=len(ratios), shift_m=shift, turn_deg=turn, gate=gate,
+        camera=camera,
     )

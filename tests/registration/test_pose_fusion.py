@@ -12,8 +12,9 @@ from edgeagent.config import RegistrationConfig
 from edgeagent.geometry import apply_transform, rotation_from_axis_angle, sim3_matrix
 from edgeagent.pointmap.base import ImageMapping, PairPointmaps
 from edgeagent.registration.dfm_ransac import TiePointIndex, register_matches, registered_pointmap
-from edgeagent.registration.pose_fusion import network_focal, ray_pointmap
+from edgeagent.registration.pose_fusion import network_focal, pose_camera, ray_pointmap
 from edgeagent.registration.result import RegistrationResult
+from edgeagent.registration.self_calibration import Intrinsics, normalise
 
 H, W, F_NET = 48, 64, 50.0  # network pixels; the original frame is twice the size (focal 100 px)
 CX, CY = (W - 1) / 2, (H - 1) / 2
@@ -62,11 +63,87 @@ def _cloud_error(res: RegistrationResult) -> float:
     return float(np.median(d))
 
 
+MAPPING = ImageMapping(orig_w=2 * W, orig_h=2 * H, net_w=W, net_h=H, scale=0.5)
+#: A wide-angle lens (CCTV barrel distortion) with its principal point off the centre (original pixels).
+WIDE = Intrinsics(2 * W, 2 * H, 2 * F_NET, W - 0.5 + 3.0, H - 0.5 - 2.0, k1=-0.25, k2=0.05)
+
+
+def _lens_camera_points(camera: Intrinsics) -> np.ndarray:
+    """The bumpy surface seen through ``camera``: each network pixel's point on its undistorted ray."""
+    vv, uu = np.mgrid[0:H, 0:W].astype(np.float64)
+    z = 8.0 + 0.05 * uu + 0.02 * vv + np.sin(uu / 5.0)
+    ab = normalise(camera, MAPPING.to_original(np.stack([uu.ravel(), vv.ravel()], 1))).reshape(H, W, 2)
+    return np.concatenate([ab * z[..., None], z[..., None]], -1) * SCALE
+
+
 def test_ray_pointmap_rebuilds_a_pinhole_pointmap_from_its_depths():
     pts = _true_camera_points().astype(np.float32)
     garbled = pts.copy()
     garbled[..., :2] *= 1.07
-    assert np.abs(ray_pointmap(garbled, F_NET, (CX, CY)) - pts).max() < 1e-5
+    pinhole = Intrinsics(2 * W, 2 * H, 2 * F_NET, W - 0.5, H - 0.5)
+    assert np.abs(ray_pointmap(garbled, pinhole, MAPPING) - pts).max() < 1e-5
+
+
+def test_ray_pointmap_follows_the_lens_principal_point_and_distortion():
+    truth = _lens_camera_points(WIDE)
+    garbled = truth.astype(np.float32)
+    garbled[..., :2] *= 1.07
+    placed = ray_pointmap(garbled, WIDE, MAPPING)
+    assert np.abs(placed - truth).max() < 1e-4
+    # The same depths on a pinhole at the centre (what was done before): the corners bend by decimetres.
+    pinhole = ray_pointmap(garbled, Intrinsics(2 * W, 2 * H, 2 * F_NET, W - 0.5, H - 0.5), MAPPING)
+    assert np.linalg.norm(pinhole - truth, axis=-1).max() / SCALE > 0.5
+
+
+def test_ray_pointmap_leaves_the_pixels_past_the_lens_fold_empty():
+    # k1 = -0.5: the image radius stops growing at 0.54 (focal units), inside this frame's corners (0.8).
+    folded = Intrinsics(2 * W, 2 * H, 2 * F_NET, W - 0.5, H - 0.5, k1=-0.5)
+    out = ray_pointmap(_true_camera_points().astype(np.float32), folded, MAPPING)
+    bad = ~np.isfinite(out).all(-1)
+    assert bad[0, 0] and bad[-1, -1] and not bad[H // 2, W // 2]
+    assert 0 < bad.mean() < 0.5
+
+
+def test_pose_camera_reads_pnp_intrinsics():
+    per_frame = _pnp_result(np.zeros(3), np.eye(3))
+    per_frame.extras["intrinsics"] = {"model": "per-frame focal", "k1": -0.03}
+    cam = pose_camera(per_frame, MAPPING)
+    assert (cam.focal_px, cam.cx, cam.cy, cam.k1, cam.k2) == (2 * F_NET, W - 0.5, H - 0.5, -0.03, 0.0)
+    fitted = _pnp_result(np.zeros(3), np.eye(3), focal_px=WIDE.focal_px)
+    fitted.extras["intrinsics"] = {"model": "self-calibrated", "generation": 2, "cx": WIDE.cx, "cy": WIDE.cy,
+                                   "k1": WIDE.k1, "k2": WIDE.k2}
+    cam = pose_camera(fitted, MAPPING)
+    assert (cam.cx, cam.cy, cam.k1, cam.k2) == (WIDE.cx, WIDE.cy, WIDE.k1, WIDE.k2)
+
+
+def test_a_self_calibrated_wide_lens_places_the_cloud_on_its_own_rays():
+    truth = _lens_camera_points(WIDE)
+    net = truth.astype(np.float32)
+    net[..., :2] /= 1.04  # the network's own focal error
+    conf = np.full((H, W), 5.0, np.float32)
+    pair = PairPointmaps(net, net.copy(), conf, conf.copy(), MAPPING, MAPPING, source="test")
+    vv, uu = np.mgrid[0:H, 0:W]
+    uv = np.stack([uu.ravel(), vv.ravel()], 1).astype(np.float64)
+    sel = np.arange(0, len(uv), 3)
+    world = apply_transform(TRUTH, truth.reshape(-1, 3))
+    index = TiePointIndex.build("s.jpg", MAPPING.to_original(uv[sel]), world[sel])
+    centre, rot = TRUTH[:3, 3].copy(), TRUTH[:3, :3] * SCALE
+
+    def cloud_error(intrinsics: dict | None) -> tuple[float, RegistrationResult]:
+        prior = _pnp_result(centre, rot)
+        if intrinsics is not None:
+            prior.extras["intrinsics"] = intrinsics
+        res = register_matches(pair, uv, uv, index, dataclasses.replace(_reg(pose_refine="pnp"), ransac_threshold_m=1.0),
+                               aoi=(), survey_name="s.jpg", pose_prior=prior)
+        assert res.ok and res.gate == "pnp", res.reason
+        return float(np.median(cKDTree(world).query(res.cloud_xyz)[0])), res
+
+    lens = {"model": "self-calibrated", "generation": 2, "cx": WIDE.cx, "cy": WIDE.cy, "k1": WIDE.k1, "k2": WIDE.k2}
+    on_lens, res = cloud_error(lens)
+    on_pinhole, _ = cloud_error(None)
+    assert on_lens < 1e-3 and on_pinhole > 0.05
+    assert res.extras["pose_refine"]["k1"] == WIDE.k1 and res.extras["pose_refine"]["principal_px"] == [WIDE.cx, WIDE.cy]
+    assert np.abs(registered_pointmap(pair, res) - truth).max() < 1e-4
 
 
 def test_network_focal_reads_the_focal_a_pointmap_implies():
