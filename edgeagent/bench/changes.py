@@ -12,14 +12,16 @@ taken against the model as it was between the two (``since``). Each frame's clou
   pointmap's cloud is placed on pnp's pose where the two agree and on the Sim3 where pnp declines (both counted);
   its accepted cloud and camera centre; rejected frames feed nothing;
 - ``2dfm-ransac-sim3``: the same pointmap registered by the Sim3 alone (``pose_refine = "none"``, no pnp);
-- ``pnp``: the weights-free path as the daemon runs it for a camera, :func:`register_camera_frame` with
-  ``method = "pnp"`` (the camera's self-calibration, its keyframes, its recent accepted poses for the mount's
-  checks): its sparse SIFT tie-point cloud; the pnp run that ``2dfm-ransac`` and ``pnp+densify`` stand on;
+- ``pnp``: the weights-free path as the daemon runs a camera's frame,
+  :class:`~edgeagent.daemon.frame_path.FramePath` with ``method = "pnp"`` (the survey images cached per camera
+  while its view holds and ranked by pnp's own matches, the camera's self-calibration, its keyframes, its
+  recent accepted poses for the mount's checks): its sparse SIFT tie-point cloud; the pnp run that
+  ``2dfm-ransac`` and ``pnp+densify`` stand on (the pointmap pair is made with the camera's first survey image);
 - ``pnp+densify``: pnp's result made dense as the daemon does (``registration.densify = "mvs"``,
   :class:`~edgeagent.densify.live.Densifier`, which keeps the frames it densified as stereo sources for the
   later ones); a frame that cannot be densified keeps pnp's sparse cloud, as in the daemon.
 
-Each frame's survey images come from the daemon's retriever (:func:`~edgeagent.bench.registration.survey_picker`);
+Each frame's survey images come from the daemon's retriever (:func:`~edgeagent.bench.registration.survey_retriever`);
 only a bundle without global descriptors falls back to the GT overlap, and the JSON's ``survey_choice`` says which.
 
 Ground truth: the voxels of the GT clouds of both stages (``gt/cloud_S.ply``). A GT added voxel is one of
@@ -320,7 +322,7 @@ class FrameSources:
                  size: tuple[int, int] = (512, 384), seed: int = 0, georef: Georef | None = None):
         import dataclasses
 
-        from edgeagent.bench.registration import survey_picker
+        from edgeagent.bench.registration import SURVEY_BY_GT_OVERLAP, SURVEY_BY_RETRIEVAL, survey_retriever
         from edgeagent.config import Config, RegistrationConfig, SiteConfig
         from edgeagent.sim.pointmap_model import SimulatedPointmap
 
@@ -334,7 +336,6 @@ class FrameSources:
                           registration=RegistrationConfig(method="2dfm-ransac", seed=seed, pose_refine="pnp"))
         reg = self.cfg.registration
         self.cfg_sim3 = dataclasses.replace(self.cfg, registration=dataclasses.replace(reg, pose_refine="none"))
-        self.pick, self.survey_choice = survey_picker(bundle, self.cfg)
         need_pair = any(s in sources for s in ("gt-pose", "2dfm-ransac", "2dfm-ransac-sim3"))
         self.pm = (SimulatedPointmap(sim_dir, profile=profile, seed=seed, size=max(size), net_hw=(size[1], size[0]))
                    if need_pair else None)
@@ -346,17 +347,24 @@ class FrameSources:
             self.densifier = Densifier(bundle, DenseParams.from_config(reg), keep_per_camera=reg.densify_keep_per_camera,
                                        max_age_s=reg.densify_max_age_s, voxel_m=reg.voxel_m, max_points=reg.max_points,
                                        aoi=tuple(aoi), sight_max_points=reg.sight_max_points)
-        # pnp as the daemon runs it for a camera (registration.register_camera_frame): on the camera's
-        # self-calibration, with its keyframes and its recent accepted poses (the mount's checks), its mast as
-        # a site's config gives it; shared by the sources that stand on pnp's pose.
+        # pnp as the daemon runs a camera's frame (daemon.frame_path.FramePath with method = "pnp"): the survey
+        # images cached per camera while its view holds (CameraViews) and ranked by pnp's own matches, the
+        # camera's self-calibration, its keyframes, its recent accepted poses (the mount's checks; its mast as
+        # a site's config gives it); shared by the sources that stand on pnp's pose.
         from edgeagent.bench.conditions import camera_histories
-        from edgeagent.registration.keyframes import Keyframes
+        from edgeagent.daemon.frame_path import FramePath
         from edgeagent.registration.self_calibration import SelfCalibration
+        from edgeagent.retrieval.camera_views import CameraViews
 
+        retriever = survey_retriever(bundle, self.cfg)
+        self.survey_choice = SURVEY_BY_RETRIEVAL if retriever is not None else SURVEY_BY_GT_OVERLAP
+        r = self.cfg.retrieval
+        self.views = (None if retriever is None else
+                      CameraViews(retriever, reretrieve_below=r.reretrieve_below, view_change_below=r.view_change_below))
         self.cfg_pnp = dataclasses.replace(self.cfg, registration=dataclasses.replace(reg, method="pnp"))
         self.calibration = SelfCalibration.from_config(reg)
-        self.keyframes = Keyframes(reg.keyframes) if reg.keyframes > 0 else None
-        self.histories = camera_histories(site.meta, self.cfg, self.georef.site_from_bundle)
+        self.path = FramePath(self.cfg_pnp, bundle, self.views, calibration=self.calibration,
+                              histories=camera_histories(site.meta, self.cfg, self.georef.site_from_bundle))
         self.counts: dict[str, dict[str, int]] = {s: {} for s in sources}
         #: Per source, why its frames were refused: the reasons without their numbers, counted by camera.
         self.rejected: dict[str, dict[str, int]] = {s: {} for s in sources}
@@ -382,32 +390,44 @@ class FrameSources:
         fuses them) for ``frame`` (a
         :class:`~edgeagent.bench.registration.Site` frame) at ``when`` (UNIX s); a source whose registration
         is not ok is left out (and counted ``rejected``)."""
-        from edgeagent.bench.registration import _filter_mask, gt_scale
+        from edgeagent.bench.registration import _filter_mask, gt_overlap_survey, gt_scale
         from edgeagent.cloudops import crop_aoi, sight_points, voxel_downsample
         from edgeagent.errors import RetrievalError
         from edgeagent.geometry import apply_transform
         from edgeagent.oneshot import read_rgb
-        from edgeagent.registration import refused_frame, register_camera_frame, register_pair
+        from edgeagent.registration import refused_frame, register_pair
 
         reg = self.cfg.registration
         rgb = read_rgb(frame["file"])
-        try:
-            names = self.pick(rgb, frame)
-        except RetrievalError as exc:  # as the daemon's frame path: the frame gate's reason, else the retrieval's
-            refused = refused_frame(rgb, self.cfg, f"retrieval failed: {exc}")
-            for s in self.sources:
-                self._refuse(s, frame, refused)
-            return {}
-        pair = None
-        if self.pm is not None:
-            pair, _ = self.pm.infer_with_truth(rgb, self.bundle.network_image(names[0]), survey_name=names[0])
+        cam = frame["camera"]
+        gt_names = None if self.views is not None else gt_overlap_survey(self.bundle, frame)
         pnp = None
         if any(s in self.sources for s in ("2dfm-ransac", "pnp", "pnp+densify")):
-            hist = self.histories.get(frame["camera"])
-            pnp, _ = register_camera_frame(frame["camera"], rgb, self.bundle, names, self.cfg_pnp, self.calibration,
-                                           keyframes=self.keyframes, history=hist, now=when)
-            if hist is not None:
-                hist.accept(pnp)
+            # The daemon's frame path (a retrieval failure comes back as the frame's refusal, as there).
+            outcome = self.path.register(cam, rgb, when, survey_names=gt_names, densify=False)
+            pnp, names = outcome.result, outcome.survey_names
+            if not names:
+                for s in self.sources:
+                    self._refuse(s, frame, pnp)
+                return {}
+        else:
+            try:
+                names = gt_names if gt_names is not None else self.views.pick(cam, rgb).names
+            except RetrievalError as exc:  # as the daemon's frame path: the frame gate's reason, else the retrieval's
+                names = []
+                why = f"retrieval failed: {exc}"
+            else:
+                why = "retrieval failed: no survey image"
+            if not names:
+                refused = refused_frame(rgb, self.cfg, why)
+                for s in self.sources:
+                    self._refuse(s, frame, refused)
+                return {}
+        pair, first = None, names[0]
+        if self.pm is not None:
+            # The pointmap pair's survey image: the camera's first view as its cache holds it (the retrieval's
+            # first on a freshly retrieved frame; after it, the one pnp matched best there).
+            pair, _ = self.pm.infer_with_truth(rgb, self.bundle.network_image(first), survey_name=first)
         out: dict[str, FedCloud] = {}
         for s in self.sources:
             if s == "gt-pose":
@@ -428,18 +448,18 @@ class FrameSources:
                 self._count(s, "fed")
                 continue
             if s == "2dfm-ransac":
-                res = register_pair(pair, rgb, self.bundle, names[0], self.cfg, pose_prior=pnp)
+                res = register_pair(pair, rgb, self.bundle, first, self.cfg, pose_prior=pnp)
                 if res.ok:
                     refine = res.extras.get("pose_refine") or {}
                     self._count(s, "pnp_pose_adopted" if refine.get("source") == "pnp" else "pnp_pose_declined")
             elif s == "2dfm-ransac-sim3":
-                res = register_pair(pair, rgb, self.bundle, names[0], self.cfg_sim3)
+                res = register_pair(pair, rgb, self.bundle, first, self.cfg_sim3)
             elif s == "pnp":
                 res = pnp
             else:  # pnp+densify: the daemon's Agent.process_tick path (a densify failure keeps the sparse cloud)
                 res = pnp
                 if res.ok:
-                    res = self.densifier.densify(frame["camera"], rgb, pnp, now=when)
+                    res = self.path.densify(cam, rgb, pnp, when)
                     note = res.extras.get("densify") or {}
                     self.densify_s.append(float(note.get("time_s", 0.0)))
                     if note.get("points", 0) > 0:

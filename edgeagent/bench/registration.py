@@ -348,16 +348,7 @@ def survey_picker(bundle: Any, cfg: Any) -> tuple[Any, str]:
     :func:`gt_overlap_survey` (the simulator's GT choosing the method's input: the figures are then
     optimistic, and ``survey_choice`` says so).
     """
-    retriever = None
-    if bundle.descriptors is not None:
-        try:
-            from edgeagent.retrieval.retriever import Retriever
-
-            retriever = Retriever(bundle, top_k=cfg.retrieval.top_k, rerank=cfg.retrieval.rerank)
-        except Exception as exc:  # noqa: BLE001 - retrieval is optional here: GT overlap picks instead
-            sys.stderr.write(f"retrieval unavailable ({exc}); survey images chosen by ground-truth overlap\n")
-    else:
-        sys.stderr.write("the bundle has no global descriptors; survey images chosen by ground-truth overlap\n")
+    retriever = survey_retriever(bundle, cfg)
 
     def pick(rgb: np.ndarray, frame: dict[str, Any]) -> list[str]:
         if retriever is not None:
@@ -365,6 +356,22 @@ def survey_picker(bundle: Any, cfg: Any) -> tuple[Any, str]:
         return gt_overlap_survey(bundle, frame)
 
     return pick, (SURVEY_BY_RETRIEVAL if retriever is not None else SURVEY_BY_GT_OVERLAP)
+
+
+def survey_retriever(bundle: Any, cfg: Any) -> Any:
+    """The daemon's retriever over ``bundle`` (``cfg.retrieval``'s top-k and re-ranking), or None (said on
+    stderr) when the bundle has no global descriptors or the retriever cannot be made: a bench then chooses
+    the survey images by :func:`gt_overlap_survey` and says so."""
+    if bundle.descriptors is None:
+        sys.stderr.write("the bundle has no global descriptors; survey images chosen by ground-truth overlap\n")
+        return None
+    try:
+        from edgeagent.retrieval.retriever import Retriever
+
+        return Retriever(bundle, top_k=cfg.retrieval.top_k, rerank=cfg.retrieval.rerank)
+    except Exception as exc:  # noqa: BLE001 - retrieval is optional here: GT overlap picks instead
+        sys.stderr.write(f"retrieval unavailable ({exc}); survey images chosen by ground-truth overlap\n")
+        return None
 
 
 def gt_overlap_survey(bundle: Any, frame: dict[str, Any], k: int = 3) -> list[str]:

@@ -119,11 +119,14 @@ class FramePath:
     ``views``: the per-camera survey-image choice; ``source``: the pointmap source (None for pnp);
     ``densifier``: from :func:`make_densifier` (None: keep pnp's sparse cloud); ``calibration``: every camera's
     self-calibration (default: a fresh one with ``registration.self_calibration_frames``; the daemon passes
-    the states its database holds). ``cfg`` should have passed through :func:`with_site_aoi`.
+    the states its database holds). ``histories``: cameras' :class:`~edgeagent.registration.camera_history.CameraHistory`
+    made by the caller (a bench gives its simulated cameras' mounts this way); the others are made from
+    ``cfg.cameras`` on first use. ``cfg`` should have passed through :func:`with_site_aoi`.
     """
 
     def __init__(self, cfg: Config, bundle: ReferenceBundle, views: CameraViews | None, source: PointmapSource | None = None,
-                 densifier: Densifier | None = None, calibration: SelfCalibration | None = None):
+                 densifier: Densifier | None = None, calibration: SelfCalibration | None = None,
+                 histories: dict[str, CameraHistory] | None = None):
         from edgeagent.registration.self_calibration import SelfCalibration
 
         self.cfg = cfg
@@ -137,7 +140,7 @@ class FramePath:
         #: Every camera's keyframes (``registration.keyframes`` lent per frame; off at 0).
         self.keyframes = Keyframes(cfg.registration.keyframes)
         #: Per camera: its recent accepted frames, for pnp's focal and pose checks.
-        self._histories: dict[str, CameraHistory] = {}
+        self._histories: dict[str, CameraHistory] = dict(histories or {})
         self._histories_lock = threading.Lock()
 
     def history(self, camera: str) -> CameraHistory:
