@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -12,7 +12,7 @@ from edgeagent.config import RegistrationConfig
 from edgeagent.densify.planesweep import DepthMap, SweepParams, View, plane_sweep
 from edgeagent.densify.views import SourceChoice, depth_range, height_range, select_sources
 
-__all__ = ["DenseParams", "DenseCloud", "densify_view", "backproject"]
+__all__ = ["DenseParams", "DenseCloud", "densify_view", "backproject", "sweep_heights"]
 
 
 @dataclass(frozen=True)
@@ -80,6 +80,28 @@ def _empty(reason: str, t0: float, sources=(), depth=None) -> DenseCloud:
                       tuple(sources), depth, reason, time.perf_counter() - t0)
 
 
+#: The horizontal planes reaching up to the highest surface keep their step, up to this many times
+#: ``SweepParams.horizontal_planes`` (a tall structure in view, a crane's tower, coarsens the step instead).
+MAX_HORIZONTAL_PLANES_FACTOR = 2.0
+
+
+def sweep_heights(ref: View, scene_pts: np.ndarray, sweep: SweepParams) -> tuple[tuple[float, float] | None, SweepParams]:
+    """The horizontal planes' height range for ``ref`` and the sweep parameters for it.
+
+    ``sweep.horizontal_planes`` spans the heights of the middle 98 % of the survey points in view
+    (:func:`~edgeagent.densify.views.height_range`); the range is extended up to the highest surface in view
+    (``up_to_top``: a roof, which the 99th percentile leaves out) with planes at the same step, at most
+    :data:`MAX_HORIZONTAL_PLANES_FACTOR` times as many."""
+    base = height_range(ref, scene_pts)
+    full = height_range(ref, scene_pts, up_to_top=True)
+    if base is None or full is None or sweep.horizontal_planes < 2 or full[1] <= base[1]:
+        return base, sweep
+    step = (base[1] - base[0]) / (sweep.horizontal_planes - 1)
+    n = int(np.ceil((full[1] - full[0]) / step - 1e-9)) + 1 if step > 0 else sweep.horizontal_planes
+    n = min(n, int(MAX_HORIZONTAL_PLANES_FACTOR * sweep.horizontal_planes))
+    return full, replace(sweep, horizontal_planes=n)
+
+
 def densify_view(ref: View, ref_rgb: np.ndarray, candidates: Sequence[View], scene_pts: np.ndarray,
                  params: DenseParams = DenseParams()) -> DenseCloud:
     """Dense cloud of ``ref`` (a registered frame at stereo resolution, with ``ref_rgb`` its colours)
@@ -95,8 +117,8 @@ def densify_view(ref: View, ref_rgb: np.ndarray, candidates: Sequence[View], sce
                              min_live=params.sweep.min_sources if params.min_live is None else params.min_live)
     if len(sources) < params.sweep.min_sources:
         return _empty(f"{len(sources)} source view(s) with overlap and baseline (need {params.sweep.min_sources})", t0, sources)
-    dm = plane_sweep(ref, [s.view for s in sources], rng[0], rng[1], params.sweep, heights=height_range(ref, scene_pts),
-                    colour=ref_rgb)
+    heights, sweep = sweep_heights(ref, scene_pts, params.sweep)
+    dm = plane_sweep(ref, [s.view for s in sources], rng[0], rng[1], sweep, heights=heights, colour=ref_rgb)
     xyz, vu = backproject(ref, dm.depth)
     if not len(xyz):
         return _empty("no photo-consistent depth", t0, sources, dm)

@@ -86,14 +86,27 @@ def depth_range(view: View, pts: np.ndarray, *, percentiles: tuple[float, float]
     return float(lo * (1.0 - margin)), float(hi * (1.0 + margin))
 
 
+#: Survey points in view that make a surface: fewer and :func:`height_range` gives no range; the top of the
+#: range reaches the height of the highest this many.
+MIN_SURFACE_POINTS = 20
+
+
 def height_range(view: View, pts: np.ndarray, *, percentiles: tuple[float, float] = (1.0, 99.0),
-                 margin_m: float = 1.0) -> tuple[float, float] | None:
+                 margin_m: float = 1.0, up_to_top: bool = False) -> tuple[float, float] | None:
     """Site heights z (m) of the surfaces ``view`` sees, from the survey points in its image, widened by
-    ``margin_m``; None when fewer than 20 points are in view."""
+    ``margin_m``; None when fewer than :data:`MIN_SURFACE_POINTS` points are in view.
+
+    ``up_to_top``: the top reaches at least the :data:`MIN_SURFACE_POINTS`-th highest point in view. A roof
+    is a small share of what a camera sees (the small site's upper cabin roof: 153 of some 22 000 points in
+    the cab camera's view, under 1 %), so the upper percentile alone ends below it; a count of points, not a
+    share, says a surface is there."""
     inside = visible_points(view, pts)
-    if inside.sum() < 20:
+    if inside.sum() < MIN_SURFACE_POINTS:
         return None
-    lo, hi = np.percentile(pts[inside, 2], percentiles)
+    z = pts[inside, 2]
+    lo, hi = np.percentile(z, percentiles)
+    if up_to_top:
+        hi = max(float(hi), float(np.partition(z, len(z) - MIN_SURFACE_POINTS)[len(z) - MIN_SURFACE_POINTS]))
     return float(lo - margin_m), float(hi + margin_m)
 
 
