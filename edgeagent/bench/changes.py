@@ -363,7 +363,7 @@ class FrameSources:
                       CameraViews(retriever, reretrieve_below=r.reretrieve_below, view_change_below=r.view_change_below))
         self.cfg_pnp = dataclasses.replace(self.cfg, registration=dataclasses.replace(reg, method="pnp"))
         self.calibration = SelfCalibration.from_config(reg)
-        self.path = FramePath(self.cfg_pnp, bundle, self.views, calibration=self.calibration,
+        self.path = FramePath(self.cfg_pnp, bundle, self.views, densifier=self.densifier, calibration=self.calibration,
                               histories=camera_histories(site.meta, self.cfg, self.georef.site_from_bundle))
         self.counts: dict[str, dict[str, int]] = {s: {} for s in sources}
         #: Per source, why its frames were refused: the reasons without their numbers, counted by camera.

@@ -72,3 +72,18 @@ def test_a_refused_frame_is_counted_with_its_camera_and_reason(sim_tiny, site, r
     assert feed.counts["pnp"] == {"rejected": 1}
     (why, n), = feed.rejected["pnp"].items()
     assert n == 1 and why.startswith(f"{dark['camera']}: ") and "dark" in why, why
+
+
+def test_the_weights_free_source_is_densified_on_the_daemons_frame_path(sim_tiny, site, reference_tiny):
+    bundle = ReferenceBundle.load(reference_tiny)
+    feed = FrameSources(Path(sim_tiny), site, bundle, ["pnp", "pnp+densify"])
+    cam = site.frames[0]["camera"]
+    frames = [f for f in site.frames if f["camera"] == cam][:2]
+    for i, frame in enumerate(frames):
+        clouds = feed.clouds(frame, 1_000_000.0 + 600.0 * i)
+    assert feed.counts["pnp+densify"].get("densified", 0) >= 1, feed.counts
+    sparse, dense = clouds["pnp"], clouds["pnp+densify"]
+    assert len(dense.xyz) > 10 * len(sparse.xyz)
+    assert dense.weight is not None and len(dense.weight) == len(dense.xyz)
+    # The camera's survey images are cached as the daemon's (CameraViews), best first.
+    assert feed.views.names(cam)[0] in bundle.image_names
