@@ -143,31 +143,22 @@ def _toml_value(value) -> str:
 
 
 def site_georef(reference: Path, sim_dir: Path):
-    """The :class:`~edgeagent.bench.georef.Georef` from the bundle's frame onto the simulator's: the identity
-    for a bundle georeferenced with the simulator's exact survey centres (the demo's own), else the survey
-    cameras' similarity."""
-    from edgeagent.bench.georef import bundle_to_site
-    from edgeagent.bench.registration import _reference_georef
-    from edgeagent.survey.bundle import ReferenceBundle
+    """The :class:`~edgeagent.bench.georef.Georef` from the bundle's frame onto the simulator's
+    (:func:`edgeagent.bench.georef.site_georef`; the identity for the demo's own bundle)."""
+    from edgeagent.bench.georef import site_georef as georef_of
 
-    exact = bool(_reference_georef(reference)["uses_ground_truth"])
-    return bundle_to_site(None if exact else ReferenceBundle.load(reference), sim_dir, exact=exact)
+    return georef_of(reference, sim_dir)
 
 
 def _in_bundle(cam: dict, georef) -> dict:
     """A crane camera entry's ``mast_xy`` (the axis at the camera's height) and ``jib_radius_m`` in the bundle's
     frame."""
-    import numpy as np
-
     if georef is None or georef.identity or "mast_xy" not in cam:
         return cam
-    from edgeagent.bench.georef import site_point_in_bundle
+    from edgeagent.bench.georef import crane_in_bundle
 
-    m = georef.site_from_bundle
-    scale = float(np.cbrt(np.linalg.det(m[:3, :3])))
-    mast = site_point_in_bundle([*cam["mast_xy"], float(cam.pop("_height_m", 0.0))], m)
-    return {**cam, "mast_xy": [round(float(mast[0]), 4), round(float(mast[1]), 4)],
-            "jib_radius_m": round(float(cam["jib_radius_m"]) / scale, 4)}
+    (x, y), radius = crane_in_bundle(cam["mast_xy"], float(cam.pop("_height_m", 0.0)), float(cam["jib_radius_m"]), georef)
+    return {**cam, "mast_xy": [round(x, 4), round(y, 4)], "jib_radius_m": round(radius, 4)}
 
 
 def render_config(template: dict, *, state_dir: Path, reference: Path, sim_dir: Path, cameras: list[dict], pointmap: str,

@@ -18,7 +18,8 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["GEOREFS", "Georef", "aoi_in_bundle", "bundle_to_site", "site_point_in_bundle", "survey_alignment"]
+__all__ = ["GEOREFS", "Georef", "aoi_in_bundle", "bundle_to_site", "crane_in_bundle", "site_georef", "site_point_in_bundle",
+           "survey_alignment"]
 
 #: ``--georef`` of a bench that builds its own reference: ``gps`` (the survey's simulated consumer GPS, the
 #: default for headline figures) or ``centres`` (the simulator's exact survey camera centres).
@@ -75,6 +76,30 @@ def site_point_in_bundle(point: np.ndarray, site_from_bundle: np.ndarray) -> np.
     """A point (3,) of the simulator's frame in the bundle's: ``site_from_bundle`` (4x4 similarity) undone."""
     m = np.asarray(site_from_bundle, np.float64)
     return np.linalg.solve(m[:3, :3], np.asarray(point, np.float64) - m[:3, 3])
+
+
+def site_georef(reference: Path, sim_dir: Path) -> Georef:
+    """The :class:`Georef` from the bundle at ``reference`` onto the simulator's frame of ``sim_dir``: the
+    identity for a bundle georeferenced with the simulator's exact survey centres, else the survey cameras'
+    similarity (what a config written for that bundle must carry the simulator's site knowledge through)."""
+    from edgeagent.bench.registration import _reference_georef
+    from edgeagent.survey.bundle import ReferenceBundle
+
+    exact = bool(_reference_georef(reference)["uses_ground_truth"])
+    return bundle_to_site(None if exact else ReferenceBundle.load(reference), sim_dir, exact=exact)
+
+
+def crane_in_bundle(mast_xy: Any, height_m: float, radius_m: float, georef: Georef | None) -> tuple[tuple[float, float], float]:
+    """A crane camera's mast axis ``(x, y)`` (taken at the camera's height ``height_m``) and jib radius, known
+    in the simulator's frame, in the bundle's: as an installer measures the mast in the survey's frame
+    (the identity, or no ``georef``: unchanged)."""
+    x, y = (float(v) for v in mast_xy)
+    if georef is None or georef.identity:
+        return (x, y), float(radius_m)
+    m = georef.site_from_bundle
+    scale = float(np.cbrt(np.linalg.det(m[:3, :3])))
+    mast = site_point_in_bundle([x, y, float(height_m)], m)
+    return (float(mast[0]), float(mast[1])), float(radius_m) / scale
 
 
 def aoi_in_bundle(aoi: tuple[float, ...], georef: Georef) -> tuple[float, ...]:

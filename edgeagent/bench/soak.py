@@ -123,14 +123,18 @@ def db_size_mb(db: Path) -> float:
     return total / 1e6
 
 
-def _mount_toml(cam: dict[str, Any]) -> str:
-    """The sim camera's mount as [[cameras]] keys (crane cameras: mast position and radius; a ``ptz``
+def _mount_toml(cam: dict[str, Any], georef: Any = None) -> str:
+    """The sim camera's mount as [[cameras]] keys (crane cameras: mast position and radius, carried into the
+    bundle's frame through ``georef`` (:func:`~edgeagent.bench.georef.crane_in_bundle`; a GPS bundle sits
+    tens of metres off the simulator's frame, and the mast there raised a false ``pose_drift``); a ``ptz``
     camera stays ``ptz``: as ``fixed`` its panning raised a false ``pose_drift``)."""
+    from edgeagent.bench.georef import crane_in_bundle
+
     mount = cam.get("mount", "fixed")
     radius = cam.get("radius_m", cam.get("radius"))
     if mount == "crane" and "mast_xy" in cam and radius:
-        x, y = (float(v) for v in cam["mast_xy"])
-        return f'mount = "crane"\nmast_xy = [{x}, {y}]\njib_radius_m = {float(radius)}\n'
+        (x, y), r = crane_in_bundle(cam["mast_xy"], float(cam.get("height_m", 0.0)), float(radius), georef)
+        return f'mount = "crane"\nmast_xy = [{x:.4f}, {y:.4f}]\njib_radius_m = {r:.4f}\n'
     if mount == "ptz":
         return 'mount = "ptz"\n'
     return 'mount = "fixed"\n'
@@ -215,10 +219,13 @@ def run_soak(
         Path(str(db) + suffix).unlink(missing_ok=True)
     samples: list[dict[str, float]] = []
     cpu: dict[int, float] = {}  # pid -> CPU seconds at its last sample (grabbers come and go)
+    from edgeagent.bench.georef import site_georef
+
+    georef = site_georef(reference, sim_dir)  # the masts are the simulator's, the config the bundle's frame
     with LoopbackRTSP(streams, log_dir=state_dir / "rtsp-logs") as rtsp:
         cams = "".join(
             f'\n[[cameras]]\nname = "{name}"\nurl = "{rtsp.url(sc["name"], user="soak", password="soak-password")}"\n'
-            f"interval_s = {interval_s}\n{_mount_toml(sc)}"
+            f"interval_s = {interval_s}\n{_mount_toml(sc, georef)}"
             for name, sc in source.items()
         )
         text = (

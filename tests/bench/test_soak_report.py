@@ -5,6 +5,9 @@ from __future__ import annotations
 import json
 import os
 
+import numpy as np
+import pytest
+
 from edgeagent.bench.soak import JSON_KEYS, _mount_toml, build_parser_defaults, capacity, cpu_s, headline
 from edgeagent.config import parse_config
 
@@ -65,3 +68,20 @@ def test_sim_mounts_keep_ptz_and_crane_geometry():
 def test_cpu_seconds_from_proc():
     assert cpu_s(os.getpid()) > 0.0
     assert cpu_s(2**22 + 12345) == 0.0
+
+
+def test_a_crane_mast_is_written_in_the_bundles_frame():
+    from edgeagent.bench.georef import Georef
+    from edgeagent.geometry import rotation_from_axis_angle, sim3_matrix
+
+    # A GPS bundle: its frame 42 m off the simulator's, turned 1.3 degrees, scaled 0.5 % (bundle -> site).
+    m = sim3_matrix(1.005, rotation_from_axis_angle([0.0, 0.0, 1.0], np.radians(1.3)), [42.0, -7.0, 1.5])
+    georef = Georef(m, {"fit": "survey cameras"})
+    keys = _mount_toml({"name": "jib", "mount": "crane", "mast_xy": [10.0, 20.0], "height_m": 30.0, "radius_m": 16.0},
+                       georef)
+    cam = parse_config(f'[site]\nreference = "r"\n[[cameras]]\nname = "jib"\nurl = "rtsp://127.0.0.1/x"\n{keys}',
+                       "<t>").cameras[0]
+    back = georef.points(np.array([[*cam.mast_xy, 30.0]]))[0]  # the written mast, carried back onto the site
+    assert np.allclose(back[:2], [10.0, 20.0], atol=1e-3)
+    assert cam.jib_radius_m == pytest.approx(16.0 / 1.005, abs=1e-4)
+    assert abs(cam.mast_xy[0] - 10.0) > 30.0  # in the sim's frame it would sit metres off every camera
