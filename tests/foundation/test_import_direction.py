@@ -47,7 +47,7 @@ ALLOWED: dict[str, set[str]] = {
               "sitemodel", "store", "survey", "tui"},
     # The rest of the system runs in the subprocesses it starts; the bench's survey similarity carries the
     # simulator's AOI and masts into a bundle of another frame (--reference).
-    "demo": {"bench", "capture", "survey"},
+    "demo": {"bench", "capture"},
     "commands": {"daemon", "demo", "doctor", "export", "oneshot", "pointmap", "progress", "sim", "sitemodel", "store",
                  "survey", "tui"},
     "cli": set(),  # it names edgeagent.commands.<name> by string (importlib), which is not an arrow
